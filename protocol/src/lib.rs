@@ -1,0 +1,501 @@
+//! # navbox wire protocol
+//!
+//! Every message that crosses a process boundary lives here, together with the topic that
+//! carries it. The rules (see `README.md`, "Protocol"):
+//!
+//! * Messages are fixed-size `#[repr(C)]` `Copy` structs, no heap, deriving iceoryx2's
+//!   `ZeroCopySend` with an explicit, **versioned** `type_name`. iceoryx2 checks only type name,
+//!   size and alignment when a port is opened, so any layout change must bump the version in
+//!   the type name (and in the service name).
+//! * Every message starts with a [`Header`]: per-publisher sequence number, time of validity
+//!   (scenario time, ns), publish time (`CLOCK_MONOTONIC`, ns) and source id.
+//! * Names carry their frame and unit: `<quantity>_<frame>_<unit>`. Rotations are always named
+//!   `q_a_to_b` (a vector in `a` is rotated into `b`). Quaternions are stored `[w, x, y, z]`.
+//! * 3x3 covariance matrices are stored row-major in `[f64; 9]`.
+//! * Each service name is paired with its message type exactly once, in a [`Topic`] constant,
+//!   with its capacities set explicitly.
+//!
+//! postcard (through the serde derives) is used for recordings and replay files only, never on
+//! the shared-memory path.
+
+#![deny(unsafe_code)]
+
+use core::marker::PhantomData;
+use iceoryx2_bb_derive_macros::ZeroCopySend;
+use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+use serde::{Deserialize, Serialize};
+
+/// Nanoseconds of scenario time (time of validity). Scenario time 0 is the scenario's start
+/// epoch, which is tied to GPS time by the scenario (`start.gps_week`, `start.gps_tow_s`).
+pub type ScenarioNs = u64;
+/// Nanoseconds of `CLOCK_MONOTONIC` on this machine. Only latency and deadlines use it.
+pub type MonoNs = u64;
+
+/// Who published a message. Stable numbers: they are recorded in files.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum SourceId {
+    ImuFrontend = 1,
+    GnssReceiver = 2,
+    NavComputer = 3,
+    Launcher = 4,
+}
+
+impl SourceId {
+    pub const ALL: [SourceId; 4] = [
+        SourceId::ImuFrontend,
+        SourceId::GnssReceiver,
+        SourceId::NavComputer,
+        SourceId::Launcher,
+    ];
+
+    pub fn from_u32(v: u32) -> Option<SourceId> {
+        Self::ALL.into_iter().find(|s| *s as u32 == v)
+    }
+
+    /// The process name (also the binary name).
+    pub fn process_name(self) -> &'static str {
+        match self {
+            SourceId::ImuFrontend => "imu-frontend",
+            SourceId::GnssReceiver => "gnss-receiver",
+            SourceId::NavComputer => "nav-computer",
+            SourceId::Launcher => "navbox",
+        }
+    }
+}
+
+/// The header every message starts with.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("navbox.Header.v1")]
+pub struct Header {
+    /// Per-publisher sequence number, 0 for the first message of a publisher instance,
+    /// incremented by exactly one per message. A jump is a sequence gap.
+    pub seq: u64,
+    /// Time of validity: scenario time at which the content is true, ns.
+    pub t_valid_ns: ScenarioNs,
+    /// `CLOCK_MONOTONIC` when the message was handed to the transport, ns.
+    pub t_pub_mono_ns: MonoNs,
+    /// [`SourceId`] of the publisher as `u32`.
+    pub source_id: u32,
+    /// Publisher instance: a random-free, run-unique number set at publisher start
+    /// (`t_start_mono_ns` folded to 32 bits). A restarted publisher has a new one, so a
+    /// subscriber can tell "restart" from "sequence gap".
+    pub seq_epoch: u32,
+}
+
+// ---------------------------------------------------------------------------------------
+// IMU
+// ---------------------------------------------------------------------------------------
+
+/// [`ImuSample::flags`] bits.
+pub mod imu_flags {
+    /// Produced by the simulator (trajectory + error model).
+    pub const SIMULATED: u32 = 1 << 0;
+    /// Replayed from a file.
+    pub const REPLAY: u32 = 1 << 1;
+    /// Increments were formed from rate samples by the trapezoid rule (paper eq. 7);
+    /// otherwise they are true integrals over the interval.
+    pub const FROM_RATES: u32 = 1 << 2;
+    /// A sensor channel saturated during the interval.
+    pub const SATURATED: u32 = 1 << 3;
+    /// Last sample of the stream: no more samples follow.
+    pub const END_OF_STREAM: u32 = 1 << 4;
+}
+
+/// One IMU interval: angular and velocity increments in the IMU body frame over
+/// `(t_valid_ns - interval_ns, t_valid_ns]`.
+///
+/// Body frame: the IMU case frame, X forward (the pivot axis of both triads, paper eq. 2),
+/// Y right, Z down. Increments include the sensor errors (what the IMU measured).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("navbox.ImuSample.v1")]
+pub struct ImuSample {
+    pub header: Header,
+    /// Integral of the measured angular rate (body w.r.t. inertial, in body axes), rad.
+    pub delta_angle_body_rad: [f64; 3],
+    /// Integral of the measured specific force (in body axes), m/s.
+    pub delta_velocity_body_mps: [f64; 3],
+    /// Length of the interval the increments cover, ns.
+    pub interval_ns: u64,
+    /// [`imu_flags`] bits.
+    pub flags: u32,
+    pub reserved: u32,
+}
+
+// ---------------------------------------------------------------------------------------
+// GNSS
+// ---------------------------------------------------------------------------------------
+
+/// [`GnssPvt::fix_type`] values.
+pub mod fix_type {
+    pub const NONE: u8 = 0;
+    pub const FIX_2D: u8 = 2;
+    pub const FIX_3D: u8 = 3;
+}
+
+/// [`GnssPvt::flags`] bits.
+pub mod pvt_flags {
+    /// Position, velocity and their covariances are valid.
+    pub const VALID: u32 = 1 << 0;
+    /// Produced by the `pvt-noise` model (truth + noise), not by a PVT solver.
+    pub const MODEL_PVT_NOISE: u32 = 1 << 1;
+    /// Receiver integrity monitoring raised an alarm for this epoch.
+    pub const RAIM_ALARM: u32 = 1 << 2;
+    /// A satellite was excluded by the receiver's integrity monitoring.
+    pub const RAIM_EXCLUSION: u32 = 1 << 3;
+    /// A fault was injected by the scenario (for integrity tests; the nav computer must not
+    /// read this bit, it is for the evaluation only).
+    pub const INJECTED_FAULT: u32 = 1 << 4;
+    /// The receiver's loops were aided by the nav computer for this epoch.
+    pub const AIDED: u32 = 1 << 5;
+}
+
+/// A GNSS position/velocity/time solution at its measurement epoch.
+///
+/// `header.t_valid_ns` is the measurement epoch in scenario time; the solution is published
+/// `output_delay` later (declared in the scenario). Position and velocity are of the antenna
+/// phase centre, in ECEF (WGS-84).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("navbox.GnssPvt.v1")]
+pub struct GnssPvt {
+    pub header: Header,
+    pub pos_ecef_m: [f64; 3],
+    pub vel_ecef_mps: [f64; 3],
+    /// Position covariance R_X, row-major 3x3, m^2.
+    pub pos_cov_ecef_m2: [f64; 9],
+    /// Velocity covariance R_V, row-major 3x3, (m/s)^2.
+    pub vel_cov_ecef_m2ps2: [f64; 9],
+    /// Receiver clock bias (receiver time minus GPS time), s.
+    pub clock_bias_s: f64,
+    /// Receiver clock drift, s/s.
+    pub clock_drift_s_per_s: f64,
+    pub clock_bias_var_s2: f64,
+    pub clock_drift_var_s2_per_s2: f64,
+    /// Measurement epoch in GPS time: week number and time of week, for file outputs.
+    pub gps_tow_s: f64,
+    pub gps_week: u32,
+    /// [`pvt_flags`] bits.
+    pub flags: u32,
+    pub pdop: f32,
+    pub hdop: f32,
+    pub vdop: f32,
+    pub sats_used: u16,
+    pub sats_tracked: u16,
+    /// [`fix_type`] value.
+    pub fix_type: u8,
+    pub reserved: [u8; 7],
+}
+
+// ---------------------------------------------------------------------------------------
+// Aiding: nav computer -> receiver
+// ---------------------------------------------------------------------------------------
+
+/// [`Aiding::flags`] bits.
+pub mod aiding_flags {
+    /// The content is usable for aiding.
+    pub const VALID: u32 = 1 << 0;
+    /// The nav computer is in integrated mode (sensor errors being estimated).
+    pub const INTEGRATED: u32 = 1 << 1;
+    /// The nav computer runs free-inertial (no GNSS correction applied).
+    pub const FREE_INERTIAL: u32 = 1 << 2;
+}
+
+/// Kinematics of the GNSS antenna phase centre for the receiver's loops.
+///
+/// `header.t_valid_ns` is the time of validity of the IMU sample the state derives from
+/// (`imu_seq`); the receiver extrapolates position/velocity/acceleration/jerk from there to
+/// the middle of each correlation interval. Per-satellite line-of-sight projections (paper
+/// eq. 17-19) are done by the receiver, which knows the satellite geometry.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("navbox.Aiding.v1")]
+pub struct Aiding {
+    pub header: Header,
+    /// Sequence number of the IMU sample this aiding derives from.
+    pub imu_seq: u64,
+    /// Publish time of that IMU sample (`CLOCK_MONOTONIC`), for the latency chain.
+    pub imu_t_pub_mono_ns: MonoNs,
+    pub pos_ecef_m: [f64; 3],
+    pub vel_ecef_mps: [f64; 3],
+    /// Kinematic acceleration in ECEF (paper: A = C(q) A~ - 2 Omega V + g), m/s^2.
+    pub acc_ecef_mps2: [f64; 3],
+    /// Time derivative of `acc_ecef_mps2`, m/s^3.
+    pub jerk_ecef_mps3: [f64; 3],
+    /// Diagonal of the position covariance, m^2.
+    pub pos_var_ecef_m2: [f64; 3],
+    /// Diagonal of the velocity covariance, (m/s)^2.
+    pub vel_var_ecef_m2ps2: [f64; 3],
+    /// [`aiding_flags`] bits.
+    pub flags: u32,
+    pub reserved: u32,
+}
+
+// ---------------------------------------------------------------------------------------
+// Navigation solution
+// ---------------------------------------------------------------------------------------
+
+/// [`NavSolution::mode`] values.
+pub mod nav_mode {
+    pub const INITIALISING: u32 = 0;
+    pub const FREE_INERTIAL: u32 = 1;
+    pub const INTEGRATED: u32 = 2;
+    pub const GNSS_OUTAGE: u32 = 3;
+}
+
+/// The nav computer's solution, of the IMU (body frame origin), at the time of validity of
+/// IMU sample `imu_seq`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("navbox.NavSolution.v1")]
+pub struct NavSolution {
+    pub header: Header,
+    pub imu_seq: u64,
+    pub pos_ecef_m: [f64; 3],
+    pub vel_ecef_mps: [f64; 3],
+    /// Attitude, body to ECEF, `[w, x, y, z]`, unit norm.
+    pub q_body_to_ecef: [f64; 4],
+    pub pos_var_ecef_m2: [f64; 3],
+    pub vel_var_ecef_m2ps2: [f64; 3],
+    /// Attitude error variance about ECEF axes, rad^2.
+    pub att_var_ecef_rad2: [f64; 3],
+    /// [`nav_mode`] value.
+    pub mode: u32,
+    pub reserved: u32,
+}
+
+// ---------------------------------------------------------------------------------------
+// Health and progress
+// ---------------------------------------------------------------------------------------
+
+/// [`Health::state`] values.
+pub mod health_state {
+    pub const STARTING: u32 = 0;
+    pub const RUNNING: u32 = 1;
+    /// Running in a reduced mode (a peer silent, inputs late or rejected).
+    pub const DEGRADED: u32 = 2;
+    pub const STOPPING: u32 = 3;
+    pub const FAILED: u32 = 4;
+}
+
+/// Periodic status of one process (1 Hz of scenario time, plus once at stop).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("navbox.Health.v1")]
+pub struct Health {
+    pub header: Header,
+    /// [`health_state`] value.
+    pub state: u32,
+    /// Bit set of per-process conditions (see each service's docs).
+    pub conditions: u32,
+    /// Messages received on all input topics.
+    pub inputs_received: u64,
+    /// Input messages rejected (NaN/Inf, out of order, duplicate, failed integrity).
+    pub inputs_rejected: u64,
+    /// Sequence gaps seen on input topics (messages lost).
+    pub input_seq_gaps: u64,
+    /// Inputs that arrived after they were needed (real time only).
+    pub inputs_late: u64,
+    /// Messages published on all output topics.
+    pub outputs_published: u64,
+    /// Real-time deadlines missed.
+    pub deadline_misses: u64,
+    /// CPU time used so far (user + system), s.
+    pub cpu_s: f64,
+    /// Peak resident set size so far, KiB.
+    pub max_rss_kb: u64,
+}
+
+/// A progress watermark: the publisher has completed everything with a time of validity
+/// `<= completed_through_ns` (and will publish nothing older). `u64::MAX` means the
+/// publisher's stream has ended. Used for lockstep synchronisation and flow control.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("navbox.Progress.v1")]
+pub struct Progress {
+    pub header: Header,
+    pub completed_through_ns: ScenarioNs,
+    /// 1 when the publisher has published all of its outputs (its streams have ended).
+    pub outputs_complete: u32,
+    /// 1 when the publisher has also consumed all of its inputs and is about to exit; its
+    /// producers may then stop (a producer never exits while a consumer still reads).
+    pub inputs_drained: u32,
+}
+
+impl Progress {
+    pub const FINISHED: ScenarioNs = u64::MAX;
+}
+
+// ---------------------------------------------------------------------------------------
+// Compile-time layout checks: a size change without a type_name bump is a silent
+// incompatibility between processes, so sizes are pinned here.
+// ---------------------------------------------------------------------------------------
+
+const _: () = assert!(core::mem::size_of::<Header>() == 32);
+const _: () = assert!(core::mem::size_of::<ImuSample>() == 96);
+const _: () = assert!(core::mem::size_of::<GnssPvt>() == 296);
+const _: () = assert!(core::mem::size_of::<Aiding>() == 200);
+const _: () = assert!(core::mem::size_of::<NavSolution>() == 200);
+const _: () = assert!(core::mem::size_of::<Health>() == 104);
+const _: () = assert!(core::mem::size_of::<Progress>() == 48);
+
+/// Every message type: it has a header and a name for files.
+pub trait Message:
+    ZeroCopySend + Copy + Default + core::fmt::Debug + Serialize + for<'de> Deserialize<'de> + 'static
+{
+    /// The versioned type name (same as iceoryx2's).
+    const TYPE_NAME: &'static str;
+    fn header(&self) -> &Header;
+    fn header_mut(&mut self) -> &mut Header;
+}
+
+macro_rules! impl_message {
+    ($t:ty, $name:literal) => {
+        impl Message for $t {
+            const TYPE_NAME: &'static str = $name;
+            fn header(&self) -> &Header {
+                &self.header
+            }
+            fn header_mut(&mut self) -> &mut Header {
+                &mut self.header
+            }
+        }
+    };
+}
+impl_message!(ImuSample, "navbox.ImuSample.v1");
+impl_message!(GnssPvt, "navbox.GnssPvt.v1");
+impl_message!(Aiding, "navbox.Aiding.v1");
+impl_message!(NavSolution, "navbox.NavSolution.v1");
+impl_message!(Health, "navbox.Health.v1");
+impl_message!(Progress, "navbox.Progress.v1");
+
+// ---------------------------------------------------------------------------------------
+// Topics
+// ---------------------------------------------------------------------------------------
+
+/// A service name paired with its message type and its capacities. Publisher and subscriber
+/// both open the service from this one constant, so they cannot disagree.
+///
+/// Every topic also has an event service of the same name (iceoryx2 keys services by name
+/// *and* messaging pattern): publishers notify it after sending so a blocked subscriber wakes.
+#[derive(Debug)]
+pub struct Topic<T: Message> {
+    /// Versioned iceoryx2 service name.
+    pub service: &'static str,
+    /// Short name used in files and `summary.json` (`messages.<key>`).
+    pub key: &'static str,
+    /// Per-subscriber queue length.
+    pub subscriber_buffer: usize,
+    /// Samples kept for late-joining subscribers.
+    pub history: usize,
+    pub max_publishers: usize,
+    pub max_subscribers: usize,
+    /// Overwrite the oldest sample when a subscriber queue is full (never block the
+    /// publisher). Lockstep flow control guarantees the queue never fills there; a
+    /// sequence gap reveals any overwrite.
+    pub safe_overflow: bool,
+    _t: PhantomData<fn() -> T>,
+}
+
+impl<T: Message> Topic<T> {
+    pub const fn new(
+        service: &'static str,
+        key: &'static str,
+        subscriber_buffer: usize,
+        max_publishers: usize,
+        max_subscribers: usize,
+    ) -> Self {
+        Topic {
+            service,
+            key,
+            subscriber_buffer,
+            history: 0,
+            max_publishers,
+            max_subscribers,
+            safe_overflow: true,
+            _t: PhantomData,
+        }
+    }
+}
+
+/// IMU samples, 1 kHz, imu-frontend -> nav-computer. The queue holds the worst consumer stall
+/// in real time (~1 s) and the lockstep look-ahead ([`IMU_LOCKSTEP_AHEAD`]).
+pub const IMU: Topic<ImuSample> = Topic::new("navbox/v1/imu", "imu", 1024, 1, 4);
+/// GNSS PVT, 10 Hz, gnss-receiver -> nav-computer.
+pub const GNSS_PVT: Topic<GnssPvt> = Topic::new("navbox/v1/gnss/pvt", "gnss_pvt", 64, 1, 4);
+/// Aiding, 100 Hz default, nav-computer -> gnss-receiver.
+pub const AIDING: Topic<Aiding> = Topic::new("navbox/v1/nav/aiding", "aiding", 256, 1, 4);
+/// Navigation solution, nav-computer -> anyone (monitors).
+pub const NAV_SOLUTION: Topic<NavSolution> =
+    Topic::new("navbox/v1/nav/solution", "nav_solution", 256, 1, 4);
+/// Health of every process, 1 Hz.
+pub const HEALTH: Topic<Health> = Topic::new("navbox/v1/health", "health", 64, 4, 4);
+/// Progress watermark of the nav computer (read by imu-frontend and gnss-receiver).
+pub const PROGRESS_NAV: Topic<Progress> =
+    Topic::new("navbox/v1/progress/nav", "progress_nav", 64, 1, 4);
+/// Progress watermark of the receiver (read by nav-computer).
+pub const PROGRESS_GNSS: Topic<Progress> =
+    Topic::new("navbox/v1/progress/gnss", "progress_gnss", 64, 1, 4);
+
+/// In lockstep the IMU front-end runs at most this many samples ahead of the nav computer's
+/// watermark, so the IMU queue ([`IMU`]`.subscriber_buffer`) can never overflow.
+pub const IMU_LOCKSTEP_AHEAD: u64 = 512;
+const _: () = assert!((IMU_LOCKSTEP_AHEAD as usize) < IMU.subscriber_buffer / 2 + 1);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn type_name_of<T: ZeroCopySend>() -> &'static str {
+        // SAFETY-free: type_name is an unsafe fn only because implementors promise
+        // uniqueness; calling it has no preconditions.
+        #[allow(unsafe_code)]
+        unsafe {
+            <T as ZeroCopySend>::type_name()
+        }
+    }
+
+    #[test]
+    fn type_names_match_message_trait_and_are_versioned() {
+        fn check<T: Message>() {
+            assert_eq!(type_name_of::<T>(), T::TYPE_NAME);
+            assert!(T::TYPE_NAME.starts_with("navbox."));
+            assert!(T::TYPE_NAME.contains(".v"));
+        }
+        check::<ImuSample>();
+        check::<GnssPvt>();
+        check::<Aiding>();
+        check::<NavSolution>();
+        check::<Health>();
+        check::<Progress>();
+    }
+
+    #[test]
+    fn service_names_are_versioned_and_unique() {
+        let names = [
+            IMU.service,
+            GNSS_PVT.service,
+            AIDING.service,
+            NAV_SOLUTION.service,
+            HEALTH.service,
+            PROGRESS_NAV.service,
+            PROGRESS_GNSS.service,
+        ];
+        for (i, a) in names.iter().enumerate() {
+            assert!(a.starts_with("navbox/v1/"), "{a}");
+            for b in &names[i + 1..] {
+                assert_ne!(a, b);
+            }
+        }
+    }
+
+    #[test]
+    fn source_ids_round_trip() {
+        for s in SourceId::ALL {
+            assert_eq!(SourceId::from_u32(s as u32), Some(s));
+        }
+        assert_eq!(SourceId::from_u32(99), None);
+    }
+}

@@ -1,0 +1,531 @@
+//! The only module of navbox that touches iceoryx2.
+//!
+//! * [`Domain`]: an isolated iceoryx2 domain (own file prefix and root directory), one per run,
+//!   so runs and tests never see each other, and its leftovers can be found and removed.
+//! * [`Endpoint`]: a process's node plus its own *wake* event service
+//!   (`navbox/v1/wake/<process>`). Publish/subscribe never wakes a sleeper, so every
+//!   [`Pub`] notifies the wake services of the processes that consume its topic, and a process
+//!   blocks on its one wake listener.
+//! * [`Pub`] / [`Sub`]: typed ports opened from a [`Topic`] constant, which fills the header
+//!   (sequence number, source, publisher epoch, publish time) and checks it on receipt
+//!   (sequence gaps, duplicates, out-of-order, restarts).
+
+use crate::time::mono_now_ns;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use navbox_protocol::{Message, MonoNs, SourceId, Topic};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Errors of the transport layer. iceoryx2's own error types are rendered into text here so
+/// no other module depends on them.
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    #[error("invalid domain id `{0}`: use 1-24 characters of [a-z0-9-]")]
+    BadDomain(String),
+    #[error("iceoryx2 {what}: {detail}")]
+    Iceoryx { what: String, detail: String },
+}
+
+fn iox<E: core::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> TransportError {
+    let what = what.into();
+    move |e| TransportError::Iceoryx { what, detail: format!("{e:?}") }
+}
+
+/// An isolated iceoryx2 domain: file prefix `nbx_<id>_` and root directory
+/// `/tmp/navbox-iox2/<id>/`. Each `navbox run` (and each test) uses its own.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Domain {
+    pub id: String,
+}
+
+impl Domain {
+    pub fn new(id: &str) -> Result<Self, TransportError> {
+        let ok = !id.is_empty()
+            && id.len() <= 24
+            && id.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-');
+        if ok { Ok(Domain { id: id.to_string() }) } else { Err(TransportError::BadDomain(id.to_string())) }
+    }
+
+    /// A fresh domain id for this process: `r<pid>-<mono ns, base 36>`.
+    pub fn unique() -> Self {
+        let mut n = mono_now_ns();
+        let mut s = String::new();
+        while n > 0 {
+            let d = (n % 36) as u32;
+            s.insert(0, char::from_digit(d, 36).unwrap_or('0'));
+            n /= 36;
+        }
+        Domain { id: format!("r{}-{}", std::process::id(), s) }
+    }
+
+    pub fn prefix(&self) -> String {
+        format!("nbx_{}_", self.id)
+    }
+
+    pub fn root_dir(&self) -> PathBuf {
+        PathBuf::from(format!("/tmp/navbox-iox2/{}/", self.id))
+    }
+
+    /// The iceoryx2 configuration of this domain.
+    pub fn config(&self) -> Result<Config, TransportError> {
+        let mut config = Config::default();
+        config.global.prefix = FileName::new(self.prefix().as_bytes()).map_err(iox("domain prefix"))?;
+        let root = self.root_dir();
+        let root = Path::new(root.to_string_lossy().as_bytes()).map_err(iox("domain root path"))?;
+        config.global.set_root_path(&root);
+        Ok(config)
+    }
+
+    /// Files this domain left behind: in `/dev/shm` with its prefix, and anything under its
+    /// root directory.
+    pub fn leftover_files(&self) -> Vec<PathBuf> {
+        let mut out = Vec::new();
+        let prefix = self.prefix();
+        if let Ok(rd) = std::fs::read_dir("/dev/shm") {
+            for e in rd.flatten() {
+                if e.file_name().to_string_lossy().starts_with(&prefix) {
+                    out.push(e.path());
+                }
+            }
+        }
+        fn walk(p: &std::path::Path, out: &mut Vec<PathBuf>) {
+            if let Ok(rd) = std::fs::read_dir(p) {
+                for e in rd.flatten() {
+                    let path = e.path();
+                    if path.is_dir() {
+                        walk(&path, out);
+                    } else {
+                        out.push(path);
+                    }
+                }
+            }
+        }
+        walk(&self.root_dir(), &mut out);
+        out
+    }
+
+    /// Remove every leftover file and the root directory. Returns how many files were removed.
+    /// Only for after all processes of the domain have stopped.
+    pub fn remove_leftovers(&self) -> usize {
+        let files = self.leftover_files();
+        let mut n = 0;
+        for f in &files {
+            if std::fs::remove_file(f).is_ok() {
+                n += 1;
+            }
+        }
+        let _ = std::fs::remove_dir_all(self.root_dir());
+        n
+    }
+}
+
+/// Liveness of a peer process as iceoryx2 sees its node.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PeerState {
+    Alive,
+    /// The process died without cleaning up (crash, SIGKILL).
+    Dead,
+    /// No node of that name: never started, or stopped cleanly.
+    Absent,
+}
+
+/// Process-wide termination flag set by SIGINT/SIGTERM (installed by
+/// [`install_termination_handler`]). iceoryx2's own handlers are disabled so there is one
+/// mechanism everywhere.
+pub fn install_termination_handler() -> Arc<AtomicBool> {
+    let flag = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        // Registration only fails for forbidden signals; these two are always allowed.
+        let _ = signal_hook::flag::register(sig, Arc::clone(&flag));
+    }
+    flag
+}
+
+pub fn termination_requested(flag: &AtomicBool) -> bool {
+    flag.load(Ordering::Relaxed)
+}
+
+fn wake_service_name(p: SourceId) -> String {
+    format!("navbox/v1/wake/{}", p.process_name())
+}
+
+/// A process's presence in a domain.
+pub struct Endpoint {
+    node: Node<ipc::Service>,
+    config: Config,
+    source: SourceId,
+    seq_epoch: u32,
+    _wake_service: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+    wake: Listener<ipc::Service>,
+}
+
+impl Endpoint {
+    pub fn new(domain: &Domain, source: SourceId) -> Result<Self, TransportError> {
+        let config = domain.config()?;
+        let name = NodeName::new(source.process_name()).map_err(iox("node name"))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(iox("node creation"))?;
+        let svc = event_service(&node, &wake_service_name(source))?;
+        let wake = svc.listener_builder().create().map_err(iox("wake listener"))?;
+        let t = mono_now_ns();
+        let seq_epoch = ((t >> 32) ^ t) as u32 | 1;
+        Ok(Endpoint { node, config, source, seq_epoch, _wake_service: svc, wake })
+    }
+
+    pub fn source(&self) -> SourceId {
+        self.source
+    }
+
+    /// A publisher on `topic` that wakes the processes in `wake` after each notify.
+    pub fn publisher<T: Message>(&self, topic: &Topic<T>, wake: &[SourceId]) -> Result<Pub<T>, TransportError> {
+        let service = pubsub_service(&self.node, topic)?;
+        let publisher = service
+            .publisher_builder()
+            .max_loaned_samples(4)
+            .create()
+            .map_err(iox(format!("publisher {}", topic.service)))?;
+        let mut notifiers = Vec::with_capacity(wake.len());
+        for p in wake {
+            let ev = event_service(&self.node, &wake_service_name(*p))?;
+            notifiers.push(ev.notifier_builder().create().map_err(iox("wake notifier"))?);
+        }
+        Ok(Pub {
+            publisher,
+            notifiers,
+            seq: 0,
+            source: self.source as u32,
+            seq_epoch: self.seq_epoch,
+            key: topic.key,
+            dirty: false,
+        })
+    }
+
+    pub fn subscriber<T: Message>(&self, topic: &Topic<T>) -> Result<Sub<T>, TransportError> {
+        let service = pubsub_service(&self.node, topic)?;
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(topic.subscriber_buffer)
+            .create()
+            .map_err(iox(format!("subscriber {}", topic.service)))?;
+        Ok(Sub { subscriber, stats: SubStats::default(), last: None, key: topic.key })
+    }
+
+    /// Block until some producer wakes this process, or `timeout` passes. All pending
+    /// notifications are consumed. Returns true if woken by a notification.
+    pub fn wait(&self, timeout: Duration) -> Result<bool, TransportError> {
+        let n = self.wake.timed_wait(|_| {}, timeout).map_err(iox("wake wait"))?;
+        Ok(n > 0)
+    }
+
+    /// Consume pending notifications without blocking.
+    pub fn drain_wakeups(&self) -> Result<(), TransportError> {
+        self.wake.try_wait(|_| {}).map_err(iox("wake try_wait"))?;
+        Ok(())
+    }
+
+    /// How iceoryx2 sees the node of peer process `peer`.
+    pub fn peer_state(&self, peer: SourceId) -> PeerState {
+        let mut state = PeerState::Absent;
+        let want = peer.process_name();
+        let _ = Node::<ipc::Service>::list(&self.config, |ns| {
+            let (details, dead) = match &ns {
+                NodeState::Alive(v) => (iceoryx2::node::NodeView::details(v).clone(), false),
+                NodeState::Dead(v) => (iceoryx2::node::NodeView::details(v).clone(), true),
+                _ => (None, false),
+            };
+            if let Some(d) = details {
+                if d.name().as_str() == want {
+                    state = if dead { PeerState::Dead } else { PeerState::Alive };
+                    if !dead {
+                        return CallbackProgression::Stop;
+                    }
+                }
+            }
+            CallbackProgression::Continue
+        });
+        state
+    }
+}
+
+fn event_service(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, TransportError> {
+    let sn = ServiceName::new(name).map_err(iox(format!("service name {name}")))?;
+    node.service_builder(&sn)
+        .event()
+        .max_notifiers(8)
+        .max_listeners(2)
+        .open_or_create()
+        .map_err(iox(format!("event service {name}")))
+}
+
+fn pubsub_service<T: Message>(
+    node: &Node<ipc::Service>,
+    topic: &Topic<T>,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, TransportError> {
+    let sn = ServiceName::new(topic.service).map_err(iox(format!("service name {}", topic.service)))?;
+    node.service_builder(&sn)
+        .publish_subscribe::<T>()
+        .subscriber_max_buffer_size(topic.subscriber_buffer)
+        .history_size(topic.history)
+        .max_publishers(topic.max_publishers)
+        .max_subscribers(topic.max_subscribers)
+        .enable_safe_overflow(topic.safe_overflow)
+        .open_or_create()
+        .map_err(iox(format!("service {}", topic.service)))
+}
+
+/// A typed publisher that owns the header: sequence numbers, source id, publisher epoch and
+/// publish time are filled here and nowhere else.
+pub struct Pub<T: Message> {
+    publisher: Publisher<ipc::Service, T, ()>,
+    notifiers: Vec<Notifier<ipc::Service>>,
+    seq: u64,
+    source: u32,
+    seq_epoch: u32,
+    key: &'static str,
+    dirty: bool,
+}
+
+impl<T: Message> Pub<T> {
+    /// Publish `msg` (its `header.t_valid_ns` must be set). The header's other fields are
+    /// overwritten; the message as sent is returned for recording.
+    pub fn publish(&mut self, msg: &T) -> Result<T, TransportError> {
+        let mut m = *msg;
+        let h = m.header_mut();
+        h.seq = self.seq;
+        h.source_id = self.source;
+        h.seq_epoch = self.seq_epoch;
+        h.t_pub_mono_ns = mono_now_ns();
+        let sample = self.publisher.loan_uninit().map_err(iox(format!("loan on {}", self.key)))?;
+        let sample = sample.write_payload(m);
+        sample.send().map_err(iox(format!("send on {}", self.key)))?;
+        self.seq += 1;
+        self.dirty = true;
+        Ok(m)
+    }
+
+    /// Wake the consuming processes (if anything was published since the last notify).
+    pub fn notify(&mut self) -> Result<(), TransportError> {
+        if self.dirty {
+            for n in &self.notifiers {
+                n.notify().map_err(iox(format!("notify for {}", self.key)))?;
+            }
+            self.dirty = false;
+        }
+        Ok(())
+    }
+
+    pub fn published(&self) -> u64 {
+        self.seq
+    }
+
+    pub fn key(&self) -> &'static str {
+        self.key
+    }
+}
+
+/// Receive-side counters of one topic.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct SubStats {
+    /// Messages accepted.
+    pub received: u64,
+    /// Messages missing between accepted ones (lost to overflow or never sent).
+    pub seq_gaps: u64,
+    /// Messages rejected by the header check (duplicate or out-of-order sequence number).
+    /// Content checks (NaN, time going backwards) add to this through [`Sub::reject`].
+    pub rejected: u64,
+    /// Publisher restarts seen (a new publisher epoch).
+    pub restarts: u64,
+}
+
+/// A message as received.
+#[derive(Debug, Clone, Copy)]
+pub struct Received<T> {
+    pub msg: T,
+    /// `CLOCK_MONOTONIC` at receipt, ns.
+    pub rx_mono_ns: MonoNs,
+}
+
+/// A typed subscriber that checks headers.
+pub struct Sub<T: Message> {
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    stats: SubStats,
+    last: Option<(u32, u64)>,
+    key: &'static str,
+}
+
+impl<T: Message> Sub<T> {
+    /// Next accepted message, if any. Duplicates and out-of-order messages are counted as
+    /// rejected and skipped; sequence gaps are counted.
+    pub fn try_recv(&mut self) -> Result<Option<Received<T>>, TransportError> {
+        loop {
+            let Some(sample) = self.subscriber.receive().map_err(iox(format!("receive on {}", self.key)))? else {
+                return Ok(None);
+            };
+            let msg = *sample.payload();
+            drop(sample);
+            let rx_mono_ns = mono_now_ns();
+            let h = msg.header();
+            match self.last {
+                Some((epoch, last)) if epoch == h.seq_epoch => {
+                    if h.seq <= last {
+                        self.stats.rejected += 1;
+                        continue;
+                    }
+                    self.stats.seq_gaps += h.seq - last - 1;
+                }
+                Some(_) => {
+                    self.stats.restarts += 1;
+                    self.stats.seq_gaps += h.seq;
+                }
+                None => self.stats.seq_gaps += h.seq,
+            }
+            self.last = Some((h.seq_epoch, h.seq));
+            self.stats.received += 1;
+            return Ok(Some(Received { msg, rx_mono_ns }));
+        }
+    }
+
+    /// Count a received message as rejected by a content check (it was counted as received).
+    pub fn reject(&mut self) {
+        self.stats.received -= 1;
+        self.stats.rejected += 1;
+    }
+
+    pub fn stats(&self) -> SubStats {
+        self.stats
+    }
+
+    pub fn key(&self) -> &'static str {
+        self.key
+    }
+}
+
+/// Why a process stopped waiting.
+#[derive(Debug, thiserror::Error)]
+pub enum WaitError {
+    #[error("termination requested (SIGINT/SIGTERM)")]
+    Terminated,
+    #[error("peer {0} died (its iceoryx2 node is dead)")]
+    PeerDied(&'static str),
+    #[error("peer {0} is gone (no node in the domain)")]
+    PeerGone(&'static str),
+    #[error("peer {peer} alive but silent for {silent_s:.1} s")]
+    PeerSilent { peer: &'static str, silent_s: f64 },
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+}
+
+/// Block until `poll()` returns true. `poll` drains the subscriptions it needs and evaluates
+/// the condition; it is called again after every wake-up (and at least every 50 ms). While
+/// waiting longer than `peer_timeout`, the liveness of `peers` is checked: a dead or vanished
+/// peer fails at once, a live one that stays silent for another `peer_timeout` fails too.
+pub fn wait_until(
+    ep: &Endpoint,
+    term: &AtomicBool,
+    peers: &[SourceId],
+    peer_timeout: Duration,
+    mut poll: impl FnMut() -> Result<bool, TransportError>,
+) -> Result<(), WaitError> {
+    let start = std::time::Instant::now();
+    loop {
+        if poll()? {
+            return Ok(());
+        }
+        if termination_requested(term) {
+            return Err(WaitError::Terminated);
+        }
+        let waited = start.elapsed();
+        if waited > peer_timeout {
+            for p in peers {
+                match ep.peer_state(*p) {
+                    PeerState::Dead => return Err(WaitError::PeerDied(p.process_name())),
+                    PeerState::Absent => return Err(WaitError::PeerGone(p.process_name())),
+                    PeerState::Alive => {}
+                }
+            }
+            if waited > 2 * peer_timeout {
+                let peer = peers.first().map(|p| p.process_name()).unwrap_or("?");
+                return Err(WaitError::PeerSilent { peer, silent_s: waited.as_secs_f64() });
+            }
+        }
+        ep.wait(Duration::from_millis(50))?;
+    }
+}
+
+/// The latest progress watermark of one peer.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct PeerProgress {
+    pub completed_through_ns: u64,
+    pub outputs_complete: bool,
+    pub inputs_drained: bool,
+    pub heard: bool,
+}
+
+impl PeerProgress {
+    /// Drain `sub` and keep the latest state. Returns true if anything arrived.
+    pub fn update(&mut self, sub: &mut Sub<navbox_protocol::Progress>) -> Result<bool, TransportError> {
+        let mut any = false;
+        while let Some(r) = sub.try_recv()? {
+            let p = r.msg;
+            self.completed_through_ns = self.completed_through_ns.max(p.completed_through_ns);
+            self.outputs_complete |= p.outputs_complete != 0;
+            self.inputs_drained |= p.inputs_drained != 0;
+            self.heard = true;
+            any = true;
+        }
+        Ok(any)
+    }
+
+    /// Has the peer completed everything up to `t` (or finished its outputs)?
+    pub fn reached(&self, t: u64) -> bool {
+        self.outputs_complete || (self.heard && self.completed_through_ns >= t)
+    }
+}
+
+/// Publisher of this process's own progress watermark.
+pub struct ProgressPub {
+    inner: Pub<navbox_protocol::Progress>,
+    last_sent: Option<(u64, bool, bool)>,
+}
+
+impl ProgressPub {
+    pub fn new(ep: &Endpoint, topic: &Topic<navbox_protocol::Progress>, wake: &[SourceId]) -> Result<Self, TransportError> {
+        Ok(ProgressPub { inner: ep.publisher(topic, wake)?, last_sent: None })
+    }
+
+    /// Publish (and notify) the watermark if it changed since the last one sent.
+    pub fn announce(&mut self, completed_through_ns: u64, outputs_complete: bool, inputs_drained: bool) -> Result<(), TransportError> {
+        let state = (completed_through_ns, outputs_complete, inputs_drained);
+        if self.last_sent == Some(state) {
+            return Ok(());
+        }
+        let mut m = navbox_protocol::Progress {
+            completed_through_ns,
+            outputs_complete: outputs_complete as u32,
+            inputs_drained: inputs_drained as u32,
+            ..Default::default()
+        };
+        m.header.t_valid_ns = completed_through_ns.min(u64::MAX - 1);
+        self.inner.publish(&m)?;
+        self.inner.notify()?;
+        self.last_sent = Some(state);
+        Ok(())
+    }
+
+    pub fn published(&self) -> u64 {
+        self.inner.published()
+    }
+}

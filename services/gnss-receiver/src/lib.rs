@@ -1,0 +1,290 @@
+//! # gnss-receiver
+//!
+//! The GNSS receiver model of navbox. For now one honest, documented low-fidelity mode,
+//! `pvt-noise`: the PVT is the true antenna position and velocity plus Gaussian noise of a
+//! configured covariance, at 10 Hz, stamped with its measurement epoch and published
+//! `output_delay_s` later. It has no satellites, no clock, no tracking loops: what it
+//! reports as covariance is exactly the covariance of the noise it adds, so a filter fed by
+//! it is perfectly informed. The tracking receiver (a later issue) replaces it behind the
+//! same process interface; this mode stays selectable as `pvt-noise`.
+//!
+//! The receiver already subscribes to the nav computer's aiding and counts it (and its
+//! latency), so the closed loop and its synchronisation exist from day one.
+
+pub mod node;
+
+use nalgebra::{Matrix3, Vector3};
+use navbox_common::config::ConfigError;
+use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic};
+use navbox_common::rng::{self, NavRng};
+use navbox_protocol::{GnssPvt, fix_type, pvt_flags};
+use navbox_trajectory::TruthSample;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+/// Receiver model selection.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GnssMode {
+    /// Truth + Gaussian noise with the configured covariance.
+    #[default]
+    PvtNoise,
+}
+
+/// `[gnss]` section of a scenario.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct GnssConfig {
+    #[serde(default)]
+    pub mode: GnssMode,
+    /// PVT output rate, Hz. The period must be a whole number of milliseconds.
+    #[serde(default = "default_rate_hz")]
+    pub rate_hz: f64,
+    /// Delay from measurement epoch to publication of the PVT, s (receiver processing
+    /// latency). It is also the lockstep look-ahead of the nav computer over the receiver.
+    #[serde(default = "default_output_delay_s")]
+    pub output_delay_s: f64,
+    /// 1-sigma position noise per local axis (north, east, down), m.
+    #[serde(default = "default_pos_sigma")]
+    pub pos_sigma_ned_m: [f64; 3],
+    /// 1-sigma velocity noise per local axis (north, east, down), m/s.
+    #[serde(default = "default_vel_sigma")]
+    pub vel_sigma_ned_mps: [f64; 3],
+    /// Correlation time of the position noise (first-order Gauss-Markov), s; 0 = white.
+    #[serde(default)]
+    pub pos_corr_time_s: f64,
+    /// Number of satellites reported as used (the model has no satellites; for outputs only).
+    #[serde(default = "default_sats")]
+    pub sats_used: u16,
+}
+
+fn default_rate_hz() -> f64 {
+    10.0
+}
+fn default_output_delay_s() -> f64 {
+    0.02
+}
+/// Default noise: the paper's Table 2 "GNSS receiver alone (high dynamics)" row, 0.7 m and
+/// 0.8 m/s at +-2 sigma, read as a 3-D figure: per-axis sigma = 0.7/(2 sqrt 3) = 0.20 m and
+/// 0.8/(2 sqrt 3) = 0.23 m/s.
+fn default_pos_sigma() -> [f64; 3] {
+    [0.20, 0.20, 0.20]
+}
+fn default_vel_sigma() -> [f64; 3] {
+    [0.23, 0.23, 0.23]
+}
+fn default_sats() -> u16 {
+    8
+}
+
+impl Default for GnssConfig {
+    fn default() -> Self {
+        GnssConfig {
+            mode: GnssMode::PvtNoise,
+            rate_hz: default_rate_hz(),
+            output_delay_s: default_output_delay_s(),
+            pos_sigma_ned_m: default_pos_sigma(),
+            vel_sigma_ned_mps: default_vel_sigma(),
+            pos_corr_time_s: 0.0,
+            sats_used: default_sats(),
+        }
+    }
+}
+
+impl GnssConfig {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let err = |k: &str, p: String| Err(ConfigError::new("scenario", format!("gnss.{k}"), p));
+        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= 100.0) {
+            return err("rate_hz", format!("must be in (0, 100], got {}", self.rate_hz));
+        }
+        let period_ms = 1000.0 / self.rate_hz;
+        if (period_ms - period_ms.round()).abs() > 1e-9 {
+            return err("rate_hz", format!("period {period_ms} ms is not a whole number of milliseconds"));
+        }
+        if !(self.output_delay_s.is_finite() && (0.0..=1.0).contains(&self.output_delay_s)) {
+            return err("output_delay_s", format!("must be in [0, 1] s, got {}", self.output_delay_s));
+        }
+        for (k, v) in [("pos_sigma_ned_m", self.pos_sigma_ned_m), ("vel_sigma_ned_mps", self.vel_sigma_ned_mps)] {
+            if v.iter().any(|x| !x.is_finite() || *x < 0.0) {
+                return err(k, format!("each sigma must be finite and >= 0, got {v:?}"));
+            }
+        }
+        if !(self.pos_corr_time_s.is_finite() && self.pos_corr_time_s >= 0.0) {
+            return err("pos_corr_time_s", format!("must be >= 0, got {}", self.pos_corr_time_s));
+        }
+        Ok(())
+    }
+
+    /// PVT period, ns.
+    pub fn period_ns(&self) -> u64 {
+        (1e9 / self.rate_hz).round() as u64
+    }
+}
+
+/// The `pvt-noise` receiver: truth + noise, covariance = the noise's covariance.
+pub struct PvtNoiseModel {
+    cfg: GnssConfig,
+    pos_rng: NavRng,
+    vel_rng: NavRng,
+    /// Current position noise in NED (Gauss-Markov state), m.
+    pos_noise_ned_m: Vector3<f64>,
+    started: bool,
+}
+
+impl PvtNoiseModel {
+    /// RNG streams: `gnss.pvt-noise.pos` and `gnss.pvt-noise.vel`, instance 0.
+    pub fn new(cfg: &GnssConfig, seed: u64) -> Self {
+        PvtNoiseModel {
+            cfg: cfg.clone(),
+            pos_rng: rng::stream(seed, "gnss.pvt-noise.pos", 0),
+            vel_rng: rng::stream(seed, "gnss.pvt-noise.vel", 0),
+            pos_noise_ned_m: Vector3::zeros(),
+            started: false,
+        }
+    }
+
+    fn normal3(rng: &mut NavRng) -> Vector3<f64> {
+        Vector3::new(StandardNormal.sample(rng), StandardNormal.sample(rng), StandardNormal.sample(rng))
+    }
+
+    /// The PVT for truth at the antenna at epoch `t_valid_ns`. The header's time of
+    /// validity is set; the publisher fills the rest of the header.
+    pub fn measure(&mut self, truth: &TruthSample, t_valid_ns: u64, start_gps_week: u32, start_gps_tow_s: f64) -> GnssPvt {
+        let sp = Vector3::from(self.cfg.pos_sigma_ned_m);
+        let sv = Vector3::from(self.cfg.vel_sigma_ned_mps);
+        let w = Self::normal3(&mut self.pos_rng);
+        let phi = if self.cfg.pos_corr_time_s > 0.0 {
+            (-1.0 / (self.cfg.rate_hz * self.cfg.pos_corr_time_s)).exp()
+        } else {
+            0.0
+        };
+        self.pos_noise_ned_m = if self.started {
+            self.pos_noise_ned_m * phi + w.component_mul(&sp) * (1.0 - phi * phi).sqrt()
+        } else {
+            w.component_mul(&sp)
+        };
+        self.started = true;
+        let vel_noise_ned = Self::normal3(&mut self.vel_rng).component_mul(&sv);
+
+        let geo = ecef_to_geodetic(&truth.pos_ecef_m);
+        let c = c_ned_to_ecef(geo.lat_rad, geo.lon_rad);
+        let pos = truth.pos_ecef_m + c * self.pos_noise_ned_m;
+        let vel = truth.vel_ecef_mps + c * vel_noise_ned;
+        let pos_cov = c * Matrix3::from_diagonal(&sp.component_mul(&sp)) * c.transpose();
+        let vel_cov = c * Matrix3::from_diagonal(&sv.component_mul(&sv)) * c.transpose();
+
+        let mut pvt = GnssPvt::default();
+        pvt.header.t_valid_ns = t_valid_ns;
+        pvt.pos_ecef_m = pos.into();
+        pvt.vel_ecef_mps = vel.into();
+        pvt.pos_cov_ecef_m2 = row_major(&pos_cov);
+        pvt.vel_cov_ecef_m2ps2 = row_major(&vel_cov);
+        let (week, tow) = gps_time(start_gps_week, start_gps_tow_s, t_valid_ns);
+        pvt.gps_week = week;
+        pvt.gps_tow_s = tow;
+        pvt.flags = pvt_flags::VALID | pvt_flags::MODEL_PVT_NOISE;
+        pvt.fix_type = fix_type::FIX_3D;
+        pvt.sats_used = self.cfg.sats_used;
+        pvt.sats_tracked = self.cfg.sats_used;
+        // No geometry in this model: DOPs are reported as the ratio of the reported sigmas to
+        // a 1 m UERE, which is what a consumer would compute from the covariance.
+        pvt.pdop = (sp.norm_squared()).sqrt() as f32;
+        pvt.hdop = (sp.x * sp.x + sp.y * sp.y).sqrt() as f32;
+        pvt.vdop = sp.z as f32;
+        pvt
+    }
+}
+
+/// 3x3 matrix to the wire's row-major layout.
+pub fn row_major(m: &Matrix3<f64>) -> [f64; 9] {
+    [m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 0)], m[(1, 1)], m[(1, 2)], m[(2, 0)], m[(2, 1)], m[(2, 2)]]
+}
+
+/// GPS week and time of week of scenario time `t_ns`.
+pub fn gps_time(start_week: u32, start_tow_s: f64, t_ns: u64) -> (u32, f64) {
+    const WEEK_S: f64 = 604_800.0;
+    let tow = start_tow_s + t_ns as f64 * 1e-9;
+    let extra = (tow / WEEK_S).floor();
+    (start_week + extra as u32, tow - extra * WEEK_S)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::UnitQuaternion;
+    use navbox_common::earth::{Geodetic, geodetic_to_ecef};
+
+    fn truth() -> TruthSample {
+        TruthSample {
+            t_s: 0.0,
+            pos_ecef_m: geodetic_to_ecef(&Geodetic::from_degrees(55.75, 37.62, 200.0)),
+            vel_ecef_mps: Vector3::new(10.0, -5.0, 1.0),
+            acc_ecef_mps2: Vector3::zeros(),
+            jerk_ecef_mps3: Vector3::zeros(),
+            q_body_to_ecef: UnitQuaternion::identity(),
+            omega_ib_body_radps: Vector3::zeros(),
+            specific_force_body_mps2: Vector3::zeros(),
+        }
+    }
+
+    /// The reported covariance is the covariance of the added noise (NEES ~ 3).
+    #[test]
+    fn reported_covariance_matches_the_noise() {
+        let cfg = GnssConfig { pos_sigma_ned_m: [0.5, 1.0, 2.0], vel_sigma_ned_mps: [0.1, 0.1, 0.3], ..Default::default() };
+        let mut m = PvtNoiseModel::new(&cfg, 3);
+        let t = truth();
+        let n = 20000;
+        let (mut nees_p, mut nees_v) = (0.0, 0.0);
+        for k in 0..n {
+            let p = m.measure(&t, k * 100_000_000, 1712, 259_200.0);
+            let pc = Matrix3::from_row_slice(&p.pos_cov_ecef_m2);
+            let vc = Matrix3::from_row_slice(&p.vel_cov_ecef_m2ps2);
+            let dp = Vector3::from(p.pos_ecef_m) - t.pos_ecef_m;
+            let dv = Vector3::from(p.vel_ecef_mps) - t.vel_ecef_mps;
+            nees_p += (dp.transpose() * pc.try_inverse().unwrap() * dp)[0];
+            nees_v += (dv.transpose() * vc.try_inverse().unwrap() * dv)[0];
+        }
+        let (nees_p, nees_v) = (nees_p / n as f64, nees_v / n as f64);
+        // Mean NEES of 3-D Gaussian errors: 3, standard error sqrt(6/n) = 0.017.
+        assert!((nees_p - 3.0).abs() < 0.06, "{nees_p}");
+        assert!((nees_v - 3.0).abs() < 0.06, "{nees_v}");
+    }
+
+    #[test]
+    fn same_seed_same_noise_other_seed_other_noise() {
+        let cfg = GnssConfig::default();
+        let a = PvtNoiseModel::new(&cfg, 1).measure(&truth(), 0, 1712, 0.0);
+        let b = PvtNoiseModel::new(&cfg, 1).measure(&truth(), 0, 1712, 0.0);
+        let c = PvtNoiseModel::new(&cfg, 2).measure(&truth(), 0, 1712, 0.0);
+        assert_eq!(a, b);
+        assert_ne!(a.pos_ecef_m, c.pos_ecef_m);
+    }
+
+    #[test]
+    fn gauss_markov_position_noise_is_correlated() {
+        let cfg = GnssConfig { pos_corr_time_s: 10.0, ..Default::default() };
+        let mut m = PvtNoiseModel::new(&cfg, 5);
+        let t = truth();
+        let xs: Vec<f64> = (0..20000).map(|k| m.measure(&t, k * 100_000_000, 0, 0.0).pos_ecef_m[0] - t.pos_ecef_m[0]).collect();
+        let mean = xs.iter().sum::<f64>() / xs.len() as f64;
+        let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / xs.len() as f64;
+        let cov1 = xs.windows(2).map(|w| (w[0] - mean) * (w[1] - mean)).sum::<f64>() / (xs.len() - 1) as f64;
+        let rho = cov1 / var;
+        let expect = (-0.1f64 / 10.0).exp();
+        assert!((rho - expect).abs() < 0.01, "lag-1 correlation {rho} vs {expect}");
+    }
+
+    #[test]
+    fn config_validation_names_the_key() {
+        let bad = GnssConfig { rate_hz: 3.0, ..Default::default() };
+        assert_eq!(bad.validate().unwrap_err().key, "gnss.rate_hz");
+        let bad = GnssConfig { vel_sigma_ned_mps: [0.1, f64::NAN, 0.1], ..Default::default() };
+        assert_eq!(bad.validate().unwrap_err().key, "gnss.vel_sigma_ned_mps");
+        assert!(GnssConfig::default().validate().is_ok());
+    }
+
+    #[test]
+    fn gps_time_rolls_over_the_week() {
+        assert_eq!(gps_time(1712, 604_799.5, 1_000_000_000), (1713, 0.5));
+    }
+}

@@ -1,0 +1,182 @@
+//! The gnss-receiver process: the only module of this crate that touches the transport.
+//!
+//! Lockstep: the PVT of epoch `e` is computed once the nav computer's watermark has reached
+//! `e - aiding_delay` (every aiding with time of validity `<= e - aiding_delay` is then in
+//! the queue); before waiting, the receiver announces that all PVTs with epoch `< e` are out.
+//! Real time: the PVT of epoch `e` is published at `t0 + e + output_delay`, with whatever
+//! aiding has arrived.
+
+use crate::{GnssConfig, PvtNoiseModel};
+use navbox_common::record::Recorder;
+use navbox_common::service::{LatencyHist, ProcessReport, RunConfig, ServiceError, handshake, health_message};
+use navbox_common::time::{LockstepPacer, Mode, Pacer, RealtimePacer, mono_now_ns, ns_to_s, s_to_ns};
+use navbox_common::transport::{Domain, Endpoint, PeerProgress, ProgressPub, Sub, TransportError, wait_until};
+use navbox_protocol::{AIDING, Aiding, GNSS_PVT, GnssPvt, HEALTH, Health, PROGRESS_GNSS, PROGRESS_NAV, SourceId, aiding_flags, health_state};
+use navbox_trajectory::TrajectoryConfig;
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+/// Everything the receiver process needs (written by the launcher as JSON).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReceiverProcessConfig {
+    pub run: RunConfig,
+    pub trajectory: TrajectoryConfig,
+    pub gnss: GnssConfig,
+    /// Declared latency of the aiding link (nav computer -> receiver loops), s. > 0.
+    pub aiding_delay_s: f64,
+}
+
+struct AidingIn {
+    sub: Sub<Aiding>,
+    latency: LatencyHist,
+    last_t_valid_ns: Option<u64>,
+    valid: u64,
+}
+
+impl AidingIn {
+    fn drain(&mut self) -> Result<(), TransportError> {
+        while let Some(r) = self.sub.try_recv()? {
+            let a = r.msg;
+            let finite = a.pos_ecef_m.iter().chain(&a.vel_ecef_mps).chain(&a.acc_ecef_mps2).chain(&a.jerk_ecef_mps3).all(|v| v.is_finite());
+            let ordered = self.last_t_valid_ns.is_none_or(|t| a.header.t_valid_ns > t);
+            if !finite || !ordered {
+                self.sub.reject();
+                continue;
+            }
+            self.last_t_valid_ns = Some(a.header.t_valid_ns);
+            if a.flags & aiding_flags::VALID != 0 {
+                self.valid += 1;
+            }
+            self.latency.record_ns(r.rx_mono_ns as i64 - a.header.t_pub_mono_ns as i64);
+        }
+        Ok(())
+    }
+}
+
+/// Run the receiver process until its scenario ends (or it fails / is told to stop).
+pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessReport, ServiceError> {
+    cfg.gnss.validate()?;
+    let wall0 = std::time::Instant::now();
+    let traj = navbox_trajectory::build(&cfg.trajectory).map_err(|e| ServiceError::Other(e.to_string()))?;
+    let mut model = PvtNoiseModel::new(&cfg.gnss, cfg.run.seed);
+    let domain = Domain::new(&cfg.run.domain)?;
+    let ep = Endpoint::new(&domain, SourceId::GnssReceiver)?;
+    let mut pvt_pub = ep.publisher(&GNSS_PVT, &[SourceId::NavComputer])?;
+    let mut progress = ProgressPub::new(&ep, &PROGRESS_GNSS, &[SourceId::NavComputer])?;
+    let mut health_pub = ep.publisher(&HEALTH, &[])?;
+    let mut aiding = AidingIn { sub: ep.subscriber(&AIDING)?, latency: LatencyHist::new(), last_t_valid_ns: None, valid: 0 };
+    let mut nav_sub = ep.subscriber(&PROGRESS_NAV)?;
+    let rec_dir = cfg.run.rec_dir();
+    let mut pvt_rec = Recorder::<GnssPvt>::create(&rec_dir, GNSS_PVT.key)?;
+    let mut health_rec = Recorder::<Health>::create(&rec_dir, "health_gnss")?;
+
+    let t0 = handshake()?;
+    let mut pacer: Box<dyn Pacer> = match cfg.run.mode {
+        Mode::Lockstep => Box::new(LockstepPacer),
+        Mode::Realtime => Box::new(RealtimePacer::new(t0)),
+    };
+    let timeout = Duration::from_secs_f64(cfg.run.peer_timeout_s);
+    let period = cfg.gnss.period_ns();
+    let d_aid = s_to_ns(cfg.aiding_delay_s);
+    let d_out = s_to_ns(cfg.gnss.output_delay_s);
+    let t_end = s_to_ns(cfg.run.duration_s);
+    let mut nav = PeerProgress::default();
+    let mut report = ProcessReport { process: SourceId::GnssReceiver.process_name().into(), ..Default::default() };
+    let mut late_pvts = 0u64;
+    let mut next_health = 0u64;
+    let mut completed = 0u64;
+
+    let result: Result<(), ServiceError> = (|| {
+        let mut e = 0u64;
+        while e <= t_end {
+            match cfg.run.mode {
+                Mode::Lockstep => {
+                    if e > 0 {
+                        // Every PVT with an epoch before `e` is out.
+                        progress.announce(e - 1, false, false)?;
+                    }
+                    pvt_pub.notify()?;
+                    // Aiding valid at or before `e - aiding_delay` must be in the queue.
+                    if let Some(need) = e.checked_sub(d_aid).filter(|n| *n > 0) {
+                        wait_until(&ep, term, &[SourceId::NavComputer], timeout, || {
+                            nav.update(&mut nav_sub)?;
+                            Ok(nav.reached(need))
+                        })?;
+                    }
+                }
+                Mode::Realtime => {
+                    if let navbox_common::time::Pace::Late(_) = pacer.pace(e + d_out) {
+                        late_pvts += 1;
+                    }
+                    if navbox_common::transport::termination_requested(term) {
+                        return Err(navbox_common::transport::WaitError::Terminated.into());
+                    }
+                }
+            }
+            aiding.drain()?;
+            let truth = traj.truth(ns_to_s(e));
+            let pvt = model.measure(&truth, e, cfg.run.start_gps_week, cfg.run.start_gps_tow_s);
+            let sent = pvt_pub.publish(&pvt)?;
+            pvt_rec.write(&sent)?;
+            pvt_pub.notify()?;
+            completed = e;
+            if e >= next_health {
+                report.topic(GNSS_PVT.key).published = pvt_pub.published();
+                report.topic(AIDING.key).received = aiding.sub.stats().received;
+                let h = health_message(e, health_state::RUNNING, &report);
+                health_rec.write(&health_pub.publish(&h)?)?;
+                next_health += 1_000_000_000;
+            }
+            e += period;
+        }
+        // End of stream: all PVTs are out. Keep consuming aiding until the nav computer has
+        // published everything, then say so and wait until it has drained its inputs.
+        progress.announce(u64::MAX, true, false)?;
+        pvt_pub.notify()?;
+        wait_until(&ep, term, &[SourceId::NavComputer], timeout, || {
+            nav.update(&mut nav_sub)?;
+            aiding.drain()?;
+            Ok(nav.outputs_complete)
+        })?;
+        aiding.drain()?;
+        progress.announce(u64::MAX, true, true)?;
+        wait_until(&ep, term, &[SourceId::NavComputer], timeout, || {
+            nav.update(&mut nav_sub)?;
+            Ok(nav.inputs_drained)
+        })?;
+        Ok(())
+    })();
+
+    let st = aiding.sub.stats();
+    *report.topic(AIDING.key) = navbox_common::service::TopicCounters { published: 0, received: st.received, seq_gaps: st.seq_gaps, rejected: st.rejected };
+    report.topic(GNSS_PVT.key).published = pvt_pub.published();
+    report.topic(PROGRESS_GNSS.key).published = progress.published();
+    let ns = nav_sub.stats();
+    *report.topic(PROGRESS_NAV.key) = navbox_common::service::TopicCounters { published: 0, received: ns.received, seq_gaps: ns.seq_gaps, rejected: ns.rejected };
+    report.latency_us.insert("aiding_to_receiver".into(), aiding.latency.summary());
+    report.deadline_misses = late_pvts;
+    report.extra.insert("aiding_valid".into(), aiding.valid as f64);
+    report.completed_s = ns_to_s(completed);
+    report.wall_s = wall0.elapsed().as_secs_f64();
+    let (cpu, rss) = navbox_common::time::process_usage();
+    report.cpu_s = cpu;
+    report.max_rss_kb = rss;
+    report.outcome = match &result {
+        Ok(()) => "ok".into(),
+        Err(e) => e.to_string(),
+    };
+    let h = health_message(completed, if result.is_ok() { health_state::STOPPING } else { health_state::FAILED }, &report);
+    if let Ok(sent) = health_pub.publish(&h) {
+        let _ = health_rec.write(&sent);
+    }
+    // Recordings are finished (renamed to their final names) only for a complete run.
+    if result.is_ok() {
+        pvt_rec.finish()?;
+        health_rec.finish()?;
+    }
+    report.write(&cfg.run.proc_dir())?;
+    let _ = mono_now_ns();
+    result.map(|()| report)
+}

@@ -1,0 +1,824 @@
+//! The paper's IMU error model (Shatilov & Nagin 2012, eq. 1-2, Table 1), applied to sensor
+//! increments.
+//!
+//! Eq. (1): measured rate `w~ = (I + m_g) W + b_g + n_g`, specific force
+//! `a~ = (I + m_a) A + b_a + n_a`, body (IMU) axes X forward, Y right, Z down. Applied to
+//! increments over an interval `dt`:
+//!
+//! ```text
+//! dtheta~ = (I + m_g) dtheta + b_g dt + n_g dt      (rad)
+//! dv~     = (I + m_a) dv     + b_a dt + n_a dt      (m/s)
+//! ```
+//!
+//! Eq. (2), pivot axis: each `m` is `[[m11,0,0],[m21,m22,m23],[m31,m32,m33]]` (7 free
+//! elements: the diagonal is the scale-factor error, the off-diagonal elements are axis
+//! misalignments in rad), so the X axis of both triads *is* the IMU X axis.
+//!
+//! Stochastic model. The initial values of `b` and of the free `m` elements are drawn once
+//! from `N(0, sigma^2)`; then `b` and the free `m` elements are Wiener processes: before each
+//! sample, `x += q sqrt(dt) N(0,1)` with intensity `q` (units per sqrt(s)). The paper gives
+//! no intensities; the grades use **10 % of the 1-sigma value per sqrt(hour)**
+//! (`q = 0.1 sigma / 60` per sqrt(s)), e.g. tactical gyro bias walk 0.01 deg/h/sqrt(h).
+//! The noise `n` is white Gaussian with the per-sample sigma `sigma_n` at the nominal rate
+//! `rate_hz` (Table 1 gives it per 1 kHz sample). For an interval `dt` that differs from
+//! `T = 1/rate_hz`, the sample sigma is `sigma_n sqrt(T/dt)`, which keeps the random walk
+//! fixed: angle random walk `ARW = sigma_n sqrt(T)` rad/sqrt(s) (tactical:
+//! 1.8e-7 * sqrt(1e-3) = 5.69e-9 rad/sqrt(s) = 1.96e-5 deg/sqrt(h)); velocity random walk
+//! `VRW = sigma_n sqrt(T)` (tactical: 5.44e-7 m/s/sqrt(s) = 3.26e-5 m/s/sqrt(h)). The Allan
+//! deviation of the rate is `sigma_n sqrt(T/tau)`.
+//!
+//! Random streams (`navbox_common::rng::stream(seed, name, 0)`), one per component so that
+//! turning one off leaves the others identical: `imu.{gyro,accel}.{bias, scale, misalign,
+//! noise, bias-walk, scale-walk, misalign-walk}`.
+
+use nalgebra::{Matrix3, Vector3};
+use navbox_common::earth::G0_MPS2;
+use navbox_common::rng::{self, NavRng};
+use navbox_trajectory::ConfigError;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+/// Reference rate at which the grade noise sigmas are given (Table 1: per 1 kHz sample), Hz.
+pub const GRADE_NOISE_RATE_HZ: f64 = 1000.0;
+/// Wiener intensity rule of the grades: fraction of the 1-sigma value per sqrt(hour).
+pub const GRADE_WALK_FRACTION_PER_SQRT_H: f64 = 0.1;
+
+const DEG_PER_H: f64 = core::f64::consts::PI / 180.0 / 3600.0;
+const ARCMIN: f64 = core::f64::consts::PI / 180.0 / 60.0;
+
+/// IMU quality grade.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ImuGrade {
+    /// No errors at all: the output equals the true increments bit for bit.
+    Ideal,
+    /// The paper's Table 1.
+    #[default]
+    Tactical,
+    /// A typical industrial MEMS IMU (ADIS16470 / BMI088 class, calibrated).
+    Mems,
+}
+
+/// Error statistics of one sensor triad (gyro: rad/s; accel: m/s^2).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TriadErrorParams {
+    /// Initial bias 1-sigma, rad/s | m/s^2.
+    pub bias_sigma: f64,
+    /// Initial scale-factor error 1-sigma (m11, m22, m33), dimensionless.
+    pub scale_sigma: f64,
+    /// Initial misalignment 1-sigma (m21, m23, m31, m32), rad.
+    pub misalign_sigma_rad: f64,
+    /// White noise 1-sigma per sample at the nominal rate, rad/s | m/s^2.
+    pub noise_sigma: f64,
+    /// Bias Wiener intensity, (rad/s | m/s^2) per sqrt(s).
+    pub bias_walk_per_sqrt_s: f64,
+    /// Scale-factor Wiener intensity, 1/sqrt(s).
+    pub scale_walk_per_sqrt_s: f64,
+    /// Misalignment Wiener intensity, rad/sqrt(s).
+    pub misalign_walk_rad_per_sqrt_s: f64,
+    /// Fixed initial bias instead of a random draw.
+    pub bias_fixed: Option<Vector3<f64>>,
+    /// Fixed initial `m` (pivot-axis form) instead of random draws.
+    pub m_fixed: Option<Matrix3<f64>>,
+}
+
+impl TriadErrorParams {
+    pub const ZERO: TriadErrorParams = TriadErrorParams {
+        bias_sigma: 0.0,
+        scale_sigma: 0.0,
+        misalign_sigma_rad: 0.0,
+        noise_sigma: 0.0,
+        bias_walk_per_sqrt_s: 0.0,
+        scale_walk_per_sqrt_s: 0.0,
+        misalign_walk_rad_per_sqrt_s: 0.0,
+        bias_fixed: None,
+        m_fixed: None,
+    };
+
+    /// Grade values: 1-sigmas, noise given per 1 kHz sample and converted to `rate_hz` at
+    /// constant random walk, walks by the 10 %/sqrt(h) rule.
+    fn graded(bias: f64, scale: f64, misalign_rad: f64, noise_1khz: f64, rate_hz: f64) -> Self {
+        let w = GRADE_WALK_FRACTION_PER_SQRT_H / 60.0;
+        TriadErrorParams {
+            bias_sigma: bias,
+            scale_sigma: scale,
+            misalign_sigma_rad: misalign_rad,
+            noise_sigma: noise_1khz * (rate_hz / GRADE_NOISE_RATE_HZ).sqrt(),
+            bias_walk_per_sqrt_s: w * bias,
+            scale_walk_per_sqrt_s: w * scale,
+            misalign_walk_rad_per_sqrt_s: w * misalign_rad,
+            bias_fixed: None,
+            m_fixed: None,
+        }
+    }
+
+    fn is_zero(&self) -> bool {
+        let m_zero = self.m_fixed.is_none_or(|m| m == Matrix3::zeros());
+        let b_zero = self.bias_fixed.is_none_or(|b| b == Vector3::zeros());
+        self.bias_sigma == 0.0
+            && self.scale_sigma == 0.0
+            && self.misalign_sigma_rad == 0.0
+            && self.noise_sigma == 0.0
+            && self.bias_walk_per_sqrt_s == 0.0
+            && self.scale_walk_per_sqrt_s == 0.0
+            && self.misalign_walk_rad_per_sqrt_s == 0.0
+            && m_zero
+            && b_zero
+    }
+}
+
+/// Resolved IMU error parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuErrorParams {
+    /// Nominal sample rate, Hz (the noise sigmas are per sample at this rate).
+    pub rate_hz: f64,
+    pub gyro: TriadErrorParams,
+    pub accel: TriadErrorParams,
+}
+
+impl ImuErrorParams {
+    /// The grade's parameters at `rate_hz`.
+    ///
+    /// - `tactical` (Table 1): gyro bias 0.1 deg/h, scale 1e-4, misalignment 5 arcmin, noise
+    ///   1.8e-7 rad/s; accel bias 1e-4 g, scale 1e-4, misalignment 5 arcmin, noise
+    ///   1.72e-5 m/s^2 (1 sigma, per 1 kHz sample).
+    /// - `mems` (industrial MEMS, ADIS16470 / BMI088 class after factory calibration): gyro
+    ///   bias 10 deg/h, scale 1e-3, misalignment 1 mrad, ARW 0.3 deg/sqrt(h) (= 2.76e-3 rad/s
+    ///   per 1 kHz sample); accel bias 2 mg, scale 1e-3, misalignment 1 mrad,
+    ///   VRW 0.05 m/s/sqrt(h) (= 2.64e-2 m/s^2 per 1 kHz sample).
+    pub fn grade(grade: ImuGrade, rate_hz: f64) -> Self {
+        let per_sample_1khz =
+            |rw_per_sqrt_s: f64| rw_per_sqrt_s / (1.0 / GRADE_NOISE_RATE_HZ).sqrt();
+        let (gyro, accel) = match grade {
+            ImuGrade::Ideal => (TriadErrorParams::ZERO, TriadErrorParams::ZERO),
+            ImuGrade::Tactical => (
+                TriadErrorParams::graded(0.1 * DEG_PER_H, 1e-4, 5.0 * ARCMIN, 1.8e-7, rate_hz),
+                TriadErrorParams::graded(1e-4 * G0_MPS2, 1e-4, 5.0 * ARCMIN, 1.72e-5, rate_hz),
+            ),
+            ImuGrade::Mems => {
+                let arw_rad_per_sqrt_s = 0.3f64.to_radians() / 60.0;
+                let vrw_mps_per_sqrt_s = 0.05 / 60.0;
+                (
+                    TriadErrorParams::graded(
+                        10.0 * DEG_PER_H,
+                        1e-3,
+                        1e-3,
+                        per_sample_1khz(arw_rad_per_sqrt_s),
+                        rate_hz,
+                    ),
+                    TriadErrorParams::graded(
+                        2e-3 * G0_MPS2,
+                        1e-3,
+                        1e-3,
+                        per_sample_1khz(vrw_mps_per_sqrt_s),
+                        rate_hz,
+                    ),
+                )
+            }
+        };
+        ImuErrorParams {
+            rate_hz,
+            gyro,
+            accel,
+        }
+    }
+}
+
+/// IMU error-model configuration (`[imu.model]`-style section; keys reported as `imu.<key>`).
+/// Every override is optional; unset ones take the grade's value.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImuModelConfig {
+    /// `"ideal" | "tactical" | "mems"` (default `tactical`).
+    #[serde(default)]
+    pub grade: ImuGrade,
+    /// Nominal sample rate, Hz (default 1000).
+    #[serde(default = "default_rate_hz")]
+    pub rate_hz: f64,
+
+    pub gyro_bias_sigma_radps: Option<f64>,
+    pub gyro_scale_sigma: Option<f64>,
+    pub gyro_misalign_sigma_rad: Option<f64>,
+    /// Per sample at `rate_hz`.
+    pub gyro_noise_sigma_radps: Option<f64>,
+    pub gyro_bias_walk_radps_per_sqrt_s: Option<f64>,
+    pub gyro_scale_walk_per_sqrt_s: Option<f64>,
+    pub gyro_misalign_walk_rad_per_sqrt_s: Option<f64>,
+
+    pub accel_bias_sigma_mps2: Option<f64>,
+    pub accel_scale_sigma: Option<f64>,
+    pub accel_misalign_sigma_rad: Option<f64>,
+    /// Per sample at `rate_hz`.
+    pub accel_noise_sigma_mps2: Option<f64>,
+    pub accel_bias_walk_mps2_per_sqrt_s: Option<f64>,
+    pub accel_scale_walk_per_sqrt_s: Option<f64>,
+    pub accel_misalign_walk_rad_per_sqrt_s: Option<f64>,
+
+    /// Fixed initial gyro bias (replaces the draw), rad/s.
+    pub gyro_bias_radps: Option<[f64; 3]>,
+    /// Fixed initial gyro `m`, rows; must have m12 = m13 = 0 (pivot axis).
+    pub gyro_m: Option<[[f64; 3]; 3]>,
+    /// Fixed initial accel bias (replaces the draw), m/s^2.
+    pub accel_bias_mps2: Option<[f64; 3]>,
+    /// Fixed initial accel `m`, rows; must have m12 = m13 = 0 (pivot axis).
+    pub accel_m: Option<[[f64; 3]; 3]>,
+}
+
+fn default_rate_hz() -> f64 {
+    1000.0
+}
+
+impl ImuModelConfig {
+    /// The grade with no overrides.
+    pub fn new(grade: ImuGrade) -> Self {
+        ImuModelConfig {
+            grade,
+            rate_hz: default_rate_hz(),
+            ..Default::default()
+        }
+    }
+
+    /// Checks every key; the error names the first bad one (`imu.<key>`).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.params().map(|_| ())
+    }
+
+    /// Validates and resolves the grade plus overrides.
+    pub fn params(&self) -> Result<ImuErrorParams, ConfigError> {
+        let key = |k: &str| format!("imu.{k}");
+        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0) {
+            return Err(ConfigError::new(key("rate_hz"), "must be finite and > 0"));
+        }
+        let mut p = ImuErrorParams::grade(self.grade, self.rate_hz);
+        let nonneg = |k: &str, v: Option<f64>, slot: &mut f64| -> Result<(), ConfigError> {
+            if let Some(v) = v {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(ConfigError::new(key(k), "must be finite and >= 0"));
+                }
+                *slot = v;
+            }
+            Ok(())
+        };
+        let g = &mut p.gyro;
+        nonneg(
+            "gyro_bias_sigma_radps",
+            self.gyro_bias_sigma_radps,
+            &mut g.bias_sigma,
+        )?;
+        nonneg(
+            "gyro_scale_sigma",
+            self.gyro_scale_sigma,
+            &mut g.scale_sigma,
+        )?;
+        nonneg(
+            "gyro_misalign_sigma_rad",
+            self.gyro_misalign_sigma_rad,
+            &mut g.misalign_sigma_rad,
+        )?;
+        nonneg(
+            "gyro_noise_sigma_radps",
+            self.gyro_noise_sigma_radps,
+            &mut g.noise_sigma,
+        )?;
+        nonneg(
+            "gyro_bias_walk_radps_per_sqrt_s",
+            self.gyro_bias_walk_radps_per_sqrt_s,
+            &mut g.bias_walk_per_sqrt_s,
+        )?;
+        nonneg(
+            "gyro_scale_walk_per_sqrt_s",
+            self.gyro_scale_walk_per_sqrt_s,
+            &mut g.scale_walk_per_sqrt_s,
+        )?;
+        nonneg(
+            "gyro_misalign_walk_rad_per_sqrt_s",
+            self.gyro_misalign_walk_rad_per_sqrt_s,
+            &mut g.misalign_walk_rad_per_sqrt_s,
+        )?;
+        let a = &mut p.accel;
+        nonneg(
+            "accel_bias_sigma_mps2",
+            self.accel_bias_sigma_mps2,
+            &mut a.bias_sigma,
+        )?;
+        nonneg(
+            "accel_scale_sigma",
+            self.accel_scale_sigma,
+            &mut a.scale_sigma,
+        )?;
+        nonneg(
+            "accel_misalign_sigma_rad",
+            self.accel_misalign_sigma_rad,
+            &mut a.misalign_sigma_rad,
+        )?;
+        nonneg(
+            "accel_noise_sigma_mps2",
+            self.accel_noise_sigma_mps2,
+            &mut a.noise_sigma,
+        )?;
+        nonneg(
+            "accel_bias_walk_mps2_per_sqrt_s",
+            self.accel_bias_walk_mps2_per_sqrt_s,
+            &mut a.bias_walk_per_sqrt_s,
+        )?;
+        nonneg(
+            "accel_scale_walk_per_sqrt_s",
+            self.accel_scale_walk_per_sqrt_s,
+            &mut a.scale_walk_per_sqrt_s,
+        )?;
+        nonneg(
+            "accel_misalign_walk_rad_per_sqrt_s",
+            self.accel_misalign_walk_rad_per_sqrt_s,
+            &mut a.misalign_walk_rad_per_sqrt_s,
+        )?;
+        let bias = |k: &str, v: Option<[f64; 3]>| -> Result<Option<Vector3<f64>>, ConfigError> {
+            match v {
+                Some(b) if b.iter().all(|x| x.is_finite()) => Ok(Some(Vector3::from(b))),
+                Some(_) => Err(ConfigError::new(key(k), "must be finite")),
+                None => Ok(None),
+            }
+        };
+        let m = |k: &str, v: Option<[[f64; 3]; 3]>| -> Result<Option<Matrix3<f64>>, ConfigError> {
+            let Some(rows) = v else { return Ok(None) };
+            if !rows.iter().flatten().all(|x| x.is_finite()) {
+                return Err(ConfigError::new(key(k), "must be finite"));
+            }
+            if rows[0][1] != 0.0 || rows[0][2] != 0.0 {
+                return Err(ConfigError::new(
+                    key(k),
+                    "pivot-axis form (eq. 2) requires m12 = m13 = 0",
+                ));
+            }
+            Ok(Some(Matrix3::from_fn(|i, j| rows[i][j])))
+        };
+        p.gyro.bias_fixed = bias("gyro_bias_radps", self.gyro_bias_radps)?;
+        p.gyro.m_fixed = m("gyro_m", self.gyro_m)?;
+        p.accel.bias_fixed = bias("accel_bias_mps2", self.accel_bias_mps2)?;
+        p.accel.m_fixed = m("accel_m", self.accel_m)?;
+        Ok(p)
+    }
+}
+
+/// The true sensor errors (for evaluation against the filter's estimates).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuErrorState {
+    pub gyro_bias_radps: Vector3<f64>,
+    /// Pivot-axis form: `(0,1)` and `(0,2)` are always zero.
+    pub gyro_m: Matrix3<f64>,
+    pub accel_bias_mps2: Vector3<f64>,
+    pub accel_m: Matrix3<f64>,
+}
+
+/// The free elements of the pivot-axis matrix: diagonal (scale) and misalignment.
+const DIAG: [(usize, usize); 3] = [(0, 0), (1, 1), (2, 2)];
+const OFF: [(usize, usize); 4] = [(1, 0), (1, 2), (2, 0), (2, 1)];
+
+fn normal(rng: &mut NavRng) -> f64 {
+    StandardNormal.sample(rng)
+}
+
+/// One sensor triad's errors and random streams.
+#[derive(Debug, Clone)]
+struct Triad {
+    p: TriadErrorParams,
+    bias: Vector3<f64>,
+    m: Matrix3<f64>,
+    noise: NavRng,
+    bias_walk: NavRng,
+    scale_walk: NavRng,
+    misalign_walk: NavRng,
+}
+
+impl Triad {
+    fn new(p: &TriadErrorParams, seed: u64, name: &str) -> Self {
+        let s = |c: &str| rng::stream(seed, &format!("imu.{name}.{c}"), 0);
+        let bias = match p.bias_fixed {
+            Some(b) => b,
+            None => {
+                let mut r = s("bias");
+                Vector3::from_fn(|_, _| p.bias_sigma * normal(&mut r))
+            }
+        };
+        let m = match p.m_fixed {
+            Some(m) => m,
+            None => {
+                let mut m = Matrix3::zeros();
+                let mut rs = s("scale");
+                for ij in DIAG {
+                    m[ij] = p.scale_sigma * normal(&mut rs);
+                }
+                let mut rm = s("misalign");
+                for ij in OFF {
+                    m[ij] = p.misalign_sigma_rad * normal(&mut rm);
+                }
+                m
+            }
+        };
+        Triad {
+            p: *p,
+            bias,
+            m,
+            noise: s("noise"),
+            bias_walk: s("bias-walk"),
+            scale_walk: s("scale-walk"),
+            misalign_walk: s("misalign-walk"),
+        }
+    }
+
+    /// Advances the Wiener processes by `dt_s`, then measures `x` over `dt_s`.
+    #[inline]
+    fn apply(&mut self, x: Vector3<f64>, dt_s: f64, nominal_dt_s: f64) -> Vector3<f64> {
+        if !(dt_s > 0.0 && dt_s.is_finite()) {
+            return x + self.m * x;
+        }
+        let sq = dt_s.sqrt();
+        let p = &self.p;
+        if p.bias_walk_per_sqrt_s > 0.0 {
+            let q = p.bias_walk_per_sqrt_s * sq;
+            for i in 0..3 {
+                self.bias[i] += q * normal(&mut self.bias_walk);
+            }
+        }
+        if p.scale_walk_per_sqrt_s > 0.0 {
+            let q = p.scale_walk_per_sqrt_s * sq;
+            for ij in DIAG {
+                self.m[ij] += q * normal(&mut self.scale_walk);
+            }
+        }
+        if p.misalign_walk_rad_per_sqrt_s > 0.0 {
+            let q = p.misalign_walk_rad_per_sqrt_s * sq;
+            for ij in OFF {
+                self.m[ij] += q * normal(&mut self.misalign_walk);
+            }
+        }
+        let mut y = x + self.m * x + self.bias * dt_s;
+        if p.noise_sigma > 0.0 {
+            // Per-sample sigma at this interval, at constant random walk.
+            let s = p.noise_sigma * (nominal_dt_s / dt_s).sqrt() * dt_s;
+            for i in 0..3 {
+                y[i] += s * normal(&mut self.noise);
+            }
+        }
+        y
+    }
+}
+
+/// The IMU error model: true increments in, measured increments out.
+#[derive(Debug, Clone)]
+pub struct ImuErrorModel {
+    gyro: Triad,
+    accel: Triad,
+    nominal_dt_s: f64,
+    ideal: bool,
+}
+
+impl ImuErrorModel {
+    /// Draws the initial errors from the seeded streams.
+    pub fn new(params: &ImuErrorParams, seed: u64) -> Self {
+        ImuErrorModel {
+            gyro: Triad::new(&params.gyro, seed, "gyro"),
+            accel: Triad::new(&params.accel, seed, "accel"),
+            nominal_dt_s: 1.0 / params.rate_hz,
+            ideal: params.gyro.is_zero() && params.accel.is_zero(),
+        }
+    }
+
+    /// Measures the true increments over an interval of `dt_s` seconds (body axes, rad and
+    /// m/s): advances the Wiener processes by `dt_s`, then applies eq. (1) in increment form.
+    /// No allocation. With an all-zero model the output is the input, bit for bit.
+    #[inline]
+    pub fn apply(
+        &mut self,
+        dtheta_true_body_rad: Vector3<f64>,
+        dv_true_body_mps: Vector3<f64>,
+        dt_s: f64,
+    ) -> (Vector3<f64>, Vector3<f64>) {
+        if self.ideal {
+            return (dtheta_true_body_rad, dv_true_body_mps);
+        }
+        (
+            self.gyro
+                .apply(dtheta_true_body_rad, dt_s, self.nominal_dt_s),
+            self.accel.apply(dv_true_body_mps, dt_s, self.nominal_dt_s),
+        )
+    }
+
+    /// The current true errors: after `apply`, the ones that sample used.
+    pub fn current(&self) -> ImuErrorState {
+        ImuErrorState {
+            gyro_bias_radps: self.gyro.bias,
+            gyro_m: self.gyro.m,
+            accel_bias_mps2: self.accel.bias,
+            accel_m: self.accel.m,
+        }
+    }
+}
+
+/// Overlapping Allan deviation of a rate signal given as per-sample increments
+/// (`increments[i]` = integral of the rate over sample `i`, each `sample_dt_s` long), at
+/// `tau = m sample_dt_s`. With the phase `x_k = sum_{i<k} increments[i]` (N+1 points):
+/// `sigma^2(tau) = sum_k (x_{k+2m} - 2 x_{k+m} + x_k)^2 / (2 tau^2 (N + 1 - 2m))`.
+/// Returns NaN if there are fewer than `2m + 1` phase points or `m == 0`.
+pub fn overlapping_adev(increments: &[f64], sample_dt_s: f64, m: usize) -> f64 {
+    let n = increments.len() + 1;
+    if m == 0 || n < 2 * m + 1 {
+        return f64::NAN;
+    }
+    let mut x = Vec::with_capacity(n);
+    let mut acc = 0.0;
+    x.push(0.0);
+    for d in increments {
+        acc += d;
+        x.push(acc);
+    }
+    let tau = m as f64 * sample_dt_s;
+    let terms = n - 2 * m;
+    let sum: f64 = (0..terms)
+        .map(|k| {
+            let d = x[k + 2 * m] - 2.0 * x[k + m] + x[k];
+            d * d
+        })
+        .sum();
+    (sum / (2.0 * tau * tau * terms as f64)).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use navbox_trajectory::{TrajectoryConfig, TrajectoryKind, build, true_increments};
+    use rand::Rng;
+
+    const DT: f64 = 1e-3;
+
+    fn noise_only(grade: ImuGrade) -> ImuErrorParams {
+        let mut p = ImuErrorParams::grade(grade, 1000.0);
+        for t in [&mut p.gyro, &mut p.accel] {
+            *t = TriadErrorParams {
+                noise_sigma: t.noise_sigma,
+                ..TriadErrorParams::ZERO
+            };
+        }
+        p
+    }
+
+    /// ADEV of a linear rate drift D is D tau / sqrt(2); of white rate noise sigma/sqrt(m).
+    #[test]
+    fn adev_on_synthetic_signals() {
+        let d = 0.37;
+        // Rate r(t) = D t: increment over sample i = D ((i+1)^2 - i^2) T^2 / 2.
+        let inc: Vec<f64> = (0..10_000)
+            .map(|i| d * ((i + 1) as f64 * (i + 1) as f64 - (i * i) as f64) * DT * DT / 2.0)
+            .collect();
+        for m in [1, 10, 100, 1000] {
+            let tau = m as f64 * DT;
+            let a = overlapping_adev(&inc, DT, m);
+            assert!(
+                (a / (d * tau / 2f64.sqrt()) - 1.0).abs() < 1e-9,
+                "m {m}: {a}"
+            );
+        }
+        // White rate noise, sigma 2, from an independent stream.
+        let mut r = rng::stream(1, "test.adev", 0);
+        let inc: Vec<f64> = (0..400_000).map(|_| 2.0 * normal(&mut r) * DT).collect();
+        for m in [1, 10, 100] {
+            let ratio = overlapping_adev(&inc, DT, m) / (2.0 / (m as f64).sqrt());
+            assert!((ratio - 1.0).abs() < 0.03, "m {m}: {ratio}");
+        }
+        assert!(overlapping_adev(&inc[..10], DT, 6).is_nan());
+        assert!(overlapping_adev(&inc, DT, 0).is_nan());
+    }
+
+    /// ADEV of the simulated noise (static trajectory, noise only, 600 s at 1 kHz, computed
+    /// from the increments' errors, the three axes pooled) = sigma sqrt(T/tau).
+    #[test]
+    fn adev_of_simulated_noise() {
+        let tr = build(&TrajectoryConfig::new(TrajectoryKind::Static)).unwrap();
+        let (dth, dv) = true_increments(tr.as_ref(), 0.0, DT);
+        for grade in [ImuGrade::Tactical, ImuGrade::Mems] {
+            let p = noise_only(grade);
+            let mut model = ImuErrorModel::new(&p, 42);
+            let n = 600_000;
+            let mut eg = vec![Vec::with_capacity(n); 3];
+            let mut ea = vec![Vec::with_capacity(n); 3];
+            for _ in 0..n {
+                let (g, a) = model.apply(dth, dv, DT);
+                for i in 0..3 {
+                    eg[i].push(g[i] - dth[i]);
+                    ea[i].push(a[i] - dv[i]);
+                }
+            }
+            for (label, e, sigma) in [
+                ("gyro", &eg, p.gyro.noise_sigma),
+                ("accel", &ea, p.accel.noise_sigma),
+            ] {
+                for tau in [0.01, 0.1, 1.0] {
+                    let m = (tau / DT).round() as usize;
+                    let var: f64 = e
+                        .iter()
+                        .map(|x| overlapping_adev(x, DT, m).powi(2))
+                        .sum::<f64>()
+                        / 3.0;
+                    let ratio = var.sqrt() / (sigma * (DT / tau).sqrt());
+                    println!("{grade:?} {label}: ADEV({tau} s) / (sigma sqrt(T/tau)) = {ratio:.4}");
+                    assert!(
+                        (ratio - 1.0).abs() < 0.05,
+                        "{grade:?} {label} tau {tau}: {ratio}"
+                    );
+                }
+            }
+        }
+    }
+
+    /// The initial draws over many seeds have the configured sigmas.
+    #[test]
+    fn drawn_parameters_have_the_configured_sigma() {
+        for grade in [ImuGrade::Tactical, ImuGrade::Mems] {
+            let p = ImuErrorParams::grade(grade, 1000.0);
+            let seeds = 2000u64;
+            let mut acc = [[0.0f64; 3]; 2]; // [gyro, accel] x [bias, scale, misalign] sums of squares
+            let mut cnt = [0.0f64; 3];
+            for seed in 0..seeds {
+                let s = ImuErrorModel::new(&p, seed).current();
+                for (k, (b, m)) in [
+                    (s.gyro_bias_radps, s.gyro_m),
+                    (s.accel_bias_mps2, s.accel_m),
+                ]
+                .into_iter()
+                .enumerate()
+                {
+                    acc[k][0] += b.norm_squared();
+                    acc[k][1] += DIAG.iter().map(|&ij| m[ij] * m[ij]).sum::<f64>();
+                    acc[k][2] += OFF.iter().map(|&ij| m[ij] * m[ij]).sum::<f64>();
+                }
+                cnt[0] += 3.0;
+                cnt[1] += 3.0;
+                cnt[2] += 4.0;
+            }
+            for (k, t) in [p.gyro, p.accel].iter().enumerate() {
+                for (j, sigma) in [t.bias_sigma, t.scale_sigma, t.misalign_sigma_rad]
+                    .into_iter()
+                    .enumerate()
+                {
+                    let ratio = (acc[k][j] / cnt[j]).sqrt() / sigma;
+                    println!(
+                        "{grade:?} triad {k} component {j}: sample sigma / sigma = {ratio:.4}"
+                    );
+                    // 3-sigma sampling error of a std estimate from >= 6000 draws: 2.7 %.
+                    assert!((ratio - 1.0).abs() < 0.04, "{grade:?} {k} {j}: {ratio}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn tactical_values_are_table_1() {
+        let p = ImuErrorParams::grade(ImuGrade::Tactical, 1000.0);
+        assert!((p.gyro.bias_sigma - 4.848_136_811e-7).abs() < 1e-15);
+        assert!((p.accel.bias_sigma - 9.806_65e-4).abs() < 1e-15);
+        assert!((p.gyro.misalign_sigma_rad - 1.454_441_043e-3).abs() < 1e-12);
+        assert_eq!((p.gyro.scale_sigma, p.accel.scale_sigma), (1e-4, 1e-4));
+        assert_eq!((p.gyro.noise_sigma, p.accel.noise_sigma), (1.8e-7, 1.72e-5));
+        // Noise at another rate keeps the random walk.
+        let p2 = ImuErrorParams::grade(ImuGrade::Tactical, 250.0);
+        assert!(
+            (p2.gyro.noise_sigma * (1.0f64 / 250.0).sqrt() - 1.8e-7 * 1e-3f64.sqrt()).abs() < 1e-20
+        );
+    }
+
+    /// The Wiener processes grow with the configured intensity and never touch m12, m13.
+    #[test]
+    fn random_walk_intensity_and_pivot_structure() {
+        let q = 1e-3;
+        let mut c = ImuModelConfig::new(ImuGrade::Ideal);
+        c.gyro_bias_walk_radps_per_sqrt_s = Some(q);
+        c.gyro_scale_walk_per_sqrt_s = Some(q);
+        c.gyro_misalign_walk_rad_per_sqrt_s = Some(q);
+        c.accel_misalign_walk_rad_per_sqrt_s = Some(q);
+        c.accel_scale_walk_per_sqrt_s = Some(q);
+        let p = c.params().unwrap();
+        let (mut sb, mut sm) = (0.0, 0.0);
+        let seeds = 400;
+        let x = Vector3::new(0.01, 0.02, -0.03);
+        for seed in 0..seeds {
+            let mut m = ImuErrorModel::new(&p, seed);
+            for _ in 0..1000 {
+                m.apply(x, x, DT);
+                let s = m.current();
+                for mm in [s.gyro_m, s.accel_m] {
+                    assert!(mm[(0, 1)] == 0.0 && mm[(0, 2)] == 0.0);
+                }
+            }
+            let s = m.current();
+            sb += s.gyro_bias_radps.norm_squared() / 3.0;
+            sm += s.accel_m[(2, 1)].powi(2);
+        }
+        // After 1 s the std is q.
+        let rb = (sb / seeds as f64).sqrt() / q;
+        let rm = (sm / seeds as f64).sqrt() / q;
+        println!("walk after 1 s: bias std / q = {rb:.3}, m32 std / q = {rm:.3}");
+        assert!(
+            (rb - 1.0).abs() < 0.1 && (rm - 1.0).abs() < 0.2,
+            "{rb} {rm}"
+        );
+    }
+
+    #[test]
+    fn ideal_is_bit_exact_and_models_are_deterministic() {
+        let tr = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).unwrap();
+        let ideal = ImuModelConfig::new(ImuGrade::Ideal).params().unwrap();
+        let mut mi = ImuErrorModel::new(&ideal, 5);
+        let p = ImuModelConfig::new(ImuGrade::Tactical).params().unwrap();
+        let (mut a, mut b, mut c) = (
+            ImuErrorModel::new(&p, 9),
+            ImuErrorModel::new(&p, 9),
+            ImuErrorModel::new(&p, 10),
+        );
+        let mut r = rng::stream(3, "test.dt", 0);
+        let mut t = 0.0;
+        let mut differs = false;
+        for k in 0..2000 {
+            let dt = if k % 7 == 3 {
+                r.random_range(0.5e-3..2e-3)
+            } else {
+                DT
+            };
+            let (dth, dv) = true_increments(tr.as_ref(), t, t + dt);
+            t += dt;
+            let out = mi.apply(dth, dv, dt);
+            assert_eq!(out.0.map(f64::to_bits), dth.map(f64::to_bits));
+            assert_eq!(out.1.map(f64::to_bits), dv.map(f64::to_bits));
+            let (oa, ob, oc) = (
+                a.apply(dth, dv, dt),
+                b.apply(dth, dv, dt),
+                c.apply(dth, dv, dt),
+            );
+            assert_eq!(oa, ob);
+            differs |= oa != oc;
+            assert_ne!(oa.0, dth);
+        }
+        assert!(differs);
+        assert_eq!(a.current(), b.current());
+        assert_eq!(mi.current().gyro_m, Matrix3::zeros());
+    }
+
+    /// One stream per component: removing the noise leaves the drawn errors identical.
+    #[test]
+    fn components_use_independent_streams() {
+        let p = ImuErrorParams::grade(ImuGrade::Mems, 1000.0);
+        let mut q = p;
+        q.gyro.noise_sigma = 0.0;
+        q.accel.scale_sigma = 0.0;
+        let (sp, sq) = (
+            ImuErrorModel::new(&p, 77).current(),
+            ImuErrorModel::new(&q, 77).current(),
+        );
+        assert_eq!(sp.gyro_bias_radps, sq.gyro_bias_radps);
+        assert_eq!(sp.gyro_m, sq.gyro_m);
+        assert_eq!(sp.accel_bias_mps2, sq.accel_bias_mps2);
+        for ij in OFF {
+            assert_eq!(sp.accel_m[ij], sq.accel_m[ij]);
+        }
+        for ij in DIAG {
+            assert_eq!(sq.accel_m[ij], 0.0);
+        }
+    }
+
+    #[test]
+    fn fixed_values_apply_exactly() {
+        let mut c = ImuModelConfig::new(ImuGrade::Ideal);
+        c.gyro_bias_radps = Some([1e-5, 0.0, -2e-5]);
+        c.accel_m = Some([[1e-3, 0.0, 0.0], [2e-3, 0.0, 0.0], [0.0, 0.0, -1e-3]]);
+        let mut m = ImuErrorModel::new(&c.params().unwrap(), 1);
+        let x = Vector3::new(0.1, 0.2, 0.3);
+        let (g, a) = m.apply(x, x, 0.01);
+        assert!((g - (x + Vector3::new(1e-7, 0.0, -2e-7))).norm() < 1e-18);
+        assert!((a - Vector3::new(0.1001, 0.2002, 0.2997)).norm() < 1e-15);
+    }
+
+    #[test]
+    fn config_parses_and_names_bad_keys() {
+        let c: ImuModelConfig =
+            toml::from_str("grade = \"mems\"\ngyro_noise_sigma_radps = 1e-3\n").unwrap();
+        assert_eq!(c.grade, ImuGrade::Mems);
+        assert_eq!(c.rate_hz, 1000.0);
+        assert_eq!(c.params().unwrap().gyro.noise_sigma, 1e-3);
+        let e = toml::from_str::<ImuModelConfig>("grade = \"tactical\"\ngyro_bias = 1.0\n")
+            .unwrap_err();
+        assert!(e.to_string().contains("unknown field `gyro_bias`"), "{e}");
+        let mut c = ImuModelConfig::new(ImuGrade::Tactical);
+        c.accel_scale_sigma = Some(-1.0);
+        assert_eq!(
+            c.validate().unwrap_err().to_string(),
+            "imu.accel_scale_sigma: must be finite and >= 0"
+        );
+        let mut c = ImuModelConfig::new(ImuGrade::Tactical);
+        c.gyro_m = Some([[0.0, 1e-3, 0.0], [0.0; 3], [0.0; 3]]);
+        assert_eq!(
+            c.validate().unwrap_err().to_string(),
+            "imu.gyro_m: pivot-axis form (eq. 2) requires m12 = m13 = 0"
+        );
+        let mut c = ImuModelConfig::new(ImuGrade::Tactical);
+        c.rate_hz = 0.0;
+        assert_eq!(c.validate().unwrap_err().key, "imu.rate_hz");
+    }
+}

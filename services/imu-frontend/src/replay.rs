@@ -1,0 +1,733 @@
+//! IMU replay from a CSV file.
+//!
+//! # Format
+//!
+//! A CSV text file, one IMU sample per row, comma-separated, fields may be padded with
+//! spaces. Lines starting with `#` are comments and blank lines are ignored. The first
+//! non-comment line is a **required header** that declares the representation, exactly one
+//! of (in this order):
+//!
+//! | representation | header |
+//! |---|---|
+//! | rates | `t_s,gyro_x_radps,gyro_y_radps,gyro_z_radps,accel_x_mps2,accel_y_mps2,accel_z_mps2` |
+//! | increments | `t_s,dtheta_x_rad,dtheta_y_rad,dtheta_z_rad,dv_x_mps,dv_y_mps,dv_z_mps` |
+//!
+//! - `t_s`: scenario time of validity of the row, seconds.
+//! - Axes: the IMU body frame, X forward, Y right, Z down (FRD). SI units: rad/s and m/s^2
+//!   (rates: angular rate and specific force, i.e. an accelerometer at rest reads about
+//!   `-9.8` on Z when level), rad and m/s (increments).
+//! - An increment row at `t` covers `(t_prev, t]`, `t_prev` being the previous row's time;
+//!   the first increment row therefore has no known start and only starts the stream (its
+//!   values are not used).
+//! - Rate rows are converted to increments by the trapezoid (the paper's eq. 7):
+//!   `dtheta_k = T/2 (w_k + w_{k-1})`, `dv_k = T/2 (a_k + a_{k-1})`, `T = t_k - t_{k-1}`;
+//!   the first rate row only starts the stream.
+//!
+//! Example:
+//!
+//! ```text
+//! # 1 kHz, level, at rest
+//! t_s,gyro_x_radps,gyro_y_radps,gyro_z_radps,accel_x_mps2,accel_y_mps2,accel_z_mps2
+//! 0.000,0,0,4.1e-5,0,0,-9.815
+//! 0.001,0,0,4.1e-5,0,0,-9.815
+//! ```
+//!
+//! # Policy
+//!
+//! - **Refuse the file** (a [`ReplayError`] naming file, line and column): missing or wrong
+//!   header, a field that is not a number, a row with a number of columns other than 7,
+//!   unreadable file or invalid UTF-8. Example:
+//!   `imu.csv:17: column `gyro_y_radps`: not a number: "abc"`.
+//! - **Reject the row, count it, keep going** (never propagated to the output): a NaN or
+//!   infinite value (`NaN`, `inf` parse as numbers), a time equal to the last accepted time
+//!   (duplicate), a time before it (backwards). Later rows are referred to the last
+//!   accepted row: for rates the trapezoid spans the rejected row; for increments the
+//!   rejected row's increment is lost and the next sample's `dt_s` spans its interval too.
+//! - **Count and report gaps**: an accepted sample whose `dt_s` exceeds 1.5 times the
+//!   nominal interval (the median `dt_s` of the file) is listed in [`ReplayData::gaps`]; it
+//!   is kept.
+
+use std::fmt;
+use std::path::Path;
+
+use nalgebra::Vector3;
+
+/// Column names of the rate representation.
+pub const RATE_COLUMNS: [&str; 7] = [
+    "t_s",
+    "gyro_x_radps",
+    "gyro_y_radps",
+    "gyro_z_radps",
+    "accel_x_mps2",
+    "accel_y_mps2",
+    "accel_z_mps2",
+];
+/// Column names of the increment representation.
+pub const INCREMENT_COLUMNS: [&str; 7] = [
+    "t_s",
+    "dtheta_x_rad",
+    "dtheta_y_rad",
+    "dtheta_z_rad",
+    "dv_x_mps",
+    "dv_y_mps",
+    "dv_z_mps",
+];
+/// A sample whose interval exceeds this many nominal intervals is a gap.
+pub const GAP_FACTOR: f64 = 1.5;
+/// At most this many rejected rows are kept in [`ReplayData::rejected_rows`] (the counters
+/// are always exact).
+pub const MAX_REJECTED_ROWS_KEPT: usize = 1000;
+
+/// What the file's columns hold.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Representation {
+    /// Angular rate (rad/s) and specific force (m/s^2).
+    Rate,
+    /// Angle (rad) and velocity (m/s) increments.
+    Increment,
+}
+
+impl Representation {
+    pub fn columns(self) -> &'static [&'static str; 7] {
+        match self {
+            Representation::Rate => &RATE_COLUMNS,
+            Representation::Increment => &INCREMENT_COLUMNS,
+        }
+    }
+}
+
+/// One accepted sample, as increments over `(t_s - dt_s, t_s]`, body (FRD) axes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReplaySample {
+    /// End of the interval (the row's time of validity), s.
+    pub t_s: f64,
+    /// Interval length since the previous accepted row, s (> 0).
+    pub dt_s: f64,
+    pub delta_angle_body_rad: Vector3<f64>,
+    pub delta_velocity_body_mps: Vector3<f64>,
+    /// 1-based line number in the file.
+    pub line: u64,
+}
+
+/// Why a row was rejected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RejectReason {
+    /// NaN or infinite value in this column (the first such column of the row).
+    NonFinite { column: &'static str },
+    /// Same time as the last accepted row.
+    DuplicateTime,
+    /// Earlier than the last accepted row.
+    TimeBackwards,
+}
+
+impl fmt::Display for RejectReason {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            RejectReason::NonFinite { column } => write!(f, "column `{column}`: not finite"),
+            RejectReason::DuplicateTime => f.write_str("duplicate time"),
+            RejectReason::TimeBackwards => f.write_str("time going backwards"),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RejectedRow {
+    pub line: u64,
+    /// The row's `t_s` as read (may be NaN).
+    pub t_s: f64,
+    pub reason: RejectReason,
+}
+
+/// Counters of rejected rows by reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RejectCounts {
+    pub non_finite: u64,
+    pub duplicate_time: u64,
+    pub time_backwards: u64,
+}
+
+impl RejectCounts {
+    pub fn total(&self) -> u64 {
+        self.non_finite + self.duplicate_time + self.time_backwards
+    }
+}
+
+/// An interval longer than [`GAP_FACTOR`] nominal intervals (the sample is kept).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Gap {
+    /// Line of the sample that ends the gap.
+    pub line: u64,
+    pub t_s: f64,
+    pub dt_s: f64,
+}
+
+/// The accepted content of a replay file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReplayData {
+    pub representation: Representation,
+    /// Time of the first accepted row (start of the first sample's interval); `None` if the
+    /// file has no accepted row.
+    pub t0_s: Option<f64>,
+    pub samples: Vec<ReplaySample>,
+    /// Median `dt_s` of the samples, s (NaN with no samples).
+    pub nominal_dt_s: f64,
+    pub rejected: RejectCounts,
+    /// Details of the first [`MAX_REJECTED_ROWS_KEPT`] rejected rows.
+    pub rejected_rows: Vec<RejectedRow>,
+    pub gaps: Vec<Gap>,
+}
+
+/// A file refused as a whole. Messages start with `file:line:`.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error("{file}: {source}")]
+    Io {
+        file: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{file}: no header row (a header is required, see the replay format)")]
+    MissingHeader { file: String },
+    #[error(
+        "{file}:{line}: header: expected `{}` (rates) or `{}` (increments), found `{found}`",
+        RATE_COLUMNS.join(","),
+        INCREMENT_COLUMNS.join(",")
+    )]
+    BadHeader {
+        file: String,
+        line: u64,
+        found: String,
+    },
+    #[error("{file}:{line}: expected 7 columns, found {found}")]
+    ColumnCount {
+        file: String,
+        line: u64,
+        found: usize,
+    },
+    #[error("{file}:{line}: column `{column}`: not a number: {value:?}")]
+    NotANumber {
+        file: String,
+        line: u64,
+        column: &'static str,
+        value: String,
+    },
+    #[error("{file}:{line}: {message}")]
+    Csv {
+        file: String,
+        line: u64,
+        message: String,
+    },
+}
+
+/// Reads a replay file (format in the module documentation). Error messages name the file
+/// as `path` is displayed. The file is read into memory first.
+pub fn read_replay(path: impl AsRef<Path>) -> Result<ReplayData, ReplayError> {
+    let path = path.as_ref();
+    let file = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|source| ReplayError::Io {
+        file: file.clone(),
+        source,
+    })?;
+    parse_replay(&bytes, &file)
+}
+
+/// Parses replay CSV text; `file` labels the error messages.
+pub fn parse_replay(bytes: &[u8], file: &str) -> Result<ReplayData, ReplayError> {
+    // Line numbers: the csv crate's record position is where it started scanning, i.e.
+    // before any skipped comment or blank lines, so a record's line is derived from the
+    // reader's byte offset after the record instead (line of its last byte).
+    let newlines: Vec<usize> = bytes
+        .iter()
+        .enumerate()
+        .filter_map(|(i, &b)| (b == b'\n').then_some(i))
+        .collect();
+    let line_ending_before = |end: u64| -> u64 {
+        let last = (end as usize).saturating_sub(1);
+        1 + newlines.partition_point(|&p| p < last) as u64
+    };
+    let mut rdr = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .comment(Some(b'#'))
+        .trim(csv::Trim::All)
+        .flexible(true)
+        .from_reader(bytes);
+    // Line of the record that starts scanning at byte `start` (for errors, whose position
+    // is the scan start): skip blank and comment lines as the reader does.
+    let line_of_record_from = |start: u64| -> u64 {
+        let mut b = start as usize;
+        while b < bytes.len() {
+            let end = bytes[b..]
+                .iter()
+                .position(|&c| c == b'\n')
+                .map_or(bytes.len(), |i| b + i);
+            let content = &bytes[b..end];
+            let blank = content.iter().all(|c| c.is_ascii_whitespace());
+            if !(blank || content.first() == Some(&b'#')) {
+                break;
+            }
+            b = end + 1;
+        }
+        1 + newlines.partition_point(|&p| p < b) as u64
+    };
+    let csv_err = |e: csv::Error| {
+        let line = e
+            .position()
+            .map(|p| line_of_record_from(p.byte()))
+            .unwrap_or(0);
+        match e.into_kind() {
+            csv::ErrorKind::Io(source) => ReplayError::Io {
+                file: file.to_string(),
+                source,
+            },
+            csv::ErrorKind::Utf8 { err, .. } => ReplayError::Csv {
+                file: file.to_string(),
+                line,
+                message: err.to_string(),
+            },
+            kind => ReplayError::Csv {
+                file: file.to_string(),
+                line,
+                message: format!("{kind:?}"),
+            },
+        }
+    };
+    let mut rec = csv::StringRecord::new();
+    if !rdr.read_record(&mut rec).map_err(csv_err)? {
+        return Err(ReplayError::MissingHeader {
+            file: file.to_string(),
+        });
+    }
+    let header_line = line_ending_before(rdr.position().byte());
+    let fields: Vec<&str> = rec.iter().collect();
+    let representation = if fields == RATE_COLUMNS {
+        Representation::Rate
+    } else if fields == INCREMENT_COLUMNS {
+        Representation::Increment
+    } else {
+        return Err(ReplayError::BadHeader {
+            file: file.to_string(),
+            line: header_line,
+            found: fields.join(","),
+        });
+    };
+    let columns = representation.columns();
+
+    let mut data = ReplayData {
+        representation,
+        t0_s: None,
+        samples: Vec::new(),
+        nominal_dt_s: f64::NAN,
+        rejected: RejectCounts::default(),
+        rejected_rows: Vec::new(),
+        gaps: Vec::new(),
+    };
+    // Last accepted row: time and (rates only) the values.
+    let mut last: Option<(f64, [f64; 6])> = None;
+    let reject = |data: &mut ReplayData, line: u64, t_s: f64, reason: RejectReason| {
+        match reason {
+            RejectReason::NonFinite { .. } => data.rejected.non_finite += 1,
+            RejectReason::DuplicateTime => data.rejected.duplicate_time += 1,
+            RejectReason::TimeBackwards => data.rejected.time_backwards += 1,
+        }
+        if data.rejected_rows.len() < MAX_REJECTED_ROWS_KEPT {
+            data.rejected_rows.push(RejectedRow { line, t_s, reason });
+        }
+    };
+
+    while rdr.read_record(&mut rec).map_err(csv_err)? {
+        let line = line_ending_before(rdr.position().byte());
+        if rec.len() != 7 {
+            return Err(ReplayError::ColumnCount {
+                file: file.to_string(),
+                line,
+                found: rec.len(),
+            });
+        }
+        let mut v = [0.0f64; 7];
+        for (i, field) in rec.iter().enumerate() {
+            v[i] = field.parse::<f64>().map_err(|_| ReplayError::NotANumber {
+                file: file.to_string(),
+                line,
+                column: columns[i],
+                value: field.to_string(),
+            })?;
+        }
+        let t = v[0];
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            reject(
+                &mut data,
+                line,
+                t,
+                RejectReason::NonFinite { column: columns[i] },
+            );
+            continue;
+        }
+        let vals = [v[1], v[2], v[3], v[4], v[5], v[6]];
+        let Some((t_prev, prev)) = last else {
+            data.t0_s = Some(t);
+            last = Some((t, vals));
+            continue;
+        };
+        if t == t_prev {
+            reject(&mut data, line, t, RejectReason::DuplicateTime);
+            continue;
+        }
+        if t < t_prev {
+            reject(&mut data, line, t, RejectReason::TimeBackwards);
+            continue;
+        }
+        let dt = t - t_prev;
+        let (dth, dv) = match representation {
+            Representation::Rate => {
+                let h = 0.5 * dt;
+                (
+                    Vector3::new(
+                        h * (vals[0] + prev[0]),
+                        h * (vals[1] + prev[1]),
+                        h * (vals[2] + prev[2]),
+                    ),
+                    Vector3::new(
+                        h * (vals[3] + prev[3]),
+                        h * (vals[4] + prev[4]),
+                        h * (vals[5] + prev[5]),
+                    ),
+                )
+            }
+            Representation::Increment => (
+                Vector3::new(vals[0], vals[1], vals[2]),
+                Vector3::new(vals[3], vals[4], vals[5]),
+            ),
+        };
+        data.samples.push(ReplaySample {
+            t_s: t,
+            dt_s: dt,
+            delta_angle_body_rad: dth,
+            delta_velocity_body_mps: dv,
+            line,
+        });
+        last = Some((t, vals));
+    }
+
+    if !data.samples.is_empty() {
+        let mut dts: Vec<f64> = data.samples.iter().map(|s| s.dt_s).collect();
+        dts.sort_by(f64::total_cmp);
+        let n = dts.len();
+        data.nominal_dt_s = if n % 2 == 1 {
+            dts[n / 2]
+        } else {
+            0.5 * (dts[n / 2 - 1] + dts[n / 2])
+        };
+        let limit = GAP_FACTOR * data.nominal_dt_s;
+        data.gaps = data
+            .samples
+            .iter()
+            .filter(|s| s.dt_s > limit)
+            .map(|s| Gap {
+                line: s.line,
+                t_s: s.t_s,
+                dt_s: s.dt_s,
+            })
+            .collect();
+    }
+    Ok(data)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const RATE_HDR: &str =
+        "t_s,gyro_x_radps,gyro_y_radps,gyro_z_radps,accel_x_mps2,accel_y_mps2,accel_z_mps2\n";
+    const INC_HDR: &str = "t_s,dtheta_x_rad,dtheta_y_rad,dtheta_z_rad,dv_x_mps,dv_y_mps,dv_z_mps\n";
+
+    fn parse(text: &str) -> Result<ReplayData, ReplayError> {
+        parse_replay(text.as_bytes(), "imu.csv")
+    }
+
+    /// Rows at 1 kHz from `t = k0 * 1e-3`, with `f(t)` giving the 6 values.
+    fn rows(k: std::ops::Range<u32>, f: impl Fn(f64) -> [f64; 6]) -> String {
+        k.map(|k| {
+            let t = k as f64 * 1e-3;
+            let v = f(t);
+            format!(
+                "{t},{},{},{},{},{},{}\n",
+                v[0], v[1], v[2], v[3], v[4], v[5]
+            )
+        })
+        .collect()
+    }
+
+    /// The trapezoid is exact for a linear rate: increments equal the analytic integral.
+    #[test]
+    fn rate_rows_convert_exactly_on_a_linear_signal() {
+        let w = |t: f64| {
+            [
+                0.1 + 2.0 * t,
+                -0.3 * t,
+                1e-3,
+                9.0 - t,
+                0.5 * t,
+                -9.8 + 3.0 * t,
+            ]
+        };
+        let text = format!("# linear rates\n{RATE_HDR}{}", rows(0..2001, w));
+        let d = parse(&text).unwrap();
+        assert_eq!(d.representation, Representation::Rate);
+        assert_eq!(d.samples.len(), 2000);
+        assert_eq!(d.t0_s, Some(0.0));
+        assert!((d.nominal_dt_s - 1e-3).abs() < 1e-15);
+        assert!(d.gaps.is_empty() && d.rejected.total() == 0);
+        let integral = |t0: f64, t1: f64| {
+            let (a, b) = (w(t0), w(t1));
+            // Linear: integral = (t1 - t0) * mean of the end values, evaluated independently as
+            // c0 (t1 - t0) + c1 (t1^2 - t0^2) / 2.
+            let c1: Vec<f64> = (0..6).map(|i| (b[i] - a[i]) / (t1 - t0)).collect();
+            let c0: Vec<f64> = (0..6).map(|i| a[i] - c1[i] * t0).collect();
+            (0..6)
+                .map(|i| c0[i] * (t1 - t0) + c1[i] * (t1 * t1 - t0 * t0) / 2.0)
+                .collect::<Vec<f64>>()
+        };
+        let mut worst = 0.0f64;
+        let mut t_prev = 0.0;
+        for s in &d.samples {
+            let exact = integral(t_prev, s.t_s);
+            let got = [
+                s.delta_angle_body_rad.x,
+                s.delta_angle_body_rad.y,
+                s.delta_angle_body_rad.z,
+                s.delta_velocity_body_mps.x,
+                s.delta_velocity_body_mps.y,
+                s.delta_velocity_body_mps.z,
+            ];
+            for i in 0..6 {
+                worst = worst.max((got[i] - exact[i]).abs());
+            }
+            t_prev = s.t_s;
+        }
+        println!("rate -> increment, linear signal: max abs error {worst:.2e}");
+        assert!(worst < 1e-15, "{worst}");
+        // The comment line counts: the header is line 2, the first data row line 3.
+        assert_eq!(d.samples[0].line, 4);
+    }
+
+    #[test]
+    fn increment_rows_are_taken_as_is() {
+        let text = format!(
+            "{INC_HDR}0.000,9,9,9,9,9,9\n0.001,1e-6,2e-6,3e-6,0,0,-0.0098\n0.002,1,2,3,4,5,6\n"
+        );
+        let d = parse(&text).unwrap();
+        assert_eq!(d.representation, Representation::Increment);
+        assert_eq!(d.samples.len(), 2);
+        assert_eq!(
+            d.samples[0].delta_angle_body_rad,
+            Vector3::new(1e-6, 2e-6, 3e-6)
+        );
+        assert_eq!(
+            d.samples[0].delta_velocity_body_mps,
+            Vector3::new(0.0, 0.0, -0.0098)
+        );
+        assert_eq!(
+            d.samples[1].delta_velocity_body_mps,
+            Vector3::new(4.0, 5.0, 6.0)
+        );
+        assert!((d.samples[1].dt_s - 1e-3).abs() < 1e-15);
+    }
+
+    #[test]
+    fn non_numeric_field_names_line_and_column() {
+        let mut text = format!("# a comment\n# another\n{RATE_HDR}");
+        text += &rows(0..12, |_| [0.0; 6]); // lines 4..=15
+        text += "# a comment in the data\n"; // line 16
+        text += "0.012,0, abc ,0,0,0,0\n"; // line 17
+        let e = parse(&text).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "imu.csv:17: column `gyro_y_radps`: not a number: \"abc\""
+        );
+        assert!(matches!(
+            e,
+            ReplayError::NotANumber {
+                line: 17,
+                column: "gyro_y_radps",
+                ..
+            }
+        ));
+        // Blank lines, CRLF line ends and a last line without a newline keep the count.
+        let text = format!(
+            "\r\n# c\r\n{}\r\n\r\n0,0,0,0,0,0,0\r\n\r\n# c\r\n0.001,0,0,0,0,q,0",
+            RATE_HDR.trim_end()
+        );
+        let e = parse(&text).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "imu.csv:8: column `accel_y_mps2`: not a number: \"q\""
+        );
+        let e = parse(&format!("\n\n{}\n0,0,0,0,0,0,0\n", "t_s,a,b,c,d,e,f")).unwrap_err();
+        assert!(matches!(e, ReplayError::BadHeader { line: 3, .. }), "{e}");
+        let mut raw = format!("{RATE_HDR}0,0,0,0,0,0,0\n").into_bytes();
+        raw.extend_from_slice(b"\n# c\n0.001,0,\xff,0,0,0,0\n");
+        let e = parse_replay(&raw, "imu.csv").unwrap_err();
+        assert!(e.to_string().starts_with("imu.csv:5: invalid utf-8"), "{e}");
+        let e = parse(&format!("{INC_HDR}0.0,1,2,3,4,5,\n")).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "imu.csv:2: column `dv_z_mps`: not a number: \"\""
+        );
+    }
+
+    #[test]
+    fn wrong_column_count_is_refused() {
+        let e = parse(&format!("{RATE_HDR}0.0,0,0,0,0,0,0\n0.001,0,0,0,0,0\n")).unwrap_err();
+        assert_eq!(e.to_string(), "imu.csv:3: expected 7 columns, found 6");
+        let e = parse(&format!("{RATE_HDR}0.0,0,0,0,0,0,0,0\n")).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                ReplayError::ColumnCount {
+                    line: 2,
+                    found: 8,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn wrong_or_missing_header_is_refused() {
+        let e = parse("").unwrap_err();
+        assert!(matches!(e, ReplayError::MissingHeader { .. }), "{e}");
+        let e = parse("# only a comment\n").unwrap_err();
+        assert!(matches!(e, ReplayError::MissingHeader { .. }), "{e}");
+        // No header: data first.
+        let e = parse("0.0,0,0,0,0,0,0\n").unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("imu.csv:1: header: expected `t_s,gyro_x_radps,"),
+            "{e}"
+        );
+        assert!(e.to_string().ends_with("found `0.0,0,0,0,0,0,0`"), "{e}");
+        // Mixed / misspelt / reordered header.
+        for h in [
+            "t_s,gyro_x_radps,gyro_y_radps,gyro_z_radps,dv_x_mps,dv_y_mps,dv_z_mps",
+            "t,gyro_x_radps,gyro_y_radps,gyro_z_radps,accel_x_mps2,accel_y_mps2,accel_z_mps2",
+            "t_s,gyro_y_radps,gyro_x_radps,gyro_z_radps,accel_x_mps2,accel_y_mps2,accel_z_mps2",
+        ] {
+            let e = parse(&format!("{h}\n0,0,0,0,0,0,0\n")).unwrap_err();
+            assert!(matches!(e, ReplayError::BadHeader { line: 1, .. }), "{e}");
+        }
+        // Spaces around names are fine.
+        assert!(parse("t_s, gyro_x_radps ,gyro_y_radps,gyro_z_radps,accel_x_mps2,accel_y_mps2,accel_z_mps2\n").is_ok());
+    }
+
+    #[test]
+    fn non_finite_duplicate_and_backwards_rows_are_rejected_and_counted() {
+        let text = format!(
+            "{RATE_HDR}\
+             0.000,1,1,1,1,1,1\n\
+             0.001,1,1,1,1,1,1\n\
+             0.002,NaN,1,1,1,1,1\n\
+             0.002,1,1,1,1,1,inf\n\
+             0.002,1,1,1,1,1,1\n\
+             0.002,1,1,1,1,1,1\n\
+             0.0015,1,1,1,1,1,1\n\
+             nan,1,1,1,1,1,1\n\
+             0.003,1,1,1,1,1,1\n"
+        );
+        let d = parse(&text).unwrap();
+        assert_eq!(
+            d.rejected,
+            RejectCounts {
+                non_finite: 3,
+                duplicate_time: 1,
+                time_backwards: 1
+            }
+        );
+        let reasons: Vec<(u64, RejectReason)> =
+            d.rejected_rows.iter().map(|r| (r.line, r.reason)).collect();
+        assert_eq!(
+            reasons,
+            vec![
+                (
+                    4,
+                    RejectReason::NonFinite {
+                        column: "gyro_x_radps"
+                    }
+                ),
+                (
+                    5,
+                    RejectReason::NonFinite {
+                        column: "accel_z_mps2"
+                    }
+                ),
+                (7, RejectReason::DuplicateTime),
+                (8, RejectReason::TimeBackwards),
+                (9, RejectReason::NonFinite { column: "t_s" }),
+            ]
+        );
+        assert_eq!(d.rejected_rows[2].reason.to_string(), "duplicate time");
+        // Accepted: 0.001, 0.002 (line 6), 0.003; nothing non-finite reaches the output.
+        let t: Vec<f64> = d.samples.iter().map(|s| s.t_s).collect();
+        assert_eq!(t, vec![0.001, 0.002, 0.003]);
+        for s in &d.samples {
+            assert!(
+                s.delta_angle_body_rad
+                    .iter()
+                    .chain(s.delta_velocity_body_mps.iter())
+                    .all(|x| x.is_finite())
+            );
+            assert!(s.dt_s > 0.0);
+        }
+        assert!(d.gaps.is_empty());
+    }
+
+    #[test]
+    fn gaps_are_counted_and_reported() {
+        let mut text = INC_HDR.to_string();
+        text += &rows(0..100, |_| [0.0; 6]);
+        text += &rows(102..200, |_| [0.0; 6]); // 0.099 -> 0.102: 3 intervals
+        text += &rows(201..203, |_| [0.0; 6]); // 0.199 -> 0.201: 2 intervals
+        let d = parse(&text).unwrap();
+        assert!((d.nominal_dt_s - 1e-3).abs() < 1e-12);
+        assert_eq!(d.gaps.len(), 2);
+        assert!((d.gaps[0].t_s - 0.102).abs() < 1e-12 && (d.gaps[0].dt_s - 3e-3).abs() < 1e-12);
+        assert_eq!(d.gaps[0].line, 102);
+        assert!((d.gaps[1].dt_s - 2e-3).abs() < 1e-12);
+        assert_eq!(d.samples.len(), 99 + 98 + 2);
+        // 1.4 intervals is not a gap.
+        let d = parse(&format!(
+            "{INC_HDR}0,0,0,0,0,0,0\n0.001,0,0,0,0,0,0\n0.002,0,0,0,0,0,0\n0.0034,0,0,0,0,0,0\n"
+        ))
+        .unwrap();
+        assert!(d.gaps.is_empty());
+    }
+
+    #[test]
+    fn read_replay_from_a_file() {
+        let path =
+            std::env::temp_dir().join(format!("navbox-replay-test-{}.csv", std::process::id()));
+        std::fs::write(
+            &path,
+            format!("{RATE_HDR}0.0,0,0,0,0,0,0\n0.001,x,0,0,0,0,0\n"),
+        )
+        .unwrap();
+        let e = read_replay(&path).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "{}:3: column `gyro_x_radps`: not a number: \"x\"",
+                path.display()
+            )
+        );
+        std::fs::write(
+            &path,
+            format!("{RATE_HDR}0.0,0,0,0,0,0,-9.8\n0.001,0,0,0,0,0,-9.8\n"),
+        )
+        .unwrap();
+        let d = read_replay(&path).unwrap();
+        assert!((d.samples[0].delta_velocity_body_mps.z + 9.8e-3).abs() < 1e-15);
+        std::fs::remove_file(&path).unwrap();
+        let e = read_replay(&path).unwrap_err();
+        assert!(matches!(e, ReplayError::Io { .. }), "{e}");
+    }
+}

@@ -1,0 +1,390 @@
+//! The navigation engine: everything the nav computer computes, without any transport, so a
+//! test, a replay or a Monte Carlo drives it directly.
+//!
+//! Issue scope (foundation): free-inertial navigation. Each IMU sample is validated and
+//! passed to the strapdown prediction (paper eq. 5-10); GNSS PVTs are validated and counted
+//! and their height feeds the gravity model (the paper's measure against vertical-channel
+//! instability, `gravity_height = "gnss"`), but they do not correct the solution yet (the
+//! 27-state EKF of the next issue does).
+
+use crate::strapdown::{GravityHeight, ImuIncrement, NavState, Strapdown, StrapdownConfig};
+use nalgebra::{UnitQuaternion, Vector3};
+use navbox_common::config::ConfigError;
+use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic};
+use navbox_protocol::{Aiding, GnssPvt, ImuSample, NavSolution, aiding_flags, nav_mode, pvt_flags};
+use serde::{Deserialize, Serialize};
+
+/// Where the height for the gravity model comes from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GravityHeightSource {
+    /// The latest valid GNSS height (the initial height until the first PVT): the vertical
+    /// channel is no longer unstable.
+    #[default]
+    Gnss,
+    /// The initial height throughout (for vehicles that stay at one height).
+    Initial,
+    /// The INS's own height: the free, unstable vertical channel (time constant ~570 s).
+    Ins,
+}
+
+/// Initial navigation errors added to the truth at t = 0 by the launcher (local NED frame and
+/// body roll/pitch/yaw), so the nav computer starts from an imperfect state.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InitialError {
+    #[serde(default)]
+    pub pos_ned_m: [f64; 3],
+    #[serde(default)]
+    pub vel_ned_mps: [f64; 3],
+    /// Attitude error as a small rotation about local north, east, down, arcmin.
+    #[serde(default)]
+    pub att_ned_arcmin: [f64; 3],
+}
+
+/// `[nav]` section of a scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NavConfig {
+    /// Aiding output rate to the receiver, Hz (default 100).
+    #[serde(default = "default_aiding_rate")]
+    pub aiding_rate_hz: f64,
+    /// Navigation solution output rate, Hz (default 100).
+    #[serde(default = "default_solution_rate")]
+    pub solution_rate_hz: f64,
+    /// Declared latency of the aiding link, s (> 0; the lockstep look-ahead of the receiver
+    /// over the nav computer). Default 1 ms.
+    #[serde(default = "default_aiding_delay")]
+    pub aiding_delay_s: f64,
+    #[serde(default)]
+    pub gravity_height: GravityHeightSource,
+    #[serde(default)]
+    pub strapdown: StrapdownConfig,
+    #[serde(default)]
+    pub initial_error: InitialError,
+}
+
+fn default_aiding_rate() -> f64 {
+    100.0
+}
+fn default_solution_rate() -> f64 {
+    100.0
+}
+fn default_aiding_delay() -> f64 {
+    0.001
+}
+
+impl Default for NavConfig {
+    fn default() -> Self {
+        NavConfig {
+            aiding_rate_hz: default_aiding_rate(),
+            solution_rate_hz: default_solution_rate(),
+            aiding_delay_s: default_aiding_delay(),
+            gravity_height: GravityHeightSource::default(),
+            strapdown: StrapdownConfig::default(),
+            initial_error: InitialError::default(),
+        }
+    }
+}
+
+impl NavConfig {
+    /// Validate against the IMU rate (output periods must be whole numbers of IMU samples).
+    pub fn validate(&self, imu_rate_hz: f64) -> Result<(), ConfigError> {
+        let err = |k: &str, p: String| Err(ConfigError::new("scenario", format!("nav.{k}"), p));
+        for (k, v) in [("aiding_rate_hz", self.aiding_rate_hz), ("solution_rate_hz", self.solution_rate_hz)] {
+            if !(v.is_finite() && v > 0.0 && v <= imu_rate_hz) {
+                return err(k, format!("must be in (0, imu rate {imu_rate_hz}], got {v}"));
+            }
+            let ratio = imu_rate_hz / v;
+            if (ratio - ratio.round()).abs() > 1e-9 {
+                return err(k, format!("imu rate {imu_rate_hz} Hz is not a whole multiple of {v} Hz"));
+            }
+        }
+        if !(self.aiding_delay_s.is_finite() && self.aiding_delay_s >= 1e-6 && self.aiding_delay_s <= 1.0) {
+            return err("aiding_delay_s", format!("must be in [1e-6, 1] s (never zero: it is a physical latency), got {}", self.aiding_delay_s));
+        }
+        let e = &self.initial_error;
+        if e.pos_ned_m.iter().chain(&e.vel_ned_mps).chain(&e.att_ned_arcmin).any(|v| !v.is_finite()) {
+            return err("initial_error", "values must be finite".into());
+        }
+        Ok(())
+    }
+}
+
+/// The initial state handed to the nav computer (truth at t = 0 plus `initial_error`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InitialState {
+    pub pos_ecef_m: [f64; 3],
+    pub vel_ecef_mps: [f64; 3],
+    /// `[w, x, y, z]`
+    pub q_body_to_ecef: [f64; 4],
+}
+
+impl InitialState {
+    /// Apply `err` to a true state.
+    pub fn with_error(pos: Vector3<f64>, vel: Vector3<f64>, q: UnitQuaternion<f64>, err: &InitialError) -> Self {
+        let geo = ecef_to_geodetic(&pos);
+        let c = c_ned_to_ecef(geo.lat_rad, geo.lon_rad);
+        let p = pos + c * Vector3::from(err.pos_ned_m);
+        let v = vel + c * Vector3::from(err.vel_ned_mps);
+        let rot_ned = Vector3::from(err.att_ned_arcmin) * (core::f64::consts::PI / (180.0 * 60.0));
+        let dq = UnitQuaternion::from_scaled_axis(c * rot_ned);
+        let q = dq * q;
+        InitialState { pos_ecef_m: p.into(), vel_ecef_mps: v.into(), q_body_to_ecef: [q.w, q.i, q.j, q.k] }
+    }
+
+    pub fn nav_state(&self) -> NavState {
+        let [w, x, y, z] = self.q_body_to_ecef;
+        NavState {
+            pos_ecef_m: Vector3::from(self.pos_ecef_m),
+            vel_ecef_mps: Vector3::from(self.vel_ecef_mps),
+            q_body_to_ecef: UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z)),
+        }
+    }
+}
+
+/// Why an input was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rejection {
+    /// A NaN or infinite value.
+    NonFinite,
+    /// Time of validity not after the previous accepted one (duplicate or out of order).
+    NotMonotonic,
+    /// Interval length not positive or not matching the time step.
+    BadInterval,
+    /// A PVT without a valid fix.
+    NoFix,
+}
+
+impl Rejection {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Rejection::NonFinite => "non_finite",
+            Rejection::NotMonotonic => "not_monotonic",
+            Rejection::BadInterval => "bad_interval",
+            Rejection::NoFix => "no_fix",
+        }
+    }
+}
+
+/// Per-sample acceleration history for the jerk estimate (fixed size, no allocation).
+const JERK_SPAN: usize = 10;
+
+/// The free-inertial navigation engine.
+pub struct NavEngine {
+    cfg: NavConfig,
+    strapdown: Strapdown,
+    initial_height_m: f64,
+    gnss_height_m: Option<f64>,
+    last_imu_t_ns: Option<u64>,
+    last_gnss_t_ns: Option<u64>,
+    /// Ring of the last JERK_SPAN+1 per-sample ECEF accelerations and their times.
+    acc_ring: [(u64, Vector3<f64>); JERK_SPAN + 1],
+    acc_count: usize,
+    pub imu_accepted: u64,
+    pub gnss_accepted: u64,
+}
+
+impl NavEngine {
+    pub fn new(cfg: &NavConfig, init: &InitialState) -> Self {
+        let state = init.nav_state();
+        let initial_height_m = ecef_to_geodetic(&state.pos_ecef_m).height_m;
+        NavEngine {
+            cfg: cfg.clone(),
+            strapdown: Strapdown::new(state, cfg.strapdown),
+            initial_height_m,
+            gnss_height_m: None,
+            last_imu_t_ns: None,
+            last_gnss_t_ns: None,
+            acc_ring: [(0, Vector3::zeros()); JERK_SPAN + 1],
+            acc_count: 0,
+            imu_accepted: 0,
+            gnss_accepted: 0,
+        }
+    }
+
+    pub fn state(&self) -> &NavState {
+        self.strapdown.state()
+    }
+
+    /// Validate and apply one IMU sample (strapdown prediction). Zero allocation.
+    pub fn on_imu(&mut self, s: &ImuSample) -> Result<(), Rejection> {
+        let finite = s.delta_angle_body_rad.iter().chain(&s.delta_velocity_body_mps).all(|v| v.is_finite());
+        if !finite {
+            return Err(Rejection::NonFinite);
+        }
+        let t = s.header.t_valid_ns;
+        let prev = self.last_imu_t_ns.unwrap_or(0);
+        if self.last_imu_t_ns.is_some() && t <= prev {
+            return Err(Rejection::NotMonotonic);
+        }
+        if s.interval_ns == 0 || s.interval_ns > 1_000_000_000 || (t - prev) < s.interval_ns / 2 {
+            return Err(Rejection::BadInterval);
+        }
+        let inc = ImuIncrement {
+            delta_angle_body_rad: Vector3::from(s.delta_angle_body_rad),
+            delta_velocity_body_mps: Vector3::from(s.delta_velocity_body_mps),
+            dt_s: s.interval_ns as f64 * 1e-9,
+        };
+        let gh = match self.cfg.gravity_height {
+            GravityHeightSource::Gnss => GravityHeight::Reference(self.gnss_height_m.unwrap_or(self.initial_height_m)),
+            GravityHeightSource::Initial => GravityHeight::Reference(self.initial_height_m),
+            GravityHeightSource::Ins => GravityHeight::Ins,
+        };
+        self.strapdown.predict(&inc, gh);
+        self.last_imu_t_ns = Some(t);
+        self.acc_ring[self.acc_count % (JERK_SPAN + 1)] = (t, self.strapdown.acceleration_ecef_mps2());
+        self.acc_count += 1;
+        self.imu_accepted += 1;
+        Ok(())
+    }
+
+    /// Validate and take one GNSS PVT. In this free-inertial engine it only feeds the gravity
+    /// height.
+    pub fn on_gnss(&mut self, p: &GnssPvt) -> Result<(), Rejection> {
+        if p.flags & pvt_flags::VALID == 0 {
+            return Err(Rejection::NoFix);
+        }
+        let finite = p.pos_ecef_m.iter().chain(&p.vel_ecef_mps).chain(&p.pos_cov_ecef_m2).chain(&p.vel_cov_ecef_m2ps2).all(|v| v.is_finite());
+        if !finite {
+            return Err(Rejection::NonFinite);
+        }
+        if self.last_gnss_t_ns.is_some_and(|t| p.header.t_valid_ns <= t) {
+            return Err(Rejection::NotMonotonic);
+        }
+        self.last_gnss_t_ns = Some(p.header.t_valid_ns);
+        self.gnss_height_m = Some(ecef_to_geodetic(&Vector3::from(p.pos_ecef_m)).height_m);
+        self.gnss_accepted += 1;
+        Ok(())
+    }
+
+    /// Kinematic acceleration (ECEF, m/s^2) of the last sample and a jerk estimate from the
+    /// acceleration change over the last JERK_SPAN samples (m/s^3). The jerk is the slope
+    /// of a JERK_SPAN-sample chord, so it lags by half the span (5 ms at 1 kHz).
+    pub fn acceleration_and_jerk(&self) -> (Vector3<f64>, Vector3<f64>) {
+        if self.acc_count == 0 {
+            return (Vector3::zeros(), Vector3::zeros());
+        }
+        let newest = self.acc_ring[(self.acc_count - 1) % (JERK_SPAN + 1)];
+        if self.acc_count <= JERK_SPAN {
+            return (newest.1, Vector3::zeros());
+        }
+        let oldest = self.acc_ring[self.acc_count % (JERK_SPAN + 1)];
+        let dt = (newest.0 - oldest.0) as f64 * 1e-9;
+        (newest.1, (newest.1 - oldest.1) / dt)
+    }
+
+    /// The navigation solution at the last IMU sample. Variances are not estimated by the
+    /// free-inertial engine and are reported as 0 (the EKF will fill them).
+    pub fn solution(&self, imu_seq: u64) -> NavSolution {
+        let s = self.strapdown.state();
+        let q = s.q_body_to_ecef;
+        let mut m = NavSolution {
+            imu_seq,
+            pos_ecef_m: s.pos_ecef_m.into(),
+            vel_ecef_mps: s.vel_ecef_mps.into(),
+            q_body_to_ecef: [q.w, q.i, q.j, q.k],
+            mode: nav_mode::FREE_INERTIAL,
+            ..Default::default()
+        };
+        m.header.t_valid_ns = self.last_imu_t_ns.unwrap_or(0);
+        m
+    }
+
+    /// Aiding for the receiver at the last IMU sample.
+    pub fn aiding(&self, imu_seq: u64, imu_t_pub_mono_ns: u64) -> Aiding {
+        let s = self.strapdown.state();
+        let (acc, jerk) = self.acceleration_and_jerk();
+        let mut a = Aiding {
+            imu_seq,
+            imu_t_pub_mono_ns,
+            pos_ecef_m: s.pos_ecef_m.into(),
+            vel_ecef_mps: s.vel_ecef_mps.into(),
+            acc_ecef_mps2: acc.into(),
+            jerk_ecef_mps3: jerk.into(),
+            flags: aiding_flags::VALID | aiding_flags::FREE_INERTIAL,
+            ..Default::default()
+        };
+        a.header.t_valid_ns = self.last_imu_t_ns.unwrap_or(0);
+        a
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use navbox_common::earth::{Geodetic, geodetic_to_ecef, gravity_ecef, omega_ie_ecef};
+    use navbox_protocol::imu_flags;
+
+    fn at_rest() -> (InitialState, Vector3<f64>, UnitQuaternion<f64>) {
+        let p = geodetic_to_ecef(&Geodetic::from_degrees(55.75, 37.62, 200.0));
+        let geo = ecef_to_geodetic(&p);
+        let c = c_ned_to_ecef(geo.lat_rad, geo.lon_rad);
+        let q = UnitQuaternion::from_matrix(&c);
+        (InitialState::with_error(p, Vector3::zeros(), q, &InitialError::default()), p, q)
+    }
+
+    fn rest_sample(k: u64, p: &Vector3<f64>, q: &UnitQuaternion<f64>) -> ImuSample {
+        let dt = 1e-3;
+        let mut s = ImuSample {
+            delta_angle_body_rad: (q.inverse() * omega_ie_ecef() * dt).into(),
+            delta_velocity_body_mps: (q.inverse() * (-gravity_ecef(p)) * dt).into(),
+            interval_ns: 1_000_000,
+            flags: imu_flags::SIMULATED,
+            ..Default::default()
+        };
+        s.header.t_valid_ns = k * 1_000_000;
+        s
+    }
+
+    #[test]
+    fn rejects_non_finite_duplicate_and_backwards_samples_without_touching_the_state() {
+        let (init, p, q) = at_rest();
+        let mut e = NavEngine::new(&NavConfig::default(), &init);
+        assert_eq!(e.on_imu(&rest_sample(1, &p, &q)), Ok(()));
+        let before = *e.state();
+        let mut bad = rest_sample(2, &p, &q);
+        bad.delta_velocity_body_mps[1] = f64::NAN;
+        assert_eq!(e.on_imu(&bad), Err(Rejection::NonFinite));
+        assert_eq!(e.on_imu(&rest_sample(1, &p, &q)), Err(Rejection::NotMonotonic));
+        let mut zero = rest_sample(2, &p, &q);
+        zero.interval_ns = 0;
+        assert_eq!(e.on_imu(&zero), Err(Rejection::BadInterval));
+        assert_eq!(*e.state(), before);
+        assert_eq!(e.on_imu(&rest_sample(2, &p, &q)), Ok(()));
+        assert_eq!(e.imu_accepted, 2);
+    }
+
+    #[test]
+    fn initial_error_is_applied_in_local_axes() {
+        let (_, p, q) = at_rest();
+        let err = InitialError { pos_ned_m: [0.0, 0.0, -10.0], vel_ned_mps: [1.0, 0.0, 0.0], att_ned_arcmin: [0.0, 0.0, 60.0] };
+        let s = InitialState::with_error(p, Vector3::zeros(), q, &err).nav_state();
+        let dh = ecef_to_geodetic(&s.pos_ecef_m).height_m - ecef_to_geodetic(&p).height_m;
+        assert!((dh - 10.0).abs() < 1e-6, "{dh}");
+        assert!((s.vel_ecef_mps.norm() - 1.0).abs() < 1e-12);
+        assert!((s.q_body_to_ecef.angle_to(&q) - 1f64.to_radians()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn jerk_of_a_linear_acceleration_ramp_is_its_slope() {
+        let (init, _, _) = at_rest();
+        let mut e = NavEngine::new(&NavConfig::default(), &init);
+        for k in 0..=JERK_SPAN as u64 + 3 {
+            e.acc_ring[e.acc_count % (JERK_SPAN + 1)] = (k * 1_000_000, Vector3::new(2.0 * k as f64 * 1e-3, 0.0, 0.0));
+            e.acc_count += 1;
+        }
+        let (_, j) = e.acceleration_and_jerk();
+        assert!((j.x - 2.0).abs() < 1e-9, "{j}");
+    }
+
+    #[test]
+    fn validation_names_keys() {
+        let cfg = NavConfig { aiding_rate_hz: 300.0, ..Default::default() };
+        assert_eq!(cfg.validate(1000.0).unwrap_err().key, "nav.aiding_rate_hz");
+        let cfg = NavConfig { aiding_delay_s: 0.0, ..Default::default() };
+        assert_eq!(cfg.validate(1000.0).unwrap_err().key, "nav.aiding_delay_s");
+        assert!(NavConfig::default().validate(1000.0).is_ok());
+    }
+}

@@ -1,0 +1,13 @@
+//! # nav-computer
+//!
+//! The navigation computer of navbox: the strapdown mechanization of Shatilov & Nagin (2012),
+//! eq. (5)-(10), written as the prediction step of the EKF, and the engine that turns IMU
+//! samples and GNSS PVTs into a navigation solution and aiding for the receiver.
+//!
+//! Layers: [`strapdown`] and [`attitude`] are pure kernels; [`engine`] is the stateful block
+//! (no transport); [`node`] is the process glue, the only module touching iceoryx2.
+
+pub mod attitude;
+pub mod engine;
+pub mod node;
+pub mod strapdown;

@@ -1,0 +1,255 @@
+//! The nav-computer process: the only module of this crate that touches the transport.
+//!
+//! Lockstep rule: IMU sample `t` is processed once the receiver's watermark shows every PVT
+//! with epoch `<= t - gnss_output_delay` published; those PVTs are applied before the sample
+//! (a PVT "arrives" `output_delay` after its epoch). Before blocking, and every 100 samples,
+//! the nav computer announces its own watermark (last sample processed), which the IMU
+//! front-end uses for flow control and the receiver for its aiding rule.
+//! Real time: samples are processed as they arrive and PVTs as they arrive; nobody waits.
+
+use crate::engine::{InitialState, NavConfig, NavEngine, Rejection};
+use navbox_common::record::Recorder;
+use navbox_common::service::{LatencyHist, ProcessReport, RunConfig, ServiceError, TopicCounters, handshake, health_message};
+use navbox_common::time::{Mode, ns_to_s, s_to_ns};
+use navbox_common::transport::{Domain, Endpoint, PeerProgress, ProgressPub, Received, Sub, SubStats, TransportError, WaitError, termination_requested, wait_until};
+use navbox_protocol::{
+    AIDING, Aiding, GNSS_PVT, GnssPvt, HEALTH, Health, IMU, ImuSample, NAV_SOLUTION, NavSolution, PROGRESS_GNSS, PROGRESS_NAV, SourceId, health_state, imu_flags,
+};
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, VecDeque};
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+/// Everything the nav-computer process needs (written by the launcher as JSON). It holds
+/// the initial state, never the trajectory: after t = 0 the nav computer never sees truth.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NavProcessConfig {
+    pub run: RunConfig,
+    pub nav: NavConfig,
+    pub initial_state: InitialState,
+    pub imu_rate_hz: f64,
+    /// Declared receiver output delay (the PVT arrives this long after its epoch), s.
+    pub gnss_output_delay_s: f64,
+}
+
+fn counters(s: SubStats) -> TopicCounters {
+    TopicCounters { published: 0, received: s.received, seq_gaps: s.seq_gaps, rejected: s.rejected }
+}
+
+/// Run the nav computer until the IMU stream ends (or it fails / is told to stop).
+pub fn run(cfg: &NavProcessConfig, term: &AtomicBool) -> Result<ProcessReport, ServiceError> {
+    cfg.nav.validate(cfg.imu_rate_hz)?;
+    let wall0 = std::time::Instant::now();
+    let mut engine = NavEngine::new(&cfg.nav, &cfg.initial_state);
+    let domain = Domain::new(&cfg.run.domain)?;
+    let ep = Endpoint::new(&domain, SourceId::NavComputer)?;
+    let mut imu_sub = ep.subscriber(&IMU)?;
+    let mut pvt_sub = ep.subscriber(&GNSS_PVT)?;
+    let mut gnss_prog_sub = ep.subscriber(&PROGRESS_GNSS)?;
+    let mut sol_pub = ep.publisher(&NAV_SOLUTION, &[])?;
+    let mut aid_pub = ep.publisher(&AIDING, &[SourceId::GnssReceiver])?;
+    let mut progress = ProgressPub::new(&ep, &PROGRESS_NAV, &[SourceId::ImuFrontend, SourceId::GnssReceiver])?;
+    let mut health_pub = ep.publisher(&HEALTH, &[])?;
+    let rec_dir = cfg.run.rec_dir();
+    let mut sol_rec = Recorder::<NavSolution>::create(&rec_dir, NAV_SOLUTION.key)?;
+    let mut aid_rec = Recorder::<Aiding>::create(&rec_dir, AIDING.key)?;
+    let mut health_rec = Recorder::<Health>::create(&rec_dir, "health_nav")?;
+
+    let t0 = handshake()?;
+    let lockstep = cfg.run.mode == Mode::Lockstep;
+    let timeout = Duration::from_secs_f64(cfg.run.peer_timeout_s);
+    let imu_period = (1e9 / cfg.imu_rate_hz).round() as u64;
+    let aid_every = (cfg.imu_rate_hz / cfg.nav.aiding_rate_hz).round() as u64;
+    let sol_every = (cfg.imu_rate_hz / cfg.nav.solution_rate_hz).round() as u64;
+    let d_pvt = s_to_ns(cfg.gnss_output_delay_s);
+    let mut gnss = PeerProgress::default();
+    let mut pending_pvt: VecDeque<GnssPvt> = VecDeque::with_capacity(256);
+    let mut imu_to_nav = LatencyHist::new();
+    let mut imu_to_aiding = LatencyHist::new();
+    let mut rejections: BTreeMap<&'static str, u64> = BTreeMap::new();
+    let mut report = ProcessReport { process: SourceId::NavComputer.process_name().into(), ..Default::default() };
+    let mut last_t = 0u64;
+    let mut next_health = 0u64;
+    let mut pvt_late = 0u64;
+
+    // Drain the PVT queue into `pending`, rejecting bad ones.
+    fn take_pvts(sub: &mut Sub<GnssPvt>, pending: &mut VecDeque<GnssPvt>) -> Result<(), TransportError> {
+        while let Some(r) = sub.try_recv()? {
+            pending.push_back(r.msg);
+        }
+        Ok(())
+    }
+
+    let result: Result<(), ServiceError> = (|| {
+        let mut next: Option<Received<ImuSample>> = None;
+        let mut ended = false;
+        let mut since_announce = 0u32;
+        while !ended {
+            if next.is_none() {
+                next = imu_sub.try_recv()?;
+            }
+            let Some(r) = next else {
+                // Nothing to do: tell the others how far we are, then sleep until woken.
+                if lockstep {
+                    progress.announce(last_t, false, false)?;
+                }
+                aid_pub.notify()?;
+                wait_until(&ep, term, &[SourceId::ImuFrontend], timeout, || {
+                    next = imu_sub.try_recv()?;
+                    Ok(next.is_some())
+                })?;
+                continue;
+            };
+            let t = r.msg.header.t_valid_ns;
+            if lockstep {
+                if let Some(need) = t.checked_sub(d_pvt) {
+                    gnss.update(&mut gnss_prog_sub)?;
+                    if !gnss.reached(need) {
+                        progress.announce(last_t, false, false)?;
+                        aid_pub.notify()?;
+                        wait_until(&ep, term, &[SourceId::GnssReceiver], timeout, || {
+                            gnss.update(&mut gnss_prog_sub)?;
+                            Ok(gnss.reached(need))
+                        })?;
+                    }
+                }
+            } else if termination_requested(term) {
+                return Err(WaitError::Terminated.into());
+            }
+            next = None;
+            take_pvts(&mut pvt_sub, &mut pending_pvt)?;
+            // Apply the PVTs that have "arrived" by t (lockstep: epoch + delay <= t;
+            // real time: everything received).
+            while let Some(p) = pending_pvt.front() {
+                if lockstep && p.header.t_valid_ns + d_pvt > t {
+                    break;
+                }
+                let p = pending_pvt.pop_front().unwrap_or_default();
+                if !lockstep && p.header.t_valid_ns + d_pvt + 50_000_000 < t {
+                    pvt_late += 1;
+                }
+                if let Err(why) = engine.on_gnss(&p) {
+                    pvt_sub.reject();
+                    *rejections.entry(gnss_reason(why)).or_default() += 1;
+                }
+            }
+            imu_to_nav.record_ns(r.rx_mono_ns as i64 - r.msg.header.t_pub_mono_ns as i64);
+            if r.msg.flags & imu_flags::END_OF_STREAM != 0 {
+                ended = true;
+            }
+            match engine.on_imu(&r.msg) {
+                Ok(()) => {}
+                Err(why) => {
+                    imu_sub.reject();
+                    *rejections.entry(imu_reason(why)).or_default() += 1;
+                    continue;
+                }
+            }
+            last_t = t;
+            let k = t / imu_period;
+            if k % aid_every == 0 {
+                let a = engine.aiding(r.msg.header.seq, r.msg.header.t_pub_mono_ns);
+                let sent = aid_pub.publish(&a)?;
+                aid_rec.write(&sent)?;
+                // Latency chain: IMU time of validity -> aiding published. Real time maps the
+                // time of validity onto the monotonic clock (t0 + t); lockstep has no such
+                // mapping, so the IMU publish time stands in.
+                let origin = if lockstep { r.msg.header.t_pub_mono_ns } else { t0 + t };
+                imu_to_aiding.record_ns(sent.header.t_pub_mono_ns as i64 - origin as i64);
+                if !lockstep {
+                    aid_pub.notify()?;
+                }
+            }
+            if k % sol_every == 0 {
+                let s = engine.solution(r.msg.header.seq);
+                sol_rec.write(&sol_pub.publish(&s)?)?;
+            }
+            since_announce += 1;
+            if lockstep && since_announce >= 100 {
+                progress.announce(last_t, false, false)?;
+                since_announce = 0;
+            }
+            if t >= next_health {
+                fill(&mut report, &imu_sub, &pvt_sub, &sol_pub, &aid_pub);
+                let h = health_message(t, health_state::RUNNING, &report);
+                health_rec.write(&health_pub.publish(&h)?)?;
+                next_health += 1_000_000_000;
+            }
+        }
+        // End: all outputs published. Drain the receiver's PVTs until it says its stream
+        // ended, then say we have drained, then wait until the receiver has drained ours.
+        progress.announce(u64::MAX, true, false)?;
+        aid_pub.notify()?;
+        wait_until(&ep, term, &[SourceId::GnssReceiver], timeout, || {
+            gnss.update(&mut gnss_prog_sub)?;
+            take_pvts(&mut pvt_sub, &mut pending_pvt)?;
+            Ok(gnss.outputs_complete)
+        })?;
+        take_pvts(&mut pvt_sub, &mut pending_pvt)?;
+        progress.announce(u64::MAX, true, true)?;
+        wait_until(&ep, term, &[SourceId::GnssReceiver], timeout, || {
+            gnss.update(&mut gnss_prog_sub)?;
+            Ok(gnss.inputs_drained)
+        })?;
+        Ok(())
+    })();
+
+    fill(&mut report, &imu_sub, &pvt_sub, &sol_pub, &aid_pub);
+    report.topic(PROGRESS_NAV.key).published = progress.published();
+    *report.topic(PROGRESS_GNSS.key) = counters(gnss_prog_sub.stats());
+    report.latency_us.insert("imu_to_nav".into(), imu_to_nav.summary());
+    report.latency_us.insert("imu_to_aiding".into(), imu_to_aiding.summary());
+    for (k, v) in rejections {
+        report.extra.insert(format!("rejected_{k}"), v as f64);
+    }
+    report.extra.insert("imu_accepted".into(), engine.imu_accepted as f64);
+    report.extra.insert("gnss_accepted".into(), engine.gnss_accepted as f64);
+    report.extra.insert("gnss_pending_at_end".into(), pending_pvt.len() as f64);
+    report.extra.insert("inputs_late".into(), pvt_late as f64);
+    report.completed_s = ns_to_s(last_t);
+    report.wall_s = wall0.elapsed().as_secs_f64();
+    let (cpu, rss) = navbox_common::time::process_usage();
+    report.cpu_s = cpu;
+    report.max_rss_kb = rss;
+    report.outcome = match &result {
+        Ok(()) => "ok".into(),
+        Err(e) => e.to_string(),
+    };
+    let h = health_message(last_t, if result.is_ok() { health_state::STOPPING } else { health_state::FAILED }, &report);
+    if let Ok(sent) = health_pub.publish(&h) {
+        let _ = health_rec.write(&sent);
+    }
+    if result.is_ok() {
+        sol_rec.finish()?;
+        aid_rec.finish()?;
+        health_rec.finish()?;
+    }
+    report.write(&cfg.run.proc_dir())?;
+    result.map(|()| report)
+}
+
+fn fill(report: &mut ProcessReport, imu: &Sub<ImuSample>, pvt: &Sub<GnssPvt>, sol: &navbox_common::transport::Pub<NavSolution>, aid: &navbox_common::transport::Pub<Aiding>) {
+    *report.topic(IMU.key) = counters(imu.stats());
+    *report.topic(GNSS_PVT.key) = counters(pvt.stats());
+    report.topic(NAV_SOLUTION.key).published = sol.published();
+    report.topic(AIDING.key).published = aid.published();
+}
+
+fn imu_reason(r: Rejection) -> &'static str {
+    match r {
+        Rejection::NonFinite => "imu_non_finite",
+        Rejection::NotMonotonic => "imu_not_monotonic",
+        Rejection::BadInterval => "imu_bad_interval",
+        Rejection::NoFix => "imu_no_fix",
+    }
+}
+
+fn gnss_reason(r: Rejection) -> &'static str {
+    match r {
+        Rejection::NonFinite => "gnss_non_finite",
+        Rejection::NotMonotonic => "gnss_not_monotonic",
+        Rejection::BadInterval => "gnss_bad_interval",
+        Rejection::NoFix => "gnss_no_fix",
+    }
+}

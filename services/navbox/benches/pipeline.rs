@@ -1,0 +1,115 @@
+//! Pipeline benchmark (not a test): prints figures measured side by side in one run.
+//!
+//! 1. Raw iceoryx2 one-hop latency: two threads, each with its own node in a private
+//!    domain, 1 kHz `ImuSample`s published + notified, the receiver blocked on its wake
+//!    listener (the same event-driven path the services use).
+//! 2. The real three-process pipeline in real time (`static`, 5 s): `imu_to_nav` latency
+//!    beside the raw hop, and the ratio.
+//! 3. Lockstep throughput of the free-inertial `paper-hd` (tactical IMU): simulated seconds
+//!    per wall second.
+//!
+//! Run: `cargo build --release --workspace && cargo bench -p navbox --bench pipeline`
+//! (optional: `NAVBOX_BENCH_SIM_S=600` for a longer throughput run).
+
+use navbox_common::service::LatencyHist;
+use navbox_common::time::mono_now_ns;
+use navbox_common::transport::{Domain, Endpoint};
+use navbox_protocol::{IMU, ImuSample, SourceId};
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::Duration;
+
+fn raw_hop(samples: u64) -> navbox_common::service::LatencySummary {
+    let domain = Domain::unique();
+    let d2 = domain.clone();
+    let (tx, rx) = std::sync::mpsc::channel::<()>();
+    let receiver = std::thread::spawn(move || {
+        let ep = Endpoint::new(&d2, SourceId::NavComputer).expect("endpoint");
+        let mut sub = ep.subscriber(&IMU).expect("subscriber");
+        tx.send(()).expect("ready");
+        let mut hist = LatencyHist::new();
+        let mut got = 0;
+        while got < samples {
+            while let Some(r) = sub.try_recv().expect("receive") {
+                hist.record_ns(r.rx_mono_ns as i64 - r.msg.header.t_pub_mono_ns as i64);
+                got += 1;
+            }
+            if got < samples {
+                ep.wait(Duration::from_millis(100)).expect("wait");
+            }
+        }
+        hist.summary()
+    });
+    let ep = Endpoint::new(&domain, SourceId::ImuFrontend).expect("endpoint");
+    let mut publ = ep.publisher(&IMU, &[SourceId::NavComputer]).expect("publisher");
+    rx.recv().expect("receiver ready");
+    std::thread::sleep(Duration::from_millis(50));
+    let t0 = mono_now_ns() + 10_000_000;
+    for k in 0..samples {
+        navbox_common::time::sleep_until_mono(t0 + k * 1_000_000);
+        let mut s = ImuSample::default();
+        s.header.t_valid_ns = k * 1_000_000;
+        publ.publish(&s).expect("publish");
+        publ.notify().expect("notify");
+    }
+    let r = receiver.join().expect("receiver thread");
+    drop(publ);
+    drop(ep);
+    domain.remove_leftovers();
+    r
+}
+
+fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("bench path");
+    exe.parent().and_then(|p| p.parent()).expect("target dir").to_path_buf()
+}
+
+fn navbox(args: &[&str], out: &std::path::Path) -> serde_json::Value {
+    let navbox = bin_dir().join("navbox");
+    assert!(navbox.exists(), "{} missing: run `cargo build --release --workspace` first", navbox.display());
+    let o = Command::new(&navbox).arg("run").args(args).arg("--out").arg(out).output().expect("navbox");
+    assert!(o.status.success(), "navbox failed: {}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary")).expect("json")
+}
+
+fn main() {
+    let sim_s: f64 = std::env::var("NAVBOX_BENCH_SIM_S").ok().and_then(|v| v.parse().ok()).unwrap_or(120.0);
+    let tmp = std::env::temp_dir().join(format!("navbox-bench-{}", std::process::id()));
+    let hop = raw_hop(5000);
+    let rt = navbox(&["--scenario", "static", "--mode", "realtime", "--duration-s", "5"], &tmp.join("rt"));
+    let ls = navbox(&["--scenario", "paper-hd", "--mode", "lockstep", "--duration-s", &sim_s.to_string()], &tmp.join("ls"));
+    let f = |v: &serde_json::Value, p: &str| v.pointer(p).and_then(|x| x.as_f64()).unwrap_or(f64::NAN);
+
+    println!("navbox pipeline benchmark (one run, figures side by side)");
+    println!("  one-hop latency, event-driven (us)   p50      p99    p99.9      max");
+    println!("    raw iceoryx2 hop (threads)     {:>8.1} {:>8.1} {:>8.1} {:>8.1}", hop.p50, hop.p99, hop.p999, hop.max);
+    let n = "/latency_us/imu_to_nav";
+    println!(
+        "    imu_to_nav (3 processes, RT)   {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
+        f(&rt, &format!("{n}/p50")),
+        f(&rt, &format!("{n}/p99")),
+        f(&rt, &format!("{n}/p999")),
+        f(&rt, &format!("{n}/max"))
+    );
+    let a = "/latency_us/imu_to_aiding";
+    println!(
+        "    imu_to_aiding (t_valid -> pub) {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
+        f(&rt, &format!("{a}/p50")),
+        f(&rt, &format!("{a}/p99")),
+        f(&rt, &format!("{a}/p999")),
+        f(&rt, &format!("{a}/max"))
+    );
+    println!("    ratio imu_to_nav / raw hop, p50: {:.2}", f(&rt, &format!("{n}/p50")) / hop.p50);
+    println!(
+        "  lockstep free-inertial paper-hd: {:.0} s simulated in {:.2} s wall = {:.1} x real time",
+        f(&ls, "/duration_s"),
+        f(&ls, "/wall_s"),
+        f(&ls, "/realtime_factor")
+    );
+    println!(
+        "  realtime IMU throughput: {:.2} Hz, deadline misses {}",
+        f(&rt, "/throughput/imu_rate_hz"),
+        rt.pointer("/deadline_misses/imu-frontend").cloned().unwrap_or_default()
+    );
+    let _ = std::fs::remove_dir_all(&tmp);
+}

@@ -1,0 +1,11 @@
+//! # navbox launcher
+//!
+//! `navbox run` starts the three service processes on one scenario in an isolated iceoryx2
+//! domain, supervises them, evaluates the navigation solution against truth (outside the
+//! nav computer) and writes `summary.json`, `nav.csv` and the recordings.
+
+pub mod evaluate;
+pub mod export;
+pub mod run;
+pub mod scenario;
+pub mod supervise;

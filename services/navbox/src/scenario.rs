@@ -1,0 +1,202 @@
+//! Scenarios: typed, validated TOML, built in or from a file, with `--set key=value`
+//! overrides. Each section's type belongs to the service that uses it; this module composes
+//! them and validates the whole once, at start.
+
+use gnss_receiver::GnssConfig;
+use imu_frontend::imu_model::ImuModelConfig;
+use nav_computer::engine::NavConfig;
+use navbox_common::config::{ConfigError, apply_overrides, from_table, parse_toml};
+use navbox_common::time::Mode;
+use navbox_trajectory::TrajectoryConfig;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Scenario time 0 in GPS time.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StartEpoch {
+    pub gps_week: u32,
+    pub gps_tow_s: f64,
+}
+
+impl Default for StartEpoch {
+    /// 2012-10-31 00:00:00 GPS time (week 1712, Wednesday), the day of the shipped broadcast
+    /// ephemerides.
+    fn default() -> Self {
+        StartEpoch { gps_week: 1712, gps_tow_s: 259_200.0 }
+    }
+}
+
+/// `[replay]`: run on recorded data instead of simulation.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReplayConfig {
+    /// IMU samples from this CSV file (format: `imu_frontend::replay`). Relative paths are
+    /// relative to the scenario file.
+    pub imu_csv: Option<PathBuf>,
+}
+
+/// `[run]`: process supervision.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunSection {
+    /// Wall time a process waits on a silent peer before checking it, s.
+    #[serde(default = "default_peer_timeout")]
+    pub peer_timeout_s: f64,
+}
+
+fn default_peer_timeout() -> f64 {
+    5.0
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        RunSection { peer_timeout_s: default_peer_timeout() }
+    }
+}
+
+/// A whole scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub duration_s: f64,
+    #[serde(default)]
+    pub seed: u64,
+    #[serde(default = "default_mode")]
+    pub mode: Mode,
+    #[serde(default)]
+    pub start: StartEpoch,
+    pub trajectory: TrajectoryConfig,
+    #[serde(default)]
+    pub imu: ImuModelConfig,
+    #[serde(default)]
+    pub replay: ReplayConfig,
+    #[serde(default)]
+    pub gnss: GnssConfig,
+    #[serde(default)]
+    pub nav: NavConfig,
+    #[serde(default)]
+    pub run: RunSection,
+}
+
+fn default_mode() -> Mode {
+    Mode::Lockstep
+}
+
+/// The built-in scenarios: (name, TOML text).
+pub const BUILTIN: &[(&str, &str)] = &[
+    ("default", include_str!("../scenarios/default.toml")),
+    ("static", include_str!("../scenarios/static.toml")),
+    ("paper-hd", include_str!("../scenarios/paper-hd.toml")),
+    ("aircraft", include_str!("../scenarios/aircraft.toml")),
+];
+
+/// Load a scenario by built-in name or file path and apply overrides.
+pub fn load(name_or_file: &str, overrides: &[String]) -> Result<Scenario, ConfigError> {
+    let (source, text, base) = if let Some((_, text)) = BUILTIN.iter().find(|(n, _)| *n == name_or_file) {
+        (format!("built-in scenario `{name_or_file}`"), text.to_string(), None)
+    } else {
+        let path = Path::new(name_or_file);
+        if !path.exists() {
+            let names: Vec<&str> = BUILTIN.iter().map(|(n, _)| *n).collect();
+            return Err(ConfigError::new(
+                name_or_file,
+                ".",
+                format!("no such built-in scenario or file (built-ins: {})", names.join(", ")),
+            ));
+        }
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::new(name_or_file, ".", e.to_string()))?;
+        (name_or_file.to_string(), text, path.parent().map(Path::to_path_buf))
+    };
+    let mut table = parse_toml(&source, &text)?;
+    apply_overrides(&mut table, overrides)?;
+    let mut sc: Scenario = from_table(&source, table)?;
+    if let (Some(base), Some(p)) = (base, sc.replay.imu_csv.as_mut())
+        && p.is_relative()
+    {
+        *p = base.join(&*p);
+    }
+    sc.validate().map_err(|mut e| {
+        e.source_name = source.clone();
+        e
+    })?;
+    Ok(sc)
+}
+
+impl Scenario {
+    /// Cross-section validation; each section validates itself too.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let err = |k: &str, p: String| Err(ConfigError::new("scenario", k, p));
+        if self.name.is_empty() {
+            return err("name", "must not be empty".into());
+        }
+        if !(self.duration_s.is_finite() && self.duration_s > 0.0 && self.duration_s <= 7.0 * 86400.0) {
+            return err("duration_s", format!("must be in (0, 604800] s, got {}", self.duration_s));
+        }
+        if !(self.start.gps_tow_s.is_finite() && (0.0..604_800.0).contains(&self.start.gps_tow_s)) {
+            return err("start.gps_tow_s", format!("must be in [0, 604800), got {}", self.start.gps_tow_s));
+        }
+        if !(self.run.peer_timeout_s.is_finite() && self.run.peer_timeout_s >= 0.1) {
+            return err("run.peer_timeout_s", format!("must be >= 0.1 s, got {}", self.run.peer_timeout_s));
+        }
+        self.trajectory.validate().map_err(|e| ConfigError::new("scenario", e.key.clone(), e.message.clone()))?;
+        self.imu.validate().map_err(|e| ConfigError::new("scenario", e.key.clone(), e.message.clone()))?;
+        self.gnss.validate()?;
+        self.nav.validate(self.imu.rate_hz)?;
+        if let Some(p) = &self.replay.imu_csv
+            && !p.exists()
+        {
+            return err("replay.imu_csv", format!("file not found: {}", p.display()));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_builtin_loads_and_validates() {
+        for (name, _) in BUILTIN {
+            let sc = load(name, &[]).unwrap_or_else(|e| panic!("{name}: {e}"));
+            assert!(sc.duration_s > 0.0);
+        }
+    }
+
+    #[test]
+    fn unknown_key_is_refused_with_its_path() {
+        let e = load("static", &["imu.grad=ideal".into()]).unwrap_err();
+        assert!(e.to_string().contains("imu.grad"), "{e}");
+        let e = load("static", &["bogus=1".into()]).unwrap_err();
+        assert!(e.to_string().contains("bogus"), "{e}");
+    }
+
+    #[test]
+    fn bad_value_is_refused_with_its_key() {
+        let e = load("static", &["imu.grade=platinum".into()]).unwrap_err();
+        assert_eq!(e.key, "imu.grade", "{e}");
+        let e = load("static", &["duration_s=-5".into()]).unwrap_err();
+        assert_eq!(e.key, "duration_s", "{e}");
+        let e = load("static", &["gnss.rate_hz=3".into()]).unwrap_err();
+        assert_eq!(e.key, "gnss.rate_hz", "{e}");
+    }
+
+    #[test]
+    fn override_changes_the_value() {
+        let sc = load("paper-hd", &["imu.grade=ideal".into(), "seed=42".into()]).unwrap();
+        assert_eq!(sc.seed, 42);
+        assert_eq!(sc.imu, load("static", &["imu.grade=ideal".into()]).unwrap().imu);
+    }
+
+    #[test]
+    fn resolved_scenario_round_trips_through_toml() {
+        let sc = load("aircraft", &[]).unwrap();
+        let text = toml::to_string(&sc).unwrap();
+        let back: Scenario = from_table("resolved", parse_toml("resolved", &text).unwrap()).unwrap();
+        assert_eq!(back, sc);
+    }
+}

@@ -1,0 +1,257 @@
+//! Starting, supervising and stopping the three service processes.
+//!
+//! * Each child is started with `--config <out>/config/<name>.json`, stdin/stdout piped for
+//!   the start handshake (`READY` / `START <t0_mono_ns>`), stderr to `<out>/logs/<name>.log`.
+//! * Children are reaped with `wait4`, which also yields their CPU time and peak RSS.
+//! * A child that exits non-zero or by a signal fails the run: the others get SIGTERM, then
+//!   SIGKILL after a grace period, and the error names the child, its status and its log.
+//! * SIGINT/SIGTERM to the launcher stop the children the same way.
+//! * Afterwards the domain's shared-memory files are checked and removed.
+
+use crossbeam::channel::{RecvTimeoutError, unbounded};
+use navbox_common::time::{MonoNs, mono_now_ns};
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdin, Command, Stdio};
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+/// The three service binaries, in start order.
+pub const SERVICES: [&str; 3] = ["nav-computer", "gnss-receiver", "imu-frontend"];
+
+/// How one child ended.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct ChildOutcome {
+    pub name: String,
+    /// Exit code; `None` if killed by a signal.
+    pub exit_code: Option<i32>,
+    pub signal: Option<i32>,
+    pub cpu_s: f64,
+    pub max_rss_kb: u64,
+}
+
+impl ChildOutcome {
+    pub fn ok(&self) -> bool {
+        self.exit_code == Some(0)
+    }
+    pub fn describe(&self) -> String {
+        match (self.exit_code, self.signal) {
+            (Some(c), _) => format!("exited with status {c}"),
+            (None, Some(s)) => format!("killed by signal {s} ({})", signal_name(s)),
+            _ => "ended".into(),
+        }
+    }
+}
+
+fn signal_name(s: i32) -> &'static str {
+    match s {
+        libc::SIGKILL => "SIGKILL",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGINT => "SIGINT",
+        libc::SIGSEGV => "SIGSEGV",
+        libc::SIGABRT => "SIGABRT",
+        _ => "other",
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SuperviseError {
+    #[error("cannot start {name} ({path}): {source}")]
+    Spawn { name: String, path: PathBuf, source: std::io::Error },
+    #[error("{name} {status} before it was ready; its log {log}:\n{tail}")]
+    NotReady { name: String, status: String, log: PathBuf, tail: String },
+    #[error("{name} {status}; the run was stopped. Its log {log}:\n{tail}")]
+    ChildFailed { name: String, status: String, log: PathBuf, tail: String, outcomes: Vec<ChildOutcome> },
+    #[error("interrupted (SIGINT/SIGTERM); the processes were stopped")]
+    Interrupted { outcomes: Vec<ChildOutcome> },
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+}
+
+struct Running {
+    name: String,
+    child: Child,
+    stdin: Option<ChildStdin>,
+    log: PathBuf,
+    outcome: Option<ChildOutcome>,
+}
+
+/// Last `n` lines of a log file (for error messages).
+pub fn log_tail(path: &Path, n: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    let start = lines.len().saturating_sub(n);
+    lines[start..].iter().map(|l| format!("    {l}")).collect::<Vec<_>>().join("\n")
+}
+
+fn reap(pid: i32, nohang: bool) -> Option<ChildOutcome> {
+    let mut status = 0i32;
+    let mut ru: libc::rusage = unsafe { core::mem::zeroed() };
+    // SAFETY: wait4 on our own child pid with valid out-pointers.
+    let r = unsafe { libc::wait4(pid, &mut status, if nohang { libc::WNOHANG } else { 0 }, &mut ru) };
+    if r != pid {
+        return None;
+    }
+    let cpu = ru.ru_utime.tv_sec as f64 + ru.ru_utime.tv_usec as f64 * 1e-6 + ru.ru_stime.tv_sec as f64 + ru.ru_stime.tv_usec as f64 * 1e-6;
+    let (exit_code, signal) = if libc::WIFEXITED(status) {
+        (Some(libc::WEXITSTATUS(status)), None)
+    } else if libc::WIFSIGNALED(status) {
+        (None, Some(libc::WTERMSIG(status)))
+    } else {
+        (None, None)
+    };
+    Some(ChildOutcome { name: String::new(), exit_code, signal, cpu_s: cpu, max_rss_kb: ru.ru_maxrss as u64 })
+}
+
+fn send_signal(pid: u32, sig: i32) {
+    // SAFETY: kill(2) on a pid we spawned and have not reaped.
+    unsafe { libc::kill(pid as i32, sig) };
+}
+
+/// Start the services, run them to completion and return how each ended.
+/// `realtime_margin` is how far in the future scenario time 0 is placed after all are ready.
+pub fn run_services(
+    bin_dir: &Path,
+    out_dir: &Path,
+    term: &AtomicBool,
+    realtime_margin: Duration,
+    on_start: impl FnOnce(MonoNs),
+) -> Result<Vec<ChildOutcome>, SuperviseError> {
+    let logs = out_dir.join("logs");
+    std::fs::create_dir_all(&logs)?;
+    let (ready_tx, ready_rx) = unbounded::<(usize, String)>();
+    let mut running: Vec<Running> = Vec::new();
+    for (i, name) in SERVICES.iter().enumerate() {
+        let path = bin_dir.join(name);
+        let log = logs.join(format!("{name}.log"));
+        let cfg = out_dir.join("config").join(format!("{name}.json"));
+        let spawned = Command::new(&path)
+            .arg("--config")
+            .arg(&cfg)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(&log)?)
+            .spawn();
+        let mut child = match spawned {
+            Ok(c) => c,
+            Err(source) => {
+                stop_all(&mut running, Duration::from_secs(2));
+                return Err(SuperviseError::Spawn { name: name.to_string(), path, source });
+            }
+        };
+        let stdout = child.stdout.take();
+        let stdin = child.stdin.take();
+        let tx = ready_tx.clone();
+        std::thread::spawn(move || {
+            if let Some(out) = stdout {
+                for line in BufReader::new(out).lines() {
+                    let Ok(line) = line else { break };
+                    let _ = tx.send((i, line));
+                }
+            }
+        });
+        running.push(Running { name: name.to_string(), child, stdin, log, outcome: None });
+    }
+    drop(ready_tx);
+
+    // Handshake: all READY, then START.
+    let mut ready = [false; 3];
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !ready.iter().all(|r| *r) {
+        if navbox_common::transport::termination_requested(term) {
+            let outcomes = stop_all(&mut running, Duration::from_secs(3));
+            return Err(SuperviseError::Interrupted { outcomes });
+        }
+        if let Some(f) = poll_exits(&mut running) {
+            let r = &running[f];
+            let status = r.outcome.as_ref().map(|o| o.describe()).unwrap_or_default();
+            let (name, log) = (r.name.clone(), r.log.clone());
+            stop_all(&mut running, Duration::from_secs(2));
+            return Err(SuperviseError::NotReady { name, status, tail: log_tail(&log, 12), log });
+        }
+        if Instant::now() > deadline {
+            stop_all(&mut running, Duration::from_secs(2));
+            return Err(SuperviseError::Io(std::io::Error::other("services not ready within 30 s")));
+        }
+        match ready_rx.recv_timeout(Duration::from_millis(20)) {
+            Ok((i, line)) if line.trim() == "READY" => ready[i] = true,
+            Ok(_) | Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => {}
+        }
+    }
+    let t0 = mono_now_ns() + realtime_margin.as_nanos() as u64;
+    on_start(t0);
+    for r in &mut running {
+        if let Some(mut stdin) = r.stdin.take() {
+            writeln!(stdin, "START {t0}")?;
+            stdin.flush()?;
+        }
+    }
+
+    // Supervise until all have exited.
+    loop {
+        if navbox_common::transport::termination_requested(term) {
+            let outcomes = stop_all(&mut running, Duration::from_secs(5));
+            return Err(SuperviseError::Interrupted { outcomes });
+        }
+        if let Some(f) = poll_exits(&mut running) {
+            let r = &running[f];
+            let o = r.outcome.clone().unwrap_or_default();
+            if !o.ok() {
+                let (name, log) = (r.name.clone(), r.log.clone());
+                let outcomes = stop_all(&mut running, Duration::from_secs(3));
+                return Err(SuperviseError::ChildFailed { name, status: o.describe(), tail: log_tail(&log, 12), log, outcomes });
+            }
+        }
+        if running.iter().all(|r| r.outcome.is_some()) {
+            return Ok(running.into_iter().filter_map(|r| r.outcome).collect());
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Reap any exited child; returns the index of the first newly exited one.
+fn poll_exits(running: &mut [Running]) -> Option<usize> {
+    let mut first = None;
+    for (i, r) in running.iter_mut().enumerate() {
+        if r.outcome.is_none()
+            && let Some(mut o) = reap(r.child.id() as i32, true)
+        {
+            o.name = r.name.clone();
+            r.outcome = Some(o);
+            first.get_or_insert(i);
+        }
+    }
+    first
+}
+
+/// SIGTERM every live child, wait up to `grace`, then SIGKILL and reap.
+fn stop_all(running: &mut [Running], grace: Duration) -> Vec<ChildOutcome> {
+    for r in running.iter_mut() {
+        r.stdin = None;
+        if r.outcome.is_none() {
+            send_signal(r.child.id(), libc::SIGTERM);
+        }
+    }
+    let deadline = Instant::now() + grace;
+    while running.iter().any(|r| r.outcome.is_none()) && Instant::now() < deadline {
+        poll_exits(running);
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for r in running.iter_mut() {
+        if r.outcome.is_none() {
+            send_signal(r.child.id(), libc::SIGKILL);
+            if let Some(mut o) = reap(r.child.id() as i32, false) {
+                o.name = r.name.clone();
+                r.outcome = Some(o);
+            }
+        }
+    }
+    running.iter().filter_map(|r| r.outcome.clone()).collect()
+}
+
+/// Directory of the running launcher binary (the service binaries live beside it).
+pub fn bin_dir() -> PathBuf {
+    std::env::current_exe().ok().and_then(|p| p.parent().map(Path::to_path_buf)).unwrap_or_else(|| PathBuf::from("."))
+}
+

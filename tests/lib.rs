@@ -1,0 +1,131 @@
+//! Helpers of the multi-process end-to-end tests: find the real binaries, run `navbox` into
+//! a private output directory, read its summary, find its children, and scan for
+//! shared-memory leftovers of its iceoryx2 domain.
+//!
+//! Every `navbox run` creates its own iceoryx2 domain (prefix `nbx_r<launcher pid>-...`),
+//! so tests run in parallel without seeing each other.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// `target/<profile>/`, where cargo put the service binaries.
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    // target/<profile>/deps/<test>-<hash>
+    exe.parent().and_then(Path::parent).expect("target profile dir").to_path_buf()
+}
+
+/// Path of one of the binaries, with a clear message if it was not built.
+pub fn bin(name: &str) -> PathBuf {
+    let p = bin_dir().join(name);
+    assert!(
+        p.exists(),
+        "{} not found: build the workspace first (`cargo build --release --workspace`, see README)",
+        p.display()
+    );
+    p
+}
+
+/// A fresh, empty output directory for one test.
+pub fn out_dir(test: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("navbox-e2e-{}-{test}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("create test dir");
+    d
+}
+
+/// `navbox run <args> --out <dir>`, waited for.
+pub fn navbox_run(out: &Path, args: &[&str]) -> Output {
+    Command::new(bin("navbox"))
+        .arg("run")
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("spawn navbox")
+}
+
+/// `navbox run ...` started in the background.
+pub fn navbox_spawn(out: &Path, args: &[&str]) -> Child {
+    Command::new(bin("navbox"))
+        .arg("run")
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn navbox")
+}
+
+pub fn summary(out: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("summary.json parses")
+}
+
+pub fn get<'a>(v: &'a serde_json::Value, pointer: &str) -> &'a serde_json::Value {
+    v.pointer(pointer).unwrap_or_else(|| panic!("summary has no {pointer}"))
+}
+
+pub fn f64_at(v: &serde_json::Value, pointer: &str) -> f64 {
+    get(v, pointer).as_f64().unwrap_or_else(|| panic!("{pointer} is not a number"))
+}
+
+/// Children of `pid` with the given command name (from /proc).
+pub fn children_named(pid: u32, name: &str) -> Vec<u32> {
+    let mut out = Vec::new();
+    if let Ok(rd) = std::fs::read_dir("/proc") {
+        for e in rd.flatten() {
+            let Ok(child) = e.file_name().to_string_lossy().parse::<u32>() else { continue };
+            let Ok(stat) = std::fs::read_to_string(format!("/proc/{child}/stat")) else { continue };
+            // pid (comm) state ppid ...
+            let (Some(open), Some(close)) = (stat.find('('), stat.rfind(')')) else { continue };
+            let comm = &stat[open + 1..close];
+            let ppid = stat[close + 2..].split(' ').nth(1).and_then(|s| s.parse::<u32>().ok());
+            if ppid == Some(pid) && name.starts_with(comm) {
+                out.push(child);
+            }
+        }
+    }
+    out
+}
+
+/// Wait until `pid` has a child named `name`; returns its pid.
+pub fn wait_for_child(pid: u32, name: &str, timeout: Duration) -> Option<u32> {
+    let end = Instant::now() + timeout;
+    while Instant::now() < end {
+        if let Some(c) = children_named(pid, name).first() {
+            return Some(*c);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    None
+}
+
+/// Files of the iceoryx2 domain of launcher `pid` still present (in /dev/shm and under the
+/// domain root directory).
+pub fn ipc_leftovers(launcher_pid: u32) -> Vec<PathBuf> {
+    let shm_prefix = format!("nbx_r{launcher_pid}-");
+    let root_prefix = format!("r{launcher_pid}-");
+    let mut out = Vec::new();
+    for (dir, prefix) in [("/dev/shm", &shm_prefix), ("/tmp/navbox-iox2", &root_prefix)] {
+        if let Ok(rd) = std::fs::read_dir(dir) {
+            for e in rd.flatten() {
+                if e.file_name().to_string_lossy().starts_with(prefix.as_str()) {
+                    out.push(e.path());
+                }
+            }
+        }
+    }
+    out
+}
+
+pub fn send_signal(pid: u32, sig: i32) {
+    // SAFETY: kill(2) on a process this test started.
+    unsafe { libc::kill(pid as i32, sig) };
+}
+
+pub fn stderr_of(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).to_string()
+}
