@@ -598,8 +598,8 @@ mod tests {
             let p = noise_only(grade);
             let mut model = ImuErrorModel::new(&p, 42);
             let n = 600_000;
-            let mut eg = vec![Vec::with_capacity(n); 3];
-            let mut ea = vec![Vec::with_capacity(n); 3];
+            let mut eg: Vec<Vec<f64>> = (0..3).map(|_| Vec::with_capacity(n)).collect();
+            let mut ea: Vec<Vec<f64>> = (0..3).map(|_| Vec::with_capacity(n)).collect();
             for _ in 0..n {
                 let (g, a) = model.apply(dth, dv, DT);
                 for i in 0..3 {

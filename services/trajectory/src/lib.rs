@@ -73,6 +73,8 @@ impl ConfigError {
 }
 
 /// Gauss-Legendre 6-node rule on [-1, 1]: (node, weight).
+// Digits as tabulated (Abramowitz & Stegun 25.4.30); the last one rounds away in f64.
+#[allow(clippy::excessive_precision)]
 const GL6: [(f64, f64); 6] = [
     (-0.932_469_514_203_152_1, 0.171_324_492_379_170_3),
     (-0.661_209_386_466_264_5, 0.360_761_573_048_138_6),
