@@ -12,7 +12,16 @@ use std::time::Duration;
 fn lockstep_static_delivers_every_sample_once_and_is_deterministic() {
     let a = out_dir("lockstep-a");
     let b = out_dir("lockstep-b");
-    let args = ["--scenario", "static", "--mode", "lockstep", "--duration-s", "30", "--seed", "7"];
+    let args = [
+        "--scenario",
+        "static",
+        "--mode",
+        "lockstep",
+        "--duration-s",
+        "30",
+        "--seed",
+        "7",
+    ];
     for d in [&a, &b] {
         let o = navbox_run(d, &args);
         assert!(o.status.success(), "navbox failed: {}", stderr_of(&o));
@@ -26,21 +35,42 @@ fn lockstep_static_delivers_every_sample_once_and_is_deterministic() {
         // 10 Hz PVT from t = 0 to 30 s inclusive, all fused by the rule.
         assert_eq!(get(s, "/messages/gnss_pvt/published"), 301);
         assert_eq!(get(s, "/messages/gnss_pvt/received"), 301);
-        assert_eq!(get(s, "/messages/aiding/published"), get(s, "/messages/aiding/received"));
+        assert_eq!(
+            get(s, "/messages/aiding/published"),
+            get(s, "/messages/aiding/received")
+        );
         assert_eq!(get(s, "/messages/aiding/seq_gaps"), 0);
-        assert_eq!(get(s, "/ipc/leftover_files"), 0, "processes must clean up their own shared memory");
+        assert_eq!(
+            get(s, "/ipc/leftover_files"),
+            0,
+            "processes must clean up their own shared memory"
+        );
         for p in ["imu-frontend", "gnss-receiver", "nav-computer"] {
             assert_eq!(get(s, &format!("/processes/{p}/exit_code")), 0);
         }
         assert!(f64_at(s, "/latency_us/imu_to_nav/count") >= 30000.0);
     }
-    assert_eq!(get(&sa, "/digest"), get(&sb, "/digest"), "lockstep must be bit-identical across runs");
+    assert_eq!(
+        get(&sa, "/digest"),
+        get(&sb, "/digest"),
+        "lockstep must be bit-identical across runs"
+    );
     // The recording holds every sample, in order.
     let csv_dir = a.join("csv");
-    let o = std::process::Command::new(bin("navbox")).args(["export", "--in"]).arg(&a).arg("--out").arg(&csv_dir).output().unwrap();
+    let o = std::process::Command::new(bin("navbox"))
+        .args(["export", "--in"])
+        .arg(&a)
+        .arg("--out")
+        .arg(&csv_dir)
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", stderr_of(&o));
     let text = std::fs::read_to_string(csv_dir.join("imu.csv")).unwrap();
-    let seqs: Vec<u64> = text.lines().skip(1).map(|l| l.split(',').next().unwrap().parse().unwrap()).collect();
+    let seqs: Vec<u64> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
     assert_eq!(seqs, (0..30000).collect::<Vec<u64>>());
     // nav.csv at 10 Hz with named columns.
     let nav = std::fs::read_to_string(a.join("nav.csv")).unwrap();
@@ -54,7 +84,10 @@ fn seed_changes_the_digest() {
     let a = out_dir("seed-a");
     let b = out_dir("seed-b");
     for (d, seed) in [(&a, "1"), (&b, "2")] {
-        let o = navbox_run(d, &["--scenario", "static", "--duration-s", "2", "--seed", seed]);
+        let o = navbox_run(
+            d,
+            &["--scenario", "static", "--duration-s", "2", "--seed", seed],
+        );
         assert!(o.status.success(), "{}", stderr_of(&o));
     }
     assert_ne!(get(&summary(&a), "/digest"), get(&summary(&b), "/digest"));
@@ -64,7 +97,17 @@ fn seed_changes_the_digest() {
 #[test]
 fn ideal_static_drifts_less_than_a_centimetre_in_600_s() {
     let d = out_dir("ideal-static");
-    let o = navbox_run(&d, &["--scenario", "static", "--duration-s", "600", "--set", "imu.grade=ideal"]);
+    let o = navbox_run(
+        &d,
+        &[
+            "--scenario",
+            "static",
+            "--duration-s",
+            "600",
+            "--set",
+            "imu.grade=ideal",
+        ],
+    );
     assert!(o.status.success(), "{}", stderr_of(&o));
     let s = summary(&d);
     let max = f64_at(&s, "/errors/free_inertial/pos_m/max");
@@ -75,7 +118,17 @@ fn ideal_static_drifts_less_than_a_centimetre_in_600_s() {
 #[test]
 fn ideal_paper_hd_drifts_less_than_a_metre_in_600_s() {
     let d = out_dir("ideal-paper-hd");
-    let o = navbox_run(&d, &["--scenario", "paper-hd", "--duration-s", "600", "--set", "imu.grade=ideal"]);
+    let o = navbox_run(
+        &d,
+        &[
+            "--scenario",
+            "paper-hd",
+            "--duration-s",
+            "600",
+            "--set",
+            "imu.grade=ideal",
+        ],
+    );
     assert!(o.status.success(), "{}", stderr_of(&o));
     let s = summary(&d);
     let max = f64_at(&s, "/errors/free_inertial/pos_m/max");
@@ -89,7 +142,17 @@ fn ideal_paper_hd_drifts_less_than_a_metre_in_600_s() {
 #[test]
 fn realtime_static_paces_at_1khz() {
     let d = out_dir("realtime");
-    let o = navbox_run(&d, &["--scenario", "static", "--mode", "realtime", "--duration-s", "5"]);
+    let o = navbox_run(
+        &d,
+        &[
+            "--scenario",
+            "static",
+            "--mode",
+            "realtime",
+            "--duration-s",
+            "5",
+        ],
+    );
     assert!(o.status.success(), "{}", stderr_of(&o));
     let s = summary(&d);
     assert_eq!(get(&s, "/mode"), "realtime");
@@ -110,35 +173,77 @@ fn realtime_static_paces_at_1khz() {
 #[test]
 fn killed_child_is_reported_and_the_run_fails_cleanly() {
     let d = out_dir("kill");
-    let mut child = navbox_spawn(&d, &["--scenario", "static", "--mode", "realtime", "--duration-s", "60"]);
+    let mut child = navbox_spawn(
+        &d,
+        &[
+            "--scenario",
+            "static",
+            "--mode",
+            "realtime",
+            "--duration-s",
+            "60",
+        ],
+    );
     let pid = child.id();
-    let nav = wait_for_child(pid, "nav-computer", Duration::from_secs(20)).expect("nav-computer started");
+    let nav =
+        wait_for_child(pid, "nav-computer", Duration::from_secs(20)).expect("nav-computer started");
     std::thread::sleep(Duration::from_millis(1500));
     send_signal(nav, libc::SIGKILL);
     let status = child.wait().unwrap();
     let mut err = String::new();
-    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
     assert!(!status.success(), "run must fail");
-    assert!(err.contains("nav-computer") && err.contains("signal 9"), "stderr: {err}");
-    assert!(ipc_leftovers(pid).is_empty(), "leftovers: {:?}", ipc_leftovers(pid));
+    assert!(
+        err.contains("nav-computer") && err.contains("signal 9"),
+        "stderr: {err}"
+    );
+    assert!(
+        ipc_leftovers(pid).is_empty(),
+        "leftovers: {:?}",
+        ipc_leftovers(pid)
+    );
 }
 
 /// SIGINT stops the run: children stopped, no shared-memory file remains.
 #[test]
 fn sigint_stops_the_run_and_leaves_no_shared_memory() {
     let d = out_dir("sigint");
-    let mut child = navbox_spawn(&d, &["--scenario", "static", "--mode", "realtime", "--duration-s", "60"]);
+    let mut child = navbox_spawn(
+        &d,
+        &[
+            "--scenario",
+            "static",
+            "--mode",
+            "realtime",
+            "--duration-s",
+            "60",
+        ],
+    );
     let pid = child.id();
     wait_for_child(pid, "imu-frontend", Duration::from_secs(20)).expect("imu-frontend started");
     std::thread::sleep(Duration::from_millis(1500));
     send_signal(pid, libc::SIGINT);
     let status = child.wait().unwrap();
     let mut err = String::new();
-    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
     assert!(!status.success());
     assert!(err.contains("interrupted"), "stderr: {err}");
     assert!(children_named(pid, "nav-computer").is_empty());
-    assert!(ipc_leftovers(pid).is_empty(), "leftovers: {:?}", ipc_leftovers(pid));
+    assert!(
+        ipc_leftovers(pid).is_empty(),
+        "leftovers: {:?}",
+        ipc_leftovers(pid)
+    );
 }
 
 /// A scenario with an unknown key is refused, naming the key; so is a bad value.
@@ -150,12 +255,19 @@ fn bad_scenario_is_refused_naming_the_key() {
     let o = navbox_run(&d, &["--scenario", file.to_str().unwrap()]);
     assert!(!o.status.success());
     let err = stderr_of(&o);
-    assert!(err.contains("imu.noise_scale") && err.contains("unknown field"), "stderr: {err}");
+    assert!(
+        err.contains("imu.noise_scale") && err.contains("unknown field"),
+        "stderr: {err}"
+    );
     assert!(!d.join("summary.json").exists());
 
     let o = navbox_run(&d, &["--scenario", "static", "--set", "imu.grade=platinum"]);
     assert!(!o.status.success());
-    assert!(stderr_of(&o).contains("imu.grade"), "stderr: {}", stderr_of(&o));
+    assert!(
+        stderr_of(&o).contains("imu.grade"),
+        "stderr: {}",
+        stderr_of(&o)
+    );
 }
 
 /// An IMU replay file with a non-numeric field is refused, naming line and column.
@@ -169,10 +281,23 @@ fn replay_file_with_a_non_numeric_field_is_refused() {
 0.000,0,0,0,0,0,-9.81\n0.001,0,abc,0,0,0,-9.81\n",
     )
     .unwrap();
-    let o = navbox_run(&d, &["--scenario", "static", "--duration-s", "1", "--set", &format!("replay.imu_csv=\"{}\"", csv.display())]);
+    let o = navbox_run(
+        &d,
+        &[
+            "--scenario",
+            "static",
+            "--duration-s",
+            "1",
+            "--set",
+            &format!("replay.imu_csv=\"{}\"", csv.display()),
+        ],
+    );
     assert!(!o.status.success());
     let err = stderr_of(&o);
-    assert!(err.contains("imu.csv:3") && err.contains("gyro_y_radps"), "stderr: {err}");
+    assert!(
+        err.contains("imu.csv:3") && err.contains("gyro_y_radps"),
+        "stderr: {err}"
+    );
 }
 
 /// Replay of a valid file runs end to end and rejects (and counts) bad rows.
@@ -182,7 +307,9 @@ fn replay_runs_end_to_end_and_counts_rejected_rows() {
     let csv = d.join("imu.csv");
     // At rest, level, heading north at 55.75N (the static trajectory's start): the file
     // holds 2 s of rate samples with one NaN row and one duplicate time.
-    let mut text = String::from("# static, FRD\nt_s,gyro_x_radps,gyro_y_radps,gyro_z_radps,accel_x_mps2,accel_y_mps2,accel_z_mps2\n");
+    let mut text = String::from(
+        "# static, FRD\nt_s,gyro_x_radps,gyro_y_radps,gyro_z_radps,accel_x_mps2,accel_y_mps2,accel_z_mps2\n",
+    );
     for k in 0..=2000 {
         let t = k as f64 * 1e-3;
         text.push_str(&format!("{t:.3},4.1e-5,0,-6.0e-5,0,0,-9.815\n"));
@@ -194,20 +321,39 @@ fn replay_runs_end_to_end_and_counts_rejected_rows() {
         }
     }
     std::fs::write(&csv, text).unwrap();
-    let o = navbox_run(&d, &["--scenario", "static", "--duration-s", "2", "--set", &format!("replay.imu_csv=\"{}\"", csv.display())]);
+    let o = navbox_run(
+        &d,
+        &[
+            "--scenario",
+            "static",
+            "--duration-s",
+            "2",
+            "--set",
+            &format!("replay.imu_csv=\"{}\"", csv.display()),
+        ],
+    );
     assert!(o.status.success(), "{}", stderr_of(&o));
     let s = summary(&d);
     assert_eq!(get(&s, "/messages/imu/published"), 2000);
     assert_eq!(get(&s, "/messages/imu/received"), 2000);
     let rej = get(&s, "/rejected");
-    let total: f64 = rej.as_object().unwrap().iter().filter(|(k, _)| k.starts_with("replay_")).map(|(_, v)| v.as_f64().unwrap()).sum();
+    let total: f64 = rej
+        .as_object()
+        .unwrap()
+        .iter()
+        .filter(|(k, _)| k.starts_with("replay_"))
+        .map(|(_, v)| v.as_f64().unwrap())
+        .sum();
     assert!(total >= 2.0, "rejected rows counted: {rej}");
 }
 
 /// `navbox scenarios` lists the built-ins.
 #[test]
 fn scenarios_are_listed() {
-    let o = std::process::Command::new(bin("navbox")).arg("scenarios").output().unwrap();
+    let o = std::process::Command::new(bin("navbox"))
+        .arg("scenarios")
+        .output()
+        .unwrap();
     assert!(o.status.success());
     let text = String::from_utf8_lossy(&o.stdout);
     for name in ["default", "static", "paper-hd", "aircraft"] {

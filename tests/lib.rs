@@ -13,7 +13,10 @@ use std::time::{Duration, Instant};
 pub fn bin_dir() -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     // target/<profile>/deps/<test>-<hash>
-    exe.parent().and_then(Path::parent).expect("target profile dir").to_path_buf()
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("target profile dir")
+        .to_path_buf()
 }
 
 /// Path of one of the binaries, with a clear message if it was not built.
@@ -65,11 +68,14 @@ pub fn summary(out: &Path) -> serde_json::Value {
 }
 
 pub fn get<'a>(v: &'a serde_json::Value, pointer: &str) -> &'a serde_json::Value {
-    v.pointer(pointer).unwrap_or_else(|| panic!("summary has no {pointer}"))
+    v.pointer(pointer)
+        .unwrap_or_else(|| panic!("summary has no {pointer}"))
 }
 
 pub fn f64_at(v: &serde_json::Value, pointer: &str) -> f64 {
-    get(v, pointer).as_f64().unwrap_or_else(|| panic!("{pointer} is not a number"))
+    get(v, pointer)
+        .as_f64()
+        .unwrap_or_else(|| panic!("{pointer} is not a number"))
 }
 
 /// Children of `pid` with the given command name (from /proc).
@@ -77,12 +83,21 @@ pub fn children_named(pid: u32, name: &str) -> Vec<u32> {
     let mut out = Vec::new();
     if let Ok(rd) = std::fs::read_dir("/proc") {
         for e in rd.flatten() {
-            let Ok(child) = e.file_name().to_string_lossy().parse::<u32>() else { continue };
-            let Ok(stat) = std::fs::read_to_string(format!("/proc/{child}/stat")) else { continue };
+            let Ok(child) = e.file_name().to_string_lossy().parse::<u32>() else {
+                continue;
+            };
+            let Ok(stat) = std::fs::read_to_string(format!("/proc/{child}/stat")) else {
+                continue;
+            };
             // pid (comm) state ppid ...
-            let (Some(open), Some(close)) = (stat.find('('), stat.rfind(')')) else { continue };
+            let (Some(open), Some(close)) = (stat.find('('), stat.rfind(')')) else {
+                continue;
+            };
             let comm = &stat[open + 1..close];
-            let ppid = stat[close + 2..].split(' ').nth(1).and_then(|s| s.parse::<u32>().ok());
+            let ppid = stat[close + 2..]
+                .split(' ')
+                .nth(1)
+                .and_then(|s| s.parse::<u32>().ok());
             if ppid == Some(pid) && name.starts_with(comm) {
                 out.push(child);
             }
@@ -109,7 +124,10 @@ pub fn ipc_leftovers(launcher_pid: u32) -> Vec<PathBuf> {
     let shm_prefix = format!("nbx_r{launcher_pid}-");
     let root_prefix = format!("r{launcher_pid}-");
     let mut out = Vec::new();
-    for (dir, prefix) in [("/dev/shm", &shm_prefix), ("/tmp/navbox-iox2", &root_prefix)] {
+    for (dir, prefix) in [
+        ("/dev/shm", &shm_prefix),
+        ("/tmp/navbox-iox2", &root_prefix),
+    ] {
         if let Ok(rd) = std::fs::read_dir(dir) {
             for e in rd.flatten() {
                 if e.file_name().to_string_lossy().starts_with(prefix.as_str()) {

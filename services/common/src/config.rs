@@ -15,8 +15,21 @@ pub struct ConfigError {
 }
 
 impl ConfigError {
-    pub fn new(source_name: impl Into<String>, key: impl Into<String>, problem: impl Into<String>) -> Self {
-        ConfigError { source_name: source_name.into(), key: key.into(), problem: problem.into() }
+    pub fn new(
+        source_name: impl Into<String>,
+        key: impl Into<String>,
+        problem: impl Into<String>,
+    ) -> Self {
+        ConfigError {
+            source_name: source_name.into(),
+            key: key.into(),
+            problem: problem.into(),
+        }
+    }
+
+    /// An error of a scenario value (the source is filled in by whoever loaded the file).
+    pub fn key(key: impl Into<String>, problem: impl Into<String>) -> Self {
+        Self::new("scenario", key, problem)
     }
 }
 
@@ -27,7 +40,11 @@ impl ConfigError {
 pub fn apply_overrides(doc: &mut toml::Table, overrides: &[String]) -> Result<(), ConfigError> {
     for ov in overrides {
         let Some((key, value)) = ov.split_once('=') else {
-            return Err(ConfigError::new("--set", ov.clone(), "expected key.path=value"));
+            return Err(ConfigError::new(
+                "--set",
+                ov.clone(),
+                "expected key.path=value",
+            ));
         };
         let key = key.trim();
         if key.is_empty() || key.split('.').any(|p| p.is_empty()) {
@@ -37,11 +54,17 @@ pub fn apply_overrides(doc: &mut toml::Table, overrides: &[String]) -> Result<()
         let parts: Vec<&str> = key.split('.').collect();
         let mut table = &mut *doc;
         for (i, part) in parts[..parts.len() - 1].iter().enumerate() {
-            let entry = table.entry(part.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            let entry = table
+                .entry(part.to_string())
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
             table = match entry {
                 toml::Value::Table(t) => t,
                 _ => {
-                    return Err(ConfigError::new("--set", parts[..=i].join("."), "is a value, not a table"));
+                    return Err(ConfigError::new(
+                        "--set",
+                        parts[..=i].join("."),
+                        "is a value, not a table",
+                    ));
                 }
             };
         }
@@ -53,7 +76,9 @@ pub fn apply_overrides(doc: &mut toml::Table, overrides: &[String]) -> Result<()
 fn parse_value(text: &str) -> toml::Value {
     let wrapped = format!("v = {text}");
     match wrapped.parse::<toml::Table>() {
-        Ok(mut t) => t.remove("v").unwrap_or_else(|| toml::Value::String(text.to_string())),
+        Ok(mut t) => t
+            .remove("v")
+            .unwrap_or_else(|| toml::Value::String(text.to_string())),
         Err(_) => toml::Value::String(text.to_string()),
     }
 }
@@ -65,7 +90,11 @@ pub fn parse_toml(source_name: &str, text: &str) -> Result<toml::Table, ConfigEr
         let loc = e
             .span()
             .map(|s| {
-                let line = text[..s.start.min(text.len())].bytes().filter(|b| *b == b'\n').count() + 1;
+                let line = text[..s.start.min(text.len())]
+                    .bytes()
+                    .filter(|b| *b == b'\n')
+                    .count()
+                    + 1;
                 format!("line {line}")
             })
             .unwrap_or_else(|| ".".to_string());
@@ -75,12 +104,19 @@ pub fn parse_toml(source_name: &str, text: &str) -> Result<toml::Table, ConfigEr
 
 /// Deserialise a TOML table into `T`, naming the full key path of any error
 /// (unknown key, wrong type, bad variant, missing field).
-pub fn from_table<T: DeserializeOwned>(source_name: &str, table: toml::Table) -> Result<T, ConfigError> {
+pub fn from_table<T: DeserializeOwned>(
+    source_name: &str,
+    table: toml::Table,
+) -> Result<T, ConfigError> {
     let value = toml::Value::Table(table);
     serde_path_to_error::deserialize(value).map_err(|e| {
         let path = e.path().to_string();
         let inner = e.into_inner().message().to_string();
-        ConfigError::new(source_name, if path.is_empty() { ".".into() } else { path }, inner)
+        ConfigError::new(
+            source_name,
+            if path.is_empty() { ".".into() } else { path },
+            inner,
+        )
     })
 }
 
@@ -107,7 +143,11 @@ mod tests {
     #[test]
     fn overrides_replace_values_with_typed_parsing() {
         let mut t = parse_toml("doc", DOC).unwrap();
-        apply_overrides(&mut t, &["imu.grade=ideal".into(), "imu.rate_hz=200".into()]).unwrap();
+        apply_overrides(
+            &mut t,
+            &["imu.grade=ideal".into(), "imu.rate_hz=200".into()],
+        )
+        .unwrap();
         // 200 parses as an integer; the typed layer takes it as f64.
         let o: Outer = from_table("doc", t).unwrap();
         assert_eq!(o.imu.grade, "ideal");
@@ -142,6 +182,11 @@ mod tests {
     fn malformed_override_is_refused() {
         let mut t = parse_toml("doc", DOC).unwrap();
         assert!(apply_overrides(&mut t, &["imu.grade".into()]).is_err());
-        assert!(apply_overrides(&mut t, &["name.sub=1".into()]).unwrap_err().problem.contains("not a table"));
+        assert!(
+            apply_overrides(&mut t, &["name.sub=1".into()])
+                .unwrap_err()
+                .problem
+                .contains("not a table")
+        );
     }
 }

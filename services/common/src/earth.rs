@@ -84,8 +84,16 @@ pub fn ecef_to_geodetic(r: &Vector3<f64>) -> Geodetic {
     let lon = r.y.atan2(r.x);
     if p < 1e-9 {
         // On the polar axis.
-        let lat = if r.z >= 0.0 { core::f64::consts::FRAC_PI_2 } else { -core::f64::consts::FRAC_PI_2 };
-        return Geodetic { lat_rad: lat, lon_rad: 0.0, height_m: r.z.abs() - WGS84_B_M };
+        let lat = if r.z >= 0.0 {
+            core::f64::consts::FRAC_PI_2
+        } else {
+            -core::f64::consts::FRAC_PI_2
+        };
+        return Geodetic {
+            lat_rad: lat,
+            lon_rad: 0.0,
+            height_m: r.z.abs() - WGS84_B_M,
+        };
     }
     // Bowring's initial guess, then Newton-like fixed-point refinement.
     let mut lat = (r.z / (p * (1.0 - WGS84_E2))).atan();
@@ -93,7 +101,11 @@ pub fn ecef_to_geodetic(r: &Vector3<f64>) -> Geodetic {
     for _ in 0..8 {
         let re = radius_transverse_m(lat);
         let (sl, cl) = lat.sin_cos();
-        h = if cl.abs() > 1e-3 { p / cl - re } else { r.z / sl - re * (1.0 - WGS84_E2) };
+        h = if cl.abs() > 1e-3 {
+            p / cl - re
+        } else {
+            r.z / sl - re * (1.0 - WGS84_E2)
+        };
         let new_lat = (r.z / (p * (1.0 - WGS84_E2 * re / (re + h)))).atan();
         let done = (new_lat - lat).abs() < 1e-14;
         lat = new_lat;
@@ -101,7 +113,11 @@ pub fn ecef_to_geodetic(r: &Vector3<f64>) -> Geodetic {
             break;
         }
     }
-    Geodetic { lat_rad: lat, lon_rad: lon, height_m: h }
+    Geodetic {
+        lat_rad: lat,
+        lon_rad: lon,
+        height_m: h,
+    }
 }
 
 /// Rotation matrix NED -> ECEF at (lat, lon): `v_ecef = C * v_ned`.
@@ -109,9 +125,15 @@ pub fn c_ned_to_ecef(lat_rad: f64, lon_rad: f64) -> Matrix3<f64> {
     let (sl, cl) = lat_rad.sin_cos();
     let (so, co) = lon_rad.sin_cos();
     Matrix3::new(
-        -sl * co, -so, -cl * co, //
-        -sl * so, co, -cl * so, //
-        cl, 0.0, -sl,
+        -sl * co,
+        -so,
+        -cl * co, //
+        -sl * so,
+        co,
+        -cl * so, //
+        cl,
+        0.0,
+        -sl,
     )
 }
 
@@ -173,7 +195,9 @@ mod tests {
         // Somigliana's k from its definition.
         let k = (WGS84_B_M * GAMMA_P_MPS2 - WGS84_A_M * GAMMA_E_MPS2) / (WGS84_A_M * GAMMA_E_MPS2);
         assert!((k - SOMIGLIANA_K).abs() < 1e-11, "{k}");
-        assert!((somigliana_gravity_mps2(core::f64::consts::FRAC_PI_2) - GAMMA_P_MPS2).abs() < 1e-9);
+        assert!(
+            (somigliana_gravity_mps2(core::f64::consts::FRAC_PI_2) - GAMMA_P_MPS2).abs() < 1e-9
+        );
     }
 
     /// J2 gravity differs from Somigliana normal gravity by a few mGal (ins-oracles.md:
@@ -186,7 +210,10 @@ mod tests {
             let down = c_ned_to_ecef(g.lat_rad, g.lon_rad).column(2).into_owned();
             let gd = gravity_ecef(&r).dot(&down);
             let diff_mgal = (gd - somigliana_gravity_mps2(g.lat_rad)) * 1e5;
-            assert!((diff_mgal - expect_mgal).abs() < 0.3, "lat {lat_deg}: {diff_mgal} mGal");
+            assert!(
+                (diff_mgal - expect_mgal).abs() < 0.3,
+                "lat {lat_deg}: {diff_mgal} mGal"
+            );
             // Gravity is normal to the ellipsoid to within the J2 model's deflection (< 10 urad).
             let g_vec = gravity_ecef(&r);
             let tilt = (g_vec.normalize() - down).norm();
@@ -199,7 +226,11 @@ mod tests {
         let c = c_ned_to_ecef(0.9, 0.6);
         assert!((c.transpose() * c - Matrix3::identity()).norm() < 1e-15);
         assert!((c.determinant() - 1.0).abs() < 1e-15);
-        let r = geodetic_to_ecef(&Geodetic { lat_rad: 0.9, lon_rad: 0.6, height_m: 0.0 });
+        let r = geodetic_to_ecef(&Geodetic {
+            lat_rad: 0.9,
+            lon_rad: 0.6,
+            height_m: 0.0,
+        });
         assert!(c.column(2).dot(&r.normalize()) < -0.99);
     }
 

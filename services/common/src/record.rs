@@ -17,13 +17,24 @@ const MAGIC: &[u8] = b"NAVBOX-RECORDING 1\n";
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{path}: not a navbox recording (bad magic line)")]
     BadMagic { path: PathBuf },
     #[error("{path}: holds `{found}`, expected `{expected}`")]
-    WrongType { path: PathBuf, found: String, expected: String },
+    WrongType {
+        path: PathBuf,
+        found: String,
+        expected: String,
+    },
     #[error("{path}: record {index}: {detail}")]
-    Corrupt { path: PathBuf, index: usize, detail: String },
+    Corrupt {
+        path: PathBuf,
+        index: usize,
+        detail: String,
+    },
 }
 
 /// File name of the recording of a topic.
@@ -45,23 +56,40 @@ impl<T: Message> Recorder<T> {
     pub fn create(dir: &Path, topic_key: &str) -> Result<Self, RecordError> {
         let path = recording_path(dir, topic_key);
         let tmp = path.with_extension("nbrec.tmp");
-        let io = |source| RecordError::Io { path: tmp.clone(), source };
+        let io = |source| RecordError::Io {
+            path: tmp.clone(),
+            source,
+        };
         std::fs::create_dir_all(dir).map_err(io)?;
         let mut out = BufWriter::with_capacity(1 << 16, File::create(&tmp).map_err(io)?);
         out.write_all(MAGIC).map_err(io)?;
         out.write_all(T::TYPE_NAME.as_bytes()).map_err(io)?;
         out.write_all(b"\n").map_err(io)?;
-        Ok(Recorder { out, tmp, path, count: 0, buf: vec![0u8; 1024], _t: PhantomData })
+        Ok(Recorder {
+            out,
+            tmp,
+            path,
+            count: 0,
+            buf: vec![0u8; 1024],
+            _t: PhantomData,
+        })
     }
 
     /// Append one message (no allocation: encodes into a reused buffer).
     pub fn write(&mut self, msg: &T) -> Result<(), RecordError> {
         let used = postcard::to_slice(msg, &mut self.buf)
-            .map_err(|e| RecordError::Corrupt { path: self.tmp.clone(), index: self.count as usize, detail: e.to_string() })?
+            .map_err(|e| RecordError::Corrupt {
+                path: self.tmp.clone(),
+                index: self.count as usize,
+                detail: e.to_string(),
+            })?
             .len();
         self.out
             .write_all(&self.buf[..used])
-            .map_err(|source| RecordError::Io { path: self.tmp.clone(), source })?;
+            .map_err(|source| RecordError::Io {
+                path: self.tmp.clone(),
+                source,
+            })?;
         self.count += 1;
         Ok(())
     }
@@ -72,32 +100,59 @@ impl<T: Message> Recorder<T> {
 
     /// Flush, sync and give the file its final name.
     pub fn finish(mut self) -> Result<PathBuf, RecordError> {
-        let io = |source| RecordError::Io { path: self.tmp.clone(), source };
+        let io = |source| RecordError::Io {
+            path: self.tmp.clone(),
+            source,
+        };
         self.out.flush().map_err(io)?;
         self.out.get_ref().sync_all().map_err(io)?;
-        std::fs::rename(&self.tmp, &self.path).map_err(|source| RecordError::Io { path: self.path.clone(), source })?;
+        std::fs::rename(&self.tmp, &self.path).map_err(|source| RecordError::Io {
+            path: self.path.clone(),
+            source,
+        })?;
         Ok(self.path)
     }
 }
 
 /// Read a complete recording.
 pub fn read_recording<T: Message>(path: &Path) -> Result<Vec<T>, RecordError> {
-    let io = |source| RecordError::Io { path: path.to_path_buf(), source };
-    let mut bytes = Vec::new();
-    File::open(path).map_err(io)?.read_to_end(&mut bytes).map_err(io)?;
-    let Some(rest) = bytes.strip_prefix(MAGIC) else {
-        return Err(RecordError::BadMagic { path: path.to_path_buf() });
+    let io = |source| RecordError::Io {
+        path: path.to_path_buf(),
+        source,
     };
-    let nl = rest.iter().position(|b| *b == b'\n').ok_or_else(|| RecordError::BadMagic { path: path.to_path_buf() })?;
+    let mut bytes = Vec::new();
+    File::open(path)
+        .map_err(io)?
+        .read_to_end(&mut bytes)
+        .map_err(io)?;
+    let Some(rest) = bytes.strip_prefix(MAGIC) else {
+        return Err(RecordError::BadMagic {
+            path: path.to_path_buf(),
+        });
+    };
+    let nl = rest
+        .iter()
+        .position(|b| *b == b'\n')
+        .ok_or_else(|| RecordError::BadMagic {
+            path: path.to_path_buf(),
+        })?;
     let found = String::from_utf8_lossy(&rest[..nl]).to_string();
     if found != T::TYPE_NAME {
-        return Err(RecordError::WrongType { path: path.to_path_buf(), found, expected: T::TYPE_NAME.to_string() });
+        return Err(RecordError::WrongType {
+            path: path.to_path_buf(),
+            found,
+            expected: T::TYPE_NAME.to_string(),
+        });
     }
     let mut data = &rest[nl + 1..];
     let mut out = Vec::new();
     while !data.is_empty() {
-        let (msg, tail) = postcard::take_from_bytes::<T>(data)
-            .map_err(|e| RecordError::Corrupt { path: path.to_path_buf(), index: out.len(), detail: e.to_string() })?;
+        let (msg, tail) =
+            postcard::take_from_bytes::<T>(data).map_err(|e| RecordError::Corrupt {
+                path: path.to_path_buf(),
+                index: out.len(),
+                detail: e.to_string(),
+            })?;
         out.push(msg);
         data = tail;
     }
@@ -106,12 +161,24 @@ pub fn read_recording<T: Message>(path: &Path) -> Result<Vec<T>, RecordError> {
 
 /// Type name stored in a recording file (to dispatch on it), without reading the records.
 pub fn recording_type(path: &Path) -> Result<String, RecordError> {
-    let io = |source| RecordError::Io { path: path.to_path_buf(), source };
+    let io = |source| RecordError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
     let mut head = vec![0u8; 256];
     let n = File::open(path).map_err(io)?.read(&mut head).map_err(io)?;
     let head = &head[..n];
-    let rest = head.strip_prefix(MAGIC).ok_or_else(|| RecordError::BadMagic { path: path.to_path_buf() })?;
-    let nl = rest.iter().position(|b| *b == b'\n').ok_or_else(|| RecordError::BadMagic { path: path.to_path_buf() })?;
+    let rest = head
+        .strip_prefix(MAGIC)
+        .ok_or_else(|| RecordError::BadMagic {
+            path: path.to_path_buf(),
+        })?;
+    let nl = rest
+        .iter()
+        .position(|b| *b == b'\n')
+        .ok_or_else(|| RecordError::BadMagic {
+            path: path.to_path_buf(),
+        })?;
     Ok(String::from_utf8_lossy(&rest[..nl]).to_string())
 }
 
@@ -157,22 +224,33 @@ mod tests {
             msgs.push(s);
             r.write(&s).unwrap();
         }
-        assert!(!recording_path(&dir, "imu").exists(), "final name must appear only at finish");
+        assert!(
+            !recording_path(&dir, "imu").exists(),
+            "final name must appear only at finish"
+        );
         let path = r.finish().unwrap();
         assert_eq!(read_recording::<ImuSample>(&path).unwrap(), msgs);
         assert_eq!(recording_type(&path).unwrap(), "navbox.ImuSample.v1");
-        assert!(matches!(read_recording::<NavSolution>(&path), Err(RecordError::WrongType { .. })));
+        assert!(matches!(
+            read_recording::<NavSolution>(&path),
+            Err(RecordError::WrongType { .. })
+        ));
         // Truncation is detected, not silently accepted.
         let bytes = std::fs::read(&path).unwrap();
         std::fs::write(&path, &bytes[..bytes.len() - 3]).unwrap();
-        assert!(matches!(read_recording::<ImuSample>(&path), Err(RecordError::Corrupt { index: 99, .. })));
+        assert!(matches!(
+            read_recording::<ImuSample>(&path),
+            Err(RecordError::Corrupt { index: 99, .. })
+        ));
         let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
     fn digest_ignores_publish_time_but_not_content() {
-        let mut a = NavSolution::default();
-        a.pos_ecef_m = [1.0, 2.0, 3.0];
+        let a = NavSolution {
+            pos_ecef_m: [1.0, 2.0, 3.0],
+            ..Default::default()
+        };
         let mut b = a;
         b.header.t_pub_mono_ns = 12345;
         b.header.seq_epoch = 9;

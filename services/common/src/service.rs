@@ -46,13 +46,21 @@ pub fn handshake() -> std::io::Result<MonoNs> {
     let mut line = String::new();
     let n = std::io::stdin().lock().read_line(&mut line)?;
     if n == 0 {
-        return Err(std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "launcher closed stdin before START"));
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::UnexpectedEof,
+            "launcher closed stdin before START",
+        ));
     }
     let t0 = line
         .trim()
         .strip_prefix("START ")
         .and_then(|v| v.parse::<u64>().ok())
-        .ok_or_else(|| std::io::Error::new(std::io::ErrorKind::InvalidData, format!("expected `START <t0_mono_ns>`, got {line:?}")))?;
+        .ok_or_else(|| {
+            std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("expected `START <t0_mono_ns>`, got {line:?}"),
+            )
+        })?;
     Ok(t0)
 }
 
@@ -80,7 +88,8 @@ impl Default for LatencyHist {
 impl LatencyHist {
     pub fn new() -> Self {
         // Bounds are constants that hdrhistogram accepts.
-        let h = hdrhistogram::Histogram::new_with_bounds(1, 100_000_000_000, 3).expect("valid histogram bounds");
+        let h = hdrhistogram::Histogram::new_with_bounds(1, 100_000_000_000, 3)
+            .expect("valid histogram bounds");
         LatencyHist { h }
     }
     /// Record a latency, ns. Negative differences (clock mapping of another process) are
@@ -149,7 +158,12 @@ impl ProcessReport {
 
     pub fn read(path: &Path) -> std::io::Result<Self> {
         let text = std::fs::read_to_string(path)?;
-        serde_json::from_str(&text).map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidData, format!("{}: {e}", path.display())))
+        serde_json::from_str(&text).map_err(|e| {
+            std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("{}: {e}", path.display()),
+            )
+        })
     }
 }
 
@@ -157,8 +171,13 @@ impl ProcessReport {
 /// (default `info`). Log levels: error = the process stops; warn = degraded but running;
 /// info = lifecycle; debug/trace = diagnostics, never on the per-sample path above debug.
 pub fn init_logging(process: &str) {
-    let filter = tracing_subscriber::EnvFilter::try_from_env("NAVBOX_LOG").unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
+    let filter = tracing_subscriber::EnvFilter::try_from_env("NAVBOX_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
     tracing::debug!(process, "logging initialised");
 }
 
@@ -184,7 +203,11 @@ mod tests {
     #[test]
     fn report_round_trip_and_atomic_write() {
         let dir = std::env::temp_dir().join(format!("navbox-report-{}", std::process::id()));
-        let mut r = ProcessReport { process: "nav-computer".into(), outcome: "ok".into(), ..Default::default() };
+        let mut r = ProcessReport {
+            process: "nav-computer".into(),
+            outcome: "ok".into(),
+            ..Default::default()
+        };
         r.topic("imu").received = 30000;
         let p = r.write(&dir).unwrap();
         assert!(!p.with_extension("json.tmp").exists());
@@ -194,9 +217,19 @@ mod tests {
 }
 
 /// Health message from a process's counters (time of validity `t_valid_ns`).
-pub fn health_message(t_valid_ns: u64, state: u32, report: &ProcessReport) -> navbox_protocol::Health {
+pub fn health_message(
+    t_valid_ns: u64,
+    state: u32,
+    report: &ProcessReport,
+) -> navbox_protocol::Health {
     let (cpu_s, max_rss_kb) = crate::time::process_usage();
-    let mut h = navbox_protocol::Health { state, cpu_s, max_rss_kb, deadline_misses: report.deadline_misses, ..Default::default() };
+    let mut h = navbox_protocol::Health {
+        state,
+        cpu_s,
+        max_rss_kb,
+        deadline_misses: report.deadline_misses,
+        ..Default::default()
+    };
     h.header.t_valid_ns = t_valid_ns;
     for c in report.topics.values() {
         h.inputs_received += c.received;
@@ -227,8 +260,14 @@ pub enum ServiceError {
 
 /// Read a service's JSON config file (written by the launcher), refusing unknown keys.
 pub fn read_service_config<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, ServiceError> {
-    let text = std::fs::read_to_string(path).map_err(|e| ServiceError::Other(format!("{}: {e}", path.display())))?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| ServiceError::Other(format!("{}: {e}", path.display())))?;
     let mut de = serde_json::Deserializer::from_str(&text);
-    serde_path_to_error::deserialize(&mut de)
-        .map_err(|e| ServiceError::Config(crate::config::ConfigError::new(path.display().to_string(), e.path().to_string(), e.into_inner().to_string())))
+    serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        ServiceError::Config(crate::config::ConfigError::new(
+            path.display().to_string(),
+            e.path().to_string(),
+            e.into_inner().to_string(),
+        ))
+    })
 }

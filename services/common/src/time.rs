@@ -15,7 +15,11 @@ pub const NS_PER_S: u64 = 1_000_000_000;
 /// Seconds (f64) to whole nanoseconds, rounded to nearest. Negative or non-finite input is
 /// a programming error upstream (config validation rejects it) and saturates to 0.
 pub fn s_to_ns(s: f64) -> u64 {
-    if s.is_finite() && s > 0.0 { (s * 1e9).round() as u64 } else { 0 }
+    if s.is_finite() && s > 0.0 {
+        (s * 1e9).round() as u64
+    } else {
+        0
+    }
 }
 
 /// Nanoseconds to seconds.
@@ -25,7 +29,10 @@ pub fn ns_to_s(ns: u64) -> f64 {
 
 /// `CLOCK_MONOTONIC` now, ns.
 pub fn mono_now_ns() -> MonoNs {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
     // SAFETY: clock_gettime writes into the timespec we own; CLOCK_MONOTONIC always exists on Linux.
     unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
     ts.tv_sec as u64 * NS_PER_S + ts.tv_nsec as u64
@@ -34,9 +41,19 @@ pub fn mono_now_ns() -> MonoNs {
 /// Sleep until an absolute `CLOCK_MONOTONIC` time (`clock_nanosleep(TIMER_ABSTIME)`), so
 /// pacing never accumulates drift. Returns early (false) if interrupted by a signal.
 pub fn sleep_until_mono(t: MonoNs) -> bool {
-    let ts = libc::timespec { tv_sec: (t / NS_PER_S) as libc::time_t, tv_nsec: (t % NS_PER_S) as libc::c_long };
+    let ts = libc::timespec {
+        tv_sec: (t / NS_PER_S) as libc::time_t,
+        tv_nsec: (t % NS_PER_S) as libc::c_long,
+    };
     // SAFETY: plain syscall with a valid timespec; the remainder pointer may be null for TIMER_ABSTIME.
-    let rc = unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, core::ptr::null_mut()) };
+    let rc = unsafe {
+        libc::clock_nanosleep(
+            libc::CLOCK_MONOTONIC,
+            libc::TIMER_ABSTIME,
+            &ts,
+            core::ptr::null_mut(),
+        )
+    };
     rc == 0
 }
 
@@ -66,7 +83,9 @@ impl core::str::FromStr for Mode {
         match s {
             "lockstep" => Ok(Mode::Lockstep),
             "realtime" => Ok(Mode::Realtime),
-            other => Err(format!("unknown mode `{other}` (expected lockstep or realtime)")),
+            other => Err(format!(
+                "unknown mode `{other}` (expected lockstep or realtime)"
+            )),
         }
     }
 }
@@ -118,7 +137,12 @@ pub struct RealtimePacer {
 
 impl RealtimePacer {
     pub fn new(t0_mono_ns: MonoNs) -> Self {
-        RealtimePacer { t0_mono_ns, miss_threshold_ns: 500_000, misses: 0, max_late_ns: 0 }
+        RealtimePacer {
+            t0_mono_ns,
+            miss_threshold_ns: 500_000,
+            misses: 0,
+            max_late_ns: 0,
+        }
     }
 }
 

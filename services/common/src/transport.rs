@@ -18,8 +18,8 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use navbox_protocol::{Message, MonoNs, SourceId, Topic};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 /// Errors of the transport layer. iceoryx2's own error types are rendered into text here so
@@ -34,7 +34,10 @@ pub enum TransportError {
 
 fn iox<E: core::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> TransportError {
     let what = what.into();
-    move |e| TransportError::Iceoryx { what, detail: format!("{e:?}") }
+    move |e| TransportError::Iceoryx {
+        what,
+        detail: format!("{e:?}"),
+    }
 }
 
 /// An isolated iceoryx2 domain: file prefix `nbx_<id>_` and root directory
@@ -48,8 +51,14 @@ impl Domain {
     pub fn new(id: &str) -> Result<Self, TransportError> {
         let ok = !id.is_empty()
             && id.len() <= 24
-            && id.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-');
-        if ok { Ok(Domain { id: id.to_string() }) } else { Err(TransportError::BadDomain(id.to_string())) }
+            && id
+                .bytes()
+                .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-');
+        if ok {
+            Ok(Domain { id: id.to_string() })
+        } else {
+            Err(TransportError::BadDomain(id.to_string()))
+        }
     }
 
     /// A fresh domain id for this process: `r<pid>-<mono ns, base 36>`.
@@ -61,7 +70,9 @@ impl Domain {
             s.insert(0, char::from_digit(d, 36).unwrap_or('0'));
             n /= 36;
         }
-        Domain { id: format!("r{}-{}", std::process::id(), s) }
+        Domain {
+            id: format!("r{}-{}", std::process::id(), s),
+        }
     }
 
     pub fn prefix(&self) -> String {
@@ -75,7 +86,8 @@ impl Domain {
     /// The iceoryx2 configuration of this domain.
     pub fn config(&self) -> Result<Config, TransportError> {
         let mut config = Config::default();
-        config.global.prefix = FileName::new(self.prefix().as_bytes()).map_err(iox("domain prefix"))?;
+        config.global.prefix =
+            FileName::new(self.prefix().as_bytes()).map_err(iox("domain prefix"))?;
         let root = self.root_dir();
         let root = Path::new(root.to_string_lossy().as_bytes()).map_err(iox("domain root path"))?;
         config.global.set_root_path(&root);
@@ -176,10 +188,20 @@ impl Endpoint {
             .create::<ipc::Service>()
             .map_err(iox("node creation"))?;
         let svc = event_service(&node, &wake_service_name(source))?;
-        let wake = svc.listener_builder().create().map_err(iox("wake listener"))?;
+        let wake = svc
+            .listener_builder()
+            .create()
+            .map_err(iox("wake listener"))?;
         let t = mono_now_ns();
         let seq_epoch = ((t >> 32) ^ t) as u32 | 1;
-        Ok(Endpoint { node, config, source, seq_epoch, _wake_service: svc, wake })
+        Ok(Endpoint {
+            node,
+            config,
+            source,
+            seq_epoch,
+            _wake_service: svc,
+            wake,
+        })
     }
 
     pub fn source(&self) -> SourceId {
@@ -187,7 +209,11 @@ impl Endpoint {
     }
 
     /// A publisher on `topic` that wakes the processes in `wake` after each notify.
-    pub fn publisher<T: Message>(&self, topic: &Topic<T>, wake: &[SourceId]) -> Result<Pub<T>, TransportError> {
+    pub fn publisher<T: Message>(
+        &self,
+        topic: &Topic<T>,
+        wake: &[SourceId],
+    ) -> Result<Pub<T>, TransportError> {
         let service = pubsub_service(&self.node, topic)?;
         let publisher = service
             .publisher_builder()
@@ -197,7 +223,11 @@ impl Endpoint {
         let mut notifiers = Vec::with_capacity(wake.len());
         for p in wake {
             let ev = event_service(&self.node, &wake_service_name(*p))?;
-            notifiers.push(ev.notifier_builder().create().map_err(iox("wake notifier"))?);
+            notifiers.push(
+                ev.notifier_builder()
+                    .create()
+                    .map_err(iox("wake notifier"))?,
+            );
         }
         Ok(Pub {
             publisher,
@@ -217,13 +247,21 @@ impl Endpoint {
             .buffer_size(topic.subscriber_buffer)
             .create()
             .map_err(iox(format!("subscriber {}", topic.service)))?;
-        Ok(Sub { subscriber, stats: SubStats::default(), last: None, key: topic.key })
+        Ok(Sub {
+            subscriber,
+            stats: SubStats::default(),
+            last: None,
+            key: topic.key,
+        })
     }
 
     /// Block until some producer wakes this process, or `timeout` passes. All pending
     /// notifications are consumed. Returns true if woken by a notification.
     pub fn wait(&self, timeout: Duration) -> Result<bool, TransportError> {
-        let n = self.wake.timed_wait(|_| {}, timeout).map_err(iox("wake wait"))?;
+        let n = self
+            .wake
+            .timed_wait(|_| {}, timeout)
+            .map_err(iox("wake wait"))?;
         Ok(n > 0)
     }
 
@@ -243,12 +281,16 @@ impl Endpoint {
                 NodeState::Dead(v) => (iceoryx2::node::NodeView::details(v).clone(), true),
                 _ => (None, false),
             };
-            if let Some(d) = details {
-                if d.name().as_str() == want {
-                    state = if dead { PeerState::Dead } else { PeerState::Alive };
-                    if !dead {
-                        return CallbackProgression::Stop;
-                    }
+            if let Some(d) = details
+                && d.name().as_str() == want
+            {
+                state = if dead {
+                    PeerState::Dead
+                } else {
+                    PeerState::Alive
+                };
+                if !dead {
+                    return CallbackProgression::Stop;
                 }
             }
             CallbackProgression::Continue
@@ -273,8 +315,12 @@ fn event_service(
 fn pubsub_service<T: Message>(
     node: &Node<ipc::Service>,
     topic: &Topic<T>,
-) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, TransportError> {
-    let sn = ServiceName::new(topic.service).map_err(iox(format!("service name {}", topic.service)))?;
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    TransportError,
+> {
+    let sn =
+        ServiceName::new(topic.service).map_err(iox(format!("service name {}", topic.service)))?;
     node.service_builder(&sn)
         .publish_subscribe::<T>()
         .subscriber_max_buffer_size(topic.subscriber_buffer)
@@ -308,9 +354,14 @@ impl<T: Message> Pub<T> {
         h.source_id = self.source;
         h.seq_epoch = self.seq_epoch;
         h.t_pub_mono_ns = mono_now_ns();
-        let sample = self.publisher.loan_uninit().map_err(iox(format!("loan on {}", self.key)))?;
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(iox(format!("loan on {}", self.key)))?;
         let sample = sample.write_payload(m);
-        sample.send().map_err(iox(format!("send on {}", self.key)))?;
+        sample
+            .send()
+            .map_err(iox(format!("send on {}", self.key)))?;
         self.seq += 1;
         self.dirty = true;
         Ok(m)
@@ -320,7 +371,8 @@ impl<T: Message> Pub<T> {
     pub fn notify(&mut self) -> Result<(), TransportError> {
         if self.dirty {
             for n in &self.notifiers {
-                n.notify().map_err(iox(format!("notify for {}", self.key)))?;
+                n.notify()
+                    .map_err(iox(format!("notify for {}", self.key)))?;
             }
             self.dirty = false;
         }
@@ -371,7 +423,11 @@ impl<T: Message> Sub<T> {
     /// rejected and skipped; sequence gaps are counted.
     pub fn try_recv(&mut self) -> Result<Option<Received<T>>, TransportError> {
         loop {
-            let Some(sample) = self.subscriber.receive().map_err(iox(format!("receive on {}", self.key)))? else {
+            let Some(sample) = self
+                .subscriber
+                .receive()
+                .map_err(iox(format!("receive on {}", self.key)))?
+            else {
                 return Ok(None);
             };
             let msg = *sample.payload();
@@ -458,7 +514,10 @@ pub fn wait_until(
             }
             if waited > 2 * peer_timeout {
                 let peer = peers.first().map(|p| p.process_name()).unwrap_or("?");
-                return Err(WaitError::PeerSilent { peer, silent_s: waited.as_secs_f64() });
+                return Err(WaitError::PeerSilent {
+                    peer,
+                    silent_s: waited.as_secs_f64(),
+                });
             }
         }
         ep.wait(Duration::from_millis(50))?;
@@ -476,7 +535,10 @@ pub struct PeerProgress {
 
 impl PeerProgress {
     /// Drain `sub` and keep the latest state. Returns true if anything arrived.
-    pub fn update(&mut self, sub: &mut Sub<navbox_protocol::Progress>) -> Result<bool, TransportError> {
+    pub fn update(
+        &mut self,
+        sub: &mut Sub<navbox_protocol::Progress>,
+    ) -> Result<bool, TransportError> {
         let mut any = false;
         while let Some(r) = sub.try_recv()? {
             let p = r.msg;
@@ -502,12 +564,24 @@ pub struct ProgressPub {
 }
 
 impl ProgressPub {
-    pub fn new(ep: &Endpoint, topic: &Topic<navbox_protocol::Progress>, wake: &[SourceId]) -> Result<Self, TransportError> {
-        Ok(ProgressPub { inner: ep.publisher(topic, wake)?, last_sent: None })
+    pub fn new(
+        ep: &Endpoint,
+        topic: &Topic<navbox_protocol::Progress>,
+        wake: &[SourceId],
+    ) -> Result<Self, TransportError> {
+        Ok(ProgressPub {
+            inner: ep.publisher(topic, wake)?,
+            last_sent: None,
+        })
     }
 
     /// Publish (and notify) the watermark if it changed since the last one sent.
-    pub fn announce(&mut self, completed_through_ns: u64, outputs_complete: bool, inputs_drained: bool) -> Result<(), TransportError> {
+    pub fn announce(
+        &mut self,
+        completed_through_ns: u64,
+        outputs_complete: bool,
+        inputs_drained: bool,
+    ) -> Result<(), TransportError> {
         let state = (completed_through_ns, outputs_complete, inputs_drained);
         if self.last_sent == Some(state) {
             return Ok(());

@@ -95,22 +95,37 @@ impl GnssConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         let err = |k: &str, p: String| Err(ConfigError::new("scenario", format!("gnss.{k}"), p));
         if !(self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= 100.0) {
-            return err("rate_hz", format!("must be in (0, 100], got {}", self.rate_hz));
+            return err(
+                "rate_hz",
+                format!("must be in (0, 100], got {}", self.rate_hz),
+            );
         }
         let period_ms = 1000.0 / self.rate_hz;
         if (period_ms - period_ms.round()).abs() > 1e-9 {
-            return err("rate_hz", format!("period {period_ms} ms is not a whole number of milliseconds"));
+            return err(
+                "rate_hz",
+                format!("period {period_ms} ms is not a whole number of milliseconds"),
+            );
         }
         if !(self.output_delay_s.is_finite() && (0.0..=1.0).contains(&self.output_delay_s)) {
-            return err("output_delay_s", format!("must be in [0, 1] s, got {}", self.output_delay_s));
+            return err(
+                "output_delay_s",
+                format!("must be in [0, 1] s, got {}", self.output_delay_s),
+            );
         }
-        for (k, v) in [("pos_sigma_ned_m", self.pos_sigma_ned_m), ("vel_sigma_ned_mps", self.vel_sigma_ned_mps)] {
+        for (k, v) in [
+            ("pos_sigma_ned_m", self.pos_sigma_ned_m),
+            ("vel_sigma_ned_mps", self.vel_sigma_ned_mps),
+        ] {
             if v.iter().any(|x| !x.is_finite() || *x < 0.0) {
                 return err(k, format!("each sigma must be finite and >= 0, got {v:?}"));
             }
         }
         if !(self.pos_corr_time_s.is_finite() && self.pos_corr_time_s >= 0.0) {
-            return err("pos_corr_time_s", format!("must be >= 0, got {}", self.pos_corr_time_s));
+            return err(
+                "pos_corr_time_s",
+                format!("must be >= 0, got {}", self.pos_corr_time_s),
+            );
         }
         Ok(())
     }
@@ -144,12 +159,22 @@ impl PvtNoiseModel {
     }
 
     fn normal3(rng: &mut NavRng) -> Vector3<f64> {
-        Vector3::new(StandardNormal.sample(rng), StandardNormal.sample(rng), StandardNormal.sample(rng))
+        Vector3::new(
+            StandardNormal.sample(rng),
+            StandardNormal.sample(rng),
+            StandardNormal.sample(rng),
+        )
     }
 
     /// The PVT for truth at the antenna at epoch `t_valid_ns`. The header's time of
     /// validity is set; the publisher fills the rest of the header.
-    pub fn measure(&mut self, truth: &TruthSample, t_valid_ns: u64, start_gps_week: u32, start_gps_tow_s: f64) -> GnssPvt {
+    pub fn measure(
+        &mut self,
+        truth: &TruthSample,
+        t_valid_ns: u64,
+        start_gps_week: u32,
+        start_gps_tow_s: f64,
+    ) -> GnssPvt {
         let sp = Vector3::from(self.cfg.pos_sigma_ned_m);
         let sv = Vector3::from(self.cfg.vel_sigma_ned_mps);
         let w = Self::normal3(&mut self.pos_rng);
@@ -197,7 +222,17 @@ impl PvtNoiseModel {
 
 /// 3x3 matrix to the wire's row-major layout.
 pub fn row_major(m: &Matrix3<f64>) -> [f64; 9] {
-    [m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 0)], m[(1, 1)], m[(1, 2)], m[(2, 0)], m[(2, 1)], m[(2, 2)]]
+    [
+        m[(0, 0)],
+        m[(0, 1)],
+        m[(0, 2)],
+        m[(1, 0)],
+        m[(1, 1)],
+        m[(1, 2)],
+        m[(2, 0)],
+        m[(2, 1)],
+        m[(2, 2)],
+    ]
 }
 
 /// GPS week and time of week of scenario time `t_ns`.
@@ -230,7 +265,11 @@ mod tests {
     /// The reported covariance is the covariance of the added noise (NEES ~ 3).
     #[test]
     fn reported_covariance_matches_the_noise() {
-        let cfg = GnssConfig { pos_sigma_ned_m: [0.5, 1.0, 2.0], vel_sigma_ned_mps: [0.1, 0.1, 0.3], ..Default::default() };
+        let cfg = GnssConfig {
+            pos_sigma_ned_m: [0.5, 1.0, 2.0],
+            vel_sigma_ned_mps: [0.1, 0.1, 0.3],
+            ..Default::default()
+        };
         let mut m = PvtNoiseModel::new(&cfg, 3);
         let t = truth();
         let n = 20000;
@@ -262,23 +301,41 @@ mod tests {
 
     #[test]
     fn gauss_markov_position_noise_is_correlated() {
-        let cfg = GnssConfig { pos_corr_time_s: 10.0, ..Default::default() };
+        let cfg = GnssConfig {
+            pos_corr_time_s: 10.0,
+            ..Default::default()
+        };
         let mut m = PvtNoiseModel::new(&cfg, 5);
         let t = truth();
-        let xs: Vec<f64> = (0..20000).map(|k| m.measure(&t, k * 100_000_000, 0, 0.0).pos_ecef_m[0] - t.pos_ecef_m[0]).collect();
+        let xs: Vec<f64> = (0..20000)
+            .map(|k| m.measure(&t, k * 100_000_000, 0, 0.0).pos_ecef_m[0] - t.pos_ecef_m[0])
+            .collect();
         let mean = xs.iter().sum::<f64>() / xs.len() as f64;
         let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / xs.len() as f64;
-        let cov1 = xs.windows(2).map(|w| (w[0] - mean) * (w[1] - mean)).sum::<f64>() / (xs.len() - 1) as f64;
+        let cov1 = xs
+            .windows(2)
+            .map(|w| (w[0] - mean) * (w[1] - mean))
+            .sum::<f64>()
+            / (xs.len() - 1) as f64;
         let rho = cov1 / var;
         let expect = (-0.1f64 / 10.0).exp();
-        assert!((rho - expect).abs() < 0.01, "lag-1 correlation {rho} vs {expect}");
+        assert!(
+            (rho - expect).abs() < 0.01,
+            "lag-1 correlation {rho} vs {expect}"
+        );
     }
 
     #[test]
     fn config_validation_names_the_key() {
-        let bad = GnssConfig { rate_hz: 3.0, ..Default::default() };
+        let bad = GnssConfig {
+            rate_hz: 3.0,
+            ..Default::default()
+        };
         assert_eq!(bad.validate().unwrap_err().key, "gnss.rate_hz");
-        let bad = GnssConfig { vel_sigma_ned_mps: [0.1, f64::NAN, 0.1], ..Default::default() };
+        let bad = GnssConfig {
+            vel_sigma_ned_mps: [0.1, f64::NAN, 0.1],
+            ..Default::default()
+        };
         assert_eq!(bad.validate().unwrap_err().key, "gnss.vel_sigma_ned_mps");
         assert!(GnssConfig::default().validate().is_ok());
     }

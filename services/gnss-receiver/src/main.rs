@@ -17,8 +17,12 @@ fn main() -> anyhow::Result<()> {
     init_logging("gnss-receiver");
     let args = Args::parse();
     let term = navbox_common::transport::install_termination_handler();
-    let cfg: ReceiverProcessConfig = read_service_config(&args.config).context("reading the service configuration")?;
+    let cfg: ReceiverProcessConfig =
+        read_service_config(&args.config).context("reading the service configuration")?;
     let report = run(&cfg, &term).context("gnss-receiver")?;
-    tracing::info!(pvts = report.topics.get("gnss_pvt").map(|t| t.published), "gnss-receiver finished");
+    tracing::info!(
+        pvts = report.topics.get("gnss_pvt").map(|t| t.published),
+        "gnss-receiver finished"
+    );
     Ok(())
 }

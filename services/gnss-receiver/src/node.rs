@@ -8,10 +8,19 @@
 
 use crate::{GnssConfig, PvtNoiseModel};
 use navbox_common::record::Recorder;
-use navbox_common::service::{LatencyHist, ProcessReport, RunConfig, ServiceError, handshake, health_message};
-use navbox_common::time::{LockstepPacer, Mode, Pacer, RealtimePacer, mono_now_ns, ns_to_s, s_to_ns};
-use navbox_common::transport::{Domain, Endpoint, PeerProgress, ProgressPub, Sub, TransportError, wait_until};
-use navbox_protocol::{AIDING, Aiding, GNSS_PVT, GnssPvt, HEALTH, Health, PROGRESS_GNSS, PROGRESS_NAV, SourceId, aiding_flags, health_state};
+use navbox_common::service::{
+    LatencyHist, ProcessReport, RunConfig, ServiceError, handshake, health_message,
+};
+use navbox_common::time::{
+    LockstepPacer, Mode, Pacer, RealtimePacer, mono_now_ns, ns_to_s, s_to_ns,
+};
+use navbox_common::transport::{
+    Domain, Endpoint, PeerProgress, ProgressPub, Sub, TransportError, wait_until,
+};
+use navbox_protocol::{
+    AIDING, Aiding, GNSS_PVT, GnssPvt, HEALTH, Health, PROGRESS_GNSS, PROGRESS_NAV, SourceId,
+    aiding_flags, health_state,
+};
 use navbox_trajectory::TrajectoryConfig;
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::AtomicBool;
@@ -39,7 +48,13 @@ impl AidingIn {
     fn drain(&mut self) -> Result<(), TransportError> {
         while let Some(r) = self.sub.try_recv()? {
             let a = r.msg;
-            let finite = a.pos_ecef_m.iter().chain(&a.vel_ecef_mps).chain(&a.acc_ecef_mps2).chain(&a.jerk_ecef_mps3).all(|v| v.is_finite());
+            let finite = a
+                .pos_ecef_m
+                .iter()
+                .chain(&a.vel_ecef_mps)
+                .chain(&a.acc_ecef_mps2)
+                .chain(&a.jerk_ecef_mps3)
+                .all(|v| v.is_finite());
             let ordered = self.last_t_valid_ns.is_none_or(|t| a.header.t_valid_ns > t);
             if !finite || !ordered {
                 self.sub.reject();
@@ -49,7 +64,8 @@ impl AidingIn {
             if a.flags & aiding_flags::VALID != 0 {
                 self.valid += 1;
             }
-            self.latency.record_ns(r.rx_mono_ns as i64 - a.header.t_pub_mono_ns as i64);
+            self.latency
+                .record_ns(r.rx_mono_ns as i64 - a.header.t_pub_mono_ns as i64);
         }
         Ok(())
     }
@@ -59,14 +75,19 @@ impl AidingIn {
 pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessReport, ServiceError> {
     cfg.gnss.validate()?;
     let wall0 = std::time::Instant::now();
-    let traj = navbox_trajectory::build(&cfg.trajectory).map_err(|e| ServiceError::Other(e.to_string()))?;
+    let traj = navbox_trajectory::build(&cfg.trajectory)?;
     let mut model = PvtNoiseModel::new(&cfg.gnss, cfg.run.seed);
     let domain = Domain::new(&cfg.run.domain)?;
     let ep = Endpoint::new(&domain, SourceId::GnssReceiver)?;
     let mut pvt_pub = ep.publisher(&GNSS_PVT, &[SourceId::NavComputer])?;
     let mut progress = ProgressPub::new(&ep, &PROGRESS_GNSS, &[SourceId::NavComputer])?;
     let mut health_pub = ep.publisher(&HEALTH, &[])?;
-    let mut aiding = AidingIn { sub: ep.subscriber(&AIDING)?, latency: LatencyHist::new(), last_t_valid_ns: None, valid: 0 };
+    let mut aiding = AidingIn {
+        sub: ep.subscriber(&AIDING)?,
+        latency: LatencyHist::new(),
+        last_t_valid_ns: None,
+        valid: 0,
+    };
     let mut nav_sub = ep.subscriber(&PROGRESS_NAV)?;
     let rec_dir = cfg.run.rec_dir();
     let mut pvt_rec = Recorder::<GnssPvt>::create(&rec_dir, GNSS_PVT.key)?;
@@ -83,7 +104,10 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
     let d_out = s_to_ns(cfg.gnss.output_delay_s);
     let t_end = s_to_ns(cfg.run.duration_s);
     let mut nav = PeerProgress::default();
-    let mut report = ProcessReport { process: SourceId::GnssReceiver.process_name().into(), ..Default::default() };
+    let mut report = ProcessReport {
+        process: SourceId::GnssReceiver.process_name().into(),
+        ..Default::default()
+    };
     let mut late_pvts = 0u64;
     let mut next_health = 0u64;
     let mut completed = 0u64;
@@ -150,14 +174,28 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
     })();
 
     let st = aiding.sub.stats();
-    *report.topic(AIDING.key) = navbox_common::service::TopicCounters { published: 0, received: st.received, seq_gaps: st.seq_gaps, rejected: st.rejected };
+    *report.topic(AIDING.key) = navbox_common::service::TopicCounters {
+        published: 0,
+        received: st.received,
+        seq_gaps: st.seq_gaps,
+        rejected: st.rejected,
+    };
     report.topic(GNSS_PVT.key).published = pvt_pub.published();
     report.topic(PROGRESS_GNSS.key).published = progress.published();
     let ns = nav_sub.stats();
-    *report.topic(PROGRESS_NAV.key) = navbox_common::service::TopicCounters { published: 0, received: ns.received, seq_gaps: ns.seq_gaps, rejected: ns.rejected };
-    report.latency_us.insert("aiding_to_receiver".into(), aiding.latency.summary());
+    *report.topic(PROGRESS_NAV.key) = navbox_common::service::TopicCounters {
+        published: 0,
+        received: ns.received,
+        seq_gaps: ns.seq_gaps,
+        rejected: ns.rejected,
+    };
+    report
+        .latency_us
+        .insert("aiding_to_receiver".into(), aiding.latency.summary());
     report.deadline_misses = late_pvts;
-    report.extra.insert("aiding_valid".into(), aiding.valid as f64);
+    report
+        .extra
+        .insert("aiding_valid".into(), aiding.valid as f64);
     report.completed_s = ns_to_s(completed);
     report.wall_s = wall0.elapsed().as_secs_f64();
     let (cpu, rss) = navbox_common::time::process_usage();
@@ -167,7 +205,15 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
         Ok(()) => "ok".into(),
         Err(e) => e.to_string(),
     };
-    let h = health_message(completed, if result.is_ok() { health_state::STOPPING } else { health_state::FAILED }, &report);
+    let h = health_message(
+        completed,
+        if result.is_ok() {
+            health_state::STOPPING
+        } else {
+            health_state::FAILED
+        },
+        &report,
+    );
     if let Ok(sent) = health_pub.publish(&h) {
         let _ = health_rec.write(&sent);
     }

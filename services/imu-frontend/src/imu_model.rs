@@ -247,13 +247,13 @@ impl ImuModelConfig {
     pub fn params(&self) -> Result<ImuErrorParams, ConfigError> {
         let key = |k: &str| format!("imu.{k}");
         if !(self.rate_hz.is_finite() && self.rate_hz > 0.0) {
-            return Err(ConfigError::new(key("rate_hz"), "must be finite and > 0"));
+            return Err(ConfigError::key(key("rate_hz"), "must be finite and > 0"));
         }
         let mut p = ImuErrorParams::grade(self.grade, self.rate_hz);
         let nonneg = |k: &str, v: Option<f64>, slot: &mut f64| -> Result<(), ConfigError> {
             if let Some(v) = v {
                 if !(v.is_finite() && v >= 0.0) {
-                    return Err(ConfigError::new(key(k), "must be finite and >= 0"));
+                    return Err(ConfigError::key(key(k), "must be finite and >= 0"));
                 }
                 *slot = v;
             }
@@ -334,17 +334,17 @@ impl ImuModelConfig {
         let bias = |k: &str, v: Option<[f64; 3]>| -> Result<Option<Vector3<f64>>, ConfigError> {
             match v {
                 Some(b) if b.iter().all(|x| x.is_finite()) => Ok(Some(Vector3::from(b))),
-                Some(_) => Err(ConfigError::new(key(k), "must be finite")),
+                Some(_) => Err(ConfigError::key(key(k), "must be finite")),
                 None => Ok(None),
             }
         };
         let m = |k: &str, v: Option<[[f64; 3]; 3]>| -> Result<Option<Matrix3<f64>>, ConfigError> {
             let Some(rows) = v else { return Ok(None) };
             if !rows.iter().flatten().all(|x| x.is_finite()) {
-                return Err(ConfigError::new(key(k), "must be finite"));
+                return Err(ConfigError::key(key(k), "must be finite"));
             }
             if rows[0][1] != 0.0 || rows[0][2] != 0.0 {
-                return Err(ConfigError::new(
+                return Err(ConfigError::key(
                     key(k),
                     "pivot-axis form (eq. 2) requires m12 = m13 = 0",
                 ));

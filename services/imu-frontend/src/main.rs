@@ -17,8 +17,12 @@ fn main() -> anyhow::Result<()> {
     init_logging("imu-frontend");
     let args = Args::parse();
     let term = navbox_common::transport::install_termination_handler();
-    let cfg: FrontendProcessConfig = read_service_config(&args.config).context("reading the service configuration")?;
+    let cfg: FrontendProcessConfig =
+        read_service_config(&args.config).context("reading the service configuration")?;
     let report = run(&cfg, &term).context("imu-frontend")?;
-    tracing::info!(imu = report.topics.get("imu").map(|t| t.published), "imu-frontend finished");
+    tracing::info!(
+        imu = report.topics.get("imu").map(|t| t.published),
+        "imu-frontend finished"
+    );
     Ok(())
 }

@@ -8,10 +8,17 @@
 
 use crate::source::ImuSource;
 use navbox_common::record::Recorder;
-use navbox_common::service::{ProcessReport, RunConfig, ServiceError, TopicCounters, handshake, health_message};
+use navbox_common::service::{
+    ProcessReport, RunConfig, ServiceError, TopicCounters, handshake, health_message,
+};
 use navbox_common::time::{LockstepPacer, Mode, Pace, Pacer, RealtimePacer, ns_to_s};
-use navbox_common::transport::{Domain, Endpoint, PeerProgress, WaitError, termination_requested, wait_until};
-use navbox_protocol::{HEALTH, Health, IMU, IMU_LOCKSTEP_AHEAD, ImuSample, PROGRESS_NAV, SourceId, health_state, imu_flags};
+use navbox_common::transport::{
+    Domain, Endpoint, PeerProgress, WaitError, termination_requested, wait_until,
+};
+use navbox_protocol::{
+    HEALTH, Health, IMU, IMU_LOCKSTEP_AHEAD, ImuSample, PROGRESS_NAV, SourceId, health_state,
+    imu_flags,
+};
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
@@ -45,7 +52,10 @@ pub fn run(cfg: &FrontendProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
     let lockstep = cfg.run.mode == Mode::Lockstep;
     let timeout = Duration::from_secs_f64(cfg.run.peer_timeout_s);
     let mut nav = PeerProgress::default();
-    let mut report = ProcessReport { process: SourceId::ImuFrontend.process_name().into(), ..Default::default() };
+    let mut report = ProcessReport {
+        process: SourceId::ImuFrontend.process_name().into(),
+        ..Default::default()
+    };
     let ahead_ns = IMU_LOCKSTEP_AHEAD * source.nominal_interval_ns();
     let mut last_t = 0u64;
     let mut next_health = 0u64;
@@ -79,7 +89,7 @@ pub fn run(cfg: &FrontendProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
             let sent = imu_pub.publish(&s)?;
             imu_rec.write(&sent)?;
             count += 1;
-            if !lockstep || count % 64 == 0 {
+            if !lockstep || count.is_multiple_of(64) {
                 imu_pub.notify()?;
             }
             last_t = t;
@@ -101,7 +111,12 @@ pub fn run(cfg: &FrontendProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
 
     report.topic(IMU.key).published = imu_pub.published();
     let ns = nav_sub.stats();
-    *report.topic(PROGRESS_NAV.key) = TopicCounters { published: 0, received: ns.received, seq_gaps: ns.seq_gaps, rejected: ns.rejected };
+    *report.topic(PROGRESS_NAV.key) = TopicCounters {
+        published: 0,
+        received: ns.received,
+        seq_gaps: ns.seq_gaps,
+        rejected: ns.rejected,
+    };
     for (k, v) in source.counters() {
         report.extra.insert(k.to_string(), v as f64);
     }
@@ -114,7 +129,15 @@ pub fn run(cfg: &FrontendProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
         Ok(()) => "ok".into(),
         Err(e) => e.to_string(),
     };
-    let h = health_message(last_t, if result.is_ok() { health_state::STOPPING } else { health_state::FAILED }, &report);
+    let h = health_message(
+        last_t,
+        if result.is_ok() {
+            health_state::STOPPING
+        } else {
+            health_state::FAILED
+        },
+        &report,
+    );
     if let Ok(sent) = health_pub.publish(&h) {
         let _ = health_rec.write(&sent);
     }

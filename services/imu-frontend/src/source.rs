@@ -3,8 +3,8 @@
 
 use crate::imu_model::{ImuErrorModel, ImuErrorState, ImuModelConfig};
 use crate::replay::{ReplayData, Representation, read_replay};
-use navbox_common::time::s_to_ns;
 use navbox_common::service::{RunConfig, ServiceError};
+use navbox_common::time::s_to_ns;
 use navbox_protocol::{ImuSample, imu_flags};
 use navbox_trajectory::{Trajectory, TrajectoryConfig, true_increments};
 use serde::{Deserialize, Serialize};
@@ -21,8 +21,15 @@ pub struct SourceConfig {
 }
 
 enum Kind {
-    Simulated { traj: Box<dyn Trajectory>, model: ImuErrorModel, dt_ns: u64, n: u64 },
-    Replay { data: ReplayData },
+    Simulated {
+        traj: Box<dyn Trajectory>,
+        model: Box<ImuErrorModel>,
+        dt_ns: u64,
+        n: u64,
+    },
+    Replay {
+        data: ReplayData,
+    },
 }
 
 /// A stream of IMU samples (headers carry only the time of validity; the publisher fills
@@ -36,21 +43,36 @@ pub struct ImuSource {
 
 impl ImuSource {
     pub fn new(cfg: &SourceConfig, run: &RunConfig) -> Result<Self, ServiceError> {
-        let params = cfg.imu.params().map_err(|e| ServiceError::Other(e.to_string()))?;
+        let params = cfg.imu.params()?;
         let dt_ns = (1e9 / cfg.imu.rate_hz).round() as u64;
         let kind = match &cfg.replay_imu_csv {
             None => {
-                let traj = navbox_trajectory::build(&cfg.trajectory).map_err(|e| ServiceError::Other(e.to_string()))?;
+                let traj = navbox_trajectory::build(&cfg.trajectory)?;
                 let n = (run.duration_s * cfg.imu.rate_hz).round() as u64;
-                Kind::Simulated { traj, model: ImuErrorModel::new(&params, run.seed), dt_ns, n }
+                Kind::Simulated {
+                    traj,
+                    model: Box::new(ImuErrorModel::new(&params, run.seed)),
+                    dt_ns,
+                    n,
+                }
             }
             Some(path) => {
                 let data = read_replay(path).map_err(|e| ServiceError::Other(e.to_string()))?;
                 let interval_ns = s_to_ns(data.nominal_dt_s);
-                return Ok(ImuSource { kind: Kind::Replay { data }, k: 0, last: false, interval_ns });
+                return Ok(ImuSource {
+                    kind: Kind::Replay { data },
+                    k: 0,
+                    last: false,
+                    interval_ns,
+                });
             }
         };
-        Ok(ImuSource { kind, k: 0, last: false, interval_ns: dt_ns })
+        Ok(ImuSource {
+            kind,
+            k: 0,
+            last: false,
+            interval_ns: dt_ns,
+        })
     }
 
     /// Nominal sample interval, ns.
@@ -62,7 +84,12 @@ impl ImuSource {
     pub fn next_sample(&mut self) -> Option<ImuSample> {
         let mut s = ImuSample::default();
         match &mut self.kind {
-            Kind::Simulated { traj, model, dt_ns, n } => {
+            Kind::Simulated {
+                traj,
+                model,
+                dt_ns,
+                n,
+            } => {
                 if self.k >= *n {
                     return None;
                 }
@@ -120,4 +147,3 @@ impl ImuSource {
         }
     }
 }
-

@@ -91,20 +91,43 @@ impl NavConfig {
     /// Validate against the IMU rate (output periods must be whole numbers of IMU samples).
     pub fn validate(&self, imu_rate_hz: f64) -> Result<(), ConfigError> {
         let err = |k: &str, p: String| Err(ConfigError::new("scenario", format!("nav.{k}"), p));
-        for (k, v) in [("aiding_rate_hz", self.aiding_rate_hz), ("solution_rate_hz", self.solution_rate_hz)] {
+        for (k, v) in [
+            ("aiding_rate_hz", self.aiding_rate_hz),
+            ("solution_rate_hz", self.solution_rate_hz),
+        ] {
             if !(v.is_finite() && v > 0.0 && v <= imu_rate_hz) {
-                return err(k, format!("must be in (0, imu rate {imu_rate_hz}], got {v}"));
+                return err(
+                    k,
+                    format!("must be in (0, imu rate {imu_rate_hz}], got {v}"),
+                );
             }
             let ratio = imu_rate_hz / v;
             if (ratio - ratio.round()).abs() > 1e-9 {
-                return err(k, format!("imu rate {imu_rate_hz} Hz is not a whole multiple of {v} Hz"));
+                return err(
+                    k,
+                    format!("imu rate {imu_rate_hz} Hz is not a whole multiple of {v} Hz"),
+                );
             }
         }
-        if !(self.aiding_delay_s.is_finite() && self.aiding_delay_s >= 1e-6 && self.aiding_delay_s <= 1.0) {
-            return err("aiding_delay_s", format!("must be in [1e-6, 1] s (never zero: it is a physical latency), got {}", self.aiding_delay_s));
+        if !(self.aiding_delay_s.is_finite()
+            && self.aiding_delay_s >= 1e-6
+            && self.aiding_delay_s <= 1.0)
+        {
+            return err(
+                "aiding_delay_s",
+                format!(
+                    "must be in [1e-6, 1] s (never zero: it is a physical latency), got {}",
+                    self.aiding_delay_s
+                ),
+            );
         }
         let e = &self.initial_error;
-        if e.pos_ned_m.iter().chain(&e.vel_ned_mps).chain(&e.att_ned_arcmin).any(|v| !v.is_finite()) {
+        if e.pos_ned_m
+            .iter()
+            .chain(&e.vel_ned_mps)
+            .chain(&e.att_ned_arcmin)
+            .any(|v| !v.is_finite())
+        {
             return err("initial_error", "values must be finite".into());
         }
         Ok(())
@@ -123,7 +146,12 @@ pub struct InitialState {
 
 impl InitialState {
     /// Apply `err` to a true state.
-    pub fn with_error(pos: Vector3<f64>, vel: Vector3<f64>, q: UnitQuaternion<f64>, err: &InitialError) -> Self {
+    pub fn with_error(
+        pos: Vector3<f64>,
+        vel: Vector3<f64>,
+        q: UnitQuaternion<f64>,
+        err: &InitialError,
+    ) -> Self {
         let geo = ecef_to_geodetic(&pos);
         let c = c_ned_to_ecef(geo.lat_rad, geo.lon_rad);
         let p = pos + c * Vector3::from(err.pos_ned_m);
@@ -131,7 +159,11 @@ impl InitialState {
         let rot_ned = Vector3::from(err.att_ned_arcmin) * (core::f64::consts::PI / (180.0 * 60.0));
         let dq = UnitQuaternion::from_scaled_axis(c * rot_ned);
         let q = dq * q;
-        InitialState { pos_ecef_m: p.into(), vel_ecef_mps: v.into(), q_body_to_ecef: [q.w, q.i, q.j, q.k] }
+        InitialState {
+            pos_ecef_m: p.into(),
+            vel_ecef_mps: v.into(),
+            q_body_to_ecef: [q.w, q.i, q.j, q.k],
+        }
     }
 
     pub fn nav_state(&self) -> NavState {
@@ -210,7 +242,11 @@ impl NavEngine {
 
     /// Validate and apply one IMU sample (strapdown prediction). Zero allocation.
     pub fn on_imu(&mut self, s: &ImuSample) -> Result<(), Rejection> {
-        let finite = s.delta_angle_body_rad.iter().chain(&s.delta_velocity_body_mps).all(|v| v.is_finite());
+        let finite = s
+            .delta_angle_body_rad
+            .iter()
+            .chain(&s.delta_velocity_body_mps)
+            .all(|v| v.is_finite());
         if !finite {
             return Err(Rejection::NonFinite);
         }
@@ -228,13 +264,16 @@ impl NavEngine {
             dt_s: s.interval_ns as f64 * 1e-9,
         };
         let gh = match self.cfg.gravity_height {
-            GravityHeightSource::Gnss => GravityHeight::Reference(self.gnss_height_m.unwrap_or(self.initial_height_m)),
+            GravityHeightSource::Gnss => {
+                GravityHeight::Reference(self.gnss_height_m.unwrap_or(self.initial_height_m))
+            }
             GravityHeightSource::Initial => GravityHeight::Reference(self.initial_height_m),
             GravityHeightSource::Ins => GravityHeight::Ins,
         };
         self.strapdown.predict(&inc, gh);
         self.last_imu_t_ns = Some(t);
-        self.acc_ring[self.acc_count % (JERK_SPAN + 1)] = (t, self.strapdown.acceleration_ecef_mps2());
+        self.acc_ring[self.acc_count % (JERK_SPAN + 1)] =
+            (t, self.strapdown.acceleration_ecef_mps2());
         self.acc_count += 1;
         self.imu_accepted += 1;
         Ok(())
@@ -246,11 +285,20 @@ impl NavEngine {
         if p.flags & pvt_flags::VALID == 0 {
             return Err(Rejection::NoFix);
         }
-        let finite = p.pos_ecef_m.iter().chain(&p.vel_ecef_mps).chain(&p.pos_cov_ecef_m2).chain(&p.vel_cov_ecef_m2ps2).all(|v| v.is_finite());
+        let finite = p
+            .pos_ecef_m
+            .iter()
+            .chain(&p.vel_ecef_mps)
+            .chain(&p.pos_cov_ecef_m2)
+            .chain(&p.vel_cov_ecef_m2ps2)
+            .all(|v| v.is_finite());
         if !finite {
             return Err(Rejection::NonFinite);
         }
-        if self.last_gnss_t_ns.is_some_and(|t| p.header.t_valid_ns <= t) {
+        if self
+            .last_gnss_t_ns
+            .is_some_and(|t| p.header.t_valid_ns <= t)
+        {
             return Err(Rejection::NotMonotonic);
         }
         self.last_gnss_t_ns = Some(p.header.t_valid_ns);
@@ -322,7 +370,11 @@ mod tests {
         let geo = ecef_to_geodetic(&p);
         let c = c_ned_to_ecef(geo.lat_rad, geo.lon_rad);
         let q = UnitQuaternion::from_matrix(&c);
-        (InitialState::with_error(p, Vector3::zeros(), q, &InitialError::default()), p, q)
+        (
+            InitialState::with_error(p, Vector3::zeros(), q, &InitialError::default()),
+            p,
+            q,
+        )
     }
 
     fn rest_sample(k: u64, p: &Vector3<f64>, q: &UnitQuaternion<f64>) -> ImuSample {
@@ -347,7 +399,10 @@ mod tests {
         let mut bad = rest_sample(2, &p, &q);
         bad.delta_velocity_body_mps[1] = f64::NAN;
         assert_eq!(e.on_imu(&bad), Err(Rejection::NonFinite));
-        assert_eq!(e.on_imu(&rest_sample(1, &p, &q)), Err(Rejection::NotMonotonic));
+        assert_eq!(
+            e.on_imu(&rest_sample(1, &p, &q)),
+            Err(Rejection::NotMonotonic)
+        );
         let mut zero = rest_sample(2, &p, &q);
         zero.interval_ns = 0;
         assert_eq!(e.on_imu(&zero), Err(Rejection::BadInterval));
@@ -359,7 +414,11 @@ mod tests {
     #[test]
     fn initial_error_is_applied_in_local_axes() {
         let (_, p, q) = at_rest();
-        let err = InitialError { pos_ned_m: [0.0, 0.0, -10.0], vel_ned_mps: [1.0, 0.0, 0.0], att_ned_arcmin: [0.0, 0.0, 60.0] };
+        let err = InitialError {
+            pos_ned_m: [0.0, 0.0, -10.0],
+            vel_ned_mps: [1.0, 0.0, 0.0],
+            att_ned_arcmin: [0.0, 0.0, 60.0],
+        };
         let s = InitialState::with_error(p, Vector3::zeros(), q, &err).nav_state();
         let dh = ecef_to_geodetic(&s.pos_ecef_m).height_m - ecef_to_geodetic(&p).height_m;
         assert!((dh - 10.0).abs() < 1e-6, "{dh}");
@@ -372,7 +431,8 @@ mod tests {
         let (init, _, _) = at_rest();
         let mut e = NavEngine::new(&NavConfig::default(), &init);
         for k in 0..=JERK_SPAN as u64 + 3 {
-            e.acc_ring[e.acc_count % (JERK_SPAN + 1)] = (k * 1_000_000, Vector3::new(2.0 * k as f64 * 1e-3, 0.0, 0.0));
+            e.acc_ring[e.acc_count % (JERK_SPAN + 1)] =
+                (k * 1_000_000, Vector3::new(2.0 * k as f64 * 1e-3, 0.0, 0.0));
             e.acc_count += 1;
         }
         let (_, j) = e.acceleration_and_jerk();
@@ -381,9 +441,15 @@ mod tests {
 
     #[test]
     fn validation_names_keys() {
-        let cfg = NavConfig { aiding_rate_hz: 300.0, ..Default::default() };
+        let cfg = NavConfig {
+            aiding_rate_hz: 300.0,
+            ..Default::default()
+        };
         assert_eq!(cfg.validate(1000.0).unwrap_err().key, "nav.aiding_rate_hz");
-        let cfg = NavConfig { aiding_delay_s: 0.0, ..Default::default() };
+        let cfg = NavConfig {
+            aiding_delay_s: 0.0,
+            ..Default::default()
+        };
         assert_eq!(cfg.validate(1000.0).unwrap_err().key, "nav.aiding_delay_s");
         assert!(NavConfig::default().validate(1000.0).is_ok());
     }

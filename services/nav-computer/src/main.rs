@@ -17,8 +17,12 @@ fn main() -> anyhow::Result<()> {
     init_logging("nav-computer");
     let args = Args::parse();
     let term = navbox_common::transport::install_termination_handler();
-    let cfg: NavProcessConfig = read_service_config(&args.config).context("reading the service configuration")?;
+    let cfg: NavProcessConfig =
+        read_service_config(&args.config).context("reading the service configuration")?;
     let report = run(&cfg, &term).context("nav-computer")?;
-    tracing::info!(imu = report.topics.get("imu").map(|t| t.received), "nav-computer finished");
+    tracing::info!(
+        imu = report.topics.get("imu").map(|t| t.received),
+        "nav-computer finished"
+    );
     Ok(())
 }

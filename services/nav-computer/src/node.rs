@@ -9,11 +9,17 @@
 
 use crate::engine::{InitialState, NavConfig, NavEngine, Rejection};
 use navbox_common::record::Recorder;
-use navbox_common::service::{LatencyHist, ProcessReport, RunConfig, ServiceError, TopicCounters, handshake, health_message};
+use navbox_common::service::{
+    LatencyHist, ProcessReport, RunConfig, ServiceError, TopicCounters, handshake, health_message,
+};
 use navbox_common::time::{Mode, ns_to_s, s_to_ns};
-use navbox_common::transport::{Domain, Endpoint, PeerProgress, ProgressPub, Received, Sub, SubStats, TransportError, WaitError, termination_requested, wait_until};
+use navbox_common::transport::{
+    Domain, Endpoint, PeerProgress, ProgressPub, Received, Sub, SubStats, TransportError,
+    WaitError, termination_requested, wait_until,
+};
 use navbox_protocol::{
-    AIDING, Aiding, GNSS_PVT, GnssPvt, HEALTH, Health, IMU, ImuSample, NAV_SOLUTION, NavSolution, PROGRESS_GNSS, PROGRESS_NAV, SourceId, health_state, imu_flags,
+    AIDING, Aiding, GNSS_PVT, GnssPvt, HEALTH, Health, IMU, ImuSample, NAV_SOLUTION, NavSolution,
+    PROGRESS_GNSS, PROGRESS_NAV, SourceId, health_state, imu_flags,
 };
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
@@ -34,7 +40,12 @@ pub struct NavProcessConfig {
 }
 
 fn counters(s: SubStats) -> TopicCounters {
-    TopicCounters { published: 0, received: s.received, seq_gaps: s.seq_gaps, rejected: s.rejected }
+    TopicCounters {
+        published: 0,
+        received: s.received,
+        seq_gaps: s.seq_gaps,
+        rejected: s.rejected,
+    }
 }
 
 /// Run the nav computer until the IMU stream ends (or it fails / is told to stop).
@@ -49,7 +60,11 @@ pub fn run(cfg: &NavProcessConfig, term: &AtomicBool) -> Result<ProcessReport, S
     let mut gnss_prog_sub = ep.subscriber(&PROGRESS_GNSS)?;
     let mut sol_pub = ep.publisher(&NAV_SOLUTION, &[])?;
     let mut aid_pub = ep.publisher(&AIDING, &[SourceId::GnssReceiver])?;
-    let mut progress = ProgressPub::new(&ep, &PROGRESS_NAV, &[SourceId::ImuFrontend, SourceId::GnssReceiver])?;
+    let mut progress = ProgressPub::new(
+        &ep,
+        &PROGRESS_NAV,
+        &[SourceId::ImuFrontend, SourceId::GnssReceiver],
+    )?;
     let mut health_pub = ep.publisher(&HEALTH, &[])?;
     let rec_dir = cfg.run.rec_dir();
     let mut sol_rec = Recorder::<NavSolution>::create(&rec_dir, NAV_SOLUTION.key)?;
@@ -68,13 +83,19 @@ pub fn run(cfg: &NavProcessConfig, term: &AtomicBool) -> Result<ProcessReport, S
     let mut imu_to_nav = LatencyHist::new();
     let mut imu_to_aiding = LatencyHist::new();
     let mut rejections: BTreeMap<&'static str, u64> = BTreeMap::new();
-    let mut report = ProcessReport { process: SourceId::NavComputer.process_name().into(), ..Default::default() };
+    let mut report = ProcessReport {
+        process: SourceId::NavComputer.process_name().into(),
+        ..Default::default()
+    };
     let mut last_t = 0u64;
     let mut next_health = 0u64;
     let mut pvt_late = 0u64;
 
     // Drain the PVT queue into `pending`, rejecting bad ones.
-    fn take_pvts(sub: &mut Sub<GnssPvt>, pending: &mut VecDeque<GnssPvt>) -> Result<(), TransportError> {
+    fn take_pvts(
+        sub: &mut Sub<GnssPvt>,
+        pending: &mut VecDeque<GnssPvt>,
+    ) -> Result<(), TransportError> {
         while let Some(r) = sub.try_recv()? {
             pending.push_back(r.msg);
         }
@@ -148,20 +169,24 @@ pub fn run(cfg: &NavProcessConfig, term: &AtomicBool) -> Result<ProcessReport, S
             }
             last_t = t;
             let k = t / imu_period;
-            if k % aid_every == 0 {
+            if k.is_multiple_of(aid_every) {
                 let a = engine.aiding(r.msg.header.seq, r.msg.header.t_pub_mono_ns);
                 let sent = aid_pub.publish(&a)?;
                 aid_rec.write(&sent)?;
                 // Latency chain: IMU time of validity -> aiding published. Real time maps the
                 // time of validity onto the monotonic clock (t0 + t); lockstep has no such
                 // mapping, so the IMU publish time stands in.
-                let origin = if lockstep { r.msg.header.t_pub_mono_ns } else { t0 + t };
+                let origin = if lockstep {
+                    r.msg.header.t_pub_mono_ns
+                } else {
+                    t0 + t
+                };
                 imu_to_aiding.record_ns(sent.header.t_pub_mono_ns as i64 - origin as i64);
                 if !lockstep {
                     aid_pub.notify()?;
                 }
             }
-            if k % sol_every == 0 {
+            if k.is_multiple_of(sol_every) {
                 let s = engine.solution(r.msg.header.seq);
                 sol_rec.write(&sol_pub.publish(&s)?)?;
             }
@@ -198,14 +223,24 @@ pub fn run(cfg: &NavProcessConfig, term: &AtomicBool) -> Result<ProcessReport, S
     fill(&mut report, &imu_sub, &pvt_sub, &sol_pub, &aid_pub);
     report.topic(PROGRESS_NAV.key).published = progress.published();
     *report.topic(PROGRESS_GNSS.key) = counters(gnss_prog_sub.stats());
-    report.latency_us.insert("imu_to_nav".into(), imu_to_nav.summary());
-    report.latency_us.insert("imu_to_aiding".into(), imu_to_aiding.summary());
+    report
+        .latency_us
+        .insert("imu_to_nav".into(), imu_to_nav.summary());
+    report
+        .latency_us
+        .insert("imu_to_aiding".into(), imu_to_aiding.summary());
     for (k, v) in rejections {
         report.extra.insert(format!("rejected_{k}"), v as f64);
     }
-    report.extra.insert("imu_accepted".into(), engine.imu_accepted as f64);
-    report.extra.insert("gnss_accepted".into(), engine.gnss_accepted as f64);
-    report.extra.insert("gnss_pending_at_end".into(), pending_pvt.len() as f64);
+    report
+        .extra
+        .insert("imu_accepted".into(), engine.imu_accepted as f64);
+    report
+        .extra
+        .insert("gnss_accepted".into(), engine.gnss_accepted as f64);
+    report
+        .extra
+        .insert("gnss_pending_at_end".into(), pending_pvt.len() as f64);
     report.extra.insert("inputs_late".into(), pvt_late as f64);
     report.completed_s = ns_to_s(last_t);
     report.wall_s = wall0.elapsed().as_secs_f64();
@@ -216,7 +251,15 @@ pub fn run(cfg: &NavProcessConfig, term: &AtomicBool) -> Result<ProcessReport, S
         Ok(()) => "ok".into(),
         Err(e) => e.to_string(),
     };
-    let h = health_message(last_t, if result.is_ok() { health_state::STOPPING } else { health_state::FAILED }, &report);
+    let h = health_message(
+        last_t,
+        if result.is_ok() {
+            health_state::STOPPING
+        } else {
+            health_state::FAILED
+        },
+        &report,
+    );
     if let Ok(sent) = health_pub.publish(&h) {
         let _ = health_rec.write(&sent);
     }
@@ -229,7 +272,13 @@ pub fn run(cfg: &NavProcessConfig, term: &AtomicBool) -> Result<ProcessReport, S
     result.map(|()| report)
 }
 
-fn fill(report: &mut ProcessReport, imu: &Sub<ImuSample>, pvt: &Sub<GnssPvt>, sol: &navbox_common::transport::Pub<NavSolution>, aid: &navbox_common::transport::Pub<Aiding>) {
+fn fill(
+    report: &mut ProcessReport,
+    imu: &Sub<ImuSample>,
+    pvt: &Sub<GnssPvt>,
+    sol: &navbox_common::transport::Pub<NavSolution>,
+    aid: &navbox_common::transport::Pub<Aiding>,
+) {
     *report.topic(IMU.key) = counters(imu.stats());
     *report.topic(GNSS_PVT.key) = counters(pvt.stats());
     report.topic(NAV_SOLUTION.key).published = sol.published();

@@ -41,7 +41,9 @@ fn raw_hop(samples: u64) -> navbox_common::service::LatencySummary {
         hist.summary()
     });
     let ep = Endpoint::new(&domain, SourceId::ImuFrontend).expect("endpoint");
-    let mut publ = ep.publisher(&IMU, &[SourceId::NavComputer]).expect("publisher");
+    let mut publ = ep
+        .publisher(&IMU, &[SourceId::NavComputer])
+        .expect("publisher");
     rx.recv().expect("receiver ready");
     std::thread::sleep(Duration::from_millis(50));
     let t0 = mono_now_ns() + 10_000_000;
@@ -61,28 +63,73 @@ fn raw_hop(samples: u64) -> navbox_common::service::LatencySummary {
 
 fn bin_dir() -> PathBuf {
     let exe = std::env::current_exe().expect("bench path");
-    exe.parent().and_then(|p| p.parent()).expect("target dir").to_path_buf()
+    exe.parent()
+        .and_then(|p| p.parent())
+        .expect("target dir")
+        .to_path_buf()
 }
 
 fn navbox(args: &[&str], out: &std::path::Path) -> serde_json::Value {
     let navbox = bin_dir().join("navbox");
-    assert!(navbox.exists(), "{} missing: run `cargo build --release --workspace` first", navbox.display());
-    let o = Command::new(&navbox).arg("run").args(args).arg("--out").arg(out).output().expect("navbox");
-    assert!(o.status.success(), "navbox failed: {}", String::from_utf8_lossy(&o.stderr));
-    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary")).expect("json")
+    assert!(
+        navbox.exists(),
+        "{} missing: run `cargo build --release --workspace` first",
+        navbox.display()
+    );
+    let o = Command::new(&navbox)
+        .arg("run")
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("navbox");
+    assert!(
+        o.status.success(),
+        "navbox failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
+        .expect("json")
 }
 
 fn main() {
-    let sim_s: f64 = std::env::var("NAVBOX_BENCH_SIM_S").ok().and_then(|v| v.parse().ok()).unwrap_or(120.0);
+    let sim_s: f64 = std::env::var("NAVBOX_BENCH_SIM_S")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(120.0);
     let tmp = std::env::temp_dir().join(format!("navbox-bench-{}", std::process::id()));
     let hop = raw_hop(5000);
-    let rt = navbox(&["--scenario", "static", "--mode", "realtime", "--duration-s", "5"], &tmp.join("rt"));
-    let ls = navbox(&["--scenario", "paper-hd", "--mode", "lockstep", "--duration-s", &sim_s.to_string()], &tmp.join("ls"));
-    let f = |v: &serde_json::Value, p: &str| v.pointer(p).and_then(|x| x.as_f64()).unwrap_or(f64::NAN);
+    let rt = navbox(
+        &[
+            "--scenario",
+            "static",
+            "--mode",
+            "realtime",
+            "--duration-s",
+            "5",
+        ],
+        &tmp.join("rt"),
+    );
+    let ls = navbox(
+        &[
+            "--scenario",
+            "paper-hd",
+            "--mode",
+            "lockstep",
+            "--duration-s",
+            &sim_s.to_string(),
+        ],
+        &tmp.join("ls"),
+    );
+    let f =
+        |v: &serde_json::Value, p: &str| v.pointer(p).and_then(|x| x.as_f64()).unwrap_or(f64::NAN);
 
     println!("navbox pipeline benchmark (one run, figures side by side)");
     println!("  one-hop latency, event-driven (us)   p50      p99    p99.9      max");
-    println!("    raw iceoryx2 hop (threads)     {:>8.1} {:>8.1} {:>8.1} {:>8.1}", hop.p50, hop.p99, hop.p999, hop.max);
+    println!(
+        "    raw iceoryx2 hop (threads)     {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
+        hop.p50, hop.p99, hop.p999, hop.max
+    );
     let n = "/latency_us/imu_to_nav";
     println!(
         "    imu_to_nav (3 processes, RT)   {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
@@ -99,7 +146,10 @@ fn main() {
         f(&rt, &format!("{a}/p999")),
         f(&rt, &format!("{a}/max"))
     );
-    println!("    ratio imu_to_nav / raw hop, p50: {:.2}", f(&rt, &format!("{n}/p50")) / hop.p50);
+    println!(
+        "    ratio imu_to_nav / raw hop, p50: {:.2}",
+        f(&rt, &format!("{n}/p50")) / hop.p50
+    );
     println!(
         "  lockstep free-inertial paper-hd: {:.0} s simulated in {:.2} s wall = {:.1} x real time",
         f(&ls, "/duration_s"),
@@ -109,7 +159,9 @@ fn main() {
     println!(
         "  realtime IMU throughput: {:.2} Hz, deadline misses {}",
         f(&rt, "/throughput/imu_rate_hz"),
-        rt.pointer("/deadline_misses/imu-frontend").cloned().unwrap_or_default()
+        rt.pointer("/deadline_misses/imu-frontend")
+            .cloned()
+            .unwrap_or_default()
     );
     let _ = std::fs::remove_dir_all(&tmp);
 }

@@ -37,7 +37,12 @@ impl ErrStats {
         sorted.sort_by(|a, b| a.total_cmp(b));
         // Nearest-rank 95th percentile.
         let idx = ((0.95 * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1;
-        ErrStats { rms, p95: sorted[idx], max: sorted[sorted.len() - 1], last: values[values.len() - 1] }
+        ErrStats {
+            rms,
+            p95: sorted[idx],
+            max: sorted[sorted.len() - 1],
+            last: values[values.len() - 1],
+        }
     }
 }
 
@@ -85,14 +90,18 @@ pub fn evaluate(traj: &dyn Trajectory, sols: &[NavSolution]) -> Vec<EpochError> 
 pub fn error_block(e: &[&EpochError]) -> Value {
     let pos: Vec<f64> = e.iter().map(|x| x.pos_err_ned_m.norm()).collect();
     let vel: Vec<f64> = e.iter().map(|x| x.vel_err_ned_mps.norm()).collect();
-    let att: Vec<f64> = e.iter().map(|x| x.att_err_ned_rad.norm() * RAD_TO_ARCMIN).collect();
+    let att: Vec<f64> = e
+        .iter()
+        .map(|x| x.att_err_ned_rad.norm() * RAD_TO_ARCMIN)
+        .collect();
     json!({ "pos_m": ErrStats::of(&pos), "vel_mps": ErrStats::of(&vel), "att_arcmin": ErrStats::of(&att) })
 }
 
 /// Roll, pitch, yaw (rad) of a body->ECEF attitude relative to local NED.
 fn rpy(q: &UnitQuaternion<f64>, pos: &Vector3<f64>) -> (f64, f64, f64) {
     let geo = ecef_to_geodetic(pos);
-    let c_n_b = c_ned_to_ecef(geo.lat_rad, geo.lon_rad).transpose() * q.to_rotation_matrix().matrix();
+    let c_n_b =
+        c_ned_to_ecef(geo.lat_rad, geo.lon_rad).transpose() * q.to_rotation_matrix().matrix();
     let pitch = (-c_n_b[(2, 0)]).clamp(-1.0, 1.0).asin();
     let roll = c_n_b[(2, 1)].atan2(c_n_b[(2, 2)]);
     let yaw = c_n_b[(1, 0)].atan2(c_n_b[(0, 0)]);
@@ -111,7 +120,10 @@ true_pos_ecef_x_m,true_pos_ecef_y_m,true_pos_ecef_z_m,true_vel_ecef_x_mps,true_v
 err_pos_n_m,err_pos_e_m,err_pos_d_m,err_vel_n_mps,err_vel_e_mps,err_vel_d_mps,err_att_n_arcmin,err_att_e_arcmin,err_att_d_arcmin,\
 err_pos_m,err_vel_mps,err_att_arcmin,mode"
     )?;
-    for e in epochs.iter().filter(|e| e.nav.header.t_valid_ns % 100_000_000 == 0) {
+    for e in epochs
+        .iter()
+        .filter(|e| e.nav.header.t_valid_ns % 100_000_000 == 0)
+    {
         let p = Vector3::from(e.nav.pos_ecef_m);
         let v = Vector3::from(e.nav.vel_ecef_mps);
         let (r, pi, y) = rpy(&q_of(&e.nav.q_body_to_ecef), &p);
@@ -121,15 +133,36 @@ err_pos_m,err_vel_mps,err_att_arcmin,mode"
             w,
             "{:.3},{:.4},{:.4},{:.4},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{:.4},{:.4},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.7},{:.7},{:.7},{:.5},{:.5},{:.5},{:.6},{:.7},{:.5},{}",
             e.t_s,
-            p.x, p.y, p.z, v.x, v.y, v.z,
-            r.to_degrees(), pi.to_degrees(), y.to_degrees(),
-            e.true_pos_ecef_m.x, e.true_pos_ecef_m.y, e.true_pos_ecef_m.z,
-            e.true_vel_ecef_mps.x, e.true_vel_ecef_mps.y, e.true_vel_ecef_mps.z,
-            tr.to_degrees(), tp.to_degrees(), ty.to_degrees(),
-            e.pos_err_ned_m.x, e.pos_err_ned_m.y, e.pos_err_ned_m.z,
-            e.vel_err_ned_mps.x, e.vel_err_ned_mps.y, e.vel_err_ned_mps.z,
-            a.x, a.y, a.z,
-            e.pos_err_ned_m.norm(), e.vel_err_ned_mps.norm(), a.norm(),
+            p.x,
+            p.y,
+            p.z,
+            v.x,
+            v.y,
+            v.z,
+            r.to_degrees(),
+            pi.to_degrees(),
+            y.to_degrees(),
+            e.true_pos_ecef_m.x,
+            e.true_pos_ecef_m.y,
+            e.true_pos_ecef_m.z,
+            e.true_vel_ecef_mps.x,
+            e.true_vel_ecef_mps.y,
+            e.true_vel_ecef_mps.z,
+            tr.to_degrees(),
+            tp.to_degrees(),
+            ty.to_degrees(),
+            e.pos_err_ned_m.x,
+            e.pos_err_ned_m.y,
+            e.pos_err_ned_m.z,
+            e.vel_err_ned_mps.x,
+            e.vel_err_ned_mps.y,
+            e.vel_err_ned_mps.z,
+            a.x,
+            a.y,
+            a.z,
+            e.pos_err_ned_m.norm(),
+            e.vel_err_ned_mps.norm(),
+            a.norm(),
             e.nav.mode
         )?;
     }
@@ -155,7 +188,11 @@ pub fn imu_throughput(imu: &[ImuSample]) -> (f64, u64, u64) {
             counts[sec as usize] += 1;
         }
     }
-    (rate, counts.iter().copied().min().unwrap_or(0), counts.iter().copied().max().unwrap_or(0))
+    (
+        rate,
+        counts.iter().copied().min().unwrap_or(0),
+        counts.iter().copied().max().unwrap_or(0),
+    )
 }
 
 /// Everything `summary.json` is made from.
@@ -177,13 +214,26 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
     let all: Vec<&EpochError> = epochs.iter().collect();
 
     let rep = |p: &str| f.reports.get(p).cloned().unwrap_or_default();
-    let (imu_r, gnss_r, nav_r) = (rep("imu-frontend"), rep("gnss-receiver"), rep("nav-computer"));
+    let (imu_r, gnss_r, nav_r) = (
+        rep("imu-frontend"),
+        rep("gnss-receiver"),
+        rep("nav-computer"),
+    );
     let t = |r: &ProcessReport, k: &str| r.topics.get(k).copied().unwrap_or_default();
-    let merge = |publ: TopicCounters, recv: TopicCounters| TopicCounters { published: publ.published, received: recv.received, seq_gaps: recv.seq_gaps, rejected: recv.rejected };
+    let merge = |publ: TopicCounters, recv: TopicCounters| TopicCounters {
+        published: publ.published,
+        received: recv.received,
+        seq_gaps: recv.seq_gaps,
+        rejected: recv.rejected,
+    };
     let health_published: u64 = ["health_imu", "health_gnss", "health_nav"]
         .iter()
         .filter_map(|k| std::fs::metadata(recording_path(&rec, k)).ok().map(|_| *k))
-        .map(|k| read_recording::<navbox_protocol::Health>(&recording_path(&rec, k)).map(|v| v.len() as u64).unwrap_or(0))
+        .map(|k| {
+            read_recording::<navbox_protocol::Health>(&recording_path(&rec, k))
+                .map(|v| v.len() as u64)
+                .unwrap_or(0)
+        })
         .sum();
     let messages = json!({
         "imu": merge(t(&imu_r, "imu"), t(&nav_r, "imu")),
@@ -194,14 +244,22 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
         "progress_gnss": merge(t(&gnss_r, "progress_gnss"), t(&nav_r, "progress_gnss")),
         "health": TopicCounters { published: health_published, ..Default::default() },
     });
-    let lat = |r: &ProcessReport, k: &str| r.latency_us.get(k).copied().unwrap_or_else(LatencySummary::default);
+    let lat = |r: &ProcessReport, k: &str| {
+        r.latency_us
+            .get(k)
+            .copied()
+            .unwrap_or_else(LatencySummary::default)
+    };
     let mut processes = serde_json::Map::new();
     for o in f.outcomes {
         processes.insert(o.name.clone(), json!({ "exit_code": o.exit_code, "signal": o.signal, "max_rss_kb": o.max_rss_kb, "cpu_s": o.cpu_s }));
     }
     let (imu_rate, imu_min, imu_max) = imu_throughput(&imu);
     let truth0 = traj.truth(0.0);
-    let sim_s = sols.last().map(|s| s.header.t_valid_ns as f64 * 1e-9).unwrap_or(0.0);
+    let sim_s = sols
+        .last()
+        .map(|s| s.header.t_valid_ns as f64 * 1e-9)
+        .unwrap_or(0.0);
     let mut rejected = serde_json::Map::new();
     for (k, v) in nav_r.extra.iter().chain(imu_r.extra.iter()) {
         if k.starts_with("rejected_") || k.starts_with("replay_") {
@@ -216,7 +274,7 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
         "duration_s": f.scenario.duration_s,
         "wall_s": f.wall_s,
         "realtime_factor": if f.wall_s > 0.0 { sim_s / f.wall_s } else { 0.0 },
-        "imu_grade": serde_json::to_value(&f.scenario.imu.grade)?,
+        "imu_grade": serde_json::to_value(f.scenario.imu.grade)?,
         "messages": messages,
         "latency_us": {
             "imu_to_nav": lat(&nav_r, "imu_to_nav"),
@@ -248,8 +306,19 @@ pub fn print_summary(s: &Value, out_dir: &Path) {
     let g = |p: &str| s.pointer(p).cloned().unwrap_or(Value::Null);
     let num = |p: &str| g(p).as_f64().unwrap_or(f64::NAN);
     println!();
-    println!("navbox run: {} ({}), seed {}, {} mode", g("/scenario").as_str().unwrap_or("?"), g("/imu_grade"), g("/seed"), g("/mode").as_str().unwrap_or("?"));
-    println!("  {:.1} s simulated in {:.2} s wall ({:.1}x real time)", num("/duration_s"), num("/wall_s"), num("/realtime_factor"));
+    println!(
+        "navbox run: {} ({}), seed {}, {} mode",
+        g("/scenario").as_str().unwrap_or("?"),
+        g("/imu_grade"),
+        g("/seed"),
+        g("/mode").as_str().unwrap_or("?")
+    );
+    println!(
+        "  {:.1} s simulated in {:.2} s wall ({:.1}x real time)",
+        num("/duration_s"),
+        num("/wall_s"),
+        num("/realtime_factor")
+    );
     println!("  messages        published  received  seq_gaps  rejected");
     for k in ["imu", "gnss_pvt", "aiding", "nav_solution"] {
         println!(

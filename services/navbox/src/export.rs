@@ -10,13 +10,22 @@ fn h_cols() -> &'static str {
     "seq,t_valid_ns,t_pub_mono_ns,source_id,seq_epoch"
 }
 fn h_vals(h: &Header) -> String {
-    format!("{},{},{},{},{}", h.seq, h.t_valid_ns, h.t_pub_mono_ns, h.source_id, h.seq_epoch)
+    format!(
+        "{},{},{},{},{}",
+        h.seq, h.t_valid_ns, h.t_pub_mono_ns, h.source_id, h.seq_epoch
+    )
 }
 fn arr(name: &str, axes: &[&str], unit: &str) -> String {
-    axes.iter().map(|a| format!("{name}_{a}_{unit}")).collect::<Vec<_>>().join(",")
+    axes.iter()
+        .map(|a| format!("{name}_{a}_{unit}"))
+        .collect::<Vec<_>>()
+        .join(",")
 }
 fn vals(v: &[f64]) -> String {
-    v.iter().map(|x| format!("{x:e}")).collect::<Vec<_>>().join(",")
+    v.iter()
+        .map(|x| format!("{x:e}"))
+        .collect::<Vec<_>>()
+        .join(",")
 }
 const XYZ: &[&str] = &["x", "y", "z"];
 const M9: &[&str] = &["xx", "xy", "xz", "yx", "yy", "yz", "zx", "zy", "zz"];
@@ -29,10 +38,22 @@ trait CsvRow: Message {
 
 impl CsvRow for ImuSample {
     fn columns() -> String {
-        format!("{},{},{},interval_ns,flags", h_cols(), arr("delta_angle_body", XYZ, "rad"), arr("delta_velocity_body", XYZ, "mps"))
+        format!(
+            "{},{},{},interval_ns,flags",
+            h_cols(),
+            arr("delta_angle_body", XYZ, "rad"),
+            arr("delta_velocity_body", XYZ, "mps")
+        )
     }
     fn row(&self) -> String {
-        format!("{},{},{},{},{}", h_vals(&self.header), vals(&self.delta_angle_body_rad), vals(&self.delta_velocity_body_mps), self.interval_ns, self.flags)
+        format!(
+            "{},{},{},{},{}",
+            h_vals(&self.header),
+            vals(&self.delta_angle_body_rad),
+            vals(&self.delta_velocity_body_mps),
+            self.interval_ns,
+            self.flags
+        )
     }
 }
 
@@ -157,16 +178,28 @@ impl CsvRow for Health {
 
 impl CsvRow for Progress {
     fn columns() -> String {
-        format!("{},completed_through_ns,outputs_complete,inputs_drained", h_cols())
+        format!(
+            "{},completed_through_ns,outputs_complete,inputs_drained",
+            h_cols()
+        )
     }
     fn row(&self) -> String {
-        format!("{},{},{},{}", h_vals(&self.header), self.completed_through_ns, self.outputs_complete, self.inputs_drained)
+        format!(
+            "{},{},{},{}",
+            h_vals(&self.header),
+            self.completed_through_ns,
+            self.outputs_complete,
+            self.inputs_drained
+        )
     }
 }
 
 fn write_csv<T: CsvRow>(src: &Path, dst: &Path) -> Result<usize, RecordError> {
     let msgs: Vec<T> = read_recording(src)?;
-    let io = |source| RecordError::Io { path: dst.to_path_buf(), source };
+    let io = |source| RecordError::Io {
+        path: dst.to_path_buf(),
+        source,
+    };
     let tmp = dst.with_extension("csv.tmp");
     let mut w = std::io::BufWriter::new(std::fs::File::create(&tmp).map_err(io)?);
     writeln!(w, "{}", T::columns()).map_err(io)?;
@@ -181,9 +214,15 @@ fn write_csv<T: CsvRow>(src: &Path, dst: &Path) -> Result<usize, RecordError> {
 
 /// Export every `*.nbrec` in `rec_dir` to `<out_dir>/<name>.csv`. Returns (file, rows).
 pub fn export_dir(rec_dir: &Path, out_dir: &Path) -> Result<Vec<(PathBuf, usize)>, RecordError> {
-    std::fs::create_dir_all(out_dir).map_err(|source| RecordError::Io { path: out_dir.to_path_buf(), source })?;
+    std::fs::create_dir_all(out_dir).map_err(|source| RecordError::Io {
+        path: out_dir.to_path_buf(),
+        source,
+    })?;
     let mut files: Vec<PathBuf> = std::fs::read_dir(rec_dir)
-        .map_err(|source| RecordError::Io { path: rec_dir.to_path_buf(), source })?
+        .map_err(|source| RecordError::Io {
+            path: rec_dir.to_path_buf(),
+            source,
+        })?
         .flatten()
         .map(|e| e.path())
         .filter(|p| p.extension().is_some_and(|x| x == "nbrec"))
@@ -191,7 +230,10 @@ pub fn export_dir(rec_dir: &Path, out_dir: &Path) -> Result<Vec<(PathBuf, usize)
     files.sort();
     let mut out = Vec::new();
     for src in files {
-        let stem = src.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
+        let stem = src
+            .file_stem()
+            .map(|s| s.to_string_lossy().to_string())
+            .unwrap_or_default();
         let dst = out_dir.join(format!("{stem}.csv"));
         let ty = recording_type(&src)?;
         let n = match ty.as_str() {
@@ -201,7 +243,13 @@ pub fn export_dir(rec_dir: &Path, out_dir: &Path) -> Result<Vec<(PathBuf, usize)
             t if t == NavSolution::TYPE_NAME => write_csv::<NavSolution>(&src, &dst)?,
             t if t == Health::TYPE_NAME => write_csv::<Health>(&src, &dst)?,
             t if t == Progress::TYPE_NAME => write_csv::<Progress>(&src, &dst)?,
-            other => return Err(RecordError::WrongType { path: src.clone(), found: other.to_string(), expected: "a navbox message type".into() }),
+            other => {
+                return Err(RecordError::WrongType {
+                    path: src.clone(),
+                    found: other.to_string(),
+                    expected: "a navbox message type".into(),
+                });
+            }
         };
         out.push((dst, n));
     }
@@ -236,7 +284,10 @@ mod tests {
         let rows: Vec<&str> = lines.collect();
         assert_eq!(rows.len(), 5);
         assert!(rows.iter().all(|r| r.split(',').count() == cols));
-        assert_eq!(rows[3].split(',').nth(5).unwrap().parse::<f64>().unwrap(), 3e-6);
+        assert_eq!(
+            rows[3].split(',').nth(5).unwrap().parse::<f64>().unwrap(),
+            3e-6
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

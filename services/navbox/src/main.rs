@@ -9,7 +9,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "navbox", about = "navbox: tightly-coupled GNSS/INS (Shatilov & Nagin 2012) as three processes over iceoryx2")]
+#[command(
+    name = "navbox",
+    about = "navbox: tightly-coupled GNSS/INS (Shatilov & Nagin 2012) as three processes over iceoryx2"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Option<Cmd>,
@@ -56,7 +59,10 @@ struct RunArgs {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    match dispatch(cli.cmd.unwrap_or(Cmd::Run(RunArgs { scenario: "default".into(), ..Default::default() }))) {
+    match dispatch(cli.cmd.unwrap_or(Cmd::Run(RunArgs {
+        scenario: "default".into(),
+        ..Default::default()
+    }))) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("navbox: error: {e:#}");
@@ -75,7 +81,11 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             Ok(())
         }
         Cmd::Export { input, out } => {
-            let rec = if input.join("rec").is_dir() { input.join("rec") } else { input.clone() };
+            let rec = if input.join("rec").is_dir() {
+                input.join("rec")
+            } else {
+                input.clone()
+            };
             let out = out.unwrap_or_else(|| input.join("csv"));
             for (path, rows) in navbox::export::export_dir(&rec, &out)? {
                 println!("{:>9} rows  {}", rows, path.display());
@@ -93,10 +103,18 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             if let Some(m) = a.mode {
                 set.push(format!("mode=\"{}\"", m.as_str()));
             }
-            let scenario = load(&a.scenario, &set).map_err(|e| anyhow::anyhow!("invalid scenario: {e}"))?;
-            let out = a.out.unwrap_or_else(|| PathBuf::from("navbox-out").join(&scenario.name));
+            let scenario =
+                load(&a.scenario, &set).map_err(|e| anyhow::anyhow!("invalid scenario: {e}"))?;
+            let out = a
+                .out
+                .unwrap_or_else(|| PathBuf::from("navbox-out").join(&scenario.name));
             let term = navbox_common::transport::install_termination_handler();
-            let req = RunRequest { scenario, out_dir: out, bin_dir: navbox::supervise::bin_dir(), print: true };
+            let req = RunRequest {
+                scenario,
+                out_dir: out,
+                bin_dir: navbox::supervise::bin_dir(),
+                print: true,
+            };
             run(&req, &term).context("navbox run")?;
             Ok(())
         }

@@ -29,7 +29,8 @@ pub struct RunRequest {
 
 fn write_json<T: serde::Serialize>(path: &Path, v: &T) -> anyhow::Result<()> {
     let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, serde_json::to_string_pretty(v)?).with_context(|| tmp.display().to_string())?;
+    std::fs::write(&tmp, serde_json::to_string_pretty(v)?)
+        .with_context(|| tmp.display().to_string())?;
     std::fs::rename(&tmp, path).with_context(|| path.display().to_string())?;
     Ok(())
 }
@@ -43,7 +44,11 @@ pub struct ProcessConfigs {
 
 /// Split a scenario into what each process gets. The nav computer gets the initial state
 /// (truth at t = 0 plus the scenario's initial errors), never the trajectory.
-pub fn process_configs(sc: &Scenario, domain: &Domain, out_dir: &Path) -> anyhow::Result<ProcessConfigs> {
+pub fn process_configs(
+    sc: &Scenario,
+    domain: &Domain,
+    out_dir: &Path,
+) -> anyhow::Result<ProcessConfigs> {
     let run = RunConfig {
         scenario: sc.name.clone(),
         seed: sc.seed,
@@ -55,16 +60,36 @@ pub fn process_configs(sc: &Scenario, domain: &Domain, out_dir: &Path) -> anyhow
         out_dir: out_dir.to_path_buf(),
         peer_timeout_s: sc.run.peer_timeout_s,
     };
-    let traj = navbox_trajectory::build(&sc.trajectory).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let traj = navbox_trajectory::build(&sc.trajectory)?;
     let t0 = traj.truth(0.0);
-    let initial_state = InitialState::with_error(t0.pos_ecef_m, t0.vel_ecef_mps, t0.q_body_to_ecef, &sc.nav.initial_error);
+    let initial_state = InitialState::with_error(
+        t0.pos_ecef_m,
+        t0.vel_ecef_mps,
+        t0.q_body_to_ecef,
+        &sc.nav.initial_error,
+    );
     Ok(ProcessConfigs {
         frontend: FrontendProcessConfig {
             run: run.clone(),
-            source: SourceConfig { trajectory: sc.trajectory.clone(), imu: sc.imu.clone(), replay_imu_csv: sc.replay.imu_csv.clone() },
+            source: SourceConfig {
+                trajectory: sc.trajectory.clone(),
+                imu: sc.imu.clone(),
+                replay_imu_csv: sc.replay.imu_csv.clone(),
+            },
         },
-        receiver: ReceiverProcessConfig { run: run.clone(), trajectory: sc.trajectory.clone(), gnss: sc.gnss.clone(), aiding_delay_s: sc.nav.aiding_delay_s },
-        nav: NavProcessConfig { run, nav: sc.nav.clone(), initial_state, imu_rate_hz: sc.imu.rate_hz, gnss_output_delay_s: sc.gnss.output_delay_s },
+        receiver: ReceiverProcessConfig {
+            run: run.clone(),
+            trajectory: sc.trajectory.clone(),
+            gnss: sc.gnss.clone(),
+            aiding_delay_s: sc.nav.aiding_delay_s,
+        },
+        nav: NavProcessConfig {
+            run,
+            nav: sc.nav.clone(),
+            initial_state,
+            imu_rate_hz: sc.imu.rate_hz,
+            gnss_output_delay_s: sc.gnss.output_delay_s,
+        },
     })
 }
 
@@ -98,10 +123,14 @@ pub fn run(req: &RunRequest, term: &AtomicBool) -> anyhow::Result<Value> {
         Ok(o) => o,
         Err(e) => {
             if removed > 0 {
-                eprintln!("navbox: removed {removed} shared-memory files left by the stopped processes");
+                eprintln!(
+                    "navbox: removed {removed} shared-memory files left by the stopped processes"
+                );
             }
             return Err(match e {
-                SuperviseError::Interrupted { .. } => anyhow::Error::new(e).context("run interrupted"),
+                SuperviseError::Interrupted { .. } => {
+                    anyhow::Error::new(e).context("run interrupted")
+                }
                 other => anyhow::Error::new(other),
             });
         }
@@ -109,10 +138,19 @@ pub fn run(req: &RunRequest, term: &AtomicBool) -> anyhow::Result<Value> {
     let mut reports = BTreeMap::new();
     for o in &outcomes {
         let p = out.join("proc").join(format!("{}.json", o.name));
-        reports.insert(o.name.clone(), ProcessReport::read(&p).with_context(|| format!("report of {}", o.name))?);
+        reports.insert(
+            o.name.clone(),
+            ProcessReport::read(&p).with_context(|| format!("report of {}", o.name))?,
+        );
     }
-    let traj = navbox_trajectory::build(&sc.trajectory).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let facts = RunFacts { scenario: sc, wall_s, outcomes: &outcomes, reports: &reports, ipc_leftovers: leftovers.len() };
+    let traj = navbox_trajectory::build(&sc.trajectory)?;
+    let facts = RunFacts {
+        scenario: sc,
+        wall_s,
+        outcomes: &outcomes,
+        reports: &reports,
+        ipc_leftovers: leftovers.len(),
+    };
     let summary = summarise(out, traj.as_ref(), &facts)?;
     if req.print {
         print_summary(&summary, out);

@@ -23,7 +23,10 @@ impl Default for StartEpoch {
     /// 2012-10-31 00:00:00 GPS time (week 1712, Wednesday), the day of the shipped broadcast
     /// ephemerides.
     fn default() -> Self {
-        StartEpoch { gps_week: 1712, gps_tow_s: 259_200.0 }
+        StartEpoch {
+            gps_week: 1712,
+            gps_tow_s: 259_200.0,
+        }
     }
 }
 
@@ -51,7 +54,9 @@ fn default_peer_timeout() -> f64 {
 
 impl Default for RunSection {
     fn default() -> Self {
-        RunSection { peer_timeout_s: default_peer_timeout() }
+        RunSection {
+            peer_timeout_s: default_peer_timeout(),
+        }
     }
 }
 
@@ -96,21 +101,34 @@ pub const BUILTIN: &[(&str, &str)] = &[
 
 /// Load a scenario by built-in name or file path and apply overrides.
 pub fn load(name_or_file: &str, overrides: &[String]) -> Result<Scenario, ConfigError> {
-    let (source, text, base) = if let Some((_, text)) = BUILTIN.iter().find(|(n, _)| *n == name_or_file) {
-        (format!("built-in scenario `{name_or_file}`"), text.to_string(), None)
-    } else {
-        let path = Path::new(name_or_file);
-        if !path.exists() {
-            let names: Vec<&str> = BUILTIN.iter().map(|(n, _)| *n).collect();
-            return Err(ConfigError::new(
-                name_or_file,
-                ".",
-                format!("no such built-in scenario or file (built-ins: {})", names.join(", ")),
-            ));
-        }
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::new(name_or_file, ".", e.to_string()))?;
-        (name_or_file.to_string(), text, path.parent().map(Path::to_path_buf))
-    };
+    let (source, text, base) =
+        if let Some((_, text)) = BUILTIN.iter().find(|(n, _)| *n == name_or_file) {
+            (
+                format!("built-in scenario `{name_or_file}`"),
+                text.to_string(),
+                None,
+            )
+        } else {
+            let path = Path::new(name_or_file);
+            if !path.exists() {
+                let names: Vec<&str> = BUILTIN.iter().map(|(n, _)| *n).collect();
+                return Err(ConfigError::new(
+                    name_or_file,
+                    ".",
+                    format!(
+                        "no such built-in scenario or file (built-ins: {})",
+                        names.join(", ")
+                    ),
+                ));
+            }
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| ConfigError::new(name_or_file, ".", e.to_string()))?;
+            (
+                name_or_file.to_string(),
+                text,
+                path.parent().map(Path::to_path_buf),
+            )
+        };
     let mut table = parse_toml(&source, &text)?;
     apply_overrides(&mut table, overrides)?;
     let mut sc: Scenario = from_table(&source, table)?;
@@ -133,17 +151,29 @@ impl Scenario {
         if self.name.is_empty() {
             return err("name", "must not be empty".into());
         }
-        if !(self.duration_s.is_finite() && self.duration_s > 0.0 && self.duration_s <= 7.0 * 86400.0) {
-            return err("duration_s", format!("must be in (0, 604800] s, got {}", self.duration_s));
+        if !(self.duration_s.is_finite()
+            && self.duration_s > 0.0
+            && self.duration_s <= 7.0 * 86400.0)
+        {
+            return err(
+                "duration_s",
+                format!("must be in (0, 604800] s, got {}", self.duration_s),
+            );
         }
         if !(self.start.gps_tow_s.is_finite() && (0.0..604_800.0).contains(&self.start.gps_tow_s)) {
-            return err("start.gps_tow_s", format!("must be in [0, 604800), got {}", self.start.gps_tow_s));
+            return err(
+                "start.gps_tow_s",
+                format!("must be in [0, 604800), got {}", self.start.gps_tow_s),
+            );
         }
         if !(self.run.peer_timeout_s.is_finite() && self.run.peer_timeout_s >= 0.1) {
-            return err("run.peer_timeout_s", format!("must be >= 0.1 s, got {}", self.run.peer_timeout_s));
+            return err(
+                "run.peer_timeout_s",
+                format!("must be >= 0.1 s, got {}", self.run.peer_timeout_s),
+            );
         }
-        self.trajectory.validate().map_err(|e| ConfigError::new("scenario", e.key.clone(), e.message.clone()))?;
-        self.imu.validate().map_err(|e| ConfigError::new("scenario", e.key.clone(), e.message.clone()))?;
+        self.trajectory.validate()?;
+        self.imu.validate()?;
         self.gnss.validate()?;
         self.nav.validate(self.imu.rate_hz)?;
         if let Some(p) = &self.replay.imu_csv
@@ -189,14 +219,18 @@ mod tests {
     fn override_changes_the_value() {
         let sc = load("paper-hd", &["imu.grade=ideal".into(), "seed=42".into()]).unwrap();
         assert_eq!(sc.seed, 42);
-        assert_eq!(sc.imu, load("static", &["imu.grade=ideal".into()]).unwrap().imu);
+        assert_eq!(
+            sc.imu,
+            load("static", &["imu.grade=ideal".into()]).unwrap().imu
+        );
     }
 
     #[test]
     fn resolved_scenario_round_trips_through_toml() {
         let sc = load("aircraft", &[]).unwrap();
         let text = toml::to_string(&sc).unwrap();
-        let back: Scenario = from_table("resolved", parse_toml("resolved", &text).unwrap()).unwrap();
+        let back: Scenario =
+            from_table("resolved", parse_toml("resolved", &text).unwrap()).unwrap();
         assert_eq!(back, sc);
     }
 }

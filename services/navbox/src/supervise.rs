@@ -57,11 +57,26 @@ fn signal_name(s: i32) -> &'static str {
 #[derive(Debug, thiserror::Error)]
 pub enum SuperviseError {
     #[error("cannot start {name} ({path}): {source}")]
-    Spawn { name: String, path: PathBuf, source: std::io::Error },
+    Spawn {
+        name: String,
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{name} {status} before it was ready; its log {log}:\n{tail}")]
-    NotReady { name: String, status: String, log: PathBuf, tail: String },
+    NotReady {
+        name: String,
+        status: String,
+        log: PathBuf,
+        tail: String,
+    },
     #[error("{name} {status}; the run was stopped. Its log {log}:\n{tail}")]
-    ChildFailed { name: String, status: String, log: PathBuf, tail: String, outcomes: Vec<ChildOutcome> },
+    ChildFailed {
+        name: String,
+        status: String,
+        log: PathBuf,
+        tail: String,
+        outcomes: Vec<ChildOutcome>,
+    },
     #[error("interrupted (SIGINT/SIGTERM); the processes were stopped")]
     Interrupted { outcomes: Vec<ChildOutcome> },
     #[error("{0}")]
@@ -81,18 +96,32 @@ pub fn log_tail(path: &Path, n: usize) -> String {
     let text = std::fs::read_to_string(path).unwrap_or_default();
     let lines: Vec<&str> = text.lines().collect();
     let start = lines.len().saturating_sub(n);
-    lines[start..].iter().map(|l| format!("    {l}")).collect::<Vec<_>>().join("\n")
+    lines[start..]
+        .iter()
+        .map(|l| format!("    {l}"))
+        .collect::<Vec<_>>()
+        .join("\n")
 }
 
 fn reap(pid: i32, nohang: bool) -> Option<ChildOutcome> {
     let mut status = 0i32;
     let mut ru: libc::rusage = unsafe { core::mem::zeroed() };
     // SAFETY: wait4 on our own child pid with valid out-pointers.
-    let r = unsafe { libc::wait4(pid, &mut status, if nohang { libc::WNOHANG } else { 0 }, &mut ru) };
+    let r = unsafe {
+        libc::wait4(
+            pid,
+            &mut status,
+            if nohang { libc::WNOHANG } else { 0 },
+            &mut ru,
+        )
+    };
     if r != pid {
         return None;
     }
-    let cpu = ru.ru_utime.tv_sec as f64 + ru.ru_utime.tv_usec as f64 * 1e-6 + ru.ru_stime.tv_sec as f64 + ru.ru_stime.tv_usec as f64 * 1e-6;
+    let cpu = ru.ru_utime.tv_sec as f64
+        + ru.ru_utime.tv_usec as f64 * 1e-6
+        + ru.ru_stime.tv_sec as f64
+        + ru.ru_stime.tv_usec as f64 * 1e-6;
     let (exit_code, signal) = if libc::WIFEXITED(status) {
         (Some(libc::WEXITSTATUS(status)), None)
     } else if libc::WIFSIGNALED(status) {
@@ -100,7 +129,13 @@ fn reap(pid: i32, nohang: bool) -> Option<ChildOutcome> {
     } else {
         (None, None)
     };
-    Some(ChildOutcome { name: String::new(), exit_code, signal, cpu_s: cpu, max_rss_kb: ru.ru_maxrss as u64 })
+    Some(ChildOutcome {
+        name: String::new(),
+        exit_code,
+        signal,
+        cpu_s: cpu,
+        max_rss_kb: ru.ru_maxrss as u64,
+    })
 }
 
 fn send_signal(pid: u32, sig: i32) {
@@ -136,7 +171,11 @@ pub fn run_services(
             Ok(c) => c,
             Err(source) => {
                 stop_all(&mut running, Duration::from_secs(2));
-                return Err(SuperviseError::Spawn { name: name.to_string(), path, source });
+                return Err(SuperviseError::Spawn {
+                    name: name.to_string(),
+                    path,
+                    source,
+                });
             }
         };
         let stdout = child.stdout.take();
@@ -150,7 +189,13 @@ pub fn run_services(
                 }
             }
         });
-        running.push(Running { name: name.to_string(), child, stdin, log, outcome: None });
+        running.push(Running {
+            name: name.to_string(),
+            child,
+            stdin,
+            log,
+            outcome: None,
+        });
     }
     drop(ready_tx);
 
@@ -167,11 +212,18 @@ pub fn run_services(
             let status = r.outcome.as_ref().map(|o| o.describe()).unwrap_or_default();
             let (name, log) = (r.name.clone(), r.log.clone());
             stop_all(&mut running, Duration::from_secs(2));
-            return Err(SuperviseError::NotReady { name, status, tail: log_tail(&log, 12), log });
+            return Err(SuperviseError::NotReady {
+                name,
+                status,
+                tail: log_tail(&log, 12),
+                log,
+            });
         }
         if Instant::now() > deadline {
             stop_all(&mut running, Duration::from_secs(2));
-            return Err(SuperviseError::Io(std::io::Error::other("services not ready within 30 s")));
+            return Err(SuperviseError::Io(std::io::Error::other(
+                "services not ready within 30 s",
+            )));
         }
         match ready_rx.recv_timeout(Duration::from_millis(20)) {
             Ok((i, line)) if line.trim() == "READY" => ready[i] = true,
@@ -200,7 +252,13 @@ pub fn run_services(
             if !o.ok() {
                 let (name, log) = (r.name.clone(), r.log.clone());
                 let outcomes = stop_all(&mut running, Duration::from_secs(3));
-                return Err(SuperviseError::ChildFailed { name, status: o.describe(), tail: log_tail(&log, 12), log, outcomes });
+                return Err(SuperviseError::ChildFailed {
+                    name,
+                    status: o.describe(),
+                    tail: log_tail(&log, 12),
+                    log,
+                    outcomes,
+                });
             }
         }
         if running.iter().all(|r| r.outcome.is_some()) {
@@ -252,6 +310,8 @@ fn stop_all(running: &mut [Running], grace: Duration) -> Vec<ChildOutcome> {
 
 /// Directory of the running launcher binary (the service binaries live beside it).
 pub fn bin_dir() -> PathBuf {
-    std::env::current_exe().ok().and_then(|p| p.parent().map(Path::to_path_buf)).unwrap_or_else(|| PathBuf::from("."))
+    std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(Path::to_path_buf))
+        .unwrap_or_else(|| PathBuf::from("."))
 }
-

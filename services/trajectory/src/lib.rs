@@ -53,24 +53,9 @@ pub trait Trajectory: Send + Sync {
     fn name(&self) -> &'static str;
 }
 
-/// A configuration error naming the offending key, e.g.
-/// `trajectory.peak_accel_g: must be > 0`.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{key}: {message}")]
-pub struct ConfigError {
-    /// Full dotted key, e.g. `trajectory.speed_mps`.
-    pub key: String,
-    pub message: String,
-}
-
-impl ConfigError {
-    pub fn new(key: impl Into<String>, message: impl Into<String>) -> Self {
-        ConfigError {
-            key: key.into(),
-            message: message.into(),
-        }
-    }
-}
+/// Configuration errors name the offending key (`trajectory.peak_accel_g: must be > 0`);
+/// the type is the workspace's one.
+pub use navbox_common::config::ConfigError;
 
 /// Gauss-Legendre 6-node rule on [-1, 1]: (node, weight).
 // Digits as tabulated (Abramowitz & Stegun 25.4.30); the last one rounds away in f64.
@@ -267,17 +252,17 @@ impl TrajectoryConfig {
             if v.is_finite() {
                 Ok(())
             } else {
-                Err(ConfigError::new(key(k), "must be finite"))
+                Err(ConfigError::key(key(k), "must be finite"))
             }
         };
         finite("lat_deg", self.lat_deg)?;
         if self.lat_deg.abs() > 90.0 {
-            return Err(ConfigError::new(key("lat_deg"), "must be within [-90, 90]"));
+            return Err(ConfigError::key(key("lat_deg"), "must be within [-90, 90]"));
         }
         finite("lon_deg", self.lon_deg)?;
         finite("height_m", self.height_m)?;
         if !(-12_000.0..=1.0e7).contains(&self.height_m) {
-            return Err(ConfigError::new(
+            return Err(ConfigError::key(
                 key("height_m"),
                 "must be within [-12000, 1e7]",
             ));
@@ -288,7 +273,7 @@ impl TrajectoryConfig {
             |fields: &[(&'static str, Option<f64>)], owner: &str| -> Result<(), ConfigError> {
                 for (k, v) in fields {
                     if v.is_some() {
-                        return Err(ConfigError::new(
+                        return Err(ConfigError::key(
                             key(k),
                             format!("is a parameter of kind `{owner}`, not of `{}`", kind.name()),
                         ));

@@ -9,7 +9,7 @@ fn check(key: &str, ok: bool, msg: &str) -> Result<(), ConfigError> {
     if ok {
         Ok(())
     } else {
-        Err(ConfigError::new(format!("trajectory.{key}"), msg))
+        Err(ConfigError::key(format!("trajectory.{key}"), msg))
     }
 }
 
