@@ -23,8 +23,15 @@ fn lockstep_static_delivers_every_sample_once_and_is_deterministic() {
         "7",
     ];
     for d in [&a, &b] {
-        let o = navbox_run(d, &args);
+        let child = navbox_spawn(d, &args);
+        let pid = child.id();
+        let o = child.wait_with_output().unwrap();
         assert!(o.status.success(), "navbox failed: {}", stderr_of(&o));
+        assert!(
+            ipc_leftovers(pid).is_empty(),
+            "leftovers: {:?}",
+            ipc_leftovers(pid)
+        );
     }
     let (sa, sb) = (summary(&a), summary(&b));
     for s in [&sa, &sb] {

@@ -809,13 +809,13 @@ mod tests {
         c.accel_scale_sigma = Some(-1.0);
         assert_eq!(
             c.validate().unwrap_err().to_string(),
-            "imu.accel_scale_sigma: must be finite and >= 0"
+            "scenario: imu.accel_scale_sigma: must be finite and >= 0"
         );
         let mut c = ImuModelConfig::new(ImuGrade::Tactical);
         c.gyro_m = Some([[0.0, 1e-3, 0.0], [0.0; 3], [0.0; 3]]);
         assert_eq!(
             c.validate().unwrap_err().to_string(),
-            "imu.gyro_m: pivot-axis form (eq. 2) requires m12 = m13 = 0"
+            "scenario: imu.gyro_m: pivot-axis form (eq. 2) requires m12 = m13 = 0"
         );
         let mut c = ImuModelConfig::new(ImuGrade::Tactical);
         c.rate_hz = 0.0;

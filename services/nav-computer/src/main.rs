@@ -4,6 +4,7 @@ use anyhow::Context;
 use clap::Parser;
 use nav_computer::node::{NavProcessConfig, run};
 use navbox_common::service::{init_logging, read_service_config};
+use std::process::ExitCode;
 
 #[derive(Parser)]
 #[command(about = "navbox navigation computer (started by `navbox run`)")]
@@ -13,16 +14,24 @@ struct Args {
     config: std::path::PathBuf,
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() -> ExitCode {
     init_logging("nav-computer");
     let args = Args::parse();
+    match run_main(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // The launcher shows the tail of this log when a service fails.
+            eprintln!("nav-computer: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run_main(args: &Args) -> anyhow::Result<()> {
     let term = navbox_common::transport::install_termination_handler();
     let cfg: NavProcessConfig =
         read_service_config(&args.config).context("reading the service configuration")?;
     let report = run(&cfg, &term).context("nav-computer")?;
-    tracing::info!(
-        imu = report.topics.get("imu").map(|t| t.received),
-        "nav-computer finished"
-    );
+    tracing::info!(outcome = %report.outcome, completed_s = report.completed_s, "nav-computer finished");
     Ok(())
 }

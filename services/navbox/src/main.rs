@@ -58,6 +58,7 @@ struct RunArgs {
 }
 
 fn main() -> ExitCode {
+    navbox_common::service::init_logging("navbox");
     let cli = Cli::parse();
     match dispatch(cli.cmd.unwrap_or(Cmd::Run(RunArgs {
         scenario: "default".into(),

@@ -117,7 +117,17 @@ pub fn run(req: &RunRequest, term: &AtomicBool) -> anyhow::Result<Value> {
     let result = run_services(&req.bin_dir, out, term, Duration::from_millis(200), |_| {});
     let wall_s = wall0.elapsed().as_secs_f64();
     // Whatever happened, the domain's shared memory must not outlive the run.
-    let leftovers = domain.leftover_files();
+    // iceoryx2 keeps one persistent file per domain by design (the global management
+    // segment, a node counter, created without ownership). The domain is ours alone, so it
+    // is removed with the rest; anything else left is a process that did not clean up.
+    let leftovers: Vec<PathBuf> = domain
+        .leftover_files()
+        .into_iter()
+        .filter(|f| !f.to_string_lossy().ends_with(".global_mgmt"))
+        .collect();
+    for f in &leftovers {
+        tracing::warn!(file = %f.display(), "shared-memory file left by a process");
+    }
     let removed = domain.remove_leftovers();
     let outcomes = match result {
         Ok(o) => o,

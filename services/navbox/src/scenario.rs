@@ -176,10 +176,10 @@ impl Scenario {
         self.imu.validate()?;
         self.gnss.validate()?;
         self.nav.validate(self.imu.rate_hz)?;
-        if let Some(p) = &self.replay.imu_csv
-            && !p.exists()
-        {
-            return err("replay.imu_csv", format!("file not found: {}", p.display()));
+        if let Some(p) = &self.replay.imu_csv {
+            // Parsed once here so a bad file is refused before any process starts.
+            imu_frontend::replay::read_replay(p)
+                .map_err(|e| ConfigError::key("replay.imu_csv", e.to_string()))?;
         }
         Ok(())
     }

@@ -220,13 +220,13 @@ fn config_parses_and_names_bad_keys() {
     c.peak_accel_g = Some(0.0);
     assert_eq!(
         build(&c).err().unwrap().to_string(),
-        "trajectory.peak_accel_g: must be > 0"
+        "scenario: trajectory.peak_accel_g: must be > 0"
     );
     let mut c = TrajectoryConfig::new(TrajectoryKind::Static);
     c.speed_mps = Some(100.0);
     assert_eq!(
         c.validate().unwrap_err().to_string(),
-        "trajectory.speed_mps: is a parameter of kind `aircraft`, not of `static`"
+        "scenario: trajectory.speed_mps: is a parameter of kind `aircraft`, not of `static`"
     );
     let mut c = TrajectoryConfig::new(TrajectoryKind::Aircraft);
     c.lat_deg = 91.0;
