@@ -42,7 +42,10 @@
 //!   infinite value (`NaN`, `inf` parse as numbers), a time equal to the last accepted time
 //!   (duplicate), a time before it (backwards). Later rows are referred to the last
 //!   accepted row: for rates the trapezoid spans the rejected row; for increments the
-//!   rejected row's increment is lost and the next sample's `dt_s` spans its interval too.
+//!   rejected row's increment is lost and the next sample covers only its own interval
+//!   `(t_rejected, t]`, leaving a gap `(t_prev, t_rejected]` in the stream that the nav
+//!   computer bridges (and counts) rather than integrating gravity over time the
+//!   increment does not cover.
 //! - **Count and report gaps**: an accepted sample whose `dt_s` exceeds 1.5 times the
 //!   nominal interval (the median `dt_s` of the file) is listed in [`ReplayData::gaps`]; it
 //!   is kept.
@@ -323,6 +326,9 @@ pub fn parse_replay(bytes: &[u8], file: &str) -> Result<ReplayData, ReplayError>
     };
     // Last accepted row: time and (rates only) the values.
     let mut last: Option<(f64, [f64; 6])> = None;
+    // Time of the latest row with a finite, increasing time, accepted or not: an increment
+    // row covers only the interval since the row before it, even if that row was rejected.
+    let mut last_row_t: Option<f64> = None;
     let reject = |data: &mut ReplayData, line: u64, t_s: f64, reason: RejectReason| {
         match reason {
             RejectReason::NonFinite { .. } => data.rejected.non_finite += 1,
@@ -353,6 +359,10 @@ pub fn parse_replay(bytes: &[u8], file: &str) -> Result<ReplayData, ReplayError>
             })?;
         }
         let t = v[0];
+        let row_start = last_row_t;
+        if t.is_finite() && last_row_t.is_none_or(|lt| t > lt) {
+            last_row_t = Some(t);
+        }
         if let Some(i) = v.iter().position(|x| !x.is_finite()) {
             reject(
                 &mut data,
@@ -376,7 +386,13 @@ pub fn parse_replay(bytes: &[u8], file: &str) -> Result<ReplayData, ReplayError>
             reject(&mut data, line, t, RejectReason::TimeBackwards);
             continue;
         }
-        let dt = t - t_prev;
+        let dt_since_accepted = t - t_prev;
+        // Rates: the trapezoid spans the rejected rows. Increments: the row's increment
+        // covers only (previous row, t]; the time before that is a gap the consumer sees.
+        let dt = match (representation, row_start) {
+            (Representation::Increment, Some(rs)) if rs > t_prev && rs < t => t - rs,
+            _ => dt_since_accepted,
+        };
         let (dth, dv) = match representation {
             Representation::Rate => {
                 let h = 0.5 * dt;
@@ -458,6 +474,25 @@ mod tests {
     }
 
     /// The trapezoid is exact for a linear rate: increments equal the analytic integral.
+    /// An increment row after a rejected one covers only its own interval: the lost
+    /// interval stays a gap instead of being silently stretched over this increment.
+    #[test]
+    fn increment_after_a_rejected_row_covers_only_its_own_interval() {
+        let text = format!(
+            "{}\n0.000,0,0,0,0,0,0\n0.001,1e-6,0,0,0,0,-0.0098\n0.002,NaN,0,0,0,0,-0.0098\n0.003,1e-6,0,0,0,0,-0.0098\n",
+            INCREMENT_COLUMNS.join(",")
+        );
+        let d = parse(&text).unwrap();
+        assert_eq!(d.rejected.non_finite, 1);
+        assert_eq!(d.samples.len(), 2);
+        assert!((d.samples[1].t_s - 0.003).abs() < 1e-12);
+        assert!(
+            (d.samples[1].dt_s - 0.001).abs() < 1e-12,
+            "{}",
+            d.samples[1].dt_s
+        );
+    }
+
     #[test]
     fn rate_rows_convert_exactly_on_a_linear_signal() {
         let w = |t: f64| {

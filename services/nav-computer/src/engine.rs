@@ -216,6 +216,8 @@ pub struct NavEngine {
     acc_count: usize,
     pub imu_accepted: u64,
     pub gnss_accepted: u64,
+    /// Gaps in the IMU stream bridged by holding the rates of the sample after the gap.
+    pub imu_gaps_bridged: u64,
 }
 
 impl NavEngine {
@@ -233,6 +235,7 @@ impl NavEngine {
             acc_count: 0,
             imu_accepted: 0,
             gnss_accepted: 0,
+            imu_gaps_bridged: 0,
         }
     }
 
@@ -270,6 +273,21 @@ impl NavEngine {
             GravityHeightSource::Initial => GravityHeight::Reference(self.initial_height_m),
             GravityHeightSource::Ins => GravityHeight::Ins,
         };
+        // A gap before this sample (lost or rejected samples): bridge it by holding this
+        // sample's rates over the missing time, so time and gravity stay consistent.
+        if let Some(p) = self.last_imu_t_ns {
+            let missing = (t - p).saturating_sub(s.interval_ns);
+            if missing > s.interval_ns / 2 {
+                let k = missing as f64 / s.interval_ns as f64;
+                let bridge = ImuIncrement {
+                    delta_angle_body_rad: inc.delta_angle_body_rad * k,
+                    delta_velocity_body_mps: inc.delta_velocity_body_mps * k,
+                    dt_s: missing as f64 * 1e-9,
+                };
+                self.strapdown.predict(&bridge, gh);
+                self.imu_gaps_bridged += 1;
+            }
+        }
         self.strapdown.predict(&inc, gh);
         self.last_imu_t_ns = Some(t);
         self.acc_ring[self.acc_count % (JERK_SPAN + 1)] =
@@ -409,6 +427,25 @@ mod tests {
         assert_eq!(*e.state(), before);
         assert_eq!(e.on_imu(&rest_sample(2, &p, &q)), Ok(()));
         assert_eq!(e.imu_accepted, 2);
+    }
+
+    /// A missing sample at rest is bridged: the state matches an uninterrupted run.
+    #[test]
+    fn a_gap_is_bridged_so_time_and_gravity_stay_consistent() {
+        let (init, p, q) = at_rest();
+        let mut full = NavEngine::new(&NavConfig::default(), &init);
+        let mut gappy = NavEngine::new(&NavConfig::default(), &init);
+        for k in 1..=1000u64 {
+            full.on_imu(&rest_sample(k, &p, &q)).unwrap();
+            if k != 500 && k != 501 {
+                gappy.on_imu(&rest_sample(k, &p, &q)).unwrap();
+            }
+        }
+        assert_eq!(gappy.imu_gaps_bridged, 1);
+        let d = (full.state().pos_ecef_m - gappy.state().pos_ecef_m).norm();
+        let dv = (full.state().vel_ecef_mps - gappy.state().vel_ecef_mps).norm();
+        assert!(d < 1e-9 && dv < 1e-9, "{d} m, {dv} m/s");
+        // Without bridging, 2 ms of gravity would be missing: ~2e-2 m/s.
     }
 
     #[test]
