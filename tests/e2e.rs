@@ -367,3 +367,90 @@ fn scenarios_are_listed() {
         assert!(text.contains(name), "{text}");
     }
 }
+
+/// Monte Carlo runs the service libraries in one process with the same lockstep rules: for
+/// the same seed its nav-solution digest equals the three-process lockstep digest.
+#[test]
+fn in_process_monte_carlo_digest_equals_three_process_lockstep_digest() {
+    let d = out_dir("mc-vs-ipc");
+    let args = [
+        "--scenario",
+        "paper-hd",
+        "--duration-s",
+        "20",
+        "--seed",
+        "11",
+    ];
+    let o = navbox_run(&d, &args);
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let ipc_digest = get(&summary(&d), "/digest").clone();
+    let mc_out = d.join("mc");
+    let o = std::process::Command::new(bin("navbox"))
+        .args([
+            "mc",
+            "--scenario",
+            "paper-hd",
+            "--duration-s",
+            "20",
+            "--seed",
+            "10",
+            "--runs",
+            "3",
+            "--out",
+        ])
+        .arg(&mc_out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let mc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(mc_out.join("mc.json")).unwrap()).unwrap();
+    let runs = get(&mc, "/runs").as_array().unwrap();
+    assert_eq!(runs.len(), 3);
+    let run11 = runs
+        .iter()
+        .find(|r| r["seed"] == 11)
+        .expect("seed 11 in the Monte Carlo");
+    assert_eq!(
+        run11["digest"], ipc_digest,
+        "in-process and three-process digests differ"
+    );
+    assert_ne!(runs[0]["digest"], runs[1]["digest"]);
+    // Distributions at the summary's paths.
+    let p95 = f64_at(&mc, "/errors/free_inertial/pos_m/final/p95");
+    let max = f64_at(&mc, "/errors/free_inertial/pos_m/final/max");
+    assert!(p95 > 0.0 && p95 <= max);
+}
+
+/// `navbox pvt` on the shipped real observation file lands within 3 m (3-D RMS) of the
+/// surveyed station position in the file header.
+#[test]
+fn pvt_on_real_rinex_is_within_3_m_of_the_station() {
+    let d = out_dir("pvt");
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../services/gnss-receiver/data/rinex");
+    let o = std::process::Command::new(bin("navbox"))
+        .arg("pvt")
+        .arg("--obs")
+        .arg(data.join("30400920.05o"))
+        .arg("--nav")
+        .arg(data.join("30400920.05n"))
+        .arg("--out")
+        .arg(&d)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    let rms: f64 = text
+        .split("3D RMS ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no RMS in: {text}"));
+    assert!(rms < 3.0, "3-D RMS {rms} m");
+    let csv = std::fs::read_to_string(d.join("pvt.csv")).unwrap();
+    let header = csv.lines().next().unwrap();
+    for col in ["x_ecef_m", "y_ecef_m", "z_ecef_m", "pdop", "sats_used"] {
+        assert!(header.contains(col), "{header}");
+    }
+    assert_eq!(csv.lines().count(), 121);
+}

@@ -10,4 +10,5 @@
 pub mod attitude;
 pub mod engine;
 pub mod node;
+pub mod pipeline;
 pub mod strapdown;

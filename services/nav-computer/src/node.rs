@@ -7,7 +7,8 @@
 //! front-end uses for flow control and the receiver for its aiding rule.
 //! Real time: samples are processed as they arrive and PVTs as they arrive; nobody waits.
 
-use crate::engine::{InitialState, NavConfig, NavEngine, Rejection};
+use crate::engine::{InitialState, NavConfig};
+use crate::pipeline::{NavPipeline, PipelineConfig};
 use navbox_common::record::Recorder;
 use navbox_common::service::{
     LatencyHist, ProcessReport, RunConfig, ServiceError, TopicCounters, handshake, health_message,
@@ -22,7 +23,6 @@ use navbox_protocol::{
     PROGRESS_GNSS, PROGRESS_NAV, SourceId, health_state, imu_flags,
 };
 use serde::{Deserialize, Serialize};
-use std::collections::{BTreeMap, VecDeque};
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
@@ -52,7 +52,13 @@ fn counters(s: SubStats) -> TopicCounters {
 pub fn run(cfg: &NavProcessConfig, term: &AtomicBool) -> Result<ProcessReport, ServiceError> {
     cfg.nav.validate(cfg.imu_rate_hz)?;
     let wall0 = std::time::Instant::now();
-    let mut engine = NavEngine::new(&cfg.nav, &cfg.initial_state);
+    let mut pipe = NavPipeline::new(&PipelineConfig {
+        nav: cfg.nav.clone(),
+        initial_state: cfg.initial_state,
+        imu_rate_hz: cfg.imu_rate_hz,
+        gnss_output_delay_ns: s_to_ns(cfg.gnss_output_delay_s),
+        lockstep: cfg.run.mode == Mode::Lockstep,
+    });
     let domain = Domain::new(&cfg.run.domain)?;
     let ep = Endpoint::new(&domain, SourceId::NavComputer)?;
     let mut imu_sub = ep.subscriber(&IMU)?;
@@ -74,30 +80,21 @@ pub fn run(cfg: &NavProcessConfig, term: &AtomicBool) -> Result<ProcessReport, S
     let t0 = handshake()?;
     let lockstep = cfg.run.mode == Mode::Lockstep;
     let timeout = Duration::from_secs_f64(cfg.run.peer_timeout_s);
-    let imu_period = (1e9 / cfg.imu_rate_hz).round() as u64;
-    let aid_every = (cfg.imu_rate_hz / cfg.nav.aiding_rate_hz).round() as u64;
-    let sol_every = (cfg.imu_rate_hz / cfg.nav.solution_rate_hz).round() as u64;
     let d_pvt = s_to_ns(cfg.gnss_output_delay_s);
     let mut gnss = PeerProgress::default();
-    let mut pending_pvt: VecDeque<GnssPvt> = VecDeque::with_capacity(256);
     let mut imu_to_nav = LatencyHist::new();
     let mut imu_to_aiding = LatencyHist::new();
-    let mut rejections: BTreeMap<&'static str, u64> = BTreeMap::new();
     let mut report = ProcessReport {
         process: SourceId::NavComputer.process_name().into(),
         ..Default::default()
     };
     let mut last_t = 0u64;
     let mut next_health = 0u64;
-    let mut pvt_late = 0u64;
 
-    // Drain the PVT queue into `pending`, rejecting bad ones.
-    fn take_pvts(
-        sub: &mut Sub<GnssPvt>,
-        pending: &mut VecDeque<GnssPvt>,
-    ) -> Result<(), TransportError> {
+    // Drain the PVT queue into the pipeline (applied by the arrival rule).
+    fn take_pvts(sub: &mut Sub<GnssPvt>, pipe: &mut NavPipeline) -> Result<(), TransportError> {
         while let Some(r) = sub.try_recv()? {
-            pending.push_back(r.msg);
+            pipe.push_pvt(r.msg);
         }
         Ok(())
     }
@@ -139,38 +136,21 @@ pub fn run(cfg: &NavProcessConfig, term: &AtomicBool) -> Result<ProcessReport, S
                 return Err(WaitError::Terminated.into());
             }
             next = None;
-            take_pvts(&mut pvt_sub, &mut pending_pvt)?;
-            // Apply the PVTs that have "arrived" by t (lockstep: epoch + delay <= t;
-            // real time: everything received).
-            while let Some(p) = pending_pvt.front() {
-                if lockstep && p.header.t_valid_ns + d_pvt > t {
-                    break;
-                }
-                let p = pending_pvt.pop_front().unwrap_or_default();
-                if !lockstep && p.header.t_valid_ns + d_pvt + 50_000_000 < t {
-                    pvt_late += 1;
-                }
-                if let Err(why) = engine.on_gnss(&p) {
-                    pvt_sub.reject();
-                    *rejections.entry(gnss_reason(why)).or_default() += 1;
-                }
-            }
+            take_pvts(&mut pvt_sub, &mut pipe)?;
             imu_to_nav.record_ns(r.rx_mono_ns as i64 - r.msg.header.t_pub_mono_ns as i64);
             if r.msg.flags & imu_flags::END_OF_STREAM != 0 {
                 ended = true;
             }
-            match engine.on_imu(&r.msg) {
-                Ok(()) => {}
-                Err(why) => {
-                    imu_sub.reject();
-                    *rejections.entry(imu_reason(why)).or_default() += 1;
-                    continue;
-                }
+            let (outcome, pvt_rejected) = pipe.on_imu(&r.msg);
+            for _ in 0..pvt_rejected {
+                pvt_sub.reject();
             }
+            let Ok(out) = outcome else {
+                imu_sub.reject();
+                continue;
+            };
             last_t = t;
-            let k = t / imu_period;
-            if k.is_multiple_of(aid_every) {
-                let a = engine.aiding(r.msg.header.seq, r.msg.header.t_pub_mono_ns);
+            if let Some(a) = out.aiding {
                 let sent = aid_pub.publish(&a)?;
                 aid_rec.write(&sent)?;
                 // Latency chain: IMU time of validity -> aiding published. Real time maps the
@@ -186,8 +166,7 @@ pub fn run(cfg: &NavProcessConfig, term: &AtomicBool) -> Result<ProcessReport, S
                     aid_pub.notify()?;
                 }
             }
-            if k.is_multiple_of(sol_every) {
-                let s = engine.solution(r.msg.header.seq);
+            if let Some(s) = out.solution {
                 sol_rec.write(&sol_pub.publish(&s)?)?;
             }
             since_announce += 1;
@@ -208,10 +187,10 @@ pub fn run(cfg: &NavProcessConfig, term: &AtomicBool) -> Result<ProcessReport, S
         aid_pub.notify()?;
         wait_until(&ep, term, &[SourceId::GnssReceiver], timeout, || {
             gnss.update(&mut gnss_prog_sub)?;
-            take_pvts(&mut pvt_sub, &mut pending_pvt)?;
+            take_pvts(&mut pvt_sub, &mut pipe)?;
             Ok(gnss.outputs_complete)
         })?;
-        take_pvts(&mut pvt_sub, &mut pending_pvt)?;
+        take_pvts(&mut pvt_sub, &mut pipe)?;
         progress.announce(u64::MAX, true, true)?;
         wait_until(&ep, term, &[SourceId::GnssReceiver], timeout, || {
             gnss.update(&mut gnss_prog_sub)?;
@@ -229,19 +208,19 @@ pub fn run(cfg: &NavProcessConfig, term: &AtomicBool) -> Result<ProcessReport, S
     report
         .latency_us
         .insert("imu_to_aiding".into(), imu_to_aiding.summary());
-    for (k, v) in rejections {
-        report.extra.insert(format!("rejected_{k}"), v as f64);
+    for (k, v) in &pipe.rejections {
+        report.extra.insert(format!("rejected_{k}"), *v as f64);
     }
-    report
-        .extra
-        .insert("imu_accepted".into(), engine.imu_accepted as f64);
-    report
-        .extra
-        .insert("gnss_accepted".into(), engine.gnss_accepted as f64);
-    report
-        .extra
-        .insert("gnss_pending_at_end".into(), pending_pvt.len() as f64);
-    report.extra.insert("inputs_late".into(), pvt_late as f64);
+    let engine = pipe.engine();
+    for (k, v) in [
+        ("imu_accepted", engine.imu_accepted),
+        ("gnss_accepted", engine.gnss_accepted),
+        ("imu_gaps_bridged", engine.imu_gaps_bridged),
+        ("gnss_pending_at_end", pipe.pending_pvts() as u64),
+        ("inputs_late", pipe.pvt_late),
+    ] {
+        report.extra.insert(k.into(), v as f64);
+    }
     report.completed_s = ns_to_s(last_t);
     report.wall_s = wall0.elapsed().as_secs_f64();
     let (cpu, rss) = navbox_common::time::process_usage();
@@ -283,22 +262,4 @@ fn fill(
     *report.topic(GNSS_PVT.key) = counters(pvt.stats());
     report.topic(NAV_SOLUTION.key).published = sol.published();
     report.topic(AIDING.key).published = aid.published();
-}
-
-fn imu_reason(r: Rejection) -> &'static str {
-    match r {
-        Rejection::NonFinite => "imu_non_finite",
-        Rejection::NotMonotonic => "imu_not_monotonic",
-        Rejection::BadInterval => "imu_bad_interval",
-        Rejection::NoFix => "imu_no_fix",
-    }
-}
-
-fn gnss_reason(r: Rejection) -> &'static str {
-    match r {
-        Rejection::NonFinite => "gnss_non_finite",
-        Rejection::NotMonotonic => "gnss_not_monotonic",
-        Rejection::BadInterval => "gnss_bad_interval",
-        Rejection::NoFix => "gnss_no_fix",
-    }
 }

@@ -195,6 +195,13 @@ pub fn imu_throughput(imu: &[ImuSample]) -> (f64, u64, u64) {
     )
 }
 
+/// The navigation figures of a run (errors against truth), as in `summary.json`.
+pub fn nav_figures(traj: &dyn Trajectory, sols: &[NavSolution]) -> Value {
+    let epochs = evaluate(traj, sols);
+    let all: Vec<&EpochError> = epochs.iter().collect();
+    json!({ "errors": { "free_inertial": error_block(&all) } })
+}
+
 /// Everything `summary.json` is made from.
 pub struct RunFacts<'a> {
     pub scenario: &'a Scenario,

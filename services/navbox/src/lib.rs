@@ -6,6 +6,8 @@
 
 pub mod evaluate;
 pub mod export;
+pub mod inproc;
+pub mod mc;
 pub mod run;
 pub mod scenario;
 pub mod supervise;

@@ -22,6 +22,23 @@ struct Cli {
 enum Cmd {
     /// Run a scenario on the three processes and print a summary.
     Run(RunArgs),
+    /// Monte Carlo: N seeds in process (no shared memory) on all cores; writes mc.json.
+    Mc(McArgs),
+    /// The receiver's PVT solver (L1 C/A single point) on a RINEX observation + navigation file.
+    Pvt {
+        /// RINEX observation file (2.x or 3.x).
+        #[arg(long)]
+        obs: PathBuf,
+        /// RINEX navigation file (GPS and/or GLONASS; several allowed).
+        #[arg(long, required = true)]
+        nav: Vec<PathBuf>,
+        /// Output directory for pvt.csv.
+        #[arg(long, default_value = "navbox-out/pvt")]
+        out: PathBuf,
+        /// Elevation mask, deg.
+        #[arg(long, default_value_t = 10.0)]
+        elevation_mask_deg: f64,
+    },
     /// List the built-in scenarios.
     Scenarios,
     /// Turn a run's recordings (postcard) back into CSV.
@@ -57,6 +74,31 @@ struct RunArgs {
     set: Vec<String>,
 }
 
+#[derive(clap::Args)]
+struct McArgs {
+    /// Built-in scenario name or TOML file.
+    #[arg(long, default_value = "default")]
+    scenario: String,
+    /// Number of runs (seeds seed0 .. seed0 + runs - 1).
+    #[arg(long, default_value_t = 30)]
+    runs: usize,
+    /// First seed (default: the scenario's seed).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Override the scenario duration, s.
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// Worker threads (default: the number of cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Output directory (default: navbox-out/<scenario>-mc).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Override any scenario value (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+}
+
 fn main() -> ExitCode {
     navbox_common::service::init_logging("navbox");
     let cli = Cli::parse();
@@ -74,6 +116,61 @@ fn main() -> ExitCode {
 
 fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
     match cmd {
+        Cmd::Mc(a) => {
+            let mut set = a.set.clone();
+            if let Some(d) = a.duration_s {
+                set.push(format!("duration_s={d}"));
+            }
+            let sc =
+                load(&a.scenario, &set).map_err(|e| anyhow::anyhow!("invalid scenario: {e}"))?;
+            let seed0 = a.seed.unwrap_or(sc.seed);
+            let threads = a.threads.unwrap_or_else(|| {
+                std::thread::available_parallelism()
+                    .map(|n| n.get())
+                    .unwrap_or(1)
+            });
+            let out = a
+                .out
+                .unwrap_or_else(|| PathBuf::from("navbox-out").join(format!("{}-mc", sc.name)));
+            std::fs::create_dir_all(&out).with_context(|| out.display().to_string())?;
+            let t0 = std::time::Instant::now();
+            let runs = navbox::mc::monte_carlo(&sc, a.runs, seed0, threads, true)?;
+            let wall = t0.elapsed().as_secs_f64();
+            let j = navbox::mc::mc_json(&sc, &runs, wall);
+            let path = out.join("mc.json");
+            let tmp = path.with_extension("json.tmp");
+            std::fs::write(&tmp, serde_json::to_string_pretty(&j)?)?;
+            std::fs::rename(&tmp, &path)?;
+            println!(
+                "navbox mc: {} runs of {} ({} s each) in {:.1} s on {} threads",
+                runs.len(),
+                sc.name,
+                sc.duration_s,
+                wall,
+                threads
+            );
+            for (k, unit) in [("pos_m", "m"), ("vel_mps", "m/s"), ("att_arcmin", "arcmin")] {
+                let g = |p: &str| {
+                    j.pointer(&format!("/errors/free_inertial/{k}/final/{p}"))
+                        .and_then(|v| v.as_f64())
+                        .unwrap_or(f64::NAN)
+                };
+                println!(
+                    "  free-inertial {k:<11} final: p50 {:>10.4}  p95 {:>10.4}  max {:>10.4} {unit}",
+                    g("p50"),
+                    g("p95"),
+                    g("max")
+                );
+            }
+            println!("  written {}", path.display());
+            Ok(())
+        }
+        Cmd::Pvt {
+            obs,
+            nav,
+            out,
+            elevation_mask_deg,
+        } => pvt(&obs, &nav, &out, elevation_mask_deg),
         Cmd::Scenarios => {
             for (name, _) in BUILTIN {
                 let sc = load(name, &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -120,4 +217,53 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+fn pvt(
+    obs: &std::path::Path,
+    nav: &[PathBuf],
+    out: &std::path::Path,
+    mask_deg: f64,
+) -> anyhow::Result<()> {
+    use gnss_receiver::gnss;
+    let mut nav_data = gnss::read_nav(&nav[0])?;
+    for n in &nav[1..] {
+        nav_data.merge(gnss::read_nav(n)?);
+    }
+    let obs_data = gnss::read_obs(obs)?;
+    let opts = gnss::SppOptions {
+        elevation_mask_deg: mask_deg,
+        ..Default::default()
+    };
+    let names: Vec<String> = nav.iter().map(|p| p.display().to_string()).collect();
+    let sols = gnss::solve_obs(&obs_data, &nav_data, &names.join("+"), &opts)?;
+    std::fs::create_dir_all(out)?;
+    let csv = out.join("pvt.csv");
+    gnss::write_pvt_csv(&csv, &sols)?;
+    let fixes: Vec<&gnss::EpochSolution> = sols.iter().filter(|s| s.has_fix()).collect();
+    println!("navbox pvt: {} epochs, {} fixes", sols.len(), fixes.len());
+    if !fixes.is_empty() {
+        let n = fixes.len() as f64;
+        let sats = fixes.iter().map(|s| s.sats_used.len() as f64).sum::<f64>() / n;
+        let pdop = fixes.iter().map(|s| s.dop.pdop).sum::<f64>() / n;
+        let alarms = sols.iter().filter(|s| s.raim.fault_detected).count();
+        let excl = sols.iter().filter(|s| s.raim.excluded.is_some()).count();
+        println!(
+            "  satellites used (mean) {sats:.1}, PDOP (mean) {pdop:.2}, RAIM detections {alarms}, exclusions {excl}"
+        );
+        if let Some(truth) = obs_data.header.approx_pos_ecef_m {
+            let errs: Vec<f64> = fixes
+                .iter()
+                .map(|s| (s.pos_ecef_m - truth).norm())
+                .collect();
+            let rms = (errs.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
+            let max = errs.iter().copied().fold(0.0, f64::max);
+            println!("  against the header APPROX POSITION XYZ: 3D RMS {rms:.2} m, max {max:.2} m");
+        }
+    }
+    for (reason, count) in gnss::pvt_file::rejection_counts(&sols) {
+        println!("  satellites rejected: {reason}: {count}");
+    }
+    println!("  written {}", csv.display());
+    Ok(())
 }

@@ -17,6 +17,7 @@ pub mod atmosphere;
 pub mod glonass_eph;
 pub mod gps_eph;
 pub mod pvt_file;
+pub mod rinex;
 pub mod rinex_nav;
 pub mod rinex_obs;
 pub mod spp;

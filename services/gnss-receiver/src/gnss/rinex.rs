@@ -63,7 +63,7 @@ impl Src<'_> {
     }
 
     /// Columns `[start, end)` (0-based) of `text`, blank-padded when the line is short.
-    pub fn cols<'t>(text: &'t str, start: usize, end: usize) -> &'t str {
+    pub fn cols(text: &str, start: usize, end: usize) -> &str {
         let end = end.min(text.len());
         if start >= end { "" } else { &text[start..end] }
     }

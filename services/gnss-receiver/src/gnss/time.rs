@@ -56,7 +56,14 @@ impl GpsTime {
     }
 
     /// From a calendar date and time given in the GPS time scale.
-    pub fn from_gps_calendar(year: i32, month: u32, day: u32, hour: u32, min: u32, sec: f64) -> Self {
+    pub fn from_gps_calendar(
+        year: i32,
+        month: u32,
+        day: u32,
+        hour: u32,
+        min: u32,
+        sec: f64,
+    ) -> Self {
         let days = days_from_civil(year, month, day) - GPS_EPOCH_DAYS_FROM_UNIX;
         GpsTime::new(
             days * SECONDS_PER_DAY + i64::from(hour) * 3600 + i64::from(min) * 60,
@@ -194,7 +201,10 @@ mod tests {
         // 2005-04-02 00:00 GPS: Saturday of week 1316.
         let t = GpsTime::from_gps_calendar(2005, 4, 2, 0, 0, 0.0);
         assert_eq!(t.week_tow(), (1316, 518_400.0));
-        assert_eq!(GpsTime::from_week_tow(0, 0.0).to_gps_calendar(), (1980, 1, 6, 0, 0, 0.0));
+        assert_eq!(
+            GpsTime::from_week_tow(0, 0.0).to_gps_calendar(),
+            (1980, 1, 6, 0, 0, 0.0)
+        );
     }
 
     #[test]

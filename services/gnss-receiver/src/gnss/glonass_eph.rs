@@ -1,0 +1,171 @@
+//! GLONASS broadcast ephemeris: state vector at tb integrated with 4th-order Runge-Kutta
+//! through the simplified equations of motion of the GLONASS ICD edition 5.1, appendix
+//! A.3.1.2 (central field + J2 in the rotating PZ-90 frame, luni-solar accelerations taken
+//! constant at their broadcast values), step <= 60 s; clock -tau_n + gamma_n (t - tb).
+//!
+//! PZ-90.11 is treated as WGS-84 (agreement at the few-cm level, far below broadcast error).
+//! Time: `tb` is held in GPS time (the RINEX epoch is UTC; the parser adds the leap seconds).
+//! The GLONASS system-time offset to GPS time (tau_GPS, tens of ns) is not applied here: the
+//! PVT absorbs it in its GLONASS clock term.
+
+use super::SatState;
+use super::time::GpsTime;
+use nalgebra::Vector3;
+
+/// PZ-90 Earth gravitational constant, m^3/s^2.
+pub const GM_PZ90_M3PS2: f64 = 398_600.441_8e9;
+/// PZ-90 second zonal harmonic J2^0.
+pub const J2_PZ90: f64 = 1_082_625.75e-9;
+/// PZ-90 semi-major axis, m.
+pub const AE_PZ90_M: f64 = 6_378_136.0;
+/// PZ-90 Earth rotation rate, rad/s.
+pub const OMEGA_PZ90_RADPS: f64 = 7.292_115e-5;
+/// Maximum integration step, s (ICD recommends <= 60 s... RK4 local error ~1e-5 m here).
+pub const MAX_STEP_S: f64 = 60.0;
+
+/// One GLONASS broadcast ephemeris record, SI units.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GloEphemeris {
+    /// Orbital slot number.
+    pub slot: u8,
+    /// Reference epoch tb, converted to GPS time.
+    pub tb: GpsTime,
+    /// tau_n: satellite clock offset to GLONASS time in the ICD sign (the file holds -tau_n), s.
+    pub tau_n_s: f64,
+    /// gamma_n: relative frequency offset.
+    pub gamma_n: f64,
+    /// Message frame time tk as given in the file (s of the UTC day or week), informative.
+    pub tk_s: f64,
+    /// Position at tb, PZ-90 ~ WGS-84 ECEF, m.
+    pub pos_ecef_m: Vector3<f64>,
+    /// Velocity at tb relative to ECEF, m/s.
+    pub vel_ecef_mps: Vector3<f64>,
+    /// Luni-solar acceleration at tb, m/s^2.
+    pub acc_lunisolar_ecef_mps2: Vector3<f64>,
+    /// Health flag Bn (0 = OK).
+    pub health: u32,
+    /// Frequency channel number k (-7..=+6; older files up to +13).
+    pub freq_num: i8,
+    /// Age of operational information, days.
+    pub age_days: u32,
+    /// First line of the record in its file.
+    pub source_line: usize,
+}
+
+/// Right-hand side of the ICD equations of motion in the rotating frame.
+fn deriv(r: &Vector3<f64>, v: &Vector3<f64>, acc_ls: &Vector3<f64>) -> Vector3<f64> {
+    let r2 = r.norm_squared();
+    let rn = r2.sqrt();
+    let mu = GM_PZ90_M3PS2 / (r2 * rn);
+    let j = 1.5 * J2_PZ90 * GM_PZ90_M3PS2 * AE_PZ90_M * AE_PZ90_M / (r2 * r2 * rn);
+    let z2 = 5.0 * r.z * r.z / r2;
+    let w2 = OMEGA_PZ90_RADPS * OMEGA_PZ90_RADPS;
+    Vector3::new(
+        -mu * r.x - j * r.x * (1.0 - z2) + w2 * r.x + 2.0 * OMEGA_PZ90_RADPS * v.y + acc_ls.x,
+        -mu * r.y - j * r.y * (1.0 - z2) + w2 * r.y - 2.0 * OMEGA_PZ90_RADPS * v.x + acc_ls.y,
+        -mu * r.z - j * r.z * (3.0 - z2) + acc_ls.z,
+    )
+}
+
+/// Integrates position and velocity over `dt_s` (either sign) with RK4, step <= `max_step_s`.
+pub fn integrate(
+    mut r: Vector3<f64>,
+    mut v: Vector3<f64>,
+    acc_ls: &Vector3<f64>,
+    dt_s: f64,
+    max_step_s: f64,
+) -> (Vector3<f64>, Vector3<f64>) {
+    if dt_s == 0.0 {
+        return (r, v);
+    }
+    let steps = (dt_s.abs() / max_step_s).ceil().max(1.0);
+    let h = dt_s / steps;
+    for _ in 0..steps as usize {
+        let k1v = deriv(&r, &v, acc_ls);
+        let k1r = v;
+        let k2v = deriv(&(r + k1r * (h / 2.0)), &(v + k1v * (h / 2.0)), acc_ls);
+        let k2r = v + k1v * (h / 2.0);
+        let k3v = deriv(&(r + k2r * (h / 2.0)), &(v + k2v * (h / 2.0)), acc_ls);
+        let k3r = v + k2v * (h / 2.0);
+        let k4v = deriv(&(r + k3r * h), &(v + k3v * h), acc_ls);
+        let k4r = v + k3v * h;
+        r += (k1r + k2r * 2.0 + k3r * 2.0 + k4r) * (h / 6.0);
+        v += (k1v + k2v * 2.0 + k3v * 2.0 + k4v) * (h / 6.0);
+    }
+    (r, v)
+}
+
+impl GloEphemeris {
+    /// Satellite state at GPS time `t` (transmit time). The clock offset is to GLONASS
+    /// system time (relativistic effects are inside the broadcast tau_n, gamma_n).
+    pub fn state_at(&self, t: GpsTime) -> SatState {
+        let dt = t.diff_s(self.tb);
+        let (r, v) = integrate(
+            self.pos_ecef_m,
+            self.vel_ecef_mps,
+            &self.acc_lunisolar_ecef_mps2,
+            dt,
+            MAX_STEP_S,
+        );
+        SatState {
+            pos_ecef_m: r,
+            vel_ecef_mps: v,
+            clock_bias_s: -self.tau_n_s + self.gamma_n * dt,
+            clock_drift_s_s: self.gamma_n,
+            group_delay_l1_s: 0.0,
+            // No URA in RINEX 2 GLONASS records: a typical broadcast SISRE.
+            sisre_sigma_m: 3.0,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gnss::rinex_nav::read_nav;
+    use std::path::Path;
+
+    /// Integrating each record to the next record's tb (30 min later) lands near that
+    /// record's broadcast position: the difference is the model error of constant
+    /// luni-solar terms plus the two fits' errors (typically metres to tens of metres).
+    #[test]
+    fn integration_reaches_the_next_record() {
+        let nav = read_nav(&Path::new(env!("CARGO_MANIFEST_DIR")).join("data/rinex/brdc3050.12g"))
+            .unwrap();
+        let mut d = Vec::new();
+        for recs in nav.glonass.values() {
+            for w in recs.windows(2) {
+                let gap = w[1].tb.diff_s(w[0].tb);
+                if gap != 1800.0 || w[0].health != 0 || w[1].health != 0 {
+                    continue;
+                }
+                let s = w[0].state_at(w[1].tb);
+                d.push((s.pos_ecef_m - w[1].pos_ecef_m).norm());
+            }
+        }
+        d.sort_by(f64::total_cmp);
+        let rms = (d.iter().map(|x| x * x).sum::<f64>() / d.len() as f64).sqrt();
+        let med = d[d.len() / 2];
+        let max = d[d.len() - 1];
+        eprintln!(
+            "GLONASS 30-min propagation vs next record: {} pairs, median {med:.1} m, RMS {rms:.1} m, max {max:.1} m",
+            d.len()
+        );
+        assert!(d.len() > 300);
+        assert!(med < 20.0 && rms < 40.0, "median {med} rms {rms}");
+    }
+
+    /// Step size: halving the step changes the 15-min result by far less than a millimetre.
+    #[test]
+    fn rk4_step_converged() {
+        let r = Vector3::new(-2.380982128906e7, -8.908935546875e6, 2.209434082031e6);
+        let v = Vector3::new(228.9457321167, 253.6134719849, 3556.049346924);
+        let a = Vector3::new(-3.7e-6, 9.3e-7, -1.9e-6);
+        let (r60, _) = integrate(r, v, &a, 900.0, 60.0);
+        let (r30, _) = integrate(r, v, &a, 900.0, 30.0);
+        assert!((r60 - r30).norm() < 1e-3, "{}", (r60 - r30).norm());
+        // Back and forth returns to the start.
+        let (rb, vb) = integrate(r60, integrate(r, v, &a, 900.0, 60.0).1, &a, -900.0, 60.0);
+        assert!((rb - r).norm() < 1e-4 && (vb - v).norm() < 1e-7);
+    }
+}

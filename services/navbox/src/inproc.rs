@@ -1,0 +1,79 @@
+//! In-process runs: the three service libraries driven in one process, without shared
+//! memory, by exactly the lockstep rules of the multi-process run (`nav-computer::pipeline`,
+//! the PVT arrival rule `epoch + output_delay <= t`), so the nav-solution digest of an
+//! in-process run equals the three-process lockstep digest for the same scenario and seed.
+//! This is what Monte Carlo uses.
+
+use crate::run::process_configs;
+use crate::scenario::Scenario;
+use gnss_receiver::PvtNoiseModel;
+use imu_frontend::source::ImuSource;
+use nav_computer::pipeline::{NavPipeline, PipelineConfig, stamp_in_process};
+use navbox_common::time::s_to_ns;
+use navbox_common::transport::Domain;
+use navbox_protocol::{NavSolution, SourceId, imu_flags};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// What an in-process run produced.
+pub struct InProcRun {
+    pub solutions: Vec<NavSolution>,
+    pub imu_samples: u64,
+    pub pvts: u64,
+    pub aidings: u64,
+    pub rejections: BTreeMap<&'static str, u64>,
+}
+
+/// Run a scenario in this process (lockstep semantics whatever `scenario.mode` says).
+pub fn run_in_process(sc: &Scenario) -> anyhow::Result<InProcRun> {
+    let domain = Domain::new("inproc")?;
+    let cfgs = process_configs(sc, &domain, Path::new("."))?;
+    let mut source = ImuSource::new(&cfgs.frontend.source, &cfgs.frontend.run)?;
+    let traj = navbox_trajectory::build(&sc.trajectory)?;
+    let mut receiver = PvtNoiseModel::new(&sc.gnss, sc.seed);
+    let d_pvt = s_to_ns(sc.gnss.output_delay_s);
+    let mut pipe = NavPipeline::new(&PipelineConfig {
+        nav: cfgs.nav.nav.clone(),
+        initial_state: cfgs.nav.initial_state,
+        imu_rate_hz: cfgs.nav.imu_rate_hz,
+        gnss_output_delay_ns: d_pvt,
+        lockstep: true,
+    });
+    let period = sc.gnss.period_ns();
+    let t_end = s_to_ns(sc.duration_s);
+    let (mut imu_seq, mut pvt_seq, mut aid_seq, mut sol_seq) = (0u64, 0u64, 0u64, 0u64);
+    let mut next_epoch = 0u64;
+    let mut solutions = Vec::with_capacity((sc.duration_s * sc.nav.solution_rate_hz) as usize + 1);
+    while let Some(mut s) = source.next_sample() {
+        if source.is_last() {
+            s.flags |= imu_flags::END_OF_STREAM;
+        }
+        stamp_in_process(&mut s, &mut imu_seq, SourceId::ImuFrontend);
+        let t = s.header.t_valid_ns;
+        while next_epoch <= t_end && next_epoch + d_pvt <= t {
+            let truth = traj.truth(next_epoch as f64 * 1e-9);
+            let mut pvt =
+                receiver.measure(&truth, next_epoch, sc.start.gps_week, sc.start.gps_tow_s);
+            stamp_in_process(&mut pvt, &mut pvt_seq, SourceId::GnssReceiver);
+            pipe.push_pvt(pvt);
+            next_epoch += period;
+        }
+        let (outcome, _) = pipe.on_imu(&s);
+        if let Ok(out) = outcome {
+            if let Some(mut a) = out.aiding {
+                stamp_in_process(&mut a, &mut aid_seq, SourceId::NavComputer);
+            }
+            if let Some(mut sol) = out.solution {
+                stamp_in_process(&mut sol, &mut sol_seq, SourceId::NavComputer);
+                solutions.push(sol);
+            }
+        }
+    }
+    Ok(InProcRun {
+        solutions,
+        imu_samples: imu_seq,
+        pvts: pvt_seq,
+        aidings: aid_seq,
+        rejections: pipe.rejections.clone(),
+    })
+}
