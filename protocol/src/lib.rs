@@ -249,7 +249,7 @@ pub mod nav_mode {
 /// IMU sample `imu_seq`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
-#[type_name("navbox.NavSolution.v1")]
+#[type_name("navbox.NavSolution.v2")]
 pub struct NavSolution {
     pub header: Header,
     pub imu_seq: u64,
@@ -261,6 +261,10 @@ pub struct NavSolution {
     pub vel_var_ecef_m2ps2: [f64; 3],
     /// Attitude error variance about ECEF axes, rad^2.
     pub att_var_ecef_rad2: [f64; 3],
+    /// Estimated gyro bias (EKF; 0 when free-inertial), body axes, rad/s.
+    pub gyro_bias_body_radps: [f64; 3],
+    /// Estimated accelerometer bias (EKF; 0 when free-inertial), body axes, m/s^2.
+    pub accel_bias_body_mps2: [f64; 3],
     /// [`nav_mode`] value.
     pub mode: u32,
     pub reserved: u32,
@@ -337,7 +341,7 @@ const _: () = assert!(core::mem::size_of::<Header>() == 32);
 const _: () = assert!(core::mem::size_of::<ImuSample>() == 96);
 const _: () = assert!(core::mem::size_of::<GnssPvt>() == 296);
 const _: () = assert!(core::mem::size_of::<Aiding>() == 200);
-const _: () = assert!(core::mem::size_of::<NavSolution>() == 200);
+const _: () = assert!(core::mem::size_of::<NavSolution>() == 248);
 const _: () = assert!(core::mem::size_of::<Health>() == 104);
 const _: () = assert!(core::mem::size_of::<Progress>() == 48);
 
@@ -367,7 +371,7 @@ macro_rules! impl_message {
 impl_message!(ImuSample, "navbox.ImuSample.v1");
 impl_message!(GnssPvt, "navbox.GnssPvt.v1");
 impl_message!(Aiding, "navbox.Aiding.v1");
-impl_message!(NavSolution, "navbox.NavSolution.v1");
+impl_message!(NavSolution, "navbox.NavSolution.v2");
 impl_message!(Health, "navbox.Health.v1");
 impl_message!(Progress, "navbox.Progress.v1");
 
@@ -429,7 +433,7 @@ pub const GNSS_PVT: Topic<GnssPvt> = Topic::new("navbox/v1/gnss/pvt", "gnss_pvt"
 pub const AIDING: Topic<Aiding> = Topic::new("navbox/v1/nav/aiding", "aiding", 256, 1, 4);
 /// Navigation solution, nav-computer -> anyone (monitors).
 pub const NAV_SOLUTION: Topic<NavSolution> =
-    Topic::new("navbox/v1/nav/solution", "nav_solution", 256, 1, 4);
+    Topic::new("navbox/v2/nav/solution", "nav_solution", 256, 1, 4);
 /// Health of every process, 1 Hz.
 pub const HEALTH: Topic<Health> = Topic::new("navbox/v1/health", "health", 64, 4, 4);
 /// Progress watermark of the nav computer (read by imu-frontend and gnss-receiver).
@@ -484,7 +488,7 @@ mod tests {
             PROGRESS_GNSS.service,
         ];
         for (i, a) in names.iter().enumerate() {
-            assert!(a.starts_with("navbox/v1/"), "{a}");
+            assert!(a.starts_with("navbox/v"), "{a}");
             for b in &names[i + 1..] {
                 assert_ne!(a, b);
             }

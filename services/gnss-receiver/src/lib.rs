@@ -13,6 +13,8 @@
 
 pub mod gnss;
 pub mod node;
+pub mod output;
+pub mod sim;
 
 use nalgebra::{Matrix3, Vector3};
 use navbox_common::config::ConfigError;
@@ -57,6 +59,13 @@ pub struct GnssConfig {
     /// Number of satellites reported as used (the model has no satellites; for outputs only).
     #[serde(default = "default_sats")]
     pub sats_used: u16,
+    /// True GNSS antenna position relative to the IMU, body axes, m (the PVT is of the
+    /// antenna).
+    #[serde(default)]
+    pub antenna_lever_arm_body_m: [f64; 3],
+    /// GNSS outages `[[start_s, end_s], ...]`: epochs in `[start, end)` have no fix.
+    #[serde(default)]
+    pub outages_s: Vec<[f64; 2]>,
 }
 
 fn default_rate_hz() -> f64 {
@@ -88,6 +97,8 @@ impl Default for GnssConfig {
             vel_sigma_ned_mps: default_vel_sigma(),
             pos_corr_time_s: 0.0,
             sats_used: default_sats(),
+            antenna_lever_arm_body_m: [0.0; 3],
+            outages_s: Vec::new(),
         }
     }
 }
@@ -122,6 +133,24 @@ impl GnssConfig {
                 return err(k, format!("each sigma must be finite and >= 0, got {v:?}"));
             }
         }
+        if self
+            .antenna_lever_arm_body_m
+            .iter()
+            .any(|v| !v.is_finite() || v.abs() > 100.0)
+        {
+            return err(
+                "antenna_lever_arm_body_m",
+                "each component must be finite and within 100 m".into(),
+            );
+        }
+        for o in &self.outages_s {
+            if !(o[0].is_finite() && o[1].is_finite() && o[0] >= 0.0 && o[1] > o[0]) {
+                return err(
+                    "outages_s",
+                    format!("each outage is [start_s, end_s] with 0 <= start < end, got {o:?}"),
+                );
+            }
+        }
         if !(self.pos_corr_time_s.is_finite() && self.pos_corr_time_s >= 0.0) {
             return err(
                 "pos_corr_time_s",
@@ -129,6 +158,27 @@ impl GnssConfig {
             );
         }
         Ok(())
+    }
+
+    /// Is epoch `t_ns` inside a configured outage?
+    pub fn in_outage(&self, t_ns: u64) -> bool {
+        let t = t_ns as f64 * 1e-9;
+        self.outages_s.iter().any(|o| t >= o[0] && t < o[1])
+    }
+
+    /// Truth at the antenna: the IMU truth moved by the lever arm
+    /// (`r + C l`, `v + C (w_eb x l)`).
+    pub fn antenna_truth(&self, imu: &TruthSample) -> TruthSample {
+        let l = Vector3::from(self.antenna_lever_arm_body_m);
+        if l == Vector3::zeros() {
+            return *imu;
+        }
+        let c = imu.q_body_to_ecef;
+        let w_eb = imu.omega_ib_body_radps - c.inverse() * navbox_common::earth::omega_ie_ecef();
+        let mut t = *imu;
+        t.pos_ecef_m = imu.pos_ecef_m + c * l;
+        t.vel_ecef_mps = imu.vel_ecef_mps + c * w_eb.cross(&l);
+        t
     }
 
     /// PVT period, ns.
@@ -167,8 +217,10 @@ impl PvtNoiseModel {
         )
     }
 
-    /// The PVT for truth at the antenna at epoch `t_valid_ns`. The header's time of
-    /// validity is set; the publisher fills the rest of the header.
+    /// The PVT at epoch `t_valid_ns` for the IMU truth `truth` (moved to the antenna by the
+    /// configured lever arm). Inside an outage: a no-fix PVT (noise streams not advanced, so
+    /// an outage does not change the noise after it). The header's time of validity is
+    /// set; the publisher fills the rest of the header.
     pub fn measure(
         &mut self,
         truth: &TruthSample,
@@ -176,6 +228,20 @@ impl PvtNoiseModel {
         start_gps_week: u32,
         start_gps_tow_s: f64,
     ) -> GnssPvt {
+        if self.cfg.in_outage(t_valid_ns) {
+            let mut pvt = GnssPvt {
+                fix_type: fix_type::NONE,
+                ..Default::default()
+            };
+            pvt.header.t_valid_ns = t_valid_ns;
+            let (week, tow) = gps_time(start_gps_week, start_gps_tow_s, t_valid_ns);
+            pvt.gps_week = week;
+            pvt.gps_tow_s = tow;
+            pvt.flags = pvt_flags::MODEL_PVT_NOISE;
+            return pvt;
+        }
+        let antenna = self.cfg.antenna_truth(truth);
+        let truth = &antenna;
         let sp = Vector3::from(self.cfg.pos_sigma_ned_m);
         let sv = Vector3::from(self.cfg.vel_sigma_ned_mps);
         let w = Self::normal3(&mut self.pos_rng);

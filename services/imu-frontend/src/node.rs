@@ -60,6 +60,7 @@ pub fn run(cfg: &FrontendProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
     let mut last_t = 0u64;
     let mut next_health = 0u64;
 
+    let truth_initial = source.error_state();
     let result: Result<(), ServiceError> = (|| {
         let mut count = 0u64;
         while let Some(mut s) = source.next_sample() {
@@ -117,6 +118,9 @@ pub fn run(cfg: &FrontendProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
         seq_gaps: ns.seq_gaps,
         rejected: ns.rejected,
     };
+    if let (Some(a), Some(b)) = (truth_initial, source.error_state()) {
+        crate::source::report_true_errors(&mut report.extra, &a, &b);
+    }
     for (k, v) in source.counters() {
         report.extra.insert(k.to_string(), v as f64);
     }

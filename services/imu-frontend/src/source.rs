@@ -147,3 +147,38 @@ impl ImuSource {
         }
     }
 }
+
+/// Put the simulator's true sensor errors at the start and the end of the run into a report
+/// (`true_<quantity>_<axis>_<unit>_{initial,final}`), for the evaluation of the estimates.
+pub fn report_true_errors(
+    extra: &mut std::collections::BTreeMap<String, f64>,
+    initial: &ImuErrorState,
+    last: &ImuErrorState,
+) {
+    for (when, st) in [("initial", initial), ("final", last)] {
+        for (i, ax) in ["x", "y", "z"].iter().enumerate() {
+            extra.insert(
+                format!("true_gyro_bias_{ax}_radps_{when}"),
+                st.gyro_bias_radps[i],
+            );
+            extra.insert(
+                format!("true_accel_bias_{ax}_mps2_{when}"),
+                st.accel_bias_mps2[i],
+            );
+        }
+    }
+}
+
+/// Read back what [`report_true_errors`] wrote: (gyro bias, accel bias) at `when`.
+pub fn true_biases(
+    extra: &std::collections::BTreeMap<String, f64>,
+    when: &str,
+) -> Option<([f64; 3], [f64; 3])> {
+    let mut g = [0.0; 3];
+    let mut a = [0.0; 3];
+    for (i, ax) in ["x", "y", "z"].iter().enumerate() {
+        g[i] = *extra.get(&format!("true_gyro_bias_{ax}_radps_{when}"))?;
+        a[i] = *extra.get(&format!("true_accel_bias_{ax}_mps2_{when}"))?;
+    }
+    Some((g, a))
+}

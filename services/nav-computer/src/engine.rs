@@ -7,6 +7,7 @@
 //! instability, `gravity_height = "gnss"`), but they do not correct the solution yet (the
 //! 27-state EKF of the next issue does).
 
+use crate::integrated::{IntegratedNav, IntegrationConfig};
 use crate::strapdown::{GravityHeight, ImuIncrement, NavState, Strapdown, StrapdownConfig};
 use nalgebra::{UnitQuaternion, Vector3};
 use navbox_common::config::ConfigError;
@@ -26,6 +27,17 @@ pub enum GravityHeightSource {
     Initial,
     /// The INS's own height: the free, unstable vertical channel (time constant ~570 s).
     Ins,
+}
+
+/// Which navigation the nav computer runs.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FilterKind {
+    /// The paper's 27-state EKF with GNSS velocity updates and the position loop.
+    #[default]
+    Ekf,
+    /// Strapdown only: GNSS feeds nothing but the gravity height.
+    FreeInertial,
 }
 
 /// Initial navigation errors added to the truth at t = 0 by the launcher (local NED frame and
@@ -56,8 +68,15 @@ pub struct NavConfig {
     /// over the nav computer). Default 1 ms.
     #[serde(default = "default_aiding_delay")]
     pub aiding_delay_s: f64,
+    /// `"ekf"` (default) or `"free-inertial"`.
+    #[serde(default)]
+    pub filter: FilterKind,
+    /// Free-inertial only: where gravity's height comes from.
     #[serde(default)]
     pub gravity_height: GravityHeightSource,
+    /// EKF and position loop settings.
+    #[serde(default)]
+    pub integration: IntegrationConfig,
     #[serde(default)]
     pub strapdown: StrapdownConfig,
     #[serde(default)]
@@ -80,7 +99,9 @@ impl Default for NavConfig {
             aiding_rate_hz: default_aiding_rate(),
             solution_rate_hz: default_solution_rate(),
             aiding_delay_s: default_aiding_delay(),
+            filter: FilterKind::default(),
             gravity_height: GravityHeightSource::default(),
+            integration: IntegrationConfig::default(),
             strapdown: StrapdownConfig::default(),
             initial_error: InitialError::default(),
         }
@@ -121,6 +142,7 @@ impl NavConfig {
                 ),
             );
         }
+        self.integration.validate()?;
         let e = &self.initial_error;
         if e.pos_ned_m
             .iter()
@@ -203,10 +225,15 @@ impl Rejection {
 /// Per-sample acceleration history for the jerk estimate (fixed size, no allocation).
 const JERK_SPAN: usize = 10;
 
-/// The free-inertial navigation engine.
+enum Core {
+    Free(Strapdown),
+    Integrated(Box<IntegratedNav>),
+}
+
+/// The navigation engine (free-inertial or integrated).
 pub struct NavEngine {
     cfg: NavConfig,
-    strapdown: Strapdown,
+    core: Core,
     initial_height_m: f64,
     gnss_height_m: Option<f64>,
     last_imu_t_ns: Option<u64>,
@@ -226,7 +253,19 @@ impl NavEngine {
         let initial_height_m = ecef_to_geodetic(&state.pos_ecef_m).height_m;
         NavEngine {
             cfg: cfg.clone(),
-            strapdown: Strapdown::new(state, cfg.strapdown),
+            core: match cfg.filter {
+                FilterKind::FreeInertial => Core::Free(Strapdown::new(state, cfg.strapdown)),
+                FilterKind::Ekf => {
+                    let mut ic = cfg.integration;
+                    ic.ekf.strapdown = cfg.strapdown;
+                    Core::Integrated(Box::new(IntegratedNav::new(
+                        &ic,
+                        state,
+                        cfg.strapdown,
+                        ic.ekf.imu_rate_hz,
+                    )))
+                }
+            },
             initial_height_m,
             gnss_height_m: None,
             last_imu_t_ns: None,
@@ -240,7 +279,32 @@ impl NavEngine {
     }
 
     pub fn state(&self) -> &NavState {
-        self.strapdown.state()
+        match &self.core {
+            Core::Free(s) => s.state(),
+            Core::Integrated(i) => i.state(),
+        }
+    }
+
+    /// The integrated block, when the EKF runs.
+    pub fn integrated(&self) -> Option<&IntegratedNav> {
+        match &self.core {
+            Core::Integrated(i) => Some(i),
+            Core::Free(_) => None,
+        }
+    }
+
+    fn predict(&mut self, t_ns: u64, inc: &ImuIncrement, gh: GravityHeight) {
+        match &mut self.core {
+            Core::Free(s) => s.predict(inc, gh),
+            Core::Integrated(i) => i.on_imu(t_ns, inc),
+        }
+    }
+
+    fn acceleration(&self) -> Vector3<f64> {
+        match &self.core {
+            Core::Free(s) => s.acceleration_ecef_mps2(),
+            Core::Integrated(i) => i.acceleration_ecef_mps2(),
+        }
     }
 
     /// Validate and apply one IMU sample (strapdown prediction). Zero allocation.
@@ -284,14 +348,13 @@ impl NavEngine {
                     delta_velocity_body_mps: inc.delta_velocity_body_mps * k,
                     dt_s: missing as f64 * 1e-9,
                 };
-                self.strapdown.predict(&bridge, gh);
+                self.predict(p + missing, &bridge, gh);
                 self.imu_gaps_bridged += 1;
             }
         }
-        self.strapdown.predict(&inc, gh);
+        self.predict(t, &inc, gh);
         self.last_imu_t_ns = Some(t);
-        self.acc_ring[self.acc_count % (JERK_SPAN + 1)] =
-            (t, self.strapdown.acceleration_ecef_mps2());
+        self.acc_ring[self.acc_count % (JERK_SPAN + 1)] = (t, self.acceleration());
         self.acc_count += 1;
         self.imu_accepted += 1;
         Ok(())
@@ -322,6 +385,9 @@ impl NavEngine {
         self.last_gnss_t_ns = Some(p.header.t_valid_ns);
         self.gnss_height_m = Some(ecef_to_geodetic(&Vector3::from(p.pos_ecef_m)).height_m);
         self.gnss_accepted += 1;
+        if let Core::Integrated(i) = &mut self.core {
+            i.on_gnss(p);
+        }
         Ok(())
     }
 
@@ -341,10 +407,11 @@ impl NavEngine {
         (newest.1, (newest.1 - oldest.1) / dt)
     }
 
-    /// The navigation solution at the last IMU sample. Variances are not estimated by the
-    /// free-inertial engine and are reported as 0 (the EKF will fill them).
+    /// The navigation solution at the last IMU sample. The free-inertial engine estimates no
+    /// variances (reported as 0); the EKF reports its velocity and attitude variances, the
+    /// position loop its position variance.
     pub fn solution(&self, imu_seq: u64) -> NavSolution {
-        let s = self.strapdown.state();
+        let s = self.state();
         let q = s.q_body_to_ecef;
         let mut m = NavSolution {
             imu_seq,
@@ -354,24 +421,69 @@ impl NavEngine {
             mode: nav_mode::FREE_INERTIAL,
             ..Default::default()
         };
+        if let Core::Integrated(i) = &self.core {
+            m.mode = if !i.running() {
+                nav_mode::INITIALISING
+            } else if i.in_outage() {
+                nav_mode::GNSS_OUTAGE
+            } else {
+                nav_mode::INTEGRATED
+            };
+            if let Some(ekf) = i.ekf() {
+                let pv = ekf.velocity_covariance();
+                let pa = ekf.attitude_covariance_ecef();
+                let px = i.position_covariance();
+                for k in 0..3 {
+                    m.vel_var_ecef_m2ps2[k] = pv[(k, k)];
+                    m.att_var_ecef_rad2[k] = pa[(k, k)];
+                    m.pos_var_ecef_m2[k] = px[(k, k)];
+                }
+                m.gyro_bias_body_radps = ekf.gyro_bias_radps().into();
+                m.accel_bias_body_mps2 = ekf.accel_bias_mps2().into();
+            }
+        }
         m.header.t_valid_ns = self.last_imu_t_ns.unwrap_or(0);
         m
     }
 
     /// Aiding for the receiver at the last IMU sample.
     pub fn aiding(&self, imu_seq: u64, imu_t_pub_mono_ns: u64) -> Aiding {
-        let s = self.strapdown.state();
+        let s = self.state();
         let (acc, jerk) = self.acceleration_and_jerk();
+        // Of the antenna (lever arm applied to position and velocity; the lever-arm terms of
+        // acceleration and jerk are neglected).
+        let (pos, vel, flags) = match &self.core {
+            Core::Integrated(i) if i.running() => {
+                let (p, v) = i.antenna_kinematics();
+                (p, v, aiding_flags::VALID | aiding_flags::INTEGRATED)
+            }
+            _ => (
+                s.pos_ecef_m,
+                s.vel_ecef_mps,
+                aiding_flags::VALID | aiding_flags::FREE_INERTIAL,
+            ),
+        };
         let mut a = Aiding {
             imu_seq,
             imu_t_pub_mono_ns,
-            pos_ecef_m: s.pos_ecef_m.into(),
-            vel_ecef_mps: s.vel_ecef_mps.into(),
+            pos_ecef_m: pos.into(),
+            vel_ecef_mps: vel.into(),
             acc_ecef_mps2: acc.into(),
             jerk_ecef_mps3: jerk.into(),
-            flags: aiding_flags::VALID | aiding_flags::FREE_INERTIAL,
+            flags,
             ..Default::default()
         };
+        if let Some(ekf) = self.integrated().and_then(|i| i.ekf()) {
+            let pv = ekf.velocity_covariance();
+            let px = self
+                .integrated()
+                .map(|i| i.position_covariance())
+                .unwrap_or_default();
+            for k in 0..3 {
+                a.vel_var_ecef_m2ps2[k] = pv[(k, k)];
+                a.pos_var_ecef_m2[k] = px[(k, k)];
+            }
+        }
         a.header.t_valid_ns = self.last_imu_t_ns.unwrap_or(0);
         a
     }

@@ -8,7 +8,9 @@
 //! (no transport); [`node`] is the process glue, the only module touching iceoryx2.
 
 pub mod attitude;
+pub mod ekf;
 pub mod engine;
+pub mod integrated;
 pub mod node;
 pub mod pipeline;
 pub mod strapdown;

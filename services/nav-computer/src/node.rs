@@ -212,12 +212,32 @@ pub fn run(cfg: &NavProcessConfig, term: &AtomicBool) -> Result<ProcessReport, S
         report.extra.insert(format!("rejected_{k}"), *v as f64);
     }
     let engine = pipe.engine();
+    if let Some(i) = engine.integrated() {
+        let st = i.stats;
+        for (k, v) in [
+            ("ekf_vel_updates", st.vel_updates),
+            ("ekf_vel_rejected_chi2", st.vel_rejected_chi2),
+            ("pos_loop_updates", st.pos_updates),
+            ("pos_loop_rejected_chi2", st.pos_rejected_chi2),
+            ("gnss_fused_at_validity", st.fused_at_validity),
+            ("gnss_fused_late", st.fused_late),
+        ] {
+            report.extra.insert(k.into(), v as f64);
+        }
+        if st.vel_updates > 0 {
+            report.extra.insert(
+                "ekf_vel_nis_mean".into(),
+                st.vel_nis_sum / st.vel_updates as f64,
+            );
+        }
+    }
     for (k, v) in [
         ("imu_accepted", engine.imu_accepted),
         ("gnss_accepted", engine.gnss_accepted),
         ("imu_gaps_bridged", engine.imu_gaps_bridged),
         ("gnss_pending_at_end", pipe.pending_pvts() as u64),
         ("inputs_late", pipe.pvt_late),
+        ("gnss_no_fix", pipe.gnss_no_fix),
     ] {
         report.extra.insert(k.into(), v as f64);
     }

@@ -39,6 +39,8 @@ pub struct NavPipeline {
     pub rejections: BTreeMap<&'static str, u64>,
     /// PVTs applied more than 50 ms after their arrival time (real time).
     pub pvt_late: u64,
+    /// PVTs without a fix (receiver outage).
+    pub gnss_no_fix: u64,
     pub last_t_ns: u64,
 }
 
@@ -54,6 +56,7 @@ impl NavPipeline {
             lockstep: cfg.lockstep,
             rejections: BTreeMap::new(),
             pvt_late: 0,
+            gnss_no_fix: 0,
             last_t_ns: 0,
         }
     }
@@ -85,9 +88,14 @@ impl NavPipeline {
             if !self.lockstep && p.header.t_valid_ns + self.d_pvt + 50_000_000 < t {
                 self.pvt_late += 1;
             }
-            if let Err(why) = self.engine.on_gnss(&p) {
-                pvt_rejected += 1;
-                *self.rejections.entry(gnss_reason(why)).or_default() += 1;
+            match self.engine.on_gnss(&p) {
+                Ok(()) => {}
+                // A receiver reporting "no fix" is not a bad input: counted apart.
+                Err(Rejection::NoFix) => self.gnss_no_fix += 1,
+                Err(why) => {
+                    pvt_rejected += 1;
+                    *self.rejections.entry(gnss_reason(why)).or_default() += 1;
+                }
             }
         }
         if let Err(why) = self.engine.on_imu(s) {

@@ -195,11 +195,111 @@ pub fn imu_throughput(imu: &[ImuSample]) -> (f64, u64, u64) {
     )
 }
 
+/// True sensor biases at the start and the end of a run: ((gyro, accel) initial, (gyro, accel) final).
+pub type TrueBiases = (([f64; 3], [f64; 3]), ([f64; 3], [f64; 3]));
+
+fn norm3(v: [f64; 3]) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+}
+
+fn sub3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
 /// The navigation figures of a run (errors against truth), as in `summary.json`.
-pub fn nav_figures(traj: &dyn Trajectory, sols: &[NavSolution]) -> Value {
+///
+/// Free-inertial runs: `errors.free_inertial` over the whole run. EKF runs:
+/// - `errors.all`: the whole run;
+/// - `convergence_s`: the end of the last 1-s window before the first outage (or the end)
+///   whose mean velocity error exceeds 1.5 times the velocity-error RMS of the last 50 s
+///   before it (`convergence_threshold_mps`): where the error reaches its steady level;
+/// - `errors.integrated`: from `convergence_s` to the first outage (or the end);
+/// - `errors.outage`: during the first outage (`final` = at its end);
+/// - `sensor_errors.{gyro_bias_radps,accel_bias_mps2}.{initial,final}`: magnitude of the
+///   bias estimation error at t = 0 (estimate 0) and at the end of the integrated phase.
+pub fn nav_figures(
+    traj: &dyn Trajectory,
+    sols: &[NavSolution],
+    sc: &Scenario,
+    truth: Option<TrueBiases>,
+) -> Value {
     let epochs = evaluate(traj, sols);
     let all: Vec<&EpochError> = epochs.iter().collect();
-    json!({ "errors": { "free_inertial": error_block(&all) } })
+    if sc.nav.filter == nav_computer::engine::FilterKind::FreeInertial {
+        return json!({ "errors": { "free_inertial": error_block(&all) } });
+    }
+    let outage = sc.gnss.outages_s.first().copied();
+    let t_int_end = outage
+        .map(|o| o[0])
+        .unwrap_or(sc.duration_s)
+        .min(sc.duration_s);
+    let integ: Vec<&EpochError> = epochs
+        .iter()
+        .filter(|e| e.t_s <= t_int_end && e.nav.mode == navbox_protocol::nav_mode::INTEGRATED)
+        .collect();
+    let mut out = json!({ "errors": { "all": error_block(&all) } });
+    if integ.is_empty() {
+        return out;
+    }
+    let ref_win: Vec<f64> = integ
+        .iter()
+        .filter(|e| e.t_s >= t_int_end - 50.0)
+        .map(|e| e.vel_err_ned_mps.norm())
+        .collect();
+    let ref_rms = (ref_win.iter().map(|v| v * v).sum::<f64>() / ref_win.len().max(1) as f64).sqrt();
+    let thr = 1.5 * ref_rms;
+    let t0 = integ[0].t_s;
+    let mut convergence = t0;
+    let mut w_start = t0;
+    while w_start < t_int_end {
+        let w: Vec<f64> = integ
+            .iter()
+            .filter(|e| e.t_s >= w_start && e.t_s < w_start + 1.0)
+            .map(|e| e.vel_err_ned_mps.norm())
+            .collect();
+        if !w.is_empty() && w.iter().sum::<f64>() / w.len() as f64 > thr {
+            convergence = (w_start + 1.0).min(t_int_end);
+        }
+        w_start += 1.0;
+    }
+    let steady: Vec<&EpochError> = integ
+        .iter()
+        .copied()
+        .filter(|e| e.t_s >= convergence)
+        .collect();
+    out["errors"]["integrated"] = error_block(&steady);
+    out["convergence_s"] = json!(convergence);
+    out["convergence_threshold_mps"] = json!(thr);
+    if let Some(o) = outage {
+        let during: Vec<&EpochError> = epochs
+            .iter()
+            .filter(|e| e.t_s >= o[0] && e.t_s <= o[1].min(sc.duration_s))
+            .collect();
+        if !during.is_empty() {
+            out["errors"]["outage"] = error_block(&during);
+        }
+    }
+    if let Some(((g0, a0), (g1, a1))) = truth {
+        let last = integ[integ.len() - 1].nav;
+        out["sensor_errors"] = json!({
+            "gyro_bias_radps": { "initial": norm3(g0), "final": norm3(sub3(g1, last.gyro_bias_body_radps)) },
+            "accel_bias_mps2": { "initial": norm3(a0), "final": norm3(sub3(a1, last.accel_bias_body_mps2)) },
+        });
+    }
+    out
+}
+
+fn merge_json(into: &mut Value, from: Value) {
+    if let (Value::Object(a), Value::Object(b)) = (into, from) {
+        for (k, v) in b {
+            match a.get_mut(&k) {
+                Some(existing) if existing.is_object() && v.is_object() => merge_json(existing, v),
+                _ => {
+                    a.insert(k, v);
+                }
+            }
+        }
+    }
 }
 
 /// Everything `summary.json` is made from.
@@ -218,7 +318,6 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
     let imu: Vec<ImuSample> = read_recording(&recording_path(&rec, IMU.key))?;
     let epochs = evaluate(traj, &sols);
     write_nav_csv(&out_dir.join("nav.csv"), &epochs)?;
-    let all: Vec<&EpochError> = epochs.iter().collect();
 
     let rep = |p: &str| f.reports.get(p).cloned().unwrap_or_default();
     let (imu_r, gnss_r, nav_r) = (
@@ -294,13 +393,26 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
             "nav-computer": nav_r.deadline_misses,
         },
         "processes": processes,
-        "errors": { "free_inertial": error_block(&all) },
         "throughput": { "imu_rate_hz": imu_rate, "imu_per_s_min": imu_min, "imu_per_s_max": imu_max },
         "rejected": rejected,
         "digest": stream_digest(&sols),
         "truth": { "pos_ecef_m_start": [truth0.pos_ecef_m.x, truth0.pos_ecef_m.y, truth0.pos_ecef_m.z] },
         "ipc": { "leftover_files": f.ipc_leftovers },
     });
+    let mut summary = summary;
+    let truth = match (
+        imu_frontend::source::true_biases(&imu_r.extra, "initial"),
+        imu_frontend::source::true_biases(&imu_r.extra, "final"),
+    ) {
+        (Some(a), Some(b)) => Some((a, b)),
+        _ => None,
+    };
+    merge_json(&mut summary, nav_figures(traj, &sols, f.scenario, truth));
+    let mut nav_extra = serde_json::Map::new();
+    for (k, v) in &nav_r.extra {
+        nav_extra.insert(k.clone(), json!(v));
+    }
+    summary["nav"] = Value::Object(nav_extra);
     let path = out_dir.join("summary.json");
     let tmp = path.with_extension("json.tmp");
     std::fs::write(&tmp, serde_json::to_string_pretty(&summary)?)?;
@@ -359,15 +471,31 @@ pub fn print_summary(s: &Value, out_dir: &Path) {
             g("/deadline_misses/nav-computer")
         );
     }
-    println!("  free-inertial error    rms        p95        max      final");
-    for (k, unit) in [("pos_m", "m"), ("vel_mps", "m/s"), ("att_arcmin", "arcmin")] {
+    if let Some(Value::Object(blocks)) = s.pointer("/errors") {
+        for (name, _) in blocks {
+            println!("  errors.{name:<14}  rms        p95        max      final");
+            for (k, unit) in [("pos_m", "m"), ("vel_mps", "m/s"), ("att_arcmin", "arcmin")] {
+                println!(
+                    "    {:<12} {:>10.4} {:>10.4} {:>10.4} {:>10.4}  {unit}",
+                    k,
+                    num(&format!("/errors/{name}/{k}/rms")),
+                    num(&format!("/errors/{name}/{k}/p95")),
+                    num(&format!("/errors/{name}/{k}/max")),
+                    num(&format!("/errors/{name}/{k}/final"))
+                );
+            }
+        }
+    }
+    if let Some(c) = s.pointer("/convergence_s").and_then(Value::as_f64) {
+        println!("  convergence {c:.0} s");
+    }
+    if let Some(g) = s.pointer("/sensor_errors/gyro_bias_radps") {
         println!(
-            "    {:<12} {:>10.4} {:>10.4} {:>10.4} {:>10.4}  {unit}",
-            k,
-            num(&format!("/errors/free_inertial/{k}/rms")),
-            num(&format!("/errors/free_inertial/{k}/p95")),
-            num(&format!("/errors/free_inertial/{k}/max")),
-            num(&format!("/errors/free_inertial/{k}/final"))
+            "  gyro-bias estimation error {:.3e} -> {:.3e} rad/s, accel-bias {:.3e} -> {:.3e} m/s^2",
+            g["initial"].as_f64().unwrap_or(f64::NAN),
+            g["final"].as_f64().unwrap_or(f64::NAN),
+            num("/sensor_errors/accel_bias_mps2/initial"),
+            num("/sensor_errors/accel_bias_mps2/final")
         );
     }
     println!("  digest {}", g("/digest").as_str().unwrap_or("?"));

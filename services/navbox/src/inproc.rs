@@ -22,6 +22,8 @@ pub struct InProcRun {
     pub pvts: u64,
     pub aidings: u64,
     pub rejections: BTreeMap<&'static str, u64>,
+    /// True sensor biases at the start and the end (simulated IMU only).
+    pub true_biases: Option<crate::evaluate::TrueBiases>,
 }
 
 /// Run a scenario in this process (lockstep semantics whatever `scenario.mode` says).
@@ -43,6 +45,7 @@ pub fn run_in_process(sc: &Scenario) -> anyhow::Result<InProcRun> {
     let t_end = s_to_ns(sc.duration_s);
     let (mut imu_seq, mut pvt_seq, mut aid_seq, mut sol_seq) = (0u64, 0u64, 0u64, 0u64);
     let mut next_epoch = 0u64;
+    let truth_initial = source.error_state();
     let mut solutions = Vec::with_capacity((sc.duration_s * sc.nav.solution_rate_hz) as usize + 1);
     while let Some(mut s) = source.next_sample() {
         if source.is_last() {
@@ -69,11 +72,19 @@ pub fn run_in_process(sc: &Scenario) -> anyhow::Result<InProcRun> {
             }
         }
     }
+    let true_biases = match (truth_initial, source.error_state()) {
+        (Some(a), Some(b)) => Some((
+            (a.gyro_bias_radps.into(), a.accel_bias_mps2.into()),
+            (b.gyro_bias_radps.into(), b.accel_bias_mps2.into()),
+        )),
+        _ => None,
+    };
     Ok(InProcRun {
         solutions,
         imu_samples: imu_seq,
         pvts: pvt_seq,
         aidings: aid_seq,
         rejections: pipe.rejections.clone(),
+        true_biases,
     })
 }

@@ -47,7 +47,12 @@ pub fn monte_carlo(
                         Ok(McRun {
                             seed: sc.seed,
                             digest: stream_digest(&run.solutions),
-                            figures: nav_figures(traj.as_ref(), &run.solutions),
+                            figures: nav_figures(
+                                traj.as_ref(),
+                                &run.solutions,
+                                &sc,
+                                run.true_biases,
+                            ),
                         })
                     })();
                     if progress {

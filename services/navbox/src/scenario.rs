@@ -97,6 +97,10 @@ pub const BUILTIN: &[(&str, &str)] = &[
     ("static", include_str!("../scenarios/static.toml")),
     ("paper-hd", include_str!("../scenarios/paper-hd.toml")),
     ("aircraft", include_str!("../scenarios/aircraft.toml")),
+    (
+        "paper-table2",
+        include_str!("../scenarios/paper-table2.toml"),
+    ),
 ];
 
 /// Load a scenario by built-in name or file path and apply overrides.

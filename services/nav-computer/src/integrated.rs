@@ -1,0 +1,462 @@
+//! Integrated navigation around the 27-state EKF ([`crate::ekf`]): initialisation (eq. 11),
+//! the separate position loop, integrity control, lever-arm compensation and fusion of GNSS
+//! at its time of validity (processing-delay compensation).
+//!
+//! * **Initialisation.** Until the first valid PVT the state is predicted by the strapdown
+//!   from the scenario's initial state. At the first valid PVT the filter starts (eq. 11):
+//!   V from the GNSS velocity, X from the GNSS position (both moved from the antenna to the
+//!   IMU), q from the current attitude with the configured alignment uncertainty.
+//! * **Position loop** (the paper's separate loop): X is propagated by the mechanization from
+//!   the EKF's V; a 3x3 covariance `P_x` grows by `P_vv dt^2 + q_x dt` and a GNSS position
+//!   corrects X with gain `K = P_x (P_x + R_X)^-1`. It feeds the gravity model (so the vertical
+//!   channel is not unstable while GNSS is available) and the aiding geometry. Simplification:
+//!   no X-V cross-covariance is kept (position is not in the EKF state, as in the paper).
+//! * **Integrity.** Each GNSS velocity is tested by the EKF's chi-square gate and each GNSS
+//!   position by the same test on the position-loop innovation (3 dof, `nis_threshold`);
+//!   failures are rejected, counted and never touch the state.
+//! * **Lever arm** `l` (body axes, antenna relative to the IMU): the PVT is of the antenna, so
+//!   the IMU position is `X_ant - C l` and velocity `V_ant - C (w_eb x l)`, with `w_eb` from
+//!   the compensated gyro increments minus Earth rate.
+//! * **Time of validity.** The filter keeps a snapshot after every covariance propagation
+//!   (every `covariance_every_n` samples) and the raw IMU increments of the last
+//!   `history_s`; a PVT with epoch `e` is fused on the snapshot at `e` and the samples since
+//!   are predicted again. A PVT older than the history, or not on a snapshot epoch, is fused
+//!   at arrival and counted (`fused_late`). With `delay_compensation = false` every PVT is
+//!   fused at arrival as if it were valid now (the naive scheme, for comparison).
+
+use crate::ekf::{Ekf, EkfConfig, EkfInitialSigmas, UpdateStatus};
+use crate::strapdown::{GravityHeight, ImuIncrement, NavState, Strapdown, StrapdownConfig};
+use nalgebra::{Cholesky, Matrix3, Vector3};
+use navbox_common::config::ConfigError;
+use navbox_common::earth::omega_ie_ecef;
+use navbox_protocol::GnssPvt;
+use serde::{Deserialize, Serialize};
+
+/// `[nav.integration]` settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IntegrationConfig {
+    pub ekf: EkfConfig,
+    pub initial_sigmas: EkfInitialSigmas,
+    /// GNSS antenna relative to the IMU, body axes, m (what the nav computer assumes).
+    pub lever_arm_body_m: [f64; 3],
+    /// Fuse each PVT at its time of validity (true) or at arrival (false, naive).
+    pub delay_compensation: bool,
+    /// How far back PVTs can be fused at their time of validity, s.
+    pub history_s: f64,
+    /// Position-loop process noise, m^2/s.
+    pub pos_loop_q_m2ps: f64,
+    /// Use GNSS positions in the position loop.
+    pub position_updates: bool,
+    /// Seconds without a valid PVT after which the mode is "GNSS outage".
+    pub outage_after_s: f64,
+}
+
+impl Default for IntegrationConfig {
+    fn default() -> Self {
+        IntegrationConfig {
+            ekf: EkfConfig::default(),
+            initial_sigmas: EkfInitialSigmas::default(),
+            lever_arm_body_m: [0.0; 3],
+            delay_compensation: true,
+            history_s: 0.5,
+            pos_loop_q_m2ps: 1e-4,
+            position_updates: true,
+            outage_after_s: 1.0,
+        }
+    }
+}
+
+impl IntegrationConfig {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.ekf.validate()?;
+        let k = |s: &str| format!("nav.integration.{s}");
+        if self
+            .lever_arm_body_m
+            .iter()
+            .any(|v| !v.is_finite() || v.abs() > 100.0)
+        {
+            return Err(ConfigError::key(
+                k("lever_arm_body_m"),
+                "each component must be finite and within 100 m",
+            ));
+        }
+        if !(self.history_s.is_finite() && (0.0..=5.0).contains(&self.history_s)) {
+            return Err(ConfigError::key(k("history_s"), "must be in [0, 5] s"));
+        }
+        if !(self.pos_loop_q_m2ps.is_finite() && self.pos_loop_q_m2ps >= 0.0) {
+            return Err(ConfigError::key(
+                k("pos_loop_q_m2ps"),
+                "must be finite and >= 0",
+            ));
+        }
+        if !(self.outage_after_s.is_finite() && self.outage_after_s > 0.0) {
+            return Err(ConfigError::key(k("outage_after_s"), "must be > 0"));
+        }
+        Ok(())
+    }
+}
+
+/// Counters of the integration.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct IntegrationStats {
+    pub vel_updates: u64,
+    pub vel_rejected_chi2: u64,
+    pub pos_updates: u64,
+    pub pos_rejected_chi2: u64,
+    pub fused_at_validity: u64,
+    pub fused_late: u64,
+    /// Sum of the NIS of accepted velocity updates (mean = sum / vel_updates).
+    pub vel_nis_sum: f64,
+}
+
+#[derive(Clone)]
+struct Snapshot {
+    t_ns: u64,
+    ekf: Ekf,
+    pos_cov: Matrix3<f64>,
+    omega_eb_body: Vector3<f64>,
+}
+
+#[derive(Clone, Copy)]
+struct ImuRecord {
+    t_ns: u64,
+    inc: ImuIncrement,
+    /// The state after this sample (used to start the filter at a PVT's epoch).
+    state_after: NavState,
+}
+
+enum Phase {
+    /// Before the first valid PVT: the strapdown alone.
+    Waiting(Strapdown),
+    Running(Box<Ekf>),
+}
+
+/// The integrated navigation block.
+pub struct IntegratedNav {
+    cfg: IntegrationConfig,
+    phase: Phase,
+    pos_cov: Matrix3<f64>,
+    /// Last compensated body rate relative to the Earth, rad/s (for the lever-arm velocity).
+    omega_eb_body: Vector3<f64>,
+    snapshots: Vec<Snapshot>,
+    imu_ring: Vec<ImuRecord>,
+    imu_head: usize,
+    imu_len: usize,
+    last_t_ns: u64,
+    last_valid_gnss_ns: Option<u64>,
+    /// Snapshot period (one covariance block), ns.
+    snap_period_ns: u64,
+    initial: NavState,
+    pub stats: IntegrationStats,
+}
+
+fn lever(cfg: &IntegrationConfig) -> Vector3<f64> {
+    Vector3::from(cfg.lever_arm_body_m)
+}
+
+impl IntegratedNav {
+    pub fn new(
+        cfg: &IntegrationConfig,
+        initial: NavState,
+        strapdown: StrapdownConfig,
+        imu_rate_hz: f64,
+    ) -> Self {
+        let n_imu = ((cfg.history_s * imu_rate_hz).ceil() as usize).max(1) + 2;
+        let n_snap = n_imu / cfg.ekf.covariance_every_n.max(1) as usize + 2;
+        IntegratedNav {
+            cfg: *cfg,
+            phase: Phase::Waiting(Strapdown::new(initial, strapdown)),
+            pos_cov: Matrix3::zeros(),
+            omega_eb_body: Vector3::zeros(),
+            snapshots: Vec::with_capacity(n_snap),
+            imu_ring: vec![
+                ImuRecord {
+                    t_ns: 0,
+                    inc: ImuIncrement {
+                        delta_angle_body_rad: Vector3::zeros(),
+                        delta_velocity_body_mps: Vector3::zeros(),
+                        dt_s: 0.0
+                    },
+                    state_after: initial,
+                };
+                n_imu
+            ],
+            imu_head: 0,
+            imu_len: 0,
+            last_t_ns: 0,
+            last_valid_gnss_ns: None,
+            snap_period_ns: ((cfg.ekf.covariance_every_n.max(1) as f64 / imu_rate_hz) * 1e9).round()
+                as u64,
+            initial,
+            stats: IntegrationStats::default(),
+        }
+    }
+
+    pub fn state(&self) -> &NavState {
+        match &self.phase {
+            Phase::Waiting(s) => s.state(),
+            Phase::Running(e) => e.state(),
+        }
+    }
+
+    pub fn ekf(&self) -> Option<&Ekf> {
+        match &self.phase {
+            Phase::Running(e) => Some(e),
+            Phase::Waiting(_) => None,
+        }
+    }
+
+    pub fn position_covariance(&self) -> Matrix3<f64> {
+        self.pos_cov
+    }
+
+    pub fn running(&self) -> bool {
+        matches!(self.phase, Phase::Running(_))
+    }
+
+    /// In outage: running, and no valid PVT for `outage_after_s`.
+    pub fn in_outage(&self) -> bool {
+        self.running()
+            && self
+                .last_valid_gnss_ns
+                .is_none_or(|t| self.last_t_ns > t + (self.cfg.outage_after_s * 1e9) as u64)
+    }
+
+    pub fn acceleration_ecef_mps2(&self) -> Vector3<f64> {
+        match &self.phase {
+            Phase::Waiting(s) => s.acceleration_ecef_mps2(),
+            Phase::Running(e) => e.acceleration_ecef_mps2(),
+        }
+    }
+
+    /// Antenna position and velocity (ECEF) from the IMU state.
+    pub fn antenna_kinematics(&self) -> (Vector3<f64>, Vector3<f64>) {
+        let s = self.state();
+        let l = lever(&self.cfg);
+        let c = s.q_body_to_ecef;
+        (
+            s.pos_ecef_m + c * l,
+            s.vel_ecef_mps + c * self.omega_eb_body.cross(&l),
+        )
+    }
+
+    fn step(&mut self, t_ns: u64, inc: &ImuIncrement) {
+        let omega_e_body = |q: &nalgebra::UnitQuaternion<f64>| q.inverse() * omega_ie_ecef();
+        match &mut self.phase {
+            Phase::Waiting(s) => {
+                s.predict(inc, GravityHeight::Ins);
+                if inc.dt_s > 0.0 {
+                    self.omega_eb_body = inc.delta_angle_body_rad / inc.dt_s
+                        - omega_e_body(&s.state().q_body_to_ecef);
+                }
+            }
+            Phase::Running(e) => {
+                let c = e.compensate(inc);
+                e.predict(inc, GravityHeight::Ins);
+                if inc.dt_s > 0.0 {
+                    self.omega_eb_body =
+                        c.delta_angle_body_rad / inc.dt_s - omega_e_body(&e.state().q_body_to_ecef);
+                }
+                // Position loop: uncertainty grows with the velocity uncertainty.
+                let dt = inc.dt_s;
+                let pvv = e.velocity_covariance();
+                self.pos_cov +=
+                    pvv * (dt * dt) + Matrix3::identity() * (self.cfg.pos_loop_q_m2ps * dt);
+                if self.cfg.delay_compensation && t_ns.is_multiple_of(self.snap_period_ns) {
+                    // A clean snapshot on the snapshot grid (PVT epochs lie on it).
+                    e.propagate_covariance();
+                    self.push_snapshot(t_ns);
+                }
+            }
+        }
+        self.last_t_ns = t_ns;
+    }
+
+    fn push_snapshot(&mut self, t_ns: u64) {
+        let Phase::Running(e) = &self.phase else {
+            return;
+        };
+        let keep_ns = (self.cfg.history_s * 1e9) as u64;
+        // Drop snapshots older than the history (oldest first), then append (reusing slots).
+        let oldest_ok = t_ns.saturating_sub(keep_ns);
+        let drop_n = self
+            .snapshots
+            .iter()
+            .take_while(|s| s.t_ns < oldest_ok)
+            .count();
+        if drop_n > 0 {
+            self.snapshots.drain(..drop_n);
+        }
+        if self.snapshots.len() == self.snapshots.capacity() {
+            self.snapshots.remove(0);
+        }
+        self.snapshots.push(Snapshot {
+            t_ns,
+            ekf: (**e).clone(),
+            pos_cov: self.pos_cov,
+            omega_eb_body: self.omega_eb_body,
+        });
+    }
+
+    /// One IMU sample (raw increments, already validated), time of validity `t_ns`.
+    pub fn on_imu(&mut self, t_ns: u64, inc: &ImuIncrement) {
+        self.step(t_ns, inc);
+        let n = self.imu_ring.len();
+        self.imu_ring[self.imu_head] = ImuRecord {
+            t_ns,
+            inc: *inc,
+            state_after: *self.state(),
+        };
+        self.imu_head = (self.imu_head + 1) % n;
+        self.imu_len = (self.imu_len + 1).min(n);
+    }
+
+    /// The recorded state at time `t` (the initial state for t = 0), if still in the history.
+    fn state_at(&self, t: u64) -> Option<NavState> {
+        if t == 0 {
+            return Some(self.initial);
+        }
+        let n = self.imu_ring.len();
+        (0..self.imu_len)
+            .map(|k| self.imu_ring[(self.imu_head + n - 1 - k) % n])
+            .find(|r| r.t_ns == t)
+            .map(|r| r.state_after)
+    }
+
+    /// A valid GNSS PVT (antenna, epoch `p.header.t_valid_ns`), arrived now.
+    pub fn on_gnss(&mut self, p: &GnssPvt) {
+        let e = p.header.t_valid_ns;
+        self.last_valid_gnss_ns = Some(self.last_valid_gnss_ns.map_or(e, |t| t.max(e)));
+        if let Phase::Waiting(s) = &self.phase {
+            // Eq. (11): start the filter at the PVT's epoch from the GNSS fix and the attitude
+            // of that epoch, then predict forward through the samples since.
+            let now = self.last_t_ns;
+            let Some(st) = self
+                .state_at(e)
+                .or(if e >= now { Some(*s.state()) } else { None })
+            else {
+                return;
+            };
+            let l = lever(&self.cfg);
+            let c = st.q_body_to_ecef;
+            let x = Vector3::from(p.pos_ecef_m) - c * l;
+            let v = Vector3::from(p.vel_ecef_mps) - c * self.omega_eb_body.cross(&l);
+            let r_v = Matrix3::from_row_slice(&p.vel_cov_ecef_m2ps2);
+            let mut sig = self.cfg.initial_sigmas;
+            sig.vel_mps = (r_v.trace() / 3.0).sqrt().max(1e-4);
+            let init = NavState {
+                pos_ecef_m: x,
+                vel_ecef_mps: v,
+                q_body_to_ecef: c,
+            };
+            if let Ok(ekf) = Ekf::new(self.cfg.ekf, init, &sig) {
+                self.pos_cov = Matrix3::from_row_slice(&p.pos_cov_ecef_m2);
+                self.phase = Phase::Running(Box::new(ekf));
+                self.snapshots.clear();
+                self.last_t_ns = e.min(now);
+                if self.cfg.delay_compensation && self.last_t_ns.is_multiple_of(self.snap_period_ns)
+                {
+                    self.push_snapshot(self.last_t_ns);
+                }
+                if e < now {
+                    self.replay_after(e, now);
+                }
+            }
+            return;
+        }
+        let now = self.last_t_ns;
+        let at_validity = self.cfg.delay_compensation && e < now;
+        let snap = if at_validity {
+            self.snapshots.iter().position(|s| s.t_ns == e)
+        } else {
+            None
+        };
+        match snap {
+            Some(i) => {
+                // Roll back to the epoch, fuse, predict forward again through the history.
+                let s = self.snapshots[i].clone();
+                self.snapshots.truncate(i + 1);
+                self.phase = Phase::Running(Box::new(s.ekf));
+                self.pos_cov = s.pos_cov;
+                self.omega_eb_body = s.omega_eb_body;
+                self.last_t_ns = e;
+                self.fuse(p);
+                self.snapshots[i] = Snapshot {
+                    t_ns: e,
+                    ekf: match &self.phase {
+                        Phase::Running(k) => (**k).clone(),
+                        Phase::Waiting(_) => unreachable!("running"),
+                    },
+                    pos_cov: self.pos_cov,
+                    omega_eb_body: self.omega_eb_body,
+                };
+                self.replay_after(e, now);
+                self.stats.fused_at_validity += 1;
+            }
+            None => {
+                if self.cfg.delay_compensation && e < now {
+                    self.stats.fused_late += 1;
+                }
+                self.fuse(p);
+            }
+        }
+    }
+
+    /// Predict again the recorded samples with `e < t <= now`.
+    fn replay_after(&mut self, e: u64, now: u64) {
+        let n = self.imu_ring.len();
+        let start = (self.imu_head + n - self.imu_len) % n;
+        for k in 0..self.imu_len {
+            let r = self.imu_ring[(start + k) % n];
+            if r.t_ns > e && r.t_ns <= now {
+                self.step(r.t_ns, &r.inc);
+            }
+        }
+    }
+
+    /// Velocity update (EKF) and position update (position loop) with integrity tests.
+    fn fuse(&mut self, p: &GnssPvt) {
+        let Phase::Running(ekf) = &mut self.phase else {
+            return;
+        };
+        let l = lever(&self.cfg);
+        let st = *ekf.state();
+        let c = st.q_body_to_ecef;
+        let v_imu = Vector3::from(p.vel_ecef_mps) - c * self.omega_eb_body.cross(&l);
+        let r_v = Matrix3::from_row_slice(&p.vel_cov_ecef_m2ps2);
+        let out = ekf.update_velocity(&v_imu, &r_v);
+        match out.status {
+            UpdateStatus::Accepted => {
+                self.stats.vel_updates += 1;
+                self.stats.vel_nis_sum += out.nis;
+            }
+            UpdateStatus::RejectedChiSquare | UpdateStatus::RejectedInvalid => {
+                self.stats.vel_rejected_chi2 += 1
+            }
+        }
+        if !self.cfg.position_updates {
+            return;
+        }
+        let st = *ekf.state();
+        let x_meas = Vector3::from(p.pos_ecef_m) - st.q_body_to_ecef * l;
+        let r_x = Matrix3::from_row_slice(&p.pos_cov_ecef_m2);
+        let nu = x_meas - st.pos_ecef_m;
+        let s = self.pos_cov + (r_x + r_x.transpose()) * 0.5;
+        let Some(chol) = Cholesky::new(s) else {
+            self.stats.pos_rejected_chi2 += 1;
+            return;
+        };
+        let nis = nu.dot(&chol.solve(&nu));
+        if !(nis <= self.cfg.ekf.nis_threshold) {
+            self.stats.pos_rejected_chi2 += 1;
+            return;
+        }
+        let k = chol.solve(&self.pos_cov).transpose();
+        ekf.set_position_ecef_m(st.pos_ecef_m + k * nu);
+        let ikh = Matrix3::identity() - k;
+        self.pos_cov = ikh * self.pos_cov * ikh.transpose() + k * r_x * k.transpose();
+        self.pos_cov = (self.pos_cov + self.pos_cov.transpose()) * 0.5;
+        self.stats.pos_updates += 1;
+    }
+}
