@@ -454,3 +454,29 @@ fn pvt_on_real_rinex_is_within_3_m_of_the_station() {
     }
     assert_eq!(csv.lines().count(), 121);
 }
+
+/// The integrated system on three processes: paper-table2 (300 s integrated, 600 s outage)
+/// converges, fuses every PVT at its time of validity and bridges the outage.
+#[test]
+fn paper_table2_on_three_processes() {
+    let d = out_dir("paper-table2");
+    let o = navbox_run(&d, &["--scenario", "paper-table2"]);
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let s = summary(&d);
+    assert_eq!(get(&s, "/messages/imu/received"), 900_000);
+    assert!(f64_at(&s, "/errors/integrated/vel_mps/p95") < 0.01);
+    assert!(f64_at(&s, "/errors/outage/pos_m/final") < 60.0);
+    assert!(f64_at(&s, "/convergence_s") <= 300.0);
+    assert_eq!(f64_at(&s, "/nav/gnss_fused_late"), 0.0);
+    assert!(f64_at(&s, "/nav/gnss_fused_at_validity") > 2990.0);
+    assert_eq!(f64_at(&s, "/nav/gnss_no_fix"), 6000.0);
+    assert_eq!(
+        get(&s, "/messages/gnss_pvt/rejected"),
+        0,
+        "no-fix epochs are not rejections"
+    );
+    assert!(
+        f64_at(&s, "/sensor_errors/gyro_bias_radps/final")
+            < f64_at(&s, "/sensor_errors/gyro_bias_radps/initial")
+    );
+}

@@ -66,6 +66,25 @@ pub struct GnssConfig {
     /// GNSS outages `[[start_s, end_s], ...]`: epochs in `[start, end)` have no fix.
     #[serde(default)]
     pub outages_s: Vec<[f64; 2]>,
+    /// Injected faults (integrity tests): errors added to the PVT, not to its covariance.
+    #[serde(default)]
+    pub faults: Vec<GnssFault>,
+}
+
+/// A fault added to the PVT for epochs in `[start_s, end_s)`: a step in position and
+/// velocity, plus a position ramp (a consistent spoofer also moves the velocity by the ramp
+/// rate, which is added to the velocity). Local NED axes at the antenna.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GnssFault {
+    pub start_s: f64,
+    pub end_s: f64,
+    #[serde(default)]
+    pub pos_step_ned_m: [f64; 3],
+    #[serde(default)]
+    pub vel_step_ned_mps: [f64; 3],
+    #[serde(default)]
+    pub pos_ramp_ned_mps: [f64; 3],
 }
 
 fn default_rate_hz() -> f64 {
@@ -99,6 +118,7 @@ impl Default for GnssConfig {
             sats_used: default_sats(),
             antenna_lever_arm_body_m: [0.0; 3],
             outages_s: Vec::new(),
+            faults: Vec::new(),
         }
     }
 }
@@ -142,6 +162,21 @@ impl GnssConfig {
                 "antenna_lever_arm_body_m",
                 "each component must be finite and within 100 m".into(),
             );
+        }
+        for f in &self.faults {
+            let vals = f
+                .pos_step_ned_m
+                .iter()
+                .chain(&f.vel_step_ned_mps)
+                .chain(&f.pos_ramp_ned_mps);
+            if !(f.start_s.is_finite() && f.end_s.is_finite() && f.end_s > f.start_s)
+                || vals.clone().any(|v| !v.is_finite())
+            {
+                return err(
+                    "faults",
+                    format!("each fault needs finite values and start_s < end_s, got {f:?}"),
+                );
+            }
         }
         for o in &self.outages_s {
             if !(o[0].is_finite() && o[1].is_finite() && o[0] >= 0.0 && o[1] > o[0]) {
@@ -260,8 +295,21 @@ impl PvtNoiseModel {
 
         let geo = ecef_to_geodetic(&truth.pos_ecef_m);
         let c = c_ned_to_ecef(geo.lat_rad, geo.lon_rad);
-        let pos = truth.pos_ecef_m + c * self.pos_noise_ned_m;
-        let vel = truth.vel_ecef_mps + c * vel_noise_ned;
+        let mut pos = truth.pos_ecef_m + c * self.pos_noise_ned_m;
+        let mut vel = truth.vel_ecef_mps + c * vel_noise_ned;
+        let t_s = t_valid_ns as f64 * 1e-9;
+        let mut faulted = false;
+        for f in self
+            .cfg
+            .faults
+            .iter()
+            .filter(|f| t_s >= f.start_s && t_s < f.end_s)
+        {
+            let ramp = Vector3::from(f.pos_ramp_ned_mps);
+            pos += c * (Vector3::from(f.pos_step_ned_m) + ramp * (t_s - f.start_s));
+            vel += c * (Vector3::from(f.vel_step_ned_mps) + ramp);
+            faulted = true;
+        }
         let pos_cov = c * Matrix3::from_diagonal(&sp.component_mul(&sp)) * c.transpose();
         let vel_cov = c * Matrix3::from_diagonal(&sv.component_mul(&sv)) * c.transpose();
 
@@ -274,7 +322,13 @@ impl PvtNoiseModel {
         let (week, tow) = gps_time(start_gps_week, start_gps_tow_s, t_valid_ns);
         pvt.gps_week = week;
         pvt.gps_tow_s = tow;
-        pvt.flags = pvt_flags::VALID | pvt_flags::MODEL_PVT_NOISE;
+        pvt.flags = pvt_flags::VALID
+            | pvt_flags::MODEL_PVT_NOISE
+            | if faulted {
+                pvt_flags::INJECTED_FAULT
+            } else {
+                0
+            };
         pvt.fix_type = fix_type::FIX_3D;
         pvt.sats_used = self.cfg.sats_used;
         pvt.sats_tracked = self.cfg.sats_used;

@@ -448,7 +448,7 @@ impl IntegratedNav {
             return;
         };
         let nis = nu.dot(&chol.solve(&nu));
-        if !(nis <= self.cfg.ekf.nis_threshold) {
+        if nis.is_nan() || nis > self.cfg.ekf.nis_threshold {
             self.stats.pos_rejected_chi2 += 1;
             return;
         }

@@ -24,6 +24,8 @@ pub struct InProcRun {
     pub rejections: BTreeMap<&'static str, u64>,
     /// True sensor biases at the start and the end (simulated IMU only).
     pub true_biases: Option<crate::evaluate::TrueBiases>,
+    /// Integration counters (EKF runs).
+    pub integration: Option<nav_computer::integrated::IntegrationStats>,
 }
 
 /// Run a scenario in this process (lockstep semantics whatever `scenario.mode` says).
@@ -86,5 +88,6 @@ pub fn run_in_process(sc: &Scenario) -> anyhow::Result<InProcRun> {
         aidings: aid_seq,
         rejections: pipe.rejections.clone(),
         true_biases,
+        integration: pipe.engine().integrated().map(|i| i.stats),
     })
 }

@@ -1,0 +1,156 @@
+//! The integrated system against the paper's Table 2 and the gaps the paper admits (delay,
+//! lever arm), plus integrity against injected GNSS faults. In process (the service
+//! libraries without shared memory, same numbers as the three-process lockstep run).
+
+use navbox::evaluate::nav_figures;
+use navbox::inproc::{InProcRun, run_in_process};
+use navbox::scenario::load;
+use serde_json::Value;
+
+fn run(scenario: &str, set: &[&str]) -> (InProcRun, Value) {
+    let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+    let sc = load(scenario, &set).expect("scenario");
+    let r = run_in_process(&sc).expect("run");
+    let traj = navbox_trajectory::build(&sc.trajectory).unwrap();
+    let f = nav_figures(traj.as_ref(), &r.solutions, &sc, r.true_biases);
+    (r, f)
+}
+
+fn at(v: &Value, p: &str) -> f64 {
+    v.pointer(p)
+        .and_then(Value::as_f64)
+        .unwrap_or_else(|| panic!("no {p} in {v}"))
+}
+
+/// A shorter Table 2 run: 300 s integrated, then a 200 s outage.
+const SHORT: &[&str] = &["duration_s=500", "gnss.outages_s=[[300.0, 500.0]]"];
+
+fn with<'a>(base: &[&'a str], more: &[&'a str]) -> Vec<&'a str> {
+    base.iter().chain(more).copied().collect()
+}
+
+/// The full paper-table2 scenario, seed 1, reaches the paper's figures where they are
+/// reachable (see README for the gyro-bias figure).
+#[test]
+fn paper_table2_reaches_the_papers_integrated_and_outage_figures() {
+    let (r, f) = run("paper-table2", &[]);
+    let st = r.integration.unwrap();
+    assert!(at(&f, "/errors/integrated/vel_mps/p95") < 0.006, "{f}");
+    assert!(at(&f, "/errors/integrated/att_arcmin/p95") < 0.4, "{f}");
+    assert!(at(&f, "/errors/outage/pos_m/final") < 30.0, "{f}");
+    assert!(at(&f, "/errors/outage/vel_mps/final") < 0.15, "{f}");
+    assert!(at(&f, "/errors/outage/att_arcmin/final") < 0.5, "{f}");
+    assert!(at(&f, "/convergence_s") <= 300.0, "{f}");
+    let g0 = at(&f, "/sensor_errors/gyro_bias_radps/initial");
+    let g1 = at(&f, "/sensor_errors/gyro_bias_radps/final");
+    assert!(g1 < g0 / 4.0, "gyro bias error {g0} -> {g1}");
+    // Consistency: the mean NIS of the velocity updates is ~3 (3 dof).
+    let nis = st.vel_nis_sum / st.vel_updates as f64;
+    assert!((nis - 3.0).abs() < 0.3, "mean NIS {nis}");
+    assert_eq!(st.fused_late, 0);
+    assert!(st.fused_at_validity >= 2990, "{st:?}");
+}
+
+/// Processing delay: with fusion at the time of validity a 100 ms receiver delay costs
+/// < 10 %; fusing at arrival as if valid then (the naive scheme) costs far more at 50 g.
+#[test]
+fn a_100_ms_receiver_delay_is_compensated() {
+    let (_, base) = run("paper-table2", SHORT);
+    let (_, late) = run("paper-table2", &with(SHORT, &["gnss.output_delay_s=0.1"]));
+    let (naive_r, naive) = run(
+        "paper-table2",
+        &with(
+            SHORT,
+            &[
+                "gnss.output_delay_s=0.1",
+                "nav.integration.delay_compensation=false",
+            ],
+        ),
+    );
+    for p in [
+        "/errors/integrated/vel_mps/rms",
+        "/errors/outage/pos_m/final",
+        "/errors/outage/vel_mps/final",
+    ] {
+        let (a, b) = (at(&base, p), at(&late, p));
+        assert!((b - a).abs() <= 0.1 * a, "{p}: 20 ms {a} vs 100 ms {b}");
+    }
+    let naive_vel = at(&naive, "/errors/all/vel_mps/rms");
+    let comp_vel = at(&late, "/errors/all/vel_mps/rms");
+    let st = naive_r.integration.unwrap();
+    assert!(
+        naive_vel > 3.0 * comp_vel || st.vel_rejected_chi2 > st.vel_updates,
+        "naive {naive_vel} vs compensated {comp_vel}, {st:?}"
+    );
+}
+
+/// Lever arm: a 1.5 m antenna offset, compensated, matches the zero-lever-arm run within
+/// 10 %; not compensated, it does not.
+#[test]
+fn a_1_5_m_lever_arm_is_compensated() {
+    let arm = "[1.0, 1.0, -0.5]";
+    let true_arm = format!("gnss.antenna_lever_arm_body_m={arm}");
+    let nav_arm = format!("nav.integration.lever_arm_body_m={arm}");
+    let (_, base) = run("paper-table2", SHORT);
+    let (_, comp) = run("paper-table2", &with(SHORT, &[&true_arm, &nav_arm]));
+    let (_, uncomp) = run("paper-table2", &with(SHORT, &[&true_arm]));
+    for p in [
+        "/errors/integrated/vel_mps/rms",
+        "/errors/integrated/pos_m/rms",
+        "/errors/outage/pos_m/final",
+    ] {
+        let (a, b) = (at(&base, p), at(&comp, p));
+        assert!(
+            (b - a).abs() <= 0.1 * a,
+            "{p}: no lever arm {a} vs compensated {b}"
+        );
+    }
+    let (a, u) = (
+        at(&base, "/errors/integrated/pos_m/rms"),
+        at(&uncomp, "/errors/integrated/pos_m/rms"),
+    );
+    assert!(u > 3.0 * a, "uncompensated {u} vs {a}");
+}
+
+/// Integrity: a velocity jump and a position jump are rejected and do not corrupt the
+/// filter; a slow, consistent spoofing ramp (position and velocity moved together) is not
+/// detected by the innovation tests: a documented limitation.
+#[test]
+fn gnss_jumps_are_rejected_and_a_slow_consistent_ramp_is_not() {
+    let (clean_r, clean) = run("paper-table2", SHORT);
+    let cst = clean_r.integration.unwrap();
+
+    let vel_jump =
+        "gnss.faults=[{start_s = 200.0, end_s = 202.0, vel_step_ned_mps = [0.5, 0.0, 0.0]}]";
+    let (r, f) = run("paper-table2", &with(SHORT, &[vel_jump]));
+    let st = r.integration.unwrap();
+    assert!(
+        st.vel_rejected_chi2 >= cst.vel_rejected_chi2 + 20,
+        "{st:?} vs {cst:?}"
+    );
+    let p = "/errors/outage/pos_m/final";
+    assert!(
+        (at(&f, p) - at(&clean, p)).abs() <= 0.1 * at(&clean, p),
+        "{f}"
+    );
+
+    let pos_jump =
+        "gnss.faults=[{start_s = 200.0, end_s = 201.0, pos_step_ned_m = [20.0, 0.0, 0.0]}]";
+    let (r, f) = run("paper-table2", &with(SHORT, &[pos_jump]));
+    let st = r.integration.unwrap();
+    assert!(st.pos_rejected_chi2 >= cst.pos_rejected_chi2 + 10, "{st:?}");
+    assert!(at(&f, "/errors/integrated/pos_m/max") < 1.0, "{f}");
+
+    let ramp =
+        "gnss.faults=[{start_s = 150.0, end_s = 300.0, pos_ramp_ned_mps = [0.01, 0.0, 0.0]}]";
+    let (r, f) = run("paper-table2", &with(SHORT, &[ramp]));
+    let st = r.integration.unwrap();
+    assert!(
+        st.vel_rejected_chi2 <= cst.vel_rejected_chi2 + 5,
+        "a consistent ramp passes the tests: {st:?}"
+    );
+    assert!(
+        at(&f, "/errors/integrated/pos_m/max") > 0.5,
+        "the ramp drags the solution: {f}"
+    );
+}
