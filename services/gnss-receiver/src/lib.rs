@@ -11,6 +11,7 @@
 //! The receiver already subscribes to the nav computer's aiding and counts it (and its
 //! latency), so the closed loop and its synchronisation exist from day one.
 
+pub mod aiding;
 pub mod gnss;
 pub mod node;
 pub mod output;

@@ -1,0 +1,178 @@
+//! Use of the nav computer's aiding in the receiver (the receiver side of the split).
+//!
+//! The nav computer sends the antenna's ECEF position, velocity, acceleration and jerk with
+//! their time of validity ([`navbox_protocol::Aiding`]); it does not know the satellites.
+//! The receiver, which knows the satellite geometry, (1) extrapolates the aiding to the
+//! instant it needs (the middle of each correlation interval) and (2) projects it onto each
+//! line of sight: the range rate, range acceleration and range jerk of the paper's
+//! eq. (17)-(19), with the exact curvature terms. The tracking loops (next step) steer their
+//! NCOs by these and track only the residual.
+
+use nalgebra::Vector3;
+use navbox_common::earth::omega_ie_ecef;
+use navbox_protocol::Aiding;
+
+/// Antenna kinematics at one instant, ECEF.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Kinematics {
+    pub pos_ecef_m: Vector3<f64>,
+    pub vel_ecef_mps: Vector3<f64>,
+    pub acc_ecef_mps2: Vector3<f64>,
+    pub jerk_ecef_mps3: Vector3<f64>,
+}
+
+/// Extrapolate the aiding from its time of validity to scenario time `t_ns` by the cubic
+/// `p + v dt + a dt^2/2 + j dt^3/6` (jerk held constant). `dt` may be negative.
+pub fn extrapolate(a: &Aiding, t_ns: u64) -> Kinematics {
+    let dt = (t_ns as f64 - a.header.t_valid_ns as f64) * 1e-9;
+    let (p, v, acc, j) = (
+        Vector3::from(a.pos_ecef_m),
+        Vector3::from(a.vel_ecef_mps),
+        Vector3::from(a.acc_ecef_mps2),
+        Vector3::from(a.jerk_ecef_mps3),
+    );
+    Kinematics {
+        pos_ecef_m: p + v * dt + acc * (dt * dt / 2.0) + j * (dt * dt * dt / 6.0),
+        vel_ecef_mps: v + acc * dt + j * (dt * dt / 2.0),
+        acc_ecef_mps2: acc + j * dt,
+        jerk_ecef_mps3: j,
+    }
+}
+
+/// Line-of-sight derivatives of the range from satellite to receiver.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LosAiding {
+    /// Range, m.
+    pub range_m: f64,
+    /// Range rate (eq. 17, `Vaid`), m/s.
+    pub range_rate_mps: f64,
+    /// Range acceleration (eq. 18-19, `Aaid`, with the curvature term), m/s^2.
+    pub range_accel_mps2: f64,
+    /// Range jerk, m/s^3.
+    pub range_jerk_mps3: f64,
+}
+
+/// The satellite's ECEF acceleration from its position and velocity: point-mass gravitation
+/// plus the rotating-frame terms (J2 and luni-solar terms neglected: < 1e-4 m/s^2 at GNSS
+/// altitudes, 4e-6 of the 50 g receiver dynamics). Its jerk is neglected likewise.
+pub fn satellite_acc_ecef_mps2(
+    pos_ecef_m: &Vector3<f64>,
+    vel_ecef_mps: &Vector3<f64>,
+) -> Vector3<f64> {
+    const GM: f64 = 3.986_004_418e14;
+    let r = pos_ecef_m.norm();
+    let w = omega_ie_ecef();
+    -pos_ecef_m * (GM / (r * r * r)) - 2.0 * w.cross(vel_ecef_mps) - w.cross(&w.cross(pos_ecef_m))
+}
+
+/// Project receiver kinematics onto the line of sight of a satellite (position, velocity,
+/// acceleration in ECEF; jerk neglected). With `d = x_rx - x_sat`, `rho = |d|`, `u = d/rho`:
+/// `rho' = u.dv`, `rho'' = u.da + (|dv|^2 - rho'^2)/rho`,
+/// `rho''' = u.dj + 3 (dv.da - rho' rho'')/rho`.
+pub fn los(
+    rx: &Kinematics,
+    sat_pos: &Vector3<f64>,
+    sat_vel: &Vector3<f64>,
+    sat_acc: &Vector3<f64>,
+) -> LosAiding {
+    let d = rx.pos_ecef_m - sat_pos;
+    let dv = rx.vel_ecef_mps - sat_vel;
+    let da = rx.acc_ecef_mps2 - sat_acc;
+    let dj = rx.jerk_ecef_mps3;
+    let rho = d.norm();
+    let u = d / rho;
+    let r1 = u.dot(&dv);
+    let r2 = u.dot(&da) + (dv.norm_squared() - r1 * r1) / rho;
+    let r3 = u.dot(&dj) + 3.0 * (dv.dot(&da) - r1 * r2) / rho;
+    LosAiding {
+        range_m: rho,
+        range_rate_mps: r1,
+        range_accel_mps2: r2,
+        range_jerk_mps3: r3,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A receiver on a 50 g, 1 rad/s sinusoid and a satellite in uniform motion: the LOS
+    /// derivatives match finite differences of the range.
+    #[test]
+    fn los_derivatives_match_finite_differences_of_the_range() {
+        let a = 490.0;
+        let rx = |t: f64| {
+            let s = (t.sin(), t.cos());
+            Kinematics {
+                pos_ecef_m: Vector3::new(2.85e6 + a * s.0, 2.2e6 + 0.5 * a * s.0, 5.25e6),
+                vel_ecef_mps: Vector3::new(a * s.1, 0.5 * a * s.1, 0.0),
+                acc_ecef_mps2: Vector3::new(-a * s.0, -0.5 * a * s.0, 0.0),
+                jerk_ecef_mps3: Vector3::new(-a * s.1, -0.5 * a * s.1, 0.0),
+            }
+        };
+        let sat_v = Vector3::new(1200.0, -2500.0, 800.0);
+        let sat = |t: f64| Vector3::new(1.5e7, 1.0e7, 1.8e7) + sat_v * t;
+        let range = |t: f64| (rx(t).pos_ecef_m - sat(t)).norm();
+        for &t in &[0.1, 0.7, 1.9, 3.3] {
+            let l = los(&rx(t), &sat(t), &sat_v, &Vector3::zeros());
+            // Steps balance truncation against round-off on a 3e7 m range.
+            let h = 1e-3;
+            let d1 = (range(t + h) - range(t - h)) / (2.0 * h);
+            let d2 = (range(t + h) - 2.0 * range(t) + range(t - h)) / (h * h);
+            let h = 1e-2;
+            let d3 = (range(t + 2.0 * h) - 2.0 * range(t + h) + 2.0 * range(t - h)
+                - range(t - 2.0 * h))
+                / (2.0 * h * h * h);
+            assert!(
+                (l.range_rate_mps - d1).abs() < 1e-3,
+                "{} vs {d1}",
+                l.range_rate_mps
+            );
+            assert!(
+                (l.range_accel_mps2 - d2).abs() < 5e-3 * d2.abs().max(1.0),
+                "{} vs {d2}",
+                l.range_accel_mps2
+            );
+            assert!(
+                (l.range_jerk_mps3 - d3).abs() < 2e-2 * d3.abs().max(1.0),
+                "{} vs {d3}",
+                l.range_jerk_mps3
+            );
+        }
+    }
+
+    /// Extrapolating 100 ms of the 50 g sinusoid with jerk leaves millimetres; without
+    /// acceleration and jerk, metres (tracking-oracle trap 3).
+    #[test]
+    fn cubic_extrapolation_of_the_aiding() {
+        let a0 = 490.0;
+        let mut ad = Aiding::default();
+        ad.header.t_valid_ns = 1_000_000_000;
+        let t = 1.0f64;
+        ad.pos_ecef_m = [a0 * t.sin(), 0.0, 0.0];
+        ad.vel_ecef_mps = [a0 * t.cos(), 0.0, 0.0];
+        ad.acc_ecef_mps2 = [-a0 * t.sin(), 0.0, 0.0];
+        ad.jerk_ecef_mps3 = [-a0 * t.cos(), 0.0, 0.0];
+        let k = extrapolate(&ad, 1_100_000_000);
+        let truth = a0 * 1.1f64.sin();
+        assert!(
+            (k.pos_ecef_m.x - truth).abs() < 5e-3,
+            "{}",
+            k.pos_ecef_m.x - truth
+        );
+        let vel_only = ad.pos_ecef_m[0] + ad.vel_ecef_mps[0] * 0.1;
+        assert!((vel_only - truth).abs() > 1.0);
+    }
+
+    /// Gravitation GM/r^2 (0.565 m/s^2 at GPS radius) plus centrifugal w^2 r and Coriolis
+    /// -2 w x v, evaluated by hand for a satellite on the x axis.
+    #[test]
+    fn satellite_acceleration_has_the_rotating_frame_terms() {
+        let (r, vy) = (2.656e7, 1000.0);
+        let a = satellite_acc_ecef_mps2(&Vector3::new(r, 0.0, 0.0), &Vector3::new(0.0, vy, 3000.0));
+        let w = navbox_common::earth::OMEGA_IE_RADPS;
+        let expect_x = -3.986_004_418e14 / (r * r) + w * w * r + 2.0 * w * vy;
+        assert!((a.x - expect_x).abs() < 1e-12, "{} vs {expect_x}", a.x);
+        assert!(a.y.abs() < 1e-12 && a.z.abs() < 1e-12);
+    }
+}
