@@ -480,3 +480,61 @@ fn paper_table2_on_three_processes() {
             < f64_at(&s, "/sensor_errors/gyro_bias_radps/initial")
     );
 }
+
+/// Recorded GNSS PVTs (a CSV file, no receiver model) drive the EKF end to end.
+#[test]
+fn gnss_pvt_replay_file_drives_the_filter() {
+    let d = out_dir("gnss-replay");
+    let csv = d.join("pvt.csv");
+    let mut text = String::from(
+        "# static receiver, geodetic\nt_s,lat_deg,lon_deg,height_m,vn_mps,ve_mps,vd_mps,pos_sigma_m,vel_sigma_mps\n",
+    );
+    for k in 0..=200 {
+        text.push_str(&format!(
+            "{:.1},55.75,37.62,200.0,0,0,0,0.3,0.01\n",
+            k as f64 * 0.1
+        ));
+    }
+    std::fs::write(&csv, text).unwrap();
+    let o = navbox_run(
+        &d,
+        &[
+            "--scenario",
+            "static",
+            "--duration-s",
+            "20",
+            "--set",
+            "nav.filter=\"ekf\"",
+            "--set",
+            "gnss.mode=\"replay\"",
+            "--set",
+            &format!("replay.gnss_csv=\"{}\"", csv.display()),
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let s = summary(&d);
+    assert_eq!(get(&s, "/messages/gnss_pvt/published"), 201);
+    assert_eq!(get(&s, "/messages/gnss_pvt/received"), 201);
+    assert!(f64_at(&s, "/nav/ekf_vel_updates") > 190.0);
+    assert!(f64_at(&s, "/errors/all/pos_m/max") < 1.0, "{s}");
+
+    // A malformed PVT file is refused before anything starts, naming line and column.
+    std::fs::write(&csv, "t_s,lat_deg,lon_deg,height_m,vn_mps,ve_mps,vd_mps,pos_sigma_m,vel_sigma_mps\n0.0,55.75,east,200,0,0,0,1,1\n").unwrap();
+    let o = navbox_run(
+        &d,
+        &[
+            "--scenario",
+            "static",
+            "--set",
+            "gnss.mode=\"replay\"",
+            "--set",
+            &format!("replay.gnss_csv=\"{}\"", csv.display()),
+        ],
+    );
+    assert!(!o.status.success());
+    let err = stderr_of(&o);
+    assert!(
+        err.contains("pvt.csv:2") && err.contains("lon_deg"),
+        "{err}"
+    );
+}

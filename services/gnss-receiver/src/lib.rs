@@ -15,6 +15,7 @@ pub mod aiding;
 pub mod gnss;
 pub mod node;
 pub mod output;
+pub mod replay;
 pub mod sim;
 
 use nalgebra::{Matrix3, Vector3};
@@ -33,6 +34,74 @@ pub enum GnssMode {
     /// Truth + Gaussian noise with the configured covariance.
     #[default]
     PvtNoise,
+    /// PVTs from a file (`replay.gnss_csv`), no receiver model.
+    Replay,
+}
+
+/// Where PVTs come from, epoch by epoch.
+pub enum PvtSource {
+    /// The `pvt-noise` model on a fixed epoch grid.
+    Noise {
+        model: Box<PvtNoiseModel>,
+        period_ns: u64,
+        next_ns: u64,
+    },
+    /// Recorded PVTs.
+    Replay { pvts: Vec<GnssPvt>, next: usize },
+}
+
+impl PvtSource {
+    pub fn noise(cfg: &GnssConfig, seed: u64) -> Self {
+        PvtSource::Noise {
+            model: Box::new(PvtNoiseModel::new(cfg, seed)),
+            period_ns: cfg.period_ns(),
+            next_ns: 0,
+        }
+    }
+
+    pub fn replay(r: replay::GnssReplay) -> Self {
+        PvtSource::Replay {
+            pvts: r.pvts,
+            next: 0,
+        }
+    }
+
+    /// Epoch of the next PVT not after `t_end_ns`, if any.
+    pub fn next_epoch(&self, t_end_ns: u64) -> Option<u64> {
+        match self {
+            PvtSource::Noise { next_ns, .. } => Some(*next_ns).filter(|e| *e <= t_end_ns),
+            PvtSource::Replay { pvts, next } => pvts
+                .get(*next)
+                .map(|p| p.header.t_valid_ns)
+                .filter(|e| *e <= t_end_ns),
+        }
+    }
+
+    /// The PVT of the epoch [`PvtSource::next_epoch`] returned (`truth` of the IMU at that
+    /// epoch, used by the model only), then advance.
+    pub fn produce(
+        &mut self,
+        truth: &TruthSample,
+        start_gps_week: u32,
+        start_gps_tow_s: f64,
+    ) -> GnssPvt {
+        match self {
+            PvtSource::Noise {
+                model,
+                period_ns,
+                next_ns,
+            } => {
+                let p = model.measure(truth, *next_ns, start_gps_week, start_gps_tow_s);
+                *next_ns += *period_ns;
+                p
+            }
+            PvtSource::Replay { pvts, next } => {
+                let p = pvts.get(*next).copied().unwrap_or_default();
+                *next += 1;
+                p
+            }
+        }
+    }
 }
 
 /// `[gnss]` section of a scenario.

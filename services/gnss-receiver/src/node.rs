@@ -6,7 +6,7 @@
 //! Real time: the PVT of epoch `e` is published at `t0 + e + output_delay`, with whatever
 //! aiding has arrived.
 
-use crate::{GnssConfig, PvtNoiseModel};
+use crate::GnssConfig;
 use navbox_common::record::Recorder;
 use navbox_common::service::{
     LatencyHist, ProcessReport, RunConfig, ServiceError, handshake, health_message,
@@ -35,6 +35,29 @@ pub struct ReceiverProcessConfig {
     pub gnss: GnssConfig,
     /// Declared latency of the aiding link (nav computer -> receiver loops), s. > 0.
     pub aiding_delay_s: f64,
+    /// `gnss.mode = "replay"`: the PVT file.
+    pub replay_gnss_csv: Option<std::path::PathBuf>,
+}
+
+/// The PVT source of a receiver configuration.
+pub fn pvt_source(
+    cfg: &GnssConfig,
+    seed: u64,
+    replay: Option<&std::path::Path>,
+    week: u32,
+    tow: f64,
+) -> Result<crate::PvtSource, ServiceError> {
+    match (cfg.mode, replay) {
+        (crate::GnssMode::Replay, Some(p)) => {
+            let r = crate::replay::read_gnss_replay(p, week, tow)
+                .map_err(|e| ServiceError::Other(e.to_string()))?;
+            Ok(crate::PvtSource::replay(r))
+        }
+        (crate::GnssMode::Replay, None) => Err(ServiceError::Other(
+            "gnss.mode = \"replay\" needs replay.gnss_csv".into(),
+        )),
+        (crate::GnssMode::PvtNoise, _) => Ok(crate::PvtSource::noise(cfg, seed)),
+    }
 }
 
 struct AidingIn {
@@ -76,7 +99,13 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
     cfg.gnss.validate()?;
     let wall0 = std::time::Instant::now();
     let traj = navbox_trajectory::build(&cfg.trajectory)?;
-    let mut model = PvtNoiseModel::new(&cfg.gnss, cfg.run.seed);
+    let mut source = pvt_source(
+        &cfg.gnss,
+        cfg.run.seed,
+        cfg.replay_gnss_csv.as_deref(),
+        cfg.run.start_gps_week,
+        cfg.run.start_gps_tow_s,
+    )?;
     let domain = Domain::new(&cfg.run.domain)?;
     let ep = Endpoint::new(&domain, SourceId::GnssReceiver)?;
     let mut pvt_pub = ep.publisher(&GNSS_PVT, &[SourceId::NavComputer])?;
@@ -99,7 +128,6 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
         Mode::Realtime => Box::new(RealtimePacer::new(t0)),
     };
     let timeout = Duration::from_secs_f64(cfg.run.peer_timeout_s);
-    let period = cfg.gnss.period_ns();
     let d_aid = s_to_ns(cfg.aiding_delay_s);
     let d_out = s_to_ns(cfg.gnss.output_delay_s);
     let t_end = s_to_ns(cfg.run.duration_s);
@@ -113,8 +141,7 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
     let mut completed = 0u64;
 
     let result: Result<(), ServiceError> = (|| {
-        let mut e = 0u64;
-        while e <= t_end {
+        while let Some(e) = source.next_epoch(t_end) {
             match cfg.run.mode {
                 Mode::Lockstep => {
                     if e > 0 {
@@ -141,7 +168,7 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
             }
             aiding.drain()?;
             let truth = traj.truth(ns_to_s(e));
-            let pvt = model.measure(&truth, e, cfg.run.start_gps_week, cfg.run.start_gps_tow_s);
+            let pvt = source.produce(&truth, cfg.run.start_gps_week, cfg.run.start_gps_tow_s);
             let sent = pvt_pub.publish(&pvt)?;
             pvt_rec.write(&sent)?;
             pvt_pub.notify()?;
@@ -153,7 +180,6 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
                 health_rec.write(&health_pub.publish(&h)?)?;
                 next_health += 1_000_000_000;
             }
-            e += period;
         }
         // End of stream: all PVTs are out. Keep consuming aiding until the nav computer has
         // published everything, then say so and wait until it has drained its inputs.

@@ -6,7 +6,6 @@
 
 use crate::run::process_configs;
 use crate::scenario::Scenario;
-use gnss_receiver::PvtNoiseModel;
 use imu_frontend::source::ImuSource;
 use nav_computer::pipeline::{NavPipeline, PipelineConfig, stamp_in_process};
 use navbox_common::time::s_to_ns;
@@ -34,7 +33,13 @@ pub fn run_in_process(sc: &Scenario) -> anyhow::Result<InProcRun> {
     let cfgs = process_configs(sc, &domain, Path::new("."))?;
     let mut source = ImuSource::new(&cfgs.frontend.source, &cfgs.frontend.run)?;
     let traj = navbox_trajectory::build(&sc.trajectory)?;
-    let mut receiver = PvtNoiseModel::new(&sc.gnss, sc.seed);
+    let mut receiver = gnss_receiver::node::pvt_source(
+        &sc.gnss,
+        sc.seed,
+        sc.replay.gnss_csv.as_deref(),
+        sc.start.gps_week,
+        sc.start.gps_tow_s,
+    )?;
     let d_pvt = s_to_ns(sc.gnss.output_delay_s);
     let mut pipe = NavPipeline::new(&PipelineConfig {
         nav: cfgs.nav.nav.clone(),
@@ -43,10 +48,8 @@ pub fn run_in_process(sc: &Scenario) -> anyhow::Result<InProcRun> {
         gnss_output_delay_ns: d_pvt,
         lockstep: true,
     });
-    let period = sc.gnss.period_ns();
     let t_end = s_to_ns(sc.duration_s);
     let (mut imu_seq, mut pvt_seq, mut aid_seq, mut sol_seq) = (0u64, 0u64, 0u64, 0u64);
-    let mut next_epoch = 0u64;
     let truth_initial = source.error_state();
     let mut solutions = Vec::with_capacity((sc.duration_s * sc.nav.solution_rate_hz) as usize + 1);
     while let Some(mut s) = source.next_sample() {
@@ -55,13 +58,11 @@ pub fn run_in_process(sc: &Scenario) -> anyhow::Result<InProcRun> {
         }
         stamp_in_process(&mut s, &mut imu_seq, SourceId::ImuFrontend);
         let t = s.header.t_valid_ns;
-        while next_epoch <= t_end && next_epoch + d_pvt <= t {
-            let truth = traj.truth(next_epoch as f64 * 1e-9);
-            let mut pvt =
-                receiver.measure(&truth, next_epoch, sc.start.gps_week, sc.start.gps_tow_s);
+        while let Some(e) = receiver.next_epoch(t_end).filter(|e| e + d_pvt <= t) {
+            let truth = traj.truth(e as f64 * 1e-9);
+            let mut pvt = receiver.produce(&truth, sc.start.gps_week, sc.start.gps_tow_s);
             stamp_in_process(&mut pvt, &mut pvt_seq, SourceId::GnssReceiver);
             pipe.push_pvt(pvt);
-            next_epoch += period;
         }
         let (outcome, _) = pipe.on_imu(&s);
         if let Ok(out) = outcome {

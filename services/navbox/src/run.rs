@@ -82,6 +82,7 @@ pub fn process_configs(
             trajectory: sc.trajectory.clone(),
             gnss: sc.gnss.clone(),
             aiding_delay_s: sc.nav.aiding_delay_s,
+            replay_gnss_csv: sc.replay.gnss_csv.clone(),
         },
         nav: NavProcessConfig {
             run,

@@ -37,6 +37,9 @@ pub struct ReplayConfig {
     /// IMU samples from this CSV file (format: `imu_frontend::replay`). Relative paths are
     /// relative to the scenario file.
     pub imu_csv: Option<PathBuf>,
+    /// GNSS PVTs from this CSV file, with `gnss.mode = "replay"` (format:
+    /// `gnss_receiver::replay`). Relative paths are relative to the scenario file.
+    pub gnss_csv: Option<PathBuf>,
 }
 
 /// `[run]`: process supervision.
@@ -136,10 +139,15 @@ pub fn load(name_or_file: &str, overrides: &[String]) -> Result<Scenario, Config
     let mut table = parse_toml(&source, &text)?;
     apply_overrides(&mut table, overrides)?;
     let mut sc: Scenario = from_table(&source, table)?;
-    if let (Some(base), Some(p)) = (base, sc.replay.imu_csv.as_mut())
-        && p.is_relative()
-    {
-        *p = base.join(&*p);
+    if let Some(base) = base {
+        for p in [sc.replay.imu_csv.as_mut(), sc.replay.gnss_csv.as_mut()]
+            .into_iter()
+            .flatten()
+        {
+            if p.is_relative() {
+                *p = base.join(&*p);
+            }
+        }
     }
     sc.validate().map_err(|mut e| {
         e.source_name = source.clone();
@@ -180,6 +188,29 @@ impl Scenario {
         self.imu.validate()?;
         self.gnss.validate()?;
         self.nav.validate(self.imu.rate_hz)?;
+        match (self.gnss.mode, &self.replay.gnss_csv) {
+            (gnss_receiver::GnssMode::Replay, None) => {
+                return err(
+                    "replay.gnss_csv",
+                    "gnss.mode = \"replay\" needs a PVT file".into(),
+                );
+            }
+            (gnss_receiver::GnssMode::Replay, Some(p)) => {
+                gnss_receiver::replay::read_gnss_replay(
+                    p,
+                    self.start.gps_week,
+                    self.start.gps_tow_s,
+                )
+                .map_err(|e| ConfigError::key("replay.gnss_csv", e.to_string()))?;
+            }
+            (_, Some(_)) => {
+                return err(
+                    "replay.gnss_csv",
+                    "set gnss.mode = \"replay\" to use a PVT file".into(),
+                );
+            }
+            _ => {}
+        }
         if let Some(p) = &self.replay.imu_csv {
             // Parsed once here so a bad file is refused before any process starts.
             imu_frontend::replay::read_replay(p)

@@ -27,7 +27,10 @@ pub mod time;
 pub use pvt_file::{Error, solve_file, solve_obs, write_pvt_csv};
 pub use rinex_nav::{NavData, read_nav};
 pub use rinex_obs::{ObsData, read_obs};
-pub use spp::{EpochMeasurements, EpochSolution, FixStatus, SppOptions, solve_epoch};
+pub use spp::{
+    EpochMeasurements, EpochSolution, FixStatus, MeasSignal, SppOptions, solve_epoch,
+    solve_epoch_signals,
+};
 pub use time::GpsTime;
 
 use std::fmt;

@@ -121,6 +121,21 @@ pub struct EpochMeasurements {
     pub sats: Vec<SatMeasurement>,
 }
 
+/// Per-measurement signal description for [`solve_epoch_signals`], aligned with
+/// [`EpochMeasurements::sats`]. Lets a simulated receiver use a signal other than L1 / G1
+/// (carrier frequency for the Doppler wavelength, the ionosphere scaling and the GPS group
+/// delay, IS-GPS-200 20.3.3.3.3.2 gamma scaling) and report its own code and Doppler noise.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct MeasSignal {
+    /// Carrier frequency, Hz (None: GPS L1, GLONASS G1 of the satellite's channel).
+    pub carrier_hz: Option<f64>,
+    /// 1-sigma receiver code noise, m, replacing the `sigma_a_m`/`sigma_b_m` elevation
+    /// model (the other variance terms of [`SppOptions`] still apply).
+    pub code_sigma_m: Option<f64>,
+    /// 1-sigma range-rate noise, m/s, replacing the `doppler_sigma_mps` elevation model.
+    pub doppler_sigma_mps: Option<f64>,
+}
+
 /// Why a satellite's measurement is not in the solution.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Rejection {
@@ -234,8 +249,10 @@ struct Prepared {
     doppler_hz: Option<f64>,
     wavelength_m: f64,
     state: SatState,
-    /// Satellite clock correction for L1 (clock - TGD), s.
+    /// Satellite clock correction for the signal (clock - group delay), s.
     dts_s: f64,
+    code_sigma_m: Option<f64>,
+    doppler_sigma_mps: Option<f64>,
 }
 
 /// Result of one WLS run on a subset.
@@ -355,7 +372,10 @@ impl Ctx<'_> {
                 let pred = rho + clocks[k] - C_MPS * p.dts_s + iono + trop;
                 v.push(p.pr_m - pred);
                 let se = el.sin().max(0.05);
-                let mut s2 = o.sigma_a_m.powi(2) + (o.sigma_b_m / se).powi(2);
+                let mut s2 = match p.code_sigma_m {
+                    Some(s) => s * s,
+                    None => o.sigma_a_m.powi(2) + (o.sigma_b_m / se).powi(2),
+                };
                 if o.use_broadcast_accuracy {
                     s2 += p.state.sisre_sigma_m.powi(2);
                 }
@@ -435,11 +455,13 @@ impl Ctx<'_> {
 fn prepare(
     nav: &NavData,
     meas: &EpochMeasurements,
+    signals: &[MeasSignal],
     o: &SppOptions,
 ) -> (Vec<Prepared>, Vec<(SatId, Rejection)>) {
     let mut preps = Vec::with_capacity(meas.sats.len());
     let mut rejected = Vec::new();
-    for m in &meas.sats {
+    for (j, m) in meas.sats.iter().enumerate() {
+        let sig = signals.get(j).copied().unwrap_or_default();
         let enabled = match m.sat.system {
             GnssSystem::Gps => o.use_gps,
             GnssSystem::Glonass => o.use_glonass,
@@ -454,31 +476,45 @@ fn prepare(
         }
         // Satellite-clock time of transmission; the receiver clock cancels.
         let t_sv = meas.t_rx.add_s(-m.pseudorange_m / C_MPS);
+        // Group delay scaled from L1 to the signal's carrier (gamma = (f_L1 / f)^2).
+        let gd_scale = sig.carrier_hz.map_or(1.0, |f| (GPS_L1_HZ / f).powi(2));
         let eval = |f: &dyn Fn(GpsTime) -> SatState| {
             let mut dts = 0.0;
             let mut st = f(t_sv);
             for _ in 0..3 {
                 st = f(t_sv.add_s(-dts));
-                dts = st.clock_bias_s - st.group_delay_l1_s;
+                dts = st.clock_bias_s - gd_scale * st.group_delay_l1_s;
             }
             (st, dts)
         };
         let r = match m.sat.system {
             GnssSystem::Gps => nav
                 .gps_ephemeris(m.sat.prn, t_sv, o.gps_validity_s)
-                .map(|e| (eval(&|t| e.state_at(t)), C_MPS / GPS_L1_HZ)),
+                .map(|e| {
+                    (
+                        eval(&|t| e.state_at(t)),
+                        sig.carrier_hz.unwrap_or(GPS_L1_HZ),
+                    )
+                }),
             GnssSystem::Glonass => nav
                 .glonass_ephemeris(m.sat.prn, t_sv, o.glonass_validity_s)
-                .map(|e| (eval(&|t| e.state_at(t)), C_MPS / glonass_g1_hz(e.freq_num))),
+                .map(|e| {
+                    (
+                        eval(&|t| e.state_at(t)),
+                        sig.carrier_hz.unwrap_or_else(|| glonass_g1_hz(e.freq_num)),
+                    )
+                }),
         };
         match r {
-            Ok(((state, dts_s), wavelength_m)) => preps.push(Prepared {
+            Ok(((state, dts_s), carrier_hz)) => preps.push(Prepared {
                 sat: m.sat,
                 pr_m: m.pseudorange_m,
                 doppler_hz: m.doppler_hz,
-                wavelength_m,
+                wavelength_m: C_MPS / carrier_hz,
                 state,
                 dts_s,
+                code_sigma_m: sig.code_sigma_m,
+                doppler_sigma_mps: sig.doppler_sigma_mps,
             }),
             Err(e) => rejected.push((m.sat, Rejection::Ephemeris(e))),
         }
@@ -494,7 +530,19 @@ pub fn solve_epoch(
     opts: &SppOptions,
     x_init: Option<Vector3<f64>>,
 ) -> EpochSolution {
-    let (preps, mut rejected) = prepare(nav, meas, opts);
+    solve_epoch_signals(nav, meas, &[], opts, x_init)
+}
+
+/// [`solve_epoch`] with a per-measurement signal description (`signals[i]` belongs to
+/// `meas.sats[i]`; missing entries mean L1 / G1 with the options' noise model).
+pub fn solve_epoch_signals(
+    nav: &NavData,
+    meas: &EpochMeasurements,
+    signals: &[MeasSignal],
+    opts: &SppOptions,
+    x_init: Option<Vector3<f64>>,
+) -> EpochSolution {
+    let (preps, mut rejected) = prepare(nav, meas, signals, opts);
     let ctx = Ctx {
         nav,
         opts,
@@ -665,7 +713,10 @@ fn doppler_velocity(
             h[(k, 2)] = -los.z;
             h[(k, 3)] = 1.0;
             let se = el.sin().max(0.05);
-            wt[k] = 2.0 / (o.doppler_sigma_mps.powi(2) * (1.0 + 1.0 / (se * se)));
+            wt[k] = match p.doppler_sigma_mps {
+                Some(s) => 1.0 / (s * s),
+                None => 2.0 / (o.doppler_sigma_mps.powi(2) * (1.0 + 1.0 / (se * se))),
+            };
         }
         let mut htw = h.transpose();
         for c in 0..n {

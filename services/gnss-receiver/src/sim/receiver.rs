@@ -1,0 +1,515 @@
+//! `MeasurementReceiver`: the measurement-level observables of [`super::observables`]
+//! solved each PVT epoch by the WLS single-point solver with RAIM
+//! ([`crate::gnss::spp::solve_epoch_signals`]), as the protocol's [`GnssPvt`].
+//!
+//! Default constellation: the shipped 2012-10-31 broadcast files (GPS `brdc3050.12n`,
+//! GLONASS `brdc3050.12g`), embedded in the binary with `include_str!`, so the default
+//! scenario needs no file and no path compiled in. Files given in the configuration are read
+//! at construction instead.
+
+use super::observables::{
+    EpochObs, MeasurementObservables, Observables, ObservablesConfig, SystemName,
+};
+use crate::gnss::rinex_nav::parse_nav;
+use crate::gnss::spp::{EpochSolution, MeasSignal, SppOptions, solve_epoch_signals};
+use crate::gnss::{C_MPS, EpochMeasurements, GpsTime, NavData, spp::SatMeasurement};
+use crate::row_major;
+use nalgebra::Vector3;
+use navbox_common::config::ConfigError;
+use navbox_protocol::{Aiding, GnssPvt, fix_type, pvt_flags};
+use navbox_trajectory::TruthSample;
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+
+/// The built-in GPS broadcast ephemeris (RINEX 2.10, 2012-10-31).
+pub const BUILTIN_GPS_NAV: &str = include_str!("../../data/rinex/brdc3050.12n");
+/// The built-in GLONASS broadcast ephemeris (RINEX 2.10, 2012-10-31).
+pub const BUILTIN_GLONASS_NAV: &str = include_str!("../../data/rinex/brdc3050.12g");
+
+/// Measurement-receiver configuration.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeasurementReceiverConfig {
+    /// GPS navigation file (RINEX 2/3); None = the built-in `brdc3050.12n`.
+    #[serde(default)]
+    pub nav_gps_file: Option<String>,
+    /// GLONASS navigation file (RINEX 2/3); None = the built-in `brdc3050.12g`.
+    #[serde(default)]
+    pub nav_glonass_file: Option<String>,
+    /// Observables, noise, jamming, clock.
+    #[serde(default)]
+    pub observables: ObservablesConfig,
+}
+
+/// Errors building the receiver.
+#[derive(Debug, thiserror::Error)]
+pub enum ReceiverError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("cannot read navigation file {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Rinex(#[from] crate::gnss::rinex::RinexError),
+}
+
+/// One navigation source: its name and text, kept for `receiver.nav`.
+#[derive(Debug, Clone)]
+pub struct NavSource {
+    pub name: String,
+    pub text: Arc<str>,
+}
+
+/// Measurement-level GNSS receiver: observables + SPP.
+pub struct MeasurementReceiver {
+    cfg: MeasurementReceiverConfig,
+    nav: Arc<NavData>,
+    sources: Vec<NavSource>,
+    obs: MeasurementObservables,
+    spp: SppOptions,
+    last_solution: Option<EpochSolution>,
+    last_fix_pos: Option<Vector3<f64>>,
+    meas: EpochMeasurements,
+    signals: Vec<MeasSignal>,
+}
+
+impl MeasurementReceiver {
+    /// Builds the receiver; `seed` is the scenario seed (streams `gnss.clock`,
+    /// `gnss.obs.<sat>`).
+    pub fn new(cfg: &MeasurementReceiverConfig, seed: u64) -> Result<Self, ReceiverError> {
+        cfg.observables.validate("gnss.measurement.observables")?;
+        let load = |file: &Option<String>,
+                    builtin: &str,
+                    name: &str|
+         -> Result<NavSource, ReceiverError> {
+            match file {
+                None => Ok(NavSource {
+                    name: name.to_string(),
+                    text: Arc::from(builtin),
+                }),
+                Some(p) => {
+                    let text = std::fs::read_to_string(p).map_err(|source| ReceiverError::Io {
+                        path: p.clone(),
+                        source,
+                    })?;
+                    Ok(NavSource {
+                        name: p.clone(),
+                        text: Arc::from(text),
+                    })
+                }
+            }
+        };
+        let sys = &cfg.observables.systems;
+        let mut sources = Vec::new();
+        if sys.contains(&SystemName::Gps) {
+            sources.push(load(
+                &cfg.nav_gps_file,
+                BUILTIN_GPS_NAV,
+                "builtin:brdc3050.12n",
+            )?);
+        }
+        if sys.contains(&SystemName::Glonass) {
+            sources.push(load(
+                &cfg.nav_glonass_file,
+                BUILTIN_GLONASS_NAV,
+                "builtin:brdc3050.12g",
+            )?);
+        }
+        let mut nav = NavData::default();
+        for s in &sources {
+            nav.merge(parse_nav(&s.text, &s.name)?);
+        }
+        let nav = Arc::new(nav);
+        let o = &cfg.observables;
+        // The simulated atmosphere and orbits are the models the solver corrects with, so
+        // only the receiver's own noise (given per measurement) enters the weights.
+        let spp = SppOptions {
+            elevation_mask_deg: o.elevation_mask_deg,
+            use_gps: sys.contains(&SystemName::Gps),
+            use_glonass: sys.contains(&SystemName::Glonass),
+            ionosphere: o.ionosphere,
+            troposphere: o.troposphere,
+            use_broadcast_accuracy: false,
+            iono_residual_fraction: 0.0,
+            tropo_residual_zenith_m: 0.0,
+            ..SppOptions::default()
+        };
+        Ok(MeasurementReceiver {
+            obs: MeasurementObservables::new(o, nav.clone(), seed),
+            cfg: cfg.clone(),
+            nav,
+            sources,
+            spp,
+            last_solution: None,
+            last_fix_pos: None,
+            meas: EpochMeasurements {
+                t_rx: GpsTime::new(0, 0.0),
+                sats: Vec::with_capacity(o.channels),
+            },
+            signals: Vec::with_capacity(o.channels),
+        })
+    }
+
+    pub fn config(&self) -> &MeasurementReceiverConfig {
+        &self.cfg
+    }
+    pub fn nav(&self) -> &NavData {
+        &self.nav
+    }
+    /// The navigation texts used (for `receiver.nav`).
+    pub fn nav_sources(&self) -> &[NavSource] {
+        &self.sources
+    }
+    /// The solver options in use.
+    pub fn spp_options(&self) -> &SppOptions {
+        &self.spp
+    }
+
+    /// GPS time of scenario time `t_ns` from the scenario's start epoch.
+    pub fn gps_time(start_week: u32, start_tow_s: f64, t_ns: u64) -> GpsTime {
+        let whole = (t_ns / 1_000_000_000) as i64;
+        let frac = (t_ns % 1_000_000_000) as f64 * 1e-9;
+        GpsTime::from_week_tow(start_week, start_tow_s)
+            .add_s(whole as f64)
+            .add_s(frac)
+    }
+
+    /// Observables only (e.g. every 1 ms between PVT epochs).
+    pub fn observe(
+        &mut self,
+        t_valid_ns: u64,
+        truth_antenna: &TruthSample,
+        start_week: u32,
+        start_tow_s: f64,
+        aiding: Option<&Aiding>,
+    ) -> &EpochObs {
+        let t = Self::gps_time(start_week, start_tow_s, t_valid_ns);
+        self.obs.epoch(t, truth_antenna, aiding)
+    }
+
+    /// Observables of the epoch and their PVT. `VALID` (and `fix_type` 3D) only with a 3-D
+    /// position fix and a Doppler velocity; RAIM alarm / exclusion bits from the solver.
+    pub fn pvt_at(
+        &mut self,
+        t_valid_ns: u64,
+        truth_antenna: &TruthSample,
+        start_week: u32,
+        start_tow_s: f64,
+    ) -> GnssPvt {
+        self.observe(t_valid_ns, truth_antenna, start_week, start_tow_s, None);
+        let obs = self.obs.last();
+        self.meas.sats.clear();
+        self.signals.clear();
+        if let Some(t_rx) = obs.t_rx {
+            self.meas.t_rx = t_rx;
+        }
+        for ch in &obs.channels {
+            let Some(pr) = ch.pseudorange_m else { continue };
+            self.meas.sats.push(SatMeasurement {
+                sat: ch.sat,
+                pseudorange_m: pr,
+                doppler_hz: ch.doppler_hz,
+            });
+            self.signals.push(MeasSignal {
+                carrier_hz: Some(ch.carrier_hz),
+                code_sigma_m: Some(ch.code_sigma_m),
+                doppler_sigma_mps: Some(ch.doppler_sigma_hz * C_MPS / ch.carrier_hz),
+            });
+        }
+        let tracked = self.meas.sats.len();
+        let sol = solve_epoch_signals(
+            &self.nav,
+            &self.meas,
+            &self.signals,
+            &self.spp,
+            self.last_fix_pos,
+        );
+        let mut pvt = GnssPvt::default();
+        pvt.header.t_valid_ns = t_valid_ns;
+        let (week, tow) = crate::gps_time(start_week, start_tow_s, t_valid_ns);
+        pvt.gps_week = week;
+        pvt.gps_tow_s = tow;
+        pvt.sats_tracked = tracked as u16;
+        if sol.has_fix() {
+            self.last_fix_pos = Some(sol.pos_ecef_m);
+            pvt.pos_ecef_m = sol.pos_ecef_m.into();
+            pvt.pos_cov_ecef_m2 = row_major(&sol.pos_cov_ecef_m2);
+            pvt.clock_bias_s = sol.clock_bias_gps_m.or(sol.clock_bias_glo_m).unwrap_or(0.0) / C_MPS;
+            pvt.sats_used = sol.sats_used.len() as u16;
+            pvt.pdop = sol.dop.pdop as f32;
+            pvt.hdop = sol.dop.hdop as f32;
+            pvt.vdop = sol.dop.vdop as f32;
+            if let (Some(v), Some(vc), Some(d)) = (
+                sol.vel_ecef_mps,
+                sol.vel_cov_ecef_m2ps2,
+                sol.clock_drift_mps,
+            ) {
+                pvt.vel_ecef_mps = v.into();
+                pvt.vel_cov_ecef_m2ps2 = row_major(&vc);
+                pvt.clock_drift_s_per_s = d / C_MPS;
+                pvt.flags |= pvt_flags::VALID;
+                pvt.fix_type = fix_type::FIX_3D;
+            }
+        }
+        if sol.raim.alarm {
+            pvt.flags |= pvt_flags::RAIM_ALARM;
+        }
+        if sol.raim.excluded.is_some() {
+            pvt.flags |= pvt_flags::RAIM_EXCLUSION;
+        }
+        self.last_solution = Some(sol);
+        pvt
+    }
+
+    /// The last epoch's observables (for the RINEX writer and NMEA GSV).
+    pub fn last_obs(&self) -> &EpochObs {
+        self.obs.last()
+    }
+    /// The last PVT epoch's full solution (residuals, rejections, RAIM report).
+    pub fn last_solution(&self) -> Option<&EpochSolution> {
+        self.last_solution.as_ref()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Matrix3, UnitQuaternion};
+    use navbox_common::earth::{Geodetic, geodetic_to_ecef};
+
+    pub(crate) fn static_truth(t_s: f64) -> TruthSample {
+        TruthSample {
+            t_s,
+            pos_ecef_m: geodetic_to_ecef(&Geodetic::from_degrees(55.75, 37.62, 200.0)),
+            vel_ecef_mps: Vector3::zeros(),
+            acc_ecef_mps2: Vector3::zeros(),
+            jerk_ecef_mps3: Vector3::zeros(),
+            q_body_to_ecef: UnitQuaternion::identity(),
+            omega_ib_body_radps: Vector3::zeros(),
+            specific_force_body_mps2: Vector3::zeros(),
+        }
+    }
+
+    fn run(cfg: &MeasurementReceiverConfig, seed: u64, n: u64) -> Vec<GnssPvt> {
+        let mut rx = MeasurementReceiver::new(cfg, seed).unwrap();
+        (0..n)
+            .map(|k| {
+                let t_ns = k * 100_000_000;
+                rx.pvt_at(t_ns, &static_truth(t_ns as f64 * 1e-9), 1712, 259_200.0)
+            })
+            .collect()
+    }
+
+    /// Static receiver, default config (GPS L1 C/A + GLONASS-orbit L3OC), 30 s at 10 Hz:
+    /// fixes every epoch, metre-level error, NEES consistent with the reported covariance.
+    #[test]
+    fn static_fix_accuracy_and_consistency() {
+        let out = run(&MeasurementReceiverConfig::default(), 1, 300);
+        let truth = static_truth(0.0).pos_ecef_m;
+        let (mut nees, mut err2, mut verr2, mut n) = (0.0, 0.0, 0.0, 0.0);
+        for p in &out {
+            assert!(
+                p.flags & pvt_flags::VALID != 0,
+                "no fix at {}",
+                p.header.t_valid_ns
+            );
+            assert!(p.sats_used >= 8 && p.pdop < 3.0);
+            let e = Vector3::from(p.pos_ecef_m) - truth;
+            let c = Matrix3::from_row_slice(&p.pos_cov_ecef_m2);
+            nees += (e.transpose() * c.try_inverse().unwrap() * e)[0];
+            err2 += e.norm_squared();
+            verr2 += Vector3::from(p.vel_ecef_mps).norm_squared();
+            n += 1.0;
+        }
+        let (nees, rms, vrms) = (nees / n, (err2 / n).sqrt(), (verr2 / n).sqrt());
+        eprintln!("static: 3D RMS {rms:.3} m, vel RMS {vrms:.4} m/s, mean NEES {nees:.2}");
+        assert!(rms < 1.5, "{rms}");
+        assert!(vrms < 0.05, "{vrms}");
+        // Correlated code noise (tau 2.5 s) over 30 s: a wide band around 3.
+        assert!((0.5..9.0).contains(&nees), "{nees}");
+    }
+
+    #[test]
+    fn same_seed_same_output_and_channels_are_independent() {
+        let cfg = MeasurementReceiverConfig::default();
+        assert_eq!(run(&cfg, 7, 20), run(&cfg, 7, 20));
+        assert_ne!(run(&cfg, 7, 2)[1].pos_ecef_m, run(&cfg, 8, 2)[1].pos_ecef_m);
+        // Fewer channels: the satellites tracked in both have identical observables.
+        let mut few = cfg.clone();
+        few.observables.channels = 6;
+        let mut a = MeasurementReceiver::new(&cfg, 3).unwrap();
+        let mut b = MeasurementReceiver::new(&few, 3).unwrap();
+        for k in 0..5u64 {
+            let tr = static_truth(k as f64 * 0.1);
+            a.pvt_at(k * 100_000_000, &tr, 1712, 259_200.0);
+            b.pvt_at(k * 100_000_000, &tr, 1712, 259_200.0);
+        }
+        assert_eq!(b.last_obs().channels.len(), 6);
+        for cb in &b.last_obs().channels {
+            let ca = a
+                .last_obs()
+                .channels
+                .iter()
+                .find(|c| c.sat == cb.sat)
+                .unwrap();
+            assert_eq!(ca, cb);
+        }
+    }
+
+    /// A strong jammer ramps C/N0 down: carrier lock goes first, then code, then the fix.
+    #[test]
+    fn jamming_loses_carrier_then_code() {
+        let mut cfg = MeasurementReceiverConfig::default();
+        cfg.observables.systems = vec![SystemName::Glonass];
+        cfg.observables.pll_bw_hz = 42.0;
+        cfg.observables.js_profile_db = vec![[0.0, 0.0], [10.0, 100.0]];
+        let mut rx = MeasurementReceiver::new(&cfg, 1).unwrap();
+        let (mut carrier_lost_js, mut code_lost_js) = (None, None);
+        for k in 0..100u64 {
+            let t = k as f64 * 0.1;
+            rx.pvt_at(k * 100_000_000, &static_truth(t), 1712, 259_200.0);
+            let chans = &rx.last_obs().channels;
+            let js = 10.0 * t;
+            if carrier_lost_js.is_none() && chans.iter().any(|c| c.carrier_phase_cyc.is_none()) {
+                carrier_lost_js = Some(js);
+            }
+            if code_lost_js.is_none() && chans.iter().any(|c| c.pseudorange_m.is_none()) {
+                code_lost_js = Some(js);
+            }
+        }
+        let (cl, dl) = (carrier_lost_js.unwrap(), code_lost_js.unwrap());
+        eprintln!(
+            "L3OC, 42 Hz PLL: first carrier loss at J/S {cl:.0} dB, first code loss at {dl:.0} dB"
+        );
+        // Oracle: 42 Hz holds to 50.8 dB at 45 dB-Hz with 4.6 deg of jerk stress; static
+        // (no stress) 3 sigma = 90 deg at 21.9 dB-Hz, J/S 51.3 dB, nearly independent of
+        // the nominal C/N0 once the jammer dominates; the ramp is sampled every 1 dB.
+        assert!((51.0..=52.0).contains(&cl), "{cl}");
+        assert!(dl > cl + 5.0, "{dl}");
+    }
+
+    /// 1 ms epochs work: phase advances consistently with the Doppler.
+    #[test]
+    fn millisecond_epochs_phase_and_doppler_agree() {
+        let mut rx = MeasurementReceiver::new(&MeasurementReceiverConfig::default(), 2).unwrap();
+        let tr = static_truth(0.0);
+        let o0 = rx.observe(0, &tr, 1712, 259_200.0, None).clone();
+        let mut o1 = o0.clone();
+        for k in 1..=100u64 {
+            o1 = rx
+                .observe(
+                    k * 1_000_000,
+                    &static_truth(k as f64 * 1e-3),
+                    1712,
+                    259_200.0,
+                    None,
+                )
+                .clone();
+        }
+        for c1 in &o1.channels {
+            let c0 = o0.channels.iter().find(|c| c.sat == c1.sat).unwrap();
+            let dphi = c1.carrier_phase_cyc.unwrap() - c0.carrier_phase_cyc.unwrap();
+            let d_mean = 0.5 * (c0.doppler_hz.unwrap() + c1.doppler_hz.unwrap());
+            // -D * 0.1 s vs the phase change, within noise (< 0.1 cycle).
+            assert!(
+                (dphi + d_mean * 0.1).abs() < 0.1,
+                "{}: {dphi} vs {}",
+                c1.sat,
+                -d_mean * 0.1
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod paper_hd {
+    use super::*;
+    use nalgebra::Matrix3;
+    use navbox_trajectory::{TrajectoryConfig, TrajectoryKind, build};
+
+    struct Figures {
+        fix_rate: f64,
+        pos95_m: f64,
+        vel95_mps: f64,
+        nees_pos: f64,
+        nees_vel: f64,
+        lock_rate: f64,
+    }
+
+    fn fly(pll_bw_hz: f64, dur_s: f64) -> Figures {
+        let traj = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).unwrap();
+        let mut cfg = MeasurementReceiverConfig::default();
+        cfg.observables.pll_bw_hz = pll_bw_hz;
+        let mut rx = MeasurementReceiver::new(&cfg, 11).unwrap();
+        let n = (dur_s * 10.0) as u64;
+        let (mut pe, mut ve, mut np, mut nv) = (Vec::new(), Vec::new(), 0.0, 0.0);
+        let (mut locked, mut chans) = (0usize, 0usize);
+        for k in 0..n {
+            let t_ns = k * 100_000_000;
+            let tr = traj.truth(t_ns as f64 * 1e-9);
+            let p = rx.pvt_at(t_ns, &tr, 1712, 259_200.0);
+            let o = rx.last_obs();
+            chans += o.channels.len();
+            locked += o
+                .channels
+                .iter()
+                .filter(|c| c.carrier_phase_cyc.is_some())
+                .count();
+            if p.flags & pvt_flags::VALID == 0 {
+                continue;
+            }
+            let e = Vector3::from(p.pos_ecef_m) - tr.pos_ecef_m;
+            let v = Vector3::from(p.vel_ecef_mps) - tr.vel_ecef_mps;
+            np += (e.transpose()
+                * Matrix3::from_row_slice(&p.pos_cov_ecef_m2)
+                    .try_inverse()
+                    .unwrap()
+                * e)[0];
+            nv += (v.transpose()
+                * Matrix3::from_row_slice(&p.vel_cov_ecef_m2ps2)
+                    .try_inverse()
+                    .unwrap()
+                * v)[0];
+            pe.push(e.norm());
+            ve.push(v.norm());
+        }
+        let m = pe.len().max(1) as f64;
+        let p95 = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v.get(((v.len() as f64) * 0.95) as usize)
+                .copied()
+                .unwrap_or(f64::NAN)
+        };
+        Figures {
+            fix_rate: pe.len() as f64 / n as f64,
+            pos95_m: p95(&mut pe),
+            vel95_mps: p95(&mut ve),
+            nees_pos: np / m,
+            nees_vel: nv / m,
+            lock_rate: locked as f64 / chans.max(1) as f64,
+        }
+    }
+
+    /// paper-hd (50 g, 50 g/s) with the default GPS L1 C/A + GLONASS-orbit L3OC receiver.
+    /// At the paper's unaided 42 Hz PLL the carrier holds (theta_e 4.6 deg at L3, 6 deg at
+    /// L1 against 90 / 45 deg); at 15 Hz the jerk stress (~100..130 deg) breaks carrier
+    /// lock at the manoeuvre peaks, so Doppler (and VALID) drop there.
+    #[test]
+    fn paper_hd_pvt_accuracy_and_nees() {
+        let f = fly(42.0, 60.0);
+        eprintln!(
+            "paper-hd, PLL 42 Hz: fix {:.3}, carrier lock {:.3}, pos 95% {:.3} m, vel 95% {:.4} m/s, NEES pos {:.2} vel {:.2}",
+            f.fix_rate, f.lock_rate, f.pos95_m, f.vel95_mps, f.nees_pos, f.nees_vel
+        );
+        assert!(f.fix_rate > 0.99 && f.lock_rate > 0.99);
+        assert!(f.pos95_m < 1.0 && f.vel95_mps < 0.1);
+        let g = fly(15.0, 60.0);
+        eprintln!(
+            "paper-hd, PLL 15 Hz: fix {:.3}, carrier lock {:.3}, pos 95% {:.3} m, vel 95% {:.4} m/s, NEES pos {:.2} vel {:.2}",
+            g.fix_rate, g.lock_rate, g.pos95_m, g.vel95_mps, g.nees_pos, g.nees_vel
+        );
+        assert!(g.lock_rate < f.lock_rate);
+    }
+}
