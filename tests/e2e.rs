@@ -538,3 +538,95 @@ fn gnss_pvt_replay_file_drives_the_filter() {
         "{err}"
     );
 }
+
+/// The measurement-level receiver (`gnss.mode = "spp"`) in the three-process run writes
+/// RINEX observations, the navigation file it used and NMEA; RTKLIB's `rnx2rtkp` solves the
+/// RINEX pair within a few metres of the truth.
+#[test]
+fn spp_receiver_run_writes_rinex_and_nmea_that_rtklib_accepts() {
+    let d = out_dir("spp-rinex");
+    let o = navbox_run(
+        &d,
+        &[
+            "--scenario",
+            "static",
+            "--duration-s",
+            "30",
+            "--set",
+            "gnss.mode=\"spp\"",
+            "--set",
+            "gnss.measurement.observables.systems=[\"gps\"]",
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let s = summary(&d);
+    assert_eq!(get(&s, "/messages/gnss_pvt/published"), 301);
+    let nmea = std::fs::read_to_string(d.join("nmea.log")).unwrap();
+    assert!(nmea.lines().filter(|l| l.starts_with("$GPGGA")).count() >= 300);
+    let obs = std::fs::read_to_string(d.join("receiver.obs")).unwrap();
+    assert!(obs.contains("RINEX VERSION / TYPE") && obs.contains("END OF HEADER"));
+    assert!(d.join("receiver.nav").exists());
+
+    let have = std::process::Command::new("rnx2rtkp")
+        .arg("-?")
+        .output()
+        .is_ok();
+    if !have {
+        assert!(
+            std::env::var("NAVBOX_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
+            "rnx2rtkp not installed (apt-get install rtklib)"
+        );
+        eprintln!("skipped: rnx2rtkp not installed");
+        return;
+    }
+    let pos = d.join("rtk.pos");
+    // Single point, L1, broadcast ionosphere, Saastamoinen troposphere, 10 deg mask, ECEF out.
+    let conf = d.join("spp.conf");
+    std::fs::write(
+        &conf,
+        "pos1-posmode=single\npos1-frequency=l1\npos1-elmask=10\npos1-ionoopt=brdc\npos1-tropopt=saas\npos1-navsys=1\npos1-sateph=brdc\nout-solformat=xyz\n",
+    )
+    .unwrap();
+    let st = std::process::Command::new("rnx2rtkp")
+        .arg("-k")
+        .arg(&conf)
+        .arg("-o")
+        .arg(&pos)
+        .arg(d.join("receiver.obs"))
+        .arg(d.join("receiver.nav"))
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let truth = get(&s, "/truth/pos_ecef_m_start")
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect::<Vec<_>>();
+    let text = std::fs::read_to_string(&pos).unwrap();
+    let errs: Vec<f64> = text
+        .lines()
+        .filter(|l| !l.starts_with('%') && !l.trim().is_empty())
+        .filter_map(|l| {
+            let f: Vec<f64> = l
+                .split_whitespace()
+                .skip(2)
+                .take(3)
+                .filter_map(|x| x.parse().ok())
+                .collect();
+            (f.len() == 3).then(|| {
+                ((f[0] - truth[0]).powi(2) + (f[1] - truth[1]).powi(2) + (f[2] - truth[2]).powi(2))
+                    .sqrt()
+            })
+        })
+        .collect();
+    assert!(errs.len() >= 250, "rnx2rtkp solved {} epochs", errs.len());
+    let rms = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
+    // The simulated errors are the receiver's code noise (0.4-0.6 m per satellite, PDOP ~2)
+    // and the same broadcast iono / Saastamoinen models rnx2rtkp removes: ~1 m 3-D.
+    assert!(rms < 3.0, "rnx2rtkp 3-D RMS {rms} m");
+}

@@ -36,6 +36,9 @@ pub enum GnssMode {
     PvtNoise,
     /// PVTs from a file (`replay.gnss_csv`), no receiver model.
     Replay,
+    /// Measurement level: observables of the broadcast constellation (`sim`), solved by the
+    /// single-point solver with RAIM (`gnss::spp`); writes RINEX and NMEA.
+    Spp,
 }
 
 /// Where PVTs come from, epoch by epoch.
@@ -48,6 +51,13 @@ pub enum PvtSource {
     },
     /// Recorded PVTs.
     Replay { pvts: Vec<GnssPvt>, next: usize },
+    /// The measurement-level receiver on a fixed epoch grid.
+    Measurement {
+        rx: Box<sim::receiver::MeasurementReceiver>,
+        cfg: Box<GnssConfig>,
+        period_ns: u64,
+        next_ns: u64,
+    },
 }
 
 impl PvtSource {
@@ -66,10 +76,30 @@ impl PvtSource {
         }
     }
 
+    pub fn measurement(cfg: &GnssConfig, seed: u64) -> Result<Self, sim::receiver::ReceiverError> {
+        let rx = sim::receiver::MeasurementReceiver::new(&cfg.measurement, seed)?;
+        Ok(PvtSource::Measurement {
+            rx: Box::new(rx),
+            cfg: Box::new(cfg.clone()),
+            period_ns: cfg.period_ns(),
+            next_ns: 0,
+        })
+    }
+
+    /// The measurement receiver, when that is the source (for RINEX/NMEA outputs).
+    pub fn measurement_receiver(&self) -> Option<&sim::receiver::MeasurementReceiver> {
+        match self {
+            PvtSource::Measurement { rx, .. } => Some(rx),
+            _ => None,
+        }
+    }
+
     /// Epoch of the next PVT not after `t_end_ns`, if any.
     pub fn next_epoch(&self, t_end_ns: u64) -> Option<u64> {
         match self {
-            PvtSource::Noise { next_ns, .. } => Some(*next_ns).filter(|e| *e <= t_end_ns),
+            PvtSource::Noise { next_ns, .. } | PvtSource::Measurement { next_ns, .. } => {
+                Some(*next_ns).filter(|e| *e <= t_end_ns)
+            }
             PvtSource::Replay { pvts, next } => pvts
                 .get(*next)
                 .map(|p| p.header.t_valid_ns)
@@ -99,6 +129,32 @@ impl PvtSource {
                 let p = pvts.get(*next).copied().unwrap_or_default();
                 *next += 1;
                 p
+            }
+            PvtSource::Measurement {
+                rx,
+                cfg,
+                period_ns,
+                next_ns,
+            } => {
+                let e = *next_ns;
+                *next_ns += *period_ns;
+                if cfg.in_outage(e) {
+                    let mut p = GnssPvt {
+                        fix_type: fix_type::NONE,
+                        ..Default::default()
+                    };
+                    p.header.t_valid_ns = e;
+                    let (w, s) = gps_time(start_gps_week, start_gps_tow_s, e);
+                    p.gps_week = w;
+                    p.gps_tow_s = s;
+                    return p;
+                }
+                rx.pvt_at(
+                    e,
+                    &cfg.antenna_truth(truth),
+                    start_gps_week,
+                    start_gps_tow_s,
+                )
             }
         }
     }
@@ -139,6 +195,9 @@ pub struct GnssConfig {
     /// Injected faults (integrity tests): errors added to the PVT, not to its covariance.
     #[serde(default)]
     pub faults: Vec<GnssFault>,
+    /// `mode = "spp"`: the measurement-level receiver.
+    #[serde(default)]
+    pub measurement: sim::receiver::MeasurementReceiverConfig,
 }
 
 /// A fault added to the PVT for epochs in `[start_s, end_s)`: a step in position and
@@ -189,6 +248,7 @@ impl Default for GnssConfig {
             antenna_lever_arm_body_m: [0.0; 3],
             outages_s: Vec::new(),
             faults: Vec::new(),
+            measurement: sim::receiver::MeasurementReceiverConfig::default(),
         }
     }
 }

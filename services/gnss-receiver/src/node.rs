@@ -57,6 +57,9 @@ pub fn pvt_source(
             "gnss.mode = \"replay\" needs replay.gnss_csv".into(),
         )),
         (crate::GnssMode::PvtNoise, _) => Ok(crate::PvtSource::noise(cfg, seed)),
+        (crate::GnssMode::Spp, _) => {
+            crate::PvtSource::measurement(cfg, seed).map_err(|e| ServiceError::Other(e.to_string()))
+        }
     }
 }
 
@@ -122,6 +125,14 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
     let mut pvt_rec = Recorder::<GnssPvt>::create(&rec_dir, GNSS_PVT.key)?;
     let mut health_rec = Recorder::<Health>::create(&rec_dir, "health_gnss")?;
 
+    let mut outputs = match source.measurement_receiver() {
+        Some(rx) => Some(ReceiverOutputs::create(
+            &cfg.run.out_dir,
+            rx,
+            &traj.truth(0.0).pos_ecef_m,
+        )?),
+        None => None,
+    };
     let t0 = handshake()?;
     let mut pacer: Box<dyn Pacer> = match cfg.run.mode {
         Mode::Lockstep => Box::new(LockstepPacer),
@@ -169,6 +180,9 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
             aiding.drain()?;
             let truth = traj.truth(ns_to_s(e));
             let pvt = source.produce(&truth, cfg.run.start_gps_week, cfg.run.start_gps_tow_s);
+            if let (Some(o), Some(rx)) = (outputs.as_mut(), source.measurement_receiver()) {
+                o.write_epoch(rx, &pvt)?;
+            }
             let sent = pvt_pub.publish(&pvt)?;
             pvt_rec.write(&sent)?;
             pvt_pub.notify()?;
@@ -244,6 +258,11 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
         let _ = health_rec.write(&sent);
     }
     // Recordings are finished (renamed to their final names) only for a complete run.
+    if let Some(o) = outputs
+        && result.is_ok()
+    {
+        o.finish()?;
+    }
     if result.is_ok() {
         pvt_rec.finish()?;
         health_rec.finish()?;
@@ -251,4 +270,95 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
     report.write(&cfg.run.proc_dir())?;
     let _ = mono_now_ns();
     result.map(|()| report)
+}
+
+/// The standard outputs of a measurement-level run in the run directory: `receiver.obs`
+/// (RINEX 3 observations), `receiver.nav` (the GPS navigation file used, verbatim, RINEX 2)
+/// and `nmea.log` (NMEA 0183). Each is written to a temporary name and renamed at the end.
+pub struct ReceiverOutputs {
+    obs: crate::output::rinex_obs_writer::RinexObsWriter,
+    nmea: std::io::BufWriter<std::fs::File>,
+    nmea_tmp: std::path::PathBuf,
+    nmea_path: std::path::PathBuf,
+    nav_text: std::sync::Arc<str>,
+    nav_path: std::path::PathBuf,
+}
+
+impl ReceiverOutputs {
+    pub fn create(
+        dir: &std::path::Path,
+        rx: &crate::sim::receiver::MeasurementReceiver,
+        approx_pos_ecef_m: &nalgebra::Vector3<f64>,
+    ) -> Result<Self, ServiceError> {
+        use crate::output::rinex_obs_writer::{ObsHeaderInfo, RinexObsWriter};
+        let systems = rx.observed_systems();
+        let obs = RinexObsWriter::create(
+            &dir.join("receiver.obs"),
+            ObsHeaderInfo {
+                marker_name: "NAVBOX".into(),
+                approx_pos_ecef_m: *approx_pos_ecef_m,
+                systems,
+                glonass_slots: rx.glonass_slots(),
+            },
+        )?;
+        let nmea_path = dir.join("nmea.log");
+        let nmea_tmp = crate::output::tmp_path(&nmea_path);
+        let nmea = std::io::BufWriter::new(std::fs::File::create(&nmea_tmp)?);
+        let nav_text = rx
+            .nav_sources()
+            .first()
+            .map(|s| s.text.clone())
+            .unwrap_or_else(|| std::sync::Arc::from(""));
+        Ok(ReceiverOutputs {
+            obs,
+            nmea,
+            nmea_tmp,
+            nmea_path,
+            nav_text,
+            nav_path: dir.join("receiver.nav"),
+        })
+    }
+
+    pub fn write_epoch(
+        &mut self,
+        rx: &crate::sim::receiver::MeasurementReceiver,
+        pvt: &GnssPvt,
+    ) -> Result<(), ServiceError> {
+        use crate::output::nmea::{SatInView, nmea_epoch};
+        use std::io::Write;
+        if pvt.fix_type == navbox_protocol::fix_type::NONE && rx.last_obs().channels.is_empty() {
+            return Ok(());
+        }
+        self.obs.write_epoch(rx.last_obs())?;
+        let used = rx
+            .last_solution()
+            .map(|s| s.sats_used.clone())
+            .unwrap_or_default();
+        let sats: Vec<SatInView> = rx
+            .last_obs()
+            .channels
+            .iter()
+            .map(|ch| SatInView {
+                sat: ch.sat,
+                elevation_deg: ch.elevation_deg,
+                azimuth_deg: ch.azimuth_deg,
+                cn0_dbhz: ch.cn0_dbhz,
+                used: used.contains(&ch.sat),
+            })
+            .collect();
+        for line in nmea_epoch(pvt, &sats) {
+            self.nmea.write_all(line.as_bytes())?;
+        }
+        Ok(())
+    }
+
+    pub fn finish(mut self) -> Result<(), ServiceError> {
+        use std::io::Write;
+        self.obs.finish()?;
+        self.nmea.flush()?;
+        drop(self.nmea);
+        std::fs::rename(&self.nmea_tmp, &self.nmea_path)?;
+        crate::output::write_nav_copy(&self.nav_path, &self.nav_text)?;
+        Ok(())
+    }
 }

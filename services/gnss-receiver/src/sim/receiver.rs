@@ -268,6 +268,28 @@ impl MeasurementReceiver {
         self.obs.last()
     }
     /// The last PVT epoch's full solution (residuals, rejections, RAIM report).
+    /// The systems observed with the signal each flies, in RINEX output order.
+    pub fn observed_systems(&self) -> Vec<(crate::gnss::GnssSystem, crate::sim::signals::Signal)> {
+        use crate::sim::observables::SystemName;
+        let o = &self.cfg.observables;
+        o.systems
+            .iter()
+            .map(|s| match s {
+                SystemName::Gps => (s.system(), o.signal_gps),
+                SystemName::Glonass => (s.system(), o.signal_glonass),
+            })
+            .collect()
+    }
+
+    /// GLONASS (slot, frequency number) pairs of the navigation data.
+    pub fn glonass_slots(&self) -> Vec<(u8, i8)> {
+        self.nav
+            .glonass
+            .iter()
+            .filter_map(|(slot, ephs)| ephs.first().map(|e| (*slot, e.freq_num)))
+            .collect()
+    }
+
     pub fn last_solution(&self) -> Option<&EpochSolution> {
         self.last_solution.as_ref()
     }
