@@ -241,6 +241,33 @@ pub fn health_message(
     h
 }
 
+impl ProcessReport {
+    /// Close the report at the end of a run (completed scenario time, wall and CPU time, peak
+    /// RSS, outcome) and return the final health message (`STOPPING`, or `FAILED`).
+    pub fn close(
+        &mut self,
+        completed_ns: u64,
+        wall0: std::time::Instant,
+        result: &Result<(), ServiceError>,
+    ) -> navbox_protocol::Health {
+        self.completed_s = crate::time::ns_to_s(completed_ns);
+        self.wall_s = wall0.elapsed().as_secs_f64();
+        let (cpu, rss) = crate::time::process_usage();
+        self.cpu_s = cpu;
+        self.max_rss_kb = rss;
+        self.outcome = match result {
+            Ok(()) => "ok".into(),
+            Err(e) => e.to_string(),
+        };
+        let state = if result.is_ok() {
+            navbox_protocol::health_state::STOPPING
+        } else {
+            navbox_protocol::health_state::FAILED
+        };
+        health_message(completed_ns, state, self)
+    }
+}
+
 /// Errors that stop a service process.
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {

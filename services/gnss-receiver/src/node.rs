@@ -236,24 +236,7 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
     report
         .extra
         .insert("aiding_valid".into(), aiding.valid as f64);
-    report.completed_s = ns_to_s(completed);
-    report.wall_s = wall0.elapsed().as_secs_f64();
-    let (cpu, rss) = navbox_common::time::process_usage();
-    report.cpu_s = cpu;
-    report.max_rss_kb = rss;
-    report.outcome = match &result {
-        Ok(()) => "ok".into(),
-        Err(e) => e.to_string(),
-    };
-    let h = health_message(
-        completed,
-        if result.is_ok() {
-            health_state::STOPPING
-        } else {
-            health_state::FAILED
-        },
-        &report,
-    );
+    let h = report.close(completed, wall0, &result);
     if let Ok(sent) = health_pub.publish(&h) {
         let _ = health_rec.write(&sent);
     }
@@ -324,28 +307,13 @@ impl ReceiverOutputs {
         rx: &crate::sim::receiver::MeasurementReceiver,
         pvt: &GnssPvt,
     ) -> Result<(), ServiceError> {
-        use crate::output::nmea::{SatInView, nmea_epoch};
+        use crate::output::nmea::nmea_epoch;
         use std::io::Write;
         if pvt.fix_type == navbox_protocol::fix_type::NONE && rx.last_obs().channels.is_empty() {
             return Ok(());
         }
         self.obs.write_epoch(rx.last_obs())?;
-        let used = rx
-            .last_solution()
-            .map(|s| s.sats_used.clone())
-            .unwrap_or_default();
-        let sats: Vec<SatInView> = rx
-            .last_obs()
-            .channels
-            .iter()
-            .map(|ch| SatInView {
-                sat: ch.sat,
-                elevation_deg: ch.elevation_deg,
-                azimuth_deg: ch.azimuth_deg,
-                cn0_dbhz: ch.cn0_dbhz,
-                used: used.contains(&ch.sat),
-            })
-            .collect();
+        let sats = rx.sats_in_view();
         for line in nmea_epoch(pvt, &sats) {
             self.nmea.write_all(line.as_bytes())?;
         }

@@ -11,7 +11,7 @@
 
 use gnss_receiver::gnss::GpsTime;
 use gnss_receiver::output::{
-    NmeaServer, ObsHeaderInfo, RinexObsWriter, SatInView, nmea_epoch, write_nav_copy,
+    NmeaServer, ObsHeaderInfo, RinexObsWriter, nmea_epoch, write_nav_copy,
 };
 use gnss_receiver::sim::{MeasurementReceiver, MeasurementReceiverConfig, Signal, SystemName};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -127,22 +127,7 @@ fn simulate(dir: &Path, vel_enu_mps: [f64; 3], dur_s: f64, rate_hz: f64) -> Run 
         let t_ns = k * period_ns;
         let pvt = rx.pvt_at(t_ns, &truth_at(p0, v, t_ns as f64 * 1e-9), WEEK, TOW0);
         w.write_epoch(rx.last_obs()).unwrap();
-        let used = rx
-            .last_solution()
-            .map(|s| s.sats_used.clone())
-            .unwrap_or_default();
-        let sats: Vec<SatInView> = rx
-            .last_obs()
-            .channels
-            .iter()
-            .map(|ch| SatInView {
-                sat: ch.sat,
-                elevation_deg: ch.elevation_deg,
-                azimuth_deg: ch.azimuth_deg,
-                cn0_dbhz: ch.cn0_dbhz,
-                used: used.contains(&ch.sat),
-            })
-            .collect();
+        let sats = rx.sats_in_view();
         run.nmea.push(nmea_epoch(&pvt, &sats).concat());
         run.pvts.push(pvt);
     }

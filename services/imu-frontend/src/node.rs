@@ -11,7 +11,7 @@ use navbox_common::record::Recorder;
 use navbox_common::service::{
     ProcessReport, RunConfig, ServiceError, TopicCounters, handshake, health_message,
 };
-use navbox_common::time::{LockstepPacer, Mode, Pace, Pacer, RealtimePacer, ns_to_s};
+use navbox_common::time::{LockstepPacer, Mode, Pace, Pacer, RealtimePacer};
 use navbox_common::transport::{
     Domain, Endpoint, PeerProgress, WaitError, termination_requested, wait_until,
 };
@@ -124,24 +124,7 @@ pub fn run(cfg: &FrontendProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
     for (k, v) in source.counters() {
         report.extra.insert(k.to_string(), v as f64);
     }
-    report.completed_s = ns_to_s(last_t);
-    report.wall_s = wall0.elapsed().as_secs_f64();
-    let (cpu, rss) = navbox_common::time::process_usage();
-    report.cpu_s = cpu;
-    report.max_rss_kb = rss;
-    report.outcome = match &result {
-        Ok(()) => "ok".into(),
-        Err(e) => e.to_string(),
-    };
-    let h = health_message(
-        last_t,
-        if result.is_ok() {
-            health_state::STOPPING
-        } else {
-            health_state::FAILED
-        },
-        &report,
-    );
+    let h = report.close(last_t, wall0, &result);
     if let Ok(sent) = health_pub.publish(&h) {
         let _ = health_rec.write(&sent);
     }

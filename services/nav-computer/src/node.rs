@@ -13,7 +13,7 @@ use navbox_common::record::Recorder;
 use navbox_common::service::{
     LatencyHist, ProcessReport, RunConfig, ServiceError, TopicCounters, handshake, health_message,
 };
-use navbox_common::time::{Mode, ns_to_s, s_to_ns};
+use navbox_common::time::{Mode, s_to_ns};
 use navbox_common::transport::{
     Domain, Endpoint, PeerProgress, ProgressPub, Received, Sub, SubStats, TransportError,
     WaitError, termination_requested, wait_until,
@@ -241,24 +241,7 @@ pub fn run(cfg: &NavProcessConfig, term: &AtomicBool) -> Result<ProcessReport, S
     ] {
         report.extra.insert(k.into(), v as f64);
     }
-    report.completed_s = ns_to_s(last_t);
-    report.wall_s = wall0.elapsed().as_secs_f64();
-    let (cpu, rss) = navbox_common::time::process_usage();
-    report.cpu_s = cpu;
-    report.max_rss_kb = rss;
-    report.outcome = match &result {
-        Ok(()) => "ok".into(),
-        Err(e) => e.to_string(),
-    };
-    let h = health_message(
-        last_t,
-        if result.is_ok() {
-            health_state::STOPPING
-        } else {
-            health_state::FAILED
-        },
-        &report,
-    );
+    let h = report.close(last_t, wall0, &result);
     if let Ok(sent) = health_pub.publish(&h) {
         let _ = health_rec.write(&sent);
     }

@@ -281,6 +281,25 @@ impl MeasurementReceiver {
             .collect()
     }
 
+    /// The satellites of the last epoch as NMEA GSV/GSA want them.
+    pub fn sats_in_view(&self) -> Vec<crate::output::nmea::SatInView> {
+        let used = self
+            .last_solution()
+            .map(|s| s.sats_used.clone())
+            .unwrap_or_default();
+        self.last_obs()
+            .channels
+            .iter()
+            .map(|ch| crate::output::nmea::SatInView {
+                sat: ch.sat,
+                elevation_deg: ch.elevation_deg,
+                azimuth_deg: ch.azimuth_deg,
+                cn0_dbhz: ch.cn0_dbhz,
+                used: used.contains(&ch.sat),
+            })
+            .collect()
+    }
+
     /// GLONASS (slot, frequency number) pairs of the navigation data.
     pub fn glonass_slots(&self) -> Vec<(u8, i8)> {
         self.nav
