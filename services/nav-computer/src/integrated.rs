@@ -50,6 +50,12 @@ pub struct IntegrationConfig {
     pub position_updates: bool,
     /// Seconds without a valid PVT after which the mode is "GNSS outage".
     pub outage_after_s: f64,
+    /// Static coarse alignment at the start (vehicle at rest), s; 0 = take the scenario's
+    /// initial attitude. Levelling from the mean specific force, gyrocompassing from the mean
+    /// angular rate; expected accuracy: level ~ accel bias / g (1e-4 g: 0.34 arcmin), heading
+    /// ~ east gyro bias / (omega_ie cos lat) (0.1 deg/h at 55.75 deg: ~40 arcmin) plus the
+    /// noise averaged over the window.
+    pub alignment_s: f64,
 }
 
 impl Default for IntegrationConfig {
@@ -63,6 +69,7 @@ impl Default for IntegrationConfig {
             pos_loop_q_m2ps: 1e-4,
             position_updates: true,
             outage_after_s: 1.0,
+            alignment_s: 0.0,
         }
     }
 }
@@ -89,6 +96,9 @@ impl IntegrationConfig {
                 k("pos_loop_q_m2ps"),
                 "must be finite and >= 0",
             ));
+        }
+        if !(self.alignment_s.is_finite() && (0.0..=3600.0).contains(&self.alignment_s)) {
+            return Err(ConfigError::key(k("alignment_s"), "must be in [0, 3600] s"));
         }
         if !(self.outage_after_s.is_finite() && self.outage_after_s > 0.0) {
             return Err(ConfigError::key(k("outage_after_s"), "must be > 0"));
@@ -127,6 +137,12 @@ struct ImuRecord {
 }
 
 enum Phase {
+    /// Static coarse alignment: averaging the increments at rest until `until_ns`.
+    Aligning {
+        sum_dtheta: Vector3<f64>,
+        sum_dv: Vector3<f64>,
+        until_ns: u64,
+    },
     /// Before the first valid PVT: the strapdown alone.
     Waiting(Strapdown),
     Running(Box<Ekf>),
@@ -148,6 +164,9 @@ pub struct IntegratedNav {
     /// Snapshot period (one covariance block), ns.
     snap_period_ns: u64,
     initial: NavState,
+    strapdown_cfg: StrapdownConfig,
+    /// End of the alignment (PVTs before it are not used to start the filter).
+    aligned_at_ns: u64,
     pub stats: IntegrationStats,
 }
 
@@ -166,7 +185,15 @@ impl IntegratedNav {
         let n_snap = n_imu / cfg.ekf.covariance_every_n.max(1) as usize + 2;
         IntegratedNav {
             cfg: *cfg,
-            phase: Phase::Waiting(Strapdown::new(initial, strapdown)),
+            phase: if cfg.alignment_s > 0.0 {
+                Phase::Aligning {
+                    sum_dtheta: Vector3::zeros(),
+                    sum_dv: Vector3::zeros(),
+                    until_ns: (cfg.alignment_s * 1e9).round() as u64,
+                }
+            } else {
+                Phase::Waiting(Strapdown::new(initial, strapdown))
+            },
             pos_cov: Matrix3::zeros(),
             omega_eb_body: Vector3::zeros(),
             snapshots: Vec::with_capacity(n_snap),
@@ -189,12 +216,15 @@ impl IntegratedNav {
             snap_period_ns: ((cfg.ekf.covariance_every_n.max(1) as f64 / imu_rate_hz) * 1e9).round()
                 as u64,
             initial,
+            strapdown_cfg: strapdown,
+            aligned_at_ns: (cfg.alignment_s * 1e9).round() as u64,
             stats: IntegrationStats::default(),
         }
     }
 
     pub fn state(&self) -> &NavState {
         match &self.phase {
+            Phase::Aligning { .. } => &self.initial,
             Phase::Waiting(s) => s.state(),
             Phase::Running(e) => e.state(),
         }
@@ -203,7 +233,7 @@ impl IntegratedNav {
     pub fn ekf(&self) -> Option<&Ekf> {
         match &self.phase {
             Phase::Running(e) => Some(e),
-            Phase::Waiting(_) => None,
+            Phase::Waiting(_) | Phase::Aligning { .. } => None,
         }
     }
 
@@ -225,6 +255,7 @@ impl IntegratedNav {
 
     pub fn acceleration_ecef_mps2(&self) -> Vector3<f64> {
         match &self.phase {
+            Phase::Aligning { .. } => Vector3::zeros(),
             Phase::Waiting(s) => s.acceleration_ecef_mps2(),
             Phase::Running(e) => e.acceleration_ecef_mps2(),
         }
@@ -244,6 +275,24 @@ impl IntegratedNav {
     fn step(&mut self, t_ns: u64, inc: &ImuIncrement) {
         let omega_e_body = |q: &nalgebra::UnitQuaternion<f64>| q.inverse() * omega_ie_ecef();
         match &mut self.phase {
+            Phase::Aligning {
+                sum_dtheta,
+                sum_dv,
+                until_ns,
+            } => {
+                *sum_dtheta += inc.delta_angle_body_rad;
+                *sum_dv += inc.delta_velocity_body_mps;
+                if t_ns >= *until_ns {
+                    let q = coarse_alignment(&self.initial.pos_ecef_m, sum_dtheta, sum_dv);
+                    let st = NavState {
+                        pos_ecef_m: self.initial.pos_ecef_m,
+                        vel_ecef_mps: Vector3::zeros(),
+                        q_body_to_ecef: q,
+                    };
+                    self.phase = Phase::Waiting(Strapdown::new(st, self.strapdown_cfg));
+                    self.aligned_at_ns = t_ns;
+                }
+            }
             Phase::Waiting(s) => {
                 s.predict(inc, GravityHeight::Ins);
                 if inc.dt_s > 0.0 {
@@ -328,7 +377,13 @@ impl IntegratedNav {
     pub fn on_gnss(&mut self, p: &GnssPvt) {
         let e = p.header.t_valid_ns;
         self.last_valid_gnss_ns = Some(self.last_valid_gnss_ns.map_or(e, |t| t.max(e)));
+        if matches!(self.phase, Phase::Aligning { .. }) {
+            return;
+        }
         if let Phase::Waiting(s) = &self.phase {
+            if e < self.aligned_at_ns {
+                return;
+            }
             // Eq. (11): start the filter at the PVT's epoch from the GNSS fix and the attitude
             // of that epoch, then predict forward through the samples since.
             let now = self.last_t_ns;
@@ -386,7 +441,7 @@ impl IntegratedNav {
                     t_ns: e,
                     ekf: match &self.phase {
                         Phase::Running(k) => (**k).clone(),
-                        Phase::Waiting(_) => unreachable!("running"),
+                        Phase::Waiting(_) | Phase::Aligning { .. } => unreachable!("running"),
                     },
                     pos_cov: self.pos_cov,
                     omega_eb_body: self.omega_eb_body,
@@ -459,4 +514,74 @@ impl IntegratedNav {
         self.pos_cov = (self.pos_cov + self.pos_cov.transpose()) * 0.5;
         self.stats.pos_updates += 1;
     }
+}
+
+/// Static coarse alignment (at rest): body-to-ECEF attitude from the summed increments over
+/// the alignment window. Levelling: at rest the specific force is `-g`, so local down in body
+/// axes is `-dv/|dv|`. Gyrocompassing: the horizontal part of the measured Earth rate points
+/// north. Returns `C_b^e = C_n^e C_b^n` as a quaternion.
+pub fn coarse_alignment(
+    pos_ecef_m: &Vector3<f64>,
+    sum_dtheta: &Vector3<f64>,
+    sum_dv: &Vector3<f64>,
+) -> nalgebra::UnitQuaternion<f64> {
+    let down_b = -sum_dv.normalize();
+    let w = sum_dtheta;
+    let north_b = (w - down_b * w.dot(&down_b)).normalize();
+    let east_b = down_b.cross(&north_b);
+    // Rows of C_b^n are the NED axes expressed in body axes.
+    let c_b_n = Matrix3::from_rows(&[north_b.transpose(), east_b.transpose(), down_b.transpose()]);
+    let geo = navbox_common::earth::ecef_to_geodetic(pos_ecef_m);
+    let c_n_e = navbox_common::earth::c_ned_to_ecef(geo.lat_rad, geo.lon_rad);
+    nalgebra::UnitQuaternion::from_matrix(&(c_n_e * c_b_n))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use navbox_common::earth::{Geodetic, c_ned_to_ecef, geodetic_to_ecef, gravity_ecef};
+
+    /// Exact increments at rest give the exact attitude; a 1e-4 g accel bias tilts it by
+    /// ~b/g, a 0.1 deg/h east gyro bias turns the heading by ~eps/(omega cos lat).
+    #[test]
+    fn coarse_alignment_accuracy_follows_the_textbook_limits() {
+        let g = Geodetic::from_degrees(55.75, 37.62, 200.0);
+        let r = geodetic_to_ecef(&g);
+        let c_n_e = c_ned_to_ecef(g.lat_rad, g.lon_rad);
+        let c_b_n = *nalgebra::Rotation3::from_euler_angles(0.02, -0.01, 1.2).matrix();
+        let q_true = nalgebra::UnitQuaternion::from_matrix(&(c_n_e * c_b_n));
+        let t = 60.0;
+        let dtheta = q_true.inverse() * omega_ie_ecef() * t;
+        let dv = q_true.inverse() * (-gravity_ecef(&r)) * t;
+        let q = coarse_alignment(&r, &dtheta, &dv);
+        // Levelling finds the plumb line: the J2 gravity's direction differs from the
+        // ellipsoid normal (which defines NED) by ~5 urad here.
+        assert!(q.angle_to(&q_true) < 1e-5, "{}", q.angle_to(&q_true));
+        // Accel bias on body x: level error ~ b/g.
+        let b = 1e-4 * 9.80665;
+        // Error as a small rotation about local north, east, down, arcmin.
+        let err_ned = |q: &nalgebra::UnitQuaternion<f64>| {
+            (c_n_e.transpose() * (q * q_true.inverse()).scaled_axis())
+                * (180.0 * 60.0 / core::f64::consts::PI)
+        };
+        let q = coarse_alignment(&r, &dtheta, &(dv + Vector3::new(b * t, 0.0, 0.0)));
+        let e = err_ned(&q);
+        let tilt = e.x.hypot(e.y);
+        assert!((tilt - 0.344).abs() < 0.02, "level error {tilt}'");
+        // East gyro bias: heading error ~ eps / (omega_ie cos lat).
+        let eps = 0.1f64.to_radians() / 3600.0;
+        let east_b = c_b_n.transpose() * Vector3::new(0.0, 1.0, 0.0);
+        let q = coarse_alignment(&r, &(dtheta + east_b * eps * t), &dv);
+        let heading = err_ned(&q).z.abs();
+        let expect = (eps / (OMEGA_IE_RADPS_T * g.lat_rad.cos()))
+            .atan()
+            .to_degrees()
+            * 60.0;
+        assert!(
+            (heading - expect).abs() < 0.02 * expect,
+            "heading error {heading}' vs {expect}'"
+        );
+    }
+
+    const OMEGA_IE_RADPS_T: f64 = navbox_common::earth::OMEGA_IE_RADPS;
 }

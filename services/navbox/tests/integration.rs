@@ -154,3 +154,51 @@ fn gnss_jumps_are_rejected_and_a_slow_consistent_ramp_is_not() {
         "the ramp drags the solution: {f}"
     );
 }
+
+/// Static coarse alignment: from a 3/3/5 deg initial attitude error, 60 s of levelling and
+/// gyrocompassing at rest bring tilt to ~b/g and heading to ~eps_E/(omega_ie cos lat) (tens of
+/// arcmin for Table 1's gyro bias at 55.75 deg), where the scenario's attitude would stay off.
+#[test]
+fn static_coarse_alignment_meets_its_expected_accuracy() {
+    let set = [
+        "duration_s=80",
+        "nav.filter=\"ekf\"",
+        "nav.initial_error.att_ned_arcmin=[180.0, -180.0, 300.0]",
+        "gnss.vel_sigma_ned_mps=[0.01, 0.01, 0.01]",
+    ];
+    let sc_aligned = load(
+        "static",
+        &with(&set, &["nav.integration.alignment_s=60"])
+            .iter()
+            .map(|s| s.to_string())
+            .collect::<Vec<_>>(),
+    )
+    .unwrap();
+    let sc_given = load(
+        "static",
+        &set.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
+    )
+    .unwrap();
+    let att_at_70s = |sc: &navbox::scenario::Scenario| {
+        let r = run_in_process(sc).unwrap();
+        let traj = navbox_trajectory::build(&sc.trajectory).unwrap();
+        let e = navbox::evaluate::evaluate(traj.as_ref(), &r.solutions);
+        let x = e
+            .iter()
+            .find(|x| (x.t_s - 70.0).abs() < 1e-6)
+            .expect("epoch at 70 s");
+        x.att_err_ned_rad * (180.0 * 60.0 / core::f64::consts::PI)
+    };
+    let a = att_at_70s(&sc_aligned);
+    eprintln!("attitude error after alignment (N, E, D arcmin): {a}");
+    let tilt = a.x.hypot(a.y);
+    // Table-1 accel errors (bias 1e-4 g, misalignment 5' sensing gravity) and the pivot-axis
+    // ambiguity give a few arcmin of tilt; the heading is gyrocompass-limited.
+    assert!(tilt < 3.0, "tilt after alignment {tilt}' ({a})");
+    assert!(a.z.abs() < 120.0, "heading after alignment {}' ({a})", a.z);
+    let g = att_at_70s(&sc_given);
+    assert!(
+        g.x.hypot(g.y) > 100.0,
+        "without alignment the initial error stays: {g}"
+    );
+}
