@@ -453,6 +453,73 @@ fn pvt_on_real_rinex_is_within_3_m_of_the_station() {
         assert!(header.contains(col), "{header}");
     }
     assert_eq!(csv.lines().count(), 121);
+
+    // Beside RTKLIB's single-point solution on the same files with comparable settings
+    // (L1, broadcast ionosphere, Saastamoinen, 10 deg mask): within 1 m RMS epoch by epoch.
+    if std::process::Command::new("rnx2rtkp")
+        .arg("-?")
+        .output()
+        .is_err()
+    {
+        assert!(
+            std::env::var("NAVBOX_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
+            "rnx2rtkp not installed (apt-get install rtklib)"
+        );
+        eprintln!("skipped: rnx2rtkp not installed");
+        return;
+    }
+    let conf = d.join("spp.conf");
+    std::fs::write(
+        &conf,
+        "pos1-posmode=single\npos1-frequency=l1\npos1-elmask=10\npos1-ionoopt=brdc\npos1-tropopt=saas\npos1-navsys=1\npos1-sateph=brdc\nout-solformat=xyz\nout-timeform=tow\n",
+    )
+    .unwrap();
+    let pos = d.join("rtk.pos");
+    let st = std::process::Command::new("rnx2rtkp")
+        .arg("-k")
+        .arg(&conf)
+        .arg("-o")
+        .arg(&pos)
+        .arg(data.join("30400920.05o"))
+        .arg(data.join("30400920.05n"))
+        .output()
+        .unwrap();
+    assert!(st.status.success());
+    let theirs: Vec<(i64, [f64; 3])> = std::fs::read_to_string(&pos)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('%') && !l.trim().is_empty())
+        .filter_map(|l| {
+            let f: Vec<f64> = l
+                .split_whitespace()
+                .take(5)
+                .filter_map(|x| x.parse().ok())
+                .collect();
+            (f.len() == 5).then(|| ((f[1] * 10.0).round() as i64, [f[2], f[3], f[4]]))
+        })
+        .collect();
+    let ours: Vec<(i64, [f64; 3])> = csv
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let v = |i: usize| f.get(i).and_then(|x| x.parse::<f64>().ok());
+            Some(((v(1)? * 10.0).round() as i64, [v(3)?, v(4)?, v(5)?]))
+        })
+        .collect();
+    let mut d2 = Vec::new();
+    for (t, a) in &ours {
+        if let Some((_, b)) = theirs.iter().find(|(u, _)| u == t) {
+            d2.push((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2));
+        }
+    }
+    assert!(d2.len() >= 110, "{} common epochs", d2.len());
+    let rms = (d2.iter().sum::<f64>() / d2.len() as f64).sqrt();
+    eprintln!(
+        "navbox pvt vs rnx2rtkp: 3-D RMS difference {rms:.3} m over {} epochs",
+        d2.len()
+    );
+    assert!(rms < 1.0, "navbox pvt vs rnx2rtkp: {rms} m RMS");
 }
 
 /// The integrated system on three processes: paper-table2 (300 s integrated, 600 s outage)
@@ -561,6 +628,14 @@ fn spp_receiver_run_writes_rinex_and_nmea_that_rtklib_accepts() {
     assert!(o.status.success(), "{}", stderr_of(&o));
     let s = summary(&d);
     assert_eq!(get(&s, "/messages/gnss_pvt/published"), 301);
+    assert_eq!(f64_at(&s, "/gnss/fix_rate"), 1.0);
+    assert!(f64_at(&s, "/gnss/sats_mean") >= 5.0);
+    assert!(
+        f64_at(&s, "/gnss/pos_err_m/p95") < 3.0,
+        "{}",
+        get(&s, "/gnss")
+    );
+    assert_eq!(get(&s, "/gnss/raim/alarms"), 0);
     let nmea = std::fs::read_to_string(d.join("nmea.log")).unwrap();
     assert!(nmea.lines().filter(|l| l.starts_with("$GPGGA")).count() >= 300);
     let obs = std::fs::read_to_string(d.join("receiver.obs")).unwrap();

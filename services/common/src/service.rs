@@ -238,6 +238,12 @@ pub fn health_message(
         h.outputs_published += c.published;
     }
     h.inputs_late = report.extra.get("inputs_late").copied().unwrap_or(0.0) as u64;
+    // Inputs refused by integrity tests (chi-square), beyond the header/content checks.
+    h.inputs_rejected += report
+        .extra
+        .get("integrity_rejected")
+        .copied()
+        .unwrap_or(0.0) as u64;
     h
 }
 

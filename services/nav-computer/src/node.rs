@@ -176,6 +176,10 @@ pub fn run(cfg: &NavProcessConfig, term: &AtomicBool) -> Result<ProcessReport, S
             }
             if t >= next_health {
                 fill(&mut report, &imu_sub, &pvt_sub, &sol_pub, &aid_pub);
+                if let Some(i) = pipe.engine().integrated() {
+                    let rej = i.stats.vel_rejected_chi2 + i.stats.pos_rejected_chi2;
+                    report.extra.insert("integrity_rejected".into(), rej as f64);
+                }
                 let h = health_message(t, health_state::RUNNING, &report);
                 health_rec.write(&health_pub.publish(&h)?)?;
                 next_health += 1_000_000_000;
@@ -221,6 +225,10 @@ pub fn run(cfg: &NavProcessConfig, term: &AtomicBool) -> Result<ProcessReport, S
             ("pos_loop_rejected_chi2", st.pos_rejected_chi2),
             ("gnss_fused_at_validity", st.fused_at_validity),
             ("gnss_fused_late", st.fused_late),
+            (
+                "integrity_rejected",
+                st.vel_rejected_chi2 + st.pos_rejected_chi2,
+            ),
         ] {
             report.extra.insert(k.into(), v as f64);
         }

@@ -302,6 +302,40 @@ fn merge_json(into: &mut Value, from: Value) {
     }
 }
 
+/// Receiver figures from the PVT recording against the antenna truth: `gnss.{fix_rate,
+/// sats_mean, pdop_mean, pos_err_m, vel_err_mps}` (error blocks `{rms, p95, max, final}` over
+/// the fixes) and `gnss.raim.{alarms, exclusions}`.
+pub fn gnss_figures(
+    traj: &dyn Trajectory,
+    gnss: &gnss_receiver::GnssConfig,
+    pvts: &[navbox_protocol::GnssPvt],
+) -> Value {
+    use navbox_protocol::{fix_type, pvt_flags};
+    let fixes: Vec<&navbox_protocol::GnssPvt> = pvts
+        .iter()
+        .filter(|p| p.fix_type == fix_type::FIX_3D && p.flags & pvt_flags::VALID != 0)
+        .collect();
+    let n = fixes.len().max(1) as f64;
+    let mut pos = Vec::with_capacity(fixes.len());
+    let mut vel = Vec::with_capacity(fixes.len());
+    for p in &fixes {
+        let t = gnss.antenna_truth(&traj.truth(p.header.t_valid_ns as f64 * 1e-9));
+        pos.push((Vector3::from(p.pos_ecef_m) - t.pos_ecef_m).norm());
+        vel.push((Vector3::from(p.vel_ecef_mps) - t.vel_ecef_mps).norm());
+    }
+    json!({
+        "fix_rate": fixes.len() as f64 / pvts.len().max(1) as f64,
+        "sats_mean": fixes.iter().map(|p| p.sats_used as f64).sum::<f64>() / n,
+        "pdop_mean": fixes.iter().map(|p| p.pdop as f64).sum::<f64>() / n,
+        "pos_err_m": ErrStats::of(&pos),
+        "vel_err_mps": ErrStats::of(&vel),
+        "raim": {
+            "alarms": pvts.iter().filter(|p| p.flags & pvt_flags::RAIM_ALARM != 0).count(),
+            "exclusions": pvts.iter().filter(|p| p.flags & pvt_flags::RAIM_EXCLUSION != 0).count(),
+        },
+    })
+}
+
 /// Everything `summary.json` is made from.
 pub struct RunFacts<'a> {
     pub scenario: &'a Scenario,
@@ -316,6 +350,8 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
     let rec = out_dir.join("rec");
     let sols: Vec<NavSolution> = read_recording(&recording_path(&rec, NAV_SOLUTION.key))?;
     let imu: Vec<ImuSample> = read_recording(&recording_path(&rec, IMU.key))?;
+    let pvts: Vec<navbox_protocol::GnssPvt> =
+        read_recording(&recording_path(&rec, navbox_protocol::GNSS_PVT.key))?;
     let epochs = evaluate(traj, &sols);
     write_nav_csv(&out_dir.join("nav.csv"), &epochs)?;
 
@@ -396,6 +432,7 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
         "throughput": { "imu_rate_hz": imu_rate, "imu_per_s_min": imu_min, "imu_per_s_max": imu_max },
         "rejected": rejected,
         "digest": stream_digest(&sols),
+        "gnss": gnss_figures(traj, &f.scenario.gnss, &pvts),
         "truth": { "pos_ecef_m_start": [truth0.pos_ecef_m.x, truth0.pos_ecef_m.y, truth0.pos_ecef_m.z] },
         "ipc": { "leftover_files": f.ipc_leftovers },
     });

@@ -104,6 +104,8 @@ pub const BUILTIN: &[(&str, &str)] = &[
         "paper-table2",
         include_str!("../scenarios/paper-table2.toml"),
     ),
+    ("gnss-jump", include_str!("../scenarios/gnss-jump.toml")),
+    ("gnss-ramp", include_str!("../scenarios/gnss-ramp.toml")),
 ];
 
 /// Load a scenario by built-in name or file path and apply overrides.
