@@ -456,48 +456,10 @@ fn pvt_on_real_rinex_is_within_3_m_of_the_station() {
 
     // Beside RTKLIB's single-point solution on the same files with comparable settings
     // (L1, broadcast ionosphere, Saastamoinen, 10 deg mask): within 1 m RMS epoch by epoch.
-    if std::process::Command::new("rnx2rtkp")
-        .arg("-?")
-        .output()
-        .is_err()
-    {
-        assert!(
-            std::env::var("NAVBOX_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
-            "rnx2rtkp not installed (apt-get install rtklib)"
-        );
-        eprintln!("skipped: rnx2rtkp not installed");
+    let Some(theirs) = rnx2rtkp_spp(&data.join("30400920.05o"), &data.join("30400920.05n"), &d)
+    else {
         return;
-    }
-    let conf = d.join("spp.conf");
-    std::fs::write(
-        &conf,
-        "pos1-posmode=single\npos1-frequency=l1\npos1-elmask=10\npos1-ionoopt=brdc\npos1-tropopt=saas\npos1-navsys=1\npos1-sateph=brdc\nout-solformat=xyz\nout-timeform=tow\n",
-    )
-    .unwrap();
-    let pos = d.join("rtk.pos");
-    let st = std::process::Command::new("rnx2rtkp")
-        .arg("-k")
-        .arg(&conf)
-        .arg("-o")
-        .arg(&pos)
-        .arg(data.join("30400920.05o"))
-        .arg(data.join("30400920.05n"))
-        .output()
-        .unwrap();
-    assert!(st.status.success());
-    let theirs: Vec<(i64, [f64; 3])> = std::fs::read_to_string(&pos)
-        .unwrap()
-        .lines()
-        .filter(|l| !l.starts_with('%') && !l.trim().is_empty())
-        .filter_map(|l| {
-            let f: Vec<f64> = l
-                .split_whitespace()
-                .take(5)
-                .filter_map(|x| x.parse().ok())
-                .collect();
-            (f.len() == 5).then(|| ((f[1] * 10.0).round() as i64, [f[2], f[3], f[4]]))
-        })
-        .collect();
+    };
     let ours: Vec<(i64, [f64; 3])> = csv
         .lines()
         .skip(1)
@@ -642,61 +604,20 @@ fn spp_receiver_run_writes_rinex_and_nmea_that_rtklib_accepts() {
     assert!(obs.contains("RINEX VERSION / TYPE") && obs.contains("END OF HEADER"));
     assert!(d.join("receiver.nav").exists());
 
-    let have = std::process::Command::new("rnx2rtkp")
-        .arg("-?")
-        .output()
-        .is_ok();
-    if !have {
-        assert!(
-            std::env::var("NAVBOX_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
-            "rnx2rtkp not installed (apt-get install rtklib)"
-        );
-        eprintln!("skipped: rnx2rtkp not installed");
+    let Some(sol) = rnx2rtkp_spp(&d.join("receiver.obs"), &d.join("receiver.nav"), &d) else {
         return;
-    }
-    let pos = d.join("rtk.pos");
-    // Single point, L1, broadcast ionosphere, Saastamoinen troposphere, 10 deg mask, ECEF out.
-    let conf = d.join("spp.conf");
-    std::fs::write(
-        &conf,
-        "pos1-posmode=single\npos1-frequency=l1\npos1-elmask=10\npos1-ionoopt=brdc\npos1-tropopt=saas\npos1-navsys=1\npos1-sateph=brdc\nout-solformat=xyz\n",
-    )
-    .unwrap();
-    let st = std::process::Command::new("rnx2rtkp")
-        .arg("-k")
-        .arg(&conf)
-        .arg("-o")
-        .arg(&pos)
-        .arg(d.join("receiver.obs"))
-        .arg(d.join("receiver.nav"))
-        .output()
-        .unwrap();
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
+    };
     let truth = get(&s, "/truth/pos_ecef_m_start")
         .as_array()
         .unwrap()
         .iter()
         .map(|v| v.as_f64().unwrap())
         .collect::<Vec<_>>();
-    let text = std::fs::read_to_string(&pos).unwrap();
-    let errs: Vec<f64> = text
-        .lines()
-        .filter(|l| !l.starts_with('%') && !l.trim().is_empty())
-        .filter_map(|l| {
-            let f: Vec<f64> = l
-                .split_whitespace()
-                .skip(2)
-                .take(3)
-                .filter_map(|x| x.parse().ok())
-                .collect();
-            (f.len() == 3).then(|| {
-                ((f[0] - truth[0]).powi(2) + (f[1] - truth[1]).powi(2) + (f[2] - truth[2]).powi(2))
-                    .sqrt()
-            })
+    let errs: Vec<f64> = sol
+        .iter()
+        .map(|(_, x)| {
+            ((x[0] - truth[0]).powi(2) + (x[1] - truth[1]).powi(2) + (x[2] - truth[2]).powi(2))
+                .sqrt()
         })
         .collect();
     assert!(errs.len() >= 250, "rnx2rtkp solved {} epochs", errs.len());

@@ -147,3 +147,54 @@ pub fn send_signal(pid: u32, sig: i32) {
 pub fn stderr_of(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).to_string()
 }
+
+/// RTKLIB `rnx2rtkp` single-point solution of an observation + navigation file pair with
+/// settings comparable to navbox's solver (L1, broadcast ionosphere, Saastamoinen, 10 deg
+/// mask, GPS): `(tow in 0.1 s, ECEF x/y/z m)` per epoch. `None` if rnx2rtkp is not
+/// installed, which fails instead when `NAVBOX_REQUIRE_EXTERNAL=1` (CI).
+pub fn rnx2rtkp_spp(obs: &Path, nav: &Path, work: &Path) -> Option<Vec<(i64, [f64; 3])>> {
+    if Command::new("rnx2rtkp").arg("-?").output().is_err() {
+        assert!(
+            std::env::var("NAVBOX_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
+            "rnx2rtkp not installed (apt-get install rtklib)"
+        );
+        eprintln!("skipped: rnx2rtkp not installed");
+        return None;
+    }
+    let conf = work.join("spp.conf");
+    std::fs::write(
+        &conf,
+        "pos1-posmode=single\npos1-frequency=l1\npos1-elmask=10\npos1-ionoopt=brdc\n\
+         pos1-tropopt=saas\npos1-navsys=1\npos1-sateph=brdc\nout-solformat=xyz\nout-timeform=tow\n",
+    )
+    .expect("write rnx2rtkp config");
+    let pos = work.join("rtk.pos");
+    let st = Command::new("rnx2rtkp")
+        .arg("-k")
+        .arg(&conf)
+        .arg("-o")
+        .arg(&pos)
+        .arg(obs)
+        .arg(nav)
+        .output()
+        .expect("run rnx2rtkp");
+    assert!(
+        st.status.success(),
+        "rnx2rtkp: {}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let text = std::fs::read_to_string(&pos).expect("rnx2rtkp output");
+    Some(
+        text.lines()
+            .filter(|l| !l.starts_with('%') && !l.trim().is_empty())
+            .filter_map(|l| {
+                let f: Vec<f64> = l
+                    .split_whitespace()
+                    .take(5)
+                    .filter_map(|x| x.parse().ok())
+                    .collect();
+                (f.len() == 5).then(|| ((f[1] * 10.0).round() as i64, [f[2], f[3], f[4]]))
+            })
+            .collect(),
+    )
+}
