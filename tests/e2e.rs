@@ -259,21 +259,16 @@ fn bad_scenario_is_refused_naming_the_key() {
     let d = out_dir("bad-scenario");
     let file = d.join("bad.toml");
     std::fs::write(&file, "name = \"bad\"\nduration_s = 10.0\n[trajectory]\nkind = \"static\"\n[imu]\ngrade = \"tactical\"\nnoise_scale = 2.0\n").unwrap();
-    let o = navbox_run(&d, &["--scenario", file.to_str().unwrap()]);
-    assert!(!o.status.success());
-    let err = stderr_of(&o);
-    assert!(
-        err.contains("imu.noise_scale") && err.contains("unknown field"),
-        "stderr: {err}"
+    assert_run_refused(
+        &d,
+        &["--scenario", file.to_str().unwrap()],
+        &["imu.noise_scale", "unknown field"],
     );
     assert!(!d.join("summary.json").exists());
-
-    let o = navbox_run(&d, &["--scenario", "static", "--set", "imu.grade=platinum"]);
-    assert!(!o.status.success());
-    assert!(
-        stderr_of(&o).contains("imu.grade"),
-        "stderr: {}",
-        stderr_of(&o)
+    assert_run_refused(
+        &d,
+        &["--scenario", "static", "--set", "imu.grade=platinum"],
+        &["imu.grade"],
     );
 }
 
@@ -288,22 +283,11 @@ fn replay_file_with_a_non_numeric_field_is_refused() {
 0.000,0,0,0,0,0,-9.81\n0.001,0,abc,0,0,0,-9.81\n",
     )
     .unwrap();
-    let o = navbox_run(
+    let set = format!("replay.imu_csv=\"{}\"", csv.display());
+    assert_run_refused(
         &d,
-        &[
-            "--scenario",
-            "static",
-            "--duration-s",
-            "1",
-            "--set",
-            &format!("replay.imu_csv=\"{}\"", csv.display()),
-        ],
-    );
-    assert!(!o.status.success());
-    let err = stderr_of(&o);
-    assert!(
-        err.contains("imu.csv:3") && err.contains("gyro_y_radps"),
-        "stderr: {err}"
+        &["--scenario", "static", "--duration-s", "1", "--set", &set],
+        &["imu.csv:3", "gyro_y_radps"],
     );
 }
 
@@ -549,7 +533,8 @@ fn gnss_pvt_replay_file_drives_the_filter() {
 
     // A malformed PVT file is refused before anything starts, naming line and column.
     std::fs::write(&csv, "t_s,lat_deg,lon_deg,height_m,vn_mps,ve_mps,vd_mps,pos_sigma_m,vel_sigma_mps\n0.0,55.75,east,200,0,0,0,1,1\n").unwrap();
-    let o = navbox_run(
+    let set = format!("replay.gnss_csv=\"{}\"", csv.display());
+    assert_run_refused(
         &d,
         &[
             "--scenario",
@@ -557,14 +542,9 @@ fn gnss_pvt_replay_file_drives_the_filter() {
             "--set",
             "gnss.mode=\"replay\"",
             "--set",
-            &format!("replay.gnss_csv=\"{}\"", csv.display()),
+            &set,
         ],
-    );
-    assert!(!o.status.success());
-    let err = stderr_of(&o);
-    assert!(
-        err.contains("pvt.csv:2") && err.contains("lon_deg"),
-        "{err}"
+        &["pvt.csv:2", "lon_deg"],
     );
 }
 

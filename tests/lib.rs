@@ -198,3 +198,13 @@ pub fn rnx2rtkp_spp(obs: &Path, nav: &Path, work: &Path) -> Option<Vec<(i64, [f6
             .collect(),
     )
 }
+
+/// `navbox run <args>` must fail, and its stderr must contain every one of `needles`.
+pub fn assert_run_refused(out: &Path, args: &[&str], needles: &[&str]) {
+    let o = navbox_run(out, args);
+    assert!(!o.status.success(), "navbox accepted {args:?}");
+    let err = stderr_of(&o);
+    for n in needles {
+        assert!(err.contains(n), "stderr lacks {n:?}: {err}");
+    }
+}
