@@ -114,6 +114,19 @@ impl<T: Message> Recorder<T> {
     }
 }
 
+/// Split a recording's bytes into its type name and its records, checking the magic line.
+fn split_head<'a>(path: &Path, bytes: &'a [u8]) -> Result<(String, &'a [u8]), RecordError> {
+    let bad = || RecordError::BadMagic {
+        path: path.to_path_buf(),
+    };
+    let rest = bytes.strip_prefix(MAGIC).ok_or_else(bad)?;
+    let nl = rest.iter().position(|b| *b == b'\n').ok_or_else(bad)?;
+    Ok((
+        String::from_utf8_lossy(&rest[..nl]).to_string(),
+        &rest[nl + 1..],
+    ))
+}
+
 /// Read a complete recording.
 pub fn read_recording<T: Message>(path: &Path) -> Result<Vec<T>, RecordError> {
     let io = |source| RecordError::Io {
@@ -125,18 +138,7 @@ pub fn read_recording<T: Message>(path: &Path) -> Result<Vec<T>, RecordError> {
         .map_err(io)?
         .read_to_end(&mut bytes)
         .map_err(io)?;
-    let Some(rest) = bytes.strip_prefix(MAGIC) else {
-        return Err(RecordError::BadMagic {
-            path: path.to_path_buf(),
-        });
-    };
-    let nl = rest
-        .iter()
-        .position(|b| *b == b'\n')
-        .ok_or_else(|| RecordError::BadMagic {
-            path: path.to_path_buf(),
-        })?;
-    let found = String::from_utf8_lossy(&rest[..nl]).to_string();
+    let (found, mut data) = split_head(path, &bytes)?;
     if found != T::TYPE_NAME {
         return Err(RecordError::WrongType {
             path: path.to_path_buf(),
@@ -144,7 +146,6 @@ pub fn read_recording<T: Message>(path: &Path) -> Result<Vec<T>, RecordError> {
             expected: T::TYPE_NAME.to_string(),
         });
     }
-    let mut data = &rest[nl + 1..];
     let mut out = Vec::new();
     while !data.is_empty() {
         let (msg, tail) =
@@ -167,19 +168,7 @@ pub fn recording_type(path: &Path) -> Result<String, RecordError> {
     };
     let mut head = vec![0u8; 256];
     let n = File::open(path).map_err(io)?.read(&mut head).map_err(io)?;
-    let head = &head[..n];
-    let rest = head
-        .strip_prefix(MAGIC)
-        .ok_or_else(|| RecordError::BadMagic {
-            path: path.to_path_buf(),
-        })?;
-    let nl = rest
-        .iter()
-        .position(|b| *b == b'\n')
-        .ok_or_else(|| RecordError::BadMagic {
-            path: path.to_path_buf(),
-        })?;
-    Ok(String::from_utf8_lossy(&rest[..nl]).to_string())
+    Ok(split_head(path, &head[..n])?.0)
 }
 
 /// Determinism digest of a message stream: SHA-256 over the postcard encoding of every

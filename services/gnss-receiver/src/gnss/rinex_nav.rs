@@ -97,36 +97,20 @@ impl NavData {
     }
 
     /// The GPS ephemeris for `prn` with the toe nearest to `t` (GPS time), within
-    /// `window_s` (use [`GPS_VALIDITY_S`]).
+    /// `window_s` (use [`GPS_VALIDITY_S`]; a longer fit interval widens it).
     pub fn gps_ephemeris(
         &self,
         prn: u8,
         t: GpsTime,
         window_s: f64,
     ) -> Result<&GpsEphemeris, EphemerisError> {
-        let sat = SatId::gps(prn);
-        let recs = self
-            .gps
-            .get(&prn)
-            .filter(|v| !v.is_empty())
-            .ok_or(EphemerisError::NotInFile { sat })?;
-        let best = nearest(recs, |e| t.diff_s(e.toe));
-        let dt = t.diff_s(best.toe);
-        let window = window_s.max(best.fit_interval_h * 1800.0);
-        if dt.abs() > window {
-            return Err(EphemerisError::Stale {
-                sat,
-                nearest_dt_s: dt,
-                window_s: window,
-            });
-        }
-        if best.health != 0 {
-            return Err(EphemerisError::Unhealthy {
-                sat,
-                health: best.health,
-            });
-        }
-        Ok(best)
+        select(SatId::gps(prn), self.gps.get(&prn), |e| {
+            (
+                t.diff_s(e.toe),
+                window_s.max(e.fit_interval_h * 1800.0),
+                e.health,
+            )
+        })
     }
 
     /// The GLONASS ephemeris for `slot` with the tb nearest to `t` (GPS time), within
@@ -137,28 +121,9 @@ impl NavData {
         t: GpsTime,
         window_s: f64,
     ) -> Result<&GloEphemeris, EphemerisError> {
-        let sat = SatId::glonass(slot);
-        let recs = self
-            .glonass
-            .get(&slot)
-            .filter(|v| !v.is_empty())
-            .ok_or(EphemerisError::NotInFile { sat })?;
-        let best = nearest(recs, |e| t.diff_s(e.tb));
-        let dt = t.diff_s(best.tb);
-        if dt.abs() > window_s {
-            return Err(EphemerisError::Stale {
-                sat,
-                nearest_dt_s: dt,
-                window_s,
-            });
-        }
-        if best.health != 0 {
-            return Err(EphemerisError::Unhealthy {
-                sat,
-                health: best.health,
-            });
-        }
-        Ok(best)
+        select(SatId::glonass(slot), self.glonass.get(&slot), |e| {
+            (t.diff_s(e.tb), window_s, e.health)
+        })
     }
 
     /// Whether any record of `system` is valid (by its window, health ignored) at `t`.
@@ -193,6 +158,31 @@ impl NavData {
             .reduce(|a, b| if b > a { b } else { a })?;
         Some((first, last))
     }
+}
+
+/// The record nearest in time, if within its validity window and healthy. `info` gives a
+/// record's (time offset from the epoch wanted, s; validity window, s; health word).
+fn select<T>(
+    sat: SatId,
+    recs: Option<&Vec<T>>,
+    info: impl Fn(&T) -> (f64, f64, u32),
+) -> Result<&T, EphemerisError> {
+    let recs = recs
+        .filter(|v| !v.is_empty())
+        .ok_or(EphemerisError::NotInFile { sat })?;
+    let best = nearest(recs, |e| info(e).0);
+    let (dt, window_s, health) = info(best);
+    if dt.abs() > window_s {
+        return Err(EphemerisError::Stale {
+            sat,
+            nearest_dt_s: dt,
+            window_s,
+        });
+    }
+    if health != 0 {
+        return Err(EphemerisError::Unhealthy { sat, health });
+    }
+    Ok(best)
 }
 
 fn nearest<T>(recs: &[T], dt: impl Fn(&T) -> f64) -> &T {
