@@ -100,7 +100,10 @@ fn seed_changes_the_digest() {
     assert_ne!(get(&summary(&a), "/digest"), get(&summary(&b), "/digest"));
 }
 
-/// Acceptance: ideal sensors, static, 600 s: drift < 0.01 m.
+/// Acceptance: ideal sensors, static, 600 s: drift < 0.01 m. The gravity model takes its
+/// height from GNSS, so the drift left is that height's noise through the gravity gradient:
+/// this acceptance is measured with the foundation's `pvt-noise` receiver (0.2 m per axis).
+/// The default measurement-level receiver's ~0.3 m vertical noise gives 1.3 cm.
 #[test]
 fn ideal_static_drifts_less_than_a_centimetre_in_600_s() {
     let d = out_dir("ideal-static");
@@ -113,6 +116,8 @@ fn ideal_static_drifts_less_than_a_centimetre_in_600_s() {
             "600",
             "--set",
             "imu.grade=ideal",
+            "--set",
+            "gnss.mode=pvt-noise",
         ],
     );
     assert!(o.status.success(), "{}", stderr_of(&o));
@@ -548,9 +553,9 @@ fn gnss_pvt_replay_file_drives_the_filter() {
     );
 }
 
-/// The measurement-level receiver (`gnss.mode = "spp"`) in the three-process run writes
-/// RINEX observations, the navigation file it used and NMEA; RTKLIB's `rnx2rtkp` solves the
-/// RINEX pair within a few metres of the truth.
+/// The default receiver is the measurement-level one (`gnss.mode = "spp"`): in the
+/// three-process run it writes RINEX observations, the navigation file it used and NMEA;
+/// RTKLIB's `rnx2rtkp` solves the RINEX pair within a few metres of the truth.
 #[test]
 fn spp_receiver_run_writes_rinex_and_nmea_that_rtklib_accepts() {
     let d = out_dir("spp-rinex");
@@ -561,8 +566,6 @@ fn spp_receiver_run_writes_rinex_and_nmea_that_rtklib_accepts() {
             "static",
             "--duration-s",
             "30",
-            "--set",
-            "gnss.mode=\"spp\"",
             "--set",
             "gnss.measurement.observables.systems=[\"gps\"]",
         ],
@@ -605,4 +608,93 @@ fn spp_receiver_run_writes_rinex_and_nmea_that_rtklib_accepts() {
     // The simulated errors are the receiver's code noise (0.4-0.6 m per satellite, PDOP ~2)
     // and the same broadcast iono / Saastamoinen models rnx2rtkp removes: ~1 m 3-D.
     assert!(rms < 3.0, "rnx2rtkp 3-D RMS {rms} m");
+}
+
+/// Every sentence of an NMEA text has a valid checksum; returns the number of GGA sentences.
+fn check_nmea(text: &str) -> usize {
+    let mut gga = 0;
+    for line in text.lines() {
+        let body = line
+            .strip_prefix('$')
+            .unwrap_or_else(|| panic!("not NMEA: {line:?}"));
+        let (body, sum) = body.rsplit_once('*').expect("checksum");
+        let x = body.bytes().fold(0u8, |a, b| a ^ b);
+        assert_eq!(format!("{x:02X}"), sum, "checksum of {line:?}");
+        gga += usize::from(body[2..].starts_with("GGA"));
+    }
+    gga
+}
+
+/// `nmea.log` is written in every receiver mode (here `pvt-noise`, which has no observables
+/// and so no RINEX files), one GGA per epoch with valid checksums.
+#[test]
+fn pvt_noise_run_writes_nmea_and_no_rinex() {
+    let d = out_dir("pvt-noise-nmea");
+    let o = navbox_run(
+        &d,
+        &[
+            "--scenario",
+            "static",
+            "--duration-s",
+            "5",
+            "--set",
+            "gnss.mode=\"pvt-noise\"",
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let nmea = std::fs::read_to_string(d.join("nmea.log")).unwrap();
+    assert_eq!(check_nmea(&nmea), 51);
+    assert!(!d.join("receiver.obs").exists() && !d.join("receiver.nav").exists());
+}
+
+/// `gnss.nmea_tcp_port` serves the NMEA stream while the system runs (real time here): a
+/// TCP client receives the same sentences, checksums right, as `nmea.log`.
+#[test]
+fn receiver_serves_nmea_on_its_tcp_port() {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let d = out_dir("nmea-tcp");
+    let set = format!("gnss.nmea_tcp_port={port}");
+    let child = navbox_spawn(
+        &d,
+        &[
+            "--scenario",
+            "static",
+            "--mode",
+            "realtime",
+            "--duration-s",
+            "4",
+            "--set",
+            &set,
+        ],
+    );
+    let t0 = std::time::Instant::now();
+    let mut conn = loop {
+        match std::net::TcpStream::connect(("127.0.0.1", port)) {
+            Ok(c) => break c,
+            Err(e) if t0.elapsed() < Duration::from_secs(10) => {
+                let _ = e;
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            Err(e) => panic!("no NMEA server on port {port}: {e}"),
+        }
+    };
+    conn.set_read_timeout(Some(Duration::from_secs(10)))
+        .unwrap();
+    let mut got = String::new();
+    // The server closes the connection when the receiver ends.
+    let _ = conn.read_to_string(&mut got);
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let streamed = got.lines().count();
+    let gga = check_nmea(&got);
+    assert!(gga >= 20, "{gga} GGA sentences over TCP");
+    let log = std::fs::read_to_string(d.join("nmea.log")).unwrap();
+    // What was streamed is the tail of the log, line for line.
+    let log_lines: Vec<&str> = log.lines().collect();
+    let tail = &log_lines[log_lines.len() - streamed..];
+    assert_eq!(tail, got.lines().collect::<Vec<_>>().as_slice());
 }

@@ -1,12 +1,20 @@
 //! # gnss-receiver
 //!
-//! The GNSS receiver model of navbox. For now one honest, documented low-fidelity mode,
-//! `pvt-noise`: the PVT is the true antenna position and velocity plus Gaussian noise of a
-//! configured covariance, at 10 Hz, stamped with its measurement epoch and published
-//! `output_delay_s` later. It has no satellites, no clock, no tracking loops: what it
-//! reports as covariance is exactly the covariance of the noise it adds, so a filter fed by
-//! it is perfectly informed. The tracking receiver (a later issue) replaces it behind the
-//! same process interface; this mode stays selectable as `pvt-noise`.
+//! The GNSS receiver model of navbox, three modes behind one process interface:
+//! - `spp` (the default): the measurement-level receiver of [`sim`]: the broadcast GPS and
+//!   GLONASS constellations, pseudorange / carrier / Doppler observables at each PVT epoch
+//!   with noise from C/N0, jamming and loop bandwidths (the formulas of
+//!   `tracking-oracle.md`, not yet tracking loops), solved by the WLS single-point solver
+//!   with RAIM of [`gnss::spp`], with the covariances the solver computes. It writes
+//!   `receiver.obs` (RINEX 3) and `receiver.nav` beside `nmea.log`.
+//! - `pvt-noise`: the true antenna position and velocity plus Gaussian noise of a configured
+//!   covariance, so a filter fed by it is perfectly informed; the integrity scenarios inject
+//!   their faults here.
+//! - `replay`: PVTs from a CSV file.
+//!
+//! Every mode writes `nmea.log` and can serve the NMEA stream on a TCP port
+//! (`gnss.nmea_tcp_port`). The tracking-loop receiver (a later issue) replaces the
+//! measurement-level noise behind the same observables interface.
 //!
 //! The receiver already subscribes to the nav computer's aiding and counts it (and its
 //! latency), so the closed loop and its synchronisation exist from day one.
@@ -32,12 +40,12 @@ use serde::{Deserialize, Serialize};
 #[serde(rename_all = "kebab-case")]
 pub enum GnssMode {
     /// Truth + Gaussian noise with the configured covariance.
-    #[default]
     PvtNoise,
     /// PVTs from a file (`replay.gnss_csv`), no receiver model.
     Replay,
     /// Measurement level: observables of the broadcast constellation (`sim`), solved by the
-    /// single-point solver with RAIM (`gnss::spp`); writes RINEX and NMEA.
+    /// single-point solver with RAIM (`gnss::spp`); writes RINEX and NMEA. The default.
+    #[default]
     Spp,
 }
 
@@ -198,6 +206,10 @@ pub struct GnssConfig {
     /// `mode = "spp"`: the measurement-level receiver.
     #[serde(default)]
     pub measurement: sim::receiver::MeasurementReceiverConfig,
+    /// Serve the NMEA stream (the lines of `nmea.log`) on `127.0.0.1:<port>` while running;
+    /// 0 = an ephemeral port (logged and in the process report); absent = no server.
+    #[serde(default)]
+    pub nmea_tcp_port: Option<u16>,
 }
 
 /// A fault added to the PVT for epochs in `[start_s, end_s)`: a step in position and
@@ -238,7 +250,7 @@ fn default_sats() -> u16 {
 impl Default for GnssConfig {
     fn default() -> Self {
         GnssConfig {
-            mode: GnssMode::PvtNoise,
+            mode: GnssMode::default(),
             rate_hz: default_rate_hz(),
             output_delay_s: default_output_delay_s(),
             pos_sigma_ned_m: default_pos_sigma(),
@@ -249,6 +261,7 @@ impl Default for GnssConfig {
             outages_s: Vec::new(),
             faults: Vec::new(),
             measurement: sim::receiver::MeasurementReceiverConfig::default(),
+            nmea_tcp_port: None,
         }
     }
 }
@@ -291,6 +304,15 @@ impl GnssConfig {
             return err(
                 "antenna_lever_arm_body_m",
                 "each component must be finite and within 100 m".into(),
+            );
+        }
+        if !self.faults.is_empty() && self.mode != GnssMode::PvtNoise {
+            return err(
+                "faults",
+                format!(
+                    "faults are injected by the pvt-noise model only; set gnss.mode = \"pvt-noise\" (mode is {:?})",
+                    self.mode
+                ),
             );
         }
         for f in &self.faults {
@@ -589,6 +611,28 @@ mod tests {
         };
         assert_eq!(bad.validate().unwrap_err().key, "gnss.vel_sigma_ned_mps");
         assert!(GnssConfig::default().validate().is_ok());
+        // Faults belong to the pvt-noise model; asking for them with the (default) spp
+        // receiver is an error, not a silent no-op.
+        let fault = GnssFault {
+            start_s: 1.0,
+            end_s: 2.0,
+            pos_step_ned_m: [5.0, 0.0, 0.0],
+            vel_step_ned_mps: [0.0; 3],
+            pos_ramp_ned_mps: [0.0; 3],
+        };
+        let bad = GnssConfig {
+            faults: vec![fault.clone()],
+            ..Default::default()
+        };
+        let e = bad.validate().unwrap_err();
+        assert_eq!(e.key, "gnss.faults");
+        assert!(e.problem.contains("pvt-noise"), "{}", e.problem);
+        let ok = GnssConfig {
+            mode: GnssMode::PvtNoise,
+            faults: vec![fault],
+            ..Default::default()
+        };
+        assert!(ok.validate().is_ok());
     }
 
     #[test]

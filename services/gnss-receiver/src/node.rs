@@ -125,14 +125,12 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
     let mut pvt_rec = Recorder::<GnssPvt>::create(&rec_dir, GNSS_PVT.key)?;
     let mut health_rec = Recorder::<Health>::create(&rec_dir, "health_gnss")?;
 
-    let mut outputs = match source.measurement_receiver() {
-        Some(rx) => Some(ReceiverOutputs::create(
-            &cfg.run.out_dir,
-            rx,
-            &traj.truth(0.0).pos_ecef_m,
-        )?),
-        None => None,
-    };
+    let mut outputs = ReceiverOutputs::create(
+        &cfg.run.out_dir,
+        source.measurement_receiver(),
+        &traj.truth(0.0).pos_ecef_m,
+        cfg.gnss.nmea_tcp_port,
+    )?;
     let t0 = handshake()?;
     let mut pacer: Box<dyn Pacer> = match cfg.run.mode {
         Mode::Lockstep => Box::new(LockstepPacer),
@@ -180,9 +178,7 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
             aiding.drain()?;
             let truth = traj.truth(ns_to_s(e));
             let pvt = source.produce(&truth, cfg.run.start_gps_week, cfg.run.start_gps_tow_s);
-            if let (Some(o), Some(rx)) = (outputs.as_mut(), source.measurement_receiver()) {
-                o.write_epoch(rx, &pvt)?;
-            }
+            outputs.write_epoch(source.measurement_receiver(), &pvt)?;
             let sent = pvt_pub.publish(&pvt)?;
             pvt_rec.write(&sent)?;
             pvt_pub.notify()?;
@@ -233,6 +229,9 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
         .latency_us
         .insert("aiding_to_receiver".into(), aiding.latency.summary());
     report.deadline_misses = late_pvts;
+    if let Some(port) = outputs.nmea_port() {
+        report.extra.insert("nmea_tcp_port".into(), f64::from(port));
+    }
     report
         .extra
         .insert("aiding_valid".into(), aiding.valid as f64);
@@ -241,10 +240,8 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
         let _ = health_rec.write(&sent);
     }
     // Recordings are finished (renamed to their final names) only for a complete run.
-    if let Some(o) = outputs
-        && result.is_ok()
-    {
-        o.finish()?;
+    if result.is_ok() {
+        outputs.finish()?;
     }
     if result.is_ok() {
         pvt_rec.finish()?;
@@ -255,78 +252,118 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
     result.map(|()| report)
 }
 
-/// The standard outputs of a measurement-level run in the run directory: `receiver.obs`
-/// (RINEX 3 observations), `receiver.nav` (the GPS navigation file used, verbatim, RINEX 2)
-/// and `nmea.log` (NMEA 0183). Each is written to a temporary name and renamed at the end.
+/// The receiver's standard outputs in the run directory, written by every run:
+/// `nmea.log` (NMEA 0183, also served on `gnss.nmea_tcp_port` when set) and, in the modes
+/// with observables (`spp`), `receiver.obs` (RINEX 3 observations) and `receiver.nav` (the
+/// GPS navigation file used, verbatim, RINEX 2). Files are written to temporary names and
+/// renamed only when the run completes.
 pub struct ReceiverOutputs {
-    obs: crate::output::rinex_obs_writer::RinexObsWriter,
+    rinex: Option<RinexOutputs>,
     nmea: std::io::BufWriter<std::fs::File>,
     nmea_tmp: std::path::PathBuf,
     nmea_path: std::path::PathBuf,
+    server: Option<crate::output::NmeaServer>,
+}
+
+struct RinexOutputs {
+    obs: crate::output::rinex_obs_writer::RinexObsWriter,
     nav_text: std::sync::Arc<str>,
     nav_path: std::path::PathBuf,
 }
 
 impl ReceiverOutputs {
+    /// `rx`: the measurement receiver, when the mode has one; `nmea_tcp_port`: serve NMEA.
     pub fn create(
         dir: &std::path::Path,
-        rx: &crate::sim::receiver::MeasurementReceiver,
+        rx: Option<&crate::sim::receiver::MeasurementReceiver>,
         approx_pos_ecef_m: &nalgebra::Vector3<f64>,
+        nmea_tcp_port: Option<u16>,
     ) -> Result<Self, ServiceError> {
         use crate::output::rinex_obs_writer::{ObsHeaderInfo, RinexObsWriter};
-        let systems = rx.observed_systems();
-        let obs = RinexObsWriter::create(
-            &dir.join("receiver.obs"),
-            ObsHeaderInfo {
-                marker_name: "NAVBOX".into(),
-                approx_pos_ecef_m: *approx_pos_ecef_m,
-                systems,
-                glonass_slots: rx.glonass_slots(),
-            },
-        )?;
+        let rinex = match rx {
+            Some(rx) => Some(RinexOutputs {
+                obs: RinexObsWriter::create(
+                    &dir.join("receiver.obs"),
+                    ObsHeaderInfo {
+                        marker_name: "NAVBOX".into(),
+                        approx_pos_ecef_m: *approx_pos_ecef_m,
+                        systems: rx.observed_systems(),
+                        glonass_slots: rx.glonass_slots(),
+                    },
+                )?,
+                nav_text: rx
+                    .nav_sources()
+                    .first()
+                    .map(|s| s.text.clone())
+                    .unwrap_or_else(|| std::sync::Arc::from("")),
+                nav_path: dir.join("receiver.nav"),
+            }),
+            None => None,
+        };
         let nmea_path = dir.join("nmea.log");
         let nmea_tmp = crate::output::tmp_path(&nmea_path);
         let nmea = std::io::BufWriter::new(std::fs::File::create(&nmea_tmp)?);
-        let nav_text = rx
-            .nav_sources()
-            .first()
-            .map(|s| s.text.clone())
-            .unwrap_or_else(|| std::sync::Arc::from(""));
+        let server = match nmea_tcp_port {
+            Some(port) => {
+                let srv = crate::output::NmeaServer::bind(port).map_err(|e| {
+                    ServiceError::Other(format!(
+                        "gnss.nmea_tcp_port = {port}: cannot listen on 127.0.0.1:{port}: {e}"
+                    ))
+                })?;
+                tracing::info!(port = srv.port(), "serving NMEA on 127.0.0.1");
+                Some(srv)
+            }
+            None => None,
+        };
         Ok(ReceiverOutputs {
-            obs,
+            rinex,
             nmea,
             nmea_tmp,
             nmea_path,
-            nav_text,
-            nav_path: dir.join("receiver.nav"),
+            server,
         })
+    }
+
+    /// The NMEA server's port (the ephemeral one when 0 was asked for).
+    pub fn nmea_port(&self) -> Option<u16> {
+        self.server.as_ref().map(|s| s.port())
     }
 
     pub fn write_epoch(
         &mut self,
-        rx: &crate::sim::receiver::MeasurementReceiver,
+        rx: Option<&crate::sim::receiver::MeasurementReceiver>,
         pvt: &GnssPvt,
     ) -> Result<(), ServiceError> {
         use crate::output::nmea::nmea_epoch;
         use std::io::Write;
-        if pvt.fix_type == navbox_protocol::fix_type::NONE && rx.last_obs().channels.is_empty() {
-            return Ok(());
-        }
-        self.obs.write_epoch(rx.last_obs())?;
-        let sats = rx.sats_in_view();
-        for line in nmea_epoch(pvt, &sats) {
-            self.nmea.write_all(line.as_bytes())?;
+        let sats = match rx {
+            Some(rx) => {
+                if let Some(r) = self.rinex.as_mut()
+                    && !rx.last_obs().channels.is_empty()
+                {
+                    r.obs.write_epoch(rx.last_obs())?;
+                }
+                rx.sats_in_view()
+            }
+            None => Vec::new(),
+        };
+        let text: String = nmea_epoch(pvt, &sats).concat();
+        self.nmea.write_all(text.as_bytes())?;
+        if let Some(srv) = &self.server {
+            srv.send(&text);
         }
         Ok(())
     }
 
     pub fn finish(mut self) -> Result<(), ServiceError> {
         use std::io::Write;
-        self.obs.finish()?;
+        if let Some(r) = self.rinex {
+            r.obs.finish()?;
+            crate::output::write_nav_copy(&r.nav_path, &r.nav_text)?;
+        }
         self.nmea.flush()?;
         drop(self.nmea);
         std::fs::rename(&self.nmea_tmp, &self.nmea_path)?;
-        crate::output::write_nav_copy(&self.nav_path, &self.nav_text)?;
         Ok(())
     }
 }

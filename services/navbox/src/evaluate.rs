@@ -318,10 +318,23 @@ pub fn gnss_figures(
     let n = fixes.len().max(1) as f64;
     let mut pos = Vec::with_capacity(fixes.len());
     let mut vel = Vec::with_capacity(fixes.len());
+    // NEES of the reported covariances against truth (3 degrees of freedom each).
+    let (mut nees_pos, mut nees_vel) = (0.0, 0.0);
+    let nees = |e: Vector3<f64>, cov: &[f64; 9]| {
+        nalgebra::Matrix3::from_row_slice(cov)
+            .try_inverse()
+            .map_or(f64::NAN, |inv| e.dot(&(inv * e)))
+    };
     for p in &fixes {
         let t = gnss.antenna_truth(&traj.truth(p.header.t_valid_ns as f64 * 1e-9));
-        pos.push((Vector3::from(p.pos_ecef_m) - t.pos_ecef_m).norm());
-        vel.push((Vector3::from(p.vel_ecef_mps) - t.vel_ecef_mps).norm());
+        let (ep, ev) = (
+            Vector3::from(p.pos_ecef_m) - t.pos_ecef_m,
+            Vector3::from(p.vel_ecef_mps) - t.vel_ecef_mps,
+        );
+        nees_pos += nees(ep, &p.pos_cov_ecef_m2);
+        nees_vel += nees(ev, &p.vel_cov_ecef_m2ps2);
+        pos.push(ep.norm());
+        vel.push(ev.norm());
     }
     json!({
         "fix_rate": fixes.len() as f64 / pvts.len().max(1) as f64,
@@ -329,6 +342,8 @@ pub fn gnss_figures(
         "pdop_mean": fixes.iter().map(|p| p.pdop as f64).sum::<f64>() / n,
         "pos_err_m": ErrStats::of(&pos),
         "vel_err_mps": ErrStats::of(&vel),
+        "pos_nees_mean": nees_pos / n,
+        "vel_nees_mean": nees_vel / n,
         "raim": {
             "alarms": pvts.iter().filter(|p| p.flags & pvt_flags::RAIM_ALARM != 0).count(),
             "exclusions": pvts.iter().filter(|p| p.flags & pvt_flags::RAIM_EXCLUSION != 0).count(),

@@ -72,7 +72,7 @@ impl SystemName {
 
 /// Observables settings. Defaults: GPS + GLONASS, GPS orbits with L1 C/A, GLONASS orbits
 /// with L3OC, 10 deg mask, 12 channels, 45 dB-Hz at zenith, patch-antenna pattern, no
-/// jammer, Q = 2, DLL 0.1 Hz / 1 chip, PLL 15 Hz (3rd order), T = 1 ms, Doppler over
+/// jammer, Q = 2, DLL 0.1 Hz / 1 chip, PLL 42 Hz (3rd order, the paper's unaided receiver), T = 1 ms, Doppler over
 /// 0.1 s, ionosphere and troposphere on.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -167,8 +167,10 @@ fn default_dll_bw() -> f64 {
 fn default_dll_spacing() -> f64 {
     1.0
 }
+/// The paper's unaided bandwidth: a 3rd-order loop needs about 42 Hz to hold its 50 g/s
+/// jerk (4.6 deg dynamic error, tracking-oracle.md); 15 Hz loses lock on `paper-hd`.
 fn default_pll_bw() -> f64 {
-    15.0
+    42.0
 }
 fn default_t() -> f64 {
     1e-3
