@@ -9,6 +9,9 @@
 //! tool the test prints "skipped: <tool> not installed" and passes, unless
 //! `NAVBOX_REQUIRE_EXTERNAL=1`, when it fails.
 
+mod common;
+
+use common::{cleanup, have, out_dir};
 use gnss_receiver::gnss::GpsTime;
 use gnss_receiver::output::{
     NmeaServer, ObsHeaderInfo, RinexObsWriter, nmea_epoch, write_nav_copy,
@@ -19,7 +22,7 @@ use navbox_common::earth::{Geodetic, c_ned_to_ecef, ecef_to_geodetic, geodetic_t
 use navbox_protocol::GnssPvt;
 use navbox_trajectory::TruthSample;
 use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -38,43 +41,6 @@ const MAX_GPSD_SPEED_MPS: f64 = 0.01;
 
 const WEEK: u32 = 1712;
 const TOW0: f64 = 259_200.0;
-
-fn require() -> bool {
-    std::env::var("NAVBOX_REQUIRE_EXTERNAL").is_ok_and(|v| v == "1")
-}
-
-/// True if `cmd` can be spawned; otherwise skip (or fail when required).
-fn have(cmd: &str, arg: &str) -> bool {
-    let ok = Command::new(cmd)
-        .arg(arg)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_ok();
-    if !ok {
-        assert!(
-            !require(),
-            "{cmd} not installed but NAVBOX_REQUIRE_EXTERNAL=1 (apt-get install rtklib gpsd gpsd-clients)"
-        );
-        println!("skipped: {cmd} not installed");
-    }
-    ok
-}
-
-/// Removes the output directory unless `NAVBOX_KEEP_EXTERNAL_OUT=1` (then prints it).
-fn cleanup(dir: &Path) {
-    if std::env::var("NAVBOX_KEEP_EXTERNAL_OUT").is_ok_and(|v| v == "1") {
-        println!("outputs kept in {}", dir.display());
-    } else {
-        let _ = std::fs::remove_dir_all(dir);
-    }
-}
-
-fn out_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("navbox-ext-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
 
 fn truth_at(p0: Vector3<f64>, v: Vector3<f64>, t_s: f64) -> TruthSample {
     TruthSample {
