@@ -54,6 +54,9 @@ pub struct EpochError {
     pub vel_err_ned_mps: Vector3<f64>,
     /// Small rotation (nav attitude relative to truth) about local north, east, down, rad.
     pub att_err_ned_rad: Vector3<f64>,
+    /// Component of that rotation about the true body X axis (the pivot axis of both
+    /// triads), rad: the part eq. (2) leaves unobservable (see README, Table 2).
+    pub att_err_about_body_x_rad: f64,
     pub true_pos_ecef_m: Vector3<f64>,
     pub true_vel_ecef_mps: Vector3<f64>,
     pub true_q: UnitQuaternion<f64>,
@@ -72,7 +75,9 @@ pub fn evaluate(traj: &dyn Trajectory, sols: &[NavSolution]) -> Vec<EpochError> 
             let geo = ecef_to_geodetic(&tr.pos_ecef_m);
             let c_e_n = c_ned_to_ecef(geo.lat_rad, geo.lon_rad).transpose();
             let dq = q_of(&s.q_body_to_ecef) * tr.q_body_to_ecef.inverse();
+            let x_ecef = tr.q_body_to_ecef * Vector3::x();
             EpochError {
+                att_err_about_body_x_rad: x_ecef.dot(&dq.scaled_axis()),
                 t_s,
                 nav: *s,
                 pos_err_ned_m: c_e_n * (Vector3::from(s.pos_ecef_m) - tr.pos_ecef_m),
@@ -86,7 +91,10 @@ pub fn evaluate(traj: &dyn Trajectory, sols: &[NavSolution]) -> Vec<EpochError> 
         .collect()
 }
 
-/// Error statistics `{pos_m, vel_mps, att_arcmin}` over a set of epochs.
+/// Error statistics over a set of epochs: `pos_m`, `vel_mps`, `att_arcmin` (the whole
+/// attitude error), and its split into `att_pivot_axis_arcmin` (the direction error of the
+/// body X axis: tilt and heading of the pivot axis) and `att_about_pivot_arcmin` (rotation
+/// about it, which eq. (2)'s pivot-axis misalignments make unobservable).
 pub fn error_block(e: &[&EpochError]) -> Value {
     let pos: Vec<f64> = e.iter().map(|x| x.pos_err_ned_m.norm()).collect();
     let vel: Vec<f64> = e.iter().map(|x| x.vel_err_ned_mps.norm()).collect();
@@ -94,7 +102,22 @@ pub fn error_block(e: &[&EpochError]) -> Value {
         .iter()
         .map(|x| x.att_err_ned_rad.norm() * RAD_TO_ARCMIN)
         .collect();
-    json!({ "pos_m": ErrStats::of(&pos), "vel_mps": ErrStats::of(&vel), "att_arcmin": ErrStats::of(&att) })
+    let about: Vec<f64> = e
+        .iter()
+        .map(|x| x.att_err_about_body_x_rad.abs() * RAD_TO_ARCMIN)
+        .collect();
+    let pivot: Vec<f64> = att
+        .iter()
+        .zip(&about)
+        .map(|(a, b)| (a * a - b * b).max(0.0).sqrt())
+        .collect();
+    json!({
+        "pos_m": ErrStats::of(&pos),
+        "vel_mps": ErrStats::of(&vel),
+        "att_arcmin": ErrStats::of(&att),
+        "att_pivot_axis_arcmin": ErrStats::of(&pivot),
+        "att_about_pivot_arcmin": ErrStats::of(&about),
+    })
 }
 
 /// Roll, pitch, yaw (rad) of a body->ECEF attitude relative to local NED.
@@ -526,10 +549,27 @@ pub fn print_summary(s: &Value, out_dir: &Path) {
     if let Some(Value::Object(blocks)) = s.pointer("/errors") {
         for (name, _) in blocks {
             println!("  errors.{name:<14}  rms        p95        max      final");
-            for (k, unit) in [("pos_m", "m"), ("vel_mps", "m/s"), ("att_arcmin", "arcmin")] {
+            for (k, label, unit) in [
+                ("pos_m", "pos_m", "m"),
+                ("vel_mps", "vel_mps", "m/s"),
+                ("att_arcmin", "att_arcmin", "arcmin"),
+                (
+                    "att_pivot_axis_arcmin",
+                    " pivot axis",
+                    "arcmin (tilt+heading of body X)",
+                ),
+                (
+                    "att_about_pivot_arcmin",
+                    " about it",
+                    "arcmin (unobservable, eq. 2)",
+                ),
+            ] {
+                if s.pointer(&format!("/errors/{name}/{k}")).is_none() {
+                    continue;
+                }
                 println!(
                     "    {:<12} {:>10.4} {:>10.4} {:>10.4} {:>10.4}  {unit}",
-                    k,
+                    label,
                     num(&format!("/errors/{name}/{k}/rms")),
                     num(&format!("/errors/{name}/{k}/p95")),
                     num(&format!("/errors/{name}/{k}/max")),

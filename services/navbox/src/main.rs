@@ -149,18 +149,46 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
                 wall,
                 threads
             );
-            for (k, unit) in [("pos_m", "m"), ("vel_mps", "m/s"), ("att_arcmin", "arcmin")] {
-                let g = |p: &str| {
-                    j.pointer(&format!("/errors/free_inertial/{k}/final/{p}"))
-                        .and_then(|v| v.as_f64())
-                        .unwrap_or(f64::NAN)
-                };
-                println!(
-                    "  free-inertial {k:<11} final: p50 {:>10.4}  p95 {:>10.4}  max {:>10.4} {unit}",
-                    g("p50"),
-                    g("p95"),
-                    g("max")
-                );
+            // Each error block's headline statistic over runs: the error at the end for
+            // free-inertial runs and outages, the p95 over time for the integrated phase.
+            let stat_of = |block: &str| match block {
+                "free_inertial" | "outage" => "final",
+                _ => "p95",
+            };
+            if let Some(serde_json::Value::Object(blocks)) = j.pointer("/errors") {
+                for (block, v) in blocks {
+                    let stat = stat_of(block);
+                    for (k, unit) in [
+                        ("pos_m", "m"),
+                        ("vel_mps", "m/s"),
+                        ("att_arcmin", "arcmin"),
+                        ("att_pivot_axis_arcmin", "arcmin"),
+                    ] {
+                        let g = |p: &str| {
+                            v.pointer(&format!("/{k}/{stat}/{p}"))
+                                .and_then(|v| v.as_f64())
+                                .unwrap_or(f64::NAN)
+                        };
+                        println!(
+                            "  {block}.{k}.{stat}: p50 {:>10.4}  p95 {:>10.4}  max {:>10.4} {unit}",
+                            g("p50"),
+                            g("p95"),
+                            g("max")
+                        );
+                    }
+                }
+            }
+            for p in ["convergence_s", "sensor_errors/gyro_bias_radps/final"] {
+                if let Some(v) = j.pointer(&format!("/{p}")) {
+                    let g = |s: &str| v.get(s).and_then(|x| x.as_f64()).unwrap_or(f64::NAN);
+                    println!(
+                        "  {}: p50 {:.4e}  p95 {:.4e}  max {:.4e}",
+                        p.replace('/', "."),
+                        g("p50"),
+                        g("p95"),
+                        g("max")
+                    );
+                }
             }
             println!("  written {}", path.display());
             Ok(())

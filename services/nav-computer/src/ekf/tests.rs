@@ -212,6 +212,13 @@ struct RunResult {
     outage_att_err_rad: f64,
     nis_sum: f64,
     nees_sum: f64,
+    /// NEES of the attitude block (3 dof) and of the velocity block at the end of the
+    /// integrated phase: one independent sample per run.
+    att_nees_end: f64,
+    vel_nees_end: f64,
+    /// The attitude error's component about body X over the filter's 1-sigma in that
+    /// direction, at the end of the integrated phase.
+    att_x_normalised: f64,
     n_updates: usize,
     n_nees: usize,
     n_rejected: u64,
@@ -352,6 +359,12 @@ fn run(sc: &Scenario) -> RunResult {
             let ae = att_err_ecef(&s.q_body_to_ecef, &truth.q_body_to_ecef);
             out.att_err_rad = ae.norm();
             out.att_err_body_rad = truth.q_body_to_ecef.inverse() * ae;
+            let pa = ekf.attitude_covariance_ecef();
+            out.att_nees_end = ae.dot(&(pa.try_inverse().unwrap() * ae));
+            let ve = s.vel_ecef_mps - truth.vel_ecef_mps;
+            out.vel_nees_end = ve.dot(&(ekf.velocity_covariance().try_inverse().unwrap() * ve));
+            let x_ecef = truth.q_body_to_ecef * Vector3::x();
+            out.att_x_normalised = x_ecef.dot(&ae) / x_ecef.dot(&(pa * x_ecef)).sqrt();
             let tr = imu.current();
             out.gyro_bias_err_axes_radps = ekf.gyro_bias_radps() - tr.gyro_bias_radps;
             out.gyro_bias_err_final_radps = out.gyro_bias_err_axes_radps.abs().max();
@@ -552,6 +565,77 @@ fn nis_and_nees_are_consistent() {
     );
     assert!((nis_mean - 3.0).abs() < bound(n), "NIS {nis_mean}");
     assert!((nees_mean - 3.0).abs() < bound(n_nees), "NEES {nees_mean}");
+}
+
+/// Seeds and length of the end-of-run NEES Monte Carlo.
+const NEES_MC_SEEDS: std::ops::Range<u64> = 20..36;
+const NEES_MC_RUN_S: f64 = 150.0;
+
+/// Two-sided 99.9 % bounds of the mean of `n` independent chi2(`dof`) samples
+/// (Wilson-Hilferty approximation of the chi2(n dof) quantiles, divided by n).
+fn chi2_mean_bounds(n: usize, dof: usize) -> (f64, f64) {
+    let k = (n * dof) as f64;
+    let c = 2.0 / (9.0 * k);
+    let q = |z: f64| k * (1.0 - c + z * c.sqrt()).powi(3) / n as f64;
+    (q(-3.29), q(3.29))
+}
+
+/// NEES of the attitude and velocity blocks over a Monte Carlo: one sample per run at the
+/// end of its integrated phase, so the samples are independent. Each run draws its initial
+/// attitude error from the filter's prior and its sensor errors from Table 1, the filter's
+/// prior for them. The attitude block includes the rotation about the pivot axis that eq. (2)
+/// leaves unobservable: the filter keeps that direction at its prior, and the truth error
+/// there is a draw from the same prior, so the full block is consistent (checked below also
+/// as that component over its own sigma).
+#[test]
+fn attitude_and_velocity_nees_are_consistent_over_monte_carlo() {
+    let seeds: Vec<u64> = NEES_MC_SEEDS.collect();
+    let results: Vec<RunResult> = std::thread::scope(|sc| {
+        let handles: Vec<_> = seeds
+            .chunks(seeds.len().div_ceil(2))
+            .map(|chunk| {
+                sc.spawn(move || {
+                    chunk
+                        .iter()
+                        .map(|&seed| {
+                            run(&Scenario {
+                                integrated_s: NEES_MC_RUN_S,
+                                outage_s: 0.0,
+                                ..Scenario::paper(seed)
+                            })
+                        })
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap())
+            .collect()
+    });
+    let n = results.len();
+    let mean = |f: fn(&RunResult) -> f64| results.iter().map(f).sum::<f64>() / n as f64;
+    let att = mean(|o| o.att_nees_end);
+    let vel = mean(|o| o.vel_nees_end);
+    let x2 = mean(|o| o.att_x_normalised.powi(2));
+    let (lo3, hi3) = chi2_mean_bounds(n, 3);
+    let (lo1, hi1) = chi2_mean_bounds(n, 1);
+    for (seed, o) in seeds.iter().zip(&results) {
+        eprintln!(
+            "seed {seed}: NEES att {:.2} vel {:.2}; about body X {:.3} arcmin = {:.2} sigma",
+            o.att_nees_end,
+            o.vel_nees_end,
+            o.att_err_body_rad.x / ARCMIN,
+            o.att_x_normalised
+        );
+    }
+    eprintln!(
+        "{n} runs: mean NEES attitude {att:.3}, velocity {vel:.3} (99.9 % bounds {lo3:.2}..{hi3:.2}); \
+         about body X (x/sigma)^2 {x2:.3} ({lo1:.2}..{hi1:.2})"
+    );
+    assert!((lo3..hi3).contains(&att), "attitude NEES {att}");
+    assert!((lo3..hi3).contains(&vel), "velocity NEES {vel}");
+    assert!((lo1..hi1).contains(&x2), "about-X NEES {x2}");
 }
 
 // --- e. fault rejection ------------------------------------------------------------------
