@@ -3,6 +3,16 @@
 //! A.3.1.2 (central field + J2 in the rotating PZ-90 frame, luni-solar accelerations taken
 //! constant at their broadcast values), step <= 60 s; clock -tau_n + gamma_n (t - tb).
 //!
+//! Lookups are cheap: each record carries a [`GloStateGrid`], built on its first lookup,
+//! holding the states integrated from tb in single 60 s RK4 steps to every node tb + k*60 s,
+//! |k| <= [`GRID_HALF_NODES`]. A lookup at t starts from the nearest node and integrates the
+//! remainder (|t - node| <= 30 s inside the grid: one RK4 step). The grid is a pure function
+//! of the record's state vector and is checked against it at every lookup (a record whose
+//! fields were changed after its grid was built steps from tb to the node with the very same
+//! arithmetic), so `state_at` is a pure function of (record, t), bit for bit, whatever the
+//! call history. Against the equal-step integration from tb (the former lookup) the
+//! difference is RK4 truncation only, about 1e-4 m.
+//!
 //! PZ-90.11 is treated as WGS-84 (agreement at the few-cm level, far below broadcast error).
 //! Time: `tb` is held in GPS time (the RINEX epoch is UTC; the parser adds the leap seconds).
 //! The GLONASS system-time offset to GPS time (tau_GPS, tens of ns) is not applied here: the
@@ -11,6 +21,8 @@
 use super::SatState;
 use super::time::GpsTime;
 use nalgebra::Vector3;
+use std::fmt;
+use std::sync::{Arc, OnceLock};
 
 /// PZ-90 Earth gravitational constant, m^3/s^2.
 pub const GM_PZ90_M3PS2: f64 = 398_600.441_8e9;
@@ -22,6 +34,13 @@ pub const AE_PZ90_M: f64 = 6_378_136.0;
 pub const OMEGA_PZ90_RADPS: f64 = 7.292_115e-5;
 /// Maximum integration step, s (ICD recommends <= 60 s... RK4 local error ~1e-5 m here).
 pub const MAX_STEP_S: f64 = 60.0;
+/// Node spacing of the precomputed [`GloStateGrid`], s (one [`MAX_STEP_S`] step per node).
+pub const GRID_STEP_S: f64 = MAX_STEP_S;
+/// Grid nodes each side of tb: |t - tb| <= 31 * 60 s = 1860 s is reached from a node in one
+/// step of at most 30 s (covers the 1200 s selection window and a 30-minute propagation to
+/// the next record); beyond, the remainder is integrated in equal steps <= 60 s from the
+/// outermost node.
+pub const GRID_HALF_NODES: usize = 31;
 
 /// One GLONASS broadcast ephemeris record, SI units.
 #[derive(Debug, Clone, PartialEq)]
@@ -50,6 +69,39 @@ pub struct GloEphemeris {
     pub age_days: u32,
     /// First line of the record in its file.
     pub source_line: usize,
+    /// Lazily built integrated states on the node grid (a cache: a pure function of the
+    /// fields above, ignored by `==` and `Debug`). New records take `GloStateGrid::default()`.
+    pub grid: GloStateGrid,
+}
+
+/// Bits of the fields the integrated states depend on (state vector at tb and luni-solar
+/// acceleration; tb itself only shifts the time axis).
+type GridKey = [u64; 9];
+
+/// The integrated states of one record on the nodes tb + k * [`GRID_STEP_S`],
+/// |k| <= [`GRID_HALF_NODES`], built at most once per record (and shared by its clones).
+#[derive(Clone, Default)]
+pub struct GloStateGrid(OnceLock<Arc<GridNodes>>);
+
+struct GridNodes {
+    /// The fields the nodes were integrated from.
+    key: GridKey,
+    /// `nodes[GRID_HALF_NODES + k]`: position and velocity at tb + k h.
+    nodes: Vec<(Vector3<f64>, Vector3<f64>)>,
+}
+
+impl fmt::Debug for GloStateGrid {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        // Constant: whether the cache is filled depends on the call history.
+        f.write_str("GloStateGrid")
+    }
+}
+
+impl PartialEq for GloStateGrid {
+    /// Always equal: the grid is derived from the record's other fields.
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
 }
 
 /// Right-hand side of the ICD equations of motion in the rotating frame.
@@ -81,18 +133,30 @@ pub fn integrate(
     let steps = (dt_s.abs() / max_step_s).ceil().max(1.0);
     let h = dt_s / steps;
     for _ in 0..steps as usize {
-        let k1v = deriv(&r, &v, acc_ls);
-        let k1r = v;
-        let k2v = deriv(&(r + k1r * (h / 2.0)), &(v + k1v * (h / 2.0)), acc_ls);
-        let k2r = v + k1v * (h / 2.0);
-        let k3v = deriv(&(r + k2r * (h / 2.0)), &(v + k2v * (h / 2.0)), acc_ls);
-        let k3r = v + k2v * (h / 2.0);
-        let k4v = deriv(&(r + k3r * h), &(v + k3v * h), acc_ls);
-        let k4r = v + k3v * h;
-        r += (k1r + k2r * 2.0 + k3r * 2.0 + k4r) * (h / 6.0);
-        v += (k1v + k2v * 2.0 + k3v * 2.0 + k4v) * (h / 6.0);
+        (r, v) = rk4_step(r, v, acc_ls, h);
     }
     (r, v)
+}
+
+/// One classical RK4 step of length `h` (either sign).
+fn rk4_step(
+    r: Vector3<f64>,
+    v: Vector3<f64>,
+    acc_ls: &Vector3<f64>,
+    h: f64,
+) -> (Vector3<f64>, Vector3<f64>) {
+    let k1v = deriv(&r, &v, acc_ls);
+    let k1r = v;
+    let k2v = deriv(&(r + k1r * (h / 2.0)), &(v + k1v * (h / 2.0)), acc_ls);
+    let k2r = v + k1v * (h / 2.0);
+    let k3v = deriv(&(r + k2r * (h / 2.0)), &(v + k2v * (h / 2.0)), acc_ls);
+    let k3r = v + k2v * (h / 2.0);
+    let k4v = deriv(&(r + k3r * h), &(v + k3v * h), acc_ls);
+    let k4r = v + k3v * h;
+    (
+        r + (k1r + k2r * 2.0 + k3r * 2.0 + k4r) * (h / 6.0),
+        v + (k1v + k2v * 2.0 + k3v * 2.0 + k4v) * (h / 6.0),
+    )
 }
 
 impl GloEphemeris {
@@ -100,13 +164,7 @@ impl GloEphemeris {
     /// system time (relativistic effects are inside the broadcast tau_n, gamma_n).
     pub fn state_at(&self, t: GpsTime) -> SatState {
         let dt = t.diff_s(self.tb);
-        let (r, v) = integrate(
-            self.pos_ecef_m,
-            self.vel_ecef_mps,
-            &self.acc_lunisolar_ecef_mps2,
-            dt,
-            MAX_STEP_S,
-        );
+        let (r, v) = self.propagate(dt);
         SatState {
             pos_ecef_m: r,
             vel_ecef_mps: v,
@@ -116,6 +174,59 @@ impl GloEphemeris {
             // No URA in RINEX 2 GLONASS records: a typical broadcast SISRE.
             sisre_sigma_m: 3.0,
         }
+    }
+
+    /// Position and velocity at tb + `dt_s`: from the nearest grid node, then the remainder
+    /// (<= 30 s inside the grid) by [`integrate`].
+    fn propagate(&self, dt_s: f64) -> (Vector3<f64>, Vector3<f64>) {
+        let n = GRID_HALF_NODES as f64;
+        let kf = (dt_s / GRID_STEP_S).round().clamp(-n, n);
+        let k = if kf.is_nan() { 0 } else { kf as i64 };
+        let rem = dt_s - k as f64 * GRID_STEP_S;
+        let (r, v) = self.node(k);
+        if rem == 0.0 {
+            (r, v)
+        } else {
+            integrate(r, v, &self.acc_lunisolar_ecef_mps2, rem, MAX_STEP_S)
+        }
+    }
+
+    fn grid_key(&self) -> GridKey {
+        let (p, v, a) = (
+            &self.pos_ecef_m,
+            &self.vel_ecef_mps,
+            &self.acc_lunisolar_ecef_mps2,
+        );
+        [p.x, p.y, p.z, v.x, v.y, v.z, a.x, a.y, a.z].map(f64::to_bits)
+    }
+
+    /// State at node tb + k h, |k| <= [`GRID_HALF_NODES`]: from the grid, or, if the fields
+    /// changed since it was built, by the same single steps from tb.
+    fn node(&self, k: i64) -> (Vector3<f64>, Vector3<f64>) {
+        let key = self.grid_key();
+        let g = self.grid.0.get_or_init(|| Arc::new(self.build_grid(key)));
+        if g.key == key {
+            return g.nodes[(GRID_HALF_NODES as i64 + k) as usize];
+        }
+        let h = GRID_STEP_S.copysign(k as f64);
+        let (mut r, mut v) = (self.pos_ecef_m, self.vel_ecef_mps);
+        for _ in 0..k.unsigned_abs() {
+            (r, v) = rk4_step(r, v, &self.acc_lunisolar_ecef_mps2, h);
+        }
+        (r, v)
+    }
+
+    fn build_grid(&self, key: GridKey) -> GridNodes {
+        let m = GRID_HALF_NODES;
+        let acc = &self.acc_lunisolar_ecef_mps2;
+        let mut nodes = vec![(self.pos_ecef_m, self.vel_ecef_mps); 2 * m + 1];
+        for j in 1..=m {
+            let (r, v) = nodes[m + j - 1];
+            nodes[m + j] = rk4_step(r, v, acc, GRID_STEP_S);
+            let (r, v) = nodes[m - j + 1];
+            nodes[m - j] = rk4_step(r, v, acc, -GRID_STEP_S);
+        }
+        GridNodes { key, nodes }
     }
 }
 

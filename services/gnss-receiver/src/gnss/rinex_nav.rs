@@ -710,6 +710,7 @@ fn parse_glo(
         freq_num: freq as i8,
         age_days: extra[2] as u32,
         source_line: ln,
+        grid: Default::default(),
     })
 }
 
