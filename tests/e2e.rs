@@ -698,3 +698,16 @@ fn receiver_serves_nmea_on_its_tcp_port() {
     let tail = &log_lines[log_lines.len() - streamed..];
     assert_eq!(tail, got.lines().collect::<Vec<_>>().as_slice());
 }
+
+/// An NMEA port already taken stops the run at start with an error naming the key.
+#[test]
+fn busy_nmea_port_is_refused_with_the_key() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port();
+    let set = format!("gnss.nmea_tcp_port={port}");
+    assert_run_refused(
+        &out_dir("nmea-busy"),
+        &["--scenario", "static", "--duration-s", "2", "--set", &set],
+        &["gnss.nmea_tcp_port", "Address already in use"],
+    );
+}
