@@ -586,6 +586,10 @@ fn spp_receiver_run_writes_rinex_and_nmea_that_rtklib_accepts() {
     let obs = std::fs::read_to_string(d.join("receiver.obs")).unwrap();
     assert!(obs.contains("RINEX VERSION / TYPE") && obs.contains("END OF HEADER"));
     assert!(d.join("receiver.nav").exists());
+    assert!(
+        !d.join("receiver.gnav").exists(),
+        "GPS only: no GLONASS file"
+    );
 
     let Some(sol) = rnx2rtkp_spp(&d.join("receiver.obs"), &d.join("receiver.nav"), &d) else {
         return;
@@ -692,6 +696,13 @@ fn receiver_serves_nmea_on_its_tcp_port() {
     let streamed = got.lines().count();
     let gga = check_nmea(&got);
     assert!(gga >= 20, "{gga} GGA sentences over TCP");
+    // The default receiver flies GPS and GLONASS orbits: both navigation files are copied,
+    // verbatim, beside the observations.
+    let gnav = std::fs::read_to_string(d.join("receiver.gnav")).unwrap();
+    assert!(gnav.lines().next().unwrap().contains("GLONASS NAV DATA"));
+    let nav = std::fs::read_to_string(d.join("receiver.nav")).unwrap();
+    assert!(nav.lines().next().unwrap().contains("NAV"));
+    assert!(!nav.contains("GLONASS NAV DATA"));
     let log = std::fs::read_to_string(d.join("nmea.log")).unwrap();
     // What was streamed is the tail of the log, line for line.
     let log_lines: Vec<&str> = log.lines().collect();

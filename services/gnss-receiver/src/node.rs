@@ -254,8 +254,9 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
 
 /// The receiver's standard outputs in the run directory, written by every run:
 /// `nmea.log` (NMEA 0183, also served on `gnss.nmea_tcp_port` when set) and, in the modes
-/// with observables (`spp`), `receiver.obs` (RINEX 3 observations) and `receiver.nav` (the
-/// GPS navigation file used, verbatim, RINEX 2). Files are written to temporary names and
+/// with observables (`spp`), `receiver.obs` (RINEX 3 observations), `receiver.nav` (the GPS
+/// navigation file used, verbatim) and `receiver.gnav` (the GLONASS one, when GLONASS orbits
+/// are flown; RINEX 2 cannot mix systems in one file). Files are written to temporary names and
 /// renamed only when the run completes.
 pub struct ReceiverOutputs {
     rinex: Option<RinexOutputs>,
@@ -267,8 +268,8 @@ pub struct ReceiverOutputs {
 
 struct RinexOutputs {
     obs: crate::output::rinex_obs_writer::RinexObsWriter,
-    nav_text: std::sync::Arc<str>,
-    nav_path: std::path::PathBuf,
+    /// (path, text) of each navigation file used.
+    nav: Vec<(std::path::PathBuf, std::sync::Arc<str>)>,
 }
 
 impl ReceiverOutputs {
@@ -291,12 +292,17 @@ impl ReceiverOutputs {
                         glonass_slots: rx.glonass_slots(),
                     },
                 )?,
-                nav_text: rx
+                nav: rx
                     .nav_sources()
-                    .first()
-                    .map(|s| s.text.clone())
-                    .unwrap_or_else(|| std::sync::Arc::from("")),
-                nav_path: dir.join("receiver.nav"),
+                    .iter()
+                    .map(|s| {
+                        let name = match s.system {
+                            crate::gnss::GnssSystem::Gps => "receiver.nav",
+                            crate::gnss::GnssSystem::Glonass => "receiver.gnav",
+                        };
+                        (dir.join(name), s.text.clone())
+                    })
+                    .collect(),
             }),
             None => None,
         };
@@ -359,7 +365,9 @@ impl ReceiverOutputs {
         use std::io::Write;
         if let Some(r) = self.rinex {
             r.obs.finish()?;
-            crate::output::write_nav_copy(&r.nav_path, &r.nav_text)?;
+            for (path, text) in &r.nav {
+                crate::output::write_nav_copy(path, text)?;
+            }
         }
         self.nmea.flush()?;
         drop(self.nmea);

@@ -55,9 +55,11 @@ pub enum ReceiverError {
     Rinex(#[from] crate::gnss::rinex::RinexError),
 }
 
-/// One navigation source: its name and text, kept for `receiver.nav`.
+/// One navigation source: its system, name and text, kept for `receiver.nav` (GPS) and
+/// `receiver.gnav` (GLONASS).
 #[derive(Debug, Clone)]
 pub struct NavSource {
+    pub system: crate::gnss::GnssSystem,
     pub name: String,
     pub text: Arc<str>,
 }
@@ -80,12 +82,14 @@ impl MeasurementReceiver {
     /// `gnss.obs.<sat>`).
     pub fn new(cfg: &MeasurementReceiverConfig, seed: u64) -> Result<Self, ReceiverError> {
         cfg.observables.validate("gnss.measurement.observables")?;
-        let load = |file: &Option<String>,
+        let load = |system: crate::gnss::GnssSystem,
+                    file: &Option<String>,
                     builtin: &str,
                     name: &str|
          -> Result<NavSource, ReceiverError> {
             match file {
                 None => Ok(NavSource {
+                    system,
                     name: name.to_string(),
                     text: Arc::from(builtin),
                 }),
@@ -95,6 +99,7 @@ impl MeasurementReceiver {
                         source,
                     })?;
                     Ok(NavSource {
+                        system,
                         name: p.clone(),
                         text: Arc::from(text),
                     })
@@ -105,6 +110,7 @@ impl MeasurementReceiver {
         let mut sources = Vec::new();
         if sys.contains(&SystemName::Gps) {
             sources.push(load(
+                crate::gnss::GnssSystem::Gps,
                 &cfg.nav_gps_file,
                 BUILTIN_GPS_NAV,
                 "builtin:brdc3050.12n",
@@ -112,6 +118,7 @@ impl MeasurementReceiver {
         }
         if sys.contains(&SystemName::Glonass) {
             sources.push(load(
+                crate::gnss::GnssSystem::Glonass,
                 &cfg.nav_glonass_file,
                 BUILTIN_GLONASS_NAV,
                 "builtin:brdc3050.12g",
