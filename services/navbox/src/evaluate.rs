@@ -578,6 +578,22 @@ pub fn print_summary(s: &Value, out_dir: &Path) {
             }
         }
     }
+    if let Some(g) = s.pointer("/gnss").filter(|g| g.get("fix_rate").is_some()) {
+        let f = |p: &str| g.pointer(p).and_then(Value::as_f64).unwrap_or(f64::NAN);
+        println!(
+            "  gnss: fix rate {:.3}, {:.1} sats, PDOP {:.2}; PVT error p95 {:.3} m, {:.4} m/s; \
+             NEES {:.2} / {:.2}; RAIM alarms {}, exclusions {}",
+            f("/fix_rate"),
+            f("/sats_mean"),
+            f("/pdop_mean"),
+            f("/pos_err_m/p95"),
+            f("/vel_err_mps/p95"),
+            f("/pos_nees_mean"),
+            f("/vel_nees_mean"),
+            f("/raim/alarms"),
+            f("/raim/exclusions")
+        );
+    }
     if let Some(c) = s.pointer("/convergence_s").and_then(Value::as_f64) {
         println!("  convergence {c:.0} s");
     }
