@@ -395,7 +395,7 @@ impl Stats {
             GnssSystem::Glonass => {
                 let _ = write!(
                     r,
-                    "\n  integration step: ours (<= 60 s, equal steps) vs RTKLIB's (60 s + remainder) max {:.2e} m",
+                    "\n  integration step: ours (60 s grid from tb + one remainder step) vs RTKLIB's (60 s + remainder) max {:.2e} m",
                     self.max_step_scheme_m
                 );
             }

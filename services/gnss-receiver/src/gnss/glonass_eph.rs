@@ -233,16 +233,152 @@ impl GloEphemeris {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::gnss::rinex_nav::read_nav;
+    use crate::gnss::rinex_nav::{GLO_VALIDITY_S, NavData, read_nav};
     use std::path::Path;
+
+    fn nav_2012() -> NavData {
+        read_nav(&Path::new(env!("CARGO_MANIFEST_DIR")).join("data/rinex/brdc3050.12g")).unwrap()
+    }
+
+    /// The former lookup, kept as the reference: equal steps <= 60 s all the way from tb.
+    fn direct(e: &GloEphemeris, dt: f64) -> (Vector3<f64>, Vector3<f64>) {
+        integrate(
+            e.pos_ecef_m,
+            e.vel_ecef_mps,
+            &e.acc_lunisolar_ecef_mps2,
+            dt,
+            MAX_STEP_S,
+        )
+    }
+
+    /// Bits of a state, for exact comparisons.
+    fn bits(s: &SatState) -> [u64; 8] {
+        let (p, v) = (&s.pos_ecef_m, &s.vel_ecef_mps);
+        [
+            p.x,
+            p.y,
+            p.z,
+            v.x,
+            v.y,
+            v.z,
+            s.clock_bias_s,
+            s.clock_drift_s_s,
+        ]
+        .map(f64::to_bits)
+    }
+
+    /// The grid lookup equals the direct RK4 integration from tb to within 1e-3 m (in fact
+    /// ~1e-4 m) for every record of the day file, across the validity window and on to the
+    /// 30-minute propagation to the next record; the clock is unchanged bit for bit.
+    #[test]
+    fn grid_lookup_matches_direct_integration_over_the_day() {
+        let nav = nav_2012();
+        // Every record and a dense sweep in optimised builds (every 8th record, sparser, in
+        // debug builds); the fractional step varies the phase to the node.
+        let (step, every) = if cfg!(debug_assertions) {
+            (29.9, 8)
+        } else {
+            (2.97, 1)
+        };
+        let span = 1800.0 + 0.5 * GRID_STEP_S;
+        let (mut n, mut recs) = (0usize, 0usize);
+        let (mut max_win_m, mut max_all_m, mut max_v_mps) = (0.0f64, 0.0f64, 0.0f64);
+        for e in nav.glonass.values().flatten().step_by(every) {
+            recs += 1;
+            let nodes = (-(GRID_HALF_NODES as i32)..=GRID_HALF_NODES as i32)
+                .map(|k| f64::from(k) * GRID_STEP_S);
+            let sweep = (0..)
+                .map(|j| -span + step * f64::from(j))
+                .take_while(|dt| *dt <= span);
+            for dt in nodes.chain(sweep).chain([-GLO_VALIDITY_S, GLO_VALIDITY_S]) {
+                let s = e.state_at(e.tb.add_s(dt));
+                let dt = e.tb.add_s(dt).diff_s(e.tb);
+                let (r, v) = direct(e, dt);
+                let d = (s.pos_ecef_m - r).norm();
+                max_all_m = max_all_m.max(d);
+                if dt.abs() <= GLO_VALIDITY_S {
+                    max_win_m = max_win_m.max(d);
+                }
+                max_v_mps = max_v_mps.max((s.vel_ecef_mps - v).norm());
+                assert_eq!(s.clock_bias_s, -e.tau_n_s + e.gamma_n * dt);
+                n += 1;
+            }
+        }
+        eprintln!(
+            "GLONASS grid vs direct RK4 from tb: {recs} records, {n} lookups (|dt| <= {span} s, \
+             step {step} s): max |dr| {max_win_m:.2e} m within +-{GLO_VALIDITY_S} s, \
+             {max_all_m:.2e} m overall, max |dv| {max_v_mps:.2e} m/s"
+        );
+        assert!(recs * every > 1000, "{recs}");
+        assert!(max_all_m < 1e-3, "{max_all_m}");
+        assert!(max_v_mps < 1e-6, "{max_v_mps}");
+    }
+
+    /// `state_at` is a pure function of (record, t), bit for bit: lookup order, a grid built
+    /// or not, a clone sharing a grid, fields changed after the grid was built (the stale grid
+    /// is not used) and concurrent first lookups all give the same bits.
+    #[test]
+    fn lookup_is_a_pure_function_of_the_record() {
+        fn send_sync<T: Send + Sync>() {}
+        send_sync::<NavData>();
+        let nav = nav_2012();
+        let e = &nav.glonass.values().next().unwrap()[5];
+        let fresh = |e: &GloEphemeris| GloEphemeris {
+            grid: GloStateGrid::default(),
+            ..e.clone()
+        };
+        let dts = [
+            -4000.0, -1890.3, -1860.0, -1200.0, -30.0, -29.99, -1e-7, 0.0, 0.25, 30.0, 59.999,
+            60.0, 1199.9, 1800.0, 1860.1, 4321.0,
+        ];
+        let at = |e: &GloEphemeris, dt: f64| bits(&e.state_at(e.tb.add_s(dt)));
+        let (a, b) = (fresh(e), fresh(e));
+        let fwd: Vec<_> = dts.iter().map(|&dt| at(&a, dt)).collect();
+        let mut rev: Vec<_> = dts.iter().rev().map(|&dt| at(&b, dt)).collect();
+        rev.reverse();
+        assert_eq!(fwd, rev);
+        // Concurrent first lookups on one fresh record.
+        let c = fresh(e);
+        let par: Vec<Vec<_>> = std::thread::scope(|sc| {
+            let hs: Vec<_> = (0..4)
+                .map(|i| {
+                    let c = &c;
+                    sc.spawn(move || {
+                        let mut d = dts.to_vec();
+                        d.rotate_left(i);
+                        let mut out: Vec<_> = d.iter().map(|&x| (x.to_bits(), at(c, x))).collect();
+                        out.sort();
+                        out.into_iter().map(|(_, s)| s).collect()
+                    })
+                })
+                .collect();
+            hs.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        let mut sorted: Vec<_> = dts.iter().map(|&x| (x.to_bits(), at(&a, x))).collect();
+        sorted.sort();
+        let sorted: Vec<_> = sorted.into_iter().map(|(_, s)| s).collect();
+        assert!(par.iter().all(|p| *p == sorted));
+        // A clone shares the built grid; a changed clone does not use it.
+        let mut m = a.clone();
+        assert_eq!(m, *e);
+        assert_eq!(dts.map(|dt| at(&m, dt)).to_vec(), fwd);
+        m.pos_ecef_m.x += 1.0;
+        m.acc_lunisolar_ecef_mps2.z = -m.acc_lunisolar_ecef_mps2.z;
+        let mf = fresh(&m);
+        for &dt in &dts {
+            assert_eq!(at(&m, dt), at(&mf, dt), "dt {dt}");
+            let (r, _) = direct(&m, m.tb.add_s(dt).diff_s(m.tb));
+            let d = (m.state_at(m.tb.add_s(dt)).pos_ecef_m - r).norm();
+            assert!(d < 1e-3, "dt {dt}: {d}");
+        }
+    }
 
     /// Integrating each record to the next record's tb (30 min later) lands near that
     /// record's broadcast position: the difference is the model error of constant
     /// luni-solar terms plus the two fits' errors (typically metres to tens of metres).
     #[test]
     fn integration_reaches_the_next_record() {
-        let nav = read_nav(&Path::new(env!("CARGO_MANIFEST_DIR")).join("data/rinex/brdc3050.12g"))
-            .unwrap();
+        let nav = nav_2012();
         let mut d = Vec::new();
         for recs in nav.glonass.values() {
             for w in recs.windows(2) {
