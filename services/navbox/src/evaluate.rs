@@ -251,7 +251,15 @@ pub fn nav_figures(
     if sc.nav.filter == nav_computer::engine::FilterKind::FreeInertial {
         return json!({ "errors": { "free_inertial": error_block(&all) } });
     }
-    let outage = sc.gnss.outages_s.first().copied();
+    // The first outage: the configured one, or else the first span in which the nav
+    // computer itself reported `GNSS_OUTAGE` (loss of lock under jamming, no fix), from the
+    // last valid fix before it (`outage_after_s` earlier than the mode switch) to its end.
+    let outage = sc
+        .gnss
+        .outages_s
+        .first()
+        .copied()
+        .or_else(|| reported_outage(&epochs, sc.nav.integration.outage_after_s));
     let t_int_end = outage
         .map(|o| o[0])
         .unwrap_or(sc.duration_s)
@@ -310,6 +318,19 @@ pub fn nav_figures(
         });
     }
     out
+}
+
+/// `[start_s, end_s]` of the first span of solutions in `GNSS_OUTAGE` mode; the start is
+/// moved back by `outage_after_s`, the time the nav computer waits before declaring it.
+fn reported_outage(epochs: &[EpochError], outage_after_s: f64) -> Option<[f64; 2]> {
+    use navbox_protocol::nav_mode::GNSS_OUTAGE;
+    let first = epochs.iter().position(|e| e.nav.mode == GNSS_OUTAGE)?;
+    let end = epochs[first..]
+        .iter()
+        .take_while(|e| e.nav.mode == GNSS_OUTAGE)
+        .last()?
+        .t_s;
+    Some([(epochs[first].t_s - outage_after_s).max(0.0), end])
 }
 
 fn merge_json(into: &mut Value, from: Value) {

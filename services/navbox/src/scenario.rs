@@ -106,6 +106,10 @@ pub const BUILTIN: &[(&str, &str)] = &[
     ),
     ("gnss-jump", include_str!("../scenarios/gnss-jump.toml")),
     ("gnss-ramp", include_str!("../scenarios/gnss-ramp.toml")),
+    (
+        "gnss-jamming",
+        include_str!("../scenarios/gnss-jamming.toml"),
+    ),
 ];
 
 /// Load a scenario by built-in name or file path and apply overrides.

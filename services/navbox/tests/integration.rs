@@ -202,3 +202,30 @@ fn static_coarse_alignment_meets_its_expected_accuracy() {
         "without alignment the initial error stays: {g}"
     );
 }
+
+/// Jamming with the measurement-level receiver: the loops lose lock as J/S passes ~51 dB,
+/// the fix is lost, the nav computer coasts (its own GNSS_OUTAGE report becomes
+/// `errors.outage`), and the receiver reacquires as the jammer fades; the filter is back on
+/// GNSS at the end.
+#[test]
+fn jamming_loses_the_fix_the_ekf_coasts_and_the_receiver_reacquires() {
+    let (r, f) = run("gnss-jamming", &[]);
+    // J/S above ~51 dB from ~235 s to ~310 s: about 75 s without a fix, coasting.
+    let coasting_s = r
+        .solutions
+        .iter()
+        .filter(|s| s.mode == navbox_protocol::nav_mode::GNSS_OUTAGE)
+        .count() as f64
+        / 100.0;
+    assert!(
+        (50.0..100.0).contains(&coasting_s),
+        "coasted {coasting_s} s"
+    );
+    assert!(at(&f, "/errors/outage/pos_m/final") < 10.0, "{f}");
+    assert!(at(&f, "/errors/outage/vel_mps/max") < 0.2, "{f}");
+    // Reacquired: integrated again at the end, with its steady accuracy.
+    let last = r.solutions.last().unwrap();
+    assert_eq!(last.mode, navbox_protocol::nav_mode::INTEGRATED);
+    assert!(at(&f, "/errors/all/pos_m/final") < 0.5, "{f}");
+    assert!(at(&f, "/errors/all/vel_mps/final") < 0.05, "{f}");
+}
