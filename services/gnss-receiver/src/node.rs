@@ -97,6 +97,12 @@ impl AidingIn {
     }
 }
 
+/// Real time: stop waiting for aiding events this long before a PVT is due (event waits
+/// overshoot their timeout by several ms) and poll on absolute 1 ms ticks instead.
+const EVENT_WAIT_MARGIN_NS: u64 = 10_000_000;
+/// The poll tick of the last stretch before a PVT: the 1 ms correlation interval.
+const TICK_NS: u64 = 1_000_000;
+
 /// Run the receiver process until its scenario ends (or it fails / is told to stop).
 pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessReport, ServiceError> {
     cfg.gnss.validate()?;
@@ -167,6 +173,33 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
                     }
                 }
                 Mode::Realtime => {
+                    // Until the epoch is due, take aiding as it arrives, so
+                    // `aiding_to_receiver` is the transport's latency and not the PVT
+                    // period: woken by the nav computer's notify while the epoch is far
+                    // (iceoryx2's timed wait overshoots its timeout by up to ~5 ms here),
+                    // then on absolute 1 ms ticks, the tracking loops' correlation
+                    // interval; the pacer's exact sleep takes the last tick.
+                    if let Some(due) = pacer.due_mono(e + d_out) {
+                        loop {
+                            let now = mono_now_ns();
+                            if now + EVENT_WAIT_MARGIN_NS >= due {
+                                break;
+                            }
+                            ep.wait(Duration::from_nanos(due - now - EVENT_WAIT_MARGIN_NS))?;
+                            aiding.drain()?;
+                            if navbox_common::transport::termination_requested(term) {
+                                return Err(navbox_common::transport::WaitError::Terminated.into());
+                            }
+                        }
+                        let mut tick = due.saturating_sub(EVENT_WAIT_MARGIN_NS);
+                        while tick + TICK_NS < due {
+                            tick += TICK_NS;
+                            if mono_now_ns() < tick {
+                                navbox_common::time::sleep_until_mono(tick);
+                            }
+                            aiding.drain()?;
+                        }
+                    }
                     if let navbox_common::time::Pace::Late(_) = pacer.pace(e + d_out) {
                         late_pvts += 1;
                     }
