@@ -178,6 +178,22 @@ fn realtime_static_paces_at_1khz() {
         let p99 = f64_at(&s, &format!("/latency_us/{path}/p99"));
         assert!(p50 > 0.0 && p99 >= p50, "{path}: p50 {p50} p99 {p99}");
     }
+    // End to end: every aiding taken by the receiver is measured from its IMU sample's time
+    // of validity, which is earlier than its publication, so sample by sample (and so at
+    // every percentile) it is at least the publish -> receiver hop.
+    let aidings = f64_at(&s, "/messages/aiding/received");
+    assert!(aidings >= 490.0, "{aidings} aidings");
+    assert_eq!(
+        f64_at(&s, "/latency_us/imu_valid_to_receiver/count"),
+        aidings
+    );
+    for p in ["p50", "p99", "max"] {
+        let e2e = f64_at(&s, &format!("/latency_us/imu_valid_to_receiver/{p}"));
+        let hop = f64_at(&s, &format!("/latency_us/aiding_to_receiver/{p}"));
+        assert!(e2e >= hop, "{p}: end to end {e2e} us < hop {hop} us");
+    }
+    // Taken as it arrives, not at the 10 Hz PVT epochs (which would put p50 near 50 ms).
+    assert!(f64_at(&s, "/latency_us/aiding_to_receiver/p50") < 5000.0);
 }
 
 /// A child killed with SIGKILL is reported with its name and signal, the run fails, and

@@ -65,7 +65,14 @@ pub fn pvt_source(
 
 struct AidingIn {
     sub: Sub<Aiding>,
+    /// Aiding published -> taken here.
     latency: LatencyHist,
+    /// Real time: the monotonic time of scenario time 0 (`t0`), so that the end-to-end
+    /// latency from the IMU sample's time of validity to the aiding being here is one
+    /// monotonic difference, `rx - (t0 + t_valid)`.
+    origin_mono_ns: Option<u64>,
+    /// IMU time of validity -> aiding taken here (real time only).
+    end_to_end: LatencyHist,
     last_t_valid_ns: Option<u64>,
     valid: u64,
 }
@@ -92,6 +99,10 @@ impl AidingIn {
             }
             self.latency
                 .record_ns(r.rx_mono_ns as i64 - a.header.t_pub_mono_ns as i64);
+            if let Some(o) = self.origin_mono_ns {
+                self.end_to_end
+                    .record_ns(r.rx_mono_ns as i64 - (o + a.header.t_valid_ns) as i64);
+            }
         }
         Ok(())
     }
@@ -123,6 +134,8 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
     let mut aiding = AidingIn {
         sub: ep.subscriber(&AIDING)?,
         latency: LatencyHist::new(),
+        origin_mono_ns: None,
+        end_to_end: LatencyHist::new(),
         last_t_valid_ns: None,
         valid: 0,
     };
@@ -138,6 +151,9 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
         cfg.gnss.nmea_tcp_port,
     )?;
     let t0 = handshake()?;
+    if cfg.run.mode == Mode::Realtime {
+        aiding.origin_mono_ns = Some(t0);
+    }
     let mut pacer: Box<dyn Pacer> = match cfg.run.mode {
         Mode::Lockstep => Box::new(LockstepPacer),
         Mode::Realtime => Box::new(RealtimePacer::new(t0)),
@@ -261,6 +277,11 @@ pub fn run(cfg: &ReceiverProcessConfig, term: &AtomicBool) -> Result<ProcessRepo
     report
         .latency_us
         .insert("aiding_to_receiver".into(), aiding.latency.summary());
+    if aiding.origin_mono_ns.is_some() {
+        report
+            .latency_us
+            .insert("imu_valid_to_receiver".into(), aiding.end_to_end.summary());
+    }
     report.deadline_misses = late_pvts;
     if let Some(port) = outputs.nmea_port() {
         report.extra.insert("nmea_tcp_port".into(), f64::from(port));

@@ -481,6 +481,7 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
             "imu_to_nav": lat(&nav_r, "imu_to_nav"),
             "imu_to_aiding": lat(&nav_r, "imu_to_aiding"),
             "aiding_to_receiver": lat(&gnss_r, "aiding_to_receiver"),
+            "imu_valid_to_receiver": lat(&gnss_r, "imu_valid_to_receiver"),
         },
         "deadline_misses": {
             "imu-frontend": imu_r.deadline_misses,
@@ -545,10 +546,21 @@ pub fn print_summary(s: &Value, out_dir: &Path) {
             g(&format!("/messages/{k}/rejected")).to_string()
         );
     }
-    println!("  latency (us)        p50      p99    p99.9      max");
-    for k in ["imu_to_nav", "imu_to_aiding", "aiding_to_receiver"] {
+    println!("  latency (us)                p50      p99    p99.9      max");
+    for k in [
+        "imu_to_nav",
+        "imu_to_aiding",
+        "aiding_to_receiver",
+        "imu_valid_to_receiver",
+    ] {
+        if s.pointer(&format!("/latency_us/{k}/count"))
+            .and_then(Value::as_u64)
+            .is_none_or(|n| n == 0)
+        {
+            continue;
+        }
         println!(
-            "    {:<14} {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
+            "    {:<22} {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
             k,
             num(&format!("/latency_us/{k}/p50")),
             num(&format!("/latency_us/{k}/p99")),
