@@ -40,8 +40,15 @@ use serde::{Deserialize, Serialize};
 
 /// Reference rate at which the grade noise sigmas are given (Table 1: per 1 kHz sample), Hz.
 pub const GRADE_NOISE_RATE_HZ: f64 = 1000.0;
-/// Wiener intensity rule of the grades: fraction of the 1-sigma value per sqrt(hour).
+/// Wiener intensity rule of the grades for biases and scale factors (the thermally driven
+/// terms): fraction of the 1-sigma value per sqrt(hour).
 pub const GRADE_WALK_FRACTION_PER_SQRT_H: f64 = 0.1;
+/// Wiener intensity rule for the misalignments: fraction of the 1-sigma value per sqrt(hour).
+/// Misalignments are set by the mechanical mounting of the sensors and are far more stable
+/// than biases or scale factors, so a tenth of the bias rule (1 %/sqrt(h); 5 arcmin drifts
+/// 0.05 arcmin/sqrt(h)). The paper gives no intensities; at 10 %/sqrt(h) the misalignment walk
+/// alone dominates the Table 2 outage error (see README).
+pub const GRADE_MISALIGN_WALK_FRACTION_PER_SQRT_H: f64 = 0.01;
 
 const DEG_PER_H: f64 = core::f64::consts::PI / 180.0 / 3600.0;
 const ARCMIN: f64 = core::f64::consts::PI / 180.0 / 60.0;
@@ -96,9 +103,10 @@ impl TriadErrorParams {
     };
 
     /// Grade values: 1-sigmas, noise given per 1 kHz sample and converted to `rate_hz` at
-    /// constant random walk, walks by the 10 %/sqrt(h) rule.
+    /// constant random walk, walks by the 10 %/sqrt(h) rule (1 %/sqrt(h) for misalignments).
     fn graded(bias: f64, scale: f64, misalign_rad: f64, noise_1khz: f64, rate_hz: f64) -> Self {
         let w = GRADE_WALK_FRACTION_PER_SQRT_H / 60.0;
+        let wm = GRADE_MISALIGN_WALK_FRACTION_PER_SQRT_H / 60.0;
         TriadErrorParams {
             bias_sigma: bias,
             scale_sigma: scale,
@@ -106,7 +114,7 @@ impl TriadErrorParams {
             noise_sigma: noise_1khz * (rate_hz / GRADE_NOISE_RATE_HZ).sqrt(),
             bias_walk_per_sqrt_s: w * bias,
             scale_walk_per_sqrt_s: w * scale,
-            misalign_walk_rad_per_sqrt_s: w * misalign_rad,
+            misalign_walk_rad_per_sqrt_s: wm * misalign_rad,
             bias_fixed: None,
             m_fixed: None,
         }

@@ -122,9 +122,12 @@ const TACTICAL_MISALIGN_RAD: f64 = 5.0 * ARCMIN_RAD;
 /// Table 1 noise, 1 sigma per 1 kHz sample.
 const TACTICAL_GYRO_NOISE_RADPS: f64 = 1.8e-7;
 const TACTICAL_ACCEL_NOISE_MPS2: f64 = 1.72e-5;
-/// Wiener intensities: 10 % of the 1-sigma value per sqrt(hour), the rule of the simulated IMU
-/// (`imu_model::GRADE_WALK_FRACTION_PER_SQRT_H`), i.e. the filter's model matches the truth.
+/// Wiener intensities: 10 % of the 1-sigma value per sqrt(hour) for biases and scale factors,
+/// 1 % for misalignments, the rule of the simulated IMU
+/// (`imu_model::GRADE_WALK_FRACTION_PER_SQRT_H`, `GRADE_MISALIGN_WALK_FRACTION_PER_SQRT_H`),
+/// i.e. the filter's model matches the truth.
 const WALK_PER_SQRT_S: f64 = 0.1 / 60.0;
+const MISALIGN_WALK_PER_SQRT_S: f64 = 0.01 / 60.0;
 
 /// Filter configuration (`[nav.ekf]`-style section). Defaults: the tactical grade (Table 1).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -171,10 +174,10 @@ impl Default for EkfConfig {
             accel_noise_sigma_mps2: TACTICAL_ACCEL_NOISE_MPS2,
             gyro_bias_walk_radps_per_sqrt_s: WALK_PER_SQRT_S * TACTICAL_GYRO_BIAS_RADPS,
             gyro_scale_walk_per_sqrt_s: WALK_PER_SQRT_S * TACTICAL_SCALE,
-            gyro_misalign_walk_rad_per_sqrt_s: WALK_PER_SQRT_S * TACTICAL_MISALIGN_RAD,
+            gyro_misalign_walk_rad_per_sqrt_s: MISALIGN_WALK_PER_SQRT_S * TACTICAL_MISALIGN_RAD,
             accel_bias_walk_mps2_per_sqrt_s: WALK_PER_SQRT_S * TACTICAL_ACCEL_BIAS_MPS2,
             accel_scale_walk_per_sqrt_s: WALK_PER_SQRT_S * TACTICAL_SCALE,
-            accel_misalign_walk_rad_per_sqrt_s: WALK_PER_SQRT_S * TACTICAL_MISALIGN_RAD,
+            accel_misalign_walk_rad_per_sqrt_s: MISALIGN_WALK_PER_SQRT_S * TACTICAL_MISALIGN_RAD,
             vel_model_noise_mps_per_sqrt_s: 0.0,
             covariance_every_n: 10,
             nis_threshold: CHI2_3DOF_999,

@@ -849,3 +849,66 @@ fn gnss_noise_sensitivity() {
         print_run(&format!("seed 1, GNSS sigma {sigma} m/s"), &o);
     }
 }
+
+/// The filter's default model is the simulated tactical IMU's: same 1-sigmas, noise and
+/// Wiener intensities (a mismatch here would make every consistency figure meaningless).
+#[test]
+fn default_filter_model_matches_the_tactical_imu() {
+    let p = ImuModelConfig::new(ImuGrade::Tactical).params().unwrap();
+    let c = EkfConfig::default();
+    let s = EkfInitialSigmas::default();
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs().max(1e-300);
+    for (name, filter, truth) in [
+        ("gyro noise", c.gyro_noise_sigma_radps, p.gyro.noise_sigma),
+        ("accel noise", c.accel_noise_sigma_mps2, p.accel.noise_sigma),
+        (
+            "gyro bias walk",
+            c.gyro_bias_walk_radps_per_sqrt_s,
+            p.gyro.bias_walk_per_sqrt_s,
+        ),
+        (
+            "gyro scale walk",
+            c.gyro_scale_walk_per_sqrt_s,
+            p.gyro.scale_walk_per_sqrt_s,
+        ),
+        (
+            "gyro misalignment walk",
+            c.gyro_misalign_walk_rad_per_sqrt_s,
+            p.gyro.misalign_walk_rad_per_sqrt_s,
+        ),
+        (
+            "accel bias walk",
+            c.accel_bias_walk_mps2_per_sqrt_s,
+            p.accel.bias_walk_per_sqrt_s,
+        ),
+        (
+            "accel scale walk",
+            c.accel_scale_walk_per_sqrt_s,
+            p.accel.scale_walk_per_sqrt_s,
+        ),
+        (
+            "accel misalignment walk",
+            c.accel_misalign_walk_rad_per_sqrt_s,
+            p.accel.misalign_walk_rad_per_sqrt_s,
+        ),
+        ("gyro bias", s.gyro_bias_radps, p.gyro.bias_sigma),
+        ("gyro scale", s.gyro_scale, p.gyro.scale_sigma),
+        (
+            "gyro misalignment",
+            s.gyro_misalign_rad,
+            p.gyro.misalign_sigma_rad,
+        ),
+        ("accel bias", s.accel_bias_mps2, p.accel.bias_sigma),
+        ("accel scale", s.accel_scale, p.accel.scale_sigma),
+        (
+            "accel misalignment",
+            s.accel_misalign_rad,
+            p.accel.misalign_sigma_rad,
+        ),
+    ] {
+        assert!(
+            close(filter, truth),
+            "{name}: filter {filter:e}, IMU {truth:e}"
+        );
+    }
+}
