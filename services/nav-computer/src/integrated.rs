@@ -50,6 +50,10 @@ pub struct IntegrationConfig {
     pub position_updates: bool,
     /// Seconds without a valid PVT after which the mode is "GNSS outage".
     pub outage_after_s: f64,
+    /// The position loop restarts from the GNSS fix when every fix has failed its
+    /// chi-square test for this long, s (a loop that has diverged never recovers by itself;
+    /// longer than any fault it should ride out, e.g. the 1 s jump of `gnss-jump`).
+    pub pos_loop_reset_after_s: f64,
     /// Static coarse alignment at the start (vehicle at rest), s; 0 = take the scenario's
     /// initial attitude. Levelling from the mean specific force, gyrocompassing from the mean
     /// angular rate; expected accuracy: level ~ accel bias / g (1e-4 g: 0.34 arcmin), heading
@@ -69,6 +73,7 @@ impl Default for IntegrationConfig {
             pos_loop_q_m2ps: 1e-4,
             position_updates: true,
             outage_after_s: 1.0,
+            pos_loop_reset_after_s: 5.0,
             alignment_s: 0.0,
         }
     }
@@ -103,6 +108,9 @@ impl IntegrationConfig {
         if !(self.outage_after_s.is_finite() && self.outage_after_s > 0.0) {
             return Err(ConfigError::key(k("outage_after_s"), "must be > 0"));
         }
+        if !(self.pos_loop_reset_after_s.is_finite() && self.pos_loop_reset_after_s > 0.0) {
+            return Err(ConfigError::key(k("pos_loop_reset_after_s"), "must be > 0"));
+        }
         Ok(())
     }
 }
@@ -114,6 +122,8 @@ pub struct IntegrationStats {
     pub vel_rejected_chi2: u64,
     pub pos_updates: u64,
     pub pos_rejected_chi2: u64,
+    /// Position-loop restarts from the GNSS fix after `pos_loop_reset_after_s` of rejections.
+    pub pos_resets: u64,
     pub fused_at_validity: u64,
     pub fused_late: u64,
     /// Sum of the NIS of accepted velocity updates (mean = sum / vel_updates).
@@ -125,6 +135,8 @@ struct Snapshot {
     t_ns: u64,
     ekf: Ekf,
     pos_cov: Matrix3<f64>,
+    pos_vel_cov: Matrix3<f64>,
+    pos_rejected_since_ns: Option<u64>,
     omega_eb_body: Vector3<f64>,
 }
 
@@ -153,6 +165,12 @@ pub struct IntegratedNav {
     cfg: IntegrationConfig,
     phase: Phase,
     pos_cov: Matrix3<f64>,
+    /// Cross-covariance of the position-loop error with the EKF's velocity error,
+    /// `E[dx dv^T]`: a velocity error integrates coherently into position (`T^2` growth over
+    /// an outage), which `P_vv dt^2` per step alone would miss by the factor `T / dt`.
+    pos_vel_cov: Matrix3<f64>,
+    /// Epoch of the first of the current run of rejected position fixes.
+    pos_rejected_since_ns: Option<u64>,
     /// Last compensated body rate relative to the Earth, rad/s (for the lever-arm velocity).
     omega_eb_body: Vector3<f64>,
     snapshots: Vec<Snapshot>,
@@ -195,6 +213,8 @@ impl IntegratedNav {
                 Phase::Waiting(Strapdown::new(initial, strapdown))
             },
             pos_cov: Matrix3::zeros(),
+            pos_vel_cov: Matrix3::zeros(),
+            pos_rejected_since_ns: None,
             omega_eb_body: Vector3::zeros(),
             snapshots: Vec::with_capacity(n_snap),
             imu_ring: vec![
@@ -307,11 +327,14 @@ impl IntegratedNav {
                     self.omega_eb_body =
                         c.delta_angle_body_rad / inc.dt_s - omega_e_body(&e.state().q_body_to_ecef);
                 }
-                // Position loop: uncertainty grows with the velocity uncertainty.
+                // Position loop: dx' = dx + dv dt, with the X-V cross-covariance.
                 let dt = inc.dt_s;
                 let pvv = e.velocity_covariance();
-                self.pos_cov +=
-                    pvv * (dt * dt) + Matrix3::identity() * (self.cfg.pos_loop_q_m2ps * dt);
+                let pxv = self.pos_vel_cov;
+                self.pos_cov += (pxv + pxv.transpose()) * dt
+                    + pvv * (dt * dt)
+                    + Matrix3::identity() * (self.cfg.pos_loop_q_m2ps * dt);
+                self.pos_vel_cov += pvv * dt;
                 if self.cfg.delay_compensation && t_ns.is_multiple_of(self.snap_period_ns) {
                     // A clean snapshot on the snapshot grid (PVT epochs lie on it).
                     e.propagate_covariance();
@@ -344,6 +367,8 @@ impl IntegratedNav {
             t_ns,
             ekf: (**e).clone(),
             pos_cov: self.pos_cov,
+            pos_vel_cov: self.pos_vel_cov,
+            pos_rejected_since_ns: self.pos_rejected_since_ns,
             omega_eb_body: self.omega_eb_body,
         });
     }
@@ -407,6 +432,8 @@ impl IntegratedNav {
             };
             if let Ok(ekf) = Ekf::new(self.cfg.ekf, init, &sig) {
                 self.pos_cov = Matrix3::from_row_slice(&p.pos_cov_ecef_m2);
+                self.pos_vel_cov = Matrix3::zeros();
+                self.pos_rejected_since_ns = None;
                 self.phase = Phase::Running(Box::new(ekf));
                 self.snapshots.clear();
                 self.last_t_ns = e.min(now);
@@ -434,6 +461,8 @@ impl IntegratedNav {
                 self.snapshots.truncate(i + 1);
                 self.phase = Phase::Running(Box::new(s.ekf));
                 self.pos_cov = s.pos_cov;
+                self.pos_vel_cov = s.pos_vel_cov;
+                self.pos_rejected_since_ns = s.pos_rejected_since_ns;
                 self.omega_eb_body = s.omega_eb_body;
                 self.last_t_ns = e;
                 self.fuse(p);
@@ -444,6 +473,8 @@ impl IntegratedNav {
                         Phase::Waiting(_) | Phase::Aligning { .. } => unreachable!("running"),
                     },
                     pos_cov: self.pos_cov,
+                    pos_vel_cov: self.pos_vel_cov,
+                    pos_rejected_since_ns: self.pos_rejected_since_ns,
                     omega_eb_body: self.omega_eb_body,
                 };
                 self.replay_after(e, now);
@@ -480,11 +511,18 @@ impl IntegratedNav {
         let c = st.q_body_to_ecef;
         let v_imu = Vector3::from(p.vel_ecef_mps) - c * self.omega_eb_body.cross(&l);
         let r_v = Matrix3::from_row_slice(&p.vel_cov_ecef_m2ps2);
+        let pvv_prior = ekf.velocity_covariance();
         let out = ekf.update_velocity(&v_imu, &r_v);
         match out.status {
             UpdateStatus::Accepted => {
                 self.stats.vel_updates += 1;
                 self.stats.vel_nis_sum += out.nis;
+                // The velocity rows of the EKF gain (H = [I 0]): K_v = P_vv S^-1, so the
+                // cross-covariance becomes P_xv (I - K_v)^T.
+                if let Some(s_inv) = (pvv_prior + (r_v + r_v.transpose()) * 0.5).try_inverse() {
+                    let k_v = pvv_prior * s_inv;
+                    self.pos_vel_cov *= (Matrix3::identity() - k_v).transpose();
+                }
             }
             UpdateStatus::RejectedChiSquare | UpdateStatus::RejectedInvalid => {
                 self.stats.vel_rejected_chi2 += 1
@@ -505,13 +543,26 @@ impl IntegratedNav {
         let nis = nu.dot(&chol.solve(&nu));
         if nis.is_nan() || nis > self.cfg.ekf.nis_threshold {
             self.stats.pos_rejected_chi2 += 1;
+            let e = p.header.t_valid_ns;
+            let since = *self.pos_rejected_since_ns.get_or_insert(e);
+            let reset_ns = (self.cfg.pos_loop_reset_after_s * 1e9) as u64;
+            if nis.is_finite() && e.saturating_sub(since) >= reset_ns {
+                // Every fix for that long says the loop is wrong: restart it from the fix.
+                ekf.set_position_ecef_m(x_meas);
+                self.pos_cov = (r_x + r_x.transpose()) * 0.5;
+                self.pos_vel_cov = Matrix3::zeros();
+                self.pos_rejected_since_ns = None;
+                self.stats.pos_resets += 1;
+            }
             return;
         }
+        self.pos_rejected_since_ns = None;
         let k = chol.solve(&self.pos_cov).transpose();
         ekf.set_position_ecef_m(st.pos_ecef_m + k * nu);
         let ikh = Matrix3::identity() - k;
         self.pos_cov = ikh * self.pos_cov * ikh.transpose() + k * r_x * k.transpose();
         self.pos_cov = (self.pos_cov + self.pos_cov.transpose()) * 0.5;
+        self.pos_vel_cov = ikh * self.pos_vel_cov;
         self.stats.pos_updates += 1;
     }
 }

@@ -223,6 +223,7 @@ pub fn run(cfg: &NavProcessConfig, term: &AtomicBool) -> Result<ProcessReport, S
             ("ekf_vel_rejected_chi2", st.vel_rejected_chi2),
             ("pos_loop_updates", st.pos_updates),
             ("pos_loop_rejected_chi2", st.pos_rejected_chi2),
+            ("pos_loop_resets", st.pos_resets),
             ("gnss_fused_at_validity", st.fused_at_validity),
             ("gnss_fused_late", st.fused_late),
             (

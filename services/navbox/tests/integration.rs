@@ -223,9 +223,31 @@ fn jamming_loses_the_fix_the_ekf_coasts_and_the_receiver_reacquires() {
     );
     assert!(at(&f, "/errors/outage/pos_m/final") < 10.0, "{f}");
     assert!(at(&f, "/errors/outage/vel_mps/max") < 0.2, "{f}");
+    // The position loop's covariance grew with the coasting (X-V cross-covariance), so the
+    // fixes after reacquisition pass its chi-square test: no divergence, no restart needed.
+    let st = r.integration.unwrap();
+    assert!(st.pos_rejected_chi2 < 20, "{st:?}");
+    assert_eq!(st.pos_resets, 0, "{st:?}");
     // Reacquired: integrated again at the end, with its steady accuracy.
     let last = r.solutions.last().unwrap();
     assert_eq!(last.mode, navbox_protocol::nav_mode::INTEGRATED);
     assert!(at(&f, "/errors/all/pos_m/final") < 0.5, "{f}");
     assert!(at(&f, "/errors/all/vel_mps/final") < 0.05, "{f}");
+}
+
+/// A position fault that persists beyond `nav.integration.pos_loop_reset_after_s` (5 s):
+/// rejected for 5 s, then the loop restarts from the (faulty) fix and counts the restart:
+/// after that long, a loop that every fix contradicts is assumed to be the one in error.
+/// When the fault ends, the restarted loop is 20 m off the clean fixes: rejected for 5 s
+/// again, then restarted back. This is the limit of innovation testing against a single
+/// source, stated, not hidden: the restarts are counted (`nav.pos_loop_resets`).
+#[test]
+fn a_persistent_position_fault_is_rejected_for_5_s_then_the_loop_restarts() {
+    let fault = "gnss.faults=[{start_s = 230.0, end_s = 240.0, pos_step_ned_m = [20.0, 0.0, 0.0]}]";
+    let (r, f) = run("gnss-jump", &["duration_s=260", fault]);
+    let st = r.integration.unwrap();
+    assert_eq!(st.pos_resets, 2, "{st:?}");
+    // 2 x 5 s of rejections at 10 Hz (plus the few of clean data).
+    assert!((100..112).contains(&st.pos_rejected_chi2), "{st:?}");
+    assert!(at(&f, "/errors/all/pos_m/final") < 0.5, "{f}");
 }
