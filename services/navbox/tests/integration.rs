@@ -35,15 +35,18 @@ fn with<'a>(base: &[&'a str], more: &[&'a str]) -> Vec<&'a str> {
 fn paper_table2_reaches_the_papers_integrated_and_outage_figures() {
     let (r, f) = run("paper-table2", &[]);
     let st = r.integration.unwrap();
-    assert!(at(&f, "/errors/integrated/vel_mps/p95") < 0.006, "{f}");
+    assert!(at(&f, "/errors/integrated/vel_mps/p95") < 0.004, "{f}");
     assert!(at(&f, "/errors/integrated/att_arcmin/p95") < 0.4, "{f}");
-    assert!(at(&f, "/errors/outage/pos_m/final") < 30.0, "{f}");
+    assert!(at(&f, "/errors/integrated/att_pivot_axis_arcmin/p95") < 0.4, "{f}");
+    assert!(at(&f, "/errors/outage/pos_m/final") < 25.0, "{f}");
     assert!(at(&f, "/errors/outage/vel_mps/final") < 0.15, "{f}");
     assert!(at(&f, "/errors/outage/att_arcmin/final") < 0.5, "{f}");
     assert!(at(&f, "/convergence_s") <= 300.0, "{f}");
     let g0 = at(&f, "/sensor_errors/gyro_bias_radps/initial");
     let g1 = at(&f, "/sensor_errors/gyro_bias_radps/final");
     assert!(g1 < g0 / 4.0, "gyro bias error {g0} -> {g1}");
+    // Seed 1 reaches the paper's 0.05e-6 rad/s (the upper runs of the Monte Carlo do not).
+    assert!(g1 < 0.05e-6, "gyro bias error {g0} -> {g1}");
     // Consistency: the mean NIS of the velocity updates is ~3 (3 dof).
     let nis = st.vel_nis_sum / st.vel_updates as f64;
     assert!((nis - 3.0).abs() < 0.3, "mean NIS {nis}");
