@@ -200,9 +200,10 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             elevation_mask_deg,
         } => pvt(&obs, &nav, &out, elevation_mask_deg),
         Cmd::Scenarios => {
+            let w = BUILTIN.iter().map(|(n, _)| n.len()).max().unwrap_or(0);
             for (name, _) in BUILTIN {
                 let sc = load(name, &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
-                println!("{name:<10} {:>6.0} s  {}", sc.duration_s, sc.description);
+                println!("{name:<w$} {:>6.0} s  {}", sc.duration_s, sc.description);
             }
             Ok(())
         }
