@@ -200,10 +200,21 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             elevation_mask_deg,
         } => pvt(&obs, &nav, &out, elevation_mask_deg),
         Cmd::Scenarios => {
+            use std::io::Write;
             let w = BUILTIN.iter().map(|(n, _)| n.len()).max().unwrap_or(0);
+            let mut out = std::io::stdout().lock();
             for (name, _) in BUILTIN {
                 let sc = load(name, &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
-                println!("{name:<w$} {:>6.0} s  {}", sc.duration_s, sc.description);
+                let line = writeln!(
+                    out,
+                    "{name:<w$} {:>6.0} s  {}",
+                    sc.duration_s, sc.description
+                );
+                // A closed pipe (`navbox scenarios | head`) ends the listing, quietly.
+                match line {
+                    Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => return Ok(()),
+                    other => other?,
+                }
             }
             Ok(())
         }

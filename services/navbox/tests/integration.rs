@@ -37,7 +37,10 @@ fn paper_table2_reaches_the_papers_integrated_and_outage_figures() {
     let st = r.integration.unwrap();
     assert!(at(&f, "/errors/integrated/vel_mps/p95") < 0.004, "{f}");
     assert!(at(&f, "/errors/integrated/att_arcmin/p95") < 0.4, "{f}");
-    assert!(at(&f, "/errors/integrated/att_pivot_axis_arcmin/p95") < 0.4, "{f}");
+    assert!(
+        at(&f, "/errors/integrated/att_pivot_axis_arcmin/p95") < 0.4,
+        "{f}"
+    );
     assert!(at(&f, "/errors/outage/pos_m/final") < 25.0, "{f}");
     assert!(at(&f, "/errors/outage/vel_mps/final") < 0.15, "{f}");
     assert!(at(&f, "/errors/outage/att_arcmin/final") < 0.5, "{f}");
