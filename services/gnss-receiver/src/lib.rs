@@ -310,8 +310,12 @@ impl GnssConfig {
             return err(
                 "faults",
                 format!(
-                    "faults are injected by the pvt-noise model only; set gnss.mode = \"pvt-noise\" (mode is {:?})",
-                    self.mode
+                    "faults are injected by the pvt-noise model only; set gnss.mode = \"pvt-noise\" (mode is \"{}\")",
+                    match self.mode {
+                        GnssMode::PvtNoise => "pvt-noise",
+                        GnssMode::Replay => "replay",
+                        GnssMode::Spp => "spp",
+                    }
                 ),
             );
         }
