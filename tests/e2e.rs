@@ -90,14 +90,13 @@ fn lockstep_static_delivers_every_sample_once_and_is_deterministic() {
 fn seed_changes_the_digest() {
     let a = out_dir("seed-a");
     let b = out_dir("seed-b");
-    for (d, seed) in [(&a, "1"), (&b, "2")] {
-        let o = navbox_run(
+    let [sa, sb] = [(&a, "1"), (&b, "2")].map(|(d, seed)| {
+        navbox_run_ok(
             d,
             &["--scenario", "static", "--duration-s", "2", "--seed", seed],
-        );
-        assert!(o.status.success(), "{}", stderr_of(&o));
-    }
-    assert_ne!(get(&summary(&a), "/digest"), get(&summary(&b), "/digest"));
+        )
+    });
+    assert_ne!(get(&sa, "/digest"), get(&sb, "/digest"));
 }
 
 /// Acceptance: ideal sensors, static, 600 s: drift < 0.01 m. The gravity model takes its
@@ -107,7 +106,7 @@ fn seed_changes_the_digest() {
 #[test]
 fn ideal_static_drifts_less_than_a_centimetre_in_600_s() {
     let d = out_dir("ideal-static");
-    let o = navbox_run(
+    let s = navbox_run_ok(
         &d,
         &[
             "--scenario",
@@ -120,8 +119,6 @@ fn ideal_static_drifts_less_than_a_centimetre_in_600_s() {
             "gnss.mode=pvt-noise",
         ],
     );
-    assert!(o.status.success(), "{}", stderr_of(&o));
-    let s = summary(&d);
     let max = f64_at(&s, "/errors/free_inertial/pos_m/max");
     assert!(max < 0.01, "static ideal drift {max} m");
 }
@@ -130,7 +127,7 @@ fn ideal_static_drifts_less_than_a_centimetre_in_600_s() {
 #[test]
 fn ideal_paper_hd_drifts_less_than_a_metre_in_600_s() {
     let d = out_dir("ideal-paper-hd");
-    let o = navbox_run(
+    let s = navbox_run_ok(
         &d,
         &[
             "--scenario",
@@ -141,8 +138,6 @@ fn ideal_paper_hd_drifts_less_than_a_metre_in_600_s() {
             "imu.grade=ideal",
         ],
     );
-    assert!(o.status.success(), "{}", stderr_of(&o));
-    let s = summary(&d);
     let max = f64_at(&s, "/errors/free_inertial/pos_m/max");
     assert!(max < 1.0, "paper-hd ideal drift {max} m");
     assert_eq!(get(&s, "/messages/imu/received"), 600_000);
@@ -154,7 +149,7 @@ fn ideal_paper_hd_drifts_less_than_a_metre_in_600_s() {
 #[test]
 fn realtime_static_paces_at_1khz() {
     let d = out_dir("realtime");
-    let o = navbox_run(
+    let s = navbox_run_ok(
         &d,
         &[
             "--scenario",
@@ -165,8 +160,6 @@ fn realtime_static_paces_at_1khz() {
             "5",
         ],
     );
-    assert!(o.status.success(), "{}", stderr_of(&o));
-    let s = summary(&d);
     assert_eq!(get(&s, "/mode"), "realtime");
     assert_eq!(get(&s, "/messages/imu/published"), 5000);
     assert_eq!(get(&s, "/messages/imu/received"), 5000);
@@ -333,7 +326,7 @@ fn replay_runs_end_to_end_and_counts_rejected_rows() {
         }
     }
     std::fs::write(&csv, text).unwrap();
-    let o = navbox_run(
+    let s = navbox_run_ok(
         &d,
         &[
             "--scenario",
@@ -344,8 +337,6 @@ fn replay_runs_end_to_end_and_counts_rejected_rows() {
             &format!("replay.imu_csv=\"{}\"", csv.display()),
         ],
     );
-    assert!(o.status.success(), "{}", stderr_of(&o));
-    let s = summary(&d);
     assert_eq!(get(&s, "/messages/imu/published"), 2000);
     assert_eq!(get(&s, "/messages/imu/received"), 2000);
     let rej = get(&s, "/rejected");
@@ -386,9 +377,7 @@ fn in_process_monte_carlo_digest_equals_three_process_lockstep_digest() {
         "--seed",
         "11",
     ];
-    let o = navbox_run(&d, &args);
-    assert!(o.status.success(), "{}", stderr_of(&o));
-    let ipc_digest = get(&summary(&d), "/digest").clone();
+    let ipc_digest = get(&navbox_run_ok(&d, &args), "/digest").clone();
     let mc_out = d.join("mc");
     let o = std::process::Command::new(bin("navbox"))
         .args([
@@ -494,9 +483,7 @@ fn pvt_on_real_rinex_is_within_3_m_of_the_station() {
 #[test]
 fn paper_table2_on_three_processes() {
     let d = out_dir("paper-table2");
-    let o = navbox_run(&d, &["--scenario", "paper-table2"]);
-    assert!(o.status.success(), "{}", stderr_of(&o));
-    let s = summary(&d);
+    let s = navbox_run_ok(&d, &["--scenario", "paper-table2"]);
     assert_eq!(get(&s, "/messages/imu/received"), 900_000);
     assert!(f64_at(&s, "/errors/integrated/vel_mps/p95") < 0.01);
     assert!(f64_at(&s, "/errors/outage/pos_m/final") < 60.0);
@@ -530,7 +517,7 @@ fn gnss_pvt_replay_file_drives_the_filter() {
         ));
     }
     std::fs::write(&csv, text).unwrap();
-    let o = navbox_run(
+    let s = navbox_run_ok(
         &d,
         &[
             "--scenario",
@@ -545,8 +532,6 @@ fn gnss_pvt_replay_file_drives_the_filter() {
             &format!("replay.gnss_csv=\"{}\"", csv.display()),
         ],
     );
-    assert!(o.status.success(), "{}", stderr_of(&o));
-    let s = summary(&d);
     assert_eq!(get(&s, "/messages/gnss_pvt/published"), 201);
     assert_eq!(get(&s, "/messages/gnss_pvt/received"), 201);
     assert!(f64_at(&s, "/nav/ekf_vel_updates") > 190.0);
@@ -575,7 +560,7 @@ fn gnss_pvt_replay_file_drives_the_filter() {
 #[test]
 fn spp_receiver_run_writes_rinex_and_nmea_that_rtklib_accepts() {
     let d = out_dir("spp-rinex");
-    let o = navbox_run(
+    let s = navbox_run_ok(
         &d,
         &[
             "--scenario",
@@ -586,8 +571,6 @@ fn spp_receiver_run_writes_rinex_and_nmea_that_rtklib_accepts() {
             "gnss.measurement.observables.systems=[\"gps\"]",
         ],
     );
-    assert!(o.status.success(), "{}", stderr_of(&o));
-    let s = summary(&d);
     assert_eq!(get(&s, "/messages/gnss_pvt/published"), 301);
     assert_eq!(f64_at(&s, "/gnss/fix_rate"), 1.0);
     assert!(f64_at(&s, "/gnss/sats_mean") >= 5.0);
@@ -650,7 +633,7 @@ fn check_nmea(text: &str) -> usize {
 #[test]
 fn pvt_noise_run_writes_nmea_and_no_rinex() {
     let d = out_dir("pvt-noise-nmea");
-    let o = navbox_run(
+    navbox_run_ok(
         &d,
         &[
             "--scenario",
@@ -661,7 +644,6 @@ fn pvt_noise_run_writes_nmea_and_no_rinex() {
             "gnss.mode=\"pvt-noise\"",
         ],
     );
-    assert!(o.status.success(), "{}", stderr_of(&o));
     let nmea = std::fs::read_to_string(d.join("nmea.log")).unwrap();
     assert_eq!(check_nmea(&nmea), 51);
     assert!(!d.join("receiver.obs").exists() && !d.join("receiver.nav").exists());

@@ -49,6 +49,17 @@ pub fn navbox_run(out: &Path, args: &[&str]) -> Output {
         .expect("spawn navbox")
 }
 
+/// `navbox run <args> --out <dir>`, which must succeed; its `summary.json`.
+pub fn navbox_run_ok(out: &Path, args: &[&str]) -> serde_json::Value {
+    let o = navbox_run(out, args);
+    assert!(
+        o.status.success(),
+        "navbox run {args:?} failed: {}",
+        stderr_of(&o)
+    );
+    summary(out)
+}
+
 /// `navbox run ...` started in the background.
 pub fn navbox_spawn(out: &Path, args: &[&str]) -> Child {
     Command::new(bin("navbox"))
