@@ -1,28 +1,53 @@
-//! The EKF's predict and update do not allocate (a counting global allocator; this file holds
-//! a single test so no other test allocates concurrently).
+//! The EKF's predict and update do not allocate (a counting global allocator).
+//!
+//! Only allocations made by the thread under test are counted: the test harness's own threads
+//! (its result channel, its slow-test timer) may allocate at any moment, and on a loaded CI
+//! machine one of them did, failing a run whose code under test was allocation-free.
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use nav_computer::ekf::{Ekf, EkfConfig, EkfInitialSigmas};
 use nav_computer::strapdown::{GravityHeight, ImuIncrement, NavState};
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::cell::Cell;
 
 struct Counting;
 
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    // `const` initialisers: reading them never allocates, so the allocator may use them.
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn count_one() {
+    // `try_with`: during thread teardown the locals may already be gone.
+    let _ = COUNTING.try_with(|on| {
+        if on.get() {
+            let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
+        }
+    });
+}
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count_one();
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count_one();
         unsafe { System.realloc(ptr, layout, new_size) }
     }
+}
+
+/// Allocations made by this thread while `f` runs.
+fn allocations_in(f: impl FnOnce()) -> usize {
+    let before = ALLOCATIONS.with(Cell::get);
+    COUNTING.with(|on| on.set(true));
+    f();
+    COUNTING.with(|on| on.set(false));
+    ALLOCATIONS.with(Cell::get) - before
 }
 
 #[global_allocator]
@@ -42,21 +67,26 @@ fn predict_and_update_do_not_allocate() {
         dt_s: 1e-3,
     };
     let r_v = Matrix3::identity() * 1e-4;
-    let before = ALLOCATIONS.load(Ordering::SeqCst);
     let mut accepted = 0;
-    for k in 1..=2_000 {
-        ekf.predict(&inc, GravityHeight::Ins);
-        if k % 100 == 0 {
-            let z = ekf.state().vel_ecef_mps + Vector3::new(0.01, 0.0, -0.01);
-            let (nu, s) = ekf.velocity_innovation(&z, &r_v);
-            assert!(nu.norm() > 0.0 && s[(0, 0)] > 0.0);
-            accepted += ekf.update_velocity(&z, &r_v).accepted() as u32;
-            // A rejected one too.
-            ekf.update_velocity(&(z + Vector3::new(50.0, 0.0, 0.0)), &r_v);
+    let allocations = allocations_in(|| {
+        for k in 1..=2_000 {
+            ekf.predict(&inc, GravityHeight::Ins);
+            if k % 100 == 0 {
+                let z = ekf.state().vel_ecef_mps + Vector3::new(0.01, 0.0, -0.01);
+                let (nu, s) = ekf.velocity_innovation(&z, &r_v);
+                assert!(nu.norm() > 0.0 && s[(0, 0)] > 0.0);
+                accepted += ekf.update_velocity(&z, &r_v).accepted() as u32;
+                // A rejected one too.
+                ekf.update_velocity(&(z + Vector3::new(50.0, 0.0, 0.0)), &r_v);
+            }
         }
-    }
-    ekf.propagate_covariance();
-    let after = ALLOCATIONS.load(Ordering::SeqCst);
+        ekf.propagate_covariance();
+    });
     assert!(accepted > 0);
-    assert_eq!(after - before, 0, "allocations in predict/update");
+    // The counter itself sees an allocation on this thread.
+    assert_eq!(
+        allocations_in(|| drop(std::hint::black_box(vec![0u8; 64]))),
+        1
+    );
+    assert_eq!(allocations, 0, "allocations in predict/update");
 }
