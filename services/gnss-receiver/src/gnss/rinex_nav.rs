@@ -310,7 +310,7 @@ pub fn parse_nav(text: &str, file: &str) -> Result<NavData, RinexError> {
         match kind {
             NavKind::Gps2 => {
                 let body = record_lines(&src, &lines, i, 7, 3, "GPS")?;
-                let e = parse_gps_v2(&src, &body, ln)?;
+                let e = parse_gps(&src, &body, ln, false)?;
                 nav.gps.entry(e.prn).or_default().push(e);
                 i += 8;
             }
@@ -341,7 +341,7 @@ pub fn parse_nav(text: &str, file: &str) -> Result<NavData, RinexError> {
                 }
                 match sys {
                     'G' => {
-                        let e = parse_gps_v3(&src, &body, ln)?;
+                        let e = parse_gps(&src, &body, ln, true)?;
                         nav.gps.entry(e.prn).or_default().push(e);
                     }
                     'R' => {
@@ -448,66 +448,92 @@ const GPS_ORBIT_NAMES: [[&str; 4]; 7] = [
     ["transmission time", "fit interval", "spare", "spare"],
 ];
 
-struct GpsEpochLine {
-    prn: u8,
-    toc: GpsTime,
-    af: [f64; 3],
+/// The first line of a navigation record: the satellite number and the epoch, whose columns
+/// differ between RINEX 2 and 3, then three clock fields starting at `clock_col`. The
+/// broadcast-orbit lines that follow are indented by `orbit_indent`.
+struct RecordEpoch {
+    number: i64,
+    year: i32,
+    month: u32,
+    day: u32,
+    hour: u32,
+    minute: u32,
+    second: f64,
+    clock_col: usize,
+    orbit_indent: usize,
 }
 
-fn parse_gps_v2(src: &Src<'_>, body: &[&str], ln: usize) -> Result<GpsEphemeris, RinexError> {
-    let l = body[0];
-    let prn = src.i64(l, ln, 0, 2, "PRN")?;
-    let yy = src.i64(l, ln, 2, 5, "epoch year")?;
-    let mo = src.i64(l, ln, 5, 8, "epoch month")?;
-    let d = src.i64(l, ln, 8, 11, "epoch day")?;
-    let h = src.i64(l, ln, 11, 14, "epoch hour")?;
-    let mi = src.i64(l, ln, 14, 17, "epoch minute")?;
-    let s = src.f64(l, ln, 17, 22, "epoch second")?;
+/// Reads and range-checks the epoch line of a GPS or GLONASS record; `number` names the
+/// satellite field in errors ("PRN", "slot").
+fn record_epoch(
+    src: &Src<'_>,
+    l: &str,
+    ln: usize,
+    v3: bool,
+    number: &str,
+) -> Result<RecordEpoch, RinexError> {
+    let (number, year, mo, d, h, mi, s, clock_col, orbit_indent) = if v3 {
+        (
+            src.i64(l, ln, 1, 3, number)?,
+            src.i64(l, ln, 4, 8, "epoch year")? as i32,
+            src.i64(l, ln, 9, 11, "epoch month")?,
+            src.i64(l, ln, 12, 14, "epoch day")?,
+            src.i64(l, ln, 15, 17, "epoch hour")?,
+            src.i64(l, ln, 18, 20, "epoch minute")?,
+            src.i64(l, ln, 21, 23, "epoch second")? as f64,
+            23,
+            4,
+        )
+    } else {
+        (
+            src.i64(l, ln, 0, 2, number)?,
+            full_year(src.i64(l, ln, 2, 5, "epoch year")?),
+            src.i64(l, ln, 5, 8, "epoch month")?,
+            src.i64(l, ln, 8, 11, "epoch day")?,
+            src.i64(l, ln, 11, 14, "epoch hour")?,
+            src.i64(l, ln, 14, 17, "epoch minute")?,
+            src.f64(l, ln, 17, 22, "epoch second")?,
+            22,
+            3,
+        )
+    };
     check_epoch(src, ln, "epoch", (mo, d, h, mi, s))?;
-    let toc =
-        GpsTime::from_gps_calendar(full_year(yy), mo as u32, d as u32, h as u32, mi as u32, s);
+    Ok(RecordEpoch {
+        number,
+        year,
+        month: mo as u32,
+        day: d as u32,
+        hour: h as u32,
+        minute: mi as u32,
+        second: s,
+        clock_col,
+        orbit_indent,
+    })
+}
+
+/// GPS record (RINEX 2 or RINEX 3 `G`): epoch Toc in GPS time.
+fn parse_gps(
+    src: &Src<'_>,
+    body: &[&str],
+    ln: usize,
+    v3: bool,
+) -> Result<GpsEphemeris, RinexError> {
+    let l = body[0];
+    let ep = record_epoch(src, l, ln, v3, "PRN")?;
+    let toc = GpsTime::from_gps_calendar(ep.year, ep.month, ep.day, ep.hour, ep.minute, ep.second);
     let mut af = [0.0; 3];
     for (k, name) in ["af0", "af1", "af2"].iter().enumerate() {
-        af[k] = src.f64(l, ln, 22 + 19 * k, 41 + 19 * k, name)?;
+        let c = ep.clock_col + 19 * k;
+        af[k] = src.f64(l, ln, c, c + 19, name)?;
     }
     gps_common(
         src,
         body,
         ln,
-        GpsEpochLine {
-            prn: prn_u8(src, prn, ln)?,
-            toc,
-            af,
-        },
-        3,
-    )
-}
-
-fn parse_gps_v3(src: &Src<'_>, body: &[&str], ln: usize) -> Result<GpsEphemeris, RinexError> {
-    let l = body[0];
-    let prn = src.i64(l, ln, 1, 3, "PRN")?;
-    let y = src.i64(l, ln, 4, 8, "epoch year")?;
-    let mo = src.i64(l, ln, 9, 11, "epoch month")?;
-    let d = src.i64(l, ln, 12, 14, "epoch day")?;
-    let h = src.i64(l, ln, 15, 17, "epoch hour")?;
-    let mi = src.i64(l, ln, 18, 20, "epoch minute")?;
-    let s = src.i64(l, ln, 21, 23, "epoch second")? as f64;
-    check_epoch(src, ln, "epoch", (mo, d, h, mi, s))?;
-    let toc = GpsTime::from_gps_calendar(y as i32, mo as u32, d as u32, h as u32, mi as u32, s);
-    let mut af = [0.0; 3];
-    for (k, name) in ["af0", "af1", "af2"].iter().enumerate() {
-        af[k] = src.f64(l, ln, 23 + 19 * k, 42 + 19 * k, name)?;
-    }
-    gps_common(
-        src,
-        body,
-        ln,
-        GpsEpochLine {
-            prn: prn_u8(src, prn, ln)?,
-            toc,
-            af,
-        },
-        4,
+        prn_u8(src, ep.number, ln)?,
+        toc,
+        af,
+        ep.orbit_indent,
     )
 }
 
@@ -527,7 +553,9 @@ fn gps_common(
     src: &Src<'_>,
     body: &[&str],
     ln: usize,
-    ep: GpsEpochLine,
+    prn: u8,
+    toc: GpsTime,
+    af: [f64; 3],
     start: usize,
 ) -> Result<GpsEphemeris, RinexError> {
     let mut o = [[None; 4]; 7];
@@ -572,18 +600,18 @@ fn gps_common(
     }
     // The week goes with toe; guard against files that give toc's week across a boundary.
     let mut toe = GpsTime::from_week_tow(week as u32, toe_s);
-    let gap = toe.diff_s(ep.toc);
+    let gap = toe.diff_s(toc);
     if gap > 302_400.0 {
         toe = toe.add_s(-604_800.0);
     } else if gap < -302_400.0 {
         toe = toe.add_s(604_800.0);
     }
     Ok(GpsEphemeris {
-        prn: ep.prn,
-        toc: ep.toc,
-        af0_s: ep.af[0],
-        af1_s_s: ep.af[1],
-        af2_s_s2: ep.af[2],
+        prn,
+        toc,
+        af0_s: af[0],
+        af1_s_s: af[1],
+        af2_s_s2: af[2],
         iode: r[0][0] as u32,
         crs_m: r[0][1],
         delta_n_radps: r[0][2],
@@ -622,34 +650,11 @@ fn parse_glo(
     leap: Option<i32>,
 ) -> Result<GloEphemeris, RinexError> {
     let l = body[0];
-    let (slot, y, mo, d, h, mi, s, start0, start) = if v3 {
-        (
-            src.i64(l, ln, 1, 3, "slot")?,
-            src.i64(l, ln, 4, 8, "epoch year")? as i32,
-            src.i64(l, ln, 9, 11, "epoch month")?,
-            src.i64(l, ln, 12, 14, "epoch day")?,
-            src.i64(l, ln, 15, 17, "epoch hour")?,
-            src.i64(l, ln, 18, 20, "epoch minute")?,
-            src.i64(l, ln, 21, 23, "epoch second")? as f64,
-            23,
-            4,
-        )
-    } else {
-        (
-            src.i64(l, ln, 0, 2, "slot")?,
-            full_year(src.i64(l, ln, 2, 5, "epoch year")?),
-            src.i64(l, ln, 5, 8, "epoch month")?,
-            src.i64(l, ln, 8, 11, "epoch day")?,
-            src.i64(l, ln, 11, 14, "epoch hour")?,
-            src.i64(l, ln, 14, 17, "epoch minute")?,
-            src.f64(l, ln, 17, 22, "epoch second")?,
-            22,
-            3,
-        )
-    };
-    check_epoch(src, ln, "epoch", (mo, d, h, mi, s))?;
-    let leap_s = leap.unwrap_or_else(|| gps_minus_utc_s(y, mo as u32, d as u32));
-    let tb = GpsTime::from_utc_calendar(y, mo as u32, d as u32, h as u32, mi as u32, s, leap_s);
+    let ep = record_epoch(src, l, ln, v3, "slot")?;
+    let (y, mo, d) = (ep.year, ep.month, ep.day);
+    let leap_s = leap.unwrap_or_else(|| gps_minus_utc_s(y, mo, d));
+    let tb = GpsTime::from_utc_calendar(y, mo, d, ep.hour, ep.minute, ep.second, leap_s);
+    let (start0, start) = (ep.clock_col, ep.orbit_indent);
     let minus_tau_n = src.f64(l, ln, start0, start0 + 19, "-TauN")?;
     let gamma_n = src.f64(l, ln, start0 + 19, start0 + 38, "GammaN")?;
     let tk_s = src
@@ -698,7 +703,7 @@ fn parse_glo(
         ));
     }
     Ok(GloEphemeris {
-        slot: prn_u8(src, slot, ln)?,
+        slot: prn_u8(src, ep.number, ln)?,
         tb,
         tau_n_s: -minus_tau_n,
         gamma_n,
