@@ -355,21 +355,9 @@ impl Parser<'_, '_> {
         let src = self.src;
         let l = self.lines[self.i];
         let ln = self.i + 1;
-        let flag = src.opt_i64(l, ln, 28, 29, "epoch flag")?.unwrap_or(0);
-        let n = src.i64(l, ln, 29, 32, "number of satellites")? as usize;
-        if (2..=5).contains(&flag) {
-            // Special records follow (header lines, comments).
-            self.i += 1 + n;
-            data.event_records += 1;
+        let Some((flag, n)) = self.epoch_flag(data, l, ln, 28)? else {
             return Ok(());
-        }
-        if flag > 6 {
-            return Err(src.err(
-                ln,
-                "epoch flag",
-                RinexErrorKind::BadValue(format!("{flag}")),
-            ));
-        }
+        };
         let t = self.epoch_time(
             ln,
             (
@@ -444,11 +432,7 @@ impl Parser<'_, '_> {
             }
         }
         self.i = li;
-        if flag == 6 {
-            data.event_records += 1;
-        } else {
-            data.epochs.push(epoch);
-        }
+        finish_epoch(data, epoch);
         Ok(())
     }
 
@@ -463,20 +447,9 @@ impl Parser<'_, '_> {
                 RinexErrorKind::BadValue("expected an epoch line starting with '>'".into()),
             ));
         }
-        let flag = src.opt_i64(l, ln, 31, 32, "epoch flag")?.unwrap_or(0);
-        let n = src.i64(l, ln, 32, 35, "number of satellites")? as usize;
-        if (2..=5).contains(&flag) {
-            self.i += 1 + n;
-            data.event_records += 1;
+        let Some((flag, n)) = self.epoch_flag(data, l, ln, 31)? else {
             return Ok(());
-        }
-        if flag > 6 {
-            return Err(src.err(
-                ln,
-                "epoch flag",
-                RinexErrorKind::BadValue(format!("{flag}")),
-            ));
-        }
+        };
         let t = self.epoch_time(
             ln,
             (
@@ -540,12 +513,47 @@ impl Parser<'_, '_> {
             }
         }
         self.i += 1 + n;
-        if flag == 6 {
-            data.event_records += 1;
-        } else {
-            data.epochs.push(epoch);
-        }
+        finish_epoch(data, epoch);
         Ok(())
+    }
+
+    /// Reads an epoch line's flag (at `flag_col`) and satellite count (the 3 columns after).
+    /// Event records (flags 2-5: header lines or comments follow) are counted and skipped:
+    /// `None`. A flag above 6 is an error.
+    fn epoch_flag(
+        &mut self,
+        data: &mut ObsData,
+        l: &str,
+        ln: usize,
+        flag_col: usize,
+    ) -> Result<Option<(i64, usize)>, RinexError> {
+        let src = self.src;
+        let flag = src
+            .opt_i64(l, ln, flag_col, flag_col + 1, "epoch flag")?
+            .unwrap_or(0);
+        let n = src.i64(l, ln, flag_col + 1, flag_col + 4, "number of satellites")? as usize;
+        if (2..=5).contains(&flag) {
+            self.i += 1 + n;
+            data.event_records += 1;
+            return Ok(None);
+        }
+        if flag > 6 {
+            return Err(src.err(
+                ln,
+                "epoch flag",
+                RinexErrorKind::BadValue(format!("{flag}")),
+            ));
+        }
+        Ok(Some((flag, n)))
+    }
+}
+
+/// A read epoch: kept, or counted as an event when its flag is 6 (cycle slip records).
+fn finish_epoch(data: &mut ObsData, epoch: ObsEpoch) {
+    if epoch.flag == 6 {
+        data.event_records += 1;
+    } else {
+        data.epochs.push(epoch);
     }
 }
 
