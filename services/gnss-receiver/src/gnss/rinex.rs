@@ -151,6 +151,50 @@ pub(crate) fn header_label(text: &str) -> &str {
     Src::cols(text, 60, 80).trim()
 }
 
+/// The checks every RINEX reader makes first: line 1 is `RINEX VERSION / TYPE` with a version
+/// 2.xx or 3.xx, and the header ends with `END OF HEADER`. Returns the version, the file-type
+/// letter (column 21) and the index of the `END OF HEADER` line: header records are lines
+/// `1..end`, the body starts at `end + 1`.
+pub(crate) fn rinex_header(
+    src: &Src<'_>,
+    lines: &[&str],
+) -> Result<(f64, char, usize), RinexError> {
+    let label = "RINEX VERSION / TYPE";
+    let first = lines
+        .first()
+        .ok_or_else(|| src.err(1, label, RinexErrorKind::BadHeader("empty file".into())))?;
+    if header_label(first) != label {
+        return Err(src.err(
+            1,
+            label,
+            RinexErrorKind::BadHeader(format!(
+                "first line must be {label}, found label {:?}",
+                header_label(first)
+            )),
+        ));
+    }
+    let version = src.f64(first, 1, 0, 9, "RINEX VERSION / TYPE: version")?;
+    if !(2..=3).contains(&(version.floor() as i64)) {
+        return Err(src.err(
+            1,
+            "RINEX VERSION / TYPE: version",
+            RinexErrorKind::UnknownVersion(Src::cols(first, 0, 9).trim().to_string()),
+        ));
+    }
+    let file_type = Src::cols(first, 20, 21).chars().next().unwrap_or(' ');
+    let end = lines
+        .iter()
+        .position(|l| header_label(l) == "END OF HEADER")
+        .ok_or_else(|| {
+            src.err(
+                lines.len(),
+                "END OF HEADER",
+                RinexErrorKind::BadHeader("no END OF HEADER line".into()),
+            )
+        })?;
+    Ok((version, file_type, end))
+}
+
 /// Two-digit RINEX 2 year to four digits (80-99 -> 19xx, 00-79 -> 20xx).
 pub(crate) fn full_year(yy: i64) -> i32 {
     if yy >= 100 {

@@ -11,7 +11,7 @@
 use super::glonass_eph::GloEphemeris;
 use super::gps_eph::GpsEphemeris;
 use super::rinex::{
-    RinexError, RinexErrorKind, Src, check_epoch, full_year, header_label, read_text,
+    RinexError, RinexErrorKind, Src, check_epoch, full_year, header_label, read_text, rinex_header,
 };
 use super::time::{GpsTime, gps_minus_utc_s};
 use super::{GnssSystem, SatId};
@@ -216,43 +216,18 @@ enum NavKind {
 pub fn parse_nav(text: &str, file: &str) -> Result<NavData, RinexError> {
     let src = Src { file };
     let lines: Vec<&str> = text.lines().collect();
-    let first = lines.first().ok_or_else(|| {
-        src.err(
-            1,
-            "RINEX VERSION / TYPE",
-            RinexErrorKind::BadHeader("empty file".into()),
-        )
-    })?;
-    if header_label(first) != "RINEX VERSION / TYPE" {
-        return Err(src.err(
-            1,
-            "RINEX VERSION / TYPE",
-            RinexErrorKind::BadHeader(format!(
-                "first line must be RINEX VERSION / TYPE, found label {:?}",
-                header_label(first)
-            )),
-        ));
-    }
-    let version = src.f64(first, 1, 0, 9, "RINEX VERSION / TYPE: version")?;
-    let file_type = Src::cols(first, 20, 21).chars().next().unwrap_or(' ');
+    let (version, file_type, end) = rinex_header(&src, &lines)?;
     let kind = match (version.floor() as i64, file_type) {
         (2, 'N') => NavKind::Gps2,
         (2, 'G') => NavKind::Glo2,
         (3, 'N') => NavKind::V3,
-        (2 | 3, t) => {
+        (_, t) => {
             return Err(src.err(
                 1,
                 "RINEX VERSION / TYPE: file type",
                 RinexErrorKind::BadHeader(format!(
                     "file type {t:?} is not a GPS/GLONASS navigation file"
                 )),
-            ));
-        }
-        _ => {
-            return Err(src.err(
-                1,
-                "RINEX VERSION / TYPE: version",
-                RinexErrorKind::UnknownVersion(Src::cols(first, 0, 9).trim().to_string()),
             ));
         }
     };
@@ -264,17 +239,9 @@ pub fn parse_nav(text: &str, file: &str) -> Result<NavData, RinexError> {
         },
         ..Default::default()
     };
-    let mut i = 1;
-    let mut end_of_header = false;
-    while i < lines.len() {
-        let l = lines[i];
-        let ln = i + 1;
-        i += 1;
+    for (k, l) in lines.iter().enumerate().take(end).skip(1) {
+        let ln = k + 1;
         match header_label(l) {
-            "END OF HEADER" => {
-                end_of_header = true;
-                break;
-            }
             "ION ALPHA" => nav.header.ion_alpha = Some(four(&src, l, ln, 2, "ION ALPHA")?),
             "ION BETA" => nav.header.ion_beta = Some(four(&src, l, ln, 2, "ION BETA")?),
             "IONOSPHERIC CORR" => match Src::cols(l, 0, 4) {
@@ -292,14 +259,7 @@ pub fn parse_nav(text: &str, file: &str) -> Result<NavData, RinexError> {
             _ => {}
         }
     }
-    if !end_of_header {
-        return Err(src.err(
-            lines.len(),
-            "END OF HEADER",
-            RinexErrorKind::BadHeader("no END OF HEADER line".into()),
-        ));
-    }
-
+    let mut i = end + 1;
     while i < lines.len() {
         let l = lines[i];
         if l.trim().is_empty() {

@@ -7,7 +7,7 @@
 //! missing (several RINEX 2 writers use it for "no observation").
 
 use super::rinex::{
-    RinexError, RinexErrorKind, Src, check_epoch, full_year, header_label, read_text,
+    RinexError, RinexErrorKind, Src, check_epoch, full_year, header_label, read_text, rinex_header,
 };
 use super::time::{GpsTime, gps_minus_utc_s};
 use super::{GnssSystem, SatId};
@@ -101,33 +101,18 @@ pub fn read_obs(path: &Path) -> Result<ObsData, RinexError> {
 pub fn parse_obs(text: &str, file: &str) -> Result<ObsData, RinexError> {
     let src = Src { file };
     let lines: Vec<&str> = text.lines().collect();
-    let first = lines.first().copied().unwrap_or("");
-    if header_label(first) != "RINEX VERSION / TYPE" {
-        return Err(src.err(
-            1,
-            "RINEX VERSION / TYPE",
-            RinexErrorKind::BadHeader("first line must be RINEX VERSION / TYPE".into()),
-        ));
-    }
-    let version = src.f64(first, 1, 0, 9, "RINEX VERSION / TYPE: version")?;
+    let (version, file_type, end) = rinex_header(&src, &lines)?;
     let major = version.floor() as i64;
-    if !(2..=3).contains(&major) {
-        return Err(src.err(
-            1,
-            "RINEX VERSION / TYPE: version",
-            RinexErrorKind::UnknownVersion(Src::cols(first, 0, 9).trim().to_string()),
-        ));
-    }
-    if Src::cols(first, 20, 21) != "O" {
+    if file_type != 'O' {
         return Err(src.err(
             1,
             "RINEX VERSION / TYPE: file type",
             RinexErrorKind::BadHeader(format!(
-                "file type {:?} is not an observation file",
-                Src::cols(first, 20, 21)
+                "file type {file_type:?} is not an observation file"
             )),
         ));
     }
+    let first = lines[0];
     let mut h = ObsHeader {
         version,
         system: Src::cols(first, 40, 41).chars().next().unwrap_or('G'),
@@ -140,17 +125,9 @@ pub fn parse_obs(text: &str, file: &str) -> Result<ObsData, RinexError> {
     let mut v2_types: Vec<String> = Vec::new();
     let mut v2_count: Option<usize> = None;
     let mut v3_cur: Option<(char, usize)> = None;
-    let mut i = 1;
-    let mut end = false;
-    while i < lines.len() {
-        let l = lines[i];
-        let ln = i + 1;
-        i += 1;
+    for (k, l) in lines.iter().enumerate().take(end).skip(1) {
+        let ln = k + 1;
         match header_label(l) {
-            "END OF HEADER" => {
-                end = true;
-                break;
-            }
             "MARKER NAME" => h.marker_name = Src::cols(l, 0, 60).trim().to_string(),
             "APPROX POSITION XYZ" => {
                 let x = src.f64(l, ln, 0, 14, "APPROX POSITION XYZ: X")?;
@@ -209,13 +186,9 @@ pub fn parse_obs(text: &str, file: &str) -> Result<ObsData, RinexError> {
             _ => {}
         }
     }
-    if !end {
-        return Err(src.err(
-            lines.len(),
-            "END OF HEADER",
-            RinexErrorKind::BadHeader("no END OF HEADER line".into()),
-        ));
-    }
+    // The body starts at index `i`; as a 1-based line number it is END OF HEADER, named by
+    // errors about the header as a whole.
+    let i = end + 1;
     if major == 2 {
         let n = v2_count.ok_or_else(|| {
             src.err(
