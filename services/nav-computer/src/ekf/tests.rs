@@ -227,6 +227,28 @@ struct RunResult {
     max_radial: f64,
 }
 
+/// The true navigation state of `traj` at `t_s`.
+fn true_nav(traj: &dyn Trajectory, t_s: f64) -> NavState {
+    let t = traj.truth(t_s);
+    NavState {
+        pos_ecef_m: t.pos_ecef_m,
+        vel_ecef_mps: t.vel_ecef_mps,
+        q_body_to_ecef: t.q_body_to_ecef,
+    }
+}
+
+/// The `k`-th 1 kHz IMU increment of `traj` (over `((k-1) dt, k dt]`), through the error
+/// model `imu`.
+fn measured_increment(traj: &dyn Trajectory, imu: &mut ImuErrorModel, k: usize) -> ImuIncrement {
+    let (dth, dv) = true_increments(traj, (k - 1) as f64 * DT_S, k as f64 * DT_S);
+    let (mth, mv) = imu.apply(dth, dv, DT_S);
+    ImuIncrement {
+        delta_angle_body_rad: mth,
+        delta_velocity_body_mps: mv,
+        dt_s: DT_S,
+    }
+}
+
 /// Rotation error `q_est q_true^-1` as a rotation vector about ECEF axes, rad.
 fn att_err_ecef(est: &UnitQuaternion<f64>, truth: &UnitQuaternion<f64>) -> Vector3<f64> {
     rotation_vector_from_quat(&(est * truth.inverse()))
@@ -285,15 +307,9 @@ fn run(sc: &Scenario) -> RunResult {
     let mut sec_n = 0usize;
     out.gyro_bias_err_initial_radps = imu.current().gyro_bias_radps.abs().max();
     for k in 1..=n_all {
-        let (ta, tb) = ((k - 1) as f64 * DT_S, k as f64 * DT_S);
-        let (dth, dv) = true_increments(traj.as_ref(), ta, tb);
-        let (mth, mv) = imu.apply(dth, dv, DT_S);
+        let tb = k as f64 * DT_S;
         ekf.predict(
-            &ImuIncrement {
-                delta_angle_body_rad: mth,
-                delta_velocity_body_mps: mv,
-                dt_s: DT_S,
-            },
+            &measured_increment(traj.as_ref(), &mut imu, k),
             GravityHeight::Ins,
         );
         if k <= n_int && k % GNSS_PERIOD_SAMPLES == 0 {
@@ -645,14 +661,9 @@ const FAULT_JUMP_MPS: f64 = 1.0;
 #[test]
 fn faulted_velocity_is_rejected_and_state_untouched() {
     let traj = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).unwrap();
-    let t0 = traj.truth(0.0);
     let mut ekf = Ekf::new(
         EkfConfig::default(),
-        NavState {
-            pos_ecef_m: t0.pos_ecef_m,
-            vel_ecef_mps: t0.vel_ecef_mps,
-            q_body_to_ecef: t0.q_body_to_ecef,
-        },
+        true_nav(traj.as_ref(), 0.0),
         &EkfInitialSigmas::default(),
     )
     .unwrap();
@@ -712,12 +723,7 @@ fn accumulated_propagation_matches_dense_per_sample() {
     let traj = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).unwrap();
     let params = ImuModelConfig::new(ImuGrade::Tactical).params().unwrap();
     let mut imu = ImuErrorModel::new(&params, 21);
-    let t0 = traj.truth(0.0);
-    let nav = NavState {
-        pos_ecef_m: t0.pos_ecef_m,
-        vel_ecef_mps: t0.vel_ecef_mps,
-        q_body_to_ecef: t0.q_body_to_ecef,
-    };
+    let nav = true_nav(traj.as_ref(), 0.0);
     let sig = EkfInitialSigmas::default();
     let mut fast = Ekf::new(EkfConfig::default(), nav, &sig).unwrap();
     let mut dense = fast.clone();
@@ -725,13 +731,7 @@ fn accumulated_propagation_matches_dense_per_sample() {
     let mut r = rng::stream(21, "test.ekf.accumulate", 0);
     let n = (ACCUMULATION_RUN_S / DT_S) as usize;
     for k in 1..=n {
-        let (dth, dv) = true_increments(traj.as_ref(), (k - 1) as f64 * DT_S, k as f64 * DT_S);
-        let (mth, mv) = imu.apply(dth, dv, DT_S);
-        let inc = ImuIncrement {
-            delta_angle_body_rad: mth,
-            delta_velocity_body_mps: mv,
-            dt_s: DT_S,
-        };
+        let inc = measured_increment(traj.as_ref(), &mut imu, k);
         fast.predict(&inc, GravityHeight::Ins);
         dense.predict_dense_reference(&inc, GravityHeight::Ins);
         if k % GNSS_PERIOD_SAMPLES == 0 {
