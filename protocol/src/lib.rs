@@ -33,7 +33,7 @@ pub type MonoNs = u64;
 
 /// Who published a message. Stable numbers: they are recorded in files.
 #[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub enum SourceId {
     ImuFrontend = 1,
     GnssReceiver = 2,
@@ -436,6 +436,9 @@ pub const NAV_SOLUTION: Topic<NavSolution> =
     Topic::new("navbox/v2/nav/solution", "nav_solution", 256, 1, 4);
 /// Health of every process, 1 Hz.
 pub const HEALTH: Topic<Health> = Topic::new("navbox/v1/health", "health", 64, 4, 4);
+/// Progress watermark of the IMU front-end (read by the nav computer).
+pub const PROGRESS_IMU: Topic<Progress> =
+    Topic::new("navbox/v1/progress/imu", "progress_imu", 64, 1, 4);
 /// Progress watermark of the nav computer (read by imu-frontend and gnss-receiver).
 pub const PROGRESS_NAV: Topic<Progress> =
     Topic::new("navbox/v1/progress/nav", "progress_nav", 64, 1, 4);
@@ -443,10 +446,216 @@ pub const PROGRESS_NAV: Topic<Progress> =
 pub const PROGRESS_GNSS: Topic<Progress> =
     Topic::new("navbox/v1/progress/gnss", "progress_gnss", 64, 1, 4);
 
-/// In lockstep the IMU front-end runs at most this many samples ahead of the nav computer's
-/// watermark, so the IMU queue ([`IMU`]`.subscriber_buffer`) can never overflow.
-pub const IMU_LOCKSTEP_AHEAD: u64 = 512;
-const _: () = assert!((IMU_LOCKSTEP_AHEAD as usize) < IMU.subscriber_buffer / 2 + 1);
+/// The progress topic of a process.
+pub fn progress_topic(p: SourceId) -> Option<&'static Topic<Progress>> {
+    match p {
+        SourceId::ImuFrontend => Some(&PROGRESS_IMU),
+        SourceId::GnssReceiver => Some(&PROGRESS_GNSS),
+        SourceId::NavComputer => Some(&PROGRESS_NAV),
+        SourceId::Launcher => None,
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// The system's wiring: which data topics exist, who produces and who consumes them.
+// ---------------------------------------------------------------------------------------
+
+/// A data topic (every topic but the progress watermarks), as a value.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub enum TopicId {
+    Imu,
+    GnssPvt,
+    Aiding,
+    NavSolution,
+    Health,
+}
+
+impl TopicId {
+    pub const ALL: [TopicId; 5] = [
+        TopicId::Imu,
+        TopicId::GnssPvt,
+        TopicId::Aiding,
+        TopicId::NavSolution,
+        TopicId::Health,
+    ];
+
+    /// The short name used in files and `summary.json`.
+    pub fn key(self) -> &'static str {
+        match self {
+            TopicId::Imu => IMU.key,
+            TopicId::GnssPvt => GNSS_PVT.key,
+            TopicId::Aiding => AIDING.key,
+            TopicId::NavSolution => NAV_SOLUTION.key,
+            TopicId::Health => HEALTH.key,
+        }
+    }
+
+    /// The queue length of each subscriber, messages.
+    pub fn subscriber_buffer(self) -> usize {
+        match self {
+            TopicId::Imu => IMU.subscriber_buffer,
+            TopicId::GnssPvt => GNSS_PVT.subscriber_buffer,
+            TopicId::Aiding => AIDING.subscriber_buffer,
+            TopicId::NavSolution => NAV_SOLUTION.subscriber_buffer,
+            TopicId::Health => HEALTH.subscriber_buffer,
+        }
+    }
+
+    /// The one process that publishes the topic (`None`: every process publishes it).
+    pub fn producer(self) -> Option<SourceId> {
+        match self {
+            TopicId::Imu => Some(SourceId::ImuFrontend),
+            TopicId::GnssPvt => Some(SourceId::GnssReceiver),
+            TopicId::Aiding | TopicId::NavSolution => Some(SourceId::NavComputer),
+            TopicId::Health => None,
+        }
+    }
+
+    /// The processes of the system that consume the topic (monitors and recorders outside
+    /// the system are not listed: they take no part in flow control or shutdown).
+    pub fn consumers(self) -> &'static [SourceId] {
+        match self {
+            TopicId::Imu | TopicId::GnssPvt => &[SourceId::NavComputer],
+            TopicId::Aiding => &[SourceId::GnssReceiver],
+            TopicId::NavSolution | TopicId::Health => &[],
+        }
+    }
+}
+
+/// Any data message, tagged by its topic (what a runner routes between services).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum Msg {
+    Imu(ImuSample),
+    GnssPvt(GnssPvt),
+    Aiding(Aiding),
+    NavSolution(NavSolution),
+    Health(Health),
+}
+
+macro_rules! msg_dispatch {
+    ($self:expr, $m:ident => $e:expr) => {
+        match $self {
+            Msg::Imu($m) => $e,
+            Msg::GnssPvt($m) => $e,
+            Msg::Aiding($m) => $e,
+            Msg::NavSolution($m) => $e,
+            Msg::Health($m) => $e,
+        }
+    };
+}
+
+impl Msg {
+    pub fn topic(&self) -> TopicId {
+        match self {
+            Msg::Imu(_) => TopicId::Imu,
+            Msg::GnssPvt(_) => TopicId::GnssPvt,
+            Msg::Aiding(_) => TopicId::Aiding,
+            Msg::NavSolution(_) => TopicId::NavSolution,
+            Msg::Health(_) => TopicId::Health,
+        }
+    }
+    pub fn header(&self) -> &Header {
+        msg_dispatch!(self, m => &m.header)
+    }
+    pub fn header_mut(&mut self) -> &mut Header {
+        msg_dispatch!(self, m => &mut m.header)
+    }
+    /// Every floating-point field of the content is finite.
+    pub fn is_finite(&self) -> bool {
+        msg_dispatch!(self, m => m.is_finite())
+    }
+}
+
+macro_rules! impl_from_msg {
+    ($t:ident) => {
+        impl From<$t> for Msg {
+            fn from(m: $t) -> Msg {
+                Msg::$t(m)
+            }
+        }
+    };
+}
+impl_from_msg!(GnssPvt);
+impl_from_msg!(Aiding);
+impl_from_msg!(NavSolution);
+impl_from_msg!(Health);
+impl From<ImuSample> for Msg {
+    fn from(m: ImuSample) -> Msg {
+        Msg::Imu(m)
+    }
+}
+
+fn all_finite<'a>(v: impl IntoIterator<Item = &'a f64>) -> bool {
+    v.into_iter().all(|x| x.is_finite())
+}
+
+impl ImuSample {
+    pub fn is_finite(&self) -> bool {
+        all_finite(
+            self.delta_angle_body_rad
+                .iter()
+                .chain(&self.delta_velocity_body_mps),
+        )
+    }
+}
+impl GnssPvt {
+    pub fn is_finite(&self) -> bool {
+        all_finite(
+            self.pos_ecef_m
+                .iter()
+                .chain(&self.vel_ecef_mps)
+                .chain(&self.pos_cov_ecef_m2)
+                .chain(&self.vel_cov_ecef_m2ps2)
+                .chain([
+                    &self.clock_bias_s,
+                    &self.clock_drift_s_per_s,
+                    &self.clock_bias_var_s2,
+                    &self.clock_drift_var_s2_per_s2,
+                    &self.gps_tow_s,
+                ]),
+        ) && [self.pdop, self.hdop, self.vdop]
+            .iter()
+            .all(|x| x.is_finite())
+    }
+}
+impl Aiding {
+    pub fn is_finite(&self) -> bool {
+        all_finite(
+            self.pos_ecef_m
+                .iter()
+                .chain(&self.vel_ecef_mps)
+                .chain(&self.acc_ecef_mps2)
+                .chain(&self.jerk_ecef_mps3)
+                .chain(&self.pos_var_ecef_m2)
+                .chain(&self.vel_var_ecef_m2ps2),
+        )
+    }
+}
+impl NavSolution {
+    pub fn is_finite(&self) -> bool {
+        all_finite(
+            self.pos_ecef_m
+                .iter()
+                .chain(&self.vel_ecef_mps)
+                .chain(&self.q_body_to_ecef)
+                .chain(&self.pos_var_ecef_m2)
+                .chain(&self.vel_var_ecef_m2ps2)
+                .chain(&self.att_var_ecef_rad2)
+                .chain(&self.gyro_bias_body_radps)
+                .chain(&self.accel_bias_body_mps2),
+        )
+    }
+}
+impl Health {
+    pub fn is_finite(&self) -> bool {
+        self.cpu_s.is_finite()
+    }
+}
+
+/// In lockstep a producer runs at most this fraction of a consumer's queue ahead of the
+/// consumer's watermark, so no queue can overflow (e.g. the IMU front-end stays at most 512
+/// samples ahead of the nav computer).
+pub const LOCKSTEP_AHEAD_FRACTION_DEN: usize = 2;
 
 #[cfg(test)]
 mod tests {
@@ -484,6 +693,7 @@ mod tests {
             AIDING.service,
             NAV_SOLUTION.service,
             HEALTH.service,
+            PROGRESS_IMU.service,
             PROGRESS_NAV.service,
             PROGRESS_GNSS.service,
         ];
@@ -493,6 +703,24 @@ mod tests {
                 assert_ne!(a, b);
             }
         }
+    }
+
+    #[test]
+    fn the_wiring_is_consistent() {
+        for t in TopicId::ALL {
+            for c in t.consumers() {
+                assert_ne!(Some(*c), t.producer(), "{t:?} consumed by its producer");
+            }
+        }
+        let mut m = Msg::from(ImuSample::default());
+        m.header_mut().t_valid_ns = 7;
+        assert_eq!(m.header().t_valid_ns, 7);
+        assert_eq!(m.topic().key(), "imu");
+        assert!(m.is_finite());
+        if let Msg::Imu(s) = &mut m {
+            s.delta_angle_body_rad[1] = f64::NAN;
+        }
+        assert!(!m.is_finite());
     }
 
     #[test]

@@ -1,12 +1,14 @@
-//! Shared machinery of the navbox services.
+//! The pure shared layer of navbox: Earth model, time types, units, configuration,
+//! deterministic random streams, file rules, and the service interface.
 //!
-//! Only [`transport`] touches iceoryx2; everything else is plain Rust that a test, a replay
-//! or a Monte Carlo can drive without shared memory.
+//! Nothing here touches shared memory, a clock or a process: the algorithm crates
+//! (trajectory, imu-frontend, gnss-receiver, nav-computer) depend on this crate only, and
+//! `navbox-runtime` (transport, runner, recordings) builds on it.
 
 pub mod config;
 pub mod earth;
-pub mod record;
+pub mod fsutil;
+pub mod report;
 pub mod rng;
 pub mod service;
 pub mod time;
-pub mod transport;

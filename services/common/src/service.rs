@@ -1,306 +1,199 @@
-//! What every navbox service process shares: its run parameters, the start handshake with
-//! the launcher, latency histograms and the end-of-run report file.
+//! The service interface: each navbox process is a [`Service`], a step function over
+//! scenario time that holds no transport and reads no clock.
+//!
+//! A service declares what it reads ([`InputSpec`]: a topic, the look-ahead it may assume on
+//! it, whether its messages drive the service's steps) and what it writes ([`TopicId`]s).
+//! The runner (`navbox-runtime`) decides *when* `step(t)` may run (the gate: lockstep
+//! watermarks or real-time deadlines) and *how* messages move (the carrier: iceoryx2 ports
+//! or in-memory queues), and owns the start and drain handshakes, counters, health and the
+//! report. The same service value therefore runs as a process of the deployed system, in
+//! one process with the others (Monte Carlo, sweeps), or under a test with a fake clock.
+//!
+//! ## The as-of rule
+//! Before `step(t)` the runner delivers, in arrival order, every queued message of a
+//! non-driving input with `t_valid + lookahead <= t`, then (for a driven service) the
+//! driving message whose `t_valid` is `t`. A message is delivered exactly once. In lockstep
+//! the runner waits until every producer has passed `t - lookahead`, so the delivered set
+//! is the same however the processes are scheduled: that is what makes a run deterministic
+//! and the in-process digest equal to the three-process one. In real time nobody waits: the
+//! same rule selects among what has arrived, and what arrives after it was due is counted
+//! as late.
 
-use crate::time::{Mode, MonoNs};
-use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
-use std::io::{BufRead, Write};
-use std::path::{Path, PathBuf};
+use crate::config::ConfigError;
+use crate::fsutil::FileError;
+use crate::time::ScenarioTime;
+use navbox_protocol::{Msg, SourceId, TopicId};
 
-/// Run parameters every service receives from the launcher (part of its config file).
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct RunConfig {
-    pub scenario: String,
-    pub seed: u64,
-    pub mode: Mode,
-    pub duration_s: f64,
-    /// GPS week and time of week of scenario time 0.
-    pub start_gps_week: u32,
-    pub start_gps_tow_s: f64,
-    /// iceoryx2 domain id (see `transport::Domain`).
-    pub domain: String,
-    /// Run output directory (recordings go to `<out>/rec`, reports to `<out>/proc`).
-    pub out_dir: PathBuf,
-    /// How long (wall time) a process waits for a peer before checking whether it is alive,
-    /// and failing if it is dead or stays silent, s.
-    pub peer_timeout_s: f64,
+/// One input of a service.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct InputSpec {
+    pub topic: TopicId,
+    /// Declared latency of the link, ns: `step(t)` sees the messages valid at or before
+    /// `t - lookahead_ns`. It is a physical latency of the system (never 0 for an edge of
+    /// the closed loop) and the look-ahead that lets lockstep run the services in parallel.
+    pub lookahead_ns: u64,
+    /// The service steps at the times of validity of this input's messages (the nav
+    /// computer on the IMU). At most one input drives; its look-ahead is 0.
+    pub drives: bool,
+    /// Record every delivered message (`rec/<key>_delivered.nbrec`), so the input a service
+    /// actually used can be compared between runs.
+    pub record: bool,
 }
 
-impl RunConfig {
-    pub fn rec_dir(&self) -> PathBuf {
-        self.out_dir.join("rec")
-    }
-    pub fn proc_dir(&self) -> PathBuf {
-        self.out_dir.join("proc")
-    }
-}
-
-/// Start handshake on stdin/stdout: the service prints `READY` once all its ports exist, then
-/// waits for `START <t0_mono_ns>` from the launcher. Returns `t0_mono_ns`: the monotonic time of
-/// scenario time 0 (used in real time; in lockstep only for reference).
-pub fn handshake() -> std::io::Result<MonoNs> {
-    let mut out = std::io::stdout().lock();
-    writeln!(out, "READY")?;
-    out.flush()?;
-    let mut line = String::new();
-    let n = std::io::stdin().lock().read_line(&mut line)?;
-    if n == 0 {
-        return Err(std::io::Error::new(
-            std::io::ErrorKind::UnexpectedEof,
-            "launcher closed stdin before START",
-        ));
-    }
-    let t0 = line
-        .trim()
-        .strip_prefix("START ")
-        .and_then(|v| v.parse::<u64>().ok())
-        .ok_or_else(|| {
-            std::io::Error::new(
-                std::io::ErrorKind::InvalidData,
-                format!("expected `START <t0_mono_ns>`, got {line:?}"),
-            )
-        })?;
-    Ok(t0)
-}
-
-/// Percentiles of a latency distribution, microseconds.
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
-pub struct LatencySummary {
-    pub count: u64,
-    pub p50: f64,
-    pub p99: f64,
-    pub p999: f64,
-    pub max: f64,
-}
-
-/// A latency histogram (1 ns .. 100 s, 3 significant digits), recorded in ns.
-pub struct LatencyHist {
-    h: hdrhistogram::Histogram<u64>,
-}
-
-impl Default for LatencyHist {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl LatencyHist {
-    pub fn new() -> Self {
-        // Bounds are constants that hdrhistogram accepts.
-        let h = hdrhistogram::Histogram::new_with_bounds(1, 100_000_000_000, 3)
-            .expect("valid histogram bounds");
-        LatencyHist { h }
-    }
-    /// Record a latency, ns. Negative differences (clock mapping of another process) are
-    /// recorded as 0 and values above the range saturate.
-    pub fn record_ns(&mut self, ns: i64) {
-        self.h.saturating_record(ns.max(0) as u64);
-    }
-    pub fn summary(&self) -> LatencySummary {
-        if self.h.is_empty() {
-            return LatencySummary::default();
+impl InputSpec {
+    pub const fn driving(topic: TopicId) -> Self {
+        InputSpec {
+            topic,
+            lookahead_ns: 0,
+            drives: true,
+            record: false,
         }
-        let us = |v: u64| v as f64 / 1000.0;
-        LatencySummary {
-            count: self.h.len(),
-            p50: us(self.h.value_at_quantile(0.5)),
-            p99: us(self.h.value_at_quantile(0.99)),
-            p999: us(self.h.value_at_quantile(0.999)),
-            max: us(self.h.max()),
+    }
+    pub const fn with_lookahead(topic: TopicId, lookahead_ns: u64) -> Self {
+        InputSpec {
+            topic,
+            lookahead_ns,
+            drives: false,
+            record: false,
+        }
+    }
+    pub const fn recorded(mut self) -> Self {
+        self.record = true;
+        self
+    }
+}
+
+/// Why an input message was refused. Counted per topic and reason; a refused message
+/// never reaches the service's state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Rejection {
+    /// A NaN or infinite value.
+    NonFinite,
+    /// Time of validity not after the previous accepted one (duplicate or out of order).
+    NotMonotonic,
+    /// Time of validity far beyond the end of the run (a corrupt timestamp).
+    TimeOutOfRange,
+    /// Interval length not positive or not matching the time step.
+    BadInterval,
+    /// Finite but physically implausible (beyond the sensor's range, a variance <= 0 ...).
+    Implausible,
+}
+
+impl Rejection {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Rejection::NonFinite => "non_finite",
+            Rejection::NotMonotonic => "not_monotonic",
+            Rejection::TimeOutOfRange => "time_out_of_range",
+            Rejection::BadInterval => "bad_interval",
+            Rejection::Implausible => "implausible",
         }
     }
 }
 
-/// Counters of one topic as seen by one process.
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
-pub struct TopicCounters {
-    pub published: u64,
-    pub received: u64,
-    pub seq_gaps: u64,
-    pub rejected: u64,
+/// A message a step produced, with its release time: `None` = now; `Some(r)` = not before
+/// scenario time `r` (real time holds it until its deadline; lockstep publishes it at once,
+/// since consumers apply it by the as-of rule anyway).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outgoing {
+    pub msg: Msg,
+    pub release: Option<ScenarioTime>,
 }
 
-/// What a service writes to `<out>/proc/<process>.json` when it stops.
-#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
-pub struct ProcessReport {
-    pub process: String,
-    /// `ok`, or the error that stopped it.
-    pub outcome: String,
-    /// Per topic key: what this process published and/or received.
-    pub topics: BTreeMap<String, TopicCounters>,
-    pub latency_us: BTreeMap<String, LatencySummary>,
-    pub deadline_misses: u64,
-    /// Scenario time this process completed, s.
-    pub completed_s: f64,
-    pub wall_s: f64,
-    pub cpu_s: f64,
-    pub max_rss_kb: u64,
-    /// Service-specific figures (counts by reason, states, ...).
-    pub extra: BTreeMap<String, f64>,
+/// Where a step puts its outputs (capacity reserved once; no allocation per step).
+#[derive(Debug, Default)]
+pub struct Outbox {
+    items: Vec<Outgoing>,
 }
 
-impl ProcessReport {
-    pub fn topic(&mut self, key: &str) -> &mut TopicCounters {
-        self.topics.entry(key.to_string()).or_default()
-    }
-
-    /// Write atomically (temp file + rename).
-    pub fn write(&self, proc_dir: &Path) -> std::io::Result<PathBuf> {
-        std::fs::create_dir_all(proc_dir)?;
-        let path = proc_dir.join(format!("{}.json", self.process));
-        let tmp = path.with_extension("json.tmp");
-        let text = serde_json::to_string_pretty(self).map_err(std::io::Error::other)?;
-        std::fs::write(&tmp, text)?;
-        std::fs::rename(&tmp, &path)?;
-        Ok(path)
-    }
-
-    pub fn read(path: &Path) -> std::io::Result<Self> {
-        let text = std::fs::read_to_string(path)?;
-        serde_json::from_str(&text).map_err(|e| {
-            std::io::Error::new(
-                std::io::ErrorKind::InvalidData,
-                format!("{}: {e}", path.display()),
-            )
-        })
-    }
-}
-
-/// Install the tracing subscriber of a service: logs to stderr, level from `NAVBOX_LOG`
-/// (default `info`). Log levels: error = the process stops; warn = degraded but running;
-/// info = lifecycle; debug/trace = diagnostics, never on the per-sample path above debug.
-pub fn init_logging(process: &str) {
-    let filter = tracing_subscriber::EnvFilter::try_from_env("NAVBOX_LOG")
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .try_init();
-    tracing::debug!(process, "logging initialised");
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn latency_percentiles() {
-        let mut h = LatencyHist::new();
-        for i in 1..=1000 {
-            h.record_ns(i * 1000);
+impl Outbox {
+    pub fn with_capacity(n: usize) -> Self {
+        Outbox {
+            items: Vec::with_capacity(n),
         }
-        let s = h.summary();
-        assert_eq!(s.count, 1000);
-        assert!((s.p50 - 500.0).abs() < 1.0, "{s:?}");
-        assert!((s.p99 - 990.0).abs() < 1.0, "{s:?}");
-        assert!((s.max - 1000.0).abs() < 1.0, "{s:?}");
-        h.record_ns(-5);
-        assert_eq!(h.summary().count, 1001);
     }
-
-    #[test]
-    fn report_round_trip_and_atomic_write() {
-        let dir = std::env::temp_dir().join(format!("navbox-report-{}", std::process::id()));
-        let mut r = ProcessReport {
-            process: "nav-computer".into(),
-            outcome: "ok".into(),
-            ..Default::default()
-        };
-        r.topic("imu").received = 30000;
-        let p = r.write(&dir).unwrap();
-        assert!(!p.with_extension("json.tmp").exists());
-        assert_eq!(ProcessReport::read(&p).unwrap(), r);
-        let _ = std::fs::remove_dir_all(&dir);
+    /// Publish now. The header's `t_valid_ns` must be set; the runner fills the rest.
+    pub fn publish(&mut self, msg: impl Into<Msg>) {
+        self.items.push(Outgoing {
+            msg: msg.into(),
+            release: None,
+        });
+    }
+    /// Publish at scenario time `release` (a processing delay of the modelled device).
+    pub fn publish_at(&mut self, msg: impl Into<Msg>, release: ScenarioTime) {
+        self.items.push(Outgoing {
+            msg: msg.into(),
+            release: Some(release),
+        });
+    }
+    pub fn drain(&mut self) -> std::vec::Drain<'_, Outgoing> {
+        self.items.drain(..)
+    }
+    pub fn is_empty(&self) -> bool {
+        self.items.is_empty()
     }
 }
 
-/// Health message from a process's counters (time of validity `t_valid_ns`).
-pub fn health_message(
-    t_valid_ns: u64,
-    state: u32,
-    report: &ProcessReport,
-) -> navbox_protocol::Health {
-    let (cpu_s, max_rss_kb) = crate::time::process_usage();
-    let mut h = navbox_protocol::Health {
-        state,
-        cpu_s,
-        max_rss_kb,
-        deadline_misses: report.deadline_misses,
-        ..Default::default()
-    };
-    h.header.t_valid_ns = t_valid_ns;
-    for c in report.topics.values() {
-        h.inputs_received += c.received;
-        h.inputs_rejected += c.rejected;
-        h.input_seq_gaps += c.seq_gaps;
-        h.outputs_published += c.published;
-    }
-    h.inputs_late = report.extra.get("inputs_late").copied().unwrap_or(0.0) as u64;
-    // Inputs refused by integrity tests (chi-square), beyond the header/content checks.
-    h.inputs_rejected += report
-        .extra
-        .get("integrity_rejected")
-        .copied()
-        .unwrap_or(0.0) as u64;
-    h
+/// A service's own view of its health, carried in every health message (1 Hz of scenario
+/// time and at the end). `state` is a `navbox_protocol::health_state` value; `conditions` a
+/// bit set each service documents.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ServiceHealth {
+    pub state: u32,
+    pub conditions: u32,
 }
 
-impl ProcessReport {
-    /// Close the report at the end of a run (completed scenario time, wall and CPU time, peak
-    /// RSS, outcome) and return the final health message (`STOPPING`, or `FAILED`).
-    pub fn close(
-        &mut self,
-        completed_ns: u64,
-        wall0: std::time::Instant,
-        result: &Result<(), ServiceError>,
-    ) -> navbox_protocol::Health {
-        self.completed_s = crate::time::ns_to_s(completed_ns);
-        self.wall_s = wall0.elapsed().as_secs_f64();
-        let (cpu, rss) = crate::time::process_usage();
-        self.cpu_s = cpu;
-        self.max_rss_kb = rss;
-        self.outcome = match result {
-            Ok(()) => "ok".into(),
-            Err(e) => e.to_string(),
-        };
-        let state = if result.is_ok() {
-            navbox_protocol::health_state::STOPPING
-        } else {
-            navbox_protocol::health_state::FAILED
-        };
-        health_message(completed_ns, state, self)
-    }
-}
-
-/// Errors that stop a service process.
+/// Errors that stop a service.
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
     #[error(transparent)]
-    Wait(#[from] crate::transport::WaitError),
+    Config(#[from] ConfigError),
     #[error(transparent)]
-    Transport(#[from] crate::transport::TransportError),
-    #[error(transparent)]
-    Record(#[from] crate::record::RecordError),
-    #[error(transparent)]
-    Config(#[from] crate::config::ConfigError),
+    File(#[from] FileError),
+    /// Bad input data (a file's content), with where it is.
     #[error("{0}")]
-    Io(#[from] std::io::Error),
+    Input(String),
     #[error("{0}")]
     Other(String),
 }
 
-/// Read a service's JSON config file (written by the launcher), refusing unknown keys.
-pub fn read_service_config<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, ServiceError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| ServiceError::Other(format!("{}: {e}", path.display())))?;
-    let mut de = serde_json::Deserializer::from_str(&text);
-    serde_path_to_error::deserialize(&mut de).map_err(|e| {
-        ServiceError::Config(crate::config::ConfigError::new(
-            path.display().to_string(),
-            e.path().to_string(),
-            e.into_inner().to_string(),
-        ))
-    })
+/// A navbox service: a step function over scenario time.
+///
+/// Contract:
+/// - every message a step publishes has `t_valid_ns >= t` (a service never publishes into
+///   its past), so "my next step is at t" tells consumers that nothing older will come;
+/// - `step` is called with strictly increasing `t`;
+/// - a service holds no transport and reads no clock; randomness comes from its seeded
+///   streams, so the same inputs give the same outputs.
+pub trait Service {
+    /// Which process this service is.
+    fn id(&self) -> SourceId;
+    /// What it reads (asked once, at start).
+    fn inputs(&self) -> Vec<InputSpec>;
+    /// What it writes (asked once, at start). Health is published by the runner.
+    fn outputs(&self) -> Vec<TopicId>;
+    /// A service with its own schedule: the time of its next step, `None` when it has no
+    /// more (its outputs are complete). A driven service returns `None`: its steps are the
+    /// times of validity of its driving input.
+    fn next_step(&self) -> Option<ScenarioTime>;
+    /// Take one input message (due by the as-of rule, or the driving message of the coming
+    /// step). `Err` refuses it: it is counted and must leave the state untouched.
+    fn deliver(&mut self, msg: &Msg) -> Result<(), Rejection>;
+    /// Compute everything for scenario time `t`.
+    fn step(&mut self, t: ScenarioTime, out: &mut Outbox) -> Result<(), ServiceError>;
+    /// Health as the service sees it.
+    fn health(&self) -> ServiceHealth {
+        ServiceHealth {
+            state: navbox_protocol::health_state::RUNNING,
+            conditions: 0,
+        }
+    }
+    /// The service's typed figures for its report (a serialised struct it documents).
+    fn figures(&self) -> serde_json::Value;
+    /// The run is over (`complete`: it ran to its end; false: it stopped on an error or a
+    /// signal). Side outputs (RINEX, NMEA files) are committed only when complete.
+    fn finish(&mut self, complete: bool) -> Result<(), ServiceError> {
+        let _ = complete;
+        Ok(())
+    }
 }

@@ -1,14 +1,19 @@
-//! Time: scenario time and `CLOCK_MONOTONIC`, kept apart by name, and the two run modes
-//! (lockstep and real time) behind one [`Pacer`] interface.
+//! Time: scenario time and `CLOCK_MONOTONIC`, kept apart by type, with the one mapping
+//! between them.
 //!
-//! * Scenario time ([`ScenarioNs`]): nanoseconds since the scenario's start epoch. Every
-//!   algorithm works in it; it is the same number in lockstep and in real time.
-//! * Monotonic time ([`MonoNs`]): `CLOCK_MONOTONIC`, only for latency and deadlines. In real
-//!   time the launcher fixes one mapping `t_mono = t0_mono + t_scenario` and gives `t0_mono`
-//!   to every process, so a latency across processes is one monotonic difference.
+//! * [`ScenarioTime`]: nanoseconds since the scenario's start epoch (time of validity).
+//!   Every algorithm works in it; it is the same number in lockstep and in real time.
+//! * [`MonoTime`]: `CLOCK_MONOTONIC` on this machine, only for latency and deadlines. The
+//!   clock itself lives in `navbox-runtime` (it is injected into the runner, so tests can
+//!   drive it); this crate only names the type.
+//! * [`RealtimeMap`]: in real time the launcher fixes `t_mono = t0 + t_scenario` and gives
+//!   `t0` to every process, so a latency across processes is one monotonic difference.
+//!
+//! On the wire both are plain `u64` nanoseconds (`t_valid_ns`, `t_pub_mono_ns`).
+
+use serde::{Deserialize, Serialize};
 
 pub use navbox_protocol::{MonoNs, ScenarioNs};
-use serde::{Deserialize, Serialize};
 
 pub const NS_PER_S: u64 = 1_000_000_000;
 
@@ -27,41 +32,99 @@ pub fn ns_to_s(ns: u64) -> f64 {
     ns as f64 * 1e-9
 }
 
-/// `CLOCK_MONOTONIC` now, ns.
-pub fn mono_now_ns() -> MonoNs {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes into the timespec we own; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * NS_PER_S + ts.tv_nsec as u64
+/// A point of scenario time: nanoseconds since the scenario's start epoch.
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize,
+)]
+pub struct ScenarioTime(u64);
+
+impl ScenarioTime {
+    pub const ZERO: ScenarioTime = ScenarioTime(0);
+    /// Later than any scenario: "never" / "finished".
+    pub const END: ScenarioTime = ScenarioTime(u64::MAX);
+
+    pub const fn from_ns(ns: u64) -> Self {
+        ScenarioTime(ns)
+    }
+    /// From seconds (rounded to the nanosecond; negative or non-finite saturates to 0).
+    pub fn from_s(s: f64) -> Self {
+        ScenarioTime(s_to_ns(s))
+    }
+    pub const fn ns(self) -> u64 {
+        self.0
+    }
+    pub fn as_s(self) -> f64 {
+        ns_to_s(self.0)
+    }
+    /// `self - d`, or `None` before the scenario's start.
+    pub fn checked_sub_ns(self, d: u64) -> Option<Self> {
+        self.0.checked_sub(d).map(ScenarioTime)
+    }
+    /// `self + d`, saturating at [`ScenarioTime::END`].
+    pub fn plus_ns(self, d: u64) -> Self {
+        ScenarioTime(self.0.saturating_add(d))
+    }
+    /// `self - earlier` in ns (0 if `earlier` is later).
+    pub fn since(self, earlier: ScenarioTime) -> u64 {
+        self.0.saturating_sub(earlier.0)
+    }
 }
 
-/// Sleep until an absolute `CLOCK_MONOTONIC` time (`clock_nanosleep(TIMER_ABSTIME)`), so
-/// pacing never accumulates drift. Returns early (false) if interrupted by a signal.
-pub fn sleep_until_mono(t: MonoNs) -> bool {
-    let ts = libc::timespec {
-        tv_sec: (t / NS_PER_S) as libc::time_t,
-        tv_nsec: (t % NS_PER_S) as libc::c_long,
-    };
-    // SAFETY: plain syscall with a valid timespec; the remainder pointer may be null for TIMER_ABSTIME.
-    let rc = unsafe {
-        libc::clock_nanosleep(
-            libc::CLOCK_MONOTONIC,
-            libc::TIMER_ABSTIME,
-            &ts,
-            core::ptr::null_mut(),
-        )
-    };
-    rc == 0
+impl core::fmt::Display for ScenarioTime {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        if *self == ScenarioTime::END {
+            write!(f, "end")
+        } else {
+            write!(f, "{:.6} s", self.as_s())
+        }
+    }
+}
+
+/// A point of `CLOCK_MONOTONIC` time, ns.
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize,
+)]
+pub struct MonoTime(u64);
+
+impl MonoTime {
+    pub const fn from_ns(ns: u64) -> Self {
+        MonoTime(ns)
+    }
+    pub const fn ns(self) -> u64 {
+        self.0
+    }
+    pub fn plus_ns(self, d: u64) -> Self {
+        MonoTime(self.0.saturating_add(d))
+    }
+    /// `self - earlier` in ns, negative if `earlier` is later.
+    pub fn minus(self, earlier: MonoTime) -> i64 {
+        self.0 as i64 - earlier.0 as i64
+    }
+}
+
+/// Real time: the one mapping `t_mono = t0 + t_scenario`, fixed by the launcher.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RealtimeMap {
+    /// `CLOCK_MONOTONIC` at scenario time 0.
+    pub t0: MonoTime,
+}
+
+impl RealtimeMap {
+    /// When scenario time `t` is due on this machine.
+    pub fn mono_of(&self, t: ScenarioTime) -> MonoTime {
+        self.t0.plus_ns(t.ns())
+    }
+    /// The scenario time of a monotonic instant (`None` before scenario time 0).
+    pub fn scenario_of(&self, m: MonoTime) -> Option<ScenarioTime> {
+        m.ns().checked_sub(self.t0.ns()).map(ScenarioTime::from_ns)
+    }
 }
 
 /// Run mode of a whole navbox run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Mode {
-    /// As fast as possible, deterministic; processes synchronise on progress watermarks and
+    /// As fast as possible, deterministic; services synchronise on progress watermarks and
     /// nothing is ever dropped.
     Lockstep,
     /// Paced by `CLOCK_MONOTONIC` with absolute deadlines; nobody waits for late inputs.
@@ -90,104 +153,6 @@ impl core::str::FromStr for Mode {
     }
 }
 
-/// What happened when a producer waited for the time of its next output.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Pace {
-    /// On time (or lockstep: always).
-    OnTime,
-    /// Real time: the deadline had already passed by this much when we got there, ns.
-    Late(u64),
-}
-
-/// The clock a producer is paced by: one interface, two modes.
-pub trait Pacer {
-    fn mode(&self) -> Mode;
-    /// Wait until output for scenario time `t` is due. Lockstep: returns at once (progress is
-    /// governed by watermarks). Real time: sleeps until `t0_mono + t`.
-    fn pace(&mut self, t: ScenarioNs) -> Pace;
-    /// The monotonic time at which scenario time `t` is due (real time), if defined.
-    fn due_mono(&self, t: ScenarioNs) -> Option<MonoNs>;
-}
-
-/// Lockstep: no pacing.
-#[derive(Debug, Default)]
-pub struct LockstepPacer;
-
-impl Pacer for LockstepPacer {
-    fn mode(&self) -> Mode {
-        Mode::Lockstep
-    }
-    fn pace(&mut self, _t: ScenarioNs) -> Pace {
-        Pace::OnTime
-    }
-    fn due_mono(&self, _t: ScenarioNs) -> Option<MonoNs> {
-        None
-    }
-}
-
-/// Real time: absolute deadlines `t0_mono + t`. A deadline counts as missed when the producer
-/// reaches it later than `miss_threshold_ns` (default: half a 1 kHz period).
-#[derive(Debug)]
-pub struct RealtimePacer {
-    pub t0_mono_ns: MonoNs,
-    pub miss_threshold_ns: u64,
-    pub misses: u64,
-    pub max_late_ns: u64,
-}
-
-impl RealtimePacer {
-    pub fn new(t0_mono_ns: MonoNs) -> Self {
-        RealtimePacer {
-            t0_mono_ns,
-            miss_threshold_ns: 500_000,
-            misses: 0,
-            max_late_ns: 0,
-        }
-    }
-}
-
-impl Pacer for RealtimePacer {
-    fn mode(&self) -> Mode {
-        Mode::Realtime
-    }
-    fn pace(&mut self, t: ScenarioNs) -> Pace {
-        let due = self.t0_mono_ns + t;
-        let now = mono_now_ns();
-        if now < due {
-            while !sleep_until_mono(due) {
-                if mono_now_ns() >= due {
-                    break;
-                }
-            }
-            Pace::OnTime
-        } else {
-            let late = now - due;
-            self.max_late_ns = self.max_late_ns.max(late);
-            if late > self.miss_threshold_ns {
-                self.misses += 1;
-                Pace::Late(late)
-            } else {
-                Pace::OnTime
-            }
-        }
-    }
-    fn due_mono(&self, t: ScenarioNs) -> Option<MonoNs> {
-        Some(self.t0_mono_ns + t)
-    }
-}
-
-/// CPU time (user + system) and peak RSS of this process.
-pub fn process_usage() -> (f64, u64) {
-    let mut ru: libc::rusage = unsafe { core::mem::zeroed() };
-    // SAFETY: getrusage fills the struct we own.
-    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };
-    let cpu = ru.ru_utime.tv_sec as f64
-        + ru.ru_utime.tv_usec as f64 * 1e-6
-        + ru.ru_stime.tv_sec as f64
-        + ru.ru_stime.tv_usec as f64 * 1e-6;
-    (cpu, ru.ru_maxrss as u64)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -202,15 +167,18 @@ mod tests {
     }
 
     #[test]
-    fn realtime_pacer_sleeps_to_absolute_deadlines_and_counts_misses() {
-        let t0 = mono_now_ns() + 2_000_000;
-        let mut p = RealtimePacer::new(t0);
-        assert_eq!(p.pace(1_000_000), Pace::OnTime);
-        assert!(mono_now_ns() >= t0 + 1_000_000);
-        // A deadline far in the past is a miss.
-        let mut late = RealtimePacer::new(mono_now_ns() - 10 * NS_PER_S);
-        assert!(matches!(late.pace(0), Pace::Late(l) if l >= 10 * NS_PER_S));
-        assert_eq!(late.misses, 1);
+    fn scenario_time_arithmetic_and_the_realtime_map() {
+        let t = ScenarioTime::from_s(1.5);
+        assert_eq!(t.ns(), 1_500_000_000);
+        assert_eq!(t.checked_sub_ns(2 * NS_PER_S), None);
+        assert_eq!(ScenarioTime::END.plus_ns(5), ScenarioTime::END);
+        let map = RealtimeMap {
+            t0: MonoTime::from_ns(10 * NS_PER_S),
+        };
+        assert_eq!(map.mono_of(t).ns(), 11_500_000_000);
+        assert_eq!(map.scenario_of(map.mono_of(t)), Some(t));
+        assert_eq!(map.scenario_of(MonoTime::from_ns(5)), None);
+        assert_eq!(MonoTime::from_ns(5).minus(MonoTime::from_ns(7)), -2);
     }
 
     #[test]

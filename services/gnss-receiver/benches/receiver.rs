@@ -169,7 +169,7 @@ fn receiver_benches(c: &mut Criterion, observe: &Tally, solve: &Tally, pvt: &Tal
     for _ in 0..5 {
         s.prepare(100);
         let (t, tr) = *s.truths.last().expect("truth");
-        s.rx.pvt_at(t, &tr, START_WEEK, START_TOW_S);
+        s.rx.pvt_at(t, &tr, START_WEEK, START_TOW_S, None);
     }
     let x_prev = s.rx.last_solution().expect("solution").pos_ecef_m;
     s.prepare(100);
@@ -233,7 +233,7 @@ fn receiver_benches(c: &mut Criterion, observe: &Tally, solve: &Tally, pvt: &Tal
             s.prepare(iters);
             let start = Instant::now();
             for (t, tr) in &s.truths {
-                let p = s.rx.pvt_at(*t, tr, START_WEEK, START_TOW_S);
+                let p = s.rx.pvt_at(*t, tr, START_WEEK, START_TOW_S, None);
                 black_box(p);
             }
             let el = start.elapsed();

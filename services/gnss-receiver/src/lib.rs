@@ -16,14 +16,16 @@
 //! (`gnss.nmea_tcp_port`). The tracking-loop receiver (a later issue) replaces the
 //! measurement-level noise behind the same observables interface.
 //!
-//! The receiver already subscribes to the nav computer's aiding and counts it (and its
-//! latency), so the closed loop and its synchronisation exist from day one.
+//! The receiver reads the nav computer's aiding (the declared aiding-link latency is its
+//! look-ahead): with `gnss.measurement.observables.aided_pll_bw_hz` set, the
+//! measurement-level model narrows its carrier loops to that bandwidth while aiding is valid
+//! and fresh, and their dynamic stress becomes the residual the aiding leaves.
 
 pub mod aiding;
 pub mod gnss;
-pub mod node;
 pub mod output;
 pub mod replay;
+pub mod service;
 pub mod sim;
 
 use nalgebra::{Matrix3, Vector3};
@@ -122,6 +124,7 @@ impl PvtSource {
         truth: &TruthSample,
         start_gps_week: u32,
         start_gps_tow_s: f64,
+        aiding: Option<&navbox_protocol::Aiding>,
     ) -> GnssPvt {
         match self {
             PvtSource::Noise {
@@ -162,6 +165,7 @@ impl PvtSource {
                     &cfg.antenna_truth(truth),
                     start_gps_week,
                     start_gps_tow_s,
+                    aiding,
                 )
             }
         }

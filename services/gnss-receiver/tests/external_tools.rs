@@ -13,12 +13,11 @@ mod common;
 
 use common::{cleanup, have, out_dir};
 use gnss_receiver::gnss::GpsTime;
-use gnss_receiver::output::{
-    NmeaServer, ObsHeaderInfo, RinexObsWriter, nmea_epoch, write_nav_copy,
-};
+use gnss_receiver::output::{NmeaServer, ObsHeaderInfo, RinexObsWriter, nmea_epoch};
 use gnss_receiver::sim::{MeasurementReceiver, MeasurementReceiverConfig, Signal, SystemName};
 use nalgebra::{UnitQuaternion, Vector3};
 use navbox_common::earth::{Geodetic, c_ned_to_ecef, ecef_to_geodetic, geodetic_to_ecef};
+use navbox_common::fsutil::write_atomic;
 use navbox_protocol::GnssPvt;
 use navbox_trajectory::TruthSample;
 use std::io::{BufRead, BufReader};
@@ -91,15 +90,19 @@ fn simulate(dir: &Path, vel_enu_mps: [f64; 3], dur_s: f64, rate_hz: f64) -> Run 
     };
     for k in 0..n {
         let t_ns = k * period_ns;
-        let pvt = rx.pvt_at(t_ns, &truth_at(p0, v, t_ns as f64 * 1e-9), WEEK, TOW0);
+        let pvt = rx.pvt_at(t_ns, &truth_at(p0, v, t_ns as f64 * 1e-9), WEEK, TOW0, None);
         w.write_epoch(rx.last_obs()).unwrap();
         let sats = rx.sats_in_view();
         run.nmea.push(nmea_epoch(&pvt, &sats).concat());
         run.pvts.push(pvt);
     }
     w.finish().unwrap();
-    write_nav_copy(&dir.join("receiver.nav"), &rx.nav_sources()[0].text).unwrap();
-    gnss_receiver::output::write_atomic(&dir.join("nmea.log"), &run.nmea.concat()).unwrap();
+    write_atomic(
+        &dir.join("receiver.nav"),
+        rx.nav_sources()[0].text.as_bytes(),
+    )
+    .unwrap();
+    write_atomic(&dir.join("nmea.log"), run.nmea.concat().as_bytes()).unwrap();
     run
 }
 

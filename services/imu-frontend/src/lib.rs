@@ -5,9 +5,9 @@
 //! from a CSV file.
 //!
 //! Layers: [`imu_model`] and [`replay`] are pure kernels, [`source`] the stateful sample
-//! stream (no transport), [`node`] the process glue, the only module touching iceoryx2.
+//! stream, [`service`] the step function the runner drives (no transport in this crate).
 
 pub mod imu_model;
-pub mod node;
 pub mod replay;
+pub mod service;
 pub mod source;

@@ -3,8 +3,8 @@
 
 use crate::imu_model::{ImuErrorModel, ImuErrorState, ImuModelConfig};
 use crate::replay::{ReplayData, Representation, read_replay};
-use navbox_common::service::{RunConfig, ServiceError};
-use navbox_common::time::s_to_ns;
+use navbox_common::service::ServiceError;
+use navbox_common::time::{ScenarioTime, s_to_ns};
 use navbox_protocol::{ImuSample, imu_flags};
 use navbox_trajectory::{Trajectory, TrajectoryConfig, true_increments};
 use serde::{Deserialize, Serialize};
@@ -42,22 +42,23 @@ pub struct ImuSource {
 }
 
 impl ImuSource {
-    pub fn new(cfg: &SourceConfig, run: &RunConfig) -> Result<Self, ServiceError> {
+    /// The source of a run of `duration_s` with scenario seed `seed`.
+    pub fn new(cfg: &SourceConfig, duration_s: f64, seed: u64) -> Result<Self, ServiceError> {
         let params = cfg.imu.params()?;
         let dt_ns = (1e9 / cfg.imu.rate_hz).round() as u64;
         let kind = match &cfg.replay_imu_csv {
             None => {
                 let traj = navbox_trajectory::build(&cfg.trajectory)?;
-                let n = (run.duration_s * cfg.imu.rate_hz).round() as u64;
+                let n = (duration_s * cfg.imu.rate_hz + 1e-6).floor() as u64;
                 Kind::Simulated {
                     traj,
-                    model: Box::new(ImuErrorModel::new(&params, run.seed)),
+                    model: Box::new(ImuErrorModel::new(&params, seed)),
                     dt_ns,
                     n,
                 }
             }
             Some(path) => {
-                let data = read_replay(path).map_err(|e| ServiceError::Other(e.to_string()))?;
+                let data = read_replay(path).map_err(|e| ServiceError::Input(e.to_string()))?;
                 let interval_ns = s_to_ns(data.nominal_dt_s);
                 return Ok(ImuSource {
                     kind: Kind::Replay { data },
@@ -78,6 +79,19 @@ impl ImuSource {
     /// Nominal sample interval, ns.
     pub fn nominal_interval_ns(&self) -> u64 {
         self.interval_ns
+    }
+
+    /// Time of validity of the next sample, or `None` at the end.
+    pub fn peek_time(&self) -> Option<ScenarioTime> {
+        match &self.kind {
+            Kind::Simulated { dt_ns, n, .. } => {
+                (self.k < *n).then(|| ScenarioTime::from_ns((self.k + 1) * *dt_ns))
+            }
+            Kind::Replay { data } => data
+                .samples
+                .get(self.k as usize)
+                .map(|r| ScenarioTime::from_ns(s_to_ns(r.t_s))),
+        }
     }
 
     /// The next sample, or `None` at the end.
@@ -134,51 +148,26 @@ impl ImuSource {
         }
     }
 
-    /// Source counters for the report (replay rejections by reason).
-    pub fn counters(&self) -> Vec<(String, u64)> {
+    /// What the replay parser refused and the gaps it found (`None` when simulating).
+    pub fn replay_counts(&self) -> Option<ReplayCounts> {
         match &self.kind {
-            Kind::Simulated { .. } => vec![],
-            Kind::Replay { data } => vec![
-                ("replay_non_finite".into(), data.rejected.non_finite),
-                ("replay_duplicate_time".into(), data.rejected.duplicate_time),
-                ("replay_time_backwards".into(), data.rejected.time_backwards),
-                ("replay_gaps".into(), data.gaps.len() as u64),
-            ],
+            Kind::Simulated { .. } => None,
+            Kind::Replay { data } => Some(ReplayCounts {
+                non_finite: data.rejected.non_finite,
+                duplicate_time: data.rejected.duplicate_time,
+                time_backwards: data.rejected.time_backwards,
+                gaps: data.gaps.len() as u64,
+            }),
         }
     }
 }
 
-/// Put the simulator's true sensor errors at the start and the end of the run into a report
-/// (`true_<quantity>_<axis>_<unit>_{initial,final}`), for the evaluation of the estimates.
-pub fn report_true_errors(
-    extra: &mut std::collections::BTreeMap<String, f64>,
-    initial: &ImuErrorState,
-    last: &ImuErrorState,
-) {
-    for (when, st) in [("initial", initial), ("final", last)] {
-        for (i, ax) in ["x", "y", "z"].iter().enumerate() {
-            extra.insert(
-                format!("true_gyro_bias_{ax}_radps_{when}"),
-                st.gyro_bias_radps[i],
-            );
-            extra.insert(
-                format!("true_accel_bias_{ax}_mps2_{when}"),
-                st.accel_bias_mps2[i],
-            );
-        }
-    }
-}
-
-/// Read back what [`report_true_errors`] wrote: (gyro bias, accel bias) at `when`.
-pub fn true_biases(
-    extra: &std::collections::BTreeMap<String, f64>,
-    when: &str,
-) -> Option<([f64; 3], [f64; 3])> {
-    let mut g = [0.0; 3];
-    let mut a = [0.0; 3];
-    for (i, ax) in ["x", "y", "z"].iter().enumerate() {
-        g[i] = *extra.get(&format!("true_gyro_bias_{ax}_radps_{when}"))?;
-        a[i] = *extra.get(&format!("true_accel_bias_{ax}_mps2_{when}"))?;
-    }
-    Some((g, a))
+/// Rows of an IMU replay file refused by the parser, by reason, and the gaps found.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReplayCounts {
+    pub non_finite: u64,
+    pub duplicate_time: u64,
+    pub time_backwards: u64,
+    pub gaps: u64,
 }

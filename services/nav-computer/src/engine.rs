@@ -198,29 +198,14 @@ impl InitialState {
     }
 }
 
-/// Why an input was refused.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Rejection {
-    /// A NaN or infinite value.
-    NonFinite,
-    /// Time of validity not after the previous accepted one (duplicate or out of order).
-    NotMonotonic,
-    /// Interval length not positive or not matching the time step.
-    BadInterval,
-    /// A PVT without a valid fix.
-    NoFix,
-}
+pub use navbox_common::service::Rejection;
 
-impl Rejection {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Rejection::NonFinite => "non_finite",
-            Rejection::NotMonotonic => "not_monotonic",
-            Rejection::BadInterval => "bad_interval",
-            Rejection::NoFix => "no_fix",
-        }
-    }
-}
+/// Plausibility bounds of an IMU sample: beyond them the sample is refused as
+/// `implausible` (a corrupt value, not a manoeuvre). Far above any navigation, tactical or
+/// MEMS sensor's range (2000 deg/s, 100 g are typical full scales), so they never cut a real
+/// measurement.
+pub const MAX_ANGULAR_RATE_RADPS: f64 = 100.0;
+pub const MAX_SPECIFIC_FORCE_MPS2: f64 = 2000.0;
 
 /// Per-sample acceleration history for the jerk estimate (fixed size, no allocation).
 const JERK_SPAN: usize = 10;
@@ -243,6 +228,8 @@ pub struct NavEngine {
     acc_count: usize,
     pub imu_accepted: u64,
     pub gnss_accepted: u64,
+    /// PVTs without a fix (a receiver outage: not a bad input).
+    pub gnss_no_fix: u64,
     /// Gaps in the IMU stream bridged by holding the rates of the sample after the gap.
     pub imu_gaps_bridged: u64,
 }
@@ -274,6 +261,7 @@ impl NavEngine {
             acc_count: 0,
             imu_accepted: 0,
             gnss_accepted: 0,
+            gnss_no_fix: 0,
             imu_gaps_bridged: 0,
         }
     }
@@ -325,6 +313,12 @@ impl NavEngine {
         if s.interval_ns == 0 || s.interval_ns > 1_000_000_000 || (t - prev) < s.interval_ns / 2 {
             return Err(Rejection::BadInterval);
         }
+        let dt_s = s.interval_ns as f64 * 1e-9;
+        let rate = Vector3::from(s.delta_angle_body_rad).norm() / dt_s;
+        let force = Vector3::from(s.delta_velocity_body_mps).norm() / dt_s;
+        if rate > MAX_ANGULAR_RATE_RADPS || force > MAX_SPECIFIC_FORCE_MPS2 {
+            return Err(Rejection::Implausible);
+        }
         let inc = ImuIncrement {
             delta_angle_body_rad: Vector3::from(s.delta_angle_body_rad),
             delta_velocity_body_mps: Vector3::from(s.delta_velocity_body_mps),
@@ -360,12 +354,15 @@ impl NavEngine {
         Ok(())
     }
 
-    /// Validate and take one GNSS PVT. In this free-inertial engine it only feeds the gravity
-    /// height.
+    /// Validate and take one GNSS PVT: it corrects the integrated solution (EKF) and feeds
+    /// the gravity height. A PVT without a fix is counted (`gnss_no_fix`), not refused.
     pub fn on_gnss(&mut self, p: &GnssPvt) -> Result<(), Rejection> {
         if p.flags & pvt_flags::VALID == 0 {
-            return Err(Rejection::NoFix);
+            self.gnss_no_fix += 1;
+            return Ok(());
         }
+        // Variances must be positive and below (1000 km)^2: a sigma of 1e30 is corrupt.
+        let cov_ok = |c: &[f64; 9]| [c[0], c[4], c[8]].iter().all(|v| *v > 0.0 && *v < 1e12);
         let finite = p
             .pos_ecef_m
             .iter()
@@ -375,6 +372,9 @@ impl NavEngine {
             .all(|v| v.is_finite());
         if !finite {
             return Err(Rejection::NonFinite);
+        }
+        if !cov_ok(&p.pos_cov_ecef_m2) || !cov_ok(&p.vel_cov_ecef_m2ps2) {
+            return Err(Rejection::Implausible);
         }
         if self
             .last_gnss_t_ns

@@ -116,7 +116,8 @@ impl IntegrationConfig {
 }
 
 /// Counters of the integration.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct IntegrationStats {
     pub vel_updates: u64,
     pub vel_rejected_chi2: u64,

@@ -5,12 +5,11 @@
 //! samples and GNSS PVTs into a navigation solution and aiding for the receiver.
 //!
 //! Layers: [`strapdown`] and [`attitude`] are pure kernels; [`engine`] is the stateful block
-//! (no transport); [`node`] is the process glue, the only module touching iceoryx2.
+//! (no transport); [`service`] the step function the runner drives.
 
 pub mod attitude;
 pub mod ekf;
 pub mod engine;
 pub mod integrated;
-pub mod node;
-pub mod pipeline;
+pub mod service;
 pub mod strapdown;

@@ -11,15 +11,15 @@
 //! Run: `cargo build --release --workspace && cargo bench -p navbox --bench pipeline`
 //! (optional: `NAVBOX_BENCH_SIM_S=600` for a longer throughput run).
 
-use navbox_common::service::LatencyHist;
-use navbox_common::time::mono_now_ns;
-use navbox_common::transport::{Domain, Endpoint};
+use navbox_common::report::{LatencyHist, LatencySummary};
 use navbox_protocol::{IMU, ImuSample, SourceId};
+use navbox_runtime::clock::{mono_now, sleep_until_mono};
+use navbox_runtime::transport::{Domain, Endpoint};
 use std::path::PathBuf;
 use std::process::Command;
 use std::time::Duration;
 
-fn raw_hop(samples: u64) -> navbox_common::service::LatencySummary {
+fn raw_hop(samples: u64) -> LatencySummary {
     let domain = Domain::unique();
     let d2 = domain.clone();
     let (tx, rx) = std::sync::mpsc::channel::<()>();
@@ -46,9 +46,9 @@ fn raw_hop(samples: u64) -> navbox_common::service::LatencySummary {
         .expect("publisher");
     rx.recv().expect("receiver ready");
     std::thread::sleep(Duration::from_millis(50));
-    let t0 = mono_now_ns() + 10_000_000;
+    let t0 = mono_now().plus_ns(10_000_000);
     for k in 0..samples {
-        navbox_common::time::sleep_until_mono(t0 + k * 1_000_000);
+        sleep_until_mono(t0.plus_ns(k * 1_000_000));
         let mut s = ImuSample::default();
         s.header.t_valid_ns = k * 1_000_000;
         publ.publish(&s).expect("publish");
@@ -61,21 +61,9 @@ fn raw_hop(samples: u64) -> navbox_common::service::LatencySummary {
     r
 }
 
-fn bin_dir() -> PathBuf {
-    let exe = std::env::current_exe().expect("bench path");
-    exe.parent()
-        .and_then(|p| p.parent())
-        .expect("target dir")
-        .to_path_buf()
-}
-
 fn navbox(args: &[&str], out: &std::path::Path) -> serde_json::Value {
-    let navbox = bin_dir().join("navbox");
-    assert!(
-        navbox.exists(),
-        "{} missing: run `cargo build --release --workspace` first",
-        navbox.display()
-    );
+    // Cargo builds the package's binaries before its benchmarks.
+    let navbox = PathBuf::from(env!("CARGO_BIN_EXE_navbox"));
     let o = Command::new(&navbox)
         .arg("run")
         .args(args)

@@ -1,24 +1,28 @@
 //! After a run: errors against truth (computed here, outside the nav computer), `nav.csv`,
-//! `summary.json` and the human-readable summary.
+//! `summary.json` (the typed [`Summary`]) and the human-readable summary.
 
 use crate::scenario::Scenario;
 use crate::supervise::ChildOutcome;
+use gnss_receiver::service::ReceiverFigures;
+use imu_frontend::service::{ImuFigures, TrueSensorErrors};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use nav_computer::service::NavFigures;
 use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic};
-use navbox_common::record::{read_recording, recording_path, stream_digest};
-use navbox_common::service::{LatencySummary, ProcessReport, TopicCounters};
-use navbox_protocol::{IMU, ImuSample, NAV_SOLUTION, NavSolution};
+use navbox_common::fsutil::{AtomicFile, write_atomic};
+use navbox_common::report::{LatencySummary, ProcessReport, TopicCounters};
+use navbox_common::time::Mode;
+use navbox_protocol::{GnssPvt, IMU, ImuSample, NAV_SOLUTION, NavSolution, fix_type, pvt_flags};
+use navbox_runtime::record::{read_recording, recording_path, stream_digest};
 use navbox_trajectory::Trajectory;
-use serde::Serialize;
-use serde_json::{Value, json};
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::Path;
 
 const RAD_TO_ARCMIN: f64 = 180.0 * 60.0 / core::f64::consts::PI;
 
 /// `{rms, p95, max, final}` of an error magnitude over time.
-#[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
 pub struct ErrStats {
     pub rms: f64,
     pub p95: f64,
@@ -43,6 +47,11 @@ impl ErrStats {
             max: sorted[sorted.len() - 1],
             last: values[values.len() - 1],
         }
+    }
+    fn is_finite(&self) -> bool {
+        [self.rms, self.p95, self.max, self.last]
+            .iter()
+            .all(|v| v.is_finite())
     }
 }
 
@@ -91,33 +100,159 @@ pub fn evaluate(traj: &dyn Trajectory, sols: &[NavSolution]) -> Vec<EpochError> 
         .collect()
 }
 
-/// Error statistics over a set of epochs: `pos_m`, `vel_mps`, `att_arcmin` (the whole
-/// attitude error), and its split into `att_pivot_axis_arcmin` (the direction error of the
-/// body X axis: tilt and heading of the pivot axis) and `att_about_pivot_arcmin` (rotation
-/// about it, which eq. (2)'s pivot-axis misalignments make unobservable).
-pub fn error_block(e: &[&EpochError]) -> Value {
-    let pos: Vec<f64> = e.iter().map(|x| x.pos_err_ned_m.norm()).collect();
-    let vel: Vec<f64> = e.iter().map(|x| x.vel_err_ned_mps.norm()).collect();
-    let att: Vec<f64> = e
+/// Error statistics over a set of epochs.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ErrorBlock {
+    pub pos_m: ErrStats,
+    pub vel_mps: ErrStats,
+    /// The whole attitude error.
+    pub att_arcmin: ErrStats,
+    /// Its direction part of the body X axis (tilt and heading of the pivot axis).
+    pub att_pivot_axis_arcmin: ErrStats,
+    /// Its rotation about body X, which eq. (2)'s pivot-axis misalignments make unobservable.
+    pub att_about_pivot_arcmin: ErrStats,
+}
+
+impl ErrorBlock {
+    pub fn of(e: &[&EpochError]) -> ErrorBlock {
+        let pos: Vec<f64> = e.iter().map(|x| x.pos_err_ned_m.norm()).collect();
+        let vel: Vec<f64> = e.iter().map(|x| x.vel_err_ned_mps.norm()).collect();
+        let att: Vec<f64> = e
+            .iter()
+            .map(|x| x.att_err_ned_rad.norm() * RAD_TO_ARCMIN)
+            .collect();
+        let about: Vec<f64> = e
+            .iter()
+            .map(|x| x.att_err_about_body_x_rad.abs() * RAD_TO_ARCMIN)
+            .collect();
+        let pivot: Vec<f64> = att
+            .iter()
+            .zip(&about)
+            .map(|(a, b)| (a * a - b * b).max(0.0).sqrt())
+            .collect();
+        ErrorBlock {
+            pos_m: ErrStats::of(&pos),
+            vel_mps: ErrStats::of(&vel),
+            att_arcmin: ErrStats::of(&att),
+            att_pivot_axis_arcmin: ErrStats::of(&pivot),
+            att_about_pivot_arcmin: ErrStats::of(&about),
+        }
+    }
+    fn is_finite(&self) -> bool {
+        [
+            self.pos_m,
+            self.vel_mps,
+            self.att_arcmin,
+            self.att_pivot_axis_arcmin,
+            self.att_about_pivot_arcmin,
+        ]
         .iter()
-        .map(|x| x.att_err_ned_rad.norm() * RAD_TO_ARCMIN)
-        .collect();
-    let about: Vec<f64> = e
-        .iter()
-        .map(|x| x.att_err_about_body_x_rad.abs() * RAD_TO_ARCMIN)
-        .collect();
-    let pivot: Vec<f64> = att
-        .iter()
-        .zip(&about)
-        .map(|(a, b)| (a * a - b * b).max(0.0).sqrt())
-        .collect();
-    json!({
-        "pos_m": ErrStats::of(&pos),
-        "vel_mps": ErrStats::of(&vel),
-        "att_arcmin": ErrStats::of(&att),
-        "att_pivot_axis_arcmin": ErrStats::of(&pivot),
-        "att_about_pivot_arcmin": ErrStats::of(&about),
-    })
+        .all(ErrStats::is_finite)
+    }
+}
+
+/// The error blocks of a run (absent ones are `null`).
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Errors {
+    /// Free-inertial runs: the whole run.
+    pub free_inertial: Option<ErrorBlock>,
+    /// Integrated runs: the whole run.
+    pub all: Option<ErrorBlock>,
+    /// From convergence to the first outage (or the end), in integrated mode.
+    pub integrated: Option<ErrorBlock>,
+    /// During the first outage (`final` = at its end).
+    pub outage: Option<ErrorBlock>,
+}
+
+/// Magnitude of a sensor-error estimate's error at the start and at the end.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct InitialFinal {
+    pub initial: f64,
+    #[serde(rename = "final")]
+    pub last: f64,
+}
+
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SensorErrors {
+    pub gyro_bias_radps: InitialFinal,
+    pub accel_bias_mps2: InitialFinal,
+}
+
+/// The navigation figures of a run (errors against truth), as in `summary.json` and, per
+/// run, in `mc.json`.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct NavEvaluation {
+    pub errors: Errors,
+    /// End of the last 1-s window before the first outage (or the end) whose mean velocity
+    /// error exceeds `convergence_threshold_mps`: where the error reaches its steady level.
+    pub convergence_s: Option<f64>,
+    /// 1.5 times the velocity-error RMS of the last 50 s before the first outage (or end).
+    pub convergence_threshold_mps: Option<f64>,
+    /// Bias estimation errors at t = 0 (estimate 0) and at the end of the integrated phase.
+    pub sensor_errors: Option<SensorErrors>,
+}
+
+impl NavEvaluation {
+    fn is_finite(&self) -> bool {
+        let e = &self.errors;
+        [e.free_inertial, e.all, e.integrated, e.outage]
+            .iter()
+            .flatten()
+            .all(ErrorBlock::is_finite)
+            && self.convergence_s.is_none_or(f64::is_finite)
+            && self.sensor_errors.is_none_or(|s| {
+                [
+                    s.gyro_bias_radps.initial,
+                    s.gyro_bias_radps.last,
+                    s.accel_bias_mps2.initial,
+                    s.accel_bias_mps2.last,
+                ]
+                .iter()
+                .all(|v| v.is_finite())
+            })
+    }
+}
+
+/// One row of `nav.csv` (10 Hz).
+#[derive(Debug, Serialize)]
+struct NavCsvRow {
+    t_s: f64,
+    pos_ecef_x_m: f64,
+    pos_ecef_y_m: f64,
+    pos_ecef_z_m: f64,
+    vel_ecef_x_mps: f64,
+    vel_ecef_y_mps: f64,
+    vel_ecef_z_mps: f64,
+    roll_deg: f64,
+    pitch_deg: f64,
+    yaw_deg: f64,
+    true_pos_ecef_x_m: f64,
+    true_pos_ecef_y_m: f64,
+    true_pos_ecef_z_m: f64,
+    true_vel_ecef_x_mps: f64,
+    true_vel_ecef_y_mps: f64,
+    true_vel_ecef_z_mps: f64,
+    true_roll_deg: f64,
+    true_pitch_deg: f64,
+    true_yaw_deg: f64,
+    err_pos_n_m: f64,
+    err_pos_e_m: f64,
+    err_pos_d_m: f64,
+    err_vel_n_mps: f64,
+    err_vel_e_mps: f64,
+    err_vel_d_mps: f64,
+    err_att_n_arcmin: f64,
+    err_att_e_arcmin: f64,
+    err_att_d_arcmin: f64,
+    err_pos_m: f64,
+    err_vel_mps: f64,
+    err_att_arcmin: f64,
+    mode: u32,
 }
 
 /// Roll, pitch, yaw (rad) of a body->ECEF attitude relative to local NED.
@@ -131,95 +266,97 @@ fn rpy(q: &UnitQuaternion<f64>, pos: &Vector3<f64>) -> (f64, f64, f64) {
     (roll, pitch, yaw)
 }
 
-/// Write `nav.csv`: the solution at 10 Hz with truth and errors. Written to a temp file and
-/// renamed.
-pub fn write_nav_csv(path: &Path, epochs: &[EpochError]) -> std::io::Result<()> {
-    let tmp = path.with_extension("csv.tmp");
-    let mut w = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
-    writeln!(
-        w,
-        "t_s,pos_ecef_x_m,pos_ecef_y_m,pos_ecef_z_m,vel_ecef_x_mps,vel_ecef_y_mps,vel_ecef_z_mps,roll_deg,pitch_deg,yaw_deg,\
-true_pos_ecef_x_m,true_pos_ecef_y_m,true_pos_ecef_z_m,true_vel_ecef_x_mps,true_vel_ecef_y_mps,true_vel_ecef_z_mps,true_roll_deg,true_pitch_deg,true_yaw_deg,\
-err_pos_n_m,err_pos_e_m,err_pos_d_m,err_vel_n_mps,err_vel_e_mps,err_vel_d_mps,err_att_n_arcmin,err_att_e_arcmin,err_att_d_arcmin,\
-err_pos_m,err_vel_mps,err_att_arcmin,mode"
-    )?;
-    for e in epochs
-        .iter()
-        .filter(|e| e.nav.header.t_valid_ns % 100_000_000 == 0)
+/// Write `nav.csv`: the solution at 10 Hz with truth and errors (atomically).
+pub fn write_nav_csv(path: &Path, epochs: &[EpochError]) -> anyhow::Result<()> {
+    let mut file = AtomicFile::create(path)?;
     {
-        let p = Vector3::from(e.nav.pos_ecef_m);
-        let v = Vector3::from(e.nav.vel_ecef_mps);
-        let (r, pi, y) = rpy(&q_of(&e.nav.q_body_to_ecef), &p);
-        let (tr, tp, ty) = rpy(&e.true_q, &e.true_pos_ecef_m);
-        let a = e.att_err_ned_rad * RAD_TO_ARCMIN;
-        writeln!(
-            w,
-            "{:.3},{:.4},{:.4},{:.4},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{:.4},{:.4},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.7},{:.7},{:.7},{:.5},{:.5},{:.5},{:.6},{:.7},{:.5},{}",
-            e.t_s,
-            p.x,
-            p.y,
-            p.z,
-            v.x,
-            v.y,
-            v.z,
-            r.to_degrees(),
-            pi.to_degrees(),
-            y.to_degrees(),
-            e.true_pos_ecef_m.x,
-            e.true_pos_ecef_m.y,
-            e.true_pos_ecef_m.z,
-            e.true_vel_ecef_mps.x,
-            e.true_vel_ecef_mps.y,
-            e.true_vel_ecef_mps.z,
-            tr.to_degrees(),
-            tp.to_degrees(),
-            ty.to_degrees(),
-            e.pos_err_ned_m.x,
-            e.pos_err_ned_m.y,
-            e.pos_err_ned_m.z,
-            e.vel_err_ned_mps.x,
-            e.vel_err_ned_mps.y,
-            e.vel_err_ned_mps.z,
-            a.x,
-            a.y,
-            a.z,
-            e.pos_err_ned_m.norm(),
-            e.vel_err_ned_mps.norm(),
-            a.norm(),
-            e.nav.mode
-        )?;
+        let mut w = csv::Writer::from_writer(file.writer());
+        for e in epochs
+            .iter()
+            .filter(|e| e.nav.header.t_valid_ns % 100_000_000 == 0)
+        {
+            let p = Vector3::from(e.nav.pos_ecef_m);
+            let v = Vector3::from(e.nav.vel_ecef_mps);
+            let (r, pi, y) = rpy(&q_of(&e.nav.q_body_to_ecef), &p);
+            let (tr, tp, ty) = rpy(&e.true_q, &e.true_pos_ecef_m);
+            let a = e.att_err_ned_rad * RAD_TO_ARCMIN;
+            w.serialize(NavCsvRow {
+                t_s: e.t_s,
+                pos_ecef_x_m: p.x,
+                pos_ecef_y_m: p.y,
+                pos_ecef_z_m: p.z,
+                vel_ecef_x_mps: v.x,
+                vel_ecef_y_mps: v.y,
+                vel_ecef_z_mps: v.z,
+                roll_deg: r.to_degrees(),
+                pitch_deg: pi.to_degrees(),
+                yaw_deg: y.to_degrees(),
+                true_pos_ecef_x_m: e.true_pos_ecef_m.x,
+                true_pos_ecef_y_m: e.true_pos_ecef_m.y,
+                true_pos_ecef_z_m: e.true_pos_ecef_m.z,
+                true_vel_ecef_x_mps: e.true_vel_ecef_mps.x,
+                true_vel_ecef_y_mps: e.true_vel_ecef_mps.y,
+                true_vel_ecef_z_mps: e.true_vel_ecef_mps.z,
+                true_roll_deg: tr.to_degrees(),
+                true_pitch_deg: tp.to_degrees(),
+                true_yaw_deg: ty.to_degrees(),
+                err_pos_n_m: e.pos_err_ned_m.x,
+                err_pos_e_m: e.pos_err_ned_m.y,
+                err_pos_d_m: e.pos_err_ned_m.z,
+                err_vel_n_mps: e.vel_err_ned_mps.x,
+                err_vel_e_mps: e.vel_err_ned_mps.y,
+                err_vel_d_mps: e.vel_err_ned_mps.z,
+                err_att_n_arcmin: a.x,
+                err_att_e_arcmin: a.y,
+                err_att_d_arcmin: a.z,
+                err_pos_m: e.pos_err_ned_m.norm(),
+                err_vel_mps: e.vel_err_ned_mps.norm(),
+                err_att_arcmin: a.norm(),
+                mode: e.nav.mode,
+            })?;
+        }
+        w.flush()?;
     }
-    w.flush()?;
-    drop(w);
-    std::fs::rename(tmp, path)
+    file.commit()?;
+    Ok(())
 }
 
-/// Per-second IMU publish counts in real time: (mean rate, min and max count over whole
-/// seconds of monotonic time).
-pub fn imu_throughput(imu: &[ImuSample]) -> (f64, u64, u64) {
+/// Real-time IMU publish rate: mean rate and the min and max count over whole seconds of
+/// monotonic time.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Throughput {
+    pub imu_rate_hz: f64,
+    pub imu_per_s_min: u64,
+    pub imu_per_s_max: u64,
+}
+
+pub fn imu_throughput(imu: &[ImuSample]) -> Throughput {
     if imu.len() < 2 {
-        return (0.0, 0, 0);
+        return Throughput::default();
     }
     let t0 = imu[0].header.t_pub_mono_ns;
     let t1 = imu[imu.len() - 1].header.t_pub_mono_ns;
-    let rate = (imu.len() - 1) as f64 / ((t1 - t0) as f64 * 1e-9);
-    let whole = (t1 - t0) / 1_000_000_000;
+    let span = (t1.saturating_sub(t0)) as f64 * 1e-9;
+    let rate = if span > 0.0 {
+        (imu.len() - 1) as f64 / span
+    } else {
+        0.0
+    };
+    let whole = t1.saturating_sub(t0) / 1_000_000_000;
     let mut counts = vec![0u64; whole as usize];
     for s in imu {
-        let sec = (s.header.t_pub_mono_ns - t0) / 1_000_000_000;
+        let sec = s.header.t_pub_mono_ns.saturating_sub(t0) / 1_000_000_000;
         if sec < whole {
             counts[sec as usize] += 1;
         }
     }
-    (
-        rate,
-        counts.iter().copied().min().unwrap_or(0),
-        counts.iter().copied().max().unwrap_or(0),
-    )
+    Throughput {
+        imu_rate_hz: rate,
+        imu_per_s_min: counts.iter().copied().min().unwrap_or(0),
+        imu_per_s_max: counts.iter().copied().max().unwrap_or(0),
+    }
 }
-
-/// True sensor biases at the start and the end of a run: ((gyro, accel) initial, (gyro, accel) final).
-pub type TrueBiases = (([f64; 3], [f64; 3]), ([f64; 3], [f64; 3]));
 
 fn norm3(v: [f64; 3]) -> f64 {
     (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
@@ -229,31 +366,24 @@ fn sub3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 
-/// The navigation figures of a run (errors against truth), as in `summary.json`.
-///
-/// Free-inertial runs: `errors.free_inertial` over the whole run. EKF runs:
-/// - `errors.all`: the whole run;
-/// - `convergence_s`: the end of the last 1-s window before the first outage (or the end)
-///   whose mean velocity error exceeds 1.5 times the velocity-error RMS of the last 50 s
-///   before it (`convergence_threshold_mps`): where the error reaches its steady level;
-/// - `errors.integrated`: from `convergence_s` to the first outage (or the end);
-/// - `errors.outage`: during the first outage (`final` = at its end);
-/// - `sensor_errors.{gyro_bias_radps,accel_bias_mps2}.{initial,final}`: magnitude of the
-///   bias estimation error at t = 0 (estimate 0) and at the end of the integrated phase.
+/// The navigation figures of a run (see [`NavEvaluation`]). Free-inertial runs get
+/// `errors.free_inertial`; EKF runs `errors.all`, `integrated`, `outage` (the configured one,
+/// else the first span the nav computer reported as `GNSS_OUTAGE`), convergence and the
+/// sensor-error estimation errors (simulated IMU only).
 pub fn nav_figures(
     traj: &dyn Trajectory,
     sols: &[NavSolution],
     sc: &Scenario,
-    truth: Option<TrueBiases>,
-) -> Value {
+    truth: Option<&TrueSensorErrors>,
+) -> NavEvaluation {
     let epochs = evaluate(traj, sols);
     let all: Vec<&EpochError> = epochs.iter().collect();
+    let mut out = NavEvaluation::default();
     if sc.nav.filter == nav_computer::engine::FilterKind::FreeInertial {
-        return json!({ "errors": { "free_inertial": error_block(&all) } });
+        out.errors.free_inertial = Some(ErrorBlock::of(&all));
+        return out;
     }
-    // The first outage: the configured one, or else the first span in which the nav
-    // computer itself reported `GNSS_OUTAGE` (loss of lock under jamming, no fix), from the
-    // last valid fix before it (`outage_after_s` earlier than the mode switch) to its end.
+    out.errors.all = Some(ErrorBlock::of(&all));
     let outage = sc
         .gnss
         .outages_s
@@ -268,7 +398,6 @@ pub fn nav_figures(
         .iter()
         .filter(|e| e.t_s <= t_int_end && e.nav.mode == navbox_protocol::nav_mode::INTEGRATED)
         .collect();
-    let mut out = json!({ "errors": { "all": error_block(&all) } });
     if integ.is_empty() {
         return out;
     }
@@ -298,23 +427,29 @@ pub fn nav_figures(
         .copied()
         .filter(|e| e.t_s >= convergence)
         .collect();
-    out["errors"]["integrated"] = error_block(&steady);
-    out["convergence_s"] = json!(convergence);
-    out["convergence_threshold_mps"] = json!(thr);
+    out.errors.integrated = Some(ErrorBlock::of(&steady));
+    out.convergence_s = Some(convergence);
+    out.convergence_threshold_mps = Some(thr);
     if let Some(o) = outage {
         let during: Vec<&EpochError> = epochs
             .iter()
             .filter(|e| e.t_s >= o[0] && e.t_s <= o[1].min(sc.duration_s))
             .collect();
         if !during.is_empty() {
-            out["errors"]["outage"] = error_block(&during);
+            out.errors.outage = Some(ErrorBlock::of(&during));
         }
     }
-    if let Some(((g0, a0), (g1, a1))) = truth {
+    if let Some(t) = truth {
         let last = integ[integ.len() - 1].nav;
-        out["sensor_errors"] = json!({
-            "gyro_bias_radps": { "initial": norm3(g0), "final": norm3(sub3(g1, last.gyro_bias_body_radps)) },
-            "accel_bias_mps2": { "initial": norm3(a0), "final": norm3(sub3(a1, last.accel_bias_body_mps2)) },
+        out.sensor_errors = Some(SensorErrors {
+            gyro_bias_radps: InitialFinal {
+                initial: norm3(t.gyro_bias_radps_initial),
+                last: norm3(sub3(t.gyro_bias_radps_final, last.gyro_bias_body_radps)),
+            },
+            accel_bias_mps2: InitialFinal {
+                initial: norm3(t.accel_bias_mps2_initial),
+                last: norm3(sub3(t.accel_bias_mps2_final, last.accel_bias_body_mps2)),
+            },
         });
     }
     out
@@ -333,36 +468,43 @@ fn reported_outage(epochs: &[EpochError], outage_after_s: f64) -> Option<[f64; 2
     Some([(epochs[first].t_s - outage_after_s).max(0.0), end])
 }
 
-fn merge_json(into: &mut Value, from: Value) {
-    if let (Value::Object(a), Value::Object(b)) = (into, from) {
-        for (k, v) in b {
-            match a.get_mut(&k) {
-                Some(existing) if existing.is_object() && v.is_object() => merge_json(existing, v),
-                _ => {
-                    a.insert(k, v);
-                }
-            }
-        }
-    }
+/// Receiver integrity counts.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RaimCounts {
+    pub alarms: u64,
+    pub exclusions: u64,
 }
 
-/// Receiver figures from the PVT recording against the antenna truth: `gnss.{fix_rate,
-/// sats_mean, pdop_mean, pos_err_m, vel_err_mps}` (error blocks `{rms, p95, max, final}` over
-/// the fixes) and `gnss.raim.{alarms, exclusions}`.
+/// Receiver figures from the PVT recording against the antenna truth.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct GnssFigures {
+    /// Fraction of epochs with a 3-D fix.
+    pub fix_rate: f64,
+    pub sats_mean: f64,
+    pub pdop_mean: f64,
+    /// Errors over the fixes.
+    pub pos_err_m: ErrStats,
+    pub vel_err_mps: ErrStats,
+    /// Mean NEES of the reported covariances against truth (3 expected).
+    pub pos_nees_mean: f64,
+    pub vel_nees_mean: f64,
+    pub raim: RaimCounts,
+}
+
 pub fn gnss_figures(
     traj: &dyn Trajectory,
     gnss: &gnss_receiver::GnssConfig,
-    pvts: &[navbox_protocol::GnssPvt],
-) -> Value {
-    use navbox_protocol::{fix_type, pvt_flags};
-    let fixes: Vec<&navbox_protocol::GnssPvt> = pvts
+    pvts: &[GnssPvt],
+) -> GnssFigures {
+    let fixes: Vec<&GnssPvt> = pvts
         .iter()
         .filter(|p| p.fix_type == fix_type::FIX_3D && p.flags & pvt_flags::VALID != 0)
         .collect();
     let n = fixes.len().max(1) as f64;
     let mut pos = Vec::with_capacity(fixes.len());
     let mut vel = Vec::with_capacity(fixes.len());
-    // NEES of the reported covariances against truth (3 degrees of freedom each).
     let (mut nees_pos, mut nees_vel) = (0.0, 0.0);
     let nees = |e: Vector3<f64>, cov: &[f64; 9]| {
         nalgebra::Matrix3::from_row_slice(cov)
@@ -380,37 +522,144 @@ pub fn gnss_figures(
         pos.push(ep.norm());
         vel.push(ev.norm());
     }
-    json!({
-        "fix_rate": fixes.len() as f64 / pvts.len().max(1) as f64,
-        "sats_mean": fixes.iter().map(|p| p.sats_used as f64).sum::<f64>() / n,
-        "pdop_mean": fixes.iter().map(|p| p.pdop as f64).sum::<f64>() / n,
-        "pos_err_m": ErrStats::of(&pos),
-        "vel_err_mps": ErrStats::of(&vel),
-        "pos_nees_mean": nees_pos / n,
-        "vel_nees_mean": nees_vel / n,
-        "raim": {
-            "alarms": pvts.iter().filter(|p| p.flags & pvt_flags::RAIM_ALARM != 0).count(),
-            "exclusions": pvts.iter().filter(|p| p.flags & pvt_flags::RAIM_EXCLUSION != 0).count(),
+    GnssFigures {
+        fix_rate: fixes.len() as f64 / pvts.len().max(1) as f64,
+        sats_mean: fixes.iter().map(|p| p.sats_used as f64).sum::<f64>() / n,
+        pdop_mean: fixes.iter().map(|p| p.pdop as f64).sum::<f64>() / n,
+        pos_err_m: ErrStats::of(&pos),
+        vel_err_mps: ErrStats::of(&vel),
+        pos_nees_mean: nees_pos / n,
+        vel_nees_mean: nees_vel / n,
+        raim: RaimCounts {
+            alarms: pvts
+                .iter()
+                .filter(|p| p.flags & pvt_flags::RAIM_ALARM != 0)
+                .count() as u64,
+            exclusions: pvts
+                .iter()
+                .filter(|p| p.flags & pvt_flags::RAIM_EXCLUSION != 0)
+                .count() as u64,
         },
-    })
+    }
+}
+
+/// What the run measured of its timing. In real time these are latencies; in lockstep the
+/// services run ahead of each other by design and the same stages measure queueing
+/// (`measures` says which).
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LatencyFigures {
+    /// `latency` (real time) or `queueing` (lockstep).
+    pub measures: String,
+    /// IMU sample published -> received by the nav computer.
+    pub imu_to_nav: LatencySummary,
+    /// Real time: IMU sample's time of validity -> aiding published.
+    pub imu_to_aiding: LatencySummary,
+    /// Aiding published -> received by the receiver.
+    pub aiding_to_receiver: LatencySummary,
+    /// Real time: IMU sample's time of validity -> its aiding received by the receiver.
+    pub imu_valid_to_receiver: LatencySummary,
+}
+
+/// How one service process ended (three-process runs).
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessOutcome {
+    /// Exit code; `null` if killed by a signal.
+    pub exit_code: Option<i32>,
+    pub signal: Option<i32>,
+    pub cpu_s: f64,
+    pub max_rss_kb: u64,
+}
+
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TruthFigures {
+    /// True position at t = 0 (for external tools' checks).
+    pub pos_ecef_m_start: [f64; 3],
+}
+
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct IpcFigures {
+    /// Files processes left in the run's iceoryx2 domain (besides iceoryx2's persistent
+    /// per-domain counter); 0 in every test.
+    pub leftover_files: usize,
+}
+
+/// `summary.json`.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Summary {
+    pub scenario: String,
+    pub description: String,
+    pub seed: u64,
+    pub mode: Option<Mode>,
+    /// `three-processes` or `in-process`.
+    pub processes_run: String,
+    /// The scenario's duration, s.
+    pub duration_s: f64,
+    /// Scenario time of the last navigation solution, s.
+    pub completed_s: f64,
+    pub wall_s: f64,
+    /// Simulated seconds per wall second.
+    pub realtime_factor: f64,
+    pub imu_grade: String,
+    /// Per topic: published by its producer, and what its consumer saw.
+    pub messages: BTreeMap<String, TopicCounters>,
+    pub latency_us: LatencyFigures,
+    /// Per process: real-time deadlines missed.
+    pub deadline_misses: BTreeMap<String, u64>,
+    /// Per process: how it ended (empty for in-process runs).
+    pub processes: BTreeMap<String, ProcessOutcome>,
+    pub throughput: Throughput,
+    /// Refused inputs by `<topic>.<reason>`, and IMU replay rows by `replay.<reason>`.
+    pub rejected: BTreeMap<String, u64>,
+    /// SHA-256 of the nav-solution stream (publish time and publisher epoch zeroed).
+    pub digest: String,
+    pub gnss: GnssFigures,
+    pub truth: TruthFigures,
+    pub ipc: IpcFigures,
+    /// The services' own figures.
+    pub imu: ImuFigures,
+    pub receiver: ReceiverFigures,
+    pub nav: NavFigures,
+    /// Errors against truth (see [`NavEvaluation`]).
+    pub errors: Errors,
+    pub convergence_s: Option<f64>,
+    pub convergence_threshold_mps: Option<f64>,
+    pub sensor_errors: Option<SensorErrors>,
+    /// What looks wrong with this run (also printed).
+    pub warnings: Vec<String>,
 }
 
 /// Everything `summary.json` is made from.
 pub struct RunFacts<'a> {
     pub scenario: &'a Scenario,
     pub wall_s: f64,
-    pub outcomes: &'a [ChildOutcome],
+    /// Three-process runs: how each child ended.
+    pub outcomes: Option<&'a [ChildOutcome]>,
     pub reports: &'a BTreeMap<String, ProcessReport>,
     pub ipc_leftovers: usize,
 }
 
-/// Evaluate a finished run in `out_dir` and write `nav.csv` and `summary.json`.
-pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow::Result<Value> {
+/// Evaluate a finished run in `out_dir` and write `nav.csv` and `summary.json`. A run that
+/// produced no navigation solution, or figures that are not finite, is an error.
+pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow::Result<Summary> {
     let rec = out_dir.join("rec");
     let sols: Vec<NavSolution> = read_recording(&recording_path(&rec, NAV_SOLUTION.key))?;
     let imu: Vec<ImuSample> = read_recording(&recording_path(&rec, IMU.key))?;
-    let pvts: Vec<navbox_protocol::GnssPvt> =
-        read_recording(&recording_path(&rec, navbox_protocol::GNSS_PVT.key))?;
+    let pvts: Vec<GnssPvt> = read_recording(&recording_path(&rec, navbox_protocol::GNSS_PVT.key))?;
+    let sc = f.scenario;
+    if sols.is_empty() {
+        anyhow::bail!(
+            "the run produced no navigation solution ({} IMU samples over {} s; \
+             the solution comes every {} ms of IMU time)",
+            imu.len(),
+            sc.duration_s,
+            1000.0 / sc.nav.solution_rate_hz
+        );
+    }
     let epochs = evaluate(traj, &sols);
     write_nav_csv(&out_dir.join("nav.csv"), &epochs)?;
 
@@ -420,227 +669,317 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
         rep("gnss-receiver"),
         rep("nav-computer"),
     );
-    let t = |r: &ProcessReport, k: &str| r.topics.get(k).copied().unwrap_or_default();
-    let merge = |publ: TopicCounters, recv: TopicCounters| TopicCounters {
-        published: publ.published,
-        received: recv.received,
-        seq_gaps: recv.seq_gaps,
-        rejected: recv.rejected,
+    let mut messages = BTreeMap::new();
+    let joined = |prod: &ProcessReport, cons: &ProcessReport, k: &str| {
+        TopicCounters::joined(&prod.topic(k), &cons.topic(k))
     };
+    messages.insert("imu".into(), joined(&imu_r, &nav_r, "imu"));
+    messages.insert("gnss_pvt".into(), joined(&gnss_r, &nav_r, "gnss_pvt"));
+    messages.insert("aiding".into(), joined(&nav_r, &gnss_r, "aiding"));
+    messages.insert("nav_solution".into(), nav_r.topic("nav_solution"));
+    for (p, c, k) in [
+        (&imu_r, &nav_r, "progress_imu"),
+        (&nav_r, &gnss_r, "progress_nav"),
+        (&gnss_r, &nav_r, "progress_gnss"),
+    ] {
+        if p.topics.contains_key(k) {
+            messages.insert(k.into(), joined(p, c, k));
+        }
+    }
     let health_published: u64 = ["health_imu", "health_gnss", "health_nav"]
         .iter()
-        .filter_map(|k| std::fs::metadata(recording_path(&rec, k)).ok().map(|_| *k))
+        .filter(|k| recording_path(&rec, k).is_file())
         .map(|k| {
             read_recording::<navbox_protocol::Health>(&recording_path(&rec, k))
                 .map(|v| v.len() as u64)
                 .unwrap_or(0)
         })
         .sum();
-    let messages = json!({
-        "imu": merge(t(&imu_r, "imu"), t(&nav_r, "imu")),
-        "gnss_pvt": merge(t(&gnss_r, "gnss_pvt"), t(&nav_r, "gnss_pvt")),
-        "aiding": merge(t(&nav_r, "aiding"), t(&gnss_r, "aiding")),
-        "nav_solution": t(&nav_r, "nav_solution"),
-        "progress_nav": merge(t(&nav_r, "progress_nav"), t(&gnss_r, "progress_nav")),
-        "progress_gnss": merge(t(&gnss_r, "progress_gnss"), t(&nav_r, "progress_gnss")),
-        "health": TopicCounters { published: health_published, ..Default::default() },
-    });
-    let lat = |r: &ProcessReport, k: &str| {
-        r.latency_us
-            .get(k)
-            .copied()
-            .unwrap_or_else(LatencySummary::default)
-    };
-    let mut processes = serde_json::Map::new();
-    for o in f.outcomes {
-        processes.insert(o.name.clone(), json!({ "exit_code": o.exit_code, "signal": o.signal, "max_rss_kb": o.max_rss_kb, "cpu_s": o.cpu_s }));
+    messages.insert(
+        "health".into(),
+        TopicCounters {
+            published: health_published,
+            ..Default::default()
+        },
+    );
+    let mut rejected = BTreeMap::new();
+    for r in [&imu_r, &gnss_r, &nav_r] {
+        for (k, v) in &r.rejected {
+            *rejected.entry(k.clone()).or_insert(0) += v;
+        }
     }
-    let (imu_rate, imu_min, imu_max) = imu_throughput(&imu);
-    let truth0 = traj.truth(0.0);
-    let sim_s = sols
+    let imu_fig: ImuFigures = imu_r.figures_as().unwrap_or_default();
+    if let Some(rc) = imu_fig.replay {
+        for (k, v) in [
+            ("replay.non_finite", rc.non_finite),
+            ("replay.duplicate_time", rc.duplicate_time),
+            ("replay.time_backwards", rc.time_backwards),
+            ("replay.gaps", rc.gaps),
+        ] {
+            rejected.insert(k.into(), v);
+        }
+    }
+    let nav_fig: NavFigures = nav_r.figures_as().unwrap_or_default();
+    let rx_fig: ReceiverFigures = gnss_r.figures_as().unwrap_or_default();
+    let mut processes = BTreeMap::new();
+    for o in f.outcomes.unwrap_or(&[]) {
+        processes.insert(
+            o.name.clone(),
+            ProcessOutcome {
+                exit_code: o.exit_code,
+                signal: o.signal,
+                cpu_s: o.cpu_s,
+                max_rss_kb: o.max_rss_kb,
+            },
+        );
+    }
+    let completed_s = sols
         .last()
         .map(|s| s.header.t_valid_ns as f64 * 1e-9)
         .unwrap_or(0.0);
-    let mut rejected = serde_json::Map::new();
-    for (k, v) in nav_r.extra.iter().chain(imu_r.extra.iter()) {
-        if k.starts_with("rejected_") || k.starts_with("replay_") {
-            rejected.insert(k.clone(), json!(v));
-        }
+    let truth0 = traj.truth(0.0);
+    let evaluation = nav_figures(traj, &sols, sc, imu_fig.true_errors.as_ref());
+    if !evaluation.is_finite() {
+        anyhow::bail!(
+            "the navigation errors are not finite (the solution diverged to NaN or infinity); \
+             see {}",
+            out_dir.join("nav.csv").display()
+        );
     }
-    let summary = json!({
-        "scenario": f.scenario.name,
-        "description": f.scenario.description,
-        "seed": f.scenario.seed,
-        "mode": f.scenario.mode.as_str(),
-        "duration_s": f.scenario.duration_s,
-        "wall_s": f.wall_s,
-        "realtime_factor": if f.wall_s > 0.0 { sim_s / f.wall_s } else { 0.0 },
-        "imu_grade": serde_json::to_value(f.scenario.imu.grade)?,
-        "messages": messages,
-        "latency_us": {
-            "imu_to_nav": lat(&nav_r, "imu_to_nav"),
-            "imu_to_aiding": lat(&nav_r, "imu_to_aiding"),
-            "aiding_to_receiver": lat(&gnss_r, "aiding_to_receiver"),
-            "imu_valid_to_receiver": lat(&gnss_r, "imu_valid_to_receiver"),
+    let gnss = gnss_figures(traj, &sc.gnss, &pvts);
+    let mut warnings = Vec::new();
+    if (completed_s - sc.duration_s).abs() > 0.5 {
+        warnings.push(format!(
+            "the navigation solution ends at {completed_s:.3} s, not at the scenario's \
+             duration_s {} s (an IMU file shorter than the run?)",
+            sc.duration_s
+        ));
+    }
+    if sc.nav.filter == nav_computer::engine::FilterKind::Ekf && nav_fig.gnss_accepted == 0 {
+        warnings.push(
+            "no GNSS PVT was fused: the EKF never corrected the strapdown (no fix in the whole run?)"
+                .into(),
+        );
+    }
+    if !pvts.is_empty() && gnss.fix_rate == 0.0 {
+        warnings.push("the receiver had no fix in the whole run".into());
+    }
+    let realtime = sc.mode == Mode::Realtime;
+    let summary = Summary {
+        scenario: sc.name.clone(),
+        description: sc.description.clone(),
+        seed: sc.seed,
+        mode: Some(sc.mode),
+        processes_run: if f.outcomes.is_some() {
+            "three-processes".into()
+        } else {
+            "in-process".into()
         },
-        "deadline_misses": {
-            "imu-frontend": imu_r.deadline_misses,
-            "gnss-receiver": gnss_r.deadline_misses,
-            "nav-computer": nav_r.deadline_misses,
+        duration_s: sc.duration_s,
+        completed_s,
+        wall_s: f.wall_s,
+        realtime_factor: if f.wall_s > 0.0 {
+            completed_s / f.wall_s
+        } else {
+            0.0
         },
-        "processes": processes,
-        "throughput": { "imu_rate_hz": imu_rate, "imu_per_s_min": imu_min, "imu_per_s_max": imu_max },
-        "rejected": rejected,
-        "digest": stream_digest(&sols),
-        "gnss": gnss_figures(traj, &f.scenario.gnss, &pvts),
-        "truth": { "pos_ecef_m_start": [truth0.pos_ecef_m.x, truth0.pos_ecef_m.y, truth0.pos_ecef_m.z] },
-        "ipc": { "leftover_files": f.ipc_leftovers },
-    });
-    let mut summary = summary;
-    let truth = match (
-        imu_frontend::source::true_biases(&imu_r.extra, "initial"),
-        imu_frontend::source::true_biases(&imu_r.extra, "final"),
-    ) {
-        (Some(a), Some(b)) => Some((a, b)),
-        _ => None,
+        imu_grade: serde_json::to_value(sc.imu.grade)?
+            .as_str()
+            .unwrap_or("?")
+            .to_string(),
+        messages,
+        latency_us: LatencyFigures {
+            measures: if realtime { "latency" } else { "queueing" }.into(),
+            imu_to_nav: nav_r.latency("hop.imu"),
+            imu_to_aiding: nav_r.latency("valid_to_pub.aiding"),
+            aiding_to_receiver: gnss_r.latency("hop.aiding"),
+            imu_valid_to_receiver: gnss_r.latency("valid_to_rx.aiding"),
+        },
+        deadline_misses: [&imu_r, &gnss_r, &nav_r]
+            .iter()
+            .filter(|r| !r.process.is_empty())
+            .map(|r| (r.process.clone(), r.deadline_misses))
+            .collect(),
+        processes,
+        throughput: if realtime {
+            imu_throughput(&imu)
+        } else {
+            Throughput::default()
+        },
+        rejected,
+        digest: stream_digest(&sols),
+        gnss,
+        truth: TruthFigures {
+            pos_ecef_m_start: truth0.pos_ecef_m.into(),
+        },
+        ipc: IpcFigures {
+            leftover_files: f.ipc_leftovers,
+        },
+        imu: imu_fig,
+        receiver: rx_fig,
+        nav: nav_fig,
+        errors: evaluation.errors,
+        convergence_s: evaluation.convergence_s,
+        convergence_threshold_mps: evaluation.convergence_threshold_mps,
+        sensor_errors: evaluation.sensor_errors,
+        warnings,
     };
-    merge_json(&mut summary, nav_figures(traj, &sols, f.scenario, truth));
-    let mut nav_extra = serde_json::Map::new();
-    for (k, v) in &nav_r.extra {
-        nav_extra.insert(k.clone(), json!(v));
-    }
-    summary["nav"] = Value::Object(nav_extra);
-    let path = out_dir.join("summary.json");
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, serde_json::to_string_pretty(&summary)?)?;
-    std::fs::rename(&tmp, &path)?;
+    let text = serde_json::to_string_pretty(&summary)?;
+    write_atomic(&out_dir.join("summary.json"), text.as_bytes())?;
     Ok(summary)
 }
 
-/// The human-readable summary printed at the end of `navbox run`.
-pub fn print_summary(s: &Value, out_dir: &Path) {
-    let g = |p: &str| s.pointer(p).cloned().unwrap_or(Value::Null);
-    let num = |p: &str| g(p).as_f64().unwrap_or(f64::NAN);
-    println!();
-    println!(
-        "navbox run: {} ({}), seed {}, {} mode",
-        g("/scenario").as_str().unwrap_or("?"),
-        g("/imu_grade"),
-        g("/seed"),
-        g("/mode").as_str().unwrap_or("?")
-    );
-    println!(
-        "  {:.1} s simulated in {:.2} s wall ({:.1}x real time)",
-        num("/duration_s"),
-        num("/wall_s"),
-        num("/realtime_factor")
-    );
-    println!("  messages        published  received  seq_gaps  rejected");
-    for k in ["imu", "gnss_pvt", "aiding", "nav_solution"] {
-        println!(
-            "    {:<12} {:>10} {:>9} {:>9} {:>9}",
-            k,
-            g(&format!("/messages/{k}/published")).to_string(),
-            g(&format!("/messages/{k}/received")).to_string(),
-            g(&format!("/messages/{k}/seq_gaps")).to_string(),
-            g(&format!("/messages/{k}/rejected")).to_string()
-        );
+/// The human-readable summary printed at the end of `navbox run`. Printing stops quietly
+/// when standard output is closed (`navbox run | head`).
+pub fn print_summary(s: &Summary, out_dir: &Path) {
+    let _ = write_summary(&mut std::io::stdout().lock(), s, out_dir);
+    for w in &s.warnings {
+        let _ = writeln_stderr(&format!("navbox: warning: {w}"));
     }
-    println!("  latency (us)                p50      p99    p99.9      max");
-    for k in [
-        "imu_to_nav",
-        "imu_to_aiding",
-        "aiding_to_receiver",
-        "imu_valid_to_receiver",
+}
+
+fn writeln_stderr(line: &str) -> std::io::Result<()> {
+    use std::io::Write;
+    writeln!(std::io::stderr(), "{line}")
+}
+
+fn write_summary(w: &mut impl std::io::Write, s: &Summary, out_dir: &Path) -> std::io::Result<()> {
+    writeln!(w)?;
+    writeln!(
+        w,
+        "navbox run: {} ({}), seed {}, {} mode, {}",
+        s.scenario,
+        s.imu_grade,
+        s.seed,
+        s.mode.map(|m| m.as_str()).unwrap_or("?"),
+        s.processes_run
+    )?;
+    writeln!(
+        w,
+        "  {:.1} s simulated in {:.2} s wall ({:.1}x real time)",
+        s.completed_s, s.wall_s, s.realtime_factor
+    )?;
+    writeln!(
+        w,
+        "  messages        published  received  seq_gaps  rejected"
+    )?;
+    for k in ["imu", "gnss_pvt", "aiding", "nav_solution"] {
+        let c = s.messages.get(k).copied().unwrap_or_default();
+        writeln!(
+            w,
+            "    {:<12} {:>10} {:>9} {:>9} {:>9}",
+            k, c.published, c.received, c.seq_gaps, c.rejected
+        )?;
+    }
+    let l = &s.latency_us;
+    let label = if l.measures == "latency" {
+        "latency (us)"
+    } else {
+        "queueing (us, lockstep: not a latency)"
+    };
+    writeln!(w, "  {label:<28}  p50      p99    p99.9      max")?;
+    for (k, v) in [
+        ("imu_to_nav", &l.imu_to_nav),
+        ("imu_to_aiding", &l.imu_to_aiding),
+        ("aiding_to_receiver", &l.aiding_to_receiver),
+        ("imu_valid_to_receiver", &l.imu_valid_to_receiver),
     ] {
-        if s.pointer(&format!("/latency_us/{k}/count"))
-            .and_then(Value::as_u64)
-            .is_none_or(|n| n == 0)
-        {
+        if v.count == 0 {
             continue;
         }
-        println!(
+        writeln!(
+            w,
             "    {:<22} {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
-            k,
-            num(&format!("/latency_us/{k}/p50")),
-            num(&format!("/latency_us/{k}/p99")),
-            num(&format!("/latency_us/{k}/p999")),
-            num(&format!("/latency_us/{k}/max"))
-        );
+            k, v.p50, v.p99, v.p999, v.max
+        )?;
     }
-    if g("/mode").as_str() == Some("realtime") {
-        println!(
+    if s.mode == Some(Mode::Realtime) {
+        let dm = |p: &str| s.deadline_misses.get(p).copied().unwrap_or(0);
+        writeln!(
+            w,
             "  IMU throughput {:.2} Hz (per second: {}..{}), deadline misses: imu {} gnss {} nav {}",
-            num("/throughput/imu_rate_hz"),
-            g("/throughput/imu_per_s_min"),
-            g("/throughput/imu_per_s_max"),
-            g("/deadline_misses/imu-frontend"),
-            g("/deadline_misses/gnss-receiver"),
-            g("/deadline_misses/nav-computer")
-        );
+            s.throughput.imu_rate_hz,
+            s.throughput.imu_per_s_min,
+            s.throughput.imu_per_s_max,
+            dm("imu-frontend"),
+            dm("gnss-receiver"),
+            dm("nav-computer")
+        )?;
     }
-    if let Some(Value::Object(blocks)) = s.pointer("/errors") {
-        for (name, _) in blocks {
-            println!("  errors.{name:<14}  rms        p95        max      final");
-            for (k, label, unit) in [
-                ("pos_m", "pos_m", "m"),
-                ("vel_mps", "vel_mps", "m/s"),
-                ("att_arcmin", "att_arcmin", "arcmin"),
-                (
-                    "att_pivot_axis_arcmin",
-                    " pivot axis",
-                    "arcmin (tilt+heading of body X)",
-                ),
-                (
-                    "att_about_pivot_arcmin",
-                    " about it",
-                    "arcmin (unobservable, eq. 2)",
-                ),
-            ] {
-                if s.pointer(&format!("/errors/{name}/{k}")).is_none() {
-                    continue;
-                }
-                println!(
-                    "    {:<12} {:>10.4} {:>10.4} {:>10.4} {:>10.4}  {unit}",
-                    label,
-                    num(&format!("/errors/{name}/{k}/rms")),
-                    num(&format!("/errors/{name}/{k}/p95")),
-                    num(&format!("/errors/{name}/{k}/max")),
-                    num(&format!("/errors/{name}/{k}/final"))
-                );
-            }
+    let e = &s.errors;
+    for (name, b) in [
+        ("free_inertial", e.free_inertial),
+        ("all", e.all),
+        ("integrated", e.integrated),
+        ("outage", e.outage),
+    ] {
+        let Some(b) = b else { continue };
+        writeln!(
+            w,
+            "  errors.{name:<14}  rms        p95        max      final"
+        )?;
+        for (label, st, unit) in [
+            ("pos_m", b.pos_m, "m"),
+            ("vel_mps", b.vel_mps, "m/s"),
+            ("att_arcmin", b.att_arcmin, "arcmin"),
+            (
+                " pivot axis",
+                b.att_pivot_axis_arcmin,
+                "arcmin (tilt+heading of body X)",
+            ),
+            (
+                " about it",
+                b.att_about_pivot_arcmin,
+                "arcmin (unobservable, eq. 2)",
+            ),
+        ] {
+            writeln!(
+                w,
+                "    {:<12} {:>10.4} {:>10.4} {:>10.4} {:>10.4}  {unit}",
+                label, st.rms, st.p95, st.max, st.last
+            )?;
         }
     }
-    if let Some(g) = s.pointer("/gnss").filter(|g| g.get("fix_rate").is_some()) {
-        let f = |p: &str| g.pointer(p).and_then(Value::as_f64).unwrap_or(f64::NAN);
-        println!(
+    let g = &s.gnss;
+    if g.fix_rate > 0.0 {
+        writeln!(
+            w,
             "  gnss: fix rate {:.3}, {:.1} sats, PDOP {:.2}; PVT error p95 {:.3} m, {:.4} m/s; \
              NEES {:.2} / {:.2}; RAIM alarms {}, exclusions {}",
-            f("/fix_rate"),
-            f("/sats_mean"),
-            f("/pdop_mean"),
-            f("/pos_err_m/p95"),
-            f("/vel_err_mps/p95"),
-            f("/pos_nees_mean"),
-            f("/vel_nees_mean"),
-            f("/raim/alarms"),
-            f("/raim/exclusions")
-        );
+            g.fix_rate,
+            g.sats_mean,
+            g.pdop_mean,
+            g.pos_err_m.p95,
+            g.vel_err_mps.p95,
+            g.pos_nees_mean,
+            g.vel_nees_mean,
+            g.raim.alarms,
+            g.raim.exclusions
+        )?;
     }
-    if let Some(c) = s.pointer("/convergence_s").and_then(Value::as_f64) {
-        println!("  convergence {c:.0} s");
+    if s.receiver.aided_epochs > 0 {
+        writeln!(
+            w,
+            "  receiver: {} of {} epochs aided",
+            s.receiver.aided_epochs, s.receiver.epochs
+        )?;
     }
-    if let Some(g) = s.pointer("/sensor_errors/gyro_bias_radps") {
-        println!(
+    if let Some(c) = s.convergence_s {
+        writeln!(w, "  convergence {c:.0} s")?;
+    }
+    if let Some(se) = s.sensor_errors {
+        writeln!(
+            w,
             "  gyro-bias estimation error {:.3e} -> {:.3e} rad/s, accel-bias {:.3e} -> {:.3e} m/s^2",
-            g["initial"].as_f64().unwrap_or(f64::NAN),
-            g["final"].as_f64().unwrap_or(f64::NAN),
-            num("/sensor_errors/accel_bias_mps2/initial"),
-            num("/sensor_errors/accel_bias_mps2/final")
-        );
+            se.gyro_bias_radps.initial,
+            se.gyro_bias_radps.last,
+            se.accel_bias_mps2.initial,
+            se.accel_bias_mps2.last
+        )?;
     }
-    println!("  digest {}", g("/digest").as_str().unwrap_or("?"));
-    println!("  outputs in {}", out_dir.display());
+    writeln!(w, "  digest {}", s.digest)?;
+    writeln!(w, "  outputs in {}", out_dir.display())?;
+    Ok(())
 }
 
 #[cfg(test)]
@@ -656,6 +995,7 @@ mod tests {
         assert_eq!(s.last, 100.0);
         assert!((s.rms - (v.iter().map(|x| x * x).sum::<f64>() / 100.0).sqrt()).abs() < 1e-12);
         assert_eq!(ErrStats::of(&[]), ErrStats::default());
+        assert!(!ErrStats::of(&[1.0, f64::NAN]).is_finite());
     }
 
     #[test]
@@ -667,8 +1007,8 @@ mod tests {
                 s
             })
             .collect();
-        let (rate, min, max) = imu_throughput(&imu);
-        assert!((rate - 1000.0).abs() < 1e-6);
-        assert_eq!((min, max), (1000, 1000));
+        let t = imu_throughput(&imu);
+        assert!((t.imu_rate_hz - 1000.0).abs() < 1e-6);
+        assert_eq!((t.imu_per_s_min, t.imu_per_s_max), (1000, 1000));
     }
 }

@@ -1,94 +1,119 @@
-//! In-process runs: the three service libraries driven in one process, without shared
-//! memory, by exactly the lockstep rules of the multi-process run (`nav-computer::pipeline`,
-//! the PVT arrival rule `epoch + output_delay <= t`), so the nav-solution digest of an
-//! in-process run equals the three-process lockstep digest for the same scenario and seed.
-//! This is what Monte Carlo uses.
+//! In-process runs: the three services driven by the one runner in this process, with
+//! in-memory queues and the same gate, so the result equals the three-process lockstep run
+//! message for message (the digest test). Monte Carlo, sweeps and `navbox run --in-process`
+//! use it.
 
-use crate::run::process_configs;
 use crate::scenario::Scenario;
-use imu_frontend::source::ImuSource;
-use nav_computer::pipeline::{NavPipeline, PipelineConfig, stamp_in_process};
-use navbox_common::time::s_to_ns;
-use navbox_common::transport::Domain;
-use navbox_protocol::{NavSolution, SourceId, imu_flags};
-use std::collections::BTreeMap;
+use crate::system::SystemConfig;
+use navbox_common::report::ProcessReport;
+use navbox_common::time::{Mode, MonoTime, RealtimeMap};
+use navbox_protocol::{GnssPvt, Msg, NavSolution, TopicId};
+use navbox_runtime::clock::{Clock, ManualClock};
+use navbox_runtime::runner::{NoCarrier, RunError, Runner, Sink};
+use navbox_runtime::sink::MemorySink;
 use std::path::Path;
+use std::sync::atomic::AtomicBool;
 
-/// What an in-process run produced.
-pub struct InProcRun {
-    pub solutions: Vec<NavSolution>,
-    pub imu_samples: u64,
-    pub pvts: u64,
-    pub aidings: u64,
-    pub rejections: BTreeMap<&'static str, u64>,
-    /// True sensor biases at the start and the end (simulated IMU only).
-    pub true_biases: Option<crate::evaluate::TrueBiases>,
-    /// Integration counters (EKF runs).
-    pub integration: Option<nav_computer::integrated::IntegrationStats>,
+/// Run a built system in this process into `sink`. `outputs`: where the receiver writes its
+/// side outputs (none for Monte Carlo). Real time needs a clock (a [`ManualClock`] makes it
+/// deterministic); lockstep ignores it.
+pub fn run_system(
+    sys: &SystemConfig,
+    sink: &mut dyn Sink,
+    outputs: Option<&Path>,
+    clock: &dyn Clock,
+    term: &AtomicBool,
+) -> (Result<(), RunError>, Vec<ProcessReport>) {
+    let services = match sys.services(outputs) {
+        Ok(s) => s,
+        Err(e) => {
+            return (
+                Err(RunError::Service {
+                    process: "navbox",
+                    source: e,
+                }),
+                Vec::new(),
+            );
+        }
+    };
+    let mut rc = sys.run.runner_config();
+    if sys.run.mode == Mode::Realtime {
+        rc.realtime = Some(RealtimeMap {
+            t0: clock.now().plus_ns(1_000_000),
+        });
+    }
+    let runner = Runner::new(services, NoCarrier, clock, sink, rc, term);
+    let (res, outcome) = runner.run();
+    (res, outcome.reports)
 }
 
-/// Run a scenario in this process (lockstep semantics whatever `scenario.mode` says).
-pub fn run_in_process(sc: &Scenario) -> anyhow::Result<InProcRun> {
-    let domain = Domain::new("inproc")?;
-    let cfgs = process_configs(sc, &domain, Path::new("."))?;
-    let mut source = ImuSource::new(&cfgs.frontend.source, &cfgs.frontend.run)?;
-    let traj = navbox_trajectory::build(&sc.trajectory)?;
-    let mut receiver = gnss_receiver::node::pvt_source(
-        &sc.gnss,
-        sc.seed,
-        sc.replay.gnss_csv.as_deref(),
-        sc.start.gps_week,
-        sc.start.gps_tow_s,
-    )?;
-    let d_pvt = s_to_ns(sc.gnss.output_delay_s);
-    let mut pipe = NavPipeline::new(&PipelineConfig {
-        nav: cfgs.nav.nav.clone(),
-        initial_state: cfgs.nav.initial_state,
-        imu_rate_hz: cfgs.nav.imu_rate_hz,
-        gnss_output_delay_ns: d_pvt,
-        lockstep: true,
-    });
-    let t_end = s_to_ns(sc.duration_s);
-    let (mut imu_seq, mut pvt_seq, mut aid_seq, mut sol_seq) = (0u64, 0u64, 0u64, 0u64);
-    let truth_initial = source.error_state();
-    let mut solutions = Vec::with_capacity((sc.duration_s * sc.nav.solution_rate_hz) as usize + 1);
-    while let Some(mut s) = source.next_sample() {
-        if source.is_last() {
-            s.flags |= imu_flags::END_OF_STREAM;
-        }
-        stamp_in_process(&mut s, &mut imu_seq, SourceId::ImuFrontend);
-        let t = s.header.t_valid_ns;
-        while let Some(e) = receiver.next_epoch(t_end).filter(|e| e + d_pvt <= t) {
-            let truth = traj.truth(e as f64 * 1e-9);
-            let mut pvt = receiver.produce(&truth, sc.start.gps_week, sc.start.gps_tow_s);
-            stamp_in_process(&mut pvt, &mut pvt_seq, SourceId::GnssReceiver);
-            pipe.push_pvt(pvt);
-        }
-        let (outcome, _) = pipe.on_imu(&s);
-        if let Ok(out) = outcome {
-            if let Some(mut a) = out.aiding {
-                stamp_in_process(&mut a, &mut aid_seq, SourceId::NavComputer);
-            }
-            if let Some(mut sol) = out.solution {
-                stamp_in_process(&mut sol, &mut sol_seq, SourceId::NavComputer);
-                solutions.push(sol);
-            }
-        }
+/// What an in-process run produced (in memory).
+pub struct InProcRun {
+    pub reports: Vec<ProcessReport>,
+    pub solutions: Vec<NavSolution>,
+    pub pvts: Vec<GnssPvt>,
+    /// The aiding the receiver's steps took in.
+    pub aiding_delivered: Vec<navbox_protocol::Aiding>,
+}
+
+impl InProcRun {
+    pub fn report(&self, process: &str) -> Option<&ProcessReport> {
+        self.reports.iter().find(|r| r.process == process)
     }
-    let true_biases = match (truth_initial, source.error_state()) {
-        (Some(a), Some(b)) => Some((
-            (a.gyro_bias_radps.into(), a.accel_bias_mps2.into()),
-            (b.gyro_bias_radps.into(), b.accel_bias_mps2.into()),
-        )),
-        _ => None,
-    };
+    pub fn imu_figures(&self) -> Option<imu_frontend::service::ImuFigures> {
+        self.report("imu-frontend")?.figures_as().ok()
+    }
+    pub fn nav_figures(&self) -> Option<nav_computer::service::NavFigures> {
+        self.report("nav-computer")?.figures_as().ok()
+    }
+    /// The integration's counters (EKF runs).
+    pub fn integration(&self) -> Option<nav_computer::integrated::IntegrationStats> {
+        self.nav_figures()?.integration
+    }
+    /// The simulator's true sensor errors (simulated IMU).
+    pub fn true_errors(&self) -> Option<imu_frontend::service::TrueSensorErrors> {
+        self.imu_figures()?.true_errors
+    }
+}
+
+/// Run a scenario in this process, evaluating in memory. Lockstep (deterministic) unless
+/// the scenario says real time, which is then run on a manual clock: every deadline is met
+/// exactly, which gives the lockstep result too (a test of the real-time gate).
+pub fn run_in_process(sc: &Scenario) -> anyhow::Result<InProcRun> {
+    let sys = SystemConfig::from_scenario(sc, "inproc", Path::new("."))?;
+    let mut sink = MemorySink::keeping(&[TopicId::NavSolution, TopicId::GnssPvt]);
+    let clock = ManualClock::starting_at(MonoTime::from_ns(1_000_000_000));
+    let term = AtomicBool::new(false);
+    let (res, reports) = run_system(&sys, &mut sink, None, &clock, &term);
+    res?;
+    let solutions = sink
+        .published_of(TopicId::NavSolution)
+        .iter()
+        .filter_map(|m| match m {
+            Msg::NavSolution(s) => Some(*s),
+            _ => None,
+        })
+        .collect();
+    let pvts = sink
+        .published_of(TopicId::GnssPvt)
+        .iter()
+        .filter_map(|m| match m {
+            Msg::GnssPvt(p) => Some(*p),
+            _ => None,
+        })
+        .collect();
+    let aiding_delivered = sink
+        .delivered_of(TopicId::Aiding)
+        .iter()
+        .filter_map(|m| match m {
+            Msg::Aiding(a) => Some(*a),
+            _ => None,
+        })
+        .collect();
     Ok(InProcRun {
+        reports,
         solutions,
-        imu_samples: imu_seq,
-        pvts: pvt_seq,
-        aidings: aid_seq,
-        rejections: pipe.rejections.clone(),
-        true_biases,
-        integration: pipe.engine().integrated().map(|i| i.stats),
+        pvts,
+        aiding_delivered,
     })
 }

@@ -8,6 +8,8 @@ pub mod evaluate;
 pub mod export;
 pub mod inproc;
 pub mod mc;
+pub mod outdir;
 pub mod run;
 pub mod scenario;
 pub mod supervise;
+pub mod system;

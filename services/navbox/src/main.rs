@@ -72,6 +72,10 @@ struct RunArgs {
     /// Override any scenario value: --set imu.grade=ideal (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
+    /// Run the three services in this process (the same runner, in-memory queues) instead
+    /// of three processes over iceoryx2.
+    #[arg(long)]
+    in_process: bool,
 }
 
 #[derive(clap::Args)]
@@ -100,7 +104,7 @@ struct McArgs {
 }
 
 fn main() -> ExitCode {
-    navbox_common::service::init_logging("navbox");
+    navbox_runtime::process::init_logging("navbox");
     let cli = Cli::parse();
     match dispatch(cli.cmd.unwrap_or(Cmd::Run(RunArgs {
         scenario: "default".into(),
@@ -246,12 +250,13 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             let out = a
                 .out
                 .unwrap_or_else(|| PathBuf::from("navbox-out").join(&scenario.name));
-            let term = navbox_common::transport::install_termination_handler();
+            let term = navbox_runtime::process::install_termination_handler();
             let req = RunRequest {
                 scenario,
                 out_dir: out,
                 bin_dir: navbox::supervise::bin_dir(),
                 print: true,
+                in_process: a.in_process,
             };
             run(&req, &term).context("navbox run")?;
             Ok(())

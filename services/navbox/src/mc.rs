@@ -9,7 +9,7 @@
 use crate::evaluate::nav_figures;
 use crate::inproc::run_in_process;
 use crate::scenario::Scenario;
-use navbox_common::record::stream_digest;
+use navbox_runtime::record::stream_digest;
 use serde_json::{Map, Value, json};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -44,15 +44,12 @@ pub fn monte_carlo(
                     let r = (|| {
                         let run = run_in_process(&sc)?;
                         let traj = navbox_trajectory::build(&sc.trajectory)?;
+                        let truth = run.imu_figures().and_then(|f| f.true_errors);
+                        let fig = nav_figures(traj.as_ref(), &run.solutions, &sc, truth.as_ref());
                         Ok(McRun {
                             seed: sc.seed,
                             digest: stream_digest(&run.solutions),
-                            figures: nav_figures(
-                                traj.as_ref(),
-                                &run.solutions,
-                                &sc,
-                                run.true_biases,
-                            ),
+                            figures: serde_json::to_value(fig)?,
                         })
                     })();
                     if progress {

@@ -3,17 +3,13 @@
 use crate::evaluate::{RunFacts, print_summary, summarise};
 use crate::scenario::Scenario;
 use crate::supervise::{SuperviseError, run_services};
+use crate::system::SystemConfig;
 use anyhow::Context;
-use gnss_receiver::node::ReceiverProcessConfig;
-use imu_frontend::node::FrontendProcessConfig;
-use imu_frontend::source::SourceConfig;
-use nav_computer::engine::InitialState;
-use nav_computer::node::NavProcessConfig;
-use navbox_common::service::{ProcessReport, RunConfig};
-use navbox_common::transport::Domain;
-use serde_json::Value;
+use navbox_common::fsutil::write_atomic;
+use navbox_common::report::ProcessReport;
+use navbox_runtime::transport::Domain;
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
@@ -25,96 +21,34 @@ pub struct RunRequest {
     pub bin_dir: PathBuf,
     /// Print the human-readable summary.
     pub print: bool,
+    /// Run the three services in this process (same runner, in-memory queues).
+    pub in_process: bool,
 }
 
-fn write_json<T: serde::Serialize>(path: &Path, v: &T) -> anyhow::Result<()> {
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, serde_json::to_string_pretty(v)?)
-        .with_context(|| tmp.display().to_string())?;
-    std::fs::rename(&tmp, path).with_context(|| path.display().to_string())?;
-    Ok(())
-}
-
-/// The per-process configuration files of a run.
-pub struct ProcessConfigs {
-    pub frontend: FrontendProcessConfig,
-    pub receiver: ReceiverProcessConfig,
-    pub nav: NavProcessConfig,
-}
-
-/// Split a scenario into what each process gets. The nav computer gets the initial state
-/// (truth at t = 0 plus the scenario's initial errors), never the trajectory.
-pub fn process_configs(
-    sc: &Scenario,
-    domain: &Domain,
-    out_dir: &Path,
-) -> anyhow::Result<ProcessConfigs> {
-    let run = RunConfig {
-        scenario: sc.name.clone(),
-        seed: sc.seed,
-        mode: sc.mode,
-        duration_s: sc.duration_s,
-        start_gps_week: sc.start.gps_week,
-        start_gps_tow_s: sc.start.gps_tow_s,
-        domain: domain.id.clone(),
-        out_dir: out_dir.to_path_buf(),
-        peer_timeout_s: sc.run.peer_timeout_s,
-    };
-    let traj = navbox_trajectory::build(&sc.trajectory)?;
-    let t0 = traj.truth(0.0);
-    let initial_state = InitialState::with_error(
-        t0.pos_ecef_m,
-        t0.vel_ecef_mps,
-        t0.q_body_to_ecef,
-        &sc.nav.initial_error,
-    );
-    Ok(ProcessConfigs {
-        frontend: FrontendProcessConfig {
-            run: run.clone(),
-            source: SourceConfig {
-                trajectory: sc.trajectory.clone(),
-                imu: sc.imu.clone(),
-                replay_imu_csv: sc.replay.imu_csv.clone(),
-            },
-        },
-        receiver: ReceiverProcessConfig {
-            run: run.clone(),
-            trajectory: sc.trajectory.clone(),
-            gnss: sc.gnss.clone(),
-            aiding_delay_s: sc.nav.aiding_delay_s,
-            replay_gnss_csv: sc.replay.gnss_csv.clone(),
-        },
-        nav: NavProcessConfig {
-            run,
-            nav: sc.nav.clone(),
-            initial_state,
-            imu_rate_hz: sc.imu.rate_hz,
-            gnss_output_delay_s: sc.gnss.output_delay_s,
-        },
-    })
-}
-
-/// Run a scenario on the three processes and evaluate it. Returns the summary.
-pub fn run(req: &RunRequest, term: &AtomicBool) -> anyhow::Result<Value> {
+/// Run a scenario (on the three processes, or in this process) and evaluate it. Returns
+/// the summary.
+pub fn run(req: &RunRequest, term: &AtomicBool) -> anyhow::Result<crate::evaluate::Summary> {
     let out = &req.out_dir;
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    for sub in ["rec", "proc", "config", "logs"] {
-        let _ = std::fs::remove_dir_all(out.join(sub));
-    }
-    for f in ["summary.json", "nav.csv"] {
-        let _ = std::fs::remove_file(out.join(f));
-    }
-    std::fs::create_dir_all(out.join("config"))?;
+    let _lock = crate::outdir::prepare(out)?;
+    std::fs::create_dir_all(out.join("config"))
+        .with_context(|| format!("creating {}", out.join("config").display()))?;
     let out_abs = std::fs::canonicalize(out)?;
+    let stale = Domain::remove_stale();
+    if stale > 0 {
+        tracing::warn!(
+            files = stale,
+            "removed shared memory left by dead navbox runs"
+        );
+    }
     let domain = Domain::unique();
     let sc = &req.scenario;
-    std::fs::write(out.join("scenario.toml"), toml::to_string(sc)?)?;
-    let cfgs = process_configs(sc, &domain, &out_abs)?;
-    write_json(&out.join("config/imu-frontend.json"), &cfgs.frontend)?;
-    write_json(&out.join("config/gnss-receiver.json"), &cfgs.receiver)?;
-    write_json(&out.join("config/nav-computer.json"), &cfgs.nav)?;
-
+    write_atomic(&out.join("scenario.toml"), toml::to_string(sc)?.as_bytes())?;
+    let sys = SystemConfig::from_scenario(sc, &domain.id, &out_abs)?;
     let wall0 = Instant::now();
+    if req.in_process {
+        return run_in_this_process(req, &sys, term, wall0);
+    }
+    sys.write_process_configs(&out.join("config"))?;
     let result = run_services(&req.bin_dir, out, term, Duration::from_millis(200), |_| {});
     let wall_s = wall0.elapsed().as_secs_f64();
     // Whatever happened, the domain's shared memory must not outlive the run.
@@ -134,8 +68,9 @@ pub fn run(req: &RunRequest, term: &AtomicBool) -> anyhow::Result<Value> {
         Ok(o) => o,
         Err(e) => {
             if removed > 0 {
-                eprintln!(
-                    "navbox: removed {removed} shared-memory files left by the stopped processes"
+                tracing::info!(
+                    files = removed,
+                    "removed the shared-memory files of the stopped processes"
                 );
             }
             return Err(match e {
@@ -149,18 +84,56 @@ pub fn run(req: &RunRequest, term: &AtomicBool) -> anyhow::Result<Value> {
     let mut reports = BTreeMap::new();
     for o in &outcomes {
         let p = out.join("proc").join(format!("{}.json", o.name));
-        reports.insert(
-            o.name.clone(),
-            ProcessReport::read(&p).with_context(|| format!("report of {}", o.name))?,
-        );
+        let text = navbox_common::fsutil::read_input_text(&p)
+            .with_context(|| format!("report of {}", o.name))?;
+        let r: ProcessReport = serde_json::from_str(&text)
+            .with_context(|| format!("report of {} ({})", o.name, p.display()))?;
+        reports.insert(o.name.clone(), r);
     }
     let traj = navbox_trajectory::build(&sc.trajectory)?;
     let facts = RunFacts {
         scenario: sc,
         wall_s,
-        outcomes: &outcomes,
+        outcomes: Some(&outcomes),
         reports: &reports,
         ipc_leftovers: leftovers.len(),
+    };
+    let summary = summarise(out, traj.as_ref(), &facts)?;
+    if req.print {
+        print_summary(&summary, out);
+    }
+    Ok(summary)
+}
+
+/// `navbox run --in-process`: the same services and runner in this process, recordings and
+/// reports written as the three processes write them.
+fn run_in_this_process(
+    req: &RunRequest,
+    sys: &SystemConfig,
+    term: &AtomicBool,
+    wall0: Instant,
+) -> anyhow::Result<crate::evaluate::Summary> {
+    let out = &req.out_dir;
+    let mut sink = navbox_runtime::sink::FileSink::new(&out.join("rec"));
+    let clock = navbox_runtime::clock::MonotonicClock;
+    let (res, reports) =
+        crate::inproc::run_system(sys, &mut sink, Some(out.as_path()), &clock, term);
+    let wall_s = wall0.elapsed().as_secs_f64();
+    for r in &reports {
+        navbox_runtime::process::write_report(&out.join("proc"), r)?;
+    }
+    res.context("in-process run")?;
+    let reports: BTreeMap<String, ProcessReport> = reports
+        .into_iter()
+        .map(|r| (r.process.clone(), r))
+        .collect();
+    let traj = navbox_trajectory::build(&req.scenario.trajectory)?;
+    let facts = RunFacts {
+        scenario: &req.scenario,
+        wall_s,
+        outcomes: None,
+        reports: &reports,
+        ipc_leftovers: 0,
     };
     let summary = summarise(out, traj.as_ref(), &facts)?;
     if req.print {

@@ -9,7 +9,7 @@
 //! * Afterwards the domain's shared-memory files are checked and removed.
 
 use crossbeam::channel::{RecvTimeoutError, unbounded};
-use navbox_common::time::{MonoNs, mono_now_ns};
+use navbox_common::time::MonoNs;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
@@ -62,25 +62,32 @@ pub enum SuperviseError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("{name} {status} before it was ready; its log {log}:\n{tail}")]
-    NotReady {
-        name: String,
-        status: String,
-        log: PathBuf,
-        tail: String,
-    },
-    #[error("{name} {status}; the run was stopped. Its log {log}:\n{tail}")]
-    ChildFailed {
-        name: String,
-        status: String,
-        log: PathBuf,
-        tail: String,
-        outcomes: Vec<ChildOutcome>,
+    #[error("{} {} before it was ready{}; its log {}:\n{}", .0.name, .0.status, .0.cause, .0.log.display(), .0.tail)]
+    NotReady(Box<ChildFailure>),
+    #[error("{} {}{}; the run was stopped. Its log {}:\n{}", .0.name, .0.status, .0.cause, .0.log.display(), .0.tail)]
+    ChildFailed(Box<ChildFailure>),
+    #[error("not ready within {timeout_s} s: {names} (still starting; their logs are in {logs})")]
+    StartTimeout {
+        timeout_s: u64,
+        names: String,
+        logs: PathBuf,
     },
     #[error("interrupted (SIGINT/SIGTERM); the processes were stopped")]
     Interrupted { outcomes: Vec<ChildOutcome> },
     #[error("{0}")]
     Io(#[from] std::io::Error),
+}
+
+/// A child that failed: who, how, its own words, its log.
+#[derive(Debug)]
+pub struct ChildFailure {
+    pub name: String,
+    /// `exited with status 1`, `killed by signal 9 (SIGKILL)`.
+    pub status: String,
+    /// The child's own account of its error (its `ERROR:` line), when it gave one.
+    pub cause: String,
+    pub log: PathBuf,
+    pub tail: String,
 }
 
 struct Running {
@@ -89,6 +96,69 @@ struct Running {
     stdin: Option<ChildStdin>,
     log: PathBuf,
     outcome: Option<ChildOutcome>,
+    /// The child's `ERROR:` lines.
+    errors: Vec<String>,
+    /// Its stdout reader has seen end of file (the child closed its pipe: it exited).
+    eof: bool,
+}
+
+/// How long to wait for the services' `READY`.
+const START_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// What a child's stdout reader thread forwards.
+enum Line {
+    Text(usize, String),
+    Eof(usize),
+}
+
+fn cause_of(r: &Running) -> String {
+    match r.errors.last() {
+        Some(e) => format!(": {e}"),
+        None => String::new(),
+    }
+}
+
+/// Take what the readers forwarded (at most `wait` for the first line).
+fn collect(
+    rx: &crossbeam::channel::Receiver<Line>,
+    running: &mut [Running],
+    ready: &mut [bool],
+    wait: Duration,
+) {
+    let mut first = true;
+    loop {
+        let got = if first {
+            rx.recv_timeout(wait)
+        } else {
+            rx.try_recv().map_err(|_| RecvTimeoutError::Timeout)
+        };
+        first = false;
+        match got {
+            Ok(Line::Text(i, line)) => {
+                let l = line.trim();
+                if l == "READY" {
+                    ready[i] = true;
+                } else if let Some(e) = l.strip_prefix("ERROR: ") {
+                    running[i].errors.push(e.to_string());
+                }
+            }
+            Ok(Line::Eof(i)) => running[i].eof = true,
+            Err(_) => return,
+        }
+    }
+}
+
+/// After a child exited, give its reader a moment to forward its last lines.
+fn settle(
+    rx: &crossbeam::channel::Receiver<Line>,
+    running: &mut [Running],
+    ready: &mut [bool],
+    i: usize,
+) {
+    let end = Instant::now() + Duration::from_millis(500);
+    while !running[i].eof && Instant::now() < end {
+        collect(rx, running, ready, Duration::from_millis(20));
+    }
 }
 
 /// Last `n` lines of a log file (for error messages).
@@ -154,7 +224,7 @@ pub fn run_services(
 ) -> Result<Vec<ChildOutcome>, SuperviseError> {
     let logs = out_dir.join("logs");
     std::fs::create_dir_all(&logs)?;
-    let (ready_tx, ready_rx) = unbounded::<(usize, String)>();
+    let (ready_tx, ready_rx) = unbounded::<Line>();
     let mut running: Vec<Running> = Vec::new();
     for (i, name) in SERVICES.iter().enumerate() {
         let path = bin_dir.join(name);
@@ -163,6 +233,10 @@ pub fn run_services(
         let spawned = Command::new(&path)
             .arg("--config")
             .arg(&cfg)
+            .env(
+                navbox_runtime::process::LAUNCHER_PID_ENV,
+                std::process::id().to_string(),
+            )
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(std::fs::File::create(&log)?)
@@ -185,9 +259,10 @@ pub fn run_services(
             if let Some(out) = stdout {
                 for line in BufReader::new(out).lines() {
                     let Ok(line) = line else { break };
-                    let _ = tx.send((i, line));
+                    let _ = tx.send(Line::Text(i, line));
                 }
             }
+            let _ = tx.send(Line::Eof(i));
         });
         running.push(Running {
             name: name.to_string(),
@@ -195,43 +270,57 @@ pub fn run_services(
             stdin,
             log,
             outcome: None,
+            errors: Vec::new(),
+            eof: false,
         });
     }
     drop(ready_tx);
 
     // Handshake: all READY, then START.
     let mut ready = [false; 3];
-    let deadline = Instant::now() + Duration::from_secs(30);
+    let deadline = Instant::now() + START_TIMEOUT;
     while !ready.iter().all(|r| *r) {
-        if navbox_common::transport::termination_requested(term) {
+        if navbox_common_term(term) {
             let outcomes = stop_all(&mut running, Duration::from_secs(3));
             return Err(SuperviseError::Interrupted { outcomes });
         }
         if let Some(f) = poll_exits(&mut running) {
+            settle(&ready_rx, &mut running, &mut ready, f);
             let r = &running[f];
             let status = r.outcome.as_ref().map(|o| o.describe()).unwrap_or_default();
-            let (name, log) = (r.name.clone(), r.log.clone());
+            let (name, log, cause) = (r.name.clone(), r.log.clone(), cause_of(r));
             stop_all(&mut running, Duration::from_secs(2));
-            return Err(SuperviseError::NotReady {
+            return Err(SuperviseError::NotReady(Box::new(ChildFailure {
                 name,
                 status,
+                cause,
                 tail: log_tail(&log, 12),
                 log,
-            });
+            })));
         }
         if Instant::now() > deadline {
+            let names: Vec<&str> = running
+                .iter()
+                .zip(ready)
+                .filter(|(_, r)| !r)
+                .map(|(c, _)| c.name.as_str())
+                .collect();
+            let names = names.join(", ");
             stop_all(&mut running, Duration::from_secs(2));
-            return Err(SuperviseError::Io(std::io::Error::other(
-                "services not ready within 30 s",
-            )));
+            return Err(SuperviseError::StartTimeout {
+                timeout_s: START_TIMEOUT.as_secs(),
+                names,
+                logs,
+            });
         }
-        match ready_rx.recv_timeout(Duration::from_millis(20)) {
-            Ok((i, line)) if line.trim() == "READY" => ready[i] = true,
-            Ok(_) | Err(RecvTimeoutError::Timeout) => {}
-            Err(RecvTimeoutError::Disconnected) => {}
-        }
+        collect(
+            &ready_rx,
+            &mut running,
+            &mut ready,
+            Duration::from_millis(20),
+        );
     }
-    let t0 = mono_now_ns() + realtime_margin.as_nanos() as u64;
+    let t0 = navbox_runtime::clock::mono_now().ns() + realtime_margin.as_nanos() as u64;
     on_start(t0);
     for r in &mut running {
         if let Some(mut stdin) = r.stdin.take() {
@@ -242,23 +331,25 @@ pub fn run_services(
 
     // Supervise until all have exited.
     loop {
-        if navbox_common::transport::termination_requested(term) {
+        if navbox_common_term(term) {
             let outcomes = stop_all(&mut running, Duration::from_secs(5));
             return Err(SuperviseError::Interrupted { outcomes });
         }
+        collect(&ready_rx, &mut running, &mut ready, Duration::ZERO);
         if let Some(f) = poll_exits(&mut running) {
-            let r = &running[f];
-            let o = r.outcome.clone().unwrap_or_default();
+            let o = running[f].outcome.clone().unwrap_or_default();
             if !o.ok() {
-                let (name, log) = (r.name.clone(), r.log.clone());
-                let outcomes = stop_all(&mut running, Duration::from_secs(3));
-                return Err(SuperviseError::ChildFailed {
+                settle(&ready_rx, &mut running, &mut ready, f);
+                let r = &running[f];
+                let (name, log, cause) = (r.name.clone(), r.log.clone(), cause_of(r));
+                stop_all(&mut running, Duration::from_secs(3));
+                return Err(SuperviseError::ChildFailed(Box::new(ChildFailure {
                     name,
                     status: o.describe(),
+                    cause,
                     tail: log_tail(&log, 12),
                     log,
-                    outcomes,
-                });
+                })));
             }
         }
         if running.iter().all(|r| r.outcome.is_some()) {
@@ -266,6 +357,10 @@ pub fn run_services(
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+}
+
+fn navbox_common_term(term: &AtomicBool) -> bool {
+    term.load(std::sync::atomic::Ordering::Relaxed)
 }
 
 /// Reap any exited child; returns the index of the first newly exited one.

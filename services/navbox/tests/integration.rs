@@ -12,8 +12,8 @@ fn run(scenario: &str, set: &[&str]) -> (InProcRun, Value) {
     let sc = load(scenario, &set).expect("scenario");
     let r = run_in_process(&sc).expect("run");
     let traj = navbox_trajectory::build(&sc.trajectory).unwrap();
-    let f = nav_figures(traj.as_ref(), &r.solutions, &sc, r.true_biases);
-    (r, f)
+    let f = nav_figures(traj.as_ref(), &r.solutions, &sc, r.true_errors().as_ref());
+    (r, serde_json::to_value(f).unwrap())
 }
 
 fn at(v: &Value, p: &str) -> f64 {
@@ -34,7 +34,7 @@ fn with<'a>(base: &[&'a str], more: &[&'a str]) -> Vec<&'a str> {
 #[test]
 fn paper_table2_reaches_the_papers_integrated_and_outage_figures() {
     let (r, f) = run("paper-table2", &[]);
-    let st = r.integration.unwrap();
+    let st = r.integration().unwrap();
     assert!(at(&f, "/errors/integrated/vel_mps/p95") < 0.004, "{f}");
     assert!(at(&f, "/errors/integrated/att_arcmin/p95") < 0.4, "{f}");
     assert!(
@@ -83,7 +83,7 @@ fn a_100_ms_receiver_delay_is_compensated() {
     }
     let naive_vel = at(&naive, "/errors/all/vel_mps/rms");
     let comp_vel = at(&late, "/errors/all/vel_mps/rms");
-    let st = naive_r.integration.unwrap();
+    let st = naive_r.integration().unwrap();
     assert!(
         naive_vel > 3.0 * comp_vel || st.vel_rejected_chi2 > st.vel_updates,
         "naive {naive_vel} vs compensated {comp_vel}, {st:?}"
@@ -124,12 +124,12 @@ fn a_1_5_m_lever_arm_is_compensated() {
 #[test]
 fn gnss_jumps_are_rejected_and_a_slow_consistent_ramp_is_not() {
     let (clean_r, clean) = run("paper-table2", SHORT);
-    let cst = clean_r.integration.unwrap();
+    let cst = clean_r.integration().unwrap();
 
     let vel_jump =
         "gnss.faults=[{start_s = 200.0, end_s = 202.0, vel_step_ned_mps = [0.5, 0.0, 0.0]}]";
     let (r, f) = run("paper-table2", &with(SHORT, &[vel_jump]));
-    let st = r.integration.unwrap();
+    let st = r.integration().unwrap();
     assert!(
         st.vel_rejected_chi2 >= cst.vel_rejected_chi2 + 20,
         "{st:?} vs {cst:?}"
@@ -143,14 +143,14 @@ fn gnss_jumps_are_rejected_and_a_slow_consistent_ramp_is_not() {
     let pos_jump =
         "gnss.faults=[{start_s = 200.0, end_s = 201.0, pos_step_ned_m = [20.0, 0.0, 0.0]}]";
     let (r, f) = run("paper-table2", &with(SHORT, &[pos_jump]));
-    let st = r.integration.unwrap();
+    let st = r.integration().unwrap();
     assert!(st.pos_rejected_chi2 >= cst.pos_rejected_chi2 + 10, "{st:?}");
     assert!(at(&f, "/errors/integrated/pos_m/max") < 1.0, "{f}");
 
     let ramp =
         "gnss.faults=[{start_s = 150.0, end_s = 300.0, pos_ramp_ned_mps = [0.01, 0.0, 0.0]}]";
     let (r, f) = run("paper-table2", &with(SHORT, &[ramp]));
-    let st = r.integration.unwrap();
+    let st = r.integration().unwrap();
     assert!(
         st.vel_rejected_chi2 <= cst.vel_rejected_chi2 + 5,
         "a consistent ramp passes the tests: {st:?}"
@@ -231,7 +231,7 @@ fn jamming_loses_the_fix_the_ekf_coasts_and_the_receiver_reacquires() {
     assert!(at(&f, "/errors/outage/vel_mps/max") < 0.2, "{f}");
     // The position loop's covariance grew with the coasting (X-V cross-covariance), so the
     // fixes after reacquisition pass its chi-square test: no divergence, no restart needed.
-    let st = r.integration.unwrap();
+    let st = r.integration().unwrap();
     assert!(st.pos_rejected_chi2 < 20, "{st:?}");
     assert_eq!(st.pos_resets, 0, "{st:?}");
     // Reacquired: integrated again at the end, with its steady accuracy.
@@ -251,7 +251,7 @@ fn jamming_loses_the_fix_the_ekf_coasts_and_the_receiver_reacquires() {
 fn a_persistent_position_fault_is_rejected_for_5_s_then_the_loop_restarts() {
     let fault = "gnss.faults=[{start_s = 230.0, end_s = 240.0, pos_step_ned_m = [20.0, 0.0, 0.0]}]";
     let (r, f) = run("gnss-jump", &["duration_s=260", fault]);
-    let st = r.integration.unwrap();
+    let st = r.integration().unwrap();
     assert_eq!(st.pos_resets, 2, "{st:?}");
     // 2 x 5 s of rejections at 10 Hz (plus the few of clean data).
     assert!((100..112).contains(&st.pos_rejected_chi2), "{st:?}");

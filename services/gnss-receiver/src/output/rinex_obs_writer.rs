@@ -12,13 +12,11 @@
 //! value. The PGM / RUN BY / DATE date is the first observation epoch (not the wall clock),
 //! so the same run gives the same bytes.
 
-use super::tmp_path;
 use crate::gnss::{GnssSystem, GpsTime};
 use crate::sim::{EpochObs, Signal};
 use nalgebra::Vector3;
+use navbox_common::fsutil::{AtomicFile, FileError};
 use std::fmt::Write as _;
-use std::fs::File;
-use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 /// Header contents chosen by the caller.
@@ -34,8 +32,7 @@ pub struct ObsHeaderInfo {
 
 /// Streaming RINEX 3.04 observation writer.
 pub struct RinexObsWriter {
-    path: PathBuf,
-    out: BufWriter<File>,
+    out: AtomicFile,
     info: ObsHeaderInfo,
     header_done: bool,
     line: String,
@@ -66,10 +63,9 @@ pub fn ssi(cn0_dbhz: f64) -> u8 {
 
 impl RinexObsWriter {
     /// Opens `<path>.tmp`; the header is written with the first epoch.
-    pub fn create(path: &Path, info: ObsHeaderInfo) -> std::io::Result<Self> {
-        let out = BufWriter::new(File::create(tmp_path(path))?);
+    pub fn create(path: &Path, info: ObsHeaderInfo) -> Result<Self, FileError> {
+        let out = AtomicFile::create(path)?;
         Ok(RinexObsWriter {
-            path: path.to_path_buf(),
             out,
             info,
             header_done: false,
@@ -192,7 +188,7 @@ impl RinexObsWriter {
 
     /// Appends one epoch (header first if not yet written). Epochs without a time tag or
     /// without any channel are skipped.
-    pub fn write_epoch(&mut self, obs: &EpochObs) -> std::io::Result<()> {
+    pub fn write_epoch(&mut self, obs: &EpochObs) -> Result<(), FileError> {
         let Some(t_rx) = obs.t_rx else { return Ok(()) };
         if !self.header_done {
             let h = Self::header(&self.info, t_rx);
@@ -251,16 +247,12 @@ impl RinexObsWriter {
 
     /// Flushes and renames `<path>.tmp` to `<path>`. A file without epochs gets a header
     /// with a zero first-observation time.
-    pub fn finish(mut self) -> std::io::Result<PathBuf> {
+    pub fn finish(mut self) -> Result<PathBuf, FileError> {
         if !self.header_done {
             let h = Self::header(&self.info, GpsTime::new(0, 0.0));
             self.out.write_all(h.as_bytes())?;
         }
-        self.out.flush()?;
-        self.out.get_ref().sync_all()?;
-        drop(self.out);
-        std::fs::rename(tmp_path(&self.path), &self.path)?;
-        Ok(self.path)
+        self.out.commit()
     }
 }
 

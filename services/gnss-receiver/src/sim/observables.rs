@@ -111,6 +111,16 @@ pub struct ObservablesConfig {
     /// PLL noise bandwidth (3rd-order loop), Hz.
     #[serde(default = "default_pll_bw")]
     pub pll_bw_hz: f64,
+    /// INS-aided carrier loop bandwidth, Hz: while the nav computer's aiding is valid and
+    /// fresh, the carrier loops run at this bandwidth and their dynamic stress is the LOS
+    /// jerk the aiding leaves (truth minus the aiding extrapolated to the epoch). Unset: the
+    /// aiding is received but not used (the loops stay at `pll_bw_hz`).
+    #[serde(default)]
+    pub aided_pll_bw_hz: Option<f64>,
+    /// Aiding older than this at an epoch (from its time of validity) is stale: the loops
+    /// widen back to `pll_bw_hz`, s.
+    #[serde(default = "default_aiding_max_age")]
+    pub aiding_max_age_s: f64,
     /// Coherent integration time T, s.
     #[serde(default = "default_t")]
     pub integration_s: f64,
@@ -175,6 +185,9 @@ fn default_pll_bw() -> f64 {
 fn default_t() -> f64 {
     1e-3
 }
+fn default_aiding_max_age() -> f64 {
+    0.1
+}
 fn default_doppler_interval() -> f64 {
     0.1
 }
@@ -197,6 +210,8 @@ impl Default for ObservablesConfig {
             dll_bw_hz: default_dll_bw(),
             dll_spacing_chips: default_dll_spacing(),
             pll_bw_hz: default_pll_bw(),
+            aided_pll_bw_hz: None,
+            aiding_max_age_s: default_aiding_max_age(),
             integration_s: default_t(),
             doppler_interval_s: default_doppler_interval(),
             ionosphere: true,
@@ -233,6 +248,8 @@ impl ObservablesConfig {
             ("integration_s", self.integration_s),
             ("doppler_interval_s", self.doppler_interval_s),
             ("jammer_q", self.jammer_q),
+            ("aiding_max_age_s", self.aiding_max_age_s),
+            ("aided_pll_bw_hz", self.aided_pll_bw_hz.unwrap_or(1.0)),
         ] {
             if !pos(v) {
                 return err(k, format!("must be finite and > 0, got {v}"));
@@ -376,6 +393,8 @@ pub struct EpochObs {
     pub t_rx: Option<GpsTime>,
     pub clock_bias_s: f64,
     pub clock_drift_s_per_s: f64,
+    /// The carrier loops ran aided (valid, fresh aiding and `aided_pll_bw_hz` set).
+    pub aided: bool,
     pub channels: Vec<ChannelObs>,
 }
 
@@ -559,7 +578,7 @@ fn gm_step(x: &mut f64, dt_s: Option<f64>, tau_s: f64, rng: &mut NavRng) {
 }
 
 impl Observables for MeasurementObservables {
-    fn epoch(&mut self, t: GpsTime, truth: &TruthSample, _aiding: Option<&Aiding>) -> &EpochObs {
+    fn epoch(&mut self, t: GpsTime, truth: &TruthSample, aiding: Option<&Aiding>) -> &EpochObs {
         if let Some(t0) = self.last_t {
             self.clock.step(t.diff_s(t0));
         }
@@ -586,6 +605,20 @@ impl Observables for MeasurementObservables {
         self.out.t_rx = Some(t.add_s(dt_r));
         self.out.clock_bias_s = dt_r;
         self.out.clock_drift_s_per_s = ddt_r;
+        // Aiding: valid, fresh, and an aided bandwidth configured.
+        let t_ns = navbox_common::time::s_to_ns(truth.t_s);
+        let aided = match (self.cfg.aided_pll_bw_hz, aiding) {
+            (Some(bw), Some(a))
+                if a.flags & navbox_protocol::aiding_flags::VALID != 0
+                    && (truth.t_s - a.header.t_valid_ns as f64 * 1e-9).abs()
+                        <= self.cfg.aiding_max_age_s =>
+            {
+                Some((bw, crate::aiding::extrapolate(a, t_ns)))
+            }
+            _ => None,
+        };
+        self.out.aided = aided.is_some();
+        let bn = aided.map_or(self.cfg.pll_bw_hz, |(bw, _)| bw);
         let selected = std::mem::take(&mut self.selected);
         for &sat in &selected {
             let Some(g) = self.geometry(sat, t, &r, &truth.vel_ecef_mps) else {
@@ -635,13 +668,16 @@ impl Observables for MeasurementObservables {
                 t_int,
                 sp.pilot,
             );
-            let sig_phase_rad = pll_sigma_rad(cfg.pll_bw_hz, cn0_hz, t_int, sp.pilot);
+            let sig_phase_rad = pll_sigma_rad(bn, cn0_hz, t_int, sp.pilot);
             let s_f = cfg.clock.oscillator_psd_rad2ps3 * (f / cfg.clock.ref_carrier_hz).powi(2);
-            let sig_pll_total =
-                (sig_phase_rad.powi(2) + oscillator_phase_var_rad2(s_f, cfg.pll_bw_hz)).sqrt();
-            let jerk_los_mps3 = g.los.dot(&truth.jerk_ecef_mps3).abs();
-            let theta_e =
-                2.0 * PI * jerk_los_mps3 / lambda / omega0_3rd_order(cfg.pll_bw_hz).powi(3);
+            let sig_pll_total = (sig_phase_rad.powi(2) + oscillator_phase_var_rad2(s_f, bn)).sqrt();
+            // The dynamics the loop must follow: all of it unaided, the residual aided.
+            let jerk_ecef = match &aided {
+                Some((_, k)) => truth.jerk_ecef_mps3 - k.jerk_ecef_mps3,
+                None => truth.jerk_ecef_mps3,
+            };
+            let jerk_los_mps3 = g.los.dot(&jerk_ecef).abs();
+            let theta_e = 2.0 * PI * jerk_los_mps3 / lambda / omega0_3rd_order(bn).powi(3);
             let stress_deg = (3.0 * sig_pll_total + theta_e).to_degrees();
             let limit_deg = if sp.pilot { 90.0 } else { 45.0 };
             let carrier_ok = stress_deg <= limit_deg;
@@ -649,7 +685,7 @@ impl Observables for MeasurementObservables {
             let sig_dop_hz = 2f64.sqrt() * sig_phase_rad / (2.0 * PI * cfg.doppler_interval_s);
             let taus = [
                 1.0 / (4.0 * cfg.dll_bw_hz),
-                1.0 / (4.0 * cfg.pll_bw_hz),
+                1.0 / (4.0 * bn),
                 cfg.doppler_interval_s,
             ];
             let seed = self.seed;

@@ -204,8 +204,9 @@ impl MeasurementReceiver {
         truth_antenna: &TruthSample,
         start_week: u32,
         start_tow_s: f64,
+        aiding: Option<&Aiding>,
     ) -> GnssPvt {
-        self.observe(t_valid_ns, truth_antenna, start_week, start_tow_s, None);
+        self.observe(t_valid_ns, truth_antenna, start_week, start_tow_s, aiding);
         let obs = self.obs.last();
         self.meas.sats.clear();
         self.signals.clear();
@@ -265,6 +266,9 @@ impl MeasurementReceiver {
         }
         if sol.raim.excluded.is_some() {
             pvt.flags |= pvt_flags::RAIM_EXCLUSION;
+        }
+        if obs.aided {
+            pvt.flags |= pvt_flags::AIDED;
         }
         self.last_solution = Some(sol);
         pvt
@@ -345,7 +349,13 @@ mod tests {
         (0..n)
             .map(|k| {
                 let t_ns = k * 100_000_000;
-                rx.pvt_at(t_ns, &static_truth(t_ns as f64 * 1e-9), 1712, 259_200.0)
+                rx.pvt_at(
+                    t_ns,
+                    &static_truth(t_ns as f64 * 1e-9),
+                    1712,
+                    259_200.0,
+                    None,
+                )
             })
             .collect()
     }
@@ -391,8 +401,8 @@ mod tests {
         let mut b = MeasurementReceiver::new(&few, 3).unwrap();
         for k in 0..5u64 {
             let tr = static_truth(k as f64 * 0.1);
-            a.pvt_at(k * 100_000_000, &tr, 1712, 259_200.0);
-            b.pvt_at(k * 100_000_000, &tr, 1712, 259_200.0);
+            a.pvt_at(k * 100_000_000, &tr, 1712, 259_200.0, None);
+            b.pvt_at(k * 100_000_000, &tr, 1712, 259_200.0, None);
         }
         assert_eq!(b.last_obs().channels.len(), 6);
         for cb in &b.last_obs().channels {
@@ -417,7 +427,7 @@ mod tests {
         let (mut carrier_lost_js, mut code_lost_js) = (None, None);
         for k in 0..100u64 {
             let t = k as f64 * 0.1;
-            rx.pvt_at(k * 100_000_000, &static_truth(t), 1712, 259_200.0);
+            rx.pvt_at(k * 100_000_000, &static_truth(t), 1712, 259_200.0, None);
             let chans = &rx.last_obs().channels;
             let js = 10.0 * t;
             if carrier_lost_js.is_none() && chans.iter().any(|c| c.carrier_phase_cyc.is_none()) {
@@ -497,7 +507,7 @@ mod paper_hd {
         for k in 0..n {
             let t_ns = k * 100_000_000;
             let tr = traj.truth(t_ns as f64 * 1e-9);
-            let p = rx.pvt_at(t_ns, &tr, 1712, 259_200.0);
+            let p = rx.pvt_at(t_ns, &tr, 1712, 259_200.0, None);
             let o = rx.last_obs();
             chans += o.channels.len();
             locked += o

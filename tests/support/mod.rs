@@ -1,33 +1,26 @@
-//! Helpers of the multi-process end-to-end tests: find the real binaries, run `navbox` into
-//! a private output directory, read its summary, find its children, and scan for
-//! shared-memory leftovers of its iceoryx2 domain.
+//! Helpers of the multi-process end-to-end tests: the real binaries (the ones cargo built
+//! for this test run, never a stale copy), `navbox` into a private output directory, its
+//! summary, its children, and the shared-memory leftovers of its iceoryx2 domain.
 //!
 //! Every `navbox run` creates its own iceoryx2 domain (prefix `nbx_r<launcher pid>-...`),
 //! so tests run in parallel without seeing each other.
+#![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-/// `target/<profile>/`, where cargo put the service binaries.
-pub fn bin_dir() -> PathBuf {
-    let exe = std::env::current_exe().expect("test executable path");
-    // target/<profile>/deps/<test>-<hash>
-    exe.parent()
-        .and_then(Path::parent)
-        .expect("target profile dir")
-        .to_path_buf()
-}
-
-/// Path of one of the binaries, with a clear message if it was not built.
+/// Path of one of the binaries. Cargo builds every binary of the `navbox` package (the
+/// launcher and the three services) before this test and names them here, so the test runs
+/// exactly the code of this build.
 pub fn bin(name: &str) -> PathBuf {
-    let p = bin_dir().join(name);
-    assert!(
-        p.exists(),
-        "{} not found: build the workspace first (`cargo build --release --workspace`, see README)",
-        p.display()
-    );
-    p
+    PathBuf::from(match name {
+        "navbox" => env!("CARGO_BIN_EXE_navbox"),
+        "imu-frontend" => env!("CARGO_BIN_EXE_imu-frontend"),
+        "gnss-receiver" => env!("CARGO_BIN_EXE_gnss-receiver"),
+        "nav-computer" => env!("CARGO_BIN_EXE_nav-computer"),
+        other => panic!("no binary {other}"),
+    })
 }
 
 /// A fresh, empty output directory for one test.
@@ -36,6 +29,11 @@ pub fn out_dir(test: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).expect("create test dir");
     d
+}
+
+/// A fresh directory for a test's input files (never the run's `--out`, which navbox owns).
+pub fn input_dir(test: &str) -> PathBuf {
+    out_dir(&format!("{test}-input"))
 }
 
 /// `navbox run <args> --out <dir>`, waited for.

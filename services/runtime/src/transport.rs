@@ -6,11 +6,17 @@
 //!   (`navbox/v1/wake/<process>`). Publish/subscribe never wakes a sleeper, so every
 //!   [`Pub`] notifies the wake services of the processes that consume its topic, and a process
 //!   blocks on its one wake listener.
-//! * [`Pub`] / [`Sub`]: typed ports opened from a [`Topic`] constant, which fills the header
-//!   (sequence number, source, publisher epoch, publish time) and checks it on receipt
+//! * [`Pub`] / [`Sub`]: typed ports opened from a [`Topic`] constant. A `Pub` either stamps
+//!   the header itself ([`Pub::publish`]: sequence number, source, publisher epoch, publish
+//!   time) or sends a header the runner stamped ([`Pub::send`]); a `Sub` checks it on receipt
 //!   (sequence gaps, duplicates, out-of-order, restarts).
+//!
+//! The runner's side of it (`crate::carrier::IpcCarrier`) builds on these.
 
-use crate::time::mono_now_ns;
+use crate::clock::mono_now;
+fn mono_now_ns() -> u64 {
+    mono_now().ns()
+}
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -18,8 +24,6 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use navbox_protocol::{Message, MonoNs, SourceId, Topic};
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 /// Errors of the transport layer. iceoryx2's own error types are rendered into text here so
@@ -122,6 +126,50 @@ impl Domain {
         out
     }
 
+    /// Remove what the domains of dead launchers left behind (a launcher killed with SIGKILL
+    /// cannot clean up its own): every `nbx_r<pid>-*` file in `/dev/shm` and root directory
+    /// `/tmp/navbox-iox2/r<pid>-*` whose `<pid>` is no longer a running process. Domains of
+    /// live launchers are never touched. Returns how many files were removed.
+    pub fn remove_stale() -> usize {
+        fn dead_pid(name: &str, prefix: &str) -> bool {
+            let Some(rest) = name.strip_prefix(prefix) else {
+                return false;
+            };
+            let Some(pid) = rest.split('-').next().and_then(|p| p.parse::<i32>().ok()) else {
+                return false;
+            };
+            // SAFETY: kill with signal 0 only checks for the process's existence.
+            let alive = unsafe { libc::kill(pid, 0) } == 0
+                || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM);
+            !alive
+        }
+        let mut n = 0;
+        if let Ok(rd) = std::fs::read_dir("/dev/shm") {
+            for e in rd.flatten() {
+                if dead_pid(&e.file_name().to_string_lossy(), "nbx_r")
+                    && std::fs::remove_file(e.path()).is_ok()
+                {
+                    n += 1;
+                }
+            }
+        }
+        if let Ok(rd) = std::fs::read_dir("/tmp/navbox-iox2") {
+            for e in rd.flatten() {
+                if dead_pid(&e.file_name().to_string_lossy(), "r") {
+                    let files = Domain {
+                        id: e.file_name().to_string_lossy().to_string(),
+                    }
+                    .leftover_files()
+                    .len();
+                    if std::fs::remove_dir_all(e.path()).is_ok() {
+                        n += files;
+                    }
+                }
+            }
+        }
+        n
+    }
+
     /// Remove every leftover file and the root directory. Returns how many files were removed.
     /// Only for after all processes of the domain have stopped.
     pub fn remove_leftovers(&self) -> usize {
@@ -145,22 +193,6 @@ pub enum PeerState {
     Dead,
     /// No node of that name: never started, or stopped cleanly.
     Absent,
-}
-
-/// Process-wide termination flag set by SIGINT/SIGTERM (installed by
-/// [`install_termination_handler`]). iceoryx2's own handlers are disabled so there is one
-/// mechanism everywhere.
-pub fn install_termination_handler() -> Arc<AtomicBool> {
-    let flag = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        // Registration only fails for forbidden signals; these two are always allowed.
-        let _ = signal_hook::flag::register(sig, Arc::clone(&flag));
-    }
-    flag
-}
-
-pub fn termination_requested(flag: &AtomicBool) -> bool {
-    flag.load(Ordering::Relaxed)
 }
 
 fn wake_service_name(p: SourceId) -> String {
@@ -206,6 +238,11 @@ impl Endpoint {
 
     pub fn source(&self) -> SourceId {
         self.source
+    }
+
+    /// This process's publisher epoch (see [`navbox_protocol::Header::seq_epoch`]).
+    pub fn seq_epoch(&self) -> u32 {
+        self.seq_epoch
     }
 
     /// A publisher on `topic` that wakes the processes in `wake` after each notify.
@@ -257,12 +294,14 @@ impl Endpoint {
 
     /// Block until some producer wakes this process, or `timeout` passes. All pending
     /// notifications are consumed. Returns true if woken by a notification.
+    /// A wait interrupted by a signal (SIGCONT after a stop, a handled SIGTERM) returns
+    /// `false` like a timeout; the caller checks its termination flag and loops.
     pub fn wait(&self, timeout: Duration) -> Result<bool, TransportError> {
-        let n = self
-            .wake
-            .timed_wait(|_| {}, timeout)
-            .map_err(iox("wake wait"))?;
-        Ok(n > 0)
+        match self.wake.timed_wait(|_| {}, timeout) {
+            Ok(n) => Ok(n > 0),
+            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(false),
+            Err(e) => Err(iox("wake wait")(e)),
+        }
     }
 
     /// Consume pending notifications without blocking.
@@ -354,6 +393,13 @@ impl<T: Message> Pub<T> {
         h.source_id = self.source;
         h.seq_epoch = self.seq_epoch;
         h.t_pub_mono_ns = mono_now_ns();
+        self.send(&m)?;
+        Ok(m)
+    }
+
+    /// Send `msg` with the header as it is (stamped by the runner).
+    pub fn send(&mut self, msg: &T) -> Result<(), TransportError> {
+        let m = *msg;
         let sample = self
             .publisher
             .loan_uninit()
@@ -364,7 +410,7 @@ impl<T: Message> Pub<T> {
             .map_err(iox(format!("send on {}", self.key)))?;
         self.seq += 1;
         self.dirty = true;
-        Ok(m)
+        Ok(())
     }
 
     /// Wake the consuming processes (if anything was published since the last notify).
@@ -466,140 +512,5 @@ impl<T: Message> Sub<T> {
 
     pub fn key(&self) -> &'static str {
         self.key
-    }
-}
-
-/// Why a process stopped waiting.
-#[derive(Debug, thiserror::Error)]
-pub enum WaitError {
-    #[error("termination requested (SIGINT/SIGTERM)")]
-    Terminated,
-    #[error("peer {0} died (its iceoryx2 node is dead)")]
-    PeerDied(&'static str),
-    #[error("peer {0} is gone (no node in the domain)")]
-    PeerGone(&'static str),
-    #[error("peer {peer} alive but silent for {silent_s:.1} s")]
-    PeerSilent { peer: &'static str, silent_s: f64 },
-    #[error(transparent)]
-    Transport(#[from] TransportError),
-}
-
-/// Block until `poll()` returns true. `poll` drains the subscriptions it needs and evaluates
-/// the condition; it is called again after every wake-up (and at least every 50 ms). While
-/// waiting longer than `peer_timeout`, the liveness of `peers` is checked: a dead or vanished
-/// peer fails at once, a live one that stays silent for another `peer_timeout` fails too.
-pub fn wait_until(
-    ep: &Endpoint,
-    term: &AtomicBool,
-    peers: &[SourceId],
-    peer_timeout: Duration,
-    mut poll: impl FnMut() -> Result<bool, TransportError>,
-) -> Result<(), WaitError> {
-    let start = std::time::Instant::now();
-    loop {
-        if poll()? {
-            return Ok(());
-        }
-        if termination_requested(term) {
-            return Err(WaitError::Terminated);
-        }
-        let waited = start.elapsed();
-        if waited > peer_timeout {
-            for p in peers {
-                match ep.peer_state(*p) {
-                    PeerState::Dead => return Err(WaitError::PeerDied(p.process_name())),
-                    PeerState::Absent => return Err(WaitError::PeerGone(p.process_name())),
-                    PeerState::Alive => {}
-                }
-            }
-            if waited > 2 * peer_timeout {
-                let peer = peers.first().map(|p| p.process_name()).unwrap_or("?");
-                return Err(WaitError::PeerSilent {
-                    peer,
-                    silent_s: waited.as_secs_f64(),
-                });
-            }
-        }
-        ep.wait(Duration::from_millis(50))?;
-    }
-}
-
-/// The latest progress watermark of one peer.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct PeerProgress {
-    pub completed_through_ns: u64,
-    pub outputs_complete: bool,
-    pub inputs_drained: bool,
-    pub heard: bool,
-}
-
-impl PeerProgress {
-    /// Drain `sub` and keep the latest state. Returns true if anything arrived.
-    pub fn update(
-        &mut self,
-        sub: &mut Sub<navbox_protocol::Progress>,
-    ) -> Result<bool, TransportError> {
-        let mut any = false;
-        while let Some(r) = sub.try_recv()? {
-            let p = r.msg;
-            self.completed_through_ns = self.completed_through_ns.max(p.completed_through_ns);
-            self.outputs_complete |= p.outputs_complete != 0;
-            self.inputs_drained |= p.inputs_drained != 0;
-            self.heard = true;
-            any = true;
-        }
-        Ok(any)
-    }
-
-    /// Has the peer completed everything up to `t` (or finished its outputs)?
-    pub fn reached(&self, t: u64) -> bool {
-        self.outputs_complete || (self.heard && self.completed_through_ns >= t)
-    }
-}
-
-/// Publisher of this process's own progress watermark.
-pub struct ProgressPub {
-    inner: Pub<navbox_protocol::Progress>,
-    last_sent: Option<(u64, bool, bool)>,
-}
-
-impl ProgressPub {
-    pub fn new(
-        ep: &Endpoint,
-        topic: &Topic<navbox_protocol::Progress>,
-        wake: &[SourceId],
-    ) -> Result<Self, TransportError> {
-        Ok(ProgressPub {
-            inner: ep.publisher(topic, wake)?,
-            last_sent: None,
-        })
-    }
-
-    /// Publish (and notify) the watermark if it changed since the last one sent.
-    pub fn announce(
-        &mut self,
-        completed_through_ns: u64,
-        outputs_complete: bool,
-        inputs_drained: bool,
-    ) -> Result<(), TransportError> {
-        let state = (completed_through_ns, outputs_complete, inputs_drained);
-        if self.last_sent == Some(state) {
-            return Ok(());
-        }
-        let mut m = navbox_protocol::Progress {
-            completed_through_ns,
-            outputs_complete: outputs_complete as u32,
-            inputs_drained: inputs_drained as u32,
-            ..Default::default()
-        };
-        m.header.t_valid_ns = completed_through_ns.min(u64::MAX - 1);
-        self.inner.publish(&m)?;
-        self.inner.notify()?;
-        self.last_sent = Some(state);
-        Ok(())
-    }
-
-    pub fn published(&self) -> u64 {
-        self.inner.published()
     }
 }

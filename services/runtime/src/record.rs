@@ -5,22 +5,17 @@
 //! A recording is written to `<name>.nbrec.tmp` and renamed on [`Recorder::finish`], so a
 //! file with the final name is always complete; a crashed run leaves only a `.tmp`.
 
-use navbox_protocol::Message;
+use navbox_common::fsutil::{AtomicFile, FileError, read_input};
+use navbox_protocol::{Message, Msg};
 use sha2::{Digest, Sha256};
-use std::fs::File;
-use std::io::{BufWriter, Read, Write};
-use std::marker::PhantomData;
 use std::path::{Path, PathBuf};
 
 const MAGIC: &[u8] = b"NAVBOX-RECORDING 1\n";
 
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
-    #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    File(#[from] FileError),
     #[error("{path}: not a navbox recording (bad magic line)")]
     BadMagic { path: PathBuf },
     #[error("{path}: holds `{found}`, expected `{expected}`")]
@@ -42,56 +37,65 @@ pub fn recording_path(dir: &Path, topic_key: &str) -> PathBuf {
     dir.join(format!("{topic_key}.nbrec"))
 }
 
-/// Writes one topic's messages.
-pub struct Recorder<T: Message> {
-    out: BufWriter<File>,
-    tmp: PathBuf,
-    path: PathBuf,
+/// Writes one stream of messages of one type (written under a temporary name, see
+/// `navbox_common::fsutil::AtomicFile`).
+pub struct Recorder {
+    file: AtomicFile,
+    type_name: &'static str,
     count: u64,
     buf: Vec<u8>,
-    _t: PhantomData<T>,
 }
 
-impl<T: Message> Recorder<T> {
-    pub fn create(dir: &Path, topic_key: &str) -> Result<Self, RecordError> {
-        let path = recording_path(dir, topic_key);
-        let tmp = path.with_extension("nbrec.tmp");
-        let io = |source| RecordError::Io {
-            path: tmp.clone(),
-            source,
-        };
-        std::fs::create_dir_all(dir).map_err(io)?;
-        let mut out = BufWriter::with_capacity(1 << 16, File::create(&tmp).map_err(io)?);
-        out.write_all(MAGIC).map_err(io)?;
-        out.write_all(T::TYPE_NAME.as_bytes()).map_err(io)?;
-        out.write_all(b"\n").map_err(io)?;
+impl Recorder {
+    /// Start `<dir>/<key>.nbrec` for messages of type `type_name`.
+    pub fn create(dir: &Path, key: &str, type_name: &'static str) -> Result<Self, RecordError> {
+        let mut file = AtomicFile::create(&recording_path(dir, key))?;
+        file.write_all(MAGIC)?;
+        file.write_all(type_name.as_bytes())?;
+        file.write_all(b"\n")?;
         Ok(Recorder {
-            out,
-            tmp,
-            path,
+            file,
+            type_name,
             count: 0,
             buf: vec![0u8; 1024],
-            _t: PhantomData,
         })
     }
 
+    /// Start a recording of `T`s.
+    pub fn for_type<T: Message>(dir: &Path, key: &str) -> Result<Self, RecordError> {
+        Self::create(dir, key, T::TYPE_NAME)
+    }
+
     /// Append one message (no allocation: encodes into a reused buffer).
-    pub fn write(&mut self, msg: &T) -> Result<(), RecordError> {
+    pub fn write<T: Message>(&mut self, msg: &T) -> Result<(), RecordError> {
+        if T::TYPE_NAME != self.type_name {
+            return Err(RecordError::WrongType {
+                path: self.file.path().to_path_buf(),
+                found: T::TYPE_NAME.to_string(),
+                expected: self.type_name.to_string(),
+            });
+        }
         let used = postcard::to_slice(msg, &mut self.buf)
             .map_err(|e| RecordError::Corrupt {
-                path: self.tmp.clone(),
+                path: self.file.path().to_path_buf(),
                 index: self.count as usize,
                 detail: e.to_string(),
             })?
             .len();
-        self.out
-            .write_all(&self.buf[..used])
-            .map_err(|source| RecordError::Io {
-                path: self.tmp.clone(),
-                source,
-            })?;
+        self.file.write_all(&self.buf[..used])?;
         self.count += 1;
         Ok(())
+    }
+
+    /// Append any wire message.
+    pub fn write_msg(&mut self, msg: &Msg) -> Result<(), RecordError> {
+        match msg {
+            Msg::Imu(m) => self.write(m),
+            Msg::GnssPvt(m) => self.write(m),
+            Msg::Aiding(m) => self.write(m),
+            Msg::NavSolution(m) => self.write(m),
+            Msg::Health(m) => self.write(m),
+        }
     }
 
     pub fn count(&self) -> u64 {
@@ -99,18 +103,19 @@ impl<T: Message> Recorder<T> {
     }
 
     /// Flush, sync and give the file its final name.
-    pub fn finish(mut self) -> Result<PathBuf, RecordError> {
-        let io = |source| RecordError::Io {
-            path: self.tmp.clone(),
-            source,
-        };
-        self.out.flush().map_err(io)?;
-        self.out.get_ref().sync_all().map_err(io)?;
-        std::fs::rename(&self.tmp, &self.path).map_err(|source| RecordError::Io {
-            path: self.path.clone(),
-            source,
-        })?;
-        Ok(self.path)
+    pub fn finish(self) -> Result<PathBuf, RecordError> {
+        Ok(self.file.commit()?)
+    }
+}
+
+/// The type name of a wire message.
+pub fn type_name_of(msg: &Msg) -> &'static str {
+    match msg {
+        Msg::Imu(_) => navbox_protocol::ImuSample::TYPE_NAME,
+        Msg::GnssPvt(_) => navbox_protocol::GnssPvt::TYPE_NAME,
+        Msg::Aiding(_) => navbox_protocol::Aiding::TYPE_NAME,
+        Msg::NavSolution(_) => navbox_protocol::NavSolution::TYPE_NAME,
+        Msg::Health(_) => navbox_protocol::Health::TYPE_NAME,
     }
 }
 
@@ -129,15 +134,7 @@ fn split_head<'a>(path: &Path, bytes: &'a [u8]) -> Result<(String, &'a [u8]), Re
 
 /// Read a complete recording.
 pub fn read_recording<T: Message>(path: &Path) -> Result<Vec<T>, RecordError> {
-    let io = |source| RecordError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    let mut bytes = Vec::new();
-    File::open(path)
-        .map_err(io)?
-        .read_to_end(&mut bytes)
-        .map_err(io)?;
+    let bytes = read_input(path)?;
     let (found, mut data) = split_head(path, &bytes)?;
     if found != T::TYPE_NAME {
         return Err(RecordError::WrongType {
@@ -162,12 +159,12 @@ pub fn read_recording<T: Message>(path: &Path) -> Result<Vec<T>, RecordError> {
 
 /// Type name stored in a recording file (to dispatch on it), without reading the records.
 pub fn recording_type(path: &Path) -> Result<String, RecordError> {
-    let io = |source| RecordError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
+    use std::io::Read;
+    let mut f = navbox_common::fsutil::open_input(path)?;
     let mut head = vec![0u8; 256];
-    let n = File::open(path).map_err(io)?.read(&mut head).map_err(io)?;
+    let n = f
+        .read(&mut head)
+        .map_err(|e| FileError::new(path, "reading", e))?;
     Ok(split_head(path, &head[..n])?.0)
 }
 
@@ -202,7 +199,7 @@ mod tests {
     #[test]
     fn round_trip_is_exact_and_file_appears_only_when_finished() {
         let dir = tmpdir("rt");
-        let mut r = Recorder::<ImuSample>::create(&dir, "imu").unwrap();
+        let mut r = Recorder::for_type::<ImuSample>(&dir, "imu").unwrap();
         let mut msgs = Vec::new();
         for k in 0..100u64 {
             let mut s = ImuSample::default();

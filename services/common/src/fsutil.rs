@@ -1,0 +1,242 @@
+//! Files: the one atomic-write path of navbox and the checks every input path goes through.
+//!
+//! * Outputs are written to `<name>.tmp` beside their final name, flushed, synced and renamed
+//!   only when complete ([`write_atomic`], [`AtomicFile`]): a file with its final name is always
+//!   whole, and a failed or interrupted write leaves no half-valid file under that name.
+//! * Inputs are opened only if they are regular files ([`open_input`], [`read_input`]): a
+//!   directory, a FIFO, a device or a socket is refused with its path, never opened, so
+//!   nothing ever blocks on one. Every error names the path.
+
+use std::fs::File;
+use std::io::{self, BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+
+/// An I/O error with the path it happened on (and what was being done), so messages name
+/// the file and the operating system's cause ("No space left on device", ...).
+#[derive(Debug, thiserror::Error)]
+#[error("{path}: {what}: {source}")]
+pub struct FileError {
+    pub path: PathBuf,
+    pub what: &'static str,
+    #[source]
+    pub source: io::Error,
+}
+
+impl FileError {
+    pub fn new(path: impl Into<PathBuf>, what: &'static str, source: io::Error) -> Self {
+        FileError {
+            path: path.into(),
+            what,
+            source,
+        }
+    }
+    /// The underlying OS error kind.
+    pub fn kind(&self) -> io::ErrorKind {
+        self.source.kind()
+    }
+}
+
+/// The temporary name a file is written under before it is complete: `<name>.tmp`.
+pub fn tmp_path(path: &Path) -> PathBuf {
+    let mut s = path.as_os_str().to_owned();
+    s.push(".tmp");
+    PathBuf::from(s)
+}
+
+/// A file being written: bytes go to `<path>.tmp`; [`AtomicFile::commit`] flushes, syncs and
+/// renames it to `path`. Dropped without a commit, the temporary file is removed.
+pub struct AtomicFile {
+    out: Option<BufWriter<File>>,
+    tmp: PathBuf,
+    path: PathBuf,
+}
+
+impl AtomicFile {
+    /// Create `<path>.tmp` (and the parent directory).
+    pub fn create(path: &Path) -> Result<Self, FileError> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)
+                .map_err(|e| FileError::new(dir, "creating the directory", e))?;
+        }
+        let tmp = tmp_path(path);
+        let f = File::create(&tmp).map_err(|e| FileError::new(&tmp, "creating", e))?;
+        Ok(AtomicFile {
+            out: Some(BufWriter::with_capacity(1 << 16, f)),
+            tmp,
+            path: path.to_path_buf(),
+        })
+    }
+
+    /// The final path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Write bytes (to the temporary file).
+    pub fn write_all(&mut self, bytes: &[u8]) -> Result<(), FileError> {
+        match self.out.as_mut() {
+            Some(w) => w
+                .write_all(bytes)
+                .map_err(|e| FileError::new(&self.tmp, "writing", e)),
+            None => Err(FileError::new(
+                &self.tmp,
+                "writing",
+                io::Error::other("already committed"),
+            )),
+        }
+    }
+
+    /// The writer, for formatters that want `io::Write` (errors then name no path: prefer
+    /// [`AtomicFile::write_all`]).
+    pub fn writer(&mut self) -> &mut BufWriter<File> {
+        self.out
+            .as_mut()
+            .expect("AtomicFile::writer after commit is a programming error")
+    }
+
+    /// Flush, sync and rename to the final name.
+    pub fn commit(mut self) -> Result<PathBuf, FileError> {
+        let Some(mut w) = self.out.take() else {
+            return Ok(self.path.clone());
+        };
+        w.flush()
+            .map_err(|e| FileError::new(&self.tmp, "writing", e))?;
+        w.get_ref()
+            .sync_all()
+            .map_err(|e| FileError::new(&self.tmp, "syncing", e))?;
+        drop(w);
+        std::fs::rename(&self.tmp, &self.path)
+            .map_err(|e| FileError::new(&self.path, "renaming into place", e))?;
+        Ok(self.path.clone())
+    }
+}
+
+impl Drop for AtomicFile {
+    fn drop(&mut self) {
+        if self.out.take().is_some() {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
+}
+
+/// Write a whole file atomically (temporary name, sync, rename).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), FileError> {
+    let mut f = AtomicFile::create(path)?;
+    f.write_all(bytes)?;
+    f.commit().map(|_| ())
+}
+
+/// Check that `path` names a regular file (following symlinks), without opening it.
+pub fn check_input(path: &Path) -> Result<(), FileError> {
+    let md = std::fs::metadata(path).map_err(|e| FileError::new(path, "reading", e))?;
+    if md.is_file() {
+        return Ok(());
+    }
+    let what = if md.is_dir() {
+        "a directory"
+    } else {
+        use std::os::unix::fs::FileTypeExt;
+        let ft = md.file_type();
+        if ft.is_fifo() {
+            "a FIFO"
+        } else if ft.is_char_device() || ft.is_block_device() {
+            "a device"
+        } else if ft.is_socket() {
+            "a socket"
+        } else {
+            "not a regular file"
+        }
+    };
+    Err(FileError::new(
+        path,
+        "reading",
+        io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!("is {what}, not a regular file"),
+        ),
+    ))
+}
+
+/// Open an input file, refusing anything but a regular file.
+pub fn open_input(path: &Path) -> Result<File, FileError> {
+    check_input(path)?;
+    File::open(path).map_err(|e| FileError::new(path, "opening", e))
+}
+
+/// Read an input file whole (bytes), refusing anything but a regular file.
+pub fn read_input(path: &Path) -> Result<Vec<u8>, FileError> {
+    let mut f = open_input(path)?;
+    let mut v = Vec::new();
+    f.read_to_end(&mut v)
+        .map_err(|e| FileError::new(path, "reading", e))?;
+    Ok(v)
+}
+
+/// Read an input text file whole, refusing anything but a regular UTF-8 file.
+pub fn read_input_text(path: &Path) -> Result<String, FileError> {
+    let bytes = read_input(path)?;
+    String::from_utf8(bytes).map_err(|e| {
+        FileError::new(
+            path,
+            "reading",
+            io::Error::new(
+                io::ErrorKind::InvalidData,
+                format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
+            ),
+        )
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dir(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("navbox-fsutil-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn atomic_write_appears_only_when_committed() {
+        let d = dir("atomic");
+        let p = d.join("a.json");
+        let mut f = AtomicFile::create(&p).unwrap();
+        f.write_all(b"{}").unwrap();
+        assert!(!p.exists() && tmp_path(&p).exists());
+        f.commit().unwrap();
+        assert_eq!(std::fs::read(&p).unwrap(), b"{}");
+        assert!(!tmp_path(&p).exists());
+        // Dropped without commit: nothing under either name.
+        let q = d.join("b.json");
+        let mut g = AtomicFile::create(&q).unwrap();
+        g.write_all(b"half").unwrap();
+        drop(g);
+        assert!(!q.exists() && !tmp_path(&q).exists());
+        write_atomic(&q, b"x").unwrap();
+        assert_eq!(std::fs::read(&q).unwrap(), b"x");
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn inputs_that_are_not_regular_files_are_refused_with_their_path() {
+        let d = dir("inputs");
+        let e = read_input(&d).unwrap_err();
+        assert!(e.to_string().contains("is a directory"), "{e}");
+        assert!(e.to_string().contains(&d.display().to_string()), "{e}");
+        let e = read_input(Path::new("/dev/null")).unwrap_err();
+        assert!(e.to_string().contains("a device"), "{e}");
+        let fifo = d.join("fifo");
+        let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        // SAFETY: mkfifo with a valid NUL-terminated path.
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+        let e = read_input(&fifo).unwrap_err();
+        assert!(e.to_string().contains("a FIFO"), "{e}");
+        let missing = d.join("missing.csv");
+        let e = read_input(&missing).unwrap_err();
+        assert!(e.to_string().contains("missing.csv"), "{e}");
+        assert_eq!(e.kind(), io::ErrorKind::NotFound);
+        let _ = std::fs::remove_dir_all(&d);
+    }
+}

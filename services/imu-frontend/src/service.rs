@@ -1,0 +1,107 @@
+//! The IMU front-end as a [`Service`]: one step per IMU sample, at its time of validity.
+//!
+//! It reads nothing; it publishes [`ImuSample`]s on `imu`. In lockstep the runner keeps it
+//! at most half the nav computer's IMU queue ahead (flow control); in real time sample `k`
+//! is published at its deadline `t0 + t_k` (a sample started more than 0.5 ms late is a
+//! deadline miss).
+
+use crate::source::{ImuSource, ReplayCounts, SourceConfig};
+use navbox_common::service::{InputSpec, Outbox, Rejection, Service, ServiceError};
+use navbox_common::time::ScenarioTime;
+use navbox_protocol::{Msg, SourceId, TopicId, imu_flags};
+use serde::{Deserialize, Serialize};
+
+/// The front-end's section of its process configuration.
+pub type ImuFrontendConfig = SourceConfig;
+
+/// True sensor errors of the simulator at the start and the end of the run (for evaluating
+/// the filter's estimates), body axes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrueSensorErrors {
+    pub gyro_bias_radps_initial: [f64; 3],
+    pub gyro_bias_radps_final: [f64; 3],
+    pub accel_bias_mps2_initial: [f64; 3],
+    pub accel_bias_mps2_final: [f64; 3],
+}
+
+/// The front-end's figures in its report (`figures` of `proc/imu-frontend.json`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImuFigures {
+    /// Samples produced.
+    pub samples: u64,
+    /// Simulated runs: the true sensor errors.
+    pub true_errors: Option<TrueSensorErrors>,
+    /// Replay runs: what the file parser refused.
+    pub replay: Option<ReplayCounts>,
+}
+
+/// The IMU front-end service.
+pub struct ImuFrontend {
+    source: ImuSource,
+    initial: Option<crate::imu_model::ImuErrorState>,
+    samples: u64,
+}
+
+impl ImuFrontend {
+    pub fn new(cfg: &ImuFrontendConfig, duration_s: f64, seed: u64) -> Result<Self, ServiceError> {
+        let source = ImuSource::new(cfg, duration_s, seed)?;
+        Ok(ImuFrontend {
+            initial: source.error_state(),
+            source,
+            samples: 0,
+        })
+    }
+
+    /// The typed figures (also in the report as JSON).
+    pub fn typed_figures(&self) -> ImuFigures {
+        ImuFigures {
+            samples: self.samples,
+            true_errors: match (self.initial, self.source.error_state()) {
+                (Some(a), Some(b)) => Some(TrueSensorErrors {
+                    gyro_bias_radps_initial: a.gyro_bias_radps.into(),
+                    gyro_bias_radps_final: b.gyro_bias_radps.into(),
+                    accel_bias_mps2_initial: a.accel_bias_mps2.into(),
+                    accel_bias_mps2_final: b.accel_bias_mps2.into(),
+                }),
+                _ => None,
+            },
+            replay: self.source.replay_counts(),
+        }
+    }
+}
+
+impl Service for ImuFrontend {
+    fn id(&self) -> SourceId {
+        SourceId::ImuFrontend
+    }
+    fn inputs(&self) -> Vec<InputSpec> {
+        Vec::new()
+    }
+    fn outputs(&self) -> Vec<TopicId> {
+        vec![TopicId::Imu]
+    }
+    fn next_step(&self) -> Option<ScenarioTime> {
+        self.source.peek_time()
+    }
+    fn deliver(&mut self, _msg: &Msg) -> Result<(), Rejection> {
+        Ok(())
+    }
+    fn step(&mut self, t: ScenarioTime, out: &mut Outbox) -> Result<(), ServiceError> {
+        let Some(mut s) = self.source.next_sample() else {
+            return Err(ServiceError::Other(format!(
+                "no IMU sample at {t} although one was announced"
+            )));
+        };
+        if self.source.is_last() {
+            s.flags |= imu_flags::END_OF_STREAM;
+        }
+        self.samples += 1;
+        out.publish(s);
+        Ok(())
+    }
+    fn figures(&self) -> serde_json::Value {
+        serde_json::to_value(self.typed_figures()).unwrap_or_default()
+    }
+}

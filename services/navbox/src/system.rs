@@ -1,0 +1,120 @@
+//! A scenario as a system: the run parameters and each service's configuration, built once
+//! and then either written as the three process configuration files (`navbox run`) or
+//! turned into the three services in this process (`navbox run --in-process`, `navbox mc`).
+//! Both paths start from the same values, so they run the same system.
+
+use crate::scenario::Scenario;
+use gnss_receiver::service::{Receiver, ReceiverConfig};
+use imu_frontend::service::{ImuFrontend, ImuFrontendConfig};
+use imu_frontend::source::SourceConfig;
+use nav_computer::engine::InitialState;
+use nav_computer::service::{NavComputer, NavComputerConfig};
+use navbox_common::fsutil::write_atomic;
+use navbox_common::service::{Service, ServiceError};
+use navbox_protocol::SourceId;
+use navbox_runtime::process::{ProcessConfig, RunConfig};
+use std::path::Path;
+
+/// The services of a run, in the order the in-process runner visits them.
+pub const MEMBERS: [SourceId; 3] = [
+    SourceId::ImuFrontend,
+    SourceId::GnssReceiver,
+    SourceId::NavComputer,
+];
+
+/// Everything the three services are built from.
+#[derive(Debug, Clone)]
+pub struct SystemConfig {
+    pub run: RunConfig,
+    pub imu: ImuFrontendConfig,
+    pub receiver: ReceiverConfig,
+    pub nav: NavComputerConfig,
+}
+
+impl SystemConfig {
+    /// Split a scenario into what each service gets. The nav computer gets the initial state
+    /// (truth at t = 0 plus the scenario's initial errors), never the trajectory.
+    pub fn from_scenario(sc: &Scenario, domain: &str, out_dir: &Path) -> anyhow::Result<Self> {
+        let run = RunConfig {
+            scenario: sc.name.clone(),
+            seed: sc.seed,
+            mode: sc.mode,
+            duration_s: sc.duration_s,
+            domain: domain.to_string(),
+            out_dir: out_dir.to_path_buf(),
+            peer_timeout_s: sc.run.peer_timeout_s,
+            members: MEMBERS.to_vec(),
+        };
+        let traj = navbox_trajectory::build(&sc.trajectory)?;
+        let t0 = traj.truth(0.0);
+        let initial_state = InitialState::with_error(
+            t0.pos_ecef_m,
+            t0.vel_ecef_mps,
+            t0.q_body_to_ecef,
+            &sc.nav.initial_error,
+        );
+        Ok(SystemConfig {
+            run,
+            imu: SourceConfig {
+                trajectory: sc.trajectory.clone(),
+                imu: sc.imu.clone(),
+                replay_imu_csv: sc.replay.imu_csv.clone(),
+            },
+            receiver: ReceiverConfig {
+                trajectory: sc.trajectory.clone(),
+                gnss: sc.gnss.clone(),
+                aiding_delay_s: sc.nav.aiding_delay_s,
+                replay_gnss_csv: sc.replay.gnss_csv.clone(),
+                start_gps_week: sc.start.gps_week,
+                start_gps_tow_s: sc.start.gps_tow_s,
+            },
+            nav: NavComputerConfig {
+                nav: sc.nav.clone(),
+                initial_state,
+                imu_rate_hz: sc.imu.rate_hz,
+                gnss_output_delay_s: sc.gnss.output_delay_s,
+            },
+        })
+    }
+
+    /// The three services in this process; the receiver writes its side outputs (NMEA,
+    /// RINEX) into `outputs` when given.
+    pub fn services(&self, outputs: Option<&Path>) -> Result<Vec<Box<dyn Service>>, ServiceError> {
+        let r = &self.run;
+        Ok(vec![
+            Box::new(ImuFrontend::new(&self.imu, r.duration_s, r.seed)?),
+            Box::new(Receiver::new(
+                &self.receiver,
+                r.duration_s,
+                r.seed,
+                outputs,
+            )?),
+            Box::new(NavComputer::new(&self.nav)?),
+        ])
+    }
+
+    /// Write `<dir>/<process>.json` for each service process.
+    pub fn write_process_configs(&self, dir: &Path) -> anyhow::Result<()> {
+        fn one<S: serde::Serialize>(
+            dir: &Path,
+            p: SourceId,
+            run: &RunConfig,
+            service: &S,
+        ) -> anyhow::Result<()> {
+            let cfg = ProcessConfig {
+                run: run.clone(),
+                service,
+            };
+            let text = serde_json::to_string_pretty(&cfg)?;
+            write_atomic(
+                &dir.join(format!("{}.json", p.process_name())),
+                text.as_bytes(),
+            )?;
+            Ok(())
+        }
+        one(dir, SourceId::ImuFrontend, &self.run, &self.imu)?;
+        one(dir, SourceId::GnssReceiver, &self.run, &self.receiver)?;
+        one(dir, SourceId::NavComputer, &self.run, &self.nav)?;
+        Ok(())
+    }
+}

@@ -1,0 +1,304 @@
+//! The iceoryx2 carrier: how the runner of one service process reaches the others.
+//!
+//! For its service it opens, from the `Topic` constants of the protocol: a publisher per
+//! output topic (waking the processes that consume it), a subscriber per input topic, the
+//! health publisher, its own progress publisher and the progress subscribers of its
+//! neighbours (the producers of its inputs and the consumers of its outputs, the peers its
+//! gate and its shutdown depend on). `receive` reads the progress subscribers *before* the
+//! data subscribers: a watermark read before the data guarantees that every message it
+//! covers is already in the data queues.
+
+use crate::clock::Clock;
+use crate::runner::{Carrier, Incoming, RunError};
+use crate::transport::{Domain, Endpoint, PeerState, Pub, Sub, SubStats, TransportError};
+use navbox_common::report::TopicCounters;
+use navbox_common::time::MonoTime;
+use navbox_protocol::{
+    AIDING, Aiding, GNSS_PVT, GnssPvt, HEALTH, Health, IMU, ImuSample, Msg, NAV_SOLUTION,
+    NavSolution, Progress, SourceId, TopicId, progress_topic,
+};
+use std::time::Duration;
+
+enum AnyPub {
+    Imu(Pub<ImuSample>),
+    GnssPvt(Pub<GnssPvt>),
+    Aiding(Pub<Aiding>),
+    NavSolution(Pub<NavSolution>),
+    Health(Pub<Health>),
+}
+
+enum AnySub {
+    Imu(Sub<ImuSample>),
+    GnssPvt(Sub<GnssPvt>),
+    Aiding(Sub<Aiding>),
+    NavSolution(Sub<NavSolution>),
+    Health(Sub<Health>),
+}
+
+impl AnyPub {
+    fn open(ep: &Endpoint, topic: TopicId, wake: &[SourceId]) -> Result<Self, TransportError> {
+        Ok(match topic {
+            TopicId::Imu => AnyPub::Imu(ep.publisher(&IMU, wake)?),
+            TopicId::GnssPvt => AnyPub::GnssPvt(ep.publisher(&GNSS_PVT, wake)?),
+            TopicId::Aiding => AnyPub::Aiding(ep.publisher(&AIDING, wake)?),
+            TopicId::NavSolution => AnyPub::NavSolution(ep.publisher(&NAV_SOLUTION, wake)?),
+            TopicId::Health => AnyPub::Health(ep.publisher(&HEALTH, wake)?),
+        })
+    }
+    fn topic(&self) -> TopicId {
+        match self {
+            AnyPub::Imu(_) => TopicId::Imu,
+            AnyPub::GnssPvt(_) => TopicId::GnssPvt,
+            AnyPub::Aiding(_) => TopicId::Aiding,
+            AnyPub::NavSolution(_) => TopicId::NavSolution,
+            AnyPub::Health(_) => TopicId::Health,
+        }
+    }
+    fn send(&mut self, msg: &Msg) -> Result<(), TransportError> {
+        match (self, msg) {
+            (AnyPub::Imu(p), Msg::Imu(m)) => p.send(m),
+            (AnyPub::GnssPvt(p), Msg::GnssPvt(m)) => p.send(m),
+            (AnyPub::Aiding(p), Msg::Aiding(m)) => p.send(m),
+            (AnyPub::NavSolution(p), Msg::NavSolution(m)) => p.send(m),
+            (AnyPub::Health(p), Msg::Health(m)) => p.send(m),
+            _ => Ok(()),
+        }
+    }
+    fn notify(&mut self) -> Result<(), TransportError> {
+        match self {
+            AnyPub::Imu(p) => p.notify(),
+            AnyPub::GnssPvt(p) => p.notify(),
+            AnyPub::Aiding(p) => p.notify(),
+            AnyPub::NavSolution(p) => p.notify(),
+            AnyPub::Health(p) => p.notify(),
+        }
+    }
+}
+
+impl AnySub {
+    fn open(ep: &Endpoint, topic: TopicId) -> Result<Self, TransportError> {
+        Ok(match topic {
+            TopicId::Imu => AnySub::Imu(ep.subscriber(&IMU)?),
+            TopicId::GnssPvt => AnySub::GnssPvt(ep.subscriber(&GNSS_PVT)?),
+            TopicId::Aiding => AnySub::Aiding(ep.subscriber(&AIDING)?),
+            TopicId::NavSolution => AnySub::NavSolution(ep.subscriber(&NAV_SOLUTION)?),
+            TopicId::Health => AnySub::Health(ep.subscriber(&HEALTH)?),
+        })
+    }
+    fn topic(&self) -> TopicId {
+        match self {
+            AnySub::Imu(_) => TopicId::Imu,
+            AnySub::GnssPvt(_) => TopicId::GnssPvt,
+            AnySub::Aiding(_) => TopicId::Aiding,
+            AnySub::NavSolution(_) => TopicId::NavSolution,
+            AnySub::Health(_) => TopicId::Health,
+        }
+    }
+    fn drain(&mut self, into: &mut Vec<Incoming>) -> Result<(), TransportError> {
+        macro_rules! take {
+            ($s:expr, $v:ident) => {
+                while let Some(r) = $s.try_recv()? {
+                    into.push(Incoming::Data {
+                        msg: Msg::$v(r.msg),
+                        rx: MonoTime::from_ns(r.rx_mono_ns),
+                    });
+                }
+            };
+        }
+        match self {
+            AnySub::Imu(s) => take!(s, Imu),
+            AnySub::GnssPvt(s) => take!(s, GnssPvt),
+            AnySub::Aiding(s) => take!(s, Aiding),
+            AnySub::NavSolution(s) => take!(s, NavSolution),
+            AnySub::Health(s) => take!(s, Health),
+        }
+        Ok(())
+    }
+    fn stats(&self) -> SubStats {
+        match self {
+            AnySub::Imu(s) => s.stats(),
+            AnySub::GnssPvt(s) => s.stats(),
+            AnySub::Aiding(s) => s.stats(),
+            AnySub::NavSolution(s) => s.stats(),
+            AnySub::Health(s) => s.stats(),
+        }
+    }
+}
+
+/// Real time: stop waiting for events this long before a deadline (iceoryx2's timed wait
+/// overshoots its timeout by several ms on a loaded machine) and sleep on absolute ticks of
+/// the 1 ms correlation interval instead.
+const EVENT_WAIT_MARGIN_NS: u64 = 10_000_000;
+const TICK_NS: u64 = 1_000_000;
+/// Longest single block (so liveness and the termination flag are checked).
+const POLL: Duration = Duration::from_millis(50);
+
+/// The carrier of one service process over iceoryx2.
+pub struct IpcCarrier {
+    ep: Endpoint,
+    remote: Vec<SourceId>,
+    pubs: Vec<AnyPub>,
+    subs: Vec<AnySub>,
+    progress_pub: Pub<Progress>,
+    progress_subs: Vec<(SourceId, Sub<Progress>)>,
+}
+
+impl IpcCarrier {
+    /// Open the ports of service `local` (reading `inputs`, writing `outputs`) in `domain`,
+    /// in a run whose services are `members`.
+    pub fn open(
+        domain: &Domain,
+        local: SourceId,
+        inputs: &[TopicId],
+        outputs: &[TopicId],
+        members: &[SourceId],
+    ) -> Result<Self, TransportError> {
+        let ep = Endpoint::new(domain, local)?;
+        let remote: Vec<SourceId> = members.iter().copied().filter(|m| *m != local).collect();
+        let is_member = |p: &SourceId| remote.contains(p);
+        let mut pubs = Vec::with_capacity(outputs.len() + 1);
+        for t in outputs {
+            let wake: Vec<SourceId> = t.consumers().iter().copied().filter(is_member).collect();
+            pubs.push(AnyPub::open(&ep, *t, &wake)?);
+        }
+        pubs.push(AnyPub::open(&ep, TopicId::Health, &[])?);
+        let mut subs = Vec::with_capacity(inputs.len());
+        for t in inputs {
+            subs.push(AnySub::open(&ep, *t)?);
+        }
+        // Neighbours: producers of the inputs, consumers of the outputs.
+        let mut neighbours: Vec<SourceId> = Vec::new();
+        for t in inputs {
+            if let Some(p) = t.producer().filter(is_member)
+                && !neighbours.contains(&p)
+            {
+                neighbours.push(p);
+            }
+        }
+        for t in outputs {
+            for c in t.consumers().iter().copied().filter(is_member) {
+                if !neighbours.contains(&c) {
+                    neighbours.push(c);
+                }
+            }
+        }
+        let own = progress_topic(local).ok_or_else(|| TransportError::Iceoryx {
+            what: "progress topic".into(),
+            detail: format!("{} has none", local.process_name()),
+        })?;
+        let progress_pub = ep.publisher(own, &neighbours)?;
+        let mut progress_subs = Vec::with_capacity(neighbours.len());
+        for n in &neighbours {
+            if let Some(t) = progress_topic(*n) {
+                progress_subs.push((*n, ep.subscriber(t)?));
+            }
+        }
+        Ok(IpcCarrier {
+            ep,
+            remote,
+            pubs,
+            subs,
+            progress_pub,
+            progress_subs,
+        })
+    }
+
+    pub fn endpoint(&self) -> &Endpoint {
+        &self.ep
+    }
+}
+
+impl Carrier for IpcCarrier {
+    fn remote_members(&self) -> &[SourceId] {
+        &self.remote
+    }
+    fn seq_epoch(&self) -> u32 {
+        self.ep.seq_epoch()
+    }
+    fn publish(&mut self, msg: &Msg) -> Result<(), RunError> {
+        let t = msg.topic();
+        if let Some(p) = self.pubs.iter_mut().find(|p| p.topic() == t) {
+            p.send(msg)?;
+        }
+        Ok(())
+    }
+    fn publish_progress(&mut self, _from: SourceId, p: &Progress) -> Result<(), RunError> {
+        self.progress_pub.publish(p)?;
+        self.progress_pub.notify()?;
+        Ok(())
+    }
+    fn notify(&mut self) -> Result<(), RunError> {
+        for p in &mut self.pubs {
+            p.notify()?;
+        }
+        Ok(())
+    }
+    fn receive(&mut self, into: &mut Vec<Incoming>) -> Result<(), RunError> {
+        // Watermarks first: what they cover is then already in the data queues.
+        for (from, s) in &mut self.progress_subs {
+            while let Some(r) = s.try_recv()? {
+                into.push(Incoming::Progress {
+                    from: *from,
+                    progress: r.msg,
+                });
+            }
+        }
+        for s in &mut self.subs {
+            s.drain(into)?;
+        }
+        Ok(())
+    }
+    fn wait(&mut self, clock: &dyn Clock, until: Option<MonoTime>) -> Result<(), RunError> {
+        let now = clock.now();
+        match until {
+            None => {
+                self.ep.wait(POLL)?;
+            }
+            Some(u) if u <= now => {}
+            Some(u) => {
+                let left = u.ns() - now.ns();
+                if left > EVENT_WAIT_MARGIN_NS {
+                    let d = Duration::from_nanos(left - EVENT_WAIT_MARGIN_NS).min(POLL);
+                    self.ep.wait(d)?;
+                } else {
+                    clock.sleep_until(u.min(now.plus_ns(TICK_NS)));
+                }
+            }
+        }
+        Ok(())
+    }
+    fn peer_state(&self, peer: SourceId) -> PeerState {
+        self.ep.peer_state(peer)
+    }
+    fn input_stats(&self, topic: TopicId) -> SubStats {
+        self.subs
+            .iter()
+            .find(|s| s.topic() == topic)
+            .map(|s| s.stats())
+            .unwrap_or_default()
+    }
+    fn progress_counters(&self) -> Vec<(&'static str, TopicCounters)> {
+        let mut v = Vec::with_capacity(self.progress_subs.len() + 1);
+        v.push((
+            self.progress_pub.key(),
+            TopicCounters {
+                published: self.progress_pub.published(),
+                ..Default::default()
+            },
+        ));
+        for (_, s) in &self.progress_subs {
+            let st = s.stats();
+            v.push((
+                s.key(),
+                TopicCounters {
+                    received: st.received,
+                    seq_gaps: st.seq_gaps,
+                    rejected: st.rejected,
+                    restarts: st.restarts,
+                    ..Default::default()
+                },
+            ));
+        }
+        v
+    }
+}

@@ -1,0 +1,123 @@
+//! Where a run's messages are recorded: files (`rec/<key>.nbrec`, the deployed system and
+//! `navbox run`) or memory (Monte Carlo and sweeps, which evaluate in process).
+//!
+//! File names: a topic's messages under its key (`imu`, `gnss_pvt`, `aiding`,
+//! `nav_solution`); each process's health as `health_<imu|gnss|nav>`; messages delivered to a
+//! service on an input marked `record` as `<key>_delivered` (e.g. `aiding_delivered`: the
+//! aiding the receiver's steps actually took in).
+
+use crate::record::{Recorder, type_name_of};
+use crate::runner::{RunError, Sink};
+use navbox_protocol::{Msg, SourceId, TopicId};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The recording key of a published message.
+pub fn published_key(from: SourceId, msg: &Msg) -> String {
+    match msg.topic() {
+        TopicId::Health => format!("health_{}", short_name(from)),
+        t => t.key().to_string(),
+    }
+}
+
+/// The recording key of a delivered message.
+pub fn delivered_key(msg: &Msg) -> String {
+    format!("{}_delivered", msg.topic().key())
+}
+
+/// `imu`, `gnss`, `nav`: the short process names used in file names.
+pub fn short_name(p: SourceId) -> &'static str {
+    match p {
+        SourceId::ImuFrontend => "imu",
+        SourceId::GnssReceiver => "gnss",
+        SourceId::NavComputer => "nav",
+        SourceId::Launcher => "navbox",
+    }
+}
+
+/// Records every message to a file per stream in a directory.
+pub struct FileSink {
+    dir: PathBuf,
+    recs: BTreeMap<String, Recorder>,
+}
+
+impl FileSink {
+    pub fn new(dir: &Path) -> Self {
+        FileSink {
+            dir: dir.to_path_buf(),
+            recs: BTreeMap::new(),
+        }
+    }
+
+    fn write(&mut self, key: String, msg: &Msg) -> Result<(), RunError> {
+        let rec = match self.recs.get_mut(&key) {
+            Some(r) => r,
+            None => {
+                let r = Recorder::create(&self.dir, &key, type_name_of(msg))?;
+                self.recs.entry(key).or_insert(r)
+            }
+        };
+        rec.write_msg(msg)?;
+        Ok(())
+    }
+}
+
+impl Sink for FileSink {
+    fn published(&mut self, from: SourceId, msg: &Msg) -> Result<(), RunError> {
+        self.write(published_key(from, msg), msg)
+    }
+    fn delivered(&mut self, _to: SourceId, msg: &Msg) -> Result<(), RunError> {
+        self.write(delivered_key(msg), msg)
+    }
+    fn finish(&mut self, complete: bool) -> Result<(), RunError> {
+        let recs = std::mem::take(&mut self.recs);
+        if complete {
+            for (_, r) in recs {
+                r.finish()?;
+            }
+        }
+        // Incomplete: dropped, their temporary files removed.
+        Ok(())
+    }
+}
+
+/// Keeps the messages of chosen streams in memory.
+#[derive(Debug, Default)]
+pub struct MemorySink {
+    /// Record these topics' published messages (health never).
+    pub keep: Vec<TopicId>,
+    pub published: BTreeMap<TopicId, Vec<Msg>>,
+    pub delivered: BTreeMap<TopicId, Vec<Msg>>,
+}
+
+impl MemorySink {
+    pub fn keeping(topics: &[TopicId]) -> Self {
+        MemorySink {
+            keep: topics.to_vec(),
+            ..Default::default()
+        }
+    }
+    /// The published messages of `topic` (empty if not kept).
+    pub fn published_of(&self, topic: TopicId) -> &[Msg] {
+        self.published.get(&topic).map(Vec::as_slice).unwrap_or(&[])
+    }
+    pub fn delivered_of(&self, topic: TopicId) -> &[Msg] {
+        self.delivered.get(&topic).map(Vec::as_slice).unwrap_or(&[])
+    }
+}
+
+impl Sink for MemorySink {
+    fn published(&mut self, _from: SourceId, msg: &Msg) -> Result<(), RunError> {
+        if self.keep.contains(&msg.topic()) {
+            self.published.entry(msg.topic()).or_default().push(*msg);
+        }
+        Ok(())
+    }
+    fn delivered(&mut self, _to: SourceId, msg: &Msg) -> Result<(), RunError> {
+        self.delivered.entry(msg.topic()).or_default().push(*msg);
+        Ok(())
+    }
+    fn finish(&mut self, _complete: bool) -> Result<(), RunError> {
+        Ok(())
+    }
+}
