@@ -78,9 +78,9 @@ pub fn read_gnss_replay(
     start_gps_tow_s: f64,
 ) -> Result<GnssReplay, GnssReplayError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| GnssReplayError::Io {
+    let text = navbox_common::fsutil::read_input_text(path).map_err(|e| GnssReplayError::Io {
         file: file.clone(),
-        source,
+        source: e.source,
     })?;
     parse_gnss_replay(&text, &file, start_gps_week, start_gps_tow_s)
 }

@@ -227,9 +227,9 @@ pub enum ReplayError {
 pub fn read_replay(path: impl AsRef<Path>) -> Result<ReplayData, ReplayError> {
     let path = path.as_ref();
     let file = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|source| ReplayError::Io {
+    let bytes = navbox_common::fsutil::read_input(path).map_err(|e| ReplayError::Io {
         file: file.clone(),
-        source,
+        source: e.source,
     })?;
     parse_replay(&bytes, &file)
 }

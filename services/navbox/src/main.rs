@@ -103,6 +103,15 @@ struct McArgs {
     set: Vec<String>,
 }
 
+/// Print a line on standard output; a closed pipe (`navbox ... | head`) silently ends the
+/// printing, never the program (and never with a panic).
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+
 fn main() -> ExitCode {
     navbox_runtime::process::init_logging("navbox");
     let cli = Cli::parse();
@@ -112,7 +121,8 @@ fn main() -> ExitCode {
     }))) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("navbox: error: {e:#}");
+            use std::io::Write as _;
+            let _ = writeln!(std::io::stderr(), "navbox: error: {}", error_chain(&e));
             ExitCode::FAILURE
         }
     }
@@ -136,16 +146,18 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             let out = a
                 .out
                 .unwrap_or_else(|| PathBuf::from("navbox-out").join(format!("{}-mc", sc.name)));
-            std::fs::create_dir_all(&out).with_context(|| out.display().to_string())?;
+            std::fs::create_dir_all(&out)
+                .with_context(|| format!("--out {}: cannot create it", out.display()))?;
             let t0 = std::time::Instant::now();
             let runs = navbox::mc::monte_carlo(&sc, a.runs, seed0, threads, true)?;
             let wall = t0.elapsed().as_secs_f64();
             let j = navbox::mc::mc_json(&sc, &runs, wall);
             let path = out.join("mc.json");
-            let tmp = path.with_extension("json.tmp");
-            std::fs::write(&tmp, serde_json::to_string_pretty(&j)?)?;
-            std::fs::rename(&tmp, &path)?;
-            println!(
+            navbox_common::fsutil::write_atomic(
+                &path,
+                serde_json::to_string_pretty(&j)?.as_bytes(),
+            )?;
+            say!(
                 "navbox mc: {} runs of {} ({} s each) in {:.1} s on {} threads",
                 runs.len(),
                 sc.name,
@@ -173,7 +185,7 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
                                 .and_then(|v| v.as_f64())
                                 .unwrap_or(f64::NAN)
                         };
-                        println!(
+                        say!(
                             "  {block}.{k}.{stat}: p50 {:>10.4}  p95 {:>10.4}  max {:>10.4} {unit}",
                             g("p50"),
                             g("p95"),
@@ -185,7 +197,7 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             for p in ["convergence_s", "sensor_errors/gyro_bias_radps/final"] {
                 if let Some(v) = j.pointer(&format!("/{p}")) {
                     let g = |s: &str| v.get(s).and_then(|x| x.as_f64()).unwrap_or(f64::NAN);
-                    println!(
+                    say!(
                         "  {}: p50 {:.4e}  p95 {:.4e}  max {:.4e}",
                         p.replace('/', "."),
                         g("p50"),
@@ -194,7 +206,7 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
                     );
                 }
             }
-            println!("  written {}", path.display());
+            say!("  written {}", path.display());
             Ok(())
         }
         Cmd::Pvt {
@@ -223,6 +235,12 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             Ok(())
         }
         Cmd::Export { input, out } => {
+            if !input.is_dir() {
+                anyhow::bail!(
+                    "--in {}: no such directory (give a run's output directory)",
+                    input.display()
+                );
+            }
             let rec = if input.join("rec").is_dir() {
                 input.join("rec")
             } else {
@@ -230,7 +248,7 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             };
             let out = out.unwrap_or_else(|| input.join("csv"));
             for (path, rows) in navbox::export::export_dir(&rec, &out)? {
-                println!("{:>9} rows  {}", rows, path.display());
+                say!("{:>9} rows  {}", rows, path.display());
             }
             Ok(())
         }
@@ -282,18 +300,19 @@ fn pvt(
     };
     let names: Vec<String> = nav.iter().map(|p| p.display().to_string()).collect();
     let sols = gnss::solve_obs(&obs_data, &nav_data, &names.join("+"), &opts)?;
-    std::fs::create_dir_all(out)?;
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("--out {}: cannot create it as a directory", out.display()))?;
     let csv = out.join("pvt.csv");
     gnss::write_pvt_csv(&csv, &sols)?;
     let fixes: Vec<&gnss::EpochSolution> = sols.iter().filter(|s| s.has_fix()).collect();
-    println!("navbox pvt: {} epochs, {} fixes", sols.len(), fixes.len());
+    say!("navbox pvt: {} epochs, {} fixes", sols.len(), fixes.len());
     if !fixes.is_empty() {
         let n = fixes.len() as f64;
         let sats = fixes.iter().map(|s| s.sats_used.len() as f64).sum::<f64>() / n;
         let pdop = fixes.iter().map(|s| s.dop.pdop).sum::<f64>() / n;
         let alarms = sols.iter().filter(|s| s.raim.fault_detected).count();
         let excl = sols.iter().filter(|s| s.raim.excluded.is_some()).count();
-        println!(
+        say!(
             "  satellites used (mean) {sats:.1}, PDOP (mean) {pdop:.2}, RAIM detections {alarms}, exclusions {excl}"
         );
         if let Some(truth) = obs_data.header.approx_pos_ecef_m {
@@ -303,12 +322,29 @@ fn pvt(
                 .collect();
             let rms = (errs.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
             let max = errs.iter().copied().fold(0.0, f64::max);
-            println!("  against the header APPROX POSITION XYZ: 3D RMS {rms:.2} m, max {max:.2} m");
+            say!("  against the header APPROX POSITION XYZ: 3D RMS {rms:.2} m, max {max:.2} m");
         }
     }
     for (reason, count) in gnss::pvt_file::rejection_counts(&sols) {
-        println!("  satellites rejected: {reason}: {count}");
+        say!("  satellites rejected: {reason}: {count}");
     }
-    println!("  written {}", csv.display());
+    say!("  written {}", csv.display());
     Ok(())
+}
+
+/// An error and its causes on one line, each cause once (a cause whose text is already in
+/// the message is not repeated).
+fn error_chain(e: &anyhow::Error) -> String {
+    let mut text = String::new();
+    for c in e.chain() {
+        let c = c.to_string();
+        if text.contains(&c) {
+            continue;
+        }
+        if !text.is_empty() {
+            text.push_str(": ");
+        }
+        text.push_str(&c);
+    }
+    text
 }

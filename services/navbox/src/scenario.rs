@@ -11,9 +11,10 @@ use navbox_trajectory::TrajectoryConfig;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// Scenario time 0 in GPS time.
+/// Scenario time 0 in GPS time. Each key defaults on its own, so `--set start.gps_tow_s=100`
+/// keeps the default week.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct StartEpoch {
     pub gps_week: u32,
     pub gps_tow_s: f64,
@@ -134,8 +135,8 @@ pub fn load(name_or_file: &str, overrides: &[String]) -> Result<Scenario, Config
                     ),
                 ));
             }
-            let text = std::fs::read_to_string(path)
-                .map_err(|e| ConfigError::new(name_or_file, ".", e.to_string()))?;
+            let text = navbox_common::fsutil::read_input_text(path)
+                .map_err(|e| ConfigError::new(name_or_file, ".", e.source.to_string()))?;
             (
                 name_or_file.to_string(),
                 text,
@@ -166,8 +167,28 @@ impl Scenario {
     /// Cross-section validation; each section validates itself too.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let err = |k: &str, p: String| Err(ConfigError::new("scenario", k, p));
-        if self.name.is_empty() {
-            return err("name", "must not be empty".into());
+        // The name becomes a directory name (navbox-out/<name>): one plain path component.
+        let name_ok = !self.name.is_empty()
+            && self.name.len() <= 64
+            && !self.name.starts_with('.')
+            && self
+                .name
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_' || b == b'.');
+        if !name_ok {
+            return err(
+                "name",
+                format!(
+                    "must be 1-64 characters of [A-Za-z0-9._-], not starting with '.', got {:?}",
+                    self.name
+                ),
+            );
+        }
+        if !(self.imu.rate_hz.is_finite() && (1.0..=10_000.0).contains(&self.imu.rate_hz)) {
+            return err(
+                "imu.rate_hz",
+                format!("must be in [1, 10000] Hz, got {}", self.imu.rate_hz),
+            );
         }
         if !(self.duration_s.is_finite()
             && self.duration_s > 0.0
@@ -184,10 +205,23 @@ impl Scenario {
                 format!("must be in [0, 604800), got {}", self.start.gps_tow_s),
             );
         }
-        if !(self.run.peer_timeout_s.is_finite() && self.run.peer_timeout_s >= 0.1) {
+        if self.duration_s * self.imu.rate_hz < 1.0 - 1e-9 {
+            return err(
+                "duration_s",
+                format!(
+                    "{} s is shorter than one IMU period ({} s at imu.rate_hz = {})",
+                    self.duration_s,
+                    1.0 / self.imu.rate_hz,
+                    self.imu.rate_hz
+                ),
+            );
+        }
+        if !(self.run.peer_timeout_s.is_finite()
+            && (0.1..=3600.0).contains(&self.run.peer_timeout_s))
+        {
             return err(
                 "run.peer_timeout_s",
-                format!("must be >= 0.1 s, got {}", self.run.peer_timeout_s),
+                format!("must be in [0.1, 3600] s, got {}", self.run.peer_timeout_s),
             );
         }
         self.trajectory.validate()?;
@@ -219,8 +253,29 @@ impl Scenario {
         }
         if let Some(p) = &self.replay.imu_csv {
             // Parsed once here so a bad file is refused before any process starts.
-            imu_frontend::replay::read_replay(p)
+            let data = imu_frontend::replay::read_replay(p)
                 .map_err(|e| ConfigError::key("replay.imu_csv", e.to_string()))?;
+            if data.samples.is_empty() {
+                return err(
+                    "replay.imu_csv",
+                    format!("{}: holds no IMU sample", p.display()),
+                );
+            }
+            let file_rate_hz = 1.0 / data.nominal_dt_s;
+            if ((file_rate_hz - self.imu.rate_hz) / self.imu.rate_hz).abs() > 0.01 {
+                return err(
+                    "imu.rate_hz",
+                    format!(
+                        "is {} Hz but {} is sampled at {:.6} Hz (median spacing {} s): \
+                         set --set imu.rate_hz={}",
+                        self.imu.rate_hz,
+                        p.display(),
+                        file_rate_hz,
+                        data.nominal_dt_s,
+                        file_rate_hz.round()
+                    ),
+                );
+            }
         }
         Ok(())
     }

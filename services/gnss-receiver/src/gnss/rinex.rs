@@ -20,9 +20,10 @@ pub enum RinexErrorKind {
     Io(String),
 }
 
-/// A RINEX parse error naming the file, the 1-based line and the field.
+/// A RINEX parse error naming the file, the 1-based line and the field (just the file when
+/// the whole file is concerned).
 #[derive(Debug, Clone, PartialEq, Error)]
-#[error("{file}:{line}: field `{field}`: {kind}")]
+#[error("{}", self.describe())]
 pub struct RinexError {
     pub file: String,
     /// 1-based line number (0 when the whole file is concerned, e.g. I/O).
@@ -31,13 +32,27 @@ pub struct RinexError {
     pub kind: RinexErrorKind,
 }
 
+impl RinexError {
+    fn describe(&self) -> String {
+        if self.line == 0 {
+            format!("{}: {}", self.file, self.kind)
+        } else {
+            format!(
+                "{}:{}: field `{}`: {}",
+                self.file, self.line, self.field, self.kind
+            )
+        }
+    }
+}
+
 /// Reads a whole file as text for the parsers.
 pub(crate) fn read_text(path: &Path) -> Result<String, RinexError> {
-    let bytes = std::fs::read(path).map_err(|e| RinexError {
+    // Only a regular file is opened: a directory, a FIFO or a device is refused by name.
+    let bytes = navbox_common::fsutil::read_input(path).map_err(|e| RinexError {
         file: path.display().to_string(),
         line: 0,
         field: "file".into(),
-        kind: RinexErrorKind::Io(e.to_string()),
+        kind: RinexErrorKind::Io(e.source.to_string()),
     })?;
     // RINEX is ASCII; replace anything else so column slicing stays on char boundaries.
     Ok(bytes

@@ -94,10 +94,11 @@ impl MeasurementReceiver {
                     text: Arc::from(builtin),
                 }),
                 Some(p) => {
-                    let text = std::fs::read_to_string(p).map_err(|source| ReceiverError::Io {
-                        path: p.clone(),
-                        source,
-                    })?;
+                    let text = navbox_common::fsutil::read_input_text(std::path::Path::new(p))
+                        .map_err(|e| ReceiverError::Io {
+                            path: p.clone(),
+                            source: e.source,
+                        })?;
                     Ok(NavSource {
                         system,
                         name: p.clone(),
