@@ -566,24 +566,34 @@ impl Msg {
     }
 }
 
-macro_rules! impl_from_msg {
-    ($t:ident) => {
+/// A message type taken back out of a [`Msg`].
+pub trait FromMsg: Sized {
+    /// The message, if `m` holds one of this type.
+    fn from_msg(m: &Msg) -> Option<Self>;
+}
+
+macro_rules! impl_msg_conversions {
+    ($t:ident, $variant:ident) => {
         impl From<$t> for Msg {
             fn from(m: $t) -> Msg {
-                Msg::$t(m)
+                Msg::$variant(m)
+            }
+        }
+        impl FromMsg for $t {
+            fn from_msg(m: &Msg) -> Option<Self> {
+                match m {
+                    Msg::$variant(x) => Some(*x),
+                    _ => None,
+                }
             }
         }
     };
 }
-impl_from_msg!(GnssPvt);
-impl_from_msg!(Aiding);
-impl_from_msg!(NavSolution);
-impl_from_msg!(Health);
-impl From<ImuSample> for Msg {
-    fn from(m: ImuSample) -> Msg {
-        Msg::Imu(m)
-    }
-}
+impl_msg_conversions!(ImuSample, Imu);
+impl_msg_conversions!(GnssPvt, GnssPvt);
+impl_msg_conversions!(Aiding, Aiding);
+impl_msg_conversions!(NavSolution, NavSolution);
+impl_msg_conversions!(Health, Health);
 
 fn all_finite<'a>(v: impl IntoIterator<Item = &'a f64>) -> bool {
     v.into_iter().all(|x| x.is_finite())

@@ -7,7 +7,7 @@ use crate::scenario::Scenario;
 use crate::system::SystemConfig;
 use navbox_common::report::ProcessReport;
 use navbox_common::time::{Mode, MonoTime, RealtimeMap};
-use navbox_protocol::{GnssPvt, Msg, NavSolution, TopicId};
+use navbox_protocol::{GnssPvt, NavSolution, TopicId};
 use navbox_runtime::clock::{Clock, ManualClock};
 use navbox_runtime::runner::{NoCarrier, RunError, Runner, Sink};
 use navbox_runtime::sink::MemorySink;
@@ -86,30 +86,9 @@ pub fn run_in_process(sc: &Scenario) -> anyhow::Result<InProcRun> {
     let term = AtomicBool::new(false);
     let (res, reports) = run_system(&sys, &mut sink, None, &clock, &term);
     res?;
-    let solutions = sink
-        .published_of(TopicId::NavSolution)
-        .iter()
-        .filter_map(|m| match m {
-            Msg::NavSolution(s) => Some(*s),
-            _ => None,
-        })
-        .collect();
-    let pvts = sink
-        .published_of(TopicId::GnssPvt)
-        .iter()
-        .filter_map(|m| match m {
-            Msg::GnssPvt(p) => Some(*p),
-            _ => None,
-        })
-        .collect();
-    let aiding_delivered = sink
-        .delivered_of(TopicId::Aiding)
-        .iter()
-        .filter_map(|m| match m {
-            Msg::Aiding(a) => Some(*a),
-            _ => None,
-        })
-        .collect();
+    let solutions = sink.published_as(TopicId::NavSolution);
+    let pvts = sink.published_as(TopicId::GnssPvt);
+    let aiding_delivered = sink.delivered_as(TopicId::Aiding);
     Ok(InProcRun {
         reports,
         solutions,

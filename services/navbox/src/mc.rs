@@ -46,10 +46,14 @@ pub fn monte_carlo(
                         let traj = navbox_trajectory::build(&sc.trajectory)?;
                         let truth = run.imu_figures().and_then(|f| f.true_errors);
                         let fig = nav_figures(traj.as_ref(), &run.solutions, &sc, truth.as_ref());
+                        let mut figures = serde_json::to_value(fig)?;
+                        if let Some(nis) = run.nav_figures().and_then(|n| n.ekf_vel_nis_mean) {
+                            figures["ekf_vel_nis_mean"] = json!(nis);
+                        }
                         Ok(McRun {
                             seed: sc.seed,
                             digest: stream_digest(&run.solutions),
-                            figures: serde_json::to_value(fig)?,
+                            figures,
                         })
                     })();
                     if progress {

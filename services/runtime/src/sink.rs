@@ -8,7 +8,7 @@
 
 use crate::record::{Recorder, type_name_of};
 use crate::runner::{RunError, Sink};
-use navbox_protocol::{Msg, SourceId, TopicId};
+use navbox_protocol::{FromMsg, Msg, SourceId, TopicId};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -103,6 +103,20 @@ impl MemorySink {
     }
     pub fn delivered_of(&self, topic: TopicId) -> &[Msg] {
         self.delivered.get(&topic).map(Vec::as_slice).unwrap_or(&[])
+    }
+    /// The kept published messages of type `T`.
+    pub fn published_as<T: FromMsg>(&self, topic: TopicId) -> Vec<T> {
+        self.published_of(topic)
+            .iter()
+            .filter_map(T::from_msg)
+            .collect()
+    }
+    /// The delivered messages of type `T`.
+    pub fn delivered_as<T: FromMsg>(&self, topic: TopicId) -> Vec<T> {
+        self.delivered_of(topic)
+            .iter()
+            .filter_map(T::from_msg)
+            .collect()
     }
 }
 

@@ -14,6 +14,7 @@
 //! standard-atmosphere form used by RTKLIB.
 
 pub mod atmosphere;
+pub mod geometry;
 pub mod glonass_eph;
 pub mod gps_eph;
 pub mod pvt_file;

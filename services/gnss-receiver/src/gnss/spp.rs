@@ -23,7 +23,7 @@
 //! section 9.5; Walter & Enge (1995) for the weighted statistic.
 
 use super::atmosphere::{klobuchar_l1_m, saastamoinen_m};
-use super::gps_eph::OMEGA_E_GPS_RADPS;
+use super::geometry::{l1_scale, sagnac_rotate};
 use super::rinex_nav::{EphemerisError, GLO_VALIDITY_S, GPS_VALIDITY_S, NavData};
 use super::stats::chi2_quantile_upper;
 use super::time::GpsTime;
@@ -275,12 +275,6 @@ struct Wls {
     iterations: usize,
 }
 
-/// ECEF of the satellite rotated by omega * tau into the frame at reception.
-fn sagnac_rotate(v: &Vector3<f64>, tau_s: f64) -> Vector3<f64> {
-    let (s, c) = (OMEGA_E_GPS_RADPS * tau_s).sin_cos();
-    Vector3::new(c * v.x + s * v.y, -s * v.x + c * v.y, v.z)
-}
-
 /// Satellite position in the reception frame, unit line of sight receiver -> satellite,
 /// geometric range.
 fn geometry(st: &SatState, r: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>, f64) {
@@ -361,7 +355,7 @@ impl Ctx<'_> {
                     let f = C_MPS / p.wavelength_m;
                     iono =
                         klobuchar_l1_m(geo.lat_rad, geo.lon_rad, az, el, self.t_rx.tow_s(), a, b)
-                            * (GPS_L1_HZ / f).powi(2);
+                            * l1_scale(f);
                 }
                 let trop = if near_earth && o.troposphere {
                     saastamoinen_m(geo.lat_rad, geo.height_m, el)
@@ -477,7 +471,7 @@ fn prepare(
         // Satellite-clock time of transmission; the receiver clock cancels.
         let t_sv = meas.t_rx.add_s(-m.pseudorange_m / C_MPS);
         // Group delay scaled from L1 to the signal's carrier (gamma = (f_L1 / f)^2).
-        let gd_scale = sig.carrier_hz.map_or(1.0, |f| (GPS_L1_HZ / f).powi(2));
+        let gd_scale = sig.carrier_hz.map_or(1.0, l1_scale);
         let eval = |f: &dyn Fn(GpsTime) -> SatState| {
             let mut dts = 0.0;
             let mut st = f(t_sv);

@@ -37,9 +37,9 @@
 use super::clock::{ClockConfig, ReceiverClock};
 use super::signals::{Signal, SignalParams};
 use crate::gnss::atmosphere::{klobuchar_l1_m, saastamoinen_m};
-use crate::gnss::gps_eph::OMEGA_E_GPS_RADPS;
+use crate::gnss::geometry::{l1_scale, sagnac_rotate};
 use crate::gnss::rinex_nav::{GLO_VALIDITY_S, GPS_VALIDITY_S};
-use crate::gnss::{C_MPS, GPS_L1_HZ, GnssSystem, GpsTime, NavData, SatId, SatState};
+use crate::gnss::{C_MPS, GnssSystem, GpsTime, NavData, SatId, SatState};
 use nalgebra::Vector3;
 use navbox_common::config::ConfigError;
 use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic};
@@ -560,12 +560,6 @@ impl MeasurementObservables {
     }
 }
 
-/// Rotation of an ECEF vector by omega_e tau about z (into the frame at reception).
-fn sagnac_rotate(v: &Vector3<f64>, tau_s: f64) -> Vector3<f64> {
-    let (s, c) = (OMEGA_E_GPS_RADPS * tau_s).sin_cos();
-    Vector3::new(c * v.x + s * v.y, -s * v.x + c * v.y, v.z)
-}
-
 fn gm_step(x: &mut f64, dt_s: Option<f64>, tau_s: f64, rng: &mut NavRng) {
     let z: f64 = StandardNormal.sample(rng);
     match dt_s {
@@ -640,7 +634,7 @@ impl Observables for MeasurementObservables {
             ) {
                 (true, Some(a), Some(b)) => {
                     klobuchar_l1_m(geo.lat_rad, geo.lon_rad, g.az_rad, g.el_rad, tow, a, b)
-                        * (GPS_L1_HZ / f).powi(2)
+                        * l1_scale(f)
                 }
                 _ => 0.0,
             };
@@ -650,7 +644,7 @@ impl Observables for MeasurementObservables {
                 0.0
             };
             // Satellite clock for this signal.
-            let dts = g.state.clock_bias_s - (GPS_L1_HZ / f).powi(2) * g.state.group_delay_l1_s;
+            let dts = g.state.clock_bias_s - l1_scale(f) * g.state.group_delay_l1_s;
             // C/N0.
             let el_deg = g.el_rad.to_degrees();
             let cn0_dbhz = cfg.cn0_zenith_dbhz + interp(&cfg.antenna_gain_db, el_deg);
