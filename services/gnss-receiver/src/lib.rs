@@ -346,6 +346,9 @@ impl GnssConfig {
                 );
             }
         }
+        self.measurement
+            .observables
+            .validate("gnss.measurement.observables")?;
         if !(self.pos_corr_time_s.is_finite() && self.pos_corr_time_s >= 0.0) {
             return err(
                 "pos_corr_time_s",

@@ -633,6 +633,81 @@ pub struct Summary {
     pub warnings: Vec<String>,
 }
 
+impl Summary {
+    /// A summary with every optional part present and one placeholder entry in each map
+    /// (`<topic>`, `<process>`, `<topic>.<reason>`): its keys are the reference the README
+    /// documents (checked by a test).
+    pub fn reference() -> Summary {
+        let block = Some(ErrorBlock::default());
+        let mut s = Summary {
+            mode: Some(Mode::Lockstep),
+            errors: Errors {
+                free_inertial: block,
+                all: block,
+                integrated: block,
+                outage: block,
+            },
+            convergence_s: Some(0.0),
+            convergence_threshold_mps: Some(0.0),
+            sensor_errors: Some(SensorErrors::default()),
+            imu: ImuFigures {
+                true_errors: Some(TrueSensorErrors::default()),
+                replay: Some(Default::default()),
+                ..Default::default()
+            },
+            nav: NavFigures {
+                integration: Some(Default::default()),
+                ekf_vel_nis_mean: Some(0.0),
+                ..Default::default()
+            },
+            receiver: ReceiverFigures {
+                nmea_tcp_port: Some(0),
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        s.messages
+            .insert("<topic>".into(), TopicCounters::default());
+        s.deadline_misses.insert("<process>".into(), 0);
+        s.processes.insert(
+            "<process>".into(),
+            ProcessOutcome {
+                exit_code: Some(0),
+                signal: Some(0),
+                ..Default::default()
+            },
+        );
+        s.rejected.insert("<topic>.<reason>".into(), 0);
+        s
+    }
+
+    /// The dotted key paths of a summary (leaves only; arrays are leaves).
+    pub fn key_paths(&self) -> Vec<String> {
+        fn walk(v: &serde_json::Value, key: &str, out: &mut Vec<String>) {
+            match v {
+                serde_json::Value::Object(m) if !m.is_empty() => {
+                    for (k, x) in m {
+                        let key = if key.is_empty() {
+                            k.clone()
+                        } else {
+                            format!("{key}.{k}")
+                        };
+                        walk(x, &key, out);
+                    }
+                }
+                _ => out.push(key.to_string()),
+            }
+        }
+        let mut out = Vec::new();
+        walk(
+            &serde_json::to_value(self).unwrap_or_default(),
+            "",
+            &mut out,
+        );
+        out
+    }
+}
+
 /// Everything `summary.json` is made from.
 pub struct RunFacts<'a> {
     pub scenario: &'a Scenario,
@@ -996,6 +1071,43 @@ mod tests {
         assert!((s.rms - (v.iter().map(|x| x * x).sum::<f64>() / 100.0).sqrt()).abs() < 1e-12);
         assert_eq!(ErrStats::of(&[]), ErrStats::default());
         assert!(!ErrStats::of(&[1.0, f64::NAN]).is_finite());
+    }
+
+    /// The README's `summary.json` reference lists exactly the keys of [`Summary`], so the
+    /// documentation and the code cannot drift.
+    #[test]
+    fn the_readme_documents_every_summary_key() {
+        let readme = include_str!("../../../README.md");
+        let start = readme
+            .find("<!-- summary-keys:begin -->")
+            .expect("README has the summary key reference");
+        let end = readme
+            .find("<!-- summary-keys:end -->")
+            .expect("README closes the summary key reference");
+        // `a.{b,c}.d` stands for `a.b.d` and `a.c.d`.
+        fn expand(key: &str) -> Vec<String> {
+            match (key.find('{'), key.find('}')) {
+                (Some(a), Some(b)) if a < b => key[a + 1..b]
+                    .split(',')
+                    .flat_map(|alt| expand(&format!("{}{}{}", &key[..a], alt, &key[b + 1..])))
+                    .collect(),
+                _ => vec![key.to_string()],
+            }
+        }
+        let documented: std::collections::BTreeSet<String> = readme[start..end]
+            .lines()
+            .filter_map(|l| l.strip_prefix("| `"))
+            .filter_map(|l| l.split('`').next())
+            .flat_map(expand)
+            .collect();
+        let actual: std::collections::BTreeSet<String> =
+            Summary::reference().key_paths().into_iter().collect();
+        let missing: Vec<_> = actual.difference(&documented).collect();
+        let stale: Vec<_> = documented.difference(&actual).collect();
+        assert!(
+            missing.is_empty() && stale.is_empty(),
+            "README summary reference: undocumented {missing:?}, no longer in the struct {stale:?}"
+        );
     }
 
     #[test]

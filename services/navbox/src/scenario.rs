@@ -321,6 +321,78 @@ mod tests {
         );
     }
 
+    /// Every floating-point leaf of a resolved scenario (tables and arrays), as
+    /// (dotted key, the value with that leaf replaced by `bad`, in TOML syntax).
+    fn float_leaves(v: &toml::Value, key: &str, bad: f64, out: &mut Vec<(String, String)>) {
+        match v {
+            toml::Value::Table(t) => {
+                for (k, x) in t {
+                    let key = if key.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{key}.{k}")
+                    };
+                    float_leaves(x, &key, bad, out);
+                }
+            }
+            toml::Value::Float(_) => {
+                out.push((key.to_string(), toml::Value::Float(bad).to_string()))
+            }
+            toml::Value::Array(a) => {
+                // Replace the first float found anywhere inside the array.
+                fn poison(v: &mut toml::Value, bad: f64) -> bool {
+                    match v {
+                        toml::Value::Float(x) => {
+                            *x = bad;
+                            true
+                        }
+                        toml::Value::Array(a) => a.iter_mut().any(|x| poison(x, bad)),
+                        toml::Value::Table(t) => t.iter_mut().any(|(_, x)| poison(x, bad)),
+                        _ => false,
+                    }
+                }
+                let mut arr = toml::Value::Array(a.clone());
+                if poison(&mut arr, bad) {
+                    out.push((key.to_string(), arr.to_string()));
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// NaN and infinity are refused for every numeric setting of every built-in scenario,
+    /// and the error names the key (no check of the form `!(x < 0)` that NaN slips through).
+    #[test]
+    fn nan_and_infinity_are_refused_for_every_numeric_key() {
+        let mut checked = 0;
+        let mut wrong: Vec<String> = Vec::new();
+        for (name, _) in BUILTIN {
+            let sc = load(name, &[]).unwrap();
+            let table =
+                toml::Value::Table(parse_toml("resolved", &toml::to_string(&sc).unwrap()).unwrap());
+            for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+                let mut leaves = Vec::new();
+                float_leaves(&table, "", bad, &mut leaves);
+                for (key, value) in leaves {
+                    let r = load(name, &[format!("{key}={value}")]);
+                    let e = r
+                        .err()
+                        .unwrap_or_else(|| panic!("{name}: {key} = {value} was accepted"));
+                    assert!(
+                        e.key.starts_with(&key) || key.starts_with(&e.key),
+                        "{name}: {key} = {value}: the error names {}: {e}",
+                        e.key
+                    );
+                    checked += 1;
+                }
+            }
+        }
+        wrong.sort();
+        wrong.dedup();
+        assert!(wrong.is_empty(), "{}", wrong.join("\n"));
+        assert!(checked > 300, "{checked} keys checked");
+    }
+
     #[test]
     fn resolved_scenario_round_trips_through_toml() {
         let sc = load("aircraft", &[]).unwrap();

@@ -283,10 +283,29 @@ impl ObservablesConfig {
                 "needs at least one [elevation_deg, gain_db]".into(),
             );
         }
-        if !(self.clock.oscillator_psd_rad2ps3 >= 0.0 && pos(self.clock.ref_carrier_hz)) {
+        let c = &self.clock;
+        if !(c.oscillator_psd_rad2ps3.is_finite() && c.oscillator_psd_rad2ps3 >= 0.0) {
             return err(
-                "clock",
-                "oscillator_psd_rad2ps3 must be >= 0 and ref_carrier_hz > 0".into(),
+                "clock.oscillator_psd_rad2ps3",
+                format!("must be finite and >= 0, got {}", c.oscillator_psd_rad2ps3),
+            );
+        }
+        if !pos(c.ref_carrier_hz) {
+            return err(
+                "clock.ref_carrier_hz",
+                format!("must be finite and > 0, got {}", c.ref_carrier_hz),
+            );
+        }
+        if !(c.bias_init_s.is_finite() && c.bias_init_s.abs() <= 1.0) {
+            return err(
+                "clock.bias_init_s",
+                format!("must be within [-1, 1] s, got {}", c.bias_init_s),
+            );
+        }
+        if !(c.drift_init_s_per_s.is_finite() && c.drift_init_s_per_s.abs() <= 1e-3) {
+            return err(
+                "clock.drift_init_s_per_s",
+                format!("must be within [-1e-3, 1e-3], got {}", c.drift_init_s_per_s),
             );
         }
         Ok(())
