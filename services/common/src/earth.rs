@@ -26,8 +26,6 @@ pub const GAMMA_E_MPS2: f64 = 9.780_325_335_9;
 pub const GAMMA_P_MPS2: f64 = 9.832_184_937_8;
 /// Somigliana's constant k = (b gamma_p - a gamma_e) / (a gamma_e).
 pub const SOMIGLIANA_K: f64 = 0.001_931_852_652_41;
-/// Standard gravity, m/s^2 (for unit conversions such as "1e-4 g" only, never physics).
-pub const G0_MPS2: f64 = 9.806_65;
 
 /// Earth rotation vector in ECEF, rad/s.
 pub fn omega_ie_ecef() -> Vector3<f64> {

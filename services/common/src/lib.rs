@@ -10,3 +10,4 @@ pub mod rng;
 pub mod service;
 pub mod time;
 pub mod transport;
+pub mod units;

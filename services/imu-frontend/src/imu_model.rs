@@ -32,8 +32,11 @@
 //! noise, bias-walk, scale-walk, misalign-walk}`.
 
 use nalgebra::{Matrix3, Vector3};
-use navbox_common::earth::G0_MPS2;
 use navbox_common::rng::{self, NavRng};
+use navbox_common::units::{
+    ARCMIN_TO_RAD, DEG_PER_H_TO_RADPS, DEG_PER_SQRT_H_TO_RAD_PER_SQRT_S, G0_MPS2, MG_TO_MPS2,
+    MRAD_TO_RAD, SQRT_S_PER_SQRT_H,
+};
 use navbox_trajectory::ConfigError;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
@@ -49,9 +52,6 @@ pub const GRADE_WALK_FRACTION_PER_SQRT_H: f64 = 0.1;
 /// 0.05 arcmin/sqrt(h)). The paper gives no intensities; at 10 %/sqrt(h) the misalignment walk
 /// alone dominates the Table 2 outage error (see README).
 pub const GRADE_MISALIGN_WALK_FRACTION_PER_SQRT_H: f64 = 0.01;
-
-const DEG_PER_H: f64 = core::f64::consts::PI / 180.0 / 3600.0;
-const ARCMIN: f64 = core::f64::consts::PI / 180.0 / 60.0;
 
 /// IMU quality grade.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -105,8 +105,8 @@ impl TriadErrorParams {
     /// Grade values: 1-sigmas, noise given per 1 kHz sample and converted to `rate_hz` at
     /// constant random walk, walks by the 10 %/sqrt(h) rule (1 %/sqrt(h) for misalignments).
     fn graded(bias: f64, scale: f64, misalign_rad: f64, noise_1khz: f64, rate_hz: f64) -> Self {
-        let w = GRADE_WALK_FRACTION_PER_SQRT_H / 60.0;
-        let wm = GRADE_MISALIGN_WALK_FRACTION_PER_SQRT_H / 60.0;
+        let w = GRADE_WALK_FRACTION_PER_SQRT_H / SQRT_S_PER_SQRT_H;
+        let wm = GRADE_MISALIGN_WALK_FRACTION_PER_SQRT_H / SQRT_S_PER_SQRT_H;
         TriadErrorParams {
             bias_sigma: bias,
             scale_sigma: scale,
@@ -160,24 +160,36 @@ impl ImuErrorParams {
         let (gyro, accel) = match grade {
             ImuGrade::Ideal => (TriadErrorParams::ZERO, TriadErrorParams::ZERO),
             ImuGrade::Tactical => (
-                TriadErrorParams::graded(0.1 * DEG_PER_H, 1e-4, 5.0 * ARCMIN, 1.8e-7, rate_hz),
-                TriadErrorParams::graded(1e-4 * G0_MPS2, 1e-4, 5.0 * ARCMIN, 1.72e-5, rate_hz),
+                TriadErrorParams::graded(
+                    0.1 * DEG_PER_H_TO_RADPS,
+                    1e-4,
+                    5.0 * ARCMIN_TO_RAD,
+                    1.8e-7,
+                    rate_hz,
+                ),
+                TriadErrorParams::graded(
+                    1e-4 * G0_MPS2,
+                    1e-4,
+                    5.0 * ARCMIN_TO_RAD,
+                    1.72e-5,
+                    rate_hz,
+                ),
             ),
             ImuGrade::Mems => {
-                let arw_rad_per_sqrt_s = 0.3f64.to_radians() / 60.0;
-                let vrw_mps_per_sqrt_s = 0.05 / 60.0;
+                let arw_rad_per_sqrt_s = 0.3 * DEG_PER_SQRT_H_TO_RAD_PER_SQRT_S;
+                let vrw_mps_per_sqrt_s = 0.05 / SQRT_S_PER_SQRT_H;
                 (
                     TriadErrorParams::graded(
-                        10.0 * DEG_PER_H,
+                        10.0 * DEG_PER_H_TO_RADPS,
                         1e-3,
-                        1e-3,
+                        1.0 * MRAD_TO_RAD,
                         per_sample_1khz(arw_rad_per_sqrt_s),
                         rate_hz,
                     ),
                     TriadErrorParams::graded(
-                        2e-3 * G0_MPS2,
+                        2.0 * MG_TO_MPS2,
                         1e-3,
-                        1e-3,
+                        1.0 * MRAD_TO_RAD,
                         per_sample_1khz(vrw_mps_per_sqrt_s),
                         rate_hz,
                     ),

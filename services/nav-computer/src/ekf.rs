@@ -50,7 +50,8 @@ use nalgebra::{
     Vector3, Vector4,
 };
 use navbox_common::config::ConfigError;
-use navbox_common::earth::{G0_MPS2, OMEGA_IE_RADPS, c_ned_to_ecef, ecef_to_geodetic, skew};
+use navbox_common::earth::{OMEGA_IE_RADPS, c_ned_to_ecef, ecef_to_geodetic, skew};
+use navbox_common::units::{ARCMIN_TO_RAD, DEG_PER_H_TO_RADPS, G0_MPS2};
 use serde::{Deserialize, Serialize};
 
 /// Number of states (eq. 4).
@@ -112,13 +113,11 @@ pub const PIVOT_ELEMENTS: [(usize, usize); 7] =
 /// Chi-square 99.9 % quantile for 3 degrees of freedom.
 pub const CHI2_3DOF_999: f64 = 16.266;
 
-const ARCMIN_RAD: f64 = core::f64::consts::PI / (180.0 * 60.0);
-const DEG_PER_H_RADPS: f64 = core::f64::consts::PI / (180.0 * 3600.0);
 /// Table 1 (tactical grade), 1 sigma.
-const TACTICAL_GYRO_BIAS_RADPS: f64 = 0.1 * DEG_PER_H_RADPS;
+const TACTICAL_GYRO_BIAS_RADPS: f64 = 0.1 * DEG_PER_H_TO_RADPS;
 const TACTICAL_ACCEL_BIAS_MPS2: f64 = 1e-4 * G0_MPS2;
 const TACTICAL_SCALE: f64 = 1e-4;
-const TACTICAL_MISALIGN_RAD: f64 = 5.0 * ARCMIN_RAD;
+const TACTICAL_MISALIGN_RAD: f64 = 5.0 * ARCMIN_TO_RAD;
 /// Table 1 noise, 1 sigma per 1 kHz sample.
 const TACTICAL_GYRO_NOISE_RADPS: f64 = 1.8e-7;
 const TACTICAL_ACCEL_NOISE_MPS2: f64 = 1.72e-5;
@@ -268,7 +267,11 @@ impl Default for EkfInitialSigmas {
     fn default() -> Self {
         EkfInitialSigmas {
             vel_mps: 0.1,
-            attitude_ned_rad: [6.0 * ARCMIN_RAD, 6.0 * ARCMIN_RAD, 60.0 * ARCMIN_RAD],
+            attitude_ned_rad: [
+                6.0 * ARCMIN_TO_RAD,
+                6.0 * ARCMIN_TO_RAD,
+                60.0 * ARCMIN_TO_RAD,
+            ],
             gyro_bias_radps: TACTICAL_GYRO_BIAS_RADPS,
             gyro_scale: TACTICAL_SCALE,
             gyro_misalign_rad: TACTICAL_MISALIGN_RAD,

@@ -12,6 +12,7 @@ use crate::strapdown::{GravityHeight, ImuIncrement, NavState, Strapdown, Strapdo
 use nalgebra::{UnitQuaternion, Vector3};
 use navbox_common::config::ConfigError;
 use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic};
+use navbox_common::units::ARCMIN_TO_RAD;
 use navbox_protocol::{Aiding, GnssPvt, ImuSample, NavSolution, aiding_flags, nav_mode, pvt_flags};
 use serde::{Deserialize, Serialize};
 
@@ -178,7 +179,7 @@ impl InitialState {
         let c = c_ned_to_ecef(geo.lat_rad, geo.lon_rad);
         let p = pos + c * Vector3::from(err.pos_ned_m);
         let v = vel + c * Vector3::from(err.vel_ned_mps);
-        let rot_ned = Vector3::from(err.att_ned_arcmin) * (core::f64::consts::PI / (180.0 * 60.0));
+        let rot_ned = Vector3::from(err.att_ned_arcmin) * ARCMIN_TO_RAD;
         let dq = UnitQuaternion::from_scaled_axis(c * rot_ned);
         let q = dq * q;
         InitialState {

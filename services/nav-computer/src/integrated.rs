@@ -590,7 +590,10 @@ pub fn coarse_alignment(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use navbox_common::earth::{Geodetic, c_ned_to_ecef, geodetic_to_ecef, gravity_ecef};
+    use navbox_common::earth::{
+        Geodetic, OMEGA_IE_RADPS, c_ned_to_ecef, geodetic_to_ecef, gravity_ecef,
+    };
+    use navbox_common::units::{DEG_PER_H_TO_RADPS, G0_MPS2, RAD_TO_ARCMIN};
 
     /// Exact increments at rest give the exact attitude; a 1e-4 g accel bias tilts it by
     /// ~b/g, a 0.1 deg/h east gyro bias turns the heading by ~eps/(omega cos lat).
@@ -609,30 +612,24 @@ mod tests {
         // ellipsoid normal (which defines NED) by ~5 urad here.
         assert!(q.angle_to(&q_true) < 1e-5, "{}", q.angle_to(&q_true));
         // Accel bias on body x: level error ~ b/g.
-        let b = 1e-4 * 9.80665;
+        let b = 1e-4 * G0_MPS2;
         // Error as a small rotation about local north, east, down, arcmin.
         let err_ned = |q: &nalgebra::UnitQuaternion<f64>| {
-            (c_n_e.transpose() * (q * q_true.inverse()).scaled_axis())
-                * (180.0 * 60.0 / core::f64::consts::PI)
+            (c_n_e.transpose() * (q * q_true.inverse()).scaled_axis()) * RAD_TO_ARCMIN
         };
         let q = coarse_alignment(&r, &dtheta, &(dv + Vector3::new(b * t, 0.0, 0.0)));
         let e = err_ned(&q);
         let tilt = e.x.hypot(e.y);
         assert!((tilt - 0.344).abs() < 0.02, "level error {tilt}'");
         // East gyro bias: heading error ~ eps / (omega_ie cos lat).
-        let eps = 0.1f64.to_radians() / 3600.0;
+        let eps = 0.1 * DEG_PER_H_TO_RADPS;
         let east_b = c_b_n.transpose() * Vector3::new(0.0, 1.0, 0.0);
         let q = coarse_alignment(&r, &(dtheta + east_b * eps * t), &dv);
         let heading = err_ned(&q).z.abs();
-        let expect = (eps / (OMEGA_IE_RADPS_T * g.lat_rad.cos()))
-            .atan()
-            .to_degrees()
-            * 60.0;
+        let expect = (eps / (OMEGA_IE_RADPS * g.lat_rad.cos())).atan() * RAD_TO_ARCMIN;
         assert!(
             (heading - expect).abs() < 0.02 * expect,
             "heading error {heading}' vs {expect}'"
         );
     }
-
-    const OMEGA_IE_RADPS_T: f64 = navbox_common::earth::OMEGA_IE_RADPS;
 }

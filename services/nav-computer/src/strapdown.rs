@@ -275,19 +275,16 @@ mod tests {
     use crate::attitude::rotation_vector_from_quat;
     use core::f64::consts::PI;
     use nalgebra::{Matrix3, Rotation3};
-    use navbox_common::earth::{
-        G0_MPS2, Geodetic, c_ned_to_ecef, radius_meridian_m, radius_transverse_m,
-    };
+    use navbox_common::earth::{Geodetic, c_ned_to_ecef, radius_meridian_m, radius_transverse_m};
+    use navbox_common::units::{ARCMIN_TO_RAD, DEG_PER_H_TO_RADPS, G0_MPS2};
 
     const DT_S: f64 = 1e-3;
-    const ARCMIN_RAD: f64 = PI / (180.0 * 60.0);
-    const DEG_PER_H_RADPS: f64 = PI / 180.0 / 3600.0;
 
     // Test 1: stationary, ideal sensors, 600 s.
     const STATIONARY_DURATION_S: f64 = 600.0;
     const MAX_STATIONARY_POS_ERR_M: f64 = 0.01;
     const MAX_STATIONARY_VEL_ERR_MPS: f64 = 1e-4;
-    const MAX_STATIONARY_ATT_ERR_RAD: f64 = 1e-3 * ARCMIN_RAD;
+    const MAX_STATIONARY_ATT_ERR_RAD: f64 = 1e-3 * ARCMIN_TO_RAD;
 
     /// A body at rest in ECEF: its true state and its exact increments over `DT_S`.
     struct Site {
@@ -370,7 +367,7 @@ mod tests {
                 "stationary {gh:?}: pos {:.3e} m, vel {:.3e} m/s, att {:.3e} arcmin",
                 dpos.norm(),
                 dvel.norm(),
-                datt.norm() / ARCMIN_RAD
+                datt.norm() / ARCMIN_TO_RAD
             );
             assert!(dpos.norm() < MAX_STATIONARY_POS_ERR_M, "{gh:?}: {dpos}");
             assert!(dvel.norm() < MAX_STATIONARY_VEL_ERR_MPS, "{gh:?}: {dvel}");
@@ -472,7 +469,7 @@ mod tests {
     /// Our law (local g and radius) vs the oracle's rounded table figures (g0, R = 6371 km).
     const MAX_LAW_VS_TABLE_REL_ERR: f64 = 0.002;
     const ACCEL_BIAS_MPS2: f64 = 1e-4 * G0_MPS2;
-    const GYRO_BIAS_RADPS: f64 = 0.1 * DEG_PER_H_RADPS;
+    const GYRO_BIAS_RADPS: f64 = 0.1 * DEG_PER_H_TO_RADPS;
 
     fn rel_err(measured: f64, expect: f64) -> f64 {
         ((measured - expect) / expect).abs()
@@ -576,7 +573,7 @@ mod tests {
         let t = ERROR_LAW_DURATION_S;
         let eps = GYRO_BIAS_RADPS;
         let expect = eps * t;
-        assert!(rel_err(expect / ARCMIN_RAD, 1.0) < MAX_LAW_VS_TABLE_REL_ERR);
+        assert!(rel_err(expect / ARCMIN_TO_RAD, 1.0) < MAX_LAW_VS_TABLE_REL_ERR);
 
         let inc = with_bias(&site.inc, Vector3::new(0.0, 0.0, eps), Vector3::zeros());
         let s = run_stationary(&site, &inc, t, GravityHeight::Reference(SITE_HEIGHT_M));
@@ -584,8 +581,8 @@ mod tests {
         let heading = datt.z.abs();
         eprintln!(
             "vertical gyro bias: heading {:.5} arcmin (law {:.5})",
-            heading / ARCMIN_RAD,
-            expect / ARCMIN_RAD
+            heading / ARCMIN_TO_RAD,
+            expect / ARCMIN_TO_RAD
         );
         assert!(
             rel_err(heading, expect) < MAX_ERROR_LAW_REL_ERR,

@@ -7,6 +7,7 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic};
 use navbox_common::record::{read_recording, recording_path, stream_digest};
 use navbox_common::service::{LatencySummary, ProcessReport, TopicCounters};
+use navbox_common::units::RAD_TO_ARCMIN;
 use navbox_protocol::{IMU, ImuSample, NAV_SOLUTION, NavSolution};
 use navbox_trajectory::Trajectory;
 use serde::Serialize;
@@ -14,8 +15,6 @@ use serde_json::{Value, json};
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::Path;
-
-const RAD_TO_ARCMIN: f64 = 180.0 * 60.0 / core::f64::consts::PI;
 
 /// `{rms, p95, max, final}` of an error magnitude over time.
 #[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]

@@ -193,7 +193,7 @@ fn static_coarse_alignment_meets_its_expected_accuracy() {
             .iter()
             .find(|x| (x.t_s - 70.0).abs() < 1e-6)
             .expect("epoch at 70 s");
-        x.att_err_ned_rad * (180.0 * 60.0 / core::f64::consts::PI)
+        x.att_err_ned_rad * navbox_common::units::RAD_TO_ARCMIN
     };
     let a = att_at_70s(&sc_aligned);
     eprintln!("attitude error after alignment (N, E, D arcmin): {a}");

@@ -1,7 +1,7 @@
 //! The local (fixed NED frame) profiles, closed form with analytic derivatives.
 
 use nalgebra::Vector3;
-use navbox_common::earth::G0_MPS2;
+use navbox_common::units::G0_MPS2;
 
 use crate::{ConfigError, LocalProfile, LocalState, TrajectoryConfig};
 

@@ -1,5 +1,5 @@
 use super::*;
-use navbox_common::earth::G0_MPS2;
+use navbox_common::units::G0_MPS2;
 
 fn all() -> Vec<Box<dyn Trajectory>> {
     [

@@ -11,6 +11,7 @@ use crate::gnss::time::gps_minus_utc_s;
 use crate::gnss::{GnssSystem, GpsTime, SatId};
 use nalgebra::Vector3;
 use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic};
+use navbox_common::units::KNOT_TO_MPS;
 use navbox_protocol::{GnssPvt, pvt_flags};
 use std::fmt::Write as _;
 use std::io::Write;
@@ -84,7 +85,7 @@ pub fn nmea_epoch(pvt: &GnssPvt, sats: &[SatInView]) -> Vec<String> {
     let ned = c_ned_to_ecef(geo.lat_rad, geo.lon_rad).transpose() * vel;
     let speed_mps = ned.x.hypot(ned.y);
     let course_deg = ned.y.atan2(ned.x).to_degrees().rem_euclid(360.0);
-    let knots = speed_mps * 3600.0 / 1852.0;
+    let knots = speed_mps / KNOT_TO_MPS;
     let kmh = speed_mps * 3.6;
     let (lat, ns) = angle(geo.lat_rad.to_degrees(), 2, 'N', 'S');
     let (lon, ew) = angle(geo.lon_rad.to_degrees(), 3, 'E', 'W');

@@ -157,7 +157,7 @@ fn jacobian_matches_central_differences() {
 
 // --- the closed-loop harness -------------------------------------------------------------
 
-const ARCMIN: f64 = ARCMIN_RAD;
+const ARCMIN: f64 = ARCMIN_TO_RAD;
 
 #[derive(Clone)]
 struct Scenario {
