@@ -5,6 +5,7 @@
 
 pub mod config;
 pub mod earth;
+pub mod imu_grade;
 pub mod record;
 pub mod rng;
 pub mod service;

@@ -14,17 +14,16 @@
 //! elements: the diagonal is the scale-factor error, the off-diagonal elements are axis
 //! misalignments in rad), so the X axis of both triads *is* the IMU X axis.
 //!
-//! Stochastic model. The initial values of `b` and of the free `m` elements are drawn once
-//! from `N(0, sigma^2)`; then `b` and the free `m` elements are Wiener processes: before each
-//! sample, `x += q sqrt(dt) N(0,1)` with intensity `q` (units per sqrt(s)). The paper gives
-//! no intensities; the grades use **10 % of the 1-sigma value per sqrt(hour)**
-//! (`q = 0.1 sigma / 60` per sqrt(s)), e.g. tactical gyro bias walk 0.01 deg/h/sqrt(h).
-//! The noise `n` is white Gaussian with the per-sample sigma `sigma_n` at the nominal rate
-//! `rate_hz` (Table 1 gives it per 1 kHz sample). For an interval `dt` that differs from
-//! `T = 1/rate_hz`, the sample sigma is `sigma_n sqrt(T/dt)`, which keeps the random walk
-//! fixed: angle random walk `ARW = sigma_n sqrt(T)` rad/sqrt(s) (tactical:
-//! 1.8e-7 * sqrt(1e-3) = 5.69e-9 rad/sqrt(s) = 1.96e-5 deg/sqrt(h)); velocity random walk
-//! `VRW = sigma_n sqrt(T)` (tactical: 5.44e-7 m/s/sqrt(s) = 3.26e-5 m/s/sqrt(h)). The Allan
+//! Statistics: the grade table of `navbox_common::imu_grade` (shared with the filter), plus
+//! the `imu.*` overrides of the scenario ([`ImuModelConfig::stats`]). Stochastic model: the
+//! initial values of `b` and of the free `m` elements are drawn once from `N(0, sigma^2)`;
+//! then `b` and the free `m` elements are Wiener processes: before each sample,
+//! `x += q sqrt(dt) N(0,1)` with intensity `q` (units per sqrt(s); the grades' rules are
+//! 10 % of the 1-sigma value per sqrt(hour) for biases and scale factors, 1 % for
+//! misalignments, e.g. tactical gyro bias walk 0.01 deg/h/sqrt(h)). The noise `n` is white
+//! Gaussian with the per-sample sigma `sigma_n` at the nominal rate `rate_hz`. For an
+//! interval `dt` that differs from `T = 1/rate_hz`, the sample sigma is
+//! `sigma_n sqrt(T/dt)`, which keeps the random walk `sigma_n sqrt(T)` fixed. The Allan
 //! deviation of the rate is `sigma_n sqrt(T/tau)`.
 //!
 //! Random streams (`navbox_common::rng::stream(seed, name, 0)`), one per component so that
@@ -32,187 +31,65 @@
 //! noise, bias-walk, scale-walk, misalign-walk}`.
 
 use nalgebra::{Matrix3, Vector3};
+pub use navbox_common::imu_grade::{ImuGrade, ImuStats, TriadStats};
 use navbox_common::rng::{self, NavRng};
-use navbox_common::units::{
-    ARCMIN_TO_RAD, DEG_PER_H_TO_RADPS, DEG_PER_SQRT_H_TO_RAD_PER_SQRT_S, G0_MPS2, MG_TO_MPS2,
-    MRAD_TO_RAD, SQRT_S_PER_SQRT_H,
-};
 use navbox_trajectory::ConfigError;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-/// Reference rate at which the grade noise sigmas are given (Table 1: per 1 kHz sample), Hz.
-pub const GRADE_NOISE_RATE_HZ: f64 = 1000.0;
-/// Wiener intensity rule of the grades for biases and scale factors (the thermally driven
-/// terms): fraction of the 1-sigma value per sqrt(hour).
-pub const GRADE_WALK_FRACTION_PER_SQRT_H: f64 = 0.1;
-/// Wiener intensity rule for the misalignments: fraction of the 1-sigma value per sqrt(hour).
-/// Misalignments are set by the mechanical mounting of the sensors and are far more stable
-/// than biases or scale factors, so a tenth of the bias rule (1 %/sqrt(h); 5 arcmin drifts
-/// 0.05 arcmin/sqrt(h)). The paper gives no intensities; at 10 %/sqrt(h) the misalignment walk
-/// alone dominates the Table 2 outage error (see README).
-pub const GRADE_MISALIGN_WALK_FRACTION_PER_SQRT_H: f64 = 0.01;
-
-/// IMU quality grade.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum ImuGrade {
-    /// No errors at all: the output equals the true increments bit for bit.
-    Ideal,
-    /// The paper's Table 1.
-    #[default]
-    Tactical,
-    /// A typical industrial MEMS IMU (ADIS16470 / BMI088 class, calibrated).
-    Mems,
+/// Fixed initial errors of one triad, replacing the random draws.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FixedErrors {
+    /// Initial bias, rad/s | m/s^2.
+    pub bias: Option<Vector3<f64>>,
+    /// Initial `m` (pivot-axis form).
+    pub m: Option<Matrix3<f64>>,
 }
 
-/// Error statistics of one sensor triad (gyro: rad/s; accel: m/s^2).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct TriadErrorParams {
-    /// Initial bias 1-sigma, rad/s | m/s^2.
-    pub bias_sigma: f64,
-    /// Initial scale-factor error 1-sigma (m11, m22, m33), dimensionless.
-    pub scale_sigma: f64,
-    /// Initial misalignment 1-sigma (m21, m23, m31, m32), rad.
-    pub misalign_sigma_rad: f64,
-    /// White noise 1-sigma per sample at the nominal rate, rad/s | m/s^2.
-    pub noise_sigma: f64,
-    /// Bias Wiener intensity, (rad/s | m/s^2) per sqrt(s).
-    pub bias_walk_per_sqrt_s: f64,
-    /// Scale-factor Wiener intensity, 1/sqrt(s).
-    pub scale_walk_per_sqrt_s: f64,
-    /// Misalignment Wiener intensity, rad/sqrt(s).
-    pub misalign_walk_rad_per_sqrt_s: f64,
-    /// Fixed initial bias instead of a random draw.
-    pub bias_fixed: Option<Vector3<f64>>,
-    /// Fixed initial `m` (pivot-axis form) instead of random draws.
-    pub m_fixed: Option<Matrix3<f64>>,
-}
-
-impl TriadErrorParams {
-    pub const ZERO: TriadErrorParams = TriadErrorParams {
-        bias_sigma: 0.0,
-        scale_sigma: 0.0,
-        misalign_sigma_rad: 0.0,
-        noise_sigma: 0.0,
-        bias_walk_per_sqrt_s: 0.0,
-        scale_walk_per_sqrt_s: 0.0,
-        misalign_walk_rad_per_sqrt_s: 0.0,
-        bias_fixed: None,
-        m_fixed: None,
-    };
-
-    /// Grade values: 1-sigmas, noise given per 1 kHz sample and converted to `rate_hz` at
-    /// constant random walk, walks by the 10 %/sqrt(h) rule (1 %/sqrt(h) for misalignments).
-    fn graded(bias: f64, scale: f64, misalign_rad: f64, noise_1khz: f64, rate_hz: f64) -> Self {
-        let w = GRADE_WALK_FRACTION_PER_SQRT_H / SQRT_S_PER_SQRT_H;
-        let wm = GRADE_MISALIGN_WALK_FRACTION_PER_SQRT_H / SQRT_S_PER_SQRT_H;
-        TriadErrorParams {
-            bias_sigma: bias,
-            scale_sigma: scale,
-            misalign_sigma_rad: misalign_rad,
-            noise_sigma: noise_1khz * (rate_hz / GRADE_NOISE_RATE_HZ).sqrt(),
-            bias_walk_per_sqrt_s: w * bias,
-            scale_walk_per_sqrt_s: w * scale,
-            misalign_walk_rad_per_sqrt_s: wm * misalign_rad,
-            bias_fixed: None,
-            m_fixed: None,
-        }
-    }
-
+impl FixedErrors {
     fn is_zero(&self) -> bool {
-        let m_zero = self.m_fixed.is_none_or(|m| m == Matrix3::zeros());
-        let b_zero = self.bias_fixed.is_none_or(|b| b == Vector3::zeros());
-        self.bias_sigma == 0.0
-            && self.scale_sigma == 0.0
-            && self.misalign_sigma_rad == 0.0
-            && self.noise_sigma == 0.0
-            && self.bias_walk_per_sqrt_s == 0.0
-            && self.scale_walk_per_sqrt_s == 0.0
-            && self.misalign_walk_rad_per_sqrt_s == 0.0
-            && m_zero
-            && b_zero
+        self.m.is_none_or(|m| m == Matrix3::zeros())
+            && self.bias.is_none_or(|b| b == Vector3::zeros())
     }
 }
 
-/// Resolved IMU error parameters.
+fn stats_are_zero(t: &TriadStats) -> bool {
+    *t == TriadStats::ZERO
+}
+
+/// Resolved IMU error parameters: the statistics (the grade table plus overrides) and any
+/// fixed initial errors.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ImuErrorParams {
-    /// Nominal sample rate, Hz (the noise sigmas are per sample at this rate).
-    pub rate_hz: f64,
-    pub gyro: TriadErrorParams,
-    pub accel: TriadErrorParams,
+    /// Nominal sample rate and the statistics (noise sigmas per sample at that rate).
+    pub stats: ImuStats,
+    pub gyro_fixed: FixedErrors,
+    pub accel_fixed: FixedErrors,
 }
 
 impl ImuErrorParams {
-    /// The grade's parameters at `rate_hz`.
-    ///
-    /// - `tactical` (Table 1): gyro bias 0.1 deg/h, scale 1e-4, misalignment 5 arcmin, noise
-    ///   1.8e-7 rad/s; accel bias 1e-4 g, scale 1e-4, misalignment 5 arcmin, noise
-    ///   1.72e-5 m/s^2 (1 sigma, per 1 kHz sample).
-    /// - `mems` (industrial MEMS, ADIS16470 / BMI088 class after factory calibration): gyro
-    ///   bias 10 deg/h, scale 1e-3, misalignment 1 mrad, ARW 0.3 deg/sqrt(h) (= 2.76e-3 rad/s
-    ///   per 1 kHz sample); accel bias 2 mg, scale 1e-3, misalignment 1 mrad,
-    ///   VRW 0.05 m/s/sqrt(h) (= 2.64e-2 m/s^2 per 1 kHz sample).
-    pub fn grade(grade: ImuGrade, rate_hz: f64) -> Self {
-        let per_sample_1khz =
-            |rw_per_sqrt_s: f64| rw_per_sqrt_s / (1.0 / GRADE_NOISE_RATE_HZ).sqrt();
-        let (gyro, accel) = match grade {
-            ImuGrade::Ideal => (TriadErrorParams::ZERO, TriadErrorParams::ZERO),
-            ImuGrade::Tactical => (
-                TriadErrorParams::graded(
-                    0.1 * DEG_PER_H_TO_RADPS,
-                    1e-4,
-                    5.0 * ARCMIN_TO_RAD,
-                    1.8e-7,
-                    rate_hz,
-                ),
-                TriadErrorParams::graded(
-                    1e-4 * G0_MPS2,
-                    1e-4,
-                    5.0 * ARCMIN_TO_RAD,
-                    1.72e-5,
-                    rate_hz,
-                ),
-            ),
-            ImuGrade::Mems => {
-                let arw_rad_per_sqrt_s = 0.3 * DEG_PER_SQRT_H_TO_RAD_PER_SQRT_S;
-                let vrw_mps_per_sqrt_s = 0.05 / SQRT_S_PER_SQRT_H;
-                (
-                    TriadErrorParams::graded(
-                        10.0 * DEG_PER_H_TO_RADPS,
-                        1e-3,
-                        1.0 * MRAD_TO_RAD,
-                        per_sample_1khz(arw_rad_per_sqrt_s),
-                        rate_hz,
-                    ),
-                    TriadErrorParams::graded(
-                        2.0 * MG_TO_MPS2,
-                        1e-3,
-                        1.0 * MRAD_TO_RAD,
-                        per_sample_1khz(vrw_mps_per_sqrt_s),
-                        rate_hz,
-                    ),
-                )
-            }
-        };
+    /// Random errors with these statistics, nothing fixed.
+    pub fn from_stats(stats: ImuStats) -> Self {
         ImuErrorParams {
-            rate_hz,
-            gyro,
-            accel,
+            stats,
+            gyro_fixed: FixedErrors::default(),
+            accel_fixed: FixedErrors::default(),
         }
     }
 }
 
-/// IMU error-model configuration (`[imu.model]`-style section; keys reported as `imu.<key>`).
-/// Every override is optional; unset ones take the grade's value.
+/// The `[imu]` section of a scenario (keys reported as `imu.<key>`): the grade, the rate and
+/// optional overrides of each statistic. Unset statistics take the grade's value; with
+/// `grade = "custom"` every statistic must be set. The result ([`ImuModelConfig::stats`])
+/// is what the simulator draws from and what the filter's defaults follow.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ImuModelConfig {
-    /// `"ideal" | "tactical" | "mems"` (default `tactical`).
+    /// `"ideal" | "tactical" | "mems" | "custom"` (default `tactical`).
     #[serde(default)]
     pub grade: ImuGrade,
-    /// Nominal sample rate, Hz (default 1000).
+    /// Nominal sample rate, Hz (default 1000): of the simulator, and the rate the nav
+    /// computer runs its filter at.
     #[serde(default = "default_rate_hz")]
     pub rate_hz: f64,
 
@@ -263,94 +140,117 @@ impl ImuModelConfig {
         self.params().map(|_| ())
     }
 
-    /// Validates and resolves the grade plus overrides.
-    pub fn params(&self) -> Result<ImuErrorParams, ConfigError> {
+    /// The IMU's error statistics: the grade's table entry at `rate_hz` with every set
+    /// override applied. With `grade = "custom"` a statistic that is not set is an error
+    /// naming its key.
+    pub fn stats(&self) -> Result<ImuStats, ConfigError> {
         let key = |k: &str| format!("imu.{k}");
         if !(self.rate_hz.is_finite() && self.rate_hz > 0.0) {
             return Err(ConfigError::key(key("rate_hz"), "must be finite and > 0"));
         }
-        let mut p = ImuErrorParams::grade(self.grade, self.rate_hz);
-        let nonneg = |k: &str, v: Option<f64>, slot: &mut f64| -> Result<(), ConfigError> {
-            if let Some(v) = v {
-                if !(v.is_finite() && v >= 0.0) {
-                    return Err(ConfigError::key(key(k), "must be finite and >= 0"));
+        let grade = self.grade.stats(self.rate_hz);
+        let pick = |k: &str, set: Option<f64>, table: Option<f64>| -> Result<f64, ConfigError> {
+            let v = match (set, table) {
+                (Some(v), _) | (None, Some(v)) => v,
+                (None, None) => {
+                    return Err(ConfigError::key(
+                        key(k),
+                        "must be set: grade \"custom\" has no defaults",
+                    ));
                 }
-                *slot = v;
+            };
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(ConfigError::key(key(k), "must be finite and >= 0"));
             }
-            Ok(())
+            Ok(v)
         };
-        let g = &mut p.gyro;
-        nonneg(
-            "gyro_bias_sigma_radps",
-            self.gyro_bias_sigma_radps,
-            &mut g.bias_sigma,
-        )?;
-        nonneg(
-            "gyro_scale_sigma",
-            self.gyro_scale_sigma,
-            &mut g.scale_sigma,
-        )?;
-        nonneg(
-            "gyro_misalign_sigma_rad",
-            self.gyro_misalign_sigma_rad,
-            &mut g.misalign_sigma_rad,
-        )?;
-        nonneg(
-            "gyro_noise_sigma_radps",
-            self.gyro_noise_sigma_radps,
-            &mut g.noise_sigma,
-        )?;
-        nonneg(
-            "gyro_bias_walk_radps_per_sqrt_s",
-            self.gyro_bias_walk_radps_per_sqrt_s,
-            &mut g.bias_walk_per_sqrt_s,
-        )?;
-        nonneg(
-            "gyro_scale_walk_per_sqrt_s",
-            self.gyro_scale_walk_per_sqrt_s,
-            &mut g.scale_walk_per_sqrt_s,
-        )?;
-        nonneg(
-            "gyro_misalign_walk_rad_per_sqrt_s",
-            self.gyro_misalign_walk_rad_per_sqrt_s,
-            &mut g.misalign_walk_rad_per_sqrt_s,
-        )?;
-        let a = &mut p.accel;
-        nonneg(
-            "accel_bias_sigma_mps2",
-            self.accel_bias_sigma_mps2,
-            &mut a.bias_sigma,
-        )?;
-        nonneg(
-            "accel_scale_sigma",
-            self.accel_scale_sigma,
-            &mut a.scale_sigma,
-        )?;
-        nonneg(
-            "accel_misalign_sigma_rad",
-            self.accel_misalign_sigma_rad,
-            &mut a.misalign_sigma_rad,
-        )?;
-        nonneg(
-            "accel_noise_sigma_mps2",
-            self.accel_noise_sigma_mps2,
-            &mut a.noise_sigma,
-        )?;
-        nonneg(
-            "accel_bias_walk_mps2_per_sqrt_s",
-            self.accel_bias_walk_mps2_per_sqrt_s,
-            &mut a.bias_walk_per_sqrt_s,
-        )?;
-        nonneg(
-            "accel_scale_walk_per_sqrt_s",
-            self.accel_scale_walk_per_sqrt_s,
-            &mut a.scale_walk_per_sqrt_s,
-        )?;
-        nonneg(
-            "accel_misalign_walk_rad_per_sqrt_s",
-            self.accel_misalign_walk_rad_per_sqrt_s,
-            &mut a.misalign_walk_rad_per_sqrt_s,
-        )?;
+        let g = grade.map(|s| s.gyro);
+        let a = grade.map(|s| s.accel);
+        let gyro = TriadStats {
+            bias_sigma: pick(
+                "gyro_bias_sigma_radps",
+                self.gyro_bias_sigma_radps,
+                g.map(|t| t.bias_sigma),
+            )?,
+            scale_sigma: pick(
+                "gyro_scale_sigma",
+                self.gyro_scale_sigma,
+                g.map(|t| t.scale_sigma),
+            )?,
+            misalign_sigma_rad: pick(
+                "gyro_misalign_sigma_rad",
+                self.gyro_misalign_sigma_rad,
+                g.map(|t| t.misalign_sigma_rad),
+            )?,
+            noise_sigma: pick(
+                "gyro_noise_sigma_radps",
+                self.gyro_noise_sigma_radps,
+                g.map(|t| t.noise_sigma),
+            )?,
+            bias_walk_per_sqrt_s: pick(
+                "gyro_bias_walk_radps_per_sqrt_s",
+                self.gyro_bias_walk_radps_per_sqrt_s,
+                g.map(|t| t.bias_walk_per_sqrt_s),
+            )?,
+            scale_walk_per_sqrt_s: pick(
+                "gyro_scale_walk_per_sqrt_s",
+                self.gyro_scale_walk_per_sqrt_s,
+                g.map(|t| t.scale_walk_per_sqrt_s),
+            )?,
+            misalign_walk_rad_per_sqrt_s: pick(
+                "gyro_misalign_walk_rad_per_sqrt_s",
+                self.gyro_misalign_walk_rad_per_sqrt_s,
+                g.map(|t| t.misalign_walk_rad_per_sqrt_s),
+            )?,
+        };
+        let accel = TriadStats {
+            bias_sigma: pick(
+                "accel_bias_sigma_mps2",
+                self.accel_bias_sigma_mps2,
+                a.map(|t| t.bias_sigma),
+            )?,
+            scale_sigma: pick(
+                "accel_scale_sigma",
+                self.accel_scale_sigma,
+                a.map(|t| t.scale_sigma),
+            )?,
+            misalign_sigma_rad: pick(
+                "accel_misalign_sigma_rad",
+                self.accel_misalign_sigma_rad,
+                a.map(|t| t.misalign_sigma_rad),
+            )?,
+            noise_sigma: pick(
+                "accel_noise_sigma_mps2",
+                self.accel_noise_sigma_mps2,
+                a.map(|t| t.noise_sigma),
+            )?,
+            bias_walk_per_sqrt_s: pick(
+                "accel_bias_walk_mps2_per_sqrt_s",
+                self.accel_bias_walk_mps2_per_sqrt_s,
+                a.map(|t| t.bias_walk_per_sqrt_s),
+            )?,
+            scale_walk_per_sqrt_s: pick(
+                "accel_scale_walk_per_sqrt_s",
+                self.accel_scale_walk_per_sqrt_s,
+                a.map(|t| t.scale_walk_per_sqrt_s),
+            )?,
+            misalign_walk_rad_per_sqrt_s: pick(
+                "accel_misalign_walk_rad_per_sqrt_s",
+                self.accel_misalign_walk_rad_per_sqrt_s,
+                a.map(|t| t.misalign_walk_rad_per_sqrt_s),
+            )?,
+        };
+        Ok(ImuStats {
+            rate_hz: self.rate_hz,
+            gyro,
+            accel,
+        })
+    }
+
+    /// Validates and resolves the statistics plus the fixed initial errors.
+    pub fn params(&self) -> Result<ImuErrorParams, ConfigError> {
+        let key = |k: &str| format!("imu.{k}");
+        let stats = self.stats()?;
         let bias = |k: &str, v: Option<[f64; 3]>| -> Result<Option<Vector3<f64>>, ConfigError> {
             match v {
                 Some(b) if b.iter().all(|x| x.is_finite()) => Ok(Some(Vector3::from(b))),
@@ -371,11 +271,17 @@ impl ImuModelConfig {
             }
             Ok(Some(Matrix3::from_fn(|i, j| rows[i][j])))
         };
-        p.gyro.bias_fixed = bias("gyro_bias_radps", self.gyro_bias_radps)?;
-        p.gyro.m_fixed = m("gyro_m", self.gyro_m)?;
-        p.accel.bias_fixed = bias("accel_bias_mps2", self.accel_bias_mps2)?;
-        p.accel.m_fixed = m("accel_m", self.accel_m)?;
-        Ok(p)
+        Ok(ImuErrorParams {
+            stats,
+            gyro_fixed: FixedErrors {
+                bias: bias("gyro_bias_radps", self.gyro_bias_radps)?,
+                m: m("gyro_m", self.gyro_m)?,
+            },
+            accel_fixed: FixedErrors {
+                bias: bias("accel_bias_mps2", self.accel_bias_mps2)?,
+                m: m("accel_m", self.accel_m)?,
+            },
+        })
     }
 }
 
@@ -400,7 +306,7 @@ fn normal(rng: &mut NavRng) -> f64 {
 /// One sensor triad's errors and random streams.
 #[derive(Debug, Clone)]
 struct Triad {
-    p: TriadErrorParams,
+    p: TriadStats,
     bias: Vector3<f64>,
     m: Matrix3<f64>,
     noise: NavRng,
@@ -410,16 +316,16 @@ struct Triad {
 }
 
 impl Triad {
-    fn new(p: &TriadErrorParams, seed: u64, name: &str) -> Self {
+    fn new(p: &TriadStats, fixed: &FixedErrors, seed: u64, name: &str) -> Self {
         let s = |c: &str| rng::stream(seed, &format!("imu.{name}.{c}"), 0);
-        let bias = match p.bias_fixed {
+        let bias = match fixed.bias {
             Some(b) => b,
             None => {
                 let mut r = s("bias");
                 Vector3::from_fn(|_, _| p.bias_sigma * normal(&mut r))
             }
         };
-        let m = match p.m_fixed {
+        let m = match fixed.m {
             Some(m) => m,
             None => {
                 let mut m = Matrix3::zeros();
@@ -496,10 +402,13 @@ impl ImuErrorModel {
     /// Draws the initial errors from the seeded streams.
     pub fn new(params: &ImuErrorParams, seed: u64) -> Self {
         ImuErrorModel {
-            gyro: Triad::new(&params.gyro, seed, "gyro"),
-            accel: Triad::new(&params.accel, seed, "accel"),
-            nominal_dt_s: 1.0 / params.rate_hz,
-            ideal: params.gyro.is_zero() && params.accel.is_zero(),
+            gyro: Triad::new(&params.stats.gyro, &params.gyro_fixed, seed, "gyro"),
+            accel: Triad::new(&params.stats.accel, &params.accel_fixed, seed, "accel"),
+            nominal_dt_s: 1.0 / params.stats.rate_hz,
+            ideal: stats_are_zero(&params.stats.gyro)
+                && stats_are_zero(&params.stats.accel)
+                && params.gyro_fixed.is_zero()
+                && params.accel_fixed.is_zero(),
         }
     }
 
@@ -570,12 +479,16 @@ mod tests {
 
     const DT: f64 = 1e-3;
 
+    fn grade_params(grade: ImuGrade, rate_hz: f64) -> ImuErrorParams {
+        ImuErrorParams::from_stats(grade.stats(rate_hz).unwrap())
+    }
+
     fn noise_only(grade: ImuGrade) -> ImuErrorParams {
-        let mut p = ImuErrorParams::grade(grade, 1000.0);
-        for t in [&mut p.gyro, &mut p.accel] {
-            *t = TriadErrorParams {
+        let mut p = grade_params(grade, 1000.0);
+        for t in [&mut p.stats.gyro, &mut p.stats.accel] {
+            *t = TriadStats {
                 noise_sigma: t.noise_sigma,
-                ..TriadErrorParams::ZERO
+                ..TriadStats::ZERO
             };
         }
         p
@@ -628,8 +541,8 @@ mod tests {
                 }
             }
             for (label, e, sigma) in [
-                ("gyro", &eg, p.gyro.noise_sigma),
-                ("accel", &ea, p.accel.noise_sigma),
+                ("gyro", &eg, p.stats.gyro.noise_sigma),
+                ("accel", &ea, p.stats.accel.noise_sigma),
             ] {
                 for tau in [0.01, 0.1, 1.0] {
                     let m = (tau / DT).round() as usize;
@@ -653,7 +566,7 @@ mod tests {
     #[test]
     fn drawn_parameters_have_the_configured_sigma() {
         for grade in [ImuGrade::Tactical, ImuGrade::Mems] {
-            let p = ImuErrorParams::grade(grade, 1000.0);
+            let p = grade_params(grade, 1000.0);
             let seeds = 2000u64;
             let mut acc = [[0.0f64; 3]; 2]; // [gyro, accel] x [bias, scale, misalign] sums of squares
             let mut cnt = [0.0f64; 3];
@@ -674,7 +587,7 @@ mod tests {
                 cnt[1] += 3.0;
                 cnt[2] += 4.0;
             }
-            for (k, t) in [p.gyro, p.accel].iter().enumerate() {
+            for (k, t) in [p.stats.gyro, p.stats.accel].iter().enumerate() {
                 for (j, sigma) in [t.bias_sigma, t.scale_sigma, t.misalign_sigma_rad]
                     .into_iter()
                     .enumerate()
@@ -690,18 +603,24 @@ mod tests {
         }
     }
 
+    /// The simulator's tactical IMU is the table's Table 1 entry, and its noise at another
+    /// rate keeps the random walk.
     #[test]
     fn tactical_values_are_table_1() {
-        let p = ImuErrorParams::grade(ImuGrade::Tactical, 1000.0);
-        assert!((p.gyro.bias_sigma - 4.848_136_811e-7).abs() < 1e-15);
-        assert!((p.accel.bias_sigma - 9.806_65e-4).abs() < 1e-15);
-        assert!((p.gyro.misalign_sigma_rad - 1.454_441_043e-3).abs() < 1e-12);
-        assert_eq!((p.gyro.scale_sigma, p.accel.scale_sigma), (1e-4, 1e-4));
-        assert_eq!((p.gyro.noise_sigma, p.accel.noise_sigma), (1.8e-7, 1.72e-5));
-        // Noise at another rate keeps the random walk.
-        let p2 = ImuErrorParams::grade(ImuGrade::Tactical, 250.0);
+        let p = ImuModelConfig::new(ImuGrade::Tactical).params().unwrap();
+        assert_eq!(p.stats, ImuGrade::Tactical.stats(1000.0).unwrap());
+        assert!((p.stats.gyro.bias_sigma - 4.848_136_811e-7).abs() < 1e-15);
+        assert!((p.stats.accel.bias_sigma - 9.806_65e-4).abs() < 1e-15);
+        assert_eq!(
+            (p.stats.gyro.noise_sigma, p.stats.accel.noise_sigma),
+            (1.8e-7, 1.72e-5)
+        );
+        let mut c = ImuModelConfig::new(ImuGrade::Tactical);
+        c.rate_hz = 250.0;
+        let p2 = c.params().unwrap();
         assert!(
-            (p2.gyro.noise_sigma * (1.0f64 / 250.0).sqrt() - 1.8e-7 * 1e-3f64.sqrt()).abs() < 1e-20
+            (p2.stats.gyro.noise_sigma * (1.0f64 / 250.0).sqrt() - 1.8e-7 * 1e-3f64.sqrt()).abs()
+                < 1e-20
         );
     }
 
@@ -784,10 +703,10 @@ mod tests {
     /// One stream per component: removing the noise leaves the drawn errors identical.
     #[test]
     fn components_use_independent_streams() {
-        let p = ImuErrorParams::grade(ImuGrade::Mems, 1000.0);
+        let p = grade_params(ImuGrade::Mems, 1000.0);
         let mut q = p;
-        q.gyro.noise_sigma = 0.0;
-        q.accel.scale_sigma = 0.0;
+        q.stats.gyro.noise_sigma = 0.0;
+        q.stats.accel.scale_sigma = 0.0;
         let (sp, sq) = (
             ImuErrorModel::new(&p, 77).current(),
             ImuErrorModel::new(&q, 77).current(),
@@ -821,7 +740,7 @@ mod tests {
             toml::from_str("grade = \"mems\"\ngyro_noise_sigma_radps = 1e-3\n").unwrap();
         assert_eq!(c.grade, ImuGrade::Mems);
         assert_eq!(c.rate_hz, 1000.0);
-        assert_eq!(c.params().unwrap().gyro.noise_sigma, 1e-3);
+        assert_eq!(c.params().unwrap().stats.gyro.noise_sigma, 1e-3);
         let e = toml::from_str::<ImuModelConfig>("grade = \"tactical\"\ngyro_bias = 1.0\n")
             .unwrap_err();
         assert!(e.to_string().contains("unknown field `gyro_bias`"), "{e}");
@@ -840,5 +759,34 @@ mod tests {
         let mut c = ImuModelConfig::new(ImuGrade::Tactical);
         c.rate_hz = 0.0;
         assert_eq!(c.validate().unwrap_err().key, "imu.rate_hz");
+    }
+
+    /// `custom` has no defaults: the first statistic not set is named; with all set, the
+    /// values are exactly the ones given.
+    #[test]
+    fn custom_grade_needs_every_statistic() {
+        let c: ImuModelConfig = toml::from_str("grade = \"custom\"\n").unwrap();
+        let e = c.validate().unwrap_err();
+        assert_eq!(e.key, "imu.gyro_bias_sigma_radps", "{e}");
+        assert!(e.problem.contains("custom"), "{e}");
+        let mut c = ImuModelConfig::new(ImuGrade::Custom);
+        let t = ImuGrade::Mems.stats(1000.0).unwrap();
+        c.gyro_bias_sigma_radps = Some(t.gyro.bias_sigma);
+        c.gyro_scale_sigma = Some(t.gyro.scale_sigma);
+        c.gyro_misalign_sigma_rad = Some(t.gyro.misalign_sigma_rad);
+        c.gyro_noise_sigma_radps = Some(t.gyro.noise_sigma);
+        c.gyro_bias_walk_radps_per_sqrt_s = Some(t.gyro.bias_walk_per_sqrt_s);
+        c.gyro_scale_walk_per_sqrt_s = Some(t.gyro.scale_walk_per_sqrt_s);
+        c.gyro_misalign_walk_rad_per_sqrt_s = Some(t.gyro.misalign_walk_rad_per_sqrt_s);
+        c.accel_bias_sigma_mps2 = Some(t.accel.bias_sigma);
+        c.accel_scale_sigma = Some(t.accel.scale_sigma);
+        c.accel_misalign_sigma_rad = Some(t.accel.misalign_sigma_rad);
+        c.accel_noise_sigma_mps2 = Some(t.accel.noise_sigma);
+        c.accel_bias_walk_mps2_per_sqrt_s = Some(t.accel.bias_walk_per_sqrt_s);
+        c.accel_scale_walk_per_sqrt_s = Some(t.accel.scale_walk_per_sqrt_s);
+        let e = c.validate().unwrap_err();
+        assert_eq!(e.key, "imu.accel_misalign_walk_rad_per_sqrt_s", "{e}");
+        c.accel_misalign_walk_rad_per_sqrt_s = Some(t.accel.misalign_walk_rad_per_sqrt_s);
+        assert_eq!(c.stats().unwrap(), t);
     }
 }

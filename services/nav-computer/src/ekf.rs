@@ -123,7 +123,7 @@ const TACTICAL_GYRO_NOISE_RADPS: f64 = 1.8e-7;
 const TACTICAL_ACCEL_NOISE_MPS2: f64 = 1.72e-5;
 /// Wiener intensities: 10 % of the 1-sigma value per sqrt(hour) for biases and scale factors,
 /// 1 % for misalignments, the rule of the simulated IMU
-/// (`imu_model::GRADE_WALK_FRACTION_PER_SQRT_H`, `GRADE_MISALIGN_WALK_FRACTION_PER_SQRT_H`),
+/// (`navbox_common::imu_grade::WALK_FRACTION_PER_SQRT_H`, `MISALIGN_WALK_FRACTION_PER_SQRT_H`),
 /// i.e. the filter's model matches the truth.
 const WALK_PER_SQRT_S: f64 = 0.1 / 60.0;
 const MISALIGN_WALK_PER_SQRT_S: f64 = 0.01 / 60.0;

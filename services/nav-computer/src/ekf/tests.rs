@@ -854,7 +854,10 @@ fn gnss_noise_sensitivity() {
 /// Wiener intensities (a mismatch here would make every consistency figure meaningless).
 #[test]
 fn default_filter_model_matches_the_tactical_imu() {
-    let p = ImuModelConfig::new(ImuGrade::Tactical).params().unwrap();
+    let p = ImuModelConfig::new(ImuGrade::Tactical)
+        .params()
+        .unwrap()
+        .stats;
     let c = EkfConfig::default();
     let s = EkfInitialSigmas::default();
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs().max(1e-300);
