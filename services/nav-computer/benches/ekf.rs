@@ -6,7 +6,7 @@
 use imu_frontend::imu_model::{ImuErrorModel, ImuGrade, ImuModelConfig};
 use nalgebra::{Matrix3, Vector3};
 use nav_computer::ekf::{Ekf, EkfConfig, EkfInitialSigmas};
-use nav_computer::strapdown::{GravityHeight, ImuIncrement, NavState};
+use nav_computer::strapdown::{GravityHeight, ImuIncrement, NavState, StrapdownConfig};
 use navbox_trajectory::{TrajectoryConfig, TrajectoryKind, build, true_increments};
 use std::hint::black_box;
 use std::time::Instant;
@@ -43,15 +43,16 @@ fn main() {
         vel_ecef_mps: t0.vel_ecef_mps,
         q_body_to_ecef: t0.q_body_to_ecef,
     };
-    let sig = EkfInitialSigmas::default();
+    let sig = EkfInitialSigmas::for_imu(&params.stats);
     let r_v = Matrix3::identity() * 1e-4;
     let gh = GravityHeight::Ins;
     let new_ekf = |n: u32| {
         Ekf::new(
             EkfConfig {
                 covariance_every_n: n,
-                ..EkfConfig::default()
+                ..EkfConfig::for_imu(&params.stats)
             },
+            StrapdownConfig::default(),
             nav,
             &sig,
         )

@@ -51,7 +51,8 @@ use nalgebra::{
 };
 use navbox_common::config::ConfigError;
 use navbox_common::earth::{OMEGA_IE_RADPS, c_ned_to_ecef, ecef_to_geodetic, skew};
-use navbox_common::units::{ARCMIN_TO_RAD, DEG_PER_H_TO_RADPS, G0_MPS2};
+use navbox_common::imu_grade::ImuStats;
+use navbox_common::units::ARCMIN_TO_RAD;
 use serde::{Deserialize, Serialize};
 
 /// Number of states (eq. 4).
@@ -112,34 +113,30 @@ pub const PIVOT_ELEMENTS: [(usize, usize); 7] =
 
 /// Chi-square 99.9 % quantile for 3 degrees of freedom.
 pub const CHI2_3DOF_999: f64 = 16.266;
+/// Default of `nav.integration.ekf.covariance_every_n`.
+pub const DEFAULT_COVARIANCE_EVERY_N: u32 = 10;
+/// Default initial velocity sigma, m/s (replaced at the start by the first fix's).
+pub const DEFAULT_INITIAL_VEL_SIGMA_MPS: f64 = 0.1;
+/// Default initial attitude sigmas about local north, east, down, rad (a coarse alignment:
+/// 6 arcmin level, 60 arcmin heading).
+pub const DEFAULT_INITIAL_ATTITUDE_NED_RAD: [f64; 3] = [
+    6.0 * ARCMIN_TO_RAD,
+    6.0 * ARCMIN_TO_RAD,
+    60.0 * ARCMIN_TO_RAD,
+];
 
-/// Table 1 (tactical grade), 1 sigma.
-const TACTICAL_GYRO_BIAS_RADPS: f64 = 0.1 * DEG_PER_H_TO_RADPS;
-const TACTICAL_ACCEL_BIAS_MPS2: f64 = 1e-4 * G0_MPS2;
-const TACTICAL_SCALE: f64 = 1e-4;
-const TACTICAL_MISALIGN_RAD: f64 = 5.0 * ARCMIN_TO_RAD;
-/// Table 1 noise, 1 sigma per 1 kHz sample.
-const TACTICAL_GYRO_NOISE_RADPS: f64 = 1.8e-7;
-const TACTICAL_ACCEL_NOISE_MPS2: f64 = 1.72e-5;
-/// Wiener intensities: 10 % of the 1-sigma value per sqrt(hour) for biases and scale factors,
-/// 1 % for misalignments, the rule of the simulated IMU
-/// (`navbox_common::imu_grade::WALK_FRACTION_PER_SQRT_H`, `MISALIGN_WALK_FRACTION_PER_SQRT_H`),
-/// i.e. the filter's model matches the truth.
-const WALK_PER_SQRT_S: f64 = 0.1 / 60.0;
-const MISALIGN_WALK_PER_SQRT_S: f64 = 0.01 / 60.0;
-
-/// Filter configuration (`[nav.ekf]`-style section). Defaults: the tactical grade (Table 1).
+/// The filter's configuration, resolved: every value concrete, each set in one place. Built
+/// by [`EkfSettings::resolve`] from the scenario (unset values from the IMU's statistics,
+/// `[imu]`), or by [`EkfConfig::for_imu`] for an IMU's model with no overrides. The rate
+/// does not appear: the white noise is held as its power spectral density.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(deny_unknown_fields)]
 pub struct EkfConfig {
-    /// Rate at which the noise sigmas below are given (per sample), Hz.
-    pub imu_rate_hz: f64,
-    /// Gyro white noise, 1 sigma per sample at `imu_rate_hz`, rad/s. Enters as angle random
-    /// walk `sigma^2 / rate` rad^2/s on the attitude.
-    pub gyro_noise_sigma_radps: f64,
-    /// Accelerometer white noise, 1 sigma per sample at `imu_rate_hz`, m/s^2. Enters as
-    /// velocity random walk `sigma^2 / rate` (m/s)^2/s.
-    pub accel_noise_sigma_mps2: f64,
+    /// Gyro white noise as angle-random-walk PSD, rad^2/s (`sigma^2 / rate` of the per-sample
+    /// sigma at the IMU rate).
+    pub gyro_noise_psd_rad2ps: f64,
+    /// Accelerometer white noise as velocity-random-walk PSD, (m/s)^2/s.
+    pub accel_noise_psd_m2ps3: f64,
     /// Wiener intensity of the gyro bias, rad/s per sqrt(s).
     pub gyro_bias_walk_radps_per_sqrt_s: f64,
     /// Wiener intensity of the gyro scale factors (m11, m22, m33), 1/sqrt(s).
@@ -153,51 +150,41 @@ pub struct EkfConfig {
     /// Wiener intensity of the accelerometer misalignments, rad/sqrt(s).
     pub accel_misalign_walk_rad_per_sqrt_s: f64,
     /// Extra velocity process noise (the paper's `n_DF` of eq. 10: model errors), m/s per
-    /// sqrt(s). Default 0, as the paper allows ("in a number of cases it can be taken zero").
+    /// sqrt(s).
     pub vel_model_noise_mps_per_sqrt_s: f64,
     /// Propagate `P` every this many IMU samples (accumulating the transition in between);
     /// 1 = every sample.
     pub covariance_every_n: u32,
-    /// Innovation test: a velocity update whose NIS exceeds this is rejected. Default the
-    /// 99.9 % chi-square quantile for 3 dof.
+    /// Innovation test: a velocity update whose NIS exceeds this is rejected.
     pub nis_threshold: f64,
-    /// Mechanization options (coning/sculling).
-    pub strapdown: StrapdownConfig,
-}
-
-impl Default for EkfConfig {
-    fn default() -> Self {
-        EkfConfig {
-            imu_rate_hz: 1000.0,
-            gyro_noise_sigma_radps: TACTICAL_GYRO_NOISE_RADPS,
-            accel_noise_sigma_mps2: TACTICAL_ACCEL_NOISE_MPS2,
-            gyro_bias_walk_radps_per_sqrt_s: WALK_PER_SQRT_S * TACTICAL_GYRO_BIAS_RADPS,
-            gyro_scale_walk_per_sqrt_s: WALK_PER_SQRT_S * TACTICAL_SCALE,
-            gyro_misalign_walk_rad_per_sqrt_s: MISALIGN_WALK_PER_SQRT_S * TACTICAL_MISALIGN_RAD,
-            accel_bias_walk_mps2_per_sqrt_s: WALK_PER_SQRT_S * TACTICAL_ACCEL_BIAS_MPS2,
-            accel_scale_walk_per_sqrt_s: WALK_PER_SQRT_S * TACTICAL_SCALE,
-            accel_misalign_walk_rad_per_sqrt_s: MISALIGN_WALK_PER_SQRT_S * TACTICAL_MISALIGN_RAD,
-            vel_model_noise_mps_per_sqrt_s: 0.0,
-            covariance_every_n: 10,
-            nis_threshold: CHI2_3DOF_999,
-            strapdown: StrapdownConfig::default(),
-        }
-    }
 }
 
 impl EkfConfig {
-    /// Checks every key; the error names the first bad one (`nav.ekf.<key>`).
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        let key = |k: &str| format!("nav.ekf.{k}");
-        if !(self.imu_rate_hz.is_finite() && self.imu_rate_hz > 0.0) {
-            return Err(ConfigError::key(
-                key("imu_rate_hz"),
-                "must be finite and > 0",
-            ));
+    /// The filter's model of an IMU with these statistics: its noise and Wiener
+    /// intensities, no extra model noise, the default cadence and gate.
+    pub fn for_imu(imu: &ImuStats) -> Self {
+        EkfConfig {
+            gyro_noise_psd_rad2ps: imu.gyro_noise_psd_rad2ps(),
+            accel_noise_psd_m2ps3: imu.accel_noise_psd_m2ps3(),
+            gyro_bias_walk_radps_per_sqrt_s: imu.gyro.bias_walk_per_sqrt_s,
+            gyro_scale_walk_per_sqrt_s: imu.gyro.scale_walk_per_sqrt_s,
+            gyro_misalign_walk_rad_per_sqrt_s: imu.gyro.misalign_walk_rad_per_sqrt_s,
+            accel_bias_walk_mps2_per_sqrt_s: imu.accel.bias_walk_per_sqrt_s,
+            accel_scale_walk_per_sqrt_s: imu.accel.scale_walk_per_sqrt_s,
+            accel_misalign_walk_rad_per_sqrt_s: imu.accel.misalign_walk_rad_per_sqrt_s,
+            vel_model_noise_mps_per_sqrt_s: 0.0,
+            covariance_every_n: DEFAULT_COVARIANCE_EVERY_N,
+            nis_threshold: CHI2_3DOF_999,
         }
+    }
+
+    /// Checks every value; the error names the scenario key it comes from
+    /// (`nav.integration.ekf.<key>`).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let key = |k: &str| format!("{EKF_KEY}.{k}");
         for (k, v) in [
-            ("gyro_noise_sigma_radps", self.gyro_noise_sigma_radps),
-            ("accel_noise_sigma_mps2", self.accel_noise_sigma_mps2),
+            ("gyro_noise_sigma_radps", self.gyro_noise_psd_rad2ps),
+            ("accel_noise_sigma_mps2", self.accel_noise_psd_m2ps3),
             (
                 "gyro_bias_walk_radps_per_sqrt_s",
                 self.gyro_bias_walk_radps_per_sqrt_s,
@@ -244,10 +231,133 @@ impl EkfConfig {
     }
 }
 
-/// 1-sigma initial uncertainties, the diagonal of `P0` (eq. 11). Defaults: velocity from a
-/// GNSS fix, attitude from a coarse alignment, sensor errors the tactical grade (Table 1).
+/// Where the scenario keeps the filter's settings.
+pub const EKF_KEY: &str = "nav.integration.ekf";
+/// Where the scenario keeps the filter's initial sigmas.
+pub const INITIAL_SIGMAS_KEY: &str = "nav.integration.initial_sigmas";
+
+/// `[nav.integration.ekf]` as the scenario writes it. The noise values are optional: unset,
+/// each is the filter's model of the IMU declared in `[imu]` (its grade's table entry plus
+/// any `imu.*` override), so `imu.grade` tunes the filter; set, it overrides that model.
+/// Resolved by [`EkfSettings::resolve`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
+pub struct EkfSettings {
+    /// Gyro white noise, 1 sigma per sample at `imu.rate_hz`, rad/s. Enters as angle random
+    /// walk `sigma^2 / rate` rad^2/s on the attitude.
+    pub gyro_noise_sigma_radps: Option<f64>,
+    /// Accelerometer white noise, 1 sigma per sample at `imu.rate_hz`, m/s^2. Enters as
+    /// velocity random walk `sigma^2 / rate` (m/s)^2/s.
+    pub accel_noise_sigma_mps2: Option<f64>,
+    /// Wiener intensity of the gyro bias, rad/s per sqrt(s).
+    pub gyro_bias_walk_radps_per_sqrt_s: Option<f64>,
+    /// Wiener intensity of the gyro scale factors (m11, m22, m33), 1/sqrt(s).
+    pub gyro_scale_walk_per_sqrt_s: Option<f64>,
+    /// Wiener intensity of the gyro misalignments (m21, m23, m31, m32), rad/sqrt(s).
+    pub gyro_misalign_walk_rad_per_sqrt_s: Option<f64>,
+    /// Wiener intensity of the accelerometer bias, m/s^2 per sqrt(s).
+    pub accel_bias_walk_mps2_per_sqrt_s: Option<f64>,
+    /// Wiener intensity of the accelerometer scale factors, 1/sqrt(s).
+    pub accel_scale_walk_per_sqrt_s: Option<f64>,
+    /// Wiener intensity of the accelerometer misalignments, rad/sqrt(s).
+    pub accel_misalign_walk_rad_per_sqrt_s: Option<f64>,
+    /// Extra velocity process noise (the paper's `n_DF` of eq. 10: model errors), m/s per
+    /// sqrt(s). Default 0, as the paper allows ("in a number of cases it can be taken zero").
+    pub vel_model_noise_mps_per_sqrt_s: f64,
+    /// Propagate `P` every this many IMU samples (accumulating the transition in between);
+    /// 1 = every sample. Default 10.
+    pub covariance_every_n: u32,
+    /// Innovation test: a velocity update whose NIS exceeds this is rejected. Default the
+    /// 99.9 % chi-square quantile for 3 dof.
+    pub nis_threshold: f64,
+}
+
+impl Default for EkfSettings {
+    fn default() -> Self {
+        EkfSettings {
+            gyro_noise_sigma_radps: None,
+            accel_noise_sigma_mps2: None,
+            gyro_bias_walk_radps_per_sqrt_s: None,
+            gyro_scale_walk_per_sqrt_s: None,
+            gyro_misalign_walk_rad_per_sqrt_s: None,
+            accel_bias_walk_mps2_per_sqrt_s: None,
+            accel_scale_walk_per_sqrt_s: None,
+            accel_misalign_walk_rad_per_sqrt_s: None,
+            vel_model_noise_mps_per_sqrt_s: 0.0,
+            covariance_every_n: DEFAULT_COVARIANCE_EVERY_N,
+            nis_threshold: CHI2_3DOF_999,
+        }
+    }
+}
+
+impl EkfSettings {
+    /// The filter's configuration for an IMU with the statistics `imu` (noise per sample at
+    /// `imu.rate_hz`): each unset value from `imu`, each set one as given. Errors name
+    /// `nav.integration.ekf.<key>`.
+    pub fn resolve(&self, imu: &ImuStats) -> Result<EkfConfig, ConfigError> {
+        // A noise sigma is checked before it is squared (a negative one would pass as PSD).
+        let sigma = |k: &str, set: Option<f64>, model: f64| -> Result<f64, ConfigError> {
+            let v = set.unwrap_or(model);
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(ConfigError::key(
+                    format!("{EKF_KEY}.{k}"),
+                    "must be finite and >= 0",
+                ));
+            }
+            Ok(v)
+        };
+        let model = EkfConfig::for_imu(imu);
+        let gyro_sigma = sigma(
+            "gyro_noise_sigma_radps",
+            self.gyro_noise_sigma_radps,
+            imu.gyro.noise_sigma,
+        )?;
+        let accel_sigma = sigma(
+            "accel_noise_sigma_mps2",
+            self.accel_noise_sigma_mps2,
+            imu.accel.noise_sigma,
+        )?;
+        let or = |set: Option<f64>, model: f64| set.unwrap_or(model);
+        let c = EkfConfig {
+            gyro_noise_psd_rad2ps: gyro_sigma.powi(2) / imu.rate_hz,
+            accel_noise_psd_m2ps3: accel_sigma.powi(2) / imu.rate_hz,
+            gyro_bias_walk_radps_per_sqrt_s: or(
+                self.gyro_bias_walk_radps_per_sqrt_s,
+                model.gyro_bias_walk_radps_per_sqrt_s,
+            ),
+            gyro_scale_walk_per_sqrt_s: or(
+                self.gyro_scale_walk_per_sqrt_s,
+                model.gyro_scale_walk_per_sqrt_s,
+            ),
+            gyro_misalign_walk_rad_per_sqrt_s: or(
+                self.gyro_misalign_walk_rad_per_sqrt_s,
+                model.gyro_misalign_walk_rad_per_sqrt_s,
+            ),
+            accel_bias_walk_mps2_per_sqrt_s: or(
+                self.accel_bias_walk_mps2_per_sqrt_s,
+                model.accel_bias_walk_mps2_per_sqrt_s,
+            ),
+            accel_scale_walk_per_sqrt_s: or(
+                self.accel_scale_walk_per_sqrt_s,
+                model.accel_scale_walk_per_sqrt_s,
+            ),
+            accel_misalign_walk_rad_per_sqrt_s: or(
+                self.accel_misalign_walk_rad_per_sqrt_s,
+                model.accel_misalign_walk_rad_per_sqrt_s,
+            ),
+            vel_model_noise_mps_per_sqrt_s: self.vel_model_noise_mps_per_sqrt_s,
+            covariance_every_n: self.covariance_every_n,
+            nis_threshold: self.nis_threshold,
+        };
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+/// 1-sigma initial uncertainties, the diagonal of `P0` (eq. 11), resolved. Built by
+/// [`InitialSigmaSettings::resolve`] or [`EkfInitialSigmas::for_imu`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct EkfInitialSigmas {
     /// Velocity, per ECEF axis, m/s.
     pub vel_mps: f64,
@@ -263,22 +373,98 @@ pub struct EkfInitialSigmas {
     pub accel_misalign_rad: f64,
 }
 
-impl Default for EkfInitialSigmas {
-    fn default() -> Self {
+impl EkfInitialSigmas {
+    /// Velocity and attitude at their defaults, the sensor errors the IMU's 1-sigma values.
+    pub fn for_imu(imu: &ImuStats) -> Self {
         EkfInitialSigmas {
-            vel_mps: 0.1,
-            attitude_ned_rad: [
-                6.0 * ARCMIN_TO_RAD,
-                6.0 * ARCMIN_TO_RAD,
-                60.0 * ARCMIN_TO_RAD,
-            ],
-            gyro_bias_radps: TACTICAL_GYRO_BIAS_RADPS,
-            gyro_scale: TACTICAL_SCALE,
-            gyro_misalign_rad: TACTICAL_MISALIGN_RAD,
-            accel_bias_mps2: TACTICAL_ACCEL_BIAS_MPS2,
-            accel_scale: TACTICAL_SCALE,
-            accel_misalign_rad: TACTICAL_MISALIGN_RAD,
+            vel_mps: DEFAULT_INITIAL_VEL_SIGMA_MPS,
+            attitude_ned_rad: DEFAULT_INITIAL_ATTITUDE_NED_RAD,
+            gyro_bias_radps: imu.gyro.bias_sigma,
+            gyro_scale: imu.gyro.scale_sigma,
+            gyro_misalign_rad: imu.gyro.misalign_sigma_rad,
+            accel_bias_mps2: imu.accel.bias_sigma,
+            accel_scale: imu.accel.scale_sigma,
+            accel_misalign_rad: imu.accel.misalign_sigma_rad,
         }
+    }
+
+    /// Every sigma finite and >= 0; the error names `nav.integration.initial_sigmas.<key>`.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let a = self.attitude_ned_rad;
+        for (k, v) in [
+            ("vel_mps", self.vel_mps),
+            ("attitude_ned_rad", a[0]),
+            ("attitude_ned_rad", a[1]),
+            ("attitude_ned_rad", a[2]),
+            ("gyro_bias_radps", self.gyro_bias_radps),
+            ("gyro_scale", self.gyro_scale),
+            ("gyro_misalign_rad", self.gyro_misalign_rad),
+            ("accel_bias_mps2", self.accel_bias_mps2),
+            ("accel_scale", self.accel_scale),
+            ("accel_misalign_rad", self.accel_misalign_rad),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(ConfigError::key(
+                    format!("{INITIAL_SIGMAS_KEY}.{k}"),
+                    "must be finite and >= 0",
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `[nav.integration.initial_sigmas]` as the scenario writes it: velocity and attitude with
+/// fixed defaults (0.1 m/s; 6, 6, 60 arcmin), the sensor-error sigmas optional (unset: the
+/// 1-sigma values of the IMU declared in `[imu]`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InitialSigmaSettings {
+    /// Velocity, per ECEF axis, m/s.
+    pub vel_mps: f64,
+    /// Attitude error about local north, east, down at the initial position, rad.
+    pub attitude_ned_rad: [f64; 3],
+    pub gyro_bias_radps: Option<f64>,
+    /// Scale-factor elements m11, m22, m33.
+    pub gyro_scale: Option<f64>,
+    /// Misalignment elements m21, m23, m31, m32, rad.
+    pub gyro_misalign_rad: Option<f64>,
+    pub accel_bias_mps2: Option<f64>,
+    pub accel_scale: Option<f64>,
+    pub accel_misalign_rad: Option<f64>,
+}
+
+impl Default for InitialSigmaSettings {
+    fn default() -> Self {
+        InitialSigmaSettings {
+            vel_mps: DEFAULT_INITIAL_VEL_SIGMA_MPS,
+            attitude_ned_rad: DEFAULT_INITIAL_ATTITUDE_NED_RAD,
+            gyro_bias_radps: None,
+            gyro_scale: None,
+            gyro_misalign_rad: None,
+            accel_bias_mps2: None,
+            accel_scale: None,
+            accel_misalign_rad: None,
+        }
+    }
+}
+
+impl InitialSigmaSettings {
+    /// Each unset sensor sigma from `imu`; errors name `nav.integration.initial_sigmas.<key>`.
+    pub fn resolve(&self, imu: &ImuStats) -> Result<EkfInitialSigmas, ConfigError> {
+        let m = EkfInitialSigmas::for_imu(imu);
+        let s = EkfInitialSigmas {
+            vel_mps: self.vel_mps,
+            attitude_ned_rad: self.attitude_ned_rad,
+            gyro_bias_radps: self.gyro_bias_radps.unwrap_or(m.gyro_bias_radps),
+            gyro_scale: self.gyro_scale.unwrap_or(m.gyro_scale),
+            gyro_misalign_rad: self.gyro_misalign_rad.unwrap_or(m.gyro_misalign_rad),
+            accel_bias_mps2: self.accel_bias_mps2.unwrap_or(m.accel_bias_mps2),
+            accel_scale: self.accel_scale.unwrap_or(m.accel_scale),
+            accel_misalign_rad: self.accel_misalign_rad.unwrap_or(m.accel_misalign_rad),
+        };
+        s.validate()?;
+        Ok(s)
     }
 }
 
@@ -393,31 +579,16 @@ fn d_comp_d_m(u: &Vector3<f64>) -> SMatrix<f64, 3, 7> {
 impl Ekf {
     /// Starts the filter at `initial` (eq. 11: V from a GNSS fix, q from an alignment; sensor
     /// errors zero), `P0 = diag(sigmas^2)` with the attitude sigmas (about local NED at
-    /// `initial.pos_ecef_m`) mapped to the quaternion block by `Xi(q)/2`.
+    /// `initial.pos_ecef_m`) mapped to the quaternion block by `Xi(q)/2`. `strapdown`: the
+    /// mechanization options of the prediction (the scenario's `nav.strapdown`).
     pub fn new(
         config: EkfConfig,
+        strapdown: StrapdownConfig,
         initial: NavState,
         sigmas: &EkfInitialSigmas,
     ) -> Result<Self, ConfigError> {
         config.validate()?;
-        let all = [
-            sigmas.vel_mps,
-            sigmas.attitude_ned_rad[0],
-            sigmas.attitude_ned_rad[1],
-            sigmas.attitude_ned_rad[2],
-            sigmas.gyro_bias_radps,
-            sigmas.gyro_scale,
-            sigmas.gyro_misalign_rad,
-            sigmas.accel_bias_mps2,
-            sigmas.accel_scale,
-            sigmas.accel_misalign_rad,
-        ];
-        if !all.iter().all(|s| s.is_finite() && *s >= 0.0) {
-            return Err(ConfigError::key(
-                "nav.ekf.initial_sigmas",
-                "every sigma must be finite and >= 0",
-            ));
-        }
+        sigmas.validate()?;
         let mut p = Covariance::zeros();
         for i in 0..idx::N_V {
             p[(idx::V + i, idx::V + i)] = sigmas.vel_mps.powi(2);
@@ -449,7 +620,7 @@ impl Ekf {
         }
         Ok(Ekf {
             config,
-            strapdown: Strapdown::new(initial, config.strapdown),
+            strapdown: Strapdown::new(initial, strapdown),
             gyro_bias_radps: Vector3::zeros(),
             gyro_m: SVector::zeros(),
             accel_bias_mps2: Vector3::zeros(),
@@ -534,7 +705,7 @@ impl Ekf {
         gravity: GravityHeight,
     ) -> NavRows {
         let t = inc.dt_s;
-        let sd_cfg = self.config.strapdown;
+        let sd_cfg = *self.strapdown.config();
         let NavState {
             q_body_to_ecef: q0, ..
         } = *self.strapdown.state();
@@ -680,9 +851,8 @@ impl Ekf {
     fn add_process_noise(&mut self) {
         let c = &self.config;
         let dt = self.pending_dt_s;
-        let vrw2 = c.accel_noise_sigma_mps2.powi(2) / c.imu_rate_hz
-            + c.vel_model_noise_mps_per_sqrt_s.powi(2);
-        let arw2 = c.gyro_noise_sigma_radps.powi(2) / c.imu_rate_hz;
+        let vrw2 = c.accel_noise_psd_m2ps3 + c.vel_model_noise_mps_per_sqrt_s.powi(2);
+        let arw2 = c.gyro_noise_psd_rad2ps;
         for i in 0..idx::N_V {
             self.p[(idx::V + i, idx::V + i)] += vrw2 * dt;
         }
@@ -724,8 +894,7 @@ impl Ekf {
         let a_v = self.phi_nav.fixed_rows::<3>(idx::V);
         let mut pvv = a_v * self.p * a_v.transpose();
         let c = &self.config;
-        let vrw2 = c.accel_noise_sigma_mps2.powi(2) / c.imu_rate_hz
-            + c.vel_model_noise_mps_per_sqrt_s.powi(2);
+        let vrw2 = c.accel_noise_psd_m2ps3 + c.vel_model_noise_mps_per_sqrt_s.powi(2);
         pvv += Matrix3::identity() * (vrw2 * self.pending_dt_s);
         (pvv + pvv.transpose()) * 0.5
     }

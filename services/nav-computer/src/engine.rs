@@ -7,11 +7,12 @@
 //! instability, `gravity_height = "gnss"`), but they do not correct the solution yet (the
 //! 27-state EKF of the next issue does).
 
-use crate::integrated::{IntegratedNav, IntegrationConfig};
+use crate::integrated::{IntegratedNav, IntegrationConfig, ResolvedIntegration};
 use crate::strapdown::{GravityHeight, ImuIncrement, NavState, Strapdown, StrapdownConfig};
 use nalgebra::{UnitQuaternion, Vector3};
 use navbox_common::config::ConfigError;
 use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic};
+use navbox_common::imu_grade::ImuStats;
 use navbox_common::units::ARCMIN_TO_RAD;
 use navbox_protocol::{Aiding, GnssPvt, ImuSample, NavSolution, aiding_flags, nav_mode, pvt_flags};
 use serde::{Deserialize, Serialize};
@@ -78,6 +79,8 @@ pub struct NavConfig {
     /// EKF and position loop settings.
     #[serde(default)]
     pub integration: IntegrationConfig,
+    /// Mechanization options, of the free-inertial strapdown and of the EKF's prediction
+    /// alike (the only place they are set).
     #[serde(default)]
     pub strapdown: StrapdownConfig,
     #[serde(default)]
@@ -109,9 +112,34 @@ impl Default for NavConfig {
     }
 }
 
+/// The nav computer's configuration, resolved once from the scenario by
+/// [`NavConfig::resolve`]: every value concrete and each in one place. The IMU rate is
+/// `imu.rate_hz`, the mechanization options are `nav.strapdown` (for the free-inertial
+/// strapdown and the EKF alike), the filter's noise and initial sigmas follow `[imu]` unless
+/// overridden under `nav.integration.ekf` / `nav.integration.initial_sigmas`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResolvedNavConfig {
+    /// IMU sample rate, Hz (`imu.rate_hz`): output decimation, the filter's history and
+    /// snapshot grid.
+    pub imu_rate_hz: f64,
+    /// Aiding output rate, Hz (divides `imu_rate_hz`).
+    pub aiding_rate_hz: f64,
+    /// Navigation solution output rate, Hz (divides `imu_rate_hz`).
+    pub solution_rate_hz: f64,
+    pub filter: FilterKind,
+    pub gravity_height: GravityHeightSource,
+    pub strapdown: StrapdownConfig,
+    pub integration: ResolvedIntegration,
+}
+
 impl NavConfig {
-    /// Validate against the IMU rate (output periods must be whole numbers of IMU samples).
-    pub fn validate(&self, imu_rate_hz: f64) -> Result<(), ConfigError> {
+    /// Validates the section and resolves it for an IMU with the statistics `imu`
+    /// (`imu.rate_hz` and the error statistics of `[imu]`, noise per sample at that rate).
+    /// Output periods must be whole numbers of IMU samples. Errors name the full key
+    /// (`nav.<key>`, `nav.integration.<key>`, `nav.integration.ekf.<key>`, ...).
+    pub fn resolve(&self, imu: &ImuStats) -> Result<ResolvedNavConfig, ConfigError> {
+        let imu_rate_hz = imu.rate_hz;
         let err = |k: &str, p: String| Err(ConfigError::new("scenario", format!("nav.{k}"), p));
         for (k, v) in [
             ("aiding_rate_hz", self.aiding_rate_hz),
@@ -120,14 +148,14 @@ impl NavConfig {
             if !(v.is_finite() && v > 0.0 && v <= imu_rate_hz) {
                 return err(
                     k,
-                    format!("must be in (0, imu rate {imu_rate_hz}], got {v}"),
+                    format!("must be in (0, imu.rate_hz = {imu_rate_hz}], got {v}"),
                 );
             }
             let ratio = imu_rate_hz / v;
             if (ratio - ratio.round()).abs() > 1e-9 {
                 return err(
                     k,
-                    format!("imu rate {imu_rate_hz} Hz is not a whole multiple of {v} Hz"),
+                    format!("imu.rate_hz = {imu_rate_hz} Hz is not a whole multiple of {v} Hz"),
                 );
             }
         }
@@ -143,17 +171,29 @@ impl NavConfig {
                 ),
             );
         }
-        self.integration.validate()?;
+        let integration = self.integration.resolve(imu)?;
         let e = &self.initial_error;
-        if e.pos_ned_m
-            .iter()
-            .chain(&e.vel_ned_mps)
-            .chain(&e.att_ned_arcmin)
-            .any(|v| !v.is_finite())
-        {
-            return err("initial_error", "values must be finite".into());
+        for (k, v) in [
+            ("pos_ned_m", e.pos_ned_m),
+            ("vel_ned_mps", e.vel_ned_mps),
+            ("att_ned_arcmin", e.att_ned_arcmin),
+        ] {
+            if v.iter().any(|x| !x.is_finite()) {
+                return err(
+                    &format!("initial_error.{k}"),
+                    format!("values must be finite, got {v:?}"),
+                );
+            }
         }
-        Ok(())
+        Ok(ResolvedNavConfig {
+            imu_rate_hz,
+            aiding_rate_hz: self.aiding_rate_hz,
+            solution_rate_hz: self.solution_rate_hz,
+            filter: self.filter,
+            gravity_height: self.gravity_height,
+            strapdown: self.strapdown,
+            integration,
+        })
     }
 }
 
@@ -233,7 +273,7 @@ enum Core {
 
 /// The navigation engine (free-inertial or integrated).
 pub struct NavEngine {
-    cfg: NavConfig,
+    cfg: ResolvedNavConfig,
     core: Core,
     initial_height_m: f64,
     gnss_height_m: Option<f64>,
@@ -249,23 +289,19 @@ pub struct NavEngine {
 }
 
 impl NavEngine {
-    pub fn new(cfg: &NavConfig, init: &InitialState) -> Self {
+    pub fn new(cfg: &ResolvedNavConfig, init: &InitialState) -> Self {
         let state = init.nav_state();
         let initial_height_m = ecef_to_geodetic(&state.pos_ecef_m).height_m;
         NavEngine {
             cfg: cfg.clone(),
             core: match cfg.filter {
                 FilterKind::FreeInertial => Core::Free(Strapdown::new(state, cfg.strapdown)),
-                FilterKind::Ekf => {
-                    let mut ic = cfg.integration;
-                    ic.ekf.strapdown = cfg.strapdown;
-                    Core::Integrated(Box::new(IntegratedNav::new(
-                        &ic,
-                        state,
-                        cfg.strapdown,
-                        ic.ekf.imu_rate_hz,
-                    )))
-                }
+                FilterKind::Ekf => Core::Integrated(Box::new(IntegratedNav::new(
+                    &cfg.integration,
+                    state,
+                    cfg.strapdown,
+                    cfg.imu_rate_hz,
+                ))),
             },
             initial_height_m,
             gnss_height_m: None,
@@ -494,7 +530,16 @@ impl NavEngine {
 mod tests {
     use super::*;
     use navbox_common::earth::{Geodetic, geodetic_to_ecef, gravity_ecef, omega_ie_ecef};
+    use navbox_common::imu_grade::ImuGrade;
     use navbox_protocol::imu_flags;
+
+    fn tactical() -> ImuStats {
+        ImuGrade::Tactical.stats(1000.0).unwrap()
+    }
+
+    fn resolved() -> ResolvedNavConfig {
+        NavConfig::default().resolve(&tactical()).unwrap()
+    }
 
     fn at_rest() -> (InitialState, Vector3<f64>, UnitQuaternion<f64>) {
         let p = geodetic_to_ecef(&Geodetic::from_degrees(55.75, 37.62, 200.0));
@@ -524,7 +569,7 @@ mod tests {
     #[test]
     fn rejects_non_finite_duplicate_and_backwards_samples_without_touching_the_state() {
         let (init, p, q) = at_rest();
-        let mut e = NavEngine::new(&NavConfig::default(), &init);
+        let mut e = NavEngine::new(&resolved(), &init);
         assert_eq!(e.on_imu(&rest_sample(1, &p, &q)), Ok(()));
         let before = *e.state();
         let mut bad = rest_sample(2, &p, &q);
@@ -546,8 +591,8 @@ mod tests {
     #[test]
     fn a_gap_is_bridged_so_time_and_gravity_stay_consistent() {
         let (init, p, q) = at_rest();
-        let mut full = NavEngine::new(&NavConfig::default(), &init);
-        let mut gappy = NavEngine::new(&NavConfig::default(), &init);
+        let mut full = NavEngine::new(&resolved(), &init);
+        let mut gappy = NavEngine::new(&resolved(), &init);
         for k in 1..=1000u64 {
             full.on_imu(&rest_sample(k, &p, &q)).unwrap();
             if k != 500 && k != 501 {
@@ -579,7 +624,7 @@ mod tests {
     #[test]
     fn jerk_of_a_linear_acceleration_ramp_is_its_slope() {
         let (init, _, _) = at_rest();
-        let mut e = NavEngine::new(&NavConfig::default(), &init);
+        let mut e = NavEngine::new(&resolved(), &init);
         for k in 0..=JERK_SPAN as u64 + 3 {
             e.acc_ring[e.acc_count % (JERK_SPAN + 1)] =
                 (k * 1_000_000, Vector3::new(2.0 * k as f64 * 1e-3, 0.0, 0.0));
@@ -595,12 +640,24 @@ mod tests {
             aiding_rate_hz: 300.0,
             ..Default::default()
         };
-        assert_eq!(cfg.validate(1000.0).unwrap_err().key, "nav.aiding_rate_hz");
+        assert_eq!(
+            cfg.resolve(&tactical()).unwrap_err().key,
+            "nav.aiding_rate_hz"
+        );
         let cfg = NavConfig {
             aiding_delay_s: 0.0,
             ..Default::default()
         };
-        assert_eq!(cfg.validate(1000.0).unwrap_err().key, "nav.aiding_delay_s");
-        assert!(NavConfig::default().validate(1000.0).is_ok());
+        assert_eq!(
+            cfg.resolve(&tactical()).unwrap_err().key,
+            "nav.aiding_delay_s"
+        );
+        let mut cfg = NavConfig::default();
+        cfg.initial_error.vel_ned_mps[1] = f64::NAN;
+        assert_eq!(
+            cfg.resolve(&tactical()).unwrap_err().key,
+            "nav.initial_error.vel_ned_mps"
+        );
+        assert!(NavConfig::default().resolve(&tactical()).is_ok());
     }
 }

@@ -24,20 +24,25 @@
 //!   at arrival and counted (`fused_late`). With `delay_compensation = false` every PVT is
 //!   fused at arrival as if it were valid now (the naive scheme, for comparison).
 
-use crate::ekf::{Ekf, EkfConfig, EkfInitialSigmas, UpdateStatus};
+use crate::ekf::{
+    Ekf, EkfConfig, EkfInitialSigmas, EkfSettings, InitialSigmaSettings, UpdateStatus,
+};
 use crate::strapdown::{GravityHeight, ImuIncrement, NavState, Strapdown, StrapdownConfig};
 use nalgebra::{Cholesky, Matrix3, Vector3};
 use navbox_common::config::ConfigError;
 use navbox_common::earth::omega_ie_ecef;
+use navbox_common::imu_grade::ImuStats;
 use navbox_protocol::GnssPvt;
 use serde::{Deserialize, Serialize};
 
-/// `[nav.integration]` settings.
+/// `[nav.integration]` as the scenario writes it. The filter's two sub-sections hold
+/// optional values whose defaults follow the IMU (`[imu]`); [`IntegrationConfig::resolve`]
+/// turns the section into the [`ResolvedIntegration`] the nav computer runs with.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct IntegrationConfig {
-    pub ekf: EkfConfig,
-    pub initial_sigmas: EkfInitialSigmas,
+    pub ekf: EkfSettings,
+    pub initial_sigmas: InitialSigmaSettings,
     /// GNSS antenna relative to the IMU, body axes, m (what the nav computer assumes).
     pub lever_arm_body_m: [f64; 3],
     /// Fuse each PVT at its time of validity (true) or at arrival (false, naive).
@@ -65,8 +70,8 @@ pub struct IntegrationConfig {
 impl Default for IntegrationConfig {
     fn default() -> Self {
         IntegrationConfig {
-            ekf: EkfConfig::default(),
-            initial_sigmas: EkfInitialSigmas::default(),
+            ekf: EkfSettings::default(),
+            initial_sigmas: InitialSigmaSettings::default(),
             lever_arm_body_m: [0.0; 3],
             delay_compensation: true,
             history_s: 0.5,
@@ -79,9 +84,33 @@ impl Default for IntegrationConfig {
     }
 }
 
+/// The integration settings the nav computer runs with: [`IntegrationConfig`] with the
+/// filter's configuration and initial sigmas resolved against the IMU's statistics. The
+/// other fields are the scenario's, copied once by [`IntegrationConfig::resolve`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResolvedIntegration {
+    pub ekf: EkfConfig,
+    pub initial_sigmas: EkfInitialSigmas,
+    /// See [`IntegrationConfig`] for these.
+    pub lever_arm_body_m: [f64; 3],
+    pub delay_compensation: bool,
+    pub history_s: f64,
+    pub pos_loop_q_m2ps: f64,
+    pub position_updates: bool,
+    pub outage_after_s: f64,
+    pub pos_loop_reset_after_s: f64,
+    pub alignment_s: f64,
+}
+
 impl IntegrationConfig {
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        self.ekf.validate()?;
+    /// Validates the section and resolves the filter's defaults from `imu` (the statistics
+    /// of the IMU declared in `[imu]`, noise per sample at `imu.rate_hz`). Errors name
+    /// `nav.integration.<key>`, `nav.integration.ekf.<key>` or
+    /// `nav.integration.initial_sigmas.<key>`.
+    pub fn resolve(&self, imu: &ImuStats) -> Result<ResolvedIntegration, ConfigError> {
+        let ekf = self.ekf.resolve(imu)?;
+        let initial_sigmas = self.initial_sigmas.resolve(imu)?;
         let k = |s: &str| format!("nav.integration.{s}");
         if self
             .lever_arm_body_m
@@ -111,7 +140,18 @@ impl IntegrationConfig {
         if !(self.pos_loop_reset_after_s.is_finite() && self.pos_loop_reset_after_s > 0.0) {
             return Err(ConfigError::key(k("pos_loop_reset_after_s"), "must be > 0"));
         }
-        Ok(())
+        Ok(ResolvedIntegration {
+            ekf,
+            initial_sigmas,
+            lever_arm_body_m: self.lever_arm_body_m,
+            delay_compensation: self.delay_compensation,
+            history_s: self.history_s,
+            pos_loop_q_m2ps: self.pos_loop_q_m2ps,
+            position_updates: self.position_updates,
+            outage_after_s: self.outage_after_s,
+            pos_loop_reset_after_s: self.pos_loop_reset_after_s,
+            alignment_s: self.alignment_s,
+        })
     }
 }
 
@@ -162,7 +202,7 @@ enum Phase {
 
 /// The integrated navigation block.
 pub struct IntegratedNav {
-    cfg: IntegrationConfig,
+    cfg: ResolvedIntegration,
     phase: Phase,
     pos_cov: Matrix3<f64>,
     /// Cross-covariance of the position-loop error with the EKF's velocity error,
@@ -188,19 +228,23 @@ pub struct IntegratedNav {
     pub stats: IntegrationStats,
 }
 
-fn lever(cfg: &IntegrationConfig) -> Vector3<f64> {
+fn lever(cfg: &ResolvedIntegration) -> Vector3<f64> {
     Vector3::from(cfg.lever_arm_body_m)
 }
 
 impl IntegratedNav {
+    /// `imu_rate_hz`: the IMU's sample rate (`imu.rate_hz`), for the history buffer and the
+    /// snapshot grid (every `covariance_every_n` sample periods, the periods as the IMU
+    /// front-end stamps them: `round(1e9 / rate)` ns).
     pub fn new(
-        cfg: &IntegrationConfig,
+        cfg: &ResolvedIntegration,
         initial: NavState,
         strapdown: StrapdownConfig,
         imu_rate_hz: f64,
     ) -> Self {
         let n_imu = ((cfg.history_s * imu_rate_hz).ceil() as usize).max(1) + 2;
         let n_snap = n_imu / cfg.ekf.covariance_every_n.max(1) as usize + 2;
+        let imu_period_ns = ((1e9 / imu_rate_hz).round() as u64).max(1);
         IntegratedNav {
             cfg: *cfg,
             phase: if cfg.alignment_s > 0.0 {
@@ -233,8 +277,7 @@ impl IntegratedNav {
             imu_len: 0,
             last_t_ns: 0,
             last_valid_gnss_ns: None,
-            snap_period_ns: ((cfg.ekf.covariance_every_n.max(1) as f64 / imu_rate_hz) * 1e9).round()
-                as u64,
+            snap_period_ns: cfg.ekf.covariance_every_n.max(1) as u64 * imu_period_ns,
             initial,
             strapdown_cfg: strapdown,
             aligned_at_ns: (cfg.alignment_s * 1e9).round() as u64,
@@ -430,7 +473,7 @@ impl IntegratedNav {
                 vel_ecef_mps: v,
                 q_body_to_ecef: c,
             };
-            if let Ok(ekf) = Ekf::new(self.cfg.ekf, init, &sig) {
+            if let Ok(ekf) = Ekf::new(self.cfg.ekf, self.strapdown_cfg, init, &sig) {
                 self.pos_cov = Matrix3::from_row_slice(&p.pos_cov_ecef_m2);
                 self.pos_vel_cov = Matrix3::zeros();
                 self.pos_rejected_since_ns = None;

@@ -7,7 +7,7 @@
 //! front-end uses for flow control and the receiver for its aiding rule.
 //! Real time: samples are processed as they arrive and PVTs as they arrive; nobody waits.
 
-use crate::engine::{InitialState, NavConfig};
+use crate::engine::{InitialState, ResolvedNavConfig};
 use crate::pipeline::{NavPipeline, PipelineConfig};
 use navbox_common::record::Recorder;
 use navbox_common::service::{
@@ -32,9 +32,8 @@ use std::time::Duration;
 #[serde(deny_unknown_fields)]
 pub struct NavProcessConfig {
     pub run: RunConfig,
-    pub nav: NavConfig,
+    pub nav: ResolvedNavConfig,
     pub initial_state: InitialState,
-    pub imu_rate_hz: f64,
     /// Declared receiver output delay (the PVT arrives this long after its epoch), s.
     pub gnss_output_delay_s: f64,
 }
@@ -50,12 +49,10 @@ fn counters(s: SubStats) -> TopicCounters {
 
 /// Run the nav computer until the IMU stream ends (or it fails / is told to stop).
 pub fn run(cfg: &NavProcessConfig, term: &AtomicBool) -> Result<ProcessReport, ServiceError> {
-    cfg.nav.validate(cfg.imu_rate_hz)?;
     let wall0 = std::time::Instant::now();
     let mut pipe = NavPipeline::new(&PipelineConfig {
         nav: cfg.nav.clone(),
         initial_state: cfg.initial_state,
-        imu_rate_hz: cfg.imu_rate_hz,
         gnss_output_delay_ns: s_to_ns(cfg.gnss_output_delay_s),
         lockstep: cfg.run.mode == Mode::Lockstep,
     });

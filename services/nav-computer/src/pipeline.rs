@@ -5,7 +5,7 @@
 //! it is applied before the first IMU sample with `t >= epoch + delay`; in real time it is
 //! applied before the next IMU sample after it was received.
 
-use crate::engine::{InitialState, NavConfig, NavEngine, Rejection};
+use crate::engine::{InitialState, NavEngine, Rejection, ResolvedNavConfig};
 use navbox_protocol::{Aiding, GnssPvt, ImuSample, NavSolution, SourceId};
 use std::collections::{BTreeMap, VecDeque};
 
@@ -19,9 +19,9 @@ pub struct NavOutputs {
 /// Configuration of the pipeline (from the process configuration).
 #[derive(Debug, Clone)]
 pub struct PipelineConfig {
-    pub nav: NavConfig,
+    /// Resolved configuration (its `imu_rate_hz` sets the output decimation).
+    pub nav: ResolvedNavConfig,
     pub initial_state: InitialState,
-    pub imu_rate_hz: f64,
     pub gnss_output_delay_ns: u64,
     /// Lockstep (apply PVTs by the arrival rule) or real time (apply what was received).
     pub lockstep: bool,
@@ -49,9 +49,9 @@ impl NavPipeline {
         NavPipeline {
             engine: NavEngine::new(&cfg.nav, &cfg.initial_state),
             pending: VecDeque::with_capacity(256),
-            imu_period_ns: (1e9 / cfg.imu_rate_hz).round() as u64,
-            aid_every: (cfg.imu_rate_hz / cfg.nav.aiding_rate_hz).round() as u64,
-            sol_every: (cfg.imu_rate_hz / cfg.nav.solution_rate_hz).round() as u64,
+            imu_period_ns: (1e9 / cfg.nav.imu_rate_hz).round() as u64,
+            aid_every: (cfg.nav.imu_rate_hz / cfg.nav.aiding_rate_hz).round() as u64,
+            sol_every: (cfg.nav.imu_rate_hz / cfg.nav.solution_rate_hz).round() as u64,
             d_pvt: cfg.gnss_output_delay_ns,
             lockstep: cfg.lockstep,
             rejections: BTreeMap::new(),

@@ -6,7 +6,8 @@
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use nav_computer::ekf::{Ekf, EkfConfig, EkfInitialSigmas};
-use nav_computer::strapdown::{GravityHeight, ImuIncrement, NavState};
+use nav_computer::strapdown::{GravityHeight, ImuIncrement, NavState, StrapdownConfig};
+use navbox_common::imu_grade::ImuGrade;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
@@ -60,7 +61,14 @@ fn predict_and_update_do_not_allocate() {
         vel_ecef_mps: Vector3::new(100.0, -50.0, 20.0),
         q_body_to_ecef: UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3),
     };
-    let mut ekf = Ekf::new(EkfConfig::default(), nav, &EkfInitialSigmas::default()).unwrap();
+    let imu = ImuGrade::Tactical.stats(1000.0).unwrap();
+    let mut ekf = Ekf::new(
+        EkfConfig::for_imu(&imu),
+        StrapdownConfig::default(),
+        nav,
+        &EkfInitialSigmas::for_imu(&imu),
+    )
+    .unwrap();
     let inc = ImuIncrement {
         delta_angle_body_rad: Vector3::new(1e-4, -2e-4, 3e-4),
         delta_velocity_body_mps: Vector3::new(0.01, 0.002, -0.0098),

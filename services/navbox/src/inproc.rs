@@ -44,7 +44,6 @@ pub fn run_in_process(sc: &Scenario) -> anyhow::Result<InProcRun> {
     let mut pipe = NavPipeline::new(&PipelineConfig {
         nav: cfgs.nav.nav.clone(),
         initial_state: cfgs.nav.initial_state,
-        imu_rate_hz: cfgs.nav.imu_rate_hz,
         gnss_output_delay_ns: d_pvt,
         lockstep: true,
     });

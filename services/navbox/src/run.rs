@@ -86,9 +86,8 @@ pub fn process_configs(
         },
         nav: NavProcessConfig {
             run,
-            nav: sc.nav.clone(),
+            nav: sc.resolve_nav()?,
             initial_state,
-            imu_rate_hz: sc.imu.rate_hz,
             gnss_output_delay_s: sc.gnss.output_delay_s,
         },
     })

@@ -4,7 +4,7 @@
 
 use gnss_receiver::GnssConfig;
 use imu_frontend::imu_model::ImuModelConfig;
-use nav_computer::engine::NavConfig;
+use nav_computer::engine::{NavConfig, ResolvedNavConfig};
 use navbox_common::config::{ConfigError, apply_overrides, from_table, parse_toml};
 use navbox_common::time::Mode;
 use navbox_trajectory::TrajectoryConfig;
@@ -163,6 +163,18 @@ pub fn load(name_or_file: &str, overrides: &[String]) -> Result<Scenario, Config
 }
 
 impl Scenario {
+    /// The nav computer's configuration, resolved from `[imu]` and `[nav]`: the one place
+    /// where the filter's rate (`imu.rate_hz`) and its noise and initial-sigma defaults (the
+    /// statistics of `[imu]`: the grade's table entry plus `imu.*` overrides) are taken,
+    /// and overrides under `nav.integration.ekf` / `nav.integration.initial_sigmas` applied.
+    /// [`Scenario::validate`] runs it (with the cross-section checks), so at load time every
+    /// error is found; the launcher hands its result to the nav computer. A pure function of
+    /// the scenario: whoever calls it gets the same configuration.
+    pub fn resolve_nav(&self) -> Result<ResolvedNavConfig, ConfigError> {
+        let imu = self.imu.stats()?;
+        self.nav.resolve(&imu)
+    }
+
     /// Cross-section validation; each section validates itself too.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let err = |k: &str, p: String| Err(ConfigError::new("scenario", k, p));
@@ -193,7 +205,7 @@ impl Scenario {
         self.trajectory.validate()?;
         self.imu.validate()?;
         self.gnss.validate()?;
-        self.nav.validate(self.imu.rate_hz)?;
+        self.resolve_nav()?;
         match (self.gnss.mode, &self.replay.gnss_csv) {
             (gnss_receiver::GnssMode::Replay, None) => {
                 return err(
@@ -264,6 +276,287 @@ mod tests {
             sc.imu,
             load("static", &["imu.grade=ideal".into()]).unwrap().imu
         );
+    }
+
+    /// A bad value in each section is refused with the key path as the user writes it.
+    #[test]
+    fn a_bad_value_of_each_section_names_its_real_path() {
+        for (set, key) in [
+            ("duration_s=-5", "duration_s"),
+            ("trajectory.lat_deg=100", "trajectory.lat_deg"),
+            ("imu.rate_hz=0", "imu.rate_hz"),
+            (
+                "imu.gyro_bias_sigma_radps=-1e-6",
+                "imu.gyro_bias_sigma_radps",
+            ),
+            ("imu.accel_m=[[0,1,0],[0,0,0],[0,0,0]]", "imu.accel_m"),
+            ("replay.imu_csv=\"/nonexistent/imu.csv\"", "replay.imu_csv"),
+            ("gnss.output_delay_s=2", "gnss.output_delay_s"),
+            ("nav.aiding_rate_hz=300", "nav.aiding_rate_hz"),
+            ("nav.aiding_delay_s=0", "nav.aiding_delay_s"),
+            ("nav.integration.history_s=9", "nav.integration.history_s"),
+            (
+                "nav.integration.lever_arm_body_m=[0, 1e3, 0]",
+                "nav.integration.lever_arm_body_m",
+            ),
+            (
+                "nav.integration.ekf.nis_threshold=-1",
+                "nav.integration.ekf.nis_threshold",
+            ),
+            (
+                "nav.integration.ekf.gyro_noise_sigma_radps=-1e-7",
+                "nav.integration.ekf.gyro_noise_sigma_radps",
+            ),
+            (
+                "nav.integration.ekf.accel_bias_walk_mps2_per_sqrt_s=nan",
+                "nav.integration.ekf.accel_bias_walk_mps2_per_sqrt_s",
+            ),
+            (
+                "nav.integration.ekf.covariance_every_n=0",
+                "nav.integration.ekf.covariance_every_n",
+            ),
+            // A wrong type is named by the deserialiser, with the same path.
+            (
+                "nav.integration.ekf.covariance_every_n=-3",
+                "nav.integration.ekf.covariance_every_n",
+            ),
+            (
+                "nav.integration.initial_sigmas.accel_bias_mps2=-1",
+                "nav.integration.initial_sigmas.accel_bias_mps2",
+            ),
+            (
+                "nav.integration.initial_sigmas.attitude_ned_rad=[0.1, nan, 0.1]",
+                "nav.integration.initial_sigmas.attitude_ned_rad",
+            ),
+            (
+                "nav.strapdown.coning_correction=3",
+                "nav.strapdown.coning_correction",
+            ),
+            (
+                "nav.initial_error.att_ned_arcmin=[nan, 0, 0]",
+                "nav.initial_error.att_ned_arcmin",
+            ),
+            ("run.peer_timeout_s=0", "run.peer_timeout_s"),
+        ] {
+            let e = load("paper-table2", &[set.into()]).unwrap_err();
+            assert_eq!(e.key, key, "--set {set}: {e}");
+            assert!(e.to_string().contains(key), "{e}");
+        }
+    }
+
+    /// The keys that were removed from the filter's section say so by their path.
+    #[test]
+    fn the_filter_rate_and_mechanization_are_not_set_in_the_ekf_section() {
+        for set in [
+            "nav.integration.ekf.imu_rate_hz=100",
+            "nav.integration.ekf.strapdown.coning_correction=false",
+        ] {
+            let e = load("paper-table2", &[set.into()]).unwrap_err();
+            assert!(e.key.starts_with("nav.integration.ekf."), "{e}");
+            assert!(e.problem.contains("unknown field"), "{e}");
+        }
+        // nav.strapdown is the one place, and the nav computer gets exactly it.
+        let sc = load(
+            "paper-table2",
+            &["nav.strapdown.sculling_correction=false".into()],
+        )
+        .unwrap();
+        assert!(!sc.resolve_nav().unwrap().strapdown.sculling_correction);
+    }
+
+    /// The filter's rate is imu.rate_hz, and its noise follows it at constant random walk.
+    #[test]
+    fn the_filter_runs_at_the_imu_rate() {
+        let a = load("paper-table2", &[]).unwrap().resolve_nav().unwrap();
+        let sc = load("paper-table2", &["imu.rate_hz=200".into()]).unwrap();
+        let b = sc.resolve_nav().unwrap();
+        assert_eq!((a.imu_rate_hz, b.imu_rate_hz), (1000.0, 200.0));
+        let rel = |x: f64, y: f64| (x / y - 1.0).abs();
+        assert!(
+            rel(
+                a.integration.ekf.gyro_noise_psd_rad2ps,
+                b.integration.ekf.gyro_noise_psd_rad2ps
+            ) < 1e-12
+        );
+        // An explicit per-sample sigma is per sample at imu.rate_hz.
+        let c = load(
+            "paper-table2",
+            &[
+                "imu.rate_hz=200".into(),
+                "nav.integration.ekf.accel_noise_sigma_mps2=1e-4".into(),
+            ],
+        )
+        .unwrap()
+        .resolve_nav()
+        .unwrap();
+        assert_eq!(c.integration.ekf.accel_noise_psd_m2ps3, 1e-8 / 200.0);
+        // The launcher hands the nav computer this resolved configuration.
+        let domain = navbox_common::transport::Domain::new("test-resolve").unwrap();
+        let cfgs = crate::run::process_configs(&sc, &domain, Path::new(".")).unwrap();
+        assert_eq!(cfgs.nav.nav, b);
+    }
+
+    /// `imu.grade = "mems"` gives a filter tuned for MEMS: more process noise, faster walks,
+    /// larger initial sensor sigmas than tactical, each exactly the simulated MEMS IMU's.
+    #[test]
+    fn mems_grade_tunes_the_filter_for_mems() {
+        let tac = load("paper-table2", &[]).unwrap();
+        let mems = load("paper-table2", &["imu.grade=mems".into()]).unwrap();
+        let t = tac.resolve_nav().unwrap().integration;
+        let m = mems.resolve_nav().unwrap().integration;
+        for (name, tv, mv) in [
+            (
+                "gyro noise",
+                t.ekf.gyro_noise_psd_rad2ps,
+                m.ekf.gyro_noise_psd_rad2ps,
+            ),
+            (
+                "accel noise",
+                t.ekf.accel_noise_psd_m2ps3,
+                m.ekf.accel_noise_psd_m2ps3,
+            ),
+            (
+                "gyro bias walk",
+                t.ekf.gyro_bias_walk_radps_per_sqrt_s,
+                m.ekf.gyro_bias_walk_radps_per_sqrt_s,
+            ),
+            (
+                "accel bias walk",
+                t.ekf.accel_bias_walk_mps2_per_sqrt_s,
+                m.ekf.accel_bias_walk_mps2_per_sqrt_s,
+            ),
+            (
+                "gyro scale walk",
+                t.ekf.gyro_scale_walk_per_sqrt_s,
+                m.ekf.gyro_scale_walk_per_sqrt_s,
+            ),
+            (
+                "gyro bias",
+                t.initial_sigmas.gyro_bias_radps,
+                m.initial_sigmas.gyro_bias_radps,
+            ),
+            (
+                "accel bias",
+                t.initial_sigmas.accel_bias_mps2,
+                m.initial_sigmas.accel_bias_mps2,
+            ),
+            (
+                "gyro scale",
+                t.initial_sigmas.gyro_scale,
+                m.initial_sigmas.gyro_scale,
+            ),
+            (
+                "accel scale",
+                t.initial_sigmas.accel_scale,
+                m.initial_sigmas.accel_scale,
+            ),
+        ] {
+            assert!(mv > 5.0 * tv, "{name}: mems {mv:e} vs tactical {tv:e}");
+        }
+        // The simulated MEMS IMU (what the front-end draws from) and the filter's model of it.
+        let p = mems.imu.params().unwrap().stats;
+        assert_eq!(
+            m.ekf.gyro_noise_psd_rad2ps,
+            p.gyro.noise_sigma.powi(2) / p.rate_hz
+        );
+        assert_eq!(
+            m.ekf.accel_noise_psd_m2ps3,
+            p.accel.noise_sigma.powi(2) / p.rate_hz
+        );
+        assert_eq!(
+            m.ekf.gyro_bias_walk_radps_per_sqrt_s,
+            p.gyro.bias_walk_per_sqrt_s
+        );
+        assert_eq!(
+            m.ekf.gyro_scale_walk_per_sqrt_s,
+            p.gyro.scale_walk_per_sqrt_s
+        );
+        assert_eq!(
+            m.ekf.gyro_misalign_walk_rad_per_sqrt_s,
+            p.gyro.misalign_walk_rad_per_sqrt_s
+        );
+        assert_eq!(
+            m.ekf.accel_bias_walk_mps2_per_sqrt_s,
+            p.accel.bias_walk_per_sqrt_s
+        );
+        assert_eq!(
+            m.ekf.accel_scale_walk_per_sqrt_s,
+            p.accel.scale_walk_per_sqrt_s
+        );
+        assert_eq!(
+            m.ekf.accel_misalign_walk_rad_per_sqrt_s,
+            p.accel.misalign_walk_rad_per_sqrt_s
+        );
+        assert_eq!(m.initial_sigmas.gyro_bias_radps, p.gyro.bias_sigma);
+        assert_eq!(m.initial_sigmas.gyro_scale, p.gyro.scale_sigma);
+        assert_eq!(
+            m.initial_sigmas.gyro_misalign_rad,
+            p.gyro.misalign_sigma_rad
+        );
+        assert_eq!(m.initial_sigmas.accel_bias_mps2, p.accel.bias_sigma);
+        assert_eq!(m.initial_sigmas.accel_scale, p.accel.scale_sigma);
+        assert_eq!(
+            m.initial_sigmas.accel_misalign_rad,
+            p.accel.misalign_sigma_rad
+        );
+        // What is not a property of the IMU does not change with the grade.
+        assert_eq!(m.ekf.nis_threshold, t.ekf.nis_threshold);
+        assert_eq!(m.ekf.covariance_every_n, t.ekf.covariance_every_n);
+        assert_eq!(m.initial_sigmas.vel_mps, t.initial_sigmas.vel_mps);
+        assert_eq!(
+            m.initial_sigmas.attitude_ned_rad,
+            t.initial_sigmas.attitude_ned_rad
+        );
+        // An imu.* override is part of the declared IMU, so the filter follows it too; a
+        // nav.integration.* override wins over both.
+        let o = load(
+            "paper-table2",
+            &[
+                "imu.grade=mems".into(),
+                "imu.gyro_bias_sigma_radps=1e-5".into(),
+                "nav.integration.initial_sigmas.accel_scale=5e-3".into(),
+            ],
+        )
+        .unwrap()
+        .resolve_nav()
+        .unwrap()
+        .integration;
+        assert_eq!(o.initial_sigmas.gyro_bias_radps, 1e-5);
+        assert_eq!(o.initial_sigmas.accel_scale, 5e-3);
+    }
+
+    /// `custom` has no defaults: a missing statistic is named; given all, simulator and filter
+    /// both take them.
+    #[test]
+    fn custom_grade_needs_every_statistic_and_tunes_the_filter() {
+        let e = load("paper-table2", &["imu.grade=custom".into()]).unwrap_err();
+        assert_eq!(e.key, "imu.gyro_bias_sigma_radps", "{e}");
+        let mut set = vec!["imu.grade=custom".to_string()];
+        for (k, v) in [
+            ("gyro_bias_sigma_radps", 1e-6),
+            ("gyro_scale_sigma", 2e-4),
+            ("gyro_misalign_sigma_rad", 3e-4),
+            ("gyro_noise_sigma_radps", 4e-6),
+            ("gyro_bias_walk_radps_per_sqrt_s", 5e-9),
+            ("gyro_scale_walk_per_sqrt_s", 6e-7),
+            ("gyro_misalign_walk_rad_per_sqrt_s", 7e-8),
+            ("accel_bias_sigma_mps2", 8e-3),
+            ("accel_scale_sigma", 9e-4),
+            ("accel_misalign_sigma_rad", 1e-3),
+            ("accel_noise_sigma_mps2", 1.1e-4),
+            ("accel_bias_walk_mps2_per_sqrt_s", 1.2e-6),
+            ("accel_scale_walk_per_sqrt_s", 1.3e-7),
+        ] {
+            set.push(format!("imu.{k}={v:e}"));
+        }
+        let e = load("paper-table2", &set).unwrap_err();
+        assert_eq!(e.key, "imu.accel_misalign_walk_rad_per_sqrt_s", "{e}");
+        set.push("imu.accel_misalign_walk_rad_per_sqrt_s=1.4e-8".into());
+        let sc = load("paper-table2", &set).unwrap();
+        let n = sc.resolve_nav().unwrap().integration;
+        assert_eq!(n.initial_sigmas.accel_bias_mps2, 8e-3);
+        assert_eq!(n.ekf.accel_misalign_walk_rad_per_sqrt_s, 1.4e-8);
+        assert_eq!(n.ekf.gyro_noise_psd_rad2ps, 4e-6f64.powi(2) / 1000.0);
     }
 
     #[test]

@@ -257,3 +257,97 @@ fn a_persistent_position_fault_is_rejected_for_5_s_then_the_loop_restarts() {
     assert!((100..112).contains(&st.pos_rejected_chi2), "{st:?}");
     assert!(at(&f, "/errors/all/pos_m/final") < 0.5, "{f}");
 }
+
+/// `imu.grade = "mems"` tunes the filter for the MEMS IMU it simulates: on paper-hd it
+/// converges and its velocity updates are consistent (mean NIS ~3), where the same data
+/// through the tactical tuning (the filter's only tuning before it followed the grade)
+/// rejects most updates and diverges.
+#[test]
+fn the_mems_grade_gives_a_filter_that_works_on_mems_data() {
+    let mems = ["imu.grade=mems", "duration_s=300", "gnss.outages_s=[]"];
+    let (r, f) = run("paper-table2", &mems);
+    let st = r.integration.unwrap();
+    let nis = st.vel_nis_sum / st.vel_updates as f64;
+    assert!(st.vel_rejected_chi2 < 20, "{st:?}");
+    assert!((nis - 3.0).abs() < 0.5, "mean NIS {nis}");
+    assert!(at(&f, "/errors/integrated/vel_mps/p95") < 0.05, "{f}");
+    // The tactical tuning on the same MEMS data.
+    let t = navbox::scenario::load("paper-table2", &[])
+        .unwrap()
+        .resolve_nav()
+        .unwrap()
+        .integration;
+    let (e, s) = (t.ekf, t.initial_sigmas);
+    let tactical_tuning = [
+        format!(
+            "nav.integration.ekf.gyro_noise_sigma_radps={:e}",
+            (e.gyro_noise_psd_rad2ps * 1000.0).sqrt()
+        ),
+        format!(
+            "nav.integration.ekf.accel_noise_sigma_mps2={:e}",
+            (e.accel_noise_psd_m2ps3 * 1000.0).sqrt()
+        ),
+        format!(
+            "nav.integration.ekf.gyro_bias_walk_radps_per_sqrt_s={:e}",
+            e.gyro_bias_walk_radps_per_sqrt_s
+        ),
+        format!(
+            "nav.integration.ekf.accel_bias_walk_mps2_per_sqrt_s={:e}",
+            e.accel_bias_walk_mps2_per_sqrt_s
+        ),
+        format!(
+            "nav.integration.ekf.gyro_scale_walk_per_sqrt_s={:e}",
+            e.gyro_scale_walk_per_sqrt_s
+        ),
+        format!(
+            "nav.integration.ekf.accel_scale_walk_per_sqrt_s={:e}",
+            e.accel_scale_walk_per_sqrt_s
+        ),
+        format!(
+            "nav.integration.ekf.gyro_misalign_walk_rad_per_sqrt_s={:e}",
+            e.gyro_misalign_walk_rad_per_sqrt_s
+        ),
+        format!(
+            "nav.integration.ekf.accel_misalign_walk_rad_per_sqrt_s={:e}",
+            e.accel_misalign_walk_rad_per_sqrt_s
+        ),
+        format!(
+            "nav.integration.initial_sigmas.gyro_bias_radps={:e}",
+            s.gyro_bias_radps
+        ),
+        format!(
+            "nav.integration.initial_sigmas.accel_bias_mps2={:e}",
+            s.accel_bias_mps2
+        ),
+        format!(
+            "nav.integration.initial_sigmas.gyro_scale={:e}",
+            s.gyro_scale
+        ),
+        format!(
+            "nav.integration.initial_sigmas.accel_scale={:e}",
+            s.accel_scale
+        ),
+        format!(
+            "nav.integration.initial_sigmas.gyro_misalign_rad={:e}",
+            s.gyro_misalign_rad
+        ),
+        format!(
+            "nav.integration.initial_sigmas.accel_misalign_rad={:e}",
+            s.accel_misalign_rad
+        ),
+    ];
+    let set: Vec<&str> = mems
+        .iter()
+        .copied()
+        .chain(tactical_tuning.iter().map(String::as_str))
+        .collect();
+    let (r, f2) = run("paper-table2", &set);
+    let st = r.integration.unwrap();
+    eprintln!(
+        "MEMS data, integrated velocity p95: MEMS tuning {} m/s, tactical tuning {} m/s ({st:?})",
+        at(&f, "/errors/integrated/vel_mps/p95"),
+        at(&f2, "/errors/all/vel_mps/p95")
+    );
+    assert!(st.vel_rejected_chi2 > st.vel_updates, "{st:?}");
+    assert!(at(&f2, "/errors/all/vel_mps/p95") > 1.0, "{f2}");
+}

@@ -7,12 +7,27 @@ use imu_frontend::imu_model::{ImuErrorModel, ImuGrade, ImuModelConfig};
 use nalgebra::SymmetricEigen;
 use navbox_common::earth::{Geodetic, geodetic_to_ecef};
 use navbox_common::rng::{self, NavRng};
+use navbox_common::units::{DEG_PER_H_TO_RADPS, G0_MPS2};
 use navbox_trajectory::{Trajectory, TrajectoryConfig, TrajectoryKind, build, true_increments};
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 const DT_S: f64 = 1e-3;
 const GNSS_PERIOD_SAMPLES: usize = 100;
+
+/// The tactical IMU (Table 1) at the tests' 1 kHz, as the simulator draws it.
+fn tactical_imu() -> ImuStats {
+    ImuModelConfig::new(ImuGrade::Tactical).stats().unwrap()
+}
+
+/// The filter's model of the tactical IMU.
+fn tactical_config() -> EkfConfig {
+    EkfConfig::for_imu(&tactical_imu())
+}
+
+fn tactical_sigmas() -> EkfInitialSigmas {
+    EkfInitialSigmas::for_imu(&tactical_imu())
+}
 
 fn normal(r: &mut NavRng) -> f64 {
     StandardNormal.sample(r)
@@ -70,7 +85,7 @@ fn fd_step(i: usize) -> f64 {
 #[test]
 fn jacobian_matches_central_differences() {
     let mut r = rng::stream(42, "test.ekf.jacobian", 0);
-    let sig = EkfInitialSigmas::default();
+    let sig = tactical_sigmas();
     let pos = geodetic_to_ecef(&Geodetic::from_degrees(55.75, 37.62, 200.0));
     let mut worst = (0.0f64, 0usize);
     for trial in 0..JACOBIAN_TRIALS {
@@ -81,11 +96,12 @@ fn jacobian_matches_central_differences() {
             vel_ecef_mps: v,
             q_body_to_ecef: q,
         };
-        let mut config = EkfConfig::default();
         // Alternate the mechanization options so both branches of F are checked.
-        config.strapdown.coning_correction = trial % 4 != 1;
-        config.strapdown.sculling_correction = trial % 4 != 2;
-        let mut ekf = Ekf::new(config, nav, &sig).unwrap();
+        let sd = StrapdownConfig {
+            coning_correction: trial % 4 != 1,
+            sculling_correction: trial % 4 != 2,
+        };
+        let mut ekf = Ekf::new(tactical_config(), sd, nav, &sig).unwrap();
         let random_inc = |r: &mut NavRng| ImuIncrement {
             delta_angle_body_rad: random_vec(r, 1e-3),
             delta_velocity_body_mps: random_vec(r, 0.5),
@@ -177,10 +193,10 @@ impl Scenario {
             integrated_s: 300.0,
             outage_s: 600.0,
             gnss_sigma_mps: GNSS_SIGMA_MPS,
-            config: EkfConfig::default(),
+            config: tactical_config(),
             sigmas: EkfInitialSigmas {
                 vel_mps: 0.05,
-                ..EkfInitialSigmas::default()
+                ..tactical_sigmas()
             },
             check_covariance: false,
         }
@@ -292,7 +308,7 @@ fn run(sc: &Scenario) -> RunResult {
         vel_ecef_mps: v0,
         q_body_to_ecef: q0,
     };
-    let mut ekf = Ekf::new(sc.config, initial, &sc.sigmas).unwrap();
+    let mut ekf = Ekf::new(sc.config, StrapdownConfig::default(), initial, &sc.sigmas).unwrap();
     let r_v = Matrix3::identity() * sc.gnss_sigma_mps.powi(2);
 
     let mut out = RunResult {
@@ -662,9 +678,10 @@ const FAULT_JUMP_MPS: f64 = 1.0;
 fn faulted_velocity_is_rejected_and_state_untouched() {
     let traj = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).unwrap();
     let mut ekf = Ekf::new(
-        EkfConfig::default(),
+        tactical_config(),
+        StrapdownConfig::default(),
         true_nav(traj.as_ref(), 0.0),
-        &EkfInitialSigmas::default(),
+        &tactical_sigmas(),
     )
     .unwrap();
     let r_v = Matrix3::identity() * GNSS_SIGMA_MPS.powi(2);
@@ -724,8 +741,8 @@ fn accumulated_propagation_matches_dense_per_sample() {
     let params = ImuModelConfig::new(ImuGrade::Tactical).params().unwrap();
     let mut imu = ImuErrorModel::new(&params, 21);
     let nav = true_nav(traj.as_ref(), 0.0);
-    let sig = EkfInitialSigmas::default();
-    let mut fast = Ekf::new(EkfConfig::default(), nav, &sig).unwrap();
+    let sig = tactical_sigmas();
+    let mut fast = Ekf::new(tactical_config(), StrapdownConfig::default(), nav, &sig).unwrap();
     let mut dense = fast.clone();
     let r_v = Matrix3::identity() * GNSS_SIGMA_MPS.powi(2);
     let mut r = rng::stream(21, "test.ekf.accumulate", 0);
@@ -772,8 +789,8 @@ fn initial_attitude_covariance_maps_ned_sigmas() {
         vel_ecef_mps: Vector3::zeros(),
         q_body_to_ecef: UnitQuaternion::from_euler_angles(0.3, -0.2, 1.0),
     };
-    let sig = EkfInitialSigmas::default();
-    let ekf = Ekf::new(EkfConfig::default(), nav, &sig).unwrap();
+    let sig = tactical_sigmas();
+    let ekf = Ekf::new(tactical_config(), StrapdownConfig::default(), nav, &sig).unwrap();
     let c = c_ned_to_ecef(geo.lat_rad, geo.lon_rad);
     let ned = c.transpose() * ekf.attitude_covariance_ecef() * c;
     let expect = Matrix3::from_diagonal(&Vector3::from(sig.attitude_ned_rad).map(|s| s * s));
@@ -801,7 +818,13 @@ fn pivot_matrix_and_compensation_follow_eq_2_and_8() {
         vel_ecef_mps: Vector3::zeros(),
         q_body_to_ecef: UnitQuaternion::identity(),
     };
-    let mut ekf = Ekf::new(EkfConfig::default(), nav, &EkfInitialSigmas::default()).unwrap();
+    let mut ekf = Ekf::new(
+        tactical_config(),
+        StrapdownConfig::default(),
+        nav,
+        &tactical_sigmas(),
+    )
+    .unwrap();
     ekf.gyro_m = m * 1e-4;
     ekf.gyro_bias_radps = Vector3::new(1e-5, -2e-5, 3e-5);
     let true_th = Vector3::new(1e-3, -5e-4, 2e-4);
@@ -818,21 +841,75 @@ fn pivot_matrix_and_compensation_follow_eq_2_and_8() {
 #[test]
 fn config_rejects_unknown_keys_and_bad_values() {
     use navbox_common::config::{from_table, parse_toml};
-    let parse = |text: &str| from_table::<EkfConfig>("test", parse_toml("test", text).unwrap());
+    let parse = |text: &str| from_table::<EkfSettings>("test", parse_toml("test", text).unwrap());
     let err = parse("covariance_every_n = 5\nbogus_key = 1.0").unwrap_err();
     assert!(err.to_string().contains("bogus_key"), "{err}");
+    // The rate and the mechanization options are not the filter's to set.
+    for removed in [
+        "imu_rate_hz = 100.0",
+        "strapdown = { coning_correction = false }",
+    ] {
+        let err = parse(removed).unwrap_err();
+        assert!(err.to_string().contains("unknown field"), "{err}");
+    }
     let c = parse("covariance_every_n = 5").unwrap();
     assert_eq!(c.covariance_every_n, 5);
     assert_eq!(c.nis_threshold, CHI2_3DOF_999);
-    let bad = EkfConfig {
+    assert_eq!(c.gyro_noise_sigma_radps, None);
+    let imu = tactical_imu();
+    let bad = EkfSettings {
         covariance_every_n: 0,
-        ..EkfConfig::default()
+        ..EkfSettings::default()
     };
-    assert!(
-        bad.validate()
-            .unwrap_err()
-            .to_string()
-            .contains("covariance_every_n")
+    assert_eq!(
+        bad.resolve(&imu).unwrap_err().key,
+        "nav.integration.ekf.covariance_every_n"
+    );
+    // A negative noise sigma is refused before it is squared into a PSD.
+    let bad = EkfSettings {
+        accel_noise_sigma_mps2: Some(-1e-5),
+        ..EkfSettings::default()
+    };
+    assert_eq!(
+        bad.resolve(&imu).unwrap_err().key,
+        "nav.integration.ekf.accel_noise_sigma_mps2"
+    );
+    let bad = InitialSigmaSettings {
+        gyro_scale: Some(f64::NAN),
+        ..InitialSigmaSettings::default()
+    };
+    assert_eq!(
+        bad.resolve(&imu).unwrap_err().key,
+        "nav.integration.initial_sigmas.gyro_scale"
+    );
+}
+
+/// An override replaces exactly its value; the noise override is per sample at the IMU rate.
+#[test]
+fn settings_override_only_what_they_set() {
+    let imu = tactical_imu();
+    let c = EkfSettings {
+        gyro_noise_sigma_radps: Some(1e-6),
+        accel_bias_walk_mps2_per_sqrt_s: Some(2e-6),
+        ..EkfSettings::default()
+    }
+    .resolve(&imu)
+    .unwrap();
+    let model = EkfConfig::for_imu(&imu);
+    assert_eq!(c.gyro_noise_psd_rad2ps, 1e-12 / imu.rate_hz);
+    assert_eq!(c.accel_bias_walk_mps2_per_sqrt_s, 2e-6);
+    assert_eq!(
+        EkfConfig {
+            gyro_noise_psd_rad2ps: model.gyro_noise_psd_rad2ps,
+            accel_bias_walk_mps2_per_sqrt_s: model.accel_bias_walk_mps2_per_sqrt_s,
+            ..c
+        },
+        model
+    );
+    assert_eq!(EkfSettings::default().resolve(&imu).unwrap(), model);
+    assert_eq!(
+        InitialSigmaSettings::default().resolve(&imu).unwrap(),
+        EkfInitialSigmas::for_imu(&imu)
     );
 }
 
@@ -852,18 +929,29 @@ fn gnss_noise_sensitivity() {
 
 /// The filter's default model is the simulated tactical IMU's: same 1-sigmas, noise and
 /// Wiener intensities (a mismatch here would make every consistency figure meaningless).
+/// The defaults are what an empty `[nav.integration]` resolves to for `imu.grade =
+/// "tactical"`; the truth is what the simulator draws from.
 #[test]
 fn default_filter_model_matches_the_tactical_imu() {
-    let p = ImuModelConfig::new(ImuGrade::Tactical)
-        .params()
-        .unwrap()
-        .stats;
-    let c = EkfConfig::default();
-    let s = EkfInitialSigmas::default();
+    let imu = ImuModelConfig::new(ImuGrade::Tactical);
+    let p = imu.params().unwrap().stats;
+    let stats = imu.stats().unwrap();
+    let c = EkfSettings::default().resolve(&stats).unwrap();
+    let s = InitialSigmaSettings::default().resolve(&stats).unwrap();
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs().max(1e-300);
+    // The filter integrates the noise as PSD, sigma^2 T at the IMU's rate.
+    let t = 1.0 / p.rate_hz;
     for (name, filter, truth) in [
-        ("gyro noise", c.gyro_noise_sigma_radps, p.gyro.noise_sigma),
-        ("accel noise", c.accel_noise_sigma_mps2, p.accel.noise_sigma),
+        (
+            "gyro noise PSD",
+            c.gyro_noise_psd_rad2ps,
+            p.gyro.noise_sigma.powi(2) * t,
+        ),
+        (
+            "accel noise PSD",
+            c.accel_noise_psd_m2ps3,
+            p.accel.noise_sigma.powi(2) * t,
+        ),
         (
             "gyro bias walk",
             c.gyro_bias_walk_radps_per_sqrt_s,
@@ -914,4 +1002,19 @@ fn default_filter_model_matches_the_tactical_imu() {
             "{name}: filter {filter:e}, IMU {truth:e}"
         );
     }
+    // And they are Table 1's (the oracle's SI figures), bit for bit the values the filter
+    // used when they were written out in ekf.rs.
+    assert_eq!(s.gyro_bias_radps, 0.1 * DEG_PER_H_TO_RADPS);
+    assert_eq!(s.accel_bias_mps2, 1e-4 * G0_MPS2);
+    assert_eq!(s.gyro_misalign_rad, 5.0 * ARCMIN_TO_RAD);
+    assert_eq!(c.gyro_noise_psd_rad2ps, 1.8e-7f64.powi(2) / 1000.0);
+    assert_eq!(c.accel_noise_psd_m2ps3, 1.72e-5f64.powi(2) / 1000.0);
+    assert_eq!(
+        c.gyro_bias_walk_radps_per_sqrt_s,
+        0.1 / 60.0 * s.gyro_bias_radps
+    );
+    assert_eq!(
+        c.accel_misalign_walk_rad_per_sqrt_s,
+        0.01 / 60.0 * s.accel_misalign_rad
+    );
 }
