@@ -18,11 +18,14 @@
 //!   the IMU position is `X_ant - C l` and velocity `V_ant - C (w_eb x l)`, with `w_eb` from
 //!   the compensated gyro increments minus Earth rate.
 //! * **Time of validity.** The filter keeps a snapshot after every covariance propagation
-//!   (every `covariance_every_n` samples) and the raw IMU increments of the last
-//!   `history_s`; a PVT with epoch `e` is fused on the snapshot at `e` and the samples since
-//!   are predicted again. A PVT older than the history, or not on a snapshot epoch, is fused
-//!   at arrival and counted (`fused_late`). With `delay_compensation = false` every PVT is
-//!   fused at arrival as if it were valid now (the naive scheme, for comparison).
+//!   on the grid of `covariance_every_n` IMU samples, and the raw IMU increments of the last
+//!   `history_s`; a PVT with epoch `e` is fused on the latest snapshot at or before `e`: the
+//!   samples from the snapshot to `e` are predicted again (none when `e` is on the grid), the
+//!   PVT fused, and the samples since `e` predicted again. So the GNSS rate need not align
+//!   with the covariance grid, only with the IMU samples (the scenario checks that). A PVT
+//!   older than the history, or whose epoch is not an IMU sample time, is fused at arrival
+//!   and counted (`fused_late`). With `delay_compensation = false` every PVT is fused at
+//!   arrival as if it were valid now (the naive scheme, for comparison).
 
 use crate::ekf::{
     Ekf, EkfConfig, EkfInitialSigmas, EkfSettings, InitialSigmaSettings, UpdateStatus,
@@ -379,7 +382,8 @@ impl IntegratedNav {
                     + Matrix3::identity() * (self.cfg.pos_loop_q_m2ps * dt);
                 self.pos_vel_cov += pvv * dt;
                 if self.cfg.delay_compensation && t_ns.is_multiple_of(self.snap_period_ns) {
-                    // A clean snapshot on the snapshot grid (PVT epochs lie on it).
+                    // A clean snapshot on the grid: a PVT rolls back to the latest one at or
+                    // before its epoch.
                     e.propagate_covariance();
                     self.push_snapshot(t_ns);
                 }
@@ -480,8 +484,8 @@ impl IntegratedNav {
                 self.phase = Phase::Running(Box::new(ekf));
                 self.snapshots.clear();
                 self.last_t_ns = e.min(now);
-                if self.cfg.delay_compensation && self.last_t_ns.is_multiple_of(self.snap_period_ns)
-                {
+                if self.cfg.delay_compensation {
+                    // The first snapshot, on the grid or not: the next PVTs roll back to it.
                     self.push_snapshot(self.last_t_ns);
                 }
                 if e < now {
@@ -492,14 +496,25 @@ impl IntegratedNav {
         }
         let now = self.last_t_ns;
         let at_validity = self.cfg.delay_compensation && e < now;
+        // The latest snapshot at or before the epoch. Off the snapshot grid (a GNSS period
+        // that is not a multiple of the covariance period), the samples from the snapshot to
+        // the epoch are predicted again first; the epoch must be an IMU sample time in the
+        // history, and the history must still hold every sample after the snapshot.
         let snap = if at_validity {
-            self.snapshots.iter().position(|s| s.t_ns == e)
+            self.snapshots
+                .iter()
+                .rposition(|s| s.t_ns <= e)
+                .filter(|&i| {
+                    let t = self.snapshots[i].t_ns;
+                    self.ring_holds_samples_after(t) && (t == e || self.state_at(e).is_some())
+                })
         } else {
             None
         };
         match snap {
             Some(i) => {
-                // Roll back to the epoch, fuse, predict forward again through the history.
+                // Roll back to the snapshot, predict to the epoch, fuse, predict forward again
+                // through the history.
                 let s = self.snapshots[i].clone();
                 self.snapshots.truncate(i + 1);
                 self.phase = Phase::Running(Box::new(s.ekf));
@@ -507,8 +522,18 @@ impl IntegratedNav {
                 self.pos_vel_cov = s.pos_vel_cov;
                 self.pos_rejected_since_ns = s.pos_rejected_since_ns;
                 self.omega_eb_body = s.omega_eb_body;
-                self.last_t_ns = e;
+                self.last_t_ns = s.t_ns;
+                if s.t_ns < e {
+                    self.replay_after(s.t_ns, e);
+                    self.snapshots.truncate(i + 1);
+                }
+                if let Phase::Running(k) = &mut self.phase {
+                    // A clean covariance at the epoch, as on the grid (a no-op there).
+                    k.propagate_covariance();
+                }
                 self.fuse(p);
+                // The fused state replaces the snapshot: later PVTs have later epochs, so
+                // none rolls back to before this one.
                 self.snapshots[i] = Snapshot {
                     t_ns: e,
                     ekf: match &self.phase {
@@ -530,6 +555,14 @@ impl IntegratedNav {
                 self.fuse(p);
             }
         }
+    }
+
+    /// Whether the IMU history holds every sample after `t` (it holds the latest
+    /// `history_s` of samples; until it has wrapped, every sample since the start).
+    fn ring_holds_samples_after(&self, t: u64) -> bool {
+        let n = self.imu_ring.len();
+        // Once full, `imu_head` is the oldest record.
+        self.imu_len < n || self.imu_ring[self.imu_head].t_ns <= t
     }
 
     /// Predict again the recorded samples with `e < t <= now`.

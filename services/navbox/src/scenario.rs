@@ -4,7 +4,7 @@
 
 use gnss_receiver::GnssConfig;
 use imu_frontend::imu_model::ImuModelConfig;
-use nav_computer::engine::{NavConfig, ResolvedNavConfig};
+use nav_computer::engine::{FilterKind, NavConfig, ResolvedNavConfig};
 use navbox_common::config::{ConfigError, apply_overrides, from_table, parse_toml};
 use navbox_common::time::Mode;
 use navbox_trajectory::TrajectoryConfig;
@@ -205,7 +205,8 @@ impl Scenario {
         self.trajectory.validate()?;
         self.imu.validate()?;
         self.gnss.validate()?;
-        self.resolve_nav()?;
+        let nav = self.resolve_nav()?;
+        self.check_fusion_timing(&nav)?;
         match (self.gnss.mode, &self.replay.gnss_csv) {
             (gnss_receiver::GnssMode::Replay, None) => {
                 return err(
@@ -233,6 +234,57 @@ impl Scenario {
             // Parsed once here so a bad file is refused before any process starts.
             imu_frontend::replay::read_replay(p)
                 .map_err(|e| ConfigError::key("replay.imu_csv", e.to_string()))?;
+        }
+        Ok(())
+    }
+
+    /// GNSS fusion at the time of validity needs each PVT epoch to be an IMU sample time
+    /// within the nav computer's history. The covariance grid need not align with the GNSS
+    /// epochs: a PVT is fused from the latest snapshot at or before its epoch (see
+    /// `nav_computer::integrated`). Checked here, with messages naming every key involved,
+    /// instead of PVTs "fused late" without a word.
+    fn check_fusion_timing(&self, nav: &ResolvedNavConfig) -> Result<(), ConfigError> {
+        let ig = &nav.integration;
+        if nav.filter != FilterKind::Ekf || !ig.delay_compensation {
+            return Ok(());
+        }
+        let imu_period_ns = (1e9 / self.imu.rate_hz).round() as u64;
+        let gnss_period_ns = self.gnss.period_ns();
+        // Replayed PVTs carry the file's epochs, not the gnss.rate_hz grid.
+        if self.gnss.mode != gnss_receiver::GnssMode::Replay
+            && (imu_period_ns == 0 || !gnss_period_ns.is_multiple_of(imu_period_ns))
+        {
+            return Err(ConfigError::key(
+                "gnss.rate_hz",
+                format!(
+                    "the GNSS period ({} ms) is not a whole number of IMU periods \
+                     (imu.rate_hz = {} Hz, {} ms): the PVT epochs would fall between IMU \
+                     samples and could not be fused at their time of validity",
+                    gnss_period_ns as f64 * 1e-6,
+                    self.imu.rate_hz,
+                    imu_period_ns as f64 * 1e-6
+                ),
+            ));
+        }
+        // A PVT arrives output_delay_s after its epoch and rolls back to a snapshot up to one
+        // covariance period before it: both must lie inside the history.
+        let cov_period_s = ig.ekf.covariance_every_n as f64 / self.imu.rate_hz;
+        let needed_s = self.gnss.output_delay_s + cov_period_s;
+        if needed_s >= ig.history_s {
+            return Err(ConfigError::key(
+                "nav.integration.history_s",
+                format!(
+                    "{} s does not cover gnss.output_delay_s ({} s) plus one covariance \
+                     period (nav.integration.ekf.covariance_every_n = {} samples at \
+                     imu.rate_hz = {} Hz: {} s): PVTs would be fused late; make it > {} s",
+                    ig.history_s,
+                    self.gnss.output_delay_s,
+                    ig.ekf.covariance_every_n,
+                    self.imu.rate_hz,
+                    cov_period_s,
+                    needed_s
+                ),
+            ));
         }
         Ok(())
     }
@@ -557,6 +609,45 @@ mod tests {
         assert_eq!(n.initial_sigmas.accel_bias_mps2, 8e-3);
         assert_eq!(n.ekf.accel_misalign_walk_rad_per_sqrt_s, 1.4e-8);
         assert_eq!(n.ekf.gyro_noise_psd_rad2ps, 4e-6f64.powi(2) / 1000.0);
+    }
+
+    /// The GNSS epochs must be IMU sample times and the history must reach back to the
+    /// snapshot before each PVT; the covariance grid itself need not align with the GNSS.
+    #[test]
+    fn fusion_timing_is_checked_against_the_imu_and_gnss_rates() {
+        let set = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        // 4 Hz GNSS on a 100 ms covariance grid (100 Hz, every 10 samples): accepted.
+        assert!(load("paper-table2", &set(&["imu.rate_hz=100", "gnss.rate_hz=4"])).is_ok());
+        // 8 Hz (125 ms) between the 10 ms IMU samples: refused, naming both rates.
+        let e = load("paper-table2", &set(&["imu.rate_hz=100", "gnss.rate_hz=8"])).unwrap_err();
+        assert_eq!(e.key, "gnss.rate_hz", "{e}");
+        assert!(e.problem.contains("imu.rate_hz"), "{e}");
+        // ... unless PVTs are fused at arrival anyway.
+        assert!(
+            load(
+                "paper-table2",
+                &set(&[
+                    "imu.rate_hz=100",
+                    "gnss.rate_hz=8",
+                    "nav.integration.delay_compensation=false"
+                ])
+            )
+            .is_ok()
+        );
+        // A history shorter than the output delay plus one covariance period.
+        let e = load(
+            "paper-table2",
+            &set(&["nav.integration.ekf.covariance_every_n=500"]),
+        )
+        .unwrap_err();
+        assert_eq!(e.key, "nav.integration.history_s", "{e}");
+        for k in [
+            "gnss.output_delay_s",
+            "nav.integration.ekf.covariance_every_n",
+            "imu.rate_hz",
+        ] {
+            assert!(e.problem.contains(k), "{e}");
+        }
     }
 
     #[test]

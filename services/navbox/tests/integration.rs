@@ -258,6 +258,43 @@ fn a_persistent_position_fault_is_rejected_for_5_s_then_the_loop_restarts() {
     assert!(at(&f, "/errors/all/pos_m/final") < 0.5, "{f}");
 }
 
+/// The covariance grid need not align with the GNSS epochs. 4 Hz GNSS (250 ms) with a
+/// 100 Hz IMU: every 10 samples the grid is 100 ms, so every other PVT epoch lies between
+/// two snapshots (it used to be fused late, silently). Each PVT is now fused at its time of
+/// validity from the snapshot before it, with the same result as on a grid that does align
+/// (every 5 samples, 50 ms).
+#[test]
+fn pvts_off_the_covariance_grid_are_fused_at_their_time_of_validity() {
+    let base = [
+        "imu.rate_hz=100",
+        "gnss.rate_hz=4",
+        "duration_s=400",
+        "gnss.outages_s=[[300.0, 400.0]]",
+    ];
+    let (off_r, off) = run("paper-table2", &base);
+    let (on_r, on) = run(
+        "paper-table2",
+        &with(&base, &["nav.integration.ekf.covariance_every_n=5"]),
+    );
+    for st in [off_r.integration.unwrap(), on_r.integration.unwrap()] {
+        assert_eq!(st.fused_late, 0, "{st:?}");
+        // 4 Hz for 300 s, minus the PVT that started the filter.
+        assert!(st.fused_at_validity >= 1195, "{st:?}");
+    }
+    for p in [
+        "/errors/integrated/vel_mps/rms",
+        "/errors/integrated/att_arcmin/rms",
+        "/errors/outage/pos_m/final",
+    ] {
+        let (a, b) = (at(&off, p), at(&on, p));
+        eprintln!("{p}: grid 100 ms {a}, grid 50 ms {b}");
+        assert!(
+            (a - b).abs() <= 1e-3 * b,
+            "{p}: off the grid {a} vs on it {b}"
+        );
+    }
+}
+
 /// `imu.grade = "mems"` tunes the filter for the MEMS IMU it simulates: on paper-hd it
 /// converges and its velocity updates are consistent (mean NIS ~3), where the same data
 /// through the tactical tuning (the filter's only tuning before it followed the grade)
