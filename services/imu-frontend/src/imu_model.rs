@@ -125,6 +125,9 @@ fn default_rate_hz() -> f64 {
     1000.0
 }
 
+/// Highest accepted `imu.rate_hz`, Hz (sample periods stay >= 100 us).
+pub const MAX_RATE_HZ: f64 = 10_000.0;
+
 impl ImuModelConfig {
     /// The grade with no overrides.
     pub fn new(grade: ImuGrade) -> Self {
@@ -145,8 +148,11 @@ impl ImuModelConfig {
     /// naming its key.
     pub fn stats(&self) -> Result<ImuStats, ConfigError> {
         let key = |k: &str| format!("imu.{k}");
-        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0) {
-            return Err(ConfigError::key(key("rate_hz"), "must be finite and > 0"));
+        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= MAX_RATE_HZ) {
+            return Err(ConfigError::key(
+                key("rate_hz"),
+                format!("must be in (0, {MAX_RATE_HZ}] Hz, got {}", self.rate_hz),
+            ));
         }
         let grade = self.grade.stats(self.rate_hz);
         let pick = |k: &str, set: Option<f64>, table: Option<f64>| -> Result<f64, ConfigError> {
@@ -756,9 +762,11 @@ mod tests {
             c.validate().unwrap_err().to_string(),
             "scenario: imu.gyro_m: pivot-axis form (eq. 2) requires m12 = m13 = 0"
         );
-        let mut c = ImuModelConfig::new(ImuGrade::Tactical);
-        c.rate_hz = 0.0;
-        assert_eq!(c.validate().unwrap_err().key, "imu.rate_hz");
+        for bad in [0.0, -1.0, f64::NAN, 1e9] {
+            let mut c = ImuModelConfig::new(ImuGrade::Tactical);
+            c.rate_hz = bad;
+            assert_eq!(c.validate().unwrap_err().key, "imu.rate_hz", "{bad}");
+        }
     }
 
     /// `custom` has no defaults: the first statistic not set is named; with all set, the

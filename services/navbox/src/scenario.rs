@@ -11,9 +11,10 @@ use navbox_trajectory::TrajectoryConfig;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// Scenario time 0 in GPS time.
+/// Scenario time 0 in GPS time. Each field defaults on its own, so a partial `[start]`
+/// (or `--set start.gps_tow_s=...`) merges into the default epoch.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(default, deny_unknown_fields)]
 pub struct StartEpoch {
     pub gps_week: u32,
     pub gps_tow_s: f64,
@@ -205,6 +206,11 @@ impl Scenario {
         self.trajectory.validate()?;
         self.imu.validate()?;
         self.gnss.validate()?;
+        // The receiver checks this section again when it starts; here it is refused before.
+        self.gnss
+            .measurement
+            .observables
+            .validate("gnss.measurement.observables")?;
         let nav = self.resolve_nav()?;
         self.check_fusion_timing(&nav)?;
         match (self.gnss.mode, &self.replay.gnss_csv) {
@@ -232,8 +238,23 @@ impl Scenario {
         }
         if let Some(p) = &self.replay.imu_csv {
             // Parsed once here so a bad file is refused before any process starts.
-            imu_frontend::replay::read_replay(p)
+            let data = imu_frontend::replay::read_replay(p)
                 .map_err(|e| ConfigError::key("replay.imu_csv", e.to_string()))?;
+            // The filter runs at imu.rate_hz (noise PSD, history, snapshot grid): a file at
+            // another rate would silently mis-scale it.
+            let file_rate_hz = 1.0 / data.nominal_dt_s;
+            if file_rate_hz.is_finite() && (file_rate_hz / self.imu.rate_hz - 1.0).abs() > 0.01 {
+                return err(
+                    "imu.rate_hz",
+                    format!(
+                        "{} Hz, but the samples of replay.imu_csv ({}) are {:.6} s apart \
+                         (median), {file_rate_hz:.3} Hz: set imu.rate_hz to the file's rate",
+                        self.imu.rate_hz,
+                        p.display(),
+                        data.nominal_dt_s
+                    ),
+                );
+            }
         }
         Ok(())
     }
@@ -335,6 +356,7 @@ mod tests {
     fn a_bad_value_of_each_section_names_its_real_path() {
         for (set, key) in [
             ("duration_s=-5", "duration_s"),
+            ("start.gps_tow_s=-1", "start.gps_tow_s"),
             ("trajectory.lat_deg=100", "trajectory.lat_deg"),
             ("imu.rate_hz=0", "imu.rate_hz"),
             (
@@ -344,6 +366,10 @@ mod tests {
             ("imu.accel_m=[[0,1,0],[0,0,0],[0,0,0]]", "imu.accel_m"),
             ("replay.imu_csv=\"/nonexistent/imu.csv\"", "replay.imu_csv"),
             ("gnss.output_delay_s=2", "gnss.output_delay_s"),
+            (
+                "gnss.measurement.observables.channels=0",
+                "gnss.measurement.observables.channels",
+            ),
             ("nav.aiding_rate_hz=300", "nav.aiding_rate_hz"),
             ("nav.aiding_delay_s=0", "nav.aiding_delay_s"),
             ("nav.integration.history_s=9", "nav.integration.history_s"),
@@ -648,6 +674,31 @@ mod tests {
         ] {
             assert!(e.problem.contains(k), "{e}");
         }
+    }
+
+    /// An IMU recording at another rate than imu.rate_hz is refused, naming both.
+    #[test]
+    fn a_replay_file_at_another_rate_than_imu_rate_hz_is_refused() {
+        let dir = std::env::temp_dir().join(format!("navbox-scenario-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let csv = dir.join("imu-100hz.csv");
+        let mut text = String::from(
+            "t_s,gyro_x_radps,gyro_y_radps,gyro_z_radps,accel_x_mps2,accel_y_mps2,accel_z_mps2\n",
+        );
+        for k in 0..=200 {
+            text.push_str(&format!("{:.2},0,0,0,0,0,-9.81\n", k as f64 * 0.01));
+        }
+        std::fs::write(&csv, text).unwrap();
+        let file = format!("replay.imu_csv=\"{}\"", csv.display());
+        let e = load("static", std::slice::from_ref(&file)).unwrap_err();
+        assert_eq!(e.key, "imu.rate_hz", "{e}");
+        assert!(
+            e.problem.contains("replay.imu_csv") && e.problem.contains("100.000 Hz"),
+            "{e}"
+        );
+        let sc = load("static", &[file, "imu.rate_hz=100".into()]).unwrap();
+        assert_eq!(sc.resolve_nav().unwrap().imu_rate_hz, 100.0);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

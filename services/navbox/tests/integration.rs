@@ -295,6 +295,60 @@ fn pvts_off_the_covariance_grid_are_fused_at_their_time_of_validity() {
     }
 }
 
+/// The filter runs at `imu.rate_hz`: a 200 Hz recording replayed with `imu.rate_hz = 200`
+/// gives the nav computer a 200 Hz filter (resolved once, at validation) that fuses every
+/// PVT at its time of validity and outputs at the configured rates. The same file at the
+/// default 1000 Hz is refused, naming `imu.rate_hz`.
+#[test]
+fn a_200_hz_replay_runs_the_filter_at_200_hz() {
+    let dir = std::env::temp_dir().join(format!("navbox-it-200hz-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let csv = dir.join("imu-200hz.csv");
+    let sc = load("static", &[]).unwrap();
+    let traj = navbox_trajectory::build(&sc.trajectory).unwrap();
+    let mut text = String::from(
+        "t_s,dtheta_x_rad,dtheta_y_rad,dtheta_z_rad,dv_x_mps,dv_y_mps,dv_z_mps\n0.000,0,0,0,0,0,0\n",
+    );
+    let dt = 1.0 / 200.0;
+    for k in 1..=(30 * 200) {
+        let (t0, t1) = ((k - 1) as f64 * dt, k as f64 * dt);
+        let (dth, dv) = navbox_trajectory::true_increments(traj.as_ref(), t0, t1);
+        text.push_str(&format!(
+            "{t1:.3},{:e},{:e},{:e},{:e},{:e},{:e}\n",
+            dth.x, dth.y, dth.z, dv.x, dv.y, dv.z
+        ));
+    }
+    std::fs::write(&csv, text).unwrap();
+    let set = [
+        format!("replay.imu_csv=\"{}\"", csv.display()),
+        "imu.rate_hz=200".into(),
+        "duration_s=30".into(),
+        "nav.filter=\"ekf\"".into(),
+        "gnss.mode=\"pvt-noise\"".into(),
+        "gnss.vel_sigma_ned_mps=[0.01, 0.01, 0.01]".into(),
+    ];
+    let at_default_rate: Vec<String> = set
+        .iter()
+        .filter(|s| !s.starts_with("imu."))
+        .cloned()
+        .collect();
+    let e = load("static", &at_default_rate).unwrap_err();
+    assert_eq!(e.key, "imu.rate_hz", "{e}");
+    let sc = load("static", &set).unwrap();
+    let nav = sc.resolve_nav().unwrap();
+    assert_eq!(nav.imu_rate_hz, 200.0);
+    let r = run_in_process(&sc).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    assert_eq!(r.imu_samples, 6000);
+    // 100 Hz solutions: every second 200 Hz sample.
+    assert_eq!(r.solutions.len(), 3000);
+    let st = r.integration.unwrap();
+    assert_eq!(st.fused_late, 0, "{st:?}");
+    assert!(st.fused_at_validity >= 295, "{st:?}");
+    let f = nav_figures(traj.as_ref(), &r.solutions, &sc, r.true_biases);
+    assert!(at(&f, "/errors/all/vel_mps/max") < 0.05, "{f}");
+}
+
 /// `imu.grade = "mems"` tunes the filter for the MEMS IMU it simulates: on paper-hd it
 /// converges and its velocity updates are consistent (mean NIS ~3), where the same data
 /// through the tactical tuning (the filter's only tuning before it followed the grade)
