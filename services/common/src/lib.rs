@@ -8,7 +8,9 @@
 pub mod config;
 pub mod earth;
 pub mod fsutil;
+pub mod imu_grade;
 pub mod report;
 pub mod rng;
 pub mod service;
 pub mod time;
+pub mod units;

@@ -18,26 +18,34 @@
 //!   the IMU position is `X_ant - C l` and velocity `V_ant - C (w_eb x l)`, with `w_eb` from
 //!   the compensated gyro increments minus Earth rate.
 //! * **Time of validity.** The filter keeps a snapshot after every covariance propagation
-//!   (every `covariance_every_n` samples) and the raw IMU increments of the last
-//!   `history_s`; a PVT with epoch `e` is fused on the snapshot at `e` and the samples since
-//!   are predicted again. A PVT older than the history, or not on a snapshot epoch, is fused
-//!   at arrival and counted (`fused_late`). With `delay_compensation = false` every PVT is
-//!   fused at arrival as if it were valid now (the naive scheme, for comparison).
+//!   on the grid of `covariance_every_n` IMU samples, and the raw IMU increments of the last
+//!   `history_s`; a PVT with epoch `e` is fused on the latest snapshot at or before `e`: the
+//!   samples from the snapshot to `e` are predicted again (none when `e` is on the grid), the
+//!   PVT fused, and the samples since `e` predicted again. So the GNSS rate need not align
+//!   with the covariance grid, only with the IMU samples (the scenario checks that). A PVT
+//!   older than the history, or whose epoch is not an IMU sample time, is fused at arrival
+//!   and counted (`fused_late`). With `delay_compensation = false` every PVT is fused at
+//!   arrival as if it were valid now (the naive scheme, for comparison).
 
-use crate::ekf::{Ekf, EkfConfig, EkfInitialSigmas, UpdateStatus};
+use crate::ekf::{
+    Ekf, EkfConfig, EkfInitialSigmas, EkfSettings, InitialSigmaSettings, UpdateStatus,
+};
 use crate::strapdown::{GravityHeight, ImuIncrement, NavState, Strapdown, StrapdownConfig};
 use nalgebra::{Cholesky, Matrix3, Vector3};
 use navbox_common::config::ConfigError;
 use navbox_common::earth::omega_ie_ecef;
+use navbox_common::imu_grade::ImuStats;
 use navbox_protocol::GnssPvt;
 use serde::{Deserialize, Serialize};
 
-/// `[nav.integration]` settings.
+/// `[nav.integration]` as the scenario writes it. The filter's two sub-sections hold
+/// optional values whose defaults follow the IMU (`[imu]`); [`IntegrationConfig::resolve`]
+/// turns the section into the [`ResolvedIntegration`] the nav computer runs with.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct IntegrationConfig {
-    pub ekf: EkfConfig,
-    pub initial_sigmas: EkfInitialSigmas,
+    pub ekf: EkfSettings,
+    pub initial_sigmas: InitialSigmaSettings,
     /// GNSS antenna relative to the IMU, body axes, m (what the nav computer assumes).
     pub lever_arm_body_m: [f64; 3],
     /// Fuse each PVT at its time of validity (true) or at arrival (false, naive).
@@ -65,8 +73,8 @@ pub struct IntegrationConfig {
 impl Default for IntegrationConfig {
     fn default() -> Self {
         IntegrationConfig {
-            ekf: EkfConfig::default(),
-            initial_sigmas: EkfInitialSigmas::default(),
+            ekf: EkfSettings::default(),
+            initial_sigmas: InitialSigmaSettings::default(),
             lever_arm_body_m: [0.0; 3],
             delay_compensation: true,
             history_s: 0.5,
@@ -79,9 +87,33 @@ impl Default for IntegrationConfig {
     }
 }
 
+/// The integration settings the nav computer runs with: [`IntegrationConfig`] with the
+/// filter's configuration and initial sigmas resolved against the IMU's statistics. The
+/// other fields are the scenario's, copied once by [`IntegrationConfig::resolve`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResolvedIntegration {
+    pub ekf: EkfConfig,
+    pub initial_sigmas: EkfInitialSigmas,
+    /// See [`IntegrationConfig`] for these.
+    pub lever_arm_body_m: [f64; 3],
+    pub delay_compensation: bool,
+    pub history_s: f64,
+    pub pos_loop_q_m2ps: f64,
+    pub position_updates: bool,
+    pub outage_after_s: f64,
+    pub pos_loop_reset_after_s: f64,
+    pub alignment_s: f64,
+}
+
 impl IntegrationConfig {
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        self.ekf.validate()?;
+    /// Validates the section and resolves the filter's defaults from `imu` (the statistics
+    /// of the IMU declared in `[imu]`, noise per sample at `imu.rate_hz`). Errors name
+    /// `nav.integration.<key>`, `nav.integration.ekf.<key>` or
+    /// `nav.integration.initial_sigmas.<key>`.
+    pub fn resolve(&self, imu: &ImuStats) -> Result<ResolvedIntegration, ConfigError> {
+        let ekf = self.ekf.resolve(imu)?;
+        let initial_sigmas = self.initial_sigmas.resolve(imu)?;
         let k = |s: &str| format!("nav.integration.{s}");
         if self
             .lever_arm_body_m
@@ -111,7 +143,18 @@ impl IntegrationConfig {
         if !(self.pos_loop_reset_after_s.is_finite() && self.pos_loop_reset_after_s > 0.0) {
             return Err(ConfigError::key(k("pos_loop_reset_after_s"), "must be > 0"));
         }
-        Ok(())
+        Ok(ResolvedIntegration {
+            ekf,
+            initial_sigmas,
+            lever_arm_body_m: self.lever_arm_body_m,
+            delay_compensation: self.delay_compensation,
+            history_s: self.history_s,
+            pos_loop_q_m2ps: self.pos_loop_q_m2ps,
+            position_updates: self.position_updates,
+            outage_after_s: self.outage_after_s,
+            pos_loop_reset_after_s: self.pos_loop_reset_after_s,
+            alignment_s: self.alignment_s,
+        })
     }
 }
 
@@ -163,7 +206,7 @@ enum Phase {
 
 /// The integrated navigation block.
 pub struct IntegratedNav {
-    cfg: IntegrationConfig,
+    cfg: ResolvedIntegration,
     phase: Phase,
     pos_cov: Matrix3<f64>,
     /// Cross-covariance of the position-loop error with the EKF's velocity error,
@@ -189,19 +232,23 @@ pub struct IntegratedNav {
     pub stats: IntegrationStats,
 }
 
-fn lever(cfg: &IntegrationConfig) -> Vector3<f64> {
+fn lever(cfg: &ResolvedIntegration) -> Vector3<f64> {
     Vector3::from(cfg.lever_arm_body_m)
 }
 
 impl IntegratedNav {
+    /// `imu_rate_hz`: the IMU's sample rate (`imu.rate_hz`), for the history buffer and the
+    /// snapshot grid (every `covariance_every_n` sample periods, the periods as the IMU
+    /// front-end stamps them: `round(1e9 / rate)` ns).
     pub fn new(
-        cfg: &IntegrationConfig,
+        cfg: &ResolvedIntegration,
         initial: NavState,
         strapdown: StrapdownConfig,
         imu_rate_hz: f64,
     ) -> Self {
         let n_imu = ((cfg.history_s * imu_rate_hz).ceil() as usize).max(1) + 2;
         let n_snap = n_imu / cfg.ekf.covariance_every_n.max(1) as usize + 2;
+        let imu_period_ns = ((1e9 / imu_rate_hz).round() as u64).max(1);
         IntegratedNav {
             cfg: *cfg,
             phase: if cfg.alignment_s > 0.0 {
@@ -234,8 +281,7 @@ impl IntegratedNav {
             imu_len: 0,
             last_t_ns: 0,
             last_valid_gnss_ns: None,
-            snap_period_ns: ((cfg.ekf.covariance_every_n.max(1) as f64 / imu_rate_hz) * 1e9).round()
-                as u64,
+            snap_period_ns: cfg.ekf.covariance_every_n.max(1) as u64 * imu_period_ns,
             initial,
             strapdown_cfg: strapdown,
             aligned_at_ns: (cfg.alignment_s * 1e9).round() as u64,
@@ -337,7 +383,8 @@ impl IntegratedNav {
                     + Matrix3::identity() * (self.cfg.pos_loop_q_m2ps * dt);
                 self.pos_vel_cov += pvv * dt;
                 if self.cfg.delay_compensation && t_ns.is_multiple_of(self.snap_period_ns) {
-                    // A clean snapshot on the snapshot grid (PVT epochs lie on it).
+                    // A clean snapshot on the grid: a PVT rolls back to the latest one at or
+                    // before its epoch.
                     e.propagate_covariance();
                     self.push_snapshot(t_ns);
                 }
@@ -431,15 +478,15 @@ impl IntegratedNav {
                 vel_ecef_mps: v,
                 q_body_to_ecef: c,
             };
-            if let Ok(ekf) = Ekf::new(self.cfg.ekf, init, &sig) {
+            if let Ok(ekf) = Ekf::new(self.cfg.ekf, self.strapdown_cfg, init, &sig) {
                 self.pos_cov = Matrix3::from_row_slice(&p.pos_cov_ecef_m2);
                 self.pos_vel_cov = Matrix3::zeros();
                 self.pos_rejected_since_ns = None;
                 self.phase = Phase::Running(Box::new(ekf));
                 self.snapshots.clear();
                 self.last_t_ns = e.min(now);
-                if self.cfg.delay_compensation && self.last_t_ns.is_multiple_of(self.snap_period_ns)
-                {
+                if self.cfg.delay_compensation {
+                    // The first snapshot, on the grid or not: the next PVTs roll back to it.
                     self.push_snapshot(self.last_t_ns);
                 }
                 if e < now {
@@ -450,14 +497,25 @@ impl IntegratedNav {
         }
         let now = self.last_t_ns;
         let at_validity = self.cfg.delay_compensation && e < now;
+        // The latest snapshot at or before the epoch. Off the snapshot grid (a GNSS period
+        // that is not a multiple of the covariance period), the samples from the snapshot to
+        // the epoch are predicted again first; the epoch must be an IMU sample time in the
+        // history, and the history must still hold every sample after the snapshot.
         let snap = if at_validity {
-            self.snapshots.iter().position(|s| s.t_ns == e)
+            self.snapshots
+                .iter()
+                .rposition(|s| s.t_ns <= e)
+                .filter(|&i| {
+                    let t = self.snapshots[i].t_ns;
+                    self.ring_holds_samples_after(t) && (t == e || self.state_at(e).is_some())
+                })
         } else {
             None
         };
         match snap {
             Some(i) => {
-                // Roll back to the epoch, fuse, predict forward again through the history.
+                // Roll back to the snapshot, predict to the epoch, fuse, predict forward again
+                // through the history.
                 let s = self.snapshots[i].clone();
                 self.snapshots.truncate(i + 1);
                 self.phase = Phase::Running(Box::new(s.ekf));
@@ -465,8 +523,18 @@ impl IntegratedNav {
                 self.pos_vel_cov = s.pos_vel_cov;
                 self.pos_rejected_since_ns = s.pos_rejected_since_ns;
                 self.omega_eb_body = s.omega_eb_body;
-                self.last_t_ns = e;
+                self.last_t_ns = s.t_ns;
+                if s.t_ns < e {
+                    self.replay_after(s.t_ns, e);
+                    self.snapshots.truncate(i + 1);
+                }
+                if let Phase::Running(k) = &mut self.phase {
+                    // A clean covariance at the epoch, as on the grid (a no-op there).
+                    k.propagate_covariance();
+                }
                 self.fuse(p);
+                // The fused state replaces the snapshot: later PVTs have later epochs, so
+                // none rolls back to before this one.
                 self.snapshots[i] = Snapshot {
                     t_ns: e,
                     ekf: match &self.phase {
@@ -488,6 +556,14 @@ impl IntegratedNav {
                 self.fuse(p);
             }
         }
+    }
+
+    /// Whether the IMU history holds every sample after `t` (it holds the latest
+    /// `history_s` of samples; until it has wrapped, every sample since the start).
+    fn ring_holds_samples_after(&self, t: u64) -> bool {
+        let n = self.imu_ring.len();
+        // Once full, `imu_head` is the oldest record.
+        self.imu_len < n || self.imu_ring[self.imu_head].t_ns <= t
     }
 
     /// Predict again the recorded samples with `e < t <= now`.
@@ -591,7 +667,10 @@ pub fn coarse_alignment(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use navbox_common::earth::{Geodetic, c_ned_to_ecef, geodetic_to_ecef, gravity_ecef};
+    use navbox_common::earth::{
+        Geodetic, OMEGA_IE_RADPS, c_ned_to_ecef, geodetic_to_ecef, gravity_ecef,
+    };
+    use navbox_common::units::{DEG_PER_H_TO_RADPS, G0_MPS2, RAD_TO_ARCMIN};
 
     /// Exact increments at rest give the exact attitude; a 1e-4 g accel bias tilts it by
     /// ~b/g, a 0.1 deg/h east gyro bias turns the heading by ~eps/(omega cos lat).
@@ -610,30 +689,24 @@ mod tests {
         // ellipsoid normal (which defines NED) by ~5 urad here.
         assert!(q.angle_to(&q_true) < 1e-5, "{}", q.angle_to(&q_true));
         // Accel bias on body x: level error ~ b/g.
-        let b = 1e-4 * 9.80665;
+        let b = 1e-4 * G0_MPS2;
         // Error as a small rotation about local north, east, down, arcmin.
         let err_ned = |q: &nalgebra::UnitQuaternion<f64>| {
-            (c_n_e.transpose() * (q * q_true.inverse()).scaled_axis())
-                * (180.0 * 60.0 / core::f64::consts::PI)
+            (c_n_e.transpose() * (q * q_true.inverse()).scaled_axis()) * RAD_TO_ARCMIN
         };
         let q = coarse_alignment(&r, &dtheta, &(dv + Vector3::new(b * t, 0.0, 0.0)));
         let e = err_ned(&q);
         let tilt = e.x.hypot(e.y);
         assert!((tilt - 0.344).abs() < 0.02, "level error {tilt}'");
         // East gyro bias: heading error ~ eps / (omega_ie cos lat).
-        let eps = 0.1f64.to_radians() / 3600.0;
+        let eps = 0.1 * DEG_PER_H_TO_RADPS;
         let east_b = c_b_n.transpose() * Vector3::new(0.0, 1.0, 0.0);
         let q = coarse_alignment(&r, &(dtheta + east_b * eps * t), &dv);
         let heading = err_ned(&q).z.abs();
-        let expect = (eps / (OMEGA_IE_RADPS_T * g.lat_rad.cos()))
-            .atan()
-            .to_degrees()
-            * 60.0;
+        let expect = (eps / (OMEGA_IE_RADPS * g.lat_rad.cos())).atan() * RAD_TO_ARCMIN;
         assert!(
             (heading - expect).abs() < 0.02 * expect,
             "heading error {heading}' vs {expect}'"
         );
     }
-
-    const OMEGA_IE_RADPS_T: f64 = navbox_common::earth::OMEGA_IE_RADPS;
 }

@@ -7,21 +7,21 @@
 //! (`nav.aiding_rate_hz`) and the navigation solution (`nav.solution_rate_hz`) at the IMU
 //! samples on their grids. After t = 0 the nav computer never sees truth.
 
-use crate::engine::{InitialState, NavConfig, NavEngine};
+use crate::engine::{InitialState, NavEngine, ResolvedNavConfig};
 use crate::integrated::IntegrationStats;
 use navbox_common::service::{InputSpec, Outbox, Rejection, Service, ServiceError};
 use navbox_common::time::{ScenarioTime, s_to_ns};
 use navbox_protocol::{ImuSample, Msg, SourceId, TopicId};
 use serde::{Deserialize, Serialize};
 
-/// The nav computer's section of its process configuration: the initial state, never the
-/// trajectory.
+/// The nav computer's section of its process configuration: the resolved filter
+/// configuration (rate and noise from `[imu]`, see `NavConfig::resolve`) and the initial
+/// state, never the trajectory.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NavComputerConfig {
-    pub nav: NavConfig,
+    pub nav: ResolvedNavConfig,
     pub initial_state: InitialState,
-    pub imu_rate_hz: f64,
     /// Declared receiver output delay (the PVT arrives this long after its epoch), s.
     pub gnss_output_delay_s: f64,
 }
@@ -55,12 +55,12 @@ pub struct NavComputer {
 
 impl NavComputer {
     pub fn new(cfg: &NavComputerConfig) -> Result<Self, ServiceError> {
-        cfg.nav.validate(cfg.imu_rate_hz)?;
+        let rate = cfg.nav.imu_rate_hz;
         Ok(NavComputer {
             engine: NavEngine::new(&cfg.nav, &cfg.initial_state),
-            imu_period_ns: (1e9 / cfg.imu_rate_hz).round() as u64,
-            aid_every: (cfg.imu_rate_hz / cfg.nav.aiding_rate_hz).round() as u64,
-            sol_every: (cfg.imu_rate_hz / cfg.nav.solution_rate_hz).round() as u64,
+            imu_period_ns: (1e9 / rate).round() as u64,
+            aid_every: (rate / cfg.nav.aiding_rate_hz).round() as u64,
+            sol_every: (rate / cfg.nav.solution_rate_hz).round() as u64,
             d_pvt_ns: s_to_ns(cfg.gnss_output_delay_s),
             current: None,
         })

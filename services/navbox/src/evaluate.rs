@@ -11,14 +11,13 @@ use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic};
 use navbox_common::fsutil::{AtomicFile, write_atomic};
 use navbox_common::report::{LatencySummary, ProcessReport, TopicCounters};
 use navbox_common::time::Mode;
+use navbox_common::units::RAD_TO_ARCMIN;
 use navbox_protocol::{GnssPvt, IMU, ImuSample, NAV_SOLUTION, NavSolution, fix_type, pvt_flags};
 use navbox_runtime::record::{read_recording, recording_path, stream_digest};
 use navbox_trajectory::Trajectory;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
-
-const RAD_TO_ARCMIN: f64 = 180.0 * 60.0 / core::f64::consts::PI;
 
 /// `{rms, p95, max, final}` of an error magnitude over time.
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]

@@ -69,9 +69,8 @@ impl SystemConfig {
                 start_gps_tow_s: sc.start.gps_tow_s,
             },
             nav: NavComputerConfig {
-                nav: sc.nav.clone(),
+                nav: sc.resolve_nav()?,
                 initial_state,
-                imu_rate_hz: sc.imu.rate_hz,
                 gnss_output_delay_s: sc.gnss.output_delay_s,
             },
         })

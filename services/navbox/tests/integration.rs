@@ -217,7 +217,7 @@ fn static_coarse_alignment_meets_its_expected_accuracy() {
             .iter()
             .find(|x| (x.t_s - 70.0).abs() < 1e-6)
             .expect("epoch at 70 s");
-        x.att_err_ned_rad * (180.0 * 60.0 / core::f64::consts::PI)
+        x.att_err_ned_rad * navbox_common::units::RAD_TO_ARCMIN
     };
     let a = att_at_70s(&sc_aligned);
     eprintln!("attitude error after alignment (N, E, D arcmin): {a}");
@@ -280,4 +280,195 @@ fn a_persistent_position_fault_is_rejected_for_5_s_then_the_loop_restarts() {
     // 2 x 5 s of rejections at 10 Hz (plus the few of clean data).
     assert!((100..112).contains(&st.pos_rejected_chi2), "{st:?}");
     assert!(at(&f, "/errors/all/pos_m/final") < 0.5, "{f}");
+}
+
+/// The covariance grid need not align with the GNSS epochs. 4 Hz GNSS (250 ms) with a
+/// 100 Hz IMU: every 10 samples the grid is 100 ms, so every other PVT epoch lies between
+/// two snapshots (it used to be fused late, silently). Each PVT is now fused at its time of
+/// validity from the snapshot before it, with the same result as on a grid that does align
+/// (every 5 samples, 50 ms).
+#[test]
+fn pvts_off_the_covariance_grid_are_fused_at_their_time_of_validity() {
+    let base = [
+        "imu.rate_hz=100",
+        "gnss.rate_hz=4",
+        "duration_s=400",
+        "gnss.outages_s=[[300.0, 400.0]]",
+    ];
+    let (off_r, off) = run("paper-table2", &base);
+    let (on_r, on) = run(
+        "paper-table2",
+        &with(&base, &["nav.integration.ekf.covariance_every_n=5"]),
+    );
+    for st in [off_r.integration().unwrap(), on_r.integration().unwrap()] {
+        assert_eq!(st.fused_late, 0, "{st:?}");
+        // 4 Hz for 300 s, minus the PVT that started the filter.
+        assert!(st.fused_at_validity >= 1195, "{st:?}");
+    }
+    for p in [
+        "/errors/integrated/vel_mps/rms",
+        "/errors/integrated/att_arcmin/rms",
+        "/errors/outage/pos_m/final",
+    ] {
+        let (a, b) = (at(&off, p), at(&on, p));
+        eprintln!("{p}: grid 100 ms {a}, grid 50 ms {b}");
+        assert!(
+            (a - b).abs() <= 1e-3 * b,
+            "{p}: off the grid {a} vs on it {b}"
+        );
+    }
+}
+
+/// The filter runs at `imu.rate_hz`: a 200 Hz recording replayed with `imu.rate_hz = 200`
+/// gives the nav computer a 200 Hz filter (resolved once, at validation) that fuses every
+/// PVT at its time of validity and outputs at the configured rates. The same file at the
+/// default 1000 Hz is refused, naming `imu.rate_hz`.
+#[test]
+fn a_200_hz_replay_runs_the_filter_at_200_hz() {
+    let dir = std::env::temp_dir().join(format!("navbox-it-200hz-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let csv = dir.join("imu-200hz.csv");
+    let sc = load("static", &[]).unwrap();
+    let traj = navbox_trajectory::build(&sc.trajectory).unwrap();
+    let mut text = String::from(
+        "t_s,dtheta_x_rad,dtheta_y_rad,dtheta_z_rad,dv_x_mps,dv_y_mps,dv_z_mps\n0.000,0,0,0,0,0,0\n",
+    );
+    let dt = 1.0 / 200.0;
+    for k in 1..=(30 * 200) {
+        let (t0, t1) = ((k - 1) as f64 * dt, k as f64 * dt);
+        let (dth, dv) = navbox_trajectory::true_increments(traj.as_ref(), t0, t1);
+        text.push_str(&format!(
+            "{t1:.3},{:e},{:e},{:e},{:e},{:e},{:e}\n",
+            dth.x, dth.y, dth.z, dv.x, dv.y, dv.z
+        ));
+    }
+    std::fs::write(&csv, text).unwrap();
+    let set = [
+        format!("replay.imu_csv=\"{}\"", csv.display()),
+        "imu.rate_hz=200".into(),
+        "duration_s=30".into(),
+        "nav.filter=\"ekf\"".into(),
+        "gnss.mode=\"pvt-noise\"".into(),
+        "gnss.vel_sigma_ned_mps=[0.01, 0.01, 0.01]".into(),
+    ];
+    let at_default_rate: Vec<String> = set
+        .iter()
+        .filter(|s| !s.starts_with("imu."))
+        .cloned()
+        .collect();
+    let e = load("static", &at_default_rate).unwrap_err();
+    assert_eq!(e.key, "imu.rate_hz", "{e}");
+    let sc = load("static", &set).unwrap();
+    let nav = sc.resolve_nav().unwrap();
+    assert_eq!(nav.imu_rate_hz, 200.0);
+    let r = run_in_process(&sc).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    assert_eq!(r.imu_figures().unwrap().samples, 6000);
+    // 100 Hz solutions: every second 200 Hz sample.
+    assert_eq!(r.solutions.len(), 3000);
+    let st = r.integration().unwrap();
+    assert_eq!(st.fused_late, 0, "{st:?}");
+    assert!(st.fused_at_validity >= 295, "{st:?}");
+    let f = serde_json::to_value(nav_figures(
+        traj.as_ref(),
+        &r.solutions,
+        &sc,
+        r.true_errors().as_ref(),
+    ))
+    .unwrap();
+    assert!(at(&f, "/errors/all/vel_mps/max") < 0.05, "{f}");
+}
+
+/// `imu.grade = "mems"` tunes the filter for the MEMS IMU it simulates: on paper-hd it
+/// converges and its velocity updates are consistent (mean NIS ~3), where the same data
+/// through the tactical tuning (the filter's only tuning before it followed the grade)
+/// rejects most updates and diverges.
+#[test]
+fn the_mems_grade_gives_a_filter_that_works_on_mems_data() {
+    let mems = ["imu.grade=mems", "duration_s=300", "gnss.outages_s=[]"];
+    let (r, f) = run("paper-table2", &mems);
+    let st = r.integration().unwrap();
+    let nis = st.vel_nis_sum / st.vel_updates as f64;
+    assert!(st.vel_rejected_chi2 < 20, "{st:?}");
+    assert!((nis - 3.0).abs() < 0.5, "mean NIS {nis}");
+    assert!(at(&f, "/errors/integrated/vel_mps/p95") < 0.05, "{f}");
+    // The tactical tuning on the same MEMS data.
+    let t = navbox::scenario::load("paper-table2", &[])
+        .unwrap()
+        .resolve_nav()
+        .unwrap()
+        .integration;
+    let (e, s) = (t.ekf, t.initial_sigmas);
+    let tactical_tuning = [
+        format!(
+            "nav.integration.ekf.gyro_noise_sigma_radps={:e}",
+            (e.gyro_noise_psd_rad2ps * 1000.0).sqrt()
+        ),
+        format!(
+            "nav.integration.ekf.accel_noise_sigma_mps2={:e}",
+            (e.accel_noise_psd_m2ps3 * 1000.0).sqrt()
+        ),
+        format!(
+            "nav.integration.ekf.gyro_bias_walk_radps_per_sqrt_s={:e}",
+            e.gyro_bias_walk_radps_per_sqrt_s
+        ),
+        format!(
+            "nav.integration.ekf.accel_bias_walk_mps2_per_sqrt_s={:e}",
+            e.accel_bias_walk_mps2_per_sqrt_s
+        ),
+        format!(
+            "nav.integration.ekf.gyro_scale_walk_per_sqrt_s={:e}",
+            e.gyro_scale_walk_per_sqrt_s
+        ),
+        format!(
+            "nav.integration.ekf.accel_scale_walk_per_sqrt_s={:e}",
+            e.accel_scale_walk_per_sqrt_s
+        ),
+        format!(
+            "nav.integration.ekf.gyro_misalign_walk_rad_per_sqrt_s={:e}",
+            e.gyro_misalign_walk_rad_per_sqrt_s
+        ),
+        format!(
+            "nav.integration.ekf.accel_misalign_walk_rad_per_sqrt_s={:e}",
+            e.accel_misalign_walk_rad_per_sqrt_s
+        ),
+        format!(
+            "nav.integration.initial_sigmas.gyro_bias_radps={:e}",
+            s.gyro_bias_radps
+        ),
+        format!(
+            "nav.integration.initial_sigmas.accel_bias_mps2={:e}",
+            s.accel_bias_mps2
+        ),
+        format!(
+            "nav.integration.initial_sigmas.gyro_scale={:e}",
+            s.gyro_scale
+        ),
+        format!(
+            "nav.integration.initial_sigmas.accel_scale={:e}",
+            s.accel_scale
+        ),
+        format!(
+            "nav.integration.initial_sigmas.gyro_misalign_rad={:e}",
+            s.gyro_misalign_rad
+        ),
+        format!(
+            "nav.integration.initial_sigmas.accel_misalign_rad={:e}",
+            s.accel_misalign_rad
+        ),
+    ];
+    let set: Vec<&str> = mems
+        .iter()
+        .copied()
+        .chain(tactical_tuning.iter().map(String::as_str))
+        .collect();
+    let (r, f2) = run("paper-table2", &set);
+    let st = r.integration().unwrap();
+    eprintln!(
+        "MEMS data, integrated velocity p95: MEMS tuning {} m/s, tactical tuning {} m/s ({st:?})",
+        at(&f, "/errors/integrated/vel_mps/p95"),
+        at(&f2, "/errors/all/vel_mps/p95")
+    );
+    assert!(st.vel_rejected_chi2 > st.vel_updates, "{st:?}");
+    assert!(at(&f2, "/errors/all/vel_mps/p95") > 1.0, "{f2}");
 }
