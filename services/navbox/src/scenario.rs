@@ -809,6 +809,93 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
+    /// The README's scenario reference parses as a scenario, every key commented in it
+    /// (`# key = value`) is a real key with a valid value, and every key of every resolved
+    /// built-in scenario is in it: the documentation and the code cannot drift.
+    #[test]
+    fn the_readme_scenario_reference_parses_and_documents_every_key() {
+        let readme = include_str!("../../../README.md");
+        let start = readme
+            .find("```toml\n# The scenario reference")
+            .expect("README has the scenario reference");
+        let block = &readme[start + 8..];
+        let block = &block[..block.find("```").expect("closed block")];
+        let table = parse_toml("README", block).expect("the reference is TOML");
+        let mut documented = std::collections::BTreeSet::new();
+        fn keys(v: &toml::Value, key: &str, out: &mut std::collections::BTreeSet<String>) {
+            if let toml::Value::Table(t) = v {
+                for (k, x) in t {
+                    let key = if key.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{key}.{k}")
+                    };
+                    keys(x, &key, out);
+                }
+            } else {
+                out.insert(key.to_string());
+            }
+        }
+        keys(&toml::Value::Table(table.clone()), "", &mut documented);
+        let sc: Scenario = from_table("README", table).unwrap_or_else(|e| panic!("{e}"));
+        sc.validate()
+            .unwrap_or_else(|e| panic!("README reference: {e}"));
+        // Commented keys, in the context of the table header above them.
+        let mut section = String::new();
+        let mut wrong = Vec::new();
+        for line in block.lines() {
+            let l = line.trim();
+            if let Some(h) = l.strip_prefix('[') {
+                section = h.split(']').next().unwrap_or("").to_string();
+                continue;
+            }
+            let Some(c) = l.strip_prefix("# ") else {
+                continue;
+            };
+            let Some((k, v)) = c.split_once(" = ") else {
+                continue;
+            };
+            if !k
+                .bytes()
+                .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_')
+            {
+                continue;
+            }
+            let v = v.split("  #").next().unwrap_or(v).trim();
+            let key = if section.is_empty() {
+                k.to_string()
+            } else {
+                format!("{section}.{k}")
+            };
+            let mut t = parse_toml("README", block).unwrap();
+            apply_overrides(&mut t, &[format!("{key}={v}")]).unwrap();
+            // Keys of another trajectory kind are checked with that kind.
+            if section == "trajectory" && k.starts_with(['s', 'w', 'c']) {
+                apply_overrides(&mut t, &["trajectory.kind=\"aircraft\"".into()]).unwrap();
+            }
+            if let Err(e) = from_table::<Scenario>("README", t).and_then(|sc| sc.validate()) {
+                // A file that does not exist here is fine; an unknown key is not.
+                if e.problem.contains("unknown field") || !e.key.starts_with("replay.") {
+                    wrong.push(format!("{key} = {v}: {e}"));
+                }
+            }
+            documented.insert(key);
+        }
+        assert!(wrong.is_empty(), "README reference: {}", wrong.join("\n"));
+        let mut missing = std::collections::BTreeSet::new();
+        for (name, _) in BUILTIN {
+            let sc = load(name, &[]).unwrap();
+            let t = parse_toml("resolved", &toml::to_string(&sc).unwrap()).unwrap();
+            let mut ks = std::collections::BTreeSet::new();
+            keys(&toml::Value::Table(t), "", &mut ks);
+            missing.extend(ks.difference(&documented).cloned());
+        }
+        assert!(
+            missing.is_empty(),
+            "keys the README does not document: {missing:?}"
+        );
+    }
+
     #[test]
     fn resolved_scenario_round_trips_through_toml() {
         let sc = load("aircraft", &[]).unwrap();

@@ -17,8 +17,10 @@ pub enum Signal {
     /// GPS L1 C/A: data-modulated BPSK(1), Costas tracking.
     GpsL1Ca,
     /// GPS L5 quadrature (pilot) component: BPSK(10), coherent PLL.
+    #[serde(rename = "gps-l5q", alias = "gps-l5-q")]
     GpsL5Q,
     /// GLONASS L3OC pilot component: BPSK(10), coherent PLL (the paper's signal).
+    #[serde(rename = "glo-l3oc", alias = "glo-l3-oc")]
     GloL3Oc,
 }
 
