@@ -444,3 +444,31 @@ fn process_alive(pid: u32) -> bool {
         Err(_) => false,
     }
 }
+
+/// A file-descriptor limit too low for iceoryx2 is named as the cause (iceoryx2 itself says
+/// only "internal failure"); a low soft limit under a higher hard one is raised and runs.
+#[test]
+fn a_low_file_descriptor_limit_is_named_or_raised() {
+    let d = out_dir("nofile");
+    let o = Command::new("prlimit")
+        .arg("--nofile=32")
+        .arg(bin("navbox"))
+        .args(["run", "--scenario", "static", "--duration-s", "1", "--out"])
+        .arg(&d)
+        .output()
+        .expect("prlimit (util-linux)");
+    assert!(!o.status.success());
+    assert!(
+        stderr_of(&o).contains("file-descriptor limit"),
+        "{}",
+        stderr_of(&o)
+    );
+    let o = Command::new("prlimit")
+        .arg("--nofile=32:4096")
+        .arg(bin("navbox"))
+        .args(["run", "--scenario", "static", "--duration-s", "1", "--out"])
+        .arg(&d)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr_of(&o));
+}

@@ -5,10 +5,11 @@
 //!    listener (the same event-driven path the services use).
 //! 2. The real three-process pipeline in real time (`static`, 5 s): `imu_to_nav` latency
 //!    beside the raw hop, and the ratio.
-//! 3. Lockstep throughput of the free-inertial `paper-hd` (tactical IMU): simulated seconds
-//!    per wall second.
+//! 3. Lockstep throughput (simulated seconds per wall second) of the free-inertial
+//!    `paper-hd` and of the default scenario (EKF + measurement-level receiver), each over
+//!    three processes and in one process (`--in-process`), side by side.
 //!
-//! Run: `cargo build --release --workspace && cargo bench -p navbox --bench pipeline`
+//! Run: `cargo bench -p navbox --bench pipeline`
 //! (optional: `NAVBOX_BENCH_SIM_S=600` for a longer throughput run).
 
 use navbox_common::report::{LatencyHist, LatencySummary};
@@ -98,52 +99,62 @@ fn main() {
         ],
         &tmp.join("rt"),
     );
-    let ls = navbox(
-        &[
-            "--scenario",
-            "paper-hd",
-            "--mode",
-            "lockstep",
-            "--duration-s",
-            &sim_s.to_string(),
-        ],
-        &tmp.join("ls"),
-    );
+    // Lockstep throughput, three processes and one process, on the same scenarios.
+    let mut throughput = Vec::new();
+    for (label, scenario) in [
+        ("free-inertial paper-hd", "paper-hd"),
+        ("default (EKF + spp)", "default"),
+    ] {
+        for (how, extra) in [("3 processes", None), ("in process", Some("--in-process"))] {
+            let mut args = vec!["--scenario", scenario, "--mode", "lockstep", "--duration-s"];
+            let d = sim_s.to_string();
+            args.push(&d);
+            if let Some(x) = extra {
+                args.push(x);
+            }
+            let v = navbox(
+                &args,
+                &tmp.join(format!("ls-{scenario}-{}", extra.is_some())),
+            );
+            throughput.push((label, how, v));
+        }
+    }
     let f =
         |v: &serde_json::Value, p: &str| v.pointer(p).and_then(|x| x.as_f64()).unwrap_or(f64::NAN);
 
     println!("navbox pipeline benchmark (one run, figures side by side)");
-    println!("  one-hop latency, event-driven (us)   p50      p99    p99.9      max");
+    println!("  one-hop latency, event-driven (us)    p50      p99    p99.9      max");
     println!(
-        "    raw iceoryx2 hop (threads)     {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
+        "    raw iceoryx2 hop (threads)      {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
         hop.p50, hop.p99, hop.p999, hop.max
     );
-    let n = "/latency_us/imu_to_nav";
-    println!(
-        "    imu_to_nav (3 processes, RT)   {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
-        f(&rt, &format!("{n}/p50")),
-        f(&rt, &format!("{n}/p99")),
-        f(&rt, &format!("{n}/p999")),
-        f(&rt, &format!("{n}/max"))
-    );
-    let a = "/latency_us/imu_to_aiding";
-    println!(
-        "    imu_to_aiding (t_valid -> pub) {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
-        f(&rt, &format!("{a}/p50")),
-        f(&rt, &format!("{a}/p99")),
-        f(&rt, &format!("{a}/p999")),
-        f(&rt, &format!("{a}/max"))
-    );
+    for (label, key) in [
+        ("imu_to_nav (3 processes, RT)", "imu_to_nav"),
+        ("imu_to_aiding (t_valid -> pub)", "imu_to_aiding"),
+        ("aiding_to_receiver", "aiding_to_receiver"),
+        ("imu_valid_to_receiver", "imu_valid_to_receiver"),
+    ] {
+        let n = format!("/latency_us/{key}");
+        println!(
+            "    {label:<31} {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
+            f(&rt, &format!("{n}/p50")),
+            f(&rt, &format!("{n}/p99")),
+            f(&rt, &format!("{n}/p999")),
+            f(&rt, &format!("{n}/max"))
+        );
+    }
     println!(
         "    ratio imu_to_nav / raw hop, p50: {:.2}",
-        f(&rt, &format!("{n}/p50")) / hop.p50
+        f(&rt, "/latency_us/imu_to_nav/p50") / hop.p50
     );
-    println!(
-        "  lockstep free-inertial paper-hd: {:.0} s simulated in {:.2} s wall = {:.1} x real time",
-        f(&ls, "/duration_s"),
-        f(&ls, "/wall_s"),
-        f(&ls, "/realtime_factor")
-    );
+    for (label, how, v) in &throughput {
+        println!(
+            "  lockstep {label}, {how}: {:.0} s simulated in {:.2} s wall = {:.1} x real time",
+            f(v, "/completed_s"),
+            f(v, "/wall_s"),
+            f(v, "/realtime_factor")
+        );
+    }
     println!(
         "  realtime IMU throughput: {:.2} Hz, deadline misses {}",
         f(&rt, "/throughput/imu_rate_hz"),

@@ -114,6 +114,11 @@ macro_rules! say {
 
 fn main() -> ExitCode {
     navbox_runtime::process::init_logging("navbox");
+    if let Err(e) = navbox_runtime::process::ensure_open_file_limit() {
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), "navbox: error: {e}");
+        return ExitCode::FAILURE;
+    }
     let cli = Cli::parse();
     match dispatch(cli.cmd.unwrap_or(Cmd::Run(RunArgs {
         scenario: "default".into(),

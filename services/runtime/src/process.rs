@@ -108,6 +108,9 @@ pub enum ProcessError {
     Run(#[from] RunError),
     #[error("start handshake: {0}")]
     Handshake(String),
+    /// A resource limit of the operating system too low to run.
+    #[error("{0}")]
+    Limit(String),
 }
 
 /// Process-wide termination flag set by SIGINT, SIGTERM and SIGHUP. iceoryx2's own
@@ -123,6 +126,41 @@ pub fn install_termination_handler() -> Arc<AtomicBool> {
         let _ = signal_hook::flag::register(sig, Arc::clone(&flag));
     }
     flag
+}
+
+/// File descriptors a navbox process needs (iceoryx2 keeps ~20-40 open per process: shared
+/// memory segments, event sockets, its node's files; plus logs, recordings and pipes).
+pub const MIN_OPEN_FILES: u64 = 64;
+
+/// Make sure this process may open [`MIN_OPEN_FILES`] files: raise the soft limit towards the
+/// hard one if needed, or name the limit as the cause (iceoryx2 itself reports only an
+/// "internal failure" when it runs out of descriptors).
+pub fn ensure_open_file_limit() -> Result<u64, String> {
+    // SAFETY: getrlimit/setrlimit on a struct we own.
+    let mut rl = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    if unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut rl) } != 0 {
+        return Ok(0);
+    }
+    if rl.rlim_cur >= MIN_OPEN_FILES {
+        return Ok(rl.rlim_cur);
+    }
+    if rl.rlim_max >= MIN_OPEN_FILES {
+        let want = libc::rlimit {
+            rlim_cur: rl.rlim_max.min(1024),
+            rlim_max: rl.rlim_max,
+        };
+        if unsafe { libc::setrlimit(libc::RLIMIT_NOFILE, &want) } == 0 {
+            return Ok(want.rlim_cur);
+        }
+    }
+    Err(format!(
+        "the file-descriptor limit (RLIMIT_NOFILE) is {} (hard {}); a navbox process needs at \
+         least {MIN_OPEN_FILES}: raise it (ulimit -n {MIN_OPEN_FILES}, or LimitNOFILE= in a unit)",
+        rl.rlim_cur, rl.rlim_max
+    ))
 }
 
 /// The environment variable through which the launcher tells its children its pid.
@@ -256,6 +294,10 @@ pub fn service_main<S: DeserializeOwned>(
         let _ = writeln!(std::io::stderr(), "{name}: panic: {info}");
     }));
     let args = <Args as clap::Parser>::parse();
+    if let Err(e) = ensure_open_file_limit() {
+        report_fatal(name, &ProcessError::Limit(e));
+        return ExitCode::FAILURE;
+    }
     let term = install_termination_handler();
     match run_process(process, &args.config, build, &term) {
         Ok(r) => {

@@ -740,18 +740,22 @@ impl<'a, C: Carrier> Runner<'a, C> {
                 }
                 // Flow control: drop what every consumer has passed, then check the room.
                 for o in 0..self.nodes[i].outputs.len() {
-                    let consumers = self.nodes[i].outputs[o].consumers.clone();
-                    if consumers.is_empty() {
+                    let n_consumers = self.nodes[i].outputs[o].consumers.len();
+                    if n_consumers == 0 {
                         continue;
                     }
-                    let mut passed = Some(ScenarioTime::END);
-                    for c in &consumers {
-                        let (b, _) = self.consumer_view(*c);
-                        passed = match (passed, b) {
-                            (Some(a), Some(b)) => Some(a.min(b)),
-                            _ => None,
-                        };
+                    // The consumer furthest behind, and how far it is.
+                    let mut behind: Option<(SourceId, Option<ScenarioTime>)> = None;
+                    for k in 0..n_consumers {
+                        let c = self.nodes[i].outputs[o].consumers[k];
+                        let (b, _) = self.consumer_view(c);
+                        if behind.is_none_or(|(_, w)| b < w) {
+                            behind = Some((c, b));
+                        }
                     }
+                    let Some((slowest, passed)) = behind else {
+                        continue;
+                    };
                     let out = &mut self.nodes[i].outputs[o];
                     if let Some(passed) = passed {
                         while out.inflight.front().is_some_and(|t| *t <= passed) {
@@ -759,15 +763,9 @@ impl<'a, C: Carrier> Runner<'a, C> {
                         }
                     }
                     if out.inflight.len() >= out.cap {
-                        // The consumer furthest behind.
-                        let c = consumers
-                            .iter()
-                            .copied()
-                            .min_by_key(|c| self.consumer_view(*c).0)
-                            .unwrap_or(consumers[0]);
                         return Err(Blocked::FlowControl {
-                            consumer: c,
-                            topic: self.nodes[i].outputs[o].topic,
+                            consumer: slowest,
+                            topic: out.topic,
                         });
                     }
                 }

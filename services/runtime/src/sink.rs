@@ -35,39 +35,53 @@ pub fn short_name(p: SourceId) -> &'static str {
     }
 }
 
+/// Which stream a message goes to: published by a process, or delivered to one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Stream {
+    Published(SourceId, TopicId),
+    Delivered(TopicId),
+}
+
 /// Records every message to a file per stream in a directory.
 pub struct FileSink {
     dir: PathBuf,
-    recs: BTreeMap<String, Recorder>,
+    /// A handful of streams: a linear search beats hashing and allocates nothing per message.
+    recs: Vec<(Stream, Recorder)>,
 }
 
 impl FileSink {
     pub fn new(dir: &Path) -> Self {
         FileSink {
             dir: dir.to_path_buf(),
-            recs: BTreeMap::new(),
+            recs: Vec::with_capacity(16),
         }
     }
 
-    fn write(&mut self, key: String, msg: &Msg) -> Result<(), RunError> {
-        let rec = match self.recs.get_mut(&key) {
-            Some(r) => r,
+    fn write(&mut self, stream: Stream, msg: &Msg) -> Result<(), RunError> {
+        let i = match self.recs.iter().position(|(s, _)| *s == stream) {
+            Some(i) => i,
             None => {
+                let key = match stream {
+                    Stream::Published(from, _) => published_key(from, msg),
+                    Stream::Delivered(_) => delivered_key(msg),
+                };
                 let r = Recorder::create(&self.dir, &key, type_name_of(msg))?;
-                self.recs.entry(key).or_insert(r)
+                self.recs.push((stream, r));
+                self.recs.len() - 1
             }
         };
-        rec.write_msg(msg)?;
+        self.recs[i].1.write_msg(msg)?;
         Ok(())
     }
 }
 
 impl Sink for FileSink {
     fn published(&mut self, from: SourceId, msg: &Msg) -> Result<(), RunError> {
-        self.write(published_key(from, msg), msg)
+        // Health has one stream per process; each other topic one publisher.
+        self.write(Stream::Published(from, msg.topic()), msg)
     }
     fn delivered(&mut self, _to: SourceId, msg: &Msg) -> Result<(), RunError> {
-        self.write(delivered_key(msg), msg)
+        self.write(Stream::Delivered(msg.topic()), msg)
     }
     fn finish(&mut self, complete: bool) -> Result<(), RunError> {
         let recs = std::mem::take(&mut self.recs);
