@@ -25,6 +25,7 @@ pub mod node;
 pub mod output;
 pub mod replay;
 pub mod sim;
+pub mod tracking;
 
 use nalgebra::{Matrix3, Vector3};
 use navbox_common::config::ConfigError;

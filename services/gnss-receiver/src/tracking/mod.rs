@@ -1,0 +1,79 @@
+//! The tracking-loop layer of the correlator-level receiver (issue 9): pure kernels and the
+//! per-channel state machine, in gnss-sdr's layering. Plain Rust: no transport, no I/O, no
+//! clocks, no allocation per interval (every buffer is sized at construction), random numbers
+//! only from `navbox_common::rng::stream`, floating point in a fixed order. Numbers and
+//! expected figures: `shared/reference/tracking-oracle.md` ("the oracle"), Kaplan & Hegarty,
+//! *Understanding GPS*, 2nd ed. ch. 5.
+//!
+//! | module | what |
+//! |---|---|
+//! | [`correlator`] | E/P/L/noise I/Q per interval from the true errors; BPSK triangle, sinc, noise correlated by R through a Cholesky factor; data bits and overlay codes; (C/N0)_eff under jamming |
+//! | [`discriminators`] | PLL (atan2, normalised atan2, Costas, amplitude-normalised coherent Q/A), FLL (cross/dot), DLL (coherent, noncoherent EMLP) |
+//! | [`loop_filter`] | state-space 3rd/2nd-order PLL with FLL assist, 1st/2nd-order DLL; the discrete loop's real noise bandwidth and the BnT design correction |
+//! | [`nco`] | carrier and carrier-aided code NCOs on integer + fraction phases |
+//! | [`lock_detector`] | cos 2phi, C/N0 (NWPR, M2M4, SNV, coherent noise-referenced), code lock, fail counters |
+//! | [`sync`] | overlay-code sync (NH10 / NH20, resolves the half cycle) and bit sync |
+//! | [`acquisition`] | search time / cost / detection model for acquisition and reacquisition |
+//! | [`config`] | the channel's serde configuration (not wired into the scenario yet) |
+//!
+//! ## Conventions
+//! - SI inside; phases in cycles (carrier) and chips (code), frequencies in Hz; every error
+//!   is true minus replica.
+//! - **Carrier phase** is the phase of the received carrier relative to the receiver's
+//!   nominal-frequency replica, including the common receiver-oscillator phase: its rate is
+//!   the carrier Doppler, `-(rdot + c ddt_rx) / lambda` (positive approaching). RINEX `L` is
+//!   its negative. **Code phase** is the received code's transmit time times Rc, unwrapped:
+//!   its rate is `Rc (1 + Doppler / f_c)`, and `pseudorange = c (t_rx - code_phase / Rc)`.
+//! - One interval = one integrate-and-dump of `integration_s` (1 ms), taken aligned with the
+//!   replica's code period (one symbol per interval); the caller's grid of epoch boundaries
+//!   stands for those dumps, their ppm deviation from 1 ms neglected.
+//!
+//! ## Model and simplifications
+//! - Correlator outputs are drawn from their distribution given the true errors (the
+//!   oracle's formula), not computed from samples: no front-end filtering (the triangle is
+//!   ideal, so is its noise correlation), no multipath, no quantisation, no cross-correlation
+//!   between satellites, no code-Doppler smearing within an interval, carrier error linear
+//!   over the interval. The noise correlator is independent of E/P/L.
+//! - Acquisition is a cost and detection model ([`acquisition`]), evaluated against the truth
+//!   at the end of each pass.
+//! - The code-period count after a whole-code search is taken from the truth (the
+//!   navigation message's time tag is not modelled); overlay sync is real and cross-checks
+//!   it. The Costas half cycle of L1 C/A stays ambiguous (flagged).
+//!
+//! ## Choices
+//! - **PLL discriminator:** amplitude-normalised coherent `Q / A_hat` on pilots (default),
+//!   Costas on data. atan2's gain collapses as `sqrt(pi C/N0 T)` at low SNR (0.46 at
+//!   20 dB-Hz, 0.31 at 16, 0.17 at 10: the exact `1 - e^-rho + sqrt(pi rho) erfc(sqrt(rho))`)
+//!   below the 0.379 a 3rd-order loop needs; even normalised its noise is ~2.1x the linear
+//!   discriminator's below ~1 per-epoch SNR. `Q / A_hat` keeps unit gain and the linear noise
+//!   `1/(2 C/N0 T)`; the oracle's Monte Carlo credits it with ~3 dB of J/S in both regimes.
+//!   `A_hat` is an exponential average of the wiped prompt I (0.1 s unaided, 1 s aided).
+//! - **Clock in aided mode (trap 1):** the navigation filter's receiver-clock drift enters
+//!   the aided NCO's feed-forward with the LOS range rate; the loop tracks only its
+//!   estimation error at 1 Hz. Without a valid drift the aided loop runs at 3 Hz and tracks
+//!   the oscillator itself.
+//! - **Switching (trap 5):** loop states re-expressed as residuals whenever the
+//!   feed-forward's composition changes; 3rd order kept; bandwidth changes touch only gains.
+//! - **DLL:** 2nd order, carrier-aided, coherent on synchronised pilots (trap 6), 0.1 Hz
+//!   tracking, 2 Hz noncoherent during pull-in.
+//! - **NCO precision:** `i64` whole cycles/chips + `f64` fraction: full resolution for any run
+//!   length.
+//! - **Bandwidths** are Kaplan design values as in the paper (42 Hz designed = 45.5 Hz
+//!   effective at 1 ms); `pll.correct_discrete_bandwidth` designs for the effective value.
+//!
+//! ## Long Monte Carlo
+//! The `#[ignore]`d tests print figures rather than gate CI:
+//! `cargo test --release -p gnss-receiver --lib tracking -- --ignored --nocapture`.
+
+pub mod acquisition;
+pub mod config;
+pub mod correlator;
+pub mod discriminators;
+pub mod lock_detector;
+pub mod loop_filter;
+pub mod nco;
+pub mod sync;
+
+
+pub use config::ChannelConfig;
+pub use nco::LongPhase;
