@@ -49,10 +49,11 @@ pub struct PllConfig {
     pub discriminator_data: PllDiscriminator,
     /// Aiding must be valid this long (tracking unaided) before the loop narrows, s. The
     /// aided loop starts from the mean over it of NCO-minus-feed-forward Doppler as its
-    /// residual frequency (the 42 Hz loop's instantaneous frequency state is ~0.1 Hz noisy)
-    /// and from a zero residual rate: the 42 Hz loop's rate state carries Hz/s of noise plus
-    /// its dynamic bias `a3 omega0^2 theta_e`, and every 1 Hz/s left in a 1 Hz loop costs
-    /// ~2 pi / omega0^2 = 3.9 rad of transient (trap 5).
+    /// residual frequency (noise `sqrt(2) sigma_phase / W`: 0.017 Hz for the 42 Hz loop at
+    /// 45 dB-Hz over 0.5 s, a 1.5 deg peak at 1 Hz; the instantaneous frequency state is
+    /// ~0.1 Hz noisy) and from a zero residual rate: the 42 Hz loop's rate state carries Hz/s
+    /// of noise plus its dynamic bias `a3 omega0^2 theta_e`, and each 1 Hz/s of rate error
+    /// left in a 1 Hz loop is a 0.30 cycle (108 deg) transient (trap 5).
     pub aiding_engage_s: f64,
     /// Time constant of the prompt-amplitude estimate feeding the normalised
     /// discriminators, unaided, s.
@@ -143,7 +144,7 @@ impl Default for PllConfig {
             aided_bw_hz: 1.0,
             aided_without_clock_bw_hz: 3.0,
             correct_discrete_bandwidth: false,
-            aiding_engage_s: 0.2,
+            aiding_engage_s: 0.5,
             discriminator_pilot: PllDiscriminator::NormalisedCoherent,
             discriminator_data: PllDiscriminator::Costas,
             amplitude_time_constant_unaided_s: 0.1,

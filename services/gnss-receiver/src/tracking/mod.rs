@@ -14,6 +14,7 @@
 //! | [`lock_detector`] | cos 2phi, C/N0 (NWPR, M2M4, SNV, coherent noise-referenced), code lock, fail counters |
 //! | [`sync`] | overlay-code sync (NH10 / NH20, resolves the half cycle) and bit sync |
 //! | [`acquisition`] | search time / cost / detection model for acquisition and reacquisition |
+//! | [`channel`] | one channel: state machine, INS aiding feed-forward, observables, typed events |
 //! | [`config`] | the channel's serde configuration (not wired into the scenario yet) |
 //!
 //! ## Conventions
@@ -52,8 +53,18 @@
 //!   the aided NCO's feed-forward with the LOS range rate; the loop tracks only its
 //!   estimation error at 1 Hz. Without a valid drift the aided loop runs at 3 Hz and tracks
 //!   the oscillator itself.
-//! - **Switching (trap 5):** loop states re-expressed as residuals whenever the
-//!   feed-forward's composition changes; 3rd order kept; bandwidth changes touch only gains.
+//! - **Switching (trap 5):** 3rd order kept, states re-expressed as residuals of the
+//!   feed-forward; on engaging, the residual frequency is averaged over 0.5 s of valid aiding
+//!   and the residual rate starts at zero (the 42 Hz loop's rate state would cost ~100 deg at
+//!   1 Hz); on dropping, the last feed-forward is added back. Bandwidth changes touch only
+//!   gains. Kaplan's 3rd-order loop is lightly damped (roots -2.10 and -0.149 +- 0.673j
+//!   times omega0): a 1 Hz loop works off what it inherits with a 5.3 s time constant.
+//! - **Amplitude for `Q / A_hat`:** `|mean P|` of the wiped prompt (phase-insensitive, noise
+//!   bias removed), not `mean I` (which follows a slow phase error and makes `Q / A_hat` a
+//!   `tan`). Under fast jitter it reads `A exp(-sigma^2/2)`, so the thermal variance is
+//!   `sigma_lin^2 exp(sigma_lin^2)`: +4.6 % at 12 deg (measured +1.5 % beyond it at 42 Hz /
+//!   30 dB-Hz); at most +17 % at the aided regime's 23 deg, less as its 1 Hz jitter is slow
+//!   against the 1 s average.
 //! - **DLL:** 2nd order, carrier-aided, coherent on synchronised pilots (trap 6), 0.1 Hz
 //!   tracking, 2 Hz noncoherent during pull-in.
 //! - **NCO precision:** `i64` whole cycles/chips + `f64` fraction: full resolution for any run
@@ -66,6 +77,7 @@
 //! `cargo test --release -p gnss-receiver --lib tracking -- --ignored --nocapture`.
 
 pub mod acquisition;
+pub mod channel;
 pub mod config;
 pub mod correlator;
 pub mod discriminators;
@@ -74,6 +86,14 @@ pub mod loop_filter;
 pub mod nco;
 pub mod sync;
 
+#[cfg(test)]
+mod channel_tests;
+#[cfg(test)]
+mod harness;
 
+pub use channel::{
+    AidingInput, AidingStatus, Channel, ChannelError, ChannelEvent, ChannelOutput, ChannelState,
+    EpochInput, HotStart, LossReason, TruthDiagnostics,
+};
 pub use config::ChannelConfig;
 pub use nco::LongPhase;
