@@ -76,8 +76,8 @@ use super::correlator::{
     hz_to_dbhz,
 };
 use super::discriminators::{
-    DllDiscriminator, Iq, PllDiscriminator, dll_coherent_chips, dll_emlp_normalised_chips,
-    fll_atan_hz, pll_costas_cyc,
+    DllDiscriminator, Iq, PllDiscriminator, dll_coherent_chips, dll_emle_normalised_chips,
+    dll_emlp_chips, fll_atan_hz, pll_costas_cyc,
 };
 use super::lock_detector::{Cn0Estimator, CodeLockDetector, LockCounter, PhaseLockDetector};
 use super::loop_filter::{CarrierLoopFilter, CodeLoopFilter, design_bandwidth_hz};
@@ -928,13 +928,13 @@ impl Channel {
             let rho = 0.5 * amplitude * amplitude;
             (d.phase_error_cyc(p, pilot_synced, amplitude, rho), 0.0)
         };
-        let dll_err = if pilot_synced
-            && !in_pull_in
-            && self.cfg.dll.discriminator_pilot == DllDiscriminator::Coherent
-        {
+        let spacing = self.cfg.dll.spacing_chips;
+        let dll_err = if in_pull_in {
+            dll_emle_normalised_chips(e, l, spacing)
+        } else if pilot_synced && self.cfg.dll.discriminator_pilot == DllDiscriminator::Coherent {
             dll_coherent_chips(e, l, amplitude)
         } else {
-            dll_emlp_normalised_chips(e, l, self.cfg.dll.spacing_chips)
+            dll_emlp_chips(e, l, spacing, amplitude)
         };
         self.phase_residual_cyc = phase_err;
         self.loop_doppler_hz = self.carrier_filter.update(phase_err, freq_err);

@@ -115,6 +115,55 @@ fn thermal_jitter_matches_bn_over_cn0() {
     }
 }
 
+/// Closed-loop code jitter of the carrier-aided DLL (2nd order, 2 Hz so it is measurable in
+/// seconds, D = 1 chip) against the oracle's formulas: coherent `Bn D / (2 C/N0)` chip^2 and
+/// noncoherent EMLP with its squaring loss `[1 + 2 / ((2 - D) T C/N0)]`, at 35 and 45 dB-Hz;
+/// the variance pooled over 8 seeds x 60 s within 12 %.
+#[test]
+fn dll_jitter_matches_the_formulas() {
+    use super::discriminators::DllDiscriminator;
+    let bn_eff = noise_bandwidth_hz(LoopOrder::Second, 2.0, 1e-3);
+    for disc in [
+        DllDiscriminator::Coherent,
+        DllDiscriminator::NoncoherentEmlp,
+    ] {
+        let mut cfg = ChannelConfig::default();
+        cfg.dll.unaided_bw_hz = 2.0;
+        cfg.dll.discriminator_pilot = disc;
+        for cn0_dbhz in [35.0, 45.0] {
+            let cn0 = dbhz_to_hz(cn0_dbhz);
+            let mut v = 0.0;
+            for seed in seeds(8) {
+                let mut truth = Truth::new(Signal::GloL3Oc, sinusoid(10.0 * G, 1.0), None);
+                let mut ch = hot(&cfg, Signal::GloL3Oc, seed, &truth, cn0);
+                let mut m = Moments::default();
+                for k in 0..60_000 {
+                    let o = ch.step(&truth.next(cn0, Aiding::None));
+                    assert!(o.state.tracking());
+                    if k >= 2000 {
+                        m.push(o.truth.code_phase_error_chips);
+                    }
+                }
+                v += m.var() / 8.0;
+            }
+            let mut want = bn_eff * 1.0 / (2.0 * cn0);
+            if disc == DllDiscriminator::NoncoherentEmlp {
+                want *= 1.0 + 2.0 / (1.0 * 1e-3 * cn0);
+            }
+            println!(
+                "DLL {disc:?} {cn0_dbhz} dB-Hz: {:.4} chip vs {:.4} ({:+.1} %)",
+                v.sqrt(),
+                want.sqrt(),
+                100.0 * (v / want - 1.0)
+            );
+            assert!(
+                (v / want - 1.0).abs() < 0.12,
+                "{disc:?} {cn0_dbhz}: {v} vs {want}"
+            );
+        }
+    }
+}
+
 /// A Wiener-frequency oscillator (S = 11 rad^2/s^3 at L3) through the 3rd-order loop at 4 and
 /// 5 Hz (9.1 and 6.5 deg rms), thermal noise negligible (80 dB-Hz): the phase variance pooled
 /// over seeds within 15 % of S / (2 (a3 b3 - 1) omega0^3) (measured +2 % at 5 Hz, +5 % at 4 Hz
@@ -628,4 +677,109 @@ fn channel_is_deterministic() {
     };
     assert_eq!(run(5), run(5));
     assert_ne!(run(5), run(6));
+}
+
+/// The lock limit of the loops by Monte Carlo, as the oracle measures it: the fraction of
+/// runs without a slip (200 ms means of the true phase error, first slip per run) against
+/// C/N0, with the lock detectors opened (the loop's limit, not the detector's), on the 50 g
+/// sinusoid, 16 seeds, 60 s at the C/N0 (so the 50 % point is a first-slip rate of ~1/min).
+/// Unaided at 42 Hz from a hot start at the C/N0; aided at 1 Hz with exact aiding (clock
+/// drift included), the C/N0 ramped down from 45 dB-Hz at 2 dB/s first (the
+/// amplitude estimate follows a ramp; a step of tens of dB inside its 1 s time constant
+/// would leave the normalised loop's gain below 1/(a3 b3) for seconds), then 60 s. Prints
+/// the C/N0 where half the runs hold and the J/S it means (45 dB-Hz nominal, Q = 2, Rc =
+/// 10.23 Mcps), per discriminator.
+/// `cargo test --release -p gnss-receiver --lib lock_threshold_monte_carlo -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn lock_threshold_monte_carlo() {
+    use super::discriminators::PllDiscriminator;
+    let open = |cfg: &mut ChannelConfig| {
+        for m in [&mut cfg.lock.unaided, &mut cfg.lock.aided] {
+            m.max_fails = u32::MAX / 2;
+        }
+    };
+    let js_db = |cn0_dbhz: f64| {
+        let (nom, eff) = (dbhz_to_hz(45.0), dbhz_to_hz(cn0_dbhz));
+        10.0 * (2.0 * 10.23e6 * (1.0 / eff - 1.0 / nom)).log10()
+    };
+    let n_seeds = 16;
+    let cases: [(&str, bool, Vec<f64>); 2] = [
+        (
+            "unaided 42 Hz",
+            false,
+            (0..=10).map(|i| 29.0 - i as f64).collect(),
+        ),
+        (
+            "aided 1 Hz",
+            true,
+            (0..=10).map(|i| 13.0 - i as f64).collect(),
+        ),
+    ];
+    for (label, aided, grid) in cases {
+        for disc in [
+            PllDiscriminator::NormalisedCoherent,
+            PllDiscriminator::NormalisedAtan2,
+            PllDiscriminator::Atan2,
+        ] {
+            let mut cfg = ChannelConfig::default();
+            cfg.pll.discriminator_pilot = disc;
+            open(&mut cfg);
+            let mut curve = Vec::new();
+            for &cn0_dbhz in &grid {
+                let mut held = 0;
+                for seed in seeds(n_seeds) {
+                    let mut truth = Truth::new(Signal::GloL3Oc, sinusoid(50.0 * G, 1.0), None);
+                    let start_dbhz = if aided { 45.0 } else { cn0_dbhz };
+                    let mut ch = hot(&cfg, Signal::GloL3Oc, seed, &truth, dbhz_to_hz(start_dbhz));
+                    let ramp_s = if aided {
+                        (45.0 - cn0_dbhz) / 2.0 + 1.0
+                    } else {
+                        0.0
+                    };
+                    let hold_s = 60.0;
+                    let n = ((ramp_s + hold_s) / 1e-3) as usize;
+                    let mut slips = SlipCounter::new(200, 0.5);
+                    let aiding = if aided {
+                        Aiding::Exact { clock: true }
+                    } else {
+                        Aiding::None
+                    };
+                    for k in 0..n {
+                        let t = k as f64 * 1e-3;
+                        let c = if t < 1.0 || !aided {
+                            start_dbhz
+                        } else {
+                            (45.0 - 2.0 * (t - 1.0)).max(cn0_dbhz)
+                        };
+                        let o = ch.step(&truth.next(dbhz_to_hz(c), aiding));
+                        slips.push(o.truth.carrier_phase_error_cyc);
+                        if slips.slips > 0 || !o.state.tracking() {
+                            break;
+                        }
+                    }
+                    held += (slips.slips == 0 && ch.state().tracking()) as u32;
+                }
+                curve.push((cn0_dbhz, f64::from(held) / n_seeds as f64));
+            }
+            // Highest C/N0 on the grid where fewer than half hold, interpolated upwards.
+            let mut thr = f64::NAN;
+            for w in curve.windows(2) {
+                let ((c_hi, f_hi), (c_lo, f_lo)) = (w[0], w[1]);
+                if f_hi >= 0.5 && f_lo < 0.5 {
+                    thr = c_lo + (0.5 - f_lo) / (f_hi - f_lo) * (c_hi - c_lo);
+                    break;
+                }
+            }
+            let pts: Vec<String> = curve
+                .iter()
+                .map(|(c, f)| format!("{c:.0}:{f:.2}"))
+                .collect();
+            println!(
+                "{label} {disc:?}: holds to {thr:.1} dB-Hz (J/S {:.1} dB); {}",
+                js_db(thr),
+                pts.join(" ")
+            );
+        }
+    }
 }

@@ -40,9 +40,15 @@
 //! Triangle correlation, early/late at +-D/2 (D <= 1 chip), linear for |dtau| <= D/2:
 //! - [`dll_coherent_chips`]: `(I_E - I_L) / (2 A_hat)` (pilot, PLL locked):
 //!   `sigma^2 = Bn D / (2 C/N0)` chip^2 (tracking oracle).
-//! - [`dll_emlp_normalised_chips`]: `(1 - D/2) (|E| - |L|) / (|E| + |L|)` (noncoherent early
-//!   minus late envelope, Kaplan's DLL table), with the squaring loss
-//!   `1 + 2 / ((2 - D) T C/N0)`.
+//! - [`dll_emlp_chips`]: `(|E|^2 - |L|^2) / (4 (1 - D/2) A_hat^2)`, noncoherent early minus
+//!   late power (Kaplan's DLL table) normalised by the estimated prompt power: unit gain at
+//!   every SNR and the oracle's squaring loss `1 + 2 / ((2 - D) T C/N0)`. Normalising by the
+//!   interval's own `|E|^2 + |L|^2` instead (the textbook "normalised" form) puts the noise
+//!   floor in the gain: at 35 dB-Hz and D = 1 the slope is 0.44, the loop narrows and its
+//!   jitter reads ~25 % below the formula.
+//! - [`dll_emle_normalised_chips`]: `(1 - D/2) (|E| - |L|) / (|E| + |L|)`, the envelope
+//!   normalised by itself: needs no amplitude, so it is the pull-in's discriminator (where
+//!   the SNR is high and the amplitude estimate not yet settled).
 
 use std::f64::consts::{PI, TAU};
 
@@ -173,9 +179,17 @@ pub fn dll_coherent_chips(early: Iq, late: Iq, amplitude: f64) -> f64 {
     (early.i - late.i) / (2.0 * amplitude)
 }
 
-/// Normalised noncoherent early-minus-late envelope `(1 - D/2)(|E| - |L|)/(|E| + |L|)`,
-/// chips; unit slope for |dtau| <= D/2 (triangle correlation, D <= 1 chip).
-pub fn dll_emlp_normalised_chips(early: Iq, late: Iq, spacing_chips: f64) -> f64 {
+/// Noncoherent early-minus-late power normalised by the estimated prompt amplitude
+/// (noise-sigma units): `(|E|^2 - |L|^2) / (4 (1 - D/2) A_hat^2)`, chips; unit slope for
+/// |dtau| <= D/2 (triangle correlation, D <= 1 chip; the noise terms cancel in the mean).
+pub fn dll_emlp_chips(early: Iq, late: Iq, spacing_chips: f64, amplitude: f64) -> f64 {
+    (early.power() - late.power()) / (4.0 * (1.0 - 0.5 * spacing_chips) * amplitude * amplitude)
+}
+
+/// Self-normalised noncoherent early-minus-late envelope
+/// `(1 - D/2)(|E| - |L|)/(|E| + |L|)`, chips; unit slope for |dtau| <= D/2 at high SNR
+/// (triangle correlation, D <= 1 chip).
+pub fn dll_emle_normalised_chips(early: Iq, late: Iq, spacing_chips: f64) -> f64 {
     let (e, l) = (early.magnitude(), late.magnitude());
     let s = e + l;
     if s == 0.0 {
@@ -223,9 +237,9 @@ impl PllDiscriminator {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum DllDiscriminator {
-    /// [`dll_coherent_chips`] (pilots with the PLL locked); data signals fall back to EMLP.
+    /// [`dll_coherent_chips`] (pilots with the PLL locked); data signals use EMLP.
     Coherent,
-    /// [`dll_emlp_normalised_chips`].
+    /// [`dll_emlp_chips`].
     NoncoherentEmlp,
 }
 
@@ -280,11 +294,13 @@ mod tests {
         let e = Iq::new(a * tri(dtau - d / 2.0), 0.0);
         let l = Iq::new(a * tri(dtau + d / 2.0), 0.0);
         assert!((dll_coherent_chips(e, l, a) - dtau).abs() < 1e-12);
-        assert!((dll_emlp_normalised_chips(e, l, d) - dtau).abs() < 1e-12);
+        assert!((dll_emle_normalised_chips(e, l, d) - dtau).abs() < 1e-12);
+        assert!((dll_emlp_chips(e, l, d, a) - dtau).abs() < 1e-12);
         let d = 0.5;
         let e = Iq::new(0.0, a * tri(-0.1 - d / 2.0));
         let l = Iq::new(0.0, a * tri(-0.1 + d / 2.0));
-        assert!((dll_emlp_normalised_chips(e, l, d) + 0.1).abs() < 1e-12);
+        assert!((dll_emle_normalised_chips(e, l, d) + 0.1).abs() < 1e-12);
+        assert!((dll_emlp_chips(e, l, d, a) + 0.1).abs() < 1e-12);
     }
 
     /// Gain of atan2 against C/N0 by Monte Carlo with common random numbers (the same noise at

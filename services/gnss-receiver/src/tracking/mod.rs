@@ -65,16 +65,30 @@
 //!   `sigma_lin^2 exp(sigma_lin^2)`: +4.6 % at 12 deg (measured +1.5 % beyond it at 42 Hz /
 //!   30 dB-Hz); at most +17 % at the aided regime's 23 deg, less as its 1 Hz jitter is slow
 //!   against the 1 s average.
-//! - **DLL:** 2nd order, carrier-aided, coherent on synchronised pilots (trap 6), 0.1 Hz
-//!   tracking, 2 Hz noncoherent during pull-in.
+//! - **DLL:** 2nd order, carrier-aided, coherent `(I_E - I_L) / (2 A_hat)` on synchronised
+//!   pilots (trap 6), 0.1 Hz tracking; data signals (or `dll.discriminator_pilot =
+//!   "noncoherent-emlp"`) use early-minus-late power normalised by the estimated prompt
+//!   power, which keeps unit gain and the oracle's squaring loss (the self-normalised form's
+//!   gain is 0.44 at 35 dB-Hz). Pull-in: 2 Hz on the self-normalised envelope (no amplitude
+//!   needed); the rate state is cleared at the end of pull-in.
 //! - **NCO precision:** `i64` whole cycles/chips + `f64` fraction: full resolution for any run
 //!   length.
 //! - **Bandwidths** are Kaplan design values as in the paper (42 Hz designed = 45.5 Hz
 //!   effective at 1 ms); `pll.correct_discrete_bandwidth` designs for the effective value.
 //!
 //! ## Long Monte Carlo
-//! The `#[ignore]`d tests print figures rather than gate CI:
-//! `cargo test --release -p gnss-receiver --lib tracking -- --ignored --nocapture`.
+//! `channel_tests::lock_threshold_monte_carlo` (`#[ignore]`, ~10 s in release) measures the
+//! loops' lock limit the oracle's way (first slip on 200 ms means, 16 seeds x 60 s, 50 g
+//! sinusoid, lock detectors opened) and prints, per discriminator, the C/N0 where half the
+//! runs hold and its J/S (45 dB-Hz, Q = 2):
+//! `cargo test --release -p gnss-receiver --lib lock_threshold_monte_carlo -- --ignored --nocapture`.
+//! Measured (seed base 0): unaided 42 Hz `Q / A_hat` 24.3 dB-Hz = 48.7 dB (oracle MC 24.5 /
+//! 48.6), normalised atan2 45.5 dB (oracle 45.75), raw atan2 46.3 dB; aided 1 Hz with exact
+//! aiding `Q / A_hat` 7.3 dB-Hz = 65.8 dB (oracle 65.1..67.7), normalised atan2 62.9 dB, raw
+//! atan2 never holds (trap 4). Gain 17.1 dB (paper 17).
+//!
+//! The closed-loop tests run fixed seeds; `NAVBOX_TRACKING_SEED_BASE=N` moves them to
+//! another seed set (a sweep over bases checks that no property rests on lucky seeds).
 
 pub mod acquisition;
 pub mod channel;
