@@ -118,8 +118,11 @@ pub struct SearchWindow {
 /// Time and size of one pass.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SearchCost {
+    /// Code cells of the window.
     pub code_cells: u64,
+    /// Doppler bins of the window.
     pub doppler_bins: u64,
+    /// Code cells x Doppler bins.
     pub cells: u64,
     /// One dwell, s.
     pub dwell_s: f64,
@@ -280,8 +283,11 @@ pub fn detection_probability(signal_power: f64, n: u32, threshold: f64) -> f64 {
 /// One search pass in progress.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SearchPass {
+    /// Cold or reacquisition.
     pub kind: SearchKind,
+    /// The searched region.
     pub window: SearchWindow,
+    /// Its size and time.
     pub cost: SearchCost,
     epochs_total: u64,
     epochs_done: u64,
@@ -332,13 +338,15 @@ impl SearchPass {
 /// The outcome of a pass.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SearchOutcome {
+    /// The true cell crossed the threshold.
     pub detected: bool,
     /// A false alarm was verified and rejected (costs `verify_s` on the next pass).
     pub false_alarm: bool,
     /// The truth fell inside the window.
     pub in_window: bool,
-    /// Correction from the prediction to the detected cell's centre, chips and Hz.
+    /// Correction from the predicted code phase to the detected cell's centre, chips.
     pub code_correction_chips: f64,
+    /// Correction from the predicted Doppler to the detected bin's centre, Hz.
     pub doppler_correction_hz: f64,
     /// Detection probability of the true cell in this pass.
     pub pd: f64,

@@ -155,6 +155,7 @@ pub enum AidingStatus {
 /// [`crate::aiding::extrapolate`]).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct AidingInput {
+    /// The caller's verdict on this interval's aiding; only `Valid` is used.
     pub status: AidingStatus,
     /// Rate of the range whose negative over lambda is the carrier Doppler (geometric range
     /// rate plus any satellite-clock and atmospheric rates the caller folds in), m/s.
@@ -196,6 +197,7 @@ pub struct EpochInput {
     pub carrier_phase_end_cyc: LongPhase,
     /// (C/N0)_eff over the interval, linear Hz (0: no signal).
     pub cn0_eff_hz: f64,
+    /// INS aiding for this interval.
     pub aiding: AidingInput,
 }
 
@@ -204,36 +206,60 @@ pub struct EpochInput {
 pub enum ChannelEvent {
     /// A search pass ended.
     SearchPassCompleted {
+        /// Cold or reacquisition.
         kind: SearchKind,
+        /// Cells searched.
         cells: u64,
+        /// Duration of the pass (including a carried-over false-alarm verification), s.
         pass_s: f64,
+        /// Detection probability of the true cell (0 if outside the window).
         detection_probability: f64,
+        /// Detected.
         detected: bool,
+        /// A false alarm was verified and rejected.
         false_alarm: bool,
     },
     /// The signal was found; pull-in starts.
     Acquired {
+        /// Cold or reacquisition.
         kind: SearchKind,
         /// Time since the search started, s.
         search_s: f64,
+        /// Passes it took.
         passes: u32,
     },
     /// Overlay code synchronised (pilot).
     OverlaySynced {
+        /// Overlay offset of the receiver's code-period count, periods.
         offset_periods: i64,
+        /// The carrier NCO was turned by half a cycle.
         half_cycle_corrected: bool,
     },
     /// Data-bit edge found.
-    BitSynced { edge_period: i64 },
+    BitSynced {
+        /// Bits start at code periods `p = edge_period (mod 20)`.
+        edge_period: i64,
+    },
     /// Pull-in complete.
-    TrackingStarted { pull_in_s: f64 },
+    TrackingStarted {
+        /// Duration of the pull-in, s.
+        pull_in_s: f64,
+    },
     /// Aided tracking engaged.
-    AidingEngaged { clock_drift_aided: bool },
+    AidingEngaged {
+        /// The receiver-clock drift is fed forward too (bandwidth `aided_bw_hz`).
+        clock_drift_aided: bool,
+    },
     /// Aided tracking left (the channel widens to unaided and keeps tracking).
-    AidingDropped { status: AidingStatus },
+    AidingDropped {
+        /// Why the aiding was not used.
+        status: AidingStatus,
+    },
     /// Lock lost.
     LossOfLock {
+        /// Why.
         reason: LossReason,
+        /// The state it was lost from.
         state: ChannelState,
     },
 }
@@ -260,9 +286,11 @@ impl ChannelEvents {
     pub fn iter(&self) -> impl Iterator<Item = &ChannelEvent> {
         self.events[..self.len].iter().flatten()
     }
+    /// Number of events.
     pub fn len(&self) -> usize {
         self.len
     }
+    /// No events.
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }
@@ -282,12 +310,14 @@ pub struct TruthDiagnostics {
 /// One interval's output.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ChannelOutput {
+    /// State after this interval.
     pub state: ChannelState,
     /// Code NCO phase at the end of the interval, chips.
     pub code_phase_chips: LongPhase,
     /// Carrier NCO accumulated phase at the end of the interval, cycles (Doppler sign).
     pub carrier_phase_cyc: LongPhase,
-    /// The loop's carrier Doppler estimate (feed-forward plus frequency state), Hz.
+    /// The loop's carrier Doppler estimate (feed-forward plus frequency state), Hz; while
+    /// searching, the NCO's open-loop prediction.
     pub carrier_doppler_hz: f64,
     /// Code NCO rate of the interval, chips/s.
     pub code_rate_cps: f64,
@@ -311,7 +341,9 @@ pub struct ChannelOutput {
     pub cycle_slip_possible: bool,
     /// The carrier phase has an unresolved half-cycle ambiguity (RINEX LLI bit 1).
     pub half_cycle_ambiguous: bool,
+    /// Typed events of this interval.
     pub events: ChannelEvents,
+    /// Simulation truth (not an observable).
     pub truth: TruthDiagnostics,
 }
 
@@ -323,8 +355,9 @@ pub struct HotStart {
     pub code_phase_chips: LongPhase,
     /// Carrier NCO phase at the start of the next interval, cycles (the half cycle resolved).
     pub carrier_phase_cyc: LongPhase,
-    /// Carrier Doppler, Hz, and its rate, Hz/s.
+    /// Carrier Doppler, Hz.
     pub carrier_doppler_hz: f64,
+    /// Carrier Doppler rate, Hz/s.
     pub carrier_doppler_rate_hz_per_s: f64,
     /// C/N0 for the first amplitude estimate, linear Hz.
     pub cn0_hz: f64,
@@ -333,8 +366,10 @@ pub struct HotStart {
 /// Errors of a channel's construction.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ChannelError {
+    /// A configuration value out of range.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// The correlator model refused its settings.
     #[error(transparent)]
     Correlator(#[from] CorrelatorError),
 }
@@ -458,15 +493,15 @@ pub struct Channel {
     search_passes: u32,
     pending_verify_s: f64,
     loss_epoch: u64,
-    hold_total_hz: f64,
-    hold_residual_hz: f64,
+    hold_doppler_hz: f64,
+    hold_residual_doppler_hz: f64,
     pll_bw_hz: f64,
     dll_bw_hz: f64,
     phase_residual_cyc: f64,
     slip_flag: bool,
     engage_needed: u32,
     engage_epochs: u32,
-    engage_sum_hz: f64,
+    engage_residual_doppler_sum_hz: f64,
     engage_clock: bool,
 }
 
@@ -574,15 +609,15 @@ impl Channel {
             search_passes: 0,
             pending_verify_s: 0.0,
             loss_epoch: 0,
-            hold_total_hz: cold_doppler_center_hz,
-            hold_residual_hz: 0.0,
+            hold_doppler_hz: cold_doppler_center_hz,
+            hold_residual_doppler_hz: 0.0,
             pll_bw_hz: cfg.pll.pull_in_bw_hz,
             dll_bw_hz: cfg.dll.pull_in_bw_hz,
             phase_residual_cyc: 0.0,
             slip_flag: false,
             engage_needed: ((cfg.pll.aiding_engage_s / t).round() as u32).max(1),
             engage_epochs: 0,
-            engage_sum_hz: 0.0,
+            engage_residual_doppler_sum_hz: 0.0,
             engage_clock: false,
         };
         ch.apply_mode(Mode::PullIn, false);
@@ -600,6 +635,8 @@ impl Channel {
         self.dll_rate_cps = 0.0;
         self.ff = FeedForward::default();
         self.ff_key = (false, false);
+        self.engage_epochs = 0;
+        self.engage_residual_doppler_sum_hz = 0.0;
         let a = (2.0 * h.cn0_hz * self.t_s).sqrt();
         self.mean_prompt = Iq::new(a, 0.0);
         self.power_prompt = a * a + 2.0;
@@ -652,11 +689,19 @@ impl Channel {
         let lost = state_before != ChannelState::Lost
             && state_before != ChannelState::Acquisition
             && self.state == ChannelState::Lost;
+        let searching = matches!(self.state, ChannelState::Acquisition | ChannelState::Lost);
+        if searching {
+            self.phase_residual_cyc = 0.0;
+        }
         ChannelOutput {
             state: self.state,
             code_phase_chips: self.code_nco.phase_chips(),
             carrier_phase_cyc: self.carrier_nco.phase_cyc(),
-            carrier_doppler_hz: self.ff.doppler_hz + self.carrier_filter.freq_hz(),
+            carrier_doppler_hz: if searching {
+                self.carrier_nco.doppler_hz()
+            } else {
+                self.ff.doppler_hz + self.carrier_filter.freq_hz()
+            },
             code_rate_cps: self.code_nco.rate_cps(),
             cn0_est_dbhz: hz_to_dbhz(self.cn0_hz.max(1e-3)),
             pll_bw_hz: self.pll_bw_hz,
@@ -839,7 +884,7 @@ impl Channel {
         if engaged_now {
             // Residual states: the engagement window's mean NCO-minus-feed-forward Doppler and
             // a zero residual rate (see `PllConfig::aiding_engage_s`); the 3rd order is kept.
-            let w_res = self.engage_sum_hz / f64::from(self.engage_epochs.max(1));
+            let w_res = self.engage_residual_doppler_sum_hz / f64::from(self.engage_epochs.max(1));
             self.carrier_filter.reset(w_res, 0.0);
             self.loop_doppler_hz = w_res;
         } else if key != self.ff_key {
@@ -882,15 +927,15 @@ impl Channel {
         if self.state == ChannelState::TrackingUnaided && aid_ok {
             if self.engage_epochs > 0 && self.engage_clock != clock_ok {
                 self.engage_epochs = 0;
-                self.engage_sum_hz = 0.0;
+                self.engage_residual_doppler_sum_hz = 0.0;
             }
             self.engage_clock = clock_ok;
             let c = FeedForward::from_aiding(&inp.aiding, clock_ok, self.wavelength_m, t);
-            self.engage_sum_hz += f_nco - c.doppler_hz;
+            self.engage_residual_doppler_sum_hz += f_nco - c.doppler_hz;
             self.engage_epochs += 1;
         } else {
             self.engage_epochs = 0;
-            self.engage_sum_hz = 0.0;
+            self.engage_residual_doppler_sum_hz = 0.0;
         }
         // 4. Correlators.
         let (err, true_code_mid, nco_code_mid) = Self::truth_errors(inp, c0, c1, k0, k1, t);
@@ -1150,8 +1195,8 @@ impl Channel {
             state: self.state,
         });
         let aided = self.state == ChannelState::TrackingAided;
-        self.hold_total_hz = self.ff.doppler_hz + self.carrier_filter.freq_hz();
-        self.hold_residual_hz = if aided {
+        self.hold_doppler_hz = self.ff.doppler_hz + self.carrier_filter.freq_hz();
+        self.hold_residual_doppler_hz = if aided {
             self.carrier_filter.freq_hz()
         } else {
             0.0
@@ -1205,9 +1250,9 @@ impl Channel {
                 t,
             )
             .doppler_hz
-                + self.hold_residual_hz
+                + self.hold_residual_doppler_hz
         } else {
-            self.hold_total_hz
+            self.hold_doppler_hz
         };
         self.carrier_nco.set_doppler_hz(f);
         self.code_nco.set_rate_carrier_aided(f, 0.0);

@@ -15,9 +15,13 @@ use serde::{Deserialize, Serialize};
 pub struct ChannelConfig {
     /// Coherent integration (one correlation interval), s.
     pub integration_s: f64,
+    /// Carrier loop.
     pub pll: PllConfig,
+    /// Code loop.
     pub dll: DllConfig,
+    /// Lock detection, C/N0 estimation, symbol sync.
     pub lock: LockConfig,
+    /// Acquisition and reacquisition search.
     pub search: SearchConfig,
 }
 
@@ -102,7 +106,9 @@ pub struct LockConfig {
     /// Pull-in: the phase-lock indicator (1 ms blocks) must pass `pull_in_lock_windows`
     /// consecutive windows; the C/N0 and code-lock tests are not applied.
     pub pull_in: LockModeConfig,
+    /// Tracking unaided (20 ms windows: the 42 Hz loop's fast jitter).
     pub unaided: LockModeConfig,
+    /// Tracking aided (1 s windows: the aided regime runs at 5..10 dB-Hz).
     pub aided: LockModeConfig,
     /// Consecutive passed pull-in windows to end the frequency pull.
     pub pull_in_lock_windows: u32,

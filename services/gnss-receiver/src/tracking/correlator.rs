@@ -102,7 +102,9 @@ pub fn cn0_eff_hz(cn0_hz: f64, js_ratio: f64, jammer_q: f64, chip_rate_cps: f64)
 /// A signal's modulation as the correlators see it: code, overlay code, data bits.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SignalStructure {
+    /// The signal.
     pub signal: Signal,
+    /// Its carrier, chip rate and code length.
     pub params: SignalParams,
     /// Overlay (secondary) code, one +-1 chip per primary code period; empty for none.
     pub overlay: &'static [i8],
@@ -209,8 +211,11 @@ pub struct IntervalErrors {
 /// Outputs of one interval, unit noise variance per component.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct CorrelatorOutput {
+    /// Early, `+D/2`.
     pub early: Iq,
+    /// Prompt.
     pub prompt: Iq,
+    /// Late, `-D/2`.
     pub late: Iq,
     /// Far off-peak: noise only.
     pub noise: Iq,
@@ -219,8 +224,10 @@ pub struct CorrelatorOutput {
 /// Errors of a correlator configuration.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CorrelatorError {
+    /// Early-late spacing outside (0, 1] chip.
     #[error("early-late spacing {0} chips outside (0, 1]")]
     Spacing(f64),
+    /// Non-positive integration time.
     #[error("integration time {0} s not positive")]
     IntegrationTime(f64),
 }

@@ -55,11 +55,14 @@ use std::f64::consts::{PI, TAU};
 /// One correlator's in-phase and quadrature output (unit noise variance per component).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Iq {
+    /// In-phase.
     pub i: f64,
+    /// Quadrature.
     pub q: f64,
 }
 
 impl Iq {
+    /// `(i, q)`.
     pub const fn new(i: f64, q: f64) -> Self {
         Iq { i, q }
     }

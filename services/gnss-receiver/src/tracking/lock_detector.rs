@@ -430,6 +430,7 @@ pub struct LockCounter {
 }
 
 impl LockCounter {
+    /// A counter at zero that trips above `max_fails`.
     pub fn new(max_fails: u32) -> Self {
         LockCounter {
             fails: 0,
@@ -445,10 +446,12 @@ impl LockCounter {
         }
         self.fails > self.max_fails
     }
+    /// Back to zero, with a new maximum.
     pub fn reset(&mut self, max_fails: u32) {
         self.fails = 0;
         self.max_fails = max_fails;
     }
+    /// Net failed windows.
     pub fn fails(&self) -> u32 {
         self.fails
     }

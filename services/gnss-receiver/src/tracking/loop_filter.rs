@@ -53,8 +53,11 @@ pub const FIRST_ORDER_BN_PER_OMEGA0: f64 = 0.25;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum LoopOrder {
+    /// Tracks a phase step; a constant rate leaves `rate / omega0`.
     First,
+    /// Tracks a rate; a constant acceleration leaves `accel / omega0^2`.
     Second,
+    /// Tracks an acceleration; a constant jerk leaves `jerk / omega0^3`.
     Third,
 }
 

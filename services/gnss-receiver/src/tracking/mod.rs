@@ -90,6 +90,8 @@
 //! The closed-loop tests run fixed seeds; `NAVBOX_TRACKING_SEED_BASE=N` moves them to
 //! another seed set (a sweep over bases checks that no property rests on lucky seeds).
 
+#![warn(missing_docs)]
+
 pub mod acquisition;
 pub mod channel;
 pub mod config;
