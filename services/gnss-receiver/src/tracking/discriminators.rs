@@ -21,7 +21,7 @@
 //! - [`pll_costas_cyc`]: `atan(Q / I) / 2 pi`, insensitive to data bits and to an un-wiped
 //!   overlay code, +-90 deg (Kaplan's PLL table); squaring loss `1 + 1/(2 T C/N0)`.
 //! - [`pll_coherent_normalised_cyc`]: `Q / A_hat / 2 pi` with `A_hat` the prompt amplitude
-//!   estimated by the channel (a long coherent average of the wiped prompt I). `E[Q] =
+//!   estimated by the channel (the magnitude of a long average of the wiped prompt). `E[Q] =
 //!   A sin(dphi)`, so the gain is `A / A_hat` ~ 1 at every SNR and the noise is the linear
 //!   `1 / (2 rho)` rad^2: no squaring loss and no low-SNR gain collapse. **This is the
 //!   default for pilots** (tracking oracle: ~3 dB more J/S than normalised atan2 in both

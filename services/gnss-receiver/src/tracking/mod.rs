@@ -48,7 +48,8 @@
 //!   below the 0.379 a 3rd-order loop needs; even normalised its noise is ~2.1x the linear
 //!   discriminator's below ~1 per-epoch SNR. `Q / A_hat` keeps unit gain and the linear noise
 //!   `1/(2 C/N0 T)`; the oracle's Monte Carlo credits it with ~3 dB of J/S in both regimes.
-//!   `A_hat` is an exponential average of the wiped prompt I (0.1 s unaided, 1 s aided).
+//!   `A_hat` is the magnitude of an exponential average of the wiped prompt (time constant
+//!   0.1 s unaided, 1 s aided; below).
 //! - **Clock in aided mode (trap 1):** the navigation filter's receiver-clock drift enters
 //!   the aided NCO's feed-forward with the LOS range rate; the loop tracks only its
 //!   estimation error at 1 Hz. Without a valid drift the aided loop runs at 3 Hz and tracks
@@ -75,6 +76,22 @@
 //!   length.
 //! - **Bandwidths** are Kaplan design values as in the paper (42 Hz designed = 45.5 Hz
 //!   effective at 1 ms); `pll.correct_discrete_bandwidth` designs for the effective value.
+//!
+//! ## Not done (yet)
+//! - The channel bank, the observables interface, PVT / RINEX / NMEA from the loops, the
+//!   scenario's jamming profiles and the per-channel status topic (the rest of issue 9); the
+//!   config is not wired into the scenario.
+//! - `A_hat` follows a J/S step with the mode's time constant: a jammer stepping by tens of
+//!   dB within ~1 s leaves the aided loop's gain `A / A_hat` below Kaplan's stability bound
+//!   (0.379) for seconds. Ramps are fine (the Monte Carlo ramps at 2 dB/s). A fast
+//!   power-based bound on `A_hat` would fix it.
+//! - No coasting: with the signal gone the loop free-runs on its noise until the lock
+//!   detectors declare the loss (unaided ~0.2 s, aided 3..5 s).
+//! - Pull-in is always unaided (no aided reacquisition pull-in); the 2nd-order FLL assist
+//!   runs only in pull-in.
+//! - Data signals: the half cycle is not resolved (no navigation message), NWPR is not used
+//!   on them (M2M4 instead), and their aided regime is not tuned.
+//! - Model limits listed above (ideal front end, no multipath, acquisition as a model).
 //!
 //! ## Long Monte Carlo
 //! `channel_tests::lock_threshold_monte_carlo` (`#[ignore]`, ~10 s in release) measures the
