@@ -82,7 +82,7 @@ use super::discriminators::{
 use super::lock_detector::{Cn0Estimator, CodeLockDetector, LockCounter, PhaseLockDetector};
 use super::loop_filter::{CarrierLoopFilter, CodeLoopFilter, design_bandwidth_hz};
 use super::nco::{CarrierNco, CodeNco, LongPhase};
-use super::sync::{BitSync, OverlaySync};
+use super::sync::{BitSync, OverlaySync, SyncAttempt};
 use crate::gnss::C_MPS;
 use crate::sim::signals::Signal;
 use navbox_common::config::ConfigError;
@@ -1043,7 +1043,7 @@ impl Channel {
             if !self.structure.pilot()
                 && self.bit_edge.is_none()
                 && let Some(r) = self.bit_sync.push(period, p.i)
-                && let Ok(edge) = r
+                && let SyncAttempt::Locked(edge) = r
             {
                 self.bit_edge = Some(edge);
                 self.pld_align_pending = true;
@@ -1111,7 +1111,7 @@ impl Channel {
             && let Some(r) = self.overlay_sync.push(period, raw_prompt.i)
         {
             match r {
-                Ok(lock) => {
+                SyncAttempt::Locked(lock) => {
                     self.overlay_offset = Some(lock.offset_periods);
                     if lock.inverted {
                         self.carrier_nco.shift_phase_cyc(0.5);
@@ -1124,7 +1124,7 @@ impl Channel {
                     self.enter_tracking(ev);
                     return;
                 }
-                Err(()) => {
+                SyncAttempt::Ambiguous => {
                     self.overlay_attempts += 1;
                     if self.overlay_attempts >= OVERLAY_ATTEMPTS {
                         self.declare_loss(LossReason::OverlaySyncFailed, inp, ev);

@@ -13,6 +13,15 @@
 //!   `min_count` changes. Data signals keep the half-cycle ambiguity (resolved by the
 //!   navigation message's preamble, not modelled).
 
+/// The outcome of one synchronisation attempt.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SyncAttempt<T> {
+    /// Synchronised.
+    Locked(T),
+    /// No clear winner: the next attempt starts.
+    Ambiguous,
+}
+
 /// Result of an overlay synchronisation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OverlayLock {
@@ -62,11 +71,11 @@ impl OverlaySync {
     }
 
     /// Adds the prompt I of the receiver's code period `period`. When an attempt completes,
-    /// returns `Some(Ok(lock))` or `Some(Err(()))` (ambiguous: the next attempt starts).
-    pub fn push(&mut self, period: i64, prompt_i: f64) -> Option<Result<OverlayLock, ()>> {
+    /// returns its outcome.
+    pub fn push(&mut self, period: i64, prompt_i: f64) -> Option<SyncAttempt<OverlayLock>> {
         let l = self.code.len() as i64;
         if l == 0 {
-            return Some(Ok(OverlayLock {
+            return Some(SyncAttempt::Locked(OverlayLock {
                 offset_periods: 0,
                 inverted: false,
             }));
@@ -98,12 +107,12 @@ impl OverlaySync {
         let ok = best.abs() >= self.min_ratio * second && best.abs() >= self.min_z * sigma;
         self.restart();
         Some(if ok {
-            Ok(OverlayLock {
+            SyncAttempt::Locked(OverlayLock {
                 offset_periods: best_s,
                 inverted: best < 0.0,
             })
         } else {
-            Err(())
+            SyncAttempt::Ambiguous
         })
     }
 }
@@ -143,9 +152,9 @@ impl BitSync {
     }
 
     /// Adds the prompt I of code period `period`; when a decision is due returns
-    /// `Some(Ok(edge))` with bits starting at periods `p = edge (mod periods_per_bit)`, or
-    /// `Some(Err(()))` (ambiguous: starts over).
-    pub fn push(&mut self, period: i64, prompt_i: f64) -> Option<Result<i64, ()>> {
+    /// the outcome: `Locked(edge)` with bits starting at periods
+    /// `p = edge (mod periods_per_bit)`, or `Ambiguous` (starts over).
+    pub fn push(&mut self, period: i64, prompt_i: f64) -> Option<SyncAttempt<i64>> {
         let s = prompt_i.signum();
         if self.prev_sign != 0.0 && s != self.prev_sign {
             let n = i64::from(self.periods_per_bit);
@@ -169,7 +178,11 @@ impl BitSync {
         }
         let ok = best >= self.min_count && f64::from(best) >= self.min_ratio * f64::from(second);
         self.restart();
-        Some(if ok { Ok(best_j as i64) } else { Err(()) })
+        Some(if ok {
+            SyncAttempt::Locked(best_j as i64)
+        } else {
+            SyncAttempt::Ambiguous
+        })
     }
 }
 
@@ -198,7 +211,9 @@ mod tests {
                             let n: f64 = StandardNormal.sample(&mut r);
                             res = res.or(s.push(p, sign * a * chip + n));
                         }
-                        let lock = res.unwrap().unwrap();
+                        let Some(SyncAttempt::Locked(lock)) = res else {
+                            panic!("no lock: {res:?}")
+                        };
                         assert_eq!(lock.offset_periods, true_s);
                         assert_eq!(lock.inverted, sign < 0.0);
                     }
@@ -216,7 +231,7 @@ mod tests {
         for _ in 0..50 {
             let mut s = OverlaySync::new(&NH10_L3OC_PILOT, 10, 2.0, 6.0);
             for p in 0..100 {
-                if let Some(Ok(_)) = s.push(p, StandardNormal.sample(&mut r)) {
+                if let Some(SyncAttempt::Locked(_)) = s.push(p, StandardNormal.sample(&mut r)) {
                     accepted += 1;
                 }
             }
@@ -234,7 +249,7 @@ mod tests {
                 let n: f64 = StandardNormal.sample(&mut r);
                 res = res.or(b.push(p, bit * a + n));
             }
-            assert_eq!(res.unwrap(), Ok(edge));
+            assert_eq!(res.unwrap(), SyncAttempt::Locked(edge));
         }
     }
 }
