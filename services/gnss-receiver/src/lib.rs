@@ -27,6 +27,7 @@ pub mod output;
 pub mod replay;
 pub mod service;
 pub mod sim;
+pub mod tracking;
 
 use nalgebra::{Matrix3, Vector3};
 use navbox_common::config::ConfigError;
