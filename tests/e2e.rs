@@ -374,7 +374,7 @@ fn three_processes_one_process_and_monte_carlo_run_the_same_aided_system() {
         "--seed",
         "11",
         "--set",
-        "gnss.measurement.observables.aided_pll_bw_hz=10.0",
+        "gnss.measurement.aided_pll_bw_hz=10.0",
     ];
     let ipc = d.join("ipc");
     let one = d.join("one");
@@ -422,7 +422,7 @@ fn three_processes_one_process_and_monte_carlo_run_the_same_aided_system() {
             "--runs",
             "3",
             "--set",
-            "gnss.measurement.observables.aided_pll_bw_hz=10.0",
+            "gnss.measurement.aided_pll_bw_hz=10.0",
             "--out",
         ])
         .arg(&mc_out)
@@ -601,7 +601,7 @@ fn spp_receiver_run_writes_rinex_and_nmea_that_rtklib_accepts() {
             "--duration-s",
             "30",
             "--set",
-            "gnss.measurement.observables.systems=[\"gps\"]",
+            "gnss.signals.systems=[\"gps\"]",
         ],
     );
     assert_eq!(get(&s, "/messages/gnss_pvt/published"), 301);

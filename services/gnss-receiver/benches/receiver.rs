@@ -2,7 +2,7 @@
 //! epoch with 12 tracked channels and of one 10 Hz PVT solve, side by side in one criterion
 //! group (`receiver`).
 //!
-//! - `observe_1ms_12ch`: [`MeasurementReceiver::observe`], the epoch that runs every 1 ms
+//! - `observe_1ms_12ch`: [`SimReceiver::observe`], the epoch that runs every 1 ms
 //!   between PVT epochs. Time advances 1 ms per iteration on the paper-hd trajectory (50 g,
 //!   50 g/s), so no iteration reuses a result; the once-a-second satellite re-selection is
 //!   in the mean, amortised over the 1000 epochs of its second as in the receiver.
@@ -11,7 +11,7 @@
 //!   the previous fix as `pvt_at` is after its first epoch.
 //!   `solve_epoch_signals_12sat_cold` is the same solve from the Earth's centre (the first
 //!   epoch).
-//! - `pvt_at_12sat`: [`MeasurementReceiver::pvt_at`] whole (observables + solve + the
+//! - `pvt_at_12sat`: [`SimReceiver::pvt_at`] whole (observables + solve + the
 //!   `GnssPvt`), also stepped 1 ms per iteration so its observables cost is the same as above.
 //!
 //! The truth samples are computed before each timed batch (`iter_custom`), so the trajectory
@@ -32,7 +32,7 @@ use gnss_receiver::gnss::spp::SatMeasurement;
 use gnss_receiver::gnss::{
     C_MPS, EpochMeasurements, EpochSolution, GnssSystem, MeasSignal, solve_epoch_signals,
 };
-use gnss_receiver::sim::{MeasurementReceiver, MeasurementReceiverConfig};
+use gnss_receiver::sim::{SignalsConfig, SimReceiver};
 use navbox_trajectory::{Trajectory, TrajectoryConfig, TrajectoryKind, TruthSample, build};
 use std::cell::Cell;
 use std::hint::black_box;
@@ -65,7 +65,7 @@ impl Tally {
 
 /// A receiver stepped 1 ms per epoch along a trajectory.
 struct Stepper {
-    rx: MeasurementReceiver,
+    rx: SimReceiver,
     traj: Box<dyn Trajectory>,
     t_ns: u64,
     truths: Vec<(u64, TruthSample)>,
@@ -73,9 +73,8 @@ struct Stepper {
 
 impl Stepper {
     fn new() -> Self {
-        let rx = MeasurementReceiver::new(&MeasurementReceiverConfig::default(), SEED)
-            .expect("receiver");
-        assert_eq!(rx.config().observables.channels, CHANNELS);
+        let rx = SimReceiver::measurement(&SignalsConfig::default(), SEED).expect("receiver");
+        assert_eq!(rx.signals().channels, CHANNELS);
         let traj = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).expect("trajectory");
         let mut s = Stepper {
             rx,
@@ -109,8 +108,8 @@ impl Stepper {
     }
 }
 
-/// The SPP inputs of one epoch, as `MeasurementReceiver::pvt_at` builds them.
-fn solve_inputs(rx: &MeasurementReceiver) -> (EpochMeasurements, Vec<MeasSignal>) {
+/// The SPP inputs of one epoch, as `SimReceiver::pvt_at` builds them.
+fn solve_inputs(rx: &SimReceiver) -> (EpochMeasurements, Vec<MeasSignal>) {
     let obs = rx.last_obs();
     let mut meas = EpochMeasurements {
         t_rx: obs.t_rx.expect("t_rx"),

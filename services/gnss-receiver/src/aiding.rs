@@ -21,6 +21,18 @@ pub struct Kinematics {
     pub jerk_ecef_mps3: Vector3<f64>,
 }
 
+impl Kinematics {
+    /// The true antenna kinematics of a trajectory sample (simulation truth).
+    pub fn from_truth(t: &navbox_trajectory::TruthSample) -> Self {
+        Kinematics {
+            pos_ecef_m: t.pos_ecef_m,
+            vel_ecef_mps: t.vel_ecef_mps,
+            acc_ecef_mps2: t.acc_ecef_mps2,
+            jerk_ecef_mps3: t.jerk_ecef_mps3,
+        }
+    }
+}
+
 /// Extrapolate the aiding from its time of validity to scenario time `t_ns` by the cubic
 /// `p + v dt + a dt^2/2 + j dt^3/6` (jerk held constant). `dt` may be negative.
 pub fn extrapolate(a: &Aiding, t_ns: u64) -> Kinematics {
@@ -50,6 +62,16 @@ pub struct LosAiding {
     pub range_accel_mps2: f64,
     /// Range jerk, m/s^3.
     pub range_jerk_mps3: f64,
+}
+
+impl LosAiding {
+    /// Nothing along the line of sight.
+    pub const ZERO: LosAiding = LosAiding {
+        range_m: 0.0,
+        range_rate_mps: 0.0,
+        range_accel_mps2: 0.0,
+        range_jerk_mps3: 0.0,
+    };
 }
 
 /// The satellite's ECEF acceleration from its position and velocity: point-mass gravitation
@@ -89,6 +111,45 @@ pub fn los(
         range_rate_mps: r1,
         range_accel_mps2: r2,
         range_jerk_mps3: r3,
+    }
+}
+
+/// The tropospheric delay along the line of sight and its first three time derivatives,
+/// as the receiver's model (Saastamoinen, the solver's) predicts them at the aided antenna
+/// kinematics: the delay follows the antenna's height, so a 50 g vertical manoeuvre moves
+/// it by ~0.1 m/s and ~0.15 m/s^2 (delay gradient ~3e-4 per metre of height at sea level):
+/// thirty times the aided loop's acceleration budget (tracking-oracle trap 2) unless it is
+/// fed forward with the geometric range. The height's derivatives are the local vertical's
+/// components of velocity, acceleration and jerk (the frame's curvature terms are below
+/// 0.1 m/s^2, i.e. 3e-5 m/s^2 of delay); the elevation is held over the interval (its rate,
+/// ~1e-4 rad/s from the satellite's motion, moves the delay by millimetres per second and
+/// is tracked by the loop).
+pub fn troposphere_los(rx: &Kinematics, el_rad: f64) -> LosAiding {
+    use crate::gnss::atmosphere::saastamoinen_m;
+    use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic};
+    let geo = ecef_to_geodetic(&rx.pos_ecef_m);
+    let down = c_ned_to_ecef(geo.lat_rad, geo.lon_rad)
+        .column(2)
+        .into_owned();
+    let (h1, h2, h3) = (
+        -down.dot(&rx.vel_ecef_mps),
+        -down.dot(&rx.acc_ecef_mps2),
+        -down.dot(&rx.jerk_ecef_mps3),
+    );
+    // Height derivatives of the model by central differences (the model is smooth; 50 m
+    // steps keep round-off at 1e-12 m/m).
+    const DH: f64 = 50.0;
+    let t = |h: f64| saastamoinen_m(geo.lat_rad, h, el_rad);
+    let (tm, t0, tp) = (t(geo.height_m - DH), t(geo.height_m), t(geo.height_m + DH));
+    let (tm2, tp2) = (t(geo.height_m - 2.0 * DH), t(geo.height_m + 2.0 * DH));
+    let d1 = (tp - tm) / (2.0 * DH);
+    let d2 = (tp - 2.0 * t0 + tm) / (DH * DH);
+    let d3 = (tp2 - 2.0 * tp + 2.0 * tm - tm2) / (2.0 * DH * DH * DH);
+    LosAiding {
+        range_m: t0,
+        range_rate_mps: d1 * h1,
+        range_accel_mps2: d1 * h2 + d2 * h1 * h1,
+        range_jerk_mps3: d1 * h3 + 3.0 * d2 * h1 * h2 + d3 * h1 * h1 * h1,
     }
 }
 

@@ -61,8 +61,8 @@ pub fn pvt_source(cfg: &ReceiverConfig, seed: u64) -> Result<PvtSource, ServiceE
             "gnss.mode = \"replay\" needs replay.gnss_csv".into(),
         )),
         (GnssMode::PvtNoise, _) => Ok(PvtSource::noise(&cfg.gnss, seed)),
-        (GnssMode::Spp, _) => {
-            PvtSource::measurement(&cfg.gnss, seed).map_err(|e| ServiceError::Other(e.to_string()))
+        (GnssMode::Spp | GnssMode::Tracking, _) => {
+            PvtSource::sim(&cfg.gnss, seed).map_err(|e| ServiceError::Other(e.to_string()))
         }
     }
 }
@@ -95,7 +95,7 @@ impl Receiver {
         let outputs = match out_dir {
             Some(dir) => Some(ReceiverOutputs::create(
                 dir,
-                source.measurement_receiver(),
+                source.sim_receiver(),
                 &traj.truth(0.0).pos_ecef_m,
                 cfg.gnss.nmea_tcp_port,
             )?),
@@ -135,7 +135,7 @@ impl Service for Receiver {
     }
     fn next_step(&self) -> Option<ScenarioTime> {
         self.source
-            .next_epoch(self.t_end_ns)
+            .next_step(self.t_end_ns)
             .map(ScenarioTime::from_ns)
     }
     fn deliver(&mut self, msg: &Msg) -> Result<(), Rejection> {
@@ -150,14 +150,16 @@ impl Service for Receiver {
     }
     fn step(&mut self, t: ScenarioTime, out: &mut Outbox) -> Result<(), ServiceError> {
         let truth = self.traj.truth(t.as_s());
-        let pvt = self.source.produce(
+        let Some(pvt) = self.source.step(
             &truth,
             self.cfg.start_gps_week,
             self.cfg.start_gps_tow_s,
             self.aiding.as_ref(),
-        );
+        ) else {
+            return Ok(());
+        };
         if let Some(o) = self.outputs.as_mut() {
-            o.write_epoch(self.source.measurement_receiver(), &pvt)?;
+            o.write_epoch(self.source.sim_receiver(), &pvt)?;
         }
         self.fig.epochs += 1;
         if pvt.flags & pvt_flags::AIDED != 0 {

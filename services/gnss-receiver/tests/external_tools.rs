@@ -14,7 +14,7 @@ mod common;
 use common::{cleanup, have, out_dir};
 use gnss_receiver::gnss::GpsTime;
 use gnss_receiver::output::{NmeaServer, ObsHeaderInfo, RinexObsWriter, nmea_epoch};
-use gnss_receiver::sim::{MeasurementReceiver, MeasurementReceiverConfig, Signal, SystemName};
+use gnss_receiver::sim::{Signal, SignalsConfig, SimReceiver, SystemName};
 use nalgebra::{UnitQuaternion, Vector3};
 use navbox_common::earth::{Geodetic, c_ned_to_ecef, ecef_to_geodetic, geodetic_to_ecef};
 use navbox_common::fsutil::write_atomic;
@@ -66,9 +66,11 @@ struct Run {
 /// Simulates `dur_s` at `rate_hz`, GPS L1 C/A only, writing receiver.obs, receiver.nav and
 /// nmea.log into `dir`.
 fn simulate(dir: &Path, vel_enu_mps: [f64; 3], dur_s: f64, rate_hz: f64) -> Run {
-    let mut cfg = MeasurementReceiverConfig::default();
-    cfg.observables.systems = vec![SystemName::Gps];
-    let mut rx = MeasurementReceiver::new(&cfg, 42).unwrap();
+    let cfg = SignalsConfig {
+        systems: vec![SystemName::Gps],
+        ..Default::default()
+    };
+    let mut rx = SimReceiver::measurement(&cfg, 42).unwrap();
     let p0 = moscow();
     let c = c_ned_to_ecef(55.75f64.to_radians(), 37.62f64.to_radians());
     let v = c * Vector3::new(vel_enu_mps[1], vel_enu_mps[0], -vel_enu_mps[2]);

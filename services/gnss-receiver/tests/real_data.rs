@@ -285,8 +285,8 @@ fn simulate(nav: &NavData, sc: &Scene, t_rx: GpsTime) -> EpochMeasurements {
         let trop = saastamoinen_m(geo.lat_rad, geo.height_m, el);
         let dts = st.clock_bias_s - st.group_delay_l1_s;
         let pr = C_MPS * tau + clk - C_MPS * dts + iono + trop;
-        // Range rate from a numerical derivative of the geometric range (independent of the
-        // solver's analytic Sagnac-rate form), plus clock drifts.
+        // Range rate from a numerical derivative of the geometric range and the tropospheric
+        // delay (independent of the solver's analytic Sagnac-rate form), plus clock drifts.
         let range_at = |dt: f64| {
             let s = state(t_true.add_s(dt - tau)).unwrap();
             let th = w * tau;
@@ -296,7 +296,9 @@ fn simulate(nav: &NavData, sc: &Scene, t_rx: GpsTime) -> EpochMeasurements {
                 -th.sin() * s.pos_ecef_m.x + th.cos() * s.pos_ecef_m.y,
                 s.pos_ecef_m.z,
             );
-            (p - rr).norm()
+            // The tropospheric delay follows the antenna's height (elevation held).
+            let g = ecef_to_geodetic(&rr);
+            (p - rr).norm() + saastamoinen_m(g.lat_rad, g.height_m, el)
         };
         let rate =
             (range_at(0.05) - range_at(-0.05)) / 0.1 + sc.drift_mps - C_MPS * st.clock_drift_s_s;

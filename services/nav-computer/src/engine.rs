@@ -248,8 +248,32 @@ pub use navbox_common::service::Rejection;
 pub const MAX_ANGULAR_RATE_RADPS: f64 = 100.0;
 pub const MAX_SPECIFIC_FORCE_MPS2: f64 = 2000.0;
 
-/// Per-sample acceleration history for the jerk estimate (fixed size, no allocation).
+/// Per-sample acceleration history for the acceleration and jerk fit (fixed size, no
+/// allocation): JERK_SPAN + 1 samples, 11 ms at 1 kHz.
 const JERK_SPAN: usize = 10;
+
+/// Least-squares quadratic `a(tau) = c0 + c1 tau + c2 tau^2` through (time ns, acceleration)
+/// samples, `tau` from `t_eval`: returns `(c0, c1)`, the acceleration and jerk at `t_eval`.
+/// None if the samples do not determine a quadratic (fewer than three distinct times).
+fn fit_acceleration_and_jerk(
+    samples: impl Iterator<Item = (u64, Vector3<f64>)>,
+    t_eval_ns: u64,
+) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    let mut m = nalgebra::Matrix3::<f64>::zeros();
+    // One column per axis.
+    let mut rhs = nalgebra::Matrix3::<f64>::zeros();
+    for (ti, ai) in samples {
+        let tau = (ti as f64 - t_eval_ns as f64) * 1e-9;
+        let b = Vector3::new(1.0, tau, tau * tau);
+        m += b * b.transpose();
+        rhs += b * ai.transpose();
+    }
+    let c = m.try_inverse()? * rhs;
+    Some((
+        c.row(0).transpose().into_owned(),
+        c.row(1).transpose().into_owned(),
+    ))
+}
 
 enum Core {
     Free(Strapdown),
@@ -385,7 +409,10 @@ impl NavEngine {
         }
         self.predict(t, &inc, gh);
         self.last_imu_t_ns = Some(t);
-        self.acc_ring[self.acc_count % (JERK_SPAN + 1)] = (t, self.acceleration());
+        // The strapdown's acceleration is the interval's mean velocity change: it is valid
+        // at the middle of the interval, half a sample before `t`.
+        self.acc_ring[self.acc_count % (JERK_SPAN + 1)] =
+            (t - s.interval_ns / 2, self.acceleration());
         self.acc_count += 1;
         self.imu_accepted += 1;
         Ok(())
@@ -428,20 +455,29 @@ impl NavEngine {
         Ok(())
     }
 
-    /// Kinematic acceleration (ECEF, m/s^2) of the last sample and a jerk estimate from the
-    /// acceleration change over the last JERK_SPAN samples (m/s^3). The jerk is the slope
-    /// of a JERK_SPAN-sample chord, so it lags by half the span (5 ms at 1 kHz).
+    /// Kinematic acceleration (ECEF, m/s^2) and jerk (m/s^3) at the time of the last sample.
+    ///
+    /// Each sample's acceleration is the mean over its interval, valid half a sample
+    /// earlier; a jerk taken as the chord over the span is valid half a span earlier still.
+    /// Both lags matter to the aided loops: at the paper's 50 g/s they are 0.25 m/s^2 and
+    /// 2.7 m/s^3 (fifty times the 5 mm/s^2 budget of tracking-oracle trap 2). So a quadratic
+    /// is fitted by least squares to the last JERK_SPAN + 1 accelerations at their true
+    /// times and evaluated, with its slope, at the last sample's time of validity.
     pub fn acceleration_and_jerk(&self) -> (Vector3<f64>, Vector3<f64>) {
-        if self.acc_count == 0 {
+        let n = self.acc_count.min(JERK_SPAN + 1);
+        if n == 0 {
             return (Vector3::zeros(), Vector3::zeros());
         }
         let newest = self.acc_ring[(self.acc_count - 1) % (JERK_SPAN + 1)];
-        if self.acc_count <= JERK_SPAN {
+        let t_eval = self.last_imu_t_ns.unwrap_or(newest.0);
+        if n < 3 {
             return (newest.1, Vector3::zeros());
         }
-        let oldest = self.acc_ring[self.acc_count % (JERK_SPAN + 1)];
-        let dt = (newest.0 - oldest.0) as f64 * 1e-9;
-        (newest.1, (newest.1 - oldest.1) / dt)
+        fit_acceleration_and_jerk(
+            (0..n).map(|k| self.acc_ring[(self.acc_count - 1 - k) % (JERK_SPAN + 1)]),
+            t_eval,
+        )
+        .unwrap_or((newest.1, Vector3::zeros()))
     }
 
     /// The navigation solution at the last IMU sample. The free-inertial engine estimates no
@@ -492,13 +528,16 @@ impl NavEngine {
         let (pos, vel, flags) = match &self.core {
             Core::Integrated(i) if i.running() => {
                 let (p, v) = i.antenna_kinematics();
-                (p, v, aiding_flags::VALID | aiding_flags::INTEGRATED)
+                let valid = if i.aiding_ready() {
+                    aiding_flags::VALID
+                } else {
+                    0
+                };
+                (p, v, valid | aiding_flags::INTEGRATED)
             }
-            _ => (
-                s.pos_ecef_m,
-                s.vel_ecef_mps,
-                aiding_flags::VALID | aiding_flags::FREE_INERTIAL,
-            ),
+            // Free inertial (no GNSS correction, or before the filter starts): never good
+            // enough for the aided loops.
+            _ => (s.pos_ecef_m, s.vel_ecef_mps, aiding_flags::FREE_INERTIAL),
         };
         let mut a = Aiding {
             imu_seq,
@@ -659,5 +698,39 @@ mod tests {
             "nav.initial_error.vel_ned_mps"
         );
         assert!(NavConfig::default().resolve(&tactical()).is_ok());
+    }
+
+    /// The aiding's acceleration and jerk from interval-mean accelerations: on the paper's
+    /// 50 g, 1 rad/s sinusoid the fit at the last sample's time is within 1 mm/s^2 and
+    /// 0.05 m/s^3 of the truth; the last sample and an 11-sample chord (what it replaced)
+    /// are 0.24 m/s^2 and 2.7 m/s^3 off.
+    #[test]
+    fn acceleration_and_jerk_are_valid_at_the_last_sample() {
+        let (a0, w, t_step) = (490.0, 1.0, 1e-3);
+        let mean = |t: f64| a0 * ((w * (t - t_step)).cos() - (w * t).cos()) / (w * t_step);
+        let (mut worst_a, mut worst_j, mut old_a, mut old_j) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        for end in 100..2000u64 {
+            let t_end_ns = end * 1_000_000;
+            let samples = (0..=JERK_SPAN as u64).map(|k| {
+                let t = (end - k) as f64 * t_step;
+                (
+                    t_end_ns - k * 1_000_000 - 500_000,
+                    Vector3::new(mean(t), 0.0, 0.0),
+                )
+            });
+            let (a, j) = fit_acceleration_and_jerk(samples, t_end_ns).unwrap();
+            let t = end as f64 * t_step;
+            worst_a = worst_a.max((a.x - a0 * (w * t).sin()).abs());
+            worst_j = worst_j.max((j.x - a0 * w * (w * t).cos()).abs());
+            old_a = old_a.max((mean(t) - a0 * (w * t).sin()).abs());
+            let chord =
+                (mean(t) - mean(t - JERK_SPAN as f64 * t_step)) / (JERK_SPAN as f64 * t_step);
+            old_j = old_j.max((chord - a0 * w * (w * t).cos()).abs());
+        }
+        assert!(
+            worst_a < 1e-3 && worst_j < 0.05,
+            "fit: {worst_a} m/s^2, {worst_j} m/s^3"
+        );
+        assert!(old_a > 0.2 && old_j > 2.0, "old: {old_a} {old_j}");
     }
 }

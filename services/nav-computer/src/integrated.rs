@@ -68,6 +68,16 @@ pub struct IntegrationConfig {
     /// ~ east gyro bias / (omega_ie cos lat) (0.1 deg/h at 55.75 deg: ~40 arcmin) plus the
     /// noise averaged over the window.
     pub alignment_s: f64,
+    /// The aiding sent to the receiver is flagged valid only after the filter has run
+    /// integrated this long, s: the receiver's 1 Hz loops need the INS acceleration to a
+    /// few mm/s^2 (tracking-oracle trap 2), which takes the EKF tens of seconds from its
+    /// start (measured on the default run: 0.12 m/s^2 in the first 5 s, 0.01 after 30 s).
+    /// The filter's own covariance cannot gate it: it is conservative by a factor of tens
+    /// in attitude.
+    pub aiding_settle_s: f64,
+    /// ... and no longer than this into a GNSS outage, s (the free INS drifts off the
+    /// loop's budget; the receiver then widens to unaided and reacquires).
+    pub aiding_max_outage_s: f64,
 }
 
 impl Default for IntegrationConfig {
@@ -83,6 +93,8 @@ impl Default for IntegrationConfig {
             outage_after_s: 1.0,
             pos_loop_reset_after_s: 5.0,
             alignment_s: 0.0,
+            aiding_settle_s: 30.0,
+            aiding_max_outage_s: 10.0,
         }
     }
 }
@@ -104,6 +116,8 @@ pub struct ResolvedIntegration {
     pub outage_after_s: f64,
     pub pos_loop_reset_after_s: f64,
     pub alignment_s: f64,
+    pub aiding_settle_s: f64,
+    pub aiding_max_outage_s: f64,
 }
 
 impl IntegrationConfig {
@@ -137,6 +151,14 @@ impl IntegrationConfig {
         if !(self.alignment_s.is_finite() && (0.0..=3600.0).contains(&self.alignment_s)) {
             return Err(ConfigError::key(k("alignment_s"), "must be in [0, 3600] s"));
         }
+        for (key, v) in [
+            ("aiding_settle_s", self.aiding_settle_s),
+            ("aiding_max_outage_s", self.aiding_max_outage_s),
+        ] {
+            if !(v.is_finite() && (0.0..=3600.0).contains(&v)) {
+                return Err(ConfigError::key(k(key), "must be in [0, 3600] s"));
+            }
+        }
         if !(self.outage_after_s.is_finite() && self.outage_after_s > 0.0) {
             return Err(ConfigError::key(k("outage_after_s"), "must be > 0"));
         }
@@ -154,6 +176,8 @@ impl IntegrationConfig {
             outage_after_s: self.outage_after_s,
             pos_loop_reset_after_s: self.pos_loop_reset_after_s,
             alignment_s: self.alignment_s,
+            aiding_settle_s: self.aiding_settle_s,
+            aiding_max_outage_s: self.aiding_max_outage_s,
         })
     }
 }
@@ -229,6 +253,8 @@ pub struct IntegratedNav {
     strapdown_cfg: StrapdownConfig,
     /// End of the alignment (PVTs before it are not used to start the filter).
     aligned_at_ns: u64,
+    /// When the filter first started running, ns.
+    running_since_ns: Option<u64>,
     pub stats: IntegrationStats,
 }
 
@@ -285,6 +311,7 @@ impl IntegratedNav {
             initial,
             strapdown_cfg: strapdown,
             aligned_at_ns: (cfg.alignment_s * 1e9).round() as u64,
+            running_since_ns: None,
             stats: IntegrationStats::default(),
         }
     }
@@ -310,6 +337,19 @@ impl IntegratedNav {
 
     pub fn running(&self) -> bool {
         matches!(self.phase, Phase::Running(_))
+    }
+
+    /// The aiding is good enough for the receiver's aided loops: running for
+    /// `aiding_settle_s`, and not more than `aiding_max_outage_s` without a valid PVT.
+    pub fn aiding_ready(&self) -> bool {
+        let ns = |s: f64| (s * 1e9) as u64;
+        self.running()
+            && self
+                .running_since_ns
+                .is_some_and(|t0| self.last_t_ns >= t0 + ns(self.cfg.aiding_settle_s))
+            && self
+                .last_valid_gnss_ns
+                .is_some_and(|t| self.last_t_ns <= t + ns(self.cfg.aiding_max_outage_s))
     }
 
     /// In outage: running, and no valid PVT for `outage_after_s`.
@@ -485,6 +525,7 @@ impl IntegratedNav {
                 self.phase = Phase::Running(Box::new(ekf));
                 self.snapshots.clear();
                 self.last_t_ns = e.min(now);
+                self.running_since_ns.get_or_insert(self.last_t_ns);
                 if self.cfg.delay_compensation {
                     // The first snapshot, on the grid or not: the next PVTs roll back to it.
                     self.push_snapshot(self.last_t_ns);

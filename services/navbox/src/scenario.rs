@@ -239,11 +239,6 @@ impl Scenario {
         self.trajectory.validate()?;
         self.imu.validate()?;
         self.gnss.validate()?;
-        // The receiver checks this section again when it starts; here it is refused before.
-        self.gnss
-            .measurement
-            .observables
-            .validate("gnss.measurement.observables")?;
         let nav = self.resolve_nav()?;
         self.check_fusion_timing(&nav)?;
         match (self.gnss.mode, &self.replay.gnss_csv) {
@@ -475,10 +470,7 @@ mod tests {
             ("imu.accel_m=[[0,1,0],[0,0,0],[0,0,0]]", "imu.accel_m"),
             ("replay.imu_csv=\"/nonexistent/imu.csv\"", "replay.imu_csv"),
             ("gnss.output_delay_s=2", "gnss.output_delay_s"),
-            (
-                "gnss.measurement.observables.channels=0",
-                "gnss.measurement.observables.channels",
-            ),
+            ("gnss.signals.channels=0", "gnss.signals.channels"),
             ("nav.aiding_rate_hz=300", "nav.aiding_rate_hz"),
             ("nav.aiding_delay_s=0", "nav.aiding_delay_s"),
             ("nav.integration.history_s=9", "nav.integration.history_s"),

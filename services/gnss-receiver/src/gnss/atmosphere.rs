@@ -50,13 +50,19 @@ pub fn klobuchar_l1_m(
 /// Saastamoinen tropospheric delay with a standard atmosphere, m.
 ///
 /// `lat_rad`, `height_m`: user geodetic latitude and ellipsoidal height; `el_rad`: elevation.
-/// Zero outside -100 m .. 10 km height or for a non-positive elevation.
+/// Zero for a non-positive elevation. The standard atmosphere is used from -500 m to 10 km
+/// (RTKLIB clamps the height at 0 and returns 0 outside -100 m .. 10 km; both are jumps
+/// that a tracking loop following a low or high flight would see as steps of metres); above
+/// 10 km the 10 km delay decays with the 6.5 km scale height of the stratosphere's
+/// hydrostatic delay, so the delay is continuous in height everywhere.
 pub fn saastamoinen_m(lat_rad: f64, height_m: f64, el_rad: f64) -> f64 {
     const REL_HUMIDITY: f64 = 0.7;
-    if !(-100.0..=1.0e4).contains(&height_m) || el_rad <= 0.0 {
+    const TOP_M: f64 = 1.0e4;
+    const SCALE_ABOVE_M: f64 = 6.5e3;
+    if el_rad <= 0.0 || !height_m.is_finite() {
         return 0.0;
     }
-    let h = height_m.max(0.0);
+    let h = height_m.clamp(-500.0, TOP_M);
     let pressure_hpa = 1013.25 * (1.0 - 2.2557e-5 * h).powf(5.2568);
     let temp_k = 15.0 - 6.5e-3 * h + 273.16;
     let e_hpa = 6.108 * REL_HUMIDITY * ((17.15 * temp_k - 4684.0) / (temp_k - 38.45)).exp();
@@ -65,7 +71,8 @@ pub fn saastamoinen_m(lat_rad: f64, height_m: f64, el_rad: f64) -> f64 {
         / (1.0 - 0.002_66 * (2.0 * lat_rad).cos() - 0.000_28 * h / 1e3)
         / z.cos();
     let wet = 0.002_277 * (1255.0 / temp_k + 0.05) * e_hpa / z.cos();
-    hydro + wet
+    let above = (height_m - TOP_M).max(0.0);
+    (hydro + wet) * (-above / SCALE_ABOVE_M).exp()
 }
 
 #[cfg(test)]
@@ -92,6 +99,23 @@ mod tests {
         assert!(day > zen * 1.5 && day < 30.0, "{day}");
         assert!(low / day > 2.3 && low / day < 3.5, "{}", low / day);
         // Obliquity factor at 10 deg: 1 + 16 (0.53 - 0.0556)^3 = 2.71.
+    }
+
+    #[test]
+    fn saastamoinen_is_continuous_in_height() {
+        // No step anywhere a flight goes: below the sea, through 0, 10 km and above.
+        let el = 20f64.to_radians();
+        let mut prev = saastamoinen_m(0.9, -400.0, el);
+        let mut h = -400.0;
+        while h < 30_000.0 {
+            h += 1.0;
+            let t = saastamoinen_m(0.9, h, el);
+            assert!(
+                t > 0.0 && t < prev && prev - t < 2e-3,
+                "{h} m: {prev} -> {t}"
+            );
+            prev = t;
+        }
     }
 
     #[test]

@@ -103,6 +103,33 @@ impl fmt::Display for SatId {
     }
 }
 
+impl std::str::FromStr for SatId {
+    type Err = String;
+    /// `G05`, `R12` (RINEX notation; `G` GPS PRN 1..=63, `R` GLONASS slot 1..=63).
+    fn from_str(s: &str) -> Result<Self, String> {
+        let mut ch = s.chars();
+        let sys = ch
+            .next()
+            .and_then(|c| {
+                if c == ' ' {
+                    None
+                } else {
+                    GnssSystem::from_letter(c)
+                }
+            })
+            .ok_or_else(|| "not G (GPS) or R (GLONASS)".to_string())?;
+        let prn: u8 = ch
+            .as_str()
+            .trim()
+            .parse()
+            .map_err(|_| "no number after the system letter".to_string())?;
+        if !(1..=63).contains(&prn) {
+            return Err(format!("number {prn} outside 1..=63"));
+        }
+        Ok(SatId { system: sys, prn })
+    }
+}
+
 /// Satellite state at a transmit time, as used by the PVT.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SatState {

@@ -687,6 +687,22 @@ fn doppler_velocity(
     let mut vel = Vector3::zeros();
     let mut drift = 0.0;
     let mut cov = Matrix3::zeros();
+    // The tropospheric delay follows the antenna's height: its rate, dT/dh x (up . v), is
+    // linear in the unknown velocity and enters the row (0.1 m/s at 500 m/s vertical).
+    let geo = ecef_to_geodetic(&r);
+    let up = -c_ned_to_ecef(geo.lat_rad, geo.lon_rad)
+        .column(2)
+        .into_owned();
+    let trop_gradient = |el: f64| {
+        if o.troposphere {
+            const DH: f64 = 50.0;
+            (saastamoinen_m(geo.lat_rad, geo.height_m + DH, el)
+                - saastamoinen_m(geo.lat_rad, geo.height_m - DH, el))
+                / (2.0 * DH)
+        } else {
+            0.0
+        }
+    };
     for _ in 0..3 {
         let mut h = DMatrix::zeros(n, 4);
         let mut y = DVector::zeros(n);
@@ -700,11 +716,12 @@ fn doppler_velocity(
             // Satellite position and velocity are rotated into the reception frame, so the
             // Earth-rotation (Sagnac) effect on the range rate is already in los . vs.
             let _ = rs;
-            let pred = los.dot(&(vs - vel)) + drift - C_MPS * p.state.clock_drift_s_s;
+            let g = up * trop_gradient(el);
+            let pred = los.dot(&(vs - vel)) + g.dot(&vel) + drift - C_MPS * p.state.clock_drift_s_s;
             y[k] = prr - pred;
-            h[(k, 0)] = -los.x;
-            h[(k, 1)] = -los.y;
-            h[(k, 2)] = -los.z;
+            h[(k, 0)] = -los.x + g.x;
+            h[(k, 1)] = -los.y + g.y;
+            h[(k, 2)] = -los.z + g.z;
             h[(k, 3)] = 1.0;
             let se = el.sin().max(0.05);
             wt[k] = match p.doppler_sigma_mps {

@@ -50,6 +50,16 @@ impl GpsTime {
         (week.max(0) as u32, tow)
     }
 
+    /// Whole seconds since the GPS epoch (the instant is `whole_s() + frac_s()`).
+    pub fn whole_s(&self) -> i64 {
+        self.sec
+    }
+
+    /// Fraction of a second, in [0, 1).
+    pub fn frac_s(&self) -> f64 {
+        self.frac_s
+    }
+
     /// Time of week, s.
     pub fn tow_s(&self) -> f64 {
         self.week_tow().1

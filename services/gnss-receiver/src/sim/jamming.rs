@@ -204,7 +204,11 @@ mod tests {
         let sat = "R01".parse().unwrap();
         let cn0 = 10f64.powf(4.5);
         let eff = cn0_eff_hz(cn0, j.js_over_q(0.0, sat), 10.23e6);
-        assert!((10.0 * eff.log10() - 22.3).abs() < 0.1, "{}", 10.0 * eff.log10());
+        assert!(
+            (10.0 * eff.log10() - 22.3).abs() < 0.1,
+            "{}",
+            10.0 * eff.log10()
+        );
         // No jammer: unchanged.
         let none = Jamming::default();
         assert_eq!(cn0_eff_hz(cn0, none.js_over_q(0.0, sat), 10.23e6), cn0);

@@ -1,14 +1,19 @@
-//! Receiver simulation: signals, receiver clock, measurement-level observables and the
-//! measurement receiver (observables + single-point PVT).
+//! Receiver simulation: the signal environment (constellation, geometry, atmosphere, C/N0,
+//! jamming, the receiver oscillator), the measurement-level observables model, and the
+//! simulated receiver (an observables model + the single-point PVT).
 
 pub mod clock;
+pub mod environment;
+pub mod jamming;
 pub mod observables;
 pub mod receiver;
 pub mod signals;
 
 pub use clock::{ClockConfig, ReceiverClock};
+pub use environment::{SatSignal, SignalEnvironment, SignalsConfig, SystemName};
+pub use jamming::{JammerConfig, Jamming};
 pub use observables::{
-    ChannelObs, EpochObs, MeasurementObservables, Observables, ObservablesConfig, SystemName,
+    ChannelObs, EpochObs, MeasurementModelConfig, MeasurementObservables, Observables,
 };
-pub use receiver::{MeasurementReceiver, MeasurementReceiverConfig, NavSource, ReceiverError};
+pub use receiver::{Model, NavSource, ReceiverError, SimReceiver};
 pub use signals::{Signal, SignalParams};

@@ -1,8 +1,9 @@
-//! Measurement-level observables: geometry from broadcast ephemerides, receiver clock,
-//! atmosphere, C/N0 with antenna pattern and jamming, and code/carrier/Doppler noise and
-//! loss of lock from the tracking-loop formulas of `shared/reference/tracking-oracle.md`
-//! (Kaplan & Hegarty 2nd ed. ch. 5). A correlator/tracking-loop model replaces this one
-//! behind the same [`Observables`] trait.
+//! Measurement-level observables (`gnss.mode = "spp"`): the signal environment of
+//! [`super::environment`] (geometry from broadcast ephemerides, receiver clock, atmosphere,
+//! C/N0 with antenna pattern and jamming), and code/carrier/Doppler noise and loss of lock
+//! from the tracking-loop formulas of `shared/reference/tracking-oracle.md` (Kaplan &
+//! Hegarty 2nd ed. ch. 5) instead of loops. The correlator-level tracking receiver
+//! (`crate::tracking::bank`) sits behind the same [`Observables`] trait.
 //!
 //! Per tracked satellite at true reception time t (GPS time), antenna at r (ECEF):
 //! - light time: tau = |R3(omega_e tau) r_s(t - tau) - r| / c, iterated (Sagnac rotation
@@ -34,15 +35,10 @@
 //! ambiguity and the RINEX LLI bit 0. Code when 3 sigma_DLL > D / 2 chips (the carrier-aided
 //! DLL's dynamic error is neglected): no pseudorange.
 
-use super::clock::{ClockConfig, ReceiverClock};
-use super::signals::{Signal, SignalParams};
-use crate::gnss::atmosphere::{klobuchar_l1_m, saastamoinen_m};
-use crate::gnss::geometry::{l1_scale, sagnac_rotate};
-use crate::gnss::rinex_nav::{GLO_VALIDITY_S, GPS_VALIDITY_S};
-use crate::gnss::{C_MPS, GnssSystem, GpsTime, NavData, SatId, SatState};
-use nalgebra::Vector3;
+use super::environment::SignalEnvironment;
+use super::signals::Signal;
+use crate::gnss::{C_MPS, GpsTime, SatId};
 use navbox_common::config::ConfigError;
-use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic};
 use navbox_common::rng::{self, NavRng};
 use navbox_protocol::Aiding;
 use navbox_trajectory::TruthSample;
@@ -51,208 +47,66 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::f64::consts::PI;
-use std::sync::Arc;
 
-/// A constellation selectable in the configuration.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum SystemName {
-    Gps,
-    Glonass,
-}
-
-impl SystemName {
-    pub fn system(self) -> GnssSystem {
-        match self {
-            SystemName::Gps => GnssSystem::Gps,
-            SystemName::Glonass => GnssSystem::Glonass,
-        }
-    }
-}
-
-/// Observables settings. Defaults: GPS + GLONASS, GPS orbits with L1 C/A, GLONASS orbits
-/// with L3OC, 10 deg mask, 12 channels, 45 dB-Hz at zenith, patch-antenna pattern, no
-/// jammer, Q = 2, DLL 0.1 Hz / 1 chip, PLL 42 Hz (3rd order, the paper's unaided receiver), T = 1 ms, Doppler over
-/// 0.1 s, ionosphere and troposphere on.
+/// `[gnss.measurement]`: the measurement-level model's loop parameters (its noise and
+/// loss-of-lock rules). Defaults: DLL 0.1 Hz / 1 chip, PLL 42 Hz (3rd order, the paper's
+/// unaided receiver), T = 1 ms, Doppler over 0.1 s.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ObservablesConfig {
-    #[serde(default = "default_systems")]
-    pub systems: Vec<SystemName>,
-    /// Signal flown on the GPS orbits.
-    #[serde(default = "default_signal_gps")]
-    pub signal_gps: Signal,
-    /// Signal flown on the GLONASS orbits.
-    #[serde(default = "default_signal_glonass")]
-    pub signal_glonass: Signal,
-    #[serde(default = "default_mask")]
-    pub elevation_mask_deg: f64,
-    #[serde(default = "default_channels")]
-    pub channels: usize,
-    /// C/N0 at zenith with 0 dB antenna gain, dB-Hz.
-    #[serde(default = "default_cn0")]
-    pub cn0_zenith_dbhz: f64,
-    /// Antenna gain relative to zenith, piecewise linear in elevation:
-    /// [[elevation_deg, gain_db], ...], ascending elevation.
-    #[serde(default = "default_antenna")]
-    pub antenna_gain_db: Vec<[f64; 2]>,
-    /// Jammer-to-signal ratio, piecewise linear in scenario time (held beyond the ends):
-    /// [[t_s, js_db], ...]; empty = no jammer.
-    #[serde(default)]
-    pub js_profile_db: Vec<[f64; 2]>,
-    /// Spectral separation coefficient Q of (C/N0)_eff = 1 / (1/(C/N0) + (J/S)/(Q Rc)).
-    #[serde(default = "default_q")]
-    pub jammer_q: f64,
-    #[serde(default = "default_dll_bw")]
+#[serde(deny_unknown_fields, default)]
+pub struct MeasurementModelConfig {
     pub dll_bw_hz: f64,
     /// Early-late spacing D, chips.
-    #[serde(default = "default_dll_spacing")]
     pub dll_spacing_chips: f64,
     /// PLL noise bandwidth (3rd-order loop), Hz.
-    #[serde(default = "default_pll_bw")]
     pub pll_bw_hz: f64,
     /// INS-aided carrier loop bandwidth, Hz: while the nav computer's aiding is valid and
     /// fresh, the carrier loops run at this bandwidth and their dynamic stress is the LOS
     /// jerk the aiding leaves (truth minus the aiding extrapolated to the epoch). Unset: the
     /// aiding is received but not used (the loops stay at `pll_bw_hz`).
-    #[serde(default)]
     pub aided_pll_bw_hz: Option<f64>,
     /// Aiding older than this at an epoch (from its time of validity) is stale: the loops
     /// widen back to `pll_bw_hz`, s.
-    #[serde(default = "default_aiding_max_age")]
     pub aiding_max_age_s: f64,
     /// Coherent integration time T, s.
-    #[serde(default = "default_t")]
     pub integration_s: f64,
     /// Doppler measurement interval T_d, s.
-    #[serde(default = "default_doppler_interval")]
     pub doppler_interval_s: f64,
-    #[serde(default = "default_true")]
-    pub ionosphere: bool,
-    #[serde(default = "default_true")]
-    pub troposphere: bool,
-    /// Receiver clock.
-    #[serde(default)]
-    pub clock: ClockConfig,
 }
 
-fn default_systems() -> Vec<SystemName> {
-    vec![SystemName::Gps, SystemName::Glonass]
-}
-fn default_signal_gps() -> Signal {
-    Signal::GpsL1Ca
-}
-fn default_signal_glonass() -> Signal {
-    Signal::GloL3Oc
-}
-fn default_mask() -> f64 {
-    10.0
-}
-fn default_channels() -> usize {
-    12
-}
-fn default_cn0() -> f64 {
-    45.0
-}
-/// A generic patch antenna: 0 dB at zenith, -2 dB at 30 deg, -5 dB at 10 deg, -10 dB at
-/// the horizon (typical of survey/aviation patch elements).
-fn default_antenna() -> Vec<[f64; 2]> {
-    vec![
-        [0.0, -10.0],
-        [5.0, -7.0],
-        [10.0, -5.0],
-        [20.0, -3.0],
-        [30.0, -2.0],
-        [45.0, -1.0],
-        [60.0, -0.5],
-        [90.0, 0.0],
-    ]
-}
-fn default_q() -> f64 {
-    2.0
-}
-fn default_dll_bw() -> f64 {
-    0.1
-}
-fn default_dll_spacing() -> f64 {
-    1.0
-}
-/// The paper's unaided bandwidth: a 3rd-order loop needs about 42 Hz to hold its 50 g/s
-/// jerk (4.6 deg dynamic error, tracking-oracle.md); 15 Hz loses lock on `paper-hd`.
-fn default_pll_bw() -> f64 {
-    42.0
-}
-fn default_t() -> f64 {
-    1e-3
-}
-fn default_aiding_max_age() -> f64 {
-    0.1
-}
-fn default_doppler_interval() -> f64 {
-    0.1
-}
-fn default_true() -> bool {
-    true
-}
-
-impl Default for ObservablesConfig {
+impl Default for MeasurementModelConfig {
     fn default() -> Self {
-        ObservablesConfig {
-            systems: default_systems(),
-            signal_gps: default_signal_gps(),
-            signal_glonass: default_signal_glonass(),
-            elevation_mask_deg: default_mask(),
-            channels: default_channels(),
-            cn0_zenith_dbhz: default_cn0(),
-            antenna_gain_db: default_antenna(),
-            js_profile_db: Vec::new(),
-            jammer_q: default_q(),
-            dll_bw_hz: default_dll_bw(),
-            dll_spacing_chips: default_dll_spacing(),
-            pll_bw_hz: default_pll_bw(),
+        MeasurementModelConfig {
+            dll_bw_hz: 0.1,
+            dll_spacing_chips: 1.0,
+            pll_bw_hz: 42.0,
             aided_pll_bw_hz: None,
-            aiding_max_age_s: default_aiding_max_age(),
-            integration_s: default_t(),
-            doppler_interval_s: default_doppler_interval(),
-            ionosphere: true,
-            troposphere: true,
-            clock: ClockConfig::default(),
+            aiding_max_age_s: 0.1,
+            integration_s: 1e-3,
+            doppler_interval_s: 0.1,
         }
     }
 }
 
-impl ObservablesConfig {
+impl MeasurementModelConfig {
     /// Checks ranges; the error names the key under `prefix` (e.g. `gnss.measurement`).
     pub fn validate(&self, prefix: &str) -> Result<(), ConfigError> {
         let err =
             |k: &str, p: String| Err(ConfigError::new("scenario", format!("{prefix}.{k}"), p));
-        let pos = |x: f64| x.is_finite() && x > 0.0;
-        if self.systems.is_empty() {
-            return err("systems", "needs at least one of gps, glonass".into());
-        }
-        if !(0.0..90.0).contains(&self.elevation_mask_deg) {
-            return err(
-                "elevation_mask_deg",
-                format!("must be in [0, 90), got {}", self.elevation_mask_deg),
-            );
-        }
-        if !(1..=64).contains(&self.channels) {
-            return err(
-                "channels",
-                format!("must be in 1..=64, got {}", self.channels),
-            );
-        }
-        for (k, v) in [
-            ("dll_bw_hz", self.dll_bw_hz),
-            ("pll_bw_hz", self.pll_bw_hz),
-            ("integration_s", self.integration_s),
-            ("doppler_interval_s", self.doppler_interval_s),
-            ("jammer_q", self.jammer_q),
-            ("aiding_max_age_s", self.aiding_max_age_s),
-            ("aided_pll_bw_hz", self.aided_pll_bw_hz.unwrap_or(1.0)),
+        for (k, v, lo, hi) in [
+            ("dll_bw_hz", self.dll_bw_hz, 1e-4, 100.0),
+            ("pll_bw_hz", self.pll_bw_hz, 0.1, 500.0),
+            ("integration_s", self.integration_s, 1e-4, 0.1),
+            ("doppler_interval_s", self.doppler_interval_s, 1e-3, 10.0),
+            ("aiding_max_age_s", self.aiding_max_age_s, 1e-4, 10.0),
+            (
+                "aided_pll_bw_hz",
+                self.aided_pll_bw_hz.unwrap_or(1.0),
+                0.1,
+                500.0,
+            ),
         ] {
-            if !pos(v) {
-                return err(k, format!("must be finite and > 0, got {v}"));
+            if !(v.is_finite() && (lo..=hi).contains(&v)) {
+                return err(k, format!("must be in [{lo}, {hi}], got {v}"));
             }
         }
         if !(self.dll_spacing_chips > 0.0 && self.dll_spacing_chips < 2.0) {
@@ -261,90 +115,8 @@ impl ObservablesConfig {
                 format!("must be in (0, 2), got {}", self.dll_spacing_chips),
             );
         }
-        if !self.cn0_zenith_dbhz.is_finite() {
-            return err("cn0_zenith_dbhz", "must be finite".into());
-        }
-        for (k, tab) in [
-            ("antenna_gain_db", &self.antenna_gain_db),
-            ("js_profile_db", &self.js_profile_db),
-        ] {
-            if tab.iter().flatten().any(|x| !x.is_finite())
-                || tab.windows(2).any(|w| w[1][0] < w[0][0])
-            {
-                return err(
-                    k,
-                    "entries must be finite with ascending first column".into(),
-                );
-            }
-        }
-        if self.antenna_gain_db.is_empty() {
-            return err(
-                "antenna_gain_db",
-                "needs at least one [elevation_deg, gain_db]".into(),
-            );
-        }
-        let c = &self.clock;
-        if !(c.oscillator_psd_rad2ps3.is_finite() && c.oscillator_psd_rad2ps3 >= 0.0) {
-            return err(
-                "clock.oscillator_psd_rad2ps3",
-                format!("must be finite and >= 0, got {}", c.oscillator_psd_rad2ps3),
-            );
-        }
-        if !pos(c.ref_carrier_hz) {
-            return err(
-                "clock.ref_carrier_hz",
-                format!("must be finite and > 0, got {}", c.ref_carrier_hz),
-            );
-        }
-        if !(c.bias_init_s.is_finite() && c.bias_init_s.abs() <= 1.0) {
-            return err(
-                "clock.bias_init_s",
-                format!("must be within [-1, 1] s, got {}", c.bias_init_s),
-            );
-        }
-        if !(c.drift_init_s_per_s.is_finite() && c.drift_init_s_per_s.abs() <= 1e-3) {
-            return err(
-                "clock.drift_init_s_per_s",
-                format!("must be within [-1e-3, 1e-3], got {}", c.drift_init_s_per_s),
-            );
-        }
         Ok(())
     }
-
-    pub fn signal_of(&self, s: GnssSystem) -> Signal {
-        match s {
-            GnssSystem::Gps => self.signal_gps,
-            GnssSystem::Glonass => self.signal_glonass,
-        }
-    }
-}
-
-/// Piecewise-linear interpolation in a table of [x, y], held beyond the ends.
-pub fn interp(table: &[[f64; 2]], x: f64) -> f64 {
-    match table {
-        [] => 0.0,
-        [only] => only[1],
-        _ => {
-            if x <= table[0][0] {
-                return table[0][1];
-            }
-            for w in table.windows(2) {
-                if x <= w[1][0] {
-                    let span = w[1][0] - w[0][0];
-                    if span <= 0.0 {
-                        return w[1][1];
-                    }
-                    return w[0][1] + (w[1][1] - w[0][1]) * (x - w[0][0]) / span;
-                }
-            }
-            table[table.len() - 1][1]
-        }
-    }
-}
-
-/// (C/N0)_eff under a jammer (oracle), all linear: C/N0 in Hz, J/S ratio, Rc in chips/s.
-pub fn cn0_eff_hz(cn0_hz: f64, js_ratio: f64, q: f64, chip_rate_cps: f64) -> f64 {
-    1.0 / (1.0 / cn0_hz + js_ratio / (q * chip_rate_cps))
 }
 
 /// Code tracking jitter, chips: coherent DLL for a pilot, noncoherent EMLP otherwise.
@@ -417,13 +189,36 @@ pub struct EpochObs {
     pub channels: Vec<ChannelObs>,
 }
 
-/// The observables interface: a measurement-level model now, tracking loops later.
+/// The observables interface of the receiver models: the measurement-level model
+/// ([`MeasurementObservables`]) and the tracking loops
+/// ([`crate::tracking::bank::TrackingObservables`]).
 pub trait Observables {
     /// Observables at true GPS time `t` of reception, antenna truth `truth` (its `t_s` is
     /// scenario time, for the jamming profile), with the nav computer's aiding if any.
     fn epoch(&mut self, t: GpsTime, truth: &TruthSample, aiding: Option<&Aiding>) -> &EpochObs;
     /// The last epoch's observables.
     fn last(&self) -> &EpochObs;
+    /// The model's correlation interval, ns, when it must be stepped every interval (the
+    /// tracking loops); `None`: it can be asked at the PVT epochs only.
+    fn interval_ns(&self) -> Option<u64> {
+        None
+    }
+    /// The receiver's PVT clock solution at true time `t` (the tracking receiver's clock
+    /// estimate for the aided NCOs).
+    fn on_pvt(&mut self, t: GpsTime, clock_bias_s: f64, clock_drift_s_per_s: f64) {
+        let _ = (t, clock_bias_s, clock_drift_s_per_s);
+    }
+    /// No signal reaches the antenna while `blocked` (a GNSS outage of the scenario).
+    fn set_blocked(&mut self, blocked: bool) {
+        let _ = blocked;
+    }
+    /// The tracking receiver, when this is it.
+    fn tracking(&self) -> Option<&crate::tracking::bank::TrackingObservables> {
+        None
+    }
+    fn tracking_mut(&mut self) -> Option<&mut crate::tracking::bank::TrackingObservables> {
+        None
+    }
 }
 
 /// Per-satellite tracking state (kept while the satellite is out of view, so its RNG stream
@@ -440,142 +235,34 @@ struct ChannelState {
     lli_pending: bool,
 }
 
-/// Geometry of one satellite at an epoch.
-struct Geometry {
-    state: SatState,
-    range_m: f64,
-    range_rate_mps: f64,
-    los: Vector3<f64>,
-    el_rad: f64,
-    az_rad: f64,
-}
-
 /// The measurement-level observables model.
 pub struct MeasurementObservables {
-    cfg: ObservablesConfig,
-    nav: Arc<NavData>,
+    cfg: MeasurementModelConfig,
+    env: SignalEnvironment,
     seed: u64,
-    clock: ReceiverClock,
-    last_t: Option<GpsTime>,
     states: BTreeMap<SatId, ChannelState>,
-    /// Satellites selected for the channels, re-selected every second.
     selected: Vec<SatId>,
-    last_selection: Option<GpsTime>,
     out: EpochObs,
 }
 
-/// Re-selection interval of the tracked satellites, s.
-const RESELECT_S: f64 = 1.0;
-
 impl MeasurementObservables {
-    pub fn new(cfg: &ObservablesConfig, nav: Arc<NavData>, seed: u64) -> Self {
+    pub fn new(cfg: &MeasurementModelConfig, env: SignalEnvironment, seed: u64) -> Self {
+        let n = env.config().channels;
         MeasurementObservables {
-            clock: ReceiverClock::new(&cfg.clock, seed),
             cfg: cfg.clone(),
-            nav,
+            env,
             seed,
-            last_t: None,
             states: BTreeMap::new(),
-            selected: Vec::with_capacity(cfg.channels),
-            last_selection: None,
+            selected: Vec::with_capacity(n),
             out: EpochObs {
-                channels: Vec::with_capacity(cfg.channels),
+                channels: Vec::with_capacity(n),
                 ..Default::default()
             },
         }
     }
 
-    pub fn config(&self) -> &ObservablesConfig {
+    pub fn config(&self) -> &MeasurementModelConfig {
         &self.cfg
-    }
-
-    fn state_at(&self, sat: SatId, t: GpsTime) -> Option<SatState> {
-        match sat.system {
-            GnssSystem::Gps => self
-                .nav
-                .gps_ephemeris(sat.prn, t, GPS_VALIDITY_S)
-                .ok()
-                .map(|e| e.state_at(t)),
-            GnssSystem::Glonass => self
-                .nav
-                .glonass_ephemeris(sat.prn, t, GLO_VALIDITY_S)
-                .ok()
-                .map(|e| e.state_at(t)),
-        }
-    }
-
-    /// Light-time-iterated geometry of `sat` for reception at `t` at `r`, moving at `v`.
-    fn geometry(
-        &self,
-        sat: SatId,
-        t: GpsTime,
-        r: &Vector3<f64>,
-        v: &Vector3<f64>,
-    ) -> Option<Geometry> {
-        let mut tau = 0.075;
-        let mut st = self.state_at(sat, t.add_s(-tau))?;
-        let mut rs = st.pos_ecef_m;
-        for _ in 0..4 {
-            st = self.state_at(sat, t.add_s(-tau))?;
-            rs = sagnac_rotate(&st.pos_ecef_m, tau);
-            tau = (rs - r).norm() / C_MPS;
-        }
-        let d = rs - r;
-        let range_m = d.norm();
-        let los = d / range_m;
-        let vs = sagnac_rotate(&st.vel_ecef_mps, tau);
-        let geo = ecef_to_geodetic(r);
-        let ned = c_ned_to_ecef(geo.lat_rad, geo.lon_rad).transpose() * los;
-        Some(Geometry {
-            state: st,
-            range_m,
-            range_rate_mps: los.dot(&(vs - v)),
-            los,
-            el_rad: (-ned.z).asin(),
-            az_rad: ned.y.atan2(ned.x).rem_euclid(2.0 * PI),
-        })
-    }
-
-    /// Highest-elevation satellites above the mask with a healthy, valid ephemeris.
-    fn select(&mut self, t: GpsTime, r: &Vector3<f64>) {
-        let geo = ecef_to_geodetic(r);
-        let c = c_ned_to_ecef(geo.lat_rad, geo.lon_rad).transpose();
-        let mask = self.cfg.elevation_mask_deg.to_radians();
-        let mut cands: Vec<(f64, SatId)> = Vec::new();
-        for sys in &self.cfg.systems {
-            let sats: Vec<SatId> = match sys {
-                SystemName::Gps => self.nav.gps.keys().map(|p| SatId::gps(*p)).collect(),
-                SystemName::Glonass => self
-                    .nav
-                    .glonass
-                    .keys()
-                    .map(|p| SatId::glonass(*p))
-                    .collect(),
-            };
-            for sat in sats {
-                if let Some(st) = self.state_at(sat, t.add_s(-0.075)) {
-                    let los = (st.pos_ecef_m - r).normalize();
-                    let el = (-(c * los).z).asin();
-                    if el >= mask {
-                        cands.push((el, sat));
-                    }
-                }
-            }
-        }
-        cands.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-        let new: Vec<SatId> = cands.iter().take(self.cfg.channels).map(|c| c.1).collect();
-        // A satellite dropped from the channels loses lock.
-        for s in &self.selected {
-            if !new.contains(s)
-                && let Some(cs) = self.states.get_mut(s)
-            {
-                cs.carrier_locked = false;
-                cs.lli_pending = true;
-                cs.last_t = None;
-            }
-        }
-        self.selected = new;
-        self.last_selection = Some(t);
     }
 }
 
@@ -592,27 +279,27 @@ fn gm_step(x: &mut f64, dt_s: Option<f64>, tau_s: f64, rng: &mut NavRng) {
 
 impl Observables for MeasurementObservables {
     fn epoch(&mut self, t: GpsTime, truth: &TruthSample, aiding: Option<&Aiding>) -> &EpochObs {
-        if let Some(t0) = self.last_t {
-            self.clock.step(t.diff_s(t0));
-        }
-        self.last_t = Some(t);
+        self.env.advance_clock(t);
         let r = truth.pos_ecef_m;
-        if self
-            .last_selection
-            .is_none_or(|t0| t.diff_s(t0).abs() >= RESELECT_S)
-        {
-            self.select(t, &r);
+        if self.env.reselect_if_due(t, &r) {
+            // A satellite dropped from the channels loses lock.
+            for s in &self.selected {
+                if !self.env.selected().contains(s)
+                    && let Some(cs) = self.states.get_mut(s)
+                {
+                    cs.carrier_locked = false;
+                    cs.lli_pending = true;
+                    cs.last_t = None;
+                }
+            }
+            self.selected.clear();
+            self.selected.extend_from_slice(self.env.selected());
         }
-        let cfg_mask = self.cfg.elevation_mask_deg.to_radians();
-        let dt_r = self.clock.bias_s();
-        let ddt_r = self.clock.drift_s_per_s();
-        let geo = ecef_to_geodetic(&r);
-        let tow = t.tow_s();
-        let js_ratio = if self.cfg.js_profile_db.is_empty() {
-            0.0
-        } else {
-            10f64.powf(interp(&self.cfg.js_profile_db, truth.t_s) / 10.0)
-        };
+        let mask = self.env.config().elevation_mask_deg.to_radians();
+        let dt_r = self.env.clock_bias_s();
+        let ddt_r = self.env.clock_drift_s_per_s();
+        let osc_psd = self.env.config().clock.oscillator_psd_rad2ps3;
+        let osc_ref_hz = self.env.config().clock.ref_carrier_hz;
         self.out.channels.clear();
         self.out.t_gps = Some(t);
         self.out.t_rx = Some(t.add_s(dt_r));
@@ -632,47 +319,21 @@ impl Observables for MeasurementObservables {
         };
         self.out.aided = aided.is_some();
         let bn = aided.map_or(self.cfg.pll_bw_hz, |(bw, _)| bw);
-        let selected = std::mem::take(&mut self.selected);
-        for &sat in &selected {
-            let Some(g) = self.geometry(sat, t, &r, &truth.vel_ecef_mps) else {
+        for i in 0..self.selected.len() {
+            let sat = self.selected[i];
+            let Some(g) = self.env.signal(sat, t, truth.t_s, &r, &truth.vel_ecef_mps) else {
                 continue;
             };
-            if g.el_rad < cfg_mask {
+            if g.el_rad < mask {
                 continue;
             }
             let cfg = &self.cfg;
-            let signal = cfg.signal_of(sat.system);
-            let sp: SignalParams = signal.params();
+            let sp = g.params;
             let f = sp.carrier_hz;
             let lambda = sp.wavelength_m();
-            // Atmosphere.
-            let iono = match (
-                cfg.ionosphere,
-                &self.nav.header.ion_alpha,
-                &self.nav.header.ion_beta,
-            ) {
-                (true, Some(a), Some(b)) => {
-                    klobuchar_l1_m(geo.lat_rad, geo.lon_rad, g.az_rad, g.el_rad, tow, a, b)
-                        * l1_scale(f)
-                }
-                _ => 0.0,
-            };
-            let trop = if cfg.troposphere {
-                saastamoinen_m(geo.lat_rad, geo.height_m, g.el_rad)
-            } else {
-                0.0
-            };
-            // Satellite clock for this signal.
-            let dts = g.state.clock_bias_s - l1_scale(f) * g.state.group_delay_l1_s;
-            // C/N0.
+            let (iono, trop, dts) = (g.iono_m, g.trop_m, g.sat_clock_s);
             let el_deg = g.el_rad.to_degrees();
-            let cn0_dbhz = cfg.cn0_zenith_dbhz + interp(&cfg.antenna_gain_db, el_deg);
-            let cn0_hz = cn0_eff_hz(
-                10f64.powf(cn0_dbhz / 10.0),
-                js_ratio,
-                cfg.jammer_q,
-                sp.chip_rate_cps,
-            );
+            let cn0_hz = g.cn0_eff_hz;
             let t_int = cfg.integration_s;
             let sig_code_chips = dll_sigma_chips(
                 cfg.dll_bw_hz,
@@ -682,14 +343,14 @@ impl Observables for MeasurementObservables {
                 sp.pilot,
             );
             let sig_phase_rad = pll_sigma_rad(bn, cn0_hz, t_int, sp.pilot);
-            let s_f = cfg.clock.oscillator_psd_rad2ps3 * (f / cfg.clock.ref_carrier_hz).powi(2);
+            let s_f = osc_psd * (f / osc_ref_hz).powi(2);
             let sig_pll_total = (sig_phase_rad.powi(2) + oscillator_phase_var_rad2(s_f, bn)).sqrt();
             // The dynamics the loop must follow: all of it unaided, the residual aided.
             let jerk_ecef = match &aided {
                 Some((_, k)) => truth.jerk_ecef_mps3 - k.jerk_ecef_mps3,
                 None => truth.jerk_ecef_mps3,
             };
-            let jerk_los_mps3 = g.los.dot(&jerk_ecef).abs();
+            let jerk_los_mps3 = g.los_ecef.dot(&jerk_ecef).abs();
             let theta_e = 2.0 * PI * jerk_los_mps3 / lambda / omega0_3rd_order(bn).powi(3);
             let stress_deg = (3.0 * sig_pll_total + theta_e).to_degrees();
             let limit_deg = if sp.pilot { 90.0 } else { 45.0 };
@@ -737,7 +398,20 @@ impl Observables for MeasurementObservables {
                         + cs.ambiguity_cyc
                         + sig_cyc * cs.gm[1],
                 );
-                let rr = g.range_rate_mps + C_MPS * (ddt_r - g.state.clock_drift_s_s);
+                // The phase's rate: geometry, clocks and the tropospheric delay following
+                // the antenna's height (0.1 m/s at 500 m/s vertical; its elevation-rate
+                // part, mm/s, and the ionosphere's, 0.3 mm/s, are neglected).
+                let trop_rate_mps = if trop != 0.0 {
+                    crate::aiding::troposphere_los(
+                        &crate::aiding::Kinematics::from_truth(truth),
+                        g.el_rad,
+                    )
+                    .range_rate_mps
+                } else {
+                    0.0
+                };
+                let rr =
+                    g.range_rate_mps + trop_rate_mps + C_MPS * (ddt_r - g.sat_clock_drift_s_per_s);
                 dop = Some(-rr / lambda + sig_dop_hz * cs.gm[2]);
             } else if cs.carrier_locked {
                 cs.carrier_locked = false;
@@ -745,7 +419,7 @@ impl Observables for MeasurementObservables {
             }
             self.out.channels.push(ChannelObs {
                 sat,
-                signal,
+                signal: g.signal,
                 carrier_hz: f,
                 elevation_deg: el_deg,
                 azimuth_deg: g.az_rad.to_degrees(),
@@ -760,7 +434,6 @@ impl Observables for MeasurementObservables {
                 pll_stress_deg: stress_deg,
             });
         }
-        self.selected = selected;
         &self.out
     }
 
@@ -772,6 +445,7 @@ impl Observables for MeasurementObservables {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sim::jamming::{cn0_eff_hz, interp};
 
     /// Oracle: for Rc = 10.23 Mcps, 10 log10(Q Rc) = 70.1 / 71.9 / 73.1 dB-Hz for
     /// Q = 1 / 1.5 / 2: at that J/S, (C/N0)_eff is 3 dB below C/N0 when C/N0 = Q Rc / (J/S)
@@ -783,11 +457,11 @@ mod tests {
             let db = 10.0 * f64::log10(q * rc);
             assert!((db - expect_db).abs() < 0.05, "{db} vs {expect_db}");
             // J/S = 0 dB with an infinite C/N0: (C/N0)_eff = Q Rc.
-            let eff = cn0_eff_hz(f64::INFINITY, 1.0, q, rc);
+            let eff = cn0_eff_hz(f64::INFINITY, 1.0 / q, rc);
             assert!((10.0 * eff.log10() - db).abs() < 1e-9);
         }
         // Oracle row: 45 dB-Hz, Q = 2, J/S 50.8 dB -> 22.3 dB-Hz.
-        let eff = cn0_eff_hz(10f64.powf(4.5), 10f64.powf(5.08), 2.0, rc);
+        let eff = cn0_eff_hz(10f64.powf(4.5), 10f64.powf(5.08) / 2.0, rc);
         assert!(
             (10.0 * eff.log10() - 22.3).abs() < 0.1,
             "{}",

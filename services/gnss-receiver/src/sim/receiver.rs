@@ -1,15 +1,16 @@
-//! `MeasurementReceiver`: the measurement-level observables of [`super::observables`]
-//! solved each PVT epoch by the WLS single-point solver with RAIM
-//! ([`crate::gnss::spp::solve_epoch_signals`]), as the protocol's [`GnssPvt`].
+//! `SimReceiver`: a receiver model's observables (the measurement-level model of
+//! [`super::observables`], or the tracking loops of [`crate::tracking::bank`]) solved each PVT
+//! epoch by the WLS single-point solver with RAIM ([`crate::gnss::spp::solve_epoch_signals`]),
+//! as the protocol's [`GnssPvt`].
 //!
 //! Default constellation: the shipped 2012-10-31 broadcast files (GPS `brdc3050.12n`,
 //! GLONASS `brdc3050.12g`), embedded in the binary with `include_str!`, so the default
 //! scenario needs no file and no path compiled in. Files given in the configuration are read
 //! at construction instead.
 
-use super::observables::{
-    EpochObs, MeasurementObservables, Observables, ObservablesConfig, SystemName,
-};
+use super::environment::{SignalEnvironment, SignalsConfig, SystemName};
+use super::jamming::Jamming;
+use super::observables::{EpochObs, MeasurementObservables, Observables};
 use crate::gnss::rinex_nav::parse_nav;
 use crate::gnss::spp::{EpochSolution, MeasSignal, SppOptions, solve_epoch_signals};
 use crate::gnss::{C_MPS, EpochMeasurements, GpsTime, NavData, spp::SatMeasurement};
@@ -18,28 +19,12 @@ use nalgebra::Vector3;
 use navbox_common::config::ConfigError;
 use navbox_protocol::{Aiding, GnssPvt, fix_type, pvt_flags};
 use navbox_trajectory::TruthSample;
-use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
 /// The built-in GPS broadcast ephemeris (RINEX 2.10, 2012-10-31).
 pub const BUILTIN_GPS_NAV: &str = include_str!("../../data/rinex/brdc3050.12n");
 /// The built-in GLONASS broadcast ephemeris (RINEX 2.10, 2012-10-31).
 pub const BUILTIN_GLONASS_NAV: &str = include_str!("../../data/rinex/brdc3050.12g");
-
-/// Measurement-receiver configuration.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct MeasurementReceiverConfig {
-    /// GPS navigation file (RINEX 2/3); None = the built-in `brdc3050.12n`.
-    #[serde(default)]
-    pub nav_gps_file: Option<String>,
-    /// GLONASS navigation file (RINEX 2/3); None = the built-in `brdc3050.12g`.
-    #[serde(default)]
-    pub nav_glonass_file: Option<String>,
-    /// Observables, noise, jamming, clock.
-    #[serde(default)]
-    pub observables: ObservablesConfig,
-}
 
 /// Errors building the receiver.
 #[derive(Debug, thiserror::Error)]
@@ -64,104 +49,155 @@ pub struct NavSource {
     pub text: Arc<str>,
 }
 
-/// Measurement-level GNSS receiver: observables + SPP.
-pub struct MeasurementReceiver {
-    cfg: MeasurementReceiverConfig,
+/// The navigation sources of a signals configuration (built-in or from files).
+pub fn nav_sources(cfg: &SignalsConfig) -> Result<Vec<NavSource>, ReceiverError> {
+    let load = |system: crate::gnss::GnssSystem,
+                file: &Option<String>,
+                builtin: &str,
+                name: &str|
+     -> Result<NavSource, ReceiverError> {
+        match file {
+            None => Ok(NavSource {
+                system,
+                name: name.to_string(),
+                text: Arc::from(builtin),
+            }),
+            Some(p) => {
+                let text = navbox_common::fsutil::read_input_text(std::path::Path::new(p))
+                    .map_err(|e| ReceiverError::Io {
+                        path: p.clone(),
+                        source: e.source,
+                    })?;
+                Ok(NavSource {
+                    system,
+                    name: p.clone(),
+                    text: Arc::from(text),
+                })
+            }
+        }
+    };
+    let sys = &cfg.systems;
+    let mut sources = Vec::new();
+    if sys.contains(&SystemName::Gps) {
+        sources.push(load(
+            crate::gnss::GnssSystem::Gps,
+            &cfg.nav_gps_file,
+            BUILTIN_GPS_NAV,
+            "builtin:brdc3050.12n",
+        )?);
+    }
+    if sys.contains(&SystemName::Glonass) {
+        sources.push(load(
+            crate::gnss::GnssSystem::Glonass,
+            &cfg.nav_glonass_file,
+            BUILTIN_GLONASS_NAV,
+            "builtin:brdc3050.12g",
+        )?);
+    }
+    Ok(sources)
+}
+
+/// The navigation data of the sources.
+pub fn nav_data(sources: &[NavSource]) -> Result<Arc<NavData>, ReceiverError> {
+    let mut nav = NavData::default();
+    for s in sources {
+        nav.merge(parse_nav(&s.text, &s.name)?);
+    }
+    Ok(Arc::new(nav))
+}
+
+/// A simulated receiver: an observables model and the single-point solver.
+pub struct SimReceiver {
+    signals: SignalsConfig,
     nav: Arc<NavData>,
     sources: Vec<NavSource>,
-    obs: MeasurementObservables,
+    obs: Box<dyn Observables + Send>,
     spp: SppOptions,
     last_solution: Option<EpochSolution>,
     last_fix_pos: Option<Vector3<f64>>,
     meas: EpochMeasurements,
-    signals: Vec<MeasSignal>,
+    signals_meas: Vec<MeasSignal>,
 }
 
-impl MeasurementReceiver {
-    /// Builds the receiver; `seed` is the scenario seed (streams `gnss.clock`,
-    /// `gnss.obs.<sat>`).
-    pub fn new(cfg: &MeasurementReceiverConfig, seed: u64) -> Result<Self, ReceiverError> {
-        cfg.observables.validate("gnss.measurement.observables")?;
-        let load = |system: crate::gnss::GnssSystem,
-                    file: &Option<String>,
-                    builtin: &str,
-                    name: &str|
-         -> Result<NavSource, ReceiverError> {
-            match file {
-                None => Ok(NavSource {
-                    system,
-                    name: name.to_string(),
-                    text: Arc::from(builtin),
-                }),
-                Some(p) => {
-                    let text = navbox_common::fsutil::read_input_text(std::path::Path::new(p))
-                        .map_err(|e| ReceiverError::Io {
-                            path: p.clone(),
-                            source: e.source,
-                        })?;
-                    Ok(NavSource {
-                        system,
-                        name: p.clone(),
-                        text: Arc::from(text),
-                    })
-                }
-            }
-        };
-        let sys = &cfg.observables.systems;
-        let mut sources = Vec::new();
-        if sys.contains(&SystemName::Gps) {
-            sources.push(load(
-                crate::gnss::GnssSystem::Gps,
-                &cfg.nav_gps_file,
-                BUILTIN_GPS_NAV,
-                "builtin:brdc3050.12n",
-            )?);
-        }
-        if sys.contains(&SystemName::Glonass) {
-            sources.push(load(
-                crate::gnss::GnssSystem::Glonass,
-                &cfg.nav_glonass_file,
-                BUILTIN_GLONASS_NAV,
-                "builtin:brdc3050.12g",
-            )?);
-        }
-        let mut nav = NavData::default();
-        for s in &sources {
-            nav.merge(parse_nav(&s.text, &s.name)?);
-        }
-        let nav = Arc::new(nav);
-        let o = &cfg.observables;
+/// Which observables model a [`SimReceiver`] runs.
+pub enum Model<'a> {
+    /// Measurement level (`gnss.mode = "spp"`).
+    Measurement(&'a super::observables::MeasurementModelConfig),
+    /// Correlator-level tracking loops (`gnss.mode = "tracking"`).
+    Tracking(&'a crate::tracking::bank::TrackingConfig),
+}
+
+impl SimReceiver {
+    /// Builds the receiver of `signals` with `jamming`; `seed` is the scenario seed
+    /// (streams `gnss.clock`, `gnss.obs.<sat>` / `gnss.tracking.*`).
+    pub fn new(
+        signals: &SignalsConfig,
+        jamming: Jamming,
+        model: Model,
+        seed: u64,
+    ) -> Result<Self, ReceiverError> {
+        signals.validate("gnss.signals")?;
+        let sources = nav_sources(signals)?;
+        let nav = nav_data(&sources)?;
+        let sys = &signals.systems;
+        let n = signals.channels;
         // The simulated atmosphere and orbits are the models the solver corrects with, so
         // only the receiver's own noise (given per measurement) enters the weights.
         let spp = SppOptions {
-            elevation_mask_deg: o.elevation_mask_deg,
+            elevation_mask_deg: signals.elevation_mask_deg,
             use_gps: sys.contains(&SystemName::Gps),
             use_glonass: sys.contains(&SystemName::Glonass),
-            ionosphere: o.ionosphere,
-            troposphere: o.troposphere,
+            ionosphere: signals.ionosphere,
+            troposphere: signals.troposphere,
             use_broadcast_accuracy: false,
             iono_residual_fraction: 0.0,
             tropo_residual_zenith_m: 0.0,
             ..SppOptions::default()
         };
-        Ok(MeasurementReceiver {
-            obs: MeasurementObservables::new(o, nav.clone(), seed),
-            cfg: cfg.clone(),
+        let obs: Box<dyn Observables + Send> = match model {
+            Model::Measurement(m) => {
+                m.validate("gnss.measurement")?;
+                let env = SignalEnvironment::new(signals, nav.clone(), jamming, seed, false);
+                Box::new(MeasurementObservables::new(m, env, seed))
+            }
+            Model::Tracking(t) => {
+                let env = SignalEnvironment::new(signals, nav.clone(), jamming, seed, true);
+                Box::new(crate::tracking::bank::TrackingObservables::new(
+                    t, env, seed,
+                )?)
+            }
+        };
+        Ok(SimReceiver {
+            signals: signals.clone(),
             nav,
             sources,
+            obs,
             spp,
             last_solution: None,
             last_fix_pos: None,
             meas: EpochMeasurements {
                 t_rx: GpsTime::new(0, 0.0),
-                sats: Vec::with_capacity(o.channels),
+                sats: Vec::with_capacity(n),
             },
-            signals: Vec::with_capacity(o.channels),
+            signals_meas: Vec::with_capacity(n),
         })
     }
 
-    pub fn config(&self) -> &MeasurementReceiverConfig {
-        &self.cfg
+    /// The measurement-level receiver of `signals` with the default loop parameters and no
+    /// jammer (tests, benchmarks, tools).
+    pub fn measurement(signals: &SignalsConfig, seed: u64) -> Result<Self, ReceiverError> {
+        let m = super::observables::MeasurementModelConfig::default();
+        Self::new(signals, Jamming::default(), Model::Measurement(&m), seed)
+    }
+
+    /// The tracking receiver of `signals` with the default loops and no jammer.
+    pub fn tracking(signals: &SignalsConfig, seed: u64) -> Result<Self, ReceiverError> {
+        let t = crate::tracking::bank::TrackingConfig::default();
+        Self::new(signals, Jamming::default(), Model::Tracking(&t), seed)
+    }
+
+    pub fn signals(&self) -> &SignalsConfig {
+        &self.signals
     }
     pub fn nav(&self) -> &NavData {
         &self.nav
@@ -208,9 +244,43 @@ impl MeasurementReceiver {
         aiding: Option<&Aiding>,
     ) -> GnssPvt {
         self.observe(t_valid_ns, truth_antenna, start_week, start_tow_s, aiding);
+        self.solve(t_valid_ns, start_week, start_tow_s)
+    }
+
+    /// The model's correlation interval when it must be stepped every interval (tracking).
+    pub fn interval_ns(&self) -> Option<u64> {
+        self.obs.interval_ns()
+    }
+
+    /// No signal reaches the antenna while `blocked` (tracking: a GNSS outage).
+    pub fn set_blocked(&mut self, blocked: bool) {
+        self.obs.set_blocked(blocked);
+    }
+
+    /// The tracking receiver, when the model is the loops.
+    pub fn tracking_bank(&self) -> Option<&crate::tracking::bank::TrackingObservables> {
+        self.obs.tracking()
+    }
+    pub fn tracking_bank_mut(&mut self) -> Option<&mut crate::tracking::bank::TrackingObservables> {
+        self.obs.tracking_mut()
+    }
+
+    /// The PVT of the last observed epoch (`t_valid_ns`: its scenario time).
+    pub fn solve(&mut self, t_valid_ns: u64, start_week: u32, start_tow_s: f64) -> GnssPvt {
+        let pvt = self.solve_inner(t_valid_ns, start_week, start_tow_s);
+        if pvt.flags & pvt_flags::VALID != 0
+            && let Some(t) = self.obs.last().t_gps
+        {
+            self.obs
+                .on_pvt(t, pvt.clock_bias_s, pvt.clock_drift_s_per_s);
+        }
+        pvt
+    }
+
+    fn solve_inner(&mut self, t_valid_ns: u64, start_week: u32, start_tow_s: f64) -> GnssPvt {
         let obs = self.obs.last();
         self.meas.sats.clear();
-        self.signals.clear();
+        self.signals_meas.clear();
         if let Some(t_rx) = obs.t_rx {
             self.meas.t_rx = t_rx;
         }
@@ -221,7 +291,7 @@ impl MeasurementReceiver {
                 pseudorange_m: pr,
                 doppler_hz: ch.doppler_hz,
             });
-            self.signals.push(MeasSignal {
+            self.signals_meas.push(MeasSignal {
                 carrier_hz: Some(ch.carrier_hz),
                 code_sigma_m: Some(ch.code_sigma_m),
                 doppler_sigma_mps: Some(ch.doppler_sigma_hz * C_MPS / ch.carrier_hz),
@@ -231,7 +301,7 @@ impl MeasurementReceiver {
         let sol = solve_epoch_signals(
             &self.nav,
             &self.meas,
-            &self.signals,
+            &self.signals_meas,
             &self.spp,
             self.last_fix_pos,
         );
@@ -282,14 +352,10 @@ impl MeasurementReceiver {
     /// The last PVT epoch's full solution (residuals, rejections, RAIM report).
     /// The systems observed with the signal each flies, in RINEX output order.
     pub fn observed_systems(&self) -> Vec<(crate::gnss::GnssSystem, crate::sim::signals::Signal)> {
-        use crate::sim::observables::SystemName;
-        let o = &self.cfg.observables;
+        let o = &self.signals;
         o.systems
             .iter()
-            .map(|s| match s {
-                SystemName::Gps => (s.system(), o.signal_gps),
-                SystemName::Glonass => (s.system(), o.signal_glonass),
-            })
+            .map(|s| (s.system(), o.signal_of(s.system())))
             .collect()
     }
 
@@ -345,8 +411,14 @@ mod tests {
         }
     }
 
-    fn run(cfg: &MeasurementReceiverConfig, seed: u64, n: u64) -> Vec<GnssPvt> {
-        let mut rx = MeasurementReceiver::new(cfg, seed).unwrap();
+    /// A measurement-level receiver of `signals` with the default loops.
+    pub(crate) fn measurement_rx(signals: &SignalsConfig, seed: u64) -> SimReceiver {
+        let m = crate::sim::observables::MeasurementModelConfig::default();
+        SimReceiver::new(signals, Jamming::default(), Model::Measurement(&m), seed).unwrap()
+    }
+
+    fn run(cfg: &SignalsConfig, seed: u64, n: u64) -> Vec<GnssPvt> {
+        let mut rx = measurement_rx(cfg, seed);
         (0..n)
             .map(|k| {
                 let t_ns = k * 100_000_000;
@@ -365,7 +437,7 @@ mod tests {
     /// fixes every epoch, metre-level error, NEES consistent with the reported covariance.
     #[test]
     fn static_fix_accuracy_and_consistency() {
-        let out = run(&MeasurementReceiverConfig::default(), 1, 300);
+        let out = run(&SignalsConfig::default(), 1, 300);
         let truth = static_truth(0.0).pos_ecef_m;
         let (mut nees, mut err2, mut verr2, mut n) = (0.0, 0.0, 0.0, 0.0);
         for p in &out {
@@ -392,14 +464,14 @@ mod tests {
 
     #[test]
     fn same_seed_same_output_and_channels_are_independent() {
-        let cfg = MeasurementReceiverConfig::default();
+        let cfg = SignalsConfig::default();
         assert_eq!(run(&cfg, 7, 20), run(&cfg, 7, 20));
         assert_ne!(run(&cfg, 7, 2)[1].pos_ecef_m, run(&cfg, 8, 2)[1].pos_ecef_m);
         // Fewer channels: the satellites tracked in both have identical observables.
         let mut few = cfg.clone();
-        few.observables.channels = 6;
-        let mut a = MeasurementReceiver::new(&cfg, 3).unwrap();
-        let mut b = MeasurementReceiver::new(&few, 3).unwrap();
+        few.channels = 6;
+        let mut a = measurement_rx(&cfg, 3);
+        let mut b = measurement_rx(&few, 3);
         for k in 0..5u64 {
             let tr = static_truth(k as f64 * 0.1);
             a.pvt_at(k * 100_000_000, &tr, 1712, 259_200.0, None);
@@ -420,11 +492,22 @@ mod tests {
     /// A strong jammer ramps C/N0 down: carrier lock goes first, then code, then the fix.
     #[test]
     fn jamming_loses_carrier_then_code() {
-        let mut cfg = MeasurementReceiverConfig::default();
-        cfg.observables.systems = vec![SystemName::Glonass];
-        cfg.observables.pll_bw_hz = 42.0;
-        cfg.observables.js_profile_db = vec![[0.0, 0.0], [10.0, 100.0]];
-        let mut rx = MeasurementReceiver::new(&cfg, 1).unwrap();
+        let cfg = SignalsConfig {
+            systems: vec![SystemName::Glonass],
+            ..Default::default()
+        };
+        let jam = Jamming::new(
+            &[crate::sim::jamming::JammerConfig {
+                js_profile_db: vec![[0.0, 0.0], [10.0, 100.0]],
+                q: 2.0,
+                on_off: None,
+                sats: Vec::new(),
+            }],
+            "gnss.jammers",
+        )
+        .unwrap();
+        let m = crate::sim::observables::MeasurementModelConfig::default();
+        let mut rx = SimReceiver::new(&cfg, jam, Model::Measurement(&m), 1).unwrap();
         let (mut carrier_lost_js, mut code_lost_js) = (None, None);
         for k in 0..100u64 {
             let t = k as f64 * 0.1;
@@ -452,7 +535,7 @@ mod tests {
     /// 1 ms epochs work: phase advances consistently with the Doppler.
     #[test]
     fn millisecond_epochs_phase_and_doppler_agree() {
-        let mut rx = MeasurementReceiver::new(&MeasurementReceiverConfig::default(), 2).unwrap();
+        let mut rx = measurement_rx(&SignalsConfig::default(), 2);
         let tr = static_truth(0.0);
         let o0 = rx.observe(0, &tr, 1712, 259_200.0, None).clone();
         let mut o1 = o0.clone();
@@ -499,9 +582,17 @@ mod paper_hd {
 
     fn fly(pll_bw_hz: f64, dur_s: f64) -> Figures {
         let traj = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).unwrap();
-        let mut cfg = MeasurementReceiverConfig::default();
-        cfg.observables.pll_bw_hz = pll_bw_hz;
-        let mut rx = MeasurementReceiver::new(&cfg, 11).unwrap();
+        let m = crate::sim::observables::MeasurementModelConfig {
+            pll_bw_hz,
+            ..Default::default()
+        };
+        let mut rx = SimReceiver::new(
+            &SignalsConfig::default(),
+            Jamming::default(),
+            Model::Measurement(&m),
+            11,
+        )
+        .unwrap();
         let n = (dur_s * 10.0) as u64;
         let (mut pe, mut ve, mut np, mut nv) = (Vec::new(), Vec::new(), 0.0, 0.0);
         let (mut locked, mut chans) = (0usize, 0usize);

@@ -319,6 +319,14 @@ pub struct ChannelOutput {
     /// The loop's carrier Doppler estimate (feed-forward plus frequency state), Hz; while
     /// searching, the NCO's open-loop prediction.
     pub carrier_doppler_hz: f64,
+    /// Rate of `carrier_doppler_hz` (feed-forward plus the loop's rate state), Hz/s.
+    pub carrier_doppler_rate_hz_per_s: f64,
+    /// The Doppler at the end of the interval (the instant of the observables): the
+    /// feed-forward, which is the mean over the interval, moved half an interval on by its
+    /// rate, plus the loop's frequency state moved back by its lead ([`FREQ_STATE_LEAD`]
+    /// intervals, measured), Hz. At 50 g this is what keeps the Doppler from carrying a
+    /// velocity error of `a x lead` (0.5 m/s for one interval).
+    pub carrier_doppler_end_hz: f64,
     /// Code NCO rate of the interval, chips/s.
     pub code_rate_cps: f64,
     /// Last C/N0 estimate, dB-Hz.
@@ -373,6 +381,22 @@ pub enum ChannelError {
     #[error(transparent)]
     Correlator(#[from] CorrelatorError),
 }
+
+/// How far ahead of the interval's end the 3rd-order loop filter's frequency state is, in
+/// intervals: the state is the frequency for the next interval's NCO, integrated by the
+/// trapezoid. Measured on the 50 g trajectory (regression of its error on the Doppler
+/// rate, `tracking::bank` test `paper_hd_dynamics_unaided`): 1.05 intervals after the end.
+pub const FREQ_STATE_LEAD: f64 = 1.05;
+
+/// Time constant of the smoothed phase error that corrects the frequency state's dynamic
+/// bias in the reported Doppler, s. Under jerk a 3rd-order loop holds a steady phase error
+/// (theta_e = jerk / omega0^3: 6 deg at 42 Hz and 50 g/s) and its NCO runs at the frequency
+/// state *plus* the proportional term `b3 omega0 theta_e` (2 Hz there): the state alone is
+/// off by that, in phase with the jerk (0.8 Hz rms on the paper's trajectory, 0.15 m/s at
+/// L1). The correction adds the proportional gain times the phase error smoothed over this
+/// time constant: measured 0.36 Hz rms after it (`tracking::bank` tests); 0.1 s balances
+/// the discriminator's noise against the lag of a jerk that changes at 1 rad/s.
+pub const DOPPLER_BIAS_SMOOTHING_S: f64 = 0.1;
 
 /// The feed-forward Doppler of one interval, and its rates for one-interval extrapolation.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -498,6 +522,8 @@ pub struct Channel {
     pll_bw_hz: f64,
     dll_bw_hz: f64,
     phase_residual_cyc: f64,
+    /// The phase error smoothed over [`DOPPLER_BIAS_SMOOTHING_S`], cycles.
+    phase_residual_smoothed_cyc: f64,
     slip_flag: bool,
     engage_needed: u32,
     engage_epochs: u32,
@@ -614,6 +640,7 @@ impl Channel {
             pll_bw_hz: cfg.pll.pull_in_bw_hz,
             dll_bw_hz: cfg.dll.pull_in_bw_hz,
             phase_residual_cyc: 0.0,
+            phase_residual_smoothed_cyc: 0.0,
             slip_flag: false,
             engage_needed: ((cfg.pll.aiding_engage_s / t).round() as u32).max(1),
             engage_epochs: 0,
@@ -692,6 +719,7 @@ impl Channel {
         let searching = matches!(self.state, ChannelState::Acquisition | ChannelState::Lost);
         if searching {
             self.phase_residual_cyc = 0.0;
+            self.phase_residual_smoothed_cyc = 0.0;
         }
         ChannelOutput {
             state: self.state,
@@ -701,6 +729,21 @@ impl Channel {
                 self.carrier_nco.doppler_hz()
             } else {
                 self.ff.doppler_hz + self.carrier_filter.freq_hz()
+            },
+            carrier_doppler_rate_hz_per_s: if searching {
+                0.0
+            } else {
+                self.ff.doppler_rate_hz_per_s + self.carrier_filter.freq_rate_hz_per_s()
+            },
+            carrier_doppler_end_hz: if searching {
+                self.carrier_nco.doppler_hz()
+            } else {
+                self.ff.doppler_hz
+                    + 0.5 * self.t_s * self.ff.doppler_rate_hz_per_s
+                    + self.carrier_filter.freq_hz()
+                    - FREQ_STATE_LEAD * self.t_s * self.carrier_filter.freq_rate_hz_per_s()
+                    + self.carrier_filter.proportional_gain_hz_per_cyc()
+                        * self.phase_residual_smoothed_cyc
             },
             code_rate_cps: self.code_nco.rate_cps(),
             cn0_est_dbhz: hz_to_dbhz(self.cn0_hz.max(1e-3)),
@@ -982,6 +1025,8 @@ impl Channel {
             dll_emlp_chips(e, l, spacing, amplitude)
         };
         self.phase_residual_cyc = phase_err;
+        self.phase_residual_smoothed_cyc += (self.t_s / DOPPLER_BIAS_SMOOTHING_S).min(1.0)
+            * (phase_err - self.phase_residual_smoothed_cyc);
         self.loop_doppler_hz = self.carrier_filter.update(phase_err, freq_err);
         self.dll_rate_cps = self.code_filter.update(dll_err);
         self.prev_prompt = Some(p);

@@ -256,11 +256,22 @@ impl ChannelConfig {
             "pll.aiding_engage_s",
             "must be in [0, 10] s",
         )?;
-        check(
-            p.amplitude_time_constant_unaided_s >= t && p.amplitude_time_constant_aided_s >= t,
-            "pll.amplitude_time_constant_*_s",
-            "must be >= integration_s",
-        )?;
+        for (k, v) in [
+            (
+                "pll.amplitude_time_constant_unaided_s",
+                p.amplitude_time_constant_unaided_s,
+            ),
+            (
+                "pll.amplitude_time_constant_aided_s",
+                p.amplitude_time_constant_aided_s,
+            ),
+        ] {
+            check(
+                v.is_finite() && v >= t && v <= 100.0,
+                k,
+                "must be in [integration_s, 100] s",
+            )?;
+        }
         let d = &self.dll;
         check(
             d.order != LoopOrder::Third,
@@ -295,11 +306,25 @@ impl ChannelConfig {
                 &format!("{k}.phase_lock_threshold"),
                 "must be in (-1, 1)",
             )?;
+            check(
+                m.cn0_min_dbhz.is_finite() && (-20.0..=60.0).contains(&m.cn0_min_dbhz),
+                &format!("{k}.cn0_min_dbhz"),
+                "must be in [-20, 60] dB-Hz",
+            )?;
         }
         check(
-            l.pull_in_timeout_s > l.pull_in.window_s * f64::from(l.pull_in_lock_windows),
+            l.pull_in_timeout_s.is_finite()
+                && l.pull_in_timeout_s <= 600.0
+                && l.pull_in_timeout_s > l.pull_in.window_s * f64::from(l.pull_in_lock_windows),
             "lock.pull_in_timeout_s",
-            "must exceed pull_in_lock_windows pull-in windows",
+            "must exceed pull_in_lock_windows pull-in windows, and be <= 600 s",
+        )?;
+        check(
+            l.pull_in_code_settled_chips.is_finite()
+                && l.pull_in_code_settled_chips > 0.0
+                && l.pull_in_code_settled_chips <= 1.0,
+            "lock.pull_in_code_settled_chips",
+            "must be in (0, 1] chip",
         )?;
         check(
             l.code_lock_false_alarm > 0.0 && l.code_lock_false_alarm < 0.5,
@@ -311,12 +336,21 @@ impl ChannelConfig {
             "lock.overlay_periods_per_bin",
             "must be >= 1",
         )?;
-        check(l.bit_sync_s >= 0.1, "lock.bit_sync_s", "must be >= 0.1 s")?;
+        check(
+            l.bit_sync_s.is_finite() && (0.1..=60.0).contains(&l.bit_sync_s),
+            "lock.bit_sync_s",
+            "must be in [0.1, 60] s",
+        )?;
         let s = &self.search;
         check(
-            s.coherent_s > 0.0 && s.noncoherent_sums >= 1,
+            s.coherent_s.is_finite() && s.coherent_s > 0.0 && s.coherent_s <= 0.1,
             "search.coherent_s",
-            "coherent_s > 0 and noncoherent_sums >= 1",
+            "must be in (0, 0.1] s",
+        )?;
+        check(
+            s.noncoherent_sums >= 1,
+            "search.noncoherent_sums",
+            "must be >= 1",
         )?;
         check(
             s.false_alarm_per_cell > 0.0 && s.false_alarm_per_cell < 0.1,
@@ -338,16 +372,40 @@ impl ChannelConfig {
             "search.parallel_code_cells",
             "must be >= 1",
         )?;
-        check(
-            s.cold_doppler_halfwidth_hz >= 0.0
-                && s.reacq_doppler_halfwidth_hz >= 0.0
-                && s.reacq_code_halfwidth_chips >= 0.0
-                && s.reacq_dynamics_accel_mps2 >= 0.0
-                && s.reacq_aided_velocity_error_mps >= 0.0
-                && s.verify_s >= 0.0,
-            "search",
-            "half-widths, bounds and verify_s must be >= 0",
-        )?;
+        for (k, v, hi) in [
+            (
+                "search.cold_doppler_halfwidth_hz",
+                s.cold_doppler_halfwidth_hz,
+                1e5,
+            ),
+            (
+                "search.reacq_doppler_halfwidth_hz",
+                s.reacq_doppler_halfwidth_hz,
+                1e5,
+            ),
+            (
+                "search.reacq_code_halfwidth_chips",
+                s.reacq_code_halfwidth_chips,
+                1e6,
+            ),
+            (
+                "search.reacq_dynamics_accel_mps2",
+                s.reacq_dynamics_accel_mps2,
+                1e4,
+            ),
+            (
+                "search.reacq_aided_velocity_error_mps",
+                s.reacq_aided_velocity_error_mps,
+                1e4,
+            ),
+            ("search.verify_s", s.verify_s, 10.0),
+        ] {
+            check(
+                v.is_finite() && (0.0..=hi).contains(&v),
+                k,
+                &format!("must be in [0, {hi}]"),
+            )?;
+        }
         Ok(())
     }
 }

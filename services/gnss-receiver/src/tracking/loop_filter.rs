@@ -173,6 +173,15 @@ impl CarrierLoopFilter {
         }
     }
 
+    /// The proportional path's gain: the part of the next NCO Doppler that is the phase
+    /// error times this (Hz per cycle), not in the frequency state.
+    pub fn proportional_gain_hz_per_cyc(&self) -> f64 {
+        match self.order {
+            LoopOrder::Third => THIRD_ORDER_B3 * self.pll_omega0_radps,
+            _ => SECOND_ORDER_A2 * self.pll_omega0_radps,
+        }
+    }
+
     /// Subtracts a feed-forward's frequency (Hz) and frequency rate (Hz/s) from the states
     /// (negative values add it back): the switch between total and residual states.
     pub fn shift_states(&mut self, delta_freq_hz: f64, delta_freq_rate_hz_per_s: f64) {

@@ -110,6 +110,7 @@
 #![warn(missing_docs)]
 
 pub mod acquisition;
+pub mod bank;
 pub mod channel;
 pub mod config;
 pub mod correlator;
