@@ -449,8 +449,22 @@ fn three_processes_one_process_and_monte_carlo_run_the_same_aided_system() {
     assert!(p95 > 0.0 && p95 <= max);
 }
 
+/// The RMS figure of `navbox pvt`'s stdout ("3D RMS 1.16 m").
+fn pvt_rms(stdout: &str) -> f64 {
+    stdout
+        .split("3D RMS ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no RMS in: {stdout}"))
+}
+
+/// The surveyed position of station 3040 (`APPROX POSITION XYZ` of `30400920.05o`).
+const STATION_3040_ECEF_M: [f64; 3] = [-3978242.4348, 3382841.1715, 3649902.7667];
+
 /// `navbox pvt` on the shipped real observation file lands within 3 m (3-D RMS) of the
-/// surveyed station position in the file header.
+/// surveyed station position in the file header, and at least 20 % closer to it than
+/// rnx2rtkp's single-frequency solution with comparable settings (issue 10).
 #[test]
 fn pvt_on_real_rinex_is_within_3_m_of_the_station() {
     let d = out_dir("pvt");
@@ -467,13 +481,11 @@ fn pvt_on_real_rinex_is_within_3_m_of_the_station() {
         .unwrap();
     assert!(o.status.success(), "{}", stderr_of(&o));
     let text = String::from_utf8_lossy(&o.stdout);
-    let rms: f64 = text
-        .split("3D RMS ")
-        .nth(1)
-        .and_then(|r| r.split(' ').next())
-        .and_then(|v| v.parse().ok())
-        .unwrap_or_else(|| panic!("no RMS in: {text}"));
+    let rms = pvt_rms(&text);
     assert!(rms < 3.0, "3-D RMS {rms} m");
+    // It says what it used: the dual-frequency carrier smooths the C/A code.
+    assert!(text.contains("divergence-free"), "{text}");
+    assert!(o.stderr.is_empty(), "{}", stderr_of(&o));
     let csv = std::fs::read_to_string(d.join("pvt.csv")).unwrap();
     let header = csv.lines().next().unwrap();
     for col in ["x_ecef_m", "y_ecef_m", "z_ecef_m", "pdop", "sats_used"] {
@@ -482,7 +494,8 @@ fn pvt_on_real_rinex_is_within_3_m_of_the_station() {
     assert_eq!(csv.lines().count(), 121);
 
     // Beside RTKLIB's single-point solution on the same files with comparable settings
-    // (L1, broadcast ionosphere, Saastamoinen, 10 deg mask): within 1 m RMS epoch by epoch.
+    // (L1, broadcast ionosphere, Saastamoinen, 10 deg mask): within 1 m RMS epoch by epoch,
+    // and at least 20 % closer to the station.
     let Some(theirs) = rnx2rtkp_spp(&data.join("30400920.05o"), &data.join("30400920.05n"), &d)
     else {
         return;
@@ -509,6 +522,67 @@ fn pvt_on_real_rinex_is_within_3_m_of_the_station() {
         d2.len()
     );
     assert!(rms < 1.0, "navbox pvt vs rnx2rtkp: {rms} m RMS");
+    let truth = STATION_3040_ECEF_M;
+    let theirs_rms = (theirs
+        .iter()
+        .map(|(_, p)| (0..3).map(|i| (p[i] - truth[i]).powi(2)).sum::<f64>())
+        .sum::<f64>()
+        / theirs.len() as f64)
+        .sqrt();
+    let ours_rms = pvt_rms(&text);
+    eprintln!(
+        "3-D RMS against the station: navbox pvt {ours_rms:.2} m, rnx2rtkp {theirs_rms:.2} m"
+    );
+    assert!(
+        ours_rms <= 0.8 * theirs_rms,
+        "navbox pvt {ours_rms} m is not 20 % closer than rnx2rtkp {theirs_rms} m"
+    );
+}
+
+/// A copy of the navigation file without its `ION ALPHA` / `ION BETA` lines: `navbox pvt`
+/// warns on stderr, naming the file, falls back to RTKLIB's default Klobuchar coefficients
+/// and stays within 0.5 m RMS of the unmodified result.
+#[test]
+fn pvt_without_ionosphere_lines_warns_and_stays_close() {
+    let d = out_dir("pvt-noion");
+    let input = input_dir("pvt-noion");
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../gnss-receiver/data/rinex");
+    let nav = std::fs::read_to_string(data.join("30400920.05n")).unwrap();
+    let stripped: String = nav
+        .lines()
+        .filter(|l| !l.contains("ION ALPHA") && !l.contains("ION BETA"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let nav_copy = input.join("noion.05n");
+    std::fs::write(&nav_copy, stripped).unwrap();
+    let run = |nav: &std::path::Path, out: &std::path::Path| {
+        let o = std::process::Command::new(bin("navbox"))
+            .arg("pvt")
+            .arg("--obs")
+            .arg(data.join("30400920.05o"))
+            .arg("--nav")
+            .arg(nav)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", stderr_of(&o));
+        o
+    };
+    let full = run(&data.join("30400920.05n"), &d.join("full"));
+    let copy = run(&nav_copy, &d.join("copy"));
+    let err = stderr_of(&copy);
+    assert!(
+        err.contains("warning") && err.contains("noion.05n") && err.contains("ION ALPHA"),
+        "{err}"
+    );
+    assert!(err.contains("default Klobuchar"), "{err}");
+    let (a, b) = (
+        pvt_rms(&String::from_utf8_lossy(&full.stdout)),
+        pvt_rms(&String::from_utf8_lossy(&copy.stdout)),
+    );
+    eprintln!("navbox pvt 3-D RMS: with ION lines {a:.2} m, without {b:.2} m");
+    assert!((a - b).abs() <= 0.5, "{a} vs {b}");
 }
 
 /// The integrated system on three processes: paper-table2 (300 s integrated, 600 s outage)

@@ -4,11 +4,13 @@
 //! broadcast ephemerides.
 
 use gnss_receiver::gnss::atmosphere::{klobuchar_l1_m, saastamoinen_m};
+use gnss_receiver::gnss::hatch::{RestartReason, SmoothingCarrier};
 use gnss_receiver::gnss::rinex::RinexErrorKind;
 use gnss_receiver::gnss::spp::SatMeasurement;
 use gnss_receiver::gnss::{
-    C_MPS, EpochMeasurements, Error, GPS_L1_HZ, GnssSystem, GpsTime, NavData, SatId, SppOptions,
-    glonass_g1_hz, read_nav, read_obs, solve_epoch, solve_file, solve_obs, write_pvt_csv,
+    C_MPS, EpochMeasurements, Error, Frequencies, GPS_L1_HZ, GnssSystem, GpsTime, KlobucharSource,
+    NavData, PvtOptions, SatId, SppOptions, glonass_g1_hz, read_nav, read_obs, solve_epoch,
+    solve_file, solve_obs, write_pvt_csv,
 };
 use nalgebra::Vector3;
 use navbox_common::earth::{Geodetic, c_ned_to_ecef, ecef_to_geodetic, geodetic_to_ecef};
@@ -36,15 +38,18 @@ fn errors_3d(sols: &[gnss_receiver::gnss::EpochSolution], truth: &Vector3<f64>) 
 fn real_file_within_3_m_rms_of_the_surveyed_position() {
     let obs = read_obs(&data("30400920.05o")).unwrap();
     let truth = obs.header.approx_pos_ecef_m.unwrap();
-    let sols = solve_file(
+    let run = solve_file(
         &data("30400920.05o"),
         &data("30400920.05n"),
-        &SppOptions::default(),
+        &PvtOptions::default(),
     )
     .unwrap();
+    assert!(run.warnings.is_empty(), "{:?}", run.warnings);
+    assert_eq!(run.klobuchar, KlobucharSource::Broadcast);
+    let sols = &run.solutions;
     assert_eq!(sols.len(), 120);
     let fixes = sols.iter().filter(|s| s.has_fix()).count();
-    let e = errors_3d(&sols, &truth);
+    let e = errors_3d(sols, &truth);
     let rms = (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt();
     let max = e.iter().fold(0.0f64, |m, x| m.max(*x));
     // Local-frame bias and spread.
@@ -90,7 +95,7 @@ fn real_file_within_3_m_rms_of_the_surveyed_position() {
     let dir = std::env::temp_dir().join(format!("navbox-h4-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let csv = dir.join("pvt.csv");
-    write_pvt_csv(&csv, &sols).unwrap();
+    write_pvt_csv(&csv, sols).unwrap();
     let text = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(text.lines().count(), 121);
     assert!(text.starts_with("t_gps_week,t_gps_tow_s,fix,x_ecef_m,y_ecef_m,z_ecef_m,"));
@@ -119,7 +124,9 @@ fn raim_detects_and_excludes_a_50_m_pseudorange_step() {
             }
         }
     }
-    let sols = solve_obs(&obs, &nav, "30400920.05n", &SppOptions::default()).unwrap();
+    let sols = solve_obs(&obs, &nav, "30400920.05n", &PvtOptions::default())
+        .unwrap()
+        .solutions;
     let after: Vec<_> = sols[40..]
         .iter()
         .filter(|s| s.rejected.iter().all(|r| r.0 != faulty) || s.raim.excluded == Some(faulty))
@@ -161,7 +168,7 @@ fn truncated_nav_record_is_an_error_naming_file_line_and_field() {
     std::fs::create_dir_all(&dir).unwrap();
     let bad = dir.join("bad.05n");
     std::fs::write(&bad, lines.join("\n")).unwrap();
-    let err = solve_file(&data("30400920.05o"), &bad, &SppOptions::default()).unwrap_err();
+    let err = solve_file(&data("30400920.05o"), &bad, &PvtOptions::default()).unwrap_err();
     let msg = err.to_string();
     eprintln!("truncated record: {msg}");
     match err {
@@ -186,7 +193,7 @@ fn epoch_outside_ephemeris_validity_is_an_error_naming_file_line_and_field() {
     let err = solve_file(
         &data("30400920.05o"),
         &data("brdc3050.12n"),
-        &SppOptions::default(),
+        &PvtOptions::default(),
     )
     .unwrap_err();
     let msg = err.to_string();
@@ -374,4 +381,264 @@ fn mixed_gps_glonass_recovers_a_known_position_velocity_and_inter_system_bias() 
     };
     let s = solve_epoch(&nav, &few, &SppOptions::default(), None);
     assert!(!s.has_fix(), "{:?}", s.status);
+}
+
+fn rms_3d(sols: &[gnss_receiver::gnss::EpochSolution], truth: &Vector3<f64>) -> f64 {
+    let e = errors_3d(sols, truth);
+    assert!(!e.is_empty(), "no fix");
+    (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt()
+}
+
+/// Upper bound on `navbox pvt`'s default solution (L1 code + broadcast Klobuchar, smoothed
+/// with the divergence-free L1/L2 carrier) on the real file, m (measured 1.16; rnx2rtkp
+/// single frequency 1.49, see `external_tools.rs`).
+const MAX_RMS_DEFAULT_M: f64 = 1.19;
+
+/// The documented figures of each way of using the real file, one test, so the README's
+/// table and the reasons for the default are checked: smoothing helps, the divergence-free
+/// carrier helps more than the L1 carrier, and the ionosphere-free code of this C/A + P2
+/// receiver is worse (its P1-C1 satellite biases are uncorrected, 2.55 times).
+#[test]
+fn real_file_variants_single_dual_smoothed() {
+    let obs = read_obs(&data("30400920.05o")).unwrap();
+    let nav = read_nav(&data("30400920.05n")).unwrap();
+    let truth = obs.header.approx_pos_ecef_m.unwrap();
+    let with = |frequencies, hatch: bool| {
+        let o = PvtOptions {
+            frequencies,
+            hatch: hatch.then(Default::default),
+            ..Default::default()
+        };
+        let run = solve_obs(&obs, &nav, "30400920.05n", &o).unwrap();
+        assert_eq!(run.solutions.iter().filter(|s| s.has_fix()).count(), 120);
+        (rms_3d(&run.solutions, &truth), run)
+    };
+    let (l1_raw, _) = with(Frequencies::L1, false);
+    let (l1_smoothed, l1s) = with(Frequencies::L1, true);
+    let (auto_raw, _) = with(Frequencies::Auto, false);
+    let (auto, run) = with(Frequencies::Auto, true);
+    let (if_raw, ifr) = with(Frequencies::IonoFree, false);
+    let (if_smoothed, _) = with(Frequencies::IonoFree, true);
+    eprintln!(
+        "30400920.05o 3-D RMS: L1 raw {l1_raw:.3} m, L1 + L1-carrier smoothing {l1_smoothed:.3} m, \
+         auto raw {auto_raw:.3} m, auto (L1 + divergence-free smoothing) {auto:.3} m, \
+         ionosphere-free C1+P2 raw {if_raw:.3} m, smoothed {if_smoothed:.3} m"
+    );
+    for n in &run.notes {
+        eprintln!("  {n}");
+    }
+    // The default: no ionosphere-free code for C/A + P2, every measurement smoothed with
+    // the divergence-free carrier except the restarts.
+    assert_eq!(run.iono_free_measurements, 0);
+    let df = run.smoothed_measurements[&SmoothingCarrier::DivergenceFree];
+    assert!(df > 1000, "{df}");
+    assert!(
+        run.notes[0].contains("C1 code + Klobuchar"),
+        "{}",
+        run.notes[0]
+    );
+    assert!(run.notes[0].contains("C1+P2 not used"), "{}", run.notes[0]);
+    // LLI-flagged slips restart the filter (the file has 6 LLI-flagged L1 phases, some on
+    // satellites below the mask or at their first epoch).
+    assert!(run.hatch_restarts[&RestartReason::LossOfLock] >= 2);
+    assert!(l1s.smoothed_measurements[&SmoothingCarrier::L1] > 1000);
+    assert!(ifr.iono_free_measurements > 1000 && ifr.single_measurements < 10);
+    assert!(ifr.notes[0].contains("forced"), "{}", ifr.notes[0]);
+    // The order of the figures.
+    assert!((auto_raw - l1_raw).abs() < 1e-9, "raw auto is raw L1 here");
+    assert!(auto < l1_smoothed && l1_smoothed < l1_raw);
+    assert!(auto < MAX_RMS_DEFAULT_M, "{auto}");
+    assert!(if_smoothed < if_raw && if_smoothed > 2.0 * auto);
+}
+
+/// A copy of the navigation file without its `ION ALPHA` / `ION BETA` lines: a warning
+/// naming the file, RTKLIB's default coefficients instead (never a silent zero), and a
+/// solution within 0.5 m RMS of the one with the broadcast coefficients.
+#[test]
+fn a_navigation_file_without_ionosphere_lines_warns_and_falls_back() {
+    let text = std::fs::read_to_string(data("30400920.05n")).unwrap();
+    let stripped: String = text
+        .lines()
+        .filter(|l| !l.contains("ION ALPHA") && !l.contains("ION BETA"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert_eq!(text.lines().count(), stripped.lines().count() + 2);
+    let dir = std::env::temp_dir().join(format!("navbox-noion-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("noion.05n");
+    std::fs::write(&path, stripped).unwrap();
+    let truth = read_obs(&data("30400920.05o"))
+        .unwrap()
+        .header
+        .approx_pos_ecef_m
+        .unwrap();
+    let full = solve_file(
+        &data("30400920.05o"),
+        &data("30400920.05n"),
+        &PvtOptions::default(),
+    )
+    .unwrap();
+    let run = solve_file(&data("30400920.05o"), &path, &PvtOptions::default()).unwrap();
+    assert_eq!(run.klobuchar, KlobucharSource::Fallback);
+    assert_eq!(run.warnings.len(), 1, "{:?}", run.warnings);
+    let w = &run.warnings[0];
+    assert!(w.contains("noion.05n") && w.contains("ION ALPHA"), "{w}");
+    assert!(w.contains("RTKLIB's default Klobuchar"), "{w}");
+    let (a, b) = (
+        rms_3d(&full.solutions, &truth),
+        rms_3d(&run.solutions, &truth),
+    );
+    // Without any correction (the behaviour the issue reported) the same file is far off.
+    let none = PvtOptions {
+        spp: SppOptions {
+            klobuchar_fallback: None,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let bare = solve_file(&data("30400920.05o"), &path, &none).unwrap();
+    assert_eq!(bare.klobuchar, KlobucharSource::Missing);
+    assert!(
+        bare.warnings[0].contains("no ionospheric correction"),
+        "{}",
+        bare.warnings[0]
+    );
+    let c = rms_3d(&bare.solutions, &truth);
+    eprintln!(
+        "without ION lines: default coefficients {b:.3} m (broadcast {a:.3} m), no correction {c:.3} m"
+    );
+    assert!((b - a).abs() < 0.5, "{b} vs {a}");
+    assert!(c > 2.0 * a, "{c}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Dual-frequency P1/P2 observations generated from the real 2005 ephemerides for a static
+/// receiver at the station, with an ionosphere three times the broadcast Klobuchar model's
+/// (as on a disturbed day) and deterministic code noise: the default solution uses the
+/// ionosphere-free combination (P(Y) on both frequencies), which removes the ionosphere the
+/// L1 solution cannot, and carrier smoothing averages the noise.
+#[test]
+fn ionosphere_free_p1_p2_removes_an_ionosphere_klobuchar_misses() {
+    use gnss_receiver::gnss::rinex_obs::{ObsData, ObsEpoch, ObsHeader, ObsValue, SatObs};
+    use gnss_receiver::gnss::signals::GPS_L2_HZ;
+    let nav = read_nav(&data("30400920.05n")).unwrap();
+    let (alpha, beta) = nav.klobuchar().unwrap();
+    let truth = Vector3::new(-3978242.4348, 3382841.1715, 3649902.7667);
+    let geo = ecef_to_geodetic(&truth);
+    let c = c_ned_to_ecef(geo.lat_rad, geo.lon_rad);
+    let gamma = (GPS_L1_HZ / GPS_L2_HZ).powi(2);
+    let (lam1, lam2) = (C_MPS / GPS_L1_HZ, C_MPS / GPS_L2_HZ);
+    let w = navbox_common::earth::OMEGA_IE_RADPS;
+    let clk_m = 3000.0;
+    let mut header = ObsHeader {
+        version: 2.11,
+        system: 'G',
+        approx_pos_ecef_m: Some(truth),
+        ..Default::default()
+    };
+    header
+        .obs_types
+        .insert('G', ["P1", "P2", "L1", "L2"].map(String::from).to_vec());
+    let mut obs = ObsData {
+        file: "synthetic.obs".into(),
+        header,
+        ..Default::default()
+    };
+    let mut seed = 12345u64;
+    let mut noise = || {
+        // Uniform in [-1, 1) m from a 64-bit LCG (Knuth's MMIX constants).
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (seed >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+    };
+    for k in 0..60 {
+        let t = GpsTime::from_gps_calendar(2005, 4, 2, 0, 0, 30.0 * f64::from(k));
+        let mut sats = Vec::new();
+        for prn in nav.gps.keys().copied() {
+            let t_true = t.add_s(-clk_m / C_MPS);
+            let Ok(eph) = nav.gps_ephemeris(prn, t_true, 7500.0) else {
+                continue;
+            };
+            let mut tau = 0.07;
+            let mut st = eph.state_at(t_true);
+            let mut rs = st.pos_ecef_m;
+            for _ in 0..10 {
+                st = eph.state_at(t_true.add_s(-tau));
+                let th = w * tau;
+                rs = Vector3::new(
+                    th.cos() * st.pos_ecef_m.x + th.sin() * st.pos_ecef_m.y,
+                    -th.sin() * st.pos_ecef_m.x + th.cos() * st.pos_ecef_m.y,
+                    st.pos_ecef_m.z,
+                );
+                tau = (rs - truth).norm() / C_MPS;
+            }
+            let ned = c.transpose() * (rs - truth).normalize();
+            let el = (-ned.z).asin();
+            if el.to_degrees() < 5.0 {
+                continue;
+            }
+            let az = ned.y.atan2(ned.x);
+            let i1 =
+                3.0 * klobuchar_l1_m(geo.lat_rad, geo.lon_rad, az, el, t.tow_s(), &alpha, &beta);
+            let trop = saastamoinen_m(geo.lat_rad, geo.height_m, el);
+            // The broadcast clock refers to P1/P2 ionosphere-free: P1 has -TGD, P2 -gamma TGD.
+            let base = C_MPS * tau + clk_m - C_MPS * st.clock_bias_s + trop;
+            let tgd = C_MPS * st.group_delay_l1_s;
+            let p1 = base + tgd + i1 + 0.5 * noise();
+            let p2 = base + gamma * tgd + gamma * i1 + 0.5 * noise();
+            let l1 = (base - i1) / lam1 + 1.0e6;
+            let l2 = (base - gamma * i1) / lam2 - 2.0e6;
+            let v = |value: f64| {
+                Some(ObsValue {
+                    value,
+                    lli: None,
+                    ssi: None,
+                })
+            };
+            sats.push(SatObs {
+                sat: SatId::gps(prn),
+                obs: vec![v(p1), v(p2), v(l1), v(l2)],
+            });
+        }
+        obs.epochs.push(ObsEpoch {
+            t,
+            flag: 0,
+            line: 1 + k as usize,
+            rx_clock_offset_s: None,
+            sats,
+        });
+    }
+    let solve = |frequencies, hatch: bool| {
+        let o = PvtOptions {
+            frequencies,
+            hatch: hatch.then(Default::default),
+            ..Default::default()
+        };
+        solve_obs(&obs, &nav, "30400920.05n", &o).unwrap()
+    };
+    let auto = solve(Frequencies::Auto, true);
+    let auto_raw = solve(Frequencies::Auto, false);
+    let l1 = solve(Frequencies::L1, false);
+    assert!(auto.single_measurements == 0 && auto.iono_free_measurements > 300);
+    assert!(
+        auto.notes[0].contains("ionosphere-free code P1+P2"),
+        "{}",
+        auto.notes[0]
+    );
+    assert!(
+        auto.notes[0].contains("no TGD, no DCB"),
+        "{}",
+        auto.notes[0]
+    );
+    let (a, r, s) = (
+        rms_3d(&auto.solutions, &truth),
+        rms_3d(&auto_raw.solutions, &truth),
+        rms_3d(&l1.solutions, &truth),
+    );
+    eprintln!(
+        "synthetic P1/P2, 3x Klobuchar ionosphere: L1 {s:.3} m, ionosphere-free raw {r:.3} m, smoothed {a:.3} m"
+    );
+    assert!(s > 2.0, "L1 + Klobuchar misses 2/3 of the ionosphere: {s}");
+    assert!(r < 3.0 && a < 0.5 * r, "raw {r}, smoothed {a}");
 }

@@ -24,7 +24,8 @@ enum Cmd {
     Run(RunArgs),
     /// Monte Carlo: N seeds in process (no shared memory) on all cores; writes mc.json.
     Mc(McArgs),
-    /// The receiver's PVT solver (L1 C/A single point) on a RINEX observation + navigation file.
+    /// The receiver's PVT solver (single point: dual-frequency where the file allows, carrier
+    /// smoothed) on a RINEX observation + navigation file.
     Pvt {
         /// RINEX observation file (2.x or 3.x).
         #[arg(long)]
@@ -38,6 +39,13 @@ enum Cmd {
         /// Elevation mask, deg.
         #[arg(long, default_value_t = 10.0)]
         elevation_mask_deg: f64,
+        /// auto (ionosphere-free code for P(Y) pairs, else L1 + Klobuchar smoothed with the
+        /// dual-frequency carrier), iono-free (for every pair), or l1 (single frequency).
+        #[arg(long, default_value = "auto")]
+        frequencies: gnss_receiver::gnss::Frequencies,
+        /// Raw code: no Hatch carrier smoothing.
+        #[arg(long)]
+        no_smoothing: bool,
     },
     /// List the built-in scenarios.
     Scenarios,
@@ -219,7 +227,20 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             nav,
             out,
             elevation_mask_deg,
-        } => pvt(&obs, &nav, &out, elevation_mask_deg),
+            frequencies,
+            no_smoothing,
+        } => {
+            let opts = gnss_receiver::gnss::PvtOptions {
+                spp: gnss_receiver::gnss::SppOptions {
+                    elevation_mask_deg,
+                    ..Default::default()
+                },
+                frequencies,
+                hatch: (!no_smoothing).then(Default::default),
+                ..Default::default()
+            };
+            pvt(&obs, &nav, &out, &opts)
+        }
         Cmd::Scenarios => {
             use std::io::Write;
             let w = BUILTIN.iter().map(|(n, _)| n.len()).max().unwrap_or(0);
@@ -291,7 +312,7 @@ fn pvt(
     obs: &std::path::Path,
     nav: &[PathBuf],
     out: &std::path::Path,
-    mask_deg: f64,
+    opts: &gnss_receiver::gnss::PvtOptions,
 ) -> anyhow::Result<()> {
     use gnss_receiver::gnss;
     let mut nav_data = gnss::read_nav(&nav[0])?;
@@ -299,18 +320,22 @@ fn pvt(
         nav_data.merge(gnss::read_nav(n)?);
     }
     let obs_data = gnss::read_obs(obs)?;
-    let opts = gnss::SppOptions {
-        elevation_mask_deg: mask_deg,
-        ..Default::default()
-    };
     let names: Vec<String> = nav.iter().map(|p| p.display().to_string()).collect();
-    let sols = gnss::solve_obs(&obs_data, &nav_data, &names.join("+"), &opts)?;
+    let run = gnss::solve_obs(&obs_data, &nav_data, &names.join("+"), opts)?;
+    for w in &run.warnings {
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), "navbox pvt: warning: {w}");
+    }
+    let sols = run.solutions;
     std::fs::create_dir_all(out)
         .with_context(|| format!("--out {}: cannot create it as a directory", out.display()))?;
     let csv = out.join("pvt.csv");
     gnss::write_pvt_csv(&csv, &sols)?;
     let fixes: Vec<&gnss::EpochSolution> = sols.iter().filter(|s| s.has_fix()).collect();
     say!("navbox pvt: {} epochs, {} fixes", sols.len(), fixes.len());
+    for n in &run.notes {
+        say!("  {n}");
+    }
     if !fixes.is_empty() {
         let n = fixes.len() as f64;
         let sats = fixes.iter().map(|s| s.sats_used.len() as f64).sum::<f64>() / n;

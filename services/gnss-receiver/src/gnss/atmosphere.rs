@@ -9,6 +9,15 @@
 use super::C_MPS;
 use std::f64::consts::PI;
 
+/// Klobuchar alpha coefficients used when the navigation data carry none: RTKLIB's
+/// `ion_default` (rtkcmn.c, `ionmodel()`, labelled "2004/1/1"), which RTKLIB applies in the
+/// same situation, so a fallback solution stays comparable with rnx2rtkp's. Units as
+/// broadcast: s, s/semicircle, s/semicircle^2, s/semicircle^3.
+pub const KLOBUCHAR_DEFAULT_ALPHA: [f64; 4] = [0.1118e-7, -0.7451e-8, -0.5961e-7, 0.1192e-6];
+/// Klobuchar beta coefficients of the same fallback (RTKLIB `ion_default`): s, s/semicircle,
+/// s/semicircle^2, s/semicircle^3.
+pub const KLOBUCHAR_DEFAULT_BETA: [f64; 4] = [0.1167e6, -0.2294e6, -0.1311e6, 0.1049e7];
+
 /// Klobuchar L1 ionospheric delay, m.
 ///
 /// `lat_rad`, `lon_rad`: user geodetic position; `az_rad`, `el_rad`: satellite azimuth and

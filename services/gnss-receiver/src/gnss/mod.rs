@@ -17,20 +17,24 @@ pub mod atmosphere;
 pub mod geometry;
 pub mod glonass_eph;
 pub mod gps_eph;
+pub mod hatch;
 pub mod pvt_file;
 pub mod rinex;
 pub mod rinex_nav;
 pub mod rinex_obs;
+pub mod signals;
 pub mod spp;
 pub mod stats;
 pub mod time;
 
-pub use pvt_file::{Error, solve_file, solve_obs, write_pvt_csv};
+pub use pvt_file::{
+    Error, Frequencies, KlobucharSource, PvtOptions, PvtRun, solve_file, solve_obs, write_pvt_csv,
+};
 pub use rinex_nav::{NavData, read_nav};
 pub use rinex_obs::{ObsData, read_obs};
 pub use spp::{
-    EpochMeasurements, EpochSolution, FixStatus, MeasSignal, SppOptions, solve_epoch,
-    solve_epoch_signals,
+    EpochMeasurements, EpochSolution, FixStatus, MeasModel, MeasSignal, SppOptions, solve_epoch,
+    solve_epoch_models, solve_epoch_signals,
 };
 pub use time::GpsTime;
 

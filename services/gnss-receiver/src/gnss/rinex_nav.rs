@@ -69,6 +69,17 @@ pub enum EphemerisError {
 }
 
 impl NavData {
+    /// The broadcast Klobuchar coefficients (alpha, beta) of the files read: `None` when no
+    /// file carries both `ION ALPHA` and `ION BETA` (RINEX 2) or `IONOSPHERIC CORR` GPSA and
+    /// GPSB (RINEX 3), or when they are all zero (some converters write zeros for
+    /// "unknown"). The caller decides the fallback (see `SppOptions::klobuchar_fallback`).
+    pub fn klobuchar(&self) -> Option<([f64; 4], [f64; 4])> {
+        match (self.header.ion_alpha, self.header.ion_beta) {
+            (Some(a), Some(b)) if a.iter().chain(&b).any(|x| *x != 0.0) => Some((a, b)),
+            _ => None,
+        }
+    }
+
     /// Adds another file's records (e.g. a GLONASS `.g` to a GPS `.n`); header values already
     /// present are kept, missing ones are taken from `other`.
     pub fn merge(&mut self, other: NavData) {

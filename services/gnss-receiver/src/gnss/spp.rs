@@ -1,5 +1,6 @@
-//! Single-point positioning: weighted least squares on L1 code pseudoranges for position and
-//! one receiver clock per system (GPS, GLONASS: the difference is the inter-system bias),
+//! Single-point positioning: weighted least squares on code pseudoranges (L1, another single
+//! signal, or an ionosphere-free dual-frequency combination) for position and one receiver
+//! clock per system (GPS, GLONASS: the difference is the inter-system bias),
 //! velocity and clock drift from Doppler, DOPs, covariance, and RAIM fault detection and
 //! exclusion of one satellite.
 //!
@@ -7,7 +8,13 @@
 //!   P_s = |R3(omega tau) r_s(t_tx) - r| + c dt_r,sys - c (dt_s - TGD) + I_s + T_s + e_s
 //! with t_tx = t_rx - P_s / c - dt_s (the receiver clock cancels in t_rx - P_s / c), tau the
 //! geometric flight time (Sagnac rotation of the satellite position into the ECEF frame at
-//! reception), I_s Klobuchar, T_s Saastamoinen.
+//! reception), I_s Klobuchar, T_s Saastamoinen. For an ionosphere-free measurement
+//! ([`MeasModel::iono_free`]) I_s = 0 and TGD = 0: the GPS broadcast clock refers to the
+//! P1/P2 ionosphere-free combination (IS-GPS-200 20.3.3.3.3.2), and the GLONASS tau_n, which
+//! refers to G1, is used as is (the G1/G2 delta-tau_n is not in RINEX 2 navigation files).
+//!
+//! Klobuchar coefficients: the navigation data's ([`NavData::klobuchar`]); without them,
+//! [`SppOptions::klobuchar_fallback`] (RTKLIB's defaults unless changed), never a silent zero.
 //!
 //! Weights (this module's choice, see [`SppOptions`]): sigma_s^2 = a^2 + b^2 / sin^2(el) +
 //! URA^2 + (k_iono I_s)^2 + (sigma_trop / (sin el + 0.1))^2, i.e. receiver noise/multipath
@@ -22,7 +29,9 @@
 //! lowest T / threshold is taken (needs n - m >= 2). Sources: Kaplan & Hegarty 3rd ed.
 //! section 9.5; Walter & Enge (1995) for the weighted statistic.
 
-use super::atmosphere::{klobuchar_l1_m, saastamoinen_m};
+use super::atmosphere::{
+    KLOBUCHAR_DEFAULT_ALPHA, KLOBUCHAR_DEFAULT_BETA, klobuchar_l1_m, saastamoinen_m,
+};
 use super::geometry::{l1_scale, sagnac_rotate};
 use super::rinex_nav::{EphemerisError, GLO_VALIDITY_S, GPS_VALIDITY_S, NavData};
 use super::stats::chi2_quantile_upper;
@@ -77,6 +86,12 @@ pub struct SppOptions {
     /// Ephemeris validity half-windows, s.
     pub gps_validity_s: f64,
     pub glonass_validity_s: f64,
+    /// Klobuchar (alpha, beta) used when the navigation data carry none
+    /// ([`NavData::klobuchar`] is `None`). Default: RTKLIB's `ion_default`
+    /// ([`KLOBUCHAR_DEFAULT_ALPHA`], [`KLOBUCHAR_DEFAULT_BETA`]), RTKLIB's own fallback.
+    /// `None`: no ionospheric correction without broadcast coefficients (the caller must
+    /// say so).
+    pub klobuchar_fallback: Option<([f64; 4], [f64; 4])>,
 }
 
 impl Default for SppOptions {
@@ -99,6 +114,7 @@ impl Default for SppOptions {
             max_iterations: 20,
             gps_validity_s: GPS_VALIDITY_S,
             glonass_validity_s: GLO_VALIDITY_S,
+            klobuchar_fallback: Some((KLOBUCHAR_DEFAULT_ALPHA, KLOBUCHAR_DEFAULT_BETA)),
         }
     }
 }
@@ -134,6 +150,33 @@ pub struct MeasSignal {
     pub code_sigma_m: Option<f64>,
     /// 1-sigma range-rate noise, m/s, replacing the `doppler_sigma_mps` elevation model.
     pub doppler_sigma_mps: Option<f64>,
+}
+
+/// How a measurement was formed, for [`solve_epoch_models`], aligned with
+/// [`EpochMeasurements::sats`]. The default is a single-frequency code with the options'
+/// noise model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MeasModel {
+    /// The pseudorange (and Doppler) is an ionosphere-free dual-frequency combination: no
+    /// ionospheric delay, no group delay (TGD), no residual-ionosphere variance.
+    pub iono_free: bool,
+    /// Multiplies the code sigma of the elevation model (`sigma_a_m`, `sigma_b_m`, or
+    /// [`MeasSignal::code_sigma_m`]): e.g. the noise amplification of a combination, or the
+    /// reduction by carrier smoothing. The broadcast-accuracy and troposphere terms are
+    /// not scaled.
+    pub code_noise_scale: f64,
+    /// Multiplies the Doppler sigma likewise.
+    pub doppler_noise_scale: f64,
+}
+
+impl Default for MeasModel {
+    fn default() -> Self {
+        MeasModel {
+            iono_free: false,
+            code_noise_scale: 1.0,
+            doppler_noise_scale: 1.0,
+        }
+    }
 }
 
 /// Why a satellite's measurement is not in the solution.
@@ -253,6 +296,7 @@ struct Prepared {
     dts_s: f64,
     code_sigma_m: Option<f64>,
     doppler_sigma_mps: Option<f64>,
+    model: MeasModel,
 }
 
 /// Result of one WLS run on a subset.
@@ -305,9 +349,10 @@ fn sys_index(s: GnssSystem) -> usize {
 }
 
 struct Ctx<'a> {
-    nav: &'a NavData,
     opts: &'a SppOptions,
     t_rx: GpsTime,
+    /// Klobuchar (alpha, beta) in use: the navigation data's or the fallback.
+    klobuchar: Option<([f64; 4], [f64; 4])>,
 }
 
 impl Ctx<'_> {
@@ -347,10 +392,9 @@ impl Ctx<'_> {
                     continue;
                 }
                 let mut iono = 0.0;
-                if let (true, Some(a), Some(b)) = (
-                    near_earth && o.ionosphere,
-                    &self.nav.header.ion_alpha,
-                    &self.nav.header.ion_beta,
+                if let (true, Some((a, b))) = (
+                    near_earth && o.ionosphere && !p.model.iono_free,
+                    &self.klobuchar,
                 ) {
                     let f = C_MPS / p.wavelength_m;
                     iono =
@@ -369,7 +413,7 @@ impl Ctx<'_> {
                 let mut s2 = match p.code_sigma_m {
                     Some(s) => s * s,
                     None => o.sigma_a_m.powi(2) + (o.sigma_b_m / se).powi(2),
-                };
+                } * p.model.code_noise_scale.powi(2);
                 if o.use_broadcast_accuracy {
                     s2 += p.state.sisre_sigma_m.powi(2);
                 }
@@ -450,12 +494,14 @@ fn prepare(
     nav: &NavData,
     meas: &EpochMeasurements,
     signals: &[MeasSignal],
+    models: &[MeasModel],
     o: &SppOptions,
 ) -> (Vec<Prepared>, Vec<(SatId, Rejection)>) {
     let mut preps = Vec::with_capacity(meas.sats.len());
     let mut rejected = Vec::new();
     for (j, m) in meas.sats.iter().enumerate() {
         let sig = signals.get(j).copied().unwrap_or_default();
+        let model = models.get(j).copied().unwrap_or_default();
         let enabled = match m.sat.system {
             GnssSystem::Gps => o.use_gps,
             GnssSystem::Glonass => o.use_glonass,
@@ -470,8 +516,13 @@ fn prepare(
         }
         // Satellite-clock time of transmission; the receiver clock cancels.
         let t_sv = meas.t_rx.add_s(-m.pseudorange_m / C_MPS);
-        // Group delay scaled from L1 to the signal's carrier (gamma = (f_L1 / f)^2).
-        let gd_scale = sig.carrier_hz.map_or(1.0, l1_scale);
+        // Group delay scaled from L1 to the signal's carrier (gamma = (f_L1 / f)^2); none for
+        // the ionosphere-free combination, to which the broadcast clock refers.
+        let gd_scale = if model.iono_free {
+            0.0
+        } else {
+            sig.carrier_hz.map_or(1.0, l1_scale)
+        };
         let eval = |f: &dyn Fn(GpsTime) -> SatState| {
             let mut dts = 0.0;
             let mut st = f(t_sv);
@@ -509,6 +560,7 @@ fn prepare(
                 dts_s,
                 code_sigma_m: sig.code_sigma_m,
                 doppler_sigma_mps: sig.doppler_sigma_mps,
+                model,
             }),
             Err(e) => rejected.push((m.sat, Rejection::Ephemeris(e))),
         }
@@ -536,11 +588,25 @@ pub fn solve_epoch_signals(
     opts: &SppOptions,
     x_init: Option<Vector3<f64>>,
 ) -> EpochSolution {
-    let (preps, mut rejected) = prepare(nav, meas, signals, opts);
+    solve_epoch_models(nav, meas, signals, &[], opts, x_init)
+}
+
+/// [`solve_epoch_signals`] with a per-measurement [`MeasModel`] (`models[i]` belongs to
+/// `meas.sats[i]`; missing entries mean a single-frequency code): how the file-level PVT
+/// passes ionosphere-free and carrier-smoothed pseudoranges.
+pub fn solve_epoch_models(
+    nav: &NavData,
+    meas: &EpochMeasurements,
+    signals: &[MeasSignal],
+    models: &[MeasModel],
+    opts: &SppOptions,
+    x_init: Option<Vector3<f64>>,
+) -> EpochSolution {
+    let (preps, mut rejected) = prepare(nav, meas, signals, models, opts);
     let ctx = Ctx {
-        nav,
         opts,
         t_rx: meas.t_rx,
+        klobuchar: nav.klobuchar().or(opts.klobuchar_fallback),
     };
     let x0 = x_init.unwrap_or_else(Vector3::zeros);
     let mut sol = EpochSolution {
@@ -710,7 +776,7 @@ fn doppler_velocity(
             wt[k] = match p.doppler_sigma_mps {
                 Some(s) => 1.0 / (s * s),
                 None => 2.0 / (o.doppler_sigma_mps.powi(2) * (1.0 + 1.0 / (se * se))),
-            };
+            } / p.model.doppler_noise_scale.powi(2);
         }
         let mut htw = h.transpose();
         for c in 0..n {

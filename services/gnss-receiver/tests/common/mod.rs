@@ -46,3 +46,35 @@ pub fn out_dir(name: &str) -> PathBuf {
     std::fs::create_dir_all(&d).unwrap();
     d
 }
+
+/// RTKLIB's single-frequency settings comparable to navbox's solver (L1, broadcast
+/// ionosphere, Saastamoinen, 10 deg mask, GPS, broadcast ephemerides): the same as the
+/// workspace's `tests/support/mod.rs::rnx2rtkp_spp`.
+#[allow(dead_code)]
+pub const RNX2RTKP_SPP_CONF: &str = "pos1-posmode=single\npos1-frequency=l1\npos1-elmask=10\n\
+pos1-ionoopt=brdc\npos1-tropopt=saas\npos1-navsys=1\npos1-sateph=brdc\n";
+
+/// Runs `rnx2rtkp` on `obs` + `nav` with [`RNX2RTKP_SPP_CONF`] plus `extra` configuration
+/// lines (e.g. `out-solformat=llh`), writing `<dir>/<name>`; returns the `.pos` path. The
+/// caller checks [`have`] first.
+#[allow(dead_code)]
+pub fn rnx2rtkp_pos(obs: &Path, nav: &Path, dir: &Path, name: &str, extra: &str) -> PathBuf {
+    let conf = dir.join(format!("{name}.conf"));
+    std::fs::write(&conf, format!("{RNX2RTKP_SPP_CONF}{extra}")).unwrap();
+    let pos = dir.join(name);
+    let st = Command::new("rnx2rtkp")
+        .arg("-k")
+        .arg(&conf)
+        .arg("-o")
+        .arg(&pos)
+        .arg(obs)
+        .arg(nav)
+        .output()
+        .expect("run rnx2rtkp");
+    assert!(
+        st.status.success(),
+        "rnx2rtkp failed: {}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    pos
+}
