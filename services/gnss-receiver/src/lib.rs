@@ -10,7 +10,7 @@
 //! - `pvt-noise`: the true antenna position and velocity plus Gaussian noise of a configured
 //!   covariance, so a filter fed by it is perfectly informed; the integrity scenarios inject
 //!   their faults here.
-//! - `replay`: PVTs from a CSV file.
+//! - `replay`: PVTs from a file ([`replay`]: navbox CSV, RTKLIB `.pos`, NMEA).
 //!
 //! Every mode writes `nmea.log` and can serve the NMEA stream on a TCP port
 //! (`gnss.nmea_tcp_port`). The tracking-loop receiver (a later issue) replaces the
@@ -43,7 +43,7 @@ use serde::{Deserialize, Serialize};
 pub enum GnssMode {
     /// Truth + Gaussian noise with the configured covariance.
     PvtNoise,
-    /// PVTs from a file (`replay.gnss_csv`), no receiver model.
+    /// PVTs from a file (`replay.gnss_file`), no receiver model.
     Replay,
     /// Measurement level: observables of the broadcast constellation (`sim`), solved by the
     /// single-point solver with RAIM (`gnss::spp`); writes RINEX and NMEA. The default.

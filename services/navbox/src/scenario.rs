@@ -38,9 +38,15 @@ pub struct ReplayConfig {
     /// IMU samples from this CSV file (format: `imu_frontend::replay`). Relative paths are
     /// relative to the scenario file.
     pub imu_csv: Option<PathBuf>,
-    /// GNSS PVTs from this CSV file, with `gnss.mode = "replay"` (format:
-    /// `gnss_receiver::replay`). Relative paths are relative to the scenario file.
-    pub gnss_csv: Option<PathBuf>,
+    /// GNSS PVTs from this file, with `gnss.mode = "replay"`: navbox CSV, RTKLIB `.pos` or
+    /// NMEA (formats: `gnss_receiver::replay`). Relative paths are relative to the scenario
+    /// file. `gnss_csv`, its name before other formats, is accepted as an alias.
+    #[serde(alias = "gnss_csv")]
+    pub gnss_file: Option<PathBuf>,
+    /// The format of `gnss_file`: "auto" (detected from the content, the default) or
+    /// "csv", "rtklib-pos", "nmea", which the content must then match.
+    #[serde(default)]
+    pub gnss_format: gnss_receiver::replay::GnssFileFormat,
 }
 
 /// `[run]`: process supervision.
@@ -147,7 +153,7 @@ pub fn load(name_or_file: &str, overrides: &[String]) -> Result<Scenario, Config
     apply_overrides(&mut table, overrides)?;
     let mut sc: Scenario = from_table(&source, table)?;
     if let Some(base) = base {
-        for p in [sc.replay.imu_csv.as_mut(), sc.replay.gnss_csv.as_mut()]
+        for p in [sc.replay.imu_csv.as_mut(), sc.replay.gnss_file.as_mut()]
             .into_iter()
             .flatten()
         {
@@ -246,24 +252,33 @@ impl Scenario {
             .validate("gnss.measurement.observables")?;
         let nav = self.resolve_nav()?;
         self.check_fusion_timing(&nav)?;
-        match (self.gnss.mode, &self.replay.gnss_csv) {
+        match (self.gnss.mode, &self.replay.gnss_file) {
             (gnss_receiver::GnssMode::Replay, None) => {
                 return err(
-                    "replay.gnss_csv",
+                    "replay.gnss_file",
                     "gnss.mode = \"replay\" needs a PVT file".into(),
                 );
             }
             (gnss_receiver::GnssMode::Replay, Some(p)) => {
-                gnss_receiver::replay::read_gnss_replay(
+                // Read with the declared format here (a mismatch is refused); the receiver
+                // detects the same format from the same content.
+                let r = gnss_receiver::replay::read_gnss_replay_as(
                     p,
+                    self.replay.gnss_format,
                     self.start.gps_week,
                     self.start.gps_tow_s,
                 )
-                .map_err(|e| ConfigError::key("replay.gnss_csv", e.to_string()))?;
+                .map_err(|e| ConfigError::key("replay.gnss_file", e.to_string()))?;
+                if r.pvts.is_empty() {
+                    return err(
+                        "replay.gnss_file",
+                        format!("{}: holds no GNSS epoch", p.display()),
+                    );
+                }
             }
             (_, Some(_)) => {
                 return err(
-                    "replay.gnss_csv",
+                    "replay.gnss_file",
                     "set gnss.mode = \"replay\" to use a PVT file".into(),
                 );
             }

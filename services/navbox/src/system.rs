@@ -64,7 +64,7 @@ impl SystemConfig {
                 trajectory: sc.trajectory.clone(),
                 gnss: sc.gnss.clone(),
                 aiding_delay_s: sc.nav.aiding_delay_s,
-                replay_gnss_csv: sc.replay.gnss_csv.clone(),
+                replay_gnss_csv: sc.replay.gnss_file.clone(),
                 start_gps_week: sc.start.gps_week,
                 start_gps_tow_s: sc.start.gps_tow_s,
             },
