@@ -536,9 +536,12 @@ fn ionosphere_free_p1_p2_removes_an_ionosphere_klobuchar_misses() {
         approx_pos_ecef_m: Some(truth),
         ..Default::default()
     };
-    header
-        .obs_types
-        .insert('G', ["P1", "P2", "L1", "L2"].map(String::from).to_vec());
+    header.obs_types.insert(
+        'G',
+        ["P1", "P2", "L1", "L2", "D1", "D2"]
+            .map(String::from)
+            .to_vec(),
+    );
     let mut obs = ObsData {
         file: "synthetic.obs".into(),
         header,
@@ -552,43 +555,55 @@ fn ionosphere_free_p1_p2_removes_an_ionosphere_klobuchar_misses() {
             .wrapping_add(1442695040888963407);
         (seed >> 11) as f64 / (1u64 << 52) as f64 - 1.0
     };
+    // Range + clocks + troposphere (the broadcast clock: P1/P2 ionosphere-free), the L1
+    // ionosphere (three times Klobuchar) and c TGD of a satellite at receive time `t`.
+    let model = |prn: u8, t: GpsTime| -> Option<(f64, f64, f64)> {
+        let t_true = t.add_s(-clk_m / C_MPS);
+        let eph = nav.gps_ephemeris(prn, t_true, 7500.0).ok()?;
+        let mut tau = 0.07;
+        let mut st = eph.state_at(t_true);
+        let mut rs = st.pos_ecef_m;
+        for _ in 0..10 {
+            st = eph.state_at(t_true.add_s(-tau));
+            let th = w * tau;
+            rs = Vector3::new(
+                th.cos() * st.pos_ecef_m.x + th.sin() * st.pos_ecef_m.y,
+                -th.sin() * st.pos_ecef_m.x + th.cos() * st.pos_ecef_m.y,
+                st.pos_ecef_m.z,
+            );
+            tau = (rs - truth).norm() / C_MPS;
+        }
+        let ned = c.transpose() * (rs - truth).normalize();
+        let el = (-ned.z).asin();
+        if el.to_degrees() < 5.0 {
+            return None;
+        }
+        let az = ned.y.atan2(ned.x);
+        let i1 = 3.0 * klobuchar_l1_m(geo.lat_rad, geo.lon_rad, az, el, t.tow_s(), &alpha, &beta);
+        let trop = saastamoinen_m(geo.lat_rad, geo.height_m, el);
+        let base = C_MPS * tau + clk_m - C_MPS * st.clock_bias_s + trop;
+        Some((base, i1, C_MPS * st.group_delay_l1_s))
+    };
     for k in 0..60 {
         let t = GpsTime::from_gps_calendar(2005, 4, 2, 0, 0, 30.0 * f64::from(k));
         let mut sats = Vec::new();
         for prn in nav.gps.keys().copied() {
-            let t_true = t.add_s(-clk_m / C_MPS);
-            let Ok(eph) = nav.gps_ephemeris(prn, t_true, 7500.0) else {
+            let Some((base, i1, tgd)) = model(prn, t) else {
                 continue;
             };
-            let mut tau = 0.07;
-            let mut st = eph.state_at(t_true);
-            let mut rs = st.pos_ecef_m;
-            for _ in 0..10 {
-                st = eph.state_at(t_true.add_s(-tau));
-                let th = w * tau;
-                rs = Vector3::new(
-                    th.cos() * st.pos_ecef_m.x + th.sin() * st.pos_ecef_m.y,
-                    -th.sin() * st.pos_ecef_m.x + th.cos() * st.pos_ecef_m.y,
-                    st.pos_ecef_m.z,
-                );
-                tau = (rs - truth).norm() / C_MPS;
-            }
-            let ned = c.transpose() * (rs - truth).normalize();
-            let el = (-ned.z).asin();
-            if el.to_degrees() < 5.0 {
-                continue;
-            }
-            let az = ned.y.atan2(ned.x);
-            let i1 =
-                3.0 * klobuchar_l1_m(geo.lat_rad, geo.lon_rad, az, el, t.tow_s(), &alpha, &beta);
-            let trop = saastamoinen_m(geo.lat_rad, geo.height_m, el);
-            // The broadcast clock refers to P1/P2 ionosphere-free: P1 has -TGD, P2 -gamma TGD.
-            let base = C_MPS * tau + clk_m - C_MPS * st.clock_bias_s + trop;
-            let tgd = C_MPS * st.group_delay_l1_s;
             let p1 = base + tgd + i1 + 0.5 * noise();
             let p2 = base + gamma * tgd + gamma * i1 + 0.5 * noise();
             let l1 = (base - i1) / lam1 + 1.0e6;
             let l2 = (base - gamma * i1) / lam2 - 2.0e6;
+            // Dopplers: the phase rates (the ionosphere advances the carrier), from a
+            // central difference over +-0.5 s.
+            let (Some((b_a, i_a, _)), Some((b_b, i_b, _))) =
+                (model(prn, t.add_s(-0.5)), model(prn, t.add_s(0.5)))
+            else {
+                continue;
+            };
+            let d1 = -((b_b - b_a) - (i_b - i_a)) / lam1;
+            let d2 = -((b_b - b_a) - gamma * (i_b - i_a)) / lam2;
             let v = |value: f64| {
                 Some(ObsValue {
                     value,
@@ -598,7 +613,7 @@ fn ionosphere_free_p1_p2_removes_an_ionosphere_klobuchar_misses() {
             };
             sats.push(SatObs {
                 sat: SatId::gps(prn),
-                obs: vec![v(p1), v(p2), v(l1), v(l2)],
+                obs: vec![v(p1), v(p2), v(l1), v(l2), v(d1), v(d2)],
             });
         }
         obs.epochs.push(ObsEpoch {
@@ -640,5 +655,24 @@ fn ionosphere_free_p1_p2_removes_an_ionosphere_klobuchar_misses() {
         "synthetic P1/P2, 3x Klobuchar ionosphere: L1 {s:.3} m, ionosphere-free raw {r:.3} m, smoothed {a:.3} m"
     );
     assert!(s > 2.0, "L1 + Klobuchar misses 2/3 of the ionosphere: {s}");
+    // The ionosphere-free Doppler: the static receiver's velocity to mm/s (the receiver
+    // clock is constant: no drift).
+    let vmax = auto
+        .solutions
+        .iter()
+        .map(|x| x.vel_ecef_mps.unwrap().norm())
+        .fold(0.0, f64::max);
+    let drift = auto
+        .solutions
+        .iter()
+        .map(|x| x.clock_drift_mps.unwrap().abs())
+        .fold(0.0, f64::max);
+    eprintln!("ionosphere-free Doppler: max speed {vmax:.1e} m/s, max clock drift {drift:.1e} m/s");
+    assert!(vmax < 5e-3 && drift < 5e-3, "{vmax} {drift}");
+    assert!(
+        auto.notes[0].contains("Doppler ionosphere-free D1+D2"),
+        "{}",
+        auto.notes[0]
+    );
     assert!(r < 3.0 && a < 0.5 * r, "raw {r}, smoothed {a}");
 }
