@@ -312,6 +312,124 @@ pub struct Health {
     pub max_rss_kb: u64,
 }
 
+// ---------------------------------------------------------------------------------------
+// Tracking receiver: per-channel status and events
+// ---------------------------------------------------------------------------------------
+
+/// [`ChannelStatus::state`] values.
+pub mod channel_state {
+    pub const ACQUISITION: u8 = 0;
+    pub const PULL_IN: u8 = 1;
+    pub const TRACKING_UNAIDED: u8 = 2;
+    pub const TRACKING_AIDED: u8 = 3;
+    pub const LOST: u8 = 4;
+}
+
+/// [`ChannelStatus::flags`] bits.
+pub mod channel_flags {
+    /// Code and carrier observables valid (tracking).
+    pub const OBSERVABLES_VALID: u8 = 1 << 0;
+    /// The carrier NCO is steered by the INS aiding.
+    pub const AIDED: u8 = 1 << 1;
+    /// The receiver-clock drift is fed forward too (the common clock loop runs).
+    pub const CLOCK_AIDED: u8 = 1 << 2;
+    /// A cycle slip may have happened since the last status (RINEX LLI bit 0).
+    pub const CYCLE_SLIP: u8 = 1 << 3;
+}
+
+/// One tracking channel's status (gnss-receiver, `gnss.tracking.status_rate_hz`, one
+/// message per channel in use).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("navbox.ChannelStatus.v1")]
+pub struct ChannelStatus {
+    pub header: Header,
+    /// Satellite: RINEX system letter (`b'G'`, `b'R'`) and number.
+    pub system: u8,
+    pub prn: u8,
+    /// [`channel_state`] value.
+    pub state: u8,
+    /// [`channel_flags`] bits.
+    pub flags: u8,
+    /// Channel index in the receiver's bank.
+    pub channel: u32,
+    /// C/N0 estimate, dB-Hz.
+    pub cn0_est_dbhz: f64,
+    /// Carrier and code loop noise bandwidths in use, Hz.
+    pub pll_bw_hz: f64,
+    pub dll_bw_hz: f64,
+    /// PLL discriminator output of the last interval, cycles.
+    pub phase_residual_cyc: f64,
+    /// Phase-lock indicator `cos 2 phi` of the last window.
+    pub phase_lock_indicator: f64,
+    /// Carrier Doppler estimate, Hz.
+    pub doppler_hz: f64,
+    /// Age of the aiding used in the last interval (interval middle minus the aiding's
+    /// time of validity), s; 0 when unaided.
+    pub aiding_age_s: f64,
+}
+
+/// [`TrackingEvent::kind`] values.
+pub mod tracking_event_kind {
+    /// A search found the signal; pull-in starts (`duration_s`: the search's time).
+    pub const ACQUIRED: u8 = 1;
+    /// Pull-in complete, tracking (`duration_s`: the pull-in's time).
+    pub const TRACKING_STARTED: u8 = 2;
+    /// Lock lost (`reason`: a [`loss_reason`] value).
+    pub const LOSS_OF_LOCK: u8 = 3;
+    /// Aided tracking engaged (the loop narrowed).
+    pub const AIDING_ENGAGED: u8 = 4;
+    /// Aided tracking left: back to unaided, still tracking (`reason`: an
+    /// [`aiding_drop_reason`] value).
+    pub const AIDING_DROPPED: u8 = 5;
+}
+
+/// [`TrackingEvent::reason`] values for a loss of lock.
+pub mod loss_reason {
+    pub const LOW_CN0: u8 = 1;
+    pub const PHASE_LOCK: u8 = 2;
+    pub const CODE_LOCK: u8 = 3;
+    pub const PULL_IN_TIMEOUT: u8 = 4;
+    pub const OVERLAY_SYNC_FAILED: u8 = 5;
+}
+
+/// [`TrackingEvent::reason`] values for a dropped aiding.
+pub mod aiding_drop_reason {
+    pub const MISSING: u8 = 1;
+    pub const STALE: u8 = 2;
+    pub const FLAGGED_BAD: u8 = 3;
+}
+
+/// [`TrackingEvent::search`] values (acquisitions).
+pub mod search_kind {
+    pub const NONE: u8 = 0;
+    pub const COLD: u8 = 1;
+    pub const REACQUISITION: u8 = 2;
+}
+
+/// A typed event of one tracking channel (gnss-receiver), at the end of the correlation
+/// interval it happened in.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("navbox.TrackingEvent.v1")]
+pub struct TrackingEvent {
+    pub header: Header,
+    /// Satellite: RINEX system letter and number.
+    pub system: u8,
+    pub prn: u8,
+    /// [`tracking_event_kind`] value.
+    pub kind: u8,
+    /// [`loss_reason`] or [`aiding_drop_reason`] value (0: none).
+    pub reason: u8,
+    /// [`search_kind`] value (acquisitions).
+    pub search: u8,
+    pub reserved: [u8; 3],
+    /// C/N0 estimate at the event, dB-Hz.
+    pub cn0_est_dbhz: f64,
+    /// Search or pull-in time (see the kind), s; 0 otherwise.
+    pub duration_s: f64,
+}
+
 /// A progress watermark: the publisher has completed everything with a time of validity
 /// `<= completed_through_ns` (and will publish nothing older). `u64::MAX` means the
 /// publisher's stream has ended. Used for lockstep synchronisation and flow control.
@@ -374,6 +492,8 @@ impl_message!(Aiding, "navbox.Aiding.v1");
 impl_message!(NavSolution, "navbox.NavSolution.v2");
 impl_message!(Health, "navbox.Health.v1");
 impl_message!(Progress, "navbox.Progress.v1");
+impl_message!(ChannelStatus, "navbox.ChannelStatus.v1");
+impl_message!(TrackingEvent, "navbox.TrackingEvent.v1");
 
 // ---------------------------------------------------------------------------------------
 // Topics
@@ -436,6 +556,13 @@ pub const NAV_SOLUTION: Topic<NavSolution> =
     Topic::new("navbox/v2/nav/solution", "nav_solution", 256, 1, 4);
 /// Health of every process, 1 Hz.
 pub const HEALTH: Topic<Health> = Topic::new("navbox/v1/health", "health", 64, 4, 4);
+/// Per-channel tracking status, gnss-receiver -> anyone (monitors, recorder).
+pub const GNSS_TRACKING: Topic<ChannelStatus> =
+    Topic::new("navbox/v1/gnss/tracking", "gnss_tracking", 256, 1, 4);
+/// Tracking events (acquisition, loss of lock, aiding engaged/dropped), gnss-receiver ->
+/// anyone.
+pub const GNSS_EVENTS: Topic<TrackingEvent> =
+    Topic::new("navbox/v1/gnss/events", "gnss_events", 256, 1, 4);
 /// Progress watermark of the IMU front-end (read by the nav computer).
 pub const PROGRESS_IMU: Topic<Progress> =
     Topic::new("navbox/v1/progress/imu", "progress_imu", 64, 1, 4);
@@ -468,15 +595,19 @@ pub enum TopicId {
     Aiding,
     NavSolution,
     Health,
+    GnssTracking,
+    GnssEvents,
 }
 
 impl TopicId {
-    pub const ALL: [TopicId; 5] = [
+    pub const ALL: [TopicId; 7] = [
         TopicId::Imu,
         TopicId::GnssPvt,
         TopicId::Aiding,
         TopicId::NavSolution,
         TopicId::Health,
+        TopicId::GnssTracking,
+        TopicId::GnssEvents,
     ];
 
     /// The short name used in files and `summary.json`.
@@ -487,6 +618,8 @@ impl TopicId {
             TopicId::Aiding => AIDING.key,
             TopicId::NavSolution => NAV_SOLUTION.key,
             TopicId::Health => HEALTH.key,
+            TopicId::GnssTracking => GNSS_TRACKING.key,
+            TopicId::GnssEvents => GNSS_EVENTS.key,
         }
     }
 
@@ -498,6 +631,8 @@ impl TopicId {
             TopicId::Aiding => AIDING.subscriber_buffer,
             TopicId::NavSolution => NAV_SOLUTION.subscriber_buffer,
             TopicId::Health => HEALTH.subscriber_buffer,
+            TopicId::GnssTracking => GNSS_TRACKING.subscriber_buffer,
+            TopicId::GnssEvents => GNSS_EVENTS.subscriber_buffer,
         }
     }
 
@@ -505,7 +640,9 @@ impl TopicId {
     pub fn producer(self) -> Option<SourceId> {
         match self {
             TopicId::Imu => Some(SourceId::ImuFrontend),
-            TopicId::GnssPvt => Some(SourceId::GnssReceiver),
+            TopicId::GnssPvt | TopicId::GnssTracking | TopicId::GnssEvents => {
+                Some(SourceId::GnssReceiver)
+            }
             TopicId::Aiding | TopicId::NavSolution => Some(SourceId::NavComputer),
             TopicId::Health => None,
         }
@@ -517,7 +654,10 @@ impl TopicId {
         match self {
             TopicId::Imu | TopicId::GnssPvt => &[SourceId::NavComputer],
             TopicId::Aiding => &[SourceId::GnssReceiver],
-            TopicId::NavSolution | TopicId::Health => &[],
+            TopicId::NavSolution
+            | TopicId::Health
+            | TopicId::GnssTracking
+            | TopicId::GnssEvents => &[],
         }
     }
 }
@@ -530,6 +670,8 @@ pub enum Msg {
     Aiding(Aiding),
     NavSolution(NavSolution),
     Health(Health),
+    GnssTracking(ChannelStatus),
+    GnssEvents(TrackingEvent),
 }
 
 macro_rules! msg_dispatch {
@@ -540,6 +682,8 @@ macro_rules! msg_dispatch {
             Msg::Aiding($m) => $e,
             Msg::NavSolution($m) => $e,
             Msg::Health($m) => $e,
+            Msg::GnssTracking($m) => $e,
+            Msg::GnssEvents($m) => $e,
         }
     };
 }
@@ -552,6 +696,8 @@ impl Msg {
             Msg::Aiding(_) => TopicId::Aiding,
             Msg::NavSolution(_) => TopicId::NavSolution,
             Msg::Health(_) => TopicId::Health,
+            Msg::GnssTracking(_) => TopicId::GnssTracking,
+            Msg::GnssEvents(_) => TopicId::GnssEvents,
         }
     }
     pub fn header(&self) -> &Header {
@@ -563,6 +709,13 @@ impl Msg {
     /// Every floating-point field of the content is finite.
     pub fn is_finite(&self) -> bool {
         msg_dispatch!(self, m => m.is_finite())
+    }
+    /// The versioned type name of the content.
+    pub fn type_name(&self) -> &'static str {
+        fn name<T: Message>(_: &T) -> &'static str {
+            T::TYPE_NAME
+        }
+        msg_dispatch!(self, m => name(m))
     }
 }
 
@@ -594,6 +747,8 @@ impl_msg_conversions!(GnssPvt, GnssPvt);
 impl_msg_conversions!(Aiding, Aiding);
 impl_msg_conversions!(NavSolution, NavSolution);
 impl_msg_conversions!(Health, Health);
+impl_msg_conversions!(ChannelStatus, GnssTracking);
+impl_msg_conversions!(TrackingEvent, GnssEvents);
 
 fn all_finite<'a>(v: impl IntoIterator<Item = &'a f64>) -> bool {
     v.into_iter().all(|x| x.is_finite())
@@ -626,6 +781,24 @@ impl GnssPvt {
         ) && [self.pdop, self.hdop, self.vdop]
             .iter()
             .all(|x| x.is_finite())
+    }
+}
+impl ChannelStatus {
+    pub fn is_finite(&self) -> bool {
+        all_finite([
+            &self.cn0_est_dbhz,
+            &self.pll_bw_hz,
+            &self.dll_bw_hz,
+            &self.phase_residual_cyc,
+            &self.phase_lock_indicator,
+            &self.doppler_hz,
+            &self.aiding_age_s,
+        ])
+    }
+}
+impl TrackingEvent {
+    pub fn is_finite(&self) -> bool {
+        all_finite([&self.cn0_est_dbhz, &self.duration_s])
     }
 }
 impl Aiding {

@@ -21,7 +21,7 @@ pub enum GnssMode {
     Tracking,
     /// Truth + Gaussian noise with the configured covariance.
     PvtNoise,
-    /// PVTs from a file (`replay.gnss_csv`), no receiver model.
+    /// PVTs from a file (`replay.gnss_file`), no receiver model.
     Replay,
     /// Measurement level: observables of the broadcast constellation (`sim`) with noise
     /// from the loop formulas instead of loops, solved by the single-point solver with RAIM

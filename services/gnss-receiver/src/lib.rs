@@ -10,7 +10,7 @@
 //! - `pvt-noise`: the true antenna position and velocity plus Gaussian noise of a configured
 //!   covariance, so a filter fed by it is perfectly informed; the integrity scenarios inject
 //!   their faults here.
-//! - `replay`: PVTs from a CSV file.
+//! - `replay`: PVTs from a file ([`replay`]: navbox CSV, RTKLIB `.pos`, NMEA).
 //!
 //! Every mode writes `nmea.log` and can serve the NMEA stream on a TCP port
 //! (`gnss.nmea_tcp_port`). The tracking-loop receiver (a later issue) replaces the

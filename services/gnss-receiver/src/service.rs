@@ -10,7 +10,9 @@
 //! an output directory, and committed only when the run completes.
 
 use crate::output::ReceiverOutputs;
+use crate::tracking::bank::TrackingStats;
 use crate::{GnssConfig, GnssMode, PvtSource};
+use navbox_common::report::{LatencyHist, LatencySummary};
 use navbox_common::service::{InputSpec, Outbox, Rejection, Service, ServiceError};
 use navbox_common::time::{ScenarioTime, s_to_ns};
 use navbox_protocol::{Aiding, Msg, SourceId, TopicId, aiding_flags, pvt_flags};
@@ -28,7 +30,7 @@ pub struct ReceiverConfig {
     /// Declared latency of the aiding link (nav computer -> receiver loops), s. > 0.
     pub aiding_delay_s: f64,
     /// `gnss.mode = "replay"`: the PVT file.
-    pub replay_gnss_csv: Option<PathBuf>,
+    pub replay_gnss_file: Option<PathBuf>,
     /// GPS week and time of week of scenario time 0.
     pub start_gps_week: u32,
     pub start_gps_tow_s: f64,
@@ -47,18 +49,25 @@ pub struct ReceiverFigures {
     pub aiding_valid: u64,
     /// The NMEA TCP port served (the ephemeral one when 0 was asked for).
     pub nmea_tcp_port: Option<u16>,
+    /// `gnss.mode = "tracking"`: the channel bank's counters.
+    pub tracking: Option<TrackingStats>,
+    /// IMU sample's time of validity -> the correlation interval that applied its aiding
+    /// (the interval's middle), us: the aiding's age at use, what the extrapolation spans.
+    /// In real time only aiding that has arrived is used, so this is the end-to-end latency
+    /// of the aiding path as the loops see it.
+    pub imu_to_tracking_us: LatencySummary,
 }
 
 /// The PVT source of a receiver configuration.
 pub fn pvt_source(cfg: &ReceiverConfig, seed: u64) -> Result<PvtSource, ServiceError> {
-    match (cfg.gnss.mode, cfg.replay_gnss_csv.as_deref()) {
+    match (cfg.gnss.mode, cfg.replay_gnss_file.as_deref()) {
         (GnssMode::Replay, Some(p)) => {
             let r = crate::replay::read_gnss_replay(p, cfg.start_gps_week, cfg.start_gps_tow_s)
                 .map_err(|e| ServiceError::Input(e.to_string()))?;
             Ok(PvtSource::replay(r))
         }
         (GnssMode::Replay, None) => Err(ServiceError::Other(
-            "gnss.mode = \"replay\" needs replay.gnss_csv".into(),
+            "gnss.mode = \"replay\" needs replay.gnss_file".into(),
         )),
         (GnssMode::PvtNoise, _) => Ok(PvtSource::noise(&cfg.gnss, seed)),
         (GnssMode::Spp | GnssMode::Tracking, _) => {
@@ -78,6 +87,10 @@ pub struct Receiver {
     d_out_ns: u64,
     aiding: Option<Aiding>,
     fig: ReceiverFigures,
+    /// Tracking: status period, ns (0: no tracking receiver).
+    status_period_ns: u64,
+    aiding_age: LatencyHist,
+    events: Vec<navbox_protocol::TrackingEvent>,
 }
 
 impl Receiver {
@@ -105,7 +118,15 @@ impl Receiver {
             nmea_tcp_port: outputs.as_ref().and_then(|o| o.nmea_port()),
             ..Default::default()
         };
+        let status_period_ns = if cfg.gnss.mode == GnssMode::Tracking {
+            s_to_ns(1.0 / cfg.gnss.tracking.status_rate_hz).max(1_000_000)
+        } else {
+            0
+        };
         Ok(Receiver {
+            status_period_ns,
+            aiding_age: LatencyHist::new(),
+            events: Vec::with_capacity(64),
             t_end_ns: s_to_ns(duration_s),
             d_aid_ns: s_to_ns(cfg.aiding_delay_s),
             d_out_ns: s_to_ns(cfg.gnss.output_delay_s),
@@ -121,6 +142,31 @@ impl Receiver {
     pub fn typed_figures(&self) -> &ReceiverFigures {
         &self.fig
     }
+
+    /// Tracking: the interval's events, the channels' status every status period, and the
+    /// aiding's age at use.
+    fn publish_tracking(&mut self, t: ScenarioTime, out: &mut Outbox) {
+        let t_ns = t.ns();
+        let Some(bank) = self
+            .source
+            .sim_receiver_mut()
+            .and_then(|r| r.tracking_bank_mut())
+        else {
+            return;
+        };
+        if let Some(age) = bank.aiding_age_s() {
+            self.aiding_age.record_ns((age * 1e9).round() as i64);
+        }
+        bank.drain_wire_events(t_ns, &mut self.events);
+        for e in self.events.drain(..) {
+            out.publish(e);
+        }
+        if t_ns.is_multiple_of(self.status_period_ns) {
+            for s in bank.status_messages(t_ns) {
+                out.publish(s);
+            }
+        }
+    }
 }
 
 impl Service for Receiver {
@@ -131,7 +177,11 @@ impl Service for Receiver {
         vec![InputSpec::with_lookahead(TopicId::Aiding, self.d_aid_ns).recorded()]
     }
     fn outputs(&self) -> Vec<TopicId> {
-        vec![TopicId::GnssPvt]
+        if self.status_period_ns > 0 {
+            vec![TopicId::GnssPvt, TopicId::GnssTracking, TopicId::GnssEvents]
+        } else {
+            vec![TopicId::GnssPvt]
+        }
     }
     fn next_step(&self) -> Option<ScenarioTime> {
         self.source
@@ -150,12 +200,16 @@ impl Service for Receiver {
     }
     fn step(&mut self, t: ScenarioTime, out: &mut Outbox) -> Result<(), ServiceError> {
         let truth = self.traj.truth(t.as_s());
-        let Some(pvt) = self.source.step(
+        let pvt = self.source.step(
             &truth,
             self.cfg.start_gps_week,
             self.cfg.start_gps_tow_s,
             self.aiding.as_ref(),
-        ) else {
+        );
+        if self.status_period_ns > 0 {
+            self.publish_tracking(t, out);
+        }
+        let Some(pvt) = pvt else {
             return Ok(());
         };
         if let Some(o) = self.outputs.as_mut() {
@@ -169,7 +223,14 @@ impl Service for Receiver {
         Ok(())
     }
     fn figures(&self) -> serde_json::Value {
-        serde_json::to_value(&self.fig).unwrap_or_default()
+        let mut f = self.fig.clone();
+        f.tracking = self
+            .source
+            .sim_receiver()
+            .and_then(|r| r.tracking_bank())
+            .map(|b| b.stats());
+        f.imu_to_tracking_us = self.aiding_age.summary();
+        serde_json::to_value(&f).unwrap_or_default()
     }
     fn finish(&mut self, complete: bool) -> Result<(), ServiceError> {
         match self.outputs.take() {

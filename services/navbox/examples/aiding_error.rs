@@ -1,4 +1,6 @@
-//! Diagnostic: the aiding's kinematic errors against the truth over a run (in process).
+//! Diagnostic: the aiding's kinematic errors, and the PVT's velocity errors against their
+//! sigmas, against the truth over a run in process, in 5 s / 10 s bins.
+//! `cargo run --release -p navbox --example aiding_error -- default 'gnss.mode="spp"'`
 use nalgebra::Vector3;
 use navbox::inproc::run_in_process;
 use navbox::scenario::load;
@@ -44,7 +46,7 @@ fn main() {
         let tr = traj.truth(t);
         let b = &mut pb[(t / 10.0) as usize];
         b.0 += (Vector3::from(p.vel_ecef_mps) - tr.vel_ecef_mps).norm_squared();
-        b.1 += (p.vel_cov_ecef_m2ps2[0] + p.vel_cov_ecef_m2ps2[4] + p.vel_cov_ecef_m2ps2[8]);
+        b.1 += p.vel_cov_ecef_m2ps2[0] + p.vel_cov_ecef_m2ps2[4] + p.vel_cov_ecef_m2ps2[8];
         b.2 += 1;
         b.3 |= p.flags;
     }

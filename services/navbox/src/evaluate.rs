@@ -558,6 +558,26 @@ pub struct LatencyFigures {
     pub aiding_to_receiver: LatencySummary,
     /// Real time: IMU sample's time of validity -> its aiding received by the receiver.
     pub imu_valid_to_receiver: LatencySummary,
+    /// Tracking receiver: IMU sample's time of validity -> its aiding applied in a
+    /// correlation interval (the interval's middle). Scenario time: in lockstep the
+    /// modelled link latency plus the aiding period, in real time what arrived in time.
+    pub imu_to_tracking: LatencySummary,
+}
+
+/// `summary.json`'s `tracking`: the tracking receiver's channels (`gnss.mode = "tracking"`).
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TrackingSummary {
+    /// Channels in use at the end.
+    pub channels: u64,
+    /// Fraction of channel-intervals with valid observables (tracking).
+    pub locked_fraction: f64,
+    /// Fraction of channel-intervals tracking aided (narrow loops).
+    pub aided_fraction: f64,
+    /// Losses of lock, all reasons (per reason in `receiver.tracking`).
+    pub loss_of_lock_events: u64,
+    /// Searches that found a lost signal again.
+    pub reacquisitions: u64,
 }
 
 /// How one service process ended (three-process runs).
@@ -622,6 +642,8 @@ pub struct Summary {
     /// The services' own figures.
     pub imu: ImuFigures,
     pub receiver: ReceiverFigures,
+    /// The tracking receiver's channels (absent for the other receiver modes).
+    pub tracking: Option<TrackingSummary>,
     pub nav: NavFigures,
     /// Errors against truth (see [`NavEvaluation`]).
     pub errors: Errors,
@@ -661,8 +683,10 @@ impl Summary {
             },
             receiver: ReceiverFigures {
                 nmea_tcp_port: Some(0),
+                tracking: Some(Default::default()),
                 ..Default::default()
             },
+            tracking: Some(TrackingSummary::default()),
             ..Default::default()
         };
         s.messages
@@ -868,6 +892,7 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
             imu_to_aiding: nav_r.latency("valid_to_pub.aiding"),
             aiding_to_receiver: gnss_r.latency("hop.aiding"),
             imu_valid_to_receiver: gnss_r.latency("valid_to_rx.aiding"),
+            imu_to_tracking: rx_fig.imu_to_tracking_us,
         },
         deadline_misses: [&imu_r, &gnss_r, &nav_r]
             .iter()
@@ -890,6 +915,13 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
             leftover_files: f.ipc_leftovers,
         },
         imu: imu_fig,
+        tracking: rx_fig.tracking.map(|t| TrackingSummary {
+            channels: t.channels,
+            locked_fraction: t.locked_fraction(),
+            aided_fraction: t.aided_intervals as f64 / t.channel_intervals.max(1) as f64,
+            loss_of_lock_events: t.loss_of_lock_events(),
+            reacquisitions: t.reacquisitions,
+        }),
         receiver: rx_fig,
         nav: nav_fig,
         errors: evaluation.errors,
@@ -957,6 +989,7 @@ fn write_summary(w: &mut impl std::io::Write, s: &Summary, out_dir: &Path) -> st
         ("imu_to_aiding", &l.imu_to_aiding),
         ("aiding_to_receiver", &l.aiding_to_receiver),
         ("imu_valid_to_receiver", &l.imu_valid_to_receiver),
+        ("imu_to_tracking (age)", &l.imu_to_tracking),
     ] {
         if v.count == 0 {
             continue;
@@ -1036,6 +1069,17 @@ fn write_summary(w: &mut impl std::io::Write, s: &Summary, out_dir: &Path) -> st
             w,
             "  receiver: {} of {} epochs aided",
             s.receiver.aided_epochs, s.receiver.epochs
+        )?;
+    }
+    if let Some(t) = s.tracking {
+        writeln!(
+            w,
+            "  tracking: {} channels, locked {:.3}, aided {:.3}, {} losses of lock, {} reacquisitions",
+            t.channels,
+            t.locked_fraction,
+            t.aided_fraction,
+            t.loss_of_lock_events,
+            t.reacquisitions
         )?;
     }
     if let Some(c) = s.convergence_s {

@@ -3,7 +3,10 @@
 //! `<name>_<axis>_<unit>`).
 
 use navbox_common::fsutil::{AtomicFile, FileError};
-use navbox_protocol::{Aiding, GnssPvt, Health, ImuSample, Message, NavSolution, Progress};
+use navbox_protocol::{
+    Aiding, ChannelStatus, GnssPvt, Health, ImuSample, Message, NavSolution, Progress,
+    TrackingEvent,
+};
 use navbox_runtime::record::{RecordError, read_recording, recording_type};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -370,6 +373,91 @@ impl CsvRow for Health {
     }
 }
 
+/// The system letter and number as one field (`G05`, `R12`).
+fn sat_name(system: u8, prn: u8) -> String {
+    format!("{}{prn:02}", char::from(system))
+}
+
+#[derive(Serialize)]
+struct ChannelStatusRow {
+    seq: u64,
+    t_valid_ns: u64,
+    t_pub_mono_ns: u64,
+    source_id: u32,
+    seq_epoch: u32,
+    sat: String,
+    channel: u32,
+    state: u8,
+    flags: u8,
+    cn0_est_dbhz: f64,
+    pll_bw_hz: f64,
+    dll_bw_hz: f64,
+    phase_residual_cyc: f64,
+    phase_lock_indicator: f64,
+    doppler_hz: f64,
+    aiding_age_s: f64,
+}
+
+impl CsvRow for ChannelStatus {
+    type Row = ChannelStatusRow;
+    fn row(&self) -> ChannelStatusRow {
+        let (seq, t_valid_ns, t_pub_mono_ns, source_id, seq_epoch) = header_fields!(&self.header);
+        ChannelStatusRow {
+            seq,
+            t_valid_ns,
+            t_pub_mono_ns,
+            source_id,
+            seq_epoch,
+            sat: sat_name(self.system, self.prn),
+            channel: self.channel,
+            state: self.state,
+            flags: self.flags,
+            cn0_est_dbhz: self.cn0_est_dbhz,
+            pll_bw_hz: self.pll_bw_hz,
+            dll_bw_hz: self.dll_bw_hz,
+            phase_residual_cyc: self.phase_residual_cyc,
+            phase_lock_indicator: self.phase_lock_indicator,
+            doppler_hz: self.doppler_hz,
+            aiding_age_s: self.aiding_age_s,
+        }
+    }
+}
+
+#[derive(Serialize)]
+struct TrackingEventRow {
+    seq: u64,
+    t_valid_ns: u64,
+    t_pub_mono_ns: u64,
+    source_id: u32,
+    seq_epoch: u32,
+    sat: String,
+    kind: u8,
+    reason: u8,
+    search: u8,
+    cn0_est_dbhz: f64,
+    duration_s: f64,
+}
+
+impl CsvRow for TrackingEvent {
+    type Row = TrackingEventRow;
+    fn row(&self) -> TrackingEventRow {
+        let (seq, t_valid_ns, t_pub_mono_ns, source_id, seq_epoch) = header_fields!(&self.header);
+        TrackingEventRow {
+            seq,
+            t_valid_ns,
+            t_pub_mono_ns,
+            source_id,
+            seq_epoch,
+            sat: sat_name(self.system, self.prn),
+            kind: self.kind,
+            reason: self.reason,
+            search: self.search,
+            cn0_est_dbhz: self.cn0_est_dbhz,
+            duration_s: self.duration_s,
+        }
+    }
+}
+
 #[derive(Serialize)]
 struct ProgressRow {
     seq: u64,
@@ -447,6 +535,8 @@ pub fn export_dir(rec_dir: &Path, out_dir: &Path) -> Result<Vec<(PathBuf, usize)
             t if t == NavSolution::TYPE_NAME => write_csv::<NavSolution>(&src, &dst)?,
             t if t == Health::TYPE_NAME => write_csv::<Health>(&src, &dst)?,
             t if t == Progress::TYPE_NAME => write_csv::<Progress>(&src, &dst)?,
+            t if t == ChannelStatus::TYPE_NAME => write_csv::<ChannelStatus>(&src, &dst)?,
+            t if t == TrackingEvent::TYPE_NAME => write_csv::<TrackingEvent>(&src, &dst)?,
             other => {
                 return Err(RecordError::WrongType {
                     path: src.clone(),

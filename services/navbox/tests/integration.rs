@@ -233,13 +233,13 @@ fn static_coarse_alignment_meets_its_expected_accuracy() {
     );
 }
 
-/// Jamming with the measurement-level receiver: the loops lose lock as J/S passes ~51 dB,
-/// the fix is lost, the nav computer coasts (its own GNSS_OUTAGE report becomes
-/// `errors.outage`), and the receiver reacquires as the jammer fades; the filter is back on
-/// GNSS at the end.
+/// Jamming, unaided loops (the aiding never becomes valid): the 42 Hz loops lose lock as
+/// J/S passes ~51 dB, the fix is lost, the nav computer coasts (its own GNSS_OUTAGE report
+/// becomes `errors.outage`), and the receiver reacquires as the jammer fades; the filter is
+/// back on GNSS at the end.
 #[test]
-fn jamming_loses_the_fix_the_ekf_coasts_and_the_receiver_reacquires() {
-    let (r, f) = run("gnss-jamming", &[]);
+fn jamming_unaided_loses_the_fix_the_ekf_coasts_and_the_receiver_reacquires() {
+    let (r, f) = run("gnss-jamming", &["nav.integration.aiding_settle_s=3600"]);
     // J/S above ~51 dB from ~235 s to ~310 s: about 75 s without a fix, coasting.
     let coasting_s = r
         .solutions
@@ -258,11 +258,61 @@ fn jamming_loses_the_fix_the_ekf_coasts_and_the_receiver_reacquires() {
     let st = r.integration().unwrap();
     assert!(st.pos_rejected_chi2 < 20, "{st:?}");
     assert_eq!(st.pos_resets, 0, "{st:?}");
+    // Every channel lost lock and most came back by search (the others set meanwhile).
+    let t = tracking(&r);
+    assert!(
+        t.loss_of_lock_events() >= 10 && t.reacquisitions >= 8,
+        "{t:?}"
+    );
+    assert_eq!(t.aided_intervals, 0);
     // Reacquired: integrated again at the end, with its steady accuracy.
     let last = r.solutions.last().unwrap();
     assert_eq!(last.mode, navbox_protocol::nav_mode::INTEGRATED);
     assert!(at(&f, "/errors/all/pos_m/final") < 0.5, "{f}");
     assert!(at(&f, "/errors/all/vel_mps/final") < 0.05, "{f}");
+}
+
+/// The same jammer with the loops aided by the EKF (the default): the paper's anti-jam
+/// gain. At J/S 60 dB the L3OC channels ((C/N0)_eff ~13 dB-Hz) hold lock in the 1 Hz aided
+/// loops; only the GPS L1 C/A ones (10 dB less spreading gain, Costas: ~3 dB-Hz) are lost,
+/// and they are reacquired as the jammer fades. The fix is never lost, so the nav computer
+/// never coasts.
+#[test]
+fn jamming_aided_loops_keep_the_fix_at_60_db() {
+    let (r, f) = run("gnss-jamming", &[]);
+    let coasting = r
+        .solutions
+        .iter()
+        .filter(|s| s.mode == navbox_protocol::nav_mode::GNSS_OUTAGE)
+        .count();
+    assert_eq!(coasting, 0, "coasted {} s", coasting as f64 / 100.0);
+    let fixes = r
+        .pvts
+        .iter()
+        .filter(|p| p.flags & navbox_protocol::pvt_flags::VALID != 0)
+        .count();
+    assert!(
+        fixes as f64 > 0.99 * r.pvts.len() as f64,
+        "{fixes} fixes of {}",
+        r.pvts.len()
+    );
+    let t = tracking(&r);
+    assert!(
+        t.aided_intervals as f64 > 0.6 * t.channel_intervals as f64,
+        "{t:?}"
+    );
+    assert!(
+        t.loss_of_lock_events() >= 1 && t.reacquisitions >= 1,
+        "{t:?}"
+    );
+    assert!(at(&f, "/errors/all/pos_m/max") < 5.0, "{f}");
+    assert!(at(&f, "/errors/all/vel_mps/final") < 0.05, "{f}");
+}
+
+fn tracking(r: &InProcRun) -> gnss_receiver::tracking::bank::TrackingStats {
+    let fig: gnss_receiver::service::ReceiverFigures =
+        r.report("gnss-receiver").unwrap().figures_as().unwrap();
+    fig.tracking.expect("the tracking receiver's counters")
 }
 
 /// A position fault that persists beyond `nav.integration.pos_loop_reset_after_s` (5 s):

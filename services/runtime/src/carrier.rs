@@ -14,115 +14,89 @@ use crate::transport::{Domain, Endpoint, PeerState, Pub, Sub, SubStats, Transpor
 use navbox_common::report::TopicCounters;
 use navbox_common::time::MonoTime;
 use navbox_protocol::{
-    AIDING, Aiding, GNSS_PVT, GnssPvt, HEALTH, Health, IMU, ImuSample, Msg, NAV_SOLUTION,
-    NavSolution, Progress, SourceId, TopicId, progress_topic,
+    AIDING, Aiding, ChannelStatus, GNSS_EVENTS, GNSS_PVT, GNSS_TRACKING, GnssPvt, HEALTH, Health,
+    IMU, ImuSample, Msg, NAV_SOLUTION, NavSolution, Progress, SourceId, TopicId, TrackingEvent,
+    progress_topic,
 };
 use std::time::Duration;
 
-enum AnyPub {
-    Imu(Pub<ImuSample>),
-    GnssPvt(Pub<GnssPvt>),
-    Aiding(Pub<Aiding>),
-    NavSolution(Pub<NavSolution>),
-    Health(Pub<Health>),
-}
+/// The publisher and subscriber of any data topic: one variant per [`TopicId`], with its
+/// message type and `Topic` constant (one list, so a new topic is one line here).
+macro_rules! any_endpoints {
+    ($($v:ident: $t:ty = $c:expr),* $(,)?) => {
+        enum AnyPub {
+            $($v(Pub<$t>),)*
+        }
 
-enum AnySub {
-    Imu(Sub<ImuSample>),
-    GnssPvt(Sub<GnssPvt>),
-    Aiding(Sub<Aiding>),
-    NavSolution(Sub<NavSolution>),
-    Health(Sub<Health>),
-}
+        enum AnySub {
+            $($v(Sub<$t>),)*
+        }
 
-impl AnyPub {
-    fn open(ep: &Endpoint, topic: TopicId, wake: &[SourceId]) -> Result<Self, TransportError> {
-        Ok(match topic {
-            TopicId::Imu => AnyPub::Imu(ep.publisher(&IMU, wake)?),
-            TopicId::GnssPvt => AnyPub::GnssPvt(ep.publisher(&GNSS_PVT, wake)?),
-            TopicId::Aiding => AnyPub::Aiding(ep.publisher(&AIDING, wake)?),
-            TopicId::NavSolution => AnyPub::NavSolution(ep.publisher(&NAV_SOLUTION, wake)?),
-            TopicId::Health => AnyPub::Health(ep.publisher(&HEALTH, wake)?),
-        })
-    }
-    fn topic(&self) -> TopicId {
-        match self {
-            AnyPub::Imu(_) => TopicId::Imu,
-            AnyPub::GnssPvt(_) => TopicId::GnssPvt,
-            AnyPub::Aiding(_) => TopicId::Aiding,
-            AnyPub::NavSolution(_) => TopicId::NavSolution,
-            AnyPub::Health(_) => TopicId::Health,
-        }
-    }
-    fn send(&mut self, msg: &Msg) -> Result<(), TransportError> {
-        match (self, msg) {
-            (AnyPub::Imu(p), Msg::Imu(m)) => p.send(m),
-            (AnyPub::GnssPvt(p), Msg::GnssPvt(m)) => p.send(m),
-            (AnyPub::Aiding(p), Msg::Aiding(m)) => p.send(m),
-            (AnyPub::NavSolution(p), Msg::NavSolution(m)) => p.send(m),
-            (AnyPub::Health(p), Msg::Health(m)) => p.send(m),
-            _ => Ok(()),
-        }
-    }
-    fn notify(&mut self) -> Result<(), TransportError> {
-        match self {
-            AnyPub::Imu(p) => p.notify(),
-            AnyPub::GnssPvt(p) => p.notify(),
-            AnyPub::Aiding(p) => p.notify(),
-            AnyPub::NavSolution(p) => p.notify(),
-            AnyPub::Health(p) => p.notify(),
-        }
-    }
-}
-
-impl AnySub {
-    fn open(ep: &Endpoint, topic: TopicId) -> Result<Self, TransportError> {
-        Ok(match topic {
-            TopicId::Imu => AnySub::Imu(ep.subscriber(&IMU)?),
-            TopicId::GnssPvt => AnySub::GnssPvt(ep.subscriber(&GNSS_PVT)?),
-            TopicId::Aiding => AnySub::Aiding(ep.subscriber(&AIDING)?),
-            TopicId::NavSolution => AnySub::NavSolution(ep.subscriber(&NAV_SOLUTION)?),
-            TopicId::Health => AnySub::Health(ep.subscriber(&HEALTH)?),
-        })
-    }
-    fn topic(&self) -> TopicId {
-        match self {
-            AnySub::Imu(_) => TopicId::Imu,
-            AnySub::GnssPvt(_) => TopicId::GnssPvt,
-            AnySub::Aiding(_) => TopicId::Aiding,
-            AnySub::NavSolution(_) => TopicId::NavSolution,
-            AnySub::Health(_) => TopicId::Health,
-        }
-    }
-    fn drain(&mut self, into: &mut Vec<Incoming>) -> Result<(), TransportError> {
-        macro_rules! take {
-            ($s:expr, $v:ident) => {
-                while let Some(r) = $s.try_recv()? {
-                    into.push(Incoming::Data {
-                        msg: Msg::$v(r.msg),
-                        rx: MonoTime::from_ns(r.rx_mono_ns),
-                    });
+        impl AnyPub {
+            fn open(ep: &Endpoint, topic: TopicId, wake: &[SourceId]) -> Result<Self, TransportError> {
+                Ok(match topic {
+                    $(TopicId::$v => AnyPub::$v(ep.publisher(&$c, wake)?),)*
+                })
+            }
+            fn topic(&self) -> TopicId {
+                match self {
+                    $(AnyPub::$v(_) => TopicId::$v,)*
                 }
-            };
+            }
+            fn send(&mut self, msg: &Msg) -> Result<(), TransportError> {
+                match (self, msg) {
+                    $((AnyPub::$v(p), Msg::$v(m)) => p.send(m),)*
+                    _ => Ok(()),
+                }
+            }
+            fn notify(&mut self) -> Result<(), TransportError> {
+                match self {
+                    $(AnyPub::$v(p) => p.notify(),)*
+                }
+            }
         }
-        match self {
-            AnySub::Imu(s) => take!(s, Imu),
-            AnySub::GnssPvt(s) => take!(s, GnssPvt),
-            AnySub::Aiding(s) => take!(s, Aiding),
-            AnySub::NavSolution(s) => take!(s, NavSolution),
-            AnySub::Health(s) => take!(s, Health),
+
+        impl AnySub {
+            fn open(ep: &Endpoint, topic: TopicId) -> Result<Self, TransportError> {
+                Ok(match topic {
+                    $(TopicId::$v => AnySub::$v(ep.subscriber(&$c)?),)*
+                })
+            }
+            fn topic(&self) -> TopicId {
+                match self {
+                    $(AnySub::$v(_) => TopicId::$v,)*
+                }
+            }
+            fn drain(&mut self, into: &mut Vec<Incoming>) -> Result<(), TransportError> {
+                match self {
+                    $(AnySub::$v(s) => {
+                        while let Some(r) = s.try_recv()? {
+                            into.push(Incoming::Data {
+                                msg: Msg::$v(r.msg),
+                                rx: MonoTime::from_ns(r.rx_mono_ns),
+                            });
+                        }
+                    })*
+                }
+                Ok(())
+            }
+            fn stats(&self) -> SubStats {
+                match self {
+                    $(AnySub::$v(s) => s.stats(),)*
+                }
+            }
         }
-        Ok(())
-    }
-    fn stats(&self) -> SubStats {
-        match self {
-            AnySub::Imu(s) => s.stats(),
-            AnySub::GnssPvt(s) => s.stats(),
-            AnySub::Aiding(s) => s.stats(),
-            AnySub::NavSolution(s) => s.stats(),
-            AnySub::Health(s) => s.stats(),
-        }
-    }
+    };
+}
+
+any_endpoints! {
+    Imu: ImuSample = IMU,
+    GnssPvt: GnssPvt = GNSS_PVT,
+    Aiding: Aiding = AIDING,
+    NavSolution: NavSolution = NAV_SOLUTION,
+    Health: Health = HEALTH,
+    GnssTracking: ChannelStatus = GNSS_TRACKING,
+    GnssEvents: TrackingEvent = GNSS_EVENTS,
 }
 
 /// Real time: stop waiting for events this long before a deadline (iceoryx2's timed wait

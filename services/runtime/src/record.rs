@@ -95,6 +95,8 @@ impl Recorder {
             Msg::Aiding(m) => self.write(m),
             Msg::NavSolution(m) => self.write(m),
             Msg::Health(m) => self.write(m),
+            Msg::GnssTracking(m) => self.write(m),
+            Msg::GnssEvents(m) => self.write(m),
         }
     }
 
@@ -110,13 +112,7 @@ impl Recorder {
 
 /// The type name of a wire message.
 pub fn type_name_of(msg: &Msg) -> &'static str {
-    match msg {
-        Msg::Imu(_) => navbox_protocol::ImuSample::TYPE_NAME,
-        Msg::GnssPvt(_) => navbox_protocol::GnssPvt::TYPE_NAME,
-        Msg::Aiding(_) => navbox_protocol::Aiding::TYPE_NAME,
-        Msg::NavSolution(_) => navbox_protocol::NavSolution::TYPE_NAME,
-        Msg::Health(_) => navbox_protocol::Health::TYPE_NAME,
-    }
+    msg.type_name()
 }
 
 /// Split a recording's bytes into its type name and its records, checking the magic line.

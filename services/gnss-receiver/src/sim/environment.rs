@@ -422,16 +422,17 @@ impl SignalEnvironment {
         let signal = cfg.signal_of(sat.system);
         let params = signal.params();
         let f = params.carrier_hz;
-        let iono_m = match (
-            cfg.ionosphere,
-            &self.nav.header.ion_alpha,
-            &self.nav.header.ion_beta,
-        ) {
-            (true, Some(a), Some(b)) => {
-                klobuchar_l1_m(geo.lat_rad, geo.lon_rad, az_rad, el_rad, t.tow_s(), a, b)
-                    * l1_scale(f)
-            }
-            _ => 0.0,
+        // The solver's model: the broadcast coefficients, or RTKLIB's defaults when the
+        // navigation data carry none (so truth and correction agree in kind either way).
+        let iono_m = if cfg.ionosphere {
+            let (a, b) = self.nav.klobuchar().unwrap_or((
+                crate::gnss::atmosphere::KLOBUCHAR_DEFAULT_ALPHA,
+                crate::gnss::atmosphere::KLOBUCHAR_DEFAULT_BETA,
+            ));
+            klobuchar_l1_m(geo.lat_rad, geo.lon_rad, az_rad, el_rad, t.tow_s(), &a, &b)
+                * l1_scale(f)
+        } else {
+            0.0
         };
         let trop_m = if cfg.troposphere {
             saastamoinen_m(geo.lat_rad, geo.height_m, el_rad)

@@ -372,6 +372,9 @@ pub struct TrackingObservables {
     events: Vec<BankEvent>,
     /// Satellites blocked (no signal) at this interval: GNSS outages.
     blocked: bool,
+    /// Age of the aiding used in the last interval (its middle minus the aiding's time of
+    /// validity), s, if it was valid.
+    aiding_age_s: Option<f64>,
 }
 
 /// A stable per-satellite instance number for the random streams.
@@ -403,6 +406,7 @@ impl TrackingObservables {
             stats: TrackingStats::default(),
             events: Vec::with_capacity(64),
             blocked: false,
+            aiding_age_s: None,
         })
     }
 
@@ -416,6 +420,44 @@ impl TrackingObservables {
     /// The events since the last call (drained).
     pub fn take_events(&mut self, into: &mut Vec<BankEvent>) {
         into.append(&mut self.events);
+    }
+
+    /// Age of the aiding the last interval used, s (None: no valid, fresh aiding).
+    pub fn aiding_age_s(&self) -> Option<f64> {
+        self.aiding_age_s
+    }
+
+    /// The common clock loop is feeding the aided NCOs.
+    pub fn clock_aided(&self) -> bool {
+        self.clock.valid
+    }
+
+    /// The wire status of every channel with an output, at scenario time `t_ns`.
+    pub fn status_messages(
+        &self,
+        t_ns: u64,
+    ) -> impl Iterator<Item = navbox_protocol::ChannelStatus> + '_ {
+        let age = self.aiding_age_s.unwrap_or(0.0);
+        self.slots.iter().enumerate().filter_map(move |(i, s)| {
+            s.last.as_ref().map(|o| {
+                super::wire::channel_status(t_ns, i as u32, s.sat, o, self.clock.valid, age)
+            })
+        })
+    }
+
+    /// The events since the last call, on the wire (scenario time `t_ns`), drained.
+    pub fn drain_wire_events(&mut self, t_ns: u64, out: &mut Vec<navbox_protocol::TrackingEvent>) {
+        for e in self.events.drain(..) {
+            let cn0 = self
+                .slots
+                .iter()
+                .find(|s| s.sat == e.sat)
+                .and_then(|s| s.last.map(|o| o.cn0_est_dbhz))
+                .unwrap_or(0.0);
+            if let Some(w) = super::wire::tracking_event(t_ns, &e, cn0) {
+                out.push(w);
+            }
+        }
     }
 
     /// The channels now: satellite, last output, last signal.
@@ -676,6 +718,10 @@ impl Observables for TrackingObservables {
             self.started = true;
         }
         let t_mid_ns = navbox_common::time::s_to_ns(truth.t_s - 0.5 * INTERVAL_S);
+        self.aiding_age_s = aiding
+            .filter(|a| a.flags & aiding_flags::VALID != 0)
+            .map(|a| (t_mid_ns as f64 - a.header.t_valid_ns as f64) * 1e-9)
+            .filter(|age| age.abs() <= self.cfg.aiding_max_age_s);
         // The clock loop's input: C/N0-weighted mean discriminator of the aided channels
         // whose NCO carries its drift, metres.
         let (mut clk_sum_m, mut clk_w, mut clk_n) = (0.0, 0.0, 0usize);

@@ -119,6 +119,7 @@ pub mod lock_detector;
 pub mod loop_filter;
 pub mod nco;
 pub mod sync;
+pub mod wire;
 
 #[cfg(test)]
 mod channel_tests;

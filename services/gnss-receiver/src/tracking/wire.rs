@@ -1,0 +1,131 @@
+//! The tracking receiver on the wire: per-channel status ([`ChannelStatus`], topic
+//! `gnss_tracking`) and typed events ([`TrackingEvent`], topic `gnss_events`) from the
+//! bank's channels and events. Search passes, overlay and bit sync stay internal (counted
+//! in the figures); what an operator acts on goes out: acquisitions, the start of tracking,
+//! every loss of lock with its reason, aiding engaged and dropped with why.
+
+use super::acquisition::SearchKind;
+use super::bank::{BankEvent, state_code};
+use super::channel::{AidingStatus, ChannelEvent, ChannelOutput, LossReason};
+use crate::gnss::SatId;
+use navbox_protocol::{
+    ChannelStatus, Header, TrackingEvent, aiding_drop_reason, channel_flags, loss_reason,
+    search_kind, tracking_event_kind,
+};
+
+/// The status of one channel at scenario time `t_ns`; `aiding_age_s` of the aiding it used
+/// (0 when unaided).
+pub fn channel_status(
+    t_ns: u64,
+    channel: u32,
+    sat: SatId,
+    o: &ChannelOutput,
+    clock_aided: bool,
+    aiding_age_s: f64,
+) -> ChannelStatus {
+    let mut flags = 0;
+    if o.observables_valid {
+        flags |= channel_flags::OBSERVABLES_VALID;
+    }
+    if o.aided {
+        flags |= channel_flags::AIDED;
+        if clock_aided {
+            flags |= channel_flags::CLOCK_AIDED;
+        }
+    }
+    if o.cycle_slip_possible {
+        flags |= channel_flags::CYCLE_SLIP;
+    }
+    ChannelStatus {
+        header: Header {
+            t_valid_ns: t_ns,
+            ..Default::default()
+        },
+        system: sat.system.letter() as u8,
+        prn: sat.prn,
+        state: state_code(o.state),
+        flags,
+        channel,
+        cn0_est_dbhz: o.cn0_est_dbhz,
+        pll_bw_hz: o.pll_bw_hz,
+        dll_bw_hz: o.dll_bw_hz,
+        phase_residual_cyc: o.phase_residual_cyc,
+        phase_lock_indicator: o.phase_lock_indicator,
+        doppler_hz: o.carrier_doppler_end_hz,
+        aiding_age_s: if o.aided { aiding_age_s } else { 0.0 },
+    }
+}
+
+/// The wire form of a bank event at scenario time `t_ns`, for the kinds that go out.
+pub fn tracking_event(t_ns: u64, e: &BankEvent, cn0_est_dbhz: f64) -> Option<TrackingEvent> {
+    let (kind, reason, search, duration_s) = match e.event {
+        ChannelEvent::Acquired { kind, search_s, .. } => (
+            tracking_event_kind::ACQUIRED,
+            0,
+            match kind {
+                SearchKind::Cold => search_kind::COLD,
+                SearchKind::Reacquisition => search_kind::REACQUISITION,
+            },
+            search_s,
+        ),
+        ChannelEvent::TrackingStarted { pull_in_s } => (
+            tracking_event_kind::TRACKING_STARTED,
+            0,
+            search_kind::NONE,
+            pull_in_s,
+        ),
+        ChannelEvent::LossOfLock { reason, .. } => (
+            tracking_event_kind::LOSS_OF_LOCK,
+            match reason {
+                LossReason::LowCn0 => loss_reason::LOW_CN0,
+                LossReason::PhaseLock => loss_reason::PHASE_LOCK,
+                LossReason::CodeLock => loss_reason::CODE_LOCK,
+                LossReason::PullInTimeout => loss_reason::PULL_IN_TIMEOUT,
+                LossReason::OverlaySyncFailed => loss_reason::OVERLAY_SYNC_FAILED,
+            },
+            search_kind::NONE,
+            0.0,
+        ),
+        ChannelEvent::AidingEngaged { .. } => (
+            tracking_event_kind::AIDING_ENGAGED,
+            0,
+            search_kind::NONE,
+            0.0,
+        ),
+        ChannelEvent::AidingDropped { status } => (
+            tracking_event_kind::AIDING_DROPPED,
+            match status {
+                AidingStatus::Missing | AidingStatus::Valid => aiding_drop_reason::MISSING,
+                AidingStatus::Stale => aiding_drop_reason::STALE,
+                AidingStatus::Bad => aiding_drop_reason::FLAGGED_BAD,
+            },
+            search_kind::NONE,
+            0.0,
+        ),
+        ChannelEvent::SearchPassCompleted { .. }
+        | ChannelEvent::OverlaySynced { .. }
+        | ChannelEvent::BitSynced { .. } => return None,
+    };
+    Some(TrackingEvent {
+        header: Header {
+            t_valid_ns: t_ns,
+            ..Default::default()
+        },
+        system: e.sat.system.letter() as u8,
+        prn: e.sat.prn,
+        kind,
+        reason,
+        search,
+        reserved: [0; 3],
+        cn0_est_dbhz: if cn0_est_dbhz.is_finite() {
+            cn0_est_dbhz
+        } else {
+            0.0
+        },
+        duration_s: if duration_s.is_finite() {
+            duration_s
+        } else {
+            0.0
+        },
+    })
+}
