@@ -852,3 +852,49 @@ fn busy_nmea_port_is_refused_with_the_key() {
         &["gnss.nmea_tcp_port", "Address already in use"],
     );
 }
+
+/// `navbox js-sweep` end to end (unaided 42 Hz, L3OC, a short coarse sweep over two seeds):
+/// it writes `js-sweep.json` with a threshold where the oracle puts it (rule 50.8 dB,
+/// correlator Monte Carlo ~48.6 dB; inside 44..52 dB here), a lock fraction that falls as
+/// J/S rises, and the SVG plot beside it.
+#[test]
+fn js_sweep_writes_the_threshold_curve_and_plot() {
+    let d = out_dir("js-sweep");
+    let o = std::process::Command::new(bin("navbox"))
+        .args([
+            "js-sweep",
+            "--aiding",
+            "none",
+            "--pll-bw-hz",
+            "42",
+            "--seeds",
+            "2",
+            "--js-db",
+            "44,48,52",
+            "--jam-s",
+            "10",
+            "--out",
+        ])
+        .arg(&d)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("js-sweep.json")).unwrap()).unwrap();
+    let t = f64_at(&j, "/threshold_db");
+    assert!((44.0..52.0).contains(&t), "threshold {t} dB");
+    let curve = get(&j, "/curve").as_array().unwrap();
+    assert_eq!(curve.len(), 3);
+    let lock: Vec<f64> = curve
+        .iter()
+        .map(|p| p["lock_fraction"].as_f64().unwrap())
+        .collect();
+    assert!(lock[0] > 0.95 && lock[2] < 0.5, "{lock:?}");
+    assert!(lock.windows(2).all(|w| w[1] <= w[0] + 1e-9), "{lock:?}");
+    for p in curve {
+        assert_eq!(p["runs"], 2);
+        assert!(p["window"]["channels"].as_u64().unwrap() >= 16, "{p}");
+    }
+    let svg = std::fs::read_to_string(d.join("js-sweep.svg")).unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains("threshold"));
+}

@@ -10,7 +10,7 @@
 //! an output directory, and committed only when the run completes.
 
 use crate::output::ReceiverOutputs;
-use crate::tracking::bank::TrackingStats;
+use crate::tracking::bank::{AidingSource, TrackingStats};
 use crate::{GnssConfig, GnssMode, PvtSource};
 use navbox_common::report::{LatencyHist, LatencySummary};
 use navbox_common::service::{InputSpec, Outbox, Rejection, Service, ServiceError};
@@ -194,7 +194,22 @@ impl Service for Receiver {
             if a.flags & aiding_flags::VALID != 0 {
                 self.fig.aiding_valid += 1;
             }
-            self.aiding = Some(*a);
+            let mut a = *a;
+            if self.cfg.gnss.mode == GnssMode::Tracking
+                && self.cfg.gnss.tracking.aiding_source == AidingSource::Truth
+            {
+                // Experiment: the message's timing, the true antenna's kinematics.
+                let tr = self
+                    .cfg
+                    .gnss
+                    .antenna_truth(&self.traj.truth(a.header.t_valid_ns as f64 * 1e-9));
+                a.pos_ecef_m = tr.pos_ecef_m.into();
+                a.vel_ecef_mps = tr.vel_ecef_mps.into();
+                a.acc_ecef_mps2 = tr.acc_ecef_mps2.into();
+                a.jerk_ecef_mps3 = tr.jerk_ecef_mps3.into();
+                a.flags |= aiding_flags::VALID;
+            }
+            self.aiding = Some(a);
         }
         Ok(())
     }

@@ -54,6 +54,9 @@ pub struct InProcRun {
     pub pvts: Vec<GnssPvt>,
     /// The aiding the receiver's steps took in.
     pub aiding_delivered: Vec<navbox_protocol::Aiding>,
+    /// The tracking receiver's channel status and events (empty for other receivers).
+    pub tracking_status: Vec<navbox_protocol::ChannelStatus>,
+    pub tracking_events: Vec<navbox_protocol::TrackingEvent>,
 }
 
 impl InProcRun {
@@ -81,7 +84,12 @@ impl InProcRun {
 /// exactly, which gives the lockstep result too (a test of the real-time gate).
 pub fn run_in_process(sc: &Scenario) -> anyhow::Result<InProcRun> {
     let sys = SystemConfig::from_scenario(sc, "inproc", Path::new("."))?;
-    let mut sink = MemorySink::keeping(&[TopicId::NavSolution, TopicId::GnssPvt]);
+    let mut sink = MemorySink::keeping(&[
+        TopicId::NavSolution,
+        TopicId::GnssPvt,
+        TopicId::GnssTracking,
+        TopicId::GnssEvents,
+    ]);
     let clock = ManualClock::starting_at(MonoTime::from_ns(1_000_000_000));
     let term = AtomicBool::new(false);
     let (res, reports) = run_system(&sys, &mut sink, None, &clock, &term);
@@ -94,5 +102,7 @@ pub fn run_in_process(sc: &Scenario) -> anyhow::Result<InProcRun> {
         solutions,
         pvts,
         aiding_delivered,
+        tracking_status: sink.published_as(TopicId::GnssTracking),
+        tracking_events: sink.published_as(TopicId::GnssEvents),
     })
 }

@@ -24,6 +24,9 @@ enum Cmd {
     Run(RunArgs),
     /// Monte Carlo: N seeds in process (no shared memory) on all cores; writes mc.json.
     Mc(McArgs),
+    /// The tracking receiver's J/S tolerance on the closed loop (paper-hd, in process):
+    /// writes js-sweep.json (threshold, curve) and js-sweep.svg.
+    JsSweep(JsSweepArgs),
     /// The receiver's PVT solver (single point: dual-frequency where the file allows, carrier
     /// smoothed) on a RINEX observation + navigation file.
     Pvt {
@@ -111,6 +114,74 @@ struct McArgs {
     set: Vec<String>,
 }
 
+#[derive(clap::Args)]
+struct JsSweepArgs {
+    /// What aids the loops: none (unaided bandwidth swept), ins (the EKF), truth.
+    #[arg(long)]
+    aiding: navbox::jssweep::SweepAiding,
+    /// PLL noise bandwidth of the mode under test, Hz.
+    #[arg(long)]
+    pll_bw_hz: f64,
+    /// Signal on every channel: glo-l3oc (the paper's), gps-l5q, gps-l1-ca.
+    #[arg(long, default_value = "glo-l3oc")]
+    signal: String,
+    /// Seeds per J/S point.
+    #[arg(long, default_value_t = 4)]
+    seeds: u64,
+    /// First seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// J/S points, dB: a list `40,44,48` or a range `FROM:TO:STEP` (default: around the
+    /// oracle's threshold for the aiding mode).
+    #[arg(long)]
+    js_db: Option<String>,
+    /// Jammed time per point, s.
+    #[arg(long, default_value_t = 30.0)]
+    jam_s: f64,
+    /// Injected aiding delay (the declared aiding-link latency), ms.
+    #[arg(long, default_value_t = 1.0)]
+    aiding_delay_ms: f64,
+    /// The receiver uses the aiding as if current (no timestamp-based extrapolation).
+    #[arg(long)]
+    no_extrapolation: bool,
+    /// Worker threads (default: the number of cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Output directory (default: navbox-out/js-sweep-<aiding>-<bw>hz).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Override any scenario value of the sweep's runs (repeatable, applied last).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+}
+
+/// `40,44,48` or `40:60:2` (inclusive).
+fn parse_js_points(s: &str) -> anyhow::Result<Vec<f64>> {
+    let bad = || anyhow::anyhow!("--js-db {s:?}: expected `a,b,c` or `from:to:step` in dB");
+    let v: Vec<f64> = if s.contains(':') {
+        let p: Vec<f64> = s
+            .split(':')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| bad())?;
+        let [a, b, st] = p[..] else { return Err(bad()) };
+        if !(st > 0.0 && b >= a && ((b - a) / st) < 1000.0) {
+            return Err(bad());
+        }
+        let n = ((b - a) / st + 1e-9).floor() as usize;
+        (0..=n).map(|k| a + k as f64 * st).collect()
+    } else {
+        s.split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| bad())?
+    };
+    if v.is_empty() || v.iter().any(|x| !x.is_finite() || x.abs() > 150.0) {
+        return Err(bad());
+    }
+    Ok(v)
+}
+
 /// Print a line on standard output; a closed pipe (`navbox ... | head`) silently ends the
 /// printing, never the program (and never with a panic).
 macro_rules! say {
@@ -141,8 +212,119 @@ fn main() -> ExitCode {
     }
 }
 
+fn js_sweep(a: JsSweepArgs) -> anyhow::Result<()> {
+    use navbox::jssweep::{SweepAiding, SweepConfig, run_sweep, write_outputs};
+    let signal: gnss_receiver::sim::signals::Signal =
+        serde_json::from_value(serde_json::Value::String(a.signal.clone())).map_err(|_| {
+            anyhow::anyhow!(
+                "--signal {:?}: expected glo-l3oc, gps-l5q or gps-l1-ca",
+                a.signal
+            )
+        })?;
+    if !(a.pll_bw_hz.is_finite() && a.pll_bw_hz > 0.0 && a.pll_bw_hz <= 150.0) {
+        anyhow::bail!("--pll-bw-hz {}: must be in (0, 150] Hz", a.pll_bw_hz);
+    }
+    if !(a.jam_s.is_finite() && (5.0..=3600.0).contains(&a.jam_s)) {
+        anyhow::bail!("--jam-s {}: must be in [5, 3600] s", a.jam_s);
+    }
+    if !(a.aiding_delay_ms.is_finite() && (0.0..=500.0).contains(&a.aiding_delay_ms)) {
+        anyhow::bail!(
+            "--aiding-delay-ms {}: must be in [0, 500] ms",
+            a.aiding_delay_ms
+        );
+    }
+    if a.seeds == 0 || a.seeds > 1000 {
+        anyhow::bail!("--seeds {}: must be in 1..=1000", a.seeds);
+    }
+    let js_db = match &a.js_db {
+        Some(s) => parse_js_points(s)?,
+        None => match a.aiding {
+            SweepAiding::None => parse_js_points("40:56:2")?,
+            SweepAiding::Ins | SweepAiding::Truth => parse_js_points("56:72:2")?,
+        },
+    };
+    let cfg = SweepConfig {
+        aiding: a.aiding,
+        pll_bw_hz: a.pll_bw_hz,
+        signal,
+        seeds: a.seeds,
+        seed0: a.seed,
+        js_db,
+        jam_s: a.jam_s,
+        aiding_delay_ms: a.aiding_delay_ms,
+        extrapolation: !a.no_extrapolation,
+        extra: a.set.clone(),
+        threads: a.threads.unwrap_or_else(|| {
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1)
+        }),
+    };
+    let out = a.out.unwrap_or_else(|| {
+        PathBuf::from("navbox-out").join(format!(
+            "js-sweep-{}-{}hz",
+            serde_json::to_value(a.aiding)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_string))
+                .unwrap_or_default(),
+            a.pll_bw_hz
+        ))
+    });
+    let total = cfg.js_db.len() * cfg.seeds as usize;
+    let bar = indicatif::ProgressBar::new(total as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "js-sweep [{elapsed_precise}] {bar:40} {pos}/{len} runs, eta {eta}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let r = run_sweep(&cfg, &|done, _| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    write_outputs(&r, &out)?;
+    say!(
+        "navbox js-sweep: {:?} aiding, PLL {} Hz, {:?}, {} J/S points x {} seeds ({} s jammed each) in {:.1} s",
+        cfg.aiding,
+        cfg.pll_bw_hz,
+        cfg.signal,
+        cfg.js_db.len(),
+        cfg.seeds,
+        cfg.jam_s,
+        r.wall_s
+    );
+    say!(
+        "  {:>6} {:>10} {:>10} {:>12} {:>8}",
+        "J/S dB",
+        "C/N0eff",
+        "lock",
+        "first/ch-min",
+        "aided"
+    );
+    for p in &r.curve {
+        say!(
+            "  {:>6.1} {:>10.1} {:>10.3} {:>12.3} {:>8.3}",
+            p.js_db,
+            p.cn0_eff_dbhz,
+            p.lock_fraction,
+            p.first_loss_rate_per_min,
+            p.aided_fraction
+        );
+    }
+    match r.threshold_db {
+        Some(t) => say!(
+            "  threshold {t:.1} dB (C/N0eff {:.1} dB-Hz), {}",
+            r.threshold_cn0_eff_dbhz.unwrap_or(f64::NAN),
+            r.threshold_note
+        ),
+        None => say!("  threshold: {}", r.threshold_note),
+    }
+    say!("  {}", r.oracle);
+    say!("  outputs in {}", out.display());
+    Ok(())
+}
+
 fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
     match cmd {
+        Cmd::JsSweep(a) => js_sweep(a),
         Cmd::Mc(a) => {
             let mut set = a.set.clone();
             if let Some(d) = a.duration_s {

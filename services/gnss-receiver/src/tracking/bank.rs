@@ -72,6 +72,19 @@ pub enum ClockAiding {
     None,
 }
 
+/// What the loops are aided by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AidingSource {
+    /// The nav computer's aiding (the system).
+    #[default]
+    Nav,
+    /// Experiment: the nav computer's aiding messages with their timing kept and their
+    /// kinematics replaced by the true antenna's at their time of validity (the loops'
+    /// limit with perfect aiding: `navbox js-sweep --aiding truth`).
+    Truth,
+}
+
 /// `[gnss.tracking]`: the tracking receiver. Defaults: the paper's loops (3rd-order PLL
 /// 42 Hz unaided, 1 Hz aided; DLL 0.1 Hz carrier-aided), 1 ms correlation intervals.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -94,6 +107,12 @@ pub struct TrackingConfig {
     pub clock_loop_bw_hz: f64,
     /// Per-channel status messages (`gnss_tracking`), Hz.
     pub status_rate_hz: f64,
+    /// Where the aiding's kinematics come from.
+    pub aiding_source: AidingSource,
+    /// Extrapolate the aiding from its time of validity to each interval's middle with its
+    /// velocity, acceleration and jerk (latency compensation, oracle trap 3); `false` uses
+    /// it as if it were current (the naive receiver, for the latency experiment).
+    pub aiding_extrapolation: bool,
 }
 
 impl Default for TrackingConfig {
@@ -107,6 +126,8 @@ impl Default for TrackingConfig {
             clock_aiding: ClockAiding::default(),
             clock_loop_bw_hz: 5.0,
             status_rate_hz: 10.0,
+            aiding_source: AidingSource::Nav,
+            aiding_extrapolation: true,
         }
     }
 }
@@ -516,7 +537,7 @@ impl TrackingObservables {
         let age_s = (t_mid_ns as f64 - a.header.t_valid_ns as f64) * 1e-9;
         let status = if a.flags & aiding_flags::VALID == 0 {
             AidingStatus::Bad
-        } else if !(age_s.abs() <= self.cfg.aiding_max_age_s) {
+        } else if age_s.is_nan() || age_s.abs() > self.cfg.aiding_max_age_s {
             AidingStatus::Stale
         } else {
             AidingStatus::Valid
@@ -527,7 +548,11 @@ impl TrackingObservables {
                 ..AidingInput::NONE
             };
         }
-        let k = crate::aiding::extrapolate(a, t_mid_ns);
+        let k = if self.cfg.aiding_extrapolation {
+            crate::aiding::extrapolate(a, t_mid_ns)
+        } else {
+            crate::aiding::extrapolate(a, a.header.t_valid_ns)
+        };
         let sat_acc =
             crate::aiding::satellite_acc_ecef_mps2(&g.sat_pos_ecef_m, &g.sat_vel_ecef_mps);
         let l = crate::aiding::los(&k, &g.sat_pos_ecef_m, &g.sat_vel_ecef_mps, &sat_acc);
