@@ -25,6 +25,11 @@
 //! fraction from the mean time per iteration over all timed iterations of this run (warm-up
 //! included; criterion's own estimates are in its report above it).
 //!
+//! - `observe_1ms_12ch_tracking_aided`: the same epoch with the tracking receiver (12
+//!   channels of correlators, discriminators, loop filters, NCOs and lock detectors, the
+//!   aiding's extrapolation and LOS projection, the common clock loop), aided at 1 Hz by
+//!   truth aiding at 100 Hz; its ratio to the measurement-level epoch is printed.
+//!
 //! Run: `cargo bench -p gnss-receiver --bench receiver`.
 
 use criterion::Criterion;
@@ -33,6 +38,7 @@ use gnss_receiver::gnss::{
     C_MPS, EpochMeasurements, EpochSolution, GnssSystem, MeasSignal, solve_epoch_signals,
 };
 use gnss_receiver::sim::{SignalsConfig, SimReceiver};
+use navbox_protocol::{Aiding, Header, aiding_flags};
 use navbox_trajectory::{Trajectory, TrajectoryConfig, TrajectoryKind, TruthSample, build};
 use std::cell::Cell;
 use std::hint::black_box;
@@ -69,11 +75,63 @@ struct Stepper {
     traj: Box<dyn Trajectory>,
     t_ns: u64,
     truths: Vec<(u64, TruthSample)>,
+    /// The aiding each epoch sees (truth kinematics at 100 Hz), when aided.
+    aiding: Vec<Option<Aiding>>,
+    aided: bool,
+}
+
+/// Truth aiding valid at `t_ns` (the nav computer's message at its best).
+fn truth_aiding(tr: &TruthSample, t_ns: u64) -> Aiding {
+    Aiding {
+        header: Header {
+            t_valid_ns: t_ns,
+            ..Default::default()
+        },
+        pos_ecef_m: tr.pos_ecef_m.into(),
+        vel_ecef_mps: tr.vel_ecef_mps.into(),
+        acc_ecef_mps2: tr.acc_ecef_mps2.into(),
+        jerk_ecef_mps3: tr.jerk_ecef_mps3.into(),
+        flags: aiding_flags::VALID | aiding_flags::INTEGRATED,
+        ..Default::default()
+    }
 }
 
 impl Stepper {
     fn new() -> Self {
-        let rx = SimReceiver::measurement(&SignalsConfig::default(), SEED).expect("receiver");
+        Self::with(
+            SimReceiver::measurement(&SignalsConfig::default(), SEED).expect("receiver"),
+            false,
+        )
+    }
+
+    /// The tracking receiver (the loops), aided by the truth at 100 Hz after 2 s of
+    /// unaided tracking (so the timed epochs are aided, 1 Hz, clock loop running).
+    fn tracking() -> Self {
+        let mut s = Self::with(
+            SimReceiver::tracking(&SignalsConfig::default(), SEED).expect("receiver"),
+            true,
+        );
+        s.prepare(2000);
+        for k in 0..s.truths.len() {
+            let (t, tr) = s.truths[k];
+            s.rx.observe(t, &tr, START_WEEK, START_TOW_S, s.aiding[k].as_ref());
+            if t.is_multiple_of(100_000_000) {
+                s.rx.solve(t, START_WEEK, START_TOW_S);
+            }
+        }
+        let bank = s.rx.tracking_bank().expect("bank");
+        let aided = bank
+            .channels()
+            .filter(|(_, o, _)| o.is_some_and(|o| o.aided))
+            .count();
+        assert_eq!(
+            aided, CHANNELS,
+            "bench setup: {aided} channels aided, want {CHANNELS}"
+        );
+        s
+    }
+
+    fn with(rx: SimReceiver, aided: bool) -> Self {
         assert_eq!(rx.signals().channels, CHANNELS);
         let traj = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).expect("trajectory");
         let mut s = Stepper {
@@ -81,9 +139,15 @@ impl Stepper {
             traj,
             t_ns: 0,
             truths: Vec::new(),
+            aiding: Vec::new(),
+            aided,
         };
         let tr = s.traj.truth(0.0);
-        let obs = s.rx.observe(0, &tr, START_WEEK, START_TOW_S, None);
+        s.rx.observe(0, &tr, START_WEEK, START_TOW_S, None);
+        // The loops have observables from their second interval on.
+        s.rx.observe(STEP_NS, &s.traj.truth(1e-3), START_WEEK, START_TOW_S, None);
+        s.t_ns = STEP_NS;
+        let obs = s.rx.last_obs();
         let tracked = obs
             .channels
             .iter()
@@ -100,10 +164,17 @@ impl Stepper {
     /// The truths of the next `n` epochs (outside the timed section).
     fn prepare(&mut self, n: u64) {
         self.truths.clear();
+        self.aiding.clear();
         for _ in 0..n {
             self.t_ns += STEP_NS;
             let t = self.t_ns;
             self.truths.push((t, self.traj.truth(t as f64 * 1e-9)));
+            // The latest 100 Hz message at least 1 ms old (the declared link latency).
+            let t_a = (t - STEP_NS) / 10_000_000 * 10_000_000;
+            self.aiding.push(
+                self.aided
+                    .then(|| truth_aiding(&self.traj.truth(t_a as f64 * 1e-9), t_a)),
+            );
         }
     }
 }
@@ -140,7 +211,13 @@ fn check_solution(sol: &EpochSolution, what: &str) {
     assert_eq!(sol.sats_used.len(), CHANNELS, "{what}: satellites used");
 }
 
-fn receiver_benches(c: &mut Criterion, observe: &Tally, solve: &Tally, pvt: &Tally) {
+fn receiver_benches(
+    c: &mut Criterion,
+    observe: &Tally,
+    solve: &Tally,
+    pvt: &Tally,
+    tracking: &Tally,
+) {
     let mut g = c.benchmark_group("receiver");
     g.measurement_time(Duration::from_secs(3));
     g.warm_up_time(Duration::from_secs(1));
@@ -157,6 +234,25 @@ fn receiver_benches(c: &mut Criterion, observe: &Tally, solve: &Tally, pvt: &Tal
             }
             let el = start.elapsed();
             observe.add(iters, el);
+            el
+        })
+    });
+    drop(s);
+
+    // 1b. The same epoch with the tracking receiver: 12 channels of correlators, loops,
+    // lock detectors, the aiding's extrapolation and LOS projection, the clock loop.
+    let mut s = Stepper::tracking();
+    g.bench_function("observe_1ms_12ch_tracking_aided", |b| {
+        b.iter_custom(|iters| {
+            s.prepare(iters);
+            let start = Instant::now();
+            for (k, (t, tr)) in s.truths.iter().enumerate() {
+                let o =
+                    s.rx.observe(*t, tr, START_WEEK, START_TOW_S, s.aiding[k].as_ref());
+                black_box(o.channels.len());
+            }
+            let el = start.elapsed();
+            tracking.add(iters, el);
             el
         })
     });
@@ -246,9 +342,14 @@ fn receiver_benches(c: &mut Criterion, observe: &Tally, solve: &Tally, pvt: &Tal
 }
 
 fn main() {
-    let (observe, solve, pvt) = (Tally::default(), Tally::default(), Tally::default());
+    let (observe, solve, pvt, tracking) = (
+        Tally::default(),
+        Tally::default(),
+        Tally::default(),
+        Tally::default(),
+    );
     let mut c = Criterion::default().configure_from_args();
-    receiver_benches(&mut c, &observe, &solve, &pvt);
+    receiver_benches(&mut c, &observe, &solve, &pvt, &tracking);
     c.final_summary();
     // `cargo test --benches` runs each benchmark once: no figures from that.
     if observe.iters.get() < 1000 {
@@ -274,5 +375,15 @@ fn main() {
             share * 100.0,
             share_pvt * 100.0
         );
+        if let Some(tt) = tracking.mean_s() {
+            eprintln!(
+                "tracking receiver (loops, aided): {:.2} us per 1 ms epoch of 12 channels \
+                 (budget 20 us), {:.1}x the measurement-level epoch; 1000 epochs/s + 10 \
+                 solves/s = {:.2} % of a core",
+                us(tt),
+                tt / to,
+                (1000.0 * tt + 10.0 * ts) * 100.0
+            );
+        }
     }
 }

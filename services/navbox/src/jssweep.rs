@@ -23,7 +23,9 @@ use crate::inproc::run_in_process;
 use crate::scenario::{Scenario, load};
 use gnss_receiver::sim::jamming::cn0_eff_hz;
 use gnss_receiver::sim::signals::Signal;
-use navbox_protocol::{ChannelStatus, TrackingEvent, channel_flags, tracking_event_kind};
+use navbox_protocol::{
+    ChannelStatus, TrackingEvent, channel_flags, loss_reason, tracking_event_kind,
+};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -161,6 +163,11 @@ pub struct WindowStats {
     pub aided_samples: u64,
     /// Every loss of lock in the window (a channel can lose, reacquire and lose again).
     pub losses: u64,
+    /// The first losses by reason: the C/N0 estimate below the mode's floor, the
+    /// phase-lock indicator, anything else (code lock, pull-in, overlay).
+    pub first_loss_low_cn0: u64,
+    pub first_loss_phase_lock: u64,
+    pub first_loss_other: u64,
 }
 
 impl WindowStats {
@@ -172,6 +179,9 @@ impl WindowStats {
         self.tracking_samples += o.tracking_samples;
         self.aided_samples += o.aided_samples;
         self.losses += o.losses;
+        self.first_loss_low_cn0 += o.first_loss_low_cn0;
+        self.first_loss_phase_lock += o.first_loss_phase_lock;
+        self.first_loss_other += o.first_loss_other;
     }
 }
 
@@ -203,7 +213,7 @@ pub fn window_stats(
         ..Default::default()
     };
     for sat in &tracked {
-        let losses: Vec<u64> = events
+        let losses: Vec<&TrackingEvent> = events
             .iter()
             .filter(|e| {
                 (e.system, e.prn) == *sat
@@ -211,13 +221,17 @@ pub fn window_stats(
                     && e.header.t_valid_ns > from
                     && e.header.t_valid_ns <= end
             })
-            .map(|e| e.header.t_valid_ns)
             .collect();
         w.losses += losses.len() as u64;
         let until = match losses.first() {
-            Some(&t) => {
+            Some(e) => {
                 w.first_losses += 1;
-                t
+                match e.reason {
+                    loss_reason::LOW_CN0 => w.first_loss_low_cn0 += 1,
+                    loss_reason::PHASE_LOCK => w.first_loss_phase_lock += 1,
+                    _ => w.first_loss_other += 1,
+                }
+                e.header.t_valid_ns
             }
             None => end,
         };
@@ -550,6 +564,7 @@ mod tests {
             system: b'R',
             prn: 2,
             kind: tracking_event_kind::LOSS_OF_LOCK,
+            reason: loss_reason::PHASE_LOCK,
             ..Default::default()
         }];
         let w = window_stats(&st, &ev, 10.0, 40.0);
@@ -557,6 +572,7 @@ mod tests {
         assert_eq!(w.first_losses, 1);
         assert!((w.exposure_min - (9.0 + 29.0) / 60.0).abs() < 1e-9, "{w:?}");
         assert_eq!(w.losses, 1);
+        assert_eq!(w.first_loss_phase_lock, 1);
         // 2 x 290 samples after the ramp; channel 2 tracking for 9 s of them.
         assert_eq!(w.samples, 580);
         assert_eq!(w.tracking_samples, 290 + 89);

@@ -292,7 +292,7 @@ fn js_sweep(a: JsSweepArgs) -> anyhow::Result<()> {
         r.wall_s
     );
     say!(
-        "  {:>6} {:>10} {:>10} {:>12} {:>8}",
+        "  {:>6} {:>10} {:>10} {:>12} {:>8}  first losses by reason (cn0/phase/other)",
         "J/S dB",
         "C/N0eff",
         "lock",
@@ -301,12 +301,15 @@ fn js_sweep(a: JsSweepArgs) -> anyhow::Result<()> {
     );
     for p in &r.curve {
         say!(
-            "  {:>6.1} {:>10.1} {:>10.3} {:>12.3} {:>8.3}",
+            "  {:>6.1} {:>10.1} {:>10.3} {:>12.3} {:>8.3}  {}/{}/{}",
             p.js_db,
             p.cn0_eff_dbhz,
             p.lock_fraction,
             p.first_loss_rate_per_min,
-            p.aided_fraction
+            p.aided_fraction,
+            p.window.first_loss_low_cn0,
+            p.window.first_loss_phase_lock,
+            p.window.first_loss_other
         );
     }
     match r.threshold_db {

@@ -15,7 +15,9 @@
 //! | [`sync`] | overlay-code sync (NH10 / NH20, resolves the half cycle) and bit sync |
 //! | [`acquisition`] | search time / cost / detection model for acquisition and reacquisition |
 //! | [`channel`] | one channel: state machine, INS aiding feed-forward, observables, typed events |
-//! | [`config`] | the channel's serde configuration (not wired into the scenario yet) |
+//! | [`config`] | the channel's serde configuration (`[gnss.tracking.*]` of the scenario) |
+//! | [`bank`] | the channel bank: one channel per selected satellite on the signal environment, the aiding's extrapolation and LOS projection (troposphere included), the common clock loop, observables for the PVT / RINEX / NMEA |
+//! | [`wire`] | per-channel status and typed events for the `gnss_tracking` / `gnss_events` topics |
 //!
 //! ## Conventions
 //! - SI inside; phases in cycles (carrier) and chips (code), frequencies in Hz; every error
@@ -50,10 +52,11 @@
 //!   `1/(2 C/N0 T)`; the oracle's Monte Carlo credits it with ~3 dB of J/S in both regimes.
 //!   `A_hat` is the magnitude of an exponential average of the wiped prompt (time constant
 //!   0.1 s unaided, 1 s aided; below).
-//! - **Clock in aided mode (trap 1):** the navigation filter's receiver-clock drift enters
-//!   the aided NCO's feed-forward with the LOS range rate; the loop tracks only its
-//!   estimation error at 1 Hz. Without a valid drift the aided loop runs at 3 Hz and tracks
-//!   the oscillator itself.
+//! - **Clock in aided mode (trap 1):** a receiver-clock drift enters the aided NCO's
+//!   feed-forward with the LOS range rate; the loop tracks only its estimation error at
+//!   1 Hz. The bank's common clock loop provides it ([`bank`]: 5 Hz on the aided channels'
+//!   mean discriminator). Without a valid drift the aided loop runs at 3 Hz and tracks the
+//!   oscillator itself.
 //! - **Switching (trap 5):** 3rd order kept, states re-expressed as residuals of the
 //!   feed-forward; on engaging, the residual frequency is averaged over 0.5 s of valid aiding
 //!   and the residual rate starts at zero (the 42 Hz loop's rate state would cost ~100 deg at
@@ -78,9 +81,6 @@
 //!   effective at 1 ms); `pll.correct_discrete_bandwidth` designs for the effective value.
 //!
 //! ## Not done (yet)
-//! - The channel bank, the observables interface, PVT / RINEX / NMEA from the loops, the
-//!   scenario's jamming profiles and the per-channel status topic (the rest of issue 9); the
-//!   config is not wired into the scenario.
 //! - `A_hat` follows a J/S step with the mode's time constant: a jammer stepping by tens of
 //!   dB within ~1 s leaves the aided loop's gain `A / A_hat` below Kaplan's stability bound
 //!   (0.379) for seconds. Ramps are fine (the Monte Carlo ramps at 2 dB/s). A fast
