@@ -5,6 +5,7 @@
 //! (trajectory, imu-frontend, gnss-receiver, nav-computer) depend on this crate only, and
 //! `navbox-runtime` (transport, runner, recordings) builds on it.
 
+pub mod alloc_count;
 pub mod config;
 pub mod earth;
 pub mod fsutil;

@@ -38,7 +38,7 @@ use gnss_receiver::gnss::{
     C_MPS, EpochMeasurements, EpochSolution, GnssSystem, MeasSignal, solve_epoch_signals,
 };
 use gnss_receiver::sim::{SignalsConfig, SimReceiver};
-use navbox_protocol::{Aiding, Header, aiding_flags};
+use navbox_protocol::Aiding;
 use navbox_trajectory::{Trajectory, TrajectoryConfig, TrajectoryKind, TruthSample, build};
 use std::cell::Cell;
 use std::hint::black_box;
@@ -82,18 +82,7 @@ struct Stepper {
 
 /// Truth aiding valid at `t_ns` (the nav computer's message at its best).
 fn truth_aiding(tr: &TruthSample, t_ns: u64) -> Aiding {
-    Aiding {
-        header: Header {
-            t_valid_ns: t_ns,
-            ..Default::default()
-        },
-        pos_ecef_m: tr.pos_ecef_m.into(),
-        vel_ecef_mps: tr.vel_ecef_mps.into(),
-        acc_ecef_mps2: tr.acc_ecef_mps2.into(),
-        jerk_ecef_mps3: tr.jerk_ecef_mps3.into(),
-        flags: aiding_flags::VALID | aiding_flags::INTEGRATED,
-        ..Default::default()
-    }
+    gnss_receiver::aiding::aiding_from_truth(tr, t_ns)
 }
 
 impl Stepper {

@@ -33,6 +33,24 @@ impl Kinematics {
     }
 }
 
+/// An aiding message carrying the true kinematics of `tr` with time of validity
+/// `t_valid_ns`, flagged valid and integrated: the nav computer at its best (the receiver's
+/// `aiding_source = "truth"` experiment, tests and benchmarks).
+pub fn aiding_from_truth(tr: &navbox_trajectory::TruthSample, t_valid_ns: u64) -> Aiding {
+    Aiding {
+        header: navbox_protocol::Header {
+            t_valid_ns,
+            ..Default::default()
+        },
+        pos_ecef_m: tr.pos_ecef_m.into(),
+        vel_ecef_mps: tr.vel_ecef_mps.into(),
+        acc_ecef_mps2: tr.acc_ecef_mps2.into(),
+        jerk_ecef_mps3: tr.jerk_ecef_mps3.into(),
+        flags: navbox_protocol::aiding_flags::VALID | navbox_protocol::aiding_flags::INTEGRATED,
+        ..Default::default()
+    }
+}
+
 /// Extrapolate the aiding from its time of validity to scenario time `t_ns` by the cubic
 /// `p + v dt + a dt^2/2 + j dt^3/6` (jerk held constant). `dt` may be negative.
 pub fn extrapolate(a: &Aiding, t_ns: u64) -> Kinematics {
@@ -65,6 +83,21 @@ pub struct LosAiding {
 }
 
 impl LosAiding {
+    /// A zenith tropospheric delay (and its derivatives) mapped to elevation `el_rad` by
+    /// Saastamoinen's `1 / sin el` (the model's own mapping); zero at or below the horizon.
+    pub fn slant(&self, el_rad: f64) -> LosAiding {
+        if el_rad <= 0.0 {
+            return LosAiding::ZERO;
+        }
+        let m = 1.0 / el_rad.sin();
+        LosAiding {
+            range_m: self.range_m * m,
+            range_rate_mps: self.range_rate_mps * m,
+            range_accel_mps2: self.range_accel_mps2 * m,
+            range_jerk_mps3: self.range_jerk_mps3 * m,
+        }
+    }
+
     /// Nothing along the line of sight.
     pub const ZERO: LosAiding = LosAiding {
         range_m: 0.0,
@@ -114,17 +147,18 @@ pub fn los(
     }
 }
 
-/// The tropospheric delay along the line of sight and its first three time derivatives,
-/// as the receiver's model (Saastamoinen, the solver's) predicts them at the aided antenna
-/// kinematics: the delay follows the antenna's height, so a 50 g vertical manoeuvre moves
-/// it by ~0.1 m/s and ~0.15 m/s^2 (delay gradient ~3e-4 per metre of height at sea level):
-/// thirty times the aided loop's acceleration budget (tracking-oracle trap 2) unless it is
-/// fed forward with the geometric range. The height's derivatives are the local vertical's
-/// components of velocity, acceleration and jerk (the frame's curvature terms are below
-/// 0.1 m/s^2, i.e. 3e-5 m/s^2 of delay); the elevation is held over the interval (its rate,
-/// ~1e-4 rad/s from the satellite's motion, moves the delay by millimetres per second and
-/// is tracked by the loop).
-pub fn troposphere_los(rx: &Kinematics, el_rad: f64) -> LosAiding {
+/// The tropospheric delay at zenith and its first three time derivatives, as the
+/// receiver's model (Saastamoinen, the solver's) predicts them at the aided antenna
+/// kinematics; [`LosAiding::slant`] maps them to a satellite. The delay follows the
+/// antenna's height, so a 50 g vertical manoeuvre moves it by ~0.1 m/s and ~0.15 m/s^2 on a
+/// low satellite (gradient ~3e-4 per metre of height at sea level): thirty times the aided
+/// loop's acceleration budget (tracking-oracle trap 2) unless it is fed forward with the
+/// geometric range. The height's derivatives are the local vertical's components of
+/// velocity, acceleration and jerk (the frame's curvature terms are below 0.1 m/s^2, i.e.
+/// 3e-5 m/s^2 of delay); the elevation is held over the interval (its rate, ~1e-4 rad/s
+/// from the satellite's motion, moves the delay by millimetres per second and is tracked by
+/// the loop). One evaluation serves every channel of an interval.
+pub fn troposphere_zenith(rx: &Kinematics) -> LosAiding {
     use crate::gnss::atmosphere::saastamoinen_m;
     use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic};
     let geo = ecef_to_geodetic(&rx.pos_ecef_m);
@@ -139,7 +173,7 @@ pub fn troposphere_los(rx: &Kinematics, el_rad: f64) -> LosAiding {
     // Height derivatives of the model by central differences (the model is smooth; 50 m
     // steps keep round-off at 1e-12 m/m).
     const DH: f64 = 50.0;
-    let t = |h: f64| saastamoinen_m(geo.lat_rad, h, el_rad);
+    let t = |h: f64| saastamoinen_m(geo.lat_rad, h, std::f64::consts::FRAC_PI_2);
     let (tm, t0, tp) = (t(geo.height_m - DH), t(geo.height_m), t(geo.height_m + DH));
     let (tm2, tp2) = (t(geo.height_m - 2.0 * DH), t(geo.height_m + 2.0 * DH));
     let d1 = (tp - tm) / (2.0 * DH);
@@ -151,6 +185,12 @@ pub fn troposphere_los(rx: &Kinematics, el_rad: f64) -> LosAiding {
         range_accel_mps2: d1 * h2 + d2 * h1 * h1,
         range_jerk_mps3: d1 * h3 + 3.0 * d2 * h1 * h2 + d3 * h1 * h1 * h1,
     }
+}
+
+/// The slant tropospheric delay and its derivatives at elevation `el_rad` (Saastamoinen's
+/// mapping: the zenith value over `sin el`, held over the interval).
+pub fn troposphere_los(rx: &Kinematics, el_rad: f64) -> LosAiding {
+    troposphere_zenith(rx).slant(el_rad)
 }
 
 #[cfg(test)]

@@ -203,10 +203,11 @@ impl Service for Receiver {
                     .cfg
                     .gnss
                     .antenna_truth(&self.traj.truth(a.header.t_valid_ns as f64 * 1e-9));
-                a.pos_ecef_m = tr.pos_ecef_m.into();
-                a.vel_ecef_mps = tr.vel_ecef_mps.into();
-                a.acc_ecef_mps2 = tr.acc_ecef_mps2.into();
-                a.jerk_ecef_mps3 = tr.jerk_ecef_mps3.into();
+                let t = crate::aiding::aiding_from_truth(&tr, a.header.t_valid_ns);
+                a.pos_ecef_m = t.pos_ecef_m;
+                a.vel_ecef_mps = t.vel_ecef_mps;
+                a.acc_ecef_mps2 = t.acc_ecef_mps2;
+                a.jerk_ecef_mps3 = t.jerk_ecef_mps3;
                 a.flags |= aiding_flags::VALID;
             }
             self.aiding = Some(a);

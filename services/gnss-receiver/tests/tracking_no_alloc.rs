@@ -10,45 +10,7 @@ use gnss_receiver::sim::Signal;
 use gnss_receiver::tracking::{
     AidingInput, AidingStatus, Channel, ChannelConfig, ChannelEvent, EpochInput, LongPhase,
 };
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
-struct Counting;
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-fn count_one() {
-    let _ = COUNTING.try_with(|on| {
-        if on.get() {
-            let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
-        }
-    });
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count_one();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count_one();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-fn allocations_in(f: impl FnOnce()) -> usize {
-    let before = ALLOCATIONS.with(Cell::get);
-    COUNTING.with(|on| on.set(true));
-    f();
-    COUNTING.with(|on| on.set(false));
-    ALLOCATIONS.with(Cell::get) - before
-}
+use navbox_common::alloc_count::{Counting, allocations_in};
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
@@ -125,4 +87,42 @@ fn a_channel_step_does_not_allocate() {
         1
     );
     assert_eq!(allocations, 0, "allocations in Channel::step");
+}
+
+/// The channel bank (12 channels aided by the truth, the common clock loop, observables
+/// for the PVT) allocates nothing per 1 ms interval between the once-a-second satellite
+/// re-selections (which build their candidate list, and give a rising satellite its
+/// channel).
+#[test]
+fn an_aided_bank_interval_does_not_allocate() {
+    use gnss_receiver::aiding::aiding_from_truth;
+    use gnss_receiver::sim::{SignalsConfig, SimReceiver};
+    use navbox_trajectory::{TrajectoryConfig, TrajectoryKind, build};
+    let traj = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).unwrap();
+    let mut rx = SimReceiver::tracking(&SignalsConfig::default(), 3).unwrap();
+    let step = |rx: &mut SimReceiver, k: u64| {
+        let t_ns = k * 1_000_000;
+        let tr = traj.truth(t_ns as f64 * 1e-9);
+        let t_a = t_ns.saturating_sub(1_000_000) / 10_000_000 * 10_000_000;
+        let a = aiding_from_truth(&traj.truth(t_a as f64 * 1e-9), t_a);
+        rx.observe(t_ns, &tr, 1712, 259_200.0, Some(&a));
+        if k % 100 == 0 {
+            rx.solve(t_ns, 1712, 259_200.0);
+        }
+    };
+    for k in 0..=2_500 {
+        step(&mut rx, k);
+    }
+    let b = rx.tracking_bank().unwrap();
+    assert!(b.stats().aided_intervals > 0, "{:?}", b.stats());
+    // Intervals 2501..2999: inside one selection second, the 10 Hz solves excluded.
+    let mut n = 0;
+    for k in 2_501..3_000u64 {
+        if k % 100 == 0 {
+            step(&mut rx, k);
+            continue;
+        }
+        n += allocations_in(|| step(&mut rx, k));
+    }
+    assert_eq!(n, 0, "{n} allocations in 495 aided bank intervals");
 }

@@ -530,7 +530,40 @@ impl TrackingObservables {
         (code, carrier)
     }
 
+    /// The aiding of the interval ending at `t_mid_ns + T/2`, extrapolated to its middle,
+    /// with the zenith troposphere at those kinematics: once per interval for all channels.
+    fn aiding_kinematics(
+        &self,
+        aiding: Option<&Aiding>,
+        t_mid_ns: u64,
+    ) -> Option<(crate::aiding::Kinematics, crate::aiding::LosAiding)> {
+        let a = aiding?;
+        let k = if self.cfg.aiding_extrapolation {
+            crate::aiding::extrapolate(a, t_mid_ns)
+        } else {
+            crate::aiding::extrapolate(a, a.header.t_valid_ns)
+        };
+        let tz = if self.env.config().troposphere {
+            crate::aiding::troposphere_zenith(&k)
+        } else {
+            crate::aiding::LosAiding::ZERO
+        };
+        Some((k, tz))
+    }
+
+    #[cfg(test)]
     fn aiding_input(&self, g: &SatSignal, aiding: Option<&Aiding>, t_mid_ns: u64) -> AidingInput {
+        let kin = self.aiding_kinematics(aiding, t_mid_ns);
+        self.aiding_input_with(g, aiding, t_mid_ns, kin.as_ref())
+    }
+
+    fn aiding_input_with(
+        &self,
+        g: &SatSignal,
+        aiding: Option<&Aiding>,
+        t_mid_ns: u64,
+        kin: Option<&(crate::aiding::Kinematics, crate::aiding::LosAiding)>,
+    ) -> AidingInput {
         let Some(a) = aiding else {
             return AidingInput::NONE;
         };
@@ -548,19 +581,13 @@ impl TrackingObservables {
                 ..AidingInput::NONE
             };
         }
-        let k = if self.cfg.aiding_extrapolation {
-            crate::aiding::extrapolate(a, t_mid_ns)
-        } else {
-            crate::aiding::extrapolate(a, a.header.t_valid_ns)
+        let Some((k, tz)) = kin else {
+            return AidingInput::NONE;
         };
         let sat_acc =
             crate::aiding::satellite_acc_ecef_mps2(&g.sat_pos_ecef_m, &g.sat_vel_ecef_mps);
-        let l = crate::aiding::los(&k, &g.sat_pos_ecef_m, &g.sat_vel_ecef_mps, &sat_acc);
-        let tr = if self.env.config().troposphere {
-            crate::aiding::troposphere_los(&k, g.el_rad)
-        } else {
-            crate::aiding::LosAiding::ZERO
-        };
+        let l = crate::aiding::los(k, &g.sat_pos_ecef_m, &g.sat_vel_ecef_mps, &sat_acc);
+        let tr = tz.slant(g.el_rad);
         AidingInput {
             status,
             // The carrier Doppler is -(rho' + T' + c (ddt_r - ddt_s)) / lambda: fold the
@@ -739,7 +766,7 @@ impl Observables for TrackingObservables {
                     self.slots.push(slot);
                 }
             }
-            self.slots.sort_by_key(|s| s.sat);
+            self.slots.sort_unstable_by_key(|s| s.sat);
             self.started = true;
         }
         let t_mid_ns = navbox_common::time::s_to_ns(truth.t_s - 0.5 * INTERVAL_S);
@@ -750,6 +777,7 @@ impl Observables for TrackingObservables {
         // The clock loop's input: C/N0-weighted mean discriminator of the aided channels
         // whose NCO carries its drift, metres.
         let (mut clk_sum_m, mut clk_w, mut clk_n) = (0.0, 0.0, 0usize);
+        let kin = self.aiding_kinematics(aiding, t_mid_ns);
         for i in 0..self.slots.len() {
             if std::mem::take(&mut self.slots[i].fresh) {
                 continue;
@@ -765,7 +793,7 @@ impl Observables for TrackingObservables {
                 carrier_phase_start_cyc: self.slots[i].carrier_end,
                 carrier_phase_end_cyc: carrier,
                 cn0_eff_hz: if self.blocked { 0.0 } else { g.cn0_eff_hz },
-                aiding: self.aiding_input(&g, aiding, t_mid_ns),
+                aiding: self.aiding_input_with(&g, aiding, t_mid_ns, kin.as_ref()),
             };
             let o = self.slots[i].ch.step(&inp);
             if o.aided && o.observables_valid && inp.aiding.clock_drift_valid {
@@ -920,7 +948,7 @@ mod dynamics {
     use crate::sim::environment::SignalsConfig;
     use crate::sim::receiver::SimReceiver;
     use nalgebra::Vector3;
-    use navbox_protocol::{Header, pvt_flags};
+    use navbox_protocol::pvt_flags;
     use navbox_trajectory::{Trajectory, TrajectoryConfig, TrajectoryKind, build};
 
     fn rms(v: &[f64]) -> f64 {
@@ -928,18 +956,7 @@ mod dynamics {
     }
 
     fn truth_aiding(tr: &TruthSample, t_ns: u64) -> Aiding {
-        Aiding {
-            header: Header {
-                t_valid_ns: t_ns,
-                ..Default::default()
-            },
-            pos_ecef_m: tr.pos_ecef_m.into(),
-            vel_ecef_mps: tr.vel_ecef_mps.into(),
-            acc_ecef_mps2: tr.acc_ecef_mps2.into(),
-            jerk_ecef_mps3: tr.jerk_ecef_mps3.into(),
-            flags: aiding_flags::VALID | aiding_flags::INTEGRATED,
-            ..Default::default()
-        }
+        crate::aiding::aiding_from_truth(tr, t_ns)
     }
 
     /// Runs the paper's 50 g trajectory for `secs` with truth aiding every 10 ms (or none);
