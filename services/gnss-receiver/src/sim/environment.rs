@@ -266,6 +266,8 @@ pub struct SignalEnvironment {
     /// Interpolate satellite states (the tracking receiver's 1 ms steps).
     interpolate: bool,
     cache: BTreeMap<SatId, SatelliteCache>,
+    /// The last antenna position's geodetic position and local-level frame.
+    frame: Option<(Vector3<f64>, navbox_common::earth::Geodetic, nalgebra::Matrix3<f64>)>,
 }
 
 impl SignalEnvironment {
@@ -288,6 +290,7 @@ impl SignalEnvironment {
             last_selection: None,
             interpolate,
             cache: BTreeMap::new(),
+            frame: None,
         }
     }
 
@@ -392,6 +395,23 @@ impl SignalEnvironment {
         Some(hermite(&c.a.1, &c.b.1, x, h))
     }
 
+    /// The geodetic position and local-level frame of the antenna at `r`, once per position
+    /// (every channel of an interval shares them).
+    fn receiver_frame(
+        &mut self,
+        r: &Vector3<f64>,
+    ) -> (navbox_common::earth::Geodetic, nalgebra::Matrix3<f64>) {
+        match &self.frame {
+            Some((at, g, c)) if at == r => (*g, *c),
+            _ => {
+                let g = ecef_to_geodetic(r);
+                let c = c_ned_to_ecef(g.lat_rad, g.lon_rad);
+                self.frame = Some((*r, g, c));
+                (g, c)
+            }
+        }
+    }
+
     /// Light-time-iterated signal of `sat` received at true time `t` by an antenna at `r`
     /// moving at `v` (scenario time `t_s` for the jammers).
     pub fn signal(
@@ -402,20 +422,23 @@ impl SignalEnvironment {
         r: &Vector3<f64>,
         v: &Vector3<f64>,
     ) -> Option<SatSignal> {
+        // Light time: the iteration contracts by |rho'|/c ~ 1e-5 per step, so from 75 ms
+        // three steps leave ~1e-19 s.
         let mut tau = 0.075;
         let mut st = self.state_at(sat, t.add_s(-tau))?;
-        let mut rs = st.pos_ecef_m;
-        for _ in 0..4 {
+        let mut rs = sagnac_rotate(&st.pos_ecef_m, tau);
+        for _ in 0..2 {
+            tau = (rs - r).norm() / C_MPS;
             st = self.state_at(sat, t.add_s(-tau))?;
             rs = sagnac_rotate(&st.pos_ecef_m, tau);
-            tau = (rs - r).norm() / C_MPS;
         }
+        tau = (rs - r).norm() / C_MPS;
         let d = rs - r;
         let range_m = d.norm();
         let los = d / range_m;
         let vs = sagnac_rotate(&st.vel_ecef_mps, tau);
-        let geo = ecef_to_geodetic(r);
-        let ned = c_ned_to_ecef(geo.lat_rad, geo.lon_rad).transpose() * los;
+        let (geo, c_ne) = self.receiver_frame(r);
+        let ned = c_ne.transpose() * los;
         let el_rad = (-ned.z).asin();
         let az_rad = ned.y.atan2(ned.x).rem_euclid(2.0 * PI);
         let cfg = &self.cfg;
