@@ -242,6 +242,43 @@ mod tests {
         }
     }
 
+    /// For motion that is a cubic in time (constant jerk) the extrapolation is exact, forward
+    /// and backward, in position, velocity, acceleration and jerk (to round-off).
+    #[test]
+    fn extrapolation_is_exact_for_cubic_motion() {
+        let (p0, v0, a0, j0) = (
+            Vector3::new(2.8e6, 2.2e6, 5.2e6),
+            Vector3::new(120.0, -40.0, 15.0),
+            Vector3::new(300.0, -90.0, 45.0),
+            Vector3::new(-480.0, 200.0, 60.0),
+        );
+        let at = |dt: f64| {
+            (
+                p0 + v0 * dt + a0 * (dt * dt / 2.0) + j0 * (dt * dt * dt / 6.0),
+                v0 + a0 * dt + j0 * (dt * dt / 2.0),
+                a0 + j0 * dt,
+            )
+        };
+        let mut ad = Aiding::default();
+        ad.header.t_valid_ns = 5_000_000_000;
+        ad.pos_ecef_m = p0.into();
+        ad.vel_ecef_mps = v0.into();
+        ad.acc_ecef_mps2 = a0.into();
+        ad.jerk_ecef_mps3 = j0.into();
+        for dt_ms in [-20i64, -1, 0, 1, 7, 50, 100, 250] {
+            let k = extrapolate(&ad, (5_000_000_000 + dt_ms * 1_000_000) as u64);
+            let (p, v, a) = at(dt_ms as f64 * 1e-3);
+            assert!(
+                (k.pos_ecef_m - p).norm() < 1e-8,
+                "{dt_ms} ms: {}",
+                (k.pos_ecef_m - p).norm()
+            );
+            assert!((k.vel_ecef_mps - v).norm() < 1e-10, "{dt_ms} ms");
+            assert!((k.acc_ecef_mps2 - a).norm() < 1e-10, "{dt_ms} ms");
+            assert_eq!(k.jerk_ecef_mps3, j0);
+        }
+    }
+
     /// Extrapolating 100 ms of the 50 g sinusoid with jerk leaves millimetres; without
     /// acceleration and jerk, metres (tracking-oracle trap 3).
     #[test]

@@ -267,7 +267,11 @@ pub struct SignalEnvironment {
     interpolate: bool,
     cache: BTreeMap<SatId, SatelliteCache>,
     /// The last antenna position's geodetic position and local-level frame.
-    frame: Option<(Vector3<f64>, navbox_common::earth::Geodetic, nalgebra::Matrix3<f64>)>,
+    frame: Option<(
+        Vector3<f64>,
+        navbox_common::earth::Geodetic,
+        nalgebra::Matrix3<f64>,
+    )>,
 }
 
 impl SignalEnvironment {
