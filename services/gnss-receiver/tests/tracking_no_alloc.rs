@@ -106,7 +106,7 @@ fn an_aided_bank_interval_does_not_allocate() {
         let t_a = t_ns.saturating_sub(1_000_000) / 10_000_000 * 10_000_000;
         let a = aiding_from_truth(&traj.truth(t_a as f64 * 1e-9), t_a);
         rx.observe(t_ns, &tr, 1712, 259_200.0, Some(&a));
-        if k % 100 == 0 {
+        if k.is_multiple_of(100) {
             rx.solve(t_ns, 1712, 259_200.0);
         }
     };
