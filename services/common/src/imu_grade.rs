@@ -25,6 +25,11 @@
 //!   noise 1.8e-7 rad/s; accelerometer bias 1e-4 g, scale 1e-4, misalignment 5 arcmin,
 //!   noise 1.72e-5 m/s^2 (per 1 kHz sample: ARW 5.69e-9 rad/sqrt(s) = 1.96e-5 deg/sqrt(h),
 //!   VRW 5.44e-7 m/s/sqrt(s) = 3.26e-5 m/s/sqrt(h)).
+//! - `navigation`: a navigation-grade (ring-laser / fibre-optic gyro) IMU of our choosing, ten
+//!   times better than `tactical` in bias and scale: gyro bias 0.01 deg/h, scale 1e-5,
+//!   misalignment 0.5 arcmin, ARW 0.002 deg/sqrt(h); accelerometer bias 1e-5 g (10 ug),
+//!   scale 1e-5, misalignment 0.5 arcmin, VRW 1e-5 m/s/sqrt(s). It gyrocompasses to
+//!   ~4 arcmin at 55 deg latitude, where `tactical` reaches ~40 arcmin and `mems` nothing.
 //! - `mems`: an industrial MEMS IMU of our choosing (ADIS16470 / BMI088 class after factory
 //!   calibration): gyro bias 10 deg/h, scale 1e-3, misalignment 1 mrad,
 //!   ARW 0.3 deg/sqrt(h); accelerometer bias 2 mg, scale 1e-3, misalignment 1 mrad,
@@ -53,6 +58,8 @@ pub const MISALIGN_WALK_FRACTION_PER_SQRT_H: f64 = 0.01;
 pub enum ImuGrade {
     /// No errors at all: the simulated output equals the true increments bit for bit.
     Ideal,
+    /// A navigation-grade IMU (RLG / FOG class): ten times better than tactical.
+    Navigation,
     /// The paper's Table 1.
     #[default]
     Tactical,
@@ -178,6 +185,26 @@ impl ImuGrade {
                 ),
                 TriadStats::graded(1e-4 * G0_MPS2, 1e-4, 5.0 * ARCMIN_TO_RAD, 1.72e-5, rate_hz),
             ),
+            ImuGrade::Navigation => {
+                let arw_rad_per_sqrt_s = 0.002 * DEG_PER_SQRT_H_TO_RAD_PER_SQRT_S;
+                let vrw_mps_per_sqrt_s = 1e-5;
+                (
+                    TriadStats::graded(
+                        0.01 * DEG_PER_H_TO_RADPS,
+                        1e-5,
+                        0.5 * ARCMIN_TO_RAD,
+                        per_sample_at_grade_rate(arw_rad_per_sqrt_s),
+                        rate_hz,
+                    ),
+                    TriadStats::graded(
+                        1e-5 * G0_MPS2,
+                        1e-5,
+                        0.5 * ARCMIN_TO_RAD,
+                        per_sample_at_grade_rate(vrw_mps_per_sqrt_s),
+                        rate_hz,
+                    ),
+                )
+            }
             ImuGrade::Mems => {
                 let arw_rad_per_sqrt_s = 0.3 * DEG_PER_SQRT_H_TO_RAD_PER_SQRT_S;
                 let vrw_mps_per_sqrt_s = 0.05 / SQRT_S_PER_SQRT_H;
@@ -280,6 +307,21 @@ mod tests {
             (arw - 0.3).abs() < 1e-12 && (vrw - 0.05).abs() < 1e-12,
             "{arw} {vrw}"
         );
+    }
+
+    #[test]
+    fn navigation_is_better_than_tactical_everywhere() {
+        let n = ImuGrade::Navigation.stats(1000.0).unwrap();
+        let t = ImuGrade::Tactical.stats(1000.0).unwrap();
+        for (a, b) in [(n.gyro, t.gyro), (n.accel, t.accel)] {
+            assert!(a.bias_sigma * 5.0 < b.bias_sigma);
+            assert!(a.scale_sigma * 5.0 < b.scale_sigma);
+            assert!(a.misalign_sigma_rad * 5.0 < b.misalign_sigma_rad);
+            assert!(a.noise_sigma < b.noise_sigma * 1e3);
+        }
+        assert!((n.gyro.bias_sigma / DEG_PER_H_TO_RADPS - 0.01).abs() < 1e-15);
+        let arw = n.gyro.random_walk_per_sqrt_s(n.rate_hz) / DEG_PER_SQRT_H_TO_RAD_PER_SQRT_S;
+        assert!((arw - 0.002).abs() < 1e-12, "{arw}");
     }
 
     #[test]

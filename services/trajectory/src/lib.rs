@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 
 mod profiles;
 
-use profiles::{Aircraft, PaperHd, Static};
+use profiles::{Aircraft, Car, PaperHd, Static};
 
 /// Exact truth of a trajectory at one instant. All vectors SI; `_ecef` vectors in ECEF,
 /// `_body` vectors in body axes (X forward, Y right, Z down).
@@ -113,6 +113,8 @@ pub enum TrajectoryKind {
     Static,
     PaperHd,
     Aircraft,
+    /// Urban driving: stops, sharp turns (see `car` in [`list`]).
+    Car,
 }
 
 impl TrajectoryKind {
@@ -121,6 +123,7 @@ impl TrajectoryKind {
             TrajectoryKind::Static => "static",
             TrajectoryKind::PaperHd => "paper-hd",
             TrajectoryKind::Aircraft => "aircraft",
+            TrajectoryKind::Car => "car",
         }
     }
 }
@@ -131,7 +134,7 @@ impl TrajectoryKind {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrajectoryConfig {
-    /// `"static" | "paper-hd" | "aircraft"`.
+    /// `"static" | "paper-hd" | "aircraft" | "car"`.
     pub kind: TrajectoryKind,
     /// Start latitude, deg (default 55.75).
     #[serde(default = "default_lat_deg")]
@@ -171,7 +174,7 @@ pub struct TrajectoryConfig {
 
     // --- aircraft: track frame (x along heading, y right, up):
     //     x = v t, y = A_w (1 - cos(w_w t)), up = A_c sin(w_c t) ---
-    /// aircraft: along-track speed, m/s (default 120).
+    /// aircraft: along-track speed, m/s (default 120); car: cruise speed (default 12).
     pub speed_mps: Option<f64>,
     /// aircraft: lateral weave amplitude A_w, m (default 1600).
     pub weave_amplitude_m: Option<f64>,
@@ -181,6 +184,18 @@ pub struct TrajectoryConfig {
     pub climb_amplitude_m: Option<f64>,
     /// aircraft: climb angular frequency w_c, rad/s (default 0.02).
     pub climb_omega_radps: Option<f64>,
+
+    // --- car: stop, accelerate, cruise a block, slow, turn 90 deg, ... (see `Car`) ---
+    /// car: speed through the turns, m/s (default 5).
+    pub turn_speed_mps: Option<f64>,
+    /// car: length of each cruise at `speed_mps`, m (default 100).
+    pub block_length_m: Option<f64>,
+    /// car: duration of each stop, s (default 6; two stops per cycle, the first at t = 0).
+    pub stop_s: Option<f64>,
+    /// car: peak longitudinal acceleration and braking, m/s^2 (default 2).
+    pub accel_mps2: Option<f64>,
+    /// car: peak yaw rate in the turns, deg/s (default 45: a 90 deg turn in 4 s).
+    pub turn_rate_dps: Option<f64>,
 }
 
 fn default_lat_deg() -> f64 {
@@ -217,6 +232,11 @@ impl TrajectoryConfig {
             weave_omega_radps: None,
             climb_amplitude_m: None,
             climb_omega_radps: None,
+            turn_speed_mps: None,
+            block_length_m: None,
+            stop_s: None,
+            accel_mps2: None,
+            turn_rate_dps: None,
         }
     }
 
@@ -232,6 +252,16 @@ impl TrajectoryConfig {
             ("pitch_omega_radps", self.pitch_omega_radps),
             ("yaw_amplitude_deg", self.yaw_amplitude_deg),
             ("yaw_omega_radps", self.yaw_omega_radps),
+        ]
+    }
+
+    fn car_fields(&self) -> [(&'static str, Option<f64>); 5] {
+        [
+            ("turn_speed_mps", self.turn_speed_mps),
+            ("block_length_m", self.block_length_m),
+            ("stop_s", self.stop_s),
+            ("accel_mps2", self.accel_mps2),
+            ("turn_rate_dps", self.turn_rate_dps),
         ]
     }
 
@@ -285,6 +315,7 @@ impl TrajectoryConfig {
             .paper_hd_fields()
             .iter()
             .chain(self.aircraft_fields().iter())
+            .chain(self.car_fields().iter())
         {
             if let Some(v) = v {
                 finite(k, *v)?;
@@ -294,14 +325,22 @@ impl TrajectoryConfig {
             TrajectoryKind::Static => {
                 foreign(&self.paper_hd_fields(), "paper-hd")?;
                 foreign(&self.aircraft_fields(), "aircraft")?;
+                foreign(&self.car_fields(), "car")?;
             }
             TrajectoryKind::PaperHd => {
                 foreign(&self.aircraft_fields(), "aircraft")?;
+                foreign(&self.car_fields(), "car")?;
                 PaperHd::from_config(self)?;
             }
             TrajectoryKind::Aircraft => {
                 foreign(&self.paper_hd_fields(), "paper-hd")?;
+                foreign(&self.car_fields(), "car")?;
                 Aircraft::from_config(self)?;
+            }
+            TrajectoryKind::Car => {
+                foreign(&self.paper_hd_fields(), "paper-hd")?;
+                foreign(&self.aircraft_fields()[1..], "aircraft")?;
+                Car::from_config(self)?;
             }
         }
         Ok(())
@@ -327,6 +366,7 @@ pub fn build(cfg: &TrajectoryConfig) -> Result<Box<dyn Trajectory>, ConfigError>
             origin,
             Aircraft::from_config(cfg)?,
         )),
+        TrajectoryKind::Car => Box::new(InLocalFrame::new("car", origin, Car::from_config(cfg)?)),
     })
 }
 
@@ -341,6 +381,10 @@ pub fn list() -> &'static [(&'static str, &'static str)] {
         (
             "aircraft",
             "120 m/s cruise with S-turns (+-28 deg heading, coordinated bank ~15 deg) and gentle climb/descent",
+        ),
+        (
+            "car",
+            "urban driving: stops, 12 m/s blocks, 90 deg turns at 5 m/s (45 deg/s peak yaw rate), 2 m/s^2",
         ),
     ]
 }

@@ -6,6 +6,7 @@ fn all() -> Vec<Box<dyn Trajectory>> {
         TrajectoryKind::Static,
         TrajectoryKind::PaperHd,
         TrajectoryKind::Aircraft,
+        TrajectoryKind::Car,
     ]
     .into_iter()
     .map(|k| {
@@ -247,4 +248,50 @@ fn config_parses_and_names_bad_keys() {
     let names: Vec<&str> = list().iter().map(|(n, _)| *n).collect();
     let built: Vec<&str> = all().iter().map(|t| t.name()).collect();
     assert_eq!(names, built);
+}
+
+/// The car: at rest at the start and in its stops, cruise and turn speeds, accelerations of
+/// a car (peak longitudinal 2 m/s^2, lateral ~3.9 m/s^2 in the 45 deg/s turns), continuous
+/// across the cycle boundary, and back at the start heading after a cycle.
+#[test]
+fn car_drives_blocks_with_stops_and_sharp_turns() {
+    let c = TrajectoryConfig::new(TrajectoryKind::Car);
+    let tr = build(&c).unwrap();
+    let s0 = tr.truth(0.0);
+    assert!(s0.vel_ecef_mps.norm() < 1e-12);
+    assert_eq!(tr.truth(-5.0).pos_ecef_m, s0.pos_ecef_m);
+    let (mut vmax, mut along, mut lat, mut rate, mut stopped_s) =
+        (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0);
+    let dt = 0.01;
+    let n = 40_000;
+    for k in 0..n {
+        let s = tr.truth(k as f64 * dt);
+        let v = s.vel_ecef_mps.norm();
+        vmax = vmax.max(v);
+        if v < 1e-6 {
+            stopped_s += dt;
+        }
+        if v > 1e-3 {
+            let u = s.vel_ecef_mps / v;
+            along = along.max(s.acc_ecef_mps2.dot(&u).abs());
+            lat = lat.max((s.acc_ecef_mps2 - u * s.acc_ecef_mps2.dot(&u)).norm());
+        }
+        rate = rate.max(s.omega_ib_body_radps.z.abs());
+    }
+    assert!((vmax - 12.0).abs() < 1e-6, "{vmax}");
+    assert!((along - 2.0).abs() < 0.05, "longitudinal {along}");
+    assert!(lat > 3.0 && lat < 4.5, "lateral {lat}");
+    assert!(
+        (rate.to_degrees() - 45.0).abs() < 0.5,
+        "yaw rate {}",
+        rate.to_degrees()
+    );
+    assert!(stopped_s > 20.0, "stopped {stopped_s} s in 400 s");
+    // Continuity and periodic heading: find the cycle from the config's plan by its stops.
+    let car = profiles::Car::from_config(&c).unwrap().cycle_s;
+    assert!((car - 182.4).abs() < 1e-9, "{car}");
+    let a = tr.truth(car - 1e-6);
+    let b = tr.truth(car + 1e-6);
+    assert!((a.pos_ecef_m - b.pos_ecef_m).norm() < 1e-4);
+    assert!(a.q_body_to_ecef.angle_to(&s0.q_body_to_ecef) < 1e-6);
 }
