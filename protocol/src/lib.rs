@@ -284,6 +284,18 @@ pub mod health_state {
     pub const FAILED: u32 = 4;
 }
 
+/// The nav computer's [`Health::conditions`] bits.
+pub mod nav_conditions {
+    /// The filter has not started (waiting for a fix, aligning).
+    pub const INITIALISING: u32 = 1 << 0;
+    /// No valid PVT for `outage_after_s`.
+    pub const GNSS_OUTAGE: u32 = 1 << 1;
+    /// Standstill detected: zero-velocity updates.
+    pub const STANDSTILL: u32 = 1 << 2;
+    /// The filter diverged and was re-initialised from GNSS in the last 10 s.
+    pub const RECOVERED: u32 = 1 << 3;
+}
+
 /// Periodic status of one process (1 Hz of scenario time, plus once at stop).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]

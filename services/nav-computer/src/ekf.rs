@@ -1008,6 +1008,96 @@ impl Ekf {
         x
     }
 
+    /// Re-initialise the navigation block after a divergence (or an in-motion re-alignment):
+    /// V, q (and the position used for gravity) replaced by `state`, their covariance by
+    /// `vel_cov_ecef_m2ps2` and an attitude covariance about ECEF axes `att_cov_ecef_rad2`
+    /// (mapped to the quaternion block), the cross-covariances between the navigation block
+    /// and the sensor errors cleared (the old ones belong to the diverged state).
+    ///
+    /// Sensor errors: an estimate beyond `credible_sigmas` times its initial sigma
+    /// (`initial`) is not credible and is reset to zero with its initial variance; the others
+    /// are kept with their variance, which is raised to at least a quarter of the initial
+    /// one (`(sigma0/2)^2`), since what the diverged filter learnt is suspect. Returns how
+    /// many sensor-error elements were reset.
+    pub fn reinitialise_navigation(
+        &mut self,
+        state: NavState,
+        vel_cov_ecef_m2ps2: &Matrix3<f64>,
+        att_cov_ecef_rad2: &Matrix3<f64>,
+        initial: &EkfInitialSigmas,
+        credible_sigmas: f64,
+    ) -> usize {
+        self.propagate_covariance();
+        self.strapdown.set_state(state);
+        let mut reset = 0;
+        let mut check = |x: &mut f64, p: &mut f64, sigma0: f64| {
+            if x.abs() > credible_sigmas * sigma0 || !x.is_finite() {
+                *x = 0.0;
+                *p = sigma0 * sigma0;
+                reset += 1;
+            } else {
+                *p = p.max(0.25 * sigma0 * sigma0);
+            }
+        };
+        let mut diag: [f64; N_STATES] = [0.0; N_STATES];
+        for (i, d) in diag.iter_mut().enumerate() {
+            *d = self.p[(i, i)];
+        }
+        for i in 0..3 {
+            check(
+                &mut self.gyro_bias_radps[i],
+                &mut diag[idx::BG + i],
+                initial.gyro_bias_radps,
+            );
+            check(
+                &mut self.accel_bias_mps2[i],
+                &mut diag[idx::BA + i],
+                initial.accel_bias_mps2,
+            );
+        }
+        for (k, &(i, j)) in PIVOT_ELEMENTS.iter().enumerate() {
+            let (sg, sa) = if i == j {
+                (initial.gyro_scale, initial.accel_scale)
+            } else {
+                (initial.gyro_misalign_rad, initial.accel_misalign_rad)
+            };
+            check(&mut self.gyro_m[k], &mut diag[idx::MG + k], sg);
+            check(&mut self.accel_m[k], &mut diag[idx::MA + k], sa);
+        }
+        // Sensor-error block: keep the correlations among the kept elements, scaled to the
+        // new variances; reset elements lose theirs.
+        let old = self.p;
+        for i in idx::ERR..N_STATES {
+            for j in idx::ERR..N_STATES {
+                self.p[(i, j)] = if i == j {
+                    diag[i]
+                } else {
+                    let (pi, pj) = (old[(i, i)], old[(j, j)]);
+                    if pi > 0.0 && pj > 0.0 {
+                        old[(i, j)] / (pi * pj).sqrt() * (diag[i] * diag[j]).sqrt()
+                    } else {
+                        0.0
+                    }
+                };
+            }
+        }
+        for i in 0..idx::N_NAV {
+            for j in 0..N_STATES {
+                self.p[(i, j)] = 0.0;
+                self.p[(j, i)] = 0.0;
+            }
+        }
+        self.p
+            .fixed_view_mut::<3, 3>(idx::V, idx::V)
+            .copy_from(&((vel_cov_ecef_m2ps2 + vel_cov_ecef_m2ps2.transpose()) * 0.5));
+        let xq = xi(&state.q_body_to_ecef);
+        self.p
+            .fixed_view_mut::<4, 4>(idx::Q, idx::Q)
+            .copy_from(&(xq * att_cov_ecef_rad2 * xq.transpose() * 0.25));
+        self.symmetrise();
+        reset
+    }
+
     /// Replaces the position used by the gravity model (ECEF, m): the separate position loop
     /// feeds its estimate here.
     pub fn set_position_ecef_m(&mut self, pos_ecef_m: Vector3<f64>) {

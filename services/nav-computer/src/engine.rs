@@ -7,7 +7,7 @@
 //! instability, `gravity_height = "gnss"`), but they do not correct the solution yet (the
 //! 27-state EKF of the next issue does).
 
-use crate::integrated::{IntegratedNav, IntegrationConfig, ResolvedIntegration};
+use crate::integrated::{IntegratedNav, IntegrationConfig, ResolveContext, ResolvedIntegration};
 use crate::strapdown::{GravityHeight, ImuIncrement, NavState, Strapdown, StrapdownConfig};
 use nalgebra::{UnitQuaternion, Vector3};
 use navbox_common::config::ConfigError;
@@ -139,6 +139,16 @@ impl NavConfig {
     /// Output periods must be whole numbers of IMU samples. Errors name the full key
     /// (`nav.<key>`, `nav.integration.<key>`, `nav.integration.ekf.<key>`, ...).
     pub fn resolve(&self, imu: &ImuStats) -> Result<ResolvedNavConfig, ConfigError> {
+        self.resolve_with(imu, &ResolveContext::default())
+    }
+
+    /// [`NavConfig::resolve`] with what the grade- and source-dependent defaults need
+    /// (`nav.integration.alignment = "auto"`, the INS model error by `imu.grade`).
+    pub fn resolve_with(
+        &self,
+        imu: &ImuStats,
+        ctx: &ResolveContext,
+    ) -> Result<ResolvedNavConfig, ConfigError> {
         let imu_rate_hz = imu.rate_hz;
         let err = |k: &str, p: String| Err(ConfigError::new("scenario", format!("nav.{k}"), p));
         for (k, v) in [
@@ -171,7 +181,7 @@ impl NavConfig {
                 ),
             );
         }
-        let integration = self.integration.resolve(imu)?;
+        let integration = self.integration.resolve(imu, ctx)?;
         let e = &self.initial_error;
         for (k, v) in [
             ("pos_ned_m", e.pos_ned_m),

@@ -27,14 +27,18 @@
 //!   and counted (`fused_late`). With `delay_compensation = false` every PVT is fused at
 //!   arrival as if it were valid now (the naive scheme, for comparison).
 
+use crate::alignment::{
+    Alignment, AlignmentWindow, QuietDetector, align_in_motion, attitude_cov_ecef,
+};
 use crate::ekf::{
-    Ekf, EkfConfig, EkfInitialSigmas, EkfSettings, InitialSigmaSettings, UpdateStatus,
+    Ekf, EkfConfig, EkfInitialSigmas, EkfSettings, InitialSigmaSettings, UpdateOutcome,
+    UpdateStatus,
 };
 use crate::strapdown::{GravityHeight, ImuIncrement, NavState, Strapdown, StrapdownConfig};
 use nalgebra::{Cholesky, Matrix3, Vector3};
 use navbox_common::config::ConfigError;
 use navbox_common::earth::omega_ie_ecef;
-use navbox_common::imu_grade::ImuStats;
+use navbox_common::imu_grade::{ImuGrade, ImuStats};
 use navbox_protocol::GnssPvt;
 use serde::{Deserialize, Serialize};
 
@@ -78,6 +82,99 @@ pub struct IntegrationConfig {
     /// ... and no longer than this into a GNSS outage, s (the free INS drifts off the
     /// loop's budget; the receiver then widens to unaided and reacquires).
     pub aiding_max_outage_s: f64,
+    /// Where the initial attitude comes from (see [`AlignmentMode`]).
+    pub alignment: AlignmentMode,
+    /// The in-motion alignment (and the re-alignment after a divergence) waits for a
+    /// straight window at least this fast, m/s.
+    pub align_speed_mps: f64,
+    /// The GNSS course is the heading when the vehicle moves straight (a land vehicle
+    /// without sideslip). Needed by the in-motion alignment and by the re-alignment of the
+    /// attitude after a divergence; false for vehicles that crab or slip.
+    pub course_heading: bool,
+    /// Zero-velocity updates at standstill (IMU quiet and speed small).
+    pub zupt: bool,
+    /// The standstill detector's window, s.
+    pub zupt_window_s: f64,
+    /// IMU quiet: every gyro axis' standard deviation over the window at most this, rad/s.
+    pub zupt_gyro_sigma_radps: f64,
+    /// ... and every accelerometer axis' at most this, m/s^2.
+    pub zupt_accel_sigma_mps2: f64,
+    /// Speed guard: the latest GNSS speed (GNSS fresh) at most this, or the INS speed at most
+    /// 2.5 times it (no GNSS for a second), m/s.
+    pub zupt_max_speed_mps: f64,
+    /// The zero-velocity pseudo-measurement's 1-sigma per axis, m/s.
+    pub zupt_sigma_mps: f64,
+    /// Detect divergence and recover (re-initialise from GNSS).
+    pub recovery: bool,
+    /// Divergence: every GNSS velocity rejected for this long (at least 3 of them), s.
+    pub divergence_after_s: f64,
+    /// Divergence: the mean NIS of the GNSS velocities (exponential, 10 s time constant,
+    /// each NIS capped at 100) above this, s; 3 expected.
+    pub divergence_nis_mean: f64,
+    /// Model error of the INS added to the reported GNSS velocity covariance, 1-sigma per
+    /// axis, m/s (unset: by `imu.grade`). See README "Innovation gate and model error".
+    pub gnss_vel_model_sigma_mps: Option<f64>,
+    /// ... and to the position covariance, m.
+    pub gnss_pos_model_sigma_m: Option<f64>,
+}
+
+/// `nav.integration.alignment`: where the initial attitude comes from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AlignmentMode {
+    /// `static` if `alignment_s > 0`; simulated IMU: `given`; replayed IMU: `in-motion`.
+    #[default]
+    Auto,
+    /// The scenario's attitude at t = 0 (`[trajectory]` plus `nav.initial_error`).
+    Given,
+    /// Static coarse alignment over `alignment_s` (a gyro that senses Earth rate).
+    Static,
+    /// Levelling and heading from GNSS once moving straight (any gyro).
+    InMotion,
+}
+
+/// The alignment the nav computer runs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ResolvedAlignment {
+    Given,
+    Static,
+    InMotion,
+}
+
+/// What the resolution of `[nav.integration]` needs from the rest of the scenario.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ResolveContext {
+    pub grade: ImuGrade,
+    /// The IMU is replayed from a file (no truth to start from).
+    pub imu_replayed: bool,
+    /// Start latitude (for the gyrocompassing check), deg.
+    pub lat_deg: f64,
+}
+
+impl Default for ResolveContext {
+    /// A simulated tactical IMU at the default start latitude.
+    fn default() -> Self {
+        ResolveContext {
+            grade: ImuGrade::Tactical,
+            imu_replayed: false,
+            lat_deg: 55.75,
+        }
+    }
+}
+
+/// The INS model error added to the GNSS covariances by default, per grade:
+/// (velocity m/s, position m). Zero for the paper's tactical IMU and better (its model is
+/// the simulator's); for MEMS, the errors of a MEMS prediction that its white-noise model
+/// does not hold (vibration, scale nonlinearity, g-sensitivity, time-tag jitter): 2 cm/s
+/// and 2 cm, so RTK sigmas of 1 cm do not make the gate reject the filter's own model error.
+pub fn default_gnss_model_sigmas(grade: ImuGrade) -> (f64, f64) {
+    match grade {
+        ImuGrade::Mems => (0.02, 0.02),
+        ImuGrade::Ideal | ImuGrade::Navigation | ImuGrade::Tactical | ImuGrade::Custom => {
+            (0.0, 0.0)
+        }
+    }
 }
 
 impl Default for IntegrationConfig {
@@ -95,6 +192,20 @@ impl Default for IntegrationConfig {
             alignment_s: 0.0,
             aiding_settle_s: 30.0,
             aiding_max_outage_s: 10.0,
+            alignment: AlignmentMode::Auto,
+            align_speed_mps: 3.0,
+            course_heading: true,
+            zupt: true,
+            zupt_window_s: 0.5,
+            zupt_gyro_sigma_radps: 0.005,
+            zupt_accel_sigma_mps2: 0.05,
+            zupt_max_speed_mps: 0.2,
+            zupt_sigma_mps: 0.01,
+            recovery: true,
+            divergence_after_s: 3.0,
+            divergence_nis_mean: 30.0,
+            gnss_vel_model_sigma_mps: None,
+            gnss_pos_model_sigma_m: None,
         }
     }
 }
@@ -118,6 +229,20 @@ pub struct ResolvedIntegration {
     pub alignment_s: f64,
     pub aiding_settle_s: f64,
     pub aiding_max_outage_s: f64,
+    pub alignment: ResolvedAlignment,
+    pub align_speed_mps: f64,
+    pub course_heading: bool,
+    pub zupt: bool,
+    pub zupt_window_s: f64,
+    pub zupt_gyro_sigma_radps: f64,
+    pub zupt_accel_sigma_mps2: f64,
+    pub zupt_max_speed_mps: f64,
+    pub zupt_sigma_mps: f64,
+    pub recovery: bool,
+    pub divergence_after_s: f64,
+    pub divergence_nis_mean: f64,
+    pub gnss_vel_model_sigma_mps: f64,
+    pub gnss_pos_model_sigma_m: f64,
 }
 
 impl IntegrationConfig {
@@ -125,7 +250,11 @@ impl IntegrationConfig {
     /// of the IMU declared in `[imu]`, noise per sample at `imu.rate_hz`). Errors name
     /// `nav.integration.<key>`, `nav.integration.ekf.<key>` or
     /// `nav.integration.initial_sigmas.<key>`.
-    pub fn resolve(&self, imu: &ImuStats) -> Result<ResolvedIntegration, ConfigError> {
+    pub fn resolve(
+        &self,
+        imu: &ImuStats,
+        ctx: &ResolveContext,
+    ) -> Result<ResolvedIntegration, ConfigError> {
         let ekf = self.ekf.resolve(imu)?;
         let initial_sigmas = self.initial_sigmas.resolve(imu)?;
         let k = |s: &str| format!("nav.integration.{s}");
@@ -165,6 +294,88 @@ impl IntegrationConfig {
         if !(self.pos_loop_reset_after_s.is_finite() && self.pos_loop_reset_after_s > 0.0) {
             return Err(ConfigError::key(k("pos_loop_reset_after_s"), "must be > 0"));
         }
+        for (key, v, lo, hi) in [
+            ("align_speed_mps", self.align_speed_mps, 0.1, 100.0),
+            ("zupt_window_s", self.zupt_window_s, 0.05, 10.0),
+            (
+                "zupt_gyro_sigma_radps",
+                self.zupt_gyro_sigma_radps,
+                0.0,
+                1.0,
+            ),
+            (
+                "zupt_accel_sigma_mps2",
+                self.zupt_accel_sigma_mps2,
+                0.0,
+                10.0,
+            ),
+            ("zupt_max_speed_mps", self.zupt_max_speed_mps, 0.0, 10.0),
+            ("zupt_sigma_mps", self.zupt_sigma_mps, 1e-4, 10.0),
+            ("divergence_after_s", self.divergence_after_s, 0.1, 3600.0),
+            ("divergence_nis_mean", self.divergence_nis_mean, 3.0, 1e6),
+        ] {
+            if !(v.is_finite() && (lo..=hi).contains(&v)) {
+                return Err(ConfigError::key(
+                    k(key),
+                    format!("must be in [{lo}, {hi}], got {v}"),
+                ));
+            }
+        }
+        let (vel_model, pos_model) = default_gnss_model_sigmas(ctx.grade);
+        let mut model = [vel_model, pos_model];
+        for (i, (key, v)) in [
+            ("gnss_vel_model_sigma_mps", self.gnss_vel_model_sigma_mps),
+            ("gnss_pos_model_sigma_m", self.gnss_pos_model_sigma_m),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            if let Some(v) = v {
+                if !(v.is_finite() && (0.0..=100.0).contains(&v)) {
+                    return Err(ConfigError::key(k(key), "must be in [0, 100]"));
+                }
+                model[i] = v;
+            }
+        }
+        let alignment = match self.alignment {
+            AlignmentMode::Auto if self.alignment_s > 0.0 => ResolvedAlignment::Static,
+            AlignmentMode::Auto if ctx.imu_replayed => ResolvedAlignment::InMotion,
+            AlignmentMode::Auto | AlignmentMode::Given => ResolvedAlignment::Given,
+            AlignmentMode::Static => ResolvedAlignment::Static,
+            AlignmentMode::InMotion => ResolvedAlignment::InMotion,
+        };
+        if alignment == ResolvedAlignment::Static {
+            if self.alignment_s <= 0.0 {
+                return Err(ConfigError::key(
+                    k("alignment_s"),
+                    "alignment = \"static\" needs alignment_s > 0 (the averaging time at rest)",
+                ));
+            }
+            // Gyrocompassing: heading error ~ east gyro bias / (omega_ie cos lat).
+            let cos_lat = ctx.lat_deg.to_radians().cos().max(1e-3);
+            let heading_err_rad =
+                (imu.gyro.bias_sigma / (navbox_common::earth::OMEGA_IE_RADPS * cos_lat)).atan();
+            if heading_err_rad > 10f64.to_radians() {
+                return Err(ConfigError::key(
+                    k("alignment"),
+                    format!(
+                        "a static coarse alignment needs a gyro that senses Earth rate: a gyro \
+                         bias of {:.3} deg/h gives a heading error of {:.0} deg at latitude \
+                         {:.1} deg; use alignment = \"in-motion\" (heading from the GNSS course)",
+                        imu.gyro.bias_sigma / navbox_common::units::DEG_PER_H_TO_RADPS,
+                        heading_err_rad.to_degrees(),
+                        ctx.lat_deg
+                    ),
+                ));
+            }
+        }
+        if alignment == ResolvedAlignment::InMotion && !self.course_heading {
+            return Err(ConfigError::key(
+                k("course_heading"),
+                "alignment = \"in-motion\" takes the heading from the GNSS course: it needs \
+                 course_heading = true",
+            ));
+        }
         Ok(ResolvedIntegration {
             ekf,
             initial_sigmas,
@@ -178,6 +389,20 @@ impl IntegrationConfig {
             alignment_s: self.alignment_s,
             aiding_settle_s: self.aiding_settle_s,
             aiding_max_outage_s: self.aiding_max_outage_s,
+            alignment,
+            align_speed_mps: self.align_speed_mps,
+            course_heading: self.course_heading,
+            zupt: self.zupt,
+            zupt_window_s: self.zupt_window_s,
+            zupt_gyro_sigma_radps: self.zupt_gyro_sigma_radps,
+            zupt_accel_sigma_mps2: self.zupt_accel_sigma_mps2,
+            zupt_max_speed_mps: self.zupt_max_speed_mps,
+            zupt_sigma_mps: self.zupt_sigma_mps,
+            recovery: self.recovery,
+            divergence_after_s: self.divergence_after_s,
+            divergence_nis_mean: self.divergence_nis_mean,
+            gnss_vel_model_sigma_mps: model[0],
+            gnss_pos_model_sigma_m: model[1],
         })
     }
 }
@@ -196,7 +421,68 @@ pub struct IntegrationStats {
     pub fused_late: u64,
     /// Sum of the NIS of accepted velocity updates (mean = sum / vel_updates).
     pub vel_nis_sum: f64,
+    /// Divergences detected and recovered from, by cause: a run of rejected GNSS
+    /// velocities, a persistently high NIS, a storm of position-loop restarts.
+    pub divergences: u64,
+    pub divergence_vel_rejected: u64,
+    pub divergence_nis: u64,
+    pub divergence_pos_resets: u64,
+    /// Attitude re-aligned from the GNSS course after a divergence (at the recovery or at
+    /// the next straight window).
+    pub realignments: u64,
+    /// Sensor-error estimates found not credible (beyond 3 sigma) and reset at a recovery.
+    pub sensor_errors_reset: u64,
+    /// Scenario time of the first and the last recovery, s.
+    pub first_recovery_s: Option<f64>,
+    pub last_recovery_s: Option<f64>,
+    /// Longest span of consecutive rejected GNSS velocities (first to last rejection), s.
+    pub longest_vel_rejected_s: f64,
+    /// Zero-velocity updates fused / rejected by the gate.
+    pub zupt_updates: u64,
+    pub zupt_rejected: u64,
+    /// When the filter started (first fix, or the in-motion alignment), s.
+    pub started_s: Option<f64>,
 }
+
+/// Why the filter was judged diverged.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DivergenceCause {
+    /// Every GNSS velocity rejected for `divergence_after_s`.
+    VelocityRejected,
+    /// The mean NIS of the GNSS velocities above `divergence_nis_mean`.
+    HighNis,
+    /// Two position-loop restarts within three `pos_loop_reset_after_s`.
+    PositionRestarts,
+    /// After a recovery without a straight window, the attitude disagreed with the GNSS
+    /// course at the next one.
+    HeadingMismatch,
+}
+
+/// One recovery: when, why, and what was re-initialised.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecoveryEvent {
+    /// Epoch of the GNSS fix it re-initialised from, scenario time, s.
+    pub t_s: f64,
+    pub cause: DivergenceCause,
+    /// The attitude was re-aligned from the GNSS course (else: kept, its covariance
+    /// inflated, re-alignment pending).
+    pub realigned: bool,
+    /// Sensor-error elements reset (not credible).
+    pub sensor_errors_reset: u32,
+}
+
+/// At most this many recovery events are kept (the counters are exact).
+pub const MAX_RECOVERY_EVENTS: usize = 256;
+/// Attitude covariance inflation at a recovery without a re-alignment: level, heading
+/// 1-sigma floors, rad.
+const RECOVERY_LEVEL_SIGMA_RAD: f64 = 0.034_906_585_039_886_59; // 2 deg
+const RECOVERY_HEADING_SIGMA_RAD: f64 = 0.174_532_925_199_432_95; // 10 deg
+/// Time constant of the NIS average, s.
+const NIS_TIME_CONSTANT_S: f64 = 10.0;
+/// A sensor-error estimate beyond this many initial sigmas is not credible.
+const CREDIBLE_SIGMAS: f64 = 3.0;
 
 #[derive(Clone)]
 struct Snapshot {
@@ -212,6 +498,8 @@ struct Snapshot {
 struct ImuRecord {
     t_ns: u64,
     inc: ImuIncrement,
+    /// Standstill detected at this sample (a zero-velocity update on the grid).
+    zupt: bool,
     /// The state after this sample (used to start the filter at a PVT's epoch).
     state_after: NavState,
 }
@@ -253,10 +541,50 @@ pub struct IntegratedNav {
     strapdown_cfg: StrapdownConfig,
     /// End of the alignment (PVTs before it are not used to start the filter).
     aligned_at_ns: u64,
-    /// When the filter first started running, ns.
+    /// When the filter started running (or last recovered), ns.
     running_since_ns: Option<u64>,
     pub stats: IntegrationStats,
+    /// Standstill detector on the raw IMU.
+    quiet: QuietDetector,
+    /// Latest valid GNSS epoch and horizontal speed.
+    last_gnss_speed: Option<(u64, f64)>,
+    /// Start of the current alignment window: epoch, velocity and position (ECEF).
+    anchor: Option<(u64, Vector3<f64>, Vector3<f64>)>,
+    /// Divergence detector: first epoch and count of the current run of rejected GNSS
+    /// velocities; NIS average; last position-loop restart.
+    vel_rejected_since_ns: Option<u64>,
+    vel_rejected_run: u32,
+    nis_mean: f64,
+    last_fused_ns: Option<u64>,
+    last_pos_reset_ns: Option<u64>,
+    realign_pending: bool,
+    /// Predicting again recorded samples (no counting).
+    replaying: bool,
+    last_recovery_ns: Option<u64>,
+    events: Vec<RecoveryEvent>,
 }
+
+/// A velocity update of the EKF with the position loop's cross-covariance carried along
+/// (the velocity rows of the gain: `K_v = P_vv S^-1`, so `P_xv <- P_xv (I - K_v)^T`).
+fn velocity_update(
+    ekf: &mut Ekf,
+    pos_vel_cov: &mut Matrix3<f64>,
+    v_meas: &Vector3<f64>,
+    r_v: &Matrix3<f64>,
+) -> UpdateOutcome {
+    let pvv_prior = ekf.velocity_covariance();
+    let out = ekf.update_velocity(v_meas, r_v);
+    if out.accepted()
+        && let Some(s_inv) = (pvv_prior + (r_v + r_v.transpose()) * 0.5).try_inverse()
+    {
+        let k_v = pvv_prior * s_inv;
+        *pos_vel_cov *= (Matrix3::identity() - k_v).transpose();
+    }
+    out
+}
+
+/// The IMU history covers at least this (an in-motion alignment window and the delay), s.
+const ALIGN_HISTORY_S: f64 = 2.0;
 
 fn lever(cfg: &ResolvedIntegration) -> Vector3<f64> {
     Vector3::from(cfg.lever_arm_body_m)
@@ -272,12 +600,14 @@ impl IntegratedNav {
         strapdown: StrapdownConfig,
         imu_rate_hz: f64,
     ) -> Self {
-        let n_imu = ((cfg.history_s * imu_rate_hz).ceil() as usize).max(1) + 2;
-        let n_snap = n_imu / cfg.ekf.covariance_every_n.max(1) as usize + 2;
+        let n_snap = ((cfg.history_s * imu_rate_hz).ceil() as usize).max(1) + 2;
+        let n_snap = n_snap / cfg.ekf.covariance_every_n.max(1) as usize + 2;
+        // The IMU history also holds an alignment window (up to ~1.5 s between two fixes).
+        let n_imu = ((cfg.history_s.max(ALIGN_HISTORY_S) * imu_rate_hz).ceil() as usize).max(1) + 2;
         let imu_period_ns = ((1e9 / imu_rate_hz).round() as u64).max(1);
         IntegratedNav {
             cfg: *cfg,
-            phase: if cfg.alignment_s > 0.0 {
+            phase: if cfg.alignment == ResolvedAlignment::Static {
                 Phase::Aligning {
                     sum_dtheta: Vector3::zeros(),
                     sum_dv: Vector3::zeros(),
@@ -299,6 +629,7 @@ impl IntegratedNav {
                         delta_velocity_body_mps: Vector3::zeros(),
                         dt_s: 0.0
                     },
+                    zupt: false,
                     state_after: initial,
                 };
                 n_imu
@@ -310,9 +641,25 @@ impl IntegratedNav {
             snap_period_ns: cfg.ekf.covariance_every_n.max(1) as u64 * imu_period_ns,
             initial,
             strapdown_cfg: strapdown,
-            aligned_at_ns: (cfg.alignment_s * 1e9).round() as u64,
+            aligned_at_ns: if cfg.alignment == ResolvedAlignment::Static {
+                (cfg.alignment_s * 1e9).round() as u64
+            } else {
+                0
+            },
             running_since_ns: None,
             stats: IntegrationStats::default(),
+            quiet: QuietDetector::new((cfg.zupt_window_s * imu_rate_hz).round() as usize),
+            last_gnss_speed: None,
+            anchor: None,
+            vel_rejected_since_ns: None,
+            vel_rejected_run: 0,
+            nis_mean: 3.0,
+            last_fused_ns: None,
+            last_pos_reset_ns: None,
+            realign_pending: false,
+            replaying: false,
+            last_recovery_ns: None,
+            events: Vec::new(),
         }
     }
 
@@ -379,7 +726,7 @@ impl IntegratedNav {
         )
     }
 
-    fn step(&mut self, t_ns: u64, inc: &ImuIncrement) {
+    fn step(&mut self, t_ns: u64, inc: &ImuIncrement, zupt: bool) {
         let omega_e_body = |q: &nalgebra::UnitQuaternion<f64>| q.inverse() * omega_ie_ecef();
         match &mut self.phase {
             Phase::Aligning {
@@ -422,6 +769,18 @@ impl IntegratedNav {
                     + pvv * (dt * dt)
                     + Matrix3::identity() * (self.cfg.pos_loop_q_m2ps * dt);
                 self.pos_vel_cov += pvv * dt;
+                if zupt && t_ns.is_multiple_of(self.snap_period_ns) {
+                    // Zero-velocity update on the covariance grid (10 Hz at 100 Hz / 10).
+                    let r = Matrix3::identity() * self.cfg.zupt_sigma_mps.powi(2);
+                    let out = velocity_update(e, &mut self.pos_vel_cov, &Vector3::zeros(), &r);
+                    if !self.replaying {
+                        if out.accepted() {
+                            self.stats.zupt_updates += 1;
+                        } else {
+                            self.stats.zupt_rejected += 1;
+                        }
+                    }
+                }
                 if self.cfg.delay_compensation && t_ns.is_multiple_of(self.snap_period_ns) {
                     // A clean snapshot on the grid: a PVT rolls back to the latest one at or
                     // before its epoch.
@@ -463,11 +822,13 @@ impl IntegratedNav {
 
     /// One IMU sample (raw increments, already validated), time of validity `t_ns`.
     pub fn on_imu(&mut self, t_ns: u64, inc: &ImuIncrement) {
-        self.step(t_ns, inc);
+        let zupt = self.standstill(t_ns, inc);
+        self.step(t_ns, inc, zupt);
         let n = self.imu_ring.len();
         self.imu_ring[self.imu_head] = ImuRecord {
             t_ns,
             inc: *inc,
+            zupt,
             state_after: *self.state(),
         };
         self.imu_head = (self.imu_head + 1) % n;
@@ -490,13 +851,29 @@ impl IntegratedNav {
     pub fn on_gnss(&mut self, p: &GnssPvt) {
         let e = p.header.t_valid_ns;
         self.last_valid_gnss_ns = Some(self.last_valid_gnss_ns.map_or(e, |t| t.max(e)));
+        self.last_gnss_speed = Some((e, Vector3::from(p.vel_ecef_mps).norm()));
         if matches!(self.phase, Phase::Aligning { .. }) {
             return;
         }
-        if let Phase::Waiting(s) = &self.phase {
+        if let Phase::Waiting(_) = &self.phase {
             if e < self.aligned_at_ns {
                 return;
             }
+            // In-motion alignment: the filter starts at the first straight window.
+            let align = if self.cfg.alignment == ResolvedAlignment::InMotion {
+                match self.window_alignment(p) {
+                    Some(a) => Some(a),
+                    None => {
+                        self.advance_anchor(p);
+                        return;
+                    }
+                }
+            } else {
+                None
+            };
+            let Phase::Waiting(s) = &self.phase else {
+                return;
+            };
             // Eq. (11): start the filter at the PVT's epoch from the GNSS fix and the attitude
             // of that epoch, then predict forward through the samples since.
             let now = self.last_t_ns;
@@ -507,25 +884,32 @@ impl IntegratedNav {
                 return;
             };
             let l = lever(&self.cfg);
-            let c = st.q_body_to_ecef;
+            let c = align.map_or(st.q_body_to_ecef, |a| a.q_body_to_ecef);
             let x = Vector3::from(p.pos_ecef_m) - c * l;
             let v = Vector3::from(p.vel_ecef_mps) - c * self.omega_eb_body.cross(&l);
-            let r_v = Matrix3::from_row_slice(&p.vel_cov_ecef_m2ps2);
+            let (r_v, r_x) = self.gnss_covariances(p);
             let mut sig = self.cfg.initial_sigmas;
             sig.vel_mps = (r_v.trace() / 3.0).sqrt().max(1e-4);
+            if let Some(a) = align {
+                sig.attitude_ned_rad = a.sigma_ned_rad;
+            }
             let init = NavState {
                 pos_ecef_m: x,
                 vel_ecef_mps: v,
                 q_body_to_ecef: c,
             };
             if let Ok(ekf) = Ekf::new(self.cfg.ekf, self.strapdown_cfg, init, &sig) {
-                self.pos_cov = Matrix3::from_row_slice(&p.pos_cov_ecef_m2);
+                self.pos_cov = (r_x + r_x.transpose()) * 0.5;
                 self.pos_vel_cov = Matrix3::zeros();
                 self.pos_rejected_since_ns = None;
                 self.phase = Phase::Running(Box::new(ekf));
                 self.snapshots.clear();
                 self.last_t_ns = e.min(now);
                 self.running_since_ns.get_or_insert(self.last_t_ns);
+                self.stats.started_s.get_or_insert(e as f64 * 1e-9);
+                self.last_fused_ns = Some(e);
+                self.anchor = None;
+                self.advance_anchor(p);
                 if self.cfg.delay_compensation {
                     // The first snapshot, on the grid or not: the next PVTs roll back to it.
                     self.push_snapshot(self.last_t_ns);
@@ -597,6 +981,7 @@ impl IntegratedNav {
                 self.fuse(p);
             }
         }
+        self.advance_anchor(p);
     }
 
     /// Whether the IMU history holds every sample after `t` (it holds the latest
@@ -611,77 +996,345 @@ impl IntegratedNav {
     fn replay_after(&mut self, e: u64, now: u64) {
         let n = self.imu_ring.len();
         let start = (self.imu_head + n - self.imu_len) % n;
+        self.replaying = true;
         for k in 0..self.imu_len {
             let r = self.imu_ring[(start + k) % n];
             if r.t_ns > e && r.t_ns <= now {
-                self.step(r.t_ns, &r.inc);
+                self.step(r.t_ns, &r.inc, r.zupt);
             }
+        }
+        self.replaying = false;
+    }
+
+    /// Standstill at this sample (first pass; the flag is recorded with the sample, so a
+    /// prediction again replays the same zero-velocity updates): the IMU quiet over the
+    /// window and the speed small (GNSS fresh: its speed; else the INS's).
+    fn standstill(&mut self, t_ns: u64, inc: &ImuIncrement) -> bool {
+        if !self.cfg.zupt || inc.dt_s <= 0.0 {
+            return false;
+        }
+        self.quiet.push(
+            &(inc.delta_angle_body_rad / inc.dt_s),
+            &(inc.delta_velocity_body_mps / inc.dt_s),
+        );
+        if !self.running()
+            || !self.quiet.quiet(
+                self.cfg.zupt_gyro_sigma_radps,
+                self.cfg.zupt_accel_sigma_mps2,
+                // Earth rate and a large MEMS bias pass, any turn does not.
+                0.02,
+            )
+        {
+            return false;
+        }
+        match self.last_gnss_speed {
+            Some((tg, v)) if t_ns <= tg + 1_000_000_000 => v <= self.cfg.zupt_max_speed_mps,
+            _ => self.state().vel_ecef_mps.norm() <= 2.5 * self.cfg.zupt_max_speed_mps,
         }
     }
 
-    /// Velocity update (EKF) and position update (position loop) with integrity tests.
-    fn fuse(&mut self, p: &GnssPvt) {
+    /// Summed raw increments over `(a, e]` from the IMU history, if it holds them all.
+    fn sums_between(&self, a: u64, e: u64) -> Option<(Vector3<f64>, Vector3<f64>)> {
+        if !self.ring_holds_samples_after(a) || e <= a {
+            return None;
+        }
+        let n = self.imu_ring.len();
+        let (mut th, mut dv, mut last) = (Vector3::zeros(), Vector3::zeros(), 0);
+        for k in 0..self.imu_len {
+            let r = self.imu_ring[(self.imu_head + n - self.imu_len + k) % n];
+            if r.t_ns > a && r.t_ns <= e {
+                th += r.inc.delta_angle_body_rad;
+                dv += r.inc.delta_velocity_body_mps;
+                last = r.t_ns;
+            }
+        }
+        (last == e).then_some((th, dv))
+    }
+
+    /// The in-motion alignment of the window from the anchor to this PVT, if it qualifies.
+    fn window_alignment(&self, p: &GnssPvt) -> Option<Alignment> {
+        let (ta, va, _) = self.anchor?;
+        let e = p.header.t_valid_ns;
+        let (th, dv) = self.sums_between(ta, e)?;
+        let r_v = Matrix3::from_row_slice(&p.vel_cov_ecef_m2ps2);
+        align_in_motion(
+            &AlignmentWindow {
+                dt_s: (e - ta) as f64 * 1e-9,
+                vel_start_ecef_mps: va,
+                vel_end_ecef_mps: Vector3::from(p.vel_ecef_mps),
+                pos_ecef_m: Vector3::from(p.pos_ecef_m),
+                sum_dtheta_body_rad: th,
+                sum_dv_body_mps: dv,
+                vel_sigma_mps: (r_v.trace() / 3.0).sqrt() + self.cfg.gnss_vel_model_sigma_mps,
+                accel_bias_sigma_mps2: self.cfg.initial_sigmas.accel_bias_mps2,
+            },
+            self.cfg.align_speed_mps,
+        )
+    }
+
+    /// Move the alignment window on: a new anchor once the window is a second long (or
+    /// none yet).
+    fn advance_anchor(&mut self, p: &GnssPvt) {
+        let e = p.header.t_valid_ns;
+        if self
+            .anchor
+            .is_none_or(|(ta, _, _)| e >= ta + 1_000_000_000 || e <= ta)
+        {
+            self.anchor = Some((
+                e,
+                Vector3::from(p.vel_ecef_mps),
+                Vector3::from(p.pos_ecef_m),
+            ));
+        }
+    }
+
+    /// GNSS covariances with the INS model error added (see `gnss_*_model_sigma_*`).
+    fn gnss_covariances(&self, p: &GnssPvt) -> (Matrix3<f64>, Matrix3<f64>) {
+        let r_v = Matrix3::from_row_slice(&p.vel_cov_ecef_m2ps2)
+            + Matrix3::identity() * self.cfg.gnss_vel_model_sigma_mps.powi(2);
+        let r_x = Matrix3::from_row_slice(&p.pos_cov_ecef_m2)
+            + Matrix3::identity() * self.cfg.gnss_pos_model_sigma_m.powi(2);
+        (r_v, r_x)
+    }
+
+    /// The recoveries so far (the first [`MAX_RECOVERY_EVENTS`]).
+    pub fn recovery_events(&self) -> &[RecoveryEvent] {
+        &self.events
+    }
+
+    /// A recovery within the last `within_s` of scenario time.
+    pub fn recovered_within(&self, within_s: f64) -> bool {
+        self.last_recovery_ns
+            .is_some_and(|t| self.last_t_ns <= t + (within_s * 1e9) as u64)
+    }
+
+    /// The standstill detector fires at the latest sample.
+    pub fn at_standstill(&self) -> bool {
+        let n = self.imu_ring.len();
+        self.imu_len > 0 && self.imu_ring[(self.imu_head + n - 1) % n].zupt
+    }
+
+    /// Divergence recovery at the PVT `p` (epoch `e`, the filter at `e`): velocity and
+    /// position from GNSS, attitude re-aligned from the window if there is one (else kept
+    /// with its covariance inflated and a re-alignment pending), sensor errors kept where
+    /// credible, the position loop restarted, the aiding flagged invalid until it settles
+    /// again.
+    fn recover(&mut self, p: &GnssPvt, cause: DivergenceCause, align: Option<Alignment>) {
+        let e = p.header.t_valid_ns;
+        let (r_v, r_x) = self.gnss_covariances(p);
+        let l = lever(&self.cfg);
+        let omega = self.omega_eb_body;
+        let initial_sigmas = self.cfg.initial_sigmas;
         let Phase::Running(ekf) = &mut self.phase else {
             return;
         };
+        let st = *ekf.state();
+        let q = align.map_or(st.q_body_to_ecef, |a| a.q_body_to_ecef);
+        let x = Vector3::from(p.pos_ecef_m) - q * l;
+        let v = Vector3::from(p.vel_ecef_mps) - q * omega.cross(&l);
+        let att_cov = match align {
+            Some(a) => attitude_cov_ecef(&x, a.sigma_ned_rad),
+            None => {
+                ekf.propagate_covariance();
+                ekf.attitude_covariance_ecef()
+                    + attitude_cov_ecef(
+                        &x,
+                        [
+                            RECOVERY_LEVEL_SIGMA_RAD,
+                            RECOVERY_LEVEL_SIGMA_RAD,
+                            RECOVERY_HEADING_SIGMA_RAD,
+                        ],
+                    )
+            }
+        };
+        let reset = ekf.reinitialise_navigation(
+            NavState {
+                pos_ecef_m: x,
+                vel_ecef_mps: v,
+                q_body_to_ecef: q,
+            },
+            &r_v,
+            &att_cov,
+            &initial_sigmas,
+            CREDIBLE_SIGMAS,
+        );
+        self.pos_cov = (r_x + r_x.transpose()) * 0.5;
+        self.pos_vel_cov = Matrix3::zeros();
+        self.pos_rejected_since_ns = None;
+        self.vel_rejected_since_ns = None;
+        self.vel_rejected_run = 0;
+        self.nis_mean = 3.0;
+        self.realign_pending = align.is_none() && self.cfg.course_heading;
+        self.running_since_ns = Some(e);
+        self.last_recovery_ns = Some(e);
+        let t_s = e as f64 * 1e-9;
+        let st = &mut self.stats;
+        if cause == DivergenceCause::HeadingMismatch {
+            st.realignments += 1;
+        } else {
+            st.divergences += 1;
+            match cause {
+                DivergenceCause::VelocityRejected => st.divergence_vel_rejected += 1,
+                DivergenceCause::HighNis => st.divergence_nis += 1,
+                DivergenceCause::PositionRestarts => st.divergence_pos_resets += 1,
+                DivergenceCause::HeadingMismatch => {}
+            }
+            if align.is_some() {
+                st.realignments += 1;
+            }
+        }
+        st.sensor_errors_reset += reset as u64;
+        st.first_recovery_s.get_or_insert(t_s);
+        st.last_recovery_s = Some(t_s);
+        if self.events.len() < MAX_RECOVERY_EVENTS {
+            self.events.push(RecoveryEvent {
+                t_s,
+                cause,
+                realigned: align.is_some(),
+                sensor_errors_reset: reset as u32,
+            });
+        }
+        tracing::warn!(
+            t_s,
+            cause = ?cause,
+            realigned = align.is_some(),
+            sensor_errors_reset = reset,
+            "filter diverged: re-initialised from the GNSS fix"
+        );
+    }
+
+    /// Velocity update (EKF) and position update (position loop) with integrity tests, then
+    /// the divergence detector (and the recovery it calls for).
+    fn fuse(&mut self, p: &GnssPvt) {
+        let e = p.header.t_valid_ns;
+        // The window ending at this epoch, for a pending re-alignment (before the update).
+        let window = if self.realign_pending && self.cfg.recovery {
+            self.window_alignment(p)
+        } else {
+            None
+        };
+        let (r_v, r_x) = self.gnss_covariances(p);
         let l = lever(&self.cfg);
+        let omega = self.omega_eb_body;
+        let Phase::Running(ekf) = &mut self.phase else {
+            return;
+        };
         let st = *ekf.state();
         let c = st.q_body_to_ecef;
-        let v_imu = Vector3::from(p.vel_ecef_mps) - c * self.omega_eb_body.cross(&l);
-        let r_v = Matrix3::from_row_slice(&p.vel_cov_ecef_m2ps2);
-        let pvv_prior = ekf.velocity_covariance();
-        let out = ekf.update_velocity(&v_imu, &r_v);
+        let v_imu = Vector3::from(p.vel_ecef_mps) - c * omega.cross(&l);
+        let out = velocity_update(ekf, &mut self.pos_vel_cov, &v_imu, &r_v);
+        let dt_s = self
+            .last_fused_ns
+            .map_or(0.0, |t| e.saturating_sub(t) as f64 * 1e-9);
+        self.last_fused_ns = Some(e);
+        let alpha = (dt_s / NIS_TIME_CONSTANT_S).min(1.0);
+        self.nis_mean += alpha * (out.nis.min(100.0) - self.nis_mean);
+        if self.nis_mean.is_nan() {
+            self.nis_mean = 100.0;
+        }
         match out.status {
             UpdateStatus::Accepted => {
                 self.stats.vel_updates += 1;
                 self.stats.vel_nis_sum += out.nis;
-                // The velocity rows of the EKF gain (H = [I 0]): K_v = P_vv S^-1, so the
-                // cross-covariance becomes P_xv (I - K_v)^T.
-                if let Some(s_inv) = (pvv_prior + (r_v + r_v.transpose()) * 0.5).try_inverse() {
-                    let k_v = pvv_prior * s_inv;
-                    self.pos_vel_cov *= (Matrix3::identity() - k_v).transpose();
-                }
+                self.vel_rejected_since_ns = None;
+                self.vel_rejected_run = 0;
             }
             UpdateStatus::RejectedChiSquare | UpdateStatus::RejectedInvalid => {
-                self.stats.vel_rejected_chi2 += 1
+                self.stats.vel_rejected_chi2 += 1;
+                let since = *self.vel_rejected_since_ns.get_or_insert(e);
+                self.vel_rejected_run += 1;
+                self.stats.longest_vel_rejected_s = self
+                    .stats
+                    .longest_vel_rejected_s
+                    .max(e.saturating_sub(since) as f64 * 1e-9);
             }
         }
-        if !self.cfg.position_updates {
-            return;
-        }
-        let st = *ekf.state();
-        let x_meas = Vector3::from(p.pos_ecef_m) - st.q_body_to_ecef * l;
-        let r_x = Matrix3::from_row_slice(&p.pos_cov_ecef_m2);
-        let nu = x_meas - st.pos_ecef_m;
-        let s = self.pos_cov + (r_x + r_x.transpose()) * 0.5;
-        let Some(chol) = Cholesky::new(s) else {
-            self.stats.pos_rejected_chi2 += 1;
-            return;
-        };
-        let nis = nu.dot(&chol.solve(&nu));
-        if nis.is_nan() || nis > self.cfg.ekf.nis_threshold {
-            self.stats.pos_rejected_chi2 += 1;
-            let e = p.header.t_valid_ns;
-            let since = *self.pos_rejected_since_ns.get_or_insert(e);
-            let reset_ns = (self.cfg.pos_loop_reset_after_s * 1e9) as u64;
-            if nis.is_finite() && e.saturating_sub(since) >= reset_ns {
-                // Every fix for that long says the loop is wrong: restart it from the fix.
-                ekf.set_position_ecef_m(x_meas);
-                self.pos_cov = (r_x + r_x.transpose()) * 0.5;
-                self.pos_vel_cov = Matrix3::zeros();
-                self.pos_rejected_since_ns = None;
-                self.stats.pos_resets += 1;
+        let mut divergence = None;
+        if self.cfg.position_updates {
+            let st = *ekf.state();
+            let x_meas = Vector3::from(p.pos_ecef_m) - st.q_body_to_ecef * l;
+            let nu = x_meas - st.pos_ecef_m;
+            let s = self.pos_cov + (r_x + r_x.transpose()) * 0.5;
+            match Cholesky::new(s) {
+                None => self.stats.pos_rejected_chi2 += 1,
+                Some(chol) => {
+                    let nis = nu.dot(&chol.solve(&nu));
+                    if nis.is_nan() || nis > self.cfg.ekf.nis_threshold {
+                        self.stats.pos_rejected_chi2 += 1;
+                        let since = *self.pos_rejected_since_ns.get_or_insert(e);
+                        let reset_ns = (self.cfg.pos_loop_reset_after_s * 1e9) as u64;
+                        if nis.is_finite() && e.saturating_sub(since) >= reset_ns {
+                            // Every fix for that long says the loop is wrong: restart it from
+                            // the fix. Two restarts close together: the velocity is what is
+                            // wrong, the filter has diverged.
+                            ekf.set_position_ecef_m(x_meas);
+                            self.pos_cov = (r_x + r_x.transpose()) * 0.5;
+                            self.pos_vel_cov = Matrix3::zeros();
+                            self.pos_rejected_since_ns = None;
+                            self.stats.pos_resets += 1;
+                            if self
+                                .last_pos_reset_ns
+                                .is_some_and(|t| e <= t + 3 * reset_ns)
+                            {
+                                divergence = Some(DivergenceCause::PositionRestarts);
+                            }
+                            self.last_pos_reset_ns = Some(e);
+                        }
+                    } else {
+                        self.pos_rejected_since_ns = None;
+                        let k = chol.solve(&self.pos_cov).transpose();
+                        ekf.set_position_ecef_m(st.pos_ecef_m + k * nu);
+                        let ikh = Matrix3::identity() - k;
+                        self.pos_cov =
+                            ikh * self.pos_cov * ikh.transpose() + k * r_x * k.transpose();
+                        self.pos_cov = (self.pos_cov + self.pos_cov.transpose()) * 0.5;
+                        self.pos_vel_cov = ikh * self.pos_vel_cov;
+                        self.stats.pos_updates += 1;
+                    }
+                }
             }
+        }
+        if !self.cfg.recovery {
             return;
         }
-        self.pos_rejected_since_ns = None;
-        let k = chol.solve(&self.pos_cov).transpose();
-        ekf.set_position_ecef_m(st.pos_ecef_m + k * nu);
-        let ikh = Matrix3::identity() - k;
-        self.pos_cov = ikh * self.pos_cov * ikh.transpose() + k * r_x * k.transpose();
-        self.pos_cov = (self.pos_cov + self.pos_cov.transpose()) * 0.5;
-        self.pos_vel_cov = ikh * self.pos_vel_cov;
-        self.stats.pos_updates += 1;
+        let after_ns = (self.cfg.divergence_after_s * 1e9) as u64;
+        if self.vel_rejected_run >= 3
+            && self
+                .vel_rejected_since_ns
+                .is_some_and(|t| e.saturating_sub(t) >= after_ns)
+        {
+            divergence = Some(DivergenceCause::VelocityRejected);
+        }
+        let settled = self
+            .running_since_ns
+            .is_some_and(|t| e >= t + (NIS_TIME_CONSTANT_S * 1e9) as u64);
+        if divergence.is_none() && settled && self.nis_mean > self.cfg.divergence_nis_mean {
+            divergence = Some(DivergenceCause::HighNis);
+        }
+        if let Some(cause) = divergence {
+            let align = if self.cfg.course_heading {
+                self.window_alignment(p)
+            } else {
+                None
+            };
+            self.recover(p, cause, align);
+            return;
+        }
+        if let Some(a) = window {
+            // A recovery kept the attitude: compare it with the GNSS course now that the
+            // vehicle moves straight, and re-align if they disagree.
+            self.realign_pending = false;
+            if let Phase::Running(ekf) = &mut self.phase {
+                ekf.propagate_covariance();
+                let q = ekf.state().q_body_to_ecef;
+                let own = ekf.attitude_covariance_ecef().trace().sqrt();
+                let diff = q.angle_to(&a.q_body_to_ecef);
+                let allowed = (3.0 * own.hypot(a.sigma_ned_rad[2])).max(5f64.to_radians());
+                if diff > allowed {
+                    self.recover(p, DivergenceCause::HeadingMismatch, Some(a));
+                }
+            }
+        }
     }
 }
 

@@ -7,6 +7,7 @@
 //! Layers: [`strapdown`] and [`attitude`] are pure kernels; [`engine`] is the stateful block
 //! (no transport); [`service`] the step function the runner drives.
 
+pub mod alignment;
 pub mod attitude;
 pub mod ekf;
 pub mod engine;

@@ -8,7 +8,7 @@
 //! samples on their grids. After t = 0 the nav computer never sees truth.
 
 use crate::engine::{InitialState, NavEngine, ResolvedNavConfig};
-use crate::integrated::IntegrationStats;
+use crate::integrated::{IntegrationStats, RecoveryEvent};
 use navbox_common::service::{InputSpec, Outbox, Rejection, Service, ServiceError};
 use navbox_common::time::{ScenarioTime, s_to_ns};
 use navbox_protocol::{ImuSample, Msg, SourceId, TopicId};
@@ -40,7 +40,15 @@ pub struct NavFigures {
     pub integration: Option<IntegrationStats>,
     /// Mean NIS of the accepted GNSS velocity updates (3 expected).
     pub ekf_vel_nis_mean: Option<f64>,
+    /// Each divergence recovery: time, cause, whether the attitude was re-aligned.
+    pub recoveries: Vec<RecoveryEvent>,
 }
+
+/// The nav computer's [`navbox_protocol::Health::conditions`] bits (`navbox_protocol::nav_conditions`).
+pub use navbox_protocol::nav_conditions;
+
+/// The health messages say `RECOVERED` (and `DEGRADED`) this long after a recovery, s.
+pub const RECOVERY_HEALTH_S: f64 = 10.0;
 
 /// The nav computer service.
 pub struct NavComputer {
@@ -82,6 +90,10 @@ impl NavComputer {
                 .filter(|s| s.vel_updates > 0)
                 .map(|s| s.vel_nis_sum / s.vel_updates as f64),
             integration,
+            recoveries: e
+                .integrated()
+                .map(|i| i.recovery_events().to_vec())
+                .unwrap_or_default(),
         }
     }
 }
@@ -128,5 +140,28 @@ impl Service for NavComputer {
     }
     fn figures(&self) -> serde_json::Value {
         serde_json::to_value(self.typed_figures()).unwrap_or_default()
+    }
+    /// `DEGRADED` for [`RECOVERY_HEALTH_S`] after a divergence recovery; the conditions
+    /// say what the filter is doing.
+    fn health(&self) -> navbox_common::service::ServiceHealth {
+        use navbox_protocol::health_state;
+        let mut conditions = 0;
+        let mut state = health_state::RUNNING;
+        if let Some(i) = self.engine.integrated() {
+            if !i.running() {
+                conditions |= nav_conditions::INITIALISING;
+            }
+            if i.in_outage() {
+                conditions |= nav_conditions::GNSS_OUTAGE;
+            }
+            if i.at_standstill() {
+                conditions |= nav_conditions::STANDSTILL;
+            }
+            if i.recovered_within(RECOVERY_HEALTH_S) {
+                conditions |= nav_conditions::RECOVERED;
+                state = health_state::DEGRADED;
+            }
+        }
+        navbox_common::service::ServiceHealth { state, conditions }
     }
 }

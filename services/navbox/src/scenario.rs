@@ -113,6 +113,7 @@ pub const BUILTIN: &[(&str, &str)] = &[
     ),
     ("gnss-jump", include_str!("../scenarios/gnss-jump.toml")),
     ("gnss-ramp", include_str!("../scenarios/gnss-ramp.toml")),
+    ("car", include_str!("../scenarios/car.toml")),
     (
         "gnss-jamming",
         include_str!("../scenarios/gnss-jamming.toml"),
@@ -179,7 +180,14 @@ impl Scenario {
     /// the scenario: whoever calls it gets the same configuration.
     pub fn resolve_nav(&self) -> Result<ResolvedNavConfig, ConfigError> {
         let imu = self.imu.stats()?;
-        self.nav.resolve(&imu)
+        self.nav.resolve_with(
+            &imu,
+            &nav_computer::integrated::ResolveContext {
+                grade: self.imu.grade,
+                imu_replayed: self.replay.imu_csv.is_some(),
+                lat_deg: self.trajectory.lat_deg,
+            },
+        )
     }
 
     /// Cross-section validation; each section validates itself too.

@@ -1,0 +1,280 @@
+//! Initialisation on real data: attitude from the accelerometers and the GNSS velocity
+//! (in-motion alignment), and the standstill detector behind the zero-velocity updates.
+//! Pure kernels, no state beyond what the caller holds.
+//!
+//! # In-motion alignment
+//! Over a window of about 1 s between two GNSS epochs, while the vehicle moves straight
+//! (the summed gyro increments below [`MAX_WINDOW_ROTATION_RAD`]) faster than the configured
+//! speed:
+//! - **heading** = the GNSS course `atan2(v_e, v_n)` of the mean velocity, i.e. the body X
+//!   axis is taken to point along the horizontal velocity (a land vehicle without sideslip:
+//!   `nav.integration.course_heading`);
+//! - **roll and pitch** from the mean specific force `f_b` of the window against the
+//!   specific force the GNSS says the vehicle felt, `u_n = a_n - g_n` (`a_n` the velocity
+//!   difference over the window, `g_n` gravity): `f_b = C_n^b u_n` solved for pitch and roll
+//!   with the heading fixed ([`roll_pitch_from_specific_force`]). At a standstill `a_n = 0`
+//!   and this is ordinary levelling; in motion the GNSS acceleration removes the tilt that
+//!   levelling alone would read from braking or accelerating (0.1 g = 5.7 deg).
+//!
+//! Accuracy: heading `sigma_v / |v|` (2 cm/s at 3 m/s: 0.4 deg) plus the sideslip (about a
+//! degree in straight driving, [`SIDESLIP_SIGMA_RAD`]); level `sqrt(2) sigma_v / (T g)` from
+//! the GNSS acceleration plus `b_a / g` from the accelerometer bias.
+//!
+//! # Standstill
+//! The IMU is quiet over a window (every axis of the gyro and accelerometer within
+//! thresholds of its window mean: no vibration of a running engine, no motion) **and** the
+//! speed is small: the latest GNSS speed when GNSS is fresh, else the INS's own speed. The
+//! IMU alone cannot tell a standstill from a straight drive at constant speed on a smooth
+//! road (both are quiet); the speed guard can.
+
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic, gravity_ecef};
+
+/// The window of an in-motion alignment may turn at most this much (summed gyro
+/// increments), rad: 1 deg.
+pub const MAX_WINDOW_ROTATION_RAD: f64 = 0.017_453_292_519_943_295;
+/// Heading uncertainty from sideslip and mounting in straight driving, rad (1 deg).
+pub const SIDESLIP_SIGMA_RAD: f64 = 0.017_453_292_519_943_295;
+/// Shortest alignment window, s.
+pub const MIN_WINDOW_S: f64 = 0.9;
+
+/// Roll and pitch (rad, ZYX Euler angles of body -> NED) such that
+/// `C_n^b u_n = f_b` in direction, for a known heading `yaw_rad`: `u_n` the specific force
+/// in NED (`a_n - g_n`), `f_b` the measured specific force in body axes. The smaller-pitch
+/// solution is returned. Magnitudes need not agree (biases, scale): the pitch comes from the
+/// along-track component, the roll from the rotation of the cross plane.
+pub fn roll_pitch_from_specific_force(
+    f_body: &Vector3<f64>,
+    u_ned: &Vector3<f64>,
+    yaw_rad: f64,
+) -> (f64, f64) {
+    let (sy, cy) = yaw_rad.sin_cos();
+    // u in the heading frame (rotated by -yaw about down).
+    let u = Vector3::new(
+        cy * u_ned.x + sy * u_ned.y,
+        -sy * u_ned.x + cy * u_ned.y,
+        u_ned.z,
+    );
+    let wrap = |a: f64| {
+        let t = std::f64::consts::TAU;
+        a - t * ((a + std::f64::consts::PI) / t).floor()
+    };
+    // f_x = cos(theta) u_x - sin(theta) u_z = R cos(theta + alpha).
+    let r = u.x.hypot(u.z);
+    let alpha = u.z.atan2(u.x);
+    let scale = f_body.norm() / u.norm().max(1e-12);
+    let c = (f_body.x / (r * scale).max(1e-12)).clamp(-1.0, 1.0).acos();
+    let cand = [wrap(-alpha + c), wrap(-alpha - c)];
+    let pitch = if cand[0].abs() <= cand[1].abs() {
+        cand[0]
+    } else {
+        cand[1]
+    };
+    let (sp, cp) = pitch.sin_cos();
+    let w = Vector3::new(cp * u.x - sp * u.z, u.y, sp * u.x + cp * u.z);
+    let roll = wrap(w.z.atan2(w.y) - f_body.z.atan2(f_body.y));
+    (roll, pitch)
+}
+
+/// An in-motion alignment: the attitude and its 1-sigma uncertainties.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Alignment {
+    pub q_body_to_ecef: UnitQuaternion<f64>,
+    /// 1-sigma about local north, east, down, rad.
+    pub sigma_ned_rad: [f64; 3],
+    pub roll_rad: f64,
+    pub pitch_rad: f64,
+    pub yaw_rad: f64,
+}
+
+/// What an alignment window is made of.
+#[derive(Debug, Clone, Copy)]
+pub struct AlignmentWindow {
+    /// Window length, s.
+    pub dt_s: f64,
+    /// GNSS velocity at the start and at the end, ECEF, m/s.
+    pub vel_start_ecef_mps: Vector3<f64>,
+    pub vel_end_ecef_mps: Vector3<f64>,
+    /// GNSS position at the end, ECEF, m.
+    pub pos_ecef_m: Vector3<f64>,
+    /// Summed IMU increments over the window, body axes.
+    pub sum_dtheta_body_rad: Vector3<f64>,
+    pub sum_dv_body_mps: Vector3<f64>,
+    /// GNSS velocity 1-sigma per axis, m/s.
+    pub vel_sigma_mps: f64,
+    /// The accelerometer bias 1-sigma (the filter's prior), m/s^2.
+    pub accel_bias_sigma_mps2: f64,
+}
+
+/// The in-motion alignment of a window, or `None` if the window does not qualify: shorter
+/// than [`MIN_WINDOW_S`], turning more than [`MAX_WINDOW_ROTATION_RAD`], or slower than
+/// `min_speed_mps` horizontally at either end.
+pub fn align_in_motion(w: &AlignmentWindow, min_speed_mps: f64) -> Option<Alignment> {
+    if !(w.dt_s >= MIN_WINDOW_S) || w.sum_dtheta_body_rad.norm() > MAX_WINDOW_ROTATION_RAD {
+        return None;
+    }
+    let geo = ecef_to_geodetic(&w.pos_ecef_m);
+    let c_ne = c_ned_to_ecef(geo.lat_rad, geo.lon_rad);
+    let v0 = c_ne.transpose() * w.vel_start_ecef_mps;
+    let v1 = c_ne.transpose() * w.vel_end_ecef_mps;
+    let (s0, s1) = (v0.x.hypot(v0.y), v1.x.hypot(v1.y));
+    if !(s0 >= min_speed_mps && s1 >= min_speed_mps) {
+        return None;
+    }
+    let vm = (v0 + v1) * 0.5;
+    let yaw = vm.y.atan2(vm.x);
+    let a_ned = (v1 - v0) / w.dt_s;
+    let g_ned = c_ne.transpose() * gravity_ecef(&w.pos_ecef_m);
+    let u_ned = a_ned - g_ned;
+    let f_body = w.sum_dv_body_mps / w.dt_s;
+    let (roll, pitch) = roll_pitch_from_specific_force(&f_body, &u_ned, yaw);
+    let c_bn = *Rotation3::from_euler_angles(roll, pitch, yaw).matrix();
+    let q = UnitQuaternion::from_matrix(&(c_ne * c_bn));
+    let g = g_ned.norm();
+    let level = ((2f64.sqrt() * w.vel_sigma_mps / (w.dt_s * g)).powi(2)
+        + (w.accel_bias_sigma_mps2 / g).powi(2)
+        + (0.1f64.to_radians()).powi(2))
+    .sqrt();
+    let heading = ((w.vel_sigma_mps / s0.min(s1)).powi(2) + SIDESLIP_SIGMA_RAD.powi(2)).sqrt();
+    Some(Alignment {
+        q_body_to_ecef: q,
+        sigma_ned_rad: [level, level, heading],
+        roll_rad: roll,
+        pitch_rad: pitch,
+        yaw_rad: yaw,
+    })
+}
+
+/// Attitude covariance about ECEF axes from 1-sigmas about local NED at `pos_ecef_m`.
+pub fn attitude_cov_ecef(pos_ecef_m: &Vector3<f64>, sigma_ned_rad: [f64; 3]) -> Matrix3<f64> {
+    let geo = ecef_to_geodetic(pos_ecef_m);
+    let c = c_ned_to_ecef(geo.lat_rad, geo.lon_rad);
+    c * Matrix3::from_diagonal(&Vector3::from(sigma_ned_rad).map(|s| s * s)) * c.transpose()
+}
+
+/// Sliding-window statistics of the raw IMU for standstill detection: per-axis sums of the
+/// rates and specific forces and of their squares over the last `n` samples (fixed ring, no
+/// allocation after construction).
+#[derive(Debug, Clone)]
+pub struct QuietDetector {
+    ring: Vec<[f64; 6]>,
+    head: usize,
+    len: usize,
+    sum: [f64; 6],
+    sum2: [f64; 6],
+}
+
+impl QuietDetector {
+    /// A window of `n` samples (at least 2).
+    pub fn new(n: usize) -> Self {
+        QuietDetector {
+            ring: vec![[0.0; 6]; n.max(2)],
+            head: 0,
+            len: 0,
+            sum: [0.0; 6],
+            sum2: [0.0; 6],
+        }
+    }
+
+    /// Add one sample's rates (rad/s) and specific force (m/s^2).
+    pub fn push(&mut self, rate_radps: &Vector3<f64>, force_mps2: &Vector3<f64>) {
+        let x = [
+            rate_radps.x,
+            rate_radps.y,
+            rate_radps.z,
+            force_mps2.x,
+            force_mps2.y,
+            force_mps2.z,
+        ];
+        let n = self.ring.len();
+        if self.len == n {
+            let old = self.ring[self.head];
+            for k in 0..6 {
+                self.sum[k] -= old[k];
+                self.sum2[k] -= old[k] * old[k];
+            }
+        } else {
+            self.len += 1;
+        }
+        for k in 0..6 {
+            self.sum[k] += x[k];
+            self.sum2[k] += x[k] * x[k];
+        }
+        self.ring[self.head] = x;
+        self.head = (self.head + 1) % n;
+    }
+
+    /// Full window, every gyro axis' standard deviation at most `gyro_radps` and every
+    /// accelerometer axis' at most `accel_mps2`, and the mean rotation rate at most
+    /// `max_rate_radps`.
+    pub fn quiet(&self, gyro_radps: f64, accel_mps2: f64, max_rate_radps: f64) -> bool {
+        if self.len < self.ring.len() {
+            return false;
+        }
+        let n = self.len as f64;
+        let sd = |k: usize| {
+            let m = self.sum[k] / n;
+            (self.sum2[k] / n - m * m).max(0.0).sqrt()
+        };
+        let mean_rate = Vector3::new(self.sum[0], self.sum[1], self.sum[2]).norm() / n;
+        (0..3).all(|k| sd(k) <= gyro_radps)
+            && (3..6).all(|k| sd(k) <= accel_mps2)
+            && mean_rate <= max_rate_radps
+    }
+
+    pub fn clear(&mut self) {
+        self.head = 0;
+        self.len = 0;
+        self.sum = [0.0; 6];
+        self.sum2 = [0.0; 6];
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Random attitudes and accelerations: roll and pitch come back exactly from the
+    /// specific force they produce.
+    #[test]
+    fn roll_and_pitch_come_back_from_the_specific_force() {
+        let mut s: u64 = 12345;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        for _ in 0..500 {
+            let (roll, pitch, yaw) = (rnd() * 0.6, rnd() * 0.4, rnd() * 3.1);
+            let a = Vector3::new(rnd() * 4.0, rnd() * 4.0, rnd() * 0.5);
+            let u = a - Vector3::new(0.0, 0.0, 9.81);
+            let c_bn = *Rotation3::from_euler_angles(roll, pitch, yaw).matrix();
+            let f = c_bn.transpose() * u;
+            let (r, p) = roll_pitch_from_specific_force(&(f * 1.003), &u, yaw);
+            assert!(
+                (r - roll).abs() < 1e-9 && (p - pitch).abs() < 1e-9,
+                "{roll} {pitch} -> {r} {p}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_quiet_window_is_quiet_and_a_moving_one_is_not() {
+        let mut d = QuietDetector::new(50);
+        let g = Vector3::new(0.0, 0.0, -9.8);
+        for _ in 0..49 {
+            d.push(&Vector3::zeros(), &g);
+        }
+        assert!(!d.quiet(1e-3, 0.05, 0.02), "not full yet");
+        d.push(&Vector3::zeros(), &g);
+        assert!(d.quiet(1e-3, 0.05, 0.02));
+        for k in 0..50 {
+            d.push(
+                &Vector3::zeros(),
+                &(g + Vector3::new(0.2 * (k % 2) as f64, 0.0, 0.0)),
+            );
+        }
+        assert!(!d.quiet(1e-3, 0.05, 0.02));
+    }
+}
