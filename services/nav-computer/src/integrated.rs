@@ -899,7 +899,7 @@ impl IntegratedNav {
                 q_body_to_ecef: c,
             };
             if let Ok(ekf) = Ekf::new(self.cfg.ekf, self.strapdown_cfg, init, &sig) {
-                self.pos_cov = (r_x + r_x.transpose()) * 0.5;
+                self.pos_cov = r_x;
                 self.pos_vel_cov = Matrix3::zeros();
                 self.pos_rejected_since_ns = None;
                 self.phase = Phase::Running(Box::new(ekf));
