@@ -32,6 +32,24 @@
 //! 0.001,0,0,4.1e-5,0,0,-9.815
 //! ```
 //!
+//! A third header is the `imu.csv` that `navbox export` writes (`seq,t_valid_ns,...,
+//! delta_angle_body_x_rad,...,delta_velocity_body_z_mps,interval_ns,flags`): its increments
+//! and intervals are taken exactly, so a simulated run replays bit for bit.
+//!
+//! # Declared conventions ([`ImuFileFormat`], `replay.imu.*` in a scenario)
+//!
+//! - `gyro_unit`: `rad` (rad/s, rad; default) or `deg` (deg/s, deg);
+//! - `accel_unit`: `mps2` (m/s^2, m/s; default) or `g` (g0 = 9.80665 m/s^2, g0 s);
+//! - `axes`: `frd` (forward-right-down, navbox's body frame; default), `flu`
+//!   (forward-left-up: Y and Z negated), or `rotation` with `rotation_file_to_body`, the
+//!   3x3 matrix (rows) taking the file's axes to body FRD axes (orthonormal, det +1);
+//! - `time_offset_s`: added to the file's `t_s` to give scenario time (the GNSS time tags
+//!   define scenario time; a logger whose IMU clock runs 0.35 s behind the GNSS receiver's
+//!   has `time_offset_s = 0.35`).
+//!
+//! Units are converted and axes rotated at this one boundary; the rest of navbox sees SI
+//! FRD increments.
+//!
 //! # Policy
 //!
 //! - **Refuse the file** (a [`ReplayError`] naming file, line and column): missing or wrong
@@ -180,6 +198,160 @@ pub struct ReplayData {
     pub gaps: Vec<Gap>,
 }
 
+/// Angle unit of the gyro columns.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AngleUnit {
+    #[default]
+    Rad,
+    Deg,
+}
+
+/// Unit of the accelerometer columns.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AccelUnit {
+    #[default]
+    Mps2,
+    G,
+}
+
+/// Axis convention of the file.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Axes {
+    /// Forward, right, down (navbox's body frame).
+    #[default]
+    Frd,
+    /// Forward, left, up.
+    Flu,
+    /// `rotation_file_to_body`.
+    Rotation,
+}
+
+/// How to read an IMU file (`replay.imu.*`): units, axes, time offset. See the module doc.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ImuFileFormat {
+    pub gyro_unit: AngleUnit,
+    pub accel_unit: AccelUnit,
+    pub axes: Axes,
+    /// With `axes = "rotation"`: rows of the matrix taking file axes to body (FRD) axes.
+    pub rotation_file_to_body: [[f64; 3]; 3],
+    /// Scenario time = file time + this, s.
+    pub time_offset_s: f64,
+}
+
+impl Default for ImuFileFormat {
+    fn default() -> Self {
+        ImuFileFormat {
+            gyro_unit: AngleUnit::Rad,
+            accel_unit: AccelUnit::Mps2,
+            axes: Axes::Frd,
+            rotation_file_to_body: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            time_offset_s: 0.0,
+        }
+    }
+}
+
+impl ImuFileFormat {
+    /// The matrix taking file axes to body axes.
+    pub fn file_to_body(&self) -> nalgebra::Matrix3<f64> {
+        match self.axes {
+            Axes::Frd => nalgebra::Matrix3::identity(),
+            Axes::Flu => nalgebra::Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0)),
+            Axes::Rotation => {
+                let r = self.rotation_file_to_body;
+                nalgebra::Matrix3::new(
+                    r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2],
+                )
+            }
+        }
+    }
+
+    /// Checks the values; `Err((key, problem))` names the key under `replay.imu`.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        if !(self.time_offset_s.is_finite() && self.time_offset_s.abs() <= 86_400.0) {
+            return Err((
+                "time_offset_s".into(),
+                format!(
+                    "must be finite and within a day, got {}",
+                    self.time_offset_s
+                ),
+            ));
+        }
+        let r = self.file_to_body();
+        if r.iter().any(|v| !v.is_finite()) {
+            return Err((
+                "rotation_file_to_body".into(),
+                "values must be finite".into(),
+            ));
+        }
+        let err = (r * r.transpose() - nalgebra::Matrix3::identity())
+            .abs()
+            .max();
+        if err > 1e-6 || (r.determinant() - 1.0).abs() > 1e-6 {
+            return Err((
+                "rotation_file_to_body".into(),
+                format!(
+                    "must be a rotation (orthonormal rows, determinant +1): |R R^T - I| = \
+                     {err:.2e}, det = {:.6}",
+                    r.determinant()
+                ),
+            ));
+        }
+        if self.axes != Axes::Rotation
+            && self.rotation_file_to_body != Self::default().rotation_file_to_body
+        {
+            return Err((
+                "rotation_file_to_body".into(),
+                "is used only with axes = \"rotation\"".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Apply the declared units, axes and time offset to parsed data (in place).
+    fn apply(&self, data: &mut ReplayData) {
+        let rot = self.file_to_body();
+        let g = match self.gyro_unit {
+            AngleUnit::Rad => 1.0,
+            AngleUnit::Deg => std::f64::consts::PI / 180.0,
+        };
+        let a = match self.accel_unit {
+            AccelUnit::Mps2 => 1.0,
+            AccelUnit::G => navbox_common::units::G0_MPS2,
+        };
+        let identity = *self == Self::default();
+        if identity {
+            return;
+        }
+        for s in &mut data.samples {
+            s.delta_angle_body_rad = rot * s.delta_angle_body_rad * g;
+            s.delta_velocity_body_mps = rot * s.delta_velocity_body_mps * a;
+            s.t_s += self.time_offset_s;
+        }
+        if let Some(t) = data.t0_s.as_mut() {
+            *t += self.time_offset_s;
+        }
+        for gap in &mut data.gaps {
+            gap.t_s += self.time_offset_s;
+        }
+    }
+}
+
+/// Columns of `navbox export`'s `imu.csv` that the replay reads (others ignored).
+const EXPORT_COLUMNS: [&str; 8] = [
+    "t_valid_ns",
+    "delta_angle_body_x_rad",
+    "delta_angle_body_y_rad",
+    "delta_angle_body_z_rad",
+    "delta_velocity_body_x_mps",
+    "delta_velocity_body_y_mps",
+    "delta_velocity_body_z_mps",
+    "interval_ns",
+];
+
 /// A file refused as a whole. Messages start with `file:line:`.
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
@@ -225,13 +397,165 @@ pub enum ReplayError {
 /// Reads a replay file (format in the module documentation). Error messages name the file
 /// as `path` is displayed. The file is read into memory first.
 pub fn read_replay(path: impl AsRef<Path>) -> Result<ReplayData, ReplayError> {
+    read_replay_as(path, &ImuFileFormat::default())
+}
+
+/// [`read_replay`] with declared units, axes and time offset.
+pub fn read_replay_as(
+    path: impl AsRef<Path>,
+    format: &ImuFileFormat,
+) -> Result<ReplayData, ReplayError> {
     let path = path.as_ref();
     let file = path.display().to_string();
     let bytes = navbox_common::fsutil::read_input(path).map_err(|e| ReplayError::Io {
         file: file.clone(),
         source: e.source,
     })?;
-    parse_replay(&bytes, &file)
+    let mut data = parse_replay(&bytes, &file)?;
+    format.apply(&mut data);
+    Ok(data)
+}
+
+/// `navbox export`'s `imu.csv`: increments and intervals exactly as recorded.
+fn parse_export(bytes: &[u8], file: &str) -> Result<ReplayData, ReplayError> {
+    let text = std::str::from_utf8(bytes).map_err(|e| ReplayError::Csv {
+        file: file.to_string(),
+        line: 0,
+        message: e.to_string(),
+    })?;
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+    let mut lines = text.lines().enumerate();
+    let (_, header) = lines.next().ok_or(ReplayError::MissingHeader {
+        file: file.to_string(),
+    })?;
+    let names: Vec<&str> = header.split(',').map(str::trim).collect();
+    let col: Vec<usize> = EXPORT_COLUMNS
+        .iter()
+        .map(|c| names.iter().position(|n| n == c).unwrap_or(usize::MAX))
+        .collect();
+    let mut data = ReplayData {
+        representation: Representation::Increment,
+        t0_s: None,
+        samples: Vec::new(),
+        nominal_dt_s: f64::NAN,
+        rejected: RejectCounts::default(),
+        rejected_rows: Vec::new(),
+        gaps: Vec::new(),
+    };
+    let mut last_t: Option<u64> = None;
+    for (i, l) in lines {
+        let line = i as u64 + 1;
+        if l.trim().is_empty() || l.starts_with('#') {
+            continue;
+        }
+        let f: Vec<&str> = l.split(',').map(str::trim).collect();
+        if f.len() != names.len() {
+            return Err(ReplayError::ColumnCount {
+                file: file.to_string(),
+                line,
+                found: f.len(),
+            });
+        }
+        let int = |k: usize| -> Result<u64, ReplayError> {
+            f[col[k]]
+                .parse::<u64>()
+                .map_err(|_| ReplayError::NotANumber {
+                    file: file.to_string(),
+                    line,
+                    column: EXPORT_COLUMNS[k],
+                    value: f[col[k]].to_string(),
+                })
+        };
+        let num = |k: usize| -> Result<f64, ReplayError> {
+            f[col[k]]
+                .parse::<f64>()
+                .map_err(|_| ReplayError::NotANumber {
+                    file: file.to_string(),
+                    line,
+                    column: EXPORT_COLUMNS[k],
+                    value: f[col[k]].to_string(),
+                })
+        };
+        let t = int(0)?;
+        let v = [num(1)?, num(2)?, num(3)?, num(4)?, num(5)?, num(6)?];
+        let dt = int(7)?;
+        if let Some(k) = v.iter().position(|x| !x.is_finite()) {
+            data.rejected.non_finite += 1;
+            if data.rejected_rows.len() < MAX_REJECTED_ROWS_KEPT {
+                data.rejected_rows.push(RejectedRow {
+                    line,
+                    t_s: t as f64 * 1e-9,
+                    reason: RejectReason::NonFinite {
+                        column: EXPORT_COLUMNS[k + 1],
+                    },
+                });
+            }
+            continue;
+        }
+        if let Some(lt) = last_t
+            && t <= lt
+        {
+            let reason = if t == lt {
+                data.rejected.duplicate_time += 1;
+                RejectReason::DuplicateTime
+            } else {
+                data.rejected.time_backwards += 1;
+                RejectReason::TimeBackwards
+            };
+            if data.rejected_rows.len() < MAX_REJECTED_ROWS_KEPT {
+                data.rejected_rows.push(RejectedRow {
+                    line,
+                    t_s: t as f64 * 1e-9,
+                    reason,
+                });
+            }
+            continue;
+        }
+        if dt == 0 || dt > t {
+            return Err(ReplayError::Csv {
+                file: file.to_string(),
+                line,
+                message: format!("column `interval_ns`: {dt} ns is not in (0, t_valid_ns]"),
+            });
+        }
+        data.t0_s.get_or_insert((t - dt) as f64 * 1e-9);
+        last_t = Some(t);
+        data.samples.push(ReplaySample {
+            t_s: t as f64 * 1e-9,
+            dt_s: dt as f64 * 1e-9,
+            delta_angle_body_rad: Vector3::new(v[0], v[1], v[2]),
+            delta_velocity_body_mps: Vector3::new(v[3], v[4], v[5]),
+            line,
+        });
+    }
+    finish_stats(&mut data);
+    Ok(data)
+}
+
+/// Nominal interval (median) and gaps of parsed samples.
+fn finish_stats(data: &mut ReplayData) {
+    if data.samples.is_empty() {
+        return;
+    }
+    let mut dts: Vec<f64> = data.samples.iter().map(|s| s.dt_s).collect();
+    dts.sort_by(f64::total_cmp);
+    let n = dts.len();
+    data.nominal_dt_s = if n % 2 == 1 {
+        dts[n / 2]
+    } else {
+        0.5 * (dts[n / 2 - 1] + dts[n / 2])
+    };
+    let limit = GAP_FACTOR * data.nominal_dt_s;
+    data.gaps = data
+        .samples
+        .iter()
+        .filter(|s| s.dt_s > limit)
+        .map(|s| Gap {
+            line: s.line,
+            t_s: s.t_s,
+            dt_s: s.dt_s,
+        })
+        .collect();
 }
 
 /// Parses replay CSV text; `file` labels the error messages.
@@ -301,7 +625,20 @@ pub fn parse_replay(bytes: &[u8], file: &str) -> Result<ReplayData, ReplayError>
         });
     }
     let header_line = line_ending_before(rdr.position().byte());
-    let fields: Vec<&str> = rec.iter().collect();
+    let fields: Vec<&str> = rec
+        .iter()
+        .enumerate()
+        .map(|(i, f)| {
+            if i == 0 {
+                f.trim_start_matches('\u{feff}')
+            } else {
+                f
+            }
+        })
+        .collect();
+    if EXPORT_COLUMNS.iter().all(|c| fields.contains(c)) {
+        return parse_export(bytes, file);
+    }
     let representation = if fields == RATE_COLUMNS {
         Representation::Rate
     } else if fields == INCREMENT_COLUMNS {
@@ -424,27 +761,7 @@ pub fn parse_replay(bytes: &[u8], file: &str) -> Result<ReplayData, ReplayError>
         last = Some((t, vals));
     }
 
-    if !data.samples.is_empty() {
-        let mut dts: Vec<f64> = data.samples.iter().map(|s| s.dt_s).collect();
-        dts.sort_by(f64::total_cmp);
-        let n = dts.len();
-        data.nominal_dt_s = if n % 2 == 1 {
-            dts[n / 2]
-        } else {
-            0.5 * (dts[n / 2 - 1] + dts[n / 2])
-        };
-        let limit = GAP_FACTOR * data.nominal_dt_s;
-        data.gaps = data
-            .samples
-            .iter()
-            .filter(|s| s.dt_s > limit)
-            .map(|s| Gap {
-                line: s.line,
-                t_s: s.t_s,
-                dt_s: s.dt_s,
-            })
-            .collect();
-    }
+    finish_stats(&mut data);
     Ok(data)
 }
 

@@ -2,7 +2,7 @@
 //! model) or a replay file. Pure Rust, no transport: tests and Monte Carlo drive it directly.
 
 use crate::imu_model::{ImuErrorModel, ImuErrorState, ImuModelConfig};
-use crate::replay::{ReplayData, Representation, read_replay};
+use crate::replay::{ImuFileFormat, ReplayData, Representation, read_replay_as};
 use navbox_common::service::ServiceError;
 use navbox_common::time::{ScenarioTime, s_to_ns};
 use navbox_protocol::{ImuSample, imu_flags};
@@ -18,6 +18,9 @@ pub struct SourceConfig {
     pub imu: ImuModelConfig,
     /// Replay this CSV file instead of simulating.
     pub replay_imu_csv: Option<PathBuf>,
+    /// How to read it (units, axes, time offset).
+    #[serde(default)]
+    pub replay_imu_format: ImuFileFormat,
 }
 
 enum Kind {
@@ -58,7 +61,8 @@ impl ImuSource {
                 }
             }
             Some(path) => {
-                let data = read_replay(path).map_err(|e| ServiceError::Input(e.to_string()))?;
+                let data = read_replay_as(path, &cfg.replay_imu_format)
+                    .map_err(|e| ServiceError::Input(e.to_string()))?;
                 let interval_ns = s_to_ns(data.nominal_dt_s);
                 return Ok(ImuSource {
                     kind: Kind::Replay { data },

@@ -54,20 +54,72 @@ impl ErrStats {
     }
 }
 
+/// What the solutions are evaluated against: a simulation's trajectory (position,
+/// velocity, attitude, exact), or a reference trajectory the user gave
+/// (`replay.reference_file`: positions, velocities where the file has them, no attitude),
+/// of the IMU or of the antenna.
+pub enum Truth<'a> {
+    Trajectory(&'a dyn Trajectory),
+    Reference {
+        reference: &'a gnss_receiver::replay::ReferenceTrajectory,
+        /// The reference is of this point, body axes from the IMU (zero: of the IMU).
+        point_body_m: Vector3<f64>,
+    },
+}
+
+/// Truth at one instant (what the source has of it).
+#[derive(Debug, Clone, Copy)]
+pub struct TruthPoint {
+    pub pos_ecef_m: Vector3<f64>,
+    pub vel_ecef_mps: Option<Vector3<f64>>,
+    pub q_body_to_ecef: Option<UnitQuaternion<f64>>,
+}
+
+impl Truth<'_> {
+    /// Truth at `t_s`, `None` where the reference has none (before, after, in a gap).
+    pub fn at(&self, t_s: f64) -> Option<TruthPoint> {
+        match self {
+            Truth::Trajectory(t) => {
+                let s = t.truth(t_s);
+                Some(TruthPoint {
+                    pos_ecef_m: s.pos_ecef_m,
+                    vel_ecef_mps: Some(s.vel_ecef_mps),
+                    q_body_to_ecef: Some(s.q_body_to_ecef),
+                })
+            }
+            Truth::Reference { reference, .. } => reference.at(t_s).map(|p| TruthPoint {
+                pos_ecef_m: p.pos_ecef_m,
+                vel_ecef_mps: p.vel_ecef_mps,
+                q_body_to_ecef: None,
+            }),
+        }
+    }
+
+    /// The point of the vehicle the truth describes, body axes from the IMU.
+    fn point_body_m(&self) -> Vector3<f64> {
+        match self {
+            Truth::Trajectory(_) => Vector3::zeros(),
+            Truth::Reference { point_body_m, .. } => *point_body_m,
+        }
+    }
+}
+
 /// One evaluated solution epoch.
 pub struct EpochError {
     pub t_s: f64,
     pub nav: NavSolution,
     pub pos_err_ned_m: Vector3<f64>,
-    pub vel_err_ned_mps: Vector3<f64>,
-    /// Small rotation (nav attitude relative to truth) about local north, east, down, rad.
-    pub att_err_ned_rad: Vector3<f64>,
+    /// `None` where the truth has no velocity (a reference without it).
+    pub vel_err_ned_mps: Option<Vector3<f64>>,
+    /// Small rotation (nav attitude relative to truth) about local north, east, down, rad;
+    /// `None` without a true attitude (a reference trajectory).
+    pub att_err_ned_rad: Option<Vector3<f64>>,
     /// Component of that rotation about the true body X axis (the pivot axis of both
     /// triads), rad: the part eq. (2) leaves unobservable (see README, Table 2).
-    pub att_err_about_body_x_rad: f64,
+    pub att_err_about_body_x_rad: Option<f64>,
     pub true_pos_ecef_m: Vector3<f64>,
-    pub true_vel_ecef_mps: Vector3<f64>,
-    pub true_q: UnitQuaternion<f64>,
+    pub true_vel_ecef_mps: Option<Vector3<f64>>,
+    pub true_q: Option<UnitQuaternion<f64>>,
 }
 
 pub fn q_of(q: &[f64; 4]) -> UnitQuaternion<f64> {
@@ -76,54 +128,77 @@ pub fn q_of(q: &[f64; 4]) -> UnitQuaternion<f64> {
 
 /// Errors of every nav solution against the trajectory's truth.
 pub fn evaluate(traj: &dyn Trajectory, sols: &[NavSolution]) -> Vec<EpochError> {
+    evaluate_against(&Truth::Trajectory(traj), sols)
+}
+
+/// Errors of every nav solution against `truth`, at the epochs where it has a value. Against
+/// a reference of another point than the IMU the solution is moved to that point first.
+pub fn evaluate_against(truth: &Truth, sols: &[NavSolution]) -> Vec<EpochError> {
+    let point = truth.point_body_m();
     sols.iter()
-        .map(|s| {
+        .filter_map(|s| {
             let t_s = s.header.t_valid_ns as f64 * 1e-9;
-            let tr = traj.truth(t_s);
+            let tr = truth.at(t_s)?;
             let geo = ecef_to_geodetic(&tr.pos_ecef_m);
             let c_e_n = c_ned_to_ecef(geo.lat_rad, geo.lon_rad).transpose();
-            let dq = q_of(&s.q_body_to_ecef) * tr.q_body_to_ecef.inverse();
-            let x_ecef = tr.q_body_to_ecef * Vector3::x();
-            EpochError {
-                att_err_about_body_x_rad: x_ecef.dot(&dq.scaled_axis()),
+            let q_nav = q_of(&s.q_body_to_ecef);
+            let pos = Vector3::from(s.pos_ecef_m) + q_nav * point;
+            let dq = tr.q_body_to_ecef.map(|q| q_nav * q.inverse());
+            Some(EpochError {
+                att_err_about_body_x_rad: tr
+                    .q_body_to_ecef
+                    .zip(dq)
+                    .map(|(q, dq)| (q * Vector3::x()).dot(&dq.scaled_axis())),
                 t_s,
                 nav: *s,
-                pos_err_ned_m: c_e_n * (Vector3::from(s.pos_ecef_m) - tr.pos_ecef_m),
-                vel_err_ned_mps: c_e_n * (Vector3::from(s.vel_ecef_mps) - tr.vel_ecef_mps),
-                att_err_ned_rad: c_e_n * dq.scaled_axis(),
+                pos_err_ned_m: c_e_n * (pos - tr.pos_ecef_m),
+                vel_err_ned_mps: tr
+                    .vel_ecef_mps
+                    .map(|v| c_e_n * (Vector3::from(s.vel_ecef_mps) - v)),
+                att_err_ned_rad: dq.map(|dq| c_e_n * dq.scaled_axis()),
                 true_pos_ecef_m: tr.pos_ecef_m,
                 true_vel_ecef_mps: tr.vel_ecef_mps,
                 true_q: tr.q_body_to_ecef,
-            }
+            })
         })
         .collect()
 }
 
-/// Error statistics over a set of epochs.
+/// Error statistics over a set of epochs (a figure the truth cannot give is `null`).
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct ErrorBlock {
     pub pos_m: ErrStats,
-    pub vel_mps: ErrStats,
+    /// Horizontal (north-east) position error.
+    pub pos_horizontal_m: ErrStats,
+    pub vel_mps: Option<ErrStats>,
     /// The whole attitude error.
-    pub att_arcmin: ErrStats,
+    pub att_arcmin: Option<ErrStats>,
     /// Its direction part of the body X axis (tilt and heading of the pivot axis).
-    pub att_pivot_axis_arcmin: ErrStats,
+    pub att_pivot_axis_arcmin: Option<ErrStats>,
     /// Its rotation about body X, which eq. (2)'s pivot-axis misalignments make unobservable.
-    pub att_about_pivot_arcmin: ErrStats,
+    pub att_about_pivot_arcmin: Option<ErrStats>,
 }
 
 impl ErrorBlock {
     pub fn of(e: &[&EpochError]) -> ErrorBlock {
+        let some = |v: Vec<f64>| (!v.is_empty()).then(|| ErrStats::of(&v));
         let pos: Vec<f64> = e.iter().map(|x| x.pos_err_ned_m.norm()).collect();
-        let vel: Vec<f64> = e.iter().map(|x| x.vel_err_ned_mps.norm()).collect();
+        let hor: Vec<f64> = e
+            .iter()
+            .map(|x| x.pos_err_ned_m.x.hypot(x.pos_err_ned_m.y))
+            .collect();
+        let vel: Vec<f64> = e
+            .iter()
+            .filter_map(|x| x.vel_err_ned_mps.map(|v| v.norm()))
+            .collect();
         let att: Vec<f64> = e
             .iter()
-            .map(|x| x.att_err_ned_rad.norm() * RAD_TO_ARCMIN)
+            .filter_map(|x| x.att_err_ned_rad.map(|a| a.norm() * RAD_TO_ARCMIN))
             .collect();
         let about: Vec<f64> = e
             .iter()
-            .map(|x| x.att_err_about_body_x_rad.abs() * RAD_TO_ARCMIN)
+            .filter_map(|x| x.att_err_about_body_x_rad.map(|a| a.abs() * RAD_TO_ARCMIN))
             .collect();
         let pivot: Vec<f64> = att
             .iter()
@@ -132,22 +207,27 @@ impl ErrorBlock {
             .collect();
         ErrorBlock {
             pos_m: ErrStats::of(&pos),
-            vel_mps: ErrStats::of(&vel),
-            att_arcmin: ErrStats::of(&att),
-            att_pivot_axis_arcmin: ErrStats::of(&pivot),
-            att_about_pivot_arcmin: ErrStats::of(&about),
+            pos_horizontal_m: ErrStats::of(&hor),
+            vel_mps: some(vel),
+            att_arcmin: some(att),
+            att_pivot_axis_arcmin: some(pivot),
+            att_about_pivot_arcmin: some(about),
         }
     }
     fn is_finite(&self) -> bool {
-        [
-            self.pos_m,
-            self.vel_mps,
-            self.att_arcmin,
-            self.att_pivot_axis_arcmin,
-            self.att_about_pivot_arcmin,
-        ]
-        .iter()
-        .all(ErrStats::is_finite)
+        [self.pos_m, self.pos_horizontal_m]
+            .iter()
+            .chain(
+                [
+                    self.vel_mps,
+                    self.att_arcmin,
+                    self.att_pivot_axis_arcmin,
+                    self.att_about_pivot_arcmin,
+                ]
+                .iter()
+                .flatten(),
+            )
+            .all(ErrStats::is_finite)
     }
 }
 
@@ -217,7 +297,8 @@ impl NavEvaluation {
     }
 }
 
-/// One row of `nav.csv` (10 Hz).
+/// One row of `nav.csv` (10 Hz): the solution, and truth and errors where there is a truth
+/// (empty fields otherwise).
 #[derive(Debug, Serialize)]
 struct NavCsvRow {
     t_s: f64,
@@ -230,27 +311,27 @@ struct NavCsvRow {
     roll_deg: f64,
     pitch_deg: f64,
     yaw_deg: f64,
-    true_pos_ecef_x_m: f64,
-    true_pos_ecef_y_m: f64,
-    true_pos_ecef_z_m: f64,
-    true_vel_ecef_x_mps: f64,
-    true_vel_ecef_y_mps: f64,
-    true_vel_ecef_z_mps: f64,
-    true_roll_deg: f64,
-    true_pitch_deg: f64,
-    true_yaw_deg: f64,
-    err_pos_n_m: f64,
-    err_pos_e_m: f64,
-    err_pos_d_m: f64,
-    err_vel_n_mps: f64,
-    err_vel_e_mps: f64,
-    err_vel_d_mps: f64,
-    err_att_n_arcmin: f64,
-    err_att_e_arcmin: f64,
-    err_att_d_arcmin: f64,
-    err_pos_m: f64,
-    err_vel_mps: f64,
-    err_att_arcmin: f64,
+    true_pos_ecef_x_m: Option<f64>,
+    true_pos_ecef_y_m: Option<f64>,
+    true_pos_ecef_z_m: Option<f64>,
+    true_vel_ecef_x_mps: Option<f64>,
+    true_vel_ecef_y_mps: Option<f64>,
+    true_vel_ecef_z_mps: Option<f64>,
+    true_roll_deg: Option<f64>,
+    true_pitch_deg: Option<f64>,
+    true_yaw_deg: Option<f64>,
+    err_pos_n_m: Option<f64>,
+    err_pos_e_m: Option<f64>,
+    err_pos_d_m: Option<f64>,
+    err_vel_n_mps: Option<f64>,
+    err_vel_e_mps: Option<f64>,
+    err_vel_d_mps: Option<f64>,
+    err_att_n_arcmin: Option<f64>,
+    err_att_e_arcmin: Option<f64>,
+    err_att_d_arcmin: Option<f64>,
+    err_pos_m: Option<f64>,
+    err_vel_mps: Option<f64>,
+    err_att_arcmin: Option<f64>,
     mode: u32,
 }
 
@@ -265,22 +346,36 @@ fn rpy(q: &UnitQuaternion<f64>, pos: &Vector3<f64>) -> (f64, f64, f64) {
     (roll, pitch, yaw)
 }
 
-/// Write `nav.csv`: the solution at 10 Hz with truth and errors (atomically).
-pub fn write_nav_csv(path: &Path, epochs: &[EpochError]) -> anyhow::Result<()> {
+/// Write `nav.csv`: the solution at 10 Hz with truth and errors where `epochs` (the
+/// evaluated epochs, in time order) has them (atomically).
+pub fn write_nav_csv(
+    path: &Path,
+    sols: &[NavSolution],
+    epochs: &[EpochError],
+) -> anyhow::Result<()> {
     let mut file = AtomicFile::create(path)?;
     {
         let mut w = csv::Writer::from_writer(file.writer());
-        for e in epochs
+        for s in sols
             .iter()
-            .filter(|e| e.nav.header.t_valid_ns % 100_000_000 == 0)
+            .filter(|s| s.header.t_valid_ns % 100_000_000 == 0)
         {
-            let p = Vector3::from(e.nav.pos_ecef_m);
-            let v = Vector3::from(e.nav.vel_ecef_mps);
-            let (r, pi, y) = rpy(&q_of(&e.nav.q_body_to_ecef), &p);
-            let (tr, tp, ty) = rpy(&e.true_q, &e.true_pos_ecef_m);
-            let a = e.att_err_ned_rad * RAD_TO_ARCMIN;
+            let t_s = s.header.t_valid_ns as f64 * 1e-9;
+            let k = epochs.partition_point(|e| e.nav.header.t_valid_ns < s.header.t_valid_ns);
+            let e = epochs
+                .get(k)
+                .filter(|e| e.nav.header.t_valid_ns == s.header.t_valid_ns);
+            let p = Vector3::from(s.pos_ecef_m);
+            let v = Vector3::from(s.vel_ecef_mps);
+            let (r, pi, y) = rpy(&q_of(&s.q_body_to_ecef), &p);
+            let true_rpy = e.and_then(|e| e.true_q.map(|q| rpy(&q, &e.true_pos_ecef_m)));
+            let a = e.and_then(|e| e.att_err_ned_rad.map(|a| a * RAD_TO_ARCMIN));
+            let tp = e.map(|e| e.true_pos_ecef_m);
+            let tv = e.and_then(|e| e.true_vel_ecef_mps);
+            let ep = e.map(|e| e.pos_err_ned_m);
+            let ev = e.and_then(|e| e.vel_err_ned_mps);
             w.serialize(NavCsvRow {
-                t_s: e.t_s,
+                t_s,
                 pos_ecef_x_m: p.x,
                 pos_ecef_y_m: p.y,
                 pos_ecef_z_m: p.z,
@@ -290,28 +385,28 @@ pub fn write_nav_csv(path: &Path, epochs: &[EpochError]) -> anyhow::Result<()> {
                 roll_deg: r.to_degrees(),
                 pitch_deg: pi.to_degrees(),
                 yaw_deg: y.to_degrees(),
-                true_pos_ecef_x_m: e.true_pos_ecef_m.x,
-                true_pos_ecef_y_m: e.true_pos_ecef_m.y,
-                true_pos_ecef_z_m: e.true_pos_ecef_m.z,
-                true_vel_ecef_x_mps: e.true_vel_ecef_mps.x,
-                true_vel_ecef_y_mps: e.true_vel_ecef_mps.y,
-                true_vel_ecef_z_mps: e.true_vel_ecef_mps.z,
-                true_roll_deg: tr.to_degrees(),
-                true_pitch_deg: tp.to_degrees(),
-                true_yaw_deg: ty.to_degrees(),
-                err_pos_n_m: e.pos_err_ned_m.x,
-                err_pos_e_m: e.pos_err_ned_m.y,
-                err_pos_d_m: e.pos_err_ned_m.z,
-                err_vel_n_mps: e.vel_err_ned_mps.x,
-                err_vel_e_mps: e.vel_err_ned_mps.y,
-                err_vel_d_mps: e.vel_err_ned_mps.z,
-                err_att_n_arcmin: a.x,
-                err_att_e_arcmin: a.y,
-                err_att_d_arcmin: a.z,
-                err_pos_m: e.pos_err_ned_m.norm(),
-                err_vel_mps: e.vel_err_ned_mps.norm(),
-                err_att_arcmin: a.norm(),
-                mode: e.nav.mode,
+                true_pos_ecef_x_m: tp.map(|v| v.x),
+                true_pos_ecef_y_m: tp.map(|v| v.y),
+                true_pos_ecef_z_m: tp.map(|v| v.z),
+                true_vel_ecef_x_mps: tv.map(|v| v.x),
+                true_vel_ecef_y_mps: tv.map(|v| v.y),
+                true_vel_ecef_z_mps: tv.map(|v| v.z),
+                true_roll_deg: true_rpy.map(|t| t.0.to_degrees()),
+                true_pitch_deg: true_rpy.map(|t| t.1.to_degrees()),
+                true_yaw_deg: true_rpy.map(|t| t.2.to_degrees()),
+                err_pos_n_m: ep.map(|v| v.x),
+                err_pos_e_m: ep.map(|v| v.y),
+                err_pos_d_m: ep.map(|v| v.z),
+                err_vel_n_mps: ev.map(|v| v.x),
+                err_vel_e_mps: ev.map(|v| v.y),
+                err_vel_d_mps: ev.map(|v| v.z),
+                err_att_n_arcmin: a.map(|v| v.x),
+                err_att_e_arcmin: a.map(|v| v.y),
+                err_att_d_arcmin: a.map(|v| v.z),
+                err_pos_m: ep.map(|v| v.norm()),
+                err_vel_mps: ev.map(|v| v.norm()),
+                err_att_arcmin: a.map(|v| v.norm()),
+                mode: s.mode,
             })?;
         }
         w.flush()?;
@@ -375,7 +470,15 @@ pub fn nav_figures(
     sc: &Scenario,
     truth: Option<&TrueSensorErrors>,
 ) -> NavEvaluation {
-    let epochs = evaluate(traj, sols);
+    nav_figures_of(&evaluate(traj, sols), sc, truth)
+}
+
+/// [`nav_figures`] of evaluated epochs (against any [`Truth`]).
+pub fn nav_figures_of(
+    epochs: &[EpochError],
+    sc: &Scenario,
+    truth: Option<&TrueSensorErrors>,
+) -> NavEvaluation {
     let all: Vec<&EpochError> = epochs.iter().collect();
     let mut out = NavEvaluation::default();
     if sc.nav.filter == nav_computer::engine::FilterKind::FreeInertial {
@@ -383,12 +486,11 @@ pub fn nav_figures(
         return out;
     }
     out.errors.all = Some(ErrorBlock::of(&all));
-    let outage = sc
-        .gnss
-        .outages_s
-        .first()
-        .copied()
-        .or_else(|| reported_outage(&epochs, sc.nav.integration.outage_after_s));
+    let outage = sc.gnss.outages_s.first().copied().or_else(|| {
+        reported_outages(epochs, sc.nav.integration.outage_after_s)
+            .first()
+            .copied()
+    });
     let t_int_end = outage
         .map(|o| o[0])
         .unwrap_or(sc.duration_s)
@@ -403,7 +505,7 @@ pub fn nav_figures(
     let ref_win: Vec<f64> = integ
         .iter()
         .filter(|e| e.t_s >= t_int_end - 50.0)
-        .map(|e| e.vel_err_ned_mps.norm())
+        .filter_map(|e| e.vel_err_ned_mps.map(|v| v.norm()))
         .collect();
     let ref_rms = (ref_win.iter().map(|v| v * v).sum::<f64>() / ref_win.len().max(1) as f64).sqrt();
     let thr = 1.5 * ref_rms;
@@ -414,7 +516,7 @@ pub fn nav_figures(
         let w: Vec<f64> = integ
             .iter()
             .filter(|e| e.t_s >= w_start && e.t_s < w_start + 1.0)
-            .map(|e| e.vel_err_ned_mps.norm())
+            .filter_map(|e| e.vel_err_ned_mps.map(|v| v.norm()))
             .collect();
         if !w.is_empty() && w.iter().sum::<f64>() / w.len() as f64 > thr {
             convergence = (w_start + 1.0).min(t_int_end);
@@ -427,8 +529,10 @@ pub fn nav_figures(
         .filter(|e| e.t_s >= convergence)
         .collect();
     out.errors.integrated = Some(ErrorBlock::of(&steady));
-    out.convergence_s = Some(convergence);
-    out.convergence_threshold_mps = Some(thr);
+    if !ref_win.is_empty() {
+        out.convergence_s = Some(convergence);
+        out.convergence_threshold_mps = Some(thr);
+    }
     if let Some(o) = outage {
         let during: Vec<&EpochError> = epochs
             .iter()
@@ -454,17 +558,110 @@ pub fn nav_figures(
     out
 }
 
-/// `[start_s, end_s]` of the first span of solutions in `GNSS_OUTAGE` mode; the start is
+/// `[start_s, end_s]` of every span of solutions in `GNSS_OUTAGE` mode; each start is
 /// moved back by `outage_after_s`, the time the nav computer waits before declaring it.
-fn reported_outage(epochs: &[EpochError], outage_after_s: f64) -> Option<[f64; 2]> {
+fn reported_outages(epochs: &[EpochError], outage_after_s: f64) -> Vec<[f64; 2]> {
     use navbox_protocol::nav_mode::GNSS_OUTAGE;
-    let first = epochs.iter().position(|e| e.nav.mode == GNSS_OUTAGE)?;
-    let end = epochs[first..]
-        .iter()
-        .take_while(|e| e.nav.mode == GNSS_OUTAGE)
-        .last()?
-        .t_s;
-    Some([(epochs[first].t_s - outage_after_s).max(0.0), end])
+    let mut out = Vec::new();
+    let mut start: Option<f64> = None;
+    let mut last = 0.0;
+    for e in epochs {
+        if e.nav.mode == GNSS_OUTAGE {
+            start.get_or_insert(e.t_s);
+            last = e.t_s;
+        } else if let Some(s) = start.take() {
+            out.push([(s - outage_after_s).max(0.0), last]);
+        }
+    }
+    if let Some(s) = start {
+        out.push([(s - outage_after_s).max(0.0), last]);
+    }
+    out
+}
+
+/// The position error the solution must be back under after an outage, m.
+pub const RECOVERED_POS_M: f64 = 0.5;
+
+/// One GNSS outage: the INS's error at its end beside a constant-velocity extrapolation of
+/// the last fix before it (what a receiver alone would report), and how long after GNSS
+/// returned the error took to come back under [`RECOVERED_POS_M`].
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct OutageFigures {
+    pub start_s: f64,
+    pub end_s: f64,
+    /// Position error at the end, 3-D and horizontal, m; its maximum over the outage, m.
+    pub pos_m_final: f64,
+    pub pos_horizontal_m_final: f64,
+    pub pos_m_max: f64,
+    /// Velocity error at the end, m/s (`null` without a true velocity).
+    pub vel_mps_final: Option<f64>,
+    /// Constant-velocity extrapolation of the last valid fix before the outage (antenna
+    /// position and velocity) to its end, against the antenna truth, m (`null`: no fix
+    /// before it, or no truth for the antenna).
+    pub cv_baseline_pos_m_final: Option<f64>,
+    /// Seconds after the end until the position error is first under 0.5 m (`null`: not
+    /// before the next outage or the end of the run).
+    pub recovered_after_s: Option<f64>,
+}
+
+/// The outages of a run (configured in `gnss.outages_s`, else as the nav computer reported
+/// them), each with its figures, against `truth`. `antenna_truth`: the antenna's true
+/// position at `t` (for the constant-velocity baseline).
+pub fn outage_figures(
+    epochs: &[EpochError],
+    pvts: &[GnssPvt],
+    sc: &Scenario,
+    antenna_truth: &dyn Fn(f64) -> Option<Vector3<f64>>,
+) -> Vec<OutageFigures> {
+    let outages: Vec<[f64; 2]> = if sc.gnss.outages_s.is_empty() {
+        reported_outages(epochs, sc.nav.integration.outage_after_s)
+    } else {
+        sc.gnss.outages_s.clone()
+    };
+    let mut out = Vec::new();
+    for (k, o) in outages.iter().enumerate() {
+        let end = o[1].min(sc.duration_s);
+        let during: Vec<&EpochError> = epochs
+            .iter()
+            .filter(|e| e.t_s >= o[0] && e.t_s <= end)
+            .collect();
+        let Some(last) = during.last() else {
+            continue;
+        };
+        let next_start = outages.get(k + 1).map_or(f64::INFINITY, |n| n[0]);
+        let recovered_after_s = epochs
+            .iter()
+            .filter(|e| e.t_s > end && e.t_s < next_start)
+            .find(|e| e.pos_err_ned_m.norm() < RECOVERED_POS_M)
+            .map(|e| e.t_s - end);
+        let cv = pvts
+            .iter()
+            .filter(|p| {
+                p.flags & pvt_flags::VALID != 0 && (p.header.t_valid_ns as f64 * 1e-9) <= o[0]
+            })
+            .next_back()
+            .and_then(|p| {
+                let t0 = p.header.t_valid_ns as f64 * 1e-9;
+                let guess =
+                    Vector3::from(p.pos_ecef_m) + Vector3::from(p.vel_ecef_mps) * (end - t0);
+                antenna_truth(end).map(|t| (guess - t).norm())
+            });
+        out.push(OutageFigures {
+            start_s: o[0],
+            end_s: end,
+            pos_m_final: last.pos_err_ned_m.norm(),
+            pos_horizontal_m_final: last.pos_err_ned_m.x.hypot(last.pos_err_ned_m.y),
+            pos_m_max: during
+                .iter()
+                .map(|e| e.pos_err_ned_m.norm())
+                .fold(0.0, f64::max),
+            vel_mps_final: last.vel_err_ned_mps.map(|v| v.norm()),
+            cv_baseline_pos_m_final: cv,
+            recovered_after_s,
+        });
+    }
+    out
 }
 
 /// Receiver integrity counts.
@@ -475,60 +672,80 @@ pub struct RaimCounts {
     pub exclusions: u64,
 }
 
-/// Receiver figures from the PVT recording against the antenna truth.
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+/// The antenna's truth at `t`: position, and velocity where known.
+pub type AntennaTruth<'a> = &'a dyn Fn(f64) -> Option<(Vector3<f64>, Option<Vector3<f64>>)>;
+
+/// Receiver figures from the PVT recording: its own quality data (fix rate, satellites and
+/// PDOP where the PVTs report them, the replayed file's quality flags), and its errors
+/// against the antenna truth where there is one (`null` otherwise).
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct GnssFigures {
     /// Fraction of epochs with a 3-D fix.
     pub fix_rate: f64,
-    pub sats_mean: f64,
-    pub pdop_mean: f64,
+    /// Mean satellites used and PDOP over the fixes that report them (`null`: none does).
+    pub sats_mean: Option<f64>,
+    pub pdop_mean: Option<f64>,
+    /// Replayed GNSS: epochs by the file's quality (`fix`, `float`, `single`, ...,
+    /// `unknown` without one; `no_fix`).
+    pub quality: BTreeMap<String, u64>,
     /// Errors over the fixes.
-    pub pos_err_m: ErrStats,
-    pub vel_err_mps: ErrStats,
+    pub pos_err_m: Option<ErrStats>,
+    pub vel_err_mps: Option<ErrStats>,
     /// Mean NEES of the reported covariances against truth (3 expected).
-    pub pos_nees_mean: f64,
-    pub vel_nees_mean: f64,
+    pub pos_nees_mean: Option<f64>,
+    pub vel_nees_mean: Option<f64>,
     pub raim: RaimCounts,
 }
 
-pub fn gnss_figures(
-    traj: &dyn Trajectory,
-    gnss: &gnss_receiver::GnssConfig,
-    pvts: &[GnssPvt],
-) -> GnssFigures {
+pub fn gnss_figures(antenna_truth: Option<AntennaTruth>, pvts: &[GnssPvt]) -> GnssFigures {
     let fixes: Vec<&GnssPvt> = pvts
         .iter()
         .filter(|p| p.fix_type == fix_type::FIX_3D && p.flags & pvt_flags::VALID != 0)
         .collect();
-    let n = fixes.len().max(1) as f64;
     let mut pos = Vec::with_capacity(fixes.len());
     let mut vel = Vec::with_capacity(fixes.len());
-    let (mut nees_pos, mut nees_vel) = (0.0, 0.0);
+    let (mut nees_pos, mut nees_vel) = (Vec::new(), Vec::new());
     let nees = |e: Vector3<f64>, cov: &[f64; 9]| {
         nalgebra::Matrix3::from_row_slice(cov)
             .try_inverse()
             .map_or(f64::NAN, |inv| e.dot(&(inv * e)))
     };
-    for p in &fixes {
-        let t = gnss.antenna_truth(&traj.truth(p.header.t_valid_ns as f64 * 1e-9));
-        let (ep, ev) = (
-            Vector3::from(p.pos_ecef_m) - t.pos_ecef_m,
-            Vector3::from(p.vel_ecef_mps) - t.vel_ecef_mps,
-        );
-        nees_pos += nees(ep, &p.pos_cov_ecef_m2);
-        nees_vel += nees(ev, &p.vel_cov_ecef_m2ps2);
-        pos.push(ep.norm());
-        vel.push(ev.norm());
+    if let Some(truth) = antenna_truth {
+        for p in &fixes {
+            let Some((tp, tv)) = truth(p.header.t_valid_ns as f64 * 1e-9) else {
+                continue;
+            };
+            let ep = Vector3::from(p.pos_ecef_m) - tp;
+            nees_pos.push(nees(ep, &p.pos_cov_ecef_m2));
+            pos.push(ep.norm());
+            if let Some(tv) = tv {
+                let ev = Vector3::from(p.vel_ecef_mps) - tv;
+                nees_vel.push(nees(ev, &p.vel_cov_ecef_m2ps2));
+                vel.push(ev.norm());
+            }
+        }
     }
+    let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+    let sats: Vec<f64> = fixes
+        .iter()
+        .filter(|p| p.sats_used > 0)
+        .map(|p| p.sats_used as f64)
+        .collect();
+    let pdop: Vec<f64> = fixes
+        .iter()
+        .filter(|p| p.pdop > 0.0)
+        .map(|p| p.pdop as f64)
+        .collect();
     GnssFigures {
         fix_rate: fixes.len() as f64 / pvts.len().max(1) as f64,
-        sats_mean: fixes.iter().map(|p| p.sats_used as f64).sum::<f64>() / n,
-        pdop_mean: fixes.iter().map(|p| p.pdop as f64).sum::<f64>() / n,
-        pos_err_m: ErrStats::of(&pos),
-        vel_err_mps: ErrStats::of(&vel),
-        pos_nees_mean: nees_pos / n,
-        vel_nees_mean: nees_vel / n,
+        sats_mean: mean(&sats),
+        pdop_mean: mean(&pdop),
+        quality: BTreeMap::new(),
+        pos_err_m: (!pos.is_empty()).then(|| ErrStats::of(&pos)),
+        vel_err_mps: (!vel.is_empty()).then(|| ErrStats::of(&vel)),
+        pos_nees_mean: mean(&nees_pos),
+        vel_nees_mean: mean(&nees_vel),
         raim: RaimCounts {
             alarms: pvts
                 .iter()
@@ -594,8 +811,21 @@ pub struct ProcessOutcome {
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct TruthFigures {
-    /// True position at t = 0 (for external tools' checks).
-    pub pos_ecef_m_start: [f64; 3],
+    /// What the errors are against: `trajectory` (simulation), `reference`
+    /// (`replay.reference_file`) or `none` (a replay without a reference: no error figures).
+    pub source: TruthSource,
+    /// True position at t = 0 (for external tools' checks; `null` without a truth there).
+    pub pos_ecef_m_start: Option<[f64; 3]>,
+}
+
+/// `truth.source` of the summary.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TruthSource {
+    #[default]
+    Trajectory,
+    Reference,
+    None,
 }
 
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
@@ -647,6 +877,8 @@ pub struct Summary {
     pub nav: NavFigures,
     /// Errors against truth (see [`NavEvaluation`]).
     pub errors: Errors,
+    /// Every GNSS outage with its error beside a constant-velocity baseline.
+    pub outages: Vec<OutageFigures>,
     pub convergence_s: Option<f64>,
     pub convergence_threshold_mps: Option<f64>,
     pub sensor_errors: Option<SensorErrors>,
@@ -659,7 +891,14 @@ impl Summary {
     /// (`<topic>`, `<process>`, `<topic>.<reason>`): its keys are the reference the README
     /// documents (checked by a test).
     pub fn reference() -> Summary {
-        let block = Some(ErrorBlock::default());
+        let o = Some(ErrStats::default());
+        let block = Some(ErrorBlock {
+            vel_mps: o,
+            att_arcmin: o,
+            att_pivot_axis_arcmin: o,
+            att_about_pivot_arcmin: o,
+            ..Default::default()
+        });
         let mut s = Summary {
             mode: Some(Mode::Lockstep),
             errors: Errors {
@@ -677,8 +916,19 @@ impl Summary {
                 ..Default::default()
             },
             nav: NavFigures {
-                integration: Some(Default::default()),
+                integration: Some(nav_computer::integrated::IntegrationStats {
+                    first_recovery_s: Some(0.0),
+                    last_recovery_s: Some(0.0),
+                    started_s: Some(0.0),
+                    ..Default::default()
+                }),
                 ekf_vel_nis_mean: Some(0.0),
+                recoveries: vec![nav_computer::integrated::RecoveryEvent {
+                    t_s: 0.0,
+                    cause: nav_computer::integrated::DivergenceCause::VelocityRejected,
+                    realigned: false,
+                    sensor_errors_reset: 0,
+                }],
                 ..Default::default()
             },
             receiver: ReceiverFigures {
@@ -687,8 +937,28 @@ impl Summary {
                 ..Default::default()
             },
             tracking: Some(TrackingSummary::default()),
+            outages: vec![OutageFigures {
+                vel_mps_final: Some(0.0),
+                cv_baseline_pos_m_final: Some(0.0),
+                recovered_after_s: Some(0.0),
+                ..Default::default()
+            }],
+            truth: TruthFigures {
+                pos_ecef_m_start: Some([0.0; 3]),
+                ..Default::default()
+            },
+            gnss: GnssFigures {
+                sats_mean: Some(0.0),
+                pdop_mean: Some(0.0),
+                pos_err_m: Some(ErrStats::default()),
+                vel_err_mps: Some(ErrStats::default()),
+                pos_nees_mean: Some(0.0),
+                vel_nees_mean: Some(0.0),
+                ..Default::default()
+            },
             ..Default::default()
         };
+        s.gnss.quality.insert("<quality>".into(), 0);
         s.messages
             .insert("<topic>".into(), TopicCounters::default());
         s.deadline_misses.insert("<process>".into(), 0);
@@ -707,6 +977,11 @@ impl Summary {
     /// The dotted key paths of a summary (leaves only; arrays are leaves).
     pub fn key_paths(&self) -> Vec<String> {
         fn walk(v: &serde_json::Value, key: &str, out: &mut Vec<String>) {
+            let v = match v {
+                // An array of objects stands for its element (`outages`): `key.field`.
+                serde_json::Value::Array(a) if a.first().is_some_and(|x| x.is_object()) => &a[0],
+                v => v,
+            };
             match v {
                 serde_json::Value::Object(m) if !m.is_empty() => {
                     for (k, x) in m {
@@ -744,6 +1019,42 @@ pub struct RunFacts<'a> {
 /// Evaluate a finished run in `out_dir` and write `nav.csv` and `summary.json`. A run that
 /// produced no navigation solution, or figures that are not finite, is an error.
 pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow::Result<Summary> {
+    let sc = f.scenario;
+    let replayed = sc.replay.imu_csv.is_some() || sc.gnss.mode == gnss_receiver::GnssMode::Replay;
+    let reference = match &sc.replay.reference_file {
+        Some(p) => Some(
+            gnss_receiver::replay::read_reference(
+                p,
+                sc.replay.reference_format,
+                sc.start.gps_week,
+                sc.start.gps_tow_s,
+            )
+            .map_err(|e| anyhow::anyhow!("replay.reference_file: {e}"))?,
+        ),
+        None => None,
+    };
+    let lever = Vector3::from(sc.nav.integration.lever_arm_body_m);
+    let truth = match (&reference, replayed) {
+        // (the antenna-truth closure below compares the point with the lever arm)
+        (Some(r), _) => Some(Truth::Reference {
+            reference: r,
+            point_body_m: match sc.replay.reference_point {
+                crate::scenario::ReferencePoint::Imu => Vector3::zeros(),
+                crate::scenario::ReferencePoint::Antenna => lever,
+            },
+        }),
+        (None, false) => Some(Truth::Trajectory(traj)),
+        (None, true) => None,
+    };
+    summarise_against(out_dir, truth.as_ref(), f)
+}
+
+/// [`summarise`] against a chosen truth (`None`: no error figures at all).
+pub fn summarise_against(
+    out_dir: &Path,
+    truth: Option<&Truth>,
+    f: &RunFacts,
+) -> anyhow::Result<Summary> {
     let rec = out_dir.join("rec");
     let sols: Vec<NavSolution> = read_recording(&recording_path(&rec, NAV_SOLUTION.key))?;
     let imu: Vec<ImuSample> = read_recording(&recording_path(&rec, IMU.key))?;
@@ -758,8 +1069,10 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
             1000.0 / sc.nav.solution_rate_hz
         );
     }
-    let epochs = evaluate(traj, &sols);
-    write_nav_csv(&out_dir.join("nav.csv"), &epochs)?;
+    let epochs = truth
+        .map(|t| evaluate_against(t, &sols))
+        .unwrap_or_default();
+    write_nav_csv(&out_dir.join("nav.csv"), &sols, &epochs)?;
 
     let rep = |p: &str| f.reports.get(p).cloned().unwrap_or_default();
     let (imu_r, gnss_r, nav_r) = (
@@ -835,8 +1148,12 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
         .last()
         .map(|s| s.header.t_valid_ns as f64 * 1e-9)
         .unwrap_or(0.0);
-    let truth0 = traj.truth(0.0);
-    let evaluation = nav_figures(traj, &sols, sc, imu_fig.true_errors.as_ref());
+    let truth0 = truth.and_then(|t| t.at(0.0)).map(|p| p.pos_ecef_m.into());
+    let evaluation = if truth.is_some() {
+        nav_figures_of(&epochs, sc, imu_fig.true_errors.as_ref())
+    } else {
+        NavEvaluation::default()
+    };
     if !evaluation.is_finite() {
         anyhow::bail!(
             "the navigation errors are not finite (the solution diverged to NaN or infinity); \
@@ -844,7 +1161,47 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
             out_dir.join("nav.csv").display()
         );
     }
-    let gnss = gnss_figures(traj, &sc.gnss, &pvts);
+    let antenna = |t_s: f64| -> Option<(Vector3<f64>, Option<Vector3<f64>>)> {
+        match truth? {
+            Truth::Trajectory(traj) => {
+                let a = sc.gnss.antenna_truth(&traj.truth(t_s));
+                Some((a.pos_ecef_m, Some(a.vel_ecef_mps)))
+            }
+            Truth::Reference {
+                reference,
+                point_body_m,
+            } => {
+                // A reference of the IMU cannot be moved to the antenna without an attitude.
+                if *point_body_m != Vector3::from(sc.nav.integration.lever_arm_body_m) {
+                    return None;
+                }
+                reference.at(t_s).map(|p| (p.pos_ecef_m, p.vel_ecef_mps))
+            }
+        }
+    };
+    let mut gnss = gnss_figures(truth.map(|_| &antenna as AntennaTruth), &pvts);
+    if sc.gnss.mode == gnss_receiver::GnssMode::Replay
+        && let Some(p) = &sc.replay.gnss_file
+        && let Ok(log) = gnss_receiver::replay::read_gnss_log(
+            p,
+            sc.replay.gnss_format,
+            sc.start.gps_week,
+            sc.start.gps_tow_s,
+        )
+    {
+        gnss.quality = quality_counts(&log);
+    }
+    let outages = if truth.is_some() {
+        outage_figures(&epochs, &pvts, sc, &|t| antenna(t).map(|a| a.0))
+    } else {
+        Vec::new()
+    };
+    if truth.is_some() && !epochs.is_empty() {
+        if let Err(e) = crate::plots::write_plots(&out_dir.join("plots"), &epochs, &sols, &pvts, sc)
+        {
+            warnings_plot(&e);
+        }
+    }
     let mut warnings = Vec::new();
     if (completed_s - sc.duration_s).abs() > 0.5 {
         warnings.push(format!(
@@ -861,6 +1218,28 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
     }
     if !pvts.is_empty() && gnss.fix_rate == 0.0 {
         warnings.push("the receiver had no fix in the whole run".into());
+    }
+    if let Some(st) = nav_fig.integration
+        && st.divergences > 0
+    {
+        warnings.push(format!(
+            "the filter diverged {} time(s) (first at {:.1} s, last at {:.1} s; causes: {} \
+             rejected-velocity runs, {} high-NIS, {} position-restart storms) and was \
+             re-initialised from GNSS each time: see nav.recoveries",
+            st.divergences,
+            st.first_recovery_s.unwrap_or(0.0),
+            st.last_recovery_s.unwrap_or(0.0),
+            st.divergence_vel_rejected,
+            st.divergence_nis,
+            st.divergence_pos_resets
+        ));
+    }
+    if truth.is_none() {
+        warnings.push(
+            "a replay without replay.reference_file: no error figures (the [trajectory] is a \
+             placeholder, not a truth)"
+                .into(),
+        );
     }
     let realtime = sc.mode == Mode::Realtime;
     let summary = Summary {
@@ -909,7 +1288,12 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
         digest: stream_digest(&sols),
         gnss,
         truth: TruthFigures {
-            pos_ecef_m_start: truth0.pos_ecef_m.into(),
+            source: match truth {
+                Some(Truth::Trajectory(_)) => TruthSource::Trajectory,
+                Some(Truth::Reference { .. }) => TruthSource::Reference,
+                None => TruthSource::None,
+            },
+            pos_ecef_m_start: truth0,
         },
         ipc: IpcFigures {
             leftover_files: f.ipc_leftovers,
@@ -925,6 +1309,7 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
         receiver: rx_fig,
         nav: nav_fig,
         errors: evaluation.errors,
+        outages,
         convergence_s: evaluation.convergence_s,
         convergence_threshold_mps: evaluation.convergence_threshold_mps,
         sensor_errors: evaluation.sensor_errors,
@@ -933,6 +1318,26 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
     let text = serde_json::to_string_pretty(&summary)?;
     write_atomic(&out_dir.join("summary.json"), text.as_bytes())?;
     Ok(summary)
+}
+
+/// Epochs of a replayed GNSS file by its quality.
+fn quality_counts(log: &gnss_receiver::replay::GnssLog) -> BTreeMap<String, u64> {
+    let mut m = BTreeMap::new();
+    for e in &log.epochs {
+        let k = match e.fix.map(|f| f.quality) {
+            None => "no_fix",
+            Some(Some(q)) => q.as_str(),
+            Some(None) => "unknown",
+        };
+        let k = k.to_string();
+        *m.entry(k).or_insert(0) += 1;
+    }
+    m
+}
+
+fn warnings_plot(e: &anyhow::Error) {
+    tracing::warn!("plots not written: {e:#}");
+    let _ = writeln_stderr(&format!("navbox: warning: plots not written: {e:#}"));
 }
 
 /// The human-readable summary printed at the end of `navbox run`. Printing stops quietly
@@ -1026,7 +1431,8 @@ fn write_summary(w: &mut impl std::io::Write, s: &Summary, out_dir: &Path) -> st
             "  errors.{name:<14}  rms        p95        max      final"
         )?;
         for (label, st, unit) in [
-            ("pos_m", b.pos_m, "m"),
+            ("pos_m", Some(b.pos_m), "m"),
+            (" horizontal", Some(b.pos_horizontal_m), "m"),
             ("vel_mps", b.vel_mps, "m/s"),
             ("att_arcmin", b.att_arcmin, "arcmin"),
             (
@@ -1040,6 +1446,7 @@ fn write_summary(w: &mut impl std::io::Write, s: &Summary, out_dir: &Path) -> st
                 "arcmin (unobservable, eq. 2)",
             ),
         ] {
+            let Some(st) = st else { continue };
             writeln!(
                 w,
                 "    {:<12} {:>10.4} {:>10.4} {:>10.4} {:>10.4}  {unit}",
@@ -1047,21 +1454,58 @@ fn write_summary(w: &mut impl std::io::Write, s: &Summary, out_dir: &Path) -> st
             )?;
         }
     }
-    let g = &s.gnss;
-    if g.fix_rate > 0.0 {
+    for o in &s.outages {
+        let f =
+            |v: Option<f64>, unit: &str| v.map_or("-".to_string(), |v| format!("{v:.2} {unit}"));
         writeln!(
             w,
-            "  gnss: fix rate {:.3}, {:.1} sats, PDOP {:.2}; PVT error p95 {:.3} m, {:.4} m/s; \
-             NEES {:.2} / {:.2}; RAIM alarms {}, exclusions {}",
-            g.fix_rate,
-            g.sats_mean,
-            g.pdop_mean,
-            g.pos_err_m.p95,
-            g.vel_err_mps.p95,
-            g.pos_nees_mean,
-            g.vel_nees_mean,
-            g.raim.alarms,
-            g.raim.exclusions
+            "  outage {:.1}-{:.1} s: INS {:.2} m at the end (max {:.2} m); constant-velocity \
+             baseline {}; under {RECOVERED_POS_M} m {} after GNSS returned",
+            o.start_s,
+            o.end_s,
+            o.pos_m_final,
+            o.pos_m_max,
+            f(o.cv_baseline_pos_m_final, "m"),
+            f(o.recovered_after_s, "s")
+        )?;
+    }
+    let g = &s.gnss;
+    if g.fix_rate > 0.0 {
+        let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |v| format!("{v:.p$}"));
+        let mut line = format!("  gnss: fix rate {:.3}", g.fix_rate);
+        if g.sats_mean.is_some() || g.pdop_mean.is_some() {
+            line += &format!(
+                ", {} sats, PDOP {}",
+                opt(g.sats_mean, 1),
+                opt(g.pdop_mean, 2)
+            );
+        }
+        if !g.quality.is_empty() {
+            let q: Vec<String> = g.quality.iter().map(|(k, v)| format!("{k} {v}")).collect();
+            line += &format!("; file quality: {}", q.join(", "));
+        }
+        if let Some(p) = g.pos_err_m {
+            line += &format!(
+                "; PVT error p95 {:.3} m, {} m/s; NEES {} / {}",
+                p.p95,
+                opt(g.vel_err_mps.map(|v| v.p95), 4),
+                opt(g.pos_nees_mean, 2),
+                opt(g.vel_nees_mean, 2)
+            );
+        }
+        line += &format!(
+            "; RAIM alarms {}, exclusions {}",
+            g.raim.alarms, g.raim.exclusions
+        );
+        writeln!(w, "{line}")?;
+    }
+    if let Some(st) = s.nav.integration
+        && (st.divergences > 0 || st.zupt_updates > 0)
+    {
+        writeln!(
+            w,
+            "  filter: {} divergence recoveries ({} re-alignments), {} zero-velocity updates",
+            st.divergences, st.realignments, st.zupt_updates
         )?;
     }
     if s.receiver.aided_epochs > 0 {

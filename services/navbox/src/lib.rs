@@ -9,6 +9,7 @@ pub mod export;
 pub mod inproc;
 pub mod mc;
 pub mod outdir;
+pub mod plots;
 pub mod run;
 pub mod scenario;
 pub mod supervise;

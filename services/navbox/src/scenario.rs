@@ -47,6 +47,29 @@ pub struct ReplayConfig {
     /// "csv", "rtklib-pos", "nmea", which the content must then match.
     #[serde(default)]
     pub gnss_format: gnss_receiver::replay::GnssFileFormat,
+    /// A reference trajectory to evaluate against (any GNSS replay format): with it the
+    /// summary's errors, outages and plots are against it; a replay without it has no error
+    /// figures at all. Relative paths are relative to the scenario file.
+    pub reference_file: Option<PathBuf>,
+    /// Its format, as `gnss_format`.
+    #[serde(default)]
+    pub reference_format: gnss_receiver::replay::GnssFileFormat,
+    /// The point the reference describes: `imu` (default) or `antenna`
+    /// (`nav.integration.lever_arm_body_m` from the IMU).
+    #[serde(default)]
+    pub reference_point: ReferencePoint,
+    /// IMU replay: how to read `imu_csv` (units, axes, time offset).
+    #[serde(default)]
+    pub imu: imu_frontend::replay::ImuFileFormat,
+}
+
+/// `replay.reference_point`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ReferencePoint {
+    #[default]
+    Imu,
+    Antenna,
 }
 
 /// `[run]`: process supervision.
@@ -154,9 +177,13 @@ pub fn load(name_or_file: &str, overrides: &[String]) -> Result<Scenario, Config
     apply_overrides(&mut table, overrides)?;
     let mut sc: Scenario = from_table(&source, table)?;
     if let Some(base) = base {
-        for p in [sc.replay.imu_csv.as_mut(), sc.replay.gnss_file.as_mut()]
-            .into_iter()
-            .flatten()
+        for p in [
+            sc.replay.imu_csv.as_mut(),
+            sc.replay.gnss_file.as_mut(),
+            sc.replay.reference_file.as_mut(),
+        ]
+        .into_iter()
+        .flatten()
         {
             if p.is_relative() {
                 *p = base.join(&*p);
@@ -287,9 +314,34 @@ impl Scenario {
             }
             _ => {}
         }
+        if let Some(p) = &self.replay.reference_file {
+            let r = gnss_receiver::replay::read_reference(
+                p,
+                self.replay.reference_format,
+                self.start.gps_week,
+                self.start.gps_tow_s,
+            )
+            .map_err(|e| ConfigError::key("replay.reference_file", e.to_string()))?;
+            if r.points.is_empty() {
+                return err(
+                    "replay.reference_file",
+                    format!("{}: holds no position", p.display()),
+                );
+            }
+        }
+        self.replay
+            .imu
+            .validate()
+            .map_err(|e| ConfigError::key(format!("replay.imu.{}", e.0), e.1))?;
+        if self.replay.imu != Default::default() && self.replay.imu_csv.is_none() {
+            return err(
+                "replay.imu",
+                "describes an IMU file: set replay.imu_csv too".into(),
+            );
+        }
         if let Some(p) = &self.replay.imu_csv {
             // Parsed once here so a bad file is refused before any process starts.
-            let data = imu_frontend::replay::read_replay(p)
+            let data = imu_frontend::replay::read_replay_as(p, &self.replay.imu)
                 .map_err(|e| ConfigError::key("replay.imu_csv", e.to_string()))?;
             if data.samples.is_empty() {
                 return err(

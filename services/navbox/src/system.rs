@@ -59,6 +59,7 @@ impl SystemConfig {
                 trajectory: sc.trajectory.clone(),
                 imu: sc.imu.clone(),
                 replay_imu_csv: sc.replay.imu_csv.clone(),
+                replay_imu_format: sc.replay.imu,
             },
             receiver: ReceiverConfig {
                 trajectory: sc.trajectory.clone(),
