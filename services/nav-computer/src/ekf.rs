@@ -922,6 +922,17 @@ impl Ekf {
         vel_meas_ecef_mps: &Vector3<f64>,
         r_v_ecef: &Matrix3<f64>,
     ) -> UpdateOutcome {
+        self.update_velocity_gated(vel_meas_ecef_mps, r_v_ecef, self.config.nis_threshold)
+    }
+
+    /// [`Ekf::update_velocity`] with the chi-square gate at `nis_threshold` (infinity: no
+    /// gate, for a pseudo-measurement whose detector is the test, the zero-velocity update).
+    pub fn update_velocity_gated(
+        &mut self,
+        vel_meas_ecef_mps: &Vector3<f64>,
+        r_v_ecef: &Matrix3<f64>,
+        nis_threshold: f64,
+    ) -> UpdateOutcome {
         let (nu, s) = self.velocity_innovation(vel_meas_ecef_mps, r_v_ecef);
         let reject = |this: &mut Self, nis: f64, status| {
             this.rejected_updates += 1;
@@ -935,7 +946,7 @@ impl Ekf {
         };
         let nis = nu.dot(&chol.solve(&nu));
         // NaN NIS fails the gate too.
-        if nis.is_nan() || nis > self.config.nis_threshold {
+        if nis.is_nan() || nis > nis_threshold {
             return reject(self, nis, UpdateStatus::RejectedChiSquare);
         }
         self.propagate_covariance();

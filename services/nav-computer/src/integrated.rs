@@ -100,7 +100,7 @@ pub struct IntegrationConfig {
     /// ... and every accelerometer axis' at most this, m/s^2.
     pub zupt_accel_sigma_mps2: f64,
     /// Speed guard: the latest GNSS speed (GNSS fresh) at most this, or the INS speed at most
-    /// 2.5 times it (no GNSS for a second), m/s.
+    /// 5 times it (no GNSS for a second: the INS may have drifted), m/s.
     pub zupt_max_speed_mps: f64,
     /// The zero-velocity pseudo-measurement's 1-sigma per axis, m/s.
     pub zupt_sigma_mps: f64,
@@ -571,9 +571,10 @@ fn velocity_update(
     pos_vel_cov: &mut Matrix3<f64>,
     v_meas: &Vector3<f64>,
     r_v: &Matrix3<f64>,
+    gate: f64,
 ) -> UpdateOutcome {
     let pvv_prior = ekf.velocity_covariance();
-    let out = ekf.update_velocity(v_meas, r_v);
+    let out = ekf.update_velocity_gated(v_meas, r_v, gate);
     if out.accepted()
         && let Some(s_inv) = (pvv_prior + (r_v + r_v.transpose()) * 0.5).try_inverse()
     {
@@ -770,9 +771,17 @@ impl IntegratedNav {
                     + Matrix3::identity() * (self.cfg.pos_loop_q_m2ps * dt);
                 self.pos_vel_cov += pvv * dt;
                 if zupt && t_ns.is_multiple_of(self.snap_period_ns) {
-                    // Zero-velocity update on the covariance grid (10 Hz at 100 Hz / 10).
+                    // Zero-velocity update on the covariance grid (10 Hz at 100 Hz / 10). Not
+                    // gated: the standstill detector is its test, and a filter that drifted
+                    // in an outage is exactly the one a stop must correct.
                     let r = Matrix3::identity() * self.cfg.zupt_sigma_mps.powi(2);
-                    let out = velocity_update(e, &mut self.pos_vel_cov, &Vector3::zeros(), &r);
+                    let out = velocity_update(
+                        e,
+                        &mut self.pos_vel_cov,
+                        &Vector3::zeros(),
+                        &r,
+                        f64::INFINITY,
+                    );
                     if !self.replaying {
                         if out.accepted() {
                             self.stats.zupt_updates += 1;
@@ -1029,7 +1038,7 @@ impl IntegratedNav {
         }
         match self.last_gnss_speed {
             Some((tg, v)) if t_ns <= tg + 1_000_000_000 => v <= self.cfg.zupt_max_speed_mps,
-            _ => self.state().vel_ecef_mps.norm() <= 2.5 * self.cfg.zupt_max_speed_mps,
+            _ => self.state().vel_ecef_mps.norm() <= 5.0 * self.cfg.zupt_max_speed_mps,
         }
     }
 
@@ -1222,7 +1231,8 @@ impl IntegratedNav {
         let st = *ekf.state();
         let c = st.q_body_to_ecef;
         let v_imu = Vector3::from(p.vel_ecef_mps) - c * omega.cross(&l);
-        let out = velocity_update(ekf, &mut self.pos_vel_cov, &v_imu, &r_v);
+        let gate = self.cfg.ekf.nis_threshold;
+        let out = velocity_update(ekf, &mut self.pos_vel_cov, &v_imu, &r_v, gate);
         let dt_s = self
             .last_fused_ns
             .map_or(0.0, |t| e.saturating_sub(t) as f64 * 1e-9);
@@ -1365,6 +1375,182 @@ mod tests {
         Geodetic, OMEGA_IE_RADPS, c_ned_to_ecef, geodetic_to_ecef, gravity_ecef,
     };
     use navbox_common::units::{DEG_PER_H_TO_RADPS, G0_MPS2, RAD_TO_ARCMIN};
+
+    /// A car drive (navbox-trajectory) as an ideal 100 Hz IMU and 4 Hz truth PVTs of
+    /// 1 cm / 2 cm/s (no noise: the filter's job is only to stay on it).
+    struct Drive {
+        traj: Box<dyn navbox_trajectory::Trajectory>,
+        nav: IntegratedNav,
+        k: u64,
+        /// From this time on, this accelerometer bias (body, m/s^2) the filter has not seen.
+        accel_step: Option<(f64, Vector3<f64>)>,
+    }
+
+    impl Drive {
+        fn new(alignment: AlignmentMode) -> Self {
+            let traj = navbox_trajectory::build(&navbox_trajectory::TrajectoryConfig::new(
+                navbox_trajectory::TrajectoryKind::Car,
+            ))
+            .unwrap();
+            let imu = ImuGrade::Mems.stats(100.0).unwrap();
+            let cfg = IntegrationConfig {
+                alignment,
+                ..Default::default()
+            }
+            .resolve(
+                &imu,
+                &ResolveContext {
+                    grade: ImuGrade::Mems,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
+            let t0 = traj.truth(0.0);
+            let init = NavState {
+                pos_ecef_m: t0.pos_ecef_m,
+                vel_ecef_mps: t0.vel_ecef_mps,
+                q_body_to_ecef: t0.q_body_to_ecef,
+            };
+            Drive {
+                nav: IntegratedNav::new(&cfg, init, StrapdownConfig::default(), 100.0),
+                traj,
+                k: 0,
+                accel_step: None,
+            }
+        }
+
+        /// Run to `t_s`, GNSS at 4 Hz unless `gnss` says no at that time.
+        fn run_to(&mut self, t_s: f64, gnss: impl Fn(f64) -> bool) {
+            while (self.k as f64) * 0.01 < t_s - 1e-9 {
+                self.k += 1;
+                let (t0, t1) = ((self.k - 1) as f64 * 0.01, self.k as f64 * 0.01);
+                let (dth, mut dv) = navbox_trajectory::true_increments(self.traj.as_ref(), t0, t1);
+                if let Some((ts, b)) = self.accel_step
+                    && t1 > ts
+                {
+                    dv += b * 0.01;
+                }
+                let t_ns = self.k * 10_000_000;
+                self.nav.on_imu(
+                    t_ns,
+                    &ImuIncrement {
+                        delta_angle_body_rad: dth,
+                        delta_velocity_body_mps: dv,
+                        dt_s: 0.01,
+                    },
+                );
+                if self.k % 25 == 0 && gnss(t1) {
+                    let tr = self.traj.truth(t1);
+                    let mut p = GnssPvt {
+                        pos_ecef_m: tr.pos_ecef_m.into(),
+                        vel_ecef_mps: tr.vel_ecef_mps.into(),
+                        flags: navbox_protocol::pvt_flags::VALID,
+                        fix_type: navbox_protocol::fix_type::FIX_3D,
+                        ..Default::default()
+                    };
+                    for i in 0..3 {
+                        p.pos_cov_ecef_m2[4 * i] = 1e-4;
+                        p.vel_cov_ecef_m2ps2[4 * i] = 4e-4;
+                    }
+                    p.header.t_valid_ns = t_ns;
+                    self.nav.on_gnss(&p);
+                }
+            }
+        }
+
+        fn vel_err(&self) -> f64 {
+            let t = self.k as f64 * 0.01;
+            (self.nav.state().vel_ecef_mps - self.traj.truth(t).vel_ecef_mps).norm()
+        }
+        fn heading_err_rad(&self) -> f64 {
+            let t = self.k as f64 * 0.01;
+            self.nav
+                .state()
+                .q_body_to_ecef
+                .angle_to(&self.traj.truth(t).q_body_to_ecef)
+        }
+    }
+
+    /// The in-motion alignment starts the filter once the car drives straight at 3 m/s
+    /// (~10 s: the stop, then the start of the acceleration) with its heading from the
+    /// course, and the filter stays on the drive without any recovery.
+    #[test]
+    fn the_in_motion_alignment_starts_the_filter_from_the_course() {
+        let mut d = Drive::new(AlignmentMode::InMotion);
+        d.run_to(8.0, |_| true);
+        assert!(!d.nav.running(), "not moving fast enough yet");
+        d.run_to(14.0, |_| true);
+        assert!(d.nav.running());
+        let started = d.nav.stats.started_s.unwrap();
+        assert!((9.0..13.0).contains(&started), "started at {started} s");
+        assert!(
+            d.heading_err_rad() < 1f64.to_radians(),
+            "{}",
+            d.heading_err_rad()
+        );
+        d.run_to(120.0, |_| true);
+        assert!(d.vel_err() < 0.02, "{}", d.vel_err());
+        assert_eq!(d.nav.stats.divergences, 0, "{:?}", d.nav.stats);
+        assert_eq!(d.nav.stats.vel_rejected_chi2, 0, "{:?}", d.nav.stats);
+    }
+
+    /// At a stop without GNSS (the 6 s stop at 91.2 s of the car's cycle, GNSS out from 85 s
+    /// to 100 s, and an accelerometer bias of 6 mg appearing with the outage) the
+    /// zero-velocity updates hold the velocity: at the end of the stop the error is a few mm/s,
+    /// far below the same run's without them.
+    #[test]
+    fn zero_velocity_updates_hold_a_stop_without_gnss() {
+        let mut with = Drive::new(AlignmentMode::Given);
+        let mut without = Drive::new(AlignmentMode::Given);
+        without.nav.cfg.zupt = false;
+        for d in [&mut with, &mut without] {
+            d.accel_step = Some((85.0, Vector3::new(0.05, 0.03, 0.0)));
+            d.run_to(97.0, |t| !(85.0..100.0).contains(&t));
+        }
+        assert!(with.nav.stats.zupt_updates > 30, "{:?}", with.nav.stats);
+        assert_eq!(without.nav.stats.zupt_updates, 0);
+        assert!(with.vel_err() < 5e-3, "with ZUPT {}", with.vel_err());
+        assert!(
+            with.vel_err() < 0.05 * without.vel_err(),
+            "with {} without {}",
+            with.vel_err(),
+            without.vel_err()
+        );
+        // No ZUPT while cruising straight at constant speed (quiet IMU, GNSS says moving).
+        let mut d = Drive::new(AlignmentMode::Given);
+        d.run_to(9.0, |_| true);
+        let n = d.nav.stats.zupt_updates;
+        // The stop (0-6 s) and the first ~1.5 s of creeping off below 0.2 m/s.
+        assert!((50..=80).contains(&n), "{n}");
+        d.run_to(26.0, |_| true);
+        assert_eq!(d.nav.stats.zupt_updates, n, "none while driving");
+    }
+
+    /// A running filter knocked 2 m/s off with a tiny covariance (a diverged, overconfident
+    /// filter) rejects the GNSS velocities, detects it and is back within 10 s, the event
+    /// recorded with its cause.
+    #[test]
+    fn a_2_mps_velocity_error_is_detected_and_recovered_within_10_s() {
+        let mut d = Drive::new(AlignmentMode::Given);
+        d.run_to(60.0, |_| true);
+        assert_eq!(d.nav.stats.divergences, 0);
+        let sig = d.nav.cfg.initial_sigmas;
+        let Phase::Running(e) = &mut d.nav.phase else {
+            panic!("running")
+        };
+        let mut st = *e.state();
+        let geo = navbox_common::earth::ecef_to_geodetic(&st.pos_ecef_m);
+        st.vel_ecef_mps += c_ned_to_ecef(geo.lat_rad, geo.lon_rad) * Vector3::new(2.0, 0.0, 0.0);
+        let tiny = Matrix3::identity() * 1e-6;
+        e.reinitialise_navigation(st, &tiny, &(tiny * 1e-4), &sig, 3.0);
+        d.run_to(70.0, |_| true);
+        let ev = d.nav.recovery_events();
+        assert!(!ev.is_empty(), "{:?}", d.nav.stats);
+        assert_eq!(ev[0].cause, DivergenceCause::VelocityRejected);
+        assert!(ev[0].t_s <= 64.0, "{ev:?}");
+        assert!(d.vel_err() < 0.05, "velocity error {} at 70 s", d.vel_err());
+        assert!(d.nav.recovered_within(10.0));
+    }
 
     /// Exact increments at rest give the exact attitude; a 1e-4 g accel bias tilts it by
     /// ~b/g, a 0.1 deg/h east gyro bias turns the heading by ~eps/(omega cos lat).
