@@ -205,8 +205,9 @@ impl QuietDetector {
     }
 
     /// Full window, every gyro axis' standard deviation at most `gyro_radps` and every
-    /// accelerometer axis' at most `accel_mps2`, and the mean rotation rate at most
-    /// `max_rate_radps`.
+    /// accelerometer axis' at most `accel_mps2`, the newest sample within twice that of the
+    /// window mean (a vehicle creeping off shows in the newest samples long before it moves
+    /// the window's spread), and the mean rotation rate at most `max_rate_radps`.
     pub fn quiet(&self, gyro_radps: f64, accel_mps2: f64, max_rate_radps: f64) -> bool {
         if self.len < self.ring.len() {
             return false;
@@ -216,9 +217,11 @@ impl QuietDetector {
             let m = self.sum[k] / n;
             (self.sum2[k] / n - m * m).max(0.0).sqrt()
         };
+        let newest = self.ring[(self.head + self.ring.len() - 1) % self.ring.len()];
+        let dev = |k: usize| (newest[k] - self.sum[k] / n).abs();
         let mean_rate = Vector3::new(self.sum[0], self.sum[1], self.sum[2]).norm() / n;
-        (0..3).all(|k| sd(k) <= gyro_radps)
-            && (3..6).all(|k| sd(k) <= accel_mps2)
+        (0..3).all(|k| sd(k) <= gyro_radps && dev(k) <= 2.0 * gyro_radps)
+            && (3..6).all(|k| sd(k) <= accel_mps2 && dev(k) <= 2.0 * accel_mps2)
             && mean_rate <= max_rate_radps
     }
 

@@ -102,7 +102,11 @@ pub struct IntegrationConfig {
     /// Speed guard: the latest GNSS speed (GNSS fresh) at most this, or the INS speed at most
     /// 5 times it (no GNSS for a second: the INS may have drifted), m/s.
     pub zupt_max_speed_mps: f64,
-    /// The zero-velocity pseudo-measurement's 1-sigma per axis, m/s.
+    /// The zero-velocity pseudo-measurement's 1-sigma per axis, m/s. Applied at 10 Hz and
+    /// taken as independent, while its errors (creeping, rocking, the detector's lag) are
+    /// correlated over a stop: 5 cm/s (50 updates in a 5 s stop: ~7 mm/s together). At
+    /// 1 cm/s the car scenario's filter left its stops overconfident and rejected the GNSS
+    /// velocities after the 60 s outage.
     pub zupt_sigma_mps: f64,
     /// Detect divergence and recover (re-initialise from GNSS).
     pub recovery: bool,
@@ -200,7 +204,7 @@ impl Default for IntegrationConfig {
             zupt_gyro_sigma_radps: 0.005,
             zupt_accel_sigma_mps2: 0.05,
             zupt_max_speed_mps: 0.2,
-            zupt_sigma_mps: 0.01,
+            zupt_sigma_mps: 0.05,
             recovery: true,
             divergence_after_s: 3.0,
             divergence_nis_mean: 30.0,
@@ -499,7 +503,7 @@ struct ImuRecord {
     t_ns: u64,
     inc: ImuIncrement,
     /// Standstill detected at this sample (a zero-velocity update on the grid).
-    zupt: bool,
+    zupt: Zupt,
     /// The state after this sample (used to start the filter at a PVT's epoch).
     state_after: NavState,
 }
@@ -584,6 +588,16 @@ fn velocity_update(
     out
 }
 
+/// A zero-velocity update at a sample: none, gated by the chi-square test (GNSS fresh: the
+/// test catches the detector's lag when the vehicle creeps off), or not gated (no GNSS: a
+/// filter that drifted in the outage is what the stop must correct).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Zupt {
+    None,
+    Gated,
+    Ungated,
+}
+
 /// The IMU history covers at least this (an in-motion alignment window and the delay), s.
 const ALIGN_HISTORY_S: f64 = 2.0;
 
@@ -630,7 +644,7 @@ impl IntegratedNav {
                         delta_velocity_body_mps: Vector3::zeros(),
                         dt_s: 0.0
                     },
-                    zupt: false,
+                    zupt: Zupt::None,
                     state_after: initial,
                 };
                 n_imu
@@ -727,7 +741,7 @@ impl IntegratedNav {
         )
     }
 
-    fn step(&mut self, t_ns: u64, inc: &ImuIncrement, zupt: bool) {
+    fn step(&mut self, t_ns: u64, inc: &ImuIncrement, zupt: Zupt) {
         let omega_e_body = |q: &nalgebra::UnitQuaternion<f64>| q.inverse() * omega_ie_ecef();
         match &mut self.phase {
             Phase::Aligning {
@@ -770,18 +784,16 @@ impl IntegratedNav {
                     + pvv * (dt * dt)
                     + Matrix3::identity() * (self.cfg.pos_loop_q_m2ps * dt);
                 self.pos_vel_cov += pvv * dt;
-                if zupt && t_ns.is_multiple_of(self.snap_period_ns) {
-                    // Zero-velocity update on the covariance grid (10 Hz at 100 Hz / 10). Not
-                    // gated: the standstill detector is its test, and a filter that drifted
-                    // in an outage is exactly the one a stop must correct.
+                if zupt != Zupt::None && t_ns.is_multiple_of(self.snap_period_ns) {
+                    // Zero-velocity update on the covariance grid (10 Hz at 100 Hz / 10).
                     let r = Matrix3::identity() * self.cfg.zupt_sigma_mps.powi(2);
-                    let out = velocity_update(
-                        e,
-                        &mut self.pos_vel_cov,
-                        &Vector3::zeros(),
-                        &r,
-                        f64::INFINITY,
-                    );
+                    let gate = if zupt == Zupt::Gated {
+                        self.cfg.ekf.nis_threshold
+                    } else {
+                        f64::INFINITY
+                    };
+                    let out =
+                        velocity_update(e, &mut self.pos_vel_cov, &Vector3::zeros(), &r, gate);
                     if !self.replaying {
                         if out.accepted() {
                             self.stats.zupt_updates += 1;
@@ -1018,9 +1030,9 @@ impl IntegratedNav {
     /// Standstill at this sample (first pass; the flag is recorded with the sample, so a
     /// prediction again replays the same zero-velocity updates): the IMU quiet over the
     /// window and the speed small (GNSS fresh: its speed; else the INS's).
-    fn standstill(&mut self, t_ns: u64, inc: &ImuIncrement) -> bool {
+    fn standstill(&mut self, t_ns: u64, inc: &ImuIncrement) -> Zupt {
         if !self.cfg.zupt || inc.dt_s <= 0.0 {
-            return false;
+            return Zupt::None;
         }
         self.quiet.push(
             &(inc.delta_angle_body_rad / inc.dt_s),
@@ -1034,12 +1046,18 @@ impl IntegratedNav {
                 0.02,
             )
         {
-            return false;
+            return Zupt::None;
         }
-        match self.last_gnss_speed {
-            Some((tg, v)) if t_ns <= tg + 1_000_000_000 => v <= self.cfg.zupt_max_speed_mps,
-            _ => self.state().vel_ecef_mps.norm() <= 5.0 * self.cfg.zupt_max_speed_mps,
-        }
+        let (ok, kind) = match self.last_gnss_speed {
+            Some((tg, v)) if t_ns <= tg + 1_000_000_000 => {
+                (v <= self.cfg.zupt_max_speed_mps, Zupt::Gated)
+            }
+            _ => (
+                self.state().vel_ecef_mps.norm() <= 5.0 * self.cfg.zupt_max_speed_mps,
+                Zupt::Ungated,
+            ),
+        };
+        if ok { kind } else { Zupt::None }
     }
 
     /// Summed raw increments over `(a, e]` from the IMU history, if it holds them all.
@@ -1120,7 +1138,7 @@ impl IntegratedNav {
     /// The standstill detector fires at the latest sample.
     pub fn at_standstill(&self) -> bool {
         let n = self.imu_ring.len();
-        self.imu_len > 0 && self.imu_ring[(self.imu_head + n - 1) % n].zupt
+        self.imu_len > 0 && self.imu_ring[(self.imu_head + n - 1) % n].zupt != Zupt::None
     }
 
     /// Divergence recovery at the PVT `p` (epoch `e`, the filter at `e`): velocity and
@@ -1496,7 +1514,7 @@ mod tests {
 
     /// At a stop without GNSS (the 6 s stop at 91.2 s of the car's cycle, GNSS out from 85 s
     /// to 100 s, and an accelerometer bias of 6 mg appearing with the outage) the
-    /// zero-velocity updates hold the velocity: at the end of the stop the error is a few mm/s,
+    /// zero-velocity updates hold the velocity: at the end of the stop the error is a few cm/s,
     /// far below the same run's without them.
     #[test]
     fn zero_velocity_updates_hold_a_stop_without_gnss() {
@@ -1509,9 +1527,9 @@ mod tests {
         }
         assert!(with.nav.stats.zupt_updates > 30, "{:?}", with.nav.stats);
         assert_eq!(without.nav.stats.zupt_updates, 0);
-        assert!(with.vel_err() < 5e-3, "with ZUPT {}", with.vel_err());
+        assert!(with.vel_err() < 0.05, "with ZUPT {}", with.vel_err());
         assert!(
-            with.vel_err() < 0.05 * without.vel_err(),
+            with.vel_err() < 0.2 * without.vel_err(),
             "with {} without {}",
             with.vel_err(),
             without.vel_err()
