@@ -936,11 +936,20 @@ mod tests {
             };
             let mut t = parse_toml("README", block).unwrap();
             apply_overrides(&mut t, &[format!("{key}={v}")]).unwrap();
-            // Keys of another trajectory kind are checked with that kind.
-            if section == "trajectory" && k.starts_with(['s', 'w', 'c']) {
-                apply_overrides(&mut t, &["trajectory.kind=\"aircraft\"".into()]).unwrap();
+            // Keys of another trajectory kind are checked with that kind (the first that
+            // takes them).
+            let mut result = from_table::<Scenario>("README", t.clone()).and_then(|sc| sc.validate());
+            if section == "trajectory" {
+                for kind in ["aircraft", "car"] {
+                    if result.is_ok() {
+                        break;
+                    }
+                    let mut tk = t.clone();
+                    apply_overrides(&mut tk, &[format!("trajectory.kind=\"{kind}\"")]).unwrap();
+                    result = from_table::<Scenario>("README", tk).and_then(|sc| sc.validate());
+                }
             }
-            if let Err(e) = from_table::<Scenario>("README", t).and_then(|sc| sc.validate()) {
+            if let Err(e) = result {
                 // A file that does not exist here is fine; an unknown key is not.
                 if e.problem.contains("unknown field") || !e.key.starts_with("replay.") {
                     wrong.push(format!("{key} = {v}: {e}"));
