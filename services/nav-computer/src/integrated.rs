@@ -1255,6 +1255,11 @@ impl IntegratedNav {
             .last_fused_ns
             .map_or(0.0, |t| e.saturating_sub(t) as f64 * 1e-9);
         self.last_fused_ns = Some(e);
+        if dt_s > self.cfg.outage_after_s {
+            // After an outage a run of rejections starts afresh (the outage is not part of it).
+            self.vel_rejected_since_ns = None;
+            self.vel_rejected_run = 0;
+        }
         let alpha = (dt_s / NIS_TIME_CONSTANT_S).min(1.0);
         self.nis_mean += alpha * (out.nis.min(100.0) - self.nis_mean);
         if self.nis_mean.is_nan() {

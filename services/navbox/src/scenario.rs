@@ -938,7 +938,8 @@ mod tests {
             apply_overrides(&mut t, &[format!("{key}={v}")]).unwrap();
             // Keys of another trajectory kind are checked with that kind (the first that
             // takes them).
-            let mut result = from_table::<Scenario>("README", t.clone()).and_then(|sc| sc.validate());
+            let mut result =
+                from_table::<Scenario>("README", t.clone()).and_then(|sc| sc.validate());
             if section == "trajectory" {
                 for kind in ["aircraft", "car"] {
                     if result.is_ok() {

@@ -156,8 +156,9 @@ fn summary(dir: &Path) -> serde_json::Value {
 }
 
 /// Round trip: a simulated car run exported (`navbox export`) and replayed from its own IMU
-/// and GNSS files gives the same solution (bit for bit here: the export writes every value
-/// with its shortest exact representation). With the run's own PVTs as the reference
+/// and GNSS files gives the same solution to rounding (the export writes every value exactly,
+/// but only the upper triangle of each PVT covariance, which the simulator leaves asymmetric
+/// in the last bit). With the run's own PVTs as the reference
 /// (`replay.reference_file`, of the antenna) the replay has error figures and plots;
 /// without a reference it has none at all, and says so.
 #[test]
