@@ -10,6 +10,7 @@ pub mod inproc;
 pub mod jssweep;
 pub mod mc;
 pub mod outdir;
+pub mod plots;
 pub mod run;
 pub mod scenario;
 pub mod supervise;
