@@ -188,6 +188,15 @@ pub trait Service {
             conditions: 0,
         }
     }
+    /// Real time only: this process starts into a system that has been running since
+    /// scenario time 0 (it was restarted), and its first step comes at or after `at`. The
+    /// service skips what it can no longer do in time (an own schedule before `at`) and
+    /// prepares to re-initialise from its inputs; it never publishes anything valid before
+    /// `at` (no stale data). Returns what it did, for the process's log. Never called in
+    /// lockstep, in process or in Monte Carlo runs, so it cannot affect their results.
+    fn rejoin(&mut self, at: ScenarioTime) -> Result<String, ServiceError> {
+        Ok(format!("joining at {at}"))
+    }
     /// The service's typed figures for its report (a serialised struct it documents).
     fn figures(&self) -> serde_json::Value;
     /// The run is over (`complete`: it ran to its end; false: it stopped on an error or a

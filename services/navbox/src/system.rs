@@ -44,6 +44,7 @@ impl SystemConfig {
             out_dir: out_dir.to_path_buf(),
             peer_timeout_s: sc.run.peer_timeout_s,
             members: MEMBERS.to_vec(),
+            ipc_root: None,
         };
         let traj = navbox_trajectory::build(&sc.trajectory)?;
         let t0 = traj.truth(0.0);

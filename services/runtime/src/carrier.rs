@@ -85,6 +85,11 @@ macro_rules! any_endpoints {
                     $(AnySub::$v(s) => s.stats(),)*
                 }
             }
+            fn set_joined_late(&mut self) {
+                match self {
+                    $(AnySub::$v(s) => s.set_joined_late(),)*
+                }
+            }
         }
     };
 }
@@ -179,6 +184,17 @@ impl IpcCarrier {
 
     pub fn endpoint(&self) -> &Endpoint {
         &self.ep
+    }
+
+    /// This process joins a running system (it was restarted): the publishers it
+    /// subscribed to have been sending before, and their earlier messages are not gaps.
+    pub fn set_joined_late(&mut self) {
+        for s in &mut self.subs {
+            s.set_joined_late();
+        }
+        for (_, s) in &mut self.progress_subs {
+            s.set_joined_late();
+        }
     }
 }
 

@@ -10,6 +10,17 @@
 //!   which is the launcher's pipe, not a file: the cause reaches the user even when the disk
 //!   is full and the log cannot be written; it also goes to the log (stderr), best effort;
 //! - the report is written atomically to `<out>/proc/<process>.json`, also after a failure.
+//!
+//! Started by the launcher, a process learns scenario time 0 on `CLOCK_MONOTONIC` through the
+//! start handshake on stdin; started by systemd (`--epoch-file FILE`), from the epoch file
+//! `navbox epoch` wrote when the system started ([`write_epoch`]). Either way, a real-time
+//! process that starts after time 0 has passed was restarted into a running system: it
+//! *rejoins* ([`Service::rejoin`]) instead of starting from the beginning.
+//!
+//! Under systemd (`Type=notify`) it tells the service manager `READY=1` once its ports are
+//! open and it knows time 0, a `STATUS=` line on each change of state, and `WATCHDOG=1` from
+//! the runner's loop at half the `WatchdogSec=` period, so a stalled loop gets the process
+//! restarted. It locks its memory (`mlockall`) when allowed and says in its log when not.
 
 use crate::carrier::IpcCarrier;
 use crate::clock::MonotonicClock;
@@ -46,6 +57,10 @@ pub struct RunConfig {
     pub peer_timeout_s: f64,
     /// The services of the run.
     pub members: Vec<SourceId>,
+    /// Where the domain's iceoryx2 root directory lives (default
+    /// `transport::DEFAULT_ROOT_BASE`, under `/tmp`); a deployment names one outside `/tmp`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ipc_root: Option<PathBuf>,
 }
 
 impl RunConfig {
@@ -59,11 +74,22 @@ impl RunConfig {
     pub fn end(&self) -> ScenarioTime {
         ScenarioTime::from_s(self.duration_s)
     }
-    /// The runner settings of this run.
+    /// The runner settings of this run. In real time a peer that died is waited for
+    /// [`PEER_REJOIN_WAIT`] (it may be restarted and rejoin); in lockstep it fails the run.
     pub fn runner_config(&self) -> RunnerConfig {
         let mut c = RunnerConfig::new(self.mode, self.end());
         c.peer_timeout = std::time::Duration::from_secs_f64(self.peer_timeout_s);
+        if self.mode == Mode::Realtime {
+            c.peer_rejoin_wait = Some(PEER_REJOIN_WAIT.max(2 * c.peer_timeout));
+        }
         c
+    }
+    /// The iceoryx2 domain of this run.
+    pub fn domain(&self) -> Result<Domain, TransportError> {
+        match &self.ipc_root {
+            Some(base) => Domain::with_root_base(&self.domain, base),
+            None => Domain::new(&self.domain),
+        }
     }
     /// Check the values a launcher could not have produced (a hand-written file).
     pub fn validate(&self) -> Result<(), ConfigError> {
@@ -92,6 +118,19 @@ pub struct ProcessConfig<S> {
     pub run: RunConfig,
     pub service: S,
 }
+
+/// Real time: how long a process waits for a peer whose node died or is gone to rejoin
+/// before it fails (systemd restarts a unit after `RestartSec=`, the launcher's `--restart`
+/// at once; either takes well under a second plus the process's own start).
+pub const PEER_REJOIN_WAIT: std::time::Duration = std::time::Duration::from_secs(30);
+
+/// A process that starts this long after scenario time 0 has passed joins a running system.
+/// The first step it takes is this far ahead of now, so it is on time.
+pub const JOIN_LEAD_NS: u64 = 50_000_000;
+
+/// Exit status of a process stopped by SIGTERM, SIGINT or SIGHUP (128 + SIGTERM): not a
+/// failure (units list it in `SuccessExitStatus=`), not a completed run either.
+pub const EXIT_TERMINATED: u8 = 143;
 
 /// Why a service process stopped.
 #[derive(Debug, thiserror::Error)]
@@ -275,9 +314,13 @@ pub fn write_report(proc_dir: &Path, r: &ProcessReport) -> Result<PathBuf, FileE
 
 #[derive(clap::Parser)]
 struct Args {
-    /// Service configuration written by the launcher (JSON).
+    /// Service configuration written by the launcher or `navbox install` (JSON).
     #[arg(long)]
     config: PathBuf,
+    /// Take scenario time 0 from this epoch file (written by `navbox epoch`, e.g. by
+    /// `navbox-epoch.service`) instead of the launcher's start handshake on stdin.
+    #[arg(long)]
+    epoch_file: Option<PathBuf>,
 }
 
 /// The whole `main` of a service binary: `build` turns the service's configuration section
@@ -299,27 +342,191 @@ pub fn service_main<S: DeserializeOwned>(
         return ExitCode::FAILURE;
     }
     let term = install_termination_handler();
-    match run_process(process, &args.config, build, &term) {
+    let mut notify = SdNotify::from_env();
+    match run_process(process, &args, build, &term, &mut notify) {
         Ok(r) => {
             tracing::info!(outcome = %r.outcome, completed_s = r.completed_s, "{name} finished");
+            notify.send(&[sd_notify::NotifyState::Stopping, status("finished")]);
             ExitCode::SUCCESS
+        }
+        Err(ProcessError::Run(RunError::Terminated)) => {
+            tracing::info!("{name} stopped on request (signal)");
+            notify.send(&[
+                sd_notify::NotifyState::Stopping,
+                status("stopped on request"),
+            ]);
+            ExitCode::from(EXIT_TERMINATED)
         }
         Err(e) => {
             report_fatal(name, &e);
+            let text = format!("failed: {e}");
+            notify.send(&[status(&text)]);
             ExitCode::FAILURE
         }
     }
 }
 
+fn status(text: &str) -> sd_notify::NotifyState<'_> {
+    sd_notify::NotifyState::Status(text)
+}
+
+/// The service manager's notification socket (systemd `Type=notify`) and its watchdog:
+/// inert when the process was not started by one (`NOTIFY_SOCKET` unset).
+pub struct SdNotify {
+    enabled: bool,
+    /// Send `WATCHDOG=1` this often: half of `WATCHDOG_USEC`, as `sd_watchdog_enabled(3)`
+    /// advises.
+    watchdog_period: Option<std::time::Duration>,
+    last_ping: std::time::Instant,
+}
+
+impl SdNotify {
+    pub fn from_env() -> Self {
+        SdNotify {
+            enabled: std::env::var_os("NOTIFY_SOCKET").is_some(),
+            watchdog_period: sd_notify::watchdog_enabled().map(|d| d / 2),
+            last_ping: std::time::Instant::now(),
+        }
+    }
+    /// The watchdog period in use (half of `WatchdogSec=`), if the watchdog is on.
+    pub fn watchdog_period(&self) -> Option<std::time::Duration> {
+        self.watchdog_period
+    }
+    fn send(&mut self, states: &[sd_notify::NotifyState]) {
+        if !self.enabled {
+            return;
+        }
+        if let Err(e) = sd_notify::notify(states) {
+            tracing::warn!(error = %e, "cannot notify the service manager (NOTIFY_SOCKET)");
+            self.enabled = false;
+        }
+    }
+}
+
+impl crate::runner::Liveness for SdNotify {
+    fn alive(&mut self) {
+        let Some(period) = self.watchdog_period else {
+            return;
+        };
+        if self.last_ping.elapsed() >= period {
+            self.last_ping = std::time::Instant::now();
+            self.send(&[sd_notify::NotifyState::Watchdog]);
+        }
+    }
+    fn status(&mut self, text: &str) {
+        self.send(&[status(text)]);
+    }
+}
+
+/// Whether this process may lock its memory without later allocations failing:
+/// `CAP_IPC_LOCK`, or an unlimited `RLIMIT_MEMLOCK` (`LimitMEMLOCK=infinity`). With a
+/// finite limit `mlockall(MCL_FUTURE)` would succeed and then make an allocation beyond the
+/// limit fail, so it is not tried.
+fn memory_lock_allowed() -> Result<(), String> {
+    const CAP_IPC_LOCK: u32 = 14;
+    let cap = std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("CapEff:"))
+                .and_then(|v| u64::from_str_radix(v.trim(), 16).ok())
+        })
+        .is_some_and(|caps| caps & (1 << CAP_IPC_LOCK) != 0);
+    if cap {
+        return Ok(());
+    }
+    let mut rl = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: getrlimit on a struct we own.
+    if unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut rl) } == 0
+        && rl.rlim_cur == libc::RLIM_INFINITY
+    {
+        return Ok(());
+    }
+    Err(format!(
+        "RLIMIT_MEMLOCK is {} KiB and the process lacks CAP_IPC_LOCK (set LimitMEMLOCK=infinity \
+         in the unit, or `ulimit -l unlimited`)",
+        rl.rlim_cur / 1024
+    ))
+}
+
+/// Lock the process's memory (`mlockall(MCL_CURRENT | MCL_FUTURE)`) when allowed, so no page
+/// fault or swap-in lands in the real-time loop; say in the log which it was. Returns
+/// whether memory is locked.
+pub fn lock_memory() -> bool {
+    if let Err(why) = memory_lock_allowed() {
+        tracing::warn!("memory not locked (pages may fault in the loop): {why}");
+        return false;
+    }
+    // SAFETY: mlockall takes flags only.
+    if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
+        tracing::info!("memory locked (mlockall MCL_CURRENT | MCL_FUTURE)");
+        true
+    } else {
+        let e = std::io::Error::last_os_error();
+        tracing::warn!("memory not locked (pages may fault in the loop): mlockall: {e}");
+        false
+    }
+}
+
+/// The epoch file: scenario time 0 on `CLOCK_MONOTONIC` for processes started without the
+/// launcher, one line `<t0_mono_ns> <boot id>`. `CLOCK_MONOTONIC` counts from boot, so an
+/// epoch of another boot is refused rather than misread.
+fn boot_id() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/random/boot_id")
+        .map(|s| s.trim().to_string())
+        .unwrap_or_default()
+}
+
+/// Write a new epoch, `margin` from now, to `path` (atomically). Returns `t0`.
+pub fn write_epoch(path: &Path, margin: std::time::Duration) -> Result<MonoTime, FileError> {
+    let t0 = crate::clock::mono_now().plus_ns(margin.as_nanos() as u64);
+    write_atomic(path, format!("{} {}\n", t0.ns(), boot_id()).as_bytes())?;
+    Ok(t0)
+}
+
+/// Read the epoch in `path`.
+pub fn read_epoch(path: &Path) -> Result<MonoTime, ProcessError> {
+    let text = read_input_text(path).map_err(|e| {
+        ProcessError::Handshake(format!(
+            "{e} (the epoch file is written when the system starts: `navbox epoch --file {}`, \
+             navbox-epoch.service)",
+            path.display()
+        ))
+    })?;
+    let mut it = text.split_whitespace();
+    let t0 = it
+        .next()
+        .and_then(|v| v.parse::<u64>().ok())
+        .ok_or_else(|| {
+            ProcessError::Handshake(format!(
+                "{}: expected `<t0_mono_ns> <boot id>`, got {text:?}",
+                path.display()
+            ))
+        })?;
+    let boot = it.next().unwrap_or_default();
+    if boot != boot_id() {
+        return Err(ProcessError::Handshake(format!(
+            "{}: written during another boot ({boot:?}); CLOCK_MONOTONIC has restarted since: \
+             start the system again (navbox-epoch.service)",
+            path.display()
+        )));
+    }
+    Ok(MonoTime::from_ns(t0))
+}
+
 fn run_process<S: DeserializeOwned>(
     process: SourceId,
-    config: &Path,
+    args: &Args,
     build: impl FnOnce(&S, &RunConfig) -> Result<Box<dyn Service>, ServiceError>,
     term: &AtomicBool,
+    notify: &mut SdNotify,
 ) -> Result<ProcessReport, ProcessError> {
-    let cfg: ProcessConfig<S> = read_process_config(config)?;
+    let cfg: ProcessConfig<S> = read_process_config(&args.config)?;
     cfg.run.validate()?;
-    let svc = build(&cfg.service, &cfg.run)?;
+    let mut svc = build(&cfg.service, &cfg.run)?;
     if svc.id() != process {
         return Err(ProcessError::Service(ServiceError::Other(format!(
             "the {} binary built a {} service",
@@ -329,14 +536,41 @@ fn run_process<S: DeserializeOwned>(
     }
     let inputs: Vec<TopicId> = svc.inputs().iter().map(|s| s.topic).collect();
     let outputs = svc.outputs();
-    let domain = Domain::new(&cfg.run.domain)?;
-    let carrier = IpcCarrier::open(&domain, process, &inputs, &outputs, &cfg.run.members)?;
+    let domain = cfg.run.domain()?;
+    let mut carrier = IpcCarrier::open(&domain, process, &inputs, &outputs, &cfg.run.members)?;
     let mut sink = FileSink::new(&cfg.run.rec_dir());
-    let t0 = handshake()?;
+    lock_memory();
+    let t0 = match &args.epoch_file {
+        Some(f) => read_epoch(f)?,
+        None => handshake()?,
+    };
+    let name = process.process_name();
+    let now = crate::clock::mono_now();
+    let mode = cfg.run.mode.as_str();
+    let state = if cfg.run.mode == Mode::Realtime && now > t0 {
+        // Time 0 has passed: this process was restarted into a running system.
+        let at = ScenarioTime::from_ns(now.ns() - t0.ns() + JOIN_LEAD_NS);
+        let what = svc.rejoin(at)?;
+        carrier.set_joined_late();
+        tracing::warn!(
+            at_s = at.as_s(),
+            "{name} restarted into a running system: {what}"
+        );
+        format!("running ({mode}): rejoined at {at}: {what}")
+    } else {
+        format!("running ({mode})")
+    };
+    if let Some(p) = notify.watchdog_period() {
+        tracing::info!(
+            period_ms = p.as_millis() as u64,
+            "watchdog pings (sd_notify)"
+        );
+    }
+    notify.send(&[sd_notify::NotifyState::Ready, status(&state)]);
     let mut rc = cfg.run.runner_config();
     rc.realtime = Some(RealtimeMap { t0 });
     let clock = MonotonicClock;
-    let runner = Runner::new(vec![svc], carrier, &clock, &mut sink, rc, term);
+    let runner = Runner::new(vec![svc], carrier, &clock, &mut sink, rc, term).with_liveness(notify);
     let (result, outcome) = runner.run();
     let report = outcome.reports.into_iter().next().unwrap_or_default();
     let written = write_report(&cfg.run.proc_dir(), &report);

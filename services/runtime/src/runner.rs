@@ -62,6 +62,11 @@ pub struct RunnerConfig {
     pub end: ScenarioTime,
     /// Wall time a service waits on a silent peer before checking whether it is alive.
     pub peer_timeout: Duration,
+    /// Real time: how long a peer whose node died or is gone is waited for before that
+    /// fails the run (it may be restarted and rejoin: systemd's `Restart=`, the launcher's
+    /// `--restart`). `None`: a dead or gone peer fails at once (lockstep, where a restart
+    /// cannot rejoin).
+    pub peer_rejoin_wait: Option<Duration>,
     /// Lockstep: announce the watermark at least every this many steps.
     pub announce_every_steps: u32,
     /// Lockstep: wake consumers at least every this many published messages.
@@ -84,6 +89,7 @@ impl RunnerConfig {
             realtime: None,
             end,
             peer_timeout: Duration::from_secs(5),
+            peer_rejoin_wait: None,
             announce_every_steps: 10,
             notify_every_publishes: 64,
             batch_steps: 256,
@@ -161,6 +167,19 @@ pub trait Carrier {
     fn input_stats(&self, topic: TopicId) -> SubStats;
     /// Counters of the progress topics (key, counters).
     fn progress_counters(&self) -> Vec<(&'static str, TopicCounters)>;
+}
+
+/// Who the runner tells that it is alive: under systemd the service manager's watchdog
+/// (`WATCHDOG=1` from this loop, so a stalled loop is a dead process), and its status line.
+pub trait Liveness {
+    /// Called on every turn of the runner's loop (and at least every 50 ms while it
+    /// waits); cheap, the implementation decides how often to pass it on.
+    fn alive(&mut self);
+    /// A change of state worth showing (`systemctl status`): waiting on a dead peer, the
+    /// peer back, finishing.
+    fn status(&mut self, text: &str) {
+        let _ = text;
+    }
 }
 
 /// The carrier of a run whose services are all in this process: nothing is remote.
@@ -336,6 +355,9 @@ pub struct Runner<'a, C: Carrier> {
     publishes_since_notify: u32,
     waiting_since: Option<Instant>,
     wall0: Instant,
+    liveness: Option<&'a mut dyn Liveness>,
+    /// The dead or gone peer being waited for to rejoin (real time), once announced.
+    awaiting_rejoin: Option<SourceId>,
 }
 
 const NS_1S: u64 = 1_000_000_000;
@@ -448,6 +470,20 @@ impl<'a, C: Carrier> Runner<'a, C> {
             publishes_since_notify: 0,
             waiting_since: None,
             wall0: Instant::now(),
+            liveness: None,
+            awaiting_rejoin: None,
+        }
+    }
+
+    /// Report liveness to `l` from the loop (see [`Liveness`]).
+    pub fn with_liveness(mut self, l: &'a mut dyn Liveness) -> Self {
+        self.liveness = Some(l);
+        self
+    }
+
+    fn status(&mut self, text: &str) {
+        if let Some(l) = self.liveness.as_mut() {
+            l.status(text);
         }
     }
 
@@ -511,6 +547,9 @@ impl<'a, C: Carrier> Runner<'a, C> {
             if self.term.load(Ordering::Relaxed) {
                 return Err(RunError::Terminated);
             }
+            if let Some(l) = self.liveness.as_mut() {
+                l.alive();
+            }
             self.pump()?;
             let mut progressed = self.release_held()?;
             for i in 0..self.nodes.len() {
@@ -523,6 +562,10 @@ impl<'a, C: Carrier> Runner<'a, C> {
             }
             if progressed {
                 self.waiting_since = None;
+                if let Some(p) = self.awaiting_rejoin.take() {
+                    tracing::info!(peer = p.process_name(), "the peer is back; running");
+                    self.status(&format!("running ({} is back)", p.process_name()));
+                }
                 if self.realtime().is_some() {
                     self.carrier.notify()?;
                 }
@@ -1212,7 +1255,28 @@ impl<'a, C: Carrier> Runner<'a, C> {
                 .unwrap_or(started);
             let silent = heard.max(started).elapsed();
             if silent > self.cfg.peer_timeout {
-                match self.carrier.peer_state(peer) {
+                let state = self.carrier.peer_state(peer);
+                if state != PeerState::Alive
+                    && self.cfg.peer_rejoin_wait.is_some_and(|w| silent <= w)
+                {
+                    // Real time: it may be restarted (systemd, `navbox run --restart`) and
+                    // rejoin; wait for it, saying so once.
+                    if self.awaiting_rejoin != Some(peer) {
+                        self.awaiting_rejoin = Some(peer);
+                        tracing::warn!(
+                            peer = peer.process_name(),
+                            state = ?state,
+                            waiting = %waiting,
+                            "peer is not running; waiting for it to rejoin"
+                        );
+                        self.status(&format!(
+                            "degraded: {} is not running, waiting for it to rejoin",
+                            peer.process_name()
+                        ));
+                    }
+                    return self.carrier.wait(self.clock, until);
+                }
+                match state {
                     PeerState::Dead => {
                         return Err(RunError::PeerDied {
                             peer: peer.process_name(),

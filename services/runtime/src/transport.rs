@@ -32,6 +32,8 @@ use std::time::Duration;
 pub enum TransportError {
     #[error("invalid domain id `{0}`: use 1-24 characters of [a-z0-9-]")]
     BadDomain(String),
+    #[error("invalid iceoryx2 root directory `{}`: give an absolute UTF-8 path", .0.display())]
+    BadRoot(PathBuf),
     #[error("iceoryx2 {what}: {detail}")]
     Iceoryx { what: String, detail: String },
 }
@@ -44,22 +46,40 @@ fn iox<E: core::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> Transp
     }
 }
 
-/// An isolated iceoryx2 domain: file prefix `nbx_<id>_` and root directory
-/// `/tmp/navbox-iox2/<id>/`. Each `navbox run` (and each test) uses its own.
+/// Where the launcher's domains keep their iceoryx2 root directories (one per run).
+pub const DEFAULT_ROOT_BASE: &str = "/tmp/navbox-iox2";
+
+/// An isolated iceoryx2 domain: file prefix `nbx_<id>_` and root directory `<base>/<id>/`
+/// (`base` is [`DEFAULT_ROOT_BASE`] unless the run's configuration names another, as a
+/// deployment does: `/run/navbox/iox2`, outside `/tmp` so `PrivateTmp=` cannot split it).
+/// Each `navbox run` (and each test) uses its own.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Domain {
     pub id: String,
+    root_base: PathBuf,
 }
 
 impl Domain {
+    /// A domain under [`DEFAULT_ROOT_BASE`].
     pub fn new(id: &str) -> Result<Self, TransportError> {
+        Self::with_root_base(id, std::path::Path::new(DEFAULT_ROOT_BASE))
+    }
+
+    /// A domain whose root directory is `<base>/<id>/` (`base` absolute).
+    pub fn with_root_base(id: &str, base: &std::path::Path) -> Result<Self, TransportError> {
+        if !base.is_absolute() || base.to_str().is_none() {
+            return Err(TransportError::BadRoot(base.to_path_buf()));
+        }
         let ok = !id.is_empty()
             && id.len() <= 24
             && id
                 .bytes()
                 .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-');
         if ok {
-            Ok(Domain { id: id.to_string() })
+            Ok(Domain {
+                id: id.to_string(),
+                root_base: base.to_path_buf(),
+            })
         } else {
             Err(TransportError::BadDomain(id.to_string()))
         }
@@ -76,6 +96,7 @@ impl Domain {
         }
         Domain {
             id: format!("r{}-{}", std::process::id(), s),
+            root_base: PathBuf::from(DEFAULT_ROOT_BASE),
         }
     }
 
@@ -84,7 +105,7 @@ impl Domain {
     }
 
     pub fn root_dir(&self) -> PathBuf {
-        PathBuf::from(format!("/tmp/navbox-iox2/{}/", self.id))
+        self.root_base.join(format!("{}/", self.id))
     }
 
     /// The iceoryx2 configuration of this domain.
@@ -153,11 +174,12 @@ impl Domain {
                 }
             }
         }
-        if let Ok(rd) = std::fs::read_dir("/tmp/navbox-iox2") {
+        if let Ok(rd) = std::fs::read_dir(DEFAULT_ROOT_BASE) {
             for e in rd.flatten() {
                 if dead_pid(&e.file_name().to_string_lossy(), "r") {
                     let files = Domain {
                         id: e.file_name().to_string_lossy().to_string(),
+                        root_base: PathBuf::from(DEFAULT_ROOT_BASE),
                     }
                     .leftover_files()
                     .len();
@@ -289,6 +311,7 @@ impl Endpoint {
             stats: SubStats::default(),
             last: None,
             key: topic.key,
+            joined_late: false,
         })
     }
 
@@ -462,6 +485,9 @@ pub struct Sub<T: Message> {
     stats: SubStats,
     last: Option<(u32, u64)>,
     key: &'static str,
+    /// Subscribed to a publisher that was already running (this process rejoined): what
+    /// it sent before is not missing, so the first message's sequence number is no gap.
+    joined_late: bool,
 }
 
 impl<T: Message> Sub<T> {
@@ -492,12 +518,18 @@ impl<T: Message> Sub<T> {
                     self.stats.restarts += 1;
                     self.stats.seq_gaps += h.seq;
                 }
+                None if self.joined_late => {}
                 None => self.stats.seq_gaps += h.seq,
             }
             self.last = Some((h.seq_epoch, h.seq));
             self.stats.received += 1;
             return Ok(Some(Received { msg, rx_mono_ns }));
         }
+    }
+
+    /// This process joined a running system: see `joined_late`.
+    pub fn set_joined_late(&mut self) {
+        self.joined_late = true;
     }
 
     /// Count a received message as rejected by a content check (it was counted as received).
