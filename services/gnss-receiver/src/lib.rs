@@ -28,6 +28,10 @@ pub mod output;
 pub mod replay;
 pub mod service;
 pub mod sim;
+// The tracking code writes `!(x <= bound)` on purpose, so that a NaN counts as out of
+// bounds; clippy 1.95 flags that form (neg_cmp_op_on_partial_ord). Allowed for that module
+// only, from here, until its owners settle it.
+#[allow(clippy::neg_cmp_op_on_partial_ord)]
 pub mod tracking;
 
 pub use config::{GnssConfig, GnssFault, GnssMode};
@@ -121,6 +125,35 @@ impl PvtSource {
                 .get(*next)
                 .map(|p| p.header.t_valid_ns)
                 .filter(|e| *e <= t_end_ns),
+        }
+    }
+
+    /// A restarted receiver joining a running system: its next step becomes the first one
+    /// at or after `t_ns` (on its own grid), nothing earlier is computed. A simulated
+    /// receiver then starts its channels at that step as it does at scenario time 0 (the
+    /// almanac, the ephemerides and the last position survive a restart of the process: a
+    /// warm start). Returns the number of steps skipped.
+    pub fn skip_to(&mut self, t_ns: u64) -> u64 {
+        let on_grid = |next: &mut u64, step: u64| {
+            let step = step.max(1);
+            let target = t_ns.div_ceil(step) * step;
+            let skipped = target.saturating_sub(*next) / step;
+            *next = (*next).max(target);
+            skipped
+        };
+        match self {
+            PvtSource::Noise {
+                period_ns, next_ns, ..
+            } => on_grid(next_ns, *period_ns),
+            PvtSource::Sim {
+                step_ns, next_ns, ..
+            } => on_grid(next_ns, *step_ns),
+            PvtSource::Replay { pvts, next } => {
+                let first = pvts.partition_point(|p| p.header.t_valid_ns < t_ns);
+                let skipped = first.saturating_sub(*next);
+                *next = (*next).max(first);
+                skipped as u64
+            }
         }
     }
 

@@ -56,6 +56,9 @@ pub struct ReceiverFigures {
     /// In real time only aiding that has arrived is used, so this is the end-to-end latency
     /// of the aiding path as the loops see it.
     pub imu_to_tracking_us: LatencySummary,
+    /// Real time, a restarted receiver: the scenario time it joined the running system at,
+    /// s (its channels started there; unaided until valid, fresh aiding arrives).
+    pub rejoined_at_s: Option<f64>,
 }
 
 /// The PVT source of a receiver configuration.
@@ -221,6 +224,15 @@ impl Service for Receiver {
         }
         out.publish_at(pvt, t.plus_ns(self.d_out_ns));
         Ok(())
+    }
+    fn rejoin(&mut self, at: ScenarioTime) -> Result<String, ServiceError> {
+        let skipped = self.source.skip_to(at.ns());
+        let first = self.next_step().unwrap_or(at);
+        self.fig.rejoined_at_s = Some(first.as_s());
+        Ok(format!(
+            "receiver joins at {first} ({skipped} steps before it skipped); its loops run \
+             unaided until valid aiding no older than the configured maximum age arrives"
+        ))
     }
     fn figures(&self) -> serde_json::Value {
         let mut f = self.fig.clone();

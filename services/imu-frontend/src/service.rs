@@ -35,6 +35,9 @@ pub struct ImuFigures {
     pub true_errors: Option<TrueSensorErrors>,
     /// Replay runs: what the file parser refused.
     pub replay: Option<ReplayCounts>,
+    /// Real time, a restarted front-end: the time of validity of its first sample after
+    /// the restart, s (the samples before it were generated and dropped, never published).
+    pub rejoined_at_s: Option<f64>,
 }
 
 /// The IMU front-end service.
@@ -42,6 +45,7 @@ pub struct ImuFrontend {
     source: ImuSource,
     initial: Option<crate::imu_model::ImuErrorState>,
     samples: u64,
+    rejoined_at_s: Option<f64>,
 }
 
 impl ImuFrontend {
@@ -51,6 +55,7 @@ impl ImuFrontend {
             initial: source.error_state(),
             source,
             samples: 0,
+            rejoined_at_s: None,
         })
     }
 
@@ -68,6 +73,7 @@ impl ImuFrontend {
                 _ => None,
             },
             replay: self.source.replay_counts(),
+            rejoined_at_s: self.rejoined_at_s,
         }
     }
 }
@@ -100,6 +106,28 @@ impl Service for ImuFrontend {
         self.samples += 1;
         out.publish(s);
         Ok(())
+    }
+    /// The samples valid before `at` are generated and dropped: the simulated sensor's
+    /// errors (biases, their walks) are those of the same sensor at `at`, as if the process
+    /// had never stopped, and nothing stale is published. The new process has a new
+    /// publisher epoch (`Header::seq_epoch`), from which consumers tell a restart from a gap.
+    fn rejoin(&mut self, at: ScenarioTime) -> Result<String, ServiceError> {
+        let mut skipped = 0u64;
+        while self.source.peek_time().is_some_and(|t| t < at) {
+            if self.source.next_sample().is_none() {
+                break;
+            }
+            skipped += 1;
+        }
+        let first = self.source.peek_time();
+        self.rejoined_at_s = first.map(|t| t.as_s());
+        Ok(match first {
+            Some(t) => format!(
+                "IMU front-end resumes at {t}: {skipped} samples before it were dropped, a new \
+                 sequence epoch starts"
+            ),
+            None => format!("IMU front-end joined after its last sample ({skipped} dropped)"),
+        })
     }
     fn figures(&self) -> serde_json::Value {
         serde_json::to_value(self.typed_figures()).unwrap_or_default()

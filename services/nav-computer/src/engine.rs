@@ -248,6 +248,11 @@ pub use navbox_common::service::Rejection;
 pub const MAX_ANGULAR_RATE_RADPS: f64 = 100.0;
 pub const MAX_SPECIFIC_FORCE_MPS2: f64 = 2000.0;
 
+/// Least velocity sigma a re-initialised EKF starts with, m/s (see
+/// `IntegratedNav::confirm_first_fix`): a confirmed fix may still be a few tenths of m/s
+/// off while the receiver settles; the next fixes correct that in a few updates.
+pub const REINIT_VEL_SIGMA_MPS: f64 = 0.5;
+
 /// Per-sample acceleration history for the acceleration and jerk fit (fixed size, no
 /// allocation): JERK_SPAN + 1 samples, 11 ms at 1 kHz.
 const JERK_SPAN: usize = 10;
@@ -297,6 +302,13 @@ pub struct NavEngine {
     pub gnss_no_fix: u64,
     /// Gaps in the IMU stream bridged by holding the rates of the sample after the gap.
     pub imu_gaps_bridged: u64,
+    /// Re-initialisation in progress ([`NavEngine::reinitialise`]): waiting for the first
+    /// valid GNSS fix after an IMU sample.
+    awaiting_gnss: bool,
+    /// Epoch of the GNSS fix the last re-initialisation took position and velocity from, ns.
+    pub reinitialised_at_ns: Option<u64>,
+    /// Re-initialisations started.
+    pub reinitialisations: u64,
 }
 
 impl NavEngine {
@@ -324,7 +336,48 @@ impl NavEngine {
             gnss_accepted: 0,
             gnss_no_fix: 0,
             imu_gaps_bridged: 0,
+            awaiting_gnss: false,
+            reinitialised_at_ns: None,
+            reinitialisations: 0,
         }
+    }
+
+    /// Start again from `start` and re-initialise from GNSS: after a restart of the nav
+    /// computer (`start`: its last checkpoint) or of the IMU front-end (`start`: the
+    /// current state), when the samples of the gap are missing and extrapolating over it
+    /// would be a guess. The state's history and filter are dropped; the attitude of
+    /// `start` is kept, its position and velocity are only a guess that the first valid
+    /// GNSS fix after the next IMU sample replaces (EKF: the filter starts there as at
+    /// scenario time 0, eq. 11; free-inertial: the strapdown takes the fix's position and
+    /// velocity). Counters are kept. Never called in lockstep, so determinism is untouched.
+    pub fn reinitialise(&mut self, start: &InitialState) {
+        let counters = (
+            self.imu_accepted,
+            self.gnss_accepted,
+            self.gnss_no_fix,
+            self.imu_gaps_bridged,
+            self.reinitialisations,
+            self.gnss_height_m,
+        );
+        *self = NavEngine::new(&self.cfg, start);
+        (
+            self.imu_accepted,
+            self.gnss_accepted,
+            self.gnss_no_fix,
+            self.imu_gaps_bridged,
+            self.reinitialisations,
+            self.gnss_height_m,
+        ) = counters;
+        self.reinitialisations += 1;
+        self.awaiting_gnss = true;
+        if let Core::Integrated(i) = &mut self.core {
+            i.confirm_first_fix(REINIT_VEL_SIGMA_MPS);
+        }
+    }
+
+    /// A re-initialisation is waiting for its GNSS fix.
+    pub fn awaiting_gnss(&self) -> bool {
+        self.awaiting_gnss
     }
 
     pub fn state(&self) -> &NavState {
@@ -446,11 +499,35 @@ impl NavEngine {
         {
             return Err(Rejection::NotMonotonic);
         }
+        if self.awaiting_gnss && self.last_imu_t_ns.is_none() {
+            // Re-initialising and no IMU sample since: nothing to align the fix with yet.
+            return Ok(());
+        }
         self.last_gnss_t_ns = Some(p.header.t_valid_ns);
         self.gnss_height_m = Some(ecef_to_geodetic(&Vector3::from(p.pos_ecef_m)).height_m);
         self.gnss_accepted += 1;
-        if let Core::Integrated(i) = &mut self.core {
-            i.on_gnss(p);
+        match &mut self.core {
+            Core::Integrated(i) => {
+                i.on_gnss(p);
+                if self.awaiting_gnss && i.running() {
+                    self.awaiting_gnss = false;
+                    self.reinitialised_at_ns = Some(p.header.t_valid_ns);
+                }
+            }
+            Core::Free(s) if self.awaiting_gnss => {
+                // The fix is of the antenna: move it to the IMU with the configured lever arm.
+                let st = *s.state();
+                let l = Vector3::from(self.cfg.integration.lever_arm_body_m);
+                let state = NavState {
+                    pos_ecef_m: Vector3::from(p.pos_ecef_m) - st.q_body_to_ecef * l,
+                    vel_ecef_mps: Vector3::from(p.vel_ecef_mps),
+                    q_body_to_ecef: st.q_body_to_ecef,
+                };
+                *s = Strapdown::new(state, self.cfg.strapdown);
+                self.awaiting_gnss = false;
+                self.reinitialised_at_ns = Some(p.header.t_valid_ns);
+            }
+            Core::Free(_) => {}
         }
         Ok(())
     }
@@ -671,6 +748,72 @@ mod tests {
         }
         let (_, j) = e.acceleration_and_jerk();
         assert!((j.x - 2.0).abs() < 1e-9, "{j}");
+    }
+
+    fn fix(t_ns: u64, p: &Vector3<f64>, vel: [f64; 3]) -> GnssPvt {
+        let mut f = GnssPvt {
+            pos_ecef_m: (*p).into(),
+            vel_ecef_mps: vel,
+            flags: pvt_flags::VALID,
+            fix_type: navbox_protocol::fix_type::FIX_3D,
+            ..Default::default()
+        };
+        for k in [0, 4, 8] {
+            f.pos_cov_ecef_m2[k] = 0.04;
+            f.vel_cov_ecef_m2ps2[k] = 0.0025;
+        }
+        f.header.t_valid_ns = t_ns;
+        f
+    }
+
+    /// A re-initialisation does not start on the fixes of a receiver in a transition (two
+    /// fixes metres per second off, each with its usual small covariance) but on the first
+    /// fix the INS confirms, and the filter then takes the good fixes in.
+    #[test]
+    fn a_reinitialisation_starts_on_a_confirmed_fix_not_on_a_transient() {
+        let (init, p, q) = at_rest();
+        let mut e = NavEngine::new(&resolved(), &init);
+        let mut k = 0u64;
+        // 20 ms of receiver delay: the fix of epoch E is taken at E + 20 ms.
+        let mut run_to = |e: &mut NavEngine, ms: u64, fixes: &[(u64, [f64; 3])]| {
+            while k < ms {
+                k += 1;
+                e.on_imu(&rest_sample(k, &p, &q)).unwrap();
+                for (epoch_ms, v) in fixes {
+                    if k == epoch_ms + 20 {
+                        e.on_gnss(&fix(epoch_ms * 1_000_000, &p, *v)).unwrap();
+                    }
+                }
+            }
+        };
+        let good = [0.0; 3];
+        let before: Vec<(u64, [f64; 3])> = (1..20).map(|i| (i * 100, good)).collect();
+        run_to(&mut e, 2000, &before);
+        assert!(e.integrated().unwrap().running());
+        let start = InitialState {
+            vel_ecef_mps: [0.3, 0.0, 0.0],
+            ..init
+        };
+        e.reinitialise(&start);
+        assert!(e.awaiting_gnss());
+        let after = [
+            (2100, [1.5, 0.0, 0.5]),
+            (2200, [0.7, 0.3, 0.2]),
+            (2300, good),
+            (2400, good),
+            (2500, good),
+            (2600, good),
+            (2700, good),
+        ];
+        run_to(&mut e, 2800, &after);
+        assert!(!e.awaiting_gnss());
+        assert_eq!(e.reinitialised_at_ns, Some(2_400_000_000));
+        let i = e.integrated().unwrap();
+        assert_eq!(i.start_fixes_unconfirmed, 3);
+        assert!(i.stats.vel_updates >= 3, "{:?}", i.stats);
+        let v = e.state().vel_ecef_mps.norm();
+        assert!(v < 0.05, "velocity after the re-initialisation {v} m/s");
+        assert_eq!(e.reinitialisations, 1);
     }
 
     #[test]

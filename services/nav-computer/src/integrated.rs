@@ -255,8 +255,33 @@ pub struct IntegratedNav {
     aligned_at_ns: u64,
     /// When the filter first started running, ns.
     running_since_ns: Option<u64>,
+    /// Least velocity sigma the filter starts with, m/s (0: the fix's own; see
+    /// [`IntegratedNav::confirm_first_fix`]).
+    start_vel_sigma_floor_mps: f64,
+    /// Re-initialisation: start only on a fix the INS confirms; the previous candidate.
+    confirm_first_fix: bool,
+    candidate: Option<StartCandidate>,
+    /// Fixes not taken to start the filter because the INS did not confirm them.
+    pub start_fixes_unconfirmed: u64,
     pub stats: IntegrationStats,
 }
+
+/// A fix a re-initialisation may start on, waiting for the next one to confirm it.
+#[derive(Debug, Clone, Copy)]
+struct StartCandidate {
+    epoch_ns: u64,
+    gnss_vel_ecef_mps: Vector3<f64>,
+    gnss_vel_cov_ecef_m2ps2: Matrix3<f64>,
+    /// The strapdown's velocity at the epoch.
+    ins_vel_ecef_mps: Vector3<f64>,
+}
+
+/// Chi-square bound (3 degrees of freedom, 99.9 %) of the start-fix confirmation.
+const CONFIRM_CHI2: f64 = 16.27;
+/// Velocity noise added to each fix's own in the confirmation, m/s: receivers under-report
+/// their velocity noise when their loops run unaided (seen: 0.07 m/s reported, 0.1-0.2 m/s
+/// real).
+const CONFIRM_VEL_FLOOR_MPS: f64 = 0.1;
 
 fn lever(cfg: &ResolvedIntegration) -> Vector3<f64> {
     Vector3::from(cfg.lever_arm_body_m)
@@ -312,8 +337,50 @@ impl IntegratedNav {
             strapdown_cfg: strapdown,
             aligned_at_ns: (cfg.alignment_s * 1e9).round() as u64,
             running_since_ns: None,
+            start_vel_sigma_floor_mps: 0.0,
+            confirm_first_fix: false,
+            candidate: None,
+            start_fixes_unconfirmed: 0,
             stats: IntegrationStats::default(),
         }
+    }
+
+    /// A re-initialisation (a restart into a running system): the filter starts only on a
+    /// fix the INS confirms, and with at least `vel_sigma_mps` of velocity uncertainty.
+    /// The receiver the fixes come from is itself in a transition then (its aided loops
+    /// lost their aiding when the nav computer went, and widened), which shows as fixes a
+    /// few m/s off with their usual small covariance; started on one, the filter would
+    /// reject every later, good fix. Confirmed: the velocity change between two
+    /// consecutive fixes matches the strapdown's over the same epochs (chi-square, 3 dof,
+    /// 99.9 %), which a transient does not. A start at scenario time 0 is unchanged.
+    pub fn confirm_first_fix(&mut self, vel_sigma_mps: f64) {
+        self.confirm_first_fix = true;
+        self.start_vel_sigma_floor_mps = vel_sigma_mps;
+    }
+
+    /// Re-initialisation: is the fix of epoch `e` (INS state `st` there) confirmed by the
+    /// previous one? Keeps it as the next candidate either way.
+    fn confirmed(&mut self, e: u64, p: &GnssPvt, st: &NavState) -> bool {
+        let v_g = Vector3::from(p.vel_ecef_mps);
+        let r_v = Matrix3::from_row_slice(&p.vel_cov_ecef_m2ps2);
+        let prev = self.candidate.replace(StartCandidate {
+            epoch_ns: e,
+            gnss_vel_ecef_mps: v_g,
+            gnss_vel_cov_ecef_m2ps2: r_v,
+            ins_vel_ecef_mps: st.vel_ecef_mps,
+        });
+        let ok = prev.is_some_and(|c1| {
+            let d = (v_g - c1.gnss_vel_ecef_mps) - (st.vel_ecef_mps - c1.ins_vel_ecef_mps);
+            let floor = 2.0 * CONFIRM_VEL_FLOOR_MPS * CONFIRM_VEL_FLOOR_MPS;
+            let s = r_v + c1.gnss_vel_cov_ecef_m2ps2 + Matrix3::identity() * floor;
+            e > c1.epoch_ns
+                && Cholesky::new((s + s.transpose()) * 0.5)
+                    .is_some_and(|c| d.dot(&c.solve(&d)) < CONFIRM_CHI2)
+        });
+        if !ok {
+            self.start_fixes_unconfirmed += 1;
+        }
+        ok
     }
 
     pub fn state(&self) -> &NavState {
@@ -506,13 +573,19 @@ impl IntegratedNav {
             else {
                 return;
             };
+            if self.confirm_first_fix && !self.confirmed(e, p, &st) {
+                return;
+            }
             let l = lever(&self.cfg);
             let c = st.q_body_to_ecef;
             let x = Vector3::from(p.pos_ecef_m) - c * l;
             let v = Vector3::from(p.vel_ecef_mps) - c * self.omega_eb_body.cross(&l);
             let r_v = Matrix3::from_row_slice(&p.vel_cov_ecef_m2ps2);
             let mut sig = self.cfg.initial_sigmas;
-            sig.vel_mps = (r_v.trace() / 3.0).sqrt().max(1e-4);
+            sig.vel_mps = (r_v.trace() / 3.0)
+                .sqrt()
+                .max(1e-4)
+                .max(self.start_vel_sigma_floor_mps);
             let init = NavState {
                 pos_ecef_m: x,
                 vel_ecef_mps: v,

@@ -8,6 +8,7 @@
 //! (no transport); [`service`] the step function the runner drives.
 
 pub mod attitude;
+pub mod checkpoint;
 pub mod ekf;
 pub mod engine;
 pub mod integrated;

@@ -7,6 +7,7 @@
 //! (`nav.aiding_rate_hz`) and the navigation solution (`nav.solution_rate_hz`) at the IMU
 //! samples on their grids. After t = 0 the nav computer never sees truth.
 
+use crate::checkpoint::{Checkpoint, CheckpointWriter};
 use crate::engine::{InitialState, NavEngine, ResolvedNavConfig};
 use crate::integrated::IntegrationStats;
 use navbox_common::service::{InputSpec, Outbox, Rejection, Service, ServiceError};
@@ -40,6 +41,22 @@ pub struct NavFigures {
     pub integration: Option<IntegrationStats>,
     /// Mean NIS of the accepted GNSS velocity updates (3 expected).
     pub ekf_vel_nis_mean: Option<f64>,
+    /// Real time, a restarted nav computer: the scenario time it joined at, s.
+    pub rejoined_at_s: Option<f64>,
+    /// Where the attitude of that restart came from: `checkpoint` (its time of validity in
+    /// `rejoin_checkpoint_s`) or `configuration` (no usable checkpoint: the configured
+    /// initial attitude).
+    pub rejoin_attitude_from: Option<String>,
+    pub rejoin_checkpoint_s: Option<f64>,
+    /// Re-initialisations from GNSS started (a restart of the nav computer or of the IMU
+    /// front-end), and the epoch of the fix the last one completed on, s.
+    pub reinitialisations: u64,
+    pub reinitialised_from_gnss_at_s: Option<f64>,
+    /// Fixes a re-initialisation did not start on: the INS did not confirm them (a
+    /// receiver in a loop transition).
+    pub reinit_fixes_unconfirmed: u64,
+    /// Restarts of the IMU front-end seen (a new publisher epoch on `imu`).
+    pub imu_restarts: u64,
 }
 
 /// The nav computer service.
@@ -51,7 +68,26 @@ pub struct NavComputer {
     d_pvt_ns: u64,
     /// The IMU sample of the coming step (applied on delivery).
     current: Option<ImuSample>,
+    initial_state: InitialState,
+    /// Publisher epoch of the IMU stream (a new one: the front-end restarted).
+    imu_epoch: Option<u32>,
+    imu_restarts: u64,
+    checkpoint: Option<CheckpointWriter>,
+    next_checkpoint_ns: u64,
+    rejoin: Option<RejoinFigures>,
+    /// A re-initialisation was reported complete (logged once).
+    reinit_reported: bool,
 }
+
+#[derive(Debug, Clone)]
+struct RejoinFigures {
+    at_s: f64,
+    attitude_from: &'static str,
+    checkpoint_s: Option<f64>,
+}
+
+/// Checkpoint period, scenario ns.
+const CHECKPOINT_PERIOD_NS: u64 = 1_000_000_000;
 
 impl NavComputer {
     pub fn new(cfg: &NavComputerConfig) -> Result<Self, ServiceError> {
@@ -63,7 +99,64 @@ impl NavComputer {
             sol_every: (rate / cfg.nav.solution_rate_hz).round() as u64,
             d_pvt_ns: s_to_ns(cfg.gnss_output_delay_s),
             current: None,
+            initial_state: cfg.initial_state,
+            imu_epoch: None,
+            imu_restarts: 0,
+            checkpoint: None,
+            next_checkpoint_ns: 0,
+            rejoin: None,
+            reinit_reported: false,
         })
+    }
+
+    /// Keep a checkpoint in `path` (once per second of scenario time), which a restarted
+    /// nav computer starts from (see [`crate::checkpoint`]). Without it a restart takes the
+    /// configured initial attitude.
+    pub fn with_checkpoint(mut self, path: &std::path::Path) -> Self {
+        self.checkpoint = Some(CheckpointWriter::new(path));
+        self
+    }
+
+    fn write_checkpoint(&mut self, t: ScenarioTime) {
+        let Some(w) = self.checkpoint.as_mut() else {
+            return;
+        };
+        if t.ns() < self.next_checkpoint_ns || self.engine.awaiting_gnss() {
+            return;
+        }
+        self.next_checkpoint_ns = t.ns() - t.ns() % CHECKPOINT_PERIOD_NS + CHECKPOINT_PERIOD_NS;
+        let s = self.engine.state();
+        let q = s.q_body_to_ecef;
+        let c = Checkpoint {
+            t_valid_ns: t.ns(),
+            state: InitialState {
+                pos_ecef_m: s.pos_ecef_m.into(),
+                vel_ecef_mps: s.vel_ecef_mps.into(),
+                q_body_to_ecef: [q.w, q.i, q.j, q.k],
+            },
+        };
+        if let Err(e) = w.write(&c) {
+            // A checkpoint is a convenience for a later restart: losing one degrades that
+            // restart, never this run. Said once, then no more checkpoints.
+            tracing::warn!(
+                path = %w.path().display(),
+                error = %e,
+                "cannot write the nav computer's checkpoint; a restart will take the \
+                 configured initial attitude"
+            );
+            self.checkpoint = None;
+        }
+    }
+
+    /// The current state as a starting point (attitude kept, position and velocity a guess).
+    fn current_start(&self) -> InitialState {
+        let s = self.engine.state();
+        let q = s.q_body_to_ecef;
+        InitialState {
+            pos_ecef_m: s.pos_ecef_m.into(),
+            vel_ecef_mps: s.vel_ecef_mps.into(),
+            q_body_to_ecef: [q.w, q.i, q.j, q.k],
+        }
     }
 
     pub fn engine(&self) -> &NavEngine {
@@ -82,6 +175,16 @@ impl NavComputer {
                 .filter(|s| s.vel_updates > 0)
                 .map(|s| s.vel_nis_sum / s.vel_updates as f64),
             integration,
+            rejoined_at_s: self.rejoin.as_ref().map(|r| r.at_s),
+            rejoin_attitude_from: self.rejoin.as_ref().map(|r| r.attitude_from.to_string()),
+            rejoin_checkpoint_s: self.rejoin.as_ref().and_then(|r| r.checkpoint_s),
+            reinitialisations: e.reinitialisations,
+            reinitialised_from_gnss_at_s: e.reinitialised_at_ns.map(|t| t as f64 * 1e-9),
+            reinit_fixes_unconfirmed: e
+                .integrated()
+                .map(|i| i.start_fixes_unconfirmed)
+                .unwrap_or(0),
+            imu_restarts: self.imu_restarts,
         }
     }
 }
@@ -105,6 +208,22 @@ impl Service for NavComputer {
     fn deliver(&mut self, msg: &Msg) -> Result<(), Rejection> {
         match msg {
             Msg::Imu(s) => {
+                let epoch = s.header.seq_epoch;
+                if self.imu_epoch.is_some_and(|e| e != epoch) {
+                    // The front-end restarted: the samples of its downtime do not exist.
+                    // Bridging them would extrapolate the last rates over the gap; instead
+                    // keep the attitude and re-initialise from the next GNSS fix.
+                    self.imu_restarts += 1;
+                    let start = self.current_start();
+                    self.engine.reinitialise(&start);
+                    self.reinit_reported = false;
+                    tracing::warn!(
+                        t_s = s.header.t_valid_ns as f64 * 1e-9,
+                        "the IMU front-end restarted (new sequence epoch): re-initialising \
+                         from GNSS, attitude kept"
+                    );
+                }
+                self.imu_epoch = Some(epoch);
                 self.engine.on_imu(s)?;
                 self.current = Some(*s);
                 Ok(())
@@ -117,6 +236,18 @@ impl Service for NavComputer {
         let Some(s) = self.current.take() else {
             return Ok(());
         };
+        if !self.reinit_reported
+            && let Some(e) = self.engine.reinitialised_at_ns
+            && !self.engine.awaiting_gnss()
+        {
+            self.reinit_reported = true;
+            tracing::info!(
+                fix_epoch_s = e as f64 * 1e-9,
+                t_s = t.as_s(),
+                "re-initialised from GNSS: position and velocity from the fix"
+            );
+        }
+        self.write_checkpoint(t);
         let k = t.ns() / self.imu_period_ns;
         if k.is_multiple_of(self.aid_every) {
             out.publish(self.engine.aiding(s.header.seq, s.header.t_pub_mono_ns));
@@ -125,6 +256,42 @@ impl Service for NavComputer {
             out.publish(self.engine.solution(s.header.seq));
         }
         Ok(())
+    }
+    /// Start again from the checkpoint's attitude (else the configured one) and
+    /// re-initialise from the first GNSS fix after `at` (see [`NavEngine::reinitialise`]).
+    fn rejoin(&mut self, at: ScenarioTime) -> Result<String, ServiceError> {
+        let ckpt = match self.checkpoint.as_ref() {
+            Some(w) => Checkpoint::read(w.path()).map_err(|e| {
+                ServiceError::Other(format!(
+                    "{}: reading the checkpoint: {e}",
+                    w.path().display()
+                ))
+            })?,
+            None => None,
+        };
+        let (start, from, ckpt_s) = match ckpt {
+            Some(c) if c.t_valid_ns <= at.ns() => {
+                (c.state, "checkpoint", Some(c.t_valid_ns as f64 * 1e-9))
+            }
+            _ => (self.initial_state, "configuration", None),
+        };
+        self.engine.reinitialise(&start);
+        self.next_checkpoint_ns = at.ns();
+        self.rejoin = Some(RejoinFigures {
+            at_s: at.as_s(),
+            attitude_from: from,
+            checkpoint_s: ckpt_s,
+        });
+        Ok(match ckpt_s {
+            Some(c) => format!(
+                "nav computer joins at {at}: attitude from its checkpoint of {c:.3} s, \
+                 position and velocity from the next GNSS fix"
+            ),
+            None => format!(
+                "nav computer joins at {at}: no usable checkpoint, attitude from the \
+                 configured initial state; position and velocity from the next GNSS fix"
+            ),
+        })
     }
     fn figures(&self) -> serde_json::Value {
         serde_json::to_value(self.typed_figures()).unwrap_or_default()

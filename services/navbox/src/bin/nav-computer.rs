@@ -7,7 +7,9 @@ use navbox_protocol::SourceId;
 use navbox_runtime::process::service_main;
 
 fn main() -> std::process::ExitCode {
-    service_main::<NavComputerConfig>(SourceId::NavComputer, |cfg, _run| {
-        Ok(Box::new(NavComputer::new(cfg)?))
+    service_main::<NavComputerConfig>(SourceId::NavComputer, |cfg, run| {
+        Ok(Box::new(NavComputer::new(cfg)?.with_checkpoint(
+            &run.out_dir.join("state").join("nav-computer.ckpt"),
+        )))
     })
 }
