@@ -587,8 +587,11 @@ pub struct ProcessOutcome {
     /// Exit code; `null` if killed by a signal.
     pub exit_code: Option<i32>,
     pub signal: Option<i32>,
+    /// Of its last run (after a restart: of the restarted process).
     pub cpu_s: f64,
     pub max_rss_kb: u64,
+    /// Times the launcher restarted it after a failure (`--restart on-failure`).
+    pub restarts: u32,
 }
 
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
@@ -828,6 +831,7 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
                 signal: o.signal,
                 cpu_s: o.cpu_s,
                 max_rss_kb: o.max_rss_kb,
+                restarts: o.restarts,
             },
         );
     }

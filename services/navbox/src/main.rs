@@ -84,6 +84,10 @@ struct RunArgs {
     /// of three processes over iceoryx2.
     #[arg(long)]
     in_process: bool,
+    /// Real time: a service process that fails is started again and rejoins the running
+    /// system (`on-failure`, at most 5 times each), as systemd's `Restart=on-failure` does.
+    #[arg(long, value_enum, default_value_t = navbox::supervise::Restart::No)]
+    restart: navbox::supervise::Restart,
 }
 
 #[derive(clap::Args)]
@@ -301,6 +305,7 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
                 bin_dir: navbox::supervise::bin_dir(),
                 print: true,
                 in_process: a.in_process,
+                restart: a.restart,
             };
             run(&req, &term).context("navbox run")?;
             Ok(())

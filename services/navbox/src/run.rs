@@ -2,11 +2,12 @@
 
 use crate::evaluate::{RunFacts, print_summary, summarise};
 use crate::scenario::Scenario;
-use crate::supervise::{SuperviseError, run_services};
+use crate::supervise::{Restart, SuperviseError, run_services};
 use crate::system::SystemConfig;
 use anyhow::Context;
 use navbox_common::fsutil::write_atomic;
 use navbox_common::report::ProcessReport;
+use navbox_common::time::Mode;
 use navbox_runtime::transport::Domain;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -23,12 +24,21 @@ pub struct RunRequest {
     pub print: bool,
     /// Run the three services in this process (same runner, in-memory queues).
     pub in_process: bool,
+    /// What to do when a service process fails (three processes, real time).
+    pub restart: Restart,
 }
 
 /// Run a scenario (on the three processes, or in this process) and evaluate it. Returns
 /// the summary.
 pub fn run(req: &RunRequest, term: &AtomicBool) -> anyhow::Result<crate::evaluate::Summary> {
     let out = &req.out_dir;
+    if req.restart != Restart::No && (req.in_process || req.scenario.mode != Mode::Realtime) {
+        anyhow::bail!(
+            "--restart on-failure needs three processes in real time (--mode realtime): in \
+             lockstep a restarted process cannot rejoin (its peers wait on watermarks it lost; \
+             a lockstep run is a deterministic replay, run it again instead)"
+        );
+    }
     let _lock = crate::outdir::prepare(out)?;
     std::fs::create_dir_all(out.join("config"))
         .with_context(|| format!("creating {}", out.join("config").display()))?;
@@ -49,7 +59,14 @@ pub fn run(req: &RunRequest, term: &AtomicBool) -> anyhow::Result<crate::evaluat
         return run_in_this_process(req, &sys, term, wall0);
     }
     sys.write_process_configs(&out.join("config"))?;
-    let result = run_services(&req.bin_dir, out, term, Duration::from_millis(200), |_| {});
+    let result = run_services(
+        &req.bin_dir,
+        out,
+        term,
+        Duration::from_millis(200),
+        req.restart,
+        |_| {},
+    );
     let wall_s = wall0.elapsed().as_secs_f64();
     // Whatever happened, the domain's shared memory must not outlive the run.
     // iceoryx2 keeps one persistent file per domain by design (the global management

@@ -5,6 +5,10 @@
 //! * Children are reaped with `wait4`, which also yields their CPU time and peak RSS.
 //! * A child that exits non-zero or by a signal fails the run: the others get SIGTERM, then
 //!   SIGKILL after a grace period, and the error names the child, its status and its log.
+//! * With [`Restart::OnFailure`] (`navbox run --restart on-failure`, real time only) a child
+//!   that fails is started again instead, up to [`MAX_RESTARTS`] times, with the same
+//!   configuration and the run's `START t0`: it finds time 0 passed and rejoins the running
+//!   system (see `navbox_runtime::process`). Its log continues in the same file.
 //! * SIGINT/SIGTERM to the launcher stop the children the same way.
 //! * Afterwards the domain's shared-memory files are checked and removed.
 
@@ -19,6 +23,19 @@ use std::time::{Duration, Instant};
 /// The three service binaries, in start order.
 pub const SERVICES: [&str; 3] = ["nav-computer", "gnss-receiver", "imu-frontend"];
 
+/// What the launcher does when a child fails.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum Restart {
+    /// The run fails (the default: a failure is reported, not hidden).
+    #[default]
+    No,
+    /// Start the child again; it rejoins the running system (real time only).
+    OnFailure,
+}
+
+/// Restarts of one child before its failure fails the run (systemd's `StartLimitBurst=`).
+pub const MAX_RESTARTS: u32 = 5;
+
 /// How one child ended.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct ChildOutcome {
@@ -26,8 +43,11 @@ pub struct ChildOutcome {
     /// Exit code; `None` if killed by a signal.
     pub exit_code: Option<i32>,
     pub signal: Option<i32>,
+    /// Of its last run (a restarted child's earlier runs are not counted).
     pub cpu_s: f64,
     pub max_rss_kb: u64,
+    /// Times it was restarted after a failure.
+    pub restarts: u32,
 }
 
 impl ChildOutcome {
@@ -100,15 +120,18 @@ struct Running {
     errors: Vec<String>,
     /// Its stdout reader has seen end of file (the child closed its pipe: it exited).
     eof: bool,
+    /// Which start of this child it is (0: the first; a restart counts one up), so lines
+    /// of an earlier one are not taken for the new one's.
+    generation: u32,
 }
 
 /// How long to wait for the services' `READY`.
 const START_TIMEOUT: Duration = Duration::from_secs(30);
 
-/// What a child's stdout reader thread forwards.
+/// What a child's stdout reader thread forwards: (child, generation, ...).
 enum Line {
-    Text(usize, String),
-    Eof(usize),
+    Text(usize, u32, String),
+    Eof(usize, u32),
 }
 
 fn cause_of(r: &Running) -> String {
@@ -134,7 +157,8 @@ fn collect(
         };
         first = false;
         match got {
-            Ok(Line::Text(i, line)) => {
+            Ok(Line::Text(i, g, _)) | Ok(Line::Eof(i, g)) if running[i].generation != g => {}
+            Ok(Line::Text(i, _, line)) => {
                 let l = line.trim();
                 if l == "READY" {
                     ready[i] = true;
@@ -142,7 +166,7 @@ fn collect(
                     running[i].errors.push(e.to_string());
                 }
             }
-            Ok(Line::Eof(i)) => running[i].eof = true,
+            Ok(Line::Eof(i, _)) => running[i].eof = true,
             Err(_) => return,
         }
     }
@@ -205,6 +229,7 @@ fn reap(pid: i32, nohang: bool) -> Option<ChildOutcome> {
         signal,
         cpu_s: cpu,
         max_rss_kb: ru.ru_maxrss as u64,
+        restarts: 0,
     })
 }
 
@@ -213,13 +238,75 @@ fn send_signal(pid: u32, sig: i32) {
     unsafe { libc::kill(pid as i32, sig) };
 }
 
+/// Start child `i` (`name`), its stdout forwarded to `tx`; stderr to its log, appended to
+/// after a restart.
+fn spawn_child(
+    bin_dir: &Path,
+    out_dir: &Path,
+    i: usize,
+    name: &str,
+    generation: u32,
+    tx: &crossbeam::channel::Sender<Line>,
+) -> Result<Running, SuperviseError> {
+    let path = bin_dir.join(name);
+    let log = out_dir.join("logs").join(format!("{name}.log"));
+    let cfg = out_dir.join("config").join(format!("{name}.json"));
+    let log_file = if generation == 0 {
+        std::fs::File::create(&log)?
+    } else {
+        let mut f = std::fs::OpenOptions::new().append(true).open(&log)?;
+        writeln!(f, "--- navbox: restart {generation} of {name} ---")?;
+        f
+    };
+    let spawned = Command::new(&path)
+        .arg("--config")
+        .arg(&cfg)
+        .env(
+            navbox_runtime::process::LAUNCHER_PID_ENV,
+            std::process::id().to_string(),
+        )
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(log_file)
+        .spawn();
+    let mut child = spawned.map_err(|source| SuperviseError::Spawn {
+        name: name.to_string(),
+        path,
+        source,
+    })?;
+    let stdout = child.stdout.take();
+    let stdin = child.stdin.take();
+    let tx = tx.clone();
+    std::thread::spawn(move || {
+        if let Some(out) = stdout {
+            for line in BufReader::new(out).lines() {
+                let Ok(line) = line else { break };
+                let _ = tx.send(Line::Text(i, generation, line));
+            }
+        }
+        let _ = tx.send(Line::Eof(i, generation));
+    });
+    Ok(Running {
+        name: name.to_string(),
+        child,
+        stdin,
+        log,
+        outcome: None,
+        errors: Vec::new(),
+        eof: false,
+        generation,
+    })
+}
+
 /// Start the services, run them to completion and return how each ended.
 /// `realtime_margin` is how far in the future scenario time 0 is placed after all are ready.
+/// `restart`: what to do when a child fails after the start (see [`Restart`]).
 pub fn run_services(
     bin_dir: &Path,
     out_dir: &Path,
     term: &AtomicBool,
     realtime_margin: Duration,
+    restart: Restart,
     on_start: impl FnOnce(MonoNs),
 ) -> Result<Vec<ChildOutcome>, SuperviseError> {
     let logs = out_dir.join("logs");
@@ -227,54 +314,14 @@ pub fn run_services(
     let (ready_tx, ready_rx) = unbounded::<Line>();
     let mut running: Vec<Running> = Vec::new();
     for (i, name) in SERVICES.iter().enumerate() {
-        let path = bin_dir.join(name);
-        let log = logs.join(format!("{name}.log"));
-        let cfg = out_dir.join("config").join(format!("{name}.json"));
-        let spawned = Command::new(&path)
-            .arg("--config")
-            .arg(&cfg)
-            .env(
-                navbox_runtime::process::LAUNCHER_PID_ENV,
-                std::process::id().to_string(),
-            )
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(std::fs::File::create(&log)?)
-            .spawn();
-        let mut child = match spawned {
-            Ok(c) => c,
-            Err(source) => {
+        match spawn_child(bin_dir, out_dir, i, name, 0, &ready_tx) {
+            Ok(r) => running.push(r),
+            Err(e) => {
                 stop_all(&mut running, Duration::from_secs(2));
-                return Err(SuperviseError::Spawn {
-                    name: name.to_string(),
-                    path,
-                    source,
-                });
+                return Err(e);
             }
-        };
-        let stdout = child.stdout.take();
-        let stdin = child.stdin.take();
-        let tx = ready_tx.clone();
-        std::thread::spawn(move || {
-            if let Some(out) = stdout {
-                for line in BufReader::new(out).lines() {
-                    let Ok(line) = line else { break };
-                    let _ = tx.send(Line::Text(i, line));
-                }
-            }
-            let _ = tx.send(Line::Eof(i));
-        });
-        running.push(Running {
-            name: name.to_string(),
-            child,
-            stdin,
-            log,
-            outcome: None,
-            errors: Vec::new(),
-            eof: false,
-        });
+        }
     }
-    drop(ready_tx);
 
     // Handshake: all READY, then START.
     let mut ready = [false; 3];
@@ -330,14 +377,38 @@ pub fn run_services(
     }
 
     // Supervise until all have exited.
+    let mut restarts = [0u32; 3];
     loop {
         if navbox_common_term(term) {
             let outcomes = stop_all(&mut running, Duration::from_secs(5));
             return Err(SuperviseError::Interrupted { outcomes });
         }
         collect(&ready_rx, &mut running, &mut ready, Duration::ZERO);
+        // A restarted child that is ready gets the run's time 0: it rejoins.
+        for (r, rdy) in running.iter_mut().zip(ready) {
+            if rdy && let Some(mut stdin) = r.stdin.take() {
+                writeln!(stdin, "START {t0}")?;
+                stdin.flush()?;
+            }
+        }
         if let Some(f) = poll_exits(&mut running) {
             let o = running[f].outcome.clone().unwrap_or_default();
+            if !o.ok() && restart == Restart::OnFailure && restarts[f] < MAX_RESTARTS {
+                settle(&ready_rx, &mut running, &mut ready, f);
+                restarts[f] += 1;
+                let r = &running[f];
+                tracing::warn!(
+                    child = %r.name,
+                    status = %o.describe(),
+                    cause = %cause_of(r),
+                    restart = restarts[f],
+                    "child failed; restarting it (it rejoins the running system)"
+                );
+                let (name, generation) = (r.name.clone(), r.generation + 1);
+                ready[f] = false;
+                running[f] = spawn_child(bin_dir, out_dir, f, &name, generation, &ready_tx)?;
+                continue;
+            }
             if !o.ok() {
                 settle(&ready_rx, &mut running, &mut ready, f);
                 let r = &running[f];
@@ -353,7 +424,11 @@ pub fn run_services(
             }
         }
         if running.iter().all(|r| r.outcome.is_some()) {
-            return Ok(running.into_iter().filter_map(|r| r.outcome).collect());
+            return Ok(running
+                .into_iter()
+                .zip(restarts)
+                .filter_map(|(r, n)| r.outcome.map(|o| ChildOutcome { restarts: n, ..o }))
+                .collect());
         }
         std::thread::sleep(Duration::from_millis(10));
     }
