@@ -472,3 +472,207 @@ fn a_low_file_descriptor_limit_is_named_or_raised() {
         .unwrap();
     assert!(o.status.success(), "{}", stderr_of(&o));
 }
+
+/// The scenario of the restart tests: at rest, the EKF integrated with the tracking
+/// receiver, aiding valid 2 s after the filter starts (instead of 30 s), so the loops are
+/// aided within the run and the fall-back to unaided tracking can be seen.
+const RESTART_SCENARIO: &[&str] = &[
+    "--scenario",
+    "static",
+    "--mode",
+    "realtime",
+    "--duration-s",
+    "16",
+    "--restart",
+    "on-failure",
+    "--set",
+    "nav.filter=\"ekf\"",
+    "--set",
+    "nav.integration.aiding_settle_s=2",
+    "--set",
+    "gnss.tracking.aiding_max_age_s=0.05",
+    "--set",
+    "gnss.tracking.pll.unaided_bw_hz=42",
+];
+const AIDING_MAX_AGE_NS: u64 = 50_000_000;
+const UNAIDED_PLL_BW_HZ: f64 = 42.0;
+
+/// A real-time three-process run in which `victim` is killed with SIGKILL once the loops
+/// run aided; the launcher (`--restart on-failure`) starts it again and it rejoins. Waits
+/// for the restarted process, then for the end of the run, which must succeed. Returns the
+/// summary and the output directory.
+fn run_with_a_restart(test: &str, victim: &str) -> (serde_json::Value, std::path::PathBuf) {
+    let d = out_dir(test);
+    let mut launcher = navbox_spawn(&d, RESTART_SCENARIO);
+    let pid = launcher.id();
+    let first = wait_for_child(pid, victim, Duration::from_secs(20)).expect("victim started");
+    // Scenario time ~4.5 s: the filter has run and the loops have been aided for a while.
+    std::thread::sleep(Duration::from_millis(4500));
+    send_signal(first, libc::SIGKILL);
+    let end = Instant::now() + Duration::from_secs(20);
+    let mut second = None;
+    while second.is_none() && Instant::now() < end {
+        second = children_named(pid, victim)
+            .into_iter()
+            .find(|c| *c != first);
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(second.is_some(), "{victim} was not restarted");
+    let status = launcher.wait().unwrap();
+    let mut err = String::new();
+    launcher
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    assert!(status.success(), "the run failed: {err}");
+    assert!(err.contains("restarting it"), "{err}");
+    let s = summary(&d);
+    assert_eq!(get(&s, &format!("/processes/{victim}/restarts")), 1);
+    assert_eq!(get(&s, "/ipc/leftover_files"), 0);
+    (s, d)
+}
+
+fn read_rec<T: navbox_protocol::Message>(d: &std::path::Path, key: &str) -> Vec<T> {
+    navbox_runtime::record::read_recording(&d.join("rec").join(format!("{key}.nbrec")))
+        .unwrap_or_else(|e| panic!("recording {key}: {e}"))
+}
+
+/// The navigation solution has recovered by the end of the run: at rest, against truth.
+fn assert_recovered(s: &serde_json::Value) {
+    let pos = f64_at(s, "/errors/all/pos_m/final");
+    let vel = f64_at(s, "/errors/all/vel_mps/final");
+    assert!(pos < 1.0 && vel < 0.05, "final error {pos} m, {vel} m/s");
+    let updates = f64_at(s, "/nav/integration/vel_updates");
+    let rejected = f64_at(s, "/nav/integration/vel_rejected_chi2");
+    assert!(
+        updates > 4.0 * rejected,
+        "{updates} velocity updates, {rejected} rejected: the filter did not take the fixes in"
+    );
+}
+
+/// A killed nav computer is restarted and rejoins: it re-initialises from GNSS (attitude
+/// from its checkpoint) and says so; meanwhile the receiver's aided loops, their aiding
+/// gone, fall back to unaided tracking once the last aiding is older than
+/// `gnss.tracking.aiding_max_age_s` and widen to the unaided bandwidth, until the new nav
+/// computer's aiding is valid again; no false gap is counted.
+#[test]
+fn a_killed_nav_computer_rejoins_and_the_receiver_tracks_unaided_meanwhile() {
+    use navbox_protocol::{
+        Aiding, ChannelStatus, TrackingEvent, aiding_drop_reason, aiding_flags, channel_flags,
+        channel_state, tracking_event_kind,
+    };
+    let (s, d) = run_with_a_restart("restart-nav", "nav-computer");
+    // The nav computer says what it did.
+    let joined = f64_at(&s, "/nav/rejoined_at_s");
+    let reinit = f64_at(&s, "/nav/reinitialised_from_gnss_at_s");
+    assert!(
+        joined > 1.0 && reinit >= joined - 0.1 && reinit < 16.0,
+        "{joined} {reinit}"
+    );
+    assert_eq!(get(&s, "/nav/rejoin_attitude_from"), "checkpoint");
+    assert!(f64_at(&s, "/nav/rejoin_checkpoint_s") <= joined);
+    assert_eq!(get(&s, "/nav/reinitialisations"), 1);
+    let log = std::fs::read_to_string(d.join("logs/nav-computer.log")).unwrap();
+    assert!(log.contains("re-initialised from GNSS"), "{log}");
+    // No false gap storm: the new subscribers did not count what was sent before them.
+    for t in ["imu", "gnss_pvt"] {
+        assert_eq!(get(&s, &format!("/messages/{t}/seq_gaps")), 0, "{t}");
+    }
+    assert_recovered(&s);
+
+    // The receiver's side, from its recordings: the aiding it took in, by nav computer.
+    let aiding: Vec<Aiding> = read_rec(&d, "aiding_delivered");
+    let old_epoch = aiding[0].header.seq_epoch;
+    let last_old = aiding
+        .iter()
+        .filter(|a| a.header.seq_epoch == old_epoch)
+        .map(|a| a.header.t_valid_ns)
+        .max()
+        .unwrap();
+    let new: Vec<&Aiding> = aiding
+        .iter()
+        .filter(|a| a.header.seq_epoch != old_epoch)
+        .collect();
+    assert!(!new.is_empty(), "no aiding from the restarted nav computer");
+    let first_new = new[0].header.t_valid_ns;
+    let valid_again = new
+        .iter()
+        .find(|a| a.flags & aiding_flags::VALID != 0)
+        .map(|a| a.header.t_valid_ns)
+        .expect("the restarted nav computer's aiding became valid");
+    let events: Vec<TrackingEvent> = read_rec(&d, "gnss_events");
+    let drops: Vec<&TrackingEvent> = events
+        .iter()
+        .filter(|e| e.kind == tracking_event_kind::AIDING_DROPPED && e.header.t_valid_ns > last_old)
+        .collect();
+    assert!(!drops.is_empty(), "no channel left aided tracking");
+    if first_new > last_old + AIDING_MAX_AGE_NS + 2_000_000 {
+        // Nothing arrived in between: the aiding went stale, exactly at its maximum age
+        // (checked at the middle of each 1 ms interval).
+        for e in &drops {
+            assert_eq!(e.reason, aiding_drop_reason::STALE);
+            let age = e.header.t_valid_ns - last_old;
+            assert!(
+                age > AIDING_MAX_AGE_NS && age <= AIDING_MAX_AGE_NS + 3_000_000,
+                "dropped at age {age} ns"
+            );
+        }
+    }
+    // Widened: between the drop and valid aiding, every channel tracks unaided at the
+    // unaided bandwidth.
+    let first_drop = drops.iter().map(|e| e.header.t_valid_ns).min().unwrap();
+    let status: Vec<ChannelStatus> = read_rec(&d, "gnss_tracking");
+    let between: Vec<&ChannelStatus> = status
+        .iter()
+        .filter(|c| {
+            c.header.t_valid_ns > first_drop + 5_000_000 && c.header.t_valid_ns < valid_again
+        })
+        .collect();
+    assert!(!between.is_empty());
+    for c in &between {
+        assert_eq!(c.state, channel_state::TRACKING_UNAIDED, "{c:?}");
+        assert_eq!(c.flags & channel_flags::AIDED, 0);
+        assert_eq!(c.pll_bw_hz, UNAIDED_PLL_BW_HZ);
+    }
+    // And aided again once the new nav computer's aiding is valid.
+    assert!(events.iter().any(
+        |e| e.kind == tracking_event_kind::AIDING_ENGAGED && e.header.t_valid_ns >= valid_again
+    ));
+}
+
+/// A killed IMU front-end is restarted and resumes with a new sequence epoch: the nav
+/// computer counts one publisher restart and no gap, refuses no sample (the new stream
+/// starts after the old one: nothing stale), and re-initialises from GNSS over the gap.
+#[test]
+fn a_killed_imu_frontend_resumes_with_a_new_epoch_and_no_gap_storm() {
+    let (s, d) = run_with_a_restart("restart-imu", "imu-frontend");
+    assert_eq!(get(&s, "/messages/imu/restarts"), 1);
+    assert_eq!(get(&s, "/messages/imu/seq_gaps"), 0);
+    assert_eq!(get(&s, "/messages/imu/rejected"), 0);
+    assert_eq!(get(&s, "/nav/imu_restarts"), 1);
+    assert_eq!(get(&s, "/nav/reinitialisations"), 1);
+    let resumed = f64_at(&s, "/imu/rejoined_at_s");
+    assert!(f64_at(&s, "/nav/reinitialised_from_gnss_at_s") >= resumed - 0.1);
+    // The restarted front-end published nothing valid before it resumed.
+    let imu: Vec<navbox_protocol::ImuSample> = read_rec(&d, "imu");
+    assert!((imu[0].header.t_valid_ns as f64 * 1e-9 - resumed).abs() < 1e-9);
+    assert_eq!(imu[0].header.seq, 0);
+    assert_recovered(&s);
+}
+
+/// A killed receiver is restarted and rejoins: its PVTs resume with a new epoch, counted as
+/// one restart and no gap by the nav computer, and the filter keeps running on them.
+#[test]
+fn a_killed_receiver_rejoins_and_the_filter_keeps_running() {
+    let (s, d) = run_with_a_restart("restart-gnss", "gnss-receiver");
+    assert_eq!(get(&s, "/messages/gnss_pvt/restarts"), 1);
+    assert_eq!(get(&s, "/messages/gnss_pvt/seq_gaps"), 0);
+    assert_eq!(get(&s, "/messages/gnss_pvt/rejected"), 0);
+    let joined = f64_at(&s, "/receiver/rejoined_at_s");
+    let pvts: Vec<navbox_protocol::GnssPvt> = read_rec(&d, "gnss_pvt");
+    assert!(pvts[0].header.t_valid_ns as f64 * 1e-9 >= joined - 1e-9);
+    assert_eq!(get(&s, "/nav/reinitialisations"), 0);
+    assert_recovered(&s);
+}
