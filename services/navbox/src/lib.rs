@@ -7,6 +7,7 @@
 pub mod evaluate;
 pub mod export;
 pub mod inproc;
+pub mod install;
 pub mod mc;
 pub mod outdir;
 pub mod run;

@@ -49,6 +49,19 @@ enum Cmd {
     },
     /// List the built-in scenarios.
     Scenarios,
+    /// Lay out a systemd deployment under a prefix: the binaries, one unit per process and
+    /// the target grouping them, the per-process configurations (see deploy/README.md).
+    Install(InstallArgs),
+    /// Write the epoch file: scenario time 0 on CLOCK_MONOTONIC for processes started
+    /// without the launcher (`--epoch-file`; navbox-epoch.service runs this).
+    Epoch {
+        /// The epoch file to write.
+        #[arg(long)]
+        file: PathBuf,
+        /// Scenario time 0 is this far from now, s (time for the processes to start).
+        #[arg(long, default_value_t = 2.0)]
+        margin_s: f64,
+    },
     /// Turn a run's recordings (postcard) back into CSV.
     Export {
         /// A run's output directory (or its `rec/` directory).
@@ -88,6 +101,32 @@ struct RunArgs {
     /// system (`on-failure`, at most 5 times each), as systemd's `Restart=on-failure` does.
     #[arg(long, value_enum, default_value_t = navbox::supervise::Restart::No)]
     restart: navbox::supervise::Restart,
+}
+
+#[derive(clap::Args)]
+struct InstallArgs {
+    /// Installation prefix: binaries in PREFIX/bin, units in PREFIX/lib/systemd/system.
+    #[arg(long, default_value = "/usr/local")]
+    prefix: PathBuf,
+    /// Stage the files under DESTDIR (the paths inside them still name PREFIX).
+    #[arg(long)]
+    destdir: Option<PathBuf>,
+    /// The per-process configurations (default: /etc/navbox for the prefixes /usr and
+    /// /usr/local, else PREFIX/etc/navbox).
+    #[arg(long)]
+    confdir: Option<PathBuf>,
+    /// CPUAffinity= of the three processes (a core kept for them, e.g. with isolcpus=).
+    #[arg(long, default_value = "1")]
+    cpus: String,
+    /// Built-in scenario name or TOML file the configurations are made from.
+    #[arg(long, default_value = "default")]
+    scenario: String,
+    /// Override the scenario duration, s (a deployment runs for this long, then stops).
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// Override any scenario value (repeatable); the mode is always realtime.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
 }
 
 #[derive(clap::Args)]
@@ -262,6 +301,53 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
                     other => other?,
                 }
             }
+            Ok(())
+        }
+        Cmd::Install(a) => {
+            let mut set = a.set.clone();
+            if let Some(d) = a.duration_s {
+                set.push(format!("duration_s={d}"));
+            }
+            set.push("mode=\"realtime\"".into());
+            let scenario =
+                load(&a.scenario, &set).map_err(|e| anyhow::anyhow!("invalid scenario: {e}"))?;
+            let req = navbox::install::InstallRequest {
+                prefix: a.prefix,
+                destdir: a.destdir,
+                confdir: a.confdir,
+                cpus: a.cpus,
+                scenario,
+                bin_dir: navbox::supervise::bin_dir(),
+            };
+            let done = navbox::install::install(&req).context("navbox install")?;
+            for f in &done.files {
+                say!("  {}", f.display());
+            }
+            say!(
+                "installed: binaries in {}, units in {}, configurations in {}",
+                done.bindir.display(),
+                done.unitdir.display(),
+                done.confdir.display()
+            );
+            say!(
+                "then (as root): systemd-sysusers && systemctl daemon-reload && \
+                 systemctl enable --now navbox.target"
+            );
+            Ok(())
+        }
+        Cmd::Epoch { file, margin_s } => {
+            if !(margin_s.is_finite() && (0.0..=3600.0).contains(&margin_s)) {
+                anyhow::bail!("--margin-s {margin_s}: must be in [0, 3600] s");
+            }
+            let t0 = navbox_runtime::process::write_epoch(
+                &file,
+                std::time::Duration::from_secs_f64(margin_s),
+            )?;
+            say!(
+                "epoch {} written: scenario time 0 at CLOCK_MONOTONIC {} ns",
+                file.display(),
+                t0.ns()
+            );
             Ok(())
         }
         Cmd::Export { input, out } => {
