@@ -9,6 +9,7 @@
 
 pub mod alignment;
 pub mod attitude;
+pub mod checkpoint;
 pub mod ekf;
 pub mod engine;
 pub mod integrated;
