@@ -1,12 +1,11 @@
 //! Plots of a run against its truth (a simulation's trajectory or the user's reference):
-//! `plots/errors.png` (position error, horizontal and vertical, and velocity error over
-//! time, GNSS outages shaded) and `plots/innovations.png` (GNSS minus INS at each GNSS epoch,
+//! `plots/errors.svg` (position error, horizontal and vertical, and velocity error over
+//! time, GNSS outages shaded) and `plots/innovations.svg` (GNSS minus INS at each GNSS epoch,
 //! position and velocity, before the fix is fused: the innovations of the position loop
 //! and of the EKF's velocity update, without the lever arm).
 //!
-//! PNG through `plotters` (bitmap backend). Text needs a TrueType font: the first of
-//! [`FONT_PATHS`] that exists is registered; without one the plots are drawn without
-//! captions and axis labels (said in the log), never refused.
+//! SVG through `plotters` (its SVG backend, as `navbox js-sweep`'s curve): text is written
+//! as SVG text, so no font file is needed and every plot has its captions and axis labels.
 
 use crate::evaluate::EpochError;
 use crate::scenario::Scenario;
@@ -17,28 +16,6 @@ use navbox_protocol::{GnssPvt, NavSolution, pvt_flags};
 use plotters::prelude::*;
 use std::path::Path;
 
-/// Fonts tried for the plots' text, in order (Debian's `fonts-dejavu-core`).
-pub const FONT_PATHS: [&str; 2] = [
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-];
-
-fn register_font() -> bool {
-    use std::sync::OnceLock;
-    static OK: OnceLock<bool> = OnceLock::new();
-    *OK.get_or_init(|| {
-        for p in FONT_PATHS {
-            if let Ok(bytes) = std::fs::read(p) {
-                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-                if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
-                    return true;
-                }
-            }
-        }
-        false
-    })
-}
-
 /// One panel: named series of (t, value) with a y label.
 struct Panel<'a> {
     title: &'a str,
@@ -46,8 +23,8 @@ struct Panel<'a> {
     series: Vec<(&'a str, RGBColor, Vec<(f64, f64)>)>,
 }
 
-fn draw(path: &Path, panels: &[Panel], outages: &[[f64; 2]], text: bool) -> anyhow::Result<()> {
-    let root = BitMapBackend::new(path, (1200, 400 * panels.len() as u32)).into_drawing_area();
+fn draw(path: &Path, panels: &[Panel], outages: &[[f64; 2]]) -> anyhow::Result<()> {
+    let root = SVGBackend::new(path, (1200, 400 * panels.len() as u32)).into_drawing_area();
     root.fill(&WHITE)?;
     let areas = root.split_evenly((panels.len(), 1));
     for (area, p) in areas.iter().zip(panels) {
@@ -70,19 +47,15 @@ fn draw(path: &Path, panels: &[Panel], outages: &[[f64; 2]], text: bool) -> anyh
         let pad = 0.05 * (y1 - y0);
         let mut b = ChartBuilder::on(area);
         b.margin(10)
-            .x_label_area_size(if text { 35 } else { 5 })
-            .y_label_area_size(if text { 70 } else { 5 });
-        if text {
-            b.caption(p.title, ("sans-serif", 22));
-        }
+            .x_label_area_size(35)
+            .y_label_area_size(70)
+            .caption(p.title, ("sans-serif", 22));
         let mut chart = b.build_cartesian_2d(t0..t1, (y0 - pad)..(y1 + pad))?;
-        let mut mesh = chart.configure_mesh();
-        if text {
-            mesh.x_desc("scenario time (s)").y_desc(p.y_label);
-        } else {
-            mesh.disable_x_axis().disable_y_axis();
-        }
-        mesh.draw()?;
+        chart
+            .configure_mesh()
+            .x_desc("scenario time (s)")
+            .y_desc(p.y_label)
+            .draw()?;
         for o in outages {
             chart.draw_series(std::iter::once(Rectangle::new(
                 [(o[0], y0 - pad), (o[1], y1 + pad)],
@@ -91,26 +64,22 @@ fn draw(path: &Path, panels: &[Panel], outages: &[[f64; 2]], text: bool) -> anyh
         }
         for (name, color, pts) in &p.series {
             let s = chart.draw_series(LineSeries::new(pts.iter().copied(), color))?;
-            if text {
-                let c = *color;
-                s.label(*name)
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
-            }
+            let c = *color;
+            s.label(*name)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
         }
-        if text {
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 16))
-                .draw()?;
-        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 16))
+            .draw()?;
     }
     root.present()?;
     Ok(())
 }
 
-/// Write `dir/errors.png` and `dir/innovations.png`. Returns the files written.
+/// Write `dir/errors.svg` and `dir/innovations.svg`. Returns the files written.
 pub fn write_plots(
     dir: &Path,
     epochs: &[EpochError],
@@ -119,10 +88,6 @@ pub fn write_plots(
     sc: &Scenario,
 ) -> anyhow::Result<Vec<std::path::PathBuf>> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let text = register_font();
-    if !text {
-        tracing::warn!("no TrueType font found ({FONT_PATHS:?}): plots without text");
-    }
     // 10 Hz is plenty for a picture.
     let e10: Vec<&EpochError> = epochs
         .iter()
@@ -138,7 +103,7 @@ pub fn write_plots(
         .filter_map(|e| e.vel_err_ned_mps.map(|v| (e.t_s, v.norm())))
         .collect();
     let outages: Vec<[f64; 2]> = sc.gnss.outages_s.clone();
-    let errors = dir.join("errors.png");
+    let errors = dir.join("errors.svg");
     let mut panels = vec![Panel {
         title: "position error",
         y_label: "m",
@@ -151,7 +116,7 @@ pub fn write_plots(
             series: vec![("|v error|", RED, vel)],
         });
     }
-    draw(&errors, &panels, &outages, text).with_context(|| errors.display().to_string())?;
+    draw(&errors, &panels, &outages).with_context(|| errors.display().to_string())?;
 
     // GNSS minus INS at the GNSS epochs, in local NED, from the solution valid at the epoch
     // (published before that fix arrived: the a-priori state).
@@ -176,7 +141,7 @@ pub fn write_plots(
         pos_e.push((ts, dp.y));
         vel_h.push((ts, dv.x.hypot(dv.y)));
     }
-    let innovations = dir.join("innovations.png");
+    let innovations = dir.join("innovations.svg");
     if !pos_n.is_empty() {
         draw(
             &innovations,
@@ -193,7 +158,6 @@ pub fn write_plots(
                 },
             ],
             &outages,
-            text,
         )
         .with_context(|| innovations.display().to_string())?;
         Ok(vec![errors, innovations])

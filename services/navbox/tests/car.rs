@@ -244,8 +244,8 @@ fn an_exported_run_replays_to_the_same_solution() {
                 .as_f64()
                 .unwrap();
             assert!(rms < 1.0, "{rms}");
-            assert!(out.join("plots/errors.png").is_file());
-            assert!(out.join("plots/innovations.png").is_file());
+            assert!(out.join("plots/errors.svg").is_file());
+            assert!(out.join("plots/innovations.svg").is_file());
             assert_eq!(
                 b["outages"].as_array().unwrap().len(),
                 1,
