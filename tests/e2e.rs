@@ -639,8 +639,12 @@ fn gnss_pvt_replay_file_drives_the_filter() {
             "gnss.mode=\"replay\"",
             "--set",
             &format!("replay.gnss_csv=\"{}\"", csv.display()),
+            // The replay's errors are against a reference: the receiver's own (static) point.
+            "--set",
+            &format!("replay.reference_file=\"{}\"", csv.display()),
         ],
     );
+    assert_eq!(get(&s, "/truth/source").as_str(), Some("reference"), "{s}");
     assert_eq!(get(&s, "/messages/gnss_pvt/published"), 201);
     assert_eq!(get(&s, "/messages/gnss_pvt/received"), 201);
     assert!(f64_at(&s, "/nav/integration/vel_updates") > 190.0);

@@ -164,6 +164,18 @@ fn an_absurd_imu_value_is_refused_not_propagated() {
     let mut text = rest_imu_csv((0..=2000).map(|k| k as f64 * 1e-3));
     text = text.replacen("1.0000,4.1e-5,", "1.0000,1e300,", 1);
     std::fs::write(&csv, text).unwrap();
+    // The errors of a replay are against a reference: the static point the rows were made at.
+    let reference = inp.join("reference.csv");
+    let mut r = String::from(
+        "t_s,lat_deg,lon_deg,height_m,vn_mps,ve_mps,vd_mps,pos_sigma_m,vel_sigma_mps\n",
+    );
+    for k in 0..=20 {
+        r.push_str(&format!(
+            "{:.1},55.75,37.62,200.0,0,0,0,0.01,0.001\n",
+            k as f64 * 0.1
+        ));
+    }
+    std::fs::write(&reference, r).unwrap();
     let d = out_dir("absurd-imu");
     let s = navbox_run_ok(
         &d,
@@ -176,6 +188,8 @@ fn an_absurd_imu_value_is_refused_not_propagated() {
             "gnss.mode=\"pvt-noise\"",
             "--set",
             &replay_set(&csv),
+            "--set",
+            &format!("replay.reference_file=\"{}\"", reference.display()),
         ],
     );
     // The row's rate enters the two increments around it (trapezoid, eq. 7): both refused.

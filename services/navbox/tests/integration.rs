@@ -204,9 +204,14 @@ fn static_coarse_alignment_meets_its_expected_accuracy() {
             .collect::<Vec<_>>(),
     )
     .unwrap();
+    // Without alignment and without the divergence recovery (which re-initialises a filter
+    // whose 3-5 deg error makes the gate reject every velocity), the initial error stays.
     let sc_given = load(
         "static",
-        &set.iter().map(|s| s.to_string()).collect::<Vec<_>>(),
+        &with(&set, &["nav.integration.recovery=false"])
+            .iter()
+            .map(|s| s.to_string())
+            .collect::<Vec<_>>(),
     )
     .unwrap();
     let att_at_70s = |sc: &navbox::scenario::Scenario| {
@@ -402,6 +407,9 @@ fn a_200_hz_replay_runs_the_filter_at_200_hz() {
         "nav.filter=\"ekf\"".into(),
         "gnss.mode=\"pvt-noise\"".into(),
         "gnss.vel_sigma_ned_mps=[0.01, 0.01, 0.01]".into(),
+        // A replay at rest: the in-motion alignment (a replay's default) would wait for
+        // motion; the attitude is the scenario's.
+        "nav.integration.alignment=\"given\"".into(),
     ];
     let at_default_rate: Vec<String> = set
         .iter()
@@ -432,9 +440,10 @@ fn a_200_hz_replay_runs_the_filter_at_200_hz() {
 }
 
 /// `imu.grade = "mems"` tunes the filter for the MEMS IMU it simulates: on paper-hd it
-/// converges and its velocity updates are consistent (mean NIS ~3), where the same data
-/// through the tactical tuning (the filter's only tuning before it followed the grade)
-/// rejects most updates and diverges.
+/// converges and its velocity updates are consistent (mean NIS ~3 with the filter's own
+/// model; below 3 by the grade's INS model error added to R, never above: conservative,
+/// not overconfident), where the same data through the tactical tuning (the filter's only
+/// tuning before it followed the grade) rejects many updates and diverges again and again.
 #[test]
 fn the_mems_grade_gives_a_filter_that_works_on_mems_data() {
     let mems = ["imu.grade=mems", "duration_s=300", "gnss.outages_s=[]"];
@@ -442,8 +451,27 @@ fn the_mems_grade_gives_a_filter_that_works_on_mems_data() {
     let st = r.integration().unwrap();
     let nis = st.vel_nis_sum / st.vel_updates as f64;
     assert!(st.vel_rejected_chi2 < 20, "{st:?}");
-    assert!((nis - 3.0).abs() < 0.5, "mean NIS {nis}");
+    assert!(
+        nis > 0.2 && nis < 3.5,
+        "mean NIS {nis} with the grade's model error on R"
+    );
     assert!(at(&f, "/errors/integrated/vel_mps/p95") < 0.05, "{f}");
+    // Without the model-error term the filter's own process model is consistent.
+    let (r0, f0) = run(
+        "paper-table2",
+        &with(&mems, &["nav.integration.gnss_vel_model_sigma_mps=0.0"]),
+    );
+    let st0 = r0.integration().unwrap();
+    let nis0 = st0.vel_nis_sum / st0.vel_updates as f64;
+    assert!(
+        (nis0 - 3.0).abs() < 0.5,
+        "mean NIS {nis0} without the model error"
+    );
+    assert!(
+        nis0 > nis,
+        "the model error on R lowers the NIS ({nis0} vs {nis})"
+    );
+    assert!(at(&f0, "/errors/integrated/vel_mps/p95") < 0.05, "{f0}");
     // The tactical tuning on the same MEMS data.
     let t = navbox::scenario::load("paper-table2", &[])
         .unwrap()
@@ -521,6 +549,9 @@ fn the_mems_grade_gives_a_filter_that_works_on_mems_data() {
         at(&f, "/errors/integrated/vel_mps/p95"),
         at(&f2, "/errors/all/vel_mps/p95")
     );
-    assert!(st.vel_rejected_chi2 > st.vel_updates, "{st:?}");
+    // Mistuned, it rejects a large share of its updates and diverges again and again: the
+    // divergence detector recovers it each time, which does not make the tuning right.
+    assert!(st.vel_rejected_chi2 * 3 > st.vel_updates, "{st:?}");
+    assert!(st.divergences >= 10, "{st:?}");
     assert!(at(&f2, "/errors/all/vel_mps/p95") > 1.0, "{f2}");
 }
