@@ -456,26 +456,14 @@ fn parse_export(bytes: &[u8], file: &str) -> Result<ReplayData, ReplayError> {
                 found: f.len(),
             });
         }
-        let int = |k: usize| -> Result<u64, ReplayError> {
-            f[col[k]]
-                .parse::<u64>()
-                .map_err(|_| ReplayError::NotANumber {
-                    file: file.to_string(),
-                    line,
-                    column: EXPORT_COLUMNS[k],
-                    value: f[col[k]].to_string(),
-                })
+        let bad = |k: usize| ReplayError::NotANumber {
+            file: file.to_string(),
+            line,
+            column: EXPORT_COLUMNS[k],
+            value: f[col[k]].to_string(),
         };
-        let num = |k: usize| -> Result<f64, ReplayError> {
-            f[col[k]]
-                .parse::<f64>()
-                .map_err(|_| ReplayError::NotANumber {
-                    file: file.to_string(),
-                    line,
-                    column: EXPORT_COLUMNS[k],
-                    value: f[col[k]].to_string(),
-                })
-        };
+        let int = |k: usize| f[col[k]].parse::<u64>().map_err(|_| bad(k));
+        let num = |k: usize| f[col[k]].parse::<f64>().map_err(|_| bad(k));
         let t = int(0)?;
         let v = [num(1)?, num(2)?, num(3)?, num(4)?, num(5)?, num(6)?];
         let dt = int(7)?;
