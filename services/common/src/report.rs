@@ -16,6 +16,13 @@ pub struct LatencySummary {
     pub max: f64,
 }
 
+/// Messages whose time of validity is a multiple of this are traced stage by stage
+/// ([`ProcessReport::latency_trace_ns`]): 100 ms, on the grid of the IMU (1 kHz), the
+/// aiding (100 Hz) and the PVT (10 Hz) alike.
+pub const LATENCY_TRACE_PERIOD_NS: u64 = 100_000_000;
+/// At most this many traced samples per stage (10 min of real time at 10 per second).
+pub const LATENCY_TRACE_MAX: usize = 6000;
+
 /// A latency histogram (1 ns .. 100 s, 3 significant digits), recorded in ns.
 #[derive(Debug, Clone)]
 pub struct LatencyHist {
@@ -55,6 +62,28 @@ impl LatencyHist {
             p999: us(self.h.value_at_quantile(0.999)),
             max: us(self.h.max()),
         }
+    }
+    /// The HDR percentile distribution: `(quantile, us)` points at quantiles that close in
+    /// on 1 by halving the distance (2 ticks per halving), ending with the maximum at 1.
+    /// Empty when nothing was recorded.
+    pub fn curve(&self) -> Vec<[f64; 2]> {
+        let mut out: Vec<[f64; 2]> = Vec::with_capacity(48);
+        if self.h.is_empty() {
+            return out;
+        }
+        for v in self.h.iter_quantiles(2) {
+            let q = v.quantile_iterated_to();
+            let us = self.h.highest_equivalent(v.value_iterated_to()) as f64 / 1000.0;
+            if out.last().is_none_or(|l| q > l[0]) {
+                out.push([q, us]);
+            }
+        }
+        let max = self.h.max() as f64 / 1000.0;
+        match out.last_mut() {
+            Some(l) if l[0] >= 1.0 => l[1] = max,
+            _ => out.push([1.0, max]),
+        }
+        out
     }
 }
 
@@ -103,6 +132,17 @@ pub struct ProcessReport {
     pub rejected: BTreeMap<String, u64>,
     /// Latency summaries by stage name (real time; in lockstep they measure queueing).
     pub latency_us: BTreeMap<String, LatencySummary>,
+    /// The same stages' HDR percentile distributions, `[quantile, us]` points
+    /// ([`LatencyHist::curve`]): what `navbox latency` plots.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub latency_curves_us: BTreeMap<String, Vec<[f64; 2]>>,
+    /// Real time: per-sample stage stamps of traced messages (time of validity on the
+    /// [`LATENCY_TRACE_PERIOD_NS`] grid), by stage name (as `latency_us`):
+    /// `[t_valid_ns, ns since (t0 + t_valid) on CLOCK_MONOTONIC]`, at most
+    /// [`LATENCY_TRACE_MAX`] per stage. One clock mapping for every process, so a sample's
+    /// stamps from three processes compare directly.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub latency_trace_ns: BTreeMap<String, Vec<(u64, i64)>>,
     /// Real-time steps started later than their deadline by more than the threshold.
     pub deadline_misses: u64,
     /// Largest real-time lateness at the start of a step, us.
@@ -150,6 +190,33 @@ mod tests {
         assert!((s.max - 1000.0).abs() < 1.0, "{s:?}");
         h.record_ns(-5);
         assert_eq!(h.summary().count, 1001);
+    }
+
+    #[test]
+    fn curve_is_monotone_and_ends_at_the_maximum() {
+        let mut h = LatencyHist::new();
+        assert!(h.curve().is_empty());
+        // A long tail: 1..=10000 us, squared spacing.
+        for i in 1..=10_000i64 {
+            h.record_ns(i * i * 10);
+        }
+        let c = h.curve();
+        assert!(c.len() > 10, "{c:?}");
+        for w in c.windows(2) {
+            assert!(w[1][0] > w[0][0], "quantiles increase: {w:?}");
+            assert!(w[1][1] >= w[0][1], "values never decrease: {w:?}");
+        }
+        let last = c.last().unwrap();
+        assert_eq!(last[0], 1.0);
+        assert_eq!(last[1], h.summary().max);
+        let s = h.summary();
+        let at = |q: f64| c.iter().find(|p| p[0] >= q).unwrap()[1];
+        assert!(
+            (at(0.5) - s.p50).abs() <= s.p50 * 0.01,
+            "{} vs {}",
+            at(0.5),
+            s.p50
+        );
     }
 
     #[test]

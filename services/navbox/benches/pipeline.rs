@@ -1,8 +1,9 @@
 //! Pipeline benchmark (not a test): prints figures measured side by side in one run.
 //!
-//! 1. Raw iceoryx2 one-hop latency: two threads, each with its own node in a private
-//!    domain, 1 kHz `ImuSample`s published + notified, the receiver blocked on its wake
-//!    listener (the same event-driven path the services use).
+//! 1. Raw iceoryx2 one-hop latency (`navbox_runtime::hop`, the same measurement
+//!    `navbox latency` runs beside the system): two threads, each with its own node in a
+//!    private domain, 1 kHz `ImuSample`s published + notified, the receiver blocked on its
+//!    wake listener (the same event-driven path the services use).
 //! 2. The real three-process pipeline in real time (`static`, 5 s): `imu_to_nav` latency
 //!    beside the raw hop, and the ratio.
 //! 3. Lockstep throughput (simulated seconds per wall second) of the free-inertial
@@ -12,54 +13,17 @@
 //! Run: `cargo bench -p navbox --bench pipeline`
 //! (optional: `NAVBOX_BENCH_SIM_S=600` for a longer throughput run).
 
-use navbox_common::report::{LatencyHist, LatencySummary};
-use navbox_protocol::{IMU, ImuSample, SourceId};
-use navbox_runtime::clock::{mono_now, sleep_until_mono};
-use navbox_runtime::transport::{Domain, Endpoint};
+use navbox_common::report::LatencySummary;
+use navbox_runtime::runner::ReceiveMode;
 use std::path::PathBuf;
 use std::process::Command;
-use std::time::Duration;
 
 fn raw_hop(samples: u64) -> LatencySummary {
-    let domain = Domain::unique();
-    let d2 = domain.clone();
-    let (tx, rx) = std::sync::mpsc::channel::<()>();
-    let receiver = std::thread::spawn(move || {
-        let ep = Endpoint::new(&d2, SourceId::NavComputer).expect("endpoint");
-        let mut sub = ep.subscriber(&IMU).expect("subscriber");
-        tx.send(()).expect("ready");
-        let mut hist = LatencyHist::new();
-        let mut got = 0;
-        while got < samples {
-            while let Some(r) = sub.try_recv().expect("receive") {
-                hist.record_ns(r.rx_mono_ns as i64 - r.msg.header.t_pub_mono_ns as i64);
-                got += 1;
-            }
-            if got < samples {
-                ep.wait(Duration::from_millis(100)).expect("wait");
-            }
-        }
-        hist.summary()
-    });
-    let ep = Endpoint::new(&domain, SourceId::ImuFrontend).expect("endpoint");
-    let mut publ = ep
-        .publisher(&IMU, &[SourceId::NavComputer])
-        .expect("publisher");
-    rx.recv().expect("receiver ready");
-    std::thread::sleep(Duration::from_millis(50));
-    let t0 = mono_now().plus_ns(10_000_000);
-    for k in 0..samples {
-        sleep_until_mono(t0.plus_ns(k * 1_000_000));
-        let mut s = ImuSample::default();
-        s.header.t_valid_ns = k * 1_000_000;
-        publ.publish(&s).expect("publish");
-        publ.notify().expect("notify");
-    }
-    let r = receiver.join().expect("receiver thread");
-    drop(publ);
-    drop(ep);
-    domain.remove_leftovers();
-    r
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    navbox_runtime::hop::raw_hop(samples, 1_000_000, ReceiveMode::Event, &stop)
+        .expect("raw hop")
+        .hist
+        .summary()
 }
 
 fn navbox(args: &[&str], out: &std::path::Path) -> serde_json::Value {

@@ -9,6 +9,7 @@ pub mod export;
 pub mod inproc;
 pub mod install;
 pub mod jssweep;
+pub mod latency;
 pub mod mc;
 pub mod outdir;
 pub mod plots;

@@ -50,6 +50,9 @@ enum Cmd {
         #[arg(long)]
         no_smoothing: bool,
     },
+    /// End-to-end latency of the aiding path in real time, stage by stage, beside the raw
+    /// iceoryx2 hop measured in the same run: writes latency.json and latency.svg.
+    Latency(LatencyArgs),
     /// List the built-in scenarios.
     Scenarios,
     /// Lay out a systemd deployment under a prefix: the binaries, one unit per process and
@@ -104,6 +107,36 @@ struct RunArgs {
     /// system (`on-failure`, at most 5 times each), as systemd's `Restart=on-failure` does.
     #[arg(long, value_enum, default_value_t = navbox::supervise::Restart::No)]
     restart: navbox::supervise::Restart,
+}
+
+#[derive(clap::Args)]
+struct LatencyArgs {
+    /// Built-in scenario name or TOML file.
+    #[arg(long, default_value = "default")]
+    scenario: String,
+    /// Must be realtime: lockstep figures are queue depths, not latency (refused).
+    #[arg(long, default_value = "realtime")]
+    mode: Mode,
+    /// Real time per receive mode, s.
+    #[arg(long, default_value_t = 10.0)]
+    duration_s: f64,
+    /// event (block on the wake listener), poll (spin on the subscribers) or both (one run
+    /// each).
+    #[arg(long, value_enum, default_value_t = ReceiveArg::Both)]
+    receive: ReceiveArg,
+    /// Output directory (default: navbox-out/latency-<scenario>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Override any scenario value (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum ReceiveArg {
+    Event,
+    Poll,
+    Both,
 }
 
 #[derive(clap::Args)]
@@ -468,6 +501,49 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
                 ..Default::default()
             };
             pvt(&obs, &nav, &out, &opts)
+        }
+        Cmd::Latency(a) => {
+            use navbox_runtime::runner::ReceiveMode;
+            if a.mode != Mode::Realtime {
+                anyhow::bail!(
+                    "--mode {}: {}",
+                    a.mode.as_str(),
+                    navbox::latency::LOCKSTEP_REFUSAL
+                );
+            }
+            if !(a.duration_s.is_finite() && (1.0..=86_400.0).contains(&a.duration_s)) {
+                anyhow::bail!("--duration-s {}: must be in [1, 86400] s", a.duration_s);
+            }
+            let mut set = a.set.clone();
+            set.push(format!("duration_s={}", a.duration_s));
+            set.push("mode=\"realtime\"".into());
+            let scenario =
+                load(&a.scenario, &set).map_err(|e| anyhow::anyhow!("invalid scenario: {e}"))?;
+            let out = a.out.unwrap_or_else(|| {
+                PathBuf::from("navbox-out").join(format!("latency-{}", scenario.name))
+            });
+            let modes = match a.receive {
+                ReceiveArg::Event => vec![ReceiveMode::Event],
+                ReceiveArg::Poll => vec![ReceiveMode::Poll],
+                ReceiveArg::Both => vec![ReceiveMode::Event, ReceiveMode::Poll],
+            };
+            let term = navbox_runtime::process::install_termination_handler();
+            let req = navbox::latency::LatencyRequest {
+                scenario,
+                modes,
+                out_dir: out.clone(),
+                bin_dir: navbox::supervise::bin_dir(),
+                progress: true,
+            };
+            let r = navbox::latency::measure(&req, &term).context("navbox latency")?;
+            say!("{}", navbox::latency::table(&r));
+            say!(
+                "  written {} and {}",
+                out.join("latency.json").display(),
+                out.join("latency.svg").display()
+            );
+            navbox::latency::check(&r).context("navbox latency")?;
+            Ok(())
         }
         Cmd::Scenarios => {
             use std::io::Write;

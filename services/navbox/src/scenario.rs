@@ -79,6 +79,10 @@ pub struct RunSection {
     /// Wall time a process waits on a silent peer before checking it, s.
     #[serde(default = "default_peer_timeout")]
     pub peer_timeout_s: f64,
+    /// How a waiting process learns that its inputs arrived: `event` (block on the
+    /// iceoryx2 wake listener) or `poll` (spin on the subscribers, a core each).
+    #[serde(default)]
+    pub receive: navbox_runtime::runner::ReceiveMode,
 }
 
 fn default_peer_timeout() -> f64 {
@@ -89,6 +93,7 @@ impl Default for RunSection {
     fn default() -> Self {
         RunSection {
             peer_timeout_s: default_peer_timeout(),
+            receive: Default::default(),
         }
     }
 }

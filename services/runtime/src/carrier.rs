@@ -9,7 +9,7 @@
 //! covers is already in the data queues.
 
 use crate::clock::Clock;
-use crate::runner::{Carrier, Incoming, RunError};
+use crate::runner::{Carrier, Incoming, ReceiveMode, RunError};
 use crate::transport::{Domain, Endpoint, PeerState, Pub, Sub, SubStats, TransportError};
 use navbox_common::report::TopicCounters;
 use navbox_common::time::MonoTime;
@@ -85,6 +85,11 @@ macro_rules! any_endpoints {
                     $(AnySub::$v(s) => s.stats(),)*
                 }
             }
+            fn has_samples(&self) -> Result<bool, TransportError> {
+                match self {
+                    $(AnySub::$v(s) => s.has_samples(),)*
+                }
+            }
             fn set_joined_late(&mut self) {
                 match self {
                     $(AnySub::$v(s) => s.set_joined_late(),)*
@@ -120,6 +125,7 @@ pub struct IpcCarrier {
     subs: Vec<AnySub>,
     progress_pub: Pub<Progress>,
     progress_subs: Vec<(SourceId, Sub<Progress>)>,
+    receive: ReceiveMode,
 }
 
 impl IpcCarrier {
@@ -179,7 +185,33 @@ impl IpcCarrier {
             subs,
             progress_pub,
             progress_subs,
+            receive: ReceiveMode::Event,
         })
+    }
+
+    /// Busy-poll wait: spin on the subscribers until one has a message or `limit` comes.
+    /// The wake notifications that pile up meanwhile are consumed on the way in.
+    fn spin_until(&mut self, clock: &dyn Clock, limit: MonoTime) -> Result<(), RunError> {
+        self.ep.drain_wakeups()?;
+        loop {
+            for s in &self.subs {
+                if s.has_samples()? {
+                    return Ok(());
+                }
+            }
+            for (_, s) in &self.progress_subs {
+                if s.has_samples()? {
+                    return Ok(());
+                }
+            }
+            if clock.now() >= limit {
+                return Ok(());
+            }
+            // Give the core to another runnable thread, if any, and come straight back
+            // (on a core of its own this returns at once): spinners that share cores then
+            // take turns at scheduler speed instead of waiting out each other's time slices.
+            std::thread::yield_now();
+        }
     }
 
     pub fn endpoint(&self) -> &Endpoint {
@@ -238,8 +270,16 @@ impl Carrier for IpcCarrier {
         }
         Ok(())
     }
+    fn set_receive(&mut self, mode: ReceiveMode) {
+        self.receive = mode;
+    }
     fn wait(&mut self, clock: &dyn Clock, until: Option<MonoTime>) -> Result<(), RunError> {
         let now = clock.now();
+        if self.receive == ReceiveMode::Poll {
+            let poll_end = now.plus_ns(POLL.as_nanos() as u64);
+            let limit = until.map_or(poll_end, |u| u.min(poll_end));
+            return self.spin_until(clock, limit);
+        }
         match until {
             None => {
                 self.ep.wait(POLL)?;

@@ -7,6 +7,7 @@
 
 pub mod carrier;
 pub mod clock;
+pub mod hop;
 pub mod process;
 pub mod record;
 pub mod runner;

@@ -24,7 +24,7 @@
 
 use crate::carrier::IpcCarrier;
 use crate::clock::MonotonicClock;
-use crate::runner::{RunError, Runner, RunnerConfig};
+use crate::runner::{ReceiveMode, RunError, Runner, RunnerConfig};
 use crate::sink::FileSink;
 use crate::transport::{Domain, TransportError};
 use navbox_common::config::ConfigError;
@@ -61,6 +61,9 @@ pub struct RunConfig {
     /// `transport::DEFAULT_ROOT_BASE`, under `/tmp`); a deployment names one outside `/tmp`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ipc_root: Option<PathBuf>,
+    /// How a waiting process learns that its inputs arrived (`run.receive`).
+    #[serde(default)]
+    pub receive: ReceiveMode,
 }
 
 impl RunConfig {
@@ -79,6 +82,7 @@ impl RunConfig {
     pub fn runner_config(&self) -> RunnerConfig {
         let mut c = RunnerConfig::new(self.mode, self.end());
         c.peer_timeout = std::time::Duration::from_secs_f64(self.peer_timeout_s);
+        c.receive = self.receive;
         if self.mode == Mode::Realtime {
             c.peer_rejoin_wait = Some(PEER_REJOIN_WAIT.max(2 * c.peer_timeout));
         }

@@ -44,13 +44,39 @@
 use crate::clock::Clock;
 use crate::record::RecordError;
 use crate::transport::{PeerState, SubStats, TransportError};
-use navbox_common::report::{LatencyHist, ProcessReport, TopicCounters};
+use navbox_common::report::{
+    LATENCY_TRACE_MAX, LATENCY_TRACE_PERIOD_NS, LatencyHist, ProcessReport, TopicCounters,
+};
 use navbox_common::service::{InputSpec, Outbox, Rejection, Service, ServiceError};
 use navbox_common::time::{Mode, MonoTime, RealtimeMap, ScenarioTime};
 use navbox_protocol::{Health, Msg, Progress, SourceId, TopicId, health_state};
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+
+/// How a process that waits for its inputs learns that they arrived.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ReceiveMode {
+    /// Block on the process's wake listener (iceoryx2 event service) until a producer
+    /// notifies, a deadline comes or a poll period passes: no CPU while idle.
+    #[default]
+    Event,
+    /// Spin on the subscribers (`has_samples`, with `sched_yield` between checks) instead
+    /// of blocking: a core busy all the time, for nav boxes that dedicate one to each
+    /// consuming process. A source (the IMU front-end) spins to its deadlines the same way
+    /// (no `clock_nanosleep` wake-up latency on the first stage).
+    Poll,
+}
+
+impl ReceiveMode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ReceiveMode::Event => "event",
+            ReceiveMode::Poll => "poll",
+        }
+    }
+}
 
 /// How the runner runs.
 #[derive(Debug, Clone)]
@@ -80,6 +106,8 @@ pub struct RunnerConfig {
     pub late_tolerance_ns: u64,
     /// Health message period, scenario ns.
     pub health_period_ns: u64,
+    /// How a waiting process learns that inputs arrived (given to the carrier once).
+    pub receive: ReceiveMode,
 }
 
 impl RunnerConfig {
@@ -96,6 +124,7 @@ impl RunnerConfig {
             deadline_miss_ns: 500_000,
             late_tolerance_ns: 10_000_000,
             health_period_ns: 1_000_000_000,
+            receive: ReceiveMode::Event,
         }
     }
 }
@@ -167,6 +196,11 @@ pub trait Carrier {
     fn input_stats(&self, topic: TopicId) -> SubStats;
     /// Counters of the progress topics (key, counters).
     fn progress_counters(&self) -> Vec<(&'static str, TopicCounters)>;
+    /// How [`Carrier::wait`] waits (set once by the runner from its configuration; a
+    /// carrier with nothing to receive ignores it).
+    fn set_receive(&mut self, mode: ReceiveMode) {
+        let _ = mode;
+    }
 }
 
 /// Who the runner tells that it is alive: under systemd the service manager's watchdog
@@ -271,6 +305,13 @@ struct InputState {
     hop: LatencyHist,
     /// Real time: time of validity (mapped) -> receipt.
     valid_to_rx: LatencyHist,
+    /// Real time: time of validity (mapped) -> the end of the step that used it (the
+    /// nav computer's prediction done, the receiver's correlation interval that applied
+    /// the aiding, the EKF update that fused the PVT).
+    valid_to_use: LatencyHist,
+    /// Real time: traced samples' stamps (see `LATENCY_TRACE_PERIOD_NS`), receipt and use.
+    trace_rx: Vec<(u64, i64)>,
+    trace_use: Vec<(u64, i64)>,
 }
 
 struct OutputState {
@@ -285,6 +326,8 @@ struct OutputState {
     counters: TopicCounters,
     /// Real time: time of validity (mapped) -> published.
     valid_to_pub: LatencyHist,
+    /// Real time: traced samples' publish stamps.
+    trace_pub: Vec<(u64, i64)>,
 }
 
 /// Why a service could not step.
@@ -326,6 +369,10 @@ struct Node {
     next_health: ScenarioTime,
     health_seq: u64,
     outbox: Outbox,
+    /// Wall time of each step (the service's own computation), ns.
+    step_time: LatencyHist,
+    /// Real time: (input, time of validity) of what the current step was delivered.
+    used: Vec<(usize, u64)>,
 }
 
 /// A remote peer as seen here.
@@ -362,6 +409,14 @@ pub struct Runner<'a, C: Carrier> {
 
 const NS_1S: u64 = 1_000_000_000;
 
+/// Record a traced stamp (`ns` since the sample's time of validity) if `t_valid_ns` is on
+/// the trace grid and there is room (the buffers are sized at start: no allocation).
+fn trace(buf: &mut Vec<(u64, i64)>, t_valid_ns: u64, ns: i64) {
+    if t_valid_ns.is_multiple_of(LATENCY_TRACE_PERIOD_NS) && buf.len() < buf.capacity() {
+        buf.push((t_valid_ns, ns));
+    }
+}
+
 impl<'a, C: Carrier> Runner<'a, C> {
     /// Build a runner over `services` (visited in this order; own-scheduled before driven).
     pub fn new(
@@ -372,6 +427,14 @@ impl<'a, C: Carrier> Runner<'a, C> {
         cfg: RunnerConfig,
         term: &'a AtomicBool,
     ) -> Self {
+        let mut carrier = carrier;
+        carrier.set_receive(cfg.receive);
+        // Trace buffers only in real time (lockstep figures are queue depths).
+        let trace_cap = if cfg.mode == Mode::Realtime {
+            LATENCY_TRACE_MAX
+        } else {
+            0
+        };
         let mut members: Vec<SourceId> = services.iter().map(|s| s.id()).collect();
         members.extend_from_slice(carrier.remote_members());
         let now = Instant::now();
@@ -405,6 +468,9 @@ impl<'a, C: Carrier> Runner<'a, C> {
                         last_t: None,
                         hop: LatencyHist::new(),
                         valid_to_rx: LatencyHist::new(),
+                        valid_to_use: LatencyHist::new(),
+                        trace_rx: Vec::with_capacity(trace_cap),
+                        trace_use: Vec::with_capacity(trace_cap),
                         spec,
                     })
                     .collect();
@@ -429,6 +495,7 @@ impl<'a, C: Carrier> Runner<'a, C> {
                             seq: 0,
                             counters: TopicCounters::default(),
                             valid_to_pub: LatencyHist::new(),
+                            trace_pub: Vec::with_capacity(trace_cap),
                         }
                     })
                     .collect();
@@ -451,6 +518,8 @@ impl<'a, C: Carrier> Runner<'a, C> {
                     next_health: ScenarioTime::ZERO,
                     health_seq: 0,
                     outbox: Outbox::with_capacity(16),
+                    step_time: LatencyHist::new(),
+                    used: Vec::with_capacity(64),
                 }
             })
             .collect();
@@ -641,8 +710,9 @@ impl<'a, C: Carrier> Runner<'a, C> {
                     inp.counters.received += 1;
                     inp.hop.record_ns(rx.ns() as i64 - h.t_pub_mono_ns as i64);
                     if let Some(map) = rt {
-                        inp.valid_to_rx
-                            .record_ns(rx.minus(map.mono_of(ScenarioTime::from_ns(h.t_valid_ns))));
+                        let ns = rx.minus(map.mono_of(ScenarioTime::from_ns(h.t_valid_ns)));
+                        inp.valid_to_rx.record_ns(ns);
+                        trace(&mut inp.trace_rx, h.t_valid_ns, ns);
                     }
                     inp.queue.push_back(Arrived { msg: *msg });
                 }
@@ -876,7 +946,9 @@ impl<'a, C: Carrier> Runner<'a, C> {
                         inp.counters.late += 1;
                     }
                     let record = inp.spec.record;
-                    self.deliver(i, j, &a.msg, record)?;
+                    if self.deliver(i, j, &a.msg, record)? && rt.is_some() {
+                        self.nodes[i].used.push((j, a.msg.header().t_valid_ns));
+                    }
                 }
             }
             if let Some(d) = self.nodes[i].driving {
@@ -889,11 +961,31 @@ impl<'a, C: Carrier> Runner<'a, C> {
                     // Refused: nothing to compute for it; its time is consumed.
                     let n = &mut self.nodes[i];
                     n.wm = Some(n.wm.map_or(t, |w| w.max(t)));
+                    n.used.clear();
                     continue;
+                }
+                if rt.is_some() {
+                    self.nodes[i].used.push((d, a.msg.header().t_valid_ns));
                 }
             }
             let mut outbox = std::mem::take(&mut self.nodes[i].outbox);
+            let started = self.clock.now();
             let res = self.nodes[i].svc.step(t, &mut outbox);
+            let done = self.clock.now();
+            {
+                // Step time; real time: what this step used, from its time of validity to
+                // the step's end (before its outputs are published).
+                let n = &mut self.nodes[i];
+                n.step_time.record_ns(done.minus(started));
+                if let Some(map) = rt {
+                    for (j, tv) in n.used.drain(..) {
+                        let inp = &mut n.inputs[j];
+                        let ns = done.minus(map.mono_of(ScenarioTime::from_ns(tv)));
+                        inp.valid_to_use.record_ns(ns);
+                        trace(&mut inp.trace_use, tv, ns);
+                    }
+                }
+            }
             if let Err(e) = res {
                 self.nodes[i].outbox = outbox;
                 return Err(RunError::Service {
@@ -980,7 +1072,9 @@ impl<'a, C: Carrier> Runner<'a, C> {
                 out.inflight.push_back(t_valid);
             }
             if let Some(map) = rt {
-                out.valid_to_pub.record_ns(now.minus(map.mono_of(t_valid)));
+                let ns = now.minus(map.mono_of(t_valid));
+                out.valid_to_pub.record_ns(ns);
+                trace(&mut out.trace_pub, t_valid.ns(), ns);
             }
         }
         self.sink.published(id, &msg)?;
@@ -1344,27 +1438,48 @@ impl<'a, C: Carrier> Runner<'a, C> {
                         published: e.published,
                         ..c
                     };
-                    if !inp.hop.is_empty() {
-                        r.latency_us.insert(format!("hop.{key}"), inp.hop.summary());
-                    }
-                    if !inp.valid_to_rx.is_empty() {
-                        r.latency_us
-                            .insert(format!("valid_to_rx.{key}"), inp.valid_to_rx.summary());
-                    }
+                    add_stage(&mut r, format!("hop.{key}"), &inp.hop, &[]);
+                    add_stage(
+                        &mut r,
+                        format!("valid_to_rx.{key}"),
+                        &inp.valid_to_rx,
+                        &inp.trace_rx,
+                    );
+                    add_stage(
+                        &mut r,
+                        format!("valid_to_use.{key}"),
+                        &inp.valid_to_use,
+                        &inp.trace_use,
+                    );
                 }
                 for o in &n.outputs {
                     let key = o.topic.key();
                     r.topics.entry(key.to_string()).or_default().published = o.counters.published;
-                    if !o.valid_to_pub.is_empty() {
-                        r.latency_us
-                            .insert(format!("valid_to_pub.{key}"), o.valid_to_pub.summary());
-                    }
+                    add_stage(
+                        &mut r,
+                        format!("valid_to_pub.{key}"),
+                        &o.valid_to_pub,
+                        &o.trace_pub,
+                    );
                 }
+                add_stage(&mut r, "step".to_string(), &n.step_time, &[]);
                 for (key, c) in self.carrier.progress_counters() {
                     r.topics.insert(key.to_string(), c);
                 }
                 r
             })
             .collect()
+    }
+}
+
+/// A stage of a report: its summary, its percentile curve and its trace (when measured).
+fn add_stage(r: &mut ProcessReport, key: String, h: &LatencyHist, trace: &[(u64, i64)]) {
+    if h.is_empty() {
+        return;
+    }
+    r.latency_us.insert(key.clone(), h.summary());
+    r.latency_curves_us.insert(key.clone(), h.curve());
+    if !trace.is_empty() {
+        r.latency_trace_ns.insert(key, trace.to_vec());
     }
 }

@@ -527,6 +527,14 @@ impl<T: Message> Sub<T> {
         }
     }
 
+    /// Whether a message is waiting (without taking it): what a busy-polling receiver
+    /// spins on.
+    pub fn has_samples(&self) -> Result<bool, TransportError> {
+        self.subscriber
+            .has_samples()
+            .map_err(iox(format!("has_samples on {}", self.key)))
+    }
+
     /// This process joined a running system: see `joined_late`.
     pub fn set_joined_late(&mut self) {
         self.joined_late = true;

@@ -1,0 +1,131 @@
+//! `navbox latency`: a short real-time run in both receive modes (the real binaries over
+//! iceoryx2). No wall-clock figure is asserted (the machine's load decides those); what is
+//! asserted is the structure: every stage measured, percentiles ordered, each traced
+//! sample's stamps non-decreasing along the chain (one clock across three processes), the
+//! baseline measured in the same run, the plot written; and that lockstep is refused.
+
+mod support;
+use std::process::Command;
+use support::*;
+
+fn navbox_latency(out: &std::path::Path, args: &[&str]) -> std::process::Output {
+    Command::new(bin("navbox"))
+        .arg("latency")
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("spawn navbox")
+}
+
+fn summary_ok(v: &serde_json::Value, what: &str) {
+    let f = |k: &str| {
+        v.get(k)
+            .and_then(|x| x.as_f64())
+            .unwrap_or_else(|| panic!("{what}.{k} missing in {v}"))
+    };
+    assert!(f("count") > 0.0, "{what}: {v}");
+    let (p50, p99, p999, max) = (f("p50"), f("p99"), f("p999"), f("max"));
+    assert!(
+        0.0 <= p50 && p50 <= p99 && p99 <= p999 && p999 <= max,
+        "{what}: {v}"
+    );
+}
+
+#[test]
+fn latency_both_modes_every_stage_measured_and_monotone() {
+    let d = out_dir("latency");
+    let o = navbox_latency(
+        &d,
+        &[
+            "--scenario",
+            "default",
+            "--duration-s",
+            "3",
+            "--receive",
+            "both",
+        ],
+    );
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "navbox latency failed: {}\n{stdout}",
+        stderr_of(&o)
+    );
+    let text = std::fs::read_to_string(d.join("latency.json")).expect("latency.json");
+    let j: serde_json::Value = serde_json::from_str(&text).expect("json");
+    assert_eq!(j["modes"], serde_json::json!(["event", "poll"]));
+    let stages = j["stages"].as_object().expect("stages");
+    for mode in ["event", "poll"] {
+        for stage in [
+            "imu.published",
+            "imu.nav_received",
+            "imu.prediction_done",
+            "aiding.published",
+            "aiding.receiver_received",
+            "aiding.applied",
+            "gnss_pvt.published",
+            "gnss_pvt.nav_received",
+            "gnss_pvt.fused",
+        ] {
+            let k = format!("{mode}/{stage}");
+            summary_ok(&stages[&k], &k);
+        }
+        // Medians along the aiding chain never decrease (each stage is later, sample by
+        // sample, than the one before it, so every percentile is too).
+        let chain = [
+            "imu.published",
+            "imu.nav_received",
+            "imu.prediction_done",
+            "aiding.published",
+            "aiding.receiver_received",
+            "aiding.applied",
+        ];
+        let p50: Vec<f64> = chain
+            .iter()
+            .map(|s| stages[&format!("{mode}/{s}")]["p50"].as_f64().unwrap())
+            .collect();
+        for w in p50.windows(2) {
+            assert!(w[0] <= w[1], "{mode}: medians along the chain {p50:?}");
+        }
+        for k in ["end_to_end", "pipeline", "baseline_hop"] {
+            summary_ok(&j[k][mode], &format!("{k}.{mode}"));
+        }
+        assert_eq!(
+            j["end_to_end"][mode],
+            stages[&format!("{mode}/aiding.applied")]
+        );
+        // The end to end includes the declared aiding latency: the receiver never applies
+        // aiding earlier than that after its time of validity.
+        let d_aid_us = j["aiding_delay_s"].as_f64().unwrap() * 1e6;
+        assert!(j["end_to_end"][mode]["p50"].as_f64().unwrap() >= d_aid_us);
+        let ratio = j["overhead_ratio"][mode].as_f64().expect("ratio");
+        assert!(ratio.is_finite() && ratio > 0.0, "{ratio}");
+        for chain in ["imu.published", "gnss_pvt.published"] {
+            let t = &j["trace"][format!("{mode}/{chain}")];
+            assert!(t["samples"].as_u64().unwrap() >= 10, "{mode}/{chain}: {t}");
+            assert_eq!(t["not_monotone"], 0, "{mode}/{chain}: {t}");
+        }
+        // Each mode ran as its own run, with its receive mode in its scenario.
+        let sc = std::fs::read_to_string(d.join(mode).join("scenario.toml")).unwrap();
+        assert!(sc.contains(&format!("receive = \"{mode}\"")), "{sc}");
+    }
+    let svg = std::fs::read_to_string(d.join("latency.svg")).expect("latency.svg");
+    assert!(svg.starts_with("<svg") && svg.contains("raw iceoryx2 hop"));
+    assert!(stdout.contains("aiding.applied") && stdout.contains("p99.9"));
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn latency_refuses_lockstep_and_says_why() {
+    let d = out_dir("latency-lockstep");
+    let o = navbox_latency(&d, &["--scenario", "static", "--mode", "lockstep"]);
+    assert!(!o.status.success());
+    let e = stderr_of(&o);
+    assert!(
+        e.contains("real time only") && e.contains("run-ahead"),
+        "{e}"
+    );
+    assert!(!d.join("latency.json").exists());
+    let _ = std::fs::remove_dir_all(&d);
+}
