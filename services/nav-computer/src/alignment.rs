@@ -110,7 +110,11 @@ pub struct AlignmentWindow {
 /// than [`MIN_WINDOW_S`], turning more than [`MAX_WINDOW_ROTATION_RAD`], or slower than
 /// `min_speed_mps` horizontally at either end.
 pub fn align_in_motion(w: &AlignmentWindow, min_speed_mps: f64) -> Option<Alignment> {
-    if !(w.dt_s >= MIN_WINDOW_S) || w.sum_dtheta_body_rad.norm() > MAX_WINDOW_ROTATION_RAD {
+    // (A NaN length does not qualify either.)
+    if w.dt_s.is_nan()
+        || w.dt_s < MIN_WINDOW_S
+        || w.sum_dtheta_body_rad.norm() > MAX_WINDOW_ROTATION_RAD
+    {
         return None;
     }
     let geo = ecef_to_geodetic(&w.pos_ecef_m);
@@ -189,16 +193,16 @@ impl QuietDetector {
         let n = self.ring.len();
         if self.len == n {
             let old = self.ring[self.head];
-            for k in 0..6 {
-                self.sum[k] -= old[k];
-                self.sum2[k] -= old[k] * old[k];
+            for ((s, s2), o) in self.sum.iter_mut().zip(self.sum2.iter_mut()).zip(old) {
+                *s -= o;
+                *s2 -= o * o;
             }
         } else {
             self.len += 1;
         }
-        for k in 0..6 {
-            self.sum[k] += x[k];
-            self.sum2[k] += x[k] * x[k];
+        for ((s, s2), v) in self.sum.iter_mut().zip(self.sum2.iter_mut()).zip(x) {
+            *s += v;
+            *s2 += v * v;
         }
         self.ring[self.head] = x;
         self.head = (self.head + 1) % n;

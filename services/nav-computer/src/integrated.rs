@@ -1535,7 +1535,7 @@ mod tests {
                         dt_s: 0.01,
                     },
                 );
-                if self.k % 25 == 0 && gnss(t1) {
+                if self.k.is_multiple_of(25) && gnss(t1) {
                     let tr = self.traj.truth(t1);
                     let mut p = GnssPvt {
                         pos_ecef_m: tr.pos_ecef_m.into(),

@@ -637,10 +637,9 @@ pub fn outage_figures(
             .map(|e| e.t_s - end);
         let cv = pvts
             .iter()
-            .filter(|p| {
+            .rfind(|p| {
                 p.flags & pvt_flags::VALID != 0 && (p.header.t_valid_ns as f64 * 1e-9) <= o[0]
             })
-            .next_back()
             .and_then(|p| {
                 let t0 = p.header.t_valid_ns as f64 * 1e-9;
                 let guess =
@@ -1200,11 +1199,11 @@ pub fn summarise_against(
     } else {
         Vec::new()
     };
-    if truth.is_some() && !epochs.is_empty() {
-        if let Err(e) = crate::plots::write_plots(&out_dir.join("plots"), &epochs, &sols, &pvts, sc)
-        {
-            warnings_plot(&e);
-        }
+    if truth.is_some()
+        && !epochs.is_empty()
+        && let Err(e) = crate::plots::write_plots(&out_dir.join("plots"), &epochs, &sols, &pvts, sc)
+    {
+        warnings_plot(&e);
     }
     let mut warnings = Vec::new();
     if (completed_s - sc.duration_s).abs() > 0.5 {

@@ -576,7 +576,7 @@ fn plot_svg(r: &LatencyReport, runs: &[ModeRun]) -> anyhow::Result<String> {
             y1 = y1.max(y);
         }
     }
-    if !(y0 < y1) {
+    if y0.is_nan() || y1.is_nan() || y0 >= y1 {
         y0 = 1.0;
         y1 = 10.0;
     }
@@ -646,7 +646,10 @@ pub fn mode_dir(out: &Path, mode: ReceiveMode) -> PathBuf {
 mod tests {
     use super::*;
 
-    fn run_with_traces(traces: &[(&str, &str, Vec<(u64, i64)>)]) -> ModeRun {
+    /// (process, report key, trace)
+    type Trace<'a> = (&'a str, &'a str, Vec<(u64, i64)>);
+
+    fn run_with_traces(traces: &[Trace]) -> ModeRun {
         let mut reports: BTreeMap<String, ProcessReport> = BTreeMap::new();
         for (p, key, t) in traces {
             reports

@@ -17,10 +17,13 @@ use plotters::prelude::*;
 use std::path::Path;
 
 /// One panel: named series of (t, value) with a y label.
+/// One named, coloured series of (t, value).
+type Series<'a> = (&'a str, RGBColor, Vec<(f64, f64)>);
+
 struct Panel<'a> {
     title: &'a str,
     y_label: &'a str,
-    series: Vec<(&'a str, RGBColor, Vec<(f64, f64)>)>,
+    series: Vec<Series<'a>>,
 }
 
 fn draw(path: &Path, panels: &[Panel], outages: &[[f64; 2]]) -> anyhow::Result<()> {
@@ -40,7 +43,8 @@ fn draw(path: &Path, panels: &[Panel], outages: &[[f64; 2]]) -> anyhow::Result<(
         if t0 >= t1 {
             t1 = t0 + 1.0;
         }
-        if !(y0 < y1) {
+        // (Also when nothing finite was seen: NaN bounds.)
+        if y0.is_nan() || y1.is_nan() || y0 >= y1 {
             y0 -= 1.0;
             y1 += 1.0;
         }
