@@ -71,23 +71,9 @@ fn latency_both_modes_every_stage_measured_and_monotone() {
             let k = format!("{mode}/{stage}");
             summary_ok(&stages[&k], &k);
         }
-        // Medians along the aiding chain never decrease (each stage is later, sample by
-        // sample, than the one before it, so every percentile is too).
-        let chain = [
-            "imu.published",
-            "imu.nav_received",
-            "imu.prediction_done",
-            "aiding.published",
-            "aiding.receiver_received",
-            "aiding.applied",
-        ];
-        let p50: Vec<f64> = chain
-            .iter()
-            .map(|s| stages[&format!("{mode}/{s}")]["p50"].as_f64().unwrap())
-            .collect();
-        for w in p50.windows(2) {
-            assert!(w[0] <= w[1], "{mode}: medians along the chain {p50:?}");
-        }
+        // (Percentiles of different stages are of different sample sets, every IMU
+        // sample against every tenth for the aiding, so they need not be ordered; the
+        // per-sample trace below is the monotonicity check.)
         for k in ["end_to_end", "pipeline", "baseline_hop"] {
             summary_ok(&j[k][mode], &format!("{k}.{mode}"));
         }
