@@ -447,8 +447,8 @@ pub fn table(r: &LatencyReport) -> String {
     let mut t = String::new();
     let _ = writeln!(
         t,
-        "navbox latency: {} in real time, {} s per mode, {} cores; us since the IMU sample's \
-         time of validity",
+        "navbox latency: {} in real time, {} s per mode, {} cores; stages in us since the \
+         time of validity (of the IMU sample; of the epoch for gnss_pvt)",
         r.scenario, r.duration_s, r.cpus
     );
     let row = |t: &mut String, name: &str, s: &LatencySummary| {
