@@ -5,6 +5,7 @@
 //! baseline measured in the same run, the plot written; and that lockstep is refused.
 
 mod support;
+use navbox::latency::{CHAINS, STAGES};
 use std::process::Command;
 use support::*;
 
@@ -114,4 +115,65 @@ fn latency_refuses_lockstep_and_says_why() {
     );
     assert!(!d.join("latency.json").exists());
     let _ = std::fs::remove_dir_all(&d);
+}
+
+/// The stage accounting itself, deterministic: the system in one process in real time on a
+/// manual clock (time moves only when every service waits for a deadline, so computation
+/// takes no time). Every stage is then exactly its declared hold: 0 for publication and
+/// receipt, the aiding-link latency for "applied", the receiver's output delay for the PVT's
+/// publication, receipt and fusion. A stage stamped at the wrong event (receipt instead of
+/// use, a held PVT stamped when computed instead of when released) or on another mapping
+/// gives other values. (Step time is zero here, so this cannot tell "before" from "after"
+/// the step: the real-time test's trace does.)
+#[test]
+fn on_a_manual_clock_each_stage_is_exactly_its_declared_hold() {
+    let sc = navbox::scenario::load(
+        "default",
+        &["duration_s=2".into(), "mode=\"realtime\"".into()],
+    )
+    .unwrap();
+    let d_aid_us = sc.nav.aiding_delay_s * 1e6;
+    let d_out_us = sc.gnss.output_delay_s * 1e6;
+    assert!(d_aid_us > 0.0 && d_out_us > d_aid_us);
+    let run = navbox::inproc::run_in_process(&sc).unwrap();
+    let expected = |stage: &str| match stage {
+        "aiding.applied" => d_aid_us,
+        s if s.starts_with("gnss_pvt.") => d_out_us,
+        _ => 0.0,
+    };
+    for (stage, process, key) in STAGES {
+        let r = run.report(process).unwrap();
+        let s = r.latency(key);
+        assert!(s.count > 0, "{stage}: {s:?}");
+        let want = expected(stage);
+        // HDR: 3 significant digits.
+        for v in [s.p50, s.p99, s.max] {
+            assert!(
+                (v - want).abs() <= want * 1e-3 + 1e-9,
+                "{stage}: {s:?}, want {want} us"
+            );
+        }
+        // Curve and trace beside the summary.
+        let c = &r.latency_curves_us[*key];
+        assert_eq!(c.last().unwrap()[1], s.max, "{stage}");
+        let t = &r.latency_trace_ns[*key];
+        assert!(!t.is_empty(), "{stage}");
+        for (tv, ns) in t {
+            assert!(tv.is_multiple_of(navbox_common::report::LATENCY_TRACE_PERIOD_NS));
+            assert_eq!(*ns as f64, want * 1e3, "{stage} at {tv}");
+        }
+    }
+    // Every chain's stages exist for the same traced samples.
+    for chain in CHAINS {
+        let (_, p, k) = STAGES.iter().find(|(n, _, _)| *n == chain[0]).unwrap();
+        let first: Vec<u64> = run.report(p).unwrap().latency_trace_ns[*k]
+            .iter()
+            .map(|x| x.0)
+            .collect();
+        assert!(first.len() >= 10, "{chain:?}");
+    }
+    // Each service's step time is measured too (in every mode).
+    for p in ["imu-frontend", "nav-computer", "gnss-receiver"] {
+        assert!(run.report(p).unwrap().latency("step").count > 0, "{p}");
+    }
 }
