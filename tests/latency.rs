@@ -123,8 +123,8 @@ fn latency_refuses_lockstep_and_says_why() {
 /// receipt, the aiding-link latency for "applied", the receiver's output delay for the PVT's
 /// publication, receipt and fusion. A stage stamped at the wrong event (receipt instead of
 /// use, a held PVT stamped when computed instead of when released) or on another mapping
-/// gives other values. (Step time is zero here, so this cannot tell "before" from "after"
-/// the step: the real-time test's trace does.)
+/// gives other values. (Step time is zero here, so "before" and "after" a step look the
+/// same; the step time is its own figure, `step`.)
 #[test]
 fn on_a_manual_clock_each_stage_is_exactly_its_declared_hold() {
     let sc = navbox::scenario::load(

@@ -57,7 +57,9 @@ pub const STAGES: &[(&str, &str, &str)] = &[
 ];
 
 /// Other figures of the same runs (not "since validity"): each hop (publish -> receipt,
-/// us) and each service's step time.
+/// us) and each service's step time; `parts` also carries the receiver's
+/// `receiver.aiding_age_at_use` (its `imu_to_tracking_us`: the aiding's age at the middle of
+/// the correlation interval that used it, in scenario time).
 pub const PARTS: &[(&str, &str, &str)] = &[
     ("hop.imu", "nav-computer", "hop.imu"),
     ("hop.aiding", "gnss-receiver", "hop.aiding"),
@@ -354,6 +356,18 @@ fn assemble(sc: &Scenario, runs: &[ModeRun]) -> anyhow::Result<LatencyReport> {
                 r.parts.insert(format!("{m}/{name}"), s);
             }
         }
+        // The receiver's own figure: the aiding's age at use in scenario time (what the
+        // loops extrapolate over), for comparison with `aiding.applied`.
+        if let Some(age) = run
+            .reports
+            .get("gnss-receiver")
+            .and_then(|r| r.figures.get("imu_to_tracking_us"))
+            .and_then(|v| LatencySummary::deserialize(v).ok())
+            .filter(|s| s.count > 0)
+        {
+            r.parts
+                .insert(format!("{m}/receiver.aiding_age_at_use"), age);
+        }
         let e2e = stage_of(run, "gnss-receiver", "valid_to_use.aiding");
         let pipe = stage_of(run, "gnss-receiver", "valid_to_rx.aiding");
         let hop = run.hop.summary();
@@ -470,7 +484,11 @@ pub fn table(r: &LatencyReport) -> String {
             }
         }
         let _ = writeln!(t, "  [{m}] publish -> receipt, step times:");
-        for (name, _, _) in PARTS {
+        for name in PARTS
+            .iter()
+            .map(|p| p.0)
+            .chain(["receiver.aiding_age_at_use"])
+        {
             if let Some(s) = r.parts.get(&format!("{m}/{name}")) {
                 row(&mut t, name, s);
             }
