@@ -412,7 +412,9 @@ const NS_1S: u64 = 1_000_000_000;
 /// Record a traced stamp (`ns` since the sample's time of validity) if `t_valid_ns` is on
 /// the trace grid and there is room (the buffers are sized at start: no allocation).
 fn trace(buf: &mut Vec<(u64, i64)>, t_valid_ns: u64, ns: i64) {
-    if t_valid_ns.is_multiple_of(LATENCY_TRACE_PERIOD_NS) && buf.len() < buf.capacity() {
+    if t_valid_ns.is_multiple_of(LATENCY_TRACE_PERIOD_NS)
+        && buf.len() < buf.capacity().min(LATENCY_TRACE_MAX)
+    {
         buf.push((t_valid_ns, ns));
     }
 }
