@@ -1,6 +1,8 @@
 //! `navbox export`: recordings (postcard) back to CSV, one file per recording, through `csv`
 //! row structs whose field names carry frame and unit as on the wire (vectors flattened to
-//! `<name>_<axis>_<unit>`).
+//! `<name>_<axis>_<unit>`); or all of a run's recordings to one MCAP file
+//! ([`export_mcap`]: JSON messages with a JSON Schema per type, the same rows) that Foxglove
+//! and PlotJuggler open.
 
 use navbox_common::fsutil::{AtomicFile, FileError};
 use navbox_protocol::{
@@ -24,6 +26,23 @@ pub enum ExportError {
     NoInput(PathBuf),
     #[error("{0}: holds no recording (*.nbrec)")]
     Empty(PathBuf),
+    #[error("{path}: MCAP: {detail}")]
+    Mcap { path: PathBuf, detail: String },
+    #[error("{path}: JSON: {source}")]
+    Json {
+        path: PathBuf,
+        source: serde_json::Error,
+    },
+}
+
+/// What `navbox export` writes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum ExportFormat {
+    /// One CSV file per recording (`<in>/csv/<recording>.csv`).
+    #[default]
+    Csv,
+    /// One MCAP file for the run (`<in>/run.mcap`), JSON messages with JSON schemas.
+    Mcap,
 }
 
 /// A message type with a flat CSV row struct. (`csv` cannot write nested structs, so the
@@ -505,8 +524,34 @@ fn write_csv<T: CsvRow>(src: &Path, dst: &Path) -> Result<usize, ExportError> {
     Ok(msgs.len())
 }
 
-/// Export every `*.nbrec` in `rec_dir` to `<out_dir>/<name>.csv`. Returns (file, rows).
-pub fn export_dir(rec_dir: &Path, out_dir: &Path) -> Result<Vec<(PathBuf, usize)>, ExportError> {
+/// Call `f::<T>(args)` with `T` the message type recorded in `src` (a navbox recording), or
+/// return the error naming the file and the type it holds.
+macro_rules! by_type {
+    ($src:expr, $f:ident($($arg:expr),*)) => {{
+        let ty = recording_type(&$src)?;
+        match ty.as_str() {
+            t if t == ImuSample::TYPE_NAME => $f::<ImuSample>($($arg),*)?,
+            t if t == GnssPvt::TYPE_NAME => $f::<GnssPvt>($($arg),*)?,
+            t if t == Aiding::TYPE_NAME => $f::<Aiding>($($arg),*)?,
+            t if t == NavSolution::TYPE_NAME => $f::<NavSolution>($($arg),*)?,
+            t if t == Health::TYPE_NAME => $f::<Health>($($arg),*)?,
+            t if t == Progress::TYPE_NAME => $f::<Progress>($($arg),*)?,
+            t if t == ChannelStatus::TYPE_NAME => $f::<ChannelStatus>($($arg),*)?,
+            t if t == TrackingEvent::TYPE_NAME => $f::<TrackingEvent>($($arg),*)?,
+            other => {
+                return Err(RecordError::WrongType {
+                    path: $src.clone(),
+                    found: other.to_string(),
+                    expected: "a navbox message type".into(),
+                }
+                .into());
+            }
+        }
+    }};
+}
+
+/// The recordings (`*.nbrec`) in `rec_dir`, sorted.
+fn recordings(rec_dir: &Path) -> Result<Vec<PathBuf>, ExportError> {
     if !rec_dir.is_dir() {
         return Err(ExportError::NoInput(rec_dir.to_path_buf()));
     }
@@ -520,6 +565,12 @@ pub fn export_dir(rec_dir: &Path, out_dir: &Path) -> Result<Vec<(PathBuf, usize)
         return Err(ExportError::Empty(rec_dir.to_path_buf()));
     }
     files.sort();
+    Ok(files)
+}
+
+/// Export every `*.nbrec` in `rec_dir` to `<out_dir>/<name>.csv`. Returns (file, rows).
+pub fn export_dir(rec_dir: &Path, out_dir: &Path) -> Result<Vec<(PathBuf, usize)>, ExportError> {
+    let files = recordings(rec_dir)?;
     let mut out = Vec::new();
     for src in files {
         let stem = src
@@ -527,28 +578,266 @@ pub fn export_dir(rec_dir: &Path, out_dir: &Path) -> Result<Vec<(PathBuf, usize)
             .map(|s| s.to_string_lossy().to_string())
             .unwrap_or_default();
         let dst = out_dir.join(format!("{stem}.csv"));
-        let ty = recording_type(&src)?;
-        let n = match ty.as_str() {
-            t if t == ImuSample::TYPE_NAME => write_csv::<ImuSample>(&src, &dst)?,
-            t if t == GnssPvt::TYPE_NAME => write_csv::<GnssPvt>(&src, &dst)?,
-            t if t == Aiding::TYPE_NAME => write_csv::<Aiding>(&src, &dst)?,
-            t if t == NavSolution::TYPE_NAME => write_csv::<NavSolution>(&src, &dst)?,
-            t if t == Health::TYPE_NAME => write_csv::<Health>(&src, &dst)?,
-            t if t == Progress::TYPE_NAME => write_csv::<Progress>(&src, &dst)?,
-            t if t == ChannelStatus::TYPE_NAME => write_csv::<ChannelStatus>(&src, &dst)?,
-            t if t == TrackingEvent::TYPE_NAME => write_csv::<TrackingEvent>(&src, &dst)?,
-            other => {
-                return Err(RecordError::WrongType {
-                    path: src.clone(),
-                    found: other.to_string(),
-                    expected: "a navbox message type".into(),
-                }
-                .into());
-            }
-        };
+        let n = by_type!(src, write_csv(&src, &dst));
         out.push((dst, n));
     }
     Ok(out)
+}
+
+/// The JSON Schema of a row type, generated from its serialised form (every field
+/// required, typed `integer`, `number`, `string` or `boolean` as it serialises). A number
+/// may also be `null`: JSON has no NaN or infinity, and serde_json writes a non-finite
+/// float (a NaN payload a fault put on the wire, say) as `null`.
+fn json_schema<T: CsvRow + Default>() -> serde_json::Value {
+    use serde_json::{Map, Value, json};
+    let sample = serde_json::to_value(T::default().row()).unwrap_or_default();
+    let mut props = Map::new();
+    let mut required = Vec::new();
+    if let Value::Object(fields) = sample {
+        for (k, v) in fields {
+            let ty = match v {
+                Value::Number(n) if n.is_f64() => json!(["number", "null"]),
+                Value::Number(_) => json!("integer"),
+                Value::String(_) => json!("string"),
+                Value::Bool(_) => json!("boolean"),
+                _ => json!("null"),
+            };
+            props.insert(k.clone(), json!({ "type": ty }));
+            required.push(Value::String(k));
+        }
+    }
+    json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": T::TYPE_NAME,
+        "type": "object",
+        "properties": props,
+        "required": required,
+    })
+}
+
+/// One recording loaded for the MCAP export.
+trait McapStream {
+    fn len(&self) -> usize;
+    fn header(&self, i: usize) -> &navbox_protocol::Header;
+    fn json(&self, i: usize) -> Result<Vec<u8>, serde_json::Error>;
+    fn type_name(&self) -> &'static str;
+    fn schema(&self) -> serde_json::Value;
+}
+
+struct Loaded<T: CsvRow>(Vec<T>);
+
+impl<T: CsvRow + Default> McapStream for Loaded<T> {
+    fn len(&self) -> usize {
+        self.0.len()
+    }
+    fn header(&self, i: usize) -> &navbox_protocol::Header {
+        self.0[i].header()
+    }
+    fn json(&self, i: usize) -> Result<Vec<u8>, serde_json::Error> {
+        serde_json::to_vec(&self.0[i].row())
+    }
+    fn type_name(&self) -> &'static str {
+        T::TYPE_NAME
+    }
+    fn schema(&self) -> serde_json::Value {
+        json_schema::<T>()
+    }
+}
+
+fn load<T: CsvRow + Default + 'static>(path: &Path) -> Result<Box<dyn McapStream>, ExportError> {
+    Ok(Box::new(Loaded::<T>(read_recording(path)?)))
+}
+
+/// Per channel of an MCAP export: topic and messages written.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct McapChannel {
+    pub topic: String,
+    /// The recording it came from.
+    pub recording: PathBuf,
+    /// The versioned message type (also the schema's name).
+    pub type_name: &'static str,
+    pub messages: u64,
+}
+
+/// The MCAP topic of a recording: `/navbox/<recording name>`.
+pub fn mcap_topic(recording: &Path) -> String {
+    let stem = recording
+        .file_stem()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_default();
+    format!("/navbox/{stem}")
+}
+
+/// What the run's `scenario.toml` (beside `rec/`) says about time, for the file's metadata:
+/// scenario name, seed, mode and the GPS epoch of scenario time 0. Missing or unreadable:
+/// nothing (a bare `rec/` directory exports all the same).
+fn run_metadata(rec_dir: &Path) -> std::collections::BTreeMap<String, String> {
+    let mut m = std::collections::BTreeMap::new();
+    m.insert(
+        "log_time".into(),
+        "time of validity (header.t_valid_ns): scenario time, ns since the scenario's start".into(),
+    );
+    m.insert(
+        "publish_time".into(),
+        "publish time (header.t_pub_mono_ns): CLOCK_MONOTONIC of the publishing machine, ns".into(),
+    );
+    m.insert(
+        "sequence".into(),
+        "header.seq (per publisher instance; a restarted publisher starts again at 0)".into(),
+    );
+    let candidates = [
+        rec_dir.join("scenario.toml"),
+        rec_dir
+            .parent()
+            .map(|p| p.join("scenario.toml"))
+            .unwrap_or_default(),
+    ];
+    let Some(text) = candidates
+        .iter()
+        .find_map(|p| std::fs::read_to_string(p).ok())
+    else {
+        return m;
+    };
+    let Ok(v) = text.parse::<toml::Table>() else {
+        return m;
+    };
+    let mut put = |key: &str, val: Option<&toml::Value>| {
+        if let Some(val) = val {
+            let s = match val {
+                toml::Value::String(s) => s.clone(),
+                other => other.to_string(),
+            };
+            m.insert(key.to_string(), s);
+        }
+    };
+    put("scenario", v.get("name"));
+    put("seed", v.get("seed"));
+    put("mode", v.get("mode"));
+    put("duration_s", v.get("duration_s"));
+    let start = v.get("start");
+    put("start_gps_week", start.and_then(|s| s.get("gps_week")));
+    put("start_gps_tow_s", start.and_then(|s| s.get("gps_tow_s")));
+    m
+}
+
+/// Export every `*.nbrec` in `rec_dir` to one MCAP file `out`: one channel per recording
+/// (topic [`mcap_topic`]), JSON messages (the CSV row of each message: the same flat,
+/// unit-suffixed fields) described by a JSON Schema per message type generated from that
+/// row type, so the CSV and MCAP exports cannot drift apart. Foxglove and PlotJuggler read
+/// JSON + JSON Schema without generated code or a schema compiler, and every field plots
+/// by name.
+///
+/// Time: a message's `log_time` is its time of validity (scenario ns since the start: every
+/// topic on one navigation timeline, the same in lockstep and in real time; a lockstep run's
+/// publish times are a compressed, bursty wall clock and would be no timeline), its
+/// `publish_time` the publisher's `CLOCK_MONOTONIC` publish time, its `sequence` the header's
+/// sequence number (truncated to 32 bits). Messages are written in log-time order (ties in
+/// recording order, then recording order within one recording), in zstd-compressed chunks
+/// with message indexes. A metadata record `navbox.run` states this mapping and, when the
+/// run's `scenario.toml` is found, the scenario, seed, mode and GPS epoch of time 0.
+///
+/// `progress(done, total)` is called as messages are written. Returns the channels written.
+pub fn export_mcap(
+    rec_dir: &Path,
+    out: &Path,
+    progress: &dyn Fn(u64, u64),
+) -> Result<Vec<McapChannel>, ExportError> {
+    let files = recordings(rec_dir)?;
+    let mcap_err = |e: mcap::McapError| ExportError::Mcap {
+        path: out.to_path_buf(),
+        detail: e.to_string(),
+    };
+    let json_err = |e| ExportError::Json {
+        path: out.to_path_buf(),
+        source: e,
+    };
+    let mut streams: Vec<(PathBuf, Box<dyn McapStream>)> = Vec::new();
+    for src in files {
+        let loaded = by_type!(src, load(&src));
+        streams.push((src, loaded));
+    }
+    let total: u64 = streams.iter().map(|(_, s)| s.len() as u64).sum();
+    let mut file = AtomicFile::create(out)?;
+    let mut channels = Vec::with_capacity(streams.len());
+    {
+        let opts = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .profile("")
+            .library(concat!("navbox ", env!("CARGO_PKG_VERSION")));
+        let mut w = opts.create(file.writer()).map_err(mcap_err)?;
+        w.write_metadata(&mcap::records::Metadata {
+            name: "navbox.run".into(),
+            metadata: run_metadata(rec_dir),
+        })
+        .map_err(mcap_err)?;
+        // One schema per message type (health_imu, health_nav, ... share one).
+        let mut schema_ids: std::collections::BTreeMap<&'static str, u16> = Default::default();
+        let mut ids = Vec::with_capacity(streams.len());
+        for (src, s) in &streams {
+            let schema_id = match schema_ids.get(s.type_name()) {
+                Some(id) => *id,
+                None => {
+                    let schema = serde_json::to_vec(&s.schema()).map_err(json_err)?;
+                    let id = w
+                        .add_schema(s.type_name(), "jsonschema", &schema)
+                        .map_err(mcap_err)?;
+                    schema_ids.insert(s.type_name(), id);
+                    id
+                }
+            };
+            let mut meta = std::collections::BTreeMap::new();
+            meta.insert("type_name".to_string(), s.type_name().to_string());
+            meta.insert(
+                "recording".to_string(),
+                src.file_name()
+                    .map(|n| n.to_string_lossy().to_string())
+                    .unwrap_or_default(),
+            );
+            let topic = mcap_topic(src);
+            ids.push(
+                w.add_channel(schema_id, &topic, "json", &meta)
+                    .map_err(mcap_err)?,
+            );
+            channels.push(McapChannel {
+                topic,
+                recording: src.clone(),
+                type_name: s.type_name(),
+                messages: 0,
+            });
+        }
+        // Log-time order across recordings: (time of validity, recording, index) is unique,
+        // so the order is total and the same on every export.
+        let mut order: Vec<(u64, u32, u32)> = Vec::with_capacity(total as usize);
+        for (k, (_, s)) in streams.iter().enumerate() {
+            for i in 0..s.len() {
+                order.push((s.header(i).t_valid_ns, k as u32, i as u32));
+            }
+        }
+        order.sort_unstable();
+        let mut done = 0u64;
+        for (t, k, i) in order {
+            let (k, i) = (k as usize, i as usize);
+            let s = &streams[k].1;
+            let data = s.json(i).map_err(json_err)?;
+            let h = s.header(i);
+            let header = mcap::records::MessageHeader {
+                channel_id: ids[k],
+                sequence: h.seq as u32,
+                log_time: t,
+                publish_time: h.t_pub_mono_ns,
+            };
+            w.write_to_known_channel(&header, &data).map_err(mcap_err)?;
+            channels[k].messages += 1;
+            done += 1;
+            if done.is_multiple_of(65_536) {
+                progress(done, total);
+            }
+        }
+        w.finish().map_err(mcap_err)?;
+        progress(done, total);
+    }
+    file.commit()?;
+    Ok(channels)
 }
 
 #[cfg(test)]
@@ -582,6 +871,108 @@ mod tests {
         assert_eq!(
             rows[3].split(',').nth(5).unwrap().parse::<f64>().unwrap(),
             3e-6
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn mcap_holds_every_message_in_log_time_order_with_one_schema_per_type() {
+        let dir = std::env::temp_dir().join(format!("navbox-export-m-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        // IMU samples out of time order (a publisher's time going backwards, one NaN
+        // payload), and two health recordings of one type.
+        let times = [3u64, 1, 2, 2, 7, 5];
+        let mut r = Recorder::for_type::<ImuSample>(&dir, "imu").unwrap();
+        for (k, t) in times.iter().enumerate() {
+            let mut s = ImuSample::default();
+            s.header.seq = k as u64;
+            s.header.t_valid_ns = t * 1_000_000;
+            s.header.t_pub_mono_ns = 10_000 + k as u64;
+            s.delta_angle_body_rad = [if k == 4 { f64::NAN } else { 1e-6 }, 0.0, 0.0];
+            r.write(&s).unwrap();
+        }
+        r.finish().unwrap();
+        for (key, n) in [("health_imu", 3u64), ("health_nav", 4)] {
+            let mut r = Recorder::for_type::<Health>(&dir, key).unwrap();
+            for k in 0..n {
+                let mut h = Health::default();
+                h.header.seq = k;
+                h.header.t_valid_ns = k * 1_000_000_000;
+                h.deadline_misses = k;
+                r.write(&h).unwrap();
+            }
+            r.finish().unwrap();
+        }
+        let out = dir.join("run.mcap");
+        let calls = std::cell::Cell::new(0u64);
+        let channels = export_mcap(&dir, &out, &|done, total| {
+            assert!(done <= total);
+            calls.set(done);
+        })
+        .unwrap();
+        assert_eq!(calls.get(), 13, "progress ends at the total");
+        assert_eq!(channels.len(), 3);
+        let bytes = std::fs::read(&out).unwrap();
+        let summary = mcap::Summary::read(&bytes)
+            .unwrap()
+            .expect("summary section");
+        assert_eq!(summary.schemas.len(), 2, "one schema per message type");
+        let stats = summary.stats.expect("statistics");
+        assert_eq!(stats.message_count, 13);
+        let mut per_topic: std::collections::BTreeMap<String, Vec<(u64, u64, u32)>> =
+            Default::default();
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            let schema = m.channel.schema.as_ref().expect("schema");
+            assert_eq!(schema.encoding, "jsonschema");
+            assert_eq!(m.channel.message_encoding, "json");
+            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            assert_eq!(v["seq"].as_u64(), Some(m.sequence as u64));
+            assert_eq!(v["t_valid_ns"].as_u64(), Some(m.log_time));
+            assert_eq!(v["t_pub_mono_ns"].as_u64(), Some(m.publish_time));
+            if m.channel.topic == "/navbox/imu" {
+                assert_eq!(schema.name, ImuSample::TYPE_NAME);
+                let a = &v["delta_angle_body_x_rad"];
+                assert!(if m.sequence == 4 {
+                    a.is_null()
+                } else {
+                    a.is_f64()
+                });
+            }
+            per_topic.entry(m.channel.topic.clone()).or_default().push((
+                m.log_time,
+                m.publish_time,
+                m.sequence,
+            ));
+        }
+        let imu = &per_topic["/navbox/imu"];
+        assert_eq!(imu.len(), times.len());
+        assert!(imu.windows(2).all(|w| w[0].0 <= w[1].0), "{imu:?}");
+        // Equal times keep the recording's order.
+        let at2: Vec<u32> = imu
+            .iter()
+            .filter(|m| m.0 == 2_000_000)
+            .map(|m| m.2)
+            .collect();
+        assert_eq!(at2, [2, 3]);
+        assert_eq!(per_topic["/navbox/health_imu"].len(), 3);
+        assert_eq!(per_topic["/navbox/health_nav"].len(), 4);
+        let schema: serde_json::Value = serde_json::from_slice(
+            &summary
+                .schemas
+                .values()
+                .find(|s| s.name == Health::TYPE_NAME)
+                .unwrap()
+                .data,
+        )
+        .unwrap();
+        assert_eq!(
+            schema["properties"]["deadline_misses"]["type"], "integer",
+            "{schema}"
+        );
+        assert_eq!(
+            schema["properties"]["cpu_s"]["type"],
+            serde_json::json!(["number", "null"])
         );
         let _ = std::fs::remove_dir_all(&dir);
     }

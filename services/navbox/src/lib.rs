@@ -16,3 +16,4 @@ pub mod run;
 pub mod scenario;
 pub mod supervise;
 pub mod system;
+pub mod top;

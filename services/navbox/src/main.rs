@@ -65,12 +65,22 @@ enum Cmd {
         #[arg(long, default_value_t = 2.0)]
         margin_s: f64,
     },
-    /// Turn a run's recordings (postcard) back into CSV.
+    /// Watch a running system, read-only: per topic rate, latency and gaps; per channel
+    /// lock, C/N0, bandwidths, aiding; the filter's mode, integrity and innovations; per
+    /// process CPU, RSS and deadline misses.
+    Top(TopArgs),
+    /// Turn a run's recordings (postcard) into CSV files, or one MCAP file for Foxglove or
+    /// PlotJuggler.
     Export {
         /// A run's output directory (or its `rec/` directory).
         #[arg(long = "in")]
         input: PathBuf,
-        /// Where to write the CSV files (default: `<in>/csv`).
+        /// csv: one file per recording; mcap: one file, a channel per recording, JSON
+        /// messages with JSON schemas.
+        #[arg(long, value_enum, default_value_t = navbox::export::ExportFormat::Csv)]
+        format: navbox::export::ExportFormat,
+        /// Where to write: the CSV directory (default `<in>/csv`) or the MCAP file (default
+        /// `<in>/run.mcap`).
         #[arg(long)]
         out: Option<PathBuf>,
     },
@@ -104,6 +114,27 @@ struct RunArgs {
     /// system (`on-failure`, at most 5 times each), as systemd's `Restart=on-failure` does.
     #[arg(long, value_enum, default_value_t = navbox::supervise::Restart::No)]
     restart: navbox::supervise::Restart,
+}
+
+#[derive(clap::Args)]
+struct TopArgs {
+    /// The system's configuration: a `navbox run` output directory, a configuration
+    /// directory (the installed /etc/navbox) or one process configuration file. Default:
+    /// the one running system among the launcher's domains and the installed configuration.
+    #[arg(long)]
+    run: Option<PathBuf>,
+    /// Or the iceoryx2 domain id itself (`run.domain` of a configuration).
+    #[arg(long, conflicts_with = "run")]
+    domain: Option<String>,
+    /// With --domain: the base of its iceoryx2 root (`run.ipc_root`; default /tmp/navbox-iox2).
+    #[arg(long, requires = "domain")]
+    ipc_root: Option<PathBuf>,
+    /// Refresh period, s (rates and percentiles are over one period).
+    #[arg(long, default_value_t = 1.0)]
+    interval_s: f64,
+    /// Print one frame (after one period) and exit.
+    #[arg(long)]
+    once: bool,
 }
 
 #[derive(clap::Args)]
@@ -535,7 +566,26 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             );
             Ok(())
         }
-        Cmd::Export { input, out } => {
+        Cmd::Top(a) => {
+            let req = navbox::top::TopRequest {
+                run: a.run,
+                domain: a.domain,
+                ipc_root: a.ipc_root,
+                interval_s: a.interval_s,
+                once: a.once,
+            };
+            let target = navbox::top::resolve(&req)?;
+            let term = navbox_runtime::process::install_termination_handler();
+            navbox::top::top(
+                &target,
+                req.interval_s,
+                req.once,
+                &term,
+                &mut std::io::stdout(),
+            )?;
+            Ok(())
+        }
+        Cmd::Export { input, format, out } => {
             if !input.is_dir() {
                 anyhow::bail!(
                     "--in {}: no such directory (give a run's output directory)",
@@ -547,9 +597,32 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             } else {
                 input.clone()
             };
-            let out = out.unwrap_or_else(|| input.join("csv"));
-            for (path, rows) in navbox::export::export_dir(&rec, &out)? {
-                say!("{:>9} rows  {}", rows, path.display());
+            match format {
+                navbox::export::ExportFormat::Csv => {
+                    let out = out.unwrap_or_else(|| input.join("csv"));
+                    for (path, rows) in navbox::export::export_dir(&rec, &out)? {
+                        say!("{:>9} rows  {}", rows, path.display());
+                    }
+                }
+                navbox::export::ExportFormat::Mcap => {
+                    let out = out.unwrap_or_else(|| input.join("run.mcap"));
+                    let bar = indicatif::ProgressBar::new(0);
+                    bar.set_style(
+                        indicatif::ProgressStyle::with_template(
+                            "export [{elapsed_precise}] {bar:40} {pos}/{len} messages",
+                        )
+                        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+                    );
+                    let channels = navbox::export::export_mcap(&rec, &out, &|done, total| {
+                        bar.set_length(total);
+                        bar.set_position(done);
+                    })?;
+                    bar.finish_and_clear();
+                    for c in channels {
+                        say!("{:>9} messages  {}  ({})", c.messages, c.topic, c.type_name);
+                    }
+                    say!("written {}", out.display());
+                }
             }
             Ok(())
         }

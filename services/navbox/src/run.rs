@@ -2,7 +2,7 @@
 
 use crate::evaluate::{RunFacts, print_summary, summarise};
 use crate::scenario::Scenario;
-use crate::supervise::{Restart, SuperviseError, run_services};
+use crate::supervise::{Restart, SERVICES, SuperviseError, run_services};
 use crate::system::SystemConfig;
 use anyhow::Context;
 use navbox_common::fsutil::write_atomic;
@@ -68,6 +68,14 @@ pub fn run(req: &RunRequest, term: &AtomicBool) -> anyhow::Result<crate::evaluat
         |_| {},
     );
     let wall_s = wall0.elapsed().as_secs_f64();
+    // A monitor (`navbox top`) detaches once the system's nodes are gone: give it a moment,
+    // so its files are neither counted as the processes' leftovers nor removed under it.
+    let detach_by = Instant::now() + Duration::from_secs(2);
+    while !navbox_runtime::transport::observe::foreign_live_nodes(&domain, &SERVICES).is_empty()
+        && Instant::now() < detach_by
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
     // Whatever happened, the domain's shared memory must not outlive the run.
     // iceoryx2 keeps one persistent file per domain by design (the global management
     // segment, a node counter, created without ownership). The domain is ours alone, so it

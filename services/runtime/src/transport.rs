@@ -11,7 +11,10 @@
 //!   time) or sends a header the runner stamped ([`Pub::send`]); a `Sub` checks it on receipt
 //!   (sequence gaps, duplicates, out-of-order, restarts).
 //!
-//! The runner's side of it (`crate::carrier::IpcCarrier`) builds on these.
+//! The runner's side of it (`crate::carrier::IpcCarrier`) builds on these; monitors attach
+//! read-only through [`observe`].
+
+pub mod observe;
 
 use crate::clock::mono_now;
 fn mono_now_ns() -> u64 {
@@ -274,9 +277,15 @@ impl Endpoint {
         wake: &[SourceId],
     ) -> Result<Pub<T>, TransportError> {
         let service = pubsub_service(&self.node, topic)?;
+        // Every navbox topic has safe overflow (a full subscriber queue loses its oldest
+        // sample), so no subscriber can make `send` wait. Should a topic ever turn it off,
+        // a full queue drops the new sample for that subscriber instead of blocking the
+        // publisher (iceoryx2's default is `RetryUntilDelivered`): a monitor attached with
+        // `observe` must never slow the system down.
         let publisher = service
             .publisher_builder()
             .max_loaned_samples(4)
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
             .map_err(iox(format!("publisher {}", topic.service)))?;
         let mut notifiers = Vec::with_capacity(wake.len());

@@ -1,0 +1,789 @@
+//! `navbox top`: a live, read-only view of a running system.
+//!
+//! It attaches to the system's iceoryx2 domain as an observer
+//! ([`navbox_runtime::transport::observe`]: one subscriber per topic, nothing published, no
+//! event port, safe overflow required, so it can neither block nor slow a publisher) and
+//! shows, per refresh:
+//!
+//! * **topics**: rate (messages seen per second over the refresh), latency publish -> seen
+//!   by the monitor (p50 and max; it includes the monitor's own poll period,
+//!   [`POLL`]), gaps the monitor saw (sequence jumps: its own queue overflowed) and
+//!   publisher restarts; the attach state of each topic;
+//! * **pipeline**: IMU published -> aiding published (the nav computer's turn-around, from
+//!   the `imu_t_pub_mono_ns` each aiding carries), p50 / max;
+//! * **channels** (`gnss_tracking`, the newest [`ChannelStatus`] of each): satellite, lock
+//!   state, C/N0, PLL / DLL bandwidths, aided flag, lock indicator, aiding age; losses of
+//!   lock since attach (`gnss_events`);
+//! * **nav**: the filter's mode (`nav_solution`), its health state and conditions, the
+//!   integrity rejections it counts, divergence recoveries seen since attach (rising edges of
+//!   `RECOVERED`), RAIM alarms in the PVTs, and the normalised innovation of each GNSS
+//!   velocity against the nav solution at the PVT's epoch ([`vel_nis`]);
+//! * **processes**: pid and liveness (the domain's node list), CPU and RSS (`/proc/<pid>`),
+//!   and from each process's health: state, deadline misses, late inputs, sequence gaps.
+//!
+//! Which system: `--run DIR` (a `navbox run` output directory, or a configuration directory
+//! or file such as the installed `/etc/navbox`), `--domain ID [--ipc-root DIR]`, or, with
+//! neither, the one running system found among the launcher's domains and the installed
+//! configuration. No running system: a clear error at once (nothing is created in the
+//! domain). The system going away: a last line saying so, exit 0.
+
+use navbox_protocol::{
+    ChannelStatus, GnssPvt, Health, Msg, NavSolution, SourceId, channel_flags, channel_state,
+    health_state, nav_conditions, nav_mode, pvt_flags, tracking_event_kind,
+};
+use navbox_runtime::process::{ProcessConfig, RunConfig};
+use navbox_runtime::transport::observe::{
+    NodeInfo, OBSERVED_TOPICS, Observed, Observer, TopicAttach, list_nodes, observer_config,
+};
+use navbox_runtime::transport::{DEFAULT_ROOT_BASE, Domain, PeerState};
+use std::collections::{BTreeMap, VecDeque};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// How often the monitor copies out its queues (the IMU queue holds ~1 s at 1 kHz).
+pub const POLL: Duration = Duration::from_millis(10);
+
+/// The installed configuration (`navbox install`'s default confdir).
+pub const INSTALLED_CONFIG_DIR: &str = "/etc/navbox";
+
+const PROCESSES: [SourceId; 3] = [
+    SourceId::ImuFrontend,
+    SourceId::GnssReceiver,
+    SourceId::NavComputer,
+];
+
+/// The system to watch.
+#[derive(Debug, Clone)]
+pub struct Target {
+    pub domain: Domain,
+    /// Where it was found, for the frame's title.
+    pub from: String,
+}
+
+/// What the user asked for.
+#[derive(Debug, Clone, Default)]
+pub struct TopRequest {
+    pub run: Option<PathBuf>,
+    pub domain: Option<String>,
+    pub ipc_root: Option<PathBuf>,
+    pub interval_s: f64,
+    pub once: bool,
+}
+
+/// The run configuration in a process configuration file, or in the first of the three
+/// files in a directory (`DIR`, `DIR/config`).
+fn run_config_at(path: &Path) -> anyhow::Result<(RunConfig, PathBuf)> {
+    let files: Vec<PathBuf> = if path.is_file() {
+        vec![path.to_path_buf()]
+    } else if path.is_dir() {
+        let mut v = Vec::new();
+        for d in [path.join("config"), path.to_path_buf()] {
+            for p in PROCESSES {
+                v.push(d.join(format!("{}.json", p.process_name())));
+            }
+        }
+        v
+    } else {
+        anyhow::bail!("--run {}: no such file or directory", path.display());
+    };
+    let Some(file) = files.iter().find(|f| f.is_file()) else {
+        anyhow::bail!(
+            "--run {}: holds no process configuration (looked for config/<process>.json and \
+             <process>.json: give a `navbox run` output directory or an installed \
+             configuration directory such as {INSTALLED_CONFIG_DIR})",
+            path.display()
+        );
+    };
+    let text = navbox_common::fsutil::read_input_text(file)?;
+    let cfg: ProcessConfig<serde_json::Value> = serde_json::from_str(&text).map_err(|e| {
+        anyhow::anyhow!(
+            "{}: not a navbox process configuration: {e}",
+            file.display()
+        )
+    })?;
+    Ok((cfg.run, file.clone()))
+}
+
+/// The member nodes of `domain` that are alive.
+fn live_members(domain: &Domain) -> Vec<NodeInfo> {
+    let Ok(config) = observer_config(domain) else {
+        return Vec::new();
+    };
+    if !domain.root_dir().is_dir() {
+        return Vec::new();
+    }
+    list_nodes(&config)
+        .into_iter()
+        .filter(|n| {
+            n.state == PeerState::Alive && PROCESSES.iter().any(|p| p.process_name() == n.name)
+        })
+        .collect()
+}
+
+/// Find the system to watch (see the module docs).
+pub fn resolve(req: &TopRequest) -> anyhow::Result<Target> {
+    if let Some(run) = &req.run {
+        let (cfg, file) = run_config_at(run)?;
+        let domain = cfg.domain()?;
+        return Ok(Target {
+            from: format!("{} (domain {})", file.display(), domain.id),
+            domain,
+        });
+    }
+    if let Some(id) = &req.domain {
+        let domain = match &req.ipc_root {
+            Some(base) => Domain::with_root_base(id, base)?,
+            None => Domain::new(id)?,
+        };
+        return Ok(Target {
+            from: format!("domain {id} under {}", domain.root_dir().display()),
+            domain,
+        });
+    }
+    let mut candidates: Vec<Target> = Vec::new();
+    if let Ok(rd) = std::fs::read_dir(DEFAULT_ROOT_BASE) {
+        let mut ids: Vec<String> = rd
+            .flatten()
+            .filter(|e| e.path().is_dir())
+            .map(|e| e.file_name().to_string_lossy().to_string())
+            .collect();
+        ids.sort();
+        for id in ids {
+            if let Ok(domain) = Domain::new(&id) {
+                candidates.push(Target {
+                    from: format!("domain {id} under {DEFAULT_ROOT_BASE}"),
+                    domain,
+                });
+            }
+        }
+    }
+    if let Ok((cfg, file)) = run_config_at(Path::new(INSTALLED_CONFIG_DIR))
+        && let Ok(domain) = cfg.domain()
+    {
+        candidates.push(Target {
+            from: format!("{} (domain {})", file.display(), domain.id),
+            domain,
+        });
+    }
+    let running: Vec<Target> = candidates
+        .into_iter()
+        .filter(|t| !live_members(&t.domain).is_empty())
+        .collect();
+    match running.len() {
+        0 => anyhow::bail!(
+            "no running navbox system found (no live process in the domains under \
+             {DEFAULT_ROOT_BASE} nor in the one {INSTALLED_CONFIG_DIR} configures); start one \
+             (`navbox run --mode realtime`, or systemctl start navbox.target) or name it \
+             with --run DIR / --domain ID"
+        ),
+        1 => Ok(running.into_iter().next().expect("one")),
+        _ => anyhow::bail!(
+            "{} navbox systems are running: {}; choose one with --run DIR or --domain ID",
+            running.len(),
+            running
+                .iter()
+                .map(|t| t.from.clone())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// What the monitor makes of the messages (pure: fed messages, asked for a frame).
+// ---------------------------------------------------------------------------------------
+
+#[derive(Debug, Default, Clone)]
+struct TopicStats {
+    total: u64,
+    /// Receive time and latency (ns) of the messages since the last frame.
+    window: Vec<u64>,
+    window_count: u64,
+    /// Last (epoch, seq) per publisher (health has one per process).
+    last: BTreeMap<u32, (u32, u64)>,
+    gaps: u64,
+    restarts: u64,
+}
+
+impl TopicStats {
+    fn see(&mut self, source: u32, epoch: u32, seq: u64, latency_ns: u64) {
+        self.total += 1;
+        self.window_count += 1;
+        self.window.push(latency_ns);
+        match self.last.get(&source) {
+            Some((e, s)) if *e == epoch => {
+                if seq > *s {
+                    self.gaps += seq - s - 1;
+                }
+            }
+            Some(_) => self.restarts += 1,
+            None => {}
+        }
+        self.last.insert(source, (epoch, seq));
+    }
+}
+
+/// A percentile of sorted values (nearest rank).
+fn pct(sorted: &[u64], p: f64) -> Option<u64> {
+    if sorted.is_empty() {
+        return None;
+    }
+    let k = ((p / 100.0) * (sorted.len() - 1) as f64).round() as usize;
+    Some(sorted[k.min(sorted.len() - 1)])
+}
+
+/// Normalised innovation squared of a GNSS velocity against the nav solution at the PVT's
+/// epoch: `d^T (P_v + R_V)^-1 d` with `d` the velocity difference (ECEF), `P_v` the nav
+/// solution's velocity variances and `R_V` the PVT's velocity covariance. It is what the
+/// filter's chi-square gate tests (3 degrees of freedom: 7.81 at 95 %), as seen from
+/// outside: without the model error the filter adds to `R_V` and without the lever arm's
+/// rotation term (`w x l`), so a little larger than the filter's own. `None` if the
+/// covariance is not positive definite.
+pub fn vel_nis(pvt: &GnssPvt, nav: &NavSolution) -> Option<f64> {
+    use nalgebra::{Matrix3, Vector3};
+    let d = Vector3::from(pvt.vel_ecef_mps) - Vector3::from(nav.vel_ecef_mps);
+    let s = Matrix3::from_row_slice(&pvt.vel_cov_ecef_m2ps2)
+        + Matrix3::from_diagonal(&Vector3::from(nav.vel_var_ecef_m2ps2));
+    let chol = s.cholesky()?;
+    let nis = d.dot(&chol.solve(&d));
+    nis.is_finite().then_some(nis)
+}
+
+/// Losses of lock and the newest status of one channel.
+#[derive(Debug, Clone, Default)]
+struct ChannelView {
+    status: ChannelStatus,
+    losses: u64,
+}
+
+/// A process as the frame shows it.
+#[derive(Debug, Clone, Default)]
+pub struct ProcView {
+    pub name: &'static str,
+    pub pid: Option<i32>,
+    pub state: Option<PeerState>,
+    pub cpu_pct: Option<f64>,
+    pub rss_kb: Option<u64>,
+    pub health: Option<Health>,
+}
+
+/// Everything the monitor has seen.
+#[derive(Debug, Default)]
+pub struct Monitor {
+    topics: BTreeMap<&'static str, TopicStats>,
+    attach: BTreeMap<&'static str, TopicAttach>,
+    channels: BTreeMap<u32, ChannelView>,
+    loss_by_sat: BTreeMap<(u8, u8), u64>,
+    nav_history: VecDeque<NavSolution>,
+    nav_last: Option<NavSolution>,
+    nav_health: Option<Health>,
+    health: BTreeMap<u32, Health>,
+    recovered_prev: bool,
+    recoveries: u64,
+    raim_alarms: u64,
+    nis_window: Vec<f64>,
+    nis_last: Option<f64>,
+    imu_to_aiding_ns: Vec<u64>,
+    window_start_ns: u64,
+}
+
+/// Nav solutions kept to match a PVT's epoch (100 Hz: 3 s, longer than any PVT delay).
+const NAV_HISTORY: usize = 300;
+
+fn topic_key(o: &Observed) -> &'static str {
+    match o {
+        Observed::Data(m) => m.topic().key(),
+        Observed::Progress { from, .. } => match from {
+            SourceId::ImuFrontend => navbox_protocol::PROGRESS_IMU.key,
+            SourceId::GnssReceiver => navbox_protocol::PROGRESS_GNSS.key,
+            _ => navbox_protocol::PROGRESS_NAV.key,
+        },
+    }
+}
+
+impl Monitor {
+    pub fn new(now_ns: u64) -> Self {
+        Monitor {
+            window_start_ns: now_ns,
+            ..Default::default()
+        }
+    }
+
+    /// Record one message received at `rx_ns` (`CLOCK_MONOTONIC`).
+    pub fn see(&mut self, o: &Observed, rx_ns: u64) {
+        let key = topic_key(o);
+        let h = match o {
+            Observed::Data(m) => *m.header(),
+            Observed::Progress { progress, .. } => progress.header,
+        };
+        self.topics.entry(key).or_default().see(
+            h.source_id,
+            h.seq_epoch,
+            h.seq,
+            rx_ns.saturating_sub(h.t_pub_mono_ns),
+        );
+        let Observed::Data(m) = o else { return };
+        match m {
+            Msg::GnssTracking(c) => {
+                self.channels.entry(c.channel).or_default().status = *c;
+            }
+            Msg::GnssEvents(e) if e.kind == tracking_event_kind::LOSS_OF_LOCK => {
+                *self.loss_by_sat.entry((e.system, e.prn)).or_default() += 1;
+                for v in self.channels.values_mut() {
+                    if (v.status.system, v.status.prn) == (e.system, e.prn) {
+                        v.losses += 1;
+                    }
+                }
+            }
+            Msg::NavSolution(n) => {
+                self.nav_last = Some(*n);
+                if self.nav_history.len() == NAV_HISTORY {
+                    self.nav_history.pop_front();
+                }
+                self.nav_history.push_back(*n);
+            }
+            Msg::GnssPvt(p) => {
+                if p.flags & pvt_flags::RAIM_ALARM != 0 {
+                    self.raim_alarms += 1;
+                }
+                if p.flags & pvt_flags::VALID != 0 {
+                    // The nav solution at the PVT's epoch (or the newest before it, within
+                    // 10 ms): published before the PVT arrived, so it is the prediction.
+                    let e = p.header.t_valid_ns;
+                    let nav = self
+                        .nav_history
+                        .iter()
+                        .rev()
+                        .find(|n| n.header.t_valid_ns <= e)
+                        .filter(|n| e - n.header.t_valid_ns <= 10_000_000);
+                    if let Some(nav) = nav
+                        && nav.mode == nav_mode::INTEGRATED
+                        && let Some(nis) = vel_nis(p, nav)
+                    {
+                        self.nis_last = Some(nis);
+                        self.nis_window.push(nis);
+                    }
+                }
+            }
+            Msg::Aiding(a) => {
+                if a.imu_t_pub_mono_ns > 0 {
+                    self.imu_to_aiding_ns
+                        .push(a.header.t_pub_mono_ns.saturating_sub(a.imu_t_pub_mono_ns));
+                }
+            }
+            Msg::Health(hl) => {
+                self.health.insert(hl.header.source_id, *hl);
+                if hl.header.source_id == SourceId::NavComputer as u32 {
+                    let rec = hl.conditions & nav_conditions::RECOVERED != 0;
+                    if rec && !self.recovered_prev {
+                        self.recoveries += 1;
+                    }
+                    self.recovered_prev = rec;
+                    self.nav_health = Some(*hl);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    pub fn set_attach(&mut self, topics: Vec<(&'static str, TopicAttach)>) {
+        self.attach = topics.into_iter().collect();
+    }
+
+    /// The newest health of process `p`.
+    pub fn health_of(&self, p: SourceId) -> Option<Health> {
+        self.health.get(&(p as u32)).copied()
+    }
+
+    /// Render a frame over the window since the last one (`now_ns`), and start a new window.
+    pub fn frame(&mut self, title: &str, procs: &[ProcView], now_ns: u64) -> String {
+        let dt_s = (now_ns.saturating_sub(self.window_start_ns) as f64 * 1e-9).max(1e-3);
+        let mut f = String::new();
+        let _ = writeln!(f, "navbox top  {title}  (window {dt_s:.1} s)");
+        let _ = writeln!(f);
+        let _ = writeln!(
+            f,
+            "{:<14} {:>10} {:>10} {:>10} {:>8} {:>8} {:>9}  attach",
+            "topic", "rate_hz", "lat_p50_ms", "lat_max_ms", "gaps", "restarts", "total"
+        );
+        for key in OBSERVED_TOPICS {
+            let t = self.topics.entry(key).or_default();
+            t.window.sort_unstable();
+            let ms = |v: Option<u64>| match v {
+                Some(ns) => format!("{:.3}", ns as f64 * 1e-6),
+                None => "-".into(),
+            };
+            let attach = match self.attach.get(key) {
+                Some(TopicAttach::Attached { subscribers, .. }) => {
+                    format!("ok ({subscribers} subscribers)")
+                }
+                Some(TopicAttach::Absent) | None => "absent".into(),
+                Some(TopicAttach::Refused(why)) => format!("refused: {why}"),
+            };
+            let _ = writeln!(
+                f,
+                "{:<14} {:>10.1} {:>10} {:>10} {:>8} {:>8} {:>9}  {}",
+                key,
+                t.window_count as f64 / dt_s,
+                ms(pct(&t.window, 50.0)),
+                ms(t.window.last().copied()),
+                t.gaps,
+                t.restarts,
+                t.total,
+                attach
+            );
+            t.window.clear();
+            t.window_count = 0;
+        }
+        self.imu_to_aiding_ns.sort_unstable();
+        let us = |v: Option<u64>| match v {
+            Some(ns) => format!("{:.0}", ns as f64 * 1e-3),
+            None => "-".into(),
+        };
+        let _ = writeln!(
+            f,
+            "pipeline: imu published -> aiding published p50 {} us, max {} us ({} aidings)",
+            us(pct(&self.imu_to_aiding_ns, 50.0)),
+            us(self.imu_to_aiding_ns.last().copied()),
+            self.imu_to_aiding_ns.len()
+        );
+        self.imu_to_aiding_ns.clear();
+
+        let _ = writeln!(f);
+        let _ = writeln!(
+            f,
+            "{:<3} {:<4} {:<17} {:>9} {:>9} {:>9} {:<5} {:>7} {:>11} {:>6}",
+            "ch",
+            "sat",
+            "state",
+            "cn0_dbhz",
+            "pll_bw_hz",
+            "dll_bw_hz",
+            "aided",
+            "lock_pi",
+            "aid_age_ms",
+            "losses"
+        );
+        if self.channels.is_empty() {
+            let _ = writeln!(
+                f,
+                "    (no channel status seen: gnss.mode without tracking?)"
+            );
+        }
+        for (ch, v) in &self.channels {
+            let c = &v.status;
+            let _ = writeln!(
+                f,
+                "{:<3} {:<4} {:<17} {:>9.1} {:>9.1} {:>9.2} {:<5} {:>7.2} {:>11.1} {:>6}",
+                ch,
+                format!("{}{:02}", char::from(c.system), c.prn),
+                channel_state_name(c.state),
+                c.cn0_est_dbhz,
+                c.pll_bw_hz,
+                c.dll_bw_hz,
+                if c.flags & channel_flags::AIDED != 0 {
+                    "yes"
+                } else {
+                    "no"
+                },
+                c.phase_lock_indicator,
+                c.aiding_age_s * 1e3,
+                v.losses
+            );
+        }
+
+        let _ = writeln!(f);
+        let mode = self.nav_last.map(|n| nav_mode_name(n.mode)).unwrap_or("-");
+        let (state, conds, rejected) = match &self.nav_health {
+            Some(h) => (
+                health_state_name(h.state),
+                nav_condition_names(h.conditions),
+                h.inputs_rejected.to_string(),
+            ),
+            None => ("-", "-".into(), "-".into()),
+        };
+        self.nis_window.sort_unstable_by(f64::total_cmp);
+        let nis_p50 = if self.nis_window.is_empty() {
+            "-".to_string()
+        } else {
+            format!("{:.2}", self.nis_window[self.nis_window.len() / 2])
+        };
+        let _ = writeln!(
+            f,
+            "nav: mode {mode}, health {state} [{conds}], integrity rejections {rejected}, \
+             recoveries {} (since attach), RAIM alarms {}",
+            self.recoveries, self.raim_alarms
+        );
+        let _ = writeln!(
+            f,
+            "     GNSS velocity innovation NIS (3 dof, gate 7.81): last {}, p50 {nis_p50} over {} PVTs",
+            self.nis_last
+                .map(|v| format!("{v:.2}"))
+                .unwrap_or_else(|| "-".into()),
+            self.nis_window.len()
+        );
+        self.nis_window.clear();
+
+        let _ = writeln!(f);
+        let _ = writeln!(
+            f,
+            "{:<14} {:>8} {:<6} {:>6} {:>9} {:<9} {:>9} {:>7} {:>8}",
+            "process", "pid", "node", "cpu_%", "rss_kb", "health", "deadl_miss", "late", "seq_gaps"
+        );
+        for p in procs {
+            let opt = |v: Option<String>| v.unwrap_or_else(|| "-".into());
+            let h = p.health;
+            let _ = writeln!(
+                f,
+                "{:<14} {:>8} {:<6} {:>6} {:>9} {:<9} {:>9} {:>7} {:>8}",
+                p.name,
+                opt(p.pid.map(|v| v.to_string())),
+                match p.state {
+                    Some(PeerState::Alive) => "alive",
+                    Some(PeerState::Dead) => "dead",
+                    _ => "absent",
+                },
+                opt(p.cpu_pct.map(|v| format!("{v:.1}"))),
+                opt(p.rss_kb.map(|v| v.to_string())),
+                h.map(|h| health_state_name(h.state)).unwrap_or("-"),
+                opt(h.map(|h| h.deadline_misses.to_string())),
+                opt(h.map(|h| h.inputs_late.to_string())),
+                opt(h.map(|h| h.input_seq_gaps.to_string())),
+            );
+        }
+        self.window_start_ns = now_ns;
+        f
+    }
+}
+
+pub fn channel_state_name(s: u8) -> &'static str {
+    match s {
+        channel_state::ACQUISITION => "acquisition",
+        channel_state::PULL_IN => "pull-in",
+        channel_state::TRACKING_UNAIDED => "tracking-unaided",
+        channel_state::TRACKING_AIDED => "tracking-aided",
+        channel_state::LOST => "lost",
+        _ => "unknown",
+    }
+}
+
+fn nav_mode_name(m: u32) -> &'static str {
+    match m {
+        nav_mode::INITIALISING => "initialising",
+        nav_mode::FREE_INERTIAL => "free-inertial",
+        nav_mode::INTEGRATED => "integrated",
+        nav_mode::GNSS_OUTAGE => "gnss-outage",
+        _ => "unknown",
+    }
+}
+
+fn health_state_name(s: u32) -> &'static str {
+    match s {
+        health_state::STARTING => "starting",
+        health_state::RUNNING => "running",
+        health_state::DEGRADED => "degraded",
+        health_state::STOPPING => "stopping",
+        health_state::FAILED => "failed",
+        _ => "unknown",
+    }
+}
+
+fn nav_condition_names(c: u32) -> String {
+    let names: Vec<&str> = [
+        (nav_conditions::INITIALISING, "initialising"),
+        (nav_conditions::GNSS_OUTAGE, "gnss-outage"),
+        (nav_conditions::STANDSTILL, "standstill"),
+        (nav_conditions::RECOVERED, "recovered"),
+    ]
+    .into_iter()
+    .filter(|(b, _)| c & b != 0)
+    .map(|(_, n)| n)
+    .collect();
+    if names.is_empty() {
+        "nominal".into()
+    } else {
+        names.join(",")
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// /proc
+// ---------------------------------------------------------------------------------------
+
+/// CPU time (user + system, clock ticks) and RSS (KiB) of `pid`.
+fn proc_sample(pid: i32) -> Option<(u64, u64)> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // pid (comm) state ppid ... : fields after the closing parenthesis, utime is the 12th.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split(' ').collect();
+    let ticks = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let rss = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse::<u64>().ok())
+        .unwrap_or(0);
+    Some((ticks, rss))
+}
+
+fn clock_ticks_per_s() -> f64 {
+    // SAFETY: sysconf has no preconditions.
+    let t = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    if t > 0 { t as f64 } else { 100.0 }
+}
+
+/// Pid, liveness, CPU (since the previous sample) and RSS of each process.
+fn sample_procs(
+    nodes: &[NodeInfo],
+    cpu_prev: &mut BTreeMap<i32, (u64, Instant)>,
+    tick_s: f64,
+) -> Vec<ProcView> {
+    PROCESSES
+        .iter()
+        .map(|p| {
+            let node = nodes
+                .iter()
+                .filter(|n| n.name == p.process_name())
+                .max_by_key(|n| n.state == PeerState::Alive);
+            let pid = node.and_then(|n| n.pid);
+            let mut v = ProcView {
+                name: p.process_name(),
+                pid,
+                state: node.map(|n| n.state),
+                ..Default::default()
+            };
+            if let Some(pid) = pid
+                && node.map(|n| n.state) == Some(PeerState::Alive)
+                && let Some((ticks, rss)) = proc_sample(pid)
+            {
+                let now = Instant::now();
+                if let Some((t0, i0)) = cpu_prev.get(&pid) {
+                    let dt = now.duration_since(*i0).as_secs_f64();
+                    if dt > 0.0 {
+                        v.cpu_pct = Some(ticks.saturating_sub(*t0) as f64 / tick_s / dt * 100.0);
+                    }
+                }
+                cpu_prev.insert(pid, (ticks, now));
+                v.rss_kb = Some(rss);
+            }
+            v
+        })
+        .collect()
+}
+
+// ---------------------------------------------------------------------------------------
+// The loop
+// ---------------------------------------------------------------------------------------
+
+fn mono_ns() -> u64 {
+    navbox_runtime::clock::mono_now().ns()
+}
+
+/// How `navbox top` ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TopEnd {
+    /// `--once`: one frame printed.
+    Once,
+    /// The system's processes are gone.
+    SystemGone,
+    /// SIGINT / SIGTERM.
+    Interrupted,
+}
+
+/// Attach to `target` and print frames to `out` every `interval_s` (one with `once`), until
+/// the system goes away or `term` is set.
+pub fn top(
+    target: &Target,
+    interval_s: f64,
+    once: bool,
+    term: &AtomicBool,
+    out: &mut dyn std::io::Write,
+) -> anyhow::Result<TopEnd> {
+    if !(interval_s.is_finite() && (0.1..=60.0).contains(&interval_s)) {
+        anyhow::bail!("--interval-s {interval_s}: must be in [0.1, 60] s");
+    }
+    // Never create anything in a domain with nobody in it.
+    if live_members(&target.domain).is_empty() {
+        anyhow::bail!(
+            "no running navbox system in {} (no live imu-frontend, gnss-receiver or \
+             nav-computer node under {}); start one or check --run / --domain",
+            target.from,
+            target.domain.root_dir().display()
+        );
+    }
+    let config = observer_config(&target.domain)?;
+    let mut obs = Observer::attach(&config)?;
+    let mut mon = Monitor::new(mono_ns());
+    let interval = Duration::from_secs_f64(interval_s);
+    // SAFETY: isatty on the standard output descriptor.
+    let tty = !once && unsafe { libc::isatty(1) == 1 };
+    let tick_s = clock_ticks_per_s();
+    let mut cpu_prev: BTreeMap<i32, (u64, Instant)> = BTreeMap::new();
+    let mut buf = Vec::new();
+    let mut next_frame = Instant::now() + interval;
+    let mut next_reopen = Instant::now() + Duration::from_millis(500);
+    // The first CPU sample, so the first frame has a rate.
+    let _ = sample_procs(&obs.nodes(), &mut cpu_prev, tick_s);
+    loop {
+        if term.load(Ordering::Relaxed) {
+            return Ok(TopEnd::Interrupted);
+        }
+        buf.clear();
+        obs.poll(&mut buf);
+        for (o, rx) in &buf {
+            mon.see(o, *rx);
+        }
+        let now = Instant::now();
+        let mut gone = false;
+        if now >= next_reopen {
+            obs.reopen();
+            // Detach soon after the system stops (its launcher waits for monitors to go).
+            gone = !obs.nodes().iter().any(|n| {
+                n.state == PeerState::Alive && PROCESSES.iter().any(|p| p.process_name() == n.name)
+            });
+            next_reopen = now + Duration::from_millis(200);
+        }
+        if now >= next_frame || gone {
+            let nodes = obs.nodes();
+            let mut procs = sample_procs(&nodes, &mut cpu_prev, tick_s);
+            for p in &mut procs {
+                p.health = PROCESSES
+                    .iter()
+                    .find(|s| s.process_name() == p.name)
+                    .and_then(|s| mon.health_of(*s));
+            }
+            mon.set_attach(obs.topics());
+            let frame = mon.frame(&target.from, &procs, mono_ns());
+            let alive = procs.iter().any(|p| p.state == Some(PeerState::Alive));
+            let text = if tty {
+                format!("\x1b[H\x1b[2J{frame}")
+            } else {
+                format!("{frame}\n")
+            };
+            if out
+                .write_all(text.as_bytes())
+                .and_then(|_| out.flush())
+                .is_err()
+            {
+                // A closed pipe (`navbox top | head`): nothing more to show.
+                return Ok(TopEnd::Interrupted);
+            }
+            if once && !gone {
+                return Ok(TopEnd::Once);
+            }
+            if gone || !alive {
+                let _ = writeln!(
+                    out,
+                    "navbox top: the system in {} has stopped (no live process left)",
+                    target.from
+                );
+                return Ok(TopEnd::SystemGone);
+            }
+            next_frame = now + interval;
+        }
+        std::thread::sleep(POLL);
+    }
+}
