@@ -787,3 +787,187 @@ pub fn top(
         std::thread::sleep(POLL);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use navbox_protocol::{Header, ImuSample, TrackingEvent};
+
+    fn header(source: SourceId, epoch: u32, seq: u64, t_valid_ns: u64, t_pub: u64) -> Header {
+        Header {
+            seq,
+            t_valid_ns,
+            t_pub_mono_ns: t_pub,
+            source_id: source as u32,
+            seq_epoch: epoch,
+        }
+    }
+
+    fn health(epoch: u32, seq: u64, source: SourceId, conditions: u32) -> Observed {
+        Observed::Data(Msg::Health(Health {
+            header: header(source, epoch, seq, seq * 1_000_000_000, 1),
+            conditions,
+            ..Default::default()
+        }))
+    }
+
+    #[test]
+    fn gaps_and_restarts_are_counted_per_publisher() {
+        let mut m = Monitor::new(0);
+        // Two publishers interleaved on one topic: no gap between them.
+        for (src, seq) in [(1, 0), (3, 0), (1, 1), (3, 1), (1, 2), (3, 2)] {
+            let s = SourceId::from_u32(src).unwrap();
+            m.see(&health(7, seq, s, 0), 10);
+        }
+        assert_eq!(m.topics["health"].gaps, 0);
+        // Publisher 1 skips two; publisher 3 restarts (new epoch, from 0).
+        m.see(&health(7, 5, SourceId::ImuFrontend, 0), 10);
+        m.see(&health(9, 0, SourceId::NavComputer, 0), 10);
+        m.see(&health(9, 1, SourceId::NavComputer, 0), 10);
+        let t = &m.topics["health"];
+        assert_eq!((t.gaps, t.restarts, t.total), (2, 1, 9));
+    }
+
+    #[test]
+    fn recoveries_are_rising_edges_of_the_recovered_condition() {
+        let mut m = Monitor::new(0);
+        let r = nav_conditions::RECOVERED;
+        for (k, c) in [0, r, r, 0, r | nav_conditions::STANDSTILL, 0]
+            .into_iter()
+            .enumerate()
+        {
+            m.see(&health(1, k as u64, SourceId::NavComputer, c), 1);
+            // Another process's conditions are not the filter's.
+            m.see(&health(1, k as u64, SourceId::GnssReceiver, r), 1);
+        }
+        assert_eq!(m.recoveries, 2);
+    }
+
+    fn nav_at(t_ms: u64, vel: [f64; 3]) -> NavSolution {
+        NavSolution {
+            header: header(SourceId::NavComputer, 1, t_ms, t_ms * 1_000_000, 1),
+            vel_ecef_mps: vel,
+            vel_var_ecef_m2ps2: [0.5, 0.5, 0.5],
+            mode: nav_mode::INTEGRATED,
+            ..Default::default()
+        }
+    }
+
+    fn pvt_at(t_ms: u64, vel: [f64; 3]) -> GnssPvt {
+        let mut p = GnssPvt {
+            header: header(SourceId::GnssReceiver, 1, t_ms, t_ms * 1_000_000, 1),
+            vel_ecef_mps: vel,
+            flags: pvt_flags::VALID,
+            ..Default::default()
+        };
+        p.vel_cov_ecef_m2ps2 = [0.5, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.5];
+        p
+    }
+
+    #[test]
+    fn the_velocity_innovation_is_the_quadratic_form_of_the_summed_covariance() {
+        // S = I: the NIS is |d|^2.
+        let n = nav_at(0, [1.0, 2.0, 3.0]);
+        let p = pvt_at(0, [2.0, 2.0, 5.0]);
+        assert!((vel_nis(&p, &n).unwrap() - 5.0).abs() < 1e-12);
+        // A correlated covariance: d^T S^-1 d with S = [[2,1,0],[1,2,0],[0,0,1]] + 0.
+        let mut p2 = p;
+        p2.vel_cov_ecef_m2ps2 = [2.0, 1.0, 0.0, 1.0, 2.0, 0.0, 0.0, 0.0, 1.0];
+        let mut n2 = n;
+        n2.vel_var_ecef_m2ps2 = [0.0; 3];
+        p2.vel_ecef_mps = [2.0, 2.0, 3.0];
+        // d = (1, 0, 0); S^-1[0][0] = 2/3.
+        assert!((vel_nis(&p2, &n2).unwrap() - 2.0 / 3.0).abs() < 1e-12);
+        // Not positive definite: no ratio.
+        p2.vel_cov_ecef_m2ps2 = [0.0; 9];
+        assert!(vel_nis(&p2, &n2).is_none());
+    }
+
+    #[test]
+    fn a_pvt_is_compared_with_the_nav_solution_at_its_epoch() {
+        let mut m = Monitor::new(0);
+        for k in 0..=10u64 {
+            let t = k * 10;
+            m.see(
+                &Observed::Data(Msg::NavSolution(nav_at(t, [t as f64, 0.0, 0.0]))),
+                1,
+            );
+        }
+        // Epoch 50 ms: the nav solution of 50 ms has the same velocity.
+        m.see(
+            &Observed::Data(Msg::GnssPvt(pvt_at(50, [50.0, 0.0, 0.0]))),
+            1,
+        );
+        assert_eq!(m.nis_last, Some(0.0));
+        // Epoch 55 ms: the one of 50 ms (the newest before), 5 m/s apart: NIS 25.
+        m.see(
+            &Observed::Data(Msg::GnssPvt(pvt_at(55, [55.0, 0.0, 0.0]))),
+            1,
+        );
+        assert!((m.nis_last.unwrap() - 25.0).abs() < 1e-9);
+        // An epoch with no nav solution within 10 ms is not compared.
+        m.see(&Observed::Data(Msg::GnssPvt(pvt_at(500, [0.0; 3]))), 1);
+        assert_eq!(m.nis_window.len(), 2);
+    }
+
+    #[test]
+    fn a_frame_shows_rates_channels_and_losses_then_starts_a_new_window() {
+        let mut m = Monitor::new(0);
+        for k in 0..500u64 {
+            let s = ImuSample {
+                header: header(SourceId::ImuFrontend, 3, k, k * 1_000_000, 1_000),
+                ..Default::default()
+            };
+            m.see(&Observed::Data(Msg::Imu(s)), 1_000 + 20_000);
+        }
+        for (ch, state, flags) in [
+            (0u32, channel_state::TRACKING_AIDED, channel_flags::AIDED),
+            (1, channel_state::LOST, 0),
+        ] {
+            let c = ChannelStatus {
+                header: header(SourceId::GnssReceiver, 1, ch as u64, 0, 1),
+                system: b'R',
+                prn: 8 + ch as u8,
+                state,
+                flags,
+                channel: ch,
+                cn0_est_dbhz: 41.5,
+                ..Default::default()
+            };
+            m.see(&Observed::Data(Msg::GnssTracking(c)), 2);
+        }
+        let e = TrackingEvent {
+            header: header(SourceId::GnssReceiver, 1, 0, 0, 1),
+            system: b'R',
+            prn: 9,
+            kind: tracking_event_kind::LOSS_OF_LOCK,
+            ..Default::default()
+        };
+        m.see(&Observed::Data(Msg::GnssEvents(e)), 2);
+        let f = m.frame("test", &[], 500_000_000);
+        let imu = f.lines().find(|l| l.starts_with("imu ")).unwrap();
+        let cols: Vec<&str> = imu.split_whitespace().collect();
+        assert_eq!(cols[1], "1000.0", "500 messages in 0.5 s: {imu}");
+        assert_eq!(cols[2], "0.020", "latency 20 us: {imu}");
+        let r08 = f.lines().find(|l| l.contains("R08")).unwrap();
+        assert!(
+            r08.contains("tracking-aided") && r08.contains("yes"),
+            "{r08}"
+        );
+        let r09 = f.lines().find(|l| l.contains("R09")).unwrap();
+        assert!(
+            r09.contains("lost") && r09.trim_end().ends_with('1'),
+            "{r09}"
+        );
+        for key in OBSERVED_TOPICS {
+            assert!(
+                f.lines().any(|l| l.starts_with(&format!("{key} "))),
+                "{key}"
+            );
+        }
+        // The next window has seen nothing.
+        let f2 = m.frame("test", &[], 1_000_000_000);
+        let imu2 = f2.lines().find(|l| l.starts_with("imu ")).unwrap();
+        assert_eq!(imu2.split_whitespace().nth(1), Some("0.0"));
+    }
+}
