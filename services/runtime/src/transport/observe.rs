@@ -322,3 +322,74 @@ impl Observer {
         list_nodes(&self.config)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::transport::Endpoint;
+    use navbox_protocol::Header;
+
+    /// The observer never reads: the publisher is not held up (every send returns), the
+    /// system's own subscriber gets everything, and the observer keeps only the newest
+    /// samples its queue holds (its own loss, seen as a sequence gap).
+    #[test]
+    fn a_stalled_observer_loses_its_own_oldest_samples_and_never_holds_up_the_publisher() {
+        let domain = Domain::unique();
+        let imu = Endpoint::new(&domain, SourceId::ImuFrontend).unwrap();
+        let nav = Endpoint::new(&domain, SourceId::NavComputer).unwrap();
+        let mut publ = imu.publisher(&IMU, &[]).unwrap();
+        let mut sub = nav.subscriber(&IMU).unwrap();
+        let config = observer_config(&domain).unwrap();
+        let mut obs = Observer::attach(&config).unwrap();
+        let attach: std::collections::BTreeMap<_, _> = obs.topics().into_iter().collect();
+        assert_eq!(
+            attach["imu"],
+            TopicAttach::Attached {
+                buffer: IMU.subscriber_buffer,
+                subscribers: 2
+            }
+        );
+        // Services nobody created are reported absent, not created.
+        assert_eq!(attach["nav_solution"], TopicAttach::Absent);
+        let names: Vec<String> = list_nodes(&config).into_iter().map(|n| n.name).collect();
+        assert!(names.iter().any(|n| n == OBSERVER_NODE_NAME), "{names:?}");
+        let foreign = foreign_live_nodes(&domain, &["imu-frontend", "nav-computer"]);
+        assert_eq!(foreign.len(), 1);
+        assert_eq!(foreign[0].pid, Some(std::process::id() as i32));
+
+        let n = 3 * IMU.subscriber_buffer as u64;
+        let mut received = 0;
+        for k in 0..n {
+            let s = ImuSample {
+                header: Header {
+                    t_valid_ns: k * 1_000_000,
+                    ..Default::default()
+                },
+                ..Default::default()
+            };
+            publ.publish(&s).unwrap();
+            while sub.try_recv().unwrap().is_some() {
+                received += 1;
+            }
+        }
+        assert_eq!(received, n);
+        assert_eq!(sub.stats().seq_gaps, 0);
+        let mut got = Vec::new();
+        obs.poll(&mut got);
+        let seqs: Vec<u64> = got
+            .iter()
+            .map(|(o, _)| match o {
+                Observed::Data(m) => m.header().seq,
+                Observed::Progress { progress, .. } => progress.header.seq,
+            })
+            .collect();
+        let buffer = IMU.subscriber_buffer as u64;
+        assert_eq!(seqs.len() as u64, buffer);
+        assert_eq!(seqs[0], n - buffer, "the newest samples are kept");
+        assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1));
+        drop(obs);
+        assert!(foreign_live_nodes(&domain, &["imu-frontend", "nav-computer"]).is_empty());
+        drop((publ, sub, imu, nav));
+        domain.remove_leftovers();
+    }
+}
