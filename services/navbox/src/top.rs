@@ -213,11 +213,9 @@ impl TopicStats {
         self.window_count += 1;
         self.window.push(latency_ns);
         match self.last.get(&source) {
-            Some((e, s)) if *e == epoch => {
-                if seq > *s {
-                    self.gaps += seq - s - 1;
-                }
-            }
+            Some((e, s)) if *e == epoch && seq > *s => self.gaps += seq - s - 1,
+            // The same publisher instance, an old or repeated number: not a gap.
+            Some((e, _)) if *e == epoch => {}
             Some(_) => self.restarts += 1,
             None => {}
         }
@@ -367,11 +365,9 @@ impl Monitor {
                     }
                 }
             }
-            Msg::Aiding(a) => {
-                if a.imu_t_pub_mono_ns > 0 {
-                    self.imu_to_aiding_ns
-                        .push(a.header.t_pub_mono_ns.saturating_sub(a.imu_t_pub_mono_ns));
-                }
+            Msg::Aiding(a) if a.imu_t_pub_mono_ns > 0 => {
+                self.imu_to_aiding_ns
+                    .push(a.header.t_pub_mono_ns.saturating_sub(a.imu_t_pub_mono_ns));
             }
             Msg::Health(hl) => {
                 self.health.insert(hl.header.source_id, *hl);

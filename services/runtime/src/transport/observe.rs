@@ -110,6 +110,9 @@ pub fn foreign_live_nodes(domain: &Domain, members: &[&str]) -> Vec<NodeInfo> {
 
 /// What an observer received.
 #[derive(Debug, Clone, Copy)]
+// Copied by value like `Msg` itself (the data variant is a wire message); boxing would cost an
+// allocation per message.
+#[allow(clippy::large_enum_variant)]
 pub enum Observed {
     /// A data message (any `TopicId`).
     Data(Msg),
@@ -199,10 +202,13 @@ observed_topics! {
 type PsFactory<T> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
 
+/// An opened service, the observer's subscriber on it, and the subscriber's queue length.
+type ObsPort<T> = (PsFactory<T>, Subscriber<ipc::Service, T, ()>, usize);
+
 fn open_sub<T: Message>(
     node: &Node<ipc::Service>,
     topic: &Topic<T>,
-) -> Result<(PsFactory<T>, Subscriber<ipc::Service, T, ()>, usize), TopicAttach> {
+) -> Result<ObsPort<T>, TopicAttach> {
     let sn = ServiceName::new(topic.service)
         .map_err(|e| TopicAttach::Refused(format!("service name: {e:?}")))?;
     let service = node
