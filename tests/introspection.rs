@@ -381,3 +381,126 @@ fn top_without_a_system_says_so_and_creates_nothing() {
     );
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// A system started as its systemd units start it (the installed configuration with its own
+/// iceoryx2 root outside the launcher's, the epoch file, no launcher): `navbox top --run
+/// <confdir>` finds it, follows an IMU front-end killed and started again (a publisher
+/// restart, no gap) and leaves by itself, status 0, when the system stops.
+#[test]
+fn top_watches_a_system_started_from_its_installed_configuration() {
+    let dir = out_dir("top-units");
+    let etc = dir.join("etc");
+    let o = Command::new(bin("navbox"))
+        .arg("install")
+        .arg("--prefix")
+        .arg(dir.join("usr"))
+        .arg("--confdir")
+        .arg(&etc)
+        .args(["--scenario", "default", "--duration-s", "9"])
+        .output()
+        .expect("navbox install");
+    assert!(o.status.success(), "navbox install: {}", stderr_of(&o));
+    // A private domain, root and output directory, so tests run side by side.
+    let domain = format!("u{}-top", std::process::id());
+    let names = ["nav-computer", "gnss-receiver", "imu-frontend"];
+    for p in names {
+        let f = etc.join(format!("{p}.json"));
+        let mut v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&f).unwrap()).unwrap();
+        v["run"]["domain"] = domain.clone().into();
+        v["run"]["out_dir"] = dir.join("out").display().to_string().into();
+        v["run"]["ipc_root"] = dir.join("iox2").display().to_string().into();
+        std::fs::write(&f, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    }
+    let o = Command::new(bin("navbox"))
+        .args(["epoch", "--margin-s", "1", "--file"])
+        .arg(dir.join("epoch"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let start = |p: &str| {
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(dir.join(format!("{p}.log")))
+            .unwrap();
+        Command::new(dir.join("usr/bin").join(p))
+            .arg("--config")
+            .arg(etc.join(format!("{p}.json")))
+            .arg("--epoch-file")
+            .arg(dir.join("epoch"))
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .expect("start the process")
+    };
+    let mut procs: Vec<(&str, std::process::Child)> =
+        names.iter().map(|p| (*p, start(p))).collect();
+    // The monitor, live, its frames on a pipe.
+    let first = top_once_when_up(&etc);
+    assert_frame_of_running_system(&first);
+    let top = Command::new(bin("navbox"))
+        .args(["top", "--interval-s", "0.5", "--run"])
+        .arg(&etc)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn navbox top");
+    let mut top = top;
+    let mut top_out = top.stdout.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut text = String::new();
+        let _ = std::io::Read::read_to_string(&mut top_out, &mut text);
+        text
+    });
+    std::thread::sleep(Duration::from_millis(1500));
+    let imu = procs.iter_mut().find(|p| p.0 == "imu-frontend").unwrap();
+    imu.1.kill().unwrap();
+    let _ = imu.1.wait();
+    imu.1 = start("imu-frontend");
+    for (p, c) in &mut procs {
+        let st = c.wait().unwrap();
+        assert!(
+            st.success(),
+            "{p} {st}: {}",
+            std::fs::read_to_string(dir.join(format!("{p}.log"))).unwrap_or_default()
+        );
+    }
+    let pid = top.id();
+    let end = Instant::now() + Duration::from_secs(20);
+    while top.try_wait().unwrap().is_none() {
+        if Instant::now() > end {
+            let _ = top.kill();
+            panic!("navbox top (pid {pid}) did not leave when the system stopped");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let o = top.wait_with_output().unwrap();
+    let text = reader.join().unwrap();
+    assert!(o.status.success(), "top: {}", stderr_of(&o));
+    assert!(text.contains("has stopped"), "{text}");
+    // The IMU front-end's new instance: one restart, no message missed by the monitor.
+    let last = text.rsplit("navbox top ").next().unwrap();
+    let imu_row: Vec<&str> = last
+        .lines()
+        .find(|l| l.starts_with("imu "))
+        .expect("imu row")
+        .split_whitespace()
+        .collect();
+    assert_eq!(imu_row[5], "1", "imu restarts: {last}");
+    let nav: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("out/proc/nav-computer.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(get(&nav, "/topics/imu/seq_gaps"), 0);
+    let prefix = format!("nbx_{domain}_");
+    if let Ok(rd) = std::fs::read_dir("/dev/shm") {
+        for e in rd.flatten() {
+            if e.file_name().to_string_lossy().starts_with(&prefix) {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
