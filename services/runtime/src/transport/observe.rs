@@ -335,6 +335,50 @@ mod tests {
     use crate::transport::Endpoint;
     use navbox_protocol::Header;
 
+    /// Monitors attached to every topic at once: each topic leaves room for two beside the
+    /// system's own subscribers (the consumers of a data topic; for a progress watermark, the
+    /// process's neighbours, as the carrier subscribes them).
+    #[test]
+    fn every_topic_leaves_room_for_two_monitors() {
+        use navbox_protocol::{TopicId, progress_topic};
+        let data_max = |t: TopicId| match t {
+            TopicId::Imu => IMU.max_subscribers,
+            TopicId::GnssPvt => GNSS_PVT.max_subscribers,
+            TopicId::Aiding => AIDING.max_subscribers,
+            TopicId::NavSolution => NAV_SOLUTION.max_subscribers,
+            TopicId::Health => HEALTH.max_subscribers,
+            TopicId::GnssTracking => GNSS_TRACKING.max_subscribers,
+            TopicId::GnssEvents => GNSS_EVENTS.max_subscribers,
+        };
+        for t in TopicId::ALL {
+            assert!(t.consumers().len() + 2 <= data_max(t), "{t:?}");
+        }
+        for p in [
+            SourceId::ImuFrontend,
+            SourceId::GnssReceiver,
+            SourceId::NavComputer,
+        ] {
+            let mut readers = std::collections::BTreeSet::new();
+            for t in TopicId::ALL {
+                if t.producer() == Some(p) {
+                    readers.extend(t.consumers().iter().copied());
+                }
+                if t.consumers().contains(&p)
+                    && let Some(producer) = t.producer()
+                {
+                    readers.insert(producer);
+                }
+            }
+            let topic = progress_topic(p).unwrap();
+            assert!(
+                readers.len() + 2 <= topic.max_subscribers,
+                "{}: {} readers",
+                topic.key,
+                readers.len()
+            );
+        }
+    }
+
     /// The observer never reads: the publisher is not held up (every send returns), the
     /// system's own subscriber gets everything, and the observer keeps only the newest
     /// samples its queue holds (its own loss, seen as a sequence gap).
