@@ -17,3 +17,4 @@ pub mod run;
 pub mod scenario;
 pub mod supervise;
 pub mod system;
+pub mod top;
