@@ -61,6 +61,11 @@ pub struct GnssConfig {
     /// GNSS outages `[[start_s, end_s], ...]`: epochs in `[start, end)` have no fix.
     #[serde(default)]
     pub outages_s: Vec<[f64; 2]>,
+    /// Repeat the outages with this period, s: an epoch is in an outage when
+    /// `t mod outages_repeat_s` is (absent: once). Every outage must lie in
+    /// `[0, outages_repeat_s]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub outages_repeat_s: Option<f64>,
     /// Injected faults (integrity tests): errors added to the PVT, not to its covariance.
     #[serde(default)]
     pub faults: Vec<GnssFault>,
@@ -129,6 +134,7 @@ impl Default for GnssConfig {
             sats_used: default_sats(),
             antenna_lever_arm_body_m: [0.0; 3],
             outages_s: Vec::new(),
+            outages_repeat_s: None,
             faults: Vec::new(),
             signals: SignalsConfig::default(),
             jammers: Vec::new(),
@@ -216,6 +222,18 @@ impl GnssConfig {
                 );
             }
         }
+        if let Some(r) = self.outages_repeat_s {
+            let last = self.outages_s.iter().map(|o| o[1]).fold(0.0, f64::max);
+            if !(r.is_finite() && r > 0.0 && last <= r) {
+                return err(
+                    "outages_repeat_s",
+                    format!(
+                        "must be finite and > 0 with every outage inside [0, outages_repeat_s], \
+                         got {r} (outages end at {last} s)"
+                    ),
+                );
+            }
+        }
         self.signals.validate("gnss.signals")?;
         self.measurement.validate("gnss.measurement")?;
         self.tracking.validate("gnss.tracking")?;
@@ -237,6 +255,10 @@ impl GnssConfig {
     /// Is epoch `t_ns` inside a configured outage?
     pub fn in_outage(&self, t_ns: u64) -> bool {
         let t = t_ns as f64 * 1e-9;
+        let t = match self.outages_repeat_s {
+            Some(p) => t.rem_euclid(p),
+            None => t,
+        };
         self.outages_s.iter().any(|o| t >= o[0] && t < o[1])
     }
 

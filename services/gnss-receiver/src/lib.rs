@@ -483,6 +483,29 @@ mod tests {
     }
 
     #[test]
+    fn repeating_outages_recur_every_period_and_a_bad_period_is_refused() {
+        let mut cfg = GnssConfig {
+            outages_s: vec![[100.0, 140.0]],
+            outages_repeat_s: Some(600.0),
+            ..Default::default()
+        };
+        assert!(cfg.validate().is_ok());
+        let s = 1_000_000_000u64;
+        for k in 0..6u64 {
+            assert!(cfg.in_outage((k * 600 + 120) * s));
+            assert!(!cfg.in_outage((k * 600 + 99) * s));
+            assert!(!cfg.in_outage((k * 600 + 140) * s));
+        }
+        cfg.outages_repeat_s = Some(120.0);
+        assert_eq!(cfg.validate().unwrap_err().key, "gnss.outages_repeat_s");
+        cfg.outages_repeat_s = None;
+        assert!(
+            !cfg.in_outage(720 * s),
+            "without a period an outage happens once"
+        );
+    }
+
+    #[test]
     fn gps_time_rolls_over_the_week() {
         assert_eq!(gps_time(1712, 604_799.5, 1_000_000_000), (1713, 0.5));
     }

@@ -14,5 +14,6 @@ pub mod outdir;
 pub mod plots;
 pub mod run;
 pub mod scenario;
+pub mod soak;
 pub mod supervise;
 pub mod system;

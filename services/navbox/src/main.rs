@@ -24,6 +24,10 @@ enum Cmd {
     Run(RunArgs),
     /// Monte Carlo: N seeds in process (no shared memory) on all cores; writes mc.json.
     Mc(McArgs),
+    /// Soak: the three processes for hours under a repeating cycle of jamming and outages,
+    /// evaluated as they run; writes soak.json, summary.txt and plots (exit status 1 when a
+    /// criterion fails, or the soak did not complete).
+    Soak(SoakArgs),
     /// The tracking receiver's J/S tolerance on the closed loop (paper-hd, in process):
     /// writes js-sweep.json (threshold, curve) and js-sweep.svg.
     JsSweep(JsSweepArgs),
@@ -130,6 +134,60 @@ struct InstallArgs {
     /// Override any scenario value (repeatable); the mode is always realtime.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
+}
+
+#[derive(clap::Args)]
+struct SoakArgs {
+    /// Built-in scenario name or TOML file.
+    #[arg(long, default_value = "soak-jamming")]
+    scenario: String,
+    /// Length of the soak, hours (of scenario time in lockstep, of wall time in real time).
+    #[arg(long, conflicts_with = "duration_s")]
+    hours: Option<f64>,
+    /// Length of the soak, s (for short soaks; default: one hour).
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// lockstep (simulated hours as fast as possible) or realtime (wall-clock hours).
+    #[arg(long, default_value = "lockstep")]
+    mode: Mode,
+    /// Override the scenario seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Output directory (default: navbox-out/soak-<scenario>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Override any scenario value (repeatable), as `navbox run --set`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Interval of the time series, s of scenario time (longer for soaks beyond 2000
+    /// intervals).
+    #[arg(long, default_value_t = 60.0)]
+    interval_s: f64,
+    /// Rewrite soak.json (complete: false) at most this often, s of wall time.
+    #[arg(long, default_value_t = 30.0)]
+    checkpoint_s: f64,
+    /// Bound on the nav position error outside warm-up, outages and jamming, m.
+    #[arg(long, default_value_t = 5.0)]
+    max_nav_error_m: f64,
+    /// RSS growth bound per process, percent of its start RSS ...
+    #[arg(long, default_value_t = 10.0)]
+    rss_growth_pct: f64,
+    /// ... or this many MB, whichever is larger.
+    #[arg(long, default_value_t = 8.0)]
+    rss_growth_floor_mb: f64,
+    /// J/S above which a satellite counts as jammed (the EKF-aided loops' threshold), dB.
+    #[arg(long, default_value_t = 61.6)]
+    aided_threshold_db: f64,
+    /// After an outage or jamming, the nav error is not held to the bound for this long, s.
+    #[arg(long, default_value_t = 30.0)]
+    settle_s: f64,
+    /// Start of the soak not held to the nav bound (and before the RSS baseline), s.
+    #[arg(long, default_value_t = 150.0)]
+    warmup_s: f64,
+    /// Real time: a process that fails is started again and rejoins (each restart counted
+    /// as a crash).
+    #[arg(long, value_enum, default_value_t = navbox::supervise::Restart::No)]
+    restart: navbox::supervise::Restart,
 }
 
 #[derive(clap::Args)]
@@ -368,8 +426,75 @@ fn js_sweep(a: JsSweepArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn soak(a: SoakArgs) -> anyhow::Result<bool> {
+    let mut set = a.set.clone();
+    let duration_s = match (a.hours, a.duration_s) {
+        (Some(h), _) => h * 3600.0,
+        (None, Some(d)) => d,
+        (None, None) => 3600.0,
+    };
+    if !(duration_s.is_finite() && duration_s >= 1.0) {
+        anyhow::bail!(
+            "--hours / --duration-s: the soak must last at least 1 s, got {duration_s} s"
+        );
+    }
+    set.push(format!("duration_s={duration_s}"));
+    set.push(format!("mode=\"{}\"", a.mode.as_str()));
+    if let Some(s) = a.seed {
+        set.push(format!("seed={s}"));
+    }
+    let scenario = load(&a.scenario, &set).map_err(|e| anyhow::anyhow!("invalid scenario: {e}"))?;
+    if !(a.interval_s.is_finite() && a.interval_s >= 1.0) {
+        anyhow::bail!("--interval-s {}: must be >= 1 s", a.interval_s);
+    }
+    if !(a.checkpoint_s.is_finite() && a.checkpoint_s >= 0.0) {
+        anyhow::bail!("--checkpoint-s {}: must be >= 0 s", a.checkpoint_s);
+    }
+    if !(a.rss_growth_floor_mb.is_finite() && a.rss_growth_floor_mb >= 0.0) {
+        anyhow::bail!(
+            "--rss-growth-floor-mb {}: must be >= 0",
+            a.rss_growth_floor_mb
+        );
+    }
+    let bounds = navbox::soak::Bounds {
+        rss_growth_fraction: a.rss_growth_pct / 100.0,
+        rss_growth_floor_kb: (a.rss_growth_floor_mb * 1024.0) as u64,
+        nav_pos_err_max_m: a.max_nav_error_m,
+        aided_threshold_js_db: a.aided_threshold_db,
+        settle_s: a.settle_s,
+        warmup_s: a.warmup_s,
+    };
+    bounds.validate()?;
+    let out = a
+        .out
+        .unwrap_or_else(|| PathBuf::from("navbox-out").join(format!("soak-{}", scenario.name)));
+    let term = navbox_runtime::process::install_termination_handler();
+    let mut req = navbox::soak::SoakRequest {
+        scenario,
+        out_dir: out,
+        bin_dir: navbox::supervise::bin_dir(),
+        interval_s: a.interval_s,
+        checkpoint_s: a.checkpoint_s,
+        bounds,
+        restart: a.restart,
+        injector: None,
+        print: true,
+    };
+    let r = navbox::soak::soak(&mut req, &term).context("navbox soak")?;
+    Ok(r.pass && r.complete)
+}
+
 fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
     match cmd {
+        Cmd::Soak(a) => {
+            if soak(a)? {
+                Ok(())
+            } else {
+                Err(anyhow::anyhow!(
+                    "the soak failed or did not complete (see soak.json, summary.txt)"
+                ))
+            }
+        }
         Cmd::JsSweep(a) => js_sweep(a),
         Cmd::Mc(a) => {
             let mut set = a.set.clone();

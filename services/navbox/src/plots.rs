@@ -17,13 +17,14 @@ use plotters::prelude::*;
 use std::path::Path;
 
 /// One panel: named series of (t, value) with a y label.
-struct Panel<'a> {
-    title: &'a str,
-    y_label: &'a str,
-    series: Vec<(&'a str, RGBColor, Vec<(f64, f64)>)>,
+pub(crate) struct Panel<'a> {
+    pub title: &'a str,
+    pub y_label: &'a str,
+    pub series: Vec<(&'a str, RGBColor, Vec<(f64, f64)>)>,
 }
 
-fn draw(path: &Path, panels: &[Panel], outages: &[[f64; 2]]) -> anyhow::Result<()> {
+/// Panels one above the other against scenario time, the spans `shaded` in grey.
+pub(crate) fn draw(path: &Path, panels: &[Panel], outages: &[[f64; 2]]) -> anyhow::Result<()> {
     let root = SVGBackend::new(path, (1200, 400 * panels.len() as u32)).into_drawing_area();
     root.fill(&WHITE)?;
     let areas = root.split_evenly((panels.len(), 1));

@@ -68,19 +68,7 @@ pub fn run(req: &RunRequest, term: &AtomicBool) -> anyhow::Result<crate::evaluat
         |_| {},
     );
     let wall_s = wall0.elapsed().as_secs_f64();
-    // Whatever happened, the domain's shared memory must not outlive the run.
-    // iceoryx2 keeps one persistent file per domain by design (the global management
-    // segment, a node counter, created without ownership). The domain is ours alone, so it
-    // is removed with the rest; anything else left is a process that did not clean up.
-    let leftovers: Vec<PathBuf> = domain
-        .leftover_files()
-        .into_iter()
-        .filter(|f| !f.to_string_lossy().ends_with(".global_mgmt"))
-        .collect();
-    for f in &leftovers {
-        tracing::warn!(file = %f.display(), "shared-memory file left by a process");
-    }
-    let removed = domain.remove_leftovers();
+    let (leftovers, removed) = clean_up_domain_files(&domain);
     let outcomes = match result {
         Ok(o) => o,
         Err(e) => {
@@ -120,6 +108,24 @@ pub fn run(req: &RunRequest, term: &AtomicBool) -> anyhow::Result<crate::evaluat
         print_summary(&summary, out);
     }
     Ok(summary)
+}
+
+/// Whatever happened, the domain's shared memory must not outlive the run.
+/// iceoryx2 keeps one persistent file per domain by design (the global management
+/// segment, a node counter, created without ownership). The domain is ours alone, so it
+/// is removed with the rest; anything else left is a process that did not clean up.
+/// Returns (the files left by a process, the files removed).
+pub(crate) fn clean_up_domain_files(domain: &Domain) -> (Vec<PathBuf>, usize) {
+    let leftovers: Vec<PathBuf> = domain
+        .leftover_files()
+        .into_iter()
+        .filter(|f| !f.to_string_lossy().ends_with(".global_mgmt"))
+        .collect();
+    for f in &leftovers {
+        tracing::warn!(file = %f.display(), "shared-memory file left by a process");
+    }
+    let removed = domain.remove_leftovers();
+    (leftovers, removed)
 }
 
 /// `navbox run --in-process`: the same services and runner in this process, recordings and

@@ -141,6 +141,10 @@ pub const BUILTIN: &[(&str, &str)] = &[
         "gnss-jamming",
         include_str!("../scenarios/gnss-jamming.toml"),
     ),
+    (
+        "soak-jamming",
+        include_str!("../scenarios/soak-jamming.toml"),
+    ),
 ];
 
 /// Load a scenario by built-in name or file path and apply overrides.

@@ -10,6 +10,9 @@
 //!   configuration and the run's `START t0`: it finds time 0 passed and rejoins the running
 //!   system (see `navbox_runtime::process`). Its log continues in the same file.
 //! * SIGINT/SIGTERM to the launcher stop the children the same way.
+//! * An [`Observer`] ([`run_services_observed`]) is called on every turn of the supervision
+//!   loop with the live children ([`Children`]: pids, signals, restarts): a soak's monitor
+//!   samples them, a fault injector may kill or stop one (and the restart policy applies).
 //! * Afterwards the domain's shared-memory files are checked and removed.
 
 use crossbeam::channel::{RecvTimeoutError, unbounded};
@@ -298,6 +301,71 @@ fn spawn_child(
     })
 }
 
+/// Watches the running children from the supervision loop: a soak's monitor, a fault
+/// injector. Called from the launcher's one supervision thread; a turn must not block for
+/// long (the loop also reaps and restarts the children).
+pub trait Observer {
+    /// Every child is ready; scenario time 0 is `t0` (`CLOCK_MONOTONIC`, ns), sent to them
+    /// right after this returns.
+    fn started(&mut self, t0: MonoNs) {
+        let _ = t0;
+    }
+    /// One turn of the loop (every ~10 ms while the children run).
+    fn tick(&mut self, children: &Children<'_>);
+}
+
+/// The children as the supervision loop sees them during a turn.
+pub struct Children<'a> {
+    running: &'a [Running],
+    restarts: &'a [u32],
+}
+
+impl Children<'_> {
+    /// The children's names, in start order ([`SERVICES`]).
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.running.iter().map(|r| r.name.as_str())
+    }
+    fn live(&self, name: &str) -> Option<&Running> {
+        self.running
+            .iter()
+            .find(|r| r.name == name && r.outcome.is_none())
+    }
+    /// The pid of child `name` while it runs (`None` after it exited, until a restart).
+    pub fn pid(&self, name: &str) -> Option<u32> {
+        self.live(name).map(|r| r.child.id())
+    }
+    /// Send signal `sig` to child `name` (e.g. `SIGKILL`, `SIGSTOP`, `SIGCONT`); false when
+    /// it is not running.
+    pub fn signal(&self, name: &str, sig: i32) -> bool {
+        match self.live(name) {
+            Some(r) => {
+                send_signal(r.child.id(), sig);
+                true
+            }
+            None => false,
+        }
+    }
+    /// Times child `name` was restarted after a failure so far.
+    pub fn restarts(&self, name: &str) -> u32 {
+        self.running
+            .iter()
+            .position(|r| r.name == name)
+            .and_then(|i| self.restarts.get(i).copied())
+            .unwrap_or(0)
+    }
+}
+
+struct OnStart<F: FnOnce(MonoNs)>(Option<F>);
+
+impl<F: FnOnce(MonoNs)> Observer for OnStart<F> {
+    fn started(&mut self, t0: MonoNs) {
+        if let Some(f) = self.0.take() {
+            f(t0)
+        }
+    }
+    fn tick(&mut self, _children: &Children<'_>) {}
+}
+
 /// Start the services, run them to completion and return how each ended.
 /// `realtime_margin` is how far in the future scenario time 0 is placed after all are ready.
 /// `restart`: what to do when a child fails after the start (see [`Restart`]).
@@ -308,6 +376,25 @@ pub fn run_services(
     realtime_margin: Duration,
     restart: Restart,
     on_start: impl FnOnce(MonoNs),
+) -> Result<Vec<ChildOutcome>, SuperviseError> {
+    run_services_observed(
+        bin_dir,
+        out_dir,
+        term,
+        realtime_margin,
+        restart,
+        &mut OnStart(Some(on_start)),
+    )
+}
+
+/// [`run_services`] with an [`Observer`] called on every turn of the supervision loop.
+pub fn run_services_observed(
+    bin_dir: &Path,
+    out_dir: &Path,
+    term: &AtomicBool,
+    realtime_margin: Duration,
+    restart: Restart,
+    observer: &mut dyn Observer,
 ) -> Result<Vec<ChildOutcome>, SuperviseError> {
     let logs = out_dir.join("logs");
     std::fs::create_dir_all(&logs)?;
@@ -368,7 +455,7 @@ pub fn run_services(
         );
     }
     let t0 = navbox_runtime::clock::mono_now().ns() + realtime_margin.as_nanos() as u64;
-    on_start(t0);
+    observer.started(t0);
     for r in &mut running {
         if let Some(mut stdin) = r.stdin.take() {
             writeln!(stdin, "START {t0}")?;
@@ -423,6 +510,10 @@ pub fn run_services(
                 })));
             }
         }
+        observer.tick(&Children {
+            running: &running,
+            restarts: &restarts,
+        });
         if running.iter().all(|r| r.outcome.is_some()) {
             return Ok(running
                 .into_iter()

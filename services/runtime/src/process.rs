@@ -61,11 +61,41 @@ pub struct RunConfig {
     /// `transport::DEFAULT_ROOT_BASE`, under `/tmp`); a deployment names one outside `/tmp`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ipc_root: Option<PathBuf>,
+    /// What the process writes into `out_dir` as it runs (default: everything).
+    #[serde(default, skip_serializing_if = "Recording::is_all")]
+    pub recording: Recording,
+}
+
+/// What a service process writes into the run directory while it runs.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Recording {
+    /// Every message to `rec/` and the receiver's side outputs (RINEX, NMEA): what
+    /// `navbox run` evaluates afterwards. Grows with the run (~0.5 GB per simulated hour).
+    #[default]
+    All,
+    /// Nothing that grows with the run: no recordings, no side outputs (reports, logs and
+    /// the nav computer's fixed-size checkpoint only). For soaks: a monitor evaluates the
+    /// live topics instead (`navbox soak`).
+    None,
+}
+
+impl Recording {
+    pub fn is_all(&self) -> bool {
+        *self == Recording::All
+    }
 }
 
 impl RunConfig {
     pub fn rec_dir(&self) -> PathBuf {
         self.out_dir.join("rec")
+    }
+    /// Where a service writes its side outputs (RINEX, NMEA), if it writes them.
+    pub fn side_output_dir(&self) -> Option<&Path> {
+        match self.recording {
+            Recording::All => Some(&self.out_dir),
+            Recording::None => None,
+        }
     }
     pub fn proc_dir(&self) -> PathBuf {
         self.out_dir.join("proc")
@@ -538,7 +568,15 @@ fn run_process<S: DeserializeOwned>(
     let outputs = svc.outputs();
     let domain = cfg.run.domain()?;
     let mut carrier = IpcCarrier::open(&domain, process, &inputs, &outputs, &cfg.run.members)?;
-    let mut sink = FileSink::new(&cfg.run.rec_dir());
+    let mut file_sink;
+    let mut null_sink = crate::runner::NullSink;
+    let sink: &mut dyn crate::runner::Sink = match cfg.run.recording {
+        Recording::All => {
+            file_sink = FileSink::new(&cfg.run.rec_dir());
+            &mut file_sink
+        }
+        Recording::None => &mut null_sink,
+    };
     lock_memory();
     let t0 = match &args.epoch_file {
         Some(f) => read_epoch(f)?,
@@ -570,7 +608,7 @@ fn run_process<S: DeserializeOwned>(
     let mut rc = cfg.run.runner_config();
     rc.realtime = Some(RealtimeMap { t0 });
     let clock = MonotonicClock;
-    let runner = Runner::new(vec![svc], carrier, &clock, &mut sink, rc, term).with_liveness(notify);
+    let runner = Runner::new(vec![svc], carrier, &clock, sink, rc, term).with_liveness(notify);
     let (result, outcome) = runner.run();
     let report = outcome.reports.into_iter().next().unwrap_or_default();
     let written = write_report(&cfg.run.proc_dir(), &report);

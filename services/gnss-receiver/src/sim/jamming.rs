@@ -8,7 +8,9 @@
 //!
 //! A jammer's J/S is a piecewise-linear profile in scenario time (a step is two points at the
 //! same time; held beyond the ends), optionally gated on and off: `on_s` of every `period_s`
-//! between `start_s` and `end_s` (bursts, duty cycles). Off, it contributes nothing.
+//! between `start_s` and `end_s` (bursts, duty cycles). Off, it contributes nothing. With
+//! `repeat_s` the whole jammer (profile and gating) is periodic: it is evaluated at
+//! `t mod repeat_s`, so one cycle of ramps and bursts repeats over hours (a soak).
 
 use crate::gnss::SatId;
 use navbox_common::config::ConfigError;
@@ -47,6 +49,22 @@ pub struct JammerConfig {
     /// Only these satellites, e.g. `["G05", "R12"]` (empty: broadband, every satellite).
     #[serde(default)]
     pub sats: Vec<String>,
+    /// Repeat the jammer (profile and on/off gating) with this period, s: it is evaluated
+    /// at `t mod repeat_s` (absent: once, held beyond the profile's ends). The profile's
+    /// times must lie in `[0, repeat_s]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub repeat_s: Option<f64>,
+}
+
+impl JammerConfig {
+    /// The time at which the jammer's profile and gating are evaluated for scenario time
+    /// `t_s` (`t mod repeat_s` for a periodic jammer).
+    fn local_time_s(&self, t_s: f64) -> f64 {
+        match self.repeat_s {
+            Some(p) => t_s.rem_euclid(p),
+            None => t_s,
+        }
+    }
 }
 
 fn default_q() -> f64 {
@@ -127,6 +145,19 @@ impl Jamming {
                     ));
                 }
             }
+            if let Some(r) = j.repeat_s {
+                let last_t = p.last().map_or(0.0, |e| e[0]);
+                if !(r.is_finite() && r > 0.0 && p[0][0] >= 0.0 && last_t <= r) {
+                    return Err(ConfigError::key(
+                        key("repeat_s"),
+                        format!(
+                            "must be finite and > 0 with every js_profile_db time in [0, \
+                             repeat_s], got {r} (profile times {} .. {last_t} s)",
+                            p[0][0]
+                        ),
+                    ));
+                }
+            }
             let mut sats = Vec::with_capacity(j.sats.len());
             for s in &j.sats {
                 sats.push(s.parse::<SatId>().map_err(|e| {
@@ -149,6 +180,7 @@ impl Jamming {
             if !sats.is_empty() && !sats.contains(&sat) {
                 continue;
             }
+            let t_s = j.local_time_s(t_s);
             if let Some(g) = &j.on_off {
                 if t_s < g.start_s || t_s >= g.end_s {
                     continue;
@@ -169,6 +201,7 @@ impl Jamming {
             if !sats.is_empty() && !sats.contains(&sat) {
                 continue;
             }
+            let t_s = j.local_time_s(t_s);
             if let Some(g) = &j.on_off
                 && (t_s < g.start_s
                     || t_s >= g.end_s
@@ -193,6 +226,43 @@ mod tests {
             q: 2.0,
             on_off: None,
             sats: Vec::new(),
+            repeat_s: None,
+        }
+    }
+
+    #[test]
+    fn a_repeating_jammer_is_periodic_in_profile_and_gating() {
+        let mut j = jammer(&[[0.0, 0.0], [50.0, 60.0], [100.0, 0.0]]);
+        j.on_off = Some(OnOff {
+            period_s: 10.0,
+            on_s: 5.0,
+            start_s: 40.0,
+            end_s: 60.0,
+        });
+        j.repeat_s = Some(200.0);
+        let jam = Jamming::new(&[j.clone()], "gnss.jammers").unwrap();
+        let sat: SatId = "G05".parse().unwrap();
+        for k in 0..5 {
+            let base = 200.0 * k as f64;
+            assert_eq!(jam.js_db(base + 50.0, sat), Some(60.0));
+            assert_eq!(jam.js_db(base + 41.0, sat), Some(60.0 * 41.0 / 50.0));
+            assert_eq!(jam.js_db(base + 46.0, sat), None, "gated off in the cycle");
+            assert_eq!(
+                jam.js_db(base + 150.0, sat),
+                None,
+                "outside the gate window"
+            );
+        }
+        // Without gating the profile holds 0 dB after 100 s of each cycle, then ramps again.
+        j.on_off = None;
+        let jam = Jamming::new(&[j.clone()], "gnss.jammers").unwrap();
+        assert_eq!(jam.js_db(3.0 * 200.0 + 150.0, sat), Some(0.0));
+        assert_eq!(jam.js_db(3.0 * 200.0 + 25.0, sat), Some(30.0));
+        // A profile longer than the period, or a bad period, is refused naming the key.
+        for bad in [Some(80.0), Some(0.0), Some(f64::NAN)] {
+            j.repeat_s = bad;
+            let e = Jamming::new(&[j.clone()], "gnss.jammers").unwrap_err();
+            assert_eq!(e.key, "gnss.jammers[0].repeat_s", "{bad:?}");
         }
     }
 

@@ -502,6 +502,7 @@ mod tests {
                 q: 2.0,
                 on_off: None,
                 sats: Vec::new(),
+                repeat_s: None,
             }],
             "gnss.jammers",
         )

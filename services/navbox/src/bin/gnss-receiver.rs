@@ -1,6 +1,7 @@
 //! `gnss-receiver --config FILE.json`: the GNSS receiver process (started by `navbox run`,
 //! or by its systemd unit). All of it is the [`Receiver`] service and the shared runner; it
-//! writes its RINEX and NMEA outputs into the run directory.
+//! writes its RINEX and NMEA outputs into the run directory (unless the run records
+//! nothing: `run.recording = "none"`, a soak).
 
 use gnss_receiver::service::{Receiver, ReceiverConfig};
 use navbox_protocol::SourceId;
@@ -12,7 +13,7 @@ fn main() -> std::process::ExitCode {
             cfg,
             run.duration_s,
             run.seed,
-            Some(&run.out_dir),
+            run.side_output_dir(),
         )?))
     })
 }

@@ -1,0 +1,1273 @@
+//! `navbox soak`: the three processes run once, for hours, under a repeating cycle of
+//! jamming and outages; a monitor in the launcher evaluates them as they run.
+//!
+//! What a soak measures, and how it stays bounded:
+//! - The processes are the deployed ones, started and supervised by the launcher
+//!   ([`crate::supervise::run_services_observed`]), in lockstep (simulated hours as fast as
+//!   possible) or real time (wall-clock hours). They run with `run.recording = "none"`: no
+//!   recordings and no side outputs, so the disk does not grow with the soak (reports, logs
+//!   and the nav computer's fixed-size checkpoint only).
+//! - The launcher subscribes to the live topics as a monitor (an iceoryx2 node outside the
+//!   system: it takes no part in flow control) and evaluates each message once, as it
+//!   arrives: the nav solution against the trajectory's truth, tracking events against the
+//!   scenario's J/S, PVT integrity flags, health. Nothing is kept per message; figures are
+//!   folded into fixed-size interval records (`interval_s` of scenario time, at most
+//!   [`MAX_INTERVALS`] of them: a longer soak gets longer intervals), so memory is bounded.
+//! - At each interval's end it samples each process's RSS (`/proc/<pid>/status` `VmRSS`)
+//!   and CPU (`/proc/<pid>/stat` utime + stime), and every `checkpoint_s` of wall time
+//!   rewrites `soak.json` atomically (`complete: false`): an interrupted soak still reports.
+//!   SIGINT/SIGTERM stop the processes cleanly and write the final report
+//!   (`interrupted: true`).
+//! - At the end the processes' own reports (`proc/<process>.json`) give the exact per-topic
+//!   counters; the criteria, stated and printed before the start, are checked and the report,
+//!   `summary.txt` and the plots are written. `pass` is false if any criterion fails.
+
+pub mod plot;
+
+use crate::evaluate::evaluate;
+use crate::scenario::Scenario;
+use crate::supervise::{Children, Observer, Restart, SERVICES, SuperviseError};
+use crate::system::SystemConfig;
+use anyhow::Context;
+use gnss_receiver::gnss::SatId;
+use gnss_receiver::sim::jamming::Jamming;
+use navbox_common::fsutil::write_atomic;
+use navbox_common::report::{LatencyHist, LatencySummary, ProcessReport};
+use navbox_common::time::{Mode, MonoNs};
+use navbox_protocol::{
+    AIDING, Aiding, ChannelStatus, GNSS_EVENTS, GNSS_PVT, GNSS_TRACKING, GnssPvt, HEALTH, Health,
+    NAV_SOLUTION, NavSolution, SourceId, TrackingEvent, channel_state, nav_conditions, pvt_flags,
+    search_kind, tracking_event_kind,
+};
+use navbox_runtime::process::Recording;
+use navbox_runtime::transport::{Domain, Endpoint, Sub};
+use navbox_trajectory::Trajectory;
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+/// At most this many interval records: a soak longer than `MAX_INTERVALS * interval_s`
+/// gets longer intervals (the report stays a few hundred kB whatever the soak's length).
+pub const MAX_INTERVALS: usize = 2000;
+
+/// Width of the J/S bins of the loss-of-lock and reacquisition counts, dB.
+pub const JS_BIN_DB: f64 = 5.0;
+
+/// The pass/fail bounds of a soak (stated in `soak.json` and printed at the start).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Bounds {
+    /// RSS growth allowed per process, fraction of its start RSS...
+    pub rss_growth_fraction: f64,
+    /// ...or this much, whichever is larger, kB.
+    pub rss_growth_floor_kb: u64,
+    /// Largest nav position error outside the disturbed spans, m.
+    pub nav_pos_err_max_m: f64,
+    /// J/S above which the EKF-aided loops lose lock (`navbox js-sweep --aiding ins
+    /// --pll-bw-hz 1`: 61.6 dB measured), dB: a satellite under more is "jammed".
+    pub aided_threshold_js_db: f64,
+    /// After an outage or jamming ends, the nav error is not held to the bound for this
+    /// long (reacquisition, the receiver's first fixes, the filter's reconvergence), s.
+    pub settle_s: f64,
+    /// The start of the soak (alignment, convergence) is not held to the nav bound, and
+    /// the RSS baseline is taken after it, s of scenario time.
+    pub warmup_s: f64,
+}
+
+impl Default for Bounds {
+    fn default() -> Self {
+        Bounds {
+            rss_growth_fraction: 0.10,
+            rss_growth_floor_kb: 8 * 1024,
+            nav_pos_err_max_m: 5.0,
+            aided_threshold_js_db: 61.6,
+            settle_s: 30.0,
+            warmup_s: 150.0,
+        }
+    }
+}
+
+impl Bounds {
+    /// Check the values, naming the option.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        if !(pos(self.rss_growth_fraction) && self.rss_growth_fraction <= 10.0) {
+            anyhow::bail!(
+                "--rss-growth-pct {}: must be in (0, 1000]",
+                self.rss_growth_fraction * 100.0
+            );
+        }
+        if !pos(self.nav_pos_err_max_m) {
+            anyhow::bail!(
+                "--max-nav-error-m {}: must be finite and > 0",
+                self.nav_pos_err_max_m
+            );
+        }
+        if !(self.aided_threshold_js_db.is_finite() && self.aided_threshold_js_db.abs() <= 200.0) {
+            anyhow::bail!(
+                "--aided-threshold-db {}: must be finite, |x| <= 200",
+                self.aided_threshold_js_db
+            );
+        }
+        if !(self.settle_s.is_finite() && self.settle_s >= 0.0) {
+            anyhow::bail!("--settle-s {}: must be finite and >= 0", self.settle_s);
+        }
+        if !(self.warmup_s.is_finite() && self.warmup_s >= 0.0) {
+            anyhow::bail!("--warmup-s {}: must be finite and >= 0", self.warmup_s);
+        }
+        Ok(())
+    }
+}
+
+/// A soak to do.
+pub struct SoakRequest {
+    /// The scenario, its `duration_s` the soak's length and its mode the soak's.
+    pub scenario: Scenario,
+    pub out_dir: PathBuf,
+    pub bin_dir: PathBuf,
+    /// Shortest interval record, s of scenario time.
+    pub interval_s: f64,
+    /// Rewrite `soak.json` at most this often, s of wall time.
+    pub checkpoint_s: f64,
+    pub bounds: Bounds,
+    /// Real time: restart a failed process (it rejoins; each restart is counted).
+    pub restart: Restart,
+    /// A fault injector (`navbox chaos`): called on every supervision turn with the
+    /// children (kill, stop, continue one by name); the soak counts the restarts.
+    pub injector: Option<Box<dyn Observer>>,
+    /// Print the criteria, a progress bar and the summary.
+    pub print: bool,
+}
+
+/// How a criterion came out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Verdict {
+    Pass,
+    Fail,
+    /// Reported, not checked (e.g. lost messages in real time, where the runner may drop).
+    Info,
+}
+
+/// One pass/fail criterion: `value` against `bound` by `rule`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Criterion {
+    pub name: String,
+    pub rule: String,
+    pub bound: f64,
+    pub value: f64,
+    pub verdict: Verdict,
+}
+
+/// `messages.<topic>`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MessageCounts {
+    pub published: u64,
+    /// By the topic's consumer in the system (the fewest, when several consume it), or by
+    /// the soak monitor for the topics only monitors read (`nav_solution`, `health`,
+    /// `gnss_tracking`, `gnss_events`).
+    pub received: u64,
+    /// Missing between or after what was received, `max(seq_gaps, published - received -
+    /// rejected)` (the most, over the consumers). `health`: from its sequence numbers.
+    pub lost: u64,
+}
+
+/// `rss_kb.<process>`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RssFigures {
+    /// The first sample after `bounds.warmup_s` (after the last restart), kB.
+    pub start: u64,
+    pub end: u64,
+    pub max: u64,
+}
+
+/// Loss-of-lock and reacquisition counts in one J/S bin.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JsBin {
+    /// The bin is `[js_db_from, js_db_from + JS_BIN_DB)`, dB (events on a satellite no
+    /// jammer is on are counted apart, `tracking.unjammed_*`).
+    pub js_db_from: f64,
+    pub loss_of_lock: u64,
+    pub reacquisitions: u64,
+}
+
+/// `tracking`: the receiver's channels over the soak (from `gnss_events`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrackingFigures {
+    pub loss_of_lock: u64,
+    pub reacquisitions: u64,
+    /// Losses of lock by reason (`low_cn0`, `phase_lock`, ...).
+    pub loss_reasons: BTreeMap<String, u64>,
+    /// By the J/S on the satellite at the event (the strongest jammer on it).
+    pub by_js_db: Vec<JsBin>,
+    /// Events on satellites no jammer was on.
+    pub unjammed_loss_of_lock: u64,
+    pub unjammed_reacquisitions: u64,
+}
+
+/// `nav`: the nav solution against truth, integrity and recoveries.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NavFigures {
+    /// Over the solutions held to the bound (outside warm-up, outages, jamming above the
+    /// aided threshold, and `settle_s` after each), m.
+    pub pos_err_max_m: f64,
+    pub pos_err_rms_m: f64,
+    /// Over every solution, m.
+    pub pos_err_max_all_m: f64,
+    pub solutions: u64,
+    /// Solutions held to the bound.
+    pub solutions_checked: u64,
+    /// PVTs flagged with a receiver integrity (RAIM) alarm.
+    pub integrity_alarms: u64,
+    /// PVTs without a valid fix.
+    pub pvts_without_fix: u64,
+    /// Filter divergence recoveries (the nav computer's count; `RECOVERED` onsets in its
+    /// health while it runs).
+    pub recoveries: u64,
+}
+
+/// One interval of the soak (`intervals[]`), ending at `t_end_s` of scenario time.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Interval {
+    pub t_end_s: f64,
+    /// Wall time since the start, s.
+    pub wall_s: f64,
+    pub rss_kb: BTreeMap<String, u64>,
+    /// CPU over the interval, percent of one core.
+    pub cpu_pct: BTreeMap<String, f64>,
+    /// Latency of the interval, by stage (see the README: in lockstep only the monitor's
+    /// hop, which is queueing; in real time also the pipeline's stages).
+    pub latency_us: BTreeMap<String, LatencySummary>,
+    pub nav_pos_err_max_m: f64,
+    pub nav_pos_err_rms_m: f64,
+    /// Fraction of the interval's solutions held to the nav bound.
+    pub nav_checked_fraction: f64,
+    /// Strongest J/S on a tracked satellite, dB (`null`: no jammer on).
+    pub js_max_db: Option<f64>,
+    /// Part of the interval in a configured GNSS outage.
+    pub outage_fraction: f64,
+    /// Part of the interval jammed above the aided threshold (fewer than 4 satellites
+    /// under it).
+    pub jammed_fraction: f64,
+    pub loss_of_lock: u64,
+    pub reacquisitions: u64,
+    pub integrity_alarms: u64,
+    pub recoveries: u64,
+    /// Fraction of channel statuses tracking.
+    pub locked_fraction: f64,
+    /// Real-time deadline misses in the interval, all processes.
+    pub deadline_misses: u64,
+    /// Input sequence gaps in the interval, all processes (their health).
+    pub input_seq_gaps: u64,
+}
+
+/// `soak.json`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SoakReport {
+    pub scenario: String,
+    pub mode: String,
+    pub seed: u64,
+    /// False while running (a checkpoint) and when interrupted or failed.
+    pub complete: bool,
+    /// Stopped by SIGINT/SIGTERM before the end.
+    pub interrupted: bool,
+    /// Every criterion passed (on what ran, if not complete).
+    pub pass: bool,
+    /// Why the soak stopped early, if it did.
+    pub error: Option<String>,
+    pub requested_s: f64,
+    /// Scenario time the system completed (the last nav solution seen), s.
+    pub simulated_s: f64,
+    pub wall_s: f64,
+    pub interval_s: f64,
+    pub bounds: Bounds,
+    pub criteria: Vec<Criterion>,
+    /// Restarts of each process (after a failure or an injected fault).
+    pub restarts: BTreeMap<String, u32>,
+    /// Process failures (exits other than success), restarted or not.
+    pub crashes: u64,
+    pub messages: BTreeMap<String, MessageCounts>,
+    pub deadline_misses: BTreeMap<String, u64>,
+    pub rss_kb: BTreeMap<String, RssFigures>,
+    pub cpu_s: BTreeMap<String, f64>,
+    pub tracking: TrackingFigures,
+    pub nav: NavFigures,
+    /// Size of the output directory at the end, kB (bounded: nothing grows with the soak).
+    pub out_dir_kb: u64,
+    pub intervals: Vec<Interval>,
+}
+
+// ---------------------------------------------------------------------------------------
+// Sampling /proc
+// ---------------------------------------------------------------------------------------
+
+/// Resident set size of `pid`, kB (`VmRSS` of `/proc/<pid>/status`).
+pub fn rss_kb(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    s.lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+}
+
+/// CPU time (user + system) of `pid`, s (`/proc/<pid>/stat` fields 14 and 15).
+pub fn cpu_s(pid: u32) -> Option<f64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // The command name (field 2) is in parentheses and may hold spaces: count after it.
+    let rest = &s[s.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let (u, st): (u64, u64) = (f.get(11)?.parse().ok()?, f.get(12)?.parse().ok()?);
+    // SAFETY: sysconf has no preconditions.
+    let tck = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    (tck > 0).then(|| (u + st) as f64 / tck as f64)
+}
+
+/// Size of the files under `dir`, kB.
+fn dir_kb(dir: &Path) -> u64 {
+    fn walk(d: &Path) -> u64 {
+        let Ok(rd) = std::fs::read_dir(d) else {
+            return 0;
+        };
+        rd.flatten()
+            .map(|e| match e.file_type() {
+                Ok(t) if t.is_dir() => walk(&e.path()),
+                Ok(_) => e.metadata().map(|m| m.len()).unwrap_or(0),
+                Err(_) => 0,
+            })
+            .sum()
+    }
+    walk(dir) / 1024
+}
+
+// ---------------------------------------------------------------------------------------
+// The monitor
+// ---------------------------------------------------------------------------------------
+
+/// What is folded into the current interval.
+#[derive(Default)]
+struct Acc {
+    sq_sum: f64,
+    n: u64,
+    max: f64,
+    checked: u64,
+    js_max: Option<f64>,
+    outage: u64,
+    jammed: u64,
+    loss: u64,
+    reacq: u64,
+    alarms: u64,
+    recoveries: u64,
+    status_n: u64,
+    status_locked: u64,
+    lat: BTreeMap<&'static str, LatencyHist>,
+}
+
+#[derive(Default, Clone, Copy)]
+struct ProcSample {
+    pid: u32,
+    cpu_s: f64,
+    wall: Option<Instant>,
+    baseline_kb: Option<u64>,
+    max_kb: u64,
+    last_kb: u64,
+}
+
+/// Per source of health messages: the last one and the sequence accounting.
+#[derive(Default, Clone, Copy)]
+struct HealthSeen {
+    last: Option<Health>,
+    received: u64,
+    gaps: u64,
+    epoch_seq: Option<(u32, u64)>,
+    /// Counters carried over from earlier instances (a restarted process counts from 0).
+    base_misses: u64,
+    base_gaps: u64,
+    recovered: bool,
+}
+
+struct Monitor<'a> {
+    req: &'a SoakRequest,
+    traj: Box<dyn Trajectory>,
+    jamming: Jamming,
+    interval_s: f64,
+    wall0: Instant,
+    t0_mono: Option<MonoNs>,
+    // Ports (dropped before the domain is cleaned up).
+    ep: Option<Endpoint>,
+    nav: Sub<NavSolution>,
+    health: Sub<Health>,
+    tracking: Sub<ChannelStatus>,
+    events: Sub<TrackingEvent>,
+    pvt: Sub<GnssPvt>,
+    aiding: Sub<Aiding>,
+    // State.
+    sats: BTreeSet<SatId>,
+    last_disturbed_s: f64,
+    last_t_s: f64,
+    acc: Acc,
+    interval_end_s: f64,
+    procs: BTreeMap<String, ProcSample>,
+    health_seen: BTreeMap<u32, HealthSeen>,
+    prev_health_totals: (u64, u64),
+    restarts: BTreeMap<String, u32>,
+    last_checkpoint: Instant,
+    bar: Option<indicatif::ProgressBar>,
+    report: SoakReport,
+    nav_sq_sum: f64,
+    error: Option<String>,
+}
+
+fn sat_of(system: u8, prn: u8) -> Option<SatId> {
+    match system {
+        b'G' => Some(SatId::gps(prn)),
+        b'R' => Some(SatId::glonass(prn)),
+        _ => None,
+    }
+}
+
+fn loss_reason_name(r: u8) -> &'static str {
+    use navbox_protocol::loss_reason as l;
+    match r {
+        l::LOW_CN0 => "low_cn0",
+        l::PHASE_LOCK => "phase_lock",
+        l::CODE_LOCK => "code_lock",
+        l::PULL_IN_TIMEOUT => "pull_in_timeout",
+        l::OVERLAY_SYNC_FAILED => "overlay_sync_failed",
+        _ => "other",
+    }
+}
+
+const PROC_NAMES: [(u32, &str); 3] = [
+    (SourceId::ImuFrontend as u32, "imu-frontend"),
+    (SourceId::GnssReceiver as u32, "gnss-receiver"),
+    (SourceId::NavComputer as u32, "nav-computer"),
+];
+
+impl<'a> Monitor<'a> {
+    fn new(req: &'a SoakRequest, domain: &Domain) -> anyhow::Result<Self> {
+        let sc = &req.scenario;
+        let ep = Endpoint::new(domain, SourceId::Launcher).context("soak monitor: iceoryx2")?;
+        let interval_s = req
+            .interval_s
+            .max(sc.duration_s / MAX_INTERVALS as f64)
+            .max(1.0);
+        let report = SoakReport {
+            scenario: sc.name.clone(),
+            mode: sc.mode.as_str().into(),
+            seed: sc.seed,
+            requested_s: sc.duration_s,
+            interval_s,
+            bounds: req.bounds.clone(),
+            ..Default::default()
+        };
+        let bar = req.print.then(|| {
+            let b = indicatif::ProgressBar::new(sc.duration_s.ceil() as u64);
+            b.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "soak [{elapsed_precise}] {bar:40} {pos}/{len} s simulated, eta {eta} {msg}",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            b
+        });
+        Ok(Monitor {
+            traj: navbox_trajectory::build(&sc.trajectory)?,
+            jamming: sc.gnss.jamming()?,
+            interval_s,
+            wall0: Instant::now(),
+            t0_mono: None,
+            nav: ep.subscriber(&NAV_SOLUTION)?,
+            health: ep.subscriber(&HEALTH)?,
+            tracking: ep.subscriber(&GNSS_TRACKING)?,
+            events: ep.subscriber(&GNSS_EVENTS)?,
+            pvt: ep.subscriber(&GNSS_PVT)?,
+            aiding: ep.subscriber(&AIDING)?,
+            ep: Some(ep),
+            sats: BTreeSet::new(),
+            last_disturbed_s: f64::NEG_INFINITY,
+            last_t_s: 0.0,
+            acc: Acc::default(),
+            interval_end_s: interval_s,
+            procs: BTreeMap::new(),
+            health_seen: BTreeMap::new(),
+            prev_health_totals: (0, 0),
+            restarts: BTreeMap::new(),
+            last_checkpoint: Instant::now(),
+            bar,
+            report,
+            nav_sq_sum: 0.0,
+            req,
+            error: None,
+        })
+    }
+
+    fn lat(&mut self, stage: &'static str, ns: i64) {
+        self.acc.lat.entry(stage).or_default().record_ns(ns);
+    }
+
+    /// The strongest J/S on `sat` at `t_s` (dB), if a jammer is on it.
+    fn js_on(&self, t_s: f64, sat: SatId) -> Option<f64> {
+        self.jamming.js_db(t_s, sat)
+    }
+
+    /// Outage, or fewer than 4 of the tracked satellites under the aided threshold.
+    fn disturbed(&self, t_s: f64) -> (bool, bool) {
+        let outage = self
+            .req
+            .scenario
+            .gnss
+            .in_outage((t_s.max(0.0) * 1e9) as u64);
+        let thr = self.req.bounds.aided_threshold_js_db;
+        let clear = self
+            .sats
+            .iter()
+            .filter(|s| self.js_on(t_s, **s).is_none_or(|j| j <= thr))
+            .count();
+        let jammed = !self.sats.is_empty() && clear < 4;
+        (outage, jammed)
+    }
+
+    fn drain(&mut self, children: Option<&Children<'_>>) {
+        if let Err(e) = self.try_drain(children) {
+            self.error.get_or_insert(format!("soak monitor: {e}"));
+        }
+    }
+
+    fn try_drain(&mut self, children: Option<&Children<'_>>) -> anyhow::Result<()> {
+        let rt = self.req.scenario.mode == Mode::Realtime;
+        let t0 = self.t0_mono.unwrap_or(0);
+        // Tracking first: the satellites in view decide what "jammed" means.
+        while let Some(r) = self.tracking.try_recv()? {
+            let m = r.msg;
+            self.acc.status_n += 1;
+            if matches!(
+                m.state,
+                channel_state::TRACKING_AIDED | channel_state::TRACKING_UNAIDED
+            ) {
+                self.acc.status_locked += 1;
+            }
+            if let Some(sat) = sat_of(m.system, m.prn) {
+                self.sats.insert(sat);
+                let t = m.header.t_valid_ns as f64 * 1e-9;
+                if let Some(j) = self.js_on(t, sat) {
+                    self.acc.js_max = Some(self.acc.js_max.map_or(j, |x: f64| x.max(j)));
+                }
+            }
+        }
+        while let Some(r) = self.events.try_recv()? {
+            let e = r.msg;
+            let t = e.header.t_valid_ns as f64 * 1e-9;
+            let js = sat_of(e.system, e.prn).and_then(|s| self.js_on(t, s));
+            let tr = &mut self.report.tracking;
+            let loss = e.kind == tracking_event_kind::LOSS_OF_LOCK;
+            let reacq =
+                e.kind == tracking_event_kind::ACQUIRED && e.search == search_kind::REACQUISITION;
+            if !(loss || reacq) {
+                continue;
+            }
+            if loss {
+                tr.loss_of_lock += 1;
+                self.acc.loss += 1;
+                *tr.loss_reasons
+                    .entry(loss_reason_name(e.reason).into())
+                    .or_default() += 1;
+            } else {
+                tr.reacquisitions += 1;
+                self.acc.reacq += 1;
+            }
+            match js {
+                None if loss => tr.unjammed_loss_of_lock += 1,
+                None => tr.unjammed_reacquisitions += 1,
+                Some(j) => {
+                    let from = (j / JS_BIN_DB).floor() * JS_BIN_DB;
+                    let i = match tr.by_js_db.iter().position(|b| b.js_db_from == from) {
+                        Some(i) => i,
+                        None => {
+                            tr.by_js_db.push(JsBin {
+                                js_db_from: from,
+                                ..Default::default()
+                            });
+                            tr.by_js_db
+                                .sort_by(|a, b| a.js_db_from.total_cmp(&b.js_db_from));
+                            tr.by_js_db
+                                .iter()
+                                .position(|b| b.js_db_from == from)
+                                .unwrap_or(0)
+                        }
+                    };
+                    if loss {
+                        tr.by_js_db[i].loss_of_lock += 1;
+                    } else {
+                        tr.by_js_db[i].reacquisitions += 1;
+                    }
+                }
+            }
+        }
+        while let Some(r) = self.pvt.try_recv()? {
+            let p = r.msg;
+            if p.flags & pvt_flags::RAIM_ALARM != 0 {
+                self.report.nav.integrity_alarms += 1;
+                self.acc.alarms += 1;
+            }
+            if p.flags & pvt_flags::VALID == 0 {
+                self.report.nav.pvts_without_fix += 1;
+            }
+        }
+        while let Some(r) = self.aiding.try_recv()? {
+            let a = r.msg;
+            if rt {
+                self.lat(
+                    "imu_published_to_aiding_published",
+                    a.header.t_pub_mono_ns as i64 - a.imu_t_pub_mono_ns as i64,
+                );
+            }
+        }
+        while let Some(r) = self.health.try_recv()? {
+            let h = r.msg;
+            let s = self.health_seen.entry(h.header.source_id).or_default();
+            match s.epoch_seq {
+                Some((ep, last)) if ep == h.header.seq_epoch => {
+                    s.gaps += h.header.seq.saturating_sub(last + 1);
+                }
+                Some(_) => {
+                    // A restarted process: its counters start again.
+                    if let Some(prev) = s.last {
+                        s.base_misses += prev.deadline_misses;
+                        s.base_gaps += prev.input_seq_gaps;
+                    }
+                    s.gaps += h.header.seq;
+                }
+                None => s.gaps += h.header.seq,
+            }
+            s.epoch_seq = Some((h.header.seq_epoch, h.header.seq));
+            s.received += 1;
+            s.last = Some(h);
+            if h.header.source_id == SourceId::NavComputer as u32 {
+                let rec = h.conditions & nav_conditions::RECOVERED != 0;
+                if rec && !s.recovered {
+                    self.acc.recoveries += 1;
+                    self.report.nav.recoveries += 1;
+                }
+                s.recovered = rec;
+            }
+        }
+        // Nav solutions last: each closes intervals as scenario time passes their ends.
+        let mut batch: Vec<NavSolution> = Vec::with_capacity(64);
+        while let Some(r) = self.nav.try_recv()? {
+            let m = r.msg;
+            self.lat(
+                "nav_solution_published_to_monitor",
+                r.rx_mono_ns as i64 - m.header.t_pub_mono_ns as i64,
+            );
+            if rt {
+                self.lat(
+                    "imu_valid_to_nav_solution_published",
+                    m.header.t_pub_mono_ns as i64 - (t0 + m.header.t_valid_ns) as i64,
+                );
+            }
+            batch.push(m);
+        }
+        for e in evaluate(self.traj.as_ref(), &batch) {
+            while e.t_s > self.interval_end_s {
+                self.close_interval(children);
+            }
+            let err = e.pos_err_ned_m.norm();
+            let (outage, jammed) = self.disturbed(e.t_s);
+            if outage || jammed {
+                self.last_disturbed_s = e.t_s;
+            }
+            self.acc.outage += outage as u64;
+            self.acc.jammed += jammed as u64;
+            self.acc.n += 1;
+            self.acc.sq_sum += err * err;
+            self.acc.max = self.acc.max.max(err);
+            let nav = &mut self.report.nav;
+            nav.solutions += 1;
+            nav.pos_err_max_all_m = nav.pos_err_max_all_m.max(err);
+            let b = &self.req.bounds;
+            if e.t_s >= b.warmup_s && e.t_s - self.last_disturbed_s > b.settle_s {
+                self.acc.checked += 1;
+                nav.solutions_checked += 1;
+                nav.pos_err_max_m = nav.pos_err_max_m.max(err);
+                self.nav_sq_sum += err * err;
+            }
+            self.last_t_s = e.t_s;
+        }
+        if let Some(b) = &self.bar {
+            b.set_position(self.last_t_s as u64);
+        }
+        Ok(())
+    }
+
+    /// Sample the processes and fold the accumulator into an interval record.
+    fn close_interval(&mut self, children: Option<&Children<'_>>) {
+        let now = Instant::now();
+        let mut iv = Interval {
+            t_end_s: self.interval_end_s,
+            wall_s: self.wall0.elapsed().as_secs_f64(),
+            ..Default::default()
+        };
+        if let Some(ch) = children {
+            for name in SERVICES {
+                let Some(pid) = ch.pid(name) else { continue };
+                let p = self.procs.entry(name.to_string()).or_default();
+                if p.pid != pid {
+                    // A new instance (the first, or a restart): a new baseline.
+                    *p = ProcSample {
+                        pid,
+                        ..Default::default()
+                    };
+                }
+                let (Some(kb), Some(cpu)) = (rss_kb(pid), cpu_s(pid)) else {
+                    continue;
+                };
+                if let Some(w) = p.wall {
+                    let dt = now.duration_since(w).as_secs_f64();
+                    if dt > 0.0 {
+                        iv.cpu_pct
+                            .insert(name.into(), 100.0 * (cpu - p.cpu_s).max(0.0) / dt);
+                    }
+                }
+                p.wall = Some(now);
+                p.cpu_s = cpu;
+                p.last_kb = kb;
+                if self.interval_end_s >= self.req.bounds.warmup_s || p.baseline_kb.is_some() {
+                    p.baseline_kb.get_or_insert(kb);
+                    p.max_kb = p.max_kb.max(kb);
+                }
+                iv.rss_kb.insert(name.into(), kb);
+            }
+        }
+        let a = std::mem::take(&mut self.acc);
+        if a.n > 0 {
+            iv.nav_pos_err_max_m = a.max;
+            iv.nav_pos_err_rms_m = (a.sq_sum / a.n as f64).sqrt();
+            iv.nav_checked_fraction = a.checked as f64 / a.n as f64;
+            iv.outage_fraction = a.outage as f64 / a.n as f64;
+            iv.jammed_fraction = a.jammed as f64 / a.n as f64;
+        }
+        iv.js_max_db = a.js_max;
+        iv.loss_of_lock = a.loss;
+        iv.reacquisitions = a.reacq;
+        iv.integrity_alarms = a.alarms;
+        iv.recoveries = a.recoveries;
+        if a.status_n > 0 {
+            iv.locked_fraction = a.status_locked as f64 / a.status_n as f64;
+        }
+        iv.latency_us = a
+            .lat
+            .iter()
+            .map(|(k, h)| (k.to_string(), h.summary()))
+            .collect();
+        let (misses, gaps) = self.health_totals();
+        iv.deadline_misses = misses.saturating_sub(self.prev_health_totals.0);
+        iv.input_seq_gaps = gaps.saturating_sub(self.prev_health_totals.1);
+        self.prev_health_totals = (misses, gaps);
+        self.report.intervals.push(iv);
+        self.interval_end_s += self.interval_s;
+        if self.last_checkpoint.elapsed().as_secs_f64() >= self.req.checkpoint_s {
+            self.last_checkpoint = Instant::now();
+            self.fill_running_figures();
+            let _ = self.write(false);
+        }
+    }
+
+    /// Deadline misses and input gaps of all processes so far (their health).
+    fn health_totals(&self) -> (u64, u64) {
+        self.health_seen.values().fold((0, 0), |(m, g), s| {
+            let (lm, lg) = s
+                .last
+                .map_or((0, 0), |h| (h.deadline_misses, h.input_seq_gaps));
+            (m + s.base_misses + lm, g + s.base_gaps + lg)
+        })
+    }
+
+    /// The figures a checkpoint has before the processes' own reports exist.
+    fn fill_running_figures(&mut self) {
+        let r = &mut self.report;
+        r.simulated_s = self.last_t_s;
+        r.wall_s = self.wall0.elapsed().as_secs_f64();
+        r.restarts = self.restarts.clone();
+        r.crashes = self.restarts.values().map(|n| *n as u64).sum();
+        for (name, p) in &self.procs {
+            r.rss_kb.insert(
+                name.clone(),
+                RssFigures {
+                    start: p.baseline_kb.unwrap_or(p.last_kb),
+                    end: p.last_kb,
+                    max: p.max_kb.max(p.last_kb),
+                },
+            );
+            r.cpu_s.insert(name.clone(), p.cpu_s);
+        }
+        for (src, name) in PROC_NAMES {
+            if let Some(s) = self.health_seen.get(&src) {
+                let last = s.last.map_or(0, |h| h.deadline_misses);
+                r.deadline_misses.insert(name.into(), s.base_misses + last);
+            }
+        }
+        let h = self
+            .health_seen
+            .values()
+            .fold((0, 0), |(rc, g), s| (rc + s.received, g + s.gaps));
+        r.messages.insert(
+            "health".into(),
+            MessageCounts {
+                published: h.0 + h.1,
+                received: h.0,
+                lost: h.1,
+            },
+        );
+        let n = r.nav.solutions_checked;
+        r.nav.pos_err_rms_m = if n > 0 {
+            (self.nav_sq_sum / n as f64).sqrt()
+        } else {
+            0.0
+        };
+        r.criteria = criteria(r, &self.req.scenario);
+        r.pass = r.criteria.iter().all(|c| c.verdict != Verdict::Fail) && r.error.is_none();
+    }
+
+    fn write(&self, _final: bool) -> anyhow::Result<()> {
+        let path = self.req.out_dir.join("soak.json");
+        write_atomic(
+            &path,
+            serde_json::to_string_pretty(&self.report)?.as_bytes(),
+        )?;
+        Ok(())
+    }
+}
+
+impl Observer for Monitor<'_> {
+    fn started(&mut self, t0: MonoNs) {
+        self.t0_mono = Some(t0);
+        self.wall0 = Instant::now();
+    }
+    fn tick(&mut self, children: &Children<'_>) {
+        for name in SERVICES {
+            let n = children.restarts(name);
+            if n > 0 {
+                self.restarts.insert(name.into(), n);
+            }
+        }
+        self.drain(Some(children));
+    }
+}
+
+/// The criteria as they stand for `r` (stated up front with zero values).
+pub fn criteria(r: &SoakReport, sc: &Scenario) -> Vec<Criterion> {
+    let b = &r.bounds;
+    let mut c = vec![Criterion {
+        name: "crashes".into(),
+        rule: "no process fails (exits other than on request), restarted or not".into(),
+        bound: 0.0,
+        value: r.crashes as f64,
+        verdict: if r.crashes == 0 {
+            Verdict::Pass
+        } else {
+            Verdict::Fail
+        },
+    }];
+    let lost: u64 = r.messages.values().map(|m| m.lost).sum();
+    let lockstep = sc.mode == Mode::Lockstep;
+    c.push(Criterion {
+        name: "lost_messages".into(),
+        rule: if lockstep {
+            "lockstep: every message published is received, on every topic (system and monitor)"
+                .into()
+        } else {
+            "real time: reported, not checked (a late consumer may lose samples by design)".into()
+        },
+        bound: 0.0,
+        value: lost as f64,
+        verdict: match (lockstep, lost) {
+            (false, _) => Verdict::Info,
+            (true, 0) => Verdict::Pass,
+            (true, _) => Verdict::Fail,
+        },
+    });
+    for (name, rss) in &r.rss_kb {
+        let bound = (rss.start as f64 * b.rss_growth_fraction).max(b.rss_growth_floor_kb as f64);
+        let growth = rss.end as f64 - rss.start as f64;
+        c.push(Criterion {
+            name: format!("rss_growth_kb.{name}"),
+            rule: format!(
+                "end - start < max({:.0} % of start, {} kB), start after the {:.0}-s warm-up",
+                b.rss_growth_fraction * 100.0,
+                b.rss_growth_floor_kb,
+                b.warmup_s
+            ),
+            bound,
+            value: growth,
+            verdict: if growth < bound {
+                Verdict::Pass
+            } else {
+                Verdict::Fail
+            },
+        });
+    }
+    let ok = r.nav.pos_err_max_m <= b.nav_pos_err_max_m;
+    c.push(Criterion {
+        name: "nav_pos_err_max_m".into(),
+        rule: format!(
+            "|position error| <= bound outside the {:.0}-s warm-up, GNSS outages and jamming above \
+             {:.1} dB (fewer than 4 satellites under it), and {:.0} s after each",
+            b.warmup_s, b.aided_threshold_js_db, b.settle_s
+        ),
+        bound: b.nav_pos_err_max_m,
+        value: r.nav.pos_err_max_m,
+        verdict: if ok { Verdict::Pass } else { Verdict::Fail },
+    });
+    c
+}
+
+/// Per-topic counters from the processes' reports: producer's `published`, consumer's
+/// `received` (the monitor's for the topics only monitors read).
+fn message_counts(
+    reports: &BTreeMap<String, ProcessReport>,
+    monitor: &Monitor,
+) -> BTreeMap<String, MessageCounts> {
+    let mut out = BTreeMap::new();
+    let mon = |k: &str| match k {
+        "nav_solution" => Some(monitor.nav.stats()),
+        "gnss_tracking" => Some(monitor.tracking.stats()),
+        "gnss_events" => Some(monitor.events.stats()),
+        _ => None,
+    };
+    let mut topics: BTreeSet<String> = BTreeSet::new();
+    for r in reports.values() {
+        topics.extend(r.topics.keys().cloned());
+    }
+    for key in topics {
+        let published: u64 = reports.values().map(|r| r.topic(&key).published).sum();
+        let lost_of = |received: u64, gaps: u64, rejected: u64| {
+            gaps.max(published.saturating_sub(received + rejected))
+        };
+        // Each consumer must receive everything: the fewest received, the most lost.
+        let (received, lost) = match mon(&key) {
+            Some(s) => (s.received, lost_of(s.received, s.seq_gaps, s.rejected)),
+            None => reports
+                .values()
+                .map(|r| r.topic(&key))
+                .filter(|t| t.published == 0)
+                .map(|t| (t.received, lost_of(t.received, t.seq_gaps, t.rejected)))
+                .fold(None, |acc: Option<(u64, u64)>, (rc, l)| {
+                    Some(acc.map_or((rc, l), |(a, b)| (a.min(rc), b.max(l))))
+                })
+                .unwrap_or((0, published)),
+        };
+        out.insert(
+            key,
+            MessageCounts {
+                published,
+                received,
+                lost,
+            },
+        );
+    }
+    out
+}
+
+/// Run a soak (see the module docs). Returns the report; `Err` only when the soak could not
+/// be set up (a failed or interrupted soak is a report with `pass: false`).
+pub fn soak(req: &mut SoakRequest, term: &AtomicBool) -> anyhow::Result<SoakReport> {
+    let out = req.out_dir.clone();
+    let _lock = crate::outdir::prepare(&out)?;
+    std::fs::create_dir_all(out.join("config"))
+        .with_context(|| format!("creating {}", out.join("config").display()))?;
+    let out_abs = std::fs::canonicalize(&out)?;
+    let stale = Domain::remove_stale();
+    if stale > 0 {
+        tracing::warn!(
+            files = stale,
+            "removed shared memory left by dead navbox runs"
+        );
+    }
+    let domain = Domain::unique();
+    let sc = &req.scenario;
+    write_atomic(&out.join("scenario.toml"), toml::to_string(sc)?.as_bytes())?;
+    let mut sys = SystemConfig::from_scenario(sc, &domain.id, &out_abs)?;
+    sys.run.recording = Recording::None;
+    sys.write_process_configs(&out.join("config"))?;
+    let mut injector = req.injector.take();
+    let req: &SoakRequest = req;
+    let mut mon = Monitor::new(req, &domain)?;
+    mon.report.criteria = criteria(&mon.report, sc);
+    mon.write(false)?;
+    if req.print {
+        print_criteria(&mon.report, sc);
+    }
+    struct Both<'m, 'r> {
+        mon: &'m mut Monitor<'r>,
+        injector: Option<&'m mut Box<dyn Observer>>,
+    }
+    impl Observer for Both<'_, '_> {
+        fn started(&mut self, t0: MonoNs) {
+            self.mon.started(t0);
+            if let Some(i) = self.injector.as_mut() {
+                i.started(t0);
+            }
+        }
+        fn tick(&mut self, children: &Children<'_>) {
+            if let Some(i) = self.injector.as_mut() {
+                i.tick(children);
+            }
+            self.mon.tick(children);
+        }
+    }
+    let result = crate::supervise::run_services_observed(
+        &req.bin_dir,
+        &out,
+        term,
+        Duration::from_millis(200),
+        req.restart,
+        &mut Both {
+            mon: &mut mon,
+            injector: injector.as_mut(),
+        },
+    );
+    // What is still queued for the monitor, then the last (partial) interval.
+    mon.drain(None);
+    if mon.acc.n > 0 {
+        mon.interval_end_s = mon.last_t_s;
+        mon.close_interval(None);
+    }
+    if let Some(b) = &mon.bar {
+        b.finish_and_clear();
+    }
+    let mut r_error = None;
+    let mut interrupted = false;
+    let mut crashed = 0u64;
+    let outcomes = match result {
+        Ok(o) => Some(o),
+        Err(SuperviseError::Interrupted { outcomes }) => {
+            interrupted = true;
+            Some(outcomes)
+        }
+        Err(e) => {
+            if matches!(e, SuperviseError::ChildFailed(_)) {
+                crashed += 1;
+            }
+            r_error = Some(e.to_string());
+            None
+        }
+    };
+    let mut reports = BTreeMap::new();
+    for name in SERVICES {
+        let p = out.join("proc").join(format!("{name}.json"));
+        if let Ok(text) = navbox_common::fsutil::read_input_text(&p)
+            && let Ok(r) = serde_json::from_str::<ProcessReport>(&text)
+        {
+            reports.insert(name.to_string(), r);
+        }
+    }
+    mon.fill_running_figures();
+    let mut messages = message_counts(&reports, &mon);
+    if let Some(h) = mon.report.messages.get("health") {
+        messages.insert("health".into(), *h);
+    }
+    // Drop the monitor's ports before the domain's files are checked.
+    let Monitor {
+        mut report,
+        ep,
+        nav,
+        health,
+        tracking,
+        events,
+        pvt,
+        aiding,
+        error,
+        ..
+    } = mon;
+    drop((nav, health, tracking, events, pvt, aiding));
+    drop(ep);
+    let leftovers = crate::run::clean_up_domain_files(&domain).0.len();
+    report.messages = messages;
+    for (name, r) in &reports {
+        report
+            .deadline_misses
+            .insert(name.clone(), r.deadline_misses);
+        report.cpu_s.insert(name.clone(), r.cpu_s);
+        if name == "nav-computer"
+            && let Ok(f) = r.figures_as::<nav_computer::service::NavFigures>()
+            && let Some(i) = f.integration
+        {
+            report.nav.recoveries = report.nav.recoveries.max(i.divergences);
+        }
+    }
+    // A run that returned normally ended with every child successful; the failures were
+    // the restarted ones (counted from the restarts) and the one that stopped the run.
+    let _ = outcomes;
+    report.crashes += crashed;
+    if leftovers > 0 {
+        r_error.get_or_insert(format!(
+            "{leftovers} shared-memory file(s) left by the processes"
+        ));
+    }
+    report.error = r_error.or(error);
+    report.interrupted = interrupted;
+    report.complete = report.error.is_none() && !interrupted;
+    report.out_dir_kb = dir_kb(&out);
+    report.criteria = criteria(&report, sc);
+    report.pass =
+        report.criteria.iter().all(|c| c.verdict != Verdict::Fail) && report.error.is_none();
+    write_atomic(
+        &out.join("soak.json"),
+        serde_json::to_string_pretty(&report)?.as_bytes(),
+    )?;
+    let text = summary_text(&report);
+    write_atomic(&out.join("summary.txt"), text.as_bytes())?;
+    if let Err(e) = plot::write_plots(&out.join("plots"), &report, sc) {
+        tracing::warn!(error = %e, "soak plots not written");
+    }
+    if req.print {
+        use std::io::Write as _;
+        let _ = std::io::stdout().write_all(text.as_bytes());
+        let _ = writeln!(std::io::stdout(), "  outputs in {}", out.display());
+    }
+    Ok(report)
+}
+
+fn print_criteria(r: &SoakReport, sc: &Scenario) {
+    use std::io::Write as _;
+    let mut o = std::io::stdout().lock();
+    let _ = writeln!(
+        o,
+        "navbox soak: {} ({}), {:.0} s of scenario time ({:.2} h), seed {}, intervals of {:.0} s",
+        sc.name,
+        sc.mode.as_str(),
+        sc.duration_s,
+        sc.duration_s / 3600.0,
+        sc.seed,
+        r.interval_s
+    );
+    let _ = writeln!(o, "  criteria:");
+    for c in &r.criteria {
+        let bound = if c.name.starts_with("rss_growth") {
+            "per process".to_string()
+        } else {
+            format!("{}", c.bound)
+        };
+        let _ = writeln!(o, "    {:<28} bound {bound:<12} {}", c.name, c.rule);
+    }
+    let _ = writeln!(
+        o,
+        "    rss_growth_kb.<process>      bound per process end - start < max({:.0} % of start, {} kB)",
+        r.bounds.rss_growth_fraction * 100.0,
+        r.bounds.rss_growth_floor_kb
+    );
+}
+
+/// The human summary (`summary.txt`, printed at the end).
+pub fn summary_text(r: &SoakReport) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    let state = if r.complete {
+        "complete"
+    } else if r.interrupted {
+        "INTERRUPTED"
+    } else {
+        "STOPPED EARLY"
+    };
+    let _ = writeln!(
+        s,
+        "navbox soak: {} ({}), {state}: {:.0} of {:.0} s simulated in {:.1} s wall: {}",
+        r.scenario,
+        r.mode,
+        r.simulated_s,
+        r.requested_s,
+        r.wall_s,
+        if r.pass { "PASS" } else { "FAIL" }
+    );
+    if let Some(e) = &r.error {
+        let _ = writeln!(s, "  error: {e}");
+    }
+    let _ = writeln!(
+        s,
+        "  {:<34} {:>12} {:>12}  verdict",
+        "criterion", "value", "bound"
+    );
+    for c in &r.criteria {
+        let _ = writeln!(
+            s,
+            "  {:<34} {:>12.3} {:>12.3}  {:?}",
+            c.name, c.value, c.bound, c.verdict
+        );
+    }
+    let _ = writeln!(s, "  restarts {:?}, crashes {}", r.restarts, r.crashes);
+    let _ = writeln!(s, "  messages           published   received       lost");
+    for (k, m) in &r.messages {
+        let _ = writeln!(
+            s,
+            "    {k:<16} {:>10} {:>10} {:>10}",
+            m.published, m.received, m.lost
+        );
+    }
+    let _ = writeln!(
+        s,
+        "  process          rss start/end/max kB     cpu s  deadline misses"
+    );
+    for (k, v) in &r.rss_kb {
+        let _ = writeln!(
+            s,
+            "    {k:<14} {:>7} {:>7} {:>7} {:>9.1} {:>8}",
+            v.start,
+            v.end,
+            v.max,
+            r.cpu_s.get(k).copied().unwrap_or(0.0),
+            r.deadline_misses.get(k).copied().unwrap_or(0)
+        );
+    }
+    let t = &r.tracking;
+    let _ = writeln!(
+        s,
+        "  tracking: {} losses of lock {:?}, {} reacquisitions",
+        t.loss_of_lock, t.loss_reasons, t.reacquisitions
+    );
+    for b in &t.by_js_db {
+        let _ = writeln!(
+            s,
+            "    J/S {:>5.0}..{:<5.0} dB  losses {:>5}  reacquisitions {:>5}",
+            b.js_db_from,
+            b.js_db_from + JS_BIN_DB,
+            b.loss_of_lock,
+            b.reacquisitions
+        );
+    }
+    let _ = writeln!(
+        s,
+        "    no jammer on the satellite: losses {}, reacquisitions {}",
+        t.unjammed_loss_of_lock, t.unjammed_reacquisitions
+    );
+    let n = &r.nav;
+    let _ = writeln!(
+        s,
+        "  nav: position error max {:.3} m, rms {:.3} m over {} of {} solutions held to the bound \
+         (max over all {:.1} m); integrity alarms {}, PVTs without fix {}, filter recoveries {}",
+        n.pos_err_max_m,
+        n.pos_err_rms_m,
+        n.solutions_checked,
+        n.solutions,
+        n.pos_err_max_all_m,
+        n.integrity_alarms,
+        n.pvts_without_fix,
+        n.recoveries
+    );
+    let _ = writeln!(
+        s,
+        "  output directory {} kB (no recordings), {} interval records",
+        r.out_dir_kb,
+        r.intervals.len()
+    );
+    s
+}
