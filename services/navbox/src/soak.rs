@@ -52,6 +52,13 @@ use std::time::{Duration, Instant};
 /// gets longer intervals (the report stays a few hundred kB whatever the soak's length).
 pub const MAX_INTERVALS: usize = 2000;
 
+/// The monitor's queue per topic it evaluates, messages: ~2 s of nav solutions at the
+/// lockstep's ~40x real time, so a launcher starved by a loaded machine loses nothing.
+pub const MONITOR_BUFFER: usize = 8192;
+
+/// The topics only monitors read: the soak monitor's own receipt counts.
+pub const MONITORED: [&str; 4] = ["nav_solution", "health", "gnss_tracking", "gnss_events"];
+
 /// Width of the J/S bins of the loss-of-lock and reacquisition counts, dB.
 pub const JS_BIN_DB: f64 = 5.0;
 
@@ -486,10 +493,10 @@ impl<'a> Monitor<'a> {
             interval_s,
             wall0: Instant::now(),
             t0_mono: None,
-            nav: ep.subscriber(&NAV_SOLUTION)?,
-            health: ep.subscriber(&HEALTH)?,
-            tracking: ep.subscriber(&GNSS_TRACKING)?,
-            events: ep.subscriber(&GNSS_EVENTS)?,
+            nav: ep.monitor_subscriber(&NAV_SOLUTION, MONITOR_BUFFER)?,
+            health: ep.monitor_subscriber(&HEALTH, MONITOR_BUFFER)?,
+            tracking: ep.monitor_subscriber(&GNSS_TRACKING, MONITOR_BUFFER)?,
+            events: ep.monitor_subscriber(&GNSS_EVENTS, MONITOR_BUFFER)?,
             pvt: ep.subscriber(&GNSS_PVT)?,
             aiding: ep.subscriber(&AIDING)?,
             ep: Some(ep),
@@ -862,6 +869,11 @@ impl Observer for Monitor<'_> {
         }
         self.drain(Some(children));
     }
+    /// The monitor drains queues the lockstep system fills at ~40x real time (nav
+    /// solutions: 256 deep, ~60 ms of slack): every millisecond.
+    fn period(&self) -> Duration {
+        Duration::from_millis(1)
+    }
 }
 
 /// The criteria as they stand for `r` (stated up front with zero values).
@@ -878,24 +890,48 @@ pub fn criteria(r: &SoakReport, sc: &Scenario) -> Vec<Criterion> {
             Verdict::Fail
         },
     }];
-    let lost: u64 = r.messages.values().map(|m| m.lost).sum();
     let lockstep = sc.mode == Mode::Lockstep;
-    c.push(Criterion {
-        name: "lost_messages".into(),
-        rule: if lockstep {
-            "lockstep: every message published is received, on every topic (system and monitor)"
-                .into()
-        } else {
-            "real time: reported, not checked (a late consumer may lose samples by design)".into()
-        },
-        bound: 0.0,
-        value: lost as f64,
-        verdict: match (lockstep, lost) {
-            (false, _) => Verdict::Info,
-            (true, 0) => Verdict::Pass,
-            (true, _) => Verdict::Fail,
-        },
-    });
+    let lost_of = |monitored: bool| -> u64 {
+        r.messages
+            .iter()
+            .filter(|(k, _)| {
+                !k.starts_with("progress_") && MONITORED.contains(&k.as_str()) == monitored
+            })
+            .map(|(_, m)| m.lost)
+            .sum()
+    };
+    for (name, monitored, what) in [
+        (
+            "lost_messages",
+            false,
+            "every message published on a system topic (imu, gnss_pvt, aiding) is received",
+        ),
+        (
+            "monitor_lost_messages",
+            true,
+            "the soak monitor received every message of the topics it evaluates (nav_solution, \
+             health, gnss_tracking, gnss_events)",
+        ),
+    ] {
+        let lost = lost_of(monitored);
+        c.push(Criterion {
+            name: name.into(),
+            rule: if lockstep {
+                format!("lockstep: {what}")
+            } else {
+                format!(
+                    "real time: reported, not checked (a late consumer may lose samples): {what}"
+                )
+            },
+            bound: 0.0,
+            value: lost as f64,
+            verdict: match (lockstep, lost) {
+                (false, _) => Verdict::Info,
+                (true, 0) => Verdict::Pass,
+                (true, _) => Verdict::Fail,
+            },
+        });
+    }
     for (name, rss) in &r.rss_kb {
         let bound = (rss.start as f64 * b.rss_growth_fraction).max(b.rss_growth_floor_kb as f64);
         let growth = rss.end as f64 - rss.start as f64;
@@ -958,7 +994,7 @@ fn message_counts(
             Some(s) => (s.received, lost_of(s.received, s.seq_gaps, s.rejected)),
             None => reports
                 .values()
-                .map(|r| r.topic(&key))
+                .filter_map(|r| r.topics.get(&key))
                 .filter(|t| t.published == 0)
                 .map(|t| (t.received, lost_of(t.received, t.seq_gaps, t.rejected)))
                 .fold(None, |acc: Option<(u64, u64)>, (rc, l)| {
@@ -1023,6 +1059,9 @@ pub fn soak(req: &mut SoakRequest, term: &AtomicBool) -> anyhow::Result<SoakRepo
                 i.tick(children);
             }
             self.mon.tick(children);
+        }
+        fn period(&self) -> Duration {
+            self.mon.period()
         }
     }
     let result = crate::supervise::run_services_observed(

@@ -310,8 +310,13 @@ pub trait Observer {
     fn started(&mut self, t0: MonoNs) {
         let _ = t0;
     }
-    /// One turn of the loop (every ~10 ms while the children run).
+    /// One turn of the loop (every [`Observer::period`] while the children run).
     fn tick(&mut self, children: &Children<'_>);
+    /// How long the loop sleeps between turns (a monitor that must keep up with queues
+    /// asks for less than the default 10 ms).
+    fn period(&self) -> Duration {
+        Duration::from_millis(10)
+    }
 }
 
 /// The children as the supervision loop sees them during a turn.
@@ -521,7 +526,7 @@ pub fn run_services_observed(
                 .filter_map(|(r, n)| r.outcome.map(|o| ChildOutcome { restarts: n, ..o }))
                 .collect());
         }
-        std::thread::sleep(Duration::from_millis(10));
+        std::thread::sleep(observer.period());
     }
 }
 
