@@ -16,11 +16,14 @@ use navbox_protocol::{GnssPvt, NavSolution, pvt_flags};
 use plotters::prelude::*;
 use std::path::Path;
 
+/// A named, coloured series of (t, value).
+pub(crate) type Series<'a> = (&'a str, RGBColor, Vec<(f64, f64)>);
+
 /// One panel: named series of (t, value) with a y label.
 pub(crate) struct Panel<'a> {
     pub title: &'a str,
     pub y_label: &'a str,
-    pub series: Vec<(&'a str, RGBColor, Vec<(f64, f64)>)>,
+    pub series: Vec<Series<'a>>,
 }
 
 /// Panels one above the other against scenario time, the spans `shaded` in grey.

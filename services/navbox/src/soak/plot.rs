@@ -5,7 +5,7 @@
 //! lock and reacquisitions per J/S bin).
 
 use super::{JS_BIN_DB, SoakReport};
-use crate::plots::{Panel, draw};
+use crate::plots::{Panel, Series, draw};
 use crate::scenario::Scenario;
 use anyhow::Context;
 use plotters::prelude::*;
@@ -62,7 +62,7 @@ pub fn write_plots(dir: &Path, r: &SoakReport, _sc: &Scenario) -> anyhow::Result
     files.push(nav);
 
     let procs: Vec<&String> = r.rss_kb.keys().collect();
-    let rss: Vec<(&str, RGBColor, Vec<(f64, f64)>)> = procs
+    let rss: Vec<Series> = procs
         .iter()
         .enumerate()
         .map(|(k, p)| {
@@ -75,7 +75,7 @@ pub fn write_plots(dir: &Path, r: &SoakReport, _sc: &Scenario) -> anyhow::Result
             )
         })
         .collect();
-    let cpu: Vec<(&str, RGBColor, Vec<(f64, f64)>)> = procs
+    let cpu: Vec<Series> = procs
         .iter()
         .enumerate()
         .map(|(k, p)| {
