@@ -217,6 +217,9 @@ pub struct TrackingFigures {
     /// Events on satellites no jammer was on.
     pub unjammed_loss_of_lock: u64,
     pub unjammed_reacquisitions: u64,
+    /// Events in a configured GNSS outage (no signal: not binned by J/S).
+    pub outage_loss_of_lock: u64,
+    pub outage_reacquisitions: u64,
 }
 
 /// `nav`: the nav solution against truth, integrity and recoveries.
@@ -592,7 +595,11 @@ impl<'a> Monitor<'a> {
                 tr.reacquisitions += 1;
                 self.acc.reacq += 1;
             }
+            let in_outage = self.req.scenario.gnss.in_outage(e.header.t_valid_ns);
             match js {
+                // No signal at all: the J/S means nothing.
+                _ if in_outage && loss => tr.outage_loss_of_lock += 1,
+                _ if in_outage => tr.outage_reacquisitions += 1,
                 None if loss => tr.unjammed_loss_of_lock += 1,
                 None => tr.unjammed_reacquisitions += 1,
                 Some(j) => {
@@ -1285,8 +1292,12 @@ pub fn summary_text(r: &SoakReport) -> String {
     }
     let _ = writeln!(
         s,
-        "    no jammer on the satellite: losses {}, reacquisitions {}",
-        t.unjammed_loss_of_lock, t.unjammed_reacquisitions
+        "    no jammer on the satellite: losses {}, reacquisitions {}; in outages: losses {}, \
+         reacquisitions {}",
+        t.unjammed_loss_of_lock,
+        t.unjammed_reacquisitions,
+        t.outage_loss_of_lock,
+        t.outage_reacquisitions
     );
     let n = &r.nav;
     let _ = writeln!(
@@ -1309,4 +1320,187 @@ pub fn summary_text(r: &SoakReport) -> String {
         r.intervals.len()
     );
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report(mode: Mode) -> (SoakReport, Scenario) {
+        let mut sc = crate::scenario::load("soak-jamming", &[]).unwrap();
+        sc.mode = mode;
+        let mut r = SoakReport {
+            bounds: Bounds::default(),
+            ..Default::default()
+        };
+        r.rss_kb.insert(
+            "nav-computer".into(),
+            RssFigures {
+                start: 100_000,
+                end: 100_000,
+                max: 100_000,
+            },
+        );
+        r.rss_kb.insert(
+            "imu-frontend".into(),
+            RssFigures {
+                start: 10_000,
+                end: 10_000,
+                max: 10_000,
+            },
+        );
+        (r, sc)
+    }
+
+    fn verdict(c: &[Criterion], name: &str) -> Verdict {
+        c.iter()
+            .find(|c| c.name == name)
+            .unwrap_or_else(|| panic!("no criterion {name}"))
+            .verdict
+    }
+
+    #[test]
+    fn rss_growth_is_bounded_by_the_larger_of_the_fraction_and_the_floor() {
+        let (mut r, sc) = report(Mode::Lockstep);
+        assert!(criteria(&r, &sc).iter().all(|c| c.verdict == Verdict::Pass));
+        // 100 MB start: 10 % (10 MB) is the bound; 9.9 MB passes, 10.1 MB fails.
+        r.rss_kb.get_mut("nav-computer").unwrap().end = 100_000 + 9_900;
+        assert_eq!(
+            verdict(&criteria(&r, &sc), "rss_growth_kb.nav-computer"),
+            Verdict::Pass
+        );
+        r.rss_kb.get_mut("nav-computer").unwrap().end = 100_000 + 10_100;
+        assert_eq!(
+            verdict(&criteria(&r, &sc), "rss_growth_kb.nav-computer"),
+            Verdict::Fail
+        );
+        // 10 MB start: the 8 MB floor is the bound, not 1 MB.
+        r.rss_kb.get_mut("imu-frontend").unwrap().end = 10_000 + 8_000;
+        assert_eq!(
+            verdict(&criteria(&r, &sc), "rss_growth_kb.imu-frontend"),
+            Verdict::Pass
+        );
+        r.rss_kb.get_mut("imu-frontend").unwrap().end = 10_000 + 8_200;
+        assert_eq!(
+            verdict(&criteria(&r, &sc), "rss_growth_kb.imu-frontend"),
+            Verdict::Fail
+        );
+    }
+
+    #[test]
+    fn lost_messages_fail_in_lockstep_only_and_watermarks_are_not_counted() {
+        for mode in [Mode::Lockstep, Mode::Realtime] {
+            let (mut r, sc) = report(mode);
+            r.messages.insert(
+                "progress_nav".into(),
+                MessageCounts {
+                    published: 10,
+                    received: 9,
+                    lost: 1,
+                },
+            );
+            assert_eq!(
+                verdict(&criteria(&r, &sc), "lost_messages"),
+                match mode {
+                    Mode::Lockstep => Verdict::Pass,
+                    Mode::Realtime => Verdict::Info,
+                }
+            );
+            r.messages.insert(
+                "imu".into(),
+                MessageCounts {
+                    published: 10,
+                    received: 9,
+                    lost: 1,
+                },
+            );
+            r.messages.insert(
+                "nav_solution".into(),
+                MessageCounts {
+                    published: 10,
+                    received: 8,
+                    lost: 2,
+                },
+            );
+            let c = criteria(&r, &sc);
+            let lost = c.iter().find(|c| c.name == "lost_messages").unwrap();
+            let mon = c
+                .iter()
+                .find(|c| c.name == "monitor_lost_messages")
+                .unwrap();
+            assert_eq!((lost.value, mon.value), (1.0, 2.0));
+            let expect = match mode {
+                Mode::Lockstep => Verdict::Fail,
+                Mode::Realtime => Verdict::Info,
+            };
+            assert_eq!((lost.verdict, mon.verdict), (expect, expect));
+        }
+    }
+
+    #[test]
+    fn crashes_and_the_nav_bound_fail_their_criteria() {
+        let (mut r, sc) = report(Mode::Lockstep);
+        r.crashes = 1;
+        r.nav.pos_err_max_m = 5.01;
+        let c = criteria(&r, &sc);
+        assert_eq!(verdict(&c, "crashes"), Verdict::Fail);
+        assert_eq!(verdict(&c, "nav_pos_err_max_m"), Verdict::Fail);
+        r.crashes = 0;
+        r.nav.pos_err_max_m = 5.0;
+        assert!(criteria(&r, &sc).iter().all(|c| c.verdict == Verdict::Pass));
+    }
+
+    #[test]
+    fn proc_sampling_reads_this_process() {
+        let me = std::process::id();
+        let kb = rss_kb(me).expect("VmRSS");
+        assert!(kb > 100, "{kb} kB");
+        // Burn 0.3 s of CPU (by the kernel's account, not the wall clock); /proc's figure
+        // agrees with getrusage's to a few clock ticks.
+        fn ru_s() -> f64 {
+            // SAFETY: getrusage on a struct we own.
+            let mut ru: libc::rusage = unsafe { core::mem::zeroed() };
+            unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };
+            ru.ru_utime.tv_sec as f64
+                + ru.ru_utime.tv_usec as f64 * 1e-6
+                + ru.ru_stime.tv_sec as f64
+                + ru.ru_stime.tv_usec as f64 * 1e-6
+        }
+        let start = ru_s();
+        let mut x = 0u64;
+        while ru_s() - start < 0.3 {
+            for i in 0..100_000u64 {
+                x = x.wrapping_mul(31).wrapping_add(i);
+            }
+        }
+        std::hint::black_box(x);
+        let proc_s = cpu_s(me).expect("utime + stime");
+        let ru = ru_s();
+        assert!(proc_s >= 0.2, "{proc_s} s");
+        assert!(
+            (proc_s - ru).abs() < 0.1,
+            "/proc {proc_s} s, getrusage {ru} s"
+        );
+        assert_eq!(rss_kb(u32::MAX), None);
+    }
+
+    #[test]
+    fn bad_bounds_name_their_option() {
+        let b = Bounds {
+            nav_pos_err_max_m: f64::NAN,
+            ..Default::default()
+        };
+        assert!(
+            b.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("--max-nav-error-m")
+        );
+        let b = Bounds {
+            settle_s: -1.0,
+            ..Default::default()
+        };
+        assert!(b.validate().unwrap_err().to_string().contains("--settle-s"));
+        assert!(Bounds::default().validate().is_ok());
+    }
 }
