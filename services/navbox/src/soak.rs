@@ -692,7 +692,8 @@ impl<'a> Monitor<'a> {
             batch.push(m);
         }
         for e in evaluate(self.traj.as_ref(), &batch) {
-            while e.t_s > self.interval_end_s {
+            // (1 us of slack: 240.00000000000003 s is the solution of 240 s.)
+            while e.t_s > self.interval_end_s + 1e-6 {
                 self.close_interval(children);
             }
             let err = e.pos_err_ned_m.norm();
