@@ -316,3 +316,60 @@ fn an_interrupted_soak_still_reports_and_leaves_nothing_behind() {
         let _ = std::fs::remove_dir_all(&d);
     }
 }
+
+/// The fault-injection hook: an observer given to the soak (as `navbox chaos` will) kills a
+/// child by name through the supervision loop; with `--restart on-failure` (real time) the
+/// child is started again, rejoins, and the soak counts the restart and the crash.
+#[test]
+fn an_injected_kill_is_restarted_and_counted() {
+    use navbox::supervise::{Children, Observer, Restart};
+    let _one = serial();
+    struct KillOnce {
+        at: Option<Instant>,
+        done: bool,
+    }
+    impl Observer for KillOnce {
+        fn started(&mut self, _t0: u64) {
+            self.at = Some(Instant::now() + Duration::from_secs(8));
+        }
+        fn tick(&mut self, children: &Children<'_>) {
+            if !self.done && self.at.is_some_and(|t| Instant::now() >= t) {
+                self.done = children.signal("imu-frontend", libc::SIGKILL);
+            }
+        }
+    }
+    let d = out_dir("soak-injected");
+    let scenario = navbox::scenario::load(
+        "soak-jamming",
+        &["duration_s=25".into(), "mode=\"realtime\"".into()],
+    )
+    .unwrap();
+    let mut req = navbox::soak::SoakRequest {
+        scenario,
+        out_dir: d.clone(),
+        bin_dir: bin("navbox").parent().unwrap().to_path_buf(),
+        interval_s: 5.0,
+        checkpoint_s: 5.0,
+        bounds: navbox::soak::Bounds {
+            warmup_s: 0.0,
+            ..Default::default()
+        },
+        restart: Restart::OnFailure,
+        injector: Some(Box::new(KillOnce {
+            at: None,
+            done: false,
+        })),
+        print: false,
+    };
+    let term = std::sync::atomic::AtomicBool::new(false);
+    let r = navbox::soak::soak(&mut req, &term).expect("soak");
+    assert_eq!(r.restarts.get("imu-frontend"), Some(&1), "{:?}", r.restarts);
+    assert_eq!(r.crashes, 1);
+    assert!(!r.pass, "an (injected) crash fails the crashes criterion");
+    let c = r.criteria.iter().find(|c| c.name == "crashes").unwrap();
+    assert_eq!((c.value, c.verdict), (1.0, Verdict::Fail));
+    // The system ran on to the end with the restarted front-end.
+    assert!(r.complete && r.simulated_s > 24.0, "{r:?}");
+    assert!(ipc_leftovers(std::process::id()).is_empty());
+    let _ = std::fs::remove_dir_all(&d);
+}
