@@ -15,6 +15,7 @@ pub mod outdir;
 pub mod plots;
 pub mod run;
 pub mod scenario;
+pub mod soak;
 pub mod supervise;
 pub mod system;
 pub mod top;

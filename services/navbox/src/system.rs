@@ -46,6 +46,7 @@ impl SystemConfig {
             members: MEMBERS.to_vec(),
             ipc_root: None,
             receive: sc.run.receive,
+            recording: Default::default(),
         };
         let traj = navbox_trajectory::build(&sc.trajectory)?;
         let t0 = traj.truth(0.0);
