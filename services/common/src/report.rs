@@ -89,6 +89,20 @@ impl TopicCounters {
     }
 }
 
+/// A peer this process waited on was alive but silent past the peer timeout (stopped,
+/// stalled, starved of CPU): when that was noticed and when the peer was heard again.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PeerSilence {
+    pub peer: String,
+    /// `CLOCK_MONOTONIC` when the silence was noticed, ns.
+    pub detected_mono_ns: u64,
+    /// How long the peer had been silent then, ms.
+    pub silent_ms_at_detection: f64,
+    /// `CLOCK_MONOTONIC` when it was heard again, ns (0: not before the end).
+    pub resumed_mono_ns: u64,
+}
+
 /// Outcome of a process.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -116,6 +130,9 @@ pub struct ProcessReport {
     pub max_rss_kb: u64,
     /// The service's own typed figures (each service documents its struct).
     pub figures: serde_json::Value,
+    /// Silences of live peers noticed by the runner (at most the first 1024).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub peer_silences: Vec<PeerSilence>,
 }
 
 impl ProcessReport {

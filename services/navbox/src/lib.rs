@@ -6,6 +6,7 @@
 
 pub mod evaluate;
 pub mod export;
+pub mod faults;
 pub mod inproc;
 pub mod install;
 pub mod jssweep;

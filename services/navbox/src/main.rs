@@ -65,6 +65,11 @@ enum Cmd {
         #[arg(long, default_value_t = 2.0)]
         margin_s: f64,
     },
+    /// Fault injection: a real-time three-process run (restart on failure) with process
+    /// faults (kill, stop) and topic faults (drop, dup, reorder, nan, backwards, delay, fill)
+    /// injected; writes chaos.json (per fault kind: injected, detected by whom and how fast,
+    /// recovered and how fast) and prints a table.
+    Chaos(ChaosArgs),
     /// Turn a run's recordings (postcard) back into CSV.
     Export {
         /// A run's output directory (or its `rec/` directory).
@@ -104,6 +109,32 @@ struct RunArgs {
     /// system (`on-failure`, at most 5 times each), as systemd's `Restart=on-failure` does.
     #[arg(long, value_enum, default_value_t = navbox::supervise::Restart::No)]
     restart: navbox::supervise::Restart,
+}
+
+#[derive(clap::Args)]
+struct ChaosArgs {
+    /// Built-in scenario name or TOML file.
+    #[arg(long, default_value = "static")]
+    scenario: String,
+    /// Override the scenario duration, s.
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// The faults, e.g. `kill:nav-computer@8s,stop:imu@12s+1.5s,nan:imu@5s+1s:0.1` or
+    /// `random:kill=3,stop=2,nan=2` (see `navbox::faults` for the grammar).
+    #[arg(long)]
+    faults: String,
+    /// Override the scenario seed (also draws the random faults).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Position error bound of "recovered", m.
+    #[arg(long, default_value_t = 5.0)]
+    nav_bound_m: f64,
+    /// Output directory (default: navbox-out/<scenario>-chaos).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Override any scenario value (repeatable); the mode is always realtime.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
 }
 
 #[derive(clap::Args)]
@@ -368,8 +399,73 @@ fn js_sweep(a: JsSweepArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn chaos(a: ChaosArgs) -> anyhow::Result<()> {
+    let spec = navbox::faults::parse_faults(&a.faults)?;
+    if !(a.nav_bound_m.is_finite() && a.nav_bound_m > 0.0) {
+        anyhow::bail!("--nav-bound-m {}: must be finite and > 0", a.nav_bound_m);
+    }
+    let mut set = a.set.clone();
+    if let Some(d) = a.duration_s {
+        set.push(format!("duration_s={d}"));
+    }
+    if let Some(s) = a.seed {
+        set.push(format!("seed={s}"));
+    }
+    set.push("mode=\"realtime\"".into());
+    let scenario = load(&a.scenario, &set).map_err(|e| anyhow::anyhow!("invalid scenario: {e}"))?;
+    let out = a
+        .out
+        .unwrap_or_else(|| PathBuf::from("navbox-out").join(format!("{}-chaos", scenario.name)));
+    let term = navbox_runtime::process::install_termination_handler();
+    let mut req = navbox::faults::ChaosRequest {
+        run: RunRequest {
+            scenario,
+            out_dir: out.clone(),
+            bin_dir: navbox::supervise::bin_dir(),
+            print: false,
+            in_process: false,
+            restart: navbox::supervise::Restart::OnFailure,
+        },
+        spec_text: a.faults.clone(),
+        spec,
+        nav_bound_m: a.nav_bound_m,
+    };
+    let r = navbox::faults::run_chaos(&mut req, &term).context("navbox chaos")?;
+    say!(
+        "navbox chaos: {} ({} s, seed {}), {} faults, restarts {:?}, shared-memory leftovers {}",
+        r.scenario,
+        r.duration_s,
+        r.seed,
+        r.faults.len(),
+        r.restarts,
+        r.shm_leftover_files
+    );
+    for f in &r.faults {
+        say!(
+            "  {:>7.2} s {:<9} {:<13} {} | {} | {}",
+            f.at_s,
+            f.kind,
+            f.target,
+            if f.detected_by.is_empty() {
+                "undetected".to_string()
+            } else {
+                f.detected_by.join("; ")
+            },
+            f.response,
+            match f.recovery_s {
+                Some(s) => format!("recovered in {s:.2} s"),
+                None => "NOT recovered".into(),
+            }
+        );
+    }
+    say!("{}", navbox::faults::table(&r));
+    say!("  chaos.json in {}", out.display());
+    Ok(())
+}
+
 fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
     match cmd {
+        Cmd::Chaos(a) => chaos(a),
         Cmd::JsSweep(a) => js_sweep(a),
         Cmd::Mc(a) => {
             let mut set = a.set.clone();

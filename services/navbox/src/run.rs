@@ -2,12 +2,13 @@
 
 use crate::evaluate::{RunFacts, print_summary, summarise};
 use crate::scenario::Scenario;
-use crate::supervise::{Restart, SuperviseError, run_services};
+use crate::supervise::{NoHook, Restart, SuperviseError, SupervisorHook, run_services_hooked};
 use crate::system::SystemConfig;
 use anyhow::Context;
 use navbox_common::fsutil::write_atomic;
 use navbox_common::report::ProcessReport;
 use navbox_common::time::Mode;
+use navbox_runtime::faults::TopicFault;
 use navbox_runtime::transport::Domain;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -31,6 +32,17 @@ pub struct RunRequest {
 /// Run a scenario (on the three processes, or in this process) and evaluate it. Returns
 /// the summary.
 pub fn run(req: &RunRequest, term: &AtomicBool) -> anyhow::Result<crate::evaluate::Summary> {
+    run_hooked(req, term, &mut NoHook, &[])
+}
+
+/// [`run`] with a hook on the supervision loop (three processes only) and topic faults
+/// written into the publishing processes' configurations (`navbox chaos`).
+pub fn run_hooked(
+    req: &RunRequest,
+    term: &AtomicBool,
+    hook: &mut dyn SupervisorHook,
+    topic_faults: &[TopicFault],
+) -> anyhow::Result<crate::evaluate::Summary> {
     let out = &req.out_dir;
     if req.restart != Restart::No && (req.in_process || req.scenario.mode != Mode::Realtime) {
         anyhow::bail!(
@@ -53,19 +65,21 @@ pub fn run(req: &RunRequest, term: &AtomicBool) -> anyhow::Result<crate::evaluat
     let domain = Domain::unique();
     let sc = &req.scenario;
     write_atomic(&out.join("scenario.toml"), toml::to_string(sc)?.as_bytes())?;
-    let sys = SystemConfig::from_scenario(sc, &domain.id, &out_abs)?;
+    let mut sys = SystemConfig::from_scenario(sc, &domain.id, &out_abs)?;
+    sys.run.faults = topic_faults.to_vec();
     let wall0 = Instant::now();
     if req.in_process {
         return run_in_this_process(req, &sys, term, wall0);
     }
     sys.write_process_configs(&out.join("config"))?;
-    let result = run_services(
+    let result = run_services_hooked(
         &req.bin_dir,
         out,
         term,
         Duration::from_millis(200),
         req.restart,
         |_| {},
+        hook,
     );
     let wall_s = wall0.elapsed().as_secs_f64();
     // Whatever happened, the domain's shared memory must not outlive the run.

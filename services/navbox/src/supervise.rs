@@ -298,6 +298,48 @@ fn spawn_child(
     })
 }
 
+/// A child as a [`SupervisorHook`] sees it.
+#[derive(Debug, Clone, Copy)]
+pub struct ChildView<'a> {
+    pub name: &'a str,
+    pub pid: u32,
+    /// Which start of this child (0: the first; each restart counts one up).
+    pub generation: u32,
+    /// Started and not yet reaped.
+    pub running: bool,
+}
+
+/// An observer of the supervision loop after the start (`navbox chaos`'s fault injector;
+/// a soak's monitor). Every method has a no-op default.
+pub trait SupervisorHook {
+    /// Every turn of the loop (about every 10 ms); `t0`: scenario time 0 on
+    /// `CLOCK_MONOTONIC`.
+    fn tick(&mut self, t0: MonoNs, children: &[ChildView<'_>]) {
+        let _ = (t0, children);
+    }
+    /// A child was reaped at `at_mono_ns` (`CLOCK_MONOTONIC`).
+    fn exited(&mut self, child: ChildView<'_>, outcome: &ChildOutcome, at_mono_ns: MonoNs) {
+        let _ = (child, outcome, at_mono_ns);
+    }
+    /// A restarted child said `READY` and was sent the run's `START` (it rejoins).
+    fn rejoined(&mut self, child: ChildView<'_>, at_mono_ns: MonoNs) {
+        let _ = (child, at_mono_ns);
+    }
+}
+
+/// The hook that observes nothing.
+pub struct NoHook;
+impl SupervisorHook for NoHook {}
+
+fn view(r: &Running) -> ChildView<'_> {
+    ChildView {
+        name: &r.name,
+        pid: r.child.id(),
+        generation: r.generation,
+        running: r.outcome.is_none(),
+    }
+}
+
 /// Start the services, run them to completion and return how each ended.
 /// `realtime_margin` is how far in the future scenario time 0 is placed after all are ready.
 /// `restart`: what to do when a child fails after the start (see [`Restart`]).
@@ -308,6 +350,27 @@ pub fn run_services(
     realtime_margin: Duration,
     restart: Restart,
     on_start: impl FnOnce(MonoNs),
+) -> Result<Vec<ChildOutcome>, SuperviseError> {
+    run_services_hooked(
+        bin_dir,
+        out_dir,
+        term,
+        realtime_margin,
+        restart,
+        on_start,
+        &mut NoHook,
+    )
+}
+
+/// [`run_services`] with a [`SupervisorHook`] called from the supervision loop.
+pub fn run_services_hooked(
+    bin_dir: &Path,
+    out_dir: &Path,
+    term: &AtomicBool,
+    realtime_margin: Duration,
+    restart: Restart,
+    on_start: impl FnOnce(MonoNs),
+    hook: &mut dyn SupervisorHook,
 ) -> Result<Vec<ChildOutcome>, SuperviseError> {
     let logs = out_dir.join("logs");
     std::fs::create_dir_all(&logs)?;
@@ -389,10 +452,20 @@ pub fn run_services(
             if rdy && let Some(mut stdin) = r.stdin.take() {
                 writeln!(stdin, "START {t0}")?;
                 stdin.flush()?;
+                hook.rejoined(view(r), navbox_runtime::clock::mono_now().ns());
             }
+        }
+        {
+            let views: Vec<ChildView<'_>> = running.iter().map(view).collect();
+            hook.tick(t0, &views);
         }
         if let Some(f) = poll_exits(&mut running) {
             let o = running[f].outcome.clone().unwrap_or_default();
+            hook.exited(
+                view(&running[f]),
+                &o,
+                navbox_runtime::clock::mono_now().ns(),
+            );
             if !o.ok() && restart == Restart::OnFailure && restarts[f] < MAX_RESTARTS {
                 settle(&ready_rx, &mut running, &mut ready, f);
                 restarts[f] += 1;

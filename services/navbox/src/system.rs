@@ -45,6 +45,7 @@ impl SystemConfig {
             peer_timeout_s: sc.run.peer_timeout_s,
             members: MEMBERS.to_vec(),
             ipc_root: None,
+            faults: Vec::new(),
         };
         let traj = navbox_trajectory::build(&sc.trajectory)?;
         let t0 = traj.truth(0.0);

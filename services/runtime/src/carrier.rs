@@ -9,6 +9,7 @@
 //! covers is already in the data queues.
 
 use crate::clock::Clock;
+use crate::faults::FaultStage;
 use crate::runner::{Carrier, Incoming, RunError};
 use crate::transport::{Domain, Endpoint, PeerState, Pub, Sub, SubStats, TransportError};
 use navbox_common::report::TopicCounters;
@@ -18,6 +19,8 @@ use navbox_protocol::{
     IMU, ImuSample, Msg, NAV_SOLUTION, NavSolution, Progress, SourceId, TopicId, TrackingEvent,
     progress_topic,
 };
+use std::cell::RefCell;
+use std::rc::Rc;
 use std::time::Duration;
 
 /// The publisher and subscriber of any data topic: one variant per [`TopicId`], with its
@@ -120,6 +123,17 @@ pub struct IpcCarrier {
     subs: Vec<AnySub>,
     progress_pub: Pub<Progress>,
     progress_subs: Vec<(SourceId, Sub<Progress>)>,
+    /// Topic faults (`navbox chaos`); `None`, the normal case, costs one test per publish.
+    faults: Option<Rc<RefCell<FaultStage>>>,
+}
+
+/// Send on the publisher of `msg`'s topic.
+fn send_on(pubs: &mut [AnyPub], msg: &Msg) -> Result<(), TransportError> {
+    let t = msg.topic();
+    match pubs.iter_mut().find(|p| p.topic() == t) {
+        Some(p) => p.send(msg),
+        None => Ok(()),
+    }
 }
 
 impl IpcCarrier {
@@ -179,7 +193,14 @@ impl IpcCarrier {
             subs,
             progress_pub,
             progress_subs,
+            faults: None,
         })
+    }
+
+    /// Put a fault stage in the publish path (see [`crate::faults`]); the caller keeps a
+    /// handle to read its counters at the end.
+    pub fn set_faults(&mut self, stage: Rc<RefCell<FaultStage>>) {
+        self.faults = Some(stage);
     }
 
     pub fn endpoint(&self) -> &Endpoint {
@@ -206,9 +227,15 @@ impl Carrier for IpcCarrier {
         self.ep.seq_epoch()
     }
     fn publish(&mut self, msg: &Msg) -> Result<(), RunError> {
-        let t = msg.topic();
-        if let Some(p) = self.pubs.iter_mut().find(|p| p.topic() == t) {
-            p.send(msg)?;
+        match &self.faults {
+            None => send_on(&mut self.pubs, msg)?,
+            Some(f) => {
+                let pubs = &mut self.pubs;
+                f.borrow_mut()
+                    .publish(msg, crate::clock::mono_now().ns(), &mut |m| {
+                        send_on(pubs, m)
+                    })?
+            }
         }
         Ok(())
     }
@@ -224,6 +251,11 @@ impl Carrier for IpcCarrier {
         Ok(())
     }
     fn receive(&mut self, into: &mut Vec<Incoming>) -> Result<(), RunError> {
+        if let Some(f) = &self.faults {
+            let pubs = &mut self.pubs;
+            f.borrow_mut()
+                .poll(crate::clock::mono_now().ns(), &mut |m| send_on(pubs, m))?;
+        }
         // Watermarks first: what they cover is then already in the data queues.
         for (from, s) in &mut self.progress_subs {
             while let Some(r) = s.try_recv()? {

@@ -24,6 +24,7 @@
 
 use crate::carrier::IpcCarrier;
 use crate::clock::MonotonicClock;
+use crate::faults::FaultStage;
 use crate::runner::{RunError, Runner, RunnerConfig};
 use crate::sink::FileSink;
 use crate::transport::{Domain, TransportError};
@@ -35,9 +36,11 @@ use navbox_common::time::{Mode, MonoTime, RealtimeMap, ScenarioTime};
 use navbox_protocol::{SourceId, TopicId};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
+use std::cell::RefCell;
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::rc::Rc;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
@@ -61,6 +64,10 @@ pub struct RunConfig {
     /// `transport::DEFAULT_ROOT_BASE`, under `/tmp`); a deployment names one outside `/tmp`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ipc_root: Option<PathBuf>,
+    /// Topic faults to inject on this process's outputs (`navbox chaos`; see
+    /// [`crate::faults`]). Empty: no fault stage at all.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub faults: Vec<crate::faults::TopicFault>,
 }
 
 impl RunConfig {
@@ -106,6 +113,10 @@ impl RunConfig {
                 "run.peer_timeout_s",
                 format!("must be in [0.1, 3600] s, got {}", self.peer_timeout_s),
             ));
+        }
+        for (i, f) in self.faults.iter().enumerate() {
+            f.validate()
+                .map_err(|e| ConfigError::new("run", format!("run.faults[{i}]"), e))?;
         }
         Ok(())
     }
@@ -538,6 +549,23 @@ fn run_process<S: DeserializeOwned>(
     let outputs = svc.outputs();
     let domain = cfg.run.domain()?;
     let mut carrier = IpcCarrier::open(&domain, process, &inputs, &outputs, &cfg.run.members)?;
+    let faults: Vec<crate::faults::TopicFault> = cfg
+        .run
+        .faults
+        .iter()
+        .filter(|f| crate::faults::fault_topic(&f.topic).is_some_and(|t| outputs.contains(&t)))
+        .cloned()
+        .collect();
+    let stage = (!faults.is_empty()).then(|| {
+        tracing::warn!(
+            faults = faults.len(),
+            "fault injection on this process's outputs"
+        );
+        Rc::new(RefCell::new(FaultStage::new(&faults, cfg.run.seed)))
+    });
+    if let Some(s) = &stage {
+        carrier.set_faults(Rc::clone(s));
+    }
     let mut sink = FileSink::new(&cfg.run.rec_dir());
     lock_memory();
     let t0 = match &args.epoch_file {
@@ -574,6 +602,12 @@ fn run_process<S: DeserializeOwned>(
     let (result, outcome) = runner.run();
     let report = outcome.reports.into_iter().next().unwrap_or_default();
     let written = write_report(&cfg.run.proc_dir(), &report);
+    if let Some(s) = &stage {
+        let path = cfg.run.proc_dir().join(format!("{name}.faults.json"));
+        let text = serde_json::to_string_pretty(&s.borrow().stats())
+            .unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"));
+        write_atomic(&path, text.as_bytes())?;
+    }
     result?;
     written?;
     Ok(report)

@@ -44,7 +44,7 @@
 use crate::clock::Clock;
 use crate::record::RecordError;
 use crate::transport::{PeerState, SubStats, TransportError};
-use navbox_common::report::{LatencyHist, ProcessReport, TopicCounters};
+use navbox_common::report::{LatencyHist, PeerSilence, ProcessReport, TopicCounters};
 use navbox_common::service::{InputSpec, Outbox, Rejection, Service, ServiceError};
 use navbox_common::time::{Mode, MonoTime, RealtimeMap, ScenarioTime};
 use navbox_protocol::{Health, Msg, Progress, SourceId, TopicId, health_state};
@@ -358,7 +358,13 @@ pub struct Runner<'a, C: Carrier> {
     liveness: Option<&'a mut dyn Liveness>,
     /// The dead or gone peer being waited for to rejoin (real time), once announced.
     awaiting_rejoin: Option<SourceId>,
+    /// The live but silent peer being waited on, once noticed.
+    silent_peer: Option<SourceId>,
+    silences: Vec<PeerSilence>,
 }
+
+/// At most this many peer silences are kept for the report.
+const MAX_SILENCES: usize = 1024;
 
 const NS_1S: u64 = 1_000_000_000;
 
@@ -472,6 +478,8 @@ impl<'a, C: Carrier> Runner<'a, C> {
             wall0: Instant::now(),
             liveness: None,
             awaiting_rejoin: None,
+            silent_peer: None,
+            silences: Vec::new(),
         }
     }
 
@@ -565,6 +573,13 @@ impl<'a, C: Carrier> Runner<'a, C> {
                 if let Some(p) = self.awaiting_rejoin.take() {
                     tracing::info!(peer = p.process_name(), "the peer is back; running");
                     self.status(&format!("running ({} is back)", p.process_name()));
+                }
+                if let Some(p) = self.silent_peer.take() {
+                    tracing::info!(peer = p.process_name(), "the silent peer is heard again");
+                    self.status(&format!("running ({} is heard again)", p.process_name()));
+                    if let Some(s) = self.silences.last_mut() {
+                        s.resumed_mono_ns = self.clock.now().ns();
+                    }
                 }
                 if self.realtime().is_some() {
                     self.carrier.notify()?;
@@ -1002,6 +1017,14 @@ impl<'a, C: Carrier> Runner<'a, C> {
         state: Option<u32>,
     ) -> Result<(), RunError> {
         let (cpu_s, max_rss_kb) = crate::clock::process_usage();
+        // The transport's header checks (sequence gaps, duplicate or older sequence
+        // numbers) count there, not in the runner's counters: both go into the health.
+        let (mut gaps, mut refused) = (0u64, 0u64);
+        for inp in &self.nodes[i].inputs {
+            let st = self.carrier.input_stats(inp.spec.topic);
+            gaps += st.seq_gaps;
+            refused += st.rejected;
+        }
         let n = &mut self.nodes[i];
         let sh = n.svc.health();
         let mut h = Health {
@@ -1012,6 +1035,8 @@ impl<'a, C: Carrier> Runner<'a, C> {
             max_rss_kb,
             ..Default::default()
         };
+        h.input_seq_gaps = gaps;
+        h.inputs_rejected = refused;
         for inp in &n.inputs {
             h.inputs_received += inp.counters.received;
             h.inputs_rejected += inp.counters.rejected;
@@ -1296,7 +1321,30 @@ impl<'a, C: Carrier> Runner<'a, C> {
                             waiting,
                         });
                     }
-                    PeerState::Alive => {}
+                    PeerState::Alive => {
+                        if self.silent_peer != Some(peer) {
+                            // Noticed once per silence: a stopped or stalled peer.
+                            self.silent_peer = Some(peer);
+                            tracing::warn!(
+                                peer = peer.process_name(),
+                                silent_ms = silent.as_secs_f64() * 1e3,
+                                waiting = %waiting,
+                                "peer is alive but silent past the peer timeout"
+                            );
+                            self.status(&format!(
+                                "degraded: {} is alive but silent",
+                                peer.process_name()
+                            ));
+                            if self.silences.len() < MAX_SILENCES {
+                                self.silences.push(PeerSilence {
+                                    peer: peer.process_name().to_string(),
+                                    detected_mono_ns: self.clock.now().ns(),
+                                    silent_ms_at_detection: silent.as_secs_f64() * 1e3,
+                                    resumed_mono_ns: 0,
+                                });
+                            }
+                        }
+                    }
                 }
             }
         }
@@ -1324,6 +1372,7 @@ impl<'a, C: Carrier> Runner<'a, C> {
                     cpu_s,
                     max_rss_kb,
                     figures: n.svc.figures(),
+                    peer_silences: self.silences.clone(),
                     ..Default::default()
                 };
                 for inp in &n.inputs {
