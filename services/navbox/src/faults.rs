@@ -1094,15 +1094,14 @@ fn peer_detections(
                     .push("nav-computer: gnss_pvt publisher restart (new sequence epoch)".into());
             }
         }
-        "imu-frontend" => {
+        "imu-frontend"
             if f.kind == FaultKind::Kill
                 && d.reports
                     .get("nav-computer")
-                    .is_some_and(|r| r.topic("imu").restarts > 0)
-            {
-                o.detected_by
-                    .push("nav-computer: imu publisher restart (new sequence epoch)".into());
-            }
+                    .is_some_and(|r| r.topic("imu").restarts > 0) =>
+        {
+            o.detected_by
+                .push("nav-computer: imu publisher restart (new sequence epoch)".into());
         }
         _ => {}
     }
