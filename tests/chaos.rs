@@ -143,13 +143,12 @@ fn kill_and_restart_is_detected_recovered_and_leaves_no_shared_memory() {
     }
     assert_eq!(get(&r, "/kinds/kill/injected"), 3);
     assert_eq!(get(&r, "/kinds/kill/recovered"), 3);
-    // The nav computer (the IMU's consumer) was killed first, the IMU front-end after: the
-    // consumer counted at least what the last producer published. Aiding (nav computer ->
-    // receiver) lost both ends: not checkable, and said so.
-    assert_accounting(&r, &["imu", "gnss_pvt"], "producer-restarted");
-    assert_eq!(
-        get(&r, "/accounting/aiding/rule"),
-        "both-restarted-unchecked"
+    // Every topic lost both ends in turn: each report covers only its process's last run,
+    // so the accounting says it cannot compare (and passes nothing off as checked).
+    assert_accounting(
+        &r,
+        &["imu", "gnss_pvt", "aiding"],
+        "both-restarted-unchecked",
     );
     assert!(ipc_leftovers(pid).is_empty(), "{:?}", ipc_leftovers(pid));
 }

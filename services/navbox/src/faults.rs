@@ -296,7 +296,29 @@ impl FaultSpec {
             let slot = (hi - lo) / kinds.len() as f64;
             for (i, kind) in kinds.into_iter().enumerate() {
                 let at_s = lo + slot * (i as f64 + rng.random::<f64>() * 0.5);
-                let target = if kind.is_process() {
+                let target = if kind == FaultKind::Kill {
+                    // Among the processes the launcher may still restart.
+                    let kills = |p: &str| {
+                        faults
+                            .iter()
+                            .filter(|f| f.kind == FaultKind::Kill && f.target == p)
+                            .count()
+                    };
+                    let open: Vec<&str> = SERVICES
+                        .iter()
+                        .copied()
+                        .filter(|p| kills(p) < MAX_RESTARTS as usize)
+                        .collect();
+                    if open.is_empty() {
+                        return Err(err(
+                            "random:kill",
+                            format!(
+                                "more kills than the launcher restarts ({MAX_RESTARTS} per process)"
+                            ),
+                        ));
+                    }
+                    open[rng.random_range(0..open.len())].to_string()
+                } else if kind.is_process() {
                     SERVICES[rng.random_range(0..SERVICES.len())].to_string()
                 } else {
                     let topics = navbox_runtime::faults::FAULT_TOPICS;
@@ -399,12 +421,78 @@ pub struct ProcessInjection {
     pub rejoined_mono_ns: u64,
 }
 
-/// Executes the process faults from the supervision loop (a [`SupervisorHook`]).
+/// What the launcher's monitor saw on the wire, across every restart of every process
+/// (a restarted process's recordings cover only its last run: a killed one never commits
+/// its files).
+#[derive(Debug, Default)]
+pub struct Monitored {
+    /// Navigation solutions, decimated to [`MONITOR_NAV_PERIOD_NS`]: (t_valid_ns, position
+    /// ECEF m, mode).
+    pub nav: Vec<(u64, [f64; 3], u32)>,
+    /// Health of every process.
+    pub health: Vec<Health>,
+    pub gnss_events: Vec<TrackingEvent>,
+}
+
+/// The monitor keeps one navigation solution per this period of scenario time, ns.
+pub const MONITOR_NAV_PERIOD_NS: u64 = 10_000_000;
+
+/// A read-only monitor in the launcher: subscribers on the navigation solution, health and
+/// tracking events, polled from the supervision loop.
+pub struct Monitor {
+    _ep: navbox_runtime::transport::Endpoint,
+    nav: navbox_runtime::transport::Sub<navbox_protocol::NavSolution>,
+    health: navbox_runtime::transport::Sub<Health>,
+    events: navbox_runtime::transport::Sub<TrackingEvent>,
+}
+
+impl Monitor {
+    pub fn open(
+        domain: &navbox_runtime::transport::Domain,
+    ) -> Result<Self, navbox_runtime::transport::TransportError> {
+        let ep =
+            navbox_runtime::transport::Endpoint::new(domain, navbox_protocol::SourceId::Launcher)?;
+        Ok(Monitor {
+            nav: ep.subscriber(&navbox_protocol::NAV_SOLUTION)?,
+            health: ep.subscriber(&navbox_protocol::HEALTH)?,
+            events: ep.subscriber(&navbox_protocol::GNSS_EVENTS)?,
+            _ep: ep,
+        })
+    }
+    /// Take what arrived into `into`.
+    pub fn poll(
+        &mut self,
+        into: &mut Monitored,
+    ) -> Result<(), navbox_runtime::transport::TransportError> {
+        while let Some(r) = self.nav.try_recv()? {
+            let t = r.msg.header.t_valid_ns;
+            if into
+                .nav
+                .last()
+                .is_none_or(|l| t >= l.0 + MONITOR_NAV_PERIOD_NS || t < l.0)
+            {
+                into.nav.push((t, r.msg.pos_ecef_m, r.msg.mode));
+            }
+        }
+        while let Some(r) = self.health.try_recv()? {
+            into.health.push(r.msg);
+        }
+        while let Some(r) = self.events.try_recv()? {
+            into.gnss_events.push(r.msg);
+        }
+        Ok(())
+    }
+}
+
+/// Executes the process faults from the supervision loop (a [`SupervisorHook`]) and
+/// monitors the system meanwhile.
 pub struct Injector {
     faults: Vec<Fault>,
     pub injections: Vec<ProcessInjection>,
     /// Scenario time 0 on `CLOCK_MONOTONIC` (known at the first tick).
     pub t0_mono_ns: MonoNs,
+    monitor: Option<Monitor>,
+    pub seen: Monitored,
 }
 
 fn signal(pid: u32, sig: i32) {
@@ -427,6 +515,8 @@ impl Injector {
             faults: faults.to_vec(),
             injections,
             t0_mono_ns: 0,
+            monitor: None,
+            seen: Monitored::default(),
         }
     }
 
@@ -444,9 +534,31 @@ impl Injector {
     }
 }
 
+impl Injector {
+    fn poll_monitor(&mut self) {
+        if let Some(m) = &mut self.monitor
+            && let Err(e) = m.poll(&mut self.seen)
+        {
+            tracing::warn!(error = %e, "the chaos monitor failed; detection and recovery figures stop here");
+            self.monitor = None;
+        }
+    }
+}
+
 impl SupervisorHook for Injector {
+    fn domain_open(&mut self, domain: &navbox_runtime::transport::Domain) {
+        match Monitor::open(domain) {
+            Ok(m) => self.monitor = Some(m),
+            Err(e) => tracing::warn!(error = %e, "cannot open the chaos monitor"),
+        }
+    }
+    fn domain_closing(&mut self) {
+        self.poll_monitor();
+        self.monitor = None;
+    }
     fn tick(&mut self, t0: MonoNs, children: &[ChildView<'_>]) {
         self.t0_mono_ns = t0;
+        self.poll_monitor();
         let now = navbox_runtime::clock::mono_now().ns();
         for inj in &mut self.injections {
             let f = &self.faults[inj.fault];
@@ -477,11 +589,13 @@ impl SupervisorHook for Injector {
         }
     }
     fn exited(&mut self, child: ChildView<'_>, outcome: &ChildOutcome, at: MonoNs) {
-        if let Some(inj) = self
-            .injections
-            .iter_mut()
-            .find(|i| i.pid == child.pid && i.injected_mono_ns != 0 && i.reaped_mono_ns == 0)
-        {
+        let faults = &self.faults;
+        if let Some(inj) = self.injections.iter_mut().find(|i| {
+            faults[i.fault].kind == FaultKind::Kill
+                && i.pid == child.pid
+                && i.injected_mono_ns != 0
+                && i.reaped_mono_ns == 0
+        }) {
             inj.reaped_mono_ns = at;
             inj.exit = outcome.describe();
         }
@@ -489,7 +603,10 @@ impl SupervisorHook for Injector {
     fn rejoined(&mut self, child: ChildView<'_>, at: MonoNs) {
         let faults = &self.faults;
         if let Some(inj) = self.injections.iter_mut().find(|i| {
-            faults[i.fault].target == child.name && i.reaped_mono_ns != 0 && i.rejoined_mono_ns == 0
+            faults[i.fault].kind == FaultKind::Kill
+                && faults[i.fault].target == child.name
+                && i.reaped_mono_ns != 0
+                && i.rejoined_mono_ns == 0
         }) {
             inj.rejoined_mono_ns = at;
         }
@@ -601,15 +718,20 @@ pub struct RunData {
     pub stage: BTreeMap<String, Vec<FaultStats>>,
     pub health: BTreeMap<String, Vec<Health>>,
     pub gnss_events: Vec<TrackingEvent>,
-    /// nav.csv rows: (t_s, err_pos_m, mode).
+    /// Monitored navigation solutions: (t_s, position error m, mode).
     pub nav: Vec<(f64, Option<f64>, u32)>,
     pub restarts: BTreeMap<String, u64>,
     pub shm_leftover_files: u64,
 }
 
 impl RunData {
-    /// Read a run's reports, fault-stage counters, health and event recordings and nav.csv.
-    pub fn load(out: &Path) -> anyhow::Result<Self> {
+    /// Read a run's reports and fault-stage counters; the navigation error (against the
+    /// trajectory's truth), health and events from what the monitor saw.
+    pub fn load(
+        out: &Path,
+        seen: &Monitored,
+        traj: &dyn navbox_trajectory::Trajectory,
+    ) -> anyhow::Result<Self> {
         use anyhow::Context;
         let mut reports = BTreeMap::new();
         let mut stage = BTreeMap::new();
@@ -627,43 +749,26 @@ impl RunData {
                 stage.insert(p.to_string(), s);
             }
         }
-        let rec = out.join("rec");
-        let mut health = BTreeMap::new();
-        for (p, short) in [
-            ("imu-frontend", "imu"),
-            ("gnss-receiver", "gnss"),
-            ("nav-computer", "nav"),
-        ] {
-            let path = rec.join(format!("health_{short}.nbrec"));
-            if path.exists() {
-                health.insert(
-                    p.to_string(),
-                    navbox_runtime::record::read_recording::<Health>(&path)?,
-                );
+        let mut health: BTreeMap<String, Vec<Health>> = BTreeMap::new();
+        for h in &seen.health {
+            if let Some(p) = navbox_protocol::SourceId::from_u32(h.header.source_id) {
+                health
+                    .entry(p.process_name().to_string())
+                    .or_default()
+                    .push(*h);
             }
         }
-        let ev = rec.join("gnss_events.nbrec");
-        let gnss_events = if ev.exists() {
-            navbox_runtime::record::read_recording::<TrackingEvent>(&ev)?
-        } else {
-            Vec::new()
-        };
-        let mut nav = Vec::new();
-        let mut rd = csv::Reader::from_path(out.join("nav.csv"))
-            .with_context(|| format!("{}", out.join("nav.csv").display()))?;
-        let hdr = rd.headers()?.clone();
-        let col = |name: &str| hdr.iter().position(|h| h == name);
-        let (ct, ce, cm) = (col("t_s"), col("err_pos_m"), col("mode"));
-        for row in rd.records() {
-            let row = row?;
-            let f = |c: Option<usize>| {
-                c.and_then(|c| row.get(c))
-                    .and_then(|v| v.parse::<f64>().ok())
-            };
-            if let Some(t) = f(ct) {
-                nav.push((t, f(ce), f(cm).unwrap_or(0.0) as u32));
-            }
-        }
+        let gnss_events = seen.gnss_events.clone();
+        let nav = seen
+            .nav
+            .iter()
+            .map(|(t, pos, mode)| {
+                let t_s = *t as f64 * 1e-9;
+                let truth = traj.truth(t_s).pos_ecef_m;
+                let err = (nalgebra::Vector3::from(*pos) - truth).norm();
+                (t_s, Some(err), *mode)
+            })
+            .collect();
         let summary: serde_json::Value = serde_json::from_str(
             &navbox_common::fsutil::read_input_text(&out.join("summary.json"))?,
         )?;
@@ -727,24 +832,29 @@ fn nav_ok_from(
     start
 }
 
-/// The consumer's health-counter delta across a fault: the first health message published
-/// after `first_ns` whose counter exceeds the last value before it, (t_pub_mono_ns, delta).
+/// When the consumer's health first reported a fault that began at `first_ns`: the first
+/// health message published after it whose counter exceeds the last value the same run of
+/// the consumer (its publisher epoch) had reported before it (0 for a run started since),
+/// (t_pub_mono_ns, delta).
 fn health_detection(
     health: &[Health],
     first_ns: u64,
     counter: fn(&Health) -> u64,
 ) -> Option<(u64, u64)> {
-    let before = health
-        .iter()
-        .filter(|h| h.header.t_pub_mono_ns < first_ns)
-        .map(counter)
-        .max()
-        .unwrap_or(0);
     health
         .iter()
         .filter(|h| h.header.t_pub_mono_ns >= first_ns)
-        .find(|h| counter(h) > before)
-        .map(|h| (h.header.t_pub_mono_ns, counter(h) - before))
+        .find_map(|h| {
+            let before = health
+                .iter()
+                .filter(|b| {
+                    b.header.seq_epoch == h.header.seq_epoch && b.header.t_pub_mono_ns < first_ns
+                })
+                .map(counter)
+                .max()
+                .unwrap_or(0);
+            (counter(h) > before).then(|| (h.header.t_pub_mono_ns, counter(h) - before))
+        })
 }
 
 /// Check "nothing lost that was acknowledged" on `topic`: every message the producer
@@ -870,13 +980,13 @@ pub fn analyse(
                     }
                 } else {
                     peer_detections(f, d, at, inj_s, &mut o, &mut detections, t0);
-                    let victim = d.reports.get(&f.target);
-                    if let Some(r) = victim.filter(|r| r.deadline_misses > 0) {
+                    // The stopped process itself, once continued: its health reports the
+                    // deadlines it missed (untimed: it could not say so while stopped).
+                    let own = d.health.get(&f.target).map(Vec::as_slice).unwrap_or(&[]);
+                    if let Some((_, n)) = health_detection(own, at, |h| h.deadline_misses) {
                         o.detected_by.push(format!(
-                            "{}: itself, deadline misses ({}, max lateness {:.0} ms)",
-                            f.target,
-                            r.deadline_misses,
-                            r.max_lateness_us * 1e-3
+                            "{}: itself, deadline misses (+{n} in its next health)",
+                            f.target
                         ));
                     }
                     let cont = (pi.continued_mono_ns != 0).then(|| to_s(pi.continued_mono_ns));
@@ -915,8 +1025,21 @@ pub fn analyse(
                 };
                 o.injected = st.injected > 0;
                 o.messages_affected = Some(st.injected);
+                let producer_killed_after = inj.injections.iter().any(|p| {
+                    let pf = &faults[p.fault];
+                    pf.kind == FaultKind::Kill
+                        && pf.target == prod
+                        && p.injected_mono_ns != 0
+                        && to_s(p.injected_mono_ns) >= start
+                });
                 if !o.injected {
-                    o.response = "no message fell in the window with the fault drawn".into();
+                    o.response = if producer_killed_after {
+                        format!(
+                            "not counted: {prod} was killed after the window and its fault counters died with it"
+                        )
+                    } else {
+                        "no message fell in the window with the fault drawn".into()
+                    };
                     outcomes.push(o);
                     continue;
                 }
@@ -1146,7 +1269,8 @@ pub fn run_chaos(
         // Without reports there is nothing to analyse: the failure is the result.
         res?;
     }
-    let d = RunData::load(out)?;
+    let traj = navbox_trajectory::build(&req.run.scenario.trajectory)?;
+    let d = RunData::load(out, &inj.seen, traj.as_ref())?;
     let (outcomes, kinds) = analyse(&faults, &inj, &d, req.nav_bound_m);
     let accounting = navbox_runtime::faults::FAULT_TOPICS
         .iter()
@@ -1288,6 +1412,20 @@ mod tests {
             s.resolve(60.0, 1.0, 1).unwrap(),
             s.resolve(60.0, 1.0, 2).unwrap()
         );
+        // Random kills spread over the processes the launcher may still restart.
+        let k = parse_faults("random:kill=15")
+            .unwrap()
+            .resolve(100.0, 1.0, 3)
+            .unwrap();
+        for p in SERVICES {
+            assert_eq!(k.iter().filter(|f| f.target == p).count(), 5);
+        }
+        assert!(
+            parse_faults("random:kill=16")
+                .unwrap()
+                .resolve(100.0, 1.0, 3)
+                .is_err()
+        );
         let e = parse_faults("kill:nav@70s")
             .unwrap()
             .resolve(60.0, 1.0, 0)
@@ -1323,6 +1461,83 @@ mod tests {
         let ok = nav_ok_from(&nav, 3.0, 2.0, 1.0).unwrap();
         assert!((ok - 5.7).abs() < 1e-9, "{ok}");
         assert_eq!(nav_ok_from(&nav, 0.0, 0.5, 1.0), None);
+    }
+
+    fn data(
+        published: u64,
+        c: navbox_common::report::TopicCounters,
+        restarts: [u64; 2],
+    ) -> RunData {
+        let mut reports = BTreeMap::new();
+        let mut prod = ProcessReport::default();
+        prod.topics.insert(
+            "imu".into(),
+            navbox_common::report::TopicCounters {
+                published,
+                ..Default::default()
+            },
+        );
+        let mut cons = ProcessReport::default();
+        cons.topics.insert("imu".into(), c);
+        reports.insert("imu-frontend".to_string(), prod);
+        reports.insert("nav-computer".to_string(), cons);
+        RunData {
+            reports,
+            stage: BTreeMap::new(),
+            health: BTreeMap::new(),
+            gnss_events: Vec::new(),
+            nav: Vec::new(),
+            restarts: [
+                ("imu-frontend".to_string(), restarts[0]),
+                ("nav-computer".to_string(), restarts[1]),
+            ]
+            .into(),
+            shm_leftover_files: 0,
+        }
+    }
+
+    #[test]
+    fn accounting_rules() {
+        use navbox_common::report::TopicCounters;
+        let c = TopicCounters {
+            received: 900,
+            rejected: 60,
+            seq_gaps: 40,
+            unused_at_end: 5,
+            ..Default::default()
+        };
+        // Nothing restarted: every message accounted for, exactly (unused is received).
+        let a = account(&data(1000, c, [0, 0]), "imu");
+        assert_eq!((a.rule.as_str(), a.ok, a.accounted), ("exact", true, 1000));
+        assert!(!account(&data(1001, c, [0, 0]), "imu").ok);
+        // A restarted consumer: the difference is the restart boundary, never negative.
+        let a = account(&data(1500, c, [0, 1]), "imu");
+        assert_eq!((a.ok, a.lost_at_restart_boundary), (true, 500));
+        assert!(!account(&data(900, c, [0, 1]), "imu").ok);
+        // A restarted producer: the consumer saw at least the last producer's messages.
+        assert!(account(&data(800, c, [1, 0]), "imu").ok);
+        assert!(!account(&data(1200, c, [1, 0]), "imu").ok);
+        // A dup adds a copy the consumer refuses; a held message at the end was never sent.
+        let mut d = data(990, c, [0, 0]);
+        let f = TopicFault {
+            kind: TopicFaultKind::Dup,
+            topic: "imu".into(),
+            start_s: 1.0,
+            duration_s: 1.0,
+            probability: 1.0,
+            delay_ms: 0.0,
+        };
+        d.stage.insert(
+            "imu-frontend".into(),
+            vec![FaultStats {
+                fault: f,
+                injected: 12,
+                first_mono_ns: 1,
+                last_mono_ns: 2,
+                unsent_at_end: 2,
+            }],
+        );
+        assert!(account(&d, "imu").ok);
     }
 
     #[test]

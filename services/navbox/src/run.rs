@@ -72,6 +72,7 @@ pub fn run_hooked(
         return run_in_this_process(req, &sys, term, wall0);
     }
     sys.write_process_configs(&out.join("config"))?;
+    hook.domain_open(&domain);
     let result = run_services_hooked(
         &req.bin_dir,
         out,
@@ -82,6 +83,7 @@ pub fn run_hooked(
         hook,
     );
     let wall_s = wall0.elapsed().as_secs_f64();
+    hook.domain_closing();
     // Whatever happened, the domain's shared memory must not outlive the run.
     // iceoryx2 keeps one persistent file per domain by design (the global management
     // segment, a node counter, created without ownership). The domain is ours alone, so it

@@ -325,6 +325,14 @@ pub trait SupervisorHook {
     fn rejoined(&mut self, child: ChildView<'_>, at_mono_ns: MonoNs) {
         let _ = (child, at_mono_ns);
     }
+    /// The run's iceoryx2 domain exists (before the children start): a hook may attach
+    /// to it read-only (a monitor).
+    fn domain_open(&mut self, domain: &navbox_runtime::transport::Domain) {
+        let _ = domain;
+    }
+    /// The children are gone and the domain is about to be checked and removed: release
+    /// whatever the hook opened in it.
+    fn domain_closing(&mut self) {}
 }
 
 /// The hook that observes nothing.
