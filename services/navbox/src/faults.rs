@@ -263,6 +263,8 @@ pub fn parse_faults(spec: &str) -> Result<FaultSpec, FaultSpecError> {
 
 /// Default window of a random topic fault, s.
 const RANDOM_TOPIC_WINDOW_S: f64 = 0.5;
+/// Default window of a random fill, s.
+const RANDOM_FILL_WINDOW_S: f64 = 1.5;
 /// Default probability of a random drop/dup/reorder/nan/backwards.
 const RANDOM_PROBABILITY: f64 = 0.2;
 /// Default delay, ms.
@@ -352,7 +354,11 @@ impl FaultSpec {
                     f.duration_s.get_or_insert(1.5 * peer_timeout_s);
                 }
                 FaultKind::Topic(k) => {
-                    f.duration_s.get_or_insert(RANDOM_TOPIC_WINDOW_S);
+                    f.duration_s.get_or_insert(match k {
+                        // Longer than the IMU queue (1024 samples at 1 kHz): it overflows.
+                        TopicFaultKind::Fill => RANDOM_FILL_WINDOW_S,
+                        _ => RANDOM_TOPIC_WINDOW_S,
+                    });
                     f.param.get_or_insert(match k {
                         TopicFaultKind::Delay => DEFAULT_DELAY_MS,
                         _ if explicit => 1.0,
@@ -832,6 +838,10 @@ fn nav_ok_from(
     start
 }
 
+/// A fault not reported within this long of its start (health is 1 Hz) was not reported;
+/// a later increase belongs to something else, ns.
+const HEALTH_HORIZON_NS: u64 = 2_500_000_000;
+
 /// When the consumer's health first reported a fault that began at `first_ns`: the first
 /// health message published after it whose counter exceeds the last value the same run of
 /// the consumer (its publisher epoch) had reported before it (0 for a run started since),
@@ -843,7 +853,10 @@ fn health_detection(
 ) -> Option<(u64, u64)> {
     health
         .iter()
-        .filter(|h| h.header.t_pub_mono_ns >= first_ns)
+        .filter(|h| {
+            h.header.t_pub_mono_ns >= first_ns
+                && h.header.t_pub_mono_ns <= first_ns.saturating_add(HEALTH_HORIZON_NS)
+        })
         .find_map(|h| {
             let before = health
                 .iter()
@@ -1110,6 +1123,10 @@ pub fn analyse(
                     o.detected_by.push(what);
                 }
                 o.response = match kind {
+                    TopicFaultKind::Fill if !o.detected => format!(
+                        "the burst of {} fit in {cons}'s queue: nothing lost",
+                        st.injected
+                    ),
                     TopicFaultKind::Drop | TopicFaultKind::Fill => {
                         format!("{cons} counted the missing messages as gaps and ran on")
                     }
@@ -1538,6 +1555,27 @@ mod tests {
             }],
         );
         assert!(account(&d, "imu").ok);
+    }
+
+    #[test]
+    fn health_detection_compares_within_one_run_of_the_consumer() {
+        let h = |t: u64, epoch: u32, rejected: u64| {
+            let mut x = Health {
+                inputs_rejected: rejected,
+                ..Default::default()
+            };
+            x.header.t_pub_mono_ns = t;
+            x.header.seq_epoch = epoch;
+            x
+        };
+        let rej: fn(&Health) -> u64 = |h| h.inputs_rejected;
+        // Same run: 5 before the fault, 5 at the next health (nothing new), 9 after.
+        let v = [h(10, 1, 5), h(20, 1, 5), h(30, 1, 9)];
+        assert_eq!(health_detection(&v, 15, rej), Some((30, 4)));
+        // The consumer restarted after the fault: its new run counts from 0.
+        let v = [h(10, 1, 5), h(20, 2, 0), h(30, 2, 2)];
+        assert_eq!(health_detection(&v, 15, rej), Some((30, 2)));
+        assert_eq!(health_detection(&[h(10, 1, 5), h(20, 1, 5)], 15, rej), None);
     }
 
     #[test]

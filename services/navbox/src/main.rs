@@ -452,9 +452,10 @@ fn chaos(a: ChaosArgs) -> anyhow::Result<()> {
                 f.detected_by.join("; ")
             },
             f.response,
-            match f.recovery_s {
-                Some(s) => format!("recovered in {s:.2} s"),
-                None => "NOT recovered".into(),
+            match (f.injected, f.recovery_s) {
+                (false, _) => "not injected".to_string(),
+                (true, Some(s)) => format!("recovered in {s:.2} s"),
+                (true, None) => "NOT recovered".into(),
             }
         );
     }
