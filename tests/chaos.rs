@@ -263,8 +263,9 @@ fn duplicates_reorder_and_backwards_are_rejected_and_counted() {
 
 /// Dropped messages are counted as sequence gaps, one for one; a burst larger than the
 /// consumer's queue (the publisher held 1.5 s of IMU, 1500 samples, for a 1024-sample
-/// queue) loses the overflow, counted as gaps too; a delay shows in the hop latency. Every
-/// message is still accounted for.
+/// queue) loses what overflows, counted as gaps too (how much depends on whether the
+/// consumer wakes mid-burst); a delay is counted late. Every message is still accounted
+/// for, exactly.
 #[test]
 fn drops_and_a_filled_queue_are_counted_as_gaps() {
     let (r, d, _) = chaos(
@@ -278,12 +279,16 @@ fn drops_and_a_filled_queue_are_counted_as_gaps() {
     assert_eq!(nav["topics"]["gnss_pvt"]["seq_gaps"], dropped);
     let filled = injected(&d, "imu-frontend", "fill", "imu");
     assert_eq!(filled, 1500);
+    // How much of the burst overflows depends on whether the consumer wakes while it is
+    // being sent; the verdict follows the count.
     let gaps = nav["topics"]["imu"]["seq_gaps"].as_u64().unwrap();
-    assert!(
-        gaps > 0 && gaps <= filled - 1000,
-        "{gaps} of a burst of {filled}"
-    );
-    for kind in ["drop", "fill", "delay"] {
+    // Never more than the burst (messages published around it can be overwritten too, so
+    // the queue size is no exact bound).
+    assert!(gaps <= filled, "{gaps} of a burst of {filled}");
+    let fill = faults_of(&r, "fill");
+    assert_eq!(fill[0]["detected"], gaps > 0, "{}", fill[0]);
+    assert_eq!(fill[0]["recovered"], true, "{}", fill[0]);
+    for kind in ["drop", "delay"] {
         let f = faults_of(&r, kind);
         assert_eq!(f.len(), 1);
         assert_eq!(f[0]["detected"], true, "{}", f[0]);
