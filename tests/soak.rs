@@ -322,17 +322,17 @@ fn an_interrupted_soak_still_reports_and_leaves_nothing_behind() {
 /// child is started again, rejoins, and the soak counts the restart and the crash.
 #[test]
 fn an_injected_kill_is_restarted_and_counted() {
-    use navbox::supervise::{Children, Observer, Restart};
+    use navbox::supervise::{Children, Restart, SupervisorHook};
     let _one = serial();
     struct KillOnce {
         at: Option<Instant>,
         done: bool,
     }
-    impl Observer for KillOnce {
+    impl SupervisorHook for KillOnce {
         fn started(&mut self, _t0: u64) {
             self.at = Some(Instant::now() + Duration::from_secs(8));
         }
-        fn tick(&mut self, children: &Children<'_>) {
+        fn tick(&mut self, _t0: u64, children: &Children<'_>) {
             if !self.done && self.at.is_some_and(|t| Instant::now() >= t) {
                 self.done = children.signal("imu-frontend", libc::SIGKILL);
             }

@@ -3,7 +3,7 @@
 //!
 //! What a soak measures, and how it stays bounded:
 //! - The processes are the deployed ones, started and supervised by the launcher
-//!   ([`crate::supervise::run_services_observed`]), in lockstep (simulated hours as fast as
+//!   ([`crate::supervise::run_services_hooked`]), in lockstep (simulated hours as fast as
 //!   possible) or real time (wall-clock hours). They run with `run.recording = "none"`: no
 //!   recordings and no side outputs, so the disk does not grow with the soak (reports, logs
 //!   and the nav computer's fixed-size checkpoint only).
@@ -26,7 +26,7 @@ pub mod plot;
 
 use crate::evaluate::evaluate;
 use crate::scenario::Scenario;
-use crate::supervise::{Children, Observer, Restart, SERVICES, SuperviseError};
+use crate::supervise::{Children, Restart, SERVICES, SuperviseError, SupervisorHook};
 use crate::system::SystemConfig;
 use anyhow::Context;
 use gnss_receiver::gnss::SatId;
@@ -143,7 +143,7 @@ pub struct SoakRequest {
     pub restart: Restart,
     /// A fault injector (`navbox chaos`): called on every supervision turn with the
     /// children (kill, stop, continue one by name); the soak counts the restarts.
-    pub injector: Option<Box<dyn Observer>>,
+    pub injector: Option<Box<dyn SupervisorHook>>,
     /// Print the criteria, a progress bar and the summary.
     pub print: bool,
 }
@@ -863,12 +863,12 @@ impl<'a> Monitor<'a> {
     }
 }
 
-impl Observer for Monitor<'_> {
+impl SupervisorHook for Monitor<'_> {
     fn started(&mut self, t0: MonoNs) {
         self.t0_mono = Some(t0);
         self.wall0 = Instant::now();
     }
-    fn tick(&mut self, children: &Children<'_>) {
+    fn tick(&mut self, _t0: MonoNs, children: &Children<'_>) {
         for name in SERVICES {
             let n = children.restarts(name);
             if n > 0 {
@@ -1053,31 +1053,32 @@ pub fn soak(req: &mut SoakRequest, term: &AtomicBool) -> anyhow::Result<SoakRepo
     }
     struct Both<'m, 'r> {
         mon: &'m mut Monitor<'r>,
-        injector: Option<&'m mut Box<dyn Observer>>,
+        injector: Option<&'m mut Box<dyn SupervisorHook>>,
     }
-    impl Observer for Both<'_, '_> {
+    impl SupervisorHook for Both<'_, '_> {
         fn started(&mut self, t0: MonoNs) {
             self.mon.started(t0);
             if let Some(i) = self.injector.as_mut() {
                 i.started(t0);
             }
         }
-        fn tick(&mut self, children: &Children<'_>) {
+        fn tick(&mut self, t0: MonoNs, children: &Children<'_>) {
             if let Some(i) = self.injector.as_mut() {
-                i.tick(children);
+                i.tick(t0, children);
             }
-            self.mon.tick(children);
+            self.mon.tick(t0, children);
         }
         fn period(&self) -> Duration {
             self.mon.period()
         }
     }
-    let result = crate::supervise::run_services_observed(
+    let result = crate::supervise::run_services_hooked(
         &req.bin_dir,
         &out,
         term,
         Duration::from_millis(200),
         req.restart,
+        |_| {},
         &mut Both {
             mon: &mut mon,
             injector: injector.as_mut(),

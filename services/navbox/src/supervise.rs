@@ -10,7 +10,7 @@
 //!   configuration and the run's `START t0`: it finds time 0 passed and rejoins the running
 //!   system (see `navbox_runtime::process`). Its log continues in the same file.
 //! * SIGINT/SIGTERM to the launcher stop the children the same way.
-//! * An [`Observer`] ([`run_services_observed`]) is called on every turn of the supervision
+//! * A [`SupervisorHook`] ([`run_services_hooked`]) is called on every turn of the supervision
 //!   loop with the live children ([`Children`]: pids, signals, restarts): a soak's monitor
 //!   samples them, a fault injector may kill or stop one (and the restart policy applies).
 //! * Afterwards the domain's shared-memory files are checked and removed.
@@ -301,21 +301,63 @@ fn spawn_child(
     })
 }
 
-/// Watches the running children from the supervision loop: a soak's monitor, a fault
+/// A child as a [`SupervisorHook`] sees it.
+#[derive(Debug, Clone, Copy)]
+pub struct ChildView<'a> {
+    pub name: &'a str,
+    pub pid: u32,
+    /// Which start of this child (0: the first; each restart counts one up).
+    pub generation: u32,
+    /// Started and not yet reaped.
+    pub running: bool,
+}
+
+/// Watches the supervision loop after the start: a soak's monitor, `navbox chaos`'s fault
 /// injector. Called from the launcher's one supervision thread; a turn must not block for
-/// long (the loop also reaps and restarts the children).
-pub trait Observer {
+/// long (the loop also reaps and restarts the children). Every method has a no-op default.
+pub trait SupervisorHook {
     /// Every child is ready; scenario time 0 is `t0` (`CLOCK_MONOTONIC`, ns), sent to them
     /// right after this returns.
     fn started(&mut self, t0: MonoNs) {
         let _ = t0;
     }
-    /// One turn of the loop (every [`Observer::period`] while the children run).
-    fn tick(&mut self, children: &Children<'_>);
+    /// One turn of the loop (every [`SupervisorHook::period`] while the children run).
+    fn tick(&mut self, t0: MonoNs, children: &Children<'_>) {
+        let _ = (t0, children);
+    }
     /// How long the loop sleeps between turns (a monitor that must keep up with queues
     /// asks for less than the default 10 ms).
     fn period(&self) -> Duration {
         Duration::from_millis(10)
+    }
+    /// A child was reaped at `at_mono_ns` (`CLOCK_MONOTONIC`).
+    fn exited(&mut self, child: ChildView<'_>, outcome: &ChildOutcome, at_mono_ns: MonoNs) {
+        let _ = (child, outcome, at_mono_ns);
+    }
+    /// A restarted child said `READY` and was sent the run's `START` (it rejoins).
+    fn rejoined(&mut self, child: ChildView<'_>, at_mono_ns: MonoNs) {
+        let _ = (child, at_mono_ns);
+    }
+    /// The run's iceoryx2 domain exists (before the children start): a hook may attach
+    /// to it read-only (a monitor).
+    fn domain_open(&mut self, domain: &navbox_runtime::transport::Domain) {
+        let _ = domain;
+    }
+    /// The children are gone and the domain is about to be checked and removed: release
+    /// whatever the hook opened in it.
+    fn domain_closing(&mut self) {}
+}
+
+/// The hook that observes nothing.
+pub struct NoHook;
+impl SupervisorHook for NoHook {}
+
+fn view(r: &Running) -> ChildView<'_> {
+    ChildView {
+        name: &r.name,
+        pid: r.child.id(),
+        generation: r.generation,
+        running: r.outcome.is_none(),
     }
 }
 
@@ -326,6 +368,10 @@ pub struct Children<'a> {
 }
 
 impl Children<'_> {
+    /// The children, in start order ([`SERVICES`]).
+    pub fn iter(&self) -> impl Iterator<Item = ChildView<'_>> {
+        self.running.iter().map(view)
+    }
     /// The children's names, in start order ([`SERVICES`]).
     pub fn names(&self) -> impl Iterator<Item = &str> {
         self.running.iter().map(|r| r.name.as_str())
@@ -360,17 +406,6 @@ impl Children<'_> {
     }
 }
 
-struct OnStart<F: FnOnce(MonoNs)>(Option<F>);
-
-impl<F: FnOnce(MonoNs)> Observer for OnStart<F> {
-    fn started(&mut self, t0: MonoNs) {
-        if let Some(f) = self.0.take() {
-            f(t0)
-        }
-    }
-    fn tick(&mut self, _children: &Children<'_>) {}
-}
-
 /// Start the services, run them to completion and return how each ended.
 /// `realtime_margin` is how far in the future scenario time 0 is placed after all are ready.
 /// `restart`: what to do when a child fails after the start (see [`Restart`]).
@@ -382,24 +417,26 @@ pub fn run_services(
     restart: Restart,
     on_start: impl FnOnce(MonoNs),
 ) -> Result<Vec<ChildOutcome>, SuperviseError> {
-    run_services_observed(
+    run_services_hooked(
         bin_dir,
         out_dir,
         term,
         realtime_margin,
         restart,
-        &mut OnStart(Some(on_start)),
+        on_start,
+        &mut NoHook,
     )
 }
 
-/// [`run_services`] with an [`Observer`] called on every turn of the supervision loop.
-pub fn run_services_observed(
+/// [`run_services`] with a [`SupervisorHook`] called from the supervision loop.
+pub fn run_services_hooked(
     bin_dir: &Path,
     out_dir: &Path,
     term: &AtomicBool,
     realtime_margin: Duration,
     restart: Restart,
-    observer: &mut dyn Observer,
+    on_start: impl FnOnce(MonoNs),
+    hook: &mut dyn SupervisorHook,
 ) -> Result<Vec<ChildOutcome>, SuperviseError> {
     let logs = out_dir.join("logs");
     std::fs::create_dir_all(&logs)?;
@@ -460,7 +497,8 @@ pub fn run_services_observed(
         );
     }
     let t0 = navbox_runtime::clock::mono_now().ns() + realtime_margin.as_nanos() as u64;
-    observer.started(t0);
+    on_start(t0);
+    hook.started(t0);
     for r in &mut running {
         if let Some(mut stdin) = r.stdin.take() {
             writeln!(stdin, "START {t0}")?;
@@ -481,10 +519,16 @@ pub fn run_services_observed(
             if rdy && let Some(mut stdin) = r.stdin.take() {
                 writeln!(stdin, "START {t0}")?;
                 stdin.flush()?;
+                hook.rejoined(view(r), navbox_runtime::clock::mono_now().ns());
             }
         }
         if let Some(f) = poll_exits(&mut running) {
             let o = running[f].outcome.clone().unwrap_or_default();
+            hook.exited(
+                view(&running[f]),
+                &o,
+                navbox_runtime::clock::mono_now().ns(),
+            );
             if !o.ok() && restart == Restart::OnFailure && restarts[f] < MAX_RESTARTS {
                 settle(&ready_rx, &mut running, &mut ready, f);
                 restarts[f] += 1;
@@ -515,10 +559,13 @@ pub fn run_services_observed(
                 })));
             }
         }
-        observer.tick(&Children {
-            running: &running,
-            restarts: &restarts,
-        });
+        hook.tick(
+            t0,
+            &Children {
+                running: &running,
+                restarts: &restarts,
+            },
+        );
         if running.iter().all(|r| r.outcome.is_some()) {
             return Ok(running
                 .into_iter()
@@ -526,7 +573,7 @@ pub fn run_services_observed(
                 .filter_map(|(r, n)| r.outcome.map(|o| ChildOutcome { restarts: n, ..o }))
                 .collect());
         }
-        std::thread::sleep(observer.period());
+        std::thread::sleep(hook.period());
     }
 }
 

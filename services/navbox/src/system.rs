@@ -47,6 +47,7 @@ impl SystemConfig {
             ipc_root: None,
             receive: sc.run.receive,
             recording: Default::default(),
+            faults: Vec::new(),
         };
         let traj = navbox_trajectory::build(&sc.trajectory)?;
         let t0 = traj.truth(0.0);

@@ -24,6 +24,7 @@
 
 use crate::carrier::IpcCarrier;
 use crate::clock::MonotonicClock;
+use crate::faults::FaultStage;
 use crate::runner::{ReceiveMode, RunError, Runner, RunnerConfig};
 use crate::sink::FileSink;
 use crate::transport::{Domain, TransportError};
@@ -35,9 +36,11 @@ use navbox_common::time::{Mode, MonoTime, RealtimeMap, ScenarioTime};
 use navbox_protocol::{SourceId, TopicId};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
+use std::cell::RefCell;
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::rc::Rc;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
@@ -67,6 +70,10 @@ pub struct RunConfig {
     /// What the process writes into `out_dir` as it runs (default: everything).
     #[serde(default, skip_serializing_if = "Recording::is_all")]
     pub recording: Recording,
+    /// Topic faults to inject on this process's outputs (`navbox chaos`; see
+    /// [`crate::faults`]). Empty: no fault stage at all.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub faults: Vec<crate::faults::TopicFault>,
 }
 
 /// What a service process writes into the run directory while it runs.
@@ -140,6 +147,10 @@ impl RunConfig {
                 "run.peer_timeout_s",
                 format!("must be in [0.1, 3600] s, got {}", self.peer_timeout_s),
             ));
+        }
+        for (i, f) in self.faults.iter().enumerate() {
+            f.validate()
+                .map_err(|e| ConfigError::new("run", format!("run.faults[{i}]"), e))?;
         }
         Ok(())
     }
@@ -572,6 +583,23 @@ fn run_process<S: DeserializeOwned>(
     let outputs = svc.outputs();
     let domain = cfg.run.domain()?;
     let mut carrier = IpcCarrier::open(&domain, process, &inputs, &outputs, &cfg.run.members)?;
+    let faults: Vec<crate::faults::TopicFault> = cfg
+        .run
+        .faults
+        .iter()
+        .filter(|f| crate::faults::fault_topic(&f.topic).is_some_and(|t| outputs.contains(&t)))
+        .cloned()
+        .collect();
+    let stage = (!faults.is_empty()).then(|| {
+        tracing::warn!(
+            faults = faults.len(),
+            "fault injection on this process's outputs"
+        );
+        Rc::new(RefCell::new(FaultStage::new(&faults, cfg.run.seed)))
+    });
+    if let Some(s) = &stage {
+        carrier.set_faults(Rc::clone(s));
+    }
     let mut file_sink;
     let mut null_sink = crate::runner::NullSink;
     let sink: &mut dyn crate::runner::Sink = match cfg.run.recording {
@@ -616,6 +644,12 @@ fn run_process<S: DeserializeOwned>(
     let (result, outcome) = runner.run();
     let report = outcome.reports.into_iter().next().unwrap_or_default();
     let written = write_report(&cfg.run.proc_dir(), &report);
+    if let Some(s) = &stage {
+        let path = cfg.run.proc_dir().join(format!("{name}.faults.json"));
+        let text = serde_json::to_string_pretty(&s.borrow().stats())
+            .unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"));
+        write_atomic(&path, text.as_bytes())?;
+    }
     result?;
     written?;
     Ok(report)
