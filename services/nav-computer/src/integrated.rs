@@ -343,7 +343,11 @@ impl IntegrationConfig {
         }
         let alignment = match self.alignment {
             AlignmentMode::Auto if self.alignment_s > 0.0 => ResolvedAlignment::Static,
-            AlignmentMode::Auto if ctx.imu_replayed => ResolvedAlignment::InMotion,
+            // In motion needs the course as the heading; a vehicle whose course is not its
+            // heading (course_heading = false) starts from the given attitude instead.
+            AlignmentMode::Auto if ctx.imu_replayed && self.course_heading => {
+                ResolvedAlignment::InMotion
+            }
             AlignmentMode::Auto | AlignmentMode::Given => ResolvedAlignment::Given,
             AlignmentMode::Static => ResolvedAlignment::Static,
             AlignmentMode::InMotion => ResolvedAlignment::InMotion,

@@ -547,11 +547,20 @@ fn the_mems_grade_gives_a_filter_that_works_on_mems_data() {
     eprintln!(
         "MEMS data, integrated velocity p95: MEMS tuning {} m/s, tactical tuning {} m/s ({st:?})",
         at(&f, "/errors/integrated/vel_mps/p95"),
-        at(&f2, "/errors/all/vel_mps/p95")
+        at(&f2, "/errors/integrated/vel_mps/p95")
     );
     // Mistuned, it rejects a large share of its updates and diverges again and again: the
     // divergence detector recovers it each time, which does not make the tuning right.
     assert!(st.vel_rejected_chi2 * 3 > st.vel_updates, "{st:?}");
     assert!(st.divergences >= 10, "{st:?}");
-    assert!(at(&f2, "/errors/all/vel_mps/p95") > 1.0, "{f2}");
+    // Recovered again and again, it is still an order of magnitude worse than the grade's
+    // tuning.
+    let (mems_p95, tactical_p95) = (
+        at(&f, "/errors/integrated/vel_mps/p95"),
+        at(&f2, "/errors/integrated/vel_mps/p95"),
+    );
+    assert!(
+        tactical_p95 > 10.0 * mems_p95,
+        "tactical tuning {tactical_p95} m/s vs MEMS tuning {mems_p95} m/s: {f2}"
+    );
 }
