@@ -53,21 +53,12 @@ pub fn run_hooked(
              a lockstep run is a deterministic replay, run it again instead)"
         );
     }
-    let _lock = crate::outdir::prepare(out)?;
-    std::fs::create_dir_all(out.join("config"))
-        .with_context(|| format!("creating {}", out.join("config").display()))?;
-    let out_abs = std::fs::canonicalize(out)?;
-    let stale = Domain::remove_stale();
-    if stale > 0 {
-        tracing::warn!(
-            files = stale,
-            "removed shared memory left by dead navbox runs"
-        );
-    }
-    let domain = Domain::unique();
     let sc = &req.scenario;
-    write_atomic(&out.join("scenario.toml"), toml::to_string(sc)?.as_bytes())?;
-    let mut sys = SystemConfig::from_scenario(sc, &domain.id, &out_abs)?;
+    let Prepared {
+        lock: _lock,
+        domain,
+        mut sys,
+    } = prepare(out, sc)?;
     sys.run.faults = topic_faults.to_vec();
     let wall0 = Instant::now();
     if req.in_process {
@@ -126,6 +117,33 @@ pub fn run_hooked(
         print_summary(&summary, out);
     }
     Ok(summary)
+}
+
+/// A run directory made ready for the three processes: locked, `config/` created, the
+/// scenario written, stale shared memory of dead runs removed, a fresh iceoryx2 domain and
+/// the system's configuration (`navbox run`, `navbox soak`).
+pub(crate) struct Prepared {
+    pub lock: crate::outdir::OutDirLock,
+    pub domain: Domain,
+    pub sys: SystemConfig,
+}
+
+pub(crate) fn prepare(out: &std::path::Path, sc: &Scenario) -> anyhow::Result<Prepared> {
+    let lock = crate::outdir::prepare(out)?;
+    std::fs::create_dir_all(out.join("config"))
+        .with_context(|| format!("creating {}", out.join("config").display()))?;
+    let out_abs = std::fs::canonicalize(out)?;
+    let stale = Domain::remove_stale();
+    if stale > 0 {
+        tracing::warn!(
+            files = stale,
+            "removed shared memory left by dead navbox runs"
+        );
+    }
+    let domain = Domain::unique();
+    write_atomic(&out.join("scenario.toml"), toml::to_string(sc)?.as_bytes())?;
+    let sys = SystemConfig::from_scenario(sc, &domain.id, &out_abs)?;
+    Ok(Prepared { lock, domain, sys })
 }
 
 /// Whatever happened, the domain's shared memory must not outlive the run.

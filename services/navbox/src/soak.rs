@@ -27,7 +27,6 @@ pub mod plot;
 use crate::evaluate::evaluate;
 use crate::scenario::Scenario;
 use crate::supervise::{Children, Restart, SERVICES, SuperviseError, SupervisorHook};
-use crate::system::SystemConfig;
 use anyhow::Context;
 use gnss_receiver::gnss::SatId;
 use gnss_receiver::sim::jamming::Jamming;
@@ -1026,21 +1025,12 @@ fn message_counts(
 /// be set up (a failed or interrupted soak is a report with `pass: false`).
 pub fn soak(req: &mut SoakRequest, term: &AtomicBool) -> anyhow::Result<SoakReport> {
     let out = req.out_dir.clone();
-    let _lock = crate::outdir::prepare(&out)?;
-    std::fs::create_dir_all(out.join("config"))
-        .with_context(|| format!("creating {}", out.join("config").display()))?;
-    let out_abs = std::fs::canonicalize(&out)?;
-    let stale = Domain::remove_stale();
-    if stale > 0 {
-        tracing::warn!(
-            files = stale,
-            "removed shared memory left by dead navbox runs"
-        );
-    }
-    let domain = Domain::unique();
     let sc = &req.scenario;
-    write_atomic(&out.join("scenario.toml"), toml::to_string(sc)?.as_bytes())?;
-    let mut sys = SystemConfig::from_scenario(sc, &domain.id, &out_abs)?;
+    let crate::run::Prepared {
+        lock: _lock,
+        domain,
+        mut sys,
+    } = crate::run::prepare(&out, sc)?;
     sys.run.recording = Recording::None;
     sys.write_process_configs(&out.join("config"))?;
     let mut injector = req.injector.take();
