@@ -9,6 +9,7 @@ use navbox_common::config::{ConfigError, apply_overrides, from_table, parse_toml
 use navbox_common::time::Mode;
 use navbox_trajectory::TrajectoryConfig;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// Scenario time 0 in GPS time. Each field defaults on its own, so a partial `[start]`
@@ -83,6 +84,16 @@ pub struct RunSection {
     /// iceoryx2 wake listener) or `poll` (spin on the subscribers, a core each).
     #[serde(default)]
     pub receive: navbox_runtime::runner::ReceiveMode,
+    /// CPUs each process runs on, by process name (`imu-frontend`, `gnss-receiver`,
+    /// `nav-computer`), as systemd's `CPUAffinity=`: e.g. a busy-polling nav computer on a
+    /// core of its own. A process not named keeps the launcher's CPUs.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub cpu_affinity: BTreeMap<String, Vec<usize>>,
+    /// `SCHED_FIFO` priority (1-99) per process name, as systemd's
+    /// `CPUSchedulingPolicy=fifo` + `CPUSchedulingPriority=`; a process not named runs
+    /// under the normal scheduler. Where not permitted, the process says so and runs on.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub fifo_priority: BTreeMap<String, u8>,
 }
 
 fn default_peer_timeout() -> f64 {
@@ -94,6 +105,8 @@ impl Default for RunSection {
         RunSection {
             peer_timeout_s: default_peer_timeout(),
             receive: Default::default(),
+            cpu_affinity: BTreeMap::new(),
+            fifo_priority: BTreeMap::new(),
         }
     }
 }
@@ -286,6 +299,46 @@ impl Scenario {
                 format!("must be in [0.1, 3600] s, got {}", self.run.peer_timeout_s),
             );
         }
+        let cpus = navbox_runtime::process::online_cpus();
+        for (process, list) in &self.run.cpu_affinity {
+            let key = format!("run.cpu_affinity.{process}");
+            if !navbox_runtime::process::PROCESS_NAMES.contains(&process.as_str()) {
+                return err(
+                    &key,
+                    format!(
+                        "no such process (the processes are {})",
+                        navbox_runtime::process::PROCESS_NAMES.join(", ")
+                    ),
+                );
+            }
+            if list.is_empty() {
+                return err(&key, "must name at least one CPU".into());
+            }
+            if let Some(c) = list.iter().find(|c| **c >= cpus) {
+                return err(
+                    &key,
+                    format!(
+                        "CPU {c} does not exist: this machine has CPUs 0-{}",
+                        cpus - 1
+                    ),
+                );
+            }
+        }
+        for (process, prio) in &self.run.fifo_priority {
+            let key = format!("run.fifo_priority.{process}");
+            if !navbox_runtime::process::PROCESS_NAMES.contains(&process.as_str()) {
+                return err(
+                    &key,
+                    format!(
+                        "no such process (the processes are {})",
+                        navbox_runtime::process::PROCESS_NAMES.join(", ")
+                    ),
+                );
+            }
+            if !(1..=99).contains(prio) {
+                return err(&key, format!("must be in [1, 99], got {prio}"));
+            }
+        }
         self.trajectory.validate()?;
         self.imu.validate()?;
         self.gnss.validate()?;
@@ -447,6 +500,42 @@ mod tests {
         assert!(e.to_string().contains("imu.grad"), "{e}");
         let e = load("static", &["bogus=1".into()]).unwrap_err();
         assert!(e.to_string().contains("bogus"), "{e}");
+    }
+
+    #[test]
+    fn real_time_placement_names_real_processes_cpus_and_priorities() {
+        let ok = load(
+            "static",
+            &[
+                r#"run.cpu_affinity={"nav-computer"=[0]}"#.into(),
+                r#"run.fifo_priority={"imu-frontend"=60}"#.into(),
+            ],
+        )
+        .unwrap();
+        assert_eq!(ok.run.cpu_affinity["nav-computer"], vec![0]);
+        assert_eq!(ok.run.fifo_priority["imu-frontend"], 60);
+        for (set, key) in [
+            (r#"run.cpu_affinity={"nav"=[0]}"#, "run.cpu_affinity.nav"),
+            (
+                r#"run.cpu_affinity={"nav-computer"=[]}"#,
+                "run.cpu_affinity.nav-computer",
+            ),
+            (
+                r#"run.cpu_affinity={"nav-computer"=[4096]}"#,
+                "run.cpu_affinity.nav-computer",
+            ),
+            (
+                r#"run.fifo_priority={"imu-frontend"=0}"#,
+                "run.fifo_priority.imu-frontend",
+            ),
+            (
+                r#"run.fifo_priority={"receiver"=10}"#,
+                "run.fifo_priority.receiver",
+            ),
+        ] {
+            let e = load("static", &[set.into()]).unwrap_err();
+            assert_eq!(e.key, key, "{set}: {e}");
+        }
     }
 
     #[test]

@@ -46,6 +46,8 @@ impl SystemConfig {
             members: MEMBERS.to_vec(),
             ipc_root: None,
             receive: sc.run.receive,
+            cpu_affinity: sc.run.cpu_affinity.clone(),
+            fifo_priority: sc.run.fifo_priority.clone(),
             recording: Default::default(),
             faults: Vec::new(),
         };

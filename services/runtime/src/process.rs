@@ -67,6 +67,12 @@ pub struct RunConfig {
     /// How a waiting process learns that its inputs arrived (`run.receive`).
     #[serde(default)]
     pub receive: ReceiveMode,
+    /// CPUs per process name (`run.cpu_affinity`); a process not named keeps its CPUs.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub cpu_affinity: std::collections::BTreeMap<String, Vec<usize>>,
+    /// `SCHED_FIFO` priority per process name (`run.fifo_priority`).
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub fifo_priority: std::collections::BTreeMap<String, u8>,
     /// What the process writes into `out_dir` as it runs (default: everything).
     #[serde(default, skip_serializing_if = "Recording::is_all")]
     pub recording: Recording,
@@ -497,6 +503,51 @@ fn memory_lock_allowed() -> Result<(), String> {
     ))
 }
 
+/// The three service processes' names (as in `run.cpu_affinity` and the units).
+pub const PROCESS_NAMES: [&str; 3] = ["imu-frontend", "gnss-receiver", "nav-computer"];
+
+/// CPUs online on this machine.
+pub fn online_cpus() -> usize {
+    // SAFETY: sysconf takes a name only.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    if n < 1 { 1 } else { n as usize }
+}
+
+/// Run this process on `cpus` (`sched_setaffinity`), as systemd's `CPUAffinity=` does for
+/// the units.
+pub fn pin_to_cpus(cpus: &[usize]) -> Result<(), String> {
+    // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET writes inside it for indices
+    // below CPU_SETSIZE (checked); sched_setaffinity reads the set we own.
+    unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        for &c in cpus {
+            if c >= libc::CPU_SETSIZE as usize {
+                return Err(format!("CPU {c} is beyond CPU_SETSIZE"));
+            }
+            libc::CPU_SET(c, &mut set);
+        }
+        if libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+            return Err(format!(
+                "sched_setaffinity({cpus:?}): {}",
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Real time: timed waits (the wake listener's `ppoll`, `clock_nanosleep`) wake when asked,
+/// not up to the default 50 us timer slack later.
+fn tighten_timer_slack() {
+    // SAFETY: prctl with an integer argument.
+    if unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) } != 0 {
+        tracing::warn!(
+            "timer slack not reduced: {}",
+            std::io::Error::last_os_error()
+        );
+    }
+}
+
 /// Lock the process's memory (`mlockall(MCL_CURRENT | MCL_FUTURE)`) when allowed, so no page
 /// fault or swap-in lands in the real-time loop; say in the log which it was. Returns
 /// whether memory is locked.
@@ -610,6 +661,30 @@ fn run_process<S: DeserializeOwned>(
         Recording::None => &mut null_sink,
     };
     lock_memory();
+    if let Some(cpus) = cfg.run.cpu_affinity.get(process.process_name()) {
+        pin_to_cpus(cpus).map_err(|e| {
+            ProcessError::Limit(format!("run.cpu_affinity.{}: {e}", process.process_name()))
+        })?;
+        tracing::info!(?cpus, "pinned (run.cpu_affinity)");
+    }
+    if let Some(&prio) = cfg.run.fifo_priority.get(process.process_name()) {
+        let p = libc::sched_param {
+            sched_priority: i32::from(prio),
+        };
+        // SAFETY: plain syscall on this process with a parameter we own.
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) } == 0 {
+            tracing::info!(prio, "SCHED_FIFO (run.fifo_priority)");
+        } else {
+            tracing::warn!(
+                prio,
+                "run.fifo_priority not applied (normal scheduling): sched_setscheduler: {}",
+                std::io::Error::last_os_error()
+            );
+        }
+    }
+    if cfg.run.mode == Mode::Realtime {
+        tighten_timer_slack();
+    }
     let t0 = match &args.epoch_file {
         Some(f) => read_epoch(f)?,
         None => handshake()?,
