@@ -38,6 +38,12 @@ pub struct InputSpec {
     /// Record every delivered message (`rec/<key>_delivered.nbrec`), so the input a service
     /// actually used can be compared between runs.
     pub record: bool,
+    /// Real time only: hand each message to the service the moment it arrives
+    /// ([`Service::deliver_at`], with the arrival instant), not at the service's next step,
+    /// the way a receiver's processor writes its NCOs when aiding comes in rather than at
+    /// the next correlator dump. Lockstep keeps the as-of rule with the look-ahead (that is
+    /// what makes it deterministic).
+    pub on_arrival: bool,
 }
 
 impl InputSpec {
@@ -47,6 +53,7 @@ impl InputSpec {
             lookahead_ns: 0,
             drives: true,
             record: false,
+            on_arrival: false,
         }
     }
     pub const fn with_lookahead(topic: TopicId, lookahead_ns: u64) -> Self {
@@ -55,10 +62,16 @@ impl InputSpec {
             lookahead_ns,
             drives: false,
             record: false,
+            on_arrival: false,
         }
     }
     pub const fn recorded(mut self) -> Self {
         self.record = true;
+        self
+    }
+    /// See [`InputSpec::on_arrival`].
+    pub const fn on_arrival(mut self) -> Self {
+        self.on_arrival = true;
         self
     }
 }
@@ -179,8 +192,18 @@ pub trait Service {
     /// Take one input message (due by the as-of rule, or the driving message of the coming
     /// step). `Err` refuses it: it is counted and must leave the state untouched.
     fn deliver(&mut self, msg: &Msg) -> Result<(), Rejection>;
+    /// Real time, an [`InputSpec::on_arrival`] input: take `msg`, which arrived at scenario
+    /// time `at` (between two steps). The default is [`Service::deliver`].
+    fn deliver_at(&mut self, msg: &Msg, at: ScenarioTime) -> Result<(), Rejection> {
+        let _ = at;
+        self.deliver(msg)
+    }
     /// Compute everything for scenario time `t`.
     fn step(&mut self, t: ScenarioTime, out: &mut Outbox) -> Result<(), ServiceError>;
+    /// The step's work that its outputs do not wait for (the nav computer's covariance
+    /// propagation): called by the runner right after the step's outputs are published,
+    /// in every mode, so it is off the latency path and the results do not depend on it.
+    fn after_publish(&mut self) {}
     /// Health as the service sees it.
     fn health(&self) -> ServiceHealth {
         ServiceHealth {

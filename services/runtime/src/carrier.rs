@@ -112,13 +112,72 @@ any_endpoints! {
     GnssEvents: TrackingEvent = GNSS_EVENTS,
 }
 
-/// Real time: stop waiting for events this long before a deadline (iceoryx2's timed wait
-/// overshoots its timeout by several ms on a loaded machine) and sleep on absolute ticks of
-/// the 1 ms correlation interval instead.
-const EVENT_WAIT_MARGIN_NS: u64 = 10_000_000;
-const TICK_NS: u64 = 1_000_000;
+/// Real time: block on the wake listener until this long before a deadline, then spin
+/// (checking the subscribers) for the rest. A timed wait, like `clock_nanosleep`, returns
+/// tens of microseconds late on this kind of machine (wake-up from idle, timer slack); the
+/// spin makes the deadline on time, and an input arriving meanwhile is taken at once.
+/// Costs at most this much of a core per deadline (a 1 kHz source: up to 25 %).
+pub const SPIN_MARGIN_NS: u64 = 250_000;
 /// Longest single block (so liveness and the termination flag are checked).
 const POLL: Duration = Duration::from_millis(50);
+/// Real time, event mode: an input whose latency matters ([`Carrier::expect_arrivals`]) is
+/// spun for from this long before its expected publication (the last one's publish time
+/// plus the learnt period; as long before as a deadline, for the same reason: a timed
+/// block returns late) ...
+pub const ARRIVAL_SPIN_BEFORE_NS: u64 = SPIN_MARGIN_NS;
+/// ... to this long after it, then the carrier blocks again. A wake-up from a blocked wait
+/// costs a hop tens of microseconds on a VM; at the 100 Hz of the aiding these 450 us are
+/// 4.5 % of a core.
+pub const ARRIVAL_SPIN_AFTER_NS: u64 = 200_000;
+
+/// The rhythm of one watched input: its period learnt from the publish times of what
+/// arrives (nothing declared can know the producer's pace in real time; the publish time,
+/// not the receipt, so that a late wake-up does not push the next window late).
+#[derive(Debug, Clone)]
+struct ArrivalWatch {
+    topic: TopicId,
+    last_pub: Option<MonoTime>,
+    period_ns: Option<u64>,
+    /// Arrivals in a row that did not fit the learnt period (a changed rate relearns).
+    misfits: u32,
+}
+
+impl ArrivalWatch {
+    fn arrived(&mut self, published: MonoTime) {
+        if let Some(last) = self.last_pub {
+            if published <= last {
+                // Duplicate, reordered or a restarted publisher's clock: not a rhythm.
+                return;
+            }
+            let dt = published.ns() - last.ns();
+            match self.period_ns {
+                None => self.period_ns = Some(dt),
+                Some(p) if dt * 2 >= p && dt * 2 <= p * 3 => {
+                    // Within [0.5, 1.5] periods: follow slowly (jitter averages out).
+                    let p = p as i64 + (dt as i64 - p as i64) / 8;
+                    self.period_ns = Some(p.max(1) as u64);
+                    self.misfits = 0;
+                }
+                Some(_) => {
+                    self.misfits += 1;
+                    if self.misfits >= 8 {
+                        self.period_ns = Some(dt);
+                        self.misfits = 0;
+                    }
+                }
+            }
+        }
+        self.last_pub = Some(published);
+    }
+    /// The spin window around the next expected arrival.
+    fn window(&self) -> Option<(MonoTime, MonoTime)> {
+        let due = self.last_pub?.plus_ns(self.period_ns?);
+        Some((
+            MonoTime::from_ns(due.ns().saturating_sub(ARRIVAL_SPIN_BEFORE_NS)),
+            due.plus_ns(ARRIVAL_SPIN_AFTER_NS),
+        ))
+    }
+}
 
 /// The carrier of one service process over iceoryx2.
 pub struct IpcCarrier {
@@ -131,6 +190,8 @@ pub struct IpcCarrier {
     receive: ReceiveMode,
     /// Topic faults (`navbox chaos`); `None`, the normal case, costs one test per publish.
     faults: Option<Rc<RefCell<FaultStage>>>,
+    /// Inputs spun for around their expected arrival in event mode.
+    watches: Vec<ArrivalWatch>,
 }
 
 /// Send on the publisher of `msg`'s topic.
@@ -201,6 +262,7 @@ impl IpcCarrier {
             progress_subs,
             receive: ReceiveMode::Event,
             faults: None,
+            watches: Vec::new(),
         })
     }
 
@@ -273,10 +335,19 @@ impl Carrier for IpcCarrier {
     }
     fn publish_progress(&mut self, _from: SourceId, p: &Progress) -> Result<(), RunError> {
         self.progress_pub.publish(p)?;
-        self.progress_pub.notify()?;
+        if self.receive != ReceiveMode::Poll {
+            self.progress_pub.notify()?;
+        }
         Ok(())
     }
     fn notify(&mut self) -> Result<(), RunError> {
+        // Busy-poll: the consumers spin on their subscribers (every consumer of a data
+        // topic has data inputs) and a source paces itself on its deadlines, so nobody
+        // waits for a wake-up; its syscall (a few us per publish) would only delay the
+        // publisher and, on a shared core, the consumer behind it.
+        if self.receive == ReceiveMode::Poll {
+            return Ok(());
+        }
         for p in &mut self.pubs {
             p.notify()?;
         }
@@ -297,34 +368,72 @@ impl Carrier for IpcCarrier {
                 });
             }
         }
+        let first = into.len();
         for s in &mut self.subs {
             s.drain(into)?;
+        }
+        if !self.watches.is_empty() {
+            for inc in &into[first..] {
+                if let Incoming::Data { msg, .. } = inc
+                    && let Some(w) = self.watches.iter_mut().find(|w| w.topic == msg.topic())
+                {
+                    w.arrived(MonoTime::from_ns(msg.header().t_pub_mono_ns));
+                }
+            }
         }
         Ok(())
     }
     fn set_receive(&mut self, mode: ReceiveMode) {
         self.receive = mode;
     }
+    fn expect_arrivals(&mut self, topic: TopicId) {
+        if self.subs.iter().any(|s| s.topic() == topic)
+            && !self.watches.iter().any(|w| w.topic == topic)
+        {
+            self.watches.push(ArrivalWatch {
+                topic,
+                last_pub: None,
+                period_ns: None,
+                misfits: 0,
+            });
+        }
+    }
     fn wait(&mut self, clock: &dyn Clock, until: Option<MonoTime>) -> Result<(), RunError> {
         let now = clock.now();
-        if self.receive == ReceiveMode::Poll {
+        // Busy-poll: a process with data inputs spins on them (a core of its own); a source
+        // waits for its deadlines like an event-driven one (nothing can arrive early).
+        if self.receive == ReceiveMode::Poll && !self.subs.is_empty() {
             let poll_end = now.plus_ns(POLL.as_nanos() as u64);
             let limit = until.map_or(poll_end, |u| u.min(poll_end));
             return self.spin_until(clock, limit);
         }
-        match until {
-            None => {
-                self.ep.wait(POLL)?;
+        // The earliest spin window of a watched input that has not passed yet.
+        let window = self
+            .watches
+            .iter()
+            .filter_map(ArrivalWatch::window)
+            .filter(|(_, end)| *end > now)
+            .min();
+        if let Some((start, end)) = window
+            && start <= now
+        {
+            return self.spin_until(clock, until.map_or(end, |u| u.min(end)));
+        }
+        // Block until the deadline's spin margin or the window, whichever comes first.
+        let spin_from = until.map(|u| MonoTime::from_ns(u.ns().saturating_sub(SPIN_MARGIN_NS)));
+        let wake = match (spin_from, window) {
+            (Some(a), Some((b, _))) => Some(a.min(b)),
+            (a, w) => a.or(w.map(|(b, _)| b)),
+        };
+        match (until, wake) {
+            (Some(u), _) if u <= now => {}
+            (Some(u), Some(w)) if w <= now => self.spin_until(clock, u)?,
+            (_, Some(w)) => {
+                let d = Duration::from_nanos(w.ns() - now.ns()).min(POLL);
+                self.ep.wait(d)?;
             }
-            Some(u) if u <= now => {}
-            Some(u) => {
-                let left = u.ns() - now.ns();
-                if left > EVENT_WAIT_MARGIN_NS {
-                    let d = Duration::from_nanos(left - EVENT_WAIT_MARGIN_NS).min(POLL);
-                    self.ep.wait(d)?;
-                } else {
-                    clock.sleep_until(u.min(now.plus_ns(TICK_NS)));
-                }
+            (_, None) => {
+                self.ep.wait(POLL)?;
             }
         }
         Ok(())
@@ -362,5 +471,70 @@ impl Carrier for IpcCarrier {
             ));
         }
         v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn watch() -> ArrivalWatch {
+        ArrivalWatch {
+            topic: TopicId::Aiding,
+            last_pub: None,
+            period_ns: None,
+            misfits: 0,
+        }
+    }
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn the_window_follows_the_learnt_period_of_the_publications() {
+        let mut w = watch();
+        assert_eq!(w.window(), None, "nothing to expect before two arrivals");
+        w.arrived(MonoTime::from_ns(100 * MS));
+        assert_eq!(w.window(), None);
+        // 10 ms with +-50 us of jitter.
+        for (k, jitter) in [(1u64, 50_000i64), (2, -50_000), (3, 20_000), (4, 0)] {
+            let t = (100 * MS + k * 10 * MS) as i64 + jitter;
+            w.arrived(MonoTime::from_ns(t as u64));
+        }
+        let p = w.period_ns.unwrap();
+        assert!(p.abs_diff(10 * MS) < 60_000, "{p}");
+        let (start, end) = w.window().unwrap();
+        let due = 140 * MS + p;
+        assert_eq!(start.ns(), due - ARRIVAL_SPIN_BEFORE_NS);
+        assert_eq!(end.ns(), due + ARRIVAL_SPIN_AFTER_NS);
+    }
+
+    #[test]
+    fn gaps_duplicates_and_reordering_do_not_teach_a_wrong_period() {
+        let mut w = watch();
+        for k in 0..4 {
+            w.arrived(MonoTime::from_ns(k * 10 * MS));
+        }
+        assert_eq!(w.period_ns, Some(10 * MS));
+        // A lost message (20 ms), a duplicate, one from the past: the period stands.
+        w.arrived(MonoTime::from_ns(50 * MS));
+        w.arrived(MonoTime::from_ns(50 * MS));
+        w.arrived(MonoTime::from_ns(45 * MS));
+        assert_eq!(w.period_ns, Some(10 * MS));
+        assert_eq!(w.last_pub, Some(MonoTime::from_ns(50 * MS)));
+    }
+
+    #[test]
+    fn a_changed_rate_is_relearnt() {
+        let mut w = watch();
+        for k in 0..4 {
+            w.arrived(MonoTime::from_ns(k * 10 * MS));
+        }
+        // The producer drops to 25 Hz: eight misfits in a row and the new period holds.
+        let mut t = 30 * MS;
+        for _ in 0..8 {
+            t += 40 * MS;
+            w.arrived(MonoTime::from_ns(t));
+        }
+        assert_eq!(w.period_ns, Some(40 * MS));
     }
 }

@@ -60,13 +60,15 @@ use std::time::{Duration, Instant};
 #[serde(rename_all = "lowercase")]
 pub enum ReceiveMode {
     /// Block on the process's wake listener (iceoryx2 event service) until a producer
-    /// notifies, a deadline comes or a poll period passes: no CPU while idle.
+    /// notifies, a poll period passes or the last stretch before a deadline
+    /// ([`crate::carrier::SPIN_MARGIN_NS`]), which is spun so the deadline is met on time:
+    /// no CPU while idle between deadlines.
     #[default]
     Event,
-    /// Spin on the subscribers (`has_samples`, with `sched_yield` between checks) instead
-    /// of blocking: a core busy all the time, for nav boxes that dedicate one to each
-    /// consuming process. A source (the IMU front-end) spins to its deadlines the same way
-    /// (no `clock_nanosleep` wake-up latency on the first stage).
+    /// A process with data inputs spins on its subscribers (`has_samples`, with
+    /// `sched_yield` between checks) instead of blocking: a core busy all the time, for nav
+    /// boxes that dedicate one to each consuming process. A source (the IMU front-end) has
+    /// nothing to spin on and paces its deadlines as in `Event`.
     Poll,
 }
 
@@ -201,6 +203,12 @@ pub trait Carrier {
     /// carrier with nothing to receive ignores it).
     fn set_receive(&mut self, mode: ReceiveMode) {
         let _ = mode;
+    }
+    /// Real time: `topic` is an input whose latency matters (an on-arrival input); an
+    /// event-driven carrier may spin for it around its expected arrival instead of paying a
+    /// wake-up (see `IpcCarrier`). Not called in lockstep.
+    fn expect_arrivals(&mut self, topic: TopicId) {
+        let _ = topic;
     }
 }
 
@@ -438,6 +446,13 @@ impl<'a, C: Carrier> Runner<'a, C> {
     ) -> Self {
         let mut carrier = carrier;
         carrier.set_receive(cfg.receive);
+        if cfg.mode == Mode::Realtime {
+            for spec in services.iter().flat_map(|s| s.inputs()) {
+                if spec.on_arrival {
+                    carrier.expect_arrivals(spec.topic);
+                }
+            }
+        }
         // Trace buffers only in real time (lockstep figures are queue depths).
         let trace_cap = if cfg.mode == Mode::Realtime {
             LATENCY_TRACE_MAX
@@ -631,7 +646,8 @@ impl<'a, C: Carrier> Runner<'a, C> {
                 l.alive();
             }
             self.pump()?;
-            let mut progressed = self.release_held()?;
+            let mut progressed = self.deliver_arrivals()?;
+            progressed |= self.release_held()?;
             for i in 0..self.nodes.len() {
                 progressed |= self.run_node(i)?;
             }
@@ -1022,6 +1038,11 @@ impl<'a, C: Carrier> Runner<'a, C> {
                 }
             }
             self.nodes[i].outbox = outbox;
+            if rt.is_some() {
+                // Out now: wake the consumers before the work they do not wait for.
+                self.carrier.notify()?;
+            }
+            self.nodes[i].svc.after_publish();
             let n = &mut self.nodes[i];
             n.wm = Some(t);
             n.steps += 1;
@@ -1037,11 +1058,63 @@ impl<'a, C: Carrier> Runner<'a, C> {
         Ok(stepped)
     }
 
+    /// Real time: hand the on-arrival inputs' messages ([`InputSpec::on_arrival`]) to their
+    /// services now, at the instant they are taken in; their use is stamped when the
+    /// service has applied them. Returns whether anything was delivered.
+    fn deliver_arrivals(&mut self) -> Result<bool, RunError> {
+        let Some(map) = self.realtime() else {
+            return Ok(false);
+        };
+        let mut any = false;
+        for i in 0..self.nodes.len() {
+            if self.nodes[i].phase != Phase::Running {
+                continue;
+            }
+            for j in 0..self.nodes[i].inputs.len() {
+                if !self.nodes[i].inputs[j].spec.on_arrival {
+                    continue;
+                }
+                while let Some(a) = self.nodes[i].inputs[j].queue.pop_front() {
+                    any = true;
+                    let now = self.clock.now();
+                    let at = map.scenario_of(now).unwrap_or_default();
+                    let record = self.nodes[i].inputs[j].spec.record;
+                    if !self.deliver_to(i, j, &a.msg, record, Some(at))? {
+                        continue;
+                    }
+                    let done = self.clock.now();
+                    let tv = a.msg.header().t_valid_ns;
+                    let inp = &mut self.nodes[i].inputs[j];
+                    let ns = done.minus(map.mono_of(ScenarioTime::from_ns(tv)));
+                    inp.valid_to_use.record_ns(ns);
+                    trace(&mut inp.trace_use, tv, ns);
+                }
+            }
+        }
+        Ok(any)
+    }
+
     /// Deliver one message to node `i`'s service; count a refusal. Returns whether it was
     /// accepted.
     fn deliver(&mut self, i: usize, j: usize, msg: &Msg, record: bool) -> Result<bool, RunError> {
+        self.deliver_to(i, j, msg, record, None)
+    }
+
+    /// [`Runner::deliver`], `at`: the arrival instant of an on-arrival input.
+    fn deliver_to(
+        &mut self,
+        i: usize,
+        j: usize,
+        msg: &Msg,
+        record: bool,
+        at: Option<ScenarioTime>,
+    ) -> Result<bool, RunError> {
         let n = &mut self.nodes[i];
-        match n.svc.deliver(msg) {
+        let res = match at {
+            Some(at) => n.svc.deliver_at(msg, at),
+            None => n.svc.deliver(msg),
+        };
+        match res {
             Ok(()) => {
                 if record {
                     self.sink.delivered(n.id, msg)?;

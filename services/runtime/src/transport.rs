@@ -365,8 +365,40 @@ impl Endpoint {
     /// notifications are consumed. Returns true if woken by a notification.
     /// A wait interrupted by a signal (SIGCONT after a stop, a handled SIGTERM) returns
     /// `false` like a timeout; the caller checks its termination flag and loops.
+    ///
+    /// The wait is `ppoll` on the listener's socket: iceoryx2's own timed wait sets
+    /// `SO_RCVTIMEO`, which the kernel counts in scheduler ticks (4 ms here), far too coarse
+    /// to wake before a 1 ms deadline; `ppoll` runs on a high-resolution timer.
     pub fn wait(&self, timeout: Duration) -> Result<bool, TransportError> {
-        match self.wake.timed_wait(|_| {}, timeout) {
+        use iceoryx2::prelude::FileDescriptorBased;
+        // SAFETY: the descriptor belongs to the listener, which outlives this call; it is
+        // only polled here, never closed or read.
+        let fd = unsafe { self.wake.file_descriptor().native_handle() };
+        let mut pfd = libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let ts = libc::timespec {
+            tv_sec: timeout.as_secs() as libc::time_t,
+            tv_nsec: timeout.subsec_nanos() as libc::c_long,
+        };
+        // SAFETY: one valid pollfd we own, a valid timeout, no signal mask change.
+        let rc = unsafe { libc::ppoll(&mut pfd, 1, &ts, core::ptr::null()) };
+        if rc < 0 {
+            let e = std::io::Error::last_os_error();
+            if e.kind() == std::io::ErrorKind::Interrupted {
+                return Ok(false);
+            }
+            return Err(TransportError::Iceoryx {
+                what: "wake wait (ppoll)".into(),
+                detail: e.to_string(),
+            });
+        }
+        if rc == 0 {
+            return Ok(false);
+        }
+        match self.wake.try_wait(|_| {}) {
             Ok(n) => Ok(n > 0),
             Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(false),
             Err(e) => Err(iox("wake wait")(e)),
