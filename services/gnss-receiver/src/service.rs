@@ -1,9 +1,13 @@
 //! The GNSS receiver as a [`Service`]: one step per receiver epoch.
 //!
-//! Input: the nav computer's aiding, with the declared aiding-link latency as look-ahead
-//! (`nav.aiding_delay_s`): the step of epoch `e` sees the aiding valid at or before
-//! `e - aiding_delay` (the latest one is used; every delivered aiding is recorded as
-//! `aiding_delivered`). Output: the PVT of epoch `e`, released `gnss.output_delay_s` after the
+//! Input: the nav computer's aiding. In lockstep, with the declared aiding-link latency as
+//! look-ahead (`nav.aiding_delay_s`): the step of epoch `e` sees the aiding valid at or
+//! before `e - aiding_delay` (the latest one is used). In real time the aiding is taken the
+//! moment it arrives and is in effect from that instant, inside the correlation interval
+//! in progress too (the NCOs are rewritten when aiding comes in, as in a hardware
+//! receiver; see `TrackingObservables::set_aiding_switch`): its latency is what it really
+//! is, and the extrapolation to each interval spans it. Every delivered aiding is recorded
+//! as `aiding_delivered`. Output: the PVT of epoch `e`, released `gnss.output_delay_s` after the
 //! epoch (the receiver's processing delay: real time holds it until then).
 //!
 //! Side outputs (`nmea.log`, its TCP stream, RINEX) are written when the service is given
@@ -89,6 +93,9 @@ pub struct Receiver {
     d_aid_ns: u64,
     d_out_ns: u64,
     aiding: Option<Aiding>,
+    /// Real time: the aiding before the latest one and the instant the latest took over,
+    /// until the interval containing that instant has run.
+    switch: Option<(Option<Aiding>, u64)>,
     fig: ReceiverFigures,
     /// Tracking: status period, ns (0: no tracking receiver).
     status_period_ns: u64,
@@ -138,6 +145,7 @@ impl Receiver {
             source,
             outputs,
             aiding: None,
+            switch: None,
             fig,
         })
     }
@@ -177,7 +185,13 @@ impl Service for Receiver {
         SourceId::GnssReceiver
     }
     fn inputs(&self) -> Vec<InputSpec> {
-        vec![InputSpec::with_lookahead(TopicId::Aiding, self.d_aid_ns).recorded()]
+        // Lockstep: the declared aiding latency as look-ahead. Real time: taken the moment
+        // it arrives and in effect from then on, also inside a correlation interval.
+        vec![
+            InputSpec::with_lookahead(TopicId::Aiding, self.d_aid_ns)
+                .recorded()
+                .on_arrival(),
+        ]
     }
     fn outputs(&self) -> Vec<TopicId> {
         if self.status_period_ns > 0 {
@@ -217,13 +231,38 @@ impl Service for Receiver {
         }
         Ok(())
     }
+    fn deliver_at(&mut self, msg: &Msg, at: ScenarioTime) -> Result<(), Rejection> {
+        let prev = self.aiding;
+        self.deliver(msg)?;
+        // Two arrivals before one step (a late step): the older aiding holds until the
+        // newer arrival.
+        let prev = self.switch.map_or(prev, |(p, _)| p);
+        self.switch = Some((prev, at.ns()));
+        Ok(())
+    }
     fn step(&mut self, t: ScenarioTime, out: &mut Outbox) -> Result<(), ServiceError> {
         let truth = self.traj.truth(t.as_s());
+        let mut aiding = self.aiding;
+        if let Some((prev, at)) = self.switch {
+            if at >= t.ns() {
+                // Arrived after this interval's end (the step runs late): not in it yet.
+                aiding = prev;
+            } else {
+                self.switch = None;
+                if let Some(bank) = self
+                    .source
+                    .sim_receiver_mut()
+                    .and_then(|r| r.tracking_bank_mut())
+                {
+                    bank.set_aiding_switch(prev, at);
+                }
+            }
+        }
         let pvt = self.source.step(
             &truth,
             self.cfg.start_gps_week,
             self.cfg.start_gps_tow_s,
-            self.aiding.as_ref(),
+            aiding.as_ref(),
         );
         if self.status_period_ns > 0 {
             self.publish_tracking(t, out);

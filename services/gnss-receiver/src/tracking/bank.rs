@@ -396,6 +396,26 @@ pub struct TrackingObservables {
     /// Age of the aiding used in the last interval (its middle minus the aiding's time of
     /// validity), s, if it was valid.
     aiding_age_s: Option<f64>,
+    /// Real time: the aiding took over from the previous one at this instant (ns), inside
+    /// the coming interval ([`TrackingObservables::set_aiding_switch`]).
+    switch: Option<(Option<Aiding>, u64)>,
+}
+
+/// The feed-forward of an interval whose aiding changed inside it: `old` for the fraction
+/// `w_old` of it, `new` for the rest (the NCO's mean rate over the interval). A status
+/// change is not blended: the new aiding decides the whole interval (the channels'
+/// engagement needs many intervals of valid aiding anyway).
+fn blend(old: &AidingInput, new: &AidingInput, w_old: f64) -> AidingInput {
+    if old.status != AidingStatus::Valid || new.status != AidingStatus::Valid {
+        return *new;
+    }
+    let mix = |a: f64, b: f64| w_old * a + (1.0 - w_old) * b;
+    AidingInput {
+        range_rate_mps: mix(old.range_rate_mps, new.range_rate_mps),
+        range_accel_mps2: mix(old.range_accel_mps2, new.range_accel_mps2),
+        range_jerk_mps3: mix(old.range_jerk_mps3, new.range_jerk_mps3),
+        ..*new
+    }
 }
 
 /// A stable per-satellite instance number for the random streams.
@@ -428,7 +448,19 @@ impl TrackingObservables {
             events: Vec::with_capacity(64),
             blocked: false,
             aiding_age_s: None,
+            switch: None,
         })
+    }
+
+    /// Real time: the aiding given to the next interval arrived at `at_ns` and took over
+    /// from `previous` then, as when a receiver's processor rewrites its NCOs in the middle
+    /// of a correlation interval. An interval containing `at_ns` integrates `previous` up to
+    /// it and the new aiding after it (each extrapolated to the middle of its part, the
+    /// interval's feed-forward their time-weighted mean, exact for the NCO's mean rate);
+    /// one that starts after it uses the new aiding throughout, as without a switch.
+    /// Lockstep never calls this (the as-of rule hands aiding over at interval boundaries).
+    pub fn set_aiding_switch(&mut self, previous: Option<Aiding>, at_ns: u64) {
+        self.switch = Some((previous, at_ns));
     }
 
     /// The counters so far.
@@ -769,15 +801,29 @@ impl Observables for TrackingObservables {
             self.slots.sort_unstable_by_key(|s| s.sat);
             self.started = true;
         }
+        let t_end_ns = navbox_common::time::s_to_ns(truth.t_s);
         let t_mid_ns = navbox_common::time::s_to_ns(truth.t_s - 0.5 * INTERVAL_S);
+        // A switch of aiding inside this interval (real time): the previous aiding over
+        // [start, at), the new one over [at, end), each at the middle of its part.
+        let split = self.switch.take().and_then(|(prev, at)| {
+            let start = t_end_ns.saturating_sub(INTERVAL_NS);
+            (at > start && at < t_end_ns).then(|| {
+                let w_prev = (at - start) as f64 / INTERVAL_NS as f64;
+                (prev, w_prev, start.midpoint(at), at.midpoint(t_end_ns))
+            })
+        });
+        let t_use_ns = split.as_ref().map_or(t_mid_ns, |s| s.3);
         self.aiding_age_s = aiding
             .filter(|a| a.flags & aiding_flags::VALID != 0)
-            .map(|a| (t_mid_ns as f64 - a.header.t_valid_ns as f64) * 1e-9)
+            .map(|a| (t_use_ns as f64 - a.header.t_valid_ns as f64) * 1e-9)
             .filter(|age| age.abs() <= self.cfg.aiding_max_age_s);
         // The clock loop's input: C/N0-weighted mean discriminator of the aided channels
         // whose NCO carries its drift, metres.
         let (mut clk_sum_m, mut clk_w, mut clk_n) = (0.0, 0.0, 0usize);
-        let kin = self.aiding_kinematics(aiding, t_mid_ns);
+        let kin = self.aiding_kinematics(aiding, t_use_ns);
+        let kin_prev = split
+            .as_ref()
+            .and_then(|s| self.aiding_kinematics(s.0.as_ref(), s.2));
         for i in 0..self.slots.len() {
             if std::mem::take(&mut self.slots[i].fresh) {
                 continue;
@@ -793,7 +839,21 @@ impl Observables for TrackingObservables {
                 carrier_phase_start_cyc: self.slots[i].carrier_end,
                 carrier_phase_end_cyc: carrier,
                 cn0_eff_hz: if self.blocked { 0.0 } else { g.cn0_eff_hz },
-                aiding: self.aiding_input_with(&g, aiding, t_mid_ns, kin.as_ref()),
+                aiding: {
+                    let new = self.aiding_input_with(&g, aiding, t_use_ns, kin.as_ref());
+                    match &split {
+                        Some((prev, w_prev, mid_prev, _)) => {
+                            let old = self.aiding_input_with(
+                                &g,
+                                prev.as_ref(),
+                                *mid_prev,
+                                kin_prev.as_ref(),
+                            );
+                            blend(&old, &new, *w_prev)
+                        }
+                        None => new,
+                    }
+                },
             };
             let o = self.slots[i].ch.step(&inp);
             if o.aided && o.observables_valid && inp.aiding.clock_drift_valid {
@@ -961,23 +1021,36 @@ mod dynamics {
 
     /// Runs the paper's 50 g trajectory for `secs` with truth aiding every 10 ms (or none);
     /// PVT every 100 ms. Returns (position errors, velocity errors) of the fixes after
-    /// `settle_s`, and the bank's counters.
+    /// `settle_s`, and the bank's counters. `arrival_ns`: `None`, the aiding valid at an
+    /// interval's end drives the next interval whole (lockstep's as-of rule); `Some(d)`, it
+    /// arrives `d` after its time of validity, inside the next interval, and takes over
+    /// there (real time, [`TrackingObservables::set_aiding_switch`]).
     fn run(
         traj: &dyn Trajectory,
         secs: u64,
         aided: bool,
         settle_s: f64,
         seed: u64,
+        arrival_ns: Option<u64>,
     ) -> (Vec<f64>, Vec<f64>, TrackingStats) {
         let mut rx = SimReceiver::tracking(&SignalsConfig::default(), seed).unwrap();
         let (mut pe, mut ve) = (Vec::new(), Vec::new());
         let mut aiding: Option<Aiding> = None;
+        let mut in_flight: Option<(Aiding, u64)> = None;
         for k in 0..=secs * 1000 {
             let t_ns = k * INTERVAL_NS;
             let tr = traj.truth(t_ns as f64 * 1e-9);
+            if let Some((a, at)) = in_flight.take() {
+                let prev = aiding.replace(a);
+                rx.tracking_bank_mut().unwrap().set_aiding_switch(prev, at);
+            }
             rx.observe(t_ns, &tr, 1712, 259_200.0, aiding.as_ref());
             if aided && k % 10 == 0 {
-                aiding = Some(truth_aiding(&tr, t_ns));
+                let a = truth_aiding(&tr, t_ns);
+                match arrival_ns {
+                    None => aiding = Some(a),
+                    Some(d) => in_flight = Some((a, t_ns + d)),
+                }
             }
             if k % 100 == 0 && k > 0 {
                 let p = rx.solve(t_ns, 1712, 259_200.0);
@@ -999,7 +1072,7 @@ mod dynamics {
     #[test]
     fn paper_hd_dynamics_unaided() {
         let traj = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).unwrap();
-        let (pe, ve, st) = run(traj.as_ref(), 10, false, 0.0, 5);
+        let (pe, ve, st) = run(traj.as_ref(), 10, false, 0.0, 5, None);
         eprintln!(
             "paper-hd unaided: pos rms {:.3} m, vel rms {:.3} m/s, {st:?}",
             rms(&pe),
@@ -1023,7 +1096,7 @@ mod dynamics {
     fn paper_hd_truth_aided_keeps_lock_at_1_hz() {
         let traj = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).unwrap();
         for seed in [5, 6] {
-            let (pe, ve, st) = run(traj.as_ref(), 20, true, 2.0, seed);
+            let (pe, ve, st) = run(traj.as_ref(), 20, true, 2.0, seed, None);
             eprintln!(
                 "paper-hd truth-aided seed {seed}: pos rms {:.3} m, vel rms {:.4} m/s, {st:?}",
                 rms(&pe),
@@ -1042,6 +1115,63 @@ mod dynamics {
                 rms(&ve)
             );
         }
+    }
+
+    /// Real time: the aiding arrives 0.3 ms after its time of validity, in the middle of a
+    /// correlation interval, and takes over there (the interval's feed-forward the
+    /// time-weighted mean of the previous aiding before the switch and the new one after,
+    /// each extrapolated to its part). On the 50 g trajectory the 1 Hz loops hold as with
+    /// the as-of rule: no loss of lock, engaged throughout, the same centimetre-per-second
+    /// velocity; over two seeds.
+    #[test]
+    fn paper_hd_aiding_switched_inside_intervals_keeps_lock_at_1_hz() {
+        let traj = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).unwrap();
+        for seed in [5, 6] {
+            let (pe, ve, st) = run(traj.as_ref(), 20, true, 2.0, seed, Some(300_000));
+            eprintln!(
+                "paper-hd truth-aided, arriving 0.3 ms late, seed {seed}: pos rms {:.3} m, \
+                 vel rms {:.4} m/s, {st:?}",
+                rms(&pe),
+                rms(&ve)
+            );
+            assert_eq!(st.loss_of_lock_events(), 0, "{st:?}");
+            assert_eq!(st.aiding_engaged, st.channels, "{st:?}");
+            assert!(
+                st.aided_intervals as f64 > 0.9 * st.channel_intervals as f64,
+                "{st:?}"
+            );
+            assert!(
+                rms(&pe) < 1.0 && rms(&ve) < 0.03,
+                "{} {}",
+                rms(&pe),
+                rms(&ve)
+            );
+        }
+    }
+
+    /// The blend of a switch inside an interval: by time, valid aiding only.
+    #[test]
+    fn an_aiding_switch_blends_the_feed_forward_by_time() {
+        let a = |rr: f64| AidingInput {
+            status: AidingStatus::Valid,
+            range_rate_mps: rr,
+            range_accel_mps2: 10.0 * rr,
+            range_jerk_mps3: -rr,
+            clock_drift_s_per_s: 1e-9,
+            clock_drift_valid: true,
+        };
+        let b = blend(&a(100.0), &a(200.0), 0.25);
+        assert!((b.range_rate_mps - 175.0).abs() < 1e-12, "{b:?}");
+        assert!((b.range_accel_mps2 - 1750.0).abs() < 1e-9, "{b:?}");
+        assert!((b.range_jerk_mps3 + 175.0).abs() < 1e-12, "{b:?}");
+        assert_eq!(blend(&a(100.0), &a(200.0), 0.0), a(200.0));
+        // A status change is not blended: the new aiding decides.
+        let stale = AidingInput {
+            status: AidingStatus::Stale,
+            ..a(100.0)
+        };
+        assert_eq!(blend(&stale, &a(200.0), 0.9), a(200.0));
+        assert_eq!(blend(&a(200.0), &stale, 0.9), stale);
     }
 
     /// The feed-forward the bank builds from exact aiding (truth at the middle of each
