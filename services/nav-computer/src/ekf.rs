@@ -663,8 +663,24 @@ impl Ekf {
     /// `inc`: raw (measured) increments, body axes. `gravity`: how the mechanization forms
     /// `X~` for `g(X~)` (eq. 10).
     pub fn predict(&mut self, inc: &ImuIncrement, gravity: GravityHeight) {
+        self.predict_deferred(inc, gravity);
+        self.propagate_if_due();
+    }
+
+    /// [`Ekf::predict`] without the covariance propagation this sample may be due for: the
+    /// state (what the aiding is made of) is ready at once, and the propagation (the bulk of
+    /// the cost, every `covariance_every_n` samples) waits for [`Ekf::propagate_if_due`],
+    /// or the next prediction or update, whichever comes first. The numbers are those of
+    /// [`Ekf::predict`]; only [`Ekf::covariance`] read in between is one propagation old
+    /// ([`Ekf::velocity_covariance`] is always current).
+    pub fn predict_deferred(&mut self, inc: &ImuIncrement, gravity: GravityHeight) {
+        self.propagate_if_due();
         let f_nav = self.predict_state_and_jacobian(inc, gravity);
         self.accumulate(&f_nav, inc.dt_s);
+    }
+
+    /// Propagate `P` if `covariance_every_n` samples are pending.
+    pub fn propagate_if_due(&mut self) {
         if self.pending_samples >= self.config.covariance_every_n {
             self.propagate_covariance();
         }

@@ -317,6 +317,8 @@ pub struct NavEngine {
     awaiting_gnss: bool,
     /// Epoch of the GNSS fix the last re-initialisation took position and velocity from, ns.
     pub reinitialised_at_ns: Option<u64>,
+    /// See [`NavEngine::set_deferred_covariance`].
+    cfg_defer_covariance: bool,
     /// Re-initialisations started.
     pub reinitialisations: u64,
 }
@@ -348,6 +350,7 @@ impl NavEngine {
             imu_gaps_bridged: 0,
             awaiting_gnss: false,
             reinitialised_at_ns: None,
+            cfg_defer_covariance: false,
             reinitialisations: 0,
         }
     }
@@ -369,7 +372,9 @@ impl NavEngine {
             self.reinitialisations,
             self.gnss_height_m,
         );
+        let defer = self.cfg_defer_covariance;
         *self = NavEngine::new(&self.cfg, start);
+        self.cfg_defer_covariance = defer;
         (
             self.imu_accepted,
             self.gnss_accepted,
@@ -382,6 +387,24 @@ impl NavEngine {
         self.awaiting_gnss = true;
         if let Core::Integrated(i) = &mut self.core {
             i.confirm_first_fix(REINIT_VEL_SIGMA_MPS);
+            i.set_deferred_covariance(self.cfg_defer_covariance);
+        }
+    }
+
+    /// Leave each IMU sample's covariance work to [`NavEngine::complete_prediction`] (see
+    /// `IntegratedNav::set_deferred_covariance`): the service calls it once the aiding of
+    /// the sample is published.
+    pub fn set_deferred_covariance(&mut self, on: bool) {
+        self.cfg_defer_covariance = on;
+        if let Core::Integrated(i) = &mut self.core {
+            i.set_deferred_covariance(on);
+        }
+    }
+
+    /// The deferred covariance work of the last IMU sample, if any.
+    pub fn complete_prediction(&mut self) {
+        if let Core::Integrated(i) = &mut self.core {
+            i.complete_prediction();
         }
     }
 

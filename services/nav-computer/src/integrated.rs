@@ -576,6 +576,12 @@ pub struct IntegratedNav {
     realign_pending: bool,
     /// Predicting again recorded samples (no counting).
     replaying: bool,
+    /// Leave the covariance work of a sample (propagation, snapshot) to
+    /// [`IntegratedNav::complete_prediction`], so the state is out first (see
+    /// [`IntegratedNav::set_deferred_covariance`]).
+    defer_covariance: bool,
+    /// A snapshot due on the grid at this sample, deferred.
+    snapshot_due: Option<u64>,
     last_recovery_ns: Option<u64>,
     events: Vec<RecoveryEvent>,
 }
@@ -706,8 +712,36 @@ impl IntegratedNav {
             last_pos_reset_ns: None,
             realign_pending: false,
             replaying: false,
+            defer_covariance: false,
+            snapshot_due: None,
             last_recovery_ns: None,
             events: Vec::new(),
+        }
+    }
+
+    /// Defer each sample's covariance work (the propagation every `covariance_every_n`
+    /// samples and the grid snapshot) until [`IntegratedNav::complete_prediction`], which the
+    /// nav computer's service calls once the step's aiding is published: the aiding is made
+    /// of the state alone, and the propagation (tens of microseconds of 27x27 products)
+    /// is then off the aiding path's latency. Anything that needs the covariance
+    /// (a GNSS update, the next sample) completes it first, so the filter's numbers do not
+    /// change; only a reader of the attitude covariance between the two sees it one
+    /// propagation old.
+    pub fn set_deferred_covariance(&mut self, on: bool) {
+        self.defer_covariance = on;
+    }
+
+    /// Do the deferred covariance work of the last sample (see
+    /// [`IntegratedNav::set_deferred_covariance`]); nothing if none is pending.
+    pub fn complete_prediction(&mut self) {
+        let Phase::Running(e) = &mut self.phase else {
+            self.snapshot_due = None;
+            return;
+        };
+        e.propagate_if_due();
+        if let Some(t) = self.snapshot_due.take() {
+            e.propagate_covariance();
+            self.push_snapshot(t);
         }
     }
 
@@ -813,6 +847,9 @@ impl IntegratedNav {
     }
 
     fn step(&mut self, t_ns: u64, inc: &ImuIncrement, zupt: Zupt) {
+        // A replay after a rollback predicts many samples at once: nothing to defer for.
+        self.complete_prediction();
+        let defer = self.defer_covariance && !self.replaying;
         let omega_e_body = |q: &nalgebra::UnitQuaternion<f64>| q.inverse() * omega_ie_ecef();
         match &mut self.phase {
             Phase::Aligning {
@@ -842,7 +879,11 @@ impl IntegratedNav {
             }
             Phase::Running(e) => {
                 let c = e.compensate(inc);
-                e.predict(inc, GravityHeight::Ins);
+                if defer {
+                    e.predict_deferred(inc, GravityHeight::Ins);
+                } else {
+                    e.predict(inc, GravityHeight::Ins);
+                }
                 if inc.dt_s > 0.0 {
                     self.omega_eb_body =
                         c.delta_angle_body_rad / inc.dt_s - omega_e_body(&e.state().q_body_to_ecef);
@@ -876,8 +917,12 @@ impl IntegratedNav {
                 if self.cfg.delay_compensation && t_ns.is_multiple_of(self.snap_period_ns) {
                     // A clean snapshot on the grid: a PVT rolls back to the latest one at or
                     // before its epoch.
-                    e.propagate_covariance();
-                    self.push_snapshot(t_ns);
+                    if defer {
+                        self.snapshot_due = Some(t_ns);
+                    } else {
+                        e.propagate_covariance();
+                        self.push_snapshot(t_ns);
+                    }
                 }
             }
         }
@@ -941,6 +986,7 @@ impl IntegratedNav {
 
     /// A valid GNSS PVT (antenna, epoch `p.header.t_valid_ns`), arrived now.
     pub fn on_gnss(&mut self, p: &GnssPvt) {
+        self.complete_prediction();
         let e = p.header.t_valid_ns;
         self.last_valid_gnss_ns = Some(self.last_valid_gnss_ns.map_or(e, |t| t.max(e)));
         self.last_gnss_speed = Some((e, Vector3::from(p.vel_ecef_mps).norm()));

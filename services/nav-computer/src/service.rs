@@ -101,7 +101,12 @@ impl NavComputer {
     pub fn new(cfg: &NavComputerConfig) -> Result<Self, ServiceError> {
         let rate = cfg.nav.imu_rate_hz;
         Ok(NavComputer {
-            engine: NavEngine::new(&cfg.nav, &cfg.initial_state),
+            engine: {
+                let mut e = NavEngine::new(&cfg.nav, &cfg.initial_state);
+                // The covariance work after the aiding is out (`after_publish`).
+                e.set_deferred_covariance(true);
+                e
+            },
             imu_period_ns: (1e9 / rate).round() as u64,
             aid_every: (rate / cfg.nav.aiding_rate_hz).round() as u64,
             sol_every: (rate / cfg.nav.solution_rate_hz).round() as u64,
@@ -268,6 +273,9 @@ impl Service for NavComputer {
             out.publish(self.engine.solution(s.header.seq));
         }
         Ok(())
+    }
+    fn after_publish(&mut self) {
+        self.engine.complete_prediction();
     }
     /// Start again from the checkpoint's attitude (else the configured one) and
     /// re-initialise from the first GNSS fix after `at` (see [`NavEngine::reinitialise`]).
