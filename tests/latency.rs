@@ -82,10 +82,11 @@ fn latency_both_modes_every_stage_measured_and_monotone() {
             j["end_to_end"][mode],
             stages[&format!("{mode}/aiding.applied")]
         );
-        // The end to end includes the declared aiding latency: the receiver never applies
-        // aiding earlier than that after its time of validity.
-        let d_aid_us = j["aiding_delay_s"].as_f64().unwrap() * 1e6;
-        assert!(j["end_to_end"][mode]["p50"].as_f64().unwrap() >= d_aid_us);
+        // Applied after received, for the same samples (the aiding messages).
+        assert!(
+            j["end_to_end"][mode]["p50"].as_f64().unwrap()
+                >= j["pipeline"][mode]["p50"].as_f64().unwrap()
+        );
         let ratio = j["overhead_ratio"][mode].as_f64().expect("ratio");
         assert!(ratio.is_finite() && ratio > 0.0, "{ratio}");
         for chain in ["imu.published", "gnss_pvt.published"] {
@@ -119,9 +120,10 @@ fn latency_refuses_lockstep_and_says_why() {
 
 /// The stage accounting itself, deterministic: the system in one process in real time on a
 /// manual clock (time moves only when every service waits for a deadline, so computation
-/// takes no time). Every stage is then exactly its declared hold: 0 for publication and
-/// receipt, the aiding-link latency for "applied", the receiver's output delay for the PVT's
-/// publication, receipt and fusion. A stage stamped at the wrong event (receipt instead of
+/// takes no time). Every stage is then exactly its declared hold: 0 for publication,
+/// receipt and application of the aiding (real time applies it the moment it arrives; the
+/// declared aiding-link latency is lockstep's look-ahead only), the receiver's output delay
+/// for the PVT's publication, receipt and fusion. A stage stamped at the wrong event (receipt instead of
 /// use, a held PVT stamped when computed instead of when released) or on another mapping
 /// gives other values. (Step time is zero here, so "before" and "after" a step look the
 /// same; the step time is its own figure, `step`.)
@@ -132,12 +134,10 @@ fn on_a_manual_clock_each_stage_is_exactly_its_declared_hold() {
         &["duration_s=2".into(), "mode=\"realtime\"".into()],
     )
     .unwrap();
-    let d_aid_us = sc.nav.aiding_delay_s * 1e6;
     let d_out_us = sc.gnss.output_delay_s * 1e6;
-    assert!(d_aid_us > 0.0 && d_out_us > d_aid_us);
+    assert!(d_out_us > 0.0 && sc.nav.aiding_delay_s > 0.0);
     let run = navbox::inproc::run_in_process(&sc).unwrap();
     let expected = |stage: &str| match stage {
-        "aiding.applied" => d_aid_us,
         s if s.starts_with("gnss_pvt.") => d_out_us,
         _ => 0.0,
     };

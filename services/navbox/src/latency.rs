@@ -137,9 +137,17 @@ pub struct LatencyReport {
     /// The raw iceoryx2 one-hop latency measured beside the system in the same run (same
     /// payload, rate and receive mode), us.
     pub baseline_hop: BTreeMap<String, LatencySummary>,
-    /// `pipeline.p50 / (HOPS_IN_PATH x baseline_hop.p50)`: what the system adds to the raw
-    /// transport on the path (1 = nothing but the hops).
+    /// `pipeline.p50 / (HOPS_IN_PATH x baseline_hop.p50)`: the whole path (the IMU
+    /// front-end's publication, both hops, the prediction, the aiding) against the raw
+    /// transport alone (1 = nothing but the hops).
     pub overhead_ratio: BTreeMap<String, f64>,
+    /// `(hop.imu.p50 + hop.aiding.p50) / (HOPS_IN_PATH x baseline_hop.p50)`: the path's two
+    /// hops as the system sees them (its publish path, recording, wake-up and receive path)
+    /// against the raw hop: what the runtime adds to the transport itself.
+    pub hop_ratio: BTreeMap<String, f64>,
+    /// `<mode>`: the CPUs each process ran on (`run.cpu_affinity`, or
+    /// [`default_pinning`]); empty: the scheduler's choice.
+    pub cpu_affinity: BTreeMap<String, BTreeMap<String, Vec<usize>>>,
     pub hops_in_path: u32,
     /// The declared aiding-link latency of the scenario, s.
     pub aiding_delay_s: f64,
@@ -171,6 +179,7 @@ pub const LOCKSTEP_REFUSAL: &str = "navbox latency measures real time only (--mo
 /// One mode's figures, gathered from its run.
 struct ModeRun {
     mode: ReceiveMode,
+    cpu_affinity: BTreeMap<String, Vec<usize>>,
     reports: BTreeMap<String, ProcessReport>,
     hop: LatencyHist,
 }
@@ -191,6 +200,9 @@ pub fn measure(req: &LatencyRequest, term: &AtomicBool) -> anyhow::Result<Latenc
     for (k, &mode) in req.modes.iter().enumerate() {
         let mut sc = req.scenario.clone();
         sc.run.receive = mode;
+        if sc.run.cpu_affinity.is_empty() {
+            sc.run.cpu_affinity = default_pinning(mode, navbox_runtime::process::online_cpus());
+        }
         runs.push(run_one(req, sc, mode, k, term)?);
     }
     let report = assemble(&req.scenario, &runs)?;
@@ -203,6 +215,27 @@ pub fn measure(req: &LatencyRequest, term: &AtomicBool) -> anyhow::Result<Latenc
     Ok(report)
 }
 
+/// The CPUs `navbox latency` gives each process when the scenario names none
+/// (`run.cpu_affinity`). Event-driven: none (the scheduler places a woken process on an
+/// idle core best). Busy-poll needs a core per spinner: the receiver on the first core and
+/// the nav computer on the last; the IMU front-end, which only runs around its deadlines,
+/// shares the nav computer's core on two cores (the nav computer has nothing to do until
+/// the IMU has published, so they hand over instead of colliding; beside the receiver,
+/// whose correlation interval ends at the same instant as each IMU sample, both would be
+/// late) and gets its own core from three cores up.
+pub fn default_pinning(mode: ReceiveMode, cpus: usize) -> BTreeMap<String, Vec<usize>> {
+    let mut m = BTreeMap::new();
+    if mode != ReceiveMode::Poll || cpus < 2 {
+        return m;
+    }
+    let last = cpus - 1;
+    m.insert("gnss-receiver".to_string(), vec![0]);
+    m.insert("nav-computer".to_string(), vec![last]);
+    let imu = if cpus >= 3 { last - 1 } else { last };
+    m.insert("imu-frontend".to_string(), vec![imu]);
+    m
+}
+
 fn run_one(
     req: &LatencyRequest,
     sc: Scenario,
@@ -212,6 +245,7 @@ fn run_one(
 ) -> anyhow::Result<ModeRun> {
     let dir = mode_dir(&req.out_dir, mode);
     let duration_s = sc.duration_s;
+    let cpu_affinity = sc.run.cpu_affinity.clone();
     let samples = (duration_s * 1000.0).round().max(1.0) as u64;
     let stop = AtomicBool::new(false);
     let run_req = RunRequest {
@@ -274,6 +308,7 @@ fn run_one(
     }
     Ok(ModeRun {
         mode,
+        cpu_affinity,
         reports,
         hop: hop.hist,
     })
@@ -374,12 +409,20 @@ fn assemble(sc: &Scenario, runs: &[ModeRun]) -> anyhow::Result<LatencyReport> {
         r.end_to_end.insert(m.to_string(), e2e);
         r.pipeline.insert(m.to_string(), pipe);
         r.baseline_hop.insert(m.to_string(), hop);
-        let ratio = if hop.p50 > 0.0 {
-            pipe.p50 / (HOPS_IN_PATH as f64 * hop.p50)
-        } else {
-            f64::NAN
+        let per_raw = |v: f64| {
+            if hop.p50 > 0.0 {
+                v / (HOPS_IN_PATH as f64 * hop.p50)
+            } else {
+                f64::NAN
+            }
         };
+        let ratio = per_raw(pipe.p50);
         r.overhead_ratio.insert(m.to_string(), ratio);
+        let part = |k: &str| r.parts.get(&format!("{m}/{k}")).map_or(f64::NAN, |s| s.p50);
+        let hops = part("hop.imu") + part("hop.aiding");
+        r.hop_ratio.insert(m.to_string(), per_raw(hops));
+        r.cpu_affinity
+            .insert(m.to_string(), run.cpu_affinity.clone());
         for chain in CHAINS {
             r.trace
                 .insert(format!("{m}/{}", chain[0]), check_chain(run, chain));
@@ -406,20 +449,20 @@ fn assemble(sc: &Scenario, runs: &[ModeRun]) -> anyhow::Result<LatencyReport> {
         }
         target(format!("{m}: overhead ratio"), 2.0, ratio);
     }
-    r.notes.push(format!(
-        "end_to_end includes the declared aiding latency nav.aiding_delay_s = {} us (the \
-         receiver applies aiding no earlier than that after its time of validity, by design) \
-         and the wait for the correlation interval that applies it; pipeline stops where the \
-         aiding is in the receiver's hands",
-        sc.nav.aiding_delay_s * 1e6
-    ));
+    r.notes.push(
+        "end_to_end: the receiver takes the aiding the moment it arrives and it is in effect \
+         from then on, inside the correlation interval in progress too (its NCOs are rewritten \
+         mid-interval); the declared nav.aiding_delay_s is lockstep's look-ahead only. \
+         pipeline stops where the aiding is in the receiver's hands"
+            .to_string(),
+    );
     if runs.iter().any(|m| m.mode == ReceiveMode::Poll) {
         r.notes.push(format!(
-            "poll: the three processes spin (the IMU front-end to its deadlines, the nav \
-             computer and the receiver on their subscribers), and so does the baseline's \
-             receiver: four spinning threads on {cpus} cores beside anything else the machine \
-             runs; they yield between checks, so they take turns at scheduler speed, but a \
-             spinner whose core is taken sees its message only when it gets it back"
+            "poll: the nav computer and the receiver spin on their subscribers and so does the \
+             baseline's receiver; the IMU front-end spins the last {} us before each deadline. \
+             On {cpus} cores they cannot all have a core: a spinner whose core is taken sees \
+             its message only when it gets it back (see cpu_affinity)",
+            navbox_runtime::carrier::SPIN_MARGIN_NS / 1000
         ));
     }
     Ok(r)
@@ -499,11 +542,21 @@ pub fn table(r: &LatencyReport) -> String {
         let _ = writeln!(
             t,
             "  [{m}] end_to_end (IMU valid -> aiding applied) p50 {:.1} us; pipeline (-> \
-             receiver received) p50 {:.1} us; overhead {:.2} x {} raw hops",
+             receiver received) p50 {:.1} us; overhead {:.2} x {} raw hops (the two hops \
+             alone {:.2} x); cpus {}",
             r.end_to_end.get(m).map_or(f64::NAN, |s| s.p50),
             r.pipeline.get(m).map_or(f64::NAN, |s| s.p50),
             r.overhead_ratio.get(m).copied().unwrap_or(f64::NAN),
-            r.hops_in_path
+            r.hops_in_path,
+            r.hop_ratio.get(m).copied().unwrap_or(f64::NAN),
+            match r.cpu_affinity.get(m) {
+                Some(a) if !a.is_empty() => a
+                    .iter()
+                    .map(|(p, c)| format!("{p} {c:?}"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                _ => "unpinned".to_string(),
+            }
         );
     }
     for (k, c) in &r.trace {
@@ -678,6 +731,7 @@ mod tests {
         }
         ModeRun {
             mode: ReceiveMode::Event,
+            cpu_affinity: BTreeMap::new(),
             reports,
             hop: LatencyHist::new(),
         }
