@@ -300,17 +300,23 @@ impl Scenario {
             );
         }
         let cpus = navbox_runtime::process::online_cpus();
-        for (process, list) in &self.run.cpu_affinity {
-            let key = format!("run.cpu_affinity.{process}");
-            if !navbox_runtime::process::PROCESS_NAMES.contains(&process.as_str()) {
-                return err(
+        let process_key = |table: &str, process: &str| -> Result<String, ConfigError> {
+            let key = format!("run.{table}.{process}");
+            if navbox_runtime::process::PROCESS_NAMES.contains(&process) {
+                Ok(key)
+            } else {
+                Err(ConfigError::new(
+                    "scenario",
                     &key,
                     format!(
                         "no such process (the processes are {})",
                         navbox_runtime::process::PROCESS_NAMES.join(", ")
                     ),
-                );
+                ))
             }
+        };
+        for (process, list) in &self.run.cpu_affinity {
+            let key = process_key("cpu_affinity", process)?;
             if list.is_empty() {
                 return err(&key, "must name at least one CPU".into());
             }
@@ -325,16 +331,7 @@ impl Scenario {
             }
         }
         for (process, prio) in &self.run.fifo_priority {
-            let key = format!("run.fifo_priority.{process}");
-            if !navbox_runtime::process::PROCESS_NAMES.contains(&process.as_str()) {
-                return err(
-                    &key,
-                    format!(
-                        "no such process (the processes are {})",
-                        navbox_runtime::process::PROCESS_NAMES.join(", ")
-                    ),
-                );
-            }
+            let key = process_key("fifo_priority", process)?;
             if !(1..=99).contains(prio) {
                 return err(&key, format!("must be in [1, 99], got {prio}"));
             }

@@ -1091,61 +1091,36 @@ mod dynamics {
     /// Truth aiding (the INS at its best) on the same trajectory over two seeds: every
     /// channel engages aided (1 Hz, the common clock loop feeding the oscillator's drift),
     /// none loses lock through 20 s of 50 g, and the aided Dopplers give centimetre-per-
-    /// second velocity (measured 0.003 m/s rms against 0.31 unaided).
+    /// second velocity (measured 0.003 m/s rms against 0.31 unaided). The same holds in real
+    /// time's way of applying it: the aiding arriving 0.3 ms after its time of validity, in
+    /// the middle of a correlation interval, and taking over there (the interval's
+    /// feed-forward the time-weighted mean of the previous aiding before the switch and the
+    /// new one after, each extrapolated to its part).
     #[test]
-    fn paper_hd_truth_aided_keeps_lock_at_1_hz() {
+    fn paper_hd_truth_aided_keeps_lock_at_1_hz_as_of_and_switched_inside_intervals() {
         let traj = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).unwrap();
-        for seed in [5, 6] {
-            let (pe, ve, st) = run(traj.as_ref(), 20, true, 2.0, seed, None);
-            eprintln!(
-                "paper-hd truth-aided seed {seed}: pos rms {:.3} m, vel rms {:.4} m/s, {st:?}",
-                rms(&pe),
-                rms(&ve)
-            );
-            assert_eq!(st.loss_of_lock_events(), 0, "{st:?}");
-            assert_eq!(st.aiding_engaged, st.channels, "{st:?}");
-            assert!(
-                st.aided_intervals as f64 > 0.9 * st.channel_intervals as f64,
-                "{st:?}"
-            );
-            assert!(
-                rms(&pe) < 1.0 && rms(&ve) < 0.03,
-                "{} {}",
-                rms(&pe),
-                rms(&ve)
-            );
-        }
-    }
-
-    /// Real time: the aiding arrives 0.3 ms after its time of validity, in the middle of a
-    /// correlation interval, and takes over there (the interval's feed-forward the
-    /// time-weighted mean of the previous aiding before the switch and the new one after,
-    /// each extrapolated to its part). On the 50 g trajectory the 1 Hz loops hold as with
-    /// the as-of rule: no loss of lock, engaged throughout, the same centimetre-per-second
-    /// velocity; over two seeds.
-    #[test]
-    fn paper_hd_aiding_switched_inside_intervals_keeps_lock_at_1_hz() {
-        let traj = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).unwrap();
-        for seed in [5, 6] {
-            let (pe, ve, st) = run(traj.as_ref(), 20, true, 2.0, seed, Some(300_000));
-            eprintln!(
-                "paper-hd truth-aided, arriving 0.3 ms late, seed {seed}: pos rms {:.3} m, \
-                 vel rms {:.4} m/s, {st:?}",
-                rms(&pe),
-                rms(&ve)
-            );
-            assert_eq!(st.loss_of_lock_events(), 0, "{st:?}");
-            assert_eq!(st.aiding_engaged, st.channels, "{st:?}");
-            assert!(
-                st.aided_intervals as f64 > 0.9 * st.channel_intervals as f64,
-                "{st:?}"
-            );
-            assert!(
-                rms(&pe) < 1.0 && rms(&ve) < 0.03,
-                "{} {}",
-                rms(&pe),
-                rms(&ve)
-            );
+        for arrival_ns in [None, Some(300_000)] {
+            for seed in [5, 6] {
+                let (pe, ve, st) = run(traj.as_ref(), 20, true, 2.0, seed, arrival_ns);
+                eprintln!(
+                    "paper-hd truth-aided, arrival {arrival_ns:?}, seed {seed}: pos rms {:.3} m, \
+                     vel rms {:.4} m/s, {st:?}",
+                    rms(&pe),
+                    rms(&ve)
+                );
+                assert_eq!(st.loss_of_lock_events(), 0, "{arrival_ns:?} {st:?}");
+                assert_eq!(st.aiding_engaged, st.channels, "{arrival_ns:?} {st:?}");
+                assert!(
+                    st.aided_intervals as f64 > 0.9 * st.channel_intervals as f64,
+                    "{arrival_ns:?} {st:?}"
+                );
+                assert!(
+                    rms(&pe) < 1.0 && rms(&ve) < 0.03,
+                    "{arrival_ns:?}: {} {}",
+                    rms(&pe),
+                    rms(&ve)
+                );
+            }
         }
     }
 
