@@ -369,8 +369,21 @@ impl Endpoint {
     /// The wait is `ppoll` on the listener's socket: iceoryx2's own timed wait sets
     /// `SO_RCVTIMEO`, which the kernel counts in scheduler ticks (4 ms here), far too coarse
     /// to wake before a 1 ms deadline; `ppoll` runs on a high-resolution timer.
+    ///
+    /// A non-blocking drain comes first. iceoryx2 keeps a `NOTIFIED` state in shared memory
+    /// beside the socket, and while it is set, notifiers send no datagram (the listener is
+    /// known to be notified already). The listener's own drain can leave that state set with
+    /// the socket empty. A `ppoll` straight away would then sleep through notifications
+    /// that are already pending. That was a lost wake-up, seen as lockstep runs stalling in
+    /// 50 ms steps. `try_wait` clears the state, and only then is the socket the whole truth.
     pub fn wait(&self, timeout: Duration) -> Result<bool, TransportError> {
         use iceoryx2::prelude::FileDescriptorBased;
+        match self.wake.try_wait(|_| {}) {
+            Ok(0) => {}
+            Ok(_) => return Ok(true),
+            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => return Ok(false),
+            Err(e) => return Err(iox("wake wait")(e)),
+        }
         // SAFETY: the descriptor belongs to the listener, which outlives this call; it is
         // only polled here, never closed or read.
         let fd = unsafe { self.wake.file_descriptor().native_handle() };
