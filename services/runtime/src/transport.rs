@@ -645,3 +645,39 @@ impl<T: Message> Sub<T> {
         self.key
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use navbox_protocol::{IMU, ImuSample};
+
+    /// The lost wake-up `Endpoint::wait` guards against: a notification is pending in
+    /// iceoryx2's shared state while the socket is empty, because the datagram of an
+    /// earlier notification was consumed and later notifiers send none. The wait must see
+    /// it at once instead of sleeping through it to its timeout.
+    #[test]
+    fn a_notification_pending_with_an_empty_socket_wakes_the_wait() {
+        let domain = Domain::unique();
+        let rx = Endpoint::new(&domain, SourceId::NavComputer).unwrap();
+        let tx = Endpoint::new(&domain, SourceId::ImuFrontend).unwrap();
+        let mut publ = tx.publisher(&IMU, &[SourceId::NavComputer]).unwrap();
+        publ.publish(&ImuSample::default()).unwrap();
+        publ.notify().unwrap();
+        // Consume the datagram behind iceoryx2's back, the state staying `NOTIFIED`.
+        use iceoryx2::prelude::FileDescriptorBased;
+        // SAFETY: the listener's descriptor, alive for the whole test; one read into a
+        // local buffer.
+        let fd = unsafe { rx.wake.file_descriptor().native_handle() };
+        let mut buf = [0u8; 64];
+        // SAFETY: a valid buffer of the given length.
+        let n = unsafe { libc::recv(fd, buf.as_mut_ptr().cast(), buf.len(), libc::MSG_DONTWAIT) };
+        assert!(n > 0, "the first notification sent a datagram");
+        // A second notification while the state says `NOTIFIED`: no datagram.
+        publ.publish(&ImuSample::default()).unwrap();
+        publ.notify().unwrap();
+        let woken = rx.wait(Duration::from_secs(2)).unwrap();
+        assert!(woken, "the pending notification was slept through");
+        drop((publ, tx, rx));
+        domain.remove_leftovers();
+    }
+}
