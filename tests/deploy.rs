@@ -183,15 +183,7 @@ impl Hand {
                 "nav.filter=\"ekf\"",
             ],
         );
-        for p in PROCESSES {
-            let f = dir.join("etc").join(format!("{p}.json"));
-            let mut v: serde_json::Value =
-                serde_json::from_str(&std::fs::read_to_string(&f).unwrap()).unwrap();
-            v["run"]["domain"] = domain.clone().into();
-            v["run"]["out_dir"] = dir.join("out").display().to_string().into();
-            v["run"]["ipc_root"] = dir.join("iox2").display().to_string().into();
-            std::fs::write(&f, serde_json::to_string_pretty(&v).unwrap()).unwrap();
-        }
+        retarget_installed_configs(&dir.join("etc"), &dir, &domain);
         std::fs::create_dir_all(dir.join("logs")).unwrap();
         Hand { dir, domain }
     }

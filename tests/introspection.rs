@@ -442,15 +442,7 @@ fn top_watches_a_system_started_from_its_installed_configuration() {
     // A private domain, root and output directory, so tests run side by side.
     let domain = format!("u{}-top", std::process::id());
     let names = ["nav-computer", "gnss-receiver", "imu-frontend"];
-    for p in names {
-        let f = etc.join(format!("{p}.json"));
-        let mut v: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&f).unwrap()).unwrap();
-        v["run"]["domain"] = domain.clone().into();
-        v["run"]["out_dir"] = dir.join("out").display().to_string().into();
-        v["run"]["ipc_root"] = dir.join("iox2").display().to_string().into();
-        std::fs::write(&f, serde_json::to_string_pretty(&v).unwrap()).unwrap();
-    }
+    retarget_installed_configs(&etc, &dir, &domain);
     let o = Command::new(bin("navbox"))
         .args(["epoch", "--margin-s", "1", "--file"])
         .arg(dir.join("epoch"))

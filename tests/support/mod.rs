@@ -217,3 +217,18 @@ pub fn assert_run_refused(out: &Path, args: &[&str], needles: &[&str]) {
         assert!(err.contains(n), "stderr lacks {n:?}: {err}");
     }
 }
+
+/// Point the per-process configs `navbox install` wrote under `etc` at a private iceoryx2
+/// domain, root and output directory below `dir`, so that tests of installed systems run
+/// side by side.
+pub fn retarget_installed_configs(etc: &Path, dir: &Path, domain: &str) {
+    for p in ["nav-computer", "gnss-receiver", "imu-frontend"] {
+        let f = etc.join(format!("{p}.json"));
+        let mut v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&f).unwrap()).unwrap();
+        v["run"]["domain"] = domain.into();
+        v["run"]["out_dir"] = dir.join("out").display().to_string().into();
+        v["run"]["ipc_root"] = dir.join("iox2").display().to_string().into();
+        std::fs::write(&f, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    }
+}
