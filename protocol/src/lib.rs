@@ -394,6 +394,11 @@ pub mod tracking_event_kind {
     /// Aided tracking left: back to unaided, still tracking (`reason`: an
     /// [`aiding_drop_reason`] value).
     pub const AIDING_DROPPED: u8 = 5;
+    /// Simulation truth, not the receiver's knowledge: the channel's carrier slipped (its
+    /// true phase error, averaged over 200 ms, moved by half a discriminator period or
+    /// more; `duration_s` carries the signed size in cycles). Only simulated receivers emit
+    /// it; experiments (J/S sweeps) count it as the tracking oracle's slip criterion.
+    pub const TRUTH_SLIP: u8 = 6;
 }
 
 /// [`TrackingEvent::reason`] values for a loss of lock.

@@ -81,6 +81,7 @@ impl Los {
             carrier_phase_start_cyc: p0,
             carrier_phase_end_cyc: p1,
             cn0_eff_hz: CN0_HZ,
+            noise_floor_ratio: 1.0,
             aiding: AidingInput {
                 status: if aided {
                     AidingStatus::Valid
@@ -127,6 +128,7 @@ impl Bank {
                 carrier_doppler_hz: -m[1] / l.lambda_m,
                 carrier_doppler_rate_hz_per_s: -m[2] / l.lambda_m,
                 cn0_hz: CN0_HZ,
+                noise_floor_ratio: 1.0,
             });
             channels.push(ch);
             los.push(l);

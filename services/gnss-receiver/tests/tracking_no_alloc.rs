@@ -64,6 +64,7 @@ fn a_channel_step_does_not_allocate() {
                 carrier_phase_start_cyc: carrier,
                 carrier_phase_end_cyc: carrier_end,
                 cn0_eff_hz: cn0_hz,
+                noise_floor_ratio: 1.0,
                 aiding,
             });
             for e in o.events.iter() {

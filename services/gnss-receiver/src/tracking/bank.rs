@@ -50,8 +50,8 @@ use super::channel::{
     EpochInput, HotStart, LossReason,
 };
 use super::config::{ChannelConfig, DllConfig, LockConfig, PllConfig};
-use super::loop_filter::{CarrierLoopFilter, LoopOrder};
 use super::nco::LongPhase;
+use super::truth::{SLIP_BLOCK_INTERVALS, TrueSlipCounter};
 use crate::gnss::{C_MPS, GpsTime, SatId};
 use crate::sim::environment::{SatSignal, SignalEnvironment};
 use crate::sim::observables::{ChannelObs, EpochObs, Observables, dll_sigma_chips, pll_sigma_rad};
@@ -61,16 +61,8 @@ use navbox_trajectory::TruthSample;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
-/// Where the aided NCO's receiver-clock drift comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum ClockAiding {
-    /// The bank's common clock loop on the aided channels' discriminators (default).
-    #[default]
-    Loop,
-    /// None: aided channels run at `pll.aided_without_clock_bw_hz`.
-    None,
-}
+pub use super::clock_estimator::ClockAiding;
+use super::clock_estimator::{ClockEstimator, OscillatorModel, OutlierScreen};
 
 /// What the loops are aided by.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -201,6 +193,13 @@ struct Slot {
     fresh: bool,
     /// The aided Doppler's support: the NCO phase corrected by the smoothed discriminator.
     doppler: AidedDoppler,
+    /// Simulation truth: the channel's true cycle slips.
+    slips: TrueSlipCounter,
+    /// This interval's contribution to the common clock measurement: discriminator (m,
+    /// Doppler sign) and its variance (m^2).
+    clock_y: Option<(f64, f64)>,
+    /// Screening of this channel's contributions.
+    screen: OutlierScreen,
 }
 
 /// The aided channel's Doppler, measured independently of the aiding.
@@ -313,6 +312,9 @@ pub struct TrackingStats {
     pub aiding_dropped: u64,
     /// Events that did not fit a channel's per-interval buffer.
     pub events_dropped: u64,
+    /// Simulation truth: carrier cycle slips ([`super::truth`]).
+    #[serde(default)]
+    pub truth_slips: u64,
 }
 
 impl TrackingStats {
@@ -338,45 +340,20 @@ pub struct BankEvent {
     /// The channel's satellite.
     pub sat: SatId,
     /// What happened.
-    pub event: ChannelEvent,
+    pub event: BankEventKind,
 }
 
-/// The common clock loop: its filter's frequency state is `-c x drift` (m/s, the Doppler
-/// sign of a range rate), its input the aided channels' mean discriminator in metres.
-#[derive(Debug, Clone)]
-struct ClockLoop {
-    filter: CarrierLoopFilter,
-    drift_s_per_s: f64,
-    valid: bool,
-    /// Channels that fed the last update.
-    contributors: usize,
-}
-
-impl ClockLoop {
-    fn new(bw_hz: f64) -> Self {
-        ClockLoop {
-            filter: CarrierLoopFilter::new(LoopOrder::Third, INTERVAL_S, bw_hz, 0.0, 0.0),
-            drift_s_per_s: 0.0,
-            valid: false,
-            contributors: 0,
-        }
-    }
-
-    /// Starts (or re-seeds) the loop at a drift, s/s.
-    fn seed(&mut self, drift_s_per_s: f64) {
-        self.filter.reset(-C_MPS * drift_s_per_s, 0.0);
-        self.drift_s_per_s = drift_s_per_s;
-        self.valid = true;
-    }
-
-    /// One update with the weighted mean discriminator of the aided channels (metres of
-    /// Doppler-sign phase), or nothing (coasting: the drift held).
-    fn update(&mut self, mean_error_m: Option<f64>) {
-        if let Some(e) = mean_error_m {
-            let out_mps = self.filter.update(e, 0.0);
-            self.drift_s_per_s = -out_mps / C_MPS;
-        }
-    }
+/// What a bank event reports.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum BankEventKind {
+    /// The channel's own event.
+    Channel(ChannelEvent),
+    /// Simulation truth: the channel's carrier slipped by `cycles` ([`super::truth`]; not
+    /// the receiver's knowledge, for experiments).
+    TruthSlip {
+        /// Signed size, cycles.
+        cycles: f64,
+    },
 }
 
 /// The tracking receiver's observables.
@@ -388,7 +365,7 @@ pub struct TrackingObservables {
     slots: Vec<Slot>,
     out: EpochObs,
     started: bool,
-    clock: ClockLoop,
+    clock: ClockEstimator,
     stats: TrackingStats,
     events: Vec<BankEvent>,
     /// Satellites blocked (no signal) at this interval: GNSS outages.
@@ -418,6 +395,29 @@ fn blend(old: &AidingInput, new: &AidingInput, w_old: f64) -> AidingInput {
     }
 }
 
+/// The receiver's model of its oscillator (it knows its datasheet): the simulated clock's
+/// power-law coefficients.
+fn oscillator_model(c: &crate::sim::clock::ClockConfig) -> OscillatorModel {
+    let w = 2.0 * PI * c.ref_carrier_hz;
+    OscillatorModel {
+        h0: 0.0,
+        h_minus1: 0.0,
+        h_minus2: c.oscillator_psd_rad2ps3 / (w * w * 2.0 * PI * PI),
+    }
+}
+
+/// The noise floor over the thermal one on this satellite's channel, `N0_eff / N0`: the
+/// nominal C/N0 (antenna pattern, no jammer) over the effective one. A blockage removes the
+/// signal, not the jammer, so this is computed before it.
+fn noise_floor_ratio(g: &SatSignal) -> f64 {
+    let nominal = 10f64.powf(0.1 * g.cn0_dbhz);
+    if g.cn0_eff_hz > 0.0 {
+        (nominal / g.cn0_eff_hz).clamp(1.0, 1e12)
+    } else {
+        1e12
+    }
+}
+
 /// A stable per-satellite instance number for the random streams.
 fn instance(sat: SatId) -> u32 {
     (sat.system as u32) * 100 + u32::from(sat.prn)
@@ -432,6 +432,7 @@ impl TrackingObservables {
     ) -> Result<Self, ConfigError> {
         cfg.validate("gnss.tracking")?;
         let n = env.config().channels;
+        let osc = oscillator_model(&env.config().clock);
         Ok(TrackingObservables {
             chcfg: cfg.channel_config(),
             cfg: cfg.clone(),
@@ -443,7 +444,7 @@ impl TrackingObservables {
                 ..Default::default()
             },
             started: false,
-            clock: ClockLoop::new(cfg.clock_loop_bw_hz),
+            clock: ClockEstimator::new(cfg.clock_aiding, osc, INTERVAL_S, cfg.clock_loop_bw_hz),
             stats: TrackingStats::default(),
             events: Vec::with_capacity(64),
             blocked: false,
@@ -482,7 +483,7 @@ impl TrackingObservables {
 
     /// The common clock loop is feeding the aided NCOs.
     pub fn clock_aided(&self) -> bool {
-        self.clock.valid
+        self.clock.valid()
     }
 
     /// The wire status of every channel with an output, at scenario time `t_ns`.
@@ -493,7 +494,7 @@ impl TrackingObservables {
         let age = self.aiding_age_s.unwrap_or(0.0);
         self.slots.iter().enumerate().filter_map(move |(i, s)| {
             s.last.as_ref().map(|o| {
-                super::wire::channel_status(t_ns, i as u32, s.sat, o, self.clock.valid, age)
+                super::wire::channel_status(t_ns, i as u32, s.sat, o, self.clock.valid(), age)
             })
         })
     }
@@ -525,10 +526,7 @@ impl TrackingObservables {
     /// A PVT's clock solution (receiver minus GPS time and its drift): seeds the clock
     /// loop while no channel is aided (see the module doc for why not after).
     pub fn on_clock_solution(&mut self, drift_s_per_s: f64) {
-        if self.cfg.clock_aiding == ClockAiding::None || !drift_s_per_s.is_finite() {
-            return;
-        }
-        if !self.clock.valid || self.clock.contributors == 0 {
+        if !self.clock.valid() || self.clock.contributors() == 0 {
             self.clock.seed(drift_s_per_s);
         }
     }
@@ -629,8 +627,8 @@ impl TrackingObservables {
                 - C_MPS * g.sat_clock_drift_s_per_s,
             range_accel_mps2: l.range_accel_mps2 + tr.range_accel_mps2,
             range_jerk_mps3: l.range_jerk_mps3 + tr.range_jerk_mps3,
-            clock_drift_s_per_s: self.clock.drift_s_per_s,
-            clock_drift_valid: self.clock.valid,
+            clock_drift_s_per_s: self.clock.drift_s_per_s(),
+            clock_drift_valid: self.clock.valid(),
         }
     }
 
@@ -656,6 +654,7 @@ impl TrackingObservables {
                 carrier_doppler_hz: doppler,
                 carrier_doppler_rate_hz_per_s: 0.0,
                 cn0_hz: g.cn0_eff_hz,
+                noise_floor_ratio: noise_floor_ratio(g),
             });
         }
         Ok(Slot {
@@ -667,6 +666,12 @@ impl TrackingObservables {
             signal: Some(*g),
             fresh: true,
             doppler: AidedDoppler::new(),
+            slips: TrueSlipCounter::new(
+                SLIP_BLOCK_INTERVALS,
+                if g.params.pilot { 0.5 } else { 0.25 },
+            ),
+            clock_y: None,
+            screen: OutlierScreen::default(),
         })
     }
 
@@ -697,7 +702,11 @@ impl TrackingObservables {
                 _ => {}
             }
             if self.events.len() < self.events.capacity() {
-                self.events.push(BankEvent { t, sat, event: *e });
+                self.events.push(BankEvent {
+                    t,
+                    sat,
+                    event: BankEventKind::Channel(*e),
+                });
             } else {
                 s.events_dropped += 1;
             }
@@ -839,6 +848,7 @@ impl Observables for TrackingObservables {
                 carrier_phase_start_cyc: self.slots[i].carrier_end,
                 carrier_phase_end_cyc: carrier,
                 cn0_eff_hz: if self.blocked { 0.0 } else { g.cn0_eff_hz },
+                noise_floor_ratio: noise_floor_ratio(&g),
                 aiding: {
                     let new = self.aiding_input_with(&g, aiding, t_use_ns, kin.as_ref());
                     match &split {
@@ -856,22 +866,56 @@ impl Observables for TrackingObservables {
                 },
             };
             let o = self.slots[i].ch.step(&inp);
-            if o.aided && o.observables_valid && inp.aiding.clock_drift_valid {
-                let w = 10f64.powf(0.1 * o.cn0_est_dbhz);
-                clk_sum_m += w * o.phase_residual_cyc * g.params.wavelength_m();
-                clk_w += w;
-                clk_n += 1;
-            }
             let slot = &mut self.slots[i];
+            slot.clock_y = None;
+            if o.aided && o.observables_valid && inp.aiding.clock_drift_valid {
+                // The coherent discriminator's noise, 1 / (2 rho) rad^2, in metres.
+                let lambda = g.params.wavelength_m();
+                let rho = 10f64.powf(0.1 * o.cn0_est_dbhz) * INTERVAL_S;
+                let var = lambda * lambda / (8.0 * PI * PI * rho.max(1e-9));
+                slot.clock_y = Some((o.phase_residual_cyc * lambda, var));
+                if slot.screen.admitted() {
+                    clk_sum_m += o.phase_residual_cyc * lambda / var;
+                    clk_w += 1.0 / var;
+                    clk_n += 1;
+                }
+            } else {
+                slot.screen.reset();
+            }
             slot.code_end = code;
             slot.carrier_end = carrier;
             slot.signal = Some(g);
             slot.last = Some(o);
             slot.doppler.push(&o);
+            let slip = if o.observables_valid {
+                slot.slips.push(o.truth.carrier_phase_error_cyc)
+            } else {
+                slot.slips.restart();
+                None
+            };
             self.count(sat, t, &o);
+            if let Some(cycles) = slip {
+                self.stats.truth_slips += 1;
+                if self.events.len() < self.events.capacity() {
+                    self.events.push(BankEvent {
+                        t,
+                        sat,
+                        event: BankEventKind::TruthSlip { cycles },
+                    });
+                } else {
+                    self.stats.events_dropped += 1;
+                }
+            }
         }
-        self.clock.contributors = clk_n;
-        self.clock.update((clk_n > 0).then(|| clk_sum_m / clk_w));
+        let common = (clk_n > 0).then(|| (clk_sum_m / clk_w, 1.0 / clk_w));
+        if let Some((z, _)) = common {
+            for s in &mut self.slots {
+                if let Some((y, var)) = s.clock_y.take() {
+                    s.screen.push(y - z, var, INTERVAL_S);
+                }
+            }
+        }
+        self.clock.update(common, clk_n);
         self.fill_observables(t);
         &self.out
     }

@@ -79,9 +79,13 @@ use super::discriminators::{
     DllDiscriminator, Iq, PllDiscriminator, dll_coherent_chips, dll_emle_normalised_chips,
     dll_emlp_chips, fll_atan_hz, pll_costas_cyc,
 };
-use super::lock_detector::{Cn0Estimator, CodeLockDetector, LockCounter, PhaseLockDetector};
+use super::lock_detector::{
+    CN0_FLOOR_HZ, Cn0Estimator, Cn0EstimatorKind, CodeLockDetector, LockCounter, PhaseLockDetector,
+    PhaseLockIndicator,
+};
 use super::loop_filter::{CarrierLoopFilter, CodeLoopFilter, design_bandwidth_hz};
 use super::nco::{CarrierNco, CodeNco, LongPhase};
+use super::signal_meter::SignalMeter;
 use super::sync::{BitSync, OverlaySync, SyncAttempt};
 use crate::gnss::C_MPS;
 use crate::sim::signals::Signal;
@@ -197,6 +201,10 @@ pub struct EpochInput {
     pub carrier_phase_end_cyc: LongPhase,
     /// (C/N0)_eff over the interval, linear Hz (0: no signal).
     pub cn0_eff_hz: f64,
+    /// The noise floor over the thermal one, `N0_eff / N0 >= 1` (the jammers' share: what
+    /// the receiver's front end, whose gain it sets itself, reveals; 1 unjammed). Feeds the
+    /// [`SignalMeter`].
+    pub noise_floor_ratio: f64,
     /// INS aiding for this interval.
     pub aiding: AidingInput,
 }
@@ -329,7 +337,8 @@ pub struct ChannelOutput {
     pub carrier_doppler_end_hz: f64,
     /// Code NCO rate of the interval, chips/s.
     pub code_rate_cps: f64,
-    /// Last C/N0 estimate, dB-Hz.
+    /// C/N0 estimate, dB-Hz: while tracking with the referenced estimator the signal
+    /// meter's current one, else the last window's.
     pub cn0_est_dbhz: f64,
     /// PLL noise bandwidth in use (nominal, as configured), Hz.
     pub pll_bw_hz: f64,
@@ -369,6 +378,8 @@ pub struct HotStart {
     pub carrier_doppler_rate_hz_per_s: f64,
     /// C/N0 for the first amplitude estimate, linear Hz.
     pub cn0_hz: f64,
+    /// The noise floor over the thermal one at the start (1 unjammed).
+    pub noise_floor_ratio: f64,
 }
 
 /// Errors of a channel's construction.
@@ -454,8 +465,6 @@ struct Designed {
     pll_aided_without_clock: f64,
 }
 
-/// Smallest amplitude estimate used by the normalised discriminators (0 dB-Hz at 1 ms).
-const AMPLITUDE_FLOOR_CN0_HZ: f64 = 1.0;
 /// Overlay-sync attempts before the pull-in gives up.
 const OVERLAY_ATTEMPTS: u32 = 5;
 
@@ -492,13 +501,8 @@ pub struct Channel {
     code_fails: LockCounter,
     cn0_hz: f64,
     pld_last: f64,
-    /// Exponential averages of the wiped pilot prompt's I and Q (noise-sigma units): the
-    /// amplitude estimate is their magnitude less its noise bias.
-    mean_prompt: Iq,
-    /// Mean prompt and noise-correlator powers (exponential averages).
-    power_prompt: f64,
-    power_noise: f64,
-    amplitude_alpha: f64,
+    /// Prompt amplitude, C/N0 and noise floor ([`SignalMeter`]).
+    meter: SignalMeter,
     prev_prompt: Option<Iq>,
     overlay_sync: OverlaySync,
     overlay_offset: Option<i64>,
@@ -608,10 +612,11 @@ impl Channel {
             code_fails: LockCounter::new(l.unaided.max_fails),
             cn0_hz: 0.0,
             pld_last: 0.0,
-            mean_prompt: Iq::default(),
-            power_prompt: 2.0,
-            power_noise: 2.0,
-            amplitude_alpha: t / cfg.pll.amplitude_time_constant_unaided_s,
+            meter: SignalMeter::new(
+                t,
+                cfg.pll.amplitude_time_constant_unaided_s,
+                cfg.pll.noise_floor_time_constant_s,
+            ),
             prev_prompt: None,
             overlay_sync: OverlaySync::new(structure.overlay, l.overlay_periods_per_bin, 2.0, 6.0),
             overlay_offset: None,
@@ -664,15 +669,13 @@ impl Channel {
         self.ff_key = (false, false);
         self.engage_epochs = 0;
         self.engage_residual_doppler_sum_hz = 0.0;
-        let a = (2.0 * h.cn0_hz * self.t_s).sqrt();
-        self.mean_prompt = Iq::new(a, 0.0);
-        self.power_prompt = a * a + 2.0;
-        self.power_noise = 2.0;
+        self.meter.seed(h.cn0_hz, h.noise_floor_ratio);
         self.cn0_hz = h.cn0_hz;
         self.prev_prompt = None;
         if self.structure.pilot() {
             self.overlay_offset = Some(0);
             self.half_cycle_ambiguous = false;
+            self.meter.start_coherent();
         } else {
             self.overlay_offset = None;
             self.half_cycle_ambiguous = true;
@@ -746,7 +749,7 @@ impl Channel {
                         * self.phase_residual_smoothed_cyc
             },
             code_rate_cps: self.code_nco.rate_cps(),
-            cn0_est_dbhz: hz_to_dbhz(self.cn0_hz.max(1e-3)),
+            cn0_est_dbhz: hz_to_dbhz(self.cn0_now_hz().max(1e-3)),
             pll_bw_hz: self.pll_bw_hz,
             dll_bw_hz: self.dll_bw_hz,
             aided: self.state == ChannelState::TrackingAided,
@@ -758,6 +761,17 @@ impl Channel {
             half_cycle_ambiguous: self.half_cycle_ambiguous,
             events,
             truth,
+        }
+    }
+
+    /// The C/N0 estimate now: the signal meter's while tracking with the referenced
+    /// estimator (it follows a jammer within milliseconds, where a window estimate is up to
+    /// a window old), else the last window's.
+    fn cn0_now_hz(&self) -> f64 {
+        if self.state.tracking() && self.cn0_est.kind() == Cn0EstimatorKind::Referenced {
+            self.meter.cn0_eff_hz().max(CN0_FLOOR_HZ)
+        } else {
+            self.cn0_hz
         }
     }
 
@@ -810,7 +824,7 @@ impl Channel {
         self.code_filter.set_bandwidth(dll);
         self.pll_bw_hz = pll_nominal;
         self.dll_bw_hz = dll;
-        self.amplitude_alpha = self.t_s / tau;
+        self.meter.set_time_constant(tau);
         let w = self.window_epochs(&lock);
         let block = if mode == Mode::PullIn {
             1
@@ -822,6 +836,7 @@ impl Channel {
             1
         };
         self.pld.reconfigure(w, block);
+        self.meter.set_window(w);
         let kind = if pilot_synced && mode != Mode::PullIn {
             c.lock.cn0_estimator_pilot
         } else {
@@ -836,31 +851,6 @@ impl Channel {
         self.pld_fails.reset(lock.max_fails);
         self.cn0_fails.reset(lock.max_fails);
         self.code_fails.reset(lock.max_fails);
-    }
-
-    fn amplitude_floor(&self) -> f64 {
-        (2.0 * AMPLITUDE_FLOOR_CN0_HZ * self.t_s).sqrt()
-    }
-
-    /// Coherent amplitude of a wiped pilot: `|mean P|` less the averages' noise share
-    /// (`alpha / (2 - alpha)` of the noise power for an exponential average of weight alpha).
-    /// The magnitude, not `mean I`: `mean I = A mean cos(dphi)` would follow a slowly wandering
-    /// phase error and turn `Q / A_hat` into `tan(dphi)`.
-    fn amplitude_coherent(&self) -> f64 {
-        let a = self.amplitude_alpha;
-        let bias = self.power_noise * a / (2.0 - a);
-        (self.mean_prompt.power() - bias)
-            .max(0.0)
-            .sqrt()
-            .max(self.amplitude_floor())
-    }
-
-    /// Amplitude from the mean powers: `sqrt(mean|P|^2 - mean|N|^2)`.
-    fn amplitude_from_power(&self) -> f64 {
-        (self.power_prompt - self.power_noise)
-            .max(0.0)
-            .sqrt()
-            .max(self.amplitude_floor())
     }
 
     fn truth_errors(
@@ -997,13 +987,8 @@ impl Channel {
         );
         let pilot_synced = self.structure.pilot() && self.overlay_offset.is_some();
         // 6. Discriminators (with the amplitude estimated before this interval) and loops.
-        let a_power = self.amplitude_from_power();
         let in_pull_in = self.state == ChannelState::PullIn;
-        let amplitude = if pilot_synced {
-            self.amplitude_coherent()
-        } else {
-            a_power
-        };
+        let amplitude = self.meter.amplitude();
         let (phase_err, freq_err) = if in_pull_in {
             let f = self.prev_prompt.map_or(0.0, |q| fll_atan_hz(q, p, t));
             (pll_costas_cyc(p), f)
@@ -1030,14 +1015,8 @@ impl Channel {
         self.loop_doppler_hz = self.carrier_filter.update(phase_err, freq_err);
         self.dll_rate_cps = self.code_filter.update(dll_err);
         self.prev_prompt = Some(p);
-        // Amplitude estimates after use.
-        let a = self.amplitude_alpha;
-        self.power_prompt += a * (p.power() - self.power_prompt);
-        self.power_noise += a * (corr.noise.power() - self.power_noise);
-        if pilot_synced {
-            self.mean_prompt.i += a * (p.i - self.mean_prompt.i);
-            self.mean_prompt.q += a * (p.q - self.mean_prompt.q);
-        }
+        // The signal meter after use.
+        self.meter.push(p, corr.noise, inp.noise_floor_ratio);
         // 7. Lock detectors.
         if self.pld_align_pending
             && let Some(edge) = self.bit_edge
@@ -1053,10 +1032,14 @@ impl Channel {
             self.pld_last = v;
         }
         if let Some(c) = self.cn0_est.push(p, corr.noise) {
-            self.cn0_hz = c;
+            self.cn0_hz = if self.cn0_est.kind() == Cn0EstimatorKind::Referenced {
+                self.meter.cn0_eff_hz().max(CN0_FLOOR_HZ)
+            } else {
+                c
+            };
             if self.state.tracking() {
                 let min = self.mode_lock().cn0_min_dbhz;
-                if self.cn0_fails.record(c >= dbhz_to_hz(min)) {
+                if self.cn0_fails.record(self.cn0_hz >= dbhz_to_hz(min)) {
                     self.declare_loss(LossReason::LowCn0, inp, ev);
                     return self.diag(&err);
                 }
@@ -1075,8 +1058,15 @@ impl Channel {
                 self.declare_loss(LossReason::CodeLock, inp, ev);
                 return self.diag(&err);
             }
-            if let Some(v) = pld {
-                let thr = self.mode_lock().phase_lock_threshold;
+            if let Some(cos2phi) = pld {
+                let mode = self.mode_lock();
+                let thr = mode.phase_lock_threshold;
+                let v = if mode.phase_lock_indicator == PhaseLockIndicator::InPhase && pilot_synced
+                {
+                    self.pld.last_in_phase_mean() / self.meter.amplitude()
+                } else {
+                    cos2phi
+                };
                 if v < thr {
                     self.slip_flag = true;
                 }
@@ -1190,7 +1180,9 @@ impl Channel {
         // starts from a zero rate (else it unwinds at 0.1 Hz, ~0.3 chip off on the way).
         self.code_filter.reset(0.0);
         self.dll_rate_cps = 0.0;
-        self.mean_prompt = Iq::new(self.amplitude_from_power(), 0.0);
+        if self.structure.pilot() && self.overlay_offset.is_some() {
+            self.meter.start_coherent();
+        }
         self.bit_edge = None;
         self.bit_sync.restart();
         self.apply_mode(Mode::Unaided, false);
@@ -1215,8 +1207,7 @@ impl Channel {
         self.pld_align_pending = false;
         self.half_cycle_ambiguous = true;
         self.prev_prompt = None;
-        self.power_prompt = 2.0;
-        self.power_noise = 2.0;
+        self.meter.restart();
         self.pull_in_phase = PullInPhase::Frequency;
         self.pull_in_epochs = 0;
         self.pull_in_lock_run = 0;
@@ -1247,6 +1238,7 @@ impl Channel {
             0.0
         };
         self.state = ChannelState::Lost;
+        self.meter.stop_coherent();
         self.loss_epoch = self.epoch;
         self.search_start_epoch = self.epoch;
         self.search_passes = 0;

@@ -730,6 +730,8 @@ fn lock_threshold_monte_carlo() {
                 let mut held = 0;
                 for seed in seeds(n_seeds) {
                     let mut truth = Truth::new(Signal::GloL3Oc, sinusoid(50.0 * G, 1.0), None);
+                    // The C/N0 drops are a jammer's (the paper's case).
+                    truth.jammed_from_hz = Some(dbhz_to_hz(45.0));
                     let start_dbhz = if aided { 45.0 } else { cn0_dbhz };
                     let mut ch = hot(&cfg, Signal::GloL3Oc, seed, &truth, dbhz_to_hz(start_dbhz));
                     let ramp_s = if aided {

@@ -3,7 +3,7 @@
 
 use super::acquisition::SearchConfig;
 use super::discriminators::{DllDiscriminator, PllDiscriminator};
-use super::lock_detector::Cn0EstimatorKind;
+use super::lock_detector::{Cn0EstimatorKind, PhaseLockIndicator};
 use super::loop_filter::LoopOrder;
 use navbox_common::config::ConfigError;
 use serde::{Deserialize, Serialize};
@@ -62,8 +62,13 @@ pub struct PllConfig {
     /// Time constant of the prompt-amplitude estimate feeding the normalised
     /// discriminators, unaided, s.
     pub amplitude_time_constant_unaided_s: f64,
-    /// The same, aided, s (long: the aided regime runs at 5..10 dB-Hz).
+    /// The same, aided, s (long: the aided regime runs at 5..10 dB-Hz). Both are the
+    /// unjammed time constants of the [`super::signal_meter::SignalMeter`]: under a jammer
+    /// raising the noise floor by `r` they lengthen by `sqrt(r)`.
     pub amplitude_time_constant_aided_s: f64,
+    /// Time constant of the noise correlator's calibration of the noise floor (the front
+    /// end's gain gives its shape at once), s.
+    pub noise_floor_time_constant_s: f64,
 }
 
 /// Code loop settings.
@@ -91,7 +96,9 @@ pub struct DllConfig {
 pub struct LockModeConfig {
     /// Window of the phase-lock indicator, the C/N0 estimator and the code-lock detector, s.
     pub window_s: f64,
-    /// `cos 2 phi` below which a window fails.
+    /// The phase-lock indicator tested.
+    pub phase_lock_indicator: PhaseLockIndicator,
+    /// The indicator below which a window fails.
     pub phase_lock_threshold: f64,
     /// C/N0 estimate below which a window fails, dB-Hz.
     pub cn0_min_dbhz: f64,
@@ -155,6 +162,7 @@ impl Default for PllConfig {
             discriminator_data: PllDiscriminator::Costas,
             amplitude_time_constant_unaided_s: 0.1,
             amplitude_time_constant_aided_s: 1.0,
+            noise_floor_time_constant_s: 1.0,
         }
     }
 }
@@ -176,6 +184,7 @@ impl Default for LockModeConfig {
     fn default() -> Self {
         LockModeConfig {
             window_s: 0.02,
+            phase_lock_indicator: PhaseLockIndicator::Cos2Phi,
             phase_lock_threshold: 0.3,
             cn0_min_dbhz: 20.0,
             max_fails: 10,
@@ -188,6 +197,7 @@ impl Default for LockConfig {
         LockConfig {
             pull_in: LockModeConfig {
                 window_s: 0.02,
+                phase_lock_indicator: PhaseLockIndicator::Cos2Phi,
                 phase_lock_threshold: 0.5,
                 cn0_min_dbhz: 0.0,
                 max_fails: 0,
@@ -195,15 +205,16 @@ impl Default for LockConfig {
             unaided: LockModeConfig::default(),
             aided: LockModeConfig {
                 window_s: 1.0,
-                phase_lock_threshold: 0.3,
+                phase_lock_indicator: PhaseLockIndicator::InPhase,
+                phase_lock_threshold: 0.25,
                 cn0_min_dbhz: 3.0,
                 max_fails: 2,
             },
             pull_in_lock_windows: 5,
             pull_in_code_settled_chips: 0.1,
             pull_in_timeout_s: 3.0,
-            cn0_estimator_pilot: Cn0EstimatorKind::Coherent,
-            cn0_estimator_data: Cn0EstimatorKind::M2m4,
+            cn0_estimator_pilot: Cn0EstimatorKind::Referenced,
+            cn0_estimator_data: Cn0EstimatorKind::Referenced,
             code_lock_false_alarm: 1e-3,
             overlay_periods_per_bin: 10,
             bit_sync_s: 1.0,
@@ -264,6 +275,10 @@ impl ChannelConfig {
             (
                 "pll.amplitude_time_constant_aided_s",
                 p.amplitude_time_constant_aided_s,
+            ),
+            (
+                "pll.noise_floor_time_constant_s",
+                p.noise_floor_time_constant_s,
             ),
         ] {
             check(

@@ -69,6 +69,8 @@ pub(crate) struct Truth {
     bias_s: f64,
     code_start: LongPhase,
     carrier_start: LongPhase,
+    /// C/N0 drops below this nominal one are a jammer's ([`Truth::noise_floor_ratio`]).
+    pub jammed_from_hz: Option<f64>,
 }
 
 impl Truth {
@@ -87,6 +89,7 @@ impl Truth {
             bias_s,
             code_start: LongPhase::ZERO,
             carrier_start: LongPhase::ZERO,
+            jammed_from_hz: None,
         };
         let (c, p) = tr.phases(0, bias_s);
         tr.code_start = c;
@@ -101,6 +104,16 @@ impl Truth {
             LongPhase::new(k as i64 * self.chips_per_epoch, 0.0).plus(-r / self.chip_m),
             LongPhase::ZERO.plus(-r / self.wavelength_m),
         )
+    }
+
+    /// The noise floor a C/N0 of `cn0_eff_hz` means: with `jammed_from` set, the drop from
+    /// that nominal C/N0 is a jammer's (the noise floor rises); otherwise the signal's.
+    pub fn noise_floor_ratio(&self, cn0_eff_hz: f64) -> f64 {
+        match self.jammed_from_hz {
+            Some(nominal) if cn0_eff_hz > 0.0 => (nominal / cn0_eff_hz).clamp(1.0, 1e12),
+            Some(_) => 1e12,
+            None => 1.0,
+        }
     }
 
     /// Time at the start of the next interval, s.
@@ -127,6 +140,7 @@ impl Truth {
             carrier_doppler_hz: f,
             carrier_doppler_rate_hz_per_s: fr,
             cn0_hz,
+            noise_floor_ratio: self.noise_floor_ratio(cn0_hz),
         }
     }
 
@@ -172,6 +186,7 @@ impl Truth {
             carrier_phase_start_cyc: self.carrier_start,
             carrier_phase_end_cyc: carrier_end,
             cn0_eff_hz,
+            noise_floor_ratio: self.noise_floor_ratio(cn0_eff_hz),
             aiding: a,
         };
         self.code_start = code_end;

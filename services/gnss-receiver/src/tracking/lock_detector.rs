@@ -40,7 +40,10 @@ pub struct PhaseLockDetector {
     block_q: f64,
     nbd: f64,
     nbp: f64,
+    /// Sum of the in-phase prompts over the window (a wiped pilot's coherent sum).
+    sum_i: f64,
     last: f64,
+    last_in_phase_mean: f64,
 }
 
 impl PhaseLockDetector {
@@ -56,7 +59,9 @@ impl PhaseLockDetector {
             block_q: 0.0,
             nbd: 0.0,
             nbp: 0.0,
+            sum_i: 0.0,
             last: 0.0,
+            last_in_phase_mean: 0.0,
         };
         d.reconfigure(window_epochs, block_epochs);
         d
@@ -78,12 +83,14 @@ impl PhaseLockDetector {
         self.block_q = 0.0;
         self.nbd = 0.0;
         self.nbp = 0.0;
+        self.sum_i = 0.0;
     }
 
     /// Adds one prompt; returns `cos 2 phi` when a window completes.
     pub fn push(&mut self, prompt: Iq) -> Option<f64> {
         self.block_i += prompt.i;
         self.block_q += prompt.q;
+        self.sum_i += prompt.i;
         self.nb += 1;
         self.n += 1;
         if self.nb == self.block_epochs {
@@ -102,9 +109,18 @@ impl PhaseLockDetector {
         } else {
             0.0
         };
+        self.last_in_phase_mean = self.sum_i / f64::from(self.n);
         self.restart();
         self.last = v;
         Some(v)
+    }
+
+    /// The mean in-phase prompt of the last completed window (noise-sigma units): over a
+    /// wiped pilot's window, `A E[cos dphi]` plus noise of variance `1 / M`. Divided by the
+    /// estimated amplitude it is the amplitude-referenced lock indicator
+    /// ([`PhaseLockIndicator::InPhase`]).
+    pub fn last_in_phase_mean(&self) -> f64 {
+        self.last_in_phase_mean
     }
 
     /// The last completed window's indicator.
@@ -116,6 +132,21 @@ impl PhaseLockDetector {
     pub fn window_epochs(&self) -> u32 {
         self.window_epochs
     }
+}
+
+/// Which phase-lock indicator a tracking mode tests.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PhaseLockIndicator {
+    /// `cos 2 phi = NBD / NBP` (Kaplan; gnss-sdr): needs no amplitude, sign-insensitive;
+    /// its noise at a low SNR comes from `Q` as much as from `I`.
+    Cos2Phi,
+    /// `mean I / A_hat` over the window, `A_hat` the signal meter's amplitude (wiped pilots
+    /// only; others use `cos 2 phi`): in lock `E[cos dphi]`, with noise `1 / (sqrt(M)
+    /// A_hat)`. At the aided floor (7 dB-Hz, 1 s windows) a threshold of 0.25 fails 3 % of
+    /// the windows of a locked loop, where `cos 2 phi` at 0.3 fails 9 %; a loop that has
+    /// lost phase fails it 60 % of the time.
+    InPhase,
 }
 
 /// Which C/N0 estimator.
@@ -130,6 +161,10 @@ pub enum Cn0EstimatorKind {
     Snv,
     /// Coherent noise-referenced (wiped pilot, PLL locked).
     Coherent,
+    /// Referred to the thermal noise floor by the channel's
+    /// [`super::signal_meter::SignalMeter`] (the front end's gain known): the estimator only
+    /// counts the windows; the channel reads the meter at each window's end.
+    Referenced,
 }
 
 /// Smallest estimate returned, Hz (-20 dB-Hz): estimators whose signal power comes out
@@ -275,7 +310,7 @@ impl Cn0Estimator {
                 let ps = (self.s_abs_i / m).powi(2);
                 ps / (self.s2 / m - ps)
             }
-            Cn0EstimatorKind::Coherent => {
+            Cn0EstimatorKind::Coherent | Cn0EstimatorKind::Referenced => {
                 let pn = self.s_noise / m;
                 let (mi, mq) = (self.s1_i / m, self.s1_q / m);
                 (mi * mi + mq * mq - pn / m) / pn

@@ -15,8 +15,11 @@
 //! | [`sync`] | overlay-code sync (NH10 / NH20, resolves the half cycle) and bit sync |
 //! | [`acquisition`] | search time / cost / detection model for acquisition and reacquisition |
 //! | [`channel`] | one channel: state machine, INS aiding feed-forward, observables, typed events |
+//! | [`clock_estimator`] | the receiver clock estimated once for all channels: a Kalman filter of the oscillator's model on the aided channels' combined discriminators, outlier and jump screening |
 //! | [`config`] | the channel's serde configuration (`[gnss.tracking.*]` of the scenario) |
 //! | [`bank`] | the channel bank: one channel per selected satellite on the signal environment, the aiding's extrapolation and LOS projection (troposphere included), the common clock loop, observables for the PVT / RINEX / NMEA |
+//! | [`signal_meter`] | the channel's amplitude, C/N0 and noise floor, referred to the thermal floor through the front end's known gain (the normalised discriminators' `A_hat`) |
+//! | [`truth`] | simulation truth for experiments: true cycle slips on 200 ms means (the oracle's criterion) |
 //! | [`wire`] | per-channel status and typed events for the `gnss_tracking` / `gnss_events` topics |
 //!
 //! ## Conventions
@@ -112,13 +115,16 @@
 pub mod acquisition;
 pub mod bank;
 pub mod channel;
+pub mod clock_estimator;
 pub mod config;
 pub mod correlator;
 pub mod discriminators;
 pub mod lock_detector;
 pub mod loop_filter;
 pub mod nco;
+pub mod signal_meter;
 pub mod sync;
+pub mod truth;
 pub mod wire;
 
 #[cfg(test)]

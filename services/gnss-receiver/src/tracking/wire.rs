@@ -5,7 +5,7 @@
 //! every loss of lock with its reason, aiding engaged and dropped with why.
 
 use super::acquisition::SearchKind;
-use super::bank::{BankEvent, state_code};
+use super::bank::{BankEvent, BankEventKind, state_code};
 use super::channel::{AidingStatus, ChannelEvent, ChannelOutput, LossReason};
 use crate::gnss::SatId;
 use navbox_protocol::{
@@ -58,7 +58,30 @@ pub fn channel_status(
 
 /// The wire form of a bank event at scenario time `t_ns`, for the kinds that go out.
 pub fn tracking_event(t_ns: u64, e: &BankEvent, cn0_est_dbhz: f64) -> Option<TrackingEvent> {
-    let (kind, reason, search, duration_s) = match e.event {
+    let event = match e.event {
+        BankEventKind::Channel(c) => c,
+        BankEventKind::TruthSlip { cycles } => {
+            return Some(TrackingEvent {
+                header: Header {
+                    t_valid_ns: t_ns,
+                    ..Default::default()
+                },
+                system: e.sat.system.letter() as u8,
+                prn: e.sat.prn,
+                kind: tracking_event_kind::TRUTH_SLIP,
+                reason: 0,
+                search: search_kind::NONE,
+                reserved: [0; 3],
+                cn0_est_dbhz: if cn0_est_dbhz.is_finite() {
+                    cn0_est_dbhz
+                } else {
+                    0.0
+                },
+                duration_s: cycles,
+            });
+        }
+    };
+    let (kind, reason, search, duration_s) = match event {
         ChannelEvent::Acquired { kind, search_s, .. } => (
             tracking_event_kind::ACQUIRED,
             0,
