@@ -1,177 +1,655 @@
-//! Receiver clock: bias and drift of a Wiener-frequency (random-walk FM) oscillator, common
-//! to all channels.
+//! Receiver clock: a power-law oscillator common to all channels, with an optional
+//! g-sensitivity, and the carrier-phase jitter it leaves in a 3rd-order PLL.
 //!
-//! Model (paper; tracking oracle): the oscillator phase at the reference carrier f_ref has a
-//! frequency that is a Wiener process with PSD S (rad^2/s^3; the paper writes rad^2/s^2).
-//! Discrete step over dt, state [phase rad, frequency rad/s]: x+ = F x + w,
-//! F = [[1, dt], [0, 1]], Q = S [[dt^3/3, dt^2/2], [dt^2/2, dt]]. In seconds: bias =
-//! phase / (2 pi f_ref), drift = frequency / (2 pi f_ref), so the drift random-walk intensity
-//! is q = S / (2 pi f_ref)^2 s^2/s^3 and the Allan variance is sigma_y^2(tau) = q tau / 3
-//! (S = 11 at 1202.025 MHz: sigma_y(1 s) = 2.5e-10).
+//! ## Model
+//! The fractional frequency y(t) of the oscillator has the one-sided PSD
+//! `S_y(f) = h0 + h_-1 / f + h_-2 / f^2` (white FM, flicker FM, random-walk FM; IEEE Std
+//! 1139, Barnes et al. 1971 "Characterization of frequency stability"); the clock's time
+//! error is `x = integral of y`. `bias_s` is x (receiver time minus GPS time) and
+//! `drift_s_per_s` is y. Its Allan variance is (NIST SP 1065, table of power-law noises)
+//! `sigma_y^2(tau) = h0 / (2 tau) + 2 ln2 h_-1 + (2 pi^2 / 3) h_-2 tau` ([`PowerLaw::allan_variance`]).
+//! Every term is drawn exactly at whatever step the caller takes, so the statistics do not
+//! depend on the step (tested at 1 ms and at 1 s):
+//! - **random-walk FM**: y is a Wiener process of intensity `q = 2 pi^2 h_-2` (1/s; Brown &
+//!   Hwang's two-state clock model), drawn with x jointly from
+//!   `Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]]` (stream `gnss.clock`, instance 0);
+//! - **white FM**: x takes an independent increment of variance `h0 / 2 * dt` (the same
+//!   model's phase random walk; stream `gnss.clock.white-fm`). With x sampled at the steps its
+//!   Allan variance is exactly `h0 / (2 tau)` (the second difference of a random walk), with
+//!   no measurement bandwidth to choose;
+//! - **flicker FM**: a sum of first-order Gauss-Markov (Ornstein-Uhlenbeck) frequency
+//!   processes (Keshner, "1/f noise", Proc. IEEE 70(3) 1982: flicker as a superposition of
+//!   relaxation processes with log-uniform time constants), `FLICKER_COMPONENTS` = 19 time
+//!   constants `T_k = 1e-4 s * r^k`, `r = sqrt(10)` (2 per decade, 1e-4 .. 1e5 s), each of
+//!   stationary variance `s`. A component's one-sided PSD is `4 s T / (1 + (2 pi f T)^2)`;
+//!   summed over a geometric ladder it approximates the integral over `ln T` divided by
+//!   `ln r`: `(1 / ln r) int_0^inf 4 s / (1 + (2 pi f T)^2) dT = s / (f ln r)`, so
+//!   `h_-1 = s / ln r`, i.e. `s = h_-1 ln r`. The ripple of the ladder around 1/f is
+//!   `2 sech(pi^2 / ln r)` (Poisson summation of the sech-shaped kernel in ln f): 8e-4 at 2
+//!   per decade (5 % at 1 per decade). With the ends of the ladder the PSD is within 0.2 %
+//!   of `h_-1 / f` from 1e-3 to 1 Hz, 1 % at 1e-4 and 10 Hz, 2.2 % low at 100 Hz and 21 %
+//!   at 1 kHz (the top corner is 1.6 kHz); its Allan variance (closed form,
+//!   `(4 D(tau) - D(2 tau)) / (2 tau^2)` per component with
+//!   `D(t) = 2 s T^2 (t/T - 1 + e^(-t/T))`, tested) is within 1 % of `2 ln2 h_-1` over
+//!   tau = 0.01 .. 1000 s, 2.5 % at 1e4 s and 7 % at 1 ms; beyond ~1e5 s the slowest
+//!   component is a random walk, then flat. Each component's frequency and its integral are drawn jointly from their
+//!   exact 2x2 covariance over dt (`phi = e^(-dt/T)`): `Var y = s (1 - phi^2)`,
+//!   `Cov = s T (1 - phi)^2`, `Var x = 2 s T^2 (a - (1 - phi) - (1 - phi)^2 / 2)`,
+//!   `a = dt / T` (a series in a below 0.5, where the closed form cancels). The components
+//!   start in their stationary distribution (stream `gnss.clock.flicker-fm`, the components
+//!   in order, two normals each per step), so the initial frequency is
+//!   `drift_init_s_per_s` plus a zero-mean offset of variance `19 s` (TCXO: 4.7e-10).
+//!   Flicker noise's variance grows without bound (logarithmically) with the span; the
+//!   ladder's bounds are where this model stops being 1/f, stated above;
+//! - **g-sensitivity** (optional): `y_g = Gamma . f_b / g0`, f_b the true specific force in
+//!   body (IMU) axes, Gamma the fractional frequency per g along those axes (the crystal
+//!   taken aligned with them; typical TCXO 1e-9 per g, Kaplan & Hegarty 2nd ed. sec. 8.7; g0
+//!   the standard gravity). It is part of y (and of `drift_s_per_s`) and integrated into x by
+//!   the trapezoid rule between the specific forces given at consecutive steps (exact for a
+//!   force linear over the step). A static receiver sees 1 g: a constant offset, like the
+//!   2-g tip-over of a crystal. Not in [`pll_oscillator_phase_variance_rad2`]: it is a known
+//!   function of the IMU's measurement, removable by aiding.
+//!
+//! `drift_s_per_s` is the frequency over the last step as phase differences see it (what a
+//! Doppler or a carrier phase rate measures): the white- and flicker-FM parts are their
+//! means over the step (white FM has no instantaneous value, its mean over dt has variance
+//! `h0 / (2 dt)`: 7e-10 for a TCXO at 1 ms; the fastest flicker components, 0.1 ms, change
+//! within a 1 ms step); the random-walk part and the g-sensitivity are their values at the
+//! step's end, as the Wiener clock had it (they differ from their means by
+//! `sqrt(q dt / 3)`, 1e-11 for a TCXO at 1 ms, and by `Gamma jerk dt / 2`).
+//!
+//! ## Presets (`gnss.signals.clock.oscillator`)
+//! NovAtel's published receiver-clock defaults (h0, h_-1, h_-2; the ones issue 15 names):
+//! `tcxo` (VCTCXO) 1e-21, 1e-20, 2e-20; `ocxo` 2.51e-26, 2.51e-23, 2.51e-22; `rubidium`
+//! 1.0e-23, 1.0e-22, 1.3e-26; `ideal`: no clock noise at all; `paper`: the paper's
+//! Wiener-frequency oscillator, S = 11 rad^2/s^3 at 1202.025 MHz (the paper writes rad^2/s^2;
+//! `q = S / (2 pi f)^2`, h_-2 = S / ((2 pi f)^2 2 pi^2) = 9.77e-21, random-walk FM only),
+//! drawn exactly as the Wiener clock before it (same stream, same draws, same q) so every
+//! run that keeps it keeps its digest; `custom`: all three given. `h0`, `h_minus1`,
+//! `h_minus2` override a preset's values.
+//!
+//! ## Simplifications
+//! No white or flicker PM (they matter to a PLL only far above its bandwidth), no aging, no
+//! temperature model, no vibration spectrum beyond the quasi-static g-sensitivity (the
+//! specific force is taken at the receiver's steps: 1 kHz tracking, the epochs in `spp`).
 
+use crate::tracking::loop_filter::{THIRD_ORDER_A3, THIRD_ORDER_B3, THIRD_ORDER_BN_PER_OMEGA0};
+use nalgebra::Vector3;
+use navbox_common::config::ConfigError;
 use navbox_common::rng::{self, NavRng};
+use navbox_common::units::G0_MPS2;
 use rand_distr::{Distribution, StandardNormal};
-use serde::{Deserialize, Serialize};
-use std::f64::consts::PI;
+use serde::{Deserialize, Deserializer, Serialize};
+use std::f64::consts::{LN_2, PI};
+use std::sync::OnceLock;
 
-/// Receiver clock settings (part of the receiver config).
+/// The paper's oscillator: phase PSD of its Wiener frequency at [`PAPER_REF_CARRIER_HZ`],
+/// rad^2/s^3.
+pub const PAPER_PSD_RAD2PS3: f64 = 11.0;
+/// The carrier the paper's PSD is stated at (GLONASS L3OC), Hz.
+pub const PAPER_REF_CARRIER_HZ: f64 = 1_202.025e6;
+
+/// Number of Gauss-Markov components of the flicker-FM ladder.
+pub const FLICKER_COMPONENTS: usize = 19;
+/// Time constant of the fastest flicker component, s.
+pub const FLICKER_TAU_MIN_S: f64 = 1e-4;
+/// Components per decade of time constant (ratio `r = 10^(1 / this)`).
+pub const FLICKER_PER_DECADE: f64 = 2.0;
+
+/// Largest accepted h coefficient: 1e-12 is sigma_y(1 s) ~ 1e-6 for white FM, seven
+/// orders above a poor crystal; a larger value is a unit mistake.
+const H_MAX: f64 = 1e-12;
+/// Largest accepted g-sensitivity per axis, per g (100 x a poor quartz crystal's).
+const G_SENSITIVITY_MAX_PER_G: f64 = 1e-6;
+
+/// h-coefficients of a power-law oscillator: `S_y(f) = h0 + h_-1 / f + h_-2 / f^2`
+/// (one-sided PSD of the fractional frequency, 1/Hz).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PowerLaw {
+    /// White FM, s (= 1/Hz).
+    pub h0_s: f64,
+    /// Flicker FM, dimensionless.
+    pub h_minus1: f64,
+    /// Random-walk FM, 1/s.
+    pub h_minus2_per_s: f64,
+}
+
+impl PowerLaw {
+    /// Allan variance at averaging time `tau_s`:
+    /// `h0 / (2 tau) + 2 ln2 h_-1 + (2 pi^2 / 3) h_-2 tau` (NIST SP 1065).
+    pub fn allan_variance(&self, tau_s: f64) -> f64 {
+        self.h0_s / (2.0 * tau_s)
+            + 2.0 * LN_2 * self.h_minus1
+            + 2.0 * PI * PI / 3.0 * self.h_minus2_per_s * tau_s
+    }
+}
+
+/// `h_-2` (1/s) of a Wiener-frequency oscillator given as the phase PSD `psd_rad2ps3`
+/// (rad^2/s^3) at `carrier_hz`: `S / ((2 pi f)^2 2 pi^2)` (the convention of the removed
+/// `oscillator_psd_rad2ps3`: the drift random-walk intensity is `S / (2 pi f)^2 = 2 pi^2 h_-2`).
+pub fn h_minus2_from_phase_psd(psd_rad2ps3: f64, carrier_hz: f64) -> f64 {
+    let w = 2.0 * PI * carrier_hz;
+    psd_rad2ps3 / (w * w * 2.0 * PI * PI)
+}
+
+/// The oscillator presets of `gnss.signals.clock.oscillator`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum OscillatorKind {
+    /// VCTCXO: h0 1e-21, h_-1 1e-20, h_-2 2e-20 (NovAtel's default).
+    Tcxo,
+    /// OCXO: 2.51e-26, 2.51e-23, 2.51e-22.
+    Ocxo,
+    /// Rubidium: 1.0e-23, 1.0e-22, 1.3e-26.
+    Rubidium,
+    /// No clock noise at all.
+    Ideal,
+    /// The paper's Wiener frequency, S = 11 rad^2/s^3 at 1202.025 MHz.
+    Paper,
+    /// All of `h0`, `h_minus1`, `h_minus2` given.
+    Custom,
+}
+
+impl OscillatorKind {
+    /// The preset's coefficients (`None` for `custom`).
+    pub fn preset(self) -> Option<PowerLaw> {
+        let p = |h0_s, h_minus1, h_minus2_per_s| PowerLaw {
+            h0_s,
+            h_minus1,
+            h_minus2_per_s,
+        };
+        match self {
+            OscillatorKind::Tcxo => Some(p(1e-21, 1e-20, 2e-20)),
+            OscillatorKind::Ocxo => Some(p(2.51e-26, 2.51e-23, 2.51e-22)),
+            OscillatorKind::Rubidium => Some(p(1.0e-23, 1.0e-22, 1.3e-26)),
+            OscillatorKind::Ideal => Some(PowerLaw::default()),
+            OscillatorKind::Paper => Some(p(
+                0.0,
+                0.0,
+                h_minus2_from_phase_psd(PAPER_PSD_RAD2PS3, PAPER_REF_CARRIER_HZ),
+            )),
+            OscillatorKind::Custom => None,
+        }
+    }
+}
+
+/// `[gnss.signals.clock]`: the receiver oscillator (part of the receiver config). Defaults:
+/// a TCXO (what a navigation box has), no g-sensitivity, bias 1e-4 s, drift 1e-8.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(from = "ClockConfigToml")]
 pub struct ClockConfig {
-    /// Phase PSD of the Wiener-frequency oscillator at `ref_carrier_hz`, rad^2/s^3.
-    #[serde(default = "default_psd")]
-    pub oscillator_psd_rad2ps3: f64,
-    /// Carrier at which the PSD is stated, Hz (the paper's L3OC).
-    #[serde(default = "default_ref_hz")]
-    pub ref_carrier_hz: f64,
+    pub oscillator: OscillatorKind,
+    /// White-FM coefficient h0, s (overrides the preset's).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub h0: Option<f64>,
+    /// Flicker-FM coefficient h_-1 (overrides the preset's).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub h_minus1: Option<f64>,
+    /// Random-walk-FM coefficient h_-2, 1/s (overrides the preset's).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub h_minus2: Option<f64>,
+    /// Fractional frequency offset per g of specific force along the body (IMU) x, y, z
+    /// axes (the crystal aligned with them), 1/g.
+    pub g_sensitivity_per_g: [f64; 3],
     /// Initial bias (receiver time minus GPS time), s.
-    #[serde(default = "default_bias")]
     pub bias_init_s: f64,
-    /// Initial drift, s/s.
-    #[serde(default = "default_drift")]
+    /// Initial drift (fractional frequency), s/s.
     pub drift_init_s_per_s: f64,
-}
-
-fn default_psd() -> f64 {
-    11.0
-}
-fn default_ref_hz() -> f64 {
-    1_202.025e6
-}
-fn default_bias() -> f64 {
-    1.0e-4
-}
-fn default_drift() -> f64 {
-    1.0e-8
 }
 
 impl Default for ClockConfig {
     fn default() -> Self {
         ClockConfig {
-            oscillator_psd_rad2ps3: default_psd(),
-            ref_carrier_hz: default_ref_hz(),
-            bias_init_s: default_bias(),
-            drift_init_s_per_s: default_drift(),
+            oscillator: OscillatorKind::Tcxo,
+            h0: None,
+            h_minus1: None,
+            h_minus2: None,
+            g_sensitivity_per_g: [0.0; 3],
+            bias_init_s: 1.0e-4,
+            drift_init_s_per_s: 1.0e-8,
         }
     }
+}
+
+/// What a scenario may write under `gnss.signals.clock`: [`ClockConfig`] plus the removed
+/// keys, which are refused with what replaced them (by their key path).
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct ClockConfigToml {
+    oscillator: OscillatorKind,
+    h0: Option<f64>,
+    h_minus1: Option<f64>,
+    h_minus2: Option<f64>,
+    g_sensitivity_per_g: [f64; 3],
+    bias_init_s: f64,
+    drift_init_s_per_s: f64,
+    #[serde(deserialize_with = "removed_psd")]
+    oscillator_psd_rad2ps3: (),
+    #[serde(deserialize_with = "removed_ref_carrier")]
+    ref_carrier_hz: (),
+}
+
+impl Default for ClockConfigToml {
+    fn default() -> Self {
+        let d = ClockConfig::default();
+        ClockConfigToml {
+            oscillator: d.oscillator,
+            h0: d.h0,
+            h_minus1: d.h_minus1,
+            h_minus2: d.h_minus2,
+            g_sensitivity_per_g: d.g_sensitivity_per_g,
+            bias_init_s: d.bias_init_s,
+            drift_init_s_per_s: d.drift_init_s_per_s,
+            oscillator_psd_rad2ps3: (),
+            ref_carrier_hz: (),
+        }
+    }
+}
+
+impl From<ClockConfigToml> for ClockConfig {
+    fn from(t: ClockConfigToml) -> Self {
+        ClockConfig {
+            oscillator: t.oscillator,
+            h0: t.h0,
+            h_minus1: t.h_minus1,
+            h_minus2: t.h_minus2,
+            g_sensitivity_per_g: t.g_sensitivity_per_g,
+            bias_init_s: t.bias_init_s,
+            drift_init_s_per_s: t.drift_init_s_per_s,
+        }
+    }
+}
+
+fn removed_psd<'de, D: Deserializer<'de>>(_: D) -> Result<(), D::Error> {
+    Err(serde::de::Error::custom(
+        "removed: the oscillator is a power-law model now. The paper's S = 11 rad^2/s^3 at \
+         1202.025 MHz is `oscillator = \"paper\"`; another Wiener-frequency S stated at a \
+         carrier f is `oscillator = \"custom\"` with h0 = 0, h_minus1 = 0 and \
+         h_minus2 = S / ((2 pi f)^2 2 pi^2)",
+    ))
+}
+
+fn removed_ref_carrier<'de, D: Deserializer<'de>>(_: D) -> Result<(), D::Error> {
+    Err(serde::de::Error::custom(
+        "removed with oscillator_psd_rad2ps3: the h coefficients (h0, h_minus1, h_minus2) \
+         are of the fractional frequency and need no carrier; a Wiener-frequency S stated \
+         at f is h_minus2 = S / ((2 pi f)^2 2 pi^2)",
+    ))
+}
+
+/// A resolved, validated oscillator.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OscillatorModel {
+    pub kind: OscillatorKind,
+    pub power_law: PowerLaw,
+    /// Drift random-walk intensity `q = 2 pi^2 h_-2`, 1/s (for `paper` without an h_-2
+    /// override, computed as before: `S / (2 pi f_ref)^2`, so its draws are bit-identical).
+    pub random_walk_intensity_per_s: f64,
+    /// Fractional frequency per g along the body axes, 1/g.
+    pub g_sensitivity_per_g: Vector3<f64>,
+}
+
+impl ClockConfig {
+    /// The oscillator of this configuration, checked; errors name the key under `prefix`
+    /// (`gnss.signals.clock`): NaN, infinite, negative or absurd coefficients, a `custom`
+    /// oscillator without all three coefficients, g-sensitivities beyond 1e-6 per g,
+    /// initial bias beyond 1 s or drift beyond 1e-3.
+    pub fn resolve(&self, prefix: &str) -> Result<OscillatorModel, ConfigError> {
+        let err = |k: &str, p: String| Err(ConfigError::key(format!("{prefix}.{k}"), p));
+        let mut h = self.oscillator.preset().unwrap_or_default();
+        for (key, value, slot) in [
+            ("h0", self.h0, &mut h.h0_s),
+            ("h_minus1", self.h_minus1, &mut h.h_minus1),
+            ("h_minus2", self.h_minus2, &mut h.h_minus2_per_s),
+        ] {
+            match value {
+                Some(v) if !(v.is_finite() && (0.0..=H_MAX).contains(&v)) => {
+                    return err(key, format!("must be in [0, {H_MAX:e}], got {v}"));
+                }
+                Some(v) => *slot = v,
+                None if self.oscillator == OscillatorKind::Custom => {
+                    return err(
+                        key,
+                        "required with oscillator = \"custom\" (all of h0, h_minus1, h_minus2)"
+                            .into(),
+                    );
+                }
+                None => {}
+            }
+        }
+        let g = self.g_sensitivity_per_g;
+        if !g
+            .iter()
+            .all(|x| x.is_finite() && x.abs() <= G_SENSITIVITY_MAX_PER_G)
+        {
+            return err(
+                "g_sensitivity_per_g",
+                format!(
+                    "each axis must be finite, within +-{G_SENSITIVITY_MAX_PER_G:e} per g \
+                     (a TCXO is ~1e-9), got {g:?}"
+                ),
+            );
+        }
+        if !(self.bias_init_s.is_finite() && self.bias_init_s.abs() <= 1.0) {
+            return err(
+                "bias_init_s",
+                format!("must be within [-1, 1] s, got {}", self.bias_init_s),
+            );
+        }
+        if !(self.drift_init_s_per_s.is_finite() && self.drift_init_s_per_s.abs() <= 1e-3) {
+            return err(
+                "drift_init_s_per_s",
+                format!(
+                    "must be within [-1e-3, 1e-3], got {}",
+                    self.drift_init_s_per_s
+                ),
+            );
+        }
+        let q = if self.oscillator == OscillatorKind::Paper && self.h_minus2.is_none() {
+            // Exactly the Wiener clock's q (and so its draws).
+            let w = 2.0 * PI * PAPER_REF_CARRIER_HZ;
+            PAPER_PSD_RAD2PS3 / (w * w)
+        } else {
+            2.0 * PI * PI * h.h_minus2_per_s
+        };
+        Ok(OscillatorModel {
+            kind: self.oscillator,
+            power_law: h,
+            random_walk_intensity_per_s: q,
+            g_sensitivity_per_g: Vector3::from(g),
+        })
+    }
+}
+
+/// One Gauss-Markov component of the flicker ladder, with its discretization for the last
+/// step length.
+#[derive(Debug, Clone)]
+struct FlickerComponent {
+    tau_s: f64,
+    /// Stationary variance of its frequency, (s/s)^2.
+    var: f64,
+    /// Its frequency, s/s.
+    y: f64,
+    /// Step (dt, phi, T (1 - phi), Cholesky l_yy, l_xy, l_xx) for `dt`.
+    step: Option<[f64; 6]>,
+}
+
+impl FlickerComponent {
+    /// Exact discretization over `dt_s` (see the module doc).
+    fn coefficients(&self, dt_s: f64) -> [f64; 6] {
+        let (t, s) = (self.tau_s, self.var);
+        let a = dt_s / t;
+        let em = -(-a).exp_m1(); // 1 - phi
+        let phi = 1.0 - em;
+        let var_y = s * em * (2.0 - em);
+        let cov = s * t * em * em;
+        // a - (1 - phi) - (1 - phi)^2 / 2 = sum_{n>=3} (-1)^(n+1) (2^(n-1) - 2) a^n / n!.
+        let g = if a < 0.5 {
+            let (mut term, mut sum) = (a * a / 2.0, 0.0); // a^n / n! from n = 2
+            for n in 3..=30 {
+                term *= a / n as f64;
+                let c = (2f64.powi(n - 1) - 2.0) * term;
+                sum += if n % 2 == 1 { c } else { -c };
+            }
+            sum
+        } else {
+            a - em - em * em / 2.0
+        };
+        let var_x = 2.0 * s * t * t * g;
+        let l_yy = var_y.sqrt();
+        let l_xy = if l_yy > 0.0 { cov / l_yy } else { 0.0 };
+        let l_xx = (var_x - l_xy * l_xy).max(0.0).sqrt();
+        [dt_s, phi, t * em, l_yy, l_xy, l_xx]
+    }
+}
+
+/// The parts of the clock's frequency ([`ReceiverClock::drift_s_per_s`]), s/s.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriftComponents {
+    /// Random-walk FM (with the initial drift), at the last step's end.
+    pub random_walk_s_per_s: f64,
+    /// White FM, its mean over the last step (0 before the first).
+    pub white_fm_s_per_s: f64,
+    /// Flicker FM, its mean over the last step (before the first: the components' sum).
+    pub flicker_s_per_s: f64,
+    /// g-sensitivity at the last specific force.
+    pub g_sensitivity_s_per_s: f64,
 }
 
 /// The receiver clock process.
 #[derive(Debug, Clone)]
 pub struct ReceiverClock {
-    /// Drift random-walk intensity q = S / (2 pi f_ref)^2, s^2/s^3.
-    q_s2ps3: f64,
+    model: OscillatorModel,
     bias_s: f64,
-    drift_s_per_s: f64,
-    rng: NavRng,
+    /// Random-walk-FM frequency (with the initial drift), s/s.
+    rw_drift_s_per_s: f64,
+    flicker: Vec<FlickerComponent>,
+    /// Mean white-FM and flicker-FM frequency over the last step, s/s.
+    white_mean_s_per_s: f64,
+    flicker_mean_s_per_s: f64,
+    g_drift_s_per_s: f64,
+    rng_rw: NavRng,
+    rng_white: NavRng,
+    rng_flicker: NavRng,
 }
 
 impl ReceiverClock {
-    /// RNG stream `gnss.clock`, instance 0.
-    pub fn new(cfg: &ClockConfig, seed: u64) -> Self {
-        let w = 2.0 * PI * cfg.ref_carrier_hz;
-        ReceiverClock {
-            q_s2ps3: cfg.oscillator_psd_rad2ps3 / (w * w),
+    /// The clock of `cfg` (checked: the errors name keys under `gnss.signals.clock`). RNG
+    /// streams: `gnss.clock` (random-walk FM), `gnss.clock.white-fm`,
+    /// `gnss.clock.flicker-fm` (its initial states, then its steps), instance 0 each: a
+    /// term switched on or off changes no other term's noise.
+    pub fn new(cfg: &ClockConfig, seed: u64) -> Result<Self, ConfigError> {
+        let model = cfg.resolve("gnss.signals.clock")?;
+        let mut rng_flicker = rng::stream(seed, "gnss.clock.flicker-fm", 0);
+        let mut flicker = Vec::new();
+        if model.power_law.h_minus1 > 0.0 {
+            let ln_r = std::f64::consts::LN_10 / FLICKER_PER_DECADE;
+            let var = model.power_law.h_minus1 * ln_r;
+            flicker.reserve_exact(FLICKER_COMPONENTS);
+            for k in 0..FLICKER_COMPONENTS {
+                let z: f64 = StandardNormal.sample(&mut rng_flicker);
+                flicker.push(FlickerComponent {
+                    tau_s: FLICKER_TAU_MIN_S * (k as f64 * ln_r).exp(),
+                    var,
+                    y: var.sqrt() * z,
+                    step: None,
+                });
+            }
+        }
+        Ok(ReceiverClock {
             bias_s: cfg.bias_init_s,
-            drift_s_per_s: cfg.drift_init_s_per_s,
-            rng: rng::stream(seed, "gnss.clock", 0),
+            rw_drift_s_per_s: cfg.drift_init_s_per_s,
+            white_mean_s_per_s: 0.0,
+            flicker_mean_s_per_s: flicker.iter().map(|c| c.y).fold(0.0, |a, y| a + y),
+            flicker,
+            g_drift_s_per_s: 0.0,
+            rng_rw: rng::stream(seed, "gnss.clock", 0),
+            rng_white: rng::stream(seed, "gnss.clock.white-fm", 0),
+            rng_flicker,
+            model,
+        })
+    }
+
+    /// The oscillator it runs.
+    pub fn model(&self) -> &OscillatorModel {
+        &self.model
+    }
+
+    /// Sets the true specific force (body axes, m/s^2) the crystal feels now, without
+    /// advancing time (the first sample of a run; the g-sensitivity term starts at zero).
+    pub fn set_specific_force(&mut self, specific_force_body_mps2: &Vector3<f64>) {
+        self.g_drift_s_per_s =
+            self.model.g_sensitivity_per_g.dot(specific_force_body_mps2) / G0_MPS2;
+    }
+
+    /// Advances the clock by `dt_s` to a time where the crystal feels
+    /// `specific_force_body_mps2` (body axes, m/s^2): the noise terms as [`Self::step`], the
+    /// g-sensitivity by the trapezoid rule between the previous and this specific force.
+    pub fn step_with_specific_force(&mut self, dt_s: f64, specific_force_body_mps2: &Vector3<f64>) {
+        let g_before = self.g_drift_s_per_s;
+        self.set_specific_force(specific_force_body_mps2);
+        if dt_s <= 0.0 {
+            return;
+        }
+        self.step_noise(dt_s);
+        if self.model.g_sensitivity_per_g != Vector3::zeros() {
+            self.bias_s += 0.5 * (g_before + self.g_drift_s_per_s) * dt_s;
         }
     }
 
-    /// Advances the clock by `dt_s` (>= 0) with an exact draw of the discrete noise.
+    /// Advances the clock by `dt_s` (> 0; otherwise nothing) with exact draws of every
+    /// noise term; the g-sensitivity term (if any) is held at the last specific force.
+    /// Draw order: random-walk FM (two normals), white FM (one), flicker (two per
+    /// component, in order); a term that is zero draws nothing.
     pub fn step(&mut self, dt_s: f64) {
         if dt_s <= 0.0 {
             return;
         }
-        let q = self.q_s2ps3;
-        // Cholesky of q [[dt^3/3, dt^2/2], [dt^2/2, dt]].
-        let l11 = (q * dt_s.powi(3) / 3.0).sqrt();
-        let l21 = q * dt_s * dt_s / 2.0 / l11.max(f64::MIN_POSITIVE);
-        let l22 = (q * dt_s - l21 * l21).max(0.0).sqrt();
-        let z1: f64 = StandardNormal.sample(&mut self.rng);
-        let z2: f64 = StandardNormal.sample(&mut self.rng);
-        self.bias_s += self.drift_s_per_s * dt_s + l11 * z1;
-        self.drift_s_per_s += l21 * z1 + l22 * z2;
+        self.step_noise(dt_s);
+        if self.g_drift_s_per_s != 0.0 {
+            self.bias_s += self.g_drift_s_per_s * dt_s;
+        }
     }
 
+    /// The noise terms and the drift's integral over `dt_s` > 0 (everything but the
+    /// g-sensitivity).
+    fn step_noise(&mut self, dt_s: f64) {
+        let q = self.model.random_walk_intensity_per_s;
+        if q > 0.0 {
+            // Cholesky of q [[dt^3/3, dt^2/2], [dt^2/2, dt]] (the Wiener clock's draw, kept
+            // operation for operation: the paper's oscillator is bit-identical to it).
+            let l11 = (q * dt_s.powi(3) / 3.0).sqrt();
+            let l21 = q * dt_s * dt_s / 2.0 / l11.max(f64::MIN_POSITIVE);
+            let l22 = (q * dt_s - l21 * l21).max(0.0).sqrt();
+            let z1: f64 = StandardNormal.sample(&mut self.rng_rw);
+            let z2: f64 = StandardNormal.sample(&mut self.rng_rw);
+            self.bias_s += self.rw_drift_s_per_s * dt_s + l11 * z1;
+            self.rw_drift_s_per_s += l21 * z1 + l22 * z2;
+        } else {
+            self.bias_s += self.rw_drift_s_per_s * dt_s;
+        }
+        let h0 = self.model.power_law.h0_s;
+        if h0 > 0.0 {
+            let z: f64 = StandardNormal.sample(&mut self.rng_white);
+            let dx = (0.5 * h0 * dt_s).sqrt() * z;
+            self.bias_s += dx;
+            self.white_mean_s_per_s = dx / dt_s;
+        }
+        if !self.flicker.is_empty() {
+            let mut dx = 0.0;
+            for c in &mut self.flicker {
+                let k = match c.step {
+                    Some(k) if k[0] == dt_s => k,
+                    _ => {
+                        let k = c.coefficients(dt_s);
+                        c.step = Some(k);
+                        k
+                    }
+                };
+                let z1: f64 = StandardNormal.sample(&mut self.rng_flicker);
+                let z2: f64 = StandardNormal.sample(&mut self.rng_flicker);
+                dx += k[2] * c.y + k[4] * z1 + k[5] * z2;
+                c.y = k[1] * c.y + k[3] * z1;
+            }
+            self.bias_s += dx;
+            self.flicker_mean_s_per_s = dx / dt_s;
+        }
+    }
+
+    /// Clock bias (receiver time minus GPS time), s.
     pub fn bias_s(&self) -> f64 {
         self.bias_s
     }
+    /// Clock drift (fractional frequency) over the last step, s/s: the white- and
+    /// flicker-FM means over the step, the random walk and the g-sensitivity at its end
+    /// (module doc). Only the terms that are on are added (the paper's is its random walk,
+    /// bit for bit).
     pub fn drift_s_per_s(&self) -> f64 {
-        self.drift_s_per_s
+        let mut y = self.rw_drift_s_per_s;
+        if self.model.power_law.h0_s > 0.0 {
+            y += self.white_mean_s_per_s;
+        }
+        if !self.flicker.is_empty() {
+            y += self.flicker_mean_s_per_s;
+        }
+        if self.g_drift_s_per_s != 0.0 {
+            y += self.g_drift_s_per_s;
+        }
+        y
     }
-    /// Drift random-walk intensity, s^2/s^3.
-    pub fn q_s2ps3(&self) -> f64 {
-        self.q_s2ps3
+    /// The drift's parts.
+    pub fn drift_components(&self) -> DriftComponents {
+        DriftComponents {
+            random_walk_s_per_s: self.rw_drift_s_per_s,
+            white_fm_s_per_s: self.white_mean_s_per_s,
+            flicker_s_per_s: self.flicker_mean_s_per_s,
+            g_sensitivity_s_per_s: self.g_drift_s_per_s,
+        }
     }
+}
+
+/// The three dimensionless loop integrals `I_n = int_0^inf u^(n-2) |1 - H(j u)|^2 du`
+/// (n = 0, -1, -2) of Kaplan's 3rd-order loop at omega0 = 1, `|1 - H(ju)|^2 = u^6 / P(u^2)`,
+/// `P(w) = w^3 + (a3^2 - 2 b3) w^2 + (b3^2 - 2 a3) w + 1` (a3 = 1.1, b3 = 2.4). Trapezoid
+/// rule in `v = ln u` over [-40, 40], step 0.02: the integrand in v is analytic in the
+/// strip |Im v| < 0.22 (the angle of the closed-loop poles from the imaginary axis) and
+/// falls off at least as e^(-|v|), so the rule's error is ~e^(-2 pi 0.22 / 0.02) and the
+/// truncation ~e^(-40): the result is exact to rounding (tested against the closed forms of
+/// the white and random-walk terms and a residue evaluation of the flicker one, 1e-12).
+fn kaplan_third_order_integrals() -> &'static [f64; 3] {
+    static I: OnceLock<[f64; 3]> = OnceLock::new();
+    I.get_or_init(|| {
+        let (a, b) = (THIRD_ORDER_A3, THIRD_ORDER_B3);
+        let (c2, c1) = (a * a - 2.0 * b, b * b - 2.0 * a);
+        let h = 0.02;
+        let n = (40.0 / h) as i32;
+        let mut s = [0.0; 3];
+        for k in -n..=n {
+            let u = (f64::from(k) * h).exp();
+            let w = u * u;
+            // u^(n-2) G(u) du = u^(n-1) G(u) dv, G = u^6 / P(u^2).
+            let g = w * w * w / (((w + c2) * w + c1) * w + 1.0);
+            s[0] += g / u;
+            s[1] += g / w;
+            s[2] += g / (w * u);
+        }
+        s.map(|x| x * h)
+    })
+}
+
+/// Carrier-phase variance (rad^2) that Kaplan's 3rd-order PLL (continuous-time,
+/// `H(s) = (a3 w0 s^2 + b3 w0^2 s + w0^3) / (s^3 + a3 w0 s^2 + b3 w0^2 s + w0^3)`,
+/// `w0 = Bn / 0.7845`, Kaplan & Hegarty 2nd ed. table 5.6) of noise bandwidth `bn_hz`
+/// leaves from the oscillator `h` at carrier `carrier_hz`, per term `[white FM, flicker FM,
+/// random-walk FM]`: `int_0^inf S_phi(f) |1 - H(f)|^2 df` with
+/// `S_phi(f) = f_c^2 S_y(f) / f^2` (tracking oracle). With `u = 2 pi f / w0` each term is
+/// `f_c^2 h_n (2 pi / w0)^(1-n) I_n` with the dimensionless integrals of
+/// [`kaplan_third_order_integrals`] (numerical, exact to rounding): white FM falls as
+/// Bn^-1, flicker as Bn^-2, random walk as Bn^-3 (`0.3049 S / w0^3`, the oracle's closed
+/// form). The g-sensitivity is not in it. For a discrete loop at Bn T not small (42 Hz at
+/// 1 ms is 45.5 Hz in effect) pass the loop's actual noise bandwidth.
+pub fn pll_oscillator_phase_variance_terms_rad2(
+    h: &PowerLaw,
+    carrier_hz: f64,
+    bn_hz: f64,
+) -> [f64; 3] {
+    let i = kaplan_third_order_integrals();
+    let g = 2.0 * PI * THIRD_ORDER_BN_PER_OMEGA0 / bn_hz; // 2 pi / w0, s
+    let fc2 = carrier_hz * carrier_hz;
+    [
+        fc2 * h.h0_s * g * i[0],
+        fc2 * h.h_minus1 * g * g * i[1],
+        fc2 * h.h_minus2_per_s * g * g * g * i[2],
+    ]
+}
+
+/// The sum of [`pll_oscillator_phase_variance_terms_rad2`], rad^2.
+pub fn pll_oscillator_phase_variance_rad2(h: &PowerLaw, carrier_hz: f64, bn_hz: f64) -> f64 {
+    pll_oscillator_phase_variance_terms_rad2(h, carrier_hz, bn_hz)
+        .iter()
+        .sum()
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// Drift variance grows as q t and the Allan variance matches q tau / 3, over an
-    /// ensemble of clocks (independent seeds), stepped at 1 ms.
-    #[test]
-    fn drift_variance_and_allan_variance() {
-        let cfg = ClockConfig {
-            bias_init_s: 0.0,
-            drift_init_s_per_s: 0.0,
-            ..Default::default()
-        };
-        let n = 400;
-        let tau = 1.0;
-        let (mut var_drift, mut avar) = (0.0, 0.0);
-        let mut q = 0.0;
-        for seed in 0..n {
-            let mut c = ReceiverClock::new(&cfg, seed);
-            q = c.q_s2ps3();
-            let mut x = [0.0; 3];
-            for (k, xk) in x.iter_mut().enumerate() {
-                if k > 0 {
-                    for _ in 0..1000 {
-                        c.step(1e-3);
-                    }
-                }
-                *xk = c.bias_s();
-            }
-            var_drift += c.drift_s_per_s().powi(2);
-            // Overlapping-free Allan variance from three phase samples tau apart.
-            avar += (x[2] - 2.0 * x[1] + x[0]).powi(2) / (2.0 * tau * tau);
-        }
-        let (var_drift, avar) = (var_drift / n as f64, avar / n as f64);
-        let expect_drift = q * 2.0 * tau;
-        // Chi-square with 400 dof: 1-sigma relative error 7 %; accept 25 %.
-        assert!(
-            (var_drift / expect_drift - 1.0).abs() < 0.25,
-            "{var_drift} vs {expect_drift}"
-        );
-        // The first Allan sample starts from zero drift: E = q tau / 3 exactly for the
-        // random-walk FM process regardless of the initial drift.
-        let expect_avar = q * tau / 3.0;
-        assert!(
-            (avar / expect_avar - 1.0).abs() < 0.25,
-            "{avar} vs {expect_avar}"
-        );
-        // S = 11 rad^2/s^3 at L3: sigma_y(1 s) ~ 2.5e-10 (oracle: 1e-10 .. 2.5e-10).
-        assert!(((q / 3.0).sqrt() - 2.5e-10).abs() < 0.1e-10);
-    }
-
-    #[test]
-    fn deterministic_and_drift_integrates() {
-        let cfg = ClockConfig {
-            oscillator_psd_rad2ps3: 0.0,
-            ..Default::default()
-        };
-        let mut c = ReceiverClock::new(&cfg, 1);
-        c.step(10.0);
-        assert!((c.bias_s() - (1e-4 + 1e-7)).abs() < 1e-18);
-        let mut a = ReceiverClock::new(&ClockConfig::default(), 7);
-        let mut b = ReceiverClock::new(&ClockConfig::default(), 7);
-        for _ in 0..100 {
-            a.step(0.1);
-            b.step(0.1);
-        }
-        assert_eq!(a.bias_s(), b.bias_s());
-    }
-}
+#[path = "clock_tests.rs"]
+mod tests;

@@ -11,7 +11,7 @@
 //! r 2.6e7 m) its error is `(dt^4 / 384) omega^4 r` = 3e-11 m, against ~1 us per evaluation
 //! saved (a GLONASS state is an RK4 step).
 
-use super::clock::{ClockConfig, ReceiverClock};
+use super::clock::{ClockConfig, OscillatorModel, ReceiverClock};
 use super::jamming::{Jamming, cn0_eff_hz, interp};
 use super::signals::{Signal, SignalParams};
 use crate::gnss::atmosphere::{klobuchar_l1_m, saastamoinen_m};
@@ -47,7 +47,7 @@ impl SystemName {
 /// the measurement-level and the tracking receiver. Defaults: GPS + GLONASS orbits of the
 /// shipped broadcast files, GPS orbits flying L1 C/A and GLONASS orbits the paper's L3OC,
 /// 10 deg mask, 12 channels, 45 dB-Hz at zenith, a patch-antenna pattern, atmosphere on,
-/// the paper's oscillator.
+/// a TCXO ([`ClockConfig`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SignalsConfig {
@@ -143,31 +143,7 @@ impl SignalsConfig {
                 "needs [[elevation_deg, gain_db], ...]: finite, ascending elevation".into(),
             );
         }
-        let c = &self.clock;
-        if !(c.oscillator_psd_rad2ps3.is_finite() && c.oscillator_psd_rad2ps3 >= 0.0) {
-            return err(
-                "clock.oscillator_psd_rad2ps3",
-                format!("must be finite and >= 0, got {}", c.oscillator_psd_rad2ps3),
-            );
-        }
-        if !(c.ref_carrier_hz.is_finite() && c.ref_carrier_hz > 0.0) {
-            return err(
-                "clock.ref_carrier_hz",
-                format!("must be finite and > 0, got {}", c.ref_carrier_hz),
-            );
-        }
-        if !(c.bias_init_s.is_finite() && c.bias_init_s.abs() <= 1.0) {
-            return err(
-                "clock.bias_init_s",
-                format!("must be within [-1, 1] s, got {}", c.bias_init_s),
-            );
-        }
-        if !(c.drift_init_s_per_s.is_finite() && c.drift_init_s_per_s.abs() <= 1e-3) {
-            return err(
-                "clock.drift_init_s_per_s",
-                format!("must be within [-1e-3, 1e-3], got {}", c.drift_init_s_per_s),
-            );
-        }
+        self.clock.resolve(&format!("{prefix}.clock"))?;
         Ok(())
     }
 
@@ -275,17 +251,18 @@ pub struct SignalEnvironment {
 }
 
 impl SignalEnvironment {
-    /// The environment of `cfg` over `nav`, with `jamming`; RNG stream `gnss.clock`.
-    /// `interpolate`: take satellite states from the Hermite cache.
+    /// The environment of `cfg` over `nav`, with `jamming`; RNG streams `gnss.clock*`
+    /// ([`ReceiverClock::new`]). `interpolate`: take satellite states from the Hermite
+    /// cache. Fails on a bad `gnss.signals.clock`.
     pub fn new(
         cfg: &SignalsConfig,
         nav: Arc<NavData>,
         jamming: Jamming,
         seed: u64,
         interpolate: bool,
-    ) -> Self {
-        SignalEnvironment {
-            clock: ReceiverClock::new(&cfg.clock, seed),
+    ) -> Result<Self, ConfigError> {
+        Ok(SignalEnvironment {
+            clock: ReceiverClock::new(&cfg.clock, seed)?,
             cfg: cfg.clone(),
             nav,
             jamming,
@@ -295,7 +272,7 @@ impl SignalEnvironment {
             interpolate,
             cache: BTreeMap::new(),
             frame: None,
-        }
+        })
     }
 
     pub fn config(&self) -> &SignalsConfig {
@@ -308,12 +285,22 @@ impl SignalEnvironment {
         &self.jamming
     }
 
-    /// Step the receiver oscillator to true GPS time `t`.
-    pub fn advance_clock(&mut self, t: GpsTime) {
-        if let Some(t0) = self.clock_t {
-            self.clock.step(t.diff_s(t0));
+    /// Step the receiver oscillator to true GPS time `t`, where the crystal feels the true
+    /// specific force `specific_force_body_mps2` (body axes, m/s^2: the truth's
+    /// `specific_force_body_mps2`, for the g-sensitivity). The first call only sets the time
+    /// and the force.
+    pub fn advance_clock(&mut self, t: GpsTime, specific_force_body_mps2: &Vector3<f64>) {
+        match self.clock_t {
+            Some(t0) => self
+                .clock
+                .step_with_specific_force(t.diff_s(t0), specific_force_body_mps2),
+            None => self.clock.set_specific_force(specific_force_body_mps2),
         }
         self.clock_t = Some(t);
+    }
+    /// The receiver's oscillator.
+    pub fn oscillator(&self) -> &OscillatorModel {
+        self.clock.model()
     }
     /// Receiver clock bias (receiver minus GPS time), s, and drift, s/s.
     pub fn clock_bias_s(&self) -> f64 {
@@ -571,6 +558,7 @@ mod tests {
             1,
             interpolate,
         )
+        .unwrap()
     }
 
     /// The Hermite cache reproduces the broadcast orbit to well below a millimetre (and the

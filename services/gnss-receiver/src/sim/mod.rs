@@ -9,7 +9,10 @@ pub mod observables;
 pub mod receiver;
 pub mod signals;
 
-pub use clock::{ClockConfig, ReceiverClock};
+pub use clock::{
+    ClockConfig, OscillatorKind, OscillatorModel, PowerLaw, ReceiverClock,
+    pll_oscillator_phase_variance_rad2, pll_oscillator_phase_variance_terms_rad2,
+};
 pub use environment::{SatSignal, SignalEnvironment, SignalsConfig, SystemName};
 pub use jamming::{JammerConfig, Jamming};
 pub use observables::{

@@ -29,12 +29,15 @@
 //!   1 / (4 Bn) (code, phase) and T_d (Doppler), so 1 ms epochs have the right spectrum.
 //!
 //! Loss of lock (oracle): carrier when 3 sigma_PLL + theta_e > 90 deg (pilot) / 45 deg
-//! (Costas), sigma_PLL^2 = thermal + oscillator 0.3049 S_f / omega0^3 (3rd-order loop,
-//! omega0 = Bn / 0.7845, S_f = S (f / f_ref)^2), theta_e = |LOS jerk| / omega0^3 with the
-//! truth LOS jerk; no carrier and no Doppler then, and the next locked epoch has a new
+//! (Costas), sigma_PLL^2 = thermal + the oscillator's phase variance through the 3rd-order
+//! loop at the signal's carrier (`int S_phi |1 - H|^2 df` of the configured power-law
+//! oscillator, [`super::clock::pll_oscillator_phase_variance_rad2`]; the paper's
+//! Wiener-frequency oscillator gives 0.3049 S_f / omega0^3, omega0 = Bn / 0.7845,
+//! S_f = S (f / f_ref)^2), theta_e = |LOS jerk| / omega0^3 with the truth LOS jerk; no carrier and no Doppler then, and the next locked epoch has a new
 //! ambiguity and the RINEX LLI bit 0. Code when 3 sigma_DLL > D / 2 chips (the carrier-aided
 //! DLL's dynamic error is neglected): no pseudorange.
 
+use super::clock::pll_oscillator_phase_variance_rad2;
 use super::environment::SignalEnvironment;
 use super::signals::Signal;
 use crate::gnss::{C_MPS, GpsTime, SatId};
@@ -144,7 +147,9 @@ pub fn omega0_3rd_order(bn_hz: f64) -> f64 {
     bn_hz / 0.7845
 }
 
-/// Oscillator phase jitter through a 3rd-order loop, rad^2: S / (2 (a3 b3 - 1) omega0^3).
+/// Phase jitter of a Wiener-frequency oscillator of phase PSD `s_rad2ps3` through a
+/// 3rd-order loop, rad^2: S / (2 (a3 b3 - 1) omega0^3), the closed form of the random-walk
+/// FM term of [`super::clock::pll_oscillator_phase_variance_rad2`].
 pub fn oscillator_phase_var_rad2(s_rad2ps3: f64, bn_hz: f64) -> f64 {
     s_rad2ps3 / (2.0 * (1.1 * 2.4 - 1.0) * omega0_3rd_order(bn_hz).powi(3))
 }
@@ -279,7 +284,7 @@ fn gm_step(x: &mut f64, dt_s: Option<f64>, tau_s: f64, rng: &mut NavRng) {
 
 impl Observables for MeasurementObservables {
     fn epoch(&mut self, t: GpsTime, truth: &TruthSample, aiding: Option<&Aiding>) -> &EpochObs {
-        self.env.advance_clock(t);
+        self.env.advance_clock(t, &truth.specific_force_body_mps2);
         let r = truth.pos_ecef_m;
         if self.env.reselect_if_due(t, &r) {
             // A satellite dropped from the channels loses lock.
@@ -298,8 +303,7 @@ impl Observables for MeasurementObservables {
         let mask = self.env.config().elevation_mask_deg.to_radians();
         let dt_r = self.env.clock_bias_s();
         let ddt_r = self.env.clock_drift_s_per_s();
-        let osc_psd = self.env.config().clock.oscillator_psd_rad2ps3;
-        let osc_ref_hz = self.env.config().clock.ref_carrier_hz;
+        let osc = self.env.oscillator().power_law;
         self.out.channels.clear();
         self.out.t_gps = Some(t);
         self.out.t_rx = Some(t.add_s(dt_r));
@@ -343,8 +347,8 @@ impl Observables for MeasurementObservables {
                 sp.pilot,
             );
             let sig_phase_rad = pll_sigma_rad(bn, cn0_hz, t_int, sp.pilot);
-            let s_f = osc_psd * (f / osc_ref_hz).powi(2);
-            let sig_pll_total = (sig_phase_rad.powi(2) + oscillator_phase_var_rad2(s_f, bn)).sqrt();
+            let sig_pll_total =
+                (sig_phase_rad.powi(2) + pll_oscillator_phase_variance_rad2(&osc, f, bn)).sqrt();
             // The dynamics the loop must follow: all of it unaided, the residual aided.
             let jerk_ecef = match &aided {
                 Some((_, k)) => truth.jerk_ecef_mps3 - k.jerk_ecef_mps3,

@@ -129,7 +129,7 @@ pub enum Model<'a> {
 
 impl SimReceiver {
     /// Builds the receiver of `signals` with `jamming`; `seed` is the scenario seed
-    /// (streams `gnss.clock`, `gnss.obs.<sat>` / `gnss.tracking.*`).
+    /// (streams `gnss.clock*`, `gnss.obs.<sat>` / `gnss.tracking.*`).
     pub fn new(
         signals: &SignalsConfig,
         jamming: Jamming,
@@ -157,11 +157,11 @@ impl SimReceiver {
         let obs: Box<dyn Observables + Send> = match model {
             Model::Measurement(m) => {
                 m.validate("gnss.measurement")?;
-                let env = SignalEnvironment::new(signals, nav.clone(), jamming, seed, false);
+                let env = SignalEnvironment::new(signals, nav.clone(), jamming, seed, false)?;
                 Box::new(MeasurementObservables::new(m, env, seed))
             }
             Model::Tracking(t) => {
-                let env = SignalEnvironment::new(signals, nav.clone(), jamming, seed, true);
+                let env = SignalEnvironment::new(signals, nav.clone(), jamming, seed, true)?;
                 Box::new(crate::tracking::bank::TrackingObservables::new(
                     t, env, seed,
                 )?)

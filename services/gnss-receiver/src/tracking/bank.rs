@@ -781,7 +781,7 @@ impl TrackingObservables {
 impl Observables for TrackingObservables {
     /// One correlation interval ending at true time `t` (call every 1 ms).
     fn epoch(&mut self, t: GpsTime, truth: &TruthSample, aiding: Option<&Aiding>) -> &EpochObs {
-        self.env.advance_clock(t);
+        self.env.advance_clock(t, &truth.specific_force_body_mps2);
         let r = truth.pos_ecef_m;
         let v = truth.vel_ecef_mps;
         if self.env.reselect_if_due(t, &r) {

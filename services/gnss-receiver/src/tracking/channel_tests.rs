@@ -8,22 +8,24 @@ use super::harness::{Aiding, Moments, SlipCounter, Truth, constant_jerk, seeds, 
 use super::loop_filter::{
     LoopOrder, noise_bandwidth_hz, oscillator_phase_variance_rad2, thermal_phase_variance_rad2,
 };
-use crate::sim::clock::{ClockConfig, ReceiverClock};
+use crate::sim::clock::{ClockConfig, OscillatorKind, ReceiverClock};
 use crate::sim::signals::Signal;
 use std::f64::consts::TAU;
 
 const G: f64 = 9.80665;
 
-fn clock(seed: u64, psd: f64) -> ReceiverClock {
+/// The paper's Wiener-frequency oscillator (S = 11 rad^2/s^3 at L3).
+fn clock(seed: u64) -> ReceiverClock {
     ReceiverClock::new(
         &ClockConfig {
-            oscillator_psd_rad2ps3: psd,
+            oscillator: OscillatorKind::Paper,
             bias_init_s: 0.0,
             drift_init_s_per_s: 0.0,
             ..Default::default()
         },
         seed,
     )
+    .expect("the paper's oscillator")
 }
 
 /// Epochs of valid aiding before a channel engages (the default `pll.aiding_engage_s`).
@@ -182,7 +184,7 @@ fn oscillator_jitter_matches_the_wiener_formula() {
         let cn0 = dbhz_to_hz(80.0);
         let mut pooled = 0.0;
         for seed in seeds(n_seeds) {
-            let mut truth = Truth::new(Signal::GloL3Oc, still(), Some(clock(seed, 11.0)));
+            let mut truth = Truth::new(Signal::GloL3Oc, still(), Some(clock(seed)));
             let mut ch = hot(&cfg, Signal::GloL3Oc, seed, &truth, cn0);
             let mut m = Moments::default();
             for k in 0..(secs / 1e-3) as usize {
@@ -305,11 +307,7 @@ fn sinusoid_50g_aided_1hz_with_exact_aiding_and_clock() {
     let cn0 = dbhz_to_hz(45.0);
     for seed in seeds(4) {
         for with_clock in [true, false] {
-            let mut truth = Truth::new(
-                Signal::GloL3Oc,
-                sinusoid(50.0 * G, 1.0),
-                Some(clock(seed, 11.0)),
-            );
+            let mut truth = Truth::new(Signal::GloL3Oc, sinusoid(50.0 * G, 1.0), Some(clock(seed)));
             let mut ch = hot(&cfg, Signal::GloL3Oc, seed, &truth, cn0);
             let mut slips = SlipCounter::new(200, 0.5);
             let mut m = Moments::default();
@@ -654,11 +652,7 @@ fn channel_is_deterministic() {
     let run = |seed: u64| {
         let cfg = ChannelConfig::default();
         let cn0 = dbhz_to_hz(40.0);
-        let mut truth = Truth::new(
-            Signal::GloL3Oc,
-            sinusoid(10.0 * G, 1.0),
-            Some(clock(1, 11.0)),
-        );
+        let mut truth = Truth::new(Signal::GloL3Oc, sinusoid(10.0 * G, 1.0), Some(clock(1)));
         let mut ch = Channel::new(&cfg, Signal::GloL3Oc, seed, 0, 0.0).unwrap();
         let mut v = Vec::new();
         for k in 0..3000 {
