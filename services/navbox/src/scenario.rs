@@ -641,6 +641,19 @@ mod tests {
             ("replay.imu_csv=\"/nonexistent/imu.csv\"", "replay.imu_csv"),
             ("gnss.output_delay_s=2", "gnss.output_delay_s"),
             ("gnss.signals.channels=0", "gnss.signals.channels"),
+            (
+                "gnss.signals.clock.h_minus2=-1e-20",
+                "gnss.signals.clock.h_minus2",
+            ),
+            ("gnss.signals.clock.h0=nan", "gnss.signals.clock.h0"),
+            (
+                "gnss.signals.clock.g_sensitivity_per_g=[0.0, inf, 0.0]",
+                "gnss.signals.clock.g_sensitivity_per_g",
+            ),
+            (
+                "gnss.signals.clock.oscillator=\"custom\"",
+                "gnss.signals.clock.h0",
+            ),
             ("nav.aiding_rate_hz=300", "nav.aiding_rate_hz"),
             ("nav.aiding_delay_s=0", "nav.aiding_delay_s"),
             ("nav.integration.history_s=9", "nav.integration.history_s"),
@@ -690,6 +703,40 @@ mod tests {
             let e = load("paper-table2", &[set.into()]).unwrap_err();
             assert_eq!(e.key, key, "--set {set}: {e}");
             assert!(e.to_string().contains(key), "{e}");
+        }
+    }
+
+    /// The oscillator is the scenario's choice: the paper's scenarios run the paper's, the
+    /// others a TCXO; the removed Wiener-oscillator keys say what replaced them, by path.
+    #[test]
+    fn the_oscillator_is_chosen_and_the_old_keys_say_what_replaced_them() {
+        use gnss_receiver::sim::OscillatorKind;
+        for (name, kind) in [
+            ("default", OscillatorKind::Paper),
+            ("paper-hd", OscillatorKind::Paper),
+            ("paper-table2", OscillatorKind::Paper),
+            ("aircraft", OscillatorKind::Tcxo),
+            ("static", OscillatorKind::Tcxo),
+        ] {
+            let sc = load(name, &[]).unwrap();
+            assert_eq!(sc.gnss.signals.clock.oscillator, kind, "{name}");
+        }
+        let sc = load(
+            "static",
+            &[
+                "gnss.signals.clock.oscillator=\"ocxo\"".into(),
+                "gnss.signals.clock.h0=1e-24".into(),
+            ],
+        )
+        .unwrap();
+        assert_eq!(sc.gnss.signals.clock.h0, Some(1e-24));
+        for key in ["oscillator_psd_rad2ps3", "ref_carrier_hz"] {
+            let e = load("paper-hd", &[format!("gnss.signals.clock.{key}=11.0")]).unwrap_err();
+            assert_eq!(e.key, format!("gnss.signals.clock.{key}"), "{e}");
+            assert!(
+                e.problem.contains("h_minus2 = S / ((2 pi f)^2 2 pi^2)"),
+                "{e}"
+            );
         }
     }
 
