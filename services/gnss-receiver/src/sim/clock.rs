@@ -6,7 +6,7 @@
 //! `S_y(f) = h0 + h_-1 / f + h_-2 / f^2` (white FM, flicker FM, random-walk FM; IEEE Std
 //! 1139, Barnes et al. 1971 "Characterization of frequency stability"); the clock's time
 //! error is `x = integral of y`. `bias_s` is x (receiver time minus GPS time) and
-//! `drift_s_per_s` is y. Its Allan variance is (NIST SP 1065, table of power-law noises)
+//! `drift_s_per_s` is y (over the last step, below). Its Allan variance is (NIST SP 1065, table of power-law noises)
 //! `sigma_y^2(tau) = h0 / (2 tau) + 2 ln2 h_-1 + (2 pi^2 / 3) h_-2 tau` ([`PowerLaw::allan_variance`]).
 //! Every term is drawn exactly at whatever step the caller takes, so the statistics do not
 //! depend on the step (tested at 1 ms and at 1 s):
@@ -32,8 +32,9 @@
 //!   `(4 D(tau) - D(2 tau)) / (2 tau^2)` per component with
 //!   `D(t) = 2 s T^2 (t/T - 1 + e^(-t/T))`, tested) is within 1 % of `2 ln2 h_-1` over
 //!   tau = 0.01 .. 1000 s, 2.5 % at 1e4 s and 7 % at 1 ms; beyond ~1e5 s the slowest
-//!   component is a random walk, then flat. Each component's frequency and its integral are drawn jointly from their
-//!   exact 2x2 covariance over dt (`phi = e^(-dt/T)`): `Var y = s (1 - phi^2)`,
+//!   component is a random walk, then flat. Each component's frequency and its integral
+//!   are drawn jointly from their exact 2x2 covariance over dt (`phi = e^(-dt/T)`):
+//!   `Var y = s (1 - phi^2)`,
 //!   `Cov = s T (1 - phi)^2`, `Var x = 2 s T^2 (a - (1 - phi) - (1 - phi)^2 / 2)`,
 //!   `a = dt / T` (a series in a below 0.5, where the closed form cancels). The components
 //!   start in their stationary distribution (stream `gnss.clock.flicker-fm`, the components
@@ -43,8 +44,8 @@
 //!   ladder's bounds are where this model stops being 1/f, stated above;
 //! - **g-sensitivity** (optional): `y_g = Gamma . f_b / g0`, f_b the true specific force in
 //!   body (IMU) axes, Gamma the fractional frequency per g along those axes (the crystal
-//!   taken aligned with them; typical TCXO 1e-9 per g, Kaplan & Hegarty 2nd ed. sec. 8.7; g0
-//!   the standard gravity). It is part of y (and of `drift_s_per_s`) and integrated into x by
+//!   taken aligned with them; typical TCXO 1e-9 per g, Kaplan & Hegarty 2nd ed. ch. 5 on
+//!   vibration-induced oscillator phase noise; g0 the standard gravity). It is part of y (and of `drift_s_per_s`) and integrated into x by
 //!   the trapezoid rule between the specific forces given at consecutive steps (exact for a
 //!   force linear over the step). A static receiver sees 1 g: a constant offset, like the
 //!   2-g tip-over of a crystal. Not in [`pll_oscillator_phase_variance_rad2`]: it is a known
@@ -71,7 +72,9 @@
 //! ## Simplifications
 //! No white or flicker PM (they matter to a PLL only far above its bandwidth), no aging, no
 //! temperature model, no vibration spectrum beyond the quasi-static g-sensitivity (the
-//! specific force is taken at the receiver's steps: 1 kHz tracking, the epochs in `spp`).
+//! specific force is taken at the receiver's steps: 1 kHz tracking, the epochs in `spp`);
+//! flicker FM is 1/f only inside its ladder (above); the g-sensitivity is not in the
+//! tracking loops' aiding.
 
 use crate::tracking::loop_filter::{THIRD_ORDER_A3, THIRD_ORDER_B3, THIRD_ORDER_BN_PER_OMEGA0};
 use nalgebra::Vector3;

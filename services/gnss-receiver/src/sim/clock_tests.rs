@@ -211,7 +211,7 @@ fn ideal_has_no_clock_noise() {
 }
 
 /// Overlapping Allan variance of phase samples `x` (spacing `dt_s`) at `m` samples
-/// (NIST SP 1065 eq. 11).
+/// (NIST SP 1065, the overlapping estimator from phase data).
 fn overlapping_avar(x: &[f64], m: usize, dt_s: f64) -> f64 {
     let tau = m as f64 * dt_s;
     let n = x.len() - 2 * m;
