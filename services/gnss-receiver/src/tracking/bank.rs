@@ -62,7 +62,7 @@ use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
 pub use super::clock_estimator::ClockAiding;
-use super::clock_estimator::{ClockEstimator, OscillatorModel, OutlierScreen};
+use super::clock_estimator::{ClockEstimator, OutlierScreen};
 
 /// What the loops are aided by.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -395,17 +395,6 @@ fn blend(old: &AidingInput, new: &AidingInput, w_old: f64) -> AidingInput {
     }
 }
 
-/// The receiver's model of its oscillator (it knows its datasheet): the simulated clock's
-/// power-law coefficients.
-fn oscillator_model(c: &crate::sim::clock::ClockConfig) -> OscillatorModel {
-    let w = 2.0 * PI * c.ref_carrier_hz;
-    OscillatorModel {
-        h0: 0.0,
-        h_minus1: 0.0,
-        h_minus2: c.oscillator_psd_rad2ps3 / (w * w * 2.0 * PI * PI),
-    }
-}
-
 /// The noise floor over the thermal one on this satellite's channel, `N0_eff / N0`: the
 /// nominal C/N0 (antenna pattern, no jammer) over the effective one. A blockage removes the
 /// signal, not the jammer, so this is computed before it.
@@ -432,7 +421,8 @@ impl TrackingObservables {
     ) -> Result<Self, ConfigError> {
         cfg.validate("gnss.tracking")?;
         let n = env.config().channels;
-        let osc = oscillator_model(&env.config().clock);
+        // The receiver knows its oscillator (its datasheet): the simulated one's model.
+        let osc = env.oscillator().power_law;
         Ok(TrackingObservables {
             chcfg: cfg.channel_config(),
             cfg: cfg.clone(),

@@ -58,6 +58,7 @@
 
 use super::loop_filter::{CarrierLoopFilter, LoopOrder};
 use crate::gnss::C_MPS;
+pub use crate::sim::clock::PowerLaw;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::{LN_2, PI};
 
@@ -75,18 +76,6 @@ pub enum ClockAiding {
     /// None: every aided channel tracks the oscillator itself, at
     /// `pll.aided_without_clock_bw_hz`.
     None,
-}
-
-/// The receiver's model of its own oscillator: the one-sided PSD of its fractional frequency,
-/// `S_y(f) = h0 + h_-1 / f + h_-2 / f^2`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-pub struct OscillatorModel {
-    /// White FM, 1/Hz.
-    pub h0: f64,
-    /// Flicker FM.
-    pub h_minus1: f64,
-    /// Random-walk FM, Hz.
-    pub h_minus2: f64,
 }
 
 /// Longest coast (no contributing channel) before the estimate is no longer used, s.
@@ -142,15 +131,17 @@ pub struct ClockEstimator {
 }
 
 impl ClockEstimator {
-    /// An estimator of `mode` for intervals of `t_s`, with the receiver's oscillator
-    /// `model`; `loop_bw_hz` is the fixed loop's bandwidth ([`ClockAiding::Loop`]).
-    pub fn new(mode: ClockAiding, model: OscillatorModel, t_s: f64, loop_bw_hz: f64) -> Self {
+    /// An estimator of `mode` for intervals of `t_s`, with the receiver's model of its
+    /// oscillator (its datasheet's power-law coefficients, the one-sided PSD of the
+    /// fractional frequency `S_y(f) = h0 + h_-1 / f + h_-2 / f^2`); `loop_bw_hz` is the fixed
+    /// loop's bandwidth ([`ClockAiding::Loop`]).
+    pub fn new(mode: ClockAiding, model: PowerLaw, t_s: f64, loop_bw_hz: f64) -> Self {
         let c2 = C_MPS * C_MPS;
         ClockEstimator {
             mode,
             t_s,
-            q_f: c2 * 2.0 * PI * PI * model.h_minus2.max(0.0),
-            q_p: c2 * 0.5 * model.h0.max(0.0),
+            q_f: c2 * 2.0 * PI * PI * model.h_minus2_per_s.max(0.0),
+            q_p: c2 * 0.5 * model.h0_s.max(0.0),
             flicker_m2ps2: c2 * 2.0 * LN_2 * model.h_minus1.max(0.0),
             freq_mps: 0.0,
             out_mps: 0.0,
@@ -375,9 +366,10 @@ mod tests {
     /// L3); an ideal oscillator gives no gain at all.
     #[test]
     fn the_design_is_the_riccati_solution() {
-        let rw = OscillatorModel {
-            h_minus2: 2e-20,
-            ..Default::default()
+        let rw = PowerLaw {
+            h0_s: 0.0,
+            h_minus1: 0.0,
+            h_minus2_per_s: 2e-20,
         };
         let e = ClockEstimator::new(ClockAiding::Common, rw, 1e-3, 5.0);
         let r = 1e-2;
@@ -387,10 +379,10 @@ mod tests {
         assert!((k2 / (q_f / rc).sqrt() - 1.0).abs() < 1e-12);
         assert!((k1 / (2f64.sqrt() * k2.sqrt()) - 1.0).abs() < 1e-12);
         // TCXO, 12 channels at 6.9 dB-Hz on L3.
-        let tcxo = OscillatorModel {
-            h0: 1e-21,
+        let tcxo = PowerLaw {
+            h0_s: 1e-21,
             h_minus1: 0.0,
-            h_minus2: 2e-20,
+            h_minus2_per_s: 2e-20,
         };
         let e = ClockEstimator::new(ClockAiding::Common, tcxo, 1e-3, 5.0);
         let rho = 10f64.powf(0.69) * 1e-3;
@@ -398,7 +390,16 @@ mod tests {
         let (_, _, p11) = e.design(var1 / 12.0, 1.0);
         let rad2 = p11 * (2.0 * PI / L3_M).powi(2);
         assert!((rad2 - 0.086).abs() < 0.006, "{rad2}");
-        let ideal = ClockEstimator::new(ClockAiding::Common, OscillatorModel::default(), 1e-3, 5.0);
+        let ideal = ClockEstimator::new(
+            ClockAiding::Common,
+            PowerLaw {
+                h0_s: 0.0,
+                h_minus1: 0.0,
+                h_minus2_per_s: 0.0,
+            },
+            1e-3,
+            5.0,
+        );
         let (k1, k2, p11) = ideal.design(var1, 1.0);
         assert_eq!((k1, k2, p11), (0.0, 0.0, 0.0));
     }
@@ -411,9 +412,10 @@ mod tests {
         use navbox_common::rng;
         use rand_distr::{Distribution, StandardNormal};
         let h2 = 2e-20;
-        let model = OscillatorModel {
-            h_minus2: h2,
-            ..Default::default()
+        let model = PowerLaw {
+            h0_s: 0.0,
+            h_minus1: 0.0,
+            h_minus2_per_s: h2,
         };
         let t = 1e-3;
         let q_f = C_MPS * C_MPS * 2.0 * PI * PI * h2;
@@ -456,10 +458,10 @@ mod tests {
     fn a_frequency_jump_is_detected_and_noise_is_not() {
         use navbox_common::rng;
         use rand_distr::{Distribution, StandardNormal};
-        let model = OscillatorModel {
-            h0: 1e-21,
+        let model = PowerLaw {
+            h0_s: 1e-21,
             h_minus1: 1e-20,
-            h_minus2: 2e-20,
+            h_minus2_per_s: 2e-20,
         };
         let t = 1e-3;
         let r: f64 = 1e-5;
