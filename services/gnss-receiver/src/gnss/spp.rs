@@ -267,6 +267,8 @@ pub struct EpochSolution {
     pub vel_cov_ecef_m2ps2: Option<Matrix3<f64>>,
     /// Receiver clock drift times c, m/s.
     pub clock_drift_mps: Option<f64>,
+    /// Its variance, (m/s)^2.
+    pub clock_drift_var_m2ps2: Option<f64>,
     pub dop: Dops,
     pub sats_used: Vec<SatId>,
     /// Post-fit pseudorange residuals, m, aligned with `sats_used`.
@@ -619,6 +621,7 @@ pub fn solve_epoch_models(
         vel_ecef_mps: None,
         vel_cov_ecef_m2ps2: None,
         clock_drift_mps: None,
+        clock_drift_var_m2ps2: None,
         dop: Dops::default(),
         sats_used: Vec::new(),
         residuals_m: Vec::new(),
@@ -723,10 +726,11 @@ pub fn solve_epoch_models(
     }
 
     // Doppler velocity and clock drift.
-    if let Some((v, cov, drift)) = doppler_velocity(&preps, &best, opts) {
+    if let Some((v, cov, drift, drift_var)) = doppler_velocity(&preps, &best, opts) {
         sol.vel_ecef_mps = Some(v);
         sol.vel_cov_ecef_m2ps2 = Some(cov);
         sol.clock_drift_mps = Some(drift);
+        sol.clock_drift_var_m2ps2 = Some(drift_var);
     }
     sol
 }
@@ -737,7 +741,7 @@ fn doppler_velocity(
     preps: &[Prepared],
     w: &Wls,
     o: &SppOptions,
-) -> Option<(Vector3<f64>, Matrix3<f64>, f64)> {
+) -> Option<(Vector3<f64>, Matrix3<f64>, f64, f64)> {
     let r = w.pos;
     let rows: Vec<(usize, f64)> = w
         .rows
@@ -753,6 +757,7 @@ fn doppler_velocity(
     let mut vel = Vector3::zeros();
     let mut drift = 0.0;
     let mut cov = Matrix3::zeros();
+    let mut drift_var = 0.0;
     // The tropospheric delay follows the antenna's height: its rate, dT/dh x (up . v), is
     // linear in the unknown velocity and enters the row (0.1 m/s at 500 m/s vertical).
     let geo = ecef_to_geodetic(&r);
@@ -805,10 +810,12 @@ fn doppler_velocity(
         let dx = chol.solve(&(&htw * &y));
         vel += Vector3::new(dx[0], dx[1], dx[2]);
         drift += dx[3];
-        cov = chol.inverse().fixed_view::<3, 3>(0, 0).into_owned();
+        let inv = chol.inverse();
+        cov = inv.fixed_view::<3, 3>(0, 0).into_owned();
+        drift_var = inv[(3, 3)];
         if dx.norm() < 1e-6 {
             break;
         }
     }
-    Some((vel, cov, drift))
+    Some((vel, cov, drift, drift_var))
 }

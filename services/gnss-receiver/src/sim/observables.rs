@@ -208,10 +208,16 @@ pub trait Observables {
     fn interval_ns(&self) -> Option<u64> {
         None
     }
-    /// The receiver's PVT clock solution at true time `t` (the tracking receiver's clock
-    /// estimate for the aided NCOs).
-    fn on_pvt(&mut self, t: GpsTime, clock_bias_s: f64, clock_drift_s_per_s: f64) {
-        let _ = (t, clock_bias_s, clock_drift_s_per_s);
+    /// The receiver's PVT clock solution at true time `t` with its drift variance (s^2/s^2):
+    /// the tracking receiver's common clock estimate starts from it.
+    fn on_pvt(
+        &mut self,
+        t: GpsTime,
+        clock_bias_s: f64,
+        clock_drift_s_per_s: f64,
+        clock_drift_var_s2ps2: f64,
+    ) {
+        let _ = (t, clock_bias_s, clock_drift_s_per_s, clock_drift_var_s2ps2);
     }
     /// No signal reaches the antenna while `blocked` (a GNSS outage of the scenario).
     fn set_blocked(&mut self, blocked: bool) {

@@ -271,8 +271,13 @@ impl SimReceiver {
         if pvt.flags & pvt_flags::VALID != 0
             && let Some(t) = self.obs.last().t_gps
         {
+            let drift_var = self
+                .last_solution
+                .as_ref()
+                .and_then(|s| s.clock_drift_var_m2ps2)
+                .map_or(f64::NAN, |v| v / (C_MPS * C_MPS));
             self.obs
-                .on_pvt(t, pvt.clock_bias_s, pvt.clock_drift_s_per_s);
+                .on_pvt(t, pvt.clock_bias_s, pvt.clock_drift_s_per_s, drift_var);
         }
         pvt
     }

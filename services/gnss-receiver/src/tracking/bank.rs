@@ -513,12 +513,10 @@ impl TrackingObservables {
             .map(|s| (s.sat, s.last.as_ref(), s.signal.as_ref()))
     }
 
-    /// A PVT's clock solution (receiver minus GPS time and its drift): seeds the clock
-    /// loop while no channel is aided (see the module doc for why not after).
-    pub fn on_clock_solution(&mut self, drift_s_per_s: f64) {
-        if !self.clock.valid() || self.clock.contributors() == 0 {
-            self.clock.seed(drift_s_per_s);
-        }
+    /// A PVT's clock-drift solution and its variance: seeds the common clock estimate, and
+    /// updates it while no channel contributes ([`ClockEstimator::pvt_drift`]).
+    pub fn on_clock_solution(&mut self, drift_s_per_s: f64, drift_var_s2ps2: f64) {
+        self.clock.pvt_drift(drift_s_per_s, drift_var_s2ps2);
     }
 
     /// No signal reaches the antenna (a GNSS outage) while `blocked`.
@@ -918,9 +916,15 @@ impl Observables for TrackingObservables {
         Some(INTERVAL_NS)
     }
 
-    fn on_pvt(&mut self, t: GpsTime, clock_bias_s: f64, clock_drift_s_per_s: f64) {
+    fn on_pvt(
+        &mut self,
+        t: GpsTime,
+        clock_bias_s: f64,
+        clock_drift_s_per_s: f64,
+        clock_drift_var_s2ps2: f64,
+    ) {
         let _ = (t, clock_bias_s);
-        self.on_clock_solution(clock_drift_s_per_s);
+        self.on_clock_solution(clock_drift_s_per_s, clock_drift_var_s2ps2);
     }
 
     fn set_blocked(&mut self, blocked: bool) {

@@ -10,20 +10,24 @@
 //! channel's SNR), and estimates the clock from it.
 //!
 //! ## The estimator ([`ClockAiding::Common`], the default)
-//! A Kalman(-Bucy) filter of the clock's phase and frequency, in metres: `c'' = w_f`,
-//! `c' = f + w_p`, with the oscillator's power-law coefficients (the receiver knows its own
-//! oscillator from its datasheet): random-walk FM `q_f = c^2 2 pi^2 h_-2` (m^2/s^3), white FM
+//! A Kalman filter of the clock's phase and rate, in metres: `c'' = w_f`, `c' = f + w_p`,
+//! with the oscillator's power-law coefficients (the receiver knows its own oscillator from
+//! its datasheet): random-walk FM `q_f = c^2 2 pi^2 h_-2` (m^2/s^3), white FM
 //! `q_p = c^2 h0 / 2` (m^2/s), flicker FM split between the two at the filter's own time
-//! constant `tau = 1/omega_n` (its Allan variance `2 ln2 h_-1` matched half by white FM,
+//! constant `tau` (its Allan variance `2 ln2 h_-1` matched half by white FM,
 //! `h0' = 2 ln2 h_-1 tau`, half by random-walk FM, `h_-2' = 3 ln2 h_-1 / (2 pi^2 tau)`: a
-//! two-state model cannot hold a 1/f process, and that is where it matters). Its
-//! steady-state gains come from the continuous algebraic Riccati equation, in closed form
-//! for this model (`p12 = sqrt(q_f R_c)`, `p11 = sqrt(R_c (2 p12 + q_p))`, `R_c = R T`),
-//! recomputed every interval from the current `R`, so the bandwidth follows the number of
-//! channels and their C/N0 (`omega_n = (q_f / R_c)^(1/4)`: 7 rad/s for a TCXO on 12
-//! channels at 6.9 dB-Hz, 64 rad/s at 45 dB-Hz; none at all for an ideal oscillator). As a
-//! loop: `f += k2 T z`, and the clock rate fed to every aided NCO for the next interval is
-//! `u = f + k1 z` (`k1 = p11 / R_c`, `k2 = p12 / R_c`), the drift `-u / c`.
+//! two-state model cannot hold a 1/f process, and the filter's time scale is where it
+//! matters). Its states are the phase error of the NCOs' clock part and the clock rate; each
+//! interval it predicts, takes the common measurement (`h = [1, 0]`), and steers the NCOs'
+//! clock rate for the next interval to take out the estimated phase error (`u = f + e / T`,
+//! the drift fed forward `-u / c`). Its gain follows the number of channels and their C/N0
+//! through `R` (the steady-state bandwidth, from the closed-form Riccati solution
+//! `p12 = sqrt(q_f R_c)`, `p11 = sqrt(R_c (2 p12 + q_p))`, `R_c = R T`, is
+//! `omega_n = (q_f / R_c)^(1/4)`: 7 rad/s for a TCXO on 12 channels at 6.9 dB-Hz, 64 rad/s
+//! at 45 dB-Hz; none at all for an ideal oscillator). It starts from a PVT's clock-drift
+//! solution with that solution's variance, and takes later solutions as measurements of the
+//! rate while no channel contributes; an ideal oscillator's filter then converges on the
+//! seed's error and stops (a fixed-gain design never stops, or never starts).
 //!
 //! The channels' own loops run in parallel on their full discriminator (as with the old
 //! fixed loop): the common mode sees both (the channel loop adds its 1 Hz), the
@@ -53,8 +57,8 @@
 //!   noise is left out of the common measurement for [`OUTLIER_HOLD_S`].
 //! - **A clock jump** (a phase or frequency step of the oscillator, common to all channels):
 //!   the common measurement's 20 ms mean beyond [`JUMP_SIGMAS`] of its expected spread for
-//!   two blocks in a row boosts the filter's process noise by [`JUMP_BOOST`] (bandwidth x
-//!   10) for [`JUMP_BOOST_S`], counted in [`ClockEstimator::jumps`].
+//!   two blocks in a row opens the rate's covariance by [`JUMP_RATE_SIGMA`], so the filter
+//!   pulls in at once; counted in [`ClockEstimator::jumps`].
 
 use super::loop_filter::{CarrierLoopFilter, LoopOrder};
 use crate::gnss::C_MPS;
@@ -91,10 +95,13 @@ pub const OUTLIER_HOLD_S: f64 = 1.0;
 pub const JUMP_SIGMAS: f64 = 6.0;
 /// Intervals per jump-test block (20 ms).
 pub const JUMP_BLOCK: u32 = 20;
-/// Process-noise boost after a jump (bandwidth x `JUMP_BOOST^(1/4)` = 10).
-pub const JUMP_BOOST: f64 = 1e4;
-/// How long the boost lasts, s.
-pub const JUMP_BOOST_S: f64 = 0.3;
+/// A detected jump opens the rate's covariance by this much (1-sigma, s/s).
+pub const JUMP_RATE_SIGMA: f64 = 1e-8;
+/// The phase uncertainty at a seed, m (the NCOs' clock part starts where the channels'
+/// loops left it: the seed is a frequency).
+pub const SEED_PHASE_SIGMA_M: f64 = 0.01;
+/// A PVT's clock-drift sigma when the solver gives none, s/s.
+pub const DEFAULT_PVT_DRIFT_SIGMA: f64 = 1e-9;
 /// Largest phase gain per interval of the filter as a loop.
 pub const MAX_PHASE_GAIN: f64 = 0.5;
 
@@ -118,15 +125,18 @@ pub struct ClockEstimator {
     seeded: bool,
     coast_intervals: u64,
     contributors: usize,
-    /// The latest design: steady-state phase variance, m^2.
-    p11_m2: f64,
+    /// The filter's covariance of (phase error of the NCOs' clock part, m; clock rate, m/s).
+    p_ee: f64,
+    p_ef: f64,
+    p_ff: f64,
+    /// The last interval's measurement variance, m^2 (for the flicker split while coasting).
+    last_r_m2: f64,
     /// Jump test: the block's sum of the measurement, of its variance, intervals, and the
     /// blocks in a row beyond the threshold.
     jump_sum: f64,
     jump_var: f64,
     jump_n: u32,
     jump_run: u32,
-    boost_left: u64,
     jumps: u64,
 }
 
@@ -150,12 +160,14 @@ impl ClockEstimator {
             seeded: false,
             coast_intervals: 0,
             contributors: 0,
-            p11_m2: 0.0,
+            p_ee: 0.0,
+            p_ef: 0.0,
+            p_ff: 0.0,
+            last_r_m2: 1.0,
             jump_sum: 0.0,
             jump_var: 0.0,
             jump_n: 0,
             jump_run: 0,
-            boost_left: 0,
             jumps: 0,
         }
     }
@@ -165,8 +177,10 @@ impl ClockEstimator {
         self.mode
     }
 
-    /// Starts (or re-seeds) the estimate at a drift, s/s.
-    pub fn seed(&mut self, drift_s_per_s: f64) {
+    /// Starts the estimate at a drift (s/s) of variance `drift_var_s2ps2` (a PVT's clock-
+    /// drift solution); later solutions while no channel contributes are measurements of
+    /// the frequency ([`ClockEstimator::pvt_drift`]).
+    pub fn seed(&mut self, drift_s_per_s: f64, drift_var_s2ps2: f64) {
         if self.mode == ClockAiding::None || !drift_s_per_s.is_finite() {
             return;
         }
@@ -175,12 +189,54 @@ impl ClockEstimator {
         self.out_mps = u;
         self.fixed.reset(u, 0.0);
         self.drift_s_per_s = drift_s_per_s;
+        self.p_ee = SEED_PHASE_SIGMA_M * SEED_PHASE_SIGMA_M;
+        self.p_ef = 0.0;
+        self.p_ff = C_MPS * C_MPS * drift_var_s2ps2.max(0.0);
         self.seeded = true;
         self.coast_intervals = 0;
         self.jump_run = 0;
         self.jump_n = 0;
         self.jump_sum = 0.0;
         self.jump_var = 0.0;
+    }
+
+    /// A PVT's clock-drift solution (s/s, variance s^2/s^2): seeds the estimate, or, while
+    /// no channel contributes, updates its frequency as a measurement. While channels
+    /// contribute it is not used: it is measured on the same discriminators (the aided
+    /// Doppler is the NCO plus the discriminator's rate), so it would count them twice.
+    pub fn pvt_drift(&mut self, drift_s_per_s: f64, drift_var_s2ps2: f64) {
+        if self.mode == ClockAiding::None || !drift_s_per_s.is_finite() {
+            return;
+        }
+        let var = if drift_var_s2ps2.is_finite() && drift_var_s2ps2 > 0.0 {
+            drift_var_s2ps2
+        } else {
+            DEFAULT_PVT_DRIFT_SIGMA * DEFAULT_PVT_DRIFT_SIGMA
+        };
+        if !self.valid() || self.mode == ClockAiding::Loop {
+            if self.contributors == 0 {
+                self.seed(drift_s_per_s, var);
+            }
+            return;
+        }
+        if self.contributors > 0 {
+            return;
+        }
+        // Frequency measurement: h = [0, 1].
+        let z = -C_MPS * drift_s_per_s;
+        let r = C_MPS * C_MPS * var;
+        let s = self.p_ff + r;
+        let (ke, kf) = (self.p_ef / s, self.p_ff / s);
+        let inn = z - self.freq_mps;
+        self.freq_mps += kf * inn;
+        let e = ke * inn;
+        let (pee, pef, pff) = (self.p_ee, self.p_ef, self.p_ff);
+        self.p_ee = pee - ke * pef;
+        self.p_ef = pef - ke * pff;
+        self.p_ff = pff - kf * pff;
+        // The phase estimate moves by `e`: the NCOs take it over the next interval.
+        self.out_mps = self.freq_mps + e / self.t_s;
+        self.drift_s_per_s = -self.out_mps / C_MPS;
     }
 
     /// The estimate is fed to the aided NCOs: seeded, and not coasting for longer than
@@ -201,10 +257,10 @@ impl ClockEstimator {
         self.drift_s_per_s
     }
 
-    /// The filter's steady-state phase error at the last update, m^2 (the common error
-    /// every aided channel carries; 0 for the fixed loop).
+    /// The filter's phase error variance after the last update, m^2 (the common error every
+    /// aided channel carries; 0 for the fixed loop).
     pub fn phase_error_var_m2(&self) -> f64 {
-        self.p11_m2
+        self.p_ee
     }
 
     /// Clock jumps detected.
@@ -212,43 +268,62 @@ impl ClockEstimator {
         self.jumps
     }
 
+    /// The filter's clock-rate variance, (m/s)^2.
+    pub fn rate_var_m2ps2(&self) -> f64 {
+        self.p_ff
+    }
+
     /// Steady-state gains `(k1, k2)` (1/s, 1/s^2) and phase variance (m^2) for measurement
-    /// variance `r_m2` per interval and the process-noise boost `boost`.
-    fn design(&self, r_m2: f64, boost: f64) -> (f64, f64, f64) {
+    /// variance `r_m2` per interval (the continuous-time Riccati solution; flicker split at
+    /// its own time constant): what the filter converges to with a steady measurement, and
+    /// the rule-level prediction of its cost.
+    pub fn steady_state(&self, r_m2: f64) -> (f64, f64, f64) {
         let rc = (r_m2 * self.t_s).max(1e-30);
         let solve = |q_f: f64, q_p: f64| {
             let p12 = (q_f * rc).sqrt();
             let p11 = (rc * (2.0 * p12 + q_p)).sqrt();
             (p11, p12)
         };
-        let (mut q_f, mut q_p) = (self.q_f * boost, self.q_p * boost);
+        let (mut q_f, mut q_p) = (self.q_f, self.q_p);
         if self.flicker_m2ps2 > 0.0 {
-            // The filter's time constant without the flicker term, then the flicker split
-            // at it (1 s if the rest is empty).
-            let (p11, p12) = solve(q_f, q_p);
-            let tau = if p11 > 0.0 {
-                // omega_n^2 = k2 = p12 / rc; omega_n ~ k1 / sqrt(2) for random-walk FM.
-                let k2 = p12 / rc;
-                if k2 > 0.0 { 1.0 / k2.sqrt() } else { rc / p11 }
-            } else {
-                1.0
-            };
+            let (_, p12) = solve(q_f, q_p);
+            let k2 = p12 / rc;
+            let tau = if k2 > 0.0 { 1.0 / k2.sqrt() } else { 1.0 };
             // Half the flicker's Allan variance (times c^2) as white FM at tau: Allan
             // variance c^2 h0' / (2 tau) = half, q_p' = c^2 h0' / 2 = half tau; half as
             // random-walk FM: c^2 (2 pi^2 / 3) h_-2' tau = half, q_f' = 3 half / tau.
-            let half = 0.5 * self.flicker_m2ps2 * boost;
+            let half = 0.5 * self.flicker_m2ps2;
             q_p += half * tau;
             q_f += 3.0 * half / tau;
         }
         let (p11, p12) = solve(q_f, q_p);
-        // The continuous-time gains as the loop's per-interval gains, clamped where the
-        // continuous approximation ends (a phase gain over 0.5 per interval: high SNR with
-        // a boost): K1 <= 0.5 and K2 <= K1^2 / 2 (the random-walk ratio), a discrete
-        // 2nd-order loop that is stable and damped (roots inside |z| = 0.8).
+        (p11 / rc, p12 / rc, p11)
+    }
+
+    /// The model's process noises `(q_f, q_p)` at measurement variance `r_m2`, with the
+    /// flicker FM split at the steady-state filter's time constant (module doc).
+    fn process_noise(&self, r_m2: f64) -> (f64, f64) {
+        let (mut q_f, mut q_p) = (self.q_f, self.q_p);
+        if self.flicker_m2ps2 > 0.0 {
+            let rc = (r_m2 * self.t_s).max(1e-30);
+            let p12 = (self.q_f * rc).sqrt();
+            let k2 = p12 / rc;
+            let tau = if k2 > 0.0 { 1.0 / k2.sqrt() } else { 1.0 };
+            let half = 0.5 * self.flicker_m2ps2;
+            q_p += half * tau;
+            q_f += 3.0 * half / tau;
+        }
+        (q_f, q_p)
+    }
+
+    /// The covariance over one interval (the control keeps the phase estimate at zero).
+    fn predict(&mut self, r_m2: f64) {
         let t = self.t_s;
-        let k1t = (p11 / rc * t).min(MAX_PHASE_GAIN);
-        let k2t2 = (p12 / rc * t * t).min(0.5 * k1t * k1t);
-        (k1t / t, k2t2 / (t * t), p11)
+        let (q_f, q_p) = self.process_noise(r_m2);
+        let (pee, pef, pff) = (self.p_ee, self.p_ef, self.p_ff);
+        self.p_ee = pee + 2.0 * t * pef + t * t * pff + q_p * t + q_f * t * t * t / 3.0;
+        self.p_ef = pef + t * pff + 0.5 * q_f * t * t;
+        self.p_ff = pff + q_f * t;
     }
 
     /// One interval with the common measurement `(z_m, r_m2)` (the weighted mean
@@ -256,14 +331,20 @@ impl ClockEstimator {
     /// or none (coasting: the frequency held).
     pub fn update(&mut self, measurement: Option<(f64, f64)>, contributors: usize) {
         self.contributors = contributors;
+        if self.mode == ClockAiding::Common && self.seeded {
+            let r = measurement.map_or(self.last_r_m2, |m| m.1);
+            self.predict(r);
+        }
         let Some((z, r)) = measurement.filter(|(z, r)| z.is_finite() && *r > 0.0) else {
             self.coast_intervals += 1;
             self.out_mps = match self.mode {
                 ClockAiding::Loop => self.fixed.freq_hz(),
                 _ => self.freq_mps,
             };
+            self.drift_s_per_s = -self.out_mps / C_MPS;
             return;
         };
+        self.last_r_m2 = r;
         self.coast_intervals = 0;
         match self.mode {
             ClockAiding::None => {}
@@ -271,16 +352,26 @@ impl ClockEstimator {
                 self.out_mps = self.fixed.update(z, 0.0);
             }
             ClockAiding::Common => {
-                let boost = if self.boost_left > 0 {
-                    self.boost_left -= 1;
-                    JUMP_BOOST
-                } else {
-                    1.0
-                };
-                let (k1, k2, p11) = self.design(r, boost);
-                self.p11_m2 = p11;
-                self.freq_mps += k2 * self.t_s * z;
-                self.out_mps = self.freq_mps + k1 * z;
+                // Phase measurement, h = [1, 0]; the gain clamped where a measurement
+                // variance that is too small would make the loop ring (module doc).
+                let s = self.p_ee + r;
+                let mut ke = self.p_ee / s;
+                let mut kf = self.p_ef / s;
+                if ke > MAX_PHASE_GAIN {
+                    kf *= MAX_PHASE_GAIN / ke;
+                    ke = MAX_PHASE_GAIN;
+                }
+                let e = ke * z;
+                self.freq_mps += kf * z;
+                // Joseph form (the gain may be the clamped one).
+                let (pee, pef, pff) = (self.p_ee, self.p_ef, self.p_ff);
+                let a = 1.0 - ke;
+                self.p_ee = a * a * pee + ke * ke * r;
+                self.p_ef = a * (pef - kf * pee) + ke * kf * r;
+                self.p_ff = pff - 2.0 * kf * pef + kf * kf * (pee + r);
+                // Deadbeat: the NCOs take the phase correction over the next interval.
+                self.out_mps = self.freq_mps + e / self.t_s;
+                let p11 = self.p_ee;
                 self.jump_test(z, r, p11);
             }
         }
@@ -304,7 +395,9 @@ impl ClockEstimator {
             self.jump_run += 1;
             if self.jump_run == 2 {
                 self.jumps += 1;
-                self.boost_left = (JUMP_BOOST_S / self.t_s).round() as u64;
+                // The rate is no longer known: open its covariance (a jump of up to
+                // JUMP_RATE_SIGMA), so the filter pulls in at once.
+                self.p_ff += (C_MPS * JUMP_RATE_SIGMA).powi(2);
             }
         } else {
             self.jump_run = 0;
@@ -373,7 +466,7 @@ mod tests {
         };
         let e = ClockEstimator::new(ClockAiding::Common, rw, 1e-3, 5.0);
         let r = 1e-2;
-        let (k1, k2, _) = e.design(r, 1.0);
+        let (k1, k2, _) = e.steady_state(r);
         let rc = r * 1e-3;
         let q_f = C_MPS * C_MPS * 2.0 * PI * PI * 2e-20;
         assert!((k2 / (q_f / rc).sqrt() - 1.0).abs() < 1e-12);
@@ -387,7 +480,7 @@ mod tests {
         let e = ClockEstimator::new(ClockAiding::Common, tcxo, 1e-3, 5.0);
         let rho = 10f64.powf(0.69) * 1e-3;
         let var1 = L3_M * L3_M / (8.0 * PI * PI * rho);
-        let (_, _, p11) = e.design(var1 / 12.0, 1.0);
+        let (_, _, p11) = e.steady_state(var1 / 12.0);
         let rad2 = p11 * (2.0 * PI / L3_M).powi(2);
         assert!((rad2 - 0.086).abs() < 0.006, "{rad2}");
         let ideal = ClockEstimator::new(
@@ -400,7 +493,7 @@ mod tests {
             1e-3,
             5.0,
         );
-        let (k1, k2, p11) = ideal.design(var1, 1.0);
+        let (k1, k2, p11) = ideal.steady_state(var1);
         assert_eq!((k1, k2, p11), (0.0, 0.0, 0.0));
     }
 
@@ -425,8 +518,8 @@ mod tests {
             let mut g = rng::stream(seed, "test.clock-estimator", 0);
             let mut kf = ClockEstimator::new(ClockAiding::Common, model, t, 5.0);
             let mut fx = ClockEstimator::new(ClockAiding::Loop, model, t, 5.0);
-            kf.seed(0.0);
-            fx.seed(0.0);
+            kf.seed(0.0, 1e-20);
+            fx.seed(0.0, 1e-20);
             let (mut c, mut f) = (0.0f64, 0.0f64);
             let (mut psi_kf, mut psi_fx) = (0.0f64, 0.0f64);
             for k in 0..70_000 {
@@ -453,7 +546,8 @@ mod tests {
     }
 
     /// A clock frequency jump seen on the common measurement at a high SNR is detected (two
-    /// 20 ms blocks beyond 6 sigma) and boosts the filter; steady noise alone never is (60 s).
+    /// 20 ms blocks beyond 6 sigma) and opens the rate's covariance; steady noise alone never
+    /// is (60 s).
     #[test]
     fn a_frequency_jump_is_detected_and_noise_is_not() {
         use navbox_common::rng;
@@ -467,7 +561,7 @@ mod tests {
         let r: f64 = 1e-5;
         let mut g = rng::stream(1, "test.clock-estimator", 1);
         let mut kf = ClockEstimator::new(ClockAiding::Common, model, t, 5.0);
-        kf.seed(0.0);
+        kf.seed(0.0, 1e-20);
         let (mut c, mut psi) = (0.0f64, 0.0f64);
         for k in 0..62_000 {
             let f = if k >= 60_000 { 2.0 } else { 0.0 }; // 2 m/s: 6.7e-9
