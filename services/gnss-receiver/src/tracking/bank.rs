@@ -737,7 +737,8 @@ impl TrackingObservables {
                         * o.pll_bw_hz.max(1.0),
                 ),
             };
-            let valid = o.observables_valid;
+            // Settling after a pull-in: tracked, not yet fit for navigation.
+            let valid = o.observables_valid && !o.settling;
             // Pseudorange: c (t - code / Rc) = c (t_rx - t_tx) (see `true_phases`; the whole
             // seconds subtracted in integers).
             let rc = sp.chip_rate_cps;
@@ -1231,5 +1232,82 @@ mod dynamics {
         // The oscillator's drift is sampled at the interval's end, not its mean: a few
         // hundredths of a hertz.
         assert!(rms_hz < 0.03 && emax < 0.15, "{rms_hz} {emax}");
+    }
+}
+/// The observables' sigmas against the truth (simulation truth of each channel's code error)
+/// through a jamming cycle with losses and reacquisitions.
+#[cfg(test)]
+mod consistency {
+    use super::*;
+    use crate::sim::environment::SignalsConfig;
+    use crate::sim::jamming::{JammerConfig, Jamming};
+    use crate::sim::receiver::{Model, SimReceiver};
+    use navbox_trajectory::{TrajectoryConfig, TrajectoryKind, build};
+
+    /// `gnss-jamming`'s jammer on the paper's 50 g trajectory, unaided (J/S to 60 dB: every
+    /// channel lost, reacquired as it fades): over the pseudoranges the PVT is given, the
+    /// rms code error over the reported sigma stays within 0.6..1.6 in every 3 dB C/N0 bin
+    /// of the pilots with 100 samples or more, and under 2 for the data signal (L1 C/A)
+    /// above 36 dB-Hz. It used to reach 4.7 (pilots) and 7.5 (L1 C/A) just after
+    /// reacquisition: the pull-in leaves up to 0.1 chip of code error, a 0.1 Hz DLL works it
+    /// off with a 5 s time constant (now a 1 Hz settle, with the channel kept out of the
+    /// PVT), and the wide loop's noisy rate state was handed to the narrow one (now reset).
+    #[test]
+    fn code_sigmas_hold_through_a_jamming_cycle() {
+        let traj = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).unwrap();
+        let mut sig = SignalsConfig::default();
+        sig.clock.oscillator = crate::sim::clock::OscillatorKind::Paper;
+        let j = JammerConfig {
+            js_profile_db: vec![
+                [0.0, 0.0],
+                [150.0, 0.0],
+                [250.0, 60.0],
+                [300.0, 60.0],
+                [350.0, 0.0],
+            ],
+            q: 2.0,
+            on_off: None,
+            sats: vec![],
+            repeat_s: None,
+        };
+        let jam = Jamming::new(&[j], "j").unwrap();
+        let t = TrackingConfig::default();
+        let mut rx = SimReceiver::new(&sig, jam, Model::Tracking(&t), 1).unwrap();
+        let mut bins = std::collections::BTreeMap::<(i64, bool), (f64, f64, u64)>::new();
+        for k in 0..=360_000u64 {
+            let t_ns = k * INTERVAL_NS;
+            let tr = traj.truth(t_ns as f64 * 1e-9);
+            rx.observe(t_ns, &tr, 1712, 259_200.0, None);
+            if k % 100 != 0 || k == 0 {
+                continue;
+            }
+            rx.solve(t_ns, 1712, 259_200.0);
+            let b = rx.tracking_bank().unwrap();
+            for c in b.out.channels.iter().filter(|c| c.pseudorange_m.is_some()) {
+                let sl = b.slots.iter().find(|s| s.sat == c.sat).unwrap();
+                let (o, g) = (sl.last.unwrap(), sl.signal.unwrap());
+                let err_m = o.truth.code_phase_error_chips * g.params.chip_m();
+                let bin = (10.0 * g.cn0_eff_hz.log10() / 3.0).floor() as i64 * 3;
+                let e = bins.entry((bin, g.params.pilot)).or_insert((0.0, 0.0, 0));
+                e.0 += err_m * err_m;
+                e.1 += c.code_sigma_m * c.code_sigma_m;
+                e.2 += 1;
+            }
+        }
+        for ((cn0, pilot), (e2, s2, n)) in bins {
+            let ratio = (e2 / s2).sqrt();
+            eprintln!(
+                "C/N0 {cn0}..{} dB-Hz, pilot {pilot}: {n} pseudoranges, rms error {:.3} m, \
+                 rms sigma {:.3} m, ratio {ratio:.2}",
+                cn0 + 3,
+                (e2 / n as f64).sqrt(),
+                (s2 / n as f64).sqrt()
+            );
+            if pilot && n >= 100 {
+                assert!((0.6..1.6).contains(&ratio), "pilot {cn0} dB-Hz: {ratio}");
+            } else if !pilot && cn0 >= 36 && n >= 100 {
+                assert!(ratio < 2.0, "L1 C/A {cn0} dB-Hz: {ratio}");
+            }
+        }
     }
 }

@@ -352,6 +352,11 @@ pub struct ChannelOutput {
     pub phase_lock_indicator: f64,
     /// Code phase and carrier observables valid (tracking).
     pub observables_valid: bool,
+    /// Tracking, but still settling after a pull-in (the DLL at its settle bandwidth,
+    /// `dll.settle_s`): the loops hold the signal, the observables carry the pull-in's
+    /// transient (metres of code, hertz of Doppler at 50 g), so a receiver keeps them out of
+    /// its navigation solution until it ends.
+    pub settling: bool,
     /// Lock was lost in this interval.
     pub loss_of_lock: bool,
     /// A carrier cycle slip may have happened in this interval (RINEX LLI bit 0).
@@ -529,6 +534,8 @@ pub struct Channel {
     /// The phase error smoothed over [`DOPPLER_BIAS_SMOOTHING_S`], cycles.
     phase_residual_smoothed_cyc: f64,
     slip_flag: bool,
+    /// Intervals left at the DLL's settle bandwidth after a pull-in.
+    dll_settle_left: u32,
     engage_needed: u32,
     engage_epochs: u32,
     engage_residual_doppler_sum_hz: f64,
@@ -647,6 +654,7 @@ impl Channel {
             phase_residual_cyc: 0.0,
             phase_residual_smoothed_cyc: 0.0,
             slip_flag: false,
+            dll_settle_left: 0,
             engage_needed: ((cfg.pll.aiding_engage_s / t).round() as u32).max(1),
             engage_epochs: 0,
             engage_residual_doppler_sum_hz: 0.0,
@@ -675,7 +683,7 @@ impl Channel {
         if self.structure.pilot() {
             self.overlay_offset = Some(0);
             self.half_cycle_ambiguous = false;
-            self.meter.start_coherent();
+            self.meter.start_coherent_from_seed();
         } else {
             self.overlay_offset = None;
             self.half_cycle_ambiguous = true;
@@ -756,6 +764,7 @@ impl Channel {
             phase_residual_cyc: self.phase_residual_cyc,
             phase_lock_indicator: self.pld_last,
             observables_valid: self.state.tracking(),
+            settling: self.state.tracking() && self.dll_settle_left > 0,
             loss_of_lock: lost,
             cycle_slip_possible: self.slip_flag || lost,
             half_cycle_ambiguous: self.half_cycle_ambiguous,
@@ -821,6 +830,11 @@ impl Channel {
             }
         };
         self.carrier_filter.set_bandwidths(pll_designed, fll);
+        let dll = if self.dll_settle_left > 0 && mode != Mode::PullIn {
+            c.dll.settle_bw_hz
+        } else {
+            dll
+        };
         self.code_filter.set_bandwidth(dll);
         self.pll_bw_hz = pll_nominal;
         self.dll_bw_hz = dll;
@@ -1014,6 +1028,23 @@ impl Channel {
             * (phase_err - self.phase_residual_smoothed_cyc);
         self.loop_doppler_hz = self.carrier_filter.update(phase_err, freq_err);
         self.dll_rate_cps = self.code_filter.update(dll_err);
+        if self.dll_settle_left > 0 && !in_pull_in {
+            self.dll_settle_left -= 1;
+            if self.dll_settle_left == 0 {
+                let bw = if self.state == ChannelState::TrackingAided {
+                    self.cfg.dll.aided_bw_hz
+                } else {
+                    self.cfg.dll.unaided_bw_hz
+                };
+                // The wide loop's rate state is its noise (mm/s of chips at 1 Hz), which the
+                // narrow loop would integrate for seconds (0.6 m over 5 s, measured): the true
+                // code-carrier divergence rate is a few cm/s at most, so it restarts at zero,
+                // as at the end of pull-in.
+                self.code_filter.reset(0.0);
+                self.code_filter.set_bandwidth(bw);
+                self.dll_bw_hz = bw;
+            }
+        }
         self.prev_prompt = Some(p);
         // The signal meter after use.
         self.meter.push(p, corr.noise, inp.noise_floor_ratio);
@@ -1180,6 +1211,7 @@ impl Channel {
         // starts from a zero rate (else it unwinds at 0.1 Hz, ~0.3 chip off on the way).
         self.code_filter.reset(0.0);
         self.dll_rate_cps = 0.0;
+        self.dll_settle_left = (self.cfg.dll.settle_s / self.t_s).round() as u32;
         if self.structure.pilot() && self.overlay_offset.is_some() {
             self.meter.start_coherent();
         }

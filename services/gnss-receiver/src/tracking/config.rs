@@ -85,6 +85,13 @@ pub struct DllConfig {
     pub unaided_bw_hz: f64,
     /// DLL noise bandwidth tracking aided, Hz.
     pub aided_bw_hz: f64,
+    /// DLL noise bandwidth for the first `settle_s` of tracking after a pull-in, Hz: the
+    /// pull-in ends with the code within `lock.pull_in_code_settled_chips` (0.1 chip, 3 m on
+    /// L3OC), which a 0.1 Hz loop works off with a 5 s time constant, under the PVT's feet;
+    /// at 1 Hz it is gone in about 2 s (a receiver's usual bandwidth step-down).
+    pub settle_bw_hz: f64,
+    /// How long the DLL runs at `settle_bw_hz` after a pull-in, s (0: no step-down).
+    pub settle_s: f64,
     /// Discriminator on pilots once the overlay is synchronised (data signals always use
     /// the noncoherent EMLP).
     pub discriminator_pilot: DllDiscriminator,
@@ -175,6 +182,8 @@ impl Default for DllConfig {
             pull_in_bw_hz: 2.0,
             unaided_bw_hz: 0.1,
             aided_bw_hz: 0.1,
+            settle_bw_hz: 1.0,
+            settle_s: 2.0,
             discriminator_pilot: DllDiscriminator::Coherent,
         }
     }
@@ -214,7 +223,7 @@ impl Default for LockConfig {
             pull_in_code_settled_chips: 0.1,
             pull_in_timeout_s: 3.0,
             cn0_estimator_pilot: Cn0EstimatorKind::Referenced,
-            cn0_estimator_data: Cn0EstimatorKind::Referenced,
+            cn0_estimator_data: Cn0EstimatorKind::M2m4,
             code_lock_false_alarm: 1e-3,
             overlay_periods_per_bin: 10,
             bit_sync_s: 1.0,
@@ -302,9 +311,15 @@ impl ChannelConfig {
             ("dll.pull_in_bw_hz", d.pull_in_bw_hz),
             ("dll.unaided_bw_hz", d.unaided_bw_hz),
             ("dll.aided_bw_hz", d.aided_bw_hz),
+            ("dll.settle_bw_hz", d.settle_bw_hz),
         ] {
             check(v > 0.0 && v * t <= 0.05, k, "must be > 0 with Bn T <= 0.05")?;
         }
+        check(
+            d.settle_s.is_finite() && (0.0..=60.0).contains(&d.settle_s),
+            "dll.settle_s",
+            "must be in [0, 60] s",
+        )?;
         let l = &self.lock;
         for (k, m) in [
             ("lock.pull_in", &l.pull_in),

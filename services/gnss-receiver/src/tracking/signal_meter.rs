@@ -59,6 +59,9 @@ use super::discriminators::Iq;
 /// Smallest amplitude estimate used by the normalised discriminators (0 dB-Hz at 1 ms).
 pub const AMPLITUDE_FLOOR_CN0_HZ: f64 = 1.0;
 
+/// The relative uncertainty of the amplitude held over a loss of lock.
+pub const HELD_AMPLITUDE_SIGMA: f64 = 0.3;
+
 /// A window whose coherent amplitude is this many sigmas below the estimate restarts it.
 pub const WINDOW_RESET_SIGMAS: f64 = 5.0;
 
@@ -91,6 +94,10 @@ pub struct SignalMeter {
     win_r: f64,
     /// Restarts by the window test (a vanished or reappeared signal).
     resets: u64,
+    /// The coherent amplitude (thermal units) when the coherent estimate last stopped (a
+    /// loss of lock): a jammer does not change the signal's power, so it is the prior of
+    /// the next start.
+    held_a_th: Option<f64>,
 }
 
 impl SignalMeter {
@@ -114,6 +121,7 @@ impl SignalMeter {
             win_sum: Iq::default(),
             win_r: 0.0,
             resets: 0,
+            held_a_th: None,
         };
         m.set_time_constant(tau_s);
         m.seed(AMPLITUDE_FLOOR_CN0_HZ, 1.0);
@@ -156,27 +164,68 @@ impl SignalMeter {
         self.amp = Iq::new(a_th2.sqrt(), 0.0);
         self.amp_var = self.steady_variance(r);
         self.coherent = false;
+        self.held_a_th = None;
         self.clear_window();
     }
 
-    /// Forgets the signal (a new pull-in), keeping the noise floor.
+    /// A new pull-in: the coherent estimate stops (the prompt is not wiped yet); the power
+    /// form and the held amplitude stay (a reacquisition after a jammer finds the signal as
+    /// strong as it was).
     pub fn restart(&mut self) {
-        let r = self.noise_floor;
-        self.seed(AMPLITUDE_FLOOR_CN0_HZ, r);
+        self.stop_coherent();
+        self.clear_window();
     }
 
-    /// Starts the coherent estimate from the power form's, on the in-phase axis (the prompt
-    /// has just been wiped: overlay sync at the end of pull-in).
+    /// Starts the coherent estimate on the in-phase axis (the prompt has just been wiped:
+    /// overlay sync at the end of pull-in), from the best prior there is: the power form's
+    /// estimate of the pull-in's intervals (unbiased; precise unjammed, useless under a
+    /// strong jammer) combined with the amplitude held from before the last loss of lock
+    /// (the signal's power, which a jammer does not change; 30 % in amplitude), unless the
+    /// two disagree beyond 3 sigma (the signal itself changed: a blockage). The variance of
+    /// the start is the combination's, so the first intervals decide when it is poor.
     pub fn start_coherent(&mut self) {
-        let a_th2 = self.power_form();
-        self.amp = Iq::new(a_th2.sqrt(), 0.0);
-        self.amp_var = self.steady_variance(self.noise_floor);
+        let r = self.noise_floor_ratio();
+        let pf = self.power_form();
+        // Variance of the power form: one interval's `(|P|^2 - |N|^2) r` has variance
+        // ~ 4 A_th^2 r + 8 r^2 (signal x noise and noise x noise terms), over the exponential
+        // average's alpha / 2 effective intervals.
+        let var_pf = ((4.0 * pf * r + 8.0 * r * r) * 0.5 * self.alpha).max(1e-12);
+        let (a2, var_a2) = match self.held_a_th {
+            Some(h) => {
+                let h2 = h * h;
+                let var_h = (2.0 * HELD_AMPLITUDE_SIGMA * h2).powi(2).max(1e-12);
+                if (h2 - pf).abs() > 3.0 * (var_h + var_pf).sqrt() {
+                    (pf, var_pf)
+                } else {
+                    let (wh, wp) = (1.0 / var_h, 1.0 / var_pf);
+                    ((wh * h2 + wp * pf) / (wh + wp), 1.0 / (wh + wp))
+                }
+            }
+            None => (pf, var_pf),
+        };
+        let a = a2.max(0.0).sqrt();
+        // The amplitude's variance per component from A^2's (delta method), at least the
+        // filter's steady state.
+        let var_a = var_a2 / (4.0 * a2.max(1e-9));
+        self.amp = Iq::new(a, 0.0);
+        self.amp_var = var_a.max(self.steady_variance(r));
         self.coherent = true;
         self.clear_window();
     }
 
-    /// Stops the coherent estimate (the prompt is no longer wiped: lock lost, pull-in).
+    /// Runs the coherent estimate from the seed (a hot start: the seed is the truth of a
+    /// locked loop, as certain as the steady state).
+    pub fn start_coherent_from_seed(&mut self) {
+        self.coherent = true;
+        self.clear_window();
+    }
+
+    /// Stops the coherent estimate (the prompt is no longer wiped: lock lost, pull-in),
+    /// holding its amplitude as the prior of the next start.
     pub fn stop_coherent(&mut self) {
+        if self.coherent {
+            self.held_a_th = Some(self.signal_power_thermal().sqrt());
+        }
         self.coherent = false;
     }
 
@@ -340,7 +389,7 @@ mod tests {
             let mut g = rng::stream(seed, "test.meter", 1);
             let mut m = SignalMeter::new(1e-3, 1.0, 1.0);
             m.seed(nominal, 1.0);
-            m.start_coherent();
+            m.start_coherent_from_seed();
             let mut ramp = (0.0, 0.0, 0.0);
             let mut after = (0.0, 0.0);
             let mut hold = (0.0, 0.0);
@@ -387,7 +436,7 @@ mod tests {
             let mut m = SignalMeter::new(1e-3, 1.0, 1.0);
             m.set_window(1000);
             m.seed(db(40.0), 1.0);
-            m.start_coherent();
+            m.start_coherent_from_seed();
             for _ in 0..60_500 {
                 let (pr, no) = draw(&mut g, db(40.0));
                 m.push(pr, no, 1.0);
@@ -402,7 +451,7 @@ mod tests {
             j.set_window(1000);
             let r = db(45.0) / db(8.0);
             j.seed(db(8.0), r);
-            j.start_coherent();
+            j.start_coherent_from_seed();
             for _ in 0..60_000 {
                 let (pr, no) = draw(&mut g, db(8.0));
                 j.push(pr, no, r);
