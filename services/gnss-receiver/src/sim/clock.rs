@@ -198,6 +198,26 @@ pub struct ClockConfig {
     pub bias_init_s: f64,
     /// Initial drift (fractional frequency), s/s.
     pub drift_init_s_per_s: f64,
+    /// Clock jumps (a fault: an oscillator's phase or frequency step, common to every
+    /// channel), applied when the scenario passes their time.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub jumps: Vec<ClockJump>,
+}
+
+/// A step of the receiver clock at scenario time `t_s`: its bias by `phase_s` and its
+/// frequency by `freq_s_per_s` (a TCXO's frequency jump is ~1e-9 and below; a clock-steering
+/// receiver's bias steps are whole milliseconds, which the loops see as a code jump).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClockJump {
+    /// When, scenario time, s.
+    pub t_s: f64,
+    /// Bias step, s.
+    #[serde(default)]
+    pub phase_s: f64,
+    /// Frequency step, s/s.
+    #[serde(default)]
+    pub freq_s_per_s: f64,
 }
 
 impl Default for ClockConfig {
@@ -210,6 +230,7 @@ impl Default for ClockConfig {
             g_sensitivity_per_g: [0.0; 3],
             bias_init_s: 1.0e-4,
             drift_init_s_per_s: 1.0e-8,
+            jumps: Vec::new(),
         }
     }
 }
@@ -226,6 +247,7 @@ struct ClockConfigToml {
     g_sensitivity_per_g: [f64; 3],
     bias_init_s: f64,
     drift_init_s_per_s: f64,
+    jumps: Vec<ClockJump>,
     #[serde(deserialize_with = "removed_psd")]
     oscillator_psd_rad2ps3: (),
     #[serde(deserialize_with = "removed_ref_carrier")]
@@ -243,6 +265,7 @@ impl Default for ClockConfigToml {
             g_sensitivity_per_g: d.g_sensitivity_per_g,
             bias_init_s: d.bias_init_s,
             drift_init_s_per_s: d.drift_init_s_per_s,
+            jumps: d.jumps,
             oscillator_psd_rad2ps3: (),
             ref_carrier_hz: (),
         }
@@ -259,6 +282,7 @@ impl From<ClockConfigToml> for ClockConfig {
             g_sensitivity_per_g: t.g_sensitivity_per_g,
             bias_init_s: t.bias_init_s,
             drift_init_s_per_s: t.drift_init_s_per_s,
+            jumps: t.jumps,
         }
     }
 }
@@ -338,6 +362,26 @@ impl ClockConfig {
                 "bias_init_s",
                 format!("must be within [-1, 1] s, got {}", self.bias_init_s),
             );
+        }
+        if self.jumps.windows(2).any(|w| w[1].t_s < w[0].t_s) {
+            return Err(ConfigError::key(
+                format!("{prefix}.jumps"),
+                "must be in ascending t_s",
+            ));
+        }
+        for (i, j) in self.jumps.iter().enumerate() {
+            for (k, v, hi) in [
+                ("t_s", j.t_s, 1e9),
+                ("phase_s", j.phase_s.abs(), 1.0),
+                ("freq_s_per_s", j.freq_s_per_s.abs(), 1e-3),
+            ] {
+                if !(v.is_finite() && (0.0..=hi).contains(&v)) {
+                    return Err(ConfigError::key(
+                        format!("{prefix}.jumps[{i}].{k}"),
+                        format!("must be finite, within {hi} (in size) and t_s >= 0, got {v}"),
+                    ));
+                }
+            }
         }
         if !(self.drift_init_s_per_s.is_finite() && self.drift_init_s_per_s.abs() <= 1e-3) {
             return err(
@@ -557,6 +601,12 @@ impl ReceiverClock {
             self.bias_s += dx;
             self.flicker_mean_s_per_s = dx / dt_s;
         }
+    }
+
+    /// A step of the bias (s) and of the frequency (s/s), now.
+    pub fn jump(&mut self, phase_s: f64, freq_s_per_s: f64) {
+        self.bias_s += phase_s;
+        self.rw_drift_s_per_s += freq_s_per_s;
     }
 
     /// Clock bias (receiver time minus GPS time), s.

@@ -237,6 +237,9 @@ pub struct SignalEnvironment {
     jamming: Jamming,
     clock: ReceiverClock,
     clock_t: Option<GpsTime>,
+    /// The clock's first time (the scenario's start) and the jumps not applied yet.
+    clock_t0: Option<GpsTime>,
+    clock_jumps_done: usize,
     selected: Vec<SatId>,
     last_selection: Option<GpsTime>,
     /// Interpolate satellite states (the tracking receiver's 1 ms steps).
@@ -267,6 +270,8 @@ impl SignalEnvironment {
             nav,
             jamming,
             clock_t: None,
+            clock_t0: None,
+            clock_jumps_done: 0,
             selected: Vec::with_capacity(cfg.channels),
             last_selection: None,
             interpolate,
@@ -297,6 +302,15 @@ impl SignalEnvironment {
             None => self.clock.set_specific_force(specific_force_body_mps2),
         }
         self.clock_t = Some(t);
+        let t0 = *self.clock_t0.get_or_insert(t);
+        let jumps = &self.cfg.clock.jumps;
+        while let Some(j) = jumps.get(self.clock_jumps_done) {
+            if t.diff_s(t0) < j.t_s {
+                break;
+            }
+            self.clock.jump(j.phase_s, j.freq_s_per_s);
+            self.clock_jumps_done += 1;
+        }
     }
     /// The receiver's oscillator.
     pub fn oscillator(&self) -> &OscillatorModel {

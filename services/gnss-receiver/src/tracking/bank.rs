@@ -471,6 +471,16 @@ impl TrackingObservables {
         self.aiding_age_s
     }
 
+    /// Clock jumps the common clock estimate detected.
+    pub fn clock_jumps(&self) -> u64 {
+        self.clock.jumps()
+    }
+
+    /// Channels that fed the common clock estimate at the last interval.
+    pub fn clock_contributors(&self) -> usize {
+        self.clock.contributors()
+    }
+
     /// The common clock loop is feeding the aided NCOs.
     pub fn clock_aided(&self) -> bool {
         self.clock.valid()

@@ -56,9 +56,10 @@
 //!   against the common measurement over a 100 ms block exceeds [`OUTLIER_SIGMAS`] of its
 //!   noise is left out of the common measurement for [`OUTLIER_HOLD_S`].
 //! - **A clock jump** (a phase or frequency step of the oscillator, common to all channels):
-//!   the common measurement's 20 ms mean beyond [`JUMP_SIGMAS`] of its expected spread for
-//!   two blocks in a row opens the rate's covariance by [`JUMP_RATE_SIGMA`], so the filter
-//!   pulls in at once; counted in [`ClockEstimator::jumps`].
+//!   a CUSUM of the common measurement's 20 ms means in units of their expected spread
+//!   ([`JUMP_CUSUM_K`], [`JUMP_CUSUM_H`]) opens the rate's covariance by
+//!   [`JUMP_RATE_SIGMA`], so the filter pulls in at once; counted in
+//!   [`ClockEstimator::jumps`].
 
 use super::loop_filter::{CarrierLoopFilter, LoopOrder};
 use crate::gnss::C_MPS;
@@ -90,9 +91,12 @@ pub const OUTLIER_SIGMAS: f64 = 6.0;
 pub const OUTLIER_BLOCK: u32 = 100;
 /// How long an outlier channel stays out, s.
 pub const OUTLIER_HOLD_S: f64 = 1.0;
-/// A 20 ms mean of the common measurement beyond this many sigmas, twice in a row, is a
-/// clock jump.
-pub const JUMP_SIGMAS: f64 = 6.0;
+/// The jump test's CUSUM allowance and threshold, in sigmas of a 20 ms block mean: a false
+/// alarm every ~10^6 blocks (~6 h) on noise; a jump that holds the mean at 3 sigma (the
+/// bounded discriminator's most at the aided floor) is seen in 4 blocks.
+pub const JUMP_CUSUM_K: f64 = 1.5;
+/// See [`JUMP_CUSUM_K`].
+pub const JUMP_CUSUM_H: f64 = 6.0;
 /// Intervals per jump-test block (20 ms).
 pub const JUMP_BLOCK: u32 = 20;
 /// A detected jump opens the rate's covariance by this much (1-sigma, s/s).
@@ -136,7 +140,8 @@ pub struct ClockEstimator {
     jump_sum: f64,
     jump_var: f64,
     jump_n: u32,
-    jump_run: u32,
+    cusum_pos: f64,
+    cusum_neg: f64,
     jumps: u64,
 }
 
@@ -167,7 +172,8 @@ impl ClockEstimator {
             jump_sum: 0.0,
             jump_var: 0.0,
             jump_n: 0,
-            jump_run: 0,
+            cusum_pos: 0.0,
+            cusum_neg: 0.0,
             jumps: 0,
         }
     }
@@ -194,7 +200,8 @@ impl ClockEstimator {
         self.p_ff = C_MPS * C_MPS * drift_var_s2ps2.max(0.0);
         self.seeded = true;
         self.coast_intervals = 0;
-        self.jump_run = 0;
+        self.cusum_pos = 0.0;
+        self.cusum_neg = 0.0;
         self.jump_n = 0;
         self.jump_sum = 0.0;
         self.jump_var = 0.0;
@@ -391,16 +398,19 @@ impl ClockEstimator {
         self.jump_sum = 0.0;
         self.jump_var = 0.0;
         self.jump_n = 0;
-        if mean.abs() > JUMP_SIGMAS * sigma {
-            self.jump_run += 1;
-            if self.jump_run == 2 {
-                self.jumps += 1;
-                // The rate is no longer known: open its covariance (a jump of up to
-                // JUMP_RATE_SIGMA), so the filter pulls in at once.
-                self.p_ff += (C_MPS * JUMP_RATE_SIGMA).powi(2);
-            }
-        } else {
-            self.jump_run = 0;
+        // Two one-sided CUSUMs of the normalised block means: the coherent discriminator is
+        // bounded (|sin| <= 1, lambda / 2 pi in metres), so at the aided floor a block mean
+        // can reach only ~3 sigma however large the jump; a run of them adds up.
+        let x = mean / sigma.max(1e-12);
+        self.cusum_pos = (self.cusum_pos + x - JUMP_CUSUM_K).max(0.0);
+        self.cusum_neg = (self.cusum_neg - x - JUMP_CUSUM_K).max(0.0);
+        if self.cusum_pos > JUMP_CUSUM_H || self.cusum_neg > JUMP_CUSUM_H {
+            self.cusum_pos = 0.0;
+            self.cusum_neg = 0.0;
+            self.jumps += 1;
+            // The rate is no longer known: open its covariance (a jump of up to
+            // JUMP_RATE_SIGMA), so the filter pulls in at once.
+            self.p_ff += (C_MPS * JUMP_RATE_SIGMA).powi(2);
         }
     }
 }
@@ -545,9 +555,9 @@ mod tests {
         assert!(v_fx > v_kf, "fixed {v_fx} vs filter {v_kf}");
     }
 
-    /// A clock frequency jump seen on the common measurement at a high SNR is detected (two
-    /// 20 ms blocks beyond 6 sigma) and opens the rate's covariance; steady noise alone never
-    /// is (60 s).
+    /// A clock frequency jump seen on the common measurement at a high SNR is detected (the
+    /// CUSUM of 20 ms blocks) and opens the rate's covariance; steady noise alone never is
+    /// (60 s).
     #[test]
     fn a_frequency_jump_is_detected_and_noise_is_not() {
         use navbox_common::rng;

@@ -130,6 +130,8 @@ pub mod wire;
 #[cfg(test)]
 mod channel_tests;
 #[cfg(test)]
+mod clock_tests;
+#[cfg(test)]
 mod harness;
 
 pub use channel::{
