@@ -11,7 +11,7 @@ use crate::gnss::C_MPS;
 use serde::{Deserialize, Serialize};
 
 /// A ranging signal.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Signal {
     /// GPS L1 C/A: data-modulated BPSK(1), Costas tracking.

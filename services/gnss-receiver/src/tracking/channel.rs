@@ -508,6 +508,8 @@ pub struct Channel {
     pld_last: f64,
     /// Prompt amplitude, C/N0 and noise floor ([`SignalMeter`]).
     meter: SignalMeter,
+    /// The PLL discriminator of this signal in tracking.
+    discriminator: PllDiscriminator,
     prev_prompt: Option<Iq>,
     overlay_sync: OverlaySync,
     overlay_offset: Option<i64>,
@@ -619,6 +621,7 @@ impl Channel {
             code_fails: LockCounter::new(l.unaided.max_fails),
             cn0_hz: 0.0,
             pld_last: 0.0,
+            discriminator: cfg.pll.discriminator_for(signal, structure.pilot()),
             meter: SignalMeter::new(
                 t,
                 cfg.pll.amplitude_time_constant_unaided_s,
@@ -1007,11 +1010,7 @@ impl Channel {
             let f = self.prev_prompt.map_or(0.0, |q| fll_atan_hz(q, p, t));
             (pll_costas_cyc(p), f)
         } else {
-            let d: PllDiscriminator = if self.structure.pilot() {
-                self.cfg.pll.discriminator_pilot
-            } else {
-                self.cfg.pll.discriminator_data
-            };
+            let d: PllDiscriminator = self.discriminator;
             let rho = 0.5 * amplitude * amplitude;
             (d.phase_error_cyc(p, pilot_synced, amplitude, rho), 0.0)
         };

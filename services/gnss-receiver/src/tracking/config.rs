@@ -5,8 +5,10 @@ use super::acquisition::SearchConfig;
 use super::discriminators::{DllDiscriminator, PllDiscriminator};
 use super::lock_detector::{Cn0EstimatorKind, PhaseLockIndicator};
 use super::loop_filter::LoopOrder;
+use crate::sim::signals::Signal;
 use navbox_common::config::ConfigError;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
 /// One channel's settings. Defaults: the paper's receiver (1 ms, 3rd-order PLL 42 Hz
 /// unaided / 1 Hz aided, DLL 0.1 Hz carrier-aided, coherent discriminators on pilots).
@@ -51,6 +53,10 @@ pub struct PllConfig {
     pub discriminator_pilot: PllDiscriminator,
     /// Discriminator on data signals.
     pub discriminator_data: PllDiscriminator,
+    /// Per-signal choice overriding the two above, e.g. `{ glo-l3oc = "atan2" }` (a data
+    /// signal given a pilot-only discriminator falls back to Costas, which follows the bits).
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub discriminator_by_signal: BTreeMap<Signal, PllDiscriminator>,
     /// Aiding must be valid this long (tracking unaided) before the loop narrows, s. The
     /// aided loop starts from the mean over it of NCO-minus-feed-forward Doppler as its
     /// residual frequency (noise `sqrt(2) sigma_phase / W`: 0.017 Hz for the 42 Hz loop at
@@ -167,6 +173,7 @@ impl Default for PllConfig {
             aiding_engage_s: 0.5,
             discriminator_pilot: PllDiscriminator::NormalisedCoherent,
             discriminator_data: PllDiscriminator::Costas,
+            discriminator_by_signal: BTreeMap::new(),
             amplitude_time_constant_unaided_s: 0.1,
             amplitude_time_constant_aided_s: 1.0,
             noise_floor_time_constant_s: 1.0,
@@ -236,6 +243,21 @@ fn check(ok: bool, key: &str, problem: &str) -> Result<(), ConfigError> {
         Ok(())
     } else {
         Err(ConfigError::key(format!("tracking.{key}"), problem))
+    }
+}
+
+impl PllConfig {
+    /// The discriminator a channel of `signal` (a pilot or not) uses once its symbols are
+    /// handled: the per-signal choice, else the pilot's or the data signal's.
+    pub fn discriminator_for(&self, signal: Signal, pilot: bool) -> PllDiscriminator {
+        self.discriminator_by_signal
+            .get(&signal)
+            .copied()
+            .unwrap_or(if pilot {
+                self.discriminator_pilot
+            } else {
+                self.discriminator_data
+            })
     }
 }
 
@@ -457,6 +479,19 @@ mod tests {
         assert_eq!(p.pll.aided_bw_hz, 0.7);
         assert_eq!(p.pll.unaided_bw_hz, 42.0);
         assert_eq!(p.pll.discriminator_pilot, PllDiscriminator::Atan2);
+        let q = load("[pll.discriminator_by_signal]\nglo-l3oc = \"atan2\"\n").unwrap();
+        assert_eq!(
+            q.pll.discriminator_for(Signal::GloL3Oc, true),
+            PllDiscriminator::Atan2
+        );
+        assert_eq!(
+            q.pll.discriminator_for(Signal::GpsL5Q, true),
+            PllDiscriminator::NormalisedCoherent
+        );
+        assert_eq!(
+            q.pll.discriminator_for(Signal::GpsL1Ca, false),
+            PllDiscriminator::Costas
+        );
         let e = load("[pll]\naided_bw = 0.7\n").unwrap_err();
         assert!(e.key.contains("pll"), "{e}");
         let mut bad = ChannelConfig::default();

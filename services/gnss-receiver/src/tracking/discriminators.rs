@@ -125,6 +125,96 @@ pub fn atan2_gain(rho: f64) -> f64 {
     1.0 - (-rho).exp() + (PI * rho).sqrt() * erfc(s)
 }
 
+/// `E[cos(n theta)]` for `theta` the phase of `A + noise` (unit variance per component,
+/// per-epoch SNR `rho = A^2 / 2`, true phase 0): the Rician phase's Fourier coefficients,
+/// `Gamma(n/2 + 1) / n! rho^(n/2) 1F1(n/2; n + 1; -rho)`, computed through Kummer's
+/// transformation `e^-rho 1F1(n/2 + 1; n + 1; rho)` (a series of positive terms).
+pub fn rician_phase_moment(n: u32, rho: f64) -> f64 {
+    if n == 0 {
+        return 1.0;
+    }
+    if rho <= 0.0 {
+        return 0.0;
+    }
+    if rho > 200.0 {
+        // The series' terms peak near k = rho (e^rho overflows); the phase is Gaussian
+        // there, variance 1 / (2 rho): E[cos n theta] = exp(-n^2 / (4 rho)) to O(rho^-2).
+        return (-f64::from(n * n) / (4.0 * rho)).exp();
+    }
+    let (a, b) = (0.5 * f64::from(n) + 1.0, f64::from(n) + 1.0);
+    // 1F1(a; b; rho) = sum_k (a)_k / (b)_k rho^k / k!
+    let (mut term, mut sum, mut k) = (1.0f64, 1.0f64, 0.0f64);
+    loop {
+        term *= (a + k) / (b + k) * rho / (k + 1.0);
+        sum += term;
+        k += 1.0;
+        if term <= 1e-17 * sum || k > 10_000.0 {
+            break;
+        }
+    }
+    // Gamma(n/2 + 1) / Gamma(n + 1) rho^(n/2) e^-rho, in logarithms.
+    let log = ln_gamma(0.5 * f64::from(n) + 1.0) - ln_gamma(f64::from(n) + 1.0)
+        + 0.5 * f64::from(n) * rho.ln()
+        - rho;
+    log.exp() * sum
+}
+
+/// `ln Gamma(x)` for `x > 0` (Lanczos, g = 7, 9 terms: relative error ~1e-15).
+fn ln_gamma(x: f64) -> f64 {
+    const G: [f64; 9] = [
+        0.999_999_999_999_809_9,
+        676.520_368_121_885_1,
+        -1_259.139_216_722_402_8,
+        771.323_428_777_653_1,
+        -176.615_029_162_140_6,
+        12.507_343_278_686_905,
+        -0.138_571_095_265_720_12,
+        9.984_369_578_019_572e-6,
+        1.505_632_735_149_311_6e-7,
+    ];
+    if x < 0.5 {
+        return (PI / (PI * x).sin()).ln() - ln_gamma(1.0 - x);
+    }
+    let x = x - 1.0;
+    let mut a = G[0];
+    let t = x + 7.5;
+    for (i, g) in G.iter().enumerate().skip(1) {
+        a += g / (x + i as f64);
+    }
+    0.5 * (2.0 * PI).ln() + (x + 0.5) * t.ln() - t + a.ln()
+}
+
+/// Closed-form output variance (rad^2) of the PLL discriminators at zero phase error for
+/// per-epoch SNR `rho = C/N0 T` (noise only; the tracking oracle's comparison):
+/// - atan2: `E[theta^2] = pi^2/3 + 4 sum_n (-1)^n E[cos n theta] / n^2` (the Fourier series
+///   of `theta^2` on `(-pi, pi]`), `1/(2 rho)` at a high SNR, `pi^2/3` (uniform) at none;
+/// - normalised atan2: that over `K(rho)^2` ([`atan2_gain`]);
+/// - Costas `atan(Q/I)`, the phase folded to `(-pi/2, pi/2]`: a quarter of the same series
+///   for `2 theta`, `E[cos 2n theta]`;
+/// - `Q / A` with the amplitude known: exactly `1 / (2 rho)`.
+pub fn discriminator_noise_variance_rad2(d: PllDiscriminator, pilot: bool, rho: f64) -> f64 {
+    let series = |double: bool| {
+        let mut s = PI * PI / 3.0;
+        for n in 1..=400u32 {
+            let m = rician_phase_moment(if double { 2 * n } else { n }, rho);
+            let sign = if n % 2 == 0 { 1.0 } else { -1.0 };
+            s += 4.0 * sign * m / f64::from(n * n);
+            if m < 1e-18 {
+                break;
+            }
+        }
+        s
+    };
+    match (d, pilot) {
+        (PllDiscriminator::Atan2, true) => series(false),
+        (PllDiscriminator::NormalisedAtan2, true) => {
+            series(false) / atan2_gain(rho).max(1e-3).powi(2)
+        }
+        (PllDiscriminator::NormalisedCoherent, _) => 1.0 / (2.0 * rho),
+        _ => 0.25 * series(true),
+    }
+}
+
 /// Complementary error function, |error| < 1e-13 over the reals (power series of erf below
 /// 2.5, continued fraction of erfc above).
 pub fn erfc(x: f64) -> f64 {
@@ -363,6 +453,67 @@ mod tests {
                 "{k} vs sqrt(pi rho) {small}"
             );
         }
+    }
+
+    #[test]
+    fn closed_form_noise_at_three_snrs() {
+        // Monte Carlo of every pilot discriminator's output variance at zero phase error
+        // against its closed form (`discriminator_noise_variance_rad2`), at 10, 20 and
+        // 30 dB-Hz (T = 1 ms: rho = 0.01, 0.1, 1), 400 000 draws each: within 2 %
+        // (the estimator's relative error is ~0.3 % for the bounded ones, ~0.2 % for Q/A).
+        // And the oracle's reading: normalised atan2 ~2x the linear discriminator's variance
+        // below ~1 per-epoch SNR (1.83x at rho = 1, 30 dB-Hz; the oracle's 1.3x is at
+        // 5 dB, rho = 3.2).
+        let mut r = rng::stream(3, "test.tracking.disc-closed-form", 0);
+        let n = 400_000;
+        for cn0_dbhz in [10.0, 20.0, 30.0] {
+            let rho = 10f64.powf(cn0_dbhz / 10.0) * 1e-3;
+            let a = (2.0 * rho).sqrt();
+            let (mut s_atan, mut s_norm, mut s_lin, mut s_costas) = (0.0, 0.0, 0.0, 0.0);
+            for _ in 0..n {
+                let ni: f64 = StandardNormal.sample(&mut r);
+                let p = Iq::new(a + ni, StandardNormal.sample(&mut r));
+                s_atan += (pll_atan2_cyc(p) * TAU).powi(2);
+                s_norm += (pll_atan2_normalised_cyc(p, rho) * TAU).powi(2);
+                s_lin += (pll_coherent_normalised_cyc(p, a) * TAU).powi(2);
+                s_costas += (pll_costas_cyc(p) * TAU).powi(2);
+            }
+            let m = n as f64;
+            for (d, v) in [
+                (PllDiscriminator::Atan2, s_atan / m),
+                (PllDiscriminator::NormalisedAtan2, s_norm / m),
+                (PllDiscriminator::NormalisedCoherent, s_lin / m),
+                (PllDiscriminator::Costas, s_costas / m),
+            ] {
+                let want = discriminator_noise_variance_rad2(d, true, rho);
+                assert!(
+                    (v / want - 1.0).abs() < 0.02,
+                    "{d:?} at {cn0_dbhz} dB-Hz: {v} vs {want}"
+                );
+            }
+            let ratio =
+                discriminator_noise_variance_rad2(PllDiscriminator::NormalisedAtan2, true, rho)
+                    / discriminator_noise_variance_rad2(
+                        PllDiscriminator::NormalisedCoherent,
+                        true,
+                        rho,
+                    );
+            let expect = if cn0_dbhz < 25.0 { 1.8..2.3 } else { 1.6..2.0 };
+            assert!(
+                expect.contains(&ratio),
+                "{cn0_dbhz} dB-Hz: atan2 / linear {ratio}"
+            );
+        }
+        // The moments' limits: 1 - 1/(4 rho) at a high SNR (n = 1), 0 without signal.
+        let rho = 1000.0;
+        assert!((rician_phase_moment(1, rho) - (1.0 - 1.0 / (4.0 * rho))).abs() < 1e-6);
+        assert_eq!(rician_phase_moment(3, 0.0), 0.0);
+        assert!(
+            (discriminator_noise_variance_rad2(PllDiscriminator::Atan2, true, 1e-9)
+                - PI * PI / 3.0)
+                .abs()
+                < 1e-3
+        );
     }
 
     /// Output-noise variance at low SNR, referred to the input through the gain: atan2 (even

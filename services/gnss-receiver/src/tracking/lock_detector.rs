@@ -140,6 +140,7 @@ impl PhaseLockDetector {
 pub enum PhaseLockIndicator {
     /// `cos 2 phi = NBD / NBP` (Kaplan; gnss-sdr): needs no amplitude, sign-insensitive;
     /// its noise at a low SNR comes from `Q` as much as from `I`.
+    #[serde(rename = "cos2phi")]
     Cos2Phi,
     /// `mean I / A_hat` over the window, `A_hat` the signal meter's amplitude (wiped pilots
     /// only; others use `cos 2 phi`): in lock `E[cos dphi]`, with noise `1 / (sqrt(M)
