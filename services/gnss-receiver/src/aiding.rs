@@ -159,31 +159,68 @@ pub fn los(
 /// from the satellite's motion, moves the delay by millimetres per second and is tracked by
 /// the loop). One evaluation serves every channel of an interval.
 pub fn troposphere_zenith(rx: &Kinematics) -> LosAiding {
-    use crate::gnss::atmosphere::saastamoinen_m;
-    use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic};
-    let geo = ecef_to_geodetic(&rx.pos_ecef_m);
-    let down = c_ned_to_ecef(geo.lat_rad, geo.lon_rad)
-        .column(2)
-        .into_owned();
-    let (h1, h2, h3) = (
-        -down.dot(&rx.vel_ecef_mps),
-        -down.dot(&rx.acc_ecef_mps2),
-        -down.dot(&rx.jerk_ecef_mps3),
-    );
-    // Height derivatives of the model by central differences (the model is smooth; 50 m
-    // steps keep round-off at 1e-12 m/m).
-    const DH: f64 = 50.0;
-    let t = |h: f64| saastamoinen_m(geo.lat_rad, h, std::f64::consts::FRAC_PI_2);
-    let (tm, t0, tp) = (t(geo.height_m - DH), t(geo.height_m), t(geo.height_m + DH));
-    let (tm2, tp2) = (t(geo.height_m - 2.0 * DH), t(geo.height_m + 2.0 * DH));
-    let d1 = (tp - tm) / (2.0 * DH);
-    let d2 = (tp - 2.0 * t0 + tm) / (DH * DH);
-    let d3 = (tp2 - 2.0 * tp + 2.0 * tm - tm2) / (2.0 * DH * DH * DH);
-    LosAiding {
-        range_m: t0,
-        range_rate_mps: d1 * h1,
-        range_accel_mps2: d1 * h2 + d2 * h1 * h1,
-        range_jerk_mps3: d1 * h3 + 3.0 * d2 * h1 * h2 + d3 * h1 * h1 * h1,
+    TropoModel::at(&rx.pos_ecef_m).zenith(rx)
+}
+
+/// The zenith tropospheric delay's height profile around a point: its value and first three
+/// height derivatives there, and the local down direction. Built once per aiding message
+/// (five Saastamoinen evaluations and a geodetic conversion), it serves every interval the
+/// message is extrapolated to: within the metres an aiding's 10 ms moves, the Taylor series
+/// in the height is exact to ~1e-9 m.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TropoModel {
+    pos_ecef_m: Vector3<f64>,
+    down_ecef: Vector3<f64>,
+    /// Delay (m) and its derivatives in height (m/m, 1/m, 1/m^2) at `pos_ecef_m`.
+    d: [f64; 4],
+}
+
+impl TropoModel {
+    /// The profile at `pos_ecef_m`.
+    pub fn at(pos_ecef_m: &Vector3<f64>) -> Self {
+        use crate::gnss::atmosphere::saastamoinen_m;
+        use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic};
+        let geo = ecef_to_geodetic(pos_ecef_m);
+        let down_ecef = c_ned_to_ecef(geo.lat_rad, geo.lon_rad)
+            .column(2)
+            .into_owned();
+        // Height derivatives of the model by central differences (the model is smooth; 50 m
+        // steps keep round-off at 1e-12 m/m).
+        const DH: f64 = 50.0;
+        let t = |h: f64| saastamoinen_m(geo.lat_rad, h, std::f64::consts::FRAC_PI_2);
+        let (tm, t0, tp) = (t(geo.height_m - DH), t(geo.height_m), t(geo.height_m + DH));
+        let (tm2, tp2) = (t(geo.height_m - 2.0 * DH), t(geo.height_m + 2.0 * DH));
+        let d1 = (tp - tm) / (2.0 * DH);
+        let d2 = (tp - 2.0 * t0 + tm) / (DH * DH);
+        let d3 = (tp2 - 2.0 * tp + 2.0 * tm - tm2) / (2.0 * DH * DH * DH);
+        TropoModel {
+            pos_ecef_m: *pos_ecef_m,
+            down_ecef,
+            d: [t0, d1, d2, d3],
+        }
+    }
+
+    /// The zenith delay and its time derivatives for a receiver with kinematics `rx` (near
+    /// the profile's point): the profile moved to `rx`'s height by its Taylor series, then the
+    /// chain rule with the height's derivatives.
+    pub fn zenith(&self, rx: &Kinematics) -> LosAiding {
+        let down = self.down_ecef;
+        let dh = -down.dot(&(rx.pos_ecef_m - self.pos_ecef_m));
+        let [t0, d1, d2, d3] = self.d;
+        let t0 = t0 + dh * (d1 + dh * (0.5 * d2 + dh * d3 / 6.0));
+        let d1 = d1 + dh * (d2 + 0.5 * dh * d3);
+        let d2 = d2 + dh * d3;
+        let (h1, h2, h3) = (
+            -down.dot(&rx.vel_ecef_mps),
+            -down.dot(&rx.acc_ecef_mps2),
+            -down.dot(&rx.jerk_ecef_mps3),
+        );
+        LosAiding {
+            range_m: t0,
+            range_rate_mps: d1 * h1,
+            range_accel_mps2: d1 * h2 + d2 * h1 * h1,
+            range_jerk_mps3: d1 * h3 + 3.0 * d2 * h1 * h2 + d3 * h1 * h1 * h1,
+        }
     }
 }
 

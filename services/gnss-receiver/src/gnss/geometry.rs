@@ -8,7 +8,15 @@ use nalgebra::Vector3;
 /// Rotate an ECEF vector of the transmission epoch by `omega_e tau` about z into the ECEF
 /// frame of the reception epoch (Sagnac correction; `tau` = signal travel time, s).
 pub fn sagnac_rotate(v: &Vector3<f64>, tau_s: f64) -> Vector3<f64> {
-    let (s, c) = (OMEGA_E_GPS_RADPS * tau_s).sin_cos();
+    let x = OMEGA_E_GPS_RADPS * tau_s;
+    // Light times are tens of milliseconds (x ~ 6e-6): the series is exact in f64 there
+    // (the next terms, x^4/24 and x^5/120, are below 1e-22) and a sin_cos is not needed.
+    let (s, c) = if x.abs() < 1e-3 {
+        let x2 = x * x;
+        (x * (1.0 - x2 / 6.0), 1.0 - 0.5 * x2 * (1.0 - x2 / 12.0))
+    } else {
+        x.sin_cos()
+    };
     Vector3::new(c * v.x + s * v.y, -s * v.x + c * v.y, v.z)
 }
 

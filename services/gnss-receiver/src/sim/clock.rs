@@ -98,6 +98,10 @@ pub const FLICKER_COMPONENTS: usize = 19;
 pub const FLICKER_TAU_MIN_S: f64 = 1e-4;
 /// Components per decade of time constant (ratio `r = 10^(1 / this)`).
 pub const FLICKER_PER_DECADE: f64 = 2.0;
+/// Flicker components at least this slow are drawn on the coarse grid, s.
+pub const FLICKER_SLOW_TAU_S: f64 = 0.3;
+/// The coarse grid of the slow flicker components, s.
+pub const FLICKER_SLOW_STEP_S: f64 = 0.01;
 
 /// Largest accepted h coefficient: 1e-12 is sigma_y(1 s) ~ 1e-6 for white FM, seven
 /// orders above a poor crystal; a larger value is a unit mistake.
@@ -422,6 +426,18 @@ struct FlickerComponent {
 }
 
 impl FlickerComponent {
+    /// The discretization over `dt_s`, cached for the step it was last asked for.
+    fn step_coefficients(&mut self, dt_s: f64) -> [f64; 6] {
+        match self.step {
+            Some(k) if k[0] == dt_s => k,
+            _ => {
+                let k = self.coefficients(dt_s);
+                self.step = Some(k);
+                k
+            }
+        }
+    }
+
     /// Exact discretization over `dt_s` (see the module doc).
     fn coefficients(&self, dt_s: f64) -> [f64; 6] {
         let (t, s) = (self.tau_s, self.var);
@@ -471,6 +487,13 @@ pub struct ReceiverClock {
     /// Random-walk-FM frequency (with the initial drift), s/s.
     rw_drift_s_per_s: f64,
     flicker: Vec<FlickerComponent>,
+    /// The first of `flicker` with a time constant of at least [`FLICKER_SLOW_TAU_S`]: those
+    /// are drawn on the coarse grid (see [`ReceiverClock::step`]).
+    flicker_slow_from: usize,
+    /// Time left in the slow components' coarse interval, s, and their mean frequency over
+    /// it, s/s.
+    flicker_slow_dt_s: f64,
+    flicker_slow_sum_s_per_s: f64,
     /// Mean white-FM and flicker-FM frequency over the last step, s/s.
     white_mean_s_per_s: f64,
     flicker_mean_s_per_s: f64,
@@ -503,7 +526,15 @@ impl ReceiverClock {
                 });
             }
         }
+        let flicker_slow_from = flicker
+            .iter()
+            .position(|c| c.tau_s >= FLICKER_SLOW_TAU_S)
+            .unwrap_or(flicker.len());
+        let flicker_slow_sum_s_per_s = 0.0;
         Ok(ReceiverClock {
+            flicker_slow_from,
+            flicker_slow_dt_s: 0.0,
+            flicker_slow_sum_s_per_s,
             bias_s: cfg.bias_init_s,
             rw_drift_s_per_s: cfg.drift_init_s_per_s,
             white_mean_s_per_s: 0.0,
@@ -583,20 +614,36 @@ impl ReceiverClock {
             self.white_mean_s_per_s = dx / dt_s;
         }
         if !self.flicker.is_empty() {
+            // Fast components every step; the slow ones (time constants of 0.3 s and more)
+            // hold their frequency over the coarse grid of FLICKER_SLOW_STEP_S and are drawn
+            // exactly over it at its points, the phase then corrected to their exact
+            // integral: exact at the grid points, a constant frequency between (what it
+            // misses is their change over 10 ms, ~1e-13 s of phase for a TCXO).
+            let slow_from = self.flicker_slow_from;
+            let rng = &mut self.rng_flicker;
             let mut dx = 0.0;
-            for c in &mut self.flicker {
-                let k = match c.step {
-                    Some(k) if k[0] == dt_s => k,
-                    _ => {
-                        let k = c.coefficients(dt_s);
-                        c.step = Some(k);
-                        k
-                    }
-                };
-                let z1: f64 = StandardNormal.sample(&mut self.rng_flicker);
-                let z2: f64 = StandardNormal.sample(&mut self.rng_flicker);
+            for c in &mut self.flicker[..slow_from] {
+                let k = c.step_coefficients(dt_s);
+                let z1: f64 = StandardNormal.sample(rng);
+                let z2: f64 = StandardNormal.sample(rng);
                 dx += k[2] * c.y + k[4] * z1 + k[5] * z2;
                 c.y = k[1] * c.y + k[3] * z1;
+            }
+            // The slow components over the coarse interval in progress run at its mean
+            // frequency (drawn exactly at the interval's start, over the whole of it); a
+            // step that crosses the interval's end takes the next one's for its remainder.
+            let mut left = dt_s;
+            while left > 0.0 {
+                if self.flicker_slow_dt_s <= 0.0 {
+                    self.draw_slow_flicker(dt_s.max(FLICKER_SLOW_STEP_S));
+                }
+                let part = left.min(self.flicker_slow_dt_s);
+                dx += self.flicker_slow_sum_s_per_s * part;
+                self.flicker_slow_dt_s -= part;
+                left -= part;
+                if self.flicker_slow_dt_s < 1e-12 {
+                    self.flicker_slow_dt_s = 0.0;
+                }
             }
             self.bias_s += dx;
             self.flicker_mean_s_per_s = dx / dt_s;
@@ -607,6 +654,23 @@ impl ReceiverClock {
     pub fn jump(&mut self, phase_s: f64, freq_s_per_s: f64) {
         self.bias_s += phase_s;
         self.rw_drift_s_per_s += freq_s_per_s;
+    }
+
+    /// Draws the slow flicker components over the coming coarse interval of `span_s`: their
+    /// new frequencies and, as the interval's mean frequency, their exact integral over it.
+    fn draw_slow_flicker(&mut self, span_s: f64) {
+        let slow_from = self.flicker_slow_from;
+        let rng = &mut self.rng_flicker;
+        let mut integral = 0.0;
+        for c in &mut self.flicker[slow_from..] {
+            let k = c.step_coefficients(span_s);
+            let z1: f64 = StandardNormal.sample(rng);
+            let z2: f64 = StandardNormal.sample(rng);
+            integral += k[2] * c.y + k[4] * z1 + k[5] * z2;
+            c.y = k[1] * c.y + k[3] * z1;
+        }
+        self.flicker_slow_sum_s_per_s = integral / span_s;
+        self.flicker_slow_dt_s = span_s;
     }
 
     /// Clock bias (receiver time minus GPS time), s.

@@ -22,7 +22,6 @@ use nalgebra::Vector3;
 use navbox_common::config::ConfigError;
 use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
 use std::f64::consts::PI;
 use std::sync::Arc;
 
@@ -179,9 +178,10 @@ pub struct SatSignal {
     /// Ionospheric code delay (the carrier is advanced by as much), m; tropospheric delay, m.
     pub iono_m: f64,
     pub trop_m: f64,
-    /// Nominal C/N0 with the antenna pattern, dB-Hz; effective C/N0 under the jammers,
-    /// linear Hz; the strongest J/S on it, dB.
+    /// Nominal C/N0 with the antenna pattern, dB-Hz, and linear (Hz); effective C/N0 under
+    /// the jammers, linear Hz; the strongest J/S on it, dB.
     pub cn0_dbhz: f64,
+    pub cn0_hz: f64,
     pub cn0_eff_hz: f64,
     pub js_db: Option<f64>,
 }
@@ -227,6 +227,51 @@ struct SatelliteCache {
 /// Interpolation grid of [`SatelliteCache`], s.
 const CACHE_STEP_S: i64 = 1;
 
+/// A value per satellite, indexed directly by system and number (a satellite's state is
+/// looked up several times per channel-interval: a search tree's comparisons of `SatId`
+/// cost more than the interpolation itself).
+#[derive(Debug, Clone)]
+struct SatTable<T> {
+    slots: Vec<Option<T>>,
+}
+
+impl<T> SatTable<T> {
+    fn new() -> Self {
+        SatTable {
+            slots: (0..2 * 256).map(|_| None).collect(),
+        }
+    }
+    fn index(sat: SatId) -> usize {
+        let system = match sat.system {
+            GnssSystem::Gps => 0,
+            GnssSystem::Glonass => 1,
+        };
+        system * 256 + usize::from(sat.prn)
+    }
+    fn get(&self, sat: SatId) -> Option<&T> {
+        self.slots[Self::index(sat)].as_ref()
+    }
+    fn insert(&mut self, sat: SatId, v: T) {
+        self.slots[Self::index(sat)] = Some(v);
+    }
+    fn remove(&mut self, sat: SatId) -> Option<T> {
+        self.slots[Self::index(sat)].take()
+    }
+}
+
+/// The grid of the exact evaluations of a signal's slowly varying terms, s
+/// ([`SignalEnvironment::slow_terms`]).
+pub const SLOW_TERMS_GRID_S: f64 = 0.01;
+
+/// A satellite's slowly varying terms (iono m, trop m, C/N0 dB-Hz, C/N0 Hz) at their last
+/// exact evaluation and the one before it (when recent).
+#[derive(Debug, Clone, Copy)]
+struct SlowTerms {
+    t_last: GpsTime,
+    last: [f64; 4],
+    prev: Option<(GpsTime, [f64; 4])>,
+}
+
 /// Re-selection interval of the tracked satellites, s.
 pub const RESELECT_S: f64 = 1.0;
 
@@ -244,8 +289,12 @@ pub struct SignalEnvironment {
     last_selection: Option<GpsTime>,
     /// Interpolate satellite states (the tracking receiver's 1 ms steps).
     interpolate: bool,
-    cache: BTreeMap<SatId, SatelliteCache>,
+    cache: SatTable<SatelliteCache>,
     /// The last antenna position's geodetic position and local-level frame.
+    /// Each satellite's slowly varying terms at their last two exact evaluations.
+    slow: SatTable<SlowTerms>,
+    /// Each satellite's last light time `(reception time, tau)`: the next call's start.
+    light_time: SatTable<(GpsTime, f64)>,
     frame: Option<(
         Vector3<f64>,
         navbox_common::earth::Geodetic,
@@ -275,7 +324,9 @@ impl SignalEnvironment {
             selected: Vec::with_capacity(cfg.channels),
             last_selection: None,
             interpolate,
-            cache: BTreeMap::new(),
+            cache: SatTable::new(),
+            light_time: SatTable::new(),
+            slow: SatTable::new(),
             frame: None,
         })
     }
@@ -378,9 +429,9 @@ impl SignalEnvironment {
             return self.state_direct(sat, t);
         }
         let k = t.whole_s().div_euclid(CACHE_STEP_S) * CACHE_STEP_S;
-        let current = self.cache.get(&sat).map(|c| c.a.0);
+        let current = self.cache.get(sat).map(|c| c.a.0);
         if current != Some(k) {
-            let old = self.cache.remove(&sat);
+            let old = self.cache.remove(sat);
             let eph = match old.as_ref().map(|c| &c.eph) {
                 Some(e) if e.valid_at(t) => e.clone(),
                 _ => self.pin(sat, t)?,
@@ -394,7 +445,7 @@ impl SignalEnvironment {
             let b = at(k + CACHE_STEP_S);
             self.cache.insert(sat, SatelliteCache { eph, a, b });
         }
-        let c = self.cache.get(&sat)?;
+        let c = self.cache.get(sat)?;
         let h = CACHE_STEP_S as f64;
         let x = t.diff_s(GpsTime::new(c.a.0, 0.0)) / h;
         Some(hermite(&c.a.1, &c.b.1, x, h))
@@ -417,6 +468,76 @@ impl SignalEnvironment {
         }
     }
 
+    /// The slowly varying terms of `sat`'s signal at `t`: ionospheric and tropospheric
+    /// delay (m), nominal C/N0 (dB-Hz and linear). Computed exactly every
+    /// [`SLOW_TERMS_GRID_S`] and extrapolated linearly from the last two between (they move
+    /// by centimetres per second at 50 g: the tropospheric delay's 0.15 m/s^2 leaves
+    /// ~1e-5 m over 10 ms, 0.01 deg of L3 carrier; the sky's ionosphere far less), which
+    /// saves the Klobuchar and Saastamoinen models, the antenna table and a power of ten on
+    /// nine of every ten channel-intervals.
+    fn slow_terms(
+        &mut self,
+        sat: SatId,
+        t: GpsTime,
+        geo: &navbox_common::earth::Geodetic,
+        az_rad: f64,
+        el_rad: f64,
+        carrier_hz: f64,
+    ) -> [f64; 4] {
+        // Extrapolate only with two exact evaluations (a value held before the second one
+        // would step at it: 4 Hz of Doppler in one interval).
+        if let Some(c) = self.slow.get(sat)
+            && let Some((t_prev, v_prev)) = c.prev
+        {
+            let dt = t.diff_s(c.t_last);
+            if (0.0..SLOW_TERMS_GRID_S).contains(&dt) {
+                let k = dt / c.t_last.diff_s(t_prev);
+                let mut v = c.last;
+                for (x, p) in v.iter_mut().zip(v_prev) {
+                    *x += k * (*x - p);
+                }
+                return v;
+            }
+        }
+        let cfg = &self.cfg;
+        // The solver's model: the broadcast coefficients, or RTKLIB's defaults when the
+        // navigation data carry none (so truth and correction agree in kind either way).
+        let iono_m = if cfg.ionosphere {
+            let (a, b) = self.nav.klobuchar().unwrap_or((
+                crate::gnss::atmosphere::KLOBUCHAR_DEFAULT_ALPHA,
+                crate::gnss::atmosphere::KLOBUCHAR_DEFAULT_BETA,
+            ));
+            klobuchar_l1_m(geo.lat_rad, geo.lon_rad, az_rad, el_rad, t.tow_s(), &a, &b)
+                * l1_scale(carrier_hz)
+        } else {
+            0.0
+        };
+        let trop_m = if cfg.troposphere {
+            saastamoinen_m(geo.lat_rad, geo.height_m, el_rad)
+        } else {
+            0.0
+        };
+        let cn0_dbhz = cfg.cn0_zenith_dbhz + interp(&cfg.antenna_gain_db, el_rad.to_degrees());
+        let v = [iono_m, trop_m, cn0_dbhz, 10f64.powf(cn0_dbhz / 10.0)];
+        let prev = self
+            .slow
+            .get(sat)
+            .filter(|c| {
+                let gap = t.diff_s(c.t_last);
+                gap > 0.0 && gap <= 2.0 * SLOW_TERMS_GRID_S
+            })
+            .map(|c| (c.t_last, c.last));
+        self.slow.insert(
+            sat,
+            SlowTerms {
+                t_last: t,
+                last: v,
+                prev,
+            },
+        );
+        v
+    }
+
     /// Light-time-iterated signal of `sat` received at true time `t` by an antenna at `r`
     /// moving at `v` (scenario time `t_s` for the jammers).
     pub fn signal(
@@ -428,16 +549,21 @@ impl SignalEnvironment {
         v: &Vector3<f64>,
     ) -> Option<SatSignal> {
         // Light time: the iteration contracts by |rho'|/c ~ 1e-5 per step, so from 75 ms
-        // three steps leave ~1e-19 s.
-        let mut tau = 0.075;
+        // three steps leave ~1e-19 s; from this satellite's light time of the last call
+        // (within ~1e-8 s of this one at a 1 ms step) two leave less.
+        let (mut tau, steps) = match self.light_time.get(sat) {
+            Some(&(t_prev, tau_prev)) if t.diff_s(t_prev).abs() <= 0.1 => (tau_prev, 1),
+            _ => (0.075, 2),
+        };
         let mut st = self.state_at(sat, t.add_s(-tau))?;
         let mut rs = sagnac_rotate(&st.pos_ecef_m, tau);
-        for _ in 0..2 {
+        for _ in 0..steps {
             tau = (rs - r).norm() / C_MPS;
             st = self.state_at(sat, t.add_s(-tau))?;
             rs = sagnac_rotate(&st.pos_ecef_m, tau);
         }
         tau = (rs - r).norm() / C_MPS;
+        self.light_time.insert(sat, (t, tau));
         let d = rs - r;
         let range_m = d.norm();
         let los = d / range_m;
@@ -446,33 +572,20 @@ impl SignalEnvironment {
         let ned = c_ne.transpose() * los;
         let el_rad = (-ned.z).asin();
         let az_rad = ned.y.atan2(ned.x).rem_euclid(2.0 * PI);
-        let cfg = &self.cfg;
-        let signal = cfg.signal_of(sat.system);
+        let signal = self.cfg.signal_of(sat.system);
         let params = signal.params();
         let f = params.carrier_hz;
-        // The solver's model: the broadcast coefficients, or RTKLIB's defaults when the
-        // navigation data carry none (so truth and correction agree in kind either way).
-        let iono_m = if cfg.ionosphere {
-            let (a, b) = self.nav.klobuchar().unwrap_or((
-                crate::gnss::atmosphere::KLOBUCHAR_DEFAULT_ALPHA,
-                crate::gnss::atmosphere::KLOBUCHAR_DEFAULT_BETA,
-            ));
-            klobuchar_l1_m(geo.lat_rad, geo.lon_rad, az_rad, el_rad, t.tow_s(), &a, &b)
-                * l1_scale(f)
+        let slow = self.slow_terms(sat, t, &geo, az_rad, el_rad, f);
+        let (iono_m, trop_m, cn0_dbhz, cn0_hz) = (slow[0], slow[1], slow[2], slow[3]);
+        let cn0_eff = if self.jamming.is_empty() {
+            cn0_hz
         } else {
-            0.0
+            cn0_eff_hz(
+                cn0_hz,
+                self.jamming.js_over_q(t_s, sat),
+                params.chip_rate_cps,
+            )
         };
-        let trop_m = if cfg.troposphere {
-            saastamoinen_m(geo.lat_rad, geo.height_m, el_rad)
-        } else {
-            0.0
-        };
-        let cn0_dbhz = cfg.cn0_zenith_dbhz + interp(&cfg.antenna_gain_db, el_rad.to_degrees());
-        let cn0_eff = cn0_eff_hz(
-            10f64.powf(cn0_dbhz / 10.0),
-            self.jamming.js_over_q(t_s, sat),
-            params.chip_rate_cps,
-        );
         Some(SatSignal {
             sat,
             signal,
@@ -489,8 +602,13 @@ impl SignalEnvironment {
             iono_m,
             trop_m,
             cn0_dbhz,
+            cn0_hz,
             cn0_eff_hz: cn0_eff,
-            js_db: self.jamming.js_db(t_s, sat),
+            js_db: if self.jamming.is_empty() {
+                None
+            } else {
+                self.jamming.js_db(t_s, sat)
+            },
         })
     }
 

@@ -376,6 +376,9 @@ pub struct TrackingObservables {
     /// Real time: the aiding took over from the previous one at this instant (ns), inside
     /// the coming interval ([`TrackingObservables::set_aiding_switch`]).
     switch: Option<(Option<Aiding>, u64)>,
+    /// The tropospheric height profile of the last aiding message (its time of validity and
+    /// position as the key).
+    tropo: Option<((u64, [f64; 3]), crate::aiding::TropoModel)>,
 }
 
 /// The feed-forward of an interval whose aiding changed inside it: `old` for the fraction
@@ -399,9 +402,8 @@ fn blend(old: &AidingInput, new: &AidingInput, w_old: f64) -> AidingInput {
 /// nominal C/N0 (antenna pattern, no jammer) over the effective one. A blockage removes the
 /// signal, not the jammer, so this is computed before it.
 fn noise_floor_ratio(g: &SatSignal) -> f64 {
-    let nominal = 10f64.powf(0.1 * g.cn0_dbhz);
     if g.cn0_eff_hz > 0.0 {
-        (nominal / g.cn0_eff_hz).clamp(1.0, 1e12)
+        (g.cn0_hz / g.cn0_eff_hz).clamp(1.0, 1e12)
     } else {
         1e12
     }
@@ -440,6 +442,7 @@ impl TrackingObservables {
             blocked: false,
             aiding_age_s: None,
             switch: None,
+            tropo: None,
         })
     }
 
@@ -506,7 +509,7 @@ impl TrackingObservables {
                 .slots
                 .iter()
                 .find(|s| s.sat == e.sat)
-                .and_then(|s| s.last.map(|o| o.cn0_est_dbhz))
+                .and_then(|s| s.last.map(|o| o.cn0_est_dbhz()))
                 .unwrap_or(0.0);
             if let Some(w) = super::wire::tracking_event(t_ns, &e, cn0) {
                 out.push(w);
@@ -561,7 +564,7 @@ impl TrackingObservables {
     /// The aiding of the interval ending at `t_mid_ns + T/2`, extrapolated to its middle,
     /// with the zenith troposphere at those kinematics: once per interval for all channels.
     fn aiding_kinematics(
-        &self,
+        &mut self,
         aiding: Option<&Aiding>,
         t_mid_ns: u64,
     ) -> Option<(crate::aiding::Kinematics, crate::aiding::LosAiding)> {
@@ -572,7 +575,18 @@ impl TrackingObservables {
             crate::aiding::extrapolate(a, a.header.t_valid_ns)
         };
         let tz = if self.env.config().troposphere {
-            crate::aiding::troposphere_zenith(&k)
+            // One height profile per aiding message (keyed by its time of validity and
+            // position), moved to each interval's extrapolated height.
+            let key = (a.header.t_valid_ns, a.pos_ecef_m);
+            let model = match &self.tropo {
+                Some((k0, m)) if *k0 == key => *m,
+                _ => {
+                    let m = crate::aiding::TropoModel::at(&nalgebra::Vector3::from(a.pos_ecef_m));
+                    self.tropo = Some((key, m));
+                    m
+                }
+            };
+            model.zenith(&k)
         } else {
             crate::aiding::LosAiding::ZERO
         };
@@ -580,7 +594,12 @@ impl TrackingObservables {
     }
 
     #[cfg(test)]
-    fn aiding_input(&self, g: &SatSignal, aiding: Option<&Aiding>, t_mid_ns: u64) -> AidingInput {
+    fn aiding_input(
+        &mut self,
+        g: &SatSignal,
+        aiding: Option<&Aiding>,
+        t_mid_ns: u64,
+    ) -> AidingInput {
         let kin = self.aiding_kinematics(aiding, t_mid_ns);
         self.aiding_input_with(g, aiding, t_mid_ns, kin.as_ref())
     }
@@ -728,7 +747,7 @@ impl TrackingObservables {
             any_aided |= o.aided;
             let sp = g.params;
             let lambda = sp.wavelength_m();
-            let cn0_hz = 10f64.powf(o.cn0_est_dbhz / 10.0).max(1.0);
+            let cn0_hz = o.cn0_est_hz.max(1.0);
             let code_sigma_m = dll_sigma_chips(
                 o.dll_bw_hz,
                 self.chcfg.dll.spacing_chips,
@@ -770,7 +789,7 @@ impl TrackingObservables {
                 carrier_hz: sp.carrier_hz,
                 elevation_deg: g.el_rad.to_degrees(),
                 azimuth_deg: g.az_rad.to_degrees(),
-                cn0_dbhz: o.cn0_est_dbhz,
+                cn0_dbhz: o.cn0_est_dbhz(),
                 pseudorange_m: valid.then_some(pr),
                 carrier_phase_cyc: valid.then(|| -o.carrier_phase_cyc.to_f64()),
                 doppler_hz: valid.then_some(doppler_hz),
@@ -870,7 +889,7 @@ impl Observables for TrackingObservables {
             if o.aided && o.observables_valid && inp.aiding.clock_drift_valid {
                 // The coherent discriminator's noise, 1 / (2 rho) rad^2, in metres.
                 let lambda = g.params.wavelength_m();
-                let rho = 10f64.powf(0.1 * o.cn0_est_dbhz) * INTERVAL_S;
+                let rho = o.cn0_est_hz * INTERVAL_S;
                 let var = lambda * lambda / (8.0 * PI * PI * rho.max(1e-9));
                 slot.clock_y = Some((o.phase_residual_cyc * lambda, var));
                 if slot.screen.admitted() {
@@ -1032,7 +1051,7 @@ mod tests {
             eprintln!(
                 "{sat} {:?} cn0 {:.1} (true {:.1}) err phase {:.4} cyc code {:.4} chips dop {:.3} Hz",
                 o.state,
-                o.cn0_est_dbhz,
+                o.cn0_est_dbhz(),
                 10.0 * g.cn0_eff_hz.log10(),
                 o.truth.carrier_phase_error_cyc,
                 o.truth.code_phase_error_chips,
@@ -1212,19 +1231,18 @@ mod dynamics {
         for k in 0..=5000u64 {
             let t_ns = k * INTERVAL_NS;
             rx.observe(t_ns, &traj.truth(t_ns as f64 * 1e-9), 1712, 259_200.0, None);
-            let b = rx.tracking_bank().unwrap();
+            let b = rx.tracking_bank_mut().unwrap();
             let t_mid_ns = t_ns.saturating_sub(INTERVAL_NS / 2);
             let a = truth_aiding(&traj.truth(t_mid_ns as f64 * 1e-9), t_mid_ns);
-            let now: Vec<(SatId, f64)> = b
+            let now: Vec<(SatId, f64, SatSignal)> = b
                 .slots
                 .iter()
-                .map(|s| (s.sat, s.carrier_end.to_f64()))
+                .map(|s| (s.sat, s.carrier_end.to_f64(), s.signal.unwrap()))
                 .collect();
-            for (s, &(sat, phase)) in b.slots.iter().zip(&now) {
+            for &(sat, phase, g) in &now {
                 let Some(&(_, p0)) = prev.iter().find(|p| p.0 == sat) else {
                     continue;
                 };
-                let g = s.signal.unwrap();
                 let ai = b.aiding_input(&g, Some(&a), t_mid_ns);
                 let ff = -(ai.range_rate_mps
                     + ai.range_jerk_mps3 * INTERVAL_S * INTERVAL_S / 24.0
@@ -1235,7 +1253,7 @@ mod dynamics {
                 n += 1.0;
                 emax = emax.max(e.abs());
             }
-            prev = now;
+            prev = now.iter().map(|&(s, p, _)| (s, p)).collect();
         }
         let rms_hz = (e2 / n).sqrt();
         eprintln!("feed-forward minus true Doppler: rms {rms_hz:.4} Hz, max {emax:.4} Hz");

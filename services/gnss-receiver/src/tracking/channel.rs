@@ -337,9 +337,9 @@ pub struct ChannelOutput {
     pub carrier_doppler_end_hz: f64,
     /// Code NCO rate of the interval, chips/s.
     pub code_rate_cps: f64,
-    /// C/N0 estimate, dB-Hz: while tracking with the referenced estimator the signal
-    /// meter's current one, else the last window's.
-    pub cn0_est_dbhz: f64,
+    /// C/N0 estimate, linear Hz: while tracking with the referenced estimator the signal
+    /// meter's current one, else the last window's ([`ChannelOutput::cn0_est_dbhz`]).
+    pub cn0_est_hz: f64,
     /// PLL noise bandwidth in use (nominal, as configured), Hz.
     pub pll_bw_hz: f64,
     /// DLL noise bandwidth in use, Hz.
@@ -367,6 +367,13 @@ pub struct ChannelOutput {
     pub events: ChannelEvents,
     /// Simulation truth (not an observable).
     pub truth: TruthDiagnostics,
+}
+
+impl ChannelOutput {
+    /// The C/N0 estimate, dB-Hz.
+    pub fn cn0_est_dbhz(&self) -> f64 {
+        hz_to_dbhz(self.cn0_est_hz)
+    }
 }
 
 /// Hot start: the state a completed pull-in and symbol sync would leave.
@@ -760,7 +767,7 @@ impl Channel {
                         * self.phase_residual_smoothed_cyc
             },
             code_rate_cps: self.code_nco.rate_cps(),
-            cn0_est_dbhz: hz_to_dbhz(self.cn0_now_hz().max(1e-3)),
+            cn0_est_hz: self.cn0_now_hz().max(1e-3),
             pll_bw_hz: self.pll_bw_hz,
             dll_bw_hz: self.dll_bw_hz,
             aided: self.state == ChannelState::TrackingAided,

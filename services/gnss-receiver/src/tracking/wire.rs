@@ -46,7 +46,7 @@ pub fn channel_status(
         state: state_code(o.state),
         flags,
         channel,
-        cn0_est_dbhz: o.cn0_est_dbhz,
+        cn0_est_dbhz: o.cn0_est_dbhz(),
         pll_bw_hz: o.pll_bw_hz,
         dll_bw_hz: o.dll_bw_hz,
         phase_residual_cyc: o.phase_residual_cyc,
