@@ -10,6 +10,7 @@ pub mod faults;
 pub mod inproc;
 pub mod install;
 pub mod jssweep;
+pub mod keys;
 pub mod latency;
 pub mod mc;
 pub mod outdir;

@@ -152,6 +152,10 @@ pub const BUILTIN: &[(&str, &str)] = &[
         "paper-table2",
         include_str!("../scenarios/paper-table2.toml"),
     ),
+    (
+        "paper-table2-tracking",
+        include_str!("../scenarios/paper-table2-tracking.toml"),
+    ),
     ("gnss-jump", include_str!("../scenarios/gnss-jump.toml")),
     ("gnss-ramp", include_str!("../scenarios/gnss-ramp.toml")),
     ("car", include_str!("../scenarios/car.toml")),
