@@ -860,7 +860,7 @@ fn busy_nmea_port_is_refused_with_the_key() {
 /// `navbox js-sweep` end to end (unaided 42 Hz, L3OC, a short coarse sweep over two seeds):
 /// it writes `js-sweep.json` with a threshold where the oracle puts it (rule 50.8 dB,
 /// correlator Monte Carlo ~48.6 dB; inside 44..52 dB here), a lock fraction that falls as
-/// J/S rises, and the SVG plot beside it.
+/// J/S rises, the table and the SVG plot beside it.
 #[test]
 fn js_sweep_writes_the_threshold_curve_and_plot() {
     let d = out_dir("js-sweep");
@@ -885,9 +885,11 @@ fn js_sweep_writes_the_threshold_curve_and_plot() {
     assert!(o.status.success(), "{}", stderr_of(&o));
     let j: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("js-sweep.json")).unwrap()).unwrap();
-    let t = f64_at(&j, "/threshold_db");
+    let combos = get(&j, "/combinations").as_array().unwrap();
+    assert_eq!(combos.len(), 1);
+    let t = f64_at(&j, "/combinations/0/declared_loss/js_db");
     assert!((44.0..52.0).contains(&t), "threshold {t} dB");
-    let curve = get(&j, "/curve").as_array().unwrap();
+    let curve = get(&j, "/combinations/0/curve").as_array().unwrap();
     assert_eq!(curve.len(), 3);
     let lock: Vec<f64> = curve
         .iter()
@@ -901,4 +903,76 @@ fn js_sweep_writes_the_threshold_curve_and_plot() {
     }
     let svg = std::fs::read_to_string(d.join("js-sweep.svg")).unwrap();
     assert!(svg.starts_with("<svg") && svg.contains("threshold"));
+    let md = std::fs::read_to_string(d.join("js-sweep.md")).unwrap();
+    assert!(
+        md.contains("navbox js-sweep --aiding none --pll-bw-hz 42"),
+        "{md}"
+    );
+}
+
+/// A grid over two axes is their product in one command, and an axis value the scenarios
+/// do not know is refused by name before anything runs.
+#[test]
+fn js_sweep_runs_the_product_of_its_axes_and_names_a_bad_value() {
+    let d = out_dir("js-sweep-grid");
+    let o = std::process::Command::new(bin("navbox"))
+        .args([
+            "js-sweep",
+            "--aiding",
+            "none,ins",
+            "--jammer-q",
+            "1,2",
+            "--seeds",
+            "1",
+            "--js-db",
+            "30",
+            "--jam-s",
+            "5",
+            "--out",
+        ])
+        .arg(&d)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("js-sweep.json")).unwrap()).unwrap();
+    let combos = get(&j, "/combinations").as_array().unwrap();
+    assert_eq!(combos.len(), 4);
+    let mut seen: Vec<(String, f64)> = combos
+        .iter()
+        .map(|c| {
+            (
+                c["combo"]["aiding"].as_str().unwrap().to_string(),
+                c["combo"]["jammer_q"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    seen.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    assert_eq!(
+        seen,
+        [
+            ("ins".to_string(), 1.0),
+            ("ins".to_string(), 2.0),
+            ("none".to_string(), 1.0),
+            ("none".to_string(), 2.0)
+        ]
+    );
+    for c in combos {
+        // The jammer each combination ran with is the one it says.
+        assert_eq!(c["curve"][0]["runs"], 1);
+    }
+    let o = std::process::Command::new(bin("navbox"))
+        .args([
+            "js-sweep",
+            "--aiding",
+            "ins",
+            "--set",
+            "gnss.tracking.pll.no_such_key=1",
+            "--out",
+        ])
+        .arg(out_dir("js-sweep-bad"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(stderr_of(&o).contains("no_such_key"), "{}", stderr_of(&o));
 }

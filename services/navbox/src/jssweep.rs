@@ -1,25 +1,38 @@
-//! `navbox js-sweep`: the receiver's jamming tolerance, measured on the closed loop.
+//! `navbox js-sweep`: the receiver's jamming tolerance, measured on the closed loop, over the
+//! axes that decide it (aiding, bandwidth, oscillator, discriminator, clock estimate,
+//! jammer spectrum), one command.
 //!
-//! Each point of the curve is a set of in-process runs (the same runner and services as the
+//! Each point of a curve is a set of in-process runs (the same runner and services as the
 //! deployed system, [`crate::inproc::run_in_process`]) of the paper's 50 g trajectory
-//! (`paper-hd`, tactical IMU, the EKF) with the tracking receiver, every channel on one signal (L3OC unless told), an isotropic
-//! antenna (every satellite at the nominal 45 dB-Hz, so the J/S axis means what the oracle's
-//! does), and a broadband jammer (Q = 2) that steps, over one second, from nothing to the
-//! point's J/S at `t_on` and stays there. `t_on` comes after the loops have settled in the
-//! mode under test: aided by the EKF only once the aiding is valid
-//! (`nav.integration.aiding_settle_s` = 30 s, plus the engage time), aided by the truth or
-//! unaided after 10 s.
+//! (`paper-hd`, tactical IMU, the EKF) with the tracking receiver, every channel on one
+//! signal (L3OC unless told), an isotropic antenna (every satellite at the nominal 45 dB-Hz,
+//! so the J/S axis means what the oracle's does), and a jammer of spectral separation Q
+//! (2 broadband unless told) that steps, over one second, from nothing to the point's J/S
+//! at `t_on` and stays there. `t_on` comes after the loops have settled in the mode under
+//! test: aided by the EKF only once the aiding is valid (`nav.integration.aiding_settle_s`
+//! = 30 s, plus the engage time), aided by the truth or unaided after 10 s.
 //!
-//! ## Criterion (stated, as the issue asks)
-//! The first loss of lock of each channel that was tracking at `t_on`, after the jammer's
-//! ramp: its rate per channel-minute is estimated over all seeds as (first losses) /
-//! (channel-minutes exposed until the first loss or the end), the exponential-hazard
+//! A sweep is a list of [`Combo`]s (the CLI makes the product of its axis lists); every
+//! run of every combination goes through one work queue on all threads, in rounds: the
+//! first round runs each combination's points, later rounds add points where the
+//! thresholds need them ([`JsPlan::Adaptive`]).
+//!
+//! ## Criteria (stated, as the issue asks), both from the same runs
+//! - **Declared loss**: the first loss of lock (`LOSS_OF_LOCK`) of each channel that was
+//!   tracking at `t_on`, after the jammer's ramp.
+//! - **True slip**: the first `TRUTH_SLIP` event of each such channel (simulation truth: the
+//!   channel's true carrier-phase error, averaged over 200 ms, jumped by more than half a
+//!   cycle; the oracle's Monte-Carlo criterion).
+//!
+//! For each, the rate per channel-minute is estimated over all seeds as (first events) /
+//! (channel-minutes exposed until the first event or the end), the exponential-hazard
 //! maximum-likelihood estimate with censoring. The threshold is the J/S at which that rate
 //! crosses 1 per minute (the oracle's correlator Monte Carlo used "first-slip rate 1/min"),
 //! interpolated in log rate between the points that bracket it. The lock fraction (status
 //! samples with valid observables) is reported beside it.
 
 use crate::inproc::run_in_process;
+use crate::keys;
 use crate::scenario::{Scenario, load};
 use gnss_receiver::sim::jamming::cn0_eff_hz;
 use gnss_receiver::sim::signals::Signal;
@@ -27,13 +40,29 @@ use navbox_protocol::{
     ChannelStatus, TrackingEvent, channel_flags, loss_reason, tracking_event_kind,
 };
 use serde::{Deserialize, Serialize};
+use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+/// `navbox_protocol::tracking_event_kind::TRUTH_SLIP` (a simulation-only event: a channel's
+/// true carrier-phase error, averaged over 200 ms, jumped by more than half a cycle). The
+/// lead adds it to the protocol; until then it is defined here and no receiver emits it, so
+/// the true-slip figures read zero (and say so). When it lands, use the protocol's constant.
+pub const TRUTH_SLIP: u8 = 6;
+const _: () = assert!(
+    TRUTH_SLIP != tracking_event_kind::ACQUIRED
+        && TRUTH_SLIP != tracking_event_kind::TRACKING_STARTED
+        && TRUTH_SLIP != tracking_event_kind::LOSS_OF_LOCK
+        && TRUTH_SLIP != tracking_event_kind::AIDING_ENGAGED
+        && TRUTH_SLIP != tracking_event_kind::AIDING_DROPPED
+);
+
 /// What aids the loops.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum SweepAiding {
     /// Unaided: the nav computer's aiding never becomes valid; the swept bandwidth is the
@@ -45,41 +74,139 @@ pub enum SweepAiding {
     Truth,
 }
 
-/// One sweep's settings.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct SweepConfig {
-    pub aiding: SweepAiding,
-    /// PLL noise bandwidth in the mode under test, Hz.
-    pub pll_bw_hz: f64,
-    pub signal: Signal,
-    /// Seeds per J/S point (first seed `seed0`).
-    pub seeds: u64,
-    pub seed0: u64,
-    /// The J/S points, dB.
-    pub js_db: Vec<f64>,
-    /// How long each point is jammed, s.
-    pub jam_s: f64,
-    /// Declared aiding-link latency (`nav.aiding_delay_s`), ms: the injected aiding delay.
-    pub aiding_delay_ms: f64,
-    /// The receiver extrapolates the aiding to each interval (`false`: naive).
-    pub extrapolation: bool,
-    /// Worker threads.
-    pub threads: usize,
-    /// Further scenario overrides (`KEY=VALUE`, applied last: e.g. the clock loop's
-    /// bandwidth).
-    pub extra: Vec<String>,
+impl SweepAiding {
+    pub fn name(self) -> &'static str {
+        match self {
+            SweepAiding::None => "none",
+            SweepAiding::Ins => "ins",
+            SweepAiding::Truth => "truth",
+        }
+    }
+    pub fn aided(self) -> bool {
+        self != SweepAiding::None
+    }
 }
 
-/// The jammer's spectral separation (broadband noise).
-const JAMMER_Q: f64 = 2.0;
-/// The nominal C/N0 of every satellite (isotropic antenna), dB-Hz.
-const CN0_DBHZ: f64 = 45.0;
-/// The jammer's ramp from nothing to the point's J/S, s.
-const RAMP_S: f64 = 1.0;
-/// The threshold's loss rate, per channel-minute.
-const CRITERION_PER_MIN: f64 = 1.0;
+/// The receiver oscillator (`gnss.signals.clock.oscillator`, see [`keys::OSCILLATOR`]).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum Oscillator {
+    Tcxo,
+    Ocxo,
+    Rubidium,
+    Ideal,
+    Paper,
+    Custom,
+}
 
-impl SweepConfig {
+impl Oscillator {
+    pub fn name(self) -> &'static str {
+        match self {
+            Oscillator::Tcxo => "tcxo",
+            Oscillator::Ocxo => "ocxo",
+            Oscillator::Rubidium => "rubidium",
+            Oscillator::Ideal => "ideal",
+            Oscillator::Paper => "paper",
+            Oscillator::Custom => "custom",
+        }
+    }
+}
+
+/// The pilot PLL discriminator ([`keys::PLL_DISCRIMINATOR_PILOT`]).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum Discriminator {
+    NormalisedCoherent,
+    NormalisedAtan2,
+    Atan2,
+}
+
+impl Discriminator {
+    pub fn name(self) -> &'static str {
+        match self {
+            Discriminator::NormalisedCoherent => "normalised-coherent",
+            Discriminator::NormalisedAtan2 => "normalised-atan2",
+            Discriminator::Atan2 => "atan2",
+        }
+    }
+    fn of_name(s: &str) -> Option<Discriminator> {
+        serde_json::from_value(Value::String(s.to_string())).ok()
+    }
+}
+
+/// The receiver clock in the aided loops ([`keys::CLOCK_AIDING`]).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum ClockAxis {
+    /// Estimated once, common to all channels.
+    Common,
+    /// Not estimated: each aided channel tracks it in its own loop (at
+    /// `aided_without_clock_bw_hz`).
+    None,
+}
+
+impl ClockAxis {
+    pub fn name(self) -> &'static str {
+        match self {
+            ClockAxis::Common => "common",
+            ClockAxis::None => "none",
+        }
+    }
+    /// The scenario value of this choice (the one mapping, in [`keys`]).
+    pub fn scenario_value(self) -> &'static str {
+        match self {
+            ClockAxis::Common => keys::CLOCK_AIDING_COMMON,
+            ClockAxis::None => keys::CLOCK_AIDING_NONE,
+        }
+    }
+    /// The choice a scenario value means (`None`: not one of ours).
+    pub fn of_scenario_value(v: &str) -> Option<ClockAxis> {
+        [ClockAxis::Common, ClockAxis::None]
+            .into_iter()
+            .find(|c| c.scenario_value() == v)
+    }
+}
+
+/// One combination of the sweep's axes. `None` axes are left as the base scenario has them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Combo {
+    pub aiding: SweepAiding,
+    /// PLL noise bandwidth of the mode under test, Hz: the unaided loop's for `none`; the
+    /// aided loop's otherwise (`aided_bw_hz`, or `aided_without_clock_bw_hz` when the clock
+    /// is not estimated).
+    pub pll_bw_hz: f64,
+    pub oscillator: Option<Oscillator>,
+    pub discriminator: Option<Discriminator>,
+    /// Aided combinations only (`None` for unaided ones: the clock estimate serves the aided
+    /// loops).
+    pub clock: Option<ClockAxis>,
+    /// The jammer's spectral separation Q (1 narrowband, 2 broadband noise).
+    pub jammer_q: f64,
+    /// The receiver extrapolates the aiding to each interval (`false`: naive).
+    pub extrapolation: bool,
+}
+
+/// The nominal C/N0 of every satellite (isotropic antenna), dB-Hz.
+pub const CN0_DBHZ: f64 = 45.0;
+/// The jammer's ramp from nothing to the point's J/S, s.
+pub const RAMP_S: f64 = 1.0;
+/// The threshold's event rate, per channel-minute.
+pub const CRITERION_PER_MIN: f64 = 1.0;
+/// The base scenario of every sweep run.
+pub const BASE_SCENARIO: &str = "paper-hd";
+/// The limits of an adaptive sweep's J/S points, dB.
+pub const JS_LIMITS_DB: (f64, f64) = (10.0, 100.0);
+/// Rounds an adaptive sweep adds after its first.
+pub const MAX_ADAPTIVE_ROUNDS: usize = 6;
+
+impl Combo {
     /// When the jammer starts, s.
     pub fn t_on_s(&self) -> f64 {
         match self.aiding {
@@ -88,82 +215,213 @@ impl SweepConfig {
         }
     }
 
-    /// The scenario of one point and seed.
-    pub fn scenario(&self, js_db: f64, seed: u64) -> Result<Scenario, String> {
+    /// The scenario key the swept bandwidth is written to.
+    pub fn bandwidth_key(&self) -> &'static str {
+        match (self.aiding, self.clock) {
+            (SweepAiding::None, _) => keys::PLL_UNAIDED_BW_HZ,
+            (_, Some(ClockAxis::None)) => keys::PLL_AIDED_WITHOUT_CLOCK_BW_HZ,
+            _ => keys::PLL_AIDED_BW_HZ,
+        }
+    }
+
+    /// Fill an aided combination's unset clock axis from the base scenario (so the swept
+    /// bandwidth goes to the key the loops use); unaided combinations have none.
+    pub fn normalised(mut self, base: &Scenario) -> Combo {
+        if !self.aiding.aided() {
+            self.clock = None;
+        } else if self.clock.is_none() {
+            self.clock = keys::resolved(base, keys::CLOCK_AIDING)
+                .as_str()
+                .and_then(ClockAxis::of_scenario_value);
+        }
+        self
+    }
+
+    /// The overrides of one run (applied to [`BASE_SCENARIO`]); the settings' own
+    /// overrides come last.
+    pub fn overrides(&self, s: &SweepSettings, js_db: f64, seed: u64) -> Vec<String> {
+        use keys::{set, set_str};
         let t_on = self.t_on_s();
-        let sig = serde_json::to_value(self.signal)
+        let sig = serde_json::to_value(s.signal)
             .ok()
             .and_then(|v| v.as_str().map(str::to_string))
             .unwrap_or_default();
-        let delay_s = (self.aiding_delay_ms * 1e-3).max(1e-6);
-        let mut set = vec![
-            format!("duration_s={}", t_on + self.jam_s),
-            format!("seed={seed}"),
-            "nav.filter=\"ekf\"".to_string(),
-            "gnss.mode=\"tracking\"".to_string(),
-            format!("gnss.signals.signal_gps=\"{sig}\""),
-            format!("gnss.signals.signal_glonass=\"{sig}\""),
-            "gnss.signals.antenna_gain_db=[[0.0, 0.0], [90.0, 0.0]]".to_string(),
-            format!(
-                "gnss.jammers=[{{js_profile_db = [[0.0, -200.0], [{t_on}, -200.0], [{}, {js_db}]], q = {JAMMER_Q}}}]",
-                t_on + RAMP_S
+        let delay_s = (s.aiding_delay_ms * 1e-3).max(1e-6);
+        let mut v = vec![
+            set(keys::DURATION_S, t_on + s.jam_s),
+            set(keys::SEED, seed),
+            set_str(keys::NAV_FILTER, "ekf"),
+            set_str(keys::GNSS_MODE, "tracking"),
+            set_str(keys::SIGNAL_GPS, &sig),
+            set_str(keys::SIGNAL_GLONASS, &sig),
+            set(keys::ANTENNA_GAIN_DB, "[[0.0, 0.0], [90.0, 0.0]]"),
+            set(
+                keys::JAMMERS,
+                format!(
+                    "[{{js_profile_db = [[0.0, -200.0], [{t_on}, -200.0], [{}, {js_db}]], q = {}}}]",
+                    t_on + RAMP_S,
+                    self.jammer_q
+                ),
             ),
-            format!("nav.aiding_delay_s={delay_s}"),
+            set(keys::AIDING_DELAY_S, delay_s),
             // The aiding must not go stale because of the injected delay itself.
-            format!(
-                "gnss.tracking.aiding_max_age_s={}",
-                (delay_s + 0.05).min(1.0)
-            ),
-            format!("gnss.tracking.aiding_extrapolation={}", self.extrapolation),
+            set(keys::AIDING_MAX_AGE_S, (delay_s + 0.05).min(1.0)),
+            set(keys::AIDING_EXTRAPOLATION, self.extrapolation),
         ];
-        set.extend(self.extra.iter().cloned());
         match self.aiding {
-            SweepAiding::None => {
-                set.push("nav.integration.aiding_settle_s=3600".into());
-                set.push(format!(
-                    "gnss.tracking.pll.unaided_bw_hz={}",
-                    self.pll_bw_hz
-                ));
-            }
-            SweepAiding::Ins => {
-                set.push(format!("gnss.tracking.pll.aided_bw_hz={}", self.pll_bw_hz));
-            }
-            SweepAiding::Truth => {
-                set.push("gnss.tracking.aiding_source=\"truth\"".into());
-                set.push(format!("gnss.tracking.pll.aided_bw_hz={}", self.pll_bw_hz));
-            }
+            SweepAiding::None => v.push(set(keys::AIDING_SETTLE_S, 3600.0)),
+            SweepAiding::Ins => {}
+            SweepAiding::Truth => v.push(set_str(keys::AIDING_SOURCE, "truth")),
         }
-        load("paper-hd", &set).map_err(|e| e.to_string())
+        v.push(set(self.bandwidth_key(), self.pll_bw_hz));
+        if let Some(o) = self.oscillator {
+            v.push(set_str(keys::OSCILLATOR, o.name()));
+        }
+        if let Some(d) = self.discriminator {
+            v.push(set_str(keys::PLL_DISCRIMINATOR_PILOT, d.name()));
+        }
+        if let Some(c) = self.clock {
+            v.push(set_str(keys::CLOCK_AIDING, c.scenario_value()));
+        }
+        v.extend(s.extra.iter().cloned());
+        v
+    }
+
+    /// The scenario of one point and seed.
+    pub fn scenario(&self, s: &SweepSettings, js_db: f64, seed: u64) -> Result<Scenario, String> {
+        load(BASE_SCENARIO, &self.overrides(s, js_db, seed)).map_err(|e| e.to_string())
     }
 
     /// Effective C/N0 of the swept signal at J/S `js_db`, dB-Hz.
-    pub fn cn0_eff_dbhz(&self, js_db: f64) -> f64 {
-        let rc = self.signal.params().chip_rate_cps;
+    pub fn cn0_eff_dbhz(&self, signal: Signal, js_db: f64) -> f64 {
+        let rc = signal.params().chip_rate_cps;
         let c = cn0_eff_hz(
             10f64.powf(CN0_DBHZ / 10.0),
-            10f64.powf(js_db / 10.0) / JAMMER_Q,
+            10f64.powf(js_db / 10.0) / self.jammer_q,
             rc,
         );
         10.0 * c.log10()
     }
+
+    /// The default J/S range of this combination, dB: unaided 40..56, aided 54..72 at
+    /// Q = 2, moved by 10 log10(Q / 2) (a J/S is worth Q times more at another Q).
+    pub fn default_range_db(&self) -> (f64, f64) {
+        let (lo, hi) = if self.aiding.aided() {
+            (54.0, 72.0)
+        } else {
+            (40.0, 56.0)
+        };
+        let shift = (10.0 * (self.jammer_q / 2.0).log10()).round();
+        (lo + shift, hi + shift)
+    }
+}
+
+/// The axis lists of a sweep; [`product`] makes its combinations.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Axes {
+    pub aiding: Vec<SweepAiding>,
+    /// The aided loops' bandwidths, Hz (for `ins` and `truth`).
+    pub aided_bw_hz: Vec<f64>,
+    /// The unaided loop's bandwidths, Hz (for `none`).
+    pub unaided_bw_hz: Vec<f64>,
+    /// `None`: the base scenario's value.
+    pub oscillator: Vec<Option<Oscillator>>,
+    pub discriminator: Vec<Option<Discriminator>>,
+    pub clock: Vec<Option<ClockAxis>>,
+    pub jammer_q: Vec<f64>,
+    pub extrapolation: bool,
+}
+
+/// Every combination of the axes, in the order aiding, oscillator, discriminator, clock,
+/// Q, bandwidth. An unaided combination takes the unaided bandwidths and no clock axis
+/// (the clock estimate serves the aided loops), so it is not repeated per clock choice.
+pub fn product(a: &Axes) -> Vec<Combo> {
+    let mut out = Vec::new();
+    for &aiding in &a.aiding {
+        let (bws, clocks): (&[f64], Vec<Option<ClockAxis>>) = if aiding.aided() {
+            (&a.aided_bw_hz, a.clock.clone())
+        } else {
+            (&a.unaided_bw_hz, vec![None])
+        };
+        for &oscillator in &a.oscillator {
+            for &discriminator in &a.discriminator {
+                for &clock in &clocks {
+                    for &jammer_q in &a.jammer_q {
+                        for &pll_bw_hz in bws {
+                            out.push(Combo {
+                                aiding,
+                                pll_bw_hz,
+                                oscillator,
+                                discriminator,
+                                clock,
+                                jammer_q,
+                                extrapolation: a.extrapolation,
+                            });
+                        }
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// How the J/S points of each combination are chosen.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum JsPlan {
+    /// Exactly these points for every combination (`--js-db`).
+    Fixed { js_db: Vec<f64> },
+    /// Each combination's default range at `step_db`, then, in further rounds (at most
+    /// [`MAX_ADAPTIVE_ROUNDS`]), points beyond the range until each threshold is bracketed
+    /// (up to four `step_db` steps further a round), and points at `fine_db` around each bracketed
+    /// crossing (the bracketing points' interval and one step either side). `step_db = fine_db = 1`: the plain 1 dB
+    /// sweep; `step_db = 2, fine_db = 1`: coarse, then fine around the crossing.
+    Adaptive { step_db: f64, fine_db: f64 },
+}
+
+/// Settings common to every combination of a sweep.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SweepSettings {
+    pub signal: Signal,
+    /// Seeds per J/S point (first seed `seed0`).
+    pub seeds: u64,
+    pub seed0: u64,
+    pub plan: JsPlan,
+    /// How long each point is jammed, s.
+    pub jam_s: f64,
+    /// Declared aiding-link latency (`nav.aiding_delay_s`), ms: the injected aiding delay.
+    pub aiding_delay_ms: f64,
+    /// Worker threads.
+    pub threads: usize,
+    /// Further scenario overrides (`KEY=VALUE`, applied last).
+    pub extra: Vec<String>,
 }
 
 /// What one run measured in its jammed window.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct WindowStats {
     /// Channels tracking at the jammer's onset.
     pub channels: u64,
-    /// Of them, those that lost lock after the ramp.
+    /// Of them, those that declared a loss of lock after the ramp.
     pub first_losses: u64,
-    /// Channel-minutes exposed (to the first loss, or the end).
+    /// Channel-minutes exposed (to the first declared loss, or the end).
     pub exposure_min: f64,
+    /// Of them, those whose true carrier phase slipped after the ramp (`TRUTH_SLIP`).
+    pub first_truth_slips: u64,
+    /// Channel-minutes exposed (to the first true slip, or the end).
+    pub truth_exposure_min: f64,
     /// Status samples of those channels in the window, and of them tracking / aided.
     pub samples: u64,
     pub tracking_samples: u64,
     pub aided_samples: u64,
-    /// Every loss of lock in the window (a channel can lose, reacquire and lose again).
+    /// Every declared loss of lock and every true slip in the window (a channel can lose,
+    /// reacquire and lose again).
     pub losses: u64,
-    /// The first losses by reason: the C/N0 estimate below the mode's floor, the
+    pub truth_slips: u64,
+    /// The first declared losses by reason: the C/N0 estimate below the mode's floor, the
     /// phase-lock indicator, anything else (code lock, pull-in, overlay).
     pub first_loss_low_cn0: u64,
     pub first_loss_phase_lock: u64,
@@ -175,10 +433,13 @@ impl WindowStats {
         self.channels += o.channels;
         self.first_losses += o.first_losses;
         self.exposure_min += o.exposure_min;
+        self.first_truth_slips += o.first_truth_slips;
+        self.truth_exposure_min += o.truth_exposure_min;
         self.samples += o.samples;
         self.tracking_samples += o.tracking_samples;
         self.aided_samples += o.aided_samples;
         self.losses += o.losses;
+        self.truth_slips += o.truth_slips;
         self.first_loss_low_cn0 += o.first_loss_low_cn0;
         self.first_loss_phase_lock += o.first_loss_phase_lock;
         self.first_loss_other += o.first_loss_other;
@@ -186,7 +447,8 @@ impl WindowStats {
 }
 
 /// The window statistics of one run's status and event streams; jammer on at `t_on_s`
-/// (ramp `RAMP_S`), run end `t_end_s`.
+/// (ramp [`RAMP_S`]), run end `t_end_s`. Each channel tracking at the onset counts its
+/// first declared loss and its first true slip separately, each with its own exposure.
 pub fn window_stats(
     status: &[ChannelStatus],
     events: &[TrackingEvent],
@@ -212,16 +474,20 @@ pub fn window_stats(
         channels: tracked.len() as u64,
         ..Default::default()
     };
+    let minutes = |until: u64| (until.saturating_sub(from)) as f64 * 1e-9 / 60.0;
     for sat in &tracked {
-        let losses: Vec<&TrackingEvent> = events
-            .iter()
-            .filter(|e| {
-                (e.system, e.prn) == *sat
-                    && e.kind == tracking_event_kind::LOSS_OF_LOCK
-                    && e.header.t_valid_ns > from
-                    && e.header.t_valid_ns <= end
-            })
-            .collect();
+        let of_kind = |kind: u8| -> Vec<&TrackingEvent> {
+            events
+                .iter()
+                .filter(|e| {
+                    (e.system, e.prn) == *sat
+                        && e.kind == kind
+                        && e.header.t_valid_ns > from
+                        && e.header.t_valid_ns <= end
+                })
+                .collect()
+        };
+        let losses = of_kind(tracking_event_kind::LOSS_OF_LOCK);
         w.losses += losses.len() as u64;
         let until = match losses.first() {
             Some(e) => {
@@ -235,7 +501,17 @@ pub fn window_stats(
             }
             None => end,
         };
-        w.exposure_min += (until.saturating_sub(from)) as f64 * 1e-9 / 60.0;
+        w.exposure_min += minutes(until);
+        let slips = of_kind(TRUTH_SLIP);
+        w.truth_slips += slips.len() as u64;
+        let until = match slips.first() {
+            Some(e) => {
+                w.first_truth_slips += 1;
+                e.header.t_valid_ns
+            }
+            None => end,
+        };
+        w.truth_exposure_min += minutes(until);
         for s in status.iter().filter(|s| {
             (s.system, s.prn) == *sat && s.header.t_valid_ns > from && s.header.t_valid_ns <= end
         }) {
@@ -247,14 +523,17 @@ pub fn window_stats(
     w
 }
 
-/// One point of the curve.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+/// One point of a curve.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CurvePoint {
     pub js_db: f64,
     /// (C/N0)_eff of the swept signal at 45 dB-Hz nominal, dB-Hz.
     pub cn0_eff_dbhz: f64,
-    /// First losses of lock per channel-minute (the criterion's statistic).
-    pub first_loss_rate_per_min: f64,
+    /// First declared losses of lock per channel-minute (`null`: no channel exposed).
+    pub first_loss_rate_per_min: Option<f64>,
+    /// First true slips per channel-minute (`null`: no channel exposed).
+    pub first_slip_rate_per_min: Option<f64>,
     /// Fraction of status samples tracking, and tracking aided.
     pub lock_fraction: f64,
     pub aided_fraction: f64,
@@ -263,128 +542,470 @@ pub struct CurvePoint {
     pub runs: u64,
 }
 
-/// `js-sweep.json`.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct SweepReport {
-    pub config: SweepConfig,
-    pub criterion: String,
-    /// The J/S at which the criterion is crossed, dB; None if not inside the swept range
-    /// (`threshold_note` says which side).
-    pub threshold_db: Option<f64>,
-    pub threshold_note: String,
-    /// (C/N0)_eff at the threshold, dB-Hz.
-    pub threshold_cn0_eff_dbhz: Option<f64>,
+/// Which of the two criteria.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Criterion {
+    DeclaredLoss,
+    TruthSlip,
+}
+
+impl CurvePoint {
+    pub fn rate(&self, c: Criterion) -> Option<f64> {
+        match c {
+            Criterion::DeclaredLoss => self.first_loss_rate_per_min,
+            Criterion::TruthSlip => self.first_slip_rate_per_min,
+        }
+    }
+}
+
+/// A threshold by one criterion.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Threshold {
+    /// The J/S at which the criterion is crossed, dB; `null` if not inside the swept
+    /// points (`note` says which side, or that no such event was seen).
+    pub js_db: Option<f64>,
+    /// (C/N0)_eff at it, dB-Hz.
+    pub cn0_eff_dbhz: Option<f64>,
+    pub note: String,
+}
+
+/// The oracle's and the paper's figures for a combination (where they have one).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OracleFigures {
+    /// The rule 3 sigma + theta_e <= 90 deg (thermal jitter Bn / (C/N0) of a pilot PLL,
+    /// the third-order loop's dynamic error at the worst LOS jerk for unaided loops, none
+    /// for aided ones; no oscillator), as J/S at 45 dB-Hz and this Q, dB; `null` for a
+    /// data signal or a second-order loop.
+    pub rule_js_db: Option<f64>,
+    pub rule_cn0_eff_dbhz: Option<f64>,
+    /// The oracle's correlator-level Monte Carlo (thermal only, ideal aiding, first-slip
+    /// rate 1/min on 200 ms means), dB, where it has this setting.
+    pub mc_js_db: Option<f64>,
+    pub mc_source: Option<String>,
+    /// The paper's figure `[min, max]`, dB (its Q is not stated).
+    pub paper_js_db: Option<[f64; 2]>,
+}
+
+/// One combination's result.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ComboReport {
+    /// A readable unique name: `<aiding>-<bw>hz-<oscillator>-<discriminator>[-clock-<c>]-q<Q>[-no-extrapolation]`.
+    pub id: String,
+    pub combo: Combo,
+    /// The key the bandwidth was written to.
+    pub bandwidth_key: String,
+    /// What the combination's scenario ran, read back from it (`keys::RESOLVED_KEYS`).
+    pub resolved: BTreeMap<String, Value>,
+    /// The oscillator and discriminator that ran (named from `resolved`).
+    pub oscillator: String,
+    pub discriminator: String,
+    /// `navbox js-sweep` for this combination alone.
+    pub command: String,
+    pub t_on_s: f64,
     pub curve: Vec<CurvePoint>,
-    /// The oracle's figures for this setting (rule of thumb and correlator Monte Carlo).
-    pub oracle: String,
+    pub declared_loss: Threshold,
+    pub truth_slip: Threshold,
+    pub oracle: OracleFigures,
+    pub runs: u64,
+}
+
+/// The criteria, in words.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Criteria {
+    pub rate_per_min: f64,
+    pub declared_loss: String,
+    pub truth_slip: String,
+}
+
+/// `js-sweep.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridReport {
+    pub base_scenario: String,
+    pub settings: SweepSettings,
+    pub criteria: Criteria,
+    pub combinations: Vec<ComboReport>,
+    /// `TRUTH_SLIP` events seen over every run (0: the receiver emits none yet, and every
+    /// true-slip threshold is `null`).
+    pub truth_slip_events: u64,
+    pub notes: Vec<String>,
+    /// The command that made it.
+    pub command: String,
+    pub runs: u64,
     pub wall_s: f64,
 }
 
-/// Run the sweep; `progress` is called after each run with (done, total).
-pub fn run_sweep(
-    cfg: &SweepConfig,
-    progress: &(dyn Fn(usize, usize) + Sync),
-) -> anyhow::Result<SweepReport> {
-    let t0 = std::time::Instant::now();
-    let jobs: Vec<(usize, u64)> = (0..cfg.js_db.len())
-        .flat_map(|i| (0..cfg.seeds).map(move |k| (i, k)))
-        .collect();
-    // Fail fast on a bad setting, before any thread starts.
-    cfg.scenario(cfg.js_db[0], cfg.seed0)
-        .map_err(|e| anyhow::anyhow!("js-sweep: {e}"))?;
-    let next = AtomicUsize::new(0);
-    let done = AtomicUsize::new(0);
-    let results: Mutex<Vec<anyhow::Result<(usize, WindowStats)>>> = Mutex::new(Vec::new());
-    std::thread::scope(|s| {
-        for _ in 0..cfg.threads.max(1) {
-            s.spawn(|| {
-                loop {
-                    let j = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&(i, k)) = jobs.get(j) else {
-                        break;
-                    };
-                    let r = (|| {
-                        let sc = cfg
-                            .scenario(cfg.js_db[i], cfg.seed0 + k)
-                            .map_err(|e| anyhow::anyhow!("js-sweep: {e}"))?;
-                        let run = run_in_process(&sc)?;
-                        let w = window_stats(
-                            &run.tracking_status,
-                            &run.tracking_events,
-                            cfg.t_on_s(),
-                            sc.duration_s,
-                        );
-                        Ok((i, w))
-                    })();
-                    results.lock().unwrap_or_else(|p| p.into_inner()).push(r);
-                    progress(done.fetch_add(1, Ordering::Relaxed) + 1, jobs.len());
-                }
-            });
-        }
-    });
-    let mut per_point = vec![(WindowStats::default(), 0u64); cfg.js_db.len()];
-    for r in results.into_inner().unwrap_or_else(|p| p.into_inner()) {
-        let (i, w) = r?;
-        per_point[i].0.add(&w);
-        per_point[i].1 += 1;
+impl GridReport {
+    /// The combination with this id.
+    pub fn find(&self, id: &str) -> Option<&ComboReport> {
+        self.combinations.iter().find(|c| c.id == id)
     }
-    let mut curve: Vec<CurvePoint> = cfg
-        .js_db
+}
+
+/// One run to do.
+#[derive(Debug, Clone, Copy)]
+struct Job {
+    combo: usize,
+    js_db: f64,
+    seed: u64,
+}
+
+/// A J/S value as a map key (0.001 dB resolution).
+fn js_key(js_db: f64) -> i64 {
+    (js_db * 1000.0).round() as i64
+}
+
+/// Run every combination; `progress(done, planned)` after each run (`planned` grows when
+/// a round adds points). `command` is recorded as the grid's command.
+pub fn run_grid(
+    combos: &[Combo],
+    s: &SweepSettings,
+    command: &str,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> anyhow::Result<GridReport> {
+    let t0 = std::time::Instant::now();
+    if combos.is_empty() {
+        anyhow::bail!("js-sweep: no combination to run");
+    }
+    let base = load(BASE_SCENARIO, &s.extra).map_err(|e| anyhow::anyhow!("js-sweep: {e}"))?;
+    let combos: Vec<Combo> = combos.iter().map(|c| c.clone().normalised(&base)).collect();
+    // Fail fast on a bad setting, before any thread starts: every combination's scenario.
+    let mut firsts = Vec::with_capacity(combos.len());
+    for c in &combos {
+        let p = initial_points(c, &s.plan)
+            .first()
+            .copied()
+            .ok_or_else(|| anyhow::anyhow!("js-sweep: no J/S point"))?;
+        let sc = c
+            .scenario(s, p, s.seed0)
+            .map_err(|e| anyhow::anyhow!("js-sweep ({}): {e}", describe(c)))?;
+        firsts.push(sc);
+    }
+    let mut stats: BTreeMap<(usize, i64), (f64, WindowStats, u64)> = BTreeMap::new();
+    let mut planned = 0usize;
+    let done = AtomicUsize::new(0);
+    let mut round: Vec<(usize, f64)> = combos
         .iter()
-        .zip(per_point)
-        .map(|(&js, (w, runs))| CurvePoint {
-            js_db: js,
-            cn0_eff_dbhz: cfg.cn0_eff_dbhz(js),
-            first_loss_rate_per_min: if w.exposure_min > 0.0 {
-                w.first_losses as f64 / w.exposure_min
-            } else {
-                f64::INFINITY
-            },
-            lock_fraction: w.tracking_samples as f64 / w.samples.max(1) as f64,
-            aided_fraction: w.aided_samples as f64 / w.samples.max(1) as f64,
-            window: w,
-            runs,
-        })
+        .enumerate()
+        .flat_map(|(i, c)| initial_points(c, &s.plan).into_iter().map(move |p| (i, p)))
         .collect();
-    curve.sort_by(|a, b| a.js_db.total_cmp(&b.js_db));
-    let (threshold_db, threshold_note) = threshold(&curve);
-    Ok(SweepReport {
-        threshold_cn0_eff_dbhz: threshold_db.map(|t| cfg.cn0_eff_dbhz(t)),
-        config: cfg.clone(),
-        criterion: format!(
-            "first loss of lock per channel-minute crosses {CRITERION_PER_MIN} (exponential-hazard \
-             MLE over seeds: first losses / exposed channel-minutes; channels tracking at the \
-             jammer's onset, counted from the end of its {RAMP_S} s ramp)"
-        ),
-        threshold_db,
-        threshold_note,
-        curve,
-        oracle: oracle_note(cfg),
+    let mut rounds = 0;
+    while !round.is_empty() {
+        rounds += 1;
+        let jobs: Vec<Job> = round
+            .iter()
+            .flat_map(|&(combo, js_db)| {
+                (0..s.seeds).map(move |k| Job {
+                    combo,
+                    js_db,
+                    seed: s.seed0 + k,
+                })
+            })
+            .collect();
+        planned += jobs.len();
+        let planned_now = planned;
+        let results = run_jobs(&combos, s, &jobs, &|| {
+            progress(done.fetch_add(1, Ordering::Relaxed) + 1, planned_now)
+        })?;
+        for (job, w) in results {
+            let e = stats.entry((job.combo, js_key(job.js_db))).or_insert((
+                job.js_db,
+                WindowStats::default(),
+                0,
+            ));
+            e.1.add(&w);
+            e.2 += 1;
+        }
+        round.clear();
+        if let JsPlan::Adaptive { step_db, fine_db } = s.plan
+            && rounds <= MAX_ADAPTIVE_ROUNDS
+        {
+            for (i, c) in combos.iter().enumerate() {
+                let curve = curve_of(c, s.signal, &stats, i);
+                for p in more_points(&curve, step_db, fine_db) {
+                    round.push((i, p));
+                }
+            }
+        }
+    }
+    let truth_slip_events: u64 = stats.values().map(|(_, w, _)| w.truth_slips).sum();
+    let mut reports = Vec::with_capacity(combos.len());
+    let mut ids: BTreeMap<String, usize> = BTreeMap::new();
+    for (i, (c, sc)) in combos.iter().zip(&firsts).enumerate() {
+        let curve = curve_of(c, s.signal, &stats, i);
+        let declared = threshold_of(&curve, Criterion::DeclaredLoss, c, s.signal, true);
+        let truth = threshold_of(
+            &curve,
+            Criterion::TruthSlip,
+            c,
+            s.signal,
+            truth_slip_events > 0,
+        );
+        let resolved: BTreeMap<String, Value> = keys::RESOLVED_KEYS
+            .iter()
+            .map(|k| (k.to_string(), keys::resolved(sc, k)))
+            .collect();
+        let oscillator = keys::oscillator_name(sc);
+        let discriminator = keys::resolved(sc, keys::PLL_DISCRIMINATOR_PILOT)
+            .as_str()
+            .unwrap_or("?")
+            .to_string();
+        let mut id = combo_id(c, &oscillator, &discriminator);
+        let n = ids.entry(id.clone()).or_insert(0);
+        *n += 1;
+        if *n > 1 {
+            id = format!("{id}-{n}");
+        }
+        reports.push(ComboReport {
+            runs: curve.iter().map(|p| p.runs).sum(),
+            oracle: oracle_figures(c, s.signal, sc, &discriminator),
+            id,
+            bandwidth_key: c.bandwidth_key().to_string(),
+            command: combo_command(c, s),
+            t_on_s: c.t_on_s(),
+            resolved,
+            oscillator,
+            discriminator,
+            curve,
+            declared_loss: declared,
+            truth_slip: truth,
+            combo: c.clone(),
+        });
+    }
+    let mut notes = Vec::new();
+    if truth_slip_events == 0 {
+        notes.push(format!(
+            "no TRUTH_SLIP event (kind {TRUTH_SLIP}) in any run: this receiver build does not \
+             emit them yet (or no true slip happened), so every true-slip threshold is null"
+        ));
+    }
+    Ok(GridReport {
+        base_scenario: BASE_SCENARIO.into(),
+        settings: s.clone(),
+        criteria: Criteria {
+            rate_per_min: CRITERION_PER_MIN,
+            declared_loss: format!(
+                "first declared loss of lock (LOSS_OF_LOCK) per channel-minute crosses \
+                 {CRITERION_PER_MIN} (exponential-hazard MLE over seeds: first losses / \
+                 exposed channel-minutes; channels tracking at the jammer's onset, counted \
+                 from the end of its {RAMP_S} s ramp)"
+            ),
+            truth_slip: format!(
+                "first true slip (TRUTH_SLIP: the true carrier-phase error, averaged over \
+                 200 ms, jumped by more than half a cycle) per channel-minute crosses \
+                 {CRITERION_PER_MIN}, the same estimator over the same runs"
+            ),
+        },
+        truth_slip_events,
+        runs: stats.values().map(|(_, _, n)| *n).sum(),
+        combinations: reports,
+        notes,
+        command: command.to_string(),
         wall_s: t0.elapsed().as_secs_f64(),
     })
+}
+
+/// A combination in words (for errors).
+fn describe(c: &Combo) -> String {
+    format!(
+        "{} aiding, PLL {} Hz, oscillator {}, discriminator {}, clock {}, Q {}",
+        c.aiding.name(),
+        c.pll_bw_hz,
+        c.oscillator.map_or("(scenario's)", Oscillator::name),
+        c.discriminator.map_or("(scenario's)", Discriminator::name),
+        c.clock.map_or("(scenario's)", ClockAxis::name),
+        c.jammer_q
+    )
+}
+
+fn combo_id(c: &Combo, oscillator: &str, discriminator: &str) -> String {
+    let mut id = format!(
+        "{}-{}hz-{oscillator}-{discriminator}",
+        c.aiding.name(),
+        c.pll_bw_hz
+    );
+    if let Some(k) = c.clock {
+        id.push_str(&format!("-clock-{}", k.name()));
+    }
+    id.push_str(&format!("-q{}", c.jammer_q));
+    if !c.extrapolation {
+        id.push_str("-no-extrapolation");
+    }
+    id
+}
+
+/// `navbox js-sweep` for one combination with these settings.
+pub fn combo_command(c: &Combo, s: &SweepSettings) -> String {
+    let mut v = vec![
+        "navbox js-sweep".to_string(),
+        format!("--aiding {}", c.aiding.name()),
+        format!("--pll-bw-hz {}", c.pll_bw_hz),
+    ];
+    if let Some(o) = c.oscillator {
+        v.push(format!("--oscillator {}", o.name()));
+    }
+    if let Some(d) = c.discriminator {
+        v.push(format!("--discriminator {}", d.name()));
+    }
+    if let Some(k) = c.clock {
+        v.push(format!("--clock {}", k.name()));
+    }
+    v.push(format!("--jammer-q {}", c.jammer_q));
+    if !c.extrapolation {
+        v.push("--no-extrapolation".into());
+    }
+    if s.signal != Signal::GloL3Oc {
+        let sig = serde_json::to_value(s.signal)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_string))
+            .unwrap_or_default();
+        v.push(format!("--signal {sig}"));
+    }
+    v.push(format!("--seeds {} --seed {}", s.seeds, s.seed0));
+    v.push(format!("--jam-s {}", s.jam_s));
+    if s.aiding_delay_ms != 1.0 {
+        v.push(format!("--aiding-delay-ms {}", s.aiding_delay_ms));
+    }
+    match &s.plan {
+        JsPlan::Fixed { js_db } => v.push(format!(
+            "--js-db {}",
+            js_db
+                .iter()
+                .map(|x| x.to_string())
+                .collect::<Vec<_>>()
+                .join(",")
+        )),
+        JsPlan::Adaptive { step_db, fine_db } => {
+            if *step_db != 1.0 || *fine_db != 1.0 {
+                v.push(format!("--coarse-db {step_db} --fine-db {fine_db}"));
+            }
+        }
+    }
+    for e in &s.extra {
+        v.push(format!("--set '{e}'"));
+    }
+    v.join(" ")
+}
+
+/// The first round's points of a combination.
+fn initial_points(c: &Combo, plan: &JsPlan) -> Vec<f64> {
+    match plan {
+        JsPlan::Fixed { js_db } => js_db.clone(),
+        JsPlan::Adaptive { step_db, .. } => {
+            let (lo, hi) = c.default_range_db();
+            let n = ((hi - lo) / step_db + 1e-9).floor() as usize;
+            (0..=n).map(|k| lo + k as f64 * step_db).collect()
+        }
+    }
+}
+
+/// The points an adaptive plan adds after a round, for both criteria: beyond the range
+/// where a threshold is not bracketed (one, two and four `step_db` steps beyond the last
+/// point), and at `fine_db` around a
+/// bracketed crossing. Points already run are not repeated; none outside [`JS_LIMITS_DB`].
+pub fn more_points(curve: &[CurvePoint], step_db: f64, fine_db: f64) -> Vec<f64> {
+    let have = |x: f64| curve.iter().any(|p| (p.js_db - x).abs() < 1e-6);
+    let mut out: Vec<f64> = Vec::new();
+    let add = |x: f64, out: &mut Vec<f64>| {
+        if (JS_LIMITS_DB.0..=JS_LIMITS_DB.1).contains(&x)
+            && !have(x)
+            && !out.iter().any(|o| (o - x).abs() < 1e-6)
+        {
+            out.push(x);
+        }
+    };
+    let (Some(lo), Some(hi)) = (curve.first(), curve.last()) else {
+        return out;
+    };
+    for c in [Criterion::DeclaredLoss, Criterion::TruthSlip] {
+        // A criterion whose event was never seen at any point has nothing to bracket.
+        let seen = curve.iter().any(|p| match c {
+            Criterion::DeclaredLoss => p.window.first_losses > 0,
+            Criterion::TruthSlip => p.window.first_truth_slips > 0,
+        });
+        if !seen && c == Criterion::TruthSlip {
+            continue;
+        }
+        match crossing(curve, c) {
+            Crossing::Between(a, b) => {
+                let mut x = a - fine_db;
+                while x <= b + fine_db + 1e-9 {
+                    add(x, &mut out);
+                    x += fine_db;
+                }
+            }
+            Crossing::NotReached => {
+                for k in [1, 2, 4] {
+                    add(hi.js_db + k as f64 * step_db, &mut out);
+                }
+            }
+            Crossing::AtLowest => {
+                for k in [1, 2, 4] {
+                    add(lo.js_db - k as f64 * step_db, &mut out);
+                }
+            }
+            Crossing::NoData => {}
+        }
+    }
+    out.sort_by(|a, b| a.total_cmp(b));
+    out
+}
+
+/// Where a criterion's rate crosses [`CRITERION_PER_MIN`] on a curve (sorted by J/S).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Crossing {
+    /// Between these two points' J/S.
+    Between(f64, f64),
+    /// Below the criterion at every point.
+    NotReached,
+    /// At or above it at the lowest point.
+    AtLowest,
+    NoData,
+}
+
+fn crossing(curve: &[CurvePoint], c: Criterion) -> Crossing {
+    let pts: Vec<(f64, f64)> = curve
+        .iter()
+        .filter_map(|p| p.rate(c).map(|r| (p.js_db, r)))
+        .collect();
+    if pts.is_empty() {
+        return Crossing::NoData;
+    }
+    match pts.iter().position(|p| p.1 >= CRITERION_PER_MIN) {
+        None => Crossing::NotReached,
+        Some(0) => Crossing::AtLowest,
+        Some(i) => Crossing::Between(pts[i - 1].0, pts[i].0),
+    }
 }
 
 /// The J/S where the rate crosses the criterion: the first point at or above it and the
 /// point before, interpolated in log rate (a zero rate below is taken as 1/100 of the
 /// criterion: the interpolation then leans on the upper point).
-fn threshold(curve: &[CurvePoint]) -> (Option<f64>, String) {
-    let above = curve
+pub fn threshold(curve: &[CurvePoint], c: Criterion) -> (Option<f64>, String) {
+    let pts: Vec<(f64, f64)> = curve
         .iter()
-        .position(|p| p.first_loss_rate_per_min >= CRITERION_PER_MIN);
-    match above {
-        None => (
+        .filter_map(|p| p.rate(c).map(|r| (p.js_db, r)))
+        .collect();
+    match crossing(curve, c) {
+        Crossing::NoData => (None, "no channel was tracking at the onset".into()),
+        Crossing::NotReached => (
             None,
             "not reached: the loops hold at every J/S swept (raise the range)".into(),
         ),
-        Some(0) => (
+        Crossing::AtLowest => (
             None,
             "already crossed at the lowest J/S swept (lower the range)".into(),
         ),
-        Some(i) => {
-            let (a, b) = (&curve[i - 1], &curve[i]);
+        Crossing::Between(ja, jb) => {
+            let a = pts.iter().find(|p| p.0 == ja).copied().unwrap_or((ja, 0.0));
+            let b = pts.iter().find(|p| p.0 == jb).copied().unwrap_or((jb, 1.0));
             let floor = CRITERION_PER_MIN / 100.0;
-            let la = a.first_loss_rate_per_min.max(floor).ln();
-            let lb = b.first_loss_rate_per_min.max(floor).min(1e6).ln();
+            let la = a.1.max(floor).ln();
+            let lb = b.1.max(floor).min(1e6).ln();
             let lc = CRITERION_PER_MIN.ln();
             let f = if lb > la {
                 ((lc - la) / (lb - la)).clamp(0.0, 1.0)
@@ -392,135 +1013,531 @@ fn threshold(curve: &[CurvePoint]) -> (Option<f64>, String) {
                 1.0
             };
             (
-                Some(a.js_db + f * (b.js_db - a.js_db)),
-                format!("between {} and {} dB", a.js_db, b.js_db),
+                Some(a.0 + f * (b.0 - a.0)),
+                format!("between {} and {} dB", a.0, b.0),
             )
         }
     }
 }
 
-fn oracle_note(cfg: &SweepConfig) -> String {
-    match cfg.aiding {
-        SweepAiding::None => "oracle (L3OC, 45 dB-Hz, Q = 2): unaided 42 Hz rule 50.8 dB, correlator MC ~48.6 dB (linear Q/A discriminator); optimum ~30 Hz, within 1 dB over 22..48 Hz; paper 50..52 dB".into(),
-        SweepAiding::Ins | SweepAiding::Truth => "oracle (L3OC, 45 dB-Hz, Q = 2): aided 1 Hz rule 67.5 dB, 0.7 Hz 69.0 dB; correlator MC ~65.1 / ~66.6 dB (atan2) to ~67.7 (linear Q/A, thermal only); paper 67..70 dB, +17 dB over unaided".into(),
+fn threshold_of(
+    curve: &[CurvePoint],
+    c: Criterion,
+    combo: &Combo,
+    signal: Signal,
+    events_exist: bool,
+) -> Threshold {
+    if !events_exist {
+        return Threshold {
+            js_db: None,
+            cn0_eff_dbhz: None,
+            note: "no TRUTH_SLIP events in this sweep (not emitted by this receiver build)".into(),
+        };
+    }
+    let (js_db, note) = threshold(curve, c);
+    Threshold {
+        cn0_eff_dbhz: js_db.map(|t| combo.cn0_eff_dbhz(signal, t)),
+        js_db,
+        note,
     }
 }
 
-/// Write `js-sweep.json` and `js-sweep.svg` (lock fraction and first-loss rate vs J/S)
-/// into `dir`, each atomically.
-pub fn write_outputs(r: &SweepReport, dir: &Path) -> anyhow::Result<()> {
+/// The curve of combination `i` from the accumulated statistics (sorted by J/S).
+fn curve_of(
+    c: &Combo,
+    signal: Signal,
+    stats: &BTreeMap<(usize, i64), (f64, WindowStats, u64)>,
+    i: usize,
+) -> Vec<CurvePoint> {
+    let rate = |n: u64, exp: f64| (exp > 0.0).then(|| n as f64 / exp);
+    stats
+        .range((i, i64::MIN)..=(i, i64::MAX))
+        .map(|(_, (js, w, runs))| CurvePoint {
+            js_db: *js,
+            cn0_eff_dbhz: c.cn0_eff_dbhz(signal, *js),
+            first_loss_rate_per_min: rate(w.first_losses, w.exposure_min),
+            first_slip_rate_per_min: rate(w.first_truth_slips, w.truth_exposure_min),
+            lock_fraction: w.tracking_samples as f64 / w.samples.max(1) as f64,
+            aided_fraction: w.aided_samples as f64 / w.samples.max(1) as f64,
+            window: *w,
+            runs: *runs,
+        })
+        .collect()
+}
+
+/// Run `jobs` on `s.threads` workers; `tick` after each.
+fn run_jobs(
+    combos: &[Combo],
+    s: &SweepSettings,
+    jobs: &[Job],
+    tick: &(dyn Fn() + Sync),
+) -> anyhow::Result<Vec<(Job, WindowStats)>> {
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<anyhow::Result<(Job, WindowStats)>>> = Mutex::new(Vec::new());
+    std::thread::scope(|sc| {
+        for _ in 0..s.threads.max(1) {
+            sc.spawn(|| {
+                loop {
+                    let j = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&job) = jobs.get(j) else {
+                        break;
+                    };
+                    let c = &combos[job.combo];
+                    let r = (|| {
+                        let scn = c
+                            .scenario(s, job.js_db, job.seed)
+                            .map_err(|e| anyhow::anyhow!("js-sweep: {e}"))?;
+                        let run = run_in_process(&scn)?;
+                        let w = window_stats(
+                            &run.tracking_status,
+                            &run.tracking_events,
+                            c.t_on_s(),
+                            scn.duration_s,
+                        );
+                        Ok((job, w))
+                    })();
+                    let failed = r.is_err();
+                    results.lock().unwrap_or_else(|p| p.into_inner()).push(r);
+                    tick();
+                    if failed {
+                        // Stop the others at their next job: the sweep has failed.
+                        next.store(jobs.len(), Ordering::Relaxed);
+                    }
+                }
+            });
+        }
+    });
+    results
+        .into_inner()
+        .unwrap_or_else(|p| p.into_inner())
+        .into_iter()
+        .collect()
+}
+
+/// The worst line-of-sight jerk of the paper's trajectory, m/s^3 (the oracle's).
+pub const LOS_JERK_MPS3: f64 = 490.0;
+
+/// The oracle's rule-of-thumb threshold: 3 sigma + theta_e <= 90 deg for a pilot PLL of
+/// noise bandwidth `bn_hz`, thermal jitter sigma^2 = Bn / (C/N0) rad^2, third-order
+/// dynamic error theta_e = jerk / omega0^3 (omega0 = Bn / 0.7845) at `jerk_mps3` on a
+/// carrier of wavelength `lambda_m`. Returns ((C/N0)_eff, J/S at `cn0_dbhz` nominal and
+/// spectral separation `q`, chip rate `rc_cps`), dB-Hz and dB; `None` where no J/S holds.
+pub fn rule_threshold(
+    bn_hz: f64,
+    jerk_mps3: f64,
+    lambda_m: f64,
+    q: f64,
+    rc_cps: f64,
+    cn0_dbhz: f64,
+) -> Option<(f64, f64)> {
+    let omega0 = bn_hz / 0.7845;
+    let theta_e_deg = 360.0 * (jerk_mps3 / lambda_m) / omega0.powi(3);
+    let sigma_deg = (90.0 - theta_e_deg) / 3.0;
+    if sigma_deg <= 0.0 {
+        return None;
+    }
+    let sigma_rad = sigma_deg.to_radians();
+    let cn0_eff = bn_hz / (sigma_rad * sigma_rad);
+    let js = (1.0 / cn0_eff - 1.0 / 10f64.powf(cn0_dbhz / 10.0)) * q * rc_cps;
+    (js > 0.0).then(|| (10.0 * cn0_eff.log10(), 10.0 * js.log10()))
+}
+
+/// The oracle's correlator Monte-Carlo figures (L3OC, 45 dB-Hz, Q = 2, third-order loop,
+/// thermal only, ideal aiding): (aided, bandwidth, discriminator, J/S, source).
+const ORACLE_MC: &[(bool, f64, Discriminator, f64, &str)] = &[
+    (
+        false,
+        42.0,
+        Discriminator::NormalisedCoherent,
+        48.85,
+        "oracle correlator MC, linear Q/A (first MC ~48.6)",
+    ),
+    (
+        false,
+        42.0,
+        Discriminator::NormalisedAtan2,
+        45.75,
+        "oracle correlator MC, normalised atan2",
+    ),
+    (
+        true,
+        1.0,
+        Discriminator::NormalisedCoherent,
+        67.70,
+        "oracle correlator MC, linear Q/A, thermal only",
+    ),
+    (
+        true,
+        1.0,
+        Discriminator::NormalisedAtan2,
+        64.91,
+        "oracle correlator MC, normalised atan2, thermal only (first MC ~65.1)",
+    ),
+    (
+        true,
+        0.7,
+        Discriminator::NormalisedAtan2,
+        66.6,
+        "oracle first correlator MC (its aided figures fit atan2)",
+    ),
+];
+
+fn oracle_figures(c: &Combo, signal: Signal, sc: &Scenario, discriminator: &str) -> OracleFigures {
+    let p = signal.params();
+    let lambda = 299_792_458.0 / p.carrier_hz;
+    let third = keys::resolved(sc, "gnss.tracking.pll.order").as_str() == Some("third");
+    let jerk = if c.aiding.aided() { 0.0 } else { LOS_JERK_MPS3 };
+    let rule = (p.pilot && third)
+        .then(|| {
+            rule_threshold(
+                c.pll_bw_hz,
+                jerk,
+                lambda,
+                c.jammer_q,
+                p.chip_rate_cps,
+                CN0_DBHZ,
+            )
+        })
+        .flatten();
+    let disc = Discriminator::of_name(discriminator);
+    let mc = (signal == Signal::GloL3Oc && third)
+        .then(|| {
+            ORACLE_MC.iter().find(|(aided, bw, d, _, _)| {
+                *aided == c.aiding.aided()
+                    && (bw - c.pll_bw_hz).abs() < 1e-9
+                    && Some(*d) == disc
+                    && c.clock != Some(ClockAxis::None)
+            })
+        })
+        .flatten();
+    let shift = 10.0 * (c.jammer_q / 2.0).log10();
+    let paper = if c.aiding.aided() {
+        (0.7..=1.0).contains(&c.pll_bw_hz).then_some([67.0, 70.0])
+    } else {
+        ((c.pll_bw_hz - 42.0).abs() < 1e-9).then_some([50.0, 52.0])
+    };
+    OracleFigures {
+        rule_js_db: rule.map(|r| r.1),
+        rule_cn0_eff_dbhz: rule.map(|r| r.0),
+        mc_js_db: mc.map(|m| m.3 + shift),
+        mc_source: mc.map(|m| {
+            if (c.jammer_q - 2.0).abs() < 1e-12 {
+                m.4.to_string()
+            } else {
+                format!("{} (given at Q = 2; here + 10 log10(Q/2))", m.4)
+            }
+        }),
+        paper_js_db: paper,
+    }
+}
+
+/// Write `js-sweep.json`, `js-sweep.md` and `js-sweep.svg` into `dir`, each atomically.
+pub fn write_outputs(r: &GridReport, dir: &Path) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir)
         .map_err(|e| anyhow::anyhow!("--out {}: cannot create it: {e}", dir.display()))?;
     navbox_common::fsutil::write_atomic(
         &dir.join("js-sweep.json"),
         serde_json::to_string_pretty(r)?.as_bytes(),
     )?;
-    let svg = plot_svg(r)?;
+    navbox_common::fsutil::write_atomic(&dir.join("js-sweep.md"), markdown(r).as_bytes())?;
+    let svg = plot_svg(r, &|_| true, "")?;
     navbox_common::fsutil::write_atomic(&dir.join("js-sweep.svg"), svg.as_bytes())?;
     Ok(())
 }
 
-/// The curve as an SVG: lock fraction (left axis) and first-loss rate per channel-minute
-/// (right axis, log), the criterion and the threshold marked.
-pub fn plot_svg(r: &SweepReport) -> anyhow::Result<String> {
-    use plotters::prelude::*;
-    let mut buf = String::new();
-    {
-        let root = SVGBackend::with_string(&mut buf, (900, 560)).into_drawing_area();
-        root.fill(&WHITE).map_err(plot_err)?;
-        let (lo, hi) = r
-            .curve
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
-                (a.min(p.js_db), b.max(p.js_db))
-            });
-        let (lo, hi) = if lo < hi {
-            (lo, hi)
-        } else {
-            (lo - 1.0, lo + 1.0)
-        };
-        let title = format!(
-            "J/S sweep: {:?} aiding, PLL {} Hz, {} seeds/point; threshold {}",
-            r.config.aiding,
-            r.config.pll_bw_hz,
-            r.config.seeds,
-            r.threshold_db
-                .map(|t| format!("{t:.1} dB"))
-                .unwrap_or_else(|| "outside the range".into())
-        );
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 18))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(55)
-            .right_y_label_area_size(60)
-            .build_cartesian_2d(lo..hi, 0.0f64..1.05)
-            .map_err(plot_err)?
-            .set_secondary_coord(lo..hi, (1e-2f64..1e3).log_scale());
-        chart
-            .configure_mesh()
-            .x_desc("J/S, dB")
-            .y_desc("lock fraction")
-            .draw()
-            .map_err(plot_err)?;
-        chart
-            .configure_secondary_axes()
-            .y_desc("first losses per channel-minute")
-            .draw()
-            .map_err(plot_err)?;
-        chart
-            .draw_series(LineSeries::new(
-                r.curve.iter().map(|p| (p.js_db, p.lock_fraction)),
-                BLUE.stroke_width(2),
-            ))
-            .map_err(plot_err)?
-            .label("lock fraction")
-            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE));
-        chart
-            .draw_series(
-                r.curve
-                    .iter()
-                    .map(|p| Circle::new((p.js_db, p.lock_fraction), 3, BLUE.filled())),
-            )
-            .map_err(plot_err)?;
-        let rate = |p: &CurvePoint| p.first_loss_rate_per_min.clamp(1e-2, 1e3);
-        chart
-            .draw_secondary_series(LineSeries::new(
-                r.curve.iter().map(|p| (p.js_db, rate(p))),
-                RED.stroke_width(2),
-            ))
-            .map_err(plot_err)?
-            .label("first-loss rate (right, log; 0 drawn at 0.01)")
-            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED));
-        chart
-            .draw_secondary_series(LineSeries::new(
-                [(lo, CRITERION_PER_MIN), (hi, CRITERION_PER_MIN)],
-                RED.mix(0.4),
-            ))
-            .map_err(plot_err)?
-            .label("criterion: 1 per channel-minute")
-            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED.mix(0.4)));
-        if let Some(t) = r.threshold_db {
-            chart
-                .draw_series(LineSeries::new([(t, 0.0), (t, 1.05)], BLACK.mix(0.6)))
-                .map_err(plot_err)?
-                .label(format!("threshold {t:.1} dB"))
-                .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLACK.mix(0.6)));
-        }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::LowerLeft)
-            .draw()
-            .map_err(plot_err)?;
-        root.present().map_err(plot_err)?;
+/// `x` with one decimal, or `-`.
+fn f1(x: Option<f64>) -> String {
+    x.map_or("-".into(), |v| format!("{v:.1}"))
+}
+
+/// `js-sweep.md`: one row per combination, with its command.
+pub fn markdown(r: &GridReport) -> String {
+    use std::fmt::Write as _;
+    let mut t = String::new();
+    let _ = writeln!(t, "# navbox js-sweep\n");
+    let _ = writeln!(
+        t,
+        "`{}`: {} combinations, {} runs, {:.0} s wall on {} threads; {} seeds per point, {} s \
+         jammed, base scenario `{}`, signal {:?}.\n",
+        r.command,
+        r.combinations.len(),
+        r.runs,
+        r.wall_s,
+        r.settings.threads,
+        r.settings.seeds,
+        r.settings.jam_s,
+        r.base_scenario,
+        r.settings.signal
+    );
+    let _ = writeln!(t, "- declared loss: {}", r.criteria.declared_loss);
+    let _ = writeln!(t, "- true slip: {}", r.criteria.truth_slip);
+    for n in &r.notes {
+        let _ = writeln!(t, "- note: {n}");
     }
-    Ok(buf)
+    let _ = writeln!(
+        t,
+        "\n| # | aiding | PLL Hz | oscillator | discriminator | clock | Q | extrapolation | \
+         threshold J/S dB (declared) | (C/N0)eff dB-Hz | threshold J/S dB (true slip) | \
+         oracle rule dB | oracle MC dB | paper dB | runs | command |"
+    );
+    let _ = writeln!(
+        t,
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    );
+    for (i, c) in r.combinations.iter().enumerate() {
+        let _ = writeln!(
+            t,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | `{}` |",
+            i + 1,
+            c.combo.aiding.name(),
+            c.combo.pll_bw_hz,
+            c.oscillator,
+            c.discriminator,
+            c.combo.clock.map_or("-", ClockAxis::name),
+            c.combo.jammer_q,
+            if c.combo.extrapolation { "yes" } else { "no" },
+            c.declared_loss
+                .js_db
+                .map_or(c.declared_loss.note.clone(), |v| format!("**{v:.1}**")),
+            f1(c.declared_loss.cn0_eff_dbhz),
+            c.truth_slip
+                .js_db
+                .map_or("-".to_string(), |v| format!("{v:.1}")),
+            f1(c.oracle.rule_js_db),
+            f1(c.oracle.mc_js_db),
+            c.oracle
+                .paper_js_db
+                .map_or("-".into(), |p| format!("{}..{}", p[0], p[1])),
+            c.runs,
+            c.command
+        );
+    }
+    t
 }
 
 fn plot_err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow::anyhow!("plot: {e:?}")
+}
+
+/// A palette of distinguishable colours.
+pub(crate) const PALETTE: [plotters::style::RGBColor; 10] = [
+    plotters::style::RGBColor(31, 119, 180),
+    plotters::style::RGBColor(214, 39, 40),
+    plotters::style::RGBColor(44, 160, 44),
+    plotters::style::RGBColor(255, 127, 14),
+    plotters::style::RGBColor(148, 103, 189),
+    plotters::style::RGBColor(140, 86, 75),
+    plotters::style::RGBColor(227, 119, 194),
+    plotters::style::RGBColor(127, 127, 127),
+    plotters::style::RGBColor(188, 189, 34),
+    plotters::style::RGBColor(23, 190, 207),
+];
+
+/// The curves as an SVG: first declared-loss rate per channel-minute (log) against J/S,
+/// one curve per combination `keep` selects, solid when aided by the EKF, dotted by the
+/// truth, dashed unaided; the criterion line; below, each combination's thresholds
+/// (declared loss, true slip) beside the oracle's rule and the paper's range. `title`
+/// names what made it (empty: the grid's command).
+pub fn plot_svg(
+    r: &GridReport,
+    keep: &dyn Fn(&ComboReport) -> bool,
+    title: &str,
+) -> anyhow::Result<String> {
+    use plotters::prelude::*;
+    let combos: Vec<(usize, &ComboReport)> = r
+        .combinations
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| keep(c))
+        .collect();
+    let mut buf = String::new();
+    {
+        let h = 640 + 22 * combos.len() as u32;
+        let root = SVGBackend::with_string(&mut buf, (1200, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(plot_err)?;
+        let (top, bottom) = root.split_vertically(h - 300);
+        let (lo, hi) = combos
+            .iter()
+            .flat_map(|(_, c)| c.curve.iter().map(|p| p.js_db))
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+                (a.min(x), b.max(x))
+            });
+        let (lo, hi) = if lo < hi {
+            (lo - 0.5, hi + 0.5)
+        } else if lo.is_finite() {
+            (lo - 1.0, lo + 1.0)
+        } else {
+            (0.0, 1.0)
+        };
+        let caption = if title.is_empty() {
+            format!(
+                "J/S sweep ({} seeds x {} s per point): {}",
+                r.settings.seeds, r.settings.jam_s, r.command
+            )
+        } else {
+            title.to_string()
+        };
+        let mut chart = ChartBuilder::on(&top)
+            .caption(caption, ("sans-serif", 16))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            // Up to 1e5 so the legend sits above the data (rates are drawn clamped to 1e3).
+            .build_cartesian_2d(lo..hi, (1e-2f64..1e5).log_scale())
+            .map_err(plot_err)?;
+        chart
+            .configure_mesh()
+            .x_desc("J/S, dB")
+            .y_desc("first declared losses per channel-minute (0 drawn at 0.01)")
+            .draw()
+            .map_err(plot_err)?;
+        chart
+            .draw_series(LineSeries::new(
+                [(lo, CRITERION_PER_MIN), (hi, CRITERION_PER_MIN)],
+                BLACK.mix(0.4),
+            ))
+            .map_err(plot_err)?
+            .label("criterion: 1 per channel-minute")
+            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLACK.mix(0.4)));
+        for (k, (i, c)) in combos.iter().enumerate() {
+            let col = PALETTE[k % PALETTE.len()];
+            let pts: Vec<(f64, f64)> = c
+                .curve
+                .iter()
+                .filter_map(|p| {
+                    p.first_loss_rate_per_min
+                        .map(|v| (p.js_db, v.clamp(1e-2, 1e3)))
+                })
+                .collect();
+            let label = format!(
+                "{}: {}  (threshold {})",
+                i + 1,
+                c.id,
+                c.declared_loss
+                    .js_db
+                    .map_or("outside the range".into(), |t| format!("{t:.1} dB"))
+            );
+            let style = col.stroke_width(2);
+            let anno = match c.combo.aiding {
+                SweepAiding::Ins => chart
+                    .draw_series(LineSeries::new(pts.iter().copied(), style))
+                    .map_err(plot_err)?,
+                SweepAiding::Truth => chart
+                    .draw_series(DashedLineSeries::new(pts.iter().copied(), 2, 4, style))
+                    .map_err(plot_err)?,
+                SweepAiding::None => chart
+                    .draw_series(DashedLineSeries::new(pts.iter().copied(), 10, 6, style))
+                    .map_err(plot_err)?,
+            };
+            anno.label(label)
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], col.stroke_width(2)));
+            chart
+                .draw_series(pts.iter().map(|&p| Circle::new(p, 3, col.filled())))
+                .map_err(plot_err)?;
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 13))
+            .position(SeriesLabelPosition::UpperLeft)
+            .draw()
+            .map_err(plot_err)?;
+
+        // Thresholds by combination.
+        let n = combos.len().max(1) as f64;
+        let vals: Vec<f64> = combos
+            .iter()
+            .flat_map(|(_, c)| {
+                [
+                    c.declared_loss.js_db,
+                    c.truth_slip.js_db,
+                    c.oracle.rule_js_db,
+                    c.oracle.mc_js_db,
+                    c.oracle.paper_js_db.map(|p| p[1]),
+                    c.oracle.paper_js_db.map(|p| p[0]),
+                ]
+            })
+            .flatten()
+            .collect();
+        let (ylo, yhi) = vals
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                (a.min(x), b.max(x))
+            });
+        let (ylo, yhi) = if ylo < yhi {
+            (ylo - 2.0, yhi + 2.0)
+        } else if ylo.is_finite() {
+            (ylo - 3.0, ylo + 3.0)
+        } else {
+            (0.0, 1.0)
+        };
+        let mut ch = ChartBuilder::on(&bottom)
+            .caption(
+                "thresholds by combination (numbers as above): filled = declared loss, open = true slip, \
+                 x = oracle rule, triangle = oracle MC, bar = paper",
+                ("sans-serif", 14),
+            )
+            .margin(12)
+            .x_label_area_size(35)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.5f64..n + 0.5, ylo..yhi)
+            .map_err(plot_err)?;
+        ch.configure_mesh()
+            .x_desc("combination")
+            .y_desc("J/S threshold, dB")
+            .x_labels(combos.len().clamp(1, 40))
+            .x_label_formatter(&|x| {
+                let k = x.round();
+                if (x - k).abs() < 1e-6 && k >= 1.0 && k <= n {
+                    combos
+                        .get(k as usize - 1)
+                        .map(|(i, _)| (i + 1).to_string())
+                        .unwrap_or_default()
+                } else {
+                    String::new()
+                }
+            })
+            .draw()
+            .map_err(plot_err)?;
+        for (k, (_, c)) in combos.iter().enumerate() {
+            let x = k as f64 + 1.0;
+            let col = PALETTE[k % PALETTE.len()];
+            if let Some(p) = c.oracle.paper_js_db {
+                ch.draw_series(std::iter::once(Rectangle::new(
+                    [(x - 0.3, p[0]), (x + 0.3, p[1])],
+                    RGBColor(200, 200, 200).filled(),
+                )))
+                .map_err(plot_err)?;
+            }
+            if let Some(t) = c.declared_loss.js_db {
+                ch.draw_series(std::iter::once(Circle::new((x, t), 6, col.filled())))
+                    .map_err(plot_err)?;
+            }
+            if let Some(t) = c.truth_slip.js_db {
+                ch.draw_series(std::iter::once(Circle::new((x, t), 8, col.stroke_width(2))))
+                    .map_err(plot_err)?;
+            }
+            if let Some(t) = c.oracle.rule_js_db {
+                ch.draw_series(std::iter::once(Cross::new(
+                    (x, t),
+                    6,
+                    BLACK.stroke_width(2),
+                )))
+                .map_err(plot_err)?;
+            }
+            if let Some(t) = c.oracle.mc_js_db {
+                ch.draw_series(std::iter::once(TriangleMarker::new(
+                    (x + 0.15, t),
+                    6,
+                    BLACK.stroke_width(1),
+                )))
+                .map_err(plot_err)?;
+            }
+        }
+        root.present().map_err(plot_err)?;
+    }
+    Ok(buf)
 }
 
 #[cfg(test)]
@@ -545,10 +1562,25 @@ mod tests {
         }
     }
 
-    /// Two channels tracking at the onset (10 s), a third not; one loses lock at 20 s and
-    /// stays lost: one first loss over (10 + 30 s) / 60 of exposure after the 1 s ramp.
+    fn event(t_s: f64, prn: u8, kind: u8, reason: u8) -> TrackingEvent {
+        TrackingEvent {
+            header: Header {
+                t_valid_ns: (t_s * 1e9) as u64,
+                ..Default::default()
+            },
+            system: b'R',
+            prn,
+            kind,
+            reason,
+            ..Default::default()
+        }
+    }
+
+    /// Two channels tracking at the onset (10 s), a third not; one declares a loss at 20 s
+    /// and stays lost, the other slips (truth) at 15 s and 25 s without declaring anything:
+    /// each criterion counts its own first event with its own exposure after the 1 s ramp.
     #[test]
-    fn window_statistics_count_first_losses_and_exposure() {
+    fn window_statistics_count_first_losses_and_first_slips_separately() {
         let mut st = Vec::new();
         for k in 0..=400 {
             let t = k as f64 * 0.1;
@@ -556,23 +1588,31 @@ mod tests {
             st.push(status(t, 2, t < 20.0));
             st.push(status(t, 3, false));
         }
-        let ev = [TrackingEvent {
-            header: Header {
-                t_valid_ns: 20_000_000_000,
-                ..Default::default()
-            },
-            system: b'R',
-            prn: 2,
-            kind: tracking_event_kind::LOSS_OF_LOCK,
-            reason: loss_reason::PHASE_LOCK,
-            ..Default::default()
-        }];
+        let ev = [
+            event(
+                20.0,
+                2,
+                tracking_event_kind::LOSS_OF_LOCK,
+                loss_reason::PHASE_LOCK,
+            ),
+            event(15.0, 1, TRUTH_SLIP, 0),
+            event(25.0, 1, TRUTH_SLIP, 0),
+            // Before the ramp's end: not counted.
+            event(10.5, 2, TRUTH_SLIP, 0),
+        ];
         let w = window_stats(&st, &ev, 10.0, 40.0);
         assert_eq!(w.channels, 2);
         assert_eq!(w.first_losses, 1);
         assert!((w.exposure_min - (9.0 + 29.0) / 60.0).abs() < 1e-9, "{w:?}");
         assert_eq!(w.losses, 1);
         assert_eq!(w.first_loss_phase_lock, 1);
+        assert_eq!(w.first_truth_slips, 1);
+        assert_eq!(w.truth_slips, 2);
+        // Channel 1 slips at 15 s (4 s exposed), channel 2 never (29 s).
+        assert!(
+            (w.truth_exposure_min - (4.0 + 29.0) / 60.0).abs() < 1e-9,
+            "{w:?}"
+        );
         // 2 x 290 samples after the ramp; channel 2 tracking for 9 s of them.
         assert_eq!(w.samples, 580);
         assert_eq!(w.tracking_samples, 290 + 89);
@@ -582,10 +1622,14 @@ mod tests {
         CurvePoint {
             js_db: js,
             cn0_eff_dbhz: 0.0,
-            first_loss_rate_per_min: rate,
+            first_loss_rate_per_min: Some(rate),
+            first_slip_rate_per_min: Some(rate * 0.5),
             lock_fraction: 1.0,
             aided_fraction: 0.0,
-            window: WindowStats::default(),
+            window: WindowStats {
+                first_losses: u64::from(rate > 0.0),
+                ..Default::default()
+            },
             runs: 1,
         }
     }
@@ -595,45 +1639,276 @@ mod tests {
     #[test]
     fn threshold_interpolates_in_log_rate() {
         let c = [point(40.0, 0.0), point(44.0, 0.1), point(48.0, 10.0)];
-        let (t, _) = threshold(&c);
+        let (t, _) = threshold(&c, Criterion::DeclaredLoss);
         assert!((t.unwrap() - 46.0).abs() < 1e-9, "{t:?}");
-        assert!(threshold(&c[..2]).0.is_none());
-        assert!(threshold(&c[2..]).0.is_none());
+        assert!(threshold(&c[..2], Criterion::DeclaredLoss).0.is_none());
+        assert!(threshold(&c[2..], Criterion::DeclaredLoss).0.is_none());
+        // The true-slip rate is half: it crosses 1/min between 44 and 48 dB too, later.
+        let (ts, _) = threshold(&c, Criterion::TruthSlip);
+        assert!(ts.unwrap() > t.unwrap(), "{ts:?}");
     }
 
-    /// The plot renders (SVG, no font files needed) with the threshold line.
+    /// A hazard rising 10x per 3 dB: wherever its crossing lies in 20..90 dB, an adaptive
+    /// 2 dB / 1 dB plan started on the default range ends with the crossing bracketed by
+    /// points 1 dB apart (and so a threshold within 1 dB of the true crossing).
     #[test]
-    fn the_plot_renders() {
-        let cfg = SweepConfig {
-            aiding: SweepAiding::None,
-            pll_bw_hz: 42.0,
+    fn adaptive_points_bracket_the_crossing_at_the_fine_step() {
+        for crossing_db in [23.3, 41.7, 48.2, 55.5, 61.1, 71.9, 80.4] {
+            let rate = |js: f64| 10f64.powf((js - crossing_db) / 3.0);
+            let combo = Combo {
+                aiding: SweepAiding::Ins,
+                pll_bw_hz: 1.0,
+                oscillator: None,
+                discriminator: None,
+                clock: None,
+                jammer_q: 2.0,
+                extrapolation: true,
+            };
+            let plan = JsPlan::Adaptive {
+                step_db: 2.0,
+                fine_db: 1.0,
+            };
+            let mut pts = initial_points(&combo, &plan);
+            for _ in 0..MAX_ADAPTIVE_ROUNDS {
+                pts.sort_by(|a, b| a.total_cmp(b));
+                let curve: Vec<CurvePoint> = pts.iter().map(|&x| point(x, rate(x))).collect();
+                let more = more_points(&curve, 2.0, 1.0);
+                if more.is_empty() {
+                    break;
+                }
+                pts.extend(more);
+            }
+            pts.sort_by(|a, b| a.total_cmp(b));
+            let curve: Vec<CurvePoint> = pts.iter().map(|&x| point(x, rate(x))).collect();
+            match crossing(&curve, Criterion::DeclaredLoss) {
+                Crossing::Between(a, b) => {
+                    assert!((b - a - 1.0).abs() < 1e-9, "{crossing_db}: {a}..{b}");
+                    assert!(
+                        a < crossing_db && crossing_db <= b,
+                        "{crossing_db}: {a}..{b}"
+                    );
+                }
+                other => panic!("{crossing_db}: {other:?} over {pts:?}"),
+            }
+            let t = threshold(&curve, Criterion::DeclaredLoss).0.unwrap();
+            assert!((t - crossing_db).abs() < 1.0, "{crossing_db}: {t}");
+        }
+    }
+
+    /// The rule reproduces the oracle's table: unaided 42 Hz 50.8 dB at 22.3 dB-Hz, aided
+    /// 1 Hz 67.5 dB, 0.7 Hz 69.0 dB (L3OC, 45 dB-Hz, Q = 2); Q = 1 is 3 dB lower.
+    #[test]
+    fn the_rule_of_thumb_matches_the_oracle_table() {
+        let p = Signal::GloL3Oc.params();
+        let lambda = 299_792_458.0 / p.carrier_hz;
+        let r = |bn: f64, jerk: f64, q: f64| {
+            rule_threshold(bn, jerk, lambda, q, p.chip_rate_cps, 45.0).unwrap()
+        };
+        let (cn0, js) = r(42.0, LOS_JERK_MPS3, 2.0);
+        assert!(
+            (js - 50.8).abs() < 0.05 && (cn0 - 22.3).abs() < 0.05,
+            "{js} {cn0}"
+        );
+        assert!((r(1.0, 0.0, 2.0).1 - 67.5).abs() < 0.05);
+        assert!((r(0.7, 0.0, 2.0).1 - 69.0).abs() < 0.05);
+        assert!((r(1.0, 0.0, 2.0).1 - r(1.0, 0.0, 1.0).1 - 3.01).abs() < 0.01);
+        // 10 Hz unaided: 342 deg of dynamic error, no J/S holds.
+        assert!(rule_threshold(10.0, LOS_JERK_MPS3, lambda, 2.0, p.chip_rate_cps, 45.0).is_none());
+    }
+
+    fn settings() -> SweepSettings {
+        SweepSettings {
             signal: Signal::GloL3Oc,
             seeds: 1,
             seed0: 1,
-            js_db: vec![40.0, 44.0, 48.0],
+            plan: JsPlan::Fixed {
+                js_db: vec![40.0, 44.0, 48.0],
+            },
             jam_s: 30.0,
             aiding_delay_ms: 1.0,
-            extrapolation: true,
             threads: 1,
             extra: Vec::new(),
+        }
+    }
+
+    /// Each axis reaches its key: the bandwidth goes to the key the mode's loops use, the
+    /// discriminator and clock to theirs, Q into the jammer.
+    #[test]
+    fn each_axis_reaches_its_scenario_key() {
+        let s = settings();
+        let base = load(BASE_SCENARIO, &[]).unwrap();
+        let aided = Combo {
+            aiding: SweepAiding::Truth,
+            pll_bw_hz: 0.7,
+            oscillator: None,
+            discriminator: Some(Discriminator::Atan2),
+            clock: Some(ClockAxis::None),
+            jammer_q: 1.0,
+            extrapolation: false,
+        }
+        .normalised(&base);
+        let sc = aided.scenario(&s, 60.0, 3).unwrap();
+        assert_eq!(sc.seed, 3);
+        let r = |k: &str| keys::resolved(&sc, k);
+        assert_eq!(r(keys::PLL_AIDED_WITHOUT_CLOCK_BW_HZ), 0.7);
+        assert_eq!(r(keys::PLL_DISCRIMINATOR_PILOT), "atan2");
+        assert_eq!(r(keys::CLOCK_AIDING), keys::CLOCK_AIDING_NONE);
+        assert_eq!(r(keys::AIDING_SOURCE), "truth");
+        assert_eq!(r(keys::AIDING_EXTRAPOLATION), false);
+        assert_eq!(r("gnss.jammers")[0]["q"], 1.0);
+        let unaided = Combo {
+            aiding: SweepAiding::None,
+            pll_bw_hz: 30.0,
+            oscillator: None,
+            discriminator: None,
+            clock: Some(ClockAxis::Common),
+            jammer_q: 2.0,
+            extrapolation: true,
+        }
+        .normalised(&base);
+        assert_eq!(unaided.clock, None, "the clock axis is the aided loops'");
+        let sc = unaided.scenario(&s, 45.0, 1).unwrap();
+        assert_eq!(keys::resolved(&sc, keys::PLL_UNAIDED_BW_HZ), 30.0);
+        // An aided combination without a clock choice takes the base scenario's, so its
+        // bandwidth goes where the loops read it.
+        let ins = Combo {
+            aiding: SweepAiding::Ins,
+            pll_bw_hz: 1.0,
+            oscillator: None,
+            discriminator: None,
+            clock: None,
+            jammer_q: 2.0,
+            extrapolation: true,
+        }
+        .normalised(&base);
+        assert_eq!(ins.clock, Some(ClockAxis::Common));
+        assert_eq!(ins.bandwidth_key(), keys::PLL_AIDED_BW_HZ);
+        // Q moves the default range by 10 log10(Q/2).
+        let mut q1 = ins.clone();
+        q1.jammer_q = 1.0;
+        assert_eq!(q1.default_range_db(), (51.0, 69.0));
+    }
+
+    /// The brief's grid: 2 oscillators x 2 aided bandwidths x 2 discriminators x 3 aidings
+    /// is 2 x 2 x 2 aided x 2 + 2 x 2 unaided (one unaided bandwidth) = 20 combinations, and
+    /// an unaided combination is never repeated per clock choice.
+    #[test]
+    fn the_product_skips_the_aided_axes_for_unaided_loops() {
+        let a = Axes {
+            aiding: vec![SweepAiding::None, SweepAiding::Ins, SweepAiding::Truth],
+            aided_bw_hz: vec![0.7, 1.0],
+            unaided_bw_hz: vec![42.0],
+            oscillator: vec![Some(Oscillator::Tcxo), Some(Oscillator::Ocxo)],
+            discriminator: vec![
+                Some(Discriminator::NormalisedCoherent),
+                Some(Discriminator::Atan2),
+            ],
+            clock: vec![Some(ClockAxis::Common), Some(ClockAxis::None)],
+            jammer_q: vec![2.0],
+            extrapolation: true,
         };
-        let curve = vec![point(40.0, 0.0), point(44.0, 0.1), point(48.0, 10.0)];
-        let (threshold_db, threshold_note) = threshold(&curve);
-        let r = SweepReport {
-            config: cfg,
-            criterion: String::new(),
-            threshold_db,
-            threshold_note,
-            threshold_cn0_eff_dbhz: None,
-            curve,
-            oracle: String::new(),
-            wall_s: 0.0,
-        };
-        let svg = plot_svg(&r).unwrap();
+        let v = product(&a);
+        assert_eq!(v.len(), 2 * 2 * 2 * 2 * 2 + 2 * 2);
+        let unaided: Vec<&Combo> = v.iter().filter(|c| !c.aiding.aided()).collect();
+        assert_eq!(unaided.len(), 4);
         assert!(
-            svg.starts_with("<svg") && svg.contains("threshold 46.0 dB"),
-            "{}",
-            &svg[..200]
+            unaided
+                .iter()
+                .all(|c| c.clock.is_none() && c.pll_bw_hz == 42.0)
         );
+        for (i, x) in v.iter().enumerate() {
+            assert!(!v[i + 1..].contains(x), "{x:?} twice");
+        }
+    }
+
+    fn report_of(curves: Vec<(Combo, Vec<CurvePoint>)>) -> GridReport {
+        let combinations = curves
+            .into_iter()
+            .enumerate()
+            .map(|(i, (combo, curve))| {
+                let (t, note) = threshold(&curve, Criterion::DeclaredLoss);
+                ComboReport {
+                    id: format!("c{i}"),
+                    bandwidth_key: combo.bandwidth_key().into(),
+                    command: combo_command(&combo, &settings()),
+                    t_on_s: combo.t_on_s(),
+                    combo,
+                    resolved: BTreeMap::new(),
+                    oscillator: "wiener-s11".into(),
+                    discriminator: "normalised-coherent".into(),
+                    declared_loss: Threshold {
+                        js_db: t,
+                        cn0_eff_dbhz: None,
+                        note,
+                    },
+                    truth_slip: Threshold {
+                        js_db: None,
+                        cn0_eff_dbhz: None,
+                        note: String::new(),
+                    },
+                    oracle: OracleFigures {
+                        rule_js_db: Some(50.8),
+                        rule_cn0_eff_dbhz: None,
+                        mc_js_db: None,
+                        mc_source: None,
+                        paper_js_db: Some([50.0, 52.0]),
+                    },
+                    runs: curve.len() as u64,
+                    curve,
+                }
+            })
+            .collect();
+        GridReport {
+            base_scenario: BASE_SCENARIO.into(),
+            settings: settings(),
+            criteria: Criteria {
+                rate_per_min: 1.0,
+                declared_loss: String::new(),
+                truth_slip: String::new(),
+            },
+            combinations,
+            truth_slip_events: 0,
+            notes: Vec::new(),
+            command: "navbox js-sweep --aiding none,ins".into(),
+            runs: 6,
+            wall_s: 0.0,
+        }
+    }
+
+    /// The plot and the table render (SVG, no font files needed): one curve per
+    /// combination with its threshold, a table row per combination with its command; the
+    /// report round-trips through its JSON.
+    #[test]
+    fn the_plot_and_the_table_render_every_combination() {
+        let c = |aiding, bw| Combo {
+            aiding,
+            pll_bw_hz: bw,
+            oscillator: None,
+            discriminator: None,
+            clock: None,
+            jammer_q: 2.0,
+            extrapolation: true,
+        };
+        let r = report_of(vec![
+            (
+                c(SweepAiding::None, 42.0),
+                vec![point(40.0, 0.0), point(44.0, 0.1), point(48.0, 10.0)],
+            ),
+            (
+                c(SweepAiding::Ins, 1.0),
+                vec![point(56.0, 0.0), point(60.0, 0.1), point(64.0, 10.0)],
+            ),
+        ]);
+        let svg = plot_svg(&r, &|_| true, "").unwrap();
+        assert!(svg.starts_with("<svg"), "{}", &svg[..200]);
+        assert!(svg.contains("threshold 46.0 dB") && svg.contains("threshold 62.0 dB"));
+        let md = markdown(&r);
+        assert!(md.contains("**46.0**") && md.contains("**62.0**"), "{md}");
+        assert!(
+            md.contains("`navbox js-sweep --aiding ins --pll-bw-hz 1"),
+            "{md}"
+        );
+        let back: GridReport = serde_json::from_str(&serde_json::to_string(&r).unwrap()).unwrap();
+        assert_eq!(back, r);
     }
 }

@@ -14,6 +14,8 @@ pub mod keys;
 pub mod latency;
 pub mod mc;
 pub mod outdir;
+pub mod paper;
+pub mod paper_report;
 pub mod plots;
 pub mod run;
 pub mod scenario;

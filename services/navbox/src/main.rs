@@ -28,9 +28,17 @@ enum Cmd {
     /// evaluated as they run; writes soak.json, summary.txt and plots (exit status 1 when a
     /// criterion fails, or the soak did not complete).
     Soak(SoakArgs),
-    /// The tracking receiver's J/S tolerance on the closed loop (paper-hd, in process):
-    /// writes js-sweep.json (threshold, curve) and js-sweep.svg.
+    /// The tracking receiver's J/S tolerance on the closed loop (paper-hd, in process), over
+    /// lists of aiding, bandwidth, oscillator, discriminator, clock and jammer Q (their
+    /// product, on all cores): writes js-sweep.json (every combination's curve and
+    /// thresholds), js-sweep.md (a table) and js-sweep.svg.
     JsSweep(JsSweepArgs),
+    /// The paper reproduced on the full system: Table 2 (every column, three processes in
+    /// lockstep, Monte Carlo over seeds), the J/S thresholds, Fig. 4 and 5, the outage, the
+    /// J/S curves, the aiding latency, the deviations from the paper and beyond it; writes
+    /// paper.json, series.json, report.md, report.html and the SVG figures (exit status 1
+    /// when a documented bound is missed).
+    Paper(PaperArgs),
     /// The receiver's PVT solver (single point: dual-frequency where the file allows, carrier
     /// smoothed) on a RINEX observation + navigation file.
     Pvt {
@@ -312,12 +320,34 @@ struct McArgs {
 
 #[derive(clap::Args)]
 struct JsSweepArgs {
-    /// What aids the loops: none (unaided bandwidth swept), ins (the EKF), truth.
-    #[arg(long)]
-    aiding: navbox::jssweep::SweepAiding,
-    /// PLL noise bandwidth of the mode under test, Hz.
-    #[arg(long)]
-    pll_bw_hz: f64,
+    /// What aids the loops, a list: none (the unaided bandwidth swept), ins (the EKF),
+    /// truth (the loops' limit).
+    #[arg(long, value_delimiter = ',', required = true)]
+    aiding: Vec<navbox::jssweep::SweepAiding>,
+    /// The aided loops' PLL noise bandwidth, Hz, a list (default 1). With `--aiding none`
+    /// alone it is the unaided loop's (as `--unaided-bw-hz`).
+    #[arg(long, value_delimiter = ',')]
+    pll_bw_hz: Vec<f64>,
+    /// The unaided loop's PLL noise bandwidth, Hz, a list (default 42).
+    #[arg(long, value_delimiter = ',')]
+    unaided_bw_hz: Vec<f64>,
+    /// Receiver oscillators, a list: tcxo, ocxo, rubidium, ideal, paper, custom (scenario
+    /// key gnss.signals.clock.oscillator; default: the scenario's own).
+    #[arg(long, value_delimiter = ',')]
+    oscillator: Vec<navbox::jssweep::Oscillator>,
+    /// Pilot PLL discriminators, a list: normalised-coherent, normalised-atan2, atan2
+    /// (default: the scenario's own).
+    #[arg(long, value_delimiter = ',')]
+    discriminator: Vec<navbox::jssweep::Discriminator>,
+    /// The receiver clock in the aided loops, a list: common (estimated once for all
+    /// channels) or none (each aided channel runs at aided_without_clock_bw_hz, which the
+    /// swept bandwidth then sets). Default: the scenario's own. Not an axis of unaided runs.
+    #[arg(long, value_delimiter = ',')]
+    clock: Vec<navbox::jssweep::ClockAxis>,
+    /// The jammer's spectral separation Q, a list: 1 narrowband, 2 broadband noise
+    /// (default 2; the paper does not say which it used).
+    #[arg(long, value_delimiter = ',')]
+    jammer_q: Vec<f64>,
     /// Signal on every channel: glo-l3oc (the paper's), gps-l5q, gps-l1-ca.
     #[arg(long, default_value = "glo-l3oc")]
     signal: String,
@@ -327,10 +357,20 @@ struct JsSweepArgs {
     /// First seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// J/S points, dB: a list `40,44,48` or a range `FROM:TO:STEP` (default: around the
-    /// oracle's threshold for the aiding mode).
-    #[arg(long)]
+    /// J/S points for every combination, dB: a list `40,44,48` or a range `FROM:TO:STEP`.
+    /// Default: each combination's range (unaided 40..56, aided 54..72 dB at Q = 2, moved
+    /// by 10 log10(Q/2)) at 1 dB, extended until the thresholds are bracketed.
+    #[arg(long, conflicts_with_all = ["coarse_fine", "coarse_db", "fine_db"])]
     js_db: Option<String>,
+    /// Coarse, then fine: the default ranges at 2 dB, then 1 dB around each crossing.
+    #[arg(long)]
+    coarse_fine: bool,
+    /// The coarse step of --coarse-fine, dB (default 2).
+    #[arg(long)]
+    coarse_db: Option<f64>,
+    /// The fine step around the crossings, dB (default 1).
+    #[arg(long)]
+    fine_db: Option<f64>,
     /// Jammed time per point, s.
     #[arg(long, default_value_t = 30.0)]
     jam_s: f64,
@@ -343,12 +383,70 @@ struct JsSweepArgs {
     /// Worker threads (default: the number of cores).
     #[arg(long)]
     threads: Option<usize>,
-    /// Output directory (default: navbox-out/js-sweep-<aiding>-<bw>hz).
+    /// Output directory (default: navbox-out/js-sweep-<aiding>-<bw>hz for one combination,
+    /// navbox-out/js-sweep-grid for more).
     #[arg(long)]
     out: Option<PathBuf>,
     /// Override any scenario value of the sweep's runs (repeatable, applied last).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
+}
+
+#[derive(clap::Args)]
+struct PaperArgs {
+    /// The CI run (2 seeds, short sweeps, 1 seed per beyond-the-paper case, a 3 s latency
+    /// run; <= 5 min on 2 cores): the same outputs and bounds.
+    #[arg(long)]
+    quick: bool,
+    /// Seeds per Table 2 column (default 30; --quick: 2).
+    #[arg(long)]
+    runs: Option<usize>,
+    /// First seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output directory (default: navbox-out/paper, --quick: navbox-out/paper-quick).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Runs at a time, and the sweeps' threads (default: the number of cores).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Which Table 2 runs are three processes: all (every seed) or first (the first seed of
+    /// each column; the others in process).
+    #[arg(long, value_enum, default_value_t = navbox::paper::ProcessPlan::All)]
+    processes: navbox::paper::ProcessPlan,
+    /// The oscillators of the J/S curves, a list (default: the scenario's own, and tcxo,
+    /// ocxo, ideal where the scenarios have the oscillator key).
+    #[arg(long, value_delimiter = ',')]
+    oscillators: Vec<navbox::jssweep::Oscillator>,
+    /// Seeds of each beyond-the-paper and deviation case (default 4; --quick: 1).
+    #[arg(long)]
+    beyond_runs: Option<usize>,
+    /// Seeds per J/S point of the sweeps (default 4; --quick: 2).
+    #[arg(long)]
+    js_seeds: Option<u64>,
+    /// Jammed time per J/S point, s (default 30; --quick: 10).
+    #[arg(long)]
+    js_jam_s: Option<f64>,
+    /// Real time of the latency run, s (default 10; --quick: 3; 0: none).
+    #[arg(long)]
+    latency_s: Option<f64>,
+    /// Length of the GNSS-only column's runs, s (default 300; --quick: 120).
+    #[arg(long)]
+    gnss_only_s: Option<f64>,
+    /// Keep every three-process run's recordings (runs/*/rec; 150 MB per 900 s run).
+    #[arg(long)]
+    keep_runs: bool,
+    /// Override a scenario value of every Table 2 and beyond-the-paper run (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Override a scenario value of every sweep run (repeatable).
+    #[arg(long = "js-set", value_name = "KEY=VALUE")]
+    js_set: Vec<String>,
+    /// No run: compute Table 2 and every figure again from DIR/paper.json's records and
+    /// sweep (e.g. after merging the records of sharded campaigns) and DIR/series.json, and
+    /// write paper.json, the reports and the figures again.
+    #[arg(long, value_name = "DIR")]
+    render: Option<PathBuf>,
 }
 
 /// `40,44,48` or `40:60:2` (inclusive).
@@ -409,7 +507,7 @@ fn main() -> ExitCode {
 }
 
 fn js_sweep(a: JsSweepArgs) -> anyhow::Result<()> {
-    use navbox::jssweep::{SweepAiding, SweepConfig, run_sweep, write_outputs};
+    use navbox::jssweep::{Axes, JsPlan, SweepAiding, SweepSettings, product, run_grid};
     let signal: gnss_receiver::sim::signals::Signal =
         serde_json::from_value(serde_json::Value::String(a.signal.clone())).map_err(|_| {
             anyhow::anyhow!(
@@ -417,8 +515,47 @@ fn js_sweep(a: JsSweepArgs) -> anyhow::Result<()> {
                 a.signal
             )
         })?;
-    if !(a.pll_bw_hz.is_finite() && a.pll_bw_hz > 0.0 && a.pll_bw_hz <= 150.0) {
-        anyhow::bail!("--pll-bw-hz {}: must be in (0, 150] Hz", a.pll_bw_hz);
+    let only_unaided = a.aiding.iter().all(|x| *x == SweepAiding::None);
+    if only_unaided && !a.pll_bw_hz.is_empty() && !a.unaided_bw_hz.is_empty() {
+        anyhow::bail!(
+            "--pll-bw-hz and --unaided-bw-hz: with --aiding none alone --pll-bw-hz is the \
+             unaided bandwidth; give one of them"
+        );
+    }
+    let (aided_bw, unaided_bw) = if only_unaided && !a.pll_bw_hz.is_empty() {
+        (vec![1.0], a.pll_bw_hz.clone())
+    } else {
+        (
+            if a.pll_bw_hz.is_empty() {
+                vec![1.0]
+            } else {
+                a.pll_bw_hz.clone()
+            },
+            if a.unaided_bw_hz.is_empty() {
+                vec![42.0]
+            } else {
+                a.unaided_bw_hz.clone()
+            },
+        )
+    };
+    for (flag, v) in [("--pll-bw-hz", &aided_bw), ("--unaided-bw-hz", &unaided_bw)] {
+        if let Some(b) = v
+            .iter()
+            .find(|b| !(b.is_finite() && **b > 0.0 && **b <= 150.0))
+        {
+            anyhow::bail!("{flag} {b}: must be in (0, 150] Hz");
+        }
+    }
+    let jammer_q = if a.jammer_q.is_empty() {
+        vec![2.0]
+    } else {
+        a.jammer_q.clone()
+    };
+    if let Some(q) = jammer_q
+        .iter()
+        .find(|q| !(q.is_finite() && **q > 0.0 && **q <= 10.0))
+    {
+        anyhow::bail!("--jammer-q {q}: must be in (0, 10] (1 narrowband, 2 broadband)");
     }
     if !(a.jam_s.is_finite() && (5.0..=3600.0).contains(&a.jam_s)) {
         anyhow::bail!("--jam-s {}: must be in [5, 3600] s", a.jam_s);
@@ -432,23 +569,51 @@ fn js_sweep(a: JsSweepArgs) -> anyhow::Result<()> {
     if a.seeds == 0 || a.seeds > 1000 {
         anyhow::bail!("--seeds {}: must be in 1..=1000", a.seeds);
     }
-    let js_db = match &a.js_db {
-        Some(s) => parse_js_points(s)?,
-        None => match a.aiding {
-            SweepAiding::None => parse_js_points("40:56:2")?,
-            SweepAiding::Ins | SweepAiding::Truth => parse_js_points("56:72:2")?,
+    let plan = match &a.js_db {
+        Some(s) => JsPlan::Fixed {
+            js_db: parse_js_points(s)?,
         },
+        None => {
+            let coarse = a.coarse_fine || a.coarse_db.is_some();
+            let step_db = a.coarse_db.unwrap_or(if coarse { 2.0 } else { 1.0 });
+            let fine_db = a.fine_db.unwrap_or(1.0);
+            for (flag, v) in [("--coarse-db", step_db), ("--fine-db", fine_db)] {
+                if !(v.is_finite() && (0.1..=10.0).contains(&v)) {
+                    anyhow::bail!("{flag} {v}: must be in [0.1, 10] dB");
+                }
+            }
+            if fine_db > step_db {
+                anyhow::bail!(
+                    "--fine-db {fine_db}: must not exceed the coarse step ({step_db} dB)"
+                );
+            }
+            JsPlan::Adaptive { step_db, fine_db }
+        }
     };
-    let cfg = SweepConfig {
-        aiding: a.aiding,
-        pll_bw_hz: a.pll_bw_hz,
+    fn some_or_scenario<T>(v: Vec<T>) -> Vec<Option<T>> {
+        if v.is_empty() {
+            vec![None]
+        } else {
+            v.into_iter().map(Some).collect()
+        }
+    }
+    let combos = product(&Axes {
+        aiding: a.aiding.clone(),
+        aided_bw_hz: aided_bw,
+        unaided_bw_hz: unaided_bw,
+        oscillator: some_or_scenario(a.oscillator.clone()),
+        discriminator: some_or_scenario(a.discriminator.clone()),
+        clock: some_or_scenario(a.clock.clone()),
+        jammer_q,
+        extrapolation: !a.no_extrapolation,
+    });
+    let settings = SweepSettings {
         signal,
         seeds: a.seeds,
         seed0: a.seed,
-        js_db,
+        plan,
         jam_s: a.jam_s,
         aiding_delay_ms: a.aiding_delay_ms,
-        extrapolation: !a.no_extrapolation,
         extra: a.set.clone(),
         threads: a.threads.unwrap_or_else(|| {
             std::thread::available_parallelism()
@@ -456,68 +621,229 @@ fn js_sweep(a: JsSweepArgs) -> anyhow::Result<()> {
                 .unwrap_or(1)
         }),
     };
-    let out = a.out.unwrap_or_else(|| {
-        PathBuf::from("navbox-out").join(format!(
+    let out = a.out.unwrap_or_else(|| match combos.as_slice() {
+        [c] => PathBuf::from("navbox-out").join(format!(
             "js-sweep-{}-{}hz",
-            serde_json::to_value(a.aiding)
-                .ok()
-                .and_then(|v| v.as_str().map(str::to_string))
-                .unwrap_or_default(),
-            a.pll_bw_hz
-        ))
+            c.aiding.name(),
+            c.pll_bw_hz
+        )),
+        _ => PathBuf::from("navbox-out").join("js-sweep-grid"),
     });
-    let total = cfg.js_db.len() * cfg.seeds as usize;
-    let bar = indicatif::ProgressBar::new(total as u64);
+    let bar = indicatif::ProgressBar::new(0);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
-            "js-sweep [{elapsed_precise}] {bar:40} {pos}/{len} runs, eta {eta}",
+            "js-sweep [{elapsed_precise}] {bar:40} {pos}/{len} runs (more once the crossings are known), eta {eta}",
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
-    let r = run_sweep(&cfg, &|done, _| bar.set_position(done as u64))?;
+    let command = navbox::paper::command_line();
+    let r = run_grid(&combos, &settings, &command, &|done, planned| {
+        bar.set_length(planned as u64);
+        bar.set_position(done as u64);
+    })?;
     bar.finish_and_clear();
-    write_outputs(&r, &out)?;
+    navbox::jssweep::write_outputs(&r, &out)?;
     say!(
-        "navbox js-sweep: {:?} aiding, PLL {} Hz, {:?}, {} J/S points x {} seeds ({} s jammed each) in {:.1} s",
-        cfg.aiding,
-        cfg.pll_bw_hz,
-        cfg.signal,
-        cfg.js_db.len(),
-        cfg.seeds,
-        cfg.jam_s,
-        r.wall_s
+        "navbox js-sweep: {} combinations, {} runs ({} seeds per point, {} s jammed) in {:.1} s on {} threads",
+        r.combinations.len(),
+        r.runs,
+        settings.seeds,
+        settings.jam_s,
+        r.wall_s,
+        settings.threads
     );
-    say!(
-        "  {:>6} {:>10} {:>10} {:>12} {:>8}  first losses by reason (cn0/phase/other)",
-        "J/S dB",
-        "C/N0eff",
-        "lock",
-        "first/ch-min",
-        "aided"
-    );
-    for p in &r.curve {
+    if let [c] = r.combinations.as_slice() {
         say!(
-            "  {:>6.1} {:>10.1} {:>10.3} {:>12.3} {:>8.3}  {}/{}/{}",
-            p.js_db,
-            p.cn0_eff_dbhz,
-            p.lock_fraction,
-            p.first_loss_rate_per_min,
-            p.aided_fraction,
-            p.window.first_loss_low_cn0,
-            p.window.first_loss_phase_lock,
-            p.window.first_loss_other
+            "  {:>6} {:>10} {:>10} {:>12} {:>12} {:>8}  first losses by reason (cn0/phase/other)",
+            "J/S dB",
+            "C/N0eff",
+            "lock",
+            "loss/ch-min",
+            "slip/ch-min",
+            "aided"
+        );
+        let r3 = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.3}"));
+        for p in &c.curve {
+            say!(
+                "  {:>6.1} {:>10.1} {:>10.3} {:>12} {:>12} {:>8.3}  {}/{}/{}",
+                p.js_db,
+                p.cn0_eff_dbhz,
+                p.lock_fraction,
+                r3(p.first_loss_rate_per_min),
+                r3(p.first_slip_rate_per_min),
+                p.aided_fraction,
+                p.window.first_loss_low_cn0,
+                p.window.first_loss_phase_lock,
+                p.window.first_loss_other
+            );
+        }
+    }
+    let t = |x: &navbox::jssweep::Threshold| match x.js_db {
+        Some(v) => format!(
+            "{v:.1} dB ({:.1} dB-Hz)",
+            x.cn0_eff_dbhz.unwrap_or(f64::NAN)
+        ),
+        None => x.note.clone(),
+    };
+    for (i, c) in r.combinations.iter().enumerate() {
+        say!("  {:>2} {}", i + 1, c.id);
+        say!(
+            "       declared loss {}; true slip {}",
+            t(&c.declared_loss),
+            t(&c.truth_slip)
+        );
+        let o = &c.oracle;
+        let f = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.1}"));
+        say!(
+            "       oracle rule {} dB, MC {} dB{}; paper {}",
+            f(o.rule_js_db),
+            f(o.mc_js_db),
+            o.mc_source
+                .as_ref()
+                .map(|s| format!(" ({s})"))
+                .unwrap_or_default(),
+            o.paper_js_db
+                .map_or("-".to_string(), |p| format!("{}..{} dB", p[0], p[1]))
         );
     }
-    match r.threshold_db {
-        Some(t) => say!(
-            "  threshold {t:.1} dB (C/N0eff {:.1} dB-Hz), {}",
-            r.threshold_cn0_eff_dbhz.unwrap_or(f64::NAN),
-            r.threshold_note
-        ),
-        None => say!("  threshold: {}", r.threshold_note),
+    for n in &r.notes {
+        say!("  note: {n}");
     }
-    say!("  {}", r.oracle);
-    say!("  outputs in {}", out.display());
+    say!(
+        "  outputs in {} (js-sweep.json, js-sweep.md, js-sweep.svg)",
+        out.display()
+    );
+    Ok(())
+}
+
+fn paper(a: PaperArgs) -> anyhow::Result<()> {
+    use navbox::paper::{PaperRequest, paper};
+    if let Some(dir) = &a.render {
+        let (mut r, s) = navbox::paper::read_back(dir)?;
+        navbox::paper::recompute(&mut r);
+        navbox::paper_report::write_all(&r, &s, dir)?;
+        say!(
+            "navbox paper: Table 2 and every figure computed again from the {} records; \
+             paper.json, report.md, report.html and {} figures written in {}",
+            r.records.len(),
+            r.figures.len(),
+            dir.display()
+        );
+        return Ok(());
+    }
+    let out = a.out.clone().unwrap_or_else(|| {
+        PathBuf::from("navbox-out").join(if a.quick { "paper-quick" } else { "paper" })
+    });
+    let mut req = PaperRequest::defaults(a.quick, out.clone(), navbox::supervise::bin_dir());
+    req.seed0 = a.seed;
+    req.processes = a.processes;
+    req.keep_runs = a.keep_runs;
+    req.set = a.set.clone();
+    req.js_set = a.js_set.clone();
+    req.command = navbox::paper::command_line();
+    req.progress = true;
+    if let Some(v) = a.runs {
+        req.runs = v;
+    }
+    if let Some(v) = a.jobs {
+        req.jobs = v;
+    }
+    if let Some(v) = a.beyond_runs {
+        req.beyond_runs = v;
+    } else {
+        req.beyond_runs = req.beyond_runs.min(req.runs);
+    }
+    if let Some(v) = a.js_seeds {
+        req.js_seeds = v;
+    }
+    if let Some(v) = a.js_jam_s {
+        req.js_jam_s = v;
+    }
+    if let Some(v) = a.latency_s {
+        req.latency_s = v;
+    }
+    if let Some(v) = a.gnss_only_s {
+        req.gnss_only_s = v;
+    }
+    if !a.oscillators.is_empty() {
+        req.oscillators = Some(a.oscillators.clone());
+    }
+    let term = navbox_runtime::process::install_termination_handler();
+    let r = paper(&req, &term).context("navbox paper")?;
+    let t = &r.table2;
+    say!(
+        "navbox paper{}: {} seeds per column, {:.0} s wall; Table 2 (navbox / paper):",
+        if r.quick { " --quick" } else { "" },
+        r.runs,
+        r.wall.total_s
+    );
+    let f = |c: &navbox::paper::Cell| c.value.map_or("-".to_string(), navbox::paper_report::num);
+    let p = |c: &navbox::paper::Cell| match c.paper {
+        None => "-".to_string(),
+        Some(navbox::paper::PaperValue::Value(v)) => navbox::paper_report::num(v),
+        Some(navbox::paper::PaperValue::Range([x, y])) => format!(
+            "{}..{}",
+            navbox::paper_report::num(x),
+            navbox::paper_report::num(y)
+        ),
+    };
+    say!(
+        "  {:<12} {:>22} {:>22} {:>22} {:>22}",
+        "",
+        "integrated",
+        "GNSS only",
+        "INS only",
+        "autonomous"
+    );
+    for (name, k) in [
+        ("pos_m", 0),
+        ("vel_mps", 1),
+        ("att_arcmin", 2),
+        ("js_db", 3),
+    ] {
+        let cell = |c: &navbox::paper::Column| {
+            let x = [&c.pos_m, &c.vel_mps, &c.att_arcmin, &c.js_db][k];
+            format!("{} / {}", f(x), p(x))
+        };
+        say!(
+            "  {:<12} {:>22} {:>22} {:>22} {:>22}",
+            name,
+            cell(&t.integrated),
+            cell(&t.gnss_only),
+            cell(&t.ins_only),
+            cell(&t.autonomous)
+        );
+    }
+    say!(
+        "  convergence {} s, gain {} dB, digest check {}",
+        f(&r.convergence_s),
+        f(&r.gain_db),
+        if r.processes.digest_check.equal {
+            "equal"
+        } else {
+            "DIFFERENT"
+        }
+    );
+    for b in &r.bounds {
+        say!(
+            "  {} {} {} {}: {}",
+            if b.pass { "pass" } else { "FAIL" },
+            b.what,
+            b.op,
+            navbox::paper_report::num(b.bound),
+            b.value.map_or("-".to_string(), navbox::paper_report::num)
+        );
+    }
+    say!(
+        "  outputs in {} (report.html, report.md, paper.json)",
+        out.display()
+    );
+    if !r.bounds_pass() {
+        anyhow::bail!(
+            "a bound was missed (see the Bounds section of {})",
+            out.join("report.md").display()
+        );
+    }
     Ok(())
 }
 
@@ -657,6 +983,7 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
         }
         Cmd::Chaos(a) => chaos(a),
         Cmd::JsSweep(a) => js_sweep(a),
+        Cmd::Paper(a) => paper(a),
         Cmd::Mc(a) => {
             let mut set = a.set.clone();
             if let Some(d) = a.duration_s {
