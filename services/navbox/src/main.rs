@@ -421,7 +421,7 @@ struct PaperArgs {
     /// Seeds of each beyond-the-paper and deviation case (default 4; --quick: 1).
     #[arg(long)]
     beyond_runs: Option<usize>,
-    /// Seeds per J/S point of the sweeps (default 4; --quick: 2).
+    /// Seeds per J/S point of the sweeps (default 4; --quick: 3).
     #[arg(long)]
     js_seeds: Option<u64>,
     /// Jammed time per J/S point, s (default 30; --quick: 10).
