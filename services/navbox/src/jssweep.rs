@@ -46,18 +46,8 @@ use std::path::Path;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-/// `navbox_protocol::tracking_event_kind::TRUTH_SLIP` (a simulation-only event: a channel's
-/// true carrier-phase error, averaged over 200 ms, jumped by more than half a cycle). The
-/// lead adds it to the protocol; until then it is defined here and no receiver emits it, so
-/// the true-slip figures read zero (and say so). When it lands, use the protocol's constant.
-pub const TRUTH_SLIP: u8 = 6;
-const _: () = assert!(
-    TRUTH_SLIP != tracking_event_kind::ACQUIRED
-        && TRUTH_SLIP != tracking_event_kind::TRACKING_STARTED
-        && TRUTH_SLIP != tracking_event_kind::LOSS_OF_LOCK
-        && TRUTH_SLIP != tracking_event_kind::AIDING_ENGAGED
-        && TRUTH_SLIP != tracking_event_kind::AIDING_DROPPED
-);
+/// The simulation-only true-slip event (the tracking oracle's criterion).
+pub const TRUTH_SLIP: u8 = tracking_event_kind::TRUTH_SLIP;
 
 /// What aids the loops.
 #[derive(

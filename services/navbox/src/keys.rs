@@ -14,8 +14,7 @@ use crate::scenario::Scenario;
 use serde_json::Value;
 
 /// The receiver's oscillator model (`tcxo` | `ocxo` | `rubidium` | `ideal` | `paper` |
-/// `custom`). Being added on another branch: until it lands the scenario loader refuses it
-/// (`unknown field oscillator`), and sweeps that ask for an oscillator say so.
+/// `custom`).
 pub const OSCILLATOR: &str = "gnss.signals.clock.oscillator";
 /// The receiver clock section (read back whole: it describes the oscillator that ran
 /// whatever its model's fields are).
@@ -25,9 +24,12 @@ pub const PLL_DISCRIMINATOR_PILOT: &str = "gnss.tracking.pll.discriminator_pilot
 /// How the receiver clock enters the aided loops: estimated once for all channels, or not
 /// at all (each aided channel then runs at [`PLL_AIDED_WITHOUT_CLOCK_BW_HZ`]).
 pub const CLOCK_AIDING: &str = "gnss.tracking.clock_aiding";
-/// [`CLOCK_AIDING`]'s value for "the clock estimated once, common to all channels". Today
-/// `loop` (the common clock loop); the lead renames it `common`: change it here.
-pub const CLOCK_AIDING_COMMON: &str = "loop";
+/// [`CLOCK_AIDING`]'s value for "the clock estimated once, common to all channels" (a
+/// Kalman filter of the oscillator on every aided channel's discriminator).
+pub const CLOCK_AIDING_COMMON: &str = "common";
+/// [`CLOCK_AIDING`]'s value for the previous common design, a fixed 5 Hz 3rd-order loop
+/// (for comparison).
+pub const CLOCK_AIDING_LOOP: &str = "loop";
 /// [`CLOCK_AIDING`]'s value for "no clock estimate".
 pub const CLOCK_AIDING_NONE: &str = "none";
 /// PLL noise bandwidths, Hz: unaided, aided (clock estimated), aided without a clock
