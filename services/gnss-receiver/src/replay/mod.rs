@@ -514,7 +514,22 @@ pub fn parse_gnss_log(
     Ok(log)
 }
 
-/// Scenario time of an epoch, refusing times before the start.
+/// A time of week as the refusal below prints it: to the nanosecond (the resolution every
+/// epoch is kept in), trailing zeros after the milliseconds dropped. Setting
+/// `start.gps_tow_s` to the printed value puts the start exactly on that epoch.
+pub fn tow_to_ns_text(tow_s: f64) -> String {
+    let mut s = format!("{tow_s:.9}");
+    while s.ends_with('0') && s.len() > s.find('.').map_or(0, |p| p + 4) {
+        s.pop();
+    }
+    s
+}
+
+/// Scenario time of an epoch, refusing times before the start. The comparison is made in
+/// whole nanoseconds of scenario time (what the epoch becomes, `t_valid_ns`), so an epoch
+/// that lies on the start to the nanosecond is at `t = 0`, however the two times were
+/// written (a calendar second and a time of week split into seconds and a fraction differ in
+/// the last bits of the fraction, and a difference of -5e-14 s is no earlier than the start).
 fn scenario_time(
     t: FileTime,
     start: GpsTime,
@@ -525,7 +540,8 @@ fn scenario_time(
         FileTime::Scenario(t_s) => (t_s, start.add_s(t_s)),
         FileTime::Gps(g) => (g.diff_s(start), g),
     };
-    if !t_s.is_finite() || t_s < 0.0 {
+    let t_ns = (t_s * 1e9).round();
+    if !t_ns.is_finite() || t_ns < 0.0 {
         let (w, tow) = start.week_tow();
         let (gw, gtow) = gps.week_tow();
         let (y, mo, d, h, mi, s) = gps.to_gps_calendar();
@@ -538,13 +554,18 @@ fn scenario_time(
                 }
                 FileTime::Gps(_) => format!(
                     "epoch {y:04}-{mo:02}-{d:02} {h:02}:{mi:02}:{s:06.3} GPST (week {gw}, tow \
-                     {gtow:.3} s) is before the scenario start (week {w}, tow {tow:.3} s): set \
-                     start.gps_week = {gw} and start.gps_tow_s to the file's first epoch or earlier"
+                     {} s) is before the scenario start (week {w}, tow {} s, {:.9} s later): \
+                     set start.gps_week = {gw} and start.gps_tow_s to the file's first epoch \
+                     or earlier",
+                    tow_to_ns_text(gtow),
+                    tow_to_ns_text(tow),
+                    -t_s
                 ),
             },
         });
     }
-    Ok((t_s, gps))
+    // On the start to the nanosecond: exactly the start.
+    Ok((t_s.max(0.0), gps))
 }
 
 /// Time order (duplicates and backwards rows rejected and counted), scenario time, ECEF

@@ -437,6 +437,41 @@ mod tests {
         parse_gnss_log(text, "r.pos", GnssFileFormat::Auto, 1316, 518_400.0)
     }
 
+    /// The refusal of an epoch before the start names the start to set; set to the digit,
+    /// it is accepted (the comparison is in whole nanoseconds, as the epoch is kept), for a
+    /// calendar epoch against a week/tow start and for sub-millisecond epochs.
+    #[test]
+    fn the_advised_start_is_accepted_to_the_digit() {
+        let head = "%  GPST                  latitude(deg) longitude(deg)  height(m)   Q  ns   sdn(m)   sde(m)   sdu(m)  sdne(m)  sdeu(m)  sdun(m) age(s)  ratio\n";
+        for (first, tow) in [
+            ("2025/08/28 17:30:39.749", 408_639.749),
+            ("2025/08/28 17:30:39.7496", 408_639.7496),
+            ("2025/08/28 17:30:39.999999999", 408_639.999_999_999),
+            ("2381 408639.123456789", 408_639.123_456_789),
+        ] {
+            let text = format!(
+                "{head}{first}   40.096691600 -105.147166500  1601.4350   1  25   0.0099   0.0099   0.0100   0.0000   0.0000   0.0000   0.00    0.0\n"
+            );
+            // The epoch itself as the start, written as the user would write it.
+            let l = parse_gnss_log(&text, "w.pos", GnssFileFormat::Auto, 2381, tow)
+                .unwrap_or_else(|e| panic!("{first}: {e}"));
+            assert_eq!((l.epochs[0].t_s * 1e9).round(), 0.0, "{first}");
+            // A start 1 ms later is refused; the advice, followed to the digit, is accepted.
+            let e = parse_gnss_log(&text, "w.pos", GnssFileFormat::Auto, 2381, tow + 1e-3)
+                .unwrap_err()
+                .to_string();
+            let advised: f64 = e
+                .split("(week 2381, tow ")
+                .nth(1)
+                .and_then(|r| r.split(' ').next())
+                .and_then(|v| v.parse().ok())
+                .unwrap_or_else(|| panic!("no tow in {e}"));
+            let l = parse_gnss_log(&text, "w.pos", GnssFileFormat::Auto, 2381, advised)
+                .unwrap_or_else(|e| panic!("{first}: the advised start {advised} refused: {e}"));
+            assert_eq!((l.epochs[0].t_s * 1e9).round(), 0.0, "{first}");
+        }
+    }
+
     #[test]
     fn xyz_with_week_tow_and_the_q_flag() {
         let l = log(XYZ).unwrap();
