@@ -102,12 +102,66 @@ pub fn parse_toml(source_name: &str, text: &str) -> Result<toml::Table, ConfigEr
     })
 }
 
+/// Refuse NaN and infinity anywhere in a configuration tree (tables, arrays, arrays of
+/// tables, nested to any depth), naming the full key path as the typed deserialisation
+/// names it (`gnss.jammers[0].on_off.end_s`, `nav.initial_error.att_ned_arcmin[1]`). No
+/// setting of navbox means anything by a non-finite number, and a range check written as
+/// `!(x < 0.0)` lets NaN through; so this is a property of loading, not of each section's
+/// own checks (an infinity would also turn into `null` in the processes' JSON
+/// configurations and fail there, far from its cause).
+pub fn refuse_non_finite(source_name: &str, table: &toml::Table) -> Result<(), ConfigError> {
+    fn walk(v: &toml::Value, path: &mut String, source_name: &str) -> Result<(), ConfigError> {
+        match v {
+            toml::Value::Float(x) if !x.is_finite() => Err(ConfigError::new(
+                source_name,
+                path.clone(),
+                format!(
+                    "must be a finite number, got {} (NaN and infinities are refused for every \
+                     number of a configuration)",
+                    toml::Value::Float(*x)
+                ),
+            )),
+            toml::Value::Table(t) => {
+                for (k, x) in t {
+                    let len = path.len();
+                    if !path.is_empty() {
+                        path.push('.');
+                    }
+                    path.push_str(k);
+                    walk(x, path, source_name)?;
+                    path.truncate(len);
+                }
+                Ok(())
+            }
+            toml::Value::Array(a) => {
+                for (i, x) in a.iter().enumerate() {
+                    let len = path.len();
+                    path.push_str(&format!("[{i}]"));
+                    walk(x, path, source_name)?;
+                    path.truncate(len);
+                }
+                Ok(())
+            }
+            _ => Ok(()),
+        }
+    }
+    let mut path = String::new();
+    for (k, x) in table {
+        path.clear();
+        path.push_str(k);
+        walk(x, &mut path, source_name)?;
+    }
+    Ok(())
+}
+
 /// Deserialise a TOML table into `T`, naming the full key path of any error
-/// (unknown key, wrong type, bad variant, missing field).
+/// (unknown key, wrong type, bad variant, missing field, a non-finite number anywhere:
+/// [`refuse_non_finite`]).
 pub fn from_table<T: DeserializeOwned>(
     source_name: &str,
     table: toml::Table,
 ) -> Result<T, ConfigError> {
+    refuse_non_finite(source_name, &table)?;
     let value = toml::Value::Table(table);
     serde_path_to_error::deserialize(value).map_err(|e| {
         let path = e.path().to_string();
@@ -170,6 +224,37 @@ mod tests {
         let e = from_table::<Outer>("doc", t).unwrap_err();
         assert_eq!(e.key, "imu.rate_hz");
         assert!(e.to_string().starts_with("doc: imu.rate_hz: "), "{e}");
+    }
+
+    /// A non-finite number is refused wherever it is: nested tables, arrays, arrays of
+    /// tables, inline tables, and overrides; the error names the full path.
+    #[test]
+    fn nan_and_infinity_are_refused_at_any_depth_naming_the_path() {
+        for (doc, key) in [
+            ("a = nan\n", "a"),
+            ("[t]\nb = inf\n", "t.b"),
+            ("[t.u.v]\nc = -inf\n", "t.u.v.c"),
+            ("x = [1.0, nan, 3.0]\n", "x[1]"),
+            ("m = [[0.0, 1.0], [2.0, nan]]\n", "m[1][1]"),
+            (
+                "[[g.jammers]]\nq = 1.0\n[[g.jammers]]\non_off = { period_s = 1.0, end_s = inf }\n",
+                "g.jammers[1].on_off.end_s",
+            ),
+        ] {
+            let t = parse_toml("doc", doc).unwrap();
+            let e = from_table::<toml::Table>("doc", t).unwrap_err();
+            assert_eq!(e.key, key, "{doc}: {e}");
+            assert!(e.problem.contains("finite"), "{e}");
+        }
+        let mut t = parse_toml("doc", DOC).unwrap();
+        apply_overrides(&mut t, &["imu.rate_hz=nan".into()]).unwrap();
+        assert_eq!(
+            from_table::<Outer>("doc", t).unwrap_err().key,
+            "imu.rate_hz"
+        );
+        // Finite values anywhere pass.
+        let t = parse_toml("doc", "x = [1.0, [2.0]]\n[t]\ny = { z = 1e300 }\n").unwrap();
+        assert!(from_table::<toml::Table>("doc", t).is_ok());
     }
 
     #[test]

@@ -557,7 +557,11 @@ mod tests {
 
     /// Every floating-point leaf of a resolved scenario (tables and arrays), as
     /// (dotted key, the value with that leaf replaced by `bad`, in TOML syntax).
-    fn float_leaves(v: &toml::Value, key: &str, bad: f64, out: &mut Vec<(String, String)>) {
+    /// Every float of `v` (at `key`), wherever it is (nested tables, arrays, arrays of
+    /// tables), as `(key to --set, value with that one float poisoned with bad, the path the
+    /// error must name)`. A float inside an array is set by setting the whole array (a
+    /// `--set` key has no index), and its error names the element (`k[0].q`).
+    fn float_leaves(v: &toml::Value, key: &str, bad: f64, out: &mut Vec<(String, String, String)>) {
         match v {
             toml::Value::Table(t) => {
                 for (k, x) in t {
@@ -569,53 +573,107 @@ mod tests {
                     float_leaves(x, &key, bad, out);
                 }
             }
-            toml::Value::Float(_) => {
-                out.push((key.to_string(), toml::Value::Float(bad).to_string()))
-            }
-            toml::Value::Array(a) => {
-                // Replace the first float found anywhere inside the array.
-                fn poison(v: &mut toml::Value, bad: f64) -> bool {
+            toml::Value::Float(_) => out.push((
+                key.to_string(),
+                toml::Value::Float(bad).to_string(),
+                key.to_string(),
+            )),
+            toml::Value::Array(_) => {
+                // The paths of the floats inside, then one poisoned copy per float.
+                fn paths(v: &toml::Value, at: &str, out: &mut Vec<String>) {
                     match v {
-                        toml::Value::Float(x) => {
-                            *x = bad;
-                            true
+                        toml::Value::Float(_) => out.push(at.to_string()),
+                        toml::Value::Array(a) => {
+                            for (i, x) in a.iter().enumerate() {
+                                paths(x, &format!("{at}[{i}]"), out);
+                            }
                         }
-                        toml::Value::Array(a) => a.iter_mut().any(|x| poison(x, bad)),
-                        toml::Value::Table(t) => t.iter_mut().any(|(_, x)| poison(x, bad)),
-                        _ => false,
+                        toml::Value::Table(t) => {
+                            for (k, x) in t {
+                                paths(x, &format!("{at}.{k}"), out);
+                            }
+                        }
+                        _ => {}
                     }
                 }
-                let mut arr = toml::Value::Array(a.clone());
-                if poison(&mut arr, bad) {
-                    out.push((key.to_string(), arr.to_string()));
+                fn poison(v: &mut toml::Value, at: &str, target: &str, bad: f64) {
+                    match v {
+                        toml::Value::Float(x) if at == target => *x = bad,
+                        toml::Value::Array(a) => {
+                            for (i, x) in a.iter_mut().enumerate() {
+                                poison(x, &format!("{at}[{i}]"), target, bad);
+                            }
+                        }
+                        toml::Value::Table(t) => {
+                            for (k, x) in t.iter_mut() {
+                                poison(x, &format!("{at}.{k}"), target, bad);
+                            }
+                        }
+                        _ => {}
+                    }
+                }
+                let mut found = Vec::new();
+                paths(v, key, &mut found);
+                for target in found {
+                    let mut arr = v.clone();
+                    poison(&mut arr, key, &target, bad);
+                    out.push((key.to_string(), arr.to_string(), target));
                 }
             }
             _ => {}
         }
     }
 
+    /// Settings that no built-in has but whose nested numbers must be refused as well: an
+    /// array of tables with an inline table inside (a jammer with its on/off gating and
+    /// repeat), a GNSS fault, repeated outages.
+    const NESTED: &[&str] = &[
+        "gnss.jammers=[{js_profile_db = [[0.0, 10.0], [5.0, 20.0]], q = 2.0, \
+         on_off = {period_s = 1.0, on_s = 0.5, start_s = 0.0, end_s = 8.0}, repeat_s = 10.0}]",
+        "gnss.faults=[{start_s = 1.0, end_s = 2.0, pos_step_ned_m = [1.0, 0.0, 0.0], \
+         vel_step_ned_mps = [0.0, 0.5, 0.0], pos_ramp_ned_mps = [0.0, 0.0, 0.1]}]",
+        "gnss.outages_s=[[1.0, 2.0]]",
+        "gnss.outages_repeat_s=10.0",
+    ];
+
     /// NaN and infinity are refused for every numeric setting of every built-in scenario,
-    /// and the error names the key (no check of the form `!(x < 0)` that NaN slips through).
+    /// nested at any depth (tables, arrays, arrays of tables, and the nested settings of
+    /// [`NESTED`] that no built-in has), and the error names the full path of the number
+    /// (`gnss.jammers[0].on_off.end_s`): the refusal is a property of loading
+    /// (`navbox_common::config::refuse_non_finite`), not of each section's range checks.
     #[test]
     fn nan_and_infinity_are_refused_for_every_numeric_key() {
         let mut checked = 0;
+        let mut nested_checked = 0;
         let mut wrong: Vec<String> = Vec::new();
         for (name, _) in BUILTIN {
-            let sc = load(name, &[]).unwrap();
+            // The built-in with the nested settings it accepts.
+            let mut base: Vec<String> = Vec::new();
+            for n in NESTED {
+                let mut with = base.clone();
+                with.push((*n).to_string());
+                if load(name, &with).is_ok() {
+                    base = with;
+                }
+            }
+            let sc = load(name, &base).unwrap();
             let table =
                 toml::Value::Table(parse_toml("resolved", &toml::to_string(&sc).unwrap()).unwrap());
             for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
                 let mut leaves = Vec::new();
                 float_leaves(&table, "", bad, &mut leaves);
-                for (key, value) in leaves {
-                    match load(name, &[format!("{key}={value}")]) {
-                        Ok(_) => wrong.push(format!("{name}: {key} = {value} was accepted")),
-                        Err(e) if !(e.key.starts_with(&key) || key.starts_with(&e.key)) => {
-                            wrong.push(format!("{name}: {key} = {value}: the error names {e}"))
+                for (key, value, path) in leaves {
+                    let mut set = base.clone();
+                    set.push(format!("{key}={value}"));
+                    match load(name, &set) {
+                        Ok(_) => wrong.push(format!("{name}: {path} = {bad} was accepted")),
+                        Err(e) if e.key != path => {
+                            wrong.push(format!("{name}: {path} = {bad}: the error names {e}"))
                         }
                         Err(_) => {}
                     }
                     checked += 1;
+                    nested_checked += usize::from(path.contains('['));
                 }
             }
         }
@@ -623,6 +681,30 @@ mod tests {
         wrong.dedup();
         assert!(wrong.is_empty(), "{}", wrong.join("\n"));
         assert!(checked > 300, "{checked} keys checked");
+        assert!(
+            nested_checked > 100,
+            "{nested_checked} numbers inside arrays checked"
+        );
+    }
+
+    /// The nested numbers of a scenario file (not an override) are refused by path too.
+    #[test]
+    fn a_non_finite_number_nested_in_a_file_is_refused_by_its_path() {
+        let dir = std::env::temp_dir().join(format!("navbox-nested-nan-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("n.toml");
+        std::fs::write(
+            &f,
+            "name = \"n\"\nduration_s = 1.0\n[trajectory]\nkind = \"static\"\n[imu]\n\
+             grade = \"tactical\"\n[gnss.signals]\nelevation_mask_deg = 10.0\n\
+             [[gnss.jammers]]\njs_profile_db = [[0.0, 10.0]]\n\
+             on_off = { period_s = 1.0, on_s = 0.5, end_s = inf }\n",
+        )
+        .unwrap();
+        let e = load(f.to_str().unwrap(), &[]).unwrap_err();
+        assert_eq!(e.key, "gnss.jammers[0].on_off.end_s", "{e}");
+        assert!(e.to_string().contains("finite"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     /// A bad value in each section is refused with the key path as the user writes it.
@@ -675,7 +757,7 @@ mod tests {
             ),
             (
                 "nav.integration.initial_sigmas.attitude_ned_rad=[0.1, nan, 0.1]",
-                "nav.integration.initial_sigmas.attitude_ned_rad",
+                "nav.integration.initial_sigmas.attitude_ned_rad[1]",
             ),
             (
                 "nav.strapdown.coning_correction=3",
@@ -683,7 +765,7 @@ mod tests {
             ),
             (
                 "nav.initial_error.att_ned_arcmin=[nan, 0, 0]",
-                "nav.initial_error.att_ned_arcmin",
+                "nav.initial_error.att_ned_arcmin[0]",
             ),
             ("run.peer_timeout_s=0", "run.peer_timeout_s"),
         ] {
