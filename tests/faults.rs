@@ -690,3 +690,156 @@ fn a_killed_receiver_rejoins_and_the_filter_keeps_running() {
     assert_eq!(get(&s, "/nav/reinitialisations"), 0);
     assert_recovered(&s);
 }
+
+/// Wait for `child`; past `limit` (a bound for a hang, never a figure asserted) it is
+/// killed with SIGKILL and `None` returned. Its stdout and stderr are collected.
+fn wait_or_kill(mut child: std::process::Child, limit: Duration) -> Option<std::process::Output> {
+    let end = Instant::now() + limit;
+    while Instant::now() < end {
+        if child.try_wait().unwrap().is_some() {
+            return Some(child.wait_with_output().unwrap());
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    send_signal(child.id(), libc::SIGKILL);
+    let o = child.wait_with_output().unwrap();
+    eprintln!("killed after {limit:?}; stderr: {}", stderr_of(&o));
+    None
+}
+
+/// A rest IMU at 166.6667 Hz whose clock is 0.1 ms off the scenario's (no sample lies on a
+/// multiple of 100 ms, as with a real logger), and a reference at 10 Hz.
+fn odd_rate_replay(inp: &std::path::Path, duration_s: f64) -> Vec<String> {
+    let csv = inp.join("imu-166.csv");
+    let n = (duration_s / 0.006) as u64;
+    std::fs::write(&csv, rest_imu_csv((1..=n).map(|k| k as f64 * 0.006 + 1e-4))).unwrap();
+    let reference = inp.join("reference.csv");
+    let mut r = String::from(
+        "t_s,lat_deg,lon_deg,height_m,vn_mps,ve_mps,vd_mps,pos_sigma_m,vel_sigma_mps\n",
+    );
+    for k in 0..=(duration_s * 10.0) as u64 {
+        r.push_str(&format!(
+            "{:.1},55.75,37.62,200.0,0,0,0,0.01,0.001\n",
+            k as f64 * 0.1
+        ));
+    }
+    std::fs::write(&reference, r).unwrap();
+    vec![
+        "--set".into(),
+        "gnss.mode=\"pvt-noise\"".into(),
+        "--set".into(),
+        replay_set(&csv),
+        "--set".into(),
+        format!("replay.reference_file=\"{}\"", reference.display()),
+        "--set".into(),
+        "imu.rate_hz=166.6667".into(),
+        "--set".into(),
+        "nav.aiding_rate_hz=166.6667".into(),
+        "--set".into(),
+        "nav.solution_rate_hz=166.6667".into(),
+    ]
+}
+
+/// A run at a rate that does not divide 10 Hz (an IMU at 166.6667 Hz) ends, with the 10 Hz
+/// outputs in it: nav.csv has the first solution at or after each 100 ms and the plots are
+/// drawn. (The decimation kept only solutions exactly on the 100 ms grid: none at this
+/// rate, so nav.csv was empty and the plot's axis range was empty, on which plotters' tick
+/// computation spun at 100 % CPU for ever.)
+#[test]
+fn a_run_at_a_rate_that_does_not_divide_10_hz_ends_with_its_outputs() {
+    let inp = input_dir("odd-rate");
+    let d = out_dir("odd-rate");
+    let mut args: Vec<String> = ["--scenario", "static", "--duration-s", "4"]
+        .map(String::from)
+        .to_vec();
+    args.extend(odd_rate_replay(&inp, 4.0));
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let o = wait_or_kill(navbox_spawn(&d, &args), Duration::from_secs(120))
+        .expect("the launcher never finished its post-processing");
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let nav = std::fs::read_to_string(d.join("nav.csv")).unwrap();
+    let t: Vec<f64> = nav
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    // One row per 100 ms tick the solution passes (0.1 .. 3.9 s), each the first solution
+    // at or after its tick, so within one IMU period of it.
+    assert_eq!(t.len(), 39, "{} rows: {nav}", t.len());
+    for (k, t) in t.iter().enumerate() {
+        let tick = (k + 1) as f64 * 0.1;
+        assert!(*t >= tick - 1e-9 && *t < tick + 0.006, "row {k}: t = {t}");
+    }
+    assert!(d.join("plots/errors.svg").is_file());
+    assert!(d.join("plots/innovations.svg").is_file() || !nav.is_empty());
+}
+
+/// SIGINT and SIGTERM stop the launcher in its post-processing, whatever it is doing:
+/// here its worker is blocked opening the plot's file, made a FIFO with no reader. It
+/// stops at once, names the phase and what it had written, leaves no half-written file
+/// (nav.csv whole, no summary.json, no .tmp of its own) and exits non-zero. (It ignored
+/// both signals there: they only set the flag the supervision loop reads.)
+#[test]
+fn a_signal_during_post_processing_stops_the_launcher_cleanly() {
+    for (sig, name) in [(libc::SIGINT, "sigint"), (libc::SIGTERM, "sigterm")] {
+        let d = out_dir(&format!("postrun-{name}"));
+        let child = navbox_spawn(
+            &d,
+            &[
+                "--scenario",
+                "static",
+                "--mode",
+                "realtime",
+                "--duration-s",
+                "3",
+                "--set",
+                "gnss.mode=\"pvt-noise\"",
+            ],
+        );
+        let pid = child.id();
+        // The run directory is prepared before the processes start; the plots are written
+        // after they end (3 s of real time later).
+        wait_for_child(pid, "nav-computer", Duration::from_secs(20)).expect("started");
+        std::fs::create_dir_all(d.join("plots")).unwrap();
+        let fifo = d.join("plots/errors.svg.tmp");
+        let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        // SAFETY: mkfifo with a valid NUL-terminated path.
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+        // In the post-processing: nav.csv is written before the plots.
+        let end = Instant::now() + Duration::from_secs(60);
+        while !d.join("nav.csv").exists() && Instant::now() < end {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        assert!(d.join("nav.csv").exists(), "{name}: no nav.csv");
+        send_signal(pid, sig);
+        let o = wait_or_kill(child, Duration::from_secs(60))
+            .unwrap_or_else(|| panic!("{name}: the launcher ignored the signal"));
+        let err = stderr_of(&o);
+        assert!(!o.status.success(), "{name}: {err}");
+        assert!(
+            err.contains("interrupted") && err.contains("during the evaluation of the run"),
+            "{name}: {err}"
+        );
+        assert!(
+            err.contains("writing the plots") || err.contains("computing the figures"),
+            "{name}: the phase is not named: {err}"
+        );
+        assert!(err.contains("written: nav.csv"), "{name}: {err}");
+        assert!(!err.contains("panicked"), "{name}: {err}");
+        // nav.csv is whole (30 rows and the header), summary.json was never written, and
+        // no temporary file of the launcher's is left (the FIFO is the test's).
+        let nav = std::fs::read_to_string(d.join("nav.csv")).unwrap();
+        assert_eq!(nav.lines().count(), 31, "{name}: {nav}");
+        assert!(!d.join("summary.json").exists(), "{name}");
+        let mut tmp = Vec::new();
+        for dir in [d.clone(), d.join("plots"), d.join("rec"), d.join("proc")] {
+            for e in std::fs::read_dir(&dir).unwrap().flatten() {
+                let p = e.path();
+                if p.to_string_lossy().ends_with(".tmp") && p != fifo {
+                    tmp.push(p);
+                }
+            }
+        }
+        assert!(tmp.is_empty(), "{name}: left {tmp:?}");
+    }
+}

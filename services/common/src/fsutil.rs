@@ -43,6 +43,33 @@ pub fn tmp_path(path: &Path) -> PathBuf {
     PathBuf::from(s)
 }
 
+/// The temporary files this process is writing ([`AtomicFile`]s not yet committed or
+/// dropped), so that a process that must stop at once (a signal during the launcher's
+/// post-processing, whose worker may be anywhere) can remove them: [`abandon_writes`].
+static PENDING: std::sync::Mutex<Vec<PathBuf>> = std::sync::Mutex::new(Vec::new());
+
+fn pending() -> std::sync::MutexGuard<'static, Vec<PathBuf>> {
+    // A panic while the list was held leaves it valid (pushes and removals only).
+    PENDING.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// For a process about to exit without finishing its writes: remove every temporary file
+/// of an [`AtomicFile`] in progress and hold the list for the rest of the process's life,
+/// so no other thread creates, commits or renames a file from now on (any that tries
+/// blocks until the process exits). Nothing is then left under a final name that is not
+/// whole, and no `.tmp` is left behind. Returns the files removed. Call only on the way
+/// out (`std::process::exit` next).
+pub fn abandon_writes() -> Vec<PathBuf> {
+    let mut list = pending();
+    let removed: Vec<PathBuf> = list
+        .drain(..)
+        .filter(|p| std::fs::remove_file(p).is_ok())
+        .collect();
+    // Held until exit: every later create/commit/drop of an AtomicFile waits on it.
+    std::mem::forget(list);
+    removed
+}
+
 /// A file being written: bytes go to `<path>.tmp`; [`AtomicFile::commit`] flushes, syncs and
 /// renames it to `path`. Dropped without a commit, the temporary file is removed.
 pub struct AtomicFile {
@@ -59,7 +86,12 @@ impl AtomicFile {
                 .map_err(|e| FileError::new(dir, "creating the directory", e))?;
         }
         let tmp = tmp_path(path);
-        let f = File::create(&tmp).map_err(|e| FileError::new(&tmp, "creating", e))?;
+        // Listed before it is opened (an open can block: never with the list held).
+        pending().push(tmp.clone());
+        let f = File::create(&tmp).map_err(|e| {
+            forget_pending(&tmp);
+            FileError::new(&tmp, "creating", e)
+        })?;
         Ok(AtomicFile {
             out: Some(BufWriter::with_capacity(1 << 16, f)),
             tmp,
@@ -94,20 +126,36 @@ impl AtomicFile {
             .expect("AtomicFile::writer after commit is a programming error")
     }
 
-    /// Flush, sync and rename to the final name.
+    /// Flush, sync and rename to the final name. On any failure the temporary file is
+    /// removed (nothing half-written stays behind, under either name).
     pub fn commit(mut self) -> Result<PathBuf, FileError> {
         let Some(mut w) = self.out.take() else {
             return Ok(self.path.clone());
         };
-        w.flush()
-            .map_err(|e| FileError::new(&self.tmp, "writing", e))?;
-        w.get_ref()
-            .sync_all()
-            .map_err(|e| FileError::new(&self.tmp, "syncing", e))?;
+        let synced = w
+            .flush()
+            .map_err(|e| FileError::new(&self.tmp, "writing", e))
+            .and_then(|()| {
+                w.get_ref()
+                    .sync_all()
+                    .map_err(|e| FileError::new(&self.tmp, "syncing", e))
+            });
         drop(w);
-        std::fs::rename(&self.tmp, &self.path)
-            .map_err(|e| FileError::new(&self.path, "renaming into place", e))?;
-        Ok(self.path.clone())
+        // Renamed with the list held, so an abandoning thread sees either the temporary
+        // file (and removes it) or the whole file under its final name.
+        let mut list = pending();
+        let res = synced.and_then(|()| {
+            std::fs::rename(&self.tmp, &self.path)
+                .map_err(|e| FileError::new(&self.path, "renaming into place", e))
+        });
+        if res.is_err() {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+        if let Some(i) = list.iter().position(|p| *p == self.tmp) {
+            list.swap_remove(i);
+        }
+        drop(list);
+        res.map(|()| self.path.clone())
     }
 }
 
@@ -115,7 +163,15 @@ impl Drop for AtomicFile {
     fn drop(&mut self) {
         if self.out.take().is_some() {
             let _ = std::fs::remove_file(&self.tmp);
+            forget_pending(&self.tmp);
         }
+    }
+}
+
+fn forget_pending(tmp: &Path) {
+    let mut list = pending();
+    if let Some(i) = list.iter().position(|p| p == tmp) {
+        list.swap_remove(i);
     }
 }
 

@@ -16,9 +16,10 @@ pub struct LatencySummary {
     pub max: f64,
 }
 
-/// Messages whose time of validity is a multiple of this are traced stage by stage
-/// ([`ProcessReport::latency_trace_ns`]): 100 ms, on the grid of the IMU (1 kHz), the
-/// aiding (100 Hz) and the PVT (10 Hz) alike.
+/// The first message of each period of this length (by time of validity) is traced stage
+/// by stage ([`ProcessReport::latency_trace_ns`]): 100 ms, on the grid of the IMU (1 kHz),
+/// the aiding (100 Hz) and the PVT (10 Hz) alike, where the first of each period is the one
+/// on the multiple; at a rate that does not divide it (166.667 Hz) the first after it.
 pub const LATENCY_TRACE_PERIOD_NS: u64 = 100_000_000;
 /// At most this many traced samples per stage (10 min of real time at 10 per second).
 pub const LATENCY_TRACE_MAX: usize = 6000;
@@ -150,8 +151,8 @@ pub struct ProcessReport {
     /// ([`LatencyHist::curve`]): what `navbox latency` plots.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub latency_curves_us: BTreeMap<String, Vec<[f64; 2]>>,
-    /// Real time: per-sample stage stamps of traced messages (time of validity on the
-    /// [`LATENCY_TRACE_PERIOD_NS`] grid), by stage name (as `latency_us`):
+    /// Real time: per-sample stage stamps of traced messages (the first of each
+    /// [`LATENCY_TRACE_PERIOD_NS`]), by stage name (as `latency_us`):
     /// `[t_valid_ns, ns since (t0 + t_valid) on CLOCK_MONOTONIC]`, at most
     /// [`LATENCY_TRACE_MAX`] per stage. One clock mapping for every process, so a sample's
     /// stamps from three processes compare directly.

@@ -346,8 +346,34 @@ fn rpy(q: &UnitQuaternion<f64>, pos: &Vector3<f64>) -> (f64, f64, f64) {
     (roll, pitch, yaw)
 }
 
-/// Write `nav.csv`: the solution at 10 Hz with truth and errors where `epochs` (the
-/// evaluated epochs, in time order) has them (atomically).
+/// The period of `nav.csv` and the plots, ns (10 Hz).
+pub const OUTPUT_PERIOD_NS: u64 = 100_000_000;
+
+/// Indices of the items that are the first at or after a multiple of `period_ns` (`t_ns`
+/// ascending): item `i` if a multiple lies in `(t[i-1], t[i]]` (the first item: if it lies
+/// on one). The decimation of `nav.csv` and the plots. Where items lie on the grid (1 kHz,
+/// 100 Hz) these are exactly the items on it; at a rate that does not divide the period
+/// (166.667 Hz, a replay's jittered time tags) no item lies on it, and a filter
+/// `t % period == 0` kept nothing at all.
+pub fn first_per_period(
+    t_ns: impl IntoIterator<Item = u64>,
+    period_ns: u64,
+) -> impl Iterator<Item = usize> {
+    let period_ns = period_ns.max(1);
+    let mut prev: Option<u64> = None;
+    t_ns.into_iter().enumerate().filter_map(move |(i, t)| {
+        let keep = match prev {
+            None => t.is_multiple_of(period_ns),
+            Some(p) => t / period_ns > p / period_ns,
+        };
+        prev = Some(t);
+        keep.then_some(i)
+    })
+}
+
+/// Write `nav.csv`: the solution at 10 Hz (the first solution at or after each 100 ms) with
+/// truth and errors where `epochs` (the evaluated epochs, in time order) has them
+/// (atomically).
 pub fn write_nav_csv(
     path: &Path,
     sols: &[NavSolution],
@@ -356,9 +382,8 @@ pub fn write_nav_csv(
     let mut file = AtomicFile::create(path)?;
     {
         let mut w = csv::Writer::from_writer(file.writer());
-        for s in sols
-            .iter()
-            .filter(|s| s.header.t_valid_ns % 100_000_000 == 0)
+        for s in first_per_period(sols.iter().map(|s| s.header.t_valid_ns), OUTPUT_PERIOD_NS)
+            .map(|i| &sols[i])
         {
             let t_s = s.header.t_valid_ns as f64 * 1e-9;
             let k = epochs.partition_point(|e| e.nav.header.t_valid_ns < s.header.t_valid_ns);
@@ -512,7 +537,13 @@ pub fn nav_figures_of(
     let t0 = integ[0].t_s;
     let mut convergence = t0;
     let mut w_start = t0;
-    while w_start < t_int_end {
+    // One window per second; counted, so the loop ends even where adding 1 s to a time
+    // would not change it.
+    let windows = (t_int_end - t0).max(0.0).ceil() as u64 + 1;
+    for _ in 0..windows {
+        if w_start >= t_int_end {
+            break;
+        }
         let w: Vec<f64> = integ
             .iter()
             .filter(|e| e.t_s >= w_start && e.t_s < w_start + 1.0)
@@ -1058,23 +1089,29 @@ pub fn summarise_against(
     f: &RunFacts,
 ) -> anyhow::Result<Summary> {
     let rec = out_dir.join("rec");
-    let sols: Vec<NavSolution> = read_recording(&recording_path(&rec, NAV_SOLUTION.key))?;
-    let imu: Vec<ImuSample> = read_recording(&recording_path(&rec, IMU.key))?;
-    let pvts: Vec<GnssPvt> = read_recording(&recording_path(&rec, navbox_protocol::GNSS_PVT.key))?;
     let sc = f.scenario;
+    crate::postrun::phase(format!("reading the recordings ({})", rec.display()));
+    let sols: Vec<NavSolution> = read_topic(&rec, NAV_SOLUTION.key, f)?;
+    let imu: Vec<ImuSample> = read_topic(&rec, IMU.key, f)?;
+    let pvts: Vec<GnssPvt> = read_topic(&rec, navbox_protocol::GNSS_PVT.key, f)?;
     if sols.is_empty() {
         anyhow::bail!(
-            "the run produced no navigation solution ({} IMU samples over {} s; \
-             the solution comes every {} ms of IMU time)",
-            imu.len(),
-            sc.duration_s,
-            1000.0 / sc.nav.solution_rate_hz
+            "{} ({} IMU samples over the run)",
+            no_messages(NAV_SOLUTION.key, sc, f),
+            imu.len()
         );
     }
+    crate::postrun::phase(format!(
+        "evaluating {} solutions against the truth",
+        sols.len()
+    ));
     let epochs = truth
         .map(|t| evaluate_against(t, &sols))
         .unwrap_or_default();
+    crate::postrun::phase("writing nav.csv");
     write_nav_csv(&out_dir.join("nav.csv"), &sols, &epochs)?;
+    crate::postrun::written("nav.csv");
+    crate::postrun::phase("computing the figures of summary.json");
 
     let rep = |p: &str| f.reports.get(p).cloned().unwrap_or_default();
     let (imu_r, gnss_r, nav_r) = (
@@ -1199,13 +1236,44 @@ pub fn summarise_against(
     } else {
         Vec::new()
     };
-    if truth.is_some()
-        && !epochs.is_empty()
-        && let Err(e) = crate::plots::write_plots(&out_dir.join("plots"), &epochs, &sols, &pvts, sc)
-    {
-        warnings_plot(&e);
+    if truth.is_some() && !epochs.is_empty() {
+        crate::postrun::phase("writing the plots (plots/errors.svg, plots/innovations.svg)");
+        match crate::plots::write_plots(&out_dir.join("plots"), &epochs, &sols, &pvts, sc) {
+            Ok(files) => {
+                for p in files {
+                    crate::postrun::written(format!(
+                        "plots/{}",
+                        p.file_name().unwrap_or_default().to_string_lossy()
+                    ));
+                }
+            }
+            Err(e) => warnings_plot(&e),
+        }
     }
+    crate::postrun::phase("writing summary.json");
     let mut warnings = Vec::new();
+    for key in [
+        IMU.key,
+        navbox_protocol::GNSS_PVT.key,
+        navbox_protocol::AIDING.key,
+    ] {
+        let published = match key {
+            "imu" => imu.len() as u64,
+            "gnss_pvt" => pvts.len() as u64,
+            _ => f
+                .reports
+                .get("nav-computer")
+                .map_or(0, |r| r.topic(key).published),
+        };
+        let expected = match key {
+            "gnss_pvt" => sc.nav.filter == nav_computer::engine::FilterKind::Ekf,
+            "aiding" => sc.gnss.mode == gnss_receiver::GnssMode::Tracking,
+            _ => true,
+        };
+        if published == 0 && expected {
+            warnings.push(no_messages(key, sc, f));
+        }
+    }
     if (completed_s - sc.duration_s).abs() > 0.5 {
         warnings.push(format!(
             "the navigation solution ends at {completed_s:.3} s, not at the scenario's \
@@ -1320,7 +1388,85 @@ pub fn summarise_against(
     };
     let text = serde_json::to_string_pretty(&summary)?;
     write_atomic(&out_dir.join("summary.json"), text.as_bytes())?;
+    crate::postrun::written("summary.json");
     Ok(summary)
+}
+
+/// The messages of one topic's recording, `rec/<key>.nbrec`. Every process creates the
+/// recordings of all it publishes when it starts, so an absent file is a process that did
+/// not finish (or an output directory tampered with): said so, with the producer, instead
+/// of a bare "No such file".
+fn read_topic<T: navbox_protocol::Message>(
+    rec: &Path,
+    key: &str,
+    f: &RunFacts,
+) -> anyhow::Result<Vec<T>> {
+    let path = recording_path(rec, key);
+    if !path.exists() {
+        let producer = topic_producer(key);
+        let published = f
+            .reports
+            .get(producer)
+            .map(|r| r.topic(key).published.to_string())
+            .unwrap_or_else(|| "an unknown number of".into());
+        anyhow::bail!(
+            "no recording of topic {key} ({} is absent): its producer {producer} reported {published} \
+             messages published, and writes the recording (empty if it published nothing) when it \
+             finishes; did it finish?",
+            path.display()
+        );
+    }
+    Ok(read_recording(&path)?)
+}
+
+/// The process that publishes `key`.
+fn topic_producer(key: &str) -> &'static str {
+    navbox_protocol::TopicId::ALL
+        .iter()
+        .find(|t| t.key() == key)
+        .and_then(|t| t.producer())
+        .map_or("?", |p| p.process_name())
+}
+
+/// "The run produced no messages on topic X", with the reason where the configuration
+/// tells it (a period longer than the run).
+pub fn no_messages(key: &str, sc: &Scenario, f: &RunFacts) -> String {
+    let producer = topic_producer(key);
+    let (rate_key, rate_hz) = match key {
+        "imu" => ("imu.rate_hz", Some(sc.imu.rate_hz)),
+        "gnss_pvt" if sc.gnss.mode != gnss_receiver::GnssMode::Replay => {
+            ("gnss.rate_hz", Some(sc.gnss.rate_hz))
+        }
+        "aiding" => ("nav.aiding_rate_hz", Some(sc.nav.aiding_rate_hz)),
+        "nav_solution" => ("nav.solution_rate_hz", Some(sc.nav.solution_rate_hz)),
+        _ => ("", None),
+    };
+    let why = match rate_hz {
+        Some(r) if r > 0.0 && 1.0 / r > sc.duration_s => format!(
+            ": {rate_key} = {r} Hz is one message every {} s, longer than the run \
+             (duration_s = {} s)",
+            1.0 / r,
+            sc.duration_s
+        ),
+        _ => {
+            let outcome = f
+                .reports
+                .get(producer)
+                .map(|r| r.outcome.clone())
+                .unwrap_or_default();
+            match key {
+                "imu" if sc.replay.imu_csv.is_some() => {
+                    ": no sample of replay.imu_csv lies in the run's [0, duration_s]".into()
+                }
+                "nav_solution" | "aiding" => {
+                    "; it is computed from the IMU samples (see topic imu)".to_string()
+                }
+                _ if !outcome.is_empty() && outcome != "ok" => format!(" ({producer}: {outcome})"),
+                _ => String::new(),
+            }
+        }
+    };
+    format!("the run produced no messages on topic {key} (published by {producer}){why}")
 }
 
 /// Epochs of a replayed GNSS file by its quality.
@@ -1598,6 +1744,32 @@ mod tests {
             missing.is_empty() && stale.is_empty(),
             "README summary reference: undocumented {missing:?}, no longer in the struct {stale:?}"
         );
+    }
+
+    /// The 10 Hz decimation keeps the items on the grid where there are some, and the
+    /// first after each grid point where there are none.
+    #[test]
+    fn decimation_takes_the_first_item_at_or_after_each_period() {
+        let p = 100_000_000;
+        let at = |t: &[u64]| first_per_period(t.iter().copied(), p).collect::<Vec<_>>();
+        // 100 Hz on the grid: exactly the multiples.
+        let grid: Vec<u64> = (1..=30).map(|k| k * 10_000_000).collect();
+        assert_eq!(at(&grid), vec![9, 19, 29]);
+        // 166.667 Hz, 0.1 ms off the grid: one per 100 ms all the same.
+        let odd: Vec<u64> = (1..=100).map(|k| k * 6_000_000 + 100_000).collect();
+        let kept = at(&odd);
+        assert_eq!(kept.len(), 6, "{kept:?}");
+        for (n, i) in kept.iter().enumerate() {
+            let t = odd[*i];
+            assert!(t >= (n as u64 + 1) * p && t < (n as u64 + 1) * p + 6_000_000);
+        }
+        // A hole: the first item after it, once.
+        assert_eq!(
+            at(&[50_000_000, 90_000_000, 350_000_000, 360_000_000]),
+            vec![2]
+        );
+        assert_eq!(at(&[0, 50_000_000, 100_000_000]), vec![0, 2]);
+        assert!(at(&[]).is_empty());
     }
 
     #[test]

@@ -14,6 +14,7 @@ pub mod latency;
 pub mod mc;
 pub mod outdir;
 pub mod plots;
+pub mod postrun;
 pub mod run;
 pub mod scenario;
 pub mod soak;

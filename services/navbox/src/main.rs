@@ -895,10 +895,17 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             } else {
                 input.clone()
             };
+            // A signal stops the export at once, its partial files removed.
+            let term = navbox_runtime::process::install_termination_handler();
+            use navbox::postrun::{guarded, phase};
             match format {
                 navbox::export::ExportFormat::Csv => {
                     let out = out.unwrap_or_else(|| input.join("csv"));
-                    for (path, rows) in navbox::export::export_dir(&rec, &out)? {
+                    let files = guarded(&term, "the export", move || {
+                        phase(format!("writing the CSV files into {}", out.display()));
+                        Ok(navbox::export::export_dir(&rec, &out)?)
+                    })?;
+                    for (path, rows) in files {
                         say!("{:>9} rows  {}", rows, path.display());
                     }
                 }
@@ -911,9 +918,13 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
                         )
                         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
                     );
-                    let channels = navbox::export::export_mcap(&rec, &out, &|done, total| {
-                        bar.set_length(total);
-                        bar.set_position(done);
+                    let (b, o) = (bar.clone(), out.clone());
+                    let channels = guarded(&term, "the export", move || {
+                        phase(format!("writing {}", o.display()));
+                        Ok(navbox::export::export_mcap(&rec, &o, &|done, total| {
+                            b.set_length(total);
+                            b.set_position(done);
+                        })?)
                     })?;
                     bar.finish_and_clear();
                     for c in channels {

@@ -26,48 +26,100 @@ pub(crate) struct Panel<'a> {
     pub series: Vec<Series<'a>>,
 }
 
-/// Panels one above the other against scenario time, the spans `shaded` in grey.
+/// The axis range of a panel: over its finite points, widened to a non-empty span; `None`
+/// when it has no finite point. (An axis over an empty or infinite range sends plotters'
+/// tick computation into a loop that never ends: every range drawn comes from here.)
+fn panel_range(p: &Panel) -> Option<([f64; 2], [f64; 2])> {
+    let (mut t0, mut t1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    for (_, _, pts) in &p.series {
+        for &(t, y) in pts.iter().filter(|(t, y)| t.is_finite() && y.is_finite()) {
+            t0 = t0.min(t);
+            t1 = t1.max(t);
+            y0 = y0.min(y);
+            y1 = y1.max(y);
+        }
+    }
+    if !(t0.is_finite() && t1.is_finite() && y0.is_finite() && y1.is_finite()) {
+        return None;
+    }
+    // A span of at least 1 (s, or the unit) around a single value; 5 % margins in y.
+    let widen = |a: f64, b: f64| {
+        if b - a > 0.0 {
+            (a, b)
+        } else {
+            (a - 0.5, b + 0.5)
+        }
+    };
+    let (t0, t1) = widen(t0, t1);
+    let (y0, y1) = widen(y0, y1);
+    let pad = 0.05 * (y1 - y0);
+    let r = ([t0, t1], [y0 - pad, y1 + pad]);
+    (r.0.iter().chain(&r.1).all(|v| v.is_finite()) && r.0[1] > r.0[0] && r.1[1] > r.1[0])
+        .then_some(r)
+}
+
+/// Panels one above the other against scenario time, the spans `shaded` in grey, written
+/// atomically to `path` (rendered in memory first: no half-written SVG under its name). A
+/// panel without a finite point is drawn empty over [0, 1] and says so in its title.
 pub(crate) fn draw(path: &Path, panels: &[Panel], outages: &[[f64; 2]]) -> anyhow::Result<()> {
-    let root = SVGBackend::new(path, (1200, 400 * panels.len() as u32)).into_drawing_area();
+    let ranges: Vec<Option<([f64; 2], [f64; 2])>> = panels.iter().map(panel_range).collect();
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (1200, 400 * panels.len() as u32))
+            .into_drawing_area();
+        draw_into(&root, panels, &ranges, outages)?;
+        root.present()?;
+    }
+    navbox_common::fsutil::write_atomic(path, svg.as_bytes())?;
+    Ok(())
+}
+
+fn draw_into<DB: DrawingBackend>(
+    root: &DrawingArea<DB, plotters::coord::Shift>,
+    panels: &[Panel],
+    ranges: &[Option<([f64; 2], [f64; 2])>],
+    outages: &[[f64; 2]],
+) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
     root.fill(&WHITE)?;
     let areas = root.split_evenly((panels.len(), 1));
-    for (area, p) in areas.iter().zip(panels) {
-        let (mut t0, mut t1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-        for (_, _, pts) in &p.series {
-            for &(t, y) in pts {
-                t0 = t0.min(t);
-                t1 = t1.max(t);
-                y0 = y0.min(y);
-                y1 = y1.max(y);
-            }
-        }
-        if t0 >= t1 {
-            t1 = t0 + 1.0;
-        }
-        if y0.is_nan() || y1.is_nan() || y0 >= y1 {
-            y0 -= 1.0;
-            y1 += 1.0;
-        }
-        let pad = 0.05 * (y1 - y0);
+    for ((area, p), range) in areas.iter().zip(panels).zip(ranges.iter().copied()) {
+        let ([t0, t1], [ylo, yhi]) = range.unwrap_or(([0.0, 1.0], [0.0, 1.0]));
+        let title = if range.is_some() {
+            p.title.to_string()
+        } else {
+            format!("{} (no finite data)", p.title)
+        };
         let mut b = ChartBuilder::on(area);
         b.margin(10)
             .x_label_area_size(35)
             .y_label_area_size(70)
-            .caption(p.title, ("sans-serif", 22));
-        let mut chart = b.build_cartesian_2d(t0..t1, (y0 - pad)..(y1 + pad))?;
+            .caption(title, ("sans-serif", 22));
+        let mut chart = b.build_cartesian_2d(t0..t1, ylo..yhi)?;
         chart
             .configure_mesh()
             .x_desc("scenario time (s)")
             .y_desc(p.y_label)
             .draw()?;
-        for o in outages {
+        for o in outages.iter().filter(|o| o[1] > t0 && o[0] < t1) {
             chart.draw_series(std::iter::once(Rectangle::new(
-                [(o[0], y0 - pad), (o[1], y1 + pad)],
+                [(o[0].max(t0), ylo), (o[1].min(t1), yhi)],
                 RGBColor(230, 230, 230).filled(),
             )))?;
         }
         for (name, color, pts) in &p.series {
-            let s = chart.draw_series(LineSeries::new(pts.iter().copied(), color))?;
+            let finite = pts
+                .iter()
+                .copied()
+                .filter(|(t, y)| t.is_finite() && y.is_finite());
+            let s = chart.draw_series(LineSeries::new(finite, color))?;
             let c = *color;
             s.label(*name)
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
@@ -79,7 +131,6 @@ pub(crate) fn draw(path: &Path, panels: &[Panel], outages: &[[f64; 2]]) -> anyho
             .label_font(("sans-serif", 16))
             .draw()?;
     }
-    root.present()?;
     Ok(())
 }
 
@@ -92,11 +143,13 @@ pub fn write_plots(
     sc: &Scenario,
 ) -> anyhow::Result<Vec<std::path::PathBuf>> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    // 10 Hz is plenty for a picture.
-    let e10: Vec<&EpochError> = epochs
-        .iter()
-        .filter(|e| e.nav.header.t_valid_ns % 100_000_000 == 0)
-        .collect();
+    // 10 Hz is plenty for a picture (the first epoch at or after each 100 ms, as nav.csv).
+    let e10: Vec<&EpochError> = crate::evaluate::first_per_period(
+        epochs.iter().map(|e| e.nav.header.t_valid_ns),
+        crate::evaluate::OUTPUT_PERIOD_NS,
+    )
+    .map(|i| &epochs[i])
+    .collect();
     let hor: Vec<(f64, f64)> = e10
         .iter()
         .map(|e| (e.t_s, e.pos_err_ned_m.x.hypot(e.pos_err_ned_m.y)))
@@ -123,14 +176,21 @@ pub fn write_plots(
     draw(&errors, &panels, &outages).with_context(|| errors.display().to_string())?;
 
     // GNSS minus INS at the GNSS epochs, in local NED, from the solution valid at the epoch
-    // (published before that fix arrived: the a-priori state).
+    // (published before that fix arrived: the a-priori state), or the latest before it
+    // within an IMU period and a half where no solution lies exactly on the epoch (a
+    // replay's GNSS epochs need not fall on its IMU samples).
+    let max_before_ns = (1.5e9 / sc.imu.rate_hz) as u64;
     let mut pos_n = Vec::new();
     let mut pos_e = Vec::new();
     let mut vel_h = Vec::new();
     for p in pvts.iter().filter(|p| p.flags & pvt_flags::VALID != 0) {
         let t = p.header.t_valid_ns;
-        let k = sols.partition_point(|s| s.header.t_valid_ns < t);
-        let Some(s) = sols.get(k).filter(|s| s.header.t_valid_ns == t) else {
+        let k = sols.partition_point(|s| s.header.t_valid_ns <= t);
+        let Some(s) = k
+            .checked_sub(1)
+            .and_then(|k| sols.get(k))
+            .filter(|s| t - s.header.t_valid_ns <= max_before_ns)
+        else {
             continue;
         };
         let x = Vector3::from(s.pos_ecef_m);
@@ -167,5 +227,41 @@ pub fn write_plots(
         Ok(vec![errors, innovations])
     } else {
         Ok(vec![errors])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Panels with no point, only non-finite points or a single point are drawn (a range
+    /// taken from them once sent plotters' tick computation into an endless loop).
+    #[test]
+    fn degenerate_panels_are_drawn_and_the_file_is_whole() {
+        let dir = std::env::temp_dir().join(format!("navbox-plots-{}", std::process::id()));
+        let path = dir.join("p.svg");
+        let panels = [
+            Panel {
+                title: "empty",
+                y_label: "m",
+                series: vec![("a", RED, vec![])],
+            },
+            Panel {
+                title: "not finite",
+                y_label: "m",
+                series: vec![("b", RED, vec![(0.0, f64::NAN), (f64::INFINITY, 1.0)])],
+            },
+            Panel {
+                title: "one point",
+                y_label: "m",
+                series: vec![("c", BLUE, vec![(3.0, 2.0), (4.0, f64::NEG_INFINITY)])],
+            },
+        ];
+        draw(&path, &panels, &[[1.0, 2.0], [f64::NAN, 5.0]]).unwrap();
+        let svg = std::fs::read_to_string(&path).unwrap();
+        assert!(svg.trim_end().ends_with("</svg>"), "{svg}");
+        assert!(svg.contains("empty (no finite data)") && svg.contains("one point"));
+        assert!(!navbox_common::fsutil::tmp_path(&path).exists());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

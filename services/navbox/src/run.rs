@@ -104,19 +104,45 @@ pub fn run_hooked(
             .with_context(|| format!("report of {} ({})", o.name, p.display()))?;
         reports.insert(o.name.clone(), r);
     }
-    let traj = navbox_trajectory::build(&sc.trajectory)?;
-    let facts = RunFacts {
-        scenario: sc,
+    let summary = evaluate_guarded(
+        term,
+        sc.clone(),
+        out.clone(),
         wall_s,
-        outcomes: Some(&outcomes),
-        reports: &reports,
-        ipc_leftovers: leftovers.len(),
-    };
-    let summary = summarise(out, traj.as_ref(), &facts)?;
+        Some(outcomes),
+        reports,
+        leftovers.len(),
+    )?;
     if req.print {
         print_summary(&summary, out);
     }
     Ok(summary)
+}
+
+/// The evaluation of a finished run (`nav.csv`, the plots, `summary.json`), in the
+/// post-processing guard: a signal stops it at once, in whichever phase, with no file left
+/// half-written ([`crate::postrun`]).
+fn evaluate_guarded(
+    term: &AtomicBool,
+    sc: Scenario,
+    out: PathBuf,
+    wall_s: f64,
+    outcomes: Option<Vec<crate::supervise::ChildOutcome>>,
+    reports: BTreeMap<String, ProcessReport>,
+    ipc_leftovers: usize,
+) -> anyhow::Result<crate::evaluate::Summary> {
+    crate::postrun::guarded(term, "the evaluation of the run", move || {
+        crate::postrun::phase("building the trajectory");
+        let traj = navbox_trajectory::build(&sc.trajectory)?;
+        let facts = RunFacts {
+            scenario: &sc,
+            wall_s,
+            outcomes: outcomes.as_deref(),
+            reports: &reports,
+            ipc_leftovers,
+        };
+        summarise(&out, traj.as_ref(), &facts)
+    })
 }
 
 /// A run directory made ready for the three processes: locked, `config/` created, the
@@ -198,15 +224,15 @@ fn run_in_this_process(
         .into_iter()
         .map(|r| (r.process.clone(), r))
         .collect();
-    let traj = navbox_trajectory::build(&req.scenario.trajectory)?;
-    let facts = RunFacts {
-        scenario: &req.scenario,
+    let summary = evaluate_guarded(
+        term,
+        req.scenario.clone(),
+        out.clone(),
         wall_s,
-        outcomes: None,
-        reports: &reports,
-        ipc_leftovers: 0,
-    };
-    let summary = summarise(out, traj.as_ref(), &facts)?;
+        None,
+        reports,
+        0,
+    )?;
     if req.print {
         print_summary(&summary, out);
     }

@@ -424,12 +424,18 @@ const MAX_SILENCES: usize = 1024;
 
 const NS_1S: u64 = 1_000_000_000;
 
-/// Record a traced stamp (`ns` since the sample's time of validity) if `t_valid_ns` is on
-/// the trace grid and there is room (the buffers are sized at start: no allocation).
+/// Record a traced stamp (`ns` since the sample's time of validity) if the sample is the
+/// first of its trace period (on the grid itself where samples lie on it: 1 kHz, 100 Hz,
+/// 10 Hz; the first after each grid point at a rate that does not divide it, where a test
+/// "on the grid" would trace nothing) and there is room (the buffers are sized at start:
+/// no allocation).
 fn trace(buf: &mut Vec<(u64, i64)>, t_valid_ns: u64, ns: i64) {
-    if t_valid_ns.is_multiple_of(LATENCY_TRACE_PERIOD_NS)
-        && buf.len() < buf.capacity().min(LATENCY_TRACE_MAX)
-    {
+    let period = t_valid_ns / LATENCY_TRACE_PERIOD_NS;
+    let first_of_period = match buf.last() {
+        Some((t, _)) => period > t / LATENCY_TRACE_PERIOD_NS,
+        None => period >= 1 || t_valid_ns == 0,
+    };
+    if first_of_period && buf.len() < buf.capacity().min(LATENCY_TRACE_MAX) {
         buf.push((t_valid_ns, ns));
     }
 }
