@@ -843,3 +843,46 @@ fn a_signal_during_post_processing_stops_the_launcher_cleanly() {
         assert!(tmp.is_empty(), "{name}: left {tmp:?}");
     }
 }
+
+/// A rate so low that a topic gets no message in the run: its recording is a valid empty
+/// file, and the run says which topic had nothing and why (one message every 20 s in a
+/// 3 s run), never "No such file" about the recording.
+#[test]
+fn a_topic_without_messages_is_named_with_the_reason() {
+    let d = out_dir("no-messages");
+    let base = [
+        "--scenario",
+        "static",
+        "--duration-s",
+        "3",
+        "--set",
+        "gnss.mode=\"pvt-noise\"",
+    ];
+    let o = navbox_run(
+        &d,
+        &[&base[..], &["--set", "nav.solution_rate_hz=0.05"]].concat(),
+    );
+    let err = stderr_of(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        err.contains(
+            "the run produced no messages on topic nav_solution (published by nav-computer)"
+        ) && err.contains(
+            "nav.solution_rate_hz = 0.05 Hz is one message every 20 s, longer than the run"
+        ),
+        "{err}"
+    );
+    assert!(!err.contains("No such file"), "{err}");
+    let sols: Vec<navbox_protocol::NavSolution> = read_rec(&d, "nav_solution");
+    assert!(sols.is_empty());
+    // An empty aiding stream: the run succeeds, its recordings exist and are empty.
+    let s = navbox_run_ok(
+        &d,
+        &[&base[..], &["--set", "nav.aiding_rate_hz=0.05"]].concat(),
+    );
+    assert_eq!(get(&s, "/messages/aiding/published"), 0);
+    for key in ["aiding", "aiding_delivered"] {
+        let v: Vec<navbox_protocol::Aiding> = read_rec(&d, key);
+        assert!(v.is_empty(), "{key}");
+    }
+}

@@ -648,6 +648,19 @@ impl TopicId {
         }
     }
 
+    /// The versioned type name of the topic's messages (what its recording holds).
+    pub fn type_name(self) -> &'static str {
+        match self {
+            TopicId::Imu => ImuSample::TYPE_NAME,
+            TopicId::GnssPvt => GnssPvt::TYPE_NAME,
+            TopicId::Aiding => Aiding::TYPE_NAME,
+            TopicId::NavSolution => NavSolution::TYPE_NAME,
+            TopicId::Health => Health::TYPE_NAME,
+            TopicId::GnssTracking => ChannelStatus::TYPE_NAME,
+            TopicId::GnssEvents => TrackingEvent::TYPE_NAME,
+        }
+    }
+
     /// The one process that publishes the topic (`None`: every process publishes it).
     pub fn producer(self) -> Option<SourceId> {
         match self {
@@ -727,7 +740,9 @@ impl Msg {
         fn name<T: Message>(_: &T) -> &'static str {
             T::TYPE_NAME
         }
-        msg_dispatch!(self, m => name(m))
+        let n = msg_dispatch!(self, m => name(m));
+        debug_assert_eq!(n, self.topic().type_name());
+        n
     }
 }
 

@@ -267,6 +267,18 @@ impl Carrier for NoCarrier {
 
 /// Where published and delivered messages are recorded.
 pub trait Sink {
+    /// Before the run: `from` will publish `published` and be delivered `delivered` (its
+    /// inputs marked `record`). A file sink creates their recordings now, so a stream on
+    /// which nothing comes is a valid empty recording, not an absent file.
+    fn open_streams(
+        &mut self,
+        from: SourceId,
+        published: &[TopicId],
+        delivered: &[TopicId],
+    ) -> Result<(), RunError> {
+        let _ = (from, published, delivered);
+        Ok(())
+    }
     /// A local service published `msg` (header stamped).
     fn published(&mut self, from: SourceId, msg: &Msg) -> Result<(), RunError>;
     /// A message was delivered to a local service on an input marked `record`.
@@ -638,6 +650,17 @@ impl<'a, C: Carrier> Runner<'a, C> {
     fn run_inner(&mut self) -> Result<(), RunError> {
         if self.cfg.mode == Mode::Realtime && self.cfg.realtime.is_none() {
             return Err(RunError::NoRealtimeMap);
+        }
+        for n in &self.nodes {
+            let mut published: Vec<TopicId> = n.outputs.iter().map(|o| o.topic).collect();
+            published.push(TopicId::Health);
+            let delivered: Vec<TopicId> = n
+                .inputs
+                .iter()
+                .filter(|i| i.spec.record)
+                .map(|i| i.spec.topic)
+                .collect();
+            self.sink.open_streams(n.id, &published, &delivered)?;
         }
         self.pump()?;
         for i in 0..self.nodes.len() {

@@ -14,7 +14,12 @@ use std::path::{Path, PathBuf};
 
 /// The recording key of a published message.
 pub fn published_key(from: SourceId, msg: &Msg) -> String {
-    match msg.topic() {
+    published_topic_key(from, msg.topic())
+}
+
+/// The recording key of what `from` publishes on `topic`.
+pub fn published_topic_key(from: SourceId, topic: TopicId) -> String {
+    match topic {
         TopicId::Health => format!("health_{}", short_name(from)),
         t => t.key().to_string(),
     }
@@ -22,7 +27,12 @@ pub fn published_key(from: SourceId, msg: &Msg) -> String {
 
 /// The recording key of a delivered message.
 pub fn delivered_key(msg: &Msg) -> String {
-    format!("{}_delivered", msg.topic().key())
+    delivered_topic_key(msg.topic())
+}
+
+/// The recording key of what is delivered on `topic`.
+pub fn delivered_topic_key(topic: TopicId) -> String {
+    format!("{}_delivered", topic.key())
 }
 
 /// `imu`, `gnss`, `nav`: the short process names used in file names.
@@ -57,25 +67,42 @@ impl FileSink {
         }
     }
 
-    fn write(&mut self, stream: Stream, msg: &Msg) -> Result<(), RunError> {
-        let i = match self.recs.iter().position(|(s, _)| *s == stream) {
-            Some(i) => i,
-            None => {
-                let key = match stream {
-                    Stream::Published(from, _) => published_key(from, msg),
-                    Stream::Delivered(_) => delivered_key(msg),
-                };
-                let r = Recorder::create(&self.dir, &key, type_name_of(msg))?;
-                self.recs.push((stream, r));
-                self.recs.len() - 1
-            }
+    /// The recorder of `stream`, created (an empty recording of `type_name`) if new.
+    fn recorder(&mut self, stream: Stream, type_name: &'static str) -> Result<usize, RunError> {
+        if let Some(i) = self.recs.iter().position(|(s, _)| *s == stream) {
+            return Ok(i);
+        }
+        let key = match stream {
+            Stream::Published(from, topic) => published_topic_key(from, topic),
+            Stream::Delivered(topic) => delivered_topic_key(topic),
         };
+        let r = Recorder::create(&self.dir, &key, type_name)?;
+        self.recs.push((stream, r));
+        Ok(self.recs.len() - 1)
+    }
+
+    fn write(&mut self, stream: Stream, msg: &Msg) -> Result<(), RunError> {
+        let i = self.recorder(stream, type_name_of(msg))?;
         self.recs[i].1.write_msg(msg)?;
         Ok(())
     }
 }
 
 impl Sink for FileSink {
+    fn open_streams(
+        &mut self,
+        from: SourceId,
+        published: &[TopicId],
+        delivered: &[TopicId],
+    ) -> Result<(), RunError> {
+        for t in published {
+            self.recorder(Stream::Published(from, *t), t.type_name())?;
+        }
+        for t in delivered {
+            self.recorder(Stream::Delivered(*t), t.type_name())?;
+        }
+        Ok(())
+    }
     fn published(&mut self, from: SourceId, msg: &Msg) -> Result<(), RunError> {
         // Health has one stream per process; each other topic one publisher.
         self.write(Stream::Published(from, msg.topic()), msg)
