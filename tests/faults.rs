@@ -886,3 +886,56 @@ fn a_topic_without_messages_is_named_with_the_reason() {
         assert!(v.is_empty(), "{key}");
     }
 }
+
+/// A 0.2 s hole in an IMU replay is counted as a gap with its duration, in the front-end's
+/// report and in summary.json (`imu.gaps`, `imu.gap_s_total`, `imu.longest_gap_s`) and as
+/// a warning; the samples after the run's end are not replayed (they were published and
+/// refused by the nav computer as `time_out_of_range`).
+#[test]
+fn an_imu_gap_is_counted_with_its_duration() {
+    let inp = input_dir("imu-gap");
+    let csv = inp.join("gap.csv");
+    // 1 kHz over 0..3.5 s, nothing in (1.500, 1.700): the sample at 1.700 s spans 0.2 s.
+    std::fs::write(
+        &csv,
+        rest_imu_csv(
+            (1..=3500)
+                .filter(|k| !(1501..1700).contains(k))
+                .map(|k| k as f64 * 1e-3),
+        ),
+    )
+    .unwrap();
+    let d = out_dir("imu-gap");
+    let s = navbox_run_ok(
+        &d,
+        &[
+            "--scenario",
+            "static",
+            "--duration-s",
+            "3",
+            "--set",
+            "gnss.mode=\"pvt-noise\"",
+            "--set",
+            &replay_set(&csv),
+        ],
+    );
+    assert_eq!(get(&s, "/imu/gaps"), 1);
+    assert!((f64_at(&s, "/imu/gap_s_total") - 0.2).abs() < 1e-9);
+    assert!((f64_at(&s, "/imu/longest_gap_s") - 0.2).abs() < 1e-9);
+    assert!((f64_at(&s, "/imu/longest_gap_end_s") - 1.7).abs() < 1e-9);
+    let warnings = get(&s, "/warnings").to_string();
+    assert!(
+        warnings.contains("1 gap(s)") && warnings.contains("0.200 s"),
+        "{warnings}"
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("proc/imu-frontend.json")).unwrap())
+            .unwrap();
+    assert_eq!(report["figures"]["gaps"], 1);
+    // The 500 samples after 3 s: not replayed, counted, nothing refused downstream.
+    assert_eq!(get(&s, "/imu/replay/after_end"), 500);
+    // Rows at 1..3000 ms but the 199 of the hole; the first row opens the first interval.
+    assert_eq!(get(&s, "/messages/imu/published"), 3000 - 199 - 1);
+    assert_eq!(get(&s, "/messages/imu/rejected"), 0);
+    assert!((f64_at(&s, "/completed_s") - 3.0).abs() < 1e-6);
+}

@@ -173,6 +173,54 @@ impl RejectCounts {
     }
 }
 
+/// Gaps in a stream of time tags, against a nominal period: an interval between two
+/// consecutive samples longer than [`GAP_FACTOR`] periods is a gap, and its duration is
+/// that interval (the time the sample after it spans). Integer nanoseconds, so whether an
+/// interval of exactly 1.5 periods is a gap does not depend on rounding (it is not).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GapCounter {
+    nominal_ns: u64,
+    last_ns: Option<u64>,
+    /// Gaps seen.
+    pub gaps: u64,
+    /// Their durations summed, ns.
+    pub total_ns: u64,
+    /// The longest, ns, and the time of validity of the sample that ends it.
+    pub longest_ns: u64,
+    pub longest_end_ns: Option<u64>,
+}
+
+impl GapCounter {
+    /// Gaps against a nominal period of `nominal_ns` (e.g. `1 / imu.rate_hz`).
+    pub fn new(nominal_ns: u64) -> Self {
+        GapCounter {
+            nominal_ns: nominal_ns.max(1),
+            last_ns: None,
+            gaps: 0,
+            total_ns: 0,
+            longest_ns: 0,
+            longest_end_ns: None,
+        }
+    }
+
+    /// The next sample's time tag; returns the interval it ends if that is a gap, ns.
+    pub fn observe(&mut self, t_ns: u64) -> Option<u64> {
+        let prev = self.last_ns.replace(t_ns)?;
+        let dt = t_ns.checked_sub(prev)?;
+        // dt > GAP_FACTOR * nominal, GAP_FACTOR = 3/2, in integers.
+        if u128::from(dt) * 2 <= u128::from(self.nominal_ns) * 3 {
+            return None;
+        }
+        self.gaps += 1;
+        self.total_ns += dt;
+        if dt > self.longest_ns {
+            self.longest_ns = dt;
+            self.longest_end_ns = Some(t_ns);
+        }
+        Some(dt)
+    }
+}
+
 /// An interval longer than [`GAP_FACTOR`] nominal intervals (the sample is kept).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Gap {
@@ -1019,6 +1067,39 @@ mod tests {
             assert!(s.dt_s > 0.0);
         }
         assert!(d.gaps.is_empty());
+    }
+
+    /// Gaps against the nominal period: counted with their total and longest duration,
+    /// exactly 1.5 periods is not one, the first sample opens none.
+    #[test]
+    fn the_gap_counter_counts_intervals_beyond_one_and_a_half_periods() {
+        // 166.667 Hz: 6 ms nominal.
+        let mut g = GapCounter::new(6_000_000);
+        let times_ms = [6, 12, 18, 27, 33, 233, 239, 251];
+        let gaps: Vec<Option<u64>> = times_ms.iter().map(|t| g.observe(t * 1_000_000)).collect();
+        assert_eq!(
+            gaps,
+            vec![
+                None,
+                None,
+                None,
+                None,
+                None,
+                Some(200_000_000),
+                None,
+                Some(12_000_000)
+            ]
+        );
+        assert_eq!(g.gaps, 2);
+        assert_eq!(g.total_ns, 212_000_000);
+        assert_eq!(
+            (g.longest_ns, g.longest_end_ns),
+            (200_000_000, Some(233_000_000))
+        );
+        // 9.000001 ms is one.
+        let mut g = GapCounter::new(6_000_000);
+        g.observe(0);
+        assert_eq!(g.observe(9_000_001), Some(9_000_001));
     }
 
     #[test]

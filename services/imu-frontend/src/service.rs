@@ -5,6 +5,7 @@
 //! is published at its deadline `t0 + t_k` (a sample started more than 0.5 ms late is a
 //! deadline miss).
 
+use crate::replay::GapCounter;
 use crate::source::{ImuSource, ReplayCounts, SourceConfig};
 use navbox_common::service::{InputSpec, Outbox, Rejection, Service, ServiceError};
 use navbox_common::time::ScenarioTime;
@@ -38,6 +39,20 @@ pub struct ImuFigures {
     /// Real time, a restarted front-end: the time of validity of its first sample after
     /// the restart, s (the samples before it were generated and dropped, never published).
     pub rejoined_at_s: Option<f64>,
+    /// Gaps in the published stream: intervals between consecutive samples longer than 1.5
+    /// periods of `imu.rate_hz` (`replay::GapCounter`); each is one sample whose increment
+    /// spans the whole interval.
+    #[serde(default)]
+    pub gaps: u64,
+    /// Their intervals summed, s.
+    #[serde(default)]
+    pub gap_s_total: f64,
+    /// The longest interval, s (0 without a gap) ...
+    #[serde(default)]
+    pub longest_gap_s: f64,
+    /// ... and the time of validity of the sample that ends it, s (`null` without a gap).
+    #[serde(default)]
+    pub longest_gap_end_s: Option<f64>,
 }
 
 /// The IMU front-end service.
@@ -46,7 +61,11 @@ pub struct ImuFrontend {
     initial: Option<crate::imu_model::ImuErrorState>,
     samples: u64,
     rejoined_at_s: Option<f64>,
+    gaps: GapCounter,
 }
+
+/// Gaps logged one by one (then only counted).
+const GAPS_LOGGED: u64 = 10;
 
 impl ImuFrontend {
     pub fn new(cfg: &ImuFrontendConfig, duration_s: f64, seed: u64) -> Result<Self, ServiceError> {
@@ -56,6 +75,7 @@ impl ImuFrontend {
             source,
             samples: 0,
             rejoined_at_s: None,
+            gaps: GapCounter::new((1e9 / cfg.imu.rate_hz).round() as u64),
         })
     }
 
@@ -74,6 +94,10 @@ impl ImuFrontend {
             },
             replay: self.source.replay_counts(),
             rejoined_at_s: self.rejoined_at_s,
+            gaps: self.gaps.gaps,
+            gap_s_total: self.gaps.total_ns as f64 * 1e-9,
+            longest_gap_s: self.gaps.longest_ns as f64 * 1e-9,
+            longest_gap_end_s: self.gaps.longest_end_ns.map(|t| t as f64 * 1e-9),
         }
     }
 }
@@ -102,6 +126,24 @@ impl Service for ImuFrontend {
         };
         if self.source.is_last() {
             s.flags |= imu_flags::END_OF_STREAM;
+        }
+        if let Some(dt_ns) = self.gaps.observe(s.header.t_valid_ns)
+            && self.gaps.gaps <= GAPS_LOGGED
+        {
+            let line = self
+                .source
+                .last_line()
+                .map(|l| format!(" (file line {l})"))
+                .unwrap_or_default();
+            tracing::warn!(
+                "IMU gap: {:.6} s without a sample before {t}{line}, more than 1.5 periods{}",
+                dt_ns as f64 * 1e-9,
+                if self.gaps.gaps == GAPS_LOGGED {
+                    "; further gaps are only counted"
+                } else {
+                    ""
+                }
+            );
         }
         self.samples += 1;
         out.publish(s);

@@ -32,6 +32,9 @@ enum Kind {
     },
     Replay {
         data: ReplayData,
+        /// The samples valid in the run (`t <= duration_s`): the first this many; the
+        /// rest are not published.
+        in_run: usize,
     },
 }
 
@@ -42,6 +45,8 @@ pub struct ImuSource {
     k: u64,
     last: bool,
     interval_ns: u64,
+    /// Replay: the file line of the sample just returned.
+    line: Option<u64>,
 }
 
 impl ImuSource {
@@ -64,11 +69,14 @@ impl ImuSource {
                 let data = read_replay_as(path, &cfg.replay_imu_format)
                     .map_err(|e| ServiceError::Input(e.to_string()))?;
                 let interval_ns = s_to_ns(data.nominal_dt_s);
+                let end_ns = s_to_ns(duration_s);
+                let in_run = data.samples.partition_point(|r| s_to_ns(r.t_s) <= end_ns);
                 return Ok(ImuSource {
-                    kind: Kind::Replay { data },
+                    kind: Kind::Replay { data, in_run },
                     k: 0,
                     last: false,
                     interval_ns,
+                    line: None,
                 });
             }
         };
@@ -77,6 +85,7 @@ impl ImuSource {
             k: 0,
             last: false,
             interval_ns: dt_ns,
+            line: None,
         })
     }
 
@@ -91,8 +100,7 @@ impl ImuSource {
             Kind::Simulated { dt_ns, n, .. } => {
                 (self.k < *n).then(|| ScenarioTime::from_ns((self.k + 1) * *dt_ns))
             }
-            Kind::Replay { data } => data
-                .samples
+            Kind::Replay { data, in_run } => data.samples[..*in_run]
                 .get(self.k as usize)
                 .map(|r| ScenarioTime::from_ns(s_to_ns(r.t_s))),
         }
@@ -123,9 +131,9 @@ impl ImuSource {
                 s.flags = imu_flags::SIMULATED;
                 self.last = self.k == *n;
             }
-            Kind::Replay { data } => {
+            Kind::Replay { data, in_run } => {
                 let i = self.k as usize;
-                let r = data.samples.get(i)?;
+                let r = data.samples[..*in_run].get(i)?;
                 self.k += 1;
                 s.header.t_valid_ns = s_to_ns(r.t_s);
                 s.delta_angle_body_rad = r.delta_angle_body_rad.into();
@@ -133,10 +141,16 @@ impl ImuSource {
                 s.interval_ns = s_to_ns(r.dt_s);
                 let from_rates = data.representation == Representation::Rate;
                 s.flags = imu_flags::REPLAY | if from_rates { imu_flags::FROM_RATES } else { 0 };
-                self.last = self.k as usize == data.samples.len();
+                self.last = self.k as usize == *in_run;
+                self.line = Some(r.line);
             }
         }
         Some(s)
+    }
+
+    /// Replay: the line of the file the sample just returned came from.
+    pub fn last_line(&self) -> Option<u64> {
+        self.line
     }
 
     /// Was the sample just returned the last one?
@@ -156,11 +170,12 @@ impl ImuSource {
     pub fn replay_counts(&self) -> Option<ReplayCounts> {
         match &self.kind {
             Kind::Simulated { .. } => None,
-            Kind::Replay { data } => Some(ReplayCounts {
+            Kind::Replay { data, in_run } => Some(ReplayCounts {
                 non_finite: data.rejected.non_finite,
                 duplicate_time: data.rejected.duplicate_time,
                 time_backwards: data.rejected.time_backwards,
                 gaps: data.gaps.len() as u64,
+                after_end: (data.samples.len() - in_run) as u64,
             }),
         }
     }
@@ -173,5 +188,9 @@ pub struct ReplayCounts {
     pub non_finite: u64,
     pub duplicate_time: u64,
     pub time_backwards: u64,
+    /// Intervals above 1.5 times the file's median interval.
     pub gaps: u64,
+    /// Samples valid after the run's end (`duration_s`): not published.
+    #[serde(default)]
+    pub after_end: u64,
 }

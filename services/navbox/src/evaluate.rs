@@ -1281,6 +1281,26 @@ pub fn summarise_against(
             sc.duration_s
         ));
     }
+    if imu_fig.gaps > 0 {
+        warnings.push(format!(
+            "the IMU stream has {} gap(s) (intervals longer than 1.5 periods at imu.rate_hz = \
+             {} Hz): {:.3} s in all, the longest {:.3} s, ending at {:.3} s (imu.gaps)",
+            imu_fig.gaps,
+            sc.imu.rate_hz,
+            imu_fig.gap_s_total,
+            imu_fig.longest_gap_s,
+            imu_fig.longest_gap_end_s.unwrap_or(0.0)
+        ));
+    }
+    if let Some(rc) = imu_fig.replay
+        && rc.after_end > 0
+    {
+        warnings.push(format!(
+            "replay.imu_csv has {} sample(s) after the run's end (duration_s = {} s): not \
+             replayed",
+            rc.after_end, sc.duration_s
+        ));
+    }
     if sc.nav.filter == nav_computer::engine::FilterKind::Ekf && nav_fig.gnss_accepted == 0 {
         warnings.push(
             "no GNSS PVT was fused: the EKF never corrected the strapdown (no fix in the whole run?)"
