@@ -939,3 +939,77 @@ fn an_imu_gap_is_counted_with_its_duration() {
     assert_eq!(get(&s, "/messages/imu/rejected"), 0);
     assert!((f64_at(&s, "/completed_s") - 3.0).abs() < 1e-6);
 }
+
+/// A stopped (SIGSTOP) nav computer is reported by the processes that hear it, the IMU
+/// front-end and the receiver, as `stopped`, once it has been silent for
+/// `run.peer_timeout_s`, within the documented bound (the timeout plus one 50 ms turn of
+/// the detector's loop) as the detector measures it on its own clock, and as heard again
+/// after SIGCONT. (Nobody waits on the nav computer in real time, so it was noticed only
+/// when the others finished and waited for it to drain, and failed there after twice the
+/// timeout: 11 s with the default 5 s.)
+#[test]
+fn a_stopped_nav_computer_is_reported_within_the_peer_timeout() {
+    const TIMEOUT_MS: f64 = 500.0;
+    const CHECK_MS: f64 = 50.0;
+    let d = out_dir("stall-nav");
+    let child = navbox_spawn(
+        &d,
+        &[
+            "--scenario",
+            "static",
+            "--mode",
+            "realtime",
+            "--duration-s",
+            "5",
+            "--set",
+            "gnss.mode=\"pvt-noise\"",
+            "--set",
+            "run.peer_timeout_s=0.5",
+        ],
+    );
+    let pid = child.id();
+    let nav = wait_for_child(pid, "nav-computer", Duration::from_secs(20)).expect("started");
+    std::thread::sleep(Duration::from_millis(1500));
+    send_signal(nav, libc::SIGSTOP);
+    // 1.5 timeouts: past the peers' deadline, short of twice it.
+    std::thread::sleep(Duration::from_millis(750));
+    send_signal(nav, libc::SIGCONT);
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    for detector in ["imu-frontend", "gnss-receiver"] {
+        let r: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(d.join(format!("proc/{detector}.json"))).unwrap(),
+        )
+        .unwrap();
+        let sil = r["peer_silences"]
+            .as_array()
+            .unwrap_or_else(|| panic!("{detector}: {r}"));
+        assert_eq!(sil.len(), 1, "{detector}: {sil:?}");
+        let s = &sil[0];
+        assert_eq!(s["peer"], "nav-computer", "{detector}");
+        assert_eq!(s["state"], "stopped", "{detector}: {s}");
+        assert!(
+            s["condition"]
+                .as_str()
+                .unwrap()
+                .contains(&format!("pid {nav}")),
+            "{detector}: {s}"
+        );
+        let delay = s["silent_ms_at_detection"].as_f64().unwrap();
+        assert!(
+            (TIMEOUT_MS..=TIMEOUT_MS + CHECK_MS).contains(&delay),
+            "{detector}: noticed after {delay} ms"
+        );
+        assert!(
+            s["resumed_mono_ns"].as_u64().unwrap() > s["detected_mono_ns"].as_u64().unwrap(),
+            "{detector}: {s}"
+        );
+    }
+    let s = summary(&d);
+    let w = get(&s, "/warnings").to_string();
+    assert!(
+        w.contains("nav-computer was silent past run.peer_timeout_s"),
+        "{w}"
+    );
+    assert!(w.contains("stopped (pid"), "{w}");
+}

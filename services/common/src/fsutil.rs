@@ -11,10 +11,78 @@ use std::fs::File;
 use std::io::{self, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
+/// The text of an I/O error, with what the operating system's words leave out: for
+/// running out of file descriptors (`EMFILE`, `ENFILE`), the limit that was hit (from
+/// `getrlimit`, or `fs.file-max`) and how many are open, so "Too many open files" says
+/// which limit to raise. Every error path that opens, creates, pipes or listens goes
+/// through it (via [`FileError`], or directly where the error names no file).
+pub fn io_error_text(e: &io::Error) -> String {
+    match e.raw_os_error() {
+        Some(libc::EMFILE) => {
+            let mut rl = libc::rlimit {
+                rlim_cur: 0,
+                rlim_max: 0,
+            };
+            // SAFETY: getrlimit writes the struct we own.
+            let limit = if unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut rl) } == 0 {
+                format!("{} (hard {})", rl.rlim_cur, rl.rlim_max)
+            } else {
+                "unknown".into()
+            };
+            let open = std::fs::read_dir("/proc/self/fd")
+                .map(|d| format!("{} open", d.count()))
+                .unwrap_or_else(|_| "none left to count them".into());
+            format!(
+                "too many open files (limit {limit}: RLIMIT_NOFILE of this process, {open}; \
+                 raise it with ulimit -n or LimitNOFILE=): {e}"
+            )
+        }
+        Some(libc::ENFILE) => {
+            let max = std::fs::read_to_string("/proc/sys/fs/file-max")
+                .map(|s| s.trim().to_string())
+                .unwrap_or_else(|_| "unknown".into());
+            format!(
+                "too many open files in the system (limit {max}: fs.file-max, shared by every \
+                 process): {e}"
+            )
+        }
+        _ => e.to_string(),
+    }
+}
+
+/// For errors that carry no OS error code (a library's "internal failure"): if this
+/// process has (nearly) run out of file descriptors, the words [`io_error_text`] would use,
+/// with the limit; `None` while descriptors are left.
+pub fn descriptor_exhaustion() -> Option<String> {
+    let mut rl = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: getrlimit writes the struct we own.
+    if unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut rl) } != 0 {
+        return None;
+    }
+    let open = match std::fs::read_dir("/proc/self/fd") {
+        Ok(d) => d.count() as u64,
+        Err(e) if e.raw_os_error() == Some(libc::EMFILE) => rl.rlim_cur,
+        Err(_) => return None,
+    };
+    // A library that failed for want of descriptors may have closed what it had opened
+    // for the attempt: a few below the limit still counts.
+    (open + 8 >= rl.rlim_cur).then(|| {
+        format!(
+            "too many open files (limit {} (hard {}): RLIMIT_NOFILE of this process, {open} \
+             open; raise it with ulimit -n or LimitNOFILE=)",
+            rl.rlim_cur, rl.rlim_max
+        )
+    })
+}
+
 /// An I/O error with the path it happened on (and what was being done), so messages name
-/// the file and the operating system's cause ("No space left on device", ...).
+/// the file and the operating system's cause ("No space left on device", "too many open
+/// files (limit 64 ...)", see [`io_error_text`]).
 #[derive(Debug, thiserror::Error)]
-#[error("{path}: {what}: {source}")]
+#[error("{path}: {what}: {}", io_error_text(source), path = .path.display())]
 pub struct FileError {
     pub path: PathBuf,
     pub what: &'static str,
@@ -252,6 +320,34 @@ mod tests {
         let _ = std::fs::remove_dir_all(&d);
         std::fs::create_dir_all(&d).unwrap();
         d
+    }
+
+    /// Out of descriptors, the error names the limit (and the file, through FileError).
+    #[test]
+    fn running_out_of_descriptors_names_the_limit() {
+        let e = FileError::new(
+            "/x/y.nbrec.tmp",
+            "creating",
+            io::Error::from_raw_os_error(libc::EMFILE),
+        );
+        let t = e.to_string();
+        assert!(
+            t.starts_with("/x/y.nbrec.tmp: creating: too many open files (limit "),
+            "{t}"
+        );
+        assert!(
+            t.contains("RLIMIT_NOFILE") && t.contains("(os error 24)"),
+            "{t}"
+        );
+        let t = io_error_text(&io::Error::from_raw_os_error(libc::ENFILE));
+        assert!(
+            t.starts_with("too many open files in the system (limit "),
+            "{t}"
+        );
+        assert_eq!(
+            io_error_text(&io::Error::from_raw_os_error(libc::ENOSPC)),
+            io::Error::from_raw_os_error(libc::ENOSPC).to_string()
+        );
     }
 
     #[test]

@@ -119,18 +119,30 @@ impl TopicCounters {
     }
 }
 
-/// A peer this process waited on was alive but silent past the peer timeout (stopped,
-/// stalled, starved of CPU): when that was noticed and when the peer was heard again.
+/// A neighbour of this process (a producer of its inputs, a consumer of its outputs) was
+/// silent past the peer timeout (stopped, stalled, starved of CPU, dead): when that was
+/// noticed, what its process was doing, and when it was heard again. Every process
+/// announces its watermark at least every quarter of the timeout, so the silence is the
+/// time since it was last heard, measured on the detector's `CLOCK_MONOTONIC`; it is
+/// noticed within `peer_timeout_s` + 50 ms (one turn of the detector's loop) of the last
+/// sign of life.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct PeerSilence {
     pub peer: String,
     /// `CLOCK_MONOTONIC` when the silence was noticed, ns.
     pub detected_mono_ns: u64,
-    /// How long the peer had been silent then, ms.
+    /// How long the peer had been silent then (since last heard), ms: the detection delay.
     pub silent_ms_at_detection: f64,
     /// `CLOCK_MONOTONIC` when it was heard again, ns (0: not before the end).
     pub resumed_mono_ns: u64,
+    /// Its classification then: `stopped`, `traced`, `blocked-io`, `sleeping`, `running`,
+    /// `zombie` (its process, from `/proc`), `dead`, `gone` (its iceoryx2 node), `unknown`.
+    #[serde(default)]
+    pub state: String,
+    /// The facts behind it: `stopped (pid 123: state T, wchan do_signal_stop)`.
+    #[serde(default)]
+    pub condition: String,
 }
 
 /// Outcome of a process.

@@ -153,7 +153,7 @@ impl NavComputer {
             // restart, never this run. Said once, then no more checkpoints.
             tracing::warn!(
                 path = %w.path().display(),
-                error = %e,
+                error = %navbox_common::fsutil::io_error_text(&e),
                 "cannot write the nav computer's checkpoint; a restart will take the \
                  configured initial attitude"
             );
@@ -283,8 +283,9 @@ impl Service for NavComputer {
         let ckpt = match self.checkpoint.as_ref() {
             Some(w) => Checkpoint::read(w.path()).map_err(|e| {
                 ServiceError::Other(format!(
-                    "{}: reading the checkpoint: {e}",
-                    w.path().display()
+                    "{}: reading the checkpoint: {}",
+                    w.path().display(),
+                    navbox_common::fsutil::io_error_text(&e)
                 ))
             })?,
             None => None,

@@ -1281,6 +1281,23 @@ pub fn summarise_against(
             sc.duration_s
         ));
     }
+    for r in [&imu_r, &gnss_r, &nav_r] {
+        for s in &r.peer_silences {
+            let heard = if s.resumed_mono_ns > s.detected_mono_ns {
+                format!(
+                    "heard again {:.3} s later",
+                    (s.resumed_mono_ns - s.detected_mono_ns) as f64 * 1e-9
+                )
+            } else {
+                "not heard again".into()
+            };
+            warnings.push(format!(
+                "{} was silent past run.peer_timeout_s = {} s: {} noticed it after {:.0} ms, \
+                 its process {}; {heard}",
+                s.peer, sc.run.peer_timeout_s, r.process, s.silent_ms_at_detection, s.condition
+            ));
+        }
+    }
     if imu_fig.gaps > 0 {
         warnings.push(format!(
             "the IMU stream has {} gap(s) (intervals longer than 1.5 periods at imu.rate_hz = \

@@ -1025,7 +1025,11 @@ fn pvt(
 fn error_chain(e: &anyhow::Error) -> String {
     let mut text = String::new();
     for c in e.chain() {
-        let c = c.to_string();
+        // An I/O cause in full (out of descriptors: the limit; see io_error_text).
+        let c = match c.downcast_ref::<std::io::Error>() {
+            Some(io) => navbox_common::fsutil::io_error_text(io),
+            None => c.to_string(),
+        };
         if text.contains(&c) {
             continue;
         }

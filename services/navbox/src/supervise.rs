@@ -16,6 +16,7 @@
 //! * Afterwards the domain's shared-memory files are checked and removed.
 
 use crossbeam::channel::{RecvTimeoutError, unbounded};
+use navbox_common::fsutil::{FileError, io_error_text};
 use navbox_common::time::MonoNs;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
@@ -79,7 +80,11 @@ fn signal_name(s: i32) -> &'static str {
 
 #[derive(Debug, thiserror::Error)]
 pub enum SuperviseError {
-    #[error("cannot start {name} ({path}): {source}")]
+    #[error(
+        "cannot start {name} ({path}: its process and the pipes of its stdin/stdout): {}",
+        io_error_text(source),
+        path = .path.display()
+    )]
     Spawn {
         name: String,
         path: PathBuf,
@@ -97,8 +102,17 @@ pub enum SuperviseError {
     },
     #[error("interrupted (SIGINT/SIGTERM); the processes were stopped")]
     Interrupted { outcomes: Vec<ChildOutcome> },
-    #[error("{0}")]
-    Io(#[from] std::io::Error),
+    #[error(transparent)]
+    File(#[from] FileError),
+    /// The start handshake's `START` could not be written to a child's stdin.
+    #[error(
+        "cannot send START to {name} (its stdin, a pipe): {}; the run was stopped",
+        io_error_text(source)
+    )]
+    Start {
+        name: String,
+        source: std::io::Error,
+    },
 }
 
 /// A child that failed: who, how, its own words, its log.
@@ -255,10 +269,14 @@ fn spawn_child(
     let log = out_dir.join("logs").join(format!("{name}.log"));
     let cfg = out_dir.join("config").join(format!("{name}.json"));
     let log_file = if generation == 0 {
-        std::fs::File::create(&log)?
+        std::fs::File::create(&log).map_err(|e| FileError::new(&log, "creating", e))?
     } else {
-        let mut f = std::fs::OpenOptions::new().append(true).open(&log)?;
-        writeln!(f, "--- navbox: restart {generation} of {name} ---")?;
+        let mut f = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&log)
+            .map_err(|e| FileError::new(&log, "opening", e))?;
+        writeln!(f, "--- navbox: restart {generation} of {name} ---")
+            .map_err(|e| FileError::new(&log, "writing", e))?;
         f
     };
     let spawned = Command::new(&path)
@@ -439,7 +457,8 @@ pub fn run_services_hooked(
     hook: &mut dyn SupervisorHook,
 ) -> Result<Vec<ChildOutcome>, SuperviseError> {
     let logs = out_dir.join("logs");
-    std::fs::create_dir_all(&logs)?;
+    std::fs::create_dir_all(&logs)
+        .map_err(|e| FileError::new(&logs, "creating the directory", e))?;
     let (ready_tx, ready_rx) = unbounded::<Line>();
     let mut running: Vec<Running> = Vec::new();
     for (i, name) in SERVICES.iter().enumerate() {
@@ -499,10 +518,13 @@ pub fn run_services_hooked(
     let t0 = navbox_runtime::clock::mono_now().ns() + realtime_margin.as_nanos() as u64;
     on_start(t0);
     hook.started(t0);
-    for r in &mut running {
-        if let Some(mut stdin) = r.stdin.take() {
-            writeln!(stdin, "START {t0}")?;
-            stdin.flush()?;
+    for i in 0..running.len() {
+        if let Some(mut stdin) = running[i].stdin.take()
+            && let Err(source) = writeln!(stdin, "START {t0}").and_then(|()| stdin.flush())
+        {
+            let name = running[i].name.clone();
+            stop_all(&mut running, Duration::from_secs(2));
+            return Err(SuperviseError::Start { name, source });
         }
     }
 
@@ -515,11 +537,16 @@ pub fn run_services_hooked(
         }
         collect(&ready_rx, &mut running, &mut ready, Duration::ZERO);
         // A restarted child that is ready gets the run's time 0: it rejoins.
-        for (r, rdy) in running.iter_mut().zip(ready) {
-            if rdy && let Some(mut stdin) = r.stdin.take() {
-                writeln!(stdin, "START {t0}")?;
-                stdin.flush()?;
-                hook.rejoined(view(r), navbox_runtime::clock::mono_now().ns());
+        for i in 0..running.len() {
+            if ready[i]
+                && let Some(mut stdin) = running[i].stdin.take()
+            {
+                if let Err(source) = writeln!(stdin, "START {t0}").and_then(|()| stdin.flush()) {
+                    let name = running[i].name.clone();
+                    stop_all(&mut running, Duration::from_secs(3));
+                    return Err(SuperviseError::Start { name, source });
+                }
+                hook.rejoined(view(&running[i]), navbox_runtime::clock::mono_now().ns());
             }
         }
         if let Some(f) = poll_exits(&mut running) {

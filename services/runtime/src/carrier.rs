@@ -438,7 +438,7 @@ impl Carrier for IpcCarrier {
         }
         Ok(())
     }
-    fn peer_state(&self, peer: SourceId) -> PeerState {
+    fn peer_state(&self, peer: SourceId) -> Result<(PeerState, Option<u32>), TransportError> {
         self.ep.peer_state(peer)
     }
     fn input_stats(&self, topic: TopicId) -> SubStats {

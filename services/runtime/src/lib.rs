@@ -11,6 +11,7 @@ pub mod clock;
 pub mod faults;
 pub mod hop;
 pub mod process;
+pub mod procstat;
 pub mod record;
 pub mod runner;
 pub mod sink;

@@ -298,7 +298,11 @@ pub fn report_fatal(process: &str, e: &dyn std::error::Error) {
     let mut text = e.to_string();
     let mut src = e.source();
     while let Some(s) = src {
-        let st = s.to_string();
+        // An I/O cause in full (out of descriptors: the limit; see io_error_text).
+        let st = match s.downcast_ref::<std::io::Error>() {
+            Some(io) => navbox_common::fsutil::io_error_text(io),
+            None => s.to_string(),
+        };
         if !text.contains(&st) {
             text.push_str(": ");
             text.push_str(&st);

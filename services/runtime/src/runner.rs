@@ -154,11 +154,20 @@ pub enum RunError {
          shared memory was removed under the running system) while {waiting}"
     )]
     PeerGone { peer: &'static str, waiting: String },
-    #[error("{peer} is alive but silent for {silent_s:.1} s while {waiting}")]
+    #[error("{peer} is alive but silent for {silent_s:.1} s, {condition}, while {waiting}")]
     PeerSilent {
         peer: &'static str,
         silent_s: f64,
+        /// What its process is doing (`stopped (pid 123: state T, ...)`).
+        condition: String,
         waiting: String,
+    },
+    #[error("cannot tell whether {peer} is alive while {waiting}: {source}")]
+    PeerCheck {
+        peer: &'static str,
+        waiting: String,
+        #[source]
+        source: TransportError,
     },
     #[error("deadlock: no service can step and nothing can arrive ({0})")]
     Deadlock(String),
@@ -193,8 +202,8 @@ pub trait Carrier {
     /// Block until a remote peer may have sent something, `until` has come, or a short
     /// poll period has passed (`until = None`).
     fn wait(&mut self, clock: &dyn Clock, until: Option<MonoTime>) -> Result<(), RunError>;
-    /// How the remote peer's node looks.
-    fn peer_state(&self, peer: SourceId) -> PeerState;
+    /// How the remote peer's node looks, and its process id where known.
+    fn peer_state(&self, peer: SourceId) -> Result<(PeerState, Option<u32>), TransportError>;
     /// Header-level receive counters of a topic (sequence gaps, duplicates, restarts).
     fn input_stats(&self, topic: TopicId) -> SubStats;
     /// Counters of the progress topics (key, counters).
@@ -254,8 +263,8 @@ impl Carrier for NoCarrier {
         }
         Ok(())
     }
-    fn peer_state(&self, _peer: SourceId) -> PeerState {
-        PeerState::Absent
+    fn peer_state(&self, _peer: SourceId) -> Result<(PeerState, Option<u32>), TransportError> {
+        Ok((PeerState::Absent, None))
     }
     fn input_stats(&self, _topic: TopicId) -> SubStats {
         SubStats::default()
@@ -403,6 +412,21 @@ struct PeerView {
     outputs_complete: bool,
     inputs_drained: bool,
     last_heard: Instant,
+    /// A producer of a local input or a consumer of a local output: its progress is
+    /// subscribed to, so it is heard at least every heartbeat while it runs.
+    neighbour: bool,
+    /// Silent past the peer timeout, noticed, not heard since.
+    silence_noticed: bool,
+}
+
+/// How far past `peer_timeout` a silence may be noticed (see [`Runner::check_peers`]): the
+/// longest block of the carrier's wait, after which the runner's loop turns again.
+pub const PEER_CHECK_PERIOD: Duration = Duration::from_millis(50);
+
+/// The heartbeat of a runner for a peer timeout: its watermarks are announced at least
+/// this often (unchanged or not), so a live process is heard well within the timeout.
+pub fn heartbeat_period(peer_timeout: Duration) -> Duration {
+    (peer_timeout / 4).max(Duration::from_millis(10))
 }
 
 /// What a finished run hands back: one report per local service.
@@ -426,9 +450,9 @@ pub struct Runner<'a, C: Carrier> {
     liveness: Option<&'a mut dyn Liveness>,
     /// The dead or gone peer being waited for to rejoin (real time), once announced.
     awaiting_rejoin: Option<SourceId>,
-    /// The live but silent peer being waited on, once noticed.
-    silent_peer: Option<SourceId>,
     silences: Vec<PeerSilence>,
+    /// When this runner last published its watermarks (any of its nodes).
+    last_announce: Instant,
 }
 
 /// At most this many peer silences are kept for the report.
@@ -491,6 +515,11 @@ impl<'a, C: Carrier> Runner<'a, C> {
                         outputs_complete: false,
                         inputs_drained: false,
                         last_heard: now,
+                        neighbour: services.iter().any(|s| {
+                            s.inputs().iter().any(|i| i.topic.producer() == Some(*p))
+                                || s.outputs().iter().any(|t| t.consumers().contains(p))
+                        }),
+                        silence_noticed: false,
                     },
                 )
             })
@@ -583,8 +612,8 @@ impl<'a, C: Carrier> Runner<'a, C> {
             wall0: Instant::now(),
             liveness: None,
             awaiting_rejoin: None,
-            silent_peer: None,
             silences: Vec::new(),
+            last_announce: now,
         }
     }
 
@@ -664,7 +693,7 @@ impl<'a, C: Carrier> Runner<'a, C> {
         }
         self.pump()?;
         for i in 0..self.nodes.len() {
-            self.announce(i)?;
+            self.announce(i, false)?;
         }
         self.carrier.notify()?;
         loop {
@@ -673,6 +702,11 @@ impl<'a, C: Carrier> Runner<'a, C> {
             }
             if let Some(l) = self.liveness.as_mut() {
                 l.alive();
+            }
+            if self.last_announce.elapsed() >= heartbeat_period(self.cfg.peer_timeout) {
+                for i in 0..self.nodes.len() {
+                    self.announce(i, true)?;
+                }
             }
             self.pump()?;
             let mut progressed = self.deliver_arrivals()?;
@@ -691,13 +725,6 @@ impl<'a, C: Carrier> Runner<'a, C> {
                     tracing::info!(peer = p.process_name(), "the peer is back; running");
                     self.status(&format!("running ({} is back)", p.process_name()));
                 }
-                if let Some(p) = self.silent_peer.take() {
-                    tracing::info!(peer = p.process_name(), "the silent peer is heard again");
-                    self.status(&format!("running ({} is heard again)", p.process_name()));
-                    if let Some(s) = self.silences.last_mut() {
-                        s.resumed_mono_ns = self.clock.now().ns();
-                    }
-                }
                 if self.realtime().is_some() {
                     self.carrier.notify()?;
                 }
@@ -705,7 +732,7 @@ impl<'a, C: Carrier> Runner<'a, C> {
             }
             // Nobody can step: say how far we are, wake the others, then wait.
             for i in 0..self.nodes.len() {
-                self.announce(i)?;
+                self.announce(i, false)?;
             }
             self.carrier.notify()?;
             self.publishes_since_notify = 0;
@@ -720,28 +747,124 @@ impl<'a, C: Carrier> Runner<'a, C> {
         self.carrier.receive(&mut incoming)?;
         let now = Instant::now();
         for item in incoming.drain(..) {
-            match item {
+            let from = match item {
                 Incoming::Data { msg, rx } => {
-                    if let Some(p) = msg.topic().producer()
-                        && let Some(v) = self.peers.get_mut(&p)
-                    {
-                        v.last_heard = now;
-                    }
                     self.route_local(None, &msg, rx);
+                    msg.topic().producer()
                 }
                 Incoming::Progress { from, progress } => {
                     if let Some(v) = self.peers.get_mut(&from) {
-                        v.last_heard = now;
                         let b = ScenarioTime::from_ns(progress.completed_through_ns);
                         v.bound = Some(v.bound.map_or(b, |o| o.max(b)));
                         v.outputs_complete |= progress.outputs_complete != 0;
                         v.inputs_drained |= progress.inputs_drained != 0;
                     }
+                    Some(from)
+                }
+            };
+            if let Some(p) = from
+                && let Some(v) = self.peers.get_mut(&p)
+            {
+                v.last_heard = now;
+                if v.silence_noticed {
+                    v.silence_noticed = false;
+                    self.heard_again(p);
                 }
             }
         }
         self.incoming = incoming;
+        self.check_peers(now);
         Ok(())
+    }
+
+    /// A peer noticed silent is heard again: said once, and the end of its silence kept.
+    fn heard_again(&mut self, p: SourceId) {
+        let now = self.clock.now().ns();
+        if let Some(s) = self
+            .silences
+            .iter_mut()
+            .rev()
+            .find(|s| s.peer == p.process_name())
+        {
+            s.resumed_mono_ns = now;
+            tracing::info!(
+                peer = p.process_name(),
+                silent_ms = (now - s.detected_mono_ns) as f64 * 1e-6 + s.silent_ms_at_detection,
+                "the silent peer is heard again"
+            );
+        }
+        self.status(&format!("running ({} is heard again)", p.process_name()));
+    }
+
+    /// Peer liveness: every neighbour (a producer of a local input, a consumer of a local
+    /// output) that has not drained announces its watermark at least every heartbeat, so
+    /// one not heard from for `peer_timeout` is stalled, whether this process waits on it
+    /// or not. It is noticed on the first turn of the loop past that (the loop turns at
+    /// least every [`PEER_CHECK_PERIOD`]: the noticed silence is at most `peer_timeout` +
+    /// that period + this process's longest turn), once per silence: a warning with its
+    /// process's condition (stopped, blocked, running, ...), a `degraded` status, and a
+    /// [`PeerSilence`] in the report. What to do about it (wait, fail after twice the
+    /// timeout, wait for a dead peer to rejoin) is decided where this process waits on it
+    /// ([`Runner::wait`]).
+    fn check_peers(&mut self, now: Instant) {
+        let timeout = self.cfg.peer_timeout;
+        let silent: Vec<(SourceId, Duration)> = self
+            .peers
+            .iter()
+            .filter(|(_, v)| v.neighbour && !v.inputs_drained && !v.silence_noticed)
+            .filter_map(|(p, v)| {
+                let s = now.saturating_duration_since(v.last_heard);
+                (s > timeout).then_some((*p, s))
+            })
+            .collect();
+        for (peer, silent) in silent {
+            if let Some(v) = self.peers.get_mut(&peer) {
+                v.silence_noticed = true;
+            }
+            let (state, condition) = self.peer_condition(peer);
+            tracing::warn!(
+                peer = peer.process_name(),
+                silent_ms = silent.as_secs_f64() * 1e3,
+                timeout_ms = timeout.as_secs_f64() * 1e3,
+                condition = %condition,
+                "peer silent past the peer timeout"
+            );
+            self.status(&format!(
+                "degraded: {} is silent ({state})",
+                peer.process_name()
+            ));
+            if self.silences.len() < MAX_SILENCES {
+                self.silences.push(PeerSilence {
+                    peer: peer.process_name().to_string(),
+                    detected_mono_ns: self.clock.now().ns(),
+                    silent_ms_at_detection: silent.as_secs_f64() * 1e3,
+                    resumed_mono_ns: 0,
+                    state: state.to_string(),
+                    condition,
+                });
+            }
+        }
+    }
+
+    /// What a peer is: its node (`dead`, `gone`) or its process's condition (`stopped`,
+    /// `sleeping`, ...: [`crate::procstat`]), and the words for it.
+    fn peer_condition(&self, peer: SourceId) -> (&'static str, String) {
+        match self.carrier.peer_state(peer) {
+            Ok((PeerState::Alive, Some(pid))) => {
+                let c = crate::procstat::condition(pid);
+                (c.class, c.describe(pid))
+            }
+            Ok((PeerState::Alive, None)) => ("unknown", "its node is alive, pid unknown".into()),
+            Ok((PeerState::Dead, pid)) => (
+                "dead",
+                format!(
+                    "its iceoryx2 node is dead{}",
+                    pid.map(|p| format!(" (pid {p})")).unwrap_or_default()
+                ),
+            ),
+            Ok((PeerState::Absent, _)) => ("gone", "its iceoryx2 node is not in the domain".into()),
+            Err(e) => ("unknown", format!("cannot look: {e}")),
+        }
     }
 
     /// Put a message into the input queues of the local services that read its topic
@@ -1081,7 +1204,7 @@ impl<'a, C: Carrier> Runner<'a, C> {
                 self.publish_health(i, t, None)?;
             }
             if rt.is_none() && self.nodes[i].steps_since_announce >= self.cfg.announce_every_steps {
-                self.announce(i)?;
+                self.announce(i, false)?;
             }
         }
         Ok(stepped)
@@ -1278,20 +1401,23 @@ impl<'a, C: Carrier> Runner<'a, C> {
         Ok(any)
     }
 
-    /// Publish node `i`'s watermark if it changed.
-    fn announce(&mut self, i: usize) -> Result<(), RunError> {
+    /// Publish node `i`'s watermark if it changed (`force`: also if not: the heartbeat).
+    fn announce(&mut self, i: usize, force: bool) -> Result<(), RunError> {
         let bound = self.lower_bound(i);
         let n = &self.nodes[i];
         let oc = n.phase >= Phase::OutputsComplete;
         let dr = n.phase >= Phase::InputsDrained;
+        // No bound yet (a driven service before its producer's first watermark): nothing
+        // can be claimed, not even by the heartbeat.
         let Some(b) = bound else {
             return Ok(());
         };
         let state = (b.ns(), oc, dr);
-        if n.last_announced == Some(state) {
+        if n.last_announced == Some(state) && !force {
             self.nodes[i].steps_since_announce = 0;
             return Ok(());
         }
+        self.last_announce = Instant::now();
         let mut p = Progress {
             completed_through_ns: b.ns(),
             outputs_complete: oc as u32,
@@ -1317,7 +1443,7 @@ impl<'a, C: Carrier> Runner<'a, C> {
                         && self.nodes[i].held.is_empty();
                     if done {
                         self.nodes[i].phase = Phase::OutputsComplete;
-                        self.announce(i)?;
+                        self.announce(i, false)?;
                         changed = true;
                     }
                 }
@@ -1337,7 +1463,7 @@ impl<'a, C: Carrier> Runner<'a, C> {
                             inp.queue.clear();
                         }
                         n.phase = Phase::InputsDrained;
-                        self.announce(i)?;
+                        self.announce(i, false)?;
                         changed = true;
                     }
                 }
@@ -1479,7 +1605,16 @@ impl<'a, C: Carrier> Runner<'a, C> {
                 .unwrap_or(started);
             let silent = heard.max(started).elapsed();
             if silent > self.cfg.peer_timeout {
-                let state = self.carrier.peer_state(peer);
+                let state = match self.carrier.peer_state(peer) {
+                    Ok((s, _)) => s,
+                    Err(source) => {
+                        return Err(RunError::PeerCheck {
+                            peer: peer.process_name(),
+                            waiting,
+                            source,
+                        });
+                    }
+                };
                 if state != PeerState::Alive
                     && self.cfg.peer_rejoin_wait.is_some_and(|w| silent <= w)
                 {
@@ -1517,33 +1652,13 @@ impl<'a, C: Carrier> Runner<'a, C> {
                         return Err(RunError::PeerSilent {
                             peer: peer.process_name(),
                             silent_s: silent.as_secs_f64(),
+                            condition: self.peer_condition(peer).1,
                             waiting,
                         });
                     }
-                    PeerState::Alive => {
-                        if self.silent_peer != Some(peer) {
-                            // Noticed once per silence: a stopped or stalled peer.
-                            self.silent_peer = Some(peer);
-                            tracing::warn!(
-                                peer = peer.process_name(),
-                                silent_ms = silent.as_secs_f64() * 1e3,
-                                waiting = %waiting,
-                                "peer is alive but silent past the peer timeout"
-                            );
-                            self.status(&format!(
-                                "degraded: {} is alive but silent",
-                                peer.process_name()
-                            ));
-                            if self.silences.len() < MAX_SILENCES {
-                                self.silences.push(PeerSilence {
-                                    peer: peer.process_name().to_string(),
-                                    detected_mono_ns: self.clock.now().ns(),
-                                    silent_ms_at_detection: silent.as_secs_f64() * 1e3,
-                                    resumed_mono_ns: 0,
-                                });
-                            }
-                        }
-                    }
+                    // Noticed (and reported) by check_peers; waited for up to twice the
+                    // timeout.
+                    PeerState::Alive => {}
                 }
             }
         }

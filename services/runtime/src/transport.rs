@@ -45,7 +45,11 @@ fn iox<E: core::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> Transp
     let what = what.into();
     move |e| TransportError::Iceoryx {
         what,
-        detail: format!("{e:?}"),
+        // iceoryx2 reports an exhausted descriptor table as an internal failure: say it.
+        detail: match navbox_common::fsutil::descriptor_exhaustion() {
+            Some(why) => format!("{e:?}: {why}"),
+            None => format!("{e:?}"),
+        },
     }
 }
 
@@ -424,15 +428,26 @@ impl Endpoint {
         Ok(())
     }
 
-    /// How iceoryx2 sees the node of peer process `peer`.
-    pub fn peer_state(&self, peer: SourceId) -> PeerState {
+    /// How iceoryx2 sees the node of peer process `peer`, and the pid of its process
+    /// (alive or dead). An error when the nodes cannot be listed (out of descriptors, say):
+    /// never taken for a peer that is gone.
+    pub fn peer_state(&self, peer: SourceId) -> Result<(PeerState, Option<u32>), TransportError> {
         let mut state = PeerState::Absent;
+        let mut pid = None;
         let want = peer.process_name();
-        let _ = Node::<ipc::Service>::list(&self.config, |ns| {
-            let (details, dead) = match &ns {
-                NodeState::Alive(v) => (iceoryx2::node::NodeView::details(v).clone(), false),
-                NodeState::Dead(v) => (iceoryx2::node::NodeView::details(v).clone(), true),
-                _ => (None, false),
+        Node::<ipc::Service>::list(&self.config, |ns| {
+            let (details, id, dead) = match &ns {
+                NodeState::Alive(v) => (
+                    iceoryx2::node::NodeView::details(v).clone(),
+                    Some(*iceoryx2::node::NodeView::id(v)),
+                    false,
+                ),
+                NodeState::Dead(v) => (
+                    iceoryx2::node::NodeView::details(v).clone(),
+                    Some(*iceoryx2::node::NodeView::id(v)),
+                    true,
+                ),
+                _ => (None, None, false),
             };
             if let Some(d) = details
                 && d.name().as_str() == want
@@ -442,13 +457,19 @@ impl Endpoint {
                 } else {
                     PeerState::Alive
                 };
+                pid = id
+                    .and_then(|i| i.pid::<ipc::Service>().ok())
+                    .map(|p| p.value() as u32);
                 if !dead {
                     return CallbackProgression::Stop;
                 }
             }
             CallbackProgression::Continue
-        });
-        state
+        })
+        .map_err(iox(format!(
+            "listing the domain's nodes (to see whether {want} is alive)"
+        )))?;
+        Ok((state, pid))
     }
 }
 

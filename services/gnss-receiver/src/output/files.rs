@@ -81,7 +81,9 @@ impl ReceiverOutputs {
             Some(port) => {
                 let srv = crate::output::NmeaServer::bind(port).map_err(|e| {
                     OutputError::Other(format!(
-                        "gnss.nmea_tcp_port: {port}: cannot listen on 127.0.0.1:{port}: {e}"
+                        "gnss.nmea_tcp_port: {port}: cannot listen on 127.0.0.1:{port} (a TCP \
+                         socket): {}",
+                        navbox_common::fsutil::io_error_text(&e)
                     ))
                 })?;
                 tracing::info!(port = srv.port(), "serving NMEA on 127.0.0.1");

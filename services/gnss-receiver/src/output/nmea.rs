@@ -183,15 +183,30 @@ impl NmeaServer {
         let thread = std::thread::Builder::new()
             .name("nmea-tcp".into())
             .spawn(move || {
+                let mut said = false;
                 for conn in listener.incoming() {
                     if s2.load(Ordering::SeqCst) {
                         break;
                     }
-                    if let Ok(s) = conn {
-                        let _ = s.set_nodelay(true);
-                        let _ = s.set_write_timeout(Some(Duration::from_millis(200)));
-                        if let Ok(mut v) = c2.lock() {
-                            v.push(s);
+                    match conn {
+                        Ok(s) => {
+                            let _ = s.set_nodelay(true);
+                            let _ = s.set_write_timeout(Some(Duration::from_millis(200)));
+                            if let Ok(mut v) = c2.lock() {
+                                v.push(s);
+                            }
+                        }
+                        Err(e) => {
+                            // Out of descriptors the connection stays queued and accept
+                            // fails again at once: wait instead of spinning, say so once.
+                            if !said {
+                                said = true;
+                                tracing::warn!(
+                                    "NMEA server: cannot accept a client: {}",
+                                    navbox_common::fsutil::io_error_text(&e)
+                                );
+                            }
+                            std::thread::sleep(Duration::from_millis(100));
                         }
                     }
                 }
