@@ -16,9 +16,10 @@ pub struct LatencySummary {
     pub max: f64,
 }
 
-/// Messages whose time of validity is a multiple of this are traced stage by stage
-/// ([`ProcessReport::latency_trace_ns`]): 100 ms, on the grid of the IMU (1 kHz), the
-/// aiding (100 Hz) and the PVT (10 Hz) alike.
+/// The first message of each period of this length (by time of validity) is traced stage
+/// by stage ([`ProcessReport::latency_trace_ns`]): 100 ms, on the grid of the IMU (1 kHz),
+/// the aiding (100 Hz) and the PVT (10 Hz) alike, where the first of each period is the one
+/// on the multiple; at a rate that does not divide it (166.667 Hz) the first after it.
 pub const LATENCY_TRACE_PERIOD_NS: u64 = 100_000_000;
 /// At most this many traced samples per stage (10 min of real time at 10 per second).
 pub const LATENCY_TRACE_MAX: usize = 6000;
@@ -118,18 +119,30 @@ impl TopicCounters {
     }
 }
 
-/// A peer this process waited on was alive but silent past the peer timeout (stopped,
-/// stalled, starved of CPU): when that was noticed and when the peer was heard again.
+/// A neighbour of this process (a producer of its inputs, a consumer of its outputs) was
+/// silent past the peer timeout (stopped, stalled, starved of CPU, dead): when that was
+/// noticed, what its process was doing, and when it was heard again. Every process
+/// announces its watermark at least every quarter of the timeout, so the silence is the
+/// time since it was last heard, measured on the detector's `CLOCK_MONOTONIC`; it is
+/// noticed within `peer_timeout_s` + 50 ms (one turn of the detector's loop) of the last
+/// sign of life.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct PeerSilence {
     pub peer: String,
     /// `CLOCK_MONOTONIC` when the silence was noticed, ns.
     pub detected_mono_ns: u64,
-    /// How long the peer had been silent then, ms.
+    /// How long the peer had been silent then (since last heard), ms: the detection delay.
     pub silent_ms_at_detection: f64,
     /// `CLOCK_MONOTONIC` when it was heard again, ns (0: not before the end).
     pub resumed_mono_ns: u64,
+    /// Its classification then: `stopped`, `traced`, `blocked-io`, `sleeping`, `running`,
+    /// `zombie` (its process, from `/proc`), `dead`, `gone` (its iceoryx2 node), `unknown`.
+    #[serde(default)]
+    pub state: String,
+    /// The facts behind it: `stopped (pid 123: state T, wchan do_signal_stop)`.
+    #[serde(default)]
+    pub condition: String,
 }
 
 /// Outcome of a process.
@@ -150,8 +163,8 @@ pub struct ProcessReport {
     /// ([`LatencyHist::curve`]): what `navbox latency` plots.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub latency_curves_us: BTreeMap<String, Vec<[f64; 2]>>,
-    /// Real time: per-sample stage stamps of traced messages (time of validity on the
-    /// [`LATENCY_TRACE_PERIOD_NS`] grid), by stage name (as `latency_us`):
+    /// Real time: per-sample stage stamps of traced messages (the first of each
+    /// [`LATENCY_TRACE_PERIOD_NS`]), by stage name (as `latency_us`):
     /// `[t_valid_ns, ns since (t0 + t_valid) on CLOCK_MONOTONIC]`, at most
     /// [`LATENCY_TRACE_MAX`] per stage. One clock mapping for every process, so a sample's
     /// stamps from three processes compare directly.

@@ -17,6 +17,7 @@ pub mod outdir;
 pub mod paper;
 pub mod paper_report;
 pub mod plots;
+pub mod postrun;
 pub mod run;
 pub mod scenario;
 pub mod soak;
