@@ -1137,6 +1137,11 @@ fn js_combos(
                 format!("aided-clock-none{tag}"),
                 c(SweepAiding::Ins, no_clock_bw, o, Some(ClockAxis::None)),
             ));
+            // The paper's lower bandwidth (0.7..1 Hz): its 67..70 dB at the narrow end.
+            v.push((
+                format!("aided-0.7hz{tag}"),
+                c(SweepAiding::Ins, 0.7, o, None),
+            ));
         }
     }
     if !req.quick {
@@ -2267,6 +2272,9 @@ pub fn complete(r: &mut PaperReport) {
                 }
                 "aided" if c.combo.jammer_q == 2.0 && c.combo.discriminator.is_none() => {
                     format!("EKF-aided, clock estimated once, oscillator {osc}")
+                }
+                "aided-0.7hz" => {
+                    format!("EKF-aided at 0.7 Hz, clock estimated once, oscillator {osc}")
                 }
                 "aided-clock-none" => format!(
                     "EKF-aided, no clock estimate ({} Hz per channel), oscillator {osc}",

@@ -734,7 +734,7 @@ mod tests {
             ("gnss.signals.clock.h0=nan", "gnss.signals.clock.h0"),
             (
                 "gnss.signals.clock.g_sensitivity_per_g=[0.0, inf, 0.0]",
-                "gnss.signals.clock.g_sensitivity_per_g",
+                "gnss.signals.clock.g_sensitivity_per_g[1]",
             ),
             (
                 "gnss.signals.clock.oscillator=\"custom\"",

@@ -204,14 +204,22 @@ fn static_coarse_alignment_meets_its_expected_accuracy() {
             .collect::<Vec<_>>(),
     )
     .unwrap();
-    // Without alignment and without the divergence recovery (which re-initialises a filter
-    // whose 3-5 deg error makes the gate reject every velocity), the initial error stays.
+    // Without alignment, without the divergence recovery (which re-initialises a filter
+    // whose 3-5 deg error makes the gate reject every velocity) and without zero-velocity
+    // updates (which, ungated, level the filter at rest: 17' of tilt left at 70 s), the
+    // initial error stays.
     let sc_given = load(
         "static",
-        &with(&set, &["nav.integration.recovery=false"])
-            .iter()
-            .map(|s| s.to_string())
-            .collect::<Vec<_>>(),
+        &with(
+            &set,
+            &[
+                "nav.integration.recovery=false",
+                "nav.integration.zupt=false",
+            ],
+        )
+        .iter()
+        .map(|s| s.to_string())
+        .collect::<Vec<_>>(),
     )
     .unwrap();
     let att_at_70s = |sc: &navbox::scenario::Scenario| {
