@@ -82,7 +82,13 @@ fn mcap_export_accounts_for_every_message_of_a_run() {
     assert_eq!(stats.message_count as usize, total);
     assert_eq!(summary.channels.len(), expected.len());
     for ch in summary.channels.values() {
-        let (n, ty) = &expected[&ch.topic];
+        let (n, ty) = expected.get(&ch.topic).unwrap_or_else(|| {
+            panic!(
+                "channel {} is not a recording: {:?}",
+                ch.topic,
+                expected.keys()
+            )
+        });
         let schema = ch.schema.as_ref().expect("every channel has a schema");
         assert_eq!(&schema.name, ty, "{}", ch.topic);
         assert_eq!(schema.encoding, "jsonschema");
@@ -91,7 +97,13 @@ fn mcap_export_accounts_for_every_message_of_a_run() {
         assert_eq!(js["title"], ty.as_str());
         assert!(js["properties"]["t_valid_ns"].is_object(), "{}", ch.topic);
         assert_eq!(
-            stats.channel_message_counts[&ch.id] as usize, *n,
+            // A channel without messages (an empty recording) has no count entry.
+            stats
+                .channel_message_counts
+                .get(&ch.id)
+                .copied()
+                .unwrap_or(0) as usize,
+            *n,
             "{}",
             ch.topic
         );
@@ -116,7 +128,7 @@ fn mcap_export_accounts_for_every_message_of_a_run() {
         assert!(m.publish_time > 0, "{}: no publish time", m.channel.topic);
     }
     for (topic, (n, _)) in &expected {
-        assert_eq!(seen.get(topic).map(|s| s.0), Some(*n), "{topic}");
+        assert_eq!(seen.get(topic).map_or(0, |s| s.0), *n, "{topic}");
     }
     let _ = std::fs::remove_dir_all(&d);
 }
