@@ -1013,3 +1013,78 @@ fn a_stopped_nav_computer_is_reported_within_the_peer_timeout() {
     );
     assert!(w.contains("stopped (pid"), "{w}");
 }
+
+/// A process that never becomes ready (here a nav computer that hangs before opening its
+/// ports, ignoring SIGTERM, with a child of its own holding its stdout) is named by the
+/// launcher after `run.start_timeout_s`, stopped with everything it started, and the run
+/// fails: no hang, no success.
+#[test]
+fn a_process_that_never_becomes_ready_is_named_after_the_start_timeout() {
+    use std::os::unix::fs::PermissionsExt;
+    let d = out_dir("never-ready");
+    let bins = input_dir("never-ready");
+    // The launcher finds its services beside its own executable (the real one, symlinks
+    // resolved), so the test's launcher is a copy.
+    std::fs::copy(bin("navbox"), bins.join("navbox")).unwrap();
+    for name in ["imu-frontend", "gnss-receiver"] {
+        std::os::unix::fs::symlink(bin(name), bins.join(name)).unwrap();
+    }
+    let hang = bins.join("nav-computer");
+    let pids = bins.join("pids");
+    std::fs::write(
+        &hang,
+        format!(
+            "#!/bin/sh\ntrap '' TERM INT\nsleep 600 &\necho $$ $! > {}\nwait\n",
+            pids.display()
+        ),
+    )
+    .unwrap();
+    std::fs::set_permissions(&hang, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let child = Command::new(bins.join("navbox"))
+        .args(["run", "--scenario", "default", "--duration-s", "2"])
+        .args(["--set", "run.start_timeout_s=2"])
+        .arg("--out")
+        .arg(&d)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let o = wait_or_kill(child, Duration::from_secs(60)).expect("the launcher ends");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "a run without a nav computer failed");
+    assert!(
+        err.contains("not ready within 2 s") && err.contains("nav-computer"),
+        "{err}"
+    );
+    // Nothing it started is left: the script and its sleep are gone.
+    let pids = std::fs::read_to_string(&pids).expect("the script ran");
+    for pid in pids.split_whitespace() {
+        let pid: u32 = pid.parse().unwrap();
+        assert!(!process_alive(pid), "{pid} left running ({pids})");
+    }
+    let _ = std::fs::remove_dir_all(&d);
+    let _ = std::fs::remove_dir_all(&bins);
+}
+
+/// A signal stops a campaign's runs where they are (not after each has finished its
+/// scenario): `navbox mc` exits 1 naming the signal and writes no mc.json.
+#[test]
+fn a_signal_stops_a_monte_carlo_in_its_runs() {
+    let d = out_dir("mc-signal");
+    let child = Command::new(bin("navbox"))
+        .args(["mc", "--runs", "4", "--duration-s", "3600", "--out"])
+        .arg(&d)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    send_signal(child.id(), libc::SIGTERM);
+    // An hour of scenario per run: only a run that stops at the signal ends in this bound.
+    let o = wait_or_kill(child, Duration::from_secs(60)).expect("navbox mc ends at SIGTERM");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("termination requested"), "{err}");
+    assert!(!d.join("mc.json").exists());
+    let _ = std::fs::remove_dir_all(&d);
+}

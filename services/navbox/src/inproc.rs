@@ -83,6 +83,12 @@ impl InProcRun {
 /// the scenario says real time, which is then run on a manual clock: every deadline is met
 /// exactly, which gives the lockstep result too (a test of the real-time gate).
 pub fn run_in_process(sc: &Scenario) -> anyhow::Result<InProcRun> {
+    run_in_process_until(sc, &AtomicBool::new(false))
+}
+
+/// [`run_in_process`], stopped (with an error, never a partial result) when `term` is set:
+/// a campaign's runs end at a signal instead of finishing their scenario first.
+pub fn run_in_process_until(sc: &Scenario, term: &AtomicBool) -> anyhow::Result<InProcRun> {
     let sys = SystemConfig::from_scenario(sc, "inproc", Path::new("."))?;
     let mut sink = MemorySink::keeping(&[
         TopicId::NavSolution,
@@ -91,8 +97,7 @@ pub fn run_in_process(sc: &Scenario) -> anyhow::Result<InProcRun> {
         TopicId::GnssEvents,
     ]);
     let clock = ManualClock::starting_at(MonoTime::from_ns(1_000_000_000));
-    let term = AtomicBool::new(false);
-    let (res, reports) = run_system(&sys, &mut sink, None, &clock, &term);
+    let (res, reports) = run_system(&sys, &mut sink, None, &clock, term);
     res?;
     let solutions = sink.published_as(TopicId::NavSolution);
     let pvts = sink.published_as(TopicId::GnssPvt);

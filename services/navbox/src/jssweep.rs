@@ -31,7 +31,7 @@
 //! interpolated in log rate between the points that bracket it. The lock fraction (status
 //! samples with valid observables) is reported beside it.
 
-use crate::inproc::run_in_process;
+use crate::inproc::run_in_process_until;
 use crate::keys;
 use crate::scenario::{Scenario, load};
 use gnss_receiver::sim::jamming::cn0_eff_hz;
@@ -656,6 +656,7 @@ pub fn run_grid(
     s: &SweepSettings,
     command: &str,
     progress: &(dyn Fn(usize, usize) + Sync),
+    term: &std::sync::atomic::AtomicBool,
 ) -> anyhow::Result<GridReport> {
     let t0 = std::time::Instant::now();
     if combos.is_empty() {
@@ -698,9 +699,13 @@ pub fn run_grid(
             .collect();
         planned += jobs.len();
         let planned_now = planned;
-        let results = run_jobs(&combos, s, &jobs, &|| {
-            progress(done.fetch_add(1, Ordering::Relaxed) + 1, planned_now)
-        })?;
+        let results = run_jobs(
+            &combos,
+            s,
+            &jobs,
+            &|| progress(done.fetch_add(1, Ordering::Relaxed) + 1, planned_now),
+            term,
+        )?;
         for (job, w) in results {
             let e = stats.entry((job.combo, js_key(job.js_db))).or_insert((
                 job.js_db,
@@ -1061,6 +1066,7 @@ fn run_jobs(
     s: &SweepSettings,
     jobs: &[Job],
     tick: &(dyn Fn() + Sync),
+    term: &std::sync::atomic::AtomicBool,
 ) -> anyhow::Result<Vec<(Job, WindowStats)>> {
     let next = AtomicUsize::new(0);
     let results: Mutex<Vec<anyhow::Result<(Job, WindowStats)>>> = Mutex::new(Vec::new());
@@ -1077,7 +1083,7 @@ fn run_jobs(
                         let scn = c
                             .scenario(s, job.js_db, job.seed)
                             .map_err(|e| anyhow::anyhow!("js-sweep: {e}"))?;
-                        let run = run_in_process(&scn)?;
+                        let run = run_in_process_until(&scn, term)?;
                         let w = window_stats(
                             &run.tracking_status,
                             &run.tracking_events,

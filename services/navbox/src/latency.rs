@@ -257,7 +257,7 @@ fn run_one(
         restart: Restart::No,
     };
     let bar = if req.progress {
-        let b = indicatif::ProgressBar::new((duration_s * 10.0).round() as u64);
+        let b = crate::progress::bar((duration_s * 10.0).round() as u64);
         b.set_style(
             indicatif::ProgressStyle::with_template(&format!(
                 "latency {} ({}/{}) [{{elapsed_precise}}] {{bar:40}} {{msg}}",

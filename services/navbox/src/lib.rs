@@ -18,6 +18,7 @@ pub mod paper;
 pub mod paper_report;
 pub mod plots;
 pub mod postrun;
+pub mod progress;
 pub mod run;
 pub mod scenario;
 pub mod soak;

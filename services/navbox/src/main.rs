@@ -629,7 +629,7 @@ fn js_sweep(a: JsSweepArgs) -> anyhow::Result<()> {
         )),
         _ => PathBuf::from("navbox-out").join("js-sweep-grid"),
     });
-    let bar = indicatif::ProgressBar::new(0);
+    let bar = navbox::progress::bar(0);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
             "js-sweep [{elapsed_precise}] {bar:40} {pos}/{len} runs (more once the crossings are known), eta {eta}",
@@ -637,10 +637,17 @@ fn js_sweep(a: JsSweepArgs) -> anyhow::Result<()> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let command = navbox::paper::command_line();
-    let r = run_grid(&combos, &settings, &command, &|done, planned| {
-        bar.set_length(planned as u64);
-        bar.set_position(done as u64);
-    })?;
+    let term = navbox_runtime::process::install_termination_handler();
+    let r = run_grid(
+        &combos,
+        &settings,
+        &command,
+        &|done, planned| {
+            bar.set_length(planned as u64);
+            bar.set_position(done as u64);
+        },
+        &term,
+    )?;
     bar.finish_and_clear();
     navbox::jssweep::write_outputs(&r, &out)?;
     say!(
@@ -1003,7 +1010,8 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             std::fs::create_dir_all(&out)
                 .with_context(|| format!("--out {}: cannot create it", out.display()))?;
             let t0 = std::time::Instant::now();
-            let runs = navbox::mc::monte_carlo(&sc, a.runs, seed0, threads, true)?;
+            let term = navbox_runtime::process::install_termination_handler();
+            let runs = navbox::mc::monte_carlo(&sc, a.runs, seed0, threads, true, &term)?;
             let wall = t0.elapsed().as_secs_f64();
             let j = navbox::mc::mc_json(&sc, &runs, wall);
             let path = out.join("mc.json");
@@ -1238,7 +1246,7 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
                 }
                 navbox::export::ExportFormat::Mcap => {
                     let out = out.unwrap_or_else(|| input.join("run.mcap"));
-                    let bar = indicatif::ProgressBar::new(0);
+                    let bar = navbox::progress::bar(0);
                     bar.set_style(
                         indicatif::ProgressStyle::with_template(
                             "export [{elapsed_precise}] {bar:40} {pos}/{len} messages",

@@ -7,7 +7,7 @@
 //! runs stands for the paper's +-2 sigma.
 
 use crate::evaluate::nav_figures;
-use crate::inproc::run_in_process;
+use crate::inproc::run_in_process_until;
 use crate::scenario::Scenario;
 use navbox_runtime::record::stream_digest;
 use serde_json::{Map, Value, json};
@@ -28,6 +28,7 @@ pub fn monte_carlo(
     seed0: u64,
     threads: usize,
     progress: bool,
+    term: &std::sync::atomic::AtomicBool,
 ) -> anyhow::Result<Vec<McRun>> {
     let next = AtomicUsize::new(0);
     let out: Mutex<Vec<anyhow::Result<McRun>>> = Mutex::new(Vec::with_capacity(runs));
@@ -42,7 +43,7 @@ pub fn monte_carlo(
                     let mut sc = sc.clone();
                     sc.seed = seed0 + i as u64;
                     let r = (|| {
-                        let run = run_in_process(&sc)?;
+                        let run = run_in_process_until(&sc, term)?;
                         let traj = navbox_trajectory::build(&sc.trajectory)?;
                         let truth = run.imu_figures().and_then(|f| f.true_errors);
                         let fig = nav_figures(traj.as_ref(), &run.solutions, &sc, truth.as_ref());

@@ -28,7 +28,7 @@
 //! recordings removed after they are read unless `--keep-runs`).
 
 use crate::evaluate::{EpochError, ErrStats, ErrorBlock, evaluate, nav_figures_of};
-use crate::inproc::run_in_process;
+use crate::inproc::run_in_process_until;
 use crate::jssweep::{
     self, ClockAxis, Combo, Discriminator, GridReport, JsPlan, Oscillator, SweepAiding,
     SweepSettings,
@@ -773,9 +773,9 @@ fn nav_counts(f: Option<&nav_computer::service::NavFigures>) -> NavCounts {
 }
 
 /// One run in this process.
-fn run_here(sc: &Scenario) -> anyhow::Result<RunOutput> {
+fn run_here(sc: &Scenario, term: &AtomicBool) -> anyhow::Result<RunOutput> {
     let t0 = Instant::now();
-    let run = run_in_process(sc)?;
+    let run = run_in_process_until(sc, term)?;
     Ok(RunOutput {
         digest: stream_digest(&run.solutions),
         nav: nav_counts(run.nav_figures().as_ref()),
@@ -1085,7 +1085,7 @@ fn bar(show: bool, len: u64, what: &str) -> indicatif::ProgressBar {
     if !show {
         return indicatif::ProgressBar::hidden();
     }
-    let b = indicatif::ProgressBar::new(len);
+    let b = crate::progress::bar(len);
     b.set_style(
         indicatif::ProgressStyle::with_template(&format!(
             "paper: {what} [{{elapsed_precise}}] {{bar:30}} {{pos}}/{{len}} {{msg}} eta {{eta}}"
@@ -1418,11 +1418,11 @@ pub fn paper(req: &PaperRequest, term: &AtomicBool) -> anyhow::Result<PaperRepor
     let dir0 = runs_dir.join(format!("{}-s{seed0}", main_case.id));
     let (three0, one0) = if req.digest_alone {
         let a = run_three(&sc0, &dir0, req, term)?;
-        (a, run_here(&sc0)?)
+        (a, run_here(&sc0, term)?)
     } else {
         std::thread::scope(|s| {
             let a = s.spawn(|| run_three(&sc0, &dir0, req, term));
-            let b = run_here(&sc0);
+            let b = run_here(&sc0, term);
             let a = a
                 .join()
                 .map_err(|_| anyhow::anyhow!("the three-process run's thread panicked"))?;
@@ -1480,7 +1480,7 @@ pub fn paper(req: &PaperRequest, term: &AtomicBool) -> anyhow::Result<PaperRepor
                 let dir = runs_dir.join(format!("{}-s{}", c.id, j.seed));
                 (run_three(&sc, &dir, req, term)?, "three-processes")
             } else {
-                (run_here(&sc)?, "in-process")
+                (run_here(&sc, term)?, "in-process")
             };
             analyse(c, &sc, &out, how)
         },
@@ -1501,10 +1501,16 @@ pub fn paper(req: &PaperRequest, term: &AtomicBool) -> anyhow::Result<PaperRepor
     // 4. The sweeps.
     let t = Instant::now();
     let b = bar(req.progress, 0, "J/S sweeps");
-    let grid = jssweep::run_grid(&combos, &js_settings, &req.command, &|d, p| {
-        b.set_length(p as u64);
-        b.set_position(d as u64);
-    })?;
+    let grid = jssweep::run_grid(
+        &combos,
+        &js_settings,
+        &req.command,
+        &|d, p| {
+            b.set_length(p as u64);
+            b.set_position(d as u64);
+        },
+        term,
+    )?;
     b.finish_and_clear();
     let js_sweep_s = t.elapsed().as_secs_f64();
     jssweep::write_outputs(&grid, &req.out_dir.join("js-sweep"))?;

@@ -70,8 +70,11 @@ pub fn run_hooked(
         &req.bin_dir,
         out,
         term,
-        Duration::from_millis(200),
-        req.restart,
+        crate::supervise::Supervision {
+            realtime_margin: Duration::from_millis(200),
+            restart: req.restart,
+            start_timeout: Duration::from_secs_f64(req.scenario.run.start_timeout_s),
+        },
         |_| {},
         hook,
     );

@@ -80,6 +80,10 @@ pub struct RunSection {
     /// Wall time a process waits on a silent peer before checking it, s.
     #[serde(default = "default_peer_timeout")]
     pub peer_timeout_s: f64,
+    /// Wall time the launcher gives each process (started or restarted) to become ready
+    /// (its ports open, `READY` on stdout) before it stops the run naming it, s.
+    #[serde(default = "default_start_timeout")]
+    pub start_timeout_s: f64,
     /// How a waiting process learns that its inputs arrived: `event` (block on the
     /// iceoryx2 wake listener) or `poll` (spin on the subscribers, a core each).
     #[serde(default)]
@@ -100,10 +104,15 @@ fn default_peer_timeout() -> f64 {
     5.0
 }
 
+fn default_start_timeout() -> f64 {
+    30.0
+}
+
 impl Default for RunSection {
     fn default() -> Self {
         RunSection {
             peer_timeout_s: default_peer_timeout(),
+            start_timeout_s: default_start_timeout(),
             receive: Default::default(),
             cpu_affinity: BTreeMap::new(),
             fifo_priority: BTreeMap::new(),
@@ -301,6 +310,14 @@ impl Scenario {
             return err(
                 "run.peer_timeout_s",
                 format!("must be in [0.1, 3600] s, got {}", self.run.peer_timeout_s),
+            );
+        }
+        if !(self.run.start_timeout_s.is_finite()
+            && (0.1..=3600.0).contains(&self.run.start_timeout_s))
+        {
+            return err(
+                "run.start_timeout_s",
+                format!("must be in [0.1, 3600] s, got {}", self.run.start_timeout_s),
             );
         }
         let cpus = navbox_runtime::process::online_cpus();

@@ -480,7 +480,7 @@ impl<'a> Monitor<'a> {
             ..Default::default()
         };
         let bar = req.print.then(|| {
-            let b = indicatif::ProgressBar::new(sc.duration_s.ceil() as u64);
+            let b = crate::progress::bar(sc.duration_s.ceil() as u64);
             b.set_style(
                 indicatif::ProgressStyle::with_template(
                     "soak [{elapsed_precise}] {bar:40} {pos}/{len} s simulated, eta {eta} {msg}",
@@ -1066,8 +1066,11 @@ pub fn soak(req: &mut SoakRequest, term: &AtomicBool) -> anyhow::Result<SoakRepo
         &req.bin_dir,
         &out,
         term,
-        Duration::from_millis(200),
-        req.restart,
+        crate::supervise::Supervision {
+            realtime_margin: Duration::from_millis(200),
+            restart: req.restart,
+            start_timeout: Duration::from_secs_f64(req.scenario.run.start_timeout_s),
+        },
         |_| {},
         &mut Both {
             mon: &mut mon,

@@ -19,6 +19,7 @@ use crossbeam::channel::{RecvTimeoutError, unbounded};
 use navbox_common::fsutil::{FileError, io_error_text};
 use navbox_common::time::MonoNs;
 use std::io::{BufRead, BufReader, Write};
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::atomic::AtomicBool;
@@ -94,9 +95,11 @@ pub enum SuperviseError {
     NotReady(Box<ChildFailure>),
     #[error("{} {}{}; the run was stopped. Its log {}:\n{}", .0.name, .0.status, .0.cause, .0.log.display(), .0.tail)]
     ChildFailed(Box<ChildFailure>),
-    #[error("not ready within {timeout_s} s: {names} (still starting; their logs are in {logs})")]
+    #[error(
+        "not ready within {timeout_s} s (run.start_timeout_s): {names} (still starting; their logs are in {logs})"
+    )]
     StartTimeout {
-        timeout_s: u64,
+        timeout_s: f64,
         names: String,
         logs: PathBuf,
     },
@@ -141,9 +144,6 @@ struct Running {
     /// of an earlier one are not taken for the new one's.
     generation: u32,
 }
-
-/// How long to wait for the services' `READY`.
-const START_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// What a child's stdout reader thread forwards: (child, generation, ...).
 enum Line {
@@ -255,6 +255,15 @@ fn send_signal(pid: u32, sig: i32) {
     unsafe { libc::kill(pid as i32, sig) };
 }
 
+/// Signal child `pid` and everything it started: each child leads its own process group
+/// (spawned with `process_group(0)`), so a child's own children (a wrapper script's
+/// process, a helper) are stopped with it instead of outliving the run, holding its stdout.
+fn signal_group(pid: u32, sig: i32) {
+    // SAFETY: kill(2) on the process group our child leads (the group id is its pid, which
+    // is not reused while the group has members).
+    unsafe { libc::kill(-(pid as i32), sig) };
+}
+
 /// Start child `i` (`name`), its stdout forwarded to `tx`; stderr to its log, appended to
 /// after a restart.
 fn spawn_child(
@@ -289,6 +298,7 @@ fn spawn_child(
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(log_file)
+        .process_group(0)
         .spawn();
     let mut child = spawned.map_err(|source| SuperviseError::Spawn {
         name: name.to_string(),
@@ -424,26 +434,27 @@ impl Children<'_> {
     }
 }
 
+/// How the launcher supervises its services.
+#[derive(Debug, Clone, Copy)]
+pub struct Supervision {
+    /// How far in the future scenario time 0 is placed after all are ready.
+    pub realtime_margin: Duration,
+    /// What to do when a child fails after the start (see [`Restart`]).
+    pub restart: Restart,
+    /// How long each child (started or restarted) has to become ready
+    /// (`run.start_timeout_s`).
+    pub start_timeout: Duration,
+}
+
 /// Start the services, run them to completion and return how each ended.
-/// `realtime_margin` is how far in the future scenario time 0 is placed after all are ready.
-/// `restart`: what to do when a child fails after the start (see [`Restart`]).
 pub fn run_services(
     bin_dir: &Path,
     out_dir: &Path,
     term: &AtomicBool,
-    realtime_margin: Duration,
-    restart: Restart,
+    policy: Supervision,
     on_start: impl FnOnce(MonoNs),
 ) -> Result<Vec<ChildOutcome>, SuperviseError> {
-    run_services_hooked(
-        bin_dir,
-        out_dir,
-        term,
-        realtime_margin,
-        restart,
-        on_start,
-        &mut NoHook,
-    )
+    run_services_hooked(bin_dir, out_dir, term, policy, on_start, &mut NoHook)
 }
 
 /// [`run_services`] with a [`SupervisorHook`] called from the supervision loop.
@@ -451,11 +462,15 @@ pub fn run_services_hooked(
     bin_dir: &Path,
     out_dir: &Path,
     term: &AtomicBool,
-    realtime_margin: Duration,
-    restart: Restart,
+    policy: Supervision,
     on_start: impl FnOnce(MonoNs),
     hook: &mut dyn SupervisorHook,
 ) -> Result<Vec<ChildOutcome>, SuperviseError> {
+    let Supervision {
+        realtime_margin,
+        restart,
+        start_timeout,
+    } = policy;
     let logs = out_dir.join("logs");
     std::fs::create_dir_all(&logs)
         .map_err(|e| FileError::new(&logs, "creating the directory", e))?;
@@ -473,7 +488,7 @@ pub fn run_services_hooked(
 
     // Handshake: all READY, then START.
     let mut ready = [false; 3];
-    let deadline = Instant::now() + START_TIMEOUT;
+    let deadline = Instant::now() + start_timeout;
     while !ready.iter().all(|r| *r) {
         if navbox_common_term(term) {
             let outcomes = stop_all(&mut running, Duration::from_secs(3));
@@ -503,7 +518,7 @@ pub fn run_services_hooked(
             let names = names.join(", ");
             stop_all(&mut running, Duration::from_secs(2));
             return Err(SuperviseError::StartTimeout {
-                timeout_s: START_TIMEOUT.as_secs(),
+                timeout_s: start_timeout.as_secs_f64(),
                 names,
                 logs,
             });
@@ -530,12 +545,29 @@ pub fn run_services_hooked(
 
     // Supervise until all have exited.
     let mut restarts = [0u32; 3];
+    // When each restarted child must be ready by (a restart that never becomes ready would
+    // leave the others waiting on it for ever).
+    let mut ready_by: [Option<Instant>; 3] = [None; 3];
     loop {
         if navbox_common_term(term) {
             let outcomes = stop_all(&mut running, Duration::from_secs(5));
             return Err(SuperviseError::Interrupted { outcomes });
         }
         collect(&ready_rx, &mut running, &mut ready, Duration::ZERO);
+        let now = Instant::now();
+        let late: Vec<&str> = (0..running.len())
+            .filter(|&i| !ready[i] && ready_by[i].is_some_and(|t| now > t))
+            .map(|i| running[i].name.as_str())
+            .collect();
+        if !late.is_empty() {
+            let names = format!("{} (restarted)", late.join(", "));
+            stop_all(&mut running, Duration::from_secs(3));
+            return Err(SuperviseError::StartTimeout {
+                timeout_s: start_timeout.as_secs_f64(),
+                names,
+                logs,
+            });
+        }
         // A restarted child that is ready gets the run's time 0: it rejoins.
         for i in 0..running.len() {
             if ready[i]
@@ -546,6 +578,7 @@ pub fn run_services_hooked(
                     stop_all(&mut running, Duration::from_secs(3));
                     return Err(SuperviseError::Start { name, source });
                 }
+                ready_by[i] = None;
                 hook.rejoined(view(&running[i]), navbox_runtime::clock::mono_now().ns());
             }
         }
@@ -570,6 +603,7 @@ pub fn run_services_hooked(
                 let (name, generation) = (r.name.clone(), r.generation + 1);
                 ready[f] = false;
                 running[f] = spawn_child(bin_dir, out_dir, f, &name, generation, &ready_tx)?;
+                ready_by[f] = Some(Instant::now() + start_timeout);
                 continue;
             }
             if !o.ok() {
@@ -625,10 +659,13 @@ fn poll_exits(running: &mut [Running]) -> Option<usize> {
 
 /// SIGTERM every live child, wait up to `grace`, then SIGKILL and reap.
 fn stop_all(running: &mut [Running], grace: Duration) -> Vec<ChildOutcome> {
+    // The children live when the stop began: only their groups are signalled (a group
+    // reaped long ago may have no members left, its number free for another process).
+    let live: Vec<bool> = running.iter().map(|r| r.outcome.is_none()).collect();
     for r in running.iter_mut() {
         r.stdin = None;
         if r.outcome.is_none() {
-            send_signal(r.child.id(), libc::SIGTERM);
+            signal_group(r.child.id(), libc::SIGTERM);
         }
     }
     let deadline = Instant::now() + grace;
@@ -636,13 +673,17 @@ fn stop_all(running: &mut [Running], grace: Duration) -> Vec<ChildOutcome> {
         poll_exits(running);
         std::thread::sleep(Duration::from_millis(10));
     }
-    for r in running.iter_mut() {
-        if r.outcome.is_none() {
-            send_signal(r.child.id(), libc::SIGKILL);
-            if let Some(mut o) = reap(r.child.id() as i32, false) {
-                o.name = r.name.clone();
-                r.outcome = Some(o);
-            }
+    for (r, live) in running.iter_mut().zip(live) {
+        // What the child started goes with it, whether the child itself ended in the grace
+        // time or not.
+        if live {
+            signal_group(r.child.id(), libc::SIGKILL);
+        }
+        if r.outcome.is_none()
+            && let Some(mut o) = reap(r.child.id() as i32, false)
+        {
+            o.name = r.name.clone();
+            r.outcome = Some(o);
         }
     }
     running.iter().filter_map(|r| r.outcome.clone()).collect()

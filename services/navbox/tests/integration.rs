@@ -37,7 +37,8 @@ fn with<'a>(base: &[&'a str], more: &[&'a str]) -> Vec<&'a str> {
 #[test]
 fn paper_table2_over_seeds_meets_the_papers_figures() {
     let sc = load("paper-table2", &[]).expect("scenario");
-    let runs = navbox::mc::monte_carlo(&sc, 6, 1, 2, false).expect("Monte Carlo");
+    let runs =
+        navbox::mc::monte_carlo(&sc, 6, 1, 2, false, &Default::default()).expect("Monte Carlo");
     let col = |p: &str| -> Vec<f64> {
         let mut v: Vec<f64> = runs.iter().map(|r| at(&r.figures, p)).collect();
         v.sort_by(f64::total_cmp);
