@@ -70,9 +70,12 @@ pub const RECOVERY_HEALTH_S: f64 = 10.0;
 /// The nav computer service.
 pub struct NavComputer {
     engine: NavEngine,
-    imu_period_ns: u64,
-    aid_every: u64,
-    sol_every: u64,
+    /// Aiding grid period, ns (`1 / nav.aiding_rate_hz`).
+    aid_period_ns: u64,
+    /// Solution grid period, ns (`1 / nav.solution_rate_hz`).
+    sol_period_ns: u64,
+    /// Time of validity of the previous step's IMU sample, ns (none before the first).
+    prev_imu_t_ns: Option<u64>,
     d_pvt_ns: u64,
     /// The IMU sample of the coming step (applied on delivery).
     current: Option<ImuSample>,
@@ -94,12 +97,25 @@ struct RejoinFigures {
     checkpoint_s: Option<f64>,
 }
 
+/// The period of an output grid of `rate_hz`, ns (at least 1).
+fn grid_period_ns(rate_hz: f64) -> u64 {
+    ((1e9 / rate_hz).round() as u64).max(1)
+}
+
+/// Whether a grid time `n * period_ns` (n >= 0) lies in `(prev_ns, t_ns]`: the sample at
+/// `t_ns` is the first at or after it. At a nominal rate that divides the grid exactly
+/// (1000 Hz, aiding at 100 Hz) this is `t_ns % period_ns == 0`, as the sample-count grid
+/// it replaces was.
+fn crosses_grid(prev_ns: i128, t_ns: u64, period_ns: u64) -> bool {
+    let p = period_ns as i128;
+    (t_ns as i128).div_euclid(p) > prev_ns.div_euclid(p)
+}
+
 /// Checkpoint period, scenario ns.
 const CHECKPOINT_PERIOD_NS: u64 = 1_000_000_000;
 
 impl NavComputer {
     pub fn new(cfg: &NavComputerConfig) -> Result<Self, ServiceError> {
-        let rate = cfg.nav.imu_rate_hz;
         Ok(NavComputer {
             engine: {
                 let mut e = NavEngine::new(&cfg.nav, &cfg.initial_state);
@@ -107,9 +123,9 @@ impl NavComputer {
                 e.set_deferred_covariance(true);
                 e
             },
-            imu_period_ns: (1e9 / rate).round() as u64,
-            aid_every: (rate / cfg.nav.aiding_rate_hz).round() as u64,
-            sol_every: (rate / cfg.nav.solution_rate_hz).round() as u64,
+            aid_period_ns: grid_period_ns(cfg.nav.aiding_rate_hz),
+            sol_period_ns: grid_period_ns(cfg.nav.solution_rate_hz),
+            prev_imu_t_ns: None,
             d_pvt_ns: s_to_ns(cfg.gnss_output_delay_s),
             current: None,
             initial_state: cfg.initial_state,
@@ -265,11 +281,19 @@ impl Service for NavComputer {
             );
         }
         self.write_checkpoint(t);
-        let k = t.ns() / self.imu_period_ns;
-        if k.is_multiple_of(self.aid_every) {
+        // The grids are set by time: each output fires at the first sample at or after
+        // each of its grid times, whatever the IMU's rate or jitter. The first sample
+        // covers `(t - interval, t]`.
+        let t_ns = s.header.t_valid_ns;
+        let prev = match self.prev_imu_t_ns {
+            Some(p) => p as i128,
+            None => t_ns as i128 - s.interval_ns.max(1) as i128,
+        };
+        self.prev_imu_t_ns = Some(t_ns);
+        if crosses_grid(prev, t_ns, self.aid_period_ns) {
             out.publish(self.engine.aiding(s.header.seq, s.header.t_pub_mono_ns));
         }
-        if k.is_multiple_of(self.sol_every) {
+        if crosses_grid(prev, t_ns, self.sol_period_ns) {
             out.publish(self.engine.solution(s.header.seq));
         }
         Ok(())
