@@ -239,10 +239,17 @@ pub struct Aiding {
 
 /// [`NavSolution::mode`] values.
 pub mod nav_mode {
+    /// No valid solution yet (no fix, the filter not started): not a position to use.
     pub const INITIALISING: u32 = 0;
     pub const FREE_INERTIAL: u32 = 1;
     pub const INTEGRATED: u32 = 2;
     pub const GNSS_OUTAGE: u32 = 3;
+    /// The filter is aligning: position, velocity and their variances are the latest
+    /// GNSS fix (of the antenna, carried to the time of validity with its velocity; at
+    /// most 1 s old), the attitude is not valid (variances pi^2). Added without a new
+    /// type name: the layout is unchanged and a consumer that does not know the value
+    /// must treat it as "not integrated".
+    pub const ALIGNING: u32 = 4;
 }
 
 /// The nav computer's solution, of the IMU (body frame origin), at the time of validity of
@@ -294,6 +301,13 @@ pub mod nav_conditions {
     pub const STANDSTILL: u32 = 1 << 2;
     /// The filter diverged and was re-initialised from GNSS in the last 10 s.
     pub const RECOVERED: u32 = 1 << 3;
+}
+
+/// The IMU front-end's [`Health::conditions`] bits.
+pub mod imu_conditions {
+    /// An outage of the IMU in the last 10 s: an interval between two samples longer than
+    /// `imu_frontend::replay::IMU_OUTAGE_S` (bridged by the sample after it, but reported).
+    pub const OUTAGE: u32 = 1 << 0;
 }
 
 /// Periodic status of one process (1 Hz of scenario time, plus once at stop).

@@ -95,6 +95,15 @@ pub const INCREMENT_COLUMNS: [&str; 7] = [
 ];
 /// A sample whose interval exceeds this many nominal intervals is a gap.
 pub const GAP_FACTOR: f64 = 1.5;
+/// The longest gap that is bridged as a gap, s: the sample after it spans the whole
+/// interval (the trapezoid of rates, or the file's increments) and the strapdown integrates
+/// it over its own interval. A longer interval is an **outage of the IMU**: still bridged
+/// (the nav computer has nothing else), but counted apart, reported as a typed health
+/// condition (`imu_conditions::OUTAGE`) and warned about. 0.5 s: at walking or driving
+/// dynamics a held rate over half a second is already a decimetre-level error.
+pub const IMU_OUTAGE_S: f64 = 0.5;
+/// [`IMU_OUTAGE_S`] in ns.
+pub const IMU_OUTAGE_NS: u64 = 500_000_000;
 /// At most this many rejected rows are kept in [`ReplayData::rejected_rows`] (the counters
 /// are always exact).
 pub const MAX_REJECTED_ROWS_KEPT: usize = 1000;
@@ -188,6 +197,10 @@ pub struct GapCounter {
     /// The longest, ns, and the time of validity of the sample that ends it.
     pub longest_ns: u64,
     pub longest_end_ns: Option<u64>,
+    /// Gaps longer than [`IMU_OUTAGE_S`] (also counted in `gaps`): outages of the IMU.
+    pub outages: u64,
+    /// Their durations summed, ns.
+    pub outage_total_ns: u64,
 }
 
 impl GapCounter {
@@ -200,7 +213,14 @@ impl GapCounter {
             total_ns: 0,
             longest_ns: 0,
             longest_end_ns: None,
+            outages: 0,
+            outage_total_ns: 0,
         }
+    }
+
+    /// Whether the interval `dt_ns` is an outage of the IMU (longer than [`IMU_OUTAGE_S`]).
+    pub fn is_outage(dt_ns: u64) -> bool {
+        dt_ns > IMU_OUTAGE_NS
     }
 
     /// The next sample's time tag; returns the interval it ends if that is a gap, ns.
@@ -213,6 +233,10 @@ impl GapCounter {
         }
         self.gaps += 1;
         self.total_ns += dt;
+        if Self::is_outage(dt) {
+            self.outages += 1;
+            self.outage_total_ns += dt;
+        }
         if dt > self.longest_ns {
             self.longest_ns = dt;
             self.longest_end_ns = Some(t_ns);

@@ -53,6 +53,13 @@ pub struct ImuFigures {
     /// ... and the time of validity of the sample that ends it, s (`null` without a gap).
     #[serde(default)]
     pub longest_gap_end_s: Option<f64>,
+    /// Outages of the IMU: gaps longer than `replay::IMU_OUTAGE_S` (0.5 s), also counted
+    /// in `gaps`; bridged like any gap, but reported (`imu_conditions::OUTAGE`, a warning).
+    #[serde(default)]
+    pub outages: u64,
+    /// Their intervals summed, s.
+    #[serde(default)]
+    pub outage_s_total: f64,
 }
 
 /// The IMU front-end service.
@@ -62,7 +69,14 @@ pub struct ImuFrontend {
     samples: u64,
     rejoined_at_s: Option<f64>,
     gaps: GapCounter,
+    /// Time of validity of the sample that ended the last IMU outage, ns.
+    last_outage_end_ns: Option<u64>,
+    /// Time of validity of the latest sample, ns.
+    last_t_ns: u64,
 }
+
+/// The health says `DEGRADED` with `imu_conditions::OUTAGE` this long after an outage, ns.
+pub const OUTAGE_HEALTH_NS: u64 = 10_000_000_000;
 
 /// Gaps logged one by one (then only counted).
 const GAPS_LOGGED: u64 = 10;
@@ -76,6 +90,8 @@ impl ImuFrontend {
             samples: 0,
             rejoined_at_s: None,
             gaps: GapCounter::new((1e9 / cfg.imu.rate_hz).round() as u64),
+            last_outage_end_ns: None,
+            last_t_ns: 0,
         })
     }
 
@@ -98,6 +114,8 @@ impl ImuFrontend {
             gap_s_total: self.gaps.total_ns as f64 * 1e-9,
             longest_gap_s: self.gaps.longest_ns as f64 * 1e-9,
             longest_gap_end_s: self.gaps.longest_end_ns.map(|t| t as f64 * 1e-9),
+            outages: self.gaps.outages,
+            outage_s_total: self.gaps.outage_total_ns as f64 * 1e-9,
         }
     }
 }
@@ -127,7 +145,23 @@ impl Service for ImuFrontend {
         if self.source.is_last() {
             s.flags |= imu_flags::END_OF_STREAM;
         }
-        if let Some(dt_ns) = self.gaps.observe(s.header.t_valid_ns)
+        self.last_t_ns = s.header.t_valid_ns;
+        let gap = self.gaps.observe(s.header.t_valid_ns);
+        if let Some(dt_ns) = gap
+            && GapCounter::is_outage(dt_ns)
+        {
+            self.last_outage_end_ns = Some(s.header.t_valid_ns);
+            tracing::warn!(
+                "IMU outage: {:.3} s without a sample before {t}{}, more than {} s: bridged by \
+                 the sample after it, reported (imu.outages)",
+                dt_ns as f64 * 1e-9,
+                self.source
+                    .last_line()
+                    .map(|l| format!(" (file line {l})"))
+                    .unwrap_or_default(),
+                crate::replay::IMU_OUTAGE_S
+            );
+        } else if let Some(dt_ns) = gap
             && self.gaps.gaps <= GAPS_LOGGED
         {
             let line = self
@@ -173,5 +207,22 @@ impl Service for ImuFrontend {
     }
     fn figures(&self) -> serde_json::Value {
         serde_json::to_value(self.typed_figures()).unwrap_or_default()
+    }
+    /// `DEGRADED` with `imu_conditions::OUTAGE` for [`OUTAGE_HEALTH_NS`] after an outage
+    /// of the IMU (a gap longer than `replay::IMU_OUTAGE_S`).
+    fn health(&self) -> navbox_common::service::ServiceHealth {
+        use navbox_protocol::{health_state, imu_conditions};
+        match self.last_outage_end_ns {
+            Some(e) if self.last_t_ns <= e + OUTAGE_HEALTH_NS => {
+                navbox_common::service::ServiceHealth {
+                    state: health_state::DEGRADED,
+                    conditions: imu_conditions::OUTAGE,
+                }
+            }
+            _ => navbox_common::service::ServiceHealth {
+                state: health_state::RUNNING,
+                conditions: 0,
+            },
+        }
     }
 }

@@ -176,13 +176,15 @@ impl ImuSource {
                 time_backwards: data.rejected.time_backwards,
                 gaps: data.gaps.len() as u64,
                 after_end: (data.samples.len() - in_run) as u64,
+                median_rate_hz: 1.0 / data.nominal_dt_s,
+                mean_rate_hz: mean_rate_hz(data),
             }),
         }
     }
 }
 
 /// Rows of an IMU replay file refused by the parser, by reason, and the gaps found.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ReplayCounts {
     pub non_finite: u64,
@@ -193,4 +195,18 @@ pub struct ReplayCounts {
     /// Samples valid after the run's end (`duration_s`): not published.
     #[serde(default)]
     pub after_end: u64,
+    /// The file's rate from its median interval, Hz (the nominal rate of the sensor).
+    #[serde(default)]
+    pub median_rate_hz: f64,
+    /// Samples per second over the file (gaps included), Hz.
+    #[serde(default)]
+    pub mean_rate_hz: f64,
+}
+
+/// Samples per second of a replay file over its whole span (0 with fewer than 2 samples).
+pub fn mean_rate_hz(data: &ReplayData) -> f64 {
+    match (data.samples.first(), data.samples.last()) {
+        (Some(a), Some(b)) if b.t_s > a.t_s => (data.samples.len() - 1) as f64 / (b.t_s - a.t_s),
+        _ => 0.0,
+    }
 }

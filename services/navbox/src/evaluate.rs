@@ -1309,6 +1309,29 @@ pub fn summarise_against(
             imu_fig.longest_gap_end_s.unwrap_or(0.0)
         ));
     }
+    if imu_fig.outages > 0 {
+        warnings.push(format!(
+            "the IMU had {} outage(s) (intervals longer than {} s without a sample, bridged by \
+             the sample after each): {:.3} s in all (imu.outages; the IMU front-end's health \
+             said DEGRADED, condition imu-outage)",
+            imu_fig.outages,
+            imu_frontend::replay::IMU_OUTAGE_S,
+            imu_fig.outage_s_total
+        ));
+    }
+    if let Some(rc) = imu_fig.replay
+        && rc.median_rate_hz.is_finite()
+        && rc.median_rate_hz > 0.0
+        && (rc.median_rate_hz / sc.imu.rate_hz - 1.0).abs() > 0.01
+    {
+        warnings.push(format!(
+            "imu.rate_hz = {} Hz, but replay.imu_csv runs at {:.3} Hz (median interval; \
+             {:.3} samples/s over the file with its gaps): each sample was integrated over \
+             its own interval, but the filter's noise per sample and the gap threshold \
+             follow imu.rate_hz: set it to {:.3} (imu_rate_mismatch)",
+            sc.imu.rate_hz, rc.median_rate_hz, rc.mean_rate_hz, rc.median_rate_hz
+        ));
+    }
     if let Some(rc) = imu_fig.replay
         && rc.after_end > 0
     {

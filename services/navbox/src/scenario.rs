@@ -412,18 +412,19 @@ impl Scenario {
                     format!("{}: holds no IMU sample", p.display()),
                 );
             }
-            // The filter runs at imu.rate_hz (noise PSD, history, snapshot grid): a file at
-            // another rate would silently mis-scale it.
-            let file_rate_hz = 1.0 / data.nominal_dt_s;
-            if file_rate_hz.is_finite() && (file_rate_hz / self.imu.rate_hz - 1.0).abs() > 0.01 {
+            // Each sample is integrated over its own interval and the output grids are set
+            // by time, so a file at another rate than imu.rate_hz runs (a warning in the
+            // summary, `imu_rate_mismatch`); only a file whose typical interval is itself
+            // an IMU outage cannot be integrated.
+            if !(data.nominal_dt_s <= imu_frontend::replay::IMU_OUTAGE_S) {
                 return err(
-                    "imu.rate_hz",
+                    "replay.imu_csv",
                     format!(
-                        "{} Hz, but the samples of replay.imu_csv ({}) are {:.6} s apart \
-                         (median), {file_rate_hz:.3} Hz: set imu.rate_hz to the file's rate",
-                        self.imu.rate_hz,
+                        "{}: the samples are {:.6} s apart (median), more than the {} s an \
+                         IMU gap may last: not an IMU stream that can be integrated",
                         p.display(),
-                        data.nominal_dt_s
+                        data.nominal_dt_s,
+                        imu_frontend::replay::IMU_OUTAGE_S
                     ),
                 );
             }
