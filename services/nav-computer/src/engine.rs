@@ -123,9 +123,9 @@ pub struct ResolvedNavConfig {
     /// IMU sample rate, Hz (`imu.rate_hz`): output decimation, the filter's history and
     /// snapshot grid.
     pub imu_rate_hz: f64,
-    /// Aiding output rate, Hz (divides `imu_rate_hz`).
+    /// Aiding output rate, Hz (at most `imu_rate_hz`; a time grid, need not divide it).
     pub aiding_rate_hz: f64,
-    /// Navigation solution output rate, Hz (divides `imu_rate_hz`).
+    /// Navigation solution output rate, Hz (at most `imu_rate_hz`; a time grid).
     pub solution_rate_hz: f64,
     pub filter: FilterKind,
     pub gravity_height: GravityHeightSource,
@@ -161,13 +161,8 @@ impl NavConfig {
                     format!("must be in (0, imu.rate_hz = {imu_rate_hz}], got {v}"),
                 );
             }
-            let ratio = imu_rate_hz / v;
-            if (ratio - ratio.round()).abs() > 1e-9 {
-                return err(
-                    k,
-                    format!("imu.rate_hz = {imu_rate_hz} Hz is not a whole multiple of {v} Hz"),
-                );
-            }
+            // No divisor rule: the output grids are set by time (the first sample at or
+            // after each grid time), so any rate up to the IMU's own is served.
         }
         if !(self.aiding_delay_s.is_finite()
             && self.aiding_delay_s >= 1e-6
@@ -303,6 +298,8 @@ pub struct NavEngine {
     gnss_height_m: Option<f64>,
     last_imu_t_ns: Option<u64>,
     last_gnss_t_ns: Option<u64>,
+    /// The latest accepted PVT with a fix: the solution while the filter aligns.
+    last_fix: Option<GnssPvt>,
     /// Ring of the last JERK_SPAN+1 per-sample ECEF accelerations and their times.
     acc_ring: [(u64, Vector3<f64>); JERK_SPAN + 1],
     acc_count: usize,
@@ -323,6 +320,9 @@ pub struct NavEngine {
     pub reinitialisations: u64,
 }
 
+/// A fix at most this old (1 s) is the solution while the filter aligns, ns.
+pub const ALIGNING_MAX_FIX_AGE_NS: u64 = 1_000_000_000;
+
 impl NavEngine {
     pub fn new(cfg: &ResolvedNavConfig, init: &InitialState) -> Self {
         let state = init.nav_state();
@@ -342,6 +342,7 @@ impl NavEngine {
             gnss_height_m: None,
             last_imu_t_ns: None,
             last_gnss_t_ns: None,
+            last_fix: None,
             acc_ring: [(0, Vector3::zeros()); JERK_SPAN + 1],
             acc_count: 0,
             imu_accepted: 0,
@@ -539,6 +540,7 @@ impl NavEngine {
         self.last_gnss_t_ns = Some(p.header.t_valid_ns);
         self.gnss_height_m = Some(ecef_to_geodetic(&Vector3::from(p.pos_ecef_m)).height_m);
         self.gnss_accepted += 1;
+        self.last_fix = Some(*p);
         match &mut self.core {
             Core::Integrated(i) => {
                 i.on_gnss(p);
@@ -605,6 +607,28 @@ impl NavEngine {
             ..Default::default()
         };
         if let Core::Integrated(i) = &self.core {
+            let t = self.last_imu_t_ns.unwrap_or(0);
+            if !i.running()
+                && let Some(p) = self.last_fix.filter(|p| {
+                    p.header.t_valid_ns <= t && t - p.header.t_valid_ns <= ALIGNING_MAX_FIX_AGE_NS
+                })
+            {
+                // Until the filter is aligned its inertial position is not a solution: the
+                // GNSS fix is (of the antenna: without an attitude the lever arm cannot be
+                // applied), carried to `t` with its velocity, with its own covariance.
+                let dt_s = (t - p.header.t_valid_ns) as f64 * 1e-9;
+                for k in 0..3 {
+                    m.pos_ecef_m[k] = p.pos_ecef_m[k] + p.vel_ecef_mps[k] * dt_s;
+                    m.vel_ecef_mps[k] = p.vel_ecef_mps[k];
+                    m.pos_var_ecef_m2[k] =
+                        p.pos_cov_ecef_m2[4 * k] + p.vel_cov_ecef_m2ps2[4 * k] * dt_s * dt_s;
+                    m.vel_var_ecef_m2ps2[k] = p.vel_cov_ecef_m2ps2[4 * k];
+                    m.att_var_ecef_rad2[k] = std::f64::consts::PI.powi(2);
+                }
+                m.mode = nav_mode::ALIGNING;
+                m.header.t_valid_ns = t;
+                return m;
+            }
             m.mode = if !i.running() {
                 nav_mode::INITIALISING
             } else if i.in_outage() {
@@ -852,7 +876,7 @@ mod tests {
     #[test]
     fn validation_names_keys() {
         let cfg = NavConfig {
-            aiding_rate_hz: 300.0,
+            aiding_rate_hz: 3000.0,
             ..Default::default()
         };
         assert_eq!(
