@@ -148,6 +148,104 @@ pub fn align_in_motion(w: &AlignmentWindow, min_speed_mps: f64) -> Option<Alignm
     })
 }
 
+/// Most epochs of a vector-matching window ([`align_by_vector_matching`]).
+pub const MAX_MATCH_EPOCHS: usize = 16;
+/// A vector-matching alignment is taken when its heading 1-sigma is at most this, rad
+/// (10 deg: still small enough for the error-state filter's linearisation, reached by a
+/// walker's turn over a 1.9-s window).
+pub const MAX_MATCH_HEADING_SIGMA_RAD: f64 = 0.174_532_925_199_432_95;
+
+/// One GNSS epoch of a vector-matching window: the specific force integrated since the
+/// window's start in the body frame of the start (`sum C_b0_b dv_b`, m/s), and what GNSS
+/// says it was in NED (`v_n(t_k) - v_n(t_0) - g_n (t_k - t_0)`, m/s).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct MatchEpoch {
+    pub dt_s: f64,
+    pub u_body0_mps: Vector3<f64>,
+    pub u_ned_mps: Vector3<f64>,
+}
+
+/// In-motion alignment **in turns** (any motion with horizontal acceleration), by vector
+/// matching: over a window of GNSS epochs, find the attitude `C_n_b0` of the body at the
+/// window's start that best takes the IMU's integrated specific force (rotated into the
+/// start's body frame with the gyros) onto the GNSS velocity change less gravity: Wahba's
+/// problem, solved by SVD (Markley 1988; the "optimization-based alignment" of Wu & Pan,
+/// IEEE TAES 2013, over a short window). Gravity fixes roll and pitch, the horizontal
+/// acceleration the heading: it needs neither a straight window nor a body that points
+/// along its course (a hand-held IMU, a crabbing vehicle). Earth rate and Coriolis are
+/// neglected over the window (at 2 s: < 0.01 deg).
+///
+/// Returns `C_n_b0` and the 1-sigmas about N, E, D (rad): those of the least-squares fit,
+/// `sv^2 J^-1` with `J = sum_k (|u_k|^2 I - u_k u_k^T)` and `sv = sqrt(2) sigma_v + rms_h`
+/// (`rms_h` the fit's horizontal residual), the level ones floored by the accelerometer
+/// bias; `None` when the heading 1-sigma exceeds
+/// [`MAX_MATCH_HEADING_SIGMA_RAD`] (too little horizontal acceleration) or the horizontal
+/// residual is beyond what the GNSS velocity noise and the accelerometer bias explain
+/// (wrong axes, a time offset or a lever arm the window cannot ignore).
+pub fn align_by_vector_matching(
+    epochs: &[MatchEpoch],
+    vel_sigma_mps: f64,
+    accel_bias_sigma_mps2: f64,
+) -> Option<(Matrix3<f64>, [f64; 3])> {
+    if epochs.len() < 3 {
+        return None;
+    }
+    let mut b = Matrix3::zeros();
+    for e in epochs {
+        b += e.u_ned_mps * e.u_body0_mps.transpose();
+    }
+    let svd = b.svd(true, true);
+    let (u, v_t) = (svd.u?, svd.v_t?);
+    let d = (u.determinant() * v_t.determinant()).signum();
+    let c = u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * v_t;
+    if !c.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    // The horizontal residual carries the heading; the vertical one mostly the vertical
+    // accelerometer's bias and scale (a MEMS's 1 %: 0.1 m/s^2), which the filter
+    // estimates, so it is not held against the fit.
+    let (mut res2_h, mut bound2_h, mut uh2) = (0.0, 0.0, 0.0);
+    for e in epochs {
+        let r = c * e.u_body0_mps - e.u_ned_mps;
+        res2_h += r.x * r.x + r.y * r.y;
+        bound2_h +=
+            2.0 * (2.0 * vel_sigma_mps * vel_sigma_mps + (accel_bias_sigma_mps2 * e.dt_s).powi(2));
+        uh2 += e.u_ned_mps.x.powi(2) + e.u_ned_mps.y.powi(2);
+    }
+    // Beyond 3 sigma of what the GNSS noise and the accelerometer bias allow.
+    if !(res2_h <= 9.0 * bound2_h) || uh2 <= 0.0 {
+        return None;
+    }
+    let res_h_rms = (res2_h / (2.0 * epochs.len() as f64)).sqrt();
+    let sv = 2f64.sqrt() * vel_sigma_mps + res_h_rms;
+    // The covariance of the least-squares attitude: sv^2 J^-1, J = sum (|u|^2 I - u u^T)
+    // in NED. Its heading term is the *marginal* one: a horizontal acceleration that grows
+    // with the window like gravity does is a tilt, not a heading (the acceleration-tilt
+    // ambiguity), so only the turning part of the motion tells the heading.
+    let mut j = Matrix3::zeros();
+    for e in epochs {
+        j += Matrix3::identity() * e.u_ned_mps.norm_squared()
+            - e.u_ned_mps * e.u_ned_mps.transpose();
+    }
+    let p = j.try_inverse()?;
+    let sig = |k: usize| sv * p[(k, k)].max(0.0).sqrt();
+    let heading = sig(2);
+    if !(heading <= MAX_MATCH_HEADING_SIGMA_RAD) {
+        return None;
+    }
+    let floor = |x: f64| {
+        (x * x + (accel_bias_sigma_mps2 / 9.8).powi(2) + (0.1f64.to_radians()).powi(2)).sqrt()
+    };
+    Some((
+        c,
+        [
+            floor(sig(0)),
+            floor(sig(1)),
+            heading.max(0.2f64.to_radians()),
+        ],
+    ))
+}
+
 /// Attitude covariance about ECEF axes from 1-sigmas about local NED at `pos_ecef_m`.
 pub fn attitude_cov_ecef(pos_ecef_m: &Vector3<f64>, sigma_ned_rad: [f64; 3]) -> Matrix3<f64> {
     let geo = ecef_to_geodetic(pos_ecef_m);
@@ -242,6 +340,66 @@ mod tests {
 
     /// Random attitudes and accelerations: roll and pitch come back exactly from the
     /// specific force they produce.
+    /// Vector matching recovers any attitude from a turning window within 3 sigma of
+    /// the heading it reports (over 50 seeds), and refuses a window without horizontal
+    /// acceleration (a standstill: heading unobservable).
+    #[test]
+    fn vector_matching_recovers_the_attitude_of_a_turning_window() {
+        use rand::{Rng, SeedableRng};
+        use rand_distr::{Distribution, Normal};
+        let sigma_v = 0.03;
+        for seed in 0..50u64 {
+            let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+            let n = Normal::new(0.0, sigma_v).unwrap();
+            let truth = Rotation3::from_euler_angles(
+                rng.random_range(-0.2..0.2),
+                rng.random_range(-0.2..0.2),
+                rng.random_range(-3.1..3.1),
+            );
+            let g = Vector3::new(0.0, 0.0, 9.8);
+            // A walker turning at 90 deg/s at 1.2 m/s: v(t) = 1.2 (cos, sin) of the course.
+            let (w, speed, c0) = (1.57, 1.2, rng.random_range(-3.1..3.1f64));
+            let vel = |t: f64| Vector3::new((c0 + w * t).cos(), (c0 + w * t).sin(), 0.0) * speed;
+            let mut epochs = Vec::new();
+            for k in 1..=7 {
+                let dt = 0.25 * k as f64;
+                let u_ned = vel(dt) - vel(0.0) - g * dt;
+                let noise =
+                    Vector3::new(n.sample(&mut rng), n.sample(&mut rng), n.sample(&mut rng));
+                let u_ned_meas = u_ned + noise * 2f64.sqrt();
+                epochs.push(MatchEpoch {
+                    dt_s: dt,
+                    u_body0_mps: truth.inverse() * u_ned,
+                    u_ned_mps: u_ned_meas,
+                });
+            }
+            let (c, sig) = align_by_vector_matching(&epochs, sigma_v, 0.01)
+                .unwrap_or_else(|| panic!("seed {seed}: no alignment"));
+            let err = Rotation3::from_matrix_unchecked(c * truth.inverse().matrix());
+            let (r, p, y) = err.euler_angles();
+            assert!(
+                y.abs() <= 3.0 * sig[2],
+                "seed {seed}: heading {y} vs sigma {}",
+                sig[2]
+            );
+            assert!(
+                r.abs().max(p.abs()) <= 3.0 * sig[0],
+                "seed {seed}: level {r} {p}"
+            );
+            assert!(sig[2] <= MAX_MATCH_HEADING_SIGMA_RAD);
+            // At a standstill: the same attitude, no horizontal acceleration.
+            let still: Vec<MatchEpoch> = epochs
+                .iter()
+                .map(|e| MatchEpoch {
+                    u_body0_mps: truth.inverse() * (-g * e.dt_s),
+                    u_ned_mps: -g * e.dt_s,
+                    ..*e
+                })
+                .collect();
+            assert!(align_by_vector_matching(&still, sigma_v, 0.01).is_none());
+        }
+    }
+
     #[test]
     fn roll_and_pitch_come_back_from_the_specific_force() {
         let mut s: u64 = 12345;

@@ -28,7 +28,8 @@
 //!   arrival as if it were valid now (the naive scheme, for comparison).
 
 use crate::alignment::{
-    Alignment, AlignmentWindow, QuietDetector, align_in_motion, attitude_cov_ecef,
+    Alignment, AlignmentWindow, MAX_MATCH_EPOCHS, MAX_WINDOW_ROTATION_RAD, MatchEpoch,
+    QuietDetector, align_by_vector_matching, align_in_motion, attitude_cov_ecef,
 };
 use crate::ekf::{
     Ekf, EkfConfig, EkfInitialSigmas, EkfSettings, InitialSigmaSettings, UpdateOutcome,
@@ -37,7 +38,7 @@ use crate::ekf::{
 use crate::strapdown::{GravityHeight, ImuIncrement, NavState, Strapdown, StrapdownConfig};
 use nalgebra::{Cholesky, Matrix3, Vector3};
 use navbox_common::config::ConfigError;
-use navbox_common::earth::omega_ie_ecef;
+use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic, gravity_ecef, omega_ie_ecef};
 use navbox_common::imu_grade::{ImuGrade, ImuStats};
 use navbox_protocol::GnssPvt;
 use serde::{Deserialize, Serialize};
@@ -566,6 +567,11 @@ pub struct IntegratedNav {
     last_gnss_speed: Option<(u64, f64)>,
     /// Start of the current alignment window: epoch, velocity and position (ECEF).
     anchor: Option<(u64, Vector3<f64>, Vector3<f64>)>,
+    /// The latest valid fixes (epoch, velocity ECEF), oldest first from `fixes_head`: the
+    /// epochs of a vector-matching alignment window (fixed ring, no allocation).
+    fixes: [(u64, Vector3<f64>); MAX_MATCH_EPOCHS],
+    fixes_head: usize,
+    fixes_len: usize,
     /// Divergence detector: first epoch and count of the current run of rejected GNSS
     /// velocities; NIS average; last position-loop restart.
     vel_rejected_since_ns: Option<u64>,
@@ -618,6 +624,13 @@ enum Zupt {
 
 /// The IMU history covers at least this (an in-motion alignment window and the delay), s.
 const ALIGN_HISTORY_S: f64 = 2.0;
+/// A PVT epoch between IMU samples is moved to the sample before it, at most this
+/// earlier, ns (50 ms: a 20-Hz IMU; any longer and the INS's own motion over the interval
+/// matters more than the shift).
+const MAX_SNAP_NS: u64 = 50_000_000;
+/// The window of a vector-matching alignment in turns, ns (1.9 s: inside the
+/// [`ALIGN_HISTORY_S`] of IMU history, 8 fixes at 4 Hz).
+const MATCH_WINDOW_NS: u64 = 1_900_000_000;
 
 /// A fix a re-initialisation may start on, waiting for the next one to confirm it.
 #[derive(Debug, Clone, Copy)]
@@ -705,6 +718,9 @@ impl IntegratedNav {
             quiet: QuietDetector::new((cfg.zupt_window_s * imu_rate_hz).round() as usize),
             last_gnss_speed: None,
             anchor: None,
+            fixes: [(0, Vector3::zeros()); MAX_MATCH_EPOCHS],
+            fixes_head: 0,
+            fixes_len: 0,
             vel_rejected_since_ns: None,
             vel_rejected_run: 0,
             nis_mean: 3.0,
@@ -851,6 +867,12 @@ impl IntegratedNav {
         self.complete_prediction();
         let defer = self.defer_covariance && !self.replaying;
         let omega_e_body = |q: &nalgebra::UnitQuaternion<f64>| q.inverse() * omega_ie_ecef();
+        // The covariance grid is set by time: this sample is the first at or after a grid
+        // time `n * snap_period_ns` (at a nominal rate that divides the grid, as 1000 Hz
+        // does, exactly the samples with `t % period == 0`).
+        let p = self.snap_period_ns;
+        let on_grid =
+            t_ns / p > self.last_t_ns / p || t_ns.is_multiple_of(p) && self.last_t_ns == 0;
         match &mut self.phase {
             Phase::Aligning {
                 sum_dtheta,
@@ -896,7 +918,7 @@ impl IntegratedNav {
                     + pvv * (dt * dt)
                     + Matrix3::identity() * (self.cfg.pos_loop_q_m2ps * dt);
                 self.pos_vel_cov += pvv * dt;
-                if zupt != Zupt::None && t_ns.is_multiple_of(self.snap_period_ns) {
+                if zupt != Zupt::None && on_grid {
                     // Zero-velocity update on the covariance grid (10 Hz at 100 Hz / 10).
                     let r = Matrix3::identity() * self.cfg.zupt_sigma_mps.powi(2);
                     let gate = if zupt == Zupt::Gated {
@@ -914,7 +936,7 @@ impl IntegratedNav {
                         }
                     }
                 }
-                if self.cfg.delay_compensation && t_ns.is_multiple_of(self.snap_period_ns) {
+                if self.cfg.delay_compensation && on_grid {
                     // A clean snapshot on the grid: a PVT rolls back to the latest one at or
                     // before its epoch.
                     if defer {
@@ -984,12 +1006,47 @@ impl IntegratedNav {
             .map(|r| r.state_after)
     }
 
+    /// A PVT whose epoch falls between two IMU samples (a recording: the receiver's and
+    /// the IMU's clocks tick apart) moved to the last sample before it, at most
+    /// [`MAX_SNAP_NS`] earlier: the position carried back with the PVT's velocity, the
+    /// velocity kept (its change over a few ms is below its noise). `None` when the epoch
+    /// is a sample time (every simulated run) or no sample is near enough.
+    fn snap_to_sample(&self, p: &GnssPvt) -> Option<GnssPvt> {
+        let e = p.header.t_valid_ns;
+        if !self.cfg.delay_compensation || e >= self.last_t_ns || self.state_at(e).is_some() {
+            return None;
+        }
+        let n = self.imu_ring.len();
+        let t = (0..self.imu_len)
+            .map(|k| self.imu_ring[(self.imu_head + n - 1 - k) % n].t_ns)
+            .find(|&t| t <= e)?;
+        if e - t > MAX_SNAP_NS || self.state_at(t).is_none() {
+            return None;
+        }
+        let dt_s = (e - t) as f64 * 1e-9;
+        let mut q = *p;
+        q.header.t_valid_ns = t;
+        for k in 0..3 {
+            q.pos_ecef_m[k] -= p.vel_ecef_mps[k] * dt_s;
+        }
+        Some(q)
+    }
+
     /// A valid GNSS PVT (antenna, epoch `p.header.t_valid_ns`), arrived now.
     pub fn on_gnss(&mut self, p: &GnssPvt) {
         self.complete_prediction();
+        let snapped = self.snap_to_sample(p);
+        let p = snapped.as_ref().unwrap_or(p);
         let e = p.header.t_valid_ns;
         self.last_valid_gnss_ns = Some(self.last_valid_gnss_ns.map_or(e, |t| t.max(e)));
         self.last_gnss_speed = Some((e, Vector3::from(p.vel_ecef_mps).norm()));
+        let i = (self.fixes_head + self.fixes_len) % MAX_MATCH_EPOCHS;
+        self.fixes[i] = (e, Vector3::from(p.vel_ecef_mps));
+        if self.fixes_len < MAX_MATCH_EPOCHS {
+            self.fixes_len += 1;
+        } else {
+            self.fixes_head = (self.fixes_head + 1) % MAX_MATCH_EPOCHS;
+        }
         if matches!(self.phase, Phase::Aligning { .. }) {
             return;
         }
@@ -999,7 +1056,7 @@ impl IntegratedNav {
             }
             // In-motion alignment: the filter starts at the first straight window.
             let align = if self.cfg.alignment == ResolvedAlignment::InMotion {
-                match self.window_alignment(p) {
+                match self.window_alignment(p).or_else(|| self.turn_alignment(p)) {
                     Some(a) => Some(a),
                     None => {
                         self.advance_anchor(p);
@@ -1220,6 +1277,82 @@ impl IntegratedNav {
             },
             self.cfg.align_speed_mps,
         )
+    }
+
+    /// The vector-matching alignment ([`align_by_vector_matching`]) of the last
+    /// [`MATCH_WINDOW_NS`] of fixes up to this PVT, when that window turns (more than
+    /// [`MAX_WINDOW_ROTATION_RAD`] of summed gyro increments: a straight window is left to
+    /// [`align_in_motion`], which also needs no horizontal acceleration). The attitude is
+    /// of the last IMU sample at or before the PVT's epoch.
+    fn turn_alignment(&self, p: &GnssPvt) -> Option<Alignment> {
+        let e = p.header.t_valid_ns;
+        let fix = |k: usize| self.fixes[(self.fixes_head + k) % MAX_MATCH_EPOCHS];
+        let first = (0..self.fixes_len).find(|&k| fix(k).0 + MATCH_WINDOW_NS >= e)?;
+        let (t0, v0) = fix(first);
+        if self.fixes_len - first < 4 || !self.ring_holds_samples_after(t0) {
+            return None;
+        }
+        let pos = Vector3::from(p.pos_ecef_m);
+        let geo = ecef_to_geodetic(&pos);
+        let c_ne = c_ned_to_ecef(geo.lat_rad, geo.lon_rad);
+        let g_n = c_ne.transpose() * gravity_ecef(&pos);
+        let n = self.imu_ring.len();
+        let mut c_b0_b = Matrix3::identity();
+        let mut u = Vector3::zeros();
+        let mut turned = Vector3::zeros();
+        let mut epochs = [MatchEpoch::default(); MAX_MATCH_EPOCHS];
+        let mut m = 0;
+        let mut k = first + 1;
+        let record = |k: usize, u: Vector3<f64>, epochs: &mut [MatchEpoch], m: &mut usize| {
+            let (tk, vk) = fix(k);
+            let dt_s = (tk - t0) as f64 * 1e-9;
+            epochs[*m] = MatchEpoch {
+                dt_s,
+                u_body0_mps: u,
+                u_ned_mps: c_ne.transpose() * (vk - v0) - g_n * dt_s,
+            };
+            *m += 1;
+        };
+        for j in 0..self.imu_len {
+            let r = self.imu_ring[(self.imu_head + n - self.imu_len + j) % n];
+            if r.t_ns <= t0 || r.t_ns > e {
+                continue;
+            }
+            // Fixes before this sample: their epoch's integral is complete.
+            while k < self.fixes_len && fix(k).0 < r.t_ns {
+                record(k, u, &mut epochs, &mut m);
+                k += 1;
+            }
+            let th = r.inc.delta_angle_body_rad;
+            let dv = r.inc.delta_velocity_body_mps;
+            u += c_b0_b * (dv + 0.5 * th.cross(&dv));
+            c_b0_b *= *nalgebra::Rotation3::new(th).matrix();
+            turned += th;
+        }
+        while k < self.fixes_len && fix(k).0 <= e {
+            record(k, u, &mut epochs, &mut m);
+            k += 1;
+        }
+        if turned.norm() <= MAX_WINDOW_ROTATION_RAD {
+            return None;
+        }
+        let r_v = Matrix3::from_row_slice(&p.vel_cov_ecef_m2ps2);
+        let sigma_v = (r_v.trace() / 3.0).sqrt() + self.cfg.gnss_vel_model_sigma_mps;
+        let (c_n_b0, sigma_ned_rad) = align_by_vector_matching(
+            &epochs[..m],
+            sigma_v,
+            self.cfg.initial_sigmas.accel_bias_mps2,
+        )?;
+        let c_nb = c_n_b0 * c_b0_b;
+        let rot = nalgebra::Rotation3::from_matrix_unchecked(c_nb);
+        let (roll_rad, pitch_rad, yaw_rad) = rot.euler_angles();
+        Some(Alignment {
+            q_body_to_ecef: nalgebra::UnitQuaternion::from_matrix(&(c_ne * c_nb)),
+            sigma_ned_rad,
+            roll_rad,
+            pitch_rad,
+            yaw_rad,
+        })
     }
 
     /// Move the alignment window on: a new anchor once the window is a second long (or
