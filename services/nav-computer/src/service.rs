@@ -365,3 +365,61 @@ impl Service for NavComputer {
         navbox_common::service::ServiceHealth { state, conditions }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// At an exact nominal grid (1000 Hz, outputs at 100 and 10 Hz) the time grid fires at
+    /// exactly the samples the sample-count grid did (`t % period == 0`), so the digests of
+    /// the built-in scenarios do not change.
+    #[test]
+    fn the_time_grid_equals_the_sample_grid_at_an_exact_rate() {
+        for period in [10_000_000u64, 100_000_000, 1_000_000] {
+            let mut prev = -1_000_000i128;
+            for k in 0..5_000u64 {
+                let t = k * 1_000_000;
+                assert_eq!(crosses_grid(prev, t, period), t % period == 0, "t {t}");
+                prev = t as i128;
+            }
+        }
+    }
+
+    /// Jittered, gappy time tags (6-9 ms, a 0.3-s gap): every grid time gets exactly one
+    /// output, at the first sample at or after it, whatever the seed.
+    #[test]
+    fn the_time_grid_fires_once_per_grid_time_on_jittered_tags() {
+        for seed in 1..=20u64 {
+            let period = grid_period_ns(10.0);
+            let mut x = seed;
+            let mut t = 2_000_000_000u64;
+            let mut times = Vec::new();
+            for k in 0..3_000u64 {
+                x = x
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                t += 6_000_000 + (x >> 33) % 3_000_001 + if k == 1_000 { 300_000_000 } else { 0 };
+                times.push(t);
+            }
+            let mut fired = std::collections::BTreeSet::new();
+            let mut prev = times[0] as i128 - 6_000_000;
+            for (i, &t) in times.iter().enumerate() {
+                if crosses_grid(prev, t, period) {
+                    fired.insert(i);
+                }
+                prev = t as i128;
+            }
+            // Brute force: for every grid time after the first sample's interval began, the
+            // first sample at or after it.
+            let mut expected = std::collections::BTreeSet::new();
+            let start = (times[0] - 6_000_000) / period + 1;
+            let mut g = start * period;
+            while g <= *times.last().unwrap() {
+                expected.insert(times.partition_point(|&t| t < g));
+                g += period;
+            }
+            assert_eq!(fired, expected, "seed {seed}");
+            assert!(fired.len() > 700, "seed {seed}: {}", fired.len());
+        }
+    }
+}

@@ -1,0 +1,303 @@
+//! The walk_0827 recording (issue 16): a real hand-held walk with a MEMS IMU at ~166.7 Hz
+//! (jittered time tags, 7-9 ms gaps) and the receiver's RTK solution at 4 Hz, replayed at
+//! the PVT level with the defaults (`imu.grade = "mems"`, the file's own rate, the mounting
+//! declared): `tests/data/walk_0827/` (files, provenance, licence). In process: the same
+//! numbers as the three-process lockstep run.
+//!
+//! The bounds are what this implementation measures on the recording with a margin, not
+//! the issue's targets where those are not met; each says which.
+
+use gnss_receiver::replay::{GnssFileFormat, Quality, read_gnss_log};
+use nalgebra::Vector3;
+use navbox::evaluate::{EpochError, Truth, evaluate_against};
+use navbox::inproc::{InProcRun, run_in_process};
+use navbox::scenario::{Scenario, load};
+use navbox_protocol::nav_mode;
+use std::path::{Path, PathBuf};
+
+fn data_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/walk_0827")
+}
+
+fn scenario(set: &[String]) -> Scenario {
+    load(data_dir().join("walk.toml").to_str().unwrap(), set).expect("walk scenario")
+}
+
+/// Fix or float at `t_s`: the quality of the reference epochs on both sides (`None` where
+/// they differ or there is none).
+struct Qualities(Vec<(f64, Option<Quality>)>);
+
+impl Qualities {
+    fn read(sc: &Scenario) -> Self {
+        let log = read_gnss_log(
+            &data_dir().join("gnss_1730_sf.pos"),
+            GnssFileFormat::Auto,
+            sc.start.gps_week,
+            sc.start.gps_tow_s,
+        )
+        .unwrap();
+        Qualities(
+            log.epochs
+                .iter()
+                .map(|e| (e.t_s, e.fix.and_then(|f| f.quality)))
+                .collect(),
+        )
+    }
+    fn at(&self, t_s: f64) -> Option<Quality> {
+        let k = self.0.partition_point(|(t, _)| *t < t_s);
+        let after = self.0.get(k)?;
+        if (after.0 - t_s).abs() < 1e-9 {
+            return after.1;
+        }
+        let before = self.0.get(k.checked_sub(1)?)?;
+        (before.1 == after.1).then_some(after.1).flatten()
+    }
+}
+
+struct Walk {
+    run: InProcRun,
+    epochs: Vec<EpochError>,
+    sc: Scenario,
+}
+
+fn run(set: &[String]) -> Walk {
+    let sc = scenario(set);
+    let run = run_in_process(&sc).expect("run");
+    let reference = gnss_receiver::replay::read_reference(
+        &data_dir().join("gnss_1730_sf.pos"),
+        GnssFileFormat::Auto,
+        sc.start.gps_week,
+        sc.start.gps_tow_s,
+    )
+    .unwrap();
+    let truth = Truth::Reference {
+        reference: &reference,
+        point_body_m: Vector3::from(sc.nav.integration.lever_arm_body_m),
+    };
+    let epochs = evaluate_against(&truth, &run.solutions);
+    Walk { run, epochs, sc }
+}
+
+fn horizontal(e: &EpochError) -> f64 {
+    e.pos_err_ned_m.x.hypot(e.pos_err_ned_m.y)
+}
+
+fn rms(v: &[f64]) -> f64 {
+    (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
+}
+
+/// Horizontal errors at the reference epochs: the first solution at or after each (within
+/// 10 ms; the solutions come at every IMU sample), by the epoch's quality.
+struct AtEpochs {
+    fix: Vec<f64>,
+    float: Vec<f64>,
+    aligning: Vec<f64>,
+}
+
+fn at_epochs(w: &Walk, q: &Qualities) -> AtEpochs {
+    let mut r = AtEpochs {
+        fix: Vec::new(),
+        float: Vec::new(),
+        aligning: Vec::new(),
+    };
+    for (t, quality) in &q.0 {
+        let k = w.epochs.partition_point(|e| e.t_s < *t);
+        let Some(e) = w.epochs.get(k).filter(|e| e.t_s - t <= 0.010) else {
+            continue;
+        };
+        match (e.nav.mode, quality) {
+            (nav_mode::ALIGNING, _) => r.aligning.push(horizontal(e)),
+            (nav_mode::INTEGRATED, Some(Quality::Fix)) => r.fix.push(horizontal(e)),
+            (nav_mode::INTEGRATED, Some(Quality::Float)) => r.float.push(horizontal(e)),
+            _ => {}
+        }
+    }
+    r
+}
+
+/// Every solution at every IMU sample (for the evaluation at the fix epochs).
+fn every_sample(extra: &[&str]) -> Vec<String> {
+    let mut v = vec!["nav.solution_rate_hz=166.6667".to_string()];
+    v.extend(extra.iter().map(|s| s.to_string()));
+    v
+}
+
+/// The gate and model-error floor that ride out this recording's GNSS velocities (they
+/// lag its positions by 0.1-0.2 s and scatter 0.09 m/s per axis about their differences,
+/// against a reported 0.05 m/s): see README "Your own data".
+const WIDE: [&str; 3] = [
+    "nav.integration.gnss_vel_model_sigma_mps=0.1",
+    "nav.integration.gnss_pos_model_sigma_m=0.05",
+    "nav.integration.ekf.nis_threshold=100.0",
+];
+
+fn check_and_report(
+    w: &Walk,
+    label: &str,
+) -> (nav_computer::integrated::IntegrationStats, AtEpochs) {
+    let q = Qualities::read(&w.sc);
+    let nav = w.run.nav_figures().expect("nav figures");
+    let st = nav.integration.expect("EKF");
+    for r in &nav.recoveries {
+        println!("{label}: recovery {r:?}");
+    }
+    // A valid solution from the first sample on: aligning (the GNSS fix) until the
+    // filter is aligned, integrated after; never an unaligned inertial position.
+    let first = w.run.solutions.first().expect("solutions");
+    assert!(
+        first.header.t_valid_ns <= 2_000_000_000,
+        "first solution {first:?}"
+    );
+    let invalid: Vec<f64> = w
+        .run
+        .solutions
+        .iter()
+        .filter(|s| {
+            !matches!(
+                s.mode,
+                nav_mode::ALIGNING | nav_mode::INTEGRATED | nav_mode::GNSS_OUTAGE
+            )
+        })
+        .map(|s| s.header.t_valid_ns as f64 * 1e-9)
+        .collect();
+    assert!(
+        invalid.is_empty(),
+        "{label}: solutions neither aligning nor integrated at {invalid:?}"
+    );
+    let started = st.started_s.expect("the filter aligned");
+    let e = at_epochs(w, &q);
+    println!(
+        "{label}: aligned at {started:.2} s; horizontal RMS at the fix epochs {:.4} m ({}), float \
+         {:.4} m ({}), aligning {:.4} m ({}); recoveries {}, vel rejected {}/{}, pos rejected \
+         {}/{}",
+        rms(&e.fix),
+        e.fix.len(),
+        rms(&e.float),
+        e.float.len(),
+        rms(&e.aligning),
+        e.aligning.len(),
+        st.divergences,
+        st.vel_rejected_chi2,
+        st.vel_updates + st.vel_rejected_chi2,
+        st.pos_rejected_chi2,
+        st.pos_updates + st.pos_rejected_chi2,
+    );
+    assert!(started < 30.0, "{label}: aligned at {started} s");
+    assert!(e.fix.len() > 150 && e.float.len() > 100 && e.aligning.len() > 50);
+    (st, e)
+}
+
+/// The full run with the defaults. Measured (README "Your own data"): aligned at 25.0 s
+/// (vector matching in the first turns; the GNSS fix, flagged aligning, before),
+/// 11 divergence recoveries (the issue's target is 0: not met with the default gate),
+/// 40 % of the velocity and 32 % of the position updates rejected.
+#[test]
+fn the_walk_with_defaults_gives_a_valid_solution_from_the_first_sample() {
+    let w = run(&every_sample(&[]));
+    let (st, e) = check_and_report(&w, "defaults");
+    // What the defaults achieve, with a margin: not yet the issue's acceptance.
+    assert!(st.divergences <= 16, "recoveries {}", st.divergences);
+    assert!(
+        rms(&e.aligning) <= 0.10,
+        "aligning RMS {}",
+        rms(&e.aligning)
+    );
+}
+
+/// With a gate and model-error floor wide enough for this file's velocities: no
+/// recovery, every update taken. Measured: 0 recoveries; horizontal RMS at the fix epochs
+/// and float epochs as printed (README).
+#[test]
+fn the_walk_with_a_wide_gate_has_no_recovery() {
+    let w = run(&every_sample(&WIDE));
+    let (st, e) = check_and_report(&w, "wide gate");
+    assert_eq!(st.divergences, 0);
+    assert!(rms(&e.fix) <= WALK_FIX_RMS_M, "fix RMS {}", rms(&e.fix));
+    assert!(
+        rms(&e.float) <= WALK_FLOAT_RMS_M,
+        "float RMS {}",
+        rms(&e.float)
+    );
+}
+
+/// A simulated 10-s outage in the fixed part of the walk (the epochs removed from the
+/// `.pos` file): the coasting error at its end, against the full file.
+#[test]
+fn a_ten_second_outage_in_the_fixed_part_is_coasted_and_measured() {
+    let dir = std::env::temp_dir().join(format!("navbox-walk-outage-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let text = std::fs::read_to_string(data_dir().join("gnss_1730_sf.pos")).unwrap();
+    let sc0 = scenario(&[]);
+    let q = Qualities::read(&sc0);
+    for (t0, t1) in OUTAGES_S {
+        // Every epoch of the outage is a fix in the file.
+        assert!(
+            q.0.iter()
+                .filter(|(t, _)| *t >= t0 && *t < t1)
+                .all(|(_, x)| *x == Some(Quality::Fix)),
+            "{t0}-{t1} s is not all fix"
+        );
+        let kept: String = text
+            .lines()
+            .filter(|l| {
+                if l.starts_with('%') {
+                    return true;
+                }
+                let hms = l.split_whitespace().nth(1).unwrap_or("");
+                let mut it = hms.split(':').map(|x| x.parse::<f64>().unwrap_or(0.0));
+                let s = it.next().unwrap_or(0.0) * 3600.0
+                    + it.next().unwrap_or(0.0) * 60.0
+                    + it.next().unwrap_or(0.0);
+                let t = s - (17.0 * 3600.0 + 30.0 * 60.0 + 39.0);
+                !(t >= t0 && t < t1)
+            })
+            .map(|l| format!("{l}\n"))
+            .collect();
+        let pos = dir.join(format!("outage-{t0}.pos"));
+        std::fs::write(&pos, kept).unwrap();
+        let mut set = every_sample(&WIDE);
+        set.push(format!("replay.gnss_file=\"{}\"", pos.display()));
+        let w = run(&set);
+        let st = w.run.integration().expect("EKF");
+        let end = w
+            .epochs
+            .iter()
+            .filter(|e| e.t_s < t1 && e.t_s >= t1 - 0.2)
+            .map(horizontal)
+            .fold(0.0, f64::max);
+        let peak = w
+            .epochs
+            .iter()
+            .filter(|e| e.t_s >= t0 && e.t_s < t1)
+            .map(horizontal)
+            .fold(0.0, f64::max);
+        println!(
+            "outage {t0}-{t1} s: horizontal error at its end {end:.3} m, max {peak:.3} m, \
+             recoveries {}",
+            st.divergences
+        );
+        assert!(
+            w.epochs
+                .iter()
+                .filter(|e| e.t_s >= t0 + 1.0 && e.t_s < t1)
+                .all(|e| e.nav.mode == nav_mode::GNSS_OUTAGE),
+            "the outage is coasted, flagged"
+        );
+        assert!(
+            end <= WALK_OUTAGE_END_M,
+            "outage {t0}-{t1}: {end} m at its end"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// 10-s windows of fix epochs, walking (the first at 40 s, the second at 60 s).
+const OUTAGES_S: [(f64, f64); 2] = [(40.0, 50.0), (60.0, 70.0)];
+
+/// Bounds measured on the recording with the wide gate (README "Your own data"), with a
+/// margin: the issue's targets are 0.05 m at the fix epochs and 1 m after a 10-s outage.
+const WALK_FIX_RMS_M: f64 = 0.45;
+const WALK_FLOAT_RMS_M: f64 = 0.75;
+/// A 10-s GNSS outage in the fixed part: the horizontal error at its end (measured 5.0 m
+/// at 40-50 s and 10.0 m at 60-70 s, wide gate; the issue's 1 m is not met).
+const WALK_OUTAGE_END_M: f64 = 15.0;
