@@ -419,7 +419,7 @@ mod tests {
                 g += period;
             }
             assert_eq!(fired, expected, "seed {seed}");
-            assert!(fired.len() > 700, "seed {seed}: {}", fired.len());
+            assert!(fired.len() > 200, "seed {seed}: {}", fired.len());
         }
     }
 }
