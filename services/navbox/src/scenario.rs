@@ -1080,28 +1080,36 @@ mod tests {
         }
     }
 
-    /// An IMU recording at another rate than imu.rate_hz is refused, naming both.
+    /// An IMU recording at another rate than imu.rate_hz runs (a warning in the summary,
+    /// with the measured rate); one whose median interval is itself an IMU outage is
+    /// refused, naming the file.
     #[test]
-    fn a_replay_file_at_another_rate_than_imu_rate_hz_is_refused() {
+    fn a_replay_file_at_another_rate_runs_and_one_that_cannot_be_integrated_is_refused() {
         let dir = std::env::temp_dir().join(format!("navbox-scenario-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let csv = dir.join("imu-100hz.csv");
-        let mut text = String::from(
-            "t_s,gyro_x_radps,gyro_y_radps,gyro_z_radps,accel_x_mps2,accel_y_mps2,accel_z_mps2\n",
-        );
-        for k in 0..=200 {
-            text.push_str(&format!("{:.2},0,0,0,0,0,-9.81\n", k as f64 * 0.01));
-        }
-        std::fs::write(&csv, text).unwrap();
-        let file = format!("replay.imu_csv=\"{}\"", csv.display());
-        let e = load("static", std::slice::from_ref(&file)).unwrap_err();
-        assert_eq!(e.key, "imu.rate_hz", "{e}");
-        assert!(
-            e.problem.contains("replay.imu_csv") && e.problem.contains("100.000 Hz"),
-            "{e}"
-        );
+        let write = |name: &str, dt_s: f64| {
+            let csv = dir.join(name);
+            let mut text = String::from(
+                "t_s,gyro_x_radps,gyro_y_radps,gyro_z_radps,accel_x_mps2,accel_y_mps2,accel_z_mps2\n",
+            );
+            for k in 0..=200 {
+                text.push_str(&format!("{:.3},0,0,0,0,0,-9.81\n", k as f64 * dt_s));
+            }
+            std::fs::write(&csv, text).unwrap();
+            format!("replay.imu_csv=\"{}\"", csv.display())
+        };
+        let file = write("imu-100hz.csv", 0.01);
+        let sc = load("static", std::slice::from_ref(&file)).unwrap();
+        assert_eq!(sc.resolve_nav().unwrap().imu_rate_hz, 1000.0);
         let sc = load("static", &[file, "imu.rate_hz=100".into()]).unwrap();
         assert_eq!(sc.resolve_nav().unwrap().imu_rate_hz, 100.0);
+        let slow = write("imu-1hz.csv", 1.0);
+        let e = load("static", &[slow, "duration_s=100".into()]).unwrap_err();
+        assert_eq!(e.key, "replay.imu_csv", "{e}");
+        assert!(
+            e.problem.contains("imu-1hz.csv") && e.problem.contains("0.5 s"),
+            "{e}"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 
