@@ -213,7 +213,8 @@ pub fn align_by_vector_matching(
         uh2 += e.u_ned_mps.x.powi(2) + e.u_ned_mps.y.powi(2);
     }
     // Beyond 3 sigma of what the GNSS noise and the accelerometer bias allow.
-    if !(res2_h <= 9.0 * bound2_h) || uh2 <= 0.0 {
+    // (NaN fails too.)
+    if res2_h.is_nan() || res2_h > 9.0 * bound2_h || uh2 <= 0.0 {
         return None;
     }
     let res_h_rms = (res2_h / (2.0 * epochs.len() as f64)).sqrt();
@@ -230,7 +231,7 @@ pub fn align_by_vector_matching(
     let p = j.try_inverse()?;
     let sig = |k: usize| sv * p[(k, k)].max(0.0).sqrt();
     let heading = sig(2);
-    if !(heading <= MAX_MATCH_HEADING_SIGMA_RAD) {
+    if heading.is_nan() || heading > MAX_MATCH_HEADING_SIGMA_RAD {
         return None;
     }
     let floor = |x: f64| {

@@ -416,7 +416,8 @@ impl Scenario {
             // by time, so a file at another rate than imu.rate_hz runs (a warning in the
             // summary, `imu_rate_mismatch`); only a file whose typical interval is itself
             // an IMU outage cannot be integrated.
-            if !(data.nominal_dt_s <= imu_frontend::replay::IMU_OUTAGE_S) {
+            if data.nominal_dt_s.is_nan() || data.nominal_dt_s > imu_frontend::replay::IMU_OUTAGE_S
+            {
                 return err(
                     "replay.imu_csv",
                     format!(
