@@ -416,8 +416,9 @@ fn a_200_hz_replay_runs_the_filter_at_200_hz() {
         .filter(|s| !s.starts_with("imu."))
         .cloned()
         .collect();
-    let e = load("static", &at_default_rate).unwrap_err();
-    assert_eq!(e.key, "imu.rate_hz", "{e}");
+    // At the default imu.rate_hz (1000 Hz) the 200-Hz file now runs (each sample over its
+    // own interval; a warning in the summary names the measured rate), no refusal.
+    assert!(load("static", &at_default_rate).is_ok());
     let sc = load("static", &set).unwrap();
     let nav = sc.resolve_nav().unwrap();
     assert_eq!(nav.imu_rate_hz, 200.0);

@@ -43,15 +43,6 @@ impl Qualities {
                 .collect(),
         )
     }
-    fn at(&self, t_s: f64) -> Option<Quality> {
-        let k = self.0.partition_point(|(t, _)| *t < t_s);
-        let after = self.0.get(k)?;
-        if (after.0 - t_s).abs() < 1e-9 {
-            return after.1;
-        }
-        let before = self.0.get(k.checked_sub(1)?)?;
-        (before.1 == after.1).then_some(after.1).flatten()
-    }
 }
 
 struct Walk {
