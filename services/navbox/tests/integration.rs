@@ -37,7 +37,8 @@ fn with<'a>(base: &[&'a str], more: &[&'a str]) -> Vec<&'a str> {
 #[test]
 fn paper_table2_over_seeds_meets_the_papers_figures() {
     let sc = load("paper-table2", &[]).expect("scenario");
-    let runs = navbox::mc::monte_carlo(&sc, 6, 1, 2, false).expect("Monte Carlo");
+    let runs =
+        navbox::mc::monte_carlo(&sc, 6, 1, 2, false, &Default::default()).expect("Monte Carlo");
     let col = |p: &str| -> Vec<f64> {
         let mut v: Vec<f64> = runs.iter().map(|r| at(&r.figures, p)).collect();
         v.sort_by(f64::total_cmp);
@@ -204,14 +205,22 @@ fn static_coarse_alignment_meets_its_expected_accuracy() {
             .collect::<Vec<_>>(),
     )
     .unwrap();
-    // Without alignment and without the divergence recovery (which re-initialises a filter
-    // whose 3-5 deg error makes the gate reject every velocity), the initial error stays.
+    // Without alignment, without the divergence recovery (which re-initialises a filter
+    // whose 3-5 deg error makes the gate reject every velocity) and without zero-velocity
+    // updates (which, ungated, level the filter at rest: 17' of tilt left at 70 s), the
+    // initial error stays.
     let sc_given = load(
         "static",
-        &with(&set, &["nav.integration.recovery=false"])
-            .iter()
-            .map(|s| s.to_string())
-            .collect::<Vec<_>>(),
+        &with(
+            &set,
+            &[
+                "nav.integration.recovery=false",
+                "nav.integration.zupt=false",
+            ],
+        )
+        .iter()
+        .map(|s| s.to_string())
+        .collect::<Vec<_>>(),
     )
     .unwrap();
     let att_at_70s = |sc: &navbox::scenario::Scenario| {
