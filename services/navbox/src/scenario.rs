@@ -759,7 +759,8 @@ mod tests {
                 "gnss.signals.clock.oscillator=\"custom\"",
                 "gnss.signals.clock.h0",
             ),
-            ("nav.aiding_rate_hz=300", "nav.aiding_rate_hz"),
+            // Above the IMU rate (any rate up to it is served: the grids are set by time).
+            ("nav.aiding_rate_hz=3000", "nav.aiding_rate_hz"),
             ("nav.aiding_delay_s=0", "nav.aiding_delay_s"),
             ("nav.integration.history_s=9", "nav.integration.history_s"),
             (
