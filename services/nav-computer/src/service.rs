@@ -70,9 +70,12 @@ pub const RECOVERY_HEALTH_S: f64 = 10.0;
 /// The nav computer service.
 pub struct NavComputer {
     engine: NavEngine,
-    imu_period_ns: u64,
-    aid_every: u64,
-    sol_every: u64,
+    /// Aiding grid period, ns (`1 / nav.aiding_rate_hz`).
+    aid_period_ns: u64,
+    /// Solution grid period, ns (`1 / nav.solution_rate_hz`).
+    sol_period_ns: u64,
+    /// Time of validity of the previous step's IMU sample, ns (none before the first).
+    prev_imu_t_ns: Option<u64>,
     d_pvt_ns: u64,
     /// The IMU sample of the coming step (applied on delivery).
     current: Option<ImuSample>,
@@ -94,12 +97,25 @@ struct RejoinFigures {
     checkpoint_s: Option<f64>,
 }
 
+/// The period of an output grid of `rate_hz`, ns (at least 1).
+fn grid_period_ns(rate_hz: f64) -> u64 {
+    ((1e9 / rate_hz).round() as u64).max(1)
+}
+
+/// Whether a grid time `n * period_ns` (n >= 0) lies in `(prev_ns, t_ns]`: the sample at
+/// `t_ns` is the first at or after it. At a nominal rate that divides the grid exactly
+/// (1000 Hz, aiding at 100 Hz) this is `t_ns % period_ns == 0`, as the sample-count grid
+/// it replaces was.
+fn crosses_grid(prev_ns: i128, t_ns: u64, period_ns: u64) -> bool {
+    let p = period_ns as i128;
+    (t_ns as i128).div_euclid(p) > prev_ns.div_euclid(p)
+}
+
 /// Checkpoint period, scenario ns.
 const CHECKPOINT_PERIOD_NS: u64 = 1_000_000_000;
 
 impl NavComputer {
     pub fn new(cfg: &NavComputerConfig) -> Result<Self, ServiceError> {
-        let rate = cfg.nav.imu_rate_hz;
         Ok(NavComputer {
             engine: {
                 let mut e = NavEngine::new(&cfg.nav, &cfg.initial_state);
@@ -107,9 +123,9 @@ impl NavComputer {
                 e.set_deferred_covariance(true);
                 e
             },
-            imu_period_ns: (1e9 / rate).round() as u64,
-            aid_every: (rate / cfg.nav.aiding_rate_hz).round() as u64,
-            sol_every: (rate / cfg.nav.solution_rate_hz).round() as u64,
+            aid_period_ns: grid_period_ns(cfg.nav.aiding_rate_hz),
+            sol_period_ns: grid_period_ns(cfg.nav.solution_rate_hz),
+            prev_imu_t_ns: None,
             d_pvt_ns: s_to_ns(cfg.gnss_output_delay_s),
             current: None,
             initial_state: cfg.initial_state,
@@ -265,11 +281,19 @@ impl Service for NavComputer {
             );
         }
         self.write_checkpoint(t);
-        let k = t.ns() / self.imu_period_ns;
-        if k.is_multiple_of(self.aid_every) {
+        // The grids are set by time: each output fires at the first sample at or after
+        // each of its grid times, whatever the IMU's rate or jitter. The first sample
+        // covers `(t - interval, t]`.
+        let t_ns = s.header.t_valid_ns;
+        let prev = match self.prev_imu_t_ns {
+            Some(p) => p as i128,
+            None => t_ns as i128 - s.interval_ns.max(1) as i128,
+        };
+        self.prev_imu_t_ns = Some(t_ns);
+        if crosses_grid(prev, t_ns, self.aid_period_ns) {
             out.publish(self.engine.aiding(s.header.seq, s.header.t_pub_mono_ns));
         }
-        if k.is_multiple_of(self.sol_every) {
+        if crosses_grid(prev, t_ns, self.sol_period_ns) {
             out.publish(self.engine.solution(s.header.seq));
         }
         Ok(())
@@ -339,5 +363,63 @@ impl Service for NavComputer {
             }
         }
         navbox_common::service::ServiceHealth { state, conditions }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// At an exact nominal grid (1000 Hz, outputs at 100 and 10 Hz) the time grid fires at
+    /// exactly the samples the sample-count grid did (`t % period == 0`), so the digests of
+    /// the built-in scenarios do not change.
+    #[test]
+    fn the_time_grid_equals_the_sample_grid_at_an_exact_rate() {
+        for period in [10_000_000u64, 100_000_000, 1_000_000] {
+            let mut prev = -1_000_000i128;
+            for k in 0..5_000u64 {
+                let t = k * 1_000_000;
+                assert_eq!(crosses_grid(prev, t, period), t % period == 0, "t {t}");
+                prev = t as i128;
+            }
+        }
+    }
+
+    /// Jittered, gappy time tags (6-9 ms, a 0.3-s gap): every grid time gets exactly one
+    /// output, at the first sample at or after it, whatever the seed.
+    #[test]
+    fn the_time_grid_fires_once_per_grid_time_on_jittered_tags() {
+        for seed in 1..=20u64 {
+            let period = grid_period_ns(10.0);
+            let mut x = seed;
+            let mut t = 2_000_000_000u64;
+            let mut times = Vec::new();
+            for k in 0..3_000u64 {
+                x = x
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                t += 6_000_000 + (x >> 33) % 3_000_001 + if k == 1_000 { 300_000_000 } else { 0 };
+                times.push(t);
+            }
+            let mut fired = std::collections::BTreeSet::new();
+            let mut prev = times[0] as i128 - 6_000_000;
+            for (i, &t) in times.iter().enumerate() {
+                if crosses_grid(prev, t, period) {
+                    fired.insert(i);
+                }
+                prev = t as i128;
+            }
+            // Brute force: for every grid time after the first sample's interval began, the
+            // first sample at or after it.
+            let mut expected = std::collections::BTreeSet::new();
+            let start = (times[0] - 6_000_000) / period + 1;
+            let mut g = start * period;
+            while g <= *times.last().unwrap() {
+                expected.insert(times.partition_point(|&t| t < g));
+                g += period;
+            }
+            assert_eq!(fired, expected, "seed {seed}");
+            assert!(fired.len() > 200, "seed {seed}: {}", fired.len());
+        }
     }
 }
