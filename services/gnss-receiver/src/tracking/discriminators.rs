@@ -50,6 +50,7 @@
 //!   normalised by itself: needs no amplitude, so it is the pull-in's discriminator (where
 //!   the SNR is high and the amplitude estimate not yet settled).
 
+use crate::gnss::stats::ln_gamma;
 use std::f64::consts::{PI, TAU};
 
 /// One correlator's in-phase and quadrature output (unit noise variance per component).
@@ -157,31 +158,6 @@ pub fn rician_phase_moment(n: u32, rho: f64) -> f64 {
         + 0.5 * f64::from(n) * rho.ln()
         - rho;
     log.exp() * sum
-}
-
-/// `ln Gamma(x)` for `x > 0` (Lanczos, g = 7, 9 terms: relative error ~1e-15).
-fn ln_gamma(x: f64) -> f64 {
-    const G: [f64; 9] = [
-        0.999_999_999_999_809_9,
-        676.520_368_121_885_1,
-        -1_259.139_216_722_402_8,
-        771.323_428_777_653_1,
-        -176.615_029_162_140_6,
-        12.507_343_278_686_905,
-        -0.138_571_095_265_720_12,
-        9.984_369_578_019_572e-6,
-        1.505_632_735_149_311_6e-7,
-    ];
-    if x < 0.5 {
-        return (PI / (PI * x).sin()).ln() - ln_gamma(1.0 - x);
-    }
-    let x = x - 1.0;
-    let mut a = G[0];
-    let t = x + 7.5;
-    for (i, g) in G.iter().enumerate().skip(1) {
-        a += g / (x + i as f64);
-    }
-    0.5 * (2.0 * PI).ln() + (x + 0.5) * t.ln() - t + a.ln()
 }
 
 /// Closed-form output variance (rad^2) of the PLL discriminators at zero phase error for
