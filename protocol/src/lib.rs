@@ -189,6 +189,76 @@ pub struct GnssPvt {
     pub reserved: [u8; 7],
 }
 
+/// Most satellites one [`GnssObservables`] message carries.
+pub const MAX_OBS_SATS: usize = 16;
+
+/// [`SatObservation::flags`] bits.
+pub mod sat_obs_flags {
+    /// `range_rate_mps` and its sigma are present (the epoch had a Doppler for it).
+    pub const HAS_RANGE_RATE: u8 = 1 << 0;
+    /// The single-point solution of the epoch used this satellite (RAIM did not exclude it).
+    pub const USED_IN_FIX: u8 = 1 << 1;
+    /// The pseudorange is the ionosphere-free dual-frequency combination.
+    pub const IONO_FREE: u8 = 1 << 2;
+}
+
+/// One satellite's measurement of a receiver epoch, with what the receiver derived from the
+/// ephemeris, so that a consumer needs only its own position, velocity and clock:
+/// `pseudorange_m = |sat_pos_ecef_m - r_antenna| + clock_bias_m + noise` and
+/// `range_rate_mps = los . (sat_vel_ecef_mps - v_antenna) + clock_drift_mps + noise`, `los`
+/// the unit vector antenna -> satellite. The satellite clock (and group delay), the modelled
+/// ionosphere (Klobuchar, or none for an ionosphere-free code) and troposphere
+/// (Saastamoinen) are already removed; the satellite position and velocity are at
+/// transmission, rotated into the ECEF frame of reception (Sagnac).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("navbox.SatObservation.v1")]
+pub struct SatObservation {
+    pub sat_pos_ecef_m: [f64; 3],
+    pub sat_vel_ecef_mps: [f64; 3],
+    /// Corrected pseudorange, m (see the struct's doc).
+    pub pseudorange_m: f64,
+    /// Its 1-sigma: receiver noise, broadcast orbit/clock and residual atmosphere, m.
+    pub pseudorange_sigma_m: f64,
+    /// Corrected range rate (`-lambda * Doppler` with the satellite clock drift removed),
+    /// m/s.
+    pub range_rate_mps: f64,
+    pub range_rate_sigma_mps: f64,
+    /// Elevation at the receiver's reference position, rad.
+    pub elevation_rad: f64,
+    /// `b'G'` (GPS) or `b'R'` (GLONASS).
+    pub system: u8,
+    /// PRN (GPS) or slot (GLONASS).
+    pub prn: u8,
+    /// [`sat_obs_flags`] bits.
+    pub flags: u8,
+    pub reserved: [u8; 5],
+}
+
+/// The observables of one receiver epoch (`header.t_valid_ns`, scenario time, the same epoch
+/// as the [`GnssPvt`] published with it): what a measurement-level filter fuses.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("navbox.GnssObservables.v1")]
+pub struct GnssObservables {
+    pub header: Header,
+    /// The satellites, `sats[..n_sats]`.
+    pub sats: [SatObservation; MAX_OBS_SATS],
+    pub gps_tow_s: f64,
+    pub gps_week: u32,
+    pub n_sats: u8,
+    /// Satellites of the epoch's single-point fix (0: no fix at this epoch).
+    pub sats_in_fix: u8,
+    pub reserved: [u8; 2],
+}
+
+impl GnssObservables {
+    /// The satellites present.
+    pub fn satellites(&self) -> &[SatObservation] {
+        &self.sats[..(self.n_sats as usize).min(MAX_OBS_SATS)]
+    }
+}
+
 // ---------------------------------------------------------------------------------------
 // Aiding: nav computer -> receiver
 // ---------------------------------------------------------------------------------------
@@ -479,6 +549,8 @@ const _: () = assert!(core::mem::size_of::<Aiding>() == 200);
 const _: () = assert!(core::mem::size_of::<NavSolution>() == 248);
 const _: () = assert!(core::mem::size_of::<Health>() == 104);
 const _: () = assert!(core::mem::size_of::<Progress>() == 48);
+const _: () = assert!(core::mem::size_of::<SatObservation>() == 96);
+const _: () = assert!(core::mem::size_of::<GnssObservables>() == 32 + 16 * 96 + 16);
 
 /// Every message type: it has a header and a name for files.
 pub trait Message:
@@ -511,6 +583,7 @@ impl_message!(Health, "navbox.Health.v1");
 impl_message!(Progress, "navbox.Progress.v1");
 impl_message!(ChannelStatus, "navbox.ChannelStatus.v1");
 impl_message!(TrackingEvent, "navbox.TrackingEvent.v1");
+impl_message!(GnssObservables, "navbox.GnssObservables.v1");
 
 // ---------------------------------------------------------------------------------------
 // Topics
@@ -580,6 +653,11 @@ pub const GNSS_TRACKING: Topic<ChannelStatus> =
 /// anyone.
 pub const GNSS_EVENTS: Topic<TrackingEvent> =
     Topic::new("navbox/v1/gnss/events", "gnss_events", 256, 1, 4);
+/// Per-epoch observables, gnss-receiver -> nav-computer (published only by the receivers
+/// that have them, `gnss.mode = "rinex"` or `"spp"`, and only when the nav computer may fuse
+/// them: `nav.gnss_update` other than `"pvt"`).
+pub const GNSS_OBSERVABLES: Topic<GnssObservables> =
+    Topic::new("navbox/v1/gnss/observables", "gnss_observables", 64, 1, 4);
 /// Progress watermark of the IMU front-end (read by the nav computer).
 pub const PROGRESS_IMU: Topic<Progress> =
     Topic::new("navbox/v1/progress/imu", "progress_imu", 64, 1, 4);
@@ -614,10 +692,11 @@ pub enum TopicId {
     Health,
     GnssTracking,
     GnssEvents,
+    GnssObservables,
 }
 
 impl TopicId {
-    pub const ALL: [TopicId; 7] = [
+    pub const ALL: [TopicId; 8] = [
         TopicId::Imu,
         TopicId::GnssPvt,
         TopicId::Aiding,
@@ -625,6 +704,7 @@ impl TopicId {
         TopicId::Health,
         TopicId::GnssTracking,
         TopicId::GnssEvents,
+        TopicId::GnssObservables,
     ];
 
     /// The short name used in files and `summary.json`.
@@ -637,6 +717,7 @@ impl TopicId {
             TopicId::Health => HEALTH.key,
             TopicId::GnssTracking => GNSS_TRACKING.key,
             TopicId::GnssEvents => GNSS_EVENTS.key,
+            TopicId::GnssObservables => GNSS_OBSERVABLES.key,
         }
     }
 
@@ -650,6 +731,7 @@ impl TopicId {
             TopicId::Health => HEALTH.subscriber_buffer,
             TopicId::GnssTracking => GNSS_TRACKING.subscriber_buffer,
             TopicId::GnssEvents => GNSS_EVENTS.subscriber_buffer,
+            TopicId::GnssObservables => GNSS_OBSERVABLES.subscriber_buffer,
         }
     }
 
@@ -663,6 +745,7 @@ impl TopicId {
             TopicId::Health => Health::TYPE_NAME,
             TopicId::GnssTracking => ChannelStatus::TYPE_NAME,
             TopicId::GnssEvents => TrackingEvent::TYPE_NAME,
+            TopicId::GnssObservables => GnssObservables::TYPE_NAME,
         }
     }
 
@@ -670,9 +753,10 @@ impl TopicId {
     pub fn producer(self) -> Option<SourceId> {
         match self {
             TopicId::Imu => Some(SourceId::ImuFrontend),
-            TopicId::GnssPvt | TopicId::GnssTracking | TopicId::GnssEvents => {
-                Some(SourceId::GnssReceiver)
-            }
+            TopicId::GnssPvt
+            | TopicId::GnssTracking
+            | TopicId::GnssEvents
+            | TopicId::GnssObservables => Some(SourceId::GnssReceiver),
             TopicId::Aiding | TopicId::NavSolution => Some(SourceId::NavComputer),
             TopicId::Health => None,
         }
@@ -682,7 +766,7 @@ impl TopicId {
     /// the system are not listed: they take no part in flow control or shutdown).
     pub fn consumers(self) -> &'static [SourceId] {
         match self {
-            TopicId::Imu | TopicId::GnssPvt => &[SourceId::NavComputer],
+            TopicId::Imu | TopicId::GnssPvt | TopicId::GnssObservables => &[SourceId::NavComputer],
             TopicId::Aiding => &[SourceId::GnssReceiver],
             TopicId::NavSolution
             | TopicId::Health
@@ -702,6 +786,7 @@ pub enum Msg {
     Health(Health),
     GnssTracking(ChannelStatus),
     GnssEvents(TrackingEvent),
+    GnssObservables(GnssObservables),
 }
 
 macro_rules! msg_dispatch {
@@ -714,6 +799,7 @@ macro_rules! msg_dispatch {
             Msg::Health($m) => $e,
             Msg::GnssTracking($m) => $e,
             Msg::GnssEvents($m) => $e,
+            Msg::GnssObservables($m) => $e,
         }
     };
 }
@@ -728,6 +814,7 @@ impl Msg {
             Msg::Health(_) => TopicId::Health,
             Msg::GnssTracking(_) => TopicId::GnssTracking,
             Msg::GnssEvents(_) => TopicId::GnssEvents,
+            Msg::GnssObservables(_) => TopicId::GnssObservables,
         }
     }
     pub fn header(&self) -> &Header {
@@ -781,6 +868,7 @@ impl_msg_conversions!(NavSolution, NavSolution);
 impl_msg_conversions!(Health, Health);
 impl_msg_conversions!(ChannelStatus, GnssTracking);
 impl_msg_conversions!(TrackingEvent, GnssEvents);
+impl_msg_conversions!(GnssObservables, GnssObservables);
 
 fn all_finite<'a>(v: impl IntoIterator<Item = &'a f64>) -> bool {
     v.into_iter().all(|x| x.is_finite())
@@ -831,6 +919,20 @@ impl ChannelStatus {
 impl TrackingEvent {
     pub fn is_finite(&self) -> bool {
         all_finite([&self.cn0_est_dbhz, &self.duration_s])
+    }
+}
+impl GnssObservables {
+    pub fn is_finite(&self) -> bool {
+        self.gps_tow_s.is_finite()
+            && self.satellites().iter().all(|s| {
+                all_finite(s.sat_pos_ecef_m.iter().chain(&s.sat_vel_ecef_mps).chain([
+                    &s.pseudorange_m,
+                    &s.pseudorange_sigma_m,
+                    &s.range_rate_mps,
+                    &s.range_rate_sigma_mps,
+                    &s.elevation_rad,
+                ]))
+            })
     }
 }
 impl Aiding {
@@ -898,6 +1000,7 @@ mod tests {
         check::<NavSolution>();
         check::<Health>();
         check::<Progress>();
+        check::<GnssObservables>();
     }
 
     #[test]

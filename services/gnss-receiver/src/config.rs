@@ -27,6 +27,21 @@ pub enum GnssMode {
     /// from the loop formulas instead of loops, solved by the single-point solver with RAIM
     /// (`gnss::spp`); writes RINEX and NMEA.
     Spp,
+    /// A RINEX observation file (`replay.rinex_obs`) with its navigation file
+    /// (`replay.rinex_nav`) solved epoch by epoch by the single-point solver
+    /// ([`crate::replay::rinex_replay`]): PVTs and observables in scenario time.
+    Rinex,
+}
+
+/// `[[gnss.few_satellites]]`: from `start_s` to `end_s` only the `keep` satellites of
+/// highest elevation reach the solver (`spp` and `rinex`): below 4 there is no fix, and the
+/// observables carry the satellites that remain (for a measurement-level filter).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FewSatellites {
+    pub start_s: f64,
+    pub end_s: f64,
+    pub keep: usize,
 }
 
 /// `[gnss]` section of a scenario.
@@ -69,6 +84,9 @@ pub struct GnssConfig {
     /// Injected faults (integrity tests): errors added to the PVT, not to its covariance.
     #[serde(default)]
     pub faults: Vec<GnssFault>,
+    /// Windows with few satellites (`spp`, `rinex`), see [`FewSatellites`].
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub few_satellites: Vec<FewSatellites>,
     /// The satellites, signals, antenna, atmosphere and oscillator (`spp` and `tracking`).
     #[serde(default)]
     pub signals: SignalsConfig,
@@ -136,6 +154,7 @@ impl Default for GnssConfig {
             outages_s: Vec::new(),
             outages_repeat_s: None,
             faults: Vec::new(),
+            few_satellites: Vec::new(),
             signals: SignalsConfig::default(),
             jammers: Vec::new(),
             measurement: MeasurementModelConfig::default(),
@@ -195,6 +214,7 @@ impl GnssConfig {
                         GnssMode::Replay => "replay",
                         GnssMode::Spp => "spp",
                         GnssMode::Tracking => "tracking",
+                        GnssMode::Rinex => "rinex",
                     }
                 ),
             );
@@ -211,6 +231,24 @@ impl GnssConfig {
                 return err(
                     "faults",
                     format!("each fault needs finite values and start_s < end_s, got {f:?}"),
+                );
+            }
+        }
+        for w in &self.few_satellites {
+            if !(w.start_s.is_finite()
+                && w.end_s.is_finite()
+                && w.start_s >= 0.0
+                && w.end_s > w.start_s)
+            {
+                return err(
+                    "few_satellites",
+                    format!("each window needs finite 0 <= start_s < end_s, got {w:?}"),
+                );
+            }
+            if !matches!(self.mode, GnssMode::Spp | GnssMode::Rinex) {
+                return err(
+                    "few_satellites",
+                    "windows with few satellites need gnss.mode = \"spp\" or \"rinex\"".into(),
                 );
             }
         }
@@ -275,6 +313,15 @@ impl GnssConfig {
         t.pos_ecef_m = imu.pos_ecef_m + c * l;
         t.vel_ecef_mps = imu.vel_ecef_mps + c * w_eb.cross(&l);
         t
+    }
+
+    /// The number of satellites kept at epoch `t_ns` (None: all).
+    pub fn satellites_kept(&self, t_ns: u64) -> Option<usize> {
+        let t = t_ns as f64 * 1e-9;
+        self.few_satellites
+            .iter()
+            .find(|w| t >= w.start_s && t < w.end_s)
+            .map(|w| w.keep)
     }
 
     /// PVT period, ns.

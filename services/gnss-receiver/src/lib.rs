@@ -53,6 +53,11 @@ pub enum PvtSource {
     },
     /// Recorded PVTs.
     Replay { pvts: Vec<GnssPvt>, next: usize },
+    /// A RINEX file solved epoch by epoch: PVTs and observables.
+    Rinex {
+        epochs: Vec<(GnssPvt, navbox_protocol::GnssObservables)>,
+        next: usize,
+    },
     /// A simulated receiver (measurement level or tracking loops): observables every
     /// `step_ns` (the PVT period, or the tracking loops' 1 ms interval), a PVT every
     /// `period_ns`.
@@ -78,6 +83,41 @@ impl PvtSource {
         PvtSource::Replay {
             pvts: r.pvts,
             next: 0,
+        }
+    }
+
+    pub fn rinex(r: replay::rinex_replay::RinexReplay) -> Self {
+        PvtSource::Rinex {
+            epochs: r.epochs,
+            next: 0,
+        }
+    }
+
+    /// The observables of the epoch the last [`PvtSource::step`] returned a PVT for, where
+    /// the source has them (`rinex`; `spp` outside outages). `start_*`: the scenario start.
+    pub fn observables(
+        &self,
+        start_gps_week: u32,
+        start_gps_tow_s: f64,
+    ) -> Option<navbox_protocol::GnssObservables> {
+        match self {
+            PvtSource::Rinex { epochs, next } => {
+                next.checked_sub(1).and_then(|k| epochs.get(k)).map(|e| e.1)
+            }
+            PvtSource::Sim {
+                rx,
+                next_ns,
+                step_ns,
+                cfg,
+                ..
+            } if rx.interval_ns().is_none() => {
+                let e = next_ns.checked_sub(*step_ns)?;
+                if cfg.in_outage(e) {
+                    return None;
+                }
+                rx.last_observables(e, start_gps_week, start_gps_tow_s)
+            }
+            _ => None,
         }
     }
 
@@ -125,6 +165,10 @@ impl PvtSource {
                 .get(*next)
                 .map(|p| p.header.t_valid_ns)
                 .filter(|e| *e <= t_end_ns),
+            PvtSource::Rinex { epochs, next } => epochs
+                .get(*next)
+                .map(|p| p.0.header.t_valid_ns)
+                .filter(|e| *e <= t_end_ns),
         }
     }
 
@@ -154,6 +198,12 @@ impl PvtSource {
                 *next = (*next).max(first);
                 skipped as u64
             }
+            PvtSource::Rinex { epochs, next } => {
+                let first = epochs.partition_point(|p| p.0.header.t_valid_ns < t_ns);
+                let skipped = first.saturating_sub(*next);
+                *next = (*next).max(first);
+                skipped as u64
+            }
         }
     }
 
@@ -179,6 +229,11 @@ impl PvtSource {
             }
             PvtSource::Replay { pvts, next } => {
                 let p = pvts.get(*next).copied().unwrap_or_default();
+                *next += 1;
+                Some(p)
+            }
+            PvtSource::Rinex { epochs, next } => {
+                let p = epochs.get(*next).map(|e| e.0).unwrap_or_default();
                 *next += 1;
                 Some(p)
             }
@@ -214,6 +269,9 @@ impl PvtSource {
                     p.gps_week = w;
                     p.gps_tow_s = s;
                     return Some(p);
+                }
+                if !cfg.few_satellites.is_empty() {
+                    rx.set_satellites_kept(cfg.satellites_kept(e));
                 }
                 Some(rx.pvt_at(e, &antenna, start_gps_week, start_gps_tow_s, aiding))
             }

@@ -35,6 +35,15 @@ pub struct ReceiverConfig {
     pub aiding_delay_s: f64,
     /// `gnss.mode = "replay"`: the PVT file.
     pub replay_gnss_file: Option<PathBuf>,
+    /// `gnss.mode = "rinex"`: the observation and navigation files.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub replay_rinex_obs: Option<PathBuf>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub replay_rinex_nav: Option<PathBuf>,
+    /// Publish each epoch's observables (`gnss_observables`) beside its PVT, for a
+    /// measurement-level filter (`rinex` and `spp` have them).
+    #[serde(default)]
+    pub publish_observables: bool,
     /// GPS week and time of week of scenario time 0.
     pub start_gps_week: u32,
     pub start_gps_tow_s: f64,
@@ -76,6 +85,28 @@ pub fn pvt_source(cfg: &ReceiverConfig, seed: u64) -> Result<PvtSource, ServiceE
         (GnssMode::Replay, None) => Err(ServiceError::Other(
             "gnss.mode = \"replay\" needs replay.gnss_file".into(),
         )),
+        (GnssMode::Rinex, _) => match (&cfg.replay_rinex_obs, &cfg.replay_rinex_nav) {
+            (Some(o), Some(n)) => {
+                let r = crate::replay::rinex_replay::read_rinex_replay(
+                    o,
+                    n,
+                    cfg.start_gps_week,
+                    cfg.start_gps_tow_s,
+                    &cfg.gnss.few_satellites,
+                )
+                .map_err(|e| ServiceError::Input(e.to_string()))?;
+                for w in &r.warnings {
+                    tracing::warn!("{w}");
+                }
+                for n in &r.notes {
+                    tracing::info!("rinex: {n}");
+                }
+                Ok(PvtSource::rinex(r))
+            }
+            _ => Err(ServiceError::Other(
+                "gnss.mode = \"rinex\" needs replay.rinex_obs and replay.rinex_nav".into(),
+            )),
+        },
         (GnssMode::PvtNoise, _) => Ok(PvtSource::noise(&cfg.gnss, seed)),
         (GnssMode::Spp | GnssMode::Tracking, _) => {
             PvtSource::sim(&cfg.gnss, seed).map_err(|e| ServiceError::Other(e.to_string()))
@@ -194,11 +225,15 @@ impl Service for Receiver {
         ]
     }
     fn outputs(&self) -> Vec<TopicId> {
-        if self.status_period_ns > 0 {
+        let mut v = if self.status_period_ns > 0 {
             vec![TopicId::GnssPvt, TopicId::GnssTracking, TopicId::GnssEvents]
         } else {
             vec![TopicId::GnssPvt]
+        };
+        if self.cfg.publish_observables {
+            v.push(TopicId::GnssObservables);
         }
+        v
     }
     fn next_step(&self) -> Option<ScenarioTime> {
         self.source
@@ -276,6 +311,13 @@ impl Service for Receiver {
         self.fig.epochs += 1;
         if pvt.flags & pvt_flags::AIDED != 0 {
             self.fig.aided_epochs += 1;
+        }
+        if self.cfg.publish_observables
+            && let Some(o) = self
+                .source
+                .observables(self.cfg.start_gps_week, self.cfg.start_gps_tow_s)
+        {
+            out.publish_at(o, t.plus_ns(self.d_out_ns));
         }
         out.publish_at(pvt, t.plus_ns(self.d_out_ns));
         Ok(())

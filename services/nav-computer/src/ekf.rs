@@ -987,6 +987,35 @@ impl Ekf {
         }
     }
 
+    /// One scalar measurement of the velocity along `h_v` (`H = [h_v^T 0]`), a row of a
+    /// joint update with states outside the EKF (the measurement-level update's receiver
+    /// clock drift): `innovation` (m/s) and `s_total`, the joint innovation variance
+    /// `h_v^T P_vv h_v + (the other states' part) + R` ((m/s)^2), come from the caller. Gain
+    /// `K = P H^T / s_total`, `P <- P - K s_total K^T` (the joint update's marginal on the
+    /// 27 states, the cross-covariance with the outside states taken as zero), `q`
+    /// normalised and re-projected, `P` symmetrised. The caller gates. Returns `K`'s velocity
+    /// rows.
+    pub fn update_velocity_line(
+        &mut self,
+        h_v: &Vector3<f64>,
+        innovation: f64,
+        s_total: f64,
+    ) -> Option<Vector3<f64>> {
+        if !(innovation.is_finite() && s_total.is_finite() && s_total > 0.0) {
+            return None;
+        }
+        self.propagate_covariance();
+        let p_rows: SMatrix<f64, 3, N_STATES> = self.p.fixed_rows::<3>(idx::V).into_owned();
+        let k: StateVector = (h_v.transpose() * p_rows).transpose() / s_total;
+        self.p -= k * k.transpose() * s_total;
+        let dx: StateVector = k * innovation;
+        self.apply_correction(&dx);
+        self.project_quaternion_covariance();
+        self.symmetrise();
+        self.accepted_updates += 1;
+        Some(k.fixed_rows::<3>(idx::V).into_owned())
+    }
+
     /// `x <- x + dx`; `q` additively, then normalised (eq. 14 with the unit-norm constraint).
     fn apply_correction(&mut self, dx: &StateVector) {
         let s = *self.strapdown.state();

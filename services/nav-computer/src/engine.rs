@@ -8,13 +8,16 @@
 //! 27-state EKF of the next issue does).
 
 use crate::integrated::{IntegratedNav, IntegrationConfig, ResolveContext, ResolvedIntegration};
+use crate::measurement_update::GnssUpdate;
 use crate::strapdown::{GravityHeight, ImuIncrement, NavState, Strapdown, StrapdownConfig};
 use nalgebra::{UnitQuaternion, Vector3};
 use navbox_common::config::ConfigError;
 use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic};
 use navbox_common::imu_grade::ImuStats;
 use navbox_common::units::ARCMIN_TO_RAD;
-use navbox_protocol::{Aiding, GnssPvt, ImuSample, NavSolution, aiding_flags, nav_mode, pvt_flags};
+use navbox_protocol::{
+    Aiding, GnssObservables, GnssPvt, ImuSample, NavSolution, aiding_flags, nav_mode, pvt_flags,
+};
 use serde::{Deserialize, Serialize};
 
 /// Where the height for the gravity model comes from.
@@ -85,6 +88,12 @@ pub struct NavConfig {
     pub strapdown: StrapdownConfig,
     #[serde(default)]
     pub initial_error: InitialError,
+    /// How GNSS corrects the filter: `"pvt"` (default, the paper's), `"measurements"`
+    /// (each pseudorange and range rate, with the receiver clock as states) or `"auto"`
+    /// (measurements when the receiver has no fix, below 4 satellites). See
+    /// [`crate::measurement_update`].
+    #[serde(default)]
+    pub gnss_update: GnssUpdate,
 }
 
 fn default_aiding_rate() -> f64 {
@@ -108,6 +117,7 @@ impl Default for NavConfig {
             integration: IntegrationConfig::default(),
             strapdown: StrapdownConfig::default(),
             initial_error: InitialError::default(),
+            gnss_update: GnssUpdate::default(),
         }
     }
 }
@@ -131,6 +141,8 @@ pub struct ResolvedNavConfig {
     pub gravity_height: GravityHeightSource,
     pub strapdown: StrapdownConfig,
     pub integration: ResolvedIntegration,
+    #[serde(default)]
+    pub gnss_update: GnssUpdate,
 }
 
 impl NavConfig {
@@ -203,6 +215,7 @@ impl NavConfig {
             gravity_height: self.gravity_height,
             strapdown: self.strapdown,
             integration,
+            gnss_update: self.gnss_update,
         })
     }
 }
@@ -331,12 +344,12 @@ impl NavEngine {
             cfg: cfg.clone(),
             core: match cfg.filter {
                 FilterKind::FreeInertial => Core::Free(Strapdown::new(state, cfg.strapdown)),
-                FilterKind::Ekf => Core::Integrated(Box::new(IntegratedNav::new(
-                    &cfg.integration,
-                    state,
-                    cfg.strapdown,
-                    cfg.imu_rate_hz,
-                ))),
+                FilterKind::Ekf => Core::Integrated(Box::new({
+                    let mut i =
+                        IntegratedNav::new(&cfg.integration, state, cfg.strapdown, cfg.imu_rate_hz);
+                    i.set_gnss_update(cfg.gnss_update);
+                    i
+                })),
             },
             initial_height_m,
             gnss_height_m: None,
@@ -541,7 +554,22 @@ impl NavEngine {
         self.gnss_accepted += 1;
         match &mut self.core {
             Core::Integrated(i) => {
-                i.on_gnss(p);
+                match i.gnss_update() {
+                    GnssUpdate::Pvt => i.on_gnss(p),
+                    GnssUpdate::Auto => {
+                        i.on_gnss(p);
+                        i.clock_from_pvt(p);
+                    }
+                    // The PVT starts the filter (and its clock); then the measurements.
+                    GnssUpdate::Measurements => {
+                        if !i.running() {
+                            i.on_gnss(p);
+                        }
+                        if i.clock().is_none() {
+                            i.clock_from_pvt(p);
+                        }
+                    }
+                }
                 if self.awaiting_gnss && i.running() {
                     self.awaiting_gnss = false;
                     self.reinitialised_at_ns = Some(p.header.t_valid_ns);
@@ -561,6 +589,27 @@ impl NavEngine {
                 self.reinitialised_at_ns = Some(p.header.t_valid_ns);
             }
             Core::Free(_) => {}
+        }
+        Ok(())
+    }
+
+    /// Take one epoch's observables: fused satellite by satellite when `nav.gnss_update`
+    /// asks for it (`"measurements"`; `"auto"`: only when the epoch has no valid fix of 4
+    /// satellites or more, which the PVT then brings). Non-finite content is refused.
+    pub fn on_observables(&mut self, o: &GnssObservables) -> Result<(), Rejection> {
+        if !o.is_finite() {
+            return Err(Rejection::NonFinite);
+        }
+        let Core::Integrated(i) = &mut self.core else {
+            return Ok(());
+        };
+        let fuse = match i.gnss_update() {
+            GnssUpdate::Pvt => false,
+            GnssUpdate::Measurements => true,
+            GnssUpdate::Auto => o.sats_in_fix < 4,
+        };
+        if fuse && !self.awaiting_gnss && self.last_imu_t_ns.is_some() {
+            i.on_observables(o);
         }
         Ok(())
     }

@@ -34,12 +34,13 @@ use crate::ekf::{
     Ekf, EkfConfig, EkfInitialSigmas, EkfSettings, InitialSigmaSettings, UpdateOutcome,
     UpdateStatus,
 };
+use crate::measurement_update::{CHI2_1DOF_999, ClockStates, GnssUpdate, Loop, MeasurementStats};
 use crate::strapdown::{GravityHeight, ImuIncrement, NavState, Strapdown, StrapdownConfig};
 use nalgebra::{Cholesky, Matrix3, Vector3};
 use navbox_common::config::ConfigError;
 use navbox_common::earth::omega_ie_ecef;
 use navbox_common::imu_grade::{ImuGrade, ImuStats};
-use navbox_protocol::GnssPvt;
+use navbox_protocol::{GnssObservables, GnssPvt, sat_obs_flags};
 use serde::{Deserialize, Serialize};
 
 /// `[nav.integration]` as the scenario writes it. The filter's two sub-sections hold
@@ -500,6 +501,7 @@ struct Snapshot {
     pos_vel_cov: Matrix3<f64>,
     pos_rejected_since_ns: Option<u64>,
     omega_eb_body: Vector3<f64>,
+    clock: Option<ClockStates>,
 }
 
 #[derive(Clone, Copy)]
@@ -584,6 +586,12 @@ pub struct IntegratedNav {
     snapshot_due: Option<u64>,
     last_recovery_ns: Option<u64>,
     events: Vec<RecoveryEvent>,
+    /// `nav.gnss_update` (see [`crate::measurement_update`]).
+    gnss_update: GnssUpdate,
+    /// The receiver clock states of the measurement-level update (None: not started, or
+    /// the PVT-level update).
+    clock: Option<ClockStates>,
+    pub meas_stats: MeasurementStats,
 }
 
 /// A velocity update of the EKF with the position loop's cross-covariance carried along
@@ -716,6 +724,9 @@ impl IntegratedNav {
             snapshot_due: None,
             last_recovery_ns: None,
             events: Vec::new(),
+            gnss_update: GnssUpdate::Pvt,
+            clock: None,
+            meas_stats: MeasurementStats::default(),
         }
     }
 
@@ -896,6 +907,9 @@ impl IntegratedNav {
                     + pvv * (dt * dt)
                     + Matrix3::identity() * (self.cfg.pos_loop_q_m2ps * dt);
                 self.pos_vel_cov += pvv * dt;
+                if let Some(c) = self.clock.as_mut() {
+                    c.propagate(dt);
+                }
                 if zupt != Zupt::None && t_ns.is_multiple_of(self.snap_period_ns) {
                     // Zero-velocity update on the covariance grid (10 Hz at 100 Hz / 10).
                     let r = Matrix3::identity() * self.cfg.zupt_sigma_mps.powi(2);
@@ -954,6 +968,7 @@ impl IntegratedNav {
             pos_vel_cov: self.pos_vel_cov,
             pos_rejected_since_ns: self.pos_rejected_since_ns,
             omega_eb_body: self.omega_eb_body,
+            clock: self.clock,
         });
     }
 
@@ -1092,6 +1107,7 @@ impl IntegratedNav {
                 self.pos_vel_cov = s.pos_vel_cov;
                 self.pos_rejected_since_ns = s.pos_rejected_since_ns;
                 self.omega_eb_body = s.omega_eb_body;
+                self.clock = s.clock;
                 self.last_t_ns = s.t_ns;
                 if s.t_ns < e {
                     self.replay_after(s.t_ns, e);
@@ -1114,6 +1130,7 @@ impl IntegratedNav {
                     pos_vel_cov: self.pos_vel_cov,
                     pos_rejected_since_ns: self.pos_rejected_since_ns,
                     omega_eb_body: self.omega_eb_body,
+                    clock: self.clock,
                 };
                 self.replay_after(e, now);
                 self.stats.fused_at_validity += 1;
@@ -1351,6 +1368,204 @@ impl IntegratedNav {
             sensor_errors_reset = reset,
             "filter diverged: re-initialised from the GNSS fix"
         );
+    }
+
+    /// `nav.gnss_update` (set once, before the first GNSS input).
+    pub fn set_gnss_update(&mut self, mode: GnssUpdate) {
+        self.gnss_update = mode;
+    }
+
+    pub fn gnss_update(&self) -> GnssUpdate {
+        self.gnss_update
+    }
+
+    /// The clock states of the measurement-level update, once started.
+    pub fn clock(&self) -> Option<&ClockStates> {
+        self.clock.as_ref()
+    }
+
+    /// The receiver clock from a fused PVT (filter running, measurement-level modes):
+    /// bias and drift with their variances, or the position / velocity variance traces
+    /// when the receiver gives none. Uncorrelated with the loop's position.
+    pub fn clock_from_pvt(&mut self, p: &GnssPvt) {
+        if self.gnss_update == GnssUpdate::Pvt || !self.running() {
+            return;
+        }
+        const C: f64 = 299_792_458.0;
+        let tr = |m: &[f64; 9]| m[0] + m[4] + m[8];
+        let var_b = if p.clock_bias_var_s2 > 0.0 {
+            p.clock_bias_var_s2 * C * C
+        } else {
+            tr(&p.pos_cov_ecef_m2)
+        };
+        let var_d = if p.clock_drift_var_s2_per_s2 > 0.0 {
+            p.clock_drift_var_s2_per_s2 * C * C
+        } else {
+            tr(&p.vel_cov_ecef_m2ps2)
+        };
+        // The PVT is of its epoch; the filter may already be later: move the clock on.
+        let mut c = ClockStates::new(p.clock_bias_s * C, var_b, p.clock_drift_s_per_s * C, var_d);
+        c.propagate(self.last_t_ns.saturating_sub(p.header.t_valid_ns) as f64 * 1e-9);
+        self.clock = Some(c);
+    }
+
+    /// An epoch's observables (antenna, epoch `o.header.t_valid_ns`), arrived now: fused
+    /// at their time of validity as a PVT is (roll back to the snapshot at or before the
+    /// epoch, predict to it, fuse, predict forward again), satellite by satellite. Needs the
+    /// filter running and the clock started (from a PVT).
+    pub fn on_observables(&mut self, o: &GnssObservables) {
+        self.complete_prediction();
+        if !self.running() || self.clock.is_none() {
+            return;
+        }
+        let e = o.header.t_valid_ns;
+        let now = self.last_t_ns;
+        let at_validity = self.cfg.delay_compensation && e < now;
+        let snap = if at_validity {
+            self.snapshots
+                .iter()
+                .rposition(|s| s.t_ns <= e)
+                .filter(|&i| {
+                    let t = self.snapshots[i].t_ns;
+                    self.ring_holds_samples_after(t) && (t == e || self.state_at(e).is_some())
+                })
+        } else {
+            None
+        };
+        match snap {
+            Some(i) => {
+                let s = self.snapshots[i].clone();
+                self.snapshots.truncate(i + 1);
+                self.phase = Phase::Running(Box::new(s.ekf));
+                self.pos_cov = s.pos_cov;
+                self.pos_vel_cov = s.pos_vel_cov;
+                self.pos_rejected_since_ns = s.pos_rejected_since_ns;
+                self.omega_eb_body = s.omega_eb_body;
+                self.clock = s.clock;
+                self.last_t_ns = s.t_ns;
+                if s.t_ns < e {
+                    self.replay_after(s.t_ns, e);
+                    self.snapshots.truncate(i + 1);
+                }
+                if let Phase::Running(k) = &mut self.phase {
+                    k.propagate_covariance();
+                }
+                self.fuse_observables(o);
+                if let Phase::Running(k) = &self.phase {
+                    self.snapshots[i] = Snapshot {
+                        t_ns: e,
+                        ekf: (**k).clone(),
+                        pos_cov: self.pos_cov,
+                        pos_vel_cov: self.pos_vel_cov,
+                        pos_rejected_since_ns: self.pos_rejected_since_ns,
+                        omega_eb_body: self.omega_eb_body,
+                        clock: self.clock,
+                    };
+                }
+                self.replay_after(e, now);
+                self.stats.fused_at_validity += 1;
+            }
+            None => {
+                if self.cfg.delay_compensation && e < now {
+                    self.stats.fused_late += 1;
+                }
+                self.fuse_observables(o);
+            }
+        }
+    }
+
+    /// The scalar updates of one epoch (see [`crate::measurement_update`]): every
+    /// pseudorange, then every range rate, each gated.
+    fn fuse_observables(&mut self, o: &GnssObservables) {
+        let l = lever(&self.cfg);
+        let omega = self.omega_eb_body;
+        let (Phase::Running(ekf), Some(clock)) = (&mut self.phase, self.clock.as_mut()) else {
+            return;
+        };
+        let sats = o.satellites();
+        if sats.is_empty() {
+            return;
+        }
+        let st = *ekf.state();
+        let c = st.q_body_to_ecef;
+        let lever_ecef = c * l;
+        let mut lp = Loop {
+            pos_ecef_m: st.pos_ecef_m,
+            pos_cov: &mut self.pos_cov,
+            pos_vel_cov: &mut self.pos_vel_cov,
+            clock,
+        };
+        let ms = &mut self.meas_stats;
+        ms.epochs += 1;
+        ms.sats_sum += sats.len() as u64;
+        // Pseudoranges. A clock jump: every one rejected with one common innovation.
+        let mut rejected = Vec::with_capacity(sats.len());
+        let mut accepted = 0;
+        for s in sats {
+            let sp = Vector3::from(s.sat_pos_ecef_m);
+            let sigma = s.pseudorange_sigma_m;
+            if !(sigma.is_finite() && sigma > 0.0) {
+                ms.pseudorange_rejected += 1;
+                continue;
+            }
+            let (nu, var, h) = lp.pseudorange_innovation(&sp, &lever_ecef, s.pseudorange_m, sigma);
+            if !(nu.is_finite() && var > 0.0) || nu * nu / var > CHI2_1DOF_999 {
+                ms.pseudorange_rejected += 1;
+                rejected.push(nu);
+                continue;
+            }
+            lp.update_pseudorange(&h, nu, var);
+            ms.pseudorange_updates += 1;
+            accepted += 1;
+        }
+        if accepted == 0 && rejected.len() >= 2 {
+            let mean = rejected.iter().sum::<f64>() / rejected.len() as f64;
+            let spread = rejected
+                .iter()
+                .map(|r| (r - mean).abs())
+                .fold(0.0, f64::max);
+            if mean.is_finite() && spread < 30.0 && mean.abs() > 1e3 {
+                lp.clock.bias_m += mean;
+                lp.clock.cov[(0, 0)] += 100.0 * 100.0;
+                ms.clock_jumps += 1;
+            }
+        }
+        ekf.set_position_ecef_m(lp.pos_ecef_m);
+        // Range rates: the joint (EKF velocity, loop) update.
+        for s in sats
+            .iter()
+            .filter(|s| s.flags & sat_obs_flags::HAS_RANGE_RATE != 0)
+        {
+            let sigma = s.range_rate_sigma_mps;
+            if !(sigma.is_finite() && sigma > 0.0) {
+                ms.range_rate_rejected += 1;
+                continue;
+            }
+            let st = *ekf.state();
+            let r_ant = lp.pos_ecef_m + lever_ecef;
+            let v_ant = st.vel_ecef_mps + c * omega.cross(&l);
+            let d = Vector3::from(s.sat_pos_ecef_m) - r_ant;
+            let u = d / d.norm();
+            let pred = u.dot(&(Vector3::from(s.sat_vel_ecef_mps) - v_ant)) + lp.clock.drift_mps;
+            let nu = s.range_rate_mps - pred;
+            let pvv = ekf.velocity_covariance();
+            let var = (u.transpose() * pvv * u)[0] + lp.clock.cov[(1, 1)] + sigma * sigma;
+            if !(nu.is_finite() && var > 0.0) || nu * nu / var > CHI2_1DOF_999 {
+                ms.range_rate_rejected += 1;
+                continue;
+            }
+            let Some(k_v) = ekf.update_velocity_line(&(-u), nu, var) else {
+                ms.range_rate_rejected += 1;
+                continue;
+            };
+            lp.update_range_rate(&u, nu, var, &k_v);
+            ms.range_rate_updates += 1;
+        }
+        ekf.set_position_ecef_m(lp.pos_ecef_m);
+        let e = o.header.t_valid_ns;
+        if accepted > 0 {
+            self.last_valid_gnss_ns = Some(self.last_valid_gnss_ns.map_or(e, |t| t.max(e)));
+        }
     }
 
     /// Velocity update (EKF) and position update (position loop) with integrity tests, then

@@ -13,5 +13,6 @@ pub mod checkpoint;
 pub mod ekf;
 pub mod engine;
 pub mod integrated;
+pub mod measurement_update;
 pub mod service;
 pub mod strapdown;

@@ -59,6 +59,9 @@ pub struct NavFigures {
     pub reinit_fixes_unconfirmed: u64,
     /// Restarts of the IMU front-end seen (a new publisher epoch on `imu`).
     pub imu_restarts: u64,
+    /// `nav.gnss_update` other than `"pvt"`: the measurement-level update's counters.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub measurements: Option<crate::measurement_update::MeasurementStats>,
 }
 
 /// The nav computer's [`navbox_protocol::Health::conditions`] bits (`navbox_protocol::nav_conditions`).
@@ -85,6 +88,8 @@ pub struct NavComputer {
     rejoin: Option<RejoinFigures>,
     /// A re-initialisation was reported complete (logged once).
     reinit_reported: bool,
+    /// `nav.gnss_update` is not `"pvt"`: take the receiver's observables.
+    observables: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -119,6 +124,7 @@ impl NavComputer {
             next_checkpoint_ns: 0,
             rejoin: None,
             reinit_reported: false,
+            observables: cfg.nav.gnss_update != crate::measurement_update::GnssUpdate::Pvt,
         })
     }
 
@@ -202,6 +208,10 @@ impl NavComputer {
                 .map(|i| i.start_fixes_unconfirmed)
                 .unwrap_or(0),
             imu_restarts: self.imu_restarts,
+            measurements: e
+                .integrated()
+                .filter(|_| self.observables)
+                .map(|i| i.meas_stats),
         }
     }
 }
@@ -211,10 +221,18 @@ impl Service for NavComputer {
         SourceId::NavComputer
     }
     fn inputs(&self) -> Vec<InputSpec> {
-        vec![
+        let mut v = vec![
             InputSpec::driving(TopicId::Imu),
             InputSpec::with_lookahead(TopicId::GnssPvt, self.d_pvt_ns),
-        ]
+        ];
+        if self.observables {
+            // The observables are published with their epoch's PVT: the same look-ahead.
+            v.push(InputSpec::with_lookahead(
+                TopicId::GnssObservables,
+                self.d_pvt_ns,
+            ));
+        }
+        v
     }
     fn outputs(&self) -> Vec<TopicId> {
         vec![TopicId::Aiding, TopicId::NavSolution]
@@ -246,6 +264,7 @@ impl Service for NavComputer {
                 Ok(())
             }
             Msg::GnssPvt(p) => self.engine.on_gnss(p),
+            Msg::GnssObservables(o) => self.engine.on_observables(o),
             _ => Ok(()),
         }
     }

@@ -44,6 +44,13 @@ pub struct ReplayConfig {
     /// file. `gnss_csv`, its name before other formats, is accepted as an alias.
     #[serde(alias = "gnss_csv")]
     pub gnss_file: Option<PathBuf>,
+    /// `gnss.mode = "rinex"`: the RINEX observation file (2.x or 3.x) the receiver solves
+    /// epoch by epoch, and its navigation file. Relative paths are relative to the scenario
+    /// file.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rinex_obs: Option<PathBuf>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rinex_nav: Option<PathBuf>,
     /// The format of `gnss_file`: "auto" (detected from the content, the default) or
     /// "csv", "rtklib-pos", "nmea", which the content must then match.
     #[serde(default)]
@@ -207,6 +214,8 @@ pub fn load(name_or_file: &str, overrides: &[String]) -> Result<Scenario, Config
             sc.replay.imu_csv.as_mut(),
             sc.replay.gnss_file.as_mut(),
             sc.replay.reference_file.as_mut(),
+            sc.replay.rinex_obs.as_mut(),
+            sc.replay.rinex_nav.as_mut(),
         ]
         .into_iter()
         .flatten()
@@ -377,6 +386,53 @@ impl Scenario {
             }
             _ => {}
         }
+        match (
+            self.gnss.mode,
+            &self.replay.rinex_obs,
+            &self.replay.rinex_nav,
+        ) {
+            (gnss_receiver::GnssMode::Rinex, Some(o), Some(n)) => {
+                // Solved once here so a bad file is refused before any process starts.
+                gnss_receiver::replay::rinex_replay::read_rinex_replay(
+                    o,
+                    n,
+                    self.start.gps_week,
+                    self.start.gps_tow_s,
+                    &self.gnss.few_satellites,
+                )
+                .map_err(|e| ConfigError::key("replay.rinex_obs", e.to_string()))?;
+            }
+            (gnss_receiver::GnssMode::Rinex, o, _) => {
+                return err(
+                    if o.is_none() {
+                        "replay.rinex_obs"
+                    } else {
+                        "replay.rinex_nav"
+                    },
+                    "gnss.mode = \"rinex\" needs replay.rinex_obs and replay.rinex_nav".into(),
+                );
+            }
+            (_, Some(_), _) | (_, _, Some(_)) => {
+                return err(
+                    "replay.rinex_obs",
+                    "set gnss.mode = \"rinex\" to use RINEX files".into(),
+                );
+            }
+            _ => {}
+        }
+        if self.nav.gnss_update != nav_computer::measurement_update::GnssUpdate::Pvt
+            && !matches!(
+                self.gnss.mode,
+                gnss_receiver::GnssMode::Rinex | gnss_receiver::GnssMode::Spp
+            )
+        {
+            return err(
+                "nav.gnss_update",
+                "the measurement-level update needs the receiver's observables: \
+                 gnss.mode = \"rinex\" or \"spp\""
+                    .into(),
+            );
+        }
         if let Some(p) = &self.replay.reference_file {
             let r = gnss_receiver::replay::read_reference(
                 p,
@@ -444,8 +500,10 @@ impl Scenario {
         let imu_period_ns = (1e9 / self.imu.rate_hz).round() as u64;
         let gnss_period_ns = self.gnss.period_ns();
         // Replayed PVTs carry the file's epochs, not the gnss.rate_hz grid.
-        if self.gnss.mode != gnss_receiver::GnssMode::Replay
-            && (imu_period_ns == 0 || !gnss_period_ns.is_multiple_of(imu_period_ns))
+        if !matches!(
+            self.gnss.mode,
+            gnss_receiver::GnssMode::Replay | gnss_receiver::GnssMode::Rinex
+        ) && (imu_period_ns == 0 || !gnss_period_ns.is_multiple_of(imu_period_ns))
         {
             return Err(ConfigError::key(
                 "gnss.rate_hz",

@@ -72,6 +72,10 @@ impl SystemConfig {
                 gnss: sc.gnss.clone(),
                 aiding_delay_s: sc.nav.aiding_delay_s,
                 replay_gnss_file: sc.replay.gnss_file.clone(),
+                replay_rinex_obs: sc.replay.rinex_obs.clone(),
+                replay_rinex_nav: sc.replay.rinex_nav.clone(),
+                publish_observables: sc.nav.gnss_update
+                    != nav_computer::measurement_update::GnssUpdate::Pvt,
                 start_gps_week: sc.start.gps_week,
                 start_gps_tow_s: sc.start.gps_tow_s,
             },

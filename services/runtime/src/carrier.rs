@@ -15,9 +15,9 @@ use crate::transport::{Domain, Endpoint, PeerState, Pub, Sub, SubStats, Transpor
 use navbox_common::report::TopicCounters;
 use navbox_common::time::MonoTime;
 use navbox_protocol::{
-    AIDING, Aiding, ChannelStatus, GNSS_EVENTS, GNSS_PVT, GNSS_TRACKING, GnssPvt, HEALTH, Health,
-    IMU, ImuSample, Msg, NAV_SOLUTION, NavSolution, Progress, SourceId, TopicId, TrackingEvent,
-    progress_topic,
+    AIDING, Aiding, ChannelStatus, GNSS_EVENTS, GNSS_OBSERVABLES, GNSS_PVT, GNSS_TRACKING,
+    GnssObservables, GnssPvt, HEALTH, Health, IMU, ImuSample, Msg, NAV_SOLUTION, NavSolution,
+    Progress, SourceId, TopicId, TrackingEvent, progress_topic,
 };
 use std::cell::RefCell;
 use std::rc::Rc;
@@ -110,6 +110,7 @@ any_endpoints! {
     Health: Health = HEALTH,
     GnssTracking: ChannelStatus = GNSS_TRACKING,
     GnssEvents: TrackingEvent = GNSS_EVENTS,
+    GnssObservables: GnssObservables = GNSS_OBSERVABLES,
 }
 
 /// Real time: block on the wake listener until this long before a deadline, then spin

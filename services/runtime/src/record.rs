@@ -97,6 +97,7 @@ impl Recorder {
             Msg::Health(m) => self.write(m),
             Msg::GnssTracking(m) => self.write(m),
             Msg::GnssEvents(m) => self.write(m),
+            Msg::GnssObservables(m) => self.write(m),
         }
     }
 

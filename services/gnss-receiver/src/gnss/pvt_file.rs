@@ -14,8 +14,8 @@ use super::rinex_obs::{ObsData, read_obs};
 use super::signals::{self, Observable, SystemPlan};
 use super::spp::Rejection;
 use super::spp::{
-    EpochMeasurements, EpochSolution, FixStatus, MeasModel, SatMeasurement, SppOptions,
-    solve_epoch_models,
+    CorrectedObs, EpochMeasurements, EpochSolution, FixStatus, MeasModel, SatMeasurement,
+    SppOptions, corrected_observables, solve_epoch_models,
 };
 use super::{C_MPS, GPS_L1_HZ, GnssSystem};
 use std::collections::BTreeMap;
@@ -109,6 +109,9 @@ pub struct PvtOptions {
     /// weighted post-fit residuals of the smoothed solution on the real `30400920.05o`
     /// match their sigmas (mean T/dof 0.97; raw L1: 0.78).
     pub smoothed_noise_floor: f64,
+    /// Also give each epoch's measurements corrected for a measurement-level filter
+    /// ([`PvtRun::observables`]).
+    pub observables: bool,
 }
 
 impl Default for PvtOptions {
@@ -118,6 +121,7 @@ impl Default for PvtOptions {
             frequencies: Frequencies::Auto,
             hatch: Some(HatchOptions::default()),
             smoothed_noise_floor: 0.7,
+            observables: false,
         }
     }
 }
@@ -164,6 +168,10 @@ pub struct PvtRun {
     pub smoothed_measurements: BTreeMap<SmoothingCarrier, usize>,
     /// Hatch restarts by reason (the first epoch of each satellite included).
     pub hatch_restarts: BTreeMap<RestartReason, usize>,
+    /// With [`PvtOptions::observables`]: per epoch (aligned with `solutions`), the
+    /// measurements as the solver formed them (ionosphere-free, smoothed) and corrected at
+    /// the epoch's fix or the last one before it (none before the first fix).
+    pub observables: Vec<Vec<CorrectedObs>>,
 }
 
 /// The measurements of one epoch as the solver takes them.
@@ -480,6 +488,7 @@ pub fn solve_obs(
         smoothed_measurements: BTreeMap::new(),
         hatch_restarts: BTreeMap::new(),
         notes: Vec::new(),
+        observables: Vec::new(),
     };
     let inputs = epoch_inputs(obs, nav, opts, &mut run);
     let mut prev = None;
@@ -517,6 +526,12 @@ pub fn solve_obs(
         let sol = solve_epoch_models(nav, m, &[], &input.models, &opts.spp, prev);
         if sol.has_fix() {
             prev = Some(sol.pos_ecef_m);
+        }
+        if opts.observables {
+            run.observables.push(match prev {
+                Some(r) => corrected_observables(nav, m, &[], &input.models, &opts.spp, &r),
+                None => Vec::new(),
+            });
         }
         run.solutions.push(sol);
     }

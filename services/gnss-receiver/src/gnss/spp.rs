@@ -819,3 +819,164 @@ fn doppler_velocity(
     }
     Some((vel, cov, drift, drift_var))
 }
+
+/// One satellite's measurement with the ephemeris-derived and modelled terms applied, for a
+/// measurement-level filter (the wire form is `navbox_protocol::SatObservation`):
+/// `pseudorange_m = |sat_pos_ecef_m - r| + c dt_r + e` and
+/// `range_rate_mps = los . (sat_vel_ecef_mps - v) + c dt_r' + e'`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CorrectedObs {
+    pub sat: SatId,
+    /// At transmission, rotated into the ECEF frame of reception (Sagnac), m.
+    pub sat_pos_ecef_m: Vector3<f64>,
+    pub sat_vel_ecef_mps: Vector3<f64>,
+    /// Pseudorange with the satellite clock (and group delay), Klobuchar and Saastamoinen
+    /// removed, m.
+    pub pseudorange_m: f64,
+    /// The solver's own 1-sigma for it (the weights of [`solve_epoch_models`]), m.
+    pub pseudorange_sigma_m: f64,
+    /// `-lambda D` plus the satellite clock drift, m/s (None: no Doppler).
+    pub range_rate_mps: Option<f64>,
+    /// Its 1-sigma (the weights of the Doppler velocity), m/s.
+    pub range_rate_sigma_mps: f64,
+    /// At the reference position, rad.
+    pub elevation_rad: f64,
+    pub iono_free: bool,
+}
+
+/// The measurements of an epoch corrected as [`solve_epoch_models`] corrects them, at the
+/// reference position `pos_ref_ecef_m` (the epoch's fix, or the last one: the atmosphere
+/// models and the Sagnac rotation change by millimetres per kilometre of error there).
+/// Satellites without a usable ephemeris or below the elevation mask are left out. The
+/// same noise model as the solver's weights; the troposphere's rate with height (a term of
+/// the solver's Doppler rows, 0.1 m/s at 500 m/s vertical) is left out.
+pub fn corrected_observables(
+    nav: &NavData,
+    meas: &EpochMeasurements,
+    signals: &[MeasSignal],
+    models: &[MeasModel],
+    opts: &SppOptions,
+    pos_ref_ecef_m: &Vector3<f64>,
+) -> Vec<CorrectedObs> {
+    let o = opts;
+    let (preps, _) = prepare(nav, meas, signals, models, o);
+    let klobuchar = nav.klobuchar().or(o.klobuchar_fallback);
+    let geo = ecef_to_geodetic(pos_ref_ecef_m);
+    let near_earth = pos_ref_ecef_m.norm() > 1e6 && (-5e3..1e5).contains(&geo.height_m);
+    if !near_earth {
+        return Vec::new();
+    }
+    let mask = o.elevation_mask_deg.to_radians();
+    let mut out = Vec::with_capacity(preps.len());
+    for p in &preps {
+        let (rs, los, rho) = geometry(&p.state, pos_ref_ecef_m);
+        let (el, az) = el_az(geo.lat_rad, geo.lon_rad, &los);
+        if el < mask {
+            continue;
+        }
+        let mut iono = 0.0;
+        if let (true, Some((a, b))) = (o.ionosphere && !p.model.iono_free, &klobuchar) {
+            let f = C_MPS / p.wavelength_m;
+            iono = klobuchar_l1_m(geo.lat_rad, geo.lon_rad, az, el, meas.t_rx.tow_s(), a, b)
+                * l1_scale(f);
+        }
+        let trop = if o.troposphere {
+            saastamoinen_m(geo.lat_rad, geo.height_m, el)
+        } else {
+            0.0
+        };
+        let se = el.sin().max(0.05);
+        let mut s2 = match p.code_sigma_m {
+            Some(s) => s * s,
+            None => o.sigma_a_m.powi(2) + (o.sigma_b_m / se).powi(2),
+        } * p.model.code_noise_scale.powi(2);
+        if o.use_broadcast_accuracy {
+            s2 += p.state.sisre_sigma_m.powi(2);
+        }
+        s2 += (o.iono_residual_fraction * iono).powi(2);
+        s2 += (o.tropo_residual_zenith_m / (se + 0.1)).powi(2);
+        let rr_sigma = match p.doppler_sigma_mps {
+            Some(s) => s,
+            None => o.doppler_sigma_mps * ((1.0 + 1.0 / (se * se)) / 2.0).sqrt(),
+        } * p.model.doppler_noise_scale;
+        let vs = sagnac_rotate(&p.state.vel_ecef_mps, rho / C_MPS);
+        out.push(CorrectedObs {
+            sat: p.sat,
+            sat_pos_ecef_m: rs,
+            sat_vel_ecef_mps: vs,
+            pseudorange_m: p.pr_m + C_MPS * p.dts_s - iono - trop,
+            pseudorange_sigma_m: s2.sqrt(),
+            range_rate_mps: p
+                .doppler_hz
+                .map(|d| -p.wavelength_m * d + C_MPS * p.state.clock_drift_s_s),
+            range_rate_sigma_mps: rr_sigma,
+            elevation_rad: el,
+            iono_free: p.model.iono_free,
+        });
+    }
+    out
+}
+
+#[cfg(test)]
+mod corrected_tests {
+    use super::*;
+    use crate::gnss::pvt_file::{PvtOptions, solve_obs};
+    use crate::gnss::rinex_nav::parse_nav;
+    use crate::gnss::rinex_obs::parse_obs;
+
+    /// On the real 30400920.05o: at each fix, the corrected pseudoranges minus the geometric
+    /// range from the fix are the fix's clock (to the post-fit residuals), and the range
+    /// rates minus the projected satellite velocity (station at rest) its drift.
+    #[test]
+    fn corrected_pseudoranges_are_range_plus_the_solution_clock() {
+        let obs = parse_obs(
+            include_str!("../../data/rinex/30400920.05o"),
+            "30400920.05o",
+        )
+        .unwrap();
+        let nav = parse_nav(
+            include_str!("../../data/rinex/30400920.05n"),
+            "30400920.05n",
+        )
+        .unwrap();
+        let opts = PvtOptions::l1_raw(SppOptions::default());
+        let run = solve_obs(&obs, &nav, "30400920.05n", &opts).unwrap();
+        let mut checked = 0;
+        for (sol, e) in run.solutions.iter().zip(&obs.epochs).take(40) {
+            if !sol.has_fix() {
+                continue;
+            }
+            let idx = obs.header.obs_index(GnssSystem::Gps, &["C1C", "C1"]);
+            let meas = EpochMeasurements {
+                t_rx: e.t,
+                sats: e
+                    .sats
+                    .iter()
+                    .filter(|s| s.sat.system == GnssSystem::Gps)
+                    .filter_map(|s| {
+                        Some(SatMeasurement {
+                            sat: s.sat,
+                            pseudorange_m: s.value(idx)?,
+                            doppler_hz: None,
+                        })
+                    })
+                    .collect(),
+            };
+            let c = corrected_observables(&nav, &meas, &[], &[], &opts.spp, &sol.pos_ecef_m);
+            let clock = sol.clock_bias_gps_m.unwrap();
+            for (k, sat) in sol.sats_used.iter().enumerate() {
+                let o = c.iter().find(|o| o.sat == *sat).unwrap();
+                let pred = (o.sat_pos_ecef_m - sol.pos_ecef_m).norm() + clock;
+                let d = o.pseudorange_m - pred;
+                // The solver's post-fit residual, to its iteration tolerance.
+                assert!(
+                    (d - sol.residuals_m[k]).abs() < 0.05,
+                    "{sat}: {d} vs residual {}",
+                    sol.residuals_m[k]
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked > 100, "{checked}");
+    }
+}

@@ -50,6 +50,7 @@
 
 pub mod csv_format;
 pub mod nmea_log;
+pub mod rinex_replay;
 pub mod rtklib_pos;
 
 use crate::gnss::time::GpsTime;

@@ -117,6 +117,8 @@ pub struct SimReceiver {
     last_fix_pos: Option<Vector3<f64>>,
     meas: EpochMeasurements,
     signals_meas: Vec<MeasSignal>,
+    /// `gnss.few_satellites`: only this many satellites (highest elevation) reach the solver.
+    kept: Option<usize>,
 }
 
 /// Which observables model a [`SimReceiver`] runs.
@@ -180,6 +182,7 @@ impl SimReceiver {
                 sats: Vec::with_capacity(n),
             },
             signals_meas: Vec::with_capacity(n),
+            kept: None,
         })
     }
 
@@ -265,6 +268,37 @@ impl SimReceiver {
         self.obs.tracking_mut()
     }
 
+    /// From now on only the `kept` satellites of highest elevation reach the solver (None:
+    /// all of them).
+    pub fn set_satellites_kept(&mut self, kept: Option<usize>) {
+        self.kept = kept;
+    }
+
+    /// The observables of the last solved epoch, corrected at the last fix (None before the
+    /// first fix).
+    pub fn last_observables(
+        &self,
+        t_valid_ns: u64,
+        start_week: u32,
+        start_tow_s: f64,
+    ) -> Option<navbox_protocol::GnssObservables> {
+        let r = self.last_fix_pos?;
+        let sol = self.last_solution.as_ref()?;
+        let obs = crate::gnss::spp::corrected_observables(
+            &self.nav,
+            &self.meas,
+            &self.signals_meas,
+            &[],
+            &self.spp,
+            &r,
+        );
+        let (week, tow) = crate::gps_time(start_week, start_tow_s, t_valid_ns);
+        let valid = sol.has_fix() && sol.vel_ecef_mps.is_some();
+        Some(crate::replay::rinex_replay::observables_message(
+            &obs, sol, valid, t_valid_ns, week, tow,
+        ))
+    }
+
     /// The PVT of the last observed epoch (`t_valid_ns`: its scenario time).
     pub fn solve(&mut self, t_valid_ns: u64, start_week: u32, start_tow_s: f64) -> GnssPvt {
         let pvt = self.solve_inner(t_valid_ns, start_week, start_tow_s);
@@ -300,6 +334,27 @@ impl SimReceiver {
                 carrier_hz: Some(ch.carrier_hz),
                 code_sigma_m: Some(ch.code_sigma_m),
                 doppler_sigma_mps: Some(ch.doppler_sigma_hz * C_MPS / ch.carrier_hz),
+            });
+        }
+        if let Some(k) = self.kept {
+            let mut el: Vec<(crate::gnss::SatId, f64)> = obs
+                .channels
+                .iter()
+                .filter(|c| c.pseudorange_m.is_some())
+                .map(|c| (c.sat, c.elevation_deg))
+                .collect();
+            el.sort_by(|a, b| b.1.total_cmp(&a.1));
+            el.truncate(k);
+            let mut j = 0;
+            let signals = &mut self.signals_meas;
+            self.meas.sats.retain(|m| {
+                let keep = el.iter().any(|(s, _)| *s == m.sat);
+                if !keep {
+                    signals.remove(j);
+                } else {
+                    j += 1;
+                }
+                keep
             });
         }
         let tracked = self.meas.sats.len();

@@ -34,9 +34,10 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use navbox_protocol::{
-    AIDING, Aiding, ChannelStatus, GNSS_EVENTS, GNSS_PVT, GNSS_TRACKING, GnssPvt, HEALTH, Health,
-    IMU, ImuSample, Message, Msg, NAV_SOLUTION, NavSolution, PROGRESS_GNSS, PROGRESS_IMU,
-    PROGRESS_NAV, Progress, SourceId, Topic, TrackingEvent,
+    AIDING, Aiding, ChannelStatus, GNSS_EVENTS, GNSS_OBSERVABLES, GNSS_PVT, GNSS_TRACKING,
+    GnssObservables, GnssPvt, HEALTH, Health, IMU, ImuSample, Message, Msg, NAV_SOLUTION,
+    NavSolution, PROGRESS_GNSS, PROGRESS_IMU, PROGRESS_NAV, Progress, SourceId, Topic,
+    TrackingEvent,
 };
 
 /// The name of an observer's node (distinct from every process name, so a runner's peer
@@ -192,6 +193,7 @@ observed_topics! {
     Health: Health = HEALTH => |m| Observed::Data(Msg::Health(m)),
     GnssTracking: ChannelStatus = GNSS_TRACKING => |m| Observed::Data(Msg::GnssTracking(m)),
     GnssEvents: TrackingEvent = GNSS_EVENTS => |m| Observed::Data(Msg::GnssEvents(m)),
+    GnssObservables: GnssObservables = GNSS_OBSERVABLES => |m| Observed::Data(Msg::GnssObservables(m)),
     ProgressImu: Progress = PROGRESS_IMU => progress_of(SourceId::ImuFrontend),
     ProgressNav: Progress = PROGRESS_NAV => progress_of(SourceId::NavComputer),
     ProgressGnss: Progress = PROGRESS_GNSS => progress_of(SourceId::GnssReceiver),
@@ -349,6 +351,7 @@ mod tests {
             TopicId::Health => HEALTH.max_subscribers,
             TopicId::GnssTracking => GNSS_TRACKING.max_subscribers,
             TopicId::GnssEvents => GNSS_EVENTS.max_subscribers,
+            TopicId::GnssObservables => GNSS_OBSERVABLES.max_subscribers,
         };
         for t in TopicId::ALL {
             assert!(t.consumers().len() + 2 <= data_max(t), "{t:?}");
