@@ -57,7 +57,7 @@ impl Recorder {
             file,
             type_name,
             count: 0,
-            buf: vec![0u8; 1024],
+            buf: vec![0u8; 4096],
         })
     }
 

@@ -112,6 +112,12 @@ pub struct PvtOptions {
     /// Also give each epoch's measurements corrected for a measurement-level filter
     /// ([`PvtRun::observables`]).
     pub observables: bool,
+    /// Where a satellite has no Doppler but a continuous L1 carrier at the epochs before
+    /// and after (no loss-of-lock flag, at most 3 s apart), take its range rate from the
+    /// carrier's central difference, `lambda (L(k+1) - L(k-1)) / (t(k+1) - t(k-1))` (a
+    /// u-blox RINEX from `convbin` without `-od` has no D1C). Needs the whole file (the
+    /// next epoch), so it is for replays, not for a receiver epoch by epoch.
+    pub doppler_from_carrier: bool,
 }
 
 impl Default for PvtOptions {
@@ -122,6 +128,7 @@ impl Default for PvtOptions {
             hatch: Some(HatchOptions::default()),
             smoothed_noise_floor: 0.7,
             observables: false,
+            doppler_from_carrier: false,
         }
     }
 }
@@ -342,6 +349,10 @@ fn epoch_inputs(
                 }
                 None => code_m,
             };
+            let doppler_hz = match (doppler_hz, opts.doppler_from_carrier) {
+                (None, true) => carrier_doppler_hz(obs, k, s.sat, plan),
+                (d, _) => d,
+            };
             input.meas.sats.push(SatMeasurement {
                 sat: s.sat,
                 pseudorange_m: code_m,
@@ -356,6 +367,37 @@ fn epoch_inputs(
     }
     run.plans = plans;
     out
+}
+
+/// The L1 Doppler of `sat` at epoch `k` from the carrier's central difference (see
+/// [`PvtOptions::doppler_from_carrier`]), Hz (positive approaching: RINEX phase grows with
+/// the range).
+fn carrier_doppler_hz(
+    obs: &ObsData,
+    k: usize,
+    sat: super::SatId,
+    plan: &SystemPlan,
+) -> Option<f64> {
+    let idx = plan
+        .single
+        .as_ref()
+        .and_then(|p| p.phase.as_ref())
+        .or(plan.pair.as_ref().and_then(|p| p.phase1.as_ref()))?
+        .index;
+    let at = |j: usize| {
+        let e = obs.epochs.get(j)?;
+        let s = e.sats.iter().find(|s| s.sat == sat)?;
+        let v = s.obs.get(idx).copied().flatten()?;
+        Some((e.t, v.value, v.lli.is_some_and(|l| l & 1 != 0)))
+    };
+    let (t0, l0, _) = at(k.checked_sub(1)?)?;
+    let (_, _, slip_k) = at(k)?;
+    let (t2, l2, slip_2) = at(k + 1)?;
+    let dt = t2.diff_s(t0);
+    if slip_k || slip_2 || !(dt > 0.0 && dt <= 3.0) {
+        return None;
+    }
+    Some(-(l2 - l0) / dt)
 }
 
 /// The notes of a run: per system what was used, and the smoothing.

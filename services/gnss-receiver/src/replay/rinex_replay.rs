@@ -120,6 +120,7 @@ pub fn rinex_replay(
     }
     let opts = PvtOptions {
         observables: true,
+        doppler_from_carrier: true,
         ..Default::default()
     };
     let mut run = pvt_file::solve_obs(obs, nav, nav_file, &opts)?;
