@@ -777,6 +777,10 @@ impl TopicId {
 }
 
 /// Any data message, tagged by its topic (what a runner routes between services).
+// The observables (1.6 kB) make every Msg that large: a Msg is Copy and moves through the
+// in-process queues by value; boxing would lose Copy for every topic. The copy is a few
+// hundred ns per message, far below a step.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum Msg {
     Imu(ImuSample),

@@ -1403,10 +1403,19 @@ impl IntegratedNav {
         } else {
             tr(&p.vel_cov_ecef_m2ps2)
         };
-        // The PVT is of its epoch; the filter may already be later: move the clock on.
-        let mut c = ClockStates::new(p.clock_bias_s * C, var_b, p.clock_drift_s_per_s * C, var_d);
-        c.propagate(self.last_t_ns.saturating_sub(p.header.t_valid_ns) as f64 * 1e-9);
-        self.clock = Some(c);
+        // The PVT is of its epoch; the filter and its snapshots since may be later: the
+        // clock moved on to each (so that a later roll-back finds it).
+        let e = p.header.t_valid_ns;
+        let c = ClockStates::new(p.clock_bias_s * C, var_b, p.clock_drift_s_per_s * C, var_d);
+        let at = |t: u64| {
+            let mut c = c;
+            c.propagate(t.saturating_sub(e) as f64 * 1e-9);
+            Some(c)
+        };
+        for s in self.snapshots.iter_mut().filter(|s| s.t_ns >= e) {
+            s.clock = at(s.t_ns);
+        }
+        self.clock = at(self.last_t_ns);
     }
 
     /// An epoch's observables (antenna, epoch `o.header.t_valid_ns`), arrived now: fused

@@ -68,7 +68,8 @@ fn two_satellites_beat_coasting_on_the_ins() {
             "{fused} epochs fused by measurements"
         );
         eprintln!(
-            "seed {seed}: end of the 2-satellite window: PVT-level {pvt:.2} m, measurement-level {meas:.2} m"
+            "seed {seed}: end of the 2-satellite window: PVT-level {pvt:.2} m, \
+             measurement-level (auto) {meas:.2} m"
         );
         assert!(
             meas < pvt,

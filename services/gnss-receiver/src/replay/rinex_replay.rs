@@ -128,6 +128,7 @@ pub fn rinex_replay(
         let limited = limit_satellites(obs, &run, &t_ns, few);
         run = pvt_file::solve_obs(&limited, nav, nav_file, &opts)?;
     }
+    let mut isb = None;
     let epochs = run
         .solutions
         .iter()
@@ -136,7 +137,9 @@ pub fn rinex_replay(
         .map(|((sol, o), &t)| {
             let (week, tow) = crate::gps_time(start_week, start_tow_s, t);
             let pvt = pvt_from_solution(sol, t, week, tow);
-            let msg = observables_message(o, sol, pvt.flags & pvt_flags::VALID != 0, t, week, tow);
+            isb = inter_system_bias_m(sol).or(isb);
+            let valid = pvt.flags & pvt_flags::VALID != 0;
+            let msg = observables_message(o, sol, valid, isb, t, week, tow);
             (pvt, msg)
         })
         .collect();
@@ -208,13 +211,22 @@ pub fn pvt_from_solution(sol: &EpochSolution, t_valid_ns: u64, week: u32, tow_s:
     pvt
 }
 
+/// GLONASS minus GPS receiver clock of a fix with both systems, m.
+pub fn inter_system_bias_m(sol: &EpochSolution) -> Option<f64> {
+    Some(sol.clock_bias_glo_m? - sol.clock_bias_gps_m?)
+}
+
 /// The observables message of an epoch: the corrected measurements (the highest
 /// [`MAX_OBS_SATS`] by elevation if there are more), flagged with their use in the fix.
 /// `valid_fix`: the epoch's PVT is valid (then `sats_in_fix` is its satellite count).
+/// One receiver clock for all: the GPS one. GLONASS pseudoranges have the inter-system
+/// bias `isb_glo_minus_gps_m` (of the last fix with both systems) removed, and are left out
+/// without one.
 pub fn observables_message(
     obs: &[CorrectedObs],
     sol: &EpochSolution,
     valid_fix: bool,
+    isb_glo_minus_gps_m: Option<f64>,
     t_valid_ns: u64,
     week: u32,
     tow_s: f64,
@@ -223,9 +235,13 @@ pub fn observables_message(
     m.header.t_valid_ns = t_valid_ns;
     m.gps_week = week;
     m.gps_tow_s = tow_s;
+    let isb = |o: &CorrectedObs| match o.sat.system {
+        crate::gnss::GnssSystem::Gps => Some(0.0),
+        crate::gnss::GnssSystem::Glonass => isb_glo_minus_gps_m,
+    };
     let mut order: Vec<&CorrectedObs> = obs
         .iter()
-        .filter(|o| !sol.rejected.iter().any(|(s, _)| *s == o.sat))
+        .filter(|o| !sol.rejected.iter().any(|(s, _)| *s == o.sat) && isb(o).is_some())
         .collect();
     order.sort_by(|a, b| b.elevation_rad.total_cmp(&a.elevation_rad));
     for (slot, o) in m.sats.iter_mut().zip(order.iter().take(MAX_OBS_SATS)) {
@@ -242,7 +258,7 @@ pub fn observables_message(
         *slot = SatObservation {
             sat_pos_ecef_m: o.sat_pos_ecef_m.into(),
             sat_vel_ecef_mps: o.sat_vel_ecef_mps.into(),
-            pseudorange_m: o.pseudorange_m,
+            pseudorange_m: o.pseudorange_m - isb(o).unwrap_or(0.0),
             pseudorange_sigma_m: o.pseudorange_sigma_m,
             range_rate_mps: o.range_rate_mps.unwrap_or(0.0),
             range_rate_sigma_mps: o.range_rate_sigma_mps,

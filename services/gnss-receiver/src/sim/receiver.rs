@@ -119,6 +119,8 @@ pub struct SimReceiver {
     signals_meas: Vec<MeasSignal>,
     /// `gnss.few_satellites`: only this many satellites (highest elevation) reach the solver.
     kept: Option<usize>,
+    /// GLONASS minus GPS clock of the last fix with both, m (for the observables).
+    isb_m: Option<f64>,
 }
 
 /// Which observables model a [`SimReceiver`] runs.
@@ -183,6 +185,7 @@ impl SimReceiver {
             },
             signals_meas: Vec::with_capacity(n),
             kept: None,
+            isb_m: None,
         })
     }
 
@@ -295,7 +298,7 @@ impl SimReceiver {
         let (week, tow) = crate::gps_time(start_week, start_tow_s, t_valid_ns);
         let valid = sol.has_fix() && sol.vel_ecef_mps.is_some();
         Some(crate::replay::rinex_replay::observables_message(
-            &obs, sol, valid, t_valid_ns, week, tow,
+            &obs, sol, valid, self.isb_m, t_valid_ns, week, tow,
         ))
     }
 
@@ -400,6 +403,9 @@ impl SimReceiver {
         }
         if obs.aided {
             pvt.flags |= pvt_flags::AIDED;
+        }
+        if self.kept.is_some() || self.isb_m.is_some() || sol.clock_bias_glo_m.is_some() {
+            self.isb_m = crate::replay::rinex_replay::inter_system_bias_m(&sol).or(self.isb_m);
         }
         self.last_solution = Some(sol);
         pvt
