@@ -57,7 +57,7 @@ impl Recorder {
             file,
             type_name,
             count: 0,
-            buf: vec![0u8; 1024],
+            buf: vec![0u8; 4096],
         })
     }
 
@@ -97,6 +97,7 @@ impl Recorder {
             Msg::Health(m) => self.write(m),
             Msg::GnssTracking(m) => self.write(m),
             Msg::GnssEvents(m) => self.write(m),
+            Msg::GnssObservables(m) => self.write(m),
         }
     }
 
