@@ -80,6 +80,17 @@ pub fn pvt_source(cfg: &ReceiverConfig, seed: u64) -> Result<PvtSource, ServiceE
         (GnssMode::Replay, Some(p)) => {
             let r = crate::replay::read_gnss_replay(p, cfg.start_gps_week, cfg.start_gps_tow_s)
                 .map_err(|e| ServiceError::Input(e.to_string()))?;
+            if let Some(d) = r.velocity_delay.filter(|d| d.significant) {
+                tracing::info!(
+                    "replay: the file's velocities lag its positions by {:.3} s ({:.3} -> {:.3} \
+                     m/s RMS per axis against their central differences, {} moving epochs): \
+                     replayed at their time of validity",
+                    d.delay_s,
+                    d.rms_at_tags_mps,
+                    d.rms_at_delay_mps,
+                    d.epochs
+                );
+            }
             Ok(PvtSource::replay(r))
         }
         (GnssMode::Replay, None) => Err(ServiceError::Other(

@@ -58,8 +58,9 @@ pub struct IntegrationConfig {
     pub delay_compensation: bool,
     /// How far back PVTs can be fused at their time of validity, s.
     pub history_s: f64,
-    /// Position-loop process noise, m^2/s.
-    pub pos_loop_q_m2ps: f64,
+    /// Position-loop process noise, m^2/s (unset: by the IMU, see
+    /// [`default_pos_loop_q_m2ps`]).
+    pub pos_loop_q_m2ps: Option<f64>,
     /// Use GNSS positions in the position loop.
     pub position_updates: bool,
     /// Seconds without a valid PVT after which the mode is "GNSS outage".
@@ -169,19 +170,51 @@ impl Default for ResolveContext {
     }
 }
 
-/// The INS model error added to the GNSS covariances by default, per grade:
-/// (velocity m/s, position m). Zero for the paper's tactical IMU and better (its model is
-/// the simulator's); for MEMS, the errors of a MEMS prediction that its white-noise model
-/// does not hold (vibration, scale nonlinearity, g-sensitivity, time-tag jitter): 2 cm/s
-/// and 2 cm, so RTK sigmas of 1 cm do not make the gate reject the filter's own model error.
-pub fn default_gnss_model_sigmas(grade: ImuGrade) -> (f64, f64) {
-    match grade {
-        ImuGrade::Mems => (0.02, 0.02),
-        ImuGrade::Ideal | ImuGrade::Navigation | ImuGrade::Tactical | ImuGrade::Custom => {
+/// The INS model error added to the GNSS covariances by default: (velocity m/s, position
+/// m). Zero for the paper's tactical IMU and better, simulated (its model is the
+/// simulator's). For MEMS, the errors of a MEMS prediction that its white-noise model does
+/// not hold (vibration, scale nonlinearity, g-sensitivity, time-tag jitter): 2 cm/s and
+/// 2 cm simulated, so RTK sigmas of 1 cm do not make the gate reject the filter's own model
+/// error; 5 cm/s for a replayed MEMS, a real sensor whose errors no simulator drew
+/// (measured on walk_0827: at 2-3 cm/s 10 % of its RTK velocities fail the gate in the
+/// turns, at 5 cm/s 1 %; README "Your own data").
+pub fn default_gnss_model_sigmas(ctx: &ResolveContext) -> (f64, f64) {
+    match (ctx.grade, ctx.imu_replayed) {
+        (ImuGrade::Mems, false) => (0.02, 0.02),
+        (ImuGrade::Mems, true) => (REPLAYED_MEMS_VEL_MODEL_SIGMA_MPS, 0.02),
+        (ImuGrade::Ideal | ImuGrade::Navigation | ImuGrade::Tactical | ImuGrade::Custom, _) => {
             (0.0, 0.0)
         }
     }
 }
+
+/// See [`default_gnss_model_sigmas`].
+pub const REPLAYED_MEMS_VEL_MODEL_SIGMA_MPS: f64 = 0.05;
+
+/// The position loop's process noise by default, m^2/s: how far the position integrated
+/// from the EKF's velocity wanders between fixes beyond the velocity covariance. 1e-4 for a
+/// simulated IMU (its errors are the filter's model) and any replayed IMU but MEMS; 0.1 for
+/// a replayed MEMS: its velocity between fixes is good to 0.1-0.3 m/s, not the few mm/s its
+/// covariance says, and a loop that trusts it lags 1-cm RTK fixes by decimetres
+/// (walk_0827, horizontal RMS at the fix epochs: 0.27 m at 1e-4, 0.02 m at 0.1).
+pub fn default_pos_loop_q_m2ps(ctx: &ResolveContext) -> f64 {
+    match (ctx.grade, ctx.imu_replayed) {
+        (ImuGrade::Mems, true) => REPLAYED_MEMS_POS_LOOP_Q_M2PS,
+        _ => 1e-4,
+    }
+}
+
+/// See [`default_pos_loop_q_m2ps`].
+pub const REPLAYED_MEMS_POS_LOOP_Q_M2PS: f64 = 0.1;
+
+/// Turn-on bias sigmas the filter assumes by default for a replayed MEMS (gyro rad/s,
+/// accelerometer m/s^2) where they exceed the grade's: 0.2 deg/s and 0.2 m/s^2, the
+/// consumer MEMS class (a real unit's turn-on bias, not the in-run figure of the grade's
+/// 10 deg/h and 2 mg). The EKF estimates them in the first minute of motion; with the
+/// grade's figures it is sure of biases it does not know, rejects the GNSS in the turns and
+/// "recovers" on healthy data (walk_0827: 11 recoveries with the grade's, 0 with these).
+pub const REPLAYED_MEMS_GYRO_BIAS_SIGMA_RADPS: f64 = 0.2 * std::f64::consts::PI / 180.0;
+pub const REPLAYED_MEMS_ACCEL_BIAS_SIGMA_MPS2: f64 = 0.2;
 
 impl Default for IntegrationConfig {
     fn default() -> Self {
@@ -191,7 +224,7 @@ impl Default for IntegrationConfig {
             lever_arm_body_m: [0.0; 3],
             delay_compensation: true,
             history_s: 0.5,
-            pos_loop_q_m2ps: 1e-4,
+            pos_loop_q_m2ps: None,
             position_updates: true,
             outage_after_s: 1.0,
             pos_loop_reset_after_s: 5.0,
@@ -262,7 +295,19 @@ impl IntegrationConfig {
         ctx: &ResolveContext,
     ) -> Result<ResolvedIntegration, ConfigError> {
         let ekf = self.ekf.resolve(imu)?;
-        let initial_sigmas = self.initial_sigmas.resolve(imu)?;
+        let mut initial_sigmas = self.initial_sigmas.resolve(imu)?;
+        if ctx.imu_replayed && ctx.grade == ImuGrade::Mems {
+            if self.initial_sigmas.gyro_bias_radps.is_none() {
+                initial_sigmas.gyro_bias_radps = initial_sigmas
+                    .gyro_bias_radps
+                    .max(REPLAYED_MEMS_GYRO_BIAS_SIGMA_RADPS);
+            }
+            if self.initial_sigmas.accel_bias_mps2.is_none() {
+                initial_sigmas.accel_bias_mps2 = initial_sigmas
+                    .accel_bias_mps2
+                    .max(REPLAYED_MEMS_ACCEL_BIAS_SIGMA_MPS2);
+            }
+        }
         let k = |s: &str| format!("nav.integration.{s}");
         if self
             .lever_arm_body_m
@@ -277,7 +322,10 @@ impl IntegrationConfig {
         if !(self.history_s.is_finite() && (0.0..=5.0).contains(&self.history_s)) {
             return Err(ConfigError::key(k("history_s"), "must be in [0, 5] s"));
         }
-        if !(self.pos_loop_q_m2ps.is_finite() && self.pos_loop_q_m2ps >= 0.0) {
+        let pos_loop_q_m2ps = self
+            .pos_loop_q_m2ps
+            .unwrap_or_else(|| default_pos_loop_q_m2ps(ctx));
+        if !(pos_loop_q_m2ps.is_finite() && pos_loop_q_m2ps >= 0.0) {
             return Err(ConfigError::key(
                 k("pos_loop_q_m2ps"),
                 "must be finite and >= 0",
@@ -327,7 +375,7 @@ impl IntegrationConfig {
                 ));
             }
         }
-        let (vel_model, pos_model) = default_gnss_model_sigmas(ctx.grade);
+        let (vel_model, pos_model) = default_gnss_model_sigmas(ctx);
         let mut model = [vel_model, pos_model];
         for (i, (key, v)) in [
             ("gnss_vel_model_sigma_mps", self.gnss_vel_model_sigma_mps),
@@ -392,7 +440,7 @@ impl IntegrationConfig {
             lever_arm_body_m: self.lever_arm_body_m,
             delay_compensation: self.delay_compensation,
             history_s: self.history_s,
-            pos_loop_q_m2ps: self.pos_loop_q_m2ps,
+            pos_loop_q_m2ps,
             position_updates: self.position_updates,
             outage_after_s: self.outage_after_s,
             pos_loop_reset_after_s: self.pos_loop_reset_after_s,

@@ -719,6 +719,19 @@ pub struct GnssFigures {
     /// Replayed GNSS: epochs by the file's quality (`fix`, `float`, `single`, ...,
     /// `unknown` without one; `no_fix`).
     pub quality: BTreeMap<String, u64>,
+    /// Replayed GNSS: how late the file's velocities are against its own positions, s
+    /// (`null`: no velocities, or too little motion to tell); the replay re-timed them when
+    /// `velocity_retimed` (see `gnss_receiver::replay::velocity_delay`).
+    #[serde(default)]
+    pub file_velocity_delay_s: Option<f64>,
+    /// ... the RMS per axis of the file's velocities minus its position differences at
+    /// their time tags and at that delay, m/s.
+    #[serde(default)]
+    pub file_velocity_rms_at_tags_mps: Option<f64>,
+    #[serde(default)]
+    pub file_velocity_rms_retimed_mps: Option<f64>,
+    #[serde(default)]
+    pub velocity_retimed: bool,
     /// Errors over the fixes.
     pub pos_err_m: Option<ErrStats>,
     pub vel_err_mps: Option<ErrStats>,
@@ -772,6 +785,10 @@ pub fn gnss_figures(antenna_truth: Option<AntennaTruth>, pvts: &[GnssPvt]) -> Gn
         sats_mean: mean(&sats),
         pdop_mean: mean(&pdop),
         quality: BTreeMap::new(),
+        file_velocity_delay_s: None,
+        file_velocity_rms_at_tags_mps: None,
+        file_velocity_rms_retimed_mps: None,
+        velocity_retimed: false,
         pos_err_m: (!pos.is_empty()).then(|| ErrStats::of(&pos)),
         vel_err_mps: (!vel.is_empty()).then(|| ErrStats::of(&vel)),
         pos_nees_mean: mean(&nees_pos),
@@ -1230,6 +1247,12 @@ pub fn summarise_against(
         )
     {
         gnss.quality = quality_counts(&log);
+        if let Some(d) = gnss_receiver::replay::velocity_delay::estimate(&log) {
+            gnss.file_velocity_delay_s = Some(d.delay_s);
+            gnss.file_velocity_rms_at_tags_mps = Some(d.rms_at_tags_mps);
+            gnss.file_velocity_rms_retimed_mps = Some(d.rms_at_delay_mps);
+            gnss.velocity_retimed = d.significant;
+        }
     }
     let outages = if truth.is_some() {
         outage_figures(&epochs, &pvts, sc, &|t| antenna(t).map(|a| a.0))
@@ -1339,6 +1362,19 @@ pub fn summarise_against(
             "replay.imu_csv has {} sample(s) after the run's end (duration_s = {} s): not \
              replayed",
             rc.after_end, sc.duration_s
+        ));
+    }
+    if gnss.velocity_retimed
+        && let (Some(d), Some(a), Some(b)) = (
+            gnss.file_velocity_delay_s,
+            gnss.file_velocity_rms_at_tags_mps,
+            gnss.file_velocity_rms_retimed_mps,
+        )
+    {
+        warnings.push(format!(
+            "replay.gnss_file's velocities lag its own positions by {d:.3} s (against their \
+             central differences: {a:.3} m/s RMS per axis at the time tags, {b:.3} at the \
+             delay): replayed and evaluated at their time of validity (gnss.file_velocity_delay_s)"
         ));
     }
     if sc.nav.filter == nav_computer::engine::FilterKind::Ekf && nav_fig.gnss_accepted == 0 {

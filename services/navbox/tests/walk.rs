@@ -113,15 +113,6 @@ fn every_sample(extra: &[&str]) -> Vec<String> {
     v
 }
 
-/// The gate and model-error floor that ride out this recording's GNSS velocities (they
-/// lag its positions by 0.1-0.2 s and scatter 0.09 m/s per axis about their differences,
-/// against a reported 0.05 m/s): see README "Your own data".
-const WIDE: [&str; 3] = [
-    "nav.integration.gnss_vel_model_sigma_mps=0.1",
-    "nav.integration.gnss_pos_model_sigma_m=0.05",
-    "nav.integration.ekf.nis_threshold=100.0",
-];
-
 fn check_and_report(
     w: &Walk,
     label: &str,
@@ -178,37 +169,55 @@ fn check_and_report(
     (st, e)
 }
 
-/// The full run with the defaults. Measured (README "Your own data"): aligned at 25.0 s
-/// (vector matching in the first turns; the GNSS fix, flagged aligning, before),
-/// 11 divergence recoveries (the issue's target is 0: not met with the default gate),
-/// 40 % of the velocity and 32 % of the position updates rejected.
+/// The full run with the defaults: the issue's acceptance. Measured (README "Your own
+/// data"): aligned at 25.0 s (vector matching in the first turns; the GNSS fix, flagged
+/// aligning, before), no divergence recovery, horizontal RMS at the fix epochs about 2 cm.
+/// What it rests on: the file's velocities re-timed (they lag its positions by 0.14 s), a
+/// replayed MEMS's turn-on biases taken as consumer-class, its position loop following the
+/// fixes (`nav_computer::integrated::REPLAYED_MEMS_*`).
 #[test]
-fn the_walk_with_defaults_gives_a_valid_solution_from_the_first_sample() {
+fn the_walk_with_defaults_follows_its_fixes_without_a_recovery() {
     let w = run(&every_sample(&[]));
     let (st, e) = check_and_report(&w, "defaults");
-    // What the defaults achieve, with a margin: not yet the issue's acceptance.
-    assert!(st.divergences <= 16, "recoveries {}", st.divergences);
-    assert!(
-        rms(&e.aligning) <= 0.10,
-        "aligning RMS {}",
-        rms(&e.aligning)
-    );
-}
-
-/// With a gate and model-error floor wide enough for this file's velocities: no
-/// recovery, every update taken. Measured: 0 recoveries; horizontal RMS at the fix epochs
-/// and float epochs as printed (README).
-#[test]
-fn the_walk_with_a_wide_gate_has_no_recovery() {
-    let w = run(&every_sample(&WIDE));
-    let (st, e) = check_and_report(&w, "wide gate");
-    assert_eq!(st.divergences, 0);
-    assert!(rms(&e.fix) <= WALK_FIX_RMS_M, "fix RMS {}", rms(&e.fix));
+    assert_eq!(st.divergences, 0, "recoveries on healthy data");
+    assert!(rms(&e.fix) <= 0.05, "fix RMS {}", rms(&e.fix));
     assert!(
         rms(&e.float) <= WALK_FLOAT_RMS_M,
         "float RMS {}",
         rms(&e.float)
     );
+    assert!(
+        rms(&e.aligning) <= 0.10,
+        "aligning RMS {}",
+        rms(&e.aligning)
+    );
+    // Nearly every update taken: the gate follows the data, not the other way round.
+    let vel_total = st.vel_updates + st.vel_rejected_chi2;
+    assert!(
+        st.vel_rejected_chi2 * 20 <= vel_total,
+        "velocity rejected {}/{vel_total}",
+        st.vel_rejected_chi2
+    );
+    assert!(st.pos_rejected_chi2 * 20 <= st.pos_updates + st.pos_rejected_chi2);
+}
+
+/// The file's velocities lag its positions (RTKLIB's kinematic velocity): the replay
+/// finds 0.14 s and re-times them, which takes their disagreement with the positions' own
+/// differences from about 0.1 to about 0.04 m/s per axis.
+#[test]
+fn the_files_velocity_delay_is_found_and_removed() {
+    let sc = scenario(&[]);
+    let r = gnss_receiver::replay::read_gnss_replay(
+        &data_dir().join("gnss_1730_sf.pos"),
+        sc.start.gps_week,
+        sc.start.gps_tow_s,
+    )
+    .unwrap();
+    let d = r.velocity_delay.expect("an estimate: the walk moves");
+    println!("{d:?}");
+    assert!(d.significant);
+    assert!((0.12..=0.16).contains(&d.delay_s), "{d:?}");
+    assert!(d.rms_at_delay_mps < 0.5 * d.rms_at_tags_mps, "{d:?}");
 }
 
 /// A simulated 10-s outage in the fixed part of the walk (the epochs removed from the
@@ -246,7 +255,7 @@ fn a_ten_second_outage_in_the_fixed_part_is_coasted_and_measured() {
             .collect();
         let pos = dir.join(format!("outage-{t0}.pos"));
         std::fs::write(&pos, kept).unwrap();
-        let mut set = every_sample(&WIDE);
+        let mut set = every_sample(&[]);
         set.push(format!("replay.gnss_file=\"{}\"", pos.display()));
         let w = run(&set);
         let st = w.run.integration().expect("EKF");
@@ -285,10 +294,9 @@ fn a_ten_second_outage_in_the_fixed_part_is_coasted_and_measured() {
 /// 10-s windows of fix epochs, walking (the first at 40 s, the second at 60 s).
 const OUTAGES_S: [(f64, f64); 2] = [(40.0, 50.0), (60.0, 70.0)];
 
-/// Bounds measured on the recording with the wide gate (README "Your own data"), with a
-/// margin: the issue's targets are 0.05 m at the fix epochs and 1 m after a 10-s outage.
-const WALK_FIX_RMS_M: f64 = 0.45;
-const WALK_FLOAT_RMS_M: f64 = 0.75;
-/// A 10-s GNSS outage in the fixed part: the horizontal error at its end (measured 5.0 m
-/// at 40-50 s and 10.0 m at 60-70 s, wide gate; the issue's 1 m is not met).
-const WALK_OUTAGE_END_M: f64 = 15.0;
+/// Float epochs with the defaults: measured 0.037 m RMS (0.10 with a margin).
+const WALK_FLOAT_RMS_M: f64 = 0.10;
+/// A 10-s GNSS outage in the fixed part: the horizontal error at its end. Measured with
+/// the defaults 3.0 m at 40-50 s and 2.0 m at 60-70 s (5.0 and 10.0 before the replayed-
+/// MEMS defaults); the issue's 1 m is not met by a hand-held consumer MEMS coasting 10 s.
+const WALK_OUTAGE_END_M: f64 = 5.0;

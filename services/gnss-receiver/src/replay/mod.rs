@@ -52,6 +52,7 @@ pub mod csv_format;
 pub mod nmea_log;
 pub mod rinex_replay;
 pub mod rtklib_pos;
+pub mod velocity_delay;
 
 use crate::gnss::time::GpsTime;
 use nalgebra::{Matrix3, Vector3};
@@ -774,6 +775,9 @@ pub struct GnssReplay {
     pub sigmas_defaulted: usize,
     /// Fixes with a quality (so floored sigmas).
     pub with_quality: usize,
+    /// The delay of the file's velocities against its positions, where it could be told
+    /// ([`velocity_delay`]); re-timed if significant.
+    pub velocity_delay: Option<velocity_delay::VelocityDelay>,
 }
 
 /// Reads a PVT file for `gnss.mode = "replay"`, detecting its format.
@@ -838,8 +842,12 @@ fn pos_cov_for_filter(f: &GnssFix, c: &Matrix3<f64>) -> (Matrix3<f64>, bool) {
 /// Turns epochs into the receiver's PVTs: sigmas floored or defaulted by quality, missing
 /// velocity components differenced from the neighbouring fixes (central where both
 /// neighbours are within [`GAP_FACTOR`] median intervals, one-sided at an end or a gap,
-/// [`UNKNOWN_VEL_SIGMA_MPS`] for an isolated fix).
+/// [`UNKNOWN_VEL_SIGMA_MPS`] for an isolated fix). The file's velocities are first moved to
+/// their time of validity where they measurably lag its positions ([`velocity_delay`]).
 pub fn replay_from_log(log: &GnssLog) -> GnssReplay {
+    let mut aligned = log.clone();
+    let velocity_delay = velocity_delay::align(&mut aligned);
+    let log = &aligned;
     let max_dt = if log.nominal_dt_s.is_finite() {
         GAP_FACTOR * log.nominal_dt_s
     } else {
@@ -860,6 +868,7 @@ pub fn replay_from_log(log: &GnssLog) -> GnssReplay {
         velocities_differenced: 0,
         sigmas_defaulted: 0,
         with_quality: 0,
+        velocity_delay,
     };
     // Position covariances once.
     let covs: Vec<(Matrix3<f64>, Matrix3<f64>, bool)> = fixes
@@ -1007,6 +1016,8 @@ pub struct ReferenceTrajectory {
     pub gaps: Vec<(f64, f64)>,
     /// Rows rejected while reading (duplicates, backwards, bad checksums).
     pub rejected: RejectCounts,
+    /// The delay of the file's velocities found (and removed if significant).
+    pub velocity_delay: Option<velocity_delay::VelocityDelay>,
 }
 
 impl ReferenceTrajectory {
@@ -1037,8 +1048,12 @@ impl ReferenceTrajectory {
     }
 }
 
-/// The reference trajectory of a log's fixes.
+/// The reference trajectory of a log's fixes, its velocities at their time of validity
+/// (as the replay re-times them: [`velocity_delay`]).
 pub fn reference_from_log(log: &GnssLog) -> ReferenceTrajectory {
+    let mut aligned = log.clone();
+    let velocity_delay = velocity_delay::align(&mut aligned);
+    let log = &aligned;
     let points: Vec<ReferencePoint> = log
         .epochs
         .iter()
@@ -1071,6 +1086,7 @@ pub fn reference_from_log(log: &GnssLog) -> ReferenceTrajectory {
         max_interval_s,
         gaps,
         rejected: log.rejected,
+        velocity_delay,
     }
 }
 
