@@ -12,7 +12,9 @@ use navbox_common::fsutil::{AtomicFile, write_atomic};
 use navbox_common::report::{LatencySummary, ProcessReport, TopicCounters};
 use navbox_common::time::Mode;
 use navbox_common::units::RAD_TO_ARCMIN;
-use navbox_protocol::{GnssPvt, IMU, ImuSample, NAV_SOLUTION, NavSolution, fix_type, pvt_flags};
+use navbox_protocol::{
+    GnssPvt, IMU, ImuSample, NAV_SOLUTION, NavSolution, fix_type, nav_mode, pvt_flags,
+};
 use navbox_runtime::record::{read_recording, recording_path, stream_digest};
 use navbox_trajectory::Trajectory;
 use serde::{Deserialize, Serialize};
@@ -133,17 +135,30 @@ pub fn evaluate(traj: &dyn Trajectory, sols: &[NavSolution]) -> Vec<EpochError> 
 
 /// Errors of every nav solution against `truth`, at the epochs where it has a value. Against
 /// a reference of another point than the IMU the solution is moved to that point first.
+/// Errors are judged from the first valid solution: one initialising (`nav_mode`
+/// 0: no fix yet, the filter not started) is no position and has none; one aligning (4, the
+/// GNSS fix) has no attitude error.
 pub fn evaluate_against(truth: &Truth, sols: &[NavSolution]) -> Vec<EpochError> {
     let point = truth.point_body_m();
     sols.iter()
+        .filter(|s| s.mode != nav_mode::INITIALISING)
         .filter_map(|s| {
             let t_s = s.header.t_valid_ns as f64 * 1e-9;
             let tr = truth.at(t_s)?;
             let geo = ecef_to_geodetic(&tr.pos_ecef_m);
             let c_e_n = c_ned_to_ecef(geo.lat_rad, geo.lon_rad).transpose();
             let q_nav = q_of(&s.q_body_to_ecef);
-            let pos = Vector3::from(s.pos_ecef_m) + q_nav * point;
-            let dq = tr.q_body_to_ecef.map(|q| q_nav * q.inverse());
+            // An aligning solution is the GNSS fix: of the antenna already (a reference is
+            // of the antenna too; a simulated truth of the IMU then differs by the lever arm).
+            let pos = if s.mode == nav_mode::ALIGNING {
+                Vector3::from(s.pos_ecef_m)
+            } else {
+                Vector3::from(s.pos_ecef_m) + q_nav * point
+            };
+            let dq = tr
+                .q_body_to_ecef
+                .filter(|_| s.mode != nav_mode::ALIGNING)
+                .map(|q| q_nav * q.inverse());
             Some(EpochError {
                 att_err_about_body_x_rad: tr
                     .q_body_to_ecef
@@ -298,19 +313,21 @@ impl NavEvaluation {
 }
 
 /// One row of `nav.csv` (10 Hz): the solution, and truth and errors where there is a truth
-/// (empty fields otherwise).
+/// (empty fields otherwise). A solution that is not one (`mode` 0, initialising: no fix yet,
+/// the filter not started) has empty position, velocity and attitude; an aligning one
+/// (`mode` 4: the GNSS fix) an empty attitude.
 #[derive(Debug, Serialize)]
 struct NavCsvRow {
     t_s: f64,
-    pos_ecef_x_m: f64,
-    pos_ecef_y_m: f64,
-    pos_ecef_z_m: f64,
-    vel_ecef_x_mps: f64,
-    vel_ecef_y_mps: f64,
-    vel_ecef_z_mps: f64,
-    roll_deg: f64,
-    pitch_deg: f64,
-    yaw_deg: f64,
+    pos_ecef_x_m: Option<f64>,
+    pos_ecef_y_m: Option<f64>,
+    pos_ecef_z_m: Option<f64>,
+    vel_ecef_x_mps: Option<f64>,
+    vel_ecef_y_mps: Option<f64>,
+    vel_ecef_z_mps: Option<f64>,
+    roll_deg: Option<f64>,
+    pitch_deg: Option<f64>,
+    yaw_deg: Option<f64>,
     true_pos_ecef_x_m: Option<f64>,
     true_pos_ecef_y_m: Option<f64>,
     true_pos_ecef_z_m: Option<f64>,
@@ -399,17 +416,21 @@ pub fn write_nav_csv(
             let tv = e.and_then(|e| e.true_vel_ecef_mps);
             let ep = e.map(|e| e.pos_err_ned_m);
             let ev = e.and_then(|e| e.vel_err_ned_mps);
+            let valid = s.mode != nav_mode::INITIALISING;
+            let att_valid = valid && s.mode != nav_mode::ALIGNING;
+            let pv = |x: f64| valid.then_some(x);
+            let av = |x: f64| att_valid.then_some(x.to_degrees());
             w.serialize(NavCsvRow {
                 t_s,
-                pos_ecef_x_m: p.x,
-                pos_ecef_y_m: p.y,
-                pos_ecef_z_m: p.z,
-                vel_ecef_x_mps: v.x,
-                vel_ecef_y_mps: v.y,
-                vel_ecef_z_mps: v.z,
-                roll_deg: r.to_degrees(),
-                pitch_deg: pi.to_degrees(),
-                yaw_deg: y.to_degrees(),
+                pos_ecef_x_m: pv(p.x),
+                pos_ecef_y_m: pv(p.y),
+                pos_ecef_z_m: pv(p.z),
+                vel_ecef_x_mps: pv(v.x),
+                vel_ecef_y_mps: pv(v.y),
+                vel_ecef_z_mps: pv(v.z),
+                roll_deg: av(r),
+                pitch_deg: av(pi),
+                yaw_deg: av(y),
                 true_pos_ecef_x_m: tp.map(|v| v.x),
                 true_pos_ecef_y_m: tp.map(|v| v.y),
                 true_pos_ecef_z_m: tp.map(|v| v.z),

@@ -20,7 +20,11 @@ fn data_dir() -> PathBuf {
 }
 
 fn scenario(set: &[String]) -> Scenario {
-    load(data_dir().join("walk.toml").to_str().unwrap(), set).expect("walk scenario")
+    scenario_file("walk.toml", set)
+}
+
+fn scenario_file(file: &str, set: &[String]) -> Scenario {
+    load(data_dir().join(file).to_str().unwrap(), set).expect("walk scenario")
 }
 
 /// Fix or float at `t_s`: the quality of the reference epochs on both sides (`None` where
@@ -52,7 +56,11 @@ struct Walk {
 }
 
 fn run(set: &[String]) -> Walk {
-    let sc = scenario(set);
+    run_file("walk.toml", set)
+}
+
+fn run_file(file: &str, set: &[String]) -> Walk {
+    let sc = scenario_file(file, set);
     let run = run_in_process(&sc).expect("run");
     let reference = gnss_receiver::replay::read_reference(
         &data_dir().join("gnss_1730_sf.pos"),
@@ -289,6 +297,56 @@ fn a_ten_second_outage_in_the_fixed_part_is_coasted_and_measured() {
         );
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The walk through `gnss.mode = "rinex"` (navbox's solver on the RINEX of the u-blox log,
+/// 4 GPS satellites): it runs, its solution is valid from the first fix (aligning, then
+/// integrated), and in a simulated 2-satellite window the measurement-level update
+/// (`nav.gnss_update = "auto"`: each pseudorange and range rate with the receiver clock as
+/// states) ends closer to the RTK reference than the PVT-level filter, which coasts.
+/// Measured: 95-110 s: PVT-level 24.6 m, measurement-level 12.5 m at the window's end.
+#[test]
+fn the_walk_through_rinex_runs_and_two_satellites_beat_coasting() {
+    let window = |upd: &str| {
+        vec![
+            format!("nav.gnss_update=\"{upd}\""),
+            "gnss.few_satellites=[{start_s=95.0, end_s=110.0, keep=2}]".to_string(),
+        ]
+    };
+    let mut end = Vec::new();
+    for upd in ["pvt", "auto"] {
+        let w = run_file("walk_rinex.toml", &window(upd));
+        let st = w.run.integration().expect("EKF");
+        let started = st.started_s.expect("the filter aligned");
+        assert!(started < 95.0, "{upd}: aligned at {started} s");
+        // Nothing before the first fix, the fix while aligning: never a placeholder position.
+        let modes: Vec<u32> = w.epochs.iter().map(|e| e.nav.mode).collect();
+        assert!(
+            modes.iter().all(|m| matches!(
+                *m,
+                nav_mode::ALIGNING | nav_mode::INTEGRATED | nav_mode::GNSS_OUTAGE
+            )),
+            "{upd}: an invalid solution was evaluated"
+        );
+        let worst = w.epochs.iter().map(horizontal).fold(0.0, f64::max);
+        assert!(worst < 60.0, "{upd}: {worst} m off the RTK reference");
+        let e = w
+            .epochs
+            .iter()
+            .filter(|e| (109.8..110.0).contains(&e.t_s))
+            .map(horizontal)
+            .fold(0.0, f64::max);
+        println!(
+            "rinex, {upd}: aligned at {started:.1} s, 2-satellite window 95-110 s: {e:.2} m at its end"
+        );
+        end.push(e);
+    }
+    assert!(
+        end[1] < 0.75 * end[0],
+        "measurement-level {} m vs PVT-level {} m",
+        end[1],
+        end[0]
+    );
 }
 
 /// 10-s windows of fix epochs, walking (the first at 40 s, the second at 60 s).

@@ -54,7 +54,11 @@ pub struct VelocityDelay {
 fn fixes(log: &GnssLog) -> Vec<(f64, Vector3<f64>, Option<Vector3<f64>>)> {
     log.epochs
         .iter()
-        .filter_map(|e| e.fix.as_ref().map(|f| (e.t_s, f.pos_ecef_m, f.vel_ecef_mps)))
+        .filter_map(|e| {
+            e.fix
+                .as_ref()
+                .map(|f| (e.t_s, f.pos_ecef_m, f.vel_ecef_mps))
+        })
         .collect()
 }
 
@@ -117,16 +121,15 @@ pub fn estimate(log: &GnssLog) -> Option<VelocityDelay> {
     }
     let mse = |tau: f64| -> f64 {
         cd.iter()
-            .map(|(t, v)| {
-                (velocity_at(&f, t + tau, max_dt).expect("covered") - v).norm_squared()
-            })
+            .map(|(t, v)| (velocity_at(&f, t + tau, max_dt).expect("covered") - v).norm_squared())
             .sum::<f64>()
             / (3 * cd.len()) as f64
     };
     let at_tags = mse(0.0);
-    let (best_i, best) = (0..=steps)
-        .map(|i| (i, mse(i as f64 * DELAY_STEP_S)))
-        .fold((0, f64::INFINITY), |acc, x| if x.1 < acc.1 { x } else { acc });
+    let (best_i, best) = (0..=steps).map(|i| (i, mse(i as f64 * DELAY_STEP_S))).fold(
+        (0, f64::INFINITY),
+        |acc, x| if x.1 < acc.1 { x } else { acc },
+    );
     let delay_s = best_i as f64 * DELAY_STEP_S;
     Some(VelocityDelay {
         delay_s,
