@@ -70,6 +70,18 @@ pub enum PvtSource {
     },
 }
 
+/// A no-fix PVT at `p`'s epoch (time of validity, GPS week and second kept).
+fn no_fix_like(p: &GnssPvt) -> GnssPvt {
+    let mut q = GnssPvt {
+        fix_type: fix_type::NONE,
+        ..Default::default()
+    };
+    q.header = p.header;
+    q.gps_week = p.gps_week;
+    q.gps_tow_s = p.gps_tow_s;
+    q
+}
+
 impl PvtSource {
     pub fn noise(cfg: &GnssConfig, seed: u64) -> Self {
         PvtSource::Noise {
@@ -79,18 +91,34 @@ impl PvtSource {
         }
     }
 
-    pub fn replay(r: replay::GnssReplay) -> Self {
-        PvtSource::Replay {
-            pvts: r.pvts,
-            next: 0,
+    /// A replayed PVT file. The configured outages (`gnss.outages_s`, as in a simulated
+    /// receiver) blank the file's epochs inside them: each becomes a no-fix PVT at its own
+    /// time of validity, so a user tries an outage on a recording without editing it.
+    pub fn replay(r: replay::GnssReplay, cfg: &GnssConfig) -> Self {
+        let mut pvts = r.pvts;
+        for p in pvts
+            .iter_mut()
+            .filter(|p| cfg.in_outage(p.header.t_valid_ns))
+        {
+            *p = no_fix_like(p);
         }
+        PvtSource::Replay { pvts, next: 0 }
     }
 
-    pub fn rinex(r: replay::rinex_replay::RinexReplay) -> Self {
-        PvtSource::Rinex {
-            epochs: r.epochs,
-            next: 0,
+    /// A solved RINEX file; the configured outages blank its epochs as in [`Self::replay`]
+    /// (no fix, no observables).
+    pub fn rinex(r: replay::rinex_replay::RinexReplay, cfg: &GnssConfig) -> Self {
+        let mut epochs = r.epochs;
+        for (p, o) in epochs
+            .iter_mut()
+            .filter(|(p, _)| cfg.in_outage(p.header.t_valid_ns))
+        {
+            *p = no_fix_like(p);
+            let header = o.header;
+            *o = navbox_protocol::GnssObservables::default();
+            o.header = header;
         }
+        PvtSource::Rinex { epochs, next: 0 }
     }
 
     /// The observables of the epoch the last [`PvtSource::step`] returned a PVT for, where

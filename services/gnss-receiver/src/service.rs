@@ -91,7 +91,7 @@ pub fn pvt_source(cfg: &ReceiverConfig, seed: u64) -> Result<PvtSource, ServiceE
                     d.epochs
                 );
             }
-            Ok(PvtSource::replay(r))
+            Ok(PvtSource::replay(r, &cfg.gnss))
         }
         (GnssMode::Replay, None) => Err(ServiceError::Other(
             "gnss.mode = \"replay\" needs replay.gnss_file".into(),
@@ -112,7 +112,7 @@ pub fn pvt_source(cfg: &ReceiverConfig, seed: u64) -> Result<PvtSource, ServiceE
                 for n in &r.notes {
                     tracing::info!("rinex: {n}");
                 }
-                Ok(PvtSource::rinex(r))
+                Ok(PvtSource::rinex(r, &cfg.gnss))
             }
             _ => Err(ServiceError::Other(
                 "gnss.mode = \"rinex\" needs replay.rinex_obs and replay.rinex_nav".into(),

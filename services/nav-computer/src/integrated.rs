@@ -529,6 +529,25 @@ pub struct RecoveryEvent {
     pub realigned: bool,
     /// Sensor-error elements reset (not credible).
     pub sensor_errors_reset: u32,
+    /// The evidence it acted on, as the detector saw it at that epoch.
+    #[serde(default)]
+    pub evidence: RecoveryEvidence,
+}
+
+/// What a divergence detector had seen when it fired: a diverged filter shows a run of
+/// rejections and a high mean NIS together; a mis-modelled measurement noise shows isolated
+/// rejections with a mean NIS near its 3.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecoveryEvidence {
+    /// GNSS velocities rejected in a row, and for how long, s.
+    pub velocity_rejected_run: u32,
+    pub velocity_rejected_for_s: f64,
+    /// The NIS of the last GNSS velocity (3 dof) and its 10-s mean (each capped at 100).
+    pub last_velocity_nis: f64,
+    pub velocity_nis_mean: f64,
+    /// Position-loop restarts so far.
+    pub position_restarts: u64,
 }
 
 /// At most this many recovery events are kept (the counters are exact).
@@ -627,6 +646,8 @@ pub struct IntegratedNav {
     vel_rejected_since_ns: Option<u64>,
     vel_rejected_run: u32,
     nis_mean: f64,
+    /// The NIS of the last GNSS velocity update tried.
+    last_vel_nis: f64,
     last_fused_ns: Option<u64>,
     last_pos_reset_ns: Option<u64>,
     realign_pending: bool,
@@ -779,6 +800,7 @@ impl IntegratedNav {
             fixes_len: 0,
             vel_rejected_since_ns: None,
             vel_rejected_run: 0,
+            last_vel_nis: 0.0,
             nis_mean: 3.0,
             last_fused_ns: None,
             last_pos_reset_ns: None,
@@ -1473,6 +1495,15 @@ impl IntegratedNav {
         let l = lever(&self.cfg);
         let omega = self.omega_eb_body;
         let initial_sigmas = self.cfg.initial_sigmas;
+        let evidence = RecoveryEvidence {
+            velocity_rejected_run: self.vel_rejected_run,
+            velocity_rejected_for_s: self
+                .vel_rejected_since_ns
+                .map_or(0.0, |t| e.saturating_sub(t) as f64 * 1e-9),
+            last_velocity_nis: self.last_vel_nis,
+            velocity_nis_mean: self.nis_mean,
+            position_restarts: self.stats.pos_resets,
+        };
         let Phase::Running(ekf) = &mut self.phase else {
             return;
         };
@@ -1540,6 +1571,7 @@ impl IntegratedNav {
                 cause,
                 realigned: align.is_some(),
                 sensor_errors_reset: reset as u32,
+                evidence,
             });
         }
         tracing::warn!(
@@ -1547,6 +1579,10 @@ impl IntegratedNav {
             cause = ?cause,
             realigned = align.is_some(),
             sensor_errors_reset = reset,
+            velocity_rejected_run = evidence.velocity_rejected_run,
+            velocity_rejected_for_s = evidence.velocity_rejected_for_s,
+            last_velocity_nis = evidence.last_velocity_nis,
+            velocity_nis_mean = evidence.velocity_nis_mean,
             "filter diverged: re-initialised from the GNSS fix"
         );
     }
@@ -1789,6 +1825,7 @@ impl IntegratedNav {
             self.vel_rejected_run = 0;
         }
         let alpha = (dt_s / NIS_TIME_CONSTANT_S).min(1.0);
+        self.last_vel_nis = out.nis;
         self.nis_mean += alpha * (out.nis.min(100.0) - self.nis_mean);
         if self.nis_mean.is_nan() {
             self.nis_mean = 100.0;

@@ -999,6 +999,7 @@ impl Summary {
                     cause: nav_computer::integrated::DivergenceCause::VelocityRejected,
                     realigned: false,
                     sensor_errors_reset: 0,
+                    evidence: Default::default(),
                 }],
                 ..Default::default()
             },

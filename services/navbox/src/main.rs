@@ -24,6 +24,17 @@ enum Cmd {
     Run(RunArgs),
     /// Monte Carlo: N seeds in process (no shared memory) on all cores; writes mc.json.
     Mc(McArgs),
+    /// Merge the mc.json of a campaign's shards (`navbox mc --shard i/N`) into one mc.json,
+    /// recomputed from the per-run records (byte-identical to the unsharded run); refuses
+    /// shards of another navbox, scenario or campaign and names missing seeds and shards.
+    Merge {
+        /// The shards' output directories or mc.json files.
+        #[arg(required = true)]
+        shards: Vec<PathBuf>,
+        /// Output directory for the merged mc.json.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Soak: the three processes for hours under a repeating cycle of jamming and outages,
     /// evaluated as they run; writes soak.json, summary.txt and plots (exit status 1 when a
     /// criterion fails, or the soak did not complete).
@@ -310,6 +321,10 @@ struct McArgs {
     /// Worker threads (default: the number of cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// Run only shard i of N (0-based): the seeds seed0 + k with k mod N = i, the same
+    /// whatever runs them; `navbox merge` joins the shards' outputs.
+    #[arg(long, value_name = "i/N")]
+    shard: Option<navbox::mc::Shard>,
     /// Output directory (default: navbox-out/<scenario>-mc).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -1009,65 +1024,52 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
                 .unwrap_or_else(|| PathBuf::from("navbox-out").join(format!("{}-mc", sc.name)));
             std::fs::create_dir_all(&out)
                 .with_context(|| format!("--out {}: cannot create it", out.display()))?;
+            let seeds = match a.shard {
+                Some(sh) => sh.seeds(seed0, a.runs),
+                None => (0..a.runs as u64).map(|k| seed0 + k).collect(),
+            };
             let t0 = std::time::Instant::now();
             let term = navbox_runtime::process::install_termination_handler();
-            let runs = navbox::mc::monte_carlo(&sc, a.runs, seed0, threads, true, &term)?;
+            let runs = navbox::mc::monte_carlo_seeds(&sc, &seeds, threads, true, &term)?;
             let wall = t0.elapsed().as_secs_f64();
-            let j = navbox::mc::mc_json(&sc, &runs, wall);
+            let campaign = navbox::mc::campaign(&sc, seed0, a.runs);
+            let j = navbox::mc::mc_json(&sc, &campaign, a.shard, &runs);
             let path = out.join("mc.json");
             navbox_common::fsutil::write_atomic(
                 &path,
                 serde_json::to_string_pretty(&j)?.as_bytes(),
             )?;
             say!(
-                "navbox mc: {} runs of {} ({} s each) in {:.1} s on {} threads",
+                "navbox mc: {} runs of {} ({} s each) in {:.1} s on {} threads{}",
                 runs.len(),
                 sc.name,
                 sc.duration_s,
                 wall,
-                threads
+                threads,
+                a.shard
+                    .map(|s| format!(", shard {}/{} of {} runs", s.index, s.count, a.runs))
+                    .unwrap_or_default()
             );
-            // Each error block's headline statistic over runs: the error at the end for
-            // free-inertial runs and outages, the p95 over time for the integrated phase.
-            let stat_of = |block: &str| match block {
-                "free_inertial" | "outage" => "final",
-                _ => "p95",
-            };
-            if let Some(serde_json::Value::Object(blocks)) = j.pointer("/errors") {
-                for (block, v) in blocks {
-                    let stat = stat_of(block);
-                    for (k, unit) in [
-                        ("pos_m", "m"),
-                        ("vel_mps", "m/s"),
-                        ("att_arcmin", "arcmin"),
-                        ("att_pivot_axis_arcmin", "arcmin"),
-                    ] {
-                        let g = |p: &str| {
-                            v.pointer(&format!("/{k}/{stat}/{p}"))
-                                .and_then(|v| v.as_f64())
-                                .unwrap_or(f64::NAN)
-                        };
-                        say!(
-                            "  {block}.{k}.{stat}: p50 {:>10.4}  p95 {:>10.4}  max {:>10.4} {unit}",
-                            g("p50"),
-                            g("p95"),
-                            g("max")
-                        );
-                    }
-                }
-            }
-            for p in ["convergence_s", "sensor_errors/gyro_bias_radps/final"] {
-                if let Some(v) = j.pointer(&format!("/{p}")) {
-                    let g = |s: &str| v.get(s).and_then(|x| x.as_f64()).unwrap_or(f64::NAN);
-                    say!(
-                        "  {}: p50 {:.4e}  p95 {:.4e}  max {:.4e}",
-                        p.replace('/', "."),
-                        g("p50"),
-                        g("p95"),
-                        g("max")
-                    );
-                }
-            }
+            mc_report(&j);
+            say!("  written {}", path.display());
+            Ok(())
+        }
+        Cmd::Merge { shards, out } => {
+            let j = navbox::mc::merge(&shards)?;
+            std::fs::create_dir_all(&out)
+                .with_context(|| format!("--out {}: cannot create it", out.display()))?;
+            let path = out.join("mc.json");
+            navbox_common::fsutil::write_atomic(
+                &path,
+                serde_json::to_string_pretty(&j)?.as_bytes(),
+            )?;
+            say!(
+                "navbox merge: {} shard file(s), {} runs of {}",
+                shards.len(),
+                j["runs"].as_array().map_or(0, |r| r.len()),
+                j["scenario"].as_str().unwrap_or("?")
+            );
+            mc_report(&j);
             say!("  written {}", path.display());
             Ok(())
         }
@@ -1374,4 +1376,49 @@ fn error_chain(e: &anyhow::Error) -> String {
         text.push_str(&c);
     }
     text
+}
+
+/// The headline figures of an `mc.json` (a run's or a merge's), printed.
+fn mc_report(j: &serde_json::Value) {
+    // Each error block's headline statistic over runs: the error at the end for
+    // free-inertial runs and outages, the p95 over time for the integrated phase.
+    let stat_of = |block: &str| match block {
+        "free_inertial" | "outage" => "final",
+        _ => "p95",
+    };
+    if let Some(serde_json::Value::Object(blocks)) = j.pointer("/errors") {
+        for (block, v) in blocks {
+            let stat = stat_of(block);
+            for (k, unit) in [
+                ("pos_m", "m"),
+                ("vel_mps", "m/s"),
+                ("att_arcmin", "arcmin"),
+                ("att_pivot_axis_arcmin", "arcmin"),
+            ] {
+                let g = |p: &str| {
+                    v.pointer(&format!("/{k}/{stat}/{p}"))
+                        .and_then(|v| v.as_f64())
+                        .unwrap_or(f64::NAN)
+                };
+                say!(
+                    "  {block}.{k}.{stat}: p50 {:>10.4}  p95 {:>10.4}  max {:>10.4} {unit}",
+                    g("p50"),
+                    g("p95"),
+                    g("max")
+                );
+            }
+        }
+    }
+    for p in ["convergence_s", "sensor_errors/gyro_bias_radps/final"] {
+        if let Some(v) = j.pointer(&format!("/{p}")) {
+            let g = |s: &str| v.get(s).and_then(|x| x.as_f64()).unwrap_or(f64::NAN);
+            say!(
+                "  {}: p50 {:.4e}  p95 {:.4e}  max {:.4e}",
+                p.replace('/', "."),
+                g("p50"),
+                g("p95"),
+                g("max")
+            );
+        }
+    }
 }

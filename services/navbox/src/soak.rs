@@ -229,8 +229,9 @@ pub struct NavFigures {
     /// aided threshold, and `settle_s` after each), m.
     pub pos_err_max_m: f64,
     pub pos_err_rms_m: f64,
-    /// Over every solution, m.
+    /// Over every valid solution (not initialising: no fix yet), m.
     pub pos_err_max_all_m: f64,
+    /// Every solution received (valid or not).
     pub solutions: u64,
     /// Solutions held to the bound.
     pub solutions_checked: u64,
@@ -690,6 +691,7 @@ impl<'a> Monitor<'a> {
             }
             batch.push(m);
         }
+        self.report.nav.solutions += batch.len() as u64;
         for e in evaluate(self.traj.as_ref(), &batch) {
             // (1 us of slack: 240.00000000000003 s is the solution of 240 s.)
             while e.t_s > self.interval_end_s + 1e-6 {
@@ -706,7 +708,6 @@ impl<'a> Monitor<'a> {
             self.acc.sq_sum += err * err;
             self.acc.max = self.acc.max.max(err);
             let nav = &mut self.report.nav;
-            nav.solutions += 1;
             nav.pos_err_max_all_m = nav.pos_err_max_all_m.max(err);
             let b = &self.req.bounds;
             if e.t_s >= b.warmup_s && e.t_s - self.last_disturbed_s > b.settle_s {

@@ -228,13 +228,11 @@ fn the_files_velocity_delay_is_found_and_removed() {
     assert!(d.rms_at_delay_mps < 0.5 * d.rms_at_tags_mps, "{d:?}");
 }
 
-/// A simulated 10-s outage in the fixed part of the walk (the epochs removed from the
-/// `.pos` file): the coasting error at its end, against the full file.
+/// A simulated 10-s outage in the fixed part of the walk (`gnss.outages_s`: the replay
+/// blanks the file's epochs inside it): the coasting error at its end, against the full
+/// file.
 #[test]
 fn a_ten_second_outage_in_the_fixed_part_is_coasted_and_measured() {
-    let dir = std::env::temp_dir().join(format!("navbox-walk-outage-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let text = std::fs::read_to_string(data_dir().join("gnss_1730_sf.pos")).unwrap();
     let sc0 = scenario(&[]);
     let q = Qualities::read(&sc0);
     for (t0, t1) in OUTAGES_S {
@@ -245,26 +243,8 @@ fn a_ten_second_outage_in_the_fixed_part_is_coasted_and_measured() {
                 .all(|(_, x)| *x == Some(Quality::Fix)),
             "{t0}-{t1} s is not all fix"
         );
-        let kept: String = text
-            .lines()
-            .filter(|l| {
-                if l.starts_with('%') {
-                    return true;
-                }
-                let hms = l.split_whitespace().nth(1).unwrap_or("");
-                let mut it = hms.split(':').map(|x| x.parse::<f64>().unwrap_or(0.0));
-                let s = it.next().unwrap_or(0.0) * 3600.0
-                    + it.next().unwrap_or(0.0) * 60.0
-                    + it.next().unwrap_or(0.0);
-                let t = s - (17.0 * 3600.0 + 30.0 * 60.0 + 39.0);
-                !(t >= t0 && t < t1)
-            })
-            .map(|l| format!("{l}\n"))
-            .collect();
-        let pos = dir.join(format!("outage-{t0}.pos"));
-        std::fs::write(&pos, kept).unwrap();
-        let mut set = every_sample(&[]);
-        set.push(format!("replay.gnss_file=\"{}\"", pos.display()));
+        // gnss.outages_s blanks the file's epochs inside it, as for a simulated receiver.
+        let set = every_sample(&[&format!("gnss.outages_s=[[{t0:.1}, {t1:.1}]]")]);
         let w = run(&set);
         let st = w.run.integration().expect("EKF");
         let end = w
@@ -296,7 +276,6 @@ fn a_ten_second_outage_in_the_fixed_part_is_coasted_and_measured() {
             "outage {t0}-{t1}: {end} m at its end"
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The walk through `gnss.mode = "rinex"` (navbox's solver on the RINEX of the u-blox log,

@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# A Monte Carlo campaign as a Slurm job array: one shard per array task, then the merge as
+# a dependent job.
+#   sbatch --array=0-9 deploy/campaigns/mc-slurm.sbatch OUT -- --scenario paper-table2 --runs 300
+#   sbatch --dependency=afterok:<jobid> --wrap 'navbox merge OUT/shard-* --out OUT'
+# The shard count is the array's size (SLURM_ARRAY_TASK_COUNT); a failed task is rerun
+# alone (sbatch --array=<i> ...) and the merge repeated.
+#SBATCH --job-name=navbox-mc
+#SBATCH --cpus-per-task=2
+#SBATCH --time=02:00:00
+#SBATCH --output=navbox-mc-%A_%a.log
+set -euo pipefail
+out=$1
+shift
+[ "${1:-}" = "--" ] && shift
+i=${SLURM_ARRAY_TASK_ID:?run as a job array}
+n=${SLURM_ARRAY_TASK_COUNT:?run as a job array}
+exec "${NAVBOX:-navbox}" mc "$@" --threads "${SLURM_CPUS_PER_TASK:-1}" \
+    --shard "$i/$n" --out "$out/shard-$i"

@@ -1,0 +1,228 @@
+//! Campaigns beyond one machine (issue 18): `navbox mc --shard i/N` and `navbox merge`.
+//! A campaign run as shards and merged is byte-identical to the unsharded run; a missing
+//! shard is named and, rerun, completes the merge; shards of another scenario are refused
+//! by name. The GNU parallel recipe of `deploy/campaigns/` is run where GNU parallel is
+//! installed (CI installs it).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn navbox_bin() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_navbox"))
+}
+
+fn navbox(args: &[&str]) -> Output {
+    Command::new(navbox_bin())
+        .args(args)
+        .output()
+        .expect("navbox runs")
+}
+
+fn ok(args: &[&str]) -> Output {
+    let o = navbox(args);
+    assert!(
+        o.status.success(),
+        "navbox {args:?}: {}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    o
+}
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("navbox-shards-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// The campaign of these tests: 6 short Table 2 runs.
+const CAMPAIGN: [&str; 6] = [
+    "--scenario",
+    "paper-table2",
+    "--runs",
+    "6",
+    "--duration-s",
+    "4",
+];
+
+fn mc(out: &Path, extra: &[&str]) {
+    let mut a = vec!["mc", "--threads", "2"];
+    a.extend(CAMPAIGN);
+    a.extend(extra);
+    a.extend(["--out", out.to_str().unwrap()]);
+    ok(&a);
+}
+
+#[test]
+fn three_shards_merged_are_the_unsharded_campaign() {
+    let base = dir("merge");
+    let whole = base.join("whole");
+    mc(&whole, &[]);
+    for i in 0..3 {
+        mc(
+            &base.join(format!("shard-{i}")),
+            &["--shard", &format!("{i}/3")],
+        );
+    }
+    let shard = |i: usize| base.join(format!("shard-{i}"));
+    let read = |d: &Path| std::fs::read(d.join("mc.json")).unwrap();
+    // Each shard ran its own seeds: seed0 + k, k mod 3 = i.
+    let s1: serde_json::Value = serde_json::from_slice(&read(&shard(1))).unwrap();
+    let seeds: Vec<u64> = s1["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["seed"].as_u64().unwrap())
+        .collect();
+    let seed0 = s1["campaign"]["seed0"].as_u64().unwrap();
+    assert_eq!(seeds, vec![seed0 + 1, seed0 + 4]);
+
+    // A lost shard is named, with its seeds.
+    let merged = base.join("merged");
+    let o = navbox(&[
+        "merge",
+        shard(0).to_str().unwrap(),
+        shard(2).to_str().unwrap(),
+        "--out",
+        merged.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("1/3") && err.contains(&format!("{}", seed0 + 4)),
+        "{err}"
+    );
+    assert!(
+        !merged.join("mc.json").exists(),
+        "nothing written on a failed merge"
+    );
+
+    // All three (in any order): the unsharded file, byte for byte.
+    ok(&[
+        "merge",
+        shard(2).to_str().unwrap(),
+        shard(0).to_str().unwrap(),
+        shard(1).to_str().unwrap(),
+        "--out",
+        merged.to_str().unwrap(),
+    ]);
+    assert_eq!(read(&merged), read(&whole), "merged != unsharded");
+
+    // A shard of another scenario is refused by name.
+    let other = base.join("other");
+    ok(&[
+        "mc",
+        "--scenario",
+        "paper-table2",
+        "--runs",
+        "6",
+        "--duration-s",
+        "3",
+        "--shard",
+        "1/3",
+        "--out",
+        other.to_str().unwrap(),
+    ]);
+    let o = navbox(&[
+        "merge",
+        shard(0).to_str().unwrap(),
+        other.to_str().unwrap(),
+        shard(2).to_str().unwrap(),
+        "--out",
+        base.join("bad").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("other") && err.contains("scenario_sha256"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+#[test]
+fn a_bad_shard_argument_is_refused_with_its_form() {
+    for bad in ["3/3", "1", "a/2", "0/0"] {
+        let o = navbox(&["mc", "--scenario", "static", "--runs", "2", "--shard", bad]);
+        assert!(!o.status.success(), "{bad}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains("--shard"), "{bad}: {err}");
+    }
+}
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// The GNU parallel recipe, 3 shards on 2 local workers: its merge is the unsharded
+/// campaign. Needs GNU parallel (CI installs it; skipped without it unless
+/// `NAVBOX_REQUIRE_EXTERNAL=1`).
+#[test]
+fn the_gnu_parallel_recipe_runs_a_campaign_on_two_workers() {
+    if Command::new("parallel").arg("--version").output().is_err() {
+        assert!(
+            std::env::var("NAVBOX_REQUIRE_EXTERNAL").as_deref() != Ok("1"),
+            "GNU parallel is required (NAVBOX_REQUIRE_EXTERNAL=1)"
+        );
+        eprintln!("skipped: GNU parallel not installed");
+        return;
+    }
+    let base = dir("parallel");
+    let out = base.join("campaign");
+    let mut args = vec![
+        out.to_str().unwrap().to_string(),
+        "3".into(),
+        "2".into(),
+        "--".into(),
+    ];
+    args.extend(CAMPAIGN.iter().map(|s| s.to_string()));
+    let o = Command::new(repo().join("deploy/campaigns/mc-parallel.sh"))
+        .args(&args)
+        .env("NAVBOX", navbox_bin())
+        .output()
+        .expect("the recipe runs");
+    assert!(
+        o.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let whole = base.join("whole");
+    mc(&whole, &[]);
+    assert_eq!(
+        std::fs::read(out.join("mc.json")).unwrap(),
+        std::fs::read(whole.join("mc.json")).unwrap()
+    );
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+/// The Slurm and Kubernetes recipes are checked for what can be checked offline: the
+/// shell parses (`bash -n`), the Job is an Indexed Job whose completions match its --shard.
+#[test]
+fn the_slurm_and_kubernetes_recipes_are_well_formed() {
+    let sbatch = repo().join("deploy/campaigns/mc-slurm.sbatch");
+    let o = Command::new("bash")
+        .arg("-n")
+        .arg(&sbatch)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(&sbatch).unwrap();
+    assert!(text.contains("--shard \"$i/$n\"") && text.contains("SLURM_ARRAY_TASK_ID"));
+    let yaml = std::fs::read_to_string(repo().join("deploy/campaigns/mc-k8s-job.yaml")).unwrap();
+    let field = |k: &str| {
+        yaml.lines()
+            .find_map(|l| l.trim().strip_prefix(&format!("{k}: ")))
+            .unwrap_or_else(|| panic!("{k} in the Job"))
+            .trim()
+            .to_string()
+    };
+    assert_eq!(field("kind"), "Job");
+    assert_eq!(field("completionMode"), "Indexed");
+    let n = field("completions");
+    assert!(
+        yaml.contains(&format!("${{JOB_COMPLETION_INDEX}}/{n}")),
+        "--shard i/{n}"
+    );
+}
