@@ -42,6 +42,7 @@ use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic, gravity_ecef, omega_
 use navbox_common::imu_grade::{ImuGrade, ImuStats};
 use navbox_protocol::GnssPvt;
 use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
 
 /// `[nav.integration]` as the scenario writes it. The filter's two sub-sections hold
 /// optional values whose defaults follow the IMU (`[imu]`); [`IntegrationConfig::resolve`]
@@ -538,7 +539,12 @@ pub struct IntegratedNav {
     pos_rejected_since_ns: Option<u64>,
     /// Last compensated body rate relative to the Earth, rad/s (for the lever-arm velocity).
     omega_eb_body: Vector3<f64>,
-    snapshots: Vec<Snapshot>,
+    /// The snapshots of the history, oldest first: a ring (each holds a whole filter, tens
+    /// of kilobytes; a `Vec` shifted them all at every drop of the oldest, 30 % of the
+    /// closed loop's instructions).
+    snapshots: VecDeque<Snapshot>,
+    /// The most snapshots held.
+    snapshots_max: usize,
     imu_ring: Vec<ImuRecord>,
     imu_head: usize,
     imu_len: usize,
@@ -683,7 +689,8 @@ impl IntegratedNav {
             pos_vel_cov: Matrix3::zeros(),
             pos_rejected_since_ns: None,
             omega_eb_body: Vector3::zeros(),
-            snapshots: Vec::with_capacity(n_snap),
+            snapshots: VecDeque::with_capacity(n_snap),
+            snapshots_max: n_snap,
             imu_ring: vec![
                 ImuRecord {
                     t_ns: 0,
@@ -966,10 +973,10 @@ impl IntegratedNav {
         if drop_n > 0 {
             self.snapshots.drain(..drop_n);
         }
-        if self.snapshots.len() == self.snapshots.capacity() {
-            self.snapshots.remove(0);
+        if self.snapshots.len() >= self.snapshots_max {
+            self.snapshots.pop_front();
         }
-        self.snapshots.push(Snapshot {
+        self.snapshots.push_back(Snapshot {
             t_ns,
             ekf: (**e).clone(),
             pos_cov: self.pos_cov,
