@@ -13,6 +13,29 @@ pub const SECONDS_PER_WEEK: i64 = 604_800;
 /// Days from 1970-01-01 to the GPS epoch 1980-01-06.
 const GPS_EPOCH_DAYS_FROM_UNIX: i64 = 3_657;
 
+/// `(floor(x) as i64, x - floor(x))`, bit for bit, without `f64::floor`: on the baseline
+/// x86-64 target (no SSE4.1 `roundsd`) that is a library call, and the phase and time
+/// accumulators of the 1 ms loops normalise with it several times per channel-interval.
+/// Below 2^52 the truncation toward zero is exact and one below it when it rounded up; the
+/// `+ 0.0` turns the `-0.0` of `x = -0.0` into the `+0.0` that `x - floor(x)` gives. Larger
+/// magnitudes, infinities and NaN take `f64::floor` itself.
+#[inline]
+pub fn floor_split(x: f64) -> (i64, f64) {
+    const EXACT: f64 = 4_503_599_627_370_496.0; // 2^52
+    if x.abs() < EXACT {
+        let mut w = x as i64;
+        let mut wf = w as f64;
+        if wf > x {
+            w -= 1;
+            wf -= 1.0;
+        }
+        (w, (x - wf) + 0.0)
+    } else {
+        let w = x.floor();
+        (w as i64, x - w)
+    }
+}
+
 /// A GPS system time instant.
 #[derive(Debug, Clone, Copy, PartialEq, PartialOrd)]
 pub struct GpsTime {
@@ -25,10 +48,10 @@ pub struct GpsTime {
 impl GpsTime {
     /// From whole seconds and a (any-sized) fractional part, normalised.
     pub fn new(sec: i64, frac_s: f64) -> Self {
-        let whole = frac_s.floor();
+        let (whole, frac_s) = floor_split(frac_s);
         let mut t = GpsTime {
-            sec: sec + whole as i64,
-            frac_s: frac_s - whole,
+            sec: sec + whole,
+            frac_s,
         };
         if t.frac_s >= 1.0 {
             // floor() rounding at the top edge.
@@ -202,6 +225,57 @@ pub fn gps_minus_utc_s(year: i32, month: u32, day: u32) -> i32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn floor_split_is_floor_bit_for_bit() {
+        let reference = |x: f64| {
+            let w = x.floor();
+            (w as i64, x - w)
+        };
+        let mut xs = vec![
+            0.0,
+            -0.0,
+            1.0,
+            -1.0,
+            0.5,
+            -0.5,
+            -1e-300,
+            1e-300,
+            -f64::MIN_POSITIVE,
+            -1e-17,
+            1.0 - f64::EPSILON / 2.0,
+            -(1.0 - f64::EPSILON / 2.0),
+            4_503_599_627_370_495.5,
+            -4_503_599_627_370_495.5,
+            4_503_599_627_370_496.0,
+            -4_503_599_627_370_497.0,
+            9.3e18,
+            -9.3e18,
+            1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        // A deterministic spread over magnitudes and signs.
+        let mut u: u64 = 0x9e37_79b9_7f4a_7c15;
+        for _ in 0..20_000 {
+            u ^= u << 13;
+            u ^= u >> 7;
+            u ^= u << 17;
+            let m = (u >> 11) as f64 / (1u64 << 53) as f64;
+            let e = ((u & 0x3f) as i32) - 20;
+            let s = if u & 0x40 == 0 { 1.0 } else { -1.0 };
+            xs.push(s * m * 2f64.powi(e));
+        }
+        for x in xs {
+            let (w, f) = floor_split(x);
+            let (rw, rf) = reference(x);
+            assert_eq!(w, rw, "{x:e}");
+            assert_eq!(f.to_bits(), rf.to_bits(), "{x:e}");
+        }
+        let (w, f) = floor_split(f64::NAN);
+        assert_eq!(w, 0);
+        assert!(f.is_nan());
+    }
 
     #[test]
     fn known_week_numbers() {

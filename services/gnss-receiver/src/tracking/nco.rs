@@ -15,6 +15,8 @@
 //! replica, so its rate is the carrier Doppler (positive for an approaching satellite; RINEX
 //! `L` is its negative), see the module doc of [`super`].
 
+use crate::gnss::time::floor_split;
+
 /// A phase (carrier, cycles) or code phase (chips) kept as whole + fraction, exactly
 /// accumulable over any run length. The unit is given by the name of the field that holds
 /// it (`carrier_phase_cyc`, `code_phase_chips`).
@@ -39,12 +41,12 @@ impl LongPhase {
 
     /// From a plain number (exact up to the `f64`'s own resolution at that magnitude).
     pub fn from_f64(x: f64) -> Self {
-        let w = x.floor();
+        let (w, f) = floor_split(x);
         LongPhase {
-            whole: w as i64,
+            whole: w,
             frac: 0.0,
         }
-        .plus(x - w)
+        .plus(f)
     }
 
     /// The whole part (floor).
@@ -65,10 +67,8 @@ impl LongPhase {
     /// `self + delta`, `delta` of any sign (|delta| well below 2^52).
     #[must_use]
     pub fn plus(self, delta: f64) -> Self {
-        let f = self.frac + delta;
-        let w = f.floor();
-        let mut frac = f - w;
-        let mut whole = self.whole + w as i64;
+        let (w, mut frac) = floor_split(self.frac + delta);
+        let mut whole = self.whole + w;
         // `f - floor(f)` can round up to exactly 1.0 for tiny negative `f`.
         if frac >= 1.0 {
             frac -= 1.0;
