@@ -20,6 +20,20 @@ pub fn sagnac_rotate(v: &Vector3<f64>, tau_s: f64) -> Vector3<f64> {
     Vector3::new(c * v.x + s * v.y, -s * v.x + c * v.y, v.z)
 }
 
+/// Azimuth in `[0, 2 pi)` from the north and east components of a direction:
+/// `atan2(east, north).rem_euclid(2 pi)`, bit for bit. `atan2` is within `[-pi, pi]`, where
+/// the remainder is the value itself (exact), so only the negative half moves by `2 pi`; the
+/// `f64` remainder is a software `fmod` on baseline x86-64 (~40 instructions per call, once
+/// per channel and interval in the signal model).
+pub fn azimuth_rad(north: f64, east: f64) -> f64 {
+    let a = east.atan2(north);
+    if a < 0.0 {
+        a + 2.0 * std::f64::consts::PI
+    } else {
+        a
+    }
+}
+
 /// `(f_L1 / f)^2`: how an L1 ionospheric delay or an L1 group delay (TGD) scales to a signal
 /// of carrier `carrier_hz` (IS-GPS-200 20.3.3.3.3.2, gamma).
 pub fn l1_scale(carrier_hz: f64) -> f64 {
@@ -28,6 +42,35 @@ pub fn l1_scale(carrier_hz: f64) -> f64 {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn azimuth_is_the_euclidean_remainder_of_atan2() {
+        use std::f64::consts::PI;
+        let mut pts = vec![
+            (0.0, 0.0),
+            (-0.0, 0.0),
+            (0.0, -0.0),
+            (-0.0, -0.0),
+            (-1.0, 0.0),
+            (-1.0, -0.0),
+            (-1.0, -1e-300),
+            (1.0, -1e-300),
+            (f64::NAN, 1.0),
+        ];
+        for k in 0..3600 {
+            let a = k as f64 * 0.1f64.to_radians() - PI;
+            pts.push((a.cos(), a.sin()));
+            pts.push((3.7 * a.cos(), -2.1 * a.sin()));
+        }
+        for (n, e) in pts {
+            let want = e.atan2(n).rem_euclid(2.0 * PI);
+            assert_eq!(
+                super::azimuth_rad(n, e).to_bits(),
+                want.to_bits(),
+                "north {n:e} east {e:e}"
+            );
+        }
+    }
+
     use super::*;
 
     #[test]

@@ -339,7 +339,7 @@ fn geometry(st: &SatState, r: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>, f64
 fn el_az(lat: f64, lon: f64, los_ecef: &Vector3<f64>) -> (f64, f64) {
     let ned = c_ned_to_ecef(lat, lon).transpose() * los_ecef;
     let el = (-ned.z).asin();
-    let az = ned.y.atan2(ned.x).rem_euclid(2.0 * std::f64::consts::PI);
+    let az = super::geometry::azimuth_rad(ned.x, ned.y);
     (el, az)
 }
 

@@ -22,7 +22,6 @@ use nalgebra::Vector3;
 use navbox_common::config::ConfigError;
 use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic};
 use serde::{Deserialize, Serialize};
-use std::f64::consts::PI;
 use std::sync::Arc;
 
 /// A constellation selectable in the configuration.
@@ -571,7 +570,7 @@ impl SignalEnvironment {
         let (geo, c_ne) = self.receiver_frame(r);
         let ned = c_ne.transpose() * los;
         let el_rad = (-ned.z).asin();
-        let az_rad = ned.y.atan2(ned.x).rem_euclid(2.0 * PI);
+        let az_rad = crate::gnss::geometry::azimuth_rad(ned.x, ned.y);
         let signal = self.cfg.signal_of(sat.system);
         let params = signal.params();
         let f = params.carrier_hz;
