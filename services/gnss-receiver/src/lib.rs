@@ -198,7 +198,7 @@ impl PvtSource {
                     // The loops run through outages (the signal is gone: they lose lock
                     // and search again when it returns).
                     rx.set_blocked(outage);
-                    rx.observe(e, &antenna, start_gps_week, start_gps_tow_s, aiding);
+                    rx.advance(e, &antenna, start_gps_week, start_gps_tow_s, aiding);
                     if !is_epoch {
                         return None;
                     }

@@ -201,6 +201,12 @@ pub trait Observables {
     /// Observables at true GPS time `t` of reception, antenna truth `truth` (its `t_s` is
     /// scenario time, for the jamming profile), with the nav computer's aiding if any.
     fn epoch(&mut self, t: GpsTime, truth: &TruthSample, aiding: Option<&Aiding>) -> &EpochObs;
+    /// [`Observables::epoch`] for a caller that does not read the observables now (a closed
+    /// loop between its PVT epochs): a model may then build them only when
+    /// [`Observables::last`] asks.
+    fn advance(&mut self, t: GpsTime, truth: &TruthSample, aiding: Option<&Aiding>) {
+        self.epoch(t, truth, aiding);
+    }
     /// The last epoch's observables.
     fn last(&self) -> &EpochObs;
     /// The model's correlation interval, ns, when it must be stepped every interval (the

@@ -233,6 +233,21 @@ impl SimReceiver {
         self.obs.epoch(t, truth_antenna, aiding)
     }
 
+    /// [`SimReceiver::observe`] without reading the observables (a closed loop between its
+    /// PVT epochs): the tracking receiver then builds them only if they are asked for
+    /// ([`SimReceiver::last_obs`], [`SimReceiver::solve`]). The same state and numbers.
+    pub fn advance(
+        &mut self,
+        t_valid_ns: u64,
+        truth_antenna: &TruthSample,
+        start_week: u32,
+        start_tow_s: f64,
+        aiding: Option<&Aiding>,
+    ) {
+        let t = Self::gps_time(start_week, start_tow_s, t_valid_ns);
+        self.obs.advance(t, truth_antenna, aiding);
+    }
+
     /// Observables of the epoch and their PVT. `VALID` (and `fix_type` 3D) only with a 3-D
     /// position fix and a Doppler velocity; RAIM alarm / exclusion bits from the solver.
     pub fn pvt_at(

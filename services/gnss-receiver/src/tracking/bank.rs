@@ -363,7 +363,19 @@ pub struct TrackingObservables {
     env: SignalEnvironment,
     seed: u64,
     slots: Vec<Slot>,
-    out: EpochObs,
+    /// The observables of the last interval, built when first asked for
+    /// ([`Observables::last`]): a closed loop reads them at its PVT epochs only, and their
+    /// sigmas, C/N0 in dB-Hz and pseudoranges were 6 % of an interval's instructions. They
+    /// are made of what the interval left (the slots' outputs and signals, the clock) and
+    /// nothing an outside call can change before they are read (the `&mut` methods touch
+    /// the aiding switch, the events, the clock estimate and the blockage only), so they
+    /// are the values an eager fill gave.
+    out: std::cell::OnceCell<EpochObs>,
+    /// The true time of the last interval (the observables' epoch).
+    out_t: Option<GpsTime>,
+    /// The channel list of the observables before the last ones, kept for reuse (no
+    /// allocation per interval).
+    out_spare: std::cell::Cell<Vec<ChannelObs>>,
     started: bool,
     clock: ClockEstimator,
     stats: TrackingStats,
@@ -431,10 +443,12 @@ impl TrackingObservables {
             env,
             seed,
             slots: Vec::with_capacity(n),
-            out: EpochObs {
+            out: std::cell::OnceCell::from(EpochObs {
                 channels: Vec::with_capacity(n),
                 ..Default::default()
-            },
+            }),
+            out_t: None,
+            out_spare: std::cell::Cell::new(Vec::new()),
             started: false,
             clock: ClockEstimator::new(cfg.clock_aiding, osc, INTERVAL_S, cfg.clock_loop_bw_hz),
             stats: TrackingStats::default(),
@@ -730,15 +744,33 @@ impl TrackingObservables {
         }
     }
 
-    /// The observables read off the channels at true time `t`.
-    fn fill_observables(&mut self, t: GpsTime) {
+    /// The last interval's observables are out of date: their channel list goes back for
+    /// reuse.
+    fn invalidate_observables(&mut self, t: GpsTime) {
+        self.out_t = Some(t);
+        if let Some(old) = self.out.take() {
+            let mut channels = old.channels;
+            channels.clear();
+            self.out_spare.set(channels);
+        }
+    }
+
+    /// The observables read off the channels at the true time of the last interval.
+    fn observables(&self) -> EpochObs {
+        let mut out = EpochObs {
+            channels: self.out_spare.take(),
+            ..Default::default()
+        };
+        let Some(t) = self.out_t else {
+            return out;
+        };
         let dt_r = self.env.clock_bias_s();
         let t_rx = t.add_s(dt_r);
-        self.out.channels.clear();
-        self.out.t_gps = Some(t);
-        self.out.t_rx = Some(t_rx);
-        self.out.clock_bias_s = dt_r;
-        self.out.clock_drift_s_per_s = self.env.clock_drift_s_per_s();
+        out.channels.clear();
+        out.t_gps = Some(t);
+        out.t_rx = Some(t_rx);
+        out.clock_bias_s = dt_r;
+        out.clock_drift_s_per_s = self.env.clock_drift_s_per_s();
         let mut any_aided = false;
         for s in &self.slots {
             let (Some(o), Some(g)) = (s.last.as_ref(), s.signal.as_ref()) else {
@@ -783,7 +815,7 @@ impl TrackingObservables {
             if o.half_cycle_ambiguous {
                 lli |= 2;
             }
-            self.out.channels.push(ChannelObs {
+            out.channels.push(ChannelObs {
                 sat: s.sat,
                 signal: g.signal,
                 carrier_hz: sp.carrier_hz,
@@ -801,13 +833,19 @@ impl TrackingObservables {
             });
             let _ = lambda;
         }
-        self.out.aided = any_aided;
+        out.aided = any_aided;
+        out
     }
 }
 
 impl Observables for TrackingObservables {
     /// One correlation interval ending at true time `t` (call every 1 ms).
     fn epoch(&mut self, t: GpsTime, truth: &TruthSample, aiding: Option<&Aiding>) -> &EpochObs {
+        self.advance(t, truth, aiding);
+        self.last()
+    }
+
+    fn advance(&mut self, t: GpsTime, truth: &TruthSample, aiding: Option<&Aiding>) {
         self.env.advance_clock(t, &truth.specific_force_body_mps2);
         let r = truth.pos_ecef_m;
         let v = truth.vel_ecef_mps;
@@ -934,12 +972,11 @@ impl Observables for TrackingObservables {
             }
         }
         self.clock.update(common, clk_n);
-        self.fill_observables(t);
-        &self.out
+        self.invalidate_observables(t);
     }
 
     fn last(&self) -> &EpochObs {
-        &self.out
+        self.out.get_or_init(|| self.observables())
     }
 
     fn interval_ns(&self) -> Option<u64> {
@@ -1311,7 +1348,12 @@ mod consistency {
             }
             rx.solve(t_ns, 1712, 259_200.0);
             let b = rx.tracking_bank().unwrap();
-            for c in b.out.channels.iter().filter(|c| c.pseudorange_m.is_some()) {
+            for c in b
+                .last()
+                .channels
+                .iter()
+                .filter(|c| c.pseudorange_m.is_some())
+            {
                 let sl = b.slots.iter().find(|s| s.sat == c.sat).unwrap();
                 let (o, g) = (sl.last.unwrap(), sl.signal.unwrap());
                 let err_m = o.truth.code_phase_error_chips * g.params.chip_m();
