@@ -8,6 +8,9 @@
 //! - `epoch_cost receiver N`: N aided 1 ms epochs of the tracking receiver of the `receiver`
 //!   bench's `observe_1ms_12ch_tracking_aided` (paper-hd, truth aiding at 100 Hz, 2 s of
 //!   setup).
+//! - `epoch_cost receiver-loop N`: the same epochs as the closed loop steps them
+//!   (`SimReceiver::advance` between the 10 Hz PVT epochs, whose solve reads the
+//!   observables); before `advance` existed this was `observe` every epoch, i.e. `receiver`.
 //!
 //! Run: `cargo build --release -p gnss-receiver --example epoch_cost`, then
 //! `valgrind --tool=callgrind --toggle-collect='*epoch_cost*timed*' target/release/examples/epoch_cost bank 10000`
@@ -137,17 +140,21 @@ fn bank(n: usize) {
 type Epoch = (u64, navbox_trajectory::TruthSample, navbox_protocol::Aiding);
 
 #[inline(never)]
-fn timed_receiver(rx: &mut SimReceiver, epochs: &[Epoch]) {
+fn timed_receiver(rx: &mut SimReceiver, epochs: &[Epoch], closed_loop: bool) {
     for (t, tr, a) in epochs {
-        let o = rx.observe(*t, tr, 1712, 259_200.0, Some(a));
-        black_box(o.channels.len());
+        if closed_loop {
+            rx.advance(*t, tr, 1712, 259_200.0, Some(a));
+        } else {
+            let o = rx.observe(*t, tr, 1712, 259_200.0, Some(a));
+            black_box(o.channels.len());
+        }
         if t.is_multiple_of(100_000_000) {
             black_box(rx.solve(*t, 1712, 259_200.0));
         }
     }
 }
 
-fn receiver(n: usize) {
+fn receiver(n: usize, closed_loop: bool) {
     let mut rx = SimReceiver::tracking(&SignalsConfig::default(), 1).expect("receiver");
     let traj = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).expect("trajectory");
     let epochs = |from: u64, n: usize| -> Vec<Epoch> {
@@ -170,7 +177,7 @@ fn receiver(n: usize) {
         }
     }
     let timed = epochs(2001, n);
-    timed_receiver(&mut rx, &timed);
+    timed_receiver(&mut rx, &timed, closed_loop);
     let obs = rx.last_obs();
     let sum: f64 = obs.channels.iter().filter_map(|c| c.pseudorange_m).sum();
     println!(
@@ -185,7 +192,8 @@ fn main() {
     let n: usize = args.next().and_then(|s| s.parse().ok()).unwrap_or(10_000);
     match what.as_str() {
         "bank" => bank(n),
-        "receiver" => receiver(n),
-        w => panic!("unknown {w}: bank or receiver"),
+        "receiver" => receiver(n, false),
+        "receiver-loop" => receiver(n, true),
+        w => panic!("unknown {w}: bank, receiver or receiver-loop"),
     }
 }
