@@ -117,6 +117,15 @@ enum Cmd {
     },
 }
 
+/// `--set KEY=VALUE`, shared by every command that runs scenarios.
+#[derive(clap::Args, Default, Clone)]
+struct Overrides {
+    /// Override any scenario value, e.g. --set imu.grade=ideal (repeatable, applied in order
+    /// after the scenario file; keys as in the README's scenario reference).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+}
+
 #[derive(clap::Args, Default)]
 struct RunArgs {
     /// Built-in scenario name or TOML file.
@@ -134,9 +143,8 @@ struct RunArgs {
     /// Output directory (default: navbox-out/<scenario>).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Override any scenario value: --set imu.grade=ideal (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    set: Vec<String>,
+    #[command(flatten)]
+    over: Overrides,
     /// Run the three services in this process (the same runner, in-memory queues) instead
     /// of three processes over iceoryx2.
     #[arg(long)]
@@ -165,9 +173,8 @@ struct LatencyArgs {
     /// Output directory (default: navbox-out/latency-<scenario>).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Override any scenario value (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    set: Vec<String>,
+    #[command(flatten)]
+    over: Overrides,
 }
 
 #[derive(clap::Args)]
@@ -191,9 +198,8 @@ struct ChaosArgs {
     /// Output directory (default: navbox-out/<scenario>-chaos).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Override any scenario value (repeatable); the mode is always realtime.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    set: Vec<String>,
+    #[command(flatten)]
+    over: Overrides,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -245,9 +251,8 @@ struct InstallArgs {
     /// Override the scenario duration, s (a deployment runs for this long, then stops).
     #[arg(long)]
     duration_s: Option<f64>,
-    /// Override any scenario value (repeatable); the mode is always realtime.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    set: Vec<String>,
+    #[command(flatten)]
+    over: Overrides,
 }
 
 #[derive(clap::Args)]
@@ -270,9 +275,8 @@ struct SoakArgs {
     /// Output directory (default: navbox-out/soak-<scenario>).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Override any scenario value (repeatable), as `navbox run --set`.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    set: Vec<String>,
+    #[command(flatten)]
+    over: Overrides,
     /// Interval of the time series, s of scenario time (longer for soaks beyond 2000
     /// intervals).
     #[arg(long, default_value_t = 60.0)]
@@ -328,9 +332,8 @@ struct McArgs {
     /// Output directory (default: navbox-out/<scenario>-mc).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Override any scenario value (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    set: Vec<String>,
+    #[command(flatten)]
+    over: Overrides,
 }
 
 #[derive(clap::Args)]
@@ -402,9 +405,8 @@ struct JsSweepArgs {
     /// navbox-out/js-sweep-grid for more).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Override any scenario value of the sweep's runs (repeatable, applied last).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    set: Vec<String>,
+    #[command(flatten)]
+    over: Overrides,
 }
 
 #[derive(clap::Args)]
@@ -451,9 +453,8 @@ struct PaperArgs {
     /// Keep every three-process run's recordings (runs/*/rec; 150 MB per 900 s run).
     #[arg(long)]
     keep_runs: bool,
-    /// Override a scenario value of every Table 2 and beyond-the-paper run (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    set: Vec<String>,
+    #[command(flatten)]
+    over: Overrides,
     /// Override a scenario value of every sweep run (repeatable).
     #[arg(long = "js-set", value_name = "KEY=VALUE")]
     js_set: Vec<String>,
@@ -629,7 +630,7 @@ fn js_sweep(a: JsSweepArgs) -> anyhow::Result<()> {
         plan,
         jam_s: a.jam_s,
         aiding_delay_ms: a.aiding_delay_ms,
-        extra: a.set.clone(),
+        extra: a.over.set.clone(),
         threads: a.threads.unwrap_or_else(|| {
             std::thread::available_parallelism()
                 .map(|n| n.get())
@@ -760,7 +761,7 @@ fn paper(a: PaperArgs) -> anyhow::Result<()> {
     req.seed0 = a.seed;
     req.processes = a.processes;
     req.keep_runs = a.keep_runs;
-    req.set = a.set.clone();
+    req.set = a.over.set.clone();
     req.js_set = a.js_set.clone();
     req.command = navbox::paper::command_line();
     req.progress = true;
@@ -870,7 +871,7 @@ fn paper(a: PaperArgs) -> anyhow::Result<()> {
 }
 
 fn soak(a: SoakArgs) -> anyhow::Result<bool> {
-    let mut set = a.set.clone();
+    let mut set = a.over.set.clone();
     let duration_s = match (a.hours, a.duration_s) {
         (Some(h), _) => h * 3600.0,
         (None, Some(d)) => d,
@@ -932,7 +933,7 @@ fn chaos(a: ChaosArgs) -> anyhow::Result<()> {
     if !(a.nav_bound_m.is_finite() && a.nav_bound_m > 0.0) {
         anyhow::bail!("--nav-bound-m {}: must be finite and > 0", a.nav_bound_m);
     }
-    let mut set = a.set.clone();
+    let mut set = a.over.set.clone();
     if let Some(d) = a.duration_s {
         set.push(format!("duration_s={d}"));
     }
@@ -1007,7 +1008,7 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
         Cmd::JsSweep(a) => js_sweep(a),
         Cmd::Paper(a) => paper(a),
         Cmd::Mc(a) => {
-            let mut set = a.set.clone();
+            let mut set = a.over.set.clone();
             if let Some(d) = a.duration_s {
                 set.push(format!("duration_s={d}"));
             }
@@ -1104,7 +1105,7 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             if !(a.duration_s.is_finite() && (1.0..=86_400.0).contains(&a.duration_s)) {
                 anyhow::bail!("--duration-s {}: must be in [1, 86400] s", a.duration_s);
             }
-            let mut set = a.set.clone();
+            let mut set = a.over.set.clone();
             set.push(format!("duration_s={}", a.duration_s));
             set.push("mode=\"realtime\"".into());
             let scenario =
@@ -1155,7 +1156,7 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             Ok(())
         }
         Cmd::Install(a) => {
-            let mut set = a.set.clone();
+            let mut set = a.over.set.clone();
             if let Some(d) = a.duration_s {
                 set.push(format!("duration_s={d}"));
             }
@@ -1273,7 +1274,7 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             Ok(())
         }
         Cmd::Run(a) => {
-            let mut set = a.set.clone();
+            let mut set = a.over.set.clone();
             if let Some(d) = a.duration_s {
                 set.push(format!("duration_s={d}"));
             }
