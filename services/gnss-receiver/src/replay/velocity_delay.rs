@@ -50,8 +50,11 @@ pub struct VelocityDelay {
     pub significant: bool,
 }
 
-/// Fix epochs with a velocity, (t, position, velocity).
-fn fixes(log: &GnssLog) -> Vec<(f64, Vector3<f64>, Option<Vector3<f64>>)> {
+/// A fix epoch: time, position, the file's velocity if any.
+type Fix = (f64, Vector3<f64>, Option<Vector3<f64>>);
+
+/// The log's fix epochs.
+fn fixes(log: &GnssLog) -> Vec<Fix> {
     log.epochs
         .iter()
         .filter_map(|e| {
@@ -72,11 +75,7 @@ fn max_dt(log: &GnssLog) -> f64 {
 
 /// The file's velocity at `t`, interpolated between the fixes around it (both with a
 /// velocity, at most `max_dt` apart).
-fn velocity_at(
-    f: &[(f64, Vector3<f64>, Option<Vector3<f64>>)],
-    t: f64,
-    max_dt: f64,
-) -> Option<Vector3<f64>> {
+fn velocity_at(f: &[Fix], t: f64, max_dt: f64) -> Option<Vector3<f64>> {
     let j = f.partition_point(|x| x.0 <= t);
     let (a, b) = (f.get(j.checked_sub(1)?)?, f.get(j));
     if a.0 == t {
