@@ -492,6 +492,25 @@ pub mod loss_reason {
     pub const CODE_LOCK: u8 = 3;
     pub const PULL_IN_TIMEOUT: u8 = 4;
     pub const OVERLAY_SYNC_FAILED: u8 = 5;
+
+    /// The code's name, as every display and file writes it (`other` for a code this
+    /// version does not know).
+    pub fn name(code: u8) -> &'static str {
+        match code {
+            LOW_CN0 => "low_cn0",
+            PHASE_LOCK => "phase_lock",
+            CODE_LOCK => "code_lock",
+            PULL_IN_TIMEOUT => "pull_in_timeout",
+            OVERLAY_SYNC_FAILED => "overlay_sync_failed",
+            _ => "other",
+        }
+    }
+}
+
+/// A satellite's wire identity (system letter `b'G'`, `b'R'`, ... and number) as every
+/// display and file writes it: `G05`, `R12`.
+pub fn sat_label(system: u8, prn: u8) -> String {
+    format!("{}{prn:02}", char::from(system))
 }
 
 /// [`TrackingEvent::reason`] values for a dropped aiding.
@@ -1065,5 +1084,25 @@ mod tests {
             assert_eq!(SourceId::from_u32(s as u32), Some(s));
         }
         assert_eq!(SourceId::from_u32(99), None);
+    }
+
+    /// Every loss-of-lock code has its own name, and an unknown one reads `other`; the
+    /// satellite label is the system letter and a two-digit number.
+    #[test]
+    fn wire_codes_decode_to_names_once() {
+        use std::collections::BTreeSet;
+        let codes = [
+            loss_reason::LOW_CN0,
+            loss_reason::PHASE_LOCK,
+            loss_reason::CODE_LOCK,
+            loss_reason::PULL_IN_TIMEOUT,
+            loss_reason::OVERLAY_SYNC_FAILED,
+        ];
+        let names: BTreeSet<&str> = codes.iter().map(|&c| loss_reason::name(c)).collect();
+        assert_eq!(names.len(), codes.len());
+        assert!(!names.contains("other"));
+        assert_eq!(loss_reason::name(200), "other");
+        assert_eq!(sat_label(b'G', 5), "G05");
+        assert_eq!(sat_label(b'R', 12), "R12");
     }
 }

@@ -392,11 +392,6 @@ impl CsvRow for Health {
     }
 }
 
-/// The system letter and number as one field (`G05`, `R12`).
-fn sat_name(system: u8, prn: u8) -> String {
-    format!("{}{prn:02}", char::from(system))
-}
-
 #[derive(Serialize)]
 struct ChannelStatusRow {
     seq: u64,
@@ -427,7 +422,7 @@ impl CsvRow for ChannelStatus {
             t_pub_mono_ns,
             source_id,
             seq_epoch,
-            sat: sat_name(self.system, self.prn),
+            sat: navbox_protocol::sat_label(self.system, self.prn),
             channel: self.channel,
             state: self.state,
             flags: self.flags,
@@ -467,7 +462,7 @@ impl CsvRow for TrackingEvent {
             t_pub_mono_ns,
             source_id,
             seq_epoch,
-            sat: sat_name(self.system, self.prn),
+            sat: navbox_protocol::sat_label(self.system, self.prn),
             kind: self.kind,
             reason: self.reason,
             search: self.search,

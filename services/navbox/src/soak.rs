@@ -445,18 +445,6 @@ fn sat_of(system: u8, prn: u8) -> Option<SatId> {
     }
 }
 
-fn loss_reason_name(r: u8) -> &'static str {
-    use navbox_protocol::loss_reason as l;
-    match r {
-        l::LOW_CN0 => "low_cn0",
-        l::PHASE_LOCK => "phase_lock",
-        l::CODE_LOCK => "code_lock",
-        l::PULL_IN_TIMEOUT => "pull_in_timeout",
-        l::OVERLAY_SYNC_FAILED => "overlay_sync_failed",
-        _ => "other",
-    }
-}
-
 const PROC_NAMES: [(u32, &str); 3] = [
     (SourceId::ImuFrontend as u32, "imu-frontend"),
     (SourceId::GnssReceiver as u32, "gnss-receiver"),
@@ -589,7 +577,7 @@ impl<'a> Monitor<'a> {
                 tr.loss_of_lock += 1;
                 self.acc.loss += 1;
                 *tr.loss_reasons
-                    .entry(loss_reason_name(e.reason).into())
+                    .entry(navbox_protocol::loss_reason::name(e.reason).into())
                     .or_default() += 1;
             } else {
                 tr.reacquisitions += 1;

@@ -474,7 +474,7 @@ impl Monitor {
                 f,
                 "{:<3} {:<4} {:<17} {:>9.1} {:>9.1} {:>9.2} {:<5} {:>7.2} {:>11.1} {:>6}",
                 ch,
-                format!("{}{:02}", char::from(c.system), c.prn),
+                navbox_protocol::sat_label(c.system, c.prn),
                 channel_state_name(c.state),
                 c.cn0_est_dbhz,
                 c.pll_bw_hz,
