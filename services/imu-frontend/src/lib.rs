@@ -9,5 +9,6 @@
 
 pub mod imu_model;
 pub mod replay;
+pub mod rtklib_tag;
 pub mod service;
 pub mod source;

@@ -24,6 +24,31 @@ enum Cmd {
     Run(RunArgs),
     /// Monte Carlo: N seeds in process (no shared memory) on all cores; writes mc.json.
     Mc(McArgs),
+    /// A raw IMU log and its RTKLIB time-tag file (`.tag`) to navbox's rate CSV: each
+    /// sample timed by its own tick counter, anchored to GPST at its least-delayed receipt
+    /// (see `imu_frontend::rtklib_tag`); values stay in the log's units.
+    ImportImu {
+        /// The raw log (one sample per line, comma-separated).
+        #[arg(long)]
+        log: PathBuf,
+        /// Its RTKLIB time-tag file (default: the log's name + `.tag`).
+        #[arg(long)]
+        tag: Option<PathBuf>,
+        /// The log's columns in order: ax, ay, az, gx, gy, gz, tick_ms, `-` to ignore one.
+        #[arg(long, default_value = "ax,ay,az,gx,gy,gz,tick_ms")]
+        columns: imu_frontend::rtklib_tag::Columns,
+        /// The scenario's start (`start.gps_week`, `start.gps_tow_s`): t_s counts from it.
+        #[arg(long)]
+        start_gps_week: u32,
+        #[arg(long)]
+        start_gps_tow_s: f64,
+        /// How long before its earliest receipt a sample was taken, s.
+        #[arg(long, default_value_t = 0.0)]
+        latency_s: f64,
+        /// The CSV to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Merge the mc.json of a campaign's shards (`navbox mc --shard i/N`) into one mc.json,
     /// recomputed from the per-run records (byte-identical to the unsharded run); refuses
     /// shards of another navbox, scenario or campaign and names missing seeds and shards.
@@ -1053,6 +1078,54 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             );
             mc_report(&j);
             say!("  written {}", path.display());
+            Ok(())
+        }
+        Cmd::ImportImu {
+            log,
+            tag,
+            columns,
+            start_gps_week,
+            start_gps_tow_s,
+            latency_s,
+            out,
+        } => {
+            let tag = tag.unwrap_or_else(|| {
+                let mut t = log.clone().into_os_string();
+                t.push(".tag");
+                PathBuf::from(t)
+            });
+            let imp = imu_frontend::rtklib_tag::import(
+                &log,
+                &tag,
+                columns,
+                latency_s,
+                start_gps_week,
+                start_gps_tow_s,
+            )?;
+            imu_frontend::rtklib_tag::write_csv(&out, &imp)?;
+            let (first, last) = (
+                imp.samples.first().map_or(f64::NAN, |s| s.0),
+                imp.samples.last().map_or(f64::NAN, |s| s.0),
+            );
+            say!(
+                "navbox import-imu: {} samples, t_s {first:.3} .. {last:.3} ({} lines skipped, \
+                 {} ticks not increasing); receipt {:.1} / {:.1} / {:.1} ms after the tick \
+                 (min / median / max over {} tags), tick clock {:+.0} ppm against the host{}",
+                imp.samples.len(),
+                imp.bad_lines,
+                imp.non_increasing_ticks,
+                imp.receipt_delay_s[0] * 1e3,
+                imp.receipt_delay_s[1] * 1e3,
+                imp.receipt_delay_s[2] * 1e3,
+                imp.tag_pairs,
+                imp.tick_drift_ppm,
+                if imp.crlf_restored {
+                    "; the tags count CRLF line ends the log has lost: accounted for"
+                } else {
+                    ""
+                }
+            );
+            say!("  written {}", out.display());
             Ok(())
         }
         Cmd::Merge { shards, out } => {

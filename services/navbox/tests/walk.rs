@@ -328,6 +328,48 @@ fn the_walk_through_rinex_runs_and_two_satellites_beat_coasting() {
     );
 }
 
+/// The raw IMU log (not upstream's zero-phase filtered conversion) through its RTKLIB
+/// `.tag` file (`navbox import-imu`): each sample timed by its own tick, anchored at its
+/// least-delayed receipt. The walk with the defaults then follows its fixes as well:
+/// measured 0 recoveries, ~0.02 m horizontal RMS at the fix epochs; the receipt delays are
+/// 0-11 ms about their least, constant over the walk.
+#[test]
+fn the_raw_imu_log_through_its_tag_file_walks_as_well() {
+    let sc0 = scenario(&[]);
+    let cols: imu_frontend::rtklib_tag::Columns = "ax,ay,az,gx,gy,gz,tick_ms".parse().unwrap();
+    let imp = imu_frontend::rtklib_tag::import(
+        &data_dir().join("imu_1730.csv"),
+        &data_dir().join("imu_1730.csv.tag"),
+        cols,
+        0.0,
+        sc0.start.gps_week,
+        sc0.start.gps_tow_s,
+    )
+    .expect("import");
+    println!(
+        "raw import: {} samples, {} bad lines, receipt {:?} s, drift {:.0} ppm, CRLF restored {}",
+        imp.samples.len(),
+        imp.bad_lines,
+        imp.receipt_delay_s,
+        imp.tick_drift_ppm,
+        imp.crlf_restored
+    );
+    assert!(imp.crlf_restored);
+    assert_eq!(imp.bad_lines, 2, "the truncated first and last lines");
+    assert!(imp.receipt_delay_s[2] < 0.05, "{:?}", imp.receipt_delay_s);
+    assert!(imp.tick_drift_ppm.abs() < 200.0);
+    let csv = std::env::temp_dir().join(format!("navbox-walk-raw-{}.csv", std::process::id()));
+    imu_frontend::rtklib_tag::write_csv(&csv, &imp).unwrap();
+    let w = run(&every_sample(&[
+        &format!("replay.imu_csv=\"{}\"", csv.display()),
+        "replay.imu.gyro_unit=\"deg\"",
+    ]));
+    let (st, e) = check_and_report(&w, "raw log");
+    let _ = std::fs::remove_file(&csv);
+    assert_eq!(st.divergences, 0);
+    assert!(rms(&e.fix) <= 0.05, "fix RMS {}", rms(&e.fix));
+}
+
 /// 10-s windows of fix epochs, walking (the first at 40 s, the second at 60 s).
 const OUTAGES_S: [(f64, f64); 2] = [(40.0, 50.0), (60.0, 70.0)];
 
