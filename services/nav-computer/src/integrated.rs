@@ -1213,6 +1213,15 @@ impl IntegratedNav {
             }
             return;
         }
+        self.fuse_at_validity(e, &mut |me| me.fuse(p));
+        self.advance_anchor(p);
+    }
+
+    /// Fuses a measurement of epoch `e` with `fuse` at its time of validity: roll back to
+    /// the latest snapshot at or before the epoch, predict to it, fuse, store the fused
+    /// state as that snapshot, predict forward again through the history. Without delay
+    /// compensation, or when the history no longer reaches the epoch, fused now (late).
+    fn fuse_at_validity(&mut self, e: u64, fuse: &mut dyn FnMut(&mut Self)) {
         let now = self.last_t_ns;
         let at_validity = self.cfg.delay_compensation && e < now;
         // The latest snapshot at or before the epoch. Off the snapshot grid (a GNSS period
@@ -1230,53 +1239,46 @@ impl IntegratedNav {
         } else {
             None
         };
-        match snap {
-            Some(i) => {
-                // Roll back to the snapshot, predict to the epoch, fuse, predict forward again
-                // through the history.
-                let s = self.snapshots[i].clone();
-                self.snapshots.truncate(i + 1);
-                self.phase = Phase::Running(Box::new(s.ekf));
-                self.pos_cov = s.pos_cov;
-                self.pos_vel_cov = s.pos_vel_cov;
-                self.pos_rejected_since_ns = s.pos_rejected_since_ns;
-                self.omega_eb_body = s.omega_eb_body;
-                self.clock = s.clock;
-                self.last_t_ns = s.t_ns;
-                if s.t_ns < e {
-                    self.replay_after(s.t_ns, e);
-                    self.snapshots.truncate(i + 1);
-                }
-                if let Phase::Running(k) = &mut self.phase {
-                    // A clean covariance at the epoch, as on the grid (a no-op there).
-                    k.propagate_covariance();
-                }
-                self.fuse(p);
-                // The fused state replaces the snapshot: later PVTs have later epochs, so
-                // none rolls back to before this one.
-                self.snapshots[i] = Snapshot {
-                    t_ns: e,
-                    ekf: match &self.phase {
-                        Phase::Running(k) => (**k).clone(),
-                        Phase::Waiting(_) | Phase::Aligning { .. } => unreachable!("running"),
-                    },
-                    pos_cov: self.pos_cov,
-                    pos_vel_cov: self.pos_vel_cov,
-                    pos_rejected_since_ns: self.pos_rejected_since_ns,
-                    omega_eb_body: self.omega_eb_body,
-                    clock: self.clock,
-                };
-                self.replay_after(e, now);
-                self.stats.fused_at_validity += 1;
+        let Some(i) = snap else {
+            if at_validity {
+                self.stats.fused_late += 1;
             }
-            None => {
-                if self.cfg.delay_compensation && e < now {
-                    self.stats.fused_late += 1;
-                }
-                self.fuse(p);
-            }
+            fuse(self);
+            return;
+        };
+        let s = self.snapshots[i].clone();
+        self.snapshots.truncate(i + 1);
+        self.phase = Phase::Running(Box::new(s.ekf));
+        self.pos_cov = s.pos_cov;
+        self.pos_vel_cov = s.pos_vel_cov;
+        self.pos_rejected_since_ns = s.pos_rejected_since_ns;
+        self.omega_eb_body = s.omega_eb_body;
+        self.clock = s.clock;
+        self.last_t_ns = s.t_ns;
+        if s.t_ns < e {
+            self.replay_after(s.t_ns, e);
+            self.snapshots.truncate(i + 1);
         }
-        self.advance_anchor(p);
+        if let Phase::Running(k) = &mut self.phase {
+            // A clean covariance at the epoch, as on the grid (a no-op there).
+            k.propagate_covariance();
+        }
+        fuse(self);
+        // The fused state replaces the snapshot: later measurements have later epochs, so
+        // none rolls back to before this one.
+        if let Phase::Running(k) = &self.phase {
+            self.snapshots[i] = Snapshot {
+                t_ns: e,
+                ekf: (**k).clone(),
+                pos_cov: self.pos_cov,
+                pos_vel_cov: self.pos_vel_cov,
+                pos_rejected_since_ns: self.pos_rejected_since_ns,
+                omega_eb_body: self.omega_eb_body,
+                clock: self.clock,
+            };
+        }
+        self.replay_after(e, now);
+        self.stats.fused_at_validity += 1;
     }
 
     /// Whether the IMU history holds every sample after `t` (it holds the latest
@@ -1652,59 +1654,7 @@ impl IntegratedNav {
             return;
         }
         let e = o.header.t_valid_ns;
-        let now = self.last_t_ns;
-        let at_validity = self.cfg.delay_compensation && e < now;
-        let snap = if at_validity {
-            self.snapshots
-                .iter()
-                .rposition(|s| s.t_ns <= e)
-                .filter(|&i| {
-                    let t = self.snapshots[i].t_ns;
-                    self.ring_holds_samples_after(t) && (t == e || self.state_at(e).is_some())
-                })
-        } else {
-            None
-        };
-        match snap {
-            Some(i) => {
-                let s = self.snapshots[i].clone();
-                self.snapshots.truncate(i + 1);
-                self.phase = Phase::Running(Box::new(s.ekf));
-                self.pos_cov = s.pos_cov;
-                self.pos_vel_cov = s.pos_vel_cov;
-                self.pos_rejected_since_ns = s.pos_rejected_since_ns;
-                self.omega_eb_body = s.omega_eb_body;
-                self.clock = s.clock;
-                self.last_t_ns = s.t_ns;
-                if s.t_ns < e {
-                    self.replay_after(s.t_ns, e);
-                    self.snapshots.truncate(i + 1);
-                }
-                if let Phase::Running(k) = &mut self.phase {
-                    k.propagate_covariance();
-                }
-                self.fuse_observables(o);
-                if let Phase::Running(k) = &self.phase {
-                    self.snapshots[i] = Snapshot {
-                        t_ns: e,
-                        ekf: (**k).clone(),
-                        pos_cov: self.pos_cov,
-                        pos_vel_cov: self.pos_vel_cov,
-                        pos_rejected_since_ns: self.pos_rejected_since_ns,
-                        omega_eb_body: self.omega_eb_body,
-                        clock: self.clock,
-                    };
-                }
-                self.replay_after(e, now);
-                self.stats.fused_at_validity += 1;
-            }
-            None => {
-                if self.cfg.delay_compensation && e < now {
-                    self.stats.fused_late += 1;
-                }
-                self.fuse_observables(o);
-            }
-        }
+        self.fuse_at_validity(e, &mut |me| me.fuse_observables(o));
     }
 
     /// The scalar updates of one epoch (see [`crate::measurement_update`]): every

@@ -14,10 +14,9 @@ use super::observables::{EpochObs, MeasurementObservables, Observables};
 use crate::gnss::rinex_nav::parse_nav;
 use crate::gnss::spp::{EpochSolution, MeasSignal, SppOptions, solve_epoch_signals};
 use crate::gnss::{C_MPS, EpochMeasurements, GpsTime, NavData, spp::SatMeasurement};
-use crate::row_major;
 use nalgebra::Vector3;
 use navbox_common::config::ConfigError;
-use navbox_protocol::{Aiding, GnssPvt, fix_type, pvt_flags};
+use navbox_protocol::{Aiding, GnssPvt, pvt_flags};
 use navbox_trajectory::TruthSample;
 use std::sync::Arc;
 
@@ -383,38 +382,11 @@ impl SimReceiver {
             &self.spp,
             self.last_fix_pos,
         );
-        let mut pvt = GnssPvt::default();
-        pvt.header.t_valid_ns = t_valid_ns;
         let (week, tow) = crate::gps_time(start_week, start_tow_s, t_valid_ns);
-        pvt.gps_week = week;
-        pvt.gps_tow_s = tow;
+        let mut pvt = crate::replay::rinex_replay::pvt_from_solution(&sol, t_valid_ns, week, tow);
         pvt.sats_tracked = tracked as u16;
         if sol.has_fix() {
             self.last_fix_pos = Some(sol.pos_ecef_m);
-            pvt.pos_ecef_m = sol.pos_ecef_m.into();
-            pvt.pos_cov_ecef_m2 = row_major(&sol.pos_cov_ecef_m2);
-            pvt.clock_bias_s = sol.clock_bias_gps_m.or(sol.clock_bias_glo_m).unwrap_or(0.0) / C_MPS;
-            pvt.sats_used = sol.sats_used.len() as u16;
-            pvt.pdop = sol.dop.pdop as f32;
-            pvt.hdop = sol.dop.hdop as f32;
-            pvt.vdop = sol.dop.vdop as f32;
-            if let (Some(v), Some(vc), Some(d)) = (
-                sol.vel_ecef_mps,
-                sol.vel_cov_ecef_m2ps2,
-                sol.clock_drift_mps,
-            ) {
-                pvt.vel_ecef_mps = v.into();
-                pvt.vel_cov_ecef_m2ps2 = row_major(&vc);
-                pvt.clock_drift_s_per_s = d / C_MPS;
-                pvt.flags |= pvt_flags::VALID;
-                pvt.fix_type = fix_type::FIX_3D;
-            }
-        }
-        if sol.raim.alarm {
-            pvt.flags |= pvt_flags::RAIM_ALARM;
-        }
-        if sol.raim.excluded.is_some() {
-            pvt.flags |= pvt_flags::RAIM_EXCLUSION;
         }
         if obs.aided {
             pvt.flags |= pvt_flags::AIDED;
