@@ -517,6 +517,9 @@ pub struct Ekf {
     pending_dt_s: f64,
     accepted_updates: u64,
     rejected_updates: u64,
+    /// The position as a state (`nav.integration.position_fusion = "ekf"`, [`position`]);
+    /// None: the paper's separate position loop outside the filter.
+    pos: Option<position::PositionStates>,
 }
 
 /// `[w, x, y, z]` of a quaternion.
@@ -635,6 +638,7 @@ impl Ekf {
             pending_dt_s: 0.0,
             accepted_updates: 0,
             rejected_updates: 0,
+            pos: None,
         })
     }
 
@@ -829,6 +833,7 @@ impl Ekf {
         let mut err_cols = next.fixed_columns_mut::<{ idx::N_ERR }>(idx::ERR);
         err_cols += f_nav.fixed_columns::<{ idx::N_ERR }>(idx::ERR);
         self.phi_nav = next;
+        self.accumulate_position_states(dt_s);
         self.pending_samples += 1;
         if dt_s.is_finite() && dt_s > 0.0 {
             self.pending_dt_s += dt_s;
@@ -842,6 +847,7 @@ impl Ekf {
         if self.pending_samples == 0 {
             return;
         }
+        self.propagate_position_states();
         let a = self.phi_nav;
         let ap: NavRows = a * self.p; // 7 x 27
         let top: SMatrix<f64, { idx::N_NAV }, { idx::N_NAV }> = ap * a.transpose();
@@ -977,9 +983,13 @@ impl Ekf {
         // A = P - K (HP); A (I - KH)^T = A - (A H^T) K^T.
         let a: Covariance = self.p - k * p_rows;
         let a_ht: SMatrix<f64, N_STATES, 3> = a.fixed_columns::<3>(idx::V).into_owned();
+        let dx_pos = self.velocity_update_position(&nu, &chol, &p_rows);
         self.p = a - a_ht * kt + k * (r * kt);
         let dx: StateVector = k * nu;
         self.apply_correction(&dx);
+        if let Some(d) = dx_pos {
+            self.shift_position(&d);
+        }
         self.project_quaternion_covariance();
         self.symmetrise();
         self.accepted_updates += 1;
@@ -1009,9 +1019,13 @@ impl Ekf {
         self.propagate_covariance();
         let p_rows: SMatrix<f64, 3, N_STATES> = self.p.fixed_rows::<3>(idx::V).into_owned();
         let k: StateVector = (h_v.transpose() * p_rows).transpose() / s_total;
+        let dx_pos = self.velocity_line_update_position(h_v, innovation, s_total, &p_rows);
         self.p -= k * k.transpose() * s_total;
         let dx: StateVector = k * innovation;
         self.apply_correction(&dx);
+        if let Some(d) = dx_pos {
+            self.shift_position(&d);
+        }
         self.project_quaternion_covariance();
         self.symmetrise();
         self.accepted_updates += 1;
@@ -1042,6 +1056,7 @@ impl Ekf {
         self.p.fixed_rows_mut::<4>(idx::Q).copy_from(&rows);
         let cols = self.p.fixed_columns::<4>(idx::Q) * n.transpose();
         self.p.fixed_columns_mut::<4>(idx::Q).copy_from(&cols);
+        self.project_position_quaternion();
     }
 
     /// The navigation state (V, q estimated; position as integrated from V or set by the
@@ -1145,6 +1160,11 @@ impl Ekf {
                 self.p[(j, i)] = 0.0;
             }
         }
+        if let Some(ps) = self.pos.as_mut() {
+            ps.p_xe
+                .fixed_columns_mut::<{ idx::N_NAV }>(idx::NAV)
+                .fill(0.0);
+        }
         self.p
             .fixed_view_mut::<3, 3>(idx::V, idx::V)
             .copy_from(&((vel_cov_ecef_m2ps2 + vel_cov_ecef_m2ps2.transpose()) * 0.5));
@@ -1228,6 +1248,8 @@ impl Ekf {
         &self.config
     }
 }
+
+mod position;
 
 #[cfg(test)]
 mod tests;

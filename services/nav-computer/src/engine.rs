@@ -7,7 +7,9 @@
 //! instability, `gravity_height = "gnss"`), but they do not correct the solution yet (the
 //! 27-state EKF of the next issue does).
 
-use crate::integrated::{IntegratedNav, IntegrationConfig, ResolveContext, ResolvedIntegration};
+use crate::integrated::{
+    IntegratedNav, IntegrationConfig, PositionFusion, ResolveContext, ResolvedIntegration,
+};
 use crate::measurement_update::GnssUpdate;
 use crate::strapdown::{GravityHeight, ImuIncrement, NavState, Strapdown, StrapdownConfig};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -189,6 +191,19 @@ impl NavConfig {
             );
         }
         let integration = self.integration.resolve(imu, ctx)?;
+        if self.gnss_update != GnssUpdate::Pvt && integration.position_fusion == PositionFusion::Ekf
+        {
+            // The measurement-level update keeps its position (and the receiver clock) in
+            // the loop: position states in the EKF are the PVT-level update's.
+            return err(
+                "integration.position_fusion",
+                format!(
+                    "\"ekf\" needs nav.gnss_update = \"pvt\" (the measurement-level update keeps \
+                     the position in the loop), got nav.gnss_update = \"{}\"",
+                    self.gnss_update.name()
+                ),
+            );
+        }
         let e = &self.initial_error;
         for (k, v) in [
             ("pos_ned_m", e.pos_ned_m),
@@ -761,6 +776,31 @@ mod tests {
 
     fn resolved() -> ResolvedNavConfig {
         NavConfig::default().resolve(&tactical()).unwrap()
+    }
+
+    #[test]
+    fn position_fusion_is_the_loop_unless_chosen_and_ekf_needs_the_pvt_update() {
+        let replayed = ResolveContext {
+            imu_replayed: true,
+            ..ResolveContext::default()
+        };
+        let fusion = |c: &NavConfig, ctx: &ResolveContext| {
+            c.resolve_with(&tactical(), ctx)
+                .map(|r| r.integration.position_fusion)
+        };
+        let mut c = NavConfig::default();
+        for ctx in [ResolveContext::default(), replayed] {
+            assert_eq!(fusion(&c, &ctx).unwrap(), PositionFusion::Loop);
+        }
+        c.integration.position_fusion = PositionFusion::Ekf;
+        assert_eq!(fusion(&c, &replayed).unwrap(), PositionFusion::Ekf);
+        // The measurement-level update refuses "ekf", by name.
+        c.gnss_update = GnssUpdate::Auto;
+        let e = fusion(&c, &replayed).unwrap_err().to_string();
+        assert!(
+            e.contains("nav.integration.position_fusion") && e.contains("auto"),
+            "{e}"
+        );
     }
 
     fn at_rest() -> (InitialState, Vector3<f64>, UnitQuaternion<f64>) {

@@ -64,6 +64,9 @@ pub struct IntegrationConfig {
     pub pos_loop_q_m2ps: Option<f64>,
     /// Use GNSS positions in the position loop.
     pub position_updates: bool,
+    /// Where a GNSS position corrects the navigation: the paper's loop (default) or the
+    /// EKF's position states.
+    pub position_fusion: PositionFusion,
     /// Seconds without a valid PVT after which the mode is "GNSS outage".
     pub outage_after_s: f64,
     /// The position loop restarts from the GNSS fix when every fix has failed its
@@ -208,6 +211,35 @@ pub fn default_pos_loop_q_m2ps(ctx: &ResolveContext) -> f64 {
 /// See [`default_pos_loop_q_m2ps`].
 pub const REPLAYED_MEMS_POS_LOOP_Q_M2PS: f64 = 0.1;
 
+/// `nav.integration.position_fusion`: where a GNSS position corrects the navigation.
+///
+/// The default is the paper's loop for every IMU. The EKF's states are the exact 30-state
+/// filter and help where the IMU follows its model between fixes (the simulated `car`, 30
+/// seeds: outages end 0.34 m off at the median instead of 0.46 m); on the real walk_0827,
+/// whose MEMS needs the loop's 0.1 m^2/s of process noise, they change nothing measurable,
+/// so a recording keeps the paper's loop unless its user chooses (docs/models.md).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PositionFusion {
+    /// The paper's separate position loop (eq. 16-17): a position corrects the position
+    /// only; the EKF's 27 states learn from the velocity.
+    #[default]
+    Loop,
+    /// The position as three more states of the EKF (30 in all, [`crate::ekf`]'s `position`
+    /// module): a position also corrects the velocity, the attitude and the sensor errors.
+    /// With the PVT-level update only (`nav.gnss_update = "pvt"`).
+    Ekf,
+}
+
+impl PositionFusion {
+    pub fn name(self) -> &'static str {
+        match self {
+            PositionFusion::Loop => "loop",
+            PositionFusion::Ekf => "ekf",
+        }
+    }
+}
+
 /// Velocity process noise by default for a replayed MEMS, m/s per sqrt(s) (the paper's
 /// `n_DF`, 0 for a simulated IMU, whose errors are the filter's model): a real unit's
 /// errors the 27 states do not hold (vibration, g-sensitivity, a hand's motion between
@@ -237,6 +269,7 @@ impl Default for IntegrationConfig {
             history_s: 0.5,
             pos_loop_q_m2ps: None,
             position_updates: true,
+            position_fusion: PositionFusion::Loop,
             outage_after_s: 1.0,
             pos_loop_reset_after_s: 5.0,
             alignment_s: 0.0,
@@ -274,6 +307,7 @@ pub struct ResolvedIntegration {
     pub history_s: f64,
     pub pos_loop_q_m2ps: f64,
     pub position_updates: bool,
+    pub position_fusion: PositionFusion,
     pub outage_after_s: f64,
     pub pos_loop_reset_after_s: f64,
     pub alignment_s: f64,
@@ -459,6 +493,7 @@ impl IntegrationConfig {
             history_s: self.history_s,
             pos_loop_q_m2ps,
             position_updates: self.position_updates,
+            position_fusion: self.position_fusion,
             outage_after_s: self.outage_after_s,
             pos_loop_reset_after_s: self.pos_loop_reset_after_s,
             alignment_s: self.alignment_s,
@@ -922,8 +957,12 @@ impl IntegratedNav {
         }
     }
 
+    /// The position's covariance, m^2 ECEF: the loop's, or the EKF's position states'.
     pub fn position_covariance(&self) -> Matrix3<f64> {
-        self.pos_cov
+        match &self.phase {
+            Phase::Running(e) => e.position_state_covariance().unwrap_or(self.pos_cov),
+            Phase::Waiting(_) | Phase::Aligning { .. } => self.pos_cov,
+        }
     }
 
     pub fn running(&self) -> bool {
@@ -1018,14 +1057,17 @@ impl IntegratedNav {
                     self.omega_eb_body =
                         c.delta_angle_body_rad / inc.dt_s - omega_e_body(&e.state().q_body_to_ecef);
                 }
-                // Position loop: dx' = dx + dv dt, with the X-V cross-covariance.
+                // Position loop: dx' = dx + dv dt, with the X-V cross-covariance (the
+                // EKF propagates its own position states).
                 let dt = inc.dt_s;
-                let pvv = e.velocity_covariance();
-                let pxv = self.pos_vel_cov;
-                self.pos_cov += (pxv + pxv.transpose()) * dt
-                    + pvv * (dt * dt)
-                    + Matrix3::identity() * (self.cfg.pos_loop_q_m2ps * dt);
-                self.pos_vel_cov += pvv * dt;
+                if !e.has_position_states() {
+                    let pvv = e.velocity_covariance();
+                    let pxv = self.pos_vel_cov;
+                    self.pos_cov += (pxv + pxv.transpose()) * dt
+                        + pvv * (dt * dt)
+                        + Matrix3::identity() * (self.cfg.pos_loop_q_m2ps * dt);
+                    self.pos_vel_cov += pvv * dt;
+                }
                 if let Some(c) = self.clock.as_mut() {
                     c.propagate(dt);
                 }
@@ -1211,7 +1253,10 @@ impl IntegratedNav {
                 vel_ecef_mps: v,
                 q_body_to_ecef: c,
             };
-            if let Ok(ekf) = Ekf::new(self.cfg.ekf, self.strapdown_cfg, init, &sig) {
+            if let Ok(mut ekf) = Ekf::new(self.cfg.ekf, self.strapdown_cfg, init, &sig) {
+                if self.cfg.position_fusion == PositionFusion::Ekf {
+                    ekf.enable_position_states(r_x, self.cfg.pos_loop_q_m2ps);
+                }
                 self.pos_cov = r_x;
                 self.pos_vel_cov = Matrix3::zeros();
                 self.pos_rejected_since_ns = None;
@@ -1568,6 +1613,7 @@ impl IntegratedNav {
         );
         self.pos_cov = (r_x + r_x.transpose()) * 0.5;
         self.pos_vel_cov = Matrix3::zeros();
+        ekf.reset_position_states(self.pos_cov);
         self.pos_rejected_since_ns = None;
         self.vel_rejected_since_ns = None;
         self.vel_rejected_run = 0;
@@ -1829,7 +1875,9 @@ impl IntegratedNav {
             let st = *ekf.state();
             let x_meas = Vector3::from(p.pos_ecef_m) - st.q_body_to_ecef * l;
             let nu = x_meas - st.pos_ecef_m;
-            let s = self.pos_cov + (r_x + r_x.transpose()) * 0.5;
+            let in_ekf = ekf.has_position_states();
+            let p_xx = ekf.position_state_covariance().unwrap_or(self.pos_cov);
+            let s = p_xx + (r_x + r_x.transpose()) * 0.5;
             match Cholesky::new(s) {
                 None => self.stats.pos_rejected_chi2 += 1,
                 Some(chol) => {
@@ -1845,6 +1893,7 @@ impl IntegratedNav {
                             ekf.set_position_ecef_m(x_meas);
                             self.pos_cov = (r_x + r_x.transpose()) * 0.5;
                             self.pos_vel_cov = Matrix3::zeros();
+                            ekf.reset_position_states(self.pos_cov);
                             self.pos_rejected_since_ns = None;
                             self.stats.pos_resets += 1;
                             if self
@@ -1854,6 +1903,15 @@ impl IntegratedNav {
                                 divergence = Some(DivergenceCause::PositionRestarts);
                             }
                             self.last_pos_reset_ns = Some(e);
+                        }
+                    } else if in_ekf {
+                        // The 30-state update (gated above with the same S).
+                        self.pos_rejected_since_ns = None;
+                        let out = ekf.update_position_gated(&x_meas, &r_x, f64::INFINITY);
+                        if out.accepted() {
+                            self.stats.pos_updates += 1;
+                        } else {
+                            self.stats.pos_rejected_chi2 += 1;
                         }
                     } else {
                         self.pos_rejected_since_ns = None;

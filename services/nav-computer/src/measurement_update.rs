@@ -58,6 +58,17 @@ pub enum GnssUpdate {
     Auto,
 }
 
+impl GnssUpdate {
+    /// The scenario's spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            GnssUpdate::Pvt => "pvt",
+            GnssUpdate::Measurements => "measurements",
+            GnssUpdate::Auto => "auto",
+        }
+    }
+}
+
 /// White frequency noise of the receiver clock as a bias PSD, m^2/s.
 pub const CLOCK_BIAS_PSD_M2PS: f64 = 0.09;
 /// Random-walk frequency noise as a drift PSD, m^2/s^3.

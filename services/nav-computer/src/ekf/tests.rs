@@ -1018,3 +1018,165 @@ fn default_filter_model_matches_the_tactical_imu() {
         0.01 / 60.0 * s.accel_misalign_rad
     );
 }
+
+// --- position states (nav.integration.position_fusion = "ekf") -----------------------------
+
+/// The 30-state filter written densely: `[X, e]` with `F30 = [[I, T F_v], [0, F]]` every
+/// sample and the textbook Kalman update, against which the block form of
+/// `ekf::position` (propagated every 10 samples, updates on blocks) is checked.
+struct Dense30 {
+    ekf: Ekf,
+    p: SMatrix<f64, 30, 30>,
+}
+
+impl Dense30 {
+    fn predict(&mut self, inc: &ImuIncrement) {
+        let f_nav = self.ekf.predict_state_and_jacobian(inc, GravityHeight::Ins);
+        let mut f27 = Covariance::identity();
+        f27.fixed_rows_mut::<{ idx::N_NAV }>(idx::NAV)
+            .copy_from(&f_nav);
+        let mut f = SMatrix::<f64, 30, 30>::identity();
+        f.fixed_view_mut::<27, 27>(3, 3).copy_from(&f27);
+        let fv = f27.fixed_rows::<3>(idx::V) * inc.dt_s;
+        f.fixed_view_mut::<3, 27>(0, 3).copy_from(&fv);
+        self.p = f * self.p * f.transpose();
+    }
+
+    fn update(&mut self, h: &SMatrix<f64, 3, 30>, nu: &Vector3<f64>, r: &Matrix3<f64>) {
+        let s = h * self.p * h.transpose() + r;
+        let k = self.p * h.transpose() * s.try_inverse().unwrap();
+        let dx = k * nu;
+        self.p = (SMatrix::<f64, 30, 30>::identity() - k * h) * self.p;
+        let e: StateVector = dx.fixed_rows::<27>(3).into_owned();
+        self.ekf.apply_correction(&e);
+        self.ekf.shift_position(&dx.fixed_rows::<3>(0).into_owned());
+        let q = quat_to_vec(&self.ekf.strapdown.state().q_body_to_ecef);
+        let mut n = SMatrix::<f64, 30, 30>::identity();
+        n.fixed_view_mut::<4, 4>(3 + idx::Q, 3 + idx::Q)
+            .copy_from(&(Matrix4::identity() - q * q.transpose()));
+        self.p = n * self.p * n.transpose();
+        self.p = (self.p + self.p.transpose()) * 0.5;
+    }
+}
+
+#[test]
+fn position_states_match_the_dense_30_state_filter() {
+    let traj = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).unwrap();
+    let params = ImuModelConfig::new(ImuGrade::Tactical).params().unwrap();
+    let mut imu = ImuErrorModel::new(&params, 5);
+    let nav = true_nav(traj.as_ref(), 0.0);
+    // No process noise: the block form's Q is a continuous-time approximation; what is
+    // checked here is the algebra of propagation and update.
+    let mut cfg = tactical_config();
+    cfg.gyro_noise_psd_rad2ps = 0.0;
+    cfg.accel_noise_psd_m2ps3 = 0.0;
+    cfg.gyro_bias_walk_radps_per_sqrt_s = 0.0;
+    cfg.gyro_scale_walk_per_sqrt_s = 0.0;
+    cfg.gyro_misalign_walk_rad_per_sqrt_s = 0.0;
+    cfg.accel_bias_walk_mps2_per_sqrt_s = 0.0;
+    cfg.accel_scale_walk_per_sqrt_s = 0.0;
+    cfg.accel_misalign_walk_rad_per_sqrt_s = 0.0;
+    cfg.vel_model_noise_mps_per_sqrt_s = 0.0;
+    let mut fast = Ekf::new(cfg, StrapdownConfig::default(), nav, &tactical_sigmas()).unwrap();
+    let mut dense = Dense30 {
+        ekf: fast.clone(),
+        p: SMatrix::zeros(),
+    };
+    let mut vel_only = fast.clone();
+    let p0x = Matrix3::from_diagonal(&Vector3::new(0.04, 0.09, 0.16));
+    fast.enable_position_states(p0x, 0.0);
+    dense.p.fixed_view_mut::<3, 3>(0, 0).copy_from(&p0x);
+    dense.p.fixed_view_mut::<27, 27>(3, 3).copy_from(&fast.p);
+    let r_v = Matrix3::identity() * GNSS_SIGMA_MPS.powi(2);
+    let r_x = Matrix3::identity() * 0.02f64.powi(2);
+    let mut h_v = SMatrix::<f64, 3, 30>::zeros();
+    h_v.fixed_view_mut::<3, 3>(0, 3 + idx::V)
+        .copy_from(&Matrix3::identity());
+    let mut h_x = SMatrix::<f64, 3, 30>::zeros();
+    h_x.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(&Matrix3::identity());
+    let mut r = rng::stream(5, "test.ekf.position_states", 0);
+    let (mut vel_updates, mut pos_updates) = (0, 0);
+    for k in 1..=20_000 {
+        let inc = measured_increment(traj.as_ref(), &mut imu, k);
+        fast.predict(&inc, GravityHeight::Ins);
+        vel_only.predict(&inc, GravityHeight::Ins);
+        dense.predict(&inc);
+        let truth = traj.truth(k as f64 * DT_S);
+        if k % GNSS_PERIOD_SAMPLES == 0 {
+            let z = truth.vel_ecef_mps + normal3(&mut r) * GNSS_SIGMA_MPS;
+            let nu = z - dense.ekf.state().vel_ecef_mps;
+            assert!(
+                fast.update_velocity_gated(&z, &r_v, f64::INFINITY)
+                    .accepted()
+            );
+            vel_only.update_velocity_gated(&z, &r_v, f64::INFINITY);
+            dense.update(&h_v, &nu, &r_v);
+            vel_updates += 1;
+        }
+        if k % GNSS_PERIOD_SAMPLES == GNSS_PERIOD_SAMPLES / 2 + 3 {
+            let z = truth.pos_ecef_m + normal3(&mut r) * 0.02;
+            let nu = z - dense.ekf.state().pos_ecef_m;
+            assert!(
+                fast.update_position_gated(&z, &r_x, f64::INFINITY)
+                    .accepted()
+            );
+            dense.update(&h_x, &nu, &r_x);
+            pos_updates += 1;
+        }
+    }
+    fast.propagate_covariance();
+    let ps = fast.pos.as_ref().unwrap();
+    let rel = |a: f64, b: f64| (a - b).abs() / (a.abs().max(b.abs()).max(1e-300));
+    // Diagonals relative, correlations absolute.
+    let mut worst_sigma = 0.0f64;
+    let mut worst_corr = 0.0f64;
+    let full = |i: usize, j: usize| -> f64 {
+        match (i < 3, j < 3) {
+            (true, true) => ps.p_xx[(i, j)],
+            (true, false) => ps.p_xe[(i, j - 3)],
+            (false, true) => ps.p_xe[(j, i - 3)],
+            (false, false) => fast.p[(i - 3, j - 3)],
+        }
+    };
+    for i in 0..30 {
+        if (3 + idx::Q..3 + idx::BG).contains(&i) {
+            continue; // the quaternion's components: their block is singular by design
+        }
+        worst_sigma = worst_sigma.max(rel(full(i, i).sqrt(), dense.p[(i, i)].sqrt()));
+        for j in 0..30 {
+            if (3 + idx::Q..3 + idx::BG).contains(&j) || i == j {
+                continue;
+            }
+            let norm = (dense.p[(i, i)] * dense.p[(j, j)]).sqrt();
+            worst_corr = worst_corr.max((full(i, j) - dense.p[(i, j)]).abs() / norm);
+        }
+    }
+    let dpos = (fast.state().pos_ecef_m - dense.ekf.state().pos_ecef_m).norm();
+    let dvel = (fast.state().vel_ecef_mps - dense.ekf.state().vel_ecef_mps).norm();
+    eprintln!(
+        "position states vs dense 30-state after 20 s ({vel_updates} velocity, {pos_updates} \
+         position updates): sigma rel. diff {worst_sigma:.1e}, correlation diff {worst_corr:.1e}, \
+         position {dpos:.1e} m, velocity {dvel:.1e} m/s"
+    );
+    assert!(worst_sigma < 1e-6, "{worst_sigma}");
+    assert!(worst_corr < 1e-6, "{worst_corr}");
+    assert!(dpos < 1e-6 && dvel < 1e-8, "{dpos} {dvel}");
+    // And the position fixes reached the attitude and the sensor errors: their variances
+    // are below those of the same run on the velocity updates alone (the loop's filter).
+    vel_only.propagate_covariance();
+    let (att, att_v) = (
+        fast.attitude_covariance_ecef().trace(),
+        vel_only.attitude_covariance_ecef().trace(),
+    );
+    let ba = |e: &Ekf| (0..3).map(|i| e.p[(idx::BA + i, idx::BA + i)]).sum::<f64>();
+    eprintln!(
+        "attitude sigma {:.3} vs {:.3} arcmin, accel bias sigma {:.2e} vs {:.2e} m/s^2 (with \
+         position states vs velocity only)",
+        att.sqrt() / ARCMIN_TO_RAD,
+        att_v.sqrt() / ARCMIN_TO_RAD,
+        ba(&fast).sqrt(),
+        ba(&vel_only).sqrt()
+    );
+    assert!(att < att_v && ba(&fast) < ba(&vel_only));
+}
