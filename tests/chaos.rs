@@ -24,11 +24,7 @@ const BASE: &[&str] = &[
 
 /// `navbox chaos` on `faults` for `duration_s`; must succeed. Returns chaos.json, the
 /// output directory and the launcher's pid (its iceoryx2 domain's prefix).
-fn chaos(
-    test: &str,
-    duration_s: &str,
-    faults: &str,
-) -> (serde_json::Value, std::path::PathBuf, u32) {
+fn chaos(test: &str, duration_s: &str, faults: &str) -> (serde_json::Value, TestDir, u32) {
     let d = out_dir(test);
     let child = Command::new(bin("navbox"))
         .arg("chaos")

@@ -7,7 +7,7 @@
 
 mod support;
 use std::os::unix::net::UnixDatagram;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use support::*;
@@ -163,7 +163,7 @@ fn listen(sock: UnixDatagram) -> std::thread::JoinHandle<Vec<String>> {
 }
 
 struct Hand {
-    dir: PathBuf,
+    dir: TestDir,
     domain: String,
 }
 

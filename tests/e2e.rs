@@ -279,7 +279,8 @@ fn sigint_stops_the_run_and_leaves_no_shared_memory() {
 #[test]
 fn bad_scenario_is_refused_naming_the_key() {
     let d = out_dir("bad-scenario");
-    let file = input_dir("bad-scenario").join("bad.toml");
+    let input = input_dir("bad-scenario");
+    let file = input.join("bad.toml");
     std::fs::write(&file, "name = \"bad\"\nduration_s = 10.0\n[trajectory]\nkind = \"static\"\n[imu]\ngrade = \"tactical\"\nnoise_scale = 2.0\n").unwrap();
     assert_run_refused(
         &d,
@@ -298,7 +299,8 @@ fn bad_scenario_is_refused_naming_the_key() {
 #[test]
 fn replay_file_with_a_non_numeric_field_is_refused() {
     let d = out_dir("bad-replay");
-    let csv = input_dir("bad-replay").join("imu.csv");
+    let input = input_dir("bad-replay");
+    let csv = input.join("imu.csv");
     std::fs::write(
         &csv,
         "t_s,gyro_x_radps,gyro_y_radps,gyro_z_radps,accel_x_mps2,accel_y_mps2,accel_z_mps2\n\
@@ -317,7 +319,8 @@ fn replay_file_with_a_non_numeric_field_is_refused() {
 #[test]
 fn replay_runs_end_to_end_and_counts_rejected_rows() {
     let d = out_dir("replay");
-    let csv = input_dir("replay").join("imu.csv");
+    let input = input_dir("replay");
+    let csv = input.join("imu.csv");
     // At rest, level, heading north at 55.75N (the static trajectory's start): the file
     // holds 2 s of rate samples with one NaN row and one duplicate time.
     let mut text = String::from(
@@ -623,7 +626,8 @@ fn paper_table2_on_three_processes() {
 #[test]
 fn gnss_pvt_replay_file_drives_the_filter() {
     let d = out_dir("gnss-replay");
-    let csv = input_dir("gnss-replay").join("pvt.csv");
+    let input = input_dir("gnss-replay");
+    let csv = input.join("pvt.csv");
     let mut text = String::from(
         "# static receiver, geodetic\nt_s,lat_deg,lon_deg,height_m,vn_mps,ve_mps,vd_mps,pos_sigma_m,vel_sigma_mps\n",
     );
@@ -978,7 +982,7 @@ fn js_sweep_runs_the_product_of_its_axes_and_names_a_bad_value() {
             "gnss.tracking.pll.no_such_key=1",
             "--out",
         ])
-        .arg(out_dir("js-sweep-bad"))
+        .arg(out_dir("js-sweep-bad").path())
         .output()
         .unwrap();
     assert!(!o.status.success());

@@ -515,7 +515,7 @@ const UNAIDED_PLL_BW_HZ: f64 = 42.0;
 /// run aided; the launcher (`--restart on-failure`) starts it again and it rejoins. Waits
 /// for the restarted process, then for the end of the run, which must succeed. Returns the
 /// summary and the output directory.
-fn run_with_a_restart(test: &str, victim: &str) -> (serde_json::Value, std::path::PathBuf) {
+fn run_with_a_restart(test: &str, victim: &str) -> (serde_json::Value, TestDir) {
     let d = out_dir(test);
     let mut launcher = navbox_spawn(&d, RESTART_SCENARIO);
     let pid = launcher.id();
@@ -832,7 +832,12 @@ fn a_signal_during_post_processing_stops_the_launcher_cleanly() {
         assert_eq!(nav.lines().count(), 31, "{name}: {nav}");
         assert!(!d.join("summary.json").exists(), "{name}");
         let mut tmp = Vec::new();
-        for dir in [d.clone(), d.join("plots"), d.join("rec"), d.join("proc")] {
+        for dir in [
+            d.to_path_buf(),
+            d.join("plots"),
+            d.join("rec"),
+            d.join("proc"),
+        ] {
             for e in std::fs::read_dir(&dir).unwrap().flatten() {
                 let p = e.path();
                 if p.to_string_lossy().ends_with(".tmp") && p != fifo {

@@ -346,7 +346,7 @@ fn an_injected_kill_is_restarted_and_counted() {
     .unwrap();
     let mut req = navbox::soak::SoakRequest {
         scenario,
-        out_dir: d.clone(),
+        out_dir: d.to_path_buf(),
         bin_dir: bin("navbox").parent().unwrap().to_path_buf(),
         interval_s: 5.0,
         checkpoint_s: 5.0,

@@ -263,8 +263,9 @@ pub struct EkfSettings {
     pub accel_misalign_walk_rad_per_sqrt_s: Option<f64>,
     /// Extra velocity process noise (the paper's `n_DF` of eq. 10: model errors), m/s per
     /// sqrt(s). Default 0, as the paper allows ("in a number of cases it can be taken
-    /// zero"), but for a replayed MEMS
-    /// ([`crate::integrated::REPLAYED_MEMS_VEL_PROCESS_NOISE_MPS_PER_SQRT_S`]).
+    /// zero"), but for a replayed MEMS (the integration's
+    /// `REPLAYED_MEMS_VEL_PROCESS_NOISE_MPS_PER_SQRT_S`; the filter does not look up the
+    /// layer that configures it).
     pub vel_model_noise_mps_per_sqrt_s: Option<f64>,
     /// Propagate `P` every this many IMU samples (accumulating the transition in between);
     /// 1 = every sample. Default 10.

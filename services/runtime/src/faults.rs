@@ -1,5 +1,5 @@
 //! Topic faults injected in a process's publish path (`navbox chaos`): the stage sits
-//! between the runner and the iceoryx2 publishers of [`crate::carrier::IpcCarrier`], after
+//! between the runner and the iceoryx2 publishers of the IPC carrier (`carrier.rs`), after
 //! the runner has stamped the header (sequence, publish time) and recorded the message, so
 //! the recording shows what the service produced and the consumers see the corrupted stream.
 //!

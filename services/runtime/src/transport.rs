@@ -11,7 +11,7 @@
 //!   time) or sends a header the runner stamped ([`Pub::send`]); a `Sub` checks it on receipt
 //!   (sequence gaps, duplicates, out-of-order, restarts).
 //!
-//! The runner's side of it (`crate::carrier::IpcCarrier`) builds on these; monitors attach
+//! The runner's side of it (the IPC carrier, `carrier.rs`) builds on these; monitors attach
 //! read-only through [`observe`].
 
 pub mod observe;

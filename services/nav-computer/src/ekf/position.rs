@@ -25,7 +25,7 @@
 //!
 //! with `T` the propagated time, `q_v` the EKF's velocity random walk (accelerometer white
 //! noise plus `n_DF`) and `q_x` the loop's own process noise
-//! ([`crate::integrated::default_pos_loop_q_m2ps`]), kept for what the velocity states miss.
+//! (`nav.integration.pos_loop_q_m2ps`), kept for what the velocity states miss.
 //! Updates are the joint Kalman update of the 30 states: a velocity measurement corrects
 //! `X` by `P_xv S^-1 nu`, a position measurement corrects the 27 states by
 //! `P_ex S^-1 nu`. Cost: a 3x27 by 27x27 product per propagation (every
