@@ -37,7 +37,9 @@ use gnss_receiver::gnss::spp::SatMeasurement;
 use gnss_receiver::gnss::{
     C_MPS, EpochMeasurements, EpochSolution, GnssSystem, MeasSignal, solve_epoch_signals,
 };
-use gnss_receiver::sim::{SignalsConfig, SimReceiver};
+use gnss_receiver::receiver::{MeasurementObservables, Model, SimReceiver};
+use gnss_receiver::sim::SignalsConfig;
+use gnss_receiver::tracking::bank::TrackingObservables;
 use navbox_protocol::Aiding;
 use navbox_trajectory::{Trajectory, TrajectoryConfig, TrajectoryKind, TruthSample, build};
 use std::cell::Cell;
@@ -70,8 +72,8 @@ impl Tally {
 }
 
 /// A receiver stepped 1 ms per epoch along a trajectory.
-struct Stepper {
-    rx: SimReceiver,
+struct Stepper<M> {
+    rx: SimReceiver<M>,
     traj: Box<dyn Trajectory>,
     t_ns: u64,
     truths: Vec<(u64, TruthSample)>,
@@ -85,14 +87,16 @@ fn truth_aiding(tr: &TruthSample, t_ns: u64) -> Aiding {
     gnss_receiver::aiding::aiding_from_truth(tr, t_ns)
 }
 
-impl Stepper {
+impl Stepper<MeasurementObservables> {
     fn new() -> Self {
         Self::with(
             SimReceiver::measurement(&SignalsConfig::default(), SEED).expect("receiver"),
             false,
         )
     }
+}
 
+impl Stepper<TrackingObservables> {
     /// The tracking receiver (the loops), aided by the truth at 100 Hz after 2 s of
     /// unaided tracking (so the timed epochs are aided, 1 Hz, clock loop running).
     fn tracking() -> Self {
@@ -108,7 +112,7 @@ impl Stepper {
                 s.rx.solve(t, START_WEEK, START_TOW_S);
             }
         }
-        let bank = s.rx.tracking_bank().expect("bank");
+        let bank = s.rx.model();
         let aided = bank
             .channels()
             .filter(|(_, o, _)| o.is_some_and(|o| o.aided))
@@ -119,8 +123,10 @@ impl Stepper {
         );
         s
     }
+}
 
-    fn with(rx: SimReceiver, aided: bool) -> Self {
+impl<M: Model> Stepper<M> {
+    fn with(rx: SimReceiver<M>, aided: bool) -> Self {
         assert_eq!(rx.signals().channels, CHANNELS);
         let traj = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).expect("trajectory");
         let mut s = Stepper {
@@ -169,7 +175,7 @@ impl Stepper {
 }
 
 /// The SPP inputs of one epoch, as `SimReceiver::pvt_at` builds them.
-fn solve_inputs(rx: &SimReceiver) -> (EpochMeasurements, Vec<MeasSignal>) {
+fn solve_inputs<M: Model>(rx: &SimReceiver<M>) -> (EpochMeasurements, Vec<MeasSignal>) {
     let obs = rx.last_obs();
     let mut meas = EpochMeasurements {
         t_rx: obs.t_rx.expect("t_rx"),

@@ -17,7 +17,9 @@
 //! and divide the collected Ir by N.
 
 use gnss_receiver::gnss::C_MPS;
-use gnss_receiver::sim::{Signal, SignalsConfig, SimReceiver};
+use gnss_receiver::receiver::SimReceiver;
+use gnss_receiver::sim::{Signal, SignalsConfig};
+use gnss_receiver::tracking::bank::TrackingObservables;
 use gnss_receiver::tracking::{
     AidingInput, AidingStatus, Channel, ChannelConfig, EpochInput, HotStart, LongPhase,
 };
@@ -140,7 +142,7 @@ fn bank(n: usize) {
 type Epoch = (u64, navbox_trajectory::TruthSample, navbox_protocol::Aiding);
 
 #[inline(never)]
-fn timed_receiver(rx: &mut SimReceiver, epochs: &[Epoch], closed_loop: bool) {
+fn timed_receiver(rx: &mut SimReceiver<TrackingObservables>, epochs: &[Epoch], closed_loop: bool) {
     for (t, tr, a) in epochs {
         if closed_loop {
             rx.advance(*t, tr, 1712, 259_200.0, Some(a));

@@ -1,9 +1,9 @@
 //! `[gnss]`: the receiver's configuration (one section per part: the signal environment,
 //! the jammers, the measurement-level model, the tracking loops).
 
+use crate::receiver::measurement::MeasurementModelConfig;
 use crate::sim::environment::SignalsConfig;
 use crate::sim::jamming::{JammerConfig, Jamming};
-use crate::sim::observables::MeasurementModelConfig;
 use crate::tracking::bank::TrackingConfig;
 use nalgebra::Vector3;
 use navbox_common::config::ConfigError;
@@ -29,7 +29,7 @@ pub enum GnssMode {
     Spp,
     /// A RINEX observation file (`replay.rinex_obs`) with its navigation file
     /// (`replay.rinex_nav`) solved epoch by epoch by the single-point solver
-    /// ([`crate::replay::rinex_replay`]): PVTs and observables in scenario time.
+    /// (the `replay::rinex_replay` module): PVTs and observables in scenario time.
     Rinex,
 }
 

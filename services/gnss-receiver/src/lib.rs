@@ -24,7 +24,9 @@
 pub mod aiding;
 pub mod config;
 pub mod gnss;
+pub mod observables;
 pub mod output;
+pub mod receiver;
 pub mod replay;
 pub mod service;
 pub mod sim;
@@ -33,8 +35,12 @@ pub mod sim;
 // only, from here, until its owners settle it.
 #[allow(clippy::neg_cmp_op_on_partial_ord)]
 pub mod tracking;
+pub mod wire;
 
 pub use config::{GnssConfig, GnssFault, GnssMode};
+
+use receiver::{MeasurementObservables, ReceiverView, SimReceiver};
+use tracking::bank::TrackingObservables;
 
 use nalgebra::{Matrix3, Vector3};
 use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic};
@@ -58,16 +64,21 @@ pub enum PvtSource {
         epochs: Vec<(GnssPvt, navbox_protocol::GnssObservables)>,
         next: usize,
     },
-    /// A simulated receiver (measurement level or tracking loops): observables every
-    /// `step_ns` (the PVT period, or the tracking loops' 1 ms interval), a PVT every
-    /// `period_ns`.
-    Sim {
-        rx: Box<sim::receiver::SimReceiver>,
-        cfg: Box<GnssConfig>,
-        period_ns: u64,
-        step_ns: u64,
-        next_ns: u64,
-    },
+    /// The simulated measurement-level receiver (`spp`).
+    Spp(Box<SimSource<MeasurementObservables>>),
+    /// The simulated tracking receiver (the loops).
+    Tracking(Box<SimSource<TrackingObservables>>),
+}
+
+/// A simulated receiver on its step grid: observables every `step_ns` (the PVT period, or
+/// the tracking loops' 1 ms interval), a PVT every `period_ns`.
+pub struct SimSource<M> {
+    /// The receiver.
+    pub rx: SimReceiver<M>,
+    cfg: GnssConfig,
+    period_ns: u64,
+    step_ns: u64,
+    next_ns: u64,
 }
 
 /// A no-fix PVT at `p`'s epoch (time of validity, GPS week and second kept).
@@ -132,52 +143,27 @@ impl PvtSource {
             PvtSource::Rinex { epochs, next } => {
                 next.checked_sub(1).and_then(|k| epochs.get(k)).map(|e| e.1)
             }
-            PvtSource::Sim {
-                rx,
-                next_ns,
-                step_ns,
-                cfg,
-                ..
-            } if rx.interval_ns().is_none() => {
-                let e = next_ns.checked_sub(*step_ns)?;
-                if cfg.in_outage(e) {
-                    return None;
-                }
-                rx.last_observables(e, start_gps_week, start_gps_tow_s)
-            }
+            PvtSource::Spp(s) => s.observables(start_gps_week, start_gps_tow_s),
             _ => None,
         }
     }
 
     /// The simulated receiver of `cfg` (`spp` or `tracking`).
-    pub fn sim(cfg: &GnssConfig, seed: u64) -> Result<Self, sim::receiver::ReceiverError> {
-        let jamming = cfg.jamming()?;
-        let model = match cfg.mode {
-            GnssMode::Tracking => sim::receiver::Model::Tracking(&cfg.tracking),
-            _ => sim::receiver::Model::Measurement(&cfg.measurement),
-        };
-        let rx = sim::receiver::SimReceiver::new(&cfg.signals, jamming, model, seed)?;
-        let period_ns = cfg.period_ns();
-        let step_ns = rx.interval_ns().unwrap_or(period_ns);
-        Ok(PvtSource::Sim {
-            rx: Box::new(rx),
-            cfg: Box::new(cfg.clone()),
-            period_ns,
-            step_ns,
-            next_ns: 0,
+    pub fn sim(cfg: &GnssConfig, seed: u64) -> Result<Self, receiver::ReceiverError> {
+        Ok(match cfg.mode {
+            GnssMode::Tracking => {
+                PvtSource::Tracking(Box::new(SimSource::new(cfg, &cfg.tracking, seed)?))
+            }
+            _ => PvtSource::Spp(Box::new(SimSource::new(cfg, &cfg.measurement, seed)?)),
         })
     }
 
-    /// The simulated receiver, when that is the source (for RINEX/NMEA outputs).
-    pub fn sim_receiver(&self) -> Option<&sim::receiver::SimReceiver> {
+    /// What the file outputs (RINEX, NMEA satellites) read of a simulated receiver, when
+    /// that is the source.
+    pub fn receiver_view(&self) -> Option<ReceiverView<'_>> {
         match self {
-            PvtSource::Sim { rx, .. } => Some(rx),
-            _ => None,
-        }
-    }
-    pub fn sim_receiver_mut(&mut self) -> Option<&mut sim::receiver::SimReceiver> {
-        match self {
-            PvtSource::Sim { rx, .. } => Some(rx),
+            PvtSource::Spp(s) => Some(s.rx.view()),
+            PvtSource::Tracking(s) => Some(s.rx.view()),
             _ => None,
         }
     }
@@ -186,9 +172,9 @@ impl PvtSource {
     /// the end of the next correlation interval.
     pub fn next_step(&self, t_end_ns: u64) -> Option<u64> {
         match self {
-            PvtSource::Noise { next_ns, .. } | PvtSource::Sim { next_ns, .. } => {
-                Some(*next_ns).filter(|e| *e <= t_end_ns)
-            }
+            PvtSource::Noise { next_ns, .. } => Some(*next_ns).filter(|e| *e <= t_end_ns),
+            PvtSource::Spp(s) => s.next_step(t_end_ns),
+            PvtSource::Tracking(s) => s.next_step(t_end_ns),
             PvtSource::Replay { pvts, next } => pvts
                 .get(*next)
                 .map(|p| p.header.t_valid_ns)
@@ -217,9 +203,8 @@ impl PvtSource {
             PvtSource::Noise {
                 period_ns, next_ns, ..
             } => on_grid(next_ns, *period_ns),
-            PvtSource::Sim {
-                step_ns, next_ns, ..
-            } => on_grid(next_ns, *step_ns),
+            PvtSource::Spp(s) => on_grid(&mut s.next_ns, s.step_ns),
+            PvtSource::Tracking(s) => on_grid(&mut s.next_ns, s.step_ns),
             PvtSource::Replay { pvts, next } => {
                 let first = pvts.partition_point(|p| p.header.t_valid_ns < t_ns);
                 let skipped = first.saturating_sub(*next);
@@ -265,45 +250,97 @@ impl PvtSource {
                 *next += 1;
                 Some(p)
             }
-            PvtSource::Sim {
-                rx,
-                cfg,
-                period_ns,
-                step_ns,
-                next_ns,
-            } => {
-                let e = *next_ns;
-                *next_ns += *step_ns;
-                let outage = cfg.in_outage(e);
-                let is_epoch = e.is_multiple_of(*period_ns);
-                let antenna = cfg.antenna_truth(truth);
-                if rx.interval_ns().is_some() {
-                    // The loops run through outages (the signal is gone: they lose lock
-                    // and search again when it returns).
-                    rx.set_blocked(outage);
-                    rx.advance(e, &antenna, start_gps_week, start_gps_tow_s, aiding);
-                    if !is_epoch {
-                        return None;
-                    }
-                    return Some(rx.solve(e, start_gps_week, start_gps_tow_s));
-                }
-                if outage {
-                    let mut p = GnssPvt {
-                        fix_type: fix_type::NONE,
-                        ..Default::default()
-                    };
-                    p.header.t_valid_ns = e;
-                    let (w, s) = gps_time(start_gps_week, start_gps_tow_s, e);
-                    p.gps_week = w;
-                    p.gps_tow_s = s;
-                    return Some(p);
-                }
-                if !cfg.few_satellites.is_empty() {
-                    rx.set_satellites_kept(cfg.satellites_kept(e));
-                }
-                Some(rx.pvt_at(e, &antenna, start_gps_week, start_gps_tow_s, aiding))
-            }
+            PvtSource::Spp(s) => s.step(truth, start_gps_week, start_gps_tow_s, aiding),
+            PvtSource::Tracking(s) => s.step(truth, start_gps_week, start_gps_tow_s, aiding),
         }
+    }
+}
+
+impl<M: receiver::Model> SimSource<M> {
+    /// The receiver of `cfg` with the model of `model`.
+    fn new(
+        cfg: &GnssConfig,
+        model: &M::Config,
+        seed: u64,
+    ) -> Result<Self, receiver::ReceiverError> {
+        let jamming = cfg.jamming()?;
+        let rx = SimReceiver::<M>::new(&cfg.signals, jamming, model, seed)?;
+        let period_ns = cfg.period_ns();
+        let step_ns = rx.interval_ns().unwrap_or(period_ns);
+        Ok(SimSource {
+            rx,
+            cfg: cfg.clone(),
+            period_ns,
+            step_ns,
+            next_ns: 0,
+        })
+    }
+
+    fn next_step(&self, t_end_ns: u64) -> Option<u64> {
+        Some(self.next_ns).filter(|e| *e <= t_end_ns)
+    }
+
+    /// The corrected observables of the last PVT epoch (measurement level, outside outages).
+    fn observables(
+        &self,
+        start_gps_week: u32,
+        start_gps_tow_s: f64,
+    ) -> Option<navbox_protocol::GnssObservables> {
+        if self.rx.interval_ns().is_some() {
+            return None;
+        }
+        let e = self.next_ns.checked_sub(self.step_ns)?;
+        if self.cfg.in_outage(e) {
+            return None;
+        }
+        self.rx.last_observables(e, start_gps_week, start_gps_tow_s)
+    }
+
+    /// See [`PvtSource::step`].
+    fn step(
+        &mut self,
+        truth: &TruthSample,
+        start_gps_week: u32,
+        start_gps_tow_s: f64,
+        aiding: Option<&navbox_protocol::Aiding>,
+    ) -> Option<GnssPvt> {
+        let SimSource {
+            rx,
+            cfg,
+            period_ns,
+            step_ns,
+            next_ns,
+        } = self;
+        let e = *next_ns;
+        *next_ns += *step_ns;
+        let outage = cfg.in_outage(e);
+        let is_epoch = e.is_multiple_of(*period_ns);
+        let antenna = cfg.antenna_truth(truth);
+        if rx.interval_ns().is_some() {
+            // The loops run through outages (the signal is gone: they lose lock
+            // and search again when it returns).
+            rx.set_blocked(outage);
+            rx.advance(e, &antenna, start_gps_week, start_gps_tow_s, aiding);
+            if !is_epoch {
+                return None;
+            }
+            return Some(rx.solve(e, start_gps_week, start_gps_tow_s));
+        }
+        if outage {
+            let mut p = GnssPvt {
+                fix_type: fix_type::NONE,
+                ..Default::default()
+            };
+            p.header.t_valid_ns = e;
+            let (w, s) = gps_time(start_gps_week, start_gps_tow_s, e);
+            p.gps_week = w;
+            p.gps_tow_s = s;
+            return Some(p);
+        }
+        if !cfg.few_satellites.is_empty() {
+            rx.set_satellites_kept(cfg.satellites_kept(e));
+        }
+        Some(rx.pvt_at(e, &antenna, start_gps_week, start_gps_tow_s, aiding))
     }
 }
 

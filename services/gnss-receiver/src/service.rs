@@ -160,7 +160,7 @@ impl Receiver {
         let outputs = match out_dir {
             Some(dir) => Some(ReceiverOutputs::create(
                 dir,
-                source.sim_receiver(),
+                source.receiver_view(),
                 &traj.truth(0.0).pos_ecef_m,
                 cfg.gnss.nmea_tcp_port,
             )?),
@@ -200,22 +200,19 @@ impl Receiver {
     /// aiding's age at use.
     fn publish_tracking(&mut self, t: ScenarioTime, out: &mut Outbox) {
         let t_ns = t.ns();
-        let Some(bank) = self
-            .source
-            .sim_receiver_mut()
-            .and_then(|r| r.tracking_bank_mut())
-        else {
+        let PvtSource::Tracking(s) = &mut self.source else {
             return;
         };
+        let bank = s.rx.model_mut();
         if let Some(age) = bank.aiding_age_s() {
             self.aiding_age.record_ns((age * 1e9).round() as i64);
         }
-        bank.drain_wire_events(t_ns, &mut self.events);
+        crate::wire::drain_events(bank, t_ns, &mut self.events);
         for e in self.events.drain(..) {
             out.publish(e);
         }
         if t_ns.is_multiple_of(self.status_period_ns) {
-            for s in bank.status_messages(t_ns) {
+            for s in crate::wire::status_messages(bank, t_ns) {
                 out.publish(s);
             }
         }
@@ -295,12 +292,8 @@ impl Service for Receiver {
                 aiding = prev;
             } else {
                 self.switch = None;
-                if let Some(bank) = self
-                    .source
-                    .sim_receiver_mut()
-                    .and_then(|r| r.tracking_bank_mut())
-                {
-                    bank.set_aiding_switch(prev, at);
+                if let PvtSource::Tracking(s) = &mut self.source {
+                    s.rx.model_mut().set_aiding_switch(prev, at);
                 }
             }
         }
@@ -317,7 +310,7 @@ impl Service for Receiver {
             return Ok(());
         };
         if let Some(o) = self.outputs.as_mut() {
-            o.write_epoch(self.source.sim_receiver(), &pvt)?;
+            o.write_epoch(self.source.receiver_view(), &pvt)?;
         }
         self.fig.epochs += 1;
         if pvt.flags & pvt_flags::AIDED != 0 {
@@ -344,11 +337,10 @@ impl Service for Receiver {
     }
     fn figures(&self) -> serde_json::Value {
         let mut f = self.fig.clone();
-        f.tracking = self
-            .source
-            .sim_receiver()
-            .and_then(|r| r.tracking_bank())
-            .map(|b| b.stats());
+        f.tracking = match &self.source {
+            PvtSource::Tracking(s) => Some(s.rx.model().stats()),
+            _ => None,
+        };
         f.imu_to_tracking_us = self.aiding_age.summary();
         serde_json::to_value(&f).unwrap_or_default()
     }

@@ -14,7 +14,8 @@ mod common;
 use common::{cleanup, have, out_dir};
 use gnss_receiver::gnss::GpsTime;
 use gnss_receiver::output::{NmeaServer, ObsHeaderInfo, RinexObsWriter, nmea_epoch};
-use gnss_receiver::sim::{Signal, SignalsConfig, SimReceiver, SystemName};
+use gnss_receiver::receiver::SimReceiver;
+use gnss_receiver::sim::{Signal, SignalsConfig, SystemName};
 use nalgebra::{UnitQuaternion, Vector3};
 use navbox_common::earth::{Geodetic, c_ned_to_ecef, ecef_to_geodetic, geodetic_to_ecef};
 use navbox_common::fsutil::write_atomic;
@@ -94,7 +95,7 @@ fn simulate(dir: &Path, vel_enu_mps: [f64; 3], dur_s: f64, rate_hz: f64) -> Run 
         let t_ns = k * period_ns;
         let pvt = rx.pvt_at(t_ns, &truth_at(p0, v, t_ns as f64 * 1e-9), WEEK, TOW0, None);
         w.write_epoch(rx.last_obs()).unwrap();
-        let sats = rx.sats_in_view();
+        let sats = rx.view().sats_in_view();
         run.nmea.push(nmea_epoch(&pvt, &sats).concat());
         run.pvts.push(pvt);
     }

@@ -97,11 +97,12 @@ fn a_channel_step_does_not_allocate() {
 #[test]
 fn an_aided_bank_interval_does_not_allocate() {
     use gnss_receiver::aiding::aiding_from_truth;
-    use gnss_receiver::sim::{SignalsConfig, SimReceiver};
+    use gnss_receiver::receiver::SimReceiver;
+    use gnss_receiver::sim::SignalsConfig;
     use navbox_trajectory::{TrajectoryConfig, TrajectoryKind, build};
     let traj = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).unwrap();
     let mut rx = SimReceiver::tracking(&SignalsConfig::default(), 3).unwrap();
-    let step = |rx: &mut SimReceiver, k: u64| {
+    let step = |rx: &mut SimReceiver<_>, k: u64| {
         let t_ns = k * 1_000_000;
         let tr = traj.truth(t_ns as f64 * 1e-9);
         let t_a = t_ns.saturating_sub(1_000_000) / 10_000_000 * 10_000_000;
@@ -114,7 +115,7 @@ fn an_aided_bank_interval_does_not_allocate() {
     for k in 0..=2_500 {
         step(&mut rx, k);
     }
-    let b = rx.tracking_bank().unwrap();
+    let b = rx.model();
     assert!(b.stats().aided_intervals > 0, "{:?}", b.stats());
     // Intervals 2501..2999: inside one selection second, the 10 Hz solves excluded.
     let mut n = 0;

@@ -46,7 +46,7 @@ impl ReceiverOutputs {
     /// `rx`: the measurement receiver, when the mode has one; `nmea_tcp_port`: serve NMEA.
     pub fn create(
         dir: &std::path::Path,
-        rx: Option<&crate::sim::receiver::SimReceiver>,
+        rx: Option<crate::receiver::ReceiverView<'_>>,
         approx_pos_ecef_m: &nalgebra::Vector3<f64>,
         nmea_tcp_port: Option<u16>,
     ) -> Result<Self, OutputError> {
@@ -105,7 +105,7 @@ impl ReceiverOutputs {
 
     pub fn write_epoch(
         &mut self,
-        rx: Option<&crate::sim::receiver::SimReceiver>,
+        rx: Option<crate::receiver::ReceiverView<'_>>,
         pvt: &GnssPvt,
     ) -> Result<(), OutputError> {
         use crate::output::nmea::nmea_epoch;

@@ -13,7 +13,8 @@
 //! so the same run gives the same bytes.
 
 use crate::gnss::{GnssSystem, GpsTime};
-use crate::sim::{EpochObs, Signal};
+use crate::observables::EpochObs;
+use crate::sim::Signal;
 use nalgebra::Vector3;
 use navbox_common::fsutil::{AtomicFile, FileError};
 use std::fmt::Write as _;

@@ -4,8 +4,9 @@
 //! pattern, the scenario's jammers, and the one receiver-oscillator process common to all
 //! channels.
 //!
-//! The measurement-level model ([`super::observables`]) asks it at its epochs; the tracking
-//! receiver ([`crate::tracking::bank`]) every correlation interval (1 ms), which is why the
+//! It is the world, below the receivers that measure it (it names none of them): the
+//! measurement-level model (`receiver::measurement`) asks it at its epochs, the tracking
+//! receiver (`tracking::bank`) every correlation interval (1 ms), which is why the
 //! satellite states can be taken from a per-satellite cubic Hermite interpolation on a 1 s
 //! grid of the broadcast orbit ([`SatelliteCache`]): for a GNSS orbit (omega 1.46e-4 rad/s,
 //! r 2.6e7 m) its error is `(dt^4 / 384) omega^4 r` = 3e-11 m, against ~1 us per evaluation
@@ -677,7 +678,7 @@ fn hermite(a: &SatState, b: &SatState, x: f64, h: f64) -> SatState {
 mod tests {
     use super::*;
     use crate::gnss::rinex_nav::parse_nav;
-    use crate::sim::receiver::{BUILTIN_GLONASS_NAV, BUILTIN_GPS_NAV};
+    use crate::receiver::{BUILTIN_GLONASS_NAV, BUILTIN_GPS_NAV};
 
     fn env(interpolate: bool) -> SignalEnvironment {
         let mut nav = parse_nav(BUILTIN_GPS_NAV, "gps").unwrap();

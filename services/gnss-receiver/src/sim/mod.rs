@@ -1,12 +1,14 @@
-//! Receiver simulation: the signal environment (constellation, geometry, atmosphere, C/N0,
-//! jamming, the receiver oscillator), the measurement-level observables model, and the
-//! simulated receiver (an observables model + the single-point PVT).
+//! The simulated world the receiver lives in: the signals the satellites send
+//! ([`signals`]), the receiver's oscillator ([`clock`]), the jammers ([`jamming`]), and the
+//! signal environment that combines them with the broadcast constellation, geometry and
+//! atmosphere ([`environment`]: each satellite's true signal at the antenna). No receiver
+//! here: the models that measure this world (the measurement-level model, the tracking
+//! loops) and the receiver assembled from them are in the `tracking` and
+//! `receiver` modules above it.
 
 pub mod clock;
 pub mod environment;
 pub mod jamming;
-pub mod observables;
-pub mod receiver;
 pub mod signals;
 
 pub use clock::{
@@ -15,8 +17,4 @@ pub use clock::{
 };
 pub use environment::{SatSignal, SignalEnvironment, SignalsConfig, SystemName};
 pub use jamming::{JammerConfig, Jamming};
-pub use observables::{
-    ChannelObs, EpochObs, MeasurementModelConfig, MeasurementObservables, Observables,
-};
-pub use receiver::{Model, NavSource, ReceiverError, SimReceiver};
 pub use signals::{Signal, SignalParams};

@@ -46,15 +46,16 @@
 
 use super::acquisition::SearchConfig;
 use super::channel::{
-    AidingInput, AidingStatus, Channel, ChannelError, ChannelEvent, ChannelOutput, ChannelState,
-    EpochInput, HotStart, LossReason,
+    AidingInput, AidingStatus, Channel, ChannelError, ChannelEvent, ChannelOutput, EpochInput,
+    HotStart, LossReason,
 };
 use super::config::{ChannelConfig, DllConfig, LockConfig, PllConfig};
+use super::jitter::{dll_sigma_chips, pll_sigma_rad};
 use super::nco::LongPhase;
 use super::truth::{SLIP_BLOCK_INTERVALS, TrueSlipCounter};
 use crate::gnss::{C_MPS, GpsTime, SatId};
+use crate::observables::{ChannelObs, EpochObs, Observables};
 use crate::sim::environment::{SatSignal, SignalEnvironment};
-use crate::sim::observables::{ChannelObs, EpochObs, Observables, dll_sigma_chips, pll_sigma_rad};
 use navbox_common::config::ConfigError;
 use navbox_protocol::{Aiding, aiding_flags};
 use navbox_trajectory::TruthSample;
@@ -503,32 +504,18 @@ impl TrackingObservables {
         self.clock.valid()
     }
 
-    /// The wire status of every channel with an output, at scenario time `t_ns`.
-    pub fn status_messages(
-        &self,
-        t_ns: u64,
-    ) -> impl Iterator<Item = navbox_protocol::ChannelStatus> + '_ {
-        let age = self.aiding_age_s.unwrap_or(0.0);
-        self.slots.iter().enumerate().filter_map(move |(i, s)| {
-            s.last.as_ref().map(|o| {
-                super::wire::channel_status(t_ns, i as u32, s.sat, o, self.clock.valid(), age)
-            })
-        })
-    }
-
-    /// The events since the last call, on the wire (scenario time `t_ns`), drained.
-    pub fn drain_wire_events(&mut self, t_ns: u64, out: &mut Vec<navbox_protocol::TrackingEvent>) {
-        for e in self.events.drain(..) {
-            let cn0 = self
-                .slots
+    /// The events since the last call (drained), each with its channel's C/N0 estimate,
+    /// dB-Hz (0 when the channel has no output or has left).
+    pub fn drain_events(&mut self) -> impl Iterator<Item = (BankEvent, f64)> + '_ {
+        let slots = &self.slots;
+        self.events.drain(..).map(move |e| {
+            let cn0 = slots
                 .iter()
                 .find(|s| s.sat == e.sat)
                 .and_then(|s| s.last.map(|o| o.cn0_est_dbhz()))
                 .unwrap_or(0.0);
-            if let Some(w) = super::wire::tracking_event(t_ns, &e, cn0) {
-                out.push(w);
-            }
-        }
+            (e, cn0)
+        })
     }
 
     /// The channels now: satellite, last output, last signal.
@@ -997,32 +984,13 @@ impl Observables for TrackingObservables {
     fn set_blocked(&mut self, blocked: bool) {
         TrackingObservables::set_blocked(self, blocked);
     }
-
-    fn tracking(&self) -> Option<&TrackingObservables> {
-        Some(self)
-    }
-
-    fn tracking_mut(&mut self) -> Option<&mut TrackingObservables> {
-        Some(self)
-    }
-}
-
-/// The state a channel reports on the wire.
-pub fn state_code(s: ChannelState) -> u8 {
-    match s {
-        ChannelState::Acquisition => 0,
-        ChannelState::PullIn => 1,
-        ChannelState::TrackingUnaided => 2,
-        ChannelState::TrackingAided => 3,
-        ChannelState::Lost => 4,
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::receiver::SimReceiver;
     use crate::sim::environment::SignalsConfig;
-    use crate::sim::receiver::SimReceiver;
     use nalgebra::{UnitQuaternion, Vector3};
     use navbox_common::earth::{Geodetic, geodetic_to_ecef};
 
@@ -1056,7 +1024,7 @@ mod tests {
                 259_200.0,
                 None,
             );
-            let b = rx.tracking_bank().unwrap();
+            let b = rx.model();
             let now: Vec<(f64, f64)> = b
                 .slots
                 .iter()
@@ -1082,7 +1050,7 @@ mod tests {
             "loop Doppler vs true mean Doppler of the interval: rms {:.3} Hz",
             (e2 / m).sqrt()
         );
-        let bank = rx.tracking_bank().unwrap();
+        let bank = rx.model();
         for (sat, o, g) in bank.channels() {
             let (o, g) = (o.unwrap(), g.unwrap());
             eprintln!(
@@ -1095,7 +1063,7 @@ mod tests {
                 o.truth.doppler_error_hz
             );
         }
-        let obs = rx.tracking_bank().unwrap().last().clone();
+        let obs = rx.model().last().clone();
         let t = obs.t_gps.unwrap();
         let _ = t;
         for c in &obs.channels {
@@ -1110,8 +1078,8 @@ mod tests {
 #[cfg(test)]
 mod dynamics {
     use super::*;
+    use crate::receiver::SimReceiver;
     use crate::sim::environment::SignalsConfig;
-    use crate::sim::receiver::SimReceiver;
     use nalgebra::Vector3;
     use navbox_protocol::pvt_flags;
     use navbox_trajectory::{Trajectory, TrajectoryConfig, TrajectoryKind, build};
@@ -1147,7 +1115,7 @@ mod dynamics {
             let tr = traj.truth(t_ns as f64 * 1e-9);
             if let Some((a, at)) = in_flight.take() {
                 let prev = aiding.replace(a);
-                rx.tracking_bank_mut().unwrap().set_aiding_switch(prev, at);
+                rx.model_mut().set_aiding_switch(prev, at);
             }
             rx.observe(t_ns, &tr, 1712, 259_200.0, aiding.as_ref());
             if aided && k % 10 == 0 {
@@ -1165,7 +1133,7 @@ mod dynamics {
                 }
             }
         }
-        let st = rx.tracking_bank().unwrap().stats();
+        let st = rx.model().stats();
         (pe, ve, st)
     }
 
@@ -1268,7 +1236,7 @@ mod dynamics {
         for k in 0..=5000u64 {
             let t_ns = k * INTERVAL_NS;
             rx.observe(t_ns, &traj.truth(t_ns as f64 * 1e-9), 1712, 259_200.0, None);
-            let b = rx.tracking_bank_mut().unwrap();
+            let b = rx.model_mut();
             let t_mid_ns = t_ns.saturating_sub(INTERVAL_NS / 2);
             let a = truth_aiding(&traj.truth(t_mid_ns as f64 * 1e-9), t_mid_ns);
             let now: Vec<(SatId, f64, SatSignal)> = b
@@ -1304,9 +1272,9 @@ mod dynamics {
 #[cfg(test)]
 mod consistency {
     use super::*;
+    use crate::receiver::SimReceiver;
     use crate::sim::environment::SignalsConfig;
     use crate::sim::jamming::{JammerConfig, Jamming};
-    use crate::sim::receiver::{Model, SimReceiver};
     use navbox_trajectory::{TrajectoryConfig, TrajectoryKind, build};
 
     /// `gnss-jamming`'s jammer on the paper's 50 g trajectory, unaided (J/S to 60 dB: every
@@ -1337,7 +1305,7 @@ mod consistency {
         };
         let jam = Jamming::new(&[j], "j").unwrap();
         let t = TrackingConfig::default();
-        let mut rx = SimReceiver::new(&sig, jam, Model::Tracking(&t), 1).unwrap();
+        let mut rx = SimReceiver::<TrackingObservables>::new(&sig, jam, &t, 1).unwrap();
         let mut bins = std::collections::BTreeMap::<(i64, bool), (f64, f64, u64)>::new();
         for k in 0..=360_000u64 {
             let t_ns = k * INTERVAL_NS;
@@ -1347,7 +1315,7 @@ mod consistency {
                 continue;
             }
             rx.solve(t_ns, 1712, 259_200.0);
-            let b = rx.tracking_bank().unwrap();
+            let b = rx.model();
             for c in b
                 .last()
                 .channels

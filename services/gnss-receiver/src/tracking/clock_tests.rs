@@ -5,13 +5,13 @@
 //! oscillator a nav box has, the one the estimate exists for). Each property holds on every
 //! seed of a set.
 
-use super::bank::{BankEvent, BankEventKind, TrackingConfig};
+use super::bank::{BankEvent, BankEventKind, TrackingConfig, TrackingObservables};
 use super::channel::ChannelEvent;
 use crate::gnss::SatId;
+use crate::receiver::SimReceiver;
 use crate::sim::clock::{ClockJump, OscillatorKind};
 use crate::sim::environment::SignalsConfig;
 use crate::sim::jamming::{JammerConfig, Jamming};
-use crate::sim::receiver::{Model, SimReceiver};
 use crate::sim::signals::Signal;
 use navbox_protocol::Aiding;
 use navbox_trajectory::{TrajectoryConfig, TrajectoryKind, build};
@@ -51,7 +51,7 @@ fn run(
     sig.clock.jumps = jumps;
     let jam = Jamming::new(&jammers, "test.jammers").unwrap();
     let cfg = TrackingConfig::default();
-    let mut rx = SimReceiver::new(&sig, jam, Model::Tracking(&cfg), seed).unwrap();
+    let mut rx = SimReceiver::<TrackingObservables>::new(&sig, jam, &cfg, seed).unwrap();
     let mut aiding: Option<Aiding> = None;
     let mut per_sat: BTreeMap<SatId, PerSat> = BTreeMap::new();
     let mut events: Vec<BankEvent> = Vec::new();
@@ -64,7 +64,7 @@ fn run(
         }
         if k % 100 == 0 && k > 0 {
             rx.solve(t_ns, 1712, 259_200.0);
-            let bank = rx.tracking_bank_mut().unwrap();
+            let bank = rx.model_mut();
             events.clear();
             bank.take_events(&mut events);
             for e in &events {
@@ -83,7 +83,7 @@ fn run(
             }
         }
     }
-    let bank = rx.tracking_bank().unwrap();
+    let bank = rx.model();
     for (sat, o, _) in bank.channels() {
         per_sat.entry(sat).or_default().aided_at_end = o.is_some_and(|o| o.aided);
     }

@@ -8,6 +8,7 @@
 //! | module | what |
 //! |---|---|
 //! | [`correlator`] | E/P/L/noise I/Q per interval from the true errors; BPSK triangle, sinc, noise correlated by R through a Cholesky factor; data bits and overlay codes; (C/N0)_eff under jamming |
+//! | [`jitter`] | the loops' thermal jitter formulas (code, carrier) and the 3rd-order loop's natural frequency |
 //! | [`discriminators`] | PLL (atan2, normalised atan2, Costas, amplitude-normalised coherent Q/A), FLL (cross/dot), DLL (coherent, noncoherent EMLP) |
 //! | [`loop_filter`] | state-space 3rd/2nd-order PLL with FLL assist, 1st/2nd-order DLL; the discrete loop's real noise bandwidth and the BnT design correction |
 //! | [`nco`] | carrier and carrier-aided code NCOs on integer + fraction phases |
@@ -17,10 +18,9 @@
 //! | [`channel`] | one channel: state machine, INS aiding feed-forward, observables, typed events |
 //! | [`clock_estimator`] | the receiver clock estimated once for all channels: a Kalman filter of the oscillator's model on the aided channels' combined discriminators, outlier and jump screening |
 //! | [`config`] | the channel's serde configuration (`[gnss.tracking.*]` of the scenario) |
-//! | [`bank`] | the channel bank: one channel per selected satellite on the signal environment, the aiding's extrapolation and LOS projection (troposphere included), the common clock loop, observables for the PVT / RINEX / NMEA |
+//! | [`bank`] | the channel bank: one channel per selected satellite on the signal environment, the aiding's extrapolation and LOS projection (troposphere included), the common clock loop, observables for the PVT / RINEX / NMEA (their wire form is the crate's `wire` module, at the service boundary) |
 //! | [`signal_meter`] | the channel's amplitude, C/N0 and noise floor, referred to the thermal floor through the front end's known gain (the normalised discriminators' `A_hat`) |
 //! | [`truth`] | simulation truth for experiments: true cycle slips on 200 ms means (the oracle's criterion) |
-//! | [`wire`] | per-channel status and typed events for the `gnss_tracking` / `gnss_events` topics |
 //!
 //! ## Conventions
 //! - SI inside; phases in cycles (carrier) and chips (code), frequencies in Hz; every error
@@ -119,13 +119,13 @@ pub mod clock_estimator;
 pub mod config;
 pub mod correlator;
 pub mod discriminators;
+pub mod jitter;
 pub mod lock_detector;
 pub mod loop_filter;
 pub mod nco;
 pub mod signal_meter;
 pub mod sync;
 pub mod truth;
-pub mod wire;
 
 #[cfg(test)]
 mod channel_tests;

@@ -1,19 +1,27 @@
-//! `SimReceiver`: a receiver model's observables (the measurement-level model of
-//! [`super::observables`], or the tracking loops of [`crate::tracking::bank`]) solved each PVT
-//! epoch by the WLS single-point solver with RAIM ([`crate::gnss::spp::solve_epoch_signals`]),
-//! as the protocol's [`GnssPvt`].
+//! The receiver assembled from its parts (gnss-sdr's glue layer): the navigation data of the
+//! configuration, a receiver model ([`Model`]: the measurement-level model of [`measurement`],
+//! or the tracking loops of [`crate::tracking::bank`]) in the simulated world of
+//! [`crate::sim`], and the WLS single-point solver with RAIM
+//! ([`crate::gnss::spp::solve_epoch_signals`]) that turns the model's observables into the
+//! protocol's [`GnssPvt`] each PVT epoch. [`SimReceiver`] holds its model by type, so a caller
+//! that built the loops reads their bank directly.
 //!
 //! Default constellation: the shipped 2012-10-31 broadcast files (GPS `brdc3050.12n`,
 //! GLONASS `brdc3050.12g`), embedded in the binary with `include_str!`, so the default
 //! scenario needs no file and no path compiled in. Files given in the configuration are read
 //! at construction instead.
 
-use super::environment::{SignalEnvironment, SignalsConfig, SystemName};
-use super::jamming::Jamming;
-use super::observables::{EpochObs, MeasurementObservables, Observables};
+pub mod measurement;
+
+pub use measurement::{MeasurementModelConfig, MeasurementObservables};
+
 use crate::gnss::rinex_nav::parse_nav;
 use crate::gnss::spp::{EpochSolution, MeasSignal, SppOptions, solve_epoch_signals};
 use crate::gnss::{C_MPS, EpochMeasurements, GpsTime, NavData, spp::SatMeasurement};
+use crate::observables::{EpochObs, Observables};
+use crate::sim::environment::{SignalEnvironment, SignalsConfig, SystemName};
+use crate::sim::jamming::Jamming;
+use crate::tracking::bank::{TrackingConfig, TrackingObservables};
 use nalgebra::Vector3;
 use navbox_common::config::ConfigError;
 use navbox_protocol::{Aiding, GnssPvt, pvt_flags};
@@ -105,12 +113,59 @@ pub fn nav_data(sources: &[NavSource]) -> Result<Arc<NavData>, ReceiverError> {
     Ok(Arc::new(nav))
 }
 
-/// A simulated receiver: an observables model and the single-point solver.
-pub struct SimReceiver {
+/// A receiver model the assembly can build: it validates its configuration and takes the
+/// signal environment it measures.
+pub trait Model: Observables + Sized {
+    /// Its configuration section.
+    type Config;
+    /// The model of `cfg` measuring the world of `signals`, `nav` and `jamming`; `seed` is the
+    /// scenario seed.
+    fn build(
+        cfg: &Self::Config,
+        signals: &SignalsConfig,
+        nav: Arc<NavData>,
+        jamming: Jamming,
+        seed: u64,
+    ) -> Result<Self, ReceiverError>;
+}
+
+/// Measurement level (`gnss.mode = "spp"`).
+impl Model for MeasurementObservables {
+    type Config = MeasurementModelConfig;
+    fn build(
+        cfg: &MeasurementModelConfig,
+        signals: &SignalsConfig,
+        nav: Arc<NavData>,
+        jamming: Jamming,
+        seed: u64,
+    ) -> Result<Self, ReceiverError> {
+        cfg.validate("gnss.measurement")?;
+        let env = SignalEnvironment::new(signals, nav, jamming, seed, false)?;
+        Ok(MeasurementObservables::new(cfg, env, seed))
+    }
+}
+
+/// Correlator-level tracking loops (`gnss.mode = "tracking"`).
+impl Model for TrackingObservables {
+    type Config = TrackingConfig;
+    fn build(
+        cfg: &TrackingConfig,
+        signals: &SignalsConfig,
+        nav: Arc<NavData>,
+        jamming: Jamming,
+        seed: u64,
+    ) -> Result<Self, ReceiverError> {
+        let env = SignalEnvironment::new(signals, nav, jamming, seed, true)?;
+        Ok(TrackingObservables::new(cfg, env, seed)?)
+    }
+}
+
+/// A simulated receiver: a receiver model `M` and the single-point solver.
+pub struct SimReceiver<M> {
     signals: SignalsConfig,
     nav: Arc<NavData>,
     sources: Vec<NavSource>,
-    obs: Box<dyn Observables + Send>,
+    obs: M,
     spp: SppOptions,
     last_solution: Option<EpochSolution>,
     last_fix_pos: Option<Vector3<f64>>,
@@ -122,21 +177,48 @@ pub struct SimReceiver {
     isb_m: Option<f64>,
 }
 
-/// Which observables model a [`SimReceiver`] runs.
-pub enum Model<'a> {
-    /// Measurement level (`gnss.mode = "spp"`).
-    Measurement(&'a super::observables::MeasurementModelConfig),
-    /// Correlator-level tracking loops (`gnss.mode = "tracking"`).
-    Tracking(&'a crate::tracking::bank::TrackingConfig),
+/// What a receiver's file outputs read of it (RINEX header and epochs, NMEA satellites),
+/// whatever its model.
+pub struct ReceiverView<'a> {
+    signals: &'a SignalsConfig,
+    nav: &'a NavData,
+    sources: &'a [NavSource],
+    obs: &'a EpochObs,
+    solution: Option<&'a EpochSolution>,
 }
 
-impl SimReceiver {
-    /// Builds the receiver of `signals` with `jamming`; `seed` is the scenario seed
-    /// (streams `gnss.clock*`, `gnss.obs.<sat>` / `gnss.tracking.*`).
+impl SimReceiver<MeasurementObservables> {
+    /// The measurement-level receiver of `signals` with the default loop parameters and no
+    /// jammer (tests, benchmarks, tools).
+    pub fn measurement(signals: &SignalsConfig, seed: u64) -> Result<Self, ReceiverError> {
+        Self::new(
+            signals,
+            Jamming::default(),
+            &MeasurementModelConfig::default(),
+            seed,
+        )
+    }
+}
+
+impl SimReceiver<TrackingObservables> {
+    /// The tracking receiver of `signals` with the default loops and no jammer.
+    pub fn tracking(signals: &SignalsConfig, seed: u64) -> Result<Self, ReceiverError> {
+        Self::new(
+            signals,
+            Jamming::default(),
+            &TrackingConfig::default(),
+            seed,
+        )
+    }
+}
+
+impl<M: Model> SimReceiver<M> {
+    /// Builds the receiver of `signals` with `jamming` and the model of `model`; `seed` is
+    /// the scenario seed (streams `gnss.clock*`, `gnss.obs.<sat>` / `gnss.tracking.*`).
     pub fn new(
         signals: &SignalsConfig,
         jamming: Jamming,
-        model: Model,
+        model: &M::Config,
         seed: u64,
     ) -> Result<Self, ReceiverError> {
         signals.validate("gnss.signals")?;
@@ -157,19 +239,7 @@ impl SimReceiver {
             tropo_residual_zenith_m: 0.0,
             ..SppOptions::default()
         };
-        let obs: Box<dyn Observables + Send> = match model {
-            Model::Measurement(m) => {
-                m.validate("gnss.measurement")?;
-                let env = SignalEnvironment::new(signals, nav.clone(), jamming, seed, false)?;
-                Box::new(MeasurementObservables::new(m, env, seed))
-            }
-            Model::Tracking(t) => {
-                let env = SignalEnvironment::new(signals, nav.clone(), jamming, seed, true)?;
-                Box::new(crate::tracking::bank::TrackingObservables::new(
-                    t, env, seed,
-                )?)
-            }
-        };
+        let obs = M::build(model, signals, nav.clone(), jamming, seed)?;
         Ok(SimReceiver {
             signals: signals.clone(),
             nav,
@@ -188,17 +258,23 @@ impl SimReceiver {
         })
     }
 
-    /// The measurement-level receiver of `signals` with the default loop parameters and no
-    /// jammer (tests, benchmarks, tools).
-    pub fn measurement(signals: &SignalsConfig, seed: u64) -> Result<Self, ReceiverError> {
-        let m = super::observables::MeasurementModelConfig::default();
-        Self::new(signals, Jamming::default(), Model::Measurement(&m), seed)
+    /// The receiver model (the tracking receiver's bank: its counters, channels, events).
+    pub fn model(&self) -> &M {
+        &self.obs
+    }
+    pub fn model_mut(&mut self) -> &mut M {
+        &mut self.obs
     }
 
-    /// The tracking receiver of `signals` with the default loops and no jammer.
-    pub fn tracking(signals: &SignalsConfig, seed: u64) -> Result<Self, ReceiverError> {
-        let t = crate::tracking::bank::TrackingConfig::default();
-        Self::new(signals, Jamming::default(), Model::Tracking(&t), seed)
+    /// What the file outputs read.
+    pub fn view(&self) -> ReceiverView<'_> {
+        ReceiverView {
+            signals: &self.signals,
+            nav: &self.nav,
+            sources: &self.sources,
+            obs: self.obs.last(),
+            solution: self.last_solution.as_ref(),
+        }
     }
 
     pub fn signals(&self) -> &SignalsConfig {
@@ -275,14 +351,6 @@ impl SimReceiver {
     /// No signal reaches the antenna while `blocked` (tracking: a GNSS outage).
     pub fn set_blocked(&mut self, blocked: bool) {
         self.obs.set_blocked(blocked);
-    }
-
-    /// The tracking receiver, when the model is the loops.
-    pub fn tracking_bank(&self) -> Option<&crate::tracking::bank::TrackingObservables> {
-        self.obs.tracking()
-    }
-    pub fn tracking_bank_mut(&mut self) -> Option<&mut crate::tracking::bank::TrackingObservables> {
-        self.obs.tracking_mut()
     }
 
     /// From now on only the `kept` satellites of highest elevation reach the solver (None:
@@ -403,9 +471,23 @@ impl SimReceiver {
         self.obs.last()
     }
     /// The last PVT epoch's full solution (residuals, rejections, RAIM report).
+    pub fn last_solution(&self) -> Option<&EpochSolution> {
+        self.last_solution.as_ref()
+    }
+}
+
+impl ReceiverView<'_> {
+    /// The last epoch's observables (for the RINEX writer).
+    pub fn last_obs(&self) -> &EpochObs {
+        self.obs
+    }
+    /// The navigation texts used (for `receiver.nav`).
+    pub fn nav_sources(&self) -> &[NavSource] {
+        self.sources
+    }
     /// The systems observed with the signal each flies, in RINEX output order.
     pub fn observed_systems(&self) -> Vec<(crate::gnss::GnssSystem, crate::sim::signals::Signal)> {
-        let o = &self.signals;
+        let o = self.signals;
         o.systems
             .iter()
             .map(|s| (s.system(), o.signal_of(s.system())))
@@ -415,10 +497,10 @@ impl SimReceiver {
     /// The satellites of the last epoch as NMEA GSV/GSA want them.
     pub fn sats_in_view(&self) -> Vec<crate::output::nmea::SatInView> {
         let used = self
-            .last_solution()
+            .solution
             .map(|s| s.sats_used.clone())
             .unwrap_or_default();
-        self.last_obs()
+        self.obs
             .channels
             .iter()
             .map(|ch| crate::output::nmea::SatInView {
@@ -438,10 +520,6 @@ impl SimReceiver {
             .iter()
             .filter_map(|(slot, ephs)| ephs.first().map(|e| (*slot, e.freq_num)))
             .collect()
-    }
-
-    pub fn last_solution(&self) -> Option<&EpochSolution> {
-        self.last_solution.as_ref()
     }
 }
 
@@ -465,9 +543,12 @@ mod tests {
     }
 
     /// A measurement-level receiver of `signals` with the default loops.
-    pub(crate) fn measurement_rx(signals: &SignalsConfig, seed: u64) -> SimReceiver {
-        let m = crate::sim::observables::MeasurementModelConfig::default();
-        SimReceiver::new(signals, Jamming::default(), Model::Measurement(&m), seed).unwrap()
+    pub(crate) fn measurement_rx(
+        signals: &SignalsConfig,
+        seed: u64,
+    ) -> SimReceiver<MeasurementObservables> {
+        let m = MeasurementModelConfig::default();
+        SimReceiver::<MeasurementObservables>::new(signals, Jamming::default(), &m, seed).unwrap()
     }
 
     fn run(cfg: &SignalsConfig, seed: u64, n: u64) -> Vec<GnssPvt> {
@@ -560,8 +641,8 @@ mod tests {
             "gnss.jammers",
         )
         .unwrap();
-        let m = crate::sim::observables::MeasurementModelConfig::default();
-        let mut rx = SimReceiver::new(&cfg, jam, Model::Measurement(&m), 1).unwrap();
+        let m = MeasurementModelConfig::default();
+        let mut rx = SimReceiver::<MeasurementObservables>::new(&cfg, jam, &m, 1).unwrap();
         let (mut carrier_lost_js, mut code_lost_js) = (None, None);
         for k in 0..100u64 {
             let t = k as f64 * 0.1;
@@ -636,14 +717,14 @@ mod paper_hd {
 
     fn fly(pll_bw_hz: f64, dur_s: f64) -> Figures {
         let traj = build(&TrajectoryConfig::new(TrajectoryKind::PaperHd)).unwrap();
-        let m = crate::sim::observables::MeasurementModelConfig {
+        let m = MeasurementModelConfig {
             pll_bw_hz,
             ..Default::default()
         };
-        let mut rx = SimReceiver::new(
+        let mut rx = SimReceiver::<MeasurementObservables>::new(
             &SignalsConfig::default(),
             Jamming::default(),
-            Model::Measurement(&m),
+            &m,
             11,
         )
         .unwrap();

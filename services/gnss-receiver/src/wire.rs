@@ -1,17 +1,55 @@
-//! The tracking receiver on the wire: per-channel status ([`ChannelStatus`], topic
-//! `gnss_tracking`) and typed events ([`TrackingEvent`], topic `gnss_events`) from the
-//! bank's channels and events. Search passes, overlay and bit sync stay internal (counted
+//! The tracking receiver on the wire, at the service boundary: per-channel status
+//! ([`ChannelStatus`], topic `gnss_tracking`) and typed events ([`TrackingEvent`], topic
+//! `gnss_events`) from the bank's channels and events. The loops know nothing of the
+//! protocol's codes; this module maps their states, events and reasons to them. Search passes, overlay and bit sync stay internal (counted
 //! in the figures); what an operator acts on goes out: acquisitions, the start of tracking,
 //! every loss of lock with its reason, aiding engaged and dropped with why.
 
-use super::acquisition::SearchKind;
-use super::bank::{BankEvent, BankEventKind, state_code};
-use super::channel::{AidingStatus, ChannelEvent, ChannelOutput, LossReason};
 use crate::gnss::SatId;
+use crate::tracking::acquisition::SearchKind;
+use crate::tracking::bank::{BankEvent, BankEventKind, TrackingObservables};
+use crate::tracking::channel::{
+    AidingStatus, ChannelEvent, ChannelOutput, ChannelState, LossReason,
+};
 use navbox_protocol::{
     ChannelStatus, Header, TrackingEvent, aiding_drop_reason, channel_flags, loss_reason,
     search_kind, tracking_event_kind,
 };
+
+/// The wire status of every channel of `bank` with an output, at scenario time `t_ns`.
+pub fn status_messages(
+    bank: &TrackingObservables,
+    t_ns: u64,
+) -> impl Iterator<Item = ChannelStatus> + '_ {
+    let age = bank.aiding_age_s().unwrap_or(0.0);
+    let clock_aided = bank.clock_aided();
+    bank.channels()
+        .enumerate()
+        .filter_map(move |(i, (sat, o, _))| {
+            o.map(|o| channel_status(t_ns, i as u32, sat, o, clock_aided, age))
+        })
+}
+
+/// The bank's events since the last call, on the wire (scenario time `t_ns`), drained into
+/// `out`.
+pub fn drain_events(bank: &mut TrackingObservables, t_ns: u64, out: &mut Vec<TrackingEvent>) {
+    for (e, cn0) in bank.drain_events() {
+        if let Some(w) = tracking_event(t_ns, &e, cn0) {
+            out.push(w);
+        }
+    }
+}
+
+/// The state a channel reports on the wire.
+pub fn state_code(s: ChannelState) -> u8 {
+    match s {
+        ChannelState::Acquisition => 0,
+        ChannelState::PullIn => 1,
+        ChannelState::TrackingUnaided => 2,
+        ChannelState::TrackingAided => 3,
+        ChannelState::Lost => 4,
+    }
+}
 
 /// The status of one channel at scenario time `t_ns`; `aiding_age_s` of the aiding it used
 /// (0 when unaided).

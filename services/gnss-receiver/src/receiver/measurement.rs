@@ -1,5 +1,5 @@
-//! Measurement-level observables (`gnss.mode = "spp"`): the signal environment of
-//! [`super::environment`] (geometry from broadcast ephemerides, receiver clock, atmosphere,
+//! Measurement-level observables (`gnss.mode = "spp"`), the receiver model that stands in
+//! for the tracking loops: the signal environment of [`crate::sim::environment`] (geometry from broadcast ephemerides, receiver clock, atmosphere,
 //! C/N0 with antenna pattern and jamming), and code/carrier/Doppler noise and loss of lock
 //! from the tracking-loop formulas of `shared/reference/tracking-oracle.md` (Kaplan &
 //! Hegarty 2nd ed. ch. 5) instead of loops. The correlator-level tracking receiver
@@ -31,16 +31,17 @@
 //! Loss of lock (oracle): carrier when 3 sigma_PLL + theta_e > 90 deg (pilot) / 45 deg
 //! (Costas), sigma_PLL^2 = thermal + the oscillator's phase variance through the 3rd-order
 //! loop at the signal's carrier (`int S_phi |1 - H|^2 df` of the configured power-law
-//! oscillator, [`super::clock::pll_oscillator_phase_variance_rad2`]; the paper's
+//! oscillator, [`crate::sim::clock::pll_oscillator_phase_variance_rad2`]; the paper's
 //! Wiener-frequency oscillator gives 0.3049 S_f / omega0^3, omega0 = Bn / 0.7845,
 //! S_f = S (f / f_ref)^2), theta_e = |LOS jerk| / omega0^3 with the truth LOS jerk; no carrier and no Doppler then, and the next locked epoch has a new
 //! ambiguity and the RINEX LLI bit 0. Code when 3 sigma_DLL > D / 2 chips (the carrier-aided
 //! DLL's dynamic error is neglected): no pseudorange.
 
-use super::clock::pll_oscillator_phase_variance_rad2;
-use super::environment::SignalEnvironment;
-use super::signals::Signal;
 use crate::gnss::{C_MPS, GpsTime, SatId};
+use crate::observables::{ChannelObs, EpochObs, Observables};
+use crate::sim::clock::pll_oscillator_phase_variance_rad2;
+use crate::sim::environment::SignalEnvironment;
+use crate::tracking::jitter::{dll_sigma_chips, omega0_3rd_order, pll_sigma_rad};
 use navbox_common::config::ConfigError;
 use navbox_common::rng::{self, NavRng};
 use navbox_protocol::Aiding;
@@ -119,122 +120,6 @@ impl MeasurementModelConfig {
             );
         }
         Ok(())
-    }
-}
-
-/// Code tracking jitter, chips: coherent DLL for a pilot, noncoherent EMLP otherwise.
-pub fn dll_sigma_chips(bn_hz: f64, d_chips: f64, cn0_hz: f64, t_s: f64, pilot: bool) -> f64 {
-    let coherent = (bn_hz * d_chips / (2.0 * cn0_hz)).sqrt();
-    if pilot {
-        coherent
-    } else {
-        coherent * (1.0 + 2.0 / ((2.0 - d_chips) * t_s * cn0_hz)).sqrt()
-    }
-}
-
-/// PLL thermal jitter, rad: coherent (pilot) or Costas (data, squaring loss).
-pub fn pll_sigma_rad(bn_hz: f64, cn0_hz: f64, t_s: f64, pilot: bool) -> f64 {
-    let v = bn_hz / cn0_hz;
-    if pilot {
-        v.sqrt()
-    } else {
-        (v * (1.0 + 1.0 / (2.0 * t_s * cn0_hz))).sqrt()
-    }
-}
-
-/// Natural frequency of Kaplan's 3rd-order loop of noise bandwidth `bn_hz`, rad/s.
-pub fn omega0_3rd_order(bn_hz: f64) -> f64 {
-    bn_hz / 0.7845
-}
-
-/// Phase jitter of a Wiener-frequency oscillator of phase PSD `s_rad2ps3` through a
-/// 3rd-order loop, rad^2: S / (2 (a3 b3 - 1) omega0^3), the closed form of the random-walk
-/// FM term of [`super::clock::pll_oscillator_phase_variance_rad2`].
-pub fn oscillator_phase_var_rad2(s_rad2ps3: f64, bn_hz: f64) -> f64 {
-    s_rad2ps3 / (2.0 * (1.1 * 2.4 - 1.0) * omega0_3rd_order(bn_hz).powi(3))
-}
-
-/// One channel's observables at an epoch.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ChannelObs {
-    pub sat: SatId,
-    pub signal: Signal,
-    pub carrier_hz: f64,
-    pub elevation_deg: f64,
-    pub azimuth_deg: f64,
-    /// Effective C/N0 (antenna pattern and jamming applied), dB-Hz.
-    pub cn0_dbhz: f64,
-    /// None when the code is not locked.
-    pub pseudorange_m: Option<f64>,
-    /// Accumulated carrier phase, cycles; None when the carrier is not locked.
-    pub carrier_phase_cyc: Option<f64>,
-    /// Carrier Doppler, Hz (positive approaching); None when the carrier is not locked.
-    pub doppler_hz: Option<f64>,
-    /// RINEX loss-of-lock indicator (bit 0: lock lost since the previous epoch).
-    pub lli: u8,
-    /// 1-sigma noise of the values above (m, cycles, Hz), as modelled.
-    pub code_sigma_m: f64,
-    pub carrier_sigma_cyc: f64,
-    pub doppler_sigma_hz: f64,
-    /// 3 sigma_PLL + theta_e, deg (lock margin against 90 / 45 deg).
-    pub pll_stress_deg: f64,
-}
-
-/// All channels of one epoch.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct EpochObs {
-    /// True GPS time of reception.
-    pub t_gps: Option<GpsTime>,
-    /// Receiver-clock time tag (t_gps + clock bias): the RINEX epoch.
-    pub t_rx: Option<GpsTime>,
-    pub clock_bias_s: f64,
-    pub clock_drift_s_per_s: f64,
-    /// The carrier loops ran aided (valid, fresh aiding and `aided_pll_bw_hz` set).
-    pub aided: bool,
-    pub channels: Vec<ChannelObs>,
-}
-
-/// The observables interface of the receiver models: the measurement-level model
-/// ([`MeasurementObservables`]) and the tracking loops
-/// ([`crate::tracking::bank::TrackingObservables`]).
-pub trait Observables {
-    /// Observables at true GPS time `t` of reception, antenna truth `truth` (its `t_s` is
-    /// scenario time, for the jamming profile), with the nav computer's aiding if any.
-    fn epoch(&mut self, t: GpsTime, truth: &TruthSample, aiding: Option<&Aiding>) -> &EpochObs;
-    /// [`Observables::epoch`] for a caller that does not read the observables now (a closed
-    /// loop between its PVT epochs): a model may then build them only when
-    /// [`Observables::last`] asks.
-    fn advance(&mut self, t: GpsTime, truth: &TruthSample, aiding: Option<&Aiding>) {
-        self.epoch(t, truth, aiding);
-    }
-    /// The last epoch's observables.
-    fn last(&self) -> &EpochObs;
-    /// The model's correlation interval, ns, when it must be stepped every interval (the
-    /// tracking loops); `None`: it can be asked at the PVT epochs only.
-    fn interval_ns(&self) -> Option<u64> {
-        None
-    }
-    /// The receiver's PVT clock solution at true time `t` with its drift variance (s^2/s^2):
-    /// the tracking receiver's common clock estimate starts from it.
-    fn on_pvt(
-        &mut self,
-        t: GpsTime,
-        clock_bias_s: f64,
-        clock_drift_s_per_s: f64,
-        clock_drift_var_s2ps2: f64,
-    ) {
-        let _ = (t, clock_bias_s, clock_drift_s_per_s, clock_drift_var_s2ps2);
-    }
-    /// No signal reaches the antenna while `blocked` (a GNSS outage of the scenario).
-    fn set_blocked(&mut self, blocked: bool) {
-        let _ = blocked;
-    }
-    /// The tracking receiver, when this is it.
-    fn tracking(&self) -> Option<&crate::tracking::bank::TrackingObservables> {
-        None
-    }
-    fn tracking_mut(&mut self) -> Option<&mut crate::tracking::bank::TrackingObservables> {
-        None
     }
 }
 
@@ -462,6 +347,8 @@ impl Observables for MeasurementObservables {
 mod tests {
     use super::*;
     use crate::sim::jamming::{cn0_eff_hz, interp};
+    use crate::sim::signals::Signal;
+    use crate::tracking::jitter::oscillator_phase_var_rad2;
 
     /// Oracle: for Rc = 10.23 Mcps, 10 log10(Q Rc) = 70.1 / 71.9 / 73.1 dB-Hz for
     /// Q = 1 / 1.5 / 2: at that J/S, (C/N0)_eff is 3 dB below C/N0 when C/N0 = Q Rc / (J/S)

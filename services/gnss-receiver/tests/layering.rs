@@ -1,0 +1,136 @@
+//! No two modules of the receiver import each other, directly or through others (issue 17):
+//! every `crate::<module>` a module's code names (doc links included, test modules aside) is
+//! an edge, and the graph has no cycle. The layers, bottom up: the kernels (`gnss`, `aiding`),
+//! the simulated world (`sim`), the observables record (`observables`), the loops
+//! (`tracking`), the receiver assembled from them (`receiver`), and the service boundary
+//! (`wire`, `service`). Copied from `services/navbox/tests/layering.rs` (a test fixture; one
+//! per crate).
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+/// Module name (path below `src/`, `::`-joined) -> its source without test modules.
+fn modules(src: &Path) -> BTreeMap<String, String> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![src.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for e in std::fs::read_dir(&dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+                continue;
+            }
+            if p.extension().is_none_or(|x| x != "rs") {
+                continue;
+            }
+            let rel = p.strip_prefix(src).unwrap().with_extension("");
+            let mut name: Vec<String> = rel
+                .components()
+                .map(|c| c.as_os_str().to_string_lossy().into_owned())
+                .collect();
+            if name.last().is_some_and(|n| n == "mod") {
+                name.pop();
+            }
+            let name = name.join("::");
+            if name == "lib" || name == "main" || name.starts_with("bin") {
+                continue;
+            }
+            let text = std::fs::read_to_string(&p).unwrap();
+            let code = text.split("#[cfg(test)]").next().unwrap_or("").to_string();
+            out.insert(name, code);
+        }
+    }
+    out
+}
+
+/// The modules `code` names as `crate::a::b...` (the longest prefix that is a module) or in
+/// `use crate::{a, b}`.
+fn edges(code: &str, names: &BTreeSet<&str>) -> BTreeSet<String> {
+    let mut out = BTreeSet::new();
+    let mut rest = code;
+    while let Some(i) = rest.find("crate::") {
+        rest = &rest[i + "crate::".len()..];
+        if let Some(list) = rest.strip_prefix('{') {
+            let end = list.find('}').unwrap_or(list.len());
+            for item in list[..end].split(',') {
+                let first = item.trim().split("::").next().unwrap_or("");
+                if names.contains(first) {
+                    out.insert(first.to_string());
+                }
+            }
+            continue;
+        }
+        let path: String = rest
+            .chars()
+            .take_while(|c| c.is_alphanumeric() || *c == '_' || *c == ':')
+            .collect();
+        let parts: Vec<&str> = path.split("::").filter(|s| !s.is_empty()).collect();
+        for k in (1..=parts.len()).rev() {
+            let n = parts[..k].join("::");
+            if names.contains(n.as_str()) {
+                out.insert(n);
+                break;
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn no_module_of_the_receiver_imports_itself_back() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mods = modules(&src);
+    let names: BTreeSet<&str> = mods.keys().map(String::as_str).collect();
+    let graph: BTreeMap<&str, BTreeSet<String>> = mods
+        .iter()
+        .map(|(m, code)| {
+            let mut e = edges(code, &names);
+            e.remove(m);
+            (m.as_str(), e)
+        })
+        .collect();
+    // Depth-first search for a back edge, reporting the cycle it closes.
+    fn visit<'a>(
+        m: &'a str,
+        graph: &'a BTreeMap<&'a str, BTreeSet<String>>,
+        path: &mut Vec<&'a str>,
+        done: &mut BTreeSet<&'a str>,
+    ) -> Option<Vec<String>> {
+        if let Some(i) = path.iter().position(|p| *p == m) {
+            let mut c: Vec<String> = path[i..].iter().map(|s| s.to_string()).collect();
+            c.push(m.to_string());
+            return Some(c);
+        }
+        if done.contains(m) {
+            return None;
+        }
+        path.push(m);
+        for n in &graph[m] {
+            let n = graph.get_key_value(n.as_str()).map(|(k, _)| *k)?;
+            if let Some(c) = visit(n, graph, path, done) {
+                return Some(c);
+            }
+        }
+        path.pop();
+        done.insert(m);
+        None
+    }
+    let mut done = BTreeSet::new();
+    for m in graph.keys() {
+        let mut path = Vec::new();
+        if let Some(c) = visit(m, &graph, &mut path, &mut done) {
+            panic!("modules import each other: {}", c.join(" -> "));
+        }
+    }
+    // The check sees the edges it should: the loops use the world, the receiver the loops.
+    assert!(
+        graph["tracking::bank"].contains("sim::environment"),
+        "{:?}",
+        graph["tracking::bank"]
+    );
+    assert!(
+        graph["receiver"].contains("tracking::bank"),
+        "{:?}",
+        graph["receiver"]
+    );
+}
