@@ -12,6 +12,47 @@ use nalgebra::Vector3;
 use navbox_common::earth::omega_ie_ecef;
 use navbox_protocol::Aiding;
 
+/// The nav computer's aiding given to one receiver step: the latest message delivered, and
+/// in real time the switch to it inside the step (lockstep hands aiding over at step
+/// boundaries: no switch). Passed into the epoch as it is; each receiver model checks it
+/// against its own maximum age at its own instants.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct EpochAiding<'a> {
+    /// The latest aiding delivered (`None`: none yet).
+    pub latest: Option<&'a Aiding>,
+    /// Real time: the latest took over from the one before it inside this step.
+    pub switch: Option<AidingSwitch<'a>>,
+}
+
+/// A switch of aiding inside a step: the one in effect before it and the instant the latest
+/// took over, as when a receiver's processor rewrites its NCOs in the middle of a
+/// correlation interval.
+#[derive(Debug, Clone, Copy)]
+pub struct AidingSwitch<'a> {
+    /// The aiding in effect before `at_ns` (`None`: none).
+    pub previous: Option<&'a Aiding>,
+    /// Scenario time the latest aiding arrived and took over, ns.
+    pub at_ns: u64,
+}
+
+impl<'a> EpochAiding<'a> {
+    /// No aiding.
+    pub const NONE: EpochAiding<'static> = EpochAiding {
+        latest: None,
+        switch: None,
+    };
+}
+
+/// The latest aiding without a switch (lockstep, tests, benchmarks).
+impl<'a> From<Option<&'a Aiding>> for EpochAiding<'a> {
+    fn from(latest: Option<&'a Aiding>) -> Self {
+        EpochAiding {
+            latest,
+            switch: None,
+        }
+    }
+}
+
 /// Antenna kinematics at one instant, ECEF.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Kinematics {

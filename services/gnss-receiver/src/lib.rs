@@ -221,14 +221,15 @@ impl PvtSource {
     }
 
     /// The step [`PvtSource::next_step`] returned (`truth` of the IMU at that time, used by
-    /// the models only; `aiding`: the nav computer's latest, for the loops): the PVT when the
+    /// the models only; `aiding`: the nav computer's aiding of this step with its switch
+    /// time, for the loops): the PVT when the
     /// step is a PVT epoch.
     pub fn step(
         &mut self,
         truth: &TruthSample,
         start_gps_week: u32,
         start_gps_tow_s: f64,
-        aiding: Option<&navbox_protocol::Aiding>,
+        aiding: aiding::EpochAiding<'_>,
     ) -> Option<GnssPvt> {
         match self {
             PvtSource::Noise {
@@ -302,7 +303,7 @@ impl<M: receiver::Model> SimSource<M> {
         truth: &TruthSample,
         start_gps_week: u32,
         start_gps_tow_s: f64,
-        aiding: Option<&navbox_protocol::Aiding>,
+        aiding: aiding::EpochAiding<'_>,
     ) -> Option<GnssPvt> {
         let SimSource {
             rx,

@@ -5,9 +5,9 @@
 //! level, tracking loops) fill it. Plain data and a trait: it depends on the kernels and the
 //! signal definitions only, so the models and the assembly above it can all name it.
 
+use crate::aiding::EpochAiding;
 use crate::gnss::{GpsTime, SatId};
 use crate::sim::signals::Signal;
-use navbox_protocol::Aiding;
 use navbox_trajectory::TruthSample;
 
 /// One channel's observables at an epoch.
@@ -55,12 +55,13 @@ pub struct EpochObs {
 /// it in their own modules, and the assembly holds the one it built by its type.
 pub trait Observables {
     /// Observables at true GPS time `t` of reception, antenna truth `truth` (its `t_s` is
-    /// scenario time, for the jamming profile), with the nav computer's aiding if any.
-    fn epoch(&mut self, t: GpsTime, truth: &TruthSample, aiding: Option<&Aiding>) -> &EpochObs;
+    /// scenario time, for the jamming profile), with the nav computer's aiding of this step
+    /// (and its switch time, for a model that integrates over intervals).
+    fn epoch(&mut self, t: GpsTime, truth: &TruthSample, aiding: EpochAiding<'_>) -> &EpochObs;
     /// [`Observables::epoch`] for a caller that does not read the observables now (a closed
     /// loop between its PVT epochs): a model may then build them only when
     /// [`Observables::last`] asks.
-    fn advance(&mut self, t: GpsTime, truth: &TruthSample, aiding: Option<&Aiding>) {
+    fn advance(&mut self, t: GpsTime, truth: &TruthSample, aiding: EpochAiding<'_>) {
         self.epoch(t, truth, aiding);
     }
     /// The last epoch's observables.

@@ -5,14 +5,16 @@
 //! before `e - aiding_delay` (the latest one is used). In real time the aiding is taken the
 //! moment it arrives and is in effect from that instant, inside the correlation interval
 //! in progress too (the NCOs are rewritten when aiding comes in, as in a hardware
-//! receiver; see `TrackingObservables::set_aiding_switch`): its latency is what it really
-//! is, and the extrapolation to each interval spans it. Every delivered aiding is recorded
+//! receiver): the step is given the aiding with the instant it took over
+//! ([`crate::aiding::EpochAiding`]), its latency is what it really is, and the extrapolation
+//! to each interval spans it. Every delivered aiding is recorded
 //! as `aiding_delivered`. Output: the PVT of epoch `e`, released `gnss.output_delay_s` after the
 //! epoch (the receiver's processing delay: real time holds it until then).
 //!
 //! Side outputs (`nmea.log`, its TCP stream, RINEX) are written when the service is given
 //! an output directory, and committed only when the run completes.
 
+use crate::aiding::{AidingSwitch, EpochAiding};
 use crate::output::ReceiverOutputs;
 use crate::tracking::bank::{AidingSource, TrackingStats};
 use crate::{GnssConfig, GnssMode, PvtSource};
@@ -285,23 +287,29 @@ impl Service for Receiver {
     }
     fn step(&mut self, t: ScenarioTime, out: &mut Outbox) -> Result<(), ServiceError> {
         let truth = self.traj.truth(t.as_s());
-        let mut aiding = self.aiding;
+        let mut latest = self.aiding;
+        let mut switch = None;
         if let Some((prev, at)) = self.switch {
             if at >= t.ns() {
                 // Arrived after this interval's end (the step runs late): not in it yet.
-                aiding = prev;
+                latest = prev;
             } else {
                 self.switch = None;
-                if let PvtSource::Tracking(s) = &mut self.source {
-                    s.rx.model_mut().set_aiding_switch(prev, at);
-                }
+                switch = Some((prev, at));
             }
         }
+        let aiding = EpochAiding {
+            latest: latest.as_ref(),
+            switch: switch.as_ref().map(|(prev, at)| AidingSwitch {
+                previous: prev.as_ref(),
+                at_ns: *at,
+            }),
+        };
         let pvt = self.source.step(
             &truth,
             self.cfg.start_gps_week,
             self.cfg.start_gps_tow_s,
-            aiding.as_ref(),
+            aiding,
         );
         if self.status_period_ns > 0 {
             self.publish_tracking(t, out);

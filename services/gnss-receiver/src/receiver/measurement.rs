@@ -37,6 +37,7 @@
 //! ambiguity and the RINEX LLI bit 0. Code when 3 sigma_DLL > D / 2 chips (the carrier-aided
 //! DLL's dynamic error is neglected): no pseudorange.
 
+use crate::aiding::EpochAiding;
 use crate::gnss::{C_MPS, GpsTime, SatId};
 use crate::observables::{ChannelObs, EpochObs, Observables};
 use crate::sim::clock::pll_oscillator_phase_variance_rad2;
@@ -44,7 +45,6 @@ use crate::sim::environment::SignalEnvironment;
 use crate::tracking::jitter::{dll_sigma_chips, omega0_3rd_order, pll_sigma_rad};
 use navbox_common::config::ConfigError;
 use navbox_common::rng::{self, NavRng};
-use navbox_protocol::Aiding;
 use navbox_trajectory::TruthSample;
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -180,7 +180,7 @@ fn gm_step(x: &mut f64, dt_s: Option<f64>, tau_s: f64, rng: &mut NavRng) {
 }
 
 impl Observables for MeasurementObservables {
-    fn epoch(&mut self, t: GpsTime, truth: &TruthSample, aiding: Option<&Aiding>) -> &EpochObs {
+    fn epoch(&mut self, t: GpsTime, truth: &TruthSample, aiding: EpochAiding<'_>) -> &EpochObs {
         self.env.advance_clock(t, &truth.specific_force_body_mps2);
         let r = truth.pos_ecef_m;
         if self.env.reselect_if_due(t, &r) {
@@ -206,9 +206,11 @@ impl Observables for MeasurementObservables {
         self.out.t_rx = Some(t.add_s(dt_r));
         self.out.clock_bias_s = dt_r;
         self.out.clock_drift_s_per_s = ddt_r;
-        // Aiding: valid, fresh, and an aided bandwidth configured.
+        // Aiding: valid, fresh, and an aided bandwidth configured; checked here once for the
+        // epoch. The model has no correlation intervals: the latest aiding holds for the
+        // whole epoch, a switch inside it changes nothing.
         let t_ns = navbox_common::time::s_to_ns(truth.t_s);
-        let aided = match (self.cfg.aided_pll_bw_hz, aiding) {
+        let aided = match (self.cfg.aided_pll_bw_hz, aiding.latest) {
             (Some(bw), Some(a))
                 if a.flags & navbox_protocol::aiding_flags::VALID != 0
                     && (truth.t_s - a.header.t_valid_ns as f64 * 1e-9).abs()

@@ -15,6 +15,7 @@ pub mod measurement;
 
 pub use measurement::{MeasurementModelConfig, MeasurementObservables};
 
+use crate::aiding::EpochAiding;
 use crate::gnss::rinex_nav::parse_nav;
 use crate::gnss::spp::{EpochSolution, MeasSignal, SppOptions, solve_epoch_signals};
 use crate::gnss::{C_MPS, EpochMeasurements, GpsTime, NavData, spp::SatMeasurement};
@@ -24,7 +25,7 @@ use crate::sim::jamming::Jamming;
 use crate::tracking::bank::{TrackingConfig, TrackingObservables};
 use nalgebra::Vector3;
 use navbox_common::config::ConfigError;
-use navbox_protocol::{Aiding, GnssPvt, pvt_flags};
+use navbox_protocol::{GnssPvt, pvt_flags};
 use navbox_trajectory::TruthSample;
 use std::sync::Arc;
 
@@ -302,42 +303,42 @@ impl<M: Model> SimReceiver<M> {
     }
 
     /// Observables only (e.g. every 1 ms between PVT epochs).
-    pub fn observe(
+    pub fn observe<'a>(
         &mut self,
         t_valid_ns: u64,
         truth_antenna: &TruthSample,
         start_week: u32,
         start_tow_s: f64,
-        aiding: Option<&Aiding>,
+        aiding: impl Into<EpochAiding<'a>>,
     ) -> &EpochObs {
         let t = Self::gps_time(start_week, start_tow_s, t_valid_ns);
-        self.obs.epoch(t, truth_antenna, aiding)
+        self.obs.epoch(t, truth_antenna, aiding.into())
     }
 
     /// [`SimReceiver::observe`] without reading the observables (a closed loop between its
     /// PVT epochs): the tracking receiver then builds them only if they are asked for
     /// ([`SimReceiver::last_obs`], [`SimReceiver::solve`]). The same state and numbers.
-    pub fn advance(
+    pub fn advance<'a>(
         &mut self,
         t_valid_ns: u64,
         truth_antenna: &TruthSample,
         start_week: u32,
         start_tow_s: f64,
-        aiding: Option<&Aiding>,
+        aiding: impl Into<EpochAiding<'a>>,
     ) {
         let t = Self::gps_time(start_week, start_tow_s, t_valid_ns);
-        self.obs.advance(t, truth_antenna, aiding);
+        self.obs.advance(t, truth_antenna, aiding.into());
     }
 
     /// Observables of the epoch and their PVT. `VALID` (and `fix_type` 3D) only with a 3-D
     /// position fix and a Doppler velocity; RAIM alarm / exclusion bits from the solver.
-    pub fn pvt_at(
+    pub fn pvt_at<'a>(
         &mut self,
         t_valid_ns: u64,
         truth_antenna: &TruthSample,
         start_week: u32,
         start_tow_s: f64,
-        aiding: Option<&Aiding>,
+        aiding: impl Into<EpochAiding<'a>>,
     ) -> GnssPvt {
         self.observe(t_valid_ns, truth_antenna, start_week, start_tow_s, aiding);
         self.solve(t_valid_ns, start_week, start_tow_s)

@@ -16,7 +16,11 @@
 //! interval with its acceleration and jerk ([`crate::aiding::extrapolate`]: latency
 //! compensation, oracle trap 3) and projected on the satellite's line of sight
 //! ([`crate::aiding::los`], eq. 17-19). Aiding older than `aiding_max_age_s`, or not flagged
-//! valid by the nav computer, makes the channel widen back to its unaided bandwidth.
+//! valid by the nav computer, makes the channel widen back to its unaided bandwidth. The
+//! aiding comes into each interval as an argument ([`crate::aiding::EpochAiding`]: the latest
+//! message and, in real time, the instant it took over inside the interval); its validity and
+//! age are checked once per interval (and once for the previous aiding of a switched one),
+//! for all channels, by `check_aiding`.
 //!
 //! ## The common clock in aided mode (oracle trap 1)
 //! The receiver-oscillator drift is common to all channels and not in the INS aiding; left
@@ -53,6 +57,7 @@ use super::config::{ChannelConfig, DllConfig, LockConfig, PllConfig};
 use super::jitter::{dll_sigma_chips, pll_sigma_rad};
 use super::nco::LongPhase;
 use super::truth::{SLIP_BLOCK_INTERVALS, TrueSlipCounter};
+use crate::aiding::EpochAiding;
 use crate::gnss::{C_MPS, GpsTime, SatId};
 use crate::observables::{ChannelObs, EpochObs, Observables};
 use crate::sim::environment::{SatSignal, SignalEnvironment};
@@ -369,7 +374,7 @@ pub struct TrackingObservables {
     /// sigmas, C/N0 in dB-Hz and pseudoranges were 6 % of an interval's instructions. They
     /// are made of what the interval left (the slots' outputs and signals, the clock) and
     /// nothing an outside call can change before they are read (the `&mut` methods touch
-    /// the aiding switch, the events, the clock estimate and the blockage only), so they
+    /// the events, the clock estimate and the blockage only), so they
     /// are the values an eager fill gave.
     out: std::cell::OnceCell<EpochObs>,
     /// The true time of the last interval (the observables' epoch).
@@ -386,12 +391,24 @@ pub struct TrackingObservables {
     /// Age of the aiding used in the last interval (its middle minus the aiding's time of
     /// validity), s, if it was valid.
     aiding_age_s: Option<f64>,
-    /// Real time: the aiding took over from the previous one at this instant (ns), inside
-    /// the coming interval ([`TrackingObservables::set_aiding_switch`]).
-    switch: Option<(Option<Aiding>, u64)>,
     /// The tropospheric height profile of the last aiding message (its time of validity and
     /// position as the key).
     tropo: Option<((u64, [f64; 3]), crate::aiding::TropoModel)>,
+}
+
+/// An interval's aiding after its one check ([`TrackingObservables::check_aiding`]).
+enum CheckedAiding {
+    /// No aiding delivered yet.
+    Absent,
+    /// Not flagged valid (`Bad`) or too old (`Stale`).
+    Refused(AidingStatus),
+    /// Valid and fresh: its age at the interval's middle (s), its kinematics extrapolated
+    /// there and the zenith troposphere at them.
+    Fresh {
+        age_s: f64,
+        kin: crate::aiding::Kinematics,
+        zenith: crate::aiding::LosAiding,
+    },
 }
 
 /// The feed-forward of an interval whose aiding changed inside it: `old` for the fraction
@@ -456,20 +473,8 @@ impl TrackingObservables {
             events: Vec::with_capacity(64),
             blocked: false,
             aiding_age_s: None,
-            switch: None,
             tropo: None,
         })
-    }
-
-    /// Real time: the aiding given to the next interval arrived at `at_ns` and took over
-    /// from `previous` then, as when a receiver's processor rewrites its NCOs in the middle
-    /// of a correlation interval. An interval containing `at_ns` integrates `previous` up to
-    /// it and the new aiding after it (each extrapolated to the middle of its part, the
-    /// interval's feed-forward their time-weighted mean, exact for the NCO's mean rate);
-    /// one that starts after it uses the new aiding throughout, as without a switch.
-    /// Lockstep never calls this (the as-of rule hands aiding over at interval boundaries).
-    pub fn set_aiding_switch(&mut self, previous: Option<Aiding>, at_ns: u64) {
-        self.switch = Some((previous, at_ns));
     }
 
     /// The counters so far.
@@ -562,20 +567,27 @@ impl TrackingObservables {
         (code, carrier)
     }
 
-    /// The aiding of the interval ending at `t_mid_ns + T/2`, extrapolated to its middle,
-    /// with the zenith troposphere at those kinematics: once per interval for all channels.
-    fn aiding_kinematics(
-        &mut self,
-        aiding: Option<&Aiding>,
-        t_mid_ns: u64,
-    ) -> Option<(crate::aiding::Kinematics, crate::aiding::LosAiding)> {
-        let a = aiding?;
-        let k = if self.cfg.aiding_extrapolation {
+    /// The aiding `aiding` for the interval (or the part of it) whose middle is `t_mid_ns`,
+    /// checked once for all channels: not flagged valid by the nav computer, or older than
+    /// `aiding_max_age_s` there, it is refused (the channels widen to unaided); else it is
+    /// extrapolated to `t_mid_ns` with the zenith troposphere at those kinematics.
+    fn check_aiding(&mut self, aiding: Option<&Aiding>, t_mid_ns: u64) -> CheckedAiding {
+        let Some(a) = aiding else {
+            return CheckedAiding::Absent;
+        };
+        let age_s = (t_mid_ns as f64 - a.header.t_valid_ns as f64) * 1e-9;
+        if a.flags & aiding_flags::VALID == 0 {
+            return CheckedAiding::Refused(AidingStatus::Bad);
+        }
+        if age_s.is_nan() || age_s.abs() > self.cfg.aiding_max_age_s {
+            return CheckedAiding::Refused(AidingStatus::Stale);
+        }
+        let kin = if self.cfg.aiding_extrapolation {
             crate::aiding::extrapolate(a, t_mid_ns)
         } else {
             crate::aiding::extrapolate(a, a.header.t_valid_ns)
         };
-        let tz = if self.env.config().troposphere {
+        let zenith = if self.env.config().troposphere {
             // One height profile per aiding message (keyed by its time of validity and
             // position), moved to each interval's extrapolated height.
             let key = (a.header.t_valid_ns, a.pos_ecef_m);
@@ -587,57 +599,31 @@ impl TrackingObservables {
                     m
                 }
             };
-            model.zenith(&k)
+            model.zenith(&kin)
         } else {
             crate::aiding::LosAiding::ZERO
         };
-        Some((k, tz))
+        CheckedAiding::Fresh { age_s, kin, zenith }
     }
 
-    #[cfg(test)]
-    fn aiding_input(
-        &mut self,
-        g: &SatSignal,
-        aiding: Option<&Aiding>,
-        t_mid_ns: u64,
-    ) -> AidingInput {
-        let kin = self.aiding_kinematics(aiding, t_mid_ns);
-        self.aiding_input_with(g, aiding, t_mid_ns, kin.as_ref())
-    }
-
-    fn aiding_input_with(
-        &self,
-        g: &SatSignal,
-        aiding: Option<&Aiding>,
-        t_mid_ns: u64,
-        kin: Option<&(crate::aiding::Kinematics, crate::aiding::LosAiding)>,
-    ) -> AidingInput {
-        let Some(a) = aiding else {
-            return AidingInput::NONE;
-        };
-        let age_s = (t_mid_ns as f64 - a.header.t_valid_ns as f64) * 1e-9;
-        let status = if a.flags & aiding_flags::VALID == 0 {
-            AidingStatus::Bad
-        } else if age_s.is_nan() || age_s.abs() > self.cfg.aiding_max_age_s {
-            AidingStatus::Stale
-        } else {
-            AidingStatus::Valid
-        };
-        if status != AidingStatus::Valid {
-            return AidingInput {
-                status,
-                ..AidingInput::NONE
-            };
-        }
-        let Some((k, tz)) = kin else {
-            return AidingInput::NONE;
+    /// The checked aiding on the line of sight of the channel receiving `g`.
+    fn aiding_input(&self, g: &SatSignal, aiding: &CheckedAiding) -> AidingInput {
+        let (k, tz) = match aiding {
+            CheckedAiding::Absent => return AidingInput::NONE,
+            CheckedAiding::Refused(status) => {
+                return AidingInput {
+                    status: *status,
+                    ..AidingInput::NONE
+                };
+            }
+            CheckedAiding::Fresh { kin, zenith, .. } => (kin, zenith),
         };
         let sat_acc =
             crate::aiding::satellite_acc_ecef_mps2(&g.sat_pos_ecef_m, &g.sat_vel_ecef_mps);
         let l = crate::aiding::los(k, &g.sat_pos_ecef_m, &g.sat_vel_ecef_mps, &sat_acc);
         let tr = tz.slant(g.el_rad);
         AidingInput {
-            status,
+            status: AidingStatus::Valid,
             // The carrier Doppler is -(rho' + T' + c (ddt_r - ddt_s)) / lambda: fold the
             // tropospheric delay's rate and the satellite clock's drift into the range rate;
             // the receiver's clock comes separately.
@@ -827,12 +813,16 @@ impl TrackingObservables {
 
 impl Observables for TrackingObservables {
     /// One correlation interval ending at true time `t` (call every 1 ms).
-    fn epoch(&mut self, t: GpsTime, truth: &TruthSample, aiding: Option<&Aiding>) -> &EpochObs {
+    fn epoch(&mut self, t: GpsTime, truth: &TruthSample, aiding: EpochAiding<'_>) -> &EpochObs {
         self.advance(t, truth, aiding);
         self.last()
     }
 
-    fn advance(&mut self, t: GpsTime, truth: &TruthSample, aiding: Option<&Aiding>) {
+    /// The aiding's switch time, in real time: an interval containing it integrates the
+    /// previous aiding up to it and the latest after it (each checked and extrapolated to
+    /// the middle of its part, the interval's feed-forward their time-weighted mean, exact
+    /// for the NCO's mean rate); one that starts after it uses the latest throughout.
+    fn advance(&mut self, t: GpsTime, truth: &TruthSample, aiding: EpochAiding<'_>) {
         self.env.advance_clock(t, &truth.specific_force_body_mps2);
         let r = truth.pos_ecef_m;
         let v = truth.vel_ecef_mps;
@@ -857,7 +847,8 @@ impl Observables for TrackingObservables {
         let t_mid_ns = navbox_common::time::s_to_ns(truth.t_s - 0.5 * INTERVAL_S);
         // A switch of aiding inside this interval (real time): the previous aiding over
         // [start, at), the new one over [at, end), each at the middle of its part.
-        let split = self.switch.take().and_then(|(prev, at)| {
+        let split = aiding.switch.and_then(|s| {
+            let (prev, at) = (s.previous, s.at_ns);
             let start = t_end_ns.saturating_sub(INTERVAL_NS);
             (at > start && at < t_end_ns).then(|| {
                 let w_prev = (at - start) as f64 / INTERVAL_NS as f64;
@@ -865,17 +856,16 @@ impl Observables for TrackingObservables {
             })
         });
         let t_use_ns = split.as_ref().map_or(t_mid_ns, |s| s.3);
-        self.aiding_age_s = aiding
-            .filter(|a| a.flags & aiding_flags::VALID != 0)
-            .map(|a| (t_use_ns as f64 - a.header.t_valid_ns as f64) * 1e-9)
-            .filter(|age| age.abs() <= self.cfg.aiding_max_age_s);
+        let latest = self.check_aiding(aiding.latest, t_use_ns);
+        let previous =
+            split.map(|(prev, w_prev, mid_prev, _)| (self.check_aiding(prev, mid_prev), w_prev));
+        self.aiding_age_s = match latest {
+            CheckedAiding::Fresh { age_s, .. } => Some(age_s),
+            _ => None,
+        };
         // The clock loop's input: C/N0-weighted mean discriminator of the aided channels
         // whose NCO carries its drift, metres.
         let (mut clk_sum_m, mut clk_w, mut clk_n) = (0.0, 0.0, 0usize);
-        let kin = self.aiding_kinematics(aiding, t_use_ns);
-        let kin_prev = split
-            .as_ref()
-            .and_then(|s| self.aiding_kinematics(s.0.as_ref(), s.2));
         for i in 0..self.slots.len() {
             if std::mem::take(&mut self.slots[i].fresh) {
                 continue;
@@ -893,17 +883,9 @@ impl Observables for TrackingObservables {
                 cn0_eff_hz: if self.blocked { 0.0 } else { g.cn0_eff_hz },
                 noise_floor_ratio: noise_floor_ratio(&g),
                 aiding: {
-                    let new = self.aiding_input_with(&g, aiding, t_use_ns, kin.as_ref());
-                    match &split {
-                        Some((prev, w_prev, mid_prev, _)) => {
-                            let old = self.aiding_input_with(
-                                &g,
-                                prev.as_ref(),
-                                *mid_prev,
-                                kin_prev.as_ref(),
-                            );
-                            blend(&old, &new, *w_prev)
-                        }
+                    let new = self.aiding_input(&g, &latest);
+                    match &previous {
+                        Some((prev, w_prev)) => blend(&self.aiding_input(&g, prev), &new, *w_prev),
                         None => new,
                     }
                 },
@@ -1078,6 +1060,7 @@ mod tests {
 #[cfg(test)]
 mod dynamics {
     use super::*;
+    use crate::aiding::AidingSwitch;
     use crate::receiver::SimReceiver;
     use crate::sim::environment::SignalsConfig;
     use nalgebra::Vector3;
@@ -1097,7 +1080,7 @@ mod dynamics {
     /// `settle_s`, and the bank's counters. `arrival_ns`: `None`, the aiding valid at an
     /// interval's end drives the next interval whole (lockstep's as-of rule); `Some(d)`, it
     /// arrives `d` after its time of validity, inside the next interval, and takes over
-    /// there (real time, [`TrackingObservables::set_aiding_switch`]).
+    /// there (real time, the switch time passed with the aiding).
     fn run(
         traj: &dyn Trajectory,
         secs: u64,
@@ -1113,11 +1096,15 @@ mod dynamics {
         for k in 0..=secs * 1000 {
             let t_ns = k * INTERVAL_NS;
             let tr = traj.truth(t_ns as f64 * 1e-9);
-            if let Some((a, at)) = in_flight.take() {
-                let prev = aiding.replace(a);
-                rx.model_mut().set_aiding_switch(prev, at);
-            }
-            rx.observe(t_ns, &tr, 1712, 259_200.0, aiding.as_ref());
+            let switch = in_flight.take().map(|(a, at)| (aiding.replace(a), at));
+            let feed = EpochAiding {
+                latest: aiding.as_ref(),
+                switch: switch.as_ref().map(|(prev, at)| AidingSwitch {
+                    previous: prev.as_ref(),
+                    at_ns: *at,
+                }),
+            };
+            rx.observe(t_ns, &tr, 1712, 259_200.0, feed);
             if aided && k % 10 == 0 {
                 let a = truth_aiding(&tr, t_ns);
                 match arrival_ns {
@@ -1248,7 +1235,8 @@ mod dynamics {
                 let Some(&(_, p0)) = prev.iter().find(|p| p.0 == sat) else {
                     continue;
                 };
-                let ai = b.aiding_input(&g, Some(&a), t_mid_ns);
+                let checked = b.check_aiding(Some(&a), t_mid_ns);
+                let ai = b.aiding_input(&g, &checked);
                 let ff = -(ai.range_rate_mps
                     + ai.range_jerk_mps3 * INTERVAL_S * INTERVAL_S / 24.0
                     + C_MPS * b.env.clock_drift_s_per_s())
