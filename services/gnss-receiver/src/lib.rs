@@ -1,7 +1,7 @@
 //! # gnss-receiver
 //!
 //! The GNSS receiver model of navbox, three modes behind one process interface:
-//! - `spp` (the default): the measurement-level receiver of [`sim`]: the broadcast GPS and
+//! - `spp` (the default): the measurement-level receiver of [`receiver`]: the broadcast GPS and
 //!   GLONASS constellations, pseudorange / carrier / Doppler observables at each PVT epoch
 //!   with noise from C/N0, jamming and loop bandwidths (the formulas of
 //!   `tracking-oracle.md`, not yet tracking loops), solved by the WLS single-point solver
@@ -20,6 +20,19 @@
 //! look-ahead): with `gnss.measurement.observables.aided_pll_bw_hz` set, the
 //! measurement-level model narrows its carrier loops to that bandwidth while aiding is valid
 //! and fresh, and their dynamic stress becomes the residual the aiding leaves.
+//!
+//! ## Layers
+//! Bottom up, after gnss-sdr's kernels / blocks / glue; each module names only those below
+//! it (`tests/layering.rs` fails on any cycle):
+//! - kernels: [`gnss`] (time, ephemerides, atmosphere, the single-point solver, file
+//!   formats), [`aiding`] (extrapolation and LOS projection of the nav computer's aiding, and
+//!   [`aiding::EpochAiding`], the aiding one step is given);
+//! - the world: [`sim`] (signals, oscillator, jammers, the signal environment);
+//! - the record: [`observables`] (per-channel observables and the models' interface);
+//! - the loops: [`tracking`] (kernels, channel, the channel bank);
+//! - the receiver assembly: [`receiver`] (the measurement-level model, and `SimReceiver`: a
+//!   model and the solver), [`config`], [`replay`], [`output`], and `PvtSource` here;
+//! - the service boundary: [`wire`] (the bank on the protocol's topics) and [`service`].
 
 pub mod aiding;
 pub mod config;
