@@ -5,14 +5,16 @@
 //! before `e - aiding_delay` (the latest one is used). In real time the aiding is taken the
 //! moment it arrives and is in effect from that instant, inside the correlation interval
 //! in progress too (the NCOs are rewritten when aiding comes in, as in a hardware
-//! receiver; see `TrackingObservables::set_aiding_switch`): its latency is what it really
-//! is, and the extrapolation to each interval spans it. Every delivered aiding is recorded
+//! receiver): the step is given the aiding with the instant it took over
+//! ([`crate::aiding::EpochAiding`]), its latency is what it really is, and the extrapolation
+//! to each interval spans it. Every delivered aiding is recorded
 //! as `aiding_delivered`. Output: the PVT of epoch `e`, released `gnss.output_delay_s` after the
 //! epoch (the receiver's processing delay: real time holds it until then).
 //!
 //! Side outputs (`nmea.log`, its TCP stream, RINEX) are written when the service is given
 //! an output directory, and committed only when the run completes.
 
+use crate::aiding::{AidingSwitch, EpochAiding};
 use crate::output::ReceiverOutputs;
 use crate::tracking::bank::{AidingSource, TrackingStats};
 use crate::{GnssConfig, GnssMode, PvtSource};
@@ -160,7 +162,7 @@ impl Receiver {
         let outputs = match out_dir {
             Some(dir) => Some(ReceiverOutputs::create(
                 dir,
-                source.sim_receiver(),
+                source.receiver_view(),
                 &traj.truth(0.0).pos_ecef_m,
                 cfg.gnss.nmea_tcp_port,
             )?),
@@ -200,22 +202,19 @@ impl Receiver {
     /// aiding's age at use.
     fn publish_tracking(&mut self, t: ScenarioTime, out: &mut Outbox) {
         let t_ns = t.ns();
-        let Some(bank) = self
-            .source
-            .sim_receiver_mut()
-            .and_then(|r| r.tracking_bank_mut())
-        else {
+        let PvtSource::Tracking(s) = &mut self.source else {
             return;
         };
+        let bank = s.rx.model_mut();
         if let Some(age) = bank.aiding_age_s() {
             self.aiding_age.record_ns((age * 1e9).round() as i64);
         }
-        bank.drain_wire_events(t_ns, &mut self.events);
+        crate::wire::drain_events(bank, t_ns, &mut self.events);
         for e in self.events.drain(..) {
             out.publish(e);
         }
         if t_ns.is_multiple_of(self.status_period_ns) {
-            for s in bank.status_messages(t_ns) {
+            for s in crate::wire::status_messages(bank, t_ns) {
                 out.publish(s);
             }
         }
@@ -288,27 +287,29 @@ impl Service for Receiver {
     }
     fn step(&mut self, t: ScenarioTime, out: &mut Outbox) -> Result<(), ServiceError> {
         let truth = self.traj.truth(t.as_s());
-        let mut aiding = self.aiding;
+        let mut latest = self.aiding;
+        let mut switch = None;
         if let Some((prev, at)) = self.switch {
             if at >= t.ns() {
                 // Arrived after this interval's end (the step runs late): not in it yet.
-                aiding = prev;
+                latest = prev;
             } else {
                 self.switch = None;
-                if let Some(bank) = self
-                    .source
-                    .sim_receiver_mut()
-                    .and_then(|r| r.tracking_bank_mut())
-                {
-                    bank.set_aiding_switch(prev, at);
-                }
+                switch = Some((prev, at));
             }
         }
+        let aiding = EpochAiding {
+            latest: latest.as_ref(),
+            switch: switch.as_ref().map(|(prev, at)| AidingSwitch {
+                previous: prev.as_ref(),
+                at_ns: *at,
+            }),
+        };
         let pvt = self.source.step(
             &truth,
             self.cfg.start_gps_week,
             self.cfg.start_gps_tow_s,
-            aiding.as_ref(),
+            aiding,
         );
         if self.status_period_ns > 0 {
             self.publish_tracking(t, out);
@@ -317,7 +318,7 @@ impl Service for Receiver {
             return Ok(());
         };
         if let Some(o) = self.outputs.as_mut() {
-            o.write_epoch(self.source.sim_receiver(), &pvt)?;
+            o.write_epoch(self.source.receiver_view(), &pvt)?;
         }
         self.fig.epochs += 1;
         if pvt.flags & pvt_flags::AIDED != 0 {
@@ -344,11 +345,10 @@ impl Service for Receiver {
     }
     fn figures(&self) -> serde_json::Value {
         let mut f = self.fig.clone();
-        f.tracking = self
-            .source
-            .sim_receiver()
-            .and_then(|r| r.tracking_bank())
-            .map(|b| b.stats());
+        f.tracking = match &self.source {
+            PvtSource::Tracking(s) => Some(s.rx.model().stats()),
+            _ => None,
+        };
         f.imu_to_tracking_us = self.aiding_age.summary();
         serde_json::to_value(&f).unwrap_or_default()
     }
