@@ -5,7 +5,7 @@
 //! baseline measured in the same run, the plot written; and that lockstep is refused.
 
 mod support;
-use navbox::latency::{CHAINS, STAGES};
+use navbox_experiments::latency::{CHAINS, STAGES};
 use std::process::Command;
 use support::*;
 
@@ -129,14 +129,14 @@ fn latency_refuses_lockstep_and_says_why() {
 /// same; the step time is its own figure, `step`.)
 #[test]
 fn on_a_manual_clock_each_stage_is_exactly_its_declared_hold() {
-    let sc = navbox::scenario::load(
+    let sc = navbox_system::scenario::load(
         "default",
         &["duration_s=2".into(), "mode=\"realtime\"".into()],
     )
     .unwrap();
     let d_out_us = sc.gnss.output_delay_s * 1e6;
     assert!(d_out_us > 0.0 && sc.nav.aiding_delay_s > 0.0);
-    let run = navbox::inproc::run_in_process(&sc).unwrap();
+    let run = navbox_system::inproc::run_in_process(&sc).unwrap();
     let expected = |stage: &str| match stage {
         s if s.starts_with("gnss_pvt.") => d_out_us,
         _ => 0.0,

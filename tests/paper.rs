@@ -7,8 +7,8 @@
 //! and is a function of the JSON alone (`--render` writes the same report again).
 
 mod support;
-use navbox::paper::{PaperReport, recompute};
-use navbox::paper_report::num;
+use navbox_experiments::paper::{PaperReport, recompute};
+use navbox_experiments::paper_report::num;
 use std::process::Command;
 use support::*;
 

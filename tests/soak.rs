@@ -3,7 +3,7 @@
 //! interrupted soak that still reports and leaves nothing behind.
 
 mod support;
-use navbox::soak::{SoakReport, Verdict};
+use navbox_experiments::soak::{SoakReport, Verdict};
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -322,7 +322,7 @@ fn an_interrupted_soak_still_reports_and_leaves_nothing_behind() {
 /// child is started again, rejoins, and the soak counts the restart and the crash.
 #[test]
 fn an_injected_kill_is_restarted_and_counted() {
-    use navbox::supervise::{Children, Restart, SupervisorHook};
+    use navbox_system::supervise::{Children, Restart, SupervisorHook};
     let _one = serial();
     struct KillOnce {
         at: Option<Instant>,
@@ -339,18 +339,18 @@ fn an_injected_kill_is_restarted_and_counted() {
         }
     }
     let d = out_dir("soak-injected");
-    let scenario = navbox::scenario::load(
+    let scenario = navbox_system::scenario::load(
         "soak-jamming",
         &["duration_s=25".into(), "mode=\"realtime\"".into()],
     )
     .unwrap();
-    let mut req = navbox::soak::SoakRequest {
+    let mut req = navbox_experiments::soak::SoakRequest {
         scenario,
         out_dir: d.clone(),
         bin_dir: bin("navbox").parent().unwrap().to_path_buf(),
         interval_s: 5.0,
         checkpoint_s: 5.0,
-        bounds: navbox::soak::Bounds {
+        bounds: navbox_experiments::soak::Bounds {
             warmup_s: 0.0,
             ..Default::default()
         },
@@ -362,7 +362,7 @@ fn an_injected_kill_is_restarted_and_counted() {
         print: false,
     };
     let term = std::sync::atomic::AtomicBool::new(false);
-    let r = navbox::soak::soak(&mut req, &term).expect("soak");
+    let r = navbox_experiments::soak::soak(&mut req, &term).expect("soak");
     assert_eq!(r.restarts.get("imu-frontend"), Some(&1), "{:?}", r.restarts);
     assert_eq!(r.crashes, 1);
     assert!(!r.pass, "an (injected) crash fails the crashes criterion");

@@ -2,8 +2,8 @@
 //! sigmas, against the truth over a run in process, in 5 s / 10 s bins.
 //! `cargo run --release -p navbox --example aiding_error -- default 'gnss.mode="spp"'`
 use nalgebra::Vector3;
-use navbox::inproc::run_in_process;
-use navbox::scenario::load;
+use navbox_system::inproc::run_in_process;
+use navbox_system::scenario::load;
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(2).collect();

@@ -19,11 +19,11 @@
 //! in `/var/lib/navbox` (the units' `StateDirectory=`). No root is needed for a prefix the
 //! user can write; nothing outside it is touched (no `systemctl`, no user creation).
 
-use crate::scenario::Scenario;
-use crate::system::SystemConfig;
 use anyhow::{Context, bail};
 use navbox_common::fsutil::write_atomic;
 use navbox_common::time::Mode;
+use navbox_system::scenario::Scenario;
+use navbox_system::system::SystemConfig;
 use std::path::{Path, PathBuf};
 
 /// The iceoryx2 domain of a deployment (one system per machine).
@@ -256,7 +256,7 @@ pub fn install(req: &InstallRequest) -> anyhow::Result<Installed> {
     sys.run.ipc_root = Some(PathBuf::from(DEPLOY_IPC_ROOT));
     let staged_conf = req.staged(&confdir);
     sys.write_process_configs(&staged_conf)?;
-    for p in crate::system::MEMBERS {
+    for p in navbox_system::system::MEMBERS {
         let f = staged_conf.join(format!("{}.json", p.process_name()));
         use std::os::unix::fs::PermissionsExt;
         std::fs::set_permissions(&f, std::fs::Permissions::from_mode(0o644))?;

@@ -1,31 +1,14 @@
-//! # navbox launcher
+//! # navbox: the launcher
 //!
-//! `navbox run` starts the three service processes on one scenario in an isolated iceoryx2
-//! domain, supervises them, evaluates the navigation solution against truth (outside the
-//! nav computer) and writes `summary.json`, `nav.csv` and the recordings.
+//! The `navbox` command line (`main.rs`: the subcommands and their options, each handed to
+//! the library that does the work) and the three service binaries (`src/bin/`, each a
+//! ~15-line `main` over its service library). What is the launcher's own: [`install`] (a
+//! systemd deployment under a prefix), [`top`] (a live, read-only view of a running
+//! system) and `navbox epoch`.
+//!
+//! May depend on everything below it: `navbox-experiments` (runs turned into reports),
+//! `navbox-system` (the system assembled and run), the runtime, common, the protocol and the
+//! service libraries. Nothing depends on it.
 
-pub mod errors;
-pub mod evaluate;
-pub mod export;
-pub mod faults;
-pub mod inproc;
 pub mod install;
-pub mod jssweep;
-pub mod keys;
-pub mod latency;
-pub mod mc;
-pub mod merge;
-pub mod nav_nmea;
-pub mod outdir;
-pub mod paper;
-pub mod paper_model;
-pub mod paper_report;
-pub mod plots;
-pub mod postrun;
-pub mod progress;
-pub mod run;
-pub mod scenario;
-pub mod soak;
-pub mod supervise;
-pub mod system;
 pub mod top;

@@ -2,9 +2,10 @@
 
 use anyhow::Context;
 use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
-use navbox::run::{RunRequest, run};
-use navbox::scenario::{BUILTIN, load};
 use navbox_common::time::Mode;
+use navbox_experiments::run::run;
+use navbox_system::launch::RunRequest;
+use navbox_system::scenario::{BUILTIN, load};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -135,8 +136,8 @@ enum Cmd {
         input: PathBuf,
         /// csv: one file per recording; mcap: one file, a channel per recording, JSON
         /// messages with JSON schemas.
-        #[arg(long, value_enum, default_value_t = navbox::export::ExportFormat::Csv)]
-        format: navbox::export::ExportFormat,
+        #[arg(long, value_enum, default_value_t = navbox_experiments::export::ExportFormat::Csv)]
+        format: navbox_experiments::export::ExportFormat,
         /// Where to write: the CSV directory (default `<in>/csv`) or the MCAP file (default
         /// `<in>/run.mcap`).
         #[arg(long)]
@@ -255,7 +256,11 @@ struct ScenarioArgs {
 impl ScenarioArgs {
     /// The scenario (`default` unless named) with the overrides applied in order: `--set`,
     /// then `--duration-s` and `--seed`, then `extra` (the command's own, e.g. its mode).
-    fn load(&self, default: &str, extra: &[String]) -> anyhow::Result<navbox::scenario::Scenario> {
+    fn load(
+        &self,
+        default: &str,
+        extra: &[String],
+    ) -> anyhow::Result<navbox_system::scenario::Scenario> {
         let mut set = self.over.set.clone();
         if let Some(d) = self.duration_s {
             set.push(format!("duration_s={d}"));
@@ -284,8 +289,8 @@ struct RunArgs {
     in_process: bool,
     /// Real time: a service process that fails is started again and rejoins the running
     /// system (`on-failure`, at most 5 times each), as systemd's `Restart=on-failure` does.
-    #[arg(long, value_enum, default_value_t = navbox::supervise::Restart::No)]
-    restart: navbox::supervise::Restart,
+    #[arg(long, value_enum, default_value_t = navbox_system::supervise::Restart::No)]
+    restart: navbox_system::supervise::Restart,
 }
 
 #[derive(clap::Args)]
@@ -308,7 +313,7 @@ struct ChaosArgs {
     #[command(flatten)]
     sc: ScenarioArgs,
     /// The faults, e.g. `kill:nav-computer@8s,stop:imu@12s+1.5s,nan:imu@5s+1s:0.1` or
-    /// `random:kill=3,stop=2,nan=2` (see `navbox::faults` for the grammar).
+    /// `random:kill=3,stop=2,nan=2` (see `navbox_experiments::faults` for the grammar).
     #[arg(long)]
     faults: String,
     /// Position error bound of "recovered", m.
@@ -408,8 +413,8 @@ struct SoakArgs {
     warmup_s: f64,
     /// Real time: a process that fails is started again and rejoins (each restart counted
     /// as a crash).
-    #[arg(long, value_enum, default_value_t = navbox::supervise::Restart::No)]
-    restart: navbox::supervise::Restart,
+    #[arg(long, value_enum, default_value_t = navbox_system::supervise::Restart::No)]
+    restart: navbox_system::supervise::Restart,
 }
 
 #[derive(clap::Args)]
@@ -425,7 +430,7 @@ struct McArgs {
     /// Run only shard i of N (0-based): the seeds seed0 + k with k mod N = i, the same
     /// whatever runs them; `navbox merge` joins the shards' outputs.
     #[arg(long, value_name = "i/N")]
-    shard: Option<navbox::mc::Shard>,
+    shard: Option<navbox_experiments::mc::Shard>,
     #[command(flatten)]
     out: OutArg,
 }
@@ -435,7 +440,7 @@ struct JsSweepArgs {
     /// What aids the loops, a list: none (the unaided bandwidth swept), ins (the EKF),
     /// truth (the loops' limit).
     #[arg(long, value_delimiter = ',', required = true)]
-    aiding: Vec<navbox::jssweep::SweepAiding>,
+    aiding: Vec<navbox_experiments::jssweep::SweepAiding>,
     /// The aided loops' PLL noise bandwidth, Hz, a list (default 1). With `--aiding none`
     /// alone it is the unaided loop's (as `--unaided-bw-hz`).
     #[arg(long, value_delimiter = ',')]
@@ -446,16 +451,16 @@ struct JsSweepArgs {
     /// Receiver oscillators, a list: tcxo, ocxo, rubidium, ideal, paper, custom (scenario
     /// key gnss.signals.clock.oscillator; default: the scenario's own).
     #[arg(long, value_delimiter = ',')]
-    oscillator: Vec<navbox::jssweep::Oscillator>,
+    oscillator: Vec<navbox_experiments::jssweep::Oscillator>,
     /// Pilot PLL discriminators, a list: normalised-coherent, normalised-atan2, atan2
     /// (default: the scenario's own).
     #[arg(long, value_delimiter = ',')]
-    discriminator: Vec<navbox::jssweep::Discriminator>,
+    discriminator: Vec<navbox_experiments::jssweep::Discriminator>,
     /// The receiver clock in the aided loops, a list: common (estimated once for all
     /// channels) or none (each aided channel runs at aided_without_clock_bw_hz, which the
     /// swept bandwidth then sets). Default: the scenario's own. Not an axis of unaided runs.
     #[arg(long, value_delimiter = ',')]
-    clock: Vec<navbox::jssweep::ClockAxis>,
+    clock: Vec<navbox_experiments::jssweep::ClockAxis>,
     /// The jammer's spectral separation Q, a list: 1 narrowband, 2 broadband noise
     /// (default 2; the paper does not say which it used).
     #[arg(long, value_delimiter = ',')]
@@ -499,7 +504,7 @@ struct JsSweepArgs {
     /// adaptive plan, the combinations k mod N = i (each with all its rounds). Writes
     /// js-sweep.json with the shard's records; `navbox merge` joins the shards.
     #[arg(long, value_name = "i/N")]
-    shard: Option<navbox::mc::Shard>,
+    shard: Option<navbox_experiments::mc::Shard>,
     /// (default directory: navbox-out/js-sweep-<aiding>-<bw>hz for one combination,
     /// navbox-out/js-sweep-grid for more)
     #[command(flatten)]
@@ -527,12 +532,12 @@ struct PaperArgs {
     jobs: Option<usize>,
     /// Which Table 2 runs are three processes: all (every seed) or first (the first seed of
     /// each column; the others in process).
-    #[arg(long, value_enum, default_value_t = navbox::paper::ProcessPlan::All)]
-    processes: navbox::paper::ProcessPlan,
+    #[arg(long, value_enum, default_value_t = navbox_experiments::paper::ProcessPlan::All)]
+    processes: navbox_experiments::paper::ProcessPlan,
     /// The oscillators of the J/S curves, a list (default: the scenario's own, and tcxo,
     /// ocxo, ideal where the scenarios have the oscillator key).
     #[arg(long, value_delimiter = ',')]
-    oscillators: Vec<navbox::jssweep::Oscillator>,
+    oscillators: Vec<navbox_experiments::jssweep::Oscillator>,
     /// Seeds of each beyond-the-paper and deviation case (default 4; --quick: 1).
     #[arg(long)]
     beyond_runs: Option<usize>,
@@ -621,7 +626,9 @@ fn main() -> ExitCode {
 }
 
 fn js_sweep(a: JsSweepArgs) -> anyhow::Result<()> {
-    use navbox::jssweep::{Axes, JsPlan, SweepAiding, SweepSettings, product, run_grid_shard};
+    use navbox_experiments::jssweep::{
+        Axes, JsPlan, SweepAiding, SweepSettings, product, run_grid_shard,
+    };
     let signal: gnss_receiver::sim::signals::Signal =
         serde_json::from_value(serde_json::Value::String(a.signal.clone())).map_err(|_| {
             anyhow::anyhow!(
@@ -739,7 +746,7 @@ fn js_sweep(a: JsSweepArgs) -> anyhow::Result<()> {
         [c] => format!("js-sweep-{}-{}hz", c.aiding.name(), c.pll_bw_hz),
         _ => "js-sweep-grid".to_string(),
     });
-    let bar = navbox::progress::bar(0);
+    let bar = navbox_experiments::progress::bar(0);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
             "js-sweep [{elapsed_precise}] {bar:40} {pos}/{len} runs (more once the crossings are known), eta {eta}",
@@ -748,7 +755,8 @@ fn js_sweep(a: JsSweepArgs) -> anyhow::Result<()> {
     );
     // Where and how it runs is not what it measures: the shards and the unsharded sweep
     // record the same command.
-    let command = navbox::paper::command_line_without(&["--out", "--threads", "--shard"]);
+    let command =
+        navbox_experiments::paper::command_line_without(&["--out", "--threads", "--shard"]);
     let term = navbox_runtime::process::install_termination_handler();
     let r = run_grid_shard(
         &combos,
@@ -776,17 +784,17 @@ fn js_sweep(a: JsSweepArgs) -> anyhow::Result<()> {
     );
     if a.shard.is_some() {
         // A shard's curves are of its runs alone: only its records are written.
-        navbox::jssweep::write_report_json(&r, &out)?;
+        navbox_experiments::jssweep::write_report_json(&r, &out)?;
         say!("  written {}", out.join("js-sweep.json").display());
         return Ok(());
     }
-    navbox::jssweep::write_outputs(&r, &out)?;
+    navbox_experiments::jssweep::write_outputs(&r, &out)?;
     js_sweep_report(&r, &out);
     Ok(())
 }
 
 /// A sweep's curves and thresholds (a run's or a merge's), printed.
-fn js_sweep_report(r: &navbox::jssweep::GridReport, out: &std::path::Path) {
+fn js_sweep_report(r: &navbox_experiments::jssweep::GridReport, out: &std::path::Path) {
     if let [c] = r.combinations.as_slice() {
         say!(
             "  {:>6} {:>10} {:>10} {:>12} {:>12} {:>8}  first losses by reason (cn0/phase/other)",
@@ -813,7 +821,7 @@ fn js_sweep_report(r: &navbox::jssweep::GridReport, out: &std::path::Path) {
             );
         }
     }
-    let t = |x: &navbox::jssweep::Threshold| match x.js_db {
+    let t = |x: &navbox_experiments::jssweep::Threshold| match x.js_db {
         Some(v) => format!(
             "{v:.1} dB ({:.1} dB-Hz)",
             x.cn0_eff_dbhz.unwrap_or(f64::NAN)
@@ -851,11 +859,11 @@ fn js_sweep_report(r: &navbox::jssweep::GridReport, out: &std::path::Path) {
 }
 
 fn paper(a: PaperArgs) -> anyhow::Result<()> {
-    use navbox::paper::{PaperRequest, paper};
+    use navbox_experiments::paper::{PaperRequest, paper};
     if let Some(dir) = &a.render {
-        let (mut r, s) = navbox::paper::read_back(dir)?;
-        navbox::paper::recompute(&mut r);
-        navbox::paper_report::write_all(&r, &s, dir)?;
+        let (mut r, s) = navbox_experiments::paper::read_back(dir)?;
+        navbox_experiments::paper::recompute(&mut r);
+        navbox_experiments::paper_report::write_all(&r, &s, dir)?;
         say!(
             "navbox paper: Table 2 and every figure computed again from the {} records; \
              paper.json, report.md, report.html and {} figures written in {}",
@@ -868,13 +876,13 @@ fn paper(a: PaperArgs) -> anyhow::Result<()> {
     let out = a
         .out
         .or_default(if a.quick { "paper-quick" } else { "paper" });
-    let mut req = PaperRequest::defaults(a.quick, out.clone(), navbox::supervise::bin_dir());
+    let mut req = PaperRequest::defaults(a.quick, out.clone(), navbox_system::supervise::bin_dir());
     req.seed0 = a.seed.seed.unwrap_or(1);
     req.processes = a.processes;
     req.keep_runs = a.keep_runs;
     req.set = a.over.set.clone();
     req.js_set = a.js_set.clone();
-    req.command = navbox::paper::command_line();
+    req.command = navbox_experiments::paper::command_line();
     req.progress = true;
     if let Some(v) = a.runs {
         req.runs = v;
@@ -911,14 +919,19 @@ fn paper(a: PaperArgs) -> anyhow::Result<()> {
         r.runs,
         r.wall.total_s
     );
-    let f = |c: &navbox::paper::Cell| c.value.map_or("-".to_string(), navbox::paper_report::num);
-    let p = |c: &navbox::paper::Cell| match c.paper {
+    let f = |c: &navbox_experiments::paper::Cell| {
+        c.value
+            .map_or("-".to_string(), navbox_experiments::paper_report::num)
+    };
+    let p = |c: &navbox_experiments::paper::Cell| match c.paper {
         None => "-".to_string(),
-        Some(navbox::paper::PaperValue::Value(v)) => navbox::paper_report::num(v),
-        Some(navbox::paper::PaperValue::Range([x, y])) => format!(
+        Some(navbox_experiments::paper::PaperValue::Value(v)) => {
+            navbox_experiments::paper_report::num(v)
+        }
+        Some(navbox_experiments::paper::PaperValue::Range([x, y])) => format!(
             "{}..{}",
-            navbox::paper_report::num(x),
-            navbox::paper_report::num(y)
+            navbox_experiments::paper_report::num(x),
+            navbox_experiments::paper_report::num(y)
         ),
     };
     say!(
@@ -935,7 +948,7 @@ fn paper(a: PaperArgs) -> anyhow::Result<()> {
         ("att_arcmin", 2),
         ("js_db", 3),
     ] {
-        let cell = |c: &navbox::paper::Column| {
+        let cell = |c: &navbox_experiments::paper::Column| {
             let x = [&c.pos_m, &c.vel_mps, &c.att_arcmin, &c.js_db][k];
             format!("{} / {}", f(x), p(x))
         };
@@ -964,8 +977,9 @@ fn paper(a: PaperArgs) -> anyhow::Result<()> {
             if b.pass { "pass" } else { "FAIL" },
             b.what,
             b.op,
-            navbox::paper_report::num(b.bound),
-            b.value.map_or("-".to_string(), navbox::paper_report::num)
+            navbox_experiments::paper_report::num(b.bound),
+            b.value
+                .map_or("-".to_string(), navbox_experiments::paper_report::num)
         );
     }
     say!(
@@ -1011,7 +1025,7 @@ fn soak(a: SoakArgs) -> anyhow::Result<bool> {
             a.rss_growth_floor_mb
         );
     }
-    let bounds = navbox::soak::Bounds {
+    let bounds = navbox_experiments::soak::Bounds {
         rss_growth_fraction: a.rss_growth_pct / 100.0,
         rss_growth_floor_kb: (a.rss_growth_floor_mb * 1024.0) as u64,
         nav_pos_err_max_m: a.max_nav_error_m,
@@ -1022,10 +1036,10 @@ fn soak(a: SoakArgs) -> anyhow::Result<bool> {
     bounds.validate()?;
     let out = a.out.or_default(format!("soak-{}", scenario.name));
     let term = navbox_runtime::process::install_termination_handler();
-    let mut req = navbox::soak::SoakRequest {
+    let mut req = navbox_experiments::soak::SoakRequest {
         scenario,
         out_dir: out,
-        bin_dir: navbox::supervise::bin_dir(),
+        bin_dir: navbox_system::supervise::bin_dir(),
         interval_s: a.interval_s,
         checkpoint_s: a.checkpoint_s,
         bounds,
@@ -1033,32 +1047,32 @@ fn soak(a: SoakArgs) -> anyhow::Result<bool> {
         injector: None,
         print: true,
     };
-    let r = navbox::soak::soak(&mut req, &term).context("navbox soak")?;
+    let r = navbox_experiments::soak::soak(&mut req, &term).context("navbox soak")?;
     Ok(r.pass && r.complete)
 }
 
 fn chaos(a: ChaosArgs) -> anyhow::Result<()> {
-    let spec = navbox::faults::parse_faults(&a.faults)?;
+    let spec = navbox_experiments::faults::parse_faults(&a.faults)?;
     if !(a.nav_bound_m.is_finite() && a.nav_bound_m > 0.0) {
         anyhow::bail!("--nav-bound-m {}: must be finite and > 0", a.nav_bound_m);
     }
     let scenario = a.sc.load("static", &["mode=\"realtime\"".into()])?;
     let out = a.out.or_default(format!("{}-chaos", scenario.name));
     let term = navbox_runtime::process::install_termination_handler();
-    let mut req = navbox::faults::ChaosRequest {
+    let mut req = navbox_experiments::faults::ChaosRequest {
         run: RunRequest {
             scenario,
             out_dir: out.clone(),
-            bin_dir: navbox::supervise::bin_dir(),
+            bin_dir: navbox_system::supervise::bin_dir(),
             print: false,
             in_process: false,
-            restart: navbox::supervise::Restart::OnFailure,
+            restart: navbox_system::supervise::Restart::OnFailure,
         },
         spec_text: a.faults.clone(),
         spec,
         nav_bound_m: a.nav_bound_m,
     };
-    let r = navbox::faults::run_chaos(&mut req, &term).context("navbox chaos")?;
+    let r = navbox_experiments::faults::run_chaos(&mut req, &term).context("navbox chaos")?;
     say!(
         "navbox chaos: {} ({} s, seed {}), {} faults, restarts {:?}, shared-memory leftovers {}",
         r.scenario,
@@ -1087,7 +1101,7 @@ fn chaos(a: ChaosArgs) -> anyhow::Result<()> {
             }
         );
     }
-    say!("{}", navbox::faults::table(&r));
+    say!("{}", navbox_experiments::faults::table(&r));
     say!("  chaos.json in {}", out.display());
     Ok(())
 }
@@ -1125,10 +1139,11 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             };
             let t0 = std::time::Instant::now();
             let term = navbox_runtime::process::install_termination_handler();
-            let runs = navbox::mc::monte_carlo_seeds(&sc, &seeds, threads, true, &term)?;
+            let runs =
+                navbox_experiments::mc::monte_carlo_seeds(&sc, &seeds, threads, true, &term)?;
             let wall = t0.elapsed().as_secs_f64();
-            let campaign = navbox::mc::campaign(&sc, seed0, a.runs);
-            let j = navbox::mc::mc_json(&sc, &campaign, a.shard, &runs);
+            let campaign = navbox_experiments::mc::campaign(&sc, seed0, a.runs);
+            let j = navbox_experiments::mc::mc_json(&sc, &campaign, a.shard, &runs);
             let path = out.join("mc.json");
             navbox_common::fsutil::write_atomic(
                 &path,
@@ -1198,10 +1213,10 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             Ok(())
         }
         Cmd::Merge { shards, out } => {
-            let j = match navbox::merge::merge(&shards)? {
-                navbox::merge::Merged::Mc(j) => j,
-                navbox::merge::Merged::JsSweep(r) => {
-                    navbox::jssweep::write_outputs(&r, &out)?;
+            let j = match navbox_experiments::merge::merge(&shards)? {
+                navbox_experiments::merge::Merged::Mc(j) => j,
+                navbox_experiments::merge::Merged::JsSweep(r) => {
+                    navbox_experiments::jssweep::write_outputs(&r, &out)?;
                     say!(
                         "navbox merge: {} shard file(s), a js-sweep of {} combinations, {} runs",
                         shards.len(),
@@ -1254,7 +1269,7 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
                 anyhow::bail!(
                     "--mode {}: {}",
                     a.mode.as_str(),
-                    navbox::latency::LOCKSTEP_REFUSAL
+                    navbox_experiments::latency::LOCKSTEP_REFUSAL
                 );
             }
             let mut sc = a.sc.clone();
@@ -1270,21 +1285,21 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
                 ReceiveArg::Both => vec![ReceiveMode::Event, ReceiveMode::Poll],
             };
             let term = navbox_runtime::process::install_termination_handler();
-            let req = navbox::latency::LatencyRequest {
+            let req = navbox_experiments::latency::LatencyRequest {
                 scenario,
                 modes,
                 out_dir: out.clone(),
-                bin_dir: navbox::supervise::bin_dir(),
+                bin_dir: navbox_system::supervise::bin_dir(),
                 progress: true,
             };
-            let r = navbox::latency::measure(&req, &term).context("navbox latency")?;
-            say!("{}", navbox::latency::table(&r));
+            let r = navbox_experiments::latency::measure(&req, &term).context("navbox latency")?;
+            say!("{}", navbox_experiments::latency::table(&r));
             say!(
                 "  written {} and {}",
                 out.join("latency.json").display(),
                 out.join("latency.svg").display()
             );
-            navbox::latency::check(&r).context("navbox latency")?;
+            navbox_experiments::latency::check(&r).context("navbox latency")?;
             Ok(())
         }
         Cmd::Scenarios => {
@@ -1314,7 +1329,7 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
                 confdir: a.confdir,
                 cpus: a.cpus,
                 scenario,
-                bin_dir: navbox::supervise::bin_dir(),
+                bin_dir: navbox_system::supervise::bin_dir(),
             };
             let done = navbox::install::install(&req).context("navbox install")?;
             for f in &done.files {
@@ -1380,21 +1395,21 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             };
             // A signal stops the export at once, its partial files removed.
             let term = navbox_runtime::process::install_termination_handler();
-            use navbox::postrun::{guarded, phase};
+            use navbox_system::postrun::{guarded, phase};
             match format {
-                navbox::export::ExportFormat::Csv => {
+                navbox_experiments::export::ExportFormat::Csv => {
                     let out = out.unwrap_or_else(|| input.join("csv"));
                     let files = guarded(&term, "the export", move || {
                         phase(format!("writing the CSV files into {}", out.display()));
-                        Ok(navbox::export::export_dir(&rec, &out)?)
+                        Ok(navbox_experiments::export::export_dir(&rec, &out)?)
                     })?;
                     for (path, rows) in files {
                         say!("{:>9} rows  {}", rows, path.display());
                     }
                 }
-                navbox::export::ExportFormat::Mcap => {
+                navbox_experiments::export::ExportFormat::Mcap => {
                     let out = out.unwrap_or_else(|| input.join("run.mcap"));
-                    let bar = navbox::progress::bar(0);
+                    let bar = navbox_experiments::progress::bar(0);
                     bar.set_style(
                         indicatif::ProgressStyle::with_template(
                             "export [{elapsed_precise}] {bar:40} {pos}/{len} messages",
@@ -1404,10 +1419,14 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
                     let (b, o) = (bar.clone(), out.clone());
                     let channels = guarded(&term, "the export", move || {
                         phase(format!("writing {}", o.display()));
-                        Ok(navbox::export::export_mcap(&rec, &o, &|done, total| {
-                            b.set_length(total);
-                            b.set_position(done);
-                        })?)
+                        Ok(navbox_experiments::export::export_mcap(
+                            &rec,
+                            &o,
+                            &|done, total| {
+                                b.set_length(total);
+                                b.set_position(done);
+                            },
+                        )?)
                     })?;
                     bar.finish_and_clear();
                     for c in channels {
@@ -1430,7 +1449,7 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             let req = RunRequest {
                 scenario,
                 out_dir: out,
-                bin_dir: navbox::supervise::bin_dir(),
+                bin_dir: navbox_system::supervise::bin_dir(),
                 print: true,
                 in_process: a.in_process,
                 restart: a.restart,

@@ -2,10 +2,10 @@
 //! test of users' own drives. Properties over seeds, in process (the same numbers as the
 //! three-process lockstep run), plus the export -> replay round trip through the binary.
 
-use navbox::evaluate::{EpochError, OutageFigures, evaluate, outage_figures};
-use navbox::inproc::{InProcRun, run_in_process};
-use navbox::scenario::{Scenario, load};
+use navbox_experiments::evaluate::{EpochError, OutageFigures, evaluate, outage_figures};
 use navbox_protocol::nav_mode;
+use navbox_system::inproc::{InProcRun, run_in_process};
+use navbox_system::scenario::{Scenario, load};
 use std::path::Path;
 
 const SEEDS: [u64; 4] = [1, 2, 3, 4];

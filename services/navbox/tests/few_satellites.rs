@@ -3,8 +3,8 @@
 //! there, the PVT-level filter coasts on the INS, the measurement-level one fuses the 2
 //! pseudoranges and range rates. Over seeds, not one lucky seed.
 
-use navbox::inproc::run_in_process;
-use navbox::scenario::load;
+use navbox_system::inproc::run_in_process;
+use navbox_system::scenario::load;
 
 const WINDOW_START_S: f64 = 100.0;
 const WINDOW_END_S: f64 = 130.0;

@@ -5,10 +5,10 @@
 
 use gnss_receiver::output::nmea_epoch;
 use nalgebra::Vector3;
-use navbox::inproc::run_in_process;
-use navbox::scenario::load;
 use navbox_common::earth::{Geodetic, ecef_to_geodetic, geodetic_to_ecef};
 use navbox_protocol::{GnssPvt, pvt_flags};
+use navbox_system::inproc::run_in_process;
+use navbox_system::scenario::load;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

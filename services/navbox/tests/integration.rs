@@ -2,9 +2,9 @@
 //! lever arm), plus integrity against injected GNSS faults. In process (the service
 //! libraries without shared memory, same numbers as the three-process lockstep run).
 
-use navbox::evaluate::nav_figures;
-use navbox::inproc::{InProcRun, run_in_process};
-use navbox::scenario::load;
+use navbox_experiments::evaluate::nav_figures;
+use navbox_system::inproc::{InProcRun, run_in_process};
+use navbox_system::scenario::load;
 use serde_json::Value;
 
 fn run(scenario: &str, set: &[&str]) -> (InProcRun, Value) {
@@ -37,8 +37,8 @@ fn with<'a>(base: &[&'a str], more: &[&'a str]) -> Vec<&'a str> {
 #[test]
 fn paper_table2_over_seeds_meets_the_papers_figures() {
     let sc = load("paper-table2", &[]).expect("scenario");
-    let runs =
-        navbox::mc::monte_carlo(&sc, 6, 1, 2, false, &Default::default()).expect("Monte Carlo");
+    let runs = navbox_experiments::mc::monte_carlo(&sc, 6, 1, 2, false, &Default::default())
+        .expect("Monte Carlo");
     let col = |p: &str| -> Vec<f64> {
         let mut v: Vec<f64> = runs.iter().map(|r| at(&r.figures, p)).collect();
         v.sort_by(f64::total_cmp);
@@ -223,10 +223,10 @@ fn static_coarse_alignment_meets_its_expected_accuracy() {
         .collect::<Vec<_>>(),
     )
     .unwrap();
-    let att_at_70s = |sc: &navbox::scenario::Scenario| {
+    let att_at_70s = |sc: &navbox_system::scenario::Scenario| {
         let r = run_in_process(sc).unwrap();
         let traj = navbox_trajectory::build(&sc.trajectory).unwrap();
-        let e = navbox::evaluate::evaluate(traj.as_ref(), &r.solutions);
+        let e = navbox_experiments::evaluate::evaluate(traj.as_ref(), &r.solutions);
         let x = e
             .iter()
             .find(|x| (x.t_s - 70.0).abs() < 1e-6)
@@ -483,7 +483,7 @@ fn the_mems_grade_gives_a_filter_that_works_on_mems_data() {
     );
     assert!(at(&f0, "/errors/integrated/vel_mps/p95") < 0.05, "{f0}");
     // The tactical tuning on the same MEMS data.
-    let t = navbox::scenario::load("paper-table2", &[])
+    let t = navbox_system::scenario::load("paper-table2", &[])
         .unwrap()
         .resolve_nav()
         .unwrap()

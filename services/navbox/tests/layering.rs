@@ -1,7 +1,10 @@
-//! No two modules of the launcher import each other, directly or through others (issue 17):
-//! every `crate::<module>` a module's code names (test modules aside) is an edge, and the
-//! graph has no cycle. A module that needs a neighbour's data while the neighbour needs its
-//! functions takes the data from a third module (`errors`, `paper_model`, `merge`).
+//! No two modules of the launcher's crates (`navbox`, `navbox-experiments`, `navbox-system`)
+//! import each other, directly or through others (issue 17): every `crate::<module>` a
+//! module's code names (test modules aside) is an edge, and each crate's graph has no cycle.
+//! A module that needs a neighbour's data while the neighbour needs its functions takes the
+//! data from a third module (`errors`, `paper_model`, `merge`). Between the crates cargo
+//! refuses a cycle itself; that none depends back up (system <- experiments <- launcher) is
+//! checked on their manifests.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -73,10 +76,15 @@ fn edges(code: &str, names: &BTreeSet<&str>) -> BTreeSet<String> {
     out
 }
 
-#[test]
-fn no_module_of_the_launcher_imports_itself_back() {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+/// The module graph of the crate under `services/<dir>`, checked for a cycle (the panic
+/// names it); returned for the callers' own checks.
+fn acyclic_module_graph(dir: &str) -> BTreeMap<String, BTreeSet<String>> {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join(dir)
+        .join("src");
     let mods = modules(&src);
+    assert!(!mods.is_empty(), "no modules under {}", src.display());
     let names: BTreeSet<&str> = mods.keys().map(String::as_str).collect();
     let graph: BTreeMap<&str, BTreeSet<String>> = mods
         .iter()
@@ -116,13 +124,65 @@ fn no_module_of_the_launcher_imports_itself_back() {
     for m in graph.keys() {
         let mut path = Vec::new();
         if let Some(c) = visit(m, &graph, &mut path, &mut done) {
-            panic!("modules import each other: {}", c.join(" -> "));
+            panic!("{dir}: modules import each other: {}", c.join(" -> "));
         }
     }
+    graph.into_iter().map(|(m, e)| (m.to_string(), e)).collect()
+}
+
+#[test]
+fn no_module_of_the_launcher_imports_itself_back() {
+    acyclic_module_graph("navbox");
+}
+
+#[test]
+fn no_module_of_the_system_crate_imports_itself_back() {
+    let graph = acyclic_module_graph("system");
+    // The check sees the edges it should: `launch` uses `supervise`.
+    assert!(
+        graph["launch"].contains("supervise"),
+        "{:?}",
+        graph["launch"]
+    );
+}
+
+#[test]
+fn no_module_of_the_experiments_crate_imports_itself_back() {
+    let graph = acyclic_module_graph("experiments");
     // The check sees the edges it should: `evaluate` uses `errors`.
     assert!(
         graph["evaluate"].contains("errors"),
         "{:?}",
         graph["evaluate"]
     );
+}
+
+/// No crate depends back up: the system crate on neither the experiments nor the launcher,
+/// the experiments on no launcher.
+#[test]
+fn no_crate_depends_back_up() {
+    let manifest = |dir: &str| {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("..")
+            .join(dir)
+            .join("Cargo.toml");
+        let text = std::fs::read_to_string(&p).unwrap();
+        let v: toml::Value = toml::from_str(&text).unwrap();
+        let mut deps: BTreeSet<String> = BTreeSet::new();
+        for table in ["dependencies", "dev-dependencies", "build-dependencies"] {
+            if let Some(t) = v.get(table).and_then(|t| t.as_table()) {
+                deps.extend(t.keys().cloned());
+            }
+        }
+        deps
+    };
+    let system = manifest("system");
+    for above in ["navbox-experiments", "navbox"] {
+        assert!(!system.contains(above), "navbox-system depends on {above}");
+    }
+    assert!(
+        !manifest("experiments").contains("navbox"),
+        "navbox-experiments depends on the launcher"
+    );
+    assert!(manifest("experiments").contains("navbox-system"));
 }

@@ -9,10 +9,10 @@
 
 use gnss_receiver::replay::{GnssFileFormat, Quality, read_gnss_log};
 use nalgebra::Vector3;
-use navbox::evaluate::{EpochError, Truth, evaluate_against};
-use navbox::inproc::{InProcRun, run_in_process};
-use navbox::scenario::{Scenario, load};
+use navbox_experiments::evaluate::{EpochError, Truth, evaluate_against};
 use navbox_protocol::nav_mode;
+use navbox_system::inproc::{InProcRun, run_in_process};
+use navbox_system::scenario::{Scenario, load};
 use std::path::{Path, PathBuf};
 
 fn data_dir() -> PathBuf {
@@ -209,7 +209,8 @@ fn the_walk_with_defaults_follows_its_fixes_without_a_recovery() {
     assert!(st.pos_rejected_chi2 * 20 <= st.pos_updates + st.pos_rejected_chi2);
     // NMEA of the solution: a position from the first GGA, flagged aligning (a TXT
     // warning, quality 1: the GNSS fix) until the filter aligns, then integrated.
-    let nmea = navbox::nav_nmea::nav_sentences(&w.run.solutions, &w.run.pvts, &w.sc.start);
+    let nmea =
+        navbox_experiments::nav_nmea::nav_sentences(&w.run.solutions, &w.run.pvts, &w.sc.start);
     let gga: Vec<Vec<&str>> = nmea
         .iter()
         .filter(|s| s.starts_with("$GNGGA"))

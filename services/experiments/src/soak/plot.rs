@@ -6,8 +6,8 @@
 
 use super::{JS_BIN_DB, SoakReport};
 use crate::plots::{Panel, Series, draw};
-use crate::scenario::Scenario;
 use anyhow::Context;
+use navbox_system::scenario::Scenario;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 

@@ -1,8 +1,6 @@
 //! After a run: errors against truth (computed here, outside the nav computer), `nav.csv`,
 //! `summary.json` (the typed [`Summary`]) and the human-readable summary.
 
-use crate::scenario::Scenario;
-use crate::supervise::ChildOutcome;
 use gnss_receiver::service::ReceiverFigures;
 use imu_frontend::service::{ImuFigures, TrueSensorErrors};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -16,6 +14,8 @@ use navbox_protocol::{
     GnssPvt, IMU, ImuSample, NAV_SOLUTION, NavSolution, fix_type, nav_mode, pvt_flags,
 };
 use navbox_runtime::record::{read_recording, recording_path, stream_digest};
+use navbox_system::scenario::Scenario;
+use navbox_system::supervise::ChildOutcome;
 use navbox_trajectory::Trajectory;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -971,8 +971,8 @@ pub fn summarise(out_dir: &Path, traj: &dyn Trajectory, f: &RunFacts) -> anyhow:
         (Some(r), _) => Some(Truth::Reference {
             reference: r,
             point_body_m: match sc.replay.reference_point {
-                crate::scenario::ReferencePoint::Imu => Vector3::zeros(),
-                crate::scenario::ReferencePoint::Antenna => lever,
+                navbox_system::scenario::ReferencePoint::Imu => Vector3::zeros(),
+                navbox_system::scenario::ReferencePoint::Antenna => lever,
             },
         }),
         (None, false) => Some(Truth::Trajectory(traj)),
@@ -989,7 +989,7 @@ pub fn summarise_against(
 ) -> anyhow::Result<Summary> {
     let rec = out_dir.join("rec");
     let sc = f.scenario;
-    crate::postrun::phase(format!("reading the recordings ({})", rec.display()));
+    navbox_system::postrun::phase(format!("reading the recordings ({})", rec.display()));
     let sols: Vec<NavSolution> = read_topic(&rec, NAV_SOLUTION.key, f)?;
     let imu: Vec<ImuSample> = read_topic(&rec, IMU.key, f)?;
     let pvts: Vec<GnssPvt> = read_topic(&rec, navbox_protocol::GNSS_PVT.key, f)?;
@@ -1000,20 +1000,20 @@ pub fn summarise_against(
             imu.len()
         );
     }
-    crate::postrun::phase(format!(
+    navbox_system::postrun::phase(format!(
         "evaluating {} solutions against the truth",
         sols.len()
     ));
     let epochs = truth
         .map(|t| evaluate_against(t, &sols))
         .unwrap_or_default();
-    crate::postrun::phase("writing nav.csv");
+    navbox_system::postrun::phase("writing nav.csv");
     write_nav_csv(&out_dir.join("nav.csv"), &sols, &epochs)?;
-    crate::postrun::written("nav.csv");
-    crate::postrun::phase("writing nav.nmea");
+    navbox_system::postrun::written("nav.csv");
+    navbox_system::postrun::phase("writing nav.nmea");
     crate::nav_nmea::write_nav_nmea(&out_dir.join("nav.nmea"), &sols, &pvts, &sc.start)?;
-    crate::postrun::written("nav.nmea");
-    crate::postrun::phase("computing the figures of summary.json");
+    navbox_system::postrun::written("nav.nmea");
+    navbox_system::postrun::phase("computing the figures of summary.json");
 
     let rep = |p: &str| f.reports.get(p).cloned().unwrap_or_default();
     let (imu_r, gnss_r, nav_r) = (
@@ -1145,11 +1145,13 @@ pub fn summarise_against(
         Vec::new()
     };
     if truth.is_some() && !epochs.is_empty() {
-        crate::postrun::phase("writing the plots (plots/errors.svg, plots/innovations.svg)");
+        navbox_system::postrun::phase(
+            "writing the plots (plots/errors.svg, plots/innovations.svg)",
+        );
         match crate::plots::write_plots(&out_dir.join("plots"), &epochs, &sols, &pvts, sc) {
             Ok(files) => {
                 for p in files {
-                    crate::postrun::written(format!(
+                    navbox_system::postrun::written(format!(
                         "plots/{}",
                         p.file_name().unwrap_or_default().to_string_lossy()
                     ));
@@ -1158,7 +1160,7 @@ pub fn summarise_against(
             Err(e) => warnings_plot(&e),
         }
     }
-    crate::postrun::phase("writing summary.json");
+    navbox_system::postrun::phase("writing summary.json");
     let mut warnings = Vec::new();
     for key in [
         IMU.key,
@@ -1369,7 +1371,7 @@ pub fn summarise_against(
     };
     let text = serde_json::to_string_pretty(&summary)?;
     write_atomic(&out_dir.join("summary.json"), text.as_bytes())?;
-    crate::postrun::written("summary.json");
+    navbox_system::postrun::written("summary.json");
     Ok(summary)
 }
 

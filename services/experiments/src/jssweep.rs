@@ -3,7 +3,7 @@
 //! jammer spectrum), one command.
 //!
 //! Each point of a curve is a set of in-process runs (the same runner and services as the
-//! deployed system, [`crate::inproc::run_in_process`]) of the paper's 50 g trajectory
+//! deployed system, [`navbox_system::inproc::run_in_process`]) of the paper's 50 g trajectory
 //! (`paper-hd`, tactical IMU, the EKF) with the tracking receiver, every channel on one
 //! signal (L3OC unless told), an isotropic antenna (every satellite at the nominal 45 dB-Hz,
 //! so the J/S axis means what the oracle's does), and a jammer of spectral separation Q
@@ -43,15 +43,15 @@
 //! written, and the recorded command has no `--out`, `--threads` or `--shard`: the same
 //! sweep gives the same file.
 
-use crate::inproc::run_in_process_until;
-use crate::keys;
 use crate::mc::Shard;
-use crate::scenario::{Scenario, load};
 use gnss_receiver::sim::jamming::cn0_eff_hz;
 use gnss_receiver::sim::signals::Signal;
 use navbox_protocol::{
     ChannelStatus, TrackingEvent, channel_flags, loss_reason, tracking_event_kind,
 };
+use navbox_system::inproc::run_in_process_until;
+use navbox_system::keys;
+use navbox_system::scenario::{Scenario, load};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use std::collections::BTreeMap;

@@ -3,7 +3,7 @@
 //!
 //! What a soak measures, and how it stays bounded:
 //! - The processes are the deployed ones, started and supervised by the launcher
-//!   ([`crate::supervise::run_services_hooked`]), in lockstep (simulated hours as fast as
+//!   ([`navbox_system::supervise::run_services_hooked`]), in lockstep (simulated hours as fast as
 //!   possible) or real time (wall-clock hours). They run with `run.recording = "none"`: no
 //!   recordings and no side outputs, so the disk does not grow with the soak (reports, logs
 //!   and the nav computer's fixed-size checkpoint only).
@@ -25,8 +25,6 @@
 pub mod plot;
 
 use crate::evaluate::evaluate;
-use crate::scenario::Scenario;
-use crate::supervise::{Children, Restart, SERVICES, SuperviseError, SupervisorHook};
 use anyhow::Context;
 use gnss_receiver::gnss::SatId;
 use gnss_receiver::sim::jamming::Jamming;
@@ -40,6 +38,8 @@ use navbox_protocol::{
 };
 use navbox_runtime::process::Recording;
 use navbox_runtime::transport::{Domain, Endpoint, Sub};
+use navbox_system::scenario::Scenario;
+use navbox_system::supervise::{Children, Restart, SERVICES, SuperviseError, SupervisorHook};
 use navbox_trajectory::Trajectory;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
@@ -1015,11 +1015,11 @@ fn message_counts(
 pub fn soak(req: &mut SoakRequest, term: &AtomicBool) -> anyhow::Result<SoakReport> {
     let out = req.out_dir.clone();
     let sc = &req.scenario;
-    let crate::run::Prepared {
+    let navbox_system::launch::Prepared {
         lock: _lock,
         domain,
         mut sys,
-    } = crate::run::prepare(&out, sc)?;
+    } = navbox_system::launch::prepare(&out, sc)?;
     sys.run.recording = Recording::None;
     sys.write_process_configs(&out.join("config"))?;
     let mut injector = req.injector.take();
@@ -1051,11 +1051,11 @@ pub fn soak(req: &mut SoakRequest, term: &AtomicBool) -> anyhow::Result<SoakRepo
             self.mon.period()
         }
     }
-    let result = crate::supervise::run_services_hooked(
+    let result = navbox_system::supervise::run_services_hooked(
         &req.bin_dir,
         &out,
         term,
-        crate::supervise::Supervision {
+        navbox_system::supervise::Supervision {
             realtime_margin: Duration::from_millis(200),
             restart: req.restart,
             start_timeout: Duration::from_secs_f64(req.scenario.run.start_timeout_s),
@@ -1121,7 +1121,9 @@ pub fn soak(req: &mut SoakRequest, term: &AtomicBool) -> anyhow::Result<SoakRepo
     } = mon;
     drop((nav, health, tracking, events, pvt, aiding));
     drop(ep);
-    let leftovers = crate::run::clean_up_domain_files(&domain).0.len();
+    let leftovers = navbox_system::launch::clean_up_domain_files(&domain)
+        .0
+        .len();
     report.messages = messages;
     for (name, r) in &reports {
         report
@@ -1311,7 +1313,7 @@ mod tests {
     use super::*;
 
     fn report(mode: Mode) -> (SoakReport, Scenario) {
-        let mut sc = crate::scenario::load("soak-jamming", &[]).unwrap();
+        let mut sc = navbox_system::scenario::load("soak-jamming", &[]).unwrap();
         sc.mode = mode;
         let mut r = SoakReport {
             bounds: Bounds::default(),

@@ -1,6 +1,6 @@
 //! `navbox mc`: Monte Carlo over seeds, in process (no shared memory), on all cores.
 //!
-//! Each run is an in-process lockstep run ([`crate::inproc`]) with seed `seed0 + i`; its
+//! Each run is an in-process lockstep run ([`navbox_system::inproc`]) with seed `seed0 + i`; its
 //! figures are the `summary.json` error figures. `mc.json` holds `campaign` (what was run:
 //! navbox version, scenario digest, `seed0`, `runs`), `runs` (`{seed, digest, figures}`: the
 //! per-run records) and, for every numeric figure, its distribution over runs at the same
@@ -21,9 +21,9 @@
 //! its own shard and once, the missing work named with its shards) are here, for all.
 
 use crate::evaluate::nav_figures;
-use crate::inproc::run_in_process_until;
-use crate::scenario::Scenario;
 use navbox_runtime::record::stream_digest;
+use navbox_system::inproc::run_in_process_until;
+use navbox_system::scenario::Scenario;
 use serde_json::{Map, Value, json};
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
@@ -598,7 +598,7 @@ mod tests {
                 figures: json!({"errors": {"x": {"pos_m": {"final": s as f64}}}}),
             })
             .collect();
-        let sc = crate::scenario::load("static", &[]).unwrap();
+        let sc = navbox_system::scenario::load("static", &[]).unwrap();
         let j = mc_json(&sc, &campaign(&sc, 1, 20), None, &runs);
         assert_eq!(j.pointer("/errors/x/pos_m/final/p95").unwrap(), 19.0);
         assert_eq!(j.pointer("/errors/x/pos_m/final/p50").unwrap(), 10.0);

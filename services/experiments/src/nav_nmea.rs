@@ -17,11 +17,11 @@
 //! (RTK fixed or float is not carried by the PVT message).
 
 use crate::errors::{OUTPUT_PERIOD_NS, first_per_period};
-use crate::scenario::StartEpoch;
 use gnss_receiver::gnss::GpsTime;
 use gnss_receiver::output::nmea::{NmeaFix, TxtSeverity, position_sentences, txt};
 use navbox_common::fsutil::AtomicFile;
 use navbox_protocol::{GnssPvt, NavSolution, nav_mode, pvt_flags};
+use navbox_system::scenario::StartEpoch;
 use std::io::Write;
 use std::path::Path;
 

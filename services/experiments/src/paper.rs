@@ -28,15 +28,11 @@
 //! recordings removed after they are read unless `--keep-runs`).
 
 use crate::evaluate::{EpochError, ErrStats, ErrorBlock, evaluate, nav_figures_of};
-use crate::inproc::run_in_process_until;
 use crate::jssweep::{
     self, ClockAxis, Combo, Discriminator, GridReport, JsPlan, Oscillator, SweepAiding,
     SweepSettings,
 };
-use crate::keys;
-use crate::run::{RunRequest, run};
-use crate::scenario::{Scenario, load};
-use crate::supervise::Restart;
+use crate::run::run;
 use anyhow::Context;
 use gnss_receiver::sim::signals::Signal;
 use imu_frontend::service::TrueSensorErrors;
@@ -46,6 +42,11 @@ use navbox_protocol::{
     tracking_event_kind,
 };
 use navbox_runtime::record::{read_recording, recording_path, stream_digest};
+use navbox_system::inproc::run_in_process_until;
+use navbox_system::keys;
+use navbox_system::launch::RunRequest;
+use navbox_system::scenario::{Scenario, load};
+use navbox_system::supervise::Restart;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -937,7 +938,7 @@ pub fn paper(req: &PaperRequest, term: &AtomicBool) -> anyhow::Result<PaperRepor
     req.validate()?;
     let t_total = Instant::now();
     let load_average_start = load_average();
-    let _lock = crate::outdir::prepare(&req.out_dir)?;
+    let _lock = navbox_system::outdir::prepare(&req.out_dir)?;
     let mut notes = Vec::new();
     let case_defs = cases(req);
     // Fail fast: every case's scenario, and the sweep's combinations (below), before any run.

@@ -16,15 +16,16 @@
 //! Lockstep is refused: there the services run ahead of each other by design, and the same
 //! histograms measure the depth of that run-ahead (queueing), not latency.
 
-use crate::run::{RunRequest, run};
-use crate::scenario::Scenario;
-use crate::supervise::Restart;
+use crate::run::run;
 use anyhow::Context;
 use navbox_common::fsutil::write_atomic;
 use navbox_common::report::{LatencyHist, LatencySummary, ProcessReport};
 use navbox_common::time::Mode;
 use navbox_runtime::hop::raw_hop;
 use navbox_runtime::runner::ReceiveMode;
+use navbox_system::launch::RunRequest;
+use navbox_system::scenario::Scenario;
+use navbox_system::supervise::Restart;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -195,7 +196,7 @@ pub fn measure(req: &LatencyRequest, term: &AtomicBool) -> anyhow::Result<Latenc
         anyhow::bail!("no receive mode to measure");
     }
     let out = &req.out_dir;
-    let _lock = crate::outdir::prepare(out)?;
+    let _lock = navbox_system::outdir::prepare(out)?;
     let mut runs = Vec::with_capacity(req.modes.len());
     for (k, &mode) in req.modes.iter().enumerate() {
         let mut sc = req.scenario.clone();

@@ -1,9 +1,17 @@
-//! `navbox run`: one scenario on the three processes, end to end.
+//! One run of the system, before anything is made of it: the run directory made ready
+//! ([`prepare`]: locked, the scenario written, stale shared memory removed, a fresh iceoryx2
+//! domain), the three service processes started and supervised ([`crate::supervise`]) or the
+//! same services run in this process ([`crate::inproc`]), the domain's shared memory removed
+//! and the processes' reports read back ([`Ran`]).
+//!
+//! What a run means, its evaluation against truth (`nav.csv`, `summary.json`), is the
+//! experiments' (`navbox_experiments::run` is `navbox run`'s work: this, then the
+//! evaluation).
 
-use crate::evaluate::{RunFacts, print_summary, summarise};
+use crate::outdir::OutDirLock;
 use crate::scenario::Scenario;
 use crate::supervise::{
-    NoHook, Restart, SERVICES, SuperviseError, SupervisorHook, run_services_hooked,
+    ChildOutcome, NoHook, Restart, SERVICES, SuperviseError, SupervisorHook, run_services_hooked,
 };
 use crate::system::SystemConfig;
 use anyhow::Context;
@@ -23,7 +31,7 @@ pub struct RunRequest {
     pub out_dir: PathBuf,
     /// Where the service binaries are.
     pub bin_dir: PathBuf,
-    /// Print the human-readable summary.
+    /// Print the human-readable summary (the evaluation's: `navbox_experiments::run`).
     pub print: bool,
     /// Run the three services in this process (same runner, in-memory queues).
     pub in_process: bool,
@@ -31,20 +39,33 @@ pub struct RunRequest {
     pub restart: Restart,
 }
 
-/// Run a scenario (on the three processes, or in this process) and evaluate it. Returns
-/// the summary.
-pub fn run(req: &RunRequest, term: &AtomicBool) -> anyhow::Result<crate::evaluate::Summary> {
-    run_hooked(req, term, &mut NoHook, &[])
+/// A finished run, before its evaluation.
+pub struct Ran {
+    /// The output directory's lock: held until whoever evaluates the run is done.
+    pub lock: OutDirLock,
+    /// Wall time of the run, s.
+    pub wall_s: f64,
+    /// How each child process ended (three processes; `None` in process).
+    pub outcomes: Option<Vec<ChildOutcome>>,
+    /// Each process's report, by process name.
+    pub reports: BTreeMap<String, ProcessReport>,
+    /// Shared-memory files the processes left behind (0 in process).
+    pub ipc_leftovers: usize,
 }
 
-/// [`run`] with a hook on the supervision loop (three processes only) and topic faults
+/// Run a scenario on the three processes, or in this process.
+pub fn launch(req: &RunRequest, term: &AtomicBool) -> anyhow::Result<Ran> {
+    launch_hooked(req, term, &mut NoHook, &[])
+}
+
+/// [`launch`] with a hook on the supervision loop (three processes only) and topic faults
 /// written into the publishing processes' configurations (`navbox chaos`).
-pub fn run_hooked(
+pub fn launch_hooked(
     req: &RunRequest,
     term: &AtomicBool,
     hook: &mut dyn SupervisorHook,
     topic_faults: &[TopicFault],
-) -> anyhow::Result<crate::evaluate::Summary> {
+) -> anyhow::Result<Ran> {
     let out = &req.out_dir;
     if req.restart != Restart::No && (req.in_process || req.scenario.mode != Mode::Realtime) {
         anyhow::bail!(
@@ -55,14 +76,14 @@ pub fn run_hooked(
     }
     let sc = &req.scenario;
     let Prepared {
-        lock: _lock,
+        lock,
         domain,
         mut sys,
     } = prepare(out, sc)?;
     sys.run.faults = topic_faults.to_vec();
     let wall0 = Instant::now();
     if req.in_process {
-        return run_in_this_process(req, &sys, term, wall0);
+        return run_in_this_process(req, &sys, term, wall0, lock);
     }
     sys.write_process_configs(&out.join("config"))?;
     hook.domain_open(&domain);
@@ -107,57 +128,25 @@ pub fn run_hooked(
             .with_context(|| format!("report of {} ({})", o.name, p.display()))?;
         reports.insert(o.name.clone(), r);
     }
-    let summary = evaluate_guarded(
-        term,
-        sc.clone(),
-        out.clone(),
+    Ok(Ran {
+        lock,
         wall_s,
-        Some(outcomes),
+        outcomes: Some(outcomes),
         reports,
-        leftovers.len(),
-    )?;
-    if req.print {
-        print_summary(&summary, out);
-    }
-    Ok(summary)
-}
-
-/// The evaluation of a finished run (`nav.csv`, the plots, `summary.json`), in the
-/// post-processing guard: a signal stops it at once, in whichever phase, with no file left
-/// half-written ([`crate::postrun`]).
-fn evaluate_guarded(
-    term: &AtomicBool,
-    sc: Scenario,
-    out: PathBuf,
-    wall_s: f64,
-    outcomes: Option<Vec<crate::supervise::ChildOutcome>>,
-    reports: BTreeMap<String, ProcessReport>,
-    ipc_leftovers: usize,
-) -> anyhow::Result<crate::evaluate::Summary> {
-    crate::postrun::guarded(term, "the evaluation of the run", move || {
-        crate::postrun::phase("building the trajectory");
-        let traj = navbox_trajectory::build(&sc.trajectory)?;
-        let facts = RunFacts {
-            scenario: &sc,
-            wall_s,
-            outcomes: outcomes.as_deref(),
-            reports: &reports,
-            ipc_leftovers,
-        };
-        summarise(&out, traj.as_ref(), &facts)
+        ipc_leftovers: leftovers.len(),
     })
 }
 
 /// A run directory made ready for the three processes: locked, `config/` created, the
 /// scenario written, stale shared memory of dead runs removed, a fresh iceoryx2 domain and
 /// the system's configuration (`navbox run`, `navbox soak`).
-pub(crate) struct Prepared {
-    pub lock: crate::outdir::OutDirLock,
+pub struct Prepared {
+    pub lock: OutDirLock,
     pub domain: Domain,
     pub sys: SystemConfig,
 }
 
-pub(crate) fn prepare(out: &std::path::Path, sc: &Scenario) -> anyhow::Result<Prepared> {
+pub fn prepare(out: &std::path::Path, sc: &Scenario) -> anyhow::Result<Prepared> {
     let lock = crate::outdir::prepare(out)?;
     std::fs::create_dir_all(out.join("config"))
         .with_context(|| format!("creating {}", out.join("config").display()))?;
@@ -180,7 +169,7 @@ pub(crate) fn prepare(out: &std::path::Path, sc: &Scenario) -> anyhow::Result<Pr
 /// segment, a node counter, created without ownership). The domain is ours alone, so it
 /// is removed with the rest; anything else left is a process that did not clean up.
 /// Returns (the files left by a process, the files removed).
-pub(crate) fn clean_up_domain_files(domain: &Domain) -> (Vec<PathBuf>, usize) {
+pub fn clean_up_domain_files(domain: &Domain) -> (Vec<PathBuf>, usize) {
     // A monitor (`navbox top`) detaches once the system's nodes are gone: give it a moment,
     // so its files are neither counted as the processes' leftovers nor removed under it.
     let detach_by = Instant::now() + Duration::from_secs(2);
@@ -212,7 +201,8 @@ fn run_in_this_process(
     sys: &SystemConfig,
     term: &AtomicBool,
     wall0: Instant,
-) -> anyhow::Result<crate::evaluate::Summary> {
+    lock: OutDirLock,
+) -> anyhow::Result<Ran> {
     let out = &req.out_dir;
     let mut sink = navbox_runtime::sink::FileSink::new(&out.join("rec"));
     let clock = navbox_runtime::clock::MonotonicClock;
@@ -227,17 +217,11 @@ fn run_in_this_process(
         .into_iter()
         .map(|r| (r.process.clone(), r))
         .collect();
-    let summary = evaluate_guarded(
-        term,
-        req.scenario.clone(),
-        out.clone(),
+    Ok(Ran {
+        lock,
         wall_s,
-        None,
+        outcomes: None,
         reports,
-        0,
-    )?;
-    if req.print {
-        print_summary(&summary, out);
-    }
-    Ok(summary)
+        ipc_leftovers: 0,
+    })
 }

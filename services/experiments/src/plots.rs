@@ -8,11 +8,11 @@
 //! as SVG text, so no font file is needed and every plot has its captions and axis labels.
 
 use crate::errors::EpochError;
-use crate::scenario::Scenario;
 use anyhow::Context;
 use nalgebra::Vector3;
 use navbox_common::earth::{c_ned_to_ecef, ecef_to_geodetic};
 use navbox_protocol::{GnssPvt, NavSolution, pvt_flags};
+use navbox_system::scenario::Scenario;
 use plotters::prelude::*;
 use std::path::Path;
 

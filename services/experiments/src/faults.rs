@@ -24,11 +24,13 @@
 //! (real time: scenario time `T` is `t0 + T` on `CLOCK_MONOTONIC`); topic faults by the
 //! runtime's fault stage in the publishing process (`navbox_runtime::faults`).
 
-use crate::supervise::{ChildOutcome, ChildView, Children, MAX_RESTARTS, SERVICES, SupervisorHook};
 use navbox_common::report::ProcessReport;
 use navbox_common::time::MonoNs;
 use navbox_protocol::{Health, TrackingEvent, aiding_drop_reason, tracking_event_kind};
 use navbox_runtime::faults::{FaultStats, TopicFault, TopicFaultKind, fault_topic};
+use navbox_system::supervise::{
+    ChildOutcome, ChildView, Children, MAX_RESTARTS, SERVICES, SupervisorHook,
+};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -1250,7 +1252,7 @@ fn peer_detections(
 /// A chaos run to do.
 pub struct ChaosRequest {
     /// The run (mode real time and `--restart on-failure` are forced).
-    pub run: crate::run::RunRequest,
+    pub run: navbox_system::launch::RunRequest,
     pub spec_text: String,
     pub spec: FaultSpec,
     pub nav_bound_m: f64,
@@ -1265,7 +1267,7 @@ pub fn run_chaos(
 ) -> anyhow::Result<ChaosReport> {
     let sc = &mut req.run.scenario;
     sc.mode = navbox_common::time::Mode::Realtime;
-    req.run.restart = crate::supervise::Restart::OnFailure;
+    req.run.restart = navbox_system::supervise::Restart::OnFailure;
     req.run.in_process = false;
     let faults = req
         .spec
