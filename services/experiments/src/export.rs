@@ -10,6 +10,7 @@ use navbox_protocol::{
     TrackingEvent,
 };
 use navbox_runtime::record::{RecordError, read_recording, recording_type};
+use navbox_system::say;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
@@ -836,6 +837,66 @@ pub fn export_mcap(
     }
     file.commit()?;
     Ok(channels)
+}
+
+/// `navbox export`: the recordings of `input` (a run's output directory or its `rec/`) as
+/// CSV files or one MCAP file (default `<input>/csv`, `<input>/run.mcap`), in the
+/// post-processing guard of `term` (a signal stops it, its partial files removed); what
+/// was written printed.
+pub fn command(
+    input: &Path,
+    format: ExportFormat,
+    out: Option<PathBuf>,
+    term: &std::sync::atomic::AtomicBool,
+) -> anyhow::Result<()> {
+    if !input.is_dir() {
+        anyhow::bail!(
+            "--in {}: no such directory (give a run's output directory)",
+            input.display()
+        );
+    }
+    let rec = if input.join("rec").is_dir() {
+        input.join("rec")
+    } else {
+        input.to_path_buf()
+    };
+    use navbox_system::postrun::{guarded, phase};
+    match format {
+        ExportFormat::Csv => {
+            let out = out.unwrap_or_else(|| input.join("csv"));
+            let files = guarded(term, "the export", move || {
+                phase(format!("writing the CSV files into {}", out.display()));
+                Ok(export_dir(&rec, &out)?)
+            })?;
+            for (path, rows) in files {
+                say!("{:>9} rows  {}", rows, path.display());
+            }
+        }
+        ExportFormat::Mcap => {
+            let out = out.unwrap_or_else(|| input.join("run.mcap"));
+            let bar = crate::progress::bar(0);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "export [{elapsed_precise}] {bar:40} {pos}/{len} messages",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            let (b, o) = (bar.clone(), out.clone());
+            let channels = guarded(term, "the export", move || {
+                phase(format!("writing {}", o.display()));
+                Ok(export_mcap(&rec, &o, &|done, total| {
+                    b.set_length(total);
+                    b.set_position(done);
+                })?)
+            })?;
+            bar.finish_and_clear();
+            for c in channels {
+                say!("{:>9} messages  {}  ({})", c.messages, c.topic, c.type_name);
+            }
+            say!("written {}", out.display());
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -28,6 +28,7 @@ use navbox_common::report::ProcessReport;
 use navbox_common::time::MonoNs;
 use navbox_protocol::{Health, TrackingEvent, aiding_drop_reason, tracking_event_kind};
 use navbox_runtime::faults::{FaultStats, TopicFault, TopicFaultKind, fault_topic};
+use navbox_system::say;
 use navbox_system::supervise::{
     ChildOutcome, ChildView, Children, MAX_RESTARTS, SERVICES, SupervisorHook,
 };
@@ -1356,6 +1357,45 @@ pub fn table(r: &ChaosReport) -> String {
         ));
     }
     s
+}
+
+/// `navbox chaos`: [`run_chaos`], then each fault (detected by whom, recovered how fast)
+/// and the per-kind table printed.
+pub fn command(req: &mut ChaosRequest, term: &std::sync::atomic::AtomicBool) -> anyhow::Result<()> {
+    use anyhow::Context as _;
+    let r = run_chaos(req, term).context("navbox chaos")?;
+    let out = &req.run.out_dir;
+    say!(
+        "navbox chaos: {} ({} s, seed {}), {} faults, restarts {:?}, shared-memory leftovers {}",
+        r.scenario,
+        r.duration_s,
+        r.seed,
+        r.faults.len(),
+        r.restarts,
+        r.shm_leftover_files
+    );
+    for f in &r.faults {
+        say!(
+            "  {:>7.2} s {:<9} {:<13} {} | {} | {}",
+            f.at_s,
+            f.kind,
+            f.target,
+            if f.detected_by.is_empty() {
+                "undetected".to_string()
+            } else {
+                f.detected_by.join("; ")
+            },
+            f.response,
+            match (f.injected, f.recovery_s) {
+                (false, _) => "not injected".to_string(),
+                (true, Some(s)) => format!("recovered in {s:.2} s"),
+                (true, None) => "NOT recovered".into(),
+            }
+        );
+    }
+    say!("{}", table(&r));
+    say!("  chaos.json in {}", out.display());
+    Ok(())
 }
 
 #[cfg(test)]

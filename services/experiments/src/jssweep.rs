@@ -51,6 +51,7 @@ use navbox_protocol::{
 };
 use navbox_system::inproc::run_in_process_until;
 use navbox_system::keys;
+use navbox_system::say;
 use navbox_system::scenario::{Scenario, load};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
@@ -1773,6 +1774,124 @@ pub fn plot_svg(
         root.present().map_err(plot_err)?;
     }
     Ok(buf)
+}
+
+/// `navbox js-sweep`: the sweep (or `shard` of it) of `combos` run with a progress bar,
+/// `command` recorded as its command; its outputs written in `out` (a shard's: its records
+/// alone) and its curves and thresholds printed.
+pub fn sweep(
+    combos: &[Combo],
+    settings: &SweepSettings,
+    shard: Option<Shard>,
+    command: &str,
+    out: &Path,
+    term: &std::sync::atomic::AtomicBool,
+) -> anyhow::Result<()> {
+    let bar = crate::progress::bar(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "js-sweep [{elapsed_precise}] {bar:40} {pos}/{len} runs (more once the crossings are known), eta {eta}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let r = run_grid_shard(
+        combos,
+        settings,
+        command,
+        shard,
+        &|done, planned| {
+            bar.set_length(planned as u64);
+            bar.set_position(done as u64);
+        },
+        term,
+    )?;
+    bar.finish_and_clear();
+    say!(
+        "navbox js-sweep: {} combinations, {} runs ({} seeds per point, {} s jammed) in {:.1} s on {} threads{}",
+        r.combinations.len(),
+        r.runs,
+        settings.seeds,
+        settings.jam_s,
+        r.wall_s,
+        settings.threads,
+        shard
+            .map(|s| format!(", shard {}/{}", s.index, s.count))
+            .unwrap_or_default()
+    );
+    if shard.is_some() {
+        // A shard's curves are of its runs alone: only its records are written.
+        write_report_json(&r, out)?;
+        say!("  written {}", out.join("js-sweep.json").display());
+        return Ok(());
+    }
+    write_outputs(&r, out)?;
+    print_report(&r, out);
+    Ok(())
+}
+
+/// A sweep's curves and thresholds (a run's or a merge's), printed.
+pub fn print_report(r: &GridReport, out: &Path) {
+    if let [c] = r.combinations.as_slice() {
+        say!(
+            "  {:>6} {:>10} {:>10} {:>12} {:>12} {:>8}  first losses by reason (cn0/phase/other)",
+            "J/S dB",
+            "C/N0eff",
+            "lock",
+            "loss/ch-min",
+            "slip/ch-min",
+            "aided"
+        );
+        let r3 = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.3}"));
+        for p in &c.curve {
+            say!(
+                "  {:>6.1} {:>10.1} {:>10.3} {:>12} {:>12} {:>8.3}  {}/{}/{}",
+                p.js_db,
+                p.cn0_eff_dbhz,
+                p.lock_fraction,
+                r3(p.first_loss_rate_per_min),
+                r3(p.first_slip_rate_per_min),
+                p.aided_fraction,
+                p.window.first_loss_low_cn0,
+                p.window.first_loss_phase_lock,
+                p.window.first_loss_other
+            );
+        }
+    }
+    let t = |x: &Threshold| match x.js_db {
+        Some(v) => format!(
+            "{v:.1} dB ({:.1} dB-Hz)",
+            x.cn0_eff_dbhz.unwrap_or(f64::NAN)
+        ),
+        None => x.note.clone(),
+    };
+    for (i, c) in r.combinations.iter().enumerate() {
+        say!("  {:>2} {}", i + 1, c.id);
+        say!(
+            "       declared loss {}; true slip {}",
+            t(&c.declared_loss),
+            t(&c.truth_slip)
+        );
+        let o = &c.oracle;
+        let f = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.1}"));
+        say!(
+            "       oracle rule {} dB, MC {} dB{}; paper {}",
+            f(o.rule_js_db),
+            f(o.mc_js_db),
+            o.mc_source
+                .as_ref()
+                .map(|s| format!(" ({s})"))
+                .unwrap_or_default(),
+            o.paper_js_db
+                .map_or("-".to_string(), |p| format!("{}..{} dB", p[0], p[1]))
+        );
+    }
+    for n in &r.notes {
+        say!("  note: {n}");
+    }
+    say!(
+        "  outputs in {} (js-sweep.json, js-sweep.md, js-sweep.svg)",
+        out.display()
+    );
 }
 
 #[cfg(test)]

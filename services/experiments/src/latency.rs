@@ -24,6 +24,7 @@ use navbox_common::time::Mode;
 use navbox_runtime::hop::raw_hop;
 use navbox_runtime::runner::ReceiveMode;
 use navbox_system::launch::RunRequest;
+use navbox_system::say;
 use navbox_system::scenario::Scenario;
 use navbox_system::supervise::Restart;
 use serde::{Deserialize, Serialize};
@@ -712,6 +713,20 @@ fn plot_svg(r: &LatencyReport, runs: &[ModeRun]) -> anyhow::Result<String> {
 /// Where a mode's run lives under the output directory.
 pub fn mode_dir(out: &Path, mode: ReceiveMode) -> PathBuf {
     out.join(mode.as_str())
+}
+
+/// `navbox latency`: [`measure`], its table printed, then [`check`]'s verdict.
+pub fn command(req: &LatencyRequest, term: &std::sync::atomic::AtomicBool) -> anyhow::Result<()> {
+    let r = measure(req, term).context("navbox latency")?;
+    let out = &req.out_dir;
+    say!("{}", table(&r));
+    say!(
+        "  written {} and {}",
+        out.join("latency.json").display(),
+        out.join("latency.svg").display()
+    );
+    check(&r).context("navbox latency")?;
+    Ok(())
 }
 
 #[cfg(test)]

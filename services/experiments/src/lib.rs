@@ -11,12 +11,14 @@
 //!   either), [`paper`] with [`paper_model`] and [`paper_report`] (the paper reproduced);
 //! - the three processes under test: [`soak`], [`faults`] (`navbox chaos`: fault injection
 //!   and its analysis), [`latency`];
-//! - data: [`export`] (recordings to CSV or MCAP); [`progress`] (the progress bars).
+//! - data: [`export`] (recordings to CSV or MCAP), [`data`] (`navbox pvt` on RINEX files,
+//!   `navbox import-imu`); [`progress`] (the progress bars).
 //!
 //! May depend on: `navbox-system` (scenarios, the in-process system, running and supervising
 //! the three processes), the runtime, common, the protocol, the trajectory and the service
 //! libraries. Not on the launcher (`navbox`), which depends on it.
 
+pub mod data;
 pub mod errors;
 pub mod evaluate;
 pub mod export;

@@ -23,6 +23,7 @@
 use crate::evaluate::nav_figures;
 use navbox_runtime::record::stream_digest;
 use navbox_system::inproc::run_in_process_until;
+use navbox_system::say;
 use navbox_system::scenario::Scenario;
 use serde_json::{Map, Value, json};
 use sha2::{Digest, Sha256};
@@ -583,6 +584,98 @@ pub fn merge_mc(files: &[ShardFile]) -> Result<Value, MergeError> {
         .and_then(Value::as_f64)
         .unwrap_or(f64::NAN);
     Ok(mc_json_of(name, duration_s, c0, None, &runs))
+}
+
+/// `navbox mc`: `runs` seeds of `sc` from its seed (or `shard` of them) on `threads` worker
+/// threads (default: the number of cores); writes `out/mc.json` and prints its headline
+/// figures.
+pub fn command(
+    sc: &Scenario,
+    runs: usize,
+    threads: Option<usize>,
+    shard: Option<Shard>,
+    out: &Path,
+    term: &std::sync::atomic::AtomicBool,
+) -> anyhow::Result<()> {
+    use anyhow::Context as _;
+    let seed0 = sc.seed;
+    let threads = threads.unwrap_or_else(|| {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    });
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("--out {}: cannot create it", out.display()))?;
+    let seeds = match shard {
+        Some(sh) => sh.seeds(seed0, runs),
+        None => (0..runs as u64).map(|k| seed0 + k).collect(),
+    };
+    let t0 = std::time::Instant::now();
+    let done = monte_carlo_seeds(sc, &seeds, threads, true, term)?;
+    let wall = t0.elapsed().as_secs_f64();
+    let campaign = campaign(sc, seed0, runs);
+    let j = mc_json(sc, &campaign, shard, &done);
+    let path = out.join("mc.json");
+    navbox_common::fsutil::write_atomic(&path, serde_json::to_string_pretty(&j)?.as_bytes())?;
+    say!(
+        "navbox mc: {} runs of {} ({} s each) in {:.1} s on {} threads{}",
+        done.len(),
+        sc.name,
+        sc.duration_s,
+        wall,
+        threads,
+        shard
+            .map(|s| format!(", shard {}/{} of {} runs", s.index, s.count, runs))
+            .unwrap_or_default()
+    );
+    print_report(&j);
+    say!("  written {}", path.display());
+    Ok(())
+}
+
+/// The headline figures of an `mc.json` (a run's or a merge's), printed.
+pub fn print_report(j: &serde_json::Value) {
+    // Each error block's headline statistic over runs: the error at the end for
+    // free-inertial runs and outages, the p95 over time for the integrated phase.
+    let stat_of = |block: &str| match block {
+        "free_inertial" | "outage" => "final",
+        _ => "p95",
+    };
+    if let Some(serde_json::Value::Object(blocks)) = j.pointer("/errors") {
+        for (block, v) in blocks {
+            let stat = stat_of(block);
+            for (k, unit) in [
+                ("pos_m", "m"),
+                ("vel_mps", "m/s"),
+                ("att_arcmin", "arcmin"),
+                ("att_pivot_axis_arcmin", "arcmin"),
+            ] {
+                let g = |p: &str| {
+                    v.pointer(&format!("/{k}/{stat}/{p}"))
+                        .and_then(|v| v.as_f64())
+                        .unwrap_or(f64::NAN)
+                };
+                say!(
+                    "  {block}.{k}.{stat}: p50 {:>10.4}  p95 {:>10.4}  max {:>10.4} {unit}",
+                    g("p50"),
+                    g("p95"),
+                    g("max")
+                );
+            }
+        }
+    }
+    for p in ["convergence_s", "sensor_errors/gyro_bias_radps/final"] {
+        if let Some(v) = j.pointer(&format!("/{p}")) {
+            let g = |s: &str| v.get(s).and_then(|x| x.as_f64()).unwrap_or(f64::NAN);
+            say!(
+                "  {}: p50 {:.4e}  p95 {:.4e}  max {:.4e}",
+                p.replace('/', "."),
+                g("p50"),
+                g("p95"),
+                g("max")
+            );
+        }
+    }
 }
 
 #[cfg(test)]

@@ -3,8 +3,10 @@
 //! [`crate::jssweep`]; this module only dispatches, so neither imports the other.
 
 use crate::mc::{MergeError, merge_mc, read_shard_files};
+use anyhow::Context as _;
+use navbox_system::say;
 use serde_json::Value;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// A merged campaign, by kind.
 pub enum Merged {
@@ -29,4 +31,36 @@ pub fn merge(inputs: &[PathBuf]) -> anyhow::Result<Merged> {
         }
         .into()),
     }
+}
+
+/// `navbox merge`: the shards merged ([`merge`]) and the campaign's outputs written in `out`
+/// (`mc.json`, or `js-sweep.json`, `.md` and `.svg`), their headline figures printed.
+pub fn command(shards: &[PathBuf], out: &Path) -> anyhow::Result<()> {
+    let j = match merge(shards)? {
+        Merged::Mc(j) => j,
+        Merged::JsSweep(r) => {
+            crate::jssweep::write_outputs(&r, out)?;
+            say!(
+                "navbox merge: {} shard file(s), a js-sweep of {} combinations, {} runs",
+                shards.len(),
+                r.combinations.len(),
+                r.runs
+            );
+            crate::jssweep::print_report(&r, out);
+            return Ok(());
+        }
+    };
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("--out {}: cannot create it", out.display()))?;
+    let path = out.join("mc.json");
+    navbox_common::fsutil::write_atomic(&path, serde_json::to_string_pretty(&j)?.as_bytes())?;
+    say!(
+        "navbox merge: {} shard file(s), {} runs of {}",
+        shards.len(),
+        j["runs"].as_array().map_or(0, |r| r.len()),
+        j["scenario"].as_str().unwrap_or("?")
+    );
+    crate::mc::print_report(&j);
+    say!("  written {}", path.display());
+    Ok(())
 }

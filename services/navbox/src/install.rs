@@ -22,6 +22,7 @@
 use anyhow::{Context, bail};
 use navbox_common::fsutil::write_atomic;
 use navbox_common::time::Mode;
+use navbox_system::say;
 use navbox_system::scenario::Scenario;
 use navbox_system::system::SystemConfig;
 use std::path::{Path, PathBuf};
@@ -328,4 +329,24 @@ mod tests {
             }
         }
     }
+}
+
+/// `navbox install`: [`install`], then the files written and what to run next printed.
+pub fn command(req: &InstallRequest) -> anyhow::Result<()> {
+    use anyhow::Context as _;
+    let done = install(req).context("navbox install")?;
+    for f in &done.files {
+        say!("  {}", f.display());
+    }
+    say!(
+        "installed: binaries in {}, units in {}, configurations in {}",
+        done.bindir.display(),
+        done.unitdir.display(),
+        done.confdir.display()
+    );
+    say!(
+        "then (as root): systemd-sysusers && systemctl daemon-reload && \
+         systemctl enable --now navbox.target"
+    );
+    Ok(())
 }

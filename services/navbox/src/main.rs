@@ -3,9 +3,9 @@
 use anyhow::Context;
 use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use navbox_common::time::Mode;
-use navbox_experiments::run::run;
 use navbox_system::launch::RunRequest;
-use navbox_system::scenario::{BUILTIN, load};
+use navbox_system::say;
+use navbox_system::scenario::load;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -595,15 +595,6 @@ fn parse_js_points(s: &str) -> anyhow::Result<Vec<f64>> {
     Ok(v)
 }
 
-/// Print a line on standard output; a closed pipe (`navbox ... | head`) silently ends the
-/// printing, never the program (and never with a panic).
-macro_rules! say {
-    ($($arg:tt)*) => {{
-        use std::io::Write as _;
-        let _ = writeln!(std::io::stdout(), $($arg)*);
-    }};
-}
-
 fn main() -> ExitCode {
     navbox_runtime::process::init_logging("navbox");
     if let Err(e) = navbox_runtime::process::ensure_open_file_limit() {
@@ -626,9 +617,7 @@ fn main() -> ExitCode {
 }
 
 fn js_sweep(a: JsSweepArgs) -> anyhow::Result<()> {
-    use navbox_experiments::jssweep::{
-        Axes, JsPlan, SweepAiding, SweepSettings, product, run_grid_shard,
-    };
+    use navbox_experiments::jssweep::{Axes, JsPlan, SweepAiding, SweepSettings, product};
     let signal: gnss_receiver::sim::signals::Signal =
         serde_json::from_value(serde_json::Value::String(a.signal.clone())).map_err(|_| {
             anyhow::anyhow!(
@@ -746,132 +735,18 @@ fn js_sweep(a: JsSweepArgs) -> anyhow::Result<()> {
         [c] => format!("js-sweep-{}-{}hz", c.aiding.name(), c.pll_bw_hz),
         _ => "js-sweep-grid".to_string(),
     });
-    let bar = navbox_experiments::progress::bar(0);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "js-sweep [{elapsed_precise}] {bar:40} {pos}/{len} runs (more once the crossings are known), eta {eta}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
     // Where and how it runs is not what it measures: the shards and the unsharded sweep
     // record the same command.
     let command =
         navbox_experiments::paper::command_line_without(&["--out", "--threads", "--shard"]);
     let term = navbox_runtime::process::install_termination_handler();
-    let r = run_grid_shard(
-        &combos,
-        &settings,
-        &command,
-        a.shard,
-        &|done, planned| {
-            bar.set_length(planned as u64);
-            bar.set_position(done as u64);
-        },
-        &term,
-    )?;
-    bar.finish_and_clear();
-    say!(
-        "navbox js-sweep: {} combinations, {} runs ({} seeds per point, {} s jammed) in {:.1} s on {} threads{}",
-        r.combinations.len(),
-        r.runs,
-        settings.seeds,
-        settings.jam_s,
-        r.wall_s,
-        settings.threads,
-        a.shard
-            .map(|s| format!(", shard {}/{}", s.index, s.count))
-            .unwrap_or_default()
-    );
-    if a.shard.is_some() {
-        // A shard's curves are of its runs alone: only its records are written.
-        navbox_experiments::jssweep::write_report_json(&r, &out)?;
-        say!("  written {}", out.join("js-sweep.json").display());
-        return Ok(());
-    }
-    navbox_experiments::jssweep::write_outputs(&r, &out)?;
-    js_sweep_report(&r, &out);
-    Ok(())
-}
-
-/// A sweep's curves and thresholds (a run's or a merge's), printed.
-fn js_sweep_report(r: &navbox_experiments::jssweep::GridReport, out: &std::path::Path) {
-    if let [c] = r.combinations.as_slice() {
-        say!(
-            "  {:>6} {:>10} {:>10} {:>12} {:>12} {:>8}  first losses by reason (cn0/phase/other)",
-            "J/S dB",
-            "C/N0eff",
-            "lock",
-            "loss/ch-min",
-            "slip/ch-min",
-            "aided"
-        );
-        let r3 = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.3}"));
-        for p in &c.curve {
-            say!(
-                "  {:>6.1} {:>10.1} {:>10.3} {:>12} {:>12} {:>8.3}  {}/{}/{}",
-                p.js_db,
-                p.cn0_eff_dbhz,
-                p.lock_fraction,
-                r3(p.first_loss_rate_per_min),
-                r3(p.first_slip_rate_per_min),
-                p.aided_fraction,
-                p.window.first_loss_low_cn0,
-                p.window.first_loss_phase_lock,
-                p.window.first_loss_other
-            );
-        }
-    }
-    let t = |x: &navbox_experiments::jssweep::Threshold| match x.js_db {
-        Some(v) => format!(
-            "{v:.1} dB ({:.1} dB-Hz)",
-            x.cn0_eff_dbhz.unwrap_or(f64::NAN)
-        ),
-        None => x.note.clone(),
-    };
-    for (i, c) in r.combinations.iter().enumerate() {
-        say!("  {:>2} {}", i + 1, c.id);
-        say!(
-            "       declared loss {}; true slip {}",
-            t(&c.declared_loss),
-            t(&c.truth_slip)
-        );
-        let o = &c.oracle;
-        let f = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.1}"));
-        say!(
-            "       oracle rule {} dB, MC {} dB{}; paper {}",
-            f(o.rule_js_db),
-            f(o.mc_js_db),
-            o.mc_source
-                .as_ref()
-                .map(|s| format!(" ({s})"))
-                .unwrap_or_default(),
-            o.paper_js_db
-                .map_or("-".to_string(), |p| format!("{}..{} dB", p[0], p[1]))
-        );
-    }
-    for n in &r.notes {
-        say!("  note: {n}");
-    }
-    say!(
-        "  outputs in {} (js-sweep.json, js-sweep.md, js-sweep.svg)",
-        out.display()
-    );
+    navbox_experiments::jssweep::sweep(&combos, &settings, a.shard, &command, &out, &term)
 }
 
 fn paper(a: PaperArgs) -> anyhow::Result<()> {
-    use navbox_experiments::paper::{PaperRequest, paper};
+    use navbox_experiments::paper::PaperRequest;
     if let Some(dir) = &a.render {
-        let (mut r, s) = navbox_experiments::paper::read_back(dir)?;
-        navbox_experiments::paper::recompute(&mut r);
-        navbox_experiments::paper_report::write_all(&r, &s, dir)?;
-        say!(
-            "navbox paper: Table 2 and every figure computed again from the {} records; \
-             paper.json, report.md, report.html and {} figures written in {}",
-            r.records.len(),
-            r.figures.len(),
-            dir.display()
-        );
-        return Ok(());
+        return navbox_experiments::paper::render_again(dir);
     }
     let out = a
         .out
@@ -911,88 +786,7 @@ fn paper(a: PaperArgs) -> anyhow::Result<()> {
         req.oscillators = Some(a.oscillators.clone());
     }
     let term = navbox_runtime::process::install_termination_handler();
-    let r = paper(&req, &term).context("navbox paper")?;
-    let t = &r.table2;
-    say!(
-        "navbox paper{}: {} seeds per column, {:.0} s wall; Table 2 (navbox / paper):",
-        if r.quick { " --quick" } else { "" },
-        r.runs,
-        r.wall.total_s
-    );
-    let f = |c: &navbox_experiments::paper::Cell| {
-        c.value
-            .map_or("-".to_string(), navbox_experiments::paper_report::num)
-    };
-    let p = |c: &navbox_experiments::paper::Cell| match c.paper {
-        None => "-".to_string(),
-        Some(navbox_experiments::paper::PaperValue::Value(v)) => {
-            navbox_experiments::paper_report::num(v)
-        }
-        Some(navbox_experiments::paper::PaperValue::Range([x, y])) => format!(
-            "{}..{}",
-            navbox_experiments::paper_report::num(x),
-            navbox_experiments::paper_report::num(y)
-        ),
-    };
-    say!(
-        "  {:<12} {:>22} {:>22} {:>22} {:>22}",
-        "",
-        "integrated",
-        "GNSS only",
-        "INS only",
-        "autonomous"
-    );
-    for (name, k) in [
-        ("pos_m", 0),
-        ("vel_mps", 1),
-        ("att_arcmin", 2),
-        ("js_db", 3),
-    ] {
-        let cell = |c: &navbox_experiments::paper::Column| {
-            let x = [&c.pos_m, &c.vel_mps, &c.att_arcmin, &c.js_db][k];
-            format!("{} / {}", f(x), p(x))
-        };
-        say!(
-            "  {:<12} {:>22} {:>22} {:>22} {:>22}",
-            name,
-            cell(&t.integrated),
-            cell(&t.gnss_only),
-            cell(&t.ins_only),
-            cell(&t.autonomous)
-        );
-    }
-    say!(
-        "  convergence {} s, gain {} dB, digest check {}",
-        f(&r.convergence_s),
-        f(&r.gain_db),
-        if r.processes.digest_check.equal {
-            "equal"
-        } else {
-            "DIFFERENT"
-        }
-    );
-    for b in &r.bounds {
-        say!(
-            "  {} {} {} {}: {}",
-            if b.pass { "pass" } else { "FAIL" },
-            b.what,
-            b.op,
-            navbox_experiments::paper_report::num(b.bound),
-            b.value
-                .map_or("-".to_string(), navbox_experiments::paper_report::num)
-        );
-    }
-    say!(
-        "  outputs in {} (report.html, report.md, paper.json)",
-        out.display()
-    );
-    if !r.bounds_pass() {
-        anyhow::bail!(
-            "a bound was missed (see the Bounds section of {})",
-            out.join("report.md").display()
-        );
-    }
-    Ok(())
+    navbox_experiments::paper::command(&req, &term)
 }
 
 fn soak(a: SoakArgs) -> anyhow::Result<bool> {
@@ -1062,7 +856,7 @@ fn chaos(a: ChaosArgs) -> anyhow::Result<()> {
     let mut req = navbox_experiments::faults::ChaosRequest {
         run: RunRequest {
             scenario,
-            out_dir: out.clone(),
+            out_dir: out,
             bin_dir: navbox_system::supervise::bin_dir(),
             print: false,
             in_process: false,
@@ -1072,38 +866,39 @@ fn chaos(a: ChaosArgs) -> anyhow::Result<()> {
         spec,
         nav_bound_m: a.nav_bound_m,
     };
-    let r = navbox_experiments::faults::run_chaos(&mut req, &term).context("navbox chaos")?;
-    say!(
-        "navbox chaos: {} ({} s, seed {}), {} faults, restarts {:?}, shared-memory leftovers {}",
-        r.scenario,
-        r.duration_s,
-        r.seed,
-        r.faults.len(),
-        r.restarts,
-        r.shm_leftover_files
-    );
-    for f in &r.faults {
-        say!(
-            "  {:>7.2} s {:<9} {:<13} {} | {} | {}",
-            f.at_s,
-            f.kind,
-            f.target,
-            if f.detected_by.is_empty() {
-                "undetected".to_string()
-            } else {
-                f.detected_by.join("; ")
-            },
-            f.response,
-            match (f.injected, f.recovery_s) {
-                (false, _) => "not injected".to_string(),
-                (true, Some(s)) => format!("recovered in {s:.2} s"),
-                (true, None) => "NOT recovered".into(),
-            }
+    navbox_experiments::faults::command(&mut req, &term)
+}
+
+fn latency(a: LatencyArgs) -> anyhow::Result<()> {
+    use navbox_runtime::runner::ReceiveMode;
+    if a.mode != Mode::Realtime {
+        anyhow::bail!(
+            "--mode {}: {}",
+            a.mode.as_str(),
+            navbox_experiments::latency::LOCKSTEP_REFUSAL
         );
     }
-    say!("{}", navbox_experiments::faults::table(&r));
-    say!("  chaos.json in {}", out.display());
-    Ok(())
+    let mut sc = a.sc.clone();
+    let d = *sc.duration_s.get_or_insert(10.0);
+    if !(d.is_finite() && (1.0..=86_400.0).contains(&d)) {
+        anyhow::bail!("--duration-s {d}: must be in [1, 86400] s");
+    }
+    let scenario = sc.load("default", &["mode=\"realtime\"".into()])?;
+    let out = a.out.or_default(format!("latency-{}", scenario.name));
+    let modes = match a.receive {
+        ReceiveArg::Event => vec![ReceiveMode::Event],
+        ReceiveArg::Poll => vec![ReceiveMode::Poll],
+        ReceiveArg::Both => vec![ReceiveMode::Event, ReceiveMode::Poll],
+    };
+    let term = navbox_runtime::process::install_termination_handler();
+    let req = navbox_experiments::latency::LatencyRequest {
+        scenario,
+        modes,
+        out_dir: out,
+        bin_dir: navbox_system::supervise::bin_dir(),
+        progress: true,
+    };
+    navbox_experiments::latency::command(&req, &term)
 }
 
 fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
@@ -1124,45 +919,9 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             // --seed sets the scenario's seed, the campaign's first (the campaign's
             // scenario digest is of the scenario with its seed cleared).
             let sc = a.sc.load("default", &[])?;
-            let seed0 = sc.seed;
-            let threads = a.threads.unwrap_or_else(|| {
-                std::thread::available_parallelism()
-                    .map(|n| n.get())
-                    .unwrap_or(1)
-            });
             let out = a.out.or_default(format!("{}-mc", sc.name));
-            std::fs::create_dir_all(&out)
-                .with_context(|| format!("--out {}: cannot create it", out.display()))?;
-            let seeds = match a.shard {
-                Some(sh) => sh.seeds(seed0, a.runs),
-                None => (0..a.runs as u64).map(|k| seed0 + k).collect(),
-            };
-            let t0 = std::time::Instant::now();
             let term = navbox_runtime::process::install_termination_handler();
-            let runs =
-                navbox_experiments::mc::monte_carlo_seeds(&sc, &seeds, threads, true, &term)?;
-            let wall = t0.elapsed().as_secs_f64();
-            let campaign = navbox_experiments::mc::campaign(&sc, seed0, a.runs);
-            let j = navbox_experiments::mc::mc_json(&sc, &campaign, a.shard, &runs);
-            let path = out.join("mc.json");
-            navbox_common::fsutil::write_atomic(
-                &path,
-                serde_json::to_string_pretty(&j)?.as_bytes(),
-            )?;
-            say!(
-                "navbox mc: {} runs of {} ({} s each) in {:.1} s on {} threads{}",
-                runs.len(),
-                sc.name,
-                sc.duration_s,
-                wall,
-                threads,
-                a.shard
-                    .map(|s| format!(", shard {}/{} of {} runs", s.index, s.count, a.runs))
-                    .unwrap_or_default()
-            );
-            mc_report(&j);
-            say!("  written {}", path.display());
-            Ok(())
+            navbox_experiments::mc::command(&sc, a.runs, a.threads, a.shard, &out, &term)
         }
         Cmd::ImportImu {
             log,
@@ -1172,78 +931,16 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
             start_gps_tow_s,
             latency_s,
             out,
-        } => {
-            let tag = tag.unwrap_or_else(|| {
-                let mut t = log.clone().into_os_string();
-                t.push(".tag");
-                PathBuf::from(t)
-            });
-            let imp = imu_frontend::rtklib_tag::import(
-                &log,
-                &tag,
-                columns,
-                latency_s,
-                start_gps_week,
-                start_gps_tow_s,
-            )?;
-            imu_frontend::rtklib_tag::write_csv(&out, &imp)?;
-            let (first, last) = (
-                imp.samples.first().map_or(f64::NAN, |s| s.0),
-                imp.samples.last().map_or(f64::NAN, |s| s.0),
-            );
-            say!(
-                "navbox import-imu: {} samples, t_s {first:.3} .. {last:.3} ({} lines skipped, \
-                 {} ticks not increasing); receipt {:.1} / {:.1} / {:.1} ms after the tick \
-                 (min / median / max over {} tags), tick clock {:+.0} ppm against the host{}",
-                imp.samples.len(),
-                imp.bad_lines,
-                imp.non_increasing_ticks,
-                imp.receipt_delay_s[0] * 1e3,
-                imp.receipt_delay_s[1] * 1e3,
-                imp.receipt_delay_s[2] * 1e3,
-                imp.tag_pairs,
-                imp.tick_drift_ppm,
-                if imp.crlf_restored {
-                    "; the tags count CRLF line ends the log has lost: accounted for"
-                } else {
-                    ""
-                }
-            );
-            say!("  written {}", out.display());
-            Ok(())
-        }
-        Cmd::Merge { shards, out } => {
-            let j = match navbox_experiments::merge::merge(&shards)? {
-                navbox_experiments::merge::Merged::Mc(j) => j,
-                navbox_experiments::merge::Merged::JsSweep(r) => {
-                    navbox_experiments::jssweep::write_outputs(&r, &out)?;
-                    say!(
-                        "navbox merge: {} shard file(s), a js-sweep of {} combinations, {} runs",
-                        shards.len(),
-                        r.combinations.len(),
-                        r.runs
-                    );
-                    js_sweep_report(&r, &out);
-                    return Ok(());
-                }
-            };
-            std::fs::create_dir_all(&out)
-                .with_context(|| format!("--out {}: cannot create it", out.display()))?;
-            let path = out.join("mc.json");
-            navbox_common::fsutil::write_atomic(
-                &path,
-                serde_json::to_string_pretty(&j)?.as_bytes(),
-            )?;
-            say!(
-                "navbox merge: {} shard file(s), {} runs of {}",
-                shards.len(),
-                j["runs"].as_array().map_or(0, |r| r.len()),
-                j["scenario"].as_str().unwrap_or("?")
-            );
-            mc_report(&j);
-            say!("  written {}", path.display());
-            Ok(())
-        }
+        } => navbox_experiments::data::import_imu(
+            &log,
+            tag,
+            columns,
+            latency_s,
+            start_gps_week,
+            start_gps_tow_s,
+            &out,
+        ),
+        Cmd::Merge { shards, out } => navbox_experiments::merge::command(&shards, &out),
         Cmd::Pvt {
             obs,
             nav,
@@ -1261,256 +958,88 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
                 hatch: (!no_smoothing).then(Default::default),
                 ..Default::default()
             };
-            pvt(&obs, &nav, &out, &opts)
+            navbox_experiments::data::pvt(&obs, &nav, &out, &opts)
         }
-        Cmd::Latency(a) => {
-            use navbox_runtime::runner::ReceiveMode;
-            if a.mode != Mode::Realtime {
-                anyhow::bail!(
-                    "--mode {}: {}",
-                    a.mode.as_str(),
-                    navbox_experiments::latency::LOCKSTEP_REFUSAL
-                );
-            }
-            let mut sc = a.sc.clone();
-            let d = *sc.duration_s.get_or_insert(10.0);
-            if !(d.is_finite() && (1.0..=86_400.0).contains(&d)) {
-                anyhow::bail!("--duration-s {d}: must be in [1, 86400] s");
-            }
-            let scenario = sc.load("default", &["mode=\"realtime\"".into()])?;
-            let out = a.out.or_default(format!("latency-{}", scenario.name));
-            let modes = match a.receive {
-                ReceiveArg::Event => vec![ReceiveMode::Event],
-                ReceiveArg::Poll => vec![ReceiveMode::Poll],
-                ReceiveArg::Both => vec![ReceiveMode::Event, ReceiveMode::Poll],
-            };
-            let term = navbox_runtime::process::install_termination_handler();
-            let req = navbox_experiments::latency::LatencyRequest {
-                scenario,
-                modes,
-                out_dir: out.clone(),
-                bin_dir: navbox_system::supervise::bin_dir(),
-                progress: true,
-            };
-            let r = navbox_experiments::latency::measure(&req, &term).context("navbox latency")?;
-            say!("{}", navbox_experiments::latency::table(&r));
-            say!(
-                "  written {} and {}",
-                out.join("latency.json").display(),
-                out.join("latency.svg").display()
-            );
-            navbox_experiments::latency::check(&r).context("navbox latency")?;
-            Ok(())
-        }
-        Cmd::Scenarios => {
-            use std::io::Write;
-            let w = BUILTIN.iter().map(|(n, _)| n.len()).max().unwrap_or(0);
-            let mut out = std::io::stdout().lock();
-            for (name, _) in BUILTIN {
-                let sc = load(name, &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
-                let line = writeln!(
-                    out,
-                    "{name:<w$} {:>6.0} s  {}",
-                    sc.duration_s, sc.description
-                );
-                // A closed pipe (`navbox scenarios | head`) ends the listing, quietly.
-                match line {
-                    Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => return Ok(()),
-                    other => other?,
-                }
-            }
-            Ok(())
-        }
-        Cmd::Install(a) => {
-            let scenario = a.sc.load("default", &["mode=\"realtime\"".into()])?;
-            let req = navbox::install::InstallRequest {
-                prefix: a.prefix,
-                destdir: a.destdir,
-                confdir: a.confdir,
-                cpus: a.cpus,
-                scenario,
-                bin_dir: navbox_system::supervise::bin_dir(),
-            };
-            let done = navbox::install::install(&req).context("navbox install")?;
-            for f in &done.files {
-                say!("  {}", f.display());
-            }
-            say!(
-                "installed: binaries in {}, units in {}, configurations in {}",
-                done.bindir.display(),
-                done.unitdir.display(),
-                done.confdir.display()
-            );
-            say!(
-                "then (as root): systemd-sysusers && systemctl daemon-reload && \
-                 systemctl enable --now navbox.target"
-            );
-            Ok(())
-        }
-        Cmd::Epoch { file, margin_s } => {
-            if !(margin_s.is_finite() && (0.0..=3600.0).contains(&margin_s)) {
-                anyhow::bail!("--margin-s {margin_s}: must be in [0, 3600] s");
-            }
-            let t0 = navbox_runtime::process::write_epoch(
-                &file,
-                std::time::Duration::from_secs_f64(margin_s),
-            )?;
-            say!(
-                "epoch {} written: scenario time 0 at CLOCK_MONOTONIC {} ns",
-                file.display(),
-                t0.ns()
-            );
-            Ok(())
-        }
-        Cmd::Top(a) => {
-            let req = navbox::top::TopRequest {
-                run: a.run,
-                domain: a.domain,
-                ipc_root: a.ipc_root,
-                interval_s: a.interval_s,
-                once: a.once,
-            };
-            let target = navbox::top::resolve(&req)?;
-            let term = navbox_runtime::process::install_termination_handler();
-            navbox::top::top(
-                &target,
-                req.interval_s,
-                req.once,
-                &term,
-                &mut std::io::stdout(),
-            )?;
-            Ok(())
-        }
+        Cmd::Latency(a) => latency(a),
+        Cmd::Scenarios => navbox_system::scenario::print_builtin(),
+        Cmd::Install(a) => install(a),
+        Cmd::Epoch { file, margin_s } => epoch(&file, margin_s),
+        Cmd::Top(a) => top(a),
         Cmd::Export { input, format, out } => {
-            if !input.is_dir() {
-                anyhow::bail!(
-                    "--in {}: no such directory (give a run's output directory)",
-                    input.display()
-                );
-            }
-            let rec = if input.join("rec").is_dir() {
-                input.join("rec")
-            } else {
-                input.clone()
-            };
             // A signal stops the export at once, its partial files removed.
             let term = navbox_runtime::process::install_termination_handler();
-            use navbox_system::postrun::{guarded, phase};
-            match format {
-                navbox_experiments::export::ExportFormat::Csv => {
-                    let out = out.unwrap_or_else(|| input.join("csv"));
-                    let files = guarded(&term, "the export", move || {
-                        phase(format!("writing the CSV files into {}", out.display()));
-                        Ok(navbox_experiments::export::export_dir(&rec, &out)?)
-                    })?;
-                    for (path, rows) in files {
-                        say!("{:>9} rows  {}", rows, path.display());
-                    }
-                }
-                navbox_experiments::export::ExportFormat::Mcap => {
-                    let out = out.unwrap_or_else(|| input.join("run.mcap"));
-                    let bar = navbox_experiments::progress::bar(0);
-                    bar.set_style(
-                        indicatif::ProgressStyle::with_template(
-                            "export [{elapsed_precise}] {bar:40} {pos}/{len} messages",
-                        )
-                        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-                    );
-                    let (b, o) = (bar.clone(), out.clone());
-                    let channels = guarded(&term, "the export", move || {
-                        phase(format!("writing {}", o.display()));
-                        Ok(navbox_experiments::export::export_mcap(
-                            &rec,
-                            &o,
-                            &|done, total| {
-                                b.set_length(total);
-                                b.set_position(done);
-                            },
-                        )?)
-                    })?;
-                    bar.finish_and_clear();
-                    for c in channels {
-                        say!("{:>9} messages  {}  ({})", c.messages, c.topic, c.type_name);
-                    }
-                    say!("written {}", out.display());
-                }
-            }
-            Ok(())
+            navbox_experiments::export::command(&input, format, out, &term)
         }
-        Cmd::Run(a) => {
-            let mode: Vec<String> = a
-                .mode
-                .iter()
-                .map(|m| format!("mode=\"{}\"", m.as_str()))
-                .collect();
-            let scenario = a.sc.load("default", &mode)?;
-            let out = a.out.or_default(&scenario.name);
-            let term = navbox_runtime::process::install_termination_handler();
-            let req = RunRequest {
-                scenario,
-                out_dir: out,
-                bin_dir: navbox_system::supervise::bin_dir(),
-                print: true,
-                in_process: a.in_process,
-                restart: a.restart,
-            };
-            run(&req, &term).context("navbox run")?;
-            Ok(())
-        }
+        Cmd::Run(a) => run(a),
     }
 }
 
-fn pvt(
-    obs: &std::path::Path,
-    nav: &[PathBuf],
-    out: &std::path::Path,
-    opts: &gnss_receiver::gnss::PvtOptions,
-) -> anyhow::Result<()> {
-    use gnss_receiver::gnss;
-    let mut nav_data = gnss::read_nav(&nav[0])?;
-    for n in &nav[1..] {
-        nav_data.merge(gnss::read_nav(n)?);
+fn run(a: RunArgs) -> anyhow::Result<()> {
+    let mode: Vec<String> = a
+        .mode
+        .iter()
+        .map(|m| format!("mode=\"{}\"", m.as_str()))
+        .collect();
+    let scenario = a.sc.load("default", &mode)?;
+    let out = a.out.or_default(&scenario.name);
+    let term = navbox_runtime::process::install_termination_handler();
+    let req = RunRequest {
+        scenario,
+        out_dir: out,
+        bin_dir: navbox_system::supervise::bin_dir(),
+        print: true,
+        in_process: a.in_process,
+        restart: a.restart,
+    };
+    navbox_experiments::run::run(&req, &term).context("navbox run")?;
+    Ok(())
+}
+
+fn install(a: InstallArgs) -> anyhow::Result<()> {
+    let scenario = a.sc.load("default", &["mode=\"realtime\"".into()])?;
+    let req = navbox::install::InstallRequest {
+        prefix: a.prefix,
+        destdir: a.destdir,
+        confdir: a.confdir,
+        cpus: a.cpus,
+        scenario,
+        bin_dir: navbox_system::supervise::bin_dir(),
+    };
+    navbox::install::command(&req)
+}
+
+/// `navbox epoch`: the epoch file written (scenario time 0 `margin_s` from now).
+fn epoch(file: &std::path::Path, margin_s: f64) -> anyhow::Result<()> {
+    if !(margin_s.is_finite() && (0.0..=3600.0).contains(&margin_s)) {
+        anyhow::bail!("--margin-s {margin_s}: must be in [0, 3600] s");
     }
-    let obs_data = gnss::read_obs(obs)?;
-    let names: Vec<String> = nav.iter().map(|p| p.display().to_string()).collect();
-    let run = gnss::solve_obs(&obs_data, &nav_data, &names.join("+"), opts)?;
-    for w in &run.warnings {
-        use std::io::Write as _;
-        let _ = writeln!(std::io::stderr(), "navbox pvt: warning: {w}");
-    }
-    let sols = run.solutions;
-    std::fs::create_dir_all(out)
-        .with_context(|| format!("--out {}: cannot create it as a directory", out.display()))?;
-    let csv = out.join("pvt.csv");
-    gnss::write_pvt_csv(&csv, &sols)?;
-    let fixes: Vec<&gnss::EpochSolution> = sols.iter().filter(|s| s.has_fix()).collect();
-    say!("navbox pvt: {} epochs, {} fixes", sols.len(), fixes.len());
-    for n in &run.notes {
-        say!("  {n}");
-    }
-    if !fixes.is_empty() {
-        let n = fixes.len() as f64;
-        let sats = fixes.iter().map(|s| s.sats_used.len() as f64).sum::<f64>() / n;
-        let pdop = fixes.iter().map(|s| s.dop.pdop).sum::<f64>() / n;
-        let alarms = sols.iter().filter(|s| s.raim.fault_detected).count();
-        let excl = sols.iter().filter(|s| s.raim.excluded.is_some()).count();
-        say!(
-            "  satellites used (mean) {sats:.1}, PDOP (mean) {pdop:.2}, RAIM detections {alarms}, exclusions {excl}"
-        );
-        if let Some(truth) = obs_data.header.approx_pos_ecef_m {
-            let errs: Vec<f64> = fixes
-                .iter()
-                .map(|s| (s.pos_ecef_m - truth).norm())
-                .collect();
-            let rms = (errs.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
-            let max = errs.iter().copied().fold(0.0, f64::max);
-            say!("  against the header APPROX POSITION XYZ: 3D RMS {rms:.2} m, max {max:.2} m");
-        }
-    }
-    for (reason, count) in gnss::pvt_file::rejection_counts(&sols) {
-        say!("  satellites rejected: {reason}: {count}");
-    }
-    say!("  written {}", csv.display());
+    let t0 =
+        navbox_runtime::process::write_epoch(file, std::time::Duration::from_secs_f64(margin_s))?;
+    say!(
+        "epoch {} written: scenario time 0 at CLOCK_MONOTONIC {} ns",
+        file.display(),
+        t0.ns()
+    );
+    Ok(())
+}
+
+fn top(a: TopArgs) -> anyhow::Result<()> {
+    let req = navbox::top::TopRequest {
+        run: a.run,
+        domain: a.domain,
+        ipc_root: a.ipc_root,
+        interval_s: a.interval_s,
+        once: a.once,
+    };
+    let target = navbox::top::resolve(&req)?;
+    let term = navbox_runtime::process::install_termination_handler();
+    navbox::top::top(
+        &target,
+        req.interval_s,
+        req.once,
+        &term,
+        &mut std::io::stdout(),
+    )?;
     Ok(())
 }
 
@@ -1533,51 +1062,6 @@ fn error_chain(e: &anyhow::Error) -> String {
         text.push_str(&c);
     }
     text
-}
-
-/// The headline figures of an `mc.json` (a run's or a merge's), printed.
-fn mc_report(j: &serde_json::Value) {
-    // Each error block's headline statistic over runs: the error at the end for
-    // free-inertial runs and outages, the p95 over time for the integrated phase.
-    let stat_of = |block: &str| match block {
-        "free_inertial" | "outage" => "final",
-        _ => "p95",
-    };
-    if let Some(serde_json::Value::Object(blocks)) = j.pointer("/errors") {
-        for (block, v) in blocks {
-            let stat = stat_of(block);
-            for (k, unit) in [
-                ("pos_m", "m"),
-                ("vel_mps", "m/s"),
-                ("att_arcmin", "arcmin"),
-                ("att_pivot_axis_arcmin", "arcmin"),
-            ] {
-                let g = |p: &str| {
-                    v.pointer(&format!("/{k}/{stat}/{p}"))
-                        .and_then(|v| v.as_f64())
-                        .unwrap_or(f64::NAN)
-                };
-                say!(
-                    "  {block}.{k}.{stat}: p50 {:>10.4}  p95 {:>10.4}  max {:>10.4} {unit}",
-                    g("p50"),
-                    g("p95"),
-                    g("max")
-                );
-            }
-        }
-    }
-    for p in ["convergence_s", "sensor_errors/gyro_bias_radps/final"] {
-        if let Some(v) = j.pointer(&format!("/{p}")) {
-            let g = |s: &str| v.get(s).and_then(|x| x.as_f64()).unwrap_or(f64::NAN);
-            say!(
-                "  {}: p50 {:.4e}  p95 {:.4e}  max {:.4e}",
-                p.replace('/', "."),
-                g("p50"),
-                g("p95"),
-                g("max")
-            );
-        }
-    }
 }
 
 #[cfg(test)]

@@ -24,6 +24,17 @@
 //! three service libraries. Not on the experiments (`navbox-experiments`) or the launcher
 //! (`navbox`), which depend on it.
 
+/// Print a line on standard output; a closed pipe (`navbox ... | head`) silently ends the
+/// printing, never the program (and never with a panic). Every command's printing goes
+/// through it (`navbox_system::say!`).
+#[macro_export]
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+
 pub mod inproc;
 pub mod keys;
 pub mod launch;

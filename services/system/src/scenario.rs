@@ -574,6 +574,27 @@ impl Scenario {
     }
 }
 
+/// `navbox scenarios`: each built-in scenario's name, duration and description on a line.
+pub fn print_builtin() -> anyhow::Result<()> {
+    use std::io::Write;
+    let w = BUILTIN.iter().map(|(n, _)| n.len()).max().unwrap_or(0);
+    let mut out = std::io::stdout().lock();
+    for (name, _) in BUILTIN {
+        let sc = load(name, &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let line = writeln!(
+            out,
+            "{name:<w$} {:>6.0} s  {}",
+            sc.duration_s, sc.description
+        );
+        // A closed pipe (`navbox scenarios | head`) ends the listing, quietly.
+        match line {
+            Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => return Ok(()),
+            other => other?,
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
