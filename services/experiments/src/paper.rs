@@ -2019,6 +2019,104 @@ pub fn read_back(dir: &Path) -> anyhow::Result<(PaperReport, SeriesFile)> {
     Ok((report, series))
 }
 
+/// `navbox paper --render DIR`: Table 2 and every figure computed again from `DIR`'s
+/// `paper.json` and `series.json`, and the reports and figures written again.
+pub fn render_again(dir: &Path) -> anyhow::Result<()> {
+    let (mut r, s) = read_back(dir)?;
+    recompute(&mut r);
+    crate::paper_report::write_all(&r, &s, dir)?;
+    say!(
+        "navbox paper: Table 2 and every figure computed again from the {} records; \
+         paper.json, report.md, report.html and {} figures written in {}",
+        r.records.len(),
+        r.figures.len(),
+        dir.display()
+    );
+    Ok(())
+}
+
+/// `navbox paper`: [`paper`], then Table 2 beside the paper's, the bounds and where the
+/// outputs are printed; an error when a documented bound is missed.
+pub fn command(req: &PaperRequest, term: &AtomicBool) -> anyhow::Result<()> {
+    let r = paper(req, term).context("navbox paper")?;
+    let out = &req.out_dir;
+    let t = &r.table2;
+    say!(
+        "navbox paper{}: {} seeds per column, {:.0} s wall; Table 2 (navbox / paper):",
+        if r.quick { " --quick" } else { "" },
+        r.runs,
+        r.wall.total_s
+    );
+    let f = |c: &Cell| c.value.map_or("-".to_string(), crate::paper_report::num);
+    let p = |c: &Cell| match c.paper {
+        None => "-".to_string(),
+        Some(PaperValue::Value(v)) => crate::paper_report::num(v),
+        Some(PaperValue::Range([x, y])) => format!(
+            "{}..{}",
+            crate::paper_report::num(x),
+            crate::paper_report::num(y)
+        ),
+    };
+    say!(
+        "  {:<12} {:>22} {:>22} {:>22} {:>22}",
+        "",
+        "integrated",
+        "GNSS only",
+        "INS only",
+        "autonomous"
+    );
+    for (name, k) in [
+        ("pos_m", 0),
+        ("vel_mps", 1),
+        ("att_arcmin", 2),
+        ("js_db", 3),
+    ] {
+        let cell = |c: &Column| {
+            let x = [&c.pos_m, &c.vel_mps, &c.att_arcmin, &c.js_db][k];
+            format!("{} / {}", f(x), p(x))
+        };
+        say!(
+            "  {:<12} {:>22} {:>22} {:>22} {:>22}",
+            name,
+            cell(&t.integrated),
+            cell(&t.gnss_only),
+            cell(&t.ins_only),
+            cell(&t.autonomous)
+        );
+    }
+    say!(
+        "  convergence {} s, gain {} dB, digest check {}",
+        f(&r.convergence_s),
+        f(&r.gain_db),
+        if r.processes.digest_check.equal {
+            "equal"
+        } else {
+            "DIFFERENT"
+        }
+    );
+    for b in &r.bounds {
+        say!(
+            "  {} {} {} {}: {}",
+            if b.pass { "pass" } else { "FAIL" },
+            b.what,
+            b.op,
+            crate::paper_report::num(b.bound),
+            b.value.map_or("-".to_string(), crate::paper_report::num)
+        );
+    }
+    say!(
+        "  outputs in {} (report.html, report.md, paper.json)",
+        out.display()
+    );
+    if !r.bounds_pass() {
+        anyhow::bail!(
+            "a bound was missed (see the Bounds section of {})",
+            out.join("report.md").display()
+        );
+    }
+    Ok(())
+}
+
 /// A report of made-up runs (for the rendering tests): every Table 2 column, the
 /// variants, a sweep with the main roles.
 #[cfg(test)]
@@ -2292,104 +2390,6 @@ pub(crate) fn synthetic() -> (PaperReport, SeriesFile) {
     };
     complete(&mut r);
     (r, series)
-}
-
-/// `navbox paper --render DIR`: Table 2 and every figure computed again from `DIR`'s
-/// `paper.json` and `series.json`, and the reports and figures written again.
-pub fn render_again(dir: &Path) -> anyhow::Result<()> {
-    let (mut r, s) = read_back(dir)?;
-    recompute(&mut r);
-    crate::paper_report::write_all(&r, &s, dir)?;
-    say!(
-        "navbox paper: Table 2 and every figure computed again from the {} records; \
-         paper.json, report.md, report.html and {} figures written in {}",
-        r.records.len(),
-        r.figures.len(),
-        dir.display()
-    );
-    Ok(())
-}
-
-/// `navbox paper`: [`paper`], then Table 2 beside the paper's, the bounds and where the
-/// outputs are printed; an error when a documented bound is missed.
-pub fn command(req: &PaperRequest, term: &AtomicBool) -> anyhow::Result<()> {
-    let r = paper(req, term).context("navbox paper")?;
-    let out = &req.out_dir;
-    let t = &r.table2;
-    say!(
-        "navbox paper{}: {} seeds per column, {:.0} s wall; Table 2 (navbox / paper):",
-        if r.quick { " --quick" } else { "" },
-        r.runs,
-        r.wall.total_s
-    );
-    let f = |c: &Cell| c.value.map_or("-".to_string(), crate::paper_report::num);
-    let p = |c: &Cell| match c.paper {
-        None => "-".to_string(),
-        Some(PaperValue::Value(v)) => crate::paper_report::num(v),
-        Some(PaperValue::Range([x, y])) => format!(
-            "{}..{}",
-            crate::paper_report::num(x),
-            crate::paper_report::num(y)
-        ),
-    };
-    say!(
-        "  {:<12} {:>22} {:>22} {:>22} {:>22}",
-        "",
-        "integrated",
-        "GNSS only",
-        "INS only",
-        "autonomous"
-    );
-    for (name, k) in [
-        ("pos_m", 0),
-        ("vel_mps", 1),
-        ("att_arcmin", 2),
-        ("js_db", 3),
-    ] {
-        let cell = |c: &Column| {
-            let x = [&c.pos_m, &c.vel_mps, &c.att_arcmin, &c.js_db][k];
-            format!("{} / {}", f(x), p(x))
-        };
-        say!(
-            "  {:<12} {:>22} {:>22} {:>22} {:>22}",
-            name,
-            cell(&t.integrated),
-            cell(&t.gnss_only),
-            cell(&t.ins_only),
-            cell(&t.autonomous)
-        );
-    }
-    say!(
-        "  convergence {} s, gain {} dB, digest check {}",
-        f(&r.convergence_s),
-        f(&r.gain_db),
-        if r.processes.digest_check.equal {
-            "equal"
-        } else {
-            "DIFFERENT"
-        }
-    );
-    for b in &r.bounds {
-        say!(
-            "  {} {} {} {}: {}",
-            if b.pass { "pass" } else { "FAIL" },
-            b.what,
-            b.op,
-            crate::paper_report::num(b.bound),
-            b.value.map_or("-".to_string(), crate::paper_report::num)
-        );
-    }
-    say!(
-        "  outputs in {} (report.html, report.md, paper.json)",
-        out.display()
-    );
-    if !r.bounds_pass() {
-        anyhow::bail!(
-            "a bound was missed (see the Bounds section of {})",
-            out.join("report.md").display()
-        );
-    }
-    Ok(())
 }
 
 #[cfg(test)]

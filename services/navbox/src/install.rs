@@ -277,6 +277,26 @@ pub fn install(req: &InstallRequest) -> anyhow::Result<Installed> {
     })
 }
 
+/// `navbox install`: [`install`], then the files written and what to run next printed.
+pub fn command(req: &InstallRequest) -> anyhow::Result<()> {
+    use anyhow::Context as _;
+    let done = install(req).context("navbox install")?;
+    for f in &done.files {
+        say!("  {}", f.display());
+    }
+    say!(
+        "installed: binaries in {}, units in {}, configurations in {}",
+        done.bindir.display(),
+        done.unitdir.display(),
+        done.confdir.display()
+    );
+    say!(
+        "then (as root): systemd-sysusers && systemctl daemon-reload && \
+         systemctl enable --now navbox.target"
+    );
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -329,24 +349,4 @@ mod tests {
             }
         }
     }
-}
-
-/// `navbox install`: [`install`], then the files written and what to run next printed.
-pub fn command(req: &InstallRequest) -> anyhow::Result<()> {
-    use anyhow::Context as _;
-    let done = install(req).context("navbox install")?;
-    for f in &done.files {
-        say!("  {}", f.display());
-    }
-    say!(
-        "installed: binaries in {}, units in {}, configurations in {}",
-        done.bindir.display(),
-        done.unitdir.display(),
-        done.confdir.display()
-    );
-    say!(
-        "then (as root): systemd-sysusers && systemctl daemon-reload && \
-         systemctl enable --now navbox.target"
-    );
-    Ok(())
 }
