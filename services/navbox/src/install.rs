@@ -19,11 +19,12 @@
 //! in `/var/lib/navbox` (the units' `StateDirectory=`). No root is needed for a prefix the
 //! user can write; nothing outside it is touched (no `systemctl`, no user creation).
 
-use crate::scenario::Scenario;
-use crate::system::SystemConfig;
 use anyhow::{Context, bail};
 use navbox_common::fsutil::write_atomic;
 use navbox_common::time::Mode;
+use navbox_system::say;
+use navbox_system::scenario::Scenario;
+use navbox_system::system::SystemConfig;
 use std::path::{Path, PathBuf};
 
 /// The iceoryx2 domain of a deployment (one system per machine).
@@ -256,7 +257,7 @@ pub fn install(req: &InstallRequest) -> anyhow::Result<Installed> {
     sys.run.ipc_root = Some(PathBuf::from(DEPLOY_IPC_ROOT));
     let staged_conf = req.staged(&confdir);
     sys.write_process_configs(&staged_conf)?;
-    for p in crate::system::MEMBERS {
+    for p in navbox_system::system::MEMBERS {
         let f = staged_conf.join(format!("{}.json", p.process_name()));
         use std::os::unix::fs::PermissionsExt;
         std::fs::set_permissions(&f, std::fs::Permissions::from_mode(0o644))?;
@@ -274,6 +275,26 @@ pub fn install(req: &InstallRequest) -> anyhow::Result<Installed> {
         confdir,
         files,
     })
+}
+
+/// `navbox install`: [`install`], then the files written and what to run next printed.
+pub fn command(req: &InstallRequest) -> anyhow::Result<()> {
+    use anyhow::Context as _;
+    let done = install(req).context("navbox install")?;
+    for f in &done.files {
+        say!("  {}", f.display());
+    }
+    say!(
+        "installed: binaries in {}, units in {}, configurations in {}",
+        done.bindir.display(),
+        done.unitdir.display(),
+        done.confdir.display()
+    );
+    say!(
+        "then (as root): systemd-sysusers && systemctl daemon-reload && \
+         systemctl enable --now navbox.target"
+    );
+    Ok(())
 }
 
 #[cfg(test)]

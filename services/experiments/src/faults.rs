@@ -24,11 +24,14 @@
 //! (real time: scenario time `T` is `t0 + T` on `CLOCK_MONOTONIC`); topic faults by the
 //! runtime's fault stage in the publishing process (`navbox_runtime::faults`).
 
-use crate::supervise::{ChildOutcome, ChildView, Children, MAX_RESTARTS, SERVICES, SupervisorHook};
 use navbox_common::report::ProcessReport;
 use navbox_common::time::MonoNs;
 use navbox_protocol::{Health, TrackingEvent, aiding_drop_reason, tracking_event_kind};
 use navbox_runtime::faults::{FaultStats, TopicFault, TopicFaultKind, fault_topic};
+use navbox_system::say;
+use navbox_system::supervise::{
+    ChildOutcome, ChildView, Children, MAX_RESTARTS, SERVICES, SupervisorHook,
+};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -1250,7 +1253,7 @@ fn peer_detections(
 /// A chaos run to do.
 pub struct ChaosRequest {
     /// The run (mode real time and `--restart on-failure` are forced).
-    pub run: crate::run::RunRequest,
+    pub run: navbox_system::launch::RunRequest,
     pub spec_text: String,
     pub spec: FaultSpec,
     pub nav_bound_m: f64,
@@ -1265,7 +1268,7 @@ pub fn run_chaos(
 ) -> anyhow::Result<ChaosReport> {
     let sc = &mut req.run.scenario;
     sc.mode = navbox_common::time::Mode::Realtime;
-    req.run.restart = crate::supervise::Restart::OnFailure;
+    req.run.restart = navbox_system::supervise::Restart::OnFailure;
     req.run.in_process = false;
     let faults = req
         .spec
@@ -1354,6 +1357,45 @@ pub fn table(r: &ChaosReport) -> String {
         ));
     }
     s
+}
+
+/// `navbox chaos`: [`run_chaos`], then each fault (detected by whom, recovered how fast)
+/// and the per-kind table printed.
+pub fn command(req: &mut ChaosRequest, term: &std::sync::atomic::AtomicBool) -> anyhow::Result<()> {
+    use anyhow::Context as _;
+    let r = run_chaos(req, term).context("navbox chaos")?;
+    let out = &req.run.out_dir;
+    say!(
+        "navbox chaos: {} ({} s, seed {}), {} faults, restarts {:?}, shared-memory leftovers {}",
+        r.scenario,
+        r.duration_s,
+        r.seed,
+        r.faults.len(),
+        r.restarts,
+        r.shm_leftover_files
+    );
+    for f in &r.faults {
+        say!(
+            "  {:>7.2} s {:<9} {:<13} {} | {} | {}",
+            f.at_s,
+            f.kind,
+            f.target,
+            if f.detected_by.is_empty() {
+                "undetected".to_string()
+            } else {
+                f.detected_by.join("; ")
+            },
+            f.response,
+            match (f.injected, f.recovery_s) {
+                (false, _) => "not injected".to_string(),
+                (true, Some(s)) => format!("recovered in {s:.2} s"),
+                (true, None) => "NOT recovered".into(),
+            }
+        );
+    }
+    say!("{}", table(&r));
+    say!("  chaos.json in {}", out.display());
+    Ok(())
 }
 
 #[cfg(test)]
