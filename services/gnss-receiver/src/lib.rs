@@ -23,7 +23,7 @@
 //!
 //! ## Layers
 //! Bottom up, after gnss-sdr's kernels / blocks / glue; each module names only those below
-//! it (`tests/layering.rs` fails on any cycle):
+//! it (the workspace's `services/navbox/tests/layering.rs` fails on any cycle):
 //! - kernels: [`gnss`] (time, ephemerides, atmosphere, the single-point solver, file
 //!   formats), [`aiding`] (extrapolation and LOS projection of the nav computer's aiding, and
 //!   [`aiding::EpochAiding`], the aiding one step is given);

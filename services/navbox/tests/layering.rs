@@ -1,6 +1,7 @@
-//! No two modules of the launcher's crates (`navbox`, `navbox-experiments`, `navbox-system`)
-//! import each other, directly or through others (issue 17): every `crate::<module>` a
-//! module's code names (test modules aside) is an edge, and each crate's graph has no cycle.
+//! No two modules of any crate of the workspace import each other, directly or through
+//! others (issue 17): every `crate::<module>` a module's code names (test modules aside) is
+//! an edge, and each crate's graph has no cycle. One check for all crates (the services and
+//! the launcher's three), so a new crate is one line below.
 //! A module that needs a neighbour's data while the neighbour needs its functions takes the
 //! data from a third module (`errors`, `paper_model`, `merge`). Between the crates cargo
 //! refuses a cycle itself; that none depends back up (system <- experiments <- launcher) is
@@ -185,4 +186,34 @@ fn no_crate_depends_back_up() {
         "navbox-experiments depends on the launcher"
     );
     assert!(manifest("experiments").contains("navbox-system"));
+}
+
+#[test]
+fn no_module_of_a_service_crate_imports_itself_back() {
+    // (The protocol crate is one file, `lib.rs`: nothing to cycle.)
+    for dir in [
+        "common",
+        "runtime",
+        "trajectory",
+        "imu-frontend",
+        "nav-computer",
+    ] {
+        acyclic_module_graph(dir);
+    }
+}
+
+#[test]
+fn no_module_of_the_receiver_imports_itself_back() {
+    let graph = acyclic_module_graph("gnss-receiver");
+    // The check sees the layers' edges: the loops use the world, the assembly the loops.
+    assert!(
+        graph["tracking::bank"].contains("sim::environment"),
+        "{:?}",
+        graph["tracking::bank"]
+    );
+    assert!(
+        graph["receiver"].contains("tracking::bank"),
+        "{:?}",
+        graph["receiver"]
+    );
 }
