@@ -1,7 +1,7 @@
 //! # navbox wire protocol
 //!
 //! Every message that crosses a process boundary lives here, together with the topic that
-//! carries it. The rules (see `README.md`, "Protocol"):
+//! carries it (the table of topics: `docs/architecture.md`, "Topics"). The rules:
 //!
 //! * Messages are fixed-size `#[repr(C)]` `Copy` structs, no heap, deriving iceoryx2's
 //!   `ZeroCopySend` with an explicit, **versioned** `type_name`. iceoryx2 checks only type name,

@@ -341,21 +341,26 @@ impl<M: receiver::Model> SimSource<M> {
             return Some(rx.solve(e, start_gps_week, start_gps_tow_s));
         }
         if outage {
-            let mut p = GnssPvt {
-                fix_type: fix_type::NONE,
-                ..Default::default()
-            };
-            p.header.t_valid_ns = e;
-            let (w, s) = gps_time(start_gps_week, start_gps_tow_s, e);
-            p.gps_week = w;
-            p.gps_tow_s = s;
-            return Some(p);
+            return Some(no_fix_pvt(e, start_gps_week, start_gps_tow_s));
         }
         if !cfg.few_satellites.is_empty() {
             rx.set_satellites_kept(cfg.satellites_kept(e));
         }
         Some(rx.pvt_at(e, &antenna, start_gps_week, start_gps_tow_s, aiding))
     }
+}
+
+/// A PVT without a fix at `t_valid_ns` (an outage), its GPS time set from the scenario's start.
+fn no_fix_pvt(t_valid_ns: u64, start_gps_week: u32, start_gps_tow_s: f64) -> GnssPvt {
+    let mut p = GnssPvt {
+        fix_type: fix_type::NONE,
+        ..Default::default()
+    };
+    p.header.t_valid_ns = t_valid_ns;
+    let (w, s) = gps_time(start_gps_week, start_gps_tow_s, t_valid_ns);
+    p.gps_week = w;
+    p.gps_tow_s = s;
+    p
 }
 
 /// The `pvt-noise` receiver: truth + noise, covariance = the noise's covariance.
@@ -400,14 +405,7 @@ impl PvtNoiseModel {
         start_gps_tow_s: f64,
     ) -> GnssPvt {
         if self.cfg.in_outage(t_valid_ns) {
-            let mut pvt = GnssPvt {
-                fix_type: fix_type::NONE,
-                ..Default::default()
-            };
-            pvt.header.t_valid_ns = t_valid_ns;
-            let (week, tow) = gps_time(start_gps_week, start_gps_tow_s, t_valid_ns);
-            pvt.gps_week = week;
-            pvt.gps_tow_s = tow;
+            let mut pvt = no_fix_pvt(t_valid_ns, start_gps_week, start_gps_tow_s);
             pvt.flags = pvt_flags::MODEL_PVT_NOISE;
             return pvt;
         }
