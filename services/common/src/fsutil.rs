@@ -315,11 +315,11 @@ pub fn read_input_text(path: &Path) -> Result<String, FileError> {
 mod tests {
     use super::*;
 
-    fn dir(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("navbox-fsutil-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
-        d
+    fn dir(name: &str) -> tempfile::TempDir {
+        tempfile::Builder::new()
+            .prefix(&format!("navbox-fsutil-{name}-"))
+            .tempdir()
+            .unwrap()
     }
 
     /// Out of descriptors, the error names the limit (and the file, through FileError).
@@ -352,7 +352,8 @@ mod tests {
 
     #[test]
     fn atomic_write_appears_only_when_committed() {
-        let d = dir("atomic");
+        let tmp = dir("atomic");
+        let d = tmp.path();
         let p = d.join("a.json");
         let mut f = AtomicFile::create(&p).unwrap();
         f.write_all(b"{}").unwrap();
@@ -368,13 +369,13 @@ mod tests {
         assert!(!q.exists() && !tmp_path(&q).exists());
         write_atomic(&q, b"x").unwrap();
         assert_eq!(std::fs::read(&q).unwrap(), b"x");
-        let _ = std::fs::remove_dir_all(&d);
     }
 
     #[test]
     fn inputs_that_are_not_regular_files_are_refused_with_their_path() {
-        let d = dir("inputs");
-        let e = read_input(&d).unwrap_err();
+        let tmp = dir("inputs");
+        let d = tmp.path();
+        let e = read_input(d).unwrap_err();
         assert!(e.to_string().contains("is a directory"), "{e}");
         assert!(e.to_string().contains(&d.display().to_string()), "{e}");
         let e = read_input(Path::new("/dev/null")).unwrap_err();
@@ -389,6 +390,5 @@ mod tests {
         let e = read_input(&missing).unwrap_err();
         assert!(e.to_string().contains("missing.csv"), "{e}");
         assert_eq!(e.kind(), io::ErrorKind::NotFound);
-        let _ = std::fs::remove_dir_all(&d);
     }
 }

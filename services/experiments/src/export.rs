@@ -906,8 +906,11 @@ mod tests {
 
     #[test]
     fn export_writes_one_row_per_message_with_named_columns() {
-        let dir = std::env::temp_dir().join(format!("navbox-export-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
+        let tmp = tempfile::Builder::new()
+            .prefix("navbox-export-")
+            .tempdir()
+            .unwrap();
+        let dir = tmp.path().join("rec");
         let mut r = Recorder::for_type::<ImuSample>(&dir, "imu").unwrap();
         for k in 0..5u64 {
             let mut s = ImuSample::default();
@@ -931,13 +934,15 @@ mod tests {
             rows[3].split(',').nth(5).unwrap().parse::<f64>().unwrap(),
             3e-6
         );
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
     fn mcap_holds_every_message_in_log_time_order_with_one_schema_per_type() {
-        let dir = std::env::temp_dir().join(format!("navbox-export-m-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
+        let tmp = tempfile::Builder::new()
+            .prefix("navbox-export-m-")
+            .tempdir()
+            .unwrap();
+        let dir = tmp.path().join("rec");
         // IMU samples out of time order (a publisher's time going backwards, one NaN
         // payload), and two health recordings of one type.
         let times = [3u64, 1, 2, 2, 7, 5];
@@ -1033,13 +1038,15 @@ mod tests {
             schema["properties"]["cpu_s"]["type"],
             serde_json::json!(["number", "null"])
         );
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
     fn a_missing_or_empty_input_is_an_error() {
-        let dir = std::env::temp_dir().join(format!("navbox-export-e-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
+        let tmp = tempfile::Builder::new()
+            .prefix("navbox-export-e-")
+            .tempdir()
+            .unwrap();
+        let dir = tmp.path().join("rec");
         let e = export_dir(&dir, &dir.join("csv")).unwrap_err();
         assert!(matches!(e, ExportError::NoInput(_)), "{e}");
         assert!(
@@ -1051,6 +1058,5 @@ mod tests {
             export_dir(&dir, &dir.join("csv")).unwrap_err(),
             ExportError::Empty(_)
         ));
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -238,7 +238,11 @@ mod tests {
     /// taken from them once sent plotters' tick computation into an endless loop).
     #[test]
     fn degenerate_panels_are_drawn_and_the_file_is_whole() {
-        let dir = std::env::temp_dir().join(format!("navbox-plots-{}", std::process::id()));
+        let tmp = tempfile::Builder::new()
+            .prefix("navbox-plots-")
+            .tempdir()
+            .unwrap();
+        let dir = tmp.path().join("plots");
         let path = dir.join("p.svg");
         let panels = [
             Panel {
@@ -262,6 +266,5 @@ mod tests {
         assert!(svg.trim_end().ends_with("</svg>"), "{svg}");
         assert!(svg.contains("empty (no finite data)") && svg.contains("one point"));
         assert!(!navbox_common::fsutil::tmp_path(&path).exists());
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -11,7 +11,7 @@
 
 mod common;
 
-use common::{cleanup, have, out_dir};
+use common::{have, out_dir};
 use gnss_receiver::gnss::GpsTime;
 use gnss_receiver::output::{NmeaServer, ObsHeaderInfo, RinexObsWriter, nmea_epoch};
 use gnss_receiver::receiver::SimReceiver;
@@ -181,7 +181,6 @@ fn rnx2rtkp_single_point_matches_truth() {
     );
     assert!(max < MAX_RTKLIB_ERR_M, "max {max}");
     assert!(rms < MAX_RTKLIB_RMS_M, "rms {rms}");
-    cleanup(&dir);
 }
 
 /// Value of a numeric JSON field in a flat gpsd report line.
@@ -306,5 +305,4 @@ fn gpsd_reports_our_3d_fix() {
         "no matching TPV mode 3 from gpsd; got:\n{}",
         lines.join("\n")
     );
-    cleanup(&dir);
 }

@@ -6,7 +6,7 @@
 
 mod common;
 
-use common::{cleanup, have, out_dir, rnx2rtkp_pos};
+use common::{have, out_dir, rnx2rtkp_pos};
 use gnss_receiver::gnss::{Frequencies, PvtOptions, solve_file};
 use gnss_receiver::replay::{GnssFileFormat, read_reference};
 use nalgebra::Vector3;
@@ -97,5 +97,4 @@ fn navbox_pvt_is_at_least_20_percent_closer_than_rnx2rtkp() {
     // Our raw L1 solution and rnx2rtkp's agree (same models): within 0.3 m RMS of each
     // other's figure.
     assert!((l1_raw - rtk).abs() < 0.3, "{l1_raw} vs {rtk}");
-    cleanup(&dir);
 }

@@ -92,8 +92,11 @@ fn real_file_within_3_m_rms_of_the_surveyed_position() {
     // The velocity is unavailable: the file has no Doppler.
     assert!(sols.iter().all(|s| s.vel_ecef_mps.is_none()));
 
-    let dir = std::env::temp_dir().join(format!("navbox-h4-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = tempfile::Builder::new()
+        .prefix("navbox-h4-")
+        .tempdir()
+        .unwrap();
+    let dir = tmp.path();
     let csv = dir.join("pvt.csv");
     write_pvt_csv(&csv, sols).unwrap();
     let text = std::fs::read_to_string(&csv).unwrap();
@@ -106,7 +109,6 @@ fn real_file_within_3_m_rms_of_the_surveyed_position() {
             .starts_with("1316,518400.000,3d,-39782")
     );
     assert!(!dir.join("pvt.csv.tmp").exists());
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -164,8 +166,11 @@ fn truncated_nav_record_is_an_error_naming_file_line_and_field() {
     // third record then starts at line 28, where the record is found short.
     let removed = lines.remove(24);
     assert!(removed.starts_with("   "));
-    let dir = std::env::temp_dir().join(format!("navbox-h4-bad-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = tempfile::Builder::new()
+        .prefix("navbox-h4-bad-")
+        .tempdir()
+        .unwrap();
+    let dir = tmp.path();
     let bad = dir.join("bad.05n");
     std::fs::write(&bad, lines.join("\n")).unwrap();
     let err = solve_file(&data("30400920.05o"), &bad, &PvtOptions::default()).unwrap_err();
@@ -184,7 +189,6 @@ fn truncated_nav_record_is_an_error_naming_file_line_and_field() {
         msg.contains("bad.05n:28: field `broadcast orbit line 7`"),
         "{msg}"
     );
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -465,8 +469,11 @@ fn a_navigation_file_without_ionosphere_lines_warns_and_falls_back() {
         .map(|l| format!("{l}\n"))
         .collect();
     assert_eq!(text.lines().count(), stripped.lines().count() + 2);
-    let dir = std::env::temp_dir().join(format!("navbox-noion-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = tempfile::Builder::new()
+        .prefix("navbox-noion-")
+        .tempdir()
+        .unwrap();
+    let dir = tmp.path();
     let path = dir.join("noion.05n");
     std::fs::write(&path, stripped).unwrap();
     let truth = read_obs(&data("30400920.05o"))
@@ -511,7 +518,6 @@ fn a_navigation_file_without_ionosphere_lines_warns_and_falls_back() {
     );
     assert!((b - a).abs() < 0.5, "{b} vs {a}");
     assert!(c > 2.0 * a, "{c}");
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// Dual-frequency P1/P2 observations generated from the real 2005 ephemerides for a static

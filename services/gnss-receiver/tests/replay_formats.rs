@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{cleanup, have, out_dir, rnx2rtkp_pos};
+use common::{have, out_dir, rnx2rtkp_pos};
 use gnss_receiver::output::{SatInView, nmea_epoch};
 use gnss_receiver::replay::{
     GnssFileFormat, Quality, read_gnss_log, read_gnss_replay, read_gnss_replay_as, read_reference,
@@ -157,7 +157,6 @@ fn rnx2rtkp_pos_files_of_the_real_rinex_replay_as_gnss_input() {
         )),
         "{e}"
     );
-    cleanup(&dir);
 }
 
 /// PVTs along a moving trajectory: east at 12 m/s, north at 5 m/s, climbing slowly, 10 Hz.
@@ -247,7 +246,6 @@ fn navbox_nmea_replays_within_the_format_resolution() {
     let reference = read_reference(&path, GnssFileFormat::Nmea, 1712, 259_200.0).unwrap();
     assert_eq!(reference.points.len(), pvts.len());
     assert!(reference.at(65.0).is_some() && reference.at(59.0).is_none());
-    cleanup(&dir);
 }
 
 /// The bad inputs of issue 10 through the file readers: a BOM is accepted, a latitude of
@@ -312,5 +310,4 @@ fn bad_inputs_are_refused_naming_file_line_and_field() {
         e.starts_with(&format!("{}:1: field `GGA altitude`", p.display())),
         "{e}"
     );
-    cleanup(&dir);
 }

@@ -56,7 +56,7 @@
 
 mod common;
 
-use common::{cleanup, have, out_dir};
+use common::{have, out_dir};
 use gnss_receiver::gnss::glonass_eph::{GloEphemeris, integrate};
 use gnss_receiver::gnss::gps_eph::GpsEphemeris;
 use gnss_receiver::gnss::rinex_nav::{EphemerisError, GLO_VALIDITY_S, GPS_VALIDITY_S};
@@ -561,7 +561,6 @@ fn gps_positions_and_clocks_match_rtklib_on_the_real_file() {
     assert_eq!(st.lines, n_obs);
     assert_eq!(st.epochs.len(), 120);
     assert_eq!(st.same, n_obs, "selection differs on the real file");
-    cleanup(&dir);
 }
 
 /// A RINEX 2.11 observation file with one C1 pseudorange per satellite and epoch.
@@ -668,5 +667,4 @@ fn glonass_and_gps_positions_and_clocks_match_rtklib_on_2012_ephemerides() {
     assert!(glo.straddle.iter().all(|s| s.1 == half_glo));
     assert!(!gps.straddle.is_empty());
     assert!(gps.straddle.iter().all(|s| s.1 == half_gps));
-    cleanup(&dir);
 }

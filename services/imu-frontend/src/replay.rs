@@ -1149,8 +1149,11 @@ mod tests {
 
     #[test]
     fn read_replay_from_a_file() {
-        let path =
-            std::env::temp_dir().join(format!("navbox-replay-test-{}.csv", std::process::id()));
+        let tmp = tempfile::Builder::new()
+            .prefix("navbox-replay-test-")
+            .tempdir()
+            .unwrap();
+        let path = tmp.path().join("replay.csv");
         std::fs::write(
             &path,
             format!("{RATE_HDR}0.0,0,0,0,0,0,0\n0.001,x,0,0,0,0,0\n"),

@@ -351,10 +351,11 @@ mod tests {
     #[test]
     fn samples_are_timed_by_their_tick_and_anchored_at_the_least_delayed_receipt() {
         for crlf_lost in [false, true] {
-            let dir =
-                std::env::temp_dir().join(format!("navbox-tag-{}-{crlf_lost}", std::process::id()));
-            std::fs::create_dir_all(&dir).unwrap();
-            let (l, t) = files(&dir, crlf_lost);
+            let tmp = tempfile::Builder::new()
+                .prefix(&format!("navbox-tag-{crlf_lost}-"))
+                .tempdir()
+                .unwrap();
+            let (l, t) = files(tmp.path(), crlf_lost);
             let cols: Columns = "ax,ay,az,gx,gy,gz,tick_ms".parse().unwrap();
             // Scenario start = the tag's start time (1756402240.5 s since 1970, GPST).
             let s = 1_756_402_240.0 - GPS_EPOCH_UNIX_S;
@@ -373,7 +374,6 @@ mod tests {
             assert!(imp.receipt_delay_s[0].abs() < 1e-12);
             assert!((imp.receipt_delay_s[2] - 0.005).abs() < 1e-9);
             assert!(imp.tick_drift_ppm.abs() < 100.0, "{}", imp.tick_drift_ppm);
-            let _ = std::fs::remove_dir_all(&dir);
         }
     }
 
@@ -391,9 +391,11 @@ mod tests {
                 .unwrap_err()
                 .contains("tick")
         );
-        let dir = std::env::temp_dir().join(format!("navbox-tag-bad-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let (l, t) = files(&dir, false);
+        let tmp = tempfile::Builder::new()
+            .prefix("navbox-tag-bad-")
+            .tempdir()
+            .unwrap();
+        let (l, t) = files(tmp.path(), false);
         std::fs::write(&l, "0.01,0.02,1.0,0,0,0.1,1000\n").unwrap();
         let cols: Columns = "ax,ay,az,gx,gy,gz,tick_ms".parse().unwrap();
         let e = import(&l, &t, cols, 0.0, 2381, 0.0)
@@ -408,6 +410,5 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("TIMETAG"), "{e}");
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -173,9 +173,11 @@ mod tests {
 
     #[test]
     fn written_in_place_and_read_back() {
-        let dir = std::env::temp_dir().join(format!("navbox-ckpt-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        let path = dir.join("state").join("nav-computer.ckpt");
+        let dir = tempfile::Builder::new()
+            .prefix("navbox-ckpt-")
+            .tempdir()
+            .unwrap();
+        let path = dir.path().join("state").join("nav-computer.ckpt");
         assert_eq!(Checkpoint::read(&path).unwrap(), None);
         let mut w = CheckpointWriter::new(&path);
         let mut c = sample();
@@ -184,6 +186,5 @@ mod tests {
         w.write(&c).unwrap();
         assert_eq!(Checkpoint::read(&path).unwrap(), Some(c));
         assert_eq!(std::fs::metadata(&path).unwrap().len(), LEN as u64);
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -50,7 +50,10 @@ fn main() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(120.0);
-    let tmp = std::env::temp_dir().join(format!("navbox-bench-{}", std::process::id()));
+    let tmp = tempfile::Builder::new()
+        .prefix("navbox-bench-")
+        .tempdir()
+        .expect("temporary directory");
     let hop = raw_hop(5000);
     let rt = navbox(
         &[
@@ -61,7 +64,7 @@ fn main() {
             "--duration-s",
             "5",
         ],
-        &tmp.join("rt"),
+        &tmp.path().join("rt"),
     );
     // Lockstep throughput, three processes and one process, on the same scenarios.
     let mut throughput = Vec::new();
@@ -78,7 +81,8 @@ fn main() {
             }
             let v = navbox(
                 &args,
-                &tmp.join(format!("ls-{scenario}-{}", extra.is_some())),
+                &tmp.path()
+                    .join(format!("ls-{scenario}-{}", extra.is_some())),
             );
             throughput.push((label, how, v));
         }
@@ -126,5 +130,4 @@ fn main() {
             .cloned()
             .unwrap_or_default()
     );
-    let _ = std::fs::remove_dir_all(&tmp);
 }

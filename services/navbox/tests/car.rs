@@ -2,6 +2,8 @@
 //! test of users' own drives. Properties over seeds, in process (the same numbers as the
 //! three-process lockstep run), plus the export -> replay round trip through the binary.
 
+mod common;
+
 use navbox_experiments::evaluate::{EpochError, OutageFigures, evaluate, outage_figures};
 use navbox_protocol::nav_mode;
 use navbox_system::inproc::{InProcRun, run_in_process};
@@ -155,16 +157,14 @@ fn summary(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
 }
 
-/// A fresh `navbox-car-<name>-<pid>` directory with `sim/`: the `car` scenario run in
+/// A fresh `navbox-car-<name>-XXXXXX` directory with `sim/`: the `car` scenario run in
 /// process for `duration_s` (with `extra` options) and exported to `sim/csv`.
 fn simulated_drive(
     name: &str,
     duration_s: u32,
     extra: &[&str],
-) -> (std::path::PathBuf, std::path::PathBuf) {
-    let base = std::env::temp_dir().join(format!("navbox-car-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
-    std::fs::create_dir_all(&base).unwrap();
+) -> (common::TestDir, std::path::PathBuf) {
+    let base = common::test_dir(&format!("car-{name}"));
     let sim = base.join("sim");
     let d = duration_s.to_string();
     let mut args = vec![
@@ -284,7 +284,6 @@ fn an_exported_run_replays_to_the_same_solution() {
             );
         }
     }
-    let _ = std::fs::remove_dir_all(&base);
 }
 
 /// The kept-back real drive's checks (issue 16) on a simulated car replayed as a user's
@@ -331,5 +330,4 @@ fn a_drive_replayed_with_the_defaults_follows_its_fixes_from_the_start() {
         !first.split(',').nth(1).unwrap().is_empty() && first.ends_with(",aligning"),
         "{first}"
     );
-    let _ = std::fs::remove_dir_all(&base);
 }

@@ -3,20 +3,19 @@
 //! rnx2rtkp is installed; skipped otherwise unless `NAVBOX_REQUIRE_EXTERNAL=1`), and the
 //! scenario keys `replay.gnss_file` (alias `gnss_csv`) and `replay.gnss_format`.
 
+mod common;
+
 use gnss_receiver::output::nmea_epoch;
 use nalgebra::Vector3;
 use navbox_common::earth::{Geodetic, ecef_to_geodetic, geodetic_to_ecef};
 use navbox_protocol::{GnssPvt, pvt_flags};
 use navbox_system::inproc::run_in_process;
 use navbox_system::scenario::load;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
-fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("navbox-gnss-formats-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn dir(name: &str) -> common::TestDir {
+    common::test_dir(&format!("gnss-formats-{name}"))
 }
 
 fn set(path: &Path) -> String {
@@ -76,7 +75,6 @@ fn an_nmea_log_drives_the_filter() {
         i.vel_updates
     );
     assert!(e < 0.5, "{e}");
-    let _ = std::fs::remove_dir_all(&d);
 }
 
 /// rnx2rtkp's single-point `.pos` of the real 2005 station file, replayed with the scenario
@@ -155,7 +153,6 @@ fn an_rtklib_pos_of_the_real_rinex_drives_the_filter() {
     .unwrap_err();
     assert_eq!(e.key, "replay.gnss_file");
     assert!(e.problem.contains("start.gps_week = 1316"), "{e}");
-    let _ = std::fs::remove_dir_all(&d);
 }
 
 #[test]
@@ -208,5 +205,4 @@ fn the_old_key_is_an_alias_and_a_declared_format_is_checked() {
         )
         .is_ok()
     );
-    let _ = std::fs::remove_dir_all(&d);
 }

@@ -2,6 +2,8 @@
 //! lever arm), plus integrity against injected GNSS faults. In process (the service
 //! libraries without shared memory, same numbers as the three-process lockstep run).
 
+mod common;
+
 use navbox_experiments::evaluate::nav_figures;
 use navbox_system::inproc::{InProcRun, run_in_process};
 use navbox_system::scenario::load;
@@ -391,8 +393,7 @@ fn pvts_off_the_covariance_grid_are_fused_at_their_time_of_validity() {
 /// default 1000 Hz is refused, naming `imu.rate_hz`.
 #[test]
 fn a_200_hz_replay_runs_the_filter_at_200_hz() {
-    let dir = std::env::temp_dir().join(format!("navbox-it-200hz-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::test_dir("it-200hz");
     let csv = dir.join("imu-200hz.csv");
     let sc = load("static", &[]).unwrap();
     let traj = navbox_trajectory::build(&sc.trajectory).unwrap();
@@ -432,7 +433,6 @@ fn a_200_hz_replay_runs_the_filter_at_200_hz() {
     let nav = sc.resolve_nav().unwrap();
     assert_eq!(nav.imu_rate_hz, 200.0);
     let r = run_in_process(&sc).unwrap();
-    let _ = std::fs::remove_dir_all(&dir);
     assert_eq!(r.imu_figures().unwrap().samples, 6000);
     // 100 Hz solutions: every second 200 Hz sample.
     assert_eq!(r.solutions.len(), 3000);

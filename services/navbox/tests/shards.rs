@@ -4,6 +4,8 @@
 //! kind of campaign) are refused by name. The GNU parallel recipe of `deploy/campaigns/` is run where GNU parallel is
 //! installed (CI installs it).
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -29,11 +31,8 @@ fn ok(args: &[&str]) -> Output {
     o
 }
 
-fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("navbox-shards-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn dir(name: &str) -> common::TestDir {
+    common::test_dir(&format!("shards-{name}"))
 }
 
 /// The campaign of these tests: 6 short Table 2 runs.
@@ -138,7 +137,6 @@ fn three_shards_merged_are_the_unsharded_campaign() {
         err.contains("other") && err.contains("scenario_sha256"),
         "{err}"
     );
-    let _ = std::fs::remove_dir_all(&base);
 }
 
 #[test]
@@ -194,7 +192,6 @@ fn the_gnu_parallel_recipe_runs_a_campaign_on_two_workers() {
         std::fs::read(out.join("mc.json")).unwrap(),
         std::fs::read(whole.join("mc.json")).unwrap()
     );
-    let _ = std::fs::remove_dir_all(&base);
 }
 
 /// The Slurm and Kubernetes recipes are checked for what can be checked offline: the
@@ -381,7 +378,6 @@ fn a_js_sweep_in_three_shards_merged_is_the_unsharded_sweep() {
     ]);
     let err = fails(&["merge", &p(&shard(0)), &p(&mc_dir), "--out", &p(&merged)]);
     assert!(err.contains("mc.json") && err.contains("kind"), "{err}");
-    let _ = std::fs::remove_dir_all(&base);
 }
 
 /// An adaptive sweep (the default plan: later points chosen from every seed's results) is
@@ -426,5 +422,4 @@ fn an_adaptive_js_sweep_sharded_by_combination_merges_to_the_unsharded_sweep() {
     a.extend(["--out".into(), merged.to_str().unwrap().into()]);
     ok(&a.iter().map(String::as_str).collect::<Vec<_>>());
     assert_same_sweep(&merged, &whole);
-    let _ = std::fs::remove_dir_all(&base);
 }

@@ -7,6 +7,8 @@
 //! The bounds are what this implementation measures on the recording with a margin, not
 //! the targets where those are not met; each says which.
 
+mod common;
+
 use gnss_receiver::replay::{GnssFileFormat, Quality, read_gnss_log};
 use nalgebra::Vector3;
 use navbox_experiments::evaluate::{EpochError, Truth, evaluate_against};
@@ -377,7 +379,8 @@ fn the_raw_imu_log_through_its_tag_file_walks_as_well() {
     assert_eq!(imp.bad_lines, 2, "the truncated first and last lines");
     assert!(imp.receipt_delay_s[2] < 0.05, "{:?}", imp.receipt_delay_s);
     assert!(imp.tick_drift_ppm.abs() < 200.0);
-    let csv = std::env::temp_dir().join(format!("navbox-walk-raw-{}.csv", std::process::id()));
+    let tmp = common::test_dir("walk-raw");
+    let csv = tmp.join("imu.csv");
     imu_frontend::rtklib_tag::write_csv(&csv, &imp).unwrap();
     let w = run(&every_sample(&[
         &format!("replay.imu_csv=\"{}\"", csv.display()),
@@ -394,7 +397,6 @@ fn the_raw_imu_log_through_its_tag_file_walks_as_well() {
         "replay.imu.gyro_unit=\"deg\"",
         "gnss.outages_s=[[40.0, 50.0]]",
     ]));
-    let _ = std::fs::remove_file(&csv);
     let st = w.run.integration().expect("EKF");
     assert_eq!(st.divergences, 0, "a recovery after the outage");
 }

@@ -187,15 +187,20 @@ mod tests {
     use super::*;
     use navbox_protocol::{ImuSample, NavSolution};
 
-    fn tmpdir(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("navbox-rec-test-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        d
+    /// A fresh temporary directory (removed when the guard drops) and, inside it, the
+    /// not yet existing directory `name` for the test.
+    fn tmpdir(name: &str) -> (tempfile::TempDir, PathBuf) {
+        let t = tempfile::Builder::new()
+            .prefix("navbox-rec-test-")
+            .tempdir()
+            .unwrap();
+        let d = t.path().join(name);
+        (t, d)
     }
 
     #[test]
     fn round_trip_is_exact_and_file_appears_only_when_finished() {
-        let dir = tmpdir("rt");
+        let (_tmp, dir) = tmpdir("rt");
         let mut r = Recorder::for_type::<ImuSample>(&dir, "imu").unwrap();
         let mut msgs = Vec::new();
         for k in 0..100u64 {
@@ -225,7 +230,6 @@ mod tests {
             read_recording::<ImuSample>(&path),
             Err(RecordError::Corrupt { index: 99, .. })
         ));
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

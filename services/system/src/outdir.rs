@@ -91,15 +91,20 @@ pub fn prepare(out: &Path) -> anyhow::Result<OutDirLock> {
 mod tests {
     use super::*;
 
-    fn dir(name: &str) -> std::path::PathBuf {
-        let d = std::env::temp_dir().join(format!("navbox-outdir-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        d
+    /// A fresh temporary directory (removed when the guard drops) and, inside it, the not
+    /// yet existing output directory `name`.
+    fn dir(name: &str) -> (tempfile::TempDir, std::path::PathBuf) {
+        let t = tempfile::Builder::new()
+            .prefix("navbox-outdir-")
+            .tempdir()
+            .unwrap();
+        let d = t.path().join(name);
+        (t, d)
     }
 
     #[test]
     fn a_second_run_is_refused_and_an_earlier_runs_files_are_removed() {
-        let d = dir("lock");
+        let (_tmp, d) = dir("lock");
         let lock = prepare(&d).unwrap();
         std::fs::write(d.join("receiver.obs"), "old").unwrap();
         let e = prepare(&d).unwrap_err().to_string();
@@ -108,12 +113,11 @@ mod tests {
         drop(lock);
         let _again = prepare(&d).unwrap();
         assert!(!d.join("receiver.obs").exists());
-        let _ = std::fs::remove_dir_all(&d);
     }
 
     #[test]
     fn a_foreign_directory_or_a_file_is_refused() {
-        let d = dir("foreign");
+        let (_tmp, d) = dir("foreign");
         std::fs::create_dir_all(&d).unwrap();
         std::fs::write(d.join("thesis.tex"), "precious").unwrap();
         let e = prepare(&d).unwrap_err().to_string();
@@ -126,6 +130,5 @@ mod tests {
                 .to_string()
                 .contains("not a directory")
         );
-        let _ = std::fs::remove_dir_all(&d);
     }
 }

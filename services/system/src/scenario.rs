@@ -807,8 +807,11 @@ mod tests {
     /// a simulated run without one is refused, naming the section.
     #[test]
     fn only_a_replay_may_leave_out_the_trajectory() {
-        let dir = std::env::temp_dir().join(format!("navbox-no-traj-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let tmp = tempfile::Builder::new()
+            .prefix("navbox-no-traj-")
+            .tempdir()
+            .unwrap();
+        let dir = tmp.path();
         let walk = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/walk_0827");
         let f = dir.join("r.toml");
         std::fs::write(
@@ -830,14 +833,16 @@ mod tests {
         std::fs::write(&g, "name = \"s\"\nduration_s = 1.0\n").unwrap();
         let e = load(g.to_str().unwrap(), &[]).unwrap_err();
         assert!(e.to_string().contains("trajectory"), "{e}");
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     /// The nested numbers of a scenario file (not an override) are refused by path too.
     #[test]
     fn a_non_finite_number_nested_in_a_file_is_refused_by_its_path() {
-        let dir = std::env::temp_dir().join(format!("navbox-nested-nan-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let tmp = tempfile::Builder::new()
+            .prefix("navbox-nested-nan-")
+            .tempdir()
+            .unwrap();
+        let dir = tmp.path();
         let f = dir.join("n.toml");
         std::fs::write(
             &f,
@@ -850,7 +855,6 @@ mod tests {
         let e = load(f.to_str().unwrap(), &[]).unwrap_err();
         assert_eq!(e.key, "gnss.jammers[0].on_off.end_s", "{e}");
         assert!(e.to_string().contains("finite"), "{e}");
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     /// A bad value in each section is refused with the key path as the user writes it.
@@ -1227,8 +1231,11 @@ mod tests {
     /// refused, naming the file.
     #[test]
     fn a_replay_file_at_another_rate_runs_and_one_that_cannot_be_integrated_is_refused() {
-        let dir = std::env::temp_dir().join(format!("navbox-scenario-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let tmp = tempfile::Builder::new()
+            .prefix("navbox-scenario-")
+            .tempdir()
+            .unwrap();
+        let dir = tmp.path();
         let write = |name: &str, dt_s: f64| {
             let csv = dir.join(name);
             let mut text = String::from(
@@ -1252,7 +1259,6 @@ mod tests {
             e.problem.contains("imu-1hz.csv") && e.problem.contains("0.5 s"),
             "{e}"
         );
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     /// The scenario reference (docs/scenarios.md) parses as a scenario, every key commented in it

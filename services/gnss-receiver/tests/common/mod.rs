@@ -2,8 +2,8 @@
 //! `rtklib_satpos.rs`): skip-or-fail when a tool is missing, per-run output directories.
 //!
 //! Policy: without a tool the test prints "skipped: <tool> not installed" and passes, unless
-//! `NAVBOX_REQUIRE_EXTERNAL=1`, when it fails. Outputs go to a directory under
-//! `std::env::temp_dir()` that is removed at the end of a passing test unless
+//! `NAVBOX_REQUIRE_EXTERNAL=1`, when it fails. Outputs go to a temporary directory
+//! ([`out_dir`]) that is removed at the end of a passing test unless
 //! `NAVBOX_KEEP_EXTERNAL_OUT=1`.
 
 use std::path::{Path, PathBuf};
@@ -31,20 +31,35 @@ pub fn have(cmd: &str, arg: &str) -> bool {
     ok
 }
 
-/// Removes the output directory unless `NAVBOX_KEEP_EXTERNAL_OUT=1` (then prints it).
-pub fn cleanup(dir: &Path) {
-    if std::env::var("NAVBOX_KEEP_EXTERNAL_OUT").is_ok_and(|v| v == "1") {
-        println!("outputs kept in {}", dir.display());
-    } else {
-        let _ = std::fs::remove_dir_all(dir);
+/// A test's output directory (`tempfile`): removed when it goes out of scope, kept and
+/// printed when the test panics or with `NAVBOX_KEEP_EXTERNAL_OUT=1`.
+pub struct OutDir(Option<tempfile::TempDir>);
+
+impl std::ops::Deref for OutDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        self.0.as_ref().expect("held until drop").path()
     }
 }
 
-/// A fresh output directory `navbox-ext-<name>-<pid>` under the system temp dir.
-pub fn out_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("navbox-ext-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
+impl Drop for OutDir {
+    fn drop(&mut self) {
+        let keep = std::thread::panicking()
+            || std::env::var("NAVBOX_KEEP_EXTERNAL_OUT").is_ok_and(|v| v == "1");
+        if keep && let Some(d) = self.0.take() {
+            println!("outputs kept in {}", d.keep().display());
+        }
+    }
+}
+
+/// A fresh output directory `navbox-ext-<name>-XXXXXX` under the system temp dir.
+pub fn out_dir(name: &str) -> OutDir {
+    OutDir(Some(
+        tempfile::Builder::new()
+            .prefix(&format!("navbox-ext-{name}-"))
+            .tempdir()
+            .unwrap(),
+    ))
 }
 
 /// RTKLIB's single-frequency settings comparable to navbox's solver (L1, broadcast
