@@ -880,6 +880,232 @@ fn grid_of(
     Ok(r)
 }
 
+/// The sweep's options as `navbox js-sweep` takes them (the axes' lists, empty for their
+/// default; the plan; the settings): [`SweepArgs::resolve`] checks each, naming its option,
+/// and makes the combinations and the settings.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SweepArgs {
+    /// What aids the loops, a list: none (the unaided bandwidth swept), ins (the EKF),
+    /// truth (the loops' limit).
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub aiding: Vec<SweepAiding>,
+    /// The aided loops' PLL noise bandwidth, Hz, a list (default 1). With `--aiding none`
+    /// alone it is the unaided loop's (as `--unaided-bw-hz`).
+    #[arg(long, value_delimiter = ',')]
+    pub pll_bw_hz: Vec<f64>,
+    /// The unaided loop's PLL noise bandwidth, Hz, a list (default 42).
+    #[arg(long, value_delimiter = ',')]
+    pub unaided_bw_hz: Vec<f64>,
+    /// Receiver oscillators, a list: tcxo, ocxo, rubidium, ideal, paper, custom (scenario
+    /// key gnss.signals.clock.oscillator; default: the scenario's own).
+    #[arg(long, value_delimiter = ',')]
+    pub oscillator: Vec<Oscillator>,
+    /// Pilot PLL discriminators, a list: normalised-coherent, normalised-atan2, atan2
+    /// (default: the scenario's own).
+    #[arg(long, value_delimiter = ',')]
+    pub discriminator: Vec<Discriminator>,
+    /// The receiver clock in the aided loops, a list: common (estimated once for all
+    /// channels) or none (each aided channel runs at aided_without_clock_bw_hz, which the
+    /// swept bandwidth then sets). Default: the scenario's own. Not an axis of unaided runs.
+    #[arg(long, value_delimiter = ',')]
+    pub clock: Vec<ClockAxis>,
+    /// The jammer's spectral separation Q, a list: 1 narrowband, 2 broadband noise
+    /// (default 2; the paper does not say which it used).
+    #[arg(long, value_delimiter = ',')]
+    pub jammer_q: Vec<f64>,
+    /// Signal on every channel: glo-l3oc (the paper's), gps-l5q, gps-l1-ca.
+    #[arg(long, default_value = "glo-l3oc")]
+    pub signal: String,
+    /// Seeds per J/S point.
+    #[arg(long, default_value_t = 4)]
+    pub seeds: u64,
+    /// J/S points for every combination, dB: a list `40,44,48` or a range `FROM:TO:STEP`.
+    /// Default: each combination's range (unaided 40..56, aided 54..72 dB at Q = 2, moved
+    /// by 10 log10(Q/2)) at 1 dB, extended until the thresholds are bracketed.
+    #[arg(long, conflicts_with_all = ["coarse_fine", "coarse_db", "fine_db"])]
+    pub js_db: Option<String>,
+    /// Coarse, then fine: the default ranges at 2 dB, then 1 dB around each crossing.
+    #[arg(long)]
+    pub coarse_fine: bool,
+    /// The coarse step of --coarse-fine, dB (default 2).
+    #[arg(long)]
+    pub coarse_db: Option<f64>,
+    /// The fine step around the crossings, dB (default 1).
+    #[arg(long)]
+    pub fine_db: Option<f64>,
+    /// Jammed time per point, s.
+    #[arg(long, default_value_t = 30.0)]
+    pub jam_s: f64,
+    /// Injected aiding delay (the declared aiding-link latency), ms.
+    #[arg(long, default_value_t = 1.0)]
+    pub aiding_delay_ms: f64,
+    /// The receiver uses the aiding as if current (no timestamp-based extrapolation).
+    #[arg(long)]
+    pub no_extrapolation: bool,
+}
+
+impl SweepArgs {
+    /// The combinations and settings of these options, with `seed0` the first seed and
+    /// `set` the overrides of every run (the threads: the number of cores).
+    pub fn resolve(
+        &self,
+        seed0: u64,
+        set: &[String],
+    ) -> anyhow::Result<(Vec<Combo>, SweepSettings)> {
+        let signal: Signal = serde_json::from_value(serde_json::Value::String(self.signal.clone()))
+            .map_err(|_| {
+                anyhow::anyhow!(
+                    "--signal {:?}: expected glo-l3oc, gps-l5q or gps-l1-ca",
+                    self.signal
+                )
+            })?;
+        let only_unaided = self.aiding.iter().all(|x| *x == SweepAiding::None);
+        if only_unaided && !self.pll_bw_hz.is_empty() && !self.unaided_bw_hz.is_empty() {
+            anyhow::bail!(
+                "--pll-bw-hz and --unaided-bw-hz: with --aiding none alone --pll-bw-hz is the \
+                 unaided bandwidth; give one of them"
+            );
+        }
+        let (aided_bw, unaided_bw) = if only_unaided && !self.pll_bw_hz.is_empty() {
+            (vec![1.0], self.pll_bw_hz.clone())
+        } else {
+            (
+                if self.pll_bw_hz.is_empty() {
+                    vec![1.0]
+                } else {
+                    self.pll_bw_hz.clone()
+                },
+                if self.unaided_bw_hz.is_empty() {
+                    vec![42.0]
+                } else {
+                    self.unaided_bw_hz.clone()
+                },
+            )
+        };
+        for (flag, v) in [("--pll-bw-hz", &aided_bw), ("--unaided-bw-hz", &unaided_bw)] {
+            if let Some(b) = v
+                .iter()
+                .find(|b| !(b.is_finite() && **b > 0.0 && **b <= 150.0))
+            {
+                anyhow::bail!("{flag} {b}: must be in (0, 150] Hz");
+            }
+        }
+        let jammer_q = if self.jammer_q.is_empty() {
+            vec![2.0]
+        } else {
+            self.jammer_q.clone()
+        };
+        if let Some(q) = jammer_q
+            .iter()
+            .find(|q| !(q.is_finite() && **q > 0.0 && **q <= 10.0))
+        {
+            anyhow::bail!("--jammer-q {q}: must be in (0, 10] (1 narrowband, 2 broadband)");
+        }
+        if !(self.jam_s.is_finite() && (5.0..=3600.0).contains(&self.jam_s)) {
+            anyhow::bail!("--jam-s {}: must be in [5, 3600] s", self.jam_s);
+        }
+        if !(self.aiding_delay_ms.is_finite() && (0.0..=500.0).contains(&self.aiding_delay_ms)) {
+            anyhow::bail!(
+                "--aiding-delay-ms {}: must be in [0, 500] ms",
+                self.aiding_delay_ms
+            );
+        }
+        if self.seeds == 0 || self.seeds > 1000 {
+            anyhow::bail!("--seeds {}: must be in 1..=1000", self.seeds);
+        }
+        let plan = match &self.js_db {
+            Some(s) => JsPlan::Fixed {
+                js_db: parse_points(s)?,
+            },
+            None => {
+                let coarse = self.coarse_fine || self.coarse_db.is_some();
+                let step_db = self.coarse_db.unwrap_or(if coarse { 2.0 } else { 1.0 });
+                let fine_db = self.fine_db.unwrap_or(1.0);
+                for (flag, v) in [("--coarse-db", step_db), ("--fine-db", fine_db)] {
+                    if !(v.is_finite() && (0.1..=10.0).contains(&v)) {
+                        anyhow::bail!("{flag} {v}: must be in [0.1, 10] dB");
+                    }
+                }
+                if fine_db > step_db {
+                    anyhow::bail!(
+                        "--fine-db {fine_db}: must not exceed the coarse step ({step_db} dB)"
+                    );
+                }
+                JsPlan::Adaptive { step_db, fine_db }
+            }
+        };
+        fn some_or_scenario<T>(v: Vec<T>) -> Vec<Option<T>> {
+            if v.is_empty() {
+                vec![None]
+            } else {
+                v.into_iter().map(Some).collect()
+            }
+        }
+        let combos = product(&Axes {
+            aiding: self.aiding.clone(),
+            aided_bw_hz: aided_bw,
+            unaided_bw_hz: unaided_bw,
+            oscillator: some_or_scenario(self.oscillator.clone()),
+            discriminator: some_or_scenario(self.discriminator.clone()),
+            clock: some_or_scenario(self.clock.clone()),
+            jammer_q,
+            extrapolation: !self.no_extrapolation,
+        });
+        let settings = SweepSettings {
+            signal,
+            seeds: self.seeds,
+            seed0: seed0,
+            plan,
+            jam_s: self.jam_s,
+            aiding_delay_ms: self.aiding_delay_ms,
+            extra: set.to_vec(),
+            threads: std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1),
+        };
+        Ok((combos, settings))
+    }
+}
+
+/// `40,44,48` or `40:60:2` (inclusive).
+pub fn parse_points(s: &str) -> anyhow::Result<Vec<f64>> {
+    let bad = || anyhow::anyhow!("--js-db {s:?}: expected `a,b,c` or `from:to:step` in dB");
+    let v: Vec<f64> = if s.contains(':') {
+        let p: Vec<f64> = s
+            .split(':')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| bad())?;
+        let [a, b, st] = p[..] else { return Err(bad()) };
+        if !(st > 0.0 && b >= a && ((b - a) / st) < 1000.0) {
+            return Err(bad());
+        }
+        let n = ((b - a) / st + 1e-9).floor() as usize;
+        (0..=n).map(|k| a + k as f64 * st).collect()
+    } else {
+        s.split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| bad())?
+    };
+    if v.is_empty() || v.iter().any(|x| !x.is_finite() || x.abs() > 150.0) {
+        return Err(bad());
+    }
+    Ok(v)
+}
+
+/// The sweep of `combos` (or `shard`'s share) on a made-up closed loop, for the tests of
+/// what drives sweeps (the paper's shards).
+#[cfg(test)]
+pub(crate) fn fake_grid(
+    combos: &[Combo],
+    s: &SweepSettings,
+    command: &str,
+    shard: Option<Shard>,
+) -> anyhow::Result<GridReport> {
+    grid_of(combos, s, command, shard, &mut tests::fake_runs)
+}
+
 /// Merges the `js-sweep.json` of a sweep's shards (read and checked by
 /// [`crate::mc::read_shard_files`]): the plan is replayed round by round on the shards'
 /// records (so an adaptive sweep's later points are the ones the unsharded run chose),
@@ -1897,6 +2123,77 @@ pub fn print_report(r: &GridReport, out: &Path) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `navbox js-sweep`'s options as the command line gives them.
+    fn sweep_args(args: &[&str]) -> SweepArgs {
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            a: SweepArgs,
+        }
+        let argv = std::iter::once("js-sweep").chain(args.iter().copied());
+        <Cli as clap::Parser>::try_parse_from(argv).unwrap().a
+    }
+
+    /// The options' defaults make the documented combinations and plan; a bad value is
+    /// refused naming its option.
+    #[test]
+    fn sweep_options_resolve_to_combinations_or_name_the_option() {
+        let (combos, s) = sweep_args(&["--aiding", "none,ins"])
+            .resolve(7, &["nav.x=1".into()])
+            .unwrap();
+        let bw: Vec<(SweepAiding, f64)> = combos.iter().map(|c| (c.aiding, c.pll_bw_hz)).collect();
+        assert_eq!(bw, [(SweepAiding::None, 42.0), (SweepAiding::Ins, 1.0)]);
+        assert!(combos.iter().all(|c| c.jammer_q == 2.0 && c.extrapolation));
+        assert_eq!((s.seed0, s.seeds, s.jam_s), (7, 4, 30.0));
+        assert_eq!(s.extra, ["nav.x=1"]);
+        assert!(
+            matches!(s.plan, JsPlan::Adaptive { step_db, fine_db } if step_db == 1.0 && fine_db == 1.0)
+        );
+        let (_, s) = sweep_args(&["--aiding", "ins", "--js-db", "40:44:2"])
+            .resolve(1, &[])
+            .unwrap();
+        assert!(matches!(&s.plan, JsPlan::Fixed { js_db } if js_db == &[40.0, 42.0, 44.0]));
+        for (args, needle) in [
+            (
+                &[
+                    "--aiding",
+                    "none",
+                    "--pll-bw-hz",
+                    "5",
+                    "--unaided-bw-hz",
+                    "3",
+                ][..],
+                "--pll-bw-hz and --unaided-bw-hz",
+            ),
+            (
+                &["--aiding", "ins", "--pll-bw-hz", "0"][..],
+                "--pll-bw-hz 0",
+            ),
+            (
+                &["--aiding", "ins", "--jammer-q", "11"][..],
+                "--jammer-q 11",
+            ),
+            (&["--aiding", "ins", "--jam-s", "2"][..], "--jam-s 2"),
+            (
+                &["--aiding", "ins", "--aiding-delay-ms", "900"][..],
+                "--aiding-delay-ms 900",
+            ),
+            (&["--aiding", "ins", "--seeds", "0"][..], "--seeds 0"),
+            (&["--aiding", "ins", "--js-db", "40:30:1"][..], "--js-db"),
+            (
+                &["--aiding", "ins", "--coarse-db", "1", "--fine-db", "2"][..],
+                "--fine-db 2",
+            ),
+            (
+                &["--aiding", "ins", "--signal", "gal-e1"][..],
+                "--signal \"gal-e1\"",
+            ),
+        ] {
+            let e = sweep_args(args).resolve(1, &[]).unwrap_err().to_string();
+            assert!(e.contains(needle), "{args:?}: {e}");
+        }
+    }
     use navbox_protocol::Header;
 
     fn status(t_s: f64, prn: u8, valid: bool) -> ChannelStatus {
@@ -2235,7 +2532,10 @@ mod tests {
     /// A made-up closed loop, in reverse order (the order runs finish in must not matter):
     /// first losses rising with J/S past a crossing of the combination's, shifted per seed,
     /// with exposures whose sum depends on the order it is taken in.
-    fn fake_runs(combos: &[Combo], jobs: &[Job]) -> anyhow::Result<Vec<(Job, WindowStats)>> {
+    pub(super) fn fake_runs(
+        combos: &[Combo],
+        jobs: &[Job],
+    ) -> anyhow::Result<Vec<(Job, WindowStats)>> {
         Ok(jobs
             .iter()
             .rev()

@@ -16,7 +16,7 @@
 //! shards' percentiles): the merged file is byte-identical to the unsharded run's.
 //!
 //! `navbox merge` (the `merge` module) is the one entry point for every campaign kind
-//! ([`KINDS`]: `mc`, `js-sweep`): the files' `campaign.kind` says which, and the checks that
+//! ([`KINDS`]: `mc`, `js-sweep`, `paper`): the files' `campaign.kind` says which, and the checks that
 //! do not depend on the kind (one campaign, one shard count, no shard twice, each record in
 //! its own shard and once, the missing work named with its shards) are here, for all.
 
@@ -325,9 +325,10 @@ pub enum MergeError {
 
 /// The campaign kinds `navbox merge` knows: `campaign.kind`, the file a run of that kind
 /// writes into its `--out` directory, and the field of its per-run records.
-pub const KINDS: [(&str, &str, &str); 2] = [
+pub const KINDS: [(&str, &str, &str); 3] = [
     ("mc", "mc.json", "runs"),
     ("js-sweep", "js-sweep.json", "records"),
+    ("paper", crate::paper::SHARD_FILE, "records"),
 ];
 
 /// The campaign keys compared first (the others follow in their order).

@@ -52,6 +52,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+pub use crate::mc::Shard;
 use std::time::Instant;
 
 pub use crate::paper_model::*;
@@ -64,16 +66,16 @@ pub const GNSS_SETTLE_S: f64 = 10.0;
 /// The `ins_only` column's run: 10 min free-inertial, s.
 pub const INS_ONLY_S: f64 = 600.0;
 
-/// A `navbox paper` to do.
-#[derive(Debug, Clone)]
-pub struct PaperRequest {
+/// What a `navbox paper` campaign measures: every request setting that decides a figure.
+/// Shards of one campaign have the same plan (it is their `campaign`), and `navbox merge`
+/// rebuilds the request from it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PaperPlan {
     pub quick: bool,
     /// Seeds per Table 2 column.
     pub runs: usize,
     pub seed0: u64,
-    pub out_dir: PathBuf,
-    /// Runs at a time (the sweeps' threads too).
-    pub jobs: usize,
     pub processes: ProcessPlan,
     /// The oscillators of the J/S curves (`None`: the scenario's own, and tcxo, ocxo and
     /// ideal where the scenarios know the oscillator key).
@@ -92,11 +94,22 @@ pub struct PaperRequest {
     /// Run the digest check's two runs one after the other with nothing else running (their
     /// wall times then compare the three-process and the in-process system).
     pub digest_alone: bool,
-    pub keep_runs: bool,
     /// Overrides of every Table 2 and beyond run (after the paper's own keys).
     pub set: Vec<String>,
     /// Overrides of every sweep run.
     pub js_set: Vec<String>,
+}
+
+/// A `navbox paper` to do: its [`PaperPlan`], and where and how it runs.
+#[derive(Debug, Clone)]
+pub struct PaperRequest {
+    pub plan: PaperPlan,
+    pub out_dir: PathBuf,
+    /// Runs at a time (the sweeps' threads too).
+    pub jobs: usize,
+    /// Run only this shard of the campaign (`--shard i/N`): see [`paper_shard`].
+    pub shard: Option<Shard>,
+    pub keep_runs: bool,
     pub bin_dir: PathBuf,
     pub command: String,
     pub progress: bool,
@@ -109,24 +122,27 @@ impl PaperRequest {
             .map(|n| n.get())
             .unwrap_or(1);
         PaperRequest {
-            quick,
-            runs: if quick { 2 } else { 30 },
-            seed0: 1,
+            plan: PaperPlan {
+                quick,
+                runs: if quick { 2 } else { 30 },
+                seed0: 1,
+                processes: ProcessPlan::All,
+                oscillators: None,
+                beyond_runs: if quick { 1 } else { 4 },
+                js_seeds: if quick { 3 } else { 4 },
+                js_jam_s: if quick { 10.0 } else { 30.0 },
+                js_step_db: if quick { 4.0 } else { 2.0 },
+                js_fine_db: if quick { 2.0 } else { 1.0 },
+                latency_s: if quick { 3.0 } else { 10.0 },
+                gnss_only_s: if quick { 120.0 } else { 300.0 },
+                digest_alone: !quick,
+                set: Vec::new(),
+                js_set: Vec::new(),
+            },
             out_dir,
             jobs: cores,
-            processes: ProcessPlan::All,
-            oscillators: None,
-            beyond_runs: if quick { 1 } else { 4 },
-            js_seeds: if quick { 3 } else { 4 },
-            js_jam_s: if quick { 10.0 } else { 30.0 },
-            js_step_db: if quick { 4.0 } else { 2.0 },
-            js_fine_db: if quick { 2.0 } else { 1.0 },
-            latency_s: if quick { 3.0 } else { 10.0 },
-            gnss_only_s: if quick { 120.0 } else { 300.0 },
-            digest_alone: !quick,
+            shard: None,
             keep_runs: false,
-            set: Vec::new(),
-            js_set: Vec::new(),
             bin_dir,
             command: String::new(),
             progress: false,
@@ -135,41 +151,42 @@ impl PaperRequest {
 
     /// Check the request's numbers (each error names its option).
     pub fn validate(&self) -> anyhow::Result<()> {
-        if !(1..=1000).contains(&self.runs) {
-            anyhow::bail!("--runs {}: must be in 1..=1000", self.runs);
+        if !(1..=1000).contains(&self.plan.runs) {
+            anyhow::bail!("--runs {}: must be in 1..=1000", self.plan.runs);
         }
-        if !(1..=self.runs).contains(&self.beyond_runs) {
+        if !(1..=self.plan.runs).contains(&self.plan.beyond_runs) {
             anyhow::bail!(
                 "--beyond-runs {}: must be in 1..=--runs ({}) (the cases compare with the \
                  Table 2 runs of the same seeds)",
-                self.beyond_runs,
-                self.runs
+                self.plan.beyond_runs,
+                self.plan.runs
             );
         }
         if self.jobs == 0 || self.jobs > 64 {
             anyhow::bail!("--jobs {}: must be in 1..=64", self.jobs);
         }
-        if self.js_seeds == 0 || self.js_seeds > 1000 {
-            anyhow::bail!("--js-seeds {}: must be in 1..=1000", self.js_seeds);
+        if self.plan.js_seeds == 0 || self.plan.js_seeds > 1000 {
+            anyhow::bail!("--js-seeds {}: must be in 1..=1000", self.plan.js_seeds);
         }
-        if !(self.js_jam_s.is_finite() && (5.0..=3600.0).contains(&self.js_jam_s)) {
-            anyhow::bail!("--js-jam-s {}: must be in [5, 3600] s", self.js_jam_s);
+        if !(self.plan.js_jam_s.is_finite() && (5.0..=3600.0).contains(&self.plan.js_jam_s)) {
+            anyhow::bail!("--js-jam-s {}: must be in [5, 3600] s", self.plan.js_jam_s);
         }
-        if !(self.latency_s == 0.0 || (1.0..=3600.0).contains(&self.latency_s)) {
+        if !(self.plan.latency_s == 0.0 || (1.0..=3600.0).contains(&self.plan.latency_s)) {
             anyhow::bail!(
                 "--latency-s {}: must be 0 (none) or in [1, 3600] s",
-                self.latency_s
+                self.plan.latency_s
             );
         }
-        if !(self.gnss_only_s.is_finite() && (30.0..=3600.0).contains(&self.gnss_only_s)) {
+        if !(self.plan.gnss_only_s.is_finite() && (30.0..=3600.0).contains(&self.plan.gnss_only_s))
+        {
             anyhow::bail!(
                 "--gnss-only-s {}: must be in [30, 3600] s",
-                self.gnss_only_s
+                self.plan.gnss_only_s
             );
         }
         for (flag, v) in [
-            ("js step", self.js_step_db),
-            ("js fine step", self.js_fine_db),
+            ("js step", self.plan.js_step_db),
+            ("js fine step", self.plan.js_fine_db),
         ] {
             if !(v.is_finite() && (0.1..=10.0).contains(&v)) {
                 anyhow::bail!("{flag} {v}: must be in [0.1, 10] dB");
@@ -179,7 +196,9 @@ impl PaperRequest {
     }
 
     fn seeds(&self) -> Vec<u64> {
-        (0..self.runs as u64).map(|k| self.seed0 + k).collect()
+        (0..self.plan.runs as u64)
+            .map(|k| self.plan.seed0 + k)
+            .collect()
     }
 }
 
@@ -222,8 +241,8 @@ pub fn command_line_without(drop: &[&str]) -> String {
 pub fn cases(req: &PaperRequest) -> Vec<CaseDef> {
     use keys::{set, set_str};
     let seeds = req.seeds();
-    let beyond: Vec<u64> = seeds[..req.beyond_runs].to_vec();
-    let three = |s: &[u64]| match req.processes {
+    let beyond: Vec<u64> = seeds[..req.plan.beyond_runs].to_vec();
+    let three = |s: &[u64]| match req.plan.processes {
         ProcessPlan::All => s.to_vec(),
         ProcessPlan::First => s[..1].to_vec(),
     };
@@ -242,7 +261,7 @@ pub fn cases(req: &PaperRequest) -> Vec<CaseDef> {
             vec![
                 set(keys::AIDING_SETTLE_S, 3600.0),
                 set(keys::OUTAGES_S, "[]"),
-                set(keys::DURATION_S, req.gnss_only_s),
+                set(keys::DURATION_S, req.plan.gnss_only_s),
             ],
         ),
         (
@@ -287,7 +306,7 @@ pub fn cases(req: &PaperRequest) -> Vec<CaseDef> {
             vec![set(keys::ANTENNA_LEVER_ARM_TRUE_M, lever)],
         ),
     ];
-    if !req.quick {
+    if !req.plan.quick {
         v.push((
             "aiding-not-extrapolated",
             "aiding used as if current (no timestamp latency compensation)",
@@ -312,7 +331,7 @@ pub fn cases(req: &PaperRequest) -> Vec<CaseDef> {
                 _ => (seeds.clone(), three(&seeds)),
             };
             let mut cmd = format!("navbox run --scenario {SCENARIO} --seed {}", seeds[0]);
-            for o in overrides.iter().chain(&req.set) {
+            for o in overrides.iter().chain(&req.plan.set) {
                 cmd.push_str(&format!(" --set '{o}'"));
             }
             CaseDef {
@@ -332,7 +351,7 @@ impl CaseDef {
     /// The scenario of one seed.
     pub fn scenario(&self, req: &PaperRequest, seed: u64) -> anyhow::Result<Scenario> {
         let mut set = self.overrides.clone();
-        set.extend(req.set.iter().cloned());
+        set.extend(req.plan.set.iter().cloned());
         set.push(keys::set(keys::SEED, seed));
         load(SCENARIO, &set).map_err(|e| anyhow::anyhow!("case {}: invalid scenario: {e}", self.id))
     }
@@ -621,14 +640,6 @@ fn analyse(
     Ok((record, series))
 }
 
-/// One job of the run pool.
-#[derive(Debug, Clone, Copy)]
-struct Job {
-    case: usize,
-    seed: u64,
-    three: bool,
-}
-
 /// Run jobs `threads` at a time; results in job order; the first error stops the others
 /// at their next job.
 fn pool<T: Send>(
@@ -689,7 +700,7 @@ fn js_combos(
     req: &PaperRequest,
     oscillators: &[Option<Oscillator>],
 ) -> anyhow::Result<Vec<(String, Combo)>> {
-    let base = load(jssweep::BASE_SCENARIO, &req.js_set)
+    let base = load(jssweep::BASE_SCENARIO, &req.plan.js_set)
         .map_err(|e| anyhow::anyhow!("js-sweep base: {e}"))?;
     let f = |k: &str| keys::resolved(&base, k).as_f64();
     let unaided_bw = f(keys::PLL_UNAIDED_BW_HZ).unwrap_or(42.0);
@@ -721,7 +732,7 @@ fn js_combos(
             format!("aided{tag}"),
             c(SweepAiding::Ins, aided_bw, o, None),
         ));
-        if !req.quick {
+        if !req.plan.quick {
             v.push((
                 format!("aided-clock-none{tag}"),
                 c(SweepAiding::Ins, no_clock_bw, o, Some(ClockAxis::None)),
@@ -733,7 +744,7 @@ fn js_combos(
             ));
         }
     }
-    if !req.quick {
+    if !req.plan.quick {
         for (role, aiding, bw) in [
             ("unaided-q1", SweepAiding::None, unaided_bw),
             ("aided-q1", SweepAiding::Ins, aided_bw),
@@ -763,14 +774,14 @@ fn js_combos(
 /// The oscillators of the J/S curves: asked for, or the scenario's own and tcxo, ocxo,
 /// ideal where the scenario loader knows the key (a note says when it does not).
 fn oscillators(req: &PaperRequest, notes: &mut Vec<String>) -> Vec<Option<Oscillator>> {
-    if let Some(v) = &req.oscillators {
+    if let Some(v) = &req.plan.oscillators {
         return v.iter().copied().map(Some).collect();
     }
-    let mut set = req.js_set.clone();
+    let mut set = req.plan.js_set.clone();
     set.push(keys::set_str(keys::OSCILLATOR, Oscillator::Tcxo.name()));
     match load(jssweep::BASE_SCENARIO, &set) {
         Ok(_) => {
-            let own = load(jssweep::BASE_SCENARIO, &req.js_set)
+            let own = load(jssweep::BASE_SCENARIO, &req.plan.js_set)
                 .map(|s| keys::oscillator_name(&s))
                 .unwrap_or_default();
             let mut v = vec![None];
@@ -852,7 +863,7 @@ fn latency(req: &PaperRequest, term: &AtomicBool) -> anyhow::Result<LatencyFigur
     let sc = load(
         SCENARIO,
         &[
-            keys::set(keys::DURATION_S, req.latency_s),
+            keys::set(keys::DURATION_S, req.plan.latency_s),
             "mode=\"realtime\"".to_string(),
         ],
     )
@@ -882,7 +893,7 @@ fn latency(req: &PaperRequest, term: &AtomicBool) -> anyhow::Result<LatencyFigur
     };
     Ok(LatencyFigure {
         scenario: SCENARIO.into(),
-        duration_s: req.latency_s,
+        duration_s: req.plan.latency_s,
         receive: "event".into(),
         dir: "latency".into(),
         stages: vec![
@@ -904,7 +915,7 @@ fn latency(req: &PaperRequest, term: &AtomicBool) -> anyhow::Result<LatencyFigur
         ],
         command: format!(
             "navbox latency --scenario {SCENARIO} --duration-s {} --receive event",
-            req.latency_s
+            req.plan.latency_s
         ),
     })
 }
@@ -933,33 +944,214 @@ pub fn trajectory_measured(sc: &Scenario) -> anyhow::Result<serde_json::Value> {
     }))
 }
 
-/// Run the paper. Writes every output (also when a bound fails: [`PaperReport::bounds_pass`]
-/// says so).
-pub fn paper(req: &PaperRequest, term: &AtomicBool) -> anyhow::Result<PaperReport> {
-    req.validate()?;
-    let t_total = Instant::now();
-    let load_average_start = load_average();
-    let _lock = navbox_system::outdir::prepare(&req.out_dir)?;
-    let mut notes = Vec::new();
-    let case_defs = cases(req);
-    // Fail fast: every case's scenario, and the sweep's combinations (below), before any run.
-    for c in &case_defs {
-        c.scenario(req, c.seeds[0])?;
+/// What a campaign's runs (or one shard's) produced, and how they ran: [`assemble`] makes
+/// the report of it. A shard (`--shard i/N`) writes it as `paper-shard.json`, and
+/// `navbox merge` joins the shards' and assembles the campaign's report from them.
+///
+/// **Shards.** The campaign's runs are numbered in the order the cases and their seeds are
+/// listed (work item 0 is the first Table 2 seed); shard `i` of `N` runs the items with
+/// `k mod N = i`, and its share of the sweeps' combinations the same way (an adaptive
+/// sweep's combination is one work item: see `navbox js-sweep --shard`). Shard 0 also runs
+/// the digest check (with item 0) and the latency run (a real-time figure of the machine
+/// it runs on). What the runs measured does not depend on `N`; how long they took does.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PaperRuns {
+    /// What was run (the kind, navbox, the Table 2 scenario and the [`PaperPlan`]):
+    /// shards of one campaign have the same.
+    pub campaign: serde_json::Value,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<Shard>,
+    /// The command (without `--out`, `--jobs` and `--shard`: where and how it ran is not what
+    /// it measured).
+    pub command: String,
+    /// The runs, in work-item order.
+    pub records: Vec<ItemRun>,
+    /// The sweeps (a shard's: its combinations' records).
+    pub js_sweep: GridReport,
+    /// With work item 0.
+    pub digest_check: Option<DigestCheck>,
+    /// Shard 0's (or the unsharded run's), where `--latency-s` asks for one.
+    pub latency: Option<LatencyFigure>,
+    pub notes: Vec<String>,
+    pub wall: WallTimes,
+    pub cpus: usize,
+    pub jobs: usize,
+    pub load_average_start: Option<[f64; 3]>,
+}
+
+/// One run of a campaign: its work item, its record and its time series.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ItemRun {
+    pub item: usize,
+    pub record: RunRecord,
+    pub series: Option<RunSeries>,
+}
+
+/// The file a paper shard writes in its `--out` (what `navbox merge` reads).
+pub const SHARD_FILE: &str = "paper-shard.json";
+
+/// What runs a campaign's runs: the system ([`System`]), or a stand-in in the tests of
+/// the orchestration and the merge.
+trait Runner: Sync {
+    fn latency(&self) -> anyhow::Result<LatencyFigure>;
+    /// The digest check on the first seed of `case`; its three-process run's record.
+    fn digest_check(&self, case: &CaseDef, item: usize) -> anyhow::Result<(DigestCheck, ItemRun)>;
+    /// Seed `seed` of `case`, as three processes or in process.
+    fn run(&self, case: &CaseDef, seed: u64, three: bool, item: usize) -> anyhow::Result<ItemRun>;
+    /// The sweeps of `combos` (or `shard`'s share).
+    fn sweep(
+        &self,
+        combos: &[Combo],
+        settings: &SweepSettings,
+        command: &str,
+        shard: Option<Shard>,
+    ) -> anyhow::Result<GridReport>;
+}
+
+/// The real system: three processes (`navbox run`'s launcher path) or in process.
+struct System<'a> {
+    req: &'a PaperRequest,
+    term: &'a AtomicBool,
+}
+
+impl System<'_> {
+    fn item_run(
+        case: &CaseDef,
+        sc: &Scenario,
+        out: &RunOutput,
+        how: &str,
+        item: usize,
+    ) -> anyhow::Result<ItemRun> {
+        let (record, series) = analyse(case, sc, out, how)?;
+        Ok(ItemRun {
+            item,
+            record,
+            series,
+        })
     }
+}
+
+impl Runner for System<'_> {
+    fn latency(&self) -> anyhow::Result<LatencyFigure> {
+        latency(self.req, self.term)
+    }
+
+    fn digest_check(&self, case: &CaseDef, item: usize) -> anyhow::Result<(DigestCheck, ItemRun)> {
+        let (req, term) = (self.req, self.term);
+        let seed0 = case.seeds[0];
+        let sc0 = case.scenario(req, seed0)?;
+        if req.progress {
+            eprintln!(
+                "paper: seed {seed0} of {} on three processes and in process (the digest check{})",
+                case.id,
+                if req.plan.digest_alone {
+                    ", one after the other"
+                } else {
+                    ", side by side"
+                }
+            );
+        }
+        let dir0 = req
+            .out_dir
+            .join("runs")
+            .join(format!("{}-s{seed0}", case.id));
+        let (three0, one0) = if req.plan.digest_alone {
+            let a = run_three(&sc0, &dir0, req, term)?;
+            (a, run_here(&sc0, term)?)
+        } else {
+            std::thread::scope(|s| {
+                let a = s.spawn(|| run_three(&sc0, &dir0, req, term));
+                let b = run_here(&sc0, term);
+                let a = a
+                    .join()
+                    .map_err(|_| anyhow::anyhow!("the three-process run's thread panicked"))?;
+                anyhow::Ok((a?, b?))
+            })?
+        };
+        let check = DigestCheck {
+            alone: req.plan.digest_alone,
+            case: case.id.clone(),
+            seed: seed0,
+            duration_s: sc0.duration_s,
+            equal: three0.digest == one0.digest,
+            three_process_digest: three0.digest.clone(),
+            in_process_digest: one0.digest.clone(),
+            three_process_wall_s: three0.wall_s,
+            in_process_wall_s: one0.wall_s,
+        };
+        drop(one0);
+        Ok((
+            check,
+            Self::item_run(case, &sc0, &three0, "three-processes", item)?,
+        ))
+    }
+
+    fn run(&self, case: &CaseDef, seed: u64, three: bool, item: usize) -> anyhow::Result<ItemRun> {
+        let sc = case.scenario(self.req, seed)?;
+        if three {
+            let dir = self
+                .req
+                .out_dir
+                .join("runs")
+                .join(format!("{}-s{seed}", case.id));
+            let out = run_three(&sc, &dir, self.req, self.term)?;
+            Self::item_run(case, &sc, &out, "three-processes", item)
+        } else {
+            Self::item_run(case, &sc, &run_here(&sc, self.term)?, "in-process", item)
+        }
+    }
+
+    fn sweep(
+        &self,
+        combos: &[Combo],
+        settings: &SweepSettings,
+        command: &str,
+        shard: Option<Shard>,
+    ) -> anyhow::Result<GridReport> {
+        let b = bar(self.req.progress, 0, "J/S sweeps");
+        let grid = jssweep::run_grid_shard(
+            combos,
+            settings,
+            command,
+            shard,
+            &|d, p| {
+                b.set_length(p as u64);
+                b.set_position(d as u64);
+            },
+            self.term,
+        )?;
+        b.finish_and_clear();
+        Ok(grid)
+    }
+}
+
+/// The sweeps of a request: their combinations (each once), the role of each, and the
+/// settings.
+struct Sweeps {
+    combos: Vec<Combo>,
+    role_idx: BTreeMap<String, usize>,
+    settings: SweepSettings,
+    notes: Vec<String>,
+}
+
+fn sweeps_of(req: &PaperRequest) -> anyhow::Result<Sweeps> {
+    let mut notes = Vec::new();
     let oscs = oscillators(req, &mut notes);
     let roles = js_combos(req, &oscs)?;
-    let js_settings = SweepSettings {
+    let settings = SweepSettings {
         signal: Signal::GloL3Oc,
-        seeds: req.js_seeds,
+        seeds: req.plan.js_seeds,
         seed0: 1,
         plan: JsPlan::Adaptive {
-            step_db: req.js_step_db,
-            fine_db: req.js_fine_db,
+            step_db: req.plan.js_step_db,
+            fine_db: req.plan.js_fine_db,
         },
-        jam_s: req.js_jam_s,
+        jam_s: req.plan.js_jam_s,
         aiding_delay_ms: 1.0,
         threads: req.jobs,
-        extra: req.js_set.clone(),
+        extra: req.plan.js_set.clone(),
     };
     let mut combos: Vec<Combo> = Vec::new();
     let mut role_idx: BTreeMap<String, usize> = BTreeMap::new();
@@ -972,14 +1164,65 @@ pub fn paper(req: &PaperRequest, term: &AtomicBool) -> anyhow::Result<PaperRepor
     }
     for c in &combos {
         let p = c.default_range_db().0;
-        c.scenario(&js_settings, p, 1)
+        c.scenario(&settings, p, 1)
             .map_err(|e| anyhow::anyhow!("js-sweep: {e}"))?;
     }
+    Ok(Sweeps {
+        combos,
+        role_idx,
+        settings,
+        notes,
+    })
+}
+
+/// The campaign of a request ([`PaperRuns::campaign`]): [`crate::mc::campaign_of`] for the
+/// first Table 2 scenario (its seed cleared) and the plan.
+pub fn campaign(req: &PaperRequest) -> anyhow::Result<serde_json::Value> {
+    let case_defs = cases(req);
+    let sc0 = case_defs[0].scenario(req, case_defs[0].seeds[0])?;
+    let mut c = crate::mc::campaign_of("paper", &sc0);
+    c.insert("plan".into(), serde_json::to_value(&req.plan)?);
+    Ok(serde_json::Value::Object(c))
+}
+
+/// The campaign's runs, numbered (work item, case index, seed, three processes).
+fn work_items(case_defs: &[CaseDef]) -> Vec<(usize, usize, u64, bool)> {
+    let mut v = Vec::new();
+    for (i, c) in case_defs.iter().enumerate() {
+        for &seed in &c.seeds {
+            v.push((v.len(), i, seed, c.three_processes.contains(&seed)));
+        }
+    }
+    v
+}
+
+/// Runs the campaign of `req` (or its `req.shard`) on `runner`: the latency run, the digest
+/// check, every other run `jobs` at a time, then the sweeps.
+fn run_campaign(
+    req: &PaperRequest,
+    runner: &dyn Runner,
+    term: &AtomicBool,
+) -> anyhow::Result<PaperRuns> {
+    req.validate()?;
+    let t_total = Instant::now();
+    let load_average_start = load_average();
+    let case_defs = cases(req);
+    // Fail fast: every case's scenario, and the sweep's combinations, before any run.
+    for c in &case_defs {
+        c.scenario(req, c.seeds[0])?;
+    }
+    let sw = sweeps_of(req)?;
+    let campaign = campaign(req)?;
+    let mut notes = sw.notes.clone();
+    let owns = |k: usize| req.shard.is_none_or(|s| s.owns(k));
+    let lead = req.shard.is_none_or(|s| s.index == 0);
 
     // 1. Latency, alone (nothing else loading the cores).
     let t = Instant::now();
-    let latency_fig = if req.latency_s > 0.0 {
-        Some(latency(req, term)?)
+    let latency = if !lead {
+        None
+    } else if req.plan.latency_s > 0.0 {
+        Some(runner.latency()?)
     } else {
         notes.push("no latency run (--latency-s 0)".into());
         None
@@ -989,132 +1232,103 @@ pub fn paper(req: &PaperRequest, term: &AtomicBool) -> anyhow::Result<PaperRepor
     // 2. The digest check: the first Table 2 seed on three processes and in process (alone,
     // one after the other, unless --quick).
     let t = Instant::now();
-    let runs_dir = req.out_dir.join("runs");
-    let main_case = &case_defs[0];
-    let seed0 = main_case.seeds[0];
-    let sc0 = main_case.scenario(req, seed0)?;
-    if req.progress {
-        eprintln!(
-            "paper: seed {seed0} of {} on three processes and in process (the digest check{})",
-            main_case.id,
-            if req.digest_alone {
-                ", one after the other"
-            } else {
-                ", side by side"
-            }
-        );
-    }
-    let dir0 = runs_dir.join(format!("{}-s{seed0}", main_case.id));
-    let (three0, one0) = if req.digest_alone {
-        let a = run_three(&sc0, &dir0, req, term)?;
-        (a, run_here(&sc0, term)?)
-    } else {
-        std::thread::scope(|s| {
-            let a = s.spawn(|| run_three(&sc0, &dir0, req, term));
-            let b = run_here(&sc0, term);
-            let a = a
-                .join()
-                .map_err(|_| anyhow::anyhow!("the three-process run's thread panicked"))?;
-            anyhow::Ok((a?, b?))
-        })?
-    };
-    let digest_check = DigestCheck {
-        alone: req.digest_alone,
-        case: main_case.id.clone(),
-        seed: seed0,
-        duration_s: sc0.duration_s,
-        equal: three0.digest == one0.digest,
-        three_process_digest: three0.digest.clone(),
-        in_process_digest: one0.digest.clone(),
-        three_process_wall_s: three0.wall_s,
-        in_process_wall_s: one0.wall_s,
-    };
-    drop(one0);
-    let digest_check_s = t.elapsed().as_secs_f64();
+    let items = work_items(&case_defs);
     let mut records = Vec::new();
-    let mut series = SeriesFile {
-        scenario: SCENARIO.into(),
-        runs: Vec::new(),
+    let digest_check = if owns(0) {
+        let (check, r0) = runner.digest_check(&case_defs[0], 0)?;
+        records.push(r0);
+        Some(check)
+    } else {
+        None
     };
-    let (r0, s0) = analyse(main_case, &sc0, &three0, "three-processes")?;
-    drop(three0);
-    records.push(r0);
-    series.runs.extend(s0);
+    let digest_check_s = t.elapsed().as_secs_f64();
 
     // 3. Every other run, `jobs` at a time.
     let t = Instant::now();
-    let mut jobs: Vec<Job> = Vec::new();
-    for (i, c) in case_defs.iter().enumerate() {
-        for &seed in &c.seeds {
-            if i == 0 && seed == seed0 {
-                continue;
-            }
-            jobs.push(Job {
-                case: i,
-                seed,
-                three: c.three_processes.contains(&seed),
-            });
-        }
-    }
+    let jobs: Vec<_> = items
+        .iter()
+        .filter(|j| j.0 != 0 && owns(j.0))
+        .copied()
+        .collect();
     let b = bar(req.progress, jobs.len() as u64, "runs");
     let done = AtomicUsize::new(0);
     let results = pool(
         jobs.len(),
         req.jobs,
         &|k| {
-            let j = jobs[k];
-            let c = &case_defs[j.case];
-            let sc = c.scenario(req, j.seed)?;
-            let (out, how) = if j.three {
-                let dir = runs_dir.join(format!("{}-s{}", c.id, j.seed));
-                (run_three(&sc, &dir, req, term)?, "three-processes")
-            } else {
-                (run_here(&sc, term)?, "in-process")
-            };
-            analyse(c, &sc, &out, how)
+            let (item, case, seed, three) = jobs[k];
+            runner.run(&case_defs[case], seed, three, item)
         },
         &|k| {
-            let j = jobs[k];
+            let (_, case, seed, _) = jobs[k];
             b.set_position(done.fetch_add(1, Ordering::Relaxed) as u64 + 1);
-            b.set_message(format!("{} seed {}", case_defs[j.case].id, j.seed));
+            b.set_message(format!("{} seed {}", case_defs[case].id, seed));
         },
         term,
     )?;
     b.finish_and_clear();
-    for (r, s) in results {
-        records.push(r);
-        series.runs.extend(s);
-    }
+    records.extend(results);
     let runs_s = t.elapsed().as_secs_f64();
 
     // 4. The sweeps.
     let t = Instant::now();
-    let b = bar(req.progress, 0, "J/S sweeps");
-    let grid = jssweep::run_grid(
-        &combos,
-        &js_settings,
-        &req.command,
-        &|d, p| {
-            b.set_length(p as u64);
-            b.set_position(d as u64);
-        },
-        term,
-    )?;
-    b.finish_and_clear();
+    let js_sweep = runner.sweep(&sw.combos, &sw.settings, &req.command, req.shard)?;
     let js_sweep_s = t.elapsed().as_secs_f64();
-    jssweep::write_outputs(&grid, &req.out_dir.join("js-sweep"))?;
-    let js_roles: BTreeMap<String, String> = role_idx
+    Ok(PaperRuns {
+        campaign,
+        shard: req.shard,
+        command: req.command.clone(),
+        records,
+        js_sweep,
+        digest_check,
+        latency,
+        notes,
+        wall: WallTimes {
+            total_s: t_total.elapsed().as_secs_f64(),
+            latency_s,
+            digest_check_s,
+            runs_s,
+            js_sweep_s,
+        },
+        cpus: std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1),
+        jobs: req.jobs,
+        load_average_start,
+    })
+}
+
+/// The report of a whole campaign's runs (`runs` has every work item and the whole sweep),
+/// and its time series.
+fn assemble(req: &PaperRequest, runs: PaperRuns) -> anyhow::Result<(PaperReport, SeriesFile)> {
+    let case_defs = cases(req);
+    let sw = sweeps_of(req)?;
+    let digest_check = runs
+        .digest_check
+        .ok_or_else(|| anyhow::anyhow!("no digest check (work item 0's run)"))?;
+    let sc0 = case_defs[0].scenario(req, case_defs[0].seeds[0])?;
+    let mut series = SeriesFile {
+        scenario: SCENARIO.into(),
+        runs: Vec::new(),
+    };
+    let mut records = Vec::with_capacity(runs.records.len());
+    for r in runs.records {
+        records.push(r.record);
+        series.runs.extend(r.series);
+    }
+    let grid = runs.js_sweep;
+    let js_roles: BTreeMap<String, String> = sw
+        .role_idx
         .iter()
         .map(|(r, &i)| (r.clone(), grid.combinations[i].id.clone()))
         .collect();
-
     let three_n = records
         .iter()
         .filter(|r| r.processes == "three-processes")
         .count();
     let processes = ProcessesDone {
-        plan: req.processes,
-        summary: match req.processes {
+        plan: req.plan.processes,
+        summary: match req.plan.processes {
             ProcessPlan::All => format!(
                 "every seed of every Table 2 column ({}) ran as three processes in lockstep, \
                  {} at a time; the first seed also in process for the digest check; the \
@@ -1126,7 +1340,7 @@ pub fn paper(req: &PaperRequest, term: &AtomicBool) -> anyhow::Result<PaperRepor
                     .map(|c| c.id.as_str())
                     .collect::<Vec<_>>()
                     .join(", "),
-                req.jobs
+                runs.jobs
             ),
             ProcessPlan::First => "the first seed of each Table 2 column ran as three \
                  processes in lockstep, every other run in process (the same runner and \
@@ -1149,13 +1363,13 @@ pub fn paper(req: &PaperRequest, term: &AtomicBool) -> anyhow::Result<PaperRepor
     let mut report = PaperReport {
         navbox_version: env!("CARGO_PKG_VERSION").into(),
         git_commit: env!("NAVBOX_GIT_COMMIT").into(),
-        command: req.command.clone(),
-        quick: req.quick,
+        command: runs.command,
+        quick: req.plan.quick,
         scenario: SCENARIO.into(),
-        scenario_overrides: req.set.clone(),
+        scenario_overrides: req.plan.set.clone(),
         scenario_resolved,
         seeds: req.seeds(),
-        runs: req.runs,
+        runs: req.plan.runs,
         table2: table2(&records, &grid, &js_roles),
         attitude_split: BTreeMap::new(),
         convergence_s: Cell::none(""),
@@ -1169,28 +1383,177 @@ pub fn paper(req: &PaperRequest, term: &AtomicBool) -> anyhow::Result<PaperRepor
         js_sweep: grid,
         deviations: Vec::new(),
         beyond: Vec::new(),
-        latency: latency_fig,
+        latency: runs.latency,
         figures: Vec::new(),
         bounds: Vec::new(),
         records,
-        wall: WallTimes {
-            total_s: 0.0,
-            latency_s,
-            digest_check_s,
-            runs_s,
-            js_sweep_s,
-        },
-        cpus: std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1),
-        jobs: req.jobs,
-        load_average_start,
-        notes,
+        wall: runs.wall,
+        cpus: runs.cpus,
+        jobs: runs.jobs,
+        load_average_start: runs.load_average_start,
+        notes: runs.notes,
     };
     complete(&mut report);
-    report.wall.total_s = t_total.elapsed().as_secs_f64();
-    crate::paper_report::write_all(&report, &series, &req.out_dir)?;
+    Ok((report, series))
+}
+
+/// Run the paper (or, with `req.shard`, see [`paper_shard`]). Writes every output (also
+/// when a bound fails: [`PaperReport::bounds_pass`] says so).
+pub fn paper(req: &PaperRequest, term: &AtomicBool) -> anyhow::Result<PaperReport> {
+    if req.shard.is_some() {
+        anyhow::bail!("a shard of a paper campaign has no report of its own: see paper_shard");
+    }
+    let _lock = navbox_system::outdir::prepare(&req.out_dir)?;
+    let runs = run_campaign(req, &System { req, term }, term)?;
+    let total = Instant::now();
+    let (mut report, series) = assemble(req, runs)?;
+    report.wall.total_s += total.elapsed().as_secs_f64();
+    write_report(&report, &series, &req.out_dir)?;
     Ok(report)
+}
+
+/// Every output of a campaign's report in `out`: the sweeps' (`js-sweep/`), `paper.json`,
+/// `series.json`, the figures and the reports.
+pub fn write_report(r: &PaperReport, series: &SeriesFile, out: &Path) -> anyhow::Result<()> {
+    jssweep::write_outputs(&r.js_sweep, &out.join("js-sweep"))?;
+    crate::paper_report::write_all(r, series, out)
+}
+
+/// Run one shard of the paper (`req.shard`) and write its runs in `req.out_dir`
+/// ([`SHARD_FILE`], and the three-process runs' directories): `navbox merge` of every shard's
+/// makes the campaign's report.
+pub fn paper_shard(req: &PaperRequest, term: &AtomicBool) -> anyhow::Result<PaperRuns> {
+    if req.shard.is_none() {
+        anyhow::bail!("paper_shard needs a shard");
+    }
+    let _lock = navbox_system::outdir::prepare(&req.out_dir)?;
+    let runs = run_campaign(req, &System { req, term }, term)?;
+    navbox_common::fsutil::write_atomic(
+        &req.out_dir.join(SHARD_FILE),
+        serde_json::to_string(&runs)?.as_bytes(),
+    )?;
+    Ok(runs)
+}
+
+/// The request a campaign's runs were made by, from their `campaign` (its plan), to assemble
+/// them in `out_dir`.
+fn request_of(runs: &PaperRuns, out_dir: &Path) -> anyhow::Result<PaperRequest> {
+    let plan: PaperPlan = serde_json::from_value(runs.campaign["plan"].clone())
+        .map_err(|e| anyhow::anyhow!("campaign.plan: {e}"))?;
+    let mut req = PaperRequest::defaults(plan.quick, out_dir.to_path_buf(), PathBuf::new());
+    req.plan = plan;
+    req.jobs = runs.jobs;
+    req.command = runs.command.clone();
+    Ok(req)
+}
+
+/// Merges the shards' [`SHARD_FILE`]s (read and checked by
+/// [`crate::mc::read_shard_files`]: one campaign, one shard count, each shard once) into
+/// the campaign's report: every run of the plan must be there, each in its own shard (else
+/// they and their shards are named), the sweeps are merged as `navbox merge` merges a
+/// sweep's shards, and the report is assembled from them as the unsharded run assembles
+/// its own. What the runs measured is the unsharded campaign's; the wall times are summed
+/// over the shards, the latency run and the digest check are shard 0's.
+pub fn merge(
+    files: &[crate::mc::ShardFile],
+    out_dir: &Path,
+) -> anyhow::Result<(PaperReport, SeriesFile)> {
+    use crate::mc::{Keyed, ShardFile, collect_records, missing_error, shard_count};
+    let mut all: Vec<PaperRuns> = Vec::with_capacity(files.len());
+    for f in files {
+        all.push(
+            serde_json::from_value(f.json.clone())
+                .map_err(|e| anyhow::anyhow!("{}: not a paper shard: {e}", f.name))?,
+        );
+    }
+    let req = request_of(&all[0], out_dir)?;
+    let items = work_items(&cases(&req));
+    let case_defs = cases(&req);
+    let given = collect_records(files, "records", &|v| {
+        let r: ItemRun = serde_json::from_value(v.clone()).map_err(|e| e.to_string())?;
+        let what = format!("{} seed {}", r.record.case, r.record.seed);
+        match items.get(r.item) {
+            Some(&(_, c, seed, _)) if case_defs[c].id == r.record.case && seed == r.record.seed => {
+                Ok(Keyed {
+                    key: vec![r.item as i64],
+                    item: r.item,
+                    what,
+                })
+            }
+            _ => Err(format!("{what}: not work item {} of the campaign", r.item)),
+        }
+    })?;
+    let missing: Vec<(String, usize)> = items
+        .iter()
+        .filter(|(k, ..)| !given.contains_key(&vec![*k as i64]))
+        .map(|&(k, c, seed, _)| (format!("{} seed {seed}", case_defs[c].id), k))
+        .collect();
+    if !missing.is_empty() {
+        return Err(missing_error(
+            &missing,
+            format!("of {} runs", items.len()),
+            shard_count(files),
+        )
+        .into());
+    }
+    let grids: Vec<ShardFile> = files
+        .iter()
+        .zip(&all)
+        .map(|(f, r)| {
+            Ok(ShardFile {
+                name: format!("{} (js_sweep)", f.name),
+                json: serde_json::to_value(&r.js_sweep)?,
+                shard: r.js_sweep.shard,
+            })
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let js_sweep = crate::jssweep::merge(&grids)?;
+    let lead = all
+        .iter()
+        .find(|r| r.shard.is_none_or(|s| s.index == 0))
+        .ok_or_else(|| {
+            anyhow::anyhow!("shard 0 is missing (it holds the digest check and the latency run)")
+        })?;
+    let mut wall = WallTimes {
+        total_s: 0.0,
+        latency_s: 0.0,
+        digest_check_s: 0.0,
+        runs_s: 0.0,
+        js_sweep_s: 0.0,
+    };
+    for r in &all {
+        wall.total_s += r.wall.total_s;
+        wall.latency_s += r.wall.latency_s;
+        wall.digest_check_s += r.wall.digest_check_s;
+        wall.runs_s += r.wall.runs_s;
+        wall.js_sweep_s += r.wall.js_sweep_s;
+    }
+    let mut notes = lead.notes.clone();
+    if files.len() > 1 {
+        notes.push(format!(
+            "merged from {} shards: the wall times are their sums; the latency run and the \
+             digest check are shard 0's",
+            files.len()
+        ));
+    }
+    let runs = PaperRuns {
+        campaign: lead.campaign.clone(),
+        shard: None,
+        command: lead.command.clone(),
+        records: given
+            .into_values()
+            .map(|(_, v)| serde_json::from_value(v))
+            .collect::<Result<_, _>>()?,
+        js_sweep,
+        digest_check: lead.digest_check.clone(),
+        latency: lead.latency.clone(),
+        notes,
+        wall,
+        cpus: lead.cpus,
+        jobs: lead.jobs,
+        load_average_start: lead.load_average_start,
+    };
+    assemble(&req, runs)
 }
 
 /// The figures of `records` of `case` by `f`: a cell with the p95 over seeds.
@@ -2038,8 +2401,27 @@ pub fn render_again(dir: &Path) -> anyhow::Result<()> {
 /// `navbox paper`: [`paper`], then Table 2 beside the paper's, the bounds and where the
 /// outputs are printed; an error when a documented bound is missed.
 pub fn command(req: &PaperRequest, term: &AtomicBool) -> anyhow::Result<()> {
+    if let Some(sh) = req.shard {
+        let r = paper_shard(req, term).context("navbox paper")?;
+        say!(
+            "navbox paper: shard {}/{}: {} runs and {} sweep runs in {:.0} s wall; {} written \
+             (navbox merge joins it with the other shards' into the campaign's report)",
+            sh.index,
+            sh.count,
+            r.records.len(),
+            r.js_sweep.records.len(),
+            r.wall.total_s,
+            req.out_dir.join(SHARD_FILE).display()
+        );
+        return Ok(());
+    }
     let r = paper(req, term).context("navbox paper")?;
-    let out = &req.out_dir;
+    print_report(&r, &req.out_dir)
+}
+
+/// Table 2 of `r` beside the paper's, the bounds and where the outputs (in `out`) are
+/// printed; an error when a documented bound is missed.
+pub fn print_report(r: &PaperReport, out: &Path) -> anyhow::Result<()> {
     let t = &r.table2;
     say!(
         "navbox paper{}: {} seeds per column, {:.0} s wall; Table 2 (navbox / paper):",
@@ -2117,19 +2499,10 @@ pub fn command(req: &PaperRequest, term: &AtomicBool) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// A report of made-up runs (for the rendering tests): every Table 2 column, the
-/// variants, a sweep with the main roles.
+/// A made-up run of seed `seed` of case `c` (the `ci`-th): figures that differ by case and
+/// seed.
 #[cfg(test)]
-pub(crate) fn synthetic() -> (PaperReport, SeriesFile) {
-    use crate::jssweep::{
-        ComboReport, Criteria, CurvePoint, OracleFigures, Threshold, WindowStats,
-    };
-    use navbox_common::report::LatencySummary;
-    let req = PaperRequest::defaults(false, PathBuf::from("/nonexistent"), PathBuf::new());
-    let mut req = req;
-    req.runs = 3;
-    req.beyond_runs = 2;
-    let defs = cases(&req);
+pub(crate) fn synthetic_run(c: &CaseDef, ci: usize, seed: u64) -> (RunRecord, Option<RunSeries>) {
     let es = |base: f64| ErrStats::of(&[base, 2.0 * base, 1.5 * base]);
     let block = |base: f64| ErrorBlock {
         pos_m: es(base * 10.0),
@@ -2139,6 +2512,101 @@ pub(crate) fn synthetic() -> (PaperReport, SeriesFile) {
         att_pivot_axis_arcmin: Some(es(base * 0.2)),
         att_about_pivot_arcmin: Some(es(base * 0.9)),
     };
+    let k = seed as f64 + ci as f64 * 0.1;
+    let ekf = c.kind != CaseKind::InsOnly;
+    let record = RunRecord {
+        case: c.id.clone(),
+        seed,
+        processes: if c.three_processes.contains(&seed) {
+            "three-processes".into()
+        } else {
+            "in-process".into()
+        },
+        digest: format!("d{seed}"),
+        wall_s: 30.0 + k,
+        duration_s: 900.0,
+        integrated: ekf.then(|| block(0.01 * k)),
+        outage: (c.kind != CaseKind::GnssOnly && ekf).then(|| block(1.0 * k)),
+        free_inertial: (!ekf).then(|| block(50.0 * k)),
+        gnss_pvt: Some(PvtErrors {
+            from_s: 10.0,
+            to_s: 300.0,
+            fixes: 2900,
+            fix_rate: 1.0,
+            pos_m: es(0.2 * k),
+            vel_mps: es(0.1 * k),
+        }),
+        convergence_s: ekf.then_some(280.0 + k),
+        gyro_bias_error: ekf.then_some(GyroBiasError {
+            initial_radps: 8e-7 * k,
+            final_radps: 4e-8 * k,
+            final_t_s: 300.0,
+        }),
+        vel_inside_2sigma_fraction: ekf.then_some(0.8 + 0.01 * k),
+        tracking: TrackingCounts::default(),
+        nav: NavCounts::default(),
+    };
+    let series = (c.kind == CaseKind::Table2).then(|| {
+        let n = 900;
+        let t_s: Vec<f64> = (0..n).map(f64::from).collect();
+        RunSeries {
+            case: c.id.clone(),
+            seed,
+            vel_err_ecef_mps: t_s
+                .iter()
+                .map(|t| [0.1 / (1.0 + t), -0.05 / (1.0 + t), 0.002])
+                .collect(),
+            vel_sigma_ecef_mps: t_s.iter().map(|t| [0.1 / (1.0 + t).sqrt(); 3]).collect(),
+            vel_err_mps: t_s.iter().map(|t| 0.1 / (1.0 + t)).collect(),
+            pos_err_m: t_s
+                .iter()
+                .map(|t| if *t > 300.0 { (t - 300.0) * 0.02 } else { 0.05 })
+                .collect(),
+            att_err_arcmin: vec![0.3; n as usize],
+            gyro_bias_err_radps: t_s[..300].iter().map(|t| 8e-7 / (1.0 + t / 30.0)).collect(),
+            t_s,
+        }
+    });
+    (record, series)
+}
+
+/// A made-up latency figure.
+#[cfg(test)]
+pub(crate) fn synthetic_latency() -> LatencyFigure {
+    use navbox_common::report::LatencySummary;
+    LatencyFigure {
+        scenario: SCENARIO.into(),
+        duration_s: 10.0,
+        receive: "event".into(),
+        dir: "latency".into(),
+        stages: vec![LatencyStage {
+            stage: "aiding.receiver_received".into(),
+            what: "IMU -> receiver".into(),
+            summary_us: LatencySummary {
+                count: 1000,
+                p50: 120.0,
+                p99: 800.0,
+                p999: 1500.0,
+                max: 2100.0,
+            },
+            histogram: histogram_of(&[[0.5, 120.0], [0.99, 800.0], [1.0, 2100.0]]),
+        }],
+        command: "navbox latency".into(),
+    }
+}
+
+/// A report of made-up runs (for the rendering tests): every Table 2 column, the
+/// variants, a sweep with the main roles.
+#[cfg(test)]
+pub(crate) fn synthetic() -> (PaperReport, SeriesFile) {
+    use crate::jssweep::{
+        ComboReport, Criteria, CurvePoint, OracleFigures, Threshold, WindowStats,
+    };
+    let req = PaperRequest::defaults(false, PathBuf::from("/nonexistent"), PathBuf::new());
+    let mut req = req;
+    req.plan.runs = 3;
+    req.plan.beyond_runs = 2;
+    let defs = cases(&req);
     let mut records = Vec::new();
     let mut series = SeriesFile {
         scenario: SCENARIO.into(),
@@ -2146,64 +2614,9 @@ pub(crate) fn synthetic() -> (PaperReport, SeriesFile) {
     };
     for (ci, c) in defs.iter().enumerate() {
         for &seed in &c.seeds {
-            let k = seed as f64 + ci as f64 * 0.1;
-            let ekf = c.kind != CaseKind::InsOnly;
-            records.push(RunRecord {
-                case: c.id.clone(),
-                seed,
-                processes: if c.three_processes.contains(&seed) {
-                    "three-processes".into()
-                } else {
-                    "in-process".into()
-                },
-                digest: format!("d{seed}"),
-                wall_s: 30.0 + k,
-                duration_s: 900.0,
-                integrated: ekf.then(|| block(0.01 * k)),
-                outage: (c.kind != CaseKind::GnssOnly && ekf).then(|| block(1.0 * k)),
-                free_inertial: (!ekf).then(|| block(50.0 * k)),
-                gnss_pvt: Some(PvtErrors {
-                    from_s: 10.0,
-                    to_s: 300.0,
-                    fixes: 2900,
-                    fix_rate: 1.0,
-                    pos_m: es(0.2 * k),
-                    vel_mps: es(0.1 * k),
-                }),
-                convergence_s: ekf.then_some(280.0 + k),
-                gyro_bias_error: ekf.then_some(GyroBiasError {
-                    initial_radps: 8e-7 * k,
-                    final_radps: 4e-8 * k,
-                    final_t_s: 300.0,
-                }),
-                vel_inside_2sigma_fraction: ekf.then_some(0.8 + 0.01 * k),
-                tracking: TrackingCounts::default(),
-                nav: NavCounts::default(),
-            });
-            if c.kind == CaseKind::Table2 {
-                let n = 900;
-                let t_s: Vec<f64> = (0..n).map(f64::from).collect();
-                series.runs.push(RunSeries {
-                    case: c.id.clone(),
-                    seed,
-                    vel_err_ecef_mps: t_s
-                        .iter()
-                        .map(|t| [0.1 / (1.0 + t), -0.05 / (1.0 + t), 0.002])
-                        .collect(),
-                    vel_sigma_ecef_mps: t_s.iter().map(|t| [0.1 / (1.0 + t).sqrt(); 3]).collect(),
-                    vel_err_mps: t_s.iter().map(|t| 0.1 / (1.0 + t)).collect(),
-                    pos_err_m: t_s
-                        .iter()
-                        .map(|t| if *t > 300.0 { (t - 300.0) * 0.02 } else { 0.05 })
-                        .collect(),
-                    att_err_arcmin: vec![0.3; n as usize],
-                    gyro_bias_err_radps: t_s[..300]
-                        .iter()
-                        .map(|t| 8e-7 / (1.0 + t / 30.0))
-                        .collect(),
-                    t_s,
-                });
-            }
+            let (r, s) = synthetic_run(c, ci, seed);
+            records.push(r);
+            series.runs.extend(s);
         }
     }
     let curve = |lo: f64| -> Vec<CurvePoint> {
@@ -2324,7 +2737,7 @@ pub(crate) fn synthetic() -> (PaperReport, SeriesFile) {
         scenario_overrides: Vec::new(),
         scenario_resolved,
         seeds: req.seeds(),
-        runs: req.runs,
+        runs: req.plan.runs,
         table2: table2(&records, &grid, &js_roles),
         attitude_split: BTreeMap::new(),
         convergence_s: Cell::none(""),
@@ -2354,25 +2767,7 @@ pub(crate) fn synthetic() -> (PaperReport, SeriesFile) {
         js_sweep: grid,
         deviations: Vec::new(),
         beyond: Vec::new(),
-        latency: Some(LatencyFigure {
-            scenario: SCENARIO.into(),
-            duration_s: 10.0,
-            receive: "event".into(),
-            dir: "latency".into(),
-            stages: vec![LatencyStage {
-                stage: "aiding.receiver_received".into(),
-                what: "IMU -> receiver".into(),
-                summary_us: LatencySummary {
-                    count: 1000,
-                    p50: 120.0,
-                    p99: 800.0,
-                    p999: 1500.0,
-                    max: 2100.0,
-                },
-                histogram: histogram_of(&[[0.5, 120.0], [0.99, 800.0], [1.0, 2100.0]]),
-            }],
-            command: "navbox latency".into(),
-        }),
+        latency: Some(synthetic_latency()),
         figures: Vec::new(),
         bounds: Vec::new(),
         records,
@@ -2433,7 +2828,7 @@ mod tests {
     #[test]
     fn the_cases_load_and_run_where_the_plan_says() {
         let mut req = PaperRequest::defaults(true, PathBuf::from("/nonexistent"), PathBuf::new());
-        req.runs = 3;
+        req.plan.runs = 3;
         let cs = cases(&req);
         assert_eq!(cs[0].id, "table2");
         for c in &cs {
@@ -2457,7 +2852,221 @@ mod tests {
             nav_computer::engine::FilterKind::FreeInertial
         );
         assert_eq!(sc.duration_s, INS_ONLY_S);
-        req.processes = ProcessPlan::First;
+        req.plan.processes = ProcessPlan::First;
         assert!(cases(&req).iter().all(|c| c.three_processes.len() <= 1));
+    }
+}
+
+/// The orchestration and the merge of sharded paper campaigns, on a stand-in system (made-up
+/// runs and a made-up closed loop for the sweeps): what is tested is which runs each shard
+/// does and how the shards' are joined, not the physics (`tests/paper.rs` runs the system).
+#[cfg(test)]
+mod shard_tests {
+    use super::*;
+    use serde_json::Value;
+
+    /// Made-up runs; their wall times depend on `wall_offset_s` (how long runs take is not
+    /// what they measured).
+    struct Fake {
+        wall_offset_s: f64,
+    }
+
+    impl Fake {
+        fn item_run(&self, case: &CaseDef, seed: u64, item: usize) -> ItemRun {
+            let ci = cases(&request())
+                .iter()
+                .position(|c| c.id == case.id)
+                .unwrap();
+            let (mut record, series) = synthetic_run(case, ci, seed);
+            record.wall_s += self.wall_offset_s;
+            ItemRun {
+                item,
+                record,
+                series,
+            }
+        }
+    }
+
+    impl Runner for Fake {
+        fn latency(&self) -> anyhow::Result<LatencyFigure> {
+            Ok(synthetic_latency())
+        }
+        fn digest_check(
+            &self,
+            case: &CaseDef,
+            item: usize,
+        ) -> anyhow::Result<(DigestCheck, ItemRun)> {
+            let r = self.item_run(case, case.seeds[0], item);
+            Ok((
+                DigestCheck {
+                    alone: false,
+                    case: case.id.clone(),
+                    seed: case.seeds[0],
+                    duration_s: 900.0,
+                    three_process_digest: r.record.digest.clone(),
+                    in_process_digest: r.record.digest.clone(),
+                    equal: true,
+                    three_process_wall_s: 40.0 + self.wall_offset_s,
+                    in_process_wall_s: 20.0 + self.wall_offset_s,
+                },
+                r,
+            ))
+        }
+        fn run(
+            &self,
+            case: &CaseDef,
+            seed: u64,
+            _three: bool,
+            item: usize,
+        ) -> anyhow::Result<ItemRun> {
+            Ok(self.item_run(case, seed, item))
+        }
+        fn sweep(
+            &self,
+            combos: &[Combo],
+            settings: &SweepSettings,
+            command: &str,
+            shard: Option<Shard>,
+        ) -> anyhow::Result<GridReport> {
+            crate::jssweep::fake_grid(combos, settings, command, shard)
+        }
+    }
+
+    fn request() -> PaperRequest {
+        let mut req = PaperRequest::defaults(true, PathBuf::from("/nonexistent"), PathBuf::new());
+        req.plan.runs = 3;
+        req.plan.beyond_runs = 2;
+        req.jobs = 2;
+        req.command = "navbox paper --quick --runs 3 --beyond-runs 2".into();
+        req
+    }
+
+    fn shard_runs(count: usize, wall_offset_s: f64) -> Vec<PaperRuns> {
+        let term = AtomicBool::new(false);
+        (0..count)
+            .map(|index| {
+                let mut req = request();
+                req.shard = Some(Shard { index, count });
+                run_campaign(&req, &Fake { wall_offset_s }, &term).unwrap()
+            })
+            .collect()
+    }
+
+    /// The shards' files as `navbox merge` finds them: `DIR/shard-i/paper-shard.json`.
+    fn write_shards(dir: &Path, shards: &[PaperRuns]) -> Vec<PathBuf> {
+        shards
+            .iter()
+            .map(|r| {
+                let d = dir.join(format!("shard-{}", r.shard.map_or(0, |s| s.index)));
+                std::fs::create_dir_all(&d).unwrap();
+                std::fs::write(d.join(SHARD_FILE), serde_json::to_vec(r).unwrap()).unwrap();
+                d
+            })
+            .collect()
+    }
+
+    /// A report's JSON without how long its runs took (and a merge's note saying so).
+    fn measured(r: &PaperReport) -> Value {
+        let mut v = serde_json::to_value(r).unwrap();
+        let o = v.as_object_mut().unwrap();
+        o.remove("wall");
+        let dc = &mut o["processes"]["digest_check"];
+        dc["three_process_wall_s"] = Value::Null;
+        dc["in_process_wall_s"] = Value::Null;
+        for r in o["records"].as_array_mut().unwrap() {
+            r["wall_s"] = Value::Null;
+        }
+        let notes = o["notes"].as_array_mut().unwrap();
+        notes.retain(|n| !n.as_str().unwrap().starts_with("merged from"));
+        v
+    }
+
+    /// Three shards of a campaign (each with other wall times) merged give the unsharded
+    /// campaign's report and series: every figure, the sweep, the digest check and the
+    /// latency run; each run is in one shard, and shard 0 has the digest check and the
+    /// latency run.
+    #[test]
+    fn three_paper_shards_merged_are_the_unsharded_campaign() {
+        let term = AtomicBool::new(false);
+        let req = request();
+        let whole = run_campaign(&req, &Fake { wall_offset_s: 0.0 }, &term).unwrap();
+        let n_runs = whole.records.len();
+        assert!(n_runs > 9, "{n_runs}");
+        let (report, series) = assemble(&req, whole).unwrap();
+
+        let shards = shard_runs(3, 7.5);
+        let mut items: Vec<usize> = shards
+            .iter()
+            .flat_map(|s| {
+                let sh = s.shard.unwrap();
+                s.records.iter().map(move |r| {
+                    assert!(sh.owns(r.item), "{} in shard {}", r.item, sh.index);
+                    r.item
+                })
+            })
+            .collect();
+        items.sort();
+        assert_eq!(items, (0..n_runs).collect::<Vec<_>>());
+        assert!(shards[0].digest_check.is_some() && shards[0].latency.is_some());
+        assert!(
+            shards[1..]
+                .iter()
+                .all(|s| s.digest_check.is_none() && s.latency.is_none())
+        );
+        // The sweeps' combinations are shared out too.
+        assert!(shards.iter().all(|s| !s.js_sweep.records.is_empty()));
+
+        let dir = tempfile::tempdir().unwrap();
+        let mut dirs = write_shards(dir.path(), &shards);
+        dirs.reverse(); // the order they are given in does not matter
+        let crate::merge::Merged::Paper(b) = crate::merge::merge(&dirs, dir.path()).unwrap() else {
+            panic!("not merged as a paper campaign")
+        };
+        let (merged, merged_series) = *b;
+        assert_eq!(merged_series, series);
+        assert_eq!(
+            serde_json::to_string_pretty(&measured(&merged)).unwrap(),
+            serde_json::to_string_pretty(&measured(&report)).unwrap()
+        );
+        // The wall times are the shards' sums.
+        let sum: f64 = shards.iter().map(|s| s.wall.runs_s).sum();
+        assert_eq!(merged.wall.runs_s, sum);
+        assert!(
+            merged
+                .notes
+                .iter()
+                .any(|n| n.starts_with("merged from 3 shards"))
+        );
+    }
+
+    /// A merge without a shard names the runs and the shard missing; a shard of another
+    /// plan is refused, naming the key.
+    #[test]
+    fn a_missing_paper_shard_or_another_campaign_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let shards = shard_runs(3, 0.0);
+        let dirs = write_shards(dir.path(), &shards);
+        let err = crate::merge::merge(&dirs[..2], dir.path())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains("[\"2/3\"]") && err.contains("table2 seed 3"),
+            "{err}"
+        );
+
+        let mut other = shards[2].clone();
+        other.campaign["plan"]["runs"] = 4.into();
+        let d = dir.path().join("other");
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::write(d.join(SHARD_FILE), serde_json::to_vec(&other).unwrap()).unwrap();
+        let err = crate::merge::merge(&[dirs[0].clone(), dirs[1].clone(), d], dir.path())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains("another campaign") && err.contains("plan"),
+            "{err}"
+        );
     }
 }

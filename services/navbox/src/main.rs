@@ -50,13 +50,14 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Merge the outputs of a campaign's shards (`navbox mc|js-sweep --shard i/N`; the kind
-    /// read from the files, a mix refused) into the campaign's: mc.json, or js-sweep.json,
-    /// .md and .svg, recomputed from the per-run records (byte-identical to the unsharded
-    /// run); refuses shards of another navbox, scenario or campaign and names missing runs
-    /// and shards.
+    /// Merge the outputs of a campaign's shards (`navbox mc|js-sweep|paper --shard i/N`; the
+    /// kind read from the files, a mix refused) into the campaign's: mc.json, js-sweep.json
+    /// (.md, .svg), or the paper's report, recomputed from the per-run records (what the
+    /// unsharded run measures); refuses shards of another navbox, scenario or campaign and
+    /// names missing runs and shards.
     Merge {
-        /// The shards' output directories, or their mc.json / js-sweep.json files.
+        /// The shards' output directories, or their mc.json / js-sweep.json /
+        /// paper-shard.json files.
         #[arg(required = true)]
         shards: Vec<PathBuf>,
         /// Output directory for the merged campaign.
@@ -437,65 +438,10 @@ struct McArgs {
 
 #[derive(clap::Args)]
 struct JsSweepArgs {
-    /// What aids the loops, a list: none (the unaided bandwidth swept), ins (the EKF),
-    /// truth (the loops' limit).
-    #[arg(long, value_delimiter = ',', required = true)]
-    aiding: Vec<navbox_experiments::jssweep::SweepAiding>,
-    /// The aided loops' PLL noise bandwidth, Hz, a list (default 1). With `--aiding none`
-    /// alone it is the unaided loop's (as `--unaided-bw-hz`).
-    #[arg(long, value_delimiter = ',')]
-    pll_bw_hz: Vec<f64>,
-    /// The unaided loop's PLL noise bandwidth, Hz, a list (default 42).
-    #[arg(long, value_delimiter = ',')]
-    unaided_bw_hz: Vec<f64>,
-    /// Receiver oscillators, a list: tcxo, ocxo, rubidium, ideal, paper, custom (scenario
-    /// key gnss.signals.clock.oscillator; default: the scenario's own).
-    #[arg(long, value_delimiter = ',')]
-    oscillator: Vec<navbox_experiments::jssweep::Oscillator>,
-    /// Pilot PLL discriminators, a list: normalised-coherent, normalised-atan2, atan2
-    /// (default: the scenario's own).
-    #[arg(long, value_delimiter = ',')]
-    discriminator: Vec<navbox_experiments::jssweep::Discriminator>,
-    /// The receiver clock in the aided loops, a list: common (estimated once for all
-    /// channels) or none (each aided channel runs at aided_without_clock_bw_hz, which the
-    /// swept bandwidth then sets). Default: the scenario's own. Not an axis of unaided runs.
-    #[arg(long, value_delimiter = ',')]
-    clock: Vec<navbox_experiments::jssweep::ClockAxis>,
-    /// The jammer's spectral separation Q, a list: 1 narrowband, 2 broadband noise
-    /// (default 2; the paper does not say which it used).
-    #[arg(long, value_delimiter = ',')]
-    jammer_q: Vec<f64>,
-    /// Signal on every channel: glo-l3oc (the paper's), gps-l5q, gps-l1-ca.
-    #[arg(long, default_value = "glo-l3oc")]
-    signal: String,
-    /// Seeds per J/S point.
-    #[arg(long, default_value_t = 4)]
-    seeds: u64,
+    #[command(flatten)]
+    sweep: navbox_experiments::jssweep::SweepArgs,
     #[command(flatten)]
     seed: SeedArg,
-    /// J/S points for every combination, dB: a list `40,44,48` or a range `FROM:TO:STEP`.
-    /// Default: each combination's range (unaided 40..56, aided 54..72 dB at Q = 2, moved
-    /// by 10 log10(Q/2)) at 1 dB, extended until the thresholds are bracketed.
-    #[arg(long, conflicts_with_all = ["coarse_fine", "coarse_db", "fine_db"])]
-    js_db: Option<String>,
-    /// Coarse, then fine: the default ranges at 2 dB, then 1 dB around each crossing.
-    #[arg(long)]
-    coarse_fine: bool,
-    /// The coarse step of --coarse-fine, dB (default 2).
-    #[arg(long)]
-    coarse_db: Option<f64>,
-    /// The fine step around the crossings, dB (default 1).
-    #[arg(long)]
-    fine_db: Option<f64>,
-    /// Jammed time per point, s.
-    #[arg(long, default_value_t = 30.0)]
-    jam_s: f64,
-    /// Injected aiding delay (the declared aiding-link latency), ms.
-    #[arg(long, default_value_t = 1.0)]
-    aiding_delay_ms: f64,
-    /// The receiver uses the aiding as if current (no timestamp-based extrapolation).
-    #[arg(long)]
-    no_extrapolation: bool,
     /// Worker threads (default: the number of cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -562,37 +508,15 @@ struct PaperArgs {
     #[arg(long = "js-set", value_name = "KEY=VALUE")]
     js_set: Vec<String>,
     /// No run: compute Table 2 and every figure again from DIR/paper.json's records and
-    /// sweep (e.g. after merging the records of sharded campaigns) and DIR/series.json, and
-    /// write paper.json, the reports and the figures again.
+    /// sweep and DIR/series.json, and write paper.json, the reports and the figures again.
     #[arg(long, value_name = "DIR")]
     render: Option<PathBuf>,
-}
-
-/// `40,44,48` or `40:60:2` (inclusive).
-fn parse_js_points(s: &str) -> anyhow::Result<Vec<f64>> {
-    let bad = || anyhow::anyhow!("--js-db {s:?}: expected `a,b,c` or `from:to:step` in dB");
-    let v: Vec<f64> = if s.contains(':') {
-        let p: Vec<f64> = s
-            .split(':')
-            .map(|x| x.trim().parse::<f64>())
-            .collect::<Result<_, _>>()
-            .map_err(|_| bad())?;
-        let [a, b, st] = p[..] else { return Err(bad()) };
-        if !(st > 0.0 && b >= a && ((b - a) / st) < 1000.0) {
-            return Err(bad());
-        }
-        let n = ((b - a) / st + 1e-9).floor() as usize;
-        (0..=n).map(|k| a + k as f64 * st).collect()
-    } else {
-        s.split(',')
-            .map(|x| x.trim().parse::<f64>())
-            .collect::<Result<_, _>>()
-            .map_err(|_| bad())?
-    };
-    if v.is_empty() || v.iter().any(|x| !x.is_finite() || x.abs() > 150.0) {
-        return Err(bad());
-    }
-    Ok(v)
+    /// Run only shard i of N (0-based) of the campaign: the runs k (cases and seeds in
+    /// order) with k mod N = i and its share of the sweeps' combinations, shard 0 also the
+    /// digest check and the latency run; writes paper-shard.json, which `navbox merge`
+    /// joins with the other shards' into the campaign's report.
+    #[arg(long, value_name = "i/N")]
+    shard: Option<navbox_experiments::mc::Shard>,
 }
 
 fn main() -> ExitCode {
@@ -617,120 +541,10 @@ fn main() -> ExitCode {
 }
 
 fn js_sweep(a: JsSweepArgs) -> anyhow::Result<()> {
-    use navbox_experiments::jssweep::{Axes, JsPlan, SweepAiding, SweepSettings, product};
-    let signal: gnss_receiver::sim::signals::Signal =
-        serde_json::from_value(serde_json::Value::String(a.signal.clone())).map_err(|_| {
-            anyhow::anyhow!(
-                "--signal {:?}: expected glo-l3oc, gps-l5q or gps-l1-ca",
-                a.signal
-            )
-        })?;
-    let only_unaided = a.aiding.iter().all(|x| *x == SweepAiding::None);
-    if only_unaided && !a.pll_bw_hz.is_empty() && !a.unaided_bw_hz.is_empty() {
-        anyhow::bail!(
-            "--pll-bw-hz and --unaided-bw-hz: with --aiding none alone --pll-bw-hz is the \
-             unaided bandwidth; give one of them"
-        );
+    let (combos, mut settings) = a.sweep.resolve(a.seed.seed.unwrap_or(1), &a.over.set)?;
+    if let Some(t) = a.threads {
+        settings.threads = t;
     }
-    let (aided_bw, unaided_bw) = if only_unaided && !a.pll_bw_hz.is_empty() {
-        (vec![1.0], a.pll_bw_hz.clone())
-    } else {
-        (
-            if a.pll_bw_hz.is_empty() {
-                vec![1.0]
-            } else {
-                a.pll_bw_hz.clone()
-            },
-            if a.unaided_bw_hz.is_empty() {
-                vec![42.0]
-            } else {
-                a.unaided_bw_hz.clone()
-            },
-        )
-    };
-    for (flag, v) in [("--pll-bw-hz", &aided_bw), ("--unaided-bw-hz", &unaided_bw)] {
-        if let Some(b) = v
-            .iter()
-            .find(|b| !(b.is_finite() && **b > 0.0 && **b <= 150.0))
-        {
-            anyhow::bail!("{flag} {b}: must be in (0, 150] Hz");
-        }
-    }
-    let jammer_q = if a.jammer_q.is_empty() {
-        vec![2.0]
-    } else {
-        a.jammer_q.clone()
-    };
-    if let Some(q) = jammer_q
-        .iter()
-        .find(|q| !(q.is_finite() && **q > 0.0 && **q <= 10.0))
-    {
-        anyhow::bail!("--jammer-q {q}: must be in (0, 10] (1 narrowband, 2 broadband)");
-    }
-    if !(a.jam_s.is_finite() && (5.0..=3600.0).contains(&a.jam_s)) {
-        anyhow::bail!("--jam-s {}: must be in [5, 3600] s", a.jam_s);
-    }
-    if !(a.aiding_delay_ms.is_finite() && (0.0..=500.0).contains(&a.aiding_delay_ms)) {
-        anyhow::bail!(
-            "--aiding-delay-ms {}: must be in [0, 500] ms",
-            a.aiding_delay_ms
-        );
-    }
-    if a.seeds == 0 || a.seeds > 1000 {
-        anyhow::bail!("--seeds {}: must be in 1..=1000", a.seeds);
-    }
-    let plan = match &a.js_db {
-        Some(s) => JsPlan::Fixed {
-            js_db: parse_js_points(s)?,
-        },
-        None => {
-            let coarse = a.coarse_fine || a.coarse_db.is_some();
-            let step_db = a.coarse_db.unwrap_or(if coarse { 2.0 } else { 1.0 });
-            let fine_db = a.fine_db.unwrap_or(1.0);
-            for (flag, v) in [("--coarse-db", step_db), ("--fine-db", fine_db)] {
-                if !(v.is_finite() && (0.1..=10.0).contains(&v)) {
-                    anyhow::bail!("{flag} {v}: must be in [0.1, 10] dB");
-                }
-            }
-            if fine_db > step_db {
-                anyhow::bail!(
-                    "--fine-db {fine_db}: must not exceed the coarse step ({step_db} dB)"
-                );
-            }
-            JsPlan::Adaptive { step_db, fine_db }
-        }
-    };
-    fn some_or_scenario<T>(v: Vec<T>) -> Vec<Option<T>> {
-        if v.is_empty() {
-            vec![None]
-        } else {
-            v.into_iter().map(Some).collect()
-        }
-    }
-    let combos = product(&Axes {
-        aiding: a.aiding.clone(),
-        aided_bw_hz: aided_bw,
-        unaided_bw_hz: unaided_bw,
-        oscillator: some_or_scenario(a.oscillator.clone()),
-        discriminator: some_or_scenario(a.discriminator.clone()),
-        clock: some_or_scenario(a.clock.clone()),
-        jammer_q,
-        extrapolation: !a.no_extrapolation,
-    });
-    let settings = SweepSettings {
-        signal,
-        seeds: a.seeds,
-        seed0: a.seed.seed.unwrap_or(1),
-        plan,
-        jam_s: a.jam_s,
-        aiding_delay_ms: a.aiding_delay_ms,
-        extra: a.over.set.clone(),
-        threads: a.threads.unwrap_or_else(|| {
-            std::thread::available_parallelism()
-                .map(|n| n.get())
-                .unwrap_or(1)
-        }),
-    };
     let out = a.out.or_default(match combos.as_slice() {
         [c] => format!("js-sweep-{}-{}hz", c.aiding.name(), c.pll_bw_hz),
         _ => "js-sweep-grid".to_string(),
@@ -752,38 +566,41 @@ fn paper(a: PaperArgs) -> anyhow::Result<()> {
         .out
         .or_default(if a.quick { "paper-quick" } else { "paper" });
     let mut req = PaperRequest::defaults(a.quick, out.clone(), navbox_system::supervise::bin_dir());
-    req.seed0 = a.seed.seed.unwrap_or(1);
-    req.processes = a.processes;
+    req.plan.seed0 = a.seed.seed.unwrap_or(1);
+    req.plan.processes = a.processes;
     req.keep_runs = a.keep_runs;
-    req.set = a.over.set.clone();
-    req.js_set = a.js_set.clone();
-    req.command = navbox_experiments::paper::command_line();
+    req.plan.set = a.over.set.clone();
+    req.plan.js_set = a.js_set.clone();
+    // Where and how it runs is not what it measured: the shards of a campaign record one
+    // command.
+    req.command = navbox_experiments::paper::command_line_without(&["--out", "--jobs", "--shard"]);
+    req.shard = a.shard;
     req.progress = true;
     if let Some(v) = a.runs {
-        req.runs = v;
+        req.plan.runs = v;
     }
     if let Some(v) = a.jobs {
         req.jobs = v;
     }
     if let Some(v) = a.beyond_runs {
-        req.beyond_runs = v;
+        req.plan.beyond_runs = v;
     } else {
-        req.beyond_runs = req.beyond_runs.min(req.runs);
+        req.plan.beyond_runs = req.plan.beyond_runs.min(req.plan.runs);
     }
     if let Some(v) = a.js_seeds {
-        req.js_seeds = v;
+        req.plan.js_seeds = v;
     }
     if let Some(v) = a.js_jam_s {
-        req.js_jam_s = v;
+        req.plan.js_jam_s = v;
     }
     if let Some(v) = a.latency_s {
-        req.latency_s = v;
+        req.plan.latency_s = v;
     }
     if let Some(v) = a.gnss_only_s {
-        req.gnss_only_s = v;
+        req.plan.gnss_only_s = v;
     }
     if !a.oscillators.is_empty() {
-        req.oscillators = Some(a.oscillators.clone());
+        req.plan.oscillators = Some(a.oscillators.clone());
     }
     let term = navbox_runtime::process::install_termination_handler();
     navbox_experiments::paper::command(&req, &term)
