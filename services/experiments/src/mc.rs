@@ -328,8 +328,11 @@ pub enum MergeError {
 pub const KINDS: [(&str, &str, &str); 3] = [
     ("mc", "mc.json", "runs"),
     ("js-sweep", "js-sweep.json", "records"),
-    ("paper", crate::paper::SHARD_FILE, "records"),
+    ("paper", PAPER_SHARD_FILE, "records"),
 ];
+
+/// The file a shard of a paper campaign writes (`navbox paper --shard`).
+pub const PAPER_SHARD_FILE: &str = "paper-shard.json";
 
 /// The campaign keys compared first (the others follow in their order).
 const CAMPAIGN_KEYS: [&str; 4] = ["kind", "navbox_version", "scenario", "scenario_sha256"];

@@ -990,7 +990,7 @@ pub struct ItemRun {
 }
 
 /// The file a paper shard writes in its `--out` (what `navbox merge` reads).
-pub const SHARD_FILE: &str = "paper-shard.json";
+pub use crate::mc::PAPER_SHARD_FILE as SHARD_FILE;
 
 /// What runs a campaign's runs: the system ([`System`]), or a stand-in in the tests of
 /// the orchestration and the merge.

@@ -92,6 +92,30 @@ pub fn aiding_from_truth(tr: &navbox_trajectory::TruthSample, t_valid_ns: u64) -
     }
 }
 
+/// Why an aiding message is not used at a time ([`age_if_usable`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Unusable {
+    /// Not flagged valid by the nav computer (e.g. by its integrity control).
+    NotValid,
+    /// Further than the age limit from the time it would be used at.
+    Stale,
+}
+
+/// The age of `a` at scenario time `t_ns`, s (negative: `a` is valid later), where it may be
+/// used then: flagged valid by the nav computer, and no further than `max_age_s` from
+/// `t_ns`. Both receiver models (the loops' bank and the measurement-level model) check
+/// their aiding with it.
+pub fn age_if_usable(a: &Aiding, t_ns: u64, max_age_s: f64) -> Result<f64, Unusable> {
+    if a.flags & navbox_protocol::aiding_flags::VALID == 0 {
+        return Err(Unusable::NotValid);
+    }
+    let age_s = (t_ns as f64 - a.header.t_valid_ns as f64) * 1e-9;
+    if age_s.is_nan() || age_s.abs() > max_age_s {
+        return Err(Unusable::Stale);
+    }
+    Ok(age_s)
+}
+
 /// Extrapolate the aiding from its time of validity to scenario time `t_ns` by the cubic
 /// `p + v dt + a dt^2/2 + j dt^3/6` (jerk held constant). `dt` may be negative.
 pub fn extrapolate(a: &Aiding, t_ns: u64) -> Kinematics {
@@ -274,6 +298,22 @@ pub fn troposphere_los(rx: &Kinematics, el_rad: f64) -> LosAiding {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Aiding is used only when flagged valid and within the age limit on either side of the
+    /// time it is used at (the one rule of both receiver models).
+    #[test]
+    fn aiding_is_usable_when_valid_and_within_its_age() {
+        let mut a = Aiding::default();
+        a.header.t_valid_ns = 1_000_000_000;
+        let at = |a: &Aiding, t_ns: u64| age_if_usable(a, t_ns, 0.05);
+        assert_eq!(at(&a, 1_010_000_000), Err(Unusable::NotValid));
+        a.flags = navbox_protocol::aiding_flags::VALID;
+        assert!((at(&a, 1_010_000_000).unwrap() - 0.01).abs() < 1e-12);
+        assert!((at(&a, 990_000_000).unwrap() + 0.01).abs() < 1e-12);
+        assert_eq!(at(&a, 1_050_000_000), Ok(0.05));
+        assert_eq!(at(&a, 1_050_000_001), Err(Unusable::Stale));
+        assert_eq!(at(&a, 949_999_999), Err(Unusable::Stale));
+    }
 
     /// A receiver on a 50 g, 1 rad/s sinusoid and a satellite in uniform motion: the LOS
     /// derivatives match finite differences of the range.

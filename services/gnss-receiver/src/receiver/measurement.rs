@@ -31,7 +31,7 @@
 //! Loss of lock (oracle): carrier when 3 sigma_PLL + theta_e > 90 deg (pilot) / 45 deg
 //! (Costas), sigma_PLL^2 = thermal + the oscillator's phase variance through the 3rd-order
 //! loop at the signal's carrier (`int S_phi |1 - H|^2 df` of the configured power-law
-//! oscillator, [`crate::sim::clock::pll_oscillator_phase_variance_rad2`]; the paper's
+//! oscillator, [`crate::tracking::jitter::pll_oscillator_phase_variance_rad2`]; the paper's
 //! Wiener-frequency oscillator gives 0.3049 S_f / omega0^3, omega0 = Bn / 0.7845,
 //! S_f = S (f / f_ref)^2), theta_e = |LOS jerk| / omega0^3 with the truth LOS jerk; no carrier and no Doppler then, and the next locked epoch has a new
 //! ambiguity and the RINEX LLI bit 0. Code when 3 sigma_DLL > D / 2 chips (the carrier-aided
@@ -40,8 +40,8 @@
 use crate::aiding::EpochAiding;
 use crate::gnss::{C_MPS, GpsTime, SatId};
 use crate::observables::{ChannelObs, EpochObs, Observables};
-use crate::sim::clock::pll_oscillator_phase_variance_rad2;
 use crate::sim::environment::SignalEnvironment;
+use crate::tracking::jitter::pll_oscillator_phase_variance_rad2;
 use crate::tracking::jitter::{dll_sigma_chips, omega0_3rd_order, pll_sigma_rad};
 use navbox_common::config::ConfigError;
 use navbox_common::rng::{self, NavRng};
@@ -212,9 +212,7 @@ impl Observables for MeasurementObservables {
         let t_ns = navbox_common::time::s_to_ns(truth.t_s);
         let aided = match (self.cfg.aided_pll_bw_hz, aiding.latest) {
             (Some(bw), Some(a))
-                if a.flags & navbox_protocol::aiding_flags::VALID != 0
-                    && (truth.t_s - a.header.t_valid_ns as f64 * 1e-9).abs()
-                        <= self.cfg.aiding_max_age_s =>
+                if crate::aiding::age_if_usable(a, t_ns, self.cfg.aiding_max_age_s).is_ok() =>
             {
                 Some((bw, crate::aiding::extrapolate(a, t_ns)))
             }

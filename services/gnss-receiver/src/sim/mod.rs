@@ -11,10 +11,7 @@ pub mod environment;
 pub mod jamming;
 pub mod signals;
 
-pub use clock::{
-    ClockConfig, OscillatorKind, OscillatorModel, PowerLaw, ReceiverClock,
-    pll_oscillator_phase_variance_rad2, pll_oscillator_phase_variance_terms_rad2,
-};
+pub use clock::{ClockConfig, OscillatorKind, OscillatorModel, PowerLaw, ReceiverClock};
 pub use environment::{SatSignal, SignalEnvironment, SignalsConfig, SystemName};
 pub use jamming::{JammerConfig, Jamming};
 pub use signals::{Signal, SignalParams};

@@ -62,7 +62,7 @@ use crate::gnss::{C_MPS, GpsTime, SatId};
 use crate::observables::{ChannelObs, EpochObs, Observables};
 use crate::sim::environment::{SatSignal, SignalEnvironment};
 use navbox_common::config::ConfigError;
-use navbox_protocol::{Aiding, aiding_flags};
+use navbox_protocol::Aiding;
 use navbox_trajectory::TruthSample;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
@@ -575,13 +575,15 @@ impl TrackingObservables {
         let Some(a) = aiding else {
             return CheckedAiding::Absent;
         };
-        let age_s = (t_mid_ns as f64 - a.header.t_valid_ns as f64) * 1e-9;
-        if a.flags & aiding_flags::VALID == 0 {
-            return CheckedAiding::Refused(AidingStatus::Bad);
-        }
-        if age_s.is_nan() || age_s.abs() > self.cfg.aiding_max_age_s {
-            return CheckedAiding::Refused(AidingStatus::Stale);
-        }
+        let age_s = match crate::aiding::age_if_usable(a, t_mid_ns, self.cfg.aiding_max_age_s) {
+            Ok(age_s) => age_s,
+            Err(crate::aiding::Unusable::NotValid) => {
+                return CheckedAiding::Refused(AidingStatus::Bad);
+            }
+            Err(crate::aiding::Unusable::Stale) => {
+                return CheckedAiding::Refused(AidingStatus::Stale);
+            }
+        };
         let kin = if self.cfg.aiding_extrapolation {
             crate::aiding::extrapolate(a, t_mid_ns)
         } else {
