@@ -197,6 +197,7 @@ fn no_module_of_a_service_crate_imports_itself_back() {
         "trajectory",
         "imu-frontend",
         "nav-computer",
+        "bridge",
     ] {
         acyclic_module_graph(dir);
     }

@@ -1,0 +1,252 @@
+//! The iceoryx2 side of a bridge end, through `navbox_runtime::transport` (the only module
+//! of navbox that touches iceoryx2).
+//!
+//! * [`LocalOut`]: the subscribers of what goes out. Its nodes are named after the members
+//!   behind the bridge (one [`Endpoint`] each), so the local processes see those members'
+//!   nodes alive, or dead when the bridge is killed, exactly as they would see the processes
+//!   themselves (`PeerState`), and the local producers' wake notifications for those members
+//!   wake the bridge.
+//! * [`LocalIn`]: the publishers of what comes in. Each sends the message with its header as
+//!   it came (`Pub::send`: sequence number, time of validity, publish time, source and
+//!   publisher epoch unchanged) and notifies the wake events of the local members that read
+//!   the topic, as the producer would beside them.
+//!
+//! Every navbox topic has safe overflow: a bridge that falls behind loses its own oldest
+//! sample (counted as a sequence gap), it never blocks a producer.
+
+use crate::topics::{Bridged, Plan};
+use crate::wire::Payload;
+use navbox_protocol::{
+    AIDING, Aiding, ChannelStatus, GNSS_EVENTS, GNSS_OBSERVABLES, GNSS_PVT, GNSS_TRACKING,
+    GnssObservables, GnssPvt, HEALTH, Health, IMU, ImuSample, Msg, NAV_SOLUTION, NavSolution,
+    Progress, SourceId, TopicId, TrackingEvent, progress_topic,
+};
+use navbox_runtime::transport::{Domain, Endpoint, Pub, Sub, SubStats, TransportError};
+use std::path::Path;
+use std::time::Duration;
+
+macro_rules! any_ports {
+    ($($v:ident: $t:ty = $c:expr),* $(,)?) => {
+        enum AnySub {
+            $($v(Sub<$t>),)*
+            Progress(SourceId, Sub<Progress>),
+        }
+        enum AnyPub {
+            $($v(Pub<$t>),)*
+            Progress(SourceId, Pub<Progress>),
+        }
+        fn open_sub(ep: &Endpoint, b: Bridged) -> Result<AnySub, TransportError> {
+            Ok(match b {
+                $(Bridged::Data(TopicId::$v) => AnySub::$v(ep.subscriber(&$c)?),)*
+                Bridged::Progress(p) => AnySub::Progress(p, ep.subscriber(progress_of(p)?)?),
+            })
+        }
+        fn open_pub(ep: &Endpoint, b: Bridged, wake: &[SourceId]) -> Result<AnyPub, TransportError> {
+            Ok(match b {
+                $(Bridged::Data(TopicId::$v) => AnyPub::$v(ep.publisher(&$c, wake)?),)*
+                Bridged::Progress(p) => AnyPub::Progress(p, ep.publisher(progress_of(p)?, wake)?),
+            })
+        }
+        impl AnySub {
+            fn drain(&mut self, into: &mut Vec<(Payload, u64)>) -> Result<(), TransportError> {
+                match self {
+                    $(AnySub::$v(s) => while let Some(r) = s.try_recv()? {
+                        into.push((Payload::Data(Msg::$v(r.msg)), r.rx_mono_ns));
+                    },)*
+                    AnySub::Progress(of, s) => while let Some(r) = s.try_recv()? {
+                        into.push((Payload::Progress { of: *of, p: r.msg }, r.rx_mono_ns));
+                    },
+                }
+                Ok(())
+            }
+            fn stats(&self) -> SubStats {
+                match self {
+                    $(AnySub::$v(s) => s.stats(),)*
+                    AnySub::Progress(_, s) => s.stats(),
+                }
+            }
+        }
+        impl AnyPub {
+            fn send(&mut self, p: &Payload) -> Result<bool, TransportError> {
+                match (self, p) {
+                    $((AnyPub::$v(x), Payload::Data(Msg::$v(m))) => x.send(m).map(|()| true),)*
+                    (AnyPub::Progress(of, x), Payload::Progress { of: o, p }) if of == o => {
+                        x.send(p).map(|()| true)
+                    }
+                    _ => Ok(false),
+                }
+            }
+            fn notify(&mut self) -> Result<(), TransportError> {
+                match self {
+                    $(AnyPub::$v(x) => x.notify(),)*
+                    AnyPub::Progress(_, x) => x.notify(),
+                }
+            }
+        }
+    };
+}
+
+any_ports! {
+    Imu: ImuSample = IMU,
+    GnssPvt: GnssPvt = GNSS_PVT,
+    Aiding: Aiding = AIDING,
+    NavSolution: NavSolution = NAV_SOLUTION,
+    Health: Health = HEALTH,
+    GnssTracking: ChannelStatus = GNSS_TRACKING,
+    GnssEvents: TrackingEvent = GNSS_EVENTS,
+    GnssObservables: GnssObservables = GNSS_OBSERVABLES,
+}
+
+fn progress_of(p: SourceId) -> Result<&'static navbox_protocol::Topic<Progress>, TransportError> {
+    progress_topic(p).ok_or_else(|| TransportError::Iceoryx {
+        what: "progress topic".into(),
+        detail: format!("{} has none", p.process_name()),
+    })
+}
+
+/// The domain of a bridge end.
+pub fn domain(id: &str, root: Option<&Path>) -> Result<Domain, TransportError> {
+    match root {
+        Some(r) => Domain::with_root_base(id, r),
+        None => Domain::new(id),
+    }
+}
+
+/// What goes out: subscribers, drained progress first (see [`LocalOut::drain`]).
+pub struct LocalOut {
+    endpoints: Vec<Endpoint>,
+    /// The endpoint whose wake listener the bridge blocks on.
+    primary: usize,
+    /// Whether every outbound topic notifies the primary's wake event; if not, the wait
+    /// is short (a poll) so the others are not left waiting.
+    covered: bool,
+    progress: Vec<(Bridged, AnySub)>,
+    data: Vec<(Bridged, AnySub)>,
+}
+
+impl LocalOut {
+    pub fn open(domain: &Domain, plan: &Plan) -> Result<Self, TransportError> {
+        let mut endpoints = Vec::new();
+        for p in &plan.stood_for {
+            endpoints.push(Endpoint::new(domain, *p)?);
+        }
+        // The member behind the bridge that reads the most of what goes out.
+        let reads = |p: SourceId| {
+            plan.outbound
+                .iter()
+                .filter(|b| b.consumers().contains(&p))
+                .count()
+        };
+        let primary = (0..plan.stood_for.len())
+            .max_by_key(|&i| (reads(plan.stood_for[i]), usize::MAX - i))
+            .unwrap_or(0);
+        let covered = plan
+            .stood_for
+            .get(primary)
+            .is_some_and(|p| plan.outbound.iter().all(|b| b.consumers().contains(p)));
+        let ep = &endpoints[primary];
+        let mut progress = Vec::new();
+        let mut data = Vec::new();
+        for b in &plan.outbound {
+            let s = open_sub(ep, *b)?;
+            match b {
+                Bridged::Progress(_) => progress.push((*b, s)),
+                Bridged::Data(_) => data.push((*b, s)),
+            }
+        }
+        Ok(LocalOut {
+            endpoints,
+            primary,
+            covered,
+            progress,
+            data,
+        })
+    }
+
+    /// Everything waiting, in an order that keeps lockstep sound on the other side: the
+    /// watermarks are read before the data and handed over after it. A watermark read
+    /// at `t` was published before `t`, so every message it covers was published before
+    /// `t` too and is taken by the data drain that follows; sent after them, it never
+    /// reaches the other side before the messages it says are complete.
+    pub fn drain(&mut self, into: &mut Vec<(Payload, u64)>) -> Result<(), TransportError> {
+        let mut progress = Vec::new();
+        for (_, s) in &mut self.progress {
+            s.drain(&mut progress)?;
+        }
+        for (_, s) in &mut self.data {
+            s.drain(into)?;
+        }
+        into.extend(progress);
+        Ok(())
+    }
+
+    /// Block until a local producer notifies (or `timeout`; a short one when not every
+    /// outbound topic notifies the endpoint waited on).
+    pub fn wait(&self, timeout: Duration) -> Result<bool, TransportError> {
+        let t = if self.covered {
+            timeout
+        } else {
+            timeout.min(Duration::from_millis(1))
+        };
+        for (i, ep) in self.endpoints.iter().enumerate() {
+            if i != self.primary {
+                ep.drain_wakeups()?;
+            }
+        }
+        self.endpoints[self.primary].wait(t)
+    }
+
+    /// The local subscribers' counters per topic (the iceoryx2 hop into the bridge).
+    pub fn stats(&self) -> Vec<(Bridged, SubStats)> {
+        self.progress
+            .iter()
+            .chain(&self.data)
+            .map(|(b, s)| (*b, s.stats()))
+            .collect()
+    }
+}
+
+/// What comes in: publishers that send the header as it came and wake the readers.
+pub struct LocalIn {
+    ep: Endpoint,
+    pubs: Vec<(Bridged, AnyPub)>,
+}
+
+impl LocalIn {
+    pub fn open(domain: &Domain, plan: &Plan) -> Result<Self, TransportError> {
+        let name = plan
+            .stood_for
+            .first()
+            .copied()
+            .unwrap_or(SourceId::Launcher);
+        let ep = Endpoint::new(domain, name)?;
+        let mut pubs = Vec::new();
+        for b in &plan.inbound {
+            pubs.push((*b, open_pub(&ep, *b, &plan.wake_for(*b))?));
+        }
+        Ok(LocalIn { ep, pubs })
+    }
+
+    /// Publish `p` as it is. `Ok(false)`: this end does not carry its topic inward.
+    pub fn send(&mut self, p: &Payload) -> Result<bool, TransportError> {
+        let b = p.bridged();
+        match self.pubs.iter_mut().find(|(x, _)| *x == b) {
+            Some((_, publ)) => publ.send(p),
+            None => Ok(false),
+        }
+    }
+
+    /// Wake the readers of whatever was published since the last notify.
+    pub fn notify(&mut self) -> Result<(), TransportError> {
+        for (_, p) in &mut self.pubs {
+            p.notify()?;
+        }
+        Ok(())
+    }
+
+    /// Consume the notifications the local producers send the member this end is named
+    /// after (nobody waits on this endpoint's listener).
+    pub fn drain_wakeups(&self) -> Result<(), TransportError> {
+        self.ep.drain_wakeups()
+    }
+}
