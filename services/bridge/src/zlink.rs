@@ -54,8 +54,11 @@ pub fn config(res: &Resolved) -> Result<zenoh::Config, LinkError> {
     // (the ready timeout bounds the whole wait).
     set(&mut c, "connect/timeout_ms", "0")?;
     set(&mut c, "connect/exit_on_failure", "false")?;
-    set(&mut c, "connect/retry/period_init_ms", "100")?;
-    set(&mut c, "connect/retry/period_max_ms", "1000")?;
+    set(
+        &mut c,
+        "connect/retry",
+        "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}",
+    )?;
     set(&mut c, "scouting/multicast/enabled", "false")?;
     set(&mut c, "scouting/gossip/enabled", "false")?;
     Ok(c)
