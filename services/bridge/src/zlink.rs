@@ -50,9 +50,8 @@ pub fn config(res: &Resolved) -> Result<zenoh::Config, LinkError> {
     set(&mut c, "mode", r#""peer""#)?;
     set(&mut c, "listen/endpoints", &json(&res.cfg.listen))?;
     set(&mut c, "connect/endpoints", &json(&res.cfg.connect))?;
-    // Do not block `open` on a peer that is not up yet; retry in the background, quickly
-    // (the ready timeout bounds the whole wait).
-    set(&mut c, "connect/timeout_ms", "0")?;
+    // A peer that is not up yet is retried in the background, quickly (the ready timeout
+    // bounds the whole wait). Not `connect/timeout_ms = 0`: that tries once and gives up.
     set(&mut c, "connect/exit_on_failure", "false")?;
     set(
         &mut c,

@@ -22,6 +22,13 @@ use std::time::{Duration, Instant};
 
 const SERVICES: [&str; 3] = ["imu-frontend", "gnss-receiver", "nav-computer"];
 
+/// One multi-process run at a time (five processes each, two of them real time on 2 cores).
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn bin_dir() -> PathBuf {
     let d = std::env::var_os("NAVBOX_BIN_DIR")
         .map(PathBuf::from)
@@ -335,6 +342,7 @@ fn report(dir: &Path, end: &str) -> serde_json::Value {
 /// the digest of the local run.
 #[test]
 fn lockstep_through_the_bridge_gives_the_local_digest() {
+    let _one = serial();
     let tmp = tempfile::tempdir().unwrap();
     let local = tmp.path().join("local");
     let summary = local_run(&local, "lockstep", 30);
@@ -393,6 +401,7 @@ fn lockstep_through_the_bridge_gives_the_local_digest() {
 /// were the bridge's); the other end names the killed one; every process stops, none hangs.
 #[test]
 fn a_killed_bridge_is_a_dead_peer_named_by_both_sides() {
+    let _one = serial();
     let tmp = tempfile::tempdir().unwrap();
     let local = tmp.path().join("local");
     local_run(&local, "lockstep", 5);
@@ -461,6 +470,7 @@ fn a_killed_bridge_is_a_dead_peer_named_by_both_sides() {
 /// computer (domain B): through the bridge, on this machine's one clock.
 #[test]
 fn realtime_through_the_bridge_reports_latency_beside_the_local_hop() {
+    let _one = serial();
     let tmp = tempfile::tempdir().unwrap();
     let local = tmp.path().join("local");
     let summary = local_run(&local, "realtime", 10);
