@@ -32,11 +32,17 @@ pub trait LinkRx: Send {
     fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<Frame>, LinkError>;
 }
 
+/// Both halves of an end's link.
+pub type LinkPair = (std::sync::Arc<dyn LinkTx>, Box<dyn LinkRx>);
+
+/// One end of a [`MemHub`]: its number, its inbox, whether it is up.
+type HubEnd = (usize, mpsc::Sender<Frame>, bool);
+
 /// An in-memory link between any number of ends: what one end puts, every other end gets,
 /// in order. [`MemHub::cut`] silences an end (both ways), as a killed peer or a cut cable.
 #[derive(Clone, Default)]
 pub struct MemHub {
-    inner: Arc<Mutex<Vec<(usize, mpsc::Sender<Frame>, bool)>>>,
+    inner: Arc<Mutex<Vec<HubEnd>>>,
 }
 
 pub struct MemTx {

@@ -168,15 +168,17 @@ mod tests {
     use navbox_protocol::{Header, ImuSample, TopicId};
 
     fn imu(seq: u64) -> Envelope {
-        let mut m = ImuSample::default();
-        m.header = Header {
-            seq,
-            t_valid_ns: 1_000_000 * seq,
-            t_pub_mono_ns: 42 + seq,
-            source_id: SourceId::ImuFrontend as u32,
-            seq_epoch: 7,
+        let m = ImuSample {
+            header: Header {
+                seq,
+                t_valid_ns: 1_000_000 * seq,
+                t_pub_mono_ns: 42 + seq,
+                source_id: SourceId::ImuFrontend as u32,
+                seq_epoch: 7,
+            },
+            delta_angle_body_rad: [1e-6, -2e-6, f64::MIN_POSITIVE],
+            ..Default::default()
         };
-        m.delta_angle_body_rad = [1e-6, -2e-6, f64::MIN_POSITIVE];
         Envelope {
             version: WIRE_VERSION,
             host_id: host_id("a"),

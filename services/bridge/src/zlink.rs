@@ -10,7 +10,7 @@
 //! puts (back-pressure, not loss).
 
 use crate::config::Resolved;
-use crate::link::{Frame, LinkError, LinkRx, LinkTx};
+use crate::link::{Frame, LinkError, LinkPair, LinkRx, LinkTx};
 use crate::wire::{all_keys, control_key, topic_key};
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -65,7 +65,7 @@ pub fn config(res: &Resolved) -> Result<zenoh::Config, LinkError> {
 
 /// Open the session, declare a publisher per outbound key and the control key, and the one
 /// subscriber.
-pub fn open(res: &Resolved) -> Result<(Arc<dyn LinkTx>, Box<dyn LinkRx>), LinkError> {
+pub fn open(res: &Resolved) -> Result<LinkPair, LinkError> {
     let session = zenoh::open(config(res)?)
         .wait()
         .map_err(open_err("zenoh session"))?;

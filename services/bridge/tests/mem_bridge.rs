@@ -84,7 +84,7 @@ fn messages_cross_unchanged_in_order_and_both_ends_finish_on_the_drain() {
     let mut sent = Vec::new();
     for k in 1..=300u64 {
         sent.push(imu_pub.publish(&imu(k)).unwrap());
-        if k % 100 == 0 {
+        if k.is_multiple_of(100) {
             imu_prog.publish(&progress(k * 1_000_000, false)).unwrap();
             imu_prog.notify().unwrap();
         }

@@ -391,7 +391,7 @@ fn lockstep_through_the_bridge_gives_the_local_digest() {
         summary["wall_s"].as_f64().unwrap_or(f64::NAN),
     );
     drop(b);
-    for d in [da, &db] {
+    for d in [da, db] {
         support::clean(d);
     }
 }
@@ -460,7 +460,7 @@ fn a_killed_bridge_is_a_dead_peer_named_by_both_sides() {
         b.h.error_of("gnss-receiver").unwrap_or("-"),
     );
     drop(b);
-    for d in [da, &db] {
+    for d in [da, db] {
         support::clean(d);
     }
 }
@@ -513,7 +513,7 @@ fn realtime_through_the_bridge_reports_latency_beside_the_local_hop() {
         rb["latency_alignment"]
     );
     drop(b);
-    for d in [da, &db] {
+    for d in [da, db] {
         support::clean(d);
     }
 }

@@ -83,7 +83,7 @@ fn a_stream_crosses_zenoh_on_loopback_unchanged() {
             };
             m.delta_velocity_body_mps = [k as f64, 0.5, -0.25];
             sent.push(imu_pub.publish(&m).unwrap());
-            if k % 100 == 0 {
+            if k.is_multiple_of(100) {
                 imu_prog
                     .publish(&Progress {
                         completed_through_ns: k * 1_000_000,
