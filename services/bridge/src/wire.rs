@@ -46,8 +46,9 @@ impl Payload {
 /// The ends' own traffic.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Control {
-    /// Sent every [`crate::bridge::PING_PERIOD`]: the sender's name, its boot id (equal boot
-    /// ids: one machine, one `CLOCK_MONOTONIC`), the members it has local, and `t1`.
+    /// Sent every 100 ms (the bridge loop's `PING_PERIOD`): the sender's name, its boot id
+    /// (equal boot ids: one machine, one `CLOCK_MONOTONIC`), the members it has local, and
+    /// `t1`.
     Ping {
         name: String,
         boot_id: String,
