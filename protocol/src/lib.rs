@@ -20,7 +20,10 @@
 
 #![deny(unsafe_code)]
 
+pub mod describe;
+
 use core::marker::PhantomData;
+use describe::{CodeTable, Describe, Field, Frame, UPPER_3X3, WXYZ};
 use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use serde::{Deserialize, Serialize};
@@ -84,6 +87,16 @@ pub struct Header {
     pub seq_epoch: u32,
 }
 
+impl Describe for Header {
+    const FIELDS: &'static [Field<Self>] = &[
+        field!(seq),
+        field!(t_valid_ns).unit("ns"),
+        field!(t_pub_mono_ns).unit("ns"),
+        field!(source_id),
+        field!(seq_epoch),
+    ];
+}
+
 // ---------------------------------------------------------------------------------------
 // IMU
 // ---------------------------------------------------------------------------------------
@@ -124,6 +137,17 @@ pub struct ImuSample {
     pub reserved: u32,
 }
 
+impl Describe for ImuSample {
+    const FIELDS: &'static [Field<Self>] = &[
+        field!(header).header(),
+        field!(delta_angle_body_rad).xyz("rad", Frame::Body),
+        field!(delta_velocity_body_mps).xyz("mps", Frame::Body),
+        field!(interval_ns).unit("ns"),
+        field!(flags),
+        field!(reserved).reserved(),
+    ];
+}
+
 // ---------------------------------------------------------------------------------------
 // GNSS
 // ---------------------------------------------------------------------------------------
@@ -133,6 +157,16 @@ pub mod fix_type {
     pub const NONE: u8 = 0;
     pub const FIX_2D: u8 = 2;
     pub const FIX_3D: u8 = 3;
+
+    /// The values' names.
+    pub const TABLE: super::CodeTable = super::CodeTable {
+        codes: &[
+            (NONE as u32, "none"),
+            (FIX_2D as u32, "2d"),
+            (FIX_3D as u32, "3d"),
+        ],
+        unknown: "unknown",
+    };
 }
 
 /// [`GnssPvt::flags`] bits.
@@ -187,6 +221,32 @@ pub struct GnssPvt {
     /// [`fix_type`] value.
     pub fix_type: u8,
     pub reserved: [u8; 7],
+}
+
+/// The columns' order is not the struct's: `gps_week` before `gps_tow_s`, as the exports
+/// have always been written.
+impl Describe for GnssPvt {
+    const FIELDS: &'static [Field<Self>] = &[
+        field!(header).header(),
+        field!(pos_ecef_m).xyz("m", Frame::Ecef),
+        field!(vel_ecef_mps).xyz("mps", Frame::Ecef),
+        field!(pos_cov_ecef_m2).elements(UPPER_3X3, "m2", Frame::Ecef),
+        field!(vel_cov_ecef_m2ps2).elements(UPPER_3X3, "m2ps2", Frame::Ecef),
+        field!(clock_bias_s).unit("s"),
+        field!(clock_drift_s_per_s).unit("s_per_s"),
+        field!(clock_bias_var_s2).unit("s2"),
+        field!(clock_drift_var_s2_per_s2).unit("s2_per_s2"),
+        field!(gps_week),
+        field!(gps_tow_s).unit("s"),
+        field!(flags),
+        field!(pdop),
+        field!(hdop),
+        field!(vdop),
+        field!(sats_used),
+        field!(sats_tracked),
+        field!(fix_type).codes(&fix_type::TABLE),
+        field!(reserved).reserved(),
+    ];
 }
 
 /// Most satellites one [`GnssObservables`] message carries.
@@ -303,6 +363,22 @@ pub struct Aiding {
     pub reserved: u32,
 }
 
+impl Describe for Aiding {
+    const FIELDS: &'static [Field<Self>] = &[
+        field!(header).header(),
+        field!(imu_seq),
+        field!(imu_t_pub_mono_ns).unit("ns"),
+        field!(pos_ecef_m).xyz("m", Frame::Ecef),
+        field!(vel_ecef_mps).xyz("mps", Frame::Ecef),
+        field!(acc_ecef_mps2).xyz("mps2", Frame::Ecef),
+        field!(jerk_ecef_mps3).xyz("mps3", Frame::Ecef),
+        field!(pos_var_ecef_m2).xyz("m2", Frame::Ecef),
+        field!(vel_var_ecef_m2ps2).xyz("m2ps2", Frame::Ecef),
+        field!(flags),
+        field!(reserved).reserved(),
+    ];
+}
+
 // ---------------------------------------------------------------------------------------
 // Navigation solution
 // ---------------------------------------------------------------------------------------
@@ -321,17 +397,22 @@ pub mod nav_mode {
     /// must treat it as "not integrated".
     pub const ALIGNING: u32 = 4;
 
-    /// The mode's name, as every display and file writes it (`unknown` for a value this
-    /// version does not know).
+    /// The modes' names, as every display and file writes them (`unknown` for a value
+    /// this version does not know).
+    pub const TABLE: super::CodeTable = super::CodeTable {
+        codes: &[
+            (INITIALISING, "initialising"),
+            (FREE_INERTIAL, "free-inertial"),
+            (INTEGRATED, "integrated"),
+            (GNSS_OUTAGE, "gnss-outage"),
+            (ALIGNING, "aligning"),
+        ],
+        unknown: "unknown",
+    };
+
+    /// The mode's name ([`TABLE`]).
     pub fn name(mode: u32) -> &'static str {
-        match mode {
-            INITIALISING => "initialising",
-            FREE_INERTIAL => "free-inertial",
-            INTEGRATED => "integrated",
-            GNSS_OUTAGE => "gnss-outage",
-            ALIGNING => "aligning",
-            _ => "unknown",
-        }
+        TABLE.name(mode)
     }
 }
 
@@ -360,6 +441,23 @@ pub struct NavSolution {
     pub reserved: u32,
 }
 
+impl Describe for NavSolution {
+    const FIELDS: &'static [Field<Self>] = &[
+        field!(header).header(),
+        field!(imu_seq),
+        field!(pos_ecef_m).xyz("m", Frame::Ecef),
+        field!(vel_ecef_mps).xyz("mps", Frame::Ecef),
+        field!(q_body_to_ecef).elements(WXYZ, "", Frame::Ecef),
+        field!(pos_var_ecef_m2).xyz("m2", Frame::Ecef),
+        field!(vel_var_ecef_m2ps2).xyz("m2ps2", Frame::Ecef),
+        field!(att_var_ecef_rad2).xyz("rad2", Frame::Ecef),
+        field!(gyro_bias_body_radps).xyz("radps", Frame::Body),
+        field!(accel_bias_body_mps2).xyz("mps2", Frame::Body),
+        field!(mode).codes_named(&nav_mode::TABLE),
+        field!(reserved).reserved(),
+    ];
+}
+
 // ---------------------------------------------------------------------------------------
 // Health and progress
 // ---------------------------------------------------------------------------------------
@@ -373,17 +471,22 @@ pub mod health_state {
     pub const STOPPING: u32 = 3;
     pub const FAILED: u32 = 4;
 
-    /// The state's name, as every display writes it (`unknown` for a value this version
-    /// does not know).
+    /// The states' names, as every display writes them (`unknown` for a value this
+    /// version does not know).
+    pub const TABLE: super::CodeTable = super::CodeTable {
+        codes: &[
+            (STARTING, "starting"),
+            (RUNNING, "running"),
+            (DEGRADED, "degraded"),
+            (STOPPING, "stopping"),
+            (FAILED, "failed"),
+        ],
+        unknown: "unknown",
+    };
+
+    /// The state's name ([`TABLE`]).
     pub fn name(state: u32) -> &'static str {
-        match state {
-            STARTING => "starting",
-            RUNNING => "running",
-            DEGRADED => "degraded",
-            STOPPING => "stopping",
-            FAILED => "failed",
-            _ => "unknown",
-        }
+        TABLE.name(state)
     }
 }
 
@@ -442,6 +545,22 @@ pub struct Health {
     pub max_rss_kb: u64,
 }
 
+impl Describe for Health {
+    const FIELDS: &'static [Field<Self>] = &[
+        field!(header).header(),
+        field!(state).codes(&health_state::TABLE),
+        field!(conditions),
+        field!(inputs_received),
+        field!(inputs_rejected),
+        field!(input_seq_gaps),
+        field!(inputs_late),
+        field!(outputs_published),
+        field!(deadline_misses),
+        field!(cpu_s).unit("s"),
+        field!(max_rss_kb).unit("kb"),
+    ];
+}
+
 // ---------------------------------------------------------------------------------------
 // Tracking receiver: per-channel status and events
 // ---------------------------------------------------------------------------------------
@@ -454,17 +573,22 @@ pub mod channel_state {
     pub const TRACKING_AIDED: u8 = 3;
     pub const LOST: u8 = 4;
 
-    /// The state's name, as every display writes it (`unknown` for a value this version
-    /// does not know).
+    /// The states' names, as every display writes them (`unknown` for a value this
+    /// version does not know).
+    pub const TABLE: super::CodeTable = super::CodeTable {
+        codes: &[
+            (ACQUISITION as u32, "acquisition"),
+            (PULL_IN as u32, "pull-in"),
+            (TRACKING_UNAIDED as u32, "tracking-unaided"),
+            (TRACKING_AIDED as u32, "tracking-aided"),
+            (LOST as u32, "lost"),
+        ],
+        unknown: "unknown",
+    };
+
+    /// The state's name ([`TABLE`]).
     pub fn name(state: u8) -> &'static str {
-        match state {
-            ACQUISITION => "acquisition",
-            PULL_IN => "pull-in",
-            TRACKING_UNAIDED => "tracking-unaided",
-            TRACKING_AIDED => "tracking-aided",
-            LOST => "lost",
-            _ => "unknown",
-        }
+        TABLE.name(state.into())
     }
 }
 
@@ -512,6 +636,25 @@ pub struct ChannelStatus {
     pub aiding_age_s: f64,
 }
 
+/// The columns' order is not the struct's: `channel` before `state` and `flags`, as the
+/// exports have always been written.
+impl Describe for ChannelStatus {
+    const FIELDS: &'static [Field<Self>] = &[
+        field!(header).header(),
+        field!(system, prn),
+        field!(channel),
+        field!(state).codes(&channel_state::TABLE),
+        field!(flags),
+        field!(cn0_est_dbhz).unit("dbhz"),
+        field!(pll_bw_hz).unit("hz"),
+        field!(dll_bw_hz).unit("hz"),
+        field!(phase_residual_cyc).unit("cyc"),
+        field!(phase_lock_indicator),
+        field!(doppler_hz).unit("hz"),
+        field!(aiding_age_s).unit("s"),
+    ];
+}
+
 /// [`TrackingEvent::kind`] values.
 pub mod tracking_event_kind {
     /// A search found the signal; pull-in starts (`duration_s`: the search's time).
@@ -530,6 +673,19 @@ pub mod tracking_event_kind {
     /// more; `duration_s` carries the signed size in cycles). Only simulated receivers emit
     /// it; experiments (J/S sweeps) count it as the tracking oracle's slip criterion.
     pub const TRUTH_SLIP: u8 = 6;
+
+    /// The kinds' names.
+    pub const TABLE: super::CodeTable = super::CodeTable {
+        codes: &[
+            (ACQUIRED as u32, "acquired"),
+            (TRACKING_STARTED as u32, "tracking_started"),
+            (LOSS_OF_LOCK as u32, "loss_of_lock"),
+            (AIDING_ENGAGED as u32, "aiding_engaged"),
+            (AIDING_DROPPED as u32, "aiding_dropped"),
+            (TRUTH_SLIP as u32, "truth_slip"),
+        ],
+        unknown: "unknown",
+    };
 }
 
 /// [`TrackingEvent::reason`] values for a loss of lock.
@@ -540,22 +696,40 @@ pub mod loss_reason {
     pub const PULL_IN_TIMEOUT: u8 = 4;
     pub const OVERLAY_SYNC_FAILED: u8 = 5;
 
-    /// The code's name, as every display and file writes it (`other` for a code this
+    /// The codes' names, as every display and file writes them (`other` for a code this
     /// version does not know).
+    pub const TABLE: super::CodeTable = super::CodeTable {
+        codes: &[
+            (LOW_CN0 as u32, "low_cn0"),
+            (PHASE_LOCK as u32, "phase_lock"),
+            (CODE_LOCK as u32, "code_lock"),
+            (PULL_IN_TIMEOUT as u32, "pull_in_timeout"),
+            (OVERLAY_SYNC_FAILED as u32, "overlay_sync_failed"),
+        ],
+        unknown: "other",
+    };
+
+    /// The code's name ([`TABLE`]).
     pub fn name(code: u8) -> &'static str {
-        match code {
-            LOW_CN0 => "low_cn0",
-            PHASE_LOCK => "phase_lock",
-            CODE_LOCK => "code_lock",
-            PULL_IN_TIMEOUT => "pull_in_timeout",
-            OVERLAY_SYNC_FAILED => "overlay_sync_failed",
-            _ => "other",
-        }
+        TABLE.name(code.into())
     }
 }
 
-/// A satellite's wire identity (system letter `b'G'`, `b'R'`, ... and number) as every
-/// display and file writes it: `G05`, `R12`.
+/// The satellite systems' codes on the wire (`system` of [`ChannelStatus`],
+/// [`TrackingEvent`], [`SatObservation`]): the RINEX system letter.
+pub mod sat_system {
+    pub const GPS: u8 = b'G';
+    pub const GLONASS: u8 = b'R';
+
+    /// The systems' names.
+    pub const TABLE: super::CodeTable = super::CodeTable {
+        codes: &[(GPS as u32, "gps"), (GLONASS as u32, "glonass")],
+        unknown: "unknown",
+    };
+}
+
+/// A satellite's wire identity (system letter [`sat_system`] and number) as every display
+/// and file writes it: `G05`, `R12`.
 pub fn sat_label(system: u8, prn: u8) -> String {
     format!("{}{prn:02}", char::from(system))
 }
@@ -565,6 +739,16 @@ pub mod aiding_drop_reason {
     pub const MISSING: u8 = 1;
     pub const STALE: u8 = 2;
     pub const FLAGGED_BAD: u8 = 3;
+
+    /// The codes' names (`other` for a code this version does not know).
+    pub const TABLE: super::CodeTable = super::CodeTable {
+        codes: &[
+            (MISSING as u32, "missing"),
+            (STALE as u32, "stale"),
+            (FLAGGED_BAD as u32, "flagged_bad"),
+        ],
+        unknown: "other",
+    };
 }
 
 /// [`TrackingEvent::search`] values (acquisitions).
@@ -572,6 +756,16 @@ pub mod search_kind {
     pub const NONE: u8 = 0;
     pub const COLD: u8 = 1;
     pub const REACQUISITION: u8 = 2;
+
+    /// The values' names.
+    pub const TABLE: super::CodeTable = super::CodeTable {
+        codes: &[
+            (NONE as u32, "none"),
+            (COLD as u32, "cold"),
+            (REACQUISITION as u32, "reacquisition"),
+        ],
+        unknown: "unknown",
+    };
 }
 
 /// A typed event of one tracking channel (gnss-receiver), at the end of the correlation
@@ -597,6 +791,20 @@ pub struct TrackingEvent {
     pub duration_s: f64,
 }
 
+impl Describe for TrackingEvent {
+    const FIELDS: &'static [Field<Self>] = &[
+        field!(header).header(),
+        field!(system, prn),
+        field!(kind).codes(&tracking_event_kind::TABLE),
+        // A loss_reason or an aiding_drop_reason, by the kind.
+        field!(reason),
+        field!(search).codes(&search_kind::TABLE),
+        field!(reserved).reserved(),
+        field!(cn0_est_dbhz).unit("dbhz"),
+        field!(duration_s).unit("s"),
+    ];
+}
+
 /// A progress watermark: the publisher has completed everything with a time of validity
 /// `<= completed_through_ns` (and will publish nothing older). `u64::MAX` means the
 /// publisher's stream has ended. Used for lockstep synchronisation and flow control.
@@ -611,6 +819,15 @@ pub struct Progress {
     /// 1 when the publisher has also consumed all of its inputs and is about to exit; its
     /// producers may then stop (a producer never exits while a consumer still reads).
     pub inputs_drained: u32,
+}
+
+impl Describe for Progress {
+    const FIELDS: &'static [Field<Self>] = &[
+        field!(header).header(),
+        field!(completed_through_ns).unit("ns"),
+        field!(outputs_complete),
+        field!(inputs_drained),
+    ];
 }
 
 impl Progress {
