@@ -1,10 +1,14 @@
-//! `navbox export`: recordings (postcard) back to CSV, one file per recording, through `csv`
-//! row structs whose field names carry frame and unit as on the wire (vectors flattened to
-//! `<name>_<axis>_<unit>`); or all of a run's recordings to one MCAP file
-//! ([`export_mcap`]: JSON messages with a JSON Schema per type, the same rows) that Foxglove
-//! and PlotJuggler open.
+//! `navbox export`: recordings (postcard) back to CSV, one file per recording, its columns
+//! those of the message's description in the protocol crate (`navbox_protocol::describe`:
+//! names carrying frame and unit as on the wire, vectors flattened to
+//! `<name>_<axis>_<unit>`); or all of a run's recordings to one MCAP file ([`export_mcap`]:
+//! JSON messages with a JSON Schema per type, the same columns) that Foxglove and
+//! PlotJuggler open.
 
 use navbox_common::fsutil::{AtomicFile, FileError};
+use navbox_protocol::describe::{
+    Describe, Kind, Value as DValue, column_names, columns, values_into,
+};
 use navbox_protocol::{
     Aiding, ChannelStatus, GnssPvt, Health, ImuSample, Message, NavSolution, Progress,
     TrackingEvent,
@@ -46,466 +50,10 @@ pub enum ExportFormat {
     Mcap,
 }
 
-/// A message type with a flat CSV row struct. (`csv` cannot write nested structs, so the
-/// header columns are spelled out in each row.)
-trait CsvRow: Message {
-    type Row: Serialize;
-    fn row(&self) -> Self::Row;
-}
-
-macro_rules! header_fields {
-    ($h:expr) => {{
-        let h: &navbox_protocol::Header = $h;
-        (
-            h.seq,
-            h.t_valid_ns,
-            h.t_pub_mono_ns,
-            h.source_id,
-            h.seq_epoch,
-        )
-    }};
-}
-
-#[derive(Serialize)]
-struct ImuRow {
-    seq: u64,
-    t_valid_ns: u64,
-    t_pub_mono_ns: u64,
-    source_id: u32,
-    seq_epoch: u32,
-    delta_angle_body_x_rad: f64,
-    delta_angle_body_y_rad: f64,
-    delta_angle_body_z_rad: f64,
-    delta_velocity_body_x_mps: f64,
-    delta_velocity_body_y_mps: f64,
-    delta_velocity_body_z_mps: f64,
-    interval_ns: u64,
-    flags: u32,
-}
-
-impl CsvRow for ImuSample {
-    type Row = ImuRow;
-    fn row(&self) -> ImuRow {
-        let (seq, t_valid_ns, t_pub_mono_ns, source_id, seq_epoch) = header_fields!(&self.header);
-        let [ax, ay, az] = self.delta_angle_body_rad;
-        let [vx, vy, vz] = self.delta_velocity_body_mps;
-        ImuRow {
-            seq,
-            t_valid_ns,
-            t_pub_mono_ns,
-            source_id,
-            seq_epoch,
-            delta_angle_body_x_rad: ax,
-            delta_angle_body_y_rad: ay,
-            delta_angle_body_z_rad: az,
-            delta_velocity_body_x_mps: vx,
-            delta_velocity_body_y_mps: vy,
-            delta_velocity_body_z_mps: vz,
-            interval_ns: self.interval_ns,
-            flags: self.flags,
-        }
-    }
-}
-
-#[derive(Serialize)]
-struct GnssPvtRow {
-    seq: u64,
-    t_valid_ns: u64,
-    t_pub_mono_ns: u64,
-    source_id: u32,
-    seq_epoch: u32,
-    pos_ecef_x_m: f64,
-    pos_ecef_y_m: f64,
-    pos_ecef_z_m: f64,
-    vel_ecef_x_mps: f64,
-    vel_ecef_y_mps: f64,
-    vel_ecef_z_mps: f64,
-    pos_cov_ecef_xx_m2: f64,
-    pos_cov_ecef_xy_m2: f64,
-    pos_cov_ecef_xz_m2: f64,
-    pos_cov_ecef_yy_m2: f64,
-    pos_cov_ecef_yz_m2: f64,
-    pos_cov_ecef_zz_m2: f64,
-    vel_cov_ecef_xx_m2ps2: f64,
-    vel_cov_ecef_xy_m2ps2: f64,
-    vel_cov_ecef_xz_m2ps2: f64,
-    vel_cov_ecef_yy_m2ps2: f64,
-    vel_cov_ecef_yz_m2ps2: f64,
-    vel_cov_ecef_zz_m2ps2: f64,
-    clock_bias_s: f64,
-    clock_drift_s_per_s: f64,
-    clock_bias_var_s2: f64,
-    clock_drift_var_s2_per_s2: f64,
-    gps_week: u32,
-    gps_tow_s: f64,
-    flags: u32,
-    pdop: f32,
-    hdop: f32,
-    vdop: f32,
-    sats_used: u16,
-    sats_tracked: u16,
-    fix_type: u8,
-}
-
-impl CsvRow for GnssPvt {
-    type Row = GnssPvtRow;
-    fn row(&self) -> GnssPvtRow {
-        let (seq, t_valid_ns, t_pub_mono_ns, source_id, seq_epoch) = header_fields!(&self.header);
-        let p = self.pos_cov_ecef_m2;
-        let v = self.vel_cov_ecef_m2ps2;
-        GnssPvtRow {
-            seq,
-            t_valid_ns,
-            t_pub_mono_ns,
-            source_id,
-            seq_epoch,
-            pos_ecef_x_m: self.pos_ecef_m[0],
-            pos_ecef_y_m: self.pos_ecef_m[1],
-            pos_ecef_z_m: self.pos_ecef_m[2],
-            vel_ecef_x_mps: self.vel_ecef_mps[0],
-            vel_ecef_y_mps: self.vel_ecef_mps[1],
-            vel_ecef_z_mps: self.vel_ecef_mps[2],
-            pos_cov_ecef_xx_m2: p[0],
-            pos_cov_ecef_xy_m2: p[1],
-            pos_cov_ecef_xz_m2: p[2],
-            pos_cov_ecef_yy_m2: p[4],
-            pos_cov_ecef_yz_m2: p[5],
-            pos_cov_ecef_zz_m2: p[8],
-            vel_cov_ecef_xx_m2ps2: v[0],
-            vel_cov_ecef_xy_m2ps2: v[1],
-            vel_cov_ecef_xz_m2ps2: v[2],
-            vel_cov_ecef_yy_m2ps2: v[4],
-            vel_cov_ecef_yz_m2ps2: v[5],
-            vel_cov_ecef_zz_m2ps2: v[8],
-            clock_bias_s: self.clock_bias_s,
-            clock_drift_s_per_s: self.clock_drift_s_per_s,
-            clock_bias_var_s2: self.clock_bias_var_s2,
-            clock_drift_var_s2_per_s2: self.clock_drift_var_s2_per_s2,
-            gps_week: self.gps_week,
-            gps_tow_s: self.gps_tow_s,
-            flags: self.flags,
-            pdop: self.pdop,
-            hdop: self.hdop,
-            vdop: self.vdop,
-            sats_used: self.sats_used,
-            sats_tracked: self.sats_tracked,
-            fix_type: self.fix_type,
-        }
-    }
-}
-
-#[derive(Serialize)]
-struct AidingRow {
-    seq: u64,
-    t_valid_ns: u64,
-    t_pub_mono_ns: u64,
-    source_id: u32,
-    seq_epoch: u32,
-    imu_seq: u64,
-    imu_t_pub_mono_ns: u64,
-    pos_ecef_x_m: f64,
-    pos_ecef_y_m: f64,
-    pos_ecef_z_m: f64,
-    vel_ecef_x_mps: f64,
-    vel_ecef_y_mps: f64,
-    vel_ecef_z_mps: f64,
-    acc_ecef_x_mps2: f64,
-    acc_ecef_y_mps2: f64,
-    acc_ecef_z_mps2: f64,
-    jerk_ecef_x_mps3: f64,
-    jerk_ecef_y_mps3: f64,
-    jerk_ecef_z_mps3: f64,
-    pos_var_ecef_x_m2: f64,
-    pos_var_ecef_y_m2: f64,
-    pos_var_ecef_z_m2: f64,
-    vel_var_ecef_x_m2ps2: f64,
-    vel_var_ecef_y_m2ps2: f64,
-    vel_var_ecef_z_m2ps2: f64,
-    flags: u32,
-}
-
-impl CsvRow for Aiding {
-    type Row = AidingRow;
-    fn row(&self) -> AidingRow {
-        let (seq, t_valid_ns, t_pub_mono_ns, source_id, seq_epoch) = header_fields!(&self.header);
-        let [px, py, pz] = self.pos_ecef_m;
-        let [vx, vy, vz] = self.vel_ecef_mps;
-        let [ax, ay, az] = self.acc_ecef_mps2;
-        let [jx, jy, jz] = self.jerk_ecef_mps3;
-        let [pvx, pvy, pvz] = self.pos_var_ecef_m2;
-        let [vvx, vvy, vvz] = self.vel_var_ecef_m2ps2;
-        AidingRow {
-            seq,
-            t_valid_ns,
-            t_pub_mono_ns,
-            source_id,
-            seq_epoch,
-            imu_seq: self.imu_seq,
-            imu_t_pub_mono_ns: self.imu_t_pub_mono_ns,
-            pos_ecef_x_m: px,
-            pos_ecef_y_m: py,
-            pos_ecef_z_m: pz,
-            vel_ecef_x_mps: vx,
-            vel_ecef_y_mps: vy,
-            vel_ecef_z_mps: vz,
-            acc_ecef_x_mps2: ax,
-            acc_ecef_y_mps2: ay,
-            acc_ecef_z_mps2: az,
-            jerk_ecef_x_mps3: jx,
-            jerk_ecef_y_mps3: jy,
-            jerk_ecef_z_mps3: jz,
-            pos_var_ecef_x_m2: pvx,
-            pos_var_ecef_y_m2: pvy,
-            pos_var_ecef_z_m2: pvz,
-            vel_var_ecef_x_m2ps2: vvx,
-            vel_var_ecef_y_m2ps2: vvy,
-            vel_var_ecef_z_m2ps2: vvz,
-            flags: self.flags,
-        }
-    }
-}
-
-#[derive(Serialize)]
-struct NavSolutionRow {
-    seq: u64,
-    t_valid_ns: u64,
-    t_pub_mono_ns: u64,
-    source_id: u32,
-    seq_epoch: u32,
-    imu_seq: u64,
-    pos_ecef_x_m: f64,
-    pos_ecef_y_m: f64,
-    pos_ecef_z_m: f64,
-    vel_ecef_x_mps: f64,
-    vel_ecef_y_mps: f64,
-    vel_ecef_z_mps: f64,
-    q_body_to_ecef_w: f64,
-    q_body_to_ecef_x: f64,
-    q_body_to_ecef_y: f64,
-    q_body_to_ecef_z: f64,
-    pos_var_ecef_x_m2: f64,
-    pos_var_ecef_y_m2: f64,
-    pos_var_ecef_z_m2: f64,
-    vel_var_ecef_x_m2ps2: f64,
-    vel_var_ecef_y_m2ps2: f64,
-    vel_var_ecef_z_m2ps2: f64,
-    att_var_ecef_x_rad2: f64,
-    att_var_ecef_y_rad2: f64,
-    att_var_ecef_z_rad2: f64,
-    gyro_bias_body_x_radps: f64,
-    gyro_bias_body_y_radps: f64,
-    gyro_bias_body_z_radps: f64,
-    accel_bias_body_x_mps2: f64,
-    accel_bias_body_y_mps2: f64,
-    accel_bias_body_z_mps2: f64,
-    mode: u32,
-    /// `navbox_protocol::nav_mode::name` of `mode`.
-    mode_name: &'static str,
-}
-
-impl CsvRow for NavSolution {
-    type Row = NavSolutionRow;
-    fn row(&self) -> NavSolutionRow {
-        let (seq, t_valid_ns, t_pub_mono_ns, source_id, seq_epoch) = header_fields!(&self.header);
-        let [px, py, pz] = self.pos_ecef_m;
-        let [vx, vy, vz] = self.vel_ecef_mps;
-        let [qw, qx, qy, qz] = self.q_body_to_ecef;
-        let [pvx, pvy, pvz] = self.pos_var_ecef_m2;
-        let [vvx, vvy, vvz] = self.vel_var_ecef_m2ps2;
-        let [avx, avy, avz] = self.att_var_ecef_rad2;
-        let [gx, gy, gz] = self.gyro_bias_body_radps;
-        let [bx, by, bz] = self.accel_bias_body_mps2;
-        NavSolutionRow {
-            seq,
-            t_valid_ns,
-            t_pub_mono_ns,
-            source_id,
-            seq_epoch,
-            imu_seq: self.imu_seq,
-            pos_ecef_x_m: px,
-            pos_ecef_y_m: py,
-            pos_ecef_z_m: pz,
-            vel_ecef_x_mps: vx,
-            vel_ecef_y_mps: vy,
-            vel_ecef_z_mps: vz,
-            q_body_to_ecef_w: qw,
-            q_body_to_ecef_x: qx,
-            q_body_to_ecef_y: qy,
-            q_body_to_ecef_z: qz,
-            pos_var_ecef_x_m2: pvx,
-            pos_var_ecef_y_m2: pvy,
-            pos_var_ecef_z_m2: pvz,
-            vel_var_ecef_x_m2ps2: vvx,
-            vel_var_ecef_y_m2ps2: vvy,
-            vel_var_ecef_z_m2ps2: vvz,
-            att_var_ecef_x_rad2: avx,
-            att_var_ecef_y_rad2: avy,
-            att_var_ecef_z_rad2: avz,
-            gyro_bias_body_x_radps: gx,
-            gyro_bias_body_y_radps: gy,
-            gyro_bias_body_z_radps: gz,
-            accel_bias_body_x_mps2: bx,
-            accel_bias_body_y_mps2: by,
-            accel_bias_body_z_mps2: bz,
-            mode: self.mode,
-            mode_name: navbox_protocol::nav_mode::name(self.mode),
-        }
-    }
-}
-
-#[derive(Serialize)]
-struct HealthRow {
-    seq: u64,
-    t_valid_ns: u64,
-    t_pub_mono_ns: u64,
-    source_id: u32,
-    seq_epoch: u32,
-    state: u32,
-    conditions: u32,
-    inputs_received: u64,
-    inputs_rejected: u64,
-    input_seq_gaps: u64,
-    inputs_late: u64,
-    outputs_published: u64,
-    deadline_misses: u64,
-    cpu_s: f64,
-    max_rss_kb: u64,
-}
-
-impl CsvRow for Health {
-    type Row = HealthRow;
-    fn row(&self) -> HealthRow {
-        let (seq, t_valid_ns, t_pub_mono_ns, source_id, seq_epoch) = header_fields!(&self.header);
-        HealthRow {
-            seq,
-            t_valid_ns,
-            t_pub_mono_ns,
-            source_id,
-            seq_epoch,
-            state: self.state,
-            conditions: self.conditions,
-            inputs_received: self.inputs_received,
-            inputs_rejected: self.inputs_rejected,
-            input_seq_gaps: self.input_seq_gaps,
-            inputs_late: self.inputs_late,
-            outputs_published: self.outputs_published,
-            deadline_misses: self.deadline_misses,
-            cpu_s: self.cpu_s,
-            max_rss_kb: self.max_rss_kb,
-        }
-    }
-}
-
-#[derive(Serialize)]
-struct ChannelStatusRow {
-    seq: u64,
-    t_valid_ns: u64,
-    t_pub_mono_ns: u64,
-    source_id: u32,
-    seq_epoch: u32,
-    sat: String,
-    channel: u32,
-    state: u8,
-    flags: u8,
-    cn0_est_dbhz: f64,
-    pll_bw_hz: f64,
-    dll_bw_hz: f64,
-    phase_residual_cyc: f64,
-    phase_lock_indicator: f64,
-    doppler_hz: f64,
-    aiding_age_s: f64,
-}
-
-impl CsvRow for ChannelStatus {
-    type Row = ChannelStatusRow;
-    fn row(&self) -> ChannelStatusRow {
-        let (seq, t_valid_ns, t_pub_mono_ns, source_id, seq_epoch) = header_fields!(&self.header);
-        ChannelStatusRow {
-            seq,
-            t_valid_ns,
-            t_pub_mono_ns,
-            source_id,
-            seq_epoch,
-            sat: navbox_protocol::sat_label(self.system, self.prn),
-            channel: self.channel,
-            state: self.state,
-            flags: self.flags,
-            cn0_est_dbhz: self.cn0_est_dbhz,
-            pll_bw_hz: self.pll_bw_hz,
-            dll_bw_hz: self.dll_bw_hz,
-            phase_residual_cyc: self.phase_residual_cyc,
-            phase_lock_indicator: self.phase_lock_indicator,
-            doppler_hz: self.doppler_hz,
-            aiding_age_s: self.aiding_age_s,
-        }
-    }
-}
-
-#[derive(Serialize)]
-struct TrackingEventRow {
-    seq: u64,
-    t_valid_ns: u64,
-    t_pub_mono_ns: u64,
-    source_id: u32,
-    seq_epoch: u32,
-    sat: String,
-    kind: u8,
-    reason: u8,
-    search: u8,
-    cn0_est_dbhz: f64,
-    duration_s: f64,
-}
-
-impl CsvRow for TrackingEvent {
-    type Row = TrackingEventRow;
-    fn row(&self) -> TrackingEventRow {
-        let (seq, t_valid_ns, t_pub_mono_ns, source_id, seq_epoch) = header_fields!(&self.header);
-        TrackingEventRow {
-            seq,
-            t_valid_ns,
-            t_pub_mono_ns,
-            source_id,
-            seq_epoch,
-            sat: navbox_protocol::sat_label(self.system, self.prn),
-            kind: self.kind,
-            reason: self.reason,
-            search: self.search,
-            cn0_est_dbhz: self.cn0_est_dbhz,
-            duration_s: self.duration_s,
-        }
-    }
-}
-
-#[derive(Serialize)]
-struct ProgressRow {
-    seq: u64,
-    t_valid_ns: u64,
-    t_pub_mono_ns: u64,
-    source_id: u32,
-    seq_epoch: u32,
-    completed_through_ns: u64,
-    outputs_complete: u32,
-    inputs_drained: u32,
-}
-
-impl CsvRow for Progress {
-    type Row = ProgressRow;
-    fn row(&self) -> ProgressRow {
-        let (seq, t_valid_ns, t_pub_mono_ns, source_id, seq_epoch) = header_fields!(&self.header);
-        ProgressRow {
-            seq,
-            t_valid_ns,
-            t_pub_mono_ns,
-            source_id,
-            seq_epoch,
-            completed_through_ns: self.completed_through_ns,
-            outputs_complete: self.outputs_complete,
-            inputs_drained: self.inputs_drained,
-        }
-    }
-}
-
-fn write_csv<T: CsvRow>(src: &Path, dst: &Path) -> Result<usize, ExportError> {
+/// Write the CSV of the messages of `src` to `dst`: the columns of the message's description
+/// (`navbox_protocol::describe`), a header row and one row per message (none at all for an
+/// empty recording).
+fn write_csv<T: Message + Describe>(src: &Path, dst: &Path) -> Result<usize, ExportError> {
     let msgs: Vec<T> = read_recording(src)?;
     let csv_err = |source| ExportError::Csv {
         path: dst.to_path_buf(),
@@ -513,9 +61,17 @@ fn write_csv<T: CsvRow>(src: &Path, dst: &Path) -> Result<usize, ExportError> {
     };
     let mut file = AtomicFile::create(dst)?;
     {
-        let mut w = csv::Writer::from_writer(file.writer());
+        let mut w = csv::WriterBuilder::new()
+            .has_headers(false)
+            .from_writer(file.writer());
+        if !msgs.is_empty() {
+            w.write_record(column_names::<T>()).map_err(csv_err)?;
+        }
+        let mut row = Vec::new();
         for m in &msgs {
-            w.serialize(m.row()).map_err(csv_err)?;
+            row.clear();
+            values_into(m, &mut row);
+            w.serialize(&row[..]).map_err(csv_err)?;
         }
         w.flush().map_err(|e| csv_err(e.into()))?;
     }
@@ -583,34 +139,55 @@ pub fn export_dir(rec_dir: &Path, out_dir: &Path) -> Result<Vec<(PathBuf, usize)
     Ok(out)
 }
 
-/// The JSON Schema of a row type, generated from its serialised form (every field
-/// required, typed `integer`, `number`, `string` or `boolean` as it serialises). A number
-/// may also be `null`: JSON has no NaN or infinity, and serde_json writes a non-finite
-/// float (a NaN payload a fault put on the wire, say) as `null`.
-fn json_schema<T: CsvRow + Default>() -> serde_json::Value {
+/// The JSON Schema of a message type, from its description: every column required, typed
+/// `integer`, `number` or `string`. A number may also be `null`: JSON has no NaN or
+/// infinity, and serde_json writes a non-finite float (a NaN payload a fault put on the
+/// wire, say) as `null`.
+fn json_schema<T: Message + Describe>() -> serde_json::Value {
     use serde_json::{Map, Value, json};
-    let sample = serde_json::to_value(T::default().row()).unwrap_or_default();
     let mut props = Map::new();
-    let mut required = Vec::new();
-    if let Value::Object(fields) = sample {
-        for (k, v) in fields {
-            let ty = match v {
-                Value::Number(n) if n.is_f64() => json!(["number", "null"]),
-                Value::Number(_) => json!("integer"),
-                Value::String(_) => json!("string"),
-                Value::Bool(_) => json!("boolean"),
-                _ => json!("null"),
-            };
-            props.insert(k.clone(), json!({ "type": ty }));
-            required.push(Value::String(k));
-        }
+    for c in columns::<T>() {
+        let ty = match c.kind {
+            Kind::Number => json!(["number", "null"]),
+            Kind::Integer => json!("integer"),
+            Kind::Text => json!("string"),
+        };
+        props.insert(c.name, json!({ "type": ty }));
     }
+    let required: Vec<Value> = props.keys().cloned().map(Value::String).collect();
     json!({
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": T::TYPE_NAME,
         "type": "object",
         "properties": props,
         "required": required,
+    })
+}
+
+/// A message as a JSON object: its columns and values (serialised as a map, in column order).
+struct JsonRow<'a> {
+    columns: &'a [String],
+    values: &'a [DValue],
+}
+
+impl Serialize for JsonRow<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let mut m = s.serialize_map(Some(self.columns.len()))?;
+        for (c, v) in self.columns.iter().zip(self.values) {
+            m.serialize_entry(c, v)?;
+        }
+        m.end()
+    }
+}
+
+/// The JSON message of `m` (`columns`: its type's [`column_names`]).
+fn json_of<T: Describe>(m: &T, columns: &[String]) -> Result<Vec<u8>, serde_json::Error> {
+    let mut values = Vec::with_capacity(columns.len());
+    values_into(m, &mut values);
+    serde_json::to_vec(&JsonRow {
+        columns,
+        values: &values,
     })
 }
 
@@ -623,17 +200,20 @@ trait McapStream {
     fn schema(&self) -> serde_json::Value;
 }
 
-struct Loaded<T: CsvRow>(Vec<T>);
+struct Loaded<T> {
+    msgs: Vec<T>,
+    columns: Vec<String>,
+}
 
-impl<T: CsvRow + Default> McapStream for Loaded<T> {
+impl<T: Message + Describe> McapStream for Loaded<T> {
     fn len(&self) -> usize {
-        self.0.len()
+        self.msgs.len()
     }
     fn header(&self, i: usize) -> &navbox_protocol::Header {
-        self.0[i].header()
+        self.msgs[i].header()
     }
     fn json(&self, i: usize) -> Result<Vec<u8>, serde_json::Error> {
-        serde_json::to_vec(&self.0[i].row())
+        json_of(&self.msgs[i], &self.columns)
     }
     fn type_name(&self) -> &'static str {
         T::TYPE_NAME
@@ -643,8 +223,11 @@ impl<T: CsvRow + Default> McapStream for Loaded<T> {
     }
 }
 
-fn load<T: CsvRow + Default + 'static>(path: &Path) -> Result<Box<dyn McapStream>, ExportError> {
-    Ok(Box::new(Loaded::<T>(read_recording(path)?)))
+fn load<T: Message + Describe>(path: &Path) -> Result<Box<dyn McapStream>, ExportError> {
+    Ok(Box::new(Loaded::<T> {
+        msgs: read_recording(path)?,
+        columns: column_names::<T>(),
+    }))
 }
 
 /// Per channel of an MCAP export: topic and messages written.
@@ -721,8 +304,9 @@ fn run_metadata(rec_dir: &Path) -> std::collections::BTreeMap<String, String> {
 
 /// Export every `*.nbrec` in `rec_dir` to one MCAP file `out`: one channel per recording
 /// (topic [`mcap_topic`]), JSON messages (the CSV row of each message: the same flat,
-/// unit-suffixed fields) described by a JSON Schema per message type generated from that
-/// row type, so the CSV and MCAP exports cannot drift apart. Foxglove and PlotJuggler read
+/// unit-suffixed columns) described by a JSON Schema per message type, both generated from
+/// the message's description, so the CSV and MCAP exports cannot drift apart. Foxglove and
+/// PlotJuggler read
 /// JSON + JSON Schema without generated code or a schema compiler, and every field plots
 /// by name.
 ///
@@ -1037,6 +621,214 @@ mod tests {
         assert_eq!(
             schema["properties"]["cpu_s"]["type"],
             serde_json::json!(["number", "null"])
+        );
+    }
+
+    /// A message of type `T` with every field set to its own non-default value: the message
+    /// (as serde sees it, nested) with each number replaced by a distinct one.
+    fn every_field_set<T: Message>() -> T {
+        fn fill(v: &mut serde_json::Value, k: &mut u64) {
+            use serde_json::Value;
+            match v {
+                Value::Number(n) => {
+                    *k += 1;
+                    *v = if n.is_f64() {
+                        serde_json::json!(*k as f64 + 0.25)
+                    } else {
+                        serde_json::json!(*k % 200 + 33)
+                    };
+                }
+                Value::Array(a) => a.iter_mut().for_each(|x| fill(x, k)),
+                Value::Object(o) => o.values_mut().for_each(|x| fill(x, k)),
+                _ => {}
+            }
+        }
+        let mut v = serde_json::to_value(T::default()).unwrap();
+        let mut k = 0;
+        fill(&mut v, &mut k);
+        serde_json::from_value(v).unwrap()
+    }
+
+    /// One exported type: its recording of one message with every field set, exported to CSV
+    /// and MCAP; the CSV header, the MCAP schema's properties and the JSON message's keys are
+    /// all the description's columns, and the CSV and JSON values agree column by column. A
+    /// field added to a message (and to its description, which the protocol's tests demand)
+    /// is thereby in both exports, equal.
+    fn csv_and_mcap_agree_with_the_description<T: Message + Describe>(
+        dir: &Path,
+        key: &str,
+    ) -> usize {
+        let rec = dir.join(key);
+        let mut r = Recorder::for_type::<T>(&rec, key).unwrap();
+        let m = every_field_set::<T>();
+        r.write(&m).unwrap();
+        r.finish().unwrap();
+        let cols = column_names::<T>();
+
+        let out = export_dir(&rec, &rec.join("csv")).unwrap();
+        let text = std::fs::read_to_string(&out[0].0).unwrap();
+        let mut rd = csv::Reader::from_reader(text.as_bytes());
+        let header: Vec<String> = rd.headers().unwrap().iter().map(String::from).collect();
+        assert_eq!(header, cols, "{key}: CSV header");
+        let rows: Vec<csv::StringRecord> = rd.records().map(Result::unwrap).collect();
+        assert_eq!(rows.len(), 1);
+        assert_eq!(rows[0].len(), cols.len(), "{key}: CSV values");
+
+        let mcap = rec.join("run.mcap");
+        export_mcap(&rec, &mcap, &|_, _| {}).unwrap();
+        let bytes = std::fs::read(&mcap).unwrap();
+        let msgs: Vec<_> = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .map(Result::unwrap)
+            .collect();
+        assert_eq!(msgs.len(), 1);
+        let schema = msgs[0].channel.schema.as_ref().unwrap();
+        let schema: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
+        let mut props: Vec<&String> = schema["properties"].as_object().unwrap().keys().collect();
+        let mut sorted_cols: Vec<&String> = cols.iter().collect();
+        props.sort();
+        sorted_cols.sort();
+        assert_eq!(props, sorted_cols, "{key}: schema properties");
+        let json: serde_json::Map<String, serde_json::Value> =
+            serde_json::from_slice(&msgs[0].data).unwrap();
+        // In column order (serde_json's map may sort; the text keeps the order written).
+        let text = String::from_utf8_lossy(&msgs[0].data).to_string();
+        let mut at = 0;
+        for c in &cols {
+            let pos = text[at..].find(&format!("\"{c}\":")).map(|p| p + at);
+            assert!(
+                pos.is_some(),
+                "{key}: JSON column {c} missing or out of order"
+            );
+            at = pos.unwrap_or(at);
+        }
+        assert_eq!(json.len(), cols.len(), "{key}: JSON keys");
+        for (c, csv_value) in cols.iter().zip(rows[0].iter()) {
+            let j = &json[c];
+            let kind = schema["properties"][c]["type"].clone();
+            match j {
+                serde_json::Value::String(s) => {
+                    assert_eq!(kind, "string", "{key}.{c}");
+                    assert_eq!(s, csv_value, "{key}.{c}");
+                }
+                serde_json::Value::Number(n) if n.is_u64() && kind == "integer" => {
+                    assert_eq!(n.as_u64().unwrap().to_string(), csv_value, "{key}.{c}");
+                }
+                serde_json::Value::Number(n) => {
+                    assert_eq!(kind, serde_json::json!(["number", "null"]), "{key}.{c}");
+                    assert_eq!(n.as_f64(), csv_value.parse().ok(), "{key}.{c}");
+                }
+                other => panic!("{key}.{c}: {other}"),
+            }
+        }
+        // Every value is set: no column reads the default (0, or a default's label).
+        let default_row = {
+            let mut v = Vec::new();
+            values_into(&T::default(), &mut v);
+            v
+        };
+        let mut set = Vec::new();
+        values_into(&m, &mut set);
+        for ((c, d), v) in cols.iter().zip(&default_row).zip(&set) {
+            if !matches!(d, DValue::Name(_)) {
+                assert_ne!(d, v, "{key}.{c}: not set by the fixture");
+            }
+        }
+        cols.len()
+    }
+
+    #[test]
+    fn csv_and_mcap_are_the_description_for_every_exported_type() {
+        let tmp = tempfile::Builder::new()
+            .prefix("navbox-export-d-")
+            .tempdir()
+            .unwrap();
+        let d = tmp.path();
+        let n = [
+            csv_and_mcap_agree_with_the_description::<ImuSample>(d, "imu"),
+            csv_and_mcap_agree_with_the_description::<GnssPvt>(d, "gnss_pvt"),
+            csv_and_mcap_agree_with_the_description::<Aiding>(d, "aiding"),
+            csv_and_mcap_agree_with_the_description::<NavSolution>(d, "nav_solution"),
+            csv_and_mcap_agree_with_the_description::<Health>(d, "health_nav"),
+            csv_and_mcap_agree_with_the_description::<Progress>(d, "progress_nav"),
+            csv_and_mcap_agree_with_the_description::<ChannelStatus>(d, "gnss_tracking"),
+            csv_and_mcap_agree_with_the_description::<TrackingEvent>(d, "gnss_events"),
+        ];
+        assert!(n.iter().all(|&n| n > 5), "{n:?}");
+    }
+
+    /// The exports' headers as they have always been written (the CSV readers of other
+    /// tools depend on them): a change to a description that renames, drops or reorders a
+    /// column fails here, and is then a format change to make on purpose.
+    #[test]
+    fn the_csv_headers_are_unchanged() {
+        const HEAD: &str = "seq,t_valid_ns,t_pub_mono_ns,source_id,seq_epoch";
+        let expect = |rest: &str| format!("{HEAD},{rest}");
+        let joined = |v: Vec<String>| v.join(",");
+        assert_eq!(
+            joined(column_names::<ImuSample>()),
+            expect(
+                "delta_angle_body_x_rad,delta_angle_body_y_rad,delta_angle_body_z_rad,\
+                 delta_velocity_body_x_mps,delta_velocity_body_y_mps,delta_velocity_body_z_mps,\
+                 interval_ns,flags"
+            )
+        );
+        assert_eq!(
+            joined(column_names::<GnssPvt>()),
+            expect(
+                "pos_ecef_x_m,pos_ecef_y_m,pos_ecef_z_m,vel_ecef_x_mps,vel_ecef_y_mps,\
+                 vel_ecef_z_mps,pos_cov_ecef_xx_m2,pos_cov_ecef_xy_m2,pos_cov_ecef_xz_m2,\
+                 pos_cov_ecef_yy_m2,pos_cov_ecef_yz_m2,pos_cov_ecef_zz_m2,vel_cov_ecef_xx_m2ps2,\
+                 vel_cov_ecef_xy_m2ps2,vel_cov_ecef_xz_m2ps2,vel_cov_ecef_yy_m2ps2,\
+                 vel_cov_ecef_yz_m2ps2,vel_cov_ecef_zz_m2ps2,clock_bias_s,clock_drift_s_per_s,\
+                 clock_bias_var_s2,clock_drift_var_s2_per_s2,gps_week,gps_tow_s,flags,pdop,\
+                 hdop,vdop,sats_used,sats_tracked,fix_type"
+            )
+        );
+        assert_eq!(
+            joined(column_names::<Aiding>()),
+            expect(
+                "imu_seq,imu_t_pub_mono_ns,pos_ecef_x_m,pos_ecef_y_m,pos_ecef_z_m,\
+                 vel_ecef_x_mps,vel_ecef_y_mps,vel_ecef_z_mps,acc_ecef_x_mps2,acc_ecef_y_mps2,\
+                 acc_ecef_z_mps2,jerk_ecef_x_mps3,jerk_ecef_y_mps3,jerk_ecef_z_mps3,\
+                 pos_var_ecef_x_m2,pos_var_ecef_y_m2,pos_var_ecef_z_m2,vel_var_ecef_x_m2ps2,\
+                 vel_var_ecef_y_m2ps2,vel_var_ecef_z_m2ps2,flags"
+            )
+        );
+        assert_eq!(
+            joined(column_names::<NavSolution>()),
+            expect(
+                "imu_seq,pos_ecef_x_m,pos_ecef_y_m,pos_ecef_z_m,vel_ecef_x_mps,vel_ecef_y_mps,\
+                 vel_ecef_z_mps,q_body_to_ecef_w,q_body_to_ecef_x,q_body_to_ecef_y,\
+                 q_body_to_ecef_z,pos_var_ecef_x_m2,pos_var_ecef_y_m2,pos_var_ecef_z_m2,\
+                 vel_var_ecef_x_m2ps2,vel_var_ecef_y_m2ps2,vel_var_ecef_z_m2ps2,\
+                 att_var_ecef_x_rad2,att_var_ecef_y_rad2,att_var_ecef_z_rad2,\
+                 gyro_bias_body_x_radps,gyro_bias_body_y_radps,gyro_bias_body_z_radps,\
+                 accel_bias_body_x_mps2,accel_bias_body_y_mps2,accel_bias_body_z_mps2,mode,\
+                 mode_name"
+            )
+        );
+        assert_eq!(
+            joined(column_names::<Health>()),
+            expect(
+                "state,conditions,inputs_received,inputs_rejected,input_seq_gaps,inputs_late,\
+                 outputs_published,deadline_misses,cpu_s,max_rss_kb"
+            )
+        );
+        assert_eq!(
+            joined(column_names::<ChannelStatus>()),
+            expect(
+                "sat,channel,state,flags,cn0_est_dbhz,pll_bw_hz,dll_bw_hz,phase_residual_cyc,\
+                 phase_lock_indicator,doppler_hz,aiding_age_s"
+            )
+        );
+        assert_eq!(
+            joined(column_names::<TrackingEvent>()),
+            expect("sat,kind,reason,search,cn0_est_dbhz,duration_s")
+        );
+        assert_eq!(
+            joined(column_names::<Progress>()),
+            expect("completed_through_ns,outputs_complete,inputs_drained")
         );
     }
 
