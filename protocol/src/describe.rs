@@ -445,6 +445,27 @@ pub trait Describe: Default + Sized + 'static {
     }
 }
 
+/// The field of `T` named `name`, at compile time: `const F: &Field<T> = match find(..)`
+/// makes a wrong name a build error, not a run-time one.
+pub const fn find<T: Describe>(name: &str) -> Option<&'static Field<T>> {
+    let fields = T::FIELDS;
+    let mut i = 0;
+    while i < fields.len() {
+        let (a, b) = (fields[i].name.as_bytes(), name.as_bytes());
+        if a.len() == b.len() {
+            let mut j = 0;
+            while j < a.len() && a[j] == b[j] {
+                j += 1;
+            }
+            if j == a.len() {
+                return Some(&fields[i]);
+            }
+        }
+        i += 1;
+    }
+    None
+}
+
 /// The columns of a type's flat view, in order.
 pub fn columns<T: Describe>() -> Vec<Column> {
     T::FIELDS.iter().flat_map(Field::columns).collect()
@@ -676,6 +697,8 @@ mod tests {
             ..Default::default()
         };
         let f = NavSolution::field("mode").unwrap();
+        assert!(core::ptr::eq(find::<NavSolution>("mode").unwrap(), f));
+        assert!(find::<NavSolution>("mod").is_none());
         assert_eq!(
             f.values(&n),
             [Value::Uint(3), Value::Name(nav_mode::name(3))]

@@ -10,6 +10,7 @@ use navbox_common::fsutil::{AtomicFile, write_atomic};
 use navbox_common::report::{LatencySummary, ProcessReport, TopicCounters};
 use navbox_common::time::Mode;
 use navbox_common::units::RAD_TO_ARCMIN;
+use navbox_protocol::describe::{self, Field, Value};
 use navbox_protocol::{
     GnssPvt, IMU, ImuSample, NAV_SOLUTION, NavSolution, fix_type, nav_mode, pvt_flags,
 };
@@ -194,46 +195,50 @@ impl NavEvaluation {
     }
 }
 
-/// One row of `nav.csv` (10 Hz): the solution, and truth and errors where there is a truth
-/// (empty fields otherwise). A solution that is not one (`mode` 0, initialising: no fix yet,
-/// the filter not started) has empty position, velocity and attitude; an aligning one
-/// (`mode` 4: the GNSS fix) an empty attitude.
-#[derive(Debug, Serialize)]
-struct NavCsvRow {
-    t_s: f64,
-    pos_ecef_x_m: Option<f64>,
-    pos_ecef_y_m: Option<f64>,
-    pos_ecef_z_m: Option<f64>,
-    vel_ecef_x_mps: Option<f64>,
-    vel_ecef_y_mps: Option<f64>,
-    vel_ecef_z_mps: Option<f64>,
-    roll_deg: Option<f64>,
-    pitch_deg: Option<f64>,
-    yaw_deg: Option<f64>,
-    true_pos_ecef_x_m: Option<f64>,
-    true_pos_ecef_y_m: Option<f64>,
-    true_pos_ecef_z_m: Option<f64>,
-    true_vel_ecef_x_mps: Option<f64>,
-    true_vel_ecef_y_mps: Option<f64>,
-    true_vel_ecef_z_mps: Option<f64>,
-    true_roll_deg: Option<f64>,
-    true_pitch_deg: Option<f64>,
-    true_yaw_deg: Option<f64>,
-    err_pos_n_m: Option<f64>,
-    err_pos_e_m: Option<f64>,
-    err_pos_d_m: Option<f64>,
-    err_vel_n_mps: Option<f64>,
-    err_vel_e_mps: Option<f64>,
-    err_vel_d_mps: Option<f64>,
-    err_att_n_arcmin: Option<f64>,
-    err_att_e_arcmin: Option<f64>,
-    err_att_d_arcmin: Option<f64>,
-    err_pos_m: Option<f64>,
-    err_vel_mps: Option<f64>,
-    err_att_arcmin: Option<f64>,
-    mode: u32,
-    /// [`nav_mode::name`] of `mode`: `aligning`, `integrated`, `gnss-outage`, ...
-    mode_name: &'static str,
+/// The wire fields `nav.csv` writes, from the solution's description.
+const NAV_POS: &Field<NavSolution> = wire_field("pos_ecef_m");
+const NAV_VEL: &Field<NavSolution> = wire_field("vel_ecef_mps");
+const NAV_MODE: &Field<NavSolution> = wire_field("mode");
+
+const fn wire_field(name: &str) -> &'static Field<NavSolution> {
+    match describe::find::<NavSolution>(name) {
+        Some(f) => f,
+        None => panic!("nav.csv: a field NavSolution's description does not have"),
+    }
+}
+
+/// The columns of `nav.csv` (10 Hz): the solution (position, velocity, mode: their names
+/// the wire columns of the solution's description), its attitude, and truth and errors
+/// where there is a truth (empty fields otherwise). A solution that is not one (`mode` 0,
+/// initialising: no fix yet, the filter not started) has empty position, velocity and
+/// attitude; an aligning one (`mode` 4: the GNSS fix) an empty attitude.
+fn nav_csv_columns() -> Vec<String> {
+    let names = |f: &Field<NavSolution>| f.columns().into_iter().map(|c| c.name);
+    let truth = |f| names(f).map(|n| format!("true_{n}"));
+    let plain = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+    let mut c = plain(&["t_s"]);
+    c.extend(names(NAV_POS));
+    c.extend(names(NAV_VEL));
+    c.extend(plain(&["roll_deg", "pitch_deg", "yaw_deg"]));
+    c.extend(truth(NAV_POS));
+    c.extend(truth(NAV_VEL));
+    c.extend(plain(&["true_roll_deg", "true_pitch_deg", "true_yaw_deg"]));
+    c.extend(plain(&[
+        "err_pos_n_m",
+        "err_pos_e_m",
+        "err_pos_d_m",
+        "err_vel_n_mps",
+        "err_vel_e_mps",
+        "err_vel_d_mps",
+        "err_att_n_arcmin",
+        "err_att_e_arcmin",
+        "err_att_d_arcmin",
+        "err_pos_m",
+        "err_vel_mps",
+        "err_att_arcmin",
+    ]));
+    c.extend(names(NAV_MODE));
+    c
 }
 
 /// Roll, pitch, yaw (rad) of a body->ECEF attitude relative to local NED.
@@ -257,17 +262,24 @@ pub fn write_nav_csv(
 ) -> anyhow::Result<()> {
     let mut file = AtomicFile::create(path)?;
     {
-        let mut w = csv::Writer::from_writer(file.writer());
-        for s in first_per_period(sols.iter().map(|s| s.header.t_valid_ns), OUTPUT_PERIOD_NS)
-            .map(|i| &sols[i])
-        {
+        let mut w = csv::WriterBuilder::new()
+            .has_headers(false)
+            .from_writer(file.writer());
+        let mut row: Vec<Option<Value>> = Vec::new();
+        let mut sols_10hz =
+            first_per_period(sols.iter().map(|s| s.header.t_valid_ns), OUTPUT_PERIOD_NS)
+                .map(|i| &sols[i])
+                .peekable();
+        if sols_10hz.peek().is_some() {
+            w.write_record(nav_csv_columns())?;
+        }
+        for s in sols_10hz {
             let t_s = s.header.t_valid_ns as f64 * 1e-9;
             let k = epochs.partition_point(|e| e.nav.header.t_valid_ns < s.header.t_valid_ns);
             let e = epochs
                 .get(k)
                 .filter(|e| e.nav.header.t_valid_ns == s.header.t_valid_ns);
             let p = Vector3::from(s.pos_ecef_m);
-            let v = Vector3::from(s.vel_ecef_mps);
             let (r, pi, y) = rpy(&q_of(&s.q_body_to_ecef), &p);
             let true_rpy = e.and_then(|e| e.true_q.map(|q| rpy(&q, &e.true_pos_ecef_m)));
             let a = e.and_then(|e| e.att_err_ned_rad.map(|a| a * RAD_TO_ARCMIN));
@@ -277,43 +289,32 @@ pub fn write_nav_csv(
             let ev = e.and_then(|e| e.vel_err_ned_mps);
             let valid = s.mode != nav_mode::INITIALISING;
             let att_valid = valid && s.mode != nav_mode::ALIGNING;
-            let pv = |x: f64| valid.then_some(x);
             let av = |x: f64| att_valid.then_some(x.to_degrees());
-            w.serialize(NavCsvRow {
-                t_s,
-                pos_ecef_x_m: pv(p.x),
-                pos_ecef_y_m: pv(p.y),
-                pos_ecef_z_m: pv(p.z),
-                vel_ecef_x_mps: pv(v.x),
-                vel_ecef_y_mps: pv(v.y),
-                vel_ecef_z_mps: pv(v.z),
-                roll_deg: av(r),
-                pitch_deg: av(pi),
-                yaw_deg: av(y),
-                true_pos_ecef_x_m: tp.map(|v| v.x),
-                true_pos_ecef_y_m: tp.map(|v| v.y),
-                true_pos_ecef_z_m: tp.map(|v| v.z),
-                true_vel_ecef_x_mps: tv.map(|v| v.x),
-                true_vel_ecef_y_mps: tv.map(|v| v.y),
-                true_vel_ecef_z_mps: tv.map(|v| v.z),
-                true_roll_deg: true_rpy.map(|t| t.0.to_degrees()),
-                true_pitch_deg: true_rpy.map(|t| t.1.to_degrees()),
-                true_yaw_deg: true_rpy.map(|t| t.2.to_degrees()),
-                err_pos_n_m: ep.map(|v| v.x),
-                err_pos_e_m: ep.map(|v| v.y),
-                err_pos_d_m: ep.map(|v| v.z),
-                err_vel_n_mps: ev.map(|v| v.x),
-                err_vel_e_mps: ev.map(|v| v.y),
-                err_vel_d_mps: ev.map(|v| v.z),
-                err_att_n_arcmin: a.map(|v| v.x),
-                err_att_e_arcmin: a.map(|v| v.y),
-                err_att_d_arcmin: a.map(|v| v.z),
-                err_pos_m: ep.map(|v| v.norm()),
-                err_vel_mps: ev.map(|v| v.norm()),
-                err_att_arcmin: a.map(|v| v.norm()),
-                mode: s.mode,
-                mode_name: nav_mode::name(s.mode),
-            })?;
+            let xyz = |v: Option<Vector3<f64>>| [0, 1, 2].map(|i| v.map(|v| v[i]));
+            let f64s = |v: &[Option<f64>]| v.iter().map(|x| x.map(Value::F64)).collect::<Vec<_>>();
+            row.clear();
+            row.push(Some(Value::F64(t_s)));
+            for f in [NAV_POS, NAV_VEL] {
+                row.extend(f.values(s).into_iter().map(|x| valid.then_some(x)));
+            }
+            row.extend(f64s(&[av(r), av(pi), av(y)]));
+            row.extend(f64s(&xyz(tp)));
+            row.extend(f64s(&xyz(tv)));
+            row.extend(f64s(&[
+                true_rpy.map(|t| t.0.to_degrees()),
+                true_rpy.map(|t| t.1.to_degrees()),
+                true_rpy.map(|t| t.2.to_degrees()),
+            ]));
+            row.extend(f64s(&xyz(ep)));
+            row.extend(f64s(&xyz(ev)));
+            row.extend(f64s(&xyz(a)));
+            row.extend(f64s(&[
+                ep.map(|v| v.norm()),
+                ev.map(|v| v.norm()),
+                a.map(|v| v.norm()),
+            ]));
+            row.extend(NAV_MODE.values(s).into_iter().map(Some));
+            w.serialize(&row[..])?;
         }
         w.flush()?;
     }
@@ -1679,6 +1680,21 @@ fn write_summary(w: &mut impl std::io::Write, s: &Summary, out_dir: &Path) -> st
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// nav.csv's header as it has always been written (its wire columns from the solution's
+    /// description, the derived ones after them).
+    #[test]
+    fn the_nav_csv_header_is_unchanged() {
+        assert_eq!(
+            nav_csv_columns().join(","),
+            "t_s,pos_ecef_x_m,pos_ecef_y_m,pos_ecef_z_m,vel_ecef_x_mps,vel_ecef_y_mps,\
+             vel_ecef_z_mps,roll_deg,pitch_deg,yaw_deg,true_pos_ecef_x_m,true_pos_ecef_y_m,\
+             true_pos_ecef_z_m,true_vel_ecef_x_mps,true_vel_ecef_y_mps,true_vel_ecef_z_mps,\
+             true_roll_deg,true_pitch_deg,true_yaw_deg,err_pos_n_m,err_pos_e_m,err_pos_d_m,\
+             err_vel_n_mps,err_vel_e_mps,err_vel_d_mps,err_att_n_arcmin,err_att_e_arcmin,\
+             err_att_d_arcmin,err_pos_m,err_vel_mps,err_att_arcmin,mode,mode_name"
+        );
+    }
 
     #[test]
     fn error_stats_nearest_rank() {
