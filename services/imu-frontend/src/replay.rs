@@ -412,7 +412,8 @@ impl ImuFileFormat {
     }
 }
 
-/// Columns of `navbox export`'s `imu.csv` that the replay reads (others ignored).
+/// Columns of `navbox export`'s `imu.csv` that the replay reads (others ignored); a test
+/// checks them against the sample's description in the protocol crate.
 const EXPORT_COLUMNS: [&str; 8] = [
     "t_valid_ns",
     "delta_angle_body_x_rad",
@@ -828,6 +829,16 @@ pub fn parse_replay(bytes: &[u8], file: &str) -> Result<ReplayData, ReplayError>
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The export columns read back are columns of the sample's description (what
+    /// `navbox export` writes).
+    #[test]
+    fn the_export_columns_read_are_the_descriptions() {
+        let described = navbox_protocol::describe::column_names::<navbox_protocol::ImuSample>();
+        for c in EXPORT_COLUMNS {
+            assert!(described.iter().any(|d| d == c), "{c} not in {described:?}");
+        }
+    }
 
     const RATE_HDR: &str =
         "t_s,gyro_x_radps,gyro_y_radps,gyro_z_radps,accel_x_mps2,accel_y_mps2,accel_z_mps2\n";

@@ -25,7 +25,8 @@ use super::{
 };
 use nalgebra::{Matrix3, Vector3};
 use navbox_common::earth::{Geodetic, c_ned_to_ecef, geodetic_to_ecef};
-use navbox_protocol::pvt_flags;
+use navbox_protocol::describe::column_names;
+use navbox_protocol::{GnssPvt, pvt_flags};
 
 pub const ECEF_COLUMNS: [&str; 9] = [
     "t_s",
@@ -49,45 +50,12 @@ pub const GEODETIC_COLUMNS: [&str; 9] = [
     "pos_sigma_m",
     "vel_sigma_mps",
 ];
-/// The columns of `navbox export`'s `gnss_pvt.csv`.
-pub const EXPORT_COLUMNS: [&str; 36] = [
-    "seq",
-    "t_valid_ns",
-    "t_pub_mono_ns",
-    "source_id",
-    "seq_epoch",
-    "pos_ecef_x_m",
-    "pos_ecef_y_m",
-    "pos_ecef_z_m",
-    "vel_ecef_x_mps",
-    "vel_ecef_y_mps",
-    "vel_ecef_z_mps",
-    "pos_cov_ecef_xx_m2",
-    "pos_cov_ecef_xy_m2",
-    "pos_cov_ecef_xz_m2",
-    "pos_cov_ecef_yy_m2",
-    "pos_cov_ecef_yz_m2",
-    "pos_cov_ecef_zz_m2",
-    "vel_cov_ecef_xx_m2ps2",
-    "vel_cov_ecef_xy_m2ps2",
-    "vel_cov_ecef_xz_m2ps2",
-    "vel_cov_ecef_yy_m2ps2",
-    "vel_cov_ecef_yz_m2ps2",
-    "vel_cov_ecef_zz_m2ps2",
-    "clock_bias_s",
-    "clock_drift_s_per_s",
-    "clock_bias_var_s2",
-    "clock_drift_var_s2_per_s2",
-    "gps_week",
-    "gps_tow_s",
-    "flags",
-    "pdop",
-    "hdop",
-    "vdop",
-    "sats_used",
-    "sats_tracked",
-    "fix_type",
-];
+/// The columns of `navbox export`'s `gnss_pvt.csv`: those of the PVT's description in the
+/// protocol crate (`navbox_protocol::describe`), so a field added to the message is read
+/// back without an edit here.
+pub fn export_columns() -> Vec<String> {
+    column_names::<GnssPvt>()
+}
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Layout {
@@ -113,10 +81,12 @@ impl Columns {
 fn header(cols: &[&str]) -> Result<Columns, String> {
     let names: Vec<String> = cols.iter().map(|c| c.to_string()).collect();
     let has = |set: &[&str]| set.iter().all(|c| cols.contains(c));
+    let export = export_columns();
+    let export: Vec<&str> = export.iter().map(String::as_str).collect();
     let candidates: [(Layout, &[&str]); 3] = [
         (Layout::Ecef, &ECEF_COLUMNS),
         (Layout::Geodetic, &GEODETIC_COLUMNS),
-        (Layout::Export, &EXPORT_COLUMNS),
+        (Layout::Export, &export),
     ];
     let expected = || {
         format!(
@@ -447,7 +417,7 @@ mod tests {
 
     #[test]
     fn navbox_export_rows_replay_with_their_full_covariances() {
-        let head = super::EXPORT_COLUMNS.join(",");
+        let head = super::export_columns().join(",");
         let row = |seq: u32, t_ns: u64, flags: u32| {
             format!(
                 "{seq},{t_ns},0,2,0,2849886.7,2196297.2,5248995.9,1.5,0,-0.5,\
