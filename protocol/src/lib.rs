@@ -51,13 +51,19 @@ impl SourceId {
         SourceId::NavComputer,
         SourceId::Launcher,
     ];
+    /// The three service processes (every source but the launcher).
+    pub const SERVICES: [SourceId; 3] = [
+        SourceId::ImuFrontend,
+        SourceId::GnssReceiver,
+        SourceId::NavComputer,
+    ];
 
     pub fn from_u32(v: u32) -> Option<SourceId> {
         Self::ALL.into_iter().find(|s| *s as u32 == v)
     }
 
     /// The process name (also the binary name).
-    pub fn process_name(self) -> &'static str {
+    pub const fn process_name(self) -> &'static str {
         match self {
             SourceId::ImuFrontend => "imu-frontend",
             SourceId::GnssReceiver => "gnss-receiver",

@@ -437,20 +437,6 @@ struct Monitor<'a> {
     error: Option<String>,
 }
 
-fn sat_of(system: u8, prn: u8) -> Option<SatId> {
-    match system {
-        b'G' => Some(SatId::gps(prn)),
-        b'R' => Some(SatId::glonass(prn)),
-        _ => None,
-    }
-}
-
-const PROC_NAMES: [(u32, &str); 3] = [
-    (SourceId::ImuFrontend as u32, "imu-frontend"),
-    (SourceId::GnssReceiver as u32, "gnss-receiver"),
-    (SourceId::NavComputer as u32, "nav-computer"),
-];
-
 impl<'a> Monitor<'a> {
     fn new(req: &'a SoakRequest, domain: &Domain) -> anyhow::Result<Self> {
         let sc = &req.scenario;
@@ -554,7 +540,7 @@ impl<'a> Monitor<'a> {
             ) {
                 self.acc.status_locked += 1;
             }
-            if let Some(sat) = sat_of(m.system, m.prn) {
+            if let Some(sat) = SatId::from_wire(m.system, m.prn) {
                 self.sats.insert(sat);
                 let t = m.header.t_valid_ns as f64 * 1e-9;
                 if let Some(j) = self.js_on(t, sat) {
@@ -565,7 +551,7 @@ impl<'a> Monitor<'a> {
         while let Some(r) = self.events.try_recv()? {
             let e = r.msg;
             let t = e.header.t_valid_ns as f64 * 1e-9;
-            let js = sat_of(e.system, e.prn).and_then(|s| self.js_on(t, s));
+            let js = SatId::from_wire(e.system, e.prn).and_then(|s| self.js_on(t, s));
             let tr = &mut self.report.tracking;
             let loss = e.kind == tracking_event_kind::LOSS_OF_LOCK;
             let reacq =
@@ -813,10 +799,11 @@ impl<'a> Monitor<'a> {
             );
             r.cpu_s.insert(name.clone(), p.cpu_s);
         }
-        for (src, name) in PROC_NAMES {
-            if let Some(s) = self.health_seen.get(&src) {
+        for p in SourceId::SERVICES {
+            if let Some(s) = self.health_seen.get(&(p as u32)) {
                 let last = s.last.map_or(0, |h| h.deadline_misses);
-                r.deadline_misses.insert(name.into(), s.base_misses + last);
+                r.deadline_misses
+                    .insert(p.process_name().into(), s.base_misses + last);
             }
         }
         let h = self

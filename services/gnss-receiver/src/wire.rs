@@ -79,7 +79,7 @@ pub fn channel_status(
             t_valid_ns: t_ns,
             ..Default::default()
         },
-        system: sat.system.letter() as u8,
+        system: sat.system.wire(),
         prn: sat.prn,
         state: state_code(o.state),
         flags,
@@ -104,7 +104,7 @@ pub fn tracking_event(t_ns: u64, e: &BankEvent, cn0_est_dbhz: f64) -> Option<Tra
                     t_valid_ns: t_ns,
                     ..Default::default()
                 },
-                system: e.sat.system.letter() as u8,
+                system: e.sat.system.wire(),
                 prn: e.sat.prn,
                 kind: tracking_event_kind::TRUTH_SLIP,
                 reason: 0,
@@ -172,7 +172,7 @@ pub fn tracking_event(t_ns: u64, e: &BankEvent, cn0_est_dbhz: f64) -> Option<Tra
             t_valid_ns: t_ns,
             ..Default::default()
         },
-        system: e.sat.system.letter() as u8,
+        system: e.sat.system.wire(),
         prn: e.sat.prn,
         kind,
         reason,

@@ -508,7 +508,11 @@ fn memory_lock_allowed() -> Result<(), String> {
 }
 
 /// The three service processes' names (as in `run.cpu_affinity` and the units).
-pub const PROCESS_NAMES: [&str; 3] = ["imu-frontend", "gnss-receiver", "nav-computer"];
+pub const PROCESS_NAMES: [&str; 3] = [
+    SourceId::SERVICES[0].process_name(),
+    SourceId::SERVICES[1].process_name(),
+    SourceId::SERVICES[2].process_name(),
+];
 
 /// CPUs online on this machine.
 pub fn online_cpus() -> usize {

@@ -69,6 +69,23 @@ impl GnssSystem {
         }
     }
 
+    /// The system's code on the wire ([`navbox_protocol::sat_system`]).
+    pub fn wire(self) -> u8 {
+        match self {
+            GnssSystem::Gps => navbox_protocol::sat_system::GPS,
+            GnssSystem::Glonass => navbox_protocol::sat_system::GLONASS,
+        }
+    }
+
+    /// From its code on the wire ([`navbox_protocol::sat_system`]).
+    pub fn from_wire(code: u8) -> Option<Self> {
+        match code {
+            navbox_protocol::sat_system::GPS => Some(GnssSystem::Gps),
+            navbox_protocol::sat_system::GLONASS => Some(GnssSystem::Glonass),
+            _ => None,
+        }
+    }
+
     /// From a RINEX system letter; a blank means GPS (RINEX 2).
     pub fn from_letter(c: char) -> Option<Self> {
         match c {
@@ -98,6 +115,11 @@ impl SatId {
             system: GnssSystem::Glonass,
             prn: slot,
         }
+    }
+    /// The satellite of a wire message's `system` and `prn` (`None`: a system this version
+    /// does not know).
+    pub fn from_wire(system: u8, prn: u8) -> Option<Self> {
+        GnssSystem::from_wire(system).map(|system| SatId { system, prn })
     }
 }
 
@@ -154,4 +176,22 @@ pub struct SatState {
     pub group_delay_l1_s: f64,
     /// 1-sigma signal-in-space range error from the broadcast accuracy, m.
     pub sisre_sigma_m: f64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A system's wire code is its RINEX letter, and decodes back; an unknown one is none.
+    #[test]
+    fn wire_codes_round_trip() {
+        for s in [GnssSystem::Gps, GnssSystem::Glonass] {
+            assert_eq!(s.wire(), s.letter() as u8);
+            assert_eq!(GnssSystem::from_wire(s.wire()), Some(s));
+            let sat = SatId { system: s, prn: 7 };
+            assert_eq!(SatId::from_wire(s.wire(), 7), Some(sat));
+            assert_eq!(navbox_protocol::sat_label(s.wire(), 7), sat.to_string());
+        }
+        assert_eq!(SatId::from_wire(b'E', 1), None);
+    }
 }

@@ -263,7 +263,7 @@ pub fn observables_message(
             range_rate_mps: o.range_rate_mps.unwrap_or(0.0),
             range_rate_sigma_mps: o.range_rate_sigma_mps,
             elevation_rad: o.elevation_rad,
-            system: o.sat.system.letter() as u8,
+            system: o.sat.system.wire(),
             prn: o.sat.prn,
             flags,
             reserved: [0; 5],
