@@ -237,6 +237,8 @@ pub struct Field<T: 'static> {
     pub codes: Option<&'static CodeTable>,
     /// Also a column `<name>_name` with the code's name (after the code's).
     pub name_column: bool,
+    /// What a reader needs beyond the name: the bit set a flag field holds, ... (`""`).
+    pub note: &'static str,
     /// Byte offset of the field in its struct.
     pub offset: usize,
     /// The field's value.
@@ -253,6 +255,7 @@ impl<T: 'static> Field<T> {
             layout: Layout::Scalar,
             codes: None,
             name_column: false,
+            note: "",
             offset,
             get,
         }
@@ -292,6 +295,11 @@ impl<T: 'static> Field<T> {
     pub const fn codes_named(mut self, table: &'static CodeTable) -> Self {
         self.codes = Some(table);
         self.name_column = true;
+        self
+    }
+    /// A note for readers (the bit set of a flag field, ...).
+    pub const fn note(mut self, note: &'static str) -> Self {
+        self.note = note;
         self
     }
     /// The message's [`Header`].
@@ -697,7 +705,10 @@ mod tests {
             ..Default::default()
         };
         let f = NavSolution::field("mode").unwrap();
-        assert!(core::ptr::eq(find::<NavSolution>("mode").unwrap(), f));
+        assert_eq!(
+            find::<NavSolution>("mode").map(|f| f.offset),
+            Some(f.offset)
+        );
         assert!(find::<NavSolution>("mod").is_none());
         assert_eq!(
             f.values(&n),
@@ -726,6 +737,7 @@ mod tests {
             &search_kind::TABLE,
             &fix_type::TABLE,
             &sat_system::TABLE,
+            &SourceId::TABLE,
         ] {
             let mut codes: Vec<u32> = t.codes.iter().map(|c| c.0).collect();
             let mut names: Vec<&str> = t.codes.iter().map(|c| c.1).collect();

@@ -62,6 +62,26 @@ impl SourceId {
         Self::ALL.into_iter().find(|s| *s as u32 == v)
     }
 
+    /// The sources' numbers and process names.
+    pub const TABLE: CodeTable = CodeTable {
+        codes: &[
+            (
+                SourceId::ImuFrontend as u32,
+                SourceId::ImuFrontend.process_name(),
+            ),
+            (
+                SourceId::GnssReceiver as u32,
+                SourceId::GnssReceiver.process_name(),
+            ),
+            (
+                SourceId::NavComputer as u32,
+                SourceId::NavComputer.process_name(),
+            ),
+            (SourceId::Launcher as u32, SourceId::Launcher.process_name()),
+        ],
+        unknown: "unknown",
+    };
+
     /// The process name (also the binary name).
     pub const fn process_name(self) -> &'static str {
         match self {
@@ -98,7 +118,7 @@ impl Describe for Header {
         field!(seq),
         field!(t_valid_ns).unit("ns"),
         field!(t_pub_mono_ns).unit("ns"),
-        field!(source_id),
+        field!(source_id).codes(&SourceId::TABLE),
         field!(seq_epoch),
     ];
 }
@@ -149,7 +169,7 @@ impl Describe for ImuSample {
         field!(delta_angle_body_rad).xyz("rad", Frame::Body),
         field!(delta_velocity_body_mps).xyz("mps", Frame::Body),
         field!(interval_ns).unit("ns"),
-        field!(flags),
+        field!(flags).note("`imu_flags` bits"),
         field!(reserved).reserved(),
     ];
 }
@@ -244,7 +264,7 @@ impl Describe for GnssPvt {
         field!(clock_drift_var_s2_per_s2).unit("s2_per_s2"),
         field!(gps_week),
         field!(gps_tow_s).unit("s"),
-        field!(flags),
+        field!(flags).note("`pvt_flags` bits"),
         field!(pdop),
         field!(hdop),
         field!(vdop),
@@ -380,7 +400,7 @@ impl Describe for Aiding {
         field!(jerk_ecef_mps3).xyz("mps3", Frame::Ecef),
         field!(pos_var_ecef_m2).xyz("m2", Frame::Ecef),
         field!(vel_var_ecef_m2ps2).xyz("m2ps2", Frame::Ecef),
-        field!(flags),
+        field!(flags).note("`aiding_flags` bits"),
         field!(reserved).reserved(),
     ];
 }
@@ -555,7 +575,7 @@ impl Describe for Health {
     const FIELDS: &'static [Field<Self>] = &[
         field!(header).header(),
         field!(state).codes(&health_state::TABLE),
-        field!(conditions),
+        field!(conditions).note("the process's bits: `nav_conditions`, `imu_conditions`"),
         field!(inputs_received),
         field!(inputs_rejected),
         field!(input_seq_gaps),
@@ -650,7 +670,7 @@ impl Describe for ChannelStatus {
         field!(system, prn),
         field!(channel),
         field!(state).codes(&channel_state::TABLE),
-        field!(flags),
+        field!(flags).note("`channel_flags` bits"),
         field!(cn0_est_dbhz).unit("dbhz"),
         field!(pll_bw_hz).unit("hz"),
         field!(dll_bw_hz).unit("hz"),
@@ -802,8 +822,7 @@ impl Describe for TrackingEvent {
         field!(header).header(),
         field!(system, prn),
         field!(kind).codes(&tracking_event_kind::TABLE),
-        // A loss_reason or an aiding_drop_reason, by the kind.
-        field!(reason),
+        field!(reason).note("by `kind`: a `loss_reason` or an `aiding_drop_reason` (0: none)"),
         field!(search).codes(&search_kind::TABLE),
         field!(reserved).reserved(),
         field!(cn0_est_dbhz).unit("dbhz"),

@@ -79,6 +79,69 @@ fn write_csv<T: Message + Describe>(src: &Path, dst: &Path) -> Result<usize, Exp
     Ok(msgs.len())
 }
 
+/// The columns of every exported message type as a Markdown table (one row per field: its
+/// columns, unit, frame and codes), from the descriptions: the table of `docs/outputs.md`
+/// ("CSV and MCAP columns"), which a test checks against this.
+pub fn columns_reference() -> String {
+    fn rows<T: Describe>(label: &str, out: &mut String) {
+        use navbox_protocol::describe::{Frame, Layout};
+        for f in T::FIELDS {
+            if matches!(f.layout, Layout::Reserved | Layout::Header) {
+                continue;
+            }
+            let cols: Vec<String> = f.columns().into_iter().map(|c| c.name).collect();
+            let codes = f.codes.map_or(String::new(), |t| {
+                t.codes
+                    .iter()
+                    .map(|(c, n)| format!("{c} `{n}`"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            });
+            let frame = match f.frame {
+                Frame::None => "",
+                other => other.token(),
+            };
+            let codes = match (codes.is_empty(), f.note.is_empty()) {
+                (_, true) => codes,
+                (true, false) => f.note.to_string(),
+                (false, false) => format!("{codes}; {}", f.note),
+            };
+            out.push_str(&format!(
+                "| {label} | `{}` | {} | {frame} | {codes} |\n",
+                cols.join(", "),
+                f.unit
+            ));
+        }
+    }
+    fn message<T: Message + Describe>(out: &mut String) {
+        rows::<T>(&format!("`{}`", T::TYPE_NAME), out);
+    }
+    let mut out =
+        String::from("| message | columns | unit | frame | codes |\n|---|---|---|---|---|\n");
+    rows::<navbox_protocol::Header>("every message, first: the header", &mut out);
+    message::<ImuSample>(&mut out);
+    message::<GnssPvt>(&mut out);
+    message::<Aiding>(&mut out);
+    message::<NavSolution>(&mut out);
+    message::<Health>(&mut out);
+    message::<ChannelStatus>(&mut out);
+    message::<TrackingEvent>(&mut out);
+    message::<Progress>(&mut out);
+    // The codes of TrackingEvent's `reason`, which its kind selects.
+    out.push('\n');
+    for (name, t) in [
+        ("loss_reason", &navbox_protocol::loss_reason::TABLE),
+        (
+            "aiding_drop_reason",
+            &navbox_protocol::aiding_drop_reason::TABLE,
+        ),
+    ] {
+        let codes: Vec<String> = t.codes.iter().map(|(c, n)| format!("{c} `{n}`")).collect();
+        out.push_str(&format!("`{name}`: {}.\n", codes.join(", ")));
+    }
+    out
+}
+
 /// Call `f::<T>(args)` with `T` the message type recorded in `src` (a navbox recording), or
 /// return the error naming the file and the type it holds.
 macro_rules! by_type {
@@ -829,6 +892,27 @@ mod tests {
         assert_eq!(
             joined(column_names::<Progress>()),
             expect("completed_through_ns,outputs_complete,inputs_drained")
+        );
+    }
+
+    /// `docs/outputs.md`'s table of the export's columns is [`columns_reference`] (on a
+    /// failure, the table to paste is printed).
+    #[test]
+    fn the_documented_columns_are_the_descriptions() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../docs/outputs.md");
+        let text = std::fs::read_to_string(path).unwrap();
+        let (begin, end) = ("<!-- columns:begin -->\n", "<!-- columns:end -->");
+        let a = text
+            .find(begin)
+            .expect("docs/outputs.md has the columns table")
+            + begin.len();
+        let b = text
+            .find(end)
+            .expect("docs/outputs.md closes the columns table");
+        let expected = columns_reference();
+        assert!(
+            text[a..b] == expected,
+            "docs/outputs.md's columns table is not the descriptions'; it should read:\n{expected}"
         );
     }
 
