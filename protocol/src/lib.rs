@@ -14,6 +14,10 @@
 //! * 3x3 covariance matrices are stored row-major in `[f64; 9]`.
 //! * Each service name is paired with its message type exactly once, in a [`Topic`] constant,
 //!   with its capacities set explicitly.
+//! * Each message is described once, beside its struct ([`describe::Describe`]: its fields'
+//!   columns, units, frames and code tables); the exports, `nav.csv`'s wire columns and the
+//!   replays' export columns are generated from it, and a test refuses a description that
+//!   leaves a field out.
 //!
 //! postcard (through the serde derives) is used for recordings and replay files only, never on
 //! the shared-memory path.
@@ -687,12 +691,12 @@ pub mod tracking_event_kind {
     pub const ACQUIRED: u8 = 1;
     /// Pull-in complete, tracking (`duration_s`: the pull-in's time).
     pub const TRACKING_STARTED: u8 = 2;
-    /// Lock lost (`reason`: a [`loss_reason`] value).
+    /// Lock lost (`reason`: a [`loss_reason`](super::loss_reason) value).
     pub const LOSS_OF_LOCK: u8 = 3;
     /// Aided tracking engaged (the loop narrowed).
     pub const AIDING_ENGAGED: u8 = 4;
     /// Aided tracking left: back to unaided, still tracking (`reason`: an
-    /// [`aiding_drop_reason`] value).
+    /// [`aiding_drop_reason`](super::aiding_drop_reason) value).
     pub const AIDING_DROPPED: u8 = 5;
     /// Simulation truth, not the receiver's knowledge: the channel's carrier slipped (its
     /// true phase error, averaged over 200 ms, moved by half a discriminator period or
@@ -957,7 +961,7 @@ impl<T: Message> Topic<T> {
 }
 
 /// IMU samples, 1 kHz, imu-frontend -> nav-computer. The queue holds the worst consumer stall
-/// in real time (~1 s) and the lockstep look-ahead ([`IMU_LOCKSTEP_AHEAD`]).
+/// in real time (~1 s) and the lockstep look-ahead ([`LOCKSTEP_AHEAD_FRACTION_DEN`]).
 pub const IMU: Topic<ImuSample> = Topic::new("navbox/v1/imu", "imu", 1024, 1, 4);
 /// GNSS PVT, 10 Hz, gnss-receiver -> nav-computer.
 pub const GNSS_PVT: Topic<GnssPvt> = Topic::new("navbox/v1/gnss/pvt", "gnss_pvt", 64, 1, 4);
