@@ -51,6 +51,10 @@ impl LatencyHist {
     pub fn is_empty(&self) -> bool {
         self.h.is_empty()
     }
+    /// Forget every value, keeping the allocation.
+    pub fn reset(&mut self) {
+        self.h.reset();
+    }
     pub fn summary(&self) -> LatencySummary {
         if self.h.is_empty() {
             return LatencySummary::default();

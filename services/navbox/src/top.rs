@@ -1,14 +1,16 @@
 //! `navbox top`: a live, read-only view of a running system.
 //!
-//! It attaches to the system's iceoryx2 domain as an observer
+//! It attaches to the system's iceoryx2 domain as the one observer
 //! ([`navbox_runtime::transport::observe`]: one subscriber per topic, nothing published, no
-//! event port, safe overflow required, so it can neither block nor slow a publisher) and
-//! shows, per refresh:
+//! event port, safe overflow required, so it can neither block nor slow a publisher; the IMU,
+//! aiding, health, observables and watermarks taken as headers only) and shows, per refresh,
+//! the observer's tallies and health view and what this module makes of the messages:
 //!
 //! * **topics**: rate (messages seen per second over the refresh), latency publish -> seen
 //!   by the monitor (p50 and max; it includes the monitor's own poll period,
-//!   [`POLL`]), gaps the monitor saw (sequence jumps: its own queue overflowed) and
-//!   publisher restarts; the attach state of each topic;
+//!   [`POLL`]), gaps the monitor saw (sequence jumps inside a publisher's stream: its own
+//!   queue overflowed, or the system lost them) and publisher restarts; the attach state of
+//!   each topic;
 //! * **pipeline**: IMU published -> aiding published (the nav computer's turn-around, from
 //!   the `imu_t_pub_mono_ns` each aiding carries), p50 / max;
 //! * **channels** (`gnss_tracking`, the newest [`ChannelStatus`] of each): satellite, lock
@@ -33,7 +35,8 @@ use navbox_protocol::{
 };
 use navbox_runtime::process::{ProcessConfig, RunConfig};
 use navbox_runtime::transport::observe::{
-    NodeInfo, OBSERVED_TOPICS, Observed, Observer, TopicAttach, list_nodes, observer_config,
+    NodeInfo, OBSERVED_TOPICS, OBSERVER_NODE_NAME, Observed, Observer, ObserverSpec, Take, Tallies,
+    TopicAttach, list_nodes, observer_config,
 };
 use navbox_runtime::transport::{DEFAULT_ROOT_BASE, Domain, PeerState};
 use std::collections::{BTreeMap, VecDeque};
@@ -195,43 +198,6 @@ pub fn resolve(req: &TopRequest) -> anyhow::Result<Target> {
 // What the monitor makes of the messages (pure: fed messages, asked for a frame).
 // ---------------------------------------------------------------------------------------
 
-#[derive(Debug, Default, Clone)]
-struct TopicStats {
-    total: u64,
-    /// Receive time and latency (ns) of the messages since the last frame.
-    window: Vec<u64>,
-    window_count: u64,
-    /// Last (epoch, seq) per publisher (health has one per process).
-    last: BTreeMap<u32, (u32, u64)>,
-    gaps: u64,
-    restarts: u64,
-}
-
-impl TopicStats {
-    fn see(&mut self, source: u32, epoch: u32, seq: u64, latency_ns: u64) {
-        self.total += 1;
-        self.window_count += 1;
-        self.window.push(latency_ns);
-        match self.last.get(&source) {
-            Some((e, s)) if *e == epoch && seq > *s => self.gaps += seq - s - 1,
-            // The same publisher instance, an old or repeated number: not a gap.
-            Some((e, _)) if *e == epoch => {}
-            Some(_) => self.restarts += 1,
-            None => {}
-        }
-        self.last.insert(source, (epoch, seq));
-    }
-}
-
-/// A percentile of sorted values (nearest rank).
-fn pct(sorted: &[u64], p: f64) -> Option<u64> {
-    if sorted.is_empty() {
-        return None;
-    }
-    let k = ((p / 100.0) * (sorted.len() - 1) as f64).round() as usize;
-    Some(sorted[k.min(sorted.len() - 1)])
-}
-
 /// Normalised innovation squared of a GNSS velocity against the nav solution at the PVT's
 /// epoch: `d^T (P_v + R_V)^-1 d` with `d` the velocity difference (ECEF), `P_v` the nav
 /// solution's velocity variances and `R_V` the PVT's velocity covariance. It is what the
@@ -267,39 +233,42 @@ pub struct ProcView {
     pub health: Option<Health>,
 }
 
-/// Everything the monitor has seen.
+/// What `top` makes of the messages beyond the observer's tallies and health view.
 #[derive(Debug, Default)]
 pub struct Monitor {
-    topics: BTreeMap<&'static str, TopicStats>,
     attach: BTreeMap<&'static str, TopicAttach>,
     channels: BTreeMap<u32, ChannelView>,
     loss_by_sat: BTreeMap<(u8, u8), u64>,
     nav_history: VecDeque<NavSolution>,
     nav_last: Option<NavSolution>,
-    nav_health: Option<Health>,
-    health: BTreeMap<u32, Health>,
-    recovered_prev: bool,
-    recoveries: u64,
     raim_alarms: u64,
     nis_window: Vec<f64>,
     nis_last: Option<f64>,
-    imu_to_aiding_ns: Vec<u64>,
     window_start_ns: u64,
+}
+
+/// What `top` watches: every topic; only the ones it reads (PVT, nav solution, channel
+/// status, tracking events) as whole messages, the rest as headers for the tallies and the
+/// health view (no copy of the 1-kHz IMU stream).
+pub fn observer_spec() -> ObserverSpec {
+    let mut spec = ObserverSpec::every_topic(OBSERVER_NODE_NAME);
+    for t in &mut spec.topics {
+        if ![
+            navbox_protocol::GNSS_PVT.key,
+            navbox_protocol::NAV_SOLUTION.key,
+            navbox_protocol::GNSS_TRACKING.key,
+            navbox_protocol::GNSS_EVENTS.key,
+        ]
+        .contains(&t.0)
+        {
+            t.1 = Take::Headers;
+        }
+    }
+    spec
 }
 
 /// Nav solutions kept to match a PVT's epoch (100 Hz: 3 s, longer than any PVT delay).
 const NAV_HISTORY: usize = 300;
-
-fn topic_key(o: &Observed) -> &'static str {
-    match o {
-        Observed::Data(m) => m.topic().key(),
-        Observed::Progress { from, .. } => match from {
-            SourceId::ImuFrontend => navbox_protocol::PROGRESS_IMU.key,
-            SourceId::GnssReceiver => navbox_protocol::PROGRESS_GNSS.key,
-            _ => navbox_protocol::PROGRESS_NAV.key,
-        },
-    }
-}
 
 impl Monitor {
     pub fn new(now_ns: u64) -> Self {
@@ -309,19 +278,8 @@ impl Monitor {
         }
     }
 
-    /// Record one message received at `rx_ns` (`CLOCK_MONOTONIC`).
-    pub fn see(&mut self, o: &Observed, rx_ns: u64) {
-        let key = topic_key(o);
-        let h = match o {
-            Observed::Data(m) => *m.header(),
-            Observed::Progress { progress, .. } => progress.header,
-        };
-        self.topics.entry(key).or_default().see(
-            h.source_id,
-            h.seq_epoch,
-            h.seq,
-            rx_ns.saturating_sub(h.t_pub_mono_ns),
-        );
+    /// Record one message (the observer has tallied it).
+    pub fn see(&mut self, o: &Observed) {
         let Observed::Data(m) = o else { return };
         match m {
             Msg::GnssTracking(c) => {
@@ -365,21 +323,6 @@ impl Monitor {
                     }
                 }
             }
-            Msg::Aiding(a) if a.imu_t_pub_mono_ns > 0 => {
-                self.imu_to_aiding_ns
-                    .push(a.header.t_pub_mono_ns.saturating_sub(a.imu_t_pub_mono_ns));
-            }
-            Msg::Health(hl) => {
-                self.health.insert(hl.header.source_id, *hl);
-                if hl.header.source_id == SourceId::NavComputer as u32 {
-                    let rec = hl.conditions & nav_conditions::RECOVERED != 0;
-                    if rec && !self.recovered_prev {
-                        self.recoveries += 1;
-                    }
-                    self.recovered_prev = rec;
-                    self.nav_health = Some(*hl);
-                }
-            }
             _ => {}
         }
     }
@@ -388,13 +331,15 @@ impl Monitor {
         self.attach = topics.into_iter().collect();
     }
 
-    /// The newest health of process `p`.
-    pub fn health_of(&self, p: SourceId) -> Option<Health> {
-        self.health.get(&(p as u32)).copied()
-    }
-
-    /// Render a frame over the window since the last one (`now_ns`), and start a new window.
-    pub fn frame(&mut self, title: &str, procs: &[ProcView], now_ns: u64) -> String {
+    /// Render a frame over the window since the last one (`now_ns`), and start a new window
+    /// (the tallies' too).
+    pub fn frame(
+        &mut self,
+        title: &str,
+        procs: &[ProcView],
+        tallies: &mut Tallies,
+        now_ns: u64,
+    ) -> String {
         let dt_s = (now_ns.saturating_sub(self.window_start_ns) as f64 * 1e-9).max(1e-3);
         let mut f = String::new();
         let _ = writeln!(f, "navbox top  {title}  (window {dt_s:.1} s)");
@@ -405,10 +350,13 @@ impl Monitor {
             "topic", "rate_hz", "lat_p50_ms", "lat_max_ms", "gaps", "restarts", "total"
         );
         for key in OBSERVED_TOPICS {
-            let t = self.topics.entry(key).or_default();
-            t.window.sort_unstable();
-            let ms = |v: Option<u64>| match v {
-                Some(ns) => format!("{:.3}", ns as f64 * 1e-6),
+            let c = tallies.counts(key);
+            let (count, seen) = match tallies.topic(key) {
+                Some(t) => (t.window().count, t.window().seen().map(|h| h.summary())),
+                None => (0, None),
+            };
+            let ms = |us: Option<f64>| match us {
+                Some(us) => format!("{:.3}", us * 1e-3),
                 None => "-".into(),
             };
             let attach = match self.attach.get(key) {
@@ -422,30 +370,30 @@ impl Monitor {
                 f,
                 "{:<14} {:>10.1} {:>10} {:>10} {:>8} {:>8} {:>9}  {}",
                 key,
-                t.window_count as f64 / dt_s,
-                ms(pct(&t.window, 50.0)),
-                ms(t.window.last().copied()),
-                t.gaps,
-                t.restarts,
-                t.total,
+                count as f64 / dt_s,
+                ms(seen.map(|s| s.p50)),
+                ms(seen.map(|s| s.max)),
+                c.jumps(),
+                c.restarts,
+                c.received + c.rejected,
                 attach
             );
-            t.window.clear();
-            t.window_count = 0;
         }
-        self.imu_to_aiding_ns.sort_unstable();
-        let us = |v: Option<u64>| match v {
-            Some(ns) => format!("{:.0}", ns as f64 * 1e-3),
+        let pipeline = tallies
+            .topic(navbox_protocol::AIDING.key)
+            .and_then(|t| t.window().upstream_to_pub())
+            .map(|h| h.summary());
+        let us = |v: Option<f64>| match v {
+            Some(us) => format!("{us:.0}"),
             None => "-".into(),
         };
         let _ = writeln!(
             f,
             "pipeline: imu published -> aiding published p50 {} us, max {} us ({} aidings)",
-            us(pct(&self.imu_to_aiding_ns, 50.0)),
-            us(self.imu_to_aiding_ns.last().copied()),
-            self.imu_to_aiding_ns.len()
+            us(pipeline.map(|s| s.p50)),
+            us(pipeline.map(|s| s.max)),
+            pipeline.map_or(0, |s| s.count)
         );
-        self.imu_to_aiding_ns.clear();
 
         let _ = writeln!(f);
         let _ = writeln!(
@@ -492,14 +440,16 @@ impl Monitor {
 
         let _ = writeln!(f);
         let mode = self.nav_last.map(|n| nav_mode::name(n.mode)).unwrap_or("-");
-        let (state, conds, rejected) = match &self.nav_health {
-            Some(h) => (
-                health_state::name(h.state),
-                nav_condition_names(h.conditions),
-                h.inputs_rejected.to_string(),
+        let nav_health = tallies.health().of(SourceId::NavComputer);
+        let (state, conds, rejected) = match nav_health {
+            Some(v) => (
+                v.state.name(),
+                nav_condition_names(v.latest.conditions),
+                v.latest.inputs_rejected.to_string(),
             ),
             None => ("-", "-".into(), "-".into()),
         };
+        let recoveries = nav_health.map_or(0, |v| v.onsets(nav_conditions::RECOVERED));
         self.nis_window.sort_unstable_by(f64::total_cmp);
         let nis_p50 = if self.nis_window.is_empty() {
             "-".to_string()
@@ -510,7 +460,7 @@ impl Monitor {
             f,
             "nav: mode {mode}, health {state} [{conds}], integrity rejections {rejected}, \
              recoveries {} (since attach), RAIM alarms {}",
-            self.recoveries, self.raim_alarms
+            recoveries, self.raim_alarms
         );
         let _ = writeln!(
             f,
@@ -550,7 +500,13 @@ impl Monitor {
             );
         }
         self.window_start_ns = now_ns;
+        tallies.reset_windows();
         f
+    }
+
+    /// The newest health of process `p`, from the observer's health view.
+    pub fn health_of(tallies: &Tallies, p: SourceId) -> Option<Health> {
+        tallies.health().of(p).map(|v| v.latest)
     }
 }
 
@@ -674,7 +630,7 @@ pub fn top(
         );
     }
     let config = observer_config(&target.domain)?;
-    let mut obs = Observer::attach(&config)?;
+    let mut obs = Observer::attach(&config, &observer_spec())?;
     let mut mon = Monitor::new(mono_ns());
     let interval = Duration::from_secs_f64(interval_s);
     // SAFETY: isatty on the standard output descriptor.
@@ -692,8 +648,8 @@ pub fn top(
         }
         buf.clear();
         obs.poll(&mut buf);
-        for (o, rx) in &buf {
-            mon.see(o, *rx);
+        for (o, _) in &buf {
+            mon.see(o);
         }
         let now = Instant::now();
         let mut gone = false;
@@ -712,10 +668,10 @@ pub fn top(
                 p.health = PROCESSES
                     .iter()
                     .find(|s| s.process_name() == p.name)
-                    .and_then(|s| mon.health_of(*s));
+                    .and_then(|s| Monitor::health_of(obs.tallies(), *s));
             }
             mon.set_attach(obs.topics());
-            let frame = mon.frame(&target.from, &procs, mono_ns());
+            let frame = mon.frame(&target.from, &procs, obs.tallies_mut(), mono_ns());
             let alive = procs.iter().any(|p| p.state == Some(PeerState::Alive));
             let text = if tty {
                 format!("\x1b[H\x1b[2J{frame}")
@@ -751,6 +707,7 @@ pub fn top(
 mod tests {
     use super::*;
     use navbox_protocol::{Header, ImuSample, TrackingEvent};
+    use navbox_runtime::transport::observe::{observed_key, seen_of};
 
     fn header(source: SourceId, epoch: u32, seq: u64, t_valid_ns: u64, t_pub: u64) -> Header {
         Header {
@@ -766,40 +723,31 @@ mod tests {
         Observed::Data(Msg::Health(Health {
             header: header(source, epoch, seq, seq * 1_000_000_000, 1),
             conditions,
+            state: health_state::DEGRADED,
             ..Default::default()
         }))
     }
 
-    #[test]
-    fn gaps_and_restarts_are_counted_per_publisher() {
-        let mut m = Monitor::new(0);
-        // Two publishers interleaved on one topic: no gap between them.
-        for (src, seq) in [(1, 0), (3, 0), (1, 1), (3, 1), (1, 2), (3, 2)] {
-            let s = SourceId::from_u32(src).unwrap();
-            m.see(&health(7, seq, s, 0), 10);
-        }
-        assert_eq!(m.topics["health"].gaps, 0);
-        // Publisher 1 skips two; publisher 3 restarts (new epoch, from 0).
-        m.see(&health(7, 5, SourceId::ImuFrontend, 0), 10);
-        m.see(&health(9, 0, SourceId::NavComputer, 0), 10);
-        m.see(&health(9, 1, SourceId::NavComputer, 0), 10);
-        let t = &m.topics["health"];
-        assert_eq!((t.gaps, t.restarts, t.total), (2, 1, 9));
+    /// Feed `o` to the tallies, as the observer does, and to the monitor.
+    fn feed(m: &mut Monitor, t: &mut Tallies, o: &Observed, rx_ns: u64) {
+        t.see(observed_key(o), &seen_of(o, rx_ns));
+        m.see(o);
     }
 
     #[test]
-    fn recoveries_are_rising_edges_of_the_recovered_condition() {
-        let mut m = Monitor::new(0);
-        let r = nav_conditions::RECOVERED;
-        for (k, c) in [0, r, r, 0, r | nav_conditions::STANDSTILL, 0]
-            .into_iter()
-            .enumerate()
-        {
-            m.see(&health(1, k as u64, SourceId::NavComputer, c), 1);
-            // Another process's conditions are not the filter's.
-            m.see(&health(1, k as u64, SourceId::GnssReceiver, r), 1);
-        }
-        assert_eq!(m.recoveries, 2);
+    fn top_takes_whole_only_the_messages_it_reads() {
+        let spec = observer_spec();
+        assert_eq!(spec.topics.len(), OBSERVED_TOPICS.len());
+        let whole: Vec<&str> = spec
+            .topics
+            .iter()
+            .filter(|(_, t)| *t == Take::Messages)
+            .map(|(k, _)| *k)
+            .collect();
+        assert_eq!(
+            whole,
+            ["gnss_pvt", "nav_solution", "gnss_tracking", "gnss_events"]
+        );
     }
 
     fn nav_at(t_ms: u64, vel: [f64; 3]) -> NavSolution {
@@ -847,37 +795,50 @@ mod tests {
         let mut m = Monitor::new(0);
         for k in 0..=10u64 {
             let t = k * 10;
-            m.see(
-                &Observed::Data(Msg::NavSolution(nav_at(t, [t as f64, 0.0, 0.0]))),
-                1,
-            );
+            m.see(&Observed::Data(Msg::NavSolution(nav_at(
+                t,
+                [t as f64, 0.0, 0.0],
+            ))));
         }
         // Epoch 50 ms: the nav solution of 50 ms has the same velocity.
-        m.see(
-            &Observed::Data(Msg::GnssPvt(pvt_at(50, [50.0, 0.0, 0.0]))),
-            1,
-        );
+        m.see(&Observed::Data(Msg::GnssPvt(pvt_at(50, [50.0, 0.0, 0.0]))));
         assert_eq!(m.nis_last, Some(0.0));
         // Epoch 55 ms: the one of 50 ms (the newest before), 5 m/s apart: NIS 25.
-        m.see(
-            &Observed::Data(Msg::GnssPvt(pvt_at(55, [55.0, 0.0, 0.0]))),
-            1,
-        );
+        m.see(&Observed::Data(Msg::GnssPvt(pvt_at(55, [55.0, 0.0, 0.0]))));
         assert!((m.nis_last.unwrap() - 25.0).abs() < 1e-9);
         // An epoch with no nav solution within 10 ms is not compared.
-        m.see(&Observed::Data(Msg::GnssPvt(pvt_at(500, [0.0; 3]))), 1);
+        m.see(&Observed::Data(Msg::GnssPvt(pvt_at(500, [0.0; 3]))));
         assert_eq!(m.nis_window.len(), 2);
     }
 
     #[test]
     fn a_frame_shows_rates_channels_and_losses_then_starts_a_new_window() {
         let mut m = Monitor::new(0);
+        let mut t = Tallies::default();
         for k in 0..500u64 {
             let s = ImuSample {
                 header: header(SourceId::ImuFrontend, 3, k, k * 1_000_000, 1_000),
                 ..Default::default()
             };
-            m.see(&Observed::Data(Msg::Imu(s)), 1_000 + 20_000);
+            feed(&mut m, &mut t, &Observed::Data(Msg::Imu(s)), 1_000 + 20_000);
+        }
+        // Two skipped on the IMU stream, one restart of it.
+        for (e, k) in [(3, 502), (4, 0)] {
+            let s = ImuSample {
+                header: header(SourceId::ImuFrontend, e, k, k * 1_000_000, 1_000),
+                ..Default::default()
+            };
+            feed(&mut m, &mut t, &Observed::Data(Msg::Imu(s)), 1_000 + 20_000);
+        }
+        // The nav computer's health: degraded, RECOVERED risen twice.
+        let r = nav_conditions::RECOVERED;
+        for (k, c) in [0, r, 0, r].into_iter().enumerate() {
+            feed(
+                &mut m,
+                &mut t,
+                &health(1, k as u64, SourceId::NavComputer, c),
+                2,
+            );
         }
         for (ch, state, flags) in [
             (0u32, channel_state::TRACKING_AIDED, channel_flags::AIDED),
@@ -893,7 +854,7 @@ mod tests {
                 cn0_est_dbhz: 41.5,
                 ..Default::default()
             };
-            m.see(&Observed::Data(Msg::GnssTracking(c)), 2);
+            feed(&mut m, &mut t, &Observed::Data(Msg::GnssTracking(c)), 2);
         }
         let e = TrackingEvent {
             header: header(SourceId::GnssReceiver, 1, 0, 0, 1),
@@ -902,12 +863,22 @@ mod tests {
             kind: tracking_event_kind::LOSS_OF_LOCK,
             ..Default::default()
         };
-        m.see(&Observed::Data(Msg::GnssEvents(e)), 2);
-        let f = m.frame("test", &[], 500_000_000);
+        feed(&mut m, &mut t, &Observed::Data(Msg::GnssEvents(e)), 2);
+        let f = m.frame("test", &[], &mut t, 500_000_000);
         let imu = f.lines().find(|l| l.starts_with("imu ")).unwrap();
         let cols: Vec<&str> = imu.split_whitespace().collect();
-        assert_eq!(cols[1], "1000.0", "500 messages in 0.5 s: {imu}");
+        assert_eq!(cols[1], "1004.0", "502 messages in 0.5 s: {imu}");
         assert_eq!(cols[2], "0.020", "latency 20 us: {imu}");
+        assert_eq!(
+            &cols[4..7],
+            ["2", "1", "502"],
+            "gaps, restarts, total: {imu}"
+        );
+        let nav = f.lines().find(|l| l.starts_with("nav: ")).unwrap();
+        assert!(
+            nav.contains("health degraded") && nav.contains("recoveries 2"),
+            "{nav}"
+        );
         let r08 = f.lines().find(|l| l.contains("R08")).unwrap();
         assert!(
             r08.contains("tracking-aided") && r08.contains("yes"),
@@ -925,7 +896,7 @@ mod tests {
             );
         }
         // The next window has seen nothing.
-        let f2 = m.frame("test", &[], 1_000_000_000);
+        let f2 = m.frame("test", &[], &mut t, 1_000_000_000);
         let imu2 = f2.lines().find(|l| l.starts_with("imu ")).unwrap();
         assert_eq!(imu2.split_whitespace().nth(1), Some("0.0"));
     }

@@ -11,8 +11,8 @@
 //!   time) or sends a header the runner stamped ([`Pub::send`]); a `Sub` checks it on receipt
 //!   (sequence gaps, duplicates, out-of-order, restarts).
 //!
-//! The runner's side of it (the IPC carrier, `carrier.rs`) builds on these; monitors attach
-//! read-only through [`observe`].
+//! The runner's side of it (the IPC carrier, `carrier.rs`) builds on these; monitors (`navbox
+//! top`, the soak's, chaos's) attach read-only through the one observer, [`observe`].
 
 pub mod observe;
 

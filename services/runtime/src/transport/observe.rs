@@ -1,7 +1,16 @@
-//! Read-only attachment to a running system's domain, for monitors (`navbox top`).
+//! The one live observer of a running system: read-only subscribers, tallies, the health
+//! view and the loss accounting, shared by `navbox top`, the soak monitor and the chaos
+//! injector.
 //!
-//! An [`Observer`] is a node of its own (`navbox-top`) with one subscriber per topic and
-//! nothing else. What makes it read-only, and why the system cannot tell it is there:
+//! An [`Observer`] is a node of its own (named by its user: `navbox-top`, `navbox-soak`,
+//! `navbox-chaos`, never a process's name) with one subscriber on each topic it was asked
+//! for ([`ObserverSpec`]) and nothing else. Each topic is taken either as whole messages
+//! (handed to the caller) or as headers only (tallied, nothing handed on: `top` does not copy
+//! the 1-kHz IMU stream out). Whatever is taken, [`Tallies`] count it: messages and sequence
+//! gaps per topic and publisher, the observer's own queue losses apart from the system's,
+//! the newest time of validity and publish time, the latency of each hop from the headers'
+//! times, and the newest [`Health`](navbox_protocol::Health) of each process
+//! ([`tally::HealthView`]). What makes it read-only, and why the system cannot tell it is there:
 //!
 //! * **No flow control, gating or shutdown.** Those run on the progress watermarks of the
 //!   consumers declared in `TopicId::consumers()` and on the wake event services. An observer
@@ -14,19 +23,27 @@
 //!   opens a service, so it refuses to attach to a topic whose publisher could block on it.
 //!   Its queue is the service's maximum subscriber buffer (for `imu` 1024 samples, ~1 s at
 //!   1 kHz; the publisher's memory is sized for that maximum already, so this costs the
-//!   system nothing). It copies each sample out and releases it at once, so it never holds
-//!   the publisher's memory. A slow or stopped observer loses its own oldest samples, which
-//!   it counts as its own losses; the system's queues are separate per subscriber.
+//!   system nothing). It copies each sample out (or its header) and releases it at once, so
+//!   it never holds the publisher's memory. A slow or stopped observer loses its own oldest
+//!   samples, which it counts as its own losses (`gaps_own_queue`); the system's queues are
+//!   separate per subscriber.
 //! * **Nothing created, nothing cleaned.** Services are only opened, never created (a topic
 //!   that does not exist is reported absent). The observer's node does not remove dead
 //!   nodes' resources (iceoryx2 does so by default on node creation, service open and node
 //!   drop): a crashed process stays visible as dead to its peers, as it would without the
-//!   observer.
+//!   observer. A launcher that wants its monitor to see a run from its first message, or
+//!   with a deeper queue than the topic's (the soak's, [`MonitorQueues`]), creates those
+//!   services itself before it starts the processes: the domain's owner creates them, as
+//!   the processes would, the observer still only opens them.
 //!
 //! What it costs the system: one more queue push per message on each publisher (tens of ns),
 //! one subscriber slot per topic (navbox topics allow 4), and while attached, its node's
 //! files in the domain (released when it detaches; the launcher waits for that, bounded, see
 //! [`foreign_live_nodes`]).
+
+pub mod tally;
+
+pub use tally::{Counts, HealthView, ProcessHealth, ProcessState, Tallies, TopicTally, Window};
 
 use super::{Domain, PeerState, TransportError, iox};
 use crate::clock::mono_now;
@@ -39,10 +56,14 @@ use navbox_protocol::{
     NavSolution, PROGRESS_GNSS, PROGRESS_IMU, PROGRESS_NAV, Progress, SourceId, Topic,
     TrackingEvent,
 };
+use tally::{Extra, Seen};
 
-/// The name of an observer's node (distinct from every process name, so a runner's peer
-/// liveness check never mistakes it for a peer).
+/// The name of `navbox top`'s observer node (each observer's name is distinct from every
+/// process name, so a runner's peer liveness check never mistakes it for a peer).
 pub const OBSERVER_NODE_NAME: &str = "navbox-top";
+
+/// The node name of a launcher's [`MonitorQueues`].
+pub const MONITOR_QUEUES_NODE_NAME: &str = "navbox-launcher";
 
 /// The iceoryx2 configuration of `domain` as an observer uses it: the domain's own (its
 /// prefix and root directory, e.g. a deployment's under `/run/navbox/iox2`), with every
@@ -134,13 +155,115 @@ pub enum TopicAttach {
     Refused(String),
 }
 
+/// How an observer takes a topic's messages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Take {
+    /// Whole messages, handed to the caller of [`Observer::poll`] (and tallied).
+    Messages,
+    /// Headers only (and what the tallies use of the payload: a health message, an aiding's
+    /// IMU publish time): tallied, nothing handed on.
+    Headers,
+}
+
+/// What an observer watches: its node's name and the topics, by key, with how each is
+/// taken. [`Observer::poll`] drains the topics in this order.
+#[derive(Debug, Clone)]
+pub struct ObserverSpec {
+    pub node_name: &'static str,
+    pub topics: Vec<(&'static str, Take)>,
+}
+
+impl ObserverSpec {
+    /// No topic yet.
+    pub fn new(node_name: &'static str) -> Self {
+        ObserverSpec {
+            node_name,
+            topics: Vec::new(),
+        }
+    }
+    /// Every topic ([`OBSERVED_TOPICS`]), as whole messages.
+    pub fn every_topic(node_name: &'static str) -> Self {
+        ObserverSpec {
+            node_name,
+            topics: OBSERVED_TOPICS
+                .iter()
+                .map(|k| (*k, Take::Messages))
+                .collect(),
+        }
+    }
+    /// Watch `key` (again: change how it is taken).
+    pub fn watch(mut self, key: &'static str, take: Take) -> Self {
+        match self.topics.iter_mut().find(|(k, _)| *k == key) {
+            Some(t) => t.1 = take,
+            None => self.topics.push((key, take)),
+        }
+        self
+    }
+}
+
+/// What the tallies use of a payload beyond its header.
+trait Tallied {
+    fn extra(&self) -> Extra {
+        Extra::None
+    }
+}
+impl Tallied for ImuSample {}
+impl Tallied for GnssPvt {}
+impl Tallied for NavSolution {}
+impl Tallied for ChannelStatus {}
+impl Tallied for TrackingEvent {}
+impl Tallied for GnssObservables {}
+impl Tallied for Progress {}
+impl Tallied for Aiding {
+    fn extra(&self) -> Extra {
+        Extra::Upstream(self.imu_t_pub_mono_ns)
+    }
+}
+impl Tallied for Health {
+    fn extra(&self) -> Extra {
+        Extra::Health(*self)
+    }
+}
+
+/// The key of the topic an observed message came on.
+pub fn observed_key(o: &Observed) -> &'static str {
+    match o {
+        Observed::Data(m) => m.topic().key(),
+        Observed::Progress { from, .. } => match from {
+            SourceId::ImuFrontend => PROGRESS_IMU.key,
+            SourceId::GnssReceiver => PROGRESS_GNSS.key,
+            _ => PROGRESS_NAV.key,
+        },
+    }
+}
+
+/// What the tallies see of an observed message (received at `rx_ns`).
+pub fn seen_of(o: &Observed, rx_ns: u64) -> Seen {
+    let (header, extra) = match o {
+        Observed::Data(Msg::Aiding(a)) => (a.header, a.extra()),
+        Observed::Data(Msg::Health(h)) => (h.header, h.extra()),
+        Observed::Data(m) => (*m.header(), Extra::None),
+        Observed::Progress { progress, .. } => (progress.header, Extra::None),
+    };
+    Seen {
+        header,
+        extra,
+        rx_ns,
+    }
+}
+
 macro_rules! observed_topics {
     ($($v:ident: $t:ty = $c:expr => $wrap:expr),* $(,)?) => {
         enum AnyObsSub {
             $($v(PsFactory<$t>, Subscriber<ipc::Service, $t, ()>),)*
         }
 
-        /// The topics an observer watches, by key, in display order.
+        /// A service a launcher created for its monitor.
+        enum AnyFactory {
+            $($v(#[allow(dead_code)] PsFactory<$t>),)*
+        }
+
+        /// The topics an observer can watch, by key, in display order.
         pub const OBSERVED_TOPICS: &[&str] = &[$($c.key,)*];
 
         fn open_any(node: &Node<ipc::Service>, key: &str) -> Result<(AnyObsSub, usize), TopicAttach> {
@@ -153,16 +276,48 @@ macro_rules! observed_topics {
             }
         }
 
+        fn create_any(
+            node: &Node<ipc::Service>,
+            key: &str,
+            depth: usize,
+        ) -> Result<AnyFactory, TransportError> {
+            match key {
+                $(k if k == $c.key => Ok(AnyFactory::$v(create_service(node, &$c, depth)?)),)*
+                other => Err(TransportError::Iceoryx {
+                    what: format!("monitor queue {other}"),
+                    detail: "no such topic".into(),
+                }),
+            }
+        }
+
         impl AnyObsSub {
-            /// Copy out every queued sample.
-            fn drain(&self, into: &mut Vec<(Observed, u64)>) -> Result<(), String> {
+            /// Take every queued sample: what the tallies see into `staged`, the message
+            /// itself into `into` when taken whole (`marks`: its index there, or `usize::MAX`).
+            fn drain(
+                &self,
+                take: Take,
+                staged: &mut Vec<Seen>,
+                marks: &mut Vec<usize>,
+                into: &mut Vec<(Observed, u64)>,
+            ) -> Result<(), String> {
                 match self {
                     $(AnyObsSub::$v(_, s) => loop {
                         match s.receive() {
                             Ok(Some(sample)) => {
-                                let m: $t = *sample.payload();
+                                let p: &$t = sample.payload();
+                                let header = *p.header();
+                                let extra = p.extra();
+                                let whole = (take == Take::Messages).then(|| ($wrap)(*p));
                                 drop(sample);
-                                into.push((($wrap)(m), mono_now().ns()));
+                                let rx_ns = mono_now().ns();
+                                staged.push(Seen { header, extra, rx_ns });
+                                match whole {
+                                    Some(m) => {
+                                        marks.push(into.len());
+                                        into.push((m, rx_ns));
+                                    }
+                                    None => marks.push(usize::MAX),
+                                }
                             }
                             Ok(None) => return Ok(()),
                             Err(e) => return Err(format!("{e:?}")),
@@ -235,10 +390,69 @@ fn open_sub<T: Message>(
     Ok((service, sub, buffer))
 }
 
+/// Create (or open) `topic`'s service with the topic's own capacities but a subscriber
+/// queue of up to `depth` (at least the topic's), as the processes will open it.
+fn create_service<T: Message>(
+    node: &Node<ipc::Service>,
+    topic: &Topic<T>,
+    depth: usize,
+) -> Result<PsFactory<T>, TransportError> {
+    let sn =
+        ServiceName::new(topic.service).map_err(iox(format!("service name {}", topic.service)))?;
+    node.service_builder(&sn)
+        .publish_subscribe::<T>()
+        .subscriber_max_buffer_size(depth.max(topic.subscriber_buffer))
+        .history_size(topic.history)
+        .max_publishers(topic.max_publishers)
+        .max_subscribers(topic.max_subscribers)
+        .enable_safe_overflow(topic.safe_overflow)
+        .open_or_create()
+        .map_err(iox(format!("service {}", topic.service)))
+}
+
+/// Services a launcher creates in its own run's domain **before it starts the processes**,
+/// for its monitor: so the monitor's [`Observer`] finds them at once and sees the run from
+/// its first message, and, with a `depth` above the topic's, subscribes with that deeper
+/// queue (the soak's monitor: 8192 nav solutions, ~2 s at the lockstep's pace). The
+/// processes then open the services with their own capacities, which these satisfy. This is
+/// the domain's owner creating services as the processes would: the observer itself still
+/// creates nothing. A deeper maximum enlarges the publisher's shared memory of that topic
+/// (its samples are sized for every subscriber's largest queue), which is why the soak asks
+/// for depth only on the topics no process consumes. Keep it until the observer has
+/// detached.
+pub struct MonitorQueues {
+    _services: Vec<AnyFactory>,
+    _node: Node<ipc::Service>,
+}
+
+impl MonitorQueues {
+    /// Create the services of `topics` (key, subscriber queue depth: 0 for the topic's own).
+    pub fn create(domain: &Domain, topics: &[(&str, usize)]) -> Result<Self, TransportError> {
+        let config = observer_config(domain)?;
+        let name = NodeName::new(MONITOR_QUEUES_NODE_NAME).map_err(iox("node name"))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(iox("monitor queues node creation"))?;
+        let mut services = Vec::with_capacity(topics.len());
+        for (key, depth) in topics {
+            services.push(create_any(&node, key, *depth)?);
+        }
+        Ok(MonitorQueues {
+            _services: services,
+            _node: node,
+        })
+    }
+}
+
 struct ObsTopic {
     key: &'static str,
+    take: Take,
     sub: Option<AnyObsSub>,
     attach: TopicAttach,
+    buffer: usize,
 }
 
 /// A read-only presence in a running system's domain (see the module docs).
@@ -246,13 +460,26 @@ pub struct Observer {
     node: Node<ipc::Service>,
     config: Config,
     topics: Vec<ObsTopic>,
+    tallies: Tallies,
+    staged: Vec<Seen>,
+    marks: Vec<usize>,
+    accepted: Vec<bool>,
 }
 
 impl Observer {
     /// Create the observer's node in the domain configured by `config` (see
-    /// [`observer_config`]) and open every topic that exists.
-    pub fn attach(config: &Config) -> Result<Self, TransportError> {
-        let name = NodeName::new(OBSERVER_NODE_NAME).map_err(iox("node name"))?;
+    /// [`observer_config`]) and open every topic of `spec` that exists.
+    pub fn attach(config: &Config, spec: &ObserverSpec) -> Result<Self, TransportError> {
+        if SourceId::ALL
+            .iter()
+            .any(|p| p.process_name() == spec.node_name)
+        {
+            return Err(TransportError::Iceoryx {
+                what: "observer node name".into(),
+                detail: format!("`{}` is a process's name", spec.node_name),
+            });
+        }
+        let name = NodeName::new(spec.node_name).map_err(iox("node name"))?;
         let node = NodeBuilder::new()
             .name(&name)
             .config(config)
@@ -262,14 +489,21 @@ impl Observer {
         let mut o = Observer {
             node,
             config: config.clone(),
-            topics: OBSERVED_TOPICS
+            topics: spec
+                .topics
                 .iter()
-                .map(|k| ObsTopic {
+                .map(|(k, take)| ObsTopic {
                     key: k,
+                    take: *take,
                     sub: None,
                     attach: TopicAttach::Absent,
+                    buffer: 0,
                 })
                 .collect(),
+            tallies: Tallies::default(),
+            staged: Vec::new(),
+            marks: Vec::new(),
+            accepted: Vec::new(),
         };
         o.reopen();
         Ok(o)
@@ -283,6 +517,7 @@ impl Observer {
                 match open_any(&self.node, t.key) {
                     Ok((s, buffer)) => {
                         t.sub = Some(s);
+                        t.buffer = buffer;
                         t.attach = TopicAttach::Attached {
                             buffer,
                             subscribers: 0,
@@ -294,18 +529,51 @@ impl Observer {
         }
     }
 
-    /// Copy out everything queued on every attached topic, with its receive time
-    /// (`CLOCK_MONOTONIC`, ns). A topic whose receive fails (its shared memory removed under
-    /// it) is dropped and reported refused; never an error for the caller.
+    /// Take everything queued on every attached topic, in the spec's order: tallied, and
+    /// the messages of the topics taken whole appended to `into` with their receive time
+    /// (`CLOCK_MONOTONIC`, ns), in arrival order. Only accepted messages are handed on (an
+    /// old or repeated sequence number is counted, not handed on). A topic whose receive
+    /// fails (its shared memory removed under it) is dropped and reported refused; never an
+    /// error for the caller.
     pub fn poll(&mut self, into: &mut Vec<(Observed, u64)>) {
         for t in &mut self.topics {
-            if let Some(s) = &t.sub
-                && let Err(e) = s.drain(into)
-            {
+            let Some(s) = &t.sub else { continue };
+            self.staged.clear();
+            self.marks.clear();
+            let start = into.len();
+            let res = s.drain(t.take, &mut self.staged, &mut self.marks, into);
+            self.tallies
+                .see_drain(t.key, t.buffer, &self.staged, &mut self.accepted);
+            // Remove what was refused (rare: a duplicate or overtaken message).
+            if self.accepted.iter().any(|a| !a) {
+                let mut k = 0;
+                let mut keep = self
+                    .marks
+                    .iter()
+                    .zip(&self.accepted)
+                    .filter(|(m, _)| **m != usize::MAX)
+                    .map(|(_, a)| *a);
+                into.retain(|_| {
+                    let i = k;
+                    k += 1;
+                    i < start || keep.next().unwrap_or(true)
+                });
+            }
+            if let Err(e) = res {
                 t.sub = None;
                 t.attach = TopicAttach::Refused(format!("receive failed: {e}"));
             }
         }
+    }
+
+    /// What the observer counted.
+    pub fn tallies(&self) -> &Tallies {
+        &self.tallies
+    }
+
+    /// The tallies, to set the time zero or start new windows.
+    pub fn tallies_mut(&mut self) -> &mut Tallies {
+        &mut self.tallies
     }
 
     /// How each topic is attached, by key.
@@ -323,6 +591,13 @@ impl Observer {
                 (t.key, attach)
             })
             .collect()
+    }
+
+    /// The first topic of the spec that is not attached, and how it stands.
+    pub fn not_attached(&self) -> Option<(&'static str, TopicAttach)> {
+        self.topics()
+            .into_iter()
+            .find(|(_, a)| !matches!(a, TopicAttach::Attached { .. }))
     }
 
     /// Every node of the domain.
@@ -393,7 +668,8 @@ mod tests {
         let mut publ = imu.publisher(&IMU, &[]).unwrap();
         let mut sub = nav.subscriber(&IMU).unwrap();
         let config = observer_config(&domain).unwrap();
-        let mut obs = Observer::attach(&config).unwrap();
+        let mut obs =
+            Observer::attach(&config, &ObserverSpec::every_topic(OBSERVER_NODE_NAME)).unwrap();
         let attach: std::collections::BTreeMap<_, _> = obs.topics().into_iter().collect();
         assert_eq!(
             attach["imu"],
@@ -440,9 +716,86 @@ mod tests {
         assert_eq!(seqs.len() as u64, buffer);
         assert_eq!(seqs[0], n - buffer, "the newest samples are kept");
         assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1));
+        // Its tallies: the older samples were lost to its own queue, not by the system.
+        let c = obs.tallies().counts("imu");
+        assert_eq!(
+            (c.received, c.gaps_own_queue, c.gaps_upstream),
+            (buffer, n - buffer, 0)
+        );
         drop(obs);
         assert!(foreign_live_nodes(&domain, &["imu-frontend", "nav-computer"]).is_empty());
         drop((publ, sub, imu, nav));
+        domain.remove_leftovers();
+    }
+
+    /// A launcher's monitor queues: the observer finds the services before any process
+    /// opens them, with the deeper queue; a topic taken as headers is tallied (health view
+    /// included) and nothing of it handed on; the processes open the services with their
+    /// own capacities; nothing is left once all is dropped.
+    #[test]
+    fn monitor_queues_give_the_observer_a_deeper_queue_and_headers_are_only_tallied() {
+        let domain = Domain::unique();
+        let queues =
+            MonitorQueues::create(&domain, &[("health", 512), ("nav_solution", 0)]).unwrap();
+        let config = observer_config(&domain).unwrap();
+        let spec = ObserverSpec::new("navbox-test")
+            .watch("health", Take::Headers)
+            .watch("nav_solution", Take::Messages)
+            .watch("imu", Take::Messages);
+        let mut obs = Observer::attach(&config, &spec).unwrap();
+        let attach: std::collections::BTreeMap<_, _> = obs.topics().into_iter().collect();
+        assert!(matches!(
+            attach["health"],
+            TopicAttach::Attached { buffer: 512, .. }
+        ));
+        assert!(matches!(
+            attach["nav_solution"],
+            TopicAttach::Attached { buffer, .. } if buffer == NAV_SOLUTION.subscriber_buffer
+        ));
+        assert_eq!(attach["imu"], TopicAttach::Absent);
+        assert_eq!(obs.not_attached().map(|t| t.0), Some("imu"));
+        // A process's name is refused for an observer.
+        assert!(Observer::attach(&config, &ObserverSpec::new("nav-computer")).is_err());
+
+        let nav = Endpoint::new(&domain, SourceId::NavComputer).unwrap();
+        let mut hp = nav.publisher(&HEALTH, &[]).unwrap();
+        let mut np = nav.publisher(&NAV_SOLUTION, &[]).unwrap();
+        for k in 0..600u64 {
+            let h = Health {
+                header: Header {
+                    t_valid_ns: k,
+                    ..Default::default()
+                },
+                state: navbox_protocol::health_state::DEGRADED,
+                deadline_misses: k,
+                ..Default::default()
+            };
+            hp.publish(&h).unwrap();
+        }
+        // A nav solution, a copy of it (same sequence number: refused), the next one.
+        let first = np.publish(&NavSolution::default()).unwrap();
+        np.send(&first).unwrap();
+        np.publish(&NavSolution::default()).unwrap();
+        let mut got = Vec::new();
+        obs.poll(&mut got);
+        let seqs: Vec<u64> = got
+            .iter()
+            .map(|(o, _)| match o {
+                Observed::Data(Msg::NavSolution(n)) => n.header.seq,
+                _ => u64::MAX,
+            })
+            .collect();
+        // (`send` counts the copy as published: the next is number 2, one the system never
+        // sent.)
+        assert_eq!(seqs, [0, 2], "only the nav solutions, the copy refused");
+        let c = obs.tallies().counts("nav_solution");
+        assert_eq!((c.rejected, c.gaps_upstream, c.gaps_own_queue), (1, 1, 0));
+        let c = obs.tallies().counts("health");
+        assert_eq!((c.received, c.gaps_own_queue), (512, 600 - 512));
+        let v = obs.tallies().health().of(SourceId::NavComputer).unwrap();
+        assert_eq!(v.state, ProcessState::Degraded);
+        assert_eq!(v.deadline_misses(), 599);
+        drop((hp, np, nav, obs, queues));
         domain.remove_leftovers();
     }
 }
