@@ -26,8 +26,11 @@
 
 use navbox_common::report::ProcessReport;
 use navbox_common::time::MonoNs;
-use navbox_protocol::{Health, TrackingEvent, aiding_drop_reason, tracking_event_kind};
+use navbox_protocol::{Health, Msg, TrackingEvent, aiding_drop_reason, tracking_event_kind};
 use navbox_runtime::faults::{FaultStats, TopicFault, TopicFaultKind, fault_topic};
+use navbox_runtime::transport::observe::{
+    MonitorQueues, Observed, Observer, ObserverSpec, Take, observer_config,
+};
 use navbox_system::say;
 use navbox_system::supervise::{
     ChildOutcome, ChildView, Children, MAX_RESTARTS, SERVICES, SupervisorHook,
@@ -446,50 +449,79 @@ pub struct Monitored {
 /// The monitor keeps one navigation solution per this period of scenario time, ns.
 pub const MONITOR_NAV_PERIOD_NS: u64 = 10_000_000;
 
-/// A read-only monitor in the launcher: subscribers on the navigation solution, health and
-/// tracking events, polled from the supervision loop.
+/// The chaos monitor's observer node.
+pub const CHAOS_OBSERVER_NODE_NAME: &str = "navbox-chaos";
+
+/// The chaos monitor in the launcher: the runtime's one observer
+/// ([`navbox_runtime::transport::observe`]) on the navigation solution, health and tracking
+/// events, polled from the supervision loop (every turn: its 10-ms default period, which the
+/// detection times' resolution depends on). The services are made before the children start
+/// ([`MonitorQueues`], with the topics' own depths), so it sees the run from its first
+/// message. What it keeps ([`Monitored`]) is the history the analysis reads afterwards.
 pub struct Monitor {
-    _ep: navbox_runtime::transport::Endpoint,
-    nav: navbox_runtime::transport::Sub<navbox_protocol::NavSolution>,
-    health: navbox_runtime::transport::Sub<Health>,
-    events: navbox_runtime::transport::Sub<TrackingEvent>,
+    obs: Observer,
+    _queues: MonitorQueues,
+    buf: Vec<(Observed, u64)>,
 }
 
 impl Monitor {
     pub fn open(
         domain: &navbox_runtime::transport::Domain,
     ) -> Result<Self, navbox_runtime::transport::TransportError> {
-        let ep =
-            navbox_runtime::transport::Endpoint::new(domain, navbox_protocol::SourceId::Launcher)?;
-        Ok(Monitor {
-            nav: ep.subscriber(&navbox_protocol::NAV_SOLUTION)?,
-            health: ep.subscriber(&navbox_protocol::HEALTH)?,
-            events: ep.subscriber(&navbox_protocol::GNSS_EVENTS)?,
-            _ep: ep,
-        })
+        use navbox_protocol::{GNSS_EVENTS, HEALTH, NAV_SOLUTION};
+        let queues = MonitorQueues::create(
+            domain,
+            &[(NAV_SOLUTION.key, 0), (HEALTH.key, 0), (GNSS_EVENTS.key, 0)],
+        )?;
+        let spec = ObserverSpec::new(CHAOS_OBSERVER_NODE_NAME)
+            .watch(NAV_SOLUTION.key, Take::Messages)
+            .watch(HEALTH.key, Take::Messages)
+            .watch(GNSS_EVENTS.key, Take::Messages);
+        let obs = Observer::attach(&observer_config(domain)?, &spec)?;
+        let m = Monitor {
+            obs,
+            _queues: queues,
+            buf: Vec::new(),
+        };
+        m.check()?;
+        Ok(m)
     }
+
+    fn check(&self) -> Result<(), navbox_runtime::transport::TransportError> {
+        match self.obs.not_attached() {
+            None => Ok(()),
+            Some((key, attach)) => Err(navbox_runtime::transport::TransportError::Iceoryx {
+                what: format!("chaos monitor on {key}"),
+                detail: format!("{attach:?}"),
+            }),
+        }
+    }
+
     /// Take what arrived into `into`.
     pub fn poll(
         &mut self,
         into: &mut Monitored,
     ) -> Result<(), navbox_runtime::transport::TransportError> {
-        while let Some(r) = self.nav.try_recv()? {
-            let t = r.msg.header.t_valid_ns;
-            if into
-                .nav
-                .last()
-                .is_none_or(|l| t >= l.0 + MONITOR_NAV_PERIOD_NS || t < l.0)
-            {
-                into.nav.push((t, r.msg.pos_ecef_m, r.msg.mode));
+        self.buf.clear();
+        self.obs.poll(&mut self.buf);
+        for (o, _) in &self.buf {
+            match o {
+                Observed::Data(Msg::NavSolution(n)) => {
+                    let t = n.header.t_valid_ns;
+                    if into
+                        .nav
+                        .last()
+                        .is_none_or(|l| t >= l.0 + MONITOR_NAV_PERIOD_NS || t < l.0)
+                    {
+                        into.nav.push((t, n.pos_ecef_m, n.mode));
+                    }
+                }
+                Observed::Data(Msg::Health(h)) => into.health.push(*h),
+                Observed::Data(Msg::GnssEvents(e)) => into.gnss_events.push(*e),
+                _ => {}
             }
         }
-        while let Some(r) = self.health.try_recv()? {
-            into.health.push(r.msg);
-        }
-        while let Some(r) = self.events.try_recv()? {
-            into.gnss_events.push(r.msg);
-        }
-        Ok(())
+        self.check()
     }
 }
 

@@ -7,9 +7,9 @@
 //!   possible) or real time (wall-clock hours). They run with `run.recording = "none"`: no
 //!   recordings and no side outputs, so the disk does not grow with the soak (reports, logs
 //!   and the nav computer's fixed-size checkpoint only).
-//! - The launcher subscribes to the live topics as a monitor (an iceoryx2 node outside the
-//!   system: it takes no part in flow control) and evaluates each message once, as it
-//!   arrives: the nav solution against the trajectory's truth, tracking events against the
+//! - The launcher watches the live topics through the runtime's one observer
+//!   ([`navbox_runtime::transport::observe`]: a node outside the system, read-only, no part in
+//!   flow control) and evaluates each message once, as it arrives: the nav solution against the trajectory's truth, tracking events against the
 //!   scenario's J/S, PVT integrity flags, health. Nothing is kept per message; figures are
 //!   folded into fixed-size interval records (`interval_s` of scenario time, at most
 //!   [`MAX_INTERVALS`] of them: a longer soak gets longer intervals), so memory is bounded.
@@ -32,12 +32,14 @@ use navbox_common::fsutil::write_atomic;
 use navbox_common::report::{LatencyHist, LatencySummary, ProcessReport};
 use navbox_common::time::{Mode, MonoNs};
 use navbox_protocol::{
-    AIDING, Aiding, ChannelStatus, GNSS_EVENTS, GNSS_PVT, GNSS_TRACKING, GnssPvt, HEALTH, Health,
-    NAV_SOLUTION, NavSolution, SourceId, TrackingEvent, channel_state, nav_conditions, pvt_flags,
-    search_kind, tracking_event_kind,
+    AIDING, GNSS_EVENTS, GNSS_PVT, GNSS_TRACKING, HEALTH, Msg, NAV_SOLUTION, NavSolution, SourceId,
+    channel_state, nav_conditions, pvt_flags, search_kind, tracking_event_kind,
 };
 use navbox_runtime::process::Recording;
-use navbox_runtime::transport::{Domain, Endpoint, Sub};
+use navbox_runtime::transport::Domain;
+use navbox_runtime::transport::observe::{
+    MonitorQueues, Observed, Observer, ObserverSpec, Take, observer_config,
+};
 use navbox_system::scenario::Scenario;
 use navbox_system::supervise::{Children, Restart, SERVICES, SuperviseError, SupervisorHook};
 use navbox_trajectory::Trajectory;
@@ -53,7 +55,14 @@ pub const MAX_INTERVALS: usize = 2000;
 
 /// The monitor's queue per topic it evaluates, messages: ~2 s of nav solutions at the
 /// lockstep's ~40x real time, so a launcher starved by a loaded machine loses nothing.
+/// (The soak creates these services deeper before the processes start,
+/// [`MonitorQueues`]; `gnss_pvt` and `aiding`, which processes consume, keep the system's
+/// own depth: a deeper maximum would enlarge their publishers' shared memory, and the soak
+/// checks their counts at the consumers, not at the monitor.)
 pub const MONITOR_BUFFER: usize = 8192;
+
+/// The soak monitor's observer node.
+pub const SOAK_OBSERVER_NODE_NAME: &str = "navbox-soak";
 
 /// The topics only monitors read: the soak monitor's own receipt counts.
 pub const MONITORED: [&str; 4] = ["nav_solution", "health", "gnss_tracking", "gnss_events"];
@@ -376,10 +385,8 @@ struct Acc {
     loss: u64,
     reacq: u64,
     alarms: u64,
-    recoveries: u64,
     status_n: u64,
     status_locked: u64,
-    lat: BTreeMap<&'static str, LatencyHist>,
 }
 
 #[derive(Default, Clone, Copy)]
@@ -392,34 +399,17 @@ struct ProcSample {
     last_kb: u64,
 }
 
-/// Per source of health messages: the last one and the sequence accounting.
-#[derive(Default, Clone, Copy)]
-struct HealthSeen {
-    last: Option<Health>,
-    received: u64,
-    gaps: u64,
-    epoch_seq: Option<(u32, u64)>,
-    /// Counters carried over from earlier instances (a restarted process counts from 0).
-    base_misses: u64,
-    base_gaps: u64,
-    recovered: bool,
-}
-
 struct Monitor<'a> {
     req: &'a SoakRequest,
     traj: Box<dyn Trajectory>,
     jamming: Jamming,
     interval_s: f64,
     wall0: Instant,
-    t0_mono: Option<MonoNs>,
-    // Ports (dropped before the domain is cleaned up).
-    ep: Option<Endpoint>,
-    nav: Sub<NavSolution>,
-    health: Sub<Health>,
-    tracking: Sub<ChannelStatus>,
-    events: Sub<TrackingEvent>,
-    pvt: Sub<GnssPvt>,
-    aiding: Sub<Aiding>,
+    // The observer and the deeper queues made for it (dropped before the domain is
+    // cleaned up); what its last poll took.
+    obs: Observer,
+    queues: MonitorQueues,
+    buf: Vec<(Observed, u64)>,
     // State.
     sats: BTreeSet<SatId>,
     last_disturbed_s: f64,
@@ -427,8 +417,9 @@ struct Monitor<'a> {
     acc: Acc,
     interval_end_s: f64,
     procs: BTreeMap<String, ProcSample>,
-    health_seen: BTreeMap<u32, HealthSeen>,
     prev_health_totals: (u64, u64),
+    /// The nav computer's `RECOVERED` onsets at the last interval's end.
+    prev_recoveries: u64,
     restarts: BTreeMap<String, u32>,
     last_checkpoint: Instant,
     bar: Option<indicatif::ProgressBar>,
@@ -445,16 +436,41 @@ fn sat_of(system: u8, prn: u8) -> Option<SatId> {
     }
 }
 
-const PROC_NAMES: [(u32, &str); 3] = [
-    (SourceId::ImuFrontend as u32, "imu-frontend"),
-    (SourceId::GnssReceiver as u32, "gnss-receiver"),
-    (SourceId::NavComputer as u32, "nav-computer"),
-];
+/// What the soak monitor watches, in the order it evaluates them: tracking first (the
+/// satellites in view decide what "jammed" means), nav solutions last (each closes intervals
+/// as scenario time passes their ends); aiding (the IMU -> aiding latency) and health (the
+/// health view) only as headers.
+fn observer_spec() -> ObserverSpec {
+    ObserverSpec::new(SOAK_OBSERVER_NODE_NAME)
+        .watch(GNSS_TRACKING.key, Take::Messages)
+        .watch(GNSS_EVENTS.key, Take::Messages)
+        .watch(GNSS_PVT.key, Take::Messages)
+        .watch(AIDING.key, Take::Headers)
+        .watch(HEALTH.key, Take::Headers)
+        .watch(NAV_SOLUTION.key, Take::Messages)
+}
 
 impl<'a> Monitor<'a> {
     fn new(req: &'a SoakRequest, domain: &Domain) -> anyhow::Result<Self> {
         let sc = &req.scenario;
-        let ep = Endpoint::new(domain, SourceId::Launcher).context("soak monitor: iceoryx2")?;
+        // Before the processes start: the monitored topics deeper, the others as they are.
+        let queues = MonitorQueues::create(
+            domain,
+            &[
+                (NAV_SOLUTION.key, MONITOR_BUFFER),
+                (HEALTH.key, MONITOR_BUFFER),
+                (GNSS_TRACKING.key, MONITOR_BUFFER),
+                (GNSS_EVENTS.key, MONITOR_BUFFER),
+                (GNSS_PVT.key, 0),
+                (AIDING.key, 0),
+            ],
+        )
+        .context("soak monitor: iceoryx2")?;
+        let obs = Observer::attach(&observer_config(domain)?, &observer_spec())
+            .context("soak monitor: iceoryx2")?;
+        if let Some((key, attach)) = obs.not_attached() {
+            anyhow::bail!("soak monitor: cannot watch {key}: {attach:?}");
+        }
         let interval_s = req
             .interval_s
             .max(sc.duration_s / MAX_INTERVALS as f64)
@@ -483,22 +499,17 @@ impl<'a> Monitor<'a> {
             jamming: sc.gnss.jamming()?,
             interval_s,
             wall0: Instant::now(),
-            t0_mono: None,
-            nav: ep.monitor_subscriber(&NAV_SOLUTION, MONITOR_BUFFER)?,
-            health: ep.monitor_subscriber(&HEALTH, MONITOR_BUFFER)?,
-            tracking: ep.monitor_subscriber(&GNSS_TRACKING, MONITOR_BUFFER)?,
-            events: ep.monitor_subscriber(&GNSS_EVENTS, MONITOR_BUFFER)?,
-            pvt: ep.subscriber(&GNSS_PVT)?,
-            aiding: ep.subscriber(&AIDING)?,
-            ep: Some(ep),
+            obs,
+            queues,
+            buf: Vec::new(),
             sats: BTreeSet::new(),
             last_disturbed_s: f64::NEG_INFINITY,
             last_t_s: 0.0,
             acc: Acc::default(),
             interval_end_s: interval_s,
             procs: BTreeMap::new(),
-            health_seen: BTreeMap::new(),
             prev_health_totals: (0, 0),
+            prev_recoveries: 0,
             restarts: BTreeMap::new(),
             last_checkpoint: Instant::now(),
             bar,
@@ -507,10 +518,6 @@ impl<'a> Monitor<'a> {
             req,
             error: None,
         })
-    }
-
-    fn lat(&mut self, stage: &'static str, ns: i64) {
-        self.acc.lat.entry(stage).or_default().record_ns(ns);
     }
 
     /// The strongest J/S on `sat` at `t_s` (dB), if a jammer is on it.
@@ -535,6 +542,119 @@ impl<'a> Monitor<'a> {
         (outage, jammed)
     }
 
+    fn see_status(&mut self, m: &navbox_protocol::ChannelStatus) {
+        self.acc.status_n += 1;
+        if matches!(
+            m.state,
+            channel_state::TRACKING_AIDED | channel_state::TRACKING_UNAIDED
+        ) {
+            self.acc.status_locked += 1;
+        }
+        if let Some(sat) = sat_of(m.system, m.prn) {
+            self.sats.insert(sat);
+            let t = m.header.t_valid_ns as f64 * 1e-9;
+            if let Some(j) = self.js_on(t, sat) {
+                self.acc.js_max = Some(self.acc.js_max.map_or(j, |x: f64| x.max(j)));
+            }
+        }
+    }
+
+    fn see_event(&mut self, e: &navbox_protocol::TrackingEvent) {
+        let t = e.header.t_valid_ns as f64 * 1e-9;
+        let js = sat_of(e.system, e.prn).and_then(|s| self.js_on(t, s));
+        let tr = &mut self.report.tracking;
+        let loss = e.kind == tracking_event_kind::LOSS_OF_LOCK;
+        let reacq =
+            e.kind == tracking_event_kind::ACQUIRED && e.search == search_kind::REACQUISITION;
+        if !(loss || reacq) {
+            return;
+        }
+        if loss {
+            tr.loss_of_lock += 1;
+            self.acc.loss += 1;
+            *tr.loss_reasons
+                .entry(navbox_protocol::loss_reason::name(e.reason).into())
+                .or_default() += 1;
+        } else {
+            tr.reacquisitions += 1;
+            self.acc.reacq += 1;
+        }
+        let in_outage = self.req.scenario.gnss.in_outage(e.header.t_valid_ns);
+        match js {
+            // No signal at all: the J/S means nothing.
+            _ if in_outage && loss => tr.outage_loss_of_lock += 1,
+            _ if in_outage => tr.outage_reacquisitions += 1,
+            None if loss => tr.unjammed_loss_of_lock += 1,
+            None => tr.unjammed_reacquisitions += 1,
+            Some(j) => {
+                let from = (j / JS_BIN_DB).floor() * JS_BIN_DB;
+                let i = match tr.by_js_db.iter().position(|b| b.js_db_from == from) {
+                    Some(i) => i,
+                    None => {
+                        tr.by_js_db.push(JsBin {
+                            js_db_from: from,
+                            ..Default::default()
+                        });
+                        tr.by_js_db
+                            .sort_by(|a, b| a.js_db_from.total_cmp(&b.js_db_from));
+                        tr.by_js_db
+                            .iter()
+                            .position(|b| b.js_db_from == from)
+                            .unwrap_or(0)
+                    }
+                };
+                if loss {
+                    tr.by_js_db[i].loss_of_lock += 1;
+                } else {
+                    tr.by_js_db[i].reacquisitions += 1;
+                }
+            }
+        }
+    }
+
+    /// The observer's figures of the interval ending now: the nav computer's recoveries
+    /// (`RECOVERED` onsets in its health) and the latency by stage; its windows start again.
+    fn take_observer_interval(&mut self) -> (u64, BTreeMap<String, LatencySummary>) {
+        let rt = self.req.scenario.mode == Mode::Realtime;
+        let t = self.obs.tallies_mut();
+        let mut lat = BTreeMap::new();
+        let mut put = |stage: &str, h: Option<&LatencyHist>| {
+            if let Some(h) = h {
+                lat.insert(stage.to_string(), h.summary());
+            }
+        };
+        if let Some(nav) = t.topic(NAV_SOLUTION.key) {
+            put("nav_solution_published_to_monitor", nav.window().seen());
+            if rt {
+                put(
+                    "imu_valid_to_nav_solution_published",
+                    nav.window().valid_to_pub(),
+                );
+            }
+        }
+        if rt && let Some(aiding) = t.topic(AIDING.key) {
+            put(
+                "imu_published_to_aiding_published",
+                aiding.window().upstream_to_pub(),
+            );
+        }
+        let rec = self.recoveries();
+        let t = self.obs.tallies_mut();
+        t.reset_windows();
+        let d = rec.saturating_sub(self.prev_recoveries);
+        self.prev_recoveries = rec;
+        (d, lat)
+    }
+
+    /// The nav computer's filter recoveries seen (`RECOVERED` onsets in its health).
+    fn recoveries(&self) -> u64 {
+        self.obs
+            .tallies()
+            .health()
+            .of(SourceId::NavComputer)
+            .map_or(0, |v| v.onsets(nav_conditions::RECOVERED))
+    }
+
     fn drain(&mut self, children: Option<&Children<'_>>) {
         if let Err(e) = self.try_drain(children) {
             self.error.get_or_insert(format!("soak monitor: {e}"));
@@ -542,142 +662,31 @@ impl<'a> Monitor<'a> {
     }
 
     fn try_drain(&mut self, children: Option<&Children<'_>>) -> anyhow::Result<()> {
-        let rt = self.req.scenario.mode == Mode::Realtime;
-        let t0 = self.t0_mono.unwrap_or(0);
-        // Tracking first: the satellites in view decide what "jammed" means.
-        while let Some(r) = self.tracking.try_recv()? {
-            let m = r.msg;
-            self.acc.status_n += 1;
-            if matches!(
-                m.state,
-                channel_state::TRACKING_AIDED | channel_state::TRACKING_UNAIDED
-            ) {
-                self.acc.status_locked += 1;
-            }
-            if let Some(sat) = sat_of(m.system, m.prn) {
-                self.sats.insert(sat);
-                let t = m.header.t_valid_ns as f64 * 1e-9;
-                if let Some(j) = self.js_on(t, sat) {
-                    self.acc.js_max = Some(self.acc.js_max.map_or(j, |x: f64| x.max(j)));
-                }
-            }
-        }
-        while let Some(r) = self.events.try_recv()? {
-            let e = r.msg;
-            let t = e.header.t_valid_ns as f64 * 1e-9;
-            let js = sat_of(e.system, e.prn).and_then(|s| self.js_on(t, s));
-            let tr = &mut self.report.tracking;
-            let loss = e.kind == tracking_event_kind::LOSS_OF_LOCK;
-            let reacq =
-                e.kind == tracking_event_kind::ACQUIRED && e.search == search_kind::REACQUISITION;
-            if !(loss || reacq) {
-                continue;
-            }
-            if loss {
-                tr.loss_of_lock += 1;
-                self.acc.loss += 1;
-                *tr.loss_reasons
-                    .entry(navbox_protocol::loss_reason::name(e.reason).into())
-                    .or_default() += 1;
-            } else {
-                tr.reacquisitions += 1;
-                self.acc.reacq += 1;
-            }
-            let in_outage = self.req.scenario.gnss.in_outage(e.header.t_valid_ns);
-            match js {
-                // No signal at all: the J/S means nothing.
-                _ if in_outage && loss => tr.outage_loss_of_lock += 1,
-                _ if in_outage => tr.outage_reacquisitions += 1,
-                None if loss => tr.unjammed_loss_of_lock += 1,
-                None => tr.unjammed_reacquisitions += 1,
-                Some(j) => {
-                    let from = (j / JS_BIN_DB).floor() * JS_BIN_DB;
-                    let i = match tr.by_js_db.iter().position(|b| b.js_db_from == from) {
-                        Some(i) => i,
-                        None => {
-                            tr.by_js_db.push(JsBin {
-                                js_db_from: from,
-                                ..Default::default()
-                            });
-                            tr.by_js_db
-                                .sort_by(|a, b| a.js_db_from.total_cmp(&b.js_db_from));
-                            tr.by_js_db
-                                .iter()
-                                .position(|b| b.js_db_from == from)
-                                .unwrap_or(0)
-                        }
-                    };
-                    if loss {
-                        tr.by_js_db[i].loss_of_lock += 1;
-                    } else {
-                        tr.by_js_db[i].reacquisitions += 1;
-                    }
-                }
-            }
-        }
-        while let Some(r) = self.pvt.try_recv()? {
-            let p = r.msg;
-            if p.flags & pvt_flags::RAIM_ALARM != 0 {
-                self.report.nav.integrity_alarms += 1;
-                self.acc.alarms += 1;
-            }
-            if p.flags & pvt_flags::VALID == 0 {
-                self.report.nav.pvts_without_fix += 1;
-            }
-        }
-        while let Some(r) = self.aiding.try_recv()? {
-            let a = r.msg;
-            if rt {
-                self.lat(
-                    "imu_published_to_aiding_published",
-                    a.header.t_pub_mono_ns as i64 - a.imu_t_pub_mono_ns as i64,
-                );
-            }
-        }
-        while let Some(r) = self.health.try_recv()? {
-            let h = r.msg;
-            let s = self.health_seen.entry(h.header.source_id).or_default();
-            match s.epoch_seq {
-                Some((ep, last)) if ep == h.header.seq_epoch => {
-                    s.gaps += h.header.seq.saturating_sub(last + 1);
-                }
-                Some(_) => {
-                    // A restarted process: its counters start again.
-                    if let Some(prev) = s.last {
-                        s.base_misses += prev.deadline_misses;
-                        s.base_gaps += prev.input_seq_gaps;
-                    }
-                    s.gaps += h.header.seq;
-                }
-                None => s.gaps += h.header.seq,
-            }
-            s.epoch_seq = Some((h.header.seq_epoch, h.header.seq));
-            s.received += 1;
-            s.last = Some(h);
-            if h.header.source_id == SourceId::NavComputer as u32 {
-                let rec = h.conditions & nav_conditions::RECOVERED != 0;
-                if rec && !s.recovered {
-                    self.acc.recoveries += 1;
-                    self.report.nav.recoveries += 1;
-                }
-                s.recovered = rec;
-            }
-        }
-        // Nav solutions last: each closes intervals as scenario time passes their ends.
+        let mut buf = std::mem::take(&mut self.buf);
+        buf.clear();
+        self.obs.poll(&mut buf);
         let mut batch: Vec<NavSolution> = Vec::with_capacity(64);
-        while let Some(r) = self.nav.try_recv()? {
-            let m = r.msg;
-            self.lat(
-                "nav_solution_published_to_monitor",
-                r.rx_mono_ns as i64 - m.header.t_pub_mono_ns as i64,
-            );
-            if rt {
-                self.lat(
-                    "imu_valid_to_nav_solution_published",
-                    m.header.t_pub_mono_ns as i64 - (t0 + m.header.t_valid_ns) as i64,
-                );
+        // In the spec's order: tracking, events, PVTs, then the nav solutions.
+        for (o, _) in &buf {
+            match o {
+                Observed::Data(Msg::GnssTracking(m)) => self.see_status(m),
+                Observed::Data(Msg::GnssEvents(e)) => self.see_event(e),
+                Observed::Data(Msg::GnssPvt(p)) => {
+                    if p.flags & pvt_flags::RAIM_ALARM != 0 {
+                        self.report.nav.integrity_alarms += 1;
+                        self.acc.alarms += 1;
+                    }
+                    if p.flags & pvt_flags::VALID == 0 {
+                        self.report.nav.pvts_without_fix += 1;
+                    }
+                }
+                Observed::Data(Msg::NavSolution(m)) => batch.push(*m),
+                _ => {}
             }
-            batch.push(m);
+        }
+        self.buf = buf;
+        if let Some((key, attach)) = self.obs.not_attached() {
+            anyhow::bail!("{key}: {attach:?}");
         }
         self.report.nav.solutions += batch.len() as u64;
         for e in evaluate(self.traj.as_ref(), &batch) {
@@ -763,15 +772,10 @@ impl<'a> Monitor<'a> {
         iv.loss_of_lock = a.loss;
         iv.reacquisitions = a.reacq;
         iv.integrity_alarms = a.alarms;
-        iv.recoveries = a.recoveries;
         if a.status_n > 0 {
             iv.locked_fraction = a.status_locked as f64 / a.status_n as f64;
         }
-        iv.latency_us = a
-            .lat
-            .iter()
-            .map(|(k, h)| (k.to_string(), h.summary()))
-            .collect();
+        (iv.recoveries, iv.latency_us) = self.take_observer_interval();
         let (misses, gaps) = self.health_totals();
         iv.deadline_misses = misses.saturating_sub(self.prev_health_totals.0);
         iv.input_seq_gaps = gaps.saturating_sub(self.prev_health_totals.1);
@@ -785,18 +789,20 @@ impl<'a> Monitor<'a> {
         }
     }
 
-    /// Deadline misses and input gaps of all processes so far (their health).
+    /// Deadline misses and input gaps of all processes so far (their health, every instance).
     fn health_totals(&self) -> (u64, u64) {
-        self.health_seen.values().fold((0, 0), |(m, g), s| {
-            let (lm, lg) = s
-                .last
-                .map_or((0, 0), |h| (h.deadline_misses, h.input_seq_gaps));
-            (m + s.base_misses + lm, g + s.base_gaps + lg)
-        })
+        self.obs
+            .tallies()
+            .health()
+            .iter()
+            .fold((0, 0), |(m, g), (_, v)| {
+                (m + v.deadline_misses(), g + v.input_seq_gaps())
+            })
     }
 
     /// The figures a checkpoint has before the processes' own reports exist.
     fn fill_running_figures(&mut self) {
+        let recoveries = self.recoveries();
         let r = &mut self.report;
         r.simulated_s = self.last_t_s;
         r.wall_s = self.wall0.elapsed().as_secs_f64();
@@ -813,24 +819,28 @@ impl<'a> Monitor<'a> {
             );
             r.cpu_s.insert(name.clone(), p.cpu_s);
         }
-        for (src, name) in PROC_NAMES {
-            if let Some(s) = self.health_seen.get(&src) {
-                let last = s.last.map_or(0, |h| h.deadline_misses);
-                r.deadline_misses.insert(name.into(), s.base_misses + last);
+        let view = self.obs.tallies().health();
+        for p in [
+            SourceId::ImuFrontend,
+            SourceId::GnssReceiver,
+            SourceId::NavComputer,
+        ] {
+            if let Some(v) = view.of(p) {
+                r.deadline_misses
+                    .insert(p.process_name().into(), v.deadline_misses());
             }
         }
-        let h = self
-            .health_seen
-            .values()
-            .fold((0, 0), |(rc, g), s| (rc + s.received, g + s.gaps));
+        // Health from its sequence numbers (every process, every instance).
+        let h = self.obs.tallies().counts(HEALTH.key);
         r.messages.insert(
             "health".into(),
             MessageCounts {
-                published: h.0 + h.1,
-                received: h.0,
-                lost: h.1,
+                published: h.received + h.seq_gaps(),
+                received: h.received,
+                lost: h.seq_gaps(),
             },
         );
+        r.nav.recoveries = recoveries;
         let n = r.nav.solutions_checked;
         r.nav.pos_err_rms_m = if n > 0 {
             (self.nav_sq_sum / n as f64).sqrt()
@@ -853,8 +863,10 @@ impl<'a> Monitor<'a> {
 
 impl SupervisorHook for Monitor<'_> {
     fn started(&mut self, t0: MonoNs) {
-        self.t0_mono = Some(t0);
         self.wall0 = Instant::now();
+        if self.req.scenario.mode == Mode::Realtime {
+            self.obs.tallies_mut().set_time_zero(Some(t0));
+        }
     }
     fn tick(&mut self, _t0: MonoNs, children: &Children<'_>) {
         for name in SERVICES {
@@ -970,11 +982,10 @@ fn message_counts(
     monitor: &Monitor,
 ) -> BTreeMap<String, MessageCounts> {
     let mut out = BTreeMap::new();
-    let mon = |k: &str| match k {
-        "nav_solution" => Some(monitor.nav.stats()),
-        "gnss_tracking" => Some(monitor.tracking.stats()),
-        "gnss_events" => Some(monitor.events.stats()),
-        _ => None,
+    // The monitor's sequence accounting, as a subscriber's (`seq_gaps`: every number not
+    // received, its own queue's losses included).
+    let mon = |k: &str| {
+        (MONITORED.contains(&k) && k != HEALTH.key).then(|| monitor.obs.tallies().counts(k))
     };
     let mut topics: BTreeSet<String> = BTreeSet::new();
     for r in reports.values() {
@@ -987,7 +998,7 @@ fn message_counts(
         };
         // Each consumer must receive everything: the fewest received, the most lost.
         let (received, lost) = match mon(&key) {
-            Some(s) => (s.received, lost_of(s.received, s.seq_gaps, s.rejected)),
+            Some(s) => (s.received, lost_of(s.received, s.seq_gaps(), s.rejected)),
             None => reports
                 .values()
                 .filter_map(|r| r.topics.get(&key))
@@ -1109,18 +1120,13 @@ pub fn soak(req: &mut SoakRequest, term: &AtomicBool) -> anyhow::Result<SoakRepo
     // Drop the monitor's ports before the domain's files are checked.
     let Monitor {
         mut report,
-        ep,
-        nav,
-        health,
-        tracking,
-        events,
-        pvt,
-        aiding,
+        obs,
+        queues,
         error,
         ..
     } = mon;
-    drop((nav, health, tracking, events, pvt, aiding));
-    drop(ep);
+    drop(obs);
+    drop(queues);
     let leftovers = navbox_system::launch::clean_up_domain_files(&domain)
         .0
         .len();

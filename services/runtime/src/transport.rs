@@ -328,43 +328,6 @@ impl Endpoint {
         })
     }
 
-    /// A monitor's subscriber with a deeper queue than the topic's (`buffer` messages): a
-    /// monitor outside the system takes no part in flow control, so it needs the slack.
-    /// It must be opened before the system's processes open the topic (it creates the
-    /// service with that larger maximum; they open it with theirs, which it satisfies).
-    pub fn monitor_subscriber<T: Message>(
-        &self,
-        topic: &Topic<T>,
-        buffer: usize,
-    ) -> Result<Sub<T>, TransportError> {
-        let sn = ServiceName::new(topic.service)
-            .map_err(iox(format!("service name {}", topic.service)))?;
-        let buffer = buffer.max(topic.subscriber_buffer);
-        let service = self
-            .node
-            .service_builder(&sn)
-            .publish_subscribe::<T>()
-            .subscriber_max_buffer_size(buffer)
-            .history_size(topic.history)
-            .max_publishers(topic.max_publishers)
-            .max_subscribers(topic.max_subscribers)
-            .enable_safe_overflow(topic.safe_overflow)
-            .open_or_create()
-            .map_err(iox(format!("service {}", topic.service)))?;
-        let subscriber = service
-            .subscriber_builder()
-            .buffer_size(buffer)
-            .create()
-            .map_err(iox(format!("subscriber {}", topic.service)))?;
-        Ok(Sub {
-            subscriber,
-            stats: SubStats::default(),
-            last: None,
-            key: topic.key,
-            joined_late: false,
-        })
-    }
-
     /// Block until some producer wakes this process, or `timeout` passes. All pending
     /// notifications are consumed. Returns true if woken by a notification.
     /// A wait interrupted by a signal (SIGCONT after a stop, a handled SIGTERM) returns
