@@ -1054,7 +1054,7 @@ impl SweepArgs {
         let settings = SweepSettings {
             signal,
             seeds: self.seeds,
-            seed0: seed0,
+            seed0,
             plan,
             jam_s: self.jam_s,
             aiding_delay_ms: self.aiding_delay_ms,
