@@ -1521,7 +1521,11 @@ pub fn merge(
         runs_s: 0.0,
         js_sweep_s: 0.0,
     };
-    for r in &all {
+    // Summed in shard order, so the sums (f64) do not depend on the order the shards are
+    // given in.
+    let mut by_shard: Vec<&PaperRuns> = all.iter().collect();
+    by_shard.sort_by_key(|r| r.shard.map_or(0, |s| s.index));
+    for r in by_shard {
         wall.total_s += r.wall.total_s;
         wall.latency_s += r.wall.latency_s;
         wall.digest_check_s += r.wall.digest_check_s;
