@@ -1633,11 +1633,19 @@ fn write_summary(w: &mut impl std::io::Write, s: &Summary, out_dir: &Path) -> st
         writeln!(w, "{line}")?;
     }
     if let Some(st) = s.nav.integration
-        && (st.divergences > 0 || st.zupt_updates > 0)
+        && (st.divergences > 0 || st.zupt_updates > 0 || st.coast_reanchors > 0)
     {
+        let reanchors = if st.coast_reanchors > 0 {
+            format!(
+                ", {} returns from a coast re-anchored (velocity variance x{:.1} at most)",
+                st.coast_reanchors, st.coast_reanchor_max_inflation
+            )
+        } else {
+            String::new()
+        };
         writeln!(
             w,
-            "  filter: {} divergence recoveries ({} re-alignments), {} zero-velocity updates",
+            "  filter: {} divergence recoveries ({} re-alignments), {} zero-velocity updates{reanchors}",
             st.divergences, st.realignments, st.zupt_updates
         )?;
     }

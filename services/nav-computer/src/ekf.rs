@@ -1219,6 +1219,29 @@ impl Ekf {
         self.pending_samples
     }
 
+    /// Scales the velocity error's variance by `factor` (>= 1): its rows and columns of `P`
+    /// (and of the position states') by `sqrt(factor)`, so its correlations are kept. For a
+    /// velocity covariance found optimistic (the return from a coast,
+    /// `integrated::CoastReturn`). Propagates first, so it applies at the current sample.
+    pub fn inflate_velocity_covariance(&mut self, factor: f64) {
+        if !(factor.is_finite() && factor >= 1.0) {
+            return;
+        }
+        self.propagate_covariance();
+        let s = factor.sqrt();
+        for k in idx::V..idx::V + idx::N_V {
+            for j in 0..N_STATES {
+                self.p[(k, j)] *= s;
+                self.p[(j, k)] *= s;
+            }
+        }
+        if let Some(ps) = self.pos.as_mut() {
+            let mut cols = ps.p_xe.fixed_columns_mut::<3>(idx::V);
+            cols *= s;
+        }
+        self.symmetrise();
+    }
+
     /// Velocity covariance at the current sample, m^2/s^2, ECEF.
     pub fn velocity_covariance(&self) -> Matrix3<f64> {
         self.current_velocity_covariance()

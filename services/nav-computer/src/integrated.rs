@@ -552,6 +552,16 @@ pub struct IntegrationStats {
     pub zupt_rejected: u64,
     /// When the filter started (first fix, or the in-motion alignment), s.
     pub started_s: Option<f64>,
+    /// Returns from a coast where the first two GNSS velocities agreed with each other and
+    /// not with the INS, and the velocity covariance was inflated to take them (see
+    /// [`CoastReanchor`]); the largest inflation factor of the variance.
+    #[serde(default)]
+    pub coast_reanchors: u64,
+    #[serde(default)]
+    pub coast_reanchor_max_inflation: f64,
+    /// Scenario time of the last one, s.
+    #[serde(default)]
+    pub last_coast_reanchor_s: Option<f64>,
 }
 
 /// Why the filter was judged diverged.
@@ -600,6 +610,88 @@ pub struct RecoveryEvidence {
     pub velocity_nis_mean: f64,
     /// Position-loop restarts so far.
     pub position_restarts: u64,
+}
+
+/// The return from a coast (no fused GNSS velocity for more than `outage_after_s`): the
+/// INS drifted over it by what its model says, or by more. A real MEMS drifts by more (its
+/// bias instability and scale errors in a walker's turns are not white), so its velocity
+/// covariance is optimistic when the fixes come back: on the RINEX walk the five velocities
+/// after a 14-s coast had NIS 99-146 and were all rejected, until the divergence detector
+/// "recovered" a filter that was only off by its drift.
+///
+/// What tells a drifted INS from a bad fix: two fixes in a row that agree with each other
+/// (their innovations differ by no more than their own noise allows, the same chi-square
+/// gate) and not with the INS. Then the INS is what is wrong, by about the innovation, and
+/// the velocity covariance (its rows and columns in `P`, so the correlations with the
+/// attitude and the sensor errors keep their share) is scaled by the least factor that
+/// brings the innovation's NIS to its expected value (3), and the second fix is fused. A
+/// single fix that disagrees, or two that disagree with each other, are rejected as before;
+/// a filter that really diverged goes on failing the gate afterwards, and the divergence
+/// detector still acts on that. Off with `nav.integration.recovery = false`.
+#[derive(Debug, Clone, Copy)]
+struct CoastReturn {
+    /// The first velocity after the coast, ns.
+    returned_ns: u64,
+    /// The first fix's innovation, its covariance, and its NIS held out of the NIS average
+    /// (with the weight it would have had) until the second says what it was.
+    first: Option<HeldFix>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct HeldFix {
+    nu: Vector3<f64>,
+    r_v: Matrix3<f64>,
+    nis: f64,
+    alpha: f64,
+}
+
+/// One re-anchoring, as logged.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CoastReanchor {
+    pub t_s: f64,
+    /// NIS of the two fixes before the inflation, and of the second after it.
+    pub first_nis: f64,
+    pub second_nis: f64,
+    pub fused_nis: f64,
+    /// The velocity variance's scale factor.
+    pub inflation: f64,
+}
+
+/// The second fix must come this soon after the first velocity of the return, ns.
+const COAST_RETURN_WINDOW_NS: u64 = 3_000_000_000;
+/// The NIS a re-anchored fix is brought to (its expected value, 3 dof).
+const COAST_REANCHOR_NIS: f64 = 3.0;
+/// The most the velocity variance is scaled by (beyond: not a drift, left to the detector).
+const COAST_REANCHOR_MAX_INFLATION: f64 = 1e6;
+
+/// The least `lambda >= 1` with `nu^T (lambda P + R)^-1 nu <= target` (bisection in
+/// `ln lambda`; the NIS falls monotonically with `lambda`), or None beyond `max`.
+fn covariance_inflation(
+    nu: &Vector3<f64>,
+    p: &Matrix3<f64>,
+    r: &Matrix3<f64>,
+    target: f64,
+    max: f64,
+) -> Option<f64> {
+    let nis =
+        |lambda: f64| Cholesky::new(p * lambda + r).map_or(f64::INFINITY, |c| nu.dot(&c.solve(nu)));
+    if nis(1.0) <= target {
+        return Some(1.0);
+    }
+    // NaN (a singular S) fails too.
+    if nis(max).is_nan() || nis(max) > target {
+        return None;
+    }
+    let (mut lo, mut hi) = (0.0f64, max.ln());
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if nis(mid.exp()) <= target {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    Some(hi.exp())
 }
 
 /// At most this many recovery events are kept (the counters are exact).
@@ -722,6 +814,12 @@ pub struct IntegratedNav {
     snapshot_due: Option<u64>,
     last_recovery_ns: Option<u64>,
     events: Vec<RecoveryEvent>,
+    /// The return from a coast being judged (see [`CoastReturn`]).
+    coast: Option<CoastReturn>,
+    /// The last epoch whose range rates were fused (measurement-level update), ns.
+    last_range_rate_ns: Option<u64>,
+    /// The last re-anchoring (see [`CoastReturn`]).
+    pub last_coast_reanchor: Option<CoastReanchor>,
     /// `nav.gnss_update` (see [`crate::measurement_update`]).
     gnss_update: GnssUpdate,
     /// The receiver clock states of the measurement-level update (None: not started, or
@@ -748,6 +846,40 @@ fn velocity_update(
         *pos_vel_cov *= (Matrix3::identity() - k_v).transpose();
     }
     out
+}
+
+/// The return from a coast ([`CoastReturn`]): if the second rejected fix `second` agrees
+/// with the first (`first`) within their noise (`gate`), inflate the velocity covariance by
+/// the least factor that brings the second's NIS to [`COAST_REANCHOR_NIS`] and fuse it
+/// (gated as usual). Returns the update and the factor, or None (nothing changed).
+fn coast_reanchor(
+    ekf: &mut Ekf,
+    pos_vel_cov: &mut Matrix3<f64>,
+    first: &HeldFix,
+    second: &HeldFix,
+    v_meas: &Vector3<f64>,
+    gate: f64,
+) -> Option<(UpdateOutcome, f64)> {
+    let d = second.nu - first.nu;
+    let c_d = first.r_v + second.r_v;
+    let c_d = (c_d + c_d.transpose()) * 0.5;
+    let agree = Cholesky::new(c_d).is_some_and(|c| d.dot(&c.solve(&d)) <= gate);
+    if !agree {
+        return None;
+    }
+    let pvv = ekf.velocity_covariance();
+    let r = (second.r_v + second.r_v.transpose()) * 0.5;
+    let lambda = covariance_inflation(
+        &second.nu,
+        &pvv,
+        &r,
+        COAST_REANCHOR_NIS,
+        COAST_REANCHOR_MAX_INFLATION,
+    )?;
+    ekf.inflate_velocity_covariance(lambda);
+    *pos_vel_cov *= lambda.sqrt();
+    let out = velocity_update(ekf, pos_vel_cov, v_meas, &second.r_v, gate);
+    Some((out, lambda))
 }
 
 /// A zero-velocity update at a sample: none, gated by the chi-square test (GNSS fresh: the
@@ -872,6 +1004,9 @@ impl IntegratedNav {
             snapshot_due: None,
             last_recovery_ns: None,
             events: Vec::new(),
+            coast: None,
+            last_range_rate_ns: None,
+            last_coast_reanchor: None,
             gnss_update: GnssUpdate::Pvt,
             clock: None,
             meas_stats: MeasurementStats::default(),
@@ -1750,6 +1885,7 @@ impl IntegratedNav {
         // Pseudoranges. A clock jump: every one rejected with one common innovation.
         let mut rejected = Vec::with_capacity(sats.len());
         let mut accepted = 0;
+        let mut range_rates = 0u32;
         for s in sats {
             let sp = Vector3::from(s.sat_pos_ecef_m);
             let sigma = s.pseudorange_sigma_m;
@@ -1809,9 +1945,14 @@ impl IntegratedNav {
             };
             lp.update_range_rate(&u, nu, var, &k_v);
             ms.range_rate_updates += 1;
+            range_rates += 1;
         }
         ekf.set_position_ecef_m(lp.pos_ecef_m);
         let e = o.header.t_valid_ns;
+        if range_rates > 0 {
+            // Velocity information: not a coast (see [`CoastReturn`]).
+            self.last_range_rate_ns = Some(e);
+        }
         if accepted > 0 {
             self.last_valid_gnss_ns = Some(self.last_valid_gnss_ns.map_or(e, |t| t.max(e)));
         }
@@ -1837,7 +1978,6 @@ impl IntegratedNav {
         let c = st.q_body_to_ecef;
         let v_imu = Vector3::from(p.vel_ecef_mps) - c * omega.cross(&l);
         let gate = self.cfg.ekf.nis_threshold;
-        let out = velocity_update(ekf, &mut self.pos_vel_cov, &v_imu, &r_v, gate);
         let dt_s = self
             .last_fused_ns
             .map_or(0.0, |t| e.saturating_sub(t) as f64 * 1e-9);
@@ -1846,10 +1986,107 @@ impl IntegratedNav {
             // After an outage a run of rejections starts afresh (the outage is not part of it).
             self.vel_rejected_since_ns = None;
             self.vel_rejected_run = 0;
+            let coasted = self
+                .last_range_rate_ns
+                .is_none_or(|t| e.saturating_sub(t) as f64 * 1e-9 > self.cfg.outage_after_s);
+            if self.cfg.recovery && coasted && self.coast.is_none() {
+                self.coast = Some(CoastReturn {
+                    returned_ns: e,
+                    first: None,
+                });
+            }
         }
+        let mut out = velocity_update(ekf, &mut self.pos_vel_cov, &v_imu, &r_v, gate);
         let alpha = (dt_s.min(NIS_MAX_WEIGHT_S) / NIS_TIME_CONSTANT_S).min(1.0);
+        let mut held = false;
+        let returning = self
+            .coast
+            .filter(|c| e <= c.returned_ns + COAST_RETURN_WINDOW_NS);
+        if returning.is_none() {
+            self.coast = None;
+        }
+        let mut late_nis = None;
+        if let Some(c) = returning {
+            if out.status == UpdateStatus::RejectedChiSquare {
+                let (nu, _) = ekf.velocity_innovation(&v_imu, &r_v);
+                let this = HeldFix {
+                    nu,
+                    r_v,
+                    nis: out.nis,
+                    alpha,
+                };
+                match c.first {
+                    None => {
+                        held = true;
+                        self.coast = Some(CoastReturn {
+                            first: Some(this),
+                            ..c
+                        });
+                    }
+                    Some(first) => {
+                        match coast_reanchor(
+                            ekf,
+                            &mut self.pos_vel_cov,
+                            &first,
+                            &this,
+                            &v_imu,
+                            gate,
+                        ) {
+                            Some((fused, inflation)) => {
+                                let t_s = e as f64 * 1e-9;
+                                let ev = CoastReanchor {
+                                    t_s,
+                                    first_nis: first.nis,
+                                    second_nis: out.nis,
+                                    fused_nis: fused.nis,
+                                    inflation,
+                                };
+                                tracing::info!(
+                                    t_s,
+                                    first_nis = ev.first_nis,
+                                    second_nis = ev.second_nis,
+                                    fused_nis = ev.fused_nis,
+                                    inflation,
+                                    "return from a coast: two GNSS velocities agree with \
+                                     each other and not with the INS; its velocity \
+                                     covariance inflated and the fix fused"
+                                );
+                                self.last_coast_reanchor = Some(ev);
+                                let st = &mut self.stats;
+                                st.coast_reanchors += 1;
+                                st.coast_reanchor_max_inflation =
+                                    st.coast_reanchor_max_inflation.max(inflation);
+                                st.last_coast_reanchor_s = Some(t_s);
+                                out = fused;
+                                self.coast = None;
+                            }
+                            None => {
+                                // They disagree: the first counts as it was; this one is
+                                // held in its place.
+                                late_nis = Some(first);
+                                held = true;
+                                self.coast = Some(CoastReturn {
+                                    first: Some(this),
+                                    ..c
+                                });
+                            }
+                        }
+                    }
+                }
+            } else {
+                late_nis = c.first;
+                self.coast = None;
+            }
+        } else if let Some(c) = self.coast.take() {
+            late_nis = c.first;
+        }
+        if let Some(f) = late_nis {
+            self.nis_mean += f.alpha * (f.nis.min(100.0) - self.nis_mean);
+        }
         self.last_vel_nis = out.nis;
-        self.nis_mean += alpha * (out.nis.min(100.0) - self.nis_mean);
+        if !held {
+            self.nis_mean += alpha * (out.nis.min(100.0) - self.nis_mean);
+        }
         if self.nis_mean.is_nan() {
             self.nis_mean = 100.0;
         }
@@ -2197,6 +2434,80 @@ mod tests {
         d.run_to(90.0, |_| true);
         assert_eq!(d.nav.stats.divergences, 0, "{:?}", d.nav.recovery_events());
         assert!(d.vel_err() < 0.05, "{}", d.vel_err());
+    }
+
+    /// The return from a coast on which the INS drifted beyond its covariance (an
+    /// accelerometer error the filter has not seen, over the outage): the first two
+    /// fixes agree with each other and not with the INS, so its velocity covariance is
+    /// inflated and the second is fused: a re-anchoring, not a divergence recovery, and the
+    /// filter follows the fixes again.
+    #[test]
+    fn a_drift_beyond_the_covariance_over_a_coast_is_reanchored_not_recovered() {
+        let mut d = Drive::new(AlignmentMode::Given);
+        d.run_to(60.0, |_| true);
+        // A drift the model does not have, over the coast only (as a MEMS's in a walker's
+        // turns): 0.05 m/s^2 for 15 s.
+        d.accel_step = Some((60.0, Vector3::new(0.04, -0.03, 0.0)));
+        d.run_to(75.0, |t| t > 75.0);
+        d.accel_step = None;
+        let off = d.vel_err();
+        d.run_to(76.0, |_| true);
+        println!(
+            "coast 60-75 s: INS {off:.2} m/s off at the return; {:?}",
+            d.nav.last_coast_reanchor
+        );
+        assert!(
+            off > 0.5,
+            "the drift is beyond the velocity's sigma: {off} m/s"
+        );
+        assert_eq!(d.nav.stats.coast_reanchors, 1);
+        let ev = d.nav.last_coast_reanchor.expect("logged");
+        assert!(
+            ev.first_nis > crate::ekf::CHI2_3DOF_999 && ev.second_nis > crate::ekf::CHI2_3DOF_999
+        );
+        assert!(ev.inflation > 1.0 && ev.fused_nis <= COAST_REANCHOR_NIS + 1e-6);
+        d.run_to(90.0, |_| true);
+        assert_eq!(d.nav.stats.divergences, 0, "{:?}", d.nav.recovery_events());
+        assert!(d.vel_err() < 0.05, "{}", d.vel_err());
+    }
+
+    /// After a coast, two fixes that disagree with each other (here by 2 m/s) say nothing
+    /// about the INS: both are rejected, nothing is inflated.
+    #[test]
+    fn two_disagreeing_fixes_after_a_coast_are_rejected_not_reanchored() {
+        let mut d = Drive::new(AlignmentMode::Given);
+        d.run_to(75.0, |t| !(60.0..=75.0).contains(&t));
+        let rejected = d.nav.stats.vel_rejected_chi2;
+        d.nav.on_gnss(&d.fix(Vector3::new(1.0, 0.0, 0.0)));
+        d.run_to(75.25, |_| false);
+        d.nav.on_gnss(&d.fix(Vector3::new(-1.0, 0.0, 0.0)));
+        assert_eq!(d.nav.stats.vel_rejected_chi2, rejected + 2);
+        assert_eq!(d.nav.stats.coast_reanchors, 0);
+        assert!(d.nav.last_coast_reanchor.is_none());
+        d.run_to(90.0, |_| true);
+        assert_eq!(d.nav.stats.divergences, 0, "{:?}", d.nav.recovery_events());
+        assert!(d.vel_err() < 0.05, "{}", d.vel_err());
+    }
+
+    /// The inflation is the least factor that brings the NIS to its target.
+    #[test]
+    fn the_covariance_inflation_is_the_least_that_reaches_the_target() {
+        let p = Matrix3::from_diagonal(&Vector3::new(0.01, 0.02, 0.04));
+        let r = Matrix3::identity() * 4e-4;
+        let nu = Vector3::new(0.5, -0.3, 0.2);
+        let nis = |l: f64| {
+            let s = p * l + r;
+            nu.dot(&(s.try_inverse().unwrap() * nu))
+        };
+        assert!(nis(1.0) > 10.0);
+        let l = covariance_inflation(&nu, &p, &r, 3.0, 1e6).unwrap();
+        assert!((nis(l) - 3.0).abs() < 1e-6, "{}", nis(l));
+        assert!(nis(l * 0.999) > 3.0);
+        assert_eq!(
+            covariance_inflation(&(nu * 1e-3), &p, &r, 3.0, 1e6),
+            Some(1.0)
+        );
+        assert_eq!(covariance_inflation(&(nu * 1e4), &p, &r, 3.0, 10.0), None);
     }
 
     /// Exact increments at rest give the exact attitude; a 1e-4 g accel bias tilts it by

@@ -349,6 +349,32 @@ fn the_walk_through_rinex_runs_and_two_satellites_beat_coasting() {
     );
 }
 
+/// The RINEX walk with the defaults: no divergence recovery. The file has 14 s without a fix
+/// (87-101.5 s), over which the real MEMS drifts beyond its model's covariance: the first
+/// five velocities after it had NIS 99-146 and were all rejected, and the detector
+/// "recovered" at 106 s. Now the first two agree with each other, so the return is
+/// re-anchored (the velocity covariance inflated, the fix fused) instead.
+#[test]
+fn the_rinex_walk_with_the_defaults_reanchors_its_long_coast_without_a_recovery() {
+    let w = run_file("walk_rinex.toml", &[]);
+    let st = w.run.integration().expect("EKF");
+    println!(
+        "rinex walk: recoveries {}, coast re-anchors {} (largest inflation {:.1}, last at {:?} s)",
+        st.divergences,
+        st.coast_reanchors,
+        st.coast_reanchor_max_inflation,
+        st.last_coast_reanchor_s
+    );
+    let recoveries = w
+        .run
+        .nav_figures()
+        .map(|f| f.recoveries)
+        .unwrap_or_default();
+    assert_eq!(st.divergences, 0, "{recoveries:?}");
+    assert!(st.coast_reanchors >= 1);
+    assert!(st.coast_reanchor_max_inflation > 1.0);
+}
+
 /// The raw IMU log (not upstream's zero-phase filtered conversion) through its RTKLIB
 /// `.tag` file (`navbox import-imu`): each sample timed by its own tick, anchored at its
 /// least-delayed receipt. The walk with the defaults then follows its fixes as well:
