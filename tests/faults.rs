@@ -805,12 +805,15 @@ fn a_signal_during_post_processing_stops_the_launcher_cleanly() {
         let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
         // SAFETY: mkfifo with a valid NUL-terminated path.
         assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
-        // In the post-processing: nav.csv is written before the plots.
+        // In the post-processing: nav.csv, then nav.nmea are written (each whole, by a
+        // rename) before the figures and the plots. Waiting for nav.csv alone, the signal
+        // came once, under load, while nav.nmea was being written.
         let end = Instant::now() + Duration::from_secs(60);
-        while !d.join("nav.csv").exists() && Instant::now() < end {
+        let written = || d.join("nav.csv").exists() && d.join("nav.nmea").exists();
+        while !written() && Instant::now() < end {
             std::thread::sleep(Duration::from_millis(20));
         }
-        assert!(d.join("nav.csv").exists(), "{name}: no nav.csv");
+        assert!(written(), "{name}: no nav.csv and nav.nmea");
         send_signal(pid, sig);
         let o = wait_or_kill(child, Duration::from_secs(60))
             .unwrap_or_else(|| panic!("{name}: the launcher ignored the signal"));

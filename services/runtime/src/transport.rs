@@ -456,11 +456,26 @@ fn pubsub_service<T: Message>(
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
     TransportError,
 > {
+    pubsub_service_with_depth(node, topic, topic.subscriber_buffer)
+}
+
+/// Create (or open) `topic`'s service with the topic's own capacities but a subscriber
+/// queue of up to `depth` (at least the topic's): the processes' services (`depth` the
+/// topic's) and a launcher's monitored ones, made deeper for its observer
+/// (`observe::MonitorQueues`).
+pub(crate) fn pubsub_service_with_depth<T: Message>(
+    node: &Node<ipc::Service>,
+    topic: &Topic<T>,
+    depth: usize,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    TransportError,
+> {
     let sn =
         ServiceName::new(topic.service).map_err(iox(format!("service name {}", topic.service)))?;
     node.service_builder(&sn)
         .publish_subscribe::<T>()
-        .subscriber_max_buffer_size(topic.subscriber_buffer)
+        .subscriber_max_buffer_size(depth.max(topic.subscriber_buffer))
         .history_size(topic.history)
         .max_publishers(topic.max_publishers)
         .max_subscribers(topic.max_subscribers)

@@ -282,7 +282,7 @@ macro_rules! observed_topics {
             depth: usize,
         ) -> Result<AnyFactory, TransportError> {
             match key {
-                $(k if k == $c.key => Ok(AnyFactory::$v(create_service(node, &$c, depth)?)),)*
+                $(k if k == $c.key => Ok(AnyFactory::$v(super::pubsub_service_with_depth(node, &$c, depth)?)),)*
                 other => Err(TransportError::Iceoryx {
                     what: format!("monitor queue {other}"),
                     detail: "no such topic".into(),
@@ -388,26 +388,6 @@ fn open_sub<T: Message>(
         .create()
         .map_err(|e| TopicAttach::Refused(format!("{e:?}")))?;
     Ok((service, sub, buffer))
-}
-
-/// Create (or open) `topic`'s service with the topic's own capacities but a subscriber
-/// queue of up to `depth` (at least the topic's), as the processes will open it.
-fn create_service<T: Message>(
-    node: &Node<ipc::Service>,
-    topic: &Topic<T>,
-    depth: usize,
-) -> Result<PsFactory<T>, TransportError> {
-    let sn =
-        ServiceName::new(topic.service).map_err(iox(format!("service name {}", topic.service)))?;
-    node.service_builder(&sn)
-        .publish_subscribe::<T>()
-        .subscriber_max_buffer_size(depth.max(topic.subscriber_buffer))
-        .history_size(topic.history)
-        .max_publishers(topic.max_publishers)
-        .max_subscribers(topic.max_subscribers)
-        .enable_safe_overflow(topic.safe_overflow)
-        .open_or_create()
-        .map_err(iox(format!("service {}", topic.service)))
 }
 
 /// Services a launcher creates in its own run's domain **before it starts the processes**,
