@@ -80,6 +80,10 @@ pub enum Layout {
     Sat,
     /// Reserved padding: no column.
     Reserved,
+    /// A list of records each described on its own (a [`DescribeRows`] type's, the
+    /// satellites of `GnssObservables`): no column of the message's own; a flat view writes
+    /// one row per record.
+    Rows,
 }
 
 /// A vector's elements.
@@ -110,6 +114,8 @@ pub enum Raw<'a> {
     Header(&'a Header),
     /// System letter and number.
     Sat(u8, u8),
+    /// A list of records ([`Layout::Rows`]): the bytes it occupies.
+    Rows(usize),
 }
 
 impl Raw<'_> {
@@ -124,6 +130,7 @@ impl Raw<'_> {
             Raw::Bytes(v) => v.len(),
             Raw::Header(_) => core::mem::size_of::<Header>(),
             Raw::Sat(..) => 2,
+            Raw::Rows(n) => *n,
         }
     }
 
@@ -136,7 +143,7 @@ impl Raw<'_> {
             Raw::F32(v) => Some(Value::F32(v)),
             Raw::F64(v) => Some(Value::F64(v)),
             Raw::Sat(s, p) => Some(Value::Sat(s, p)),
-            Raw::F64s(_) | Raw::Bytes(_) | Raw::Header(_) => None,
+            Raw::F64s(_) | Raw::Bytes(_) | Raw::Header(_) | Raw::Rows(_) => None,
         }
     }
 
@@ -317,6 +324,11 @@ impl<T: 'static> Field<T> {
         self.layout = Layout::Reserved;
         self
     }
+    /// A list of records described on their own ([`DescribeRows`]).
+    pub const fn rows(mut self) -> Self {
+        self.layout = Layout::Rows;
+        self
+    }
 }
 
 /// The name of one column of a field (formed on demand: the values of a row need none).
@@ -416,7 +428,7 @@ impl<T: Describe> Field<T> {
                     }
                 }
             }
-            Layout::Reserved => {}
+            Layout::Reserved | Layout::Rows => {}
         }
     }
 
@@ -482,6 +494,15 @@ pub fn columns<T: Describe>() -> Vec<Column> {
 /// The column names of a type's flat view, in order.
 pub fn column_names<T: Describe>() -> Vec<String> {
     columns::<T>().into_iter().map(|c| c.name).collect()
+}
+
+/// A message that holds a list of records (`GnssObservables`: its satellites), each
+/// described on its own: a flat view of it is one row per record, the message's own columns
+/// then the record's.
+pub trait DescribeRows: Describe {
+    type Row: Describe;
+    /// The records present.
+    fn rows(&self) -> &[Self::Row];
 }
 
 /// Append the values of `m` to `out`, one per column of [`columns`].
@@ -580,6 +601,7 @@ mod tests {
                     assert!(e.iter().all(|(_, i)| *i < v.len()), "{ty}.{}", f.name);
                 }
                 Layout::Reserved => assert!(f.name.starts_with("reserved"), "{ty}.{}", f.name),
+                Layout::Rows => assert!(matches!(raw, Raw::Rows(_)), "{ty}.{}", f.name),
             }
             if f.codes.is_some() || f.name_column {
                 assert!(
@@ -619,6 +641,8 @@ mod tests {
             $check::<ChannelStatus>();
             $check::<TrackingEvent>();
             $check::<Progress>();
+            $check::<GnssObservables>();
+            $check::<SatObservation>();
         };
     }
 

@@ -342,6 +342,48 @@ pub struct GnssObservables {
     pub reserved: [u8; 2],
 }
 
+impl Describe for SatObservation {
+    const FIELDS: &'static [Field<Self>] = &[
+        field!(sat_pos_ecef_m).xyz("m", Frame::Ecef),
+        field!(sat_vel_ecef_mps).xyz("mps", Frame::Ecef),
+        field!(pseudorange_m).unit("m"),
+        field!(pseudorange_sigma_m).unit("m"),
+        field!(range_rate_mps).unit("mps"),
+        field!(range_rate_sigma_mps).unit("mps"),
+        field!(elevation_rad).unit("rad"),
+        field!(system, prn),
+        field!(flags).note("`sat_obs_flags` bits"),
+        field!(reserved).reserved(),
+    ];
+}
+
+impl<'a> From<&'a [SatObservation; MAX_OBS_SATS]> for describe::Raw<'a> {
+    fn from(v: &'a [SatObservation; MAX_OBS_SATS]) -> describe::Raw<'a> {
+        describe::Raw::Rows(core::mem::size_of_val(v))
+    }
+}
+
+/// The epoch's own columns; its satellites are rows ([`describe::DescribeRows`]): a CSV has
+/// one row per satellite, the epoch's columns repeated.
+impl Describe for GnssObservables {
+    const FIELDS: &'static [Field<Self>] = &[
+        field!(header).header(),
+        field!(sats).rows(),
+        field!(gps_tow_s).unit("s"),
+        field!(gps_week),
+        field!(n_sats),
+        field!(sats_in_fix).note("satellites of the epoch's single-point fix (0: no fix)"),
+        field!(reserved).reserved(),
+    ];
+}
+
+impl describe::DescribeRows for GnssObservables {
+    type Row = SatObservation;
+    fn rows(&self) -> &[SatObservation] {
+        self.satellites()
+    }
+}
+
 impl GnssObservables {
     /// The satellites present.
     pub fn satellites(&self) -> &[SatObservation] {

@@ -7,11 +7,11 @@
 
 use navbox_common::fsutil::{AtomicFile, FileError};
 use navbox_protocol::describe::{
-    Describe, Kind, Value as DValue, column_names, columns, values_into,
+    Describe, DescribeRows, Kind, Value as DValue, column_names, columns, values_into,
 };
 use navbox_protocol::{
-    Aiding, ChannelStatus, GnssPvt, Health, ImuSample, Message, NavSolution, Progress,
-    TrackingEvent,
+    Aiding, ChannelStatus, GnssObservables, GnssPvt, Health, ImuSample, Message, NavSolution,
+    Progress, TrackingEvent,
 };
 use navbox_runtime::record::{RecordError, read_recording, recording_type};
 use navbox_system::say;
@@ -51,32 +51,155 @@ pub enum ExportFormat {
 }
 
 /// Write the CSV of the messages of `src` to `dst`: the columns of the message's description
-/// (`navbox_protocol::describe`), a header row and one row per message (none at all for an
-/// empty recording).
-fn write_csv<T: Message + Describe>(src: &Path, dst: &Path) -> Result<usize, ExportError> {
+/// (`navbox_protocol::describe`), a header row and one row per message, or per record of a
+/// message with records ([`Exported::csv_rows`]); none at all for an empty recording.
+/// Returns the rows written.
+fn write_csv<T: Exported>(src: &Path, dst: &Path) -> Result<usize, ExportError> {
     let msgs: Vec<T> = read_recording(src)?;
     let csv_err = |source| ExportError::Csv {
         path: dst.to_path_buf(),
         source,
     };
     let mut file = AtomicFile::create(dst)?;
+    let mut rows = 0;
     {
         let mut w = csv::WriterBuilder::new()
             .has_headers(false)
             .from_writer(file.writer());
         if !msgs.is_empty() {
-            w.write_record(column_names::<T>()).map_err(csv_err)?;
+            w.write_record(T::csv_columns()).map_err(csv_err)?;
         }
         let mut row = Vec::new();
         for m in &msgs {
-            row.clear();
-            values_into(m, &mut row);
-            w.serialize(&row[..]).map_err(csv_err)?;
+            let mut res = Ok(());
+            m.csv_rows(&mut row, &mut |r| {
+                if res.is_ok() {
+                    rows += 1;
+                    res = w.serialize(r);
+                }
+            });
+            res.map_err(csv_err)?;
         }
         w.flush().map_err(|e| csv_err(e.into()))?;
     }
     file.commit()?;
-    Ok(msgs.len())
+    Ok(rows)
+}
+
+/// How a message type is exported: by default its description's flat view, one CSV row and
+/// one flat JSON object per message; a message with a list of records
+/// ([`DescribeRows`]: `GnssObservables`) one CSV row per record, and a JSON object with the
+/// records as an array of objects.
+trait Exported: Message + Describe {
+    /// The CSV header.
+    fn csv_columns() -> Vec<String> {
+        column_names::<Self>()
+    }
+    /// Each CSV row of `self` to `out` (`buf`: scratch).
+    fn csv_rows(&self, buf: &mut Vec<DValue>, out: &mut dyn FnMut(&[DValue])) {
+        buf.clear();
+        values_into(self, buf);
+        out(buf);
+    }
+    /// The MCAP message's JSON Schema.
+    fn schema() -> serde_json::Value {
+        json_schema_of(&columns::<Self>(), Self::TYPE_NAME)
+    }
+    /// The MCAP message (`columns`: [`column_names`]).
+    fn json(&self, columns: &[String]) -> Result<Vec<u8>, serde_json::Error> {
+        json_of(self, columns)
+    }
+}
+
+impl Exported for ImuSample {}
+impl Exported for GnssPvt {}
+impl Exported for Aiding {}
+impl Exported for NavSolution {}
+impl Exported for Health {}
+impl Exported for Progress {}
+impl Exported for ChannelStatus {}
+impl Exported for TrackingEvent {}
+
+/// Where the records go in a [`DescribeRows`] message's JSON.
+const ROWS_KEY: &str = "sats";
+
+impl Exported for GnssObservables {
+    fn csv_columns() -> Vec<String> {
+        let mut c = column_names::<Self>();
+        c.extend(column_names::<<Self as DescribeRows>::Row>());
+        c
+    }
+    /// One row per satellite (none for an epoch without one).
+    fn csv_rows(&self, buf: &mut Vec<DValue>, out: &mut dyn FnMut(&[DValue])) {
+        let mut epoch = Vec::new();
+        values_into(self, &mut epoch);
+        for r in self.rows() {
+            buf.clear();
+            buf.extend_from_slice(&epoch);
+            values_into(r, buf);
+            out(buf);
+        }
+    }
+    fn schema() -> serde_json::Value {
+        let mut s = json_schema_of(&columns::<Self>(), Self::TYPE_NAME);
+        let row = json_schema_of(
+            &columns::<<Self as DescribeRows>::Row>(),
+            "navbox.SatObservation.v1",
+        );
+        s["properties"][ROWS_KEY] = serde_json::json!({
+            "type": "array",
+            "items": { "type": "object", "properties": row["properties"], "required": row["required"] },
+        });
+        if let Some(r) = s["required"].as_array_mut() {
+            r.push(ROWS_KEY.into());
+        }
+        s
+    }
+    fn json(&self, columns: &[String]) -> Result<Vec<u8>, serde_json::Error> {
+        let mut values = Vec::with_capacity(columns.len());
+        values_into(self, &mut values);
+        let row_cols = column_names::<<Self as DescribeRows>::Row>();
+        let rows: Vec<Vec<DValue>> = self
+            .rows()
+            .iter()
+            .map(|r| {
+                let mut v = Vec::with_capacity(row_cols.len());
+                values_into(r, &mut v);
+                v
+            })
+            .collect();
+        serde_json::to_vec(&JsonRows {
+            row: JsonRow {
+                columns,
+                values: &values,
+            },
+            rows: rows
+                .iter()
+                .map(|v| JsonRow {
+                    columns: &row_cols,
+                    values: v,
+                })
+                .collect(),
+        })
+    }
+}
+
+/// A [`DescribeRows`] message as JSON: its columns, then its records under [`ROWS_KEY`].
+struct JsonRows<'a> {
+    row: JsonRow<'a>,
+    rows: Vec<JsonRow<'a>>,
+}
+
+impl Serialize for JsonRows<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let mut m = s.serialize_map(Some(self.row.columns.len() + 1))?;
+        for (c, v) in self.row.columns.iter().zip(self.row.values) {
+            m.serialize_entry(c, v)?;
+        }
+        m.serialize_entry(ROWS_KEY, &self.rows)?;
+        m.end()
+    }
 }
 
 /// The columns of every exported message type as a Markdown table (one row per field: its
@@ -86,7 +209,7 @@ pub fn columns_reference() -> String {
     fn rows<T: Describe>(label: &str, out: &mut String) {
         use navbox_protocol::describe::{Frame, Layout};
         for f in T::FIELDS {
-            if matches!(f.layout, Layout::Reserved | Layout::Header) {
+            if matches!(f.layout, Layout::Reserved | Layout::Header | Layout::Rows) {
                 continue;
             }
             let cols: Vec<String> = f.columns().into_iter().map(|c| c.name).collect();
@@ -127,6 +250,8 @@ pub fn columns_reference() -> String {
     message::<ChannelStatus>(&mut out);
     message::<TrackingEvent>(&mut out);
     message::<Progress>(&mut out);
+    message::<GnssObservables>(&mut out);
+    rows::<navbox_protocol::SatObservation>("`navbox.GnssObservables.v1`, per satellite", &mut out);
     // The codes of TrackingEvent's `reason`, which its kind selects.
     out.push('\n');
     for (name, t) in [
@@ -156,6 +281,7 @@ macro_rules! by_type {
             t if t == Progress::TYPE_NAME => $f::<Progress>($($arg),*)?,
             t if t == ChannelStatus::TYPE_NAME => $f::<ChannelStatus>($($arg),*)?,
             t if t == TrackingEvent::TYPE_NAME => $f::<TrackingEvent>($($arg),*)?,
+            t if t == GnssObservables::TYPE_NAME => $f::<GnssObservables>($($arg),*)?,
             other => {
                 return Err(RecordError::WrongType {
                     path: $src.clone(),
@@ -206,10 +332,10 @@ pub fn export_dir(rec_dir: &Path, out_dir: &Path) -> Result<Vec<(PathBuf, usize)
 /// `integer`, `number` or `string`. A number may also be `null`: JSON has no NaN or
 /// infinity, and serde_json writes a non-finite float (a NaN payload a fault put on the
 /// wire, say) as `null`.
-fn json_schema<T: Message + Describe>() -> serde_json::Value {
+fn json_schema_of(columns: &[navbox_protocol::describe::Column], title: &str) -> serde_json::Value {
     use serde_json::{Map, Value, json};
     let mut props = Map::new();
-    for c in columns::<T>() {
+    for c in columns.iter().cloned() {
         let ty = match c.kind {
             Kind::Number => json!(["number", "null"]),
             Kind::Integer => json!("integer"),
@@ -220,7 +346,7 @@ fn json_schema<T: Message + Describe>() -> serde_json::Value {
     let required: Vec<Value> = props.keys().cloned().map(Value::String).collect();
     json!({
         "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": T::TYPE_NAME,
+        "title": title,
         "type": "object",
         "properties": props,
         "required": required,
@@ -268,7 +394,7 @@ struct Loaded<T> {
     columns: Vec<String>,
 }
 
-impl<T: Message + Describe> McapStream for Loaded<T> {
+impl<T: Exported> McapStream for Loaded<T> {
     fn len(&self) -> usize {
         self.msgs.len()
     }
@@ -276,17 +402,17 @@ impl<T: Message + Describe> McapStream for Loaded<T> {
         self.msgs[i].header()
     }
     fn json(&self, i: usize) -> Result<Vec<u8>, serde_json::Error> {
-        json_of(&self.msgs[i], &self.columns)
+        self.msgs[i].json(&self.columns)
     }
     fn type_name(&self) -> &'static str {
         T::TYPE_NAME
     }
     fn schema(&self) -> serde_json::Value {
-        json_schema::<T>()
+        T::schema()
     }
 }
 
-fn load<T: Message + Describe>(path: &Path) -> Result<Box<dyn McapStream>, ExportError> {
+fn load<T: Exported>(path: &Path) -> Result<Box<dyn McapStream>, ExportError> {
     Ok(Box::new(Loaded::<T> {
         msgs: read_recording(path)?,
         columns: column_names::<T>(),
@@ -818,6 +944,87 @@ mod tests {
             csv_and_mcap_agree_with_the_description::<TrackingEvent>(d, "gnss_events"),
         ];
         assert!(n.iter().all(|&n| n > 5), "{n:?}");
+    }
+
+    /// `GnssObservables` (a receiver in `spp`/`rinex` mode with the measurement-level
+    /// update records it): one CSV row per satellite, the epoch's columns repeated, then the
+    /// satellite's (each from its description); none for an epoch without satellites. In
+    /// MCAP one message per epoch, its satellites the array `sats`, each object the
+    /// satellite's columns with the CSV's values. (`navbox export` refused the recording
+    /// before: "expected a navbox message type".)
+    #[test]
+    fn observables_export_one_csv_row_per_satellite_and_an_array_in_mcap() {
+        use navbox_protocol::SatObservation;
+        let tmp = tempfile::Builder::new()
+            .prefix("navbox-export-o-")
+            .tempdir()
+            .unwrap();
+        let rec = tmp.path().join("rec");
+        let mut r = Recorder::for_type::<GnssObservables>(&rec, "gnss_observables").unwrap();
+        let mut a = every_field_set::<GnssObservables>();
+        a.n_sats = 3;
+        a.sats[1].system = b'R';
+        a.sats[1].prn = 7;
+        let mut b = a;
+        b.header.t_valid_ns += 250_000_000;
+        b.n_sats = 0;
+        let mut c = a;
+        c.header.t_valid_ns += 500_000_000;
+        c.n_sats = 2;
+        for m in [&a, &b, &c] {
+            r.write(m).unwrap();
+        }
+        r.finish().unwrap();
+        let epoch_cols = column_names::<GnssObservables>();
+        let sat_cols = column_names::<SatObservation>();
+        assert!(
+            epoch_cols.contains(&"t_valid_ns".to_string()) && sat_cols.contains(&"sat".to_string())
+        );
+
+        let out = export_dir(&rec, &tmp.path().join("csv")).unwrap();
+        assert_eq!(out[0].1, 5, "rows");
+        let text = std::fs::read_to_string(&out[0].0).unwrap();
+        let mut rd = csv::Reader::from_reader(text.as_bytes());
+        let header: Vec<String> = rd.headers().unwrap().iter().map(String::from).collect();
+        assert_eq!(header, [epoch_cols.clone(), sat_cols.clone()].concat());
+        let rows: Vec<csv::StringRecord> = rd.records().map(Result::unwrap).collect();
+        assert_eq!(rows.len(), 3 + 2, "a row per satellite");
+        let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+        let sats: Vec<&str> = rows.iter().map(|r| &r[col("sat")]).collect();
+        assert_eq!(sats[1], "R07");
+        assert_eq!(&rows[4][col("t_valid_ns")], c.header.t_valid_ns.to_string());
+        assert_eq!(&rows[0][col("n_sats")], "3");
+        let pr = |r: &csv::StringRecord| r[col("pseudorange_m")].parse::<f64>().unwrap();
+        assert_eq!(pr(&rows[2]), a.sats[2].pseudorange_m);
+
+        let mcap = tmp.path().join("run.mcap");
+        export_mcap(&rec, &mcap, &|_, _| {}).unwrap();
+        let bytes = std::fs::read(&mcap).unwrap();
+        let msgs: Vec<_> = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .map(Result::unwrap)
+            .collect();
+        assert_eq!(msgs.len(), 3, "a message per epoch");
+        let schema: serde_json::Value =
+            serde_json::from_slice(&msgs[0].channel.schema.as_ref().unwrap().data).unwrap();
+        let items = &schema["properties"]["sats"]["items"]["properties"];
+        let mut item_keys: Vec<&String> = items.as_object().unwrap().keys().collect();
+        let mut want: Vec<&String> = sat_cols.iter().collect();
+        item_keys.sort();
+        want.sort();
+        assert_eq!(item_keys, want);
+        let lens: Vec<usize> = msgs
+            .iter()
+            .map(|m| {
+                let j: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+                assert_eq!(j.as_object().unwrap().len(), epoch_cols.len() + 1);
+                j["sats"].as_array().unwrap().len()
+            })
+            .collect();
+        assert_eq!(lens, [3, 0, 2]);
+        let j: serde_json::Value = serde_json::from_slice(&msgs[0].data).unwrap();
+        assert_eq!(j["sats"][1]["sat"], "R07");
+        assert_eq!(j["sats"][2]["pseudorange_m"].as_f64(), Some(pr(&rows[2])));
     }
 
     /// The exports' headers as they have always been written (the CSV readers of other
