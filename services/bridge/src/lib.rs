@@ -12,6 +12,7 @@
 //! two iceoryx2 domains over an in-memory link ([`link::MemHub`]).
 
 pub mod bridge;
+pub mod cli;
 pub mod config;
 pub mod latency;
 pub mod link;
@@ -23,7 +24,12 @@ pub mod wire;
 #[cfg(feature = "zenoh")]
 pub mod zlink;
 
+/// Whether this build has the Zenoh transport (feature `zenoh`): the launcher refuses a
+/// run behind a bridge up front without it.
+pub const ZENOH: bool = cfg!(feature = "zenoh");
+
 /// The message of a binary built without the Zenoh transport.
-pub const NO_ZENOH: &str = "navbox-bridge was built without its Zenoh transport: rebuild it \
-    with `cargo build --release -p navbox-bridge --features zenoh` (the feature is off by \
-    default to keep zenoh out of the workspace build)";
+pub const NO_ZENOH: &str = "navbox-bridge was built without its Zenoh transport (cargo \
+    feature `zenoh`, off by default to keep zenoh out of the workspace build): rebuild with \
+    `cargo build --release -p navbox --bins --features zenoh` (navbox bridge, navbox run \
+    --behind-bridge) or `cargo build --release -p navbox-bridge --features zenoh`";

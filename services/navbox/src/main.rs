@@ -129,6 +129,10 @@ enum Cmd {
     /// lock, C/N0, bandwidths, aiding; the filter's mode, integrity and innovations; per
     /// process CPU, RSS and deadline misses.
     Top(TopArgs),
+    /// One end of a bridge carrying topics between iceoryx2 domains (hosts) over Zenoh: the
+    /// same command as navbox-bridge (needs the `zenoh` feature: cargo build --release -p
+    /// navbox --bins --features zenoh).
+    Bridge(navbox_bridge::cli::Args),
     /// Turn a run's recordings (postcard) into CSV files, or one MCAP file for Foxglove or
     /// PlotJuggler.
     Export {
@@ -156,7 +160,7 @@ const COMMAND_GROUPS: [(&str, &[&str]); 4] = [
             "mc", "js-sweep", "paper", "soak", "chaos", "latency", "merge",
         ],
     ),
-    ("Operations", &["install", "epoch", "top"]),
+    ("Operations", &["install", "epoch", "top", "bridge"]),
     ("Data", &["export", "pvt", "import-imu"]),
 ];
 
@@ -530,7 +534,12 @@ fn main() -> ExitCode {
         Ok(c) => c,
         Err(e) => e.exit(),
     };
-    match dispatch(cli.cmd.unwrap_or(Cmd::Run(RunArgs::default()))) {
+    let cmd = cli.cmd.unwrap_or(Cmd::Run(RunArgs::default()));
+    // A bridge end is a process of its own kind: its exit status is its own (0, 1, 2, 143).
+    if let Cmd::Bridge(a) = cmd {
+        return navbox_bridge::cli::main(a);
+    }
+    match dispatch(cmd) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             use std::io::Write as _;
@@ -782,6 +791,7 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
         Cmd::Install(a) => install(a),
         Cmd::Epoch { file, margin_s } => epoch(&file, margin_s),
         Cmd::Top(a) => top(a),
+        Cmd::Bridge(_) => unreachable!("a bridge end runs from main, with its own exit status"),
         Cmd::Export { input, format, out } => {
             // A signal stops the export at once, its partial files removed.
             let term = navbox_runtime::process::install_termination_handler();
