@@ -15,7 +15,6 @@ use crate::config::BridgeConfig;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-
 #[derive(clap::Args, Debug, Clone)]
 pub struct Args {
     /// A JSON configuration (the fields of the flags below); flags given too are refused.

@@ -159,6 +159,74 @@ pub struct LatencyReport {
     /// Cores this machine has (spinning receivers need one each).
     pub cpus: usize,
     pub notes: Vec<String>,
+    /// `<mode>`: a run with processes behind a bridge (`--behind-bridge`): the bridge's
+    /// hops, beside `baseline_hop` (the raw iceoryx2 hop) and `parts` (whose `hop.*` then
+    /// cross the bridge). Empty without a bridge.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub bridge: BTreeMap<String, BridgeHops>,
+}
+
+/// The hops of a bridge pair in one run, per `<receiving end>/<topic>` (inbound) or
+/// `<sending end>/<topic>` (outbound), us, from the ends' reports
+/// (`proc/bridge-<end>.json`).
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct BridgeHops {
+    /// The processes behind the bridge.
+    pub behind: Vec<String>,
+    /// The sending end's put -> taken by the receiving end: the Zenoh link.
+    pub link_hop: BTreeMap<String, LatencySummary>,
+    /// Published by the producer (one domain) -> republished by the receiving end (the
+    /// other): what a consumer behind the bridge sees on top of a local hop.
+    pub published_to_republished: BTreeMap<String, LatencySummary>,
+    /// Published by the producer -> taken by the sending end: the iceoryx2 hop into the
+    /// bridge (one domain, one clock).
+    pub into_bridge: BTreeMap<String, LatencySummary>,
+    /// Per end, how the monotonic clocks of the two ends were aligned (one host: one
+    /// `CLOCK_MONOTONIC`; across hosts: the offset of the bridge's own ping exchange).
+    pub alignment: BTreeMap<String, String>,
+}
+
+impl BridgeHops {
+    /// From the reports of the bridge ends (`navbox_bridge::bridge::BridgeReport` as JSON).
+    pub fn from_reports(behind: Vec<String>, reports: &[serde_json::Value]) -> Self {
+        let fig = |v: &serde_json::Value| LatencySummary {
+            count: v["count"].as_u64().unwrap_or(0),
+            p50: v["p50_us"].as_f64().unwrap_or(f64::NAN),
+            p99: v["p99_us"].as_f64().unwrap_or(f64::NAN),
+            p999: v["p999_us"].as_f64().unwrap_or(f64::NAN),
+            max: v["max_us"].as_f64().unwrap_or(f64::NAN),
+        };
+        let mut h = BridgeHops {
+            behind,
+            ..Default::default()
+        };
+        for r in reports {
+            let end = r["name"].as_str().unwrap_or("?");
+            let put = |m: &mut BTreeMap<String, LatencySummary>, k: &str, v| {
+                let s = fig(v);
+                if s.count > 0 {
+                    m.insert(format!("{end}/{k}"), s);
+                }
+            };
+            if let Some(i) = r["inbound"].as_object() {
+                for (k, t) in i {
+                    put(&mut h.link_hop, k, &t["bridge_hop_us"]);
+                    put(&mut h.published_to_republished, k, &t["end_to_end_us"]);
+                }
+            }
+            if let Some(o) = r["outbound"].as_object() {
+                for (k, t) in o {
+                    put(&mut h.into_bridge, k, &t["local_hop_us"]);
+                }
+            }
+            h.alignment.insert(
+                end.to_string(),
+                r["latency_alignment"].as_str().unwrap_or("").to_string(),
+            );
+        }
+        h
+    }
 }
 
 /// A latency measurement to do.
@@ -184,6 +252,8 @@ struct ModeRun {
     cpu_affinity: BTreeMap<String, Vec<usize>>,
     reports: BTreeMap<String, ProcessReport>,
     hop: LatencyHist,
+    /// Behind a bridge: the processes behind it and the ends' reports.
+    bridge: Option<(Vec<String>, Vec<serde_json::Value>)>,
 }
 
 /// Run the measurement; writes `latency.json` and `latency.svg` into the output directory
@@ -197,6 +267,9 @@ pub fn measure(req: &LatencyRequest, term: &AtomicBool) -> anyhow::Result<Latenc
         anyhow::bail!("no receive mode to measure");
     }
     let out = &req.out_dir;
+    if req.scenario.run.bridge.is_some() && !navbox_system::bridged::zenoh_built() {
+        anyhow::bail!(navbox_system::bridged::no_zenoh_message());
+    }
     let _lock = navbox_system::outdir::prepare(out)?;
     let mut runs = Vec::with_capacity(req.modes.len());
     for (k, &mode) in req.modes.iter().enumerate() {
@@ -248,6 +321,7 @@ fn run_one(
     let dir = mode_dir(&req.out_dir, mode);
     let duration_s = sc.duration_s;
     let cpu_affinity = sc.run.cpu_affinity.clone();
+    let behind = sc.run.bridge.as_ref().map(|b| b.behind.clone());
     let samples = (duration_s * 1000.0).round().max(1.0) as u64;
     let stop = AtomicBool::new(false);
     let run_req = RunRequest {
@@ -308,11 +382,27 @@ fn run_one(
             serde_json::from_str(&text).with_context(|| format!("{}", path.display()))?;
         reports.insert(p.to_string(), r);
     }
+    let bridge = match behind {
+        Some(behind) => {
+            let mut ends = Vec::new();
+            for end in [navbox_system::bridged::END_A, navbox_system::bridged::END_B] {
+                let path = dir.join("proc").join(format!("bridge-{end}.json"));
+                let text = navbox_common::fsutil::read_input_text(&path)
+                    .with_context(|| format!("report of bridge end {end}"))?;
+                ends.push(
+                    serde_json::from_str(&text).with_context(|| format!("{}", path.display()))?,
+                );
+            }
+            Some((behind, ends))
+        }
+        None => None,
+    };
     Ok(ModeRun {
         mode,
         cpu_affinity,
         reports,
         hop: hop.hist,
+        bridge,
     })
 }
 
@@ -425,6 +515,12 @@ fn assemble(sc: &Scenario, runs: &[ModeRun]) -> anyhow::Result<LatencyReport> {
         r.hop_ratio.insert(m.to_string(), per_raw(hops));
         r.cpu_affinity
             .insert(m.to_string(), run.cpu_affinity.clone());
+        if let Some((behind, ends)) = &run.bridge {
+            r.bridge.insert(
+                m.to_string(),
+                BridgeHops::from_reports(behind.clone(), ends),
+            );
+        }
         for chain in CHAINS {
             r.trace
                 .insert(format!("{m}/{}", chain[0]), check_chain(run, chain));
@@ -540,6 +636,25 @@ pub fn table(r: &LatencyReport) -> String {
         }
         if let Some(s) = r.baseline_hop.get(m) {
             row(&mut t, "raw iceoryx2 hop (same run)", s);
+        }
+        if let Some(b) = r.bridge.get(m) {
+            let _ = writeln!(
+                t,
+                "  [{m}] through the bridge ({} behind it; hop.* above cross it):",
+                b.behind.join(", ")
+            );
+            for (what, map) in [
+                ("into", &b.into_bridge),
+                ("link", &b.link_hop),
+                ("pub->republished", &b.published_to_republished),
+            ] {
+                for (k, s) in map {
+                    row(&mut t, &format!("bridge {what} {k}"), s);
+                }
+            }
+            for (end, a) in &b.alignment {
+                let _ = writeln!(t, "  [{m}] clocks at {end}: {a}");
+            }
         }
         let _ = writeln!(
             t,

@@ -33,6 +33,7 @@ pub fn run_hooked(
         outcomes,
         reports,
         ipc_leftovers,
+        bridges,
     } = launch_hooked(req, term, hook, topic_faults)?;
     let out = &req.out_dir;
     let summary = evaluate_guarded(
@@ -46,6 +47,11 @@ pub fn run_hooked(
     )?;
     if req.print {
         print_summary(&summary, out);
+        for b in &bridges {
+            for l in b.summary_lines() {
+                navbox_system::say!("{l}");
+            }
+        }
     }
     Ok(summary)
 }

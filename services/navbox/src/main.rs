@@ -296,6 +296,31 @@ struct RunArgs {
     /// system (`on-failure`, at most 5 times each), as systemd's `Restart=on-failure` does.
     #[arg(long, value_enum, default_value_t = navbox_system::supervise::Restart::No)]
     restart: navbox_system::supervise::Restart,
+    #[command(flatten)]
+    bridge: BehindBridgeArg,
+}
+
+/// `--behind-bridge`, shared by `navbox run` and `navbox latency`.
+#[derive(clap::Args, Default, Clone)]
+struct BehindBridgeArg {
+    /// Run these processes (comma-separated: one or two of imu-frontend, gnss-receiver,
+    /// nav-computer) in a second iceoryx2 domain behind a Zenoh bridge pair on loopback
+    /// (sets run.bridge.behind; needs a build with --features zenoh).
+    #[arg(long, value_delimiter = ',', value_name = "PROCESS[,PROCESS]")]
+    behind_bridge: Option<Vec<String>>,
+}
+
+impl BehindBridgeArg {
+    /// The scenario override it stands for (none without the flag).
+    fn overrides(&self) -> Vec<String> {
+        self.behind_bridge
+            .iter()
+            .map(|v| {
+                let list: Vec<String> = v.iter().map(|p| format!("{:?}", p.trim())).collect();
+                format!("run.bridge.behind=[{}]", list.join(", "))
+            })
+            .collect()
+    }
 }
 
 #[derive(clap::Args)]
@@ -311,6 +336,8 @@ struct LatencyArgs {
     receive: ReceiveArg,
     #[command(flatten)]
     out: OutArg,
+    #[command(flatten)]
+    bridge: BehindBridgeArg,
 }
 
 #[derive(clap::Args)]
@@ -709,7 +736,9 @@ fn latency(a: LatencyArgs) -> anyhow::Result<()> {
     if !(d.is_finite() && (1.0..=86_400.0).contains(&d)) {
         anyhow::bail!("--duration-s {d}: must be in [1, 86400] s");
     }
-    let scenario = sc.load("default", &["mode=\"realtime\"".into()])?;
+    let mut extra = vec!["mode=\"realtime\"".to_string()];
+    extra.extend(a.bridge.overrides());
+    let scenario = sc.load("default", &extra)?;
     let out = a.out.or_default(format!("latency-{}", scenario.name));
     let modes = match a.receive {
         ReceiveArg::Event => vec![ReceiveMode::Event],
@@ -802,11 +831,12 @@ fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
 }
 
 fn run(a: RunArgs) -> anyhow::Result<()> {
-    let mode: Vec<String> = a
+    let mut mode: Vec<String> = a
         .mode
         .iter()
         .map(|m| format!("mode=\"{}\"", m.as_str()))
         .collect();
+    mode.extend(a.bridge.overrides());
     let scenario = a.sc.load("default", &mode)?;
     let out = a.out.or_default(&scenario.name);
     let term = navbox_runtime::process::install_termination_handler();

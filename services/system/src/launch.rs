@@ -8,10 +8,12 @@
 //! experiments' (`navbox_experiments::run` is `navbox run`'s work: this, then the
 //! evaluation).
 
+use crate::bridged::{BridgeRan, SplitPlan};
 use crate::outdir::OutDirLock;
 use crate::scenario::Scenario;
 use crate::supervise::{
-    ChildOutcome, NoHook, Restart, SERVICES, SuperviseError, SupervisorHook, run_services_hooked,
+    ChildOutcome, ChildSpec, NoHook, Restart, SERVICES, SuperviseError, SupervisorHook,
+    run_children_hooked,
 };
 use crate::system::SystemConfig;
 use anyhow::Context;
@@ -51,6 +53,8 @@ pub struct Ran {
     pub reports: BTreeMap<String, ProcessReport>,
     /// Shared-memory files the processes left behind (0 in process).
     pub ipc_leftovers: usize,
+    /// The bridge ends of a run behind a bridge (`run.bridge`), `host-a` then `host-b`.
+    pub bridges: Vec<BridgeRan>,
 }
 
 /// Run a scenario on the three processes, or in this process.
@@ -74,6 +78,25 @@ pub fn launch_hooked(
              a lockstep run is a deterministic replay, run it again instead)"
         );
     }
+    if let Some(b) = &req.scenario.run.bridge {
+        // Refused before anything is made: no run directory touched, no shared memory.
+        b.behind_ids()?;
+        if req.in_process {
+            anyhow::bail!(
+                "run.bridge (--behind-bridge): a run behind a bridge is three processes over \
+                 iceoryx2 in two domains; --in-process has neither"
+            );
+        }
+        if req.restart != Restart::No {
+            anyhow::bail!(
+                "run.bridge (--behind-bridge) with --restart on-failure: not supported (a \
+                 bridge end does not follow a restarted process across the link)"
+            );
+        }
+        if !crate::bridged::zenoh_built() {
+            anyhow::bail!(crate::bridged::no_zenoh_message());
+        }
+    }
     let sc = &req.scenario;
     let Prepared {
         lock,
@@ -85,10 +108,54 @@ pub fn launch_hooked(
     if req.in_process {
         return run_in_this_process(req, &sys, term, wall0, lock);
     }
-    sys.write_process_configs(&out.join("config"))?;
+    // Behind a bridge: a second domain for the processes behind it, and the two ends.
+    let split: Option<(SplitPlan, Domain)> = match &sc.run.bridge {
+        Some(b) => {
+            let domain_b = Domain::unique();
+            let endpoint = crate::bridged::endpoint(b, crate::bridged::free_loopback_port)
+                .context("a free loopback port for the bridge")?;
+            let plan = crate::bridged::plan(
+                b,
+                &sc.run,
+                &domain.id,
+                &domain_b.id,
+                &sys.run.out_dir,
+                &endpoint,
+            )?;
+            Some((plan, domain_b))
+        }
+        None => None,
+    };
+    let mut children = Vec::new();
+    match &split {
+        Some((plan, domain_b)) => {
+            sys.write_process_configs_in(&out.join("config"), |p| {
+                plan.behind.contains(&p).then(|| domain_b.id.clone())
+            })?;
+            for end in &plan.ends {
+                let cfg = out.join("config").join(format!("{}.json", end.stem()));
+                write_atomic(&cfg, serde_json::to_string_pretty(&end.config)?.as_bytes())?;
+                children.push(ChildSpec {
+                    name: end.stem(),
+                    label: end.label(),
+                    program: req.bin_dir.join("navbox"),
+                    args: vec!["bridge".into()],
+                    service: false,
+                });
+            }
+            tracing::info!(
+                behind = %plan.ends[1].config.local.join(","),
+                endpoint = %plan.endpoint,
+                domain_b = %domain_b.id,
+                "processes behind a bridge"
+            );
+        }
+        None => sys.write_process_configs(&out.join("config"))?,
+    }
+    children.extend(ChildSpec::services(&req.bin_dir));
     hook.domain_open(&domain);
-    let result = run_services_hooked(
-        &req.bin_dir,
+    let result = run_children_hooked(
+        &children,
         out,
         term,
         crate::supervise::Supervision {
@@ -101,7 +168,12 @@ pub fn launch_hooked(
     );
     let wall_s = wall0.elapsed().as_secs_f64();
     hook.domain_closing();
-    let (leftovers, removed) = clean_up_domain_files(&domain);
+    let (mut leftovers, mut removed) = clean_up_domain_files(&domain);
+    if let Some((_, domain_b)) = &split {
+        let (l, r) = clean_up_domain_files(domain_b);
+        leftovers.extend(l);
+        removed += r;
+    }
     let outcomes = match result {
         Ok(o) => o,
         Err(e) => {
@@ -119,6 +191,27 @@ pub fn launch_hooked(
             });
         }
     };
+    let (bridge_outcomes, outcomes): (Vec<ChildOutcome>, Vec<ChildOutcome>) = outcomes
+        .into_iter()
+        .partition(|o| !SERVICES.contains(&o.name.as_str()));
+    let bridges = match &split {
+        Some((plan, _)) => plan
+            .ends
+            .iter()
+            .zip(bridge_outcomes)
+            .map(|(end, outcome)| BridgeRan {
+                label: end.label(),
+                outcome,
+                report: end
+                    .config
+                    .report
+                    .as_deref()
+                    .and_then(|p| std::fs::read_to_string(p).ok())
+                    .and_then(|t| serde_json::from_str(&t).ok()),
+            })
+            .collect(),
+        None => Vec::new(),
+    };
     let mut reports = BTreeMap::new();
     for o in &outcomes {
         let p = out.join("proc").join(format!("{}.json", o.name));
@@ -134,6 +227,7 @@ pub fn launch_hooked(
         outcomes: Some(outcomes),
         reports,
         ipc_leftovers: leftovers.len(),
+        bridges,
     })
 }
 
@@ -223,5 +317,6 @@ fn run_in_this_process(
         outcomes: None,
         reports,
         ipc_leftovers: 0,
+        bridges: Vec::new(),
     })
 }

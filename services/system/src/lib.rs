@@ -13,6 +13,8 @@
 //! - [`supervise`]: starting, supervising (`wait4`, restarts, a hook on the loop) and
 //!   stopping the three processes; [`launch`]: one run, the directory prepared, the
 //!   processes run (or the system in process), the domain cleaned up and the reports read;
+//! - [`bridged`]: a run with some processes behind a bridge (`[run.bridge]`): the two
+//!   domains and the two bridge ends' configurations;
 //! - [`postrun`]: the post-processing guard that honours SIGINT/SIGTERM/SIGHUP after a run.
 //!
 //! Supervision sits here, below the experiments, not in the launcher: `navbox soak`,
@@ -35,6 +37,7 @@ macro_rules! say {
     }};
 }
 
+pub mod bridged;
 pub mod inproc;
 pub mod keys;
 pub mod launch;

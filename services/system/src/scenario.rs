@@ -105,6 +105,78 @@ pub struct RunSection {
     /// under the normal scheduler. Where not permitted, the process says so and runs on.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub fifo_priority: BTreeMap<String, u8>,
+    /// `[run.bridge]`: some processes in a second iceoryx2 domain behind a Zenoh bridge
+    /// pair (`navbox run --behind-bridge`); none: all three in one domain.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bridge: Option<BridgeSection>,
+}
+
+/// `[run.bridge]`: the processes behind a bridge (the launcher starts the two bridge ends,
+/// see [`crate::bridged`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BridgeSection {
+    /// The processes in the second domain, behind the bridge: one or two of
+    /// `imu-frontend`, `gnss-receiver`, `nav-computer`.
+    pub behind: Vec<String>,
+    /// The endpoint the launcher's end (`host-a`) listens on and the other end (`host-b`)
+    /// connects to, `tcp/<address>:<port>`; none: `tcp/127.0.0.1:<a free port>` (loopback).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub listen: Option<String>,
+    /// Topics carried on top of those the processes on each side read (e.g. `nav_solution`
+    /// for a monitor on the launcher's side).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub topics: Vec<String>,
+}
+
+impl BridgeSection {
+    /// The processes behind the bridge, checked: known, not repeated, at least one and not
+    /// all three. Errors name the key (`run.bridge.behind`).
+    pub fn behind_ids(&self) -> Result<Vec<navbox_protocol::SourceId>, ConfigError> {
+        let key = "run.bridge.behind";
+        let bad = |why: String| ConfigError::new("scenario", key, why);
+        let mut ids = Vec::new();
+        for name in &self.behind {
+            let id = navbox_bridge::topics::parse_process(name).map_err(|_| {
+                bad(format!(
+                    "no such process `{name}` (the processes are {})",
+                    navbox_runtime::process::PROCESS_NAMES.join(", ")
+                ))
+            })?;
+            if ids.contains(&id) {
+                return Err(bad(format!("`{name}` is named twice")));
+            }
+            ids.push(id);
+        }
+        if ids.is_empty() {
+            return Err(bad(
+                "names no process: give one or two of imu-frontend, gnss-receiver, \
+                 nav-computer"
+                    .into(),
+            ));
+        }
+        if ids.len() >= crate::system::MEMBERS.len() {
+            return Err(bad(
+                "names all three processes: a bridge needs at least one on the launcher's \
+                 side (put one or two behind it)"
+                    .into(),
+            ));
+        }
+        Ok(ids)
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        self.behind_ids()?;
+        if let Some(e) = &self.listen {
+            navbox_bridge::config::check_endpoint("listen", e)
+                .map_err(|x| ConfigError::new("scenario", "run.bridge.listen", x.to_string()))?;
+        }
+        for t in &self.topics {
+            navbox_bridge::topics::Bridged::parse(t)
+                .map_err(|x| ConfigError::new("scenario", "run.bridge.topics", x.to_string()))?;
+        }
+        Ok(())
+    }
 }
 
 fn default_peer_timeout() -> f64 {
@@ -123,6 +195,7 @@ impl Default for RunSection {
             receive: Default::default(),
             cpu_affinity: BTreeMap::new(),
             fifo_priority: BTreeMap::new(),
+            bridge: None,
         }
     }
 }
@@ -342,6 +415,9 @@ impl Scenario {
                 "run.start_timeout_s",
                 format!("must be in [0.1, 3600] s, got {}", self.run.start_timeout_s),
             );
+        }
+        if let Some(b) = &self.run.bridge {
+            b.validate()?;
         }
         let cpus = navbox_runtime::process::online_cpus();
         let process_key = |table: &str, process: &str| -> Result<String, ConfigError> {

@@ -1,4 +1,5 @@
-//! Starting, supervising and stopping the three service processes.
+//! Starting, supervising and stopping the three service processes (and, in a run behind a
+//! bridge, the two bridge ends beside them: [`ChildSpec`]).
 //!
 //! * Each child is started with `--config <out>/config/<name>.json`, stdin/stdout piped for
 //!   the start handshake (`READY` / `START <t0_mono_ns>`), stderr to `<out>/logs/<name>.log`.
@@ -9,6 +10,9 @@
 //!   that fails is started again instead, up to [`MAX_RESTARTS`] times, with the same
 //!   configuration and the run's `START t0`: it finds time 0 passed and rejoins the running
 //!   system (see `navbox_runtime::process`). Its log continues in the same file.
+//! * Bridge ends ([`ChildSpec::service`] false) take part in the `READY` handshake (every
+//!   child ready, then `START` to the services only); one that dies fails the run like a
+//!   dead service, named by its label; they are never restarted.
 //! * SIGINT/SIGTERM to the launcher stop the children the same way.
 //! * A [`SupervisorHook`] ([`run_services_hooked`]) is called on every turn of the supervision
 //!   loop with the live children ([`Children`]: pids, signals, restarts): a soak's monitor
@@ -27,6 +31,39 @@ use std::time::{Duration, Instant};
 
 /// The three service binaries, in start order.
 pub const SERVICES: [&str; 3] = ["nav-computer", "gnss-receiver", "imu-frontend"];
+
+/// One child of a run: a service process, or a bridge end beside them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChildSpec {
+    /// Its file stem (`<out>/config/<name>.json`, `<out>/logs/<name>.log`) and the name of
+    /// its [`ChildOutcome`].
+    pub name: String,
+    /// How errors name it (a service: its name).
+    pub label: String,
+    pub program: PathBuf,
+    /// Arguments before `--config <out>/config/<name>.json` (a subcommand).
+    pub args: Vec<String>,
+    /// A service: sent `START <t0>`, restarted under [`Restart::OnFailure`]. A bridge end:
+    /// neither (no stdin), its failure fails the run.
+    pub service: bool,
+}
+
+impl ChildSpec {
+    /// The service binary `name` in `bin_dir`.
+    pub fn service(bin_dir: &Path, name: &str) -> Self {
+        ChildSpec {
+            name: name.to_string(),
+            label: name.to_string(),
+            program: bin_dir.join(name),
+            args: Vec::new(),
+            service: true,
+        }
+    }
+    /// The three services, in start order ([`SERVICES`]).
+    pub fn services(bin_dir: &Path) -> Vec<Self> {
+        SERVICES.iter().map(|n| Self::service(bin_dir, n)).collect()
+    }
+}
 
 /// What the launcher does when a child fails.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum)]
@@ -132,6 +169,8 @@ pub struct ChildFailure {
 
 struct Running {
     name: String,
+    label: String,
+    service: bool,
     child: Child,
     stdin: Option<ChildStdin>,
     log: PathBuf,
@@ -267,14 +306,14 @@ fn signal_group(pid: u32, sig: i32) {
 /// Start child `i` (`name`), its stdout forwarded to `tx`; stderr to its log, appended to
 /// after a restart.
 fn spawn_child(
-    bin_dir: &Path,
+    spec: &ChildSpec,
     out_dir: &Path,
     i: usize,
-    name: &str,
     generation: u32,
     tx: &crossbeam::channel::Sender<Line>,
 ) -> Result<Running, SuperviseError> {
-    let path = bin_dir.join(name);
+    let name = spec.name.as_str();
+    let path = spec.program.clone();
     let log = out_dir.join("logs").join(format!("{name}.log"));
     let cfg = out_dir.join("config").join(format!("{name}.json"));
     let log_file = if generation == 0 {
@@ -289,19 +328,24 @@ fn spawn_child(
         f
     };
     let spawned = Command::new(&path)
+        .args(&spec.args)
         .arg("--config")
         .arg(&cfg)
         .env(
             navbox_runtime::process::LAUNCHER_PID_ENV,
             std::process::id().to_string(),
         )
-        .stdin(Stdio::piped())
+        .stdin(if spec.service {
+            Stdio::piped()
+        } else {
+            Stdio::null()
+        })
         .stdout(Stdio::piped())
         .stderr(log_file)
         .process_group(0)
         .spawn();
     let mut child = spawned.map_err(|source| SuperviseError::Spawn {
-        name: name.to_string(),
+        name: spec.label.clone(),
         path,
         source,
     })?;
@@ -319,6 +363,8 @@ fn spawn_child(
     });
     Ok(Running {
         name: name.to_string(),
+        label: spec.label.clone(),
+        service: spec.service,
         child,
         stdin,
         log,
@@ -396,11 +442,11 @@ pub struct Children<'a> {
 }
 
 impl Children<'_> {
-    /// The children, in start order ([`SERVICES`]).
+    /// The children, in start order (the bridge ends, if any, then [`SERVICES`]).
     pub fn iter(&self) -> impl Iterator<Item = ChildView<'_>> {
         self.running.iter().map(view)
     }
-    /// The children's names, in start order ([`SERVICES`]).
+    /// The children's names, in start order (the bridge ends, if any, then [`SERVICES`]).
     pub fn names(&self) -> impl Iterator<Item = &str> {
         self.running.iter().map(|r| r.name.as_str())
     }
@@ -466,6 +512,21 @@ pub fn run_services_hooked(
     on_start: impl FnOnce(MonoNs),
     hook: &mut dyn SupervisorHook,
 ) -> Result<Vec<ChildOutcome>, SuperviseError> {
+    let children = ChildSpec::services(bin_dir);
+    run_children_hooked(&children, out_dir, term, policy, on_start, hook)
+}
+
+/// [`run_services_hooked`] on any list of children (the services and bridge ends beside
+/// them), started in its order: every child `READY`, then `START` to the services. The
+/// outcomes are in the same order.
+pub fn run_children_hooked(
+    children: &[ChildSpec],
+    out_dir: &Path,
+    term: &AtomicBool,
+    policy: Supervision,
+    on_start: impl FnOnce(MonoNs),
+    hook: &mut dyn SupervisorHook,
+) -> Result<Vec<ChildOutcome>, SuperviseError> {
     let Supervision {
         realtime_margin,
         restart,
@@ -476,8 +537,8 @@ pub fn run_services_hooked(
         .map_err(|e| FileError::new(&logs, "creating the directory", e))?;
     let (ready_tx, ready_rx) = unbounded::<Line>();
     let mut running: Vec<Running> = Vec::new();
-    for (i, name) in SERVICES.iter().enumerate() {
-        match spawn_child(bin_dir, out_dir, i, name, 0, &ready_tx) {
+    for (i, spec) in children.iter().enumerate() {
+        match spawn_child(spec, out_dir, i, 0, &ready_tx) {
             Ok(r) => running.push(r),
             Err(e) => {
                 stop_all(&mut running, Duration::from_secs(2));
@@ -487,7 +548,7 @@ pub fn run_services_hooked(
     }
 
     // Handshake: all READY, then START.
-    let mut ready = [false; 3];
+    let mut ready = vec![false; children.len()];
     let deadline = Instant::now() + start_timeout;
     while !ready.iter().all(|r| *r) {
         if navbox_common_term(term) {
@@ -498,7 +559,7 @@ pub fn run_services_hooked(
             settle(&ready_rx, &mut running, &mut ready, f);
             let r = &running[f];
             let status = r.outcome.as_ref().map(|o| o.describe()).unwrap_or_default();
-            let (name, log, cause) = (r.name.clone(), r.log.clone(), cause_of(r));
+            let (name, log, cause) = (r.label.clone(), r.log.clone(), cause_of(r));
             stop_all(&mut running, Duration::from_secs(2));
             return Err(SuperviseError::NotReady(Box::new(ChildFailure {
                 name,
@@ -511,9 +572,9 @@ pub fn run_services_hooked(
         if Instant::now() > deadline {
             let names: Vec<&str> = running
                 .iter()
-                .zip(ready)
-                .filter(|(_, r)| !r)
-                .map(|(c, _)| c.name.as_str())
+                .zip(&ready)
+                .filter(|(_, r)| !**r)
+                .map(|(c, _)| c.label.as_str())
                 .collect();
             let names = names.join(", ");
             stop_all(&mut running, Duration::from_secs(2));
@@ -537,17 +598,17 @@ pub fn run_services_hooked(
         if let Some(mut stdin) = running[i].stdin.take()
             && let Err(source) = writeln!(stdin, "START {t0}").and_then(|()| stdin.flush())
         {
-            let name = running[i].name.clone();
+            let name = running[i].label.clone();
             stop_all(&mut running, Duration::from_secs(2));
             return Err(SuperviseError::Start { name, source });
         }
     }
 
     // Supervise until all have exited.
-    let mut restarts = [0u32; 3];
+    let mut restarts = vec![0u32; children.len()];
     // When each restarted child must be ready by (a restart that never becomes ready would
     // leave the others waiting on it for ever).
-    let mut ready_by: [Option<Instant>; 3] = [None; 3];
+    let mut ready_by: Vec<Option<Instant>> = vec![None; children.len()];
     loop {
         if navbox_common_term(term) {
             let outcomes = stop_all(&mut running, Duration::from_secs(5));
@@ -557,7 +618,7 @@ pub fn run_services_hooked(
         let now = Instant::now();
         let late: Vec<&str> = (0..running.len())
             .filter(|&i| !ready[i] && ready_by[i].is_some_and(|t| now > t))
-            .map(|i| running[i].name.as_str())
+            .map(|i| running[i].label.as_str())
             .collect();
         if !late.is_empty() {
             let names = format!("{} (restarted)", late.join(", "));
@@ -574,7 +635,7 @@ pub fn run_services_hooked(
                 && let Some(mut stdin) = running[i].stdin.take()
             {
                 if let Err(source) = writeln!(stdin, "START {t0}").and_then(|()| stdin.flush()) {
-                    let name = running[i].name.clone();
+                    let name = running[i].label.clone();
                     stop_all(&mut running, Duration::from_secs(3));
                     return Err(SuperviseError::Start { name, source });
                 }
@@ -589,7 +650,11 @@ pub fn run_services_hooked(
                 &o,
                 navbox_runtime::clock::mono_now().ns(),
             );
-            if !o.ok() && restart == Restart::OnFailure && restarts[f] < MAX_RESTARTS {
+            if !o.ok()
+                && running[f].service
+                && restart == Restart::OnFailure
+                && restarts[f] < MAX_RESTARTS
+            {
                 settle(&ready_rx, &mut running, &mut ready, f);
                 restarts[f] += 1;
                 let r = &running[f];
@@ -600,16 +665,16 @@ pub fn run_services_hooked(
                     restart = restarts[f],
                     "child failed; restarting it (it rejoins the running system)"
                 );
-                let (name, generation) = (r.name.clone(), r.generation + 1);
+                let generation = r.generation + 1;
                 ready[f] = false;
-                running[f] = spawn_child(bin_dir, out_dir, f, &name, generation, &ready_tx)?;
+                running[f] = spawn_child(&children[f], out_dir, f, generation, &ready_tx)?;
                 ready_by[f] = Some(Instant::now() + start_timeout);
                 continue;
             }
             if !o.ok() {
                 settle(&ready_rx, &mut running, &mut ready, f);
                 let r = &running[f];
-                let (name, log, cause) = (r.name.clone(), r.log.clone(), cause_of(r));
+                let (name, log, cause) = (r.label.clone(), r.log.clone(), cause_of(r));
                 stop_all(&mut running, Duration::from_secs(3));
                 return Err(SuperviseError::ChildFailed(Box::new(ChildFailure {
                     name,
@@ -630,7 +695,7 @@ pub fn run_services_hooked(
         if running.iter().all(|r| r.outcome.is_some()) {
             return Ok(running
                 .into_iter()
-                .zip(restarts)
+                .zip(restarts.iter().copied())
                 .filter_map(|(r, n)| r.outcome.map(|o| ChildOutcome { restarts: n, ..o }))
                 .collect());
         }

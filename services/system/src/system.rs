@@ -105,16 +105,27 @@ impl SystemConfig {
 
     /// Write `<dir>/<process>.json` for each service process.
     pub fn write_process_configs(&self, dir: &Path) -> anyhow::Result<()> {
+        self.write_process_configs_in(dir, |_| None)
+    }
+
+    /// [`SystemConfig::write_process_configs`] with some processes in another iceoryx2
+    /// domain (`Some(id)`: behind a bridge, [`crate::bridged`]).
+    pub fn write_process_configs_in(
+        &self,
+        dir: &Path,
+        domain_of: impl Fn(SourceId) -> Option<String>,
+    ) -> anyhow::Result<()> {
         fn one<S: serde::Serialize>(
             dir: &Path,
             p: SourceId,
-            run: &RunConfig,
+            mut run: RunConfig,
+            domain: Option<String>,
             service: &S,
         ) -> anyhow::Result<()> {
-            let cfg = ProcessConfig {
-                run: run.clone(),
-                service,
-            };
+            if let Some(d) = domain {
+                run.domain = d;
+            }
+            let cfg = ProcessConfig { run, service };
             let text = serde_json::to_string_pretty(&cfg)?;
             write_atomic(
                 &dir.join(format!("{}.json", p.process_name())),
@@ -122,9 +133,17 @@ impl SystemConfig {
             )?;
             Ok(())
         }
-        one(dir, SourceId::ImuFrontend, &self.run, &self.imu)?;
-        one(dir, SourceId::GnssReceiver, &self.run, &self.receiver)?;
-        one(dir, SourceId::NavComputer, &self.run, &self.nav)?;
+        let run = || self.run.clone();
+        use SourceId::{GnssReceiver, ImuFrontend, NavComputer};
+        one(dir, ImuFrontend, run(), domain_of(ImuFrontend), &self.imu)?;
+        one(
+            dir,
+            GnssReceiver,
+            run(),
+            domain_of(GnssReceiver),
+            &self.receiver,
+        )?;
+        one(dir, NavComputer, run(), domain_of(NavComputer), &self.nav)?;
         Ok(())
     }
 }
