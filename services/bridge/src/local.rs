@@ -16,85 +16,94 @@
 
 use crate::topics::{Bridged, Plan};
 use crate::wire::Payload;
-use navbox_protocol::{
-    AIDING, Aiding, ChannelStatus, GNSS_EVENTS, GNSS_OBSERVABLES, GNSS_PVT, GNSS_TRACKING,
-    GnssObservables, GnssPvt, HEALTH, Health, IMU, ImuSample, Msg, NAV_SOLUTION, NavSolution,
-    Progress, SourceId, TopicId, TrackingEvent, progress_topic,
-};
+use navbox_protocol::{Progress, SourceId, progress_topic};
+use navbox_runtime::carrier::{AnyPub, AnySub};
+use navbox_runtime::runner::Incoming;
 use navbox_runtime::transport::{Domain, Endpoint, Pub, Sub, SubStats, TransportError};
 use std::path::Path;
 use std::time::Duration;
 
-macro_rules! any_ports {
-    ($($v:ident: $t:ty = $c:expr),* $(,)?) => {
-        enum AnySub {
-            $($v(Sub<$t>),)*
-            Progress(SourceId, Sub<Progress>),
-        }
-        enum AnyPub {
-            $($v(Pub<$t>),)*
-            Progress(SourceId, Pub<Progress>),
-        }
-        fn open_sub(ep: &Endpoint, b: Bridged) -> Result<AnySub, TransportError> {
-            Ok(match b {
-                $(Bridged::Data(TopicId::$v) => AnySub::$v(ep.subscriber(&$c)?),)*
-                Bridged::Progress(p) => AnySub::Progress(p, ep.subscriber(progress_of(p)?)?),
-            })
-        }
-        fn open_pub(ep: &Endpoint, b: Bridged, wake: &[SourceId]) -> Result<AnyPub, TransportError> {
-            Ok(match b {
-                $(Bridged::Data(TopicId::$v) => AnyPub::$v(ep.publisher(&$c, wake)?),)*
-                Bridged::Progress(p) => AnyPub::Progress(p, ep.publisher(progress_of(p)?, wake)?),
-            })
-        }
-        impl AnySub {
-            fn drain(&mut self, into: &mut Vec<(Payload, u64)>) -> Result<(), TransportError> {
-                match self {
-                    $(AnySub::$v(s) => while let Some(r) = s.try_recv()? {
-                        into.push((Payload::Data(Msg::$v(r.msg)), r.rx_mono_ns));
-                    },)*
-                    AnySub::Progress(of, s) => while let Some(r) = s.try_recv()? {
-                        into.push((Payload::Progress { of: *of, p: r.msg }, r.rx_mono_ns));
-                    },
-                }
-                Ok(())
-            }
-            fn stats(&self) -> SubStats {
-                match self {
-                    $(AnySub::$v(s) => s.stats(),)*
-                    AnySub::Progress(_, s) => s.stats(),
-                }
-            }
-        }
-        impl AnyPub {
-            fn send(&mut self, p: &Payload) -> Result<bool, TransportError> {
-                match (self, p) {
-                    $((AnyPub::$v(x), Payload::Data(Msg::$v(m))) => x.send(m).map(|()| true),)*
-                    (AnyPub::Progress(of, x), Payload::Progress { of: o, p }) if of == o => {
-                        x.send(p).map(|()| true)
-                    }
-                    _ => Ok(false),
-                }
-            }
-            fn notify(&mut self) -> Result<(), TransportError> {
-                match self {
-                    $(AnyPub::$v(x) => x.notify(),)*
-                    AnyPub::Progress(_, x) => x.notify(),
-                }
-            }
-        }
-    };
+// The data topics' ports are the runtime's own ([`AnyPub`], [`AnySub`]: one variant per
+// topic, one list in `navbox_runtime::carrier`); the bridge adds only the progress ports,
+// one per member (the runtime keeps those apart from its data ports too).
+enum PortSub {
+    Data(AnySub),
+    Progress(SourceId, Sub<Progress>),
 }
 
-any_ports! {
-    Imu: ImuSample = IMU,
-    GnssPvt: GnssPvt = GNSS_PVT,
-    Aiding: Aiding = AIDING,
-    NavSolution: NavSolution = NAV_SOLUTION,
-    Health: Health = HEALTH,
-    GnssTracking: ChannelStatus = GNSS_TRACKING,
-    GnssEvents: TrackingEvent = GNSS_EVENTS,
-    GnssObservables: GnssObservables = GNSS_OBSERVABLES,
+enum PortPub {
+    Data(AnyPub),
+    Progress(SourceId, Pub<Progress>),
+}
+
+fn open_sub(ep: &Endpoint, b: Bridged) -> Result<PortSub, TransportError> {
+    Ok(match b {
+        Bridged::Data(t) => PortSub::Data(AnySub::open(ep, t)?),
+        Bridged::Progress(p) => PortSub::Progress(p, ep.subscriber(progress_of(p)?)?),
+    })
+}
+
+fn open_pub(ep: &Endpoint, b: Bridged, wake: &[SourceId]) -> Result<PortPub, TransportError> {
+    Ok(match b {
+        Bridged::Data(t) => PortPub::Data(AnyPub::open(ep, t, wake)?),
+        Bridged::Progress(p) => PortPub::Progress(p, ep.publisher(progress_of(p)?, wake)?),
+    })
+}
+
+impl PortSub {
+    /// Everything waiting, with its receive time; `scratch` is the runtime's drain buffer
+    /// (kept by the caller, so a drain allocates nothing once warm).
+    fn drain(
+        &mut self,
+        scratch: &mut Vec<Incoming>,
+        into: &mut Vec<(Payload, u64)>,
+    ) -> Result<(), TransportError> {
+        match self {
+            PortSub::Data(s) => {
+                scratch.clear();
+                s.drain(scratch)?;
+                into.extend(scratch.drain(..).filter_map(|i| match i {
+                    Incoming::Data { msg, rx } => Some((Payload::Data(msg), rx.ns())),
+                    Incoming::Progress { .. } => None,
+                }));
+            }
+            PortSub::Progress(of, s) => {
+                while let Some(r) = s.try_recv()? {
+                    into.push((Payload::Progress { of: *of, p: r.msg }, r.rx_mono_ns));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn stats(&self) -> SubStats {
+        match self {
+            PortSub::Data(s) => s.stats(),
+            PortSub::Progress(_, s) => s.stats(),
+        }
+    }
+}
+
+impl PortPub {
+    /// `Ok(false)`: `p` is not this port's topic.
+    fn send(&mut self, p: &Payload) -> Result<bool, TransportError> {
+        match (self, p) {
+            (PortPub::Data(x), Payload::Data(m)) if x.topic() == m.topic() => {
+                x.send(m).map(|()| true)
+            }
+            (PortPub::Progress(of, x), Payload::Progress { of: o, p }) if of == o => {
+                x.send(p).map(|()| true)
+            }
+            _ => Ok(false),
+        }
+    }
+
+    fn notify(&mut self) -> Result<(), TransportError> {
+        match self {
+            PortPub::Data(x) => x.notify(),
+            PortPub::Progress(_, x) => x.notify(),
+        }
+    }
 }
 
 fn progress_of(p: SourceId) -> Result<&'static navbox_protocol::Topic<Progress>, TransportError> {
@@ -120,8 +129,9 @@ pub struct LocalOut {
     /// Whether every outbound topic notifies the primary's wake event; if not, the wait
     /// is short (a poll) so the others are not left waiting.
     covered: bool,
-    progress: Vec<(Bridged, AnySub)>,
-    data: Vec<(Bridged, AnySub)>,
+    progress: Vec<(Bridged, PortSub)>,
+    data: Vec<(Bridged, PortSub)>,
+    scratch: Vec<Incoming>,
 }
 
 impl LocalOut {
@@ -160,6 +170,7 @@ impl LocalOut {
             covered,
             progress,
             data,
+            scratch: Vec::new(),
         })
     }
 
@@ -171,10 +182,10 @@ impl LocalOut {
     pub fn drain(&mut self, into: &mut Vec<(Payload, u64)>) -> Result<(), TransportError> {
         let mut progress = Vec::new();
         for (_, s) in &mut self.progress {
-            s.drain(&mut progress)?;
+            s.drain(&mut self.scratch, &mut progress)?;
         }
         for (_, s) in &mut self.data {
-            s.drain(into)?;
+            s.drain(&mut self.scratch, into)?;
         }
         into.extend(progress);
         Ok(())
@@ -209,7 +220,7 @@ impl LocalOut {
 /// What comes in: publishers that send the header as it came and wake the readers.
 pub struct LocalIn {
     ep: Endpoint,
-    pubs: Vec<(Bridged, AnyPub)>,
+    pubs: Vec<(Bridged, PortPub)>,
 }
 
 impl LocalIn {

@@ -554,6 +554,15 @@ fn assemble(sc: &Scenario, runs: &[ModeRun]) -> anyhow::Result<LatencyReport> {
          pipeline stops where the aiding is in the receiver's hands"
             .to_string(),
     );
+    if let Some(b) = r.bridge.values().next() {
+        r.notes.push(format!(
+            "behind a bridge ({}): the stages and hop.* cross it (Zenoh on loopback, two \
+             bridge processes more on the same cores), so the targets, set for one iceoryx2 \
+             domain, are not expected to be met; bridge.<mode> has the bridge's own hops \
+             beside baseline_hop, the raw iceoryx2 hop",
+            b.behind.join(", ")
+        ));
+    }
     if runs.iter().any(|m| m.mode == ReceiveMode::Poll) {
         r.notes.push(format!(
             "poll: the nav computer and the receiver spin on their subscribers and so does the \

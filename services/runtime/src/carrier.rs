@@ -24,35 +24,39 @@ use std::rc::Rc;
 use std::time::Duration;
 
 /// The publisher and subscriber of any data topic: one variant per [`TopicId`], with its
-/// message type and `Topic` constant (one list, so a new topic is one line here).
+/// message type and `Topic` constant (one list, so a new topic is one line here). Public
+/// for the bridge (`navbox-bridge`), which carries any topic and adds only the progress
+/// ports around these.
 macro_rules! any_endpoints {
     ($($v:ident: $t:ty = $c:expr),* $(,)?) => {
-        enum AnyPub {
+        /// A publisher of one data topic.
+        pub enum AnyPub {
             $($v(Pub<$t>),)*
         }
 
-        enum AnySub {
+        /// A subscriber of one data topic.
+        pub enum AnySub {
             $($v(Sub<$t>),)*
         }
 
         impl AnyPub {
-            fn open(ep: &Endpoint, topic: TopicId, wake: &[SourceId]) -> Result<Self, TransportError> {
+            pub fn open(ep: &Endpoint, topic: TopicId, wake: &[SourceId]) -> Result<Self, TransportError> {
                 Ok(match topic {
                     $(TopicId::$v => AnyPub::$v(ep.publisher(&$c, wake)?),)*
                 })
             }
-            fn topic(&self) -> TopicId {
+            pub fn topic(&self) -> TopicId {
                 match self {
                     $(AnyPub::$v(_) => TopicId::$v,)*
                 }
             }
-            fn send(&mut self, msg: &Msg) -> Result<(), TransportError> {
+            pub fn send(&mut self, msg: &Msg) -> Result<(), TransportError> {
                 match (self, msg) {
                     $((AnyPub::$v(p), Msg::$v(m)) => p.send(m),)*
                     _ => Ok(()),
                 }
             }
-            fn notify(&mut self) -> Result<(), TransportError> {
+            pub fn notify(&mut self) -> Result<(), TransportError> {
                 match self {
                     $(AnyPub::$v(p) => p.notify(),)*
                 }
@@ -60,17 +64,17 @@ macro_rules! any_endpoints {
         }
 
         impl AnySub {
-            fn open(ep: &Endpoint, topic: TopicId) -> Result<Self, TransportError> {
+            pub fn open(ep: &Endpoint, topic: TopicId) -> Result<Self, TransportError> {
                 Ok(match topic {
                     $(TopicId::$v => AnySub::$v(ep.subscriber(&$c)?),)*
                 })
             }
-            fn topic(&self) -> TopicId {
+            pub fn topic(&self) -> TopicId {
                 match self {
                     $(AnySub::$v(_) => TopicId::$v,)*
                 }
             }
-            fn drain(&mut self, into: &mut Vec<Incoming>) -> Result<(), TransportError> {
+            pub fn drain(&mut self, into: &mut Vec<Incoming>) -> Result<(), TransportError> {
                 match self {
                     $(AnySub::$v(s) => {
                         while let Some(r) = s.try_recv()? {
@@ -83,17 +87,17 @@ macro_rules! any_endpoints {
                 }
                 Ok(())
             }
-            fn stats(&self) -> SubStats {
+            pub fn stats(&self) -> SubStats {
                 match self {
                     $(AnySub::$v(s) => s.stats(),)*
                 }
             }
-            fn has_samples(&self) -> Result<bool, TransportError> {
+            pub fn has_samples(&self) -> Result<bool, TransportError> {
                 match self {
                     $(AnySub::$v(s) => s.has_samples(),)*
                 }
             }
-            fn set_joined_late(&mut self) {
+            pub fn set_joined_late(&mut self) {
                 match self {
                     $(AnySub::$v(s) => s.set_joined_late(),)*
                 }
