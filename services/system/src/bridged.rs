@@ -9,8 +9,8 @@
 //! hosts the same two configurations run one on each (docs/operations.md).
 //!
 //! Everything here is a pure function of the scenario, the two domains and the endpoint,
-//! so it is unit tested without Zenoh; the launcher ([`crate::launch`]) writes the
-//! configurations and starts the ends beside the services ([`crate::supervise`]).
+//! so it is unit tested without Zenoh; the launcher (`launch`) writes the
+//! configurations and starts the ends beside the services (`supervise`).
 
 use crate::scenario::BridgeSection;
 use navbox_bridge::config::{BridgeConfig, Resolved};
@@ -327,9 +327,17 @@ mod tests {
             keys(&a.resolved.plan.outbound),
             keys(&b.resolved.plan.outbound),
         );
-        assert!(ao.contains(&"imu") && ao.contains(&"gnss"), "{ao:?}");
-        assert!(!ao.contains(&"nav_solution"), "{ao:?}");
-        assert!(bo.iter().all(|k| !["imu", "gnss"].contains(k)), "{bo:?}");
+        assert_eq!(
+            ao,
+            [
+                "imu",
+                "gnss_pvt",
+                "gnss_observables",
+                "progress_imu",
+                "progress_gnss"
+            ]
+        );
+        assert_eq!(bo, ["aiding", "progress_nav"]);
         assert_eq!(a.resolved.plan.inbound, b.resolved.plan.outbound);
         assert_eq!(b.resolved.plan.inbound, a.resolved.plan.outbound);
         assert_eq!(
@@ -353,7 +361,7 @@ mod tests {
         );
         // Only the IMU crosses out of A; the receiver and the nav computer talk in B.
         let ao = keys(&p.ends[0].resolved.plan.outbound);
-        assert!(ao.contains(&"imu") && !ao.contains(&"gnss"), "{ao:?}");
+        assert_eq!(ao, ["imu", "progress_imu"]);
     }
 
     #[test]

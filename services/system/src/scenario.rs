@@ -112,7 +112,7 @@ pub struct RunSection {
 }
 
 /// `[run.bridge]`: the processes behind a bridge (the launcher starts the two bridge ends,
-/// see [`crate::bridged`]).
+/// see the `bridged` module).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BridgeSection {
@@ -155,7 +155,7 @@ impl BridgeSection {
                     .into(),
             ));
         }
-        if ids.len() >= crate::system::MEMBERS.len() {
+        if ids.len() >= navbox_runtime::process::PROCESS_NAMES.len() {
             return Err(bad(
                 "names all three processes: a bridge needs at least one on the launcher's \
                  side (put one or two behind it)"

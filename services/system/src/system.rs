@@ -109,7 +109,7 @@ impl SystemConfig {
     }
 
     /// [`SystemConfig::write_process_configs`] with some processes in another iceoryx2
-    /// domain (`Some(id)`: behind a bridge, [`crate::bridged`]).
+    /// domain (`Some(id)`: behind a bridge: the `bridged` module).
     pub fn write_process_configs_in(
         &self,
         dir: &Path,
