@@ -874,7 +874,44 @@ mod tests {
             cpu_affinity: BTreeMap::new(),
             reports,
             hop: LatencyHist::new(),
+            bridge: None,
         }
+    }
+
+    /// The bridge's hops are taken from the ends' reports by end and topic; a topic with no
+    /// sample is left out, each end's alignment kept as it said.
+    #[test]
+    fn the_bridge_hops_come_from_the_ends_reports() {
+        let fig = |n: u64, p50: f64, p99: f64| {
+            serde_json::json!({"count": n, "p50_us": p50, "p99_us": p99, "p999_us": p99,
+                "max_us": p99, "negative": 0})
+        };
+        let a = serde_json::json!({
+            "name": "host-a", "latency_alignment": "host-b: same clock",
+            "outbound": {"imu": {"frames_sent": 5, "local_hop_us": fig(5, 40.0, 900.0)},
+                         "gnss_observables": {"frames_sent": 0, "local_hop_us": fig(0, 0.0, 0.0)}},
+            "inbound": {"aiding": {"frames": 3, "bridge_hop_us": fig(3, 180.0, 3400.0),
+                                   "end_to_end_us": fig(3, 330.0, 4800.0)}},
+        });
+        let b = serde_json::json!({
+            "name": "host-b", "latency_alignment": "host-a: ping offset 12 ns",
+            "outbound": {},
+            "inbound": {"imu": {"frames": 5, "bridge_hop_us": fig(5, 250.0, 4300.0),
+                                "end_to_end_us": fig(5, 340.0, 4500.0)}},
+        });
+        let h = BridgeHops::from_reports(vec!["nav-computer".into()], &[a, b]);
+        assert_eq!(h.behind, ["nav-computer"]);
+        assert_eq!(
+            h.into_bridge.keys().collect::<Vec<_>>(),
+            ["host-a/imu"],
+            "a topic with no sample is left out"
+        );
+        assert_eq!(h.into_bridge["host-a/imu"].p99, 900.0);
+        assert_eq!(h.link_hop["host-b/imu"].p50, 250.0);
+        assert_eq!(h.link_hop["host-a/aiding"].count, 3);
+        assert_eq!(h.published_to_republished["host-b/imu"].p99, 4500.0);
+        assert_eq!(h.alignment["host-b"], "host-a: ping offset 12 ns");
+        assert_eq!(h.alignment["host-a"], "host-b: same clock");
     }
 
     #[test]
