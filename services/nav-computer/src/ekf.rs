@@ -521,6 +521,9 @@ pub struct Ekf {
     /// The position as a state (`nav.integration.position_fusion = "ekf"`, [`position`]);
     /// None: the paper's separate position loop outside the filter.
     pos: Option<position::PositionStates>,
+    /// Velocity process noise the integration adds from what the innovations show
+    /// ([`Ekf::set_adaptive_vel_noise`]), (m/s)^2/s; 0 unless it sets one.
+    adaptive_vel_psd_m2ps3: f64,
 }
 
 /// `[w, x, y, z]` of a quaternion.
@@ -640,6 +643,7 @@ impl Ekf {
             accepted_updates: 0,
             rejected_updates: 0,
             pos: None,
+            adaptive_vel_psd_m2ps3: 0.0,
         })
     }
 
@@ -876,7 +880,7 @@ impl Ekf {
     fn add_process_noise(&mut self) {
         let c = &self.config;
         let dt = self.pending_dt_s;
-        let vrw2 = c.accel_noise_psd_m2ps3 + c.vel_model_noise_mps_per_sqrt_s.powi(2);
+        let vrw2 = self.velocity_noise_psd_m2ps3();
         let arw2 = c.gyro_noise_psd_rad2ps;
         for i in 0..idx::N_V {
             self.p[(idx::V + i, idx::V + i)] += vrw2 * dt;
@@ -913,13 +917,33 @@ impl Ekf {
         }
     }
 
+    /// The velocity random walk the covariance propagates, (m/s)^2/s per axis: the
+    /// accelerometer noise, the configured model noise (`n_DF`) and the adaptive part.
+    fn velocity_noise_psd_m2ps3(&self) -> f64 {
+        let c = &self.config;
+        c.accel_noise_psd_m2ps3
+            + c.vel_model_noise_mps_per_sqrt_s.powi(2)
+            + self.adaptive_vel_psd_m2ps3
+    }
+
+    /// Sets the adaptive velocity process noise, (m/s)^2/s per axis, added to the configured
+    /// model noise from the next propagation on: the integration's estimate of the INS
+    /// model error the innovations show beyond the filter's own covariance (negative or
+    /// non-finite values are taken as 0).
+    pub fn set_adaptive_vel_noise(&mut self, psd_m2ps3: f64) {
+        self.adaptive_vel_psd_m2ps3 = if psd_m2ps3.is_finite() {
+            psd_m2ps3.max(0.0)
+        } else {
+            0.0
+        };
+    }
+
     /// Velocity covariance at the current sample (exact, including the not yet propagated
     /// transition), m^2/s^2, ECEF.
     fn current_velocity_covariance(&self) -> Matrix3<f64> {
         let a_v = self.phi_nav.fixed_rows::<3>(idx::V);
         let mut pvv = a_v * self.p * a_v.transpose();
-        let c = &self.config;
-        let vrw2 = c.accel_noise_psd_m2ps3 + c.vel_model_noise_mps_per_sqrt_s.powi(2);
+        let vrw2 = self.velocity_noise_psd_m2ps3();
         pvv += Matrix3::identity() * (vrw2 * self.pending_dt_s);
         (pvv + pvv.transpose()) * 0.5
     }

@@ -127,6 +127,11 @@ pub struct IntegrationConfig {
     pub gnss_vel_model_sigma_mps: Option<f64>,
     /// ... and to the position covariance, m.
     pub gnss_pos_model_sigma_m: Option<f64>,
+    /// Velocity process noise estimated from the GNSS velocity innovations (covariance
+    /// matching, see [`AdaptiveVelocityNoise`]), added to `ekf.vel_model_noise_*`. Unset: on
+    /// for a replayed MEMS (a real sensor whose errors no simulator drew), off otherwise.
+    #[serde(default)]
+    pub adaptive_model_noise: Option<bool>,
 }
 
 /// `nav.integration.alignment`: where the initial attitude comes from.
@@ -250,6 +255,16 @@ impl PositionFusion {
 /// m at 0.05). The recovery after the RINEX walk's 13.5-s gap without a fix needs 0.1.
 pub const REPLAYED_MEMS_VEL_PROCESS_NOISE_MPS_PER_SQRT_S: f64 = 0.015;
 
+/// Angle random walk the filter assumes at least for a replayed MEMS, rad/sqrt(s) (2.1
+/// deg/sqrt(h)): what a consumer MEMS's rates wander by at 1 s in a vehicle or a hand, not
+/// its datasheet's white noise. drive_0708's at the opening stop, engine idling: 1-s means
+/// 1e-4-1.4e-3 rad/s per axis (the per-sample 0.05 rad/s of the vibration averages out, so
+/// it is not white noise at the sample rate); in motion its errors are larger still (turns,
+/// road). With the grade's figure the filter is sure of its attitude between fixes and the
+/// GNSS velocities after a turn fail the gate: drive_0708 10-s outages 7.5 m RMS at their
+/// ends with 8 recoveries, 4.8 m with this and no adaptive noise; walk_0827 2.78 -> 2.49 m.
+pub const REPLAYED_MEMS_GYRO_ARW_RAD_PER_SQRT_S: f64 = 6e-4;
+
 /// Turn-on bias sigmas the filter assumes by default for a replayed MEMS (gyro rad/s,
 /// accelerometer m/s^2) where they exceed the grade's: 0.2 deg/s and 0.2 m/s^2, the
 /// consumer MEMS class (a real unit's turn-on bias, not the in-run figure of the grade's
@@ -299,6 +314,7 @@ impl Default for IntegrationConfig {
             divergence_nis_mean: 30.0,
             gnss_vel_model_sigma_mps: None,
             gnss_pos_model_sigma_m: None,
+            adaptive_model_noise: None,
         }
     }
 }
@@ -337,6 +353,8 @@ pub struct ResolvedIntegration {
     pub divergence_nis_mean: f64,
     pub gnss_vel_model_sigma_mps: f64,
     pub gnss_pos_model_sigma_m: f64,
+    #[serde(default)]
+    pub adaptive_model_noise: bool,
 }
 
 impl IntegrationConfig {
@@ -355,6 +373,14 @@ impl IntegrationConfig {
             && self.ekf.vel_model_noise_mps_per_sqrt_s.is_none()
         {
             ekf.vel_model_noise_mps_per_sqrt_s = REPLAYED_MEMS_VEL_PROCESS_NOISE_MPS_PER_SQRT_S;
+        }
+        if ctx.imu_replayed
+            && ctx.grade == ImuGrade::Mems
+            && self.ekf.gyro_noise_sigma_radps.is_none()
+        {
+            ekf.gyro_noise_psd_rad2ps = ekf
+                .gyro_noise_psd_rad2ps
+                .max(REPLAYED_MEMS_GYRO_ARW_RAD_PER_SQRT_S.powi(2));
         }
         let mut initial_sigmas = self.initial_sigmas.resolve(imu)?;
         if ctx.imu_replayed && ctx.grade == ImuGrade::Mems {
@@ -523,7 +549,76 @@ impl IntegrationConfig {
             divergence_nis_mean: self.divergence_nis_mean,
             gnss_vel_model_sigma_mps: model[0],
             gnss_pos_model_sigma_m: model[1],
+            adaptive_model_noise: self
+                .adaptive_model_noise
+                .unwrap_or(ctx.imu_replayed && ctx.grade == ImuGrade::Mems),
         })
+    }
+}
+
+/// Velocity process noise estimated from the GNSS velocity innovations by covariance
+/// matching (Mehra 1972; Mohamed and Schwarz 1999 for INS/GNSS): a real sensor's model
+/// errors (vibration rectification, g-sensitivity, scale nonlinearity in turns) are not the
+/// 27 states' and come in bursts, so a fixed `n_DF` is too small in a car's turns and too
+/// large everywhere else. With the right model the innovation `nu` of a GNSS velocity
+/// has `E[nu^T nu] = tr S`, `S = H P H^T + R`; the excess per axis over the span `T` since
+/// the last fused velocity is velocity noise the propagation lacked, `(nu^T nu - tr S) / 3T`
+/// (m/s)^2/s. Its exponential mean (time constant [`ADAPTIVE_NOISE_TIME_CONSTANT_S`]), not
+/// clipped so healthy epochs pull it back down, floored at 0 and capped at
+/// [`ADAPTIVE_NOISE_MAX_MPS_PER_SQRT_S`], is added to the propagation. Rejected velocities
+/// count: they are where the evidence is. A filter that has diverged (innovations of metres
+/// per second) outgrows the cap and is still caught by the divergence detector; a
+/// persistent GNSS velocity fault raises the noise no faster than the detector's
+/// `divergence_after_s` would take the fix anyway. Returns from a coast
+/// ([`CoastReturn`]) are not samples: the coast has its own judgement.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct AdaptiveVelocityNoise {
+    /// Exponential mean of the excess, (m/s)^2/s (may go negative between samples).
+    mean_m2ps3: f64,
+    samples: u64,
+    sum_sigma: f64,
+    max_sigma: f64,
+}
+
+/// Time constant of [`AdaptiveVelocityNoise`]'s mean, s: a car's turn or a hand's swing
+/// lasts seconds; the detector's `divergence_after_s` is 3.
+pub const ADAPTIVE_NOISE_TIME_CONSTANT_S: f64 = 5.0;
+/// The adaptive velocity process noise at most, m/s per sqrt(s): 10 times what the worst
+/// real recording here needed (drive_0708: ~0.2 fixed to take every healthy velocity).
+pub const ADAPTIVE_NOISE_MAX_MPS_PER_SQRT_S: f64 = 0.5;
+/// The span since the last fused velocity a sample divides by, at most, s.
+const ADAPTIVE_NOISE_MAX_SPAN_S: f64 = 3.0;
+
+impl AdaptiveVelocityNoise {
+    /// Adds the innovation `nu` (m/s) with its covariance `s` over `span_s` since the last
+    /// fused velocity, weighted by `dt_s` since the last velocity tried; returns the noise
+    /// to propagate, (m/s)^2/s.
+    pub fn add(&mut self, nu: &Vector3<f64>, s: &Matrix3<f64>, span_s: f64, dt_s: f64) -> f64 {
+        let excess = (nu.norm_squared() - s.trace()) / 3.0;
+        let span = span_s.clamp(1e-3, ADAPTIVE_NOISE_MAX_SPAN_S);
+        let sample = excess / span;
+        if sample.is_finite() && dt_s.is_finite() && dt_s > 0.0 {
+            let alpha = (dt_s / ADAPTIVE_NOISE_TIME_CONSTANT_S).min(1.0);
+            let cap = ADAPTIVE_NOISE_MAX_MPS_PER_SQRT_S.powi(2);
+            self.mean_m2ps3 = (self.mean_m2ps3 + alpha * (sample - self.mean_m2ps3)).min(cap);
+            // Floored below at minus the cap: a long healthy stretch does not bank credit.
+            self.mean_m2ps3 = self.mean_m2ps3.max(-cap);
+        }
+        let q = self.psd_m2ps3();
+        self.samples += 1;
+        self.sum_sigma += q.sqrt();
+        self.max_sigma = self.max_sigma.max(q.sqrt());
+        q
+    }
+
+    /// The noise to propagate, (m/s)^2/s per axis.
+    pub fn psd_m2ps3(&self) -> f64 {
+        self.mean_m2ps3.max(0.0)
+    }
+
+    /// Largest and mean 1-sigma over the samples, m/s per sqrt(s).
+    pub fn max_and_mean(&self) -> Option<(f64, f64)> {
+        (self.samples > 0).then(|| (self.max_sigma, self.sum_sigma / self.samples as f64))
     }
 }
 
@@ -578,6 +673,12 @@ pub struct IntegrationStats {
     pub rest_gyro_bias_time_s: Option<f64>,
     #[serde(default)]
     pub rest_gyro_bias_sigma_radps: Option<f64>,
+    /// The adaptive velocity process noise ([`AdaptiveVelocityNoise`]): its largest value
+    /// and its mean over the velocity updates, m/s per sqrt(s) (None: off).
+    #[serde(default)]
+    pub adaptive_vel_noise_max_mps_per_sqrt_s: Option<f64>,
+    #[serde(default)]
+    pub adaptive_vel_noise_mean_mps_per_sqrt_s: Option<f64>,
 }
 
 /// Why the filter was judged diverged.
@@ -877,6 +978,10 @@ pub struct IntegratedNav {
     vel_rejected_since_ns: Option<u64>,
     vel_rejected_run: u32,
     nis_mean: f64,
+    /// Velocity process noise from the innovations (`adaptive_model_noise`), and the epoch
+    /// of the last fused GNSS velocity (its span).
+    adaptive: AdaptiveVelocityNoise,
+    last_vel_accepted_ns: Option<u64>,
     /// The NIS of the last GNSS velocity update tried.
     last_vel_nis: f64,
     last_fused_ns: Option<u64>,
@@ -1077,6 +1182,8 @@ impl IntegratedNav {
             vel_rejected_run: 0,
             last_vel_nis: 0.0,
             nis_mean: 3.0,
+            adaptive: AdaptiveVelocityNoise::default(),
+            last_vel_accepted_ns: None,
             last_fused_ns: None,
             last_pos_reset_ns: None,
             realign_pending: false,
@@ -2191,6 +2298,18 @@ impl IntegratedNav {
                 });
             }
         }
+        if self.cfg.adaptive_model_noise && dt_s > 0.0 && dt_s <= self.cfg.outage_after_s {
+            let (nu, s) = ekf.velocity_innovation(&v_imu, &r_v);
+            let span_s = self
+                .last_vel_accepted_ns
+                .map_or(dt_s, |t| e.saturating_sub(t) as f64 * 1e-9);
+            let q = self.adaptive.add(&nu, &s, span_s, dt_s);
+            ekf.set_adaptive_vel_noise(q);
+            if let Some((max, mean)) = self.adaptive.max_and_mean() {
+                self.stats.adaptive_vel_noise_max_mps_per_sqrt_s = Some(max);
+                self.stats.adaptive_vel_noise_mean_mps_per_sqrt_s = Some(mean);
+            }
+        }
         let mut out = velocity_update(ekf, &mut self.pos_vel_cov, &v_imu, &r_v, gate);
         let alpha = (dt_s.min(NIS_MAX_WEIGHT_S) / NIS_TIME_CONSTANT_S).min(1.0);
         let mut held = false;
@@ -2287,6 +2406,7 @@ impl IntegratedNav {
         }
         match out.status {
             UpdateStatus::Accepted => {
+                self.last_vel_accepted_ns = Some(e);
                 self.stats.vel_updates += 1;
                 self.stats.vel_nis_sum += out.nis;
                 self.vel_rejected_since_ns = None;
@@ -2855,5 +2975,86 @@ mod tests {
             (heading - expect).abs() < 0.02 * expect,
             "heading error {heading}' vs {expect}'"
         );
+    }
+
+    /// Covariance matching: innovations as large as their covariance says leave no extra
+    /// noise; an excess raises it towards excess / span, never past the cap; healthy epochs
+    /// pull it back down; a non-finite innovation changes nothing.
+    #[test]
+    fn the_adaptive_velocity_noise_follows_the_excess_of_the_innovations() {
+        let s = Matrix3::identity() * 0.01;
+        let mut a = AdaptiveVelocityNoise::default();
+        assert_eq!(a.max_and_mean(), None);
+        // |nu|^2 = tr S exactly: no excess.
+        let nu_ok = Vector3::new(0.1, 0.1, 0.1);
+        for _ in 0..100 {
+            assert!(a.add(&nu_ok, &s, 0.25, 0.25) < 1e-15);
+        }
+        // An excess per axis of (0.38 - 0.03) / 3 (m/s)^2 over 0.25 s, approached with the
+        // 5-s time constant (from a fresh estimate).
+        let nu_big = Vector3::new(0.6, 0.1, 0.1);
+        let excess = (nu_big.norm_squared() - s.trace()) / 3.0;
+        let target = excess / 0.25;
+        let mut a = AdaptiveVelocityNoise::default();
+        let mut q = 0.0;
+        for _ in 0..20 {
+            q = a.add(&nu_big, &s, 0.25, 0.25);
+        }
+        // 20 steps of alpha 0.05: 1 - 0.95^20 of the way.
+        let expected =
+            (target * (1.0 - 0.95f64.powi(20))).min(ADAPTIVE_NOISE_MAX_MPS_PER_SQRT_S.powi(2));
+        assert!(
+            (q - expected).abs() < 1e-9 * expected.max(1.0),
+            "{q} vs {expected}"
+        );
+        // A huge excess is capped.
+        for _ in 0..200 {
+            q = a.add(&Vector3::repeat(100.0), &s, 0.25, 0.25);
+        }
+        assert_eq!(q, ADAPTIVE_NOISE_MAX_MPS_PER_SQRT_S.powi(2));
+        // Healthy epochs (below their covariance) bring it back to 0.
+        for _ in 0..400 {
+            q = a.add(&Vector3::zeros(), &s, 0.25, 0.25);
+        }
+        assert_eq!(q, 0.0);
+        // NaN: ignored.
+        let before = a.psd_m2ps3();
+        assert_eq!(a.add(&Vector3::repeat(f64::NAN), &s, 0.25, 0.25), before);
+        let (max, mean) = a.max_and_mean().unwrap();
+        assert_eq!(max, ADAPTIVE_NOISE_MAX_MPS_PER_SQRT_S);
+        assert!(mean > 0.0 && mean < max);
+    }
+
+    /// A replayed MEMS gets the adaptive velocity noise and the angle random walk floor; a
+    /// simulated one neither; set keys win.
+    #[test]
+    fn a_replayed_mems_gets_the_adaptive_noise_and_the_angle_random_walk_floor() {
+        let imu = ImuGrade::Mems.stats(100.0).unwrap();
+        let ctx = |imu_replayed| ResolveContext {
+            grade: ImuGrade::Mems,
+            imu_replayed,
+            ..Default::default()
+        };
+        let sim = IntegrationConfig::default()
+            .resolve(&imu, &ctx(false))
+            .unwrap();
+        let rep = IntegrationConfig::default()
+            .resolve(&imu, &ctx(true))
+            .unwrap();
+        assert!(!sim.adaptive_model_noise && rep.adaptive_model_noise);
+        assert_eq!(sim.ekf.gyro_noise_psd_rad2ps, imu.gyro_noise_psd_rad2ps());
+        assert!(imu.gyro_noise_psd_rad2ps() < REPLAYED_MEMS_GYRO_ARW_RAD_PER_SQRT_S.powi(2));
+        assert_eq!(
+            rep.ekf.gyro_noise_psd_rad2ps,
+            REPLAYED_MEMS_GYRO_ARW_RAD_PER_SQRT_S.powi(2)
+        );
+        let mut set = IntegrationConfig {
+            adaptive_model_noise: Some(false),
+            ..Default::default()
+        };
+        set.ekf.gyro_noise_sigma_radps = Some(1e-4);
+        let r = set.resolve(&imu, &ctx(true)).unwrap();
+        assert!(!r.adaptive_model_noise);
+        assert!((r.ekf.gyro_noise_psd_rad2ps - 1e-8 / 100.0).abs() < 1e-20);
     }
 }

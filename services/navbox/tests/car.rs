@@ -193,6 +193,13 @@ fn an_exported_run_replays_to_the_same_solution() {
     let (base, sim) = simulated_drive("roundtrip", 150, &[]);
     let csv = sim.join("csv");
     assert!(csv.join("imu.csv").is_file() && csv.join("gnss_pvt.csv").is_file());
+    // The simulated MEMS's gyro noise, as the simulation's filter has it (a replayed MEMS's
+    // default angle random walk is larger).
+    let gyro_sigma = navbox_common::imu_grade::ImuGrade::Mems
+        .stats(100.0)
+        .unwrap()
+        .gyro
+        .noise_sigma;
     let scenario = |reference: bool| {
         format!(
             "name = \"car-replay\"\nduration_s = 150.0\n\
@@ -203,8 +210,9 @@ fn an_exported_run_replays_to_the_same_solution() {
              [gnss]\nmode = \"replay\"\noutput_delay_s = 0.05\n\
              [nav]\nfilter = \"ekf\"\n[nav.integration]\nlever_arm_body_m = [0.5, 0.0, -1.2]\n\
              gnss_vel_model_sigma_mps = 0.02\npos_loop_q_m2ps = 1e-4\n\
+             adaptive_model_noise = false\n\
              [nav.integration.initial_sigmas]\ngyro_bias_radps = 8.7e-4\naccel_bias_mps2 = 0.05\n\
-             [nav.integration.ekf]\nvel_model_noise_mps_per_sqrt_s = 0.0\n",
+             [nav.integration.ekf]\nvel_model_noise_mps_per_sqrt_s = 0.0\ngyro_noise_sigma_radps = {gyro_sigma:e}\n",
             if reference {
                 "reference_file = \"sim/csv/gnss_pvt.csv\"\nreference_point = \"antenna\"\n"
             } else {
@@ -213,7 +221,8 @@ fn an_exported_run_replays_to_the_same_solution() {
         )
     };
     // A replayed MEMS gets a real sensor's defaults (consumer-class turn-on biases, 5 cm/s
-    // model error, velocity process noise, a position loop that follows the fixes): the scenario states the
+    // model error, velocity process noise, its adaptive part and an angle random walk floor,
+    // a position loop that follows the fixes): the scenario states the
     // simulated MEMS's values, so the replay runs the same filter as the simulation.
     for reference in [true, false] {
         let file = base.join(format!("replay-{reference}.toml"));

@@ -101,8 +101,7 @@ impl Ekf {
         if self.pending_samples == 0 {
             return (ps.p_xx, ps.p_xe);
         }
-        let c = &self.config;
-        let qv = c.accel_noise_psd_m2ps3 + c.vel_model_noise_mps_per_sqrt_s.powi(2);
+        let qv = self.velocity_noise_psd_m2ps3();
         let a_p: SMatrix<f64, 3, N_STATES> = ps.a * self.p;
         let cross = ps.p_xe * ps.a.transpose();
         let mut p_xx = ps.p_xx
