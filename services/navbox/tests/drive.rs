@@ -11,9 +11,8 @@
 
 mod common;
 
-use gnss_receiver::replay::{GnssFileFormat, read_reference};
-use nalgebra::Vector3;
-use navbox_experiments::evaluate::{EpochError, Truth, evaluate_against};
+use common::{horizontal, rms};
+use navbox_experiments::evaluate::EpochError;
 use navbox_protocol::nav_mode;
 use navbox_system::inproc::{InProcRun, run_in_process};
 use navbox_system::scenario::{Scenario, load};
@@ -72,18 +71,8 @@ fn scenario(set: &[&str]) -> Scenario {
 fn run(set: &[&str]) -> Drive {
     let sc = scenario(set);
     let run = run_in_process(&sc).expect("run");
-    let reference = read_reference(
-        &data_dir().join("gnss_1934_sf.pos"),
-        GnssFileFormat::Auto,
-        sc.start.gps_week,
-        sc.start.gps_tow_s,
-    )
-    .unwrap();
-    let truth = Truth::Reference {
-        reference: &reference,
-        point_body_m: Vector3::from(sc.nav.integration.lever_arm_body_m),
-    };
-    let epochs = evaluate_against(&truth, &run.solutions);
+    let (epochs, reference) =
+        common::errors_against_reference(&sc, &run, &data_dir().join("gnss_1934_sf.pos"));
     let reference_t_s = reference.points.iter().map(|p| p.t_s).collect();
     Drive {
         run,
@@ -92,16 +81,8 @@ fn run(set: &[&str]) -> Drive {
     }
 }
 
-fn horizontal(e: &EpochError) -> f64 {
-    e.pos_err_ned_m.x.hypot(e.pos_err_ned_m.y)
-}
-
-fn rms(v: &[f64]) -> f64 {
-    (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
-}
-
 /// Horizontal errors at the reference epochs (the first solution at or after each, within
-/// 10 ms) from the first solution on: aligning and integrated alike, the whole run.
+/// one IMU period) from the first solution on: aligning and integrated alike, the whole run.
 fn at_reference_epochs(d: &Drive) -> (Vec<f64>, usize) {
     let mut errors = Vec::new();
     let mut before_first = 0;

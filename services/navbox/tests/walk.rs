@@ -9,9 +9,9 @@
 
 mod common;
 
+use common::{horizontal, rms};
 use gnss_receiver::replay::{GnssFileFormat, Quality, read_gnss_log};
-use nalgebra::Vector3;
-use navbox_experiments::evaluate::{EpochError, Truth, evaluate_against};
+use navbox_experiments::evaluate::EpochError;
 use navbox_protocol::nav_mode;
 use navbox_system::inproc::{InProcRun, run_in_process};
 use navbox_system::scenario::{Scenario, load};
@@ -64,27 +64,9 @@ fn run(set: &[String]) -> Walk {
 fn run_file(file: &str, set: &[String]) -> Walk {
     let sc = scenario_file(file, set);
     let run = run_in_process(&sc).expect("run");
-    let reference = gnss_receiver::replay::read_reference(
-        &data_dir().join("gnss_1730_sf.pos"),
-        GnssFileFormat::Auto,
-        sc.start.gps_week,
-        sc.start.gps_tow_s,
-    )
-    .unwrap();
-    let truth = Truth::Reference {
-        reference: &reference,
-        point_body_m: Vector3::from(sc.nav.integration.lever_arm_body_m),
-    };
-    let epochs = evaluate_against(&truth, &run.solutions);
+    let (epochs, _) =
+        common::errors_against_reference(&sc, &run, &data_dir().join("gnss_1730_sf.pos"));
     Walk { run, epochs, sc }
-}
-
-fn horizontal(e: &EpochError) -> f64 {
-    e.pos_err_ned_m.x.hypot(e.pos_err_ned_m.y)
-}
-
-fn rms(v: &[f64]) -> f64 {
-    (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
 }
 
 /// Horizontal errors at the reference epochs: the first solution at or after each (within
