@@ -201,3 +201,48 @@ fn the_drive_needs_no_fine_tuning() {
         assert!(rms(&errors) <= DRIVE_RMS_M, "{set}: {}", rms(&errors));
     }
 }
+
+/// 10-s GNSS outages (`gnss.outages_s` blanks the file's epochs), one run each, every 50 s
+/// from 100 s to 500 s: the coasting error at each one's end, and no recovery when the
+/// fixes return. Measured with the defaults: RMS 6.6 m, 1.7-11.9 m; the worst, 150-160 s,
+/// is 11.5 m along the track and 0.8 m across it on a straight stretch (a forward
+/// accelerometer error the filter had not told from its pitch). The bounds are that with a
+/// margin, not a target of the issue.
+#[test]
+fn ten_second_outages_are_coasted_and_measured() {
+    let mut ends = Vec::new();
+    for start in (100..=500).step_by(50) {
+        let set = format!("gnss.outages_s=[[{start}.0, {}.0]]", start + 10);
+        let d = run(&[&set]);
+        let st = d.run.integration().expect("EKF");
+        let end = d
+            .epochs
+            .iter()
+            .filter(|e| e.t_s < (start + 10) as f64 && e.t_s >= (start + 10) as f64 - 0.2)
+            .map(horizontal)
+            .fold(0.0, f64::max);
+        assert!(
+            d.epochs
+                .iter()
+                .filter(|e| e.t_s >= (start + 1) as f64 && e.t_s < (start + 10) as f64)
+                .all(|e| e.nav.mode == nav_mode::GNSS_OUTAGE),
+            "the outage is coasted, flagged"
+        );
+        println!(
+            "drive, outage {start}-{} s: {end:.2} m at its end",
+            start + 10
+        );
+        assert_eq!(
+            st.divergences, 0,
+            "a recovery after the outage at {start} s"
+        );
+        ends.push(end);
+    }
+    let worst = ends.iter().cloned().fold(0.0, f64::max);
+    println!(
+        "drive, 10-s outages: RMS {:.2} m, worst {worst:.2} m",
+        rms(&ends)
+    );
+    assert!(rms(&ends) <= 9.0, "{ends:?}");
+    assert!(worst <= 16.0, "{ends:?}");
+}
