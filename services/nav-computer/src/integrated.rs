@@ -563,9 +563,10 @@ impl IntegrationConfig {
 /// large everywhere else. With the right model the innovation `nu` of a GNSS velocity
 /// has `E[nu^T nu] = tr S`, `S = H P H^T + R`; the excess per axis over the span `T` since
 /// the last fused velocity is velocity noise the propagation lacked, `(nu^T nu - tr S) / 3T`
-/// (m/s)^2/s. Its exponential mean (time constant [`ADAPTIVE_NOISE_TIME_CONSTANT_S`]), not
-/// clipped so healthy epochs pull it back down, floored at 0 and capped at
-/// [`ADAPTIVE_NOISE_MAX_MPS_PER_SQRT_S`], is added to the propagation. Rejected velocities
+/// (m/s)^2/s. Each sample clipped to +-[`ADAPTIVE_NOISE_MAX_MPS_PER_SQRT_S`]^2 (one wild fix
+/// moves the mean by little), their exponential mean (time constant
+/// [`ADAPTIVE_NOISE_TIME_CONSTANT_S`]; negative samples count, so healthy epochs pull it
+/// back down), floored at 0, is added to the propagation. Rejected velocities
 /// count: they are where the evidence is. A filter that has diverged (innovations of metres
 /// per second) outgrows the cap and is still caught by the divergence detector; a
 /// persistent GNSS velocity fault raises the noise no faster than the detector's
@@ -573,7 +574,7 @@ impl IntegrationConfig {
 /// ([`CoastReturn`]) are not samples: the coast has its own judgement.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct AdaptiveVelocityNoise {
-    /// Exponential mean of the excess, (m/s)^2/s (may go negative between samples).
+    /// Exponential mean of the clipped excess, (m/s)^2/s (within +-cap; may be negative).
     mean_m2ps3: f64,
     samples: u64,
     sum_sigma: f64,
@@ -600,9 +601,10 @@ impl AdaptiveVelocityNoise {
         if sample.is_finite() && dt_s.is_finite() && dt_s > 0.0 {
             let alpha = (dt_s / ADAPTIVE_NOISE_TIME_CONSTANT_S).min(1.0);
             let cap = ADAPTIVE_NOISE_MAX_MPS_PER_SQRT_S.powi(2);
-            self.mean_m2ps3 = (self.mean_m2ps3 + alpha * (sample - self.mean_m2ps3)).min(cap);
-            // Floored below at minus the cap: a long healthy stretch does not bank credit.
-            self.mean_m2ps3 = self.mean_m2ps3.max(-cap);
+            // Each sample clipped to the cap: one wild fix (a multipath glitch, a bad epoch)
+            // moves the mean by alpha times the cap at most; a run of them is what raises it.
+            let sample = sample.clamp(-cap, cap);
+            self.mean_m2ps3 += alpha * (sample - self.mean_m2ps3);
         }
         let q = self.psd_m2ps3();
         self.samples += 1;
@@ -3000,28 +3002,37 @@ mod tests {
         for _ in 0..20 {
             q = a.add(&nu_big, &s, 0.25, 0.25);
         }
-        // 20 steps of alpha 0.05: 1 - 0.95^20 of the way.
+        // 20 steps of alpha 0.05: 1 - 0.95^20 of the way to the sample (clipped to the cap).
         let expected =
-            (target * (1.0 - 0.95f64.powi(20))).min(ADAPTIVE_NOISE_MAX_MPS_PER_SQRT_S.powi(2));
+            target.min(ADAPTIVE_NOISE_MAX_MPS_PER_SQRT_S.powi(2)) * (1.0 - 0.95f64.powi(20));
         assert!(
             (q - expected).abs() < 1e-9 * expected.max(1.0),
             "{q} vs {expected}"
         );
-        // A huge excess is capped.
+        // A run of huge excesses approaches the cap, never passes it.
+        let cap = ADAPTIVE_NOISE_MAX_MPS_PER_SQRT_S.powi(2);
         for _ in 0..200 {
             q = a.add(&Vector3::repeat(100.0), &s, 0.25, 0.25);
+            assert!(q <= cap);
         }
-        assert_eq!(q, ADAPTIVE_NOISE_MAX_MPS_PER_SQRT_S.powi(2));
+        assert!(q > 0.99 * cap, "{q}");
         // Healthy epochs (below their covariance) bring it back to 0.
         for _ in 0..400 {
             q = a.add(&Vector3::zeros(), &s, 0.25, 0.25);
         }
         assert_eq!(q, 0.0);
+        // One wild innovation (100 m/s) after a healthy stretch: at most alpha times the cap.
+        let mut b = AdaptiveVelocityNoise::default();
+        let q1 = b.add(&Vector3::repeat(100.0), &s, 0.25, 0.25);
+        assert!(q1 <= 0.05 * cap + 1e-15, "{q1}");
         // NaN: ignored.
         let before = a.psd_m2ps3();
         assert_eq!(a.add(&Vector3::repeat(f64::NAN), &s, 0.25, 0.25), before);
         let (max, mean) = a.max_and_mean().unwrap();
-        assert_eq!(max, ADAPTIVE_NOISE_MAX_MPS_PER_SQRT_S);
+        assert!(
+            max <= ADAPTIVE_NOISE_MAX_MPS_PER_SQRT_S
+                && max > 0.99 * ADAPTIVE_NOISE_MAX_MPS_PER_SQRT_S
+        );
         assert!(mean > 0.0 && mean < max);
     }
 
