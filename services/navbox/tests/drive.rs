@@ -180,7 +180,7 @@ fn without_the_adaptive_velocity_noise_the_drive_recovers_on_healthy_data() {
 
 /// The result does not hang on one declared figure: without upstream's logging delay,
 /// the mounting without its calibrated misalignment, no lever arm, or the position fused
-/// as EKF states (measured: 0 recoveries each, 0.026-0.039 m).
+/// as EKF states (measured: 0 recoveries each, 0.026-0.040 m).
 #[test]
 fn the_drive_needs_no_fine_tuning() {
     for set in [
