@@ -297,8 +297,8 @@ fn ten_second_outages_across_the_fixed_part_are_coasted_and_measured() {
 /// after a window (issue 16). Six windows, not one: a single real window is sensitive (at
 /// 95-110 s the PVT level ended 33.3, then 13.3 m with the replayed MEMS's angle random walk
 /// floor, the measurement level 8.9-17.6 m in earlier versions). Measured with the defaults,
-/// end errors pvt / auto: 0.4 / 5.8, 21.5 / 13.8, 8.1 / 9.8, 9.7 / 11.7, 13.3 / 15.6, 7.4 /
-/// 7.7 m: RMS 11.9 / 11.2 m, worst 21.5 / 15.6 m. On this recording (single-point fixes of
+/// end errors pvt / auto: 0.4 / 5.8, 21.7 / 13.9, 7.9 / 9.4, 9.7 / 11.8, 13.4 / 15.7, 7.4 /
+/// 7.7 m: RMS 12.0 / 11.3 m, worst 21.7 / 15.7 m. On this recording (single-point fixes of
 /// 8 m) the two are close; the simulated few-satellite drives (tests/few_satellites.rs) show
 /// the measurement level's gain over seeds.
 #[test]
