@@ -367,23 +367,22 @@ impl IntegrationConfig {
         imu: &ImuStats,
         ctx: &ResolveContext,
     ) -> Result<ResolvedIntegration, ConfigError> {
+        // A real consumer MEMS replayed from a file: its defaults are a real sensor's, not the
+        // grade's (the REPLAYED_MEMS_* constants); a simulated one keeps the grade's.
+        let replayed_mems = ctx.imu_replayed && ctx.grade == ImuGrade::Mems;
         let mut ekf = self.ekf.resolve(imu)?;
-        if ctx.imu_replayed
-            && ctx.grade == ImuGrade::Mems
-            && self.ekf.vel_model_noise_mps_per_sqrt_s.is_none()
-        {
-            ekf.vel_model_noise_mps_per_sqrt_s = REPLAYED_MEMS_VEL_PROCESS_NOISE_MPS_PER_SQRT_S;
-        }
-        if ctx.imu_replayed
-            && ctx.grade == ImuGrade::Mems
-            && self.ekf.gyro_noise_sigma_radps.is_none()
-        {
-            ekf.gyro_noise_psd_rad2ps = ekf
-                .gyro_noise_psd_rad2ps
-                .max(REPLAYED_MEMS_GYRO_ARW_RAD_PER_SQRT_S.powi(2));
+        if replayed_mems {
+            if self.ekf.vel_model_noise_mps_per_sqrt_s.is_none() {
+                ekf.vel_model_noise_mps_per_sqrt_s = REPLAYED_MEMS_VEL_PROCESS_NOISE_MPS_PER_SQRT_S;
+            }
+            if self.ekf.gyro_noise_sigma_radps.is_none() {
+                ekf.gyro_noise_psd_rad2ps = ekf
+                    .gyro_noise_psd_rad2ps
+                    .max(REPLAYED_MEMS_GYRO_ARW_RAD_PER_SQRT_S.powi(2));
+            }
         }
         let mut initial_sigmas = self.initial_sigmas.resolve(imu)?;
-        if ctx.imu_replayed && ctx.grade == ImuGrade::Mems {
+        if replayed_mems {
             if self.initial_sigmas.gyro_bias_radps.is_none() {
                 initial_sigmas.gyro_bias_radps = initial_sigmas
                     .gyro_bias_radps
@@ -549,9 +548,7 @@ impl IntegrationConfig {
             divergence_nis_mean: self.divergence_nis_mean,
             gnss_vel_model_sigma_mps: model[0],
             gnss_pos_model_sigma_m: model[1],
-            adaptive_model_noise: self
-                .adaptive_model_noise
-                .unwrap_or(ctx.imu_replayed && ctx.grade == ImuGrade::Mems),
+            adaptive_model_noise: self.adaptive_model_noise.unwrap_or(replayed_mems),
         })
     }
 }
